@@ -1,0 +1,144 @@
+"""Blender armature -> ``core.skeleton.Skeleton``.
+
+Conventions (see ``core/skeleton.py``):
+
+- one joint per bone, at the bone's head, named as the bone; a leaf bone also
+  gets an end-site joint ``f"{bone.name}_End"`` at its tail;
+- joints come in depth-first order (parents before children), each end site
+  right after its bone;
+- ``rest_rotations[j]`` is the bone's rest frame (``bone.matrix_local``)
+  relative to its parent bone's; ``offsets[j]`` is the joint's position in
+  its parent bone's rest frame;
+- roots carry the armature object's world transform (location, rotation,
+  scale) converted from Blender's Z-up world to the core's Y-up world
+  (``X = Blender X, Y = Blender Z, Z = -Blender Y``: a -90 degree rotation
+  about X). Units are Blender scene units (metres).
+
+Positions go through the object's full world matrix, so rest forward
+kinematics reproduces every head/tail exactly, also under non-uniform scale;
+rotations use the world matrix's rotation part only (core rotations are
+orthonormal).
+
+This module reads bpy data only through its attributes and never imports bpy,
+so it can be imported without Blender.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Imported through the extension root package, never as top-level ``core``:
+# installed this is ``bl_ext.<repo>.datapose.core``, in tests ``datapose.core``
+# (tests/conftest.py imports the checkout as package ``datapose``).
+from ..core.skeleton import Skeleton
+
+#: Blender world (Z up) -> core world (Y up): rotation of -90 degrees about X.
+BLENDER_TO_CORE = np.array([[1.0, 0.0, 0.0],
+                            [0.0, 0.0, 1.0],
+                            [0.0, -1.0, 0.0]])
+
+END_SUFFIX = "_End"
+
+
+def armature_world_to_core(value) -> np.ndarray:
+    """Blender world (Z up) -> core world (Y up) for a point/direction (3,), a
+    rotation (3, 3) or a transform (4, 4) (e.g. ``obj.matrix_world``)."""
+    a = np.asarray(value, dtype=float)
+    if a.shape in ((3,), (3, 3)):
+        return BLENDER_TO_CORE @ a
+    if a.shape == (4, 4):
+        c = np.eye(4)
+        c[:3, :3] = BLENDER_TO_CORE
+        return c @ a
+    raise ValueError(f"expected a (3,), (3, 3) or (4, 4) array, got shape {a.shape}")
+
+
+def _rotation_part(m3: np.ndarray) -> np.ndarray:
+    """Nearest rotation to a 3x3 matrix (polar decomposition; strips scale)."""
+    u, _, vt = np.linalg.svd(m3)
+    r = u @ vt
+    if np.linalg.det(r) < 0:  # mirrored object: keep a proper rotation
+        u[:, -1] *= -1
+        r = u @ vt
+    return r
+
+
+def skeleton_from_armature(armature_object, *, use_deform_only: bool = False) -> Skeleton:
+    """Build the rest skeleton of a Blender armature object in core Y-up world space.
+
+    Args:
+        armature_object: a ``bpy.types.Object`` whose ``data`` is an Armature.
+        use_deform_only: keep only bones with ``use_deform``; a kept bone's
+            parent is then its nearest kept ancestor, and a kept bone with no
+            kept descendants counts as a leaf (gets an end site).
+
+    Returns:
+        The Skeleton; joint names equal bone names (plus ``<leaf>_End``).
+    """
+    arm = getattr(armature_object, "data", None)
+    if arm is None or not hasattr(arm, "bones"):
+        raise TypeError(f"{getattr(armature_object, 'name', armature_object)!r} is not an armature object")
+
+    world = np.array(armature_object.matrix_world, dtype=float)  # mathutils rows -> (4, 4)
+    world_rot = BLENDER_TO_CORE @ _rotation_part(world[:3, :3])
+
+    def to_core_point(p_local) -> np.ndarray:
+        p = world[:3, :3] @ np.asarray(p_local, dtype=float) + world[:3, 3]
+        return BLENDER_TO_CORE @ p
+
+    bones = [b for b in arm.bones if b.use_deform or not use_deform_only]
+    kept = {b.name for b in bones}
+    if use_deform_only and not bones:
+        raise ValueError(f"armature {armature_object.name!r} has no deform bones")
+
+    def kept_parent(b):
+        p = b.parent
+        while p is not None and p.name not in kept:
+            p = p.parent
+        return p
+
+    children: dict[str | None, list] = {}
+    for b in bones:  # arm.bones order is stable; keep it among siblings
+        p = kept_parent(b)
+        children.setdefault(None if p is None else p.name, []).append(b)
+
+    names: list[str] = []
+    parents: list[int] = []
+    positions: list[np.ndarray] = []   # core world
+    rotations: list[np.ndarray] = []   # core world (bone rest frames)
+    end_site: list[bool] = []
+
+    stack = [(b, -1) for b in reversed(children.get(None, []))]
+    while stack:
+        b, parent_index = stack.pop()
+        j = len(names)
+        # float32 bone matrices: re-orthonormalise so that FK telescopes exactly
+        rot = world_rot @ _rotation_part(np.array(b.matrix_local, dtype=float)[:3, :3])
+        names.append(b.name)
+        parents.append(parent_index)
+        positions.append(to_core_point(b.head_local))
+        rotations.append(rot)
+        end_site.append(False)
+        kids = children.get(b.name, [])
+        if not kids:
+            names.append(b.name + END_SUFFIX)
+            parents.append(j)
+            positions.append(to_core_point(b.tail_local))
+            rotations.append(rot)
+            end_site.append(True)
+        stack.extend((c, j) for c in reversed(kids))
+
+    n = len(names)
+    positions_a = np.array(positions).reshape(n, 3)
+    rotations_a = np.array(rotations).reshape(n, 3, 3)
+    offsets = np.empty((n, 3))
+    rest = np.empty((n, 3, 3))
+    for j, p in enumerate(parents):
+        if p < 0:
+            offsets[j] = positions_a[j]
+            rest[j] = rotations_a[j]
+        else:
+            offsets[j] = rotations_a[p].T @ (positions_a[j] - positions_a[p])
+            rest[j] = rotations_a[p].T @ rotations_a[j]
+    return Skeleton(names=tuple(names), parents=np.array(parents), offsets=offsets,
+                    rest_rotations=rest, end_site=np.array(end_site))

@@ -1,0 +1,85 @@
+"""Shared test setup.
+
+Imports:
+- ``import core`` works: the repository root is put on ``sys.path``. Pure-core
+  tests use that and never import bpy.
+- The checkout itself is imported as the package ``datapose`` (like the
+  installed extension ``bl_ext.<repo>.datapose``), so add-on modules and their
+  relative imports work: ``from datapose.blender_addon.armature import ...``.
+  ``datapose.blender_addon`` reaches the core as ``datapose.core``, a separate
+  module object from ``core``: when a test mixes add-on results with core
+  classes (``isinstance``), import those from ``datapose.core``.
+
+Blender: tests that take the ``bpy`` fixture get the real bpy module (imported
+lazily, once per process, with ``BLENDER_USER_RESOURCES`` in a temp dir) and a
+factory-fresh empty scene; they are marked ``blender`` automatically
+(``pytest -m "not blender"`` skips them).
+
+Data: ``SHARED_DATA`` is the CMU motion folder in ``../shared`` beside the
+checkout; the ``shared_data`` fixture returns it (failing if it is missing).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+SHARED_DATA = SHARED / "data" / "cmu"
+
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+
+def _import_repo_as_datapose():
+    if "datapose" in sys.modules:
+        return sys.modules["datapose"]
+    spec = importlib.util.spec_from_file_location(
+        "datapose", REPO / "__init__.py", submodule_search_locations=[str(REPO)])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["datapose"] = module
+    try:
+        spec.loader.exec_module(module)  # import-light: never imports bpy
+    except BaseException:
+        del sys.modules["datapose"]
+        raise
+    return module
+
+
+_import_repo_as_datapose()
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if "bpy" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.blender)
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """The CMU BVH folder (``../shared/data/cmu``)."""
+    if not SHARED_DATA.is_dir():
+        pytest.fail(f"shared data folder missing: {SHARED_DATA} (expected ../shared beside the checkout)")
+    return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def _bpy_module(tmp_path_factory):
+    if "bpy" not in sys.modules:
+        user = tmp_path_factory.mktemp("blender_user")
+        os.environ["BLENDER_USER_RESOURCES"] = str(user)
+    import bpy  # noqa: F401  (the import replaces sys.modules["bpy"] with Blender's bpy package)
+
+    return sys.modules["bpy"]
+
+
+@pytest.fixture
+def bpy(_bpy_module):
+    """Real bpy with a clean, empty factory scene for this test."""
+    _bpy_module.ops.wm.read_factory_settings(use_empty=True)
+    yield _bpy_module
