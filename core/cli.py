@@ -1,0 +1,99 @@
+"""Command line: ``python -m core inspect|retarget ...`` (a stable contract).
+
+Every failure the user can cause (unreadable or malformed BVH, unmappable
+rig, bad mapping JSON) exits with status 2 and one line on stderr naming the
+problem, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .bvh import BvhClip, BvhError, motion_to_clip, read_bvh, write_bvh
+from .mapping import MappingError, load_mapping, resolve_mapping
+from .model import BodyModel
+from .retarget import retarget
+from .skeleton import Motion
+
+_POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
+
+
+def character_model(clip: BvhClip, mapping_path: str | None = None) -> tuple[BodyModel, tuple]:
+    """The body model of a BVH character and the channel layout to write it with.
+
+    Root motion is carried by the nearest joint at or above the pelvis with
+    position channels; a file without any gets them added to its root.
+    """
+    sk = clip.skeleton
+    mapping = resolve_mapping(sk, load_mapping(mapping_path) if mapping_path else None)
+    pelvis = sk.index(mapping["pelvis"])
+    channels = list(clip.channels)
+    carrier = next((j for j in [pelvis, *sk.ancestors(pelvis)]
+                    if set(_POSITION_CHANNELS) <= set(channels[j])), None)
+    if carrier is None:
+        carrier = ([pelvis, *sk.ancestors(pelvis)])[-1]
+        channels[carrier] = _POSITION_CHANNELS + tuple(channels[carrier])
+    return BodyModel(sk, mapping, translation_joint=sk.names[carrier]), tuple(channels)
+
+
+def cmd_inspect(args) -> int:
+    clip = read_bvh(args.character)
+    model, _ = character_model(clip, args.mapping)
+    info = {"mapping": {r: (model.skeleton.names[j]) for r, j in model.joint.items()}}
+    info.update(model.describe())
+    print(json.dumps(info, indent=2))
+    return 0
+
+
+def cmd_retarget(args) -> int:
+    source_clip, character_clip = read_bvh(args.source), read_bvh(args.character)
+    source, _ = character_model(source_clip, args.source_mapping)
+    target, channels = character_model(character_clip, args.mapping)
+    result = retarget(source_clip.to_motion(), source, target)
+    rot, trans = target.to_pose(result.q)
+    out = motion_to_clip(Motion(target.skeleton, rot, trans, source_clip.frame_time), channels)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    write_bvh(args.out, out)
+    summary = result.error_summary()
+    print(f"wrote {args.out}: {len(result.q)} frames, frame time {source_clip.frame_time:g} s, "
+          f"scale {result.scale:.4f}")
+    print(f"{'link':<16}{'median°':>9}{'p95°':>9}{'max°':>9}")
+    for name, s in [*summary["links"].items(), ("all", summary["all"])]:
+        print(f"{name:<16}{s['median']:9.3f}{s['p95']:9.3f}{s['max']:9.3f}")
+    if args.report:
+        Path(args.report).write_text(json.dumps({"scale": result.scale, "direction_error_deg": summary}, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m core", description="DataPose core tools")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("inspect", help="print the role mapping, DOF and parts of a BVH character as JSON")
+    p.add_argument("character")
+    p.add_argument("--mapping", help="JSON {role: bone} overriding automatic detection")
+    p.set_defaults(func=cmd_inspect)
+    p = sub.add_parser("retarget", help="retarget a BVH clip onto another BVH skeleton")
+    p.add_argument("source")
+    p.add_argument("--character", required=True, help="BVH whose hierarchy and rest pose are used")
+    p.add_argument("--out", required=True)
+    p.add_argument("--mapping", help="JSON {role: bone} for the character")
+    p.add_argument("--source-mapping", help="JSON {role: bone} for the source")
+    p.add_argument("--report", help="also write the error statistics as JSON here")
+    p.set_defaults(func=cmd_retarget)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        with np.errstate(invalid="ignore"):
+            return args.func(args)
+    except (BvhError, MappingError, ValueError, OSError, KeyError) as exc:
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"error: {message}", file=sys.stderr)
+        return 2

@@ -1,0 +1,433 @@
+"""The character model: a canonical ~40-DOF humanoid over any skeleton.
+
+The model drives the joints mapped to canonical roles (see ``mapping``);
+every other joint (fingers, twist bones, face, clavicle helpers) keeps its
+rest pose. Angles are anatomical, not the rig's: each role joint gets an
+*anatomical frame* ``E = W @ A`` (``W`` its world rotation, ``A`` a constant
+found from the rest pose) that equals the *body frame* when the character
+stands in the canonical T-pose. The body frame is X = the character's left,
+Y = up, Z = forward. A joint's angles describe ``Q = E_parent.T @ E_child``:
+swing-twist about the child's long axis, read as rotation-vector components
+about signed body axes (radians). Right-side axes are the left ones mirrored
+(``(x, y, z) -> (x, -y, -z)`` for rotation axes), so the same limits hold on
+both sides.
+
+Joint table (left side; axis = the body axis whose component is the DOF,
+limits in degrees; right side mirrored). Root: 3 translations (file units,
+world position of the pelvis joint) + 3 rotations. 41 joint angles, 47 DOF:
+
+=============  =====  =========  ===========================================
+role           kind   long axis  DOF: axis [lower, upper]
+=============  =====  =========  ===========================================
+pelvis         root   +Y         tilt_x +X, yaw +Y, tilt_z +Z (unlimited)
+spine          ball   +Y         flex +X [-40, 90], bend +Z [-45, 45], twist +Y [-60, 60]
+chest          ball   +Y         flex +X [-40, 80], bend +Z [-45, 45], twist +Y [-60, 60]
+neck           ball   +Y         flex +X [-70, 80], bend +Z [-50, 50], twist +Y [-80, 80]
+head           swing  +Y         flex +X [-60, 60], bend +Z [-45, 45]
+shoulder       swing  +X         protract -Y [-40, 40], elevate +Z [-30, 50]
+upper_arm      ball   +X         elevate +Z [-130, 160], flex -Y [-100, 160], twist +X [-110, 110]
+forearm        hinge  +X         flex -Y [-10, 160]
+hand           swing  +X         flex -Z [-90, 90], deviate -Y [-50, 50]
+thigh          ball   -Y         flex -X [-45, 145], abduct +Z [-45, 85], twist +Y [-75, 75]
+shin           hinge  -Y         flex +X [-10, 165]
+foot           swing  +Z         dorsiflex -X [-70, 55], toe_out +Y [-50, 50]
+toe            hinge  +Z         extend -X [-60, 90]
+=============  =====  =========  ===========================================
+
+"ball" = 3 DOF, "swing" = 2 DOF (twist about the long axis dropped: the
+link direction is kept exactly), "hinge" = 1 DOF (elbows and knees; the
+arm's and leg's anatomical frames share the hinge axis so the hinge is
+exact). Optional roles (spine, chest, neck, shoulders, toes) that a rig
+lacks simply drop their DOF.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .rotations import frame, from_rotvec, normalize, swing_twist
+from .skeleton import Skeleton, forward_kinematics
+
+X, Y, Z = np.eye(3)
+
+# role: (canonical parent, link direction, frame secondary, kind, ((dof, axis, lo°, hi°), ...))
+_LEFT_SPECS = {
+    "pelvis": (None, Y, X, "root", (("tilt_x", X, -180, 180), ("yaw", Y, -180, 180),
+                                    ("tilt_z", Z, -180, 180))),
+    "spine": ("pelvis", Y, X, "ball", (("flex", X, -40, 90), ("bend", Z, -45, 45), ("twist", Y, -60, 60))),
+    "chest": ("spine", Y, X, "ball", (("flex", X, -40, 80), ("bend", Z, -45, 45), ("twist", Y, -60, 60))),
+    "neck": ("chest", Y, X, "swing", (("flex", X, -70, 80), ("bend", Z, -50, 50))),
+    "head": ("neck", Y, X, "ball", (("flex", X, -60, 60), ("bend", Z, -45, 45), ("twist", Y, -80, 80))),
+    "shoulder": ("chest", X, Z, "swing", (("protract", -Y, -40, 40), ("elevate", Z, -30, 50))),
+    "upper_arm": ("shoulder", X, -Y, "ball", (("elevate", Z, -130, 160), ("flex", -Y, -100, 160),
+                                              ("twist", X, -110, 110))),
+    "forearm": ("upper_arm", X, -Y, "hinge", (("flex", -Y, -10, 160),)),
+    "hand": ("forearm", X, -Y, "swing", (("flex", -Z, -90, 90), ("deviate", -Y, -50, 50))),
+    "thigh": ("pelvis", -Y, X, "ball", (("flex", -X, -45, 145), ("abduct", Z, -45, 85), ("twist", Y, -75, 75))),
+    "shin": ("thigh", -Y, X, "hinge", (("flex", X, -10, 165),)),
+    "foot": ("shin", Z, -X, "ball", (("dorsiflex", -X, -70, 55), ("toe_out", Y, -50, 50), ("invert", -Z, -35, 45))),
+    "toe": ("foot", Z, -X, "hinge", (("extend", -X, -60, 90),)),
+}
+_SIDED = ("shoulder", "upper_arm", "forearm", "hand", "thigh", "shin", "foot", "toe")
+#: canonical roles in model order (a parent before its children)
+ROLE_ORDER = ("pelvis", "spine", "chest", "neck", "head",
+              *[f"{side}_{p}" for side in ("left", "right") for p in _SIDED[:4]],
+              *[f"{side}_{p}" for side in ("left", "right") for p in _SIDED[4:]])
+#: the five parts of the simplified model: roles and the variable-length axis (from joint, to joint)
+PARTS = {
+    "left_arm": (("left_shoulder", "left_upper_arm", "left_forearm", "left_hand"), ("left_upper_arm", "left_hand")),
+    "right_arm": (("right_shoulder", "right_upper_arm", "right_forearm", "right_hand"),
+                  ("right_upper_arm", "right_hand")),
+    "torso": (("spine", "chest", "neck", "head"), ("pelvis", "neck")),
+    "left_leg": (("left_thigh", "left_shin", "left_foot", "left_toe"), ("left_thigh", "left_foot")),
+    "right_leg": (("right_thigh", "right_shin", "right_foot", "right_toe"), ("right_thigh", "right_foot")),
+}
+#: roles that may end each role's link, first mapped one wins (terminal roles end at their descendants)
+_CHAIN = {"pelvis": ("spine", "chest", "neck", "head"), "spine": ("chest", "neck", "head"),
+          "chest": ("neck", "head"), "neck": ("head",), "shoulder": ("upper_arm",), "upper_arm": ("forearm",),
+          "forearm": ("hand",), "thigh": ("shin",), "shin": ("foot",), "foot": ("toe",)}
+#: limb segment pairs that share a hinge axis (upper, lower)
+HINGE_PAIRS = {"upper_arm": "forearm", "thigh": "shin", "foot": "toe"}
+TORSO = ("pelvis", "spine", "chest", "neck", "head")
+_MIRROR_POLAR = np.array([-1.0, 1.0, 1.0])
+_MIRROR_AXIAL = np.array([1.0, -1.0, -1.0])
+
+
+@dataclass(frozen=True)
+class RoleSpec:
+    """Canonical definition of one role on one side (vectors in the body frame)."""
+
+    role: str
+    parent: str | None
+    direction: np.ndarray      # link direction in the canonical pose
+    secondary: np.ndarray      # frame's second axis (the hinge axis on arms and legs)
+    kind: str                  # root | ball | swing | hinge
+    dof_names: tuple[str, ...]
+    dof_axes: np.ndarray       # (k, 3) signed body axes
+    lower: np.ndarray          # (k,) radians
+    upper: np.ndarray          # (k,) radians
+
+
+def role_spec(role: str) -> RoleSpec:
+    """The canonical spec of ``role`` (right side mirrored from the left)."""
+    side, _, base = role.partition("_") if role.split("_")[0] in ("left", "right") else ("", "", role)
+    parent, d, s, kind, dofs = _LEFT_SPECS[base]
+    if side == "right":
+        d, s = d * _MIRROR_POLAR, s * _MIRROR_AXIAL
+        axes = np.array([a * _MIRROR_AXIAL for _, a, _, _ in dofs])
+    else:
+        axes = np.array([a for _, a, _, _ in dofs])
+    if parent in _SIDED:
+        parent = f"{side}_{parent}"
+    return RoleSpec(role, parent, d, s, kind, tuple(f"{role}.{n}" for n, *_ in dofs), axes,
+                    np.radians([lo for *_, lo, _ in dofs]), np.radians([hi for *_, hi in dofs]))
+
+
+class BodyModel:
+    """The canonical humanoid bound to one skeleton and role mapping.
+
+    Args:
+        skeleton: the character's skeleton (rest pose used; Y up).
+        mapping: role -> joint name (None for absent optional roles).
+        translation_joint: joint whose pose translation carries the root
+            motion (default: the pelvis joint).
+
+    Attributes:
+        roles: the mapped roles in model order.
+        dof_names, lower, upper: the DOF vector layout and limits
+            (``root.tx/ty/tz`` in file units, angles in radians).
+    """
+
+    def __init__(self, skeleton: Skeleton, mapping: dict[str, str | None],
+                 translation_joint: str | None = None):
+        self.skeleton = skeleton
+        self.joint = {r: skeleton.index(n) for r, n in mapping.items() if n}
+        missing = [r for r in ROLE_ORDER if r not in self.joint and r in _REQUIRED]
+        if missing:
+            raise ValueError(f"the model needs these roles mapped: {', '.join(missing)}")
+        self.roles = tuple(r for r in ROLE_ORDER if r in self.joint)
+        self.spec = {r: role_spec(r) for r in self.roles}
+        self.parent = {r: self._mapped_ancestor(r) for r in self.roles}
+        names = ["root.tx", "root.ty", "root.tz"]
+        lower, upper, self.slices = [-np.inf] * 3, [np.inf] * 3, {}
+        for r in self.roles:
+            sp = self.spec[r]
+            self.slices[r] = slice(len(names), len(names) + len(sp.dof_names))
+            names += sp.dof_names
+            lower += list(sp.lower if sp.kind != "root" else [-np.inf] * 3)
+            upper += list(sp.upper if sp.kind != "root" else [np.inf] * 3)
+        self.dof_names = tuple(names)
+        self.lower, self.upper = np.array(lower), np.array(upper)
+        self.rest_world_rot, self.rest_world_pos = skeleton.rest_pose()
+        self._find_links()
+        self._anatomical_alignment()
+        self._pose_constants(translation_joint)
+
+    @property
+    def dof(self) -> int:
+        return len(self.dof_names)
+
+    # --- construction -------------------------------------------------------------
+
+    def _mapped_ancestor(self, role: str) -> str | None:
+        parent = self.spec[role].parent
+        while parent is not None and parent not in self.joint:
+            parent = role_spec(parent).parent
+        if parent is not None and not self.skeleton.is_ancestor(self.joint[parent], self.joint[role]):
+            raise ValueError(f"role {role} ({self.skeleton.names[self.joint[role]]}) is not below "
+                             f"{parent} ({self.skeleton.names[self.joint[parent]]})")
+        return parent
+
+    def _find_links(self) -> None:
+        """Each role's link as (start joints, end joints): directions are means of their positions."""
+        pos = self.rest_world_pos
+        hips = [self.joint["left_thigh"], self.joint["right_thigh"]]
+        self.scale = float(np.mean([self.rest_length(s, e) for s, e in
+                                    (("left_thigh", "left_shin"), ("left_shin", "left_foot"),
+                                     ("right_thigh", "right_shin"), ("right_shin", "right_foot"))])) * 2
+        tol = 1e-3 * self.scale
+        self.link, self.terminal = {}, {}
+        for r in self.roles:
+            start = hips if r == "pelvis" else [self.joint[r]]
+            base = r.split("_", 1)[1] if r.startswith(("left_", "right_")) else r
+            side = r[: len(r) - len(base)]
+            # the first mapped role along the chain is r's model child, so the link is rigid in r's frame
+            nxt = next((side + c for c in _CHAIN.get(base, ()) if side + c in self.joint), None)
+            end = [self.joint[nxt]] if nxt else self._descendant_end(self.joint[r], tol)
+            vec = pos[end].mean(0) - pos[start].mean(0) if end else np.zeros(3)
+            self.link[r] = (start, end if np.linalg.norm(vec) > tol else [])
+            if not nxt and self.link[r][1]:
+                self.terminal[r] = self.rest_world_rot[self.joint[r]].T @ vec
+
+    def _descendant_end(self, j: int, tol: float) -> list[int]:
+        """End of a terminal link: the own end site, else the first generation of descendants off the joint."""
+        sk, pos = self.skeleton, self.rest_world_pos
+        kids = sk.children(j)
+        ends = [c for c in kids if sk.end_site[c]]
+        if ends and np.linalg.norm(pos[ends[0]] - pos[j]) > tol:
+            return ends[:1]
+        generation = kids
+        while generation:
+            if np.linalg.norm(pos[generation].mean(0) - pos[j]) > tol:
+                return generation
+            generation = [g for c in generation for g in sk.children(c)]
+        return []
+
+    def rest_length(self, a: str, b: str) -> float:
+        """Rest distance between two roles' joints (file units)."""
+        return float(np.linalg.norm(self.rest_world_pos[self.joint[a]] - self.rest_world_pos[self.joint[b]]))
+
+    def link_directions(self, world_rot: np.ndarray, world_pos: np.ndarray) -> dict[str, np.ndarray]:
+        """Unnormalised link vectors (N, 3) per role with a non-degenerate link.
+
+        A link between two roles is measured between their joints; a terminal
+        link (head, hands, toes) is the rest vector carried rigidly by the
+        role's own joint, so unmapped joints below it (fingers, face) that a
+        clip may rotate do not bend it.
+        """
+        out = {}
+        for r, (s, e) in self.link.items():
+            if e and r in self.terminal:
+                out[r] = world_rot[:, self.joint[r]] @ self.terminal[r]
+            elif e:
+                out[r] = world_pos[:, e].mean(1) - world_pos[:, s].mean(1)
+        return out
+
+    def body_frame(self, world_pos: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) body frames [left, up, forward] from hips and upper torso."""
+        lt, rt = world_pos[:, self.joint["left_thigh"]], world_pos[:, self.joint["right_thigh"]]
+        top = next(r for r in ("neck", "chest", "head") if r in self.joint)
+        up = world_pos[:, self.joint[top]] - (lt + rt) / 2
+        return frame(up, lt - rt)[..., [1, 0, 2]] * np.array([1.0, 1.0, -1.0])
+
+    def secondaries(self, world_rot: np.ndarray, world_pos: np.ndarray, frames: dict[str, np.ndarray],
+                    hinge_fallback: dict[str, np.ndarray], **bend_thresholds) -> dict[str, np.ndarray]:
+        """Frame secondary axes per role for a batch of poses.
+
+        Positional where possible, so a rig's own bone rolls do not matter:
+        the pelvis uses the hip-to-hip line, the chest the shoulder line
+        (upper-arm joints), the spine their mean; arms and legs the limb
+        plane's normal (``hinge_axis``, signed and stabilised by
+        ``hinge_fallback``), which hands, feet and toes share. The neck, head
+        and clavicles use the given frames' secondary (``frames[r] @ spec.secondary``).
+        """
+        dirs = self.link_directions(world_rot, world_pos)
+        jp = {r: world_pos[:, j] for r, j in self.joint.items()}
+        out = {r: frames[r] @ self.spec[r].secondary for r in self.roles if r in frames}
+        hips = normalize(jp["left_thigh"] - jp["right_thigh"])
+        shoulders = normalize(jp["left_upper_arm"] - jp["right_upper_arm"])
+        out.update(pelvis=hips, spine=hips + shoulders, chest=shoulders)
+        for side in ("left", "right"):
+            for upper, lower in HINGE_PAIRS.items():
+                u, lo = f"{side}_{upper}", f"{side}_{lower}"
+                # toes bend about the knee's axis, reversed (the table's foot/toe secondary is -X)
+                fallback = hinge_fallback[u] if u in hinge_fallback else -out[f"{side}_shin"]
+                if u in dirs and lo in dirs:
+                    out[u] = out[lo] = hinge_axis(dirs[u], dirs[lo], fallback, **bend_thresholds)
+                elif u in self.joint:
+                    out[u] = fallback
+            out[f"{side}_hand"] = out[f"{side}_forearm"]
+        return {r: v for r, v in out.items() if r in self.joint}
+
+    def _anatomical_alignment(self) -> None:
+        """A[r] = W_rest.T @ E_rest: the rest pose in anatomical terms.
+
+        Torso roles are taken to stand upright at rest (E_rest = the body
+        frame), whatever way their links lean (a pelvis link to a lower-back
+        joint, a head link to the face); limbs take the rest link direction
+        (T-pose, A-pose, bent or not). ``axes[r]`` is the link direction and
+        frame secondary in r's anatomical frame, the same for every pose.
+        """
+        pos, rot = self.rest_world_pos[None], self.rest_world_rot
+        body = self.body_frame(pos)
+        canon = {r: body @ self.spec[r].secondary for r in self.roles}
+        rot_n = rot[None]
+        sec = self.secondaries(rot_n, pos, {r: body for r in self.roles},
+                               {r: canon[r] for r in self.roles if r.split("_", 1)[-1] in ("upper_arm", "thigh")},
+                               straight=np.radians(15.0), bent=np.radians(30.0))
+        dirs = self.link_directions(rot_n, pos)
+        self.A, self.axes = {}, {}
+        for r in self.roles:
+            sp = self.spec[r]
+            if r in dirs and r not in TORSO:
+                e_rest = frame(dirs[r], sec[r])[0] @ frame(sp.direction, sp.secondary).T
+            else:
+                e_rest = body[0]
+            self.A[r] = rot[self.joint[r]].T @ e_rest
+            if r in dirs:
+                self.axes[r] = (normalize(e_rest.T @ dirs[r][0]), normalize(e_rest.T @ sec[r][0]))
+
+    def _pose_constants(self, translation_joint: str | None) -> None:
+        """Constants turning anatomical rotations into skeleton pose rotations."""
+        sk, wr = self.skeleton, self.rest_world_rot
+        self._k = {}
+        for r in self.roles:
+            j = self.joint[r]
+            ps = sk.parents[j]
+            w_ps = wr[ps] if ps >= 0 else np.eye(3)
+            if self.parent[r] is None:
+                self._k[r] = sk.rest_rotations[j].T @ w_ps.T
+            else:
+                wp = wr[self.joint[self.parent[r]]]
+                self._k[r] = sk.rest_rotations[j].T @ (wp.T @ w_ps).T @ self.A[self.parent[r]]
+        pelvis = self.joint["pelvis"]
+        self.translation_joint = pelvis if translation_joint is None else sk.index(translation_joint)
+        tj = self.translation_joint
+        if tj != pelvis and not sk.is_ancestor(tj, pelvis):
+            raise ValueError(f"translation joint {sk.names[tj]} is not the pelvis or above it")
+        parent = sk.parents[tj]
+        self._translation_basis = wr[parent] if parent >= 0 else np.eye(3)
+        self._pelvis_rest = self.rest_world_pos[pelvis]
+
+    # --- angles <-> rotations -----------------------------------------------------
+
+    def compose(self, role: str, values: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) rotations Q from a role's DOF values (N, k), radians."""
+        sp = self.spec[role]
+        comps = values[:, :, None] * sp.dof_axes[None]
+        long = np.abs(sp.dof_axes @ sp.direction) > 0.5
+        swing = from_rotvec(comps[:, ~long].sum(1))
+        if not long.any():
+            return swing
+        return swing @ from_rotvec(comps[:, long].sum(1))
+
+    def decompose(self, role: str, rotations: np.ndarray, clamp: bool = True) -> np.ndarray:
+        """A role's DOF values (N, k) from rotations Q (N, 3, 3): swing-twist, then projection.
+
+        DOF the role lacks are dropped (twist for swing joints, all but the
+        hinge component for hinges); ``clamp`` applies the joint limits.
+        """
+        sp = self.spec[role]
+        swing, twist = swing_twist(rotations, np.abs(sp.direction))
+        rotvec = swing + twist[:, None] * np.abs(sp.direction)
+        values = rotvec @ sp.dof_axes.T
+        return np.clip(values, sp.lower, sp.upper) if clamp and sp.kind != "root" else values
+
+    def frames(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """World anatomical frames E (N, 3, 3) per role from model DOF ``q`` (N, D)."""
+        out = {}
+        for r in self.roles:
+            rel = self.compose(r, q[:, self.slices[r]])
+            out[r] = rel if self.parent[r] is None else out[self.parent[r]] @ rel
+        return out
+
+    def anatomical_frames(self, world_rot: np.ndarray) -> dict[str, np.ndarray]:
+        """World anatomical frames E = W @ A per role from skeleton world rotations (N, J, 3, 3)."""
+        return {r: world_rot[:, self.joint[r]] @ self.A[r] for r in self.roles}
+
+    def to_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Skeleton pose rotations (N, J, 3, 3) and translations (N, J, 3) from ``q`` (N, D)."""
+        q = np.atleast_2d(q)
+        n, nj = len(q), len(self.skeleton)
+        rot = np.broadcast_to(np.eye(3), (n, nj, 3, 3)).copy()
+        trans = np.zeros((n, nj, 3))
+        for r in self.roles:
+            rel = self.compose(r, q[:, self.slices[r]])
+            rot[:, self.joint[r]] = self._k[r] @ rel @ self.A[r].T
+        trans[:, self.translation_joint] = (q[:, :3] - self._pelvis_rest) @ self._translation_basis
+        return rot, trans
+
+    def from_frames(self, targets: dict[str, np.ndarray], pelvis_pos: np.ndarray,
+                    clamp: bool = True) -> np.ndarray:
+        """Model DOF (N, D) that best follow desired world anatomical frames.
+
+        Walks the model tree: each joint takes the rotation from its parent's
+        *achieved* frame to its target, projected to its DOF and limits, so
+        children compensate what a parent could not do. Roles absent from
+        ``targets`` keep their parent's orientation (``Q = I``).
+        """
+        n = len(pelvis_pos)
+        q = np.zeros((n, self.dof))
+        q[:, :3] = pelvis_pos
+        achieved = {}
+        for r in self.roles:
+            parent = np.eye(3) if self.parent[r] is None else achieved[self.parent[r]]
+            if r in targets:
+                vals = self.decompose(r, np.swapaxes(parent, -1, -2) @ targets[r], clamp)
+            else:
+                vals = np.zeros((n, len(self.spec[r].dof_names)))
+            q[:, self.slices[r]] = vals
+            achieved[r] = parent @ self.compose(r, vals)
+        return q
+
+    def from_pose(self, world_rot: np.ndarray, world_pos: np.ndarray, clamp: bool = True) -> np.ndarray:
+        """Model DOF (N, D) of poses of this skeleton (its own world rotations/positions)."""
+        return self.from_frames(self.anatomical_frames(world_rot), world_pos[:, self.joint["pelvis"]], clamp)
+
+    def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Batched FK: world rotations (N, J, 3, 3) and positions (N, J, 3) from ``q`` (N, D)."""
+        rot, trans = self.to_pose(q)
+        return forward_kinematics(self.skeleton, rot, trans)
+
+    def describe(self) -> dict:
+        """Roles, DOF and parts as plain data (for ``inspect``)."""
+        parts = {}
+        for name, (roles, (a, b)) in PARTS.items():
+            present = [r for r in roles if r in self.joint]
+            parts[name] = {"roles": {r: self.skeleton.names[self.joint[r]] for r in present},
+                           "dof": int(sum(len(self.spec[r].dof_names) for r in present)),
+                           "axis": [a, b]}
+        return {"dof": self.dof, "joint_angles": self.dof - 6, "parts": parts}
+
+
+_REQUIRED = ("pelvis", "head", "left_upper_arm", "left_forearm", "left_hand", "right_upper_arm",
+             "right_forearm", "right_hand", "left_thigh", "left_shin", "left_foot", "right_thigh",
+             "right_shin", "right_foot")
+
+
+def hinge_axis(upper: np.ndarray, lower: np.ndarray, fallback: np.ndarray,
+               straight: float = np.radians(3.0), bent: float = np.radians(15.0)) -> np.ndarray:
+    """Hinge axis (N, 3) of a two-segment limb: the limb plane's normal.
+
+    The normal ``upper x lower`` is signed to agree with ``fallback`` (the
+    limb's previous hinge axis), so a slightly hyperextended limb keeps its
+    side; between ``straight`` and ``bent`` (radians) the axis blends from
+    the fallback to the plane normal, avoiding flips of a near-straight limb.
+    """
+    c = np.cross(upper, lower)
+    bend = np.arctan2(np.linalg.norm(c, axis=-1), np.sum(upper * lower, axis=-1))
+    c = normalize(c) * np.where(np.sum(c * fallback, -1, keepdims=True) < 0, -1.0, 1.0)
+    w = np.clip((bend - straight) / (bent - straight), 0.0, 1.0)[:, None]
+    return normalize(w * c + (1 - w) * normalize(fallback))

@@ -1,0 +1,65 @@
+"""Rotation helpers over batches of 3x3 matrices (vectorised, radians).
+
+Thin wrappers around ``scipy.spatial.transform.Rotation`` for what the model
+needs and scipy lacks: orthonormal frames from two directions and the
+swing-twist decomposition about a fixed axis.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def normalize(v: np.ndarray, eps: float = 1e-12) -> np.ndarray:
+    """Unit vectors along the last axis (zero vectors stay zero)."""
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(n, eps)
+
+
+def frame(primary: np.ndarray, secondary: np.ndarray) -> np.ndarray:
+    """Rotations whose columns are (primary, secondary made orthogonal, cross).
+
+    Args:
+        primary: (..., 3) directions, any length > 0.
+        secondary: (..., 3) directions not parallel to ``primary``.
+
+    Returns:
+        (..., 3, 3) rotation matrices mapping e1 to ``primary`` and e2 into
+        the plane of ``primary`` and ``secondary``.
+    """
+    p = normalize(primary)
+    s = normalize(secondary - np.sum(secondary * p, axis=-1, keepdims=True) * p)
+    return np.stack([p, s, np.cross(p, s)], axis=-1)
+
+
+def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle in radians between direction vectors along the last axis."""
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)
+    return np.arctan2(cross, np.sum(a * b, axis=-1))
+
+
+def swing_twist(matrices: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Split rotations R = swing @ twist, twist about ``axis``.
+
+    Args:
+        matrices: (N, 3, 3) rotations.
+        axis: (3,) unit twist axis.
+
+    Returns:
+        swing rotation vectors (N, 3) (perpendicular to ``axis``, radians)
+        and twist angles (N,) in radians, in (-pi, pi].
+    """
+    quat = Rotation.from_matrix(matrices).as_quat()  # x, y, z, w
+    quat *= np.where(quat[:, 3:] < 0, -1.0, 1.0)
+    along = quat[:, :3] @ axis
+    twist_angle = 2.0 * np.arctan2(along, quat[:, 3])
+    twist = Rotation.from_rotvec(twist_angle[:, None] * axis)
+    swing = Rotation.from_quat(quat) * twist.inv()
+    return swing.as_rotvec(), twist_angle
+
+
+def from_rotvec(rotvec: np.ndarray) -> np.ndarray:
+    """(..., 3) rotation vectors (radians) to (..., 3, 3) matrices."""
+    shape = rotvec.shape[:-1]
+    return Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_matrix().reshape(*shape, 3, 3)
