@@ -14,7 +14,7 @@ both sides.
 
 Joint table (left side; axis = the body axis whose component is the DOF,
 limits in degrees; right side mirrored). Root: 3 translations (file units,
-world position of the pelvis joint) + 3 rotations. 41 joint angles, 47 DOF:
+world position of the pelvis joint) + 3 rotations. 43 joint angles, 49 DOF:
 
 =============  =====  =========  ===========================================
 role           kind   long axis  DOF: axis [lower, upper]
@@ -22,8 +22,8 @@ role           kind   long axis  DOF: axis [lower, upper]
 pelvis         root   +Y         tilt_x +X, yaw +Y, tilt_z +Z (unlimited)
 spine          ball   +Y         flex +X [-40, 90], bend +Z [-45, 45], twist +Y [-60, 60]
 chest          ball   +Y         flex +X [-40, 80], bend +Z [-45, 45], twist +Y [-60, 60]
-neck           ball   +Y         flex +X [-70, 80], bend +Z [-50, 50], twist +Y [-80, 80]
-head           swing  +Y         flex +X [-60, 60], bend +Z [-45, 45]
+neck           swing  +Y         flex +X [-70, 80], bend +Z [-50, 50]
+head           ball   +Y         flex +X [-60, 60], bend +Z [-45, 45], twist +Y [-80, 80]
 shoulder       swing  +X         protract -Y [-40, 40], elevate +Z [-30, 50]
 upper_arm      ball   +X         elevate +Z [-130, 160], flex -Y [-100, 160], twist +X [-110, 110]
 forearm        hinge  +X         flex -Y [-10, 160]
@@ -31,11 +31,12 @@ hand           swing  +X         flex -Z [-90, 90], deviate -Y [-50, 50]
 thigh          ball   -Y         flex -X [-45, 145], abduct +Z [-45, 85], twist +Y [-75, 75]
 shin           hinge  -Y         flex +X [-10, 165]
 foot           swing  +Z         dorsiflex -X [-70, 55], toe_out +Y [-50, 50]
-toe            hinge  +Z         extend -X [-60, 90]
+toe            swing  +Z         extend -X [-60, 90], spread +Y [-35, 35]
 =============  =====  =========  ===========================================
 
-"ball" = 3 DOF, "swing" = 2 DOF (twist about the long axis dropped: the
-link direction is kept exactly), "hinge" = 1 DOF (elbows and knees; the
+"ball" = 3 DOF, "swing" = 2 DOF (twist about the joint's own link dropped,
+so the link direction is kept exactly; its two axes are the table's, turned
+onto the link), "hinge" = 1 DOF (elbows and knees; the
 arm's and leg's anatomical frames share the hinge axis so the hinge is
 exact). Optional roles (spine, chest, neck, shoulders, toes) that a rig
 lacks simply drop their DOF.
@@ -67,8 +68,8 @@ _LEFT_SPECS = {
     "hand": ("forearm", X, -Y, "swing", (("flex", -Z, -90, 90), ("deviate", -Y, -50, 50))),
     "thigh": ("pelvis", -Y, X, "ball", (("flex", -X, -45, 145), ("abduct", Z, -45, 85), ("twist", Y, -75, 75))),
     "shin": ("thigh", -Y, X, "hinge", (("flex", X, -10, 165),)),
-    "foot": ("shin", Z, -X, "ball", (("dorsiflex", -X, -70, 55), ("toe_out", Y, -50, 50), ("invert", -Z, -35, 45))),
-    "toe": ("foot", Z, -X, "hinge", (("extend", -X, -60, 90),)),
+    "foot": ("shin", Z, -X, "swing", (("dorsiflex", -X, -70, 55), ("toe_out", Y, -50, 50))),
+    "toe": ("foot", Z, -X, "swing", (("extend", -X, -60, 90), ("spread", Y, -35, 35))),
 }
 _SIDED = ("shoulder", "upper_arm", "forearm", "hand", "thigh", "shin", "foot", "toe")
 #: canonical roles in model order (a parent before its children)
@@ -89,7 +90,7 @@ _CHAIN = {"pelvis": ("spine", "chest", "neck", "head"), "spine": ("chest", "neck
           "chest": ("neck", "head"), "neck": ("head",), "shoulder": ("upper_arm",), "upper_arm": ("forearm",),
           "forearm": ("hand",), "thigh": ("shin",), "shin": ("foot",), "foot": ("toe",)}
 #: limb segment pairs that share a hinge axis (upper, lower)
-HINGE_PAIRS = {"upper_arm": "forearm", "thigh": "shin", "foot": "toe"}
+HINGE_PAIRS = {"upper_arm": "forearm", "thigh": "shin"}
 TORSO = ("pelvis", "spine", "chest", "neck", "head")
 _MIRROR_POLAR = np.array([-1.0, 1.0, 1.0])
 _MIRROR_AXIAL = np.array([1.0, -1.0, -1.0])
@@ -262,12 +263,12 @@ class BodyModel:
         for side in ("left", "right"):
             for upper, lower in HINGE_PAIRS.items():
                 u, lo = f"{side}_{upper}", f"{side}_{lower}"
-                # toes bend about the knee's axis, reversed (the table's foot/toe secondary is -X)
-                fallback = hinge_fallback[u] if u in hinge_fallback else -out[f"{side}_shin"]
                 if u in dirs and lo in dirs:
-                    out[u] = out[lo] = hinge_axis(dirs[u], dirs[lo], fallback, **bend_thresholds)
-                elif u in self.joint:
-                    out[u] = fallback
+                    out[u] = out[lo] = hinge_axis(dirs[u], dirs[lo], hinge_fallback[u], **bend_thresholds)
+                else:
+                    out[u] = out[lo] = hinge_fallback[u]
+            # feet and toes turn about the knee's axis, reversed (the table's foot/toe secondary is -X)
+            out[f"{side}_foot"] = out[f"{side}_toe"] = -out[f"{side}_shin"]
             out[f"{side}_hand"] = out[f"{side}_forearm"]
         return {r: v for r, v in out.items() if r in self.joint}
 
@@ -288,16 +289,24 @@ class BodyModel:
                                {r: canon[r] for r in self.roles if r.split("_", 1)[-1] in ("upper_arm", "thigh")},
                                straight=np.radians(15.0), bent=np.radians(30.0))
         dirs = self.link_directions(rot_n, pos)
-        self.A, self.axes = {}, {}
+        self.A, self.axes, self.dof_axes, self.twist_axis, e_rest = {}, {}, {}, {}, {}
         for r in self.roles:
             sp = self.spec[r]
             if r in dirs and r not in TORSO:
-                e_rest = frame(dirs[r], sec[r])[0] @ frame(sp.direction, sp.secondary).T
+                e_rest[r] = frame(dirs[r], sec[r])[0] @ frame(sp.direction, sp.secondary).T
             else:
-                e_rest = body[0]
-            self.A[r] = rot[self.joint[r]].T @ e_rest
+                e_rest[r] = body[0]
+            # a swing joint's axes follow its own link, so dropping the twist keeps the link's direction
+            link = normalize(e_rest[r].T @ dirs[r][0]) if r in dirs else sp.direction
+            align = _minimal_rotation(sp.direction, link) if sp.kind == "swing" else np.eye(3)
+            self.dof_axes[r] = sp.dof_axes @ align.T
+            self.twist_axis[r] = align @ np.abs(sp.direction)
+            if sp.kind in ("swing", "hinge"):  # the rest pose itself must be a pose of the model
+                parent = e_rest[self.parent[r]]
+                e_rest[r] = parent @ self.compose(r, self.decompose(r, parent.T @ e_rest[r][None], clamp=False))[0]
+            self.A[r] = rot[self.joint[r]].T @ e_rest[r]
             if r in dirs:
-                self.axes[r] = (normalize(e_rest.T @ dirs[r][0]), normalize(e_rest.T @ sec[r][0]))
+                self.axes[r] = (normalize(e_rest[r].T @ dirs[r][0]), normalize(e_rest[r].T @ sec[r][0]))
 
     def _pose_constants(self, translation_joint: str | None) -> None:
         """Constants turning anatomical rotations into skeleton pose rotations."""
@@ -326,7 +335,7 @@ class BodyModel:
     def compose(self, role: str, values: np.ndarray) -> np.ndarray:
         """(N, 3, 3) rotations Q from a role's DOF values (N, k), radians."""
         sp = self.spec[role]
-        comps = values[:, :, None] * sp.dof_axes[None]
+        comps = values[:, :, None] * self.dof_axes[role][None]
         long = np.abs(sp.dof_axes @ sp.direction) > 0.5
         swing = from_rotvec(comps[:, ~long].sum(1))
         if not long.any():
@@ -340,9 +349,9 @@ class BodyModel:
         hinge component for hinges); ``clamp`` applies the joint limits.
         """
         sp = self.spec[role]
-        swing, twist = swing_twist(rotations, np.abs(sp.direction))
-        rotvec = swing + twist[:, None] * np.abs(sp.direction)
-        values = rotvec @ sp.dof_axes.T
+        swing, twist = swing_twist(rotations, self.twist_axis[role])
+        rotvec = swing + twist[:, None] * self.twist_axis[role]
+        values = rotvec @ self.dof_axes[role].T
         return np.clip(values, sp.lower, sp.upper) if clamp and sp.kind != "root" else values
 
     def frames(self, q: np.ndarray) -> dict[str, np.ndarray]:
@@ -369,28 +378,42 @@ class BodyModel:
         trans[:, self.translation_joint] = (q[:, :3] - self._pelvis_rest) @ self._translation_basis
         return rot, trans
 
-    def from_frames(self, targets: dict[str, np.ndarray], pelvis_pos: np.ndarray,
-                    clamp: bool = True) -> np.ndarray:
+    def from_frames(self, targets: dict[str, np.ndarray], pelvis_pos: np.ndarray, clamp: bool = True,
+                    directions: dict[str, np.ndarray] | None = None) -> np.ndarray:
         """Model DOF (N, D) that best follow desired world anatomical frames.
 
         Walks the model tree: each joint takes the rotation from its parent's
         *achieved* frame to its target, projected to its DOF and limits, so
-        children compensate what a parent could not do. Roles absent from
-        ``targets`` keep their parent's orientation (``Q = I``).
+        children compensate what a parent could not do. A hinge with a desired
+        world link direction in ``directions`` takes the angle that brings its
+        link closest to it instead. Roles absent from ``targets`` keep their
+        parent's orientation (``Q = I``).
         """
         n = len(pelvis_pos)
         q = np.zeros((n, self.dof))
         q[:, :3] = pelvis_pos
+        directions = directions or {}
         achieved = {}
         for r in self.roles:
             parent = np.eye(3) if self.parent[r] is None else achieved[self.parent[r]]
-            if r in targets:
+            if self.spec[r].kind == "hinge" and r in directions and r in self.axes:
+                vals = self._hinge_angle(r, np.einsum("nba,nb->na", parent, directions[r]), clamp)
+            elif r in targets:
                 vals = self.decompose(r, np.swapaxes(parent, -1, -2) @ targets[r], clamp)
             else:
                 vals = np.zeros((n, len(self.spec[r].dof_names)))
             q[:, self.slices[r]] = vals
             achieved[r] = parent @ self.compose(r, vals)
         return q
+
+    def _hinge_angle(self, role: str, direction: np.ndarray, clamp: bool) -> np.ndarray:
+        """(N, 1) hinge angle turning the role's link closest to ``direction`` (parent's anatomical frame)."""
+        axis = self.dof_axes[role][0]
+        p0 = self.axes[role][0] - (self.axes[role][0] @ axis) * axis
+        p1 = direction - (direction @ axis)[:, None] * axis
+        angle = np.arctan2(np.cross(p0, p1) @ axis, p1 @ p0)[:, None]
+        sp = self.spec[role]
+        return np.clip(angle, sp.lower, sp.upper) if clamp else angle
 
     def from_pose(self, world_rot: np.ndarray, world_pos: np.ndarray, clamp: bool = True) -> np.ndarray:
         """Model DOF (N, D) of poses of this skeleton (its own world rotations/positions)."""
@@ -415,6 +438,13 @@ class BodyModel:
 _REQUIRED = ("pelvis", "head", "left_upper_arm", "left_forearm", "left_hand", "right_upper_arm",
              "right_forearm", "right_hand", "left_thigh", "left_shin", "left_foot", "right_thigh",
              "right_shin", "right_foot")
+
+
+def _minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit vector ``a`` to unit vector ``b`` (not opposite)."""
+    axis = np.cross(a, b)
+    angle = np.arctan2(np.linalg.norm(axis), a @ b)
+    return from_rotvec(normalize(axis) * angle)
 
 
 def hinge_axis(upper: np.ndarray, lower: np.ndarray, fallback: np.ndarray,

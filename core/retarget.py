@@ -108,7 +108,7 @@ def retarget(source_motion: Motion, source: BodyModel, target: BodyModel) -> Ret
     pelvis_rest = target.rest_world_rot[target.joint["pelvis"]] @ target.A["pelvis"]
     local = pelvis_rest.T @ (rest_pos[0, target.joint["pelvis"]] - hip_centre(target, rest_pos)[0])
     pelvis_pos = hip_centre(source, world_pos) * scale + targets["pelvis"] @ local
-    q = target.from_frames(targets, pelvis_pos)
+    q = target.from_frames(targets, pelvis_pos, directions=source.link_directions(world_rot, world_pos))
     return Retargeted(q, direction_errors(source, (world_rot, world_pos), target, q), scale)
 
 

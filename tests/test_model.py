@@ -1,0 +1,133 @@
+"""The body model on real rigs: DOF table, angle conventions, batched FK."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.bvh import read_bvh
+from core.mapping import resolve_mapping
+from core.model import ROLE_ORDER, BodyModel, role_spec
+from core.rotations import angle_between, normalize
+
+CMU_02 = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
+CC_WALK = "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh"
+
+
+def load(shared_data, name):
+    clip = read_bvh(shared_data / name)
+    return clip, BodyModel(clip.skeleton, resolve_mapping(clip.skeleton))
+
+
+@pytest.fixture(scope="module")
+def cmu(shared_data):
+    return load(shared_data, CMU_02)
+
+
+def test_dof_table_is_the_documented_one(cmu):
+    _, model = cmu
+    assert model.roles == ROLE_ORDER  # CMU maps every role
+    assert model.dof == 49 and model.describe()["joint_angles"] == 43
+    kinds = {r: model.spec[r].kind for r in model.roles}
+    assert kinds["left_forearm"] == kinds["right_shin"] == "hinge"
+    assert [len(model.spec[r].dof_names) for r in ("spine", "neck", "head", "left_shoulder", "left_hand",
+                                                    "left_thigh", "left_foot", "left_toe")] == [3, 2, 3, 2, 2, 3, 2, 2]
+    parts = model.describe()["parts"]
+    assert set(parts) == {"left_arm", "right_arm", "torso", "left_leg", "right_leg"}
+    assert parts["left_arm"]["axis"] == ["left_upper_arm", "left_hand"]
+    assert parts["left_leg"]["dof"] == 8 and parts["left_arm"]["dof"] == 8
+
+
+def test_right_side_mirrors_the_left():
+    for base in ("upper_arm", "forearm", "thigh", "foot"):
+        left, right = role_spec(f"left_{base}"), role_spec(f"right_{base}")
+        np.testing.assert_allclose(right.direction, left.direction * [-1, 1, 1])
+        np.testing.assert_allclose(right.dof_axes, left.dof_axes * [1, -1, -1])
+        np.testing.assert_array_equal(right.lower, left.lower)
+
+
+@pytest.mark.parametrize("role", ["spine", "neck", "left_shoulder", "left_upper_arm", "right_forearm",
+                                  "left_hand", "right_thigh", "left_shin", "right_foot", "left_toe"])
+def test_compose_then_decompose_is_identity_within_limits(cmu, role):
+    _, model = cmu
+    sp = model.spec[role]
+    assert sp.dof_axes.shape == model.dof_axes[role].shape
+    rng = np.random.default_rng(7)
+    values = rng.uniform(sp.lower * 0.9, sp.upper * 0.9, size=(400, len(sp.dof_names)))
+    swing = np.abs(sp.dof_axes @ sp.direction) < 0.5
+    values = values[np.linalg.norm(values[:, swing], axis=1) < 0.95 * np.pi]  # a swing beyond 180° is another swing
+    np.testing.assert_allclose(model.decompose(role, model.compose(role, values)), values, atol=1e-9)
+
+
+def test_decompose_clamps_to_limits(cmu):
+    _, model = cmu
+    sp = model.spec["left_shin"]
+    too_far = np.radians([[170.0], [-40.0]])
+    np.testing.assert_allclose(model.decompose("left_shin", model.compose("left_shin", too_far)),
+                               [[sp.upper[0]], [sp.lower[0]]])
+
+
+def test_rest_pose_round_trips_through_the_model(cmu):
+    _, model = cmu
+    rot, pos = model.skeleton.rest_pose()
+    q = model.from_pose(rot[None], pos[None])
+    _, pos2 = model.forward(q)
+    np.testing.assert_allclose(pos2[0], pos, atol=1e-9)
+    # torso stands upright at rest: zero anatomical angles
+    for r in ("spine", "chest", "neck", "head"):
+        np.testing.assert_allclose(q[0, model.slices[r]], 0.0, atol=1e-9)
+    # CMU rest is a T-pose: the upper arms point sideways, i.e. close to the canonical pose
+    assert np.degrees(np.abs(q[0, model.slices["left_upper_arm"]][:2])).max() < 25
+
+
+def test_angles_mean_the_same_on_both_sides_and_are_anatomical(cmu):
+    """Over a real clip: knees and elbows flex positively and the left/right legs agree roughly."""
+    clip, model = cmu
+    rot, pos = clip.to_motion().world()
+    q = model.from_pose(rot, pos, clamp=False)
+    for side in ("left", "right"):
+        knee = np.degrees(q[:, model.slices[f"{side}_shin"]][:, 0])
+        elbow = np.degrees(q[:, model.slices[f"{side}_forearm"]][:, 0])
+        assert knee.min() > -10 and knee.max() > 20
+        assert elbow.min() > -10 and elbow.max() > 20
+    # picking up the box: the whole body bends forward (pelvis tilt + spine flex) around the lowest reach
+    lowest = int(np.argmin(pos[:, model.joint["left_hand"], 1]))
+    bend = q[lowest, model.slices["pelvis"]][0] + q[lowest, model.slices["spine"]][0]
+    assert np.degrees(bend) > 30
+    left, right = (np.degrees(q[:, model.slices[f"{s}_thigh"]][:, 0]) for s in ("left", "right"))
+    assert np.corrcoef(left, right)[0, 1] > 0.8  # both hips flex together in this symmetric lift
+
+
+def test_hinge_angle_equals_the_geometric_bend(cmu):
+    """Elbow/knee DOF = angle between the two links (the rest pose has them straight)."""
+    clip, model = cmu
+    rot, pos = clip.to_motion().world()
+    q = model.from_pose(rot, pos, clamp=False)
+    dirs = model.link_directions(*model.forward(q))
+    for upper, lower in (("left_upper_arm", "left_forearm"), ("right_thigh", "right_shin")):
+        bend = np.degrees(angle_between(dirs[upper], dirs[lower]))
+        dof = np.abs(np.degrees(q[:, model.slices[lower]][:, 0]))
+        np.testing.assert_allclose(dof, bend, atol=0.5)
+
+
+def test_batched_fk_equals_frame_by_frame(shared_data):
+    clip, model = load(shared_data, CC_WALK)
+    rot, pos = clip.to_motion().world()
+    q = model.from_pose(rot[::20], pos[::20])
+    batch = model.forward(q)[1]
+    single = np.concatenate([model.forward(q[i:i + 1])[1] for i in range(len(q))])
+    np.testing.assert_allclose(batch, single, atol=1e-9)
+    # unmapped joints keep their rest pose: a finger's offset from the hand is rigid in the hand's frame
+    sk = model.skeleton
+    hand, finger = model.joint["left_hand"], sk.index("CC_Base_L_Mid1")
+    world_rot = model.forward(q)[0]
+    local = np.einsum("nba,nb->na", world_rot[:, hand], batch[:, finger] - batch[:, hand])
+    np.testing.assert_allclose(local, np.broadcast_to(sk.offsets[finger], local.shape), atol=1e-6)
+
+
+def test_link_direction_of_terminal_roles_is_rigid(cmu):
+    clip, model = cmu
+    rot, pos = clip.to_motion().world()
+    dirs = model.link_directions(rot, pos)
+    head = normalize(pos[:, model.link["head"][1]].mean(1) - pos[:, model.joint["head"]])
+    assert np.degrees(angle_between(dirs["head"], head)).max() < 1e-6  # CMU head end site moves rigidly

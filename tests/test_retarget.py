@@ -1,0 +1,166 @@
+"""Retargeting on the real clips: self, across rigs and rest poses, and the CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from core.bvh import read_bvh
+from core.cli import character_model, main
+from core.model import BodyModel
+from core.retarget import hip_centre, leg_length, retarget
+from core.skeleton import Skeleton
+
+from .conftest import REPO
+
+CMU_02 = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
+CMU_10 = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
+CC_WALK = "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh"
+CC_ROOT = "cmu_002_01_walk_ccbase_60fps.bvh"  # extra RL_BoneRoot root, Z-up rest
+
+
+def run_cli(*args):
+    """``python -m core ARGS`` from the repository root."""
+    return subprocess.run([sys.executable, "-m", "core", *map(str, args)], capture_output=True, text=True,
+                          cwd=REPO, check=False)
+
+
+def assert_within_bounds(result, median=1.0, p95=5.0):
+    summary = result.error_summary()
+    for link, s in summary["links"].items():
+        assert s["median"] < median and s["p95"] < p95, (link, s)
+    return summary
+
+
+def model_of(shared_data, name):
+    clip = read_bvh(shared_data / name)
+    return clip, character_model(clip)[0]
+
+
+@pytest.mark.parametrize("name", [CMU_02, CMU_10, "cmu_115_06_pickup_box_bend_knees_30fps.bvh", CC_WALK, CC_ROOT])
+def test_self_retarget_reproduces_link_directions(shared_data, name):
+    clip, model = model_of(shared_data, name)
+    result = retarget(clip.to_motion(), model, model)
+    summary = assert_within_bounds(result)
+    assert len(summary["links"]) >= 19  # every model link is measured
+    assert result.scale == pytest.approx(1.0)
+
+
+def test_cmu_to_cc_and_back(shared_data, tmp_path):
+    """CMU 31-joint -> CC base (written as BVH) -> CMU keeps every link's direction."""
+    src, src_model = model_of(shared_data, CMU_02)
+    cc_clip, cc_model = model_of(shared_data, CC_WALK)
+    on_cc = tmp_path / "on_cc.bvh"
+    back = tmp_path / "back.bvh"
+    assert main(["retarget", str(shared_data / CMU_02), "--character", str(shared_data / CC_WALK),
+                 "--out", str(on_cc)]) == 0
+    assert main(["retarget", str(on_cc), "--character", str(shared_data / CMU_02), "--out", str(back)]) == 0
+    mid, end = read_bvh(on_cc), read_bvh(back)
+    assert len(mid.values) == len(end.values) == len(src.values)
+    assert mid.frame_time == end.frame_time == src.frame_time
+    assert mid.skeleton.names == cc_clip.skeleton.names
+    # forward leg: CMU links vs the CC result; return leg: the CC result vs CMU again
+    assert_within_bounds(retarget(src.to_motion(), src_model, cc_model))
+    assert_within_bounds(retarget(mid.to_motion(), cc_model, src_model))
+    # and the round trip lands on the original motion's link directions
+    there_and_back = retarget(src.to_motion(), src_model, src_model)
+    end_rot, end_pos = end.to_motion().world()
+    q_end = src_model.from_pose(end_rot, end_pos)
+    diff = {r: np.degrees(np.arccos(np.clip(np.sum(a * b, -1), -1, 1)))
+            for r, a, b in _unit_pairs(src_model, there_and_back.q, q_end)}
+    assert np.median(np.concatenate(list(diff.values()))) < 1.0
+
+
+def _unit_pairs(model, q1, q2):
+    d1, d2 = model.link_directions(*model.forward(q1)), model.link_directions(*model.forward(q2))
+    for r in d1:
+        yield r, d1[r] / np.linalg.norm(d1[r], axis=-1, keepdims=True), d2[r] / np.linalg.norm(d2[r], axis=-1,
+                                                                                                 keepdims=True)
+
+
+def test_cc_to_cmu(shared_data):
+    clip, cc = model_of(shared_data, CC_ROOT)
+    _, cmu = model_of(shared_data, CMU_02)
+    assert_within_bounds(retarget(clip.to_motion(), cc, cmu))
+
+
+def a_pose(skeleton: Skeleton, model: BodyModel, degrees: float = 45.0) -> Skeleton:
+    """The same skeleton with both arms lowered at the shoulder in the rest pose (BVH-style, identity rests)."""
+    from scipy.spatial.transform import Rotation
+
+    offsets = skeleton.offsets.copy()
+    for side, sign in (("left", -1), ("right", 1)):
+        shoulder = model.joint[f"{side}_upper_arm"]
+        turn = Rotation.from_rotvec(np.radians(degrees) * sign * np.array([0, 0, 1.0])).as_matrix()
+        for j in range(len(skeleton)):
+            if skeleton.is_ancestor(shoulder, j):
+                offsets[j] = turn @ offsets[j]
+    return Skeleton(skeleton.names, skeleton.parents, offsets, end_site=skeleton.end_site)
+
+
+def test_rest_pose_does_not_change_the_anatomical_angles(shared_data):
+    """T-pose vs A-pose character: same link directions, same joint angles."""
+    clip, model = model_of(shared_data, CMU_10)
+    a_skeleton = a_pose(clip.skeleton, model)
+    a_model = BodyModel(a_skeleton, {r: clip.skeleton.names[j] for r, j in model.joint.items()},
+                        translation_joint="Hips")
+    pos = a_skeleton.rest_pose()[1]
+    hand = a_model.joint["left_hand"]
+    assert pos[hand, 1] < pos[a_model.joint["left_upper_arm"], 1] - 3  # the arm really hangs lower at rest
+    t_result = retarget(clip.to_motion(), model, model)
+    a_result = retarget(clip.to_motion(), model, a_model)
+    assert_within_bounds(a_result)
+    arm = a_model.slices["left_upper_arm"]
+    np.testing.assert_allclose(np.degrees(a_result.q[:, arm]), np.degrees(t_result.q[:, arm]), atol=0.5)
+
+
+def test_root_moves_with_the_scaled_hip_centre(shared_data):
+    src_clip, src = model_of(shared_data, CMU_02)
+    _, cc = model_of(shared_data, CC_WALK)
+    result = retarget(src_clip.to_motion(), src, cc)
+    assert result.scale == pytest.approx(leg_length(cc) / leg_length(src))
+    assert 5 < result.scale < 8  # CMU units -> centimetres, similar body size
+    src_hips = hip_centre(src, src_clip.to_motion().world()[1])
+    cc_hips = hip_centre(cc, cc.forward(result.q)[1])
+    np.testing.assert_allclose(cc_hips, src_hips * result.scale, atol=1e-6 * cc.scale)
+
+
+def test_inspect_cli_prints_mapping_dof_and_parts(shared_data):
+    run = run_cli("inspect", shared_data / CC_WALK)
+    assert run.returncode == 0, run.stderr
+    info = json.loads(run.stdout)
+    assert info["mapping"]["left_hand"] == "CC_Base_L_Hand" and info["dof"] == 49
+    assert info["parts"]["torso"]["axis"] == ["pelvis", "neck"]
+
+
+def test_retarget_cli_prints_error_statistics(shared_data, tmp_path):
+    out = tmp_path / "o.bvh"
+    run = run_cli("retarget", shared_data / CC_ROOT, "--character", shared_data / CMU_02, "--out", out)
+    assert run.returncode == 0, run.stderr
+    assert "left_forearm" in run.stdout and "median" in run.stdout
+    assert len(read_bvh(out).values) == len(read_bvh(shared_data / CC_ROOT).values)
+
+
+@pytest.mark.parametrize("content, message", [
+    ("HIERARCHY\nROOT Hips\n{\n\tOFFSET 0 0 0\n", "line"),
+    ("not a bvh", "bad.bvh:1:"),
+])
+def test_cli_errors_are_one_line(tmp_path, shared_data, content, message):
+    bad = tmp_path / "bad.bvh"
+    bad.write_text(content)
+    run = run_cli("retarget", bad, "--character", shared_data / CMU_02, "--out", tmp_path / "o.bvh")
+    assert run.returncode == 2
+    assert run.stderr.count("\n") == 1 and "Traceback" not in run.stderr and message in run.stderr
+    assert not (tmp_path / "o.bvh").exists()
+
+
+def test_cli_names_unmappable_roles(tmp_path, shared_data):
+    text = (shared_data / CMU_02).read_text().replace("LeftHand", "LeftPaw").replace("RightHand", "RightPaw")
+    bad = tmp_path / "paws.bvh"
+    bad.write_text(text)
+    run = run_cli("inspect", bad)
+    assert run.returncode == 2 and "left_hand" in run.stderr and "right_hand" in run.stderr
