@@ -287,7 +287,7 @@ class BodyModel:
         rot_n = rot[None]
         sec = self.secondaries(rot_n, pos, {r: body for r in self.roles},
                                {r: canon[r] for r in self.roles if r.split("_", 1)[-1] in ("upper_arm", "thigh")},
-                               straight=np.radians(15.0), bent=np.radians(30.0))
+                               straight=np.radians(0.5), bent=np.radians(1.0))
         dirs = self.link_directions(rot_n, pos)
         self.A, self.axes, self.dof_axes, self.twist_axis, e_rest = {}, {}, {}, {}, {}
         for r in self.roles:

@@ -83,3 +83,18 @@ def bpy(_bpy_module):
     """Real bpy with a clean, empty factory scene for this test."""
     _bpy_module.ops.wm.read_factory_settings(use_empty=True)
     yield _bpy_module
+
+
+@pytest.fixture
+def metarig(bpy):
+    """Rigify's human metarig (a real, standard rig), active in a fresh scene."""
+    import addon_utils
+
+    addon_utils.enable("rigify", default_set=True)
+    try:
+        bpy.ops.object.armature_human_metarig_add()
+        ob = bpy.context.object
+        assert ob.type == 'ARMATURE'
+        yield ob
+    finally:
+        addon_utils.disable("rigify", default_set=True)

@@ -81,20 +81,6 @@ def import_cmu(bpy, path: Path, scale: float = 1.0):
     return ob
 
 
-@pytest.fixture
-def metarig(bpy):
-    import addon_utils
-
-    addon_utils.enable("rigify", default_set=True)
-    try:
-        bpy.ops.object.armature_human_metarig_add()
-        ob = bpy.context.object
-        assert ob.type == 'ARMATURE'
-        yield ob
-    finally:
-        addon_utils.disable("rigify", default_set=True)
-
-
 # --- pure ----------------------------------------------------------------------------------------
 
 def test_blender_to_core_axes():
