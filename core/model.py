@@ -137,6 +137,7 @@ class BodyModel:
 
     Attributes:
         roles: the mapped roles in model order.
+        leg_length: mean rest hip-knee-ankle length (file units), the model's scale.
         dof_names, lower, upper: the DOF vector layout and limits
             (``root.tx/ty/tz`` in file units, angles in radians).
     """
@@ -185,10 +186,9 @@ class BodyModel:
         """Each role's link as (start joints, end joints): directions are means of their positions."""
         pos = self.rest_world_pos
         hips = [self.joint["left_thigh"], self.joint["right_thigh"]]
-        self.scale = float(np.mean([self.rest_length(s, e) for s, e in
-                                    (("left_thigh", "left_shin"), ("left_shin", "left_foot"),
-                                     ("right_thigh", "right_shin"), ("right_shin", "right_foot"))])) * 2
-        tol = 1e-3 * self.scale
+        self.leg_length = float(np.mean([self.rest_length(f"{s}_thigh", f"{s}_shin")
+                                         + self.rest_length(f"{s}_shin", f"{s}_foot") for s in ("left", "right")]))
+        tol = 1e-3 * self.leg_length
         self.link, self.terminal = {}, {}
         for r in self.roles:
             start = hips if r == "pelvis" else [self.joint[r]]

@@ -47,12 +47,6 @@ class Retargeted:
         return {"all": stats(every), "links": {r: stats(e) for r, e in self.direction_error.items()}}
 
 
-def leg_length(model: BodyModel) -> float:
-    """Mean rest hip-knee-ankle length of both legs (file units)."""
-    return float(np.mean([model.rest_length(f"{s}_thigh", f"{s}_shin") + model.rest_length(f"{s}_shin", f"{s}_foot")
-                          for s in ("left", "right")]))
-
-
 def hip_centre(model: BodyModel, world_pos: np.ndarray) -> np.ndarray:
     """(N, 3) midpoint of the two hip joints."""
     return world_pos[:, [model.joint["left_thigh"], model.joint["right_thigh"]]].mean(1)
@@ -102,7 +96,7 @@ def retarget(source_motion: Motion, source: BodyModel, target: BodyModel) -> Ret
     """Retarget ``source_motion`` (on ``source``'s skeleton) to ``target``'s model."""
     world_rot, world_pos = source_motion.world()
     targets = source_targets(source, target, world_rot, world_pos)
-    scale = leg_length(target) / leg_length(source)
+    scale = target.leg_length / source.leg_length
     # pelvis joint = scaled hip centre + the character's own hip-centre-to-pelvis vector, carried by the pelvis
     rest_pos = target.rest_world_pos[None]
     pelvis_rest = target.rest_world_rot[target.joint["pelvis"]] @ target.A["pelvis"]

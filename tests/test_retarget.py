@@ -12,7 +12,7 @@ import pytest
 from core.bvh import read_bvh
 from core.cli import character_model, main
 from core.model import BodyModel
-from core.retarget import hip_centre, leg_length, retarget
+from core.retarget import hip_centre, retarget
 from core.skeleton import Skeleton
 
 from .conftest import REPO
@@ -122,11 +122,11 @@ def test_root_moves_with_the_scaled_hip_centre(shared_data):
     src_clip, src = model_of(shared_data, CMU_02)
     _, cc = model_of(shared_data, CC_WALK)
     result = retarget(src_clip.to_motion(), src, cc)
-    assert result.scale == pytest.approx(leg_length(cc) / leg_length(src))
+    assert result.scale == pytest.approx(cc.leg_length / src.leg_length)
     assert 5 < result.scale < 8  # CMU units -> centimetres, similar body size
     src_hips = hip_centre(src, src_clip.to_motion().world()[1])
     cc_hips = hip_centre(cc, cc.forward(result.q)[1])
-    np.testing.assert_allclose(cc_hips, src_hips * result.scale, atol=1e-6 * cc.scale)
+    np.testing.assert_allclose(cc_hips, src_hips * result.scale, atol=1e-6 * cc.leg_length)
 
 
 def test_inspect_cli_prints_mapping_dof_and_parts(shared_data):
