@@ -1,0 +1,423 @@
+"""Canonical humanoid roles (pelvis, chest, left_hand, ...) found on any skeleton.
+
+Detection uses names first, then the hierarchy and the rest pose:
+
+* Names are normalised: a namespace (anything up to the last ``:``, e.g.
+  ``mixamorig7:``) and the prefixes ``CC_Base_``, ``DEF-``, ``ORG-``, ``MCH-`` are
+  dropped and the rest is split into words at separators, case changes and digits.
+  A word ``L``/``l``/``Left``/``left`` (``R``, ``Right``) gives the side, wherever it
+  stands (``hand.L``, ``hand_l``, ``L_Hand``, ``l_hand``, ``CC_Base_L_Hand``,
+  ``LeftHand``, ``HandLeft``, ``leftarm``, CMU's ``LHipJoint``); the other words, less digits
+  and filler (``jnt``, ``joint``, ``bone``, ``bip``), make the *stem*
+  (``LeftUpLeg`` -> ``upleg``) that must equal one of a role's keywords.
+* Never a candidate: end sites, ``MCH-`` bones and bones with a control or
+  helper word (ik, fk, pole, target, tweak, ctrl, helper, share, end, nub, ...);
+  twist/roll bones are a last resort (the CC neck is ``CC_Base_NeckTwist01``).
+  Candidates rank by keyword (``hip`` only as the thigh's last one), then depth,
+  so a Blender ``.001`` segment (Rigify ``DEF-upper_arm.L.001``) never beats the
+  bone above it that it continues.
+* Limbs come from the names, hand/foot first, each next bone up an ancestor of
+  the one below (so ``LeftForeArm`` is never an upper arm and CMU's
+  ``LHipJoint`` loses to ``LeftUpLeg``). The trunk comes from the hierarchy:
+  pelvis = lowest common ancestor of thighs and upper arms; chest = lowest common
+  ancestor of the upper arms (going above neck-named joints: 3ds Max Biped hangs
+  the clavicles off the neck); spine = the first joint after the pelvis towards
+  the chest; head = the shallowest head-named joint below the chest, else the top
+  of the trunk chain above it (it stops under a face bone or a fork: Rigify's
+  ``spine.006``); neck = the neck-named (else first) joint from chest to head;
+  shoulder = the shoulder-named (else last) joint from chest to upper arm.
+* Sides the names do not give come from the rest pose in the character's own
+  frame: up = feet -> upper arms, forward = feet -> toes, left = up x forward
+  (CMU: up +Y, forward +Z, so left is +X). Where that frame is clear, named sides
+  are checked too and a bone on the wrong side gives a ``UserWarning``.
+* A Rigify-generated rig (``DEF-`` bones beside ``ORG-``/``MCH-`` ones) maps to its
+  ``DEF-`` bones, the ones the mesh follows. Rigify parents some of them to ORG
+  bones (``DEF-thigh.L`` under ``ORG-spine``), so here a DEF bone under ``ORG-x``
+  counts as a child of ``DEF-x``; the ORG bones themselves hang under controls and
+  form no tree.
+
+Roles are validated: every limb ancestor-ordered (shoulder -> upper arm ->
+forearm -> hand, thigh -> shin -> foot -> toe), the chest above the shoulders,
+pelvis -> spine -> chest -> neck -> head.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROLES: tuple[str, ...] = (
+    "pelvis", "spine", "chest", "neck", "head",
+    "left_shoulder", "left_upper_arm", "left_forearm", "left_hand",
+    "right_shoulder", "right_upper_arm", "right_forearm", "right_hand",
+    "left_thigh", "left_shin", "left_foot", "left_toe",
+    "right_thigh", "right_shin", "right_foot", "right_toe",
+)
+OPTIONAL_ROLES: frozenset[str] = frozenset(
+    {"spine", "neck", "left_shoulder", "right_shoulder", "left_toe", "right_toe"})
+
+_SIDES = ("left", "right")
+_LIMB_KINDS = ("shoulder", "upper_arm", "forearm", "hand", "thigh", "shin", "foot", "toe")
+#: stem keywords per role kind, best first.
+_KEYWORDS = {
+    "shoulder": ("shoulder", "clavicle", "collar"),
+    "upper_arm": ("upperarm", "uparm", "arm"),
+    "forearm": ("forearm", "lowerarm", "elbow"),
+    "hand": ("hand", "wrist"),
+    "thigh": ("upleg", "upperleg", "thigh", "hip"),
+    "shin": ("leg", "lowerleg", "calf", "shin", "knee"),
+    "foot": ("foot", "ankle"),
+    "toe": ("toebase", "toe", "toes", "ball"),
+    "neck": ("neck",),
+    "head": ("head",),
+}
+#: words only used to suggest candidates for a missing trunk role.
+_HINTS = {"pelvis": ("pelvis", "hip", "root"), "spine": ("spine", "waist", "abdomen", "back"),
+          "chest": ("chest", "spine", "torso")}
+_CONTROL = frozenset({"ik", "fk", "pole", "target", "tweak", "ctrl", "ctl", "control", "mch", "vis",
+                      "helper", "share", "end", "nub"})
+_LAST_RESORT = frozenset({"twist", "roll"})
+_FILLER = frozenset({"jnt", "joint", "bone", "bn", "bip"})
+_FACE = frozenset({"face", "facial", "jaw", "eye", "eyes", "teeth", "tongue", "nose", "lip", "brow", "ear",
+                   "cheek", "chin", "forehead", "lid", "hair"})
+_PREFIXES = ("CC_Base_", "DEF-", "ORG-", "MCH-")
+_WORD = re.compile(r"[A-Z]+(?![a-z])|[A-Z]?[a-z]+|\d+")
+
+
+class MappingError(ValueError):
+    """A mapping that cannot be made or is wrong.
+
+    ``missing`` maps each role that could not be detected to a few candidate
+    bone names (empty for explicit mappings that are invalid).
+    """
+
+    def __init__(self, message: str, missing: dict[str, list[str]] | None = None):
+        super().__init__(message)
+        self.missing = dict(missing or {})
+
+
+def _split_role(role: str) -> tuple[str | None, str]:
+    side, _, kind = role.partition("_")
+    return (side, kind) if side in _SIDES else (None, role)
+
+
+def _chains():
+    """Role chains whose mapped bones must each be an ancestor of the next."""
+    yield ("pelvis", "spine", "chest", "neck", "head")
+    for s in _SIDES:
+        yield ("chest", f"{s}_shoulder", f"{s}_upper_arm", f"{s}_forearm", f"{s}_hand")
+        yield ("pelvis", f"{s}_thigh", f"{s}_shin", f"{s}_foot", f"{s}_toe")
+
+
+def _parse(name: str) -> tuple[str | None, str, bool, bool]:
+    """(side, stem, is a control/helper bone, is a twist/roll bone) of a bone name."""
+    base = name.rsplit(":", 1)[-1]
+    mch = base.startswith("MCH-")
+    base = next((base[len(p):] for p in _PREFIXES if base.startswith(p)), base)
+    sides, words = set(), []
+    for w in (w.lower() for w in _WORD.findall(base)):
+        for word, side in (("left", "left"), ("right", "right"), ("l", "left"), ("r", "right")):
+            if w == word or (len(word) > 1 and word in w):
+                sides.add(side)
+                w = w.replace(word, "")
+        if w:
+            words.append(w)
+    stem = "".join(w for w in words if not w.isdigit() and w not in _FILLER | _LAST_RESORT)
+    control = mch or not _CONTROL.isdisjoint(words)
+    return (sides.pop() if len(sides) == 1 else None), stem, control, not _LAST_RESORT.isdisjoint(words)
+
+
+class _Rig:
+    """A skeleton as seen for role detection: parsed names, the tree used, rest positions."""
+
+    def __init__(self, skeleton):
+        names = self.names = tuple(skeleton.names)
+        self.index = {n: i for i, n in enumerate(names)}
+        parsed = [_parse(n) for n in names]
+        self.side = [p[0] for p in parsed]
+        self.stem = [p[1] for p in parsed]
+        generated = (any(n.startswith("DEF-") for n in names)
+                     and any(n.startswith(("ORG-", "MCH-")) for n in names))
+        self.parents = self._deform_parents(skeleton.parents) if generated else list(skeleton.parents)
+        self.ancestors = []
+        for j in range(len(names)):
+            chain, p = [], self.parents[j]
+            while p >= 0 and p != j and p not in chain:
+                chain.append(p)
+                p = self.parents[p]
+            self.ancestors.append(chain)
+        self.above = [set(a) for a in self.ancestors]
+        self.children = [[] for _ in names]
+        for j, p in enumerate(self.parents):
+            if p >= 0:
+                self.children[p].append(j)
+        self.usable = [not (e or p[2] or (generated and not n.startswith("DEF-")))
+                       for n, e, p in zip(names, skeleton.end_site, parsed)]
+        self.last_resort = [p[3] for p in parsed]
+        self.pos = skeleton.rest_pose()[1]
+        below_sum, self.size = np.zeros_like(self.pos), np.zeros(len(names))
+        for j, anc in enumerate(self.ancestors):
+            below_sum[anc] += self.pos[j]
+            self.size[anc] += 1
+        self.subtree_mean = (below_sum + self.pos) / (self.size + 1)[:, None]
+        self.candidates = {kind: self._candidates(kind) for kind in _KEYWORDS}
+        self.frame = self._frame()
+        if self.frame is not None:  # sides of the limb candidates the names leave open
+            for j in {j for kind in _LIMB_KINDS for j in self.candidates[kind]}:
+                self.side[j] = self.side[j] or self.geometric_side(j)
+
+    def _deform_parents(self, parents) -> list[int]:
+        """Rigify-generated rig: a DEF bone's parent is the nearest ancestor that is
+        (or, for ``ORG-x``, has the counterpart ``DEF-x``) a DEF bone other than itself."""
+        out = list(parents)
+        for j, name in enumerate(self.names):
+            if not name.startswith("DEF-"):
+                continue
+            p, out[j] = parents[j], -1
+            while p >= 0:
+                q = self.names[p]
+                target = self.index.get("DEF-" + q[4:] if q.startswith("ORG-") else q, -1)
+                if target not in (-1, j) and self.names[target].startswith("DEF-"):
+                    out[j] = target
+                    break
+                p = parents[p]
+        return out
+
+    def _candidates(self, kind: str) -> list[int]:
+        """Usable bones whose stem is a keyword of ``kind``, best first: twist/roll
+        bones last, then by keyword, then the shallowest."""
+        keywords = _KEYWORDS[kind]
+        ranked = sorted((self.last_resort[j], keywords.index(self.stem[j]), len(self.ancestors[j]), j)
+                        for j in range(len(self.names)) if self.usable[j] and self.stem[j] in keywords)
+        return [r[-1] for r in ranked]
+
+    def lca(self, joints) -> int | None:
+        chain = [joints[0], *self.ancestors[joints[0]]]
+        for j in joints[1:]:
+            chain = [a for a in chain if a == j or a in self.above[j]]
+        return chain[0] if chain else None
+
+    def path(self, a: int | None, j: int | None) -> list[int]:
+        """Usable joints strictly between ancestor ``a`` and ``j``, top-down ([] if not an ancestor)."""
+        if a is None or j is None or a not in self.above[j]:
+            return []
+        anc = self.ancestors[j]
+        return [k for k in reversed(anc[:anc.index(a)]) if self.usable[k]]
+
+    def _frame(self):
+        """(left axis, centre, height) of the rest pose, or None where it is unclear."""
+        feet, arms = self.candidates["foot"], self.candidates["upper_arm"]
+        if not feet or not arms:
+            return None
+        up = self.pos[arms].mean(axis=0) - self.pos[feet].mean(axis=0)
+        height = np.linalg.norm(up)
+        if height == 0:
+            return None
+        up /= height
+        forward, total = np.zeros(3), 0.0
+        for f in feet:
+            toe = next((t for t in self.candidates["toe"] if f in self.above[t]), None)
+            d = (self.pos[toe] if toe is not None else self.subtree_mean[f]) - self.pos[f]
+            forward += d - (d @ up) * up
+            total += np.linalg.norm(d)
+        if not np.linalg.norm(forward) > 0.3 * total:
+            return None  # e.g. CC BVH rest pose: every bone points up
+        centre = self.lca(feet + arms)
+        if centre is None:
+            return None
+        return np.cross(up, forward / np.linalg.norm(forward)), self.pos[centre], height
+
+    def geometric_side(self, j: int) -> str | None:
+        """Side of bone ``j`` (its subtree) in the rest pose, None if on the midline or unclear."""
+        if self.frame is None:
+            return None
+        left, centre, height = self.frame
+        lateral = (self.subtree_mean[j] - centre) @ left
+        return None if abs(lateral) < 0.02 * height else ("left" if lateral > 0 else "right")
+
+    def pick(self, kind: str, side: str | None, top: int | None = None, bottom: int | None = None):
+        """Best candidate of ``kind`` on ``side`` below ``top`` and above ``bottom``."""
+        return next((j for j in self.candidates[kind] if self.side[j] == side
+                     and (top is None or top in self.above[j])
+                     and (bottom is None or j in self.above[bottom])), None)
+
+
+def _detect(rig: _Rig, fixed: dict[str, int | None]) -> dict[str, int | None]:
+    """Role -> joint index (None where not found); ``fixed`` roles are taken as given."""
+    m = dict(fixed)
+
+    def known(roles):
+        return next((m[r] for r in roles if m.get(r) is not None), None)
+
+    for side in _SIDES:  # hand / foot first, toe last
+        for chain, order in ((("upper_arm", "forearm", "hand"), (2, 1, 0)),
+                             (("thigh", "shin", "foot", "toe"), (2, 1, 0, 3))):
+            roles = [f"{side}_{kind}" for kind in chain]
+            for k in order:
+                if roles[k] not in m:
+                    m[roles[k]] = rig.pick(chain[k], side, known(reversed(roles[:k])), known(roles[k + 1:]))
+
+    arms = [m[f"{s}_upper_arm"] for s in _SIDES]
+    roots = arms + [m[f"{s}_thigh"] for s in _SIDES]
+    if "pelvis" not in m:
+        m["pelvis"] = rig.lca(roots) if None not in roots else None
+    if "chest" not in m:
+        chest = rig.lca(arms) if None not in arms else None
+        while chest is not None and rig.stem[chest] in _KEYWORDS["neck"] and rig.parents[chest] >= 0:
+            chest = rig.parents[chest]
+        m["chest"] = chest
+    chest = m["chest"]
+    if "spine" not in m:
+        m["spine"] = next(iter(rig.path(m["pelvis"], chest)), None)
+    if "head" not in m:
+        m["head"] = _find_head(rig, chest, [a for a in arms if a is not None])
+    if "neck" not in m:
+        path = rig.path(chest, m["head"])
+        m["neck"] = next((j for j in rig.candidates["neck"] if j in path), path[0] if path else None)
+    for side in _SIDES:
+        if f"{side}_shoulder" not in m:
+            path = rig.path(chest, m[f"{side}_upper_arm"])
+            m[f"{side}_shoulder"] = next((j for j in rig.candidates["shoulder"] if j in path),
+                                         path[-1] if path else None)
+    return m
+
+
+def _find_head(rig: _Rig, chest: int | None, arms: list[int]) -> int | None:
+    """The shallowest unsided head-named joint below the chest and outside the arms,
+    else the top of the chain of unsided joints going up from the chest."""
+    if chest is None:
+        return None
+
+    def central(j):
+        return rig.side[j] is None and not any(a == j or a in rig.above[j] for a in arms)
+
+    named = [j for j in rig.candidates["head"] if chest in rig.above[j] and central(j)]
+    if named:
+        return named[0]
+    kids = [c for c in rig.children[chest] if rig.usable[c] and central(c)
+            and not any(c in rig.above[a] for a in arms)]
+    if not kids:
+        return None
+    j = max(kids, key=lambda c: rig.size[c])
+    while True:
+        kids = [c for c in rig.children[j] if rig.usable[c] and rig.side[c] is None]
+        if len(kids) != 1 or rig.stem[kids[0]] in _FACE:
+            return j
+        j = kids[0]
+
+
+def _suggest(rig: _Rig, m: dict[str, int | None], role: str) -> list[str]:
+    """Up to 8 bones that might play ``role``: unmapped bones where it should sit
+    in the hierarchy, then bones whose stem contains one of its keywords."""
+    side, kind = _split_role(role)
+    taken = {j for j in m.values() if j is not None}
+    chain = next(c for c in _chains() if role in c)
+    k = chain.index(role)
+    top = next((m[r] for r in reversed(chain[:k]) if m.get(r) is not None), None)
+    bottom = next((m[r] for r in chain[k + 1:] if m.get(r) is not None), None)
+    if top is not None and bottom is not None:
+        region = rig.path(top, bottom)
+    elif top is not None:
+        region = rig.children[top]
+    else:
+        region = rig.ancestors[bottom][:3] if bottom is not None else []
+    words = _KEYWORDS.get(kind, ()) + _HINTS.get(kind, ())
+    named = [j for j in range(len(rig.names))
+             if rig.side[j] in (side, None) and any(w in rig.stem[j] for w in words)]
+    out = dict.fromkeys(j for j in [*region, *named] if rig.usable[j] and j not in taken)
+    return [rig.names[j] for j in list(out)[:8]]
+
+
+def _check_structure(rig: _Rig, m: dict[str, int | None]) -> list[str]:
+    problems = []
+    for chain in _chains():
+        upper = None
+        for role in chain:
+            j = m.get(role)
+            if j is None:
+                continue
+            if upper is not None and m[upper] not in rig.above[j]:
+                problems.append(f"{role} {rig.names[j]!r} is not below {upper} {rig.names[m[upper]]!r}")
+            upper = role
+    used: dict[int, str] = {}
+    for role in ROLES:
+        j = m.get(role)
+        if j is not None and j in used:
+            problems.append(f"{role} and {used[j]} are both {rig.names[j]!r}")
+        elif j is not None:
+            used[j] = role
+    return list(dict.fromkeys(problems))
+
+
+def _check_sides(rig: _Rig, m: dict[str, int | None], detected) -> None:
+    """Warn about detected side roles whose bone lies on the other side of the rest pose."""
+    wrong = [f"{role} {rig.names[m[role]]!r}" for role in detected
+             if m.get(role) is not None and _split_role(role)[0] is not None
+             and rig.geometric_side(m[role]) not in (None, _split_role(role)[0])]
+    if wrong:
+        warnings.warn("bones on the other side of the character than their names say (rest pose): "
+                      + ", ".join(wrong), UserWarning, stacklevel=3)
+
+
+def resolve_mapping(skeleton, explicit: dict | None = None) -> dict[str, str | None]:
+    """Role -> bone name for every role in :data:`ROLES` (None only for optional roles).
+
+    ``explicit`` entries (role -> bone name or None) are taken as given and the
+    rest is detected (using them as anchors); roles it gives are never reported
+    missing. Unknown roles, bones not in the skeleton, a required role set to
+    None and a mapping whose chains are not ancestor-ordered raise
+    :class:`MappingError` naming the roles and bones. Detected sides that the rest
+    pose contradicts give a ``UserWarning``.
+    """
+    explicit = dict(explicit or {})
+    rig = _Rig(skeleton)
+    problems = [f"unknown role {role!r}" for role in explicit if role not in ROLES]
+    problems += [f"{role}: no bone named {bone!r} in the skeleton" for role, bone in explicit.items()
+                 if bone is not None and bone not in rig.index]
+    problems += [f"{role} is required and cannot be null" for role, bone in explicit.items()
+                 if bone is None and role in ROLES and role not in OPTIONAL_ROLES]
+    if problems:
+        raise MappingError("invalid mapping: " + "; ".join(problems))
+    m = _detect(rig, {role: None if bone is None else rig.index[bone] for role, bone in explicit.items()})
+    missing = {role: _suggest(rig, m, role) for role in ROLES
+               if m[role] is None and role not in OPTIONAL_ROLES}
+    problems = _check_structure(rig, m)
+    parts = []
+    if missing:
+        parts.append("cannot map roles: " + ", ".join(
+            f"{role} (candidates: {', '.join(c)})" if c else f"{role} (no candidates)"
+            for role, c in missing.items()))
+    if problems:
+        parts.append("invalid mapping: " + "; ".join(problems))
+    if parts:
+        raise MappingError("; ".join(parts), missing)
+    _check_sides(rig, m, [role for role in ROLES if role not in explicit])
+    return {role: None if m[role] is None else rig.names[m[role]] for role in ROLES}
+
+
+def detect_roles(skeleton) -> dict[str, str | None]:
+    """Detect every role of :data:`ROLES` on ``skeleton`` (see the module docstring).
+
+    Raises :class:`MappingError` listing every required role it cannot find,
+    each with candidate bones.
+    """
+    return resolve_mapping(skeleton)
+
+
+def load_mapping(path) -> dict[str, str | None]:
+    """Read an explicit mapping: a JSON object ``{role: bone name or null}``.
+
+    Only the form is checked here; :func:`resolve_mapping` checks the roles and
+    bones against a skeleton.
+    """
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise MappingError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(data, dict) or not all(v is None or isinstance(v, str) for v in data.values()):
+        raise MappingError(f"{path}: expected a JSON object {{role: bone name or null}}")
+    return data
