@@ -48,6 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .mapping import OPTIONAL_ROLES
 from .rotations import frame, from_rotvec, normalize, swing_twist
 from .skeleton import Skeleton, forward_kinematics
 
@@ -146,7 +147,7 @@ class BodyModel:
                  translation_joint: str | None = None):
         self.skeleton = skeleton
         self.joint = {r: skeleton.index(n) for r, n in mapping.items() if n}
-        missing = [r for r in ROLE_ORDER if r not in self.joint and r in _REQUIRED]
+        missing = [r for r in ROLE_ORDER if r not in self.joint and r not in OPTIONAL_ROLES]
         if missing:
             raise ValueError(f"the model needs these roles mapped: {', '.join(missing)}")
         self.roles = tuple(r for r in ROLE_ORDER if r in self.joint)
@@ -433,11 +434,6 @@ class BodyModel:
                            "dof": int(sum(len(self.spec[r].dof_names) for r in present)),
                            "axis": [a, b]}
         return {"dof": self.dof, "joint_angles": self.dof - 6, "parts": parts}
-
-
-_REQUIRED = ("pelvis", "head", "left_upper_arm", "left_forearm", "left_hand", "right_upper_arm",
-             "right_forearm", "right_hand", "left_thigh", "left_shin", "left_foot", "right_thigh",
-             "right_shin", "right_foot")
 
 
 def _minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
