@@ -1,0 +1,241 @@
+"""Lower-level rewards of the hierarchical search, estimated from motion data.
+
+Mukai, Kuriyama, Kaneko 2003 (METHOD.md, "Hierarchical search" and "Reward
+estimation from motion data"). For part ``i`` between keyframes ``t`` and
+``t+1``::
+
+    R̄_i(t) = Σ_{j ∈ J_i} N(δq_t^{i,j}, μ_t^{i,j}, σ_t^{i,j})
+
+``δq`` is the change of joint angle ``j`` between the two keyframe poses,
+``μ`` the change the real performer made between the reference frames picked
+for those keyframes (``estimate_mu``; ``zero_mu`` is the paper's baseline
+``R_i``) and ``σ`` one constant ``σ_c`` in the paper. Estimating ``σ`` per
+joint from the data is the paper's future work; ``estimate_sigma`` is our
+take on it (see its docstring).
+
+Units: radians. Every angle displacement (``δq`` and ``μ``) is wrapped to
+(-π, π] so a 359° step counts as -1°. The root translation (``q[..., :3]``,
+file units) is never wrapped and belongs to no part.
+
+Parts: ``part_dofs`` gives the DOF of the roles of each of the five parts of
+``model.PARTS``. The pelvis (root) rotation belongs to none of them: it is
+part of the simplified model's posture (the root of the variable-length
+axes), searched and rewarded by the upper level.
+
+Everything here is pure numpy broadcasting over leading axes, so a reward
+can be evaluated for millions of candidate pairs at once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from .model import PARTS
+
+#: number of leading root-translation DOF in a model's DOF vector (file units, not angles)
+N_TRANSLATION = 3
+_SQRT_2PI = np.sqrt(2.0 * np.pi)
+
+
+def gaussian(x, mu, sigma):
+    """N(x, μ, σ) = exp(-(x-μ)² / (2σ²)) / (√(2π) σ), broadcasting."""
+    x, mu, sigma = np.asarray(x, float), np.asarray(mu, float), np.asarray(sigma, float)
+    z = (x - mu) / sigma
+    return np.exp(-0.5 * z * z) / (_SQRT_2PI * sigma)
+
+
+def wrap(angle):
+    """Angle(s) wrapped to (-π, π] (π stays π, -π becomes π)."""
+    a = np.asarray(angle, float)
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+
+def displacement(q_from, q_to):
+    """δq = q_to − q_from over the last (DOF) axis, angles wrapped, root translation raw."""
+    d = np.asarray(q_to, float) - np.asarray(q_from, float)
+    d = d.copy()
+    d[..., N_TRANSLATION:] = wrap(d[..., N_TRANSLATION:])
+    return d
+
+
+def angle_dofs(model) -> np.ndarray:
+    """Indices of the angle DOF of ``model`` (every DOF except root.tx/ty/tz)."""
+    return np.array([i for i, n in enumerate(model.dof_names)
+                     if n not in ("root.tx", "root.ty", "root.tz")], dtype=int)
+
+
+def part_dofs(model) -> dict[str, np.ndarray]:
+    """part -> indices of the DOF of that part's roles (the five parts of ``model.PARTS``).
+
+    Roles a rig lacks (optional shoulders, toes, ...) simply contribute no
+    DOF. The pelvis rotation is in no part: it is the upper level's.
+    """
+    out = {}
+    for part, (roles, _axis) in PARTS.items():
+        idx = [np.arange(model.dof)[model.slices[r]] for r in roles if r in model.slices]
+        out[part] = np.concatenate(idx).astype(int) if idx else np.zeros(0, int)
+    return out
+
+
+def estimate_mu(q_ref, ref_frames=None) -> np.ndarray:
+    """μ_t = wrap(q̂_{t+1} − q̂_t): the performer's joint change between consecutive reference poses.
+
+    Args:
+        q_ref: (T, D) reference poses at the frames chosen for the T
+            keyframes, or, with ``ref_frames``, a whole (N, D) retargeted
+            clip; or a list of such (several reference clips, each with its
+            own ``ref_frames`` list entry): μ is then the circular mean of
+            the clips' wrapped displacements.
+        ref_frames: optional (T,) frame indices into ``q_ref`` (a list of
+            them for a list of clips).
+
+    Returns:
+        (T-1, D) target displacements (angles wrapped, root translation raw).
+    """
+    if isinstance(q_ref, (list, tuple)):
+        frames = ref_frames if ref_frames is not None else [None] * len(q_ref)
+        mus = np.stack([estimate_mu(q, f) for q, f in zip(q_ref, frames, strict=True)])
+        out = mus.mean(0)
+        out[:, N_TRANSLATION:] = np.arctan2(np.sin(mus[..., N_TRANSLATION:]).mean(0),
+                                            np.cos(mus[..., N_TRANSLATION:]).mean(0))
+        return out
+    q = np.asarray(q_ref, float)
+    if ref_frames is not None:
+        q = q[np.asarray(ref_frames, int)]
+    return displacement(q[:-1], q[1:])
+
+
+def zero_mu(T: int, D: int) -> np.ndarray:
+    """(T-1, D) zeros: the paper's baseline R_i (reward the joints for not moving)."""
+    return np.zeros((T - 1, D))
+
+
+def jitter_displacements(q_clip, ref_frames, jitter: int = 2) -> np.ndarray:
+    """(T-1, S, D) displacements between frame pairs around each reference pair.
+
+    For the pair (R_t, R_{t+1}) the samples are wrap(q[R_{t+1}+b] − q[R_t+a])
+    for a, b in [-jitter, jitter] (S = (2·jitter+1)², frames clipped to the
+    clip). They are the displacements the performer made between phases
+    that match the chosen ones up to ±jitter frames.
+    """
+    q = np.asarray(q_clip, float)
+    r = np.asarray(ref_frames, int)
+    off = np.arange(-jitter, jitter + 1)
+    fa = np.clip(r[:-1, None, None] + off[None, :, None], 0, len(q) - 1)   # (T-1, K, 1)
+    fb = np.clip(r[1:, None, None] + off[None, None, :], 0, len(q) - 1)    # (T-1, 1, K)
+    fa, fb = np.broadcast_arrays(fa, fb)
+    d = displacement(q[fa.reshape(len(r) - 1, -1)], q[fb.reshape(len(r) - 1, -1)])
+    return d
+
+
+def _scale_to_mean(raw: np.ndarray, target: float, floor: float) -> np.ndarray:
+    """σ = max(floor, s·raw) with s ≥ 0 chosen so that mean(σ) = target (bisection; monotone in s)."""
+    if raw.size == 0:
+        return raw
+    if not np.any(raw > 0):
+        return np.full_like(raw, target)
+    lo, hi = 0.0, 1.0
+    while np.maximum(floor, hi * raw).mean() < target:
+        hi *= 2.0
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        if np.maximum(floor, mid * raw).mean() < target:
+            lo = mid
+        else:
+            hi = mid
+    return np.maximum(floor, hi * raw)
+
+
+def estimate_sigma(q_clip, ref_frames, *, sigma_c: float, floor: float, jitter: int = 2,
+                   dofs=None) -> np.ndarray:
+    """σ_t^j per joint and keyframe pair, estimated from the data (the paper's future work).
+
+    Choice (ours): σ should say how precisely the data pins the performer's
+    displacement μ down. The user picks the reference frames by eye, so the
+    phase of each keyframe is only known to a few frames; for each pair
+    (R_t, R_{t+1}) we take the joint's displacements between all frame pairs
+    within ±``jitter`` frames of the chosen ones (``jitter_displacements``)
+    and use their spread (circular standard deviation about their mean,
+    which is close to the wrapped μ). A joint moving fast through the
+    keyframe (its displacement is phase-sensitive) or moving erratically gets
+    a wide, tolerant Gaussian; a joint that holds still gets a sharp one.
+    With several reference clips (lists for ``q_clip`` and ``ref_frames``)
+    the samples of all clips are pooled about their common circular mean,
+    so the take-to-take variation between performances adds to the spread.
+
+    Normalisation: the raw spreads are scaled by one factor ``s`` and
+    floored, σ = max(``floor``, s·spread), with ``s`` chosen so that the
+    mean of σ over ``dofs`` equals ``sigma_c``. The floor keeps a still
+    joint from getting a near-infinite peak 1/(√(2π)σ); the fixed mean keeps
+    the overall reward scale comparable with the constant-σ_c reward, so
+    only the *relative* weights and tolerances of the joints change (as in
+    the paper, σ sets a joint's share of the reward and its peak).
+
+    Args:
+        q_clip: (N, D) retargeted reference clip, or a list of clips.
+        ref_frames: (T,) reference frame per keyframe, or a list (one per clip).
+        sigma_c: the mean σ (radians); must exceed ``floor``.
+        floor: the smallest σ (radians).
+        jitter: the phase uncertainty in frames.
+        dofs: indices of the DOF to estimate and normalise over (default:
+            every angle DOF, columns 3:). Other columns get ``sigma_c``.
+
+    Returns:
+        (T-1, D) σ.
+    """
+    if not 0 <= floor < sigma_c:
+        raise ValueError(f"need 0 <= floor < sigma_c, got floor={floor}, sigma_c={sigma_c}")
+    if isinstance(q_clip, (list, tuple)):
+        samples = np.concatenate([jitter_displacements(q, r, jitter)
+                                  for q, r in zip(q_clip, ref_frames, strict=True)], axis=1)
+    else:
+        samples = jitter_displacements(q_clip, ref_frames, jitter)
+    D = samples.shape[-1]
+    dofs = np.arange(N_TRANSLATION, D) if dofs is None else np.asarray(dofs, int)
+    a = samples[..., dofs]
+    # circular standard deviation sqrt(-2 ln R), R = mean resultant length (≈ std for small spreads)
+    R = np.clip(np.hypot(np.cos(a).mean(1), np.sin(a).mean(1)), 1e-12, 1.0)
+    spread = np.sqrt(-2.0 * np.log(R))
+    sigma = np.full((samples.shape[0], D), float(sigma_c))
+    sigma[:, dofs] = _scale_to_mean(spread, float(sigma_c), float(floor))
+    return sigma
+
+
+def part_rewards(dq, mu, sigma, parts: Mapping[str, Sequence[int]]) -> dict[str, np.ndarray]:
+    """R̄_i = Σ_{j ∈ J_i} N(wrap(δq_j), μ_j, σ_j) per part, vectorised over leading axes.
+
+    Args:
+        dq: (..., D) displacements between the two keyframe poses (wrapped here).
+        mu: target displacements broadcastable to ``dq`` (e.g. (D,) for one
+            keyframe pair, or (T-1, 1, 1, D) against (T-1, A, B, D)).
+        sigma: σ broadcastable to ``dq`` (a scalar σ_c, or per joint).
+        parts: part -> DOF indices (``part_dofs(model)``).
+
+    Returns:
+        part -> (...) reward.
+    """
+    dq = np.asarray(dq, float)
+    mu = np.broadcast_to(np.asarray(mu, float), dq.shape)
+    sigma = np.broadcast_to(np.asarray(sigma, float), dq.shape)
+    out = {}
+    for part, idx in parts.items():
+        idx = np.asarray(idx, int)
+        x = wrap(dq[..., idx])
+        m = wrap(mu[..., idx])
+        # distance on the circle, so μ near ±π is handled too
+        out[part] = gaussian(wrap(x - m), 0.0, sigma[..., idx]).sum(-1)
+    return out
+
+
+def posture_reward(q, q_ref, sigma, parts: Mapping[str, Sequence[int]]) -> dict[str, np.ndarray]:
+    """Absolute-posture term (ours): Σ_{j ∈ J_i} N(wrap(q_j − q̂_j), 0, σ_j) per part.
+
+    Rewards a keyframe pose for staying near the reference pose q̂_t itself
+    (not only moving like it). ``q`` (..., D), ``q_ref`` and ``sigma``
+    broadcastable to it.
+    """
+    q = np.asarray(q, float)
+    diff = q - np.asarray(q_ref, float)
+    return part_rewards(diff, 0.0, sigma, parts)
