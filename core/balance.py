@@ -1,0 +1,412 @@
+"""Balance: centre of mass, support polygon and the balance cost ``B_p``.
+
+Segment masses and centre-of-mass (CoM) positions come from
+
+    de Leva, P. (1996). Adjustments to Zatsiorsky-Seluyanov's segment inertia
+    parameters. Journal of Biomechanics 29(9), 1223-1230 (Table 4, males,
+    joint-centre endpoints).
+
+Values as tabulated (machine-readable) in Duarte's BMC notebook data file
+``BSPmale_ZdeLeva.txt`` (github.com/BMClab/BMC), checked against the
+segment list of the paper. ``mass`` is the fraction of body mass, ``com`` the
+CoM position along the segment as a fraction of its length from the *first*
+endpoint named (de Leva measures the head and trunk from the cranial end):
+
+==============  ===========  ======  ======
+segment         endpoints    mass    com
+==============  ===========  ======  ======
+head (+neck)    VERT-CERV    0.0694  0.5002
+upper trunk     SUPR-XYPH    0.1596  0.2999
+middle trunk    XYPH-OMPH    0.1633  0.4502
+lower trunk     OMPH-MIDH    0.1117  0.6115
+upper arm       SJC-EJC      0.0271  0.5772
+forearm         EJC-WJC      0.0162  0.4574
+hand            WJC-MET3     0.0061  0.7900
+thigh           HJC-KJC      0.1416  0.4095
+shank           KJC-AJC      0.0433  0.4395
+foot            HEEL-TTIP    0.0137  0.4415
+==============  ===========  ======  ======
+
+Head + trunk + 2 x (arm, leg) = 1.0000 exactly.
+
+Mapping onto model roles (world positions of the skeleton):
+
+- head: from the top of the trunk (``neck`` joint, else ``head``) to the
+  ``head`` link end; its CoM lies 0.5002 of that length *below* the link end.
+- trunk: the polyline hip centre (mean of the thigh joints) -> ``spine`` ->
+  ``chest`` -> top of the trunk (those mapped and distinct), so trunk flexion
+  moves the trunk's mass. The three de Leva sub-segments are placed along it
+  by arc length with de Leva's male lengths (lower 145.7, middle 215.5,
+  upper 170.7 mm of 531.9 mm), each CoM at its own fraction.
+- upper arm ``upper_arm -> forearm``, forearm ``forearm -> hand``, hand
+  ``hand -> hand link end`` (the wrist when the hand has no link), thigh
+  ``thigh -> shin``, shank ``shin -> foot``, foot from the heel estimate (see
+  ``foot_contact_points``) to the toe tip (toe link end, else toe joint,
+  else the foot link end).
+
+Units are the world file units; the ground is the plane y = ``ground`` (Y up),
+the support polygon lives in the (X, Z) plane.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+#: de Leva (1996) male: segment -> (endpoints, mass fraction, CoM fraction from the first endpoint)
+DE_LEVA_MALE = {
+    "head": ("VERT-CERV", 0.0694, 0.5002),
+    "upper_trunk": ("SUPR-XYPH", 0.1596, 0.2999),
+    "middle_trunk": ("XYPH-OMPH", 0.1633, 0.4502),
+    "lower_trunk": ("OMPH-MIDH", 0.1117, 0.6115),
+    "upper_arm": ("SJC-EJC", 0.0271, 0.5772),
+    "forearm": ("EJC-WJC", 0.0162, 0.4574),
+    "hand": ("WJC-MET3", 0.0061, 0.7900),
+    "thigh": ("HJC-KJC", 0.1416, 0.4095),
+    "shank": ("KJC-AJC", 0.0433, 0.4395),
+    "foot": ("HEEL-TTIP", 0.0137, 0.4415),
+}
+#: de Leva (1996) male trunk sub-segment lengths (mm), from the hips up
+TRUNK_LENGTHS_MM = {"lower_trunk": 145.7, "middle_trunk": 215.5, "upper_trunk": 170.7}
+_SIDED_SEGMENTS = ("upper_arm", "forearm", "hand", "thigh", "shank", "foot")
+
+#: heel estimate: behind the ankle by this fraction of the ankle-to-toe-tip horizontal length
+HEEL_BACK = 0.25
+#: half the foot's breadth at the ball, as a fraction of the ankle-to-toe-tip horizontal length
+BALL_HALF_WIDTH = 0.2
+FOOT_POINT_NAMES = ("ankle", "toe", "toe_tip", "heel", "ball_medial", "ball_lateral")
+
+
+def mass_fractions() -> dict[str, float]:
+    """Whole-body segment mass fractions (sided segments counted per side); they sum to 1."""
+    out = {}
+    for name, (_, mass, _) in DE_LEVA_MALE.items():
+        if name in _SIDED_SEGMENTS:
+            out[f"left_{name}"] = out[f"right_{name}"] = mass
+        else:
+            out[name] = mass
+    return out
+
+
+def default_scale(model) -> float:
+    """A balance-cost scale: 5% of the model's leg length (file units)."""
+    return 0.05 * model.leg_length
+
+
+def default_tolerance(model) -> float:
+    """Foot contact tolerance: 5% of the model's leg length (file units)."""
+    return 0.05 * model.leg_length
+
+
+# --- geometry from the model -------------------------------------------------------
+
+
+def link_end(model, role: str, world_rot: np.ndarray, world_pos: np.ndarray) -> np.ndarray | None:
+    """(N, 3) world end of a role's link (None when the role has no link)."""
+    if role not in model.link or not model.link[role][1]:
+        return None
+    start, end = model.link[role]
+    if role in model.terminal:
+        return world_pos[:, start].mean(1) + world_rot[:, model.joint[role]] @ model.terminal[role]
+    return world_pos[:, end].mean(1)
+
+
+def _toe_tip(model, side: str, world_rot, world_pos) -> np.ndarray:
+    toe, foot = f"{side}_toe", f"{side}_foot"
+    if toe in model.joint:
+        end = link_end(model, toe, world_rot, world_pos)
+        return world_pos[:, model.joint[toe]] if end is None else end
+    end = link_end(model, foot, world_rot, world_pos)
+    if end is None:
+        raise ValueError(f"the {side} foot has no toe or link end to find the toe tip from")
+    return end
+
+
+def _foot_offsets(model, side: str) -> dict[str, np.ndarray]:
+    """Heel and ball-width offsets in the foot joint's frame, found from the rest pose.
+
+    The rest pose is taken as standing with the foot flat: the sole is the
+    horizontal plane through the lowest of the ankle, toe joint and toe tip.
+    """
+    cache = model.__dict__.setdefault("_balance_foot_offsets", {})
+    if side in cache:
+        return cache[side]
+    rot, pos = model.rest_world_rot[None], model.rest_world_pos[None]
+    fj = model.joint[f"{side}_foot"]
+    ankle = pos[0, fj]
+    tip = _toe_tip(model, side, rot, pos)[0]
+    toe = pos[0, model.joint[f"{side}_toe"]] if f"{side}_toe" in model.joint else (ankle + tip) / 2
+    sole = min(ankle[1], toe[1], tip[1])
+    fwd = (tip - ankle) * np.array([1.0, 0.0, 1.0])
+    length = np.linalg.norm(fwd)
+    if length < 1e-9:
+        raise ValueError(f"the {side} foot has no horizontal extent at rest")
+    fwd /= length
+    lateral = np.cross(fwd, [0.0, 1.0, 0.0])  # sign does not matter: both sides get a point
+    heel = np.array([ankle[0], sole, ankle[2]]) - HEEL_BACK * length * fwd
+    ball = np.array([toe[0], sole if toe[1] - sole < 1e-9 else toe[1], toe[2]])
+    w = BALL_HALF_WIDTH * length
+    r_t = model.rest_world_rot[fj].T
+    cache[side] = {"heel": r_t @ (heel - ankle), "ball_medial": r_t @ (ball + w * lateral - ankle),
+                   "ball_lateral": r_t @ (ball - w * lateral - ankle)}
+    return cache[side]
+
+
+def foot_contact_points(model, world_pos: np.ndarray, world_rot: np.ndarray) -> np.ndarray:
+    """(N, 2, 6, 3) candidate contact points per pose, foot (left, right) and point.
+
+    Points (``FOOT_POINT_NAMES``): the ankle (foot joint), the toe joint (the
+    ankle-tip midpoint when the rig has no toe), the toe tip (toe link end),
+    the heel and two ball points. The heel and ball points are estimates,
+    fixed in the foot joint's frame and found from the rest pose (foot taken
+    flat on its sole, the horizontal plane through its lowest joint): the
+    heel lies on the sole ``HEEL_BACK`` (0.25) x the ankle-to-tip horizontal
+    length behind the ankle; the ball points lie beside the toe joint, at
+    ``BALL_HALF_WIDTH`` (0.2) x that length on either side, so one flat foot
+    already gives a polygon of a plausible width.
+    """
+    world_pos, world_rot = _batch(world_pos, 3), _batch(world_rot, 4)
+    feet = []
+    for side in ("left", "right"):
+        fj = model.joint[f"{side}_foot"]
+        ankle = world_pos[:, fj]
+        tip = _toe_tip(model, side, world_rot, world_pos)
+        toe = world_pos[:, model.joint[f"{side}_toe"]] if f"{side}_toe" in model.joint else (ankle + tip) / 2
+        off = _foot_offsets(model, side)
+        extra = [ankle + world_rot[:, fj] @ off[k] for k in ("heel", "ball_medial", "ball_lateral")]
+        feet.append(np.stack([ankle, toe, tip, *extra], axis=1))
+    return np.stack(feet, axis=1)
+
+
+def _batch(a: np.ndarray, ndim: int) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    return a[None] if a.ndim == ndim - 1 else a
+
+
+def _along_polyline(points: list[np.ndarray], s: np.ndarray | float) -> np.ndarray:
+    """(N, 3) point at arc-length fraction ``s`` along a per-pose polyline of (N, 3) points."""
+    pts = np.stack(points, axis=1)                       # (N, M, 3)
+    seg = np.linalg.norm(np.diff(pts, axis=1), axis=-1)  # (N, M-1)
+    cum = np.concatenate([np.zeros((len(pts), 1)), np.cumsum(seg, axis=1)], axis=1)
+    target = s * cum[:, -1]
+    k = np.clip((cum[:, 1:-1] < target[:, None]).sum(1), 0, seg.shape[1] - 1)
+    idx = np.arange(len(pts))
+    t = (target - cum[idx, k]) / np.maximum(seg[idx, k], 1e-12)
+    return pts[idx, k] + t[:, None] * (pts[idx, k + 1] - pts[idx, k])
+
+
+def segment_centres(model, world_pos: np.ndarray, world_rot: np.ndarray) -> dict[str, tuple[float, np.ndarray]]:
+    """Segment -> (mass fraction, (N, 3) world CoM) for every de Leva segment (see the module doc)."""
+    world_pos, world_rot = _batch(world_pos, 3), _batch(world_rot, 4)
+    jp = {r: world_pos[:, j] for r, j in model.joint.items()}
+    out = {}
+
+    def put(name, base, a, b):
+        _, mass, com = DE_LEVA_MALE[base]
+        out[name] = (mass, a + com * (b - a))
+
+    # trunk polyline from the hips up, through the spine/chest joints distinct at rest
+    top = jp["neck"] if "neck" in jp else jp["head"]
+    chain = [(jp["left_thigh"] + jp["right_thigh"]) / 2, *[jp[r] for r in _trunk_roles(model)], top]
+    total = sum(TRUNK_LENGTHS_MM.values())
+    lo = 0.0
+    for name in ("lower_trunk", "middle_trunk", "upper_trunk"):
+        hi = lo + TRUNK_LENGTHS_MM[name] / total
+        _, mass, com = DE_LEVA_MALE[name]  # com measured from the cranial end (hi)
+        out[name] = (mass, _along_polyline(chain, hi - com * (hi - lo)))
+        lo = hi
+    # head + neck, com measured from the vertex (the head link end)
+    head_end = link_end(model, "head", world_rot, world_pos)
+    _, mass, com = DE_LEVA_MALE["head"]
+    out["head"] = (mass, jp["head"] if head_end is None else head_end + com * (top - head_end))
+    for side in ("left", "right"):
+        s = side + "_"
+        put(s + "upper_arm", "upper_arm", jp[s + "upper_arm"], jp[s + "forearm"])
+        put(s + "forearm", "forearm", jp[s + "forearm"], jp[s + "hand"])
+        hand_end = link_end(model, s + "hand", world_rot, world_pos)
+        put(s + "hand", "hand", jp[s + "hand"], jp[s + "hand"] if hand_end is None else hand_end)
+        put(s + "thigh", "thigh", jp[s + "thigh"], jp[s + "shin"])
+        put(s + "shank", "shank", jp[s + "shin"], jp[s + "foot"])
+        heel = jp[s + "foot"] + world_rot[:, model.joint[s + "foot"]] @ _foot_offsets(model, side)["heel"]
+        put(s + "foot", "foot", heel, _toe_tip(model, side, world_rot, world_pos))
+    return out
+
+
+def _trunk_roles(model) -> list[str]:
+    """The spine/chest roles that lie apart, at rest, from the hip centre, each other and the trunk top."""
+    rest = model.rest_world_pos
+    tol = 1e-3 * model.leg_length
+    top = rest[model.joint["neck" if "neck" in model.joint else "head"]]
+    kept, last = [], (rest[model.joint["left_thigh"]] + rest[model.joint["right_thigh"]]) / 2
+    for r in ("spine", "chest"):
+        if r in model.joint:
+            p = rest[model.joint[r]]
+            if np.linalg.norm(p - last) > tol and np.linalg.norm(p - top) > tol:
+                kept.append(r)
+                last = p
+    return kept
+
+
+def hand_point(model, world_pos: np.ndarray, world_rot: np.ndarray, hand: str | None = None) -> np.ndarray:
+    """(N, 3) where a carried load sits: the midpoint of both hand link ends, or one hand's (``"left"``/``"right"``)."""
+    world_pos, world_rot = _batch(world_pos, 3), _batch(world_rot, 4)
+    sides = ("left", "right") if hand is None else (hand,)
+    ends = []
+    for side in sides:
+        e = link_end(model, f"{side}_hand", world_rot, world_pos)
+        ends.append(world_pos[:, model.joint[f"{side}_hand"]] if e is None else e)
+    return np.mean(ends, axis=0)
+
+
+def centre_of_mass(model, world_pos: np.ndarray, world_rot: np.ndarray, *, body_mass: float = 1.0,
+                   load: float | dict | None = None) -> np.ndarray:
+    """(N, 3) whole-body centre of mass (file units) of N poses, optionally with a carried load.
+
+    Args:
+        model: the ``BodyModel``.
+        world_pos, world_rot: the skeleton's world positions (N, J, 3) and
+            rotations (N, J, 3, 3) (a single pose without the N axis is accepted).
+        body_mass: body mass (kg, or any unit shared with ``load``).
+        load: a carried load held at the hands (see ``hand_point``): a float is
+            its mass as a fraction of body mass; a dict ``{"mass": m}``
+            gives its mass in ``body_mass``'s unit, with optional
+            ``"body_mass"`` (overrides the argument) and ``"hand"``
+            (``"left"``/``"right"``: one hand instead of both).
+    """
+    world_pos, world_rot = _batch(world_pos, 3), _batch(world_rot, 4)
+    segs = segment_centres(model, world_pos, world_rot)
+    com = sum(m * c for m, c in segs.values()) / sum(m for m, _ in segs.values())
+    if load is None:
+        return com
+    hand = None
+    if isinstance(load, dict):
+        body_mass = float(load.get("body_mass", body_mass))
+        hand = load.get("hand")
+        frac = float(load["mass"]) / body_mass
+    else:
+        frac = float(load)
+    if frac < 0:
+        raise ValueError("a load's mass must not be negative")
+    return (com + frac * hand_point(model, world_pos, world_rot, hand)) / (1.0 + frac)
+
+
+# --- support polygon and margin ------------------------------------------------------
+
+
+def support_polygon(foot_points, ground: float | None = None, tolerance: float = 1.0,
+                    buffer: float | None = None) -> np.ndarray:
+    """(K, 2) convex support polygon in the ground plane (X, Z), counter-clockwise.
+
+    Args:
+        foot_points: (F, P, 3) points per foot of one pose (or a list of
+            (P_f, 3) arrays), e.g. ``foot_contact_points(...)[n]``.
+        ground: the ground height (y); None = the lowest foot point.
+        tolerance: a point is in contact when it lies within ``tolerance`` of
+            the ground; a foot supports when its lowest point does. The
+            polygon is the convex hull of the contact points (so a heel off
+            the ground leaves only the ball and toe) of all supporting feet.
+        buffer: half-width given to a degenerate support (default
+            ``tolerance / 2``): a single point becomes a square of half-side
+            ``buffer``, collinear points a rectangle ``buffer`` either side of
+            the segment they span.
+
+    Returns:
+        (K, 2) vertices in (x, z), counter-clockwise; (0, 2) when no foot
+        supports (an airborne pose; its margin is -inf).
+    """
+    feet = [np.asarray(f, dtype=float).reshape(-1, 3) for f in foot_points]
+    if ground is None:
+        ground = min(f[:, 1].min() for f in feet)
+    contact = [f[f[:, 1] - ground <= tolerance] for f in feet if f[:, 1].min() - ground <= tolerance]
+    if not contact:
+        return np.zeros((0, 2))
+    pts = np.concatenate(contact)[:, [0, 2]]
+    buffer = tolerance / 2 if buffer is None else buffer
+    try:
+        hull = ConvexHull(pts)
+        poly = pts[hull.vertices]
+        if _area(poly) > 1e-6 * max(buffer, 1e-9) * max(np.ptp(pts, axis=0).max(), 1e-9):
+            return poly
+    except (QhullError, ValueError):
+        pass
+    return _buffered_segment(pts, buffer)
+
+
+def _area(poly: np.ndarray) -> float:
+    x, z = poly[:, 0], poly[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(z, -1)) - np.dot(np.roll(x, -1), z))
+
+
+def _buffered_segment(pts: np.ndarray, buffer: float) -> np.ndarray:
+    """Counter-clockwise rectangle around the segment spanned by (nearly) collinear points."""
+    centre = pts.mean(0)
+    d = pts - centre
+    if np.abs(d).max() < 1e-12:
+        u = np.array([1.0, 0.0])
+    else:
+        u = np.linalg.svd(d, full_matrices=False)[2][0]
+    v = np.array([-u[1], u[0]])
+    t = d @ u
+    a, b = centre + t.min() * u, centre + t.max() * u
+    a, b = a - buffer * u, b + buffer * u
+    poly = np.array([a - buffer * v, b - buffer * v, b + buffer * v, a + buffer * v])
+    return poly if _area(poly) > 0 else poly[::-1]
+
+
+def support_polygons(foot_points: np.ndarray, ground: float | None = None, tolerance: float = 1.0,
+                     buffer: float | None = None) -> list[np.ndarray]:
+    """``support_polygon`` of each pose of (N, F, P, 3) foot points (``ground`` None: per pose)."""
+    return [support_polygon(f, ground, tolerance, buffer) for f in foot_points]
+
+
+def _signed_distance(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """(N,) signed distance of (N, 2) points to a convex counter-clockwise polygon, positive inside."""
+    if len(poly) == 0:
+        return np.full(len(p), -np.inf)
+    a, b = poly, np.roll(poly, -1, axis=0)             # edges a -> b, (K, 2)
+    e = b - a
+    rel = p[:, None, :] - a[None]                      # (N, K, 2)
+    ee = np.maximum((e * e).sum(-1), 1e-300)
+    t = np.clip((rel * e).sum(-1) / ee, 0.0, 1.0)
+    dist = np.linalg.norm(rel - t[..., None] * e, axis=-1).min(1)
+    cross = e[None, :, 0] * rel[..., 1] - e[None, :, 1] * rel[..., 0]
+    inside = (cross >= 0).all(1)
+    return np.where(inside, dist, -dist)
+
+
+def support_margin(com: np.ndarray, polygon: np.ndarray | Sequence[np.ndarray]) -> float | np.ndarray:
+    """Signed XZ distance (file units) from the CoM's ground projection to the polygon's boundary.
+
+    Positive inside, negative outside, -inf for an empty polygon.
+    ``com`` is (3,) (or (2,) already in (x, z)) -> float, or (N, 3) / (N, 2) ->
+    (N,), against one (K, 2) polygon or a sequence of N polygons (one per pose).
+    """
+    com = np.asarray(com, dtype=float)
+    single = com.ndim == 1
+    c = np.atleast_2d(com)
+    p = c[:, [0, 2]] if c.shape[1] == 3 else c
+    if isinstance(polygon, np.ndarray) and polygon.ndim == 2:
+        out = _signed_distance(p, polygon)
+    else:
+        if len(polygon) != len(p):
+            raise ValueError(f"{len(polygon)} polygons for {len(p)} centres of mass")
+        out = np.array([_signed_distance(p[i:i + 1], np.asarray(poly))[0] for i, poly in enumerate(polygon)])
+    return float(out[0]) if single else out
+
+
+def balance_cost(margin: float | np.ndarray, scale: float) -> float | np.ndarray:
+    """``B_p`` from the support margin: ``softplus(-margin / scale)``.
+
+    ~0 (``exp(-margin/scale)``) deep inside the support, ln 2 on its edge, and
+    growing linearly (``-margin / scale``) outside, smooth and strictly
+    decreasing in the margin everywhere, so a search is always pushed toward
+    the support's interior yet barely cares once it is well inside. An
+    airborne pose (margin -inf) costs +inf. ``scale`` is in file units
+    (``default_scale(model)`` = 5% of the leg length).
+    """
+    if scale <= 0:
+        raise ValueError("scale must be positive")
+    out = np.logaddexp(0.0, -np.asarray(margin, dtype=float) / scale)
+    return float(out) if np.ndim(out) == 0 else out

@@ -1,0 +1,158 @@
+"""Balance (centre of mass, support polygon, B_p) on real CMU clips."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core import balance as B
+from core.bvh import read_bvh
+from core.cli import character_model
+
+CLIPS = {"pickup": "cmu_115_02_pickup_box_bend_waist_30fps.bvh", "squat": "cmu_115_06_pickup_box_bend_knees_30fps.bvh"}
+
+
+@pytest.fixture(scope="module", params=sorted(CLIPS))
+def clip_data(request, shared_data):
+    clip = read_bvh(shared_data / CLIPS[request.param])
+    model = character_model(clip)[0]
+    rot, pos = clip.to_motion().world()
+    return request.param, model, rot, pos
+
+
+@pytest.fixture(scope="module")
+def pickup(shared_data):
+    clip = read_bvh(shared_data / CLIPS["pickup"])
+    model = character_model(clip)[0]
+    rot, pos = clip.to_motion().world()
+    return model, rot, pos
+
+
+def test_mass_fractions_sum_to_one():
+    fr = B.mass_fractions()
+    assert sum(fr.values()) == pytest.approx(1.0, abs=1e-12)
+    assert len(fr) == 4 + 2 * 6
+    # the three trunk parts add up to de Leva's whole trunk (0.4346)
+    assert sum(fr[k] for k in ("upper_trunk", "middle_trunk", "lower_trunk")) == pytest.approx(0.4346, abs=1e-12)
+
+
+def test_segment_centres_cover_the_table(pickup):
+    model, rot, pos = pickup
+    segs = B.segment_centres(model, pos[:3], rot[:3])
+    assert set(segs) == set(B.mass_fractions())
+    assert sum(m for m, _ in segs.values()) == pytest.approx(1.0)
+    for _, c in segs.values():
+        assert c.shape == (3, 3) and np.isfinite(c).all()
+
+
+def test_standing_com_height_and_between_feet(pickup):
+    model, rot, pos = pickup
+    com = B.centre_of_mass(model, pos[:1], rot[:1])[0]
+    height = B.link_end(model, "head", rot[:1], pos[:1])[0, 1]
+    frac = com[1] / height
+    assert 0.54 < frac < 0.60, frac  # published ~0.55-0.57 of standing height
+    # horizontally between the two ankles: its XZ projection lies near the ankle-ankle segment's span
+    la, ra = pos[0, model.joint["left_foot"], [0, 2]], pos[0, model.joint["right_foot"], [0, 2]]
+    d = ra - la
+    t = np.dot(com[[0, 2]] - la, d) / np.dot(d, d)
+    assert 0.2 < t < 0.8, t
+    assert com[1] > pos[0, model.joint["left_shin"], 1]  # above the knees
+
+
+def test_com_inside_support_on_both_feet_clips(clip_data):
+    name, model, rot, pos = clip_data
+    com = B.centre_of_mass(model, pos, rot)
+    polys = B.support_polygons(B.foot_contact_points(model, pos, rot), None, B.default_tolerance(model))
+    margin = B.support_margin(com, polys)
+    assert margin.shape == (len(pos),)
+    assert (margin > 0).mean() >= 0.95, (name, (margin > 0).mean())
+    assert margin[0] > 0
+    # both feet stay on the ground: every polygon spans both feet (wider than one foot's breadth)
+    width = np.array([np.ptp(p[:, 1]) for p in polys])
+    foot_gap = np.abs(pos[:, model.joint["left_foot"], 2] - pos[:, model.joint["right_foot"], 2])
+    assert (width > 0.8 * foot_gap).all()
+
+
+def test_load_at_hands_moves_com_toward_hands(pickup):
+    model, rot, pos = pickup
+    com = B.centre_of_mass(model, pos, rot)
+    hands = B.hand_point(model, pos, rot)
+    loaded = B.centre_of_mass(model, pos, rot, body_mass=70.0, load={"mass": 20.0})
+    assert np.allclose(loaded, B.centre_of_mass(model, pos, rot, load=20.0 / 70.0))
+    before = np.linalg.norm(hands - com, axis=1)
+    after = np.linalg.norm(hands - loaded, axis=1)
+    assert (after < before - 1e-6).all()
+    # exactly the weighted mean with the hand point
+    assert np.allclose(loaded, (70 * com + 20 * hands) / 90)
+    right = B.centre_of_mass(model, pos, rot, load={"mass": 20.0, "body_mass": 70.0, "hand": "right"})
+    rh = B.hand_point(model, pos, rot, "right")
+    assert (np.linalg.norm(rh - right, axis=1) < np.linalg.norm(rh - loaded, axis=1)).all()
+
+
+def test_lifted_foot_stops_supporting_and_shrinks_polygon(pickup):
+    model, rot, pos = pickup
+    feet = B.foot_contact_points(model, pos[:1], rot[:1])[0]
+    tol = B.default_tolerance(model)
+    both = B.support_polygon(feet, None, tol)
+    lifted = feet.copy()
+    lifted[0, :, 1] += 5 * tol
+    one = B.support_polygon(lifted, None, tol)
+    # only the right foot's points remain
+    right_xz = feet[1][:, [0, 2]]
+    assert all(np.min(np.linalg.norm(right_xz - v, axis=1)) < 1e-9 for v in one)
+    assert B._area(one) < 0.5 * B._area(both)
+    assert B._area(one) > 0
+
+
+def test_degenerate_supports_are_buffered():
+    line = np.array([[[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [1.0, 0.0, 0.0]]])
+    poly = B.support_polygon(line, None, tolerance=0.2, buffer=0.1)
+    assert B._area(poly) == pytest.approx(2.2 * 0.2)
+    assert B.support_margin(np.array([1.0, 5.0, 0.0]), poly) == pytest.approx(0.1)
+    point = B.support_polygon([np.array([[3.0, 0.0, 4.0]])], None, tolerance=1.0, buffer=0.5)
+    assert B._area(point) == pytest.approx(1.0)
+    assert len(B.support_polygon(line, ground=-1.0, tolerance=0.5)) == 0
+    assert B.support_margin(np.zeros(3), np.zeros((0, 2))) == -np.inf
+
+
+def test_margin_sign_flips_leaving_a_square():
+    square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])  # counter-clockwise in (x, z)
+    feet = np.array([[[x, 0.0, z] for x, z in square]])
+    assert B._area(B.support_polygon(feet, 0.0, 0.1)) == pytest.approx(4.0)
+    xs = np.array([1.0, 1.5, 1.9, 2.0, 2.3, 3.0])
+    com = np.stack([xs, np.full_like(xs, 7.0), np.full_like(xs, 1.0)], axis=1)
+    m = B.support_margin(com, B.support_polygon(feet, 0.0, 0.1))
+    assert np.allclose(m, [1.0, 0.5, 0.1, 0.0, -0.3, -1.0])
+    corner = B.support_margin(np.array([3.0, 0.0, 3.0]), square)
+    assert corner == pytest.approx(-np.sqrt(2))
+    assert B.support_margin(np.array([0.5, 0.5]), square) == pytest.approx(0.5)
+
+
+def test_balance_cost_monotone_decreasing():
+    m = np.linspace(-5, 5, 201)
+    c = B.balance_cost(m, 0.5)
+    assert (np.diff(c) < 0).all()
+    assert c[-1] < 1e-3 and c[0] > 9.0
+    assert B.balance_cost(0.0, 1.0) == pytest.approx(np.log(2))
+    assert B.balance_cost(-np.inf, 1.0) == np.inf
+    with pytest.raises(ValueError):
+        B.balance_cost(0.0, 0.0)
+
+
+def test_vectorised_equals_per_frame(clip_data):
+    _, model, rot, pos = clip_data
+    idx = np.arange(0, len(pos), 7)
+    com = B.centre_of_mass(model, pos[idx], rot[idx], load=0.2)
+    feet = B.foot_contact_points(model, pos[idx], rot[idx])
+    tol = B.default_tolerance(model)
+    polys = B.support_polygons(feet, None, tol)
+    margins = B.support_margin(com, polys)
+    for k, i in enumerate(idx):
+        c1 = B.centre_of_mass(model, pos[i], rot[i], load=0.2)
+        assert np.allclose(c1[0], com[k])
+        f1 = B.foot_contact_points(model, pos[i], rot[i])[0]
+        assert np.allclose(f1, feet[k])
+        assert B.support_margin(c1[0], B.support_polygon(f1, None, tol)) == pytest.approx(margins[k])
+    # one polygon for many points equals point by point
+    many = B.support_margin(com, polys[0])
+    assert np.allclose(many, [B.support_margin(c, polys[0]) for c in com])
