@@ -152,6 +152,21 @@ def test_estimated_mu_prefers_the_real_performers_motion(clips):
         assert est[p][:3].sum() > base[p][:3].sum(), p
 
 
+
+def test_estimated_mu_is_closer_to_the_other_take_on_moving_joints(clips):
+    m, q_ref = clips["115_02"]
+    _, q_truth = clips["115_10"]
+    idx = np.concatenate(list(part_dofs(m).values()))
+    mu = estimate_mu(q_ref, REF_FRAMES)[:, idx]
+    dq = estimate_mu(q_truth, TRUTH_FRAMES)[:, idx]
+    err_est, err_zero = np.abs(wrap(dq - mu)), np.abs(dq)
+    # measured: closer for 88% of the (pair, joint) the other take moves > 5°, 93% > 10°, 98% > 20°
+    moving = err_zero > np.radians(10)
+    assert moving.sum() > 30
+    assert np.mean(err_est[moving] < err_zero[moving]) > 0.85
+    # rms joint error 10.6° with estimated μ against 28.9° with μ = 0
+    assert np.sqrt(np.mean(err_est ** 2)) < 0.5 * np.sqrt(np.mean(err_zero ** 2))
+
 def test_reward_peaks_at_mu(clips):
     m, q = clips["115_02"]
     parts = part_dofs(m)
@@ -230,6 +245,24 @@ def test_sigma_on_the_reference_clip(clips):
     assert sigma[0, flex] > np.radians(20)
     assert sigma[4, flex] < np.radians(5)
 
+
+
+def test_estimated_sigma_explains_the_other_take_better(clips):
+    """Held-out check: the log-likelihood of 115_10's own displacements under N(μ, σ).
+
+    Same mean σ (σ_c), so the gain is the per-joint allocation alone.
+    Measured (σ_c = 0.2, floor = 0.05, ±2 frames): 280 with estimated σ
+    against 67 with constant σ_c.
+    """
+    m, q_ref = clips["115_02"]
+    _, q_truth = clips["115_10"]
+    idx = np.concatenate(list(part_dofs(m).values()))
+    mu = estimate_mu(q_ref, REF_FRAMES)
+    dq = estimate_mu(q_truth, TRUTH_FRAMES)
+    sigma = estimate_sigma(q_ref, REF_FRAMES, sigma_c=0.2, floor=0.05)
+    ll_est = np.log(gaussian(wrap(dq - mu), 0.0, sigma)[:, idx]).sum()
+    ll_const = np.log(gaussian(wrap(dq - mu), 0.0, 0.2)[:, idx]).sum()
+    assert ll_est > ll_const + 100
 
 def test_sigma_from_several_clips_adds_take_to_take_variation(clips):
     _, q2 = clips["115_02"]
