@@ -36,8 +36,9 @@ Mapping onto model roles (world positions of the skeleton):
 - trunk: the polyline hip centre (mean of the thigh joints) -> ``spine`` ->
   ``chest`` -> top of the trunk (those mapped and distinct), so trunk flexion
   moves the trunk's mass. The three de Leva sub-segments are placed along it
-  by arc length with de Leva's male lengths (lower 145.7, middle 215.5,
-  upper 170.7 mm of 531.9 mm), each CoM at its own fraction.
+  by arc length with de Leva's male sub-segment lengths (lower 145.7,
+  middle 215.5, upper 170.7 mm of 531.9 mm; the paper's Table 1, quoted from
+  the paper, not from the BMC file), each CoM at its own fraction.
 - upper arm ``upper_arm -> forearm``, forearm ``forearm -> hand``, hand
   ``hand -> hand link end`` (the wrist when the hand has no link), thigh
   ``thigh -> shin``, shank ``shin -> foot``, foot from the heel estimate (see
@@ -130,7 +131,7 @@ def _foot_offsets(model, side: str) -> dict[str, np.ndarray]:
     The rest pose is taken as standing with the foot flat: the sole is the
     horizontal plane through the lowest of the ankle, toe joint and toe tip.
     """
-    cache = model.__dict__.setdefault("_balance_foot_offsets", {})
+    cache = model.__dict__.setdefault("_balance_foot_offsets", {})  # per side, on the model
     if side in cache:
         return cache[side]
     rot, pos = model.rest_world_rot[None], model.rest_world_pos[None]
@@ -146,7 +147,7 @@ def _foot_offsets(model, side: str) -> dict[str, np.ndarray]:
     fwd /= length
     lateral = np.cross(fwd, [0.0, 1.0, 0.0])  # sign does not matter: both sides get a point
     heel = np.array([ankle[0], sole, ankle[2]]) - HEEL_BACK * length * fwd
-    ball = np.array([toe[0], sole if toe[1] - sole < 1e-9 else toe[1], toe[2]])
+    ball = toe
     w = BALL_HALF_WIDTH * length
     r_t = model.rest_world_rot[fj].T
     cache[side] = {"heel": r_t @ (heel - ankle), "ball_medial": r_t @ (ball + w * lateral - ankle),
@@ -295,7 +296,7 @@ def centre_of_mass(model, world_pos: np.ndarray, world_rot: np.ndarray, *, body_
 # --- support polygon and margin ------------------------------------------------------
 
 
-def support_polygon(foot_points, ground: float | None = None, tolerance: float = 1.0,
+def support_polygon(foot_points, ground: float | None, tolerance: float,
                     buffer: float | None = None) -> np.ndarray:
     """(K, 2) convex support polygon in the ground plane (X, Z), counter-clockwise.
 
@@ -304,7 +305,8 @@ def support_polygon(foot_points, ground: float | None = None, tolerance: float =
             (P_f, 3) arrays), e.g. ``foot_contact_points(...)[n]``.
         ground: the ground height (y); None = the lowest foot point.
         tolerance: a point is in contact when it lies within ``tolerance`` of
-            the ground; a foot supports when its lowest point does. The
+            the ground (file units; ``default_tolerance(model)`` = 5% of the leg
+            length); a foot supports when its lowest point does. The
             polygon is the convex hull of the contact points (so a heel off
             the ground leaves only the ball and toe) of all supporting feet.
         buffer: half-width given to a degenerate support (default
@@ -355,7 +357,7 @@ def _buffered_segment(pts: np.ndarray, buffer: float) -> np.ndarray:
     return poly if _area(poly) > 0 else poly[::-1]
 
 
-def support_polygons(foot_points: np.ndarray, ground: float | None = None, tolerance: float = 1.0,
+def support_polygons(foot_points: np.ndarray, ground: float | None, tolerance: float,
                      buffer: float | None = None) -> list[np.ndarray]:
     """``support_polygon`` of each pose of (N, F, P, 3) foot points (``ground`` None: per pose)."""
     return [support_polygon(f, ground, tolerance, buffer) for f in foot_points]
