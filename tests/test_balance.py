@@ -156,3 +156,32 @@ def test_vectorised_equals_per_frame(clip_data):
     # one polygon for many points equals point by point
     many = B.support_margin(com, polys[0])
     assert np.allclose(many, [B.support_margin(c, polys[0]) for c in com])
+
+
+def test_raised_heels_leave_the_polygon(shared_data):
+    """115_06 squats onto the balls of the feet: frames with both heels up keep only ball/toe contacts."""
+    clip = read_bvh(shared_data / CLIPS["squat"])
+    model = character_model(clip)[0]
+    rot, pos = clip.to_motion().world()
+    feet = B.foot_contact_points(model, pos, rot)
+    tol = B.default_tolerance(model)
+    heel = B.FOOT_POINT_NAMES.index("heel")
+    ground = feet[..., 1].min(axis=(1, 2))
+    up = (feet[:, :, heel, 1] - ground[:, None] > tol).all(1)
+    assert up.any()  # the clip really has such frames
+    for i in np.where(up)[0]:
+        poly = B.support_polygon(feet[i], None, tol)
+        heels = feet[i, :, heel][:, [0, 2]]
+        assert all(np.linalg.norm(heels - v, axis=1).min() > 1e-9 for v in poly)
+
+
+def test_bending_at_the_waist_moves_com_forward_of_the_hips(pickup):
+    """115_02 bends the trunk down: the trunk's mass moves the CoM forward of the hip centre."""
+    model, rot, pos = pickup
+    com = B.centre_of_mass(model, pos, rot)
+    hips = (pos[:, model.joint["left_thigh"]] + pos[:, model.joint["right_thigh"]]) / 2
+    fwd = model.body_frame(pos[:1])[0][:, 2] * np.array([1.0, 0.0, 1.0])
+    fwd /= np.linalg.norm(fwd)
+    ahead = (com - hips) @ fwd
+    bent = int(np.argmin(B.link_end(model, "head", rot, pos)[:, 1]))
+    assert ahead[bent] > ahead[0] + 0.1 * model.leg_length, (ahead[0], ahead[bent])
