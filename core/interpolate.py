@@ -1,0 +1,152 @@
+"""Keyframe interpolation in the body model's DOF space.
+
+``interpolate_keyframes`` fills every frame between sparse keyframe poses
+(model DOF vectors ``q``, see ``model``) so an animator's blocking, or a
+solver's keyed poses, becomes a dense clip.
+
+Method
+------
+1. **Unwrap angles along the keyframes.** Each angle DOF's step from one key
+   to the next is the *wrapped* difference in (-pi, pi], accumulated from the
+   first key, so a DOF keyed at +179 deg then -179 deg travels the 2 deg
+   through +-180 deg, never the 358 deg through 0. (Translations, in file
+   units, are left as they are.)
+2. **Shape-preserving monotone cubic per DOF** over frame times
+   (``scipy.interpolate.PchipInterpolator``, Fritsch-Carlson slopes): C1
+   smooth, and on every key interval monotone between the two keys, so it
+   never overshoots them. A DOF therefore never leaves the range spanned by
+   its two neighbouring keyframes, and so never passes a joint limit the
+   keyframes respect (unlike a natural or Catmull-Rom spline, which bulges
+   past the keys). Two keyframes degenerate to linear interpolation.
+3. **Guards.** Each in-between value is clipped to its bracketing keys' range
+   (exact arithmetic guard for step 2), then to the joint limits, then angles
+   are wrapped back to (-pi, pi]. Keyframe rows are returned exactly as given.
+
+Why not quaternion slerp per joint: the model's DOF are anatomical
+swing-twist components (rotation-vector components about body axes) whose
+limits are boxes in that space, and hinges (elbow, knee) are 1-DOF. Any
+in-between of box-bounded values stays in the box, so interpolating the DOF
+keeps every in-between pose inside the limits and keeps hinges hinges (the
+forearm only ever turns about its hinge axis). Slerping each joint's
+rotation instead follows the shortest arc on SO(3), which between two legal
+swing-twist poses can leave the box (e.g. mix swing into twist), add
+off-axis rotation to a hinge, and would need re-projection onto the model
+afterwards; and it interpolates only pairwise (no C1 continuity across
+keys) unless replaced by a squad-type spline, which again overshoots.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from .model import BodyModel
+
+TWO_PI = 2.0 * np.pi
+
+
+def wrap_angle(x: np.ndarray) -> np.ndarray:
+    """Angles (radians) wrapped to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - np.asarray(x, dtype=float), TWO_PI)
+
+
+def _check_frames(frames) -> np.ndarray:
+    f = np.asarray(frames)
+    if f.ndim != 1:
+        raise ValueError(f"frames must be a 1-D sequence of frame numbers, got shape {f.shape}")
+    if len(f) == 0:
+        raise ValueError("frames is empty: at least one keyframe is needed")
+    if not np.issubdtype(f.dtype, np.integer):
+        if not np.issubdtype(f.dtype, np.number) or np.issubdtype(f.dtype, np.complexfloating):
+            raise ValueError(f"frames must be integers, got dtype {f.dtype}")
+        if not np.all(np.isfinite(f)) or np.any(f != np.round(f)):
+            raise ValueError("frames must be whole frame numbers (integers)")
+    f = f.astype(np.int64)
+    steps = np.diff(f)
+    if np.any(steps <= 0):
+        i = int(np.argmax(steps <= 0))
+        raise ValueError(f"frames must be strictly increasing: frames[{i}] = {f[i]} is followed by "
+                         f"frames[{i + 1}] = {f[i + 1]}")
+    return f
+
+
+def _limit(value, name: str, d: int) -> np.ndarray:
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (d,)) if np.ndim(value) == 0 \
+        else np.asarray(value, dtype=float)
+    if arr.shape != (d,):
+        raise ValueError(f"{name} must have shape ({d},) to match q_keys' {d} DOF, got {arr.shape}")
+    return arr
+
+
+def interpolate_keyframes(frames, q_keys, model: BodyModel | None = None, *, lower=None, upper=None,
+                          angular=None) -> np.ndarray:
+    """Every frame's DOF vector from the first keyframe to the last.
+
+    Args:
+        frames: (T,) integer frame numbers of the keys, strictly increasing.
+        q_keys: (T, D) model DOF vectors at those frames (``q[:, :3]`` root
+            translation in file units, then angles in radians).
+        model: the body model; gives the default limits and requires
+            ``D == model.dof``.
+        lower, upper: (D,) limits (or scalars) overriding the model's;
+            ``+-inf`` = unlimited. Without a model and without these, nothing
+            is clipped.
+        angular: (D,) bools, which DOF are angles (unwrapped and wrapped to
+            (-pi, pi]); default the DOF layout's: every column but the first
+            three (root translation).
+
+    Returns:
+        (frames[-1] - frames[0] + 1, D) array; row ``i`` is frame
+        ``frames[0] + i``; keyframe rows equal ``q_keys`` exactly.
+
+    See the module docstring for the method (angle unwrapping, then a
+    monotone PCHIP cubic per DOF, then limit clipping and wrapping).
+
+    Raises:
+        ValueError: frames not 1-D integers strictly increasing, ``q_keys``
+            not (len(frames), D) finite numbers, ``D`` not the model's DOF, or
+            limits / ``angular`` of the wrong shape.
+    """
+    f = _check_frames(frames)
+    q = np.asarray(q_keys, dtype=float)
+    if q.ndim != 2:
+        raise ValueError(f"q_keys must be a 2-D (keyframes, DOF) array, got shape {q.shape}")
+    if q.shape[0] != len(f):
+        raise ValueError(f"q_keys has {q.shape[0]} rows but frames has {len(f)} keyframes (shape mismatch)")
+    d = q.shape[1]
+    if model is not None and d != model.dof:
+        raise ValueError(f"q_keys has {d} DOF columns but the model has {model.dof} (shape mismatch)")
+    if not np.all(np.isfinite(q)):
+        raise ValueError("q_keys contains NaN or infinite values")
+    lo = _limit(lower if lower is not None else (model.lower if model is not None else -np.inf), "lower", d)
+    hi = _limit(upper if upper is not None else (model.upper if model is not None else np.inf), "upper", d)
+    if np.any(lo > hi):
+        raise ValueError(f"lower > upper for DOF {np.flatnonzero(lo > hi).tolist()}")
+    if angular is None:
+        ang = np.arange(d) >= 3
+    else:
+        ang = np.asarray(angular, dtype=bool)
+        if ang.shape != (d,):
+            raise ValueError(f"angular must have shape ({d},) to match q_keys' {d} DOF, got {ang.shape}")
+
+    # 1. unwrap angles along the keys: each step is the wrapped difference; u_k = q_k + 2 pi n_k exactly
+    u = q.copy()
+    if len(q) > 1 and ang.any():
+        path = q[:1, ang] + np.concatenate([np.zeros((1, ang.sum())),
+                                            np.cumsum(wrap_angle(np.diff(q[:, ang], axis=0)), axis=0)])
+        u[:, ang] = q[:, ang] + TWO_PI * np.round((path - q[:, ang]) / TWO_PI)
+
+    t_key = (f - f[0]).astype(float)
+    t = np.arange(f[-1] - f[0] + 1, dtype=float)
+    if len(f) == 1:
+        return q.copy()
+    # 2. monotone cubic per DOF (two keys: PCHIP's slopes are the chord, i.e. linear)
+    out = PchipInterpolator(t_key, u, axis=0, extrapolate=False)(t)
+    # 3. guards: stay within the bracketing keys (in unwrapped space), the limits, then wrap
+    seg = np.clip(np.searchsorted(t_key, t, side="right") - 1, 0, len(f) - 2)
+    a, b = u[seg], u[seg + 1]
+    out = np.clip(out, np.minimum(a, b), np.maximum(a, b))
+    out = np.clip(out, lo, hi)
+    out[:, ang] = wrap_angle(out[:, ang])
+    out[f - f[0]] = q
+    return out

@@ -1,0 +1,187 @@
+"""Keyframe interpolation in DOF space, on a real retargeted clip and edge cases."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from core.bvh import read_bvh
+from core.cli import character_model
+from core.interpolate import interpolate_keyframes, wrap_angle
+from core.retarget import retarget
+
+CMU_02 = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
+KEYS = np.array([0, 12, 24, 40, 56, 72, 90])
+
+
+@pytest.fixture(scope="module")
+def clip_q(shared_data):
+    """(model, q) of 115_02 retargeted onto its own skeleton."""
+    clip = read_bvh(shared_data / CMU_02)
+    model, _ = character_model(clip)
+    q = retarget(clip.to_motion(), model, model).q
+    assert len(q) > KEYS[-1]
+    return model, q
+
+
+@pytest.fixture(scope="module")
+def interpolated(clip_q):
+    model, q = clip_q
+    return interpolate_keyframes(KEYS, q[KEYS], model)
+
+
+def in_betweens():
+    return np.setdiff1d(np.arange(KEYS[0], KEYS[-1] + 1), KEYS)
+
+
+def joint_angle_errors(model, a, b):
+    """(N, roles) geodesic angle (degrees) between each joint's local rotation in poses a and b."""
+    out = []
+    for r in model.roles:
+        ra, rb = model.compose(r, a[:, model.slices[r]]), model.compose(r, b[:, model.slices[r]])
+        cos = (np.trace(np.swapaxes(ra, -1, -2) @ rb, axis1=-2, axis2=-1) - 1) / 2
+        out.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+    return np.stack(out, 1)
+
+
+def test_keys_reproduced_and_row_count(clip_q, interpolated):
+    model, q = clip_q
+    assert interpolated.shape == (KEYS[-1] - KEYS[0] + 1, model.dof)
+    np.testing.assert_array_equal(interpolated[KEYS - KEYS[0]], q[KEYS])
+    # a keyframe list not starting at 0: row i is frame frames[0] + i
+    sub = KEYS[2:5]
+    out = interpolate_keyframes(sub, q[sub], model)
+    assert out.shape == (sub[-1] - sub[0] + 1, model.dof)
+    np.testing.assert_array_equal(out[sub - sub[0]], q[sub])
+    np.testing.assert_array_equal(out, interpolate_keyframes(sub + 1000, q[sub], model))  # only spacing matters
+
+
+def test_no_overshoot_and_within_limits(clip_q, interpolated):
+    model, q = clip_q
+    keys = q[KEYS]
+    for i, (a, b) in enumerate(itertools.pairwise(KEYS)):
+        seg = interpolated[a + 1:b]
+        ka, kb = keys[i], keys[i + 1]
+        # angles: measured from the first key the short way round; translations as they are
+        step = kb - ka
+        step[3:] = wrap_angle(step[3:])
+        rel = seg - ka
+        rel[:, 3:] = wrap_angle(rel[:, 3:])
+        lo, hi = np.minimum(0, step), np.maximum(0, step)
+        assert np.all((rel >= lo - 1e-12) & (rel <= hi + 1e-12)), (a, b)
+    finite = np.isfinite(model.lower)
+    assert finite.sum() >= 40
+    assert np.all(interpolated[:, finite] >= model.lower[finite])
+    assert np.all(interpolated[:, finite] <= model.upper[finite])
+    assert np.all((interpolated[:, 3:] > -np.pi) & (interpolated[:, 3:] <= np.pi))
+
+
+def test_close_to_real_in_betweens(clip_q, interpolated):
+    """In-between poses follow the real clip: mean joint-angle error (measured 4.1 deg, DOF 3.3 deg)."""
+    model, q = clip_q
+    idx = in_betweens()
+    geodesic = joint_angle_errors(model, interpolated[idx], q[idx]).mean()
+    dof = np.degrees(np.abs(wrap_angle(interpolated[idx, 3:] - q[idx, 3:]))).mean()
+    # per-DOF linear interpolation (the short way round) as a baseline
+    unwrapped = q[KEYS].copy()
+    unwrapped[:, 3:] = np.unwrap(unwrapped[:, 3:], axis=0)
+    linear = np.stack([np.interp(np.arange(KEYS[-1] + 1), KEYS, unwrapped[:, j]) for j in range(model.dof)], 1)
+    linear_geodesic = joint_angle_errors(model, linear[idx], q[idx]).mean()
+    print(f"mean joint-angle error vs real clip: {geodesic:.2f} deg (geodesic), {dof:.2f} deg (per DOF); "
+          f"linear {linear_geodesic:.2f} deg")
+    assert geodesic < 6.0 and dof < 6.0
+    assert geodesic <= 1.05 * linear_geodesic
+    # root translation follows the real path to a few percent of the leg length
+    path_error = np.linalg.norm(interpolated[idx, :3] - q[idx, :3], axis=1).mean()
+    assert path_error < 0.1 * model.leg_length
+
+
+def test_fk_has_no_sudden_jumps(clip_q, interpolated):
+    model, q = clip_q
+    _, pos = model.forward(interpolated)
+    _, real = model.forward(q[:KEYS[-1] + 1])
+    per_frame = np.linalg.norm(np.diff(pos, axis=0), axis=-1).max(1)  # (N-1,) max joint displacement
+    for a, b in itertools.pairwise(KEYS):
+        chord = np.linalg.norm(pos[b] - pos[a], axis=-1).max() / (b - a)
+        # PCHIP slopes are at most 3x the key-to-key secant (measured FK ratio <= 2.0)
+        assert per_frame[a:b].max() <= 3.0 * chord, (a, b, per_frame[a:b].max(), chord)
+        step = np.abs(interpolated[b] - interpolated[a])
+        step[3:] = np.abs(wrap_angle(interpolated[b, 3:] - interpolated[a, 3:]))
+        dq = np.diff(interpolated[a:b + 1], axis=0)
+        dq[:, 3:] = wrap_angle(dq[:, 3:])
+        assert np.all(np.abs(dq) <= 3.0 * step / (b - a) + 1e-9), (a, b)
+    # never faster than the real motion it was keyed from (measured 1.37 vs 2.06 file units/frame)
+    assert per_frame.max() <= np.linalg.norm(np.diff(real, axis=0), axis=-1).max()
+
+
+def test_wraps_the_short_way():
+    d179 = np.radians(179.0)
+    keys = np.array([[0.0, 0.0, 0.0, d179], [1.0, 0.0, 0.0, -d179]])
+    out = interpolate_keyframes([0, 10], keys)
+    assert out.shape == (11, 4)
+    np.testing.assert_array_equal(out[[0, 10]], keys)
+    assert np.all(np.abs(out[:, 3]) >= d179 - 1e-12)  # through +-180, never through 0
+    assert np.abs(out[5, 3]) == pytest.approx(np.pi)
+    assert np.all((out[:, 3] > -np.pi) & (out[:, 3] <= np.pi))
+    np.testing.assert_allclose(out[:, 0], np.linspace(0, 1, 11))  # translations are not wrapped
+    # several keys crossing +-180 with a cubic: monotone the short way (170 -> 190 -> 210 degrees)
+    three = np.radians([[170.0], [-170.0], [-150.0]])
+    out = interpolate_keyframes([0, 8, 16], three, angular=[True])
+    unwrapped = np.degrees(np.unwrap(out[:, 0]))
+    assert np.all(np.diff(unwrapped) > 0) and unwrapped[-1] == pytest.approx(210.0)
+
+
+def test_wraps_root_yaw_on_real_model(clip_q):
+    model, q = clip_q
+    yaw = model.dof_names.index("pelvis.yaw")
+    keys = np.repeat(q[:1], 2, axis=0)
+    keys[:, yaw] = np.radians([179.0, -179.0])
+    out = interpolate_keyframes([0, 4], keys, model)
+    assert np.all(np.abs(out[:, yaw]) >= np.radians(179.0) - 1e-12)
+
+
+def test_two_keyframes_are_linear(clip_q):
+    model, q = clip_q
+    keys = q[[10, 30]]
+    out = interpolate_keyframes([10, 30], keys, model)
+    s = np.linspace(0, 1, 21)[:, None]
+    step = keys[1] - keys[0]
+    step[3:] = wrap_angle(step[3:])
+    np.testing.assert_allclose(out, np.where(np.arange(model.dof) >= 3, wrap_angle(keys[0] + s * step),
+                                             keys[0] + s * step), atol=1e-12)
+
+
+def test_limits_override_clips_in_betweens():
+    keys = np.array([[0.0], [1.0]])
+    out = interpolate_keyframes([0, 4], keys, lower=[0.0], upper=[0.5], angular=[False])
+    np.testing.assert_allclose(out[:, 0], [0.0, 0.25, 0.5, 0.5, 1.0])  # keys as given, in-betweens clipped
+
+
+def test_single_keyframe():
+    out = interpolate_keyframes([7], np.ones((1, 5)))
+    np.testing.assert_array_equal(out, np.ones((1, 5)))
+
+
+@pytest.mark.parametrize("frames, q, match", [
+    ([0, 5, 5], np.zeros((3, 4)), "strictly increasing"),
+    ([0, 5, 3], np.zeros((3, 4)), "strictly increasing"),
+    ([0, 5], np.zeros((3, 4)), "shape mismatch"),
+    ([0, 5, 9], np.zeros(3), "2-D"),
+    ([[0, 5]], np.zeros((2, 4)), "1-D"),
+    ([0, 2.5], np.zeros((2, 4)), "integers"),
+    ([], np.zeros((0, 4)), "empty"),
+    ([0, 5], np.array([[0.0] * 4, [np.nan] * 4]), "NaN"),
+])
+def test_bad_input_raises(frames, q, match):
+    with pytest.raises(ValueError, match=match):
+        interpolate_keyframes(frames, q)
+
+
+def test_bad_input_with_model(clip_q):
+    model, q = clip_q
+    with pytest.raises(ValueError, match="model has"):
+        interpolate_keyframes([0, 5], q[[0, 5], :-1], model)
+    with pytest.raises(ValueError, match="lower must have shape"):
+        interpolate_keyframes([0, 5], q[[0, 5]], model, lower=np.zeros(3))
