@@ -279,7 +279,7 @@ def _bone_colors(cell: dict) -> np.ndarray:
 
 def draw_grid(cells, *, row_labels=None, col_labels=None, cell_size=(220, 260), view="side",
               line_width: float | None = None, font_scale: int = 2, antialias: bool = True,
-              padding: float = 0.08) -> tuple[np.ndarray, Layout]:
+              padding: float = 0.08, center: str = "cell") -> tuple[np.ndarray, Layout]:
     """The grid image (H, W, 3) uint8 and its layout; see :func:`render_grid`."""
     cells = [list(row) for row in cells]
     n_rows = len(cells)
@@ -299,22 +299,28 @@ def draw_grid(cells, *, row_labels=None, col_labels=None, cell_size=(220, 260), 
     cell_w, cell_h = (int(v) for v in cell_size)
     axes = view_axes(_auto_view(cells) if isinstance(view, str) and view == "auto" else view)
 
-    # one scale: fit the widest cell horizontally and all cells' height range vertically
-    heights, widest, h_mids = [], 0.0, []
-    for row in cells:
-        mids = []
-        for cell in row:
+    # one scale: fit the widest cell (or column) horizontally and all cells' height range vertically
+    if center not in ("cell", "column"):
+        raise ValueError(f"center must be 'cell' or 'column', got {center!r}")
+    heights, spans_h = [], [[None] * n_cols for _ in range(n_rows)]
+    for r, row in enumerate(cells):
+        for c, cell in enumerate(row):
             if cell is None:
-                mids.append(0.0)
                 continue
             pts = _cell_points(cell)
             hs = pts @ axes[0]
             heights.append(pts @ axes[1])
             if cell.get("ground") is not None:
                 heights.append(np.array([float(cell["ground"])]))
-            widest = max(widest, float(hs.max() - hs.min()))
-            mids.append(float(hs.max() + hs.min()) / 2)
-        h_mids.append(mids)
+            spans_h[r][c] = (float(hs.min()), float(hs.max()))
+    if center == "column":
+        for c in range(n_cols):
+            col = [s for s in (spans_h[r][c] for r in range(n_rows)) if s is not None]
+            union = (min(s[0] for s in col), max(s[1] for s in col)) if col else None
+            for r in range(n_rows):
+                spans_h[r][c] = union if spans_h[r][c] is not None else None
+    widest = max((s[1] - s[0] for row in spans_h for s in row if s is not None), default=0.0)
+    h_mids = [[0.0 if s is None else (s[0] + s[1]) / 2 for s in row] for row in spans_h]
     all_y = np.concatenate(heights) if heights else np.zeros(1)
     y_lo, y_hi = float(all_y.min()), float(all_y.max())
     usable_w, usable_h = cell_w * (1 - 2 * padding), cell_h * (1 - 2 * padding)
@@ -392,7 +398,10 @@ def render_grid(cells: list[list[dict]], path, *, row_labels=None, col_labels=No
             "left", "front", "back", "auto" (the character's own right side) or a
             viewing direction 3-vector.
         **options: ``line_width`` (pixels), ``font_scale`` (int, default 2),
-            ``antialias`` (default True), ``padding`` (fraction of a cell kept free).
+            ``antialias`` (default True), ``padding`` (fraction of a cell kept free),
+            ``center``: "cell" (default) centres each pose in its cell, "column" gives
+            all cells of a column one horizontal offset (same world point, same pixel
+            column, e.g. shared targets line up across methods).
     """
     image, _ = draw_grid(cells, row_labels=row_labels, col_labels=col_labels, cell_size=cell_size,
                          view=view, **options)

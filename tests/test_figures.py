@@ -166,6 +166,19 @@ def test_all_cells_share_one_scale():
     assert layout.to_pixel(0, 0, [0, 0, 0])[1] == layout.to_pixel(0, 1, [5, 0, 0])[1]
 
 
+def test_center_column_lines_up_rows():
+    cells = [[stick(1.0, x=0.0)], [stick(1.0, x=0.2)]]
+    kw = {"view": "front", "cell_size": (120, 120)}
+    _, per_cell = figures.draw_grid(cells, **kw)
+    _, per_column = figures.draw_grid(cells, center="column", **kw)
+    p = [0.0, 0.5, 0.0]
+    assert per_cell.to_pixel(0, 0, p)[0] == per_cell.to_pixel(1, 0, [0.2, 0.5, 0.0])[0]
+    assert per_column.to_pixel(0, 0, p)[0] == pytest.approx(per_column.to_pixel(1, 0, p)[0])
+    assert per_column.scale == pytest.approx(per_cell.scale)  # the height still sets the scale
+    with pytest.raises(ValueError, match="center"):
+        figures.draw_grid(cells, center="row")
+
+
 def test_sides_from_names():
     names = ["Hips", "LHipJoint", "LeftUpLeg", "RHipJoint", "RightArm", "Spine", "upper_arm.L",
              "CC_Base_R_Calf", "LowerBack", "Head"]
