@@ -1,0 +1,301 @@
+"""The simplified body (paper §2): five variable-length axes over the model.
+
+Upper level: a *simplified posture* is the root position and orientation and
+the torso's bend (flex, lateral bend, twist spread over the spine and chest
+joints). Given it, each targeted limb's axis (shoulder to wrist, hip to
+ankle) is fixed by its target; it is reachable when its length lies between
+the limb's folded and straight lengths.
+
+Lower level: a limb's joints follow in closed form from its axis and a
+*swivel* angle of the elbow/knee about the axis (two-bone IK): the upper
+segment points at the elbow, the hinge bends to the target, the hand/foot
+takes its target direction or keeps its seed angles. Targets are therefore
+met by construction wherever reachable and within the joint limits.
+
+This stage builds candidate postures; it does not score or choose them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import qmc
+
+from .model import BodyModel
+from .reward import part_dofs
+from .rotations import frame, normalize
+from .targets import Keyframe, Target
+
+#: limb part -> (effector, upper role, lower role, end role); the remaining roles keep their seed angles
+LIMBS = {
+    "left_arm": ("left_hand", "left_upper_arm", "left_forearm", "left_hand"),
+    "right_arm": ("right_hand", "right_upper_arm", "right_forearm", "right_hand"),
+    "left_leg": ("left_foot", "left_thigh", "left_shin", "left_foot"),
+    "right_leg": ("right_foot", "right_thigh", "right_shin", "right_foot"),
+}
+#: upper-level parameters: root offset (3, leg lengths), pelvis rotation (3), torso flex/bend/twist (3), radians
+UPPER_DIM = 9
+#: default half-ranges of the upper parameters around a seed
+UPPER_RANGE = np.array([0.12, 0.10, 0.12, *np.radians([20, 25, 12, 30, 15, 20])])
+
+
+@dataclass
+class Candidates:
+    """Candidate postures of one keyframe.
+
+    Attributes:
+        q: (U, D) full-body DOF of each upper candidate, limbs at their seed angles.
+        limb_values: part -> (U, K, d) the part's DOF for each swivel candidate.
+        limb_error: part -> (U, K) effector distance left by joint limits (file units).
+        reach_excess: (U,) how far (file units) the most overstretched target lies
+            beyond reach (<= 0: all reachable).
+    """
+
+    q: np.ndarray
+    limb_values: dict[str, np.ndarray]
+    limb_error: dict[str, np.ndarray]
+    reach_excess: np.ndarray
+
+    def pose(self, u: int, choice: dict[str, int], body: SimplifiedBody) -> np.ndarray:
+        """(D,) full-body DOF of upper candidate ``u`` with limb candidates ``choice``."""
+        q = self.q[u].copy()
+        for part, k in choice.items():
+            q[body.part_index[part]] = self.limb_values[part][u, k]
+        return q
+
+
+class SimplifiedBody:
+    """The five-part simplified model over a BodyModel.
+
+    Args:
+        model: the character.
+        swivels: swivel candidates per targeted limb (K).
+        swivel_range: half-range (radians) of swivels around the seed's own.
+    """
+
+    def __init__(self, model: BodyModel, *, swivels: int = 9, swivel_range: float = np.radians(60.0)):
+        self.model = model
+        self.swivels = swivels
+        self.swivel_range = swivel_range
+        self.part_index = part_dofs(model)
+        self.torso_roles = [r for r in ("spine", "chest") if r in model.joint]
+        self.lengths = {p: (model.rest_length(up, lo), model.rest_length(lo, end))
+                        for p, (_, up, lo, end) in LIMBS.items()}
+
+    # --- upper level ---------------------------------------------------------------
+
+    def apply_upper(self, seed: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """(N, D) postures: ``seed`` (D,) moved by upper parameters (N, 9), clipped to limits."""
+        m = self.model
+        q = np.repeat(seed[None], len(params), axis=0)
+        q[:, :3] += params[:, :3] * m.leg_length
+        q[:, m.slices["pelvis"]] += params[:, 3:6]
+        for r in self.torso_roles:
+            q[:, m.slices[r]] += params[:, 6:9] / len(self.torso_roles)
+        return np.clip(q, m.lower, m.upper)
+
+    def reach(self, q: np.ndarray, keyframe: Keyframe) -> np.ndarray:
+        """(N,) largest distance (file units) by which a target lies outside its limb's reach."""
+        _, pos = self.model.forward(q)
+        excess = np.full(len(q), -np.inf)
+        for part, (effector, upper, lower, _) in LIMBS.items():
+            target = keyframe.targets.get(effector)
+            if target is None:
+                continue
+            a, b = self.lengths[part]
+            lo_role = self.model.spec[lower]
+            folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - lo_role.upper[0]))
+            d = np.linalg.norm(target.position - pos[:, self.model.joint[upper]], axis=1)
+            excess = np.maximum(excess, np.maximum(d - 0.995 * (a + b), 1.005 * folded - d))
+        return excess
+
+    def fit_seed(self, seed: np.ndarray, keyframe: Keyframe, *, comfort: float = 0.9, extra_cost=None,
+                 rng: np.random.Generator | None = None, samples: int = 96, rounds: int = 3) -> np.ndarray:
+        """Move a seed posture so every targeted limb is comfortably reachable.
+
+        Batched random search over the upper parameters (wide first, then
+        narrower around the best): minimises the squared deviation of each
+        targeted axis from ``comfort`` times its limb length, the squared
+        effector miss joint limits leave (in 1 % of leg length), a small pull
+        towards the seed itself, and ``extra_cost(poses)`` of the postures with
+        their limbs solved (one swivel), e.g. balance. Returns the fitted (D,)
+        posture.
+        """
+        rng = np.random.default_rng(0) if rng is None else rng
+        best, best_cost, scale = np.zeros(UPPER_DIM), np.inf, 4.0
+        for _ in range(rounds):
+            params = best + rng.uniform(-1, 1, (samples, UPPER_DIM)) * UPPER_RANGE * scale
+            params[0] = best
+            q = self.apply_upper(seed, params)
+            cost = self._comfort_cost(q, keyframe, comfort) + 0.02 * np.sum((params / UPPER_RANGE) ** 2, axis=1)
+            cands = self.candidates(q, keyframe, swivels=1)
+            miss = sum(e[:, 0] for e in cands.limb_error.values()) / (0.01 * self.model.leg_length)
+            cost = cost + miss ** 2
+            if extra_cost is not None:
+                cost = cost + extra_cost(np.stack([cands.pose(u, dict.fromkeys(LIMBS, 0), self)
+                                                   for u in range(len(q))]))
+            i = int(np.argmin(cost))
+            if cost[i] < best_cost:
+                best, best_cost = params[i], cost[i]
+            scale /= 3.0
+        return self.apply_upper(seed, best[None])[0]
+
+    def _comfort_cost(self, q: np.ndarray, keyframe: Keyframe, comfort: float) -> np.ndarray:
+        _, pos = self.model.forward(q)
+        cost = np.zeros(len(q))
+        for part, (effector, upper, _, _) in LIMBS.items():
+            target = keyframe.targets.get(effector)
+            if target is not None:
+                a, b = self.lengths[part]
+                d = np.linalg.norm(target.position - pos[:, self.model.joint[upper]], axis=1)
+                cost += (d / (a + b) - comfort) ** 2
+        return cost
+
+    def upper_candidates(self, seed: np.ndarray, keyframe: Keyframe, count: int, *,
+                         rng_seed: int = 0, scale: float = 1.0) -> np.ndarray:
+        """(U, D) reachable simplified postures around ``seed`` (the seed first).
+
+        Scrambled Sobol samples of the upper parameters within
+        ``scale * UPPER_RANGE``; only postures whose targeted axes are all
+        reachable are kept (if fewer than ``count`` are, the least
+        overstretched fill up).
+        """
+        sampler = qmc.Sobol(UPPER_DIM, scramble=True, seed=rng_seed)
+        params = (sampler.random(8 * count) * 2 - 1) * UPPER_RANGE * scale
+        params[0] = 0.0
+        q = self.apply_upper(seed, params)
+        excess = self.reach(q, keyframe)
+        order = np.argsort(np.where(excess <= 0, -1.0, excess), kind="stable")
+        return q[order[:count]]
+
+    def place(self, q: np.ndarray, keyframe: Keyframe) -> np.ndarray:
+        """(D,) pose ``q`` turned about the vertical and moved so its effectors best fit the targets.
+
+        2-D Procrustes in the ground plane (yaw and horizontal shift) plus the
+        mean vertical offset: the reference pose keeps its shape and lands
+        where the animator put the hands and feet.
+        """
+        m = self.model
+        names = list(keyframe.targets)
+        if not names:
+            return q.copy()
+        _, pos = m.forward(q[None])
+        have = pos[0, [m.joint[n] for n in names]]
+        goal = np.array([keyframe.targets[n].position for n in names])
+        a, b = have[:, [0, 2]] - have[:, [0, 2]].mean(0), goal[:, [0, 2]] - goal[:, [0, 2]].mean(0)
+        yaw = np.arctan2(np.sum(a[:, 1] * b[:, 0] - a[:, 0] * b[:, 1]), np.sum(a * b)) if len(names) > 1 else 0.0
+        turn = np.array([[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]])
+        shift = goal.mean(0) - have.mean(0) @ turn.T
+        out = q.copy()
+        out[:3] = turn @ q[:3] + shift
+        pelvis = m.slices["pelvis"]
+        out[pelvis] = m.decompose("pelvis", turn[None] @ m.compose("pelvis", q[None, pelvis]))[0]
+        return out
+
+    # --- lower level ---------------------------------------------------------------
+
+    def candidates(self, upper_q: np.ndarray, keyframe: Keyframe, swivels: int | None = None) -> Candidates:
+        """Limb candidates (``swivels``, default the body's) for every upper candidate of a keyframe.
+
+        A supporting foot (``supporting_feet``) without a target direction is
+        put flat: it keeps the seed's heading and takes the rest pose's pitch.
+        """
+        world_rot, world_pos = self.model.forward(upper_q)
+        flat = supporting_feet(self.model, keyframe)
+        values, errors = {}, {}
+        for part, (effector, *_rest) in LIMBS.items():
+            target = keyframe.targets.get(effector)
+            seed = upper_q[:, self.part_index[part]]
+            if target is None:
+                values[part] = seed[:, None]
+                errors[part] = np.zeros((len(upper_q), 1))
+            else:
+                if effector in flat and target.direction is None:
+                    target = Target(target.position, self.flat_foot(effector, world_rot, world_pos))
+                values[part], errors[part] = self.solve_limb(part, world_rot, world_pos, target, seed,
+                                                             self.swivels if swivels is None else swivels)
+        return Candidates(upper_q, values, errors, self.reach(upper_q, keyframe))
+
+    def flat_foot(self, foot: str, world_rot: np.ndarray, world_pos: np.ndarray) -> np.ndarray:
+        """(N, 3) foot link directions with the seed's heading and the rest pose's pitch."""
+        m = self.model
+        rest = normalize(m.link_directions(m.rest_world_rot[None], m.rest_world_pos[None])[foot][0])
+        now = normalize(m.link_directions(world_rot, world_pos)[foot])
+        heading = normalize(now * np.array([1.0, 0.0, 1.0]))
+        horizontal = np.hypot(rest[0], rest[2])
+        return normalize(heading * horizontal + np.array([0.0, rest[1], 0.0]))
+
+    def solve_limb(self, part: str, world_rot: np.ndarray, world_pos: np.ndarray, target: Target,
+                   seed: np.ndarray, swivels: int) -> tuple[np.ndarray, np.ndarray]:
+        """Two-bone IK with swivel candidates.
+
+        Args:
+            part: a limb part name.
+            world_rot, world_pos: (N, J, ...) FK of N upper candidates (limbs at seed).
+            target: the effector target.
+            seed: (N, d) the part's seed DOF values (kept for roles IK does not set).
+            swivels: number of swivel candidates K.
+
+        Returns:
+            values (N, K, d) and remaining effector error (N, K) in file units.
+        """
+        m = self.model
+        _, upper, lower, end = LIMBS[part]
+        a, b = self.lengths[part]
+        n, k = len(world_pos), swivels
+        parent_role = m.parent[upper]
+        e_parent = world_rot[:, m.joint[parent_role]] @ m.A[parent_role]
+        s = world_pos[:, m.joint[upper]]
+        to_target = target.position - s
+        dist = np.linalg.norm(to_target, axis=1)
+        axis = to_target / dist[:, None]
+        folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - m.spec[lower].upper[0]))
+        d = np.clip(dist, 1.001 * folded, 0.9999 * (a + b))
+        # swivel 0 = the seed's own elbow/knee direction about the axis
+        pole = world_pos[:, m.joint[lower]] - s
+        r0 = normalize(pole - np.sum(pole * axis, 1, keepdims=True) * axis)
+        r1 = np.cross(axis, r0)
+        phi = np.linspace(-self.swivel_range, self.swivel_range, k) if k > 1 else np.zeros(1)
+        cos_a = (a * a + d * d - b * b) / (2 * a * d)
+        sin_a = np.sqrt(np.clip(1 - cos_a ** 2, 0, 1))
+        radial = np.cos(phi)[None, :, None] * r0[:, None] + np.sin(phi)[None, :, None] * r1[:, None]
+        elbow_dir = cos_a[:, None, None] * axis[:, None] + sin_a[:, None, None] * radial      # (N, K, 3)
+        wrist = s[:, None] + d[:, None, None] * axis[:, None]
+        lower_dir = wrist - (s[:, None] + a * elbow_dir)
+        hinge = normalize(np.cross(elbow_dir, lower_dir))
+        flat = lambda x: x.reshape(n * k, *x.shape[2:])
+        e_par = np.repeat(e_parent, k, axis=0)
+        goal_upper = frame(flat(elbow_dir), flat(hinge)) @ frame(*m.axes[upper]).T
+        v_upper = m.decompose(upper, np.swapaxes(e_par, 1, 2) @ goal_upper)
+        e_upper = e_par @ m.compose(upper, v_upper)
+        v_lower = m._hinge_angle(lower, np.einsum("nba,nb->na", e_upper, flat(lower_dir)), clamp=True)
+        e_lower = e_upper @ m.compose(lower, v_lower)
+        values = np.repeat(seed, k, axis=0)
+        values[:, self._local(part, upper)] = v_upper
+        values[:, self._local(part, lower)] = v_lower
+        if target.direction is not None:
+            secondary = flat(hinge) if end.endswith("hand") else -flat(hinge)
+            direction = np.broadcast_to(target.direction, (n, 3))  # one, or one per upper candidate
+            goal_end = frame(np.repeat(direction, k, axis=0), secondary) @ frame(*m.axes[end]).T
+            values[:, self._local(part, end)] = m.decompose(end, np.swapaxes(e_lower, 1, 2) @ goal_end)
+        reached = (np.repeat(s, k, axis=0) + a * (e_upper @ m.axes[upper][0])
+                   + b * (e_lower @ m.axes[lower][0]))
+        error = np.linalg.norm(reached - target.position, axis=1)
+        return values.reshape(n, k, -1), error.reshape(n, k)
+
+    def _local(self, part: str, role: str) -> np.ndarray:
+        """Positions of ``role``'s DOF within the part's DOF vector."""
+        idx = np.arange(self.model.dof)[self.model.slices[role]]
+        return np.searchsorted(self.part_index[part], idx)
+
+
+def supporting_feet(model: BodyModel, keyframe: Keyframe, tolerance: float | None = None) -> list[str]:
+    """Feet whose targets lie within ``tolerance`` (default 5 % of leg length) of the
+    ground, the lowest foot target (Y up)."""
+    feet = {e: keyframe.targets[e].position[1] for e in ("left_foot", "right_foot") if e in keyframe.targets}
+    if not feet:
+        return []
+    tolerance = 0.05 * model.leg_length if tolerance is None else tolerance
+    ground = min(feet.values())
+    return [e for e, y in feet.items() if y - ground <= tolerance]

@@ -1,0 +1,186 @@
+"""The generate pipeline: reference → rewards → search → refine → interpolate.
+
+``Generator`` runs the stages in order and keeps the search's caches, so
+``move_target`` re-learns only what one edited keyframe touches. Each stage
+lives in its own module (``retarget``, ``reward``, ``balance``, ``search``,
+``refine``, ``interpolate``); this module only wires them and reports.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from . import balance
+from .hierarchy import supporting_feet
+from .interpolate import interpolate_keyframes
+from .model import BodyModel
+from .refine import refine
+from .reward import estimate_mu, estimate_sigma, zero_mu
+from .search import Search, Settings, support_margins
+from .targets import EFFECTORS, Keyframe, Target
+
+
+@dataclass
+class Options:
+    """What to generate with (angles in radians).
+
+    Attributes:
+        mu: "estimated" (from the reference, the paper's method) or "zero" (its baseline).
+        sigma: "estimated" (per joint from the data, ours) or a constant σ_c.
+        sigma_c: mean σ when estimated; σ when ``sigma`` is "constant".
+        tolerance_m: effector tolerance in metres.
+        metres_per_unit: the character's unit (for tolerances and reports).
+        settings: the search settings.
+    """
+
+    mu: str = "estimated"
+    sigma: str | float = "estimated"
+    sigma_c: float = 0.25
+    tolerance_m: float = 0.0005
+    metres_per_unit: float = 1.0
+    settings: Settings = field(default_factory=Settings)
+
+
+@dataclass
+class Result:
+    keyframe_q: np.ndarray        # (T, D) keyframe poses
+    frames_q: np.ndarray          # (F, D) every frame from the first keyframe to the last
+    report: dict
+    warnings: list[str]
+
+
+def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframes: list[Keyframe]) -> list[int]:
+    """Reference frames matching each keyframe's target layout, in time order.
+
+    Cost of pairing keyframe t with reference frame r: squared distance
+    between the targets and the reference's effectors, both taken relative to
+    their own centroid (so where the motion happens does not matter). A
+    dynamic program picks non-decreasing frames minimising the total cost.
+    Keyframes that already name a reference frame keep it.
+    """
+    _, pos = model.forward(reference_q)
+    cost = np.zeros((len(keyframes), len(reference_q)))
+    for t, key in enumerate(keyframes):
+        names = list(key.targets)
+        if not names:
+            continue
+        goal = np.array([key.targets[n].position for n in names])
+        ref = pos[:, [model.joint[n] for n in names]]
+        cost[t] = np.sum(((ref - ref.mean(1, keepdims=True)) - (goal - goal.mean(0))) ** 2, axis=(1, 2))
+        if key.reference_frame is not None:
+            cost[t] = np.where(np.arange(len(reference_q)) == key.reference_frame, 0.0, np.inf)
+    total, back = cost[0].copy(), []
+    for t in range(1, len(keyframes)):
+        arg = np.zeros(len(total), int)  # arg[r] = best earlier-or-same frame for keyframe t-1
+        for r in range(1, len(total)):
+            arg[r] = r if total[r] < total[arg[r - 1]] else arg[r - 1]
+        back.append(arg)
+        total = cost[t] + total[arg]
+    frames = [int(np.argmin(total))]
+    for arg in reversed(back):
+        frames.insert(0, int(arg[frames[0]]))
+    return frames
+
+
+class Generator:
+    """Keyframe poses for a character from targets, optionally guided by a reference clip.
+
+    Args:
+        model: the character.
+        keyframes: at least two keyframes with targets.
+        reference_q: (N, D) the reference clip retargeted onto ``model``, or None
+            (then μ must be "zero").
+        options: what to generate with.
+    """
+
+    def __init__(self, model: BodyModel, keyframes: list[Keyframe], reference_q: np.ndarray | None = None,
+                 options: Options | None = None):
+        self.model, self.options = model, options or Options()
+        self.keyframes = [replace(k) for k in keyframes]
+        if len(self.keyframes) < 2:
+            raise ValueError(f"at least 2 keyframes are needed, got {len(self.keyframes)}")
+        self.timings: dict[str, float] = {}
+        start = time.perf_counter()
+        uses_reference = self.options.mu == "estimated"
+        if uses_reference and reference_q is None:
+            raise ValueError("mu 'estimated' needs a reference clip")
+        if uses_reference:
+            frames = suggest_reference_frames(model, reference_q, self.keyframes)
+            for key, frame in zip(self.keyframes, frames, strict=True):
+                key.reference_frame = frame
+            ref_frames = [k.reference_frame for k in self.keyframes]
+            mu = estimate_mu(reference_q[ref_frames])
+            reference = reference_q[ref_frames]
+        else:
+            mu, reference, ref_frames = zero_mu(len(self.keyframes), model.dof), None, None
+        if self.options.sigma == "estimated" and uses_reference:
+            sigma = estimate_sigma(reference_q, ref_frames, sigma_c=self.options.sigma_c,
+                                   floor=self.options.sigma_c / 4)
+        else:
+            value = self.options.sigma_c if self.options.sigma == "estimated" else float(self.options.sigma)
+            sigma = np.full_like(mu, value)
+        settings = self.options.settings
+        if not uses_reference:
+            settings = replace(settings, use_reference_seed=False, posture_weight=0.0)
+        self.search = Search(model, self.keyframes, mu, sigma, reference, settings)
+        self.timings["rewards"] = time.perf_counter() - start
+
+    @property
+    def tolerance(self) -> float:
+        """Effector tolerance in file units."""
+        return self.options.tolerance_m / self.options.metres_per_unit
+
+    def run(self) -> Result:
+        start = time.perf_counter()
+        solution = self.search.solve()
+        self.timings["search"] = time.perf_counter() - start
+        start = time.perf_counter()
+        refined = [refine(self.model, q, k, tolerance=self.tolerance) for q, k in zip(solution.q, self.keyframes)]
+        keyframe_q = np.stack([r.q for r in refined])
+        self.timings["refine"] = time.perf_counter() - start
+        start = time.perf_counter()
+        frames = [k.frame for k in self.keyframes]
+        frames_q = interpolate_keyframes(frames, keyframe_q, self.model)
+        self.timings["interpolate"] = time.perf_counter() - start
+        self.solution = solution
+        return Result(keyframe_q, frames_q, *self._report(solution, keyframe_q, refined))
+
+    def move_target(self, t: int, effector: str, position, direction=None) -> Result:
+        """Move one target of keyframe ``t`` and re-learn (only its candidates and tables are rebuilt)."""
+        if effector not in EFFECTORS:
+            raise ValueError(f"unknown effector {effector!r}")
+        key = self.keyframes[t]
+        targets = dict(key.targets)
+        targets[effector] = Target(np.asarray(position, float), None if direction is None else np.asarray(direction))
+        self.keyframes[t] = replace(key, targets=targets)
+        self.search.set_keyframe(t, self.keyframes[t])
+        return self.run()
+
+    def _report(self, solution, keyframe_q, refined) -> tuple[dict, list[str]]:
+        m, unit = self.model, self.options.metres_per_unit
+        rot, pos = m.forward(keyframe_q)
+        com = balance.centre_of_mass(m, pos, rot)
+        warnings, entries = [], []
+        for t, key in enumerate(self.keyframes):
+            margin = float(support_margins(m, keyframe_q[t][None], key)[0])
+            for name, err in refined[t].errors.items():
+                if err > self.tolerance:
+                    warnings.append(f"keyframe {key.frame}: {name} target unreachable, missed by "
+                                    f"{err:.4g} units ({err * unit * 1000:.1f} mm)")
+            entries.append({
+                "frame": key.frame, "reference_frame": key.reference_frame,
+                "effector_error": refined[t].errors,
+                "effector_error_mm": {n: e * unit * 1000 for n, e in refined[t].errors.items()},
+                "direction_error_deg": {n: float(np.degrees(a)) for n, a in refined[t].direction_errors.items()},
+                "com": com[t].tolist(), "support_feet": supporting_feet(m, key),
+                "support_margin": margin if np.isfinite(margin) else None, "com_inside_support": margin > 0,
+                "balance_cost": float(solution.balance[t]),
+            })
+        self.timings["total"] = sum(self.timings[k] for k in ("rewards", "search", "refine", "interpolate"))
+        report = {"keyframes": entries, "objective": solution.value,
+                  "max_effector_error_mm": max(e for k in entries for e in k["effector_error_mm"].values()),
+                  "warnings": warnings, "timings": dict(self.timings)}
+        return report, warnings

@@ -1,0 +1,87 @@
+"""Continuous polish of a discrete keyframe pose (scipy.optimize.least_squares).
+
+The discrete search meets targets exactly where the joint limits allow; where
+they stopped a limb, or a target is out of reach, this stage moves the whole
+body (within its limits) to bring the effectors onto their targets while
+staying close to the chosen pose. It changes one keyframe pose at a time and
+reports what is still missed; it never chooses among candidates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from .model import BodyModel
+from .targets import Keyframe
+
+#: effector -> the role whose link gives its direction
+DIRECTION_ROLE = {"left_hand": "left_hand", "right_hand": "right_hand",
+                  "left_foot": "left_foot", "right_foot": "right_foot"}
+
+
+@dataclass
+class Refined:
+    q: np.ndarray                 # (D,) polished pose
+    errors: dict[str, float]      # effector -> distance to its target (file units)
+    direction_errors: dict[str, float]  # effector -> angle to its target direction (radians)
+
+
+def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe) -> tuple[dict, dict]:
+    """Distances (file units) and direction angles (radians) of each targeted effector."""
+    rot, pos = model.forward(q[None])
+    dirs = model.link_directions(rot, pos)
+    dist, ang = {}, {}
+    for name, target in keyframe.targets.items():
+        dist[name] = float(np.linalg.norm(pos[0, model.joint[name]] - target.position))
+        if target.direction is not None and DIRECTION_ROLE[name] in dirs:
+            d = dirs[DIRECTION_ROLE[name]][0]
+            ang[name] = float(np.arccos(np.clip(d @ target.direction / np.linalg.norm(d), -1, 1)))
+    return dist, ang
+
+
+def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: float,
+           stay: float = 1e-3, max_nfev: int = 30) -> Refined:
+    """Polish ``q`` (D,) so targeted effectors land within ``tolerance`` (file units).
+
+    Residuals: effector position errors over ``tolerance``, direction errors
+    (radians over 0.01), and ``stay`` times the change of every DOF (angles
+    in radians, translation in leg lengths). Bounds are the joint limits.
+    Poses already within tolerance are returned unchanged.
+    """
+    dist, ang = effector_errors(model, q, keyframe)
+    if all(d <= tolerance for d in dist.values()) and all(a <= 0.01 for a in ang.values()):
+        return Refined(q.copy(), dist, ang)
+    names = list(keyframe.targets)
+    goal = np.array([keyframe.targets[n].position for n in names])
+    joints = [model.joint[n] for n in names]
+    with_dir = [n for n in names if keyframe.targets[n].direction is not None]
+    scale = np.ones(model.dof)
+    scale[:3] = model.leg_length
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        xs = np.atleast_2d(x)
+        rot, pos = model.forward(xs)
+        out = [((pos[:, joints] - goal) / tolerance).reshape(len(xs), -1)]
+        if with_dir:
+            dirs = model.link_directions(rot, pos)
+            for n in with_dir:
+                d = dirs[DIRECTION_ROLE[n]]
+                out.append((d / np.linalg.norm(d, axis=1, keepdims=True) - keyframe.targets[n].direction) / 0.01)
+        out.append(stay * (xs - q) / scale)
+        return np.concatenate(out, axis=1)
+
+    def jacobian(x: np.ndarray) -> np.ndarray:
+        h = 1e-6 * scale
+        batch = np.vstack([x, x + np.diag(h)])  # one batched FK for all finite differences
+        r = residuals(batch)
+        return ((r[1:] - r[0]) / h[:, None]).T
+
+    lo, hi = model.lower, model.upper
+    x0 = np.clip(q, lo + 1e-9, hi - 1e-9)
+    fit = least_squares(lambda x: residuals(x)[0], x0, jac=jacobian, bounds=(lo, hi), max_nfev=max_nfev,
+                        x_scale=scale)
+    dist, ang = effector_errors(model, fit.x, keyframe)
+    return Refined(fit.x, dist, ang)

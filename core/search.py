@@ -1,0 +1,367 @@
+"""The keyframe search: a finite-horizon MDP over candidate postures.
+
+State = (keyframe t, simplified posture u), action = the next keyframe's
+posture, reward ``R_p(t) = -B_p(u_t) + Σ_i F_i(u_t, u_{t+1})`` (paper §2)
+where ``F_i`` feeds back the best lower-level reward of part ``i`` between
+the two postures (max over the part's swivel candidates of
+``R̄_i = Σ_j N(δq_j, μ_j, σ_j)``). Ours: the torso's ``F`` also scores the
+pelvis rotation, so the root does not swing freely, and an optional
+absolute-posture term around the reference ``q̂_t`` (weight
+``posture_weight``).
+
+Solving:
+1. upper chain: exact backward value iteration (``solver="dp"``, the optimum a
+   learner converges to) or tabular Q-learning as in the paper
+   (``solver="qlearning"``);
+2. lower chains: given the chosen postures, each limb's own chain over its
+   swivel candidates, again by value iteration.
+Tables are cached per keyframe and keyframe pair, so moving one keyframe's
+target recomputes only that keyframe's candidates and the two tables beside
+it (*re-learning*); candidates are sampled with a per-keyframe seed, so the
+result equals a solve from scratch.
+
+This stage chooses among candidates; building them is ``hierarchy``'s job
+and polishing the result ``refine``'s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import balance
+from .hierarchy import LIMBS, Candidates, SimplifiedBody, supporting_feet
+from .model import BodyModel
+from .reward import gaussian, part_dofs, wrap
+from .targets import Keyframe
+
+
+@dataclass
+class Settings:
+    """Search settings (angles in radians).
+
+    Attributes:
+        upper: upper (simplified posture) candidates per keyframe.
+        swivels: swivel candidates per targeted limb.
+        solver: "dp" (value iteration) or "qlearning".
+        posture_weight: weight of the absolute-posture term around q̂ (0 = the paper's reward).
+        posture_sigma: σ of that term.
+        balance_weight: weight of B_p.
+        reach_penalty: weight of the squared effector miss (in 1 % of leg length)
+            a limb candidate leaves when joint limits stop it.
+        k_best: alternatives kept per keyframe.
+        seed: base random seed (keyframe t samples with seed + t).
+        use_reference_seed: seed the candidates with the reference pose q̂_t
+            (else a neutral pose fitted to the targets: the μ = 0 baseline
+            must not see the reference).
+    """
+
+    upper: int = 32
+    swivels: int = 9
+    solver: str = "dp"
+    posture_weight: float = 0.0
+    posture_sigma: float = 0.5
+    balance_weight: float = 30.0
+    k_best: int = 3
+    seed: int = 0
+    use_reference_seed: bool = True
+    qlearning_episodes: int = 4000
+    reach_penalty: float = 10.0
+
+
+@dataclass
+class Solution:
+    """Result of a search.
+
+    Attributes:
+        q: (T, D) keyframe poses.
+        upper: (T,) chosen upper candidate per keyframe.
+        limbs: part -> (T,) chosen swivel candidate.
+        value: the objective Σ_t R_p(t) of the chosen sequence (lower chains exact).
+        balance: (T,) B_p of the chosen postures.
+    """
+
+    q: np.ndarray
+    upper: np.ndarray
+    limbs: dict[str, np.ndarray]
+    value: float
+    balance: np.ndarray
+
+
+class Search:
+    """Cached search over a keyframe chain.
+
+    Args:
+        model: the character.
+        keyframes: the T keyframes (targets).
+        mu, sigma: (T-1, D) target displacements and spreads (radians).
+        reference: (T, D) retargeted reference poses q̂_t, or None.
+        settings: search settings.
+    """
+
+    def __init__(self, model: BodyModel, keyframes: list[Keyframe], mu: np.ndarray, sigma: np.ndarray,
+                 reference: np.ndarray | None = None, settings: Settings | None = None):
+        self.model, self.keyframes = model, list(keyframes)
+        self.mu, self.sigma, self.reference = mu, sigma, reference
+        self.settings = settings or Settings()
+        self.body = SimplifiedBody(model, swivels=self.settings.swivels)
+        self.parts = part_dofs(model)
+        self.torso_index = np.concatenate([np.arange(model.dof)[model.slices["pelvis"]], self.parts["torso"]])
+        self._candidates: list[Candidates | None] = [None] * len(keyframes)
+        self._balance: list[np.ndarray | None] = [None] * len(keyframes)
+        self._tables: list[tuple | None] = [None] * (len(keyframes) - 1)
+        self.rebuilt = 0  # candidate sets built so far (for tests and benchmarks)
+
+    # --- caches --------------------------------------------------------------------
+
+    def set_keyframe(self, t: int, keyframe: Keyframe) -> None:
+        """Replace keyframe ``t`` (a moved target): invalidates what it touches only."""
+        self.keyframes[t] = keyframe
+        self._candidates[t] = self._balance[t] = None
+        for pair in (t - 1, t):
+            if 0 <= pair < len(self._tables):
+                self._tables[pair] = None
+
+    def candidates(self, t: int) -> Candidates:
+        if self._candidates[t] is None:
+            self._candidates[t], self._balance[t] = self._build(t)
+            self.rebuilt += 1
+        return self._candidates[t]
+
+    def _seed(self, t: int) -> np.ndarray:
+        m, key = self.model, self.keyframes[t]
+        if self.settings.use_reference_seed and self.reference is not None:
+            seed = self.body.place(self.reference[t], key)
+        else:  # neutral: the character's rest posture, standing over its foot targets
+            rot, pos = m.rest_world_rot[None], m.rest_world_pos[None]
+            seed = m.from_pose(rot, pos)[0]
+        if not (self.settings.use_reference_seed and self.reference is not None):
+            seed[:3], seed[m.slices["pelvis"]] = neutral_placement(m, key)
+        weight = self.settings.balance_weight
+        return self.body.fit_seed(seed, key, rng=np.random.default_rng(self.settings.seed + 7919 * t),
+                                  extra_cost=lambda poses: weight * balance_terms(m, poses, key))
+
+    def _build(self, t: int) -> tuple[Candidates, np.ndarray]:
+        key = self.keyframes[t]
+        upper = self.body.upper_candidates(self._seed(t), key, self.settings.upper, rng_seed=self.settings.seed + t)
+        cands = self.body.candidates(upper, key)
+        mid = {p: v.shape[1] // 2 for p, v in cands.limb_values.items()}
+        poses = np.stack([cands.pose(u, mid, self.body) for u in range(len(upper))])
+        return cands, self.settings.balance_weight * balance_terms(self.model, poses, key)
+
+    def table(self, t: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Upper transition reward (U, U') between keyframes t and t+1, and each part's F_i."""
+        if self._tables[t] is None:
+            a, b = self.candidates(t), self.candidates(t + 1)
+            mu, sigma = self.mu[t], self.sigma[t]
+            idx = self.torso_index
+            torso = gaussian(wrap(b.q[None, :, idx] - a.q[:, None, idx] - mu[idx]), 0.0, sigma[idx]).sum(-1)
+            feedback = {"torso": torso}
+            for part in LIMBS:
+                idx = self.parts[part]
+                pair = self._limb_pair(part, a, b, t)
+                feedback[part] = pair.max(axis=(1, 3))
+            total = sum(feedback.values())
+            self._tables[t] = (total, feedback)
+        return self._tables[t]
+
+    def _limb_pair(self, part: str, a: Candidates, b: Candidates, t: int, ua=None, ub=None) -> np.ndarray:
+        """R̄_i between limb candidates: (U, K, U', K') or, with ``ua``/``ub``, (K, K')."""
+        idx = self.parts[part]
+        va, vb = a.limb_values[part], b.limb_values[part]
+        if ua is not None:
+            va, vb = va[ua][None], vb[ub][None]
+        dq = wrap(vb[None, None] - va[:, :, None, None] - self.mu[t][idx])
+        reward = gaussian(dq, 0.0, self.sigma[t][idx]).sum(-1)
+        ea, eb = self._unary(part, a, t), self._unary(part, b, t + 1)
+        if ua is not None:
+            ea, eb = ea[ua][None], eb[ub][None]
+        reward = reward + 0.5 * (ea[:, :, None, None] + eb[None, None])
+        return reward if ua is None else reward[0, :, 0, :]
+
+    def _unary(self, part: str, cands: Candidates, t: int) -> np.ndarray:
+        """(U, K) per-candidate limb terms: a steep penalty for missing the target
+        (joint limits), plus the absolute-posture reward around q̂_t (ours)."""
+        out = -self.settings.reach_penalty * (cands.limb_error[part] / (0.01 * self.model.leg_length)) ** 2
+        if self.settings.posture_weight and self.reference is not None:
+            out = out + self._posture(part, cands.limb_values[part], t)
+        return out
+
+    def _posture(self, part: str, values: np.ndarray, t: int) -> np.ndarray:
+        """Absolute-posture reward of limb candidates (…, K) around q̂_t (ours)."""
+        idx = self.parts[part]
+        z = wrap(values - self.reference[t][idx])
+        return self.settings.posture_weight * gaussian(z, 0.0, self.settings.posture_sigma).mean(-1)
+
+    # --- solving ---------------------------------------------------------------------
+
+    def node_reward(self, t: int) -> np.ndarray:
+        """(U,) per-posture reward: -B_p (plus the torso's posture term, ours)."""
+        self.candidates(t)
+        reward = -self._balance[t]
+        if self.settings.posture_weight and self.reference is not None:
+            idx = self.torso_index[3:]
+            z = wrap(self._candidates[t].q[:, idx] - self.reference[t][idx])
+            reward = reward + self.settings.posture_weight * gaussian(z, 0.0, self.settings.posture_sigma).mean(-1)
+        return reward
+
+    def solve(self) -> Solution:
+        nodes = [self.node_reward(t) for t in range(len(self.keyframes))]
+        edges = [self.table(t)[0] for t in range(len(self.keyframes) - 1)]
+        if self.settings.solver == "dp":
+            path, _ = value_iteration(nodes, edges)
+        elif self.settings.solver == "qlearning":
+            path = q_learning(nodes, edges, episodes=self.settings.qlearning_episodes, seed=self.settings.seed)
+        else:
+            raise ValueError(f"unknown solver {self.settings.solver!r} (expected dp or qlearning)")
+        self._last = (nodes, edges)
+        return self._complete(path, nodes)
+
+    def _complete(self, path: np.ndarray, nodes: list[np.ndarray]) -> Solution:
+        """Solve each limb's chain for the chosen postures and assemble the poses."""
+        T = len(path)
+        cands = [self.candidates(t) for t in range(T)]
+        limbs, value = {}, float(sum(nodes[t][path[t]] for t in range(T)))
+        for t in range(T - 1):
+            idx = self.torso_index
+            dq = wrap(cands[t + 1].q[path[t + 1], idx] - cands[t].q[path[t], idx] - self.mu[t][idx])
+            value += float(gaussian(dq, 0.0, self.sigma[t][idx]).sum())
+        for part in LIMBS:
+            k = cands[0].limb_values[part].shape[1]
+            pair_tables = [self._limb_pair(part, cands[t], cands[t + 1], t, path[t], path[t + 1])
+                           for t in range(T - 1)]
+            if k == 1 and all(c.limb_values[part].shape[1] == 1 for c in cands):
+                choice = np.zeros(T, int)
+            else:
+                choice, _ = value_iteration([np.zeros(c.limb_values[part].shape[1]) for c in cands], pair_tables)
+            limbs[part] = choice
+            value += float(sum(pair_tables[t][choice[t], choice[t + 1]] for t in range(T - 1)))
+        q = np.stack([cands[t].pose(path[t], {p: limbs[p][t] for p in LIMBS}, self.body) for t in range(T)])
+        return Solution(q, np.asarray(path), limbs, value, np.array([self._balance[t][path[t]] for t in range(T)]))
+
+    def alternatives(self, t: int, k: int | None = None) -> list[Solution]:
+        """The k best solutions whose postures at keyframe ``t`` differ, best first (after ``solve``).
+
+        Each is the best whole sequence through one of the k best upper
+        candidates at ``t`` (forward + backward values), so browsing
+        alternatives at one keyframe keeps the rest of the motion optimal.
+        """
+        nodes, edges = self._last
+        forward, backward = chain_values(nodes, edges)
+        through = forward[t] + backward[t] - nodes[t]
+        best = np.argsort(-through, kind="stable")[: k or self.settings.k_best]
+        return [self._complete(best_path_through(nodes, edges, t, int(u), forward, backward), nodes)
+                for u in best]
+
+
+def neutral_placement(model: BodyModel, keyframe: Keyframe) -> tuple[np.ndarray, np.ndarray]:
+    """Pelvis position (3,) and rotation DOF (3,) standing over the targets, facing away from
+    the right foot's side (the feet's left-right line gives the heading; hands if no feet)."""
+    targets = keyframe.targets
+    anchor_names = [e for e in ("left_foot", "right_foot") if e in targets] or list(targets)
+    anchor = np.mean([targets[e].position for e in anchor_names], axis=0)
+    rest = model.rest_world_pos
+    ankles = rest[[model.joint["left_foot"], model.joint["right_foot"]]].mean(0)
+    height = rest[model.joint["pelvis"], 1] - ankles[1]  # standing pelvis height above the ankles
+    pos = np.array([anchor[0], anchor[1] + height if "left_foot" in anchor_names else anchor[1], anchor[2]])
+    rotation = np.zeros(3)
+    for left, right in (("left_foot", "right_foot"), ("left_hand", "right_hand")):
+        if left in targets and right in targets:
+            lateral = targets[left].position - targets[right].position
+            forward = np.cross(lateral, [0.0, 1.0, 0.0])
+            rotation[1] = np.arctan2(forward[0], forward[2])  # yaw: +Z turned onto the heading
+            break
+    return pos, rotation
+
+
+def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe) -> np.ndarray:
+    """(U,) signed distance (file units, positive inside) of each pose's CoM from the support polygon.
+
+    The support polygon is the convex hull, in the ground plane, of the
+    contact points of the supporting feet (``supporting_feet``: targets on
+    the ground) of the first pose (the feet sit on their targets in every
+    candidate). No supporting foot: +inf (nothing to balance on, no term).
+    """
+    feet = supporting_feet(model, keyframe)
+    if not feet:
+        return np.full(len(poses), np.inf)
+    rot, pos = model.forward(poses)
+    points = balance.foot_contact_points(model, pos, rot)[0]
+    chosen = [points[0 if f == "left_foot" else 1] for f in feet]
+    polygon = balance.support_polygon(chosen, None, np.inf, buffer=balance.default_tolerance(model) / 2)
+    return np.atleast_1d(balance.support_margin(balance.centre_of_mass(model, pos, rot), polygon))
+
+
+def balance_terms(model: BodyModel, poses: np.ndarray, keyframe: Keyframe) -> np.ndarray:
+    """(U,) B_p of candidate poses: softplus of the CoM's distance outside the support polygon."""
+    margin = support_margins(model, poses, keyframe)
+    return np.where(np.isinf(margin), 0.0, balance.balance_cost(np.where(np.isinf(margin), 0.0, margin),
+                                                                 balance.default_scale(model)))
+
+
+def value_iteration(nodes: list[np.ndarray], edges: list[np.ndarray]) -> tuple[np.ndarray, float]:
+    """Exact optimum of a chain: max over paths of Σ nodes[t][u_t] + Σ edges[t][u_t, u_{t+1}]."""
+    _, backward = chain_values(nodes, edges)
+    path = [int(np.argmax(backward[0]))]
+    for t in range(len(edges)):
+        path.append(int(np.argmax(edges[t][path[-1]] + backward[t + 1])))
+    return np.array(path), float(backward[0][path[0]])
+
+
+def chain_values(nodes, edges) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Forward (best prefix ending at u) and backward (best suffix from u) values, both including u."""
+    T = len(nodes)
+    backward = [None] * T
+    backward[-1] = nodes[-1].astype(float)
+    for t in range(T - 2, -1, -1):
+        backward[t] = nodes[t] + np.max(edges[t] + backward[t + 1][None], axis=1)
+    forward = [nodes[0].astype(float)]
+    for t in range(1, T):
+        forward.append(nodes[t] + np.max(forward[-1][:, None] + edges[t - 1], axis=0))
+    return forward, backward
+
+
+def best_path_through(nodes, edges, t: int, u: int, forward, backward) -> np.ndarray:
+    """The best path visiting posture ``u`` at keyframe ``t``."""
+    path = [u]
+    for s in range(t, 0, -1):
+        path.insert(0, int(np.argmax(forward[s - 1] + edges[s - 1][:, path[0]])))
+    for s in range(t, len(edges)):
+        path.append(int(np.argmax(edges[s][path[-1]] + backward[s + 1])))
+    return np.array(path)
+
+
+def q_learning(nodes: list[np.ndarray], edges: list[np.ndarray], *, episodes: int = 4000, seed: int = 0,
+               alpha: float = 0.5, epsilon: float = 0.3) -> np.ndarray:
+    """Tabular Q-learning on the chain (the paper's learner); returns the greedy path.
+
+    Episodes walk the keyframes from a virtual start state, choosing the next
+    posture ε-greedily; ``Q[t][u, u']`` learns the return of moving from
+    posture u at keyframe t to u' at t+1. The chain is deterministic, so with
+    enough episodes the greedy policy reaches the value-iteration optimum.
+    """
+    rng = np.random.default_rng(seed)
+    T = len(nodes)
+    start = np.zeros(len(nodes[0]))
+    q = [np.zeros_like(e, dtype=float) for e in edges]
+    for episode in range(episodes):
+        eps = epsilon * (1 - episode / episodes)
+        u = int(rng.integers(len(start))) if rng.random() < eps else int(np.argmax(start))
+        start[u] += alpha * (nodes[0][u] + (q[0][u].max() if T > 1 else 0.0) - start[u])
+        for t in range(T - 1):
+            row = q[t][u]
+            v = int(rng.integers(len(row))) if rng.random() < eps else int(np.argmax(row))
+            future = q[t + 1][v].max() if t + 1 < T - 1 else 0.0
+            row[v] += alpha * (edges[t][u, v] + nodes[t + 1][v] + future - row[v])
+            u = v
+    path = [int(np.argmax(start))]
+    for t in range(T - 1):
+        path.append(int(np.argmax(q[t][path[-1]])))
+    return np.array(path)
+
+
+def path_value(nodes, edges, path) -> float:
+    """Σ nodes + Σ edges along ``path``."""
+    return float(sum(nodes[t][u] for t, u in enumerate(path))
+                 + sum(edges[t][path[t], path[t + 1]] for t in range(len(edges))))
