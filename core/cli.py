@@ -1,4 +1,4 @@
-"""Command line: ``python -m core inspect|retarget ...`` (a stable contract).
+"""Command line: ``python -m core inspect|retarget|generate ...`` (a stable contract).
 
 Every failure the user can cause (unreadable or malformed BVH, unmappable
 rig, bad mapping JSON) exits with status 2 and one line on stderr naming the
@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +18,11 @@ import numpy as np
 from .bvh import BvhClip, BvhError, motion_to_clip, read_bvh, write_bvh
 from .mapping import MappingError, load_mapping, resolve_mapping
 from .model import BodyModel
+from .pipeline import Generator, Options
 from .retarget import retarget
+from .search import Settings
 from .skeleton import Motion
+from .targets import TargetsError, load_targets
 
 _POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 
@@ -70,6 +74,61 @@ def cmd_retarget(args) -> int:
     return 0
 
 
+#: assumed adult hip-to-ankle length (metres), to guess a BVH's unit when --unit is not given
+_LEG_LENGTH_M = 0.85
+
+
+def cmd_generate(args) -> int:
+    start = time.perf_counter()
+    character_clip = read_bvh(args.character)
+    character, channels = character_model(character_clip, args.mapping)
+    keyframes = load_targets(args.targets)
+    reference_q = None
+    if args.mu == "estimated" or args.reference:
+        if not args.reference:
+            raise ValueError("--mu estimated needs --reference")
+        reference_clip = read_bvh(args.reference)
+        source, _ = character_model(reference_clip, args.reference_mapping)
+        for key in keyframes:
+            if key.reference_frame is not None and key.reference_frame >= len(reference_clip.values):
+                raise ValueError(f"{args.targets}: keyframe at frame {key.frame}: reference_frame "
+                                 f"{key.reference_frame} is out of range (the reference has "
+                                 f"{len(reference_clip.values)} frames)")
+        reference_q = retarget(reference_clip.to_motion(), source, character).q
+    retarget_time = time.perf_counter() - start
+    sigma = args.sigma if args.sigma == "estimated" else _positive(args.sigma, "--sigma")
+    unit = args.unit if args.unit else _LEG_LENGTH_M / character.leg_length
+    options = Options(mu=args.mu, sigma=sigma, metres_per_unit=unit, settings=Settings(solver=args.solver))
+    generator = Generator(character, keyframes, reference_q if args.mu == "estimated" else None, options)
+    result = generator.run()
+    rot, trans = character.to_pose(result.frames_q)
+    out = motion_to_clip(Motion(character.skeleton, rot, trans, character_clip.frame_time), channels)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    write_bvh(args.out, out)
+    report = result.report
+    report["timings"] = {"retarget": retarget_time, **report["timings"]}
+    report["timings"]["total"] = time.perf_counter() - start
+    report["metres_per_unit"] = unit
+    report["frames"] = {"first": keyframes[0].frame, "last": keyframes[-1].frame, "rows": len(result.frames_q)}
+    Path(args.report).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.report).write_text(json.dumps(report, indent=2))
+    for warning in result.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    print(f"wrote {args.out}: {len(result.frames_q)} frames; max effector error "
+          f"{report['max_effector_error_mm']:.3f} mm; {report['timings']['total']:.2f} s")
+    return 0
+
+
+def _positive(text: str, name: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"{name} must be 'estimated' or a positive number (radians), got {text!r}") from None
+    if not value > 0:
+        raise ValueError(f"{name} must be positive, got {text!r}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m core", description="DataPose core tools")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -85,6 +144,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--source-mapping", help="JSON {role: bone} for the source")
     p.add_argument("--report", help="also write the error statistics as JSON here")
     p.set_defaults(func=cmd_retarget)
+    p = sub.add_parser("generate", help="natural keyframe poses reaching hand/foot targets, interpolated, as BVH")
+    p.add_argument("--character", required=True, help="BVH whose hierarchy and rest pose are used")
+    p.add_argument("--reference", help="a similar mocap clip (BVH) the rewards are estimated from")
+    p.add_argument("--targets", required=True, help="TARGETS.json (keyframes with hand/foot targets)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--report", required=True)
+    p.add_argument("--mu", choices=("estimated", "zero"), default="estimated")
+    p.add_argument("--sigma", default="estimated", help="'estimated' or a constant σ in radians")
+    p.add_argument("--solver", choices=("dp", "qlearning"), default="dp")
+    p.add_argument("--mapping", help="JSON {role: bone} for the character")
+    p.add_argument("--reference-mapping", help="JSON {role: bone} for the reference")
+    p.add_argument("--unit", type=float, help="metres per file unit of the character (default: guessed from "
+                   f"its leg length, taken as {_LEG_LENGTH_M} m)")
+    p.set_defaults(func=cmd_generate)
     return parser
 
 
@@ -93,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with np.errstate(invalid="ignore"):
             return args.func(args)
-    except (BvhError, MappingError, ValueError, OSError, KeyError) as exc:
+    except (BvhError, MappingError, TargetsError, ValueError, OSError, KeyError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"error: {message}", file=sys.stderr)
         return 2
