@@ -164,6 +164,7 @@ class BodyModel:
         self.dof_names = tuple(names)
         self.lower, self.upper = np.array(lower), np.array(upper)
         self.rest_world_rot, self.rest_world_pos = skeleton.rest_pose()
+        self._check_lengths()
         self._find_links()
         self._anatomical_alignment()
         self._pose_constants(translation_joint)
@@ -173,6 +174,18 @@ class BodyModel:
         return len(self.dof_names)
 
     # --- construction -------------------------------------------------------------
+
+    def _check_lengths(self) -> None:
+        """Limb segments and the hip line must have length at rest (else the mapping is wrong)."""
+        names = self.skeleton.names
+        pairs = [("left_thigh", "right_thigh")] + [(f"{s}_{a}", f"{s}_{b}") for s in ("left", "right")
+                                                   for a, b in (("upper_arm", "forearm"), ("forearm", "hand"),
+                                                                ("thigh", "shin"), ("shin", "foot"))]
+        size = max(np.ptp(self.rest_world_pos, axis=0).max(), 1e-12)
+        for a, b in pairs:
+            if self.rest_length(a, b) < 1e-4 * size:
+                raise ValueError(f"roles {a} ({names[self.joint[a]]}) and {b} ({names[self.joint[b]]}) sit at the "
+                                 "same place in the rest pose; map them to joints that are apart")
 
     def _mapped_ancestor(self, role: str) -> str | None:
         parent = self.spec[role].parent
