@@ -50,18 +50,27 @@ class Candidates:
         limb_error: part -> (U, K) effector distance left by joint limits (file units).
         reach_excess: (U,) how far (file units) the most overstretched target lies
             beyond reach (<= 0: all reachable).
+        world_pos: (U, J, 3) FK positions of ``q``.
     """
 
     q: np.ndarray
     limb_values: dict[str, np.ndarray]
     limb_error: dict[str, np.ndarray]
     reach_excess: np.ndarray
+    world_pos: np.ndarray
 
     def pose(self, u: int, choice: dict[str, int], body: SimplifiedBody) -> np.ndarray:
         """(D,) full-body DOF of upper candidate ``u`` with limb candidates ``choice``."""
         q = self.q[u].copy()
         for part, k in choice.items():
             q[body.part_index[part]] = self.limb_values[part][u, k]
+        return q
+
+    def poses(self, choice: dict[str, int], body: SimplifiedBody) -> np.ndarray:
+        """(U, D) every upper candidate with the same limb candidate index per part."""
+        q = self.q.copy()
+        for part, k in choice.items():
+            q[:, body.part_index[part]] = self.limb_values[part][:, k]
         return q
 
 
@@ -95,9 +104,10 @@ class SimplifiedBody:
             q[:, m.slices[r]] += params[:, 6:9] / len(self.torso_roles)
         return np.clip(q, m.lower, m.upper)
 
-    def reach(self, q: np.ndarray, keyframe: Keyframe) -> np.ndarray:
-        """(N,) largest distance (file units) by which a target lies outside its limb's reach."""
-        _, pos = self.model.forward(q)
+    def reach(self, q: np.ndarray, keyframe: Keyframe, pos: np.ndarray | None = None) -> np.ndarray:
+        """(N,) largest distance (file units) by which a target lies outside its limb's reach
+        (``pos``: the postures' FK positions, if already computed)."""
+        pos = self.model.forward(q)[1] if pos is None else pos
         excess = np.full(len(q), -np.inf)
         for part, (effector, upper, lower, _) in LIMBS.items():
             target = keyframe.targets.get(effector)
@@ -128,22 +138,21 @@ class SimplifiedBody:
             params = best + rng.uniform(-1, 1, (samples, UPPER_DIM)) * UPPER_RANGE * scale
             params[0] = best
             q = self.apply_upper(seed, params)
-            cost = self._comfort_cost(q, keyframe, comfort) + 0.02 * np.sum((params / UPPER_RANGE) ** 2, axis=1)
             cands = self.candidates(q, keyframe, swivels=1)
             miss = sum(e[:, 0] for e in cands.limb_error.values()) / (0.01 * self.model.leg_length)
-            cost = cost + miss ** 2
+            cost = (self._comfort_cost(cands.world_pos, keyframe, comfort) + miss ** 2
+                    + 0.02 * np.sum((params / UPPER_RANGE) ** 2, axis=1))
             if extra_cost is not None:
-                cost = cost + extra_cost(np.stack([cands.pose(u, dict.fromkeys(LIMBS, 0), self)
-                                                   for u in range(len(q))]))
+                cost = cost + extra_cost(cands.poses(dict.fromkeys(LIMBS, 0), self))
             i = int(np.argmin(cost))
             if cost[i] < best_cost:
                 best, best_cost = params[i], cost[i]
             scale /= 3.0
         return self.apply_upper(seed, best[None])[0]
 
-    def _comfort_cost(self, q: np.ndarray, keyframe: Keyframe, comfort: float) -> np.ndarray:
-        _, pos = self.model.forward(q)
-        cost = np.zeros(len(q))
+    def _comfort_cost(self, pos: np.ndarray, keyframe: Keyframe, comfort: float) -> np.ndarray:
+        """(N,) Σ over targeted limbs of (axis length / limb length - comfort)², from FK positions."""
+        cost = np.zeros(len(pos))
         for part, (effector, upper, _, _) in LIMBS.items():
             target = keyframe.targets.get(effector)
             if target is not None:
@@ -215,7 +224,7 @@ class SimplifiedBody:
                     target = Target(target.position, self.flat_foot(effector, world_rot, world_pos))
                 values[part], errors[part] = self.solve_limb(part, world_rot, world_pos, target, seed,
                                                              self.swivels if swivels is None else swivels)
-        return Candidates(upper_q, values, errors, self.reach(upper_q, keyframe))
+        return Candidates(upper_q, values, errors, self.reach(upper_q, keyframe, world_pos), world_pos)
 
     def flat_foot(self, foot: str, world_rot: np.ndarray, world_pos: np.ndarray) -> np.ndarray:
         """(N, 3) foot link directions with the seed's heading and the rest pose's pitch."""

@@ -57,8 +57,8 @@ class Settings:
             must not see the reference).
     """
 
-    upper: int = 32
-    swivels: int = 9
+    upper: int = 24
+    swivels: int = 7
     solver: str = "dp"
     posture_weight: float = 0.0
     posture_sigma: float = 0.5
@@ -146,8 +146,7 @@ class Search:
         key = self.keyframes[t]
         upper = self.body.upper_candidates(self._seed(t), key, self.settings.upper, rng_seed=self.settings.seed + t)
         cands = self.body.candidates(upper, key)
-        mid = {p: v.shape[1] // 2 for p, v in cands.limb_values.items()}
-        poses = np.stack([cands.pose(u, mid, self.body) for u in range(len(upper))])
+        poses = cands.poses({p: v.shape[1] // 2 for p, v in cands.limb_values.items()}, self.body)
         return cands, self.settings.balance_weight * balance_terms(self.model, poses, key)
 
     def table(self, t: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
