@@ -98,7 +98,8 @@ def cmd_generate(args) -> int:
     retarget_time = time.perf_counter() - start
     sigma = args.sigma if args.sigma == "estimated" else _positive(args.sigma, "--sigma")
     unit = args.unit if args.unit else _LEG_LENGTH_M / character.leg_length
-    options = Options(mu=args.mu, sigma=sigma, metres_per_unit=unit, settings=Settings(solver=args.solver))
+    load = {"mass": args.load, "body_mass": args.body_mass} if args.load else None
+    options = Options(mu=args.mu, sigma=sigma, metres_per_unit=unit, settings=Settings(solver=args.solver, load=load))
     generator = Generator(character, keyframes, reference_q if args.mu == "estimated" else None, options)
     result = generator.run()
     rot, trans = character.to_pose(result.frames_q)
@@ -157,6 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference-mapping", help="JSON {role: bone} for the reference")
     p.add_argument("--unit", type=float, help="metres per file unit of the character (default: guessed from "
                    f"its leg length, taken as {_LEG_LENGTH_M} m)")
+    p.add_argument("--load", type=float, help="mass (kg) carried at the hands, for balance")
+    p.add_argument("--body-mass", type=float, default=70.0, help="the character's mass (kg), with --load")
     p.set_defaults(func=cmd_generate)
     return parser
 

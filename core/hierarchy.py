@@ -171,7 +171,7 @@ class SimplifiedBody:
         overstretched fill up).
         """
         sampler = qmc.Sobol(UPPER_DIM, scramble=True, seed=rng_seed)
-        params = (sampler.random(8 * count) * 2 - 1) * UPPER_RANGE * scale
+        params = (sampler.random_base2(int(np.ceil(np.log2(8 * count)))) * 2 - 1) * UPPER_RANGE * scale
         params[0] = 0.0
         q = self.apply_upper(seed, params)
         excess = self.reach(q, keyframe)

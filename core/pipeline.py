@@ -103,6 +103,7 @@ class Generator:
         if len(self.keyframes) < 2:
             raise ValueError(f"at least 2 keyframes are needed, got {len(self.keyframes)}")
         self.timings: dict[str, float] = {}
+        self._refined: dict[int, tuple] = {}
         start = time.perf_counter()
         uses_reference = self.options.mu == "estimated"
         if uses_reference and reference_q is None:
@@ -138,7 +139,7 @@ class Generator:
         solution = self.search.solve()
         self.timings["search"] = time.perf_counter() - start
         start = time.perf_counter()
-        refined = [refine(self.model, q, k, tolerance=self.tolerance) for q, k in zip(solution.q, self.keyframes)]
+        refined = [self._refine(t, q) for t, q in enumerate(solution.q)]
         keyframe_q = np.stack([r.q for r in refined])
         self.timings["refine"] = time.perf_counter() - start
         start = time.perf_counter()
@@ -147,6 +148,16 @@ class Generator:
         self.timings["interpolate"] = time.perf_counter() - start
         self.solution = solution
         return Result(keyframe_q, frames_q, *self._report(solution, keyframe_q, refined))
+
+    def _refine(self, t: int, q: np.ndarray):
+        """Refine keyframe ``t``'s pose, reusing the last result when neither the pose nor its targets changed."""
+        targets = self.keyframes[t].targets
+        key = (q.tobytes(), tuple((n, x.position.tobytes(), None if x.direction is None else x.direction.tobytes())
+                                  for n, x in sorted(targets.items())))
+        cached = self._refined.get(t)
+        if cached is None or cached[0] != key:
+            self._refined[t] = (key, refine(self.model, q, self.keyframes[t], tolerance=self.tolerance))
+        return self._refined[t][1]
 
     def move_target(self, t: int, effector: str, position, direction=None) -> Result:
         """Move one target of keyframe ``t`` and re-learn (only its candidates and tables are rebuilt)."""
@@ -162,10 +173,10 @@ class Generator:
     def _report(self, solution, keyframe_q, refined) -> tuple[dict, list[str]]:
         m, unit = self.model, self.options.metres_per_unit
         rot, pos = m.forward(keyframe_q)
-        com = balance.centre_of_mass(m, pos, rot)
+        com = balance.centre_of_mass(m, pos, rot, load=self.search.settings.load)
         warnings, entries = [], []
         for t, key in enumerate(self.keyframes):
-            margin = float(support_margins(m, keyframe_q[t][None], key)[0])
+            margin = float(support_margins(m, keyframe_q[t][None], key, self.search.settings.load)[0])
             for name, err in refined[t].errors.items():
                 if err > self.tolerance:
                     warnings.append(f"keyframe {key.frame}: {name} target unreachable, missed by "

@@ -48,6 +48,8 @@ class Settings:
         posture_weight: weight of the absolute-posture term around q̂ (0 = the paper's reward).
         posture_sigma: σ of that term.
         balance_weight: weight of B_p.
+        balance_scale: softness of B_p, in leg lengths (B_p ≈ 0 this far inside the support polygon).
+        load: a load carried at the hands for balance, ``{"mass": kg, "body_mass": kg}``, or None.
         reach_penalty: weight of the squared effector miss (in 1 % of leg length)
             a limb candidate leaves when joint limits stop it.
         k_best: alternatives kept per keyframe.
@@ -62,7 +64,9 @@ class Settings:
     solver: str = "dp"
     posture_weight: float = 0.0
     posture_sigma: float = 0.5
-    balance_weight: float = 30.0
+    balance_weight: float = 10.0
+    balance_scale: float = 0.005
+    load: dict | None = None
     k_best: int = 3
     seed: int = 0
     use_reference_seed: bool = True
@@ -140,14 +144,17 @@ class Search:
             seed[:3], seed[m.slices["pelvis"]] = neutral_placement(m, key)
         weight = self.settings.balance_weight
         return self.body.fit_seed(seed, key, rng=np.random.default_rng(self.settings.seed + 7919 * t),
-                                  extra_cost=lambda poses: weight * balance_terms(m, poses, key))
+                                  extra_cost=lambda poses: weight * balance_terms(m, poses, key,
+                                                                                  self.settings.balance_scale,
+                                                                                  self.settings.load))
 
     def _build(self, t: int) -> tuple[Candidates, np.ndarray]:
         key = self.keyframes[t]
         upper = self.body.upper_candidates(self._seed(t), key, self.settings.upper, rng_seed=self.settings.seed + t)
         cands = self.body.candidates(upper, key)
         poses = cands.poses({p: v.shape[1] // 2 for p, v in cands.limb_values.items()}, self.body)
-        return cands, self.settings.balance_weight * balance_terms(self.model, poses, key)
+        return cands, self.settings.balance_weight * balance_terms(self.model, poses, key, self.settings.balance_scale,
+                                                                         self.settings.load)
 
     def table(self, t: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Upper transition reward (U, U') between keyframes t and t+1, and each part's F_i."""
@@ -171,8 +178,12 @@ class Search:
         va, vb = a.limb_values[part], b.limb_values[part]
         if ua is not None:
             va, vb = va[ua][None], vb[ub][None]
-        dq = wrap(vb[None, None] - va[:, :, None, None] - self.mu[t][idx])
-        reward = gaussian(dq, 0.0, self.sigma[t][idx]).sum(-1)
+        mu, sigma = self.mu[t][idx], self.sigma[t][idx]
+        # DOF equal for every swivel (seed angles kept) only depend on the upper pair: score them once
+        vary = (np.ptp(va, axis=1).max(0) > 0) | (np.ptp(vb, axis=1).max(0) > 0)
+        same = gaussian(wrap(vb[None, :, 0, ~vary] - va[:, None, 0, ~vary] - mu[~vary]), 0.0, sigma[~vary]).sum(-1)
+        dq = wrap(vb[None, None][..., vary] - va[:, :, None, None][..., vary] - mu[vary])
+        reward = gaussian(dq, 0.0, sigma[vary]).sum(-1) + same[:, None, :, None]
         ea, eb = self._unary(part, a, t), self._unary(part, b, t + 1)
         if ua is not None:
             ea, eb = ea[ua][None], eb[ub][None]
@@ -274,13 +285,14 @@ def neutral_placement(model: BodyModel, keyframe: Keyframe) -> tuple[np.ndarray,
     return pos, rotation
 
 
-def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe) -> np.ndarray:
+def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, load: dict | None = None) -> np.ndarray:
     """(U,) signed distance (file units, positive inside) of each pose's CoM from the support polygon.
 
     The support polygon is the convex hull, in the ground plane, of the
     contact points of the supporting feet (``supporting_feet``: targets on
     the ground) of the first pose (the feet sit on their targets in every
     candidate). No supporting foot: +inf (nothing to balance on, no term).
+    ``load``: a carried load at the hands (see ``balance.centre_of_mass``).
     """
     feet = supporting_feet(model, keyframe)
     if not feet:
@@ -289,14 +301,17 @@ def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe) -> 
     points = balance.foot_contact_points(model, pos, rot)[0]
     chosen = [points[0 if f == "left_foot" else 1] for f in feet]
     polygon = balance.support_polygon(chosen, None, np.inf, buffer=balance.default_tolerance(model) / 2)
-    return np.atleast_1d(balance.support_margin(balance.centre_of_mass(model, pos, rot), polygon))
+    return np.atleast_1d(balance.support_margin(balance.centre_of_mass(model, pos, rot, load=load), polygon))
 
 
-def balance_terms(model: BodyModel, poses: np.ndarray, keyframe: Keyframe) -> np.ndarray:
-    """(U,) B_p of candidate poses: softplus of the CoM's distance outside the support polygon."""
-    margin = support_margins(model, poses, keyframe)
+def balance_terms(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, scale: float = 0.005,
+                  load: dict | None = None) -> np.ndarray:
+    """(U,) B_p of candidate poses: softplus of the CoM's distance outside the support polygon,
+    in units of ``scale`` leg lengths (about 0 well inside, growing linearly outside).
+    ``load``: a carried load at the hands, ``{"mass": kg, "body_mass": kg}``."""
+    margin = support_margins(model, poses, keyframe, load)
     return np.where(np.isinf(margin), 0.0, balance.balance_cost(np.where(np.isinf(margin), 0.0, margin),
-                                                                 balance.default_scale(model)))
+                                                                 scale * model.leg_length))
 
 
 def value_iteration(nodes: list[np.ndarray], edges: list[np.ndarray]) -> tuple[np.ndarray, float]:
