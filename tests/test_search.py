@@ -1,0 +1,228 @@
+"""The keyframe search (core.search): chain solvers, re-learning, alternatives.
+
+Small random chains check the solvers against brute force; the dev problem
+(115_10 targets, 115_02 reference) checks the solvers, the re-learning
+caches and the k-best alternatives on real candidate tables.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from core.bvh import read_bvh
+from core.cli import character_model
+from core.pipeline import Generator, Options
+from core.retarget import retarget
+from core.search import (
+    Search,
+    Settings,
+    best_path_through,
+    chain_values,
+    path_value,
+    q_learning,
+    value_iteration,
+)
+from core.targets import Keyframe, Target
+
+TRUTH = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
+REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
+TRUTH_FRAMES = [0, 11, 21, 36, 48, 63, 84]
+REF_FRAMES = [0, 12, 24, 40, 56, 72, 90]
+EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
+#: Q-learning on the dev problem (24 candidates x 7 keyframes) converges slowly (zero-initialised Q under
+#: positive rewards explores only through ε): measured fractions of the DP optimum, seeds 0-4:
+#: 4000 (the default) 0.95-0.98, 50k 0.974-0.990, 100k 0.990-0.993, 150k 0.993-1.0 (~5 s).
+DEV_EPISODES = 50_000
+DEV_FRACTION = 0.96
+#: small chains: 3000 episodes missed the optimum on 2 of 25 chains (3 of 10 seeds on the worst); 10000 on none
+SMALL_EPISODES = 10_000
+
+
+# --- small random chains ------------------------------------------------------------------
+
+def random_chain(rng: np.random.Generator):
+    T = int(rng.integers(2, 6))
+    sizes = rng.integers(1, 6, T)
+    nodes = [rng.normal(0.0, 1.0, n) for n in sizes]
+    edges = [rng.normal(0.0, 2.0, (sizes[t], sizes[t + 1])) for t in range(T - 1)]
+    return nodes, edges
+
+
+CHAINS = [random_chain(np.random.default_rng(seed)) for seed in range(25)]
+
+
+def brute_force(nodes, edges):
+    """Every path and its return."""
+    paths = list(itertools.product(*[range(len(n)) for n in nodes]))
+    return paths, np.array([path_value(nodes, edges, p) for p in paths])
+
+
+def test_random_chains_cover_the_intended_cases():
+    T = {len(n) for n, _ in CHAINS}
+    sizes = {len(x) for n, _ in CHAINS for x in n}
+    assert T == {2, 3, 4, 5}
+    assert sizes == {1, 2, 3, 4, 5}
+    assert any(np.any(e < 0) for _, edges in CHAINS for e in edges)
+    assert any(np.any(x < 0) for nodes, _ in CHAINS for x in nodes)
+
+
+def test_path_value_sums_nodes_and_edges():
+    nodes = [np.array([1.0, 2.0]), np.array([10.0, 20.0, 30.0])]
+    edges = [np.array([[0.1, 0.2, 0.3], [0.4, 0.5, -0.6]])]
+    assert path_value(nodes, edges, [1, 2]) == pytest.approx(2.0 + 30.0 - 0.6)
+    assert path_value(nodes, edges, [0, 0]) == pytest.approx(1.0 + 10.0 + 0.1)
+
+
+@pytest.mark.parametrize("i", range(len(CHAINS)))
+def test_value_iteration_equals_brute_force(i):
+    nodes, edges = CHAINS[i]
+    _, values = brute_force(nodes, edges)
+    path, value = value_iteration(nodes, edges)
+    assert len(path) == len(nodes)
+    assert all(0 <= u < len(n) for u, n in zip(path, nodes, strict=True))
+    assert value == pytest.approx(values.max(), abs=1e-9)
+    assert path_value(nodes, edges, path) == pytest.approx(value, abs=1e-9)
+
+
+@pytest.mark.parametrize("i", range(len(CHAINS)))
+def test_q_learning_reaches_the_value_iteration_optimum(i):
+    nodes, edges = CHAINS[i]
+    best, _ = value_iteration(nodes, edges)
+    path = q_learning(nodes, edges, episodes=SMALL_EPISODES, seed=i)
+    assert len(path) == len(nodes)
+    assert path_value(nodes, edges, path) == pytest.approx(path_value(nodes, edges, best), abs=1e-9)
+
+
+@pytest.mark.parametrize("i", range(len(CHAINS)))
+def test_chain_values_give_the_best_return_through_each_posture(i):
+    nodes, edges = CHAINS[i]
+    paths, values = brute_force(nodes, edges)
+    forward, backward = chain_values(nodes, edges)
+    for t, n in enumerate(nodes):
+        for u in range(len(n)):
+            through = forward[t][u] + backward[t][u] - n[u]
+            best = max(v for p, v in zip(paths, values, strict=True) if p[t] == u)
+            assert through == pytest.approx(best, abs=1e-9), (t, u)
+            path = best_path_through(nodes, edges, t, u, forward, backward)
+            assert path[t] == u
+            assert path_value(nodes, edges, path) == pytest.approx(best, abs=1e-9), (t, u)
+
+
+# --- the dev problem ------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def dev(shared_data):
+    truth_clip, ref_clip = read_bvh(shared_data / TRUTH), read_bvh(shared_data / REFERENCE)
+    char = character_model(truth_clip)[0]
+    qref = retarget(ref_clip.to_motion(), character_model(ref_clip)[0], char).q
+    _, wp = truth_clip.to_motion().world()
+    keys = [Keyframe(f, {e: Target(wp[f, char.joint[e]].copy()) for e in EFFECTORS}, r)
+            for f, r in zip(TRUTH_FRAMES, REF_FRAMES, strict=True)]
+    # the pipeline's own μ, σ and reference (cheap: the search is built lazily)
+    gen = Generator(char, keys, qref, Options(metres_per_unit=0.056444))
+    s = gen.search
+    make = lambda keyframes=None, settings=None: Search(char, keyframes or list(s.keyframes), s.mu, s.sigma,
+                                                         s.reference, settings or Settings())
+    search = make()
+    solution = search.solve()
+    return {"char": char, "keys": list(s.keyframes), "make": make, "search": search, "solution": solution}
+
+
+def test_dev_solution_is_the_upper_chain_optimum(dev):
+    search, solution = dev["search"], dev["solution"]
+    nodes, edges = search._last
+    assert [len(n) for n in nodes] == [Settings().upper] * len(TRUTH_FRAMES)
+    path, value = value_iteration(nodes, edges)
+    np.testing.assert_array_equal(solution.upper, path)
+    # the lower chains choose one swivel per keyframe, the upper edges the best pair per edge: a bound
+    assert solution.value <= value + 1e-9
+    assert solution.value > 0.9 * value
+    assert solution.q.shape == (len(TRUTH_FRAMES), dev["char"].dof)
+
+
+def test_dev_q_learning_reaches_the_dp_optimum(dev):
+    search = dev["make"](settings=Settings(solver="qlearning", qlearning_episodes=DEV_EPISODES))
+    solution = search.solve()
+    nodes, edges = search._last
+    _, optimum = value_iteration(nodes, edges)
+    # same candidates and tables as the DP search (per-keyframe seeds)
+    dp_nodes, dp_edges = dev["search"]._last
+    for a, b in zip(nodes + edges, dp_nodes + dp_edges, strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-9)
+    reached = path_value(nodes, edges, solution.upper)
+    assert reached >= DEV_FRACTION * optimum, reached / optimum
+    assert reached <= optimum + 1e-9
+
+
+def moved_keyframes(keys, t=3, effector="right_hand", up=1.0):
+    key = keys[t]
+    targets = dict(key.targets)
+    targets[effector] = Target(targets[effector].position + np.array([0.0, up, 0.0]))
+    out = list(keys)
+    out[t] = replace(key, targets=targets)
+    return out
+
+
+def test_relearning_equals_a_fresh_search(dev):
+    search = dev["make"]()
+    first = search.solve()
+    np.testing.assert_allclose(first.q, dev["solution"].q, atol=1e-12)  # deterministic
+    built = search.rebuilt
+    assert built == len(TRUTH_FRAMES)
+    moved = moved_keyframes(dev["keys"])
+    search.set_keyframe(3, moved[3])
+    again = search.solve()
+    assert search.rebuilt == built + 1
+    fresh = dev["make"](moved).solve()
+    np.testing.assert_allclose(again.q, fresh.q, atol=1e-9, rtol=0)
+    np.testing.assert_array_equal(again.upper, fresh.upper)
+    for part, choice in fresh.limbs.items():
+        np.testing.assert_array_equal(again.limbs[part], choice, err_msg=part)
+    assert again.value == pytest.approx(fresh.value, abs=1e-9)
+    # and the edit did change keyframe 3 (the moved hand is met)
+    assert not np.allclose(again.q[3], first.q[3])
+
+
+@pytest.mark.parametrize("t", [0, 3, 6])
+def test_alternatives_differ_at_the_keyframe_and_start_with_the_optimum(dev, t):
+    search, solution = dev["search"], dev["solution"]
+    k = 4
+    alts = search.alternatives(t, k)
+    assert len(alts) == k
+    for a, b in itertools.combinations(alts, 2):
+        assert a.upper[t] != b.upper[t]
+        assert not np.allclose(a.q[t], b.q[t])
+    np.testing.assert_array_equal(alts[0].upper, solution.upper)
+    np.testing.assert_allclose(alts[0].q, solution.q, atol=1e-12)
+    assert alts[0].value == pytest.approx(solution.value, abs=1e-9)
+    # ranked by the upper chain's best return through the posture at t
+    nodes, edges = search._last
+    upper = [path_value(nodes, edges, a.upper) for a in alts]
+    assert all(x >= y - 1e-9 for x, y in itertools.pairwise(upper))
+
+
+@pytest.mark.xfail(strict=True, reason="Search.alternatives ranks by the upper chain's return through u "
+                   "(forward+backward), but Solution.value adds the exact lower chains, so the returned "
+                   "solutions are not best first by their own value (and some beat solve()'s)")
+def test_alternatives_are_best_first_by_their_value(dev):
+    search = dev["search"]
+    out = {}
+    for t in range(len(TRUTH_FRAMES)):
+        values = [a.value for a in search.alternatives(t, 6)]
+        if any(y > x + 1e-9 for x, y in itertools.pairwise(values)):
+            out[t] = values
+    assert not out, out
+
+
+def test_alternatives_default_to_k_best(dev):
+    assert len(dev["search"].alternatives(2)) == Settings().k_best
+
+
+def test_unknown_solver_is_named(dev):
+    search = dev["make"](settings=Settings(solver="simulated-annealing", upper=2, swivels=1))
+    with pytest.raises(ValueError, match="simulated-annealing"):
+        search.solve()
