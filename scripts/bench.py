@@ -1,0 +1,163 @@
+"""Benchmark the generator (issue item 9) and print a markdown table.
+
+On the development pair (character 115_10, reference 115_02, targets = the
+truth's wrists and ankles), one process, one BLAS thread:
+
+1. generate time (fresh ``Generator`` + ``run``, mean of 3) for 5, 10, 20 and
+   40 keyframes sampled evenly over 115_10, reference frames mapped
+   proportionally onto 115_02;
+2. regenerate time after moving one target (``Generator.move_target``, the
+   right wrist moved 5 cm forward), mean of 5 moves of different keyframes;
+3. value iteration vs Q-learning on the real upper chain (``search._last``
+   after a solve): time of ``value_iteration`` and of ``q_learning`` with
+   doubling episode counts until ``path_value`` reaches the DP optimum.
+
+Method: μ estimated, σ = σ_c = 0.25 (method (c) of ``scripts/evaluate.py``),
+search defaults otherwise. Writes ``results/bench.md``.
+
+    python scripts/bench.py [--data ../shared/data/cmu] [--out results]
+"""
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"  # one core, before numpy is imported
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "scripts"))
+
+import numpy as np  # noqa: E402
+
+from core.bvh import read_bvh  # noqa: E402
+from core.cli import character_model  # noqa: E402
+from core.pipeline import Generator, Options  # noqa: E402
+from core.retarget import retarget  # noqa: E402
+from core.search import Settings, path_value, q_learning, value_iteration  # noqa: E402
+from core.targets import EFFECTORS, Keyframe, Target  # noqa: E402
+from evaluate import code_version  # noqa: E402
+
+METRES_PER_UNIT = 0.056444
+SIGMA_C = 0.25
+TRUTH = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
+REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
+DEV_TRUTH_FRAMES = [0, 11, 21, 36, 48, 63, 84]
+DEV_REFERENCE_FRAMES = [0, 12, 24, 40, 56, 72, 90]
+MOVE_M = 0.05
+
+
+def options() -> Options:
+    return Options(mu="estimated", sigma=SIGMA_C, sigma_c=SIGMA_C, metres_per_unit=METRES_PER_UNIT,
+                   settings=Settings())
+
+
+def keyframes(world_pos, char, frames, ref_frames) -> list:
+    return [Keyframe(int(f), {e: Target(world_pos[f, char.joint[e]].copy()) for e in EFFECTORS},
+                     reference_frame=int(r)) for f, r in zip(frames, ref_frames, strict=True)]
+
+
+def even(n: int, n_truth: int, n_ref: int) -> tuple[np.ndarray, np.ndarray]:
+    frames = np.round(np.linspace(0, n_truth - 1, n)).astype(int)
+    return frames, np.round(frames * (n_ref - 1) / (n_truth - 1)).astype(int)
+
+
+def timed(fn):
+    start = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "cmu")
+    parser.add_argument("--out", type=Path, default=REPO / "results")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    truth_clip, ref_clip = read_bvh(args.data / TRUTH), read_bvh(args.data / REFERENCE)
+    char = character_model(truth_clip)[0]
+    qref = retarget(ref_clip.to_motion(), character_model(ref_clip)[0], char).q
+    _, world_pos = truth_clip.to_motion().world()
+    n_truth, n_ref = len(world_pos), len(qref)
+    Generator(char, keyframes(world_pos, char, [0, 40], [0, 40]), qref, options()).run()  # warm-up, untimed
+
+    lines = ["| benchmark | setting | time | notes |", "|---|---|---|---|"]
+    # 1. generate
+    dev_keys = keyframes(world_pos, char, DEV_TRUTH_FRAMES, DEV_REFERENCE_FRAMES)
+    for n, keys in [(7, dev_keys), *((n, keyframes(world_pos, char, *even(n, n_truth, n_ref)))
+                                    for n in (5, 10, 20, 40))]:
+        runs = []
+        for _ in range(3):
+            gen = Generator(char, keys, qref, options())
+            result, seconds = timed(gen.run)
+            runs.append(seconds + gen.timings["rewards"])  # construction (rewards) + run
+        t = gen.timings
+        label = "7 keyframes (the evaluation's)" if keys is dev_keys else f"{n} keyframes (even)"
+        lines.append(f"| generate | {label} | {np.mean(runs):.3f} s (mean of 3; "
+                     f"min {min(runs):.3f}) | search {t['search']:.3f} s, refine {t['refine']:.3f} s, "
+                     f"max effector error {result.report['max_effector_error_mm']:.3f} mm |")
+
+    # 2. regenerate after moving one target
+    for keys, label in [(dev_keys, "7"), (keyframes(world_pos, char, *even(40, n_truth, n_ref)), "40")]:
+        gen = Generator(char, keys, qref, options())
+        gen.run()
+        moves, rebuilt = [], []
+        for t in np.linspace(1, len(keys) - 2, 5).round().astype(int):
+            old = gen.keyframes[t].targets["right_hand"].position
+            before = gen.search.rebuilt
+            result, seconds = timed(lambda t=t, old=old: gen.move_target(
+                int(t), "right_hand", old + np.array([0.0, 0.0, MOVE_M / METRES_PER_UNIT])))
+            moves.append(seconds)
+            rebuilt.append(gen.search.rebuilt - before)
+        lines.append(f"| regenerate after moving one target | {label} keyframes, right wrist +5 cm at 5 different "
+                     f"keyframes | {np.mean(moves) * 1000:.1f} ms (mean of 5; max {max(moves) * 1000:.1f}) | "
+                     f"candidate sets rebuilt per move: {sorted(set(rebuilt))}; max effector error after the "
+                     f"last move {result.report['max_effector_error_mm']:.3f} mm |")
+
+    # 3. value iteration vs Q-learning on the real upper chain
+    for keys, label in [(dev_keys, "7"), (keyframes(world_pos, char, *even(40, n_truth, n_ref)), "40")]:
+        gen = Generator(char, keys, qref, options())
+        gen.run()
+        nodes, edges = gen.search._last
+        reps = 200
+        start = time.perf_counter()
+        for _ in range(reps):
+            path, optimum = value_iteration(nodes, edges)
+        vi = (time.perf_counter() - start) / reps
+        optimum = path_value(nodes, edges, path)
+        sizes = f"{len(nodes)} keyframes x {len(nodes[0])} upper candidates"
+        lines.append(f"| value iteration | upper chain, {sizes} | {vi * 1e6:.0f} µs (mean of {reps}) | "
+                     f"optimum return {optimum:.4f} |")
+        episodes, found, tried = 250, None, []
+        while episodes <= 256000:
+            ql_path, seconds = timed(lambda e=episodes: q_learning(nodes, edges, episodes=e, seed=0))
+            value = path_value(nodes, edges, ql_path)
+            tried.append(f"{episodes}: {value:.4f}")
+            if value >= optimum - 1e-9 * max(1.0, abs(optimum)):
+                found = (episodes, seconds)
+                break
+            episodes *= 2
+        if found:
+            lines.append(f"| Q-learning to the same return | upper chain, {sizes} | {found[1] * 1000:.1f} ms "
+                         f"({found[0]} episodes; {found[1] / vi:.0f}x value iteration) | return by episodes "
+                         f"(seed 0): {'; '.join(tried)} |")
+        else:
+            lines.append(f"| Q-learning to the same return | upper chain, {sizes} | not reached by "
+                         f"{episodes // 2} episodes | return by episodes (seed 0): {'; '.join(tried)} |")
+
+    text = "\n".join(["# Benchmarks", "",
+                      "Generated by `python scripts/bench.py`: one process, OMP/OPENBLAS/MKL_NUM_THREADS=1, "
+                      f"after one untimed warm-up; μ estimated, σ = {SIGMA_C} rad, search defaults "
+                      f"{vars(Settings())}; development pair 115_10 / 115_02; {os.cpu_count()} CPUs visible, "
+                      "other processes may share them (times are wall clock). "
+                      f"Code: {code_version()}.", "", *lines, ""])
+    (args.out / "bench.md").write_text(text, encoding="utf-8")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
