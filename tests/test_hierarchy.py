@@ -1,0 +1,227 @@
+"""The simplified body (core.hierarchy): upper candidates, two-bone IK with swivels, placing, feet."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.bvh import read_bvh
+from core.cli import character_model
+from core.hierarchy import LIMBS, SimplifiedBody, supporting_feet
+from core.rotations import normalize
+from core.targets import Keyframe, Target
+
+TRUTH = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
+TRUTH_FRAMES = [0, 11, 21, 36, 48, 63, 84]
+EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
+SWIVELS = 7
+#: the rig's shin links lie ~2e-7 rad off their knee hinge plane, so a knee (one DOF) leaves the ankle
+#: 0.7e-6 (left) / 1.6e-6 (right) units off a target in every candidate: "reached" means within this
+REACHED = 1e-5
+
+
+def ry(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+@pytest.fixture(scope="module")
+def dev(shared_data):
+    clip = read_bvh(shared_data / TRUTH)
+    char = character_model(clip)[0]
+    wr, wp = clip.to_motion().world()
+    q_truth = char.from_pose(wr, wp)
+    keys = [Keyframe(f, {e: Target(wp[f, char.joint[e]].copy()) for e in EFFECTORS}) for f in TRUTH_FRAMES]
+    body = SimplifiedBody(char, swivels=SWIVELS)
+    out = []
+    for t in (0, 2, 4):  # standing, lowest, holding
+        seed = body.fit_seed(body.place(q_truth[TRUTH_FRAMES[t]], keys[t]), keys[t], rng=np.random.default_rng(t))
+        upper = body.upper_candidates(seed, keys[t], 16, rng_seed=t)
+        out.append((keys[t], seed, upper, body.candidates(upper, keys[t])))
+    return {"char": char, "q_truth": q_truth, "keys": keys, "body": body, "cands": out}
+
+
+def effector_distance(char, q, key, effector) -> float:
+    _, pos = char.forward(q[None])
+    return float(np.linalg.norm(pos[0, char.joint[effector]] - key.targets[effector].position))
+
+
+def test_candidates_reach_the_targets(dev):
+    char, body = dev["char"], dev["body"]
+    for key, _, upper, cands in dev["cands"]:
+        assert cands.q.shape == upper.shape
+        for part, (effector, *_) in LIMBS.items():
+            error = cands.limb_error[part]
+            assert error.shape == (len(upper), SWIVELS)
+            assert cands.limb_values[part].shape == (len(upper), SWIVELS, len(body.part_index[part]))
+            reached = np.argwhere(error < REACHED)
+            assert len(reached) >= 0.25 * error.size, (part, len(reached))  # most candidates reach
+            for u, k in reached:
+                q = cands.pose(int(u), {part: int(k)}, body)
+                d = effector_distance(char, q, key, effector)
+                assert d < REACHED, (part, u, k, d)
+                if error[u, k] == 0.0:
+                    assert d < 1e-6, (part, u, k, d)
+
+
+def test_limb_error_is_the_fk_distance(dev):
+    char, body = dev["char"], dev["body"]
+    rng = np.random.default_rng(5)
+    checked_missed = 0
+    for key, _, upper, cands in dev["cands"]:
+        for part, (effector, *_) in LIMBS.items():
+            picks = [tuple(rng.integers(0, [len(upper), SWIVELS])) for _ in range(4)]
+            picks += [tuple(np.unravel_index(np.argmax(cands.limb_error[part]), cands.limb_error[part].shape))]
+            for u, k in picks:
+                # every limb at its own candidate k: the limbs are independent chains off the torso
+                q = cands.pose(int(u), dict.fromkeys(LIMBS, int(k)), body)
+                d = effector_distance(char, q, key, effector)
+                assert d == pytest.approx(cands.limb_error[part][u, k], abs=1e-6), (part, u, k)
+                checked_missed += cands.limb_error[part][u, k] > 0.1
+    assert checked_missed > 0  # joint limits did stop some limbs: the error is not trivially zero
+
+
+def test_swivels_turn_the_elbow_about_the_axis_and_keep_the_wrist(dev):
+    char, body = dev["char"], dev["body"]
+    phi = np.degrees(np.linspace(-body.swivel_range, body.swivel_range, SWIVELS))
+    checked = 0
+    for key, _, upper, cands in dev["cands"]:
+        for part, (effector, up, lower, _) in LIMBS.items():
+            full = np.where((cands.limb_error[part] < REACHED).all(1))[0]
+            for u in full[:2]:
+                qs = np.stack([cands.pose(int(u), {part: k}, body) for k in range(SWIVELS)])
+                _, pos = char.forward(qs)
+                root, elbow, wrist = (pos[:, char.joint[r]] for r in (up, lower, effector))
+                assert np.abs(root - root[0]).max() < 1e-9  # the swivel moves the limb only
+                assert np.linalg.norm(wrist - key.targets[effector].position, axis=1).max() < REACHED
+                axis = normalize(key.targets[effector].position - root[0])
+                radial = elbow - root - ((elbow - root) @ axis)[:, None] * axis
+                assert np.linalg.norm(radial, axis=1).min() > 0.05 * sum(body.lengths[part])  # bent limb
+                radial = normalize(radial)
+                # angles about the axis, measured from the seed's own elbow (the middle swivel)
+                _, seed_pos = char.forward(upper[[u]])
+                own = seed_pos[0, char.joint[lower]] - root[0]
+                own = normalize(own - (own @ axis) * axis)
+                angle = np.degrees(np.arctan2(np.cross(own, radial) @ axis, radial @ own))
+                np.testing.assert_allclose(angle, phi, atol=1e-4, err_msg=f"{part} u={u}")
+                checked += 1
+    assert checked >= 6
+
+
+def test_reach_measures_the_overshoot(dev):
+    char, body = dev["char"], dev["body"]
+    _, seed, _, _ = dev["cands"][0]
+    _, pos = char.forward(seed[None])
+    for part, (effector, up, _, _) in LIMBS.items():
+        a, b = body.lengths[part]
+        shoulder = pos[0, char.joint[up]]
+        direction = normalize(np.array([0.3, -0.2, 1.0]))
+        for over in (0.5, 2.0, 7.0):
+            key = Keyframe(0, {effector: Target(shoulder + direction * (a + b + over))})
+            excess = float(body.reach(seed[None], key)[0])
+            assert excess > 0
+            assert excess == pytest.approx(over, abs=0.01 * (a + b)), (part, over)
+        key = Keyframe(0, {effector: Target(shoulder + direction * 0.8 * (a + b))})
+        assert body.reach(seed[None], key)[0] < 0  # comfortably within reach
+
+
+def test_upper_candidates_start_with_the_seed_and_are_reachable(dev):
+    body = dev["body"]
+    for key, seed, upper, cands in dev["cands"]:
+        assert body.reach(seed[None], key)[0] <= 0
+        np.testing.assert_array_equal(upper[0], seed)
+        assert len(upper) == 16
+        assert np.all(cands.reach_excess <= 0)
+        assert len({u.tobytes() for u in upper}) == len(upper)  # distinct postures
+        np.testing.assert_allclose(cands.reach_excess, body.reach(upper, key))
+
+
+def test_fit_seed_makes_the_limbs_comfortable(dev):
+    char, body, keys = dev["char"], dev["body"], dev["keys"]
+    # a neutral rest posture far from the targets: fitting must bring every target within reach
+    rest = char.from_pose(char.rest_world_rot[None], char.rest_world_pos[None])[0]
+    key = keys[2]
+    placed = body.place(rest, key)
+    placed[1] += 0.3 * char.leg_length  # lifted: the feet are out of reach
+    assert body.reach(placed[None], key)[0] > 0
+    fitted = body.fit_seed(placed, key, rng=np.random.default_rng(0))
+    before, after = body.reach(placed[None], key)[0], body.reach(fitted[None], key)[0]
+    # best effort (3 rounds of random search): measured 4.6 -> 0.05 units (straight-limb margin 0.5 %)
+    assert after < 0.1 * before
+    assert after < 0.01 * char.leg_length
+    np.testing.assert_array_equal(fitted, np.clip(fitted, char.lower, char.upper))
+
+
+def test_place_undoes_a_turn_and_shift(dev):
+    char, body, q_truth = dev["char"], dev["body"], dev["q_truth"]
+    pelvis = char.slices["pelvis"]
+    for f in (0, 36):
+        q = q_truth[f]
+        _, pos = char.forward(q[None])
+        key = Keyframe(f, {e: Target(pos[0, char.joint[e]]) for e in EFFECTORS})
+        turn, shift = ry(np.pi / 2), np.array([12.0, 0.5, -7.0])
+        moved = q.copy()
+        moved[:3] = turn @ q[:3] + shift
+        moved[pelvis] = char.decompose("pelvis", turn[None] @ char.compose("pelvis", q[None, pelvis]))[0]
+        _, moved_pos = char.forward(moved[None])
+        np.testing.assert_allclose(moved_pos[0], pos[0] @ turn.T + shift, atol=1e-9)  # a rigid move indeed
+        back = body.place(moved, key)
+        _, back_pos = char.forward(back[None])
+        for e in EFFECTORS:
+            assert np.linalg.norm(back_pos[0, char.joint[e]] - key.targets[e].position) < 1e-6, (f, e)
+        np.testing.assert_allclose(back[pelvis.stop:], q[pelvis.stop:], atol=1e-12)  # the shape is kept
+
+
+def test_supporting_feet(dev):
+    char, keys = dev["char"], dev["keys"]
+    ground = min(keys[0].targets[f].position[1] for f in ("left_foot", "right_foot"))
+    key = Keyframe(0, {e: Target(t.position * [1, 0, 1] + [0, ground, 0]) if e.endswith("foot") else t
+                       for e, t in keys[0].targets.items()})  # both feet level
+    assert supporting_feet(char, key) == ["left_foot", "right_foot"]
+    for raised, other in (("left_foot", "right_foot"), ("right_foot", "left_foot")):
+        targets = dict(key.targets)
+        targets[raised] = Target(targets[raised].position + np.array([0.0, 3.0, 0.0]))
+        assert supporting_feet(char, Keyframe(0, targets)) == [other]
+        # within the tolerance (5 % of leg length) both still support
+        targets[raised] = Target(key.targets[raised].position + np.array([0.0, 0.03 * char.leg_length, 0.0]))
+        assert supporting_feet(char, Keyframe(0, targets)) == ["left_foot", "right_foot"]
+    hands_only = Keyframe(0, {e: key.targets[e] for e in ("left_hand", "right_hand")})
+    assert supporting_feet(char, hands_only) == []
+
+
+def test_flat_foot_keeps_the_heading_and_takes_the_rest_pitch(dev):
+    char, body = dev["char"], dev["body"]
+    rest = normalize(char.link_directions(char.rest_world_rot[None], char.rest_world_pos[None])["left_foot"][0])
+    rest_pitch = np.arcsin(rest[1])
+    assert abs(np.degrees(rest_pitch)) > 1.0  # the rest foot is not horizontal: the test can tell
+    for _, _, upper, _ in dev["cands"]:
+        rot, pos = char.forward(upper)
+        for foot in ("left_foot", "right_foot"):
+            d = body.flat_foot(foot, rot, pos)
+            rest = normalize(char.link_directions(char.rest_world_rot[None], char.rest_world_pos[None])[foot][0])
+            np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-12)
+            np.testing.assert_allclose(np.arcsin(d[:, 1]), np.arcsin(rest[1]), atol=1e-9)
+            now = char.link_directions(rot, pos)[foot]
+            heading = np.arctan2(d[:, 0], d[:, 2]) - np.arctan2(now[:, 0], now[:, 2])
+            np.testing.assert_allclose(np.cos(heading), 1.0, atol=1e-9)
+
+
+def test_supporting_feet_take_the_flat_direction_where_the_ankle_allows(dev):
+    """Candidates point a supporting foot along ``flat_foot`` unless an ankle limit stops it
+    (see test_pipeline's xfail: the limit often does, and nothing reports it)."""
+    char, body = dev["char"], dev["body"]
+    checked = 0
+    for key, _, upper, cands in dev["cands"]:
+        rot, pos = char.forward(upper)
+        for foot in supporting_feet(char, key):
+            part = foot.split("_")[0] + "_leg"
+            want = body.flat_foot(foot, rot, pos)
+            values = cands.limb_values[part][..., body._local(part, foot)]
+            spec = char.spec[foot]
+            free = ~(np.isclose(values, spec.lower) | np.isclose(values, spec.upper)).any(-1)
+            for u, k in np.argwhere(free)[::7]:
+                q = cands.pose(int(u), {part: int(k)}, body)
+                d = normalize(char.link_directions(*char.forward(q[None]))[foot][0])
+                assert np.degrees(np.arccos(min(1.0, d @ want[u]))) < 1e-3, (foot, u, k)
+                checked += 1
+    assert checked >= 10
