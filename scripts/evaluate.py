@@ -231,13 +231,19 @@ def variants_for_d(pair: Pair) -> tuple[list, dict]:
 
     run("σ = σ_c (= (c))", options())
     run("σ estimated", options(sigma="estimated"))
-    for w in (2.0, 5.0, 10.0, 20.0):
+    for sigma in (0.15, 0.4, 0.6):
+        run(f"σ = {sigma:g}", options(sigma=sigma))
+    for w in (2.0, 5.0, 10.0, 20.0, 50.0, 100.0):
         run(f"posture_weight {w:g}", options(posture_weight=w))
+    for w in (20.0, 100.0):
+        run(f"posture_weight {w:g}, posture_sigma 0.25", options(posture_weight=w, posture_sigma=0.25))
     run("more candidates (upper 64, swivels 13)", options(upper=64, swivels=13))
-    # combine the best posture weight with the other two ideas
-    posture = [t for t in tried if t[0].startswith("posture_weight")]
+    # combine the best posture weight with the other ideas
+    posture = [t for t in tried if t[0].startswith("posture_weight") and "sigma" not in t[0]]
     best_w = min(posture, key=lambda t: t[3]["mpjpe"])[1].settings.posture_weight
     run(f"posture_weight {best_w:g} + σ estimated", options(sigma="estimated", posture_weight=best_w))
+    for sigma in (0.4, 0.6):
+        run(f"posture_weight {best_w:g} + σ = {sigma:g}", options(sigma=sigma, posture_weight=best_w))
     run(f"posture_weight {best_w:g} + more candidates", options(posture_weight=best_w, upper=64, swivels=13))
     return tried
 
