@@ -146,7 +146,7 @@ def test_fit_seed_makes_the_limbs_comfortable(dev):
     assert body.reach(placed[None], key)[0] > 0
     fitted = body.fit_seed(placed, key, rng=np.random.default_rng(0))
     before, after = body.reach(placed[None], key)[0], body.reach(fitted[None], key)[0]
-    # best effort (3 rounds of random search): measured 4.6 -> 0.05 units (straight-limb margin 0.5 %)
+    # best effort (3 rounds of random search): measured 3.9 -> 0.05 units (straight-limb margin 0.5 %)
     assert after < 0.1 * before
     assert after < 0.01 * char.leg_length
     np.testing.assert_array_equal(fitted, np.clip(fitted, char.lower, char.upper))

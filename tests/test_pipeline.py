@@ -1,0 +1,275 @@
+"""The generate pipeline (core.pipeline) and the targets format (core.targets) on the dev problem."""
+
+from __future__ import annotations
+
+import itertools
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from core.bvh import read_bvh
+from core.cli import character_model
+from core.pipeline import Generator, Options, suggest_reference_frames
+from core.retarget import retarget
+from core.rotations import normalize
+from core.targets import Keyframe, Target, TargetsError, load_targets, parse_targets
+
+TRUTH = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
+REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
+TRUTH_FRAMES = [0, 11, 21, 36, 48, 63, 84]
+REF_FRAMES = [0, 12, 24, 40, 56, 72, 90]
+EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
+UNIT = 0.056444  # metres per CMU unit
+#: suggest_reference_frames on the dev problem without reference frames: measured [0, 11, 24, 41, 58, 66, 96]
+SUGGEST_WINDOW = 6
+
+
+def options(**kw) -> Options:
+    return Options(metres_per_unit=UNIT, **kw)
+
+
+@pytest.fixture(scope="module")
+def dev(shared_data):
+    truth_clip, ref_clip = read_bvh(shared_data / TRUTH), read_bvh(shared_data / REFERENCE)
+    char = character_model(truth_clip)[0]
+    qref = retarget(ref_clip.to_motion(), character_model(ref_clip)[0], char).q
+    _, wp = truth_clip.to_motion().world()
+
+    def keys(with_reference=True):
+        return [Keyframe(f, {e: Target(wp[f, char.joint[e]].copy()) for e in EFFECTORS},
+                         r if with_reference else None) for f, r in zip(TRUTH_FRAMES, REF_FRAMES, strict=True)]
+
+    gen = Generator(char, keys(), qref, options())
+    return {"char": char, "qref": qref, "keys": keys, "gen": gen, "result": gen.run()}
+
+
+def with_target(keys, t, effector, position):
+    out = list(keys)
+    targets = dict(out[t].targets)
+    targets[effector] = Target(np.asarray(position, float))
+    out[t] = replace(out[t], targets=targets)
+    return out
+
+
+def test_estimated_mu_meets_every_target(dev):
+    result = dev["result"]
+    report = result.report
+    assert report["max_effector_error_mm"] < 1.0
+    assert result.warnings == [] and report["warnings"] == []
+    assert len(report["keyframes"]) == len(TRUTH_FRAMES)
+    for entry, frame, ref in zip(report["keyframes"], TRUTH_FRAMES, REF_FRAMES, strict=True):
+        assert entry["frame"] == frame and entry["reference_frame"] == ref
+        assert set(entry["effector_error_mm"]) == set(EFFECTORS)
+        assert max(entry["effector_error_mm"].values()) < 1.0
+        np.testing.assert_allclose([entry["effector_error"][e] * UNIT * 1000 for e in EFFECTORS],
+                                   [entry["effector_error_mm"][e] for e in EFFECTORS])
+    # measured from the poses, not only from the report
+    char = dev["char"]
+    _, pos = char.forward(result.keyframe_q)
+    for t, key in enumerate(dev["keys"]()):
+        for e, target in key.targets.items():
+            assert np.linalg.norm(pos[t, char.joint[e]] - target.position) * UNIT < 1e-3
+
+
+def test_frames_span_the_keyframes(dev):
+    result, char = dev["result"], dev["char"]
+    assert result.frames_q.shape == (TRUTH_FRAMES[-1] - TRUTH_FRAMES[0] + 1, char.dof)
+    assert result.keyframe_q.shape == (len(TRUTH_FRAMES), char.dof)
+    np.testing.assert_allclose(result.frames_q[np.array(TRUTH_FRAMES) - TRUTH_FRAMES[0]], result.keyframe_q,
+                               atol=1e-9)
+    assert np.all(np.isfinite(result.frames_q))
+    assert np.all(result.frames_q[:, 3:] >= char.lower[3:] - 1e-9)
+    assert np.all(result.frames_q[:, 3:] <= char.upper[3:] + 1e-9)
+
+
+def test_com_inside_support_and_timings(dev):
+    report = dev["result"].report
+    both = [k for k in report["keyframes"] if set(k["support_feet"]) == {"left_foot", "right_foot"}]
+    assert len(both) >= 5  # the performer stands on both feet for most of the clip
+    for k in both:
+        assert k["com_inside_support"], k["frame"]
+        assert k["support_margin"] is not None and k["support_margin"] > 0
+    assert {"rewards", "search", "refine", "interpolate", "total"} <= set(report["timings"])
+    t = report["timings"]
+    assert all(v >= 0 for v in t.values())
+    assert t["total"] == pytest.approx(t["rewards"] + t["search"] + t["refine"] + t["interpolate"])
+    assert np.isfinite(report["objective"])
+    json.dumps(report)  # the report is plain data
+
+
+@pytest.mark.xfail(strict=True, reason="supporting feet are not flat: hierarchy.solve_limb clamps the flat_foot "
+                   "direction at the ankle limits (right_foot.toe_out at +50 deg at keyframes 36-84) and "
+                   "limb_error/refine only see positions, so the right foot is pitched -28..-32 deg instead of "
+                   "the rest pose's -13.7 deg")
+def test_supporting_feet_are_flat_in_the_result(dev):
+    char, result = dev["char"], dev["result"]
+    rest = char.link_directions(char.rest_world_rot[None], char.rest_world_pos[None])
+    dirs = char.link_directions(*char.forward(result.keyframe_q))
+    off = {}
+    for t, entry in enumerate(result.report["keyframes"]):
+        for foot in entry["support_feet"]:
+            pitch = np.degrees(np.arcsin(normalize(dirs[foot][t])[1]))
+            rest_pitch = np.degrees(np.arcsin(normalize(rest[foot][0])[1]))
+            if abs(pitch - rest_pitch) > 3.0:
+                off[(entry["frame"], foot)] = round(float(pitch - rest_pitch), 1)
+    assert not off, off
+
+
+def test_zero_mu_needs_no_reference(dev):
+    result = Generator(dev["char"], dev["keys"](False), None, options(mu="zero")).run()
+    assert result.report["max_effector_error_mm"] < 1.0
+    assert result.frames_q.shape == dev["result"].frames_q.shape
+    assert all(k["reference_frame"] is None for k in result.report["keyframes"])
+    assert not np.allclose(result.keyframe_q, dev["result"].keyframe_q)  # the reference did matter
+
+
+def test_estimated_mu_without_reference_raises(dev):
+    with pytest.raises(ValueError, match="reference"):
+        Generator(dev["char"], dev["keys"](), None, options(mu="estimated"))
+    with pytest.raises(ValueError, match="2 keyframes"):
+        Generator(dev["char"], dev["keys"]()[:1], dev["qref"], options())
+
+
+@pytest.fixture(scope="module")
+def unreachable(dev):
+    """The right hand at keyframe 3 (frame 36) moved 3 leg lengths away horizontally."""
+    char, t = dev["char"], 3
+    keys = dev["keys"]()
+    hand = keys[t].targets["right_hand"].position
+    away = normalize((hand - keys[t].targets["left_foot"].position) * [1, 0, 1])
+    far = hand + 3 * char.leg_length * away
+    gen = Generator(char, with_target(keys, t, "right_hand", far), dev["qref"], options())
+    return {"t": t, "far": far, "result": gen.run()}
+
+
+def test_unreachable_target_is_reported_with_the_closest_reach(dev, unreachable):
+    char, t, far, result = dev["char"], unreachable["t"], unreachable["far"], unreachable["result"]
+    error = result.report["keyframes"][t]["effector_error"]["right_hand"]
+    lines = [w for w in result.warnings if "right_hand" in w]
+    assert len(lines) == 1, result.warnings
+    assert f"keyframe {TRUTH_FRAMES[t]}" in lines[0]
+    assert f"{error:.4g} units" in lines[0] and f"{error * UNIT * 1000:.1f} mm" in lines[0]
+    assert "unreachable" in lines[0]
+    assert result.report["max_effector_error_mm"] == pytest.approx(error * UNIT * 1000)
+    # closest reach: the arm is straight and points at the target, so the miss is the overshoot
+    _, pos = char.forward(result.keyframe_q[[t]])
+    shoulder, elbow, wrist = (pos[0, char.joint[r]] for r in ("right_upper_arm", "right_forearm", "right_hand"))
+    arm = np.linalg.norm(elbow - shoulder) + np.linalg.norm(wrist - elbow)
+    overshoot = np.linalg.norm(far - shoulder) - arm
+    assert error == pytest.approx(overshoot, abs=0.01 * arm)
+    assert error > char.leg_length  # really out of reach (3 leg lengths away)
+    assert error < 3 * char.leg_length
+    # the other keyframes are unaffected
+    others = [k for i, k in enumerate(result.report["keyframes"]) if i != t]
+    assert max(e for k in others for e in k["effector_error_mm"].values()) < 1.0
+
+
+@pytest.mark.xfail(strict=True, reason="an unreachable hand drags the reachable targets along: fit_seed's comfort "
+                   "cost pulls the root towards it (search leaves left_hand 2.8, left_foot 2.4 units off) and "
+                   "refine's least squares weighs all effectors alike (after it: left_hand 8.4, left_foot 5.7, "
+                   "right_foot 2.8 units), so all four effectors are warned about")
+def test_unreachable_target_leaves_the_others_met(unreachable):
+    t, result = unreachable["t"], unreachable["result"]
+    errors = result.report["keyframes"][t]["effector_error_mm"]
+    assert {e: round(v, 1) for e, v in errors.items() if e != "right_hand" and v > 1.0} == {}
+    assert len(result.warnings) == 1, result.warnings
+
+
+def test_move_target_equals_a_fresh_generator(dev):
+    char, qref = dev["char"], dev["qref"]
+    gen = Generator(char, dev["keys"](), qref, options())
+    first = gen.run()
+    np.testing.assert_allclose(first.keyframe_q, dev["result"].keyframe_q, atol=1e-12)
+    built = gen.search.rebuilt
+    position = dev["keys"]()[3].targets["right_hand"].position + [0.0, 1.0, 0.0]
+    moved = gen.move_target(3, "right_hand", position)
+    assert gen.search.rebuilt == built + 1
+    fresh = Generator(char, with_target(dev["keys"](), 3, "right_hand", position), qref, options()).run()
+    np.testing.assert_allclose(moved.keyframe_q, fresh.keyframe_q, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(moved.frames_q, fresh.frames_q, atol=1e-9, rtol=0)
+    assert moved.report["max_effector_error_mm"] < 1.0
+    assert not np.allclose(moved.keyframe_q[3], first.keyframe_q[3])
+    with pytest.raises(ValueError, match="left_elbow"):
+        gen.move_target(3, "left_elbow", position)
+
+
+def test_suggest_reference_frames_on_the_dev_problem(dev):
+    char, qref = dev["char"], dev["qref"]
+    frames = suggest_reference_frames(char, qref, dev["keys"](False))
+    assert len(frames) == len(TRUTH_FRAMES)
+    assert all(0 <= f < len(qref) for f in frames)
+    assert all(a <= b for a, b in itertools.pairwise(frames))
+    near = [abs(f - r) <= SUGGEST_WINDOW for f, r in zip(frames, REF_FRAMES, strict=True)]
+    assert sum(near) >= len(frames) - 1, frames
+    assert max(abs(f - r) for f, r in zip(frames, REF_FRAMES, strict=True)) <= 2 * SUGGEST_WINDOW, frames
+    # keyframes naming a reference frame keep it
+    keys = dev["keys"](False)
+    keys[3] = replace(keys[3], reference_frame=50)
+    frames = suggest_reference_frames(char, qref, keys)
+    assert frames[3] == 50
+    assert all(a <= b for a, b in itertools.pairwise(frames))
+
+
+def test_suggest_reference_frames_stay_in_time_order(dev):
+    # keyframes in reverse motion order: the best match per keyframe would go backwards
+    char, qref = dev["char"], dev["qref"]
+    keys = dev["keys"](False)
+    reversed_keys = [Keyframe(k.frame, r.targets) for k, r in zip(keys, keys[::-1], strict=True)]
+    frames = suggest_reference_frames(char, qref, reversed_keys)
+    assert all(a <= b for a, b in itertools.pairwise(frames)), frames
+
+
+# --- TARGETS.json ---------------------------------------------------------------------------
+
+def targets_json(**override):
+    data = {"keyframes": [
+        {"frame": 0, "targets": {"left_hand": {"position": [0, 1, 2]}, "left_foot": {"position": [0, 0, 0]}}},
+        {"frame": 10, "reference_frame": 12,
+         "targets": {"right_hand": {"position": [1, 1, 1], "direction": [0, 0, 2]}}},
+    ]}
+    data["keyframes"][0].update(override)
+    return data
+
+
+def test_parse_targets_reads_a_valid_file(tmp_path):
+    keys = parse_targets(targets_json())
+    assert [k.frame for k in keys] == [0, 10]
+    assert keys[1].reference_frame == 12 and keys[0].reference_frame is None
+    np.testing.assert_allclose(keys[0].targets["left_hand"].position, [0, 1, 2])
+    np.testing.assert_allclose(keys[1].targets["right_hand"].direction, [0, 0, 1])  # normalised
+    path = tmp_path / "TARGETS.json"
+    path.write_text(json.dumps(targets_json(frame=20)))
+    assert [k.frame for k in load_targets(path)] == [10, 20]  # sorted by frame
+    path.write_text("{\"keyframes\": [")
+    with pytest.raises(TargetsError, match="invalid JSON"):
+        load_targets(path)
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    ({"targets": {"left_elbow": {"position": [0, 0, 0]}}}, "unknown effector 'left_elbow'"),
+    ({"targets": {"left_hand": {"position": [0, "one", 0]}}}, r"left_hand\.position: not a finite number"),
+    ({"targets": {"left_hand": {"position": [0, float("nan"), 0]}}}, r"left_hand\.position: not a finite"),
+    ({"targets": {"left_hand": {"position": [0, 1]}}}, r"left_hand\.position: expected a list of 3"),
+    ({"targets": {"left_hand": {"position": [0, True, 0]}}}, "not a finite number"),
+    ({"targets": {"left_hand": {"direction": [0, 0, 1]}}}, "left_hand needs a 'position'"),
+    ({"targets": {"left_hand": {"position": [0, 0, 0], "direction": [0, 0, 0]}}}, "zero vector"),
+    ({"frame": "3"}, "'frame' must be a non-negative integer"),
+    ({"frame": -1}, "'frame' must be a non-negative integer"),
+    ({"reference_frame": 2.5}, "'reference_frame' must be a non-negative integer"),
+    ({"frame": 10}, r"duplicate keyframe frames \[10\]"),
+])
+def test_parse_targets_names_the_problem(override, message):
+    with pytest.raises(TargetsError, match=message) as info:
+        parse_targets(targets_json(**override), "T.json")
+    assert str(info.value).startswith("T.json")
+
+
+def test_parse_targets_needs_two_keyframes():
+    with pytest.raises(TargetsError, match="at least 2 keyframes.*got 1"):
+        parse_targets({"keyframes": targets_json()["keyframes"][:1]})
+    with pytest.raises(TargetsError, match="list 'keyframes'"):
+        parse_targets({"frames": []})
+    with pytest.raises(TargetsError, match="keyframe 1: expected an object"):
+        parse_targets({"keyframes": [targets_json()["keyframes"][0], 7]})
