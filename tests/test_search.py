@@ -33,13 +33,13 @@ REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
 TRUTH_FRAMES = [0, 11, 21, 36, 48, 63, 84]
 REF_FRAMES = [0, 12, 24, 40, 56, 72, 90]
 EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
-#: Q-learning on the dev problem (24 candidates x 7 keyframes) converges slowly (zero-initialised Q under
-#: positive rewards explores only through ε): measured fractions of the DP optimum, seeds 0-4:
-#: 4000 (the default) 0.95-0.98, 50k 0.974-0.990, 100k 0.990-0.993, 150k 0.993-1.0 (~5 s).
-DEV_EPISODES = 50_000
-DEV_FRACTION = 0.96
-#: small chains: 3000 episodes missed the optimum on 2 of 25 chains (3 of 10 seeds on the worst); 10000 on none
-SMALL_EPISODES = 10_000
+#: Q-learning on the dev problem (24 candidates x 7 keyframes), fraction of the DP optimum over seeds 0-4:
+#: alpha 1, ε 0.5 -> 0.025: 4000 episodes (the default) 0.991-1.0, 20k and 50k 1.0 (0.5 s per 20k).
+#: (with the earlier alpha 0.5, ε 0.3 -> 0: 50k 0.974-0.990, 100k 0.990-0.993, 150k 0.993-1.0)
+DEV_EPISODES = 20_000
+DEV_FRACTION = 0.999
+#: small chains: 3000 episodes reach the optimum on all 25 chains x 10 seeds (alpha 1, ε 0.5)
+SMALL_EPISODES = 3000
 
 
 # --- small random chains ------------------------------------------------------------------
@@ -132,16 +132,22 @@ def dev(shared_data):
     return {"char": char, "keys": list(s.keyframes), "make": make, "search": search, "solution": solution}
 
 
-def test_dev_solution_is_the_upper_chain_optimum(dev):
+def test_dev_solution_is_bounded_by_the_upper_chain_optimum(dev):
     search, solution = dev["search"], dev["solution"]
     nodes, edges = search._last
     assert [len(n) for n in nodes] == [Settings().upper] * len(TRUTH_FRAMES)
-    path, value = value_iteration(nodes, edges)
-    np.testing.assert_array_equal(solution.upper, path)
-    # the lower chains choose one swivel per keyframe, the upper edges the best pair per edge: a bound
-    assert solution.value <= value + 1e-9
-    assert solution.value > 0.9 * value
+    path, optimum = value_iteration(nodes, edges)
+    # the upper edges score each transition's best swivel pair, the lower chains one swivel per keyframe:
+    # the upper optimum bounds every completed sequence
+    assert path_value(nodes, edges, solution.upper) <= optimum + 1e-9
+    assert solution.value <= optimum + 1e-9
+    # the solution is at least as good as completing the upper chain's own optimum
+    assert solution.value >= search._complete(path, nodes).value - 1e-9
+    assert solution.value > 0.95 * optimum
     assert solution.q.shape == (len(TRUTH_FRAMES), dev["char"].dof)
+    assert solution.balance.shape == (len(TRUTH_FRAMES),)
+    for part, choice in solution.limbs.items():
+        assert choice.shape == (len(TRUTH_FRAMES),), part
 
 
 def test_dev_q_learning_reaches_the_dp_optimum(dev):
@@ -187,35 +193,20 @@ def test_relearning_equals_a_fresh_search(dev):
     assert not np.allclose(again.q[3], first.q[3])
 
 
-@pytest.mark.parametrize("t", [0, 3, 6])
-def test_alternatives_differ_at_the_keyframe_and_start_with_the_optimum(dev, t):
+@pytest.mark.parametrize("k", [3, 6])
+def test_alternatives_differ_at_the_keyframe_and_start_with_the_optimum(dev, k):
     search, solution = dev["search"], dev["solution"]
-    k = 4
-    alts = search.alternatives(t, k)
-    assert len(alts) == k
-    for a, b in itertools.combinations(alts, 2):
-        assert a.upper[t] != b.upper[t]
-        assert not np.allclose(a.q[t], b.q[t])
-    np.testing.assert_array_equal(alts[0].upper, solution.upper)
-    np.testing.assert_allclose(alts[0].q, solution.q, atol=1e-12)
-    assert alts[0].value == pytest.approx(solution.value, abs=1e-9)
-    # ranked by the upper chain's best return through the posture at t
-    nodes, edges = search._last
-    upper = [path_value(nodes, edges, a.upper) for a in alts]
-    assert all(x >= y - 1e-9 for x, y in itertools.pairwise(upper))
-
-
-@pytest.mark.xfail(strict=True, reason="Search.alternatives ranks by the upper chain's return through u "
-                   "(forward+backward), but Solution.value adds the exact lower chains, so the returned "
-                   "solutions are not best first by their own value (and some beat solve()'s)")
-def test_alternatives_are_best_first_by_their_value(dev):
-    search = dev["search"]
-    out = {}
     for t in range(len(TRUTH_FRAMES)):
-        values = [a.value for a in search.alternatives(t, 6)]
-        if any(y > x + 1e-9 for x, y in itertools.pairwise(values)):
-            out[t] = values
-    assert not out, out
+        alts = search.alternatives(t, k)
+        assert len(alts) == k, t
+        for a, b in itertools.combinations(alts, 2):
+            assert a.upper[t] != b.upper[t], t
+            assert not np.allclose(a.q[t], b.q[t]), t  # distinct postures, not only distinct indices
+        np.testing.assert_array_equal(alts[0].upper, solution.upper)
+        np.testing.assert_allclose(alts[0].q, solution.q, atol=1e-12)
+        assert alts[0].value == pytest.approx(solution.value, abs=1e-9)
+        values = [a.value for a in alts]
+        assert all(x >= y - 1e-9 for x, y in itertools.pairwise(values)), (t, values)  # best first
 
 
 def test_alternatives_default_to_k_best(dev):
