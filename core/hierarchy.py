@@ -120,13 +120,15 @@ class SimplifiedBody:
             excess = np.maximum(excess, np.maximum(d - 0.995 * (a + b), 1.005 * folded - d))
         return excess
 
-    def fit_seed(self, seed: np.ndarray, keyframe: Keyframe, *, comfort: float = 0.9, extra_cost=None,
+    def fit_seed(self, seed: np.ndarray, keyframe: Keyframe, *, comfort: float | None = 0.9, extra_cost=None,
                  rng: np.random.Generator | None = None, samples: int = 96, rounds: int = 3) -> np.ndarray:
         """Move a seed posture so every targeted limb is comfortably reachable.
 
         Batched random search over the upper parameters (wide first, then
         narrower around the best): minimises the squared deviation of each
-        targeted axis from ``comfort`` times its limb length, the squared
+        targeted axis from ``comfort`` times its limb length (None: only
+        penalise axes stretched beyond 99.5 % and hold the seed ten times harder, for seeds that are natural
+        already, like a placed reference pose), the squared
         effector miss joint limits leave (in 1 % of leg length), a small pull
         towards the seed itself, and ``extra_cost(poses)`` of the postures with
         their limbs solved (one swivel), e.g. balance. Returns the fitted (D,)
@@ -141,7 +143,7 @@ class SimplifiedBody:
             cands = self.candidates(q, keyframe, swivels=1)
             miss = sum(e[:, 0] for e in cands.limb_error.values()) / (0.01 * self.model.leg_length)
             cost = (self._comfort_cost(cands.world_pos, keyframe, comfort) + miss ** 2
-                    + 0.02 * np.sum((params / UPPER_RANGE) ** 2, axis=1))
+                    + (0.02 if comfort is not None else 0.2) * np.sum((params / UPPER_RANGE) ** 2, axis=1))
             if extra_cost is not None:
                 cost = cost + extra_cost(cands.poses(dict.fromkeys(LIMBS, 0), self))
             i = int(np.argmin(cost))
@@ -150,33 +152,40 @@ class SimplifiedBody:
             scale /= 3.0
         return self.apply_upper(seed, best[None])[0]
 
-    def _comfort_cost(self, pos: np.ndarray, keyframe: Keyframe, comfort: float) -> np.ndarray:
-        """(N,) Σ over targeted limbs of (axis length / limb length - comfort)², from FK positions."""
+    def _comfort_cost(self, pos: np.ndarray, keyframe: Keyframe, comfort: float | None) -> np.ndarray:
+        """(N,) Σ over targeted limbs of (axis length / limb length - comfort)², from FK positions
+        (``comfort`` None: only the stretch beyond 99.5 %, times 100)."""
         cost = np.zeros(len(pos))
         for part, (effector, upper, _, _) in LIMBS.items():
             target = keyframe.targets.get(effector)
             if target is not None:
                 a, b = self.lengths[part]
                 d = np.linalg.norm(target.position - pos[:, self.model.joint[upper]], axis=1)
-                cost += (d / (a + b) - comfort) ** 2
+                ratio = d / (a + b)
+                cost += (ratio - comfort) ** 2 if comfort is not None else 100 * np.maximum(ratio - 0.995, 0) ** 2
         return cost
 
     def upper_candidates(self, seed: np.ndarray, keyframe: Keyframe, count: int, *,
                          rng_seed: int = 0, scale: float = 1.0) -> np.ndarray:
         """(U, D) reachable simplified postures around ``seed`` (the seed first).
 
-        Scrambled Sobol samples of the upper parameters within
-        ``scale * UPPER_RANGE``; only postures whose targeted axes are all
-        reachable are kept (if fewer than ``count`` are, the least
-        overstretched fill up).
+        Scrambled Sobol samples of the upper parameters: the first half of
+        the candidates within ``scale * UPPER_RANGE`` (close to the seed), the
+        rest within the whole ``UPPER_RANGE`` (so balance or reach can still
+        pull away from it). Only postures whose targeted axes are all
+        reachable are kept (if too few are, the least overstretched fill up).
         """
         sampler = qmc.Sobol(UPPER_DIM, scramble=True, seed=rng_seed)
-        params = (sampler.random_base2(int(np.ceil(np.log2(8 * count)))) * 2 - 1) * UPPER_RANGE * scale
-        params[0] = 0.0
-        q = self.apply_upper(seed, params)
-        excess = self.reach(q, keyframe)
-        order = np.argsort(np.where(excess <= 0, -1.0, excess), kind="stable")
-        return q[order[:count]]
+        unit = sampler.random_base2(int(np.ceil(np.log2(8 * count)))) * 2 - 1
+        near, wide = unit[: len(unit) // 2] * scale, unit[len(unit) // 2:]
+        out = []
+        near[0] = 0.0
+        for part, n in ((near, count - count // 2), (wide, count // 2)):
+            params = part * UPPER_RANGE
+            q = self.apply_upper(seed, params)
+            excess = self.reach(q, keyframe)
+            out.append(q[np.argsort(np.where(excess <= 0, -1.0, excess), kind="stable")[:n]])
+        return np.concatenate(out)
 
     def place(self, q: np.ndarray, keyframe: Keyframe) -> np.ndarray:
         """(D,) pose ``q`` turned about the vertical and moved so its effectors best fit the targets.

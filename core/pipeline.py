@@ -156,7 +156,10 @@ class Generator:
                                   for n, x in sorted(targets.items())))
         cached = self._refined.get(t)
         if cached is None or cached[0] != key:
-            self._refined[t] = (key, refine(self.model, q, self.keyframes[t], tolerance=self.tolerance))
+            keyframe, load = self.keyframes[t], self.search.settings.load
+            self._refined[t] = (key, refine(self.model, q, keyframe, tolerance=self.tolerance,
+                                            margin=lambda poses: support_margins(self.model, poses, keyframe, load),
+                                            min_margin=0.003 * self.model.leg_length))
         return self._refined[t][1]
 
     def move_target(self, t: int, effector: str, position, direction=None) -> Result:

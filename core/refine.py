@@ -43,16 +43,20 @@ def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe) -> tupl
 
 
 def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: float,
-           stay: float = 1e-3, max_nfev: int = 30) -> Refined:
+           margin=None, min_margin: float = 0.0, stay: float = 1e-3, max_nfev: int = 12) -> Refined:
     """Polish ``q`` (D,) so targeted effectors land within ``tolerance`` (file units).
 
     Residuals: effector position errors over ``tolerance``, direction errors
-    (radians over 0.01), and ``stay`` times the change of every DOF (angles
-    in radians, translation in leg lengths). Bounds are the joint limits.
-    Poses already within tolerance are returned unchanged.
+    (radians over 0.01), with ``margin`` (a function of (N, D) poses giving
+    the CoM's support margin, file units) the shortfall below
+    ``min_margin`` over 1 % of leg length, and ``stay`` times the change of
+    every DOF (angles in radians, translation in leg lengths). Bounds are
+    the joint limits. Poses already within tolerance (and with the CoM
+    inside the support) are returned unchanged.
     """
     dist, ang = effector_errors(model, q, keyframe)
-    if all(d <= tolerance for d in dist.values()) and all(a <= 0.01 for a in ang.values()):
+    balanced = margin is None or margin(q[None])[0] >= 0.0
+    if balanced and all(d <= tolerance for d in dist.values()) and all(a <= 0.01 for a in ang.values()):
         return Refined(q.copy(), dist, ang)
     names = list(keyframe.targets)
     goal = np.array([keyframe.targets[n].position for n in names])
@@ -70,6 +74,9 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             for n in with_dir:
                 d = dirs[DIRECTION_ROLE[n]]
                 out.append((d / np.linalg.norm(d, axis=1, keepdims=True) - keyframe.targets[n].direction) / 0.01)
+        if margin is not None:
+            short = np.maximum(min_margin - margin(xs), 0.0) / (0.01 * model.leg_length)
+            out.append(short[:, None])
         out.append(stay * (xs - q) / scale)
         return np.concatenate(out, axis=1)
 

@@ -50,6 +50,8 @@ class Settings:
         balance_weight: weight of B_p.
         balance_scale: softness of B_p, in leg lengths (B_p ≈ 0 this far inside the support polygon).
         load: a load carried at the hands for balance, ``{"mass": kg, "body_mass": kg}``, or None.
+        reference_range: upper candidates around a placed reference sample this fraction of
+            ``hierarchy.UPPER_RANGE`` (the reference is trusted; a neutral seed samples all of it).
         reach_penalty: weight of the squared effector miss (in 1 % of leg length)
             a limb candidate leaves when joint limits stop it.
         k_best: alternatives kept per keyframe.
@@ -67,6 +69,7 @@ class Settings:
     balance_weight: float = 10.0
     balance_scale: float = 0.005
     load: dict | None = None
+    reference_range: float = 0.25
     k_best: int = 3
     seed: int = 0
     use_reference_seed: bool = True
@@ -142,6 +145,8 @@ class Search:
             seed = m.from_pose(rot, pos)[0]
         if not (self.settings.use_reference_seed and self.reference is not None):
             seed[:3], seed[m.slices["pelvis"]] = neutral_placement(m, key)
+        if self.settings.use_reference_seed and self.reference is not None:
+            return seed  # the placed reference is natural already: candidates explore around it
         weight = self.settings.balance_weight
         return self.body.fit_seed(seed, key, rng=np.random.default_rng(self.settings.seed + 7919 * t),
                                   extra_cost=lambda poses: weight * balance_terms(m, poses, key,
@@ -150,7 +155,9 @@ class Search:
 
     def _build(self, t: int) -> tuple[Candidates, np.ndarray]:
         key = self.keyframes[t]
-        upper = self.body.upper_candidates(self._seed(t), key, self.settings.upper, rng_seed=self.settings.seed + t)
+        placed = self.settings.use_reference_seed and self.reference is not None
+        upper = self.body.upper_candidates(self._seed(t), key, self.settings.upper, rng_seed=self.settings.seed + t,
+                                           scale=self.settings.reference_range if placed else 1.0)
         cands = self.body.candidates(upper, key)
         poses = cands.poses({p: v.shape[1] // 2 for p, v in cands.limb_values.items()}, self.body)
         return cands, self.settings.balance_weight * balance_terms(self.model, poses, key, self.settings.balance_scale,
@@ -226,7 +233,18 @@ class Search:
         else:
             raise ValueError(f"unknown solver {self.settings.solver!r} (expected dp or qlearning)")
         self._last = (nodes, edges)
-        return self._complete(path, nodes)
+        self._chain = chain_values(nodes, edges)
+        self._completed: dict[tuple, Solution] = {}
+        best = self._complete(path, nodes)
+        if self.settings.solver == "dp":
+            # the upper chain scores limbs optimistically (best swivel pair per transition); the best
+            # sequences through each keyframe's top postures, with exact limb chains, may do better
+            for t in range(len(nodes)):
+                for other in self._through(t, self.settings.k_best):
+                    if other.value > best.value + 1e-12:
+                        best = other
+        self.best = best
+        return best
 
     def _complete(self, path: np.ndarray, nodes: list[np.ndarray]) -> Solution:
         """Solve each limb's chain for the chosen postures and assemble the poses."""
@@ -250,19 +268,32 @@ class Search:
         q = np.stack([cands[t].pose(path[t], {p: limbs[p][t] for p in LIMBS}, self.body) for t in range(T)])
         return Solution(q, np.asarray(path), limbs, value, np.array([self._balance[t][path[t]] for t in range(T)]))
 
-    def alternatives(self, t: int, k: int | None = None) -> list[Solution]:
-        """The k best solutions whose postures at keyframe ``t`` differ, best first (after ``solve``).
-
-        Each is the best whole sequence through one of the k best upper
-        candidates at ``t`` (forward + backward values), so browsing
-        alternatives at one keyframe keeps the rest of the motion optimal.
-        """
+    def _through(self, t: int, k: int) -> list[Solution]:
+        """Completed best sequences through the k best upper candidates at keyframe ``t`` (cached)."""
         nodes, edges = self._last
-        forward, backward = chain_values(nodes, edges)
-        through = forward[t] + backward[t] - nodes[t]
-        best = np.argsort(-through, kind="stable")[: k or self.settings.k_best]
-        return [self._complete(best_path_through(nodes, edges, t, int(u), forward, backward), nodes)
-                for u in best]
+        forward, backward = self._chain
+        best = np.argsort(-(forward[t] + backward[t] - nodes[t]), kind="stable")[:k]
+        out = []
+        for u in best:
+            path = best_path_through(nodes, edges, t, int(u), forward, backward)
+            if tuple(path) not in self._completed:
+                self._completed[tuple(path)] = self._complete(path, nodes)
+            out.append(self._completed[tuple(path)])
+        return out
+
+    def alternatives(self, t: int, k: int | None = None) -> list[Solution]:
+        """Up to k solutions with distinct postures at keyframe ``t``, best first (after ``solve``).
+
+        Each is the best sequence found through one of the top upper
+        candidates at ``t``, so browsing alternatives at one keyframe keeps the
+        rest of the motion as good as it can be. The first is the solution.
+        """
+        k = k or self.settings.k_best
+        found = {int(self.best.upper[t]): self.best}
+        for sol in sorted(self._through(t, k + 1), key=lambda s: -s.value):
+            found.setdefault(int(sol.upper[t]), sol)
+        rest = sorted((s for u, s in found.items() if u != int(self.best.upper[t])), key=lambda s: -s.value)
+        return [self.best, *rest][:k]
 
 
 def neutral_placement(model: BodyModel, keyframe: Keyframe) -> tuple[np.ndarray, np.ndarray]:
@@ -347,20 +378,22 @@ def best_path_through(nodes, edges, t: int, u: int, forward, backward) -> np.nda
 
 
 def q_learning(nodes: list[np.ndarray], edges: list[np.ndarray], *, episodes: int = 4000, seed: int = 0,
-               alpha: float = 0.5, epsilon: float = 0.3) -> np.ndarray:
+               alpha: float = 1.0, epsilon: float = 0.5) -> np.ndarray:
     """Tabular Q-learning on the chain (the paper's learner); returns the greedy path.
 
     Episodes walk the keyframes from a virtual start state, choosing the next
     posture ε-greedily; ``Q[t][u, u']`` learns the return of moving from
     posture u at keyframe t to u' at t+1. The chain is deterministic, so with
-    enough episodes the greedy policy reaches the value-iteration optimum.
+    enough episodes the greedy policy reaches the value-iteration optimum
+    (``alpha`` = 1 is exact for a deterministic chain; ε decays linearly
+    from ``epsilon`` to a twentieth of it).
     """
     rng = np.random.default_rng(seed)
     T = len(nodes)
     start = np.zeros(len(nodes[0]))
     q = [np.zeros_like(e, dtype=float) for e in edges]
     for episode in range(episodes):
-        eps = epsilon * (1 - episode / episodes)
+        eps = epsilon * (1 - 0.95 * episode / episodes)
         u = int(rng.integers(len(start))) if rng.random() < eps else int(np.argmax(start))
         start[u] += alpha * (nodes[0][u] + (q[0][u].max() if T > 1 else 0.0) - start[u])
         for t in range(T - 1):
