@@ -104,21 +104,25 @@ class SimplifiedBody:
             q[:, m.slices[r]] += params[:, 6:9] / len(self.torso_roles)
         return np.clip(q, m.lower, m.upper)
 
-    def reach(self, q: np.ndarray, keyframe: Keyframe, pos: np.ndarray | None = None) -> np.ndarray:
-        """(N,) largest distance (file units) by which a target lies outside its limb's reach
-        (``pos``: the postures' FK positions, if already computed)."""
+    def reach(self, q: np.ndarray, keyframe: Keyframe, pos: np.ndarray | None = None,
+              per_target: bool = False) -> np.ndarray:
+        """How far (file units) targets lie outside their limbs' reach (<= 0: reachable).
+
+        Returns (N,) the worst over targets, or (N, E) per targeted effector
+        with ``per_target``; ``pos``: the postures' FK positions, if computed.
+        """
         pos = self.model.forward(q)[1] if pos is None else pos
-        excess = np.full(len(q), -np.inf)
+        columns = []
         for part, (effector, upper, lower, _) in LIMBS.items():
             target = keyframe.targets.get(effector)
             if target is None:
                 continue
             a, b = self.lengths[part]
-            lo_role = self.model.spec[lower]
-            folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - lo_role.upper[0]))
+            folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - self.model.spec[lower].upper[0]))
             d = np.linalg.norm(target.position - pos[:, self.model.joint[upper]], axis=1)
-            excess = np.maximum(excess, np.maximum(d - 0.995 * (a + b), 1.005 * folded - d))
-        return excess
+            columns.append(np.maximum(d - 0.995 * (a + b), 1.005 * folded - d))
+        excess = np.stack(columns, axis=1) if columns else np.full((len(q), 1), -np.inf)
+        return excess if per_target else excess.max(axis=1)
 
     def fit_seed(self, seed: np.ndarray, keyframe: Keyframe, *, comfort: float | None = 0.9, extra_cost=None,
                  rng: np.random.Generator | None = None, samples: int = 96, rounds: int = 3) -> np.ndarray:
@@ -161,7 +165,7 @@ class SimplifiedBody:
             if target is not None:
                 a, b = self.lengths[part]
                 d = np.linalg.norm(target.position - pos[:, self.model.joint[upper]], axis=1)
-                ratio = d / (a + b)
+                ratio = np.minimum(d / (a + b), 1.15)  # a target far out of reach pulls no harder
                 cost += (ratio - comfort) ** 2 if comfort is not None else 100 * np.maximum(ratio - 0.995, 0) ** 2
         return cost
 
@@ -201,8 +205,14 @@ class SimplifiedBody:
         _, pos = m.forward(q[None])
         have = pos[0, [m.joint[n] for n in names]]
         goal = np.array([keyframe.targets[n].position for n in names])
+        # a target far from the others' consensus (out of reach) is left out of the fit
+        shift0 = goal.mean(0) - have.mean(0)
+        keep = np.linalg.norm(goal - have - shift0, axis=1) < 0.5 * m.leg_length + np.median(
+            np.linalg.norm(goal - have - shift0, axis=1))
+        if keep.sum() >= 2:
+            have, goal = have[keep], goal[keep]
         a, b = have[:, [0, 2]] - have[:, [0, 2]].mean(0), goal[:, [0, 2]] - goal[:, [0, 2]].mean(0)
-        yaw = np.arctan2(np.sum(a[:, 1] * b[:, 0] - a[:, 0] * b[:, 1]), np.sum(a * b)) if len(names) > 1 else 0.0
+        yaw = np.arctan2(np.sum(a[:, 1] * b[:, 0] - a[:, 0] * b[:, 1]), np.sum(a * b)) if len(goal) > 1 else 0.0
         turn = np.array([[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]])
         shift = goal.mean(0) - have.mean(0) @ turn.T
         out = q.copy()
@@ -217,7 +227,8 @@ class SimplifiedBody:
         """Limb candidates (``swivels``, default the body's) for every upper candidate of a keyframe.
 
         A supporting foot (``supporting_feet``) without a target direction is
-        put flat: it keeps the seed's heading and takes the rest pose's pitch.
+        put flat: it keeps its seed angles' heading on the solved shin and
+        takes the rest pose's pitch (``flatten``).
         """
         world_rot, world_pos = self.model.forward(upper_q)
         flat = supporting_feet(self.model, keyframe)
@@ -229,23 +240,20 @@ class SimplifiedBody:
                 values[part] = seed[:, None]
                 errors[part] = np.zeros((len(upper_q), 1))
             else:
-                if effector in flat and target.direction is None:
-                    target = Target(target.position, self.flat_foot(effector, world_rot, world_pos))
                 values[part], errors[part] = self.solve_limb(part, world_rot, world_pos, target, seed,
-                                                             self.swivels if swivels is None else swivels)
+                                                             self.swivels if swivels is None else swivels,
+                                                             flat=effector in flat)
         return Candidates(upper_q, values, errors, self.reach(upper_q, keyframe, world_pos), world_pos)
 
-    def flat_foot(self, foot: str, world_rot: np.ndarray, world_pos: np.ndarray) -> np.ndarray:
-        """(N, 3) foot link directions with the seed's heading and the rest pose's pitch."""
+    def flatten(self, foot: str, directions: np.ndarray) -> np.ndarray:
+        """(N, 3) foot link directions with the given headings and the rest pose's pitch."""
         m = self.model
         rest = normalize(m.link_directions(m.rest_world_rot[None], m.rest_world_pos[None])[foot][0])
-        now = normalize(m.link_directions(world_rot, world_pos)[foot])
-        heading = normalize(now * np.array([1.0, 0.0, 1.0]))
-        horizontal = np.hypot(rest[0], rest[2])
-        return normalize(heading * horizontal + np.array([0.0, rest[1], 0.0]))
+        heading = normalize(directions * np.array([1.0, 0.0, 1.0]))
+        return normalize(heading * np.hypot(rest[0], rest[2]) + np.array([0.0, rest[1], 0.0]))
 
     def solve_limb(self, part: str, world_rot: np.ndarray, world_pos: np.ndarray, target: Target,
-                   seed: np.ndarray, swivels: int) -> tuple[np.ndarray, np.ndarray]:
+                   seed: np.ndarray, swivels: int, flat: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Two-bone IK with swivel candidates.
 
         Args:
@@ -254,6 +262,7 @@ class SimplifiedBody:
             target: the effector target.
             seed: (N, d) the part's seed DOF values (kept for roles IK does not set).
             swivels: number of swivel candidates K.
+            flat: put the foot flat (``flatten``) when the target has no direction.
 
         Returns:
             values (N, K, d) and remaining effector error (N, K) in file units.
@@ -281,21 +290,27 @@ class SimplifiedBody:
         elbow_dir = cos_a[:, None, None] * axis[:, None] + sin_a[:, None, None] * radial      # (N, K, 3)
         wrist = s[:, None] + d[:, None, None] * axis[:, None]
         lower_dir = wrist - (s[:, None] + a * elbow_dir)
+        # one row per (upper candidate, swivel) from here on
+        elbow_dir, lower_dir = elbow_dir.reshape(-1, 3), lower_dir.reshape(-1, 3)
         hinge = normalize(np.cross(elbow_dir, lower_dir))
-        flat = lambda x: x.reshape(n * k, *x.shape[2:])
         e_par = np.repeat(e_parent, k, axis=0)
-        goal_upper = frame(flat(elbow_dir), flat(hinge)) @ frame(*m.axes[upper]).T
+        goal_upper = frame(elbow_dir, hinge) @ frame(*m.axes[upper]).T
         v_upper = m.decompose(upper, np.swapaxes(e_par, 1, 2) @ goal_upper)
         e_upper = e_par @ m.compose(upper, v_upper)
-        v_lower = m._hinge_angle(lower, np.einsum("nba,nb->na", e_upper, flat(lower_dir)), clamp=True)
+        v_lower = m._hinge_angle(lower, np.einsum("nba,nb->na", e_upper, lower_dir), clamp=True)
         e_lower = e_upper @ m.compose(lower, v_lower)
         values = np.repeat(seed, k, axis=0)
         values[:, self._local(part, upper)] = v_upper
         values[:, self._local(part, lower)] = v_lower
+        direction = None
         if target.direction is not None:
-            secondary = flat(hinge) if end.endswith("hand") else -flat(hinge)
-            direction = np.broadcast_to(target.direction, (n, 3))  # one, or one per upper candidate
-            goal_end = frame(np.repeat(direction, k, axis=0), secondary) @ frame(*m.axes[end]).T
+            direction = np.broadcast_to(target.direction, (n * k, 3))
+        elif flat:  # the seed's foot angles on the solved shin give the heading
+            seed_end = e_lower @ m.compose(end, values[:, self._local(part, end)]) @ m.axes[end][0]
+            direction = self.flatten(end, seed_end)
+        if direction is not None:
+            secondary = hinge if end.endswith("hand") else -hinge
+            goal_end = frame(direction, secondary) @ frame(*m.axes[end]).T
             values[:, self._local(part, end)] = m.decompose(end, np.swapaxes(e_lower, 1, 2) @ goal_end)
         reached = (np.repeat(s, k, axis=0) + a * (e_upper @ m.axes[upper][0])
                    + b * (e_lower @ m.axes[lower][0]))

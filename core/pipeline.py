@@ -156,10 +156,12 @@ class Generator:
                                   for n, x in sorted(targets.items())))
         cached = self._refined.get(t)
         if cached is None or cached[0] != key:
-            keyframe, load = self.keyframes[t], self.search.settings.load
-            self._refined[t] = (key, refine(self.model, q, keyframe, tolerance=self.tolerance,
-                                            margin=lambda poses: support_margins(self.model, poses, keyframe, load),
-                                            min_margin=0.003 * self.model.leg_length))
+            keyframe, load, m = self.keyframes[t], self.search.settings.load, self.model
+            dirs = m.link_directions(*m.forward(q[None]))
+            flat = {f: dirs[f][0] / np.linalg.norm(dirs[f][0]) for f in supporting_feet(m, keyframe)}
+            self._refined[t] = (key, refine(m, q, keyframe, tolerance=self.tolerance, hold=flat,
+                                            margin=lambda poses: support_margins(m, poses, keyframe, load),
+                                            min_margin=0.003 * m.leg_length))
         return self._refined[t][1]
 
     def move_target(self, t: int, effector: str, position, direction=None) -> Result:

@@ -43,13 +43,18 @@ def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe) -> tupl
 
 
 def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: float,
-           margin=None, min_margin: float = 0.0, stay: float = 1e-3, max_nfev: int = 12) -> Refined:
+           margin=None, min_margin: float = 0.0, hold: dict | None = None, stay: float = 1e-3,
+           max_nfev: int = 12) -> Refined:
     """Polish ``q`` (D,) so targeted effectors land within ``tolerance`` (file units).
 
-    Residuals: effector position errors over ``tolerance``, direction errors
+    Residuals: effector position errors over ``tolerance`` (for a target
+    ``q`` misses by over 5 % of leg length, out of reach, scaled down to a
+    gentle pull: it gets the closest reach without dragging the others), direction errors
     (radians over 0.01), with ``margin`` (a function of (N, D) poses giving
     the CoM's support margin, file units) the shortfall below
-    ``min_margin`` over 1 % of leg length, and ``stay`` times the change of
+    ``min_margin`` over 1 % of leg length, for ``hold`` (effector -> unit
+    direction, e.g. a flat supporting foot) the direction error over 0.02,
+    and ``stay`` times the change of
     every DOF (angles in radians, translation in leg lengths). Bounds are
     the joint limits. Poses already within tolerance (and with the CoM
     inside the support) are returned unchanged.
@@ -61,19 +66,26 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     names = list(keyframe.targets)
     goal = np.array([keyframe.targets[n].position for n in names])
     joints = [model.joint[n] for n in names]
-    with_dir = [n for n in names if keyframe.targets[n].direction is not None]
+    # a target the search left far off is out of reach: let it pull gently so the others stay met
+    slack = np.array([0.1 * tolerance / dist[n] if dist[n] > 0.05 * model.leg_length else 1.0
+                      for n in names])[:, None]
+    directions = {n: keyframe.targets[n].direction for n in names if keyframe.targets[n].direction is not None}
+    weights = dict.fromkeys(directions, 0.01)
+    for n, d in (hold or {}).items():
+        if n not in directions:
+            directions[n], weights[n] = d, 0.02
     scale = np.ones(model.dof)
     scale[:3] = model.leg_length
 
     def residuals(x: np.ndarray) -> np.ndarray:
         xs = np.atleast_2d(x)
         rot, pos = model.forward(xs)
-        out = [((pos[:, joints] - goal) / tolerance).reshape(len(xs), -1)]
-        if with_dir:
+        out = [((pos[:, joints] - goal) * slack / tolerance).reshape(len(xs), -1)]
+        if directions:
             dirs = model.link_directions(rot, pos)
-            for n in with_dir:
+            for n, goal_dir in directions.items():
                 d = dirs[DIRECTION_ROLE[n]]
-                out.append((d / np.linalg.norm(d, axis=1, keepdims=True) - keyframe.targets[n].direction) / 0.01)
+                out.append((d / np.linalg.norm(d, axis=1, keepdims=True) - goal_dir) / weights[n])
         if margin is not None:
             short = np.maximum(min_margin - margin(xs), 0.0) / (0.01 * model.leg_length)
             out.append(short[:, None])

@@ -199,8 +199,14 @@ class Search:
 
     def _unary(self, part: str, cands: Candidates, t: int) -> np.ndarray:
         """(U, K) per-candidate limb terms: a steep penalty for missing the target
-        (joint limits), plus the absolute-posture reward around q̂_t (ours)."""
-        out = -self.settings.reach_penalty * (cands.limb_error[part] / (0.01 * self.model.leg_length)) ** 2
+        by more than the best candidate does (joint limits; squared, in 1 % of
+        leg length, capped), plus the absolute-posture reward around q̂_t (ours)."""
+        error, unit = cands.limb_error[part], 0.01 * self.model.leg_length
+        # relative to the best candidate; a target out of every candidate's reach (by 5 % of leg
+        # length) gets a low cap, so it does not drag the body away from the targets it can meet
+        cap = 1.0 if error.min() > 5 * unit else 100.0
+        miss = np.minimum(((error - error.min()) / unit) ** 2, cap)
+        out = -self.settings.reach_penalty * miss
         if self.settings.posture_weight and self.reference is not None:
             out = out + self._posture(part, cands.limb_values[part], t)
         return out
@@ -378,7 +384,7 @@ def best_path_through(nodes, edges, t: int, u: int, forward, backward) -> np.nda
 
 
 def q_learning(nodes: list[np.ndarray], edges: list[np.ndarray], *, episodes: int = 4000, seed: int = 0,
-               alpha: float = 1.0, epsilon: float = 0.5) -> np.ndarray:
+               alpha: float = 1.0, epsilon: float = 0.8) -> np.ndarray:
     """Tabular Q-learning on the chain (the paper's learner); returns the greedy path.
 
     Episodes walk the keyframes from a virtual start state, choosing the next

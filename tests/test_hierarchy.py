@@ -189,39 +189,37 @@ def test_supporting_feet(dev):
     assert supporting_feet(char, hands_only) == []
 
 
-def test_flat_foot_keeps_the_heading_and_takes_the_rest_pitch(dev):
+def test_flatten_keeps_the_heading_and_takes_the_rest_pitch(dev):
     char, body = dev["char"], dev["body"]
-    rest = normalize(char.link_directions(char.rest_world_rot[None], char.rest_world_pos[None])["left_foot"][0])
-    rest_pitch = np.arcsin(rest[1])
-    assert abs(np.degrees(rest_pitch)) > 1.0  # the rest foot is not horizontal: the test can tell
-    for _, _, upper, _ in dev["cands"]:
-        rot, pos = char.forward(upper)
-        for foot in ("left_foot", "right_foot"):
-            d = body.flat_foot(foot, rot, pos)
-            rest = normalize(char.link_directions(char.rest_world_rot[None], char.rest_world_pos[None])[foot][0])
-            np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-12)
-            np.testing.assert_allclose(np.arcsin(d[:, 1]), np.arcsin(rest[1]), atol=1e-9)
-            now = char.link_directions(rot, pos)[foot]
-            heading = np.arctan2(d[:, 0], d[:, 2]) - np.arctan2(now[:, 0], now[:, 2])
-            np.testing.assert_allclose(np.cos(heading), 1.0, atol=1e-9)
+    rng = np.random.default_rng(3)
+    for foot in ("left_foot", "right_foot"):
+        rest = normalize(char.link_directions(char.rest_world_rot[None], char.rest_world_pos[None])[foot][0])
+        assert abs(np.degrees(np.arcsin(rest[1]))) > 1.0  # the rest foot is not horizontal: the test can tell
+        now = normalize(rng.normal(size=(50, 3)))
+        d = body.flatten(foot, now)
+        np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-12)
+        np.testing.assert_allclose(np.arcsin(d[:, 1]), np.arcsin(rest[1]), atol=1e-9)
+        heading = np.arctan2(d[:, 0], d[:, 2]) - np.arctan2(now[:, 0], now[:, 2])
+        np.testing.assert_allclose(np.cos(heading), 1.0, atol=1e-9)
 
 
-def test_supporting_feet_take_the_flat_direction_where_the_ankle_allows(dev):
-    """Candidates point a supporting foot along ``flat_foot`` unless an ankle limit stops it
-    (see test_pipeline's xfail: the limit often does, and nothing reports it)."""
+def test_supporting_feet_are_flat_in_the_candidates(dev):
+    """Every leg candidate puts a supporting foot at the rest pose's pitch (unless an ankle limit stops it)."""
     char, body = dev["char"], dev["body"]
-    checked = 0
-    for key, _, upper, cands in dev["cands"]:
-        rot, pos = char.forward(upper)
+    checked = clamped = 0
+    for key, _, _, cands in dev["cands"]:
         for foot in supporting_feet(char, key):
             part = foot.split("_")[0] + "_leg"
-            want = body.flat_foot(foot, rot, pos)
+            rest = normalize(char.link_directions(char.rest_world_rot[None], char.rest_world_pos[None])[foot][0])
             values = cands.limb_values[part][..., body._local(part, foot)]
             spec = char.spec[foot]
-            free = ~(np.isclose(values, spec.lower) | np.isclose(values, spec.upper)).any(-1)
-            for u, k in np.argwhere(free)[::7]:
+            at_limit = (np.isclose(values, spec.lower) | np.isclose(values, spec.upper)).any(-1)
+            for u, k in np.argwhere(np.ones(at_limit.shape, bool))[::5]:
                 q = cands.pose(int(u), {part: int(k)}, body)
                 d = normalize(char.link_directions(*char.forward(q[None]))[foot][0])
-                assert np.degrees(np.arccos(min(1.0, d @ want[u]))) < 1e-3, (foot, u, k)
+                if at_limit[u, k]:
+                    clamped += 1
+                    continue
+                assert abs(np.degrees(np.arcsin(d[1]) - np.arcsin(rest[1]))) < 1e-3, (foot, u, k)
                 checked += 1
-    assert checked >= 10
+    assert checked >= 10 and clamped <= 0.1 * (checked + clamped)

@@ -99,10 +99,6 @@ def test_com_inside_support_and_timings(dev):
     json.dumps(report)  # the report is plain data
 
 
-@pytest.mark.xfail(strict=True, reason="supporting feet are not flat: hierarchy.solve_limb clamps the flat_foot "
-                   "direction at the ankle limits (right_foot.toe_out at +50 deg at keyframes 36-84) and "
-                   "limb_error/refine only see positions, so the right foot is pitched -28..-32 deg instead of "
-                   "the rest pose's -13.7 deg")
 def test_supporting_feet_are_flat_in_the_result(dev):
     char, result = dev["char"], dev["result"]
     rest = char.link_directions(char.rest_world_rot[None], char.rest_world_pos[None])
@@ -166,10 +162,6 @@ def test_unreachable_target_is_reported_with_the_closest_reach(dev, unreachable)
     assert max(e for k in others for e in k["effector_error_mm"].values()) < 1.0
 
 
-@pytest.mark.xfail(strict=True, reason="an unreachable hand drags the reachable targets along: fit_seed's comfort "
-                   "cost pulls the root towards it (search leaves left_hand 2.8, left_foot 2.4 units off) and "
-                   "refine's least squares weighs all effectors alike (after it: left_hand 8.4, left_foot 5.7, "
-                   "right_foot 2.8 units), so all four effectors are warned about")
 def test_unreachable_target_leaves_the_others_met(unreachable):
     t, result = unreachable["t"], unreachable["result"]
     errors = result.report["keyframes"][t]["effector_error_mm"]
