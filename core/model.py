@@ -247,7 +247,8 @@ class BodyModel:
             if e and r in self.terminal:
                 out[r] = world_rot[:, self.joint[r]] @ self.terminal[r]
             elif e:
-                out[r] = world_pos[:, e].mean(1) - world_pos[:, s].mean(1)
+                end = world_pos[:, e[0]] if len(e) == 1 else world_pos[:, e].mean(1)
+                out[r] = end - (world_pos[:, s[0]] if len(s) == 1 else world_pos[:, s].mean(1))
         return out
 
     def body_frame(self, world_pos: np.ndarray) -> np.ndarray:

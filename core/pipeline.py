@@ -160,7 +160,7 @@ class Generator:
             dirs = m.link_directions(*m.forward(q[None]))
             flat = {f: dirs[f][0] / np.linalg.norm(dirs[f][0]) for f in supporting_feet(m, keyframe)}
             self._refined[t] = (key, refine(m, q, keyframe, tolerance=self.tolerance, hold=flat,
-                                            margin=lambda poses: support_margins(m, poses, keyframe, load),
+                                            margin=lambda poses, fk: support_margins(m, poses, keyframe, load, fk),
                                             min_margin=0.003 * m.leg_length))
         return self._refined[t][1]
 

@@ -50,8 +50,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     Residuals: effector position errors over ``tolerance`` (for a target
     ``q`` misses by over 5 % of leg length, out of reach, scaled down to a
     gentle pull: it gets the closest reach without dragging the others), direction errors
-    (radians over 0.01), with ``margin`` (a function of (N, D) poses giving
-    the CoM's support margin, file units) the shortfall below
+    (radians over 0.01), with ``margin`` (a function of (N, D) poses and
+    their FK ``(rot, pos)`` giving the CoM's support margin, file units) the shortfall below
     ``min_margin`` over 1 % of leg length, for ``hold`` (effector -> unit
     direction, e.g. a flat supporting foot) the direction error over 0.02,
     and ``stay`` times the change of
@@ -60,7 +60,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     inside the support) are returned unchanged.
     """
     dist, ang = effector_errors(model, q, keyframe)
-    balanced = margin is None or margin(q[None])[0] >= 0.0
+    balanced = margin is None or margin(q[None], model.forward(q[None]))[0] >= 0.0
     if balanced and all(d <= tolerance for d in dist.values()) and all(a <= 0.01 for a in ang.values()):
         return Refined(q.copy(), dist, ang)
     names = list(keyframe.targets)
@@ -87,7 +87,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
                 d = dirs[DIRECTION_ROLE[n]]
                 out.append((d / np.linalg.norm(d, axis=1, keepdims=True) - goal_dir) / weights[n])
         if margin is not None:
-            short = np.maximum(min_margin - margin(xs), 0.0) / (0.01 * model.leg_length)
+            short = np.maximum(min_margin - margin(xs, (rot, pos)), 0.0) / (0.01 * model.leg_length)
             out.append(short[:, None])
         out.append(stay * (xs - q) / scale)
         return np.concatenate(out, axis=1)

@@ -163,28 +163,26 @@ class Search:
         return cands, self.settings.balance_weight * balance_terms(self.model, poses, key, self.settings.balance_scale,
                                                                          self.settings.load)
 
-    def table(self, t: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """Upper transition reward (U, U') between keyframes t and t+1, and each part's F_i."""
+    def table(self, t: int) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Between keyframes t and t+1: the upper transition reward (U, U'), each part's
+        F_i (U, U'), and each limb's full lower reward (U, K, U', K')."""
         if self._tables[t] is None:
             a, b = self.candidates(t), self.candidates(t + 1)
             mu, sigma = self.mu[t], self.sigma[t]
             idx = self.torso_index
             torso = gaussian(wrap(b.q[None, :, idx] - a.q[:, None, idx] - mu[idx]), 0.0, sigma[idx]).sum(-1)
-            feedback = {"torso": torso}
+            feedback, pairs = {"torso": torso}, {}
             for part in LIMBS:
-                idx = self.parts[part]
-                pair = self._limb_pair(part, a, b, t)
-                feedback[part] = pair.max(axis=(1, 3))
+                pairs[part] = self._limb_pair(part, a, b, t)
+                feedback[part] = pairs[part].max(axis=(1, 3))
             total = sum(feedback.values())
-            self._tables[t] = (total, feedback)
+            self._tables[t] = (total, feedback, pairs)
         return self._tables[t]
 
-    def _limb_pair(self, part: str, a: Candidates, b: Candidates, t: int, ua=None, ub=None) -> np.ndarray:
-        """R̄_i between limb candidates: (U, K, U', K') or, with ``ua``/``ub``, (K, K')."""
+    def _limb_pair(self, part: str, a: Candidates, b: Candidates, t: int) -> np.ndarray:
+        """R̄_i (plus the limbs' per-candidate terms) between limb candidates: (U, K, U', K')."""
         idx = self.parts[part]
         va, vb = a.limb_values[part], b.limb_values[part]
-        if ua is not None:
-            va, vb = va[ua][None], vb[ub][None]
         mu, sigma = self.mu[t][idx], self.sigma[t][idx]
         # DOF equal for every swivel (seed angles kept) only depend on the upper pair: score them once
         vary = (np.ptp(va, axis=1).max(0) > 0) | (np.ptp(vb, axis=1).max(0) > 0)
@@ -192,10 +190,7 @@ class Search:
         dq = wrap(vb[None, None][..., vary] - va[:, :, None, None][..., vary] - mu[vary])
         reward = gaussian(dq, 0.0, sigma[vary]).sum(-1) + same[:, None, :, None]
         ea, eb = self._unary(part, a, t), self._unary(part, b, t + 1)
-        if ua is not None:
-            ea, eb = ea[ua][None], eb[ub][None]
-        reward = reward + 0.5 * (ea[:, :, None, None] + eb[None, None])
-        return reward if ua is None else reward[0, :, 0, :]
+        return reward + 0.5 * (ea[:, :, None, None] + eb[None, None])
 
     def _unary(self, part: str, cands: Candidates, t: int) -> np.ndarray:
         """(U, K) per-candidate limb terms: a steep penalty for missing the target
@@ -263,8 +258,7 @@ class Search:
             value += float(gaussian(dq, 0.0, self.sigma[t][idx]).sum())
         for part in LIMBS:
             k = cands[0].limb_values[part].shape[1]
-            pair_tables = [self._limb_pair(part, cands[t], cands[t + 1], t, path[t], path[t + 1])
-                           for t in range(T - 1)]
+            pair_tables = [self.table(t)[2][part][path[t], :, path[t + 1], :] for t in range(T - 1)]
             if k == 1 and all(c.limb_values[part].shape[1] == 1 for c in cands):
                 choice = np.zeros(T, int)
             else:
@@ -322,19 +316,21 @@ def neutral_placement(model: BodyModel, keyframe: Keyframe) -> tuple[np.ndarray,
     return pos, rotation
 
 
-def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, load: dict | None = None) -> np.ndarray:
+def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, load: dict | None = None,
+                    fk: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """(U,) signed distance (file units, positive inside) of each pose's CoM from the support polygon.
 
     The support polygon is the convex hull, in the ground plane, of the
     contact points of the supporting feet (``supporting_feet``: targets on
     the ground) of the first pose (the feet sit on their targets in every
     candidate). No supporting foot: +inf (nothing to balance on, no term).
-    ``load``: a carried load at the hands (see ``balance.centre_of_mass``).
+    ``load``: a carried load at the hands (see ``balance.centre_of_mass``);
+    ``fk``: the poses' world rotations and positions, if already computed.
     """
     feet = supporting_feet(model, keyframe)
     if not feet:
         return np.full(len(poses), np.inf)
-    rot, pos = model.forward(poses)
+    rot, pos = model.forward(poses) if fk is None else fk
     points = balance.foot_contact_points(model, pos, rot)[0]
     chosen = [points[0 if f == "left_foot" else 1] for f in feet]
     polygon = balance.support_polygon(chosen, None, np.inf, buffer=balance.default_tolerance(model) / 2)

@@ -44,6 +44,7 @@ class Skeleton:
     rest_rotations: np.ndarray = None
     end_site: np.ndarray = None
     _index: dict = field(init=False, repr=False, compare=False)
+    _levels: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         n = len(self.names)
@@ -64,6 +65,11 @@ class Skeleton:
         object.__setattr__(self, "rest_rotations", rest)
         object.__setattr__(self, "end_site", end)
         object.__setattr__(self, "_index", {name: i for i, name in enumerate(self.names)})
+        depth = np.zeros(n, dtype=int)
+        for j, p in enumerate(parents):
+            depth[j] = 0 if p < 0 else depth[p] + 1
+        # joints grouped by depth: FK runs one batched step per level, not per joint
+        object.__setattr__(self, "_levels", tuple(np.flatnonzero(depth == d) for d in range(depth.max() + 1)))
 
     def __len__(self) -> int:
         return len(self.names)
@@ -153,16 +159,16 @@ def forward_kinematics(skeleton: Skeleton, rotations: np.ndarray,
     rotations = np.asarray(rotations, dtype=float)
     n, nj = rotations.shape[:2]
     local_r = np.einsum("jab,njbc->njac", skeleton.rest_rotations, rotations)
-    local_t = np.broadcast_to(skeleton.offsets, (n, nj, 3))
+    local_t = np.repeat(skeleton.offsets[None], n, axis=0)
     if translations is not None:
-        local_t = local_t + translations
+        local_t += translations
     world_r = np.empty_like(local_r)
     world_p = np.empty((n, nj, 3))
-    for j, p in enumerate(skeleton.parents):
-        if p < 0:
-            world_r[:, j] = local_r[:, j]
-            world_p[:, j] = local_t[:, j]
-        else:
-            world_r[:, j] = world_r[:, p] @ local_r[:, j]
-            world_p[:, j] = world_p[:, p] + np.einsum("nab,nb->na", world_r[:, p], local_t[:, j])
+    roots = skeleton._levels[0]
+    world_r[:, roots] = local_r[:, roots]
+    world_p[:, roots] = local_t[:, roots]
+    for level in skeleton._levels[1:]:
+        parent_r = world_r[:, skeleton.parents[level]]
+        world_r[:, level] = parent_r @ local_r[:, level]
+        world_p[:, level] = world_p[:, skeleton.parents[level]] + np.einsum("njab,njb->nja", parent_r, local_t[:, level])
     return world_r, world_p
