@@ -7,26 +7,49 @@ imports the checkout as a package named ``datapose`` so the same relative
 imports resolve to ``datapose.core``. Never ``import core`` from here.
 
 This package's ``__init__`` imports bpy only inside ``register()`` /
-``unregister()``, so bpy-free helpers such as ``blender_addon.armature`` can be
-imported (by tests, before bpy is set up) without starting Blender. Modules
-that define bpy classes (operators, panels) are imported inside
-``register()`` and their classes registered in order.
+``unregister()``, so bpy-free helpers such as ``blender_addon.armature`` and
+``blender_addon.convert`` can be imported (by tests, before bpy is set up)
+without starting Blender. Modules that define bpy classes (``props``,
+``operators``, ``panel``) are imported inside ``register()`` and their
+classes registered in order (``classes``, filled on the first register).
+
+Modules: ``armature`` (armature -> core skeleton), ``convert`` (armature
+motion, target empties and baked actions <-> core data), ``session`` (what
+the operators do, as plain functions, and the live solver cache), ``props``
+(``Object.datapose``), ``operators`` (``bpy.ops.datapose.*``, live mode),
+``panel`` (View3D > Sidebar > DataPose).
 """
 
-# Operators, panels and property groups, in registration order
-# (added by later issues).
+# Property groups, operators and panels, in registration order (filled by register()).
 classes = ()
+
+
+def _classes():
+    from . import operators, panel, props
+
+    return (*props.classes, *operators.classes, *panel.classes)
 
 
 def register():
     import bpy
 
+    from . import operators, props
+
+    global classes
+    classes = _classes()
     for cls in classes:
         bpy.utils.register_class(cls)
+    props.register_properties()
+    operators.register_handlers()
 
 
 def unregister():
     import bpy
 
-    for cls in reversed(classes):
+    from . import operators, props, session
+
+    operators.unregister_handlers()
+    props.unregister_properties()
+    for cls in reversed(_classes()):
         bpy.utils.unregister_class(cls)
+    session.CACHE.clear()

@@ -1,0 +1,371 @@
+"""Blender data <-> core data: armature motion, target empties, baked actions.
+
+Plain functions with keyword-only options; bpy and mathutils are imported
+inside the functions that need them, so this module imports without Blender.
+
+Coordinates. The core works in a Y-up world (``armature.BLENDER_TO_CORE``)
+on the skeleton of ``armature.skeleton_from_armature``: one joint per bone,
+each bone's rest frame its ``matrix_local`` and the armature object's world
+transform folded into the roots. A core *pose rotation* is then exactly the
+rotation part of Blender's ``pose_bone.matrix_basis``. A core *pose
+translation* is in the parent joint's rest frame (core world for a root),
+while Blender's basis location is in the bone's own rest frame, in armature
+units; with ``G`` the core rest world rotation of the parent (identity for a
+root), ``R`` the bone's ``matrix_local`` rotation and ``W`` the object's
+world 3x3 (rotation and scale)::
+
+    translation_core = G.T @ C @ W @ R @ basis_location       (C = BLENDER_TO_CORE)
+    basis_location   = R.T @ inv(W) @ C.T @ G @ translation_core
+
+Actions. Blender 4.4+ has slotted actions (layers -> strips -> channelbags
+-> fcurves; 5.0 removed ``Action.fcurves``); 4.2/4.3 have the flat
+``Action.fcurves``. :func:`action_fcurves` and :func:`bake_action` handle
+both, chosen by ``hasattr`` (only 5.0 is tested here).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.model import BodyModel
+from ..core.skeleton import Motion, Skeleton
+from ..core.targets import EFFECTORS, Keyframe, Target
+from .armature import BLENDER_TO_CORE, END_SUFFIX, _rotation_part, skeleton_from_armature
+
+#: marks actions made by DataPose (an ID custom property), so they may be rebuilt in place
+GENERATED_KEY = "datapose_generated"
+#: effector -> the role whose bone head is the target point
+EFFECTOR_ROLE = {e: e for e in EFFECTORS}
+
+
+# --- actions (slotted on 4.4+, flat on 4.2/4.3) --------------------------------------------------
+
+def is_slotted(action) -> bool:
+    return hasattr(action, "slots") and hasattr(action, "layers")
+
+
+def action_fcurves(action, slot=None) -> list:
+    """Every F-curve of ``action`` (of ``slot`` only, when given, on slotted actions)."""
+    if action is None:
+        return []
+    if not is_slotted(action) or (hasattr(action, "fcurves") and not len(action.layers)):
+        return list(getattr(action, "fcurves", ()))
+    out = []
+    for layer in action.layers:
+        for strip in layer.strips:
+            for bag in getattr(strip, "channelbags", ()):
+                if slot is None or bag.slot_handle == slot.handle:
+                    out.extend(bag.fcurves)
+    return out
+
+
+def object_fcurves(obj) -> list:
+    """The F-curves animating ``obj`` (its action, its assigned slot on 4.4+)."""
+    adt = getattr(obj, "animation_data", None)
+    if adt is None or adt.action is None:
+        return []
+    return action_fcurves(adt.action, getattr(adt, "action_slot", None) if is_slotted(adt.action) else None)
+
+
+def action_key_frames(obj) -> list[int]:
+    """Sorted integer frames where ``obj``'s action has keys (any channel)."""
+    frames = set()
+    for fc in object_fcurves(obj):
+        n = len(fc.keyframe_points)
+        if n:
+            co = np.empty(2 * n)
+            fc.keyframe_points.foreach_get("co", co)
+            frames.update(int(np.rint(f)) for f in co[0::2])
+    return sorted(frames)
+
+
+def fcurve_values(obj) -> dict[tuple[str, int], np.ndarray]:
+    """(data_path, index) -> (K, 2) key coordinates of ``obj``'s action (for comparisons)."""
+    out = {}
+    for fc in object_fcurves(obj):
+        co = np.empty(2 * len(fc.keyframe_points))
+        fc.keyframe_points.foreach_get("co", co)
+        out[(fc.data_path, fc.array_index)] = co.reshape(-1, 2)
+    return out
+
+
+# --- armature -> core ----------------------------------------------------------------------------
+
+def translation_bone(armature_object, pelvis: str) -> str:
+    """The bone that carries the root motion: the pelvis bone, or its nearest ancestor free to move.
+
+    A connected bone (``use_connect``) cannot translate in Blender, so the
+    first unconnected bone at or above the pelvis is used.
+    """
+    bone = armature_object.data.bones[pelvis]
+    while bone.use_connect and bone.parent is not None:
+        bone = bone.parent
+    return bone.name
+
+
+def character_model(armature_object, mapping: dict) -> BodyModel:
+    """The core body model of an armature object (rest pose, object transform included)."""
+    skeleton = skeleton_from_armature(armature_object)
+    return BodyModel(skeleton, mapping, translation_joint=translation_bone(armature_object, mapping["pelvis"]))
+
+
+def _translation_frames(armature_object, skeleton: Skeleton):
+    """Per bone joint j: the 3x3 M with translation_core = M @ basis_location."""
+    world = np.array(armature_object.matrix_world, dtype=float)[:3, :3]
+    rest_rot, _ = skeleton.rest_pose()
+    bones = armature_object.data.bones
+    out = {}
+    for j, name in enumerate(skeleton.names):
+        if skeleton.end_site[j]:
+            continue
+        r = _rotation_part(np.array(bones[name].matrix_local, dtype=float)[:3, :3])
+        p = skeleton.parents[j]
+        g = rest_rot[p] if p >= 0 else np.eye(3)
+        out[j] = g.T @ BLENDER_TO_CORE @ world @ r
+    return out
+
+
+def motion_from_armature(armature_object, *, scene, frames=None, skeleton: Skeleton | None = None) -> Motion:
+    """Sample an armature's animation into a core Motion (one pose per frame).
+
+    Args:
+        armature_object: the armature object; its current action (and NLA,
+            drivers) are evaluated with ``scene.frame_set``.
+        scene: the scene to evaluate in (its current frame is restored).
+        frames: the frames to sample; default: the action's frame range.
+        skeleton: the armature's core skeleton (built when omitted).
+    """
+    skeleton = skeleton or skeleton_from_armature(armature_object)
+    if frames is None:
+        adt = armature_object.animation_data
+        if adt is None or adt.action is None:
+            raise ValueError(f"armature {armature_object.name!r} has no action")
+        start, end = adt.action.frame_range
+        frames = range(int(np.rint(start)), int(np.rint(end)) + 1)
+    frames = list(frames)
+    joints = [(j, armature_object.pose.bones[n]) for j, n in enumerate(skeleton.names) if not skeleton.end_site[j]]
+    to_core = _translation_frames(armature_object, skeleton)
+    n, nj = len(frames), len(skeleton)
+    rot = np.broadcast_to(np.eye(3), (n, nj, 3, 3)).copy()
+    trans = np.zeros((n, nj, 3))
+    current = scene.frame_current, scene.frame_subframe
+    try:
+        for i, f in enumerate(frames):
+            scene.frame_set(f)
+            for j, pb in joints:
+                m = np.array(pb.matrix_basis, dtype=float)
+                rot[i, j] = _rotation_part(m[:3, :3])
+                trans[i, j] = to_core[j] @ m[:3, 3]
+    finally:
+        scene.frame_set(current[0], subframe=current[1])
+    fps = scene.render.fps / scene.render.fps_base
+    return Motion(skeleton, rot, trans, 1.0 / fps)
+
+
+# --- empties -> targets --------------------------------------------------------------------------
+
+def _evaluate_location(obj, frame: float):
+    """``obj.location`` at ``frame`` from its own F-curves (unkeyed channels keep their value)."""
+    loc = np.array(obj.location, dtype=float)
+    for fc in object_fcurves(obj):
+        if fc.data_path == "location" and 0 <= fc.array_index < 3 and len(fc.keyframe_points):
+            loc[fc.array_index] = fc.evaluate(frame)
+    return loc
+
+
+def empty_world_position(obj, frame: int, *, scene) -> np.ndarray:
+    """World position (Blender Z-up) of ``obj`` at ``frame``.
+
+    At the scene's current frame this is the object's live position (so an
+    empty just dragged, not yet keyed, counts). Elsewhere an unparented,
+    unconstrained object is evaluated from its location F-curves directly;
+    others go through ``scene.frame_set``.
+    """
+    if frame == scene.frame_current:
+        return np.array(obj.matrix_world.translation, dtype=float)
+    if obj.parent is None and not len(obj.constraints) and not getattr(obj.animation_data, "drivers", ()):
+        return _evaluate_location(obj, frame)
+    current = scene.frame_current, scene.frame_subframe
+    try:
+        scene.frame_set(frame)
+        return np.array(obj.matrix_world.translation, dtype=float)
+    finally:
+        scene.frame_set(current[0], subframe=current[1])
+
+
+def keyframes_from_empties(empties: dict, frames, *, scene, reference_frames=None) -> list[Keyframe]:
+    """Core keyframes (targets in core Y-up world) from target empties.
+
+    Args:
+        empties: effector -> object (effectors left out are unconstrained).
+        frames: the keyframe frames, increasing.
+        scene: the scene (for evaluation).
+        reference_frames: per keyframe a reference-clip frame index or None.
+    """
+    reference_frames = reference_frames or [None] * len(frames)
+    keys = []
+    for f, r in zip(frames, reference_frames, strict=True):
+        targets = {e: Target(BLENDER_TO_CORE @ empty_world_position(ob, f, scene=scene))
+                   for e, ob in empties.items()}
+        keys.append(Keyframe(int(f), targets, r))
+    return keys
+
+
+def effector_world_positions(armature_object, mapping: dict) -> dict[str, np.ndarray]:
+    """Current world position (Blender Z-up) of each effector: the head of its hand/foot bone."""
+    m = armature_object.matrix_world
+    return {e: np.array(m @ armature_object.pose.bones[mapping[EFFECTOR_ROLE[e]]].head, dtype=float)
+            for e in EFFECTORS}
+
+
+# --- core -> action ------------------------------------------------------------------------------
+
+def driven_bones(model: BodyModel) -> list[str]:
+    """Bones a baked action keys: every bone at or above a mapped role bone.
+
+    Those are the bones whose pose moves the hands and feet; bones between
+    roles that the model does not drive are keyed at rest (as the core
+    assumes). Fingers, face and other side branches are left alone.
+    """
+    sk = model.skeleton
+    keep = set()
+    for j in list(model.joint.values()) + [model.translation_joint]:
+        keep.add(j)
+        keep.update(sk.ancestors(j))
+    return [sk.names[j] for j in sorted(keep) if not sk.end_site[j]]
+
+
+def pose_channels(model: BodyModel, q: np.ndarray, armature_object) -> dict[str, dict]:
+    """Per driven bone: ``{"rotation": (N, 3, 3), "location": (N, 3) or None}`` basis values from ``q``."""
+    rot, trans = model.to_pose(np.atleast_2d(q))
+    sk = model.skeleton
+    to_core = _translation_frames(armature_object, sk)
+    out = {}
+    for name in driven_bones(model):
+        j = sk.index(name)
+        loc = None
+        if j == model.translation_joint:
+            loc = trans[:, j] @ np.linalg.inv(to_core[j]).T
+        out[name] = {"rotation": rot[:, j], "location": loc}
+    return out
+
+
+def rotation_values(matrices: np.ndarray, mode: str) -> np.ndarray:
+    """(N, k) channel values of rotations (N, 3, 3) in a pose bone's rotation mode, continuous in time.
+
+    ``QUATERNION`` -> (w, x, y, z) with consistent signs; ``AXIS_ANGLE`` ->
+    (angle, x, y, z); Euler orders -> compatible Euler angles (no 360° jumps).
+    """
+    from mathutils import Euler, Matrix
+
+    out = []
+    prev = None
+    for m in matrices:
+        mat = Matrix(m.tolist())
+        if mode == "QUATERNION":
+            v = np.array(mat.to_quaternion())
+            if prev is not None and np.dot(prev, v) < 0:
+                v = -v
+        elif mode == "AXIS_ANGLE":
+            axis, angle = mat.to_quaternion().to_axis_angle()
+            v = np.array([angle, *axis])
+        else:
+            v = np.array(mat.to_euler(mode, Euler(prev, mode)) if prev is not None else mat.to_euler(mode))
+        out.append(v)
+        prev = v
+    return np.array(out)
+
+
+_ROTATION_PATH = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}
+_INTERPOLATION = {"CONSTANT": 0, "LINEAR": 1, "BEZIER": 2}
+
+
+def _new_fcurve_factory(action, armature_object):
+    """A function (data_path, index, group) -> new F-curve, for slotted or flat actions.
+
+    The action's existing F-curves are removed first (it is rebuilt).
+    """
+    import bpy
+
+    if is_slotted(action):
+        slot = action.slots[0] if len(action.slots) else action.slots.new(id_type='OBJECT', name=armature_object.name)
+        layer = action.layers[0] if len(action.layers) else action.layers.new("DataPose")
+        strip = layer.strips[0] if len(layer.strips) else layer.strips.new(type='KEYFRAME')
+        bag = strip.channelbag(slot, ensure=True)
+        bag.fcurves.clear()
+        for group in list(getattr(bag, "groups", ())):
+            bag.groups.remove(group)
+        has_group = bpy.app.version >= (5, 0, 0)  # channelbag.fcurves.new(group_name=) is new in 5.0
+
+        def new(path, index, group):
+            if has_group:
+                return bag.fcurves.new(path, index=index, group_name=group)
+            return bag.fcurves.new(path, index=index)
+
+        return new, slot
+    for fc in list(action.fcurves):  # 4.2 / 4.3
+        action.fcurves.remove(fc)
+    return (lambda path, index, group: action.fcurves.new(path, index=index, action_group=group)), None
+
+
+def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, name: str | None = None,
+                interpolation: str = "BEZIER", action=None, assign: bool = True):
+    """Bake model poses ``q`` (N, D) at ``frames`` (N,) into an action on ``armature_object``.
+
+    Args:
+        name: the new action's name (default ``<armature>_DataPose``).
+        interpolation: key interpolation ("BEZIER", "LINEAR", "CONSTANT").
+        action: an action made by DataPose before to rebuild in place (its
+            F-curves are replaced); a new action is made when None.
+        assign: make it the armature's active action (and slot).
+
+    Every driven bone (:func:`driven_bones`) gets its rotation in its own
+    rotation mode; the root-motion bone also gets its location. Returns the action.
+    """
+    import bpy
+
+    frames = np.asarray(frames, dtype=float)
+    q = np.atleast_2d(q)
+    if len(frames) != len(q):
+        raise ValueError(f"{len(q)} poses for {len(frames)} frames")
+    if action is None:
+        action = bpy.data.actions.new(name or f"{armature_object.name}_DataPose")
+    action[GENERATED_KEY] = True
+    new_fcurve, slot = _new_fcurve_factory(action, armature_object)
+    ipo = _INTERPOLATION[interpolation]
+    for bone, ch in pose_channels(model, q, armature_object).items():
+        pb = armature_object.pose.bones[bone]
+        esc = bpy.utils.escape_identifier(bone)
+        mode = pb.rotation_mode
+        channels = [(f'pose.bones["{esc}"].{_ROTATION_PATH.get(mode, "rotation_euler")}',
+                     rotation_values(ch["rotation"], mode))]
+        if ch["location"] is not None:
+            channels.insert(0, (f'pose.bones["{esc}"].location', ch["location"]))
+        for path, values in channels:
+            for i in range(values.shape[1]):
+                fc = new_fcurve(path, i, bone)
+                kp = fc.keyframe_points
+                kp.add(len(frames))
+                kp.foreach_set("co", np.column_stack([frames, values[:, i]]).ravel())
+                kp.foreach_set("interpolation", [ipo] * len(frames))
+                fc.update()
+    if assign:
+        adt = armature_object.animation_data or armature_object.animation_data_create()
+        adt.action = action
+        if slot is not None:
+            adt.action_slot = slot
+    return action
+
+
+def world_heads(armature_object) -> dict[str, np.ndarray]:
+    """Current world (Blender) head position of every pose bone."""
+    m = armature_object.matrix_world
+    return {pb.name: np.array(m @ pb.head, dtype=float) for pb in armature_object.pose.bones}
+
+
+__all__ = [
+    "END_SUFFIX", "GENERATED_KEY", "action_fcurves", "action_key_frames", "bake_action", "character_model",
+    "driven_bones", "effector_world_positions", "empty_world_position", "fcurve_values",
+    "keyframes_from_empties", "motion_from_armature", "object_fcurves", "pose_channels", "rotation_values",
+    "translation_bone", "world_heads",
+]

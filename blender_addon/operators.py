@@ -1,0 +1,288 @@
+"""DataPose operators (``bpy.ops.datapose.*``): a thin UI over :mod:`.session`.
+
+Each operator validates through the session functions, which raise
+``DataPoseError`` before changing anything; the operator turns that into a
+``self.report`` and returns ``{'CANCELLED'}``, so no traceback reaches the
+user. Targets the core cannot reach are reported as warnings (and nothing
+is baked). Every message reported is also appended to :data:`REPORTS`
+(``(level, message)``), which scripts and tests can read: in background
+mode ``bpy.ops`` raises ``RuntimeError`` for an ERROR report, but WARNING and
+INFO reports only reach the console.
+
+Live mode: a ``depsgraph_update_post`` handler notices transform updates of
+any armature's target empties (when that armature's ``datapose.live`` is on)
+and schedules a debounced regenerate with ``bpy.app.timers`` (0.2 s).
+"""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import EnumProperty, StringProperty
+from bpy_extras.io_utils import ImportHelper
+
+from ..core.mapping import MappingError
+from . import session
+
+#: every (level, message) reported by a DataPose operator, oldest first (bounded)
+REPORTS: list[tuple[str, str]] = []
+_MAX_REPORTS = 200
+
+
+def _active_armature(context):
+    obj = context.active_object if hasattr(context, "active_object") else None
+    return obj if obj is not None and obj.type == 'ARMATURE' else None
+
+
+class _Progress:
+    """Window-manager progress and status text (when a window exists)."""
+
+    def __init__(self, context, steps: int):
+        self.wm = context.window_manager
+        self.window = getattr(context, "window", None)
+        self.workspace = getattr(context, "workspace", None)
+        self.steps = steps
+
+    def __enter__(self):
+        if self.window is not None:
+            self.wm.progress_begin(0, self.steps)
+        return self
+
+    def __call__(self, step: int, text: str) -> None:
+        if self.window is not None:
+            self.wm.progress_update(step)
+        if self.workspace is not None:
+            self.workspace.status_text_set(text)
+
+    def __exit__(self, *exc):
+        if self.window is not None:
+            self.wm.progress_end()
+        if self.workspace is not None:
+            self.workspace.status_text_set(None)
+        return False
+
+
+class _DataPoseOperator:
+    bl_options = {'REGISTER', 'UNDO'}  # noqa: RUF012 (Blender's class convention)
+
+    def say(self, level: str, message: str) -> None:
+        REPORTS.append((level, message))
+        del REPORTS[:-_MAX_REPORTS]
+        self.report({level}, message)
+
+    @classmethod
+    def poll(cls, context):
+        return True
+
+    def execute(self, context):
+        try:
+            return self.run(context) or {'FINISHED'}
+        except session.UnreachableError as e:
+            for w in e.warnings:
+                self.say('WARNING', w)
+            self.say('WARNING', "targets out of reach: nothing was baked; move the targets closer")
+            return {'CANCELLED'}
+        except (session.DataPoseError, MappingError, ValueError) as e:
+            self.say('ERROR', str(e))
+            return {'CANCELLED'}
+
+    def armature(self, context):
+        return session.require_armature(_active_armature(context))
+
+
+class DATAPOSE_OT_auto_map(_DataPoseOperator, bpy.types.Operator):
+    """Detect which bones are the pelvis, spine, hands, feet, ... of the active armature"""
+
+    bl_idname = "datapose.auto_map"
+    bl_label = "Auto Map"
+
+    def run(self, context):
+        missing = session.auto_map(self.armature(context), report=self.say)
+        return {'CANCELLED'} if missing else {'FINISHED'}
+
+
+class DATAPOSE_OT_import_reference(_DataPoseOperator, bpy.types.Operator, ImportHelper):
+    """Import a BVH motion (scaled to the character) as the reference, or use the picked reference armature"""
+
+    bl_idname = "datapose.import_reference"
+    bl_label = "Import Reference"
+
+    filename_ext = ".bvh"
+    filter_glob: StringProperty(default="*.bvh", options={'HIDDEN'})
+    filepath: StringProperty(name="File Path", subtype='FILE_PATH', default="")
+
+    def invoke(self, context, event):
+        return ImportHelper.invoke(self, context, event)
+
+    def run(self, context):
+        obj = self.armature(context)
+        if not self.filepath:
+            ref = obj.datapose.reference
+            if ref is None:
+                raise session.DataPoseError("no BVH file given and no reference armature picked")
+            if ref.animation_data is None or ref.animation_data.action is None:
+                raise session.DataPoseError(f"reference {ref.name} has no action: pick an armature with a motion")
+            self.say('INFO', f"reference: {ref.name}")
+            return {'FINISHED'}
+        session.import_reference(context, obj, self.filepath, report=self.say)
+        return {'FINISHED'}
+
+
+class DATAPOSE_OT_setup_targets(_DataPoseOperator, bpy.types.Operator):
+    """Keyframes at the armature's keys (or the scene's markers), with a target empty per hand and foot"""
+
+    bl_idname = "datapose.setup_targets"
+    bl_label = "Setup Targets"
+
+    source: EnumProperty(name="Keyframes From", default='AUTO', items=(
+        ('AUTO', "Keys, Else Markers", "The armature's keyed frames; the scene's markers if it has none"),
+        ('KEYS', "Keys", "The frames where the armature's action has keys"),
+        ('MARKERS', "Markers", "The scene's timeline markers"),
+    ))
+
+    def run(self, context):
+        session.setup_targets(context, self.armature(context), source=self.source, report=self.say)
+
+
+class DATAPOSE_OT_suggest_reference_frames(_DataPoseOperator, bpy.types.Operator):
+    """Pick the reference frame that best matches each keyframe's target layout"""
+
+    bl_idname = "datapose.suggest_reference_frames"
+    bl_label = "Suggest Reference Frames"
+
+    def run(self, context):
+        session.suggest_reference_frames(context, self.armature(context), report=self.say)
+
+
+class DATAPOSE_OT_generate(_DataPoseOperator, bpy.types.Operator):
+    """Pose the whole body at every keyframe so the hands and feet meet their targets, into a new action"""
+
+    bl_idname = "datapose.generate"
+    bl_label = "Generate"
+
+    def run(self, context):
+        obj = self.armature(context)
+        with _Progress(context, 4) as progress:
+            session.generate(context, obj, report=self.say, progress=progress)
+
+
+class DATAPOSE_OT_regenerate(_DataPoseOperator, bpy.types.Operator):
+    """Re-learn only what the moved targets touch (fast) and re-bake"""
+
+    bl_idname = "datapose.regenerate"
+    bl_label = "Regenerate"
+
+    def run(self, context):
+        obj = self.armature(context)
+        with _Progress(context, 4) as progress:
+            session.regenerate(context, obj, report=self.say, progress=progress)
+
+
+class _Candidate(_DataPoseOperator):
+    step = 1
+
+    def run(self, context):
+        session.choose_candidate(context, self.armature(context), step=self.step, report=self.say)
+
+
+class DATAPOSE_OT_next_candidate(_Candidate, bpy.types.Operator):
+    """Show the next alternative posture at the current keyframe"""
+
+    bl_idname = "datapose.next_candidate"
+    bl_label = "Next Candidate"
+
+
+class DATAPOSE_OT_previous_candidate(_Candidate, bpy.types.Operator):
+    """Show the previous alternative posture at the current keyframe"""
+
+    bl_idname = "datapose.previous_candidate"
+    bl_label = "Previous Candidate"
+    step = -1
+
+
+class DATAPOSE_OT_restore_action(_DataPoseOperator, bpy.types.Operator):
+    """Put the armature's original action back (the generated one is kept)"""
+
+    bl_idname = "datapose.restore_action"
+    bl_label = "Restore Original Action"
+
+    def run(self, context):
+        session.restore_action(self.armature(context), report=self.say)
+
+
+classes = (
+    DATAPOSE_OT_auto_map, DATAPOSE_OT_import_reference, DATAPOSE_OT_setup_targets,
+    DATAPOSE_OT_suggest_reference_frames, DATAPOSE_OT_generate, DATAPOSE_OT_regenerate,
+    DATAPOSE_OT_next_candidate, DATAPOSE_OT_previous_candidate, DATAPOSE_OT_restore_action,
+)
+
+
+# --- live mode -----------------------------------------------------------------------------------
+
+LIVE_DELAY = 0.2
+_pending: set[str] = set()
+_busy = False
+
+
+def _live_armatures(scene):
+    for obj in scene.objects:
+        if obj.type == 'ARMATURE' and obj.datapose.live:
+            yield obj
+
+
+def _live_timer():
+    """Regenerate every armature whose targets moved (runs once, 0.2 s after the last move)."""
+    global _busy
+    context = bpy.context
+    names = sorted(_pending)
+    _pending.clear()
+    _busy = True
+    try:
+        for name in names:
+            obj = context.scene.objects.get(name)
+            if obj is None or not obj.datapose.live:
+                continue
+            try:
+                session.regenerate(context, obj, report=lambda level, msg: REPORTS.append((level, msg)))
+            except session.UnreachableError as e:
+                REPORTS.extend(('WARNING', w) for w in e.warnings)
+                obj.datapose.status = "targets out of reach: " + "; ".join(e.warnings)
+            except (session.DataPoseError, MappingError, ValueError) as e:
+                REPORTS.append(('ERROR', str(e)))
+                obj.datapose.status = str(e)
+    finally:
+        _busy = False
+    # returning None: the timer does not repeat
+
+
+def schedule_live(name: str, delay: float = LIVE_DELAY) -> None:
+    """(Re)start the debounce timer for armature ``name``."""
+    _pending.add(name)
+    if bpy.app.timers.is_registered(_live_timer):
+        bpy.app.timers.unregister(_live_timer)
+    bpy.app.timers.register(_live_timer, first_interval=delay)
+
+
+@bpy.app.handlers.persistent
+def on_depsgraph_update(scene, depsgraph):
+    if _busy:
+        return
+    moved = {u.id.original.name for u in depsgraph.updates
+             if u.is_updated_transform and isinstance(u.id, bpy.types.Object)}
+    if not moved:
+        return
+    for obj in _live_armatures(scene):
+        if any(ob.name in moved for ob in obj.datapose.empties().values()):
+            schedule_live(obj.name)
+
+
+def register_handlers():
+    if on_depsgraph_update not in bpy.app.handlers.depsgraph_update_post:
+        bpy.app.handlers.depsgraph_update_post.append(on_depsgraph_update)
+
+
+def unregister_handlers():
+    if on_depsgraph_update in bpy.app.handlers.depsgraph_update_post:
+        bpy.app.handlers.depsgraph_update_post.remove(on_depsgraph_update)
+    if bpy.app.timers.is_registered(_live_timer):
+        bpy.app.timers.unregister(_live_timer)
+    _pending.clear()

@@ -1,0 +1,128 @@
+"""DataPose properties, stored on the armature object as ``armature_object.datapose``.
+
+Everything here is saved in the .blend: the role -> bone mapping, the four
+target empties, the reference armature, the keyframes (frame, reference
+frame, chosen candidate), the settings, the last result's summary and the
+user's own action (so one click restores it).
+"""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
+
+from ..core.targets import EFFECTORS
+
+
+def _is_armature(_self, obj) -> bool:
+    return obj.type == 'ARMATURE'
+
+
+def _is_reference(self, obj) -> bool:
+    return obj.type == 'ARMATURE' and obj != self.id_data
+
+
+def _is_empty(_self, obj) -> bool:
+    return obj.type == 'EMPTY'
+
+
+class DATAPOSE_PG_role(bpy.types.PropertyGroup):
+    """One role -> bone entry of the mapping (``bone`` empty: unmapped)."""
+
+    role: StringProperty(name="Role")
+    bone: StringProperty(name="Bone", description="Bone playing this role (empty: not mapped)")
+    optional: BoolProperty(name="Optional", description="The body model works without this role")
+    candidates: StringProperty(name="Candidates", description="Bones that might play this role")
+
+
+class DATAPOSE_PG_keyframe(bpy.types.PropertyGroup):
+    frame: IntProperty(name="Frame", description="Scene frame of the keyframe")
+    use_reference_frame: BoolProperty(
+        name="Fixed Reference Frame",
+        description="Use this reference frame (else one is chosen automatically when generating)")
+    reference_frame: IntProperty(name="Reference Frame",
+                                 description="Frame of the reference armature's action this keyframe resembles")
+    candidate: IntProperty(name="Candidate", min=0, description="Alternative posture shown (0 = the best)")
+    # result summary (filled by Generate)
+    error_mm: FloatProperty(name="Effector Error", description="Largest hand/foot target miss (mm)")
+    balance_inside: BoolProperty(name="Balanced",
+                                 description="Centre of mass inside the support polygon of the supporting feet")
+
+
+class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
+    """The armature's DataPose setup (``armature_object.datapose``)."""
+
+    mapping: CollectionProperty(type=DATAPOSE_PG_role)
+    left_hand: PointerProperty(type=bpy.types.Object, name="Left Hand", poll=_is_empty,
+                               description="Empty the left wrist (head of the hand bone) reaches")
+    right_hand: PointerProperty(type=bpy.types.Object, name="Right Hand", poll=_is_empty,
+                                description="Empty the right wrist (head of the hand bone) reaches")
+    left_foot: PointerProperty(type=bpy.types.Object, name="Left Foot", poll=_is_empty,
+                               description="Empty the left ankle (head of the foot bone) reaches")
+    right_foot: PointerProperty(type=bpy.types.Object, name="Right Foot", poll=_is_empty,
+                                description="Empty the right ankle (head of the foot bone) reaches")
+    reference: PointerProperty(type=bpy.types.Object, name="Reference", poll=_is_reference,
+                               description="Armature with a motion-capture action of a similar motion")
+    keyframes: CollectionProperty(type=DATAPOSE_PG_keyframe)
+    active_keyframe: IntProperty(name="Active Keyframe", min=0)
+
+    use_mu: BoolProperty(name="Learn From Reference (μ)", default=True,
+                         description="Estimate the natural posture μ from the reference (off: μ = 0, the "
+                                     "paper's baseline)")
+    sigma_mode: EnumProperty(name="σ", default='ESTIMATED', items=(
+        ('ESTIMATED', "Estimated", "Per-joint σ estimated from the reference's variation"),
+        ('CONSTANT', "Constant", "The same σ for every joint"),
+    ))
+    sigma: FloatProperty(name="σ Value", default=0.25, min=0.01, max=3.0, subtype='ANGLE',
+                         description="Constant σ, or the mean σ when estimated")
+    candidates: IntProperty(name="Candidates", default=24, min=2, max=256,
+                            description="Upper-body posture candidates per keyframe")
+    swivels: IntProperty(name="Swivels", default=7, min=1, max=64,
+                         description="Elbow/knee swivel candidates per targeted limb")
+    k_best: IntProperty(name="Alternatives", default=3, min=1, max=16,
+                        description="Alternatives kept per keyframe for browsing")
+    solver: EnumProperty(name="Solver", default='DP', items=(
+        ('DP', "Value Iteration", "Exact dynamic programming over the keyframe chain"),
+        ('QLEARNING', "Q-Learning", "Reinforcement learning, as in the paper"),
+    ))
+    bake_every_frame: BoolProperty(name="Bake Every Frame", default=False,
+                                   description="Key every frame between the keyframes (else only the keyframes, "
+                                               "Bezier)")
+    live: BoolProperty(name="Live", default=False,
+                       description="Regenerate when a target empty moves")
+
+    original_action: PointerProperty(type=bpy.types.Action, name="Original Action",
+                                     description="The action the armature had before DataPose baked one")
+    original_slot: StringProperty(name="Original Slot", description="Identifier of the original action's slot")
+    has_original: BoolProperty(description="An original action (possibly none) is remembered")
+    result_action: PointerProperty(type=bpy.types.Action, name="Generated Action")
+    max_error_mm: FloatProperty(name="Max Effector Error")
+    last_time_ms: FloatProperty(name="Last Run Time")
+    status: StringProperty(name="Status")
+
+    def empties(self) -> dict:
+        """effector -> target empty (set ones only)."""
+        return {e: getattr(self, e) for e in EFFECTORS if getattr(self, e) is not None}
+
+    def mapping_dict(self) -> dict:
+        """role -> bone for mapped roles."""
+        return {item.role: item.bone for item in self.mapping if item.bone}
+
+
+classes = (DATAPOSE_PG_role, DATAPOSE_PG_keyframe, DATAPOSE_PG_settings)
+
+
+def register_properties():
+    bpy.types.Object.datapose = PointerProperty(type=DATAPOSE_PG_settings)
+
+
+def unregister_properties():
+    del bpy.types.Object.datapose
