@@ -103,7 +103,7 @@ class Generator:
         if len(self.keyframes) < 2:
             raise ValueError(f"at least 2 keyframes are needed, got {len(self.keyframes)}")
         self.timings: dict[str, float] = {}
-        self._refined: dict[int, tuple] = {}
+        self._refined: dict[tuple, object] = {}
         start = time.perf_counter()
         uses_reference = self.options.mu == "estimated"
         if uses_reference and reference_q is None:
@@ -150,19 +150,25 @@ class Generator:
         return Result(keyframe_q, frames_q, *self._report(solution, keyframe_q, refined))
 
     def _refine(self, t: int, q: np.ndarray):
-        """Refine keyframe ``t``'s pose, reusing the last result when neither the pose nor its targets changed."""
+        """Refine keyframe ``t``'s pose, reusing earlier results for the same pose and targets
+        (re-learning often brings a keyframe back to a posture it had before)."""
         targets = self.keyframes[t].targets
-        key = (q.tobytes(), tuple((n, x.position.tobytes(), None if x.direction is None else x.direction.tobytes())
-                                  for n, x in sorted(targets.items())))
-        cached = self._refined.get(t)
-        if cached is None or cached[0] != key:
+        key = (t, q.tobytes(), tuple((n, x.position.tobytes(), None if x.direction is None else x.direction.tobytes())
+                                     for n, x in sorted(targets.items())))
+        if key not in self._refined:
             keyframe, load, m = self.keyframes[t], self.search.settings.load, self.model
             dirs = m.link_directions(*m.forward(q[None]))
             flat = {f: dirs[f][0] / np.linalg.norm(dirs[f][0]) for f in supporting_feet(m, keyframe)}
-            self._refined[t] = (key, refine(m, q, keyframe, tolerance=self.tolerance, hold=flat,
-                                            margin=lambda poses, fk: support_margins(m, poses, keyframe, load, fk),
-                                            min_margin=0.003 * m.leg_length))
-        return self._refined[t][1]
+            min_margin = 0.003 * m.leg_length
+            if support_margins(m, q[None], keyframe, load)[0] < 0:  # cheap closed-form fix first
+                q = self.search.body.rebalance(q, keyframe, lambda poses: support_margins(m, poses, keyframe, load),
+                                               min_margin=min_margin, tolerance=10 * self.tolerance)
+            if len(self._refined) > 256:
+                self._refined.clear()
+            self._refined[key] = refine(m, q, keyframe, tolerance=self.tolerance, accept=1.8 * self.tolerance,
+                                        hold=flat, min_margin=min_margin,
+                                        margin=lambda poses, fk: support_margins(m, poses, keyframe, load, fk))
+        return self._refined[key]
 
     def move_target(self, t: int, effector: str, position, direction=None) -> Result:
         """Move one target of keyframe ``t`` and re-learn (only its candidates and tables are rebuilt)."""

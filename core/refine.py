@@ -42,9 +42,9 @@ def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe) -> tupl
     return dist, ang
 
 
-def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: float,
+def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: float, accept: float | None = None,
            margin=None, min_margin: float = 0.0, hold: dict | None = None, stay: float = 1e-3,
-           max_nfev: int = 12) -> Refined:
+           max_nfev: int = 10) -> Refined:
     """Polish ``q`` (D,) so targeted effectors land within ``tolerance`` (file units).
 
     Residuals: effector position errors over ``tolerance`` (for a target
@@ -56,12 +56,14 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     direction, e.g. a flat supporting foot) the direction error over 0.02,
     and ``stay`` times the change of
     every DOF (angles in radians, translation in leg lengths). Bounds are
-    the joint limits. Poses already within tolerance (and with the CoM
-    inside the support) are returned unchanged.
+    the joint limits. Poses already within ``accept`` (default
+    ``tolerance``; file units) of every target, with the CoM inside the
+    support, are returned unchanged.
     """
     dist, ang = effector_errors(model, q, keyframe)
     balanced = margin is None or margin(q[None], model.forward(q[None]))[0] >= 0.0
-    if balanced and all(d <= tolerance for d in dist.values()) and all(a <= 0.01 for a in ang.values()):
+    accept = tolerance if accept is None else accept
+    if balanced and all(d <= accept for d in dist.values()) and all(a <= 0.01 for a in ang.values()):
         return Refined(q.copy(), dist, ang)
     names = list(keyframe.targets)
     goal = np.array([keyframe.targets[n].position for n in names])
