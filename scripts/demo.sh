@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# The main job: retarget CMU 115_02 (pick up a box) onto the CC base rig of
-# CMU 03_01 and print what the core sees in the result. Output in out/demo/.
+# The main job: DataPose in headless Blender (bpy from .venv) on Rigify's human
+# metarig — reference CMU 115_02, hand/foot targets from CMU 115_10 at 7
+# keyframes, generate. Writes out/demo/: demo.blend, keyframe_FF.png previews,
+# report.txt / report.json. Extra arguments go to scripts/demo_blender.py.
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -12,11 +14,4 @@ if [ ! -d "$DATA" ]; then
     exit 1
 fi
 
-PY="$ROOT/.venv/bin/python"
-OUT="out/demo/retarget_115_02_on_ccbase.bvh"
-mkdir -p "$(dirname "$OUT")"
-"$PY" -m core retarget "$DATA/cmu_115_02_pickup_box_bend_waist_30fps.bvh" \
-    --character "$DATA/cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh" \
-    --out "$OUT"
-"$PY" -m core inspect "$OUT"
-echo "demo: wrote $ROOT/$OUT" >&2
+exec "$ROOT/.venv/bin/python" scripts/demo_blender.py --out out/demo "$@"

@@ -1,5 +1,6 @@
 """The extension as users get it: ``scripts/build_extension.py`` builds the zips with scipy wheels,
-and the linux-x64 zip installs into bpy 5.0.1 as a real extension and works.
+and the linux-x64 zip installs into bpy 5.0.1 as a real extension and works (its operators
+register; auto_map, setup_targets and generate run on Rigify's metarig).
 
 The install runs in a fresh Python process with its own ``BLENDER_USER_RESOURCES`` and with the
 venv's scipy hidden (Blender does not ship scipy), so the add-on can only get scipy from the wheel
@@ -76,6 +77,21 @@ if "auto_map" in out["operators"]:
     out["auto_map"] = sorted(bpy.ops.datapose.auto_map())
     props = getattr(rig, "datapose", None)
     out["has_props"] = props is not None
+    # a small real run of the solver (scipy's least_squares and PCHIP, from the bundled wheel)
+    scene = bpy.context.scene
+    for f in (1, 12):
+        scene.timeline_markers.new(f"K{f}", frame=f)
+    out["setup_targets"] = sorted(bpy.ops.datapose.setup_targets())
+    hand = props.left_hand
+    scene.frame_set(12)
+    hand.location.y -= 0.1
+    hand.location.z += 0.1
+    hand.keyframe_insert("location", frame=12)
+    props.use_mu = False
+    out["generate"] = sorted(bpy.ops.datapose.generate())
+    out["status"] = props.status
+    out["max_error_mm"] = props.max_error_mm
+    out["action"] = rig.animation_data.action.name if rig.animation_data and rig.animation_data.action else None
 addon_utils.disable(module, default_set=True)
 print("RESULT " + json.dumps(out))
 """
@@ -139,9 +155,12 @@ def test_linux_zip_builds_installs_and_uses_its_scipy(tmp_path):
     assert Path(got["package_file"]).resolve().is_relative_to(user.resolve())
     assert got["pipeline"] == "bl_ext.user_default.datapose.core.pipeline"
     assert got["rotations_scipy"].startswith("scipy.spatial.transform")
-    if "auto_map" in got["operators"]:
-        expected = {"auto_map", "import_reference", "setup_targets", "suggest_reference_frames",
-                    "generate", "regenerate", "next_candidate", "previous_candidate", "restore_action"}
-        assert expected <= set(got["operators"])
-        assert got["auto_map"] == ["FINISHED"]
-        assert got["has_props"]
+    expected = {"auto_map", "import_reference", "setup_targets", "suggest_reference_frames",
+                "generate", "regenerate", "next_candidate", "previous_candidate", "restore_action"}
+    assert expected <= set(got["operators"])
+    assert got["auto_map"] == ["FINISHED"]
+    assert got["has_props"]
+    assert got["setup_targets"] == ["FINISHED"]
+    assert got["generate"] == ["FINISHED"], got["status"]
+    assert got["max_error_mm"] < 1.0, got["status"]
+    assert got["action"] == "metarig_DataPose"
