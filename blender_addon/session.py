@@ -101,6 +101,17 @@ def resolve(obj) -> dict:
         raise DataPoseError(f"{obj.name}: {e}") from None
 
 
+def _partial_mapping(skeleton, missing: dict) -> dict:
+    """The detected roles when some are missing: detection anchored on each missing role's first
+    candidate (then blanked), so the panel shows what was found; all None if that fails too."""
+    anchors = {role: cands[0] for role, cands in missing.items() if cands}
+    try:
+        found = resolve_mapping(skeleton, anchors) if len(anchors) == len(missing) else {}
+    except MappingError:
+        found = {}
+    return {r: None if r in missing else found.get(r) for r in ROLES}
+
+
 # --- auto map ------------------------------------------------------------------------------------
 
 def auto_map(obj, *, report=_no_report) -> list[str]:
@@ -116,8 +127,8 @@ def auto_map(obj, *, report=_no_report) -> list[str]:
         mapping = resolve_mapping(skeleton)
     except MappingError as e:
         missing = e.missing
-        mapping = {r: None for r in ROLES}
         message = str(e)
+        mapping = _partial_mapping(skeleton, missing)
     items = obj.datapose.mapping
     old = {it.role: it.bone for it in items}
     items.clear()
@@ -126,7 +137,7 @@ def auto_map(obj, *, report=_no_report) -> list[str]:
         it.role, it.optional = role, role in OPTIONAL_ROLES
         bone = mapping.get(role)
         if bone is None and missing:
-            bone = old.get(role) or ""  # keep what the user set while detection fails
+            bone = old.get(role) if old.get(role) in obj.data.bones else ""  # keep the user's choice
         it.bone = bone or ""
         it.candidates = ", ".join(missing.get(role, []))
     if missing:
@@ -373,6 +384,25 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     return Problem(model, keys, reference_q, start, options, fingerprint)
 
 
+def persist_targets(obj, scene) -> list[str]:
+    """Key the target empties that were moved (not keyed) at the current frame, when it is a keyframe.
+
+    A target dragged at a keyframe counts for generate; keying it there keeps
+    the edit when the frame changes. Returns the names of the empties keyed.
+    """
+    frame = scene.frame_current
+    if frame not in {k.frame for k in obj.datapose.keyframes}:
+        return []
+    keyed = []
+    for ob in obj.datapose.empties().values():
+        if not convert.object_fcurves(ob):
+            continue
+        if np.linalg.norm(convert._evaluate_location(ob, frame) - np.array(ob.location)) > 1e-7:
+            ob.keyframe_insert("location", frame=frame)
+            keyed.append(ob.name)
+    return keyed
+
+
 def _check(result: Result) -> None:
     if result.warnings:
         raise UnreachableError(result.warnings)
@@ -442,6 +472,7 @@ def generate(context, obj, *, report=_no_report, progress=None) -> Result:
     CACHE.pop(obj.name, None)
     _check(result)
     step(3, "DataPose: baking the action")
+    persist_targets(obj, context.scene)
     bake(context, obj, problem, result)
     for k in obj.datapose.keyframes:
         k.candidate = 0
@@ -486,6 +517,7 @@ def regenerate(context, obj, *, report=_no_report, progress=None, tolerance: flo
         CACHE.pop(obj.name, None)  # the solver holds targets that were not baked
         _check(result)
     problem.keyframes = generator.keyframes
+    persist_targets(obj, context.scene)
     bake(context, obj, problem, result)
     for k in obj.datapose.keyframes:
         k.candidate = 0

@@ -1,0 +1,421 @@
+"""The DataPose add-on in real Blender (bpy, no mocks) on Rigify's human metarig.
+
+The user's action keys three poses (elbows bent, the trunk bending forward);
+``setup_targets`` puts the four empties at the wrists/ankles there; CMU
+115_02 is the reference. Operators run through ``bpy.ops``; in background
+mode an ERROR report makes ``bpy.ops`` raise ``RuntimeError`` with the
+message, WARNING/INFO reports only print, so every report is also read from
+``operators.REPORTS``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+import pytest
+
+from datapose.blender_addon import convert
+
+REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
+FRAMES = (1, 15, 30)
+EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
+
+
+# --- fixtures and helpers ------------------------------------------------------------------------
+
+@pytest.fixture
+def addon(bpy):
+    """DataPose registered from the checkout (package ``datapose``); yields its operators module."""
+    import datapose
+
+    datapose.register()
+    try:
+        yield sys.modules["datapose.blender_addon.operators"]
+    finally:
+        datapose.unregister()
+
+
+def rotate(pb, axis: str, angle: float):
+    half = angle / 2
+    v = {"X": (1, 0, 0), "Y": (0, 1, 0), "Z": (0, 0, 1)}[axis]
+    pb.rotation_mode = 'QUATERNION'
+    pb.rotation_quaternion = (math.cos(half), *(math.sin(half) * c for c in v))
+
+
+def key_user_action(bpy, ob):
+    """The user's own blocking: three keyed poses on the metarig."""
+    poses = {1: {"forearm.L": 0.5, "forearm.R": 0.5},
+             15: {"spine.003": 0.35, "forearm.L": 0.9, "forearm.R": 0.9, "spine.001": 0.1},
+             30: {"spine.003": 0.15, "forearm.L": 0.6, "forearm.R": 0.7}}
+    for frame, pose in poses.items():
+        for pb in ob.pose.bones:
+            pb.rotation_quaternion = (1, 0, 0, 0)
+        for bone, angle in pose.items():
+            rotate(ob.pose.bones[bone], "X", angle)
+        for bone in ("spine.001", "spine.003", "forearm.L", "forearm.R"):
+            ob.pose.bones[bone].keyframe_insert("rotation_quaternion", frame=frame)
+    ob.animation_data.action.name = "UserAction"
+    return ob.animation_data.action
+
+
+def run(op, addon, **kw):
+    """Call ``op``: (return value or the RuntimeError, reports)."""
+    addon.REPORTS.clear()
+    try:
+        result = op(**kw)
+    except RuntimeError as e:
+        result = e
+    return result, list(addon.REPORTS)
+
+
+def messages(reports, level):
+    return [m for lvl, m in reports if lvl == level]
+
+
+def state(bpy):
+    """What an operator must not change on bad input."""
+    out = {"objects": sorted(o.name for o in bpy.data.objects), "actions": sorted(a.name for a in bpy.data.actions)}
+    for o in bpy.data.objects:
+        if o.type == 'ARMATURE':
+            adt = o.animation_data
+            out[o.name] = (adt.action.name if adt and adt.action else None,
+                           [(k.frame, k.reference_frame) for k in o.datapose.keyframes])
+        if o.animation_data and o.animation_data.action:
+            out["keys:" + o.name] = {k: v.tolist() for k, v in convert.fcurve_values(o).items()}
+    return out
+
+
+def effector_misses_mm(bpy, ob) -> dict:
+    """Per keyframe and effector: world distance (mm) between the bone head and its empty, after frame_set."""
+    props = ob.datapose
+    mapping = props.mapping_dict()
+    bones = {"left_hand": mapping["left_hand"], "right_hand": mapping["right_hand"],
+             "left_foot": mapping["left_foot"], "right_foot": mapping["right_foot"]}
+    out = {}
+    for k in props.keyframes:
+        bpy.context.scene.frame_set(k.frame)
+        for e, bone in bones.items():
+            head = np.array(ob.matrix_world @ ob.pose.bones[bone].head)
+            target = np.array(getattr(props, e).matrix_world.translation)
+            out[k.frame, e] = float(np.linalg.norm(head - target) * 1000)
+    return out
+
+
+@pytest.fixture
+def rig(bpy, addon, metarig, shared_data):
+    """The metarig with a user action, targets set up and the reference imported."""
+    user = key_user_action(bpy, metarig)
+    assert bpy.ops.datapose.auto_map() == {'FINISHED'}
+    assert bpy.ops.datapose.setup_targets() == {'FINISHED'}
+    assert bpy.ops.datapose.import_reference(filepath=str(shared_data / REFERENCE)) == {'FINISHED'}
+    assert bpy.context.object == metarig
+    return metarig, user
+
+
+@pytest.fixture
+def generated(bpy, addon, rig):
+    ob, user = rig
+    before = convert.fcurve_values(ob)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    return ob, user, before, reports
+
+
+# --- mapping, targets ----------------------------------------------------------------------------
+
+def test_auto_map_detects_the_metarig(bpy, addon, metarig):
+    result, reports = run(bpy.ops.datapose.auto_map, addon)
+    assert result == {'FINISHED'}
+    mapping = metarig.datapose.mapping_dict()
+    assert mapping["left_hand"] == "hand.L" and mapping["right_foot"] == "foot.R"
+    assert mapping["pelvis"] == "spine" and mapping["left_upper_arm"] == "upper_arm.L"
+    assert len(metarig.datapose.mapping) == 21
+    assert messages(reports, "INFO") and not messages(reports, "ERROR")
+
+
+def test_setup_targets_keys_empties_at_the_wrists_and_reuses_them(bpy, addon, metarig):
+    key_user_action(bpy, metarig)
+    assert bpy.ops.datapose.setup_targets() == {'FINISHED'}
+    props = metarig.datapose
+    assert [k.frame for k in props.keyframes] == list(FRAMES)
+    names = {e: f"metarig_{e}" for e in EFFECTORS}
+    for e, name in names.items():
+        ob = getattr(props, e)
+        assert ob.name == name and ob.type == 'EMPTY'
+        assert convert.action_key_frames(ob) == list(FRAMES)
+    heads = {"left_hand": "hand.L", "right_hand": "hand.R", "left_foot": "foot.L", "right_foot": "foot.R"}
+    for f in FRAMES:
+        bpy.context.scene.frame_set(f)
+        for e, bone in heads.items():
+            head = np.array(metarig.matrix_world @ metarig.pose.bones[bone].head)
+            np.testing.assert_allclose(np.array(getattr(props, e).matrix_world.translation), head, atol=1e-5)
+    # a second run reuses the four empties and keeps their (possibly edited) keys
+    props.left_hand.location.x += 0.1
+    props.left_hand.keyframe_insert("location", frame=15)
+    edited = convert.fcurve_values(props.left_hand)
+    count = len(bpy.data.objects)
+    assert bpy.ops.datapose.setup_targets() == {'FINISHED'}
+    assert len(bpy.data.objects) == count
+    assert sorted(o.name for o in bpy.data.objects if o.type == 'EMPTY') == sorted(names.values())
+    assert {k: v.tolist() for k, v in convert.fcurve_values(props.left_hand).items()} == \
+        {k: v.tolist() for k, v in edited.items()}
+
+
+def test_setup_targets_uses_markers_without_keys(bpy, addon, metarig):
+    for f in (5, 20, 40):
+        bpy.context.scene.timeline_markers.new(f"k{f}", frame=f)
+    assert bpy.ops.datapose.setup_targets() == {'FINISHED'}
+    assert [k.frame for k in metarig.datapose.keyframes] == [5, 20, 40]
+
+
+def test_import_reference_scales_the_bvh_to_the_character(bpy, addon, metarig, shared_data):
+    assert bpy.ops.datapose.import_reference(filepath=str(shared_data / REFERENCE)) == {'FINISHED'}
+    ref = metarig.datapose.reference
+    assert ref is not None and ref.type == 'ARMATURE' and ref.animation_data.action is not None
+    assert bpy.context.view_layer.objects.active == metarig
+    from datapose.blender_addon.armature import skeleton_from_armature
+    from datapose.core.mapping import resolve_mapping
+    from datapose.core.model import BodyModel
+
+    legs = [BodyModel(sk, resolve_mapping(sk)).leg_length
+            for sk in (skeleton_from_armature(metarig), skeleton_from_armature(ref))]
+    assert legs[1] == pytest.approx(legs[0], rel=1e-3)
+    # picking an armature already in the scene works too
+    result, reports = run(bpy.ops.datapose.import_reference, addon)
+    assert result == {'FINISHED'} and ref.name in messages(reports, "INFO")[0]
+
+
+# --- generate ------------------------------------------------------------------------------------
+
+def test_generate_bakes_a_new_action_meeting_the_targets(bpy, addon, generated):
+    ob, user, before, reports = generated
+    action = ob.animation_data.action
+    assert action.name == "metarig_DataPose" and action != user
+    assert ob.animation_data.action_slot is not None
+    fcurves = {(fc.data_path, fc.array_index): fc
+               for layer in action.layers for strip in layer.strips
+               for bag in strip.channelbags for fc in bag.fcurves}
+    mapping = ob.datapose.mapping_dict()
+    modes = set()
+    for bone in mapping.values():
+        mode = ob.pose.bones[bone].rotation_mode  # each bone keeps its own rotation mode
+        modes.add(mode)
+        path = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}.get(mode, "rotation_euler")
+        for i in range(3 if path == "rotation_euler" else 4):
+            assert (f'pose.bones["{bone}"].{path}', i) in fcurves
+        assert not any(p.startswith(f'pose.bones["{bone}"].rotation') and not p.endswith(path) for p, _ in fcurves)
+    assert len(modes) > 1  # the metarig mixes quaternion and Euler bones
+    for i in range(3):
+        assert ('pose.bones["spine"].location', i) in fcurves  # the root-motion bone
+    assert not any("finger" in path or "palm" in path or "face" in path for path, _ in fcurves)
+    for fc in fcurves.values():
+        assert [round(k.co[0]) for k in fc.keyframe_points] == list(FRAMES)
+        assert {k.interpolation for k in fc.keyframe_points} == {'BEZIER'}
+        assert fc.group is not None and fc.group.name in fc.data_path
+    misses = effector_misses_mm(bpy, ob)
+    assert max(misses.values()) < 1.0, misses
+    print("metarig effector misses (mm):", {k: round(v, 4) for k, v in misses.items()})
+    # the user's action is untouched, remembered, and one click restores it
+    assert {k: v.tolist() for k, v in convert.fcurve_values(ob).items()} != \
+        {k: v.tolist() for k, v in before.items()}
+    assert ob.datapose.original_action == user and user.name in bpy.data.actions
+    assert bpy.ops.datapose.restore_action() == {'FINISHED'}
+    assert ob.animation_data.action == user
+    assert {k: v.tolist() for k, v in convert.fcurve_values(ob).items()} == \
+        {k: v.tolist() for k, v in before.items()}
+    # the summary per keyframe
+    props = ob.datapose
+    assert all(k.error_mm < 1.0 for k in props.keyframes)
+    assert all(k.reference_frame >= 1 for k in props.keyframes)
+    assert any(m.startswith("metarig: generated 3 keyframes") for m in messages(reports, "INFO"))
+
+
+def test_generate_again_rebuilds_its_own_action_and_bakes_every_frame(bpy, addon, generated):
+    ob, user, _, _ = generated
+    ob.datapose.bake_every_frame = True
+    assert bpy.ops.datapose.generate() == {'FINISHED'}
+    assert [a.name for a in bpy.data.actions if a.name.startswith("metarig_DataPose")] == ["metarig_DataPose"]
+    fc = convert.object_fcurves(ob)[0]
+    assert [round(k.co[0]) for k in fc.keyframe_points] == list(range(FRAMES[0], FRAMES[-1] + 1))
+    assert ob.datapose.original_action == user  # still the user's, not our first bake
+    assert max(effector_misses_mm(bpy, ob).values()) < 1.0
+
+
+def test_undo_restores_the_state_before_generate(bpy, addon, rig):
+    bpy.ops.ed.undo_push(message="before generate")
+    assert bpy.ops.datapose.generate() == {'FINISHED'}
+    assert "metarig_DataPose" in bpy.data.actions
+    bpy.ops.ed.undo_push(message="after generate")
+    bpy.ops.ed.undo()
+    ob = bpy.data.objects["metarig"]  # undo reloads the data: fetch it again
+    assert "metarig_DataPose" not in bpy.data.actions
+    assert ob.animation_data.action.name == "UserAction"
+    assert not ob.datapose.has_original
+    bpy.ops.ed.redo()
+    ob = bpy.data.objects["metarig"]
+    assert ob.animation_data.action.name == "metarig_DataPose"
+
+
+def test_regenerate_after_moving_one_empty(bpy, addon, generated):
+    ob, _, _, _ = generated
+    props = ob.datapose
+    baked = {k: v.copy() for k, v in convert.fcurve_values(ob).items()}
+    bpy.context.scene.frame_set(15)
+    props.right_hand.location.z += 0.05  # dragged at the keyframe, not keyed
+    bpy.context.view_layer.update()
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    info = [m for m in messages(reports, "INFO") if "regenerated 1 moved target" in m]
+    assert info, reports
+    print("metarig regenerate:", info[0], f"({props.last_time_ms:.1f} ms)")
+    after = convert.fcurve_values(ob)
+    arm = [k for k in after if "R" in k[0] and ("arm" in k[0] or "hand" in k[0])]
+    changed = [k for k in arm if not np.allclose(after[k][1, 1], baked[k][1, 1], atol=1e-6)]
+    assert changed, "the right arm did not move at keyframe 15"
+    misses = effector_misses_mm(bpy, ob)
+    assert max(misses.values()) < 1.0, misses
+    # nothing moved: nothing to do
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'} and any("no target moved" in m for m in messages(reports, "INFO"))
+
+
+def test_browse_candidates_at_the_current_keyframe(bpy, addon, generated):
+    ob, _, _, _ = generated
+    bpy.context.scene.frame_set(15)
+    baked = convert.fcurve_values(ob)
+    result, reports = run(bpy.ops.datapose.next_candidate, addon)
+    assert result == {'FINISHED'}, reports
+    keys = ob.datapose.keyframes
+    assert [k.candidate for k in keys] == [0, 1, 0]
+    assert convert.fcurve_values(ob).keys() == baked.keys()
+    assert any(not np.allclose(v, baked[k]) for k, v in convert.fcurve_values(ob).items())
+    assert max(effector_misses_mm(bpy, ob).values()) < 1.0
+    bpy.context.scene.frame_set(15)
+    assert bpy.ops.datapose.previous_candidate() == {'FINISHED'}
+    assert [k.candidate for k in keys] == [0, 0, 0]
+    for k, v in convert.fcurve_values(ob).items():
+        np.testing.assert_allclose(v, baked[k], atol=1e-6)
+
+
+def test_suggest_reference_frames_fills_every_keyframe(bpy, addon, rig):
+    ob, _ = rig
+    result, reports = run(bpy.ops.datapose.suggest_reference_frames, addon)
+    assert result == {'FINISHED'}, reports
+    frames = [k.reference_frame for k in ob.datapose.keyframes]
+    assert all(k.use_reference_frame for k in ob.datapose.keyframes)
+    assert frames == sorted(frames) and 1 <= frames[0] and frames[-1] <= 100
+
+
+def test_live_regenerates_after_an_empty_moves(bpy, addon, generated):
+    ob, _, _, _ = generated
+    ob.datapose.live = True
+    bpy.context.scene.frame_set(30)
+    ob.datapose.left_hand.location.x -= 0.04
+    bpy.context.view_layer.update()  # fires depsgraph_update_post
+    assert bpy.app.timers.is_registered(addon._live_timer)
+    assert addon._pending == {"metarig"}
+    addon.REPORTS.clear()
+    addon._live_timer()  # background mode has no event loop to run timers: call it
+    assert any("regenerated 1 moved target" in m for _, m in addon.REPORTS), addon.REPORTS
+    assert max(effector_misses_mm(bpy, ob).values()) < 1.0
+
+
+def test_panel_and_operators_are_registered(bpy, addon):
+    assert bpy.types.DATAPOSE_PT_main.bl_category == "DataPose"
+    assert bpy.types.DATAPOSE_PT_main.bl_space_type == 'VIEW_3D'
+    for name in ("auto_map", "import_reference", "setup_targets", "suggest_reference_frames", "generate",
+                 "regenerate", "next_candidate", "previous_candidate", "restore_action"):
+        assert hasattr(bpy.ops.datapose, name)
+        assert 'UNDO' in getattr(bpy.types, f"DATAPOSE_OT_{name}").bl_options
+
+
+def test_properties_are_saved_in_the_blend(bpy, addon, generated, tmp_path):
+    ob, _, _, _ = generated
+    ob.datapose.sigma_mode = 'CONSTANT'
+    ob.datapose.solver = 'QLEARNING'
+    path = tmp_path / "saved.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    ob = bpy.data.objects["metarig"]
+    props = ob.datapose
+    assert props.left_hand.name == "metarig_left_hand" and props.reference is not None
+    assert [k.frame for k in props.keyframes] == list(FRAMES)
+    assert props.mapping_dict()["left_hand"] == "hand.L"
+    assert props.sigma_mode == 'CONSTANT' and props.solver == 'QLEARNING'
+    assert props.original_action.name == "UserAction" and props.result_action.name == "metarig_DataPose"
+
+
+# --- bad input -----------------------------------------------------------------------------------
+
+def assert_refused(bpy, addon, op, pattern, level="ERROR", **kw):
+    before = state(bpy)
+    result, reports = run(op, addon, **kw)
+    if level == "ERROR":
+        assert isinstance(result, RuntimeError), (result, reports)
+        assert pattern in str(result)
+    else:
+        assert result == {'CANCELLED'}, (result, reports)
+    assert any(pattern in m for m in messages(reports, level)), reports
+    assert state(bpy) == before
+    return reports
+
+
+def test_no_active_armature(bpy, addon, rig):
+    bpy.context.view_layer.objects.active = rig[0].datapose.left_hand
+    for op in (bpy.ops.datapose.generate, bpy.ops.datapose.auto_map, bpy.ops.datapose.setup_targets,
+               bpy.ops.datapose.regenerate):
+        assert_refused(bpy, addon, op, "no active armature")
+
+
+def test_unmapped_roles_are_named(bpy, addon, metarig):
+    bpy.ops.object.mode_set(mode='EDIT')
+    bones = metarig.data.edit_bones
+    bones.remove(bones["hand.L"])
+    bpy.ops.object.mode_set(mode='OBJECT')
+    result, reports = run(bpy.ops.datapose.auto_map, addon)
+    assert isinstance(result, RuntimeError) and "left_hand" in str(result)
+    assert any("cannot map roles: left_hand" in m for m in messages(reports, "ERROR"))
+    missing = [it.role for it in metarig.datapose.mapping if not it.bone and not it.optional]
+    assert missing == ["left_hand"]
+    for f in (1, 10):
+        bpy.context.scene.timeline_markers.new(f"k{f}", frame=f)
+    assert_refused(bpy, addon, bpy.ops.datapose.setup_targets, "left_hand")
+    assert_refused(bpy, addon, bpy.ops.datapose.generate, "cannot map roles: left_hand")
+
+
+def test_fewer_than_two_keyframes(bpy, addon, metarig):
+    metarig.pose.bones["spine"].keyframe_insert("location", frame=4)
+    assert_refused(bpy, addon, bpy.ops.datapose.setup_targets, "at least 2 keyframes are needed, found 1")
+    assert_refused(bpy, addon, bpy.ops.datapose.generate, "at least 2 keyframes are needed")
+
+
+def test_missing_empty(bpy, addon, rig):
+    ob, _ = rig
+    bpy.data.objects.remove(ob.datapose.right_foot)
+    assert_refused(bpy, addon, bpy.ops.datapose.generate, "missing target empty for right_foot")
+    assert_refused(bpy, addon, bpy.ops.datapose.regenerate, "missing target empty for right_foot")
+
+
+def test_no_reference(bpy, addon, rig):
+    ob, _ = rig
+    ob.datapose.reference = None
+    assert_refused(bpy, addon, bpy.ops.datapose.generate, "no reference")
+    ob.datapose.use_mu = False  # the μ = 0 baseline needs none
+    assert bpy.ops.datapose.generate() == {'FINISHED'}
+
+
+def test_unreachable_target_is_a_warning_and_bakes_nothing(bpy, addon, rig):
+    ob, _ = rig
+    bpy.context.scene.frame_set(15)
+    ob.datapose.left_hand.location.z += 3.0  # far above the head
+    ob.datapose.left_hand.keyframe_insert("location", frame=15)
+    reports = assert_refused(bpy, addon, bpy.ops.datapose.generate, "left_hand target unreachable",
+                             level="WARNING")
+    assert any("keyframe 15" in m for m in messages(reports, "WARNING"))
+    assert any("nothing was baked" in m for m in messages(reports, "WARNING"))
+
+
+def test_restore_without_a_bake(bpy, addon, rig):
+    assert_refused(bpy, addon, bpy.ops.datapose.restore_action, "nothing to restore")
