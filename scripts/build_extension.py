@@ -23,7 +23,7 @@ Why scipy 1.15.3: it is the newest scipy whose wheels accept the oldest numpy a
 supported Blender bundles (Blender 4.2 LTS ships numpy 1.24.3; scipy 1.15
 needs numpy >= 1.23.5, scipy >= 1.16 needs >= 1.25.2) and that has CPython 3.11
 and 3.13 wheels for all four platforms. It also runs with numpy 1.26.4
-(Blender 4.3-5.0) and numpy 2.x (Blender 5.1+: numpy 2.3, Python 3.13), since
+(Blender 5.0, and bpy 5.0.1 from PyPI) and numpy 2.x (Blender 5.1+: numpy 2.3, Python 3.13), since
 its wheels are built against numpy 2 (ABI compatible back to 1.23.5).
 
 Exit status 0 on success, 1 when a download or the extension CLI fails (the
