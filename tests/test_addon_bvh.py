@@ -1,0 +1,147 @@
+"""The DataPose add-on in real Blender on an armature imported from a CMU BVH with Blender's importer.
+
+The character is CMU 115_10 (imported in metres); the seven keyframes are
+timeline markers at the development problem's frames, so ``setup_targets``
+puts the empties at the clip's own wrists and ankles there; CMU 115_02 is
+the reference. This is the core's development problem, run through Blender.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from datapose.blender_addon import convert
+from datapose.blender_addon.armature import BLENDER_TO_CORE
+from datapose.core.bvh import read_bvh
+
+CHARACTER = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
+REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
+UNIT = 0.056444  # metres per CMU unit
+DEV_FRAMES = (0, 11, 21, 36, 48, 63, 84)  # BVH frame indices; Blender's importer starts at frame 1
+
+
+@pytest.fixture
+def addon(bpy):
+    import datapose
+
+    datapose.register()
+    try:
+        yield sys.modules["datapose.blender_addon.operators"]
+    finally:
+        datapose.unregister()
+
+
+def import_bvh(bpy, path, scale=UNIT):
+    bpy.ops.import_anim.bvh(filepath=str(path), global_scale=scale, rotate_mode='NATIVE',
+                            axis_forward='-Z', axis_up='Y')
+    ob = bpy.context.object
+    assert ob.type == 'ARMATURE'
+    return ob
+
+
+@pytest.fixture
+def character(bpy, addon, shared_data):
+    ob = import_bvh(bpy, shared_data / CHARACTER)
+    for f in DEV_FRAMES:
+        bpy.context.scene.timeline_markers.new(f"key{f + 1}", frame=f + 1)
+    return ob
+
+
+def misses_mm(bpy, ob) -> dict:
+    props = ob.datapose
+    m = props.mapping_dict()
+    out = {}
+    for k in props.keyframes:
+        bpy.context.scene.frame_set(k.frame)
+        for e in ("left_hand", "right_hand", "left_foot", "right_foot"):
+            head = np.array(ob.matrix_world @ ob.pose.bones[m[e]].head)
+            out[k.frame, e] = float(np.linalg.norm(head - np.array(getattr(props, e).matrix_world.translation)) * 1000)
+    return out
+
+
+def test_motion_from_an_imported_bvh_matches_the_file(bpy, shared_data):
+    """Blender's import, sampled back into a core Motion, reproduces the BVH's joint positions."""
+    ob = import_bvh(bpy, shared_data / CHARACTER)
+    clip = read_bvh(shared_data / CHARACTER)
+    frames = list(range(1, 92, 6))
+    motion = convert.motion_from_armature(ob, scene=bpy.context.scene, frames=frames)
+    _, pos = motion.world()
+    _, truth = clip.to_motion().world()
+    names = [n for n in clip.skeleton.names if n in motion.skeleton.names and not n.endswith("_End")]
+    assert len(names) == 31
+    got = pos[:, [motion.skeleton.index(n) for n in names]]
+    want = truth[[f - 1 for f in frames]][:, [clip.skeleton.index(n) for n in names]] * UNIT
+    np.testing.assert_allclose(got, want, atol=1e-4)
+    # and Blender's own evaluation agrees (core Y-up = BLENDER_TO_CORE @ Blender world)
+    bpy.context.scene.frame_set(frames[3])
+    heads = {pb.name: BLENDER_TO_CORE @ np.array(ob.matrix_world @ pb.head) for pb in ob.pose.bones}
+    for n in names:
+        np.testing.assert_allclose(heads[n], pos[3, motion.skeleton.index(n)], atol=1e-4)
+
+
+def test_generate_on_a_cmu_character(bpy, addon, character, shared_data):
+    ob = character
+    assert bpy.ops.datapose.auto_map() == {'FINISHED'}
+    m = ob.datapose.mapping_dict()
+    assert m["left_hand"] == "LeftHand" and m["right_foot"] == "RightFoot" and m["pelvis"] == "Hips"
+    user = ob.animation_data.action
+    before = convert.fcurve_values(ob)
+    assert bpy.ops.datapose.setup_targets(source='MARKERS') == {'FINISHED'}
+    assert [k.frame for k in ob.datapose.keyframes] == [f + 1 for f in DEV_FRAMES]
+    assert bpy.ops.datapose.import_reference(filepath=str(shared_data / REFERENCE)) == {'FINISHED'}
+    addon.REPORTS.clear()
+    assert bpy.ops.datapose.generate() == {'FINISHED'}, addon.REPORTS
+    action = ob.animation_data.action
+    assert action.name == f"{ob.name}_DataPose"
+    paths = {(fc.data_path, fc.array_index) for fc in convert.action_fcurves(action)}
+    for bone in m.values():
+        if bone:
+            mode = ob.pose.bones[bone].rotation_mode
+            assert mode == 'ZYX'  # the BVH channel order, kept
+            assert {(f'pose.bones["{bone}"].rotation_euler', i) for i in range(3)} <= paths
+    assert {('pose.bones["Hips"].location', i) for i in range(3)} <= paths
+    for fc in convert.action_fcurves(action):
+        assert [round(k.co[0]) for k in fc.keyframe_points] == [f + 1 for f in DEV_FRAMES]
+    misses = misses_mm(bpy, ob)
+    print("CMU character effector misses (mm): max", round(max(misses.values()), 4))
+    assert max(misses.values()) < 1.0, misses
+    # the user's action: untouched (every key of every channel)
+    assert ob.datapose.original_action == user
+    assert {k: v.tolist() for k, v in _values(user, ob).items()} == {k: v.tolist() for k, v in before.items()}
+
+    # regenerate after moving one target at one keyframe: that keyframe changes, still accurate
+    baked = convert.fcurve_values(ob)
+    bpy.context.scene.frame_set(DEV_FRAMES[3] + 1)
+    target = ob.datapose.right_hand
+    target.location += type(target.location)((0.0, -0.05, 0.04))
+    bpy.context.view_layer.update()
+    times = []
+    for _ in range(3):
+        addon.REPORTS.clear()
+        assert bpy.ops.datapose.regenerate() == {'FINISHED'}, addon.REPORTS
+        assert any("regenerated 1 moved target" in msg for _, msg in addon.REPORTS), addon.REPORTS
+        times.append(ob.datapose.last_time_ms)
+        target.location.z += 0.01
+        bpy.context.view_layer.update()
+    print(f"CMU character regenerate (7 keyframes, one target moved): {', '.join(f'{t:.1f}' for t in times)} ms")
+    target.location.z -= 0.01
+    bpy.context.view_layer.update()
+    after = convert.fcurve_values(ob)
+    arm = [k for k in after if k[0].startswith('pose.bones["Right') and ("Arm" in k[0] or "Hand" in k[0])]
+    assert any(not np.allclose(after[k][3, 1], baked[k][3, 1], atol=1e-6) for k in arm)
+    misses = misses_mm(bpy, ob)
+    print("CMU character effector misses after regenerate (mm): max", round(max(misses.values()), 4))
+    assert max(misses.values()) < 1.0, misses
+
+
+def _values(action, ob):
+    slot = next((s for s in action.slots if s.identifier == ob.datapose.original_slot), None)
+    out = {}
+    for fc in convert.action_fcurves(action, slot):
+        co = np.empty(2 * len(fc.keyframe_points))
+        fc.keyframe_points.foreach_get("co", co)
+        out[(fc.data_path, fc.array_index)] = co.reshape(-1, 2)
+    return out
