@@ -45,7 +45,8 @@ class Settings:
         upper: upper (simplified posture) candidates per keyframe.
         swivels: swivel candidates per targeted limb.
         solver: "dp" (value iteration) or "qlearning".
-        posture_weight: weight of the absolute-posture term around q̂ (0 = the paper's reward).
+        posture_weight: weight of the absolute-posture term around q̂ (0 = the paper's reward; the
+            default is the best on the development pair, see results/evaluation.md).
         posture_sigma: σ of that term.
         balance_weight: weight of B_p.
         balance_scale: softness of B_p, in leg lengths (B_p ≈ 0 this far inside the support polygon).
@@ -64,7 +65,7 @@ class Settings:
     upper: int = 24
     swivels: int = 7
     solver: str = "dp"
-    posture_weight: float = 0.0
+    posture_weight: float = 100.0
     posture_sigma: float = 0.5
     balance_weight: float = 10.0
     balance_scale: float = 0.005

@@ -12,7 +12,7 @@ truth's wrists and ankles. Methods:
 * (c) μ estimated from the reference (the paper's method), σ = σ_c;
 * (d) our best: the variant with the lowest MPJPE among those listed in the
   output (tuned on this pair, so it is checked on a second pair too);
-* oracle: the truth itself retargeted to the model (``from_pose``), the floor
+* oracle: the truth itself retargeted to the model (``retarget`` onto its own skeleton), the floor
   the model can reach.
 
 Metrics per method (over the keyframes): effector error (max / mean, mm),
@@ -118,7 +118,7 @@ def load_pair(data: Path, truth_name: str, ref_name: str, label: str, frames=Non
     timings["retarget"] = time.perf_counter() - start
     world_rot, world_pos = truth_clip.to_motion().world()
     start = time.perf_counter()
-    q_truth = char.from_pose(world_rot, world_pos)
+    q_truth = retarget(truth_clip.to_motion(), char, char).q  # link directions of the truth, model DOF
     timings["oracle"] = time.perf_counter() - start
     if frames is None:
         hands = world_pos[:, [char.joint["left_hand"], char.joint["right_hand"]], 1].mean(1)
@@ -169,7 +169,7 @@ def generate(pair: Pair, name: str, options: Options, use_reference: bool = True
 def oracle(pair: Pair) -> Row:
     q = pair.q_truth[pair.frames]
     return Row("oracle (truth retargeted)", q, pair.timings["oracle"], effector_mm(pair.char, q, pair.keys),
-               com_inside(pair.char, q, pair.keys), "time = from_pose of the whole clip")
+               com_inside(pair.char, q, pair.keys), "time = retargeting the whole clip onto its own model")
 
 
 def mpjpe_cm(pair: Pair, q: np.ndarray) -> float:
@@ -208,12 +208,14 @@ def table_line(m: dict) -> str:
 
 
 def options(sigma=SIGMA_C, mu="estimated", **settings) -> Options:
+    """The paper's reward unless told otherwise: no absolute-posture term (the product's default has one)."""
+    settings = {"posture_weight": 0.0, **settings}
     return Options(mu=mu, sigma=sigma, sigma_c=SIGMA_C, metres_per_unit=METRES_PER_UNIT,
                    settings=Settings(**settings))
 
 
 def describe(opt: Options) -> str:
-    default = Settings()
+    default = Settings(posture_weight=0.0)
     changed = {k: v for k, v in vars(opt.settings).items() if getattr(default, k) != v}
     sigma = "σ estimated (mean σ_c)" if opt.sigma == "estimated" else f"σ = {float(opt.sigma):g}"
     return ", ".join([f"μ {opt.mu}", sigma] + [f"{k}={v}" for k, v in changed.items()])
