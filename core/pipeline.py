@@ -131,8 +131,13 @@ class Generator:
 
     @property
     def tolerance(self) -> float:
-        """Effector tolerance in file units."""
+        """Effector tolerance in file units: what refinement aims for."""
         return self.options.tolerance_m / self.options.metres_per_unit
+
+    @property
+    def accept(self) -> float:
+        """Effector error (file units) accepted without refinement or a warning: 1.8 × tolerance."""
+        return 1.8 * self.tolerance
 
     def run(self) -> Result:
         start = time.perf_counter()
@@ -157,16 +162,18 @@ class Generator:
                                      for n, x in sorted(targets.items())))
         if key not in self._refined:
             keyframe, load, m = self.keyframes[t], self.search.settings.load, self.model
-            dirs = m.link_directions(*m.forward(q[None]))
+            fk = m.forward(q[None])
+            dirs = m.link_directions(*fk)
             flat = {f: dirs[f][0] / np.linalg.norm(dirs[f][0]) for f in supporting_feet(m, keyframe)}
             min_margin = 0.003 * m.leg_length
-            if support_margins(m, q[None], keyframe, load)[0] < 0:  # cheap closed-form fix first
+            if support_margins(m, q[None], keyframe, load, fk)[0] < 0:  # cheap closed-form fix first
                 q = self.search.body.rebalance(q, keyframe, lambda poses: support_margins(m, poses, keyframe, load),
                                                min_margin=min_margin, tolerance=10 * self.tolerance)
+                fk = None
             if len(self._refined) > 256:
                 self._refined.clear()
-            self._refined[key] = refine(m, q, keyframe, tolerance=self.tolerance, accept=1.8 * self.tolerance,
-                                        hold=flat, min_margin=min_margin,
+            self._refined[key] = refine(m, q, keyframe, tolerance=self.tolerance, accept=self.accept,
+                                        hold=flat, min_margin=min_margin, fk=fk,
                                         margin=lambda poses, fk: support_margins(m, poses, keyframe, load, fk))
         return self._refined[key]
 
@@ -187,9 +194,10 @@ class Generator:
         com = balance.centre_of_mass(m, pos, rot, load=self.search.settings.load)
         warnings, entries = [], []
         for t, key in enumerate(self.keyframes):
-            margin = float(support_margins(m, keyframe_q[t][None], key, self.search.settings.load)[0])
+            fk = (rot[t:t + 1], pos[t:t + 1])
+            margin = float(support_margins(m, keyframe_q[t][None], key, self.search.settings.load, fk)[0])
             for name, err in refined[t].errors.items():
-                if err > self.tolerance:
+                if err > self.accept:
                     warnings.append(f"keyframe {key.frame}: {name} target unreachable, missed by "
                                     f"{err:.4g} units ({err * unit * 1000:.1f} mm)")
             entries.append({

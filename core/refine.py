@@ -29,9 +29,10 @@ class Refined:
     direction_errors: dict[str, float]  # effector -> angle to its target direction (radians)
 
 
-def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe) -> tuple[dict, dict]:
-    """Distances (file units) and direction angles (radians) of each targeted effector."""
-    rot, pos = model.forward(q[None])
+def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe, fk=None) -> tuple[dict, dict]:
+    """Distances (file units) and direction angles (radians) of each targeted effector
+    (``fk``: the pose's world rotations and positions, (1, J, ...), if computed)."""
+    rot, pos = model.forward(q[None]) if fk is None else fk
     dirs = model.link_directions(rot, pos)
     dist, ang = {}, {}
     for name, target in keyframe.targets.items():
@@ -43,7 +44,7 @@ def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe) -> tupl
 
 
 def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: float, accept: float | None = None,
-           margin=None, min_margin: float = 0.0, hold: dict | None = None, stay: float = 1e-3,
+           margin=None, min_margin: float = 0.0, hold: dict | None = None, stay: float = 1e-3, fk=None,
            max_nfev: int = 10) -> Refined:
     """Polish ``q`` (D,) so targeted effectors land within ``tolerance`` (file units).
 
@@ -60,8 +61,9 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     ``tolerance``; file units) of every target, with the CoM inside the
     support, are returned unchanged.
     """
-    dist, ang = effector_errors(model, q, keyframe)
-    balanced = margin is None or margin(q[None], model.forward(q[None]))[0] >= 0.0
+    fk = model.forward(q[None]) if fk is None else fk
+    dist, ang = effector_errors(model, q, keyframe, fk)
+    balanced = margin is None or margin(q[None], fk)[0] >= 0.0
     accept = tolerance if accept is None else accept
     if balanced and all(d <= accept for d in dist.values()) and all(a <= 0.01 for a in ang.values()):
         return Refined(q.copy(), dist, ang)
