@@ -137,7 +137,8 @@ def auto_map(obj, *, report=_no_report) -> list[str]:
         it.role, it.optional = role, role in OPTIONAL_ROLES
         bone = mapping.get(role)
         if bone is None and missing:
-            bone = old.get(role) if old.get(role) in obj.data.bones else ""  # keep the user's choice
+            bone = old.get(role) or ""
+            bone = bone if bone in obj.data.bones else ""  # keep the user's choice if it still exists
         it.bone = bone or ""
         it.candidates = ", ".join(missing.get(role, []))
     if missing:
