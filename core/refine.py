@@ -17,6 +17,9 @@ from scipy.optimize import least_squares
 from .model import BodyModel
 from .targets import Keyframe
 
+#: effector -> (upper, lower) roles of its limb
+_LIMB = {"left_hand": ("left_upper_arm", "left_forearm"), "right_hand": ("right_upper_arm", "right_forearm"),
+         "left_foot": ("left_thigh", "left_shin"), "right_foot": ("right_thigh", "right_shin")}
 #: effector -> the role whose link gives its direction
 DIRECTION_ROLE = {"left_hand": "left_hand", "right_hand": "right_hand",
                   "left_foot": "left_foot", "right_foot": "right_foot"}
@@ -48,9 +51,10 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
            max_nfev: int = 10) -> Refined:
     """Polish ``q`` (D,) so targeted effectors land within ``tolerance`` (file units).
 
-    Residuals: effector position errors over ``tolerance`` (for a target
-    ``q`` misses by over 5 % of leg length, out of reach, scaled down to a
-    gentle pull: it gets the closest reach without dragging the others), direction errors
+    Residuals: effector position errors over ``tolerance`` (scaled down to a
+    gentle pull for a target out of reach: beyond its straight limb by 5 % of
+    leg length from where ``q`` holds the limb's root; it gets the closest
+    reach without dragging the others), direction errors
     (radians over 0.01), with ``margin`` (a function of (N, D) poses and
     their FK ``(rot, pos)`` giving the CoM's support margin, file units) the shortfall below
     ``min_margin`` over 1 % of leg length, for ``hold`` (effector -> unit
@@ -70,9 +74,16 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     names = list(keyframe.targets)
     goal = np.array([keyframe.targets[n].position for n in names])
     joints = [model.joint[n] for n in names]
-    # a target the search left far off is out of reach: let it pull gently so the others stay met
-    slack = np.array([0.1 * tolerance / dist[n] if dist[n] > 0.05 * model.leg_length else 1.0
-                      for n in names])[:, None]
+    # a target beyond its straight limb (by 5 % of leg length) from where ``q`` holds the limb's root is
+    # out of reach: it pulls gently (closest reach) so it does not drag the targets that can be met
+    _, pos0 = fk
+    slack = np.ones((len(names), 1))
+    for i, n in enumerate(names):
+        upper, lower = _LIMB[n]
+        straight = model.rest_length(upper, lower) + model.rest_length(lower, n)
+        beyond = np.linalg.norm(goal[i] - pos0[0, model.joint[upper]]) - straight
+        if beyond > 0.05 * model.leg_length:
+            slack[i] = 0.1 * tolerance / beyond
     directions = {n: keyframe.targets[n].direction for n in names if keyframe.targets[n].direction is not None}
     weights = dict.fromkeys(directions, 0.01)
     for n, d in (hold or {}).items():
