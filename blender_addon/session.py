@@ -546,7 +546,6 @@ def choose_candidate(context, obj, *, step: int = 1, report=_no_report) -> int:
     The alternatives are the core's k best sequences through different
     postures at that keyframe (index 0 = the best). Returns the new index.
     """
-    from ..core.interpolate import interpolate_keyframes
 
     require_armature(obj)
     problem = read_problem(context, obj)
@@ -556,22 +555,17 @@ def choose_candidate(context, obj, *, step: int = 1, report=_no_report) -> int:
         entry = CACHE[obj.name]
     t = current_keyframe(obj, context.scene)
     generator = entry.generator
-    alternatives = generator.search.alternatives(t, obj.datapose.k_best)
+    count = len(generator.search.alternatives(t, obj.datapose.k_best))
     keys = obj.datapose.keyframes
-    index = (keys[t].candidate + step) % len(alternatives)
-    solution = alternatives[index]
-    # the core's Generator refines keyframe poses onto the targets; do the same for the alternative
-    refined = [generator._refine(i, q) for i, q in enumerate(solution.q)]
-    kq = np.stack([r.q for r in refined])
-    result = Result(kq, interpolate_keyframes([k.frame for k in generator.keyframes], kq, problem.model),
-                    entry.result.report, entry.result.warnings)
-    bake(context, obj, entry.problem, result, keyframe_q=kq)
+    index = (keys[t].candidate + step) % count
+    result = generator.alternative(t, index, obj.datapose.k_best)
+    bake(context, obj, entry.problem, result, keyframe_q=result.keyframe_q)
     for i, k in enumerate(keys):
         k.candidate = index if i == t else 0
-        if i < len(refined):
-            k.error_mm = max(refined[i].errors.values(), default=0.0) * problem.options.metres_per_unit * 1000
+        if i < len(result.report["keyframes"]):
+            k.error_mm = max(result.report["keyframes"][i]["effector_error_mm"].values(), default=0.0)
     obj.datapose.max_error_mm = max((k.error_mm for k in keys), default=0.0)
-    report("INFO", f"keyframe {keys[t].frame}: alternative {index + 1} of {len(alternatives)}")
+    report("INFO", f"keyframe {keys[t].frame}: alternative {index + 1} of {count}")
     return index
 
 

@@ -140,9 +140,20 @@ class Generator:
         return 1.8 * self.tolerance
 
     def run(self) -> Result:
+        """Search, refine, interpolate and report (re-uses every cache still valid)."""
         start = time.perf_counter()
         solution = self.search.solve()
         self.timings["search"] = time.perf_counter() - start
+        self.solution = solution
+        return self._finish(solution)
+
+    def alternative(self, t: int, index: int, k: int | None = None) -> Result:
+        """The ``index``-th of the k best alternatives at keyframe ``t`` (0 = the solution), finished
+        like ``run`` (refined, interpolated, reported). Call after ``run``."""
+        alternatives = self.search.alternatives(t, k)
+        return self._finish(alternatives[index % len(alternatives)])
+
+    def _finish(self, solution) -> Result:
         start = time.perf_counter()
         refined = [self._refine(t, q) for t, q in enumerate(solution.q)]
         keyframe_q = np.stack([r.q for r in refined])
@@ -151,7 +162,6 @@ class Generator:
         frames = [k.frame for k in self.keyframes]
         frames_q = interpolate_keyframes(frames, keyframe_q, self.model)
         self.timings["interpolate"] = time.perf_counter() - start
-        self.solution = solution
         return Result(keyframe_q, frames_q, *self._report(solution, keyframe_q, refined))
 
     def _refine(self, t: int, q: np.ndarray):
