@@ -124,15 +124,13 @@ class SimplifiedBody:
         excess = np.stack(columns, axis=1) if columns else np.full((len(q), 1), -np.inf)
         return excess if per_target else excess.max(axis=1)
 
-    def fit_seed(self, seed: np.ndarray, keyframe: Keyframe, *, comfort: float | None = 0.9, extra_cost=None,
+    def fit_seed(self, seed: np.ndarray, keyframe: Keyframe, *, comfort: float = 0.9, extra_cost=None,
                  rng: np.random.Generator | None = None, samples: int = 96, rounds: int = 3) -> np.ndarray:
         """Move a seed posture so every targeted limb is comfortably reachable.
 
         Batched random search over the upper parameters (wide first, then
         narrower around the best): minimises the squared deviation of each
-        targeted axis from ``comfort`` times its limb length (None: only
-        penalise axes stretched beyond 99.5 % and hold the seed ten times harder, for seeds that are natural
-        already, like a placed reference pose), the squared
+        targeted axis from ``comfort`` times its limb length, the squared
         effector miss joint limits leave (in 1 % of leg length), a small pull
         towards the seed itself, and ``extra_cost(poses)`` of the postures with
         their limbs solved (one swivel), e.g. balance. Returns the fitted (D,)
@@ -147,7 +145,7 @@ class SimplifiedBody:
             cands = self.candidates(q, keyframe, swivels=1)
             miss = sum(e[:, 0] for e in cands.limb_error.values()) / (0.01 * self.model.leg_length)
             cost = (self._comfort_cost(cands.world_pos, keyframe, comfort) + miss ** 2
-                    + (0.02 if comfort is not None else 0.2) * np.sum((params / UPPER_RANGE) ** 2, axis=1))
+                    + 0.02 * np.sum((params / UPPER_RANGE) ** 2, axis=1))
             if extra_cost is not None:
                 cost = cost + extra_cost(cands.poses(dict.fromkeys(LIMBS, 0), self))
             i = int(np.argmin(cost))
@@ -156,9 +154,8 @@ class SimplifiedBody:
             scale /= 3.0
         return self.apply_upper(seed, best[None])[0]
 
-    def _comfort_cost(self, pos: np.ndarray, keyframe: Keyframe, comfort: float | None) -> np.ndarray:
-        """(N,) Σ over targeted limbs of (axis length / limb length - comfort)², from FK positions
-        (``comfort`` None: only the stretch beyond 99.5 %, times 100)."""
+    def _comfort_cost(self, pos: np.ndarray, keyframe: Keyframe, comfort: float) -> np.ndarray:
+        """(N,) Σ over targeted limbs of (axis length / limb length - comfort)², from FK positions."""
         cost = np.zeros(len(pos))
         for part, (effector, upper, _, _) in LIMBS.items():
             target = keyframe.targets.get(effector)
@@ -166,7 +163,7 @@ class SimplifiedBody:
                 a, b = self.lengths[part]
                 d = np.linalg.norm(target.position - pos[:, self.model.joint[upper]], axis=1)
                 ratio = np.minimum(d / (a + b), 1.15)  # a target far out of reach pulls no harder
-                cost += (ratio - comfort) ** 2 if comfort is not None else 100 * np.maximum(ratio - 0.995, 0) ** 2
+                cost += (ratio - comfort) ** 2
         return cost
 
     def upper_candidates(self, seed: np.ndarray, keyframe: Keyframe, count: int, *,

@@ -137,32 +137,39 @@ class Search:
             self.rebuilt += 1
         return self._candidates[t]
 
+    @property
+    def placed(self) -> bool:
+        """Whether candidates start from the reference pose placed on the targets."""
+        return self.settings.use_reference_seed and self.reference is not None
+
+    def _balance_cost(self, poses: np.ndarray, key: Keyframe) -> np.ndarray:
+        """Weighted B_p of poses at keyframe ``key``."""
+        st = self.settings
+        return st.balance_weight * balance_terms(self.model, poses, key, st.balance_scale, st.load)
+
     def _seed(self, t: int) -> np.ndarray:
+        """The posture keyframe t's candidates are sampled around.
+
+        With a reference: q̂_t placed on the targets (natural already, so not
+        moved further). Without (the μ = 0 baseline must not see it): the
+        character's rest posture standing over its foot targets, fitted so the
+        limbs reach comfortably and the body balances.
+        """
         m, key = self.model, self.keyframes[t]
-        if self.settings.use_reference_seed and self.reference is not None:
-            seed = self.body.place(self.reference[t], key)
-        else:  # neutral: the character's rest posture, standing over its foot targets
-            rot, pos = m.rest_world_rot[None], m.rest_world_pos[None]
-            seed = m.from_pose(rot, pos)[0]
-        if not (self.settings.use_reference_seed and self.reference is not None):
-            seed[:3], seed[m.slices["pelvis"]] = neutral_placement(m, key)
-        if self.settings.use_reference_seed and self.reference is not None:
-            return seed  # the placed reference is natural already: candidates explore around it
-        weight = self.settings.balance_weight
+        if self.placed:
+            return self.body.place(self.reference[t], key)
+        seed = m.from_pose(m.rest_world_rot[None], m.rest_world_pos[None])[0]
+        seed[:3], seed[m.slices["pelvis"]] = neutral_placement(m, key)
         return self.body.fit_seed(seed, key, rng=np.random.default_rng(self.settings.seed + 7919 * t),
-                                  extra_cost=lambda poses: weight * balance_terms(m, poses, key,
-                                                                                  self.settings.balance_scale,
-                                                                                  self.settings.load))
+                                  extra_cost=lambda poses: self._balance_cost(poses, key))
 
     def _build(self, t: int) -> tuple[Candidates, np.ndarray]:
         key = self.keyframes[t]
-        placed = self.settings.use_reference_seed and self.reference is not None
         upper = self.body.upper_candidates(self._seed(t), key, self.settings.upper, rng_seed=self.settings.seed + t,
-                                           scale=self.settings.reference_range if placed else 1.0)
+                                           scale=self.settings.reference_range if self.placed else 1.0)
         cands = self.body.candidates(upper, key)
         poses = cands.poses({p: v.shape[1] // 2 for p, v in cands.limb_values.items()}, self.body)
-        return cands, self.settings.balance_weight * balance_terms(self.model, poses, key, self.settings.balance_scale,
-                                                                         self.settings.load)
+        return cands, self._balance_cost(poses, key)
 
     def table(self, t: int) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
         """Between keyframes t and t+1: the upper transition reward (U, U'), each part's
