@@ -5,16 +5,21 @@ posture, reward ``R_p(t) = -B_p(u_t) + Σ_i F_i(u_t, u_{t+1})`` (paper §2)
 where ``F_i`` feeds back the best lower-level reward of part ``i`` between
 the two postures (max over the part's swivel candidates of
 ``R̄_i = Σ_j N(δq_j, μ_j, σ_j)``). Ours: the torso's ``F`` also scores the
-pelvis rotation, so the root does not swing freely, and an optional
-absolute-posture term around the reference ``q̂_t`` (weight
-``posture_weight``).
+pelvis rotation, so the root does not swing freely; an absolute-posture
+term around the reference ``q̂_t`` (weight ``posture_weight``, 0 for the
+paper's reward); and a steep, capped penalty for limb candidates that joint
+limits keep off their targets.
 
 Solving:
 1. upper chain: exact backward value iteration (``solver="dp"``, the optimum a
    learner converges to) or tabular Q-learning as in the paper
    (``solver="qlearning"``);
 2. lower chains: given the chosen postures, each limb's own chain over its
-   swivel candidates, again by value iteration.
+   swivel candidates, again by value iteration;
+3. (dp) the same for the best sequences through each keyframe's top
+   ``k_best`` postures, keeping the best: the upper chain scores limbs
+   optimistically (best swivel pair per transition), so one of these may
+   beat the first. ``alternatives(t)`` serves the same set.
 Tables are cached per keyframe and keyframe pair, so moving one keyframe's
 target recomputes only that keyframe's candidates and the two tables beside
 it (*re-learning*); candidates are sampled with a per-keyframe seed, so the
