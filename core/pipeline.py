@@ -105,29 +105,39 @@ class Generator:
         self.timings: dict[str, float] = {}
         self._refined: dict[tuple, object] = {}
         start = time.perf_counter()
-        uses_reference = self.options.mu == "estimated"
-        if uses_reference and reference_q is None:
+        if self.options.mu == "estimated" and reference_q is None:
             raise ValueError("mu 'estimated' needs a reference clip")
-        if uses_reference:
-            frames = suggest_reference_frames(model, reference_q, self.keyframes)
-            for key, frame in zip(self.keyframes, frames, strict=True):
-                key.reference_frame = frame
-            ref_frames = [k.reference_frame for k in self.keyframes]
-            mu = estimate_mu(reference_q[ref_frames])
-            reference = reference_q[ref_frames]
-        else:
-            mu, reference, ref_frames = zero_mu(len(self.keyframes), model.dof), None, None
-        if self.options.sigma == "estimated" and uses_reference:
-            sigma = estimate_sigma(reference_q, ref_frames, sigma_c=self.options.sigma_c,
-                                   floor=self.options.sigma_c / 4)
-        else:
-            value = self.options.sigma_c if self.options.sigma == "estimated" else float(self.options.sigma)
-            sigma = np.full_like(mu, value)
+        self.reference_q = reference_q if self.options.mu == "estimated" else None
+        self._given_frames = [k.reference_frame for k in self.keyframes]  # the user's; the rest are suggested
+        mu, sigma, reference = self._rewards()
         settings = self.options.settings
-        if not uses_reference:
+        if self.reference_q is None:
             settings = replace(settings, use_reference_seed=False, posture_weight=0.0)
         self.search = Search(model, self.keyframes, mu, sigma, reference, settings)
         self.timings["rewards"] = time.perf_counter() - start
+
+    def _rewards(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """μ (T-1, D), σ (T-1, D) and the reference poses q̂_t (T, D) for the current keyframes.
+
+        Reference frames the user did not give are suggested from the
+        targets (again after every edit, as a solve from scratch would).
+        """
+        T, D = len(self.keyframes), self.model.dof
+        if self.reference_q is None:
+            mu, reference, ref_frames = zero_mu(T, D), None, None
+        else:
+            asked = [replace(k, reference_frame=f) for k, f in zip(self.keyframes, self._given_frames, strict=True)]
+            ref_frames = suggest_reference_frames(self.model, self.reference_q, asked)
+            for i, frame in enumerate(ref_frames):
+                self.keyframes[i] = replace(self.keyframes[i], reference_frame=frame)
+            mu, reference = estimate_mu(self.reference_q[ref_frames]), self.reference_q[ref_frames]
+        if self.options.sigma == "estimated" and ref_frames is not None:
+            sigma = estimate_sigma(self.reference_q, ref_frames, sigma_c=self.options.sigma_c,
+                                   floor=self.options.sigma_c / 4)
+        else:
+            value = self.options.sigma_c if self.options.sigma == "estimated" else float(self.options.sigma)
+            sigma = np.full((T - 1, D), value)
+        return mu, sigma, reference
 
     @property
     def tolerance(self) -> float:
@@ -188,14 +198,32 @@ class Generator:
         return self._refined[key]
 
     def move_target(self, t: int, effector: str, position, direction=None) -> Result:
-        """Move one target of keyframe ``t`` and re-learn (only its candidates and tables are rebuilt)."""
-        if effector not in EFFECTORS:
-            raise ValueError(f"unknown effector {effector!r}")
-        key = self.keyframes[t]
-        targets = dict(key.targets)
-        targets[effector] = Target(np.asarray(position, float), None if direction is None else np.asarray(direction))
-        self.keyframes[t] = replace(key, targets=targets)
-        self.search.set_keyframe(t, self.keyframes[t])
+        """Move one target of keyframe ``t`` and re-learn (see ``move_targets``)."""
+        return self.move_targets([(t, effector, position, direction)])
+
+    def move_targets(self, moves) -> Result:
+        """Move targets, ``[(t, effector, position, direction or None), ...]``, and re-learn once.
+
+        Only what the edits touch is rebuilt: the moved keyframes' candidates,
+        the tables beside them, and whatever a changed suggested reference
+        frame changes; the result equals a Generator built from scratch on
+        the edited targets.
+        """
+        T = len(self.keyframes)
+        moved = set()
+        for t, effector, position, direction in moves:
+            if effector not in EFFECTORS:
+                raise ValueError(f"unknown effector {effector!r} (expected one of {', '.join(EFFECTORS)})")
+            if not -T <= t < T:
+                raise ValueError(f"keyframe index {t} out of range (there are {T} keyframes)")
+            t = t % T
+            key = self.keyframes[t]
+            targets = dict(key.targets)
+            targets[effector] = Target(np.asarray(position, float),
+                                       None if direction is None else np.asarray(direction, float))
+            self.keyframes[t] = replace(key, targets=targets)
+            moved.add(t)
+        self.search.update(self.keyframes, *self._rewards(), moved=moved)
         return self.run()
 
     def _report(self, solution, keyframe_q, refined) -> tuple[dict, list[str]]:

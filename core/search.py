@@ -130,11 +130,31 @@ class Search:
 
     def set_keyframe(self, t: int, keyframe: Keyframe) -> None:
         """Replace keyframe ``t`` (a moved target): invalidates what it touches only."""
+        t = range(len(self.keyframes))[t]  # negative indices too; IndexError past the end
         self.keyframes[t] = keyframe
         self._candidates[t] = self._balance[t] = None
         for pair in (t - 1, t):
             if 0 <= pair < len(self._tables):
                 self._tables[pair] = None
+        self._last = None  # alternatives need a new solve
+
+    def update(self, keyframes: list[Keyframe], mu: np.ndarray, sigma: np.ndarray, reference: np.ndarray | None,
+               *, moved: set[int]) -> None:
+        """New targets and rewards: rebuild the ``moved`` keyframes, those whose reference pose
+        changed, and the tables whose μ or σ changed."""
+        changed = set(moved)
+        if reference is not None and self.reference is not None:
+            changed |= {t for t in range(len(keyframes)) if not np.array_equal(reference[t], self.reference[t])}
+        stale_pairs = {t for t in range(len(self._tables))
+                       if not (np.array_equal(mu[t], self.mu[t]) and np.array_equal(sigma[t], self.sigma[t]))}
+        self.mu, self.sigma, self.reference = mu, sigma, reference
+        for t in sorted(changed):
+            self.set_keyframe(t, keyframes[t])
+        for t in range(len(keyframes)):
+            self.keyframes[t] = keyframes[t]
+        for pair in stale_pairs:
+            self._tables[pair] = None
+        self._last = None
 
     def candidates(self, t: int) -> Candidates:
         if self._candidates[t] is None:
