@@ -83,8 +83,17 @@ def cmd_generate(args) -> int:
     character_clip = read_bvh(args.character)
     character, channels = character_model(character_clip, args.mapping)
     keyframes = load_targets(args.targets)
+    if args.unit is not None:
+        _positive(str(args.unit), "--unit")
+    if args.load is not None and args.load < 0:
+        raise ValueError(f"--load must be a mass in kg >= 0, got {args.load}")
+    if args.body_mass <= 0:
+        raise ValueError(f"--body-mass must be a positive mass in kg, got {args.body_mass}")
     reference_q = None
-    if args.mu == "estimated" or args.reference:
+    if args.mu == "zero" and args.reference:
+        print("warning: --reference is not used with --mu zero (the paper's baseline sees no reference)",
+              file=sys.stderr)
+    if args.mu == "estimated":
         if not args.reference:
             raise ValueError("--mu estimated needs --reference")
         reference_clip = read_bvh(args.reference)
@@ -97,10 +106,10 @@ def cmd_generate(args) -> int:
         reference_q = retarget(reference_clip.to_motion(), source, character).q
     retarget_time = time.perf_counter() - start
     sigma = args.sigma if args.sigma == "estimated" else _positive(args.sigma, "--sigma")
-    unit = args.unit if args.unit else _LEG_LENGTH_M / character.leg_length
+    unit = args.unit if args.unit is not None else _LEG_LENGTH_M / character.leg_length
     load = {"mass": args.load, "body_mass": args.body_mass} if args.load else None
     options = Options(mu=args.mu, sigma=sigma, metres_per_unit=unit, settings=Settings(solver=args.solver, load=load))
-    generator = Generator(character, keyframes, reference_q if args.mu == "estimated" else None, options)
+    generator = Generator(character, keyframes, reference_q, options)
     result = generator.run()
     rot, trans = character.to_pose(result.frames_q)
     out = motion_to_clip(Motion(character.skeleton, rot, trans, character_clip.frame_time), channels)
@@ -124,7 +133,7 @@ def _positive(text: str, name: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise ValueError(f"{name} must be 'estimated' or a positive number (radians), got {text!r}") from None
+        raise ValueError(f"{name} must be a positive number, got {text!r}") from None
     if not value > 0:
         raise ValueError(f"{name} must be positive, got {text!r}")
     return value

@@ -6,11 +6,14 @@ solver's keyed poses, becomes a dense clip.
 
 Method
 ------
-1. **Unwrap angles along the keyframes.** Each angle DOF's step from one key
-   to the next is the *wrapped* difference in (-pi, pi], accumulated from the
-   first key, so a DOF keyed at +179 deg then -179 deg travels the 2 deg
-   through +-180 deg, never the 358 deg through 0. (Translations, in file
-   units, are left as they are.)
+1. **Unwrap unlimited angles along the keyframes** (the root's rotation).
+   Each step from one key to the next is the *wrapped* difference in
+   (-pi, pi], accumulated from the first key, so a heading keyed at +179 deg
+   then -179 deg travels the 2 deg through +-180 deg, never the 358 deg
+   through 0. A limited joint is not unwrapped: it moves inside its range
+   (an arm elevation keyed at +150 deg then -120 deg goes down through 0,
+   not "the short way" over the top through its limit). Translations, in
+   file units, are left as they are.
 2. **Shape-preserving monotone cubic per DOF** over frame times
    (``scipy.interpolate.PchipInterpolator``, Fritsch-Carlson slopes): C1
    smooth, and on every key interval monotone between the two keys, so it
@@ -41,13 +44,9 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 
 from .model import BodyModel
+from .reward import wrap as wrap_angle
 
 TWO_PI = 2.0 * np.pi
-
-
-def wrap_angle(x: np.ndarray) -> np.ndarray:
-    """Angles (radians) wrapped to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(x, dtype=float), TWO_PI)
 
 
 def _check_frames(frames) -> np.ndarray:
@@ -129,7 +128,10 @@ def interpolate_keyframes(frames, q_keys, model: BodyModel | None = None, *, low
         if ang.shape != (d,):
             raise ValueError(f"angular must have shape ({d},) to match q_keys' {d} DOF, got {ang.shape}")
 
-    # 1. unwrap angles along the keys: each step is the wrapped difference; u_k = q_k + 2 pi n_k exactly
+    # 1. unwrap angles along the keys: each step is the wrapped difference; u_k = q_k + 2 pi n_k exactly.
+    # Only unlimited angles (the root's): a limited joint moves inside its range, never "the short way"
+    # through a limit (e.g. an arm elevation from 150° to -120° goes down through 0°, not over the top)
+    ang = ang & ~(np.isfinite(lo) & np.isfinite(hi))
     u = q.copy()
     if len(q) > 1 and ang.any():
         path = q[:1, ang] + np.concatenate([np.zeros((1, ang.sum())),

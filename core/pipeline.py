@@ -64,14 +64,14 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
     _, pos = model.forward(reference_q)
     cost = np.zeros((len(keyframes), len(reference_q)))
     for t, key in enumerate(keyframes):
-        names = list(key.targets)
-        if not names:
-            continue
-        goal = np.array([key.targets[n].position for n in names])
-        ref = pos[:, [model.joint[n] for n in names]]
-        cost[t] = np.sum(((ref - ref.mean(1, keepdims=True)) - (goal - goal.mean(0))) ** 2, axis=(1, 2))
         if key.reference_frame is not None:
             cost[t] = np.where(np.arange(len(reference_q)) == key.reference_frame, 0.0, np.inf)
+            continue
+        names = list(key.targets)
+        if names:
+            goal = np.array([key.targets[n].position for n in names])
+            ref = pos[:, [model.joint[n] for n in names]]
+            cost[t] = np.sum(((ref - ref.mean(1, keepdims=True)) - (goal - goal.mean(0))) ** 2, axis=(1, 2))
     total, back = cost[0].copy(), []
     for t in range(1, len(keyframes)):
         arg = np.zeros(len(total), int)  # arg[r] = best earlier-or-same frame for keyframe t-1
@@ -245,10 +245,11 @@ class Generator:
                 "direction_error_deg": {n: float(np.degrees(a)) for n, a in refined[t].direction_errors.items()},
                 "com": com[t].tolist(), "support_feet": supporting_feet(m, key),
                 "support_margin": margin if np.isfinite(margin) else None, "com_inside_support": margin > 0,
-                "balance_cost": float(solution.balance[t]),
+                "search_balance_cost": float(solution.balance[t]),
             })
         self.timings["total"] = sum(self.timings[k] for k in ("rewards", "search", "refine", "interpolate"))
         report = {"keyframes": entries, "objective": solution.value,
-                  "max_effector_error_mm": max(e for k in entries for e in k["effector_error_mm"].values()),
+                  "max_effector_error_mm": max((e for k in entries for e in k["effector_error_mm"].values()),
+                                               default=0.0),
                   "warnings": warnings, "timings": dict(self.timings)}
         return report, warnings

@@ -252,7 +252,7 @@ class Search:
         self.candidates(t)
         reward = -self._balance[t]
         if self.settings.posture_weight and self.reference is not None:
-            idx = self.torso_index[3:]
+            idx = self.parts["torso"]
             z = wrap(self._candidates[t].q[:, idx] - self.reference[t][idx])
             reward = reward + self.settings.posture_weight * gaussian(z, 0.0, self.settings.posture_sigma).mean(-1)
         return reward
@@ -338,7 +338,8 @@ def neutral_placement(model: BodyModel, keyframe: Keyframe) -> tuple[np.ndarray,
     rest = model.rest_world_pos
     ankles = rest[[model.joint["left_foot"], model.joint["right_foot"]]].mean(0)
     height = rest[model.joint["pelvis"], 1] - ankles[1]  # standing pelvis height above the ankles
-    pos = np.array([anchor[0], anchor[1] + height if "left_foot" in anchor_names else anchor[1], anchor[2]])
+    on_feet = anchor_names[0] in ("left_foot", "right_foot")
+    pos = np.array([anchor[0], anchor[1] + height if on_feet else anchor[1], anchor[2]])
     rotation = np.zeros(3)
     for left, right in (("left_foot", "right_foot"), ("left_hand", "right_hand")):
         if left in targets and right in targets:

@@ -88,3 +88,16 @@ def test_unmappable_character_is_one_line(shared_data, tmp_path, targets_json):
     run = run_cli("generate", "--character", char, "--reference", shared_data / REFERENCE, "--targets",
                   targets_json[0], "--out", tmp_path / "o.bvh", "--report", tmp_path / "r.json")
     assert run.returncode == 2 and "left_thigh" in run.stderr and "Traceback" not in run.stderr
+
+
+@pytest.mark.parametrize("extra, message", [
+    (("--unit", "-1"), "--unit must be positive"),
+    (("--body-mass", "0", "--load", "10"), "--body-mass must be a positive mass"),
+    (("--load", "-5"), "--load must be a mass"),
+    (("--sigma", "wide"), "--sigma must be a positive number"),
+])
+def test_bad_options_exit_with_one_line(shared_data, tmp_path, targets_json, extra, message):
+    run, out, _ = generate(shared_data, tmp_path, targets_json[0], *extra)
+    assert run.returncode == 2 and message in run.stderr, run.stderr
+    assert run.stderr.count("\n") == 1 and "Traceback" not in run.stderr
+    assert not out.exists()

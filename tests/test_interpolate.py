@@ -185,3 +185,17 @@ def test_bad_input_with_model(clip_q):
         interpolate_keyframes([0, 5], q[[0, 5], :-1], model)
     with pytest.raises(ValueError, match="lower must have shape"):
         interpolate_keyframes([0, 5], q[[0, 5]], model, lower=np.zeros(3))
+
+
+def test_limited_joint_moves_inside_its_range_not_the_short_way(shared_data):
+    """+150° -> -120° on a DOF limited to [-130°, 160°]: through 0°, never past the limit."""
+    clip = read_bvh(shared_data / "cmu_115_02_pickup_box_bend_waist_30fps.bvh")
+    model = character_model(clip)[0]
+    i = model.dof_names.index("left_upper_arm.elevate")
+    q = np.zeros((2, model.dof))
+    q[:, i] = np.radians([150.0, -120.0])
+    out = interpolate_keyframes([0, 10], q, model)
+    values = np.degrees(out[:, i])
+    assert np.all(np.diff(values) < 0)  # monotone down through 0
+    assert values.min() >= -120 - 1e-9 and values.max() <= 150 + 1e-9
+    assert abs(values[5] - 15.0) < 1e-6  # linear for two keys: the midpoint

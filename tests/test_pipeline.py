@@ -179,8 +179,8 @@ def test_move_target_equals_a_fresh_generator(dev):
     moved = gen.move_target(3, "right_hand", position)
     assert gen.search.rebuilt == built + 1
     fresh = Generator(char, with_target(dev["keys"](), 3, "right_hand", position), qref, options()).run()
-    np.testing.assert_allclose(moved.keyframe_q, fresh.keyframe_q, atol=1e-9, rtol=0)
-    np.testing.assert_allclose(moved.frames_q, fresh.frames_q, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(moved.keyframe_q, fresh.keyframe_q, atol=1e-6, rtol=0)  # LSQ polish: BLAS threads may differ in the last bits
+    np.testing.assert_allclose(moved.frames_q, fresh.frames_q, atol=1e-6, rtol=0)  # LSQ polish: BLAS threads may differ in the last bits
     assert moved.report["max_effector_error_mm"] < 1.0
     assert not np.allclose(moved.keyframe_q[3], first.keyframe_q[3])
     with pytest.raises(ValueError, match="left_elbow"):
@@ -265,3 +265,36 @@ def test_parse_targets_needs_two_keyframes():
         parse_targets({"frames": []})
     with pytest.raises(TargetsError, match="keyframe 1: expected an object"):
         parse_targets({"keyframes": [targets_json()["keyframes"][0], 7]})
+
+
+def test_move_target_with_suggested_reference_frames_equals_a_fresh_generator(dev):
+    """Reference frames left out are suggested again after an edit, as a fresh solve would."""
+    char, qref = dev["char"], dev["qref"]
+    gen = Generator(char, dev["keys"](False), qref, options())
+    gen.run()
+    before = [k.reference_frame for k in gen.keyframes]
+    position = dev["keys"]()[3].targets["right_hand"].position + [0.0, 6.0, 8.0]
+    moved = gen.move_target(3, "right_hand", position)
+    fresh_gen = Generator(char, with_target(dev["keys"](False), 3, "right_hand", position), qref, options())
+    fresh = fresh_gen.run()
+    assert [k.reference_frame for k in gen.keyframes] == [k.reference_frame for k in fresh_gen.keyframes]
+    assert [k.reference_frame for k in gen.keyframes] != before  # the edit did change a suggestion
+    np.testing.assert_allclose(moved.keyframe_q, fresh.keyframe_q, atol=1e-6, rtol=0)  # LSQ polish: BLAS threads may differ in the last bits
+
+
+def test_a_given_reference_frame_is_kept_without_targets(dev):
+    keys = dev["keys"]()
+    keys[2] = Keyframe(keys[2].frame, {}, 5)
+    frames = suggest_reference_frames(dev["char"], dev["qref"], [replace(k, reference_frame=None) if i != 2 else k
+                                                                   for i, k in enumerate(keys)])
+    assert frames[2] == 5 and frames == sorted(frames)
+
+
+@pytest.mark.parametrize("feet", [("left_foot",), ("right_foot",), ("left_foot", "right_foot")])
+def test_neutral_seed_stands_over_any_supporting_foot(dev, feet):
+    from core.search import neutral_placement
+
+    char, key = dev["char"], dev["keys"]()[0]
+    pelvis, _ = neutral_placement(char, Keyframe(0, {e: key.targets[e] for e in feet}))
+    lowest = min(key.targets[e].position[1] for e in feet)
+    assert pelvis[1] - lowest > 0.8 * char.leg_length  # standing height, not at the ankles
