@@ -91,11 +91,6 @@ def mass_fractions() -> dict[str, float]:
     return out
 
 
-def default_scale(model) -> float:
-    """A balance-cost scale: 5% of the model's leg length (file units)."""
-    return 0.05 * model.leg_length
-
-
 def default_tolerance(model) -> float:
     """Foot contact tolerance: 5% of the model's leg length (file units)."""
     return 0.05 * model.leg_length
@@ -405,8 +400,8 @@ def balance_cost(margin: float | np.ndarray, scale: float) -> float | np.ndarray
     growing linearly (``-margin / scale``) outside, smooth and strictly
     decreasing in the margin everywhere, so a search is always pushed toward
     the support's interior yet barely cares once it is well inside. An
-    airborne pose (margin -inf) costs +inf. ``scale`` is in file units
-    (``default_scale(model)`` = 5% of the leg length).
+    airborne pose (margin -inf) costs +inf. ``scale`` is in file units (the
+    search uses ``Settings.balance_scale`` leg lengths, 0.5 %).
     """
     if scale <= 0:
         raise ValueError("scale must be positive")

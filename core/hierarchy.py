@@ -303,7 +303,7 @@ class SimplifiedBody:
         axis = to_target / dist[:, None]
         folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - m.spec[lower].upper[0]))
         d = np.clip(dist, 1.001 * folded, 0.9999 * (a + b))
-        # swivel 0 = the seed's own elbow/knee direction about the axis
+        # φ = 0 (the middle swivel) = the seed's own elbow/knee direction about the axis
         pole = world_pos[:, m.joint[lower]] - s
         r0 = normalize(pole - np.sum(pole * axis, 1, keepdims=True) * axis)
         r1 = np.cross(axis, r0)

@@ -55,7 +55,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     gentle pull for a target out of reach: beyond its straight limb by 5 % of
     leg length from where ``q`` holds the limb's root; it gets the closest
     reach without dragging the others), direction errors
-    (radians over 0.01), with ``margin`` (a function of (N, D) poses and
+    (unit-vector differences, about the angle in radians, over 0.01), with ``margin`` (a function of (N, D) poses and
     their FK ``(rot, pos)`` giving the CoM's support margin, file units) the shortfall below
     ``min_margin`` over 1 % of leg length, for ``hold`` (effector -> unit
     direction, e.g. a flat supporting foot) the direction error over 0.02,
