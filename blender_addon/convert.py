@@ -34,8 +34,6 @@ from .armature import BLENDER_TO_CORE, END_SUFFIX, _rotation_part, skeleton_from
 
 #: marks actions made by DataPose (an ID custom property), so they may be rebuilt in place
 GENERATED_KEY = "datapose_generated"
-#: effector -> the role whose bone head is the target point
-EFFECTOR_ROLE = {e: e for e in EFFECTORS}
 
 
 # --- actions (slotted on 4.4+, flat on 4.2/4.3) --------------------------------------------------
@@ -212,9 +210,10 @@ def keyframes_from_empties(empties: dict, frames, *, scene, reference_frames=Non
 
 
 def effector_world_positions(armature_object, mapping: dict) -> dict[str, np.ndarray]:
-    """Current world position (Blender Z-up) of each effector: the head of its hand/foot bone."""
+    """Current world position (Blender Z-up) of each effector: the head of its hand/foot bone
+    (an effector's name is also its role's)."""
     m = armature_object.matrix_world
-    return {e: np.array(m @ armature_object.pose.bones[mapping[EFFECTOR_ROLE[e]]].head, dtype=float)
+    return {e: np.array(m @ armature_object.pose.bones[mapping[e]].head, dtype=float)
             for e in EFFECTORS}
 
 
@@ -254,7 +253,9 @@ def rotation_values(matrices: np.ndarray, mode: str) -> np.ndarray:
     """(N, k) channel values of rotations (N, 3, 3) in a pose bone's rotation mode, continuous in time.
 
     ``QUATERNION`` -> (w, x, y, z) with consistent signs; ``AXIS_ANGLE`` ->
-    (angle, x, y, z); Euler orders -> compatible Euler angles (no 360° jumps).
+    (angle, x, y, z) with the axis kept on the previous frame's side (axis and
+    angle negated together) and the angle within 180° of the previous one;
+    Euler orders -> compatible Euler angles (no 360° jumps).
     """
     from mathutils import Euler, Matrix
 
@@ -269,6 +270,10 @@ def rotation_values(matrices: np.ndarray, mode: str) -> np.ndarray:
         elif mode == "AXIS_ANGLE":
             axis, angle = mat.to_quaternion().to_axis_angle()
             v = np.array([angle, *axis])
+            if prev is not None:
+                if np.dot(prev[1:], v[1:]) < 0:
+                    v = -v  # the same rotation about the opposite axis
+                v[0] += 2 * np.pi * np.round((prev[0] - v[0]) / (2 * np.pi))
         else:
             v = np.array(mat.to_euler(mode, Euler(prev, mode)) if prev is not None else mat.to_euler(mode))
         out.append(v)

@@ -110,9 +110,6 @@ class DATAPOSE_OT_import_reference(_DataPoseOperator, bpy.types.Operator, Import
     filter_glob: StringProperty(default="*.bvh", options={'HIDDEN'})
     filepath: StringProperty(name="File Path", subtype='FILE_PATH', default="")
 
-    def invoke(self, context, event):
-        return ImportHelper.invoke(self, context, event)
-
     def run(self, context):
         obj = self.armature(context)
         if not self.filepath:
@@ -242,7 +239,9 @@ def _live_timer():
             if obj is None or not obj.datapose.live:
                 continue
             try:
-                session.regenerate(context, obj, report=lambda level, msg: REPORTS.append((level, msg)))
+                result = session.regenerate(context, obj, report=lambda level, msg: REPORTS.append((level, msg)))
+                if result is not None:
+                    _undo_push("DataPose Live")
             except session.UnreachableError as e:
                 REPORTS.extend(('WARNING', w) for w in e.warnings)
                 obj.datapose.status = "targets out of reach: " + "; ".join(e.warnings)
@@ -252,6 +251,16 @@ def _live_timer():
     finally:
         _busy = False
     # returning None: the timer does not repeat
+
+
+def _undo_push(message: str) -> None:
+    """An undo step for a change made outside an operator (the live timer); skipped where there is no
+    undo stack to push to (e.g. no window)."""
+    try:
+        if bpy.ops.ed.undo_push.poll():
+            bpy.ops.ed.undo_push(message=message)
+    except RuntimeError as e:
+        REPORTS.append(('WARNING', f"no undo step for {message}: {e}"))
 
 
 def schedule_live(name: str, delay: float = LIVE_DELAY) -> None:

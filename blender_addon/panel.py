@@ -122,7 +122,13 @@ class DATAPOSE_PT_candidates(_Panel, bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("datapose.previous_candidate", text="", icon='TRIA_LEFT')
         shown = next((k for k in props.keyframes if k.frame == context.scene.frame_current), None)
-        row.label(text=f"Alternative {shown.candidate + 1} of {props.k_best}" if shown else "Go to a keyframe")
+        if shown is None:
+            text = "Go to a keyframe"
+        elif shown.candidate_count:
+            text = f"Alternative {shown.candidate + 1} of {shown.candidate_count}"
+        else:
+            text = f"Alternative {shown.candidate + 1}"
+        row.label(text=text)
         row.operator("datapose.next_candidate", text="", icon='TRIA_RIGHT')
         if props.keyframes:
             layout.label(text=f"Max effector error {props.max_error_mm:.2f} mm, last run {props.last_time_ms:.0f} ms")

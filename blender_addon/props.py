@@ -22,10 +22,6 @@ from bpy.props import (
 from ..core.targets import EFFECTORS
 
 
-def _is_armature(_self, obj) -> bool:
-    return obj.type == 'ARMATURE'
-
-
 def _is_reference(self, obj) -> bool:
     return obj.type == 'ARMATURE' and obj != self.id_data
 
@@ -51,6 +47,8 @@ class DATAPOSE_PG_keyframe(bpy.types.PropertyGroup):
     reference_frame: IntProperty(name="Reference Frame",
                                  description="Frame of the reference armature's action this keyframe resembles")
     candidate: IntProperty(name="Candidate", min=0, description="Alternative posture shown (0 = the best)")
+    candidate_count: IntProperty(name="Alternatives", min=0,
+                                 description="Alternatives found at this keyframe (0: not browsed yet)")
     # result summary (filled by Generate)
     error_mm: FloatProperty(name="Effector Error", description="Largest hand/foot target miss (mm)")
     balance_inside: BoolProperty(name="Balanced",

@@ -7,16 +7,16 @@ message is meant for the user) *before* anything is changed.
 
 The solver state lives in a module-level cache keyed by the armature
 object's name: ``regenerate`` re-uses the cached ``Generator`` (its
-``move_target`` re-learns only the keyframe a moved target touches) as long
-as the problem's fingerprint (mapping, reference, settings, keyframe frames,
-armature transform) is unchanged, and falls back to a full ``generate``
-otherwise. bpy is imported inside the functions only.
+``move_targets`` re-learns, once, only the keyframes the moved targets touch)
+as long as the problem's fingerprint (mapping, reference and its action's
+keys, settings, keyframe frames, armature transform) is unchanged, and falls
+back to a full ``generate`` otherwise. bpy is imported inside the functions only.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -64,13 +64,11 @@ class CacheEntry:
     fingerprint: tuple
     generator: Generator
     problem: Problem
-    result: Result
-    timings: dict = field(default_factory=dict)
 
 
 #: armature object name -> CacheEntry (the live solver state)
 CACHE: dict[str, CacheEntry] = {}
-#: (reference object, action, frame range, character fingerprint) -> retargeted reference q
+#: (reference key (object, action, frame range, keys, mapping), character fingerprint) -> retargeted reference q
 _REFERENCE_CACHE: dict[tuple, np.ndarray] = {}
 #: (character fingerprint, stored mapping) -> (resolved mapping, body model)
 _MODEL_CACHE: dict[tuple, tuple[dict, BodyModel]] = {}
@@ -93,12 +91,15 @@ def resolve(obj) -> dict:
 
     Raises DataPoseError naming the unmapped roles and their candidate bones.
     """
-    props = obj.datapose
-    explicit = {k: v for k, v in props.mapping_dict().items() if v in obj.data.bones}
     try:
-        return resolve_mapping(skeleton_from_armature(obj), explicit or None)
+        return resolve_mapping(skeleton_from_armature(obj), _stored_mapping(obj))
     except MappingError as e:
         raise DataPoseError(f"{obj.name}: {e}") from None
+
+
+def _stored_mapping(obj) -> dict | None:
+    """The armature's DataPose mapping entries naming existing bones (None: none, detect everything)."""
+    return {k: v for k, v in obj.datapose.mapping_dict().items() if v in obj.data.bones} or None
 
 
 def _partial_mapping(skeleton, missing: dict) -> dict:
@@ -169,27 +170,49 @@ def import_reference(context, obj, filepath: str, *, report=_no_report):
 
     require_armature(obj)
     model = _model(obj)
+    unmapped = None
     try:
         clip = read_bvh(filepath)
-        bvh_model = BodyModel(clip.skeleton, resolve_mapping(clip.skeleton))
+        try:
+            scale = model.leg_length / BodyModel(clip.skeleton, resolve_mapping(clip.skeleton)).leg_length
+        except MappingError as e:  # usable once its roles are mapped by hand: scale by height instead
+            unmapped = e
+            scale = _height(model.rest_world_pos) / max(_height(clip.skeleton.rest_pose()[1]), 1e-9)
     except (OSError, BvhError, ValueError) as e:
         raise DataPoseError(f"cannot use {filepath} as a reference: {e}") from None
-    scale = model.leg_length / bvh_model.leg_length
     view_layer = context.view_layer
     before = set(bpy.data.objects)
-    result = bpy.ops.import_anim.bvh(filepath=str(filepath), global_scale=scale, rotate_mode='NATIVE',
-                                     axis_forward='-Z', axis_up='Y')
-    new = [o for o in bpy.data.objects if o not in before and o.type == 'ARMATURE']
-    if 'FINISHED' not in result or not new:
-        raise DataPoseError(f"Blender's BVH importer could not read {filepath}")
-    ref = new[0]
+    try:
+        result = bpy.ops.import_anim.bvh(filepath=str(filepath), global_scale=scale, rotate_mode='NATIVE',
+                                         axis_forward='-Z', axis_up='Y')
+    except RuntimeError as e:  # the importer's own error (a traceback): keep its last line
+        lines = [ln.strip() for ln in str(e).splitlines() if ln.strip() and not ln.startswith("Location:")]
+        result, failure = set(), lines[-1] if lines else "failed"
+    else:
+        failure = ""
+    new = [o for o in bpy.data.objects if o not in before]
+    armatures = [o for o in new if o.type == 'ARMATURE']
+    if 'FINISHED' not in result or not armatures:
+        for o in new:  # nothing half-imported stays behind
+            bpy.data.objects.remove(o)
+        raise DataPoseError(f"Blender's BVH importer could not read {filepath}" + (f": {failure}" if failure else ""))
+    ref = armatures[0]
     for o in view_layer.objects:
         o.select_set(False)
     view_layer.objects.active = obj
     obj.select_set(True)
     obj.datapose.reference = ref
     report("INFO", f"reference {ref.name} imported at scale {scale:.4g} (leg length {model.leg_length:.3f})")
+    if unmapped is not None:
+        report("WARNING", f"reference {ref.name}: {unmapped}: select it and map these roles in its DataPose "
+                          "Mapping before generating")
     return ref
+
+
+def _height(positions) -> float:
+    """Vertical (core Y) extent of rest joint positions (J, 3)."""
+    y = np.asarray(positions, float)[:, 1]
+    return float(y.max() - y.min())
 
 
 def _cached_model(obj) -> tuple[dict, BodyModel]:
@@ -204,19 +227,37 @@ def _cached_model(obj) -> tuple[dict, BodyModel]:
     return _MODEL_CACHE[key]
 
 
-def _reference_motion(obj, ref, model, scene):
+def _reference_key(ref) -> tuple:
+    """Changes when the reference's action, its frame range, its keys, its transform or its stored mapping
+    change (the keys by a cheap digest: F-curve count, key count and the sum of the key coordinates)."""
     adt = ref.animation_data
     if adt is None or adt.action is None:
         raise DataPoseError(f"reference {ref.name} has no action: pick an armature with a motion")
     start, end = (int(np.rint(v)) for v in adt.action.frame_range)
-    key = (ref.name, adt.action.name, start, end, tuple(np.round(np.array(ref.matrix_world), 6).ravel()),
-           _character_key(obj))
+    fcurves = convert.object_fcurves(ref)
+    keys, total = 0, 0.0
+    for fc in fcurves:
+        n = len(fc.keyframe_points)
+        if n:
+            co = np.empty(2 * n)
+            fc.keyframe_points.foreach_get("co", co)
+            keys, total = keys + n, total + float(co.sum())
+    return (ref.name, adt.action.name, start, end, len(fcurves), keys, round(total, 6),
+            tuple(np.round(np.array(ref.matrix_world), 6).ravel()),
+            tuple(sorted(ref.datapose.mapping_dict().items())))
+
+
+def _reference_motion(obj, ref, model, scene):
+    ref_key = _reference_key(ref)
+    start, end = ref_key[2], ref_key[3]
+    key = (ref_key, _character_key(obj))
     if key not in _REFERENCE_CACHE:
         try:
-            ref_skeleton = skeleton_from_armature(ref)
-            ref_model = BodyModel(ref_skeleton, resolve_mapping(ref_skeleton))
+            ref_skeleton = skeleton_from_armature(ref)  # its own DataPose mapping, the rest detected
+            ref_model = BodyModel(ref_skeleton, resolve_mapping(ref_skeleton, _stored_mapping(ref)))
         except (MappingError, ValueError) as e:
-            raise DataPoseError(f"reference {ref.name}: {e}") from None
+            raise DataPoseError(f"reference {ref.name}: {e}; map its roles (select it, DataPose > Mapping)"
+                                if isinstance(e, MappingError) else f"reference {ref.name}: {e}") from None
         motion = convert.motion_from_armature(ref, scene=scene, frames=range(start, end + 1),
                                               skeleton=ref_skeleton)
         _REFERENCE_CACHE.clear()
@@ -241,7 +282,6 @@ def keyframe_frames(obj, scene, *, source: str = "AUTO") -> list[int]:
     """Frames where the armature's own action has keys ("KEYS"), the scene markers ("MARKERS"),
     or keys else markers ("AUTO")."""
     props = obj.datapose
-    action_obj = obj
     frames: list[int] = []
     if source in ("AUTO", "KEYS"):
         adt = obj.animation_data
@@ -251,7 +291,7 @@ def keyframe_frames(obj, scene, *, source: str = "AUTO") -> list[int]:
             original = props.original_action
             frames = _action_frames(original, props.original_slot) if original else []
         else:
-            frames = convert.action_key_frames(action_obj)
+            frames = convert.action_key_frames(obj)
     if source == "MARKERS" or (source == "AUTO" and not frames):
         frames = sorted({m.frame for m in scene.timeline_markers})
     return frames
@@ -379,7 +419,7 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     keys = convert.keyframes_from_empties(props.empties(), frames, scene=scene, reference_frames=refs)
     options = _options(props, scene)
     fingerprint = (tuple(sorted(mapping.items(), key=lambda kv: kv[0])), _character_key(obj),
-                   None if props.reference is None or not props.use_mu else props.reference.name,
+                   None if reference_q is None else _reference_key(props.reference),
                    props.use_mu, props.sigma_mode, round(props.sigma, 6), props.candidates, props.swivels,
                    props.k_best, props.solver, tuple(frames), tuple(refs), options.metres_per_unit)
     return Problem(model, keys, reference_q, start, options, fingerprint)
@@ -423,21 +463,17 @@ def _remember_original(obj) -> None:
     props.has_original = True
 
 
-def bake(context, obj, problem: Problem, result: Result, *, keyframe_q=None) -> object:
+def bake(context, obj, problem: Problem, result: Result) -> object:
     """Bake a result into ``<armature>_DataPose`` (rebuilt in place when it exists) and store the summary."""
     import bpy
 
     props = obj.datapose
     _remember_original(obj)
     frames = [k.frame for k in problem.keyframes]
-    kq = result.keyframe_q if keyframe_q is None else keyframe_q
     if props.bake_every_frame:
-        from ..core.interpolate import interpolate_keyframes
-
-        fq = result.frames_q if keyframe_q is None else interpolate_keyframes(frames, kq, problem.model)
-        bake_frames, q, ipo = list(range(frames[0], frames[-1] + 1)), fq, "LINEAR"
+        bake_frames, q, ipo = list(range(frames[0], frames[-1] + 1)), result.frames_q, "LINEAR"
     else:
-        bake_frames, q, ipo = frames, kq, "BEZIER"
+        bake_frames, q, ipo = frames, result.keyframe_q, "BEZIER"
     name = f"{obj.name}_DataPose"
     action = props.result_action or bpy.data.actions.get(name)
     if action is not None and (not action.get(convert.GENERATED_KEY) or action == props.original_action):
@@ -473,17 +509,25 @@ def generate(context, obj, *, report=_no_report, progress=None) -> Result:
     CACHE.pop(obj.name, None)
     _check(result)
     step(3, "DataPose: baking the action")
+    _bake_and_cache(context, obj, problem, generator, result, start, report,
+                    lambda ms: f"generated {len(problem.keyframes)} keyframes in {ms:.0f} ms")
+    return result
+
+
+def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result: Result, start: float,
+                    report, status) -> None:
+    """The end of a (re)generate: key the dragged targets, bake, show the best alternatives, cache the
+    solver, and store and report the time (``status(ms)`` -> the status text)."""
     persist_targets(obj, context.scene)
     bake(context, obj, problem, result)
     for k in obj.datapose.keyframes:
-        k.candidate = 0
-    CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem, result)
+        k.candidate, k.candidate_count = 0, 0
+    CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem)
     ms = (time.perf_counter() - start) * 1000
     obj.datapose.last_time_ms = ms
-    obj.datapose.status = f"generated {len(problem.keyframes)} keyframes in {ms:.0f} ms"
+    obj.datapose.status = status(ms)
     report("INFO", f"{obj.name}: {obj.datapose.status}, max effector error "
                    f"{result.report['max_effector_error_mm']:.3f} mm")
-    return result
 
 
 def regenerate(context, obj, *, report=_no_report, progress=None, tolerance: float = 1e-6) -> Result | None:
@@ -500,17 +544,12 @@ def regenerate(context, obj, *, report=_no_report, progress=None, tolerance: flo
         report("INFO", f"{obj.name}: setup changed, generated from scratch")
         return result
     generator = entry.generator
-    moved = []
-    for t, (old, new) in enumerate(zip(generator.keyframes, problem.keyframes, strict=True)):
-        for e, target in new.targets.items():
-            if e not in old.targets or np.linalg.norm(old.targets[e].position - target.position) > tolerance:
-                moved.append((t, e, target.position))
+    moved = _moved_targets(entry, problem, tolerance)
     if not moved:
         report("INFO", f"{obj.name}: no target moved")
         return None
     try:
-        for t, e, position in moved:
-            result = generator.move_target(t, e, position)
+        result = generator.move_targets(moved)  # one re-learn for all of them
     except ValueError as e:
         CACHE.pop(obj.name, None)
         raise DataPoseError(str(e)) from None
@@ -518,17 +557,9 @@ def regenerate(context, obj, *, report=_no_report, progress=None, tolerance: flo
         CACHE.pop(obj.name, None)  # the solver holds targets that were not baked
         _check(result)
     problem.keyframes = generator.keyframes
-    persist_targets(obj, context.scene)
-    bake(context, obj, problem, result)
-    for k in obj.datapose.keyframes:
-        k.candidate = 0
-    CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem, result)
-    ms = (time.perf_counter() - start) * 1000
-    obj.datapose.last_time_ms = ms
-    obj.datapose.status = f"regenerated {len(moved)} moved target(s) in {ms:.1f} ms"
+    _bake_and_cache(context, obj, problem, generator, result, start, report,
+                    lambda ms: f"regenerated {len(moved)} moved target(s) in {ms:.1f} ms")
     print(f"DataPose: {obj.name}: {obj.datapose.status}")
-    report("INFO", f"{obj.name}: {obj.datapose.status}, max effector error "
-                   f"{result.report['max_effector_error_mm']:.3f} mm")
     return result
 
 
@@ -550,7 +581,7 @@ def choose_candidate(context, obj, *, step: int = 1, report=_no_report) -> int:
     require_armature(obj)
     problem = read_problem(context, obj)
     entry = CACHE.get(obj.name)
-    if entry is None or entry.fingerprint != problem.fingerprint or _targets_moved(entry, problem):
+    if entry is None or entry.fingerprint != problem.fingerprint or _moved_targets(entry, problem):
         generate(context, obj, report=_no_report)
         entry = CACHE[obj.name]
     t = current_keyframe(obj, context.scene)
@@ -558,23 +589,22 @@ def choose_candidate(context, obj, *, step: int = 1, report=_no_report) -> int:
     count = len(generator.search.alternatives(t, obj.datapose.k_best))
     keys = obj.datapose.keyframes
     index = (keys[t].candidate + step) % count
-    result = generator.alternative(t, index, obj.datapose.k_best)
-    bake(context, obj, entry.problem, result, keyframe_q=result.keyframe_q)
+    result = generator.alternative(t, index, obj.datapose.k_best)  # refined and interpolated
+    bake(context, obj, entry.problem, result)
     for i, k in enumerate(keys):
-        k.candidate = index if i == t else 0
-        if i < len(result.report["keyframes"]):
-            k.error_mm = max(result.report["keyframes"][i]["effector_error_mm"].values(), default=0.0)
-    obj.datapose.max_error_mm = max((k.error_mm for k in keys), default=0.0)
+        k.candidate, k.candidate_count = (index, count) if i == t else (0, 0)
     report("INFO", f"keyframe {keys[t].frame}: alternative {index + 1} of {count}")
     return index
 
 
-def _targets_moved(entry: CacheEntry, problem: Problem, tolerance: float = 1e-6) -> bool:
-    for old, new in zip(entry.generator.keyframes, problem.keyframes, strict=True):
+def _moved_targets(entry: CacheEntry, problem: Problem, tolerance: float = 1e-6) -> list[tuple]:
+    """The targets that differ from the cached solver's: ``[(t, effector, position, direction), ...]``."""
+    moved = []
+    for t, (old, new) in enumerate(zip(entry.generator.keyframes, problem.keyframes, strict=True)):
         for e, target in new.targets.items():
             if e not in old.targets or np.linalg.norm(old.targets[e].position - target.position) > tolerance:
-                return True
-    return False
+                moved.append((t, e, target.position, target.direction))
+    return moved
 
 
 def suggest_reference_frames(context, obj, *, report=_no_report) -> list[int]:

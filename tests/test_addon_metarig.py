@@ -419,3 +419,125 @@ def test_unreachable_target_is_a_warning_and_bakes_nothing(bpy, addon, rig):
 
 def test_restore_without_a_bake(bpy, addon, rig):
     assert_refused(bpy, addon, bpy.ops.datapose.restore_action, "nothing to restore")
+
+
+# --- review fixes --------------------------------------------------------------------------------
+
+def test_changing_the_reference_action_regenerates_from_scratch(bpy, addon, generated):
+    ob, _, _, _ = generated
+    ref = ob.datapose.reference
+    fc = convert.object_fcurves(ref)[5]
+    fc.keyframe_points[10].co.y += 0.3  # an edit of the reference's keys
+    fc.update()
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'} and any("generated from scratch" in m for m in messages(reports, "INFO")), reports
+    # nothing else changed: nothing to do
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert any("no target moved" in m for m in messages(reports, "INFO")), reports
+    # another action on the reference (a shorter copy): from scratch again
+    action = ref.animation_data.action.copy()
+    for fc in convert.action_fcurves(action):
+        while len(fc.keyframe_points) > 60:
+            fc.keyframe_points.remove(fc.keyframe_points[-1], fast=True)
+        fc.update()
+    slot = ref.animation_data.action_slot
+    ref.animation_data.action = action
+    ref.animation_data.action_slot = next(s for s in action.slots if s.identifier == slot.identifier)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'} and any("generated from scratch" in m for m in messages(reports, "INFO")), reports
+    assert all(k.reference_frame <= 60 for k in ob.datapose.keyframes)
+
+
+def test_regenerate_relearns_once_for_several_moved_targets(bpy, addon, generated):
+    ob, _, _, _ = generated
+    props = ob.datapose
+    generator = addon.session.CACHE[ob.name].generator
+    calls = []
+    move_targets = generator.move_targets
+
+    def counted(moves):
+        calls.append(len(moves))
+        return move_targets(moves)
+
+    generator.move_targets = counted  # wraps the core's Python method (bpy is not touched)
+    bpy.context.scene.frame_set(15)
+    props.right_hand.location.z += 0.04
+    props.left_hand.location.x -= 0.03
+    bpy.context.view_layer.update()
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    assert calls == [2]
+    assert any("regenerated 2 moved target(s)" in m for m in messages(reports, "INFO")), reports
+    misses = effector_misses_mm(bpy, ob)
+    assert max(misses.values()) < 1.0, misses
+
+
+def test_live_regenerate_is_an_undo_step(bpy, addon, generated):
+    ob, _, _, _ = generated
+    baked = {k: v.tolist() for k, v in convert.fcurve_values(ob).items()}
+    bpy.ops.ed.undo_push(message="generated")
+    ob.datapose.live = True
+    bpy.context.scene.frame_set(30)
+    ob.datapose.left_hand.location.x -= 0.04
+    bpy.context.view_layer.update()
+    addon._live_timer()
+    assert {k: v.tolist() for k, v in convert.fcurve_values(ob).items()} != baked
+    assert bpy.ops.ed.undo() == {'FINISHED'}  # undoes the live regenerate
+    ob = bpy.data.objects["metarig"]
+    assert {k: v.tolist() for k, v in convert.fcurve_values(ob).items()} == baked
+
+
+def test_browsing_stores_how_many_alternatives_there_are(bpy, addon, generated):
+    ob, _, _, _ = generated
+    bpy.context.scene.frame_set(15)
+    assert bpy.ops.datapose.next_candidate() == {'FINISHED'}
+    keys = ob.datapose.keyframes
+    count = addon.session.CACHE[ob.name].generator.search.alternatives(1, ob.datapose.k_best)
+    assert keys[1].candidate_count == len(count) and 2 <= len(count) <= ob.datapose.k_best
+    assert [k.candidate_count for k in keys][::2] == [0, 0]
+    assert max(effector_misses_mm(bpy, ob).values()) < 1.0
+    assert all(k.error_mm < 1.0 for k in keys) and ob.datapose.max_error_mm < 1.0
+
+
+def test_axis_angle_values_are_continuous(bpy):
+    from mathutils import Quaternion
+
+    angles = np.radians(np.arange(150, 390, 20))  # through 180° (axis flip) and 360°
+    mats = np.array([np.array(Quaternion((0.0, 0.3, 1.0), a).to_matrix()) for a in angles])
+    values = convert.rotation_values(mats, "AXIS_ANGLE")
+    assert np.all(np.abs(np.diff(values[:, 0])) < np.radians(30))
+    assert np.all(np.abs(np.diff(values[:, 1:], axis=0)) < 1e-4)  # one axis (mathutils is single precision)
+    for v, m in zip(values, mats, strict=True):
+        np.testing.assert_allclose(np.array(Quaternion(v[1:], v[0]).to_matrix()), m, atol=1e-5)
+
+
+def test_a_malformed_bvh_is_an_error_naming_the_file(bpy, addon, metarig, tmp_path):
+    bpy.ops.datapose.auto_map()
+    path = tmp_path / "broken.bvh"
+    path.write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition "
+                    "Zrotation Xrotation Yrotation\nMOTION\nFrames: 2\n")
+    assert_refused(bpy, addon, bpy.ops.datapose.import_reference, str(path), filepath=str(path))
+
+
+def test_a_reference_mapped_by_hand(bpy, addon, rig):
+    """A reference whose roles detection cannot find is used through its own DataPose mapping."""
+    ob, _ = rig
+    ref = ob.datapose.reference
+    bpy.context.view_layer.objects.active = ref
+    assert bpy.ops.datapose.auto_map() == {'FINISHED'}
+    detected = ref.datapose.mapping_dict()
+    renamed = {}
+    for i, bone in enumerate(ref.data.bones):  # names detection cannot read
+        renamed[bone.name] = bone.name = f"b{i:02d}"
+    for it in ref.datapose.mapping:  # the user maps the roles by hand
+        it.bone = renamed.get(it.bone, "")
+    assert set(ref.datapose.mapping_dict()) == set(detected)
+    bpy.context.view_layer.objects.active = ob
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, (result, reports)
+    assert max(effector_misses_mm(bpy, ob).values()) < 1.0
+    # without the stored mapping the reference cannot be used, and the error says which one
+    ref.datapose.mapping.clear()
+    addon.session.CACHE.clear()
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert isinstance(result, RuntimeError) and f"reference {ref.name}" in str(result), (result, reports)
