@@ -10,12 +10,10 @@ import pytest
 
 from core.bvh import read_bvh
 from core.cli import character_model
+from core.targets import EFFECTORS
 
 from .conftest import REPO
-
-TRUTH = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
-REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
-EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
+from .dev_problem import REFERENCE, TRUTH
 
 
 def run_cli(*args):

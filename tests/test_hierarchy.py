@@ -5,15 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.bvh import read_bvh
-from core.cli import character_model
 from core.hierarchy import LIMBS, SimplifiedBody, supporting_feet
 from core.rotations import normalize
-from core.targets import Keyframe, Target
+from core.targets import EFFECTORS, Keyframe, Target
 
-TRUTH = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
-TRUTH_FRAMES = [0, 11, 21, 36, 48, 63, 84]
-EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
+from . import dev_problem
+from .dev_problem import TRUTH_FRAMES
+
 SWIVELS = 7
 #: the rig's shin links lie ~2e-7 rad off their knee hinge plane, so a knee (one DOF) leaves the ankle
 #: 0.7e-6 (left) / 1.6e-6 (right) units off a target in every candidate: "reached" means within this
@@ -27,11 +25,10 @@ def ry(angle: float) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def dev(shared_data):
-    clip = read_bvh(shared_data / TRUTH)
-    char = character_model(clip)[0]
-    wr, wp = clip.to_motion().world()
-    q_truth = char.from_pose(wr, wp)
-    keys = [Keyframe(f, {e: Target(wp[f, char.joint[e]].copy()) for e in EFFECTORS}) for f in TRUTH_FRAMES]
+    problem = dev_problem.load(shared_data)
+    char = problem.char
+    q_truth = char.from_pose(problem.truth_rot, problem.truth_pos)
+    keys = problem.keys(with_reference=False)
     body = SimplifiedBody(char, swivels=SWIVELS)
     out = []
     for t in (0, 2, 4):  # standing, lowest, holding

@@ -9,19 +9,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from core.bvh import read_bvh
-from core.cli import character_model
 from core.pipeline import Generator, Options, suggest_reference_frames
-from core.retarget import retarget
 from core.rotations import normalize
-from core.targets import Keyframe, Target, TargetsError, load_targets, parse_targets
+from core.targets import EFFECTORS, Keyframe, Target, TargetsError, load_targets, parse_targets
 
-TRUTH = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
-REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
-TRUTH_FRAMES = [0, 11, 21, 36, 48, 63, 84]
-REF_FRAMES = [0, 12, 24, 40, 56, 72, 90]
-EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
-UNIT = 0.056444  # metres per CMU unit
+from . import dev_problem
+from .dev_problem import REF_FRAMES, TRUTH_FRAMES, UNIT
+
 #: suggest_reference_frames on the dev problem without reference frames: measured [0, 11, 24, 41, 58, 66, 96]
 SUGGEST_WINDOW = 6
 
@@ -32,17 +26,9 @@ def options(**kw) -> Options:
 
 @pytest.fixture(scope="module")
 def dev(shared_data):
-    truth_clip, ref_clip = read_bvh(shared_data / TRUTH), read_bvh(shared_data / REFERENCE)
-    char = character_model(truth_clip)[0]
-    qref = retarget(ref_clip.to_motion(), character_model(ref_clip)[0], char).q
-    _, wp = truth_clip.to_motion().world()
-
-    def keys(with_reference=True):
-        return [Keyframe(f, {e: Target(wp[f, char.joint[e]].copy()) for e in EFFECTORS},
-                         r if with_reference else None) for f, r in zip(TRUTH_FRAMES, REF_FRAMES, strict=True)]
-
-    gen = Generator(char, keys(), qref, options())
-    return {"char": char, "qref": qref, "keys": keys, "gen": gen, "result": gen.run()}
+    problem = dev_problem.load(shared_data)
+    gen = Generator(problem.char, problem.keys(), problem.qref, options())
+    return {"char": problem.char, "qref": problem.qref, "keys": problem.keys, "gen": gen, "result": gen.run()}
 
 
 def with_target(keys, t, effector, position):

@@ -13,10 +13,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from core.bvh import read_bvh
-from core.cli import character_model
 from core.pipeline import Generator, Options
-from core.retarget import retarget
 from core.search import (
     Search,
     Settings,
@@ -26,13 +23,11 @@ from core.search import (
     q_learning,
     value_iteration,
 )
-from core.targets import Keyframe, Target
+from core.targets import Target
 
-TRUTH = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
-REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
-TRUTH_FRAMES = [0, 11, 21, 36, 48, 63, 84]
-REF_FRAMES = [0, 12, 24, 40, 56, 72, 90]
-EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
+from . import dev_problem
+from .dev_problem import TRUTH_FRAMES
+
 #: Q-learning on the dev problem (24 candidates x 7 keyframes), fraction of the DP optimum over seeds 0-4:
 #: alpha 1, ε 0.5 -> 0.025: 4000 episodes (the default) 0.991-1.0, 20k and 50k 1.0 (0.5 s per 20k).
 #: (with the earlier alpha 0.5, ε 0.3 -> 0: 50k 0.974-0.990, 100k 0.990-0.993, 150k 0.993-1.0)
@@ -116,12 +111,8 @@ def test_chain_values_give_the_best_return_through_each_posture(i):
 
 @pytest.fixture(scope="module")
 def dev(shared_data):
-    truth_clip, ref_clip = read_bvh(shared_data / TRUTH), read_bvh(shared_data / REFERENCE)
-    char = character_model(truth_clip)[0]
-    qref = retarget(ref_clip.to_motion(), character_model(ref_clip)[0], char).q
-    _, wp = truth_clip.to_motion().world()
-    keys = [Keyframe(f, {e: Target(wp[f, char.joint[e]].copy()) for e in EFFECTORS}, r)
-            for f, r in zip(TRUTH_FRAMES, REF_FRAMES, strict=True)]
+    problem = dev_problem.load(shared_data)
+    char, qref, keys = problem.char, problem.qref, problem.keys()
     # the pipeline's own μ, σ and reference (cheap: the search is built lazily)
     gen = Generator(char, keys, qref, Options(metres_per_unit=0.056444))
     s = gen.search
