@@ -541,3 +541,37 @@ def test_a_reference_mapped_by_hand(bpy, addon, rig):
     addon.session.CACHE.clear()
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert isinstance(result, RuntimeError) and f"reference {ref.name}" in str(result), (result, reports)
+
+
+def test_importing_a_bvh_whose_roles_are_not_detected(bpy, addon, metarig, shared_data, tmp_path):
+    """Imported anyway (scaled by height) with a warning; mapped by hand, it is a usable reference."""
+    import re
+
+    key_user_action(bpy, metarig)
+    bpy.ops.datapose.auto_map()
+    bpy.ops.datapose.setup_targets()
+    text = (shared_data / REFERENCE).read_text()
+    names = re.findall(r"(?:ROOT|JOINT)\s+(\S+)", text)
+    renamed = {n: f"j{i:02d}" for i, n in enumerate(names)}
+    path = tmp_path / "renamed.bvh"
+    path.write_text(re.sub(r"((?:ROOT|JOINT)\s+)(\S+)", lambda m: m.group(1) + renamed[m.group(2)], text))
+    result, reports = run(bpy.ops.datapose.import_reference, addon, filepath=str(path))
+    assert result == {'FINISHED'}, reports
+    assert any("cannot map roles" in m and "Mapping" in m for m in messages(reports, "WARNING")), reports
+    ref = metarig.datapose.reference
+    assert ref is not None and ref.name.startswith("renamed")
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert isinstance(result, RuntimeError) and f"reference {ref.name}" in str(result)
+    bpy.context.view_layer.objects.active = ref
+    run(bpy.ops.datapose.auto_map, addon)  # an ERROR naming the unmapped roles; the user fills them in
+    from datapose.core.bvh import read_bvh
+    from datapose.core.mapping import resolve_mapping
+
+    detected = {r: b for r, b in resolve_mapping(read_bvh(shared_data / REFERENCE).skeleton).items() if b}
+    for it in ref.datapose.mapping:
+        if it.role in detected:
+            it.bone = renamed[detected[it.role]]
+    bpy.context.view_layer.objects.active = metarig
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, (result, reports)
+    assert max(effector_misses_mm(bpy, metarig).values()) < 1.0
