@@ -52,16 +52,20 @@ class Result:
     warnings: list[str]
 
 
-def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframes: list[Keyframe]) -> list[int]:
+def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframes: list[Keyframe],
+                             reference_pos: np.ndarray | None = None) -> list[int]:
     """Reference frames matching each keyframe's target layout, in time order.
 
     Cost of pairing keyframe t with reference frame r: squared distance
     between the targets and the reference's effectors, both taken relative to
     their own centroid (so where the motion happens does not matter). A
-    dynamic program picks non-decreasing frames minimising the total cost.
-    Keyframes that already name a reference frame keep it.
+    dynamic program picks increasing frames (a motion moves on: two
+    keyframes never share a reference frame, so μ is never zero by accident)
+    minimising the total cost; non-decreasing if the given frames or a short
+    clip leave no increasing choice. Keyframes that already name a reference
+    frame keep it. ``reference_pos``: the clip's FK positions, if computed.
     """
-    _, pos = model.forward(reference_q)
+    pos = model.forward(reference_q)[1] if reference_pos is None else reference_pos
     cost = np.zeros((len(keyframes), len(reference_q)))
     for t, key in enumerate(keyframes):
         if key.reference_frame is not None:
@@ -72,16 +76,30 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
             goal = np.array([key.targets[n].position for n in names])
             ref = pos[:, [model.joint[n] for n in names]]
             cost[t] = np.sum(((ref - ref.mean(1, keepdims=True)) - (goal - goal.mean(0))) ** 2, axis=(1, 2))
+    frames = _monotone_path(cost, strict=True)
+    return frames if frames is not None else _monotone_path(cost, strict=False)
+
+
+def _monotone_path(cost: np.ndarray, *, strict: bool) -> list[int] | None:
+    """Frames (one per row of ``cost`` (T, R)) minimising the summed cost, increasing
+    (``strict``) or non-decreasing; None when no such path has a finite cost."""
     total, back = cost[0].copy(), []
-    for t in range(1, len(keyframes)):
-        arg = np.zeros(len(total), int)  # arg[r] = best earlier-or-same frame for keyframe t-1
+    for t in range(1, len(cost)):
+        # best[r] = the best frame for keyframe t-1 that may precede frame r
+        best = np.zeros(len(total), int)
         for r in range(1, len(total)):
-            arg[r] = r if total[r] < total[arg[r - 1]] else arg[r - 1]
-        back.append(arg)
-        total = cost[t] + total[arg]
+            candidate = r - 1 if strict else r
+            best[r] = candidate if total[candidate] < total[best[r - 1]] else best[r - 1]
+        before = total[best]
+        if strict:
+            before[0] = np.inf  # nothing precedes the first frame
+        back.append(best)
+        total = cost[t] + before
+    if not np.isfinite(total.min()):
+        return None
     frames = [int(np.argmin(total))]
-    for arg in reversed(back):
-        frames.insert(0, int(arg[frames[0]]))
+    for best in reversed(back):
+        frames.insert(0, int(best[frames[0]]))
     return frames
 
 
@@ -109,6 +127,7 @@ class Generator:
             raise ValueError("mu 'estimated' needs a reference clip")
         self.reference_q = reference_q if self.options.mu == "estimated" else None
         self._given_frames = [k.reference_frame for k in self.keyframes]  # the user's; the rest are suggested
+        self._reference_pos = None if self.reference_q is None else model.forward(self.reference_q)[1]
         mu, sigma, reference = self._rewards()
         settings = self.options.settings
         if self.reference_q is None:
@@ -127,7 +146,7 @@ class Generator:
             mu, reference, ref_frames = zero_mu(T, D), None, None
         else:
             asked = [replace(k, reference_frame=f) for k, f in zip(self.keyframes, self._given_frames, strict=True)]
-            ref_frames = suggest_reference_frames(self.model, self.reference_q, asked)
+            ref_frames = suggest_reference_frames(self.model, self.reference_q, asked, self._reference_pos)
             for i, frame in enumerate(ref_frames):
                 self.keyframes[i] = replace(self.keyframes[i], reference_frame=frame)
             mu, reference = estimate_mu(self.reference_q[ref_frames]), self.reference_q[ref_frames]
@@ -223,7 +242,10 @@ class Generator:
                                        None if direction is None else np.asarray(direction, float))
             self.keyframes[t] = replace(key, targets=targets)
             moved.add(t)
-        self.search.update(self.keyframes, *self._rewards(), moved=moved)
+        if None in self._given_frames:  # suggested frames may follow the moved targets
+            self.search.update(self.keyframes, *self._rewards(), moved=moved)
+        else:
+            self.search.update(self.keyframes, self.search.mu, self.search.sigma, self.search.reference, moved=moved)
         return self.run()
 
     def _report(self, solution, keyframe_q, refined) -> tuple[dict, list[str]]:
