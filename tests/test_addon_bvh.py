@@ -138,7 +138,8 @@ def test_generate_on_a_cmu_character(bpy, addon, character, shared_data):
 
 
 def _values(action, ob):
-    slot = next((s for s in action.slots if s.identifier == ob.datapose.original_slot), None)
+    slots = getattr(action, "slots", ())  # Blender 4.4+
+    slot = next((s for s in slots if s.identifier == ob.datapose.original_slot), None)
     out = {}
     for fc in convert.action_fcurves(action, slot):
         co = np.empty(2 * len(fc.keyframe_points))

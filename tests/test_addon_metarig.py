@@ -193,10 +193,9 @@ def test_generate_bakes_a_new_action_meeting_the_targets(bpy, addon, generated):
     ob, user, before, reports = generated
     action = ob.animation_data.action
     assert action.name == "metarig_DataPose" and action != user
-    assert ob.animation_data.action_slot is not None
-    fcurves = {(fc.data_path, fc.array_index): fc
-               for layer in action.layers for strip in layer.strips
-               for bag in strip.channelbags for fc in bag.fcurves}
+    if convert.is_slotted(action):  # Blender 4.4+: a slotted action, assigned with its slot
+        assert ob.animation_data.action_slot is not None
+    fcurves = {(fc.data_path, fc.array_index): fc for fc in convert.action_fcurves(action)}
     mapping = ob.datapose.mapping_dict()
     modes = set()
     for bone in mapping.values():
@@ -440,9 +439,10 @@ def test_changing_the_reference_action_regenerates_from_scratch(bpy, addon, gene
         while len(fc.keyframe_points) > 60:
             fc.keyframe_points.remove(fc.keyframe_points[-1], fast=True)
         fc.update()
-    slot = ref.animation_data.action_slot
+    slot = getattr(ref.animation_data, "action_slot", None)  # Blender 4.4+
     ref.animation_data.action = action
-    ref.animation_data.action_slot = next(s for s in action.slots if s.identifier == slot.identifier)
+    if slot is not None:
+        ref.animation_data.action_slot = next(s for s in action.slots if s.identifier == slot.identifier)
     result, reports = run(bpy.ops.datapose.regenerate, addon)
     assert result == {'FINISHED'} and any("generated from scratch" in m for m in messages(reports, "INFO")), reports
     assert all(k.reference_frame <= 60 for k in ob.datapose.keyframes)
