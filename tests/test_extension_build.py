@@ -93,7 +93,9 @@ if "auto_map" in out["operators"]:
     out["max_error_mm"] = props.max_error_mm
     out["action"] = rig.animation_data.action.name if rig.animation_data and rig.animation_data.action else None
 addon_utils.disable(module, default_set=True)
-print("RESULT " + json.dumps(out))
+print("RESULT " + json.dumps(out), flush=True)
+# leave without interpreter teardown: bpy 4.2 as a module can crash there (EGL), after all the work is done
+os._exit(0)
 """
 
 
