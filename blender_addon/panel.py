@@ -18,6 +18,16 @@ class _Panel:
     bl_category = "DataPose"
 
 
+class _SubPanel(_Panel):
+    """A section of the main panel, shown when an armature is active."""
+
+    bl_parent_id = "DATAPOSE_PT_main"
+
+    @classmethod
+    def poll(cls, context):
+        return _armature(context) is not None
+
+
 class DATAPOSE_PT_main(_Panel, bpy.types.Panel):
     bl_label = "DataPose"
     bl_idname = "DATAPOSE_PT_main"
@@ -41,14 +51,9 @@ class DATAPOSE_PT_main(_Panel, bpy.types.Panel):
             layout.label(text=props.status)
 
 
-class DATAPOSE_PT_mapping(_Panel, bpy.types.Panel):
+class DATAPOSE_PT_mapping(_SubPanel, bpy.types.Panel):
     bl_label = "Mapping"
-    bl_parent_id = "DATAPOSE_PT_main"
     bl_options = {'DEFAULT_CLOSED'}  # noqa: RUF012
-
-    @classmethod
-    def poll(cls, context):
-        return _armature(context) is not None
 
     def draw(self, context):
         layout = self.layout
@@ -69,13 +74,8 @@ class DATAPOSE_PT_mapping(_Panel, bpy.types.Panel):
                 col.label(text=f"  try: {it.candidates}")
 
 
-class DATAPOSE_PT_targets(_Panel, bpy.types.Panel):
+class DATAPOSE_PT_targets(_SubPanel, bpy.types.Panel):
     bl_label = "Targets and Keyframes"
-    bl_parent_id = "DATAPOSE_PT_main"
-
-    @classmethod
-    def poll(cls, context):
-        return _armature(context) is not None
 
     def draw(self, context):
         layout = self.layout
@@ -108,13 +108,8 @@ class DATAPOSE_PT_targets(_Panel, bpy.types.Panel):
                            icon='CHECKMARK' if k.balance_inside else 'ERROR')
 
 
-class DATAPOSE_PT_candidates(_Panel, bpy.types.Panel):
+class DATAPOSE_PT_candidates(_SubPanel, bpy.types.Panel):
     bl_label = "Candidates"
-    bl_parent_id = "DATAPOSE_PT_main"
-
-    @classmethod
-    def poll(cls, context):
-        return _armature(context) is not None
 
     def draw(self, context):
         layout = self.layout
@@ -134,14 +129,9 @@ class DATAPOSE_PT_candidates(_Panel, bpy.types.Panel):
             layout.label(text=f"Max effector error {props.max_error_mm:.2f} mm, last run {props.last_time_ms:.0f} ms")
 
 
-class DATAPOSE_PT_settings(_Panel, bpy.types.Panel):
+class DATAPOSE_PT_settings(_SubPanel, bpy.types.Panel):
     bl_label = "Settings"
-    bl_parent_id = "DATAPOSE_PT_main"
     bl_options = {'DEFAULT_CLOSED'}  # noqa: RUF012
-
-    @classmethod
-    def poll(cls, context):
-        return _armature(context) is not None
 
     def draw(self, context):
         layout = self.layout

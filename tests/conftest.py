@@ -98,3 +98,15 @@ def metarig(bpy):
         yield ob
     finally:
         addon_utils.disable("rigify", default_set=True)
+
+
+@pytest.fixture
+def addon(bpy):
+    """DataPose registered from the checkout (package ``datapose``); yields its operators module."""
+    import datapose
+
+    datapose.register()
+    try:
+        yield sys.modules["datapose.blender_addon.operators"]
+    finally:
+        datapose.unregister()

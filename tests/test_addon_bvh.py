@@ -8,8 +8,6 @@ the reference. This is the core's development problem, run through Blender.
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 import pytest
 
@@ -21,17 +19,6 @@ CHARACTER = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
 REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
 UNIT = 0.056444  # metres per CMU unit
 DEV_FRAMES = (0, 11, 21, 36, 48, 63, 84)  # BVH frame indices; Blender's importer starts at frame 1
-
-
-@pytest.fixture
-def addon(bpy):
-    import datapose
-
-    datapose.register()
-    try:
-        yield sys.modules["datapose.blender_addon.operators"]
-    finally:
-        datapose.unregister()
 
 
 def import_bvh(bpy, path, scale=UNIT):

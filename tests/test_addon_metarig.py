@@ -11,7 +11,6 @@ message, WARNING/INFO reports only print, so every report is also read from
 from __future__ import annotations
 
 import math
-import sys
 
 import numpy as np
 import pytest
@@ -24,18 +23,6 @@ EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
 
 
 # --- fixtures and helpers ------------------------------------------------------------------------
-
-@pytest.fixture
-def addon(bpy):
-    """DataPose registered from the checkout (package ``datapose``); yields its operators module."""
-    import datapose
-
-    datapose.register()
-    try:
-        yield sys.modules["datapose.blender_addon.operators"]
-    finally:
-        datapose.unregister()
-
 
 def rotate(pb, axis: str, angle: float):
     half = angle / 2
