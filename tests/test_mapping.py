@@ -52,16 +52,8 @@ EXPECTED_CC = {
     "right_toe": "CC_Base_R_ToeBase",
 }
 EXPECTED = {"cmu": EXPECTED_CMU, "cc": EXPECTED_CC}
-EXPECTED_MIXAMO = {
-    "pelvis": "Hips", "spine": "Spine", "chest": "Spine2", "neck": "Neck", "head": "Head",
-    "left_shoulder": "LeftShoulder", "left_upper_arm": "LeftArm", "left_forearm": "LeftForeArm",
-    "left_hand": "LeftHand",
-    "right_shoulder": "RightShoulder", "right_upper_arm": "RightArm", "right_forearm": "RightForeArm",
-    "right_hand": "RightHand",
-    "left_thigh": "LeftUpLeg", "left_shin": "LeftLeg", "left_foot": "LeftFoot", "left_toe": "LeftToeBase",
-    "right_thigh": "RightUpLeg", "right_shin": "RightLeg", "right_foot": "RightFoot",
-    "right_toe": "RightToeBase",
-}
+# Mixamo names its limbs like the CMU BVH; only the spine chain differs
+EXPECTED_MIXAMO = {**EXPECTED_CMU, "spine": "Spine", "chest": "Spine2"}
 EXPECTED_UNREAL = {
     "pelvis": "pelvis", "spine": "spine_01", "chest": "spine_03", "neck": "neck_01", "head": "head",
     "left_shoulder": "clavicle_l", "left_upper_arm": "upperarm_l", "left_forearm": "lowerarm_l",
