@@ -23,7 +23,7 @@ import numpy as np
 from ..core.mapping import OPTIONAL_ROLES, ROLES, MappingError, resolve_mapping
 from ..core.model import BodyModel
 from ..core.pipeline import Generator, Options, Result
-from ..core.pipeline import suggest_reference_frames as core_suggest
+from ..core.reference import suggest_reference_frames as core_suggest
 from ..core.retarget import retarget
 from ..core.search import Settings
 from ..core.targets import EFFECTORS
@@ -608,7 +608,7 @@ def _moved_targets(entry: CacheEntry, problem: Problem, tolerance: float = 1e-6)
 
 
 def suggest_reference_frames(context, obj, *, report=_no_report) -> list[int]:
-    """Fill each keyframe's reference frame from the target layout (core.pipeline.suggest_reference_frames)."""
+    """Fill each keyframe's reference frame from the target layout (core.reference.suggest_reference_frames)."""
     props = obj.datapose
     require_armature(obj)
     if props.reference is None:

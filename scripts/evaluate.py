@@ -47,7 +47,8 @@ from figures import render_grid, sides_from_names
 from core.bvh import read_bvh
 from core.cli import character_model
 from core.hierarchy import LIMBS, SimplifiedBody, supporting_feet
-from core.pipeline import Generator, Options, suggest_reference_frames
+from core.pipeline import Generator, Options
+from core.reference import suggest_reference_frames
 from core.refine import refine
 from core.retarget import retarget
 from core.search import Settings, support_margins

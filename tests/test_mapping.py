@@ -27,6 +27,9 @@ FILES = {
     CC_002_01: "cc",
     "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh": "cc",
     "cmu_007_01_walk_ccbase_60fps.bvh": "cc",
+    "cmu_002_04_jump_balance_ccbase_60fps.bvh": "cc",
+    "cmu_005_04_dance_arabesque_folding_arms_bending_back_ccbase_60fps.bvh": "cc",
+    "cmu_006_15_basketball_dribble_shoot_ccbase_60fps.bvh": "cc",
 }
 
 EXPECTED_CMU = {

@@ -9,7 +9,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from core.pipeline import Generator, Options, suggest_reference_frames
+from core.pipeline import Generator, Options
+from core.reference import suggest_reference_frames
 from core.rotations import normalize
 from core.targets import EFFECTORS, Keyframe, Target, TargetsError, load_targets, parse_targets
 
