@@ -2,8 +2,9 @@
 
 The paper has the user pick, for each keyframe, a frame of the reference
 clip; μ is the performer's change between consecutive picks. When the user
-leaves a keyframe's frame out, it is suggested here from the target layout.
-This stage only chooses frames; it never changes targets or poses.
+leaves a keyframe's frame out, it is suggested here from the target layout
+and the keyframes' timing. This stage only chooses frames; it never changes
+targets or poses.
 """
 
 from __future__ import annotations
@@ -13,53 +14,207 @@ import numpy as np
 from .model import BodyModel
 from .targets import Keyframe
 
+# Tuning numbers (a later pass moves them to one configuration). Measured with
+# scripts/evaluate_suggestion.py (results/suggestion.md) and on the dev problem
+# (115_10 keyframes against the 115_02 reference, tests/dev_problem.py).
+
+#: Weight of the timing prior per keyframe pair, in layout-cost units (mean squared effector
+#: distance in leg lengths²) per squared log span ratio. 0.05: a span 35 % off the scaled
+#: animator's span (ln ratio 0.3) costs 0.0045, as much as a layout ~7 % of a leg length (~6 cm)
+#: off on every effector: enough to break ties between look-alike frames and to keep a repeated
+#: pose from pulling two keyframes together, small next to a real pose difference (≥ 0.05).
+TIME_WEIGHT = 0.05
+#: Spans within [e / BAND, e · BAND] of the expected span e pay the exact log-ratio prior
+#: (unitless ratio). 2: real takes of one motion differ in local timing by up to ~±30 % (ln 0.26,
+#: dev problem: 0.86–1.33 × the global scale), well inside the band.
+BAND = 2.0
+#: Flat cost (layout-cost units) of a span outside the band: 4 × the prior at the band edge, so a
+#: one-frame step where ~50 frames are expected costs 0.38, more than a clearly different pose.
+#: Flat, so the DP's out-of-band transition is a running minimum (linear in the clip length).
+OUTSIDE_COST = 4 * TIME_WEIGHT * np.log(BAND) ** 2
+#: Searched global time scales s (clip frames per keyframe frame): log-spaced from S_MIN to
+#: S_MAX in steps of S_STEP. 1/4–8 covers 24 fps keys on a 120 fps clip (5×) at half speed down
+#: to a 30 fps clip played 4× faster than the keys; the step (10 %) costs ≤ TIME_WEIGHT · 0.05²
+#: per pair in mis-scaled spans, negligible.
+S_MIN, S_MAX, S_STEP = 0.25, 8.0, 1.1
+#: The scale search runs on the clip pooled to at most COARSE_FRAMES frames (each pooled frame
+#: keeps its block's best layout; frames, unitless); only the best scale and its neighbours
+#: (± FINE_STEPS grid steps) are aligned at full resolution. 200 frames is ≥ 3 s of any clip here
+#: at the pooled rate, and keeps the search ~10× cheaper on the 1305-frame playground clip.
+COARSE_FRAMES, FINE_STEPS = 200, 1
+#: Elements of one in-band window block (scales × rows × spans): bounds the DP's scratch memory
+#: (~16 MB of float64) on long clips; a 1305-frame clip with 10 keyframes stays in one block.
+CHUNK = 2_000_000
+#: Tie-break towards s = 1 (the animator's timing as is) per squared ln s, layout-cost units:
+#: tiny, it only decides when layouts cannot (single targets, repeated poses).
+SCALE_WEIGHT = 1e-4
+
 
 def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframes: list[Keyframe],
                              reference_pos: np.ndarray | None = None) -> list[int]:
-    """Reference frames matching each keyframe's target layout, in time order.
+    """Reference frames matching each keyframe's target layout and timing, in time order.
 
-    Cost of pairing keyframe t with reference frame r: squared distance
-    between the targets and the reference's effectors, both taken relative to
-    their own centroid (so where the motion happens does not matter). A
-    dynamic program picks increasing frames (a motion moves on: two
-    keyframes never share a reference frame, so μ is never zero by accident)
-    minimising the total cost; non-decreasing if the given frames or a short
-    clip leave no increasing choice. Keyframes that already name a reference
-    frame keep it. ``reference_pos``: the clip's FK positions, if computed.
+    Keyframes that name a reference frame keep it (and only those are
+    returned without forward kinematics when every keyframe names one). The
+    others are chosen by a time alignment of the keyframes to the clip that
+    minimises
+
+        Σ_t L(t, R_t) + Σ_t P(R_{t+1} − R_t, s · (F_{t+1} − F_t)) + SCALE_WEIGHT · ln² s
+
+    over the frames R_t and one global time scale s (clip frames per keyframe
+    frame, searched on a log grid S_MIN..S_MAX), F_t = ``keyframe.frame``.
+
+    - Layout L (unitless, leg lengths²): the mean squared distance between the
+      targets and the reference frame's effectors (``model.joint`` of the
+      targeted wrists/ankles), both taken relative to their own centroid,
+      after the best yaw about the vertical Y (2-D Procrustes, in closed
+      form), divided by ``model.leg_length``². So where the motion happens
+      and which way the body faces do not matter, and the same number means
+      the same pose difference on every rig. A keyframe with fewer than two
+      targets has no layout (L = 0): its frame follows from the timing.
+    - Timing P (same units): TIME_WEIGHT · ln²(d / e) for a span d within a
+      factor BAND of the expected span e = max(s · ΔF, 1) (the animator's
+      spacing scaled to the clip), OUTSIDE_COST beyond. So a motion keeps
+      its rhythm: keyframes never bunch into one-frame steps to chase
+      look-alike frames, and a clip played faster or slower (or containing
+      the motion among others) is matched at its own pace.
+
+    The minimum is exact over frames (a dynamic program per s; in-band spans
+    in a vectorised window, the flat out-of-band cost by a running minimum,
+    so a keyframe pair costs O(N · e) for an N-frame clip). Frames strictly
+    increase (two keyframes never share a reference frame, so μ is never zero
+    by accident); non-decreasing if the given frames or a short clip leave no
+    increasing choice, and in any order only if the given frames themselves
+    are out of order. ``reference_pos``: the clip's FK positions (N, J, 3)
+    on the character, if already computed.
     """
-    pos = model.forward(reference_q)[1] if reference_pos is None else reference_pos
-    cost = np.zeros((len(keyframes), len(reference_q)))
+    n = len(reference_q)
+    given = [k.reference_frame for k in keyframes]
+    for i, f in enumerate(given):
+        if f is not None and not 0 <= f < n:
+            raise ValueError(f"keyframe {i} (frame {keyframes[i].frame}): reference frame {f} is outside "
+                             f"the reference clip (0..{n - 1})")
+    if all(f is not None for f in given):
+        return [int(f) for f in given]
+    pos = None
+    cost = np.zeros((len(keyframes), n))
     for t, key in enumerate(keyframes):
         if key.reference_frame is not None:
-            cost[t] = np.where(np.arange(len(reference_q)) == key.reference_frame, 0.0, np.inf)
-            continue
-        names = list(key.targets)
-        if names:
-            goal = np.array([key.targets[n].position for n in names])
-            ref = pos[:, [model.joint[n] for n in names]]
-            cost[t] = np.sum(((ref - ref.mean(1, keepdims=True)) - (goal - goal.mean(0))) ** 2, axis=(1, 2))
-    frames = _monotone_path(cost, strict=True)
-    return frames if frames is not None else _monotone_path(cost, strict=False)
+            cost[t] = np.inf
+            cost[t, key.reference_frame] = 0.0
+        elif len(key.targets) >= 2:
+            if pos is None:
+                pos = model.forward(reference_q)[1] if reference_pos is None else reference_pos
+            cost[t] = layout_cost(model, key, pos)
+    frames = [k.frame for k in keyframes]
+    for mode in ("strict", "nondecreasing", "any"):
+        path = _align(cost, frames, mode)
+        if path is not None:
+            return path
+    raise AssertionError("unreachable: the unordered alignment always has a finite path")
 
 
-def _monotone_path(cost: np.ndarray, *, strict: bool) -> list[int] | None:
-    """Frames (one per row of ``cost`` (T, R)) minimising the summed cost, increasing
-    (``strict``) or non-decreasing; None when no such path has a finite cost."""
-    total, back = cost[0].copy(), []
-    for t in range(1, len(cost)):
-        # best[r] = the best frame for keyframe t-1 that may precede frame r
-        best = np.zeros(len(total), int)
-        for r in range(1, len(total)):
-            candidate = r - 1 if strict else r
-            best[r] = candidate if total[candidate] < total[best[r - 1]] else best[r - 1]
-        before = total[best]
-        if strict:
-            before[0] = np.inf  # nothing precedes the first frame
-        back.append(best)
-        total = cost[t] + before
-    if not np.isfinite(total.min()):
+def layout_cost(model: BodyModel, key: Keyframe, reference_pos: np.ndarray) -> np.ndarray:
+    """(N,) heading-free layout cost of ``key``'s targets against each reference frame (leg lengths²).
+
+    Both layouts are centred on their own centroid; the best yaw about Y
+    aligning them has a closed form (for horizontal parts a_i, b_i of the two
+    layouts, max over θ of Σ b_i · R_θ a_i = |(Σ a·b, Σ a×b)|), so the cost is
+    (|a|² + |b|² − 2 Σ a_y b_y − 2 |(Σ a·b, Σ a×b)|) / (n · leg_length²).
+    """
+    names = list(key.targets)
+    goal = np.array([key.targets[e].position for e in names], float)
+    goal = goal - goal.mean(0)
+    ref = reference_pos[:, [model.joint[e] for e in names]]
+    ref = ref - ref.mean(1, keepdims=True)
+    gx, gy, gz = goal.T
+    rx, ry, rz = ref[..., 0], ref[..., 1], ref[..., 2]
+    dot = rx @ gx + rz @ gz
+    cross = rz @ gx - rx @ gz
+    sq = np.sum(goal ** 2) + np.sum(ref ** 2, axis=(1, 2)) - 2 * (ry @ gy) - 2 * np.hypot(dot, cross)
+    return np.maximum(sq, 0.0) / (len(names) * model.leg_length ** 2)
+
+
+def _scales(frames: list[int], n: int) -> np.ndarray:
+    """The searched global time scales: S_MIN..S_MAX, and no larger than needed to spread the
+    keyframes over the whole clip at the band's tightest spacing."""
+    span = max(frames[-1] - frames[0], 1)
+    top = min(S_MAX, BAND * (n - 1) / span)
+    if top <= S_MIN:
+        return np.array([max(top, 1e-9)])
+    return np.exp(np.arange(np.log(S_MIN), np.log(top) + 1e-9, np.log(S_STEP)))
+
+
+def _align(cost: np.ndarray, frames: list[int], mode: str) -> list[int] | None:
+    """The best frames (one per row of ``cost`` (T, N)) over the searched scales, or None when
+    no path has a finite cost. ``mode``: "strict" (increasing), "nondecreasing" or "any"."""
+    n = cost.shape[1]
+    scales = _scales(frames, n)
+    block = -(-n // COARSE_FRAMES)
+    if block > 1 and len(scales) > 2 * FINE_STEPS + 1:
+        # pooled clip: block b stands for frames [b·block, (b+1)·block), spans shrink by ``block``
+        pooled = np.pad(cost, ((0, 0), (0, -n % block)), constant_values=np.inf)
+        pooled = pooled.reshape(len(cost), -1, block).min(axis=2)
+        value = _forward(pooled, frames, scales / block, mode)[0].min(1) + SCALE_WEIGHT * np.log(scales) ** 2
+        if np.isfinite(value.min()):
+            i = int(np.argmin(value))
+            scales = scales[max(i - FINE_STEPS, 0):i + FINE_STEPS + 1]
+    total, back = _forward(cost, frames, scales, mode, keep=True)
+    value = total.min(1) + SCALE_WEIGHT * np.log(scales) ** 2
+    if not np.isfinite(value.min()):
         return None
-    frames = [int(np.argmin(total))]
-    for best in reversed(back):
-        frames.insert(0, int(best[frames[0]]))
-    return frames
+    i = int(np.argmin(value))
+    path = [int(np.argmin(total[i]))]
+    for step in reversed(back):
+        path.insert(0, int(step[i, path[0]]))
+    return path
+
+
+def _forward(cost: np.ndarray, frames: list[int], scales: np.ndarray, mode: str, keep: bool = False):
+    """Forward pass of the alignment DP at every scale at once: the final totals (S, N) and,
+    with ``keep``, the back-pointers (one (S, N) array per keyframe pair)."""
+    T, n = cost.shape
+    rows = np.arange(n)
+    total, back = np.repeat(cost[:1], len(scales), axis=0), []
+    for t in range(T - 1):
+        expected = np.maximum(scales * (frames[t + 1] - frames[t]), 1.0)
+        # out of band: the flat cost plus the best earlier (or equal, or any) frame
+        if mode == "any":
+            prev = np.repeat(np.argmin(total, axis=1)[:, None], n, axis=1)
+        elif mode == "nondecreasing":
+            prev = _running_argmin(total)
+        else:
+            prev = np.maximum(_running_argmin(np.pad(total[:, :-1], ((0, 0), (1, 0)), constant_values=np.inf)) - 1, 0)
+        value = np.take_along_axis(total, prev, axis=1) + OUTSIDE_COST
+        if mode == "strict":
+            value[:, 0] = np.inf
+        # in band: span d = r - r' within [floor(e / BAND), ceil(e · BAND)], the exact log-ratio prior
+        low = np.maximum(np.floor(expected / BAND), 1)
+        high = np.minimum(np.ceil(expected * BAND), n - 1)
+        lo, hi = int(low.min()), int(high.max())
+        if lo <= hi:
+            d = np.arange(hi, lo - 1, -1)
+            band = (d >= low[:, None]) & (d <= high[:, None])
+            penalty = np.where(band, TIME_WEIGHT * np.log(d / expected[:, None]) ** 2, OUTSIDE_COST)
+            padded = np.pad(total, ((0, 0), (hi, 0)), constant_values=np.inf)
+            window = np.lib.stride_tricks.sliding_window_view(padded, hi - lo + 1, axis=1)[:, :n]
+            chunk = max(1, CHUNK // (len(scales) * len(d)))  # rows at a time: bounded memory
+            pick = np.concatenate([np.argmin(window[:, r:r + chunk] + penalty[:, None, :], axis=2)
+                                   for r in range(0, n, chunk)], axis=1)
+            source = rows - d[pick]
+            inside = np.take_along_axis(padded, source + hi, axis=1) + np.take_along_axis(penalty, pick, axis=1)
+            better = inside < value
+            value = np.where(better, inside, value)
+            prev = np.where(better, source, prev)
+        total = cost[t + 1] + value
+        if keep:
+            back.append(prev)
+    return total, back
+
+
+def _running_argmin(values: np.ndarray) -> np.ndarray:
+    """Index of the minimum of ``values[:, :r + 1]`` for every row and r (the first one on ties)."""
+    running = np.minimum.accumulate(values, axis=1)
+    # the running minimum changes only where a new minimum appears: carry its index forward
+    is_new = np.pad(running[:, 1:] < running[:, :-1], ((0, 0), (1, 0)), constant_values=True)
+    return np.maximum.accumulate(np.where(is_new, np.arange(values.shape[1]), 0), axis=1)
