@@ -20,11 +20,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import least_squares
 from scipy.stats import qmc
 
 from .model import BodyModel
 from .reward import part_dofs
-from .rotations import frame, normalize
+from .rotations import frame, from_rotvec, normalize
 from .targets import Keyframe, Target
 
 #: limb part -> (effector, upper role, lower role, end role); the remaining roles keep their seed angles
@@ -34,9 +35,15 @@ LIMBS = {
     "left_leg": ("left_foot", "left_thigh", "left_shin", "left_foot"),
     "right_leg": ("right_foot", "right_thigh", "right_shin", "right_foot"),
 }
-#: upper-level parameters: root offset (3, leg lengths), pelvis rotation (3), torso flex/bend/twist (3), radians
+#: the neutral stance (degrees, both sides): arms by the sides, elbows and knees a little bent, the rest 0
+#: (the canonical T-pose); the seed when there is no reference (the paper's μ = 0 baseline) and one more
+#: seed beside the reference's
+NEUTRAL_STANCE = {"upper_arm.elevate": -70.0, "forearm.flex": 20.0, "thigh.flex": 5.0, "shin.flex": 10.0}
+#: upper-level parameters: root offset in the body's heading frame (3, leg lengths), a turn of the pelvis
+#: about the heading frame's axes (3: pitch about left, yaw about up, roll about forward; radians) and the
+#: torso's flex/bend/twist (3, radians, spread over the spine and chest joints)
 UPPER_DIM = 9
-#: default half-ranges of the upper parameters around a seed
+#: half-ranges of the upper parameters sampled around a solved seed (leg lengths, radians)
 UPPER_RANGE = np.array([0.12, 0.10, 0.12, *np.radians([20, 25, 12, 30, 15, 20])])
 
 
@@ -94,99 +101,169 @@ class SimplifiedBody:
 
     # --- upper level ---------------------------------------------------------------
 
+    def heading(self, q: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) the body's heading frames: the rotation about the vertical that takes +Z to
+        the pelvis's forward (from its left-right axis, so a pitched or bent pelvis keeps it)."""
+        left = self.model.compose("pelvis", q[:, self.model.slices["pelvis"]])[:, :, 0]
+        yaw = np.arctan2(-left[:, 2], left[:, 0])
+        return _yaw(yaw)
+
     def apply_upper(self, seed: np.ndarray, params: np.ndarray) -> np.ndarray:
-        """(N, D) postures: ``seed`` (D,) moved by upper parameters (N, 9), clipped to limits."""
+        """(N, D) postures: ``seed`` (D,) moved by upper parameters (N, 9), clipped to limits.
+
+        The root offset and the pelvis turn are taken in the seed's heading
+        frame, so turning a problem about the vertical turns its candidates.
+        """
         m = self.model
         q = np.repeat(seed[None], len(params), axis=0)
-        q[:, :3] += params[:, :3] * m.leg_length
-        q[:, m.slices["pelvis"]] += params[:, 3:6]
+        heading = self.heading(seed[None])[0]
+        q[:, :3] += params[:, :3] @ heading.T * m.leg_length
+        pelvis = m.slices["pelvis"]
+        turn = heading @ from_rotvec(params[:, 3:6]) @ heading.T
+        q[:, pelvis] = m.decompose("pelvis", turn @ m.compose("pelvis", seed[None, pelvis]))
         for r in self.torso_roles:
             q[:, m.slices[r]] += params[:, 6:9] / len(self.torso_roles)
         return np.clip(q, m.lower, m.upper)
 
-    def reach(self, q: np.ndarray, keyframe: Keyframe, pos: np.ndarray | None = None,
-              per_target: bool = False) -> np.ndarray:
-        """How far (file units) targets lie outside their limbs' reach (<= 0: reachable).
-
-        Returns (N,) the worst over targets, or (N, E) per targeted effector
-        with ``per_target``; ``pos``: the postures' FK positions, if computed.
-        """
-        pos = self.model.forward(q)[1] if pos is None else pos
-        columns = []
-        for part, (effector, upper, lower, _) in LIMBS.items():
-            target = keyframe.targets.get(effector)
-            if target is None:
-                continue
-            a, b = self.lengths[part]
-            folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - self.model.spec[lower].upper[0]))
-            d = np.linalg.norm(target.position - pos[:, self.model.joint[upper]], axis=1)
-            columns.append(np.maximum(d - 0.995 * (a + b), 1.005 * folded - d))
-        excess = np.stack(columns, axis=1) if columns else np.full((len(q), 1), -np.inf)
-        return excess if per_target else excess.max(axis=1)
-
-    def fit_seed(self, seed: np.ndarray, keyframe: Keyframe, *, comfort: float = 0.9, extra_cost=None,
-                 rng: np.random.Generator | None = None, samples: int = 96, rounds: int = 3) -> np.ndarray:
-        """Move a seed posture so every targeted limb is comfortably reachable.
-
-        Batched random search over the upper parameters (wide first, then
-        narrower around the best): minimises the squared deviation of each
-        targeted axis from ``comfort`` times its limb length, the squared
-        effector miss joint limits leave (in 1 % of leg length), a small pull
-        towards the seed itself, and ``extra_cost(poses)`` of the postures with
-        their limbs solved (one swivel), e.g. balance. Returns the fitted (D,)
-        posture.
-        """
-        rng = np.random.default_rng(0) if rng is None else rng
-        best, best_cost, scale = np.zeros(UPPER_DIM), np.inf, 4.0
-        for _ in range(rounds):
-            params = best + rng.uniform(-1, 1, (samples, UPPER_DIM)) * UPPER_RANGE * scale
-            params[0] = best
-            q = self.apply_upper(seed, params)
-            cands = self.candidates(q, keyframe, swivels=1)
-            miss = sum(e[:, 0] for e in cands.limb_error.values()) / (0.01 * self.model.leg_length)
-            cost = (self._comfort_cost(cands.world_pos, keyframe, comfort) + miss ** 2
-                    + 0.02 * np.sum((params / UPPER_RANGE) ** 2, axis=1))
-            if extra_cost is not None:
-                cost = cost + extra_cost(cands.poses(dict.fromkeys(LIMBS, 0), self))
-            i = int(np.argmin(cost))
-            if cost[i] < best_cost:
-                best, best_cost = params[i], cost[i]
-            scale /= 3.0
-        return self.apply_upper(seed, best[None])[0]
-
-    def _comfort_cost(self, pos: np.ndarray, keyframe: Keyframe, comfort: float) -> np.ndarray:
-        """(N,) Σ over targeted limbs of (axis length / limb length - comfort)², from FK positions."""
-        cost = np.zeros(len(pos))
-        for part, (effector, upper, _, _) in LIMBS.items():
+    def shells(self, keyframe: Keyframe) -> list[tuple[str, np.ndarray, float, float]]:
+        """Per targeted limb: (part, target position, folded length, straight length), file units."""
+        out = []
+        for part, (effector, _, lower, _) in LIMBS.items():
             target = keyframe.targets.get(effector)
             if target is not None:
                 a, b = self.lengths[part]
-                d = np.linalg.norm(target.position - pos[:, self.model.joint[upper]], axis=1)
-                ratio = np.minimum(d / (a + b), 1.15)  # a target far out of reach pulls no harder
-                cost += (ratio - comfort) ** 2
-        return cost
+                folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - self.model.spec[lower].upper[0]))
+                out.append((part, target.position, folded, a + b))
+        return out
 
-    def upper_candidates(self, seed: np.ndarray, keyframe: Keyframe, count: int, *,
-                         rng_seed: int = 0, scale: float = 1.0) -> np.ndarray:
-        """(U, D) reachable simplified postures around ``seed`` (the seed first).
+    def reach(self, q: np.ndarray, keyframe: Keyframe, pos: np.ndarray | None = None,
+              per_target: bool = False) -> np.ndarray:
+        """How far (file units) targets lie outside their limbs' reachable shells (<= 0: reachable).
 
-        Scrambled Sobol samples of the upper parameters: the first half of
-        the candidates within ``scale * UPPER_RANGE`` (close to the seed), the
-        rest within the whole ``UPPER_RANGE`` (so balance or reach can still
-        pull away from it). Only postures whose targeted axes are all
-        reachable are kept (if too few are, the least overstretched fill up).
+        A limb reaches what lies between its folded (hinge at its limit) and
+        straight lengths from its root (shoulder or hip). Returns (N,) the
+        worst over targets, or (N, E) per targeted effector with
+        ``per_target``; ``pos``: the postures' FK positions, if computed.
         """
+        pos = self.model.forward(q)[1] if pos is None else pos
+        columns = []
+        for part, goal, folded, straight in self.shells(keyframe):
+            d = np.linalg.norm(goal - pos[:, self.model.joint[LIMBS[part][1]]], axis=1)
+            columns.append(np.maximum(d - straight, folded - d))
+        excess = np.stack(columns, axis=1) if columns else np.full((len(q), 1), -np.inf)
+        return excess if per_target else excess.max(axis=1)
+
+    def solve_upper(self, seed: np.ndarray, keyframe: Keyframe, *, margin: float = 0.0,
+                    stay: float = 0.05) -> np.ndarray:
+        """The simplified posture nearest ``seed`` (D,) whose targeted limb axes all lie inside
+        their reachable shells with ``margin`` (a fraction of each limb's straight length);
+        ``seed`` itself when every target is already within reach.
+
+        A small continuous problem (``scipy.optimize.least_squares``, 9
+        parameters, one residual per targeted limb plus ``stay`` times the
+        parameters over ``UPPER_RANGE``): the root moves in the heading frame,
+        the pelvis turns, the torso bends within its limits; the limbs are
+        left to two-bone IK. Only the limb roots (shoulders, hips) move with
+        these parameters, so the residuals use the trunk's own kinematics
+        (``Trunk``), not a whole-body FK. A target no posture brings within
+        reach ends as close as the others allow; the result is returned all
+        the same.
+        """
+        shells = self.shells(keyframe)
+        if not shells:
+            return seed.copy()
+        trunk = Trunk(self, seed)
+        goal = np.array([g for _, g, _, _ in shells])
+        roots = [trunk.index[LIMBS[p][1]] for p, *_ in shells]
+        lo = np.array([f + margin * s for _, _, f, s in shells])
+        hi = np.array([(1 - margin) * s for *_, s in shells])
+        unit = 0.001 * self.model.leg_length
+
+        def residuals(params: np.ndarray) -> np.ndarray:
+            d = np.linalg.norm(goal - trunk.roots(params)[:, roots], axis=-1)
+            return np.concatenate([(np.maximum(d - hi, 0) + np.maximum(lo - d, 0)) / unit,
+                                   stay * params / UPPER_RANGE], axis=1)
+
+        if self.reach(seed[None], keyframe)[0] <= 0:
+            return seed.copy()  # every target already reachable: the seed is kept as it is
+
+        def jacobian(x: np.ndarray) -> np.ndarray:
+            h = 1e-6
+            r = residuals(np.vstack([x, x + h * np.eye(UPPER_DIM)]))
+            return ((r[1:] - r[0]) / h).T
+
+        lower, upper = trunk.bounds()
+        fit = least_squares(lambda x: residuals(x[None])[0], np.clip(0.0, lower, upper), jac=jacobian,
+                            bounds=(lower, upper), x_scale=UPPER_RANGE, max_nfev=30)
+        return self.apply_upper(seed, fit.x[None])[0]
+
+    def upper_candidates(self, seeds: list[np.ndarray], keyframe: Keyframe, count: int, *,
+                         rng_seed: int = 0, scale: float = 0.25) -> np.ndarray:
+        """(U, D) reachable simplified postures: the (solved) ``seeds`` first, then samples around them.
+
+        Scrambled Sobol samples of the upper parameters around each seed in
+        turn, in its heading frame: half of them within ``scale *
+        UPPER_RANGE`` (close to the seeds), the rest within the whole
+        ``UPPER_RANGE`` (so balance or the rewards can still pull away).
+        Only postures whose targeted axes are all reachable are kept (if too
+        few are, the least overstretched fill up). Seeds closer than 1e-9 to
+        an earlier one are dropped.
+        """
+        distinct = []
+        for s in seeds:
+            if all(np.abs(s - d).max() > 1e-9 for d in distinct):
+                distinct.append(s)
+        distinct = distinct[:count]
+        n_samples = count - len(distinct)
+        if n_samples <= 0:
+            return np.stack(distinct)
         sampler = qmc.Sobol(UPPER_DIM, scramble=True, seed=rng_seed)
-        unit = sampler.random_base2(int(np.ceil(np.log2(8 * count)))) * 2 - 1
-        near, wide = unit[: len(unit) // 2] * scale, unit[len(unit) // 2:]
-        out = []
-        near[0] = 0.0
-        for part, n in ((near, count - count // 2), (wide, count // 2)):
-            params = part * UPPER_RANGE
-            q = self.apply_upper(seed, params)
-            excess = self.reach(q, keyframe)
-            out.append(q[np.argsort(np.where(excess <= 0, -1.0, excess), kind="stable")[:n]])
+        unit = sampler.random_base2(int(np.ceil(np.log2(8 * n_samples + 1)))) * 2 - 1
+        out = [np.stack(distinct)]
+        for half, n in ((unit[: len(unit) // 2] * scale, n_samples - n_samples // 2),
+                        (unit[len(unit) // 2:], n_samples // 2)):
+            per_seed = np.array_split(half * UPPER_RANGE, len(distinct))
+            q = np.concatenate([self.apply_upper(s, p) for s, p in zip(distinct, per_seed, strict=True)])
+            # round robin over the seeds, each in Sobol order; reachable first, then least overstretched
+            order = np.concatenate([np.arange(len(p)) for p in per_seed]).argsort(kind="stable")
+            excess = self.reach(q[order], keyframe)
+            out.append(q[order[np.argsort(np.where(excess <= 0, -1.0, excess), kind="stable")[:n]]])
         return np.concatenate(out)
+
+    def neutral(self, keyframe: Keyframe) -> np.ndarray:
+        """(D,) the neutral stance (``NEUTRAL_STANCE``) standing over the keyframe's targets.
+
+        The ankles' midpoint lands on the feet targets' midpoint (one foot:
+        that foot over its target; no feet: the pelvis at the hands' mean),
+        facing away from the right foot's side (the feet's left-right line
+        gives the heading; the hands' if no feet).
+        """
+        m = self.model
+        q = np.zeros(m.dof)
+        for name, value in NEUTRAL_STANCE.items():
+            for side in ("left", "right"):
+                dof = f"{side}_{name}"
+                if dof in m.dof_names:
+                    q[m.dof_names.index(dof)] = np.radians(value)
+        q = np.clip(q, m.lower, m.upper)
+        targets = keyframe.targets
+        lateral = None
+        for left, right in (("left_foot", "right_foot"), ("left_hand", "right_hand")):
+            if left in targets and right in targets:
+                lateral = (targets[left].position - targets[right].position) * [1.0, 0.0, 1.0]
+                break
+        yaw = 0.0 if lateral is None or np.linalg.norm(lateral) == 0 else np.arctan2(-lateral[2], lateral[0])
+        pelvis = m.slices["pelvis"]
+        q[pelvis] = m.decompose("pelvis", _yaw(np.array([yaw])))[0]
+        _, pos = m.forward(q[None])
+        feet = [e for e in ("left_foot", "right_foot") if e in targets]
+        anchors = feet or list(targets)
+        if not anchors:
+            return q
+        have = pos[0, [m.joint[e] for e in anchors]].mean(0) if feet else pos[0, m.joint["pelvis"]]
+        goal = np.mean([targets[e].position for e in anchors], axis=0)
+        q[:3] += goal - have
+        return q
 
     def place(self, q: np.ndarray, keyframe: Keyframe) -> np.ndarray:
         """(D,) pose ``q`` turned about the vertical and moved so its effectors best fit the targets.
@@ -345,6 +422,69 @@ class SimplifiedBody:
         """Positions of ``role``'s DOF within the part's DOF vector."""
         idx = np.arange(self.model.dof)[self.model.slices[role]]
         return np.searchsorted(self.part_index[part], idx)
+
+
+class Trunk:
+    """The simplified model's trunk: where the limb roots (shoulders, hips) go as the upper parameters move.
+
+    Built from one seed posture: each limb root and each torso joint is
+    rigid in the frame of the torso role that carries it (the clavicles keep
+    their seed angles), so moving the root, turning the pelvis and bending
+    the spine and chest moves them exactly as the whole-body FK would, at the
+    cost of three batched rotations.
+    """
+
+    def __init__(self, body: SimplifiedBody, seed: np.ndarray):
+        m = self.model = body.model
+        self.body, self.seed = body, seed
+        frames = m.frames(seed[None])
+        _, pos = m.forward(seed[None])
+        self.heading = body.heading(seed[None])[0]
+        self.pelvis_frame = frames["pelvis"][0]
+        self.chain = [r for r in body.torso_roles]  # spine and chest, parent first
+        self.offset = {r: frames[m.parent[r]][0].T @ (pos[0, m.joint[r]] - pos[0, m.joint[m.parent[r]]])
+                       for r in self.chain}
+        self.limb_roots = [LIMBS[p][1] for p in LIMBS]
+        self.carrier, self.root_offset = {}, {}
+        for role in self.limb_roots:
+            carrier = m.parent[role]
+            while carrier not in ("pelvis", *self.chain):
+                carrier = m.parent[carrier]
+            self.carrier[role] = carrier
+            self.root_offset[role] = frames[carrier][0].T @ (pos[0, m.joint[role]] - pos[0, m.joint[carrier]])
+        self.index = {r: i for i, r in enumerate(self.limb_roots)}
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the upper parameters keeping every torso joint within its limits."""
+        m, n = self.model, len(self.chain)
+        lower = np.array([-np.inf] * 3 + [-np.pi] * 3 + [-np.inf] * 3)
+        upper = -lower
+        for r in self.chain:
+            sl = m.slices[r]
+            lower[6:] = np.maximum(lower[6:], n * (m.lower[sl] - self.seed[sl]))
+            upper[6:] = np.minimum(upper[6:], n * (m.upper[sl] - self.seed[sl]))
+        return np.minimum(lower, 0.0), np.maximum(upper, 0.0)
+
+    def roots(self, params: np.ndarray) -> np.ndarray:
+        """(N, 4, 3) world positions of the limb roots (``index`` order) for upper parameters (N, 9)."""
+        m = self.model
+        h = self.heading
+        pos = {"pelvis": self.seed[:3] + params[:, :3] @ h.T * m.leg_length}
+        frames = {"pelvis": h @ from_rotvec(params[:, 3:6]) @ h.T @ self.pelvis_frame}
+        for r in self.chain:
+            parent = m.parent[r]
+            values = self.seed[m.slices[r]] + params[:, 6:9] / len(self.chain)
+            pos[r] = pos[parent] + frames[parent] @ self.offset[r]
+            frames[r] = frames[parent] @ m.compose(r, values)
+        return np.stack([pos[self.carrier[r]] + frames[self.carrier[r]] @ self.root_offset[r]
+                         for r in self.limb_roots], axis=1)
+
+
+def _yaw(angle: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations by ``angle`` (N,) radians about the vertical (+Y)."""
+    c, s = np.cos(angle), np.sin(angle)
+    z, o = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
 
 
 def supporting_feet(model: BodyModel, keyframe: Keyframe, tolerance: float | None = None) -> list[str]:

@@ -153,7 +153,8 @@ class Generator:
             keyframe, load, m = self.keyframes[t], self.search.settings.load, self.model
             fk = m.forward(q[None])
             dirs = m.link_directions(*fk)
-            flat = {f: dirs[f][0] / np.linalg.norm(dirs[f][0]) for f in supporting_feet(m, keyframe)}
+            support = tuple(supporting_feet(m, keyframe))
+            flat = {f: dirs[f][0] / np.linalg.norm(dirs[f][0]) for f in support}
             min_margin = 0.003 * m.leg_length
             if support_margins(m, q[None], keyframe, load, fk)[0] < 0:  # cheap closed-form fix first
                 q = self.search.body.rebalance(q, keyframe, lambda poses: support_margins(m, poses, keyframe, load),
@@ -162,7 +163,7 @@ class Generator:
             if len(self._refined) > 256:
                 self._refined.clear()
             self._refined[key] = refine(m, q, keyframe, tolerance=self.tolerance, accept=self.accept,
-                                        hold=flat, min_margin=min_margin, fk=fk,
+                                        hold=flat, support=support, min_margin=min_margin, fk=fk,
                                         margin=lambda poses, fk: support_margins(m, poses, keyframe, load, fk))
         return self._refined[key]
 
@@ -206,14 +207,14 @@ class Generator:
         for t, key in enumerate(self.keyframes):
             fk = (rot[t:t + 1], pos[t:t + 1])
             margin = float(support_margins(m, keyframe_q[t][None], key, self.search.settings.load, fk)[0])
-            for name, err in refined[t].errors.items():
-                if err > self.accept:
-                    warnings.append(f"keyframe {key.frame}: {name} target unreachable, missed by "
-                                    f"{err:.4g} units ({err * unit * 1000:.1f} mm)")
+            for name, err in refined[t].out_of_reach.items():
+                warnings.append(f"keyframe {key.frame}: {name} target out of reach, missed by {err:.4g} units "
+                                f"({err * unit * 1000:.1f} mm); the closest reach is used")
             entries.append({
                 "frame": key.frame, "reference_frame": key.reference_frame,
                 "effector_error": refined[t].errors,
                 "effector_error_mm": {n: e * unit * 1000 for n, e in refined[t].errors.items()},
+                "out_of_reach_mm": {n: e * unit * 1000 for n, e in refined[t].out_of_reach.items()},
                 "direction_error_deg": {n: float(np.degrees(a)) for n, a in refined[t].direction_errors.items()},
                 "com": com[t].tolist(), "support_feet": supporting_feet(m, key),
                 "support_margin": margin if np.isfinite(margin) else None, "com_inside_support": margin > 0,

@@ -9,7 +9,7 @@ reports what is still missed; it never chooses among candidates.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -27,9 +27,20 @@ DIRECTION_ROLE = {"left_hand": "left_hand", "right_hand": "right_hand",
 
 @dataclass
 class Refined:
-    q: np.ndarray                 # (D,) polished pose
-    errors: dict[str, float]      # effector -> distance to its target (file units)
-    direction_errors: dict[str, float]  # effector -> angle to its target direction (radians)
+    """A polished keyframe pose.
+
+    Attributes:
+        q: (D,) the pose.
+        errors: effector -> distance to its target (file units).
+        direction_errors: effector -> angle to its target direction (radians).
+        out_of_reach: effector -> distance (file units) of the targets the whole body cannot
+            reach while the other targets are held: ``q`` is then the closest reach.
+    """
+
+    q: np.ndarray
+    errors: dict[str, float]
+    direction_errors: dict[str, float]
+    out_of_reach: dict[str, float] = field(default_factory=dict)
 
 
 def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe, fk=None) -> tuple[dict, dict]:
@@ -48,22 +59,30 @@ def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe, fk=None
 
 def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: float, accept: float | None = None,
            margin=None, min_margin: float = 0.0, hold: dict | None = None, stay: float = 1e-3, fk=None,
-           max_nfev: int = 10) -> Refined:
-    """Polish ``q`` (D,) so targeted effectors land within ``tolerance`` (file units).
+           max_nfev: int = 40, support: tuple[str, ...] = ()) -> Refined:
+    """Polish ``q`` (D,) so every targeted effector lands within ``tolerance`` (file units).
 
-    Residuals: effector position errors over ``tolerance`` (scaled down to a
-    gentle pull for a target out of reach: beyond its straight limb by 5 % of
-    leg length from where ``q`` holds the limb's root; it gets the closest
-    reach without dragging the others), direction errors
-    (unit-vector differences, about the angle in radians, over 0.01), with ``margin`` (a function of (N, D) poses and
-    their FK ``(rot, pos)`` giving the CoM's support margin, file units) the shortfall below
-    ``min_margin`` over 1 % of leg length, for ``hold`` (effector -> unit
-    direction, e.g. a flat supporting foot) the direction error over 0.02,
-    and ``stay`` times the change of
-    every DOF (angles in radians, translation in leg lengths). Bounds are
-    the joint limits. Poses already within ``accept`` (default
-    ``tolerance``; file units) of every target, with the CoM inside the
+    The whole body moves, every DOF within its limits, the root included
+    (``scipy.optimize.least_squares``). Residuals: effector position errors
+    over ``tolerance``; direction errors (unit-vector differences, about
+    the angle in radians) over 0.01; with ``margin`` (a function of (N, D)
+    poses and their FK ``(rot, pos)`` giving the CoM's support margin, file
+    units) the shortfall below ``min_margin`` over 1 % of leg length; for
+    ``hold`` (effector -> unit direction, e.g. a flat supporting foot) the
+    direction error over 0.02; and ``stay`` times the change of every DOF
+    (radians; translation in leg lengths). Poses already within ``accept``
+    (default ``tolerance``) of every target, with the CoM inside the
     support, are returned unchanged.
+
+    Honest about reach: when a target is still missed (beyond ``accept``),
+    it is released to a gentle pull (about a tenth of a held target's at
+    tolerance) so the others are held, and the body is solved again. Targets
+    are released one at a time: hands and raised feet first (the largest
+    miss first), supporting feet (``support``, the body's footing) last, and
+    the first release after which every held target is met is kept. The
+    released targets are then out of reach of the whole body (with the
+    others held): ``out_of_reach`` names them with their closest distance,
+    and ``q`` is that closest reach.
     """
     fk = model.forward(q[None]) if fk is None else fk
     dist, ang = effector_errors(model, q, keyframe, fk)
@@ -74,16 +93,6 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     names = list(keyframe.targets)
     goal = np.array([keyframe.targets[n].position for n in names])
     joints = [model.joint[n] for n in names]
-    # a target beyond its straight limb (by 5 % of leg length) from where ``q`` holds the limb's root is
-    # out of reach: it pulls gently (closest reach) so it does not drag the targets that can be met
-    _, pos0 = fk
-    slack = np.ones((len(names), 1))
-    for i, n in enumerate(names):
-        upper, lower = _LIMB[n]
-        straight = model.rest_length(upper, lower) + model.rest_length(lower, n)
-        beyond = np.linalg.norm(goal[i] - pos0[0, model.joint[upper]]) - straight
-        if beyond > 0.05 * model.leg_length:
-            slack[i] = 0.1 * tolerance / beyond
     directions = {n: keyframe.targets[n].direction for n in names if keyframe.targets[n].direction is not None}
     weights = dict.fromkeys(directions, 0.01)
     for n, d in (hold or {}).items():
@@ -91,31 +100,55 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             directions[n], weights[n] = d, 0.02
     scale = np.ones(model.dof)
     scale[:3] = model.leg_length
-
-    def residuals(x: np.ndarray) -> np.ndarray:
-        xs = np.atleast_2d(x)
-        rot, pos = model.forward(xs)
-        out = [((pos[:, joints] - goal) * slack / tolerance).reshape(len(xs), -1)]
-        if directions:
-            dirs = model.link_directions(rot, pos)
-            for n, goal_dir in directions.items():
-                d = dirs[DIRECTION_ROLE[n]]
-                out.append((d / np.linalg.norm(d, axis=1, keepdims=True) - goal_dir) / weights[n])
-        if margin is not None:
-            short = np.maximum(min_margin - margin(xs, (rot, pos)), 0.0) / (0.01 * model.leg_length)
-            out.append(short[:, None])
-        out.append(stay * (xs - q) / scale)
-        return np.concatenate(out, axis=1)
-
-    def jacobian(x: np.ndarray) -> np.ndarray:
-        h = 1e-6 * scale
-        batch = np.vstack([x, x + np.diag(h)])  # one batched FK for all finite differences
-        r = residuals(batch)
-        return ((r[1:] - r[0]) / h[:, None]).T
-
     lo, hi = model.lower, model.upper
-    x0 = np.clip(q, lo + 1e-9, hi - 1e-9)
-    fit = least_squares(lambda x: residuals(x)[0], x0, jac=jacobian, bounds=(lo, hi), max_nfev=max_nfev,
-                        x_scale=scale)
-    dist, ang = effector_errors(model, fit.x, keyframe)
-    return Refined(fit.x, dist, ang)
+
+    def solve(x0: np.ndarray, slack: np.ndarray) -> np.ndarray:
+        def residuals(x: np.ndarray) -> np.ndarray:
+            xs = np.atleast_2d(x)
+            rot, pos = model.forward(xs)
+            out = [((pos[:, joints] - goal) * slack[:, None] / tolerance).reshape(len(xs), -1)]
+            if directions:
+                dirs = model.link_directions(rot, pos)
+                for n, goal_dir in directions.items():
+                    d = dirs[DIRECTION_ROLE[n]]
+                    out.append((d / np.linalg.norm(d, axis=1, keepdims=True) - goal_dir) / weights[n])
+            if margin is not None:
+                short = np.maximum(min_margin - margin(xs, (rot, pos)), 0.0) / (0.01 * model.leg_length)
+                out.append(short[:, None])
+            out.append(stay * (xs - q) / scale)
+            return np.concatenate(out, axis=1)
+
+        def jacobian(x: np.ndarray) -> np.ndarray:
+            h = 1e-6 * scale
+            r = residuals(np.vstack([x, x + np.diag(h)]))  # one batched FK for all finite differences
+            return ((r[1:] - r[0]) / h[:, None]).T
+
+        fit = least_squares(lambda x: residuals(x)[0], np.clip(x0, lo + 1e-9, hi - 1e-9), jac=jacobian,
+                            bounds=(lo, hi), max_nfev=max_nfev, x_scale=scale)
+        return fit.x
+
+    def misses(x: np.ndarray) -> np.ndarray:
+        _, pos = model.forward(x[None])
+        return np.linalg.norm(pos[0, joints] - goal, axis=1)
+
+    held = np.ones(len(names), bool)
+    x = solve(q, np.ones(len(names)))
+    err = misses(x)
+    while np.any(held & (err > accept)) and held.sum() > 1:
+        missed = np.flatnonzero(held & (err > accept))
+        # release order: hands and raised feet before the footing, the largest miss first
+        order = sorted(missed, key=lambda i: (names[i] in support, -err[i]))
+        tried = []
+        for i in order:
+            trial = held.copy()
+            trial[i] = False
+            x_try = solve(x, np.where(trial, 1.0, 0.1 * tolerance / np.maximum(err, tolerance)))
+            tried.append((trial, x_try, misses(x_try)))
+            if not np.any(trial & (tried[-1][2] > accept)):
+                break
+        else:  # no single release lets the rest be met: release the first and go on
+            tried = tried[:1]
+        held, x, err = tried[-1]
+    dist, ang = effector_errors(model, x, keyframe)
+    out = {n: dist[n] for n in names if dist[n] > accept}
+    return Refined(x, dist, ang, out)

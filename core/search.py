@@ -56,8 +56,8 @@ class Settings:
         balance_weight: weight of B_p.
         balance_scale: softness of B_p, in leg lengths (B_p ≈ 0 this far inside the support polygon).
         load: a load carried at the hands for balance, ``{"mass": kg, "body_mass": kg}``, or None.
-        reference_range: upper candidates around a placed reference sample this fraction of
-            ``hierarchy.UPPER_RANGE`` (the reference is trusted; a neutral seed samples all of it).
+        sample_range: upper candidates are sampled around each solved seed within this fraction
+            of ``hierarchy.UPPER_RANGE``.
         reach_penalty: weight of the squared effector miss (in 1 % of leg length)
             a limb candidate leaves when joint limits stop it.
         k_best: alternatives kept per keyframe.
@@ -75,7 +75,7 @@ class Settings:
     balance_weight: float = 10.0
     balance_scale: float = 0.005
     load: dict | None = None
-    reference_range: float = 0.25
+    sample_range: float = 0.25
     k_best: int = 3
     seed: int = 0
     use_reference_seed: bool = True
@@ -122,6 +122,7 @@ class Search:
         self.parts = part_dofs(model)
         self.torso_index = np.concatenate([np.arange(model.dof)[model.slices["pelvis"]], self.parts["torso"]])
         self._candidates: list[Candidates | None] = [None] * len(keyframes)
+        self._primaries: list[list[np.ndarray] | None] = [None] * len(keyframes)
         self._balance: list[np.ndarray | None] = [None] * len(keyframes)
         self._tables: list[tuple | None] = [None] * (len(keyframes) - 1)
         self.rebuilt = 0  # candidate sets built so far (for tests and benchmarks)
@@ -132,8 +133,11 @@ class Search:
         """Replace keyframe ``t`` (a moved target): invalidates what it touches only."""
         t = range(len(self.keyframes))[t]  # negative indices too; IndexError past the end
         self.keyframes[t] = keyframe
-        self._candidates[t] = self._balance[t] = None
-        for pair in (t - 1, t):
+        self._primaries[t] = None
+        # the neighbours' candidates are seeded from t's solved seeds too
+        for s in range(max(t - 1, 0), min(t + 2, len(self.keyframes))):
+            self._candidates[s] = self._balance[s] = None
+        for pair in range(t - 2, t + 2):
             if 0 <= pair < len(self._tables):
                 self._tables[pair] = None
         self._last = None  # alternatives need a new solve
@@ -172,26 +176,31 @@ class Search:
         st = self.settings
         return st.balance_weight * balance_terms(self.model, poses, key, st.balance_scale, st.load)
 
-    def _seed(self, t: int) -> np.ndarray:
-        """The posture keyframe t's candidates are sampled around.
+    def _primary(self, t: int) -> list[np.ndarray]:
+        """Keyframe t's own solved seed (cached, a list): the reference pose q̂_t placed on the
+        targets when candidates start from it, else (the μ = 0 baseline must not see the reference)
+        the neutral stance placed on them; moved the least so every targeted limb can reach
+        (``SimplifiedBody.solve_upper``)."""
+        if self._primaries[t] is None:
+            key, body = self.keyframes[t], self.body
+            seeds = [body.place(self.reference[t], key) if self.placed else body.neutral(key)]
+            self._primaries[t] = [body.solve_upper(s, key) for s in seeds]
+        return self._primaries[t]
 
-        With a reference: q̂_t placed on the targets (natural already, so not
-        moved further). Without (the μ = 0 baseline must not see it): the
-        character's rest posture standing over its foot targets, fitted so the
-        limbs reach comfortably and the body balances.
-        """
-        m, key = self.model, self.keyframes[t]
-        if self.placed:
-            return self.body.place(self.reference[t], key)
-        seed = m.from_pose(m.rest_world_rot[None], m.rest_world_pos[None])[0]
-        seed[:3], seed[m.slices["pelvis"]] = neutral_placement(m, key)
-        return self.body.fit_seed(seed, key, rng=np.random.default_rng(self.settings.seed + 7919 * t),
-                                  extra_cost=lambda poses: self._balance_cost(poses, key))
+    def _seeds(self, t: int) -> list[np.ndarray]:
+        """Seeds of keyframe t's candidates: its own solved seeds, then the neighbouring keyframes'
+        first solved seed re-solved for t's targets (so a posture can carry over)."""
+        key = self.keyframes[t]
+        seeds = list(self._primary(t))
+        for s in (t - 1, t + 1):
+            if 0 <= s < len(self.keyframes):
+                seeds.append(self.body.solve_upper(self._primary(s)[0], key))
+        return seeds
 
     def _build(self, t: int) -> tuple[Candidates, np.ndarray]:
         key = self.keyframes[t]
-        upper = self.body.upper_candidates(self._seed(t), key, self.settings.upper, rng_seed=self.settings.seed + t,
-                                           scale=self.settings.reference_range if self.placed else 1.0)
+        upper = self.body.upper_candidates(self._seeds(t), key, self.settings.upper, rng_seed=self.settings.seed + t,
+                                           scale=self.settings.sample_range)
         cands = self.body.candidates(upper, key)
         poses = cands.poses({p: v.shape[1] // 2 for p, v in cands.limb_values.items()}, self.body)
         return cands, self._balance_cost(poses, key)
@@ -327,27 +336,6 @@ class Search:
             found.setdefault(int(sol.upper[t]), sol)
         rest = sorted((s for u, s in found.items() if u != int(self.best.upper[t])), key=lambda s: -s.value)
         return [self.best, *rest][:k]
-
-
-def neutral_placement(model: BodyModel, keyframe: Keyframe) -> tuple[np.ndarray, np.ndarray]:
-    """Pelvis position (3,) and rotation DOF (3,) standing over the targets, facing away from
-    the right foot's side (the feet's left-right line gives the heading; hands if no feet)."""
-    targets = keyframe.targets
-    anchor_names = [e for e in ("left_foot", "right_foot") if e in targets] or list(targets)
-    anchor = np.mean([targets[e].position for e in anchor_names], axis=0)
-    rest = model.rest_world_pos
-    ankles = rest[[model.joint["left_foot"], model.joint["right_foot"]]].mean(0)
-    height = rest[model.joint["pelvis"], 1] - ankles[1]  # standing pelvis height above the ankles
-    on_feet = anchor_names[0] in ("left_foot", "right_foot")
-    pos = np.array([anchor[0], anchor[1] + height if on_feet else anchor[1], anchor[2]])
-    rotation = np.zeros(3)
-    for left, right in (("left_foot", "right_foot"), ("left_hand", "right_hand")):
-        if left in targets and right in targets:
-            lateral = targets[left].position - targets[right].position
-            forward = np.cross(lateral, [0.0, 1.0, 0.0])
-            rotation[1] = np.arctan2(forward[0], forward[2])  # yaw: +Z turned onto the heading
-            break
-    return pos, rotation
 
 
 def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, load: dict | None = None,
