@@ -45,9 +45,12 @@ COARSE_FRAMES, FINE_STEPS = 200, 1
 #: Elements of one in-band window block (scales × rows × spans): bounds the DP's scratch memory
 #: (~16 MB of float64) on long clips; a 1305-frame clip with 10 keyframes stays in one block.
 CHUNK = 2_000_000
-#: Tie-break towards s = 1 (the animator's timing as is) per squared ln s, layout-cost units:
-#: tiny, it only decides when layouts cannot (single targets, repeated poses).
-SCALE_WEIGHT = 1e-4
+#: Prior towards s = 1 (the animator's timing in frames, as is) per keyframe pair per ln² s,
+#: layout-cost units. Weak on purpose: frame rates differ (30 fps CMU, 60 fps CC clips, 24 fps
+#: scenes), so s = 1 is no strong guess; 0.0005 only decides between near-equal paces (poses held
+#: still, single targets). 0.005 cost 16 points of within-±5 on the 2-effector 0.7× self-matches
+#: (their layouts differ by only ~0.0003 per keyframe) for no measured gain.
+SCALE_WEIGHT = 0.0005
 
 
 def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframes: list[Keyframe],
@@ -59,7 +62,7 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
     others are chosen by a time alignment of the keyframes to the clip that
     minimises
 
-        Σ_t L(t, R_t) + Σ_t P(R_{t+1} − R_t, s · (F_{t+1} − F_t)) + SCALE_WEIGHT · ln² s
+        Σ_t L(t, R_t) + Σ_t [P(R_{t+1} − R_t, s · (F_{t+1} − F_t)) + SCALE_WEIGHT · ln² s]
 
     over the frames R_t and one global time scale s (clip frames per keyframe
     frame, searched on a log grid S_MIN..S_MAX), F_t = ``keyframe.frame``.
@@ -77,7 +80,9 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
       spacing scaled to the clip), OUTSIDE_COST beyond. So a motion keeps
       its rhythm: keyframes never bunch into one-frame steps to chase
       look-alike frames, and a clip played faster or slower (or containing
-      the motion among others) is matched at its own pace.
+      the motion among others) is matched at its own pace. The scale prior
+      SCALE_WEIGHT · ln² s (weak) keeps the animator's pace when the
+      layouts cannot tell paces apart (poses held still, single targets).
 
     The minimum is exact over frames (a dynamic program per s; in-band spans
     in a vectorised window, the flat out-of-band cost by a running minimum,
@@ -150,17 +155,19 @@ def _align(cost: np.ndarray, frames: list[int], mode: str) -> list[int] | None:
     no path has a finite cost. ``mode``: "strict" (increasing), "nondecreasing" or "any"."""
     n = cost.shape[1]
     scales = _scales(frames, n)
+    prior = (len(frames) - 1) * SCALE_WEIGHT * np.log(scales) ** 2
     block = -(-n // COARSE_FRAMES)
     if block > 1 and len(scales) > 2 * FINE_STEPS + 1:
         # pooled clip: block b stands for frames [b·block, (b+1)·block), spans shrink by ``block``
         pooled = np.pad(cost, ((0, 0), (0, -n % block)), constant_values=np.inf)
         pooled = pooled.reshape(len(cost), -1, block).min(axis=2)
-        value = _forward(pooled, frames, scales / block, mode)[0].min(1) + SCALE_WEIGHT * np.log(scales) ** 2
+        value = _forward(pooled, frames, scales / block, mode)[0].min(1) + prior
         if np.isfinite(value.min()):
             i = int(np.argmin(value))
-            scales = scales[max(i - FINE_STEPS, 0):i + FINE_STEPS + 1]
+            keep = slice(max(i - FINE_STEPS, 0), i + FINE_STEPS + 1)
+            scales, prior = scales[keep], prior[keep]
     total, back = _forward(cost, frames, scales, mode, keep=True)
-    value = total.min(1) + SCALE_WEIGHT * np.log(scales) ** 2
+    value = total.min(1) + prior
     if not np.isfinite(value.min()):
         return None
     i = int(np.argmin(value))

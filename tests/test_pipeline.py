@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import json
 from dataclasses import replace
 
@@ -10,15 +9,11 @@ import numpy as np
 import pytest
 
 from core.pipeline import Generator, Options
-from core.reference import suggest_reference_frames
 from core.rotations import normalize
 from core.targets import EFFECTORS, Keyframe, Target, TargetsError, load_targets, parse_targets
 
 from . import dev_problem
 from .dev_problem import REF_FRAMES, TRUTH_FRAMES, UNIT
-
-#: suggest_reference_frames on the dev problem without reference frames: measured [0, 11, 24, 41, 58, 66, 96]
-SUGGEST_WINDOW = 6
 
 
 def options(**kw) -> Options:
@@ -174,32 +169,6 @@ def test_move_target_equals_a_fresh_generator(dev):
         gen.move_target(3, "left_elbow", position)
 
 
-def test_suggest_reference_frames_on_the_dev_problem(dev):
-    char, qref = dev["char"], dev["qref"]
-    frames = suggest_reference_frames(char, qref, dev["keys"](False))
-    assert len(frames) == len(TRUTH_FRAMES)
-    assert all(0 <= f < len(qref) for f in frames)
-    assert all(a <= b for a, b in itertools.pairwise(frames))
-    near = [abs(f - r) <= SUGGEST_WINDOW for f, r in zip(frames, REF_FRAMES, strict=True)]
-    assert sum(near) >= len(frames) - 1, frames
-    assert max(abs(f - r) for f, r in zip(frames, REF_FRAMES, strict=True)) <= 2 * SUGGEST_WINDOW, frames
-    # keyframes naming a reference frame keep it
-    keys = dev["keys"](False)
-    keys[3] = replace(keys[3], reference_frame=50)
-    frames = suggest_reference_frames(char, qref, keys)
-    assert frames[3] == 50
-    assert all(a <= b for a, b in itertools.pairwise(frames))
-
-
-def test_suggest_reference_frames_stay_in_time_order(dev):
-    # keyframes in reverse motion order: the best match per keyframe would go backwards
-    char, qref = dev["char"], dev["qref"]
-    keys = dev["keys"](False)
-    reversed_keys = [Keyframe(k.frame, r.targets) for k, r in zip(keys, keys[::-1], strict=True)]
-    frames = suggest_reference_frames(char, qref, reversed_keys)
-    assert all(a <= b for a, b in itertools.pairwise(frames)), frames
-
-
 # --- TARGETS.json ---------------------------------------------------------------------------
 
 def targets_json(**override):
@@ -269,14 +238,6 @@ def test_move_target_with_suggested_reference_frames_equals_a_fresh_generator(de
     np.testing.assert_allclose(moved.keyframe_q, fresh.keyframe_q, atol=1e-6, rtol=0)  # LSQ: BLAS may differ in last bits
 
 
-def test_a_given_reference_frame_is_kept_without_targets(dev):
-    keys = dev["keys"]()
-    keys[2] = Keyframe(keys[2].frame, {}, 5)
-    frames = suggest_reference_frames(dev["char"], dev["qref"], [replace(k, reference_frame=None) if i != 2 else k
-                                                                   for i, k in enumerate(keys)])
-    assert frames[2] == 5 and frames == sorted(frames)
-
-
 @pytest.mark.parametrize("feet", [("left_foot",), ("right_foot",), ("left_foot", "right_foot")])
 def test_neutral_seed_stands_over_any_supporting_foot(dev, feet):
     from core.search import neutral_placement
@@ -285,14 +246,3 @@ def test_neutral_seed_stands_over_any_supporting_foot(dev, feet):
     pelvis, _ = neutral_placement(char, Keyframe(0, {e: key.targets[e] for e in feet}))
     lowest = min(key.targets[e].position[1] for e in feet)
     assert pelvis[1] - lowest > 0.8 * char.leg_length  # standing height, not at the ankles
-
-
-def test_suggested_reference_frames_strictly_increase(dev):
-    """Two keyframes with the same targets still get different reference frames (μ is not zeroed)."""
-    keys = dev["keys"](False)
-    keys[4] = replace(keys[3], frame=keys[4].frame)
-    frames = suggest_reference_frames(dev["char"], dev["qref"], keys)
-    assert all(b > a for a, b in itertools.pairwise(frames))
-    # and a clip too short for that falls back to non-decreasing frames
-    short = suggest_reference_frames(dev["char"], dev["qref"][:5], keys)
-    assert short == sorted(short) and len(set(short)) <= 5

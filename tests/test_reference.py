@@ -1,0 +1,246 @@
+"""Reference-frame suggestion (core.reference) on real clips: the dev problem, self-matches with a
+known truth (resampled in time, turned and moved), the long playground clip, and the fallbacks."""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core import reference
+from core.bvh import read_bvh
+from core.cli import character_model
+from core.reference import suggest_reference_frames
+from core.retarget import retarget
+from core.targets import EFFECTORS, Keyframe, Target
+
+from . import dev_problem
+from .dev_problem import REF_FRAMES, TRUTH_FRAMES
+
+PLAYGROUND = "cmu_001_08_playground_climb_sit_dangle_lower_to_ground_ccbase_60fps.bvh"
+#: suggest_reference_frames on the dev problem (115_10 targets, 115_02 reference), measured:
+#: [0, 12, 23, 40, 54, 70, 94] against the hand-picked REF_FRAMES [0, 12, 24, 40, 56, 72, 90]
+#: (errors 0 0 1 0 2 2 4; the old centroid-only cost gave [0, 11, 24, 41, 58, 66, 96]).
+DEV_MAX_ERROR, DEV_MEAN_ERROR = 6, 2.5
+
+
+@pytest.fixture(scope="module")
+def dev(shared_data):
+    problem = dev_problem.load(shared_data)
+    return {"char": problem.char, "qref": problem.qref, "keys": problem.keys,
+            "pos": problem.char.forward(problem.qref)[1]}
+
+
+@functools.cache
+def self_clip(path: Path):
+    """(model, q retargeted onto itself, the BVH's own FK positions) of one clip."""
+    clip = read_bvh(path)
+    model = character_model(clip)[0]
+    return model, retarget(clip.to_motion(), model, model).q, clip.to_motion().world()[1]
+
+
+def yaw(degrees: float) -> np.ndarray:
+    a = np.radians(degrees)
+    return np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+
+
+def moved(keys: list[Keyframe], degrees: float, shift) -> list[Keyframe]:
+    """The keyframes with every target turned about the vertical through the origin and moved."""
+    turn = yaw(degrees)
+    return [replace(k, targets={e: Target(turn @ x.position + shift) for e, x in k.targets.items()}) for k in keys]
+
+
+def self_match(path: Path, speed: float, degrees: float, count: int, seed: int = 0, effectors=EFFECTORS):
+    """A problem with a known answer: keyframes at ``count`` frames of a clip (targets = its own
+    wrists/ankles, turned and moved), reference = the clip retargeted onto itself, played at
+    ``speed`` (nearest frame). Returns (model, reference q, keyframes, true reference frames)."""
+    model, q, pos = self_clip(path)
+    n = len(q)
+    shown = np.clip(np.round(np.arange(int((n - 1) / speed) + 1) * speed), 0, n - 1).astype(int)
+    rng = np.random.default_rng(seed)
+    step = (n - 1) / (count - 1)
+    frames = sorted(set(np.clip(np.round(np.linspace(0, n - 1, count) + rng.uniform(-0.3, 0.3, count) * step),
+                                0, n - 1).astype(int).tolist()))
+    keys = [Keyframe(f, {e: Target(pos[f, model.joint[e]]) for e in effectors}) for f in frames]
+    keys = moved(keys, degrees, np.array([2.5, 0.3, -1.5]) * model.leg_length)
+    truth = [min(round(f / speed), len(shown) - 1) for f in frames]
+    return model, q[shown], keys, truth
+
+
+def increasing(frames) -> bool:
+    return all(b > a for a, b in itertools.pairwise(frames))
+
+
+# --- the dev problem -----------------------------------------------------------------------
+
+def test_dev_problem_is_close_to_the_hand_picked_frames(dev):
+    frames = suggest_reference_frames(dev["char"], dev["qref"], dev["keys"](False))
+    assert len(frames) == len(TRUTH_FRAMES) and increasing(frames)
+    errors = [abs(f - r) for f, r in zip(frames, REF_FRAMES, strict=True)]
+    assert max(errors) <= DEV_MAX_ERROR, frames
+    assert np.mean(errors) <= DEV_MEAN_ERROR, frames
+    # the FK passed in is the FK computed inside
+    assert suggest_reference_frames(dev["char"], dev["qref"], dev["keys"](False), dev["pos"]) == frames
+
+
+def test_given_frames_are_kept_and_the_rest_stay_in_order(dev):
+    char, qref = dev["char"], dev["qref"]
+    keys = dev["keys"](False)
+    keys[3] = replace(keys[3], reference_frame=50)
+    frames = suggest_reference_frames(char, qref, keys)
+    assert frames[3] == 50 and increasing(frames)
+    keys[0], keys[6] = replace(keys[0], reference_frame=5), replace(keys[6], reference_frame=80)
+    frames = suggest_reference_frames(char, qref, keys)
+    assert (frames[0], frames[3], frames[6]) == (5, 50, 80) and increasing(frames)
+    # given frames out of order are still kept (the others fill in as well as they can)
+    keys[3] = replace(keys[3], reference_frame=90)
+    frames = suggest_reference_frames(char, qref, keys)
+    assert (frames[0], frames[3], frames[6]) == (5, 90, 80)
+
+
+def test_frames_stay_in_time_order_for_reversed_targets(dev):
+    # keyframes in reverse motion order: the best match per keyframe would go backwards
+    keys = dev["keys"](False)
+    reversed_keys = [Keyframe(k.frame, r.targets) for k, r in zip(keys, keys[::-1], strict=True)]
+    assert increasing(suggest_reference_frames(dev["char"], dev["qref"], reversed_keys))
+
+
+def test_a_given_reference_frame_is_kept_without_targets(dev):
+    keys = dev["keys"](False)
+    keys[2] = Keyframe(keys[2].frame, {}, 5)
+    frames = suggest_reference_frames(dev["char"], dev["qref"], keys)
+    assert frames[2] == 5 and increasing(frames)
+
+
+def test_frames_strictly_increase_and_a_short_clip_falls_back(dev):
+    """Two keyframes with the same targets still get different reference frames (μ is not zeroed)."""
+    keys = dev["keys"](False)
+    keys[4] = replace(keys[3], frame=keys[4].frame)
+    assert increasing(suggest_reference_frames(dev["char"], dev["qref"], keys))
+    # a clip too short for increasing frames: non-decreasing ones, every frame used
+    for length in (5, 3, 1):
+        short = suggest_reference_frames(dev["char"], dev["qref"][:length], keys)
+        assert short == sorted(short) and set(short) == set(range(length)), (length, short)
+    # exactly as many frames as keyframes: the only increasing choice
+    assert suggest_reference_frames(dev["char"], dev["qref"][:7], keys) == list(range(7))
+
+
+def test_out_of_range_given_frame_is_an_error(dev):
+    keys = dev["keys"](False)
+    keys[1] = replace(keys[1], reference_frame=len(dev["qref"]))
+    with pytest.raises(ValueError, match=r"keyframe 1 \(frame 11\): reference frame 100 is outside"):
+        suggest_reference_frames(dev["char"], dev["qref"], keys)
+
+
+def test_forward_kinematics_only_when_a_frame_is_suggested_from_a_layout(dev, monkeypatch):
+    char, qref = dev["char"], dev["qref"]
+
+    def no_fk(q):
+        raise AssertionError("FK computed")
+
+    monkeypatch.setattr(char, "forward", no_fk)
+    assert suggest_reference_frames(char, qref, dev["keys"](True)) == REF_FRAMES
+    # one target per keyframe: no layout, the timing alone spreads the frames
+    single = [Keyframe(k.frame, {"right_hand": k.targets["right_hand"]}) for k in dev["keys"](False)]
+    frames = suggest_reference_frames(char, qref, single)
+    assert increasing(frames)
+    steps = np.diff(frames) / np.diff(TRUTH_FRAMES)
+    assert steps.max() / steps.min() < 1.5, frames  # the animator's spacing, scaled
+    monkeypatch.undo()
+    assert suggest_reference_frames(char, qref, single) == frames
+
+
+# --- heading invariance ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("degrees", [90, 180, -37])
+@pytest.mark.parametrize("effectors", [EFFECTORS, ("left_hand", "right_hand", "right_foot"),
+                                       ("right_hand", "left_foot"), ("left_foot", "right_foot")])
+def test_turning_and_moving_the_targets_gives_the_same_frames(dev, degrees, effectors):
+    char, qref, pos = dev["char"], dev["qref"], dev["pos"]
+    keys = [replace(k, targets={e: k.targets[e] for e in effectors}) for k in dev["keys"](False)]
+    frames = suggest_reference_frames(char, qref, keys, pos)
+    shift = np.array([3.0, 0.5, -2.0]) * char.leg_length
+    assert suggest_reference_frames(char, qref, moved(keys, degrees, shift), pos) == frames
+    # turning and moving the reference instead (its FK) changes nothing either
+    turned = pos @ yaw(degrees).T - shift
+    assert suggest_reference_frames(char, qref, keys, turned) == frames
+
+
+def test_turned_targets_find_the_true_frames(shared_data):
+    """The old world-axes cost lost the truth when the targets were turned (12-20 % within ±5)."""
+    for degrees in (0, 90, 180):
+        _, qref, keys, truth = self_match(shared_data / "cmu_115_02_pickup_box_bend_waist_30fps.bvh", 1.0, degrees, 7)
+        model = self_clip(shared_data / "cmu_115_02_pickup_box_bend_waist_30fps.bvh")[0]
+        frames = suggest_reference_frames(model, qref, keys)
+        assert max(abs(f - t) for f, t in zip(frames, truth, strict=True)) <= 1, (degrees, frames, truth)
+
+
+# --- timing: no bunching, accuracy on resampled self-matches ----------------------------------
+
+@pytest.fixture(scope="module")
+def playground(shared_data, dev):
+    """The 1305-frame playground clip retargeted onto the dev character."""
+    clip = read_bvh(shared_data / PLAYGROUND)
+    q = retarget(clip.to_motion(), character_model(clip)[0], dev["char"]).q
+    return q, dev["char"].forward(q)[1]
+
+
+def test_no_bunching_on_the_playground_clip(dev, playground):
+    """Dev targets against a long clip of other motions: the old cost gave [818, 819, 820, 970, 971,
+    972, 1097]. Nothing there is a box pickup, so the pace is weakly determined (measured
+    [432, 436, 439, 443, 447, 452, 458]: s ≈ 0.3, steps of 3-6 frames), but it is one pace."""
+    q, pos = playground
+    frames = suggest_reference_frames(dev["char"], q, dev["keys"](False), pos)
+    assert increasing(frames) and min(np.diff(frames)) >= 2, frames
+    ratio = np.diff(frames) / np.diff(TRUTH_FRAMES)
+    assert ratio.max() / ratio.min() < reference.BAND, frames
+
+
+@pytest.mark.parametrize(("speed", "degrees"), [(0.7, 90), (1.4, 180)])
+def test_no_bunching_on_a_resampled_clip(shared_data, speed, degrees):
+    model, qref, keys, truth = self_match(shared_data / PLAYGROUND, speed, degrees, 10, seed=3)
+    frames = suggest_reference_frames(model, qref, keys)
+    ratio = np.diff(frames) / np.diff([k.frame for k in keys])
+    assert np.all(np.abs(np.log(ratio * speed)) < np.log(1.2)), (frames, truth)  # the clip's own pace
+    assert max(abs(f - t) for f, t in zip(frames, truth, strict=True)) <= 5, (frames, truth)
+
+
+#: (clip, speed, yaw°) self-matches with 5, 7 and 10 keyframes (22 keyframes each); within ±5
+#: measured 22/22 on each (scripts/evaluate_suggestion.py: 97.8 % over every clip and variant,
+#: the misses on near-static stretches whose frames all look alike).
+SELF_MATCHES = [
+    ("cmu_115_02_pickup_box_bend_waist_30fps.bvh", 1.4, 90),
+    ("cmu_002_01_walk_ccbase_60fps.bvh", 0.7, 180),
+    ("cmu_006_15_basketball_dribble_shoot_ccbase_60fps.bvh", 1.4, 180),
+    ("cmu_002_04_jump_balance_ccbase_60fps.bvh", 0.7, 90),
+]
+SELF_MATCH_FLOOR = 0.85
+
+
+@pytest.mark.parametrize(("name", "speed", "degrees"), SELF_MATCHES)
+def test_resampled_self_match_accuracy(shared_data, name, speed, degrees):
+    errors = []
+    for count in (5, 7, 10):
+        model, qref, keys, truth = self_match(shared_data / name, speed, degrees, count, seed=count)
+        frames = suggest_reference_frames(model, qref, keys)
+        assert increasing(frames)
+        errors += [abs(f - t) for f, t in zip(frames, truth, strict=True)]
+    assert np.mean(np.array(errors) <= 5) >= SELF_MATCH_FLOOR, errors
+
+
+def test_ten_keyframes_on_the_long_clip_are_fast(shared_data):
+    model, qref, keys, _ = self_match(shared_data / PLAYGROUND, 1.0, 90, 10)
+    pos = model.forward(qref)[1]
+    best = min(_timed(lambda: suggest_reference_frames(model, qref, keys, pos)) for _ in range(3))
+    assert best < 0.1  # measured ~0.03 s (CPU time: other work on a shared machine does not count)
+
+
+def _timed(call) -> float:
+    start = time.process_time()
+    call()
+    return time.process_time() - start
