@@ -20,30 +20,36 @@ from .targets import Keyframe
 
 #: Weight of the timing prior per keyframe pair, in layout-cost units (mean squared effector
 #: distance in leg lengths²) per squared log span ratio. 0.05: a span 35 % off the scaled
-#: animator's span (ln ratio 0.3) costs 0.0045, as much as a layout ~7 % of a leg length (~6 cm)
-#: off on every effector: enough to break ties between look-alike frames and to keep a repeated
-#: pose from pulling two keyframes together, small next to a real pose difference (≥ 0.05).
+#: animator's span (ln ratio 0.3) costs 0.0045, as much as every effector ~7 % of a leg length
+#: (~6 cm) further off. Layout costs on the dev problem: ~0.001 at the best frames, 0.01–0.1 at
+#: the median frame, so the prior breaks ties between look-alike frames and leaves real pose
+#: differences to the layout. At 0.02 and below the dev targets bunched on the playground clip
+#: (steps of 3–5 frames for 10–15 keyframe frames among far-apart ones); 0.02–0.1 measure the
+#: same on the self-match sweep (97.7–98.0 % within ±5).
 TIME_WEIGHT = 0.05
 #: Spans within [e / BAND, e · BAND] of the expected span e pay the exact log-ratio prior
-#: (unitless ratio). 2: real takes of one motion differ in local timing by up to ~±30 % (ln 0.26,
-#: dev problem: 0.86–1.33 × the global scale), well inside the band.
+#: (unitless ratio). 2: takes of one motion differ in local timing by ~±20 % around the global
+#: scale (dev problem: the hand-picked 115_02 spans are 0.86–1.33 × the 115_10 keyframe spans,
+#: around s ≈ 1.1), well inside; the band's width sets the DP's cost (≈ 1.5 e spans per frame).
 BAND = 2.0
-#: Flat cost (layout-cost units) of a span outside the band: 4 × the prior at the band edge, so a
-#: one-frame step where ~50 frames are expected costs 0.38, more than a clearly different pose.
-#: Flat, so the DP's out-of-band transition is a running minimum (linear in the clip length).
+#: Flat cost (layout-cost units) of a span outside the band: 4 × the prior at the band edge
+#: (0.096, as much as every effector ~30 % of a leg length off), so squeezing keyframes into
+#: one-frame steps must buy a large layout gain. Flat, so the DP's out-of-band transition is a
+#: running minimum (linear in the clip length).
 OUTSIDE_COST = 4 * TIME_WEIGHT * np.log(BAND) ** 2
 #: Searched global time scales s (clip frames per keyframe frame): log-spaced from S_MIN to
-#: S_MAX in steps of S_STEP. 1/4–8 covers 24 fps keys on a 120 fps clip (5×) at half speed down
-#: to a 30 fps clip played 4× faster than the keys; the step (10 %) costs ≤ TIME_WEIGHT · 0.05²
-#: per pair in mis-scaled spans, negligible.
+#: S_MAX in steps of S_STEP (and no further than spreads the keyframes over the clip). 1/4–8
+#: covers 24 fps keys on a 120 fps clip (5×) at 0.6× speed down to 60 fps keys on a 30 fps clip
+#: played 2× faster; a 10 % step mis-scales spans by ≤ 5 %, ≤ TIME_WEIGHT · 0.05² per pair.
 S_MIN, S_MAX, S_STEP = 0.25, 8.0, 1.1
 #: The scale search runs on the clip pooled to at most COARSE_FRAMES frames (each pooled frame
-#: keeps its block's best layout; frames, unitless); only the best scale and its neighbours
-#: (± FINE_STEPS grid steps) are aligned at full resolution. 200 frames is ≥ 3 s of any clip here
-#: at the pooled rate, and keeps the search ~10× cheaper on the 1305-frame playground clip.
+#: keeps its block's best layout), then only the best scale ± FINE_STEPS grid steps are aligned at
+#: full resolution. Measured on the sweep: the same within-±5 as searching every scale at full
+#: resolution (97.8 %) at a quarter of the time on the 1305-frame clip (107 -> 28 ms, 5-10
+#: keyframes); FINE_STEPS = 0 lost 0.4 points.
 COARSE_FRAMES, FINE_STEPS = 200, 1
 #: Elements of one in-band window block (scales × rows × spans): bounds the DP's scratch memory
-#: (~16 MB of float64) on long clips; a 1305-frame clip with 10 keyframes stays in one block.
+#: (16 MB of float64) on long clips; a 1305-frame clip with 10 keyframes stays in one block.
 CHUNK = 2_000_000
 #: Prior towards s = 1 (the animator's timing in frames, as is) per keyframe pair per ln² s,
 #: layout-cost units. Weak on purpose: frame rates differ (30 fps CMU, 60 fps CC clips, 24 fps
@@ -84,9 +90,11 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
       SCALE_WEIGHT · ln² s (weak) keeps the animator's pace when the
       layouts cannot tell paces apart (poses held still, single targets).
 
-    The minimum is exact over frames (a dynamic program per s; in-band spans
-    in a vectorised window, the flat out-of-band cost by a running minimum,
-    so a keyframe pair costs O(N · e) for an N-frame clip). Frames strictly
+    For each s the minimum is exact over frames (a dynamic program: in-band
+    spans in a vectorised window, the flat out-of-band cost by a running
+    minimum, so a keyframe pair costs O(N · e) for an N-frame clip); the
+    scale itself is chosen on the clip pooled to COARSE_FRAMES frames, then
+    refined at full resolution among its grid neighbours. Frames strictly
     increase (two keyframes never share a reference frame, so μ is never zero
     by accident); non-decreasing if the given frames or a short clip leave no
     increasing choice, and in any order only if the given frames themselves

@@ -17,8 +17,8 @@ the clip only roughly; the truth is the reference frame showing the
 keyframe's frame).
 
 Per clip and variant: the share of keyframes whose suggested frame is within
-±5 reference frames of the truth, the median |error| (frames) and the time of
-one call (median, ms; the reference FK given, as the pipeline does).
+±5 reference frames of the truth, the median |error| (frames) and the CPU time
+of one call (median, ms; the reference FK given, as the pipeline does).
 ``--baseline REV`` (default: the commit before the heading/timing rework) runs
 that revision's ``core/reference.py`` the same way, so before and after sit
 in one report.
@@ -132,9 +132,9 @@ def clip_rows(path: Path, impls: dict, seed: int) -> list[dict]:
         for name, impl in impls.items():
             errors, times = [], []
             for keys, truth in problems:
-                start = time.perf_counter()
+                start = time.process_time()  # CPU time: a busy shared machine does not count
                 got = impl.suggest_reference_frames(model, ref_q, keys, ref_pos)
-                times.append(time.perf_counter() - start)
+                times.append(time.process_time() - start)
                 errors += [abs(g - t) for g, t in zip(got, truth, strict=True)]
             errors = np.array(errors)
             rows.append({"clip": path.name, "variant": label, "impl": name, "n": len(errors),
@@ -142,6 +142,42 @@ def clip_rows(path: Path, impls: dict, seed: int) -> list[dict]:
                          "ms": 1000 * float(np.median(times)), "max_ms": 1000 * float(np.max(times)),
                          "frames": len(ref_q)})
     return rows
+
+
+DEV_TRUTH, DEV_REF = "cmu_115_10_pickup_box_bend_waist_30fps.bvh", "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
+DEV_FRAMES = [0, 11, 21, 36, 48, 63, 84]      # 115_10 keyframes (tests/dev_problem.py)
+DEV_PICKED = [0, 12, 24, 40, 56, 72, 90]      # the same phases in 115_02, picked by hand
+PLAYGROUND = "cmu_001_08_playground_climb_sit_dangle_lower_to_ground_ccbase_60fps.bvh"
+
+
+def cross_take(data: Path, impls: dict) -> list[str]:
+    """The dev problem (115_10 targets, 115_02 reference) against the hand-picked frames, and the same
+    targets against the long playground clip (no true frames there: the spacing is what counts)."""
+    truth_clip = read_bvh(data / DEV_TRUTH)
+    char = character_model(truth_clip)[0]
+    pos = truth_clip.to_motion().world()[1]
+    keys = [Keyframe(f, {e: Target(pos[f, char.joint[e]]) for e in EFFECTORS}) for f in DEV_FRAMES]
+    intro = (f"Dev problem: 115_10 keyframes {DEV_FRAMES} against 115_02 (hand-picked {DEV_PICKED}); "
+             "the same targets against the 1305-frame playground clip (no such motion there; "
+             "spans = clip frames between consecutive suggestions, keyframe spans "
+             f"{np.diff(DEV_FRAMES).tolist()}). No frame of the playground is a box pickup, so its summed "
+             "cost is nearly flat in the time scale (0.32-0.36 over s = 0.3-1.4): the chosen pace moves "
+             "with small changes of the retargeted clip (s = 1.2, [1180, ..., 1286], and s = 0.3, "
+             "[432, ..., 458], were both measured while core.retarget was being edited); what holds is one "
+             "pace, no one-frame steps.")
+    lines = ["", "## Another take, another motion", "", intro, "",
+             "| implementation | 115_02 frames | |error| vs hand-picked | playground frames | playground spans |",
+             "|---|---|---|---|---|"]
+    refs = {}
+    for name in (DEV_REF, PLAYGROUND):
+        clip = read_bvh(data / name)
+        refs[name] = retarget(clip.to_motion(), character_model(clip)[0], char).q
+    for label, impl in impls.items():
+        dev = impl.suggest_reference_frames(char, refs[DEV_REF], keys)
+        play = impl.suggest_reference_frames(char, refs[PLAYGROUND], keys)
+        errors = [abs(a - b) for a, b in zip(dev, DEV_PICKED, strict=True)]
+        lines.append(f"| {label} | {dev} | {errors} | {play} | {np.diff(play).tolist()} |")
+    return lines
 
 
 def short(name: str) -> str:
@@ -152,8 +188,8 @@ def short(name: str) -> str:
 def report(rows: list[dict], impls: list[str]) -> str:
     intro = ("Produced by `python scripts/evaluate_suggestion.py` (see its docstring for the protocol). "
              f"Within = share of keyframes suggested within ±{WINDOW} reference frames of the true frame; "
-             "median = median |error| in reference frames; ms = median time of one call "
-             "(reference FK given).")
+             "median = median |error| in reference frames; ms = median CPU time of one call "
+             "(reference FK given), over the 3 draws (5, 7, 10 keyframes).")
     lines = ["# Reference-frame suggestion: accuracy where the truth is known", "", intro, ""]
     lines += ["## Overall", "", "| implementation | keyframes | within ±5 | median |error| | median ms | max ms |",
               "|---|---|---|---|---|---|"]
@@ -202,7 +238,7 @@ def main(argv=None) -> int:
         shares = {i: [(r["within"], r["n"]) for r in clip if r["impl"] == i] for i in impls}
         summary = ", ".join(f"{i}: {100 * sum(w for w, _ in v) / sum(n for _, n in v):.0f} %" for i, v in shares.items())
         print(f"{path.name}: {summary} ({time.perf_counter() - start:.1f} s)", flush=True)
-    text = report(rows, list(impls))
+    text = report(rows, list(impls)) + "\n".join(cross_take(args.data, impls)) + "\n"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)
     print(text)

@@ -193,7 +193,8 @@ def playground(shared_data, dev):
 def test_no_bunching_on_the_playground_clip(dev, playground):
     """Dev targets against a long clip of other motions: the old cost gave [818, 819, 820, 970, 971,
     972, 1097]. Nothing there is a box pickup, so the pace is weakly determined (measured
-    [432, 436, 439, 443, 447, 452, 458]: s ≈ 0.3, steps of 3-6 frames), but it is one pace."""
+    [432, 436, 439, 443, 447, 452, 458], s ≈ 0.3, and [1180, 1192, ..., 1286], s ≈ 1.2, on two
+    states of the retargeting code), but it is one pace, without one-frame steps."""
     q, pos = playground
     frames = suggest_reference_frames(dev["char"], q, dev["keys"](False), pos)
     assert increasing(frames) and min(np.diff(frames)) >= 2, frames
