@@ -12,7 +12,33 @@ Conventions:
 * Rotation channels compose as intrinsic rotations in file order:
   ``Zrotation Yrotation Xrotation`` gives ``Rz @ Ry @ Rx``.
 * Position channels, on any joint and wherever they sit in its channel list,
-  are a translation in the parent's frame added to the OFFSET.
+  are read one of two ways, per joint (``BvhClip.position_mode``):
+
+  - ``"add"``: a translation in the parent's frame added to the OFFSET
+    (joint position = OFFSET + values; e.g. the CC base root, OFFSET y ≈ 105,
+    Yposition ≈ 40: the hips stand at ≈ 145);
+  - ``"replace"``: the values *are* the joint's position in the parent's frame
+    on their axes, instead of the OFFSET (axes without a channel keep the
+    OFFSET); e.g. files with position channels on every joint, whose values
+    equal the OFFSET in every frame. Blender's importer reads every position
+    channel this way (and puts 0 on axes without a channel).
+
+  The file does not say which. ``position_channels="auto"`` (the default)
+  decides per joint from the data (:func:`detect_position_modes`): the reading
+  under which the joint comes nearer its rest position. Along the OFFSET ``o``
+  (the only direction in which the readings differ) the joint's translation is
+  ``a`` under "add" and ``a - |o|`` under "replace", ``a`` = values · o/|o|;
+  each reading is scored by the 10th percentile over frames of the absolute
+  translation (how near rest the joint gets in its most rest-like tenth of the
+  clip: a constant value equal to the OFFSET scores 0 for "replace"; a CC root
+  whose Yposition returns near 0 now and then, when the actor stands, scores
+  ≈ 0 for "add", even in a clip that climbs far above it), and the lower score
+  wins; a tie, such as a
+  joint whose OFFSET is zero on its position axes (both readings agree), or
+  a clip without frames, gives "replace". The pose translation
+  (``Motion.translations``) is the values under "add" and values − OFFSET
+  under "replace"; writing turns it back the same way, so a file keeps its
+  own convention.
 * Several ROOTs are allowed; their channels follow each other in file order.
 * Keywords are case-insensitive; tabs, spaces, CRLF and blank lines are fine.
   Each frame is one line of the MOTION section (rows may not be wrapped).
@@ -40,6 +66,9 @@ _FRAMES = re.compile(r"frames\s*:\s*(\S*)", re.IGNORECASE)
 _FRAME_TIME = re.compile(r"frame\s*time\s*:\s*(\S*)", re.IGNORECASE)
 _INT = re.compile(r"[0-9]+")
 _MAX_TRANSLATION = 1e-9  # file units; larger translations need position channels
+_POSITION_MODES = ("add", "replace")
+#: percentile of the per-frame |translation| that scores a position-channel reading (module docstring)
+_REST_PERCENTILE = 10
 
 
 class BvhError(ValueError):
@@ -62,17 +91,24 @@ class BvhClip:
         values: (N, C) float64 channel values in file order (positions in file
             units, rotations in degrees), C = total channel count.
         frame_time: seconds per frame.
+        position_mode: per joint, how its position channels are read: ``"add"``
+            (to the OFFSET) or ``"replace"`` (the OFFSET), None for a joint without
+            position channels (see the module docstring). Given as ``"auto"`` (the
+            default: detected from the values, :func:`detect_position_modes`),
+            ``"add"`` or ``"replace"`` (every joint with position channels), or one
+            entry per joint; always stored per joint.
     """
 
     skeleton: Skeleton
     channels: tuple[tuple[str, ...], ...]
     values: np.ndarray
     frame_time: float
+    position_mode: tuple[str | None, ...] | str = "auto"
 
     def __post_init__(self):
         self.channels = tuple(tuple(c) for c in self.channels)
         self.values = np.asarray(self.values, dtype=np.float64)
-        _layout(self.channels)  # validates the names
+        layout = _layout(self.channels)  # validates the names
         if len(self.channels) != len(self.skeleton):
             raise ValueError(f"{len(self.channels)} channel lists for {len(self.skeleton)} joints")
         for j in np.flatnonzero(self.skeleton.end_site):
@@ -81,15 +117,25 @@ class BvhClip:
         n_channels = sum(map(len, self.channels))
         if self.values.ndim != 2 or self.values.shape[1] != n_channels:
             raise ValueError(f"values must be (N, {n_channels}), got {self.values.shape}")
+        if isinstance(self.position_mode, str) and self.position_mode == "auto":
+            self.position_mode = detect_position_modes(self.skeleton, self.channels, self.values)
+        else:
+            self.position_mode = _position_modes(self.skeleton, layout, self.position_mode)
 
     def to_motion(self) -> Motion:
-        """Pose rotations (N, J, 3, 3) and translations (N, J, 3, file units) of every frame."""
+        """Pose rotations (N, J, 3, 3) and translations (N, J, 3, file units) of every frame.
+
+        A translation is the position channels' values for an ``"add"`` joint and
+        the values minus the OFFSET for a ``"replace"`` joint (on the channels' axes).
+        """
         n, nj = len(self.values), len(self.skeleton)
         rotations = identity_rotations(n, nj)
         translations = np.zeros((n, nj, 3))
         by_sequence: dict[str, tuple[list, list]] = {}
         for j, (seq, rot_cols, pos_axes, pos_cols) in enumerate(_layout(self.channels)):
             translations[:, j, pos_axes] = self.values[:, pos_cols]
+            if self.position_mode[j] == "replace":
+                translations[:, j, pos_axes] -= self.skeleton.offsets[j, pos_axes]
             if seq:
                 joints, cols = by_sequence.setdefault(seq, ([], []))
                 joints.append(j)
@@ -99,6 +145,56 @@ class BvhClip:
             matrices = Rotation.from_euler(seq, angles, degrees=True).as_matrix()
             rotations[:, joints] = matrices.reshape(n, len(joints), 3, 3)
         return Motion(self.skeleton, rotations, translations, self.frame_time)
+
+
+def detect_position_modes(skeleton: Skeleton, channels, values) -> tuple[str | None, ...]:
+    """Per joint, ``"add"`` or ``"replace"`` as the values suggest, None without position channels.
+
+    The rule is the module docstring's: along the joint's OFFSET ``o`` (on its
+    position axes) the translation is ``a`` ("add") or ``a - |o|`` ("replace"),
+    ``a = values · o / |o|`` (file units); the reading whose 10th percentile of
+    ``|translation|`` over the frames is smaller wins, ties (``o`` = 0, no frames)
+    give "replace".
+
+    Args:
+        skeleton: the clip's skeleton (OFFSETs in file units).
+        channels: per joint, channel names, as in ``BvhClip.channels``.
+        values: (N, C) channel values in file order.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    out = []
+    for j, (_, _, pos_axes, pos_cols) in enumerate(_layout(channels)):
+        if not pos_axes:
+            out.append(None)
+            continue
+        offset = skeleton.offsets[j, pos_axes]
+        length = float(np.linalg.norm(offset))
+        if length == 0 or len(values) == 0:
+            out.append("replace")
+            continue
+        along = values[:, pos_cols] @ (offset / length)
+        add = np.percentile(np.abs(along), _REST_PERCENTILE)
+        replace = np.percentile(np.abs(along - length), _REST_PERCENTILE)
+        out.append("replace" if replace <= add else "add")
+    return tuple(out)
+
+
+def _position_modes(skeleton: Skeleton, layout, mode) -> tuple[str | None, ...]:
+    """``mode`` ("add", "replace" or one entry per joint) checked against the channel layout."""
+    has_position = [bool(pos_axes) for _, _, pos_axes, _ in layout]
+    if isinstance(mode, str):
+        if mode not in _POSITION_MODES:
+            raise ValueError(f"position channel mode must be 'auto', 'add' or 'replace', got {mode!r}")
+        return tuple(mode if p else None for p in has_position)
+    mode = tuple(mode)
+    if len(mode) != len(has_position):
+        raise ValueError(f"{len(mode)} position channel modes for {len(has_position)} joints")
+    for name, p, m in zip(skeleton.names, has_position, mode):
+        if p and m not in _POSITION_MODES:
+            raise ValueError(f"joint {name!r}: position channel mode must be 'add' or 'replace', got {m!r}")
+        if not p and m is not None:
+            raise ValueError(f"joint {name!r} has no position channels: its mode must be None, got {m!r}")
+    return mode
 
 
 def _layout(channels) -> list[tuple[str, list[int], list[int], list[int]]]:
@@ -124,20 +220,24 @@ def _layout(channels) -> list[tuple[str, list[int], list[int], list[int]]]:
     return out
 
 
-def motion_to_clip(motion: Motion, channels) -> BvhClip:
+def motion_to_clip(motion: Motion, channels, position_mode="add") -> BvhClip:
     """Channel values reproducing ``motion`` (the inverse of :meth:`BvhClip.to_motion`).
 
     Rotation channels come from an Euler decomposition (degrees) in each joint's own
     channel order; a joint with fewer than 3 rotation channels is decomposed with the
     missing axes appended in X, Y, Z order and those angles are dropped, so only
     rotations about its own axes survive. Position channels take the translations
-    (file units); a translation component without a position channel must be zero
+    (file units) for an ``"add"`` joint, OFFSET + translation for a ``"replace"``
+    joint; a translation component without a position channel must be zero
     (|t| <= 1e-9), else ValueError naming the joint. At gimbal lock (middle angle
     ±90°, e.g. the CC eye joints) the angles are one of the valid decompositions.
 
     Args:
         motion: motion on a BVH skeleton (identity rest rotations).
         channels: per joint, channel names (``()`` for end sites), as in ``BvhClip.channels``.
+        position_mode: ``"add"`` or ``"replace"`` for every joint with position
+            channels, or one entry per joint as in ``BvhClip.position_mode`` (e.g.
+            the clip the channels come from, to keep its convention).
     """
     skeleton = motion.skeleton
     channels = tuple(tuple(c) for c in channels)
@@ -145,17 +245,21 @@ def motion_to_clip(motion: Motion, channels) -> BvhClip:
         raise ValueError(f"{len(channels)} channel lists for {len(skeleton)} joints")
     if not np.allclose(skeleton.rest_rotations, np.eye(3)):
         raise ValueError("motion_to_clip needs a BVH skeleton (identity rest rotations)")
+    layout = _layout(channels)
+    modes = _position_modes(skeleton, layout, position_mode)
     rotations = np.asarray(motion.rotations, dtype=float)
     translations = np.asarray(motion.translations, dtype=float)
     n = len(rotations)
     values = np.zeros((n, sum(map(len, channels))))
     by_sequence: dict[str, tuple[list, list]] = {}
-    for j, (seq, rot_cols, pos_axes, pos_cols) in enumerate(_layout(channels)):
+    for j, (seq, rot_cols, pos_axes, pos_cols) in enumerate(layout):
         for axis in sorted({0, 1, 2} - set(pos_axes)):
             if np.any(np.abs(translations[:, j, axis]) > _MAX_TRANSLATION):
                 raise ValueError(f"joint {skeleton.names[j]!r} has a translation along "
                                  f"{'XYZ'[axis]} but no {'XYZ'[axis]}position channel")
         values[:, pos_cols] = translations[:, j, pos_axes]
+        if modes[j] == "replace":
+            values[:, pos_cols] += skeleton.offsets[j, pos_axes]
         if seq:
             joints, cols = by_sequence.setdefault(seq, ([], []))
             joints.append(j)
@@ -167,7 +271,32 @@ def motion_to_clip(motion: Motion, channels) -> BvhClip:
             warnings.filterwarnings("ignore", "Gimbal lock detected", UserWarning)
             angles = Rotation.from_matrix(matrices).as_euler(full, degrees=True)[:, :len(seq)]
         values[:, cols] = angles.reshape(n, len(joints) * len(seq))
-    return BvhClip(skeleton, channels, values, motion.frame_time)
+    return BvhClip(skeleton, channels, values, motion.frame_time, modes)
+
+
+def with_position_channels(clip: BvhClip) -> BvhClip:
+    """``clip`` with position channels on every joint, the kind MotionBuilder or Motive write.
+
+    Every joint without position channels (End Sites excepted) gets
+    ``Xposition Yposition Zposition`` before its other channels, valued its
+    OFFSET in every frame and read as ``"replace"``; joints that have position
+    channels (the root) keep them, their values and their mode. The motion is
+    the same: ``to_motion()`` gives exactly the same rotations and translations.
+    """
+    starts = np.cumsum([0, *map(len, clip.channels)])
+    n = len(clip.values)
+    channels, blocks, modes = [], [np.zeros((n, 0))], []
+    for j, (names, mode) in enumerate(zip(clip.channels, clip.position_mode)):
+        block = clip.values[:, starts[j]:starts[j + 1]]
+        if mode is None and not clip.skeleton.end_site[j]:
+            names = ("Xposition", "Yposition", "Zposition", *names)
+            block = np.hstack([np.tile(clip.skeleton.offsets[j], (n, 1)), block])
+            mode = "replace"
+        channels.append(names)
+        blocks.append(block)
+        modes.append(mode)
+    values = np.hstack(blocks)
+    return BvhClip(clip.skeleton, channels, values, clip.frame_time, tuple(modes))
 
 
 # --------------------------------------------------------------------- reading
@@ -311,8 +440,14 @@ def _end_site_names(names: list, parents: list) -> tuple[str, ...]:
     return tuple(out)
 
 
-def parse_bvh(text: str, source: str = "<string>") -> BvhClip:
-    """Parse BVH text; ``source`` names it in error messages."""
+def parse_bvh(text: str, source: str = "<string>", position_channels: str = "auto") -> BvhClip:
+    """Parse BVH text; ``source`` names it in error messages.
+
+    ``position_channels``: ``"auto"`` (detect per joint), ``"add"`` or ``"replace"``
+    (every joint), how position channels combine with the OFFSET (module docstring).
+    """
+    if position_channels not in ("auto", *_POSITION_MODES):
+        raise ValueError(f"position_channels must be 'auto', 'add' or 'replace', got {position_channels!r}")
     lines = text.split("\n")
     if lines[-1] == "":
         lines.pop()
@@ -374,18 +509,21 @@ def parse_bvh(text: str, source: str = "<string>") -> BvhClip:
 
     skeleton = Skeleton(_end_site_names(names, parents), np.array(parents, dtype=int),
                         np.array(offsets).reshape(-1, 3), end_site=[n is None for n in names])
-    return BvhClip(skeleton, tuple(channels), values, frame_time)
+    return BvhClip(skeleton, tuple(channels), values, frame_time, position_channels)
 
 
-def read_bvh(path) -> BvhClip:
-    """Read a BVH file (UTF-8 or ASCII); errors name the file path."""
+def read_bvh(path, position_channels: str = "auto") -> BvhClip:
+    """Read a BVH file (UTF-8 or ASCII); errors name the file path.
+
+    ``position_channels`` as in :func:`parse_bvh` ("auto", "add" or "replace").
+    """
     data = Path(path).read_bytes()
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as e:
         raise BvhError(str(path), data.count(b"\n", 0, e.start) + 1,
                        f"not UTF-8 text (byte {data[e.start]:#04x})") from None
-    return parse_bvh(text, str(path))
+    return parse_bvh(text, str(path), position_channels)
 
 
 # --------------------------------------------------------------------- writing
@@ -399,7 +537,10 @@ def format_bvh(clip: BvhClip) -> str:
     """BVH text of ``clip``: tab-indented hierarchy, one line per frame, numbers
     written so that parsing gives back exactly the same offsets, values and frame
     time. Joints are written depth first (value columns reordered to match), so a
-    skeleton not in depth-first order reads back in that order."""
+    skeleton not in depth-first order reads back in that order. The values are
+    written as they are (in the clip's ``position_mode``); the file cannot say how
+    to read them, and :func:`detect_position_modes` on them tells what "auto"
+    will read back."""
     skeleton, channels = clip.skeleton, clip.channels
     if not (np.isfinite(clip.values).all() and np.isfinite(skeleton.offsets).all() and clip.frame_time > 0):
         raise ValueError("BVH needs finite values and offsets and a positive frame time")

@@ -19,6 +19,9 @@ CLIPS = {
     "cmu_007_01_walk_ccbase_60fps.bvh": (101, 41, 157, 306, 0.016667),
     "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh": (100, 41, 215, 303, 0.016667),
     "cmu_001_08_playground_climb_sit_dangle_lower_to_ground_ccbase_60fps.bvh": (100, 41, 1305, 303, 0.016667),
+    "cmu_002_04_jump_balance_ccbase_60fps.bvh": (100, 41, 241, 303, 0.016667),
+    "cmu_005_04_dance_arabesque_folding_arms_bending_back_ccbase_60fps.bvh": (100, 41, 600, 303, 0.016667),
+    "cmu_006_15_basketball_dribble_shoot_ccbase_60fps.bvh": (100, 41, 273, 303, 0.016667),
 }
 BIG = "cmu_001_08_playground_climb_sit_dangle_lower_to_ground_ccbase_60fps.bvh"
 
@@ -75,6 +78,7 @@ def assert_same_clip(a: BvhClip, b: BvhClip) -> None:
     assert a.channels == b.channels
     assert a.values.shape == b.values.shape and np.array_equal(a.values, b.values)
     assert a.frame_time == b.frame_time
+    assert a.position_mode == b.position_mode
 
 
 @pytest.fixture(scope="module")
@@ -116,8 +120,9 @@ def test_real_clip_write_read_is_exact(clips, name, tmp_path):
 def test_real_clip_motion_round_trip(clips, name):
     clip = clips[name]
     motion = clip.to_motion()
-    back = motion_to_clip(motion, clip.channels)
+    back = motion_to_clip(motion, clip.channels, clip.position_mode)
     assert back.channels == clip.channels and back.frame_time == clip.frame_time
+    assert back.position_mode == clip.position_mode
     again = back.to_motion()
     assert np.abs(again.rotations - motion.rotations).max() < 1e-9
     assert np.array_equal(again.translations, motion.translations)

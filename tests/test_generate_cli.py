@@ -6,10 +6,12 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
-from core.bvh import read_bvh
+from core.bvh import BvhClip, read_bvh, with_position_channels, write_bvh
 from core.cli import character_model
+from core.skeleton import Skeleton
 from core.targets import EFFECTORS
 
 from .conftest import REPO
@@ -41,7 +43,8 @@ def generate(shared_data, tmp_path, targets, *extra):
     return run, out, report
 
 
-@pytest.mark.parametrize("extra", [(), ("--mu", "zero", "--sigma", "0.25"), ("--solver", "qlearning")])
+@pytest.mark.parametrize("extra", [(), ("--mu", "zero", "--sigma", "0.25"), ("--solver", "qlearning"),
+                                   ("--unit", "0.05")])
 def test_generate_writes_every_frame_and_a_report(shared_data, tmp_path, targets_json, extra):
     path, keys = targets_json
     run, out, report_path = generate(shared_data, tmp_path, path, *extra)
@@ -53,6 +56,14 @@ def test_generate_writes_every_frame_and_a_report(shared_data, tmp_path, targets
     assert len(report["keyframes"]) == len(keys)
     assert report["max_effector_error_mm"] < 1.0
     assert set(report["timings"]) >= {"retarget", "search", "refine", "total"}
+    # the unit: CMU units recognised from the leg length (15.0 units), or as given
+    unit = {"metres_per_unit": 0.056444, "name": "cmu", "exact": True, "min_metres_per_unit": 0.056444,
+            "max_metres_per_unit": 0.056444}
+    if "--unit" in extra:
+        unit = {"metres_per_unit": 0.05, "name": "given", "exact": True, "min_metres_per_unit": 0.05,
+                "max_metres_per_unit": 0.05}
+    assert report["unit"] == unit and report["metres_per_unit"] == unit["metres_per_unit"]
+    assert "give --unit" not in run.stderr and "position channels" not in run.stderr
     # keyframe rows of the BVH put the wrists on their targets (0.5 mm at the guessed real scale)
     model = character_model(clip)[0]
     _, pos = clip.to_motion().world()
@@ -93,9 +104,70 @@ def test_unmappable_character_is_one_line(shared_data, tmp_path, targets_json):
     (("--body-mass", "0", "--load", "10"), "--body-mass must be a positive mass"),
     (("--load", "-5"), "--load must be a mass"),
     (("--sigma", "wide"), "--sigma must be a positive number"),
+    (("--unit", "nan"), "--unit must be positive and finite, got 'nan'"),
+    (("--unit", "inf"), "--unit must be positive and finite, got 'inf'"),
+    (("--load", "nan"), "--load must be a mass in kg, finite and >= 0, got nan"),
+    (("--load", "inf"), "--load must be a mass in kg, finite and >= 0, got inf"),
+    (("--body-mass", "nan", "--load", "10"), "--body-mass must be a positive mass in kg, finite, got nan"),
+    (("--body-mass", "inf", "--load", "10"), "--body-mass must be a positive mass in kg, finite, got inf"),
+    (("--sigma", "inf"), "--sigma must be positive and finite"),
 ])
 def test_bad_options_exit_with_one_line(shared_data, tmp_path, targets_json, extra, message):
     run, out, _ = generate(shared_data, tmp_path, targets_json[0], *extra)
     assert run.returncode == 2 and message in run.stderr, run.stderr
     assert run.stderr.count("\n") == 1 and "Traceback" not in run.stderr
     assert not out.exists()
+
+
+def scaled(clip: BvhClip, factor: float) -> BvhClip:
+    """``clip`` with every length (OFFSETs, position channels) times ``factor``."""
+    sk = clip.skeleton
+    values = clip.values.copy()
+    positions = np.array([c.endswith("position") for c in sum(clip.channels, ())])
+    values[:, positions] *= factor
+    return BvhClip(Skeleton(sk.names, sk.parents, sk.offsets * factor, end_site=sk.end_site), clip.channels,
+                   values, clip.frame_time)
+
+
+def test_unknown_unit_is_guessed_and_said(shared_data, tmp_path, targets_json):
+    """A character whose leg is 5 units long (no common unit): a warning line, the range in the report."""
+    char = tmp_path / "small.bvh"
+    write_bvh(char, scaled(read_bvh(shared_data / TRUTH), 1 / 3))
+    keys = json.loads(json.dumps(targets_json[1]))
+    for key in keys:
+        for t in key["targets"].values():
+            t["position"] = [x / 3 for x in t["position"]]
+    targets = tmp_path / "small.json"
+    targets.write_text(json.dumps({"keyframes": keys}))
+    run = run_cli("generate", "--character", char, "--reference", shared_data / REFERENCE, "--targets", targets,
+                  "--out", tmp_path / "o.bvh", "--report", tmp_path / "r.json")
+    assert run.returncode == 0, run.stderr
+    warnings = [line for line in run.stderr.splitlines() if "give --unit" in line]
+    assert len(warnings) == 1 and "5.004 units long" in warnings[0] and "no known unit" in warnings[0]
+    unit = json.loads((tmp_path / "r.json").read_text())["unit"]
+    leg = 15.013 / 3
+    assert unit["name"] == "unknown" and unit["exact"] is False
+    assert unit["metres_per_unit"] == pytest.approx(0.85 / leg, rel=1e-4)
+    assert unit["min_metres_per_unit"] == pytest.approx(0.60 / leg, rel=1e-4)
+    assert unit["max_metres_per_unit"] == pytest.approx(1.10 / leg, rel=1e-4)
+
+
+def test_six_channel_character_and_reference(shared_data, tmp_path, targets_json):
+    """Position channels on every joint (values = OFFSET) in both the character and the reference: the same
+    poses as from the original files, written back in the character's convention (OFFSET, not 0)."""
+    files = {}
+    for name in (TRUTH, REFERENCE):
+        files[name] = tmp_path / name.replace(".bvh", "_6ch.bvh")
+        write_bvh(files[name], with_position_channels(read_bvh(shared_data / name)))
+    six_out, six_report = tmp_path / "six.bvh", tmp_path / "six.json"
+    run = run_cli("generate", "--character", files[TRUTH], "--reference", files[REFERENCE], "--targets",
+                  targets_json[0], "--out", six_out, "--report", six_report)
+    assert run.returncode == 0 and "warning" not in run.stderr, run.stderr
+    plain_run, plain_out, _ = generate(shared_data, tmp_path, targets_json[0])
+    assert plain_run.returncode == 0, plain_run.stderr
+    six, plain = read_bvh(six_out), read_bvh(plain_out)
+    assert set(six.position_mode) == {"replace", None} and len(six.channels[1]) == 6
+    col = len(six.channels[0])  # LHipJoint's positions: its OFFSET in every row
+    assert np.array_equal(six.values[:, col:col + 3], np.tile(six.skeleton.offsets[1], (len(six.values), 1)))
+    np.testing.assert_allclose(six.to_motion().world()[1], plain.to_motion().world()[1], rtol=0, atol=1e-6)
+    assert json.loads(six_report.read_text())["unit"]["name"] == "cmu"
