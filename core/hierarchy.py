@@ -39,6 +39,8 @@ LIMBS = {
 #: (the canonical T-pose); the seed when there is no reference (the paper's μ = 0 baseline) and one more
 #: seed beside the reference's
 NEUTRAL_STANCE = {"upper_arm.elevate": -70.0, "forearm.flex": 20.0, "thigh.flex": 5.0, "shin.flex": 10.0}
+#: two-bone IK passes per limb: each re-aims at the target corrected by what the last one missed
+IK_PASSES = 3
 #: upper-level parameters: root offset in the body's heading frame (3, leg lengths), a turn of the pelvis
 #: about the heading frame's axes (3: pitch about left, yaw about up, roll about forward; radians) and the
 #: torso's flex/bend/twist (3, radians, spread over the spine and chest joints)
@@ -154,7 +156,7 @@ class SimplifiedBody:
         return excess if per_target else excess.max(axis=1)
 
     def solve_upper(self, seed: np.ndarray, keyframe: Keyframe, *, margin: float = 0.0,
-                    stay: float = 0.05) -> np.ndarray:
+                    stay: float = 0.01) -> np.ndarray:
         """The simplified posture nearest ``seed`` (D,) whose targeted limb axes all lie inside
         their reachable shells with ``margin`` (a fraction of each limb's straight length);
         ``seed`` itself when every target is already within reach.
@@ -179,13 +181,16 @@ class SimplifiedBody:
         hi = np.array([(1 - margin) * s for *_, s in shells])
         unit = 0.001 * self.model.leg_length
 
-        def residuals(params: np.ndarray) -> np.ndarray:
-            d = np.linalg.norm(goal - trunk.roots(params)[:, roots], axis=-1)
-            return np.concatenate([(np.maximum(d - hi, 0) + np.maximum(lo - d, 0)) / unit,
-                                   stay * params / UPPER_RANGE], axis=1)
+        def lengths(params: np.ndarray) -> np.ndarray:
+            return np.linalg.norm(goal - trunk.roots(params)[:, roots], axis=-1)
 
         if self.reach(seed[None], keyframe)[0] <= 0:
             return seed.copy()  # every target already reachable: the seed is kept as it is
+        # each axis keeps its length, clipped into its shell: smooth, so a few Gauss-Newton steps do
+        wanted = np.clip(lengths(np.zeros((1, UPPER_DIM)))[0], lo, hi)
+
+        def residuals(params: np.ndarray) -> np.ndarray:
+            return np.concatenate([(lengths(params) - wanted) / unit, stay * params / UPPER_RANGE], axis=1)
 
         def jacobian(x: np.ndarray) -> np.ndarray:
             h = 1e-6
@@ -193,8 +198,9 @@ class SimplifiedBody:
             return ((r[1:] - r[0]) / h).T
 
         lower, upper = trunk.bounds()
+        # dogbox: measured to stop at about half the change trf makes, in fewer evaluations
         fit = least_squares(lambda x: residuals(x[None])[0], np.clip(0.0, lower, upper), jac=jacobian,
-                            bounds=(lower, upper), x_scale=UPPER_RANGE, max_nfev=30)
+                            bounds=(lower, upper), x_scale=UPPER_RANGE, method="dogbox", max_nfev=20)
         return self.apply_upper(seed, fit.x[None])[0]
 
     def upper_candidates(self, seeds: list[np.ndarray], keyframe: Keyframe, count: int, *,
@@ -373,33 +379,34 @@ class SimplifiedBody:
         a, b = self.lengths[part]
         n, k = len(world_pos), swivels
         parent_role = m.parent[upper]
-        e_parent = world_rot[:, m.joint[parent_role]] @ m.A[parent_role]
-        s = world_pos[:, m.joint[upper]]
-        to_target = target.position - s
-        dist = np.linalg.norm(to_target, axis=1)
-        axis = to_target / dist[:, None]
+        # one row per (upper candidate, swivel)
+        e_par = np.repeat(world_rot[:, m.joint[parent_role]] @ m.A[parent_role], k, axis=0)
+        s = np.repeat(world_pos[:, m.joint[upper]], k, axis=0)
+        pole = np.repeat(world_pos[:, m.joint[lower]], k, axis=0) - s
+        phi = np.tile(np.linspace(-self.swivel_range, self.swivel_range, k) if k > 1 else np.zeros(1), n)
         folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - m.spec[lower].upper[0]))
-        d = np.clip(dist, 1.001 * folded, 0.9999 * (a + b))
-        # φ = 0 (the middle swivel) = the seed's own elbow/knee direction about the axis
-        pole = world_pos[:, m.joint[lower]] - s
-        r0 = normalize(pole - np.sum(pole * axis, 1, keepdims=True) * axis)
-        r1 = np.cross(axis, r0)
-        phi = np.linspace(-self.swivel_range, self.swivel_range, k) if k > 1 else np.zeros(1)
-        cos_a = (a * a + d * d - b * b) / (2 * a * d)
-        sin_a = np.sqrt(np.clip(1 - cos_a ** 2, 0, 1))
-        radial = np.cos(phi)[None, :, None] * r0[:, None] + np.sin(phi)[None, :, None] * r1[:, None]
-        elbow_dir = cos_a[:, None, None] * axis[:, None] + sin_a[:, None, None] * radial      # (N, K, 3)
-        wrist = s[:, None] + d[:, None, None] * axis[:, None]
-        lower_dir = wrist - (s[:, None] + a * elbow_dir)
-        # one row per (upper candidate, swivel) from here on
-        elbow_dir, lower_dir = elbow_dir.reshape(-1, 3), lower_dir.reshape(-1, 3)
-        hinge = normalize(np.cross(elbow_dir, lower_dir))
-        e_par = np.repeat(e_parent, k, axis=0)
-        goal_upper = frame(elbow_dir, hinge) @ frame(*m.axes[upper]).T
-        v_upper = m.decompose(upper, np.swapaxes(e_par, 1, 2) @ goal_upper)
-        e_upper = e_par @ m.compose(upper, v_upper)
-        v_lower = m._hinge_angle(lower, np.einsum("nba,nb->na", e_upper, lower_dir), clamp=True)
-        e_lower = e_upper @ m.compose(lower, v_lower)
+        goal = np.broadcast_to(target.position, s.shape)
+        for _ in range(IK_PASSES):
+            # aim at the goal; then correct it by what the rig's own links left (a hinge whose link is not
+            # square to its axis, or a joint limit, leaves the planar solution off by a little)
+            to_goal = goal - s
+            dist = np.linalg.norm(to_goal, axis=1)
+            axis = to_goal / dist[:, None]
+            d = np.clip(dist, 1.001 * folded, 0.9999 * (a + b))
+            # φ = 0 (the middle swivel) = the seed's own elbow/knee direction about the axis
+            r0 = normalize(pole - np.sum(pole * axis, 1, keepdims=True) * axis)
+            radial = np.cos(phi)[:, None] * r0 + np.sin(phi)[:, None] * np.cross(axis, r0)
+            cos_a = (a * a + d * d - b * b) / (2 * a * d)
+            elbow_dir = cos_a[:, None] * axis + np.sqrt(np.clip(1 - cos_a ** 2, 0, 1))[:, None] * radial
+            lower_dir = d[:, None] * axis - a * elbow_dir
+            hinge = normalize(np.cross(elbow_dir, lower_dir))
+            goal_upper = frame(elbow_dir, hinge) @ frame(*m.axes[upper]).T
+            v_upper = m.decompose(upper, np.swapaxes(e_par, 1, 2) @ goal_upper)
+            e_upper = e_par @ m.compose(upper, v_upper)
+            v_lower = m._hinge_angle(lower, np.einsum("nba,nb->na", e_upper, lower_dir), clamp=True)
+            e_lower = e_upper @ m.compose(lower, v_lower)
+            reached = s + a * (e_upper @ m.axes[upper][0]) + b * (e_lower @ m.axes[lower][0])
+            goal = goal + (target.position - reached)
         values = np.repeat(seed, k, axis=0)
         values[:, self._local(part, upper)] = v_upper
         values[:, self._local(part, lower)] = v_lower
@@ -413,8 +420,6 @@ class SimplifiedBody:
             secondary = hinge if end.endswith("hand") else -hinge
             goal_end = frame(direction, secondary) @ frame(*m.axes[end]).T
             values[:, self._local(part, end)] = m.decompose(end, np.swapaxes(e_lower, 1, 2) @ goal_end)
-        reached = (np.repeat(s, k, axis=0) + a * (e_upper @ m.axes[upper][0])
-                   + b * (e_lower @ m.axes[lower][0]))
         error = np.linalg.norm(reached - target.position, axis=1)
         return values.reshape(n, k, -1), error.reshape(n, k)
 

@@ -20,6 +20,10 @@ from .targets import Keyframe
 #: effector -> (upper, lower) roles of its limb
 _LIMB = {"left_hand": ("left_upper_arm", "left_forearm"), "right_hand": ("right_upper_arm", "right_forearm"),
          "left_foot": ("left_thigh", "left_shin"), "right_foot": ("right_thigh", "right_shin")}
+#: a released (out-of-reach) target's residual where it stands, against 1 for a held target missed by the
+#: tolerance: it pulls harder than balance (so the closest reach points the limb at it) yet moving it by its
+#: whole miss weighs what moving a held target by a few tolerances does, so the held targets stay met
+RELEASED_PULL = 3.0
 #: effector -> the role whose link gives its direction
 DIRECTION_ROLE = {"left_hand": "left_hand", "right_hand": "right_hand",
                   "left_foot": "left_foot", "right_foot": "right_foot"}
@@ -59,7 +63,7 @@ def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe, fk=None
 
 def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: float, accept: float | None = None,
            margin=None, min_margin: float = 0.0, hold: dict | None = None, stay: float = 1e-3, fk=None,
-           max_nfev: int = 40, support: tuple[str, ...] = ()) -> Refined:
+           max_nfev: int = 40, balance_nfev: int = 10, support: tuple[str, ...] = ()) -> Refined:
     """Polish ``q`` (D,) so every targeted effector lands within ``tolerance`` (file units).
 
     The whole body moves, every DOF within its limits, the root included
@@ -67,16 +71,20 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     over ``tolerance``; direction errors (unit-vector differences, about
     the angle in radians) over 0.01; with ``margin`` (a function of (N, D)
     poses and their FK ``(rot, pos)`` giving the CoM's support margin, file
-    units) the shortfall below ``min_margin`` over 1 % of leg length; for
+    units) the shortfall below ``min_margin`` over 5 % of leg length (targets come first: a 1 cm
+    shortfall weighs as much as a target missed by a tenth of ``tolerance``... per 0.5 mm); for
     ``hold`` (effector -> unit direction, e.g. a flat supporting foot) the
     direction error over 0.02; and ``stay`` times the change of every DOF
     (radians; translation in leg lengths). Poses already within ``accept``
     (default ``tolerance``) of every target, with the CoM inside the
-    support, are returned unchanged.
+    support, are returned unchanged; poses off balance only get
+    ``balance_nfev`` evaluations (a dynamic pose may be off balance by
+    nature), poses missing a target ``max_nfev``.
 
     Honest about reach: when a target is still missed (beyond ``accept``),
-    it is released to a gentle pull (about a tenth of a held target's at
-    tolerance) so the others are held, and the body is solved again. Targets
+    it is released: it still pulls, weighted by ``RELEASED_PULL`` times
+    ``tolerance`` over its miss, so the others are held, and the body is
+    solved again from ``q``. Targets
     are released one at a time: hands and raised feet first (the largest
     miss first), supporting feet (``support``, the body's footing) last, and
     the first release after which every held target is met is kept. The
@@ -102,7 +110,9 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     scale[:3] = model.leg_length
     lo, hi = model.lower, model.upper
 
-    def solve(x0: np.ndarray, slack: np.ndarray) -> np.ndarray:
+    reached = all(d <= accept for d in dist.values())
+
+    def solve(x0: np.ndarray, slack: np.ndarray, nfev: int = max_nfev) -> np.ndarray:
         def residuals(x: np.ndarray) -> np.ndarray:
             xs = np.atleast_2d(x)
             rot, pos = model.forward(xs)
@@ -113,7 +123,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
                     d = dirs[DIRECTION_ROLE[n]]
                     out.append((d / np.linalg.norm(d, axis=1, keepdims=True) - goal_dir) / weights[n])
             if margin is not None:
-                short = np.maximum(min_margin - margin(xs, (rot, pos)), 0.0) / (0.01 * model.leg_length)
+                short = np.maximum(min_margin - margin(xs, (rot, pos)), 0.0) / (0.05 * model.leg_length)
                 out.append(short[:, None])
             out.append(stay * (xs - q) / scale)
             return np.concatenate(out, axis=1)
@@ -124,7 +134,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             return ((r[1:] - r[0]) / h[:, None]).T
 
         fit = least_squares(lambda x: residuals(x)[0], np.clip(x0, lo + 1e-9, hi - 1e-9), jac=jacobian,
-                            bounds=(lo, hi), max_nfev=max_nfev, x_scale=scale)
+                            bounds=(lo, hi), max_nfev=nfev, x_scale=scale, ftol=1e-4)
         return fit.x
 
     def misses(x: np.ndarray) -> np.ndarray:
@@ -132,8 +142,11 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         return np.linalg.norm(pos[0, joints] - goal, axis=1)
 
     held = np.ones(len(names), bool)
-    x = solve(q, np.ones(len(names)))
+    x = solve(q, np.ones(len(names)), balance_nfev if reached else max_nfev)
     err = misses(x)
+    if reached and np.any(err > accept):  # the short balance polish gave up a target: solve it out
+        x = solve(x, np.ones(len(names)))
+        err = misses(x)
     while np.any(held & (err > accept)) and held.sum() > 1:
         missed = np.flatnonzero(held & (err > accept))
         # release order: hands and raised feet before the footing, the largest miss first
@@ -142,7 +155,9 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         for i in order:
             trial = held.copy()
             trial[i] = False
-            x_try = solve(x, np.where(trial, 1.0, 0.1 * tolerance / np.maximum(err, tolerance)))
+            # from the chosen pose, not the failed solve, which the released target dragged off the others
+            x_try = solve(q, np.where(trial, 1.0, RELEASED_PULL * tolerance / np.maximum(err, tolerance)),
+                          3 * max_nfev)
             tried.append((trial, x_try, misses(x_try)))
             if not np.any(trial & (tried[-1][2] > accept)):
                 break

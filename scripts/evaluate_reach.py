@@ -34,7 +34,7 @@ import argparse
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -127,7 +127,7 @@ def load_case(data: Path, path: Path) -> Case:
     clip = bvh.read_bvh(path)
     model = character_model(clip)[0]
     truth = clip.to_motion().world()[1]
-    frames = [int(round(f)) for f in np.linspace(0, len(truth) - 1, KEYS)]
+    frames = [round(f) for f in np.linspace(0, len(truth) - 1, KEYS)]
     ref_path = next(data.glob(REFERENCES[path.name[:10]] + "*.bvh"))
     ref_clip = bvh.read_bvh(ref_path)
     qref = retarget(ref_clip.to_motion(), character_model(ref_clip)[0], model).q
@@ -208,10 +208,10 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     text = [
         "# Reach on every bundled clip", "",
-        f"Written by `python scripts/evaluate_reach.py` (one process, one BLAS thread). {KEYS} keyframes per clip, "
+        (f"Written by `python scripts/evaluate_reach.py` (one process, one BLAS thread). {KEYS} keyframes per clip, "
         "spread over the clip, targets = the clip's own wrists and ankles (reachable by construction); "
         "reference: the same subject's other take where there is one, else a clip of the other rig. "
-        "Misses measured by FK of the keyframe poses, in the file's real unit.", "",
+        "Misses measured by FK of the keyframe poses, in the file's real unit."), "",
         HEADER, *map(line, rows), "", summary, "",
     ]
     (args.out / "reach.md").write_text("\n".join(text))

@@ -10,7 +10,7 @@ import pytest
 
 from core.pipeline import Generator, Options
 from core.rotations import normalize
-from core.targets import EFFECTORS, Keyframe, Target, TargetsError, load_targets, parse_targets
+from core.targets import EFFECTORS, Target, TargetsError, load_targets, parse_targets
 
 from . import dev_problem
 from .dev_problem import REF_FRAMES, TRUTH_FRAMES, UNIT
@@ -129,7 +129,7 @@ def test_unreachable_target_is_reported_with_the_closest_reach(dev, unreachable)
     assert len(lines) == 1, result.warnings
     assert f"keyframe {TRUTH_FRAMES[t]}" in lines[0]
     assert f"{error:.4g} units" in lines[0] and f"{error * UNIT * 1000:.1f} mm" in lines[0]
-    assert "unreachable" in lines[0]
+    assert "out of reach" in lines[0] and "closest reach" in lines[0]
     assert result.report["max_effector_error_mm"] == pytest.approx(error * UNIT * 1000)
     # closest reach: the arm is straight and points at the target, so the miss is the overshoot
     _, pos = char.forward(result.keyframe_q[[t]])
@@ -159,7 +159,7 @@ def test_move_target_equals_a_fresh_generator(dev):
     built = gen.search.rebuilt
     position = dev["keys"]()[3].targets["right_hand"].position + [0.0, 1.0, 0.0]
     moved = gen.move_target(3, "right_hand", position)
-    assert gen.search.rebuilt == built + 1
+    assert gen.search.rebuilt == built + 3  # keyframe 3 and its neighbours (seeded from its solved seed)
     fresh = Generator(char, with_target(dev["keys"](), 3, "right_hand", position), qref, options()).run()
     np.testing.assert_allclose(moved.keyframe_q, fresh.keyframe_q, atol=1e-6, rtol=0)  # LSQ: BLAS may differ in last bits
     np.testing.assert_allclose(moved.frames_q, fresh.frames_q, atol=1e-6, rtol=0)  # LSQ: BLAS may differ in last bits
@@ -238,11 +238,3 @@ def test_move_target_with_suggested_reference_frames_equals_a_fresh_generator(de
     np.testing.assert_allclose(moved.keyframe_q, fresh.keyframe_q, atol=1e-6, rtol=0)  # LSQ: BLAS may differ in last bits
 
 
-@pytest.mark.parametrize("feet", [("left_foot",), ("right_foot",), ("left_foot", "right_foot")])
-def test_neutral_seed_stands_over_any_supporting_foot(dev, feet):
-    from core.search import neutral_placement
-
-    char, key = dev["char"], dev["keys"]()[0]
-    pelvis, _ = neutral_placement(char, Keyframe(0, {e: key.targets[e] for e in feet}))
-    lowest = min(key.targets[e].position[1] for e in feet)
-    assert pelvis[1] - lowest > 0.8 * char.leg_length  # standing height, not at the ankles

@@ -173,7 +173,7 @@ def test_relearning_equals_a_fresh_search(dev):
     moved = moved_keyframes(dev["keys"])
     search.set_keyframe(3, moved[3])
     again = search.solve()
-    assert search.rebuilt == built + 1
+    assert search.rebuilt == built + 3  # keyframe 3 and its neighbours (seeded from its solved seed)
     fresh = dev["make"](moved).solve()
     np.testing.assert_allclose(again.q, fresh.q, atol=1e-9, rtol=0)
     np.testing.assert_array_equal(again.upper, fresh.upper)
