@@ -208,11 +208,22 @@ def estimate_sigma(q_clip, ref_frames, *, sigma_c: float, floor: float, jitter: 
     return sigma
 
 
+def joint_rewards(dq, mu, sigma) -> np.ndarray:
+    """R̄ = Σ_j N(wrap(δq_j − μ_j), 0, σ_j) over the last (DOF) axis, broadcasting.
+
+    ``dq`` (..., d) displacements of the DOF summed, ``mu`` and ``sigma``
+    broadcastable to it. The distance is taken on the circle (δq and μ both
+    wrapped), so μ near ±π is handled too. Every lower-level reward of the
+    search is a sum of these.
+    """
+    return gaussian(wrap(np.asarray(dq, float) - mu), 0.0, sigma).sum(-1)
+
+
 def part_rewards(dq, mu, sigma, parts: Mapping[str, Sequence[int]]) -> dict[str, np.ndarray]:
-    """R̄_i = Σ_{j ∈ J_i} N(wrap(δq_j), μ_j, σ_j) per part, vectorised over leading axes.
+    """R̄_i = ``joint_rewards`` over each part's DOF, vectorised over leading axes.
 
     Args:
-        dq: (..., D) displacements between the two keyframe poses (wrapped here).
+        dq: (..., D) displacements between the two keyframe poses.
         mu: target displacements broadcastable to ``dq`` (e.g. (D,) for one
             keyframe pair, or (T-1, 1, 1, D) against (T-1, A, B, D)).
         sigma: σ broadcastable to ``dq`` (a scalar σ_c, or per joint).
@@ -226,14 +237,8 @@ def part_rewards(dq, mu, sigma, parts: Mapping[str, Sequence[int]]) -> dict[str,
     out = {}
     for part, idx in parts.items():
         idx = np.asarray(idx, int)
-        # distance on the circle (δq and μ both wrapped), so μ near ±π is handled too
-        z = wrap(dq[..., idx] - _take(mu, idx))
-        z /= _take(sigma, idx)
-        np.square(z, out=z)
-        z *= -0.5
-        np.exp(z, out=z)
-        z /= _SQRT_2PI * _take(sigma, idx)
-        out[part] = np.broadcast_to(z, np.broadcast_shapes(z.shape, dq.shape[:-1] + (len(idx),))).sum(-1)
+        r = joint_rewards(dq[..., idx], _take(mu, idx), _take(sigma, idx))
+        out[part] = np.broadcast_to(r, np.broadcast_shapes(r.shape, dq.shape[:-1]))
     return out
 
 
@@ -242,13 +247,12 @@ def _take(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return a if a.ndim == 0 or a.shape[-1] == 1 else a[..., idx]
 
 
-def posture_reward(q, q_ref, sigma, parts: Mapping[str, Sequence[int]]) -> dict[str, np.ndarray]:
-    """Absolute-posture term (ours): Σ_{j ∈ J_i} N(wrap(q_j − q̂_j), 0, σ_j) per part.
+def posture_reward(q, q_ref, sigma: float, weight: float) -> np.ndarray:
+    """Absolute-posture term (ours): ``weight`` × mean_j N(wrap(q_j − q̂_j), 0, σ) over the last axis.
 
     Rewards a keyframe pose for staying near the reference pose q̂_t itself
-    (not only moving like it). ``q`` (..., D), ``q_ref`` and ``sigma``
-    broadcastable to it.
+    (not only moving like it). The mean over the DOF given (a part's) keeps
+    ``weight`` meaning the same for parts with few or many DOF. ``q``
+    (..., d), ``q_ref`` broadcastable to it; σ in radians.
     """
-    q = np.asarray(q, float)
-    diff = q - np.asarray(q_ref, float)
-    return part_rewards(diff, 0.0, sigma, parts)
+    return weight * gaussian(wrap(np.asarray(q, float) - q_ref), 0.0, sigma).mean(-1)

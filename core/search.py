@@ -38,7 +38,7 @@ import numpy as np
 from . import balance
 from .hierarchy import LIMBS, Candidates, SimplifiedBody, supporting_feet
 from .model import BodyModel
-from .reward import gaussian, part_dofs, wrap
+from .reward import joint_rewards, part_dofs, posture_reward
 from .targets import Keyframe
 
 
@@ -212,7 +212,7 @@ class Search:
             a, b = self.candidates(t), self.candidates(t + 1)
             mu, sigma = self.mu[t], self.sigma[t]
             idx = self.torso_index
-            torso = gaussian(wrap(b.q[None, :, idx] - a.q[:, None, idx] - mu[idx]), 0.0, sigma[idx]).sum(-1)
+            torso = joint_rewards(b.q[None, :, idx] - a.q[:, None, idx], mu[idx], sigma[idx])
             feedback, pairs = {"torso": torso}, {}
             for part in LIMBS:
                 pairs[part] = self._limb_pair(part, a, b, t)
@@ -228,31 +228,38 @@ class Search:
         mu, sigma = self.mu[t][idx], self.sigma[t][idx]
         # DOF equal for every swivel (seed angles kept) only depend on the upper pair: score them once
         vary = (np.ptp(va, axis=1).max(0) > 0) | (np.ptp(vb, axis=1).max(0) > 0)
-        same = gaussian(wrap(vb[None, :, 0, ~vary] - va[:, None, 0, ~vary] - mu[~vary]), 0.0, sigma[~vary]).sum(-1)
-        dq = wrap(vb[None, None][..., vary] - va[:, :, None, None][..., vary] - mu[vary])
-        reward = gaussian(dq, 0.0, sigma[vary]).sum(-1) + same[:, None, :, None]
+        same = joint_rewards(vb[None, :, 0, ~vary] - va[:, None, 0, ~vary], mu[~vary], sigma[~vary])
+        reward = joint_rewards(vb[None, None][..., vary] - va[:, :, None, None][..., vary], mu[vary],
+                               sigma[vary]) + same[:, None, :, None]
         ea, eb = self._unary(part, a, t), self._unary(part, b, t + 1)
-        return reward + 0.5 * (ea[:, :, None, None] + eb[None, None])
+        # each keyframe's own terms count once: halves from both tables beside it, whole at the ends
+        wa, wb = (1.0 if t == 0 else 0.5), (1.0 if t + 2 == len(self.keyframes) else 0.5)
+        return reward + wa * ea[:, :, None, None] + wb * eb[None, None]
 
     def _unary(self, part: str, cands: Candidates, t: int) -> np.ndarray:
         """(U, K) per-candidate limb terms: a steep penalty for missing the target
         by more than the best candidate does (joint limits; squared, in 1 % of
         leg length, capped), plus the absolute-posture reward around q̂_t (ours)."""
-        error, unit = cands.limb_error[part], 0.01 * self.model.leg_length
-        # relative to the best candidate; a target out of every candidate's reach (by 5 % of leg
-        # length) gets a low cap, so it does not drag the body away from the targets it can meet
-        cap = 1.0 if error.min() > 5 * unit else 100.0
-        miss = np.minimum(((error - error.min()) / unit) ** 2, cap)
-        out = -self.settings.reach_penalty * miss
+        out = -self.settings.reach_penalty * self._miss(cands.limb_error[part])
         if self.settings.posture_weight and self.reference is not None:
             out = out + self._posture(part, cands.limb_values[part], t)
         return out
 
+    def _miss(self, error: np.ndarray) -> np.ndarray:
+        """(U, K) squared limb miss (in 1 % of leg length) beyond the keyframe's best candidate, capped.
+
+        Relative to the best candidate; a target out of every candidate's reach (by 5 % of leg
+        length) gets a low cap, so it does not drag the body away from the targets it can meet.
+        """
+        unit = 0.01 * self.model.leg_length
+        cap = 1.0 if error.min() > 5 * unit else 100.0
+        return np.minimum(((error - error.min()) / unit) ** 2, cap)
+
     def _posture(self, part: str, values: np.ndarray, t: int) -> np.ndarray:
         """Absolute-posture reward of limb candidates (…, K) around q̂_t (ours)."""
         idx = self.parts[part]
-        z = wrap(values - self.reference[t][idx])
-        return self.settings.posture_weight * gaussian(z, 0.0, self.settings.posture_sigma).mean(-1)
+        return posture_reward(values, self.reference[t][idx], self.settings.posture_sigma,
+                              self.settings.posture_weight)
 
     # --- solving ---------------------------------------------------------------------
 
@@ -262,8 +269,8 @@ class Search:
         reward = -self._balance[t]
         if self.settings.posture_weight and self.reference is not None:
             idx = self.parts["torso"]
-            z = wrap(self._candidates[t].q[:, idx] - self.reference[t][idx])
-            reward = reward + self.settings.posture_weight * gaussian(z, 0.0, self.settings.posture_sigma).mean(-1)
+            reward = reward + posture_reward(self._candidates[t].q[:, idx], self.reference[t][idx],
+                                             self.settings.posture_sigma, self.settings.posture_weight)
         return reward
 
     def solve(self) -> Solution:
@@ -296,8 +303,8 @@ class Search:
         limbs, value = {}, float(sum(nodes[t][path[t]] for t in range(T)))
         for t in range(T - 1):
             idx = self.torso_index
-            dq = wrap(cands[t + 1].q[path[t + 1], idx] - cands[t].q[path[t], idx] - self.mu[t][idx])
-            value += float(gaussian(dq, 0.0, self.sigma[t][idx]).sum())
+            value += float(joint_rewards(cands[t + 1].q[path[t + 1], idx] - cands[t].q[path[t], idx],
+                                         self.mu[t][idx], self.sigma[t][idx]))
         for part in LIMBS:
             k = cands[0].limb_values[part].shape[1]
             pair_tables = [self.table(t)[2][part][path[t], :, path[t + 1], :] for t in range(T - 1)]
@@ -309,6 +316,33 @@ class Search:
             value += float(sum(pair_tables[t][choice[t], choice[t + 1]] for t in range(T - 1)))
         q = np.stack([cands[t].pose(path[t], {p: limbs[p][t] for p in LIMBS}, self.body) for t in range(T)])
         return Solution(q, np.asarray(path), limbs, value, np.array([self._balance[t][path[t]] for t in range(T)]))
+
+    def terms(self, solution: Solution) -> dict[str, float]:
+        """The objective of ``solution`` term by term, recomputed from its poses with ``reward``'s
+        functions (their sum is ``solution.value``): ``balance`` (−Σ B_p, weighted), ``torso`` and
+        each limb (Σ R̄_i), ``posture`` (the absolute-posture terms, ours) and ``reach`` (the
+        penalty of limb candidates that joint limits keep off their targets)."""
+        st, q, T = self.settings, solution.q, len(solution.q)
+        out = {"balance": -float(sum(self._balance[t][solution.upper[t]] for t in range(T))),
+               "torso": float(sum(joint_rewards(q[t + 1, self.torso_index] - q[t, self.torso_index],
+                                                self.mu[t][self.torso_index], self.sigma[t][self.torso_index])
+                                  for t in range(T - 1))),
+               "posture": 0.0, "reach": 0.0}
+        for part in LIMBS:
+            idx = self.parts[part]
+            out[part] = float(sum(joint_rewards(q[t + 1, idx] - q[t, idx], self.mu[t][idx], self.sigma[t][idx])
+                                  for t in range(T - 1)))
+        for t in range(T):
+            cands = self.candidates(t)
+            if st.posture_weight and self.reference is not None:
+                for part in ("torso", *LIMBS):
+                    idx = self.parts[part]
+                    out["posture"] += float(posture_reward(q[t, idx], self.reference[t][idx], st.posture_sigma,
+                                                           st.posture_weight))
+            for part in LIMBS:
+                error = cands.limb_error[part]
+                out["reach"] -= st.reach_penalty * float(self._miss(error)[solution.upper[t], solution.limbs[part][t]])
+        return out
 
     def _through(self, t: int, k: int) -> list[Solution]:
         """Completed best sequences through the k best upper candidates at keyframe ``t`` (cached)."""

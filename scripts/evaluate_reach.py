@@ -16,7 +16,7 @@ where one exists, otherwise a clip of the other rig (cross-rig). Variants:
 
 Per clip and variant: the share of keyframes with every target within 1 mm
 in the file's real unit (measured by FK of the written keyframe poses), the
-worst miss (mm), MPJPE against the clip (cm, non-end-site joints), the
+worst miss (mm), MPJPE against the clip (cm, the joints the model moves), the
 copy-the-reference baseline's MPJPE (the reference pose placed on the
 targets, limbs by two-bone IK, refined) and the generate time.
 
@@ -103,12 +103,18 @@ def misses_mm(model, q: np.ndarray, keys, unit: float) -> np.ndarray:
                       for e in EFFECTORS] for t, k in enumerate(keys)])
 
 
+def body_joints(model) -> np.ndarray:
+    """(J,) the joints the model moves: the pelvis and below, End Sites left out (a root above the
+    pelvis, such as the CC rigs' RL_BoneRoot, stays where the file has it)."""
+    sk, pelvis = model.skeleton, model.joint["pelvis"]
+    return np.array([(j == pelvis or sk.is_ancestor(pelvis, j)) and not sk.end_site[j] for j in range(len(sk))])
+
+
 def mpjpe_cm(model, q: np.ndarray, truth: np.ndarray, unit: float, turn=None, shift=None) -> float:
     _, pos = model.forward(q)
     if turn is not None:
         pos = (pos - shift) @ turn  # back into the untouched clip's frame
-    body = ~np.asarray(model.skeleton.end_site, bool)
-    return float(np.linalg.norm(pos - truth, axis=-1)[:, body].mean() * unit * 100)
+    return float(np.linalg.norm(pos - truth, axis=-1)[:, body_joints(model)].mean() * unit * 100)
 
 
 def reference_copy(case: Case, keys) -> np.ndarray:
@@ -165,7 +171,8 @@ def run(case: Case, variant: str, data: Path, path: Path, default_q=None) -> dic
     if turn is not None and default_q is not None:
         _, a = model.forward(result.keyframe_q)
         _, b = model.forward(default_q)
-        row["turn"] = float(np.abs((a - shift) @ turn - b).max() * case.unit * 1000)
+        body = body_joints(model)
+        row["turn"] = float(np.linalg.norm((a - shift) @ turn - b, axis=-1)[:, body].max() * case.unit * 1000)
     return row
 
 

@@ -278,9 +278,10 @@ def test_posture_reward_peaks_at_the_reference(clips):
     m, q = clips["115_02"]
     parts = part_dofs(m)
     ref = q[REF_FRAMES]
-    at = posture_reward(ref, ref, 0.2, parts)
-    away = posture_reward(q[[5, 18, 30, 46, 62, 78, 95]], ref, 0.2, parts)
-    for p in parts:
-        assert at[p].shape == (len(REF_FRAMES),)
-        assert np.all(at[p] >= away[p])
-        assert np.any(at[p] > away[p])
+    for idx in parts.values():
+        at = posture_reward(ref[:, idx], ref[:, idx], 0.2, 3.0)
+        away = posture_reward(q[[5, 18, 30, 46, 62, 78, 95]][:, idx], ref[:, idx], 0.2, 3.0)
+        assert at.shape == (len(REF_FRAMES),)
+        np.testing.assert_allclose(at, 3.0 / (np.sqrt(2 * np.pi) * 0.2))  # the peak: weight x N(0, 0, σ)
+        assert np.all(at >= away)
+        assert np.any(at > away)

@@ -141,6 +141,21 @@ def test_dev_solution_is_bounded_by_the_upper_chain_optimum(dev):
         assert choice.shape == (len(TRUTH_FRAMES),), part
 
 
+@pytest.mark.parametrize("posture_weight", [0.0, 100.0])
+def test_solution_value_is_the_sum_of_the_reward_terms(dev, posture_weight):
+    """The search's tables and the poses it returns agree: every term recomputed from the poses
+    with ``reward``'s functions adds up to ``Solution.value``, for the solution and its alternatives."""
+    search = dev["make"](settings=Settings(posture_weight=posture_weight))
+    solution = search.solve()
+    for sol in [solution, *search.alternatives(2, 3)[1:]]:
+        terms = search.terms(sol)
+        assert set(terms) == {"balance", "torso", "posture", "reach", "left_arm", "right_arm", "left_leg",
+                              "right_leg"}
+        assert sum(terms.values()) == pytest.approx(sol.value, rel=1e-9, abs=1e-9)
+        assert (terms["posture"] != 0.0) == (posture_weight > 0)
+        assert terms["torso"] > 0 and min(terms[p] for p in ("left_arm", "right_arm", "left_leg", "right_leg")) > 0
+
+
 def test_dev_q_learning_reaches_the_dp_optimum(dev):
     search = dev["make"](settings=Settings(solver="qlearning", qlearning_episodes=DEV_EPISODES))
     solution = search.solve()
