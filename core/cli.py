@@ -152,6 +152,7 @@ def cmd_generate(args) -> int:
     sigma = args.sigma if args.sigma == "estimated" else _positive(args.sigma, "--sigma")
     load = {"mass": args.load, "body_mass": args.body_mass} if args.load else None
     options = Options(mu=args.mu, sigma=sigma, metres_per_unit=unit.metres_per_unit,
+                      max_metres_per_unit=None if unit.exact else unit.max_metres_per_unit,
                       settings=Settings(solver=args.solver, load=load))
     generator = Generator(character, keyframes, reference_q, options)
     result = generator.run()

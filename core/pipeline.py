@@ -32,8 +32,13 @@ class Options:
         mu: "estimated" (from the reference, the paper's method) or "zero" (its baseline).
         sigma: "estimated" (per joint from the data, ours) or a constant σ_c.
         sigma_c: mean σ when estimated; σ when ``sigma`` is "constant".
-        tolerance_m: effector tolerance in metres.
-        metres_per_unit: the character's unit (for tolerances and reports).
+        tolerance_m: effector tolerance in metres: what refinement aims for.
+        accept_m: effector error in metres accepted as met (no refinement, no warning); under the
+            1 mm a reachable target must end within, with room for the unit's uncertainty.
+        metres_per_unit: the character's unit (for reports).
+        max_metres_per_unit: the largest plausible metres per unit when the unit is a guess
+            (``units.UnitGuess``): tolerances are set with it, so they hold in the real unit
+            whatever it is; None when the unit is known.
         settings: the search settings.
     """
 
@@ -41,7 +46,9 @@ class Options:
     sigma: str | float = "estimated"
     sigma_c: float = 0.25
     tolerance_m: float = 0.0005
+    accept_m: float = 0.0009
     metres_per_unit: float = 1.0
+    max_metres_per_unit: float | None = None
     settings: Settings = field(default_factory=Settings)
 
 
@@ -109,14 +116,20 @@ class Generator:
         return mu, sigma, reference
 
     @property
+    def _metres_per_unit(self) -> float:
+        """The unit tolerances are converted with: the largest plausible one (the fewest units per mm)."""
+        o = self.options
+        return o.metres_per_unit if o.max_metres_per_unit is None else max(o.metres_per_unit, o.max_metres_per_unit)
+
+    @property
     def tolerance(self) -> float:
         """Effector tolerance in file units: what refinement aims for."""
-        return self.options.tolerance_m / self.options.metres_per_unit
+        return self.options.tolerance_m / self._metres_per_unit
 
     @property
     def accept(self) -> float:
-        """Effector error (file units) accepted without refinement or a warning: 1.8 × tolerance."""
-        return 1.8 * self.tolerance
+        """Effector error (file units) accepted as met, without refinement or a warning."""
+        return self.options.accept_m / self._metres_per_unit
 
     def run(self) -> Result:
         """Search, refine, interpolate and report (re-uses every cache still valid)."""
