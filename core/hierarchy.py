@@ -4,13 +4,36 @@ Upper level: a *simplified posture* is the root position and orientation and
 the torso's bend (flex, lateral bend, twist spread over the spine and chest
 joints). Given it, each targeted limb's axis (shoulder to wrist, hip to
 ankle) is fixed by its target; it is reachable when its length lies between
-the limb's folded and straight lengths.
+the limb's folded and straight lengths (its *reachable shell*).
+
+Upper candidates that guarantee reach (ours; METHOD.md "A sketch of the
+search"). Per keyframe:
+
+1. seeds: the reference pose q̂_t placed on the targets (``place``: the
+   yaw and shift that best fit its hands and feet), or, for μ = 0 and
+   without a reference, the neutral stance placed on them (``neutral``);
+   plus the neighbouring keyframes' solved seeds;
+2. each seed is *solved* (``solve_upper``): the least change of the 9
+   upper parameters (root offset and pelvis turn in the body's heading
+   frame, torso flex/bend/twist within their limits) that puts every
+   targeted axis inside its shell, a small ``least_squares`` problem on the
+   trunk's own kinematics (``Trunk``: the limb roots as functions of the 9
+   parameters, exact, three batched rotations);
+3. candidates are sampled around the solved seeds (scrambled Sobol, in each
+   seed's heading frame, so turning the problem about the vertical turns
+   its candidates), keeping the reachable ones.
+
+The search still chooses among them by the paper's rewards; this stage only
+guarantees that good candidates exist: wherever the whole body can reach,
+some candidates reach with every limb.
 
 Lower level: a limb's joints follow in closed form from its axis and a
 *swivel* angle of the elbow/knee about the axis (two-bone IK): the upper
 segment points at the elbow, the hinge bends to the target, the hand/foot
-takes its target direction or keeps its seed angles. Targets are therefore
-met by construction wherever reachable and within the joint limits.
+takes its target direction or keeps its seed angles. A few passes re-aim at
+the target corrected by what the rig's own links left (a hinge whose link is
+not square to its axis). Targets are therefore met by construction wherever
+reachable and within the joint limits.
 
 This stage builds candidate postures; it does not score or choose them.
 """
