@@ -12,6 +12,22 @@ about signed body axes (radians). Right-side axes are the left ones mirrored
 (``(x, y, z) -> (x, -y, -z)`` for rotation axes), so the same limits hold on
 both sides.
 
+The anatomical neutral (all angles 0) is defined geometrically from the
+canonical T-pose, not from the file's zero pose: a role's angle is 0 when its
+link points in the table's canonical direction relative to its parent's
+anatomical frame, twisted by its canonical secondary (hip line for the
+pelvis, hips + shoulders for the spine, shoulder line for the chest, the
+limb-plane normal for arms and legs, the parent's X for neck and head). The
+pelvis is neutral when it is the rest pose's body frame (hip line, hip centre
+to neck base). So the torso reads as the bends its rest joints really have
+(CMU 31-joint: spine 10.7° forward, its lower back-to-neck link leaning from
+the hip-centre line; CC base: all within 5°), and a rig whose zero pose is no
+stance reads as what it is (CC base: legs raised 176°, arms up); limits are
+measured from the neutral, so they mean the same on every rig. A head whose
+rest descendants lie more than 30° off its neck (CC base's face bones at zero
+rotation point sideways) takes the neck's direction as its link. The rest
+pose is always exactly a pose of the model.
+
 Joint table (left side; axis = the body axis whose component is the DOF,
 limits in degrees; right side mirrored). Root: 3 translations (file units,
 world position of the pelvis joint) + 3 rotations. 43 joint angles, 49 DOF:
@@ -93,6 +109,8 @@ _CHAIN = {"pelvis": ("spine", "chest", "neck", "head"), "spine": ("chest", "neck
 #: limb segment pairs that share a hinge axis (upper, lower)
 HINGE_PAIRS = {"upper_arm": "forearm", "thigh": "shin"}
 TORSO = ("pelvis", "spine", "chest", "neck", "head")
+#: degrees: a head's rest descendants further off its neck's direction do not give the head's link
+_HEAD_OFF_NECK = 30.0
 _MIRROR_POLAR = np.array([-1.0, 1.0, 1.0])
 _MIRROR_AXIAL = np.array([1.0, -1.0, -1.0])
 
@@ -203,7 +221,7 @@ class BodyModel:
         self.leg_length = float(np.mean([self.rest_length(f"{s}_thigh", f"{s}_shin")
                                          + self.rest_length(f"{s}_shin", f"{s}_foot") for s in ("left", "right")]))
         tol = 1e-3 * self.leg_length
-        self.link, self.terminal = {}, {}
+        self.link, self.terminal, self.link_start, self.link_end = {}, {}, {}, {}
         for r in self.roles:
             start = hips if r == "pelvis" else [self.joint[r]]
             base = r.split("_", 1)[1] if r.startswith(("left_", "right_")) else r
@@ -213,8 +231,28 @@ class BodyModel:
             end = [self.joint[nxt]] if nxt else self._descendant_end(self.joint[r], tol)
             vec = pos[end].mean(0) - pos[start].mean(0) if end else np.zeros(3)
             self.link[r] = (start, end if np.linalg.norm(vec) > tol else [])
+            if r == "head" and self.link[r][1] and "neck" in self.link and self.link["neck"][1]:
+                # a face whose rest lies turned off the neck (CC base's face bones at zero rotation point
+                # sideways; its clips turn them into place) says nothing of the head: continue the neck
+                neck = pos[self.link["neck"][1]].mean(0) - pos[self.link["neck"][0]].mean(0)
+                if np.degrees(np.arccos(np.clip(normalize(vec) @ normalize(neck), -1, 1))) > _HEAD_OFF_NECK:
+                    vec = normalize(neck) * np.linalg.norm(vec)
             if not nxt and self.link[r][1]:
                 self.terminal[r] = self.rest_world_rot[self.joint[r]].T @ vec
+            if r in TORSO and nxt and self.link[r][1]:
+                # a torso link reaches the last torso role sitting on its end joint (CMU's chest joint is its neck's)
+                chain = [c for c in _CHAIN[r] if c in self.joint]
+                self.link_end[r] = nxt
+                for c in chain[chain.index(nxt) + 1:]:
+                    if np.linalg.norm(pos[self.joint[c]] - pos[self.joint[nxt]]) > tol:
+                        break
+                    self.link_end[r] = c
+                # and starts at the first torso role on its start joint (CMU's spine joint is its pelvis's)
+                self.link_start[r] = r
+                for c in reversed([c for c in TORSO[:TORSO.index(r)] if c in self.joint and r != "pelvis"]):
+                    if np.linalg.norm(pos[self.joint[c]] - pos[self.joint[r]]) > tol:
+                        break
+                    self.link_start[r] = c
 
     def _descendant_end(self, j: int, tol: float) -> list[int]:
         """End of a terminal link: the own end site, else the first generation of descendants off the joint."""
@@ -287,14 +325,30 @@ class BodyModel:
             out[f"{side}_hand"] = out[f"{side}_forearm"]
         return {r: v for r, v in out.items() if r in self.joint}
 
-    def _anatomical_alignment(self) -> None:
-        """A[r] = W_rest.T @ E_rest: the rest pose in anatomical terms.
+    def torso_axis(self, world_pos: np.ndarray) -> np.ndarray:
+        """(N, 3) torso axis of the simplified model: pelvis joint to neck base (chest, else head, if no neck)."""
+        top = next(r for r in ("neck", "chest", "head") if r in self.joint)
+        return world_pos[:, self.joint[top]] - world_pos[:, self.joint["pelvis"]]
 
-        Torso roles are taken to stand upright at rest (E_rest = the body
-        frame), whatever way their links lean (a pelvis link to a lower-back
-        joint, a head link to the face); limbs take the rest link direction
-        (T-pose, A-pose, bent or not). ``axes[r]`` is the link direction and
-        frame secondary in r's anatomical frame, the same for every pose.
+    def _anatomical_alignment(self) -> None:
+        """A[r] = W_rest.T @ E_rest: the anatomical neutral, placed on the rest pose geometrically.
+
+        The neutral is the canonical T-pose, not the file's zero pose: angle 0
+        of a role means its link points in the canonical direction of the
+        table relative to its parent's anatomical frame, with the canonical
+        secondary axis (hip line, shoulder line, limb-plane normal, else the
+        parent's X). The pelvis, the root, is upright when it is the body
+        frame of the rest pose (X along the hip line, Y from the hip centre
+        to the neck base). Each torso link is measured from the frame below
+        it, so a chain whose rest joints lie on a curve reads as the bends it
+        really has (CMU: lower back to neck 10.7° forward of the hip-centre-
+        to-neck line, neck 1.6°, head -3°; CC base: every torso angle within
+        5°), and a zero pose that is not a stance reads as the posture it is
+        (CC base: thighs flexed 176°, arms raised). A torso role without a
+        link of its own (CMU's chest joint sits on its neck) continues its
+        parent's frame. Limits are measured from this neutral. ``axes[r]``
+        is the link direction and frame secondary in r's anatomical frame,
+        the same for every pose.
         """
         pos, rot = self.rest_world_pos[None], self.rest_world_rot
         body = self.body_frame(pos)
@@ -306,19 +360,23 @@ class BodyModel:
         dirs = self.link_directions(rot_n, pos)
         self.A, self.axes, self.dof_axes, self.twist_axis, e_rest = {}, {}, {}, {}, {}
         for r in self.roles:
-            sp = self.spec[r]
-            if r in dirs and r not in TORSO:
-                e_rest[r] = frame(dirs[r], sec[r])[0] @ frame(sp.direction, sp.secondary).T
-            else:
+            sp, parent = self.spec[r], self.parent[r]
+            if parent is None:
                 e_rest[r] = body[0]
+            elif r in dirs:
+                # neck and head twist with the frame below them (no positional secondary of their own)
+                secondary = e_rest[parent][None] @ sp.secondary if r in ("neck", "head") else sec[r]
+                e_rest[r] = frame(dirs[r], secondary)[0] @ frame(sp.direction, sp.secondary).T
+            else:
+                e_rest[r] = e_rest[parent] if r in TORSO else body[0]
             # a swing joint's axes follow its own link, so dropping the twist keeps the link's direction
             link = normalize(e_rest[r].T @ dirs[r][0]) if r in dirs else sp.direction
             align = _minimal_rotation(sp.direction, link) if sp.kind == "swing" else np.eye(3)
             self.dof_axes[r] = sp.dof_axes @ align.T
             self.twist_axis[r] = align @ np.abs(sp.direction)
             if sp.kind in ("swing", "hinge"):  # the rest pose itself must be a pose of the model
-                parent = e_rest[self.parent[r]]
-                e_rest[r] = parent @ self.compose(r, self.decompose(r, parent.T @ e_rest[r][None], clamp=False))[0]
+                pe = e_rest[parent]
+                e_rest[r] = pe @ self.compose(r, self.decompose(r, pe.T @ e_rest[r][None], clamp=False))[0]
             self.A[r] = rot[self.joint[r]].T @ e_rest[r]
             if r in dirs:
                 self.axes[r] = (normalize(e_rest[r].T @ dirs[r][0]), normalize(e_rest[r].T @ sec[r][0]))

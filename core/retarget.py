@@ -2,9 +2,13 @@
 
 Each model link of the character takes the world direction of the matching
 source link while keeping the character's own lengths. A link's twist comes
-from a secondary axis: the hip-to-hip line for the pelvis, the limb plane
-(elbow or knee) for upper and lower limbs, and the source's own anatomical
-frame for the rest. The joint angles are then projected onto the model's
+from a secondary axis: the limb plane (elbow or knee) for upper and lower
+limbs, the shoulder line for the chest, and the source's own anatomical frame
+for the rest. The pelvis copies the source's anatomical pelvis (a rig's
+hip-to-lower-back vector is its own: CMU's and CC base's are 37° apart at the
+same stance); the spine and chest follow the torso segments both rigs have
+(``common_segment``), then turn so the torso axis (pelvis joint to neck base)
+points like the source's. The joint angles are then projected onto the model's
 DOF and limits (hinges stay hinges), parent first, so children make up for
 what a parent could not do. The root moves like the source's hip centre,
 scaled by the leg-length ratio (both worlds Y up, ground at y = 0).
@@ -19,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .model import HINGE_PAIRS, BodyModel
-from .rotations import angle_between, frame, normalize
+from .rotations import angle_between, frame, from_rotvec, normalize
 from .skeleton import Motion
 
 
@@ -54,21 +58,104 @@ def hip_centre(model: BodyModel, world_pos: np.ndarray) -> np.ndarray:
 
 def source_targets(source: BodyModel, target: BodyModel, world_rot: np.ndarray,
                    world_pos: np.ndarray) -> dict[str, np.ndarray]:
-    """Desired world anatomical frames (N, 3, 3) of the target's roles from source poses."""
+    """Desired world anatomical frames (N, 3, 3) of the target's roles from source poses.
+
+    The pelvis copies the source's anatomical pelvis (its posture: the two
+    rigs' hip-to-lower-back vectors need not agree, CMU's leans 37° further
+    back than CC base's at the same upright stance); the spine and chest
+    follow the source's torso (``torso_directions``); every other link takes
+    the source link's world direction.
+    """
     src_frames = source.anatomical_frames(world_rot)
     fallback = {u: hinge_reference(source, u, world_rot, world_pos)
                 for u in src_frames if u.split("_", 1)[-1] in ("upper_arm", "thigh")}
     secondary = source.secondaries(world_rot, world_pos, src_frames, fallback)
     dirs = source.link_directions(world_rot, world_pos)
+    dirs.update(torso_directions(source, target, world_pos, src_frames["pelvis"]))
     out = {}
     for r in target.roles:
         if r not in src_frames:
             continue
-        if r in dirs and r in target.axes:
+        if r != "pelvis" and r in dirs and r in target.axes:
             out[r] = frame(dirs[r], secondary[r]) @ frame(*target.axes[r]).T
-        else:  # no usable link on one side: copy the source's anatomical frame
+        else:  # the pelvis, or no usable link on one side: copy the source's anatomical frame
             out[r] = src_frames[r]
     return out
+
+
+def _span(model: BodyModel, start: str, end: str, world_pos: np.ndarray) -> np.ndarray:
+    """(N, 3) vector from one torso role's joint to another's."""
+    return world_pos[:, model.joint[end]] - world_pos[:, model.joint[start]]
+
+
+def common_segment(source: BodyModel, target: BodyModel, role: str) -> tuple[str, str] | None:
+    """The torso segment (start role, end role) both rigs span with ``role``'s link.
+
+    A torso link runs from the first torso role on its start joint to the
+    last one on its end joint (``BodyModel.link_start``/``link_end``), so
+    CMU's spine link (lower back on the hips joint, up to the chest joint on
+    the neck base) is pelvis to neck, and CC base's spine link spine to
+    chest; the segment both span is the earlier start to the later end:
+    pelvis to neck, the torso axis. None if either rig lacks the link.
+    """
+    if role not in source.link_end or role not in target.link_end:
+        return None
+    start = min(source.link_start[role], target.link_start[role], key=TORSO_ORDER.index)
+    end = max(source.link_end[role], target.link_end[role], key=TORSO_ORDER.index)
+    return start, end
+
+
+TORSO_ORDER = ("pelvis", "spine", "chest", "neck", "head")
+
+
+def torso_directions(source: BodyModel, target: BodyModel, world_pos: np.ndarray,
+                     pelvis: np.ndarray) -> dict[str, np.ndarray]:
+    """World directions (N, 3) for the target's spine and chest links from the source's torso.
+
+    The target's links inside each segment both rigs span (``common_segment``)
+    keep the target's own rest bend, turned so that together they point
+    like the source's segment: CC base's spine and chest under CMU's one
+    spine link, each link of its own on the same rig. Then the chain turns
+    about its first joint so the torso axis (pelvis joint to neck base)
+    points like the source's, given the pelvis frame ``pelvis`` (N, 3, 3)
+    the target will take (the target's pelvis-to-spine offset is rigid in it).
+    """
+    chain = [r for r in ("spine", "chest") if r in target.link_end]
+    if not chain:
+        return {}
+    rest = target.rest_world_pos[None]
+    e0 = target.rest_world_rot[target.joint["pelvis"]] @ target.A["pelvis"]
+    link = {c: e0.T @ _span(target, c, target.link_end[c], rest)[0] for c in chain}  # rest, pelvis frame
+    out, done = {}, set()
+    for r in chain:
+        segment = common_segment(source, target, r)
+        if r in done or segment is None:
+            continue
+        start, end = segment
+        inside = [c for c in chain if c not in done and TORSO_ORDER.index(start) <= TORSO_ORDER.index(c)
+                  and TORSO_ORDER.index(target.link_end[c]) <= TORSO_ORDER.index(end)]
+        turn = _rotation_between(pelvis @ sum(link[c] for c in inside), _span(source, start, end, world_pos))
+        out.update({c: np.einsum("nab,nb->na", turn, pelvis @ link[c]) for c in inside})
+        done.update(inside)
+    if not out or not all(r in m.joint for m in (source, target) for r in ("neck",)):
+        return out
+    # the pelvis joint -> first chain joint offset is rigid in the pelvis; turn the chain so the axis follows
+    first = next(c for c in chain if c in out)
+    base = pelvis @ (e0.T @ _span(target, "pelvis", first, rest)[0])
+    reach = sum(np.linalg.norm(link[c]) * normalize(out[c]) for c in out)
+    want = normalize(source.torso_axis(world_pos))
+    along = np.sum(want * base, -1)
+    t = along + np.sqrt(np.maximum(along ** 2 - np.sum(base * base, -1) + np.sum(reach * reach, -1), 0.0))
+    turn = _rotation_between(reach, t[:, None] * want - base)
+    return {c: np.einsum("nab,nb->na", turn, d) for c, d in out.items()}
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) smallest rotations taking directions ``a`` to ``b`` (N, 3)."""
+    a, b = normalize(a), normalize(b)
+    axis = np.cross(a, b)
+    angle = np.arctan2(np.linalg.norm(axis, axis=-1), np.sum(a * b, -1))
+    return from_rotvec(normalize(axis) * angle[:, None])
 
 
 def hinge_reference(model: BodyModel, upper: str, world_rot: np.ndarray, world_pos: np.ndarray) -> np.ndarray:
@@ -108,6 +195,28 @@ def retarget(source_motion: Motion, source: BodyModel, target: BodyModel) -> Ret
 
 def direction_errors(source: BodyModel, source_pose: tuple[np.ndarray, np.ndarray], target: BodyModel,
                      q: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-link angle (degrees, (N,)) between source links and the target's posed links."""
-    src, tgt = source.link_directions(*source_pose), target.link_directions(*target.forward(q))
-    return {r: np.degrees(angle_between(src[r], tgt[r])) for r in target.roles if r in src and r in tgt}
+    """Per-link angle (degrees, (N,)) between source links and the target's posed links.
+
+    Torso links are compared over the segment both rigs span
+    (``common_segment``: CMU's spine link is CC base's pelvis joint to neck). The pelvis link (hip
+    centre to the lower back) is rig-specific and left out; the pelvis is
+    measured by ``hip_line`` (right to left hip) and ``torso_axis`` (pelvis
+    joint to neck base, the simplified model's torso axis).
+    """
+    target_pose = target.forward(q)
+    src, tgt = source.link_directions(*source_pose), target.link_directions(*target_pose)
+    for r in ("spine", "chest"):
+        segment = common_segment(source, target, r)
+        if segment is not None:
+            src[r], tgt[r] = _span(source, *segment, source_pose[1]), _span(target, *segment, target_pose[1])
+        else:
+            src.pop(r, None)
+    out = {r: np.degrees(angle_between(src[r], tgt[r])) for r in target.roles
+           if r != "pelvis" and r in src and r in tgt}
+    for name, vec in (("hip_line", _hip_line), ("torso_axis", BodyModel.torso_axis)):
+        out[name] = np.degrees(angle_between(vec(source, source_pose[1]), vec(target, target_pose[1])))
+    return out
+
+
+def _hip_line(model: BodyModel, world_pos: np.ndarray) -> np.ndarray:
+    return world_pos[:, model.joint["left_thigh"]] - world_pos[:, model.joint["right_thigh"]]

@@ -73,11 +73,45 @@ def test_rest_pose_round_trips_through_the_model(cmu):
     q = model.from_pose(rot[None], pos[None])
     _, pos2 = model.forward(q)
     np.testing.assert_allclose(pos2[0], pos, atol=1e-9)
-    # torso stands upright at rest: zero anatomical angles
-    for r in ("spine", "chest", "neck", "head"):
-        np.testing.assert_allclose(q[0, model.slices[r]], 0.0, atol=1e-9)
+    # the neutral is geometric, not the zero pose: CMU's rest torso reads as the bends its rest joints
+    # have, its lower-back-to-neck link 10.7° forward of the body's up (hip centre to neck)
+    np.testing.assert_allclose(np.degrees(q[0, model.slices["spine"]][0]), 10.7, atol=0.1)
+    for r in ("chest", "neck", "head"):
+        assert np.degrees(np.abs(q[0, model.slices[r]])).max() < 5, r
     # CMU rest is a T-pose: the upper arms point sideways, i.e. close to the canonical pose
     assert np.degrees(np.abs(q[0, model.slices["left_upper_arm"]][:2])).max() < 25
+
+
+def test_cc_zero_pose_is_read_as_the_posture_it_is(shared_data):
+    """CC base's zero pose (legs and arms up) is exact in the model and reads as legs raised, torso upright."""
+    _, model = load(shared_data, CC_WALK)
+    rot, pos = model.skeleton.rest_pose()
+    q = model.from_pose(rot[None], pos[None], clamp=False)
+    np.testing.assert_allclose(model.forward(q)[1][0], pos, atol=1e-9 * model.leg_length)
+    for r in ("spine", "chest", "neck", "head"):
+        assert np.degrees(np.abs(q[0, model.slices[r]])).max() < 5, r
+    for side in ("left", "right"):
+        assert abs(np.degrees(q[0, model.slices[f"{side}_thigh"]][0])) > 170  # the thigh points up: flexed ~180°
+
+
+@pytest.mark.parametrize("name", [CMU_02, CC_WALK])
+def test_angle_zero_is_the_canonical_direction_relative_to_the_parent(shared_data, name):
+    """The neutral is geometric: with every angle 0, each link points in its canonical direction in the
+    pelvis's frame, whatever the rig's zero pose (CC base: legs and arms up)."""
+    _, model = load(shared_data, name)
+    q = np.zeros((1, model.dof))
+    q[0, :3] = model.rest_world_pos[model.joint["pelvis"]]
+    rot, pos = model.forward(q)
+    dirs = model.link_directions(rot, pos)
+    pelvis = model.frames(q)["pelvis"][0]
+    for r, d in dirs.items():
+        if r == "pelvis":
+            continue  # the pelvis link (hip centre to lower back) is rig-specific
+        angle = np.degrees(angle_between(pelvis @ model.spec[r].direction, d[0]))
+        # a hinge keeps its rest link's small offset from the hinge plane (CC base's elbows: 0.23°)
+        assert angle < (0.5 if model.spec[r].kind == "hinge" else 1e-6), (r, angle)
+    axis = model.torso_axis(pos)[0]
+    assert np.degrees(angle_between(pelvis @ np.array([0.0, 1.0, 0.0]), axis)) < 5  # near-straight torso
 
 
 def test_angles_mean_the_same_on_both_sides_and_are_anatomical(cmu):

@@ -21,6 +21,10 @@ CMU_02 = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
 CMU_10 = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
 CC_WALK = "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh"
 CC_ROOT = "cmu_002_01_walk_ccbase_60fps.bvh"  # extra RL_BoneRoot root, Z-up rest
+CC_DANCE = "cmu_005_04_dance_arabesque_folding_arms_bending_back_ccbase_60fps.bvh"
+CC_BASKETBALL = "cmu_006_15_basketball_dribble_shoot_ccbase_60fps.bvh"
+CC_JUMP = "cmu_002_04_jump_balance_ccbase_60fps.bvh"
+CC_CLIMB = "cmu_001_08_playground_climb_sit_dangle_lower_to_ground_ccbase_60fps.bvh"
 
 
 def run_cli(*args):
@@ -86,6 +90,45 @@ def test_cc_to_cmu(shared_data):
     clip, cc = model_of(shared_data, CC_ROOT)
     _, cmu = model_of(shared_data, CMU_02)
     assert_within_bounds(retarget(clip.to_motion(), cc, cmu))
+
+
+@pytest.mark.parametrize("source_name, character_name", [
+    *[(CMU_02, cc) for cc in (CC_WALK, CC_ROOT, CC_DANCE, CC_BASKETBALL, CC_JUMP)],
+    *[(cc, CMU_02) for cc in (CC_WALK, CC_ROOT, CC_DANCE, CC_BASKETBALL, CC_JUMP, CC_CLIMB)],
+])
+def test_cross_rig_goals_per_link_and_torso_axis(shared_data, source_name, character_name):
+    """CMU <-> CC base: every link, the hip line and the torso axis (pelvis joint to neck base)
+    within 2° median and 10° p95."""
+    clip, source = model_of(shared_data, source_name)
+    _, character = model_of(shared_data, character_name)
+    result = retarget(clip.to_motion(), source, character)
+    links = result.error_summary()["links"]
+    assert {"torso_axis", "hip_line", "spine", "neck", "head"} <= set(links)
+    assert len(links) >= 20
+    if source_name == CC_BASKETBALL:
+        # known, not the torso: the clip's left wrist deviates past the model's ±50° (the forearm has no
+        # pronation DOF to take it), so that one link is clipped by its joint limit
+        assert links.pop("left_hand")["p95"] < 40
+    for link, s in links.items():
+        assert s["median"] < 2.0 and s["p95"] < 10.0, (link, s)
+
+
+def test_cmu_onto_cc_keeps_the_posture_not_the_rigs_pelvis_link(shared_data):
+    """Same real posture, same angles: the CC pelvis takes CMU's pelvis angles (not its hip-to-lower-back
+    vector, 37° apart on the two rigs), so the CC spine is not bent 37° to make up, never at its limits."""
+    clip, cmu = model_of(shared_data, CMU_02)
+    _, cc = model_of(shared_data, CC_WALK)
+    result = retarget(clip.to_motion(), cmu, cc)
+    rot, pos = clip.to_motion().world()
+    q_cmu = cmu.from_pose(rot, pos, clamp=False)
+    for r in ("pelvis", "left_thigh", "right_thigh"):
+        np.testing.assert_allclose(result.q[:, cc.slices[r]], q_cmu[:, cmu.slices[r]], atol=np.radians(0.5))
+    flex = {m: np.degrees(q[:, m.slices["spine"]][:, 0] + q[:, m.slices["chest"]][:, 0])
+            for m, q in ((cmu, q_cmu), (cc, result.q))}
+    assert np.abs(flex[cc] - flex[cmu]).max() < 15  # before: ~39° more on CC, clipped at the lowest reach
+    for r in ("spine", "chest", "neck", "head"):
+        sl = cc.slices[r]
+        assert np.all(result.q[:, sl] > cc.lower[sl] + 1e-6) and np.all(result.q[:, sl] < cc.upper[sl] - 1e-6), r
 
 
 def a_pose(skeleton: Skeleton, model: BodyModel, degrees: float = 45.0) -> Skeleton:
