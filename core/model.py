@@ -170,6 +170,8 @@ class BodyModel:
             raise ValueError(f"the model needs these roles mapped: {', '.join(missing)}")
         self.roles = tuple(r for r in ROLE_ORDER if r in self.joint)
         self.spec = {r: role_spec(r) for r in self.roles}
+        # the DOF about the role's own link (twist), per role
+        self._long = {r: np.abs(sp.dof_axes @ sp.direction) > 0.5 for r, sp in self.spec.items()}
         self.parent = {r: self._mapped_ancestor(r) for r in self.roles}
         names = ["root.tx", "root.ty", "root.tz"]
         lower, upper, self.slices = [-np.inf] * 3, [np.inf] * 3, {}
@@ -394,6 +396,9 @@ class BodyModel:
             else:
                 wp = wr[self.joint[self.parent[r]]]
                 self._k[r] = sk.rest_rotations[j].T @ (wp.T @ w_ps).T @ self.A[self.parent[r]]
+        self._role_joints = [self.joint[r] for r in self.roles]
+        self._k_stack = np.stack([self._k[r] for r in self.roles])
+        self._a_t_stack = np.stack([self.A[r].T for r in self.roles])
         pelvis = self.joint["pelvis"]
         self.translation_joint = pelvis if translation_joint is None else sk.index(translation_joint)
         tj = self.translation_joint
@@ -406,33 +411,56 @@ class BodyModel:
     # --- angles <-> rotations -----------------------------------------------------
 
     def compose(self, role: str, values: np.ndarray) -> np.ndarray:
-        """(N, 3, 3) rotations Q from a role's DOF values (N, k), radians."""
-        sp = self.spec[role]
-        comps = values[:, :, None] * self.dof_axes[role][None]
-        long = np.abs(sp.dof_axes @ sp.direction) > 0.5
-        swing = from_rotvec(comps[:, ~long].sum(1))
-        if not long.any():
-            return swing
-        return swing @ from_rotvec(comps[:, long].sum(1))
+        """(N, 3, 3) rotations Q from a role's DOF values (N, k), radians.
+
+        Q = swing @ twist about the role's own link; the root (pelvis) is
+        ``yaw @ tilt`` instead: the heading about the vertical first, then the
+        tilts about the body's own heading frame, so turning a pose about the
+        vertical changes its yaw only (a problem turned about the vertical
+        has the same pelvis tilts, rewards and search).
+        """
+        swing, twist = self._swing_twist_vectors(role, values[:, None])
+        return self._combine(role, from_rotvec(swing[:, 0]), from_rotvec(twist[:, 0]))
+
+    def _swing_twist_vectors(self, role: str, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Swing and twist rotation vectors (..., 3) of a role's DOF values (..., k)."""
+        comps = values[..., None] * self.dof_axes[role]
+        long = self._long[role]
+        return comps[..., ~long, :].sum(-2), comps[..., long, :].sum(-2)
+
+    def _combine(self, role: str, swing: np.ndarray, twist: np.ndarray) -> np.ndarray:
+        return twist @ swing if self.spec[role].kind == "root" else swing @ twist
+
+    def compose_all(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """``compose`` of every role at once (one batched rotation per kind): role -> (N, 3, 3)."""
+        swings, twists = zip(*(self._swing_twist_vectors(r, q[:, None, self.slices[r]]) for r in self.roles),
+                             strict=True)
+        mats = from_rotvec(np.concatenate(swings + twists, axis=1))  # (N, 2R, 3, 3)
+        n = len(self.roles)
+        return {r: self._combine(r, mats[:, i], mats[:, n + i]) for i, r in enumerate(self.roles)}
 
     def decompose(self, role: str, rotations: np.ndarray, clamp: bool = True) -> np.ndarray:
         """A role's DOF values (N, k) from rotations Q (N, 3, 3): swing-twist, then projection.
 
         DOF the role lacks are dropped (twist for swing joints, all but the
-        hinge component for hinges); ``clamp`` applies the joint limits.
+        hinge component for hinges); ``clamp`` applies the joint limits. The
+        root splits ``yaw @ tilt`` (``compose``): Q.T = tilt.T @ yaw.T.
         """
         sp = self.spec[role]
-        swing, twist = swing_twist(rotations, self.twist_axis[role])
+        if sp.kind == "root":
+            swing, twist = swing_twist(np.swapaxes(rotations, -1, -2), self.twist_axis[role])
+            swing, twist = -swing, -twist
+        else:
+            swing, twist = swing_twist(rotations, self.twist_axis[role])
         rotvec = swing + twist[:, None] * self.twist_axis[role]
         values = rotvec @ self.dof_axes[role].T
         return np.clip(values, sp.lower, sp.upper) if clamp and sp.kind != "root" else values
 
     def frames(self, q: np.ndarray) -> dict[str, np.ndarray]:
         """World anatomical frames E (N, 3, 3) per role from model DOF ``q`` (N, D)."""
-        out = {}
+        out, rel = {}, self.compose_all(q)
         for r in self.roles:
-            rel = self.compose(r, q[:, self.slices[r]])
-            out[r] = rel if self.parent[r] is None else out[self.parent[r]] @ rel
+            out[r] = rel[r] if self.parent[r] is None else out[self.parent[r]] @ rel[r]
         return out
 
     def anatomical_frames(self, world_rot: np.ndarray) -> dict[str, np.ndarray]:
@@ -445,9 +473,8 @@ class BodyModel:
         n, nj = len(q), len(self.skeleton)
         rot = np.broadcast_to(np.eye(3), (n, nj, 3, 3)).copy()
         trans = np.zeros((n, nj, 3))
-        for r in self.roles:
-            rel = self.compose(r, q[:, self.slices[r]])
-            rot[:, self.joint[r]] = self._k[r] @ rel @ self.A[r].T
+        rel = self.compose_all(q)
+        rot[:, self._role_joints] = self._k_stack @ np.stack([rel[r] for r in self.roles], axis=1) @ self._a_t_stack
         trans[:, self.translation_joint] = (q[:, :3] - self._pelvis_rest) @ self._translation_basis
         return rot, trans
 

@@ -165,3 +165,27 @@ def test_link_direction_of_terminal_roles_is_rigid(cmu):
     dirs = model.link_directions(rot, pos)
     head = normalize(pos[:, model.link["head"][1]].mean(1) - pos[:, model.joint["head"]])
     assert np.degrees(angle_between(dirs["head"], head)).max() < 1e-6  # CMU head end site moves rigidly
+
+
+def test_turning_a_pose_about_the_vertical_changes_its_pelvis_yaw_only(cmu):
+    """The pelvis is yaw @ tilt: a pose turned about the vertical keeps its tilts (so rewards on
+    pelvis displacements, and the search, do not depend on where the character faces)."""
+    _, model = cmu
+    rng = np.random.default_rng(4)
+    values = rng.uniform(-0.8, 0.8, (50, 3))
+    q = model.compose("pelvis", values)
+    for angle in (0.3, np.pi / 2, -2.5):
+        c, s = np.cos(angle), np.sin(angle)
+        turn = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+        turned = model.decompose("pelvis", turn @ q)
+        np.testing.assert_allclose(turned[:, [0, 2]], values[:, [0, 2]], atol=1e-9)
+        np.testing.assert_allclose(np.cos(turned[:, 1] - values[:, 1] - angle), 1.0, atol=1e-12)
+
+
+def test_compose_all_equals_compose_per_role(cmu):
+    _, model = cmu
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-1.0, 1.0, (7, model.dof))
+    every = model.compose_all(q)
+    for r in model.roles:
+        np.testing.assert_allclose(every[r], model.compose(r, q[:, model.slices[r]]), atol=1e-12)
