@@ -3,8 +3,8 @@
 Each operator validates through the session functions, which raise
 ``DataPoseError`` before changing anything; the operator turns that into a
 ``self.report`` and returns ``{'CANCELLED'}``, so no traceback reaches the
-user. Targets the core cannot reach are reported as warnings (and nothing
-is baked). Every message reported is also appended to :data:`REPORTS`
+user. Targets the core cannot reach are baked at their closest reach and
+reported as warnings (the operator still finishes). Every message reported is also appended to :data:`REPORTS`
 (``(level, message)``), which scripts and tests can read: in background
 mode ``bpy.ops`` raises ``RuntimeError`` for an ERROR report, but WARNING and
 INFO reports only reach the console.
@@ -76,11 +76,6 @@ class _DataPoseOperator:
     def execute(self, context):
         try:
             return self.run(context) or {'FINISHED'}
-        except session.UnreachableError as e:
-            for w in e.warnings:
-                self.say('WARNING', w)
-            self.say('WARNING', "targets out of reach: nothing was baked; move the targets closer")
-            return {'CANCELLED'}
         except (session.DataPoseError, MappingError, ValueError) as e:
             self.say('ERROR', str(e))
             return {'CANCELLED'}
@@ -242,9 +237,6 @@ def _live_timer():
                 result = session.regenerate(context, obj, report=lambda level, msg: REPORTS.append((level, msg)))
                 if result is not None:
                     _undo_push("DataPose Live")
-            except session.UnreachableError as e:
-                REPORTS.extend(('WARNING', w) for w in e.warnings)
-                obj.datapose.status = "targets out of reach: " + "; ".join(e.warnings)
             except (session.DataPoseError, MappingError, ValueError) as e:
                 REPORTS.append(('ERROR', str(e)))
                 obj.datapose.status = str(e)

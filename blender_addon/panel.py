@@ -97,15 +97,24 @@ class DATAPOSE_PT_targets(_SubPanel, bpy.types.Panel):
                 grid.label(text=label)
             current = context.scene.frame_current
             for k in props.keyframes:
-                grid.label(text=str(k.frame), icon='KEYFRAME_HLT' if k.frame == current else 'KEYFRAME')
+                frame = grid.row()
+                frame.alert = bool(k.out_of_reach)
+                frame.label(text=str(k.frame), icon='KEYFRAME_HLT' if k.frame == current else 'KEYFRAME')
                 sub = grid.row(align=True)
                 sub.prop(k, "use_reference_frame", text="")
                 sub.prop(k, "reference_frame", text="")
                 err = grid.row()
-                err.alert = k.error_mm > 1.0
+                err.alert = k.error_mm > 1.0 or bool(k.out_of_reach)
                 err.label(text=f"{k.error_mm:.2f}")
                 grid.label(text="inside" if k.balance_inside else "outside",
                            icon='CHECKMARK' if k.balance_inside else 'ERROR')
+            far = [k for k in props.keyframes if k.out_of_reach]
+            if far:
+                col = layout.column(align=True)
+                col.alert = True
+                for k in far:
+                    col.label(text=f"Frame {k.frame}: out of reach: {k.out_of_reach}", icon='ERROR')
+                col.label(text="The closest reach is baked; move these targets closer")
 
 
 class DATAPOSE_PT_candidates(_SubPanel, bpy.types.Panel):

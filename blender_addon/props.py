@@ -19,6 +19,8 @@ from bpy.props import (
     StringProperty,
 )
 
+from ..core.pipeline import Options
+from ..core.search import Settings
 from ..core.targets import EFFECTORS
 
 
@@ -53,6 +55,9 @@ class DATAPOSE_PG_keyframe(bpy.types.PropertyGroup):
     error_mm: FloatProperty(name="Effector Error", description="Largest hand/foot target miss (mm)")
     balance_inside: BoolProperty(name="Balanced",
                                  description="Centre of mass inside the support polygon of the supporting feet")
+    out_of_reach: StringProperty(name="Out of Reach",
+                                 description="Targets the whole body cannot reach at this keyframe, with their "
+                                             "miss (the closest reach is baked); empty when every target is met")
 
 
 class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
@@ -72,22 +77,22 @@ class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
     keyframes: CollectionProperty(type=DATAPOSE_PG_keyframe)
     active_keyframe: IntProperty(name="Active Keyframe", min=0)
 
-    use_mu: BoolProperty(name="Learn From Reference (μ)", default=True,
+    use_mu: BoolProperty(name="Learn From Reference (μ)", default=Options().mu == "estimated",
                          description="Estimate the natural posture μ from the reference (off: μ = 0, the "
                                      "paper's baseline)")
-    sigma_mode: EnumProperty(name="σ", default='ESTIMATED', items=(
+    sigma_mode: EnumProperty(name="σ", default=Options().sigma.upper(), items=(
         ('ESTIMATED', "Estimated", "Per-joint σ estimated from the reference's variation"),
         ('CONSTANT', "Constant", "The same σ for every joint"),
     ))
-    sigma: FloatProperty(name="σ Value", default=0.25, min=0.01, max=3.0, subtype='ANGLE',
+    sigma: FloatProperty(name="σ Value", default=Options().sigma_c, min=0.01, max=3.0, subtype='ANGLE',
                          description="Constant σ, or the mean σ when estimated")
-    candidates: IntProperty(name="Candidates", default=24, min=2, max=256,
+    candidates: IntProperty(name="Candidates", default=Settings().upper, min=2, max=256,
                             description="Upper-body posture candidates per keyframe")
-    swivels: IntProperty(name="Swivels", default=7, min=1, max=64,
+    swivels: IntProperty(name="Swivels", default=Settings().swivels, min=1, max=64,
                          description="Elbow/knee swivel candidates per targeted limb")
-    k_best: IntProperty(name="Alternatives", default=3, min=1, max=16,
+    k_best: IntProperty(name="Alternatives", default=Settings().k_best, min=1, max=16,
                         description="Alternatives kept per keyframe for browsing")
-    solver: EnumProperty(name="Solver", default='DP', items=(
+    solver: EnumProperty(name="Solver", default=Settings().solver.upper(), items=(
         ('DP', "Value Iteration", "Exact dynamic programming over the keyframe chain"),
         ('QLEARNING', "Q-Learning", "Reinforcement learning, as in the paper"),
     ))

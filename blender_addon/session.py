@@ -3,7 +3,9 @@
 Every function takes the armature object (and the scene) explicitly, keyword
 options, and an injectable ``report(level, message)`` (``level`` one of
 "INFO", "WARNING", "ERROR"); bad input raises :class:`DataPoseError` (its
-message is meant for the user) *before* anything is changed.
+message is meant for the user) *before* anything is changed. A target the
+whole body cannot reach is no error: the closest reach is baked, the keyframe
+is marked (``out_of_reach``) and each such target is reported as a WARNING.
 
 The solver state lives in a module-level cache keyed by the armature
 object's name: ``regenerate`` re-uses the cached ``Generator`` (its
@@ -33,14 +35,6 @@ from .armature import skeleton_from_armature
 
 class DataPoseError(ValueError):
     """Bad input; the message says what is wrong and what to do."""
-
-
-class UnreachableError(DataPoseError):
-    """Some targets cannot be met; ``warnings`` lists them (from the core)."""
-
-    def __init__(self, warnings: list[str]):
-        super().__init__("; ".join(warnings))
-        self.warnings = list(warnings)
 
 
 def _no_report(level: str, message: str) -> None:
@@ -444,11 +438,6 @@ def persist_targets(obj, scene) -> list[str]:
     return keyed
 
 
-def _check(result: Result) -> None:
-    if result.warnings:
-        raise UnreachableError(result.warnings)
-
-
 # --- bake ----------------------------------------------------------------------------------------
 
 def _remember_original(obj) -> None:
@@ -464,7 +453,12 @@ def _remember_original(obj) -> None:
 
 
 def bake(context, obj, problem: Problem, result: Result) -> object:
-    """Bake a result into ``<armature>_DataPose`` (rebuilt in place when it exists) and store the summary."""
+    """Bake a result into ``<armature>_DataPose`` (rebuilt in place when it exists) and store the summary.
+
+    A target the whole body cannot reach is baked at the closest reach: its
+    keyframe's ``out_of_reach`` names it with the miss (the panel shows it in
+    red) and the result's warnings say so.
+    """
     import bpy
 
     props = obj.datapose
@@ -485,6 +479,7 @@ def bake(context, obj, problem: Problem, result: Result) -> object:
     for k, entry in zip(props.keyframes, entries, strict=True):
         k.error_mm = max(entry["effector_error_mm"].values(), default=0.0)
         k.balance_inside = bool(entry["com_inside_support"])
+        k.out_of_reach = ", ".join(f"{e} {mm:.1f} mm" for e, mm in entry["out_of_reach_mm"].items())
         if entry.get("reference_frame") is not None and problem.reference_q is not None:
             k.reference_frame = int(entry["reference_frame"]) + problem.reference_start
     props.max_error_mm = max((k.error_mm for k in props.keyframes), default=0.0)
@@ -507,7 +502,6 @@ def generate(context, obj, *, report=_no_report, progress=None) -> Result:
     except ValueError as e:
         raise DataPoseError(str(e)) from None
     CACHE.pop(obj.name, None)
-    _check(result)
     step(3, "DataPose: baking the action")
     _bake_and_cache(context, obj, problem, generator, result, start, report,
                     lambda ms: f"generated {len(problem.keyframes)} keyframes in {ms:.0f} ms")
@@ -525,9 +519,22 @@ def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result
     CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem)
     ms = (time.perf_counter() - start) * 1000
     obj.datapose.last_time_ms = ms
-    obj.datapose.status = status(ms)
+    obj.datapose.status = status(ms) + _reach_note(result)
     report("INFO", f"{obj.name}: {obj.datapose.status}, max effector error "
                    f"{result.report['max_effector_error_mm']:.3f} mm")
+    _report_reach(obj, result, report)
+
+
+def _reach_note(result: Result) -> str:
+    """What the status adds when targets were baked at their closest reach ('' when all are met)."""
+    count = sum(len(entry["out_of_reach_mm"]) for entry in result.report["keyframes"])
+    return f"; {count} target{'s' if count > 1 else ''} out of reach (closest reach baked)" if count else ""
+
+
+def _report_reach(obj, result: Result, report) -> None:
+    """One warning per target out of reach: its keyframe, effector and miss (mm), from the core."""
+    for w in result.warnings:
+        report("WARNING", f"{obj.name}: {w}")
 
 
 def regenerate(context, obj, *, report=_no_report, progress=None, tolerance: float = 1e-6) -> Result | None:
@@ -553,9 +560,6 @@ def regenerate(context, obj, *, report=_no_report, progress=None, tolerance: flo
     except ValueError as e:
         CACHE.pop(obj.name, None)
         raise DataPoseError(str(e)) from None
-    if result.warnings:
-        CACHE.pop(obj.name, None)  # the solver holds targets that were not baked
-        _check(result)
     problem.keyframes = generator.keyframes
     _bake_and_cache(context, obj, problem, generator, result, start, report,
                     lambda ms: f"regenerated {len(moved)} moved target(s) in {ms:.1f} ms")
@@ -593,7 +597,9 @@ def choose_candidate(context, obj, *, step: int = 1, report=_no_report) -> int:
     bake(context, obj, entry.problem, result)
     for i, k in enumerate(keys):
         k.candidate, k.candidate_count = (index, count) if i == t else (0, 0)
-    report("INFO", f"keyframe {keys[t].frame}: alternative {index + 1} of {count}")
+    obj.datapose.status = f"keyframe {keys[t].frame}: alternative {index + 1} of {count}" + _reach_note(result)
+    report("INFO", obj.datapose.status)
+    _report_reach(obj, result, report)
     return index
 
 

@@ -392,15 +392,21 @@ def test_no_reference(bpy, addon, rig):
     assert bpy.ops.datapose.generate() == {'FINISHED'}
 
 
-def test_unreachable_target_is_a_warning_and_bakes_nothing(bpy, addon, rig):
-    ob, _ = rig
+def test_unreachable_target_is_a_warning_and_the_closest_reach_is_baked(bpy, addon, rig):
+    ob, user = rig
     bpy.context.scene.frame_set(15)
     ob.datapose.left_hand.location.z += 3.0  # far above the head
     ob.datapose.left_hand.keyframe_insert("location", frame=15)
-    reports = assert_refused(bpy, addon, bpy.ops.datapose.generate, "left_hand target unreachable",
-                             level="WARNING")
-    assert any("keyframe 15" in m for m in messages(reports, "WARNING"))
-    assert any("nothing was baked" in m for m in messages(reports, "WARNING"))
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, (result, reports)
+    assert ob.animation_data.action.name == "metarig_DataPose" and ob.datapose.original_action == user
+    warnings = messages(reports, "WARNING")
+    assert len(warnings) == 1 and "keyframe 15: left_hand target out of reach" in warnings[0], reports
+    assert " mm)" in warnings[0]
+    assert [bool(k.out_of_reach) for k in ob.datapose.keyframes] == [False, True, False]
+    assert ob.datapose.keyframes[1].out_of_reach.startswith("left_hand ")
+    misses = effector_misses_mm(bpy, ob)
+    assert max(v for k, v in misses.items() if k != (15, "left_hand")) < 1.0, misses
 
 
 def test_restore_without_a_bake(bpy, addon, rig):

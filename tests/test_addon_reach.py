@@ -1,0 +1,479 @@
+"""Reach in real Blender (bpy, no mocks): every reachable target is met, an unreachable one gets the closest reach.
+
+The characters are Rigify's human metarig, the same rig renamed to Mixamo and
+to Unreal bone names (Auto Map must find them), and the metarig in a
+centimetre scene (scaled ×100, unit scale 0.01). The user's blocking is the
+rest pose keyed at frames 1, 20 and 40; Setup Targets puts the empties at
+the rest wrists/ankles, and the tests move the hand empties at frame 20.
+CMU 115_02 is the reference (imported as in test_addon_metarig).
+
+Every miss is measured in Blender: the evaluated world head of the mapped
+hand/foot bone after ``scene.frame_set``, against the empty's evaluated world
+position, in real millimetres (Blender units × the scene's unit scale × 1000).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from datapose.blender_addon import convert
+
+REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
+FRAMES = (1, 20, 40)
+EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
+HANDS = {"left_hand": 1.0, "right_hand": -1.0}  # side: the sign of the rig's local X
+RIGS = ("metarig", "mixamo", "unreal", "metarig_cm")
+TOLERANCE_MM = 1.0
+
+
+# --- renamed rigs --------------------------------------------------------------------------------
+
+FINGERS = {"f_index": "Index", "thumb": "Thumb", "f_middle": "Middle", "f_ring": "Ring", "f_pinky": "Pinky"}
+LIMBS_MIXAMO = {"shoulder": "Shoulder", "upper_arm": "Arm", "forearm": "ForeArm", "hand": "Hand",
+                "thigh": "UpLeg", "shin": "Leg", "foot": "Foot", "toe": "ToeBase"}
+LIMBS_UNREAL = {"shoulder": "clavicle", "upper_arm": "upperarm", "forearm": "lowerarm", "hand": "hand",
+                "thigh": "thigh", "shin": "calf", "foot": "foot", "toe": "ball"}
+EXPECTED = {
+    "mixamo": {"pelvis": "Hips", "spine": "Spine", "chest": "Spine2", "neck": "Neck", "head": "Head",
+               **{f"{s}_{role}": f"{w}{bone}" for s, w in (("left", "Left"), ("right", "Right"))
+                  for role, bone in (("shoulder", "Shoulder"), ("upper_arm", "Arm"), ("forearm", "ForeArm"),
+                                     ("hand", "Hand"), ("thigh", "UpLeg"), ("shin", "Leg"), ("foot", "Foot"),
+                                     ("toe", "ToeBase"))}},
+    "unreal": {"pelvis": "pelvis", "spine": "spine_01", "chest": "spine_03", "neck": "neck_01", "head": "head",
+               **{f"{s}_{role}": f"{bone}_{s[0]}" for s in ("left", "right")
+                  for role, bone in (("shoulder", "clavicle"), ("upper_arm", "upperarm"), ("forearm", "lowerarm"),
+                                     ("hand", "hand"), ("thigh", "thigh"), ("shin", "calf"), ("foot", "foot"),
+                                     ("toe", "ball"))}},
+}
+EXPECTED["mixamo"] = {r: "mixamorig:" + b for r, b in EXPECTED["mixamo"].items()}
+
+
+def _split(name: str) -> tuple[str, str | None]:
+    """Metarig name -> (base, side): "forearm.L" -> ("forearm", "L"), "spine.003" -> ("spine.003", None)."""
+    base, _, side = name.rpartition(".")
+    return (base, side) if side in ("L", "R") else (name, None)
+
+
+def mixamo_name(name: str) -> str | None:
+    """The Mixamo name of a metarig bone (None: Mixamo has no such bone)."""
+    spine = {"spine": "Hips", "spine.001": "Spine", "spine.002": "Spine1", "spine.003": "Spine2",
+             "spine.004": "Neck", "spine.006": "Head"}
+    if name in spine:
+        return "mixamorig:" + spine[name]
+    base, side = _split(name)
+    if side is None:
+        return None
+    word = {"L": "Left", "R": "Right"}[side]
+    if base in LIMBS_MIXAMO:
+        return f"mixamorig:{word}{LIMBS_MIXAMO[base]}"
+    finger, _, n = base.rpartition(".")
+    return f"mixamorig:{word}Hand{FINGERS[finger]}{int(n)}" if finger in FINGERS else None
+
+
+def unreal_name(name: str) -> str | None:
+    """The Unreal (UE5 mannequin) name of a metarig bone (None: the mannequin has no such bone)."""
+    spine = {"spine": "pelvis", "spine.001": "spine_01", "spine.002": "spine_02", "spine.003": "spine_03",
+             "spine.004": "neck_01", "spine.005": "neck_02", "spine.006": "head"}
+    if name in spine:
+        return spine[name]
+    base, side = _split(name)
+    if side is None:
+        return None
+    s = side.lower()
+    if base in LIMBS_UNREAL:
+        return f"{LIMBS_UNREAL[base]}_{s}"
+    palms = {"palm.01": "index", "palm.02": "middle", "palm.03": "ring", "palm.04": "pinky"}
+    if base in palms:
+        return f"{palms[base]}_metacarpal_{s}"
+    finger, _, n = base.rpartition(".")
+    return f"{FINGERS[finger].lower()}_{int(n):02d}_{s}" if finger in FINGERS else None
+
+
+def rename_rig(bpy, ob, naming: str):
+    """The metarig as a rig of another naming: the bones that naming lacks are removed (face, breasts,
+    heels; Mixamo's palms and second neck bone, whose length goes to the bone above), the rest renamed."""
+    rename = {"mixamo": mixamo_name, "unreal": unreal_name}[naming]
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode='EDIT')
+    bones = ob.data.edit_bones
+    for b in list(bones):
+        if rename(b.name) is None:
+            for child in b.children:
+                child.use_connect = False
+            if b.name.startswith("spine."):
+                b.parent.tail = b.tail
+            bones.remove(b)  # its children go to its parent
+    bpy.ops.object.mode_set(mode='OBJECT')
+    for b in ob.data.bones:
+        b.name = rename(b.name)
+    ob.name = ob.data.name = naming
+    return ob
+
+
+def to_centimetres(bpy, ob):
+    """The rig ×100 (scale applied: bones in centimetres) in a scene whose unit is the centimetre."""
+    bpy.context.view_layer.objects.active = ob
+    ob.select_set(True)
+    ob.scale = (100.0, 100.0, 100.0)
+    bpy.ops.object.transform_apply(location=False, rotation=False, scale=True)
+    bpy.context.scene.unit_settings.scale_length = 0.01
+    ob.name = "metarig_cm"
+    return ob
+
+
+def key_rest_pose(ob, frames=FRAMES):
+    """The user's blocking: every bone at rest, keyed at ``frames``."""
+    for pb in ob.pose.bones:
+        pb.location, pb.scale = (0, 0, 0), (1, 1, 1)
+        pb.rotation_quaternion, pb.rotation_euler, pb.rotation_axis_angle = (1, 0, 0, 0), (0, 0, 0), (0, 0, 1, 0)
+    path = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}
+    for f in frames:
+        for pb in ob.pose.bones:
+            pb.keyframe_insert("location", frame=f)
+            pb.keyframe_insert(path.get(pb.rotation_mode, "rotation_euler"), frame=f)
+    ob.animation_data.action.name = f"{ob.name}_blocking"
+    return ob.animation_data.action
+
+
+# --- fixtures and helpers ------------------------------------------------------------------------
+
+def run(op, addon, **kw):
+    """Call ``op``: (return value or the RuntimeError, reports)."""
+    addon.REPORTS.clear()
+    try:
+        result = op(**kw)
+    except RuntimeError as e:
+        result = e
+    return result, list(addon.REPORTS)
+
+
+def messages(reports, level):
+    return [m for lvl, m in reports if lvl == level]
+
+
+def make_rig(bpy, metarig, kind: str):
+    """The character ``kind`` (one of RIGS), active, its rest pose keyed at FRAMES, roles mapped."""
+    ob = metarig
+    if kind in ("mixamo", "unreal"):
+        rename_rig(bpy, ob, kind)
+    elif kind == "metarig_cm":
+        to_centimetres(bpy, ob)
+    bpy.context.view_layer.objects.active = ob
+    key_rest_pose(ob)
+    assert bpy.ops.datapose.auto_map() == {'FINISHED'}
+    if kind in EXPECTED:
+        assert ob.datapose.mapping_dict() == EXPECTED[kind]
+    return ob
+
+
+@pytest.fixture(params=RIGS)
+def character(request, bpy, addon, metarig, shared_data):
+    """Each character with its blocking, its targets set up and the reference imported."""
+    ob = make_rig(bpy, metarig, request.param)
+    assert bpy.ops.datapose.setup_targets() == {'FINISHED'}
+    assert [k.frame for k in ob.datapose.keyframes] == list(FRAMES)
+    assert bpy.ops.datapose.import_reference(filepath=str(shared_data / REFERENCE)) == {'FINISHED'}
+    assert bpy.context.object == ob
+    return ob
+
+
+def mm_per_unit(bpy) -> float:
+    """Real millimetres per Blender unit in this scene."""
+    return bpy.context.scene.unit_settings.scale_length * 1000.0
+
+
+def evaluated(bpy, ob):
+    dg = bpy.context.evaluated_depsgraph_get()
+    return ob.evaluated_get(dg)
+
+
+def effector_heads(bpy, ob) -> dict:
+    """effector -> evaluated world head (Blender units) of its mapped bone, at the current frame."""
+    mapping, ev = ob.datapose.mapping_dict(), evaluated(bpy, ob)
+    return {e: np.array(ev.matrix_world @ ev.pose.bones[mapping[e]].head) for e in EFFECTORS}
+
+
+def target_positions(bpy, ob) -> dict:
+    """effector -> evaluated world position (Blender units) of its empty, at the current frame."""
+    return {e: np.array(evaluated(bpy, getattr(ob.datapose, e)).matrix_world.translation) for e in EFFECTORS}
+
+
+def misses_mm(bpy, ob) -> dict:
+    """(frame, effector) -> real distance (mm) between the bone head and its empty, after frame_set."""
+    out = {}
+    for k in ob.datapose.keyframes:
+        bpy.context.scene.frame_set(k.frame)
+        heads, targets = effector_heads(bpy, ob), target_positions(bpy, ob)
+        for e in EFFECTORS:
+            out[k.frame, e] = float(np.linalg.norm(heads[e] - targets[e]) * mm_per_unit(bpy))
+    return out
+
+
+def rest(ob, role: str) -> np.ndarray:
+    """Rest head of the role's bone in the armature's space."""
+    return np.array(ob.data.bones[ob.datapose.mapping_dict()[role]].head_local)
+
+
+def body(ob) -> dict:
+    """The rig's own measures (armature space, Z up, facing -Y like the metarig)."""
+    ground = min(min(ob.data.bones[ob.datapose.mapping_dict()[r]].head_local.z,
+                     ob.data.bones[ob.datapose.mapping_dict()[r]].tail_local.z)
+                 for r in ("left_foot", "right_foot", "left_toe", "right_toe"))
+    arm = (np.linalg.norm(rest(ob, "left_forearm") - rest(ob, "left_upper_arm"))
+           + np.linalg.norm(rest(ob, "left_hand") - rest(ob, "left_forearm")))
+    return {"ground": ground, "arm": arm, "head": rest(ob, "head")[2] - ground,
+            "shoulder": rest(ob, "left_upper_arm"), "chest": rest(ob, "chest")}
+
+
+def hand_target(ob, height: str, side: float) -> np.ndarray:
+    """Where a hand goes (armature space): in front of the chest, in front of the shoulder at its height,
+    or overhead (1.1 × the head's height above the ground, above the shoulder)."""
+    b = body(ob)
+    shoulder = b["shoulder"] * np.array([side, 1.0, 1.0])
+    if height == "chest":
+        return np.array([0.5 * shoulder[0], b["chest"][1] - 0.45 * b["arm"], b["chest"][2]])
+    if height == "shoulder":
+        return shoulder + np.array([0.0, -0.6 * b["arm"], 0.0])
+    assert height == "overhead"
+    return np.array([shoulder[0], shoulder[1] - 0.1 * b["arm"], b["ground"] + 1.1 * b["head"]])
+
+
+def place(bpy, ob, effector: str, frame: int, local) -> np.ndarray:
+    """Key the effector's empty at ``frame`` at ``local`` (armature space); returns its world position."""
+    from mathutils import Vector
+
+    empty = getattr(ob.datapose, effector)
+    world = ob.matrix_world @ Vector(tuple(local))
+    empty.location = world  # unparented: location is the world position
+    empty.keyframe_insert("location", frame=frame)
+    bpy.context.scene.frame_set(frame)
+    return np.array(world)
+
+
+def generate(bpy, addon, ob):
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, (result, reports)
+    assert ob.animation_data.action.name == f"{ob.name}_DataPose"
+    return reports
+
+
+def assert_all_met(bpy, ob, reports, label: str) -> dict:
+    misses = misses_mm(bpy, ob)
+    print(f"{label}: max miss {max(misses.values()):.4f} mm",
+          {f"{f}:{e}": round(v, 4) for (f, e), v in misses.items() if e.endswith("hand")})
+    assert max(misses.values()) < TOLERANCE_MM, misses
+    assert not any("out of reach" in m for m in messages(reports, "WARNING")), reports
+    assert not any(k.out_of_reach for k in ob.datapose.keyframes)
+    assert "out of reach" not in ob.datapose.status
+    return misses
+
+
+# --- mapping -------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("naming", ["mixamo", "unreal"])
+def test_auto_map_maps_the_renamed_rigs(bpy, addon, metarig, naming):
+    ob = rename_rig(bpy, metarig, naming)
+    result, reports = run(bpy.ops.datapose.auto_map, addon)
+    assert result == {'FINISHED'}, reports
+    assert ob.datapose.mapping_dict() == EXPECTED[naming]
+
+
+# --- reachable targets are met -------------------------------------------------------------------
+
+@pytest.mark.parametrize("use_mu", [True, False], ids=["reference", "no_reference"])
+@pytest.mark.parametrize("height", ["chest", "shoulder", "overhead"])
+def test_hands_at_chest_shoulder_and_overhead_are_met(bpy, addon, character, height, use_mu):
+    ob = character
+    ob.datapose.use_mu = use_mu
+    for e, side in HANDS.items():
+        place(bpy, ob, e, FRAMES[1], hand_target(ob, height, side))
+    reports = generate(bpy, addon, ob)
+    assert_all_met(bpy, ob, reports, f"{ob.name} hands {height} (μ {'estimated' if use_mu else 'zero'})")
+    assert all(k.error_mm < TOLERANCE_MM for k in ob.datapose.keyframes)
+
+
+def test_rest_pose_blocking_is_met_right_after_setup_targets(bpy, addon, character):
+    ob = character
+    scene = bpy.context.scene
+    for k in ob.datapose.keyframes:  # Setup Targets put the empties at the rest wrists and ankles
+        scene.frame_set(k.frame)
+        heads, targets = effector_heads(bpy, ob), target_positions(bpy, ob)
+        assert max(np.linalg.norm(heads[e] - targets[e]) for e in EFFECTORS) * mm_per_unit(bpy) < 1e-3
+    reports = generate(bpy, addon, ob)
+    assert_all_met(bpy, ob, reports, f"{ob.name} rest blocking")
+
+
+# --- out of reach --------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("kind", ["metarig", "metarig_cm"])
+def test_an_unreachable_target_bakes_the_closest_reach(bpy, addon, metarig, shared_data, kind):
+    from mathutils import Vector
+
+    ob = make_rig(bpy, metarig, kind)
+    assert bpy.ops.datapose.setup_targets() == {'FINISHED'}
+    assert bpy.ops.datapose.import_reference(filepath=str(shared_data / REFERENCE)) == {'FINISHED'}
+    user = ob.animation_data.action
+    name, user_name = ob.name, user.name  # undo reloads the data: keep names, not the objects
+    before = {k: v.tolist() for k, v in convert.fcurve_values(ob).items()}
+    frame = FRAMES[1]
+    metres = 1.0 / bpy.context.scene.unit_settings.scale_length  # Blender units per metre
+    far = rest(ob, "right_hand") + np.array([-3.0 * metres, 0.0, 0.0])  # 3 m out to the right
+    target = place(bpy, ob, "right_hand", frame, far)
+    bpy.ops.ed.undo_push(message="before generate")
+    reports = generate(bpy, addon, ob)
+    warnings = messages(reports, "WARNING")
+    assert len(warnings) == 1, reports
+    assert f"keyframe {frame}" in warnings[0] and "right_hand" in warnings[0] and "foot" not in warnings[0]
+    reported_mm = float(warnings[0].split("(")[-1].split(" mm")[0])
+    # the keyframe is marked (red in the panel) and the status says so
+    keys = {k.frame: k for k in ob.datapose.keyframes}
+    assert keys[frame].out_of_reach.startswith("right_hand ") and keys[frame].out_of_reach.endswith(" mm")
+    assert not keys[FRAMES[0]].out_of_reach and not keys[FRAMES[2]].out_of_reach
+    assert "1 target out of reach" in ob.datapose.status
+    # every other target is met; the right hand reaches as far as it can toward its empty
+    misses = misses_mm(bpy, ob)
+    others = {key: v for key, v in misses.items() if key != (frame, "right_hand")}
+    print(f"{ob.name} out of reach: right hand miss {misses[frame, 'right_hand']:.1f} mm (reported "
+          f"{reported_mm:.1f} mm), others max {max(others.values()):.4f} mm")
+    assert max(others.values()) < TOLERANCE_MM, others
+    assert misses[frame, "right_hand"] == pytest.approx(reported_mm, abs=1.0)
+    # closer than the straight arm from the rest shoulder would get: the body helps
+    rest_shoulder = np.array(ob.matrix_world @ Vector(tuple(rest(ob, "right_upper_arm"))))
+    straight_arm_mm = (np.linalg.norm(target - rest_shoulder) - body(ob)["arm"]) * mm_per_unit(bpy)
+    print(f"{ob.name} out of reach: a straight arm from the rest shoulder misses by {straight_arm_mm:.1f} mm")
+    assert misses[frame, "right_hand"] < straight_arm_mm
+    scene = bpy.context.scene
+    scene.frame_set(frame)
+    ev, mapping = evaluated(bpy, ob), ob.datapose.mapping_dict()
+    wrist = np.array(ev.matrix_world @ ev.pose.bones[mapping["right_hand"]].head)
+    shoulder = np.array(ev.matrix_world @ ev.pose.bones[mapping["right_upper_arm"]].head)
+    arm, to_target = wrist - shoulder, target - wrist
+    angle = math.degrees(math.acos(np.dot(arm, to_target) / np.linalg.norm(arm) / np.linalg.norm(to_target)))
+    print(f"{ob.name} out of reach: arm (shoulder to wrist) {angle:.2f}° off the wrist-to-target line")
+    assert angle < 10.0
+    # the user's action is untouched, and undo takes the bake back
+    assert ob.datapose.original_action == user
+    bpy.ops.ed.undo_push(message="after generate")
+    bpy.ops.ed.undo()
+    ob = bpy.data.objects[name]
+    assert f"{name}_DataPose" not in bpy.data.actions
+    assert ob.animation_data.action.name == user_name
+    assert {k: v.tolist() for k, v in convert.fcurve_values(ob).items()} == before
+
+
+def test_regenerate_live_and_browsing_bake_the_closest_reach(bpy, addon, metarig, shared_data):
+    ob = make_rig(bpy, metarig, "metarig")
+    assert bpy.ops.datapose.setup_targets() == {'FINISHED'}
+    assert bpy.ops.datapose.import_reference(filepath=str(shared_data / REFERENCE)) == {'FINISHED'}
+    generate(bpy, addon, ob)
+    props = ob.datapose
+    # regenerate after dragging the left hand 3 m up at the last keyframe
+    scene = bpy.context.scene
+    scene.frame_set(FRAMES[2])
+    props.left_hand.location.z += 3.0
+    bpy.context.view_layer.update()
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    assert any("regenerated 1 moved target" in m for m in messages(reports, "INFO")), reports
+    assert [m for m in messages(reports, "WARNING") if "keyframe 40: left_hand target out of reach" in m], reports
+    assert [k.frame for k in props.keyframes if k.out_of_reach] == [FRAMES[2]]
+    assert "out of reach" in props.status
+    misses = misses_mm(bpy, ob)
+    assert max(v for key, v in misses.items() if key != (FRAMES[2], "left_hand")) < TOLERANCE_MM, misses
+    # browsing alternatives there bakes (the closest reach again)
+    result, reports = run(bpy.ops.datapose.next_candidate, addon)
+    assert result == {'FINISHED'}, reports
+    assert any("left_hand target out of reach" in m for m in messages(reports, "WARNING")), reports
+    assert props.keyframes[2].out_of_reach.startswith("left_hand")
+    # live: the right hand dragged out of reach too, at the first keyframe
+    props.live = True
+    scene.frame_set(FRAMES[0])
+    props.right_hand.location.x -= 3.0
+    bpy.context.view_layer.update()
+    assert addon._pending == {ob.name}
+    addon.REPORTS.clear()
+    addon._live_timer()
+    warnings = messages(addon.REPORTS, "WARNING")
+    assert any("keyframe 1: right_hand target out of reach" in m for m in warnings), addon.REPORTS
+    assert [k.frame for k in props.keyframes if k.out_of_reach] == [FRAMES[0], FRAMES[2]]
+    assert "2 targets out of reach" in props.status
+    # moved back within reach: every target met, the marks cleared
+    scene.frame_set(FRAMES[0])
+    props.right_hand.location.x += 3.0
+    bpy.context.view_layer.update()
+    addon._live_timer()
+    scene.frame_set(FRAMES[2])
+    props.left_hand.location.z -= 3.0
+    bpy.context.view_layer.update()
+    addon.REPORTS.clear()
+    addon._live_timer()
+    assert not messages(addon.REPORTS, "WARNING"), addon.REPORTS
+    assert not any(k.out_of_reach for k in props.keyframes) and "out of reach" not in props.status
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+# --- facing --------------------------------------------------------------------------------------
+
+def _pose_and_frames(bpy, addon, ob) -> tuple[dict, list, list]:
+    """Generate; the bone heads in the armature's space per keyframe, the reference frames Generate
+    chose, and those Suggest Reference Frames gives."""
+    for k in ob.datapose.keyframes:
+        k.use_reference_frame = False
+    generate(bpy, addon, ob)
+    heads, mapping = {}, ob.datapose.mapping_dict()
+    for k in ob.datapose.keyframes:
+        bpy.context.scene.frame_set(k.frame)
+        ev = evaluated(bpy, ob)
+        for role, bone in mapping.items():
+            heads[k.frame, role] = np.array(ev.pose.bones[bone].head)
+    chosen = [k.reference_frame for k in ob.datapose.keyframes]
+    assert bpy.ops.datapose.suggest_reference_frames() == {'FINISHED'}
+    suggested = [k.reference_frame for k in ob.datapose.keyframes]
+    return heads, chosen, suggested
+
+
+def test_facing_does_not_change_the_pose(bpy, addon, metarig, shared_data):
+    """The armature turned 90° about the vertical and moved, the targets with it: the same pose relative to
+    the armature, and the same reference frames."""
+    from mathutils import Matrix
+
+    ob = make_rig(bpy, metarig, "metarig")
+    assert bpy.ops.datapose.setup_targets() == {'FINISHED'}
+    assert bpy.ops.datapose.import_reference(filepath=str(shared_data / REFERENCE)) == {'FINISHED'}
+    place(bpy, ob, "left_hand", FRAMES[1], hand_target(ob, "shoulder", 1.0))
+    place(bpy, ob, "right_hand", FRAMES[1], hand_target(ob, "overhead", -1.0))
+    heads, chosen, suggested = _pose_and_frames(bpy, addon, ob)
+    # turn and move the armature, and every target key with it
+    move = Matrix.Translation((1.5, -0.7, 0.0)) @ Matrix.Rotation(math.radians(90), 4, 'Z')
+    scene = bpy.context.scene
+    for k in ob.datapose.keyframes:
+        scene.frame_set(k.frame)
+        for e in EFFECTORS:
+            empty = getattr(ob.datapose, e)
+            empty.location = move @ empty.matrix_world.translation
+            empty.keyframe_insert("location", frame=k.frame)
+    ob.matrix_world = move @ ob.matrix_world
+    bpy.context.view_layer.update()
+    turned, turned_chosen, turned_suggested = _pose_and_frames(bpy, addon, ob)
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+    diff = {key: float(np.linalg.norm(turned[key] - heads[key]) * mm_per_unit(bpy)) for key in heads}
+    worst = max(diff, key=diff.get)
+    print(f"facing: pose in armature space differs by max {diff[worst]:.4f} mm ({worst}); reference frames "
+          f"chosen {chosen} -> {turned_chosen}, suggested {suggested} -> {turned_suggested}")
+    assert turned_chosen == chosen and turned_suggested == suggested
+    assert diff[worst] < TOLERANCE_MM, diff
+
+
+# --- units ---------------------------------------------------------------------------------------
+
+def test_options_take_the_scene_unit(bpy, addon, metarig):
+    """The core's metres per unit is the scene's unit scale (so its 0.5 mm tolerance is real millimetres)."""
+    from datapose.blender_addon import session
+
+    ob = make_rig(bpy, metarig, "metarig_cm")
+    options = session._options(ob.datapose, bpy.context.scene)
+    assert options.metres_per_unit == pytest.approx(0.01)
+    assert body(ob)["head"] == pytest.approx(176.5, abs=0.5)  # centimetres (1.765 m)
