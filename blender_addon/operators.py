@@ -4,10 +4,10 @@ Each operator validates through the session functions, which raise
 ``DataPoseError`` before changing anything; the operator turns that into a
 ``self.report`` and returns ``{'CANCELLED'}``, so no traceback reaches the
 user. Targets the core cannot reach are baked at their closest reach and
-reported as warnings (the operator still finishes). Every message reported is also appended to :data:`REPORTS`
-(``(level, message)``), which scripts and tests can read: in background
-mode ``bpy.ops`` raises ``RuntimeError`` for an ERROR report, but WARNING and
-INFO reports only reach the console.
+reported as warnings (the operator still finishes). Every message reported
+is also appended to :data:`REPORTS` (``(level, message)``), which scripts
+and tests can read: in background mode ``bpy.ops`` raises ``RuntimeError``
+for an ERROR report, but WARNING and INFO reports only reach the console.
 
 Live mode: a ``depsgraph_update_post`` handler notices transform updates of
 any armature's target empties (when that armature's ``datapose.live`` is on)

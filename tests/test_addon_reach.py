@@ -1,8 +1,9 @@
 """Reach in real Blender (bpy, no mocks): every reachable target is met, an unreachable one gets the closest reach.
 
 The characters are Rigify's human metarig, the same rig renamed to Mixamo and
-to Unreal bone names (Auto Map must find them), and the metarig in a
-centimetre scene (scaled ×100, unit scale 0.01). The user's blocking is the
+to Unreal bone names (Auto Map must find them), the metarig in a centimetre
+scene (scaled ×100, unit scale 0.01) and the Mixamo rig as its FBX imports
+(bones in centimetres, the object scaled 0.01, a metre scene). The user's blocking is the
 rest pose keyed at frames 1, 20 and 40; Setup Targets puts the empties at
 the rest wrists/ankles, and the tests move the hand empties at frame 20.
 CMU 115_02 is the reference (imported as in test_addon_metarig).
@@ -25,7 +26,7 @@ REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
 FRAMES = (1, 20, 40)
 EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
 HANDS = {"left_hand": 1.0, "right_hand": -1.0}  # side: the sign of the rig's local X
-RIGS = ("metarig", "mixamo", "unreal", "metarig_cm")
+RIGS = ("metarig", "mixamo", "unreal", "metarig_cm", "mixamo_fbx")
 TOLERANCE_MM = 1.0
 
 
@@ -124,6 +125,15 @@ def to_centimetres(bpy, ob):
     return ob
 
 
+def as_fbx_import(bpy, ob):
+    """The rig as Mixamo's FBX comes into Blender: bones in centimetres, the object scaled 0.01."""
+    to_centimetres(bpy, ob)
+    bpy.context.scene.unit_settings.scale_length = 1.0
+    ob.scale = (0.01, 0.01, 0.01)
+    bpy.context.view_layer.update()
+    return ob
+
+
 def key_rest_pose(ob, frames=FRAMES):
     """The user's blocking: every bone at rest, keyed at ``frames``."""
     for pb in ob.pose.bones:
@@ -157,15 +167,18 @@ def messages(reports, level):
 def make_rig(bpy, metarig, kind: str):
     """The character ``kind`` (one of RIGS), active, its rest pose keyed at FRAMES, roles mapped."""
     ob = metarig
-    if kind in ("mixamo", "unreal"):
-        rename_rig(bpy, ob, kind)
+    if kind in ("mixamo", "unreal", "mixamo_fbx"):
+        rename_rig(bpy, ob, kind.removesuffix("_fbx"))
+    if kind == "mixamo_fbx":
+        as_fbx_import(bpy, ob)
+        ob.name = kind
     elif kind == "metarig_cm":
         to_centimetres(bpy, ob)
     bpy.context.view_layer.objects.active = ob
     key_rest_pose(ob)
     assert bpy.ops.datapose.auto_map() == {'FINISHED'}
-    if kind in EXPECTED:
-        assert ob.datapose.mapping_dict() == EXPECTED[kind]
+    if kind.removesuffix("_fbx") in EXPECTED:
+        assert ob.datapose.mapping_dict() == EXPECTED[kind.removesuffix("_fbx")]
     return ob
 
 
