@@ -56,6 +56,8 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from .config import BALANCE, BalanceConfig
+
 #: de Leva (1996) male: segment -> (endpoints, mass fraction, CoM fraction from the first endpoint)
 DE_LEVA_MALE = {
     "head": ("VERT-CERV", 0.0694, 0.5002),
@@ -72,11 +74,6 @@ DE_LEVA_MALE = {
 #: de Leva (1996) male trunk sub-segment lengths (mm), from the hips up
 TRUNK_LENGTHS_MM = {"lower_trunk": 145.7, "middle_trunk": 215.5, "upper_trunk": 170.7}
 _SIDED_SEGMENTS = ("upper_arm", "forearm", "hand", "thigh", "shank", "foot")
-
-#: heel estimate: behind the ankle by this fraction of the ankle-to-toe-tip horizontal length
-HEEL_BACK = 0.25
-#: half the foot's breadth at the ball, as a fraction of the ankle-to-toe-tip horizontal length
-BALL_HALF_WIDTH = 0.2
 FOOT_POINT_NAMES = ("ankle", "toe", "toe_tip", "heel", "ball_medial", "ball_lateral")
 
 
@@ -91,9 +88,14 @@ def mass_fractions() -> dict[str, float]:
     return out
 
 
-def default_tolerance(model) -> float:
-    """Foot contact tolerance: 5% of the model's leg length (file units)."""
-    return 0.05 * model.leg_length
+def default_tolerance(model, config: BalanceConfig = BALANCE) -> float:
+    """Foot contact tolerance (file units): ``config.contact_tolerance`` leg lengths."""
+    return config.contact_tolerance * model.leg_length
+
+
+def default_buffer(model, config: BalanceConfig = BALANCE) -> float:
+    """Half-width (file units) of a degenerate support: ``config.buffer`` times the contact tolerance."""
+    return default_tolerance(model, config) * config.buffer
 
 
 # --- geometry from the model -------------------------------------------------------
@@ -120,15 +122,15 @@ def _toe_tip(model, side: str, world_rot, world_pos) -> np.ndarray:
     return end
 
 
-def _foot_offsets(model, side: str) -> dict[str, np.ndarray]:
+def _foot_offsets(model, side: str, config: BalanceConfig) -> dict[str, np.ndarray]:
     """Heel and ball-width offsets in the foot joint's frame, found from the rest pose.
 
     The rest pose is taken as standing with the foot flat: the sole is the
     horizontal plane through the lowest of the ankle, toe joint and toe tip.
     """
-    cache = model.__dict__.setdefault("_balance_foot_offsets", {})  # per side, on the model
-    if side in cache:
-        return cache[side]
+    cache = model.__dict__.setdefault("_balance_foot_offsets", {})  # per side and config, on the model
+    if (side, config) in cache:
+        return cache[side, config]
     rot, pos = model.rest_world_rot[None], model.rest_world_pos[None]
     fj = model.joint[f"{side}_foot"]
     ankle = pos[0, fj]
@@ -141,16 +143,17 @@ def _foot_offsets(model, side: str) -> dict[str, np.ndarray]:
         raise ValueError(f"the {side} foot has no horizontal extent at rest")
     fwd /= length
     lateral = np.cross(fwd, [0.0, 1.0, 0.0])  # sign does not matter: both sides get a point
-    heel = np.array([ankle[0], sole, ankle[2]]) - HEEL_BACK * length * fwd
+    heel = np.array([ankle[0], sole, ankle[2]]) - config.heel_back * length * fwd
     ball = toe
-    w = BALL_HALF_WIDTH * length
+    w = config.ball_half_width * length
     r_t = model.rest_world_rot[fj].T
-    cache[side] = {"heel": r_t @ (heel - ankle), "ball_medial": r_t @ (ball + w * lateral - ankle),
-                   "ball_lateral": r_t @ (ball - w * lateral - ankle)}
-    return cache[side]
+    cache[side, config] = {"heel": r_t @ (heel - ankle), "ball_medial": r_t @ (ball + w * lateral - ankle),
+                           "ball_lateral": r_t @ (ball - w * lateral - ankle)}
+    return cache[side, config]
 
 
-def foot_contact_points(model, world_pos: np.ndarray, world_rot: np.ndarray) -> np.ndarray:
+def foot_contact_points(model, world_pos: np.ndarray, world_rot: np.ndarray,
+                        config: BalanceConfig = BALANCE) -> np.ndarray:
     """(N, 2, 6, 3) candidate contact points per pose, foot (left, right) and point.
 
     Points (``FOOT_POINT_NAMES``): the ankle (foot joint), the toe joint (the
@@ -158,9 +161,9 @@ def foot_contact_points(model, world_pos: np.ndarray, world_rot: np.ndarray) -> 
     the heel and two ball points. The heel and ball points are estimates,
     fixed in the foot joint's frame and found from the rest pose (foot taken
     flat on its sole, the horizontal plane through its lowest joint): the
-    heel lies on the sole ``HEEL_BACK`` (0.25) x the ankle-to-tip horizontal
+    heel lies on the sole ``config.heel_back`` x the ankle-to-tip horizontal
     length behind the ankle; the ball points lie beside the toe joint, at
-    ``BALL_HALF_WIDTH`` (0.2) x that length on either side, so one flat foot
+    ``config.ball_half_width`` x that length on either side, so one flat foot
     already gives a polygon of a plausible width.
     """
     world_pos, world_rot = _batch(world_pos, 3), _batch(world_rot, 4)
@@ -170,7 +173,7 @@ def foot_contact_points(model, world_pos: np.ndarray, world_rot: np.ndarray) -> 
         ankle = world_pos[:, fj]
         tip = _toe_tip(model, side, world_rot, world_pos)
         toe = world_pos[:, model.joint[f"{side}_toe"]] if f"{side}_toe" in model.joint else (ankle + tip) / 2
-        off = _foot_offsets(model, side)
+        off = _foot_offsets(model, side, config)
         extra = [ankle + world_rot[:, fj] @ off[k] for k in ("heel", "ball_medial", "ball_lateral")]
         feet.append(np.stack([ankle, toe, tip, *extra], axis=1))
     return np.stack(feet, axis=1)
@@ -193,8 +196,10 @@ def _along_polyline(points: list[np.ndarray], s: np.ndarray | float) -> np.ndarr
     return pts[idx, k] + t[:, None] * (pts[idx, k + 1] - pts[idx, k])
 
 
-def segment_centres(model, world_pos: np.ndarray, world_rot: np.ndarray) -> dict[str, tuple[float, np.ndarray]]:
-    """Segment -> (mass fraction, (N, 3) world CoM) for every de Leva segment (see the module doc)."""
+def segment_centres(model, world_pos: np.ndarray, world_rot: np.ndarray,
+                    config: BalanceConfig = BALANCE) -> dict[str, tuple[float, np.ndarray]]:
+    """Segment -> (mass fraction, (N, 3) world CoM) for every de Leva segment (see the module doc;
+    ``config``: the heel estimate)."""
     world_pos, world_rot = _batch(world_pos, 3), _batch(world_rot, 4)
     jp = {r: world_pos[:, j] for r, j in model.joint.items()}
     out = {}
@@ -225,7 +230,7 @@ def segment_centres(model, world_pos: np.ndarray, world_rot: np.ndarray) -> dict
         put(s + "hand", "hand", jp[s + "hand"], jp[s + "hand"] if hand_end is None else hand_end)
         put(s + "thigh", "thigh", jp[s + "thigh"], jp[s + "shin"])
         put(s + "shank", "shank", jp[s + "shin"], jp[s + "foot"])
-        heel = jp[s + "foot"] + world_rot[:, model.joint[s + "foot"]] @ _foot_offsets(model, side)["heel"]
+        heel = jp[s + "foot"] + world_rot[:, model.joint[s + "foot"]] @ _foot_offsets(model, side, config)["heel"]
         put(s + "foot", "foot", heel, _toe_tip(model, side, world_rot, world_pos))
     return out
 
@@ -257,7 +262,7 @@ def hand_point(model, world_pos: np.ndarray, world_rot: np.ndarray, hand: str | 
 
 
 def centre_of_mass(model, world_pos: np.ndarray, world_rot: np.ndarray, *, body_mass: float = 1.0,
-                   load: float | dict | None = None) -> np.ndarray:
+                   load: float | dict | None = None, config: BalanceConfig = BALANCE) -> np.ndarray:
     """(N, 3) whole-body centre of mass (file units) of N poses, optionally with a carried load.
 
     Args:
@@ -270,9 +275,10 @@ def centre_of_mass(model, world_pos: np.ndarray, world_rot: np.ndarray, *, body_
             gives its mass in ``body_mass``'s unit, with optional
             ``"body_mass"`` (overrides the argument) and ``"hand"``
             (``"left"``/``"right"``: one hand instead of both).
+        config: the balance numbers (the heel estimate).
     """
     world_pos, world_rot = _batch(world_pos, 3), _batch(world_rot, 4)
-    segs = segment_centres(model, world_pos, world_rot)
+    segs = segment_centres(model, world_pos, world_rot, config)
     com = sum(m * c for m, c in segs.values()) / sum(m for m, _ in segs.values())
     if load is None:
         return com
@@ -292,7 +298,7 @@ def centre_of_mass(model, world_pos: np.ndarray, world_rot: np.ndarray, *, body_
 
 
 def support_polygon(foot_points, ground: float | None, tolerance: float,
-                    buffer: float | None = None) -> np.ndarray:
+                    buffer: float | None = None, config: BalanceConfig = BALANCE) -> np.ndarray:
     """(K, 2) convex support polygon in the ground plane (X, Z), counter-clockwise.
 
     Args:
@@ -300,12 +306,12 @@ def support_polygon(foot_points, ground: float | None, tolerance: float,
             (P_f, 3) arrays), e.g. ``foot_contact_points(...)[n]``.
         ground: the ground height (y); None = the lowest foot point.
         tolerance: a point is in contact when it lies within ``tolerance`` of
-            the ground (file units; ``default_tolerance(model)`` = 5% of the leg
-            length); a foot supports when its lowest point does. The
+            the ground (file units; ``default_tolerance(model)``: ``BalanceConfig.contact_tolerance``
+            leg lengths); a foot supports when its lowest point does. The
             polygon is the convex hull of the contact points (so a heel off
             the ground leaves only the ball and toe) of all supporting feet.
         buffer: half-width given to a degenerate support (default
-            ``tolerance / 2``): a single point becomes a square of half-side
+            ``config.buffer`` x ``tolerance``): a single point becomes a square of half-side
             ``buffer``, collinear points a rectangle ``buffer`` either side of
             the segment they span.
 
@@ -320,7 +326,7 @@ def support_polygon(foot_points, ground: float | None, tolerance: float,
     if not contact:
         return np.zeros((0, 2))
     pts = np.concatenate(contact)[:, [0, 2]]
-    buffer = tolerance / 2 if buffer is None else buffer
+    buffer = tolerance * config.buffer if buffer is None else buffer
     try:
         hull = ConvexHull(pts)
         poly = pts[hull.vertices]
@@ -353,9 +359,9 @@ def _buffered_segment(pts: np.ndarray, buffer: float) -> np.ndarray:
 
 
 def support_polygons(foot_points: np.ndarray, ground: float | None, tolerance: float,
-                     buffer: float | None = None) -> list[np.ndarray]:
+                     buffer: float | None = None, config: BalanceConfig = BALANCE) -> list[np.ndarray]:
     """``support_polygon`` of each pose of (N, F, P, 3) foot points (``ground`` None: per pose)."""
-    return [support_polygon(f, ground, tolerance, buffer) for f in foot_points]
+    return [support_polygon(f, ground, tolerance, buffer, config) for f in foot_points]
 
 
 def _signed_distance(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
@@ -401,7 +407,7 @@ def balance_cost(margin: float | np.ndarray, scale: float) -> float | np.ndarray
     decreasing in the margin everywhere, so a search is always pushed toward
     the support's interior yet barely cares once it is well inside. An
     airborne pose (margin -inf) costs +inf. ``scale`` is in file units (the
-    search uses ``Settings.balance_scale`` leg lengths, 0.5 %).
+    search uses ``Settings.balance_scale`` leg lengths).
     """
     if scale <= 0:
         raise ValueError("scale must be positive")

@@ -46,6 +46,8 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.stats import qmc
 
+from . import balance
+from .config import HIERARCHY, HierarchyConfig, Settings
 from .model import BodyModel
 from .reward import part_dofs
 from .rotations import frame, from_rotvec, normalize
@@ -58,18 +60,10 @@ LIMBS = {
     "left_leg": ("left_foot", "left_thigh", "left_shin", "left_foot"),
     "right_leg": ("right_foot", "right_thigh", "right_shin", "right_foot"),
 }
-#: the neutral stance (degrees, both sides): arms by the sides, elbows and knees a little bent, the rest 0
-#: (the canonical T-pose); the seed when there is no reference (the paper's μ = 0 baseline) and one more
-#: seed beside the reference's
-NEUTRAL_STANCE = {"upper_arm.elevate": -70.0, "forearm.flex": 20.0, "thigh.flex": 5.0, "shin.flex": 10.0}
-#: two-bone IK passes per limb: each re-aims at the target corrected by what the last one missed
-IK_PASSES = 3
 #: upper-level parameters: root offset in the body's heading frame (3, leg lengths), a turn of the pelvis
 #: about the heading frame's axes (3: pitch about left, yaw about up, roll about forward; radians) and the
 #: torso's flex/bend/twist (3, radians, spread over the spine and chest joints)
 UPPER_DIM = 9
-#: half-ranges of the upper parameters sampled around a solved seed (leg lengths, radians)
-UPPER_RANGE = np.array([0.12, 0.10, 0.12, *np.radians([20, 25, 12, 30, 15, 20])])
 
 
 @dataclass
@@ -112,13 +106,20 @@ class SimplifiedBody:
     Args:
         model: the character.
         swivels: swivel candidates per targeted limb (K).
+        config: the numbers (``config.HierarchyConfig``).
+
+    Attributes:
+        upper_range: (9,) half-ranges of the upper parameters (``HierarchyConfig.upper_range``).
         swivel_range: half-range (radians) of swivels around the seed's own.
     """
 
-    def __init__(self, model: BodyModel, *, swivels: int = 9, swivel_range: float = np.radians(60.0)):
+    def __init__(self, model: BodyModel, *, swivels: int = Settings.swivels,
+                 config: HierarchyConfig = HIERARCHY):
         self.model = model
         self.swivels = swivels
-        self.swivel_range = swivel_range
+        self.config = config
+        self.upper_range = config.upper_range
+        self.swivel_range = np.radians(config.swivel_range)
         self.part_index = part_dofs(model)
         self.torso_roles = [r for r in ("spine", "chest") if r in model.joint]
         self.lengths = {p: (model.rest_length(up, lo), model.rest_length(lo, end))
@@ -178,15 +179,14 @@ class SimplifiedBody:
         excess = np.stack(columns, axis=1) if columns else np.full((len(q), 1), -np.inf)
         return excess if per_target else excess.max(axis=1)
 
-    def solve_upper(self, seed: np.ndarray, keyframe: Keyframe, *, margin: float = 0.0,
-                    stay: float = 0.01) -> np.ndarray:
+    def solve_upper(self, seed: np.ndarray, keyframe: Keyframe) -> np.ndarray:
         """The simplified posture nearest ``seed`` (D,) whose targeted limb axes all lie inside
-        their reachable shells with ``margin`` (a fraction of each limb's straight length);
-        ``seed`` itself when every target is already within reach.
+        their reachable shells with ``HierarchyConfig.solve_margin`` (a fraction of each limb's
+        straight length); ``seed`` itself when every target is already within reach.
 
         A small continuous problem (``scipy.optimize.least_squares``, 9
-        parameters, one residual per targeted limb plus ``stay`` times the
-        parameters over ``UPPER_RANGE``): the root moves in the heading frame,
+        parameters, one residual per targeted limb in ``solve_unit`` plus
+        ``solve_stay`` times the parameters over ``upper_range``): the root moves in the heading frame,
         the pelvis turns, the torso bends within its limits; the limbs are
         left to two-bone IK. Only the limb roots (shoulders, hips) move with
         these parameters, so the residuals use the trunk's own kinematics
@@ -200,9 +200,10 @@ class SimplifiedBody:
         trunk = Trunk(self, seed)
         goal = np.array([g for _, g, _, _ in shells])
         roots = [trunk.index[LIMBS[p][1]] for p, *_ in shells]
-        lo = np.array([f + margin * s for _, _, f, s in shells])
-        hi = np.array([(1 - margin) * s for *_, s in shells])
-        unit = 0.001 * self.model.leg_length
+        c, upper_range = self.config, self.upper_range
+        lo = np.array([f + c.solve_margin * s for _, _, f, s in shells])
+        hi = np.array([(1 - c.solve_margin) * s for *_, s in shells])
+        unit = c.solve_unit * self.model.leg_length
 
         def lengths(params: np.ndarray) -> np.ndarray:
             return np.linalg.norm(goal - trunk.roots(params)[:, roots], axis=-1)
@@ -213,27 +214,29 @@ class SimplifiedBody:
         wanted = np.clip(lengths(np.zeros((1, UPPER_DIM)))[0], lo, hi)
 
         def residuals(params: np.ndarray) -> np.ndarray:
-            return np.concatenate([(lengths(params) - wanted) / unit, stay * params / UPPER_RANGE], axis=1)
+            return np.concatenate([(lengths(params) - wanted) / unit, c.solve_stay * params / upper_range],
+                                  axis=1)
 
         def jacobian(x: np.ndarray) -> np.ndarray:
-            h = 1e-6
+            h = c.fd_step
             r = residuals(np.vstack([x, x + h * np.eye(UPPER_DIM)]))
             return ((r[1:] - r[0]) / h).T
 
         lower, upper = trunk.bounds()
         # dogbox: measured to stop at about half the change trf makes, in fewer evaluations
         fit = least_squares(lambda x: residuals(x[None])[0], np.clip(0.0, lower, upper), jac=jacobian,
-                            bounds=(lower, upper), x_scale=UPPER_RANGE, method="dogbox", max_nfev=20)
+                            bounds=(lower, upper), x_scale=upper_range, method="dogbox",
+                            max_nfev=c.solve_max_nfev)
         return self.apply_upper(seed, fit.x[None])[0]
 
     def upper_candidates(self, seeds: list[np.ndarray], keyframe: Keyframe, count: int, *,
-                         rng_seed: int = 0, scale: float = 0.25) -> np.ndarray:
+                         rng_seed: int = 0) -> np.ndarray:
         """(U, D) reachable simplified postures: the (solved) ``seeds`` first, then samples around them.
 
         Scrambled Sobol samples of the upper parameters around each seed in
-        turn, in its heading frame: half of them within ``scale *
-        UPPER_RANGE`` (close to the seeds), the rest within the whole
-        ``UPPER_RANGE`` (so balance or the rewards can still pull away).
+        turn, in its heading frame: half of them within ``sample_range *
+        upper_range`` (close to the seeds), the rest within the whole
+        ``upper_range`` (so balance or the rewards can still pull away).
         Only postures whose targeted axes are all reachable are kept (if too
         few are, the least overstretched fill up). Seeds closer than 1e-9 to
         an earlier one are dropped.
@@ -247,11 +250,12 @@ class SimplifiedBody:
         if n_samples <= 0:
             return np.stack(distinct)
         sampler = qmc.Sobol(UPPER_DIM, scramble=True, seed=rng_seed)
-        unit = sampler.random_base2(int(np.ceil(np.log2(8 * n_samples + 1)))) * 2 - 1
+        points = int(np.ceil(np.log2(self.config.sobol_oversampling * n_samples + 1)))
+        unit = sampler.random_base2(points) * 2 - 1
         out = [np.stack(distinct)]
-        for half, n in ((unit[: len(unit) // 2] * scale, n_samples - n_samples // 2),
+        for half, n in ((unit[: len(unit) // 2] * self.config.sample_range, n_samples - n_samples // 2),
                         (unit[len(unit) // 2:], n_samples // 2)):
-            per_seed = np.array_split(half * UPPER_RANGE, len(distinct))
+            per_seed = np.array_split(half * self.upper_range, len(distinct))
             q = np.concatenate([self.apply_upper(s, p) for s, p in zip(distinct, per_seed, strict=True)])
             # round robin over the seeds, each in Sobol order; reachable first, then least overstretched
             order = np.concatenate([np.arange(len(p)) for p in per_seed]).argsort(kind="stable")
@@ -260,7 +264,7 @@ class SimplifiedBody:
         return np.concatenate(out)
 
     def neutral(self, keyframe: Keyframe) -> np.ndarray:
-        """(D,) the neutral stance (``NEUTRAL_STANCE``) standing over the keyframe's targets.
+        """(D,) the neutral stance (``HierarchyConfig.neutral_stance``) standing over the keyframe's targets.
 
         The ankles' midpoint lands on the feet targets' midpoint (one foot:
         that foot over its target; no feet: the pelvis at the hands' mean),
@@ -269,7 +273,7 @@ class SimplifiedBody:
         """
         m = self.model
         q = np.zeros(m.dof)
-        for name, value in NEUTRAL_STANCE.items():
+        for name, value in self.config.neutral_stance:
             for side in ("left", "right"):
                 dof = f"{side}_{name}"
                 if dof in m.dof_names:
@@ -310,7 +314,7 @@ class SimplifiedBody:
         goal = np.array([keyframe.targets[n].position for n in names])
         # a target far from the others' consensus (out of reach) is left out of the fit
         shift0 = goal.mean(0) - have.mean(0)
-        keep = np.linalg.norm(goal - have - shift0, axis=1) < 0.5 * m.leg_length + np.median(
+        keep = np.linalg.norm(goal - have - shift0, axis=1) < self.config.place_outlier * m.leg_length + np.median(
             np.linalg.norm(goal - have - shift0, axis=1))
         if keep.sum() >= 2:
             have, goal = have[keep], goal[keep]
@@ -325,22 +329,26 @@ class SimplifiedBody:
         return out
 
     def rebalance(self, q: np.ndarray, keyframe: Keyframe, margin, *, min_margin: float,
-                  tolerance: float, samples: int = 128) -> np.ndarray:
+                  tolerance: float) -> np.ndarray:
         """Shift the pelvis (and lean the torso) the least so the CoM is ``min_margin`` inside the support.
 
-        Tries ``samples`` small moves (horizontal pelvis shifts up to 20 % of
-        leg length, torso flex up to ±20°), closest first, re-solving the
+        Tries ``HierarchyConfig.rebalance_samples`` small moves (horizontal
+        pelvis shifts up to ``rebalance_shift`` leg lengths, torso flex up to
+        ``rebalance_flex``), closest first, re-solving the
         limbs in closed form (same elbow/knee directions) so every target
         stays met; returns the first within ``tolerance`` whose ``margin``
         (a function of (N, D) poses) reaches ``min_margin``, else the best
         margin found, else ``q`` itself.
         """
-        rng = np.random.default_rng(0)
+        c = self.config
+        samples = c.rebalance_samples
+        rng = np.random.default_rng(c.rebalance_seed)
         params = np.zeros((samples, UPPER_DIM))
-        params[:, [0, 2]] = rng.uniform(-1, 1, (samples, 2)) * 0.2
-        params[:, 6] = rng.uniform(-1, 1, samples) * np.radians(20)
+        params[:, [0, 2]] = rng.uniform(-1, 1, (samples, 2)) * c.rebalance_shift
+        params[:, 6] = rng.uniform(-1, 1, samples) * np.radians(c.rebalance_flex)
         params[0] = 0.0
-        params = params[np.argsort(np.linalg.norm(params[:, [0, 2]], axis=1) + 0.1 * np.abs(params[:, 6]))]
+        cost = np.linalg.norm(params[:, [0, 2]], axis=1) + c.rebalance_flex_weight * np.abs(params[:, 6])
+        params = params[np.argsort(cost)]
         cands = self.candidates(self.apply_upper(q, params), keyframe, swivels=1)
         poses = cands.poses(dict.fromkeys(LIMBS, 0), self)
         met = sum(e[:, 0] for e in cands.limb_error.values()) <= tolerance
@@ -409,13 +417,13 @@ class SimplifiedBody:
         phi = np.tile(np.linspace(-self.swivel_range, self.swivel_range, k) if k > 1 else np.zeros(1), n)
         folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - m.spec[lower].upper[0]))
         goal = np.broadcast_to(target.position, s.shape)
-        for _ in range(IK_PASSES):
+        for _ in range(self.config.ik_passes):
             # aim at the goal; then correct it by what the rig's own links left (a hinge whose link is not
             # square to its axis, or a joint limit, leaves the planar solution off by a little)
             to_goal = goal - s
             dist = np.linalg.norm(to_goal, axis=1)
             axis = to_goal / dist[:, None]
-            d = np.clip(dist, 1.001 * folded, 0.9999 * (a + b))
+            d = np.clip(dist, self.config.ik_fold_clip * folded, self.config.ik_straight_clip * (a + b))
             # φ = 0 (the middle swivel) = the seed's own elbow/knee direction about the axis
             r0 = normalize(pole - np.sum(pole * axis, 1, keepdims=True) * axis)
             radial = np.cos(phi)[:, None] * r0 + np.sin(phi)[:, None] * np.cross(axis, r0)
@@ -516,11 +524,11 @@ def _yaw(angle: np.ndarray) -> np.ndarray:
 
 
 def supporting_feet(model: BodyModel, keyframe: Keyframe, tolerance: float | None = None) -> list[str]:
-    """Feet whose targets lie within ``tolerance`` (default 5 % of leg length) of the
-    ground, the lowest foot target (Y up)."""
+    """Feet whose targets lie within ``tolerance`` (default ``balance.default_tolerance``: the
+    foot contact tolerance) of the ground, the lowest foot target (Y up)."""
     feet = {e: keyframe.targets[e].position[1] for e in ("left_foot", "right_foot") if e in keyframe.targets}
     if not feet:
         return []
-    tolerance = 0.05 * model.leg_length if tolerance is None else tolerance
+    tolerance = balance.default_tolerance(model) if tolerance is None else tolerance
     ground = min(feet.values())
     return [e for e, y in feet.items() if y - ground <= tolerance]

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import balance
+from .config import PipelineConfig, ReferenceConfig, RefineConfig, RewardConfig
 from .hierarchy import supporting_feet
 from .interpolate import interpolate_keyframes
 from .model import BodyModel
@@ -24,32 +25,31 @@ from .search import Search, Settings, support_margins
 from .targets import EFFECTORS, Keyframe, Target
 
 
-@dataclass
-class Options:
-    """What to generate with (angles in radians).
+@dataclass(frozen=True)
+class Options(PipelineConfig):
+    """What to generate with (angles in radians): the pipeline's numbers (``config.PipelineConfig``:
+    ``sigma_c``, ``tolerance_m``, ``accept_m``, ...) and the stages' configurations, plus:
 
     Attributes:
         mu: "estimated" (from the reference, the paper's method) or "zero" (its baseline).
-        sigma: "estimated" (per joint from the data, ours) or a constant σ_c.
-        sigma_c: mean σ when estimated; σ when ``sigma`` is "constant".
-        tolerance_m: effector tolerance in metres: what refinement aims for.
-        accept_m: effector error in metres accepted as met (no refinement, no warning); under the
-            1 mm a reachable target must end within, with room for the unit's uncertainty.
+        sigma: "estimated" (per joint from the data, ours) or a constant σ.
         metres_per_unit: the character's unit (for reports).
         max_metres_per_unit: the largest plausible metres per unit when the unit is a guess
             (``units.UnitGuess``): tolerances are set with it, so they hold in the real unit
             whatever it is; None when the unit is known.
-        settings: the search settings.
+        settings: the search settings (``config.Settings``).
+        refine, reward, reference: the other stages' numbers (``config.RefineConfig``,
+            ``RewardConfig``, ``ReferenceConfig``).
     """
 
     mu: str = "estimated"
     sigma: str | float = "estimated"
-    sigma_c: float = 0.25
-    tolerance_m: float = 0.0005
-    accept_m: float = 0.0009
     metres_per_unit: float = 1.0
     max_metres_per_unit: float | None = None
     settings: Settings = field(default_factory=Settings)
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
 
 
 @dataclass
@@ -103,15 +103,17 @@ class Generator:
             mu, reference, ref_frames = zero_mu(T, D), None, None
         else:
             asked = [replace(k, reference_frame=f) for k, f in zip(self.keyframes, self._given_frames, strict=True)]
-            ref_frames = suggest_reference_frames(self.model, self.reference_q, asked, self._reference_pos)
+            ref_frames = suggest_reference_frames(self.model, self.reference_q, asked, self._reference_pos,
+                                                  self.options.reference)
             for i, frame in enumerate(ref_frames):
                 self.keyframes[i] = replace(self.keyframes[i], reference_frame=frame)
             mu, reference = estimate_mu(self.reference_q[ref_frames]), self.reference_q[ref_frames]
-        if self.options.sigma == "estimated" and ref_frames is not None:
-            sigma = estimate_sigma(self.reference_q, ref_frames, sigma_c=self.options.sigma_c,
-                                   floor=self.options.sigma_c / 4)
+        o = self.options
+        if o.sigma == "estimated" and ref_frames is not None:
+            sigma = estimate_sigma(self.reference_q, ref_frames, sigma_c=o.sigma_c, floor=o.sigma_c * o.sigma_floor,
+                                   config=o.reward)
         else:
-            value = self.options.sigma_c if self.options.sigma == "estimated" else float(self.options.sigma)
+            value = o.sigma_c if o.sigma == "estimated" else float(o.sigma)
             sigma = np.full((T - 1, D), value)
         return mu, sigma, reference
 
@@ -163,21 +165,22 @@ class Generator:
         key = (t, q.tobytes(), tuple((n, x.position.tobytes(), None if x.direction is None else x.direction.tobytes())
                                      for n, x in sorted(targets.items())))
         if key not in self._refined:
-            keyframe, load, m = self.keyframes[t], self.search.settings.load, self.model
+            keyframe, load, m, o = self.keyframes[t], self.search.settings.load, self.model, self.options
             fk = m.forward(q[None])
             dirs = m.link_directions(*fk)
             support = tuple(supporting_feet(m, keyframe))
             flat = {f: dirs[f][0] / np.linalg.norm(dirs[f][0]) for f in support}
-            min_margin = 0.003 * m.leg_length
+            min_margin = o.min_margin * m.leg_length
             if support_margins(m, q[None], keyframe, load, fk)[0] < 0:  # cheap closed-form fix first
                 q = self.search.body.rebalance(q, keyframe, lambda poses: support_margins(m, poses, keyframe, load),
-                                               min_margin=min_margin, tolerance=10 * self.tolerance)
+                                               min_margin=min_margin, tolerance=o.rebalance_tolerance * self.tolerance)
                 fk = None
-            if len(self._refined) > 256:
+            if len(self._refined) > o.refine_cache:
                 self._refined.clear()
             self._refined[key] = refine(m, q, keyframe, tolerance=self.tolerance, accept=self.accept,
                                         hold=flat, support=support, min_margin=min_margin, fk=fk,
-                                        margin=lambda poses, fk: support_margins(m, poses, keyframe, load, fk))
+                                        margin=lambda poses, fk: support_margins(m, poses, keyframe, load, fk),
+                                        config=o.refine)
         return self._refined[key]
 
     def move_target(self, t: int, effector: str, position, direction=None) -> Result:

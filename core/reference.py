@@ -11,56 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from .config import REFERENCE, ReferenceConfig
 from .model import BodyModel
 from .targets import Keyframe
 
-# Tuning numbers (a later pass moves them to one configuration). Measured with
-# scripts/evaluate_suggestion.py (results/suggestion.md) and on the dev problem
-# (115_10 keyframes against the 115_02 reference, tests/dev_problem.py).
-
-#: Weight of the timing prior per keyframe pair, in layout-cost units (mean squared effector
-#: distance in leg lengths²) per squared log span ratio. 0.05: a span 35 % off the scaled
-#: animator's span (ln ratio 0.3) costs 0.0045, as much as every effector ~7 % of a leg length
-#: (~6 cm) further off. Layout costs on the dev problem: ~0.001 at the best frames, 0.01–0.1 at
-#: the median frame, so the prior breaks ties between look-alike frames and leaves real pose
-#: differences to the layout. At 0.02 and below the dev targets bunched on the playground clip
-#: (steps of 3–5 frames for 10–15 keyframe frames among far-apart ones); 0.02–0.1 measure the
-#: same on the self-match sweep (97.7–98.0 % within ±5).
-TIME_WEIGHT = 0.05
-#: Spans within [e / BAND, e · BAND] of the expected span e pay the exact log-ratio prior
-#: (unitless ratio). 2: takes of one motion differ in local timing by ~±20 % around the global
-#: scale (dev problem: the hand-picked 115_02 spans are 0.86–1.33 × the 115_10 keyframe spans,
-#: around s ≈ 1.1), well inside; the band's width sets the DP's cost (≈ 1.5 e spans per frame).
-BAND = 2.0
-#: Flat cost (layout-cost units) of a span outside the band: 4 × the prior at the band edge
-#: (0.096, as much as every effector ~30 % of a leg length off), so squeezing keyframes into
-#: one-frame steps must buy a large layout gain. Flat, so the DP's out-of-band transition is a
-#: running minimum (linear in the clip length).
-OUTSIDE_COST = 4 * TIME_WEIGHT * np.log(BAND) ** 2
-#: Searched global time scales s (clip frames per keyframe frame): log-spaced from S_MIN to
-#: S_MAX in steps of S_STEP (and no further than spreads the keyframes over the clip). 1/4–8
-#: covers 24 fps keys on a 120 fps clip (5×) at 0.6× speed down to 60 fps keys on a 30 fps clip
-#: played 2× faster; a 10 % step mis-scales spans by ≤ 5 %, ≤ TIME_WEIGHT · 0.05² per pair.
-S_MIN, S_MAX, S_STEP = 0.25, 8.0, 1.1
-#: The scale search runs on the clip pooled to at most COARSE_FRAMES frames (each pooled frame
-#: keeps its block's best layout), then only the best scale ± FINE_STEPS grid steps are aligned at
-#: full resolution. Measured on the sweep: the same within-±5 as searching every scale at full
-#: resolution (97.8 %) at a quarter of the time on the 1305-frame clip (107 -> 28 ms, 5-10
-#: keyframes); FINE_STEPS = 0 lost 0.4 points.
-COARSE_FRAMES, FINE_STEPS = 200, 1
-#: Elements of one in-band window block (scales × rows × spans): bounds the DP's scratch memory
-#: (16 MB of float64) on long clips; a 1305-frame clip with 10 keyframes stays in one block.
-CHUNK = 2_000_000
-#: Prior towards s = 1 (the animator's timing in frames, as is) per keyframe pair per ln² s,
-#: layout-cost units. Weak on purpose: frame rates differ (30 fps CMU, 60 fps CC clips, 24 fps
-#: scenes), so s = 1 is no strong guess; 0.0005 only decides between near-equal paces (poses held
-#: still, single targets). 0.005 cost 16 points of within-±5 on the 2-effector 0.7× self-matches
-#: (their layouts differ by only ~0.0003 per keyframe) for no measured gain.
-SCALE_WEIGHT = 0.0005
-
 
 def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframes: list[Keyframe],
-                             reference_pos: np.ndarray | None = None) -> list[int]:
+                             reference_pos: np.ndarray | None = None,
+                             config: ReferenceConfig = REFERENCE) -> list[int]:
     """Reference frames matching each keyframe's target layout and timing, in time order.
 
     Keyframes that name a reference frame keep it (and only those are
@@ -68,10 +26,11 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
     others are chosen by a time alignment of the keyframes to the clip that
     minimises
 
-        Σ_t L(t, R_t) + Σ_t [P(R_{t+1} − R_t, s · (F_{t+1} − F_t)) + SCALE_WEIGHT · ln² s]
+        Σ_t L(t, R_t) + Σ_t [P(R_{t+1} − R_t, s · (F_{t+1} − F_t)) + scale_weight · ln² s]
 
     over the frames R_t and one global time scale s (clip frames per keyframe
-    frame, searched on a log grid S_MIN..S_MAX), F_t = ``keyframe.frame``.
+    frame, searched on a log grid s_min..s_max), F_t = ``keyframe.frame``.
+    The numbers are ``config``'s (``config.ReferenceConfig``, where they were measured).
 
     - Layout L (unitless, leg lengths²): the mean squared distance between the
       targets and the reference frame's effectors (``model.joint`` of the
@@ -81,19 +40,19 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
       and which way the body faces do not matter, and the same number means
       the same pose difference on every rig. A keyframe with fewer than two
       targets has no layout (L = 0): its frame follows from the timing.
-    - Timing P (same units): TIME_WEIGHT · ln²(d / e) for a span d within a
-      factor BAND of the expected span e = max(s · ΔF, 1) (the animator's
-      spacing scaled to the clip), OUTSIDE_COST beyond. So a motion keeps
+    - Timing P (same units): time_weight · ln²(d / e) for a span d within a
+      factor band of the expected span e = max(s · ΔF, 1) (the animator's
+      spacing scaled to the clip), outside_cost beyond. So a motion keeps
       its rhythm: keyframes never bunch into one-frame steps to chase
       look-alike frames, and a clip played faster or slower (or containing
       the motion among others) is matched at its own pace. The scale prior
-      SCALE_WEIGHT · ln² s (weak) keeps the animator's pace when the
+      scale_weight · ln² s (weak) keeps the animator's pace when the
       layouts cannot tell paces apart (poses held still, single targets).
 
     For each s the minimum is exact over frames (a dynamic program: in-band
     spans in a vectorised window, the flat out-of-band cost by a running
     minimum, so a keyframe pair costs O(N · e) for an N-frame clip); the
-    scale itself is chosen on the clip pooled to COARSE_FRAMES frames, then
+    scale itself is chosen on the clip pooled to coarse_frames frames, then
     refined at full resolution among its grid neighbours. Frames strictly
     increase (two keyframes never share a reference frame, so μ is never zero
     by accident); non-decreasing if the given frames or a short clip leave no
@@ -121,7 +80,7 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
             cost[t] = layout_cost(model, key, pos)
     frames = [k.frame for k in keyframes]
     for mode in ("strict", "nondecreasing", "any"):
-        path = _align(cost, frames, mode)
+        path = _align(cost, frames, mode, config)
         if path is not None:
             return path
     raise AssertionError("unreachable: the unordered alignment always has a finite path")
@@ -148,33 +107,34 @@ def layout_cost(model: BodyModel, key: Keyframe, reference_pos: np.ndarray) -> n
     return np.maximum(sq, 0.0) / (len(names) * model.leg_length ** 2)
 
 
-def _scales(frames: list[int], n: int) -> np.ndarray:
-    """The searched global time scales: S_MIN..S_MAX, and no larger than needed to spread the
+def _scales(frames: list[int], n: int, config: ReferenceConfig) -> np.ndarray:
+    """The searched global time scales: s_min..s_max, and no larger than needed to spread the
     keyframes over the whole clip at the band's tightest spacing."""
     span = max(frames[-1] - frames[0], 1)
-    top = min(S_MAX, BAND * (n - 1) / span)
-    if top <= S_MIN:
+    top = min(config.s_max, config.band * (n - 1) / span)
+    if top <= config.s_min:
         return np.array([max(top, 1e-9)])
-    return np.exp(np.arange(np.log(S_MIN), np.log(top) + 1e-9, np.log(S_STEP)))
+    return np.exp(np.arange(np.log(config.s_min), np.log(top) + 1e-9, np.log(config.s_step)))
 
 
-def _align(cost: np.ndarray, frames: list[int], mode: str) -> list[int] | None:
+def _align(cost: np.ndarray, frames: list[int], mode: str, config: ReferenceConfig) -> list[int] | None:
     """The best frames (one per row of ``cost`` (T, N)) over the searched scales, or None when
     no path has a finite cost. ``mode``: "strict" (increasing), "nondecreasing" or "any"."""
     n = cost.shape[1]
-    scales = _scales(frames, n)
-    prior = (len(frames) - 1) * SCALE_WEIGHT * np.log(scales) ** 2
-    block = -(-n // COARSE_FRAMES)
-    if block > 1 and len(scales) > 2 * FINE_STEPS + 1:
+    fine = config.fine_steps
+    scales = _scales(frames, n, config)
+    prior = (len(frames) - 1) * config.scale_weight * np.log(scales) ** 2
+    block = -(-n // config.coarse_frames)
+    if block > 1 and len(scales) > 2 * fine + 1:
         # pooled clip: block b stands for frames [b·block, (b+1)·block), spans shrink by ``block``
         pooled = np.pad(cost, ((0, 0), (0, -n % block)), constant_values=np.inf)
         pooled = pooled.reshape(len(cost), -1, block).min(axis=2)
-        value = _forward(pooled, frames, scales / block, mode)[0].min(1) + prior
+        value = _forward(pooled, frames, scales / block, mode, config)[0].min(1) + prior
         if np.isfinite(value.min()):
             i = int(np.argmin(value))
-            keep = slice(max(i - FINE_STEPS, 0), i + FINE_STEPS + 1)
+            keep = slice(max(i - fine, 0), i + fine + 1)
             scales, prior = scales[keep], prior[keep]
-    total, back = _forward(cost, frames, scales, mode, keep=True)
+    total, back = _forward(cost, frames, scales, mode, config, keep=True)
     value = total.min(1) + prior
     if not np.isfinite(value.min()):
         return None
@@ -185,11 +145,13 @@ def _align(cost: np.ndarray, frames: list[int], mode: str) -> list[int] | None:
     return path
 
 
-def _forward(cost: np.ndarray, frames: list[int], scales: np.ndarray, mode: str, keep: bool = False):
+def _forward(cost: np.ndarray, frames: list[int], scales: np.ndarray, mode: str, config: ReferenceConfig,
+             keep: bool = False):
     """Forward pass of the alignment DP at every scale at once: the final totals (S, N) and,
     with ``keep``, the back-pointers (one (S, N) array per keyframe pair)."""
     T, n = cost.shape
     rows = np.arange(n)
+    band, outside_cost = config.band, config.outside_cost
     total, back = np.repeat(cost[:1], len(scales), axis=0), []
     for t in range(T - 1):
         expected = np.maximum(scales * (frames[t + 1] - frames[t]), 1.0)
@@ -200,20 +162,20 @@ def _forward(cost: np.ndarray, frames: list[int], scales: np.ndarray, mode: str,
             prev = _running_argmin(total)
         else:
             prev = np.maximum(_running_argmin(np.pad(total[:, :-1], ((0, 0), (1, 0)), constant_values=np.inf)) - 1, 0)
-        value = np.take_along_axis(total, prev, axis=1) + OUTSIDE_COST
+        value = np.take_along_axis(total, prev, axis=1) + outside_cost
         if mode == "strict":
             value[:, 0] = np.inf
-        # in band: span d = r - r' within [floor(e / BAND), ceil(e · BAND)], the exact log-ratio prior
-        low = np.maximum(np.floor(expected / BAND), 1)
-        high = np.minimum(np.ceil(expected * BAND), n - 1)
+        # in band: span d = r - r' within [floor(e / band), ceil(e · band)], the exact log-ratio prior
+        low = np.maximum(np.floor(expected / band), 1)
+        high = np.minimum(np.ceil(expected * band), n - 1)
         lo, hi = int(low.min()), int(high.max())
         if lo <= hi:
             d = np.arange(hi, lo - 1, -1)
-            band = (d >= low[:, None]) & (d <= high[:, None])
-            penalty = np.where(band, TIME_WEIGHT * np.log(d / expected[:, None]) ** 2, OUTSIDE_COST)
+            inside_band = (d >= low[:, None]) & (d <= high[:, None])
+            penalty = np.where(inside_band, config.time_weight * np.log(d / expected[:, None]) ** 2, outside_cost)
             padded = np.pad(total, ((0, 0), (hi, 0)), constant_values=np.inf)
             window = np.lib.stride_tricks.sliding_window_view(padded, hi - lo + 1, axis=1)[:, :n]
-            chunk = max(1, CHUNK // (len(scales) * len(d)))  # rows at a time: bounded memory
+            chunk = max(1, config.chunk // (len(scales) * len(d)))  # rows at a time: bounded memory
             pick = np.concatenate([np.argmin(window[:, r:r + chunk] + penalty[:, None, :], axis=2)
                                    for r in range(0, n, chunk)], axis=1)
             source = rows - d[pick]

@@ -14,16 +14,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
+from .config import REFINE, RefineConfig
 from .model import BodyModel
 from .targets import Keyframe
 
 #: effector -> (upper, lower) roles of its limb
 _LIMB = {"left_hand": ("left_upper_arm", "left_forearm"), "right_hand": ("right_upper_arm", "right_forearm"),
          "left_foot": ("left_thigh", "left_shin"), "right_foot": ("right_thigh", "right_shin")}
-#: a released (out-of-reach) target's residual where it stands, against 1 for a held target missed by the
-#: tolerance: it pulls harder than balance (so the closest reach points the limb at it) yet moving it by its
-#: whole miss weighs what moving a held target by a few tolerances does, so the held targets stay met
-RELEASED_PULL = 3.0
 #: effector -> the role whose link gives its direction
 DIRECTION_ROLE = {"left_hand": "left_hand", "right_hand": "right_hand",
                   "left_foot": "left_foot", "right_foot": "right_foot"}
@@ -62,29 +59,31 @@ def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe, fk=None
 
 
 def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: float, accept: float | None = None,
-           margin=None, min_margin: float = 0.0, hold: dict | None = None, stay: float = 1e-3, fk=None,
-           max_nfev: int = 40, balance_nfev: int = 10, support: tuple[str, ...] = ()) -> Refined:
+           margin=None, min_margin: float = 0.0, hold: dict | None = None, fk=None,
+           support: tuple[str, ...] = (), config: RefineConfig = REFINE) -> Refined:
     """Polish ``q`` (D,) so every targeted effector lands within ``tolerance`` (file units).
 
     The whole body moves, every DOF within its limits, the root included
-    (``scipy.optimize.least_squares``). Residuals: effector position errors
-    over ``tolerance``; direction errors (unit-vector differences, about
-    the angle in radians) over 0.01; with ``margin`` (a function of (N, D)
-    poses and their FK ``(rot, pos)`` giving the CoM's support margin, file
-    units) the shortfall below ``min_margin`` over 5 % of leg length (targets come first: a 1 cm
-    shortfall weighs as much as a target missed by a tenth of ``tolerance``... per 0.5 mm); for
-    ``hold`` (effector -> unit direction, e.g. a flat supporting foot) the
-    direction error over 0.02; and ``stay`` times the change of every DOF
+    (``scipy.optimize.least_squares``). Residuals (the weights are
+    ``config``'s, ``config.RefineConfig``): effector position errors over
+    ``tolerance``; direction errors (unit-vector differences, about the
+    angle in radians) over ``direction_weight``; with ``margin`` (a function
+    of (N, D) poses and their FK ``(rot, pos)`` giving the CoM's support
+    margin, file units) the shortfall below ``min_margin`` over
+    ``balance_unit`` leg lengths (targets come first); for ``hold``
+    (effector -> unit direction, e.g. a flat supporting foot) the direction
+    error over ``hold_weight``; and ``stay`` times the change of every DOF
     (radians; translation in leg lengths). Poses already within ``accept``
-    (default ``tolerance``) of every target, with the CoM inside the
-    support, are returned unchanged; poses off balance only get
-    ``balance_nfev`` evaluations (a dynamic pose may be off balance by
-    nature), poses missing a target ``max_nfev``.
+    (default ``tolerance``) of every target and ``accept_angle`` of every
+    target direction, with the CoM inside the support, are returned
+    unchanged; poses off balance only get ``balance_nfev`` evaluations (a
+    dynamic pose may be off balance by nature), poses missing a target
+    ``max_nfev``.
 
     Honest about reach: when a target is still missed (beyond ``accept``),
-    it is released: it still pulls, weighted by ``RELEASED_PULL`` times
+    it is released: it still pulls, weighted by ``released_pull`` times
     ``tolerance`` over its miss, so the others are held, and the body is
-    solved again from ``q``. Targets
+    solved again from ``q`` (``release_nfev`` times ``max_nfev``). Targets
     are released one at a time: hands and raised feet first (the largest
     miss first), supporting feet (``support``, the body's footing) last, and
     the first release after which every held target is met is kept. The
@@ -96,23 +95,24 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     dist, ang = effector_errors(model, q, keyframe, fk)
     balanced = margin is None or margin(q[None], fk)[0] >= 0.0
     accept = tolerance if accept is None else accept
-    if balanced and all(d <= accept for d in dist.values()) and all(a <= 0.01 for a in ang.values()):
+    c = config
+    if balanced and all(d <= accept for d in dist.values()) and all(a <= c.accept_angle for a in ang.values()):
         return Refined(q.copy(), dist, ang)
     names = list(keyframe.targets)
     goal = np.array([keyframe.targets[n].position for n in names])
     joints = [model.joint[n] for n in names]
     directions = {n: keyframe.targets[n].direction for n in names if keyframe.targets[n].direction is not None}
-    weights = dict.fromkeys(directions, 0.01)
+    weights = dict.fromkeys(directions, c.direction_weight)
     for n, d in (hold or {}).items():
         if n not in directions:
-            directions[n], weights[n] = d, 0.02
+            directions[n], weights[n] = d, c.hold_weight
     scale = np.ones(model.dof)
     scale[:3] = model.leg_length
     lo, hi = model.lower, model.upper
 
     reached = all(d <= accept for d in dist.values())
 
-    def solve(x0: np.ndarray, slack: np.ndarray, nfev: int = max_nfev) -> np.ndarray:
+    def solve(x0: np.ndarray, slack: np.ndarray, nfev: int = c.max_nfev) -> np.ndarray:
         def residuals(x: np.ndarray) -> np.ndarray:
             xs = np.atleast_2d(x)
             rot, pos = model.forward(xs)
@@ -123,18 +123,18 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
                     d = dirs[DIRECTION_ROLE[n]]
                     out.append((d / np.linalg.norm(d, axis=1, keepdims=True) - goal_dir) / weights[n])
             if margin is not None:
-                short = np.maximum(min_margin - margin(xs, (rot, pos)), 0.0) / (0.05 * model.leg_length)
+                short = np.maximum(min_margin - margin(xs, (rot, pos)), 0.0) / (c.balance_unit * model.leg_length)
                 out.append(short[:, None])
-            out.append(stay * (xs - q) / scale)
+            out.append(c.stay * (xs - q) / scale)
             return np.concatenate(out, axis=1)
 
         def jacobian(x: np.ndarray) -> np.ndarray:
-            h = 1e-6 * scale
+            h = c.fd_step * scale
             r = residuals(np.vstack([x, x + np.diag(h)]))  # one batched FK for all finite differences
             return ((r[1:] - r[0]) / h[:, None]).T
 
         fit = least_squares(lambda x: residuals(x)[0], np.clip(x0, lo + 1e-9, hi - 1e-9), jac=jacobian,
-                            bounds=(lo, hi), max_nfev=nfev, x_scale=scale, ftol=1e-4)
+                            bounds=(lo, hi), max_nfev=nfev, x_scale=scale, ftol=c.ftol)
         return fit.x
 
     def misses(x: np.ndarray) -> np.ndarray:
@@ -142,7 +142,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         return np.linalg.norm(pos[0, joints] - goal, axis=1)
 
     held = np.ones(len(names), bool)
-    x = solve(q, np.ones(len(names)), balance_nfev if reached else max_nfev)
+    x = solve(q, np.ones(len(names)), c.balance_nfev if reached else c.max_nfev)
     err = misses(x)
     if reached and np.any(err > accept):  # the short balance polish gave up a target: solve it out
         x = solve(x, np.ones(len(names)))
@@ -156,8 +156,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             trial = held.copy()
             trial[i] = False
             # from the chosen pose, not the failed solve, which the released target dragged off the others
-            x_try = solve(q, np.where(trial, 1.0, RELEASED_PULL * tolerance / np.maximum(err, tolerance)),
-                          3 * max_nfev)
+            x_try = solve(q, np.where(trial, 1.0, c.released_pull * tolerance / np.maximum(err, tolerance)),
+                          c.release_nfev * c.max_nfev)
             tried.append((trial, x_try, misses(x_try)))
             if not np.any(trial & (tried[-1][2] > accept)):
                 break

@@ -32,6 +32,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from .config import REWARD, RewardConfig
 from .model import PARTS
 
 #: number of leading root-translation DOF in a model's DOF vector (file units, not angles)
@@ -112,7 +113,7 @@ def zero_mu(T: int, D: int) -> np.ndarray:
     return np.zeros((T - 1, D))
 
 
-def jitter_displacements(q_clip, ref_frames, jitter: int = 2) -> np.ndarray:
+def jitter_displacements(q_clip, ref_frames, jitter: int) -> np.ndarray:
     """(T-1, S, D) displacements between frame pairs around each reference pair.
 
     For the pair (R_t, R_{t+1}) the samples are wrap(q[R_{t+1}+b] − q[R_t+a])
@@ -148,15 +149,15 @@ def _scale_to_mean(raw: np.ndarray, target: float, floor: float) -> np.ndarray:
     return np.maximum(floor, hi * raw)
 
 
-def estimate_sigma(q_clip, ref_frames, *, sigma_c: float, floor: float, jitter: int = 2,
-                   dofs=None) -> np.ndarray:
+def estimate_sigma(q_clip, ref_frames, *, sigma_c: float, floor: float, dofs=None,
+                   config: RewardConfig = REWARD) -> np.ndarray:
     """σ_t^j per joint and keyframe pair, estimated from the data (the paper's future work).
 
     Choice (ours): σ should say how precisely the data pins the performer's
     displacement μ down. The user picks the reference frames by eye, so the
     phase of each keyframe is only known to a few frames; for each pair
     (R_t, R_{t+1}) we take the joint's displacements between all frame pairs
-    within ±``jitter`` frames of the chosen ones (``jitter_displacements``)
+    within ±``config.jitter`` frames of the chosen ones (``jitter_displacements``)
     and use their spread (circular standard deviation about their mean,
     which is close to the wrapped μ). A joint moving fast through the
     keyframe (its displacement is phase-sensitive) or moving erratically gets
@@ -183,15 +184,16 @@ def estimate_sigma(q_clip, ref_frames, *, sigma_c: float, floor: float, jitter: 
         ref_frames: (T,) reference frame per keyframe, or a list (one per clip).
         sigma_c: the mean σ (radians); must exceed ``floor``.
         floor: the smallest σ (radians).
-        jitter: the phase uncertainty in frames.
         dofs: indices of the DOF to estimate and normalise over (default:
             every angle DOF, columns 3:). Other columns get ``sigma_c``.
+        config: ``config.RewardConfig`` (``jitter``: the phase uncertainty in frames).
 
     Returns:
         (T-1, D) σ.
     """
     if not 0 <= floor < sigma_c:
         raise ValueError(f"need 0 <= floor < sigma_c, got floor={floor}, sigma_c={sigma_c}")
+    jitter = config.jitter
     if isinstance(q_clip, (list, tuple)):
         samples = np.concatenate([jitter_displacements(q, r, jitter)
                                   for q, r in zip(q_clip, ref_frames, strict=True)], axis=1)

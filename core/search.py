@@ -36,51 +36,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import balance
+from .config import Settings
 from .hierarchy import LIMBS, Candidates, SimplifiedBody, supporting_feet
 from .model import BodyModel
 from .reward import joint_rewards, part_dofs, posture_reward
 from .targets import Keyframe
-
-
-@dataclass
-class Settings:
-    """Search settings (angles in radians).
-
-    Attributes:
-        upper: upper (simplified posture) candidates per keyframe.
-        swivels: swivel candidates per targeted limb.
-        solver: "dp" (value iteration) or "qlearning".
-        posture_weight: weight of the absolute-posture term around q̂ (0 = the paper's reward; the
-            default is the best on the development pair, see results/evaluation.md).
-        posture_sigma: σ of that term.
-        balance_weight: weight of B_p.
-        balance_scale: softness of B_p, in leg lengths (B_p ≈ 0 this far inside the support polygon).
-        load: a load carried at the hands for balance, ``{"mass": kg, "body_mass": kg}``, or None.
-        sample_range: upper candidates are sampled around each solved seed within this fraction
-            of ``hierarchy.UPPER_RANGE``.
-        reach_penalty: weight of the squared effector miss (in 1 % of leg length)
-            a limb candidate leaves when joint limits stop it.
-        k_best: alternatives kept per keyframe.
-        seed: base random seed (keyframe t samples with seed + t).
-        use_reference_seed: seed the candidates with the reference pose q̂_t
-            (else a neutral pose fitted to the targets: the μ = 0 baseline
-            must not see the reference).
-    """
-
-    upper: int = 24
-    swivels: int = 7
-    solver: str = "dp"
-    posture_weight: float = 100.0
-    posture_sigma: float = 0.5
-    balance_weight: float = 10.0
-    balance_scale: float = 0.005
-    load: dict | None = None
-    sample_range: float = 0.25
-    k_best: int = 3
-    seed: int = 0
-    use_reference_seed: bool = True
-    qlearning_episodes: int = 4000
-    reach_penalty: float = 10.0
 
 
 @dataclass
@@ -110,7 +70,7 @@ class Search:
         keyframes: the T keyframes (targets).
         mu, sigma: (T-1, D) target displacements and spreads (radians).
         reference: (T, D) retargeted reference poses q̂_t, or None.
-        settings: search settings.
+        settings: search settings and numbers (``config.Settings``).
     """
 
     def __init__(self, model: BodyModel, keyframes: list[Keyframe], mu: np.ndarray, sigma: np.ndarray,
@@ -118,7 +78,7 @@ class Search:
         self.model, self.keyframes = model, list(keyframes)
         self.mu, self.sigma, self.reference = mu, sigma, reference
         self.settings = settings or Settings()
-        self.body = SimplifiedBody(model, swivels=self.settings.swivels)
+        self.body = SimplifiedBody(model, swivels=self.settings.swivels, config=self.settings.hierarchy)
         self.parts = part_dofs(model)
         self.torso_index = np.concatenate([np.arange(model.dof)[model.slices["pelvis"]], self.parts["torso"]])
         self._candidates: list[Candidates | None] = [None] * len(keyframes)
@@ -199,8 +159,7 @@ class Search:
 
     def _build(self, t: int) -> tuple[Candidates, np.ndarray]:
         key = self.keyframes[t]
-        upper = self.body.upper_candidates(self._seeds(t), key, self.settings.upper, rng_seed=self.settings.seed + t,
-                                           scale=self.settings.sample_range)
+        upper = self.body.upper_candidates(self._seeds(t), key, self.settings.upper, rng_seed=self.settings.seed + t)
         cands = self.body.candidates(upper, key)
         poses = cands.poses({p: v.shape[1] // 2 for p, v in cands.limb_values.items()}, self.body)
         return cands, self._balance_cost(poses, key)
@@ -238,21 +197,23 @@ class Search:
 
     def _unary(self, part: str, cands: Candidates, t: int) -> np.ndarray:
         """(U, K) per-candidate limb terms: a steep penalty for missing the target
-        by more than the best candidate does (joint limits; squared, in 1 % of
-        leg length, capped), plus the absolute-posture reward around q̂_t (ours)."""
+        by more than the best candidate does (joint limits; squared, in
+        ``Settings.miss_unit``, capped), plus the absolute-posture reward around q̂_t (ours)."""
         out = -self.settings.reach_penalty * self._miss(cands.limb_error[part])
         if self.settings.posture_weight and self.reference is not None:
             out = out + self._posture(part, cands.limb_values[part], t)
         return out
 
     def _miss(self, error: np.ndarray) -> np.ndarray:
-        """(U, K) squared limb miss (in 1 % of leg length) beyond the keyframe's best candidate, capped.
+        """(U, K) squared limb miss (in ``Settings.miss_unit``) beyond the keyframe's best candidate, capped.
 
-        Relative to the best candidate; a target out of every candidate's reach (by 5 % of leg
-        length) gets a low cap, so it does not drag the body away from the targets it can meet.
+        Relative to the best candidate; a target out of every candidate's reach (by
+        ``miss_out_of_reach`` units) gets a low cap, so it does not drag the body away from the
+        targets it can meet.
         """
-        unit = 0.01 * self.model.leg_length
-        cap = 1.0 if error.min() > 5 * unit else 100.0
+        st = self.settings
+        unit = st.miss_unit * self.model.leg_length
+        cap = st.miss_cap_out_of_reach if error.min() > st.miss_out_of_reach * unit else st.miss_cap
         return np.minimum(((error - error.min()) / unit) ** 2, cap)
 
     def _posture(self, part: str, values: np.ndarray, t: int) -> np.ndarray:
@@ -279,7 +240,9 @@ class Search:
         if self.settings.solver == "dp":
             path, _ = value_iteration(nodes, edges)
         elif self.settings.solver == "qlearning":
-            path = q_learning(nodes, edges, episodes=self.settings.qlearning_episodes, seed=self.settings.seed)
+            st = self.settings
+            path = q_learning(nodes, edges, episodes=st.qlearning_episodes, seed=st.seed, alpha=st.qlearning_alpha,
+                              epsilon=st.qlearning_epsilon, decay=st.qlearning_decay)
         else:
             raise ValueError(f"unknown solver {self.settings.solver!r} (expected dp or qlearning)")
         self._last = (nodes, edges)
@@ -389,11 +352,11 @@ def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, loa
     rot, pos = model.forward(poses) if fk is None else fk
     points = balance.foot_contact_points(model, pos, rot)[0]
     chosen = [points[0 if f == "left_foot" else 1] for f in feet]
-    polygon = balance.support_polygon(chosen, None, np.inf, buffer=balance.default_tolerance(model) / 2)
+    polygon = balance.support_polygon(chosen, None, np.inf, buffer=balance.default_buffer(model))
     return np.atleast_1d(balance.support_margin(balance.centre_of_mass(model, pos, rot, load=load), polygon))
 
 
-def balance_terms(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, scale: float = 0.005,
+def balance_terms(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, scale: float,
                   load: dict | None = None) -> np.ndarray:
     """(U,) B_p of candidate poses: softplus of the CoM's distance outside the support polygon,
     in units of ``scale`` leg lengths (about 0 well inside, growing linearly outside).
@@ -435,8 +398,9 @@ def best_path_through(nodes, edges, t: int, u: int, forward, backward) -> np.nda
     return np.array(path)
 
 
-def q_learning(nodes: list[np.ndarray], edges: list[np.ndarray], *, episodes: int = 4000, seed: int = 0,
-               alpha: float = 1.0, epsilon: float = 0.8) -> np.ndarray:
+def q_learning(nodes: list[np.ndarray], edges: list[np.ndarray], *, episodes: int = Settings.qlearning_episodes,
+               seed: int = Settings.seed, alpha: float = Settings.qlearning_alpha,
+               epsilon: float = Settings.qlearning_epsilon, decay: float = Settings.qlearning_decay) -> np.ndarray:
     """Tabular Q-learning on the chain (the paper's learner); returns the greedy path.
 
     Episodes walk the keyframes from a virtual start state, choosing the next
@@ -444,14 +408,14 @@ def q_learning(nodes: list[np.ndarray], edges: list[np.ndarray], *, episodes: in
     posture u at keyframe t to u' at t+1. The chain is deterministic, so with
     enough episodes the greedy policy reaches the value-iteration optimum
     (``alpha`` = 1 is exact for a deterministic chain; ε decays linearly
-    from ``epsilon`` to a twentieth of it).
+    from ``epsilon`` by ``decay`` of it; defaults: ``config.Settings``).
     """
     rng = np.random.default_rng(seed)
     T = len(nodes)
     start = np.zeros(len(nodes[0]))
     q = [np.zeros_like(e, dtype=float) for e in edges]
     for episode in range(episodes):
-        eps = epsilon * (1 - 0.95 * episode / episodes)
+        eps = epsilon * (1 - decay * episode / episodes)
         u = int(rng.integers(len(start))) if rng.random() < eps else int(np.argmax(start))
         start[u] += alpha * (nodes[0][u] + (q[0][u].max() if T > 1 else 0.0) - start[u])
         for t in range(T - 1):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.hierarchy import LIMBS, UPPER_DIM, UPPER_RANGE, SimplifiedBody, Trunk, supporting_feet
+from core.hierarchy import LIMBS, UPPER_DIM, SimplifiedBody, Trunk, supporting_feet
 from core.rotations import normalize
 from core.targets import EFFECTORS, Keyframe, Target
 
@@ -168,7 +168,7 @@ def test_trunk_moves_the_limb_roots_as_the_whole_body_does(dev):
     for f in (0, 21, 48):
         seed = q_truth[f]
         trunk = Trunk(body, seed)
-        params = rng.uniform(-0.5, 0.5, (20, UPPER_DIM)) * UPPER_RANGE
+        params = rng.uniform(-0.5, 0.5, (20, UPPER_DIM)) * body.upper_range
         _, pos = char.forward(body.apply_upper(seed, params))
         roots = trunk.roots(params)
         for role, i in trunk.index.items():

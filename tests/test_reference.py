@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core import reference
 from core.bvh import read_bvh
 from core.cli import character_model
+from core.config import REFERENCE
 from core.reference import suggest_reference_frames
 from core.retarget import retarget
 from core.targets import EFFECTORS, Keyframe, Target
@@ -199,7 +199,7 @@ def test_no_bunching_on_the_playground_clip(dev, playground):
     frames = suggest_reference_frames(dev["char"], q, dev["keys"](False), pos)
     assert increasing(frames) and min(np.diff(frames)) >= 2, frames
     ratio = np.diff(frames) / np.diff(TRUTH_FRAMES)
-    assert ratio.max() / ratio.min() < reference.BAND, frames
+    assert ratio.max() / ratio.min() < REFERENCE.band, frames
 
 
 @pytest.mark.parametrize(("speed", "degrees"), [(0.7, 90), (1.4, 180)])

@@ -8,6 +8,7 @@ from scipy.stats import norm
 
 from core.bvh import read_bvh
 from core.cli import character_model
+from core.config import RewardConfig
 from core.model import PARTS
 from core.retarget import retarget
 from core.reward import (
@@ -215,7 +216,7 @@ def test_sigma_floor_mean_and_variation():
     q[:, 6] = 0.0                             # a still joint
     q[:, 0] = rng.normal(0, 10, N)            # root translation: not estimated
     frames = [10, 40, 70, 100]
-    sigma = estimate_sigma(q, frames, sigma_c=0.2, floor=0.02, jitter=3)
+    sigma = estimate_sigma(q, frames, sigma_c=0.2, floor=0.02, config=RewardConfig(jitter=3))
     assert sigma.shape == (3, D)
     assert np.all(sigma[:, 3:] >= 0.02 - 1e-12)
     assert sigma[:, 3:].mean() == pytest.approx(0.2, rel=1e-6)

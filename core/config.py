@@ -1,0 +1,403 @@
+"""Every tuning number of the generate pipeline, one frozen configuration per stage.
+
+Each stage reads its numbers from its configuration object, passed in with a
+default instance: ``SimplifiedBody(model, config=HierarchyConfig())``,
+``Search(..., settings=Settings())`` (the search's ``Settings``, holding the
+hierarchy's), ``refine(..., config=RefineConfig())``,
+``suggest_reference_frames(..., config=ReferenceConfig())``,
+``estimate_sigma(..., config=RewardConfig())`` and the balance functions'
+``config=BalanceConfig()``; ``pipeline.Options`` is a ``PipelineConfig`` plus
+the user's problem choices, and carries the other stages' configurations to
+them. The Blender add-on's property defaults come from here too.
+
+Every field is declared with ``number(default, unit, doc)``: ``unit`` is
+the field's unit (``"unitless"`` for ratios, counts, choices and nested
+configurations) and ``doc`` what it means, why it has this value and where it
+was measured (or that it is a design choice). The class docstrings list them
+(``Attributes:``), built from the same declarations.
+
+Measured on: the development pair (CMU 115_10 keyframes and truth against the
+115_02 reference, ``tests/dev_problem.py``, ``scripts/evaluate.py``,
+``results/evaluation.md``), the reference-frame sweep
+(``scripts/evaluate_suggestion.py``, ``results/suggestion.md``) and the reach
+cases (``scripts/evaluate_reach.py``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def number(default, unit: str, doc: str, *, factory=None):
+    """A documented configuration field (``factory``: build the default, for nested configurations)."""
+    metadata = {"unit": unit, "doc": doc}
+    if factory is not None:
+        return field(default_factory=factory, metadata=metadata)
+    return field(default=default, metadata=metadata)
+
+
+def documented(cls):
+    """A frozen dataclass whose docstring lists its fields' units and documentation."""
+    cls = dataclass(frozen=True)(cls)
+    lines = [f"    {f.name} ({f.metadata['unit']}): {f.metadata['doc']}" for f in dataclasses.fields(cls)]
+    cls.__doc__ = f"{cls.__doc__.rstrip()}\n\n    Attributes:\n" + "\n".join(lines) + "\n"
+    return cls
+
+
+@documented
+class HierarchyConfig:
+    """The simplified body's numbers (``hierarchy.SimplifiedBody``): upper candidates, two-bone IK,
+    the closed-form rebalance."""
+
+    neutral_stance: tuple = number(
+        (("upper_arm.elevate", -70.0), ("forearm.flex", 20.0), ("thigh.flex", 5.0), ("shin.flex", 10.0)),
+        "degrees",
+        "the neutral stance, (DOF name without its side, angle) for both sides: arms by the sides, elbows "
+        "and knees a little bent, every other DOF 0 (the canonical T-pose); the seed when there is no "
+        "reference (the paper's μ = 0 baseline). A design choice (a relaxed standing pose).")
+    ik_passes: int = number(
+        3, "unitless",
+        "two-bone IK passes per limb (a count): each re-aims at the target corrected by what the last one "
+        "missed (a hinge whose link is not square to its axis, a joint limit). A design choice.")
+    ik_fold_clip: float = number(
+        1.001, "unitless",
+        "the IK's shoulder/hip-to-target distance is kept at least this factor times the limb's folded "
+        "length (hinge at its limit): keeps the law-of-cosines solution off its singular fold. A design "
+        "choice (0.1 % of the folded length).")
+    ik_straight_clip: float = number(
+        0.9999, "unitless",
+        "and at most this factor times its straight length: a straight limb has no bend direction, so the "
+        "swivels stay defined. A design choice (0.01 % of the limb length).")
+    upper_shift_range: tuple = number(
+        (0.12, 0.10, 0.12), "leg lengths",
+        "half-ranges of the root offset (x, y, z in the body's heading frame) sampled around a solved "
+        "seed. A design choice: about the pelvis motion of a standing or bending pose.")
+    upper_angle_range: tuple = number(
+        (20.0, 25.0, 12.0, 30.0, 15.0, 20.0), "degrees",
+        "half-ranges of the pelvis turn (pitch about left, yaw about up, roll about forward) and the "
+        "torso's flex/bend/twist sampled around a solved seed. A design choice: about the range of one "
+        "motion's keyframes around a reference pose.")
+    sample_range: float = number(
+        0.25, "unitless",
+        "half the upper candidates are sampled within this fraction of the upper ranges (close to the "
+        "seeds), the rest within the whole ranges (so balance or the rewards can still pull away). "
+        "A design choice.")
+    sobol_oversampling: int = number(
+        8, "unitless",
+        "Sobol points drawn per upper candidate wanted (a count, rounded up to a power of 2): the "
+        "reachable ones are kept, so most problems keep only reachable candidates. A design choice.")
+    swivel_range: float = number(
+        60.0, "degrees",
+        "half-range of the swivel candidates around the seed's own elbow/knee direction. A design choice.")
+    solve_margin: float = number(
+        0.0, "unitless",
+        "``solve_upper`` brings every targeted axis this fraction of the limb's straight length inside its "
+        "reachable shell. 0: just inside (the IK clips above keep the solution regular). A design choice.")
+    solve_stay: float = number(
+        0.01, "unitless",
+        "``solve_upper``'s weight of the parameters' change, per upper range, against a length residual "
+        "in ``solve_unit``: the seed moves the least, yet the reach comes first. A design choice.")
+    solve_unit: float = number(
+        0.001, "leg lengths",
+        "``solve_upper``'s unit of a limb axis's length residual (about 1 mm on an adult). A design choice.")
+    solve_max_nfev: int = number(
+        20, "unitless",
+        "``solve_upper``'s function evaluations (a count, scipy's dogbox); the problem is smooth, so a few "
+        "Gauss-Newton steps do. Measured on the development pair: dogbox stops at about half the change "
+        "trf makes, in fewer evaluations.")
+    fd_step: float = number(
+        1e-6, "leg lengths or radians",
+        "``solve_upper``'s finite-difference step of the Jacobian, per upper parameter (root offset in leg "
+        "lengths, angles in radians). A design choice (about the square root of the float64 epsilon).")
+    place_outlier: float = number(
+        0.5, "leg lengths",
+        "``place`` leaves out of its fit a target this much farther than the median from where the "
+        "reference pose puts its effector (an out-of-reach target). A design choice.")
+    rebalance_samples: int = number(
+        128, "unitless",
+        "``rebalance`` tries this many small moves (a count), closest first. A design choice.")
+    rebalance_shift: float = number(
+        0.2, "leg lengths",
+        "``rebalance``'s largest horizontal pelvis shift (each axis). A design choice: a CoM outside the "
+        "support by more than this is not a small fix.")
+    rebalance_flex: float = number(
+        20.0, "degrees",
+        "``rebalance``'s largest torso flex either way. A design choice.")
+    rebalance_flex_weight: float = number(
+        0.1, "leg lengths per radian",
+        "``rebalance`` orders its moves by shift + this times |flex|: a shift is preferred to a lean. "
+        "A design choice.")
+    rebalance_seed: int = number(
+        0, "unitless",
+        "the random seed of ``rebalance``'s moves: the same pose and targets give the same result. "
+        "A design choice.")
+
+    @property
+    def upper_range(self) -> np.ndarray:
+        """(9,) half-ranges of the upper parameters: the root offset (leg lengths), then the pelvis
+        turn and the torso's flex/bend/twist (radians)."""
+        return np.array([*self.upper_shift_range, *np.radians(self.upper_angle_range)])
+
+
+@documented
+class Settings:
+    """The search's settings and numbers (``search.Search``; angles in radians). ``upper``, ``swivels``,
+    ``k_best``, ``solver`` and ``load`` are the user's choices (the add-on's properties)."""
+
+    upper: int = number(
+        24, "unitless",
+        "upper (simplified posture) candidates per keyframe (a count). A design choice (the tables "
+        "between keyframes grow with its square).")
+    swivels: int = number(
+        7, "unitless",
+        "swivel candidates per targeted limb (a count), spread over ±``HierarchyConfig.swivel_range``. "
+        "A design choice (20° apart).")
+    solver: str = number(
+        "dp", "unitless",
+        "\"dp\" (exact value iteration) or \"qlearning\" (the paper's learner). A design choice: value "
+        "iteration is the optimum Q-learning converges to (results/bench.md), far faster.")
+    posture_weight: float = number(
+        100.0, "unitless",
+        "weight of the absolute-posture term around q̂ (0 = the paper's reward). Measured: the best on "
+        "the development pair (results/evaluation.md).")
+    posture_sigma: float = number(
+        0.5, "radians",
+        "σ of the absolute-posture term. A design choice (a wide Gaussian: stay near q̂, not on it).")
+    balance_weight: float = number(
+        10.0, "unitless", "weight of the balance cost B_p. A design choice.")
+    balance_scale: float = number(
+        0.005, "leg lengths",
+        "softness of B_p: B_p ≈ 0 this far inside the support polygon, linear outside. A design choice "
+        "(about 4 mm on an adult).")
+    load: dict | None = number(
+        None, "unitless",
+        "a load carried at the hands for balance, ``{\"mass\": kg, \"body_mass\": kg}``, or None. The "
+        "user's choice.")
+    k_best: int = number(
+        3, "unitless",
+        "alternatives kept per keyframe (a count; also the top postures each keyframe's best sequences "
+        "are searched through). A design choice.")
+    seed: int = number(0, "unitless", "base random seed: keyframe t samples with seed + t. A design choice.")
+    use_reference_seed: bool = number(
+        True, "unitless",
+        "seed the candidates with the reference pose q̂_t (else the neutral stance placed on the "
+        "targets: the μ = 0 baseline must not see the reference). A design choice.")
+    qlearning_episodes: int = number(
+        4000, "unitless",
+        "Q-learning episodes (a count). Measured (results/bench.md): 2000 reach the value-iteration "
+        "optimum on the 7-keyframe chain, 8000 on the 40-keyframe one.")
+    qlearning_alpha: float = number(
+        1.0, "unitless", "Q-learning's learning rate: 1 is exact on a deterministic chain (the paper's).")
+    qlearning_epsilon: float = number(
+        0.8, "unitless", "Q-learning's initial exploration probability ε. A design choice.")
+    qlearning_decay: float = number(
+        0.95, "unitless",
+        "ε decays linearly by this fraction of itself over the episodes (to a twentieth). A design choice.")
+    reach_penalty: float = number(
+        10.0, "unitless",
+        "weight of the squared effector miss (in ``miss_unit``) a limb candidate leaves when joint limits "
+        "stop it. A design choice: steep against the rewards (a Gaussian peaks at about 1/σ).")
+    miss_unit: float = number(
+        0.01, "leg lengths", "unit of that miss (about 9 mm on an adult). A design choice.")
+    miss_out_of_reach: float = number(
+        5.0, "unitless",
+        "a target every candidate misses by more than this many ``miss_unit`` is out of reach: its "
+        "penalty gets the low cap, so it does not drag the body off the targets it can meet. "
+        "A design choice.")
+    miss_cap: float = number(
+        100.0, "unitless", "cap of the squared miss, in ``miss_unit``² (a miss of 10 units). A design choice.")
+    miss_cap_out_of_reach: float = number(
+        1.0, "unitless", "cap of the squared miss of an out-of-reach target, in ``miss_unit``². A design choice.")
+    hierarchy: HierarchyConfig = number(
+        None, "unitless", "the simplified body's numbers (candidates, IK).", factory=HierarchyConfig)
+
+
+@documented
+class RefineConfig:
+    """The continuous polish's numbers (``refine.refine``, ``scipy.optimize.least_squares``)."""
+
+    direction_weight: float = number(
+        0.01, "radians",
+        "a target direction's residual is its error (unit-vector difference, about the angle) over this: "
+        "0.01 rad weighs as much as a position missed by the tolerance. A design choice.")
+    hold_weight: float = number(
+        0.02, "radians",
+        "a held direction's (a flat supporting foot's) residual is its error over this: half as stiff as "
+        "a target direction. A design choice.")
+    accept_angle: float = number(
+        0.01, "radians",
+        "a pose whose target directions are all within this (and positions within the acceptance) is "
+        "returned unchanged. A design choice (= ``direction_weight``).")
+    balance_unit: float = number(
+        0.05, "leg lengths",
+        "the CoM's shortfall below the wanted margin counts in this unit: targets come first (on a 0.85 m "
+        "leg a 1 cm shortfall weighs what a target missed by a quarter of the tolerance does). "
+        "A design choice.")
+    stay: float = number(
+        1e-3, "unitless",
+        "weight of every DOF's change (radians; translation in leg lengths): the pose moves the least. "
+        "A design choice.")
+    released_pull: float = number(
+        3.0, "unitless",
+        "a released (out-of-reach) target's residual where it stands, against 1 for a held target missed "
+        "by the tolerance: it pulls harder than balance (so the closest reach points the limb at it) yet "
+        "moving it by its whole miss weighs what moving a held target by a few tolerances does, so the "
+        "held targets stay met. A design choice.")
+    max_nfev: int = number(
+        40, "unitless",
+        "function evaluations (a count) of a pose missing a target. A design choice (each is one batched "
+        "FK of D + 1 poses).")
+    balance_nfev: int = number(
+        10, "unitless",
+        "function evaluations of a pose only off balance: a dynamic pose may be off balance by nature, "
+        "so it gets a short polish. A design choice.")
+    release_nfev: int = number(
+        3, "unitless",
+        "a solve after releasing a target gets this many times ``max_nfev`` (it starts from the chosen "
+        "pose, farther from the closest reach). A design choice.")
+    ftol: float = number(1e-4, "unitless", "least_squares' relative cost tolerance. A design choice.")
+    fd_step: float = number(
+        1e-6, "leg lengths or radians",
+        "finite-difference step of the Jacobian per DOF (translation in leg lengths, angles in radians). "
+        "A design choice (about the square root of the float64 epsilon).")
+
+
+@documented
+class RewardConfig:
+    """The reward estimation's numbers (``reward.estimate_sigma``)."""
+
+    jitter: int = number(
+        2, "frames",
+        "σ is the spread of the displacements between frame pairs within ±jitter frames of the chosen "
+        "reference frames: the phase uncertainty of a frame picked by eye. Measured (reward.estimate_sigma): "
+        "held-out log-likelihood of 115_10's displacements 280 against 67 with constant σ_c.")
+
+
+@documented
+class ReferenceConfig:
+    """The reference-frame suggestion's numbers (``reference.suggest_reference_frames``). Measured with
+    scripts/evaluate_suggestion.py (results/suggestion.md) and on the development pair."""
+
+    time_weight: float = number(
+        0.05, "layout-cost units per ln² ratio",
+        "weight of the timing prior per keyframe pair, in layout-cost units (mean squared effector "
+        "distance in leg lengths²) per squared log span ratio. 0.05: a span 35 % off the scaled "
+        "animator's span (ln ratio 0.3) costs 0.0045, as much as every effector ~7 % of a leg length "
+        "(~6 cm) further off. Layout costs on the dev problem: ~0.001 at the best frames, 0.01–0.1 at "
+        "the median frame, so the prior breaks ties between look-alike frames and leaves real pose "
+        "differences to the layout. At 0.02 and below the dev targets bunched on the playground clip "
+        "(steps of 3–5 frames for 10–15 keyframe frames among far-apart ones); 0.02–0.1 measure the "
+        "same on the self-match sweep (97.7–98.0 % within ±5). Measured.")
+    band: float = number(
+        2.0, "unitless",
+        "spans within [e / band, e · band] of the expected span e pay the exact log-ratio prior. 2: takes "
+        "of one motion differ in local timing by ~±20 % around the global scale (dev problem: the "
+        "hand-picked 115_02 spans are 0.86–1.33 × the 115_10 keyframe spans, around s ≈ 1.1), well "
+        "inside (measured); the band's width sets the DP's cost (≈ 1.5 e spans per frame).")
+    outside_factor: float = number(
+        4.0, "unitless",
+        "the flat cost of a span outside the band (``outside_cost``) is this many times the prior at the "
+        "band edge (0.096, as much as every effector ~30 % of a leg length off), so squeezing keyframes "
+        "into one-frame steps must buy a large layout gain. Flat, so the DP's out-of-band transition is "
+        "a running minimum (linear in the clip length). A design choice.")
+    s_min: float = number(
+        0.25, "clip frames per keyframe frame",
+        "smallest searched global time scale s (log-spaced from s_min to s_max in steps of s_step, and no "
+        "further than spreads the keyframes over the clip). 1/4–8 covers 24 fps keys on a 120 fps clip "
+        "(5×) at 0.6× speed down to 60 fps keys on a 30 fps clip played 2× faster. A design choice.")
+    s_max: float = number(8.0, "clip frames per keyframe frame", "largest searched time scale (see s_min). A design choice.")
+    s_step: float = number(
+        1.1, "unitless",
+        "ratio of consecutive searched scales: a 10 % step mis-scales spans by ≤ 5 %, ≤ time_weight · "
+        "0.05² per pair. A design choice.")
+    coarse_frames: int = number(
+        200, "frames",
+        "the scale search runs on the clip pooled to at most this many frames (each pooled frame keeps "
+        "its block's best layout), then only the best scale ± fine_steps grid steps are aligned at full "
+        "resolution. Measured on the sweep: the same within-±5 as searching every scale at full "
+        "resolution (97.8 %) at a quarter of the time on the 1305-frame clip (107 -> 28 ms, 5-10 "
+        "keyframes).")
+    fine_steps: int = number(
+        1, "unitless", "scale grid steps either side of the coarse best aligned at full resolution "
+        "(see coarse_frames); measured: fine_steps = 0 lost 0.4 points.")
+    chunk: int = number(
+        2_000_000, "unitless",
+        "elements of one in-band window block (scales × rows × spans): bounds the DP's scratch memory "
+        "(16 MB of float64) on long clips; a 1305-frame clip with 10 keyframes stays in one block. "
+        "A design choice.")
+    scale_weight: float = number(
+        0.0005, "layout-cost units per ln² s",
+        "prior towards s = 1 (the animator's timing in frames, as is) per keyframe pair. Weak on purpose: "
+        "frame rates differ (30 fps CMU, 60 fps CC clips, 24 fps scenes), so s = 1 is no strong guess; "
+        "0.0005 only decides between near-equal paces (poses held still, single targets). 0.005 cost 16 "
+        "points of within-±5 on the 2-effector 0.7× self-matches (their layouts differ by only ~0.0003 "
+        "per keyframe) for no measured gain.")
+
+    @property
+    def outside_cost(self) -> float:
+        """Flat cost (layout-cost units) of a span outside the band."""
+        return self.outside_factor * self.time_weight * np.log(self.band) ** 2
+
+
+@documented
+class BalanceConfig:
+    """The balance geometry's numbers (``balance``; the de Leva segment table is data, not tuning)."""
+
+    contact_tolerance: float = number(
+        0.05, "leg lengths",
+        "a foot point within this of the ground is in contact, and a foot target within this of the "
+        "lowest foot target supports (``hierarchy.supporting_feet``). A design choice (about 4 cm on an "
+        "adult: a flat foot's heel-to-ball height difference, not a raised foot).")
+    buffer: float = number(
+        0.5, "unitless",
+        "half-width of a degenerate support (one point, a line) as a fraction of the contact tolerance. "
+        "A design choice.")
+    heel_back: float = number(
+        0.25, "unitless",
+        "the heel estimate lies behind the ankle by this fraction of the ankle-to-toe-tip horizontal "
+        "length. A design choice (an estimate: rigs have no heel joint).")
+    ball_half_width: float = number(
+        0.2, "unitless",
+        "half the foot's breadth at the ball, as a fraction of the ankle-to-toe-tip horizontal length "
+        "(one flat foot gives a polygon of a plausible width). A design choice.")
+
+
+@documented
+class PipelineConfig:
+    """The pipeline's numbers (``pipeline.Generator``); ``pipeline.Options`` is this plus the user's
+    problem choices, so ``tolerance_m``, ``accept_m`` and ``sigma_c`` are the user's to change."""
+
+    sigma_c: float = number(
+        0.25, "radians",
+        "mean σ when estimated; σ when constant. A design choice; the constant σ values tried on the "
+        "development pair (0.15–0.6) are in results/evaluation.md.")
+    sigma_floor: float = number(
+        0.25, "unitless",
+        "the smallest estimated σ, as a fraction of σ_c: keeps a still joint from a near-infinite peak. "
+        "A design choice.")
+    tolerance_m: float = number(
+        0.0005, "metres", "effector tolerance: what refinement aims for. A design choice (half a millimetre).")
+    accept_m: float = number(
+        0.0009, "metres",
+        "effector error accepted as met (no refinement, no warning): under the 1 mm a reachable target "
+        "must end within, with room for the unit's uncertainty. A design choice.")
+    min_margin: float = number(
+        0.003, "leg lengths",
+        "refinement and the closed-form rebalance bring the CoM this far inside the support polygon "
+        "(about 3 mm on an adult), so a pose on the edge counts as inside. A design choice.")
+    rebalance_tolerance: float = number(
+        10.0, "unitless",
+        "the closed-form rebalance accepts moves whose limbs miss their targets by up to this many "
+        "tolerances (refinement then closes them). A design choice.")
+    refine_cache: int = number(
+        256, "unitless",
+        "refined poses kept for re-learning (a count; the cache is cleared beyond it). A design choice: "
+        "a few edits' worth of keyframes.")
+
+
+#: the default instances, the stages' default arguments
+HIERARCHY, REFINE, REWARD = HierarchyConfig(), RefineConfig(), RewardConfig()
+REFERENCE, BALANCE = ReferenceConfig(), BalanceConfig()
