@@ -96,18 +96,14 @@ class HierarchyConfig:
         0.0, "unitless",
         "``solve_upper`` brings every targeted axis this fraction of the limb's straight length inside its "
         "reachable shell. 0: just inside (the IK clips above keep the solution regular). A design choice.")
-    solve_stay: float = number(
-        0.01, "unitless",
-        "``solve_upper``'s weight of the parameters' change, per upper range, against a length residual "
-        "in ``solve_unit``: the seed moves the least, yet the reach comes first. A design choice.")
     solve_unit: float = number(
         0.001, "leg lengths",
         "``solve_upper``'s unit of a limb axis's length residual (about 1 mm on an adult). A design choice.")
     solve_max_nfev: int = number(
         20, "unitless",
-        "``solve_upper``'s function evaluations (a count, scipy's dogbox); the problem is smooth, so a few "
-        "Gauss-Newton steps do. Measured on the development pair: dogbox stops at about half the change "
-        "trf makes, in fewer evaluations.")
+        "``solve_upper``'s function evaluations at most (a count, scipy's trf). The problem is smooth and "
+        "underdetermined, so Gauss-Newton steps from the seed reach an exact solution near it: measured "
+        "8 evaluations on average over 21 lifted/moved seeds of the development problem.")
     fd_step: float = number(
         1e-6, "leg lengths or radians",
         "``solve_upper``'s finite-difference step of the Jacobian, per upper parameter (root offset in leg "

@@ -185,10 +185,14 @@ class SimplifiedBody:
         straight length); ``seed`` itself when every target is already within reach.
 
         A small continuous problem (``scipy.optimize.least_squares``, 9
-        parameters, one residual per targeted limb in ``solve_unit`` plus
-        ``solve_stay`` times the parameters over ``upper_range``): the root moves in the heading frame,
-        the pelvis turns, the torso bends within its limits; the limbs are
-        left to two-bone IK. Only the limb roots (shoulders, hips) move with
+        parameters, one residual per targeted limb, in ``solve_unit``): each
+        axis keeps its length clipped into its shell, so a limb already
+        inside stays as it is and one outside comes to the shell's edge. The
+        root moves in the heading frame, the pelvis turns, the torso bends
+        within its limits; the limbs are left to two-bone IK. The problem is
+        underdetermined (9 parameters, at most 4 residuals): the Gauss-Newton
+        steps from the seed (scaled by ``upper_range``) are the smallest that
+        solve it, so the solution stays near the seed with no extra term. Only the limb roots (shoulders, hips) move with
         these parameters, so the residuals use the trunk's own kinematics
         (``Trunk``), not a whole-body FK. A target no posture brings within
         reach ends as close as the others allow; the result is returned all
@@ -210,12 +214,10 @@ class SimplifiedBody:
 
         if self.reach(seed[None], keyframe)[0] <= 0:
             return seed.copy()  # every target already reachable: the seed is kept as it is
-        # each axis keeps its length, clipped into its shell: smooth, so a few Gauss-Newton steps do
         wanted = np.clip(lengths(np.zeros((1, UPPER_DIM)))[0], lo, hi)
 
         def residuals(params: np.ndarray) -> np.ndarray:
-            return np.concatenate([(lengths(params) - wanted) / unit, c.solve_stay * params / upper_range],
-                                  axis=1)
+            return (lengths(params) - wanted) / unit
 
         def jacobian(x: np.ndarray) -> np.ndarray:
             h = c.fd_step
@@ -223,10 +225,8 @@ class SimplifiedBody:
             return ((r[1:] - r[0]) / h).T
 
         lower, upper = trunk.bounds()
-        # dogbox: measured to stop at about half the change trf makes, in fewer evaluations
         fit = least_squares(lambda x: residuals(x[None])[0], np.clip(0.0, lower, upper), jac=jacobian,
-                            bounds=(lower, upper), x_scale=upper_range, method="dogbox",
-                            max_nfev=c.solve_max_nfev)
+                            bounds=(lower, upper), x_scale=upper_range, max_nfev=c.solve_max_nfev)
         return self.apply_upper(seed, fit.x[None])[0]
 
     def upper_candidates(self, seeds: list[np.ndarray], keyframe: Keyframe, count: int, *,
@@ -506,12 +506,16 @@ class Trunk:
         m = self.model
         h = self.heading
         pos = {"pelvis": self.seed[:3] + params[:, :3] @ h.T * m.leg_length}
-        frames = {"pelvis": h @ from_rotvec(params[:, 3:6]) @ h.T @ self.pelvis_frame}
+        vectors = [params[:, 3:6]]
         for r in self.chain:
+            swing, twist = m._swing_twist_vectors(r, self.seed[m.slices[r]] + params[:, 6:9] / len(self.chain))
+            vectors += [swing, twist]
+        mats = from_rotvec(np.stack(vectors, axis=1))  # one batched rotation
+        frames = {"pelvis": h @ mats[:, 0] @ h.T @ self.pelvis_frame}
+        for i, r in enumerate(self.chain):
             parent = m.parent[r]
-            values = self.seed[m.slices[r]] + params[:, 6:9] / len(self.chain)
             pos[r] = pos[parent] + frames[parent] @ self.offset[r]
-            frames[r] = frames[parent] @ m.compose(r, values)
+            frames[r] = frames[parent] @ m._combine(r, mats[:, 1 + 2 * i], mats[:, 2 + 2 * i])
         return np.stack([pos[self.carrier[r]] + frames[self.carrier[r]] @ self.root_offset[r]
                          for r in self.limb_roots], axis=1)
 
