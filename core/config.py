@@ -59,9 +59,10 @@ class HierarchyConfig:
         "and knees a little bent, every other DOF 0 (the canonical T-pose); the seed when there is no "
         "reference (the paper's μ = 0 baseline). A design choice (a relaxed standing pose).")
     ik_passes: int = number(
-        3, "unitless",
+        2, "unitless",
         "two-bone IK passes per limb (a count): each re-aims at the target corrected by what the last one "
-        "missed (a hinge whose link is not square to its axis, a joint limit). A design choice.")
+        "missed (a hinge whose link is not square to its axis, a joint limit). Measured on the development "
+        "problem: the best candidate's miss 1e-3 leg lengths after 1 pass (CC arms), 3e-13 after 2.")
     ik_fold_clip: float = number(
         1.001, "unitless",
         "the IK's shoulder/hip-to-target distance is kept at least this factor times the limb's folded "
@@ -76,19 +77,22 @@ class HierarchyConfig:
         "half-ranges of the root offset (x, y, z in the body's heading frame) sampled around a solved "
         "seed. A design choice: about the pelvis motion of a standing or bending pose.")
     upper_angle_range: tuple = number(
-        (20.0, 25.0, 12.0, 30.0, 15.0, 20.0), "degrees",
+        (12.0, 25.0, 20.0, 30.0, 15.0, 20.0), "degrees",
         "half-ranges of the pelvis turn (pitch about left, yaw about up, roll about forward) and the "
         "torso's flex/bend/twist sampled around a solved seed. A design choice: about the range of one "
-        "motion's keyframes around a reference pose.")
+        "motion's keyframes around a reference pose. The pelvis turned in world axes before the pelvis "
+        "became yaw @ tilt; on the development pair (facing +X) that sampled pitch 12° and roll 20°, which "
+        "the heading frame keeps (measured: pitch 20° / roll 12° gave (d) 2.61 / 4.15 cm, these 2.59 / 3.83).")
     sample_range: float = number(
         0.25, "unitless",
         "half the upper candidates are sampled within this fraction of the upper ranges (close to the "
         "seeds), the rest within the whole ranges (so balance or the rewards can still pull away). "
         "A design choice.")
     sobol_oversampling: int = number(
-        8, "unitless",
+        4, "unitless",
         "Sobol points drawn per upper candidate wanted (a count, rounded up to a power of 2): the "
-        "reachable ones are kept, so most problems keep only reachable candidates. A design choice.")
+        "reachable ones are kept, so most problems keep only reachable candidates. Measured: 4 keeps "
+        "every development keyframe's candidates reachable, at 0.06 s less per 7 keyframes than 8.")
     swivel_range: float = number(
         60.0, "degrees",
         "half-range of the swivel candidates around the seed's own elbow/knee direction. A design choice.")
@@ -101,9 +105,10 @@ class HierarchyConfig:
         "``solve_upper``'s unit of a limb axis's length residual (about 1 mm on an adult). A design choice.")
     solve_max_nfev: int = number(
         20, "unitless",
-        "``solve_upper``'s function evaluations at most (a count, scipy's trf). The problem is smooth and "
-        "underdetermined, so Gauss-Newton steps from the seed reach an exact solution near it: measured "
-        "8 evaluations on average over 21 lifted/moved seeds of the development problem.")
+        "``solve_upper``'s function evaluations at most (a count, scipy's lm). The problem is smooth and "
+        "underdetermined, so damped Gauss-Newton steps from the seed reach an exact solution near it: "
+        "measured 6.7 evaluations on average (3.2 ms) over 21 lifted/moved seeds of the development "
+        "problem, against trf's 20 capped (8.9 ms).")
     fd_step: float = number(
         1e-6, "leg lengths or radians",
         "``solve_upper``'s finite-difference step of the Jacobian, per upper parameter (root offset in leg "

@@ -190,9 +190,10 @@ class SimplifiedBody:
         inside stays as it is and one outside comes to the shell's edge. The
         root moves in the heading frame, the pelvis turns, the torso bends
         within its limits; the limbs are left to two-bone IK. The problem is
-        underdetermined (9 parameters, at most 4 residuals): the Gauss-Newton
-        steps from the seed (scaled by ``upper_range``) are the smallest that
-        solve it, so the solution stays near the seed with no extra term. Only the limb roots (shoulders, hips) move with
+        underdetermined (9 parameters, at most 4 residuals): the damped
+        Gauss-Newton (Levenberg-Marquardt) steps from the seed, scaled by
+        ``upper_range``, are about the smallest that solve it, so the solution
+        stays near the seed with no extra term. Only the limb roots (shoulders, hips) move with
         these parameters, so the residuals use the trunk's own kinematics
         (``Trunk``), not a whole-body FK. A target no posture brings within
         reach ends as close as the others allow; the result is returned all
@@ -205,28 +206,32 @@ class SimplifiedBody:
         goal = np.array([g for _, g, _, _ in shells])
         roots = [trunk.index[LIMBS[p][1]] for p, *_ in shells]
         c, upper_range = self.config, self.upper_range
-        lo = np.array([f + c.solve_margin * s for _, _, f, s in shells])
-        hi = np.array([(1 - c.solve_margin) * s for *_, s in shells])
         unit = c.solve_unit * self.model.leg_length
 
         def lengths(params: np.ndarray) -> np.ndarray:
             return np.linalg.norm(goal - trunk.roots(params)[:, roots], axis=-1)
 
-        if self.reach(seed[None], keyframe)[0] <= 0:
-            return seed.copy()  # every target already reachable: the seed is kept as it is
-        wanted = np.clip(lengths(np.zeros((1, UPPER_DIM)))[0], lo, hi)
+        now = lengths(np.zeros((1, UPPER_DIM)))[0]
+        folded, straight = np.array([f for _, _, f, _ in shells]), np.array([s for *_, s in shells])
+        if np.all((now >= folded) & (now <= straight)):
+            return seed.copy()  # every target already reachable (``reach`` <= 0): the seed is kept as it is
+        wanted = np.clip(now, folded + c.solve_margin * straight, (1 - c.solve_margin) * straight)
+
+        lower, upper = trunk.bounds()
 
         def residuals(params: np.ndarray) -> np.ndarray:
-            return (lengths(params) - wanted) / unit
+            # the torso's limits as a steep penalty (Levenberg-Marquardt takes no bounds); 1 per
+            # 0.1 % of an upper range past a limit
+            over = (np.maximum(params - upper, 0) + np.maximum(lower - params, 0)) / (1e-3 * upper_range)
+            return np.concatenate([(lengths(params) - wanted) / unit, over], axis=1)
 
         def jacobian(x: np.ndarray) -> np.ndarray:
             h = c.fd_step
             r = residuals(np.vstack([x, x + h * np.eye(UPPER_DIM)]))
             return ((r[1:] - r[0]) / h).T
 
-        lower, upper = trunk.bounds()
-        fit = least_squares(lambda x: residuals(x[None])[0], np.clip(0.0, lower, upper), jac=jacobian,
-                            bounds=(lower, upper), x_scale=upper_range, max_nfev=c.solve_max_nfev)
+        fit = least_squares(lambda x: residuals(x[None])[0], np.zeros(UPPER_DIM), jac=jacobian, method="lm",
+                            x_scale=upper_range, max_nfev=c.solve_max_nfev)
         return self.apply_upper(seed, fit.x[None])[0]
 
     def upper_candidates(self, seeds: list[np.ndarray], keyframe: Keyframe, count: int, *,

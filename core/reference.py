@@ -69,7 +69,7 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
     if all(f is not None for f in given):
         return [int(f) for f in given]
     pos = None
-    cost = np.zeros((len(keyframes), n))
+    cost, terms = np.zeros((len(keyframes), n)), {}
     for t, key in enumerate(keyframes):
         if key.reference_frame is not None:
             cost[t] = np.inf
@@ -77,8 +77,24 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
         elif len(key.targets) >= 2:
             if pos is None:
                 pos = model.forward(reference_q)[1] if reference_pos is None else reference_pos
-            cost[t] = layout_cost(model, key, pos)
+            terms[t] = layout_terms(model, key, pos)
+            cost[t] = layout_cost(terms[t])
     frames = [k.frame for k in keyframes]
+    path = _path(cost, frames, config)
+    if len(terms) >= 2:
+        # one heading between the animator's layouts and the clip: the yaw that best aligns the
+        # first alignment's pairs, then the alignment again with every layout turned by it
+        dot = sum(parts[1][path[t]] for t, parts in terms.items())
+        cross = sum(parts[2][path[t]] for t, parts in terms.items())
+        yaw = float(np.arctan2(cross, dot))
+        for t, parts in terms.items():
+            cost[t] = layout_cost(parts, yaw)
+        path = _path(cost, frames, config)
+    return path
+
+
+def _path(cost: np.ndarray, frames: list[int], config: ReferenceConfig) -> list[int]:
+    """The alignment: strictly increasing frames if possible, else non-decreasing, else any order."""
     for mode in ("strict", "nondecreasing", "any"):
         path = _align(cost, frames, mode, config)
         if path is not None:
@@ -86,14 +102,10 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
     raise AssertionError("unreachable: the unordered alignment always has a finite path")
 
 
-def layout_cost(model: BodyModel, key: Keyframe, reference_pos: np.ndarray) -> np.ndarray:
-    """(N,) heading-free layout cost of ``key``'s targets against each reference frame (leg lengths²).
-
-    Both layouts are centred on their own centroid; the best yaw about Y
-    aligning them has a closed form (for horizontal parts a_i, b_i of the two
-    layouts, max over θ of Σ b_i · R_θ a_i = |(Σ a·b, Σ a×b)|), so the cost is
-    (|a|² + |b|² − 2 Σ a_y b_y − 2 |(Σ a·b, Σ a×b)|) / (n · leg_length²).
-    """
+def layout_terms(model: BodyModel, key: Keyframe, reference_pos: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The parts of ``key``'s layout cost against each reference frame (N,): the yaw-free part
+    (|a|² + |b|² − 2 Σ a_y b_y) and the horizontal products (Σ a·b, Σ a×b) a yaw acts on, with
+    the normaliser n · leg_length²; both layouts centred on their own centroid."""
     names = list(key.targets)
     goal = np.array([key.targets[e].position for e in names], float)
     goal = goal - goal.mean(0)
@@ -101,10 +113,17 @@ def layout_cost(model: BodyModel, key: Keyframe, reference_pos: np.ndarray) -> n
     ref = ref - ref.mean(1, keepdims=True)
     gx, gy, gz = goal.T
     rx, ry, rz = ref[..., 0], ref[..., 1], ref[..., 2]
-    dot = rx @ gx + rz @ gz
-    cross = rz @ gx - rx @ gz
-    sq = np.sum(goal ** 2) + np.sum(ref ** 2, axis=(1, 2)) - 2 * (ry @ gy) - 2 * np.hypot(dot, cross)
-    return np.maximum(sq, 0.0) / (len(names) * model.leg_length ** 2)
+    fixed = np.sum(goal ** 2) + np.sum(ref ** 2, axis=(1, 2)) - 2 * (ry @ gy)
+    return fixed, rx @ gx + rz @ gz, rz @ gx - rx @ gz, len(names) * model.leg_length ** 2
+
+
+def layout_cost(terms: tuple[np.ndarray, ...], yaw: float | None = None) -> np.ndarray:
+    """(N,) layout cost (leg lengths²) from ``layout_terms``: after the best yaw about Y for each
+    frame (2-D Procrustes, in closed form: max over θ of Σ b·R_θ a = |(Σ a·b, Σ a×b)|), or
+    after the one ``yaw`` (radians) given."""
+    fixed, dot, cross, norm = terms
+    turned = np.hypot(dot, cross) if yaw is None else np.cos(yaw) * dot + np.sin(yaw) * cross
+    return np.maximum(fixed - 2 * turned, 0.0) / norm
 
 
 def _scales(frames: list[int], n: int, config: ReferenceConfig) -> np.ndarray:

@@ -321,11 +321,15 @@ class Search:
         return out
 
     def alternatives(self, t: int, k: int | None = None) -> list[Solution]:
-        """Up to k solutions with distinct postures at keyframe ``t``, best first (after ``solve``).
+        """Up to k solutions with distinct postures at keyframe ``t`` (after ``solve``): the solution
+        first, then the others best first.
 
         Each is the best sequence found through one of the top upper
         candidates at ``t``, so browsing alternatives at one keyframe keeps the
-        rest of the motion as good as it can be. The first is the solution.
+        rest of the motion as good as it can be. The solution is the best of
+        the completions through every keyframe's top ``k_best``; a larger
+        ``k`` looks further down the upper chain's (optimistic) ranking and
+        may find one that scores a little higher.
         """
         k = k or self.settings.k_best
         found = {int(self.best.upper[t]): self.best}
