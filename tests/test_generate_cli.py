@@ -171,3 +171,52 @@ def test_six_channel_character_and_reference(shared_data, tmp_path, targets_json
     assert np.array_equal(six.values[:, col:col + 3], np.tile(six.skeleton.offsets[1], (len(six.values), 1)))
     np.testing.assert_allclose(six.to_motion().world()[1], plain.to_motion().world()[1], rtol=0, atol=1e-6)
     assert json.loads(six_report.read_text())["unit"]["name"] == "cmu"
+
+
+@pytest.mark.parametrize("height", [1.5, 2.0])
+@pytest.mark.parametrize("unit_name, metres", [("cm", 0.01), ("m", 1.0), ("inch", 0.0254), ("cmu", 0.056444)])
+def test_reachable_targets_end_within_1mm_in_the_real_unit(shared_data, tmp_path, targets_json, height, unit_name,
+                                                           metres):
+    """The 115_10 character made 1.5 m and 2.0 m tall and written in cm, m, inches or CMU units: the unit is
+    recognised from the leg and every (reachable: the clip's own) target ends within 1 mm, real."""
+    clip = read_bvh(shared_data / TRUTH)
+    leg = character_model(clip)[0].leg_length * 0.056444  # metres (0.847)
+    # a person's hip-to-ankle length is about 0.49 x their height (Winter's segment table, core/units.py)
+    factor = 0.49 * height / leg * 0.056444 / metres  # CMU units -> the new file unit
+    char = tmp_path / "char.bvh"
+    write_bvh(char, scaled(clip, factor))
+    keys = json.loads(json.dumps(targets_json[1]))
+    for key in keys:
+        for t in key["targets"].values():
+            t["position"] = [x * factor for x in t["position"]]
+    targets = tmp_path / "targets.json"
+    targets.write_text(json.dumps({"keyframes": keys}))
+    out, report = tmp_path / "o.bvh", tmp_path / "r.json"
+    run = run_cli("generate", "--character", char, "--reference", shared_data / REFERENCE, "--targets", targets,
+                  "--out", out, "--report", report)
+    assert run.returncode == 0, run.stderr
+    assert json.loads(report.read_text())["unit"]["name"] == unit_name
+    written = read_bvh(out)
+    model = character_model(written)[0]
+    _, pos = written.to_motion().world()
+    first = keys[0]["frame"]
+    worst = max(np.linalg.norm(pos[key["frame"] - first, model.joint[e]] - t["position"]) * metres
+                for key in keys for e, t in key["targets"].items())
+    assert worst < 1e-3, worst  # metres
+
+
+def test_out_of_reach_target_writes_the_closest_reach_with_a_warning(shared_data, tmp_path, targets_json):
+    keys = json.loads(json.dumps(targets_json[1]))
+    hand = keys[2]["targets"]["right_hand"]["position"]
+    hand[0] += 3 * 15.0  # three leg lengths away
+    targets = tmp_path / "far.json"
+    targets.write_text(json.dumps({"keyframes": keys}))
+    run, out, report_path = generate(shared_data, tmp_path, targets)
+    assert run.returncode == 0, run.stderr
+    lines = [line for line in run.stderr.splitlines() if "out of reach" in line]
+    assert len(lines) == 1 and lines[0].startswith("warning: keyframe 48: right_hand target out of reach"), lines
+    assert "closest reach" in lines[0]
+    assert out.exists()
+    entry = json.loads(report_path.read_text())["keyframes"][2]
+    assert set(entry["out_of_reach_mm"]) == {"right_hand"} and entry["out_of_reach_mm"]["right_hand"] > 1000
+    assert max(v for e, v in entry["effector_error_mm"].items() if e != "right_hand") < 1.0
