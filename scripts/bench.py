@@ -8,7 +8,13 @@ truth's wrists and ankles), one process, one BLAS thread:
    proportionally onto 115_02;
 2. regenerate time after moving one target (``Generator.move_target``, the
    right wrist moved 5 cm forward), mean of 5 moves of different keyframes;
-3. value iteration vs Q-learning on the real upper chain (``search._last``
+3. 10 keyframes of a CC character (003_01 walk, its own wrists and ankles,
+   spread over the clip) with the 1,305-frame playground clip as the
+   reference, reference frames suggested (generate as in 1, FK of the
+   reference included);
+4. ``python -m core generate`` on the development pair as a whole process
+   (wall clock, imports included), mean of 3;
+5. value iteration vs Q-learning on the real upper chain (``search._last``
    after a solve): time of ``value_iteration`` and of ``q_learning`` with
    doubling episode counts until ``path_value`` reaches the DP optimum.
 
@@ -24,7 +30,10 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"  # one core, before numpy is imported
 
 import argparse
+import json
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -40,7 +49,7 @@ from core.cli import character_model
 from core.pipeline import Generator, Options
 from core.retarget import retarget
 from core.search import Settings, path_value, q_learning, value_iteration
-from core.targets import EFFECTORS, Keyframe, Target
+from core.targets import EFFECTORS, Keyframe, Target, dump_targets
 
 METRES_PER_UNIT = 0.056444
 SIGMA_C = 0.25
@@ -49,6 +58,8 @@ REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
 DEV_TRUTH_FRAMES = [0, 11, 21, 36, 48, 63, 84]
 DEV_REFERENCE_FRAMES = [0, 12, 24, 40, 56, 72, 90]
 MOVE_M = 0.05
+LONG_CHARACTER = "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh"
+LONG_REFERENCE = "cmu_001_08_playground_climb_sit_dangle_lower_to_ground_ccbase_60fps.bvh"
 
 
 def options() -> Options:
@@ -101,6 +112,38 @@ def main() -> None:
                      f"min {min(runs):.3f}) | search {t['search']:.3f} s, refine {t['refine']:.3f} s, "
                      f"max effector error {result.report['max_effector_error_mm']:.3f} mm |")
 
+    # 3. a long reference (reference frames suggested over 1,305 frames), a CC character in centimetres
+    long_clip, long_ref = read_bvh(args.data / LONG_CHARACTER), read_bvh(args.data / LONG_REFERENCE)
+    long_char = character_model(long_clip)[0]
+    long_q = retarget(long_ref.to_motion(), character_model(long_ref)[0], long_char).q
+    _, long_pos = long_clip.to_motion().world()
+    frames = np.linspace(0, len(long_pos) - 1, 10).round().astype(int)
+    long_keys = [Keyframe(int(f), {e: Target(long_pos[f, long_char.joint[e]].copy()) for e in EFFECTORS})
+                 for f in frames]
+    runs = []
+    for _ in range(3):
+        start = time.perf_counter()
+        result = Generator(long_char, long_keys, long_q, Options(metres_per_unit=0.01)).run()
+        runs.append(time.perf_counter() - start)
+    lines.append(f"| generate | 10 keyframes of {LONG_CHARACTER[4:9]}, reference {LONG_REFERENCE[4:9]} "
+                 f"({len(long_q)} frames, frames suggested) | {np.mean(runs):.3f} s (mean of 3; min {min(runs):.3f}) "
+                 f"| max effector error {result.report['max_effector_error_mm']:.3f} mm |")
+
+    # 4. the command line as a whole process
+    with tempfile.TemporaryDirectory() as tmp:
+        targets = Path(tmp) / "targets.json"
+        targets.write_text(json.dumps(dump_targets(dev_keys)))
+        runs = []
+        for _ in range(3):
+            start = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "core", "generate", "--character", str(args.data / TRUTH),
+                            "--reference", str(args.data / REFERENCE), "--targets", str(targets),
+                            "--out", str(Path(tmp) / "out.bvh"), "--report", str(Path(tmp) / "report.json")],
+                           cwd=REPO, check=True, capture_output=True)
+            runs.append(time.perf_counter() - start)
+    lines.append(f"| `python -m core generate` as a process | 7 keyframes (the evaluation's) | {np.mean(runs):.2f} s "
+                 f"(mean of 3; min {min(runs):.2f}) | imports, BVH reading, retargeting, generate, writing |")
+
     # 2. regenerate after moving one target
     for keys, label in [(dev_keys, "7"), (keyframes(world_pos, char, *even(40, n_truth, n_ref)), "40")]:
         gen = Generator(char, keys, qref, options())
@@ -118,7 +161,7 @@ def main() -> None:
                      f"candidate sets rebuilt per move: {sorted(set(rebuilt))}; max effector error after the "
                      f"last move {result.report['max_effector_error_mm']:.3f} mm |")
 
-    # 3. value iteration vs Q-learning on the real upper chain
+    # 5. value iteration vs Q-learning on the real upper chain
     for keys, label in [(dev_keys, "7"), (keyframes(world_pos, char, *even(40, n_truth, n_ref)), "40")]:
         gen = Generator(char, keys, qref, options())
         gen.run()
