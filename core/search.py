@@ -339,24 +339,33 @@ class Search:
         return [self.best, *rest][:k]
 
 
+def support_polygon(model: BodyModel, keyframe: Keyframe, fk: tuple[np.ndarray, np.ndarray]) -> np.ndarray | None:
+    """(K, 2) the support polygon of the first pose of ``fk`` (world rotations and positions): the
+    convex hull, in the ground plane, of the contact points of the supporting feet
+    (``supporting_feet``: targets on the ground); None with no supporting foot."""
+    feet = supporting_feet(model, keyframe)
+    if not feet:
+        return None
+    rot, pos = fk
+    points = balance.foot_contact_points(model, pos[:1], rot[:1])[0]
+    chosen = [points[0 if f == "left_foot" else 1] for f in feet]
+    return balance.support_polygon(chosen, None, np.inf, buffer=balance.default_buffer(model))
+
+
 def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, load: dict | None = None,
-                    fk: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+                    fk: tuple[np.ndarray, np.ndarray] | None = None, polygon: np.ndarray | None = None
+                    ) -> np.ndarray:
     """(U,) signed distance (file units, positive inside) of each pose's CoM from the support polygon.
 
-    The support polygon is the convex hull, in the ground plane, of the
-    contact points of the supporting feet (``supporting_feet``: targets on
-    the ground) of the first pose (the feet sit on their targets in every
-    candidate). No supporting foot: +inf (nothing to balance on, no term).
+    The polygon is ``polygon`` if given, else the first pose's (``support_polygon``: the feet sit on
+    their targets in every candidate). No supporting foot: +inf (nothing to balance on, no term).
     ``load``: a carried load at the hands (see ``balance.centre_of_mass``);
     ``fk``: the poses' world rotations and positions, if already computed.
     """
-    feet = supporting_feet(model, keyframe)
-    if not feet:
+    if not supporting_feet(model, keyframe):
         return np.full(len(poses), np.inf)
     rot, pos = model.forward(poses) if fk is None else fk
-    points = balance.foot_contact_points(model, pos, rot)[0]
-    chosen = [points[0 if f == "left_foot" else 1] for f in feet]
-    polygon = balance.support_polygon(chosen, None, np.inf, buffer=balance.default_buffer(model))
+    polygon = support_polygon(model, keyframe, (rot, pos)) if polygon is None else polygon
     return np.atleast_1d(balance.support_margin(balance.centre_of_mass(model, pos, rot, load=load), polygon))
 
 
