@@ -112,9 +112,20 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
 
     reached = all(d <= accept for d in dist.values())
 
-    def solve(x0: np.ndarray, slack: np.ndarray, nfev: int = c.max_nfev) -> np.ndarray:
+    # the root moves in the body's heading frame (the pelvis yaw), so a problem turned about the vertical
+    # is solved by the same steps, turned: the polish does not depend on where the character faces
+    yaw = q[model.slices["pelvis"].start + 1]
+    heading = np.array([[np.cos(yaw), 0.0, np.sin(yaw)], [0.0, 1.0, 0.0], [-np.sin(yaw), 0.0, np.cos(yaw)]])
+
+    def pose(x: np.ndarray) -> np.ndarray:
+        """(N, D) poses of solver variables (N, D): the root as an offset from ``q``'s in the heading frame."""
+        out = x.copy()
+        out[:, :3] = q[:3] + x[:, :3] @ heading.T
+        return out
+
+    def solve(q0: np.ndarray, slack: np.ndarray, nfev: int = c.max_nfev) -> np.ndarray:
         def residuals(x: np.ndarray) -> np.ndarray:
-            xs = np.atleast_2d(x)
+            xs = pose(np.atleast_2d(x))
             rot, pos = model.forward(xs)
             out = [((pos[:, joints] - goal) * slack[:, None] / tolerance).reshape(len(xs), -1)]
             if directions:
@@ -133,9 +144,11 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             r = residuals(np.vstack([x, x + np.diag(h)]))  # one batched FK for all finite differences
             return ((r[1:] - r[0]) / h[:, None]).T
 
+        x0 = q0.copy()
+        x0[:3] = heading.T @ (q0[:3] - q[:3])
         fit = least_squares(lambda x: residuals(x)[0], np.clip(x0, lo + 1e-9, hi - 1e-9), jac=jacobian,
                             bounds=(lo, hi), max_nfev=nfev, x_scale=scale, ftol=c.ftol)
-        return fit.x
+        return pose(fit.x[None])[0]
 
     def misses(x: np.ndarray) -> np.ndarray:
         _, pos = model.forward(x[None])

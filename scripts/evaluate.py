@@ -34,7 +34,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -314,6 +314,25 @@ def checks(ms: list) -> list[str]:
     return out
 
 
+SEEDS = range(6)
+
+
+def seed_robustness(pairs: list, d_options: Options) -> list[str]:
+    """MPJPE of (c) and (d) over the search's random seeds (``Settings.seed``: the Sobol samples of the
+    upper candidates), per pair: a single seed's number moves by a few millimetres with any detail."""
+    lines = ["## Over the random seed", "",
+             (f"MPJPE (cm) over `Settings.seed` = {SEEDS.start}..{SEEDS.stop - 1} (the upper candidates' Sobol "
+             "samples); (a) has no random part."), "",
+             "| pair | method | mean | min | max | per seed |", "|---|---|---|---|---|---|"]
+    for pair in pairs:
+        for name, opt in (("(c) μ estimated, σ_c", options()), ("(d) our best", d_options)):
+            values = [mpjpe_cm(pair, generate(pair, name, replace(opt, settings=replace(opt.settings, seed=s))).q)
+                      for s in SEEDS]
+            lines.append(f"| {pair.label.split(':')[0]} | {name} | {np.mean(values):.2f} | {min(values):.2f} | "
+                         f"{max(values):.2f} | {', '.join(f'{v:.2f}' for v in values)} |")
+    return lines + [""]
+
+
 def code_version() -> str:
     """The commit the measurements ran on, and whether core/ had uncommitted changes."""
     import subprocess
@@ -373,6 +392,7 @@ def main() -> None:
              *[f"| {label} | {m['eff_max']:.3f} | {m['mpjpe']:.2f} | {m['angle']:.2f} | {m['com_ds']} | "
                f"{m['seconds']:.3f} |" for label, _, _, m in tried], "",
              *pair_section(second, ms2), "Checks (second pair):", "", *checks(ms2), "",
+             *seed_robustness([dev, second], d_options),
              "## Figure", "",
              "![Fig. 3](fig3.png)", "",
              "`fig3.png`: stick figures at each keyframe of the development pair seen from the character's "
