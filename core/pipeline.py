@@ -167,9 +167,7 @@ class Generator:
         if key not in self._refined:
             keyframe, load, m, o = self.keyframes[t], self.search.settings.load, self.model, self.options
             fk = m.forward(q[None])
-            dirs = m.link_directions(*fk)
             support = tuple(supporting_feet(m, keyframe))
-            flat = {f: dirs[f][0] / np.linalg.norm(dirs[f][0]) for f in support}
             min_margin = o.min_margin * m.leg_length
             # the feet stay on their targets: one support polygon for every pose tried
             polygon = support_polygon(m, keyframe, fk)
@@ -177,7 +175,10 @@ class Generator:
                 q = self.search.body.rebalance(
                     q, keyframe, lambda poses: support_margins(m, poses, keyframe, load, polygon=polygon),
                     min_margin=min_margin, tolerance=o.rebalance_tolerance * self.tolerance)
-                fk = None
+                fk = m.forward(q[None])
+            # supporting feet are held flat as the pose being polished has them
+            dirs = m.link_directions(*fk)
+            flat = {f: dirs[f][0] / np.linalg.norm(dirs[f][0]) for f in support}
             if len(self._refined) > o.refine_cache:
                 self._refined.clear()
             self._refined[key] = refine(m, q, keyframe, tolerance=self.tolerance, accept=self.accept,
