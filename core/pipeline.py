@@ -21,7 +21,7 @@ from .model import BodyModel
 from .reference import suggest_reference_frames
 from .refine import refine
 from .reward import estimate_mu, estimate_sigma, zero_mu
-from .search import Search, Settings, support_margins, support_polygon
+from .search import Search, Settings, support_margins
 from .targets import EFFECTORS, Keyframe, Target
 
 
@@ -169,12 +169,9 @@ class Generator:
             fk = m.forward(q[None])
             support = tuple(supporting_feet(m, keyframe))
             min_margin = o.min_margin * m.leg_length
-            # the feet stay on their targets: one support polygon for every pose tried
-            polygon = support_polygon(m, keyframe, fk)
-            if support_margins(m, q[None], keyframe, load, fk, polygon)[0] < 0:  # cheap closed-form fix first
-                q = self.search.body.rebalance(
-                    q, keyframe, lambda poses: support_margins(m, poses, keyframe, load, polygon=polygon),
-                    min_margin=min_margin, tolerance=o.rebalance_tolerance * self.tolerance)
+            if support_margins(m, q[None], keyframe, load, fk)[0] < 0:  # cheap closed-form fix first
+                q = self.search.body.rebalance(q, keyframe, lambda poses: support_margins(m, poses, keyframe, load),
+                                               min_margin=min_margin, tolerance=o.rebalance_tolerance * self.tolerance)
                 fk = m.forward(q[None])
             # supporting feet are held flat as the pose being polished has them
             dirs = m.link_directions(*fk)
@@ -183,8 +180,7 @@ class Generator:
                 self._refined.clear()
             self._refined[key] = refine(m, q, keyframe, tolerance=self.tolerance, accept=self.accept,
                                         hold=flat, support=support, min_margin=min_margin, fk=fk,
-                                        margin=lambda poses, fk: support_margins(m, poses, keyframe, load, fk,
-                                                                                 polygon),
+                                        margin=lambda poses, fk: support_margins(m, poses, keyframe, load, fk),
                                         config=o.refine)
         return self._refined[key]
 

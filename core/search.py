@@ -353,19 +353,18 @@ def support_polygon(model: BodyModel, keyframe: Keyframe, fk: tuple[np.ndarray, 
 
 
 def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, load: dict | None = None,
-                    fk: tuple[np.ndarray, np.ndarray] | None = None, polygon: np.ndarray | None = None
-                    ) -> np.ndarray:
+                    fk: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """(U,) signed distance (file units, positive inside) of each pose's CoM from the support polygon.
 
-    The polygon is ``polygon`` if given, else the first pose's (``support_polygon``: the feet sit on
-    their targets in every candidate). No supporting foot: +inf (nothing to balance on, no term).
+    The polygon is the first pose's (``support_polygon``: the feet sit on their targets in every
+    candidate). No supporting foot: +inf (nothing to balance on, no term).
     ``load``: a carried load at the hands (see ``balance.centre_of_mass``);
     ``fk``: the poses' world rotations and positions, if already computed.
     """
     if not supporting_feet(model, keyframe):
         return np.full(len(poses), np.inf)
     rot, pos = model.forward(poses) if fk is None else fk
-    polygon = support_polygon(model, keyframe, (rot, pos)) if polygon is None else polygon
+    polygon = support_polygon(model, keyframe, (rot, pos))
     return np.atleast_1d(balance.support_margin(balance.centre_of_mass(model, pos, rot, load=load), polygon))
 
 
