@@ -248,17 +248,20 @@ class RefineConfig:
         "moving it by its whole miss weighs what moving a held target by a few tolerances does, so the "
         "held targets stay met. A design choice.")
     max_nfev: int = number(
-        40, "unitless",
-        "function evaluations (a count) of a pose missing a target. A design choice (each is one batched "
-        "FK of D + 1 poses).")
+        25, "unitless",
+        "function evaluations (a count) of a pose missing a target or off balance (each is one batched FK "
+        "of D + 1 poses). Measured: 25 met every reachable target of results/reach.md and the development "
+        "pair's balance as 40 did, 0.05 s faster per 7 keyframes.")
     balance_nfev: int = number(
-        10, "unitless",
+        25, "unitless",
         "function evaluations of a pose only off balance: a dynamic pose may be off balance by nature, "
-        "so it gets a short polish. A design choice.")
+        "so it gets no more than a pose missing a target. Measured on the development pair: 10 gave up "
+        "a target at frame 63 (box held forward) and needed a second solve; 25 does it in one.")
     release_nfev: int = number(
-        3, "unitless",
+        5, "unitless",
         "a solve after releasing a target gets this many times ``max_nfev`` (it starts from the chosen "
-        "pose, farther from the closest reach). A design choice.")
+        "pose, farther from the closest reach; out-of-reach targets only). Measured on the development "
+        "pair's hand 3 leg lengths away: 120 evaluations point the arm at it within 0.1°, 75 leave 30°.")
     ftol: float = number(1e-4, "unitless", "least_squares' relative cost tolerance. A design choice.")
     fd_step: float = number(
         1e-6, "leg lengths or radians",
