@@ -344,7 +344,8 @@ def addon_summary(rig) -> dict:
         return {}
     keys = [{"frame": k.frame, "reference_frame": k.reference_frame,
              "error_mm": round(getattr(k, "error_mm", float("nan")), 4),
-             "balance_inside": bool(getattr(k, "balance_inside", False))} for k in props.keyframes]
+             "balance_inside": bool(getattr(k, "balance_inside", False)),
+             "out_of_reach": getattr(k, "out_of_reach", "")} for k in props.keyframes]
     action = getattr(props, "result_action", None)
     return {"keyframes": keys, "status": getattr(props, "status", ""),
             "max_error_mm": getattr(props, "max_error_mm", None),
