@@ -1,0 +1,87 @@
+"""Reach on motions outside the development pair: every target a body can reach is met.
+
+Keyframes drawn from a clip's own frames (its skeleton is the character), so every
+target is reachable: with the reference of another rig, with μ = 0 (no reference),
+and with the whole problem turned about the vertical and moved (the answer turns).
+``scripts/evaluate_reach.py`` runs the same on every bundled clip (results/reach.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.bvh import read_bvh
+from core.cli import character_model
+from core.pipeline import Generator, Options
+from core.retarget import retarget
+from core.targets import EFFECTORS, Keyframe, Target
+
+CC_UNIT = 0.01  # metres per unit of the CC base clips (centimetres)
+CLIPS = {
+    "dance": "cmu_005_04_dance_arabesque_folding_arms_bending_back_ccbase_60fps.bvh",
+    "walk": "cmu_007_01_walk_ccbase_60fps.bvh",
+    "playground": "cmu_001_08_playground_climb_sit_dangle_lower_to_ground_ccbase_60fps.bvh",
+}
+REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"  # the other rig (CMU 31 joints)
+
+
+def yaw(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+@pytest.fixture(scope="module")
+def reference(shared_data):
+    clip = read_bvh(shared_data / REFERENCE)
+    return clip, character_model(clip)[0]
+
+
+def problem(shared_data, name, turn=None, shift=None):
+    clip = read_bvh(shared_data / CLIPS[name])
+    model = character_model(clip)[0]
+    _, pos = clip.to_motion().world()
+    frames = np.linspace(0, len(pos) - 1, 8).round().astype(int)
+    if turn is not None:
+        pos = pos @ turn.T + shift
+    keys = [Keyframe(int(f), {e: Target(pos[f, model.joint[e]].copy()) for e in EFFECTORS}) for f in frames]
+    return model, keys
+
+
+def misses_mm(model, q, keys) -> np.ndarray:
+    _, pos = model.forward(q)
+    return np.array([[np.linalg.norm(pos[t, model.joint[e]] - k.targets[e].position) * CC_UNIT * 1000
+                      for e in EFFECTORS] for t, k in enumerate(keys)])
+
+
+@pytest.mark.parametrize("name", list(CLIPS))
+@pytest.mark.parametrize("mu", ["estimated", "zero"])
+def test_every_reachable_target_is_met_within_1mm(shared_data, reference, name, mu):
+    model, keys = problem(shared_data, name)
+    qref = None
+    if mu == "estimated":
+        clip, source = reference
+        qref = retarget(clip.to_motion(), source, model).q
+    result = Generator(model, keys, qref, Options(mu=mu, metres_per_unit=CC_UNIT)).run()
+    miss = misses_mm(model, result.keyframe_q, keys)
+    assert miss.max() <= 1.0, (name, mu, miss.max())  # measured: at most 0.22 mm (results/reach.md)
+    assert not result.warnings
+    assert all(not k["out_of_reach_mm"] for k in result.report["keyframes"])
+
+
+def test_a_turned_and_moved_problem_gives_the_same_answer_turned(shared_data, reference):
+    clip, source = reference
+    turn, shift = yaw(np.radians(90.0)), np.array([110.0, 0.0, -60.0])
+    model, keys = problem(shared_data, "dance")
+    _, turned_keys = problem(shared_data, "dance", turn, shift)
+    qref = retarget(clip.to_motion(), source, model).q
+    a = Generator(model, keys, qref, Options(metres_per_unit=CC_UNIT))
+    b = Generator(model, turned_keys, qref, Options(metres_per_unit=CC_UNIT))
+    ra, rb = a.run(), b.run()
+    assert [k.reference_frame for k in a.keyframes] == [k.reference_frame for k in b.keyframes]
+    _, pa = model.forward(ra.keyframe_q)
+    _, pb = model.forward(rb.keyframe_q)
+    sk, pelvis = model.skeleton, model.joint["pelvis"]
+    body = [j for j in range(len(sk)) if j == pelvis or sk.is_ancestor(pelvis, j)]
+    diff = np.linalg.norm((pb - shift) @ turn - pa, axis=-1)[:, body].max() * CC_UNIT * 1000
+    assert diff <= 1.0, diff  # mm; measured 0.007
