@@ -253,10 +253,11 @@ class RefineConfig:
         "of D + 1 poses). Measured: 25 met every reachable target of results/reach.md and the development "
         "pair's balance as 40 did, 0.05 s faster per 7 keyframes.")
     balance_nfev: int = number(
-        25, "unitless",
-        "function evaluations of a pose only off balance: a dynamic pose may be off balance by nature, "
-        "so it gets no more than a pose missing a target. Measured on the development pair: 10 gave up "
-        "a target at frame 63 (box held forward) and needed a second solve; 25 does it in one.")
+        10, "unitless",
+        "function evaluations of a pose only off balance: a dynamic pose (a step of a walk) may be off "
+        "balance by nature, so it gets a short polish; a target it gives up is solved out again with "
+        "``max_nfev``. Measured: 25 here made 10 walking keyframes against the playground reference "
+        "1.9 s instead of 1.3 s.")
     release_nfev: int = number(
         5, "unitless",
         "a solve after releasing a target gets this many times ``max_nfev`` (it starts from the chosen "

@@ -258,15 +258,35 @@ class SimplifiedBody:
         points = int(np.ceil(np.log2(self.config.sobol_oversampling * n_samples + 1)))
         unit = sampler.random_base2(points) * 2 - 1
         out = [np.stack(distinct)]
+        trunks = [Trunk(self, s) for s in distinct]
+        shells = self.shells(keyframe)
         for half, n in ((unit[: len(unit) // 2] * self.config.sample_range, n_samples - n_samples // 2),
                         (unit[len(unit) // 2:], n_samples // 2)):
-            per_seed = np.array_split(half * self.upper_range, len(distinct))
-            q = np.concatenate([self.apply_upper(s, p) for s, p in zip(distinct, per_seed, strict=True)])
+            # each seed's share, kept within the torso's limits (so the trunk's reach is the posture's)
+            per_seed = [np.clip(p, *tr.bounds()) for p, tr in
+                        zip(np.array_split(half * self.upper_range, len(distinct)), trunks, strict=True)]
+            excess = np.concatenate([self._trunk_reach(tr, p, shells) for tr, p in zip(trunks, per_seed, strict=True)])
             # round robin over the seeds, each in Sobol order; reachable first, then least overstretched
             order = np.concatenate([np.arange(len(p)) for p in per_seed]).argsort(kind="stable")
-            excess = self.reach(q[order], keyframe)
-            out.append(q[order[np.argsort(np.where(excess <= 0, -1.0, excess), kind="stable")[:n]]])
+            keep = order[np.argsort(np.where(excess[order] <= 0, -1.0, excess[order]), kind="stable")[:n]]
+            seed_of = np.repeat(np.arange(len(distinct)), [len(p) for p in per_seed])
+            params, q = np.concatenate(per_seed), np.zeros((len(keep), self.model.dof))
+            for k, seed in enumerate(distinct):
+                rows = seed_of[keep] == k
+                if rows.any():
+                    q[rows] = self.apply_upper(seed, params[keep[rows]])
+            out.append(q)
         return np.concatenate(out)
+
+    @staticmethod
+    def _trunk_reach(trunk: Trunk, params: np.ndarray, shells) -> np.ndarray:
+        """(N,) ``reach`` of the postures ``params`` (N, 9) move ``trunk``'s seed to, from the limb roots alone."""
+        if not shells:
+            return np.full(len(params), -np.inf)
+        roots = trunk.roots(params)
+        return np.max([np.maximum(np.linalg.norm(goal - roots[:, trunk.index[LIMBS[part][1]]], axis=-1) - straight,
+                                  folded - np.linalg.norm(goal - roots[:, trunk.index[LIMBS[part][1]]], axis=-1))
+                       for part, goal, folded, straight in shells], axis=0)
 
     def neutral(self, keyframe: Keyframe) -> np.ndarray:
         """(D,) the neutral stance (``HierarchyConfig.neutral_stance``) standing over the keyframe's targets.
