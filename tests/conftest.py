@@ -110,3 +110,19 @@ def addon(bpy):
         yield sys.modules["datapose.blender_addon.operators"]
     finally:
         datapose.unregister()
+
+
+# --- helpers for the add-on tests ----------------------------------------------------------------
+
+def run(op, addon, **kw):
+    """Call ``op``: (return value or the RuntimeError, reports)."""
+    addon.REPORTS.clear()
+    try:
+        result = op(**kw)
+    except RuntimeError as e:
+        result = e
+    return result, list(addon.REPORTS)
+
+
+def messages(reports, level):
+    return [m for lvl, m in reports if lvl == level]

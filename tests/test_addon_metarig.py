@@ -17,6 +17,8 @@ import pytest
 
 from datapose.blender_addon import convert
 
+from .conftest import messages, run
+
 REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
 FRAMES = (1, 15, 30)
 EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
@@ -45,20 +47,6 @@ def key_user_action(bpy, ob):
             ob.pose.bones[bone].keyframe_insert("rotation_quaternion", frame=frame)
     ob.animation_data.action.name = "UserAction"
     return ob.animation_data.action
-
-
-def run(op, addon, **kw):
-    """Call ``op``: (return value or the RuntimeError, reports)."""
-    addon.REPORTS.clear()
-    try:
-        result = op(**kw)
-    except RuntimeError as e:
-        result = e
-    return result, list(addon.REPORTS)
-
-
-def messages(reports, level):
-    return [m for lvl, m in reports if lvl == level]
 
 
 def state(bpy):

@@ -22,6 +22,8 @@ import pytest
 
 from datapose.blender_addon import convert
 
+from .conftest import messages, run
+
 REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
 FRAMES = (1, 20, 40)
 EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
@@ -149,20 +151,6 @@ def key_rest_pose(ob, frames=FRAMES):
 
 
 # --- fixtures and helpers ------------------------------------------------------------------------
-
-def run(op, addon, **kw):
-    """Call ``op``: (return value or the RuntimeError, reports)."""
-    addon.REPORTS.clear()
-    try:
-        result = op(**kw)
-    except RuntimeError as e:
-        result = e
-    return result, list(addon.REPORTS)
-
-
-def messages(reports, level):
-    return [m for lvl, m in reports if lvl == level]
-
 
 def make_rig(bpy, metarig, kind: str):
     """The character ``kind`` (one of RIGS), active, its rest pose keyed at FRAMES, roles mapped."""
