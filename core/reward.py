@@ -38,6 +38,7 @@ from .model import PARTS
 #: number of leading root-translation DOF in a model's DOF vector (file units, not angles)
 N_TRANSLATION = 3
 _SQRT_2PI = np.sqrt(2.0 * np.pi)
+_TWO_PI = 2.0 * np.pi
 
 
 def gaussian(x, mu, sigma):
@@ -218,7 +219,15 @@ def joint_rewards(dq, mu, sigma) -> np.ndarray:
     wrapped), so μ near ±π is handled too. Every lower-level reward of the
     search is a sum of these.
     """
-    return gaussian(wrap(np.asarray(dq, float) - mu), 0.0, sigma).sum(-1)
+    sigma = np.asarray(sigma, float)
+    z = np.asarray(dq, float) - mu
+    z -= _TWO_PI * np.rint(z / _TWO_PI)  # on the circle; N is even, so ±π either way gives the same value
+    z /= sigma
+    np.square(z, out=z)
+    z *= -0.5
+    np.exp(z, out=z)
+    z /= _SQRT_2PI * sigma
+    return z.sum(-1)
 
 
 def part_rewards(dq, mu, sigma, parts: Mapping[str, Sequence[int]]) -> dict[str, np.ndarray]:
