@@ -172,11 +172,9 @@ class SimplifiedBody:
         ``per_target``; ``pos``: the postures' FK positions, if computed.
         """
         pos = self.model.forward(q)[1] if pos is None else pos
-        columns = []
-        for part, goal, folded, straight in self.shells(keyframe):
-            d = np.linalg.norm(goal - pos[:, self.model.joint[LIMBS[part][1]]], axis=1)
-            columns.append(np.maximum(d - straight, folded - d))
-        excess = np.stack(columns, axis=1) if columns else np.full((len(q), 1), -np.inf)
+        shells = self.shells(keyframe)
+        roots = {LIMBS[part][1]: pos[:, self.model.joint[LIMBS[part][1]]] for part, *_ in shells}
+        excess = shell_excess(roots, shells, len(q))
         return excess if per_target else excess.max(axis=1)
 
     def solve_upper(self, seed: np.ndarray, keyframe: Keyframe) -> np.ndarray:
@@ -193,9 +191,9 @@ class SimplifiedBody:
         underdetermined (9 parameters, at most 4 residuals): the damped
         Gauss-Newton (Levenberg-Marquardt) steps from the seed, scaled by
         ``upper_range``, are about the smallest that solve it, so the solution
-        stays near the seed with no extra term. Only the limb roots (shoulders, hips) move with
-        these parameters, so the residuals use the trunk's own kinematics
-        (``Trunk``), not a whole-body FK. A target no posture brings within
+        stays near the seed with no extra term. Only the limb roots
+        (shoulders, hips) move with these parameters, so the residuals use the
+        trunk's own kinematics (``Trunk``), not a whole-body FK. A target no posture brings within
         reach ends as close as the others allow; the result is returned all
         the same.
         """
@@ -211,11 +209,11 @@ class SimplifiedBody:
         def lengths(params: np.ndarray) -> np.ndarray:
             return np.linalg.norm(goal - trunk.roots(params)[:, roots], axis=-1)
 
-        now = lengths(np.zeros((1, UPPER_DIM)))[0]
+        if self._trunk_reach(trunk, np.zeros((1, UPPER_DIM)), shells)[0] <= 0:
+            return seed.copy()  # every target already reachable: the seed is kept as it is
         folded, straight = np.array([f for _, _, f, _ in shells]), np.array([s for *_, s in shells])
-        if np.all((now >= folded) & (now <= straight)):
-            return seed.copy()  # every target already reachable (``reach`` <= 0): the seed is kept as it is
-        wanted = np.clip(now, folded + c.solve_margin * straight, (1 - c.solve_margin) * straight)
+        wanted = np.clip(lengths(np.zeros((1, UPPER_DIM)))[0], folded + c.solve_margin * straight,
+                         (1 - c.solve_margin) * straight)
 
         lower, upper = trunk.bounds()
 
@@ -281,12 +279,8 @@ class SimplifiedBody:
     @staticmethod
     def _trunk_reach(trunk: Trunk, params: np.ndarray, shells) -> np.ndarray:
         """(N,) ``reach`` of the postures ``params`` (N, 9) move ``trunk``'s seed to, from the limb roots alone."""
-        if not shells:
-            return np.full(len(params), -np.inf)
         roots = trunk.roots(params)
-        return np.max([np.maximum(np.linalg.norm(goal - roots[:, trunk.index[LIMBS[part][1]]], axis=-1) - straight,
-                                  folded - np.linalg.norm(goal - roots[:, trunk.index[LIMBS[part][1]]], axis=-1))
-                       for part, goal, folded, straight in shells], axis=0)
+        return shell_excess({r: roots[:, i] for r, i in trunk.index.items()}, shells, len(params)).max(axis=1)
 
     def neutral(self, keyframe: Keyframe) -> np.ndarray:
         """(D,) the neutral stance (``HierarchyConfig.neutral_stance``) standing over the keyframe's targets.
@@ -550,6 +544,17 @@ def _yaw(angle: np.ndarray) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     z, o = np.zeros_like(c), np.ones_like(c)
     return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+
+
+def shell_excess(roots: dict[str, np.ndarray], shells, n: int) -> np.ndarray:
+    """(N, E) how far (file units) each targeted axis lies outside its reachable shell (<= 0: inside),
+    from the limb roots' positions ``roots`` (upper role -> (N, 3)) and ``SimplifiedBody.shells``;
+    (N, 1) of -inf with no targeted limb."""
+    if not shells:
+        return np.full((n, 1), -np.inf)
+    d = np.stack([np.linalg.norm(goal - roots[LIMBS[part][1]], axis=-1) for part, goal, _, _ in shells], axis=1)
+    folded, straight = np.array([f for _, _, f, _ in shells]), np.array([s for *_, s in shells])
+    return np.maximum(d - straight, folded - d)
 
 
 def supporting_feet(model: BodyModel, keyframe: Keyframe, tolerance: float | None = None) -> list[str]:

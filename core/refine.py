@@ -96,7 +96,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     balanced = margin is None or margin(q[None], fk)[0] >= 0.0
     accept = tolerance if accept is None else accept
     c = config
-    if balanced and all(d <= accept for d in dist.values()) and all(a <= c.accept_angle for a in ang.values()):
+    reached = all(d <= accept for d in dist.values())
+    if balanced and reached and all(a <= c.accept_angle for a in ang.values()):
         return Refined(q.copy(), dist, ang)
     names = list(keyframe.targets)
     goal = np.array([keyframe.targets[n].position for n in names])
@@ -109,8 +110,6 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     scale = np.ones(model.dof)
     scale[:3] = model.leg_length
     lo, hi = model.lower, model.upper
-
-    reached = all(d <= accept for d in dist.values())
 
     # the root moves in the body's heading frame (the pelvis yaw), so a problem turned about the vertical
     # is solved by the same steps, turned: the polish does not depend on where the character faces

@@ -82,7 +82,7 @@ class Search:
         self.parts = part_dofs(model)
         self.torso_index = np.concatenate([np.arange(model.dof)[model.slices["pelvis"]], self.parts["torso"]])
         self._candidates: list[Candidates | None] = [None] * len(keyframes)
-        self._primaries: list[list[np.ndarray] | None] = [None] * len(keyframes)
+        self._primaries: list[np.ndarray | None] = [None] * len(keyframes)
         self._balance: list[np.ndarray | None] = [None] * len(keyframes)
         self._tables: list[tuple | None] = [None] * (len(keyframes) - 1)
         self.rebuilt = 0  # candidate sets built so far (for tests and benchmarks)
@@ -136,26 +136,23 @@ class Search:
         st = self.settings
         return st.balance_weight * balance_terms(self.model, poses, key, st.balance_scale, st.load)
 
-    def _primary(self, t: int) -> list[np.ndarray]:
-        """Keyframe t's own solved seed (cached, a list): the reference pose q̂_t placed on the
-        targets when candidates start from it, else (the μ = 0 baseline must not see the reference)
-        the neutral stance placed on them; moved the least so every targeted limb can reach
+    def _primary(self, t: int) -> np.ndarray:
+        """Keyframe t's own solved seed (cached): the reference pose q̂_t placed on the targets when
+        candidates start from it, else (the μ = 0 baseline must not see the reference) the neutral
+        stance placed on them; moved the least so every targeted limb can reach
         (``SimplifiedBody.solve_upper``)."""
         if self._primaries[t] is None:
             key, body = self.keyframes[t], self.body
-            seeds = [body.place(self.reference[t], key) if self.placed else body.neutral(key)]
-            self._primaries[t] = [body.solve_upper(s, key) for s in seeds]
+            self._primaries[t] = body.solve_upper(body.place(self.reference[t], key) if self.placed
+                                                  else body.neutral(key), key)
         return self._primaries[t]
 
     def _seeds(self, t: int) -> list[np.ndarray]:
-        """Seeds of keyframe t's candidates: its own solved seeds, then the neighbouring keyframes'
-        first solved seed re-solved for t's targets (so a posture can carry over)."""
+        """Seeds of keyframe t's candidates: its own solved seed, then the neighbouring keyframes'
+        re-solved for t's targets (so a posture can carry over)."""
         key = self.keyframes[t]
-        seeds = list(self._primary(t))
-        for s in (t - 1, t + 1):
-            if 0 <= s < len(self.keyframes):
-                seeds.append(self.body.solve_upper(self._primary(s)[0], key))
-        return seeds
+        return [self._primary(t), *(self.body.solve_upper(self._primary(s), key) for s in (t - 1, t + 1)
+                                    if 0 <= s < len(self.keyframes))]
 
     def _build(self, t: int) -> tuple[Candidates, np.ndarray]:
         key = self.keyframes[t]
@@ -339,32 +336,24 @@ class Search:
         return [self.best, *rest][:k]
 
 
-def support_polygon(model: BodyModel, keyframe: Keyframe, fk: tuple[np.ndarray, np.ndarray]) -> np.ndarray | None:
-    """(K, 2) the support polygon of the first pose of ``fk`` (world rotations and positions): the
-    convex hull, in the ground plane, of the contact points of the supporting feet
-    (``supporting_feet``: targets on the ground); None with no supporting foot."""
-    feet = supporting_feet(model, keyframe)
-    if not feet:
-        return None
-    rot, pos = fk
-    points = balance.foot_contact_points(model, pos[:1], rot[:1])[0]
-    chosen = [points[0 if f == "left_foot" else 1] for f in feet]
-    return balance.support_polygon(chosen, None, np.inf, buffer=balance.default_buffer(model))
-
-
 def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, load: dict | None = None,
                     fk: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """(U,) signed distance (file units, positive inside) of each pose's CoM from the support polygon.
 
-    The polygon is the first pose's (``support_polygon``: the feet sit on their targets in every
+    The support polygon is the convex hull, in the ground plane, of the
+    contact points of the supporting feet (``supporting_feet``: targets on
+    the ground) of the first pose (the feet sit on their targets in every
     candidate). No supporting foot: +inf (nothing to balance on, no term).
     ``load``: a carried load at the hands (see ``balance.centre_of_mass``);
     ``fk``: the poses' world rotations and positions, if already computed.
     """
-    if not supporting_feet(model, keyframe):
+    feet = supporting_feet(model, keyframe)
+    if not feet:
         return np.full(len(poses), np.inf)
     rot, pos = model.forward(poses) if fk is None else fk
-    polygon = support_polygon(model, keyframe, (rot, pos))
+    points = balance.foot_contact_points(model, pos[:1], rot[:1])[0]
+    chosen = [points[0 if f == "left_foot" else 1] for f in feet]
+    polygon = balance.support_polygon(chosen, None, np.inf, buffer=balance.default_buffer(model))
     return np.atleast_1d(balance.support_margin(balance.centre_of_mass(model, pos, rot, load=load), polygon))
 
 
