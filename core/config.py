@@ -49,8 +49,7 @@ def documented(cls):
 
 @documented
 class HierarchyConfig:
-    """The simplified body's numbers (``hierarchy.SimplifiedBody``): upper candidates, two-bone IK,
-    the closed-form rebalance."""
+    """The simplified body's numbers (``hierarchy.SimplifiedBody``): upper candidates, two-bone IK."""
 
     neutral_stance: tuple = number(
         (("upper_arm.elevate", -70.0), ("forearm.flex", 20.0), ("thigh.flex", 5.0), ("shin.flex", 10.0)),
@@ -117,25 +116,6 @@ class HierarchyConfig:
         0.5, "leg lengths",
         "``place`` leaves out of its fit a target this much farther than the median from where the "
         "reference pose puts its effector (an out-of-reach target). A design choice.")
-    rebalance_samples: int = number(
-        128, "unitless",
-        "``rebalance`` tries this many small moves (a count), closest first. A design choice.")
-    rebalance_shift: float = number(
-        0.2, "leg lengths",
-        "``rebalance``'s largest horizontal pelvis shift (each axis). A design choice: a CoM outside the "
-        "support by more than this is not a small fix.")
-    rebalance_flex: float = number(
-        20.0, "degrees",
-        "``rebalance``'s largest torso flex either way. A design choice.")
-    rebalance_flex_weight: float = number(
-        0.1, "leg lengths per radian",
-        "``rebalance`` orders its moves by shift + this times |flex|: a shift is preferred to a lean. "
-        "A design choice.")
-    rebalance_seed: int = number(
-        0, "unitless",
-        "the random seed of ``rebalance``'s moves: the same pose and targets give the same result. "
-        "A design choice.")
-
     @property
     def upper_range(self) -> np.ndarray:
         """(9,) half-ranges of the upper parameters: the root offset (leg lengths), then the pelvis
@@ -241,6 +221,14 @@ class RefineConfig:
         1e-3, "unitless",
         "weight of every DOF's change (radians; translation in leg lengths): the pose moves the least. "
         "A design choice.")
+    limit_unit: float = number(
+        1e-4, "radians",
+        "Levenberg-Marquardt takes no bounds: a DOF past its limit counts in this unit (1e-4 rad weighs "
+        "what a target missed by the tolerance does), then the result is clipped (it moves an effector "
+        "by about 0.1 mm at most). Measured against trf within the bounds, which polished the "
+        "development pair's off-balance keyframe 63 from -0.025 to -0.011 leg lengths of support margin "
+        "in 10 evaluations where Levenberg-Marquardt reaches the wanted +0.003 (trf needs 25), and "
+        "whose unfinished steps made the turned dance problem's keyframe 4 end 75 mm apart.")
     released_pull: float = number(
         3.0, "unitless",
         "a released (out-of-reach) target's residual where it stands, against 1 for a held target missed "
@@ -391,12 +379,8 @@ class PipelineConfig:
         "must end within, with room for the unit's uncertainty. A design choice.")
     min_margin: float = number(
         0.003, "leg lengths",
-        "refinement and the closed-form rebalance bring the CoM this far inside the support polygon "
+        "refinement brings the CoM this far inside the support polygon "
         "(about 3 mm on an adult), so a pose on the edge counts as inside. A design choice.")
-    rebalance_tolerance: float = number(
-        10.0, "unitless",
-        "the closed-form rebalance accepts moves whose limbs miss their targets by up to this many "
-        "tolerances (refinement then closes them). A design choice.")
     refine_cache: int = number(
         256, "unitless",
         "refined poses kept for re-learning (a count; the cache is cleared beyond it). A design choice: "

@@ -347,37 +347,6 @@ class SimplifiedBody:
         out[pelvis] = m.decompose("pelvis", turn[None] @ m.compose("pelvis", q[None, pelvis]))[0]
         return out
 
-    def rebalance(self, q: np.ndarray, keyframe: Keyframe, margin, *, min_margin: float,
-                  tolerance: float) -> np.ndarray:
-        """Shift the pelvis (and lean the torso) the least so the CoM is ``min_margin`` inside the support.
-
-        Tries ``HierarchyConfig.rebalance_samples`` small moves (horizontal
-        pelvis shifts up to ``rebalance_shift`` leg lengths, torso flex up to
-        ``rebalance_flex``), closest first, re-solving the
-        limbs in closed form (same elbow/knee directions) so every target
-        stays met; returns the first within ``tolerance`` whose ``margin``
-        (a function of (N, D) poses) reaches ``min_margin``, else the best
-        margin found, else ``q`` itself.
-        """
-        c = self.config
-        samples = c.rebalance_samples
-        rng = np.random.default_rng(c.rebalance_seed)
-        params = np.zeros((samples, UPPER_DIM))
-        params[:, [0, 2]] = rng.uniform(-1, 1, (samples, 2)) * c.rebalance_shift
-        params[:, 6] = rng.uniform(-1, 1, samples) * np.radians(c.rebalance_flex)
-        params[0] = 0.0
-        cost = np.linalg.norm(params[:, [0, 2]], axis=1) + c.rebalance_flex_weight * np.abs(params[:, 6])
-        params = params[np.argsort(cost)]
-        cands = self.candidates(self.apply_upper(q, params), keyframe, swivels=1)
-        poses = cands.poses(dict.fromkeys(LIMBS, 0), self)
-        met = sum(e[:, 0] for e in cands.limb_error.values()) <= tolerance
-        m = margin(poses)
-        good = np.flatnonzero(met & (m >= min_margin))
-        if len(good):
-            return poses[good[0]]
-        best = int(np.argmax(np.where(met, m, -np.inf)))
-        return poses[best] if met[best] and m[best] > margin(q[None])[0] else q
-
     # --- lower level ---------------------------------------------------------------
 
     def candidates(self, upper_q: np.ndarray, keyframe: Keyframe, swivels: int | None = None) -> Candidates:

@@ -169,10 +169,6 @@ class Generator:
             fk = m.forward(q[None])
             support = tuple(supporting_feet(m, keyframe))
             min_margin = o.min_margin * m.leg_length
-            if support_margins(m, q[None], keyframe, load, fk)[0] < 0:  # cheap closed-form fix first
-                q = self.search.body.rebalance(q, keyframe, lambda poses: support_margins(m, poses, keyframe, load),
-                                               min_margin=min_margin, tolerance=o.rebalance_tolerance * self.tolerance)
-                fk = m.forward(q[None])
             # supporting feet are held flat as the pose being polished has them
             dirs = m.link_directions(*fk)
             flat = {f: dirs[f][0] / np.linalg.norm(dirs[f][0]) for f in support}

@@ -64,7 +64,10 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     """Polish ``q`` (D,) so every targeted effector lands within ``tolerance`` (file units).
 
     The whole body moves, every DOF within its limits, the root included
-    (``scipy.optimize.least_squares``). Residuals (the weights are
+    (``scipy.optimize.least_squares``, Levenberg-Marquardt: the limits are a
+    steep penalty in ``limit_unit`` and the result is clipped to them; its
+    damped steps from ``q`` are about the smallest that solve the problem,
+    and a problem turned about the vertical takes the same steps). Residuals (the weights are
     ``config``'s, ``config.RefineConfig``): effector position errors over
     ``tolerance``; direction errors (unit-vector differences, about the
     angle in radians) over ``direction_weight``; with ``margin`` (a function
@@ -83,7 +86,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     Honest about reach: when a target is still missed (beyond ``accept``),
     it is released: it still pulls, weighted by ``released_pull`` times
     ``tolerance`` over its miss, so the others are held, and the body is
-    solved again from ``q`` (``release_nfev`` times ``max_nfev``). Targets
+    solved again from ``q`` (``release_nfev`` times ``max_nfev``, by trf
+    within the limits: the long pull of a far target). Targets
     are released one at a time: hands and raised feet first (the largest
     miss first), supporting feet (``support``, the body's footing) last, and
     the first release after which every held target is met is kept. The
@@ -122,7 +126,11 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         out[:, :3] = q[:3] + x[:, :3] @ heading.T
         return out
 
-    def solve(q0: np.ndarray, slack: np.ndarray, nfev: int = c.max_nfev) -> np.ndarray:
+    limited = np.isfinite(lo) | np.isfinite(hi)
+
+    def solve(q0: np.ndarray, slack: np.ndarray, nfev: int = c.max_nfev, bounded: bool = False) -> np.ndarray:
+        """Solve from ``q0`` by Levenberg-Marquardt, the joint limits a steep penalty (in
+        ``limit_unit``) and the result clipped to them; ``bounded``: by trf within the limits."""
         def residuals(x: np.ndarray) -> np.ndarray:
             xs = pose(np.atleast_2d(x))
             rot, pos = model.forward(xs)
@@ -136,6 +144,9 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
                 short = np.maximum(min_margin - margin(xs, (rot, pos)), 0.0) / (c.balance_unit * model.leg_length)
                 out.append(short[:, None])
             out.append(c.stay * (xs - q) / scale)
+            if not bounded:
+                x = np.atleast_2d(x)[:, limited]
+                out.append((np.maximum(x - hi[limited], 0.0) + np.maximum(lo[limited] - x, 0.0)) / c.limit_unit)
             return np.concatenate(out, axis=1)
 
         def jacobian(x: np.ndarray) -> np.ndarray:
@@ -145,9 +156,13 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
 
         x0 = q0.copy()
         x0[:3] = heading.T @ (q0[:3] - q[:3])
-        fit = least_squares(lambda x: residuals(x)[0], np.clip(x0, lo + 1e-9, hi - 1e-9), jac=jacobian,
-                            bounds=(lo, hi), max_nfev=nfev, x_scale=scale, ftol=c.ftol)
-        return pose(fit.x[None])[0]
+        if bounded:
+            fit = least_squares(lambda x: residuals(x)[0], np.clip(x0, lo + 1e-9, hi - 1e-9), jac=jacobian,
+                                bounds=(lo, hi), max_nfev=nfev, x_scale=scale, ftol=c.ftol)
+        else:
+            fit = least_squares(lambda x: residuals(x)[0], np.clip(x0, lo, hi), jac=jacobian, method="lm",
+                                max_nfev=nfev, x_scale=scale, ftol=c.ftol)
+        return pose(np.clip(fit.x, lo, hi)[None])[0]
 
     def misses(x: np.ndarray) -> np.ndarray:
         _, pos = model.forward(x[None])
@@ -169,7 +184,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             trial[i] = False
             # from the chosen pose, not the failed solve, which the released target dragged off the others
             x_try = solve(q, np.where(trial, 1.0, c.released_pull * tolerance / np.maximum(err, tolerance)),
-                          c.release_nfev * c.max_nfev)
+                          c.release_nfev * c.max_nfev, bounded=True)
             tried.append((trial, x_try, misses(x_try)))
             if not np.any(trial & (tried[-1][2] > accept)):
                 break
