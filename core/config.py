@@ -238,14 +238,16 @@ class RefineConfig:
     max_nfev: int = number(
         25, "unitless",
         "function evaluations (a count) of a pose missing a target or off balance (each is one batched FK "
-        "of D + 1 poses). Measured: 25 met every reachable target of results/reach.md and the development "
-        "pair's balance as 40 did, 0.05 s faster per 7 keyframes.")
+        "of D + 1 poses). Measured (with trf): 25 met every reachable target of results/reach.md and the "
+        "development pair's balance as 40 did, 0.05 s faster per 7 keyframes; it still does with "
+        "Levenberg-Marquardt.")
     balance_nfev: int = number(
         10, "unitless",
         "function evaluations of a pose only off balance: a dynamic pose (a step of a walk) may be off "
         "balance by nature, so it gets a short polish; a target it gives up is solved out again with "
-        "``max_nfev``. Measured: 25 here made 10 walking keyframes against the playground reference "
-        "1.9 s instead of 1.3 s.")
+        "``max_nfev``. Measured with Levenberg-Marquardt: 10 balance the development pair's keyframe 63 "
+        "(25 gain nothing there); 25 made 10 walking keyframes against the playground reference 1.51 s "
+        "instead of 0.95 s.")
     release_nfev: int = number(
         5, "unitless",
         "a solve after releasing a target gets this many times ``max_nfev`` (it starts from the chosen "

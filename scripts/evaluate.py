@@ -46,6 +46,7 @@ from figures import render_grid, sides_from_names
 
 from core.bvh import read_bvh
 from core.cli import character_model
+from core.config import RewardConfig
 from core.hierarchy import LIMBS, SimplifiedBody, supporting_feet
 from core.pipeline import Generator, Options
 from core.reference import suggest_reference_frames
@@ -333,6 +334,31 @@ def seed_robustness(pairs: list, d_options: Options) -> list[str]:
     return lines + [""]
 
 
+def phase_sensitivity(pairs: list, d_options: Options, draws: int = 10) -> list[str]:
+    """MPJPE of (d) when each keyframe's reference frame moves by a random -2..+2 frames (the phase
+    uncertainty ``RewardConfig.jitter`` assumes of a frame picked by eye), per pair: how much of a
+    pair's number is the choice of reference frames within that uncertainty."""
+    jitter = RewardConfig().jitter
+    lines = ["## Over the reference frames' phase", "",
+             (f"MPJPE (cm) of (d) with each reference frame (the development pair's given, the second pair's "
+              f"suggested) moved by a random integer in "
+              f"[-{jitter}, {jitter}] frames ({draws} draws, numpy seed 1), seed 0."), "",
+             "| pair | reference frames | MPJPE there | mean over draws | min | max |", "|---|---|---|---|---|---|"]
+    rng = np.random.default_rng(1)
+    for pair in pairs:
+        values = []
+        for _ in range(draws):
+            frames = [int(np.clip(f + rng.integers(-jitter, jitter + 1), 0, len(pair.qref) - 1))
+                      for f in pair.ref_frames]
+            keys = [replace(k, reference_frame=f) for k, f in zip(pair.keys, frames, strict=True)]
+            values.append(mpjpe_cm(pair, generate(replace(pair, keys=keys, ref_frames=frames), "(d)",
+                                                  d_options).q))
+        base = mpjpe_cm(pair, generate(pair, "(d)", d_options).q)
+        lines.append(f"| {pair.label.split(':')[0]} | {pair.ref_frames} | {base:.2f} | {np.mean(values):.2f} | "
+                     f"{min(values):.2f} | {max(values):.2f} |")
+    return lines + [""]
+
+
 def code_version() -> str:
     """The commit the measurements ran on, and whether core/ had uncommitted changes."""
     import subprocess
@@ -393,6 +419,7 @@ def main() -> None:
                f"{m['seconds']:.3f} |" for label, _, _, m in tried], "",
              *pair_section(second, ms2), "Checks (second pair):", "", *checks(ms2), "",
              *seed_robustness([dev, second], d_options),
+             *phase_sensitivity([dev, second], d_options),
              "## Figure", "",
              "![Fig. 3](fig3.png)", "",
              "`fig3.png`: stick figures at each keyframe of the development pair seen from the character's "
