@@ -144,9 +144,9 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
                 short = np.maximum(min_margin - margin(xs, (rot, pos)), 0.0) / (c.balance_unit * model.leg_length)
                 out.append(short[:, None])
             out.append(c.stay * (xs - q) / scale)
-            if not bounded:
-                x = np.atleast_2d(x)[:, limited]
-                out.append((np.maximum(x - hi[limited], 0.0) + np.maximum(lo[limited] - x, 0.0)) / c.limit_unit)
+            if not bounded:  # the limited DOF are angles: the same in the pose as in the solver's variables
+                a = xs[:, limited]
+                out.append((np.maximum(a - hi[limited], 0.0) + np.maximum(lo[limited] - a, 0.0)) / c.limit_unit)
             return np.concatenate(out, axis=1)
 
         def jacobian(x: np.ndarray) -> np.ndarray:

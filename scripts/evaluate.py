@@ -337,7 +337,8 @@ def seed_robustness(pairs: list, d_options: Options) -> list[str]:
 def phase_sensitivity(pairs: list, d_options: Options, draws: int = 10) -> list[str]:
     """MPJPE of (d) when each keyframe's reference frame moves by a random -2..+2 frames (the phase
     uncertainty ``RewardConfig.jitter`` assumes of a frame picked by eye), per pair: how much of a
-    pair's number is the choice of reference frames within that uncertainty."""
+    pair's number is the choice of reference frames within that uncertainty. ``pairs``: (pair, (d)'s
+    MPJPE at its own frames)."""
     jitter = RewardConfig().jitter
     lines = ["## Over the reference frames' phase", "",
              (f"MPJPE (cm) of (d) with each reference frame (the development pair's given, the second pair's "
@@ -345,7 +346,7 @@ def phase_sensitivity(pairs: list, d_options: Options, draws: int = 10) -> list[
               f"[-{jitter}, {jitter}] frames ({draws} draws, numpy seed 1), seed 0."), "",
              "| pair | reference frames | MPJPE there | mean over draws | min | max |", "|---|---|---|---|---|---|"]
     rng = np.random.default_rng(1)
-    for pair in pairs:
+    for pair, base in pairs:
         values = []
         for _ in range(draws):
             frames = [int(np.clip(f + rng.integers(-jitter, jitter + 1), 0, len(pair.qref) - 1))
@@ -353,7 +354,6 @@ def phase_sensitivity(pairs: list, d_options: Options, draws: int = 10) -> list[
             keys = [replace(k, reference_frame=f) for k, f in zip(pair.keys, frames, strict=True)]
             values.append(mpjpe_cm(pair, generate(replace(pair, keys=keys, ref_frames=frames), "(d)",
                                                   d_options).q))
-        base = mpjpe_cm(pair, generate(pair, "(d)", d_options).q)
         lines.append(f"| {pair.label.split(':')[0]} | {pair.ref_frames} | {base:.2f} | {np.mean(values):.2f} | "
                      f"{min(values):.2f} | {max(values):.2f} |")
     return lines + [""]
@@ -419,7 +419,7 @@ def main() -> None:
                f"{m['seconds']:.3f} |" for label, _, _, m in tried], "",
              *pair_section(second, ms2), "Checks (second pair):", "", *checks(ms2), "",
              *seed_robustness([dev, second], d_options),
-             *phase_sensitivity([dev, second], d_options),
+             *phase_sensitivity([(dev, ms[3]["mpjpe"]), (second, ms2[3]["mpjpe"])], d_options),
              "## Figure", "",
              "![Fig. 3](fig3.png)", "",
              "`fig3.png`: stick figures at each keyframe of the development pair seen from the character's "

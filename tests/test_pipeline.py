@@ -10,6 +10,7 @@ import pytest
 
 from core.pipeline import Generator, Options
 from core.rotations import normalize
+from core.search import support_margins
 from core.targets import EFFECTORS, Target, TargetsError, load_targets, parse_targets
 
 from . import dev_problem
@@ -33,6 +34,20 @@ def with_target(keys, t, effector, position):
     targets[effector] = Target(np.asarray(position, float))
     out[t] = replace(out[t], targets=targets)
     return out
+
+
+def test_refinement_brings_an_off_balance_keyframe_inside_the_support(dev):
+    """The searched pose of frame 63 ("put back") has its CoM 0.025 leg lengths outside the feet;
+    the written pose is balanced by the wanted margin with every target still met."""
+    gen, result, char = dev["gen"], dev["result"], dev["char"]
+    searched = [support_margins(char, q[None], k)[0] for q, k in zip(gen.solution.q, gen.keyframes, strict=True)]
+    off = [t for t, m in enumerate(searched) if m < 0]
+    assert off, searched  # measured: keyframe 5 (frame 63) at -0.025 leg lengths
+    for t in off:
+        entry = result.report["keyframes"][t]
+        assert entry["com_inside_support"]
+        assert entry["support_margin"] >= 0.99 * gen.options.min_margin * char.leg_length
+        assert max(entry["effector_error_mm"].values()) < 1.0
 
 
 def test_estimated_mu_meets_every_target(dev):
