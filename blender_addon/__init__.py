@@ -13,11 +13,15 @@ without starting Blender. Modules that define bpy classes (``props``,
 ``operators``, ``panel``) are imported inside ``register()`` and their
 classes registered in order (``classes``, filled on the first register).
 
-Modules: ``armature`` (armature -> core skeleton), ``convert`` (armature
-motion, target empties and baked actions <-> core data), ``session`` (what
-the operators do, as plain functions, and the live solver cache), ``props``
-(``Object.datapose``), ``operators`` (``bpy.ops.datapose.*``, live mode),
-``panel`` (View3D > Sidebar > DataPose).
+Modules (each docstring states its contract): ``armature`` (armature ->
+core skeleton), ``convert`` (armature motion, target empties and baked
+actions <-> core data); what the operators do, as plain functions:
+``problem`` (read the setup into a core problem), ``setup`` (Auto Map,
+reference import, target empties), ``solver`` (generate, regenerate,
+alternatives; the solver cache), ``bake`` (the result into an action),
+``live`` (live mode); the UI: ``props`` (``Object.datapose``),
+``operators`` (``bpy.ops.datapose.*``), ``panel`` (View3D > Sidebar >
+DataPose).
 """
 
 # Property groups, operators and panels, in registration order (filled by register()).
@@ -33,23 +37,23 @@ def _classes():
 def register():
     import bpy
 
-    from . import operators, props
+    from . import live, props
 
     global classes
     classes = _classes()
     for cls in classes:
         bpy.utils.register_class(cls)
     props.register_properties()
-    operators.register_handlers()
+    live.register_handlers()
 
 
 def unregister():
     import bpy
 
-    from . import operators, props, session
+    from . import live, props, solver
 
-    operators.unregister_handlers()
+    live.unregister_handlers()
     props.unregister_properties()
     for cls in reversed(_classes()):
         bpy.utils.unregister_class(cls)
-    session.CACHE.clear()
+    solver.CACHE.clear()

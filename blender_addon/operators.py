@@ -1,6 +1,6 @@
-"""DataPose operators (``bpy.ops.datapose.*``): a thin UI over :mod:`.session`.
+"""DataPose operators (``bpy.ops.datapose.*``): a thin UI over :mod:`.setup`, :mod:`.solver` and :mod:`.bake`.
 
-Each operator validates through the session functions, which raise
+Each operator validates through those modules' functions, which raise
 ``DataPoseError`` before changing anything; the operator turns that into a
 ``self.report`` and returns ``{'CANCELLED'}``, so no traceback reaches the
 user. Targets the core cannot reach are baked at their closest reach and
@@ -9,9 +9,7 @@ is also appended to :data:`REPORTS` (``(level, message)``), which scripts
 and tests can read: in background mode ``bpy.ops`` raises ``RuntimeError``
 for an ERROR report, but WARNING and INFO reports only reach the console.
 
-Live mode: a ``depsgraph_update_post`` handler notices transform updates of
-any armature's target empties (when that armature's ``datapose.live`` is on)
-and schedules a debounced regenerate with ``bpy.app.timers`` (0.2 s).
+Live mode is :mod:`.live`.
 """
 
 from __future__ import annotations
@@ -21,7 +19,8 @@ from bpy.props import EnumProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 from ..core.mapping import MappingError
-from . import session
+from . import bake, setup, solver
+from .problem import DataPoseError, require_armature
 
 #: every (level, message) reported by a DataPose operator, oldest first (bounded)
 REPORTS: list[tuple[str, str]] = []
@@ -76,12 +75,12 @@ class _DataPoseOperator:
     def execute(self, context):
         try:
             return self.run(context) or {'FINISHED'}
-        except (session.DataPoseError, MappingError, ValueError) as e:
+        except (DataPoseError, MappingError, ValueError) as e:
             self.say('ERROR', str(e))
             return {'CANCELLED'}
 
     def armature(self, context):
-        return session.require_armature(_active_armature(context))
+        return require_armature(_active_armature(context))
 
 
 class DATAPOSE_OT_auto_map(_DataPoseOperator, bpy.types.Operator):
@@ -91,7 +90,7 @@ class DATAPOSE_OT_auto_map(_DataPoseOperator, bpy.types.Operator):
     bl_label = "Auto Map"
 
     def run(self, context):
-        missing = session.auto_map(self.armature(context), report=self.say)
+        missing = setup.auto_map(self.armature(context), report=self.say)
         return {'CANCELLED'} if missing else {'FINISHED'}
 
 
@@ -110,12 +109,12 @@ class DATAPOSE_OT_import_reference(_DataPoseOperator, bpy.types.Operator, Import
         if not self.filepath:
             ref = obj.datapose.reference
             if ref is None:
-                raise session.DataPoseError("no BVH file given and no reference armature picked")
+                raise DataPoseError("no BVH file given and no reference armature picked")
             if ref.animation_data is None or ref.animation_data.action is None:
-                raise session.DataPoseError(f"reference {ref.name} has no action: pick an armature with a motion")
+                raise DataPoseError(f"reference {ref.name} has no action: pick an armature with a motion")
             self.say('INFO', f"reference: {ref.name}")
             return {'FINISHED'}
-        session.import_reference(context, obj, self.filepath, report=self.say)
+        setup.import_reference(context, obj, self.filepath, report=self.say)
         return {'FINISHED'}
 
 
@@ -132,7 +131,7 @@ class DATAPOSE_OT_setup_targets(_DataPoseOperator, bpy.types.Operator):
     ))
 
     def run(self, context):
-        session.setup_targets(context, self.armature(context), source=self.source, report=self.say)
+        setup.setup_targets(context, self.armature(context), source=self.source, report=self.say)
 
 
 class DATAPOSE_OT_suggest_reference_frames(_DataPoseOperator, bpy.types.Operator):
@@ -142,7 +141,7 @@ class DATAPOSE_OT_suggest_reference_frames(_DataPoseOperator, bpy.types.Operator
     bl_label = "Suggest Reference Frames"
 
     def run(self, context):
-        session.suggest_reference_frames(context, self.armature(context), report=self.say)
+        solver.suggest_reference_frames(context, self.armature(context), report=self.say)
 
 
 class DATAPOSE_OT_generate(_DataPoseOperator, bpy.types.Operator):
@@ -154,7 +153,7 @@ class DATAPOSE_OT_generate(_DataPoseOperator, bpy.types.Operator):
     def run(self, context):
         obj = self.armature(context)
         with _Progress(context, 4) as progress:
-            session.generate(context, obj, report=self.say, progress=progress)
+            solver.generate(context, obj, report=self.say, progress=progress)
 
 
 class DATAPOSE_OT_regenerate(_DataPoseOperator, bpy.types.Operator):
@@ -166,14 +165,14 @@ class DATAPOSE_OT_regenerate(_DataPoseOperator, bpy.types.Operator):
     def run(self, context):
         obj = self.armature(context)
         with _Progress(context, 4) as progress:
-            session.regenerate(context, obj, report=self.say, progress=progress)
+            solver.regenerate(context, obj, report=self.say, progress=progress)
 
 
 class _Candidate(_DataPoseOperator):
     step = 1
 
     def run(self, context):
-        session.choose_candidate(context, self.armature(context), step=self.step, report=self.say)
+        solver.choose_candidate(context, self.armature(context), step=self.step, report=self.say)
 
 
 class DATAPOSE_OT_next_candidate(_Candidate, bpy.types.Operator):
@@ -198,7 +197,7 @@ class DATAPOSE_OT_restore_action(_DataPoseOperator, bpy.types.Operator):
     bl_label = "Restore Original Action"
 
     def run(self, context):
-        session.restore_action(self.armature(context), report=self.say)
+        bake.restore_action(self.armature(context), report=self.say)
 
 
 classes = (
@@ -206,84 +205,3 @@ classes = (
     DATAPOSE_OT_suggest_reference_frames, DATAPOSE_OT_generate, DATAPOSE_OT_regenerate,
     DATAPOSE_OT_next_candidate, DATAPOSE_OT_previous_candidate, DATAPOSE_OT_restore_action,
 )
-
-
-# --- live mode -----------------------------------------------------------------------------------
-
-LIVE_DELAY = 0.2
-_pending: set[str] = set()
-_busy = False
-
-
-def _live_armatures(scene):
-    for obj in scene.objects:
-        if obj.type == 'ARMATURE' and obj.datapose.live:
-            yield obj
-
-
-def _live_timer():
-    """Regenerate every armature whose targets moved (runs once, 0.2 s after the last move)."""
-    global _busy
-    context = bpy.context
-    names = sorted(_pending)
-    _pending.clear()
-    _busy = True
-    try:
-        for name in names:
-            obj = context.scene.objects.get(name)
-            if obj is None or not obj.datapose.live:
-                continue
-            try:
-                result = session.regenerate(context, obj, report=lambda level, msg: REPORTS.append((level, msg)))
-                if result is not None:
-                    _undo_push("DataPose Live")
-            except (session.DataPoseError, MappingError, ValueError) as e:
-                REPORTS.append(('ERROR', str(e)))
-                obj.datapose.status = str(e)
-    finally:
-        _busy = False
-    # returning None: the timer does not repeat
-
-
-def _undo_push(message: str) -> None:
-    """An undo step for a change made outside an operator (the live timer); skipped where there is no
-    undo stack to push to (e.g. no window)."""
-    try:
-        if bpy.ops.ed.undo_push.poll():
-            bpy.ops.ed.undo_push(message=message)
-    except RuntimeError as e:
-        REPORTS.append(('WARNING', f"no undo step for {message}: {e}"))
-
-
-def schedule_live(name: str, delay: float = LIVE_DELAY) -> None:
-    """(Re)start the debounce timer for armature ``name``."""
-    _pending.add(name)
-    if bpy.app.timers.is_registered(_live_timer):
-        bpy.app.timers.unregister(_live_timer)
-    bpy.app.timers.register(_live_timer, first_interval=delay)
-
-
-@bpy.app.handlers.persistent
-def on_depsgraph_update(scene, depsgraph):
-    if _busy:
-        return
-    moved = {u.id.original.name for u in depsgraph.updates
-             if u.is_updated_transform and isinstance(u.id, bpy.types.Object)}
-    if not moved:
-        return
-    for obj in _live_armatures(scene):
-        if any(ob.name in moved for ob in obj.datapose.empties().values()):
-            schedule_live(obj.name)
-
-
-def register_handlers():
-    if on_depsgraph_update not in bpy.app.handlers.depsgraph_update_post:
-        bpy.app.handlers.depsgraph_update_post.append(on_depsgraph_update)
-
-
-def unregister_handlers():
-    if on_depsgraph_update in bpy.app.handlers.depsgraph_update_post:
-        bpy.app.handlers.depsgraph_update_post.remove(on_depsgraph_update)
-    if bpy.app.timers.is_registered(_live_timer):
-        bpy.app.timers.unregister(_live_timer)
-    _pending.clear()

@@ -11,6 +11,7 @@ message, WARNING/INFO reports only print, so every report is also read from
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -288,10 +289,10 @@ def test_live_regenerates_after_an_empty_moves(bpy, addon, generated):
     bpy.context.scene.frame_set(30)
     ob.datapose.left_hand.location.x -= 0.04
     bpy.context.view_layer.update()  # fires depsgraph_update_post
-    assert bpy.app.timers.is_registered(addon._live_timer)
-    assert addon._pending == {"metarig"}
+    assert bpy.app.timers.is_registered(sys.modules["datapose.blender_addon.live"]._live_timer)
+    assert sys.modules["datapose.blender_addon.live"]._pending == {"metarig"}
     addon.REPORTS.clear()
-    addon._live_timer()  # background mode has no event loop to run timers: call it
+    sys.modules["datapose.blender_addon.live"]._live_timer()  # background mode has no event loop to run timers: call it
     assert any("regenerated 1 moved target" in m for _, m in addon.REPORTS), addon.REPORTS
     assert max(effector_misses_mm(bpy, ob).values()) < 1.0
 
@@ -432,7 +433,7 @@ def test_changing_the_reference_action_regenerates_from_scratch(bpy, addon, gene
 def test_regenerate_relearns_once_for_several_moved_targets(bpy, addon, generated):
     ob, _, _, _ = generated
     props = ob.datapose
-    generator = addon.session.CACHE[ob.name].generator
+    generator = addon.solver.CACHE[ob.name].generator
     calls = []
     move_targets = generator.move_targets
 
@@ -461,7 +462,7 @@ def test_live_regenerate_is_an_undo_step(bpy, addon, generated):
     bpy.context.scene.frame_set(30)
     ob.datapose.left_hand.location.x -= 0.04
     bpy.context.view_layer.update()
-    addon._live_timer()
+    sys.modules["datapose.blender_addon.live"]._live_timer()
     assert {k: v.tolist() for k, v in convert.fcurve_values(ob).items()} != baked
     assert bpy.ops.ed.undo() == {'FINISHED'}  # undoes the live regenerate
     ob = bpy.data.objects["metarig"]
@@ -473,7 +474,7 @@ def test_browsing_stores_how_many_alternatives_there_are(bpy, addon, generated):
     bpy.context.scene.frame_set(15)
     assert bpy.ops.datapose.next_candidate() == {'FINISHED'}
     keys = ob.datapose.keyframes
-    count = addon.session.CACHE[ob.name].generator.search.alternatives(1, ob.datapose.k_best)
+    count = addon.solver.CACHE[ob.name].generator.search.alternatives(1, ob.datapose.k_best)
     assert keys[1].candidate_count == len(count) and 2 <= len(count) <= ob.datapose.k_best
     assert [k.candidate_count for k in keys][::2] == [0, 0]
     assert max(effector_misses_mm(bpy, ob).values()) < 1.0
@@ -519,7 +520,7 @@ def test_a_reference_mapped_by_hand(bpy, addon, rig):
     assert max(effector_misses_mm(bpy, ob).values()) < 1.0
     # without the stored mapping the reference cannot be used, and the error says which one
     ref.datapose.mapping.clear()
-    addon.session.CACHE.clear()
+    addon.solver.CACHE.clear()
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert isinstance(result, RuntimeError) and f"reference {ref.name}" in str(result), (result, reports)
 

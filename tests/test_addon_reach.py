@@ -16,6 +16,7 @@ position, in real millimetres (Blender units × the scene's unit scale × 1000).
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -394,9 +395,9 @@ def test_regenerate_live_and_browsing_bake_the_closest_reach(bpy, addon, metarig
     scene.frame_set(FRAMES[0])
     props.right_hand.location.x -= 3.0
     bpy.context.view_layer.update()
-    assert addon._pending == {ob.name}
+    assert sys.modules["datapose.blender_addon.live"]._pending == {ob.name}
     addon.REPORTS.clear()
-    addon._live_timer()
+    sys.modules["datapose.blender_addon.live"]._live_timer()
     warnings = messages(addon.REPORTS, "WARNING")
     assert any("keyframe 1: right_hand target out of reach" in m for m in warnings), addon.REPORTS
     assert [k.frame for k in props.keyframes if k.out_of_reach] == [FRAMES[0], FRAMES[2]]
@@ -405,12 +406,12 @@ def test_regenerate_live_and_browsing_bake_the_closest_reach(bpy, addon, metarig
     scene.frame_set(FRAMES[0])
     props.right_hand.location.x += 3.0
     bpy.context.view_layer.update()
-    addon._live_timer()
+    sys.modules["datapose.blender_addon.live"]._live_timer()
     scene.frame_set(FRAMES[2])
     props.left_hand.location.z -= 3.0
     bpy.context.view_layer.update()
     addon.REPORTS.clear()
-    addon._live_timer()
+    sys.modules["datapose.blender_addon.live"]._live_timer()
     assert not messages(addon.REPORTS, "WARNING"), addon.REPORTS
     assert not any(k.out_of_reach for k in props.keyframes) and "out of reach" not in props.status
     assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
@@ -472,9 +473,9 @@ def test_facing_does_not_change_the_pose(bpy, addon, metarig, shared_data):
 
 def test_options_take_the_scene_unit(bpy, addon, metarig):
     """The core's metres per unit is the scene's unit scale (so its 0.5 mm tolerance is real millimetres)."""
-    from datapose.blender_addon import session
+    from datapose.blender_addon import problem
 
     ob = make_rig(bpy, metarig, "metarig_cm")
-    options = session._options(ob.datapose, bpy.context.scene)
+    options = problem.options_from_props(ob.datapose, bpy.context.scene)
     assert options.metres_per_unit == pytest.approx(0.01)
     assert body(ob)["head"] == pytest.approx(176.5, abs=0.5)  # centimetres (1.765 m)

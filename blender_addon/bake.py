@@ -1,0 +1,74 @@
+"""Baking a core result into the scene: the ``<armature>_DataPose`` action and the result summary.
+
+Contract: writes only actions DataPose made (marked ``convert.GENERATED_KEY``)
+and the armature's DataPose result properties; the user's own action is
+remembered before the first bake so ``restore_action`` puts it back.
+"""
+
+from __future__ import annotations
+
+from ..core.pipeline import Result
+from . import convert
+from .problem import DataPoseError, Problem, no_report, require_armature
+
+
+def _remember_original(obj) -> None:
+    props = obj.datapose
+    adt = obj.animation_data
+    act = adt.action if adt else None
+    if act is not None and act.get(convert.GENERATED_KEY):
+        return
+    props.original_action = act
+    slot = getattr(adt, "action_slot", None) if adt else None
+    props.original_slot = slot.identifier if slot is not None else ""
+    props.has_original = True
+
+
+def bake(context, obj, problem: Problem, result: Result) -> object:
+    """Bake a result into ``<armature>_DataPose`` (rebuilt in place when it exists) and store the summary.
+
+    A target the whole body cannot reach is baked at the closest reach: its
+    keyframe's ``out_of_reach`` names it with the miss (the panel shows it in
+    red) and the result's warnings say so.
+    """
+    import bpy
+
+    props = obj.datapose
+    _remember_original(obj)
+    frames = [k.frame for k in problem.keyframes]
+    if props.bake_every_frame:
+        bake_frames, q, ipo = list(range(frames[0], frames[-1] + 1)), result.frames_q, "LINEAR"
+    else:
+        bake_frames, q, ipo = frames, result.keyframe_q, "BEZIER"
+    name = f"{obj.name}_DataPose"
+    action = props.result_action or bpy.data.actions.get(name)
+    if action is not None and (not action.get(convert.GENERATED_KEY) or action == props.original_action):
+        action = None  # never rebuild an action DataPose did not make
+    action = convert.bake_action(obj, problem.model, q, bake_frames, name=name,
+                                 interpolation=ipo, action=action)
+    props.result_action = action
+    entries = result.report["keyframes"]
+    for k, entry in zip(props.keyframes, entries, strict=True):
+        k.error_mm = max(entry["effector_error_mm"].values(), default=0.0)
+        k.balance_inside = bool(entry["com_inside_support"])
+        k.out_of_reach = ", ".join(f"{e} {mm:.1f} mm" for e, mm in entry["out_of_reach_mm"].items())
+        if entry.get("reference_frame") is not None and problem.reference_q is not None:
+            k.reference_frame = int(entry["reference_frame"]) + problem.reference_start
+    props.max_error_mm = max((k.error_mm for k in props.keyframes), default=0.0)
+    return action
+
+
+def restore_action(obj, *, report=no_report) -> None:
+    """Put the user's original action (and slot) back on the armature."""
+    require_armature(obj)
+    props = obj.datapose
+    if not props.has_original:
+        raise DataPoseError(f"{obj.name}: nothing to restore (DataPose has not baked an action yet)")
+    adt = obj.animation_data or obj.animation_data_create()
+    adt.action = props.original_action
+    if props.original_action is not None and hasattr(adt, "action_slot"):
+        slot = next((s for s in props.original_action.slots if s.identifier == props.original_slot), None)
+        if slot is not None:
+            adt.action_slot = slot
+    report("INFO", f"{obj.name}: restored action "
+                   + (props.original_action.name if props.original_action else "(none)"))

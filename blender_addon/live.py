@@ -1,0 +1,95 @@
+"""Live mode: a drag of a target empty re-poses the body.
+
+Contract: a ``depsgraph_update_post`` handler notices transform updates of
+any armature's target empties (when that armature's ``datapose.live`` is
+on) and schedules a debounced ``solver.regenerate`` with ``bpy.app.timers``
+(``LIVE_DELAY``); each change gets an undo step. Errors go to the
+armature's status line and to ``operators.REPORTS``, never to a traceback.
+"""
+
+from __future__ import annotations
+
+import bpy
+
+from ..core.mapping import MappingError
+from . import solver
+from .operators import REPORTS
+from .problem import DataPoseError
+
+LIVE_DELAY = 0.2
+_pending: set[str] = set()
+_busy = False
+
+
+def _live_armatures(scene):
+    for obj in scene.objects:
+        if obj.type == 'ARMATURE' and obj.datapose.live:
+            yield obj
+
+
+def _live_timer():
+    """Regenerate every armature whose targets moved (runs once, 0.2 s after the last move)."""
+    global _busy
+    context = bpy.context
+    names = sorted(_pending)
+    _pending.clear()
+    _busy = True
+    try:
+        for name in names:
+            obj = context.scene.objects.get(name)
+            if obj is None or not obj.datapose.live:
+                continue
+            try:
+                result = solver.regenerate(context, obj, report=lambda level, msg: REPORTS.append((level, msg)))
+                if result is not None:
+                    _undo_push("DataPose Live")
+            except (DataPoseError, MappingError, ValueError) as e:
+                REPORTS.append(('ERROR', str(e)))
+                obj.datapose.status = str(e)
+    finally:
+        _busy = False
+    # returning None: the timer does not repeat
+
+
+def _undo_push(message: str) -> None:
+    """An undo step for a change made outside an operator (the live timer); skipped where there is no
+    undo stack to push to (e.g. no window)."""
+    try:
+        if bpy.ops.ed.undo_push.poll():
+            bpy.ops.ed.undo_push(message=message)
+    except RuntimeError as e:
+        REPORTS.append(('WARNING', f"no undo step for {message}: {e}"))
+
+
+def schedule_live(name: str, delay: float = LIVE_DELAY) -> None:
+    """(Re)start the debounce timer for armature ``name``."""
+    _pending.add(name)
+    if bpy.app.timers.is_registered(_live_timer):
+        bpy.app.timers.unregister(_live_timer)
+    bpy.app.timers.register(_live_timer, first_interval=delay)
+
+
+@bpy.app.handlers.persistent
+def on_depsgraph_update(scene, depsgraph):
+    if _busy:
+        return
+    moved = {u.id.original.name for u in depsgraph.updates
+             if u.is_updated_transform and isinstance(u.id, bpy.types.Object)}
+    if not moved:
+        return
+    for obj in _live_armatures(scene):
+        if any(ob.name in moved for ob in obj.datapose.empties().values()):
+            schedule_live(obj.name)
+
+
+def register_handlers():
+    if on_depsgraph_update not in bpy.app.handlers.depsgraph_update_post:
+        bpy.app.handlers.depsgraph_update_post.append(on_depsgraph_update)
+
+
+def unregister_handlers():
+    if on_depsgraph_update in bpy.app.handlers.depsgraph_update_post:
+        bpy.app.handlers.depsgraph_update_post.remove(on_depsgraph_update)
+    if bpy.app.timers.is_registered(_live_timer):
+        bpy.app.timers.unregister(_live_timer)
+    _pending.clear()

@@ -1,0 +1,200 @@
+"""Reads an armature's DataPose setup into a core problem; changes nothing in the scene.
+
+Contract: every function here only reads (the mapping, the body model, the
+reference motion, the targets and the options) and raises
+:class:`DataPoseError`, whose message is meant for the user, on bad input.
+The body model and the retargeted reference are cached on what they are
+computed from; :class:`Problem`'s ``fingerprint`` says when a cached solver
+no longer fits (it holds the core ``Options`` themselves, so every setting
+that reaches the core is in it). bpy is never imported here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.mapping import MappingError, resolve_mapping
+from ..core.model import BodyModel
+from ..core.pipeline import Options
+from ..core.retarget import retarget
+from ..core.search import Settings
+from ..core.targets import EFFECTORS
+from . import convert
+from .armature import skeleton_from_armature
+
+
+class DataPoseError(ValueError):
+    """Bad input; the message says what is wrong and what to do."""
+
+
+def no_report(level: str, message: str) -> None:
+    pass
+
+
+@dataclass
+class Problem:
+    """Everything a generate needs, read from the armature's DataPose properties."""
+
+    model: BodyModel
+    keyframes: list
+    reference_q: np.ndarray | None
+    reference_start: int
+    options: Options
+    fingerprint: tuple
+
+
+#: (reference key (object, action, frame range, keys, mapping), character fingerprint) -> retargeted reference q
+_REFERENCE_CACHE: dict[tuple, np.ndarray] = {}
+#: (character fingerprint, stored mapping) -> (resolved mapping, body model)
+_MODEL_CACHE: dict[tuple, tuple[dict, BodyModel]] = {}
+
+
+def require_armature(obj):
+    if obj is None or getattr(obj, "type", None) != 'ARMATURE':
+        raise DataPoseError("no active armature: select the character's armature first")
+    return obj
+
+
+def _scene_objects(scene) -> set:
+    return {o.name for o in scene.objects}
+
+
+def resolve(obj) -> dict:
+    """The armature's role -> bone mapping (stored entries as given, the rest detected).
+
+    Raises DataPoseError naming the unmapped roles and their candidate bones.
+    """
+    try:
+        return resolve_mapping(skeleton_from_armature(obj), stored_mapping(obj))
+    except MappingError as e:
+        raise DataPoseError(f"{obj.name}: {e}") from None
+
+
+def stored_mapping(obj) -> dict | None:
+    """The armature's DataPose mapping entries naming existing bones (None: none, detect everything)."""
+    return {k: v for k, v in obj.datapose.mapping_dict().items() if v in obj.data.bones} or None
+
+
+def body_model(obj, mapping=None) -> BodyModel:
+    mapping = mapping or resolve(obj)
+    try:
+        return convert.character_model(obj, mapping)
+    except ValueError as e:
+        raise DataPoseError(f"{obj.name}: {e}") from None
+
+
+def cached_model(obj) -> tuple[dict, BodyModel]:
+    """The resolved mapping and body model of ``obj`` (cached on its rest pose and stored mapping)."""
+    key = (_character_key(obj), tuple(sorted(obj.datapose.mapping_dict().items())),
+           tuple(b.name for b in obj.data.bones))
+    if key not in _MODEL_CACHE:
+        mapping = resolve(obj)
+        if len(_MODEL_CACHE) > 8:
+            _MODEL_CACHE.clear()
+        _MODEL_CACHE[key] = (mapping, body_model(obj, mapping))
+    return _MODEL_CACHE[key]
+
+
+def _reference_key(ref) -> tuple:
+    """Changes when the reference's action, its frame range, its keys, its transform or its stored mapping
+    change (the keys by a cheap digest: F-curve count, key count and the sum of the key coordinates)."""
+    adt = ref.animation_data
+    if adt is None or adt.action is None:
+        raise DataPoseError(f"reference {ref.name} has no action: pick an armature with a motion")
+    start, end = (int(np.rint(v)) for v in adt.action.frame_range)
+    fcurves = convert.object_fcurves(ref)
+    keys, total = 0, 0.0
+    for fc in fcurves:
+        n = len(fc.keyframe_points)
+        if n:
+            co = np.empty(2 * n)
+            fc.keyframe_points.foreach_get("co", co)
+            keys, total = keys + n, total + float(co.sum())
+    return (ref.name, adt.action.name, start, end, len(fcurves), keys, round(total, 6),
+            tuple(np.round(np.array(ref.matrix_world), 6).ravel()),
+            tuple(sorted(ref.datapose.mapping_dict().items())))
+
+
+def _reference_motion(obj, ref, model, scene):
+    ref_key = _reference_key(ref)
+    start, end = ref_key[2], ref_key[3]
+    key = (ref_key, _character_key(obj))
+    if key not in _REFERENCE_CACHE:
+        try:
+            ref_skeleton = skeleton_from_armature(ref)  # its own DataPose mapping, the rest detected
+            ref_model = BodyModel(ref_skeleton, resolve_mapping(ref_skeleton, stored_mapping(ref)))
+        except (MappingError, ValueError) as e:
+            raise DataPoseError(f"reference {ref.name}: {e}; map its roles (select it, DataPose > Mapping)"
+                                if isinstance(e, MappingError) else f"reference {ref.name}: {e}") from None
+        motion = convert.motion_from_armature(ref, scene=scene, frames=range(start, end + 1),
+                                              skeleton=ref_skeleton)
+        _REFERENCE_CACHE.clear()
+        _REFERENCE_CACHE[key] = retarget(motion, ref_model, model).q
+    return _REFERENCE_CACHE[key], start
+
+
+def _character_key(obj) -> tuple:
+    """Changes when the armature's object transform or rest pose (bone heads, tails, rolls) change."""
+    bones = obj.data.bones
+    rest = np.empty(len(bones) * 16, dtype=np.float32)
+    bones.foreach_get("matrix_local", rest)
+    tails = np.empty(len(bones) * 3, dtype=np.float32)
+    bones.foreach_get("tail_local", tails)
+    return (obj.name, len(bones), hash(rest.tobytes() + tails.tobytes()),
+            tuple(np.round(np.array(obj.matrix_world), 6).ravel()))
+
+
+def options_from_props(props, scene) -> Options:
+    settings = Settings(upper=props.candidates, swivels=props.swivels, k_best=props.k_best,
+                        solver="qlearning" if props.solver == 'QLEARNING' else "dp")
+    sigma = "estimated" if props.sigma_mode == 'ESTIMATED' else float(props.sigma)
+    return Options(mu="estimated" if props.use_mu else "zero", sigma=sigma, sigma_c=float(props.sigma),
+                   metres_per_unit=float(scene.unit_settings.scale_length), settings=settings)
+
+
+def read_problem(context, obj, *, use_reference: bool | None = None, fixed_reference_frames: bool = True
+                 ) -> Problem:
+    """Validate the setup and read it into core terms (nothing is changed).
+
+    ``use_reference`` overrides the μ setting's need for the reference;
+    ``fixed_reference_frames`` False ignores the keyframes' fixed reference frames.
+    """
+    require_armature(obj)
+    scene = context.scene
+    props = obj.datapose
+    mapping, model = cached_model(obj)
+    frames = [k.frame for k in props.keyframes]
+    if len(frames) < 2:
+        raise DataPoseError(f"at least 2 keyframes are needed, {obj.name} has {len(frames)}: "
+                            "run Setup Targets (keys or markers at two or more frames)")
+    if len(set(frames)) != len(frames) or frames != sorted(frames):
+        raise DataPoseError(f"keyframes must be distinct and increasing, got {frames}")
+    in_scene = _scene_objects(scene)
+    missing = [e for e in EFFECTORS if getattr(props, e) is None or getattr(props, e).name not in in_scene]
+    if missing:
+        raise DataPoseError("missing target empt" + ("ies" if len(missing) > 1 else "y") + " for "
+                            + ", ".join(missing) + ": run Setup Targets or pick an empty for each")
+    reference_q, start = None, 0
+    if props.use_mu if use_reference is None else use_reference:
+        if props.reference is None:
+            raise DataPoseError("no reference: import a BVH or pick an armature with an action as the "
+                                "reference (or turn off Learn From Reference)")
+        reference_q, start = _reference_motion(obj, props.reference, model, scene)
+    refs = []
+    for k in props.keyframes:
+        r = None
+        if k.use_reference_frame and fixed_reference_frames and reference_q is not None:
+            r = k.reference_frame - start
+            if not 0 <= r < len(reference_q):
+                raise DataPoseError(f"keyframe {k.frame}: reference frame {k.reference_frame} is outside the "
+                                    f"reference action ({start}-{start + len(reference_q) - 1})")
+        refs.append(r)
+    keys = convert.keyframes_from_empties(props.empties(), frames, scene=scene, reference_frames=refs)
+    options = options_from_props(props, scene)
+    # the core's options themselves: every setting that reaches the core changes the fingerprint
+    fingerprint = (tuple(sorted(mapping.items())), _character_key(obj),
+                   None if reference_q is None else _reference_key(props.reference), options,
+                   tuple(frames), tuple(refs))
+    return Problem(model, keys, reference_q, start, options, fingerprint)

@@ -1,0 +1,230 @@
+"""Setup: the role mapping (Auto Map), the reference import and the target empties.
+
+Contract: these functions create or change only the armature's DataPose
+properties, the target empties (new ones, or keys at keyframes an empty
+lacks) and the imported reference armature; they never touch the
+armature's own action. Bad input raises ``DataPoseError`` before anything
+changes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.mapping import OPTIONAL_ROLES, ROLES, MappingError, resolve_mapping
+from ..core.model import BodyModel
+from ..core.targets import EFFECTORS
+from . import convert
+from .armature import skeleton_from_armature
+from .problem import DataPoseError, body_model, no_report, require_armature, resolve
+
+
+def _partial_mapping(skeleton, missing: dict) -> dict:
+    """The detected roles when some are missing: detection anchored on each missing role's first
+    candidate (then blanked), so the panel shows what was found; all None if that fails too."""
+    anchors = {role: cands[0] for role, cands in missing.items() if cands}
+    try:
+        found = resolve_mapping(skeleton, anchors) if len(anchors) == len(missing) else {}
+    except MappingError:
+        found = {}
+    return {r: None if r in missing else found.get(r) for r in ROLES}
+
+
+def auto_map(obj, *, report=no_report) -> list[str]:
+    """Detect the role -> bone mapping of ``obj`` into ``obj.datapose.mapping``.
+
+    Returns the required roles left unmapped (reported as an error, each with
+    candidate bones); optional roles the rig lacks are reported as info.
+    """
+    require_armature(obj)
+    skeleton = skeleton_from_armature(obj)
+    missing: dict[str, list[str]] = {}
+    try:
+        mapping = resolve_mapping(skeleton)
+    except MappingError as e:
+        missing = e.missing
+        message = str(e)
+        mapping = _partial_mapping(skeleton, missing)
+    items = obj.datapose.mapping
+    old = {it.role: it.bone for it in items}
+    items.clear()
+    for role in ROLES:
+        it = items.add()
+        it.role, it.optional = role, role in OPTIONAL_ROLES
+        bone = mapping.get(role)
+        if bone is None and missing:
+            bone = old.get(role) or ""
+            bone = bone if bone in obj.data.bones else ""  # keep the user's choice if it still exists
+        it.bone = bone or ""
+        it.candidates = ", ".join(missing.get(role, []))
+    if missing:
+        report("ERROR", f"{obj.name}: {message}")
+        return list(missing)
+    absent = [r for r in ROLES if mapping[r] is None]
+    mapped = sum(1 for r in ROLES if mapping[r])
+    report("INFO", f"{obj.name}: mapped {mapped} roles" + (f" (not on this rig: {', '.join(absent)})"
+                                                           if absent else ""))
+    return []
+
+
+def import_reference(context, obj, filepath: str, *, report=no_report):
+    """Import a BVH with Blender's importer, scaled to ``obj``'s leg length, and make it the reference."""
+    import bpy
+
+    from ..core.bvh import BvhError, read_bvh
+
+    require_armature(obj)
+    model = body_model(obj)
+    unmapped = None
+    try:
+        clip = read_bvh(filepath)
+        try:
+            scale = model.leg_length / BodyModel(clip.skeleton, resolve_mapping(clip.skeleton)).leg_length
+        except MappingError as e:  # usable once its roles are mapped by hand: scale by height instead
+            unmapped = e
+            scale = _height(model.rest_world_pos) / max(_height(clip.skeleton.rest_pose()[1]), 1e-9)
+    except (OSError, BvhError, ValueError) as e:
+        raise DataPoseError(f"cannot use {filepath} as a reference: {e}") from None
+    view_layer = context.view_layer
+    before = set(bpy.data.objects)
+    try:
+        result = bpy.ops.import_anim.bvh(filepath=str(filepath), global_scale=scale, rotate_mode='NATIVE',
+                                         axis_forward='-Z', axis_up='Y')
+    except RuntimeError as e:  # the importer's own error (a traceback): keep its last line
+        lines = [ln.strip() for ln in str(e).splitlines() if ln.strip() and not ln.startswith("Location:")]
+        result, failure = set(), lines[-1] if lines else "failed"
+    else:
+        failure = ""
+    new = [o for o in bpy.data.objects if o not in before]
+    armatures = [o for o in new if o.type == 'ARMATURE']
+    if 'FINISHED' not in result or not armatures:
+        for o in new:  # nothing half-imported stays behind
+            bpy.data.objects.remove(o)
+        raise DataPoseError(f"Blender's BVH importer could not read {filepath}" + (f": {failure}" if failure else ""))
+    ref = armatures[0]
+    for o in view_layer.objects:
+        o.select_set(False)
+    view_layer.objects.active = obj
+    obj.select_set(True)
+    obj.datapose.reference = ref
+    report("INFO", f"reference {ref.name} imported at scale {scale:.4g} (leg length {model.leg_length:.3f})")
+    if unmapped is not None:
+        report("WARNING", f"reference {ref.name}: {unmapped}: select it and map these roles in its DataPose "
+                          "Mapping before generating")
+    return ref
+
+
+def _height(positions) -> float:
+    """Vertical (core Y) extent of rest joint positions (J, 3)."""
+    y = np.asarray(positions, float)[:, 1]
+    return float(y.max() - y.min())
+
+
+def keyframe_frames(obj, scene, *, source: str = "AUTO") -> list[int]:
+    """Frames where the armature's own action has keys ("KEYS"), the scene markers ("MARKERS"),
+    or keys else markers ("AUTO")."""
+    props = obj.datapose
+    frames: list[int] = []
+    if source in ("AUTO", "KEYS"):
+        adt = obj.animation_data
+        act = adt.action if adt else None
+        if act is not None and act.get(convert.GENERATED_KEY) and props.has_original:
+            # our own baked action is showing: the keyframes are those of the user's action
+            original = props.original_action
+            frames = _action_frames(original, props.original_slot) if original else []
+        else:
+            frames = convert.action_key_frames(obj)
+    if source == "MARKERS" or (source == "AUTO" and not frames):
+        frames = sorted({m.frame for m in scene.timeline_markers})
+    return frames
+
+
+def _action_frames(action, slot_identifier: str) -> list[int]:
+    slot = None
+    if convert.is_slotted(action):
+        slot = next((s for s in action.slots if s.identifier == slot_identifier), None)
+    frames = set()
+    for fc in convert.action_fcurves(action, slot):
+        frames.update(int(np.rint(k.co[0])) for k in fc.keyframe_points)
+    return sorted(frames)
+
+
+def setup_targets(context, obj, *, source: str = "AUTO", report=no_report) -> dict:
+    """Keyframes from the armature's keys (or markers) and four target empties keyed there.
+
+    Empties ``<armature>_left_hand`` etc. are created at the wrists/ankles of
+    each keyframe, or reused (the props' or same-named ones): a reused empty
+    keeps its existing keys and only gets keys at keyframes it lacks.
+    Returns effector -> empty.
+    """
+    import bpy
+
+    require_armature(obj)
+    scene = context.scene
+    mapping = resolve(obj)
+    frames = keyframe_frames(obj, scene, source=source)
+    if len(frames) < 2:
+        where = {"KEYS": "the armature's action", "MARKERS": "the scene's markers"}.get(
+            source, "the armature's action or the scene's markers")
+        raise DataPoseError(f"at least 2 keyframes are needed, found {len(frames)} in {where}: "
+                            "key the armature at two or more frames or add timeline markers")
+    props = obj.datapose
+    model = body_model(obj, mapping)
+    size = 0.06 * model.leg_length
+    empties = {}
+    for e in EFFECTORS:
+        name = f"{obj.name}_{e}"
+        ob = getattr(props, e) or bpy.data.objects.get(name)
+        if ob is not None and ob.type != 'EMPTY':
+            ob = None
+        if ob is None:
+            ob = bpy.data.objects.new(name, None)
+            ob.empty_display_type = 'SPHERE' if e.endswith("hand") else 'CUBE'
+            ob.empty_display_size = size
+        if ob.name not in scene.objects:
+            scene.collection.objects.link(ob)
+        empties[e] = ob
+    keyed = {e: set(convert.action_key_frames(ob)) for e, ob in empties.items()}
+    current = scene.frame_current
+    try:
+        for f in frames:
+            scene.frame_set(f)
+            heads = convert.effector_world_positions(obj, mapping)
+            for e, ob in empties.items():
+                if f in keyed[e]:
+                    continue
+                ob.matrix_world.translation = heads[e]
+                ob.keyframe_insert("location", frame=f)
+    finally:
+        scene.frame_set(current)
+    for e, ob in empties.items():
+        setattr(props, e, ob)
+    old = {k.frame: (k.use_reference_frame, k.reference_frame) for k in props.keyframes}
+    props.keyframes.clear()
+    for f in frames:
+        k = props.keyframes.add()
+        k.frame = f
+        if f in old:
+            k.use_reference_frame, k.reference_frame = old[f]
+    report("INFO", f"{len(frames)} keyframes ({', '.join(map(str, frames))}); targets "
+                   + ", ".join(ob.name for ob in empties.values()))
+    return empties
+
+
+def persist_targets(obj, scene) -> list[str]:
+    """Key the target empties that were moved (not keyed) at the current frame, when it is a keyframe.
+
+    A target dragged at a keyframe counts for generate; keying it there keeps
+    the edit when the frame changes. Returns the names of the empties keyed.
+    """
+    frame = scene.frame_current
+    if frame not in {k.frame for k in obj.datapose.keyframes}:
+        return []
+    keyed = []
+    for ob in obj.datapose.empties().values():
+        if not convert.object_fcurves(ob):
+            continue
+        if np.linalg.norm(convert._evaluate_location(ob, frame) - np.array(ob.location)) > 1e-7:
+            ob.keyframe_insert("location", frame=frame)
+            keyed.append(ob.name)
+    return keyed

@@ -1,0 +1,173 @@
+"""Generate, regenerate and browse alternatives, with the live solver cache.
+
+Contract: reads the problem (``problem.read_problem``), runs the core and
+bakes (``bake.bake``); the cache maps an armature object's name to the
+``Generator`` of its last run, re-used while the problem's fingerprint is
+unchanged (``regenerate`` then re-learns only what the moved targets
+touch). A target the whole body cannot reach is no error: the closest reach
+is baked, the keyframe marked and each such target reported as a WARNING.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.pipeline import Generator, Result
+from ..core.reference import suggest_reference_frames as core_suggest
+from .bake import bake
+from .problem import DataPoseError, Problem, no_report, read_problem, require_armature
+from .setup import persist_targets
+
+
+@dataclass
+class CacheEntry:
+    fingerprint: tuple
+    generator: Generator
+    problem: Problem
+
+
+#: armature object name -> CacheEntry (the live solver state)
+CACHE: dict[str, CacheEntry] = {}
+
+
+def generate(context, obj, *, report=no_report, progress=None) -> Result:
+    """Read the targets, run the core and bake a new action. Raises DataPoseError on bad input."""
+    step = progress or (lambda i, text: None)
+    start = time.perf_counter()
+    step(0, "DataPose: reading targets and reference")
+    problem = read_problem(context, obj)
+    step(1, "DataPose: learning the objective from the reference")
+    try:
+        generator = Generator(problem.model, problem.keyframes, problem.reference_q, problem.options)
+        step(2, "DataPose: searching keyframe postures")
+        result = generator.run()
+    except ValueError as e:
+        raise DataPoseError(str(e)) from None
+    CACHE.pop(obj.name, None)
+    step(3, "DataPose: baking the action")
+    _bake_and_cache(context, obj, problem, generator, result, start, report,
+                    lambda ms: f"generated {len(problem.keyframes)} keyframes in {ms:.0f} ms")
+    return result
+
+
+def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result: Result, start: float,
+                    report, status) -> None:
+    """The end of a (re)generate: key the dragged targets, bake, show the best alternatives, cache the
+    solver, and store and report the time (``status(ms)`` -> the status text)."""
+    persist_targets(obj, context.scene)
+    bake(context, obj, problem, result)
+    for k in obj.datapose.keyframes:
+        k.candidate, k.candidate_count = 0, 0
+    CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem)
+    ms = (time.perf_counter() - start) * 1000
+    obj.datapose.last_time_ms = ms
+    obj.datapose.status = status(ms) + _reach_note(result)
+    report("INFO", f"{obj.name}: {obj.datapose.status}, max effector error "
+                   f"{result.report['max_effector_error_mm']:.3f} mm")
+    _report_reach(obj, result, report)
+
+
+def _reach_note(result: Result) -> str:
+    """What the status adds when targets were baked at their closest reach ('' when all are met)."""
+    count = sum(len(entry["out_of_reach_mm"]) for entry in result.report["keyframes"])
+    return f"; {count} target{'s' if count > 1 else ''} out of reach (closest reach baked)" if count else ""
+
+
+def _report_reach(obj, result: Result, report) -> None:
+    """One warning per target out of reach: its keyframe, effector and miss (mm), from the core."""
+    for w in result.warnings:
+        report("WARNING", f"{obj.name}: {w}")
+
+
+def regenerate(context, obj, *, report=no_report, progress=None, tolerance: float = 1e-6) -> Result | None:
+    """Re-learn after targets moved, re-using the cached solver; a full generate when the setup changed.
+
+    Returns the new result (None when nothing moved). The time taken is
+    stored in ``datapose.last_time_ms`` and reported.
+    """
+    start = time.perf_counter()
+    entry = CACHE.get(obj.name)
+    problem = read_problem(context, obj)
+    if entry is None or entry.fingerprint != problem.fingerprint:
+        result = generate(context, obj, report=report, progress=progress)
+        report("INFO", f"{obj.name}: setup changed, generated from scratch")
+        return result
+    generator = entry.generator
+    moved = _moved_targets(entry, problem, tolerance)
+    if not moved:
+        report("INFO", f"{obj.name}: no target moved")
+        return None
+    try:
+        result = generator.move_targets(moved)  # one re-learn for all of them
+    except ValueError as e:
+        CACHE.pop(obj.name, None)
+        raise DataPoseError(str(e)) from None
+    problem.keyframes = generator.keyframes
+    _bake_and_cache(context, obj, problem, generator, result, start, report,
+                    lambda ms: f"regenerated {len(moved)} moved target(s) in {ms:.1f} ms")
+    print(f"DataPose: {obj.name}: {obj.datapose.status}")
+    return result
+
+
+def current_keyframe(obj, scene) -> int:
+    """Index of the keyframe at (or nearest to) the scene's current frame."""
+    frames = [k.frame for k in obj.datapose.keyframes]
+    if not frames:
+        raise DataPoseError("no keyframes: run Setup Targets")
+    return int(np.argmin([abs(f - scene.frame_current) for f in frames]))
+
+
+def choose_candidate(context, obj, *, step: int = 1, report=no_report) -> int:
+    """Show the next (``step`` 1) or previous (-1) alternative posture at the current keyframe and re-bake.
+
+    The alternatives are the core's k best sequences through different
+    postures at that keyframe (index 0 = the best). Returns the new index.
+    """
+
+    require_armature(obj)
+    problem = read_problem(context, obj)
+    entry = CACHE.get(obj.name)
+    if entry is None or entry.fingerprint != problem.fingerprint or _moved_targets(entry, problem):
+        generate(context, obj, report=no_report)
+        entry = CACHE[obj.name]
+    t = current_keyframe(obj, context.scene)
+    generator = entry.generator
+    count = len(generator.search.alternatives(t, obj.datapose.k_best))
+    keys = obj.datapose.keyframes
+    index = (keys[t].candidate + step) % count
+    result = generator.alternative(t, index, obj.datapose.k_best)  # refined and interpolated
+    bake(context, obj, entry.problem, result)
+    for i, k in enumerate(keys):
+        k.candidate, k.candidate_count = (index, count) if i == t else (0, 0)
+    obj.datapose.status = f"keyframe {keys[t].frame}: alternative {index + 1} of {count}" + _reach_note(result)
+    report("INFO", obj.datapose.status)
+    _report_reach(obj, result, report)
+    return index
+
+
+def _moved_targets(entry: CacheEntry, problem: Problem, tolerance: float = 1e-6) -> list[tuple]:
+    """The targets that differ from the cached solver's: ``[(t, effector, position, direction), ...]``."""
+    moved = []
+    for t, (old, new) in enumerate(zip(entry.generator.keyframes, problem.keyframes, strict=True)):
+        for e, target in new.targets.items():
+            if e not in old.targets or np.linalg.norm(old.targets[e].position - target.position) > tolerance:
+                moved.append((t, e, target.position, target.direction))
+    return moved
+
+
+def suggest_reference_frames(context, obj, *, report=no_report) -> list[int]:
+    """Fill each keyframe's reference frame from the target layout (core.reference.suggest_reference_frames)."""
+    props = obj.datapose
+    require_armature(obj)
+    if props.reference is None:
+        raise DataPoseError("no reference: import a BVH or pick an armature with an action as the reference")
+    problem = read_problem(context, obj, use_reference=True, fixed_reference_frames=False)
+    frames = core_suggest(problem.model, problem.reference_q, problem.keyframes)
+    for k, f in zip(props.keyframes, frames, strict=True):
+        k.reference_frame = f + problem.reference_start
+        k.use_reference_frame = True
+    report("INFO", "reference frames: " + ", ".join(str(k.reference_frame) for k in props.keyframes))
+    return [k.reference_frame for k in props.keyframes]
