@@ -162,36 +162,91 @@ def motion_from_armature(armature_object, *, scene, frames=None, skeleton: Skele
 
 # --- empties -> targets --------------------------------------------------------------------------
 
-def _evaluate_location(obj, frame: float):
-    """``obj.location`` at ``frame`` from its own F-curves (unkeyed channels keep their value)."""
-    loc = np.array(obj.location, dtype=float)
+def _evaluate_location(obj, frame: float, path: str = "location"):
+    """``obj.<path>`` (``location`` or ``delta_location``, Blender units, in the object's own local space)
+    at ``frame`` from its own F-curves (unkeyed channels keep their current value)."""
+    loc = np.array(getattr(obj, path), dtype=float)
     for fc in object_fcurves(obj):
-        if fc.data_path == "location" and 0 <= fc.array_index < 3 and len(fc.keyframe_points):
+        if fc.data_path == path and 0 <= fc.array_index < 3 and len(fc.keyframe_points):
             loc[fc.array_index] = fc.evaluate(frame)
     return loc
 
 
-def empty_world_position(obj, frame: int, *, scene) -> np.ndarray:
-    """World position (Blender Z-up) of ``obj`` at ``frame``.
+def _needs_scene(obj) -> bool:
+    """Whether ``obj``'s world position depends on more than its own F-curves (a parent, constraints,
+    drivers or NLA strips), so that reading it at another frame needs ``scene.frame_set``."""
+    adt = obj.animation_data
+    return (obj.parent is not None or len(obj.constraints) > 0
+            or (adt is not None and (len(adt.drivers) > 0 or len(adt.nla_tracks) > 0)))
 
-    At the scene's current frame this is the object's live position (so an
-    empty just dragged, not yet keyed, counts). Elsewhere an unparented,
-    unconstrained object is evaluated from its location F-curves directly;
-    others go through ``scene.frame_set``.
+
+def key_moved_empties(empties, frames, *, scene) -> list[str]:
+    """Key ``location`` at the current frame on each empty moved there and not keyed, when it is a keyframe.
+
+    An empty counts as moved when its ``location`` differs from what its own
+    F-curves give at that frame (more than 1e-6 relative): the next frame
+    change would discard it, as Blender does with an unkeyed edit. The test
+    and the key are in the empty's own local space (``location`` is the
+    channel its F-curves animate, below any parent and constraint), so the
+    key reproduces the world position shown, wherever the empty sits in the
+    hierarchy. Empties without location F-curves are left alone (no frame
+    change discards their edit). Returns the names of the empties keyed.
     """
-    if frame == scene.frame_current:
-        return np.array(obj.matrix_world.translation, dtype=float)
-    if obj.parent is None and not len(obj.constraints) and not getattr(obj.animation_data, "drivers", ()):
-        return _evaluate_location(obj, frame)
+    frame = scene.frame_current
+    if frame not in set(frames):
+        return []
+    keyed = []
+    for ob in empties:
+        if not any(fc.data_path == "location" for fc in object_fcurves(ob)):
+            continue
+        loc = np.array(ob.location, dtype=float)
+        if np.abs(_evaluate_location(ob, frame) - loc).max() > 1e-6 * max(1.0, np.abs(loc).max()):
+            ob.keyframe_insert("location", frame=frame)
+            keyed.append(ob.name)
+    return keyed
+
+
+def _world_positions(objects: list, frames, *, scene) -> np.ndarray:
+    """(F, O, 3) world positions (Blender Z-up, Blender units) of ``objects`` at ``frames``.
+
+    At the scene's current frame: the live positions, read before any frame
+    change. Elsewhere: an unparented, unconstrained object without drivers
+    or NLA from its location F-curves (plus ``delta_location``); the others
+    with one ``scene.frame_set`` per frame for all of them (the current frame
+    and subframe are restored; that discards unkeyed edits of animated
+    objects, see :func:`key_moved_empties`).
+    """
+    frames = list(frames)
+    out = np.empty((len(frames), len(objects), 3))
     current = scene.frame_current, scene.frame_subframe
-    try:
-        scene.frame_set(frame)
-        return np.array(obj.matrix_world.translation, dtype=float)
-    finally:
-        scene.frame_set(current[0], subframe=current[1])
+    later = []
+    for i, f in enumerate(frames):
+        for o, ob in enumerate(objects):
+            if f == current[0]:
+                out[i, o] = ob.matrix_world.translation
+            elif _needs_scene(ob):
+                later.append((i, o))
+            else:
+                out[i, o] = _evaluate_location(ob, f) + _evaluate_location(ob, f, "delta_location")
+    if later:
+        try:
+            for i in sorted({i for i, _ in later}):
+                scene.frame_set(frames[i])
+                for j, o in later:
+                    if j == i:
+                        out[i, o] = objects[o].matrix_world.translation
+        finally:
+            scene.frame_set(current[0], subframe=current[1])
+    return out
 
 
-def keyframes_from_empties(empties: dict, frames, *, scene, reference_frames=None) -> list[Keyframe]:
+def empty_world_position(obj, frame: int, *, scene) -> np.ndarray:
+    """World position (Blender Z-up) of ``obj`` at ``frame`` (see :func:`_world_positions`)."""
+    return _world_positions([obj], [frame], scene=scene)[0, 0]
+
+
+def keyframes_from_empties(empties: dict, frames, *, scene, reference_frames=None,
+                           key_edits: bool = True) -> list[Keyframe]:
     """Core keyframes (targets in core Y-up world) from target empties.
 
     Args:
@@ -199,14 +254,17 @@ def keyframes_from_empties(empties: dict, frames, *, scene, reference_frames=Non
         frames: the keyframe frames, increasing.
         scene: the scene (for evaluation).
         reference_frames: per keyframe a reference-clip frame index or None.
+        key_edits: first key the empties moved (not keyed) at the current
+            frame when it is a keyframe (:func:`key_moved_empties`), so that
+            evaluating the other frames does not discard the edit.
     """
     reference_frames = reference_frames or [None] * len(frames)
-    keys = []
-    for f, r in zip(frames, reference_frames, strict=True):
-        targets = {e: Target(BLENDER_TO_CORE @ empty_world_position(ob, f, scene=scene))
-                   for e, ob in empties.items()}
-        keys.append(Keyframe(int(f), targets, r))
-    return keys
+    effectors, objects = list(empties), list(empties.values())
+    if key_edits:
+        key_moved_empties(objects, frames, scene=scene)
+    positions = _world_positions(objects, frames, scene=scene) @ BLENDER_TO_CORE.T
+    return [Keyframe(int(f), {e: Target(p) for e, p in zip(effectors, pos, strict=True)}, r)
+            for f, r, pos in zip(frames, reference_frames, positions, strict=True)]
 
 
 def effector_world_positions(armature_object, mapping: dict) -> dict[str, np.ndarray]:

@@ -120,23 +120,82 @@ def _height(positions) -> float:
     return float(y.max() - y.min())
 
 
+#: an action keyed at more frames than this is dense (mocap keyed every frame): Setup Targets proposes fewer
+MAX_KEYFRAMES = 12
+#: the keyframes proposed on a dense action without markers: at most this many, at the motion's extremes
+PROPOSED_KEYFRAMES = 8
+#: a dense action is sampled at most at this many of its keyed frames (evenly) to find its extremes
+_MAX_SAMPLES = 600
+
+
 def keyframe_frames(obj, scene, *, source: str = "AUTO") -> list[int]:
     """Frames where the armature's own action has keys ("KEYS"), the scene markers ("MARKERS"),
     or keys else markers ("AUTO")."""
-    props = obj.datapose
-    frames: list[int] = []
-    if source in ("AUTO", "KEYS"):
-        adt = obj.animation_data
-        act = adt.action if adt else None
-        if act is not None and act.get(convert.GENERATED_KEY) and props.has_original:
-            # our own baked action is showing: the keyframes are those of the user's action
-            original = props.original_action
-            frames = _action_frames(original, props.original_slot) if original else []
-        else:
-            frames = convert.action_key_frames(obj)
+    frames = _keyed_frames(obj) if source in ("AUTO", "KEYS") else []
     if source == "MARKERS" or (source == "AUTO" and not frames):
-        frames = sorted({m.frame for m in scene.timeline_markers})
+        frames = _marker_frames(scene)
     return frames
+
+
+def _keyed_frames(obj) -> list[int]:
+    """Frames where the armature's own action has keys (the user's action when DataPose's is showing)."""
+    props = obj.datapose
+    adt = obj.animation_data
+    act = adt.action if adt else None
+    if act is not None and act.get(convert.GENERATED_KEY) and props.has_original:
+        original = props.original_action
+        return _action_frames(original, props.original_slot) if original else []
+    return convert.action_key_frames(obj)
+
+
+def _marker_frames(scene) -> list[int]:
+    return sorted({m.frame for m in scene.timeline_markers})
+
+
+def motion_extremes(frames, positions, *, count: int = PROPOSED_KEYFRAMES) -> list[int]:
+    """Up to ``count`` of ``frames`` at a motion's extremes, the first and last included.
+
+    ``positions`` (N, E, 3) are E effector positions at the N increasing
+    ``frames``. The candidates are the frames where the effectors' summed
+    speed has a local minimum (a hand or foot stops, reverses or turns).
+    From the first and last frame on, the candidate farthest (over the
+    effectors) from the piecewise-linear interpolation of the frames chosen
+    so far is added, until ``count`` are chosen or every candidate lies on it
+    (within 1e-6 of the motion's extent). Returns the chosen frames, sorted.
+    """
+    t = np.asarray(frames, dtype=float)
+    p = np.asarray(positions, dtype=float).reshape(len(t), -1, 3)
+    speed = np.linalg.norm(np.gradient(p, t, axis=0), axis=2).sum(axis=1)
+    inner = np.arange(1, len(t) - 1)
+    candidates = inner[(speed[inner] < speed[inner - 1]) & (speed[inner] <= speed[inner + 1])]
+    flat = p.reshape(len(t), -1)
+    tolerance = 1e-6 * float(np.ptp(flat, axis=0).max())
+    chosen = [0, len(t) - 1]
+    while len(chosen) < count:
+        idx = sorted(chosen)
+        line = np.column_stack([np.interp(t, t[idx], flat[idx, c]) for c in range(flat.shape[1])])
+        off = np.linalg.norm((flat - line).reshape(p.shape), axis=2).max(axis=1)
+        pool = np.setdiff1d(candidates, chosen)
+        if not len(pool) or off[pool].max() <= tolerance:
+            break
+        chosen.append(int(pool[np.argmax(off[pool])]))
+    return [int(frames[i]) for i in sorted(chosen)]
+
+
+def _effector_samples(obj, scene, mapping, frames) -> dict[int, dict]:
+    """frame -> effector -> world position (Blender) at ``frames`` (at most ``_MAX_SAMPLES`` of them, evenly,
+    the last included), with one ``scene.frame_set`` each; the current frame is restored."""
+    step = -(-len(frames) // _MAX_SAMPLES)
+    frames = sorted(set(frames[::step]) | {frames[-1]})
+    current = scene.frame_current, scene.frame_subframe
+    out = {}
+    try:
+        for f in frames:
+            scene.frame_set(f)
+            out[f] = convert.effector_world_positions(obj, mapping)
+    finally:
+        scene.frame_set(current[0], subframe=current[1])
+    return out
 
 
 def _action_frames(action, slot_identifier: str) -> list[int]:
@@ -149,17 +208,26 @@ def _action_frames(action, slot_identifier: str) -> list[int]:
     return sorted(frames)
 
 
-def setup_targets(context, obj, *, source: str = "AUTO", report=no_report) -> dict:
+def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MAX_KEYFRAMES,
+                  proposed_keyframes: int = PROPOSED_KEYFRAMES, report=no_report) -> dict:
     """Keyframes from the armature's keys (or markers) and four target empties keyed there.
 
     Empties ``<armature>_left_hand`` etc. are created at the wrists/ankles of
     each keyframe, or reused (the props' or same-named ones): a reused empty
     keeps its existing keys and only gets keys at keyframes it lacks.
+
+    A dense action (keys at more than ``max_keyframes`` frames, e.g. mocap)
+    gets sparse keyframes instead, said in a WARNING: with ``source`` "AUTO"
+    the scene's markers when there are at least 2, else (and with "KEYS") up
+    to ``proposed_keyframes`` of its keyed frames at the motion's extremes
+    (:func:`motion_extremes` of the wrists and ankles sampled over the action).
     Returns effector -> empty.
     """
     import bpy
 
     require_armature(obj)
+    if proposed_keyframes < 2:
+        raise DataPoseError(f"proposed keyframes must be at least 2, got {proposed_keyframes}")
     scene = context.scene
     mapping = resolve(obj)
     frames = keyframe_frames(obj, scene, source=source)
@@ -170,6 +238,18 @@ def setup_targets(context, obj, *, source: str = "AUTO", report=no_report) -> di
                             "key the armature at two or more frames or add timeline markers")
     props = obj.datapose
     model = body_model(obj, mapping)
+    key_frames = _keyed_frames(obj) if source in ("AUTO", "KEYS") else []
+    if len(key_frames) > max_keyframes:
+        markers = _marker_frames(scene)
+        if source == "AUTO" and len(markers) >= 2:
+            frames, how = markers, f"the scene's {len(markers)} markers"
+        else:
+            samples = _effector_samples(obj, scene, mapping, key_frames)
+            positions = [[heads[e] for e in EFFECTORS] for heads in samples.values()]
+            frames = motion_extremes(list(samples), positions, count=proposed_keyframes)
+            how = f"{len(frames)} keyframes at the motion's extremes"
+        report("WARNING", f"{obj.name}: the action has {len(key_frames)} keyed frames; using {how}: "
+                          + ", ".join(map(str, frames)))
     size = 0.06 * model.leg_length
     empties = {}
     for e in EFFECTORS:
@@ -215,16 +295,8 @@ def persist_targets(obj, scene) -> list[str]:
     """Key the target empties that were moved (not keyed) at the current frame, when it is a keyframe.
 
     A target dragged at a keyframe counts for generate; keying it there keeps
-    the edit when the frame changes. Returns the names of the empties keyed.
+    the edit when the frame changes. Parented and constrained empties work
+    alike (see ``convert.key_moved_empties``). Returns the names of the empties keyed.
     """
-    frame = scene.frame_current
-    if frame not in {k.frame for k in obj.datapose.keyframes}:
-        return []
-    keyed = []
-    for ob in obj.datapose.empties().values():
-        if not convert.object_fcurves(ob):
-            continue
-        if np.linalg.norm(convert._evaluate_location(ob, frame) - np.array(ob.location)) > 1e-7:
-            ob.keyframe_insert("location", frame=frame)
-            keyed.append(ob.name)
-    return keyed
+    return convert.key_moved_empties(obj.datapose.empties().values(), [k.frame for k in obj.datapose.keyframes],
+                                     scene=scene)

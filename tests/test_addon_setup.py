@@ -1,0 +1,265 @@
+"""Setup Targets and the target empties in real Blender (bpy, no mocks), on Rigify's human metarig.
+
+Targets anywhere in the hierarchy: the left hand's empty is parented to an
+animated box, constrained to it (Child Of, Copy Location with offset) or
+plain; it is dragged at a keyframe without keying (its ``location`` set so
+that its evaluated world position is the new one, as the viewport's move
+does) and Regenerate must pose the hand there. Dense actions: an action
+keyed at every frame gets sparse keyframes at the motion's extremes (or at
+the scene's markers); a sparse one is kept as it is.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from datapose.blender_addon import convert
+
+from .conftest import messages, run
+
+REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
+FRAMES = (1, 15, 30)
+DRAG = np.array([0.03, -0.02, 0.025])  # Blender units (m): the left hand's target moves 4.4 cm at frame 15
+
+
+# --- helpers -------------------------------------------------------------------------------------
+
+def key_rotations(ob, frame: int, angles: dict) -> None:
+    """Key ``rotation_quaternion`` of each bone in ``angles`` at ``frame``, rotated by its angle (rad) about X."""
+    for bone, angle in angles.items():
+        pb = ob.pose.bones[bone]
+        pb.rotation_mode = 'QUATERNION'
+        pb.rotation_quaternion = (math.cos(angle / 2), math.sin(angle / 2), 0, 0)
+        pb.keyframe_insert("rotation_quaternion", frame=frame)
+
+
+def world(ob) -> np.ndarray:
+    return np.array(ob.matrix_world.translation, dtype=float)
+
+
+def place(bpy, ob, position) -> None:
+    """Set ``ob.location`` (not keyed) so that its evaluated world position is ``position``: the map from
+    location to world position is affine at a given frame, solved from four evaluations."""
+    layer = bpy.context.view_layer
+    base = np.array(ob.location, dtype=float)
+
+    def at(loc):
+        ob.location = loc
+        layer.update()
+        return world(ob)
+
+    w0 = at(base)
+    jacobian = np.column_stack([at(base + e) - w0 for e in np.eye(3)])
+    at(base + np.linalg.solve(jacobian, np.asarray(position) - w0))
+    np.testing.assert_allclose(world(ob), position, atol=1e-5)
+
+
+def animated_box(bpy):
+    """An empty standing for a carried box: moving and turning over the keyframes."""
+    box = bpy.data.objects.new("box", None)
+    bpy.context.scene.collection.objects.link(box)
+    for f, (x, turn) in zip(FRAMES, ((0.0, 0.0), (0.05, 0.3), (0.1, 0.5)), strict=True):
+        box.location = (0.3 + x, -0.2, 0.9)
+        box.rotation_euler = (0.0, 0.2, turn)
+        box.keyframe_insert("location", frame=f)
+        box.keyframe_insert("rotation_euler", frame=f)
+    return box
+
+
+def attach(bpy, ob, box, how: str) -> None:
+    """Put target empty ``ob`` under ``box`` (parent or constraint) and re-key it so that its world position
+    at every keyframe is the one it had."""
+    scene = bpy.context.scene
+    positions = {}
+    for f in FRAMES:
+        scene.frame_set(f)
+        positions[f] = world(ob)
+    if how == "parent":
+        ob.parent = box
+    elif how == "child_of":
+        con = ob.constraints.new('CHILD_OF')
+        con.target = box
+        con.set_inverse_pending = False
+        con.inverse_matrix.identity()
+    elif how == "copy_location":
+        con = ob.constraints.new('COPY_LOCATION')
+        con.target, con.use_offset = box, True
+    for f in FRAMES:
+        scene.frame_set(f)
+        place(bpy, ob, positions[f])
+        ob.keyframe_insert("location", frame=f)
+    for f in FRAMES:
+        scene.frame_set(f)
+        np.testing.assert_allclose(world(ob), positions[f], atol=1e-5)
+
+
+def hand_head(bpy, rig, bone: str) -> np.ndarray:
+    """World position of ``bone``'s head, from the evaluated depsgraph."""
+    dg = bpy.context.evaluated_depsgraph_get()
+    ev = rig.evaluated_get(dg)
+    return np.array(ev.matrix_world @ ev.pose.bones[bone].head, dtype=float)
+
+
+def keys(ob) -> dict:
+    return {k: v.tolist() for k, v in convert.fcurve_values(ob).items()}
+
+
+# --- targets anywhere in the hierarchy -----------------------------------------------------------
+
+@pytest.fixture
+def rig(bpy, addon, metarig, shared_data):
+    """The metarig with three keyed poses, targets set up and the reference imported."""
+    poses = {1: {"forearm.L": 0.5, "forearm.R": 0.5, "spine.003": 0.0},
+             15: {"forearm.L": 0.9, "forearm.R": 0.9, "spine.003": 0.35},
+             30: {"forearm.L": 0.6, "forearm.R": 0.7, "spine.003": 0.15}}
+    for f, angles in poses.items():
+        key_rotations(metarig, f, angles)
+    assert bpy.ops.datapose.auto_map() == {'FINISHED'}
+    assert bpy.ops.datapose.setup_targets() == {'FINISHED'}
+    assert bpy.ops.datapose.import_reference(filepath=str(shared_data / REFERENCE)) == {'FINISHED'}
+    return metarig
+
+
+@pytest.mark.parametrize("how", ["parent", "child_of", "copy_location", "plain"])
+def test_regenerate_sees_an_unkeyed_drag_wherever_the_target_sits(bpy, addon, rig, how):
+    scene = bpy.context.scene
+    target = rig.datapose.left_hand
+    box = animated_box(bpy)
+    if how != "plain":
+        attach(bpy, target, box, how)
+    box_keys = keys(box)
+    others = {e: keys(ob) for e, ob in rig.datapose.empties().items() if e != "left_hand"}
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    scene.frame_set(15)
+    moved = world(target) + DRAG
+    place(bpy, target, moved)  # dragged, not keyed
+
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    assert not any("no target moved" in m for m in messages(reports, "INFO")), reports
+    assert any("regenerated 1 moved target" in m for m in messages(reports, "INFO")), reports
+    # the edit is kept (keyed at frame 15, in the empty's own space) and the hand is on it
+    scene.frame_set(1)
+    scene.frame_set(15)
+    np.testing.assert_allclose(world(target), moved, atol=1e-5)
+    miss_mm = np.linalg.norm(hand_head(bpy, rig, "hand.L") - moved) * 1000
+    assert miss_mm < 1.0, miss_mm
+    assert 15 in convert.action_key_frames(target)
+    # nothing else changed: the box's animation, the other targets' keys
+    assert keys(box) == box_keys
+    assert {e: keys(ob) for e, ob in rig.datapose.empties().items() if e != "left_hand"} == others
+
+
+def test_key_moved_empties_keys_only_a_moved_empty_at_a_keyframe(bpy, addon, rig):
+    from datapose.blender_addon.setup import persist_targets
+
+    scene = bpy.context.scene
+    target = rig.datapose.right_hand
+    attach(bpy, target, animated_box(bpy), "parent")
+    before = keys(target)
+    scene.frame_set(15)
+    assert persist_targets(rig, scene) == []  # nothing moved
+    scene.frame_set(20)  # not a keyframe: an edit there is no target and is not keyed
+    place(bpy, target, world(target) + DRAG)
+    assert persist_targets(rig, scene) == []
+    scene.frame_set(15)
+    assert keys(target) == before
+    moved = world(target) + DRAG
+    place(bpy, target, moved)
+    assert persist_targets(rig, scene) == [target.name]
+    scene.frame_set(1)
+    scene.frame_set(15)
+    np.testing.assert_allclose(world(target), moved, atol=1e-5)
+
+
+# --- dense actions -------------------------------------------------------------------------------
+
+def swing(frame: int) -> float:
+    """The dense action's bend (rad): extremes (speed 0) at frames 11, 31, 51 and 71."""
+    return 0.5 + 0.6 * math.sin(2 * math.pi * (frame - 1) / 40)
+
+
+def key_dense_action(ob, last: int = 81) -> None:
+    """Forearms and chest swinging, keyed at every frame 1..last."""
+    for f in range(1, last + 1):
+        a = swing(f)
+        key_rotations(ob, f, {"forearm.L": a, "forearm.R": a, "spine.003": 0.5 * a})
+
+
+def test_setup_targets_on_a_dense_action_uses_the_motion_extremes(bpy, addon, metarig):
+    key_dense_action(metarig)
+    assert bpy.ops.datapose.auto_map() == {'FINISHED'}
+    start = time.perf_counter()
+    result, reports = run(bpy.ops.datapose.setup_targets, addon)
+    seconds = time.perf_counter() - start
+    assert result == {'FINISHED'}, reports
+    frames = [k.frame for k in metarig.datapose.keyframes]
+    print(f"dense metarig action (81 keyed frames): setup targets {seconds:.2f} s, keyframes {frames}")
+    assert frames == [1, 11, 31, 51, 71, 81]  # first, last and the four extremes of the swing
+    warnings = messages(reports, "WARNING")
+    assert warnings == [("metarig: the action has 81 keyed frames; using 6 keyframes at the motion's extremes: "
+                         "1, 11, 31, 51, 71, 81")]
+    for ob in metarig.datapose.empties().values():
+        assert convert.action_key_frames(ob) == frames
+    # a count of 3: the first, the last and the extreme farthest from the line between them
+    from datapose.blender_addon import setup
+
+    setup.setup_targets(bpy.context, metarig, proposed_keyframes=3)
+    got = [k.frame for k in metarig.datapose.keyframes]
+    assert len(got) == 3 and got[0] == 1 and got[-1] == 81 and got[1] in (11, 31, 51, 71)
+
+
+def test_setup_targets_on_a_dense_action_uses_two_or_more_markers(bpy, addon, metarig):
+    key_dense_action(metarig)
+    scene = bpy.context.scene
+    scene.timeline_markers.new("only", frame=40)  # one marker is not enough: the extremes
+    result, reports = run(bpy.ops.datapose.setup_targets, addon)
+    assert result == {'FINISHED'}, reports
+    assert [k.frame for k in metarig.datapose.keyframes] == [1, 11, 31, 51, 71, 81]
+    for f in (5, 70):
+        scene.timeline_markers.new(f"k{f}", frame=f)
+    result, reports = run(bpy.ops.datapose.setup_targets, addon)
+    assert result == {'FINISHED'}, reports
+    assert [k.frame for k in metarig.datapose.keyframes] == [5, 40, 70]
+    assert messages(reports, "WARNING") == [("metarig: the action has 81 keyed frames; using the scene's 3 "
+                                             "markers: 5, 40, 70")]
+    # asked for keys explicitly: the extremes of the keyed motion, not the markers
+    result, reports = run(bpy.ops.datapose.setup_targets, addon, source='KEYS')
+    assert [k.frame for k in metarig.datapose.keyframes] == [1, 11, 31, 51, 71, 81]
+
+
+def test_setup_targets_keeps_a_sparse_action_up_to_twelve_keys(bpy, addon, metarig):
+    frames = list(range(1, 57, 5))  # 12 keyed frames
+    for f in frames:
+        key_rotations(metarig, f, {"forearm.L": swing(f)})
+    result, reports = run(bpy.ops.datapose.setup_targets, addon)
+    assert result == {'FINISHED'}, reports
+    assert [k.frame for k in metarig.datapose.keyframes] == frames
+    assert not messages(reports, "WARNING")
+    key_rotations(metarig, 60, {"forearm.L": 0.2})  # a 13th: dense
+    result, reports = run(bpy.ops.datapose.setup_targets, addon)
+    got = [k.frame for k in metarig.datapose.keyframes]
+    assert 2 <= len(got) <= 8 and got[0] == 1 and got[-1] == 60 and set(got) <= set(frames) | {60}
+    assert "the action has 13 keyed frames" in messages(reports, "WARNING")[0]
+
+
+def test_setup_targets_on_imported_mocap(bpy, addon, shared_data):
+    """A CMU take imported as the character (keyed at every frame) gets at most 8 keyframes."""
+    assert bpy.ops.import_anim.bvh(filepath=str(shared_data / REFERENCE), global_scale=0.056,
+                                   rotate_mode='NATIVE', axis_forward='-Z', axis_up='Y') == {'FINISHED'}
+    ob = bpy.context.object
+    keyed = convert.action_key_frames(ob)
+    start = time.perf_counter()
+    result, reports = run(bpy.ops.datapose.setup_targets, addon)
+    seconds = time.perf_counter() - start
+    assert result == {'FINISHED'}, reports
+    frames = [k.frame for k in ob.datapose.keyframes]
+    print(f"CMU 115_02 ({len(keyed)} keyed frames): setup targets {seconds:.2f} s, keyframes {frames}")
+    assert 2 <= len(frames) <= 8 and frames[0] == keyed[0] and frames[-1] == keyed[-1]
+    assert set(frames) <= set(keyed)
+    assert f"the action has {len(keyed)} keyed frames" in messages(reports, "WARNING")[0]
