@@ -1,13 +1,23 @@
 """DataPose operators (``bpy.ops.datapose.*``): a thin UI over :mod:`.setup`, :mod:`.solver` and :mod:`.bake`.
 
-Each operator validates through those modules' functions, which raise
-``DataPoseError`` before changing anything; the operator turns that into a
-``self.report`` and returns ``{'CANCELLED'}``, so no traceback reaches the
-user. Targets the core cannot reach are baked at their closest reach and
-reported as warnings (the operator still finishes). Every message reported
-is also appended to :data:`REPORTS` (``(level, message)``), which scripts
-and tests can read: in background mode ``bpy.ops`` raises ``RuntimeError``
-for an ERROR report, but WARNING and INFO reports only reach the console.
+``poll`` refuses, with the reason as the poll message (the greyed-out
+button's tooltip; in background mode the ``RuntimeError`` of the call),
+what is cheap and certain to fail: no active armature, required roles left
+unmapped, fewer than 2 keyframes or a missing target empty, no reference,
+nothing to restore. Everything else is validated by those modules'
+functions, which raise ``DataPoseError`` before changing anything; the
+operator turns that (and ``MappingError``) into a one-line
+``self.report`` and returns ``{'CANCELLED'}``. Any other exception is a bug
+and propagates, so Blender shows its traceback. A failed Generate,
+Regenerate or candidate browse also shows in the status line and marks the
+keyframe results stale. Targets the core cannot reach are baked at their
+closest reach and reported as warnings (the operator still finishes).
+
+Every message reported is also appended to :data:`REPORTS` (``(level,
+message)``), which scripts and tests can read: in background mode ``bpy.ops``
+raises ``RuntimeError`` for an ERROR report, but WARNING and INFO reports
+only reach the console. In background mode a poll refusal is recorded there
+too, as an ERROR (no buttons are drawn there, so only a call polls).
 
 Live mode is :mod:`.live`.
 """
@@ -25,6 +35,14 @@ from .problem import DataPoseError, require_armature
 #: every (level, message) reported by a DataPose operator, oldest first (bounded)
 REPORTS: list[tuple[str, str]] = []
 _MAX_REPORTS = 200
+
+#: what an operator's poll checks beyond an active armature (``requires``)
+MAPPING, TARGETS, REFERENCE, ORIGINAL = "mapping", "targets", "reference", "original"
+
+
+def _record(level: str, message: str) -> None:
+    REPORTS.append((level, message))
+    del REPORTS[:-_MAX_REPORTS]
 
 
 def _active_armature(context):
@@ -60,24 +78,69 @@ class _Progress:
         return False
 
 
+def _refusal(obj, scene, requires) -> str | None:
+    """Why an operator needing ``requires`` cannot run on the active ``obj`` (None: it can).
+
+    Reads only the stored properties: poll runs on every redraw.
+    """
+    if obj is None:
+        return "no active armature: select the character's armature first"
+    props = obj.datapose
+    if MAPPING in requires and (roles := props.unmapped_roles()):
+        return f"{obj.name}: cannot map roles: {', '.join(roles)} (pick their bones in Mapping)"
+    if TARGETS in requires:
+        if len(props.keyframes) < 2:
+            return f"at least 2 keyframes are needed, {obj.name} has {len(props.keyframes)}: run Setup Targets"
+        if missing := props.missing_empties(scene):
+            return ("missing target empt" + ("ies" if len(missing) > 1 else "y") + " for " + ", ".join(missing)
+                    + ": run Setup Targets or pick an empty for each")
+    if REFERENCE in requires and props.reference is None:
+        return "no reference: import a BVH or pick an armature with an action as the reference"
+    if ORIGINAL in requires and not props.has_original:
+        return f"{obj.name}: nothing to restore (DataPose has not baked an action yet)"
+    return None
+
+
 class _DataPoseOperator:
     bl_options = {'REGISTER', 'UNDO'}  # noqa: RUF012 (Blender's class convention)
 
+    #: what poll checks beyond an active armature (MAPPING, TARGETS, REFERENCE, ORIGINAL)
+    requires = ()
+    #: the operator bakes the keyframe results: a failure shows in the status line and marks them stale
+    makes_results = False
+
     def say(self, level: str, message: str) -> None:
-        REPORTS.append((level, message))
-        del REPORTS[:-_MAX_REPORTS]
+        _record(level, message)
         self.report({level}, message)
 
     @classmethod
     def poll(cls, context):
-        return True
+        reason = _refusal(_active_armature(context), context.scene, cls.requires)
+        if reason is None:
+            return True
+        cls.poll_message_set(reason)
+        if bpy.app.background:
+            _record('ERROR', reason)
+        return False
 
     def execute(self, context):
+        obj = _active_armature(context)
         try:
-            return self.run(context) or {'FINISHED'}
-        except (DataPoseError, MappingError, ValueError) as e:
+            result = self.run(context) or {'FINISHED'}
+        except (DataPoseError, MappingError) as e:
+            self._failed(obj, str(e))
             self.say('ERROR', str(e))
             return {'CANCELLED'}
+        except Exception as e:  # a bug: Blender shows the traceback
+            self._failed(obj, f"{type(e).__name__}: {e}")
+            raise
+        if self.makes_results:
+            obj.datapose.stale = False
+        return result
+
+    def _failed(self, obj, message: str) -> None:
+        if self.makes_results and obj is not None:
+            obj.datapose.mark_failed(f"{self.bl_label} failed: {message}")
 
     def armature(self, context):
         return require_armature(_active_armature(context))
@@ -123,6 +186,7 @@ class DATAPOSE_OT_setup_targets(_DataPoseOperator, bpy.types.Operator):
 
     bl_idname = "datapose.setup_targets"
     bl_label = "Setup Targets"
+    requires = (MAPPING,)
 
     source: EnumProperty(name="Keyframes From", default='AUTO', items=(
         ('AUTO', "Keys, Else Markers", "The armature's keyed frames; the scene's markers if it has none"),
@@ -139,6 +203,7 @@ class DATAPOSE_OT_suggest_reference_frames(_DataPoseOperator, bpy.types.Operator
 
     bl_idname = "datapose.suggest_reference_frames"
     bl_label = "Suggest Reference Frames"
+    requires = (MAPPING, TARGETS, REFERENCE)
 
     def run(self, context):
         solver.suggest_reference_frames(context, self.armature(context), report=self.say)
@@ -149,6 +214,8 @@ class DATAPOSE_OT_generate(_DataPoseOperator, bpy.types.Operator):
 
     bl_idname = "datapose.generate"
     bl_label = "Generate"
+    requires = (MAPPING, TARGETS)
+    makes_results = True
 
     def run(self, context):
         obj = self.armature(context)
@@ -161,6 +228,8 @@ class DATAPOSE_OT_regenerate(_DataPoseOperator, bpy.types.Operator):
 
     bl_idname = "datapose.regenerate"
     bl_label = "Regenerate"
+    requires = (MAPPING, TARGETS)
+    makes_results = True
 
     def run(self, context):
         obj = self.armature(context)
@@ -169,6 +238,8 @@ class DATAPOSE_OT_regenerate(_DataPoseOperator, bpy.types.Operator):
 
 
 class _Candidate(_DataPoseOperator):
+    requires = (MAPPING, TARGETS)
+    makes_results = True
     step = 1
 
     def run(self, context):
@@ -195,6 +266,7 @@ class DATAPOSE_OT_restore_action(_DataPoseOperator, bpy.types.Operator):
 
     bl_idname = "datapose.restore_action"
     bl_label = "Restore Original Action"
+    requires = (ORIGINAL,)
 
     def run(self, context):
         bake.restore_action(self.armature(context), report=self.say)

@@ -1,4 +1,4 @@
-"""The DataPose panel: View3D > Sidebar > DataPose."""
+"""The DataPose panel: View3D > Sidebar > DataPose, and its keyframe list."""
 
 from __future__ import annotations
 
@@ -10,6 +10,33 @@ from ..core.targets import EFFECTORS
 def _armature(context):
     obj = context.active_object
     return obj if obj is not None and obj.type == 'ARMATURE' else None
+
+
+def _title(role: str) -> str:
+    return role.replace("_", " ").title()
+
+
+class DATAPOSE_UL_keyframes(bpy.types.UIList):
+    """The keyframes: frame, fixed reference frame, largest hand/foot miss, balance."""
+
+    def draw_item(self, context, layout, data, item, _icon, _active_data, _active_propname, _index):
+        current = item.frame == context.scene.frame_current
+        if self.layout_type == 'GRID':
+            layout.label(text=str(item.frame))
+            return
+        split = layout.split(factor=0.25)
+        split.label(text=str(item.frame), icon='KEYFRAME_HLT' if current else 'KEYFRAME')
+        row = split.row(align=True)
+        row.prop(item, "use_reference_frame", text="")
+        sub = row.row(align=True)
+        sub.active = item.use_reference_frame
+        sub.prop(item, "reference_frame", text="")
+        row = split.row(align=True)
+        row.active = not data.stale
+        err = row.row()
+        err.alert = not data.stale and (item.error_mm > 1.0 or bool(item.out_of_reach))
+        err.label(text=f"{item.error_mm:.2f} mm")
+        row.label(text="", icon='CHECKMARK' if item.balance_inside else 'ERROR')
 
 
 class _Panel:
@@ -48,7 +75,9 @@ class DATAPOSE_PT_main(_Panel, bpy.types.Panel):
         row.prop(props, "live", toggle=True, icon='REC')
         row.operator("datapose.restore_action", text="Restore", icon='LOOP_BACK')
         if props.status:
-            layout.label(text=props.status)
+            row = layout.row()
+            row.alert = props.stale
+            row.label(text=props.status, icon='ERROR' if props.stale else 'INFO')
 
 
 class DATAPOSE_PT_mapping(_SubPanel, bpy.types.Panel):
@@ -60,18 +89,20 @@ class DATAPOSE_PT_mapping(_SubPanel, bpy.types.Panel):
         obj = _armature(context)
         props = obj.datapose
         layout.operator("datapose.auto_map", icon='BONE_DATA')
-        missing = [it for it in props.mapping if not it.bone and not it.optional]
+        missing = props.unmapped_roles()
         if missing:
             box = layout.box()
             box.alert = True
-            box.label(text="Unmapped: " + ", ".join(it.role for it in missing), icon='ERROR')
+            box.label(text="Unmapped: " + ", ".join(_title(r) for r in missing), icon='ERROR')
+        layout.use_property_split = True
+        layout.use_property_decorate = False
         col = layout.column(align=True)
         for it in props.mapping:
             row = col.row(align=True)
             row.alert = not it.bone and not it.optional
-            row.prop_search(it, "bone", obj.data, "bones", text=it.role)
+            row.prop_search(it, "bone", obj.data, "bones", text=_title(it.role))
             if row.alert and it.candidates:
-                col.label(text=f"  try: {it.candidates}")
+                col.label(text=f"Candidates: {it.candidates}")
 
 
 class DATAPOSE_PT_targets(_SubPanel, bpy.types.Panel):
@@ -82,39 +113,33 @@ class DATAPOSE_PT_targets(_SubPanel, bpy.types.Panel):
         props = _armature(context).datapose
         layout.operator("datapose.setup_targets", icon='EMPTY_AXIS')
         col = layout.column(align=True)
+        col.use_property_split = True
+        col.use_property_decorate = False
         for e in EFFECTORS:
             row = col.row(align=True)
             row.alert = getattr(props, e) is None
             row.prop(props, e)
-        layout.label(text="Reference")
-        row = layout.row(align=True)
-        row.prop(props, "reference", text="")
+        row = col.row(align=True)
+        row.prop(props, "reference")
         row.operator("datapose.import_reference", text="", icon='IMPORT')
         layout.operator("datapose.suggest_reference_frames", icon='VIEWZOOM')
-        if props.keyframes:
-            grid = layout.grid_flow(columns=4, align=True, row_major=True)
-            for label in ("Frame", "Ref", "Error mm", "Balance"):
-                grid.label(text=label)
-            current = context.scene.frame_current
-            for k in props.keyframes:
-                frame = grid.row()
-                frame.alert = bool(k.out_of_reach)
-                frame.label(text=str(k.frame), icon='KEYFRAME_HLT' if k.frame == current else 'KEYFRAME')
-                sub = grid.row(align=True)
-                sub.prop(k, "use_reference_frame", text="")
-                sub.prop(k, "reference_frame", text="")
-                err = grid.row()
-                err.alert = k.error_mm > 1.0 or bool(k.out_of_reach)
-                err.label(text=f"{k.error_mm:.2f}")
-                grid.label(text="inside" if k.balance_inside else "outside",
-                           icon='CHECKMARK' if k.balance_inside else 'ERROR')
-            far = [k for k in props.keyframes if k.out_of_reach]
-            if far:
-                col = layout.column(align=True)
-                col.alert = True
-                for k in far:
-                    col.label(text=f"Frame {k.frame}: out of reach: {k.out_of_reach}", icon='ERROR')
-                col.label(text="The closest reach is baked; move these targets closer")
+        if not props.keyframes:
+            return
+        split = layout.split(factor=0.25)
+        for text in ("Frame", "Reference", "Error, Balance"):
+            split.label(text=text)
+        layout.template_list("DATAPOSE_UL_keyframes", "", props, "keyframes", props, "active_keyframe",
+                             rows=min(len(props.keyframes), 5))
+        if props.stale:
+            layout.label(text="Results of an earlier run: the last one failed", icon='ERROR')
+            return
+        far = [k for k in props.keyframes if k.out_of_reach]
+        if far:
+            col = layout.column(align=True)
+            col.alert = True
+            for k in far:
+                col.label(text=f"Frame {k.frame}: out of reach: {k.out_of_reach}", icon='ERROR')
+            col.label(text="The closest reach is baked; move these targets closer")
 
 
 class DATAPOSE_PT_candidates(_SubPanel, bpy.types.Panel):
@@ -135,7 +160,9 @@ class DATAPOSE_PT_candidates(_SubPanel, bpy.types.Panel):
         row.label(text=text)
         row.operator("datapose.next_candidate", text="", icon='TRIA_RIGHT')
         if props.keyframes:
-            layout.label(text=f"Max effector error {props.max_error_mm:.2f} mm, last run {props.last_time_ms:.0f} ms")
+            row = layout.row()
+            row.active = not props.stale
+            row.label(text=f"Max effector error {props.max_error_mm:.2f} mm, last run {props.last_time_ms:.0f} ms")
 
 
 class DATAPOSE_PT_settings(_SubPanel, bpy.types.Panel):
@@ -145,6 +172,7 @@ class DATAPOSE_PT_settings(_SubPanel, bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         layout.use_property_split = True
+        layout.use_property_decorate = False
         props = _armature(context).datapose
         layout.prop(props, "use_mu")
         layout.prop(props, "sigma_mode")
@@ -156,5 +184,5 @@ class DATAPOSE_PT_settings(_SubPanel, bpy.types.Panel):
         layout.prop(props, "bake_every_frame")
 
 
-classes = (DATAPOSE_PT_main, DATAPOSE_PT_mapping, DATAPOSE_PT_targets, DATAPOSE_PT_candidates,
-           DATAPOSE_PT_settings)
+classes = (DATAPOSE_UL_keyframes, DATAPOSE_PT_main, DATAPOSE_PT_mapping, DATAPOSE_PT_targets,
+           DATAPOSE_PT_candidates, DATAPOSE_PT_settings)

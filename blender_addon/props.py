@@ -2,8 +2,9 @@
 
 Everything here is saved in the .blend: the role -> bone mapping, the four
 target empties, the reference armature, the keyframes (frame, reference
-frame, chosen candidate), the settings, the last result's summary and the
-user's own action (so one click restores it).
+frame, chosen candidate), the settings, the last result's summary (marked
+stale when a later run fails) and the user's own action (so one click
+restores it).
 """
 
 from __future__ import annotations
@@ -30,6 +31,12 @@ def _is_reference(self, obj) -> bool:
 
 def _is_empty(_self, obj) -> bool:
     return obj.type == 'EMPTY'
+
+
+def _go_to_keyframe(self, context) -> None:
+    """Selecting a keyframe in the list goes to its frame."""
+    if 0 <= self.active_keyframe < len(self.keyframes):
+        context.scene.frame_current = self.keyframes[self.active_keyframe].frame
 
 
 class DATAPOSE_PG_role(bpy.types.PropertyGroup):
@@ -75,7 +82,8 @@ class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
     reference: PointerProperty(type=bpy.types.Object, name="Reference", poll=_is_reference,
                                description="Armature with a motion-capture action of a similar motion")
     keyframes: CollectionProperty(type=DATAPOSE_PG_keyframe)
-    active_keyframe: IntProperty(name="Active Keyframe", min=0)
+    active_keyframe: IntProperty(name="Active Keyframe", min=0, update=_go_to_keyframe,
+                                 description="Keyframe selected in the list (selecting one goes to its frame)")
 
     use_mu: BoolProperty(name="Learn From Reference (μ)", default=Options().mu == "estimated",
                          description="Estimate the natural posture μ from the reference (off: μ = 0, the "
@@ -110,6 +118,8 @@ class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
     max_error_mm: FloatProperty(name="Max Effector Error")
     last_time_ms: FloatProperty(name="Last Run Time")
     status: StringProperty(name="Status")
+    stale: BoolProperty(name="Stale Results",
+                        description="The last run failed: the keyframe results are from an earlier run")
 
     def empties(self) -> dict:
         """effector -> target empty (set ones only)."""
@@ -118,6 +128,19 @@ class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
     def mapping_dict(self) -> dict:
         """role -> bone for mapped roles."""
         return {item.role: item.bone for item in self.mapping if item.bone}
+
+    def unmapped_roles(self) -> list[str]:
+        """Required roles of the stored mapping without a bone (none before Auto Map: all are detected)."""
+        return [item.role for item in self.mapping if not item.bone and not item.optional]
+
+    def missing_empties(self, scene) -> list[str]:
+        """Effectors without a target empty in ``scene``."""
+        return [e for e in EFFECTORS if getattr(self, e) is None or scene.objects.get(getattr(self, e).name) is None]
+
+    def mark_failed(self, message: str) -> None:
+        """Show a failed run in the status line and mark the keyframe results stale."""
+        self.status = message
+        self.stale = True
 
 
 classes = (DATAPOSE_PG_role, DATAPOSE_PG_keyframe, DATAPOSE_PG_settings)
