@@ -1,0 +1,347 @@
+"""Rig builders for the add-on tests (real bpy, no mocks): import with ``from . import rigs``.
+
+Each builder leaves one armature active in the current scene, with the
+user's own blocking (an action keyed at a few frames), ready for
+``bpy.ops.datapose.auto_map``. Nothing here registers DataPose or enables
+Rigify: the caller does (the ``addon`` and ``metarig`` fixtures of
+``conftest``).
+
+- Rigify's human metarig (``conftest.metarig``) keeps its own names; its
+  blocking is ``test_addon_metarig.key_user_action`` (3 keyframes: 1, 15,
+  30; elbows bent, the trunk bending forward). :func:`metarig_turned` turns
+  and moves it, :func:`metarig_cm_scene` makes it a centimetre rig in a
+  centimetre scene (``test_addon_reach.to_centimetres``), and
+  :func:`rigify_generated` generates the Rigify control rig from it.
+- :func:`cmu_rig` is a character made from a CMU BVH (115_10) imported with
+  Blender's importer, its bones renamed to Mixamo or Unreal (UE mannequin)
+  names (the CMU joints neither naming has are removed in edit mode), in a
+  few variants of how such rigs come into Blender (centimetre bones with the
+  object scaled 0.01; FBX's Y-up bones inside an object turned +90° about
+  X; a ``root`` bone; an A-pose rest). Its blocking is the mocap's own
+  posture at :data:`CMU_FRAMES`, re-keyed on the edited rig so every bone
+  has the same world orientation as in the clip (and the hips the same
+  world position): the pose is the clip's whatever the rest pose, units or
+  object transform, so every variant is posed the same in the world.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .test_addon_metarig import key_user_action
+from .test_addon_reach import to_centimetres
+
+UNIT = 0.056444  # metres per CMU unit
+CHARACTER = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
+#: the user's keyframes on CMU-made rigs: 115_10 standing, reaching lowest, holding high, standing again
+#: (Blender frames; the BVH importer starts the clip at frame 1)
+CMU_FRAMES = (1, 22, 49, 85)
+#: CMU joints neither Mixamo nor the UE mannequin has (removed; their children go to their parents)
+CMU_EXTRA = ("LHipJoint", "RHipJoint", "Neck1")
+
+_CMU_CENTRE = {"Hips": ("Hips", "pelvis"), "LowerBack": ("Spine", "spine_01"), "Spine": ("Spine1", "spine_02"),
+               "Spine1": ("Spine2", "spine_03"), "Neck": ("Neck", "neck_01"), "Head": ("Head", "head")}
+_CMU_SIDE = {"Shoulder": ("Shoulder", "clavicle"), "Arm": ("Arm", "upperarm"), "ForeArm": ("ForeArm", "lowerarm"),
+             "Hand": ("Hand", "hand"), "FingerBase": ("HandIndex1", "index_metacarpal"),
+             "HandIndex1": ("HandIndex2", "index_01"), "Thumb": ("HandThumb1", "thumb_01"),
+             "UpLeg": ("UpLeg", "thigh"), "Leg": ("Leg", "calf"), "Foot": ("Foot", "foot"),
+             "ToeBase": ("ToeBase", "ball")}
+
+
+def _names(naming: str) -> dict:
+    """CMU joint -> bone name in ``naming`` ("mixamo" or "unreal")."""
+    i = {"mixamo": 0, "unreal": 1}[naming]
+    out = {}
+    for cmu, names in _CMU_CENTRE.items():
+        out[cmu] = "mixamorig:" + names[0] if i == 0 else names[1]
+    for side, word in (("l", "Left"), ("r", "Right")):
+        for part, names in _CMU_SIDE.items():
+            cmu = f"{side.upper()}Thumb" if part == "Thumb" else f"{word}{part}"
+            out[cmu] = f"mixamorig:{word}{names[0]}" if i == 0 else f"{names[1]}_{side}"
+    return out
+
+
+MIXAMO = _names("mixamo")
+UNREAL = _names("unreal")
+#: a finger bone of each naming (for the kept-finger-animation checks)
+FINGER = {"mixamo": "mixamorig:LeftHandThumb1", "unreal": "thumb_01_l", "metarig": "f_index.01.L"}
+#: the bones that deform a Rigify-generated rig's hands and feet
+RIGIFY_DEFORM = {"left_hand": "DEF-hand.L", "right_hand": "DEF-hand.R",
+                 "left_foot": "DEF-foot.L", "right_foot": "DEF-foot.R"}
+
+
+# --- the metarig ---------------------------------------------------------------------------------
+
+def metarig_blocking(bpy, ob):
+    """The metarig's blocking (``test_addon_metarig.key_user_action``); returns the user's action."""
+    bpy.context.view_layer.objects.active = ob
+    return key_user_action(bpy, ob)
+
+
+def metarig_turned(bpy, ob, *, degrees=90.0, location=(2.0, -1.0, 0.0)):
+    """The metarig turned ``degrees`` about the vertical and moved to ``location``, then blocked."""
+    ob.rotation_mode = 'XYZ'
+    ob.rotation_euler = (0.0, 0.0, math.radians(degrees))
+    ob.location = location
+    bpy.context.view_layer.update()
+    metarig_blocking(bpy, ob)
+    return ob
+
+
+def metarig_cm_scene(bpy, ob):
+    """The metarig ×100 (scale applied: bones in centimetres) in a scene whose unit scale is 0.01
+    (``test_addon_reach.to_centimetres``), then blocked."""
+    to_centimetres(bpy, ob)
+    metarig_blocking(bpy, ob)
+    return ob
+
+
+def remove_face(bpy, ob):
+    """Remove the metarig's face (``face`` and every bone under it): Rigify's face rig takes ~4.8 s of a
+    ~5 s generate and has nothing to do with the hands and feet."""
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode='EDIT')
+    bones = ob.data.edit_bones
+    if "face" in bones:
+        for b in [bones["face"], *bones["face"].children_recursive]:
+            bones.remove(b)
+    bpy.ops.object.mode_set(mode='OBJECT')
+
+
+def rigify_generated(bpy, metarig, *, ik: bool):
+    """The Rigify rig generated from the metarig (face removed first), active, with a blocking on its
+    controls at frames 1, 15 and 30 (torso, chest, FK forearms, IK hands).
+
+    ``ik``: the arms and legs on IK (``IK_FK`` = 0.0 on ``upper_arm_parent.*`` / ``thigh_parent.*``),
+    else on FK (1.0). Rigify's convention (``rigs/limbs/limb_rigs.py``, ``rig_org_bone``): each ORG bone
+    copies the FK control, then the IK chain with influence ``1 - IK_FK``, so 0.0 is IK and 1.0 FK; the
+    generated default is 0.0.
+    """
+    remove_face(bpy, metarig)
+    bpy.context.view_layer.objects.active = metarig
+    before = set(bpy.data.objects)
+    assert bpy.ops.pose.rigify_generate() == {'FINISHED'}
+    rig = next(o for o in bpy.data.objects if o not in before and o.type == 'ARMATURE')
+    metarig.hide_set(True)
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    bpy.context.view_layer.objects.active = rig
+    rig.select_set(True)
+    value = 0.0 if ik else 1.0
+    for bone in ("upper_arm_parent.L", "upper_arm_parent.R", "thigh_parent.L", "thigh_parent.R"):
+        rig.pose.bones[bone]["IK_FK"] = value
+    poses = {1: {"forearm_fk.L": 0.5, "forearm_fk.R": 0.5},
+             15: {"chest": 0.35, "forearm_fk.L": 0.9, "forearm_fk.R": 0.9},
+             30: {"chest": 0.15, "forearm_fk.L": 0.6, "forearm_fk.R": 0.7}}
+    for frame, pose in poses.items():
+        for name in ("torso", "chest", "forearm_fk.L", "forearm_fk.R", "hand_ik.L", "hand_ik.R"):
+            pb = rig.pose.bones[name]
+            pb.rotation_mode = 'QUATERNION'
+            pb.rotation_quaternion = (math.cos(pose.get(name, 0.0) / 2), math.sin(pose.get(name, 0.0) / 2), 0, 0)
+            pb.keyframe_insert("rotation_quaternion", frame=frame)
+            pb.keyframe_insert("location", frame=frame)
+    rig.animation_data.action.name = "UserAction"
+    bpy.context.view_layer.update()
+    return rig
+
+
+# --- rigs made from a CMU BVH --------------------------------------------------------------------
+
+def import_bvh(bpy, path, scale=UNIT):
+    """A BVH through Blender's importer (as ``test_addon_bvh``); the new armature, active."""
+    before = set(bpy.data.objects)
+    assert bpy.ops.import_anim.bvh(filepath=str(path), global_scale=scale, rotate_mode='NATIVE',
+                                   axis_forward='-Z', axis_up='Y') == {'FINISHED'}
+    ob = next(o for o in bpy.data.objects if o not in before and o.type == 'ARMATURE')
+    bpy.context.view_layer.objects.active = ob
+    return ob
+
+
+def record_world_pose(bpy, ob, frames) -> dict:
+    """frame -> bone -> (world rotation (Quaternion), world head (Vector)), evaluated after frame_set."""
+    scene = bpy.context.scene
+    out = {}
+    for f in frames:
+        scene.frame_set(f)
+        ev = ob.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        world = ev.matrix_world
+        rot = world.to_quaternion()
+        out[f] = {pb.name: ((rot @ pb.matrix.to_quaternion()).normalized(), world @ pb.head)
+                  for pb in ev.pose.bones}
+    return out
+
+
+def _edit(bpy, ob, fn):
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode='EDIT')
+    try:
+        fn(ob.data.edit_bones)
+    finally:
+        bpy.ops.object.mode_set(mode='OBJECT')
+
+
+def key_world_pose(bpy, ob, recorded: dict, *, mover: str, world_scale: float = 1.0):
+    """Key, at each recorded frame, the pose that gives every recorded bone its recorded world rotation
+    (and ``mover``, the bone carrying the root motion, its world head × ``world_scale``); bones with no
+    record stay at rest. Bases are computed from the rest matrices (no depsgraph round trips); only
+    ``mover`` gets a location. Rotations are keyed in each bone's own rotation mode."""
+    from mathutils import Matrix
+
+    world = ob.matrix_world
+    obj_rot = world.to_quaternion()
+    obj_inv = world.inverted()
+    scene = bpy.context.scene
+    order = sorted(ob.data.bones, key=lambda b: len(b.parent_recursive))
+    previous: dict = {}
+    for f, bones in recorded.items():
+        target = {}  # bone -> armature-space pose matrix (orthonormal)
+        for b in order:  # parents before children
+            if b.name in bones:
+                rot, head = bones[b.name]
+                m = (obj_rot.inverted() @ rot).to_matrix().to_4x4()
+                m.translation = obj_inv @ (head * world_scale)
+            else:
+                m = (target[b.parent.name] @ b.parent.matrix_local.inverted() @ b.matrix_local
+                     if b.parent else b.matrix_local.copy())
+            target[b.name] = m
+        for b in order:
+            rel = b.matrix_local if b.parent is None else b.parent.matrix_local.inverted() @ b.matrix_local
+            parent = Matrix.Identity(4) if b.parent is None else target[b.parent.name]
+            basis = rel.inverted() @ parent.inverted() @ target[b.name]
+            pb = ob.pose.bones[b.name]
+            pb.location = basis.translation if b.name == mover else (0.0, 0.0, 0.0)
+            pb.scale = (1.0, 1.0, 1.0)
+            q = basis.to_quaternion()
+            if pb.rotation_mode == 'QUATERNION':
+                if b.name in previous and previous[b.name].dot(q) < 0:
+                    q.negate()
+                pb.rotation_quaternion = q
+                path = "rotation_quaternion"
+            elif pb.rotation_mode == 'AXIS_ANGLE':
+                axis, angle = q.to_axis_angle()
+                pb.rotation_axis_angle = (angle, *axis)
+                path = "rotation_axis_angle"
+            else:
+                e = q.to_euler(pb.rotation_mode, previous[b.name].to_euler(pb.rotation_mode)) \
+                    if b.name in previous else q.to_euler(pb.rotation_mode)
+                pb.rotation_euler = e
+                path = "rotation_euler"
+            previous[b.name] = q
+            pb.keyframe_insert(path, frame=f)
+            if b.name == mover:
+                pb.keyframe_insert("location", frame=f)
+    scene.frame_set(next(iter(recorded)))
+
+
+def transform_bones(bones, matrix, names=None):
+    """Edit bones (all, or ``names`` and everything under them) transformed by ``matrix`` (4x4), roll
+    included. Connected children are released first: a connected child's head is its parent's tail, so
+    transforming one bone after the other would move it twice."""
+    if names is None:
+        chosen = list(bones)
+    else:
+        chosen = {b.name: b for n in names for b in (bones[n], *bones[n].children_recursive)}.values()
+    connected = [b for b in chosen if b.use_connect]
+    for b in connected:
+        b.use_connect = False
+    for b in chosen:
+        b.transform(matrix)
+    for b in connected:
+        b.use_connect = True
+
+
+def _a_pose(bones, upper_arms, angle):
+    """Turn each upper arm (and everything under it) ``angle`` down about the body's forward axis, around
+    the shoulder joint (the arm's head)."""
+    from mathutils import Matrix, Vector
+
+    for name in upper_arms:
+        arm = bones[name]
+        head = arm.head.copy()
+        axis = (arm.tail - arm.head).cross(Vector((0.0, 0.0, -1.0))).normalized()
+        transform_bones(bones, Matrix.Translation(head) @ Matrix.Rotation(angle, 4, axis)
+                        @ Matrix.Translation(-head), names=[name])
+
+
+def cmu_rig(bpy, shared_data, naming: str, variant: str = "m", *, name: str | None = None):
+    """A character from CMU 115_10 with ``naming`` ("mixamo", "unreal") bone names, blocked at CMU_FRAMES.
+
+    ``variant``:
+      ``"m"``     bones in metres, the object at identity;
+      ``"cm"``    bones in centimetres (edit bones ×100), the object scaled 0.01 (a metre scene);
+      ``"fbx"``   as FBX imports come: the object turned +90° about X, the bones counter-turned (Y up
+                  inside the object), so the character stands upright;
+      ``"root"``  a ``root`` bone at the origin as the pelvis' parent;
+      ``"apose"`` the arms turned 45° down from the BVH's T-pose in edit mode (an A-pose rest);
+      ``"cm_scene"`` bones in centimetres, the object at identity, the scene's unit scale 0.01.
+    """
+    from mathutils import Matrix
+
+    ob = import_bvh(bpy, shared_data / CHARACTER)
+    recorded = record_world_pose(bpy, ob, CMU_FRAMES)
+    action = ob.animation_data.action
+    ob.animation_data.action = None
+    bpy.data.actions.remove(action)
+    names = {"mixamo": MIXAMO, "unreal": UNREAL}[naming]
+    recorded = {f: {names[b]: v for b, v in bones.items() if b in names} for f, bones in recorded.items()}
+    world_scale = 1.0
+
+    def edit(bones):
+        for extra in CMU_EXTRA:
+            for child in bones[extra].children:
+                child.use_connect = False
+            bones.remove(bones[extra])  # its children go to its parent
+        if variant in ("cm", "cm_scene"):
+            transform_bones(bones, Matrix.Scale(100.0, 4))
+        elif variant == "fbx":
+            transform_bones(bones, Matrix.Rotation(math.radians(-90.0), 4, 'X'))
+        elif variant == "apose":
+            _a_pose(bones, ("LeftArm", "RightArm"), math.radians(45.0))
+        elif variant == "root":
+            root = bones.new("root")
+            root.head, root.tail, root.roll = (0.0, 0.0, 0.0), (0.0, 0.2, 0.0), 0.0
+            bones["Hips"].parent = root
+
+    _edit(bpy, ob, edit)
+    for b in ob.data.bones:
+        if b.name in names:
+            b.name = names[b.name]
+    if variant == "cm":
+        ob.scale = (0.01, 0.01, 0.01)
+    elif variant == "fbx":
+        ob.rotation_mode = 'XYZ'
+        ob.rotation_euler = (math.radians(90.0), 0.0, 0.0)
+    elif variant == "cm_scene":
+        bpy.context.scene.unit_settings.scale_length = 0.01
+        world_scale = 100.0
+    bpy.context.view_layer.update()
+    ob.name = ob.data.name = name or f"{naming}_{variant}"
+    key_world_pose(bpy, ob, recorded, mover=names["Hips"], world_scale=world_scale)
+    ob.animation_data.action.name = f"{ob.name}_blocking"
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    ob.select_set(True)
+    bpy.context.view_layer.objects.active = ob
+    return ob
+
+
+def key_finger(bpy, ob, bone: str, frames_angles: dict) -> dict:
+    """Key ``bone``'s rotation (about its own X) at each frame of ``frames_angles`` in the user's action;
+    returns frame -> the keyed basis rotation (3x3 Matrix)."""
+    from mathutils import Quaternion
+
+    pb = ob.pose.bones[bone]
+    out = {}
+    for f, angle in frames_angles.items():
+        q = Quaternion((1.0, 0.0, 0.0), angle)
+        if pb.rotation_mode == 'QUATERNION':
+            pb.rotation_quaternion = q
+            pb.keyframe_insert("rotation_quaternion", frame=f)
+        elif pb.rotation_mode == 'AXIS_ANGLE':
+            pb.rotation_axis_angle = (angle, 1.0, 0.0, 0.0)
+            pb.keyframe_insert("rotation_axis_angle", frame=f)
+        else:
+            pb.rotation_euler = q.to_euler(pb.rotation_mode)
+            pb.keyframe_insert("rotation_euler", frame=f)
+        out[f] = q.to_matrix()
+    return out

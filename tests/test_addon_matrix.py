@@ -1,0 +1,300 @@
+"""Issue 8's rig matrix: the whole add-on workflow on every kind of rig, measured on the deforming bones.
+
+Each cell runs the real operators (``bpy.ops.datapose.*``, no mocks): Auto Map
+-> Import Reference (CMU 115_02, pick up a box) -> Setup Targets -> Generate ->
+the left hand's empty dragged 10 cm (real) up at one keyframe, not keyed (the
+add-on keys a target dragged at a keyframe when it regenerates:
+``setup.persist_targets``) -> Regenerate. The rigs are built by
+``tests/rigs.py``: Rigify's human metarig (plain, turned 90° and moved, and
+×100 in a centimetre scene), rigs made from a CMU BVH with Mixamo names
+(metres; centimetre bones in an object scaled 0.01; FBX-like Y-up bones in an
+object turned +90° about X) and with Unreal names (a ``root`` bone; an A-pose
+rest), a Mixamo rig in centimetres in a centimetre scene, and Rigify-generated
+control rigs (FK and IK).
+
+What is checked, after Generate and after Regenerate, at every keyframe
+(``scene.frame_set``, then the evaluated depsgraph): the world head of the
+bone that DEFORMS the mesh for each hand/foot (the mapped bone itself on a
+plain rig; ``DEF-hand.L`` etc. on a Rigify-generated rig, whose mapped
+controls do not deform) is within 1 mm of its empty's evaluated world
+position. Millimetres are real: one Blender unit is ``scale_length`` metres,
+so a distance ``d`` in Blender units is ``d × scale_length × 1000`` mm and
+1 mm is ``0.001 / scale_length`` units. In the centimetre scene
+(``scale_length`` 0.01) 1 mm is 0.1 units and the 10 cm drag is 10 units;
+in a metre scene with a rig whose object is scaled 0.01 (the FBX habit) the
+world is still in metres (the scale is the object's, not the scene's), so
+1 mm is 0.001 units there.
+
+Each cell prints one table line (``pytest -s``; run without ``-n`` to see it)
+and the module prints the whole table at its end. The second test keeps the
+user's finger animation (issue 8 item 3, in progress: xfail until it lands).
+
+Speed: the defaults of every solver setting are kept (candidates, swivels,
+k-best). The metarig blocking has 3 keyframes, the CMU-made rigs 4; the
+Rigify rigs are generated from the metarig without its face (the face rig
+is ~4.8 s of a ~5 s generate and moves no hand or foot).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from . import rigs
+from .conftest import messages, run
+from .test_addon_reach import EXPECTED
+
+REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
+EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
+TOLERANCE_MM = 1.0
+DRAG_M = 0.10            # the drag, in real metres
+METARIG_FRAMES = (1, 15, 30)
+RIGIFY_XFAIL = pytest.mark.xfail(strict=False, reason="Rigify-generated rigs: issue 8 item 1, in progress")
+FINGER_XFAIL = pytest.mark.xfail(strict=False, reason="finger animation kept: issue 8 item 3, in progress")
+
+#: one line per cell run in this process: (cell, generate max mm, regenerate max mm, generate s, regenerate s)
+RESULTS: list[tuple] = []
+
+
+@dataclass(frozen=True)
+class Cell:
+    id: str
+    build: Callable          # (bpy, request, shared_data) -> the armature, active, blocked
+    frames: tuple            # the user's keyframes
+    drag_frame: int          # where the left hand's empty is dragged
+    naming: str = "metarig"  # the bone naming (for the expected mapping and the finger bone)
+    deform: dict | None = None  # effector -> deforming bone (None: the mapped bone)
+    marks: tuple = field(default=())
+
+
+def _metarig(bpy, request, shared_data):
+    ob = request.getfixturevalue("metarig")
+    rigs.metarig_blocking(bpy, ob)
+    return ob
+
+
+def _metarig_turned(bpy, request, shared_data):
+    return rigs.metarig_turned(bpy, request.getfixturevalue("metarig"))
+
+
+def _metarig_cm_scene(bpy, request, shared_data):
+    return rigs.metarig_cm_scene(bpy, request.getfixturevalue("metarig"))
+
+
+def _cmu(naming, variant):
+    def build(bpy, request, shared_data):
+        return rigs.cmu_rig(bpy, shared_data, naming, variant)
+    return build
+
+
+def _rigify(ik):
+    def build(bpy, request, shared_data):
+        return rigs.rigify_generated(bpy, request.getfixturevalue("metarig"), ik=ik)
+    return build
+
+
+CMU = {"frames": rigs.CMU_FRAMES, "drag_frame": rigs.CMU_FRAMES[1]}  # lowest reach: the hand goes 10 cm up
+META = {"frames": METARIG_FRAMES, "drag_frame": METARIG_FRAMES[1]}
+CELLS = (
+    Cell("metarig", _metarig, **META),
+    Cell("mixamo_m", _cmu("mixamo", "m"), naming="mixamo", **CMU),
+    Cell("mixamo_cm_obj_scaled", _cmu("mixamo", "cm"), naming="mixamo", **CMU),
+    Cell("mixamo_fbx_rotX90", _cmu("mixamo", "fbx"), naming="mixamo", **CMU),
+    Cell("unreal_root", _cmu("unreal", "root"), naming="unreal", **CMU),
+    Cell("unreal_apose", _cmu("unreal", "apose"), naming="unreal", **CMU),
+    Cell("metarig_turnedZ90_moved", _metarig_turned, **META),
+    Cell("cm_scene_metarig", _metarig_cm_scene, **META),
+    Cell("cm_scene_mixamo", _cmu("mixamo", "cm_scene"), naming="mixamo", **CMU),
+    Cell("rigify_fk", _rigify(False), deform=rigs.RIGIFY_DEFORM, marks=(RIGIFY_XFAIL,), **META),
+    Cell("rigify_ik", _rigify(True), deform=rigs.RIGIFY_DEFORM, marks=(RIGIFY_XFAIL,), **META),
+)
+
+
+def _params(extra=()):
+    return [pytest.param(c, id=c.id, marks=(*c.marks, *extra)) for c in CELLS]
+
+
+# --- measuring -----------------------------------------------------------------------------------
+
+def mm_per_unit(bpy) -> float:
+    """Real millimetres per Blender unit in this scene (its unit scale is metres per unit)."""
+    return bpy.context.scene.unit_settings.scale_length * 1000.0
+
+
+def deforming_bones(ob, cell: Cell) -> dict:
+    return dict(cell.deform) if cell.deform else {e: ob.datapose.mapping_dict()[e] for e in EFFECTORS}
+
+
+def misses_mm(bpy, ob, cell: Cell) -> dict:
+    """(frame, effector) -> real mm between the deforming bone's evaluated world head and its empty's
+    evaluated world position, at every keyframe."""
+    bones, props, scene = deforming_bones(ob, cell), ob.datapose, bpy.context.scene
+    out = {}
+    for k in props.keyframes:
+        scene.frame_set(k.frame)
+        dg = bpy.context.evaluated_depsgraph_get()
+        ev = ob.evaluated_get(dg)
+        for e, bone in bones.items():
+            head = np.array(ev.matrix_world @ ev.pose.bones[bone].head)
+            target = np.array(getattr(props, e).evaluated_get(dg).matrix_world.translation)
+            out[k.frame, e] = float(np.linalg.norm(head - target) * mm_per_unit(bpy))
+    return out
+
+
+def prepare(bpy, addon, cell: Cell, request, shared_data):
+    """Build the cell's rig, then Auto Map -> Import Reference -> Setup Targets (each must finish)."""
+    ob = cell.build(bpy, request, shared_data)
+    assert bpy.context.view_layer.objects.active == ob
+    result, reports = run(bpy.ops.datapose.auto_map, addon)
+    assert result == {'FINISHED'}, (result, reports)
+    if cell.naming in EXPECTED:
+        assert ob.datapose.mapping_dict() == EXPECTED[cell.naming]
+    result, reports = run(bpy.ops.datapose.import_reference, addon, filepath=str(shared_data / REFERENCE))
+    assert result == {'FINISHED'}, (result, reports)
+    assert bpy.context.view_layer.objects.active == ob
+    result, reports = run(bpy.ops.datapose.setup_targets, addon)
+    assert result == {'FINISHED'}, (result, reports)
+    assert [k.frame for k in ob.datapose.keyframes] == list(cell.frames)
+    return ob
+
+
+def timed(bpy, addon, op):
+    start = time.perf_counter()
+    result, reports = run(op, addon)
+    return result, reports, time.perf_counter() - start
+
+
+def drag_left_hand(bpy, ob, cell: Cell):
+    """The left hand's empty dragged 10 cm (real) up at the drag keyframe, not keyed; its new world
+    position (Blender units)."""
+    scene = bpy.context.scene
+    scene.frame_set(cell.drag_frame)
+    empty = ob.datapose.left_hand
+    empty.location.z += DRAG_M / scene.unit_settings.scale_length  # unparented: location is world
+    bpy.context.view_layer.update()
+    return np.array(empty.matrix_world.translation)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _table():
+    yield
+    if RESULTS:
+        print("\nrig matrix (this process): cell | generate max mm | regenerate max mm | generate s | "
+              "regenerate s")
+        for line in RESULTS:
+            print(_line(*line))
+
+
+def _line(cell, gen_mm, regen_mm, gen_s, regen_s) -> str:
+    def mm(v):
+        return "   n/a" if v is None else f"{v:9.4f}"
+
+    def s(v):
+        return "  n/a" if v is None else f"{v:6.2f}"
+
+    return f"{cell:26s} | {mm(gen_mm)} | {mm(regen_mm)} | {s(gen_s)} | {s(regen_s)}"
+
+
+# --- the matrix ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("cell", _params())
+def test_matrix_targets_met_on_the_deforming_bones(bpy, addon, shared_data, request, record_property, cell):
+    ob = prepare(bpy, addon, cell, request, shared_data)
+    gen_mm = regen_mm = gen_s = regen_s = None
+    try:
+        result, reports, gen_s = timed(bpy, addon, bpy.ops.datapose.generate)
+        assert result == {'FINISHED'}, (result, reports)
+        assert ob.animation_data.action.name == f"{ob.name}_DataPose"
+        generated = misses_mm(bpy, ob, cell)
+        gen_mm = max(generated.values())
+        assert gen_mm < TOLERANCE_MM, generated
+        assert not messages(reports, "WARNING"), reports
+
+        dragged = drag_left_hand(bpy, ob, cell)
+        result, reports, regen_s = timed(bpy, addon, bpy.ops.datapose.regenerate)
+        assert result == {'FINISHED'}, (result, reports)
+        assert any("regenerated 1 moved target" in m for m in messages(reports, "INFO")), reports
+        regenerated = misses_mm(bpy, ob, cell)
+        regen_mm = max(regenerated.values())
+        # the drag is kept (keyed by regenerate), so the hand was measured against the dragged target
+        bpy.context.scene.frame_set(cell.drag_frame)
+        np.testing.assert_allclose(np.array(ob.datapose.left_hand.matrix_world.translation), dragged,
+                                   atol=1e-6 / bpy.context.scene.unit_settings.scale_length)
+        assert regen_mm < TOLERANCE_MM, regenerated
+        assert not messages(reports, "WARNING"), reports
+    finally:
+        RESULTS.append((cell.id, gen_mm, regen_mm, gen_s, regen_s))
+        record_property("generate_max_mm", gen_mm)
+        record_property("regenerate_max_mm", regen_mm)
+        record_property("generate_s", gen_s)
+        record_property("regenerate_s", regen_s)
+        print("\n" + _line(*RESULTS[-1]))
+
+
+# --- the user's finger animation is kept ---------------------------------------------------------
+
+@pytest.mark.parametrize("cell", _params(extra=(FINGER_XFAIL,)))
+def test_matrix_keeps_the_users_finger_animation(bpy, addon, shared_data, request, cell):
+    """A finger bone keyed at two keyframes of the user's action keeps that rotation after Generate and
+    after Regenerate (compared as the evaluated basis rotation, 1e-5)."""
+    ob = cell.build(bpy, request, shared_data)
+    finger = rigs.FINGER[cell.naming]
+    keyed = rigs.key_finger(bpy, ob, finger, {cell.frames[0]: 0.3, cell.frames[1]: 0.6})
+    assert bpy.context.view_layer.objects.active == ob
+    assert run(bpy.ops.datapose.auto_map, addon)[0] == {'FINISHED'}
+    assert run(bpy.ops.datapose.import_reference, addon, filepath=str(shared_data / REFERENCE))[0] == {'FINISHED'}
+    assert run(bpy.ops.datapose.setup_targets, addon)[0] == {'FINISHED'}
+    assert [k.frame for k in ob.datapose.keyframes] == list(cell.frames)
+
+    def finger_rotations():
+        out = {}
+        for f in keyed:
+            bpy.context.scene.frame_set(f)
+            ev = ob.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            out[f] = np.array(ev.pose.bones[finger].matrix_basis.to_3x3())
+        return out
+
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, (result, reports)
+    for f, got in finger_rotations().items():
+        np.testing.assert_allclose(got, np.array(keyed[f]), atol=1e-5, err_msg=f"{finger} after generate, {f}")
+    drag_left_hand(bpy, ob, cell)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, (result, reports)
+    for f, got in finger_rotations().items():
+        np.testing.assert_allclose(got, np.array(keyed[f]), atol=1e-5, err_msg=f"{finger} after regenerate, {f}")
+
+
+# --- the rig builders ----------------------------------------------------------------------------
+
+def test_cmu_rig_variants_are_posed_alike_in_the_world(bpy, shared_data):
+    """Every CMU-made variant (units, object transform, root bone, A-pose rest, names) has its bones where
+    the metre Mixamo rig has them, at every keyframe: the cells differ only in how the rig is built."""
+    def world_heads(naming, variant):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        ob = rigs.cmu_rig(bpy, shared_data, naming, variant)
+        cmu = {v: k for k, v in (rigs.MIXAMO if naming == "mixamo" else rigs.UNREAL).items()}
+        metres = bpy.context.scene.unit_settings.scale_length
+        out = {}
+        for f in rigs.CMU_FRAMES:
+            bpy.context.scene.frame_set(f)
+            ev = ob.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            for pb in ev.pose.bones:
+                if pb.name in cmu:
+                    out[f, cmu[pb.name], "head"] = np.array(ev.matrix_world @ pb.head) * metres
+                    out[f, cmu[pb.name], "tail"] = np.array(ev.matrix_world @ pb.tail) * metres
+        return out
+
+    base = world_heads("mixamo", "m")
+    assert len(base) == len(rigs.CMU_FRAMES) * 2 * (31 - len(rigs.CMU_EXTRA))
+    for naming, variant in (("mixamo", "cm"), ("mixamo", "fbx"), ("mixamo", "cm_scene"), ("unreal", "m"),
+                            ("unreal", "root"), ("unreal", "apose")):
+        other = world_heads(naming, variant)
+        assert other.keys() == base.keys()
+        worst = max(float(np.linalg.norm(other[k] - base[k])) for k in base) * 1000
+        print(f"{naming}_{variant}: bones at most {worst:.4f} mm from mixamo_m's")
+        assert worst < 0.05, (naming, variant, worst)
