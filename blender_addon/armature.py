@@ -38,6 +38,8 @@ BLENDER_TO_CORE = np.array([[1.0, 0.0, 0.0],
                             [0.0, -1.0, 0.0]])
 
 END_SUFFIX = "_End"
+#: prefix of a Rigify-generated rig's original (metarig) bones
+ORG_PREFIX = "ORG-"
 
 
 def armature_world_to_core(value) -> np.ndarray:
@@ -63,14 +65,50 @@ def _rotation_part(m3: np.ndarray) -> np.ndarray:
     return r
 
 
-def skeleton_from_armature(armature_object, *, use_deform_only: bool = False) -> Skeleton:
+def body_bones(armature_object) -> set[str] | None:
+    """The bones the body model is built from: every bone (None), or, on a Rigify-generated rig
+    (``data["rig_id"]`` and ``ORG-`` bones), its ``ORG-`` chain.
+
+    A generated rig's ORG bones are the metarig's bones, one per body segment,
+    and follow the controls the animator keys; its DEF bones (which deform the
+    mesh) copy them, split into twist segments; its MCH bones are machinery.
+    """
+    arm = armature_object.data
+    if "rig_id" not in arm:
+        return None
+    org = {b.name for b in arm.bones if b.name.startswith(ORG_PREFIX)}
+    return org or None
+
+
+def _point_key(p, step: float) -> tuple:
+    """A rest position rounded to ``step`` (points that coincide compare equal)."""
+    return tuple(round(float(c) / step) for c in p)
+
+
+def _is_descendant(bone, ancestor) -> bool:
+    p = bone.parent
+    while p is not None:
+        if p == ancestor:
+            return True
+        p = p.parent
+    return False
+
+
+def skeleton_from_armature(armature_object, *, use_deform_only: bool = False,
+                           bones: set[str] | None | str = "body") -> Skeleton:
     """Build the rest skeleton of a Blender armature object in core Y-up world space.
 
     Args:
         armature_object: a ``bpy.types.Object`` whose ``data`` is an Armature.
-        use_deform_only: keep only bones with ``use_deform``; a kept bone's
-            parent is then its nearest kept ancestor, and a kept bone with no
-            kept descendants counts as a leaf (gets an end site).
+        use_deform_only: keep only bones with ``use_deform``.
+        bones: keep only these bones; None: all; "body" (default): :func:`body_bones`
+            (all, or a Rigify-generated rig's ORG chain).
+
+    When bones are left out, a kept bone's parent is its nearest kept
+    ancestor; if it has none (control bones interleave a generated rig's
+    chain), the kept bone whose tail is at its head (a chain continued
+    through other bones), else none. A kept bone with no kept descendants
+    counts as a leaf (gets an end site).
 
     Returns:
         The Skeleton; joint names equal bone names (plus ``<leaf>_End``).
@@ -86,15 +124,26 @@ def skeleton_from_armature(armature_object, *, use_deform_only: bool = False) ->
         p = world[:3, :3] @ np.asarray(p_local, dtype=float) + world[:3, 3]
         return BLENDER_TO_CORE @ p
 
-    bones = [b for b in arm.bones if b.use_deform or not use_deform_only]
+    if bones == "body":
+        bones = body_bones(armature_object)
+    bones = [b for b in arm.bones if (b.use_deform or not use_deform_only) and (bones is None or b.name in bones)]
     kept = {b.name for b in bones}
     if use_deform_only and not bones:
         raise ValueError(f"armature {armature_object.name!r} has no deform bones")
+    # rounded tail position -> kept bone (chains continued through left-out bones); 1e-4 of a bone
+    step = max(float(np.median([b.length for b in bones])) if bones else 1.0, 1e-9) * 1e-4
+    tails = {}
+    for b in bones:
+        tails.setdefault(_point_key(b.tail_local, step), b)
 
     def kept_parent(b):
         p = b.parent
         while p is not None and p.name not in kept:
             p = p.parent
+        if p is None and b.parent is not None:
+            p = tails.get(_point_key(b.head_local, step))
+            if p is not None and (p == b or _is_descendant(p, b)):
+                p = None
         return p
 
     children: dict[str | None, list] = {}

@@ -2,13 +2,18 @@
 
 Contract: writes only actions DataPose made (marked ``convert.GENERATED_KEY``)
 and the armature's DataPose result properties; the user's own action is
-remembered before the first bake so ``restore_action`` puts it back.
+remembered before the first bake so ``restore_action`` puts it back. The
+user's animation on channels DataPose does not write (fingers, face, props,
+custom properties, a driven bone's scale) is copied from that action into
+the baked one, unchanged, at every bake: a regenerate takes them afresh from
+the user's action (so an edit there is picked up, and an edit of those
+curves in the baked action is not kept).
 """
 
 from __future__ import annotations
 
 from ..core.pipeline import Result
-from . import convert
+from . import controls, convert
 from .problem import DataPoseError, Problem, no_report, require_armature
 
 
@@ -24,12 +29,22 @@ def _remember_original(obj) -> None:
     props.has_original = True
 
 
+def _original_fcurves(props) -> list:
+    """The F-curves of the remembered user action that animated the armature (its slot's on 4.4+)."""
+    action = props.original_action
+    slot = convert.find_slot(action, props.original_slot)
+    if action is None or (slot is None and convert.is_slotted(action)):
+        return []  # no action, or a slotted one whose slot is gone (it animated nothing)
+    return convert.action_fcurves(action, slot)
+
+
 def bake(context, obj, problem: Problem, result: Result) -> object:
     """Bake a result into ``<armature>_DataPose`` (rebuilt in place when it exists) and store the summary.
 
     A target the whole body cannot reach is baked at the closest reach: its
     keyframe's ``out_of_reach`` names it with the miss (the panel shows it in
-    red) and the result's warnings say so.
+    red) and the result's warnings say so. The user's other animation is
+    kept (see the module docstring).
     """
     import bpy
 
@@ -44,8 +59,9 @@ def bake(context, obj, problem: Problem, result: Result) -> object:
     action = props.result_action or bpy.data.actions.get(name)
     if action is not None and (not action.get(convert.GENERATED_KEY) or action == props.original_action):
         action = None  # never rebuild an action DataPose did not make
-    action = convert.bake_action(obj, problem.model, q, bake_frames, name=name,
-                                 interpolation=ipo, action=action)
+    channels, properties = controls.control_channels(context.view_layer, obj, problem.model, q) or (None, None)
+    action = convert.bake_action(obj, problem.model, q, bake_frames, name=name, interpolation=ipo, action=action,
+                                 keep=_original_fcurves(props), channels=channels, properties=properties)
     props.result_action = action
     entries = result.report["keyframes"]
     for k, entry in zip(props.keyframes, entries, strict=True):
@@ -66,9 +82,8 @@ def restore_action(obj, *, report=no_report) -> None:
         raise DataPoseError(f"{obj.name}: nothing to restore (DataPose has not baked an action yet)")
     adt = obj.animation_data or obj.animation_data_create()
     adt.action = props.original_action
-    if props.original_action is not None and hasattr(adt, "action_slot"):
-        slot = next((s for s in props.original_action.slots if s.identifier == props.original_slot), None)
-        if slot is not None:
-            adt.action_slot = slot
+    slot = convert.find_slot(props.original_action, props.original_slot)
+    if slot is not None:
+        adt.action_slot = slot
     report("INFO", f"{obj.name}: restored action "
                    + (props.original_action.name if props.original_action else "(none)"))

@@ -57,6 +57,13 @@ def action_fcurves(action, slot=None) -> list:
     return out
 
 
+def find_slot(action, identifier: str):
+    """The slot of ``action`` whose identifier is ``identifier``; None on a flat action or when it is gone."""
+    if action is None or not is_slotted(action):
+        return None
+    return next((s for s in action.slots if s.identifier == identifier), None)
+
+
 def object_fcurves(obj) -> list:
     """The F-curves animating ``obj`` (its action, its assigned slot on 4.4+)."""
     adt = getattr(obj, "animation_data", None)
@@ -371,8 +378,63 @@ def _new_fcurve_factory(action, armature_object):
     return (lambda path, index, group: action.fcurves.new(path, index=index, action_group=group)), None
 
 
+_FOREACH_DTYPE = {"FLOAT": np.float32, "INT": np.int32, "ENUM": np.int32, "BOOLEAN": bool}
+
+
+def _plain_properties(struct, skip=()) -> list:
+    """Writable number, enum and string RNA properties of ``struct`` (no pointers or collections)."""
+    return [p for p in struct.bl_rna.properties
+            if not p.is_readonly and p.type in (*_FOREACH_DTYPE, "STRING") and p.identifier not in skip]
+
+
+def _copy_properties(src, dst, skip=()) -> None:
+    for p in _plain_properties(src, skip):
+        setattr(dst, p.identifier, getattr(src, p.identifier))
+
+
+def _copy_points(src, dst) -> None:
+    """Copy every plain property of the points of collection ``src`` onto those of ``dst`` (as many), in bulk.
+
+    Bulk (``foreach_set``) runs no RNA update: keyframe handles are not
+    recalculated, and an envelope point is not passed to the modifier update
+    that crashes Blender when a point's ``min``/``max`` is set one at a time.
+    """
+    for p in _plain_properties(src[0], skip=("co_ui",)):
+        buf = np.empty(len(src) * max(getattr(p, "array_length", 0), 1), dtype=_FOREACH_DTYPE[p.type])
+        src.foreach_get(p.identifier, buf)
+        dst.foreach_set(p.identifier, buf)
+
+
+def _copy_fcurve(src, new_fcurve) -> None:
+    """Copy F-curve ``src`` through ``new_fcurve`` (a :func:`_new_fcurve_factory` function), unchanged:
+    every keyframe point with its handles, handle types, interpolation and easing, the curve's settings
+    (extrapolation, mute, colour...), its group and its modifiers. Sampled points (a curve baked to
+    samples) are sampled again from keys at the same frames.
+    """
+    dst = new_fcurve(src.data_path, src.array_index, src.group.name if src.group else "")
+    _copy_properties(src, dst, skip=("data_path", "array_index"))
+    points, samples = src.keyframe_points, src.sampled_points
+    if len(points):
+        dst.keyframe_points.add(len(points))
+        _copy_points(points, dst.keyframe_points)
+    elif len(samples):
+        co = np.empty(2 * len(samples), dtype=np.float32)
+        samples.foreach_get("co", co)
+        dst.keyframe_points.add(len(samples))
+        dst.keyframe_points.foreach_set("co", co)
+        dst.convert_to_samples(int(np.rint(co[0])), int(np.rint(co[-2])) + 1)  # samples [start, end)
+    for mod in src.modifiers:
+        new = dst.modifiers.new(mod.type)
+        _copy_properties(mod, new)
+        if getattr(mod, "control_points", None):  # an envelope's
+            for point in mod.control_points:
+                new.control_points.add(point.frame)
+            _copy_points(mod.control_points, new.control_points)
+
+
 def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, name: str | None = None,
-                interpolation: str = "BEZIER", action=None, assign: bool = True):
+                interpolation: str = "BEZIER", action=None, assign: bool = True, keep=(), channels=None,
+                properties=None):
     """Bake model poses ``q`` (N, D) at ``frames`` (N,) into an action on ``armature_object``.
 
     Args:
@@ -381,9 +443,20 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
         action: an action made by DataPose before to rebuild in place (its
             F-curves are replaced); a new action is made when None.
         assign: make it the armature's active action (and slot).
+        channels: bone -> ``{"rotation": (N, 3, 3), "location": (N, 3) or None}`` basis
+            values to key instead of the model's bones (``controls.control_channels``: a
+            generated rig's controls); default :func:`pose_channels` of ``q``.
+        properties: data path -> (N,) values of custom properties to key (e.g. IK/FK switches).
+        keep: F-curves (the user's action's) to copy into the action unchanged
+            and whole (see :func:`_copy_fcurve`), except those of a channel
+            (data_path, array_index) the bake writes. They must not belong to
+            ``action`` itself, which is cleared first.
 
     Every driven bone (:func:`driven_bones`) gets its rotation in its own
-    rotation mode; the root-motion bone also gets its location. Returns the action.
+    rotation mode; the root-motion bone also gets its location. Every other
+    channel in ``keep`` (fingers, face, custom properties, a driven bone's
+    scale or a rotation channel of another rotation mode) is copied. Returns
+    the action.
     """
     import bpy
 
@@ -391,12 +464,18 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
     q = np.atleast_2d(q)
     if len(frames) != len(q):
         raise ValueError(f"{len(q)} poses for {len(frames)} frames")
+    keep = list(keep)
+    if action is not None and any(fc.id_data == action for fc in keep):
+        raise ValueError(f"cannot keep F-curves of {action.name!r} while rebuilding it")
     if action is None:
         action = bpy.data.actions.new(name or f"{armature_object.name}_DataPose")
     action[GENERATED_KEY] = True
     new_fcurve, slot = _new_fcurve_factory(action, armature_object)
     ipo = _INTERPOLATION[interpolation]
-    for bone, ch in pose_channels(model, q, armature_object).items():
+    written = set()
+    if channels is None:
+        channels = pose_channels(model, q, armature_object)
+    for bone, ch in channels.items():
         pb = armature_object.pose.bones[bone]
         esc = bpy.utils.escape_identifier(bone)
         mode = pb.rotation_mode
@@ -412,6 +491,17 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
                 kp.foreach_set("co", np.column_stack([frames, values[:, i]]).ravel())
                 kp.foreach_set("interpolation", [ipo] * len(frames))
                 fc.update()
+                written.add((path, i))
+    for path, values in (properties or {}).items():
+        fc = new_fcurve(path, 0, "DataPose")
+        fc.keyframe_points.add(len(frames))
+        fc.keyframe_points.foreach_set("co", np.column_stack([frames, values]).ravel())
+        fc.update()
+        written.add((path, 0))
+    for fc in keep:
+        if (fc.data_path, fc.array_index) not in written:
+            _copy_fcurve(fc, new_fcurve)
+            written.add((fc.data_path, fc.array_index))
     if assign:
         adt = armature_object.animation_data or armature_object.animation_data_create()
         adt.action = action
@@ -428,7 +518,7 @@ def world_heads(armature_object) -> dict[str, np.ndarray]:
 
 __all__ = [
     "END_SUFFIX", "GENERATED_KEY", "action_fcurves", "action_key_frames", "bake_action", "character_model",
-    "driven_bones", "effector_world_positions", "empty_world_position", "fcurve_values",
+    "driven_bones", "effector_world_positions", "empty_world_position", "fcurve_values", "find_slot",
     "keyframes_from_empties", "motion_from_armature", "object_fcurves", "pose_channels", "rotation_values",
     "translation_bone", "world_heads",
 ]

@@ -43,9 +43,9 @@ def _live_timer():
                 result = solver.regenerate(context, obj, report=lambda level, msg: REPORTS.append((level, msg)))
                 if result is not None:
                     _undo_push("DataPose Live")
-            except (DataPoseError, MappingError, ValueError) as e:
+            except (DataPoseError, MappingError) as e:
                 REPORTS.append(('ERROR', str(e)))
-                obj.datapose.status = str(e)
+                obj.datapose.mark_failed(str(e))
     finally:
         _busy = False
     # returning None: the timer does not repeat

@@ -1,7 +1,9 @@
-"""Reads an armature's DataPose setup into a core problem; changes nothing in the scene.
+"""Reads an armature's DataPose setup into a core problem; changes nothing but a dragged target's key.
 
 Contract: every function here only reads (the mapping, the body model, the
-reference motion, the targets and the options) and raises
+reference motion, the targets and the options), except that a target
+empty dragged at the current keyframe is keyed there first (as auto-key
+would; ``convert.key_moved_empties``), and raises
 :class:`DataPoseError`, whose message is meant for the user, on bad input.
 The body model and the retargeted reference are cached on what they are
 computed from; :class:`Problem`'s ``fingerprint`` says when a cached solver
@@ -38,6 +40,7 @@ class Problem:
     """Everything a generate needs, read from the armature's DataPose properties."""
 
     model: BodyModel
+    mapping: dict
     keyframes: list
     reference_q: np.ndarray | None
     reference_start: int
@@ -176,6 +179,7 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     if missing:
         raise DataPoseError("missing target empt" + ("ies" if len(missing) > 1 else "y") + " for "
                             + ", ".join(missing) + ": run Setup Targets or pick an empty for each")
+    convert.key_moved_empties(props.empties().values(), frames, scene=scene)  # a drag survives the frame_sets below
     reference_q, start = None, 0
     if props.use_mu if use_reference is None else use_reference:
         if props.reference is None:
@@ -197,4 +201,4 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     fingerprint = (tuple(sorted(mapping.items())), _character_key(obj),
                    None if reference_q is None else _reference_key(props.reference), options,
                    tuple(frames), tuple(refs))
-    return Problem(model, keys, reference_q, start, options, fingerprint)
+    return Problem(model, mapping, keys, reference_q, start, options, fingerprint)

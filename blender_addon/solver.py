@@ -18,8 +18,11 @@ import numpy as np
 from ..core.pipeline import Generator, Result
 from ..core.reference import suggest_reference_frames as core_suggest
 from .bake import bake
+from .controls import constraint_cause, deforming_bone, measure_keyframes
 from .problem import DataPoseError, Problem, no_report, read_problem, require_armature
-from .setup import persist_targets
+
+#: mm: how much further from its target than the core's pose a deforming bone may be before it is reported
+RIG_TOLERANCE_MM = 1.0
 
 
 @dataclass
@@ -55,19 +58,38 @@ def generate(context, obj, *, report=no_report, progress=None) -> Result:
 
 def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result: Result, start: float,
                     report, status) -> None:
-    """The end of a (re)generate: key the dragged targets, bake, show the best alternatives, cache the
+    """The end of a (re)generate: bake, measure the rig, reset the alternatives shown, cache the
     solver, and store and report the time (``status(ms)`` -> the status text)."""
-    persist_targets(obj, context.scene)
     bake(context, obj, problem, result)
+    measured = _measure(context, obj, problem, result, report)
     for k in obj.datapose.keyframes:
         k.candidate, k.candidate_count = 0, 0
     CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem)
     ms = (time.perf_counter() - start) * 1000
     obj.datapose.last_time_ms = ms
-    obj.datapose.status = status(ms) + _reach_note(result)
-    report("INFO", f"{obj.name}: {obj.datapose.status}, max effector error "
-                   f"{result.report['max_effector_error_mm']:.3f} mm")
+    obj.datapose.status, obj.datapose.stale = status(ms) + _reach_note(result), False
+    report("INFO", f"{obj.name}: {obj.datapose.status}, max effector error {measured:.3f} mm "
+                   "(measured on the deforming bones)")
     _report_reach(obj, result, report)
+
+
+def _measure(context, obj, problem: Problem, result: Result, report) -> float:
+    """Measure the baked rig (``controls.measure_keyframes``): each keyframe's error becomes what the
+    deforming bones really do; a bone the rig keeps more than ``RIG_TOLERANCE_MM`` off the core's
+    pose is reported with what may cause it. Returns the largest error (mm)."""
+    measured = measure_keyframes(context.scene, context.view_layer, obj, problem.mapping, problem.keyframes,
+                                 metres_per_unit=problem.options.metres_per_unit)
+    for k, rig, entry in zip(obj.datapose.keyframes, measured, result.report["keyframes"], strict=True):
+        k.error_mm = max(rig.values(), default=0.0)
+        for e, mm in rig.items():
+            core = entry["effector_error_mm"][e]
+            if mm > core + RIG_TOLERANCE_MM:
+                bone = deforming_bone(obj, problem.mapping[e])
+                report("WARNING", f"{obj.name}: keyframe {k.frame}: {bone} ({e}) is {mm:.2f} mm from its target "
+                                  f"while the pose baked reaches it within {core:.2f} mm: the rig moves it "
+                                  f"({constraint_cause(obj, bone)})")
+    obj.datapose.max_error_mm = max((k.error_mm for k in obj.datapose.keyframes), default=0.0)
+    return obj.datapose.max_error_mm
 
 
 def _reach_note(result: Result) -> str:
@@ -140,6 +162,7 @@ def choose_candidate(context, obj, *, step: int = 1, report=no_report) -> int:
     index = (keys[t].candidate + step) % count
     result = generator.alternative(t, index, obj.datapose.k_best)  # refined and interpolated
     bake(context, obj, entry.problem, result)
+    _measure(context, obj, entry.problem, result, report)
     for i, k in enumerate(keys):
         k.candidate, k.candidate_count = (index, count) if i == t else (0, 0)
     obj.datapose.status = f"keyframe {keys[t].frame}: alternative {index + 1} of {count}" + _reach_note(result)

@@ -90,8 +90,15 @@ def test_generate_on_a_cmu_character(bpy, addon, character, shared_data):
             assert mode == 'ZYX'  # the BVH channel order, kept
             assert {(f'pose.bones["{bone}"].rotation_euler', i) for i in range(3)} <= paths
     assert {('pose.bones["Hips"].location', i) for i in range(3)} <= paths
+    from datapose.blender_addon.problem import cached_model
+
+    driven = set(convert.driven_bones(cached_model(ob)[1]))
     for fc in convert.action_fcurves(action):
-        assert [round(k.co[0]) for k in fc.keyframe_points] == [f + 1 for f in DEV_FRAMES]
+        keys = [round(k.co[0]) for k in fc.keyframe_points]
+        if fc.data_path.split('"')[1] in driven:  # baked at the keyframes
+            assert keys == [f + 1 for f in DEV_FRAMES]
+        else:  # the user's other animation (fingers, ...), kept unchanged
+            assert np.array_equal(before[(fc.data_path, fc.array_index)][:, 0], [k.co[0] for k in fc.keyframe_points])
     misses = misses_mm(bpy, ob)
     print("CMU character effector misses (mm): max", round(max(misses.values()), 4))
     assert max(misses.values()) < 1.0, misses

@@ -27,7 +27,7 @@ world is still in metres (the scale is the object's, not the scene's), so
 
 Each cell prints one table line (``pytest -s``; run without ``-n`` to see it)
 and the module prints the whole table at its end. The second test keeps the
-user's finger animation (issue 8 item 3, in progress: xfail until it lands).
+user's finger animation.
 
 Speed: the defaults of every solver setting are kept (candidates, swivels,
 k-best). The metarig blocking has 3 keyframes, the CMU-made rigs 4; the
@@ -53,8 +53,6 @@ EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
 TOLERANCE_MM = 1.0
 DRAG_M = 0.10            # the drag, in real metres
 METARIG_FRAMES = (1, 15, 30)
-RIGIFY_XFAIL = pytest.mark.xfail(strict=False, reason="Rigify-generated rigs: issue 8 item 1, in progress")
-FINGER_XFAIL = pytest.mark.xfail(strict=False, reason="finger animation kept: issue 8 item 3, in progress")
 
 #: one line per cell run in this process: (cell, generate max mm, regenerate max mm, generate s, regenerate s)
 RESULTS: list[tuple] = []
@@ -109,8 +107,8 @@ CELLS = (
     Cell("metarig_turnedZ90_moved", _metarig_turned, **META),
     Cell("cm_scene_metarig", _metarig_cm_scene, **META),
     Cell("cm_scene_mixamo", _cmu("mixamo", "cm_scene"), naming="mixamo", **CMU),
-    Cell("rigify_fk", _rigify(False), deform=rigs.RIGIFY_DEFORM, marks=(RIGIFY_XFAIL,), **META),
-    Cell("rigify_ik", _rigify(True), deform=rigs.RIGIFY_DEFORM, marks=(RIGIFY_XFAIL,), **META),
+    Cell("rigify_fk", _rigify(False), deform=rigs.RIGIFY_DEFORM, **META),
+    Cell("rigify_ik", _rigify(True), deform=rigs.RIGIFY_DEFORM, **META),
 )
 
 
@@ -237,7 +235,7 @@ def test_matrix_targets_met_on_the_deforming_bones(bpy, addon, shared_data, requ
 
 # --- the user's finger animation is kept ---------------------------------------------------------
 
-@pytest.mark.parametrize("cell", _params(extra=(FINGER_XFAIL,)))
+@pytest.mark.parametrize("cell", _params())
 def test_matrix_keeps_the_users_finger_animation(bpy, addon, shared_data, request, cell):
     """A finger bone keyed at two keyframes of the user's action keeps that rotation after Generate and
     after Regenerate (compared as the evaluated basis rotation, 1e-5)."""

@@ -362,19 +362,21 @@ def test_rigify_metarig(metarig):
 
 
 @pytest.mark.slow
-def test_rigify_generated_rig_maps_to_deform_bones(metarig, bpy):
-    """A generated rig maps to its DEF bones (the mesh follows them), linked through their ORG
-    parents (DEF-thigh.L hangs under ORG-spine); controls, MCH, ORG and .001 segments never map."""
+def test_rigify_generated_rig_maps_to_its_org_chain(metarig, bpy):
+    """A generated rig's body model is its ORG chain (the metarig's bones, which its controls pose and its
+    DEF bones copy): chains broken by control bones are continued where a bone's tail meets the next
+    head (ORG-spine.003 hangs under tweak_spine.003, continues ORG-spine.002); controls, MCH, DEF and
+    twist segments never map."""
     assert bpy.ops.pose.rigify_generate() == {'FINISHED'}
     rig = metarig.data.rigify_target_rig
     assert rig.name == "rig" and len(rig.data.bones) > 500
-    assert rig.data.bones["DEF-thigh.L"].parent.name == "ORG-spine"
-    mapping = detect_quietly(skeleton_from_armature(rig))
-    assert mapping == {role: f"DEF-{bone}" for role, bone in EXPECTED_METARIG.items()}
-    assert all(rig.data.bones[bone].use_deform for bone in mapping.values())
-    # Deform bones alone lose those links: DEF-thigh.L, DEF-shoulder.L, ... become roots.
-    with pytest.raises(MappingError, match="pelvis"):
-        detect_roles(skeleton_from_armature(rig, use_deform_only=True))
+    assert rig.data.bones["ORG-spine.003"].parent.name == "tweak_spine.003"
+    skeleton = skeleton_from_armature(rig)
+    assert all(n.startswith("ORG-") for n in skeleton.names)
+    assert skeleton.names[skeleton.parents[skeleton.index("ORG-spine.003")]] == "ORG-spine.002"
+    assert skeleton.names[skeleton.parents[skeleton.index("ORG-thigh.L")]] == "ORG-spine"
+    mapping = detect_quietly(skeleton)
+    assert mapping == {role: f"ORG-{bone}" for role, bone in EXPECTED_METARIG.items()}
 
 
 @pytest.mark.parametrize("name", [CMU_115_02, CC_002_01])

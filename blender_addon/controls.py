@@ -1,0 +1,293 @@
+"""Posing a rig through the controls the animator keys, and measuring what its deforming bones do.
+
+Contract: reads the rig and sets pose-bone matrices (the caller keys them);
+never edits bones, constraints or drivers.
+
+Plain rigs are keyed on the body model's own bones (``convert.bake_action``
+writes them exactly). A Rigify-generated rig is not: its body model is the
+``ORG-`` chain (``armature.body_bones``), which constraints make follow the
+controls, and its mesh follows the ``DEF-`` bones, which copy the ORG bones.
+So each model bone gets a *control*: the first bone that is not machinery
+(``ORG-``/``MCH-``/``DEF-``) reached from it by following its first Copy
+Transforms target, else its parent (Rigify: ``upper_arm_fk.L`` for
+``ORG-upper_arm.L``, ``shoulder.L``, ``head``, the spine's ``tweak_spine*``),
+and the root translation goes to ``torso``. The controls are then posed by a
+fixpoint in world space, parents first: each control is moved by the
+rigid change that takes its model bone's evaluated matrix onto the wanted
+one, the rig re-evaluated, and again, until every model bone is within
+``tolerance``. The FK/IK switches (``IK_FK`` custom properties) are set to FK.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.model import BodyModel
+from .armature import BLENDER_TO_CORE, ORG_PREFIX, _rotation_part, body_bones
+
+#: prefixes of a generated rig's machinery bones (never keyed by the animator)
+MACHINERY = ("ORG-", "MCH-", "DEF-")
+#: Rigify's master control of the body (carries the root translation)
+ROOT_CONTROL = "torso"
+#: Rigify's FK/IK switch: custom property and its FK value
+SWITCH, SWITCH_FK = "IK_FK", 1.0
+
+
+@dataclass(frozen=True)
+class Controls:
+    """Model bone -> the control posing it, parents first; the root control and the switches."""
+
+    pairs: tuple[tuple[str, str], ...]
+    root: tuple[str, str] | None          # (model translation bone, control carrying the root translation)
+    switches: tuple[str, ...]             # pose bones whose ``IK_FK`` is keyed to FK
+
+    @property
+    def bones(self) -> list[str]:
+        """Every control keyed, once, parents first."""
+        names = ([self.root[1]] if self.root else []) + [c for _, c in self.pairs]
+        return list(dict.fromkeys(names))
+
+
+def _is_machinery(name: str) -> bool:
+    return name.startswith(MACHINERY)
+
+
+def _control_of(armature_object, bone: str) -> str | None:
+    pb = armature_object.pose.bones[bone]
+    seen = set()
+    while pb is not None and _is_machinery(pb.name) and pb.name not in seen:
+        seen.add(pb.name)
+        copy = [c for c in pb.constraints if c.type == 'COPY_TRANSFORMS' and c.subtarget
+                and getattr(c, "target", None) == armature_object]
+        pb = armature_object.pose.bones.get(copy[0].subtarget) if copy else pb.parent
+    return None if pb is None or _is_machinery(pb.name) else pb.name
+
+
+def _upstream(armature_object, bones) -> set[str]:
+    """The non-machinery bones whose pose moves any of ``bones``: their ancestors and the targets of
+    their active constraints (influence as evaluated, switches applied), and so on up."""
+    ev = armature_object.evaluated_get(armature_object.users_scene[0].view_layers[0].depsgraph) \
+        if armature_object.users_scene else armature_object
+    seen, stack = set(), list(bones)
+    while stack:
+        name = stack.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        pb = ev.pose.bones[name]
+        if pb.parent is not None:
+            stack.append(pb.parent.name)
+        stack += [c.subtarget for c in pb.constraints if getattr(c, "subtarget", "") and c.influence > 0
+                  and getattr(c, "target", None) is not None and c.target.original == armature_object
+                  and c.subtarget in ev.pose.bones]
+    return {n for n in seen if not _is_machinery(n)}
+
+
+def _depth(armature_object, bone: str) -> int:
+    b, d = armature_object.data.bones[bone], 0
+    while b.parent is not None:
+        b, d = b.parent, d + 1
+    return d
+
+
+def find_controls(armature_object, model: BodyModel) -> Controls | None:
+    """The controls of a generated rig's model bones; None for a plain rig (its bones are keyed).
+
+    Raises ValueError naming a model bone no control poses.
+    """
+    if body_bones(armature_object) is None:
+        return None
+    sk = model.skeleton
+    driven = sorted({j for j in list(model.joint.values()) + [model.translation_joint]} |
+                    {a for j in model.joint.values() for a in sk.ancestors(j)})
+    pairs, missing = [], []
+    for j in driven:
+        name = sk.names[j]
+        if sk.end_site[j] or not name.startswith(ORG_PREFIX):
+            continue
+        control = _control_of(armature_object, name)
+        if control is None:
+            missing.append(name)
+        else:
+            pairs.append((name, control))
+    if missing:
+        raise ValueError(f"{armature_object.name}: no control poses {', '.join(missing)} (its constraints and "
+                         "parents lead only to ORG-/MCH-/DEF- bones)")
+    pairs.sort(key=lambda p: _depth(armature_object, p[1]))
+    pelvis = sk.names[model.translation_joint]
+    root = (pelvis, ROOT_CONTROL) if ROOT_CONTROL in armature_object.pose.bones else None
+    switches = tuple(pb.name for pb in armature_object.pose.bones if SWITCH in pb)
+    return Controls(tuple(pairs), root, switches)
+
+
+def rest_controls(armature_object, controls: Controls) -> list[str]:
+    """The other controls that move the model bones (Rigify: ``hips``, ``chest``, ``spine_fk*``), with
+    the switches on FK: keyed at rest, so neither the user's keys on them nor their current pose
+    move the baked body."""
+    posed = set(controls.bones)
+    return sorted(_upstream(armature_object, [m for m, _ in controls.pairs]) - posed - set(controls.switches))
+
+
+def wanted_matrices(armature_object, model: BodyModel, q: np.ndarray, bones) -> dict[str, np.ndarray]:
+    """Armature-space matrices (4, 4) of model ``bones`` in pose ``q`` (D,): rotation orthonormal,
+    translation the bone's head (armature units)."""
+    rot, pos = model.forward(np.asarray(q, float)[None])
+    world = np.array(armature_object.matrix_world, dtype=float)
+    inv = np.linalg.inv(world)
+    turn = _rotation_part(world[:3, :3]).T @ BLENDER_TO_CORE.T
+    out = {}
+    for name in bones:
+        j = model.skeleton.index(name)
+        m = np.eye(4)
+        m[:3, :3] = turn @ rot[0, j]
+        m[:3, 3] = (inv @ np.r_[BLENDER_TO_CORE.T @ pos[0, j], 1.0])[:3]
+        out[name] = m
+    return out
+
+
+def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[str, np.ndarray], *,
+                  tolerance: float = 1e-7, max_rounds: int = 8) -> float:
+    """Pose the controls so the model bones take their ``wanted`` armature-space matrices (the
+    fixpoint of the module docstring); returns the largest remaining head distance (armature units)."""
+    from mathutils import Matrix
+
+    bones = armature_object.pose.bones
+    for name in controls.switches:
+        bones[name][SWITCH] = SWITCH_FK
+    levels: dict[int, list] = {}
+    if controls.root:
+        levels.setdefault(-1, []).append((*controls.root, True))
+    for model_bone, control in controls.pairs:
+        levels.setdefault(_depth(armature_object, control), []).append((model_bone, control, False))
+    view_layer.update()
+    residual = np.inf
+    for _ in range(max_rounds):
+        for depth in sorted(levels):
+            for model_bone, control, translate_only in levels[depth]:
+                actual = np.array(bones[model_bone].matrix, dtype=float)
+                current = np.array(bones[control].matrix, dtype=float)
+                if translate_only:
+                    new = current.copy()
+                    new[:3, 3] += wanted[model_bone][:3, 3] - actual[:3, 3]
+                else:
+                    new = wanted[model_bone] @ np.linalg.inv(actual) @ current
+                bones[control].matrix = Matrix(new.tolist())
+            view_layer.update()
+        residual = max(np.linalg.norm(np.array(bones[m].matrix.translation) - wanted[m][:3, 3])
+                       for m, _ in controls.pairs)
+        if residual <= tolerance:
+            break
+    return float(residual)
+
+
+# --- what the rig does ---------------------------------------------------------------------------
+
+def deforming_bone(armature_object, bone: str) -> str:
+    """The bone that deforms the mesh at ``bone``'s head: itself if it deforms, else the deform bone
+    whose rest head coincides with its head (Rigify: ``DEF-hand.L`` for ``ORG-hand.L``), else itself."""
+    bones = armature_object.data.bones
+    b = bones[bone]
+    if b.use_deform:
+        return bone
+    head = np.array(b.head_local)
+    best, dist = bone, 1e-3 * max(b.length, 1e-9)
+    for other in bones:
+        if other.use_deform:
+            d = np.linalg.norm(np.array(other.head_local) - head)
+            if d < dist:
+                best, dist = other.name, d
+    return best
+
+
+def measured_heads(depsgraph, armature_object, bones) -> dict[str, np.ndarray]:
+    """World (Blender) heads of ``bones`` as the evaluated rig has them (constraints, drivers,
+    IK/FK switches applied)."""
+    ev = armature_object.evaluated_get(depsgraph)
+    m = ev.matrix_world
+    return {b: np.array(m @ ev.pose.bones[b].head, dtype=float) for b in bones}
+
+
+def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyframes, *,
+                      metres_per_unit: float) -> list[dict[str, float]]:
+    """Per keyframe, effector -> distance (mm, real unit) from the evaluated head of the bone that
+    deforms the mesh there (:func:`deforming_bone` of the mapped hand/foot bone) to its target; the
+    scene's current frame is restored. ``keyframes``: core keyframes (targets in core Y-up world)."""
+    bones = {e: deforming_bone(armature_object, mapping[e]) for e in keyframes[0].targets}
+    current = scene.frame_current, scene.frame_subframe
+    out = []
+    try:
+        for key in keyframes:
+            scene.frame_set(key.frame)
+            heads = measured_heads(view_layer.depsgraph, armature_object, set(bones.values()))
+            out.append({e: float(np.linalg.norm(heads[bones[e]] - BLENDER_TO_CORE.T @ t.position))
+                        * metres_per_unit * 1000.0 for e, t in key.targets.items()})
+    finally:
+        scene.frame_set(current[0], subframe=current[1])
+    return out
+
+
+def constraint_cause(armature_object, bone: str) -> str:
+    """What may move ``bone`` away from the model's pose: the constraints on it and its ancestors."""
+    found, b = [], armature_object.pose.bones[bone]
+    while b is not None:
+        found += [f"{c.type.replace('_', ' ').title()} on {b.name}" for c in b.constraints if c.influence > 0]
+        b = b.parent
+    return ", ".join(found) if found else "no constraints (drivers or the bone's own animation)"
+
+
+def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarray):
+    """For a generated rig: ``(channels, properties)`` to key (``convert.bake_action``) so the controls
+    pose the model bones as ``q`` (N, D) does, the switches on FK; None for a plain rig.
+
+    The armature's action is set aside while the controls are posed, and every pose bone's
+    basis is put back afterwards (the baked action then drives the controls).
+    """
+    import bpy
+
+    controls = find_controls(armature_object, model)
+    if controls is None:
+        return None
+    bones = armature_object.pose.bones
+    adt = armature_object.animation_data
+    action = adt.action if adt else None
+    slot = getattr(adt, "action_slot", None) if adt else None
+    saved = {pb.name: pb.matrix_basis.copy() for pb in bones}
+    switched = {name: bones[name][SWITCH] for name in controls.switches}
+    q = np.atleast_2d(q)
+    model_bones = [m for m, _ in controls.pairs] + ([controls.root[0]] if controls.root else [])
+    basis = {c: np.empty((len(q), 4, 4)) for c in controls.bones}
+    try:
+        if action is not None:
+            adt.action = None
+        for name in controls.switches:
+            bones[name][SWITCH] = SWITCH_FK
+        view_layer.update()
+        at_rest = rest_controls(armature_object, controls)
+        for c in [*controls.bones, *at_rest]:
+            bones[c].matrix_basis.identity()
+        for i, pose in enumerate(q):
+            pose_controls(view_layer, armature_object, controls, wanted_matrices(armature_object, model, pose,
+                                                                                 model_bones))
+            for c in controls.bones:
+                basis[c][i] = np.array(bones[c].matrix_basis, dtype=float)
+    finally:
+        for name, m in saved.items():
+            bones[name].matrix_basis = m
+        for name, value in switched.items():
+            bones[name][SWITCH] = value
+        if action is not None:
+            adt.action = action
+            if slot is not None:
+                adt.action_slot = slot
+        view_layer.update()
+    channels = {c: {"rotation": np.broadcast_to(np.eye(3), (len(q), 3, 3)), "location": np.zeros((len(q), 3))}
+                for c in at_rest}
+    for c, m in basis.items():
+        loc = m[:, :3, 3]
+        channels[c] = {"rotation": np.stack([_rotation_part(r) for r in m[:, :3, :3]]),
+                       "location": loc if np.abs(loc).max() > 1e-7 else None}
+    properties = {f'pose.bones["{bpy.utils.escape_identifier(name)}"]["{SWITCH}"]': np.full(len(q), SWITCH_FK)
+                  for name in controls.switches}
+    return channels, properties

@@ -1,0 +1,100 @@
+"""A Rigify-generated rig end to end (real bpy): the body model is its ORG chain, the bake keys the
+controls the animator uses (FK controls, torso, tweaks; IK/FK switches keyed to FK) and the DEF bones,
+which deform the mesh, land on the empties; the number reported is the one measured on them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from datapose.blender_addon import convert
+
+from .conftest import messages, run
+
+REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
+EFFECTOR_DEF = {"left_hand": "DEF-hand.L", "right_hand": "DEF-hand.R",
+                "left_foot": "DEF-foot.L", "right_foot": "DEF-foot.R"}
+
+
+@pytest.fixture(scope="module")
+def rig_file(tmp_path_factory):
+    """A .blend holding Rigify's human rig generated from the metarig (generating takes ~4.5 s)."""
+    import sys
+
+    import addon_utils
+
+    bpy = sys.modules["bpy"]
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    addon_utils.enable("rigify", default_set=True)
+    bpy.ops.object.armature_human_metarig_add()
+    bpy.ops.pose.rigify_generate()
+    path = tmp_path_factory.mktemp("rigify") / "rig.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    addon_utils.disable("rigify", default_set=True)
+    return path
+
+
+@pytest.fixture
+def rig(bpy, _bpy_module, rig_file, addon, shared_data):
+    bpy.ops.wm.open_mainfile(filepath=str(rig_file))
+    ob = bpy.data.objects["rig"]
+    for other in bpy.context.view_layer.objects:
+        other.select_set(False)
+    bpy.context.view_layer.objects.active = ob
+    ob.select_set(True)
+    for f in (1, 20, 40):
+        bpy.context.scene.timeline_markers.new(f"k{f}", frame=f)
+    assert run(bpy.ops.datapose.auto_map, addon)[0] == {'FINISHED'}
+    assert run(bpy.ops.datapose.import_reference, addon, filepath=str(shared_data / REFERENCE))[0] == {'FINISHED'}
+    assert run(bpy.ops.datapose.setup_targets, addon)[0] == {'FINISHED'}
+    return ob
+
+
+def def_errors_mm(bpy, ob) -> list[float]:
+    """Per keyframe, the largest distance (mm) from a DEF hand/foot's evaluated head to its empty."""
+    scene, out = bpy.context.scene, []
+    for k in ob.datapose.keyframes:
+        scene.frame_set(k.frame)
+        ev = ob.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        out.append(max(np.linalg.norm(np.array(ev.matrix_world @ ev.pose.bones[b].head)
+                                      - np.array(getattr(ob.datapose, e).matrix_world.translation)) * 1000
+                       for e, b in EFFECTOR_DEF.items()))
+    return out
+
+
+def test_auto_map_uses_the_org_chain(rig):
+    mapping = rig.datapose.mapping_dict()
+    assert mapping["left_hand"] == "ORG-hand.L" and mapping["pelvis"] == "ORG-spine"
+    assert mapping["left_shoulder"] == "ORG-shoulder.L" and mapping["chest"] == "ORG-spine.003"
+
+
+@pytest.mark.parametrize("switch", [1.0, 0.0], ids=["fk", "ik_selected"])
+def test_generate_keys_the_controls_and_the_def_bones_meet_the_targets(bpy, addon, rig, switch):
+    for side in "LR":
+        rig.pose.bones[f"upper_arm_parent.{side}"]["IK_FK"] = switch
+        rig.pose.bones[f"thigh_parent.{side}"]["IK_FK"] = switch
+    scene = bpy.context.scene
+    scene.frame_set(20)
+    hand = rig.datapose.left_hand
+    hand.location.z -= 0.3
+    hand.location.y -= 0.2  # reach forward and down
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert max(def_errors_mm(bpy, rig)) <= 1.0
+    # the reported error is the measured one
+    assert [k.error_mm for k in rig.datapose.keyframes] == pytest.approx(def_errors_mm(bpy, rig), abs=1e-3)
+    assert not messages(reports, "WARNING")
+    keyed = {fc.data_path.split('"')[1] for fc in convert.action_fcurves(rig.animation_data.action)
+             if fc.data_path.startswith("pose.bones")}
+    assert {"hand_fk.L", "forearm_fk.L", "upper_arm_fk.L", "thigh_fk.R", "foot_fk.R", "torso"} <= keyed
+    assert not [b for b in keyed if b.startswith(("ORG-", "MCH-", "DEF-"))]
+    for side in "LR":  # the limbs are switched to FK over the baked range
+        scene.frame_set(20)
+        assert rig.pose.bones[f"upper_arm_parent.{side}"]["IK_FK"] == pytest.approx(1.0)
+        assert rig.pose.bones[f"thigh_parent.{side}"]["IK_FK"] == pytest.approx(1.0)
+    # drag and regenerate: the DEF bones follow
+    scene.frame_set(20)
+    hand.location.x += 0.1
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    assert max(def_errors_mm(bpy, rig)) <= 1.0
