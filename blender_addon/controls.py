@@ -65,11 +65,10 @@ def _control_of(armature_object, bone: str) -> str | None:
     return None if pb is None or _is_machinery(pb.name) else pb.name
 
 
-def _upstream(armature_object, bones) -> set[str]:
+def _upstream(depsgraph, armature_object, bones) -> set[str]:
     """The non-machinery bones whose pose moves any of ``bones``: their ancestors and the targets of
-    their active constraints (influence as evaluated, switches applied), and so on up."""
-    ev = armature_object.evaluated_get(armature_object.users_scene[0].view_layers[0].depsgraph) \
-        if armature_object.users_scene else armature_object
+    their active constraints (influence as evaluated in ``depsgraph``, switches applied), and so on up."""
+    ev = armature_object.evaluated_get(depsgraph)
     seen, stack = set(), list(bones)
     while stack:
         name = stack.pop()
@@ -122,12 +121,12 @@ def find_controls(armature_object, model: BodyModel) -> Controls | None:
     return Controls(tuple(pairs), root, switches)
 
 
-def rest_controls(armature_object, controls: Controls) -> list[str]:
+def rest_controls(depsgraph, armature_object, controls: Controls) -> list[str]:
     """The other controls that move the model bones (Rigify: ``hips``, ``chest``, ``spine_fk*``), with
     the switches on FK: keyed at rest, so neither the user's keys on them nor their current pose
     move the baked body."""
     posed = set(controls.bones)
-    return sorted(_upstream(armature_object, [m for m, _ in controls.pairs]) - posed - set(controls.switches))
+    return sorted(_upstream(depsgraph, armature_object, [m for m, _ in controls.pairs]) - posed - set(controls.switches))
 
 
 def wanted_matrices(armature_object, model: BodyModel, q: np.ndarray, bones) -> dict[str, np.ndarray]:
@@ -264,7 +263,7 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
         for name in controls.switches:
             bones[name][SWITCH] = SWITCH_FK
         view_layer.update()
-        at_rest = rest_controls(armature_object, controls)
+        at_rest = rest_controls(view_layer.depsgraph, armature_object, controls)
         for c in [*controls.bones, *at_rest]:
             bones[c].matrix_basis.identity()
         for i, pose in enumerate(q):

@@ -199,11 +199,8 @@ def _effector_samples(obj, scene, mapping, frames) -> dict[int, dict]:
 
 
 def _action_frames(action, slot_identifier: str) -> list[int]:
-    slot = None
-    if convert.is_slotted(action):
-        slot = next((s for s in action.slots if s.identifier == slot_identifier), None)
     frames = set()
-    for fc in convert.action_fcurves(action, slot):
+    for fc in convert.action_fcurves(action, convert.find_slot(action, slot_identifier)):
         frames.update(int(np.rint(k.co[0])) for k in fc.keyframe_points)
     return sorted(frames)
 

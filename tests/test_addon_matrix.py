@@ -112,8 +112,8 @@ CELLS = (
 )
 
 
-def _params(extra=()):
-    return [pytest.param(c, id=c.id, marks=(*c.marks, *extra)) for c in CELLS]
+def _params():
+    return [pytest.param(c, id=c.id, marks=c.marks) for c in CELLS]
 
 
 # --- measuring -----------------------------------------------------------------------------------
