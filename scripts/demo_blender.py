@@ -2,11 +2,16 @@
 
     blender -b --python scripts/demo_blender.py -- --out out/demo     # with a Blender executable
     python scripts/demo_blender.py --out out/demo                     # with the bpy module (.venv)
+    python scripts/demo_blender.py --out out/rigify --rig rigify      # on the Rigify-generated rig
 
 What it does, as an animator would in the UI:
 
 1. builds Rigify's human metarig (a real rig) and registers DataPose from this
-   checkout (the repository root imported as package ``datapose``);
+   checkout (the repository root imported as package ``datapose``); with
+   ``--rig rigify``, generates Rigify's control rig from it (face removed: it
+   has nothing to do with hands and feet and takes most of the generate time)
+   and works on that, so the bake lands on the FK controls with the IK/FK
+   switches keyed to FK;
 2. imports the CMU lifting clip 115_02 as the reference
    (``bpy.ops.datapose.import_reference``);
 3. puts scene markers at the 7 keyframes and creates the four target empties
@@ -20,7 +25,8 @@ What it does, as an animator would in the UI:
    each keyframe (FF = frame; 320x240, side view; a skinned edge mesh stands in
    for the bones, red spheres for the targets) and ``OUT/report.json`` /
    ``OUT/report.txt``: per keyframe the effector errors measured in Blender
-   (bone heads vs. empties, world space, mm), balance, and timings.
+   (the evaluated heads of the bones that deform the mesh, e.g. ``DEF-hand.L``
+   on the generated rig, vs. the empties, world space, mm), balance, and timings.
 
 Exit status 0 on success, 2 with a one-line message on a user error (data missing).
 """
@@ -44,6 +50,7 @@ TARGETS_CLIP = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
 KEYFRAMES = (0, 11, 21, 36, 48, 63, 84)
 EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
 RESOLUTION = (320, 240)
+RIGS = ("metarig", "rigify")
 #: bone subtrees without stand-ins (the face rig would only clutter the previews)
 SKIP_SUBTREES = ("face", "breast.L", "breast.R")
 
@@ -54,6 +61,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="demo_blender.py", description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", required=True, type=Path, help="output folder")
     parser.add_argument("--data", type=Path, default=DATA, help=f"CMU BVH folder (default {DATA})")
+    parser.add_argument("--rig", choices=RIGS, default="metarig",
+                        help="metarig (Rigify's human metarig) or rigify (the control rig generated from it)")
     parser.add_argument("--no-render", action="store_true", help="skip the PNG previews")
     return parser.parse_args(argv)
 
@@ -127,14 +136,29 @@ def cmu_targets(rig_model, data: Path) -> dict[str, dict[int, list[float]]]:
 
 # --- scene --------------------------------------------------------------------------------------
 
-def build_rig(bpy):
+def build_rig(bpy, kind: str):
+    """Rigify's human metarig, or (``kind`` "rigify") the control rig generated from it, active."""
     import addon_utils
 
     addon_utils.enable("rigify", default_set=True)
     bpy.ops.object.armature_human_metarig_add()
     rig = bpy.context.object
     assert rig.type == 'ARMATURE'
-    return rig
+    if kind == "metarig":
+        return rig
+    bpy.ops.object.mode_set(mode='EDIT')
+    bones = rig.data.edit_bones
+    for b in [bones["face"], *bones["face"].children_recursive]:
+        bones.remove(b)
+    bpy.ops.object.mode_set(mode='OBJECT')
+    before = set(bpy.data.objects)
+    if bpy.ops.pose.rigify_generate() != {'FINISHED'}:
+        raise RuntimeError("Rigify could not generate the control rig from the metarig")
+    generated = next(o for o in bpy.data.objects if o not in before and o.type == 'ARMATURE')
+    rig.hide_set(True)
+    rig.hide_render = True
+    activate(bpy, generated)
+    return generated
 
 
 def activate(bpy, ob) -> None:
@@ -178,22 +202,30 @@ def place_targets(bpy, rig, targets: dict[str, dict[int, list[float]]]) -> dict:
     return empties
 
 
-def _standin_radius(bone) -> float:
-    if bone.name == "spine.006":
+def _standin_radius(rig, bone) -> float:
+    """Skin radius (m) of ``bone``'s stand-in: by its metarig name (Rigify's ``DEF-`` prefix and twist
+    segments' ``.001`` dropped) and the length of the whole limb bone."""
+    name = bone.name.removeprefix("DEF-")
+    whole = rig.data.bones.get(f"ORG-{name.rsplit('.', 1)[0]}") if name.endswith(".001") else None
+    name = whole.name.removeprefix("ORG-") if whole else name
+    if name == "spine.006":
         return 0.085  # head
-    if bone.name in ("spine", "spine.001", "spine.002", "spine.003"):
+    if name in ("spine", "spine.001", "spine.002", "spine.003"):
         return 0.07   # trunk
-    if bone.name.startswith("spine"):
+    if name.startswith("spine"):
         return 0.035  # neck
-    return min(max(0.12 * bone.length, 0.008), 0.045)
+    return min(max(0.12 * (whole or bone).length, 0.008), 0.045)
 
 
 def bone_standin(bpy, rig):
-    """A mesh with one edge per bone (a bone's head shares its parent's tail vertex where they meet),
-    each vertex weighted to its bone; Armature then Skin modifiers turn it into limbs that follow the
-    pose (armatures themselves do not render)."""
+    """A mesh with one edge per deforming bone (a bone's head shares its parent's tail vertex where they
+    meet), each vertex weighted to its bone; Armature then Skin modifiers turn it into limbs that follow
+    the pose (armatures themselves do not render). On a generated rig these are the ``DEF-`` bones, so the
+    previews show what the rig deforms."""
+    generated = any(b.name.startswith("DEF-") for b in rig.data.bones)
     bones = [b for b in rig.data.bones
-             if not any(a.name in SKIP_SUBTREES for a in (b, *b.parent_recursive))]
+             if (b.use_deform or not generated)
+             and not any(a.name.removeprefix("DEF-") in SKIP_SUBTREES for a in (b, *b.parent_recursive))]
     verts, edges, owner, radius, tail_vertex = [], [], [], [], {}
     for b in bones:  # parents come before children in rig.data.bones
         parent_tail = tail_vertex.get(b.parent.name) if b.parent else None
@@ -203,11 +235,11 @@ def bone_standin(bpy, rig):
             head = len(verts)
             verts.append(b.head_local.copy())
             owner.append(b.name)
-            radius.append(_standin_radius(b))
+            radius.append(_standin_radius(rig, b))
         tail_vertex[b.name] = len(verts)
         verts.append(b.tail_local.copy())
         owner.append(b.name)
-        radius.append(_standin_radius(b))
+        radius.append(_standin_radius(rig, b))
         edges.append((head, tail_vertex[b.name]))
     mesh = bpy.data.meshes.new(f"{rig.name}_standin")
     mesh.from_pydata([tuple(v) for v in verts], edges, [])
@@ -324,17 +356,21 @@ def render_keyframes(bpy, out: Path) -> list[str]:
 # --- measurements -------------------------------------------------------------------------------
 
 def measure(bpy, rig, mapping: dict, empties: dict) -> list[dict]:
-    """Per keyframe: distance (mm) between each effector bone's head and its empty, in world space."""
-    scene = bpy.context.scene
+    """Per keyframe: distance (mm) between the evaluated head of the bone that deforms each effector
+    (``controls.deforming_bone``) and its empty, in world space."""
+    from datapose.blender_addon.controls import deforming_bone, measured_heads
+    from mathutils import Vector
+
+    scene, view_layer = bpy.context.scene, bpy.context.view_layer
+    bones = {e: deforming_bone(rig, mapping[e]) for e in empties}
     rows = []
     for f in KEYFRAMES:
         scene.frame_set(f)
-        errors = {}
-        for e, empty in empties.items():
-            head = rig.matrix_world @ rig.pose.bones[mapping[e]].head
-            errors[e] = round((head - empty.matrix_world.translation).length * 1000.0, 4)
+        heads = measured_heads(view_layer.depsgraph, rig, set(bones.values()))
+        errors = {e: round((Vector(heads[bones[e]]) - empty.matrix_world.translation).length * 1000.0, 4)
+                  for e, empty in empties.items()}
         rows.append({"frame": f, "effector_error_mm": errors})
-    return rows
+    return rows, bones
 
 
 def addon_summary(rig) -> dict:
@@ -386,7 +422,7 @@ def run(args: argparse.Namespace) -> dict:
         scene = bpy.context.scene
         scene.render.fps = 30
         scene.frame_start, scene.frame_end = KEYFRAMES[0], KEYFRAMES[-1]
-        rig = build_rig(bpy)
+        rig = build_rig(bpy, args.rig)
         model, mapping = rig_model(rig)
         timer.lap("rig")
 
@@ -410,7 +446,7 @@ def run(args: argparse.Namespace) -> dict:
             raise RuntimeError(f"datapose.generate returned {result}: {addon_summary(rig).get('status')}")
         timer.lap("generate")
 
-        rows = measure(bpy, rig, mapping, empties)
+        rows, measured_bones = measure(bpy, rig, mapping, empties)
         timer.lap("measure")
 
         files = []
@@ -418,7 +454,7 @@ def run(args: argparse.Namespace) -> dict:
             bone_standin(bpy, rig)
             target_spheres(bpy, empties)
             points = [p for e in empties.values() for p in _fcurve_positions(e)]
-            points += [tuple(rig.matrix_world @ b.head_local) for b in rig.data.bones]
+            points += [tuple(rig.matrix_world @ b.head_local) for b in rig.data.bones if b.use_deform]
             setup_render(bpy, points)
             files = render_keyframes(bpy, out)
             timer.lap("render")
@@ -429,8 +465,8 @@ def run(args: argparse.Namespace) -> dict:
         timer.lap("save")
 
         report = {
-            "rig": rig.name, "targets_clip": TARGETS_CLIP, "reference_clip": REFERENCE,
-            "keyframes": rows,
+            "rig": rig.name, "rig_kind": args.rig, "targets_clip": TARGETS_CLIP, "reference_clip": REFERENCE,
+            "measured_bones": measured_bones, "keyframes": rows,
             "max_effector_error_mm": max(v for r in rows for v in r["effector_error_mm"].values()),
             "addon": addon_summary(rig),
             "previews": files, "blend": "demo.blend",

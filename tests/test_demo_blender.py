@@ -108,3 +108,57 @@ def test_missing_data_is_a_clear_error(tmp_path):
                           check=False, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "not in" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.fixture(scope="module")
+def rigify_demo(tmp_path_factory, shared_data):
+    out = tmp_path_factory.mktemp("demo_rigify")
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--out", str(out), "--data", str(shared_data),
+                           "--rig", "rigify"], check=False, capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return out
+
+
+def test_rigify_demo_meets_every_target_on_the_deforming_bones(rigify_demo):
+    report = json.loads((rigify_demo / "report.json").read_text())
+    assert report["rig_kind"] == "rigify"
+    assert report["measured_bones"] == {"left_hand": "DEF-hand.L", "right_hand": "DEF-hand.R",
+                                        "left_foot": "DEF-foot.L", "right_foot": "DEF-foot.R"}
+    assert [k["frame"] for k in report["keyframes"]] == FRAMES
+    for row in report["keyframes"]:
+        assert max(row["effector_error_mm"].values()) < 1.0, row
+    assert report["addon"]["result_action"] == f"{report['rig']}_DataPose"
+    assert report["addon"]["max_error_mm"] < 1.0
+    names = sorted(p.name for p in rigify_demo.glob("keyframe_*.png"))
+    assert names == [f"keyframe_{f:02d}.png" for f in FRAMES]
+    for name in names:
+        width, height, rows = png_rows(rigify_demo / name)
+        assert (width, height) == (320, 240)
+        assert len({row[1:] for row in rows}) > 40, f"{name} looks blank"
+
+
+def test_rigify_demo_bakes_the_fk_controls(rigify_demo, bpy):
+    """The saved file: the generated rig carries the baked action on its FK controls, switches keyed to FK."""
+    bpy.ops.wm.open_mainfile(filepath=str(rigify_demo / "demo.blend"))
+    report = json.loads((rigify_demo / "report.json").read_text())
+    rig = bpy.data.objects[report["rig"]]
+    action = rig.animation_data.action
+    assert action.name == f"{rig.name}_DataPose"
+    scene = bpy.context.scene
+    for frame in (FRAMES[0], FRAMES[-1]):
+        scene.frame_set(frame)
+        for bone in ("upper_arm_parent.L", "upper_arm_parent.R", "thigh_parent.L", "thigh_parent.R"):
+            assert rig.pose.bones[bone]["IK_FK"] == pytest.approx(1.0), (bone, frame)
+    still = [b for b in ("upper_arm_fk.L", "forearm_fk.R", "thigh_fk.L", "shin_fk.R", "torso")
+             if _spread(rig, scene, b) < 1e-3]
+    assert not still, f"controls not animated by the bake: {still}"
+
+
+def _spread(rig, scene, bone) -> float:
+    """How far the bone's baked rotation and location move over the keyframes (max deviation from the first)."""
+    poses = []
+    for frame in FRAMES:
+        scene.frame_set(frame)
+        pb = rig.pose.bones[bone]
+        poses.append([*pb.rotation_quaternion, *pb.location])
+    return max(max(abs(a - b) for a, b in zip(pose, poses[0])) for pose in poses)
