@@ -358,8 +358,9 @@ def render_keyframes(bpy, out: Path) -> list[str]:
 def measure(bpy, rig, mapping: dict, empties: dict) -> list[dict]:
     """Per keyframe: distance (mm) between the evaluated head of the bone that deforms each effector
     (``controls.deforming_bone``) and its empty, in world space."""
-    from datapose.blender_addon.controls import deforming_bone, measured_heads
     from mathutils import Vector
+
+    from datapose.blender_addon.controls import deforming_bone, measured_heads
 
     scene, view_layer = bpy.context.scene, bpy.context.view_layer
     bones = {e: deforming_bone(rig, mapping[e]) for e in empties}
