@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.errors import DataPoseError  # re-exported: the core's one class of user errors
 from ..core.mapping import MappingError, resolve_mapping
 from ..core.model import BodyModel
 from ..core.pipeline import Options
@@ -25,10 +26,6 @@ from ..core.search import Settings
 from ..core.targets import EFFECTORS
 from . import convert
 from .armature import skeleton_from_armature
-
-
-class DataPoseError(ValueError):
-    """Bad input; the message says what is wrong and what to do."""
 
 
 def no_report(level: str, message: str) -> None:

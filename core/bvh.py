@@ -43,7 +43,11 @@ Conventions:
 * Keywords are case-insensitive; tabs, spaces, CRLF and blank lines are fine.
   Each frame is one line of the MOTION section (rows may not be wrapped).
 
-Malformed input raises :class:`BvhError` naming the 1-based line and the problem.
+Malformed input raises :class:`BvhError` naming the 1-based line and the problem;
+so does input beyond ``config.LimitsConfig`` (more than ``max_joints`` joints,
+more than ``max_joint_frames`` frames x joints, a number larger than
+``max_magnitude`` in absolute value). Reading and writing take time linear in
+the size of the file, and nesting depth is not limited by Python's recursion.
 """
 
 from __future__ import annotations
@@ -57,6 +61,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .config import LIMITS
+from .errors import DataPoseError
 from .skeleton import Motion, Skeleton, identity_rotations
 
 # lower-case channel name -> (is_rotation, axis)
@@ -71,7 +77,7 @@ _POSITION_MODES = ("add", "replace")
 _REST_PERCENTILE = 10
 
 
-class BvhError(ValueError):
+class BvhError(DataPoseError):
     """Malformed BVH input; ``str()`` is ``"<source>:<line>: <problem>"`` (line 1-based)."""
 
     def __init__(self, source: str, line: int, problem: str):
@@ -334,20 +340,30 @@ class _Tokens:
 
 
 def _numbers(words: list[str], source: str, line: int, what: str) -> np.ndarray:
-    """``words`` as float64, or BvhError naming the first token that is no finite number."""
+    """``words`` as float64, or BvhError naming the first token that is no finite number
+    of at most ``LIMITS.max_magnitude`` in absolute value."""
     try:
         values = np.array(words, dtype=np.float64)
     except ValueError:
         values = None
-    if values is None or not np.isfinite(values).all():
+    if values is None or not (np.abs(values) <= LIMITS.max_magnitude).all():
         for word in words:
-            try:
-                ok = np.isfinite(np.array([word], dtype=np.float64)).all()
-            except ValueError:
-                ok = False
-            if not ok:
-                raise BvhError(source, line, f"{what}: {word!r} is not a finite number")
+            _number(word, source, line, what)
     return values
+
+
+def _number(word: str, source: str, line: int, what: str) -> float:
+    """One number of the file, checked as :func:`_numbers` does."""
+    try:
+        value = float(word)
+    except ValueError:
+        value = None
+    if value is None or not np.isfinite(value):
+        raise BvhError(source, line, f"{what}: {word[:40]!r} is not a finite number")
+    if abs(value) > LIMITS.max_magnitude:
+        raise BvhError(source, line, f"{what}: {word[:40]!r} is larger than {LIMITS.max_magnitude:g} "
+                                     "in absolute value (config.LimitsConfig.max_magnitude)")
+    return value
 
 
 def _parse_hierarchy(tokens: _Tokens):
@@ -392,6 +408,8 @@ def _parse_hierarchy(tokens: _Tokens):
             if name in seen:
                 raise tokens.error(line, f"duplicate joint name {name!r} (first on line {seen[name]})")
             seen[name] = line
+        if len(names) == LIMITS.max_joints:
+            raise tokens.error(line, f"more than {LIMITS.max_joints} joints (config.LimitsConfig.max_joints)")
         tokens.expect("{")
         line = tokens.expect("OFFSET")
         offset = _numbers(tokens.rest_of_line(line), tokens.source, line, "OFFSET")
@@ -425,16 +443,20 @@ def _parse_hierarchy(tokens: _Tokens):
 
 
 def _end_site_names(names: list, parents: list) -> tuple[str, ...]:
-    """Fill in End Site names ``<parent>_End``, avoiding every other joint name."""
+    """Fill in End Site names ``<parent>_End``, avoiding every other joint name (linear time:
+    each base name resumes its suffix count where it stopped, names are only ever added)."""
     taken = {n for n in names if n is not None}
-    out = list(names)
+    out, tried = list(names), {}  # base -> last suffix tried
     for j, name in enumerate(names):
         if name is None:
             base = candidate = f"{out[parents[j]]}_End"
-            k = 1
+            k = tried.get(base, 1)
+            if k > 1:
+                candidate = f"{base}{k}"
             while candidate in taken:
                 k += 1
                 candidate = f"{base}{k}"
+            tried[base] = k
             taken.add(candidate)
             out[j] = candidate
     return tuple(out)
@@ -481,8 +503,11 @@ def parse_bvh(text: str, source: str = "<string>", position_channels: str = "aut
     if not _INT.fullmatch(word):
         raise BvhError(source, line, f"invalid Frames count {word!r}")
     n_frames = int(word)
+    if n_frames * len(names) > LIMITS.max_joint_frames:
+        raise BvhError(source, line, f"Frames: {word[:20]} x {len(names)} joints is more than "
+                                     f"{LIMITS.max_joint_frames} joint-frames (config.LimitsConfig.max_joint_frames)")
     word, line = header(1, _FRAME_TIME, "Frame Time: <seconds>")
-    frame_time = float(_numbers([word], source, line, "Frame Time")[0]) if word else 0.0
+    frame_time = _number(word, source, line, "Frame Time") if word else 0.0
     if not frame_time > 0:
         raise BvhError(source, line, f"invalid Frame Time {word!r}: must be a positive number of seconds")
 
@@ -498,11 +523,11 @@ def parse_bvh(text: str, source: str = "<string>", position_channels: str = "aut
     if len(rows) > n_frames:
         raise BvhError(source, rows[n_frames][0], f"more than Frames: {n_frames} frame rows "
                                                   f"({len(rows)} found)")
-    try:
-        values = np.array(list(chain.from_iterable(words)), dtype=np.float64)
+    try:  # Python's float() is several times faster than numpy's string conversion
+        values = np.fromiter(map(float, chain.from_iterable(words)), dtype=np.float64, count=n_frames * n_channels)
     except ValueError:
         values = None
-    if values is None or not np.isfinite(values).all():
+    if values is None or not (np.abs(values) <= LIMITS.max_magnitude).all():
         for (line, _), row in zip(rows, words):
             _numbers(row, source, line, "MOTION")
     values = values.reshape(n_frames, n_channels)
@@ -517,7 +542,10 @@ def read_bvh(path, position_channels: str = "auto") -> BvhClip:
 
     ``position_channels`` as in :func:`parse_bvh` ("auto", "add" or "replace").
     """
-    data = Path(path).read_bytes()
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise DataPoseError(f"{path}: cannot read the BVH file ({e.strerror or e})") from None
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as e:
@@ -550,28 +578,29 @@ def format_bvh(clip: BvhClip) -> str:
             children[p].append(j)
     starts = np.cumsum([0, *map(len, channels)])
     out, order = ["HIERARCHY"], []
-
-    def emit(j: int, depth: int) -> None:
+    # depth first with an explicit stack (no recursion limit): (joint, depth) to open, or (-1, depth) to close
+    stack = [(int(root), 0) for root in reversed(np.flatnonzero(skeleton.parents < 0))]
+    while stack:
+        j, depth = stack.pop()
         tab = "\t" * depth
+        if j < 0:
+            out.append(f"{tab}}}")
+            continue
         name = skeleton.names[j]
         if skeleton.end_site[j]:
             if depth == 0 or children[j]:
                 raise ValueError(f"end site {name!r} must have a parent and no children")
             out.extend([f"{tab}End Site", f"{tab}{{", f"{tab}\tOFFSET {_fmt(skeleton.offsets[j].tolist())}",
                         f"{tab}}}"])
-            return
+            continue
         if name.split() != [name]:
             raise ValueError(f"joint name {name!r} must be one word without spaces")
         order.append(j)
         out.extend([f"{tab}{'JOINT' if depth else 'ROOT'} {name}", f"{tab}{{",
                     f"{tab}\tOFFSET {_fmt(skeleton.offsets[j].tolist())}",
                     f"{tab}\tCHANNELS {' '.join([str(len(channels[j])), *channels[j]])}"])
-        for c in children[j]:
-            emit(c, depth + 1)
-        out.append(f"{tab}}}")
-
-    for root in np.flatnonzero(skeleton.parents < 0):
-        emit(int(root), 0)
+        stack.append((-1, depth))
+        stack.extend((c, depth + 1) for c in reversed(children[j]))
     columns = np.concatenate([np.arange(starts[j], starts[j + 1]) for j in order]).astype(int)
     out.extend(["MOTION", f"Frames: {len(clip.values)}", f"Frame Time: {float(clip.frame_time)!r}"])
     out.extend(map(_fmt, clip.values[:, columns].tolist()))
@@ -579,6 +608,10 @@ def format_bvh(clip: BvhClip) -> str:
 
 
 def write_bvh(path, clip: BvhClip) -> None:
-    """Write ``clip`` to ``path`` as BVH (LF line endings)."""
-    with open(path, "w", encoding="utf-8", newline="\n") as f:
-        f.write(format_bvh(clip))
+    """Write ``clip`` to ``path`` as BVH (LF line endings); an I/O error names the file."""
+    text = format_bvh(clip)
+    try:
+        with open(path, "w", encoding="utf-8", newline="\n") as f:
+            f.write(text)
+    except OSError as e:
+        raise DataPoseError(f"{path}: cannot write the BVH file ({e.strerror or e})") from None

@@ -389,6 +389,49 @@ class PipelineConfig:
         "a few edits' worth of keyframes.")
 
 
+@documented
+class LimitsConfig:
+    """The largest inputs the CLI and the readers accept (``bvh``, ``targets``, ``cli``); beyond them
+    the input is refused with one line naming the limit, never a hang or an out-of-memory crash.
+    Every one is a design choice: far beyond any humanoid character or animation, and small enough
+    that the work they allow stays within seconds and a few hundred MB."""
+
+    max_joints: int = number(
+        10_000, "joints",
+        "joints (End Sites included) in a BVH hierarchy. A design choice: a full-body rig with fingers "
+        "and a face has a few hundred; inspect of a 5,000-joint chain takes well under 1 s.")
+    max_joint_frames: int = number(
+        5_000_000, "joints x frames",
+        "frames times joints of a BVH clip (each joint-frame becomes 3x3 rotation matrices in memory): a "
+        "31-joint CMU skeleton up to 161,000 frames (45 min at 60 fps). A design choice (about 0.4 GB "
+        "per pose array).")
+    max_keyframes: int = number(
+        1_000, "keyframes",
+        "keyframes in a TARGETS.json file. A design choice: each keyframe is one search stage, about a "
+        "second.")
+    max_span: int = number(
+        100_000, "frames",
+        "frames from the first keyframe to the last (every one is written): 28 minutes at 60 fps. "
+        "A design choice.")
+    max_frame: int = number(
+        1_048_574, "frames",
+        "the largest frame number (keyframe or reference frame): Blender's last frame. A design choice.")
+    max_magnitude: float = number(
+        1e6, "file units or degrees",
+        "the largest absolute number in a BVH file (OFFSET, channel value) or a target coordinate: 1 km "
+        "in millimetres, 56 km in CMU units. A design choice (squares and sums stay far from overflow).")
+    metres_per_unit: tuple = number(
+        (1e-6, 1e3), "metres",
+        "the range of --unit, metres per file unit: micrometres to kilometres. A design choice.")
+    max_mass: float = number(
+        1_000.0, "kg", "the largest --load or --body-mass. A design choice (ten heavy adults).")
+    sigma: tuple = number(
+        (1e-4, 10.0), "radians",
+        "the range of a constant --sigma: a tenth of a milliradian (σ² stays far from 0) to over three "
+        "turns (flat). A design choice.")
+
+
 #: the default instances, the stages' default arguments
 HIERARCHY, REFINE, REWARD = HierarchyConfig(), RefineConfig(), RewardConfig()
 REFERENCE, BALANCE = ReferenceConfig(), BalanceConfig()
+LIMITS = LimitsConfig()

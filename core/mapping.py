@@ -43,12 +43,14 @@ pelvis -> spine -> chest -> neck -> head.
 
 from __future__ import annotations
 
-import json
+import difflib
 import re
 import warnings
-from pathlib import Path
 
 import numpy as np
+
+from .errors import DataPoseError
+from .targets import read_json
 
 ROLES: tuple[str, ...] = (
     "pelvis", "spine", "chest", "neck", "head",
@@ -88,7 +90,7 @@ _PREFIXES = ("CC_Base_", "DEF-", "ORG-", "MCH-")
 _WORD = re.compile(r"[A-Z]+(?![a-z])|[A-Z]?[a-z]+|\d+")
 
 
-class MappingError(ValueError):
+class MappingError(DataPoseError):
     """A mapping that cannot be made or is wrong.
 
     ``missing`` maps each role that could not be detected to a few candidate
@@ -142,71 +144,109 @@ class _Rig:
         self.stem = [p[1] for p in parsed]
         generated = (any(n.startswith("DEF-") for n in names)
                      and any(n.startswith(("ORG-", "MCH-")) for n in names))
-        self.parents = self._deform_parents(skeleton.parents) if generated else list(skeleton.parents)
-        self.ancestors = []
-        for j in range(len(names)):
-            chain, p = [], self.parents[j]
-            while p >= 0 and p != j and p not in chain:
-                chain.append(p)
-                p = self.parents[p]
-            self.ancestors.append(chain)
-        self.above = [set(a) for a in self.ancestors]
-        self.children = [[] for _ in names]
-        for j, p in enumerate(self.parents):
-            if p >= 0:
-                self.children[p].append(j)
+        self.parents = self._deform_parents(skeleton.parents) if generated else [int(p) for p in skeleton.parents]
+        self._tree()
         self.usable = [not (e or p[2] or (generated and not n.startswith("DEF-")))
                        for n, e, p in zip(names, skeleton.end_site, parsed)]
         self.last_resort = [p[3] for p in parsed]
         self.pos = skeleton.rest_pose()[1]
-        below_sum, self.size = np.zeros_like(self.pos), np.zeros(len(names))
-        for j, anc in enumerate(self.ancestors):
-            below_sum[anc] += self.pos[j]
-            self.size[anc] += 1
-        self.subtree_mean = (below_sum + self.pos) / (self.size + 1)[:, None]
+        below_sum, self.size = self.pos.copy(), np.zeros(len(names))  # subtree sums, self included
+        for j in reversed(self._preorder):  # children before parents
+            p = self.parents[j]
+            if p >= 0:
+                below_sum[p] += below_sum[j]
+                self.size[p] += self.size[j] + 1
+        self.subtree_mean = below_sum / (self.size + 1)[:, None]
         self.candidates = {kind: self._candidates(kind) for kind in _KEYWORDS}
         self.frame = self._frame()
         if self.frame is not None:  # sides of the limb candidates the names leave open
             for j in {j for kind in _LIMB_KINDS for j in self.candidates[kind]}:
                 self.side[j] = self.side[j] or self.geometric_side(j)
 
+    def _tree(self) -> None:
+        """Children, depths and depth-first entry/exit numbers of the tree ``self.parents`` (linear
+        time, no recursion), so that ancestry is a constant-time test. A joint on a parent cycle (a
+        Rigify rig's DEF bones can point at each other's ORG bones) is cut from its parent."""
+        n = len(self.names)
+        self.children = [[] for _ in range(n)]
+        for j, p in enumerate(self.parents):
+            if p >= 0:
+                self.children[p].append(j)
+        self.depth, self._enter, self._exit = [0] * n, [-1] * n, [0] * n
+        self._preorder, clock = [], 0
+        for start in [j for j in range(n) if self.parents[j] < 0] + list(range(n)):
+            if self._enter[start] >= 0:
+                continue
+            if self.parents[start] >= 0:  # unreached from any root: on or below a cycle
+                self.children[self.parents[start]].remove(start)
+                self.parents[start] = -1
+            stack = [(start, False)]
+            while stack:
+                j, done = stack.pop()
+                if done:
+                    self._exit[j] = clock
+                    continue
+                self._enter[j], clock = clock, clock + 1
+                self._preorder.append(j)
+                self.depth[j] = 0 if self.parents[j] < 0 else self.depth[self.parents[j]] + 1
+                stack.append((j, True))
+                stack.extend((c, False) for c in reversed(self.children[j]) if self._enter[c] < 0)
+
+    def is_above(self, a: int | None, j: int) -> bool:
+        """True if ``a`` is a strict ancestor of ``j``."""
+        return a is not None and self._enter[a] < self._enter[j] and self._exit[j] <= self._exit[a]
+
+    def ancestors(self, j: int) -> list[int]:
+        """``j``'s parent, its parent, ... up to the root."""
+        out, p = [], self.parents[j]
+        while p >= 0:
+            out.append(p)
+            p = self.parents[p]
+        return out
+
     def _deform_parents(self, parents) -> list[int]:
         """Rigify-generated rig: a DEF bone's parent is the nearest ancestor that is
         (or, for ``ORG-x``, has the counterpart ``DEF-x``) a DEF bone other than itself."""
-        out = list(parents)
+        out = [int(p) for p in parents]
+        # per joint, the DEF bone it stands for (itself, or DEF-x for ORG-x), and the nearest
+        # ancestor-or-self standing for one (the skeleton's parents come before their children)
+        stands = [-1] * len(out)
+        nearest = [-1] * len(out)
+        for j, name in enumerate(self.names):
+            target = self.index.get("DEF-" + name[4:] if name.startswith("ORG-") else name, -1)
+            stands[j] = target if target >= 0 and self.names[target].startswith("DEF-") else -1
+            nearest[j] = j if stands[j] >= 0 else (nearest[out[j]] if out[j] >= 0 else -1)
         for j, name in enumerate(self.names):
             if not name.startswith("DEF-"):
                 continue
-            p, out[j] = parents[j], -1
-            while p >= 0:
-                q = self.names[p]
-                target = self.index.get("DEF-" + q[4:] if q.startswith("ORG-") else q, -1)
-                if target not in (-1, j) and self.names[target].startswith("DEF-"):
-                    out[j] = target
-                    break
-                p = parents[p]
+            k = nearest[parents[j]] if parents[j] >= 0 else -1
+            while k >= 0 and stands[k] == j:  # ORG-x above DEF-x stands for DEF-x itself: go on up
+                k = nearest[parents[k]] if parents[k] >= 0 else -1
+            out[j] = stands[k] if k >= 0 else -1
         return out
 
     def _candidates(self, kind: str) -> list[int]:
         """Usable bones whose stem is a keyword of ``kind``, best first: twist/roll
         bones last, then by keyword, then the shallowest."""
         keywords = _KEYWORDS[kind]
-        ranked = sorted((self.last_resort[j], keywords.index(self.stem[j]), len(self.ancestors[j]), j)
+        ranked = sorted((self.last_resort[j], keywords.index(self.stem[j]), self.depth[j], j)
                         for j in range(len(self.names)) if self.usable[j] and self.stem[j] in keywords)
         return [r[-1] for r in ranked]
 
     def lca(self, joints) -> int | None:
-        chain = [joints[0], *self.ancestors[joints[0]]]
-        for j in joints[1:]:
-            chain = [a for a in chain if a == j or a in self.above[j]]
-        return chain[0] if chain else None
+        return next((a for a in [joints[0], *self.ancestors(joints[0])]
+                     if all(a == j or self.is_above(a, j) for j in joints[1:])), None)
 
     def path(self, a: int | None, j: int | None) -> list[int]:
         """Usable joints strictly between ancestor ``a`` and ``j``, top-down ([] if not an ancestor)."""
-        if a is None or j is None or a not in self.above[j]:
+        if a is None or j is None or not self.is_above(a, j):
             return []
-        anc = self.ancestors[j]
-        return [k for k in reversed(anc[:anc.index(a)]) if self.usable[k]]
+        out, p = [], self.parents[j]
+        while p != a:
+            if self.usable[p]:
+                out.append(p)
+            p = self.parents[p]
+        return out[::-1]
 
     def _frame(self):
         """(left axis, centre, height) of the rest pose, or None where it is unclear."""
@@ -220,7 +260,7 @@ class _Rig:
         up /= height
         forward, total = np.zeros(3), 0.0
         for f in feet:
-            toe = next((t for t in self.candidates["toe"] if f in self.above[t]), None)
+            toe = next((t for t in self.candidates["toe"] if self.is_above(f, t)), None)
             d = (self.pos[toe] if toe is not None else self.subtree_mean[f]) - self.pos[f]
             forward += d - (d @ up) * up
             total += np.linalg.norm(d)
@@ -242,8 +282,8 @@ class _Rig:
     def pick(self, kind: str, side: str | None, top: int | None = None, bottom: int | None = None):
         """Best candidate of ``kind`` on ``side`` below ``top`` and above ``bottom``."""
         return next((j for j in self.candidates[kind] if self.side[j] == side
-                     and (top is None or top in self.above[j])
-                     and (bottom is None or j in self.above[bottom])), None)
+                     and (top is None or self.is_above(top, j))
+                     and (bottom is None or self.is_above(j, bottom))), None)
 
 
 def _detect(rig: _Rig, fixed: dict[str, int | None]) -> dict[str, int | None]:
@@ -293,13 +333,13 @@ def _find_head(rig: _Rig, chest: int | None, arms: list[int]) -> int | None:
         return None
 
     def central(j):
-        return rig.side[j] is None and not any(a == j or a in rig.above[j] for a in arms)
+        return rig.side[j] is None and not any(a == j or rig.is_above(a, j) for a in arms)
 
-    named = [j for j in rig.candidates["head"] if chest in rig.above[j] and central(j)]
+    named = [j for j in rig.candidates["head"] if rig.is_above(chest, j) and central(j)]
     if named:
         return named[0]
     kids = [c for c in rig.children[chest] if rig.usable[c] and central(c)
-            and not any(c in rig.above[a] for a in arms)]
+            and not any(rig.is_above(c, a) for a in arms)]
     if not kids:
         return None
     j = max(kids, key=lambda c: rig.size[c])
@@ -324,7 +364,7 @@ def _suggest(rig: _Rig, m: dict[str, int | None], role: str) -> list[str]:
     elif top is not None:
         region = rig.children[top]
     else:
-        region = rig.ancestors[bottom][:3] if bottom is not None else []
+        region = rig.ancestors(bottom)[:3] if bottom is not None else []
     words = _KEYWORDS.get(kind, ()) + _HINTS.get(kind, ())
     named = [j for j in range(len(rig.names))
              if rig.side[j] in (side, None) and any(w in rig.stem[j] for w in words)]
@@ -340,7 +380,7 @@ def _check_structure(rig: _Rig, m: dict[str, int | None]) -> list[str]:
             j = m.get(role)
             if j is None:
                 continue
-            if upper is not None and m[upper] not in rig.above[j]:
+            if upper is not None and not rig.is_above(m[upper], j):
                 problems.append(f"{role} {rig.names[j]!r} is not below {upper} {rig.names[m[upper]]!r}")
             upper = role
     used: dict[int, str] = {}
@@ -363,25 +403,56 @@ def _check_sides(rig: _Rig, m: dict[str, int | None], detected) -> None:
                       + ", ".join(wrong), UserWarning, stacklevel=3)
 
 
+def _short(value, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def _did_you_mean(word, choices) -> str:
+    close = difflib.get_close_matches(str(word), list(choices), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _wrong_sides(rig: _Rig, explicit: dict[str, int]) -> list[str]:
+    """Explicit side roles on a bone of the other side: the bone's name says the other side, or it
+    says none and the rest pose puts the bone on the other side (a left/right swap)."""
+    out = []
+    for role, j in explicit.items():
+        side = _split_role(role)[0]
+        named = _parse(rig.names[j])[0]
+        found = named or rig.geometric_side(j)
+        if side is not None and found not in (None, side):
+            how = "its name says" if named else "it lies on the"
+            out.append(f"{role} {rig.names[j]!r}: {how} {found} side (left and right swapped?)")
+    return out
+
+
 def resolve_mapping(skeleton, explicit: dict | None = None) -> dict[str, str | None]:
     """Role -> bone name for every role in :data:`ROLES` (None only for optional roles).
 
     ``explicit`` entries (role -> bone name or None) are taken as given and the
     rest is detected (using them as anchors); roles it gives are never reported
-    missing. Unknown roles, bones not in the skeleton, a required role set to
-    None and a mapping whose chains are not ancestor-ordered raise
-    :class:`MappingError` naming the roles and bones. Detected sides that the rest
+    missing. Unknown roles, bones not in the skeleton (both with the closest
+    name as a suggestion), a required role set to None, a role on an End Site,
+    a side role on a bone of the other side (its name's side, else its side in
+    the rest pose: left and right swapped) and a mapping whose chains are not
+    ancestor-ordered raise :class:`MappingError` naming the roles and bones. Detected sides that the rest
     pose contradicts give a ``UserWarning``.
     """
     explicit = dict(explicit or {})
     rig = _Rig(skeleton)
-    problems = [f"unknown role {role!r}" for role in explicit if role not in ROLES]
-    problems += [f"{role}: no bone named {bone!r} in the skeleton" for role, bone in explicit.items()
-                 if bone is not None and bone not in rig.index]
+    problems = [f"unknown role {_short(role)}{_did_you_mean(role, ROLES)}" for role in explicit if role not in ROLES]
+    problems += [f"{role}: no bone named {_short(bone)} in the skeleton{_did_you_mean(bone, rig.names)}"
+                 for role, bone in explicit.items() if bone is not None and bone not in rig.index]
     problems += [f"{role} is required and cannot be null" for role, bone in explicit.items()
                  if bone is None and role in ROLES and role not in OPTIONAL_ROLES]
+    problems += [f"{role}: {bone!r} is an End Site, which cannot rotate; map the joint above it"
+                 for role, bone in explicit.items() if bone in rig.index and skeleton.end_site[rig.index[bone]]]
+    problems += _wrong_sides(rig, {role: rig.index[bone] for role, bone in explicit.items()
+                                   if role in ROLES and bone in rig.index})
     if problems:
-        raise MappingError("invalid mapping: " + "; ".join(problems))
+        raise MappingError("invalid mapping: " + "; ".join(problems[:6])
+                           + (f"; and {len(problems) - 6} more" if len(problems) > 6 else ""))
     m = _detect(rig, {role: None if bone is None else rig.index[bone] for role, bone in explicit.items()})
     missing = {role: _suggest(rig, m, role) for role in ROLES
                if m[role] is None and role not in OPTIONAL_ROLES}
@@ -414,10 +485,7 @@ def load_mapping(path) -> dict[str, str | None]:
     Only the form is checked here; :func:`resolve_mapping` checks the roles and
     bones against a skeleton.
     """
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise MappingError(f"{path}: not valid JSON ({e})") from None
+    data = read_json(path, MappingError)
     if not isinstance(data, dict) or not all(v is None or isinstance(v, str) for v in data.values()):
         raise MappingError(f"{path}: expected a JSON object {{role: bone name or null}}")
     return data

@@ -68,8 +68,11 @@ class Skeleton:
         depth = np.zeros(n, dtype=int)
         for j, p in enumerate(parents):
             depth[j] = 0 if p < 0 else depth[p] + 1
-        # joints grouped by depth: FK runs one batched step per level, not per joint
-        object.__setattr__(self, "_levels", tuple(np.flatnonzero(depth == d) for d in range(depth.max() + 1)))
+        # joints grouped by depth: FK runs one batched step per level, not per joint (a stable sort: linear
+        # in the joint count however deep the tree, each level in joint order)
+        order = np.argsort(depth, kind="stable")
+        cuts = np.flatnonzero(np.diff(depth[order])) + 1
+        object.__setattr__(self, "_levels", tuple(np.split(order, cuts)) if n else ())
 
     def __len__(self) -> int:
         return len(self.names)
@@ -168,7 +171,13 @@ def forward_kinematics(skeleton: Skeleton, rotations: np.ndarray,
     world_r[:, roots] = local_r[:, roots]
     world_p[:, roots] = local_t[:, roots]
     for level in skeleton._levels[1:]:
+        if len(level) == 1:  # a chain: plain indices (views) cost a fraction of fancy indexing
+            j = int(level[0])
+            p = int(skeleton.parents[j])
+            world_r[:, j] = world_r[:, p] @ local_r[:, j]
+            world_p[:, j] = world_p[:, p] + (world_r[:, p] @ local_t[:, j, :, None])[..., 0]
+            continue
         parent_r = world_r[:, skeleton.parents[level]]
         world_r[:, level] = parent_r @ local_r[:, level]
-        world_p[:, level] = world_p[:, skeleton.parents[level]] + np.einsum("njab,njb->nja", parent_r, local_t[:, level])
+        world_p[:, level] = world_p[:, skeleton.parents[level]] + (parent_r @ local_t[:, level, :, None])[..., 0]
     return world_r, world_p

@@ -337,10 +337,32 @@ def test_structurally_wrong_mapping_names_role_and_bone(cmu):
     with pytest.raises(MappingError) as info:
         resolve_mapping(cmu, {"left_upper_arm": "LeftForeArm", "left_forearm": "LeftArm"})
     assert "left_forearm 'LeftArm' is not below left_upper_arm 'LeftForeArm'" in str(info.value)
-    with pytest.raises(MappingError, match="right_hand and left_hand are both 'LeftHand'"):
-        resolve_mapping(cmu, {"right_hand": "LeftHand"})
+    with pytest.raises(MappingError, match="left_hand and left_forearm are both 'LeftHand'"):
+        resolve_mapping(cmu, {"left_forearm": "LeftHand", "left_hand": "LeftHand"})
     with pytest.raises(MappingError, match="head 'Neck' is not below neck 'Neck1'"):
         resolve_mapping(cmu, {"head": "Neck", "neck": "Neck1"})
+
+
+def test_left_right_swaps_and_end_site_roles_are_rejected(cmu):
+    """Issue 9: a mapping that swaps the sides, or puts a role on an End Site, was accepted."""
+    swapped = {f"{a}_{kind}": f"{b.capitalize()}{bone}" for a, b in (("left", "right"), ("right", "left"))
+               for kind, bone in (("upper_arm", "Arm"), ("forearm", "ForeArm"), ("hand", "Hand"))}
+    with pytest.raises(MappingError, match=r"left_hand 'RightHand': its name says right side \(left and right "
+                                           r"swapped\?\)") as info:
+        resolve_mapping(cmu, swapped)
+    assert "\n" not in str(info.value)
+    # unnamed bones: the side comes from the rest pose (CMU: left is +X)
+    def unsided(name):  # LeftHand -> Hand1, RightHand -> Hand2 (digits are not part of a stem)
+        return name.replace("Left", "") + "1" if "Left" in name else name.replace("Right", "") + "2" \
+            if "Right" in name else name
+    renamed = Skeleton(tuple(map(unsided, cmu.names)), cmu.parents, cmu.offsets, end_site=cmu.end_site)
+    assert resolve_mapping(renamed)["left_hand"] == "Hand1"
+    with pytest.raises(MappingError, match="left_hand 'Hand2': it lies on the right side"):
+        resolve_mapping(renamed, {"left_hand": "Hand2", "right_hand": "Hand1"})
+    with pytest.raises(MappingError, match="left_toe: 'LeftToeBase_End' is an End Site, which cannot rotate"):
+        resolve_mapping(cmu, {"left_toe": "LeftToeBase_End"})
+    with pytest.raises(MappingError, match=r"unknown role 'left_hnad' \(did you mean 'left_hand'\?\)"):
+        resolve_mapping(cmu, {"left_hnad": "LeftHand"})
 
 
 # --- Blender armatures ---------------------------------------------------------------------------
