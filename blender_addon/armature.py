@@ -9,15 +9,29 @@ Conventions (see ``core/skeleton.py``):
 - ``rest_rotations[j]`` is the bone's rest frame (``bone.matrix_local``)
   relative to its parent bone's; ``offsets[j]`` is the joint's position in
   its parent bone's rest frame;
-- roots carry the armature object's world transform (location, rotation,
-  scale) converted from Blender's Z-up world to the core's Y-up world
+- roots carry the armature object's placement in the core world
+  (:func:`core_frame`): Blender's Z-up world turned to the core's Y-up
   (``X = Blender X, Y = Blender Z, Z = -Blender Y``: a -90 degree rotation
   about X). Units are Blender scene units (metres).
 
-Positions go through the object's full world matrix, so rest forward
-kinematics reproduces every head/tail exactly, also under non-uniform scale;
-rotations use the world matrix's rotation part only (core rotations are
-orthonormal).
+The object's world matrix ``M = [W | t]`` may scale, mirror or (through its
+parents) shear. Blender poses the bones rigidly in the armature's own space,
+then applies ``M``; the core's forward kinematics is rigid too, so the core
+world is the armature space placed by a *similarity* (:func:`core_frame`),
+and target positions come in through :func:`world_to_core`, the affine map
+of the world onto it. A pose then meets its targets in the core exactly when
+it does in Blender, whatever ``W``. When ``W`` is a rotation times a uniform
+scale, the similarity is ``M`` itself and :func:`world_to_core` is
+:data:`BLENDER_TO_CORE`.
+
+Gravity is the world's: the core's vertical (Y) is the armature direction
+that ``M`` maps onto the world's Z, so a tilted rig stands tilted in the
+world and is balanced (or not) as it stands there. Balance is exact when that
+direction is also the one heights grow along in the armature space (the
+world's vertical is a principal axis of ``W``: always for a uniform scale or
+a mirror, for a non-uniform scale when the scaled axes include the
+vertical); otherwise the matrix shears the vertical and
+:func:`transform_refusal` says why DataPose refuses it.
 
 This module reads bpy data only through its attributes and never imports bpy,
 so it can be imported without Blender.
@@ -30,6 +44,7 @@ import numpy as np
 # Imported through the extension root package, never as top-level ``core``:
 # installed this is ``bl_ext.<repo>.datapose.core``, in tests ``datapose.core``
 # (tests/conftest.py imports the checkout as package ``datapose``).
+from ..core.errors import DataPoseError
 from ..core.skeleton import Skeleton
 
 #: Blender world (Z up) -> core world (Y up): rotation of -90 degrees about X.
@@ -65,6 +80,100 @@ def _rotation_part(m3: np.ndarray) -> np.ndarray:
     return r
 
 
+#: largest angle (radians) between the armature directions the world's vertical projects along (W^-1 z) and
+#: heights grow along (W^T z); beyond it the object's matrix shears the vertical
+VERTICAL_TOLERANCE = 1e-4
+
+
+def _rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit vector ``a`` to unit vector ``b`` (not opposite)."""
+    v, c = np.cross(a, b), float(a @ b)
+    k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return np.eye(3) + k + k @ k / (1.0 + c)
+
+
+def _vertical_in_armature(w: np.ndarray) -> np.ndarray:
+    """Unit armature direction that ``w`` maps onto the world's vertical (Blender Z)."""
+    d = np.linalg.solve(w, np.array([0.0, 0.0, 1.0]))
+    return d / np.linalg.norm(d)
+
+
+def _invertible(m: np.ndarray) -> bool:
+    s = np.linalg.svd(m[:3, :3], compute_uv=False) if np.isfinite(m).all() else np.zeros(3)
+    return bool(s[-1] > 1e-9 * s[0])
+
+
+def transform_refusal(armature_object) -> str | None:
+    """Why the object's world matrix cannot be handled exactly (None: it can, see the module docstring).
+
+    Refused: a singular or non-finite matrix (a zero scale), and a matrix that shears the
+    vertical (a non-uniform scale whose axes, as the object is turned, do not include the
+    world's vertical: balance would be judged on a slanted ground).
+    """
+    m = np.array(armature_object.matrix_world, dtype=float)
+    scale = tuple(round(float(v), 4) for v in armature_object.scale)
+    what = f"armature {armature_object.name!r} (scale {scale}" + (
+        ", with its parents')" if armature_object.parent is not None else ")")
+    if not _invertible(m):
+        return f"{what} has a zero or invalid scale: give every axis a non-zero scale"
+    w = m[:3, :3]
+    h = w.T @ np.array([0.0, 0.0, 1.0])
+    angle = float(np.arccos(np.clip(_vertical_in_armature(w) @ h / np.linalg.norm(h), -1.0, 1.0)))
+    if angle > VERTICAL_TOLERANCE:
+        return (f"{what} is scaled non-uniformly along axes turned away from the world's vertical "
+                f"({np.degrees(angle):.2f} degrees of shear): DataPose cannot judge balance on it; apply "
+                "the scale (Object > Apply > Scale) or make it uniform")
+    return None
+
+
+def require_exact_transform(armature_object) -> None:
+    """Raise DataPoseError with :func:`transform_refusal`'s reason, if any."""
+    reason = transform_refusal(armature_object)
+    if reason is not None:
+        raise DataPoseError(reason)
+
+
+def core_frame(armature_object) -> np.ndarray:
+    """(4, 4) armature space -> core world: ``C @ [sigma Q | t]``, the object's world matrix
+    ``M = [W | t]`` made a similarity that keeps the world's vertical.
+
+    ``sigma`` is the largest stretch of ``W`` (a distance in the core is never shorter than in
+    the world); ``Q`` is the proper rotation nearest ``W`` (a mirrored ``W`` first loses its
+    mirror by a reflection that keeps the vertical), turned so that the armature direction ``M``
+    maps onto the world's vertical is the core's Y. For ``W`` a rotation times a uniform scale,
+    ``sigma Q = W``. ``C`` is :data:`BLENDER_TO_CORE`. Raises DataPoseError for a singular matrix.
+    """
+    m = np.array(armature_object.matrix_world, dtype=float)
+    if not _invertible(m):
+        raise DataPoseError(transform_refusal(armature_object))
+    w = m[:3, :3]
+    up = np.array([0.0, 0.0, 1.0])
+    d = _vertical_in_armature(w)
+    if np.linalg.det(w) < 0:  # reflect about a plane holding the vertical (the armature axis most across it)
+        u = np.eye(3)[int(np.argmin(np.abs(d)))]
+        u = u - (u @ d) * d
+        u /= np.linalg.norm(u)
+        w = w @ (np.eye(3) - 2.0 * np.outer(u, u))
+    base = _rotation_part(w)
+    q = _rotation_taking(base @ d, up) @ base
+    frame = np.eye(4)
+    frame[:3, :3] = BLENDER_TO_CORE @ (np.linalg.svd(w, compute_uv=False)[0] * q)
+    frame[:3, 3] = BLENDER_TO_CORE @ m[:3, 3]
+    return frame
+
+
+def world_to_core(armature_object) -> np.ndarray:
+    """(4, 4) Blender world -> the armature's core world (:func:`core_frame` after the inverse world matrix):
+    where targets, given in the world, go. :data:`BLENDER_TO_CORE` (as 4x4) unless the object scales
+    non-uniformly or mirrors."""
+    return core_frame(armature_object) @ np.linalg.inv(np.array(armature_object.matrix_world, dtype=float))
+
+
+def core_to_world(armature_object) -> np.ndarray:
+    """(4, 4) the armature's core world -> Blender world (the inverse of :func:`world_to_core`)."""
+    return np.array(armature_object.matrix_world, dtype=float) @ np.linalg.inv(core_frame(armature_object))
+
+
 def body_bones(armature_object) -> set[str] | None:
     """The bones the body model is built from: every bone (None), or, on a Rigify-generated rig
     (``data["rig_id"]`` and ``ORG-`` bones), its ``ORG-`` chain.
@@ -96,7 +205,7 @@ def _is_descendant(bone, ancestor) -> bool:
 
 def skeleton_from_armature(armature_object, *, use_deform_only: bool = False,
                            bones: set[str] | None | str = "body") -> Skeleton:
-    """Build the rest skeleton of a Blender armature object in core Y-up world space.
+    """Build the rest skeleton of a Blender armature object in its core Y-up world (:func:`core_frame`).
 
     Args:
         armature_object: a ``bpy.types.Object`` whose ``data`` is an Armature.
@@ -117,12 +226,11 @@ def skeleton_from_armature(armature_object, *, use_deform_only: bool = False,
     if arm is None or not hasattr(arm, "bones"):
         raise TypeError(f"{getattr(armature_object, 'name', armature_object)!r} is not an armature object")
 
-    world = np.array(armature_object.matrix_world, dtype=float)  # mathutils rows -> (4, 4)
-    world_rot = BLENDER_TO_CORE @ _rotation_part(world[:3, :3])
+    frame = core_frame(armature_object)
+    world_rot = _rotation_part(frame[:3, :3])  # C @ Q
 
     def to_core_point(p_local) -> np.ndarray:
-        p = world[:3, :3] @ np.asarray(p_local, dtype=float) + world[:3, 3]
-        return BLENDER_TO_CORE @ p
+        return frame[:3, :3] @ np.asarray(p_local, dtype=float) + frame[:3, 3]
 
     if bones == "body":
         bones = body_bones(armature_object)

@@ -3,19 +3,21 @@
 Plain functions with keyword-only options; bpy and mathutils are imported
 inside the functions that need them, so this module imports without Blender.
 
-Coordinates. The core works in a Y-up world (``armature.BLENDER_TO_CORE``)
-on the skeleton of ``armature.skeleton_from_armature``: one joint per bone,
-each bone's rest frame its ``matrix_local`` and the armature object's world
-transform folded into the roots. A core *pose rotation* is then exactly the
-rotation part of Blender's ``pose_bone.matrix_basis``. A core *pose
-translation* is in the parent joint's rest frame (core world for a root),
-while Blender's basis location is in the bone's own rest frame, in armature
-units; with ``G`` the core rest world rotation of the parent (identity for a
-root), ``R`` the bone's ``matrix_local`` rotation and ``W`` the object's
-world 3x3 (rotation and scale)::
+Coordinates. The core works in a Y-up world on the skeleton of
+``armature.skeleton_from_armature``: one joint per bone, each bone's rest
+frame its ``matrix_local`` and the armature's placement in the core world
+(``armature.core_frame``, a similarity ``F`` = ``C @ sigma Q`` with ``C`` =
+``BLENDER_TO_CORE``) folded into the roots. A core *pose rotation* is then
+exactly the rotation part of Blender's ``pose_bone.matrix_basis``. A core
+*pose translation* is in the parent joint's rest frame (core world for a
+root), while Blender's basis location is in the bone's own rest frame, in
+armature units; with ``G`` the core rest world rotation of the parent
+(identity for a root) and ``R`` the bone's ``matrix_local`` rotation::
 
-    translation_core = G.T @ C @ W @ R @ basis_location       (C = BLENDER_TO_CORE)
-    basis_location   = R.T @ inv(W) @ C.T @ G @ translation_core
+    translation_core = G.T @ F @ R @ basis_location
+    basis_location   = R.T @ inv(F) @ G @ translation_core
+
+Targets, in the world, reach the core through ``armature.world_to_core``.
 
 Actions. Blender 4.4+ has slotted actions (layers -> strips -> channelbags
 -> fcurves; 5.0 removed ``Action.fcurves``); 4.2/4.3 have the flat
@@ -30,7 +32,7 @@ import numpy as np
 from ..core.model import BodyModel
 from ..core.skeleton import Motion, Skeleton
 from ..core.targets import EFFECTORS, Keyframe, Target
-from .armature import BLENDER_TO_CORE, END_SUFFIX, _rotation_part, skeleton_from_armature
+from .armature import END_SUFFIX, _rotation_part, core_frame, skeleton_from_armature, world_to_core
 
 #: marks actions made by DataPose (an ID custom property), so they may be rebuilt in place
 GENERATED_KEY = "datapose_generated"
@@ -116,7 +118,7 @@ def character_model(armature_object, mapping: dict) -> BodyModel:
 
 def _translation_frames(armature_object, skeleton: Skeleton):
     """Per bone joint j: the 3x3 M with translation_core = M @ basis_location."""
-    world = np.array(armature_object.matrix_world, dtype=float)[:3, :3]
+    frame = core_frame(armature_object)[:3, :3]
     rest_rot, _ = skeleton.rest_pose()
     bones = armature_object.data.bones
     out = {}
@@ -126,7 +128,7 @@ def _translation_frames(armature_object, skeleton: Skeleton):
         r = _rotation_part(np.array(bones[name].matrix_local, dtype=float)[:3, :3])
         p = skeleton.parents[j]
         g = rest_rot[p] if p >= 0 else np.eye(3)
-        out[j] = g.T @ BLENDER_TO_CORE @ world @ r
+        out[j] = g.T @ frame @ r
     return out
 
 
@@ -252,14 +254,15 @@ def empty_world_position(obj, frame: int, *, scene) -> np.ndarray:
     return _world_positions([obj], [frame], scene=scene)[0, 0]
 
 
-def keyframes_from_empties(empties: dict, frames, *, scene, reference_frames=None,
+def keyframes_from_empties(empties: dict, frames, *, scene, armature, reference_frames=None,
                            key_edits: bool = True) -> list[Keyframe]:
-    """Core keyframes (targets in core Y-up world) from target empties.
+    """Core keyframes (targets in the armature's core world) from target empties.
 
     Args:
         empties: effector -> object (effectors left out are unconstrained).
         frames: the keyframe frames, increasing.
         scene: the scene (for evaluation).
+        armature: the armature object whose core world the targets go to (``armature.world_to_core``).
         reference_frames: per keyframe a reference-clip frame index or None.
         key_edits: first key the empties moved (not keyed) at the current
             frame when it is a keyframe (:func:`key_moved_empties`), so that
@@ -269,7 +272,8 @@ def keyframes_from_empties(empties: dict, frames, *, scene, reference_frames=Non
     effectors, objects = list(empties), list(empties.values())
     if key_edits:
         key_moved_empties(objects, frames, scene=scene)
-    positions = _world_positions(objects, frames, scene=scene) @ BLENDER_TO_CORE.T
+    to_core = world_to_core(armature)
+    positions = _world_positions(objects, frames, scene=scene) @ to_core[:3, :3].T + to_core[:3, 3]
     return [Keyframe(int(f), {e: Target(p) for e, p in zip(effectors, pos, strict=True)}, r)
             for f, r, pos in zip(frames, reference_frames, positions, strict=True)]
 

@@ -7,8 +7,13 @@ would; ``convert.key_moved_empties``), and raises
 :class:`DataPoseError`, whose message is meant for the user, on bad input.
 The body model and the retargeted reference are cached on what they are
 computed from; :class:`Problem`'s ``fingerprint`` says when a cached solver
-no longer fits (it holds the core ``Options`` themselves, so every setting
-that reaches the core is in it). bpy is never imported here.
+no longer fits: it holds the .blend file, the mapping, the character's and
+the reference's bones (names and rest) and object transforms, the
+reference's animation, the core ``Options`` themselves (so every setting
+that reaches the core is in it), the keyframes and their reference frames.
+:func:`clear_caches` drops the cached models and references (on file load).
+An armature whose object matrix cannot be handled exactly is refused
+(``armature.transform_refusal``). bpy is never imported here.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from ..core.retarget import retarget
 from ..core.search import Settings
 from ..core.targets import EFFECTORS
 from . import convert
-from .armature import skeleton_from_armature
+from .armature import require_exact_transform, skeleton_from_armature
 
 
 def no_report(level: str, message: str) -> None:
@@ -85,10 +90,19 @@ def body_model(obj, mapping=None) -> BodyModel:
         raise DataPoseError(f"{obj.name}: {e}") from None
 
 
+def clear_caches() -> None:
+    """Forget every cached body model and retargeted reference."""
+    _MODEL_CACHE.clear()
+    _REFERENCE_CACHE.clear()
+
+
 def cached_model(obj) -> tuple[dict, BodyModel]:
-    """The resolved mapping and body model of ``obj`` (cached on its rest pose and stored mapping)."""
-    key = (_character_key(obj), tuple(sorted(obj.datapose.mapping_dict().items())),
-           tuple(b.name for b in obj.data.bones))
+    """The resolved mapping and body model of ``obj`` (cached on its bones, transform and stored mapping).
+
+    Raises DataPoseError when the object's matrix cannot be handled exactly.
+    """
+    require_exact_transform(obj)
+    key = (_character_key(obj), tuple(sorted(obj.datapose.mapping_dict().items())))
     if key not in _MODEL_CACHE:
         mapping = resolve(obj)
         if len(_MODEL_CACHE) > 8:
@@ -98,8 +112,9 @@ def cached_model(obj) -> tuple[dict, BodyModel]:
 
 
 def _reference_key(ref) -> tuple:
-    """Changes when the reference's action, its frame range, its keys, its transform or its stored mapping
-    change (the keys by a cheap digest: F-curve count, key count and the sum of the key coordinates)."""
+    """Changes when the reference's action, its frame range, its keys (by a cheap digest: the channels
+    animated, the key count and the sum of the key coordinates), its bones (names, rest), its transform or
+    its stored mapping change."""
     adt = ref.animation_data
     if adt is None or adt.action is None:
         raise DataPoseError(f"reference {ref.name} has no action: pick an armature with a motion")
@@ -112,12 +127,16 @@ def _reference_key(ref) -> tuple:
             co = np.empty(2 * n)
             fc.keyframe_points.foreach_get("co", co)
             keys, total = keys + n, total + float(co.sum())
-    return (ref.name, adt.action.name, start, end, len(fcurves), keys, round(total, 6),
-            tuple(np.round(np.array(ref.matrix_world), 6).ravel()),
+    channels = hash(tuple((fc.data_path, fc.array_index) for fc in fcurves))
+    return (_character_key(ref), adt.action.name, start, end, channels, keys, round(total, 6),
             tuple(sorted(ref.datapose.mapping_dict().items())))
 
 
 def _reference_motion(obj, ref, model, scene):
+    try:
+        require_exact_transform(ref)
+    except DataPoseError as e:
+        raise DataPoseError(f"reference: {e}") from None
     ref_key = _reference_key(ref)
     start, end = ref_key[2], ref_key[3]
     key = (ref_key, _character_key(obj))
@@ -136,13 +155,14 @@ def _reference_motion(obj, ref, model, scene):
 
 
 def _character_key(obj) -> tuple:
-    """Changes when the armature's object transform or rest pose (bone heads, tails, rolls) change."""
+    """Changes when the armature's object transform, its bones' names or their rest pose (heads, tails,
+    rolls) change."""
     bones = obj.data.bones
     rest = np.empty(len(bones) * 16, dtype=np.float32)
     bones.foreach_get("matrix_local", rest)
     tails = np.empty(len(bones) * 3, dtype=np.float32)
     bones.foreach_get("tail_local", tails)
-    return (obj.name, len(bones), hash(rest.tobytes() + tails.tobytes()),
+    return (obj.name, tuple(b.name for b in bones), hash(rest.tobytes() + tails.tobytes()),
             tuple(np.round(np.array(obj.matrix_world), 6).ravel()))
 
 
@@ -192,10 +212,10 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
                 raise DataPoseError(f"keyframe {k.frame}: reference frame {k.reference_frame} is outside the "
                                     f"reference action ({start}-{start + len(reference_q) - 1})")
         refs.append(r)
-    keys = convert.keyframes_from_empties(props.empties(), frames, scene=scene, reference_frames=refs)
+    keys = convert.keyframes_from_empties(props.empties(), frames, scene=scene, armature=obj, reference_frames=refs)
     options = options_from_props(props, scene)
     # the core's options themselves: every setting that reaches the core changes the fingerprint
-    fingerprint = (tuple(sorted(mapping.items())), _character_key(obj),
+    fingerprint = (context.blend_data.filepath, tuple(sorted(mapping.items())), _character_key(obj),
                    None if reference_q is None else _reference_key(props.reference), options,
                    tuple(frames), tuple(refs))
     return Problem(model, mapping, keys, reference_q, start, options, fingerprint)

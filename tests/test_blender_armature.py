@@ -13,8 +13,13 @@ import pytest
 from datapose.blender_addon.armature import (
     BLENDER_TO_CORE,
     armature_world_to_core,
+    core_frame,
+    core_to_world,
     skeleton_from_armature,
+    transform_refusal,
+    world_to_core,
 )
+from datapose.core.errors import DataPoseError
 
 REPO = Path(__file__).resolve().parents[1]
 BVH_115_02 = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
@@ -172,16 +177,51 @@ def test_metarig_follows_object_transform(metarig, bpy):
     np.testing.assert_allclose(after.offsets[~roots], 1.5 * before.offsets[~roots], atol=1e-6)
 
 
-def test_non_uniform_scale_keeps_positions_and_orthonormal_rotations(metarig, bpy):
+@pytest.mark.parametrize("scale, rotation", [((1.0, 2.0, 0.5), (0.0, 0.0, 0.7)), ((-1.0, 1.0, 1.0), (0.0, 0.0, 0.0)),
+                                             ((-0.5, 0.5, 0.5), (0.4, -0.3, 1.1))])
+def test_scaled_or_mirrored_object_is_a_similarity_of_the_armature_space(metarig, bpy, scale, rotation):
+    """Non-uniform or mirrored object scale: the core skeleton is the armature space placed by a similarity
+    (rigid bone frames, proper rotations), and core_to_world maps it onto Blender's world heads and tails;
+    the core's vertical is the world's."""
     ob = metarig
-    ob.scale = (1.0, 2.0, 0.5)
-    ob.rotation_euler = (0.0, 0.0, 0.7)
+    ob.scale, ob.rotation_euler, ob.location = scale, rotation, (0.3, -0.2, 0.1)
     bpy.context.view_layer.update()
+    assert transform_refusal(ob) is None
     sk = skeleton_from_armature(ob)
     assert_is_rotation(sk.rest_rotations)
+    frame = core_frame(ob)
+    s = np.linalg.svd(frame[:3, :3], compute_uv=False)
+    np.testing.assert_allclose(s, s[0], rtol=1e-9)  # a similarity
+    assert np.linalg.det(frame[:3, :3]) > 0
+    to_world = core_to_world(ob)
+    np.testing.assert_allclose(world_to_core(ob) @ to_world, np.eye(4), atol=1e-9)
     got = rest_positions(sk)
     for name, p in blender_world_heads_tails(ob).items():
-        np.testing.assert_allclose(got[name], p, atol=1e-6, err_msg=name)
+        np.testing.assert_allclose(BLENDER_TO_CORE @ (to_world[:3, :3] @ got[name] + to_world[:3, 3]), p,
+                                   atol=1e-6, err_msg=name)
+    # core up (Y) is world up (Z): core_to_world maps it onto the world's vertical
+    up = to_world[:3, :3] @ np.array([0.0, 1.0, 0.0])
+    np.testing.assert_allclose(up / np.linalg.norm(up), [0.0, 0.0, 1.0], atol=1e-9)
+
+
+def test_turned_uniformly_scaled_object_keeps_the_world(metarig, bpy):
+    """A rotation with a uniform scale: the core world is Blender's, turned Y up (as before)."""
+    metarig.scale, metarig.rotation_euler = (1.5, 1.5, 1.5), (0.4, -0.3, 1.1)
+    bpy.context.view_layer.update()
+    np.testing.assert_allclose(world_to_core(metarig)[:3, :3], BLENDER_TO_CORE, atol=1e-6)
+    np.testing.assert_allclose(world_to_core(metarig)[:3, 3], 0.0, atol=1e-6)
+
+
+def test_shearing_or_zero_scale_is_refused(metarig, bpy):
+    metarig.scale, metarig.rotation_euler = (1.0, 2.0, 0.5), (0.4, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    reason = transform_refusal(metarig)
+    assert reason is not None and "'metarig'" in reason and "(1.0, 2.0, 0.5)" in reason and "Apply" in reason
+    metarig.scale = (1.0, 0.0, 1.0)
+    bpy.context.view_layer.update()
+    assert "zero" in transform_refusal(metarig)
+    with pytest.raises(DataPoseError, match="zero"):
+        skeleton_from_armature(metarig)
 
 
 def test_use_deform_only(bpy):
