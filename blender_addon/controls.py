@@ -16,6 +16,17 @@ fixpoint in world space, parents first: each control is moved by the
 rigid change that takes its model bone's evaluated matrix onto the wanted
 one, the rig re-evaluated, and again, until every model bone is within
 ``tolerance``. The FK/IK switches (``IK_FK`` custom properties) are set to FK.
+
+So the animator can switch back to IK, the IK controls are placed at the
+result too (:func:`place_ik`). Each active IK constraint whose target and
+owner are copied by model bones (Rigify: ``MCH-forearm_ik.L`` reaching for
+``MCH-upper_arm_ik_target.L``, copied by ``ORG-forearm.L`` / ``ORG-hand.L``)
+is a chain: its target's topmost control (``hand_ik.L``, ``foot_ik.L``) is
+moved rigidly onto the end bone's FK matrix, then its swivel handle (the pole,
+``upper_arm_ik_target.L``, or without a pole the chain's root control,
+``upper_arm_ik.L``) is turned about the root-to-target axis until the IK
+chain's bend lands on the FK one. The controls between the target and its
+control (the foot roll's) are keyed at rest.
 """
 
 from __future__ import annotations
@@ -36,18 +47,39 @@ SWITCH, SWITCH_FK = "IK_FK", 1.0
 
 
 @dataclass(frozen=True)
+class IkChain:
+    """An IK limb of a generated rig, by bone name (Rigify's left arm in the examples)."""
+
+    end: str        # model bone at the chain's end, copying ``target`` on IK (ORG-hand.L)
+    middle: str     # model bone where the chain bends, copying ``owner`` on IK (ORG-forearm.L)
+    target: str     # the IK constraint's target (MCH-upper_arm_ik_target.L)
+    owner: str      # the IK constraint's owner: its head is the IK chain's bend (MCH-forearm_ik.L)
+    root: str       # the IK chain's first bone (upper_arm_ik.L)
+    root_model: str | None  # the model bone copying ``root`` on IK (ORG-upper_arm.L), if any
+    control: str    # the control carrying ``target`` (hand_ik.L)
+    swivel: str     # the pole (upper_arm_ik_target.L), or ``root`` when the IK has no pole
+    between: tuple[str, ...]  # controls between ``target`` and ``control``, keyed at rest (foot roll)
+
+
+@dataclass(frozen=True)
 class Controls:
-    """Model bone -> the control posing it, parents first; the root control and the switches."""
+    """Model bone -> the control posing it, parents first; the root control, the switches, the IK chains."""
 
     pairs: tuple[tuple[str, str], ...]
     root: tuple[str, str] | None          # (model translation bone, control carrying the root translation)
     switches: tuple[str, ...]             # pose bones whose ``IK_FK`` is keyed to FK
+    ik: tuple[IkChain, ...] = ()
 
     @property
     def bones(self) -> list[str]:
-        """Every control keyed, once, parents first."""
+        """Every control posed for FK, once, parents first."""
         names = ([self.root[1]] if self.root else []) + [c for _, c in self.pairs]
         return list(dict.fromkeys(names))
+
+    @property
+    def ik_bones(self) -> list[str]:
+        """The IK controls and swivel handles placed at the result."""
+        return list(dict.fromkeys(b for c in self.ik for b in (c.control, c.swivel)))
 
 
 def _is_machinery(name: str) -> bool:
@@ -91,8 +123,40 @@ def _depth(armature_object, bone: str) -> int:
     return d
 
 
-def find_controls(armature_object, model: BodyModel) -> Controls | None:
+def _ik_chains(depsgraph, armature_object, model_bones) -> tuple[IkChain, ...]:
+    """The IK limbs (see the module docstring) among the active IK constraints of the evaluated rig."""
+    ev = armature_object.evaluated_get(depsgraph)
+    copied_by = {}  # a copied bone -> the model bone copying it (on the IK side of a switch)
+    for name in model_bones:
+        for c in armature_object.pose.bones[name].constraints:
+            if c.type == 'COPY_TRANSFORMS' and c.subtarget:
+                copied_by.setdefault(c.subtarget, name)
+    chains = []
+    for pb in ev.pose.bones:
+        for c in pb.constraints:
+            if (c.type != 'IK' or c.mute or c.influence <= 0 or not c.subtarget or c.target is None
+                    or c.target.original != armature_object):
+                continue
+            end, middle = copied_by.get(c.subtarget), copied_by.get(pb.name)
+            root = armature_object.pose.bones[pb.name]
+            for _ in range(max(c.chain_count, 2) - 1):
+                root = root.parent if root.parent is not None else root
+            run, b = [], armature_object.pose.bones[c.subtarget].parent
+            while b is not None and (not run or not _is_machinery(b.name)):
+                if not _is_machinery(b.name):
+                    run.append(b.name)
+                b = b.parent
+            swivel = c.pole_subtarget if c.pole_target is not None and c.pole_subtarget else root.name
+            if end is None or middle is None or not run or _is_machinery(swivel):
+                continue
+            chains.append(IkChain(end, middle, c.subtarget, pb.name, root.name, copied_by.get(root.name), run[-1],
+                                  swivel, tuple(run[:-1])))
+    return tuple(chains)
+
+
+def find_controls(armature_object, model: BodyModel, depsgraph=None) -> Controls | None:
     """The controls of a generated rig's model bones; None for a plain rig (its bones are keyed).
+    With ``depsgraph``, also its IK chains (:func:`_ik_chains`, as evaluated there).
 
     Raises ValueError naming a model bone no control poses.
     """
@@ -118,15 +182,18 @@ def find_controls(armature_object, model: BodyModel) -> Controls | None:
     pelvis = sk.names[model.translation_joint]
     root = (pelvis, ROOT_CONTROL) if ROOT_CONTROL in armature_object.pose.bones else None
     switches = tuple(pb.name for pb in armature_object.pose.bones if SWITCH in pb)
-    return Controls(tuple(pairs), root, switches)
+    ik = () if depsgraph is None else _ik_chains(depsgraph, armature_object, [m for m, _ in pairs])
+    return Controls(tuple(pairs), root, switches, ik)
 
 
 def rest_controls(depsgraph, armature_object, controls: Controls) -> list[str]:
     """The other controls that move the model bones (Rigify: ``hips``, ``chest``, ``spine_fk*``), with
     the switches on FK: keyed at rest, so neither the user's keys on them nor their current pose
     move the baked body."""
-    posed = set(controls.bones)
-    return sorted(_upstream(depsgraph, armature_object, [m for m, _ in controls.pairs]) - posed - set(controls.switches))
+    posed = set(controls.bones) | set(controls.ik_bones)
+    between = {b for c in controls.ik for b in c.between}
+    return sorted((_upstream(depsgraph, armature_object, [m for m, _ in controls.pairs]) | between)
+                  - posed - set(controls.switches))
 
 
 def wanted_matrices(armature_object, model: BodyModel, q: np.ndarray, bones) -> dict[str, np.ndarray]:
@@ -179,6 +246,63 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
         if residual <= tolerance:
             break
     return float(residual)
+
+
+def _turn_about(axis_point: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """(4, 4) rotation by ``angle`` (radians) about the line through ``axis_point`` along unit ``axis``."""
+    from scipy.spatial.transform import Rotation
+
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_rotvec(axis * angle).as_matrix()
+    m[:3, 3] = axis_point - m[:3, :3] @ axis_point
+    return m
+
+
+def place_ik(view_layer, armature_object, chains, *, tolerance: float = 1e-6, max_rounds: int = 8) -> float:
+    """Place each chain's IK control and swivel handle so the IK chain takes the FK pose the model
+    bones have now (module docstring); returns the largest remaining distance of the IK chains' end and
+    bend from the FK ones (armature units). The switches stay as they are (the IK side is evaluated
+    whatever the switch).
+
+    The swivel handle starts from its own pose (a pole) or from the FK pose of the bone it stands for
+    (a chain root), and only the accumulated turn about the root-to-target axis is applied to it: the
+    IK solution is never fed back into its start, so a chain the solver does not bring exactly onto
+    the FK one (Rigify's IK stretch shortens a reachable limb by ~1.5 %) does not drift.
+    """
+    from mathutils import Matrix
+
+    bones = armature_object.pose.bones
+    wanted = {c.end: np.array(bones[c.end].matrix, dtype=float) for c in chains}
+    bend = {c.middle: np.array(bones[c.middle].head, dtype=float) for c in chains}
+    start = {c.swivel: np.array(bones[c.root_model if c.swivel == c.root and c.root_model else c.swivel].matrix,
+                                dtype=float) for c in chains}
+    turn = dict.fromkeys(start, 0.0)
+    for _ in range(max_rounds):
+        for c in chains:
+            actual, current = np.array(bones[c.target].matrix, dtype=float), np.array(bones[c.control].matrix)
+            bones[c.control].matrix = Matrix((wanted[c.end] @ np.linalg.inv(actual) @ current).tolist())
+            a = np.array(bones[c.root].head, dtype=float)
+            axis = wanted[c.end][:3, 3] - a
+            axis /= max(np.linalg.norm(axis), 1e-12)
+            bones[c.swivel].matrix = Matrix((_turn_about(a, axis, turn[c.swivel]) @ start[c.swivel]).tolist())
+        view_layer.update()
+        largest = 0.0
+        for c in chains:
+            a, b = np.array(bones[c.root].head, dtype=float), np.array(bones[c.target].head, dtype=float)
+            axis = (b - a) / max(np.linalg.norm(b - a), 1e-12)
+            u, v = np.array(bones[c.owner].head, dtype=float) - a, bend[c.middle] - a
+            u, v = u - axis * (u @ axis), v - axis * (v @ axis)
+            if min(np.linalg.norm(u), np.linalg.norm(v)) > 1e-9:  # a straight limb has no bend to turn
+                angle = float(np.arctan2(axis @ np.cross(u, v), u @ v))
+                turn[c.swivel] += angle
+                largest = max(largest, abs(angle) * np.linalg.norm(v))
+            largest = max(largest, np.linalg.norm(b - wanted[c.end][:3, 3]))
+        if largest <= tolerance:
+            break
+    view_layer.update()
+    return float(max((max(np.linalg.norm(np.array(bones[c.target].head) - wanted[c.end][:3, 3]),
+                          np.linalg.norm(np.array(bones[c.owner].head) - bend[c.middle])) for c in chains),
+                     default=0.0))
 
 
 # --- what the rig does ---------------------------------------------------------------------------
@@ -245,7 +369,7 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     """
     import bpy
 
-    controls = find_controls(armature_object, model)
+    controls = find_controls(armature_object, model, view_layer.depsgraph)
     if controls is None:
         return None
     bones = armature_object.pose.bones
@@ -256,7 +380,8 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     switched = {name: bones[name][SWITCH] for name in controls.switches}
     q = np.atleast_2d(q)
     model_bones = [m for m, _ in controls.pairs] + ([controls.root[0]] if controls.root else [])
-    basis = {c: np.empty((len(q), 4, 4)) for c in controls.bones}
+    keyed = [*controls.bones, *controls.ik_bones]
+    basis = {c: np.empty((len(q), 4, 4)) for c in keyed}
     try:
         if action is not None:
             adt.action = None
@@ -264,12 +389,13 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
             bones[name][SWITCH] = SWITCH_FK
         view_layer.update()
         at_rest = rest_controls(view_layer.depsgraph, armature_object, controls)
-        for c in [*controls.bones, *at_rest]:
+        for c in [*keyed, *at_rest]:
             bones[c].matrix_basis.identity()
         for i, pose in enumerate(q):
             pose_controls(view_layer, armature_object, controls, wanted_matrices(armature_object, model, pose,
                                                                                  model_bones))
-            for c in controls.bones:
+            place_ik(view_layer, armature_object, controls.ik)
+            for c in keyed:
                 basis[c][i] = np.array(bones[c].matrix_basis, dtype=float)
     finally:
         for name, m in saved.items():

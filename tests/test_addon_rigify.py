@@ -98,3 +98,37 @@ def test_generate_keys_the_controls_and_the_def_bones_meet_the_targets(bpy, addo
     result, reports = run(bpy.ops.datapose.regenerate, addon)
     assert result == {'FINISHED'}, reports
     assert max(def_errors_mm(bpy, rig)) <= 1.0
+
+
+def test_ik_controls_are_placed_at_the_result(bpy, addon, rig):
+    """Switching the baked limbs to IK keeps the hands and feet on their targets: the IK controls and
+    swivels are keyed at the FK result. The bends (elbows, knees) follow within a few cm: Blender's IK
+    with Rigify's stretch (``ik_stretch`` 0.1) shortens a reachable chain by 0.2–0.7 %, which a near-straight
+    limb turns into a bend offset."""
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    keyed = {fc.data_path.split('"')[1] for fc in convert.action_fcurves(rig.animation_data.action)
+             if fc.data_path.startswith("pose.bones")}
+    assert {"hand_ik.L", "hand_ik.R", "foot_ik.L", "foot_ik.R", "upper_arm_ik.L", "thigh_ik.R"} <= keyed
+    scene, bends = bpy.context.scene, ("DEF-forearm.L", "DEF-forearm.R", "DEF-shin.L", "DEF-shin.R")
+
+    def heads(names):
+        out = []
+        for k in rig.datapose.keyframes:
+            scene.frame_set(k.frame)
+            ev = rig.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            out.append([np.array(ev.matrix_world @ ev.pose.bones[n].head) for n in names])
+        return np.array(out)
+
+    fk_bends = heads(bends)
+    fcurves = convert.action_fcurves(rig.animation_data.action)
+    switches = [fc for fc in fcurves if fc.data_path.endswith('["IK_FK"]')]
+    assert len(switches) == 4
+    for fc in switches:
+        fc.keyframe_points.clear()  # the limbs on IK from here on
+        fc.keyframe_points.insert(scene.frame_start, 0.0)
+    rig.update_tag()
+    errors = def_errors_mm(bpy, rig)
+    assert max(errors) <= 1.0, errors
+    bend_mm = np.linalg.norm(heads(bends) - fk_bends, axis=-1) * 1000
+    assert bend_mm.max() < 30.0, bend_mm.round(1)
