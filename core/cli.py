@@ -1,8 +1,15 @@
 """Command line: ``python -m core inspect|retarget|generate ...`` (a stable contract).
 
 Every failure the user can cause (unreadable or malformed BVH, unmappable
-rig, bad mapping JSON) exits with status 2 and one line on stderr naming the
-problem, never a traceback.
+rig, bad mapping or TARGETS JSON, an option out of range, an input beyond
+``config.LimitsConfig``) exits with status 2 and one line on stderr naming the
+problem (``error: ...``), never a traceback: exactly the project's own errors,
+:class:`~core.errors.DataPoseError` and its subclasses, are caught; any other
+exception is a bug and keeps its traceback.
+
+``generate`` re-reads the BVH it wrote and measures the effectors on it; the
+report's effector errors are those measurements, and a disagreement with the
+solver's own numbers beyond the tolerance is an error (the file is removed).
 """
 
 from __future__ import annotations
@@ -17,32 +24,49 @@ from pathlib import Path
 
 import numpy as np
 
-from .bvh import BvhClip, BvhError, detect_position_modes, motion_to_clip, read_bvh, write_bvh
+from .bvh import BvhClip, detect_position_modes, motion_to_clip, read_bvh, write_bvh
+from .config import LIMITS
+from .errors import DataPoseError
 from .mapping import MappingError, load_mapping, resolve_mapping
 from .model import BodyModel
 from .pipeline import Generator, Options
 from .retarget import retarget
 from .search import Settings
 from .skeleton import Motion
-from .targets import TargetsError, load_targets
+from .targets import load_targets
 from .units import LEG_RANGE_M, UnitGuess, guess_unit
 
 _POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 
 
-def character_model(clip: BvhClip, mapping_path: str | None = None) -> tuple[BodyModel, tuple]:
+def character_model(clip: BvhClip, mapping_path: str | None = None, source: str | None = None,
+                    added: list | None = None) -> tuple[BodyModel, tuple]:
     """The body model of a BVH character and the channel layout to write it with.
 
     Root motion is carried by the nearest joint at or above the pelvis with
     position channels; where several have them (a file with position channels
     on every joint), by the nearest one whose channels translate it in some
     frame (|translation| > 1e-9 file units), if any. A file without any gets
-    them added to its root.
+    them added to its root. A joint the model rotates (a role's) without all
+    three rotation channels gets the missing ones added after its own (in X, Y,
+    Z order, as ``motion_to_clip`` decomposes), so no rotation is lost; their
+    names go to ``added`` if given. ``source`` (the file) prefixes mapping errors.
     """
     sk = clip.skeleton
-    mapping = resolve_mapping(sk, load_mapping(mapping_path) if mapping_path else None)
+    where = f"{source}: " if source else ""
+    explicit = load_mapping(mapping_path) if mapping_path else None
+    try:
+        mapping = resolve_mapping(sk, explicit)
+    except MappingError as e:
+        raise MappingError(f"{where}{e}", e.missing) from None
     pelvis = sk.index(mapping["pelvis"])
     channels = list(clip.channels)
+    for j in sorted(sk.index(name) for name in mapping.values() if name):
+        missing = [f"{a}rotation" for a in "XYZ" if f"{a}rotation".lower() not in map(str.lower, channels[j])]
+        if missing:
+            channels[j] = (*channels[j], *missing)
+            if added is not None:
+                added.append(sk.names[j])
     candidates = [j for j in [pelvis, *sk.ancestors(pelvis)] if set(_POSITION_CHANNELS) <= set(channels[j])]
     if len(candidates) > 1:
         moves = (np.abs(clip.to_motion().translations[:, candidates]) > 1e-9).any(axis=(0, 2))
@@ -50,8 +74,21 @@ def character_model(clip: BvhClip, mapping_path: str | None = None) -> tuple[Bod
     carrier = candidates[0] if candidates else None
     if carrier is None:
         carrier = ([pelvis, *sk.ancestors(pelvis)])[-1]
-        channels[carrier] = _POSITION_CHANNELS + tuple(channels[carrier])
-    return BodyModel(sk, mapping, translation_joint=sk.names[carrier]), tuple(channels)
+        own = {c.lower() for c in channels[carrier]}
+        channels[carrier] = (*(c for c in _POSITION_CHANNELS if c.lower() not in own), *channels[carrier])
+    try:
+        model = BodyModel(sk, mapping, translation_joint=sk.names[carrier])
+    except ValueError as e:  # the model's own checks of the mapping (roles apart and in order)
+        raise MappingError(f"{where}{e}") from None
+    return model, tuple(channels)
+
+
+def _read_clip(path: str, mode: str, what: str, frames: bool = False) -> BvhClip:
+    """A BVH file; with ``frames``, one that has some (a clip to take motion from)."""
+    clip = read_bvh(path, mode)
+    if frames and not len(clip.values):
+        raise DataPoseError(f"{path}: Frames: 0: the {what} needs at least one frame of motion")
+    return clip
 
 
 def output_position_modes(clip: BvhClip, channels) -> tuple:
@@ -74,7 +111,7 @@ def _position_summary(clip: BvhClip, mode: str) -> dict:
 def _write_character_bvh(path: str, clip: BvhClip) -> None:
     """Write ``clip``; warn (one line) if reading it back with "auto" would take
     some position channels the other way than they were written."""
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(path)
     write_bvh(path, clip)
     detected = detect_position_modes(clip.skeleton, clip.channels, clip.values)
     differ = [f"{name} ({mode})" for name, mode, got in zip(clip.skeleton.names, clip.position_mode, detected)
@@ -85,9 +122,32 @@ def _write_character_bvh(path: str, clip: BvhClip) -> None:
               f"{', ...' if len(differ) > 3 else ''})", file=sys.stderr)
 
 
+def _make_parent(path: str) -> None:
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise DataPoseError(f"{path}: cannot create its folder ({e.strerror or e})") from None
+
+
+def _write_text(path: str, text: str) -> None:
+    """Write a report file; an I/O error names it."""
+    _make_parent(path)
+    try:
+        Path(path).write_text(text)
+    except OSError as e:
+        raise DataPoseError(f"{path}: cannot write the file ({e.strerror or e})") from None
+
+
+def _warn_added(path: str, added: list[str]) -> None:
+    if added:
+        print(f"warning: {path}: {len(added)} role joint(s) without all three rotation channels "
+              f"({', '.join(added[:3])}{', ...' if len(added) > 3 else ''}): written with the missing "
+              "ones added", file=sys.stderr)
+
+
 def cmd_inspect(args) -> int:
     clip = read_bvh(args.character, args.position_channels)
-    model, _ = character_model(clip, args.mapping)
+    model, _ = character_model(clip, args.mapping, args.character)
     info = {"mapping": {r: (model.skeleton.names[j]) for r, j in model.joint.items()}}
     info.update(model.describe())
     info["position_channels"] = _position_summary(clip, args.position_channels)
@@ -96,15 +156,17 @@ def cmd_inspect(args) -> int:
 
 
 def cmd_retarget(args) -> int:
-    source_clip = read_bvh(args.source, args.source_position_channels)
+    source_clip = _read_clip(args.source, args.source_position_channels, "source", frames=True)
     character_clip = read_bvh(args.character, args.position_channels)
-    source, _ = character_model(source_clip, args.source_mapping)
-    target, channels = character_model(character_clip, args.mapping)
+    source, _ = character_model(source_clip, args.source_mapping, args.source)
+    added = []
+    target, channels = character_model(character_clip, args.mapping, args.character, added)
     result = retarget(source_clip.to_motion(), source, target)
     rot, trans = target.to_pose(result.q)
     out = motion_to_clip(Motion(target.skeleton, rot, trans, source_clip.frame_time), channels,
                          output_position_modes(character_clip, channels))
     _write_character_bvh(args.out, out)
+    _warn_added(args.out, added)
     summary = result.error_summary()
     print(f"wrote {args.out}: {len(result.q)} frames, frame time {source_clip.frame_time:g} s, "
           f"scale {result.scale:.4f}")
@@ -112,20 +174,22 @@ def cmd_retarget(args) -> int:
     for name, s in [*summary["links"].items(), ("all", summary["all"])]:
         print(f"{name:<16}{s['median']:9.3f}{s['p95']:9.3f}{s['max']:9.3f}")
     if args.report:
-        Path(args.report).write_text(json.dumps({"scale": result.scale, "direction_error_deg": summary}, indent=2))
+        _write_text(args.report, json.dumps({"scale": result.scale, "direction_error_deg": summary}, indent=2))
     return 0
 
 
 def cmd_generate(args) -> int:
     start = time.perf_counter()
     if args.unit is not None:
-        _positive(str(args.unit), "--unit")
-    if args.load is not None and not (math.isfinite(args.load) and args.load >= 0):
-        raise ValueError(f"--load must be a mass in kg, finite and >= 0, got {args.load}")
-    if not (math.isfinite(args.body_mass) and args.body_mass > 0):
-        raise ValueError(f"--body-mass must be a positive mass in kg, finite, got {args.body_mass}")
+        _in_range(args.unit, "--unit", *LIMITS.metres_per_unit, "metres per file unit")
+    if args.load is not None:
+        _in_range(args.load, "--load", 0.0, LIMITS.max_mass, "a mass in kg", low_open=False)
+    _in_range(args.body_mass, "--body-mass", 0.0, LIMITS.max_mass, "a positive mass in kg")
+    sigma = args.sigma if args.sigma == "estimated" else _in_range(_float(args.sigma, "--sigma"), "--sigma",
+                                                                    *LIMITS.sigma, "a positive number (radians)")
     character_clip = read_bvh(args.character, args.position_channels)
-    character, channels = character_model(character_clip, args.mapping)
+    added = []
+    character, channels = character_model(character_clip, args.mapping, args.character, added)
     keyframes = load_targets(args.targets)
     unit = UnitGuess.given(args.unit) if args.unit is not None else guess_unit(character.leg_length)
     if not unit.exact:
@@ -139,17 +203,16 @@ def cmd_generate(args) -> int:
               file=sys.stderr)
     if args.mu == "estimated":
         if not args.reference:
-            raise ValueError("--mu estimated needs --reference")
-        reference_clip = read_bvh(args.reference, args.reference_position_channels)
-        source, _ = character_model(reference_clip, args.reference_mapping)
+            raise DataPoseError("--mu estimated needs --reference")
+        reference_clip = _read_clip(args.reference, args.reference_position_channels, "reference", frames=True)
+        source, _ = character_model(reference_clip, args.reference_mapping, args.reference)
         for key in keyframes:
             if key.reference_frame is not None and key.reference_frame >= len(reference_clip.values):
-                raise ValueError(f"{args.targets}: keyframe at frame {key.frame}: reference_frame "
-                                 f"{key.reference_frame} is out of range (the reference has "
-                                 f"{len(reference_clip.values)} frames)")
+                raise DataPoseError(f"{args.targets}: keyframe at frame {key.frame}: reference_frame "
+                                    f"{key.reference_frame} is out of range (the reference has "
+                                    f"{len(reference_clip.values)} frames)")
         reference_q = retarget(reference_clip.to_motion(), source, character).q
     retarget_time = time.perf_counter() - start
-    sigma = args.sigma if args.sigma == "estimated" else _positive(args.sigma, "--sigma")
     load = {"mass": args.load, "body_mass": args.body_mass} if args.load else None
     options = Options(mu=args.mu, sigma=sigma, metres_per_unit=unit.metres_per_unit,
                       max_metres_per_unit=None if unit.exact else unit.max_metres_per_unit,
@@ -160,28 +223,70 @@ def cmd_generate(args) -> int:
     out = motion_to_clip(Motion(character.skeleton, rot, trans, character_clip.frame_time), channels,
                          output_position_modes(character_clip, channels))
     _write_character_bvh(args.out, out)
+    _warn_added(args.out, added)
     report = result.report
+    _measure_written(args.out, out.position_mode, character, keyframes, report, generator.tolerance,
+                     unit.metres_per_unit)
     report["timings"] = {"retarget": retarget_time, **report["timings"]}
     report["timings"]["total"] = time.perf_counter() - start
     report["metres_per_unit"] = unit.metres_per_unit
     report["unit"] = asdict(unit)
     report["frames"] = {"first": keyframes[0].frame, "last": keyframes[-1].frame, "rows": len(result.frames_q)}
-    Path(args.report).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.report).write_text(json.dumps(report, indent=2))
+    _write_text(args.report, json.dumps(report, indent=2))
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     print(f"wrote {args.out}: {len(result.frames_q)} frames; max effector error "
-          f"{report['max_effector_error_mm']:.3f} mm; {report['timings']['total']:.2f} s")
+          f"{report['max_effector_error_mm']:.3f} mm (measured on the file); {report['timings']['total']:.2f} s")
     return 0
 
 
-def _positive(text: str, name: str) -> float:
+def _measure_written(path: str, modes, character: BodyModel, keyframes, report: dict, tolerance: float,
+                     metres_per_unit: float) -> None:
+    """Re-read the written BVH, measure every target on it and put those numbers in ``report``.
+
+    The file is read back as written (``modes``: the position-channel modes); each
+    keyframe row's wrists/ankles (the character's role joints, by name) are measured
+    against their targets (file units; mm with ``metres_per_unit``). If a measurement
+    differs from the solver's own number by more than ``tolerance`` (file units), the
+    file is removed and a DataPoseError names the keyframe, the effector and both numbers.
+    """
+    written = read_bvh(path)
+    first = keyframes[0].frame
+    rows = [k.frame - first for k in keyframes]
+    clip = BvhClip(written.skeleton, written.channels, written.values[rows], written.frame_time, modes)
+    joint = {r: clip.skeleton.index(character.skeleton.names[j]) for r, j in character.joint.items()}
+    pos = clip.to_motion().world()[1]
+    worst = 0.0
+    for t, (key, entry) in enumerate(zip(keyframes, report["keyframes"], strict=True)):
+        for name, target in key.targets.items():
+            measured = float(np.linalg.norm(pos[t, joint[name]] - target.position))
+            solver = entry["effector_error"][name]
+            if not abs(measured - solver) <= tolerance:
+                Path(path).unlink(missing_ok=True)
+                raise DataPoseError(
+                    f"{path}: read back, keyframe {key.frame} {name} is {measured * metres_per_unit * 1000:.4g} "
+                    f"mm from its target but the solver found {solver * metres_per_unit * 1000:.4g} mm (more than "
+                    f"the {tolerance * metres_per_unit * 1000:.3g} mm tolerance apart); the file was removed")
+            entry["effector_error"][name] = measured
+            entry["effector_error_mm"][name] = measured * metres_per_unit * 1000
+            worst = max(worst, entry["effector_error_mm"][name])
+    report["max_effector_error_mm"] = worst
+
+
+def _float(text: str, name: str) -> float:
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
-        raise ValueError(f"{name} must be a positive number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be positive and finite, got {text!r}")
+        raise DataPoseError(f"{name} must be a positive number, got {text[:40]!r}") from None
+
+
+def _in_range(value: float, name: str, low: float, high: float, what: str, low_open: bool = True) -> float:
+    """``value`` if finite and within (``low``, ``high``] (``[low, high]`` with ``low_open=False``), else a
+    DataPoseError naming the option and the range (config.LimitsConfig)."""
+    ok = math.isfinite(value) and (value > low if low_open else value >= low) and value <= high
+    if not ok:
+        raise DataPoseError(f"{name} must be {what}, finite and in {'(' if low_open else '['}{low:g}, {high:g}] "
+                            f"(config.LimitsConfig), got {value!r}")
     return value
 
 
@@ -235,7 +340,6 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with np.errstate(invalid="ignore"):
             return args.func(args)
-    except (BvhError, MappingError, TargetsError, ValueError, OSError, KeyError) as exc:
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"error: {message}", file=sys.stderr)
+    except DataPoseError as exc:  # the user's errors only: anything else is a bug, with its traceback
+        print(f"error: {exc}", file=sys.stderr)
         return 2

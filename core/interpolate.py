@@ -43,6 +43,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
+from .config import LIMITS
+from .errors import DataPoseError
 from .model import BodyModel
 from .reward import wrap as wrap_angle
 
@@ -60,7 +62,12 @@ def _check_frames(frames) -> np.ndarray:
             raise ValueError(f"frames must be integers, got dtype {f.dtype}")
         if not np.all(np.isfinite(f)) or np.any(f != np.round(f)):
             raise ValueError("frames must be whole frame numbers (integers)")
+    if np.any(np.abs(f.astype(float)) > LIMITS.max_frame):
+        raise DataPoseError(f"frames must be within +-{LIMITS.max_frame} (config.LimitsConfig.max_frame)")
     f = f.astype(np.int64)
+    if f[-1] - f[0] > LIMITS.max_span:
+        raise DataPoseError(f"frames {f[0]} to {f[-1]} span more than {LIMITS.max_span} frames "
+                            "(config.LimitsConfig.max_span)")
     steps = np.diff(f)
     if np.any(steps <= 0):
         i = int(np.argmax(steps <= 0))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import REFERENCE, ReferenceConfig
+from .errors import DataPoseError
 from .model import BodyModel
 from .targets import Keyframe
 
@@ -56,16 +57,27 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
     refined at full resolution among its grid neighbours. Frames strictly
     increase (two keyframes never share a reference frame, so μ is never zero
     by accident); non-decreasing if the given frames or a short clip leave no
-    increasing choice, and in any order only if the given frames themselves
-    are out of order. ``reference_pos``: the clip's FK positions (N, J, 3)
+    increasing choice. Given frames that go backwards (a later keyframe's before
+    an earlier one's) raise DataPoseError naming both, as do frames outside the clip. ``reference_pos``: the clip's FK positions (N, J, 3)
     on the character, if already computed.
     """
     n = len(reference_q)
     given = [k.reference_frame for k in keyframes]
+    if n == 0:
+        raise DataPoseError("the reference clip has no frames")
+    previous = None  # (keyframe index, reference frame) of the last keyframe that gives one
     for i, f in enumerate(given):
-        if f is not None and not 0 <= f < n:
-            raise ValueError(f"keyframe {i} (frame {keyframes[i].frame}): reference frame {f} is outside "
-                             f"the reference clip (0..{n - 1})")
+        if f is None:
+            continue
+        if not 0 <= f < n:
+            raise DataPoseError(f"keyframe {i} (frame {keyframes[i].frame}): reference frame {f} is outside "
+                                f"the reference clip (0..{n - 1})")
+        if previous is not None and f < previous[1]:
+            k, g = previous
+            raise DataPoseError(f"keyframe {i} (frame {keyframes[i].frame}): reference frame {f} comes before "
+                                f"keyframe {k}'s ({keyframes[k].frame}: reference frame {g}); the reference "
+                                "frames must follow the keyframes' order")
+        previous = (i, f)
     if all(f is not None for f in given):
         return [int(f) for f in given]
     pos = None

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import DataPoseError
 from .model import HINGE_PAIRS, BodyModel
 from .rotations import angle_between, frame, from_rotvec, normalize
 from .skeleton import Motion
@@ -180,7 +181,9 @@ def hinge_reference(model: BodyModel, upper: str, world_rot: np.ndarray, world_p
 
 
 def retarget(source_motion: Motion, source: BodyModel, target: BodyModel) -> Retargeted:
-    """Retarget ``source_motion`` (on ``source``'s skeleton) to ``target``'s model."""
+    """Retarget ``source_motion`` (on ``source``'s skeleton, at least one frame) to ``target``'s model."""
+    if not len(source_motion):
+        raise DataPoseError("the source clip has no frames: nothing to retarget")
     world_rot, world_pos = source_motion.world()
     targets = source_targets(source, target, world_rot, world_pos)
     scale = target.leg_length / source.leg_length

@@ -100,17 +100,21 @@ def test_unmappable_character_is_one_line(shared_data, tmp_path, targets_json):
 
 
 @pytest.mark.parametrize("extra, message", [
-    (("--unit", "-1"), "--unit must be positive"),
-    (("--body-mass", "0", "--load", "10"), "--body-mass must be a positive mass"),
-    (("--load", "-5"), "--load must be a mass"),
-    (("--sigma", "wide"), "--sigma must be a positive number"),
-    (("--unit", "nan"), "--unit must be positive and finite, got 'nan'"),
-    (("--unit", "inf"), "--unit must be positive and finite, got 'inf'"),
-    (("--load", "nan"), "--load must be a mass in kg, finite and >= 0, got nan"),
-    (("--load", "inf"), "--load must be a mass in kg, finite and >= 0, got inf"),
-    (("--body-mass", "nan", "--load", "10"), "--body-mass must be a positive mass in kg, finite, got nan"),
-    (("--body-mass", "inf", "--load", "10"), "--body-mass must be a positive mass in kg, finite, got inf"),
-    (("--sigma", "inf"), "--sigma must be positive and finite"),
+    (("--unit", "-1"), "--unit must be metres per file unit, finite and in (1e-06, 1000]"),
+    (("--body-mass", "0", "--load", "10"), "--body-mass must be a positive mass in kg"),
+    (("--load", "-5"), "--load must be a mass in kg, finite and in [0, 1000]"),
+    (("--sigma", "wide"), "--sigma must be a positive number, got 'wide'"),
+    (("--unit", "nan"), "--unit must be metres per file unit, finite and in (1e-06, 1000] (config.LimitsConfig), "
+                        "got nan"),
+    (("--unit", "inf"), "got inf"),
+    (("--unit", "1e-300"), "--unit must be metres per file unit"),
+    (("--load", "nan"), "--load must be a mass in kg, finite and in [0, 1000] (config.LimitsConfig), got nan"),
+    (("--load", "inf"), "--load must be a mass in kg, finite and in [0, 1000] (config.LimitsConfig), got inf"),
+    (("--load", "1e300"), "--load must be a mass in kg"),
+    (("--body-mass", "nan", "--load", "10"), "--body-mass must be a positive mass in kg, finite and in (0, 1000]"),
+    (("--body-mass", "inf", "--load", "10"), "got inf"),
+    (("--sigma", "inf"), "--sigma must be a positive number (radians), finite and in (0.0001, 10]"),
+    (("--sigma", "1e-300"), "--sigma must be a positive number (radians)"),
 ])
 def test_bad_options_exit_with_one_line(shared_data, tmp_path, targets_json, extra, message):
     run, out, _ = generate(shared_data, tmp_path, targets_json[0], *extra)

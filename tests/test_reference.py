@@ -15,6 +15,7 @@ import pytest
 from core.bvh import read_bvh
 from core.cli import character_model
 from core.config import REFERENCE
+from core.errors import DataPoseError
 from core.reference import suggest_reference_frames
 from core.retarget import retarget
 from core.targets import EFFECTORS, Keyframe, Target
@@ -97,10 +98,11 @@ def test_given_frames_are_kept_and_the_rest_stay_in_order(dev):
     keys[0], keys[6] = replace(keys[0], reference_frame=5), replace(keys[6], reference_frame=80)
     frames = suggest_reference_frames(char, qref, keys)
     assert (frames[0], frames[3], frames[6]) == (5, 50, 80) and increasing(frames)
-    # given frames out of order are still kept (the others fill in as well as they can)
+    # given frames out of order are an error naming both keyframes (issue 9: the search found no path)
     keys[3] = replace(keys[3], reference_frame=90)
-    frames = suggest_reference_frames(char, qref, keys)
-    assert (frames[0], frames[3], frames[6]) == (5, 90, 80)
+    with pytest.raises(DataPoseError, match=r"keyframe 6 \(frame 84\): reference frame 80 comes before "
+                                            r"keyframe 3's \(36: reference frame 90\)"):
+        suggest_reference_frames(char, qref, keys)
 
 
 def test_frames_stay_in_time_order_for_reversed_targets(dev):
