@@ -100,16 +100,22 @@ def test_generate_keys_the_controls_and_the_def_bones_meet_the_targets(bpy, addo
     assert max(def_errors_mm(bpy, rig)) <= 1.0
 
 
-def test_ik_controls_are_placed_at_the_result(bpy, addon, rig):
+@pytest.mark.parametrize("pole", [False, True], ids=["rotation_swivel", "pole"])
+def test_ik_controls_are_placed_at_the_result(bpy, addon, rig, pole):
     """Switching the baked limbs to IK keeps the hands and feet on their targets: the IK controls and
-    swivels are keyed at the FK result. The bends (elbows, knees) follow within a few cm: Blender's IK
-    with Rigify's stretch (``ik_stretch`` 0.1) shortens a reachable chain by 0.2–0.7 %, which a near-straight
-    limb turns into a bend offset."""
+    swivels (the pole, or the IK chain's root without one: Rigify's ``pole_vector`` switch) are keyed at
+    the FK result. The bends (elbows, knees) follow within a few cm: Blender's IK with Rigify's stretch
+    (``ik_stretch`` 0.1) shortens a reachable chain by 0.2–0.7 %, which a near-straight limb turns into
+    a bend offset."""
+    for name in ("upper_arm_parent.L", "upper_arm_parent.R", "thigh_parent.L", "thigh_parent.R"):
+        bone = rig.pose.bones[name]
+        bone["pole_vector"] = type(bone["pole_vector"])(pole)  # a bool on 5.0, an int on 4.2
+    swivels = ("upper_arm_ik_target.L", "thigh_ik_target.R") if pole else ("upper_arm_ik.L", "thigh_ik.R")
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert result == {'FINISHED'}, reports
     keyed = {fc.data_path.split('"')[1] for fc in convert.action_fcurves(rig.animation_data.action)
              if fc.data_path.startswith("pose.bones")}
-    assert {"hand_ik.L", "hand_ik.R", "foot_ik.L", "foot_ik.R", "upper_arm_ik.L", "thigh_ik.R"} <= keyed
+    assert {"hand_ik.L", "hand_ik.R", "foot_ik.L", "foot_ik.R", *swivels} <= keyed
     scene, bends = bpy.context.scene, ("DEF-forearm.L", "DEF-forearm.R", "DEF-shin.L", "DEF-shin.R")
 
     def heads(names):
