@@ -11,7 +11,11 @@ So each model bone gets a *control*: the first bone that is not machinery
 (``ORG-``/``MCH-``/``DEF-``) reached from it by following its first Copy
 Transforms target, else its parent (Rigify: ``upper_arm_fk.L`` for
 ``ORG-upper_arm.L``, ``shoulder.L``, ``head``, the spine's ``tweak_spine*``),
-and the root translation goes to ``torso``. The controls are then posed by a
+and the root translation goes to ``torso``. Above those, a control's nearest
+FK control that poses no model bone yet (``spine_fk*`` above the tweaks,
+``neck``) takes the model bone whose head it shares, so the spine is carried
+by its FK controls and the tweaks keep only what those cannot do (Rigify's
+pelvis and ``tweak_spine.002`` under its pivot). The controls are then posed by a
 fixpoint in world space, parents first: each control is moved by the
 rigid change that takes its model bone's evaluated matrix onto the wanted
 one, the rig re-evaluated, and again, until every model bone is within
@@ -154,6 +158,30 @@ def _ik_chains(depsgraph, armature_object, model_bones) -> tuple[IkChain, ...]:
     return tuple(chains)
 
 
+def _carriers(armature_object, pairs) -> list[tuple[str, str]]:
+    """The FK controls above the found ones, as (model bone, carrier) pairs: a control's nearest
+    non-machinery ancestor that no model bone has as its control (Rigify: ``spine_fk*`` above the
+    spine's tweaks, ``neck`` above ``tweak_spine.004``), for the model bone whose rest head it shares.
+    Posed first, they carry the pose, and the controls under them only what they cannot (the
+    fixpoint of the module docstring takes both)."""
+    bones, taken = armature_object.pose.bones, {c for _, c in pairs}
+    carried: dict[str, list[str]] = {}
+    for model_bone, control in pairs:
+        b = bones[control].parent
+        while b is not None and _is_machinery(b.name):
+            b = b.parent
+        if b is not None and b.parent is not None and b.name not in taken and b.name != ROOT_CONTROL:
+            carried.setdefault(b.name, []).append(model_bone)
+    out = []
+    for carrier, models in carried.items():
+        rest = armature_object.data.bones
+        head = np.array(rest[carrier].head_local)
+        distance, model_bone = min((np.linalg.norm(np.array(rest[m].head_local) - head), m) for m in models)
+        if distance <= 1e-3 * max(rest[carrier].length, 1e-9):
+            out.append((model_bone, carrier))
+    return out
+
+
 def find_controls(armature_object, model: BodyModel, depsgraph=None) -> Controls | None:
     """The controls of a generated rig's model bones; None for a plain rig (its bones are keyed).
     With ``depsgraph``, also its IK chains (:func:`_ik_chains`, as evaluated there).
@@ -178,6 +206,7 @@ def find_controls(armature_object, model: BodyModel, depsgraph=None) -> Controls
     if missing:
         raise ValueError(f"{armature_object.name}: no control poses {', '.join(missing)} (its constraints and "
                          "parents lead only to ORG-/MCH-/DEF- bones)")
+    pairs += _carriers(armature_object, pairs)
     pairs.sort(key=lambda p: _depth(armature_object, p[1]))
     pelvis = sk.names[model.translation_joint]
     root = (pelvis, ROOT_CONTROL) if ROOT_CONTROL in armature_object.pose.bones else None

@@ -86,7 +86,8 @@ def test_generate_keys_the_controls_and_the_def_bones_meet_the_targets(bpy, addo
     assert not messages(reports, "WARNING")
     keyed = {fc.data_path.split('"')[1] for fc in convert.action_fcurves(rig.animation_data.action)
              if fc.data_path.startswith("pose.bones")}
-    assert {"hand_fk.L", "forearm_fk.L", "upper_arm_fk.L", "thigh_fk.R", "foot_fk.R", "torso"} <= keyed
+    assert {"hand_fk.L", "forearm_fk.L", "upper_arm_fk.L", "thigh_fk.R", "foot_fk.R", "torso",
+            "spine_fk", "spine_fk.002", "spine_fk.003", "neck", "head"} <= keyed
     assert not [b for b in keyed if b.startswith(("ORG-", "MCH-", "DEF-"))]
     for side in "LR":  # the limbs are switched to FK over the baked range
         scene.frame_set(20)
