@@ -19,9 +19,9 @@ actions <-> core data); what the operators do, as plain functions:
 ``problem`` (read the setup into a core problem), ``setup`` (Auto Map,
 reference import, target empties), ``solver`` (generate, regenerate,
 alternatives; the solver cache), ``bake`` (the result into an action),
-``live`` (live mode); the UI: ``props`` (``Object.datapose``),
-``operators`` (``bpy.ops.datapose.*``), ``panel`` (View3D > Sidebar >
-DataPose).
+``live`` (live mode; the app handlers for file load and undo); the UI:
+``props`` (``Object.datapose``), ``operators`` (``bpy.ops.datapose.*``),
+``panel`` (View3D > Sidebar > DataPose).
 """
 
 # Property groups, operators and panels, in registration order (filled by register()).
@@ -50,10 +50,11 @@ def register():
 def unregister():
     import bpy
 
-    from . import live, props, solver
+    from . import live, problem, props, solver
 
     live.unregister_handlers()
     props.unregister_properties()
     for cls in reversed(_classes()):
         bpy.utils.unregister_class(cls)
     solver.CACHE.clear()
+    problem.clear_caches()

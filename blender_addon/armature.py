@@ -106,9 +106,11 @@ def _invertible(m: np.ndarray) -> bool:
 def transform_refusal(armature_object) -> str | None:
     """Why the object's world matrix cannot be handled exactly (None: it can, see the module docstring).
 
-    Refused: a singular or non-finite matrix (a zero scale), and a matrix that shears the
+    Refused: a singular or non-finite matrix (a zero scale); a matrix that shears the
     vertical (a non-uniform scale whose axes, as the object is turned, do not include the
-    world's vertical: balance would be judged on a slanted ground).
+    world's vertical: balance would be judged on a slanted ground); a non-uniform scale on a
+    Rigify-generated rig (:func:`body_bones`), whose world-space constraints then stretch
+    its bones out of the rigid pose the model gives them.
     """
     m = np.array(armature_object.matrix_world, dtype=float)
     scale = tuple(round(float(v), 4) for v in armature_object.scale)
@@ -117,6 +119,10 @@ def transform_refusal(armature_object) -> str | None:
     if not _invertible(m):
         return f"{what} has a zero or invalid scale: give every axis a non-zero scale"
     w = m[:3, :3]
+    s = np.linalg.svd(w, compute_uv=False)
+    if s[-1] < s[0] * (1.0 - 1e-6) and body_bones(armature_object) is not None:
+        return (f"{what} is a Rigify-generated rig scaled non-uniformly: its constraints, which work in world "
+                "space, would stretch its bones; make the object's scale uniform")
     h = w.T @ np.array([0.0, 0.0, 1.0])
     angle = float(np.arccos(np.clip(_vertical_in_armature(w) @ h / np.linalg.norm(h), -1.0, 1.0)))
     if angle > VERTICAL_TOLERANCE:

@@ -1,10 +1,17 @@
-"""Live mode: a drag of a target empty re-poses the body.
+"""Live mode, and the add-on's other app handlers.
 
 Contract: a ``depsgraph_update_post`` handler notices transform updates of
 any armature's target empties (when that armature's ``datapose.live`` is
 on) and schedules a debounced ``solver.regenerate`` with ``bpy.app.timers``
 (``LIVE_DELAY``); each change gets an undo step. Errors go to the
 armature's status line and to ``operators.REPORTS``, never to a traceback.
+
+Loading a .blend (``load_post``) drops every cache of the old file: the
+solvers, the body models and references (``problem.clear_caches``) and the
+live runs pending. Undo and redo (``undo_post``, ``redo_post``) drop the
+solvers: the actions they baked may be gone, so the next Regenerate is a
+fresh Generate. All handlers are ``@persistent`` (they survive a file load)
+and registered with the add-on.
 """
 
 from __future__ import annotations
@@ -12,7 +19,7 @@ from __future__ import annotations
 import bpy
 
 from ..core.mapping import MappingError
-from . import solver
+from . import problem, solver
 from .operators import REPORTS
 from .problem import DataPoseError
 
@@ -82,14 +89,41 @@ def on_depsgraph_update(scene, depsgraph):
             schedule_live(obj.name)
 
 
-def register_handlers():
-    if on_depsgraph_update not in bpy.app.handlers.depsgraph_update_post:
-        bpy.app.handlers.depsgraph_update_post.append(on_depsgraph_update)
-
-
-def unregister_handlers():
-    if on_depsgraph_update in bpy.app.handlers.depsgraph_update_post:
-        bpy.app.handlers.depsgraph_update_post.remove(on_depsgraph_update)
+def _cancel_pending() -> None:
     if bpy.app.timers.is_registered(_live_timer):
         bpy.app.timers.unregister(_live_timer)
     _pending.clear()
+
+
+@bpy.app.handlers.persistent
+def on_load_post(*_args):
+    """A .blend was loaded: nothing cached for the old file may be used on the new one."""
+    solver.CACHE.clear()
+    problem.clear_caches()
+    _cancel_pending()
+
+
+@bpy.app.handlers.persistent
+def on_undo_redo(*_args):
+    """Undo or redo restored other data: the cached solvers may not be what is baked any more."""
+    solver.CACHE.clear()
+
+
+#: (handler list name, handler) registered with the add-on
+_HANDLERS = (("depsgraph_update_post", on_depsgraph_update), ("load_post", on_load_post),
+             ("undo_post", on_undo_redo), ("redo_post", on_undo_redo))
+
+
+def register_handlers():
+    for name, fn in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        if fn not in handlers:
+            handlers.append(fn)
+
+
+def unregister_handlers():
+    for name, fn in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        if fn in handlers:
+            handlers.remove(fn)
+    _cancel_pending()

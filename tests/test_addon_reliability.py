@@ -1,0 +1,322 @@
+"""Issue 9's add-on items, in real bpy (no mocks), measured in Blender's world in real mm.
+
+- Armature object transforms: a non-uniform or mirrored scale is solved
+  exactly (the core works in the armature's space placed by a similarity,
+  ``armature.core_frame``; targets come in through ``world_to_core``); a
+  matrix that shears the world's vertical, which no similarity can keep, is
+  refused with one message naming the object and its scale.
+- A tilted armature: gravity is the world's (the core's vertical is the
+  armature direction its matrix maps onto world Z), and its rest pose is met.
+- Undo: every operator makes one undo step ('UNDO' in ``bl_options``); a
+  Regenerate is undone and redone (headless bpy pushes no step for an
+  operator's UNDO flag, so the steps the UI would push are pushed here with
+  ``ed.undo_push``), and after an undo the next Regenerate is not fooled by
+  the solver cache.
+- Caches: keyed on the reference's bone names and the .blend file, and
+  cleared when a file is loaded.
+
+Every check measures the evaluated rig: the mapped hand/foot bone's world
+head against its empty's world position, at every keyframe.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from . import rigs
+from .conftest import messages, run
+from .test_addon_reach import key_rest_pose
+
+REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
+EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
+FRAMES = (1, 15, 30)
+DRAG_FRAME = 15
+TOLERANCE_MM = 1.0
+
+
+# --- helpers -------------------------------------------------------------------------------------
+
+def misses_mm(bpy, ob) -> dict:
+    """(frame, effector) -> real mm from the mapped bone's evaluated world head to its empty."""
+    props, scene = ob.datapose, bpy.context.scene
+    mapping = props.mapping_dict()
+    mm = scene.unit_settings.scale_length * 1000.0
+    out = {}
+    for k in props.keyframes:
+        scene.frame_set(k.frame)
+        dg = bpy.context.evaluated_depsgraph_get()
+        ev = ob.evaluated_get(dg)
+        for e in EFFECTORS:
+            head = np.array(ev.matrix_world @ ev.pose.bones[mapping[e]].head)
+            target = np.array(getattr(props, e).evaluated_get(dg).matrix_world.translation)
+            out[k.frame, e] = float(np.linalg.norm(head - target)) * mm
+    return out
+
+
+def place(bpy, ob, *, scale=(1.0, 1.0, 1.0), rotation=(0.0, 0.0, 0.0), location=(0.0, 0.0, 0.0)):
+    ob.rotation_mode = 'XYZ'
+    ob.scale, ob.rotation_euler, ob.location = scale, rotation, location
+    bpy.context.view_layer.update()
+
+
+def prepare(bpy, addon, shared_data, ob):
+    """Auto Map -> Import Reference -> Setup Targets on the active ``ob`` (each must finish)."""
+    bpy.context.view_layer.objects.active = ob
+    for op, kw in ((bpy.ops.datapose.auto_map, {}),
+                   (bpy.ops.datapose.import_reference, {"filepath": str(shared_data / REFERENCE)}),
+                   (bpy.ops.datapose.setup_targets, {})):
+        result, reports = run(op, addon, **kw)
+        assert result == {'FINISHED'}, (op, result, reports)
+    assert bpy.context.view_layer.objects.active == ob
+    return ob
+
+
+def drag_left_hand(bpy, ob, metres=0.10):
+    """The left hand's empty dragged up at DRAG_FRAME (not keyed); its new world position."""
+    bpy.context.scene.frame_set(DRAG_FRAME)
+    empty = ob.datapose.left_hand
+    empty.location.z += metres
+    bpy.context.view_layer.update()
+    return np.array(empty.matrix_world.translation)
+
+
+def generated_and_regenerated(bpy, addon, ob) -> tuple[dict, dict]:
+    """Generate, drag the left hand 10 cm, Regenerate: the misses (mm) after each."""
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    generated = misses_mm(bpy, ob)
+    drag_left_hand(bpy, ob)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    assert any("regenerated 1 moved target" in m for m in messages(reports, "INFO")), reports
+    return generated, misses_mm(bpy, ob)
+
+
+# --- armature object scale -----------------------------------------------------------------------
+
+TRANSFORMS = {
+    "scaled_1_2_0.5": {"scale": (1.0, 2.0, 0.5)},
+    "scaled_turned_about_z": {"scale": (1.0, 2.0, 0.5), "rotation": (0.0, 0.0, 0.7), "location": (0.5, -1.0, 0.2)},
+    "mirrored_x": {"scale": (-1.0, 1.0, 1.0)},
+    "mirrored_tilted": {"scale": (-0.8, 0.8, 0.8), "rotation": (0.4, -0.3, 1.1), "location": (0.3, 0.2, 0.1)},
+    "uniform_tilted": {"scale": (1.3, 1.3, 1.3), "rotation": (0.4, -0.3, 1.1), "location": (0.3, 0.2, 0.1)},
+}
+
+
+@pytest.mark.parametrize("transform", list(TRANSFORMS))
+def test_scaled_and_mirrored_armatures_meet_their_targets_in_blender(bpy, addon, metarig, shared_data, transform):
+    """Generate and a 10 cm drag + Regenerate on the metarig (its blocking) under each object transform:
+    every hand and foot within 1 mm of its empty, in Blender's world (before this fix: 236-829 mm)."""
+    rigs.metarig_blocking(bpy, metarig)
+    place(bpy, metarig, **TRANSFORMS[transform])
+    ob = prepare(bpy, addon, shared_data, metarig)
+    generated, regenerated = generated_and_regenerated(bpy, addon, ob)
+    print(f"\n{transform}: generate max {max(generated.values()):.4f} mm, "
+          f"regenerate max {max(regenerated.values()):.4f} mm")
+    assert max(generated.values()) < TOLERANCE_MM, generated
+    assert max(regenerated.values()) < TOLERANCE_MM, regenerated
+
+
+@pytest.mark.parametrize("transform", ["scaled_1_2_0.5", "mirrored_x"])
+def test_the_error_reported_is_the_one_measured_on_a_scaled_armature(bpy, addon, metarig, shared_data, transform):
+    """The panel's per-keyframe error (measured by the add-on) agrees with Blender's world, and no rig
+    warning is raised for a pose that is met."""
+    rigs.metarig_blocking(bpy, metarig)
+    place(bpy, metarig, **TRANSFORMS[transform])
+    ob = prepare(bpy, addon, shared_data, metarig)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert not messages(reports, "WARNING"), reports
+    measured = misses_mm(bpy, ob)
+    for k in ob.datapose.keyframes:
+        assert k.error_mm == pytest.approx(max(measured[k.frame, e] for e in EFFECTORS), abs=0.01)
+
+
+def test_a_scale_that_shears_the_vertical_is_refused_by_name(bpy, addon, metarig, shared_data):
+    """Scale (1, 2, 0.5) on an object tipped 0.4 rad about X: its scaled axes do not hold the world's
+    vertical, so no similarity keeps both the targets and the ground. Generate refuses with one line naming
+    the object and its scale, and changes nothing."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    place(bpy, ob, scale=(1.0, 2.0, 0.5), rotation=(0.4, 0.0, 0.0))
+    user = ob.animation_data.action
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert isinstance(result, RuntimeError), (result, reports)
+    errors = messages(reports, "ERROR")
+    assert len(errors) == 1 and "\n" not in errors[0], errors
+    assert "'metarig'" in errors[0] and "(1.0, 2.0, 0.5)" in errors[0] and "Apply > Scale" in errors[0]
+    assert ob.animation_data.action == user
+    assert "metarig_DataPose" not in bpy.data.actions
+    # made uniform, the same setup solves (and meets the targets)
+    place(bpy, ob, scale=(1.0, 1.0, 1.0), rotation=(0.4, 0.0, 0.0))
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+def rigify_misses_mm(bpy, rig) -> dict:
+    """(frame, effector) -> real mm from the deforming bone (``DEF-hand.L`` ...) to its empty."""
+    props, scene, out = rig.datapose, bpy.context.scene, {}
+    for k in props.keyframes:
+        scene.frame_set(k.frame)
+        dg = bpy.context.evaluated_depsgraph_get()
+        ev = rig.evaluated_get(dg)
+        for e, bone in rigs.RIGIFY_DEFORM.items():
+            target = np.array(getattr(props, e).evaluated_get(dg).matrix_world.translation)
+            out[k.frame, e] = float(np.linalg.norm(np.array(ev.matrix_world @ ev.pose.bones[bone].head) - target)) * 1000
+    return out
+
+
+def test_a_mirrored_rigify_rig_is_solved_and_a_stretched_one_refused(bpy, addon, metarig, shared_data):
+    """A Rigify-generated rig (FK): mirrored (-1, 1, 1), Generate and a drag + Regenerate meet every target
+    on the deforming bones within 1 mm; scaled (1, 2, 0.5), its world-space constraints would stretch the
+    bones, so Generate refuses by name."""
+    rig = rigs.rigify_generated(bpy, metarig, ik=False)
+    place(bpy, rig, scale=(-1.0, 1.0, 1.0))
+    prepare(bpy, addon, shared_data, rig)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'} and not messages(reports, "WARNING"), reports
+    generated = rigify_misses_mm(bpy, rig)
+    drag_left_hand(bpy, rig)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'} and not messages(reports, "WARNING"), reports
+    regenerated = rigify_misses_mm(bpy, rig)
+    print(f"\nrigify mirrored: generate max {max(generated.values()):.4f} mm, "
+          f"regenerate max {max(regenerated.values()):.4f} mm")
+    assert max(generated.values()) < TOLERANCE_MM and max(regenerated.values()) < TOLERANCE_MM
+    place(bpy, rig, scale=(1.0, 2.0, 0.5))
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert isinstance(result, RuntimeError), reports
+    errors = messages(reports, "ERROR")
+    assert len(errors) == 1 and "'rig'" in errors[0] and "Rigify-generated" in errors[0], errors
+
+
+# --- a tilted armature ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("use_mu", [True, False], ids=["reference", "mu0"])
+def test_a_tilted_armature_meets_its_own_rest_pose(bpy, addon, metarig, shared_data, use_mu):
+    """The metarig turned (0.4, -0.3, 1.1) and moved, its rest pose keyed at three frames: Generate meets
+    every target within 1 mm in Blender; the core's vertical is the world's (gravity), not the rig's."""
+    from datapose.blender_addon.armature import BLENDER_TO_CORE, core_to_world
+
+    place(bpy, metarig, rotation=(0.4, -0.3, 1.1), location=(0.5, -0.2, 0.3))
+    key_rest_pose(metarig, FRAMES)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    ob.datapose.use_mu = use_mu
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert not messages(reports, "WARNING"), reports
+    misses = misses_mm(bpy, ob)
+    print(f"\ntilted rest pose ({'reference' if use_mu else 'mu = 0'}): max {max(misses.values()):.4f} mm")
+    assert max(misses.values()) < TOLERANCE_MM, misses
+    # the core's up (Y) is the world's up (Z), while the rig's own up is tilted 0.5 rad away from it
+    np.testing.assert_allclose(BLENDER_TO_CORE.T @ [0.0, 1.0, 0.0], [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(core_to_world(ob)[:3, :3], BLENDER_TO_CORE.T, atol=1e-6)
+    rig_up = np.array(ob.matrix_world.to_3x3() @ ob.data.bones["spine"].vector.normalized())
+    assert math.degrees(math.acos(rig_up[2] / np.linalg.norm(rig_up))) > 20.0
+
+
+# --- undo ----------------------------------------------------------------------------------------
+
+def test_every_operator_makes_an_undo_step(addon):
+    """Every DataPose operator changes data (mapping, reference, targets, keyframes or the baked action),
+    so each is one undo step in the UI; none is pure UI."""
+    for cls in addon.classes:
+        assert {'REGISTER', 'UNDO'} <= cls.bl_options, cls.bl_idname
+
+
+def test_regenerate_is_undone_and_redone(bpy, addon, metarig, shared_data):
+    """The UI's steps (Generate, the drag, Regenerate), pushed as the UI would: undo puts back the pose baked
+    for the old target, redo the one for the dragged target, each measured in Blender; after the undo the
+    next Regenerate meets the dragged target (the solver cache is not trusted across undo)."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    name = ob.name  # undo reloads the data: keep names, not the objects
+    bpy.ops.ed.undo_push(message="Setup Targets")
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    before = misses_mm(bpy, ob)
+    bpy.context.scene.frame_set(DRAG_FRAME)
+    old_target = np.array(ob.datapose.left_hand.matrix_world.translation)
+    bpy.ops.ed.undo_push(message="Generate")
+    new_target = drag_left_hand(bpy, ob)
+    bpy.ops.ed.undo_push(message="Move")
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'} and any("regenerated 1 moved target" in m for m in messages(reports, "INFO"))
+    after = misses_mm(bpy, bpy.data.objects[name])
+    assert max(before.values()) < TOLERANCE_MM and max(after.values()) < TOLERANCE_MM, (before, after)
+    bpy.ops.ed.undo_push(message="Regenerate")
+
+    def left_hand_mm(target) -> float:
+        ob = bpy.data.objects[name]
+        scene = bpy.context.scene
+        scene.frame_set(DRAG_FRAME)
+        ev = ob.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        head = np.array(ev.matrix_world @ ev.pose.bones[ob.datapose.mapping_dict()["left_hand"]].head)
+        return float(np.linalg.norm(head - target)) * 1000.0
+
+    assert left_hand_mm(new_target) < TOLERANCE_MM
+    assert bpy.ops.ed.undo() == {'FINISHED'}  # back to after the drag: the pose baked for the old target
+    assert not addon.solver.CACHE
+    assert left_hand_mm(old_target) < TOLERANCE_MM
+    assert left_hand_mm(new_target) > 90.0
+    assert bpy.ops.ed.redo() == {'FINISHED'}  # the regenerate again
+    assert left_hand_mm(new_target) < TOLERANCE_MM
+    assert bpy.ops.ed.undo() == {'FINISHED'}
+    # the drag is still there (as after the Move step): Regenerate solves it, from scratch
+    bpy.context.scene.frame_set(DRAG_FRAME)
+    ob = bpy.data.objects[name]
+    ob.datapose.left_hand.location = new_target  # the drag as the Move step left it (unkeyed)
+    bpy.context.view_layer.update()
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    assert not any("no target moved" in m for m in messages(reports, "INFO")), reports
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+    assert left_hand_mm(new_target) < TOLERANCE_MM
+
+
+# --- caches --------------------------------------------------------------------------------------
+
+def test_renaming_a_reference_bone_is_noticed(bpy, addon, metarig, shared_data):
+    """A reference bone renamed after Generate: Regenerate does not reuse the cached reference ("no target
+    moved") but generates from scratch, and the targets are met."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    ref = ob.datapose.reference
+    ref.data.bones["LThumb"].name = "LThumb_renamed"
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    info = messages(reports, "INFO")
+    assert not any("no target moved" in m for m in info) and any("generated from scratch" in m for m in info), info
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+def test_loading_a_file_clears_the_caches(bpy, addon, metarig, shared_data, tmp_path):
+    """Generate, save, then load the file in the same process: the solver, model and reference caches are
+    empty; Regenerate generates from scratch and meets the targets. The load_post handler is persistent
+    and leaves with the add-on."""
+    import sys
+
+    live = sys.modules["datapose.blender_addon.live"]
+    problem = sys.modules["datapose.blender_addon.problem"]
+    assert live.on_load_post in bpy.app.handlers.load_post
+    assert hasattr(live.on_load_post, "_bpy_persistent")
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    assert addon.solver.CACHE and problem._MODEL_CACHE and problem._REFERENCE_CACHE
+    path = str(tmp_path / "saved.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)  # the file path changed: a new fingerprint
+    assert any("generated from scratch" in m for m in messages(reports, "INFO")), reports
+    bpy.ops.wm.open_mainfile(filepath=path)
+    assert not addon.solver.CACHE and not problem._MODEL_CACHE and not problem._REFERENCE_CACHE
+    ob = bpy.data.objects["metarig"]
+    bpy.context.view_layer.objects.active = ob
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    assert any("generated from scratch" in m for m in messages(reports, "INFO")), reports
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
