@@ -102,8 +102,13 @@ def _control_of(armature_object, bone: str) -> str | None:
 
 
 def _upstream(depsgraph, armature_object, bones) -> set[str]:
-    """The non-machinery bones whose pose moves any of ``bones``: their ancestors and the targets of
-    their active constraints (influence as evaluated in ``depsgraph``, switches applied), and so on up."""
+    """The non-machinery bones of :func:`moving_bones`."""
+    return {n for n in moving_bones(depsgraph, armature_object, bones) if not _is_machinery(n)}
+
+
+def moving_bones(depsgraph, armature_object, bones) -> set[str]:
+    """``bones`` and every bone whose pose moves any of them: their ancestors and the targets of their
+    active constraints (influence as evaluated in ``depsgraph``, switches applied), and so on up."""
     ev = armature_object.evaluated_get(depsgraph)
     seen, stack = set(), list(bones)
     while stack:
@@ -117,7 +122,7 @@ def _upstream(depsgraph, armature_object, bones) -> set[str]:
         stack += [c.subtarget for c in pb.constraints if getattr(c, "subtarget", "") and c.influence > 0
                   and getattr(c, "target", None) is not None and c.target.original == armature_object
                   and c.subtarget in ev.pose.bones]
-    return {n for n in seen if not _is_machinery(n)}
+    return seen
 
 
 def _depth(armature_object, bone: str) -> int:

@@ -9,12 +9,14 @@ changes.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from ..core.mapping import OPTIONAL_ROLES, ROLES, MappingError, resolve_mapping
 from ..core.model import BodyModel
 from ..core.targets import EFFECTORS
-from . import convert
+from . import controls, convert
 from .armature import skeleton_from_armature
 from .problem import DataPoseError, body_model, no_report, require_armature, resolve
 
@@ -128,24 +130,48 @@ PROPOSED_KEYFRAMES = 8
 _MAX_SAMPLES = 600
 
 
-def keyframe_frames(obj, scene, *, source: str = "AUTO") -> list[int]:
-    """Frames where the armature's own action has keys ("KEYS"), the scene markers ("MARKERS"),
-    or keys else markers ("AUTO")."""
-    frames = _keyed_frames(obj) if source in ("AUTO", "KEYS") else []
+#: the armature object's own transform channels (they move every effector)
+_OBJECT_TRANSFORMS = ("location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale",
+                      "delta_location", "delta_rotation_euler", "delta_rotation_quaternion", "delta_scale")
+_BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')
+
+
+def keyframe_frames(context, obj, mapping: dict, *, source: str = "AUTO") -> list[int]:
+    """Frames where the armature's own action keys the body ("KEYS", :func:`_keyed_frames`), the
+    scene markers ("MARKERS"), or keys else markers ("AUTO")."""
+    frames = _keyed_frames(context, obj, mapping) if source in ("AUTO", "KEYS") else []
     if source == "MARKERS" or (source == "AUTO" and not frames):
-        frames = _marker_frames(scene)
+        frames = _marker_frames(context.scene)
     return frames
 
 
-def _keyed_frames(obj) -> list[int]:
-    """Frames where the armature's own action has keys (the user's action when DataPose's is showing)."""
+def _keyed_frames(context, obj, mapping: dict) -> list[int]:
+    """Frames where the armature's own action (the user's when DataPose's is showing) keys a channel
+    that moves a hand or foot: the object's transform, or a bone that moves a mapped hand/foot bone
+    (``controls.moving_bones``: its ancestors and constraint targets). Keys on fingers, face, props or
+    custom properties alone make no keyframe."""
     props = obj.datapose
     adt = obj.animation_data
     act = adt.action if adt else None
     if act is not None and act.get(convert.GENERATED_KEY) and props.has_original:
-        original = props.original_action
-        return _action_frames(original, props.original_slot) if original else []
-    return convert.action_key_frames(obj)
+        act, slot = props.original_action, convert.find_slot(props.original_action, props.original_slot)
+        if act is None:
+            return []
+        fcurves = convert.action_fcurves(act, slot)
+    else:
+        fcurves = convert.object_fcurves(obj)
+    movers = controls.moving_bones(context.view_layer.depsgraph, obj, [mapping[e] for e in EFFECTORS])
+    frames = set()
+    for fc in fcurves:
+        bone = _BONE_PATH.match(fc.data_path)
+        if bone is None:
+            moves = fc.data_path in _OBJECT_TRANSFORMS
+        else:
+            name = bone.group(1).replace('\\"', '"').replace("\\\\", "\\")
+            moves = name in movers and fc.data_path[bone.end():].lstrip(".") in _OBJECT_TRANSFORMS[:5]
+        if moves:
+            frames.update(int(np.rint(k.co[0])) for k in fc.keyframe_points)
+    return sorted(frames)
 
 
 def _marker_frames(scene) -> list[int]:
@@ -198,13 +224,6 @@ def _effector_samples(obj, scene, mapping, frames) -> dict[int, dict]:
     return out
 
 
-def _action_frames(action, slot_identifier: str) -> list[int]:
-    frames = set()
-    for fc in convert.action_fcurves(action, convert.find_slot(action, slot_identifier)):
-        frames.update(int(np.rint(k.co[0])) for k in fc.keyframe_points)
-    return sorted(frames)
-
-
 def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MAX_KEYFRAMES,
                   proposed_keyframes: int = PROPOSED_KEYFRAMES, report=no_report) -> dict:
     """Keyframes from the armature's keys (or markers) and four target empties keyed there.
@@ -227,7 +246,7 @@ def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MA
         raise DataPoseError(f"proposed keyframes must be at least 2, got {proposed_keyframes}")
     scene = context.scene
     mapping = resolve(obj)
-    frames = keyframe_frames(obj, scene, source=source)
+    frames = keyframe_frames(context, obj, mapping, source=source)
     if len(frames) < 2:
         where = {"KEYS": "the armature's action", "MARKERS": "the scene's markers"}.get(
             source, "the armature's action or the scene's markers")
@@ -235,7 +254,7 @@ def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MA
                             "key the armature at two or more frames or add timeline markers")
     props = obj.datapose
     model = body_model(obj, mapping)
-    key_frames = _keyed_frames(obj) if source in ("AUTO", "KEYS") else []
+    key_frames = _keyed_frames(context, obj, mapping) if source in ("AUTO", "KEYS") else []
     if len(key_frames) > max_keyframes:
         markers = _marker_frames(scene)
         if source == "AUTO" and len(markers) >= 2:

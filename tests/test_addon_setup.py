@@ -263,3 +263,18 @@ def test_setup_targets_on_imported_mocap(bpy, addon, shared_data):
     assert 2 <= len(frames) <= 8 and frames[0] == keyed[0] and frames[-1] == keyed[-1]
     assert set(frames) <= set(keyed)
     assert f"the action has {len(keyed)} keyed frames" in messages(reports, "WARNING")[0]
+
+
+def test_setup_targets_counts_only_keys_that_move_a_hand_or_foot(bpy, addon, metarig):
+    """Finger keys at every frame and a keyed custom property make no keyframes (nor a dense action)."""
+    for f in FRAMES:
+        key_rotations(metarig, f, {"forearm.L": swing(f)})
+    for f in range(1, 41):
+        key_rotations(metarig, f, {"f_index.01.L": 0.02 * f, "f_middle.01.R": -0.01 * f})
+        metarig["grip"] = 0.01 * f
+        metarig.keyframe_insert('["grip"]', frame=f)
+    assert len(convert.action_key_frames(metarig)) == 40
+    result, reports = run(bpy.ops.datapose.setup_targets, addon)
+    assert result == {'FINISHED'}, reports
+    assert [k.frame for k in metarig.datapose.keyframes] == list(FRAMES)
+    assert not messages(reports, "WARNING")
