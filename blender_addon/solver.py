@@ -4,8 +4,11 @@ Contract: reads the problem (``problem.read_problem``), runs the core and
 bakes (``bake.bake``); the cache maps an armature object's name to the
 ``Generator`` of its last run, re-used while the problem's fingerprint is
 unchanged (``regenerate`` then re-learns only what the moved targets
-touch). A target the whole body cannot reach is no error: the closest reach
-is baked, the keyframe marked and each such target reported as a WARNING.
+touch, and equals a generate from scratch). A target the whole body cannot
+reach is no error: the closest reach is baked, the keyframe marked and each
+such target reported as a WARNING. A regenerate that fails leaves no cache
+behind (the next one generates from scratch), and an entry is used only for
+the very object it was made for (``session_uid``: not after a file load).
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ class CacheEntry:
     fingerprint: tuple
     generator: Generator
     problem: Problem
+    result: Result  # the last result baked
+    session_uid: int  # the object's (Blender gives new ones on file load)
 
 
 #: armature object name -> CacheEntry (the live solver state)
@@ -64,7 +69,7 @@ def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result
     measured = _measure(context, obj, problem, result, report)
     for k in obj.datapose.keyframes:
         k.candidate, k.candidate_count = 0, 0
-    CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem)
+    CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem, result, obj.session_uid)
     ms = (time.perf_counter() - start) * 1000
     obj.datapose.last_time_ms = ms
     obj.datapose.status, obj.datapose.stale = status(ms) + _reach_note(result), False
@@ -108,30 +113,42 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
     """Re-learn after targets moved, re-using the cached solver; a full generate when the setup changed.
 
     Returns the new result (None when nothing moved). The time taken is
-    stored in ``datapose.last_time_ms`` and reported.
+    stored in ``datapose.last_time_ms`` and reported. A target moved by
+    more than ``tolerance`` (Blender units) counts as moved (reading an
+    unmoved empty again varies by about 1e-8). The cache entry is
+    taken out while the solver and the bake change, so an error anywhere
+    leaves none (a half-updated solver never serves a later regenerate).
     """
     start = time.perf_counter()
-    entry = CACHE.get(obj.name)
     problem = read_problem(context, obj)
-    if entry is None or entry.fingerprint != problem.fingerprint:
+    entry = _valid_entry(obj, problem)
+    if entry is None:
         result = generate(context, obj, report=report, progress=progress)
         report("INFO", f"{obj.name}: setup changed, generated from scratch")
         return result
-    generator = entry.generator
     moved = _moved_targets(entry, problem, tolerance)
     if not moved:
         report("INFO", f"{obj.name}: no target moved")
         return None
+    CACHE.pop(obj.name)
+    generator = entry.generator
     try:
         result = generator.move_targets(moved)  # one re-learn for all of them
     except ValueError as e:
-        CACHE.pop(obj.name, None)
         raise DataPoseError(str(e)) from None
     problem.keyframes = generator.keyframes
     _bake_and_cache(context, obj, problem, generator, result, start, report,
                     lambda ms: f"regenerated {len(moved)} moved target(s) in {ms:.1f} ms")
     print(f"DataPose: {obj.name}: {obj.datapose.status}")
     return result
+
+
+def _valid_entry(obj, problem: Problem) -> CacheEntry | None:
+    """The cached solver of ``obj`` if it was made for this object (this session) and this setup."""
+    entry = CACHE.get(obj.name)
+    if entry is None or entry.session_uid != obj.session_uid or entry.fingerprint != problem.fingerprint:
+        return None
+    return entry
 
 
 def current_keyframe(obj, scene) -> int:
@@ -151,8 +168,8 @@ def choose_candidate(context, obj, *, step: int = 1, report=no_report) -> int:
 
     require_armature(obj)
     problem = read_problem(context, obj)
-    entry = CACHE.get(obj.name)
-    if entry is None or entry.fingerprint != problem.fingerprint or _moved_targets(entry, problem):
+    entry = _valid_entry(obj, problem)
+    if entry is None or _moved_targets(entry, problem):
         generate(context, obj, report=no_report)
         entry = CACHE[obj.name]
     t = current_keyframe(obj, context.scene)
@@ -172,13 +189,23 @@ def choose_candidate(context, obj, *, step: int = 1, report=no_report) -> int:
 
 
 def _moved_targets(entry: CacheEntry, problem: Problem, tolerance: float = 1e-6) -> list[tuple]:
-    """The targets that differ from the cached solver's: ``[(t, effector, position, direction), ...]``."""
+    """The targets that differ from the cached solver's, in position (by more than ``tolerance``,
+    Blender units) or direction: ``[(t, effector, position, direction), ...]``."""
     moved = []
     for t, (old, new) in enumerate(zip(entry.generator.keyframes, problem.keyframes, strict=True)):
         for e, target in new.targets.items():
-            if e not in old.targets or np.linalg.norm(old.targets[e].position - target.position) > tolerance:
+            was = old.targets.get(e)
+            if (was is None or np.linalg.norm(was.position - target.position) > tolerance
+                    or not _same_direction(was.direction, target.direction, tolerance)):
                 moved.append((t, e, target.position, target.direction))
     return moved
+
+
+def _same_direction(a, b, tolerance: float) -> bool:
+    """Whether two target directions (unit vectors or None) agree within ``tolerance``."""
+    if a is None or b is None:
+        return a is None and b is None
+    return bool(np.linalg.norm(a - b) <= tolerance)
 
 
 def suggest_reference_frames(context, obj, *, report=no_report) -> list[int]:

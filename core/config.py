@@ -162,6 +162,12 @@ class Settings:
         "alternatives kept per keyframe (a count; also the top postures each keyframe's best sequences "
         "are searched through). A design choice.")
     seed: int = number(0, "unitless", "base random seed: keyframe t samples with seed + t. A design choice.")
+    tie_tolerance: float = number(
+        1e-9, "unitless",
+        "values within this fraction of the best's magnitude (at least 1) are a tie, won by the first "
+        "candidate (``search.first_max``): a regenerate's cached tables and a fresh solve's agree to about "
+        "1e-13 relative (summation order, BLAS threads), so rounding noise never picks the posture. A design "
+        "choice: far above that noise, far below any real difference of the objective (~1e3).")
     use_reference_seed: bool = number(
         True, "unitless",
         "seed the candidates with the reference pose q̂_t (else the neutral stance placed on the "

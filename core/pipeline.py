@@ -21,7 +21,7 @@ from .model import BodyModel
 from .reference import suggest_reference_frames
 from .refine import refine
 from .reward import estimate_mu, estimate_sigma, zero_mu
-from .search import Search, Settings, support_margins
+from .search import Search, Settings, support_margins, targets_key
 from .targets import EFFECTORS, Keyframe, Target
 
 
@@ -161,9 +161,7 @@ class Generator:
     def _refine(self, t: int, q: np.ndarray):
         """Refine keyframe ``t``'s pose, reusing earlier results for the same pose and targets
         (re-learning often brings a keyframe back to a posture it had before)."""
-        targets = self.keyframes[t].targets
-        key = (t, q.tobytes(), tuple((n, x.position.tobytes(), None if x.direction is None else x.direction.tobytes())
-                                     for n, x in sorted(targets.items())))
+        key = (t, q.tobytes(), targets_key(self.keyframes[t]))
         if key not in self._refined:
             keyframe, load, m, o = self.keyframes[t], self.search.settings.load, self.model, self.options
             fk = m.forward(q[None])
@@ -193,23 +191,22 @@ class Generator:
         the edited targets.
         """
         T = len(self.keyframes)
-        moved = set()
-        for t, effector, position, direction in moves:
+        edits = []
+        for t, effector, position, direction in moves:  # every move is checked before any is applied
             if effector not in EFFECTORS:
                 raise ValueError(f"unknown effector {effector!r} (expected one of {', '.join(EFFECTORS)})")
             if not -T <= t < T:
                 raise ValueError(f"keyframe index {t} out of range (there are {T} keyframes)")
-            t = t % T
-            key = self.keyframes[t]
-            targets = dict(key.targets)
-            targets[effector] = Target(np.asarray(position, float),
-                                       None if direction is None else np.asarray(direction, float))
-            self.keyframes[t] = replace(key, targets=targets)
-            moved.add(t)
+            edits.append((t % T, effector, Target(np.asarray(position, float),
+                                                  None if direction is None else np.asarray(direction, float))))
+        for t, effector, target in edits:
+            self.keyframes[t] = replace(self.keyframes[t], targets={**self.keyframes[t].targets, effector: target})
+        # the search compares every keyframe's targets with its own, so an edit never goes unseen
         if None in self._given_frames:  # suggested frames may follow the moved targets
-            self.search.update(self.keyframes, *self._rewards(), moved=moved)
+            self.search.update(self.keyframes, *self._rewards(), moved={t for t, _, _ in edits})
         else:
-            self.search.update(self.keyframes, self.search.mu, self.search.sigma, self.search.reference, moved=moved)
+            self.search.update(self.keyframes, self.search.mu, self.search.sigma, self.search.reference,
+                               moved={t for t, _, _ in edits})
         return self.run()
 
     def _report(self, solution, keyframe_q, refined) -> tuple[dict, list[str]]:

@@ -103,11 +103,16 @@ class Search:
         self._last = None  # alternatives need a new solve
 
     def update(self, keyframes: list[Keyframe], mu: np.ndarray, sigma: np.ndarray, reference: np.ndarray | None,
-               *, moved: set[int]) -> None:
-        """New targets and rewards: rebuild the ``moved`` keyframes, those whose reference pose
-        changed, and the tables whose μ or σ changed."""
-        changed = set(moved)
-        if reference is not None and self.reference is not None:
+               *, moved: set[int] = frozenset()) -> None:
+        """New targets and rewards: rebuild the keyframes whose targets differ from the cached ones
+        (compared exactly, so a caller that lost track of an edit cannot leave a stale candidate set;
+        ``moved`` are rebuilt in any case), those whose reference pose changed, and the tables whose
+        μ or σ changed."""
+        changed = set(moved) | {t for t, (old, new) in enumerate(zip(self.keyframes, keyframes, strict=True))
+                                if not same_targets(old, new)}
+        if (reference is None) != (self.reference is None):
+            changed |= set(range(len(keyframes)))
+        elif reference is not None:
             changed |= {t for t in range(len(keyframes)) if not np.array_equal(reference[t], self.reference[t])}
         stale_pairs = {t for t in range(len(self._tables))
                        if not (np.array_equal(mu[t], self.mu[t]) and np.array_equal(sigma[t], self.sigma[t]))}
@@ -235,7 +240,7 @@ class Search:
         nodes = [self.node_reward(t) for t in range(len(self.keyframes))]
         edges = [self.table(t)[0] for t in range(len(self.keyframes) - 1)]
         if self.settings.solver == "dp":
-            path, _ = value_iteration(nodes, edges)
+            path, _ = value_iteration(nodes, edges, self.settings.tie_tolerance)
         elif self.settings.solver == "qlearning":
             st = self.settings
             path = q_learning(nodes, edges, episodes=st.qlearning_episodes, seed=st.seed, alpha=st.qlearning_alpha,
@@ -249,9 +254,10 @@ class Search:
         if self.settings.solver == "dp":
             # the upper chain scores limbs optimistically (best swivel pair per transition); the best
             # sequences through each keyframe's top postures, with exact limb chains, may do better
+            tie = self.settings.tie_tolerance * max(1.0, abs(best.value))
             for t in range(len(nodes)):
                 for other in self._through(t, self.settings.k_best):
-                    if other.value > best.value + 1e-12:
+                    if other.value > best.value + tie:
                         best = other
         self.best = best
         return best
@@ -271,7 +277,8 @@ class Search:
             if k == 1 and all(c.limb_values[part].shape[1] == 1 for c in cands):
                 choice = np.zeros(T, int)
             else:
-                choice, _ = value_iteration([np.zeros(c.limb_values[part].shape[1]) for c in cands], pair_tables)
+                choice, _ = value_iteration([np.zeros(c.limb_values[part].shape[1]) for c in cands], pair_tables,
+                                            self.settings.tie_tolerance)
             limbs[part] = choice
             value += float(sum(pair_tables[t][choice[t], choice[t + 1]] for t in range(T - 1)))
         q = np.stack([cands[t].pose(path[t], {p: limbs[p][t] for p in LIMBS}, self.body) for t in range(T)])
@@ -308,10 +315,10 @@ class Search:
         """Completed best sequences through the k best upper candidates at keyframe ``t`` (cached)."""
         nodes, edges = self._last
         forward, backward = self._chain
-        best = np.argsort(-(forward[t] + backward[t] - nodes[t]), kind="stable")[:k]
+        tie = self.settings.tie_tolerance
         out = []
-        for u in best:
-            path = best_path_through(nodes, edges, t, int(u), forward, backward)
+        for u in ranked(forward[t] + backward[t] - nodes[t], k, tie):
+            path = best_path_through(nodes, edges, t, u, forward, backward, tie)
             if tuple(path) not in self._completed:
                 self._completed[tuple(path)] = self._complete(path, nodes)
             out.append(self._completed[tuple(path)])
@@ -330,10 +337,24 @@ class Search:
         """
         k = k or self.settings.k_best
         found = {int(self.best.upper[t]): self.best}
-        for sol in sorted(self._through(t, k + 1), key=lambda s: -s.value):
-            found.setdefault(int(sol.upper[t]), sol)
-        rest = sorted((s for u, s in found.items() if u != int(self.best.upper[t])), key=lambda s: -s.value)
-        return [self.best, *rest][:k]
+        tie = self.settings.tie_tolerance
+        through = self._through(t, k + 1)
+        for i in ranked([s.value for s in through], len(through), tie):
+            found.setdefault(int(through[i].upper[t]), through[i])
+        rest = [s for u, s in found.items() if u != int(self.best.upper[t])]
+        return [self.best, *(rest[i] for i in ranked([s.value for s in rest], len(rest), tie))][:k]
+
+
+def targets_key(keyframe: Keyframe) -> tuple:
+    """Everything of a keyframe's targets a pose depends on, exactly (effector, position and direction
+    bytes), in effector order: equal keys, equal targets."""
+    return tuple((n, x.position.tobytes(), None if x.direction is None else x.direction.tobytes())
+                 for n, x in sorted(keyframe.targets.items()))
+
+
+def same_targets(a: Keyframe, b: Keyframe) -> bool:
+    """Whether two keyframes have exactly the same targets (dict order aside)."""
+    return targets_key(a) == targets_key(b)
 
 
 def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, load: dict | None = None,
@@ -367,12 +388,33 @@ def balance_terms(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, scale
                                                                  scale * model.leg_length))
 
 
-def value_iteration(nodes: list[np.ndarray], edges: list[np.ndarray]) -> tuple[np.ndarray, float]:
-    """Exact optimum of a chain: max over paths of Σ nodes[t][u_t] + Σ edges[t][u_t, u_{t+1}]."""
+def first_max(values: np.ndarray, tie: float = Settings.tie_tolerance) -> int:
+    """Index of the maximum of ``values`` (1-D); among values within ``tie`` (relative to the
+    maximum's magnitude, at least 1) of it, the first. Rounding noise (a cached table summed in
+    another order, BLAS threads) cannot then decide between postures of equal value."""
+    values = np.asarray(values, float)
+    best = values.max()
+    return int(np.argmax(values >= best - tie * max(1.0, abs(best))))
+
+
+def ranked(values: np.ndarray, k: int, tie: float = Settings.tie_tolerance) -> list[int]:
+    """The indices of the ``k`` largest ``values`` (1-D), best first, ties (``first_max``) to the first."""
+    rest = np.asarray(values, float).copy()
+    out = []
+    for _ in range(min(k, len(rest))):
+        out.append(first_max(rest, tie))
+        rest[out[-1]] = -np.inf
+    return out
+
+
+def value_iteration(nodes: list[np.ndarray], edges: list[np.ndarray],
+                    tie: float = Settings.tie_tolerance) -> tuple[np.ndarray, float]:
+    """Exact optimum of a chain: max over paths of Σ nodes[t][u_t] + Σ edges[t][u_t, u_{t+1}]
+    (ties, within ``tie`` relative, to the first posture: ``first_max``)."""
     _, backward = chain_values(nodes, edges)
-    path = [int(np.argmax(backward[0]))]
+    path = [first_max(backward[0], tie)]
     for t in range(len(edges)):
-        path.append(int(np.argmax(edges[t][path[-1]] + backward[t + 1])))
+        path.append(first_max(edges[t][path[-1]] + backward[t + 1], tie))
     return np.array(path), float(backward[0][path[0]])
 
 
@@ -389,13 +431,14 @@ def chain_values(nodes, edges) -> tuple[list[np.ndarray], list[np.ndarray]]:
     return forward, backward
 
 
-def best_path_through(nodes, edges, t: int, u: int, forward, backward) -> np.ndarray:
-    """The best path visiting posture ``u`` at keyframe ``t``."""
+def best_path_through(nodes, edges, t: int, u: int, forward, backward,
+                      tie: float = Settings.tie_tolerance) -> np.ndarray:
+    """The best path visiting posture ``u`` at keyframe ``t`` (ties as ``value_iteration``)."""
     path = [u]
     for s in range(t, 0, -1):
-        path.insert(0, int(np.argmax(forward[s - 1] + edges[s - 1][:, path[0]])))
+        path.insert(0, first_max(forward[s - 1] + edges[s - 1][:, path[0]], tie))
     for s in range(t, len(edges)):
-        path.append(int(np.argmax(edges[s][path[-1]] + backward[s + 1])))
+        path.append(first_max(edges[s][path[-1]] + backward[s + 1], tie))
     return np.array(path)
 
 

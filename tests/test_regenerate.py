@@ -1,0 +1,137 @@
+"""Regenerate after any sequence of drags equals a fresh generate (issue 9, item 4), in the core.
+
+Random seeded drag sequences on the development problem (tests/dev_problem.py:
+115_10's wrists and ankles at 7 keyframes, 115_02 as the reference, (d)'s
+options): after every ``Generator.move_targets`` the keyframe poses equal a
+fresh ``Generator`` on the same targets within 1 mm on every joint (real mm),
+with the reference frames fixed and with them suggested (which follow the
+targets). A failed edit changes nothing and does not poison the next one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from core.pipeline import Generator, Options
+from core.search import Settings, first_max, ranked, value_iteration
+from core.targets import EFFECTORS
+
+from . import dev_problem
+from .dev_problem import UNIT
+
+TOLERANCE_MM = 1.0
+MAX_DRAG_M = 0.20
+
+
+def options() -> Options:
+    """(d) of scripts/evaluate.py: σ estimated, the absolute-posture term at 100 (the defaults)."""
+    return Options(sigma="estimated", metres_per_unit=UNIT, settings=Settings(posture_weight=100.0))
+
+
+@pytest.fixture(scope="module")
+def dev(shared_data):
+    return dev_problem.load(shared_data)
+
+
+def joint_distance_mm(model, a: np.ndarray, b: np.ndarray) -> float:
+    """The largest distance (real mm) between the joints of keyframe poses ``a`` and ``b`` (T, D)."""
+    _, pa = model.forward(a)
+    _, pb = model.forward(b)
+    return float(np.linalg.norm(pa - pb, axis=-1).max() * UNIT * 1000.0)
+
+
+def fresh(dev, gen: Generator, given: list) -> Generator:
+    """A Generator from scratch on ``gen``'s current targets and the user's reference frames."""
+    keys = [replace(k, reference_frame=g) for k, g in zip(gen.keyframes, given, strict=True)]
+    return Generator(dev.char, keys, dev.qref, options())
+
+
+def drags(rng, gen: Generator, count: int):
+    """``count`` random drags: (keyframe, effector, new position), 0–20 cm (real) from the current target;
+    about one in three moves two targets at once (one regenerate for both)."""
+    for _ in range(count):
+        moves = []
+        for _ in range(1 + (rng.random() < 0.3)):
+            t, e = int(rng.integers(len(gen.keyframes))), EFFECTORS[int(rng.integers(len(EFFECTORS)))]
+            d = rng.normal(size=3)
+            d *= rng.uniform(0.0, MAX_DRAG_M) / np.linalg.norm(d) / UNIT
+            moves.append((t, e, gen.keyframes[t].targets[e].position + d, None))
+        yield moves
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("seed", "fixed"), [(0, True), (1, False)], ids=["fixed-frames", "suggested-frames"])
+def test_every_regenerate_equals_a_fresh_generate(dev, seed, fixed):
+    keys = dev.keys(with_reference=fixed)
+    given = [k.reference_frame for k in keys]
+    gen = Generator(dev.char, keys, dev.qref, options())
+    gen.run()
+    rng = np.random.default_rng(seed)
+    worst = 0.0
+    for i, moves in enumerate(drags(rng, gen, 8)):
+        result = gen.move_targets(moves)
+        f = fresh(dev, gen, given)
+        expected = f.run()
+        assert [k.reference_frame for k in gen.keyframes] == [k.reference_frame for k in f.keyframes]
+        mm = joint_distance_mm(dev.char, result.keyframe_q, expected.keyframe_q)
+        worst = max(worst, mm)
+        assert mm <= TOLERANCE_MM, (i, moves, mm)
+        np.testing.assert_array_equal(gen.solution.upper, f.solution.upper)  # the same postures chosen
+        for part, choice in gen.solution.limbs.items():
+            np.testing.assert_array_equal(choice, f.solution.limbs[part], err_msg=part)
+    print(f"worst joint distance from a fresh generate: {worst:.4f} mm")
+
+
+def test_a_failed_edit_changes_nothing_and_does_not_poison_the_next(dev):
+    """A move list with a bad entry is refused before any target changes; the next edit still equals a
+    fresh generate."""
+    keys = dev.keys()
+    given = [k.reference_frame for k in keys]
+    gen = Generator(dev.char, keys, dev.qref, options())
+    gen.run()
+    before = [dict(k.targets) for k in gen.keyframes]
+    good = (2, "left_hand", gen.keyframes[2].targets["left_hand"].position + [0.0, 1.0, 0.0], None)
+    with pytest.raises(ValueError, match="left_elbow"):
+        gen.move_targets([good, (3, "left_elbow", np.zeros(3), None)])
+    with pytest.raises(ValueError, match="out of range"):
+        gen.move_targets([good, (7, "left_hand", np.zeros(3), None)])
+    assert [dict(k.targets) for k in gen.keyframes] == before
+    result = gen.move_targets([good])
+    expected = fresh(dev, gen, given).run()
+    assert joint_distance_mm(dev.char, result.keyframe_q, expected.keyframe_q) <= TOLERANCE_MM
+
+
+def test_the_search_sees_an_edit_it_was_not_told_of(dev):
+    """``Search.update`` compares every keyframe's targets with its own: an edit left out of ``moved``
+    is rebuilt all the same."""
+    keys = dev.keys()
+    given = [k.reference_frame for k in keys]
+    gen = Generator(dev.char, keys, dev.qref, options())
+    gen.run()
+    t, e = 4, "right_hand"
+    gen.keyframes[t] = replace(gen.keyframes[t], targets={**gen.keyframes[t].targets,
+                                                          e: replace(gen.keyframes[t].targets[e],
+                                                                     position=gen.keyframes[t].targets[e].position
+                                                                     + [0.0, 0.0, 2.0])})
+    s = gen.search
+    s.update(gen.keyframes, s.mu, s.sigma, s.reference, moved=set())
+    result = gen.run()
+    expected = fresh(dev, gen, given).run()
+    assert joint_distance_mm(dev.char, result.keyframe_q, expected.keyframe_q) <= TOLERANCE_MM
+
+
+def test_ties_go_to_the_first_whatever_the_rounding():
+    """Values equal up to rounding noise are a tie, won by the first index, in every chooser."""
+    noise = 1e-13
+    assert first_max(np.array([1.0, 3.0, 3.0 + noise, 2.0])) == 1
+    assert first_max(np.array([1.0, 3.0 + noise, 3.0, 2.0])) == 1
+    assert first_max(np.array([1.0, 3.0, 3.1])) == 2  # a real difference still wins
+    assert ranked(np.array([2.0, 5.0 + noise, 5.0, 2.0 - noise]), 4) == [1, 2, 0, 3]
+    nodes = [np.zeros(3), np.array([1.0, 1.0 + noise, 0.0])]
+    edges = [np.zeros((3, 3))]
+    for jitter in (0.0, noise, -noise):
+        path, _ = value_iteration([nodes[0] + [0.0, jitter, 0.0], nodes[1]], edges)
+        assert path.tolist() == [0, 0]
