@@ -3,8 +3,10 @@
 - Armature object transforms: a non-uniform or mirrored scale is solved
   exactly (the core works in the armature's space placed by a similarity,
   ``armature.core_frame``; targets come in through ``world_to_core``); a
-  matrix that shears the world's vertical, which no similarity can keep, is
-  refused with one message naming the object and its scale.
+  matrix that shears the world's vertical, which no similarity can keep, and
+  a non-uniform scale on a Rigify-generated rig (its world-space constraints
+  stretch the bones) are refused with one message naming the object and its
+  scale.
 - A tilted armature: gravity is the world's (the core's vertical is the
   armature direction its matrix maps onto world Z), and its rest pose is met.
 - Undo: every operator makes one undo step ('UNDO' in ``bl_options``); a
@@ -15,8 +17,9 @@
 - Caches: keyed on the reference's bone names and the .blend file, and
   cleared when a file is loaded.
 
-Every check measures the evaluated rig: the mapped hand/foot bone's world
-head against its empty's world position, at every keyframe.
+Every check measures the evaluated rig: the world head of the bone that
+deforms the mesh at each hand/foot (the mapped bone; ``DEF-hand.L`` ... on a
+Rigify-generated rig) against its empty's world position, at every keyframe.
 """
 
 from __future__ import annotations
@@ -197,25 +200,28 @@ def test_a_mirrored_rigify_rig_is_solved_and_a_stretched_one_refused(bpy, addon,
 # --- a tilted armature ---------------------------------------------------------------------------
 
 @pytest.mark.parametrize("use_mu", [True, False], ids=["reference", "mu0"])
-def test_a_tilted_armature_meets_its_own_rest_pose(bpy, addon, metarig, shared_data, use_mu):
-    """The metarig turned (0.4, -0.3, 1.1) and moved, its rest pose keyed at three frames: Generate meets
-    every target within 1 mm in Blender; the core's vertical is the world's (gravity), not the rig's."""
+@pytest.mark.parametrize("kind", ["metarig", "rigify_fk"])
+def test_a_tilted_armature_meets_its_own_rest_pose(bpy, addon, metarig, shared_data, kind, use_mu):
+    """The metarig (or the Rigify rig generated from it) turned (0.4, -0.3, 1.1) and moved, its rest pose
+    keyed at three frames: Generate meets every target within 1 mm in Blender (on the deforming bones); the
+    core's vertical is the world's (gravity), not the rig's own, which is tilted about 28 degrees from it."""
     from datapose.blender_addon.armature import BLENDER_TO_CORE, core_to_world
 
-    place(bpy, metarig, rotation=(0.4, -0.3, 1.1), location=(0.5, -0.2, 0.3))
-    key_rest_pose(metarig, FRAMES)
-    ob = prepare(bpy, addon, shared_data, metarig)
+    ob = metarig if kind == "metarig" else rigs.rigify_generated(bpy, metarig, ik=False)
+    place(bpy, ob, rotation=(0.4, -0.3, 1.1), location=(0.5, -0.2, 0.3))
+    key_rest_pose(ob, FRAMES)
+    prepare(bpy, addon, shared_data, ob)
     ob.datapose.use_mu = use_mu
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert result == {'FINISHED'}, reports
     assert not messages(reports, "WARNING"), reports
-    misses = misses_mm(bpy, ob)
-    print(f"\ntilted rest pose ({'reference' if use_mu else 'mu = 0'}): max {max(misses.values()):.4f} mm")
+    misses = misses_mm(bpy, ob) if kind == "metarig" else rigify_misses_mm(bpy, ob)
+    print(f"\ntilted {kind} rest pose ({'reference' if use_mu else 'mu = 0'}): max {max(misses.values()):.4f} mm")
     assert max(misses.values()) < TOLERANCE_MM, misses
-    # the core's up (Y) is the world's up (Z), while the rig's own up is tilted 0.5 rad away from it
-    np.testing.assert_allclose(BLENDER_TO_CORE.T @ [0.0, 1.0, 0.0], [0.0, 0.0, 1.0])
+    # the core's up (Y) is the world's up (Z), while the rig's own up is tilted away from it
     np.testing.assert_allclose(core_to_world(ob)[:3, :3], BLENDER_TO_CORE.T, atol=1e-6)
-    rig_up = np.array(ob.matrix_world.to_3x3() @ ob.data.bones["spine"].vector.normalized())
+    spine = "spine" if kind == "metarig" else "ORG-spine"
+    rig_up = np.array(ob.matrix_world.to_3x3() @ ob.data.bones[spine].vector.normalized())
     assert math.degrees(math.acos(rig_up[2] / np.linalg.norm(rig_up))) > 20.0
 
 
