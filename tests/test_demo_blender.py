@@ -65,14 +65,18 @@ def test_report_meets_every_target(demo):
     assert text in proc.stdout
 
 
-def test_previews_are_images_of_the_character(demo):
-    out, _ = demo
+def assert_previews(out: Path) -> None:
+    """One 320x240 preview per keyframe, none blank."""
     names = sorted(p.name for p in out.glob("keyframe_*.png"))
     assert names == [f"keyframe_{f:02d}.png" for f in FRAMES]
     for name in names:
         width, height, rows = png_rows(out / name)
         assert (width, height) == (320, 240)
         assert len({row[1:] for row in rows}) > 40, f"{name} looks blank"
+
+
+def test_previews_are_images_of_the_character(demo):
+    assert_previews(demo[0])
 
 
 def test_blend_reloads_with_the_generated_action(demo, bpy):
@@ -129,12 +133,7 @@ def test_rigify_demo_meets_every_target_on_the_deforming_bones(rigify_demo):
         assert max(row["effector_error_mm"].values()) < 1.0, row
     assert report["addon"]["result_action"] == f"{report['rig']}_DataPose"
     assert report["addon"]["max_error_mm"] < 1.0
-    names = sorted(p.name for p in rigify_demo.glob("keyframe_*.png"))
-    assert names == [f"keyframe_{f:02d}.png" for f in FRAMES]
-    for name in names:
-        width, height, rows = png_rows(rigify_demo / name)
-        assert (width, height) == (320, 240)
-        assert len({row[1:] for row in rows}) > 40, f"{name} looks blank"
+    assert_previews(rigify_demo)
 
 
 def test_rigify_demo_bakes_the_fk_controls(rigify_demo, bpy):
