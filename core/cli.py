@@ -19,6 +19,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from dataclasses import asdict
 from pathlib import Path
 
@@ -37,6 +38,8 @@ from .targets import load_targets
 from .units import LEG_RANGE_M, UnitGuess, guess_unit
 
 _POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
+_LIMB_ROLES = tuple(f"{side}_{kind}" for side in ("left", "right")
+                    for kind in ("upper_arm", "forearm", "hand", "thigh", "shin", "foot"))
 
 
 def character_model(clip: BvhClip, mapping_path: str | None = None, source: str | None = None,
@@ -80,6 +83,11 @@ def character_model(clip: BvhClip, mapping_path: str | None = None, source: str 
         model = BodyModel(sk, mapping, translation_joint=sk.names[carrier])
     except ValueError as e:  # the model's own checks of the mapping (roles apart and in order)
         raise MappingError(f"{where}{e}") from None
+    # the limbs' IK needs every limb link's rest direction (a zero-length link has none)
+    flat = [f"{r} {mapping[r]!r}" for r in _LIMB_ROLES if r not in model.axes]
+    if flat:
+        raise MappingError(f"{where}{', '.join(flat)}: no link in the rest pose (the joints below sit on it: "
+                           "a zero OFFSET?); the model needs a direction for every limb segment")
     return model, tuple(channels)
 
 
@@ -290,8 +298,15 @@ def _in_range(value: float, name: str, low: float, high: float, what: str, low_o
     return value
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors as one ``error:`` line (exit status 2), like every other error."""
+
+    def error(self, message: str):
+        self.exit(2, f"error: {self.prog}: {message} (see --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m core", description="DataPose core tools")
+    parser = _Parser(prog="python -m core", description="DataPose core tools")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("inspect", help="print the role mapping, DOF and parts of a BVH character as JSON")
     p.add_argument("character")
@@ -337,9 +352,14 @@ def _position_option(parser: argparse.ArgumentParser, flag: str, whose: str) -> 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        with np.errstate(invalid="ignore"):
-            return args.func(args)
-    except DataPoseError as exc:  # the user's errors only: anything else is a bug, with its traceback
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("default")  # each distinct warning once, as one "warning:" line (below)
+        try:
+            with np.errstate(invalid="ignore"):
+                return args.func(args)
+        except DataPoseError as exc:  # the user's errors only: anything else is a bug, with its traceback
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        finally:
+            for w in caught:
+                print(f"warning: {w.message}", file=sys.stderr)
