@@ -115,7 +115,8 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
     Returns the new result (None when nothing moved). The time taken is
     stored in ``datapose.last_time_ms`` and reported. A target moved by
     more than ``tolerance`` (Blender units) counts as moved (reading an
-    unmoved empty again varies by about 1e-8). The cache entry is
+    unmoved empty again varies by about 1e-8); the solver then takes every
+    target as read, exactly. The cache entry is
     taken out while the solver and the bake change, so an error anywhere
     leaves none (a half-updated solver never serves a later regenerate).
     """
@@ -133,7 +134,10 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
     CACHE.pop(obj.name)
     generator = entry.generator
     try:
-        result = generator.move_targets(moved)  # one re-learn for all of them
+        # one re-learn for all of them, on exactly the targets read now: a target not moved may read a
+        # little differently (~1e-8: its F-curve re-evaluated after another key changed its handles), and
+        # a solver that kept the older value would not be the generate from scratch it must equal
+        result = generator.move_targets(_moved_targets(entry, problem, 0.0))
     except ValueError as e:
         raise DataPoseError(str(e)) from None
     problem.keyframes = generator.keyframes

@@ -88,6 +88,11 @@ class Counts:
     seconds: float = 0.0
     notes: list = field(default_factory=list)
 
+    def summary(self) -> str:
+        return (f"{self.drags} drags: {self.exceptions} exceptions, {self.false_refusals} false refusals, "
+                f"{self.within_1mm}/{self.successes} within 1 mm, {self.equal_fresh}/{self.successes} equal to "
+                f"fresh (worst {self.worst_fresh_mm:.4f} mm)")
+
 
 def build(bpy, kind: str):
     """The rig, active and blocked as in the tests (``tests/rigs.py``)."""
@@ -141,13 +146,14 @@ def fresh_distance_mm(problem, result, pipeline) -> float:
     return float(np.linalg.norm(a - b, axis=-1).max() * problem.options.metres_per_unit * 1000.0)
 
 
-def soak(bpy, kind: str, drags: int, seed: int, data: Path) -> Counts:
+def soak(bpy, ob, drags: int, seed: int, data: Path, label: str = "") -> Counts:
+    """Prepare the blocked rig ``ob`` (``prepare``), then ``drags`` random drags, each with Regenerate;
+    the counts (``label``: the progress lines' name). DataPose must be registered."""
     operators = sys.modules["datapose.blender_addon.operators"]
     solver = sys.modules["datapose.blender_addon.solver"]
     problem_mod = sys.modules["datapose.blender_addon.problem"]
     controls = sys.modules["datapose.blender_addon.controls"]
     pipeline = sys.modules["datapose.core.pipeline"]
-    ob = build(bpy, kind)
     prepare(bpy, operators, ob, data)
     scene, props = bpy.context.scene, ob.datapose
     units = scene.unit_settings.scale_length  # metres per Blender unit
@@ -197,7 +203,7 @@ def soak(bpy, kind: str, drags: int, seed: int, data: Path) -> Counts:
         if dist > TOLERANCE_MM or not ok:
             counts.notes.append(f"drag {i} ({e} at {f}): fresh {dist:.2f} mm, measured ok {ok}")
         if (i + 1) % 50 == 0:
-            print(f"{kind}: {i + 1} drags, {counts}", flush=True)
+            print(f"{label}: {counts.summary()}", flush=True)
     counts.seconds = time.perf_counter() - start
     return counts
 
@@ -250,7 +256,7 @@ def main() -> None:
     try:
         results = {}
         for kind in args.rigs:
-            results[kind] = soak(bpy, kind, args.drags, args.seed, args.data)
+            results[kind] = soak(bpy, build(bpy, kind), args.drags, args.seed, args.data, kind)
             for note in results[kind].notes[:20]:
                 print(note)
     finally:
