@@ -29,7 +29,9 @@ Writes the table between ``<!-- drag-soak:begin -->`` and
 is kept; the file is made with a ``# Reliability`` heading if missing).
 
     .venv/bin/python scripts/soak_drags.py [--drags 1000] [--seed 0] [--rigs metarig rigify]
-        [--data ../shared/data/cmu] [--out results/reliability.md] [--no-write]
+        [--minutes M] [--data ../shared/data/cmu] [--out results/reliability.md] [--no-write]
+
+``--minutes`` stops each rig's drags early (the table gives the drags done).
 """
 
 from __future__ import annotations
@@ -146,9 +148,10 @@ def fresh_distance_mm(problem, result, pipeline) -> float:
     return float(np.linalg.norm(a - b, axis=-1).max() * problem.options.metres_per_unit * 1000.0)
 
 
-def soak(bpy, ob, drags: int, seed: int, data: Path, label: str = "") -> Counts:
-    """Prepare the blocked rig ``ob`` (``prepare``), then ``drags`` random drags, each with Regenerate;
-    the counts (``label``: the progress lines' name). DataPose must be registered."""
+def soak(bpy, ob, drags: int, seed: int, data: Path, label: str = "", minutes: float | None = None) -> Counts:
+    """Prepare the blocked rig ``ob`` (``prepare``), then ``drags`` random drags, each with Regenerate
+    (fewer if ``minutes`` run out first); the counts (``label``: the progress lines' name). DataPose
+    must be registered."""
     operators = sys.modules["datapose.blender_addon.operators"]
     solver = sys.modules["datapose.blender_addon.solver"]
     problem_mod = sys.modules["datapose.blender_addon.problem"]
@@ -166,6 +169,8 @@ def soak(bpy, ob, drags: int, seed: int, data: Path, label: str = "") -> Counts:
     rng = np.random.default_rng(seed)
     counts, start = Counts(), time.perf_counter()
     for i in range(drags):
+        if minutes is not None and time.perf_counter() - start > 60.0 * minutes:
+            break
         f, e = frames[int(rng.integers(len(frames)))], EFFECTORS[int(rng.integers(len(EFFECTORS)))]
         d = rng.normal(size=3)
         d *= rng.uniform(0.0, MAX_DRAG_M) / np.linalg.norm(d) / units
@@ -208,33 +213,43 @@ def soak(bpy, ob, drags: int, seed: int, data: Path, label: str = "") -> Counts:
     return counts
 
 
-def table(results: dict[str, Counts], drags: int, seed: int) -> str:
+def row(kind: str, c: Counts) -> str:
+    return (f"| {kind} | {c.drags} | {c.exceptions} | {c.false_refusals} | {c.successes} | {c.within_1mm} "
+            f"| {c.equal_fresh} | {c.out_of_reach} | {c.worst_measured_mm:.3f} mm | {c.worst_fresh_mm:.3f} mm "
+            f"| {c.seconds:.0f} s |")
+
+
+def table(rows: list[str], seed: int) -> str:
     lines = [BEGIN, "## Drags in real bpy (`scripts/soak_drags.py`)", "",
-             (f"{drags} random drags per rig (seed {seed}; random effector and keyframe, 0–{MAX_DRAG_M * 100:.0f} "
-              f"cm, restarting from the set-up position beyond {HOME_M * 100:.0f} cm), Regenerate after each; "
+             (f"Random drags per rig (seed {seed}; random effector and keyframe, 0–{MAX_DRAG_M * 100:.0f} cm, "
+              f"restarting from the set-up position beyond {HOME_M * 100:.0f} cm), Regenerate after each; "
               "bpy 5.0.1. Within 1 mm: measured in Blender on the deforming bones (a target out of reach: "
               "within 1 mm of the core's closest reach). Equal to fresh: every joint within 1 mm of a fresh "
               "Generator on the same targets."), "",
              ("| rig | drags | exceptions | false refusals | successes | within 1 mm | equal to fresh | "
               "with a target out of reach | worst miss within reach | worst distance from fresh | time |"),
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for kind, c in results.items():
-        lines.append(f"| {kind} | {c.drags} | {c.exceptions} | {c.false_refusals} | {c.successes} | {c.within_1mm} "
-                     f"| {c.equal_fresh} | {c.out_of_reach} | {c.worst_measured_mm:.3f} mm | "
-                     f"{c.worst_fresh_mm:.3f} mm | {c.seconds:.0f} s |")
+             "|---|---|---|---|---|---|---|---|---|---|---|", *rows]
     return "\n".join([*lines, END])
 
 
-def write_section(path: Path, section: str) -> None:
-    """Replace the drag-soak section of ``path`` (made with a ``# Reliability`` heading if missing)."""
+def write_section(path: Path, results: dict[str, Counts], seed: int) -> str:
+    """Replace the drag-soak section of ``path`` (made with a ``# Reliability`` heading if missing): the
+    rows of ``results``, and those of other rigs already there (a run per rig keeps the others').
+    Returns the section."""
     text = path.read_text(encoding="utf-8") if path.exists() else "# Reliability\n"
+    head, old, tail = text, "", ""
     if BEGIN in text and END in text:
         head, rest = text.split(BEGIN, 1)
-        text = head + section + rest.split(END, 1)[1]
-    else:
-        text = text.rstrip("\n") + "\n\n" + section + "\n"
+        old, tail = rest.split(END, 1)
+    kept = [line for line in old.splitlines() if line.startswith("| ") and not line.startswith(("| rig ", "|---"))
+            and line.split("|")[1].strip() not in results]
+    section = table([*kept, *(row(k, c) for k, c in results.items())], seed)
+    if not old and not tail:
+        head = text.rstrip("\n") + "\n\n"
+        tail = "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text, encoding="utf-8")
+    path.write_text(head + section + tail, encoding="utf-8")
+    return section
 
 
 def main() -> None:
@@ -244,6 +259,7 @@ def main() -> None:
     parser.add_argument("--rigs", nargs="+", default=["metarig", "rigify"], choices=["metarig", "rigify"])
     parser.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "cmu")
     parser.add_argument("--out", type=Path, default=REPO / "results" / "reliability.md")
+    parser.add_argument("--minutes", type=float, default=None, help="stop each rig's drags after this long")
     parser.add_argument("--no-write", action="store_true", help="print the table only")
     args = parser.parse_args()
     os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="datapose_soak_"))
@@ -256,15 +272,15 @@ def main() -> None:
     try:
         results = {}
         for kind in args.rigs:
-            results[kind] = soak(bpy, build(bpy, kind), args.drags, args.seed, args.data, kind)
+            results[kind] = soak(bpy, build(bpy, kind), args.drags, args.seed, args.data, kind, args.minutes)
             for note in results[kind].notes[:20]:
                 print(note)
     finally:
         datapose.unregister()
-    section = table(results, args.drags, args.seed)
-    print(section)
-    if not args.no_write:
-        write_section(args.out, section)
+    if args.no_write:
+        print(table([row(k, c) for k, c in results.items()], args.seed))
+    else:
+        print(write_section(args.out, results, args.seed))
 
 
 if __name__ == "__main__":
