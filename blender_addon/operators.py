@@ -19,6 +19,13 @@ raises ``RuntimeError`` for an ERROR report, but WARNING and INFO reports
 only reach the console. In background mode a poll refusal is recorded there
 too, as an ERROR (no buttons are drawn there, so only a call polls).
 
+Undo: every operator here changes data (the mapping, the reference, the
+targets and keyframes, the baked action), so each is one undo step
+(``bl_options`` ``'UNDO'``, pushed by Blender when it finishes; a cancelled
+one pushes none, nor do the operators it calls). Undo and redo drop the
+solver cache (:mod:`.live`'s handlers), so a Regenerate after an undo starts
+from what is baked.
+
 Live mode is :mod:`.live`.
 """
 
@@ -102,7 +109,7 @@ def _refusal(obj, scene, requires) -> str | None:
 
 
 class _DataPoseOperator:
-    bl_options = {'REGISTER', 'UNDO'}  # noqa: RUF012 (Blender's class convention)
+    bl_options = {'REGISTER', 'UNDO'}  # noqa: RUF012 (Blender's class convention); every one changes data
 
     #: what poll checks beyond an active armature (MAPPING, TARGETS, REFERENCE, ORIGINAL)
     requires = ()
