@@ -23,8 +23,8 @@ Undo: every operator here changes data (the mapping, the reference, the
 targets and keyframes, the baked action), so each is one undo step
 (``bl_options`` ``'UNDO'``, pushed by Blender when it finishes; a cancelled
 one pushes none, nor do the operators it calls). Undo and redo drop the
-solver cache (:mod:`.live`'s handlers), so a Regenerate after an undo starts
-from what is baked.
+solver cache (:mod:`.live`'s handlers): a Regenerate after an undo generates
+from scratch rather than trust a solver whose bake the undo took back.
 
 Live mode is :mod:`.live`.
 """
