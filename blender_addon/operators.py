@@ -3,8 +3,9 @@
 ``poll`` refuses, with the reason as the poll message (the greyed-out
 button's tooltip; in background mode the ``RuntimeError`` of the call),
 what is cheap and certain to fail: no active armature, required roles left
-unmapped, fewer than 2 keyframes or a missing target empty, no reference,
-nothing to restore. Everything else is validated by those modules'
+unmapped, an object transform DataPose cannot solve exactly
+(``armature.transform_refusal``), fewer than 2 keyframes or a missing
+target empty, no reference, nothing to restore. Everything else is validated by those modules'
 functions, which raise ``DataPoseError`` before changing anything; the
 operator turns that (and ``MappingError``) into a one-line
 ``self.report`` and returns ``{'CANCELLED'}``. Any other exception is a bug
@@ -37,6 +38,7 @@ from bpy_extras.io_utils import ImportHelper
 
 from ..core.mapping import MappingError
 from . import bake, setup, solver
+from .armature import transform_refusal
 from .problem import DataPoseError, require_armature
 
 #: every (level, message) reported by a DataPose operator, oldest first (bounded)
@@ -96,6 +98,8 @@ def _refusal(obj, scene, requires) -> str | None:
     if MAPPING in requires and (roles := props.unmapped_roles()):
         return f"{obj.name}: cannot map roles: {', '.join(roles)} (pick their bones in Mapping)"
     if TARGETS in requires:
+        if reason := transform_refusal(obj):
+            return reason
         if len(props.keyframes) < 2:
             return f"at least 2 keyframes are needed, {obj.name} has {len(props.keyframes)}: run Setup Targets"
         if missing := props.missing_empties(scene):
