@@ -99,6 +99,7 @@ def _vertical_in_armature(w: np.ndarray) -> np.ndarray:
 
 
 def _invertible(m: np.ndarray) -> bool:
+    """Whether the 3x3 part of ``m`` is finite and not (nearly) singular."""
     s = np.linalg.svd(m[:3, :3], compute_uv=False) if np.isfinite(m).all() else np.zeros(3)
     return bool(s[-1] > 1e-9 * s[0])
 
