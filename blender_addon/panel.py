@@ -5,6 +5,7 @@ from __future__ import annotations
 import bpy
 
 from ..core.targets import EFFECTORS
+from .armature import transform_refusal
 
 
 def _armature(context):
@@ -78,6 +79,10 @@ class DATAPOSE_PT_main(_Panel, bpy.types.Panel):
             row = layout.row()
             row.alert = props.stale
             row.label(text=props.status, icon='ERROR' if props.stale else 'INFO')
+        if transform_refusal(obj):  # the reason is Generate's tooltip
+            row = layout.row()
+            row.alert = True
+            row.label(text="Object scale not supported: make it uniform", icon='ERROR')
 
 
 class DATAPOSE_PT_mapping(_SubPanel, bpy.types.Panel):
