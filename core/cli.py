@@ -82,6 +82,10 @@ def character_model(clip: BvhClip, mapping_path: str | None = None, source: str 
     try:
         model = BodyModel(sk, mapping, translation_joint=sk.names[carrier])
     except ValueError as e:  # the model's own checks of the mapping (roles apart and in order)
+        if "Non-positive determinant" in str(e):  # scipy's, with the matrix on more lines
+            raise MappingError(f"{where}the rest pose gives the body model a degenerate (flat or left-handed) "
+                               "frame: a mapped segment lies along its reference axis (check the OFFSETs of "
+                               "the mapped joints)") from None
         raise MappingError(f"{where}{e}") from None
     # the limbs' IK needs every limb link's rest direction (a zero-length link has none)
     flat = [f"{r} {mapping[r]!r}" for r in _LIMB_ROLES if r not in model.axes]
@@ -97,6 +101,14 @@ def _read_clip(path: str, mode: str, what: str, frames: bool = False) -> BvhClip
     if frames and not len(clip.values):
         raise DataPoseError(f"{path}: Frames: 0: the {what} needs at least one frame of motion")
     return clip
+
+
+def _retarget(path: str, clip: BvhClip, source: BodyModel, target: BodyModel):
+    """:func:`retarget` of ``clip`` (read from ``path``), its errors naming the file."""
+    try:
+        return retarget(clip.to_motion(), source, target)
+    except DataPoseError as e:
+        raise DataPoseError(f"{path}: {e}") from None
 
 
 def output_position_modes(clip: BvhClip, channels) -> tuple:
@@ -169,7 +181,7 @@ def cmd_retarget(args) -> int:
     source, _ = character_model(source_clip, args.source_mapping, args.source)
     added = []
     target, channels = character_model(character_clip, args.mapping, args.character, added)
-    result = retarget(source_clip.to_motion(), source, target)
+    result = _retarget(args.source, source_clip, source, target)
     rot, trans = target.to_pose(result.q)
     out = motion_to_clip(Motion(target.skeleton, rot, trans, source_clip.frame_time), channels,
                          output_position_modes(character_clip, channels))
@@ -191,8 +203,8 @@ def cmd_generate(args) -> int:
     if args.unit is not None:
         _in_range(args.unit, "--unit", *LIMITS.metres_per_unit, "metres per file unit")
     if args.load is not None:
-        _in_range(args.load, "--load", 0.0, LIMITS.max_mass, "a mass in kg", low_open=False)
-    _in_range(args.body_mass, "--body-mass", 0.0, LIMITS.max_mass, "a positive mass in kg")
+        _in_range(args.load, "--load", 0.0, LIMITS.max_load, "a mass in kg", low_open=False)
+    _in_range(args.body_mass, "--body-mass", *LIMITS.body_mass, "a positive mass in kg", low_open=False)
     sigma = args.sigma if args.sigma == "estimated" else _in_range(_float(args.sigma, "--sigma"), "--sigma",
                                                                     *LIMITS.sigma, "a positive number (radians)")
     character_clip = read_bvh(args.character, args.position_channels)
@@ -219,7 +231,7 @@ def cmd_generate(args) -> int:
                 raise DataPoseError(f"{args.targets}: keyframe at frame {key.frame}: reference_frame "
                                     f"{key.reference_frame} is out of range (the reference has "
                                     f"{len(reference_clip.values)} frames)")
-        reference_q = retarget(reference_clip.to_motion(), source, character).q
+        reference_q = _retarget(args.reference, reference_clip, source, character).q
     retarget_time = time.perf_counter() - start
     load = {"mass": args.load, "body_mass": args.body_mass} if args.load else None
     options = Options(mu=args.mu, sigma=sigma, metres_per_unit=unit.metres_per_unit,

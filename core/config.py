@@ -429,8 +429,11 @@ class LimitsConfig:
     metres_per_unit: tuple = number(
         (1e-6, 1e3), "metres",
         "the range of --unit, metres per file unit: micrometres to kilometres. A design choice.")
-    max_mass: float = number(
-        1_000.0, "kg", "the largest --load or --body-mass. A design choice (ten heavy adults).")
+    max_load: float = number(1_000.0, "kg", "the largest --load. A design choice (ten heavy adults).")
+    body_mass: tuple = number(
+        (1.0, 1_000.0), "kg",
+        "the range of --body-mass: a doll to ten heavy adults (a near-zero mass made the balance residuals "
+        "non-finite). A design choice.")
     sigma: tuple = number(
         (1e-4, 10.0), "radians",
         "the range of a constant --sigma: a tenth of a milliradian (σ² stays far from 0) to over three "

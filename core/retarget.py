@@ -18,6 +18,7 @@ This stage reads poses and writes model angles; it never touches files.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +27,9 @@ from .errors import DataPoseError
 from .model import HINGE_PAIRS, BodyModel
 from .rotations import angle_between, frame, from_rotvec, normalize
 from .skeleton import Motion
+
+#: a source link shorter than this (leg lengths) in some frame has no direction
+_MIN_LINK = 1e-9
 
 
 @dataclass
@@ -181,10 +185,34 @@ def hinge_reference(model: BodyModel, upper: str, world_rot: np.ndarray, world_p
 
 
 def retarget(source_motion: Motion, source: BodyModel, target: BodyModel) -> Retargeted:
-    """Retarget ``source_motion`` (on ``source``'s skeleton, at least one frame) to ``target``'s model."""
+    """Retarget ``source_motion`` (on ``source``'s skeleton, at least one frame) to ``target``'s model.
+
+    A source pose whose link has no length (its joints coincide: position channels can put a
+    joint on its parent) or gives a degenerate frame otherwise is a DataPoseError naming the
+    frame (0-based) and, for a link, the role and its joints.
+    """
     if not len(source_motion):
         raise DataPoseError("the source clip has no frames: nothing to retarget")
     world_rot, world_pos = source_motion.world()
+    names = source.skeleton.names
+    for role, d in source.link_directions(world_rot, world_pos).items():
+        short = np.linalg.norm(d, axis=-1) <= _MIN_LINK * source.leg_length
+        if short.any():
+            start, end = source.link[role]
+            raise DataPoseError(f"frame {int(np.argmax(short))}: the {role} link ({names[start[0]]} to "
+                                f"{names[end[0]]}) has no length (the joints coincide)")
+    try:
+        return _retarget(source_motion, source, target, world_rot, world_pos)
+    except ValueError as e:  # scipy's "Non-positive determinant ... rotation matrix N: [[...]]": N is the frame
+        match = re.search(r"Non-positive determinant.*?matrix (\d+)", str(e))
+        if match is None:
+            raise
+        raise DataPoseError(f"frame {match.group(1)}: a degenerate pose (a left-handed or flat frame of the "
+                            "source's links)") from None
+
+
+def _retarget(source_motion: Motion, source: BodyModel, target: BodyModel, world_rot: np.ndarray,
+              world_pos: np.ndarray) -> Retargeted:
     targets = source_targets(source, target, world_rot, world_pos)
     scale = target.leg_length / source.leg_length
     # pelvis joint = scaled hip centre + the character's own hip-centre-to-pelvis vector, carried by the pelvis

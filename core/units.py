@@ -22,6 +22,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .errors import DataPoseError
+
 #: unit name -> metres per unit
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "foot": 0.3048, "cmu": 0.056444}
 #: plausible hip-to-ankle length of a human character (metres), see the module docstring
@@ -56,7 +58,7 @@ class UnitGuess:
     def given(cls, metres_per_unit: float) -> UnitGuess:
         """A unit the user stated (exact)."""
         if not (math.isfinite(metres_per_unit) and metres_per_unit > 0):
-            raise ValueError(f"metres per unit must be positive and finite, got {metres_per_unit!r}")
+            raise DataPoseError(f"metres per unit must be positive and finite, got {metres_per_unit!r}")
         return cls(metres_per_unit, "given", True, metres_per_unit, metres_per_unit)
 
 
@@ -68,7 +70,7 @@ def guess_unit(leg_length: float, units: dict[str, float] = UNITS) -> UnitGuess:
         units: candidate units, name -> metres per unit.
     """
     if not (math.isfinite(leg_length) and leg_length > 0):
-        raise ValueError(f"leg length must be positive and finite, got {leg_length!r}")
+        raise DataPoseError(f"leg length must be positive and finite, got {leg_length!r}")
     low, high = LEG_RANGE_M
     fits = [name for name, metres in units.items() if low <= leg_length * metres <= high]
     if len(fits) == 1:

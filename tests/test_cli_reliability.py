@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from core.bvh import read_bvh
+from core.bvh import read_bvh, with_position_channels, write_bvh
 from core.cli import character_model, main
 
 from .conftest import REPO
@@ -42,13 +42,15 @@ def run_cli(*args):
 
 
 def refused(run, *words):
-    """Exit 2 with exactly one stderr line, ``error: ...`` containing every one of ``words``."""
+    """Exit 2 with one ``error: ...`` line on stderr containing every one of ``words`` (any other line
+    a one-line ``warning: ...``)."""
     assert run.returncode == 2, (run.returncode, run.stderr[-2000:])
     lines = run.stderr.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), run.stderr[-2000:]
+    errors = [line for line in lines if line.startswith("error: ")]
+    assert len(errors) == 1 and all(line.startswith(("error: ", "warning: ")) for line in lines), run.stderr
     for word in words:
-        assert word in lines[0], (word, lines[0])
-    return lines[0]
+        assert word in errors[0], (word, errors[0])
+    return errors[0]
 
 
 @pytest.fixture(scope="module")
@@ -257,3 +259,21 @@ def test_zero_length_limb_link_is_refused(data, tmp_path):
 def test_usage_errors_are_one_line(data, tmp_path):
     refused(run_cli("generate", "--character", data["char"], "--unit", "abc"), "invalid float value: 'abc'")
     refused(run_cli("inspect"), "the following arguments are required: character")
+
+
+def test_degenerate_poses_name_the_frame_or_the_rest_pose(data, tmp_path):
+    """scipy's multi-line "Non-positive determinant ... rotation matrix N: [[...]]" (121 exits before)."""
+    ref = with_position_channels(read_bvh(data["ref"]))  # values = OFFSET: a joint can be put on its parent
+    j = ref.skeleton.index("LeftForeArm")
+    col = sum(len(c) for c in ref.channels[:j])
+    ref.values[5:9, col:col + 3] = 0.0
+    path = tmp_path / "collapsed.bvh"
+    write_bvh(path, ref)
+    refused(generate(data, tmp_path, None, None, path), str(path),
+            "frame 5: the left_upper_arm link (LeftArm to LeftForeArm) has no length")
+    lines = data["text"].split("\n")
+    i = lines.index("\t\t\t\t\t\tJOINT RightForeArm") + 2
+    lines[i] = "\t\t\t\t\t\t\tOFFSET 10000 -0.00000 -0.00000"
+    char = tmp_path / "reversed.bvh"
+    char.write_text("\n".join(lines))
+    refused(run_cli("inspect", char), str(char), "the rest pose gives the body model a degenerate")

@@ -12,6 +12,7 @@ from core import config, pipeline, search
 from core.config import (
     BalanceConfig,
     HierarchyConfig,
+    LimitsConfig,
     PipelineConfig,
     ReferenceConfig,
     RefineConfig,
@@ -19,7 +20,8 @@ from core.config import (
     Settings,
 )
 
-CONFIGS = (HierarchyConfig, Settings, RefineConfig, RewardConfig, ReferenceConfig, BalanceConfig, PipelineConfig)
+CONFIGS = (HierarchyConfig, Settings, RefineConfig, RewardConfig, ReferenceConfig, BalanceConfig, PipelineConfig,
+           LimitsConfig)
 #: where a number comes from: every field's doc says one of these
 SOURCES = ("measured", "design choice", "user's choice", "the paper")
 

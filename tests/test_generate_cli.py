@@ -104,15 +104,16 @@ def test_unmappable_character_is_one_line(shared_data, tmp_path, targets_json):
     (("--body-mass", "0", "--load", "10"), "--body-mass must be a positive mass in kg"),
     (("--load", "-5"), "--load must be a mass in kg, finite and in [0, 1000]"),
     (("--sigma", "wide"), "--sigma must be a positive number, got 'wide'"),
-    (("--unit", "nan"), "--unit must be metres per file unit, finite and in (1e-06, 1000] (config.LimitsConfig), "
-                        "got nan"),
+    (("--unit", "nan"), ("--unit must be metres per file unit, finite and in (1e-06, 1000] (config.LimitsConfig), "
+                        "got nan")),
     (("--unit", "inf"), "got inf"),
     (("--unit", "1e-300"), "--unit must be metres per file unit"),
     (("--load", "nan"), "--load must be a mass in kg, finite and in [0, 1000] (config.LimitsConfig), got nan"),
     (("--load", "inf"), "--load must be a mass in kg, finite and in [0, 1000] (config.LimitsConfig), got inf"),
     (("--load", "1e300"), "--load must be a mass in kg"),
-    (("--body-mass", "nan", "--load", "10"), "--body-mass must be a positive mass in kg, finite and in (0, 1000]"),
+    (("--body-mass", "nan", "--load", "10"), "--body-mass must be a positive mass in kg, finite and in [1, 1000]"),
     (("--body-mass", "inf", "--load", "10"), "got inf"),
+    (("--body-mass", "1e-320", "--load", "10"), "--body-mass must be a positive mass in kg"),
     (("--sigma", "inf"), "--sigma must be a positive number (radians), finite and in (0.0001, 10]"),
     (("--sigma", "1e-300"), "--sigma must be a positive number (radians)"),
 ])
