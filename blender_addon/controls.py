@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.model import BodyModel
-from .armature import BLENDER_TO_CORE, ORG_PREFIX, _rotation_part, body_bones
+from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame, core_to_world
 
 #: prefixes of a generated rig's machinery bones (never keyed by the animator)
 MACHINERY = ("ORG-", "MCH-", "DEF-")
@@ -234,15 +234,14 @@ def wanted_matrices(armature_object, model: BodyModel, q: np.ndarray, bones) -> 
     """Armature-space matrices (4, 4) of model ``bones`` in pose ``q`` (D,): rotation orthonormal,
     translation the bone's head (armature units)."""
     rot, pos = model.forward(np.asarray(q, float)[None])
-    world = np.array(armature_object.matrix_world, dtype=float)
-    inv = np.linalg.inv(world)
-    turn = _rotation_part(world[:3, :3]).T @ BLENDER_TO_CORE.T
+    inv = np.linalg.inv(core_frame(armature_object))  # the core world -> armature space (a similarity)
+    turn = _rotation_part(inv[:3, :3])
     out = {}
     for name in bones:
         j = model.skeleton.index(name)
         m = np.eye(4)
         m[:3, :3] = turn @ rot[0, j]
-        m[:3, 3] = (inv @ np.r_[BLENDER_TO_CORE.T @ pos[0, j], 1.0])[:3]
+        m[:3, 3] = inv[:3, :3] @ pos[0, j] + inv[:3, 3]
         out[name] = m
     return out
 
@@ -370,15 +369,17 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
                       metres_per_unit: float) -> list[dict[str, float]]:
     """Per keyframe, effector -> distance (mm, real unit) from the evaluated head of the bone that
     deforms the mesh there (:func:`deforming_bone` of the mapped hand/foot bone) to its target; the
-    scene's current frame is restored. ``keyframes``: core keyframes (targets in core Y-up world)."""
+    scene's current frame is restored. ``keyframes``: core keyframes (targets in the armature's core
+    world, ``armature.world_to_core``)."""
     bones = {e: deforming_bone(armature_object, mapping[e]) for e in keyframes[0].targets}
+    to_world = core_to_world(armature_object)
     current = scene.frame_current, scene.frame_subframe
     out = []
     try:
         for key in keyframes:
             scene.frame_set(key.frame)
             heads = measured_heads(view_layer.depsgraph, armature_object, set(bones.values()))
-            out.append({e: float(np.linalg.norm(heads[bones[e]] - BLENDER_TO_CORE.T @ t.position))
+            out.append({e: float(np.linalg.norm(heads[bones[e]] - to_world[:3, :3] @ t.position - to_world[:3, 3]))
                         * metres_per_unit * 1000.0 for e, t in key.targets.items()})
     finally:
         scene.frame_set(current[0], subframe=current[1])
