@@ -130,9 +130,10 @@ def parse_targets(data, source: str = "targets") -> list[Keyframe]:
         for name, spec in spec_all.items():
             if name not in EFFECTORS:
                 raise _unknown(name, EFFECTORS, f"in keyframe {i}", "effector").with_source(source)
+            if isinstance(spec, dict):
+                _check_keys(spec, _TARGET_KEYS, source, f"in keyframe {i} {name}")
             if not isinstance(spec, dict) or "position" not in spec:
                 raise TargetsError(f"{where}: {name} needs a 'position'")
-            _check_keys(spec, _TARGET_KEYS, source, f"in keyframe {i} {name}")
             direction = spec.get("direction")
             if direction is not None:
                 direction = _vector(direction, f"{where}: {name}.direction")

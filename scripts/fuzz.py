@@ -10,7 +10,8 @@ wrists and ankles at 4 keyframes, the mapping the one detected on it. Families:
   non-finite, huge or odd, lines deleted, duplicated, swapped or cut, channels
   removed (on role joints too, consistently with the motion), joints renamed,
   headers broken, keywords recased, bytes that are not UTF-8, deep chains and
-  thousands of End Sites), run through ``inspect``, ``retarget`` or ``generate``;
+  thousands of End Sites, a joint moved onto its parent by position channels in
+  some frames), run through ``inspect``, ``retarget`` or ``generate``;
 * ``targets``: TARGETS.json mutated (keys misspelled or dropped, values of
   the wrong type or size, frames and reference frames huge, repeated or going
   backwards, empty targets, duplicate keys, deep nesting, not UTF-8), run
@@ -57,7 +58,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from core.bvh import read_bvh
+from core.bvh import format_bvh, parse_bvh, read_bvh, with_position_channels
 from core.cli import character_model, main
 from core.mapping import ROLES
 from core.targets import EFFECTORS
@@ -212,7 +213,7 @@ def mutate_bvh(text: str, rng: random.Random, base: Base) -> tuple[str, bytes]:
     m = next(i for i, ln in enumerate(lines) if ln.strip().upper() == "MOTION")
     kind = rng.choice(("number", "number", "number", "delete", "duplicate", "swap", "truncate", "channels",
                        "role_channels", "role_channels", "rename", "frames", "frame_time", "case", "whitespace",
-                       "bytes", "braces", "big", "empty", "motion", "row"))
+                       "bytes", "braces", "big", "empty", "motion", "row", "collapse"))
     if kind == "number":
         i, k = _number_positions(lines, rng)
         lines[i] = _set_token(lines[i], k, rng.choice(WEIRD_NUMBERS) or "x")
@@ -314,6 +315,16 @@ def mutate_bvh(text: str, rng: random.Random, base: Base) -> tuple[str, bytes]:
             lines.insert(m, "MOTION")
         else:
             lines[m] = "MOTION extra"
+    elif kind == "collapse":  # position channels on every joint, one joint's moved (onto its parent) in some rows
+        clip = with_position_channels(parse_bvh(text))
+        j = rng.randrange(1, len(clip.skeleton))
+        while clip.skeleton.end_site[j]:
+            j = rng.randrange(1, len(clip.skeleton))
+        col = sum(len(c) for c in clip.channels[:j])
+        start = rng.randrange(len(clip.values))
+        rows = slice(start, start + rng.randrange(1, 10))
+        clip.values[rows, col:col + 3] *= rng.choice((0.0, 1e-12, -1.0, 3.0))
+        return kind, format_bvh(clip).encode()
     elif kind == "row":
         i = rng.randrange(m + 3, len(lines) - 1)
         row = lines[i].split()
@@ -632,7 +643,7 @@ def fuzz(cases: int, seed: int, timeout: float = 60.0, families=FAMILIES, progre
     return tallies
 
 
-def markdown(tallies: dict, cases: int, seed: int, timeout: float, seconds: float) -> str:
+def markdown(tallies: dict, cases: int, seed: int, timeout: float, seconds: float, times=()) -> str:
     rows = [("| family | cases | ok (exit 0) | refused (exit 2, one line) | tracebacks | hangs | multi-line errors "
             "| silent wrong | slowest case (s) |"), "|---|---|---|---|---|---|---|---|---|"]
     total = Tally()
@@ -665,8 +676,91 @@ def markdown(tallies: dict, cases: int, seed: int, timeout: float, seconds: floa
     if notes:
         out += ["", "Other failures (mutation: example):", ""]
         out += [f"- {f}: {k}: `{' '.join(str(v).split())[:200]}`" for f, k, v in notes]
+    if times:
+        out += ["", ("No hang: `inspect` of large files, CPU seconds in this process after (wall in brackets), "
+                "before = e572a4e:"), "", "| input | before | after |", "|---|---|---|"]
+        out += [f"| {label} | {before} | {after} |" for label, before, after in times]
+        out += ["", ("Limits (`core/config.py`, `LimitsConfig`): 10,000 joints, 5,000,000 joint-frames, 1,000 "
+                "keyframes, a span of 100,000 frames, frame numbers up to 1,048,574, numbers up to 1e6 in "
+                "absolute value; beyond them, one line naming the limit.")]
+    out += ["", "Former tracebacks and unclear or silent results, and their fixes:", "",
+            "| before | fix |", "|---|---|"]
+    out += [f"| {before} | {fix} |" for before, fix in FIXES]
     out.append(END)
     return "\n".join(out)
+
+
+#: issue 9's failures of the CLI and core input, each with its fix (the tests are tests/test_cli_reliability.py)
+FIXES = (
+    ("`IndexError` retarget.py:45 / pipeline.py:95: `Frames: 0` as the source or the reference",
+     "refused naming the file (`cli._read_clip`; `retarget` itself refuses an empty source)"),
+    ("`RecursionError` bvh.py: the recursive writer on 1,100 nested joints",
+     "an iterative writer (explicit stack); the reader was already iterative"),
+    ("`RecursionError` in json: `\"[\" * 100000` as TARGETS or mapping",
+     "`targets.read_json` (both files): 'invalid JSON (nested too deeply)' naming the file"),
+    (("`AttributeError` targets.py:62: `\"targets\": \"abc\"`, `1.5`, `true`, `[1]` (and `[]`, `null`, `{}` "
+     "ignored)"), "'targets' must be an object with at least one effector"),
+    ("`TypeError` pipeline.py:150: fixed reference frames going backwards (90, 56, 24, 0)",
+     ("`reference.suggest_reference_frames` refuses given frames that go backwards, naming both keyframes "
+     "(the add-on gets the same one-line DataPoseError)")),
+    ("`OverflowError` targets.py:41: a 401-digit coordinate",
+     "coordinates checked exactly (ints too) against `LimitsConfig.max_magnitude` (1e6)"),
+    ("`MemoryError` interpolate.py:142: a keyframe at frame 10,000,000; `IndexError` at 2^63",
+     ("frame numbers up to `max_frame` (1,048,574, Blender's), spans up to `max_span` (100,000 frames), "
+     "in targets.py and again in `interpolate`")),
+    ("`KeyError` 'left_foot' hierarchy.py:436 (found by this fuzz): a zero OFFSET under a limb joint",
+     "`cli.character_model` refuses a limb segment without a rest direction, naming the role and bone"),
+    ("`ValueError` refine.py:163 'Residuals are not finite' (found by this fuzz): `--body-mass 1e-320`",
+     "`--body-mass` within [1, 1000] kg"),
+    ("scipy's multi-line 'Non-positive determinant ... rotation matrix N: [[...]]'",
+     ("a source link without length in some frame names the frame, the role and its joints (`retarget`); a "
+     "degenerate rest frame of the body model is one line naming the file (`cli.character_model`)")),
+    ("`error: left_upper_arm` and other KeyErrors shown as messages; ValueError/OSError caught wholesale",
+     ("the CLI catches only `DataPoseError` (core/errors.py: the base of BvhError, MappingError, "
+     "TargetsError and the add-on's); every I/O error names its file")),
+    ("`--load nan`, `--load inf`, `--unit inf` reached least_squares",
+     "options range-checked: --unit (1e-6, 1000] m, --load [0, 1000] kg, --sigma (1e-4, 10] rad"),
+    ("a non-UTF-8 TARGETS or mapping file: a decode error without the file", "'<file>: not UTF-8 text'"),
+    ("`CHANNELS 0` on a role joint (LeftUpLeg): exit 0, report 0.0001 mm, the written foot 205-935 mm off",
+     ("the joint is written with its rotation channels added (a warning names it); generate re-reads its "
+     "BVH, reports the errors measured on it and fails if they differ from the solver's by more than the "
+     "tolerance")),
+    (("misspelled TARGETS keys ignored (`refrence_frame`, `postion`, `directon`, `target`, `keyframe`); a "
+     "duplicate key"), ("unknown keys refused with a suggestion ('unknown key 'postion' in keyframe 3 "
+     "left_hand, did you mean 'position'?'); duplicate keys refused (object_pairs_hook)")),
+    ("a mapping that swaps left and right, or maps a role to an End Site, was accepted",
+     "`mapping.resolve_mapping` refuses both (the side from the bone's name, else from the rest pose)"),
+    ("argparse usage errors: two lines (usage + error)", "one `error:` line"),
+)
+#: (input, before, after) of the hang table: before measured on e572a4e (inspect as a subprocess on the
+#: 2-core machine shared with other jobs; the issue's own numbers in brackets)
+BEFORE = {"chain2000": "19.0 s (15 s)", "chain5000": "297 s (231 s)", "ends20000": "40.3 s (~30 s)",
+          "chain1100": "4.4 s; retarget/generate: RecursionError"}
+
+
+def timings(base: Base, folder: Path) -> list[tuple[str, str, str]]:
+    """(input, before, after) for the hang table: ``inspect`` in this process (CPU seconds, wall in brackets)."""
+    cases = {"chain2000": ("2,000-joint chain", chain_text(base.character, 2000, frames=1)),
+             "chain5000": ("5,000-joint chain", chain_text(base.character, 5000, frames=1)),
+             "ends20000": ("20,000 End Sites (beyond max_joints: refused)",
+                           chain_text(base.character, 1, 20_000, frames=1)),
+             "ends9000": ("9,000 End Sites", chain_text(base.character, 1, 9000, frames=1)),
+             "chain1100": ("1,100-joint chain", chain_text(base.character, 1100, frames=1))}
+    out = []
+    for key, (label, text) in cases.items():
+        path = folder / f"{key}.bvh"
+        path.write_text(text)
+        cpu, wall = time.process_time(), time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            code = main(["inspect", str(path)])
+        after = f"{time.process_time() - cpu:.2f} s ({time.perf_counter() - wall:.2f} s wall), exit {code}"
+        if key == "chain1100":
+            cpu, wall = time.process_time(), time.perf_counter()
+            with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                code = main(["retarget", str(REFERENCE), "--character", str(path), "--out", str(folder / "o.bvh")])
+            after += f"; retarget onto it {time.process_time() - cpu:.2f} s, exit {code}"
+        out.append((label, BEFORE.get(key, "-"), after))
+    return out
 
 
 def write_section(path: Path, section: str) -> None:
@@ -694,6 +788,9 @@ if __name__ == "__main__":
     args = parse_args()
     start = time.perf_counter()
     tallies = fuzz(args.cases, args.seed, args.timeout, progress=True)
-    section = markdown(tallies, args.cases, args.seed, args.timeout, time.perf_counter() - start)
+    seconds = time.perf_counter() - start
+    with tempfile.TemporaryDirectory() as tmp:
+        times = timings(Base(), Path(tmp))
+    section = markdown(tallies, args.cases, args.seed, args.timeout, seconds, times)
     write_section(args.report, section)
     print(section)

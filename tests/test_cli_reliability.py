@@ -172,7 +172,8 @@ def test_numbers_beyond_the_limits(data, tmp_path, edit, words):
     (lambda d: d["keyframes"][0].__setitem__("refrence_frame", d["keyframes"][0].pop("reference_frame")),
      "unknown key 'refrence_frame' in keyframe 0, did you mean 'reference_frame'?"),
     (lambda d: d["keyframes"][3]["targets"]["left_hand"].__setitem__(
-        "postion", d["keyframes"][3]["targets"]["left_hand"].pop("position")), "left_hand needs a 'position'"),
+        "postion", d["keyframes"][3]["targets"]["left_hand"].pop("position")),
+     "unknown key 'postion' in keyframe 3 left_hand, did you mean 'position'?"),
     (lambda d: d["keyframes"][3]["targets"]["left_hand"].__setitem__("directon", [0, 1, 0]),
      "unknown key 'directon' in keyframe 3 left_hand, did you mean 'direction'?"),
     (lambda d: d["keyframes"][1].__setitem__("target", d["keyframes"][1]["targets"]),
