@@ -278,3 +278,23 @@ def test_degenerate_poses_name_the_frame_or_the_rest_pose(data, tmp_path):
     char = tmp_path / "reversed.bvh"
     char.write_text("\n".join(lines))
     refused(run_cli("inspect", char), str(char), "the rest pose gives the body model a degenerate")
+
+
+def test_a_report_the_written_file_disagrees_with_is_an_error(data, tmp_path):
+    """The re-read check itself: a solver number 10 units off what the written BVH measures fails, naming the
+    keyframe and effector, and removes the file."""
+    from core.cli import _measure_written
+    from core.errors import DataPoseError
+    from core.targets import load_targets
+    assert generate(data, tmp_path).returncode == 0
+    out, report = tmp_path / "out.bvh", json.loads((tmp_path / "report.json").read_text())
+    keyframes = load_targets(tmp_path / "targets.json")
+    written = read_bvh(out)
+    character = character_model(written)[0]
+    _measure_written(str(out), written.position_mode, character, keyframes, report, 0.5 / 56.444, 0.056444)
+    assert report["max_effector_error_mm"] < 1.0  # as measured: agrees
+    report["keyframes"][2]["effector_error"]["right_foot"] += 10.0
+    with pytest.raises(DataPoseError, match=r"out.bvh: read back, keyframe 48 right_foot is .* mm from its target "
+                                            r"but the solver found .* mm .*the file was removed"):
+        _measure_written(str(out), written.position_mode, character, keyframes, report, 0.5 / 56.444, 0.056444)
+    assert not out.exists()
