@@ -442,12 +442,13 @@ def resolve_mapping(skeleton, explicit: dict | None = None) -> dict[str, str | N
     explicit = dict(explicit or {})
     rig = _Rig(skeleton)
     problems = [f"unknown role {_short(role)}{_did_you_mean(role, ROLES)}" for role in explicit if role not in ROLES]
-    problems += [f"{role}: no bone named {_short(bone)} in the skeleton{_did_you_mean(bone, rig.names)}"
+    problems += [f"{_short(role)}: no bone named {_short(bone)} in the skeleton{_did_you_mean(bone, rig.names)}"
                  for role, bone in explicit.items() if bone is not None and bone not in rig.index]
     problems += [f"{role} is required and cannot be null" for role, bone in explicit.items()
                  if bone is None and role in ROLES and role not in OPTIONAL_ROLES]
     problems += [f"{role}: {bone!r} is an End Site, which cannot rotate; map the joint above it"
-                 for role, bone in explicit.items() if bone in rig.index and skeleton.end_site[rig.index[bone]]]
+                 for role, bone in explicit.items()
+                 if role in ROLES and bone in rig.index and skeleton.end_site[rig.index[bone]]]
     problems += _wrong_sides(rig, {role: rig.index[bone] for role, bone in explicit.items()
                                    if role in ROLES and bone in rig.index})
     if problems:

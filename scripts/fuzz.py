@@ -346,7 +346,7 @@ def _typo(word: str, rng: random.Random) -> str:
     if op == 0:
         return word[:i] + word[i + 1:]
     if op == 1:
-        return word[:i] + rng.choice("abcdefghijklmnopqrstuvwxyz_") + word[i:]
+        return word[:i] + rng.choice("abcdefghijklmnopqrstuvwxyz_\n") + word[i:]
     if op == 2 and len(word) > 1:
         j = min(i + 1, len(word) - 1)
         return word[:i] + word[j] + word[i] + word[j + 1:]
