@@ -631,6 +631,9 @@ def fuzz(cases: int, seed: int, timeout: float = 60.0, families=FAMILIES, progre
             t.kinds[case.kind.split("@")[0].split(":")[0]] += 1
             t.seconds += seconds
             t.slowest = max(t.slowest, seconds)
+            if progress and outcome not in ("ok", "refused"):
+                print(f"case {n}: {family} {case.kind}: {outcome}: {' '.join(detail.split())[:300]}", file=sys.stderr,
+                      flush=True)
             if outcome == "traceback":
                 count, kind, argv = t.tracebacks.get(detail, (0, case.kind, case.argv))
                 t.tracebacks[detail] = (count + 1, kind, argv)
