@@ -95,10 +95,10 @@ def character_model(clip: BvhClip, mapping_path: str | None = None, source: str 
     return model, tuple(channels)
 
 
-def _read_clip(path: str, mode: str, what: str, frames: bool = False) -> BvhClip:
-    """A BVH file; with ``frames``, one that has some (a clip to take motion from)."""
+def _read_motion(path: str, mode: str, what: str) -> BvhClip:
+    """A BVH clip to take motion from (the ``what``: source or reference): at least one frame."""
     clip = read_bvh(path, mode)
-    if frames and not len(clip.values):
+    if not len(clip.values):
         raise DataPoseError(f"{path}: Frames: 0: the {what} needs at least one frame of motion")
     return clip
 
@@ -176,7 +176,7 @@ def cmd_inspect(args) -> int:
 
 
 def cmd_retarget(args) -> int:
-    source_clip = _read_clip(args.source, args.source_position_channels, "source", frames=True)
+    source_clip = _read_motion(args.source, args.source_position_channels, "source")
     character_clip = read_bvh(args.character, args.position_channels)
     source, _ = character_model(source_clip, args.source_mapping, args.source)
     added = []
@@ -224,7 +224,7 @@ def cmd_generate(args) -> int:
     if args.mu == "estimated":
         if not args.reference:
             raise DataPoseError("--mu estimated needs --reference")
-        reference_clip = _read_clip(args.reference, args.reference_position_channels, "reference", frames=True)
+        reference_clip = _read_motion(args.reference, args.reference_position_channels, "reference")
         source, _ = character_model(reference_clip, args.reference_mapping, args.reference)
         for key in keyframes:
             if key.reference_frame is not None and key.reference_frame >= len(reference_clip.values):

@@ -696,7 +696,7 @@ def markdown(tallies: dict, cases: int, seed: int, timeout: float, seconds: floa
 #: issue 9's failures of the CLI and core input, each with its fix (the tests are tests/test_cli_reliability.py)
 FIXES = (
     ("`IndexError` retarget.py:45 / pipeline.py:95: `Frames: 0` as the source or the reference",
-     "refused naming the file (`cli._read_clip`; `retarget` itself refuses an empty source)"),
+     "refused naming the file (`cli._read_motion`; `retarget` itself refuses an empty source)"),
     ("`RecursionError` bvh.py: the recursive writer on 1,100 nested joints",
      "an iterative writer (explicit stack); the reader was already iterative"),
     ("`RecursionError` in json: `\"[\" * 100000` as TARGETS or mapping",
