@@ -101,13 +101,17 @@ def common_segment(source: BodyModel, target: BodyModel, role: str) -> tuple[str
     CMU's spine link (lower back on the hips joint, up to the chest joint on
     the neck base) is pelvis to neck, and CC base's spine link spine to
     chest; the segment both span is the earlier start to the later end:
-    pelvis to neck, the torso axis. None if either rig lacks the link.
+    pelvis to neck, the torso axis; its ends are roles both rigs map. None if either rig lacks the
+    link (or no such ends exist).
     """
     if role not in source.link_end or role not in target.link_end:
         return None
-    start = min(source.link_start[role], target.link_start[role], key=TORSO_ORDER.index)
-    end = max(source.link_end[role], target.link_end[role], key=TORSO_ORDER.index)
-    return start, end
+    # only roles both rigs map can bound it (a rig may leave the optional neck unmapped)
+    starts = [r for r in (source.link_start[role], target.link_start[role]) if r in source.joint and r in target.joint]
+    ends = [r for r in (source.link_end[role], target.link_end[role]) if r in source.joint and r in target.joint]
+    if not starts or not ends:
+        return None
+    return min(starts, key=TORSO_ORDER.index), max(ends, key=TORSO_ORDER.index)
 
 
 TORSO_ORDER = ("pelvis", "spine", "chest", "neck", "head")
@@ -139,6 +143,8 @@ def torso_directions(source: BodyModel, target: BodyModel, world_pos: np.ndarray
         start, end = segment
         inside = [c for c in chain if c not in done and TORSO_ORDER.index(start) <= TORSO_ORDER.index(c)
                   and TORSO_ORDER.index(target.link_end[c]) <= TORSO_ORDER.index(end)]
+        if not inside:  # the target's link reaches past the segment (a role the source leaves unmapped)
+            continue
         turn = _rotation_between(pelvis @ sum(link[c] for c in inside), _span(source, start, end, world_pos))
         out.update({c: np.einsum("nab,nb->na", turn, pelvis @ link[c]) for c in inside})
         done.update(inside)

@@ -298,3 +298,13 @@ def test_a_report_the_written_file_disagrees_with_is_an_error(data, tmp_path):
                                             r"but the solver found .* mm .*the file was removed"):
         _measure_written(str(out), written.position_mode, character, keyframes, report, 0.5 / 56.444, 0.056444)
     assert not out.exists()
+
+
+@pytest.mark.parametrize("flag", ["--mapping", "--reference-mapping"])
+def test_an_unmapped_neck_on_either_rig(data, tmp_path, flag):
+    """The optional neck left unmapped on one rig only (a KeyError, then a matmul error, in retarget before)."""
+    path = tmp_path / "map.json"
+    path.write_text(json.dumps({"neck": None}))
+    run = generate(data, tmp_path, None, None, None, flag, path)
+    assert run.returncode == 0, run.stderr
+    assert json.loads((tmp_path / "report.json").read_text())["max_effector_error_mm"] < 1.0
