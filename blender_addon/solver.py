@@ -20,6 +20,7 @@ import numpy as np
 
 from ..core.pipeline import Generator, Result
 from ..core.reference import suggest_reference_frames as core_suggest
+from . import convert
 from .bake import bake
 from .controls import constraint_cause, deforming_bone, measure_keyframes
 from .problem import DataPoseError, Problem, no_report, read_problem, require_armature
@@ -46,7 +47,7 @@ def generate(context, obj, *, report=no_report, progress=None) -> Result:
     step = progress or (lambda i, text: None)
     start = time.perf_counter()
     step(0, "DataPose: reading targets and reference")
-    problem = read_problem(context, obj)
+    problem = _read_keyed(context, obj)
     step(1, "DataPose: learning the objective from the reference")
     try:
         generator = Generator(problem.model, problem.keyframes, problem.reference_q, problem.options)
@@ -121,7 +122,7 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
     leaves none (a half-updated solver never serves a later regenerate).
     """
     start = time.perf_counter()
-    problem = read_problem(context, obj)
+    problem = _read_keyed(context, obj)
     entry = _valid_entry(obj, problem)
     if entry is None:
         result = generate(context, obj, report=report, progress=progress)
@@ -145,6 +146,17 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
                     lambda ms: f"regenerated {len(moved)} moved target(s) in {ms:.1f} ms")
     print(f"DataPose: {obj.name}: {obj.datapose.status}")
     return result
+
+
+def _read_keyed(context, obj) -> Problem:
+    """``read_problem`` after a target dragged at the current keyframe is keyed and the scene evaluated
+    again: the targets are then what the keys give, as every later read (the dragged ``location``
+    itself differs from its key's evaluation by ~1e-8, enough to fork a search)."""
+    props, scene = obj.datapose, context.scene
+    empties = [o for o in props.empties().values() if o.name in scene.objects]
+    if convert.key_moved_empties(empties, [k.frame for k in props.keyframes], scene=scene):
+        scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
+    return read_problem(context, obj)
 
 
 def _valid_entry(obj, problem: Problem) -> CacheEntry | None:
