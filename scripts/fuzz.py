@@ -734,6 +734,8 @@ FIXES = (
     ("a mapping that swaps left and right, or maps a role to an End Site, was accepted",
      "`mapping.resolve_mapping` refuses both (the side from the bone's name, else from the rest pose)"),
     ("argparse usage errors: two lines (usage + error)", "one `error:` line"),
+    (("`KeyError` 'neck' retarget.py:93, then a matmul `ValueError` (found by this fuzz): the optional neck "
+     "unmapped on one rig only"), "`retarget.common_segment` bounds a torso segment by roles both rigs map"),
 )
 #: (input, before, after) of the hang table: before measured on e572a4e (inspect as a subprocess on the
 #: 2-core machine shared with other jobs; the issue's own numbers in brackets)
