@@ -106,12 +106,10 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
 
 
 def _path(cost: np.ndarray, frames: list[int], config: ReferenceConfig) -> list[int]:
-    """The alignment: strictly increasing frames if possible, else non-decreasing, else any order."""
-    for mode in ("strict", "nondecreasing", "any"):
-        path = _align(cost, frames, mode, config)
-        if path is not None:
-            return path
-    raise AssertionError("unreachable: the unordered alignment always has a finite path")
+    """The alignment: strictly increasing frames if possible, else non-decreasing (always possible:
+    the given frames are in order, and a free keyframe may share its neighbour's frame)."""
+    path = _align(cost, frames, "strict", config)
+    return path if path is not None else _align(cost, frames, "nondecreasing", config)
 
 
 def layout_terms(model: BodyModel, key: Keyframe, reference_pos: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -150,7 +148,7 @@ def _scales(frames: list[int], n: int, config: ReferenceConfig) -> np.ndarray:
 
 def _align(cost: np.ndarray, frames: list[int], mode: str, config: ReferenceConfig) -> list[int] | None:
     """The best frames (one per row of ``cost`` (T, N)) over the searched scales, or None when
-    no path has a finite cost. ``mode``: "strict" (increasing), "nondecreasing" or "any"."""
+    no path has a finite cost. ``mode``: "strict" (increasing) or "nondecreasing"."""
     n = cost.shape[1]
     fine = config.fine_steps
     scales = _scales(frames, n, config)
@@ -186,10 +184,8 @@ def _forward(cost: np.ndarray, frames: list[int], scales: np.ndarray, mode: str,
     total, back = np.repeat(cost[:1], len(scales), axis=0), []
     for t in range(T - 1):
         expected = np.maximum(scales * (frames[t + 1] - frames[t]), 1.0)
-        # out of band: the flat cost plus the best earlier (or equal, or any) frame
-        if mode == "any":
-            prev = np.repeat(np.argmin(total, axis=1)[:, None], n, axis=1)
-        elif mode == "nondecreasing":
+        # out of band: the flat cost plus the best earlier (or equal) frame
+        if mode == "nondecreasing":
             prev = _running_argmin(total)
         else:
             prev = np.maximum(_running_argmin(np.pad(total[:, :-1], ((0, 0), (1, 0)), constant_values=np.inf)) - 1, 0)
