@@ -54,6 +54,21 @@ def _import_repo_as_datapose():
 _import_repo_as_datapose()
 
 
+def script_module(name: str, *, as_name: str | None = None):
+    """``scripts/<name>.py`` as a module (scripts/ is no package), imported once, registered in
+    ``sys.modules`` (dataclasses look their module up) as ``as_name`` (default ``name``)."""
+    key = as_name or name
+    if key not in sys.modules:
+        spec = importlib.util.spec_from_file_location(key, REPO / "scripts" / f"{name}.py")
+        sys.modules[key] = importlib.util.module_from_spec(spec)
+        try:
+            spec.loader.exec_module(sys.modules[key])
+        except BaseException:
+            del sys.modules[key]
+            raise
+    return sys.modules[key]
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if "bpy" in getattr(item, "fixturenames", ()):

@@ -11,17 +11,12 @@ generate on the same targets within 1 mm on every joint.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-
 import pytest
 
 from . import rigs
-from .conftest import REPO
+from .conftest import script_module
 
-_spec = importlib.util.spec_from_file_location("soak_drags", REPO / "scripts" / "soak_drags.py")
-soak_drags = sys.modules.setdefault("soak_drags", importlib.util.module_from_spec(_spec))
-_spec.loader.exec_module(soak_drags)
+soak_drags = script_module("soak_drags")
 
 
 def check(counts, drags: int) -> None:

@@ -7,7 +7,6 @@ change the issue lists. The CLI runs as a subprocess, as a user runs it.
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import io
 import json
 import subprocess
@@ -20,17 +19,12 @@ import pytest
 from core.bvh import read_bvh, with_position_channels, write_bvh
 from core.cli import character_model, main
 
-from .conftest import REPO
+from .conftest import REPO, script_module
 from .dev_problem import REFERENCE, TRUTH
 
 
 def _fuzz_module():
-    """``scripts/fuzz.py`` as a module (scripts/ is no package)."""
-    if "fuzz" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("fuzz", REPO / "scripts" / "fuzz.py")
-        sys.modules["fuzz"] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules["fuzz"])
-    return sys.modules["fuzz"]
+    return script_module("fuzz")
 
 
 chain_text = _fuzz_module().chain_text  # the fuzz script's generator of deep BVH files

@@ -2,22 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import struct
-import sys
 import zlib
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from core.bvh import read_bvh
 
-_PATH = Path(__file__).resolve().parents[1] / "scripts" / "figures.py"
-_spec = importlib.util.spec_from_file_location("datapose_figures", _PATH)
-figures = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = figures  # dataclasses look their module up
-_spec.loader.exec_module(figures)
+from .conftest import script_module
+
+figures = script_module("figures", as_name="datapose_figures")
 
 SIGNATURE = b"\x89PNG\r\n\x1a\n"
 CMU_CLIP = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"

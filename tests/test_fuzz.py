@@ -4,22 +4,11 @@ hang, no multi-line error and no silent wrong result."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-
-from .conftest import REPO
-
-
-def _fuzz_module():
-    if "fuzz" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("fuzz", REPO / "scripts" / "fuzz.py")
-        sys.modules["fuzz"] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules["fuzz"])
-    return sys.modules["fuzz"]
+from .conftest import script_module
 
 
 def test_seeded_fuzz_has_no_traceback_hang_or_multiline_error(shared_data):
-    fuzz = _fuzz_module()
+    fuzz = script_module("fuzz")
     tallies = fuzz.fuzz(300, seed=20260915, timeout=60)
     for family, t in tallies.items():
         o = t.outcomes
