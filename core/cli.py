@@ -38,8 +38,6 @@ from .targets import load_targets
 from .units import LEG_RANGE_M, UnitGuess, guess_unit
 
 _POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
-_LIMB_ROLES = tuple(f"{side}_{kind}" for side in ("left", "right")
-                    for kind in ("upper_arm", "forearm", "hand", "thigh", "shin", "foot"))
 
 
 def character_model(clip: BvhClip, mapping_path: str | None = None, source: str | None = None,
@@ -87,11 +85,6 @@ def character_model(clip: BvhClip, mapping_path: str | None = None, source: str 
                                "frame: a mapped segment lies along its reference axis (check the OFFSETs of "
                                "the mapped joints)") from None
         raise MappingError(f"{where}{e}") from None
-    # the limbs' IK needs every limb link's rest direction (a zero-length link has none)
-    flat = [f"{r} {mapping[r]!r}" for r in _LIMB_ROLES if r not in model.axes]
-    if flat:
-        raise MappingError(f"{where}{', '.join(flat)}: no link in the rest pose (the joints below sit on it: "
-                           "a zero OFFSET?); the model needs a direction for every limb segment")
     return model, tuple(channels)
 
 

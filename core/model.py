@@ -109,6 +109,9 @@ _CHAIN = {"pelvis": ("spine", "chest", "neck", "head"), "spine": ("chest", "neck
 #: limb segment pairs that share a hinge axis (upper, lower)
 HINGE_PAIRS = {"upper_arm": "forearm", "thigh": "shin"}
 TORSO = ("pelvis", "spine", "chest", "neck", "head")
+#: the limb roles whose segments the two-bone IK needs a rest direction for
+_LIMB_ROLES = tuple(f"{side}_{kind}" for side in ("left", "right")
+                    for kind in ("upper_arm", "forearm", "hand", "thigh", "shin", "foot"))
 #: degrees: a head's rest descendants further off its neck's direction do not give the head's link
 _HEAD_OFF_NECK = 30.0
 _MIRROR_POLAR = np.array([-1.0, 1.0, 1.0])
@@ -187,6 +190,11 @@ class BodyModel:
         self._check_lengths()
         self._find_links()
         self._anatomical_alignment()
+        # the limbs' IK needs every limb segment's rest direction (a zero-length link has none)
+        flat = [f"{r} {skeleton.names[self.joint[r]]!r}" for r in self.roles if r in _LIMB_ROLES and r not in self.axes]
+        if flat:
+            raise ValueError(f"{', '.join(flat)}: no link in the rest pose (the joints below sit on it: a zero "
+                             "OFFSET or bone?); the model needs a direction for every limb segment")
         self._pose_constants(translation_joint)
 
     @property
