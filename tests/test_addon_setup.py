@@ -191,15 +191,21 @@ def key_dense_action(ob, last: int = 81) -> None:
         key_rotations(ob, f, {"forearm.L": a, "forearm.R": a, "spine.003": 0.5 * a})
 
 
-def test_setup_targets_on_a_dense_action_uses_the_motion_extremes(bpy, addon, metarig):
-    key_dense_action(metarig)
-    assert bpy.ops.datapose.auto_map() == {'FINISHED'}
+def timed_setup(bpy, addon, ob, what: str) -> tuple[list[int], list]:
+    """Setup Targets (must finish), its time printed with ``what``: the keyframes made and the reports."""
     start = time.perf_counter()
     result, reports = run(bpy.ops.datapose.setup_targets, addon)
     seconds = time.perf_counter() - start
     assert result == {'FINISHED'}, reports
-    frames = [k.frame for k in metarig.datapose.keyframes]
-    print(f"dense metarig action (81 keyed frames): setup targets {seconds:.2f} s, keyframes {frames}")
+    frames = [k.frame for k in ob.datapose.keyframes]
+    print(f"{what}: setup targets {seconds:.2f} s, keyframes {frames}")
+    return frames, reports
+
+
+def test_setup_targets_on_a_dense_action_uses_the_motion_extremes(bpy, addon, metarig):
+    key_dense_action(metarig)
+    assert bpy.ops.datapose.auto_map() == {'FINISHED'}
+    frames, reports = timed_setup(bpy, addon, metarig, "dense metarig action (81 keyed frames)")
     assert frames == [1, 11, 31, 51, 71, 81]  # first, last and the four extremes of the swing
     warnings = messages(reports, "WARNING")
     assert warnings == [("metarig: the action has 81 keyed frames; using 6 keyframes at the motion's extremes: "
@@ -254,12 +260,7 @@ def test_setup_targets_on_imported_mocap(bpy, addon, shared_data):
                                    rotate_mode='NATIVE', axis_forward='-Z', axis_up='Y') == {'FINISHED'}
     ob = bpy.context.object
     keyed = convert.action_key_frames(ob)
-    start = time.perf_counter()
-    result, reports = run(bpy.ops.datapose.setup_targets, addon)
-    seconds = time.perf_counter() - start
-    assert result == {'FINISHED'}, reports
-    frames = [k.frame for k in ob.datapose.keyframes]
-    print(f"CMU 115_02 ({len(keyed)} keyed frames): setup targets {seconds:.2f} s, keyframes {frames}")
+    frames, reports = timed_setup(bpy, addon, ob, f"CMU 115_02 ({len(keyed)} keyed frames)")
     assert 2 <= len(frames) <= 8 and frames[0] == keyed[0] and frames[-1] == keyed[-1]
     assert set(frames) <= set(keyed)
     assert f"the action has {len(keyed)} keyed frames" in messages(reports, "WARNING")[0]
