@@ -260,6 +260,15 @@ class RefineConfig:
         "pose, farther from the closest reach; out-of-reach targets only). Measured on the development "
         "pair's hand 3 leg lengths away: 120 evaluations point the arm at it within 0.1°, 75 leave 30°.")
     ftol: float = number(1e-4, "unitless", "least_squares' relative cost tolerance. A design choice.")
+    start_grid: float = number(
+        1e-9, "radians or file units",
+        "the polish starts from the searched pose rounded to this grid (``refine.canonical``). The search's "
+        "poses carry run-dependent rounding (measured: up to 4e-15 between two generates of one problem in "
+        "one process, from numpy's batched kernels), and the closest-reach solve of an out-of-reach target "
+        "has flat valleys that amplify it (measured on 15 such dev-pair problems: starts 1e-15 apart ended "
+        "up to 130 mm apart). On the grid the same problem polishes bitwise the same unless a DOF lies "
+        "within that noise of a grid boundary (about 4e-6 per DOF); the rounding moves an effector by "
+        "about 1e-9 leg lengths. A design choice.")
     fd_step: float = number(
         1e-6, "leg lengths or radians",
         "finite-difference step of the Jacobian per DOF (translation in leg lengths, angles in radians). "

@@ -19,7 +19,7 @@ from .hierarchy import supporting_feet
 from .interpolate import interpolate_keyframes
 from .model import BodyModel
 from .reference import suggest_reference_frames
-from .refine import refine
+from .refine import canonical, refine
 from .reward import estimate_mu, estimate_sigma, zero_mu
 from .search import Search, Settings, support_margins, targets_key
 from .targets import EFFECTORS, Keyframe, Target
@@ -160,7 +160,9 @@ class Generator:
 
     def _refine(self, t: int, q: np.ndarray):
         """Refine keyframe ``t``'s pose, reusing earlier results for the same pose and targets
-        (re-learning often brings a keyframe back to a posture it had before)."""
+        (re-learning often brings a keyframe back to a posture it had before). It starts from
+        ``refine.canonical(q)``, so the same searched pose gives the same result bit for bit."""
+        q = canonical(q, self.options.refine)
         key = (t, q.tobytes(), targets_key(self.keyframes[t]))
         if key not in self._refined:
             keyframe, load, m, o = self.keyframes[t], self.search.settings.load, self.model, self.options

@@ -58,6 +58,12 @@ def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe, fk=None
     return dist, ang
 
 
+def canonical(q: np.ndarray, config: RefineConfig = REFINE) -> np.ndarray:
+    """``q`` rounded to ``config.start_grid`` (radians; the root in file units): the start that makes
+    a polish of the same searched pose reproducible bit for bit (see ``RefineConfig.start_grid``)."""
+    return np.round(q / config.start_grid) * config.start_grid
+
+
 def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: float, accept: float | None = None,
            margin=None, min_margin: float = 0.0, hold: dict | None = None, fk=None,
            support: tuple[str, ...] = (), config: RefineConfig = REFINE) -> Refined:
