@@ -405,6 +405,14 @@ class BodyModel:
                 wp = wr[self.joint[self.parent[r]]]
                 self._k[r] = sk.rest_rotations[j].T @ (wp.T @ w_ps).T @ self.A[self.parent[r]]
         self._role_joints = [self.joint[r] for r in self.roles]
+        # every role's swing and twist rotation vectors as one product q @ basis (compose_all)
+        self._rotvec_basis = np.zeros((self.dof, 2, len(self.roles), 3))
+        for i, r in enumerate(self.roles):
+            axes, long = self.dof_axes[r], self._long[r]
+            self._rotvec_basis[self.slices[r], 0, i] = np.where(long[:, None], 0.0, axes)
+            self._rotvec_basis[self.slices[r], 1, i] = np.where(long[:, None], axes, 0.0)
+        self._rotvec_basis = self._rotvec_basis.reshape(self.dof, -1)
+        self._root_index = [i for i, r in enumerate(self.roles) if self.spec[r].kind == "root"]
         self._k_stack = np.stack([self._k[r] for r in self.roles])
         self._a_t_stack = np.stack([self.A[r].T for r in self.roles])
         pelvis = self.joint["pelvis"]
@@ -440,12 +448,18 @@ class BodyModel:
         return twist @ swing if self.spec[role].kind == "root" else swing @ twist
 
     def compose_all(self, q: np.ndarray) -> dict[str, np.ndarray]:
-        """``compose`` of every role at once (one batched rotation per kind): role -> (N, 3, 3)."""
-        swings, twists = zip(*(self._swing_twist_vectors(r, q[:, None, self.slices[r]]) for r in self.roles),
-                             strict=True)
-        mats = from_rotvec(np.concatenate(swings + twists, axis=1))  # (N, 2R, 3, 3)
-        n = len(self.roles)
-        return {r: self._combine(r, mats[:, i], mats[:, n + i]) for i, r in enumerate(self.roles)}
+        """``compose`` of every role at once: role -> (N, 3, 3)."""
+        stack = self._compose_stack(q)
+        return {r: stack[:, i] for i, r in enumerate(self.roles)}
+
+    def _compose_stack(self, q: np.ndarray) -> np.ndarray:
+        """(N, R, 3, 3) ``compose`` of every role (``roles`` order): one product for the rotation
+        vectors, one batched rotation."""
+        mats = from_rotvec((q @ self._rotvec_basis).reshape(len(q), 2, len(self.roles), 3))
+        swing, twist = mats[:, 0], mats[:, 1]
+        out = swing @ twist
+        out[:, self._root_index] = twist[:, self._root_index] @ swing[:, self._root_index]
+        return out
 
     def decompose(self, role: str, rotations: np.ndarray, clamp: bool = True) -> np.ndarray:
         """A role's DOF values (N, k) from rotations Q (N, 3, 3): swing-twist, then projection.
@@ -481,8 +495,7 @@ class BodyModel:
         n, nj = len(q), len(self.skeleton)
         rot = np.broadcast_to(np.eye(3), (n, nj, 3, 3)).copy()
         trans = np.zeros((n, nj, 3))
-        rel = self.compose_all(q)
-        rot[:, self._role_joints] = self._k_stack @ np.stack([rel[r] for r in self.roles], axis=1) @ self._a_t_stack
+        rot[:, self._role_joints] = self._k_stack @ self._compose_stack(q) @ self._a_t_stack
         trans[:, self.translation_joint] = (q[:, :3] - self._pelvis_rest) @ self._translation_basis
         return rot, trans
 
