@@ -44,13 +44,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.stats import qmc
 
 from . import balance
 from .config import HIERARCHY, HierarchyConfig, Settings
 from .model import BodyModel
 from .reward import part_dofs
 from .rotations import frame, from_rotvec, normalize
+from .sobol import sobol
 from .targets import Keyframe, Target
 
 #: limb part -> (effector, upper role, lower role, end role); the remaining roles keep their seed angles
@@ -252,9 +252,8 @@ class SimplifiedBody:
         n_samples = count - len(distinct)
         if n_samples <= 0:
             return np.stack(distinct)
-        sampler = qmc.Sobol(UPPER_DIM, scramble=True, seed=rng_seed)
         points = int(np.ceil(np.log2(self.config.sobol_oversampling * n_samples + 1)))
-        unit = sampler.random_base2(points) * 2 - 1
+        unit = sobol(UPPER_DIM, points, rng_seed) * 2 - 1
         out = [np.stack(distinct)]
         trunks = [Trunk(self, s) for s in distinct]
         shells = self.shells(keyframe)

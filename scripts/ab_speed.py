@@ -29,8 +29,19 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "scripts"))
 
 import numpy as np
-from bench import (DEV_REFERENCE_FRAMES, DEV_TRUTH_FRAMES, LONG_CHARACTER, LONG_REFERENCE, METRES_PER_UNIT, MOVE_M,
-                   REFERENCE, TRUTH, even, keyframes, options)
+from bench import (
+    DEV_REFERENCE_FRAMES,
+    DEV_TRUTH_FRAMES,
+    LONG_CHARACTER,
+    LONG_REFERENCE,
+    METRES_PER_UNIT,
+    MOVE_M,
+    REFERENCE,
+    TRUTH,
+    even,
+    keyframes,
+    options,
+)
 
 from core.bvh import read_bvh
 from core.cli import character_model
