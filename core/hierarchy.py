@@ -171,7 +171,7 @@ class SimplifiedBody:
         worst over targets, or (N, E) per targeted effector with
         ``per_target``; ``pos``: the postures' FK positions, if computed.
         """
-        pos = self.model.forward(q)[1] if pos is None else pos
+        pos = self.model.forward(q, full=False)[1] if pos is None else pos
         shells = self.shells(keyframe)
         roots = {LIMBS[part][1]: pos[:, self.model.joint[LIMBS[part][1]]] for part, *_ in shells}
         excess = shell_excess(roots, shells, len(q))
@@ -306,7 +306,7 @@ class SimplifiedBody:
         yaw = 0.0 if lateral is None or np.linalg.norm(lateral) == 0 else np.arctan2(-lateral[2], lateral[0])
         pelvis = m.slices["pelvis"]
         q[pelvis] = m.decompose("pelvis", _yaw(np.array([yaw])))[0]
-        _, pos = m.forward(q[None])
+        _, pos = m.forward(q[None], full=False)
         feet = [e for e in ("left_foot", "right_foot") if e in targets]
         anchors = feet or list(targets)
         if not anchors:
@@ -327,7 +327,7 @@ class SimplifiedBody:
         names = list(keyframe.targets)
         if not names:
             return q.copy()
-        _, pos = m.forward(q[None])
+        _, pos = m.forward(q[None], full=False)
         have = pos[0, [m.joint[n] for n in names]]
         goal = np.array([keyframe.targets[n].position for n in names])
         # a target far from the others' consensus (out of reach) is left out of the fit
@@ -355,7 +355,7 @@ class SimplifiedBody:
         put flat: it keeps its seed angles' heading on the solved shin and
         takes the rest pose's pitch (``flatten``).
         """
-        world_rot, world_pos = self.model.forward(upper_q)
+        world_rot, world_pos = self.model.forward(upper_q, full=False)
         flat = supporting_feet(self.model, keyframe)
         values, errors = {}, {}
         for part, (effector, *_rest) in LIMBS.items():
@@ -461,7 +461,7 @@ class Trunk:
         m = self.model = body.model
         self.body, self.seed = body, seed
         frames = m.frames(seed[None])
-        _, pos = m.forward(seed[None])
+        _, pos = m.forward(seed[None], full=False)
         self.heading = body.heading(seed[None])[0]
         self.pelvis_frame = frames["pelvis"][0]
         self.chain = [r for r in body.torso_roles]  # spine and chest, parent first

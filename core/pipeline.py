@@ -84,7 +84,7 @@ class Generator:
             raise ValueError("mu 'estimated' needs a reference clip")
         self.reference_q = reference_q if self.options.mu == "estimated" else None
         self._given_frames = [k.reference_frame for k in self.keyframes]  # the user's; the rest are suggested
-        self._reference_pos = None if self.reference_q is None else model.forward(self.reference_q)[1]
+        self._reference_pos = None if self.reference_q is None else model.forward(self.reference_q, full=False)[1]
         mu, sigma, reference = self._rewards()
         settings = self.options.settings
         if self.reference_q is None:
@@ -166,7 +166,7 @@ class Generator:
         key = (t, q.tobytes(), targets_key(self.keyframes[t]))
         if key not in self._refined:
             keyframe, load, m, o = self.keyframes[t], self.search.settings.load, self.model, self.options
-            fk = m.forward(q[None])
+            fk = m.forward(q[None], full=False)
             support = tuple(supporting_feet(m, keyframe))
             min_margin = o.min_margin * m.leg_length
             # supporting feet are held flat as the pose being polished has them
@@ -213,7 +213,7 @@ class Generator:
 
     def _report(self, solution, keyframe_q, refined) -> tuple[dict, list[str]]:
         m, unit = self.model, self.options.metres_per_unit
-        rot, pos = m.forward(keyframe_q)
+        rot, pos = m.forward(keyframe_q, full=False)
         com = balance.centre_of_mass(m, pos, rot, load=self.search.settings.load)
         warnings, entries = [], []
         for t, key in enumerate(self.keyframes):

@@ -88,7 +88,7 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
             cost[t, key.reference_frame] = 0.0
         elif len(key.targets) >= 2:
             if pos is None:
-                pos = model.forward(reference_q)[1] if reference_pos is None else reference_pos
+                pos = model.forward(reference_q, full=False)[1] if reference_pos is None else reference_pos
             terms[t] = layout_terms(model, key, pos)
             cost[t] = layout_cost(terms[t])
     frames = [k.frame for k in keyframes]

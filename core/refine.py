@@ -47,7 +47,7 @@ class Refined:
 def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe, fk=None) -> tuple[dict, dict]:
     """Distances (file units) and direction angles (radians) of each targeted effector
     (``fk``: the pose's world rotations and positions, (1, J, ...), if computed)."""
-    rot, pos = model.forward(q[None]) if fk is None else fk
+    rot, pos = model.forward(q[None], full=False) if fk is None else fk
     dirs = model.link_directions(rot, pos)
     dist, ang = {}, {}
     for name, target in keyframe.targets.items():
@@ -101,7 +101,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     others held): ``out_of_reach`` names them with their closest distance,
     and ``q`` is that closest reach.
     """
-    fk = model.forward(q[None]) if fk is None else fk
+    fk = model.forward(q[None], full=False) if fk is None else fk
     dist, ang = effector_errors(model, q, keyframe, fk)
     balanced = margin is None or margin(q[None], fk)[0] >= 0.0
     accept = tolerance if accept is None else accept
@@ -139,7 +139,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         ``limit_unit``) and the result clipped to them; ``bounded``: by trf within the limits."""
         def residuals(x: np.ndarray) -> np.ndarray:
             xs = pose(np.atleast_2d(x))
-            rot, pos = model.forward(xs)
+            rot, pos = model.forward(xs, full=False)
             out = [((pos[:, joints] - goal) * slack[:, None] / tolerance).reshape(len(xs), -1)]
             if directions:
                 dirs = model.link_directions(rot, pos)
@@ -171,7 +171,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         return pose(np.clip(fit.x, lo, hi)[None])[0]
 
     def misses(x: np.ndarray) -> np.ndarray:
-        _, pos = model.forward(x[None])
+        _, pos = model.forward(x[None], full=False)
         return np.linalg.norm(pos[0, joints] - goal, axis=1)
 
     held = np.ones(len(names), bool)

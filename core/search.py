@@ -371,7 +371,7 @@ def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, loa
     feet = supporting_feet(model, keyframe)
     if not feet:
         return np.full(len(poses), np.inf)
-    rot, pos = model.forward(poses) if fk is None else fk
+    rot, pos = model.forward(poses, full=False) if fk is None else fk
     points = balance.foot_contact_points(model, pos[:1], rot[:1])[0]
     chosen = [points[0 if f == "left_foot" else 1] for f in feet]
     polygon = balance.support_polygon(chosen, None, np.inf, buffer=balance.default_buffer(model))

@@ -111,6 +111,15 @@ class Skeleton:
             p = self.parents[p]
         return chain[::-1]
 
+    def subset(self, joints) -> Skeleton:
+        """The sub-tree of ``joints`` (indices, sorted, closed under parents): the same rest pose, so
+        FK of its joints gives their positions and rotations in the whole skeleton."""
+        joints = np.asarray(joints, int)
+        new = {int(j): i for i, j in enumerate(joints)}
+        parents = [new[int(p)] if p >= 0 else -1 for p in self.parents[joints]]
+        return Skeleton(tuple(self.names[j] for j in joints), np.array(parents, int), self.offsets[joints],
+                        self.rest_rotations[joints], self.end_site[joints])
+
     def rest_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World rotations (J, 3, 3) and positions (J, 3) of the rest pose."""
         rot, pos = forward_kinematics(self, identity_rotations(1, len(self)))

@@ -31,3 +31,18 @@ def test_cmu_onto_rigify_metarig(metarig, shared_data):
     _, pos = character.forward(result.q)
     hips = pos[:, [character.joint["left_thigh"], character.joint["right_thigh"]]].mean(1)
     assert np.median(hips[:, 1]) == pytest.approx(0.9, abs=0.25)
+
+
+def test_metarig_solver_fk_poses_under_a_sixth_of_the_joints(metarig):
+    """The solver's FK (``forward(full=False)``) skips the metarig's face and fingers, and is exact."""
+    skeleton = skeleton_from_armature(metarig)
+    model = BodyModel(skeleton, resolve_mapping(skeleton))
+    assert len(model.skeleton) == 198 and len(model._used_joints) < 198 / 6  # 159 bones and their leaf tails
+    q = np.zeros((3, model.dof))
+    q[:, :3] = model.rest_world_pos[model.joint["pelvis"]]
+    q[:, 3:] = np.clip(np.random.default_rng(1).normal(0.0, 0.4, (3, model.dof - 3)), model.lower[3:],
+                       model.upper[3:])
+    (rot, pos), (sub_rot, sub_pos) = model.forward(q), model.forward(q, full=False)
+    used = model._used_joints
+    np.testing.assert_array_equal(sub_pos[:, used], pos[:, used])
+    np.testing.assert_array_equal(sub_rot[:, used], rot[:, used])

@@ -189,3 +189,25 @@ def test_compose_all_equals_compose_per_role(cmu):
     every = model.compose_all(q)
     for r in model.roles:
         np.testing.assert_allclose(every[r], model.compose(r, q[:, model.slices[r]]), atol=1e-12)
+
+
+@pytest.mark.parametrize("name", [CMU_02, CC_WALK])
+def test_fk_of_the_used_joints_equals_the_full_fk(shared_data, name):
+    """``forward(full=False)`` poses the joints the model reads exactly as the full FK does; the rest
+    (fingers, face, end sites no link ends on) are NaN, so a reader of one fails loudly."""
+    _, model = load(shared_data, name)
+    rng = np.random.default_rng(2)
+    q = np.clip(rng.normal(0.0, 0.5, (9, model.dof)), model.lower, model.upper)
+    q[:, :3] = model.rest_world_pos[model.joint["pelvis"]] + rng.normal(0.0, 5.0, (9, 3))
+    (rot, pos), (sub_rot, sub_pos) = model.forward(q), model.forward(q, full=False)
+    used = model._used_joints
+    np.testing.assert_array_equal(sub_rot[:, used], rot[:, used])
+    np.testing.assert_array_equal(sub_pos[:, used], pos[:, used])
+    unused = np.setdiff1d(np.arange(len(model.skeleton)), used)
+    assert np.isnan(sub_pos[:, unused]).all() and np.isnan(sub_rot[:, unused]).all()
+    assert set(model.joint.values()) <= set(used.tolist())
+    for j in used:  # closed under parents
+        assert model.skeleton.parents[j] < 0 or model.skeleton.parents[j] in used
+    dirs, sub_dirs = model.link_directions(rot, pos), model.link_directions(sub_rot, sub_pos)
+    for r in dirs:
+        np.testing.assert_array_equal(sub_dirs[r], dirs[r])

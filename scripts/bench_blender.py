@@ -1,0 +1,115 @@
+"""Regenerate in Blender (issue 10): 20 drags through the operator, timed, on the blocked metarig.
+
+Real bpy (the ``bpy`` module), the rig and set-up of the drag soak
+(``scripts/soak_drags.py``: Auto Map, Import Reference, Setup Targets,
+Generate). Each drag moves one hand or foot empty by 5 cm at the next
+keyframe in turn (every keyframe, every effector), then calls
+``bpy.ops.datapose.regenerate()`` and times the call (the solve, the bake and
+the measurement on the deforming bones, wall clock). Prints the times and the
+split by stage (``--profile``: the top functions) and writes its section of
+``results/bench.md``.
+
+    python scripts/bench_blender.py [--drags 20] [--rig metarig|rigify] [--profile] [--no-write]
+"""
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse
+import cProfile
+import pstats
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "scripts"))
+
+from soak_drags import EFFECTORS, _package, build, prepare
+
+DRAG_M = 0.05
+BEGIN, END = "<!-- blender-bench:begin -->", "<!-- blender-bench:end -->"
+STAGES = {"solve (core)": "core/pipeline.py:187(move_targets)", "bake": "blender_addon/bake.py",
+          "measure": "controls.py", "read targets": "solver.py:151(_read_keyed)"}
+
+
+def drags(bpy, ob, n: int, operators) -> list[float]:
+    """``n`` drags at the keyframes in turn; the operator's wall-clock seconds per drag."""
+    scene, props = bpy.context.scene, ob.datapose
+    units = scene.unit_settings.scale_length
+    frames = [k.frame for k in props.keyframes]
+    times = []
+    for i in range(n):
+        f, e = frames[i % len(frames)], EFFECTORS[(i // len(frames)) % len(EFFECTORS)]
+        scene.frame_set(f)
+        empty = getattr(props, e)
+        sign = 1.0 if (i // (len(frames) * len(EFFECTORS))) % 2 == 0 else -1.0
+        empty.location = np.array(empty.matrix_world.translation) + [0.0, sign * DRAG_M / units, 0.0]
+        bpy.context.view_layer.update()
+        operators.REPORTS.clear()
+        start = time.perf_counter()
+        result = bpy.ops.datapose.regenerate()
+        times.append(time.perf_counter() - start)
+        if result != {'FINISHED'}:
+            raise SystemExit(f"drag {i}: regenerate {result}: {operators.REPORTS[-3:]}")
+    return times
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--drags", type=int, default=20)
+    parser.add_argument("--rig", default="metarig", choices=["metarig", "rigify"])
+    parser.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "cmu")
+    parser.add_argument("--out", type=Path, default=REPO / "results" / "bench.md")
+    parser.add_argument("--profile", action="store_true", help="print the top functions too")
+    parser.add_argument("--no-write", action="store_true")
+    args = parser.parse_args()
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="datapose_bench_"))
+    sys.path.insert(0, str(REPO))
+    import bpy
+
+    datapose = _package("datapose", REPO)
+    _package("tests", REPO / "tests")
+    datapose.register()
+    try:
+        ob = build(bpy, args.rig)
+        operators = sys.modules["datapose.blender_addon.operators"]
+        prepare(bpy, operators, ob, args.data)
+        drags(bpy, ob, 2, operators)  # warm-up
+        profiler = cProfile.Profile()
+        profiler.enable()
+        times = drags(bpy, ob, args.drags, operators)
+        profiler.disable()
+    finally:
+        datapose.unregister()
+    stats = pstats.Stats(profiler)
+    total = sum(times)
+    split = {}
+    for stage, where in STAGES.items():
+        split[stage] = max((v[3] for k, v in stats.stats.items() if where in f"{k[0]}:{k[1]}({k[2]})"
+                            or (where.endswith(".py") and k[0].endswith(where))), default=0.0)
+    ms = np.array(times) * 1000
+    line = (f"| regenerate in Blender (operator call, bake and measurement included) | {args.rig}, "
+            f"{args.drags} drags of {DRAG_M * 100:.0f} cm, every keyframe in turn | median {np.median(ms):.1f} ms, "
+            f"max {ms.max():.1f} ms | profiled share: "
+            + ", ".join(f"{s} {v / total * 100:.0f} %" for s, v in split.items()) + " |")
+    print(line)
+    if args.profile:
+        stats.sort_stats("cumulative").print_stats(30)
+    if not args.no_write and args.out.exists():
+        text = args.out.read_text(encoding="utf-8")
+        block = f"{BEGIN}\n{line}\n{END}"
+        if BEGIN in text:
+            text = text[:text.index(BEGIN)] + block + text[text.index(END) + len(END):]
+        else:
+            text = text.rstrip("\n") + "\n\n" + block + "\n"
+        args.out.write_text(text, encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
