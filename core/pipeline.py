@@ -84,7 +84,7 @@ class Generator:
             raise ValueError("mu 'estimated' needs a reference clip")
         self.reference_q = reference_q if self.options.mu == "estimated" else None
         self._given_frames = [k.reference_frame for k in self.keyframes]  # the user's; the rest are suggested
-        self._reference_pos = None if self.reference_q is None else model.forward(self.reference_q, full=False)[1]
+        self._reference_pos = None  # the reference clip's FK, computed once frames must be suggested
         mu, sigma, reference = self._rewards()
         settings = self.options.settings
         if self.reference_q is None:
@@ -103,6 +103,8 @@ class Generator:
             mu, reference, ref_frames = zero_mu(T, D), None, None
         else:
             asked = [replace(k, reference_frame=f) for k, f in zip(self.keyframes, self._given_frames, strict=True)]
+            if None in self._given_frames and self._reference_pos is None:
+                self._reference_pos = self.model.forward(self.reference_q, full=False)[1]
             ref_frames = suggest_reference_frames(self.model, self.reference_q, asked, self._reference_pos,
                                                   self.options.reference)
             for i, frame in enumerate(ref_frames):

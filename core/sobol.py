@@ -10,6 +10,8 @@ Gray-code order of points. 30 bits per coordinate.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 BITS = 30
@@ -35,8 +37,10 @@ def _direction_numbers(dim: int) -> np.ndarray:
     return v << (BITS - 1 - np.arange(BITS))
 
 
+@lru_cache(maxsize=256)
 def sobol(dim: int, m: int, seed: int) -> np.ndarray:
-    """(2**m, dim) scrambled Sobol' points in [0, 1)."""
+    """(2**m, dim) scrambled Sobol' points in [0, 1) (cached: a regenerate draws the same points again;
+    read-only)."""
     if not 1 <= dim <= MAX_DIM:
         raise ValueError(f"Sobol' dimension {dim} outside 1..{MAX_DIM}")
     rng = np.random.default_rng(seed)
@@ -56,4 +60,6 @@ def sobol(dim: int, m: int, seed: int) -> np.ndarray:
     points = np.broadcast_to(shift, (len(index), dim)).copy()
     for b in range(max(m, 1)):
         points ^= np.where(gray_bits[:, b, None] == 1, v[:, b], 0)
-    return points / 2.0 ** BITS
+    points = points / 2.0 ** BITS
+    points.flags.writeable = False
+    return points
