@@ -23,7 +23,10 @@ from . import problem, solver
 from .operators import REPORTS
 from .problem import DataPoseError
 
-LIVE_DELAY = 0.2
+#: seconds of quiet after the last target move before live mode re-solves: short enough not to be felt
+#: (issue 10 asks ≤ 30 ms), long enough that a drag's stream of depsgraph updates (one per redraw,
+#: about 16 ms apart) makes one solve when the mouse pauses, not one per update
+LIVE_DELAY = 0.03
 _pending: set[str] = set()
 _busy = False
 
@@ -35,7 +38,7 @@ def _live_armatures(scene):
 
 
 def _live_timer():
-    """Regenerate every armature whose targets moved (runs once, 0.2 s after the last move)."""
+    """Regenerate every armature whose targets moved (runs once, ``LIVE_DELAY`` after the last move)."""
     global _busy
     context = bpy.context
     names = sorted(_pending)
