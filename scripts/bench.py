@@ -7,7 +7,9 @@ truth's wrists and ankles), one process, one BLAS thread:
    40 keyframes sampled evenly over 115_10, reference frames mapped
    proportionally onto 115_02;
 2. regenerate time after moving one target (``Generator.move_target``, the
-   right wrist moved 5 cm forward), mean of 5 moves of different keyframes;
+   right wrist moved 5 cm forward), 20 moves over every keyframe in turn
+   (median and max); in Blender, 20 drags through the Regenerate operator
+   (``scripts/bench_blender.py``, the metarig);
 3. 10 keyframes of a CC character (003_01 walk, its own wrists and ankles,
    spread over the clip) with the 1,305-frame playground clip as the
    reference, reference frames suggested (generate as in 1, FK of the
@@ -19,7 +21,9 @@ truth's wrists and ankles), one process, one BLAS thread:
    doubling episode counts until ``path_value`` reaches the DP optimum.
 
 Method: μ estimated, σ = σ_c = 0.25 (method (c) of ``scripts/evaluate.py``),
-search defaults otherwise. Writes ``results/bench.md``.
+search defaults otherwise. Writes ``results/bench.md``: issue 10's goals
+first (with the FK floor: every pose one 7-keyframe generate poses, counted,
+then posed again in one batch), then every benchmark.
 
     python scripts/bench.py [--data ../shared/data/cmu] [--out results]
 """
@@ -97,6 +101,7 @@ def main() -> None:
     Generator(char, keyframes(world_pos, char, [0, 40], [0, 40]), qref, options()).run()  # warm-up, untimed
 
     lines = ["| benchmark | setting | time | notes |", "|---|---|---|---|"]
+    goals = {}
     # 1. generate
     dev_keys = keyframes(world_pos, char, DEV_TRUTH_FRAMES, DEV_REFERENCE_FRAMES)
     for n, keys in [(7, dev_keys), *((n, keyframes(world_pos, char, *even(n, n_truth, n_ref)))
@@ -107,6 +112,7 @@ def main() -> None:
             result, seconds = timed(gen.run)
             runs.append(seconds + gen.timings["rewards"])  # construction (rewards) + run
         t = gen.timings
+        goals[n if keys is not dev_keys else "dev"] = min(runs)
         label = "7 keyframes (the evaluation's)" if keys is dev_keys else f"{n} keyframes (even)"
         lines.append(f"| generate | {label} | {np.mean(runs):.3f} s (mean of 3; "
                      f"min {min(runs):.3f}) | search {t['search']:.3f} s, refine {t['refine']:.3f} s, "
@@ -143,21 +149,41 @@ def main() -> None:
             runs.append(time.perf_counter() - start)
     lines.append(f"| `python -m core generate` as a process | 7 keyframes (the evaluation's) | {np.mean(runs):.2f} s "
                  f"(mean of 3; min {min(runs):.2f}) | imports, BVH reading, retargeting, generate, writing |")
+    goals["process"] = min(runs)
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import core.cli"], cwd=REPO, check=True)
+    goals["imports"] = time.perf_counter() - start
 
-    # 2. regenerate after moving one target
+    # the FK floor: every pose a 7-keyframe generate poses, in one batch
+    counted = []
+    forward = char.forward
+
+    def counting(q, full=True):
+        counted.append(len(np.atleast_2d(q)))
+        return forward(q, full)
+
+    char.forward = counting
+    Generator(char, dev_keys, qref, options()).run()
+    char.forward = forward
+    batch = np.zeros((sum(counted), char.dof))  # FK's time does not depend on the angles
+    floor = min(timed(lambda: char.forward(batch, full=False))[1] for _ in range(5))
+    goals["fk"] = (sum(counted), len(counted), floor)
+
+    # 2. regenerate after moving one target: 20 drags, every keyframe in turn
     for keys, label in [(dev_keys, "7"), (keyframes(world_pos, char, *even(40, n_truth, n_ref)), "40")]:
         gen = Generator(char, keys, qref, options())
         gen.run()
         moves, rebuilt = [], []
-        for t in np.linspace(1, len(keys) - 2, 5).round().astype(int):
+        for t in (np.arange(20) % len(keys) if label == "7" else np.linspace(0, len(keys) - 1, 20).round().astype(int)):
             old = gen.keyframes[t].targets["right_hand"].position
             before = gen.search.rebuilt
             result, seconds = timed(lambda t=t, old=old, gen=gen: gen.move_target(
                 int(t), "right_hand", old + np.array([0.0, 0.0, MOVE_M / METRES_PER_UNIT])))
             moves.append(seconds)
             rebuilt.append(gen.search.rebuilt - before)
-        lines.append(f"| regenerate after moving one target | {label} keyframes, right wrist +5 cm at 5 different "
-                     f"keyframes | {np.mean(moves) * 1000:.1f} ms (mean of 5; max {max(moves) * 1000:.1f}) | "
+        goals[f"regenerate {label}"] = (np.median(moves), max(moves))
+        lines.append(f"| regenerate after moving one target | {label} keyframes, right wrist +5 cm, 20 drags over "
+                     f"every keyframe | median {np.median(moves) * 1000:.1f} ms, max {max(moves) * 1000:.1f} | "
                      f"candidate sets rebuilt per move: {sorted(set(rebuilt))}; max effector error after the "
                      f"last move {result.report['max_effector_error_mm']:.3f} mm |")
 
@@ -192,12 +218,43 @@ def main() -> None:
             lines.append(f"| Q-learning to the same return | upper chain, {sizes} | not reached by "
                          f"{episodes // 2} episodes | return by episodes (seed 0): {'; '.join(tried)} |")
 
+    blender = json.loads(subprocess.run([sys.executable, str(REPO / "scripts" / "bench_blender.py"), "--no-write",
+                                         "--json", "--data", str(args.data)], cwd=REPO, check=True,
+                                        capture_output=True, text=True).stdout.strip().splitlines()[-1])
+    live_delay = 0.03  # blender_addon.live.LIVE_DELAY (not imported: it needs bpy)
+    poses, calls, floor = goals["fk"]
+
+    def row(name, value, goal, met):
+        return f"| {name} | {value} | {goal} | {'met' if met else 'not met'} |"
+
+    reg, reg40 = goals["regenerate 7"], goals["regenerate 40"]
+    goal_lines = [
+        "| benchmark | measured | goal | |", "|---|---|---|---|",
+        row("generate, 7 keyframes", f"{goals['dev']:.3f} s", "≤ 0.12 s", goals["dev"] <= 0.12),
+        row("generate, 40 keyframes", f"{goals[40]:.3f} s = {goals[40] / goals['dev']:.1f} × the 7-keyframe time",
+            "≤ 6 ×", goals[40] <= 6 * goals["dev"]),
+        row("regenerate after one drag, core, median / max of 20 drags at every keyframe (7 keyframes)",
+            f"{reg[0] * 1000:.0f} / {reg[1] * 1000:.0f} ms", "≤ 16 / 33 ms", reg[0] <= 0.016 and reg[1] <= 0.033),
+        row("the same, 40 keyframes", f"{reg40[0] * 1000:.0f} / {reg40[1] * 1000:.0f} ms", "(no goal)", True),
+        row(f"regenerate in Blender (operator call, bake included), median of {blender['drags']} drags, "
+            f"{blender['rig']}", f"{blender['median_ms']:.0f} ms (max {blender['max_ms']:.0f}; "
+            + ", ".join(f"{k} {v * 100:.0f} %" for k, v in blender["split"].items()) + ")", "≤ 33 ms",
+            blender["median_ms"] <= 33),
+        row("live mode: drag → baked pose visible", f"{live_delay * 1000:.0f} ms debounce + "
+            f"{blender['median_ms']:.0f} ms = {live_delay * 1000 + blender['median_ms']:.0f} ms", "≤ 50 ms",
+            live_delay * 1000 + blender["median_ms"] <= 50),
+        row("`python -m core generate` process, 7 keyframes", f"{goals['process']:.2f} s (`import core.cli` "
+            f"alone {goals['imports']:.2f} s)", "≤ 0.6 s", goals["process"] <= 0.6),
+        row("generate / FK floor (all its poses in one batch)", f"{goals['dev'] / floor:.1f} × ({poses} poses in "
+            f"{calls} FK calls; one batch {floor * 1000:.1f} ms)", "≤ 2 ×", goals["dev"] / floor <= 2),
+    ]
     text = "\n".join(["# Benchmarks", "",
                       ("Generated by `python scripts/bench.py`: one process, OMP/OPENBLAS/MKL_NUM_THREADS=1, "
                       f"after one untimed warm-up; μ estimated, σ = {SIGMA_C} rad, search defaults "
                       f"{vars(Settings())}; development pair 115_10 / 115_02; {os.cpu_count()} CPUs visible, "
                       "other processes may share them (times are wall clock). "
-                      f"Code: {code_version()}."), "", *lines, ""])
+                      f"Code: {code_version()}."), "", "## Issue 10's goals", "", *goal_lines, "",
+                      "## All benchmarks", "", *lines, ""])
     (args.out / "bench.md").write_text(text, encoding="utf-8")
     print(text)
 

@@ -5,8 +5,9 @@ Real bpy (the ``bpy`` module), the rig and set-up of the drag soak
 Generate). Each drag moves one hand or foot empty by 5 cm at the next
 keyframe in turn (every keyframe, every effector), then calls
 ``bpy.ops.datapose.regenerate()`` and times the call (the solve, the bake and
-the measurement on the deforming bones, wall clock). Prints the times and the
-split by stage (``--profile``: the top functions) and writes its section of
+the measurement on the deforming bones, wall clock). A second pass of the
+same drags runs under cProfile for the split by stage. Prints the times and
+the split (``--profile``: the top functions too) and writes its section of
 ``results/bench.md``.
 
     python scripts/bench_blender.py [--drags 20] [--rig metarig|rigify] [--profile] [--no-write]
@@ -19,6 +20,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse
 import cProfile
+import json
 import pstats
 import sys
 import tempfile
@@ -34,8 +36,10 @@ from soak_drags import EFFECTORS, _package, build, prepare
 
 DRAG_M = 0.05
 BEGIN, END = "<!-- blender-bench:begin -->", "<!-- blender-bench:end -->"
-STAGES = {"solve (core)": "core/pipeline.py:187(move_targets)", "bake": "blender_addon/bake.py",
-          "measure": "controls.py", "read targets": "solver.py:151(_read_keyed)"}
+#: stage -> (file, function) whose cumulative time is the stage's
+STAGES = {"solve (core)": ("core/pipeline.py", "move_targets"), "bake": ("blender_addon/bake.py", "bake"),
+          "measure": ("blender_addon/controls.py", "measure_keyframes"),
+          "read targets": ("blender_addon/solver.py", "_read_keyed")}
 
 
 def drags(bpy, ob, n: int, operators) -> list[float]:
@@ -68,6 +72,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=REPO / "results" / "bench.md")
     parser.add_argument("--profile", action="store_true", help="print the top functions too")
     parser.add_argument("--no-write", action="store_true")
+    parser.add_argument("--json", action="store_true", help="print the times as one JSON line last")
     args = parser.parse_args()
     os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="datapose_bench_"))
     sys.path.insert(0, str(REPO))
@@ -81,26 +86,28 @@ def main() -> None:
         operators = sys.modules["datapose.blender_addon.operators"]
         prepare(bpy, operators, ob, args.data)
         drags(bpy, ob, 2, operators)  # warm-up
-        profiler = cProfile.Profile()
-        profiler.enable()
         times = drags(bpy, ob, args.drags, operators)
+        profiler = cProfile.Profile()  # a second, profiled pass for the split by stage
+        profiler.enable()
+        profiled = sum(drags(bpy, ob, args.drags, operators))
         profiler.disable()
     finally:
         datapose.unregister()
     stats = pstats.Stats(profiler)
-    total = sum(times)
     split = {}
-    for stage, where in STAGES.items():
-        split[stage] = max((v[3] for k, v in stats.stats.items() if where in f"{k[0]}:{k[1]}({k[2]})"
-                            or (where.endswith(".py") and k[0].endswith(where))), default=0.0)
+    for stage, (path, function) in STAGES.items():
+        split[stage] = sum(v[3] for k, v in stats.stats.items() if k[0].endswith(path) and k[2] == function)
     ms = np.array(times) * 1000
     line = (f"| regenerate in Blender (operator call, bake and measurement included) | {args.rig}, "
             f"{args.drags} drags of {DRAG_M * 100:.0f} cm, every keyframe in turn | median {np.median(ms):.1f} ms, "
             f"max {ms.max():.1f} ms | profiled share: "
-            + ", ".join(f"{s} {v / total * 100:.0f} %" for s, v in split.items()) + " |")
+            + ", ".join(f"{s} {v / profiled * 100:.0f} %" for s, v in split.items()) + " |")
     print(line)
     if args.profile:
         stats.sort_stats("cumulative").print_stats(30)
+    if args.json:
+        print(json.dumps({"median_ms": float(np.median(ms)), "max_ms": float(ms.max()), "drags": args.drags,
+                          "rig": args.rig, "split": {k: v / profiled for k, v in split.items()}}))
     if not args.no_write and args.out.exists():
         text = args.out.read_text(encoding="utf-8")
         block = f"{BEGIN}\n{line}\n{END}"
