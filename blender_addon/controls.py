@@ -19,7 +19,10 @@ pelvis and ``tweak_spine.002`` under its pivot). The controls are then posed by 
 fixpoint in world space, parents first: each control is moved by the
 rigid change that takes its model bone's evaluated matrix onto the wanted
 one, the rig re-evaluated, and again, until every model bone is within
-``tolerance``. The FK/IK switches (``IK_FK`` custom properties) are set to FK.
+``tolerance`` or as close as Blender's float32 pose matrices can say
+(``_float32_floor``: one round usually gets there, and further rounds only
+shuffle the last bits). The FK/IK switches (``IK_FK`` custom properties) are
+set to FK.
 
 So the animator can switch back to IK, the IK controls are placed at the
 result too (:func:`place_ik`). Each active IK constraint whose target and
@@ -246,10 +249,20 @@ def wanted_matrices(armature_object, model: BodyModel, q: np.ndarray, bones) -> 
     return out
 
 
+def _float32_floor(points) -> float:
+    """The smallest distance (armature units) worth asking of Blender's float32 pose matrices at
+    ``points``: 16 float32 epsilons of their largest coordinate (a difference of two rounded heads, each
+    through a chain of float32 products; measured: a Rigify metarig's fixpoint stalls at 1.2–3.9e-7 m,
+    this floor is 3.8e-6 m there)."""
+    extent = max((float(np.abs(p).max()) for p in points), default=1.0)
+    return 16.0 * float(np.finfo(np.float32).eps) * max(extent, 1.0)
+
+
 def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[str, np.ndarray], *,
                   tolerance: float = 1e-7, max_rounds: int = 8) -> float:
     """Pose the controls so the model bones take their ``wanted`` armature-space matrices (the
-    fixpoint of the module docstring); returns the largest remaining head distance (armature units)."""
+    fixpoint of the module docstring); returns the largest remaining head distance (armature units).
+    It stops once within ``tolerance`` or the float32 floor (``_float32_floor``), whichever is larger."""
     from mathutils import Matrix
 
     bones = armature_object.pose.bones
@@ -262,6 +275,7 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
         levels.setdefault(_depth(armature_object, control), []).append((model_bone, control, False))
     view_layer.update()
     residual = np.inf
+    tolerance = max(tolerance, _float32_floor(w[:3, 3] for w in wanted.values()))
     for _ in range(max_rounds):
         for depth in sorted(levels):
             for model_bone, control, translate_only in levels[depth]:
@@ -294,8 +308,8 @@ def _turn_about(axis_point: np.ndarray, axis: np.ndarray, angle: float) -> np.nd
 def place_ik(view_layer, armature_object, chains, *, tolerance: float = 1e-6, max_rounds: int = 8) -> float:
     """Place each chain's IK control and swivel handle so the IK chain takes the FK pose the model
     bones have now (module docstring); returns the largest remaining distance of the IK chains' end and
-    bend from the FK ones (armature units). The switches stay as they are (the IK side is evaluated
-    whatever the switch).
+    bend from the FK ones (armature units), stopping within ``tolerance`` or the float32 floor
+    (``_float32_floor``). The switches stay as they are (the IK side is evaluated whatever the switch).
 
     The swivel handle starts from its own pose (a pole) or from the FK pose of the bone it stands for
     (a chain root), and only the accumulated turn about the root-to-target axis is applied to it: the
@@ -310,6 +324,7 @@ def place_ik(view_layer, armature_object, chains, *, tolerance: float = 1e-6, ma
     start = {c.swivel: np.array(bones[c.root_model if c.swivel == c.root and c.root_model else c.swivel].matrix,
                                 dtype=float) for c in chains}
     turn = dict.fromkeys(start, 0.0)
+    tolerance = max(tolerance, _float32_floor(w[:3, 3] for w in wanted.values()))
     for _ in range(max_rounds):
         for c in chains:
             actual, current = np.array(bones[c.target].matrix, dtype=float), np.array(bones[c.control].matrix)
