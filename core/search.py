@@ -83,6 +83,7 @@ class Search:
         self.torso_index = np.concatenate([np.arange(model.dof)[model.slices["pelvis"]], self.parts["torso"]])
         self._candidates: list[Candidates | None] = [None] * len(keyframes)
         self._primaries: list[np.ndarray | None] = [None] * len(keyframes)
+        self._carried: dict[tuple, np.ndarray] = {}  # (seed, targets) -> solve_upper: a neighbour's seed carried over
         self._balance: list[np.ndarray | None] = [None] * len(keyframes)
         self._tables: list[tuple | None] = [None] * (len(keyframes) - 1)
         self.rebuilt = 0  # candidate sets built so far (for tests and benchmarks)
@@ -156,8 +157,18 @@ class Search:
         """Seeds of keyframe t's candidates: its own solved seed, then the neighbouring keyframes'
         re-solved for t's targets (so a posture can carry over)."""
         key = self.keyframes[t]
-        return [self._primary(t), *(self.body.solve_upper(self._primary(s), key) for s in (t - 1, t + 1)
+        return [self._primary(t), *(self._carry(self._primary(s), key) for s in (t - 1, t + 1)
                                     if 0 <= s < len(self.keyframes))]
+
+    def _carry(self, seed: np.ndarray, key: Keyframe) -> np.ndarray:
+        """``solve_upper(seed, key)``, remembered by its inputs: after a drag at t the keyframes beside t
+        are rebuilt, and their other neighbour's seed and targets have not changed."""
+        memo = (seed.tobytes(), targets_key(key))
+        if memo not in self._carried:
+            if len(self._carried) > 8 * len(self.keyframes):
+                self._carried.clear()
+            self._carried[memo] = self.body.solve_upper(seed, key)
+        return self._carried[memo]
 
     def _build(self, t: int) -> tuple[Candidates, np.ndarray]:
         key = self.keyframes[t]
