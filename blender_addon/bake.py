@@ -38,8 +38,10 @@ def _original_fcurves(props) -> list:
     return convert.action_fcurves(action, slot)
 
 
-def bake(context, obj, problem: Problem, result: Result) -> object:
+def bake(context, obj, problem: Problem, result: Result, remembered: dict | None = None) -> object:
     """Bake a result into ``<armature>_DataPose`` (rebuilt in place when it exists) and store the summary.
+    ``remembered``: a generated rig's control poses found by earlier bakes of this solver
+    (``controls.control_channels``).
 
     A target the whole body cannot reach is baked at the closest reach: its
     keyframe's ``out_of_reach`` names it with the miss (the panel shows it in
@@ -59,7 +61,8 @@ def bake(context, obj, problem: Problem, result: Result) -> object:
     action = props.result_action or bpy.data.actions.get(name)
     if action is not None and (not action.get(convert.GENERATED_KEY) or action == props.original_action):
         action = None  # never rebuild an action DataPose did not make
-    channels, properties = controls.control_channels(context.view_layer, obj, problem.model, q) or (None, None)
+    channels, properties = (controls.control_channels(context.view_layer, obj, problem.model, q, remembered)
+                            or (None, None))
     action = convert.bake_action(obj, problem.model, q, bake_frames, name=name, interpolation=ipo, action=action,
                                  keep=_original_fcurves(props), channels=channels, properties=properties)
     props.result_action = action

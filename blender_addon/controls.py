@@ -274,9 +274,13 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
     for model_bone, control in controls.pairs:
         levels.setdefault(_depth(armature_object, control), []).append((model_bone, control, False))
     view_layer.update()
-    residual = np.inf
     tolerance = max(tolerance, _float32_floor(w[:3, 3] for w in wanted.values()))
-    for _ in range(max_rounds):
+
+    def remaining() -> float:
+        return max(np.linalg.norm(np.array(bones[m].matrix.translation) - wanted[m][:3, 3]) for m, _ in controls.pairs)
+
+    residual = remaining()  # controls started from this pose's earlier result may need no round
+    for _ in range(max_rounds if residual > tolerance else 0):
         for depth in sorted(levels):
             for model_bone, control, translate_only in levels[depth]:
                 actual = np.array(bones[model_bone].matrix, dtype=float)
@@ -288,8 +292,7 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
                     new = wanted[model_bone] @ np.linalg.inv(actual) @ current
                 bones[control].matrix = Matrix(new.tolist())
             view_layer.update()
-        residual = max(np.linalg.norm(np.array(bones[m].matrix.translation) - wanted[m][:3, 3])
-                       for m, _ in controls.pairs)
+        residual = remaining()
         if residual <= tolerance:
             break
     return float(residual)
@@ -325,6 +328,13 @@ def place_ik(view_layer, armature_object, chains, *, tolerance: float = 1e-6, ma
                                 dtype=float) for c in chains}
     turn = dict.fromkeys(start, 0.0)
     tolerance = max(tolerance, _float32_floor(w[:3, 3] for w in wanted.values()))
+
+    def offset() -> float:
+        return max((max(np.linalg.norm(np.array(bones[c.target].head) - wanted[c.end][:3, 3]),
+                        np.linalg.norm(np.array(bones[c.owner].head) - bend[c.middle])) for c in chains), default=0.0)
+
+    if offset() <= tolerance:  # controls started from this pose's earlier result
+        return offset()
     for _ in range(max_rounds):
         for c in chains:
             actual, current = np.array(bones[c.target].matrix, dtype=float), np.array(bones[c.control].matrix)
@@ -348,9 +358,7 @@ def place_ik(view_layer, armature_object, chains, *, tolerance: float = 1e-6, ma
         if largest <= tolerance:
             break
     view_layer.update()
-    return float(max((max(np.linalg.norm(np.array(bones[c.target].head) - wanted[c.end][:3, 3]),
-                          np.linalg.norm(np.array(bones[c.owner].head) - bend[c.middle])) for c in chains),
-                     default=0.0))
+    return float(offset())
 
 
 # --- what the rig does ---------------------------------------------------------------------------
@@ -410,14 +418,18 @@ def constraint_cause(armature_object, bone: str) -> str:
     return ", ".join(found) if found else "no constraints (drivers or the bone's own animation)"
 
 
-def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarray):
+def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarray, remembered: dict | None = None):
     """For a generated rig: ``(channels, properties)`` to key (``convert.bake_action``) so the controls
     pose the model bones as ``q`` (N, D) does, the switches on FK; None for a plain rig.
 
     The armature's action is set aside while the controls are posed, and every pose bone's
-    basis is put back afterwards (the baked action then drives the controls).
+    basis is put back afterwards (the baked action then drives the controls). ``remembered`` (pose
+    bytes -> the controls' bases found for it, filled in here): a pose met before starts from what
+    was found then, and the fixpoints check it on the rig before any round (a drag re-poses only
+    the keyframes it changed; a rig edited since just takes the rounds it needs).
     """
     import bpy
+    from mathutils import Matrix
 
     armature_object.update_tag()  # a custom property set from Python (a switch) tags nothing
     view_layer.update()  # the IK chains as the rig's switches and drivers have them now
@@ -443,12 +455,20 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
         at_rest = rest_controls(view_layer.depsgraph, armature_object, controls)
         for c in [*keyed, *at_rest]:
             bones[c].matrix_basis.identity()
+        remembered = {} if remembered is None else remembered
         for i, pose in enumerate(q):
+            known = remembered.get(pose.tobytes())
+            if known is not None:
+                for c in keyed:
+                    bones[c].matrix_basis = Matrix(known[c].tolist())
             pose_controls(view_layer, armature_object, controls, wanted_matrices(armature_object, model, pose,
                                                                                  model_bones))
             place_ik(view_layer, armature_object, controls.ik)
             for c in keyed:
                 basis[c][i] = np.array(bones[c].matrix_basis, dtype=float)
+            if len(remembered) > 4 * len(q):
+                remembered.clear()
+            remembered[pose.tobytes()] = {c: basis[c][i] for c in keyed}
     finally:
         for name, m in saved.items():
             bones[name].matrix_basis = m

@@ -14,7 +14,7 @@ the very object it was made for (``session_uid``: not after a file load).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -36,6 +36,7 @@ class CacheEntry:
     problem: Problem
     result: Result  # the last result baked
     session_uid: int  # the object's (Blender gives new ones on file load)
+    controls: dict = field(default_factory=dict)  # a generated rig's control poses by pose (bake.bake)
 
 
 #: armature object name -> CacheEntry (the live solver state)
@@ -63,14 +64,16 @@ def generate(context, obj, *, report=no_report, progress=None) -> Result:
 
 
 def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result: Result, start: float,
-                    report, status) -> None:
+                    report, status, remembered: dict | None = None) -> None:
     """The end of a (re)generate: bake, measure the rig, reset the alternatives shown, cache the
-    solver, and store and report the time (``status(ms)`` -> the status text)."""
-    bake(context, obj, problem, result)
+    solver, and store and report the time (``status(ms)`` -> the status text). ``remembered``: the
+    control poses of the solver's earlier bakes (a regenerate's)."""
+    remembered = {} if remembered is None else remembered
+    bake(context, obj, problem, result, remembered)
     measured = _measure(context, obj, problem, result, report)
     for k in obj.datapose.keyframes:
         k.candidate, k.candidate_count = 0, 0
-    CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem, result, obj.session_uid)
+    CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem, result, obj.session_uid, remembered)
     ms = (time.perf_counter() - start) * 1000
     obj.datapose.last_time_ms = ms
     obj.datapose.status, obj.datapose.stale = status(ms) + _reach_note(result), False
@@ -143,7 +146,7 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
         raise DataPoseError(str(e)) from None
     problem.keyframes = generator.keyframes
     _bake_and_cache(context, obj, problem, generator, result, start, report,
-                    lambda ms: f"regenerated {len(moved)} moved target(s) in {ms:.1f} ms")
+                    lambda ms: f"regenerated {len(moved)} moved target(s) in {ms:.1f} ms", entry.controls)
     print(f"DataPose: {obj.name}: {obj.datapose.status}")
     return result
 
@@ -194,7 +197,7 @@ def choose_candidate(context, obj, *, step: int = 1, report=no_report) -> int:
     keys = obj.datapose.keyframes
     index = (keys[t].candidate + step) % count
     result = generator.alternative(t, index, obj.datapose.k_best)  # refined and interpolated
-    bake(context, obj, entry.problem, result)
+    bake(context, obj, entry.problem, result, entry.controls)
     _measure(context, obj, entry.problem, result, report)
     for i, k in enumerate(keys):
         k.candidate, k.candidate_count = (index, count) if i == t else (0, 0)
