@@ -23,7 +23,6 @@ import cProfile
 import json
 import pstats
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -32,7 +31,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
-from soak_drags import EFFECTORS, _package, build, prepare
+from soak_drags import EFFECTORS, blender_session, build, prepare
 
 DRAG_M = 0.05
 BEGIN, END = "<!-- blender-bench:begin -->", "<!-- blender-bench:end -->"
@@ -74,14 +73,7 @@ def main() -> None:
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--json", action="store_true", help="print the times as one JSON line last")
     args = parser.parse_args()
-    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="datapose_bench_"))
-    sys.path.insert(0, str(REPO))
-    import bpy
-
-    datapose = _package("datapose", REPO)
-    _package("tests", REPO / "tests")
-    datapose.register()
-    try:
+    with blender_session("datapose_bench_") as bpy:
         ob = build(bpy, args.rig)
         operators = sys.modules["datapose.blender_addon.operators"]
         prepare(bpy, operators, ob, args.data)
@@ -91,8 +83,6 @@ def main() -> None:
         profiler.enable()
         profiled = sum(drags(bpy, ob, args.drags, operators))
         profiler.disable()
-    finally:
-        datapose.unregister()
     stats = pstats.Stats(profiler)
     split = {}
     for stage, (path, function) in STAGES.items():

@@ -37,6 +37,7 @@ is kept; the file is made with a ``# Reliability`` heading if missing).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import os
 import sys
@@ -94,6 +95,23 @@ class Counts:
         return (f"{self.drags} drags: {self.exceptions} exceptions, {self.false_refusals} false refusals, "
                 f"{self.within_1mm}/{self.successes} within 1 mm, {self.equal_fresh}/{self.successes} equal to "
                 f"fresh (worst {self.worst_fresh_mm:.4f} mm)")
+
+
+@contextlib.contextmanager
+def blender_session(prefix: str):
+    """Real bpy with DataPose registered (the checkout as package ``datapose``), in a throw-away user
+    resources folder; yields ``bpy``."""
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix=prefix))
+    sys.path.insert(0, str(REPO))
+    import bpy
+
+    datapose = _package("datapose", REPO)
+    _package("tests", REPO / "tests")
+    datapose.register()
+    try:
+        yield bpy
+    finally:
+        datapose.unregister()
 
 
 def build(bpy, kind: str):
@@ -262,21 +280,12 @@ def main() -> None:
     parser.add_argument("--minutes", type=float, default=None, help="stop each rig's drags after this long")
     parser.add_argument("--no-write", action="store_true", help="print the table only")
     args = parser.parse_args()
-    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="datapose_soak_"))
-    sys.path.insert(0, str(REPO))
-    import bpy
-
-    datapose = _package("datapose", REPO)
-    _package("tests", REPO / "tests")
-    datapose.register()
-    try:
+    with blender_session("datapose_soak_") as bpy:
         results = {}
         for kind in args.rigs:
             results[kind] = soak(bpy, build(bpy, kind), args.drags, args.seed, args.data, kind, args.minutes)
             for note in results[kind].notes[:20]:
                 print(note)
-    finally:
-        datapose.unregister()
     if args.no_write:
         print(table([row(k, c) for k, c in results.items()], args.seed))
     else:
