@@ -159,6 +159,24 @@ def test_unreachable_target_is_reported_with_the_closest_reach(dev, unreachable)
     assert max(e for k in others for e in k["effector_error_mm"].values()) < 1.0
 
 
+def test_closest_reach_is_reproducible_bit_for_bit(dev, unreachable):
+    """The closest-reach polish has flat valleys (measured: starts 1e-15 apart ended up to 130 mm apart),
+    so it starts from the searched pose on a 1e-9 grid (``refine.canonical``): the rounding noise of a
+    regenerate's search (~1e-15) then polishes to the same pose, and so do two fresh generates."""
+    char, t = dev["char"], unreachable["t"]
+    keys = with_target(dev["keys"](), t, "right_hand", unreachable["far"])
+    gen = Generator(char, keys, dev["qref"], options())
+    again = gen.run()
+    np.testing.assert_array_equal(again.keyframe_q, unreachable["result"].keyframe_q)
+    q = gen.solution.q[t]
+    noise = np.random.default_rng(0).normal(size=q.shape) * 1e-15 * np.maximum(np.abs(q), 1e-3)
+    gen._refined.clear()
+    first = gen._refine(t, q)
+    gen._refined.clear()
+    np.testing.assert_array_equal(gen._refine(t, q + noise).q, first.q)
+    assert first.out_of_reach  # the case this is about
+
+
 def test_unreachable_target_leaves_the_others_met(unreachable):
     t, result = unreachable["t"], unreachable["result"]
     errors = result.report["keyframes"][t]["effector_error_mm"]
