@@ -34,7 +34,9 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"  # one core, before numpy is imported
 
 import argparse
+import cProfile
 import json
+import pstats
 import subprocess
 import sys
 import tempfile
@@ -64,6 +66,17 @@ DEV_REFERENCE_FRAMES = [0, 12, 24, 40, 56, 72, 90]
 MOVE_M = 0.05
 LONG_CHARACTER = "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh"
 LONG_REFERENCE = "cmu_001_08_playground_climb_sit_dangle_lower_to_ground_ccbase_60fps.bvh"
+#: a regenerate's stages: (file, function) whose cumulative time is the stage's
+REGENERATE_STAGES = {
+    "limb IK (hierarchy.solve_limb)": ("core/hierarchy.py", "solve_limb"),
+    "seeds (hierarchy.solve_upper)": ("core/hierarchy.py", "solve_upper"),
+    "upper sampling (hierarchy.upper_candidates)": ("core/hierarchy.py", "upper_candidates"),
+    "balance of the candidates (search._balance_cost)": ("core/search.py", "_balance_cost"),
+    "limb-pair tables (search._limb_pair)": ("core/search.py", "_limb_pair"),
+    "k-best completions (search._through)": ("core/search.py", "_through"),
+    "polish (pipeline._refine)": ("core/pipeline.py", "_refine"),
+    "interpolation (interpolate_keyframes)": ("core/interpolate.py", "interpolate_keyframes"),
+}
 
 
 def options() -> Options:
@@ -182,6 +195,17 @@ def main() -> None:
             moves.append(seconds)
             rebuilt.append(gen.search.rebuilt - before)
         goals[f"regenerate {label}"] = (np.median(moves), max(moves))
+        if label == "7":  # where a regenerate's time goes: the same 20 drags again, profiled
+            profiler = cProfile.Profile()
+            profiler.enable()
+            for t in np.arange(20) % len(keys):
+                old = gen.keyframes[t].targets["right_hand"].position
+                gen.move_target(int(t), "right_hand", old - np.array([0.0, 0.0, MOVE_M / METRES_PER_UNIT]))
+            profiler.disable()
+            stats = pstats.Stats(profiler).stats
+            total = sum(v[3] for k, v in stats.items() if k[2] == "move_targets")
+            goals["split"] = {stage: sum(v[3] for k, v in stats.items() if k[0].endswith(f) and k[2] == fn) / total
+                              for stage, (f, fn) in REGENERATE_STAGES.items()}
         lines.append(f"| regenerate after moving one target | {label} keyframes, right wrist +5 cm, 20 drags over "
                      f"every keyframe | median {np.median(moves) * 1000:.1f} ms, max {max(moves) * 1000:.1f} | "
                      f"candidate sets rebuilt per move: {sorted(set(rebuilt))}; max effector error after the "
@@ -228,6 +252,7 @@ def main() -> None:
         return f"| {name} | {value} | {goal} | {'met' if met else 'not met'} |"
 
     reg, reg40 = goals["regenerate 7"], goals["regenerate 40"]
+    split = "; ".join(f"{k} {v * 100:.0f} %" for k, v in goals["split"].items())
     goal_lines = [
         "| benchmark | measured | goal | |", "|---|---|---|---|",
         row("generate, 7 keyframes", f"{goals['dev']:.3f} s", "≤ 0.12 s", goals["dev"] <= 0.12),
@@ -254,6 +279,9 @@ def main() -> None:
                       f"{vars(Settings())}; development pair 115_10 / 115_02; {os.cpu_count()} CPUs visible, "
                       "other processes may share them (times are wall clock). "
                       f"Code: {code_version()}."), "", "## Issue 10's goals", "", *goal_lines, "",
+                      ("Where a core regenerate's time goes (the 7-keyframe drags again under cProfile, shares of "
+                       f"`move_targets`; the profiler inflates Python-heavy parts): {split}. The Blender split is "
+                       "in its row (solve = the core's `move_targets`)."), "",
                       "## All benchmarks", "", *lines, ""])
     (args.out / "bench.md").write_text(text, encoding="utf-8")
     print(text)
