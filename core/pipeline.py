@@ -158,16 +158,36 @@ class Generator:
         frames = [k.frame for k in self.keyframes]
         frames_q = interpolate_keyframes(frames, keyframe_q, self.model)
         self.timings["interpolate"] = time.perf_counter() - start
-        return Result(keyframe_q, frames_q, *self._report(solution, keyframe_q, refined))
+        self._finished = (solution, refined)
+        return Result(keyframe_q, frames_q, *self._report(solution, keyframe_q, refined, self.keyframes))
 
-    def _refine(self, t: int, q: np.ndarray):
+    def preview(self, moves) -> Result:
+        """A quick pose for targets being dragged (live mode): the last result with each moved
+        keyframe's pose polished onto its new targets (``refine``, from that pose), interpolated and
+        reported. Nothing is re-learnt and the generator keeps its targets: ``move_targets`` on the same
+        moves then gives the result a fresh generate would. ``moves`` as in ``move_targets``; call after
+        ``run``."""
+        if not hasattr(self, "_finished"):
+            raise ValueError("preview needs a result first (run)")
+        solution, refined = self._finished
+        keyframes, refined, edits = list(self.keyframes), list(refined), self._edits(moves)
+        for t, effector, target in edits:
+            keyframes[t] = replace(keyframes[t], targets={**keyframes[t].targets, effector: target})
+        for t in sorted({t for t, _, _ in edits}):
+            refined[t] = self._refine(t, refined[t].q, keyframes[t])
+        keyframe_q = np.stack([r.q for r in refined])
+        frames_q = interpolate_keyframes([k.frame for k in keyframes], keyframe_q, self.model)
+        return Result(keyframe_q, frames_q, *self._report(solution, keyframe_q, refined, keyframes))
+
+    def _refine(self, t: int, q: np.ndarray, keyframe: Keyframe | None = None):
         """Refine keyframe ``t``'s pose, reusing earlier results for the same pose and targets
         (re-learning often brings a keyframe back to a posture it had before). It starts from
         ``refine.canonical(q)``, so the same searched pose gives the same result bit for bit."""
         q = canonical(q, self.options.refine)
-        key = (t, q.tobytes(), targets_key(self.keyframes[t]))
+        keyframe = self.keyframes[t] if keyframe is None else keyframe
+        key = (t, q.tobytes(), targets_key(keyframe))
         if key not in self._refined:
-            keyframe, load, m, o = self.keyframes[t], self.search.settings.load, self.model, self.options
+            load, m, o = self.search.settings.load, self.model, self.options
             fk = m.forward(q[None], full=False)
             support = tuple(supporting_feet(m, keyframe))
             min_margin = o.min_margin * m.leg_length
@@ -194,15 +214,7 @@ class Generator:
         frame changes; the result equals a Generator built from scratch on
         the edited targets.
         """
-        T = len(self.keyframes)
-        edits = []
-        for t, effector, position, direction in moves:  # every move is checked before any is applied
-            if effector not in EFFECTORS:
-                raise ValueError(f"unknown effector {effector!r} (expected one of {', '.join(EFFECTORS)})")
-            if not -T <= t < T:
-                raise ValueError(f"keyframe index {t} out of range (there are {T} keyframes)")
-            edits.append((t % T, effector, Target(np.asarray(position, float),
-                                                  None if direction is None else np.asarray(direction, float))))
+        edits = self._edits(moves)
         for t, effector, target in edits:
             self.keyframes[t] = replace(self.keyframes[t], targets={**self.keyframes[t].targets, effector: target})
         # the search compares every keyframe's targets with its own, so an edit never goes unseen
@@ -213,12 +225,25 @@ class Generator:
                                moved={t for t, _, _ in edits})
         return self.run()
 
-    def _report(self, solution, keyframe_q, refined) -> tuple[dict, list[str]]:
+    def _edits(self, moves) -> list[tuple[int, str, Target]]:
+        """``[(t, effector, Target), ...]`` of ``moves`` (see ``move_targets``), every one checked first."""
+        T = len(self.keyframes)
+        edits = []
+        for t, effector, position, direction in moves:
+            if effector not in EFFECTORS:
+                raise ValueError(f"unknown effector {effector!r} (expected one of {', '.join(EFFECTORS)})")
+            if not -T <= t < T:
+                raise ValueError(f"keyframe index {t} out of range (there are {T} keyframes)")
+            edits.append((t % T, effector, Target(np.asarray(position, float),
+                                                  None if direction is None else np.asarray(direction, float))))
+        return edits
+
+    def _report(self, solution, keyframe_q, refined, keyframes) -> tuple[dict, list[str]]:
         m, unit = self.model, self.options.metres_per_unit
         rot, pos = m.forward(keyframe_q, full=False)
         com = balance.centre_of_mass(m, pos, rot, load=self.search.settings.load)
         warnings, entries = [], []
-        for t, key in enumerate(self.keyframes):
+        for t, key in enumerate(keyframes):
             fk = (rot[t:t + 1], pos[t:t + 1])
             margin = float(support_margins(m, keyframe_q[t][None], key, self.search.settings.load, fk)[0])
             for name, err in refined[t].out_of_reach.items():

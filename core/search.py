@@ -384,9 +384,26 @@ def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, loa
         return np.full(len(poses), np.inf)
     rot, pos = model.forward(poses, full=False) if fk is None else fk
     points = balance.foot_contact_points(model, pos[:1], rot[:1])[0]
-    chosen = [points[0 if f == "left_foot" else 1] for f in feet]
-    polygon = balance.support_polygon(chosen, None, np.inf, buffer=balance.default_buffer(model))
+    chosen = np.stack([points[0 if f == "left_foot" else 1] for f in feet])
+    polygon = _support_polygon(chosen, balance.default_buffer(model))
     return np.atleast_1d(balance.support_margin(balance.centre_of_mass(model, pos, rot, load=load), polygon))
+
+
+_POLYGONS: dict[bytes, np.ndarray] = {}
+
+
+def _support_polygon(points: np.ndarray, buffer: float) -> np.ndarray:
+    """``balance.support_polygon`` of the supporting feet's contact points (F, P, 3), remembered by
+    its inputs: the polish evaluates its residuals and then their Jacobian at the same pose, so every
+    hull (qhull, about 1 ms for these few points) would be computed twice."""
+    key = points.tobytes() + np.float64(buffer).tobytes()
+    if key not in _POLYGONS:
+        if len(_POLYGONS) > 256:
+            _POLYGONS.clear()
+        polygon = balance.support_polygon(points, None, np.inf, buffer=buffer)
+        polygon.flags.writeable = False
+        _POLYGONS[key] = polygon
+    return _POLYGONS[key]
 
 
 def balance_terms(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, scale: float,

@@ -135,3 +135,25 @@ def test_ties_go_to_the_first_whatever_the_rounding():
     for jitter in (0.0, noise, -noise):
         path, _ = value_iteration([nodes[0] + [0.0, jitter, 0.0], nodes[1]], edges)
         assert path.tolist() == [0, 0]
+
+
+def test_preview_meets_the_dragged_target_and_changes_nothing_else(dev):
+    """``Generator.preview`` (live mode, during a drag): the moved keyframe polished onto its new
+    target within 1 mm, every other keyframe as it was, the generator's own targets unchanged, so the
+    ``move_targets`` that follows is still the fresh generate."""
+    gen = Generator(dev.char, dev.keys(), dev.qref, options())
+    before = gen.run()
+    t = 3
+    target = gen.keyframes[t].targets["right_hand"].position + np.array([0.05, 0.08, -0.03]) / UNIT
+    shown = gen.preview([(t, "right_hand", target, None)])
+    _, pos = dev.char.forward(shown.keyframe_q[[t]])
+    assert np.linalg.norm(pos[0, dev.char.joint["right_hand"]] - target) * UNIT < 1e-3
+    assert shown.report["keyframes"][t]["effector_error_mm"]["right_hand"] < 1.0
+    others = [s for s in range(len(gen.keyframes)) if s != t]
+    np.testing.assert_array_equal(shown.keyframe_q[others], before.keyframe_q[others])
+    assert not np.array_equal(gen.keyframes[t].targets["right_hand"].position, target)
+    moved = gen.move_targets([(t, "right_hand", target, None)])
+    scratch = Generator(dev.char, [replace(k) for k in gen.keyframes], dev.qref, options()).run()
+    assert joint_distance_mm(dev.char, moved.keyframe_q, scratch.keyframe_q) <= TOLERANCE_MM
+    with pytest.raises(ValueError, match="unknown effector"):
+        gen.preview([(t, "nose", target, None)])
