@@ -38,10 +38,11 @@ def _original_fcurves(props) -> list:
     return convert.action_fcurves(action, slot)
 
 
-def bake(context, obj, problem: Problem, result: Result, remembered: dict | None = None) -> object:
-    """Bake a result into ``<armature>_DataPose`` (rebuilt in place when it exists) and store the summary.
-    ``remembered``: a generated rig's control poses found by earlier bakes of this solver
-    (``controls.control_channels``).
+def bake(context, obj, problem: Problem, result: Result, remembered: dict | None = None, *,
+         summarise: bool = True) -> object:
+    """Bake a result into ``<armature>_DataPose`` (rebuilt in place when it exists) and store the summary
+    (``summarise``; a live preview leaves the last measured one). ``remembered``: a generated rig's
+    control poses found by earlier bakes of this solver (``controls.control_channels``).
 
     A target the whole body cannot reach is baked at the closest reach: its
     keyframe's ``out_of_reach`` names it with the miss (the panel shows it in
@@ -66,6 +67,8 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
     action = convert.bake_action(obj, problem.model, q, bake_frames, name=name, interpolation=ipo, action=action,
                                  keep=_original_fcurves(props), channels=channels, properties=properties)
     props.result_action = action
+    if not summarise:
+        return action
     entries = result.report["keyframes"]
     for k, entry in zip(props.keyframes, entries, strict=True):
         k.error_mm = max(entry["effector_error_mm"].values(), default=0.0)

@@ -2,9 +2,12 @@
 
 Contract: a ``depsgraph_update_post`` handler notices transform updates of
 any armature's target empties (when that armature's ``datapose.live`` is
-on) and schedules a debounced ``solver.regenerate`` with ``bpy.app.timers``
-(``LIVE_DELAY``); each change gets an undo step. Errors go to the
-armature's status line and to ``operators.REPORTS``, never to a traceback.
+on). It schedules, with ``bpy.app.timers``, a preview at once
+(``solver.preview``: the dragged keyframe polished onto the moved target
+and baked, nothing re-learnt, no undo step) and a debounced
+``solver.regenerate`` (``LIVE_DELAY`` after the last move: the full
+re-learn, one undo step). Errors go to the armature's status line and to
+``operators.REPORTS``, never to a traceback.
 
 Loading a .blend (``load_post``) drops every cache of the old file: the
 solvers, the body models and references (``problem.clear_caches``) and the
@@ -28,6 +31,7 @@ from .problem import DataPoseError
 #: about 16 ms apart) makes one solve when the mouse pauses, not one per update
 LIVE_DELAY = 0.03
 _pending: set[str] = set()
+_previews: set[str] = set()
 _busy = False
 
 
@@ -35,6 +39,27 @@ def _live_armatures(scene):
     for obj in scene.objects:
         if obj.type == 'ARMATURE' and obj.datapose.live:
             yield obj
+
+
+def _preview_timer():
+    """Preview every armature whose targets are being dragged (runs once, at the next event loop turn)."""
+    global _busy
+    context = bpy.context
+    names = sorted(_previews)
+    _previews.clear()
+    _busy = True
+    try:
+        for name in names:
+            obj = context.scene.objects.get(name)
+            if obj is None or not obj.datapose.live:
+                continue
+            try:
+                solver.preview(context, obj)
+            except (DataPoseError, MappingError) as e:
+                REPORTS.append(('ERROR', str(e)))
+                obj.datapose.mark_failed(str(e))
+    finally:
+        _busy = False
 
 
 def _live_timer():
@@ -72,7 +97,10 @@ def _undo_push(message: str) -> None:
 
 
 def schedule_live(name: str, delay: float = LIVE_DELAY) -> None:
-    """(Re)start the debounce timer for armature ``name``."""
+    """A preview of armature ``name`` at once, and (re)start its debounce timer."""
+    _previews.add(name)
+    if not bpy.app.timers.is_registered(_preview_timer):
+        bpy.app.timers.register(_preview_timer, first_interval=0.0)
     _pending.add(name)
     if bpy.app.timers.is_registered(_live_timer):
         bpy.app.timers.unregister(_live_timer)
@@ -93,9 +121,11 @@ def on_depsgraph_update(scene, depsgraph):
 
 
 def _cancel_pending() -> None:
-    if bpy.app.timers.is_registered(_live_timer):
-        bpy.app.timers.unregister(_live_timer)
+    for timer in (_live_timer, _preview_timer):
+        if bpy.app.timers.is_registered(timer):
+            bpy.app.timers.unregister(timer)
     _pending.clear()
+    _previews.clear()
 
 
 @bpy.app.handlers.persistent

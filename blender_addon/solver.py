@@ -37,6 +37,7 @@ class CacheEntry:
     result: Result  # the last result baked
     session_uid: int  # the object's (Blender gives new ones on file load)
     controls: dict = field(default_factory=dict)  # a generated rig's control poses by pose (bake.bake)
+    previewed: tuple = ()  # the moves the last live preview baked (``preview``)
 
 
 #: armature object name -> CacheEntry (the live solver state)
@@ -148,6 +149,33 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
     _bake_and_cache(context, obj, problem, generator, result, start, report,
                     lambda ms: f"regenerated {len(moved)} moved target(s) in {ms:.1f} ms", entry.controls)
     print(f"DataPose: {obj.name}: {obj.datapose.status}")
+    return result
+
+
+def preview(context, obj, *, tolerance: float = 1e-6) -> Result | None:
+    """Live mode while a target is dragged: the cached solver's last result with each moved keyframe
+    polished onto its moved targets (``Generator.preview``: nothing re-learnt), baked. The solver keeps
+    its targets, so the regenerate that follows the drag re-learns and equals a fresh generate; the
+    panel's measured summary is left as it was. None without a cached solver (a full generate must
+    come first) or when the targets are the ones shown already."""
+    start = time.perf_counter()
+    problem = _read_keyed(context, obj)
+    entry = _valid_entry(obj, problem)
+    if entry is None or not _moved_targets(entry, problem, tolerance):
+        return None
+    moves = _moved_targets(entry, problem, 0.0)
+    shown = tuple((t, e, np.asarray(at).tobytes(), None if d is None else np.asarray(d).tobytes())
+                  for t, e, at, d in moves)
+    if shown == entry.previewed:
+        return None
+    try:
+        result = entry.generator.preview(moves)
+    except ValueError as e:
+        raise DataPoseError(str(e)) from None
+    bake(context, obj, problem, result, entry.controls, summarise=False)
+    entry.previewed = shown
+    ms = (time.perf_counter() - start) * 1000
+    obj.datapose.status, obj.datapose.stale = f"preview in {ms:.0f} ms (re-learning when the drag pauses)", True
     return result
 
 

@@ -265,9 +265,10 @@ def main() -> None:
             f"{blender['rig']}", f"{blender['median_ms']:.0f} ms (max {blender['max_ms']:.0f}; "
             + ", ".join(f"{k} {v * 100:.0f} %" for k, v in blender["split"].items()) + ")", "≤ 33 ms",
             blender["median_ms"] <= 33),
-        row("live mode: drag → baked pose visible", f"{live_delay * 1000:.0f} ms debounce + "
-            f"{blender['median_ms']:.0f} ms = {live_delay * 1000 + blender['median_ms']:.0f} ms", "≤ 50 ms",
-            live_delay * 1000 + blender["median_ms"] <= 50),
+        row("live mode: drag → baked pose visible (the preview, at once; the re-learn follows "
+            f"{live_delay * 1000:.0f} ms after the drag pauses)", f"{blender['preview_median_ms']:.0f} ms median "
+            f"(max {blender['preview_max_ms']:.0f}), re-learnt pose {live_delay * 1000 + blender['median_ms']:.0f} ms "
+            "after the pause", "≤ 50 ms", blender["preview_median_ms"] <= 50),
         row("`python -m core generate` process, 7 keyframes", f"{goals['process']:.2f} s (`import core.cli` "
             f"alone {goals['imports']:.2f} s)", "≤ 0.6 s", goals["process"] <= 0.6),
         row("generate / FK floor (all its poses in one batch)", f"{goals['dev'] / floor:.1f} × ({poses} poses in "

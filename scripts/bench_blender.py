@@ -41,8 +41,11 @@ STAGES = {"solve (core)": ("core/pipeline.py", "move_targets"), "bake": ("blende
           "read targets": ("blender_addon/solver.py", "_read_keyed")}
 
 
-def drags(bpy, ob, n: int, operators) -> list[float]:
-    """``n`` drags at the keyframes in turn; the operator's wall-clock seconds per drag."""
+def drags(bpy, ob, n: int, operators, preview: bool = False) -> list[float]:
+    """``n`` drags at the keyframes in turn; the operator's wall-clock seconds per drag. ``preview``:
+    the seconds from the move to live mode's preview baked (the depsgraph update that notices it, then
+    ``solver.preview``) instead, each followed by the (untimed) regenerate a pause brings."""
+    solver = sys.modules["datapose.blender_addon.solver"]
     scene, props = bpy.context.scene, ob.datapose
     units = scene.unit_settings.scale_length
     frames = [k.frame for k in props.keyframes]
@@ -52,6 +55,15 @@ def drags(bpy, ob, n: int, operators) -> list[float]:
         scene.frame_set(f)
         empty = getattr(props, e)
         sign = 1.0 if (i // (len(frames) * len(EFFECTORS))) % 2 == 0 else -1.0
+        if preview:
+            start = time.perf_counter()
+            empty.location = np.array(empty.matrix_world.translation) + [0.0, sign * DRAG_M / units, 0.0]
+            bpy.context.view_layer.update()
+            if solver.preview(bpy.context, ob) is None:
+                raise SystemExit(f"drag {i}: no preview")
+            times.append(time.perf_counter() - start)
+            bpy.ops.datapose.regenerate()
+            continue
         empty.location = np.array(empty.matrix_world.translation) + [0.0, sign * DRAG_M / units, 0.0]
         bpy.context.view_layer.update()
         operators.REPORTS.clear()
@@ -79,6 +91,7 @@ def main() -> None:
         prepare(bpy, operators, ob, args.data)
         drags(bpy, ob, 2, operators)  # warm-up
         times = drags(bpy, ob, args.drags, operators)
+        previews = drags(bpy, ob, args.drags, operators, preview=True)
         profiler = cProfile.Profile()  # a second, profiled pass for the split by stage
         profiler.enable()
         profiled = sum(drags(bpy, ob, args.drags, operators))
@@ -87,16 +100,20 @@ def main() -> None:
     split = {}
     for stage, (path, function) in STAGES.items():
         split[stage] = sum(v[3] for k, v in stats.stats.items() if k[0].endswith(path) and k[2] == function)
-    ms = np.array(times) * 1000
+    ms, preview_ms = np.array(times) * 1000, np.array(previews) * 1000
     line = (f"| regenerate in Blender (operator call, bake and measurement included) | {args.rig}, "
             f"{args.drags} drags of {DRAG_M * 100:.0f} cm, every keyframe in turn | median {np.median(ms):.1f} ms, "
             f"max {ms.max():.1f} ms | profiled share: "
-            + ", ".join(f"{s} {v / profiled * 100:.0f} %" for s, v in split.items()) + " |")
+            + ", ".join(f"{s} {v / profiled * 100:.0f} %" for s, v in split.items()) + " |\n"
+            f"| live preview (move → depsgraph update → `solver.preview` baked) | {args.rig}, the same drags | "
+            f"median {np.median(preview_ms):.1f} ms, max {preview_ms.max():.1f} ms | the dragged keyframe "
+            "polished onto its target, nothing re-learnt; the regenerate follows when the drag pauses |")
     print(line)
     if args.profile:
         stats.sort_stats("cumulative").print_stats(30)
     if args.json:
         print(json.dumps({"median_ms": float(np.median(ms)), "max_ms": float(ms.max()), "drags": args.drags,
+                          "preview_median_ms": float(np.median(preview_ms)), "preview_max_ms": float(preview_ms.max()),
                           "rig": args.rig, "split": {k: v / profiled for k, v in split.items()}}))
     if not args.no_write and args.out.exists():
         text = args.out.read_text(encoding="utf-8")

@@ -297,6 +297,34 @@ def test_live_regenerates_after_an_empty_moves(bpy, addon, generated):
     assert max(effector_misses_mm(bpy, ob).values()) < 1.0
 
 
+def test_live_previews_a_drag_then_regenerates(bpy, addon, generated):
+    """While an empty is dragged live mode bakes a preview at once (the moved keyframe polished onto the
+    target, nothing re-learnt, the panel's measured errors kept); the debounced regenerate re-learns."""
+    ob, _, _, _ = generated
+    live = sys.modules["datapose.blender_addon.live"]
+    solver = sys.modules["datapose.blender_addon.solver"]
+    ob.datapose.live = True
+    shown_errors = [k.error_mm for k in ob.datapose.keyframes]
+    learnt = [dict(k.targets) for k in solver.CACHE[ob.name].generator.keyframes]
+    bpy.context.scene.frame_set(30)
+    ob.datapose.left_hand.location.x -= 0.03
+    bpy.context.view_layer.update()  # fires depsgraph_update_post
+    assert bpy.app.timers.is_registered(live._preview_timer) and live._previews == {"metarig"}
+    live._preview_timer()  # background mode has no event loop to run timers: call it
+    assert ob.datapose.status.startswith("preview in ") and ob.datapose.stale
+    assert max(effector_misses_mm(bpy, ob).values()) < 1.0  # the preview meets the moved target
+    assert [k.error_mm for k in ob.datapose.keyframes] == shown_errors
+    entry = solver.CACHE[ob.name]
+    assert all(k.targets[e] is learnt[t][e] for t, k in enumerate(entry.generator.keyframes) for e in k.targets)
+    action = ob.animation_data.action
+    assert solver.preview(bpy.context, ob) is None  # the same targets again: nothing to bake
+    assert ob.animation_data.action == action
+    addon.REPORTS.clear()
+    live._live_timer()
+    assert any("regenerated 1 moved target" in m for _, m in addon.REPORTS), addon.REPORTS
+    assert max(effector_misses_mm(bpy, ob).values()) < 1.0 and not ob.datapose.stale
+
+
 def test_panel_and_operators_are_registered(bpy, addon):
     assert bpy.types.DATAPOSE_PT_main.bl_category == "DataPose"
     assert bpy.types.DATAPOSE_PT_main.bl_space_type == 'VIEW_3D'
