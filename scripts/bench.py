@@ -249,7 +249,7 @@ def main() -> None:
     poses, calls, floor = goals["fk"]
 
     def row(name, value, goal, met):
-        return f"| {name} | {value} | {goal} | {'met' if met else 'not met'} |"
+        return f"| {name} | {value} | {goal} | {'' if met is None else 'met' if met else 'not met'} |"
 
     reg, reg40 = goals["regenerate 7"], goals["regenerate 40"]
     split = "; ".join(f"{k} {v * 100:.0f} %" for k, v in goals["split"].items())
@@ -260,7 +260,7 @@ def main() -> None:
             "≤ 6 ×", goals[40] <= 6 * goals["dev"]),
         row("regenerate after one drag, core, median / max of 20 drags at every keyframe (7 keyframes)",
             f"{reg[0] * 1000:.0f} / {reg[1] * 1000:.0f} ms", "≤ 16 / 33 ms", reg[0] <= 0.016 and reg[1] <= 0.033),
-        row("the same, 40 keyframes", f"{reg40[0] * 1000:.0f} / {reg40[1] * 1000:.0f} ms", "(no goal)", True),
+        row("the same, 40 keyframes", f"{reg40[0] * 1000:.0f} / {reg40[1] * 1000:.0f} ms", "(no goal)", None),
         row(f"regenerate in Blender (operator call, bake included), median of {blender['drags']} drags, "
             f"{blender['rig']}", f"{blender['median_ms']:.0f} ms (max {blender['max_ms']:.0f}; "
             + ", ".join(f"{k} {v * 100:.0f} %" for k, v in blender["split"].items()) + ")", "≤ 33 ms",
