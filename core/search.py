@@ -266,8 +266,17 @@ class Search:
             # the upper chain scores limbs optimistically (best swivel pair per transition); the best
             # sequences through each keyframe's top postures, with exact limb chains, may do better
             tie = self.settings.tie_tolerance * max(1.0, abs(best.value))
+            # a completion scores at most its upper chain's value (exact limb chains <= the best swivel
+            # pair per transition), so one whose chain value cannot beat the best is never completed;
+            # ``slack`` covers the two sums' rounding
+            slack = 1e-12 * max(1.0, abs(best.value))
+            forward, backward = self._chain
             for t in range(len(nodes)):
-                for other in self._through(t, self.settings.k_best):
+                chain = forward[t] + backward[t] - nodes[t]
+                for u in ranked(chain, self.settings.k_best, self.settings.tie_tolerance):
+                    if chain[u] < best.value + tie - slack:
+                        continue
+                    other = self._completion(t, u)
                     if other.value > best.value + tie:
                         best = other
         self.best = best
@@ -324,16 +333,19 @@ class Search:
 
     def _through(self, t: int, k: int) -> list[Solution]:
         """Completed best sequences through the k best upper candidates at keyframe ``t`` (cached)."""
+        nodes, _ = self._last
+        forward, backward = self._chain
+        return [self._completion(t, u)
+                for u in ranked(forward[t] + backward[t] - nodes[t], k, self.settings.tie_tolerance)]
+
+    def _completion(self, t: int, u: int) -> Solution:
+        """The best sequence through upper candidate ``u`` at keyframe ``t``, its limb chains solved (cached)."""
         nodes, edges = self._last
         forward, backward = self._chain
-        tie = self.settings.tie_tolerance
-        out = []
-        for u in ranked(forward[t] + backward[t] - nodes[t], k, tie):
-            path = best_path_through(nodes, edges, t, u, forward, backward, tie)
-            if tuple(path) not in self._completed:
-                self._completed[tuple(path)] = self._complete(path, nodes)
-            out.append(self._completed[tuple(path)])
-        return out
+        path = best_path_through(nodes, edges, t, u, forward, backward, self.settings.tie_tolerance)
+        if tuple(path) not in self._completed:
+            self._completed[tuple(path)] = self._complete(path, nodes)
+        return self._completed[tuple(path)]
 
     def alternatives(self, t: int, k: int | None = None) -> list[Solution]:
         """Up to k solutions with distinct postures at keyframe ``t`` (after ``solve``): the solution

@@ -141,6 +141,20 @@ def test_dev_solution_is_bounded_by_the_upper_chain_optimum(dev):
         assert choice.shape == (len(TRUTH_FRAMES),), part
 
 
+def test_pruned_completions_find_the_best_of_all(dev):
+    """``solve`` completes only the sequences whose upper-chain value could beat the best so far (a
+    completion never scores above its chain); the best of every completion through each keyframe's
+    top ``k_best`` is the same solution."""
+    search, solution = dev["search"], dev["solution"]
+    everything = [s for t in range(len(search.keyframes)) for s in search._through(t, Settings().k_best)]
+    best = max(everything, key=lambda s: s.value)
+    assert best.value <= solution.value + 1e-9 * abs(solution.value)
+    np.testing.assert_array_equal(best.upper, solution.upper)
+    nodes, edges = search._last
+    for s in everything:  # the bound the pruning relies on
+        assert s.value <= path_value(nodes, edges, s.upper) + 1e-9
+
+
 @pytest.mark.parametrize("posture_weight", [0.0, 100.0])
 def test_solution_value_is_the_sum_of_the_reward_terms(dev, posture_weight):
     """The search's tables and the poses it returns agree: every term recomputed from the poses
