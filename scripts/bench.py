@@ -73,7 +73,7 @@ REGENERATE_STAGES = {
     "upper sampling (hierarchy.upper_candidates)": ("core/hierarchy.py", "upper_candidates"),
     "balance of the candidates (search._balance_cost)": ("core/search.py", "_balance_cost"),
     "limb-pair tables (search._limb_pair)": ("core/search.py", "_limb_pair"),
-    "k-best completions (search._through)": ("core/search.py", "_through"),
+    "k-best completions (search._completion)": ("core/search.py", "_completion"),
     "polish (pipeline._refine)": ("core/pipeline.py", "_refine"),
     "interpolation (interpolate_keyframes)": ("core/interpolate.py", "interpolate_keyframes"),
 }
