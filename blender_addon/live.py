@@ -41,48 +41,42 @@ def _live_armatures(scene):
             yield obj
 
 
-def _preview_timer():
-    """Preview every armature whose targets are being dragged (runs once, at the next event loop turn)."""
+def _run_live(names: set[str], work) -> None:
+    """``work(context, obj)`` for each live armature of ``names`` (the set is emptied), our own
+    depsgraph updates ignored meanwhile; errors go to the status line and the reports."""
     global _busy
     context = bpy.context
-    names = sorted(_previews)
-    _previews.clear()
+    todo = sorted(names)
+    names.clear()
     _busy = True
     try:
-        for name in names:
+        for name in todo:
             obj = context.scene.objects.get(name)
             if obj is None or not obj.datapose.live:
                 continue
             try:
-                solver.preview(context, obj)
+                work(context, obj)
             except (DataPoseError, MappingError) as e:
                 REPORTS.append(('ERROR', str(e)))
                 obj.datapose.mark_failed(str(e))
     finally:
         _busy = False
+
+
+def _preview_timer():
+    """Preview every armature whose targets are being dragged (runs once, at the next event loop turn)."""
+    _run_live(_previews, solver.preview)
+
+
+def _regenerate(context, obj) -> None:
+    result = solver.regenerate(context, obj, report=lambda level, msg: REPORTS.append((level, msg)))
+    if result is not None:
+        _undo_push("DataPose Live")
 
 
 def _live_timer():
     """Regenerate every armature whose targets moved (runs once, ``LIVE_DELAY`` after the last move)."""
-    global _busy
-    context = bpy.context
-    names = sorted(_pending)
-    _pending.clear()
-    _busy = True
-    try:
-        for name in names:
-            obj = context.scene.objects.get(name)
-            if obj is None or not obj.datapose.live:
-                continue
-            try:
-                result = solver.regenerate(context, obj, report=lambda level, msg: REPORTS.append((level, msg)))
-                if result is not None:
-                    _undo_push("DataPose Live")
-            except (DataPoseError, MappingError) as e:
-                REPORTS.append(('ERROR', str(e)))
-                obj.datapose.mark_failed(str(e))
-    finally:
-        _busy = False
+    _run_live(_pending, _regenerate)
     # returning None: the timer does not repeat
 
 
