@@ -405,10 +405,6 @@ class BodyModel:
                 wp = wr[self.joint[self.parent[r]]]
                 self._k[r] = sk.rest_rotations[j].T @ (wp.T @ w_ps).T @ self.A[self.parent[r]]
         self._role_joints = [self.joint[r] for r in self.roles]
-        # the joints the model reads (roles, link ends, the translation joint) and their ancestors: the
-        # sub-skeleton ``forward(full=False)`` poses (the rest, fingers and face, move nothing it measures)
-        used = {*self._role_joints, *(j for r, (s, e) in self.link.items()
-                                      for j in (*s, *(() if r in self.terminal else e)))}
         # every role's swing and twist rotation vectors as one product q @ basis (compose_all)
         self._rotvec_basis = np.zeros((self.dof, 2, len(self.roles), 3))
         for i, r in enumerate(self.roles):
@@ -427,7 +423,10 @@ class BodyModel:
         parent = sk.parents[tj]
         self._translation_basis = wr[parent] if parent >= 0 else np.eye(3)
         self._pelvis_rest = self.rest_world_pos[pelvis]
-        used.add(tj)
+        # the joints the model reads (roles, non-terminal link ends, the translation joint) and their
+        # ancestors: the sub-skeleton ``forward(full=False)`` poses (fingers and face move nothing it measures)
+        used = {*self._role_joints, tj, *(j for r, (s, e) in self.link.items()
+                                          for j in (*s, *(() if r in self.terminal else e)))}
         used |= {a for j in used for a in sk.ancestors(j)}
         self._used_joints = np.array(sorted(used), int)
         self._used_skeleton = sk.subset(self._used_joints)
@@ -502,12 +501,16 @@ class BodyModel:
 
     def to_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Skeleton pose rotations (N, J, 3, 3) and translations (N, J, 3) from ``q`` (N, D)."""
-        q = np.atleast_2d(q)
-        n, nj = len(q), len(self.skeleton)
-        rot = np.broadcast_to(np.eye(3), (n, nj, 3, 3)).copy()
-        trans = np.zeros((n, nj, 3))
-        rot[:, self._role_joints] = self._k_stack @ self._compose_stack(q) @ self._a_t_stack
-        trans[:, self.translation_joint] = (q[:, :3] - self._pelvis_rest) @ self._translation_basis
+        return self._pose(np.atleast_2d(q), len(self.skeleton), self._role_joints, self.translation_joint)
+
+    def _pose(self, q: np.ndarray, joints: int, roles, translation: int) -> tuple[np.ndarray, np.ndarray]:
+        """Pose rotations (N, joints, 3, 3) and translations (N, joints, 3) of ``q`` (N, D), the roles'
+        rotations at indices ``roles`` and the root translation at ``translation``."""
+        n = len(q)
+        rot = np.broadcast_to(np.eye(3), (n, joints, 3, 3)).copy()
+        trans = np.zeros((n, joints, 3))
+        rot[:, roles] = self._k_stack @ self._compose_stack(q) @ self._a_t_stack
+        trans[:, translation] = (q[:, :3] - self._pelvis_rest) @ self._translation_basis
         return rot, trans
 
     def from_frames(self, targets: dict[str, np.ndarray], pelvis_pos: np.ndarray, clamp: bool = True,
@@ -555,18 +558,16 @@ class BodyModel:
         """Batched FK: world rotations (N, J, 3, 3) and positions (N, J, 3) from ``q`` (N, D).
 
         ``full=False`` poses only the joints the model reads (its roles, their links' ends and their
-        ancestors; 25 of the metarig's 159 bones): the others are NaN. The solver's inner loops use it.
+        ancestors: 25 of a CMU skeleton's 38 joints, under a sixth of the Rigify metarig's 198): the
+        others are NaN. The solver's inner loops use it.
         """
         if full:
             rot, trans = self.to_pose(q)
             return forward_kinematics(self.skeleton, rot, trans)
         q = np.atleast_2d(q)
-        n, nj, used = len(q), len(self._used_joints), self._used_joints
-        rot = np.broadcast_to(np.eye(3), (n, nj, 3, 3)).copy()
-        trans = np.zeros((n, nj, 3))
-        rot[:, self._used_roles] = self._k_stack @ self._compose_stack(q) @ self._a_t_stack
-        trans[:, self._used_translation] = (q[:, :3] - self._pelvis_rest) @ self._translation_basis
-        sub_rot, sub_pos = forward_kinematics(self._used_skeleton, rot, trans)
+        n, used = len(q), self._used_joints
+        sub_rot, sub_pos = forward_kinematics(self._used_skeleton, *self._pose(q, len(used), self._used_roles,
+                                                                                self._used_translation))
         world_rot = np.full((n, len(self.skeleton), 3, 3), np.nan)
         world_pos = np.full((n, len(self.skeleton), 3), np.nan)
         world_rot[:, used], world_pos[:, used] = sub_rot, sub_pos

@@ -79,6 +79,7 @@ class Generator:
             raise ValueError(f"at least 2 keyframes are needed, got {len(self.keyframes)}")
         self.timings: dict[str, float] = {}
         self._refined: dict[tuple, object] = {}
+        self._finished: tuple | None = None  # the last finished (solution, refinements), for ``preview``
         start = time.perf_counter()
         if self.options.mu == "estimated" and reference_q is None:
             raise ValueError("mu 'estimated' needs a reference clip")
@@ -167,7 +168,7 @@ class Generator:
         reported. Nothing is re-learnt and the generator keeps its targets: ``move_targets`` on the same
         moves then gives the result a fresh generate would. ``moves`` as in ``move_targets``; call after
         ``run``."""
-        if not hasattr(self, "_finished"):
+        if self._finished is None:
             raise ValueError("preview needs a result first (run)")
         solution, refined = self._finished
         keyframes, refined, edits = list(self.keyframes), list(refined), self._edits(moves)
