@@ -4,7 +4,9 @@ Everything here is saved in the .blend: the role -> bone mapping, the four
 target empties, the reference armature, the keyframes (frame, reference
 frame, chosen candidate), the settings, the last result's summary (marked
 stale when a later run fails) and the user's own action (so one click
-restores it).
+restores it). The one machine setting, the solver's BLAS threads, is an
+add-on preference (``DATAPOSE_AP_preferences``), saved with the user's
+preferences instead.
 """
 
 from __future__ import annotations
@@ -143,7 +145,26 @@ class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
         self.stale = True
 
 
-classes = (DATAPOSE_PG_role, DATAPOSE_PG_keyframe, DATAPOSE_PG_settings)
+#: the add-on's module name (``bl_ext.<repo>.datapose`` installed; ``datapose`` in tests), its preferences' key
+ADDON = __package__.rpartition(".")[0]
+
+
+class DATAPOSE_AP_preferences(bpy.types.AddonPreferences):
+    """Edit > Preferences > Add-ons > DataPose."""
+
+    bl_idname = ADDON
+
+    solver_threads: IntProperty(
+        name="Solver Threads", default=1, min=0, max=256,
+        description="BLAS threads while DataPose solves (numpy's and scipy's; restored afterwards). Its "
+                    "matrices are small, so threads only add overhead: 1 is fastest. 0 leaves the BLAS "
+                    "library's own setting")
+
+    def draw(self, _context):
+        self.layout.prop(self, "solver_threads")
+
+
+classes = (DATAPOSE_PG_role, DATAPOSE_PG_keyframe, DATAPOSE_PG_settings, DATAPOSE_AP_preferences)
 
 
 def register_properties():

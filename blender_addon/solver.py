@@ -9,11 +9,15 @@ reach is no error: the closest reach is baked, the keyframe marked and each
 such target reported as a WARNING. A regenerate that fails leaves no cache
 behind (the next one generates from scratch), and an entry is used only for
 the very object it was made for (``session_uid``: not after a file load).
+Every entry point solves with BLAS limited to the add-on preference's
+thread count (``blas_limit``; one thread unless the user asks otherwise).
 """
 
 from __future__ import annotations
 
+import functools
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,7 +47,48 @@ class CacheEntry:
 #: armature object name -> CacheEntry (the live solver state)
 CACHE: dict[str, CacheEntry] = {}
 
+#: BLAS threads when the add-on's preferences are not there (the package registered without
+#: ``addon_utils``, as in tests): the preference's default
+DEFAULT_THREADS = 1
+_CONTROLLER = []  # the threadpoolctl controller, made once the BLAS libraries are loaded
 
+
+def solver_threads(context) -> int:
+    """The add-on preference ``solver_threads`` (0: the BLAS library's own setting)."""
+    from .props import ADDON
+
+    addon = context.preferences.addons.get(ADDON)
+    return addon.preferences.solver_threads if addon is not None and addon.preferences else DEFAULT_THREADS
+
+
+def blas_limit(threads: int):
+    """A context limiting numpy's and scipy's BLAS to ``threads`` (restored on exit; 0: no limit).
+
+    The core's matrices are small (a few hundred rows), so BLAS threads only add synchronisation:
+    the CLI measured refine at 133-449 ms with 2 OpenBLAS threads against 77-85 ms with one
+    (issue 10). Uses threadpoolctl (bundled with the extension); without it, no limit.
+    """
+    if threads <= 0:
+        return nullcontext()
+    if not _CONTROLLER:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:
+            return nullcontext()
+        _CONTROLLER.append(ThreadpoolController())  # scans the loaded libraries once (~1.5 ms)
+    return _CONTROLLER[0].limit(limits=threads, user_api="blas")
+
+
+def _limited(fn):
+    """Run a solver entry point ``fn(context, ...)`` under ``blas_limit(solver_threads(context))``."""
+    @functools.wraps(fn)
+    def run(context, *args, **kwargs):
+        with blas_limit(solver_threads(context)):
+            return fn(context, *args, **kwargs)
+    return run
+
+
+@_limited
 def generate(context, obj, *, report=no_report, progress=None) -> Result:
     """Read the targets, run the core and bake a new action. Raises DataPoseError on bad input."""
     step = progress or (lambda i, text: None)
@@ -114,6 +159,7 @@ def _report_reach(obj, result: Result, report) -> None:
         report("WARNING", f"{obj.name}: {w}")
 
 
+@_limited
 def regenerate(context, obj, *, report=no_report, progress=None, tolerance: float = 1e-6) -> Result | None:
     """Re-learn after targets moved, re-using the cached solver; a full generate when the setup changed.
 
@@ -152,6 +198,7 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
     return result
 
 
+@_limited
 def preview(context, obj, *, tolerance: float = 1e-6) -> Result | None:
     """Live mode while a target is dragged: the cached solver's last result with each moved keyframe
     polished onto its moved targets (``Generator.preview``: nothing re-learnt), baked. The solver keeps
@@ -206,6 +253,7 @@ def current_keyframe(obj, scene) -> int:
     return int(np.argmin([abs(f - scene.frame_current) for f in frames]))
 
 
+@_limited
 def choose_candidate(context, obj, *, step: int = 1, report=no_report) -> int:
     """Show the next (``step`` 1) or previous (-1) alternative posture at the current keyframe and re-bake.
 
@@ -255,6 +303,7 @@ def _same_direction(a, b, tolerance: float) -> bool:
     return bool(np.linalg.norm(a - b) <= tolerance)
 
 
+@_limited
 def suggest_reference_frames(context, obj, *, report=no_report) -> list[int]:
     """Fill each keyframe's reference frame from the target layout (core.reference.suggest_reference_frames)."""
     props = obj.datapose

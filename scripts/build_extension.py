@@ -1,16 +1,17 @@
 #!/usr/bin/env python3
-"""Build the DataPose extension zips, one per platform, with scipy bundled as wheels.
+"""Build the DataPose extension zips, one per platform, with scipy and threadpoolctl bundled as wheels.
 
     python scripts/build_extension.py --out dist/                        # all four platforms
     python scripts/build_extension.py --out dist/ --platforms linux-x64  # just one
 
 Blender bundles numpy but not scipy, so each zip carries the scipy wheels of its
 platform for CPython 3.11 (Blender 4.2-5.0) and 3.13 (Blender 5.1+); Blender
-installs the one matching its Python. Steps:
+installs the one matching its Python. Every zip also carries the pure-Python
+threadpoolctl wheel (``PURE_WHEELS``: the solver limits BLAS threads with it). Steps:
 
 1. ``pip download scipy==SCIPY_VERSION --only-binary=:all: --no-deps --platform ...``
-   for every platform x Python into a cache folder (default ``build/wheels``;
-   a wheel already there is not downloaded again);
+   for every platform x Python, and each of ``PURE_WHEELS``, into a cache folder
+   (default ``build/wheels``; a wheel already there is not downloaded again);
 2. a build copy of the extension (``build/extension/datapose``): the checkout's
    files, the wheels under ``./wheels/`` and a manifest with ``wheels = [...]``
    and ``platforms = [...]`` added (the checked-in manifest stays wheel-free, so
@@ -55,6 +56,9 @@ PLATFORMS: dict[str, tuple[tuple[str, ...], str]] = {
     "macos-x64": (("macosx_10_13_x86_64",), "macosx_*_x86_64"),
     "linux-x64": (("manylinux_2_17_x86_64", "manylinux2014_x86_64"), "manylinux*_x86_64"),
 }
+
+#: pure-Python wheels every zip carries: (distribution, version)
+PURE_WHEELS = (("threadpoolctl", "3.8.0"),)
 
 #: top-level entries of the checkout never copied into the build folder (the
 #: manifest's paths_exclude_pattern filters the rest)
@@ -111,6 +115,26 @@ def download_wheel(platform: str, python: str, cache: Path, version: str = SCIPY
     return dest
 
 
+def download_pure_wheel(name: str, version: str, cache: Path) -> Path:
+    """A pure-Python (py3-none-any) wheel, downloaded into ``cache`` unless already there."""
+    pattern = f"{name}-{version}-py3-none-any.whl"
+    found = sorted(cache.glob(pattern))
+    if found:
+        return found[0]
+    cache.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=cache, prefix=".download-") as tmp:
+        cmd = [sys.executable, "-m", "pip", "download", f"{name}=={version}", "--only-binary=:all:", "--no-deps",
+               "--disable-pip-version-check", "--quiet", "-d", tmp]
+        print(f"build_extension: downloading {name} {version}", file=sys.stderr)
+        proc = subprocess.run(cmd, check=False, capture_output=True, text=True)
+        got = sorted(Path(tmp).glob(pattern))
+        if proc.returncode != 0 or not got:
+            raise BuildError(f"pip download failed for {name} {version}:\n{proc.stdout}{proc.stderr}")
+        dest = cache / got[0].name
+        got[0].replace(dest)
+    return dest
+
+
 def manifest_with_wheels(text: str, wheels: list[str], platforms: list[str]) -> str:
     """The manifest text with ``wheels`` and ``platforms`` added before the first [table]."""
     for key in ("wheels", "platforms"):
@@ -159,6 +183,7 @@ def build(out: Path, platforms: list[str], cache: Path, work: Path, cli: Path | 
     tags = valid_tags_file(cli)
     tag_args = ["--valid-tags", str(tags)] if tags else []
     wheels = [download_wheel(p, py, cache, version) for p in platforms for py in PYTHONS]
+    wheels += [download_pure_wheel(name, v, cache) for name, v in PURE_WHEELS]
     staged = work / "datapose"
     stage(REPO, staged, wheels, platforms)
     run_cli(cli, "validate", *tag_args, str(staged))

@@ -256,6 +256,36 @@ def test_regenerate_after_moving_one_empty(bpy, addon, generated):
     assert result == {'FINISHED'} and any("no target moved" in m for m in messages(reports, "INFO"))
 
 
+def test_the_solver_runs_blas_on_one_thread_and_restores_it(bpy, addon, generated):
+    """Generate, regenerate and the live preview solve with BLAS limited to one thread (the add-on
+    preference's default; registered without ``addon_utils`` there is no preference, and the default
+    holds), whatever the session had, which is set back afterwards. (The preference itself, and 0 =
+    no limit, are checked on the installed extension in ``test_extension_build.py``.)"""
+    import threadpoolctl
+
+    solver = sys.modules["datapose.blender_addon.solver"]
+    ob = generated[0]
+
+    def blas():
+        return sorted({i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"})
+
+    seen = []
+    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
+        assert blas() == [2]
+        solver.generate(bpy.context, ob, progress=lambda i, text: seen.append(blas()))
+        bpy.context.scene.frame_set(15)
+        ob.datapose.right_hand.location.z += 0.05
+        bpy.context.view_layer.update()
+        core = solver.CACHE[ob.name].generator
+        for name in ("preview", "move_targets"):
+            method = getattr(core, name)
+            setattr(core, name, lambda *a, _m=method, **k: seen.append(blas()) or _m(*a, **k))
+        assert solver.preview(bpy.context, ob) is not None
+        assert solver.regenerate(bpy.context, ob) is not None
+        assert blas() == [2]
+    assert len(seen) == 6 and all(n == [1] for n in seen), seen
+
+
 def test_browse_candidates_at_the_current_keyframe(bpy, addon, generated):
     ob, _, _, _ = generated
     bpy.context.scene.frame_set(15)

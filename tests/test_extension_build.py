@@ -30,12 +30,12 @@ import importlib, importlib.abc, importlib.machinery, importlib.util, json, os, 
 zip_path, user = sys.argv[1], sys.argv[2]
 os.environ["BLENDER_USER_RESOURCES"] = user
 
-# Hide the venv's scipy: Blender has none, the add-on must use the bundled wheel.
+# Hide the venv's scipy and threadpoolctl: Blender has neither, the add-on must use the bundled wheels.
 hidden = os.path.realpath(os.path.dirname(importlib.util.find_spec("scipy").submodule_search_locations[0]))
 
 class HideVenvScipy(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
-        if name != "scipy":
+        if name not in ("scipy", "threadpoolctl"):
             return None
         search = [p for p in sys.path if os.path.realpath(p or ".") != hidden]
         spec = importlib.machinery.PathFinder.find_spec(name, search)
@@ -44,11 +44,12 @@ class HideVenvScipy(importlib.abc.MetaPathFinder):
         return spec
 
 sys.meta_path.insert(0, HideVenvScipy())
-try:
-    import scipy  # noqa: F401
-    raise SystemExit("scipy importable before the install")
-except ModuleNotFoundError:
-    pass
+for name in ("scipy", "threadpoolctl"):
+    try:
+        importlib.import_module(name)
+        raise SystemExit(name + " importable before the install")
+    except ModuleNotFoundError:
+        pass
 
 import bpy
 import addon_utils
@@ -92,6 +93,21 @@ if "auto_map" in out["operators"]:
     out["status"] = props.status
     out["max_error_mm"] = props.max_error_mm
     out["action"] = rig.animation_data.action.name if rig.animation_data and rig.animation_data.action else None
+    # the solver's BLAS threads: the preference (default 1), 0 = the library's own setting
+    import threadpoolctl
+    out["threadpoolctl_file"] = threadpoolctl.__file__
+    blas = lambda: sorted({i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"})
+    solver = importlib.import_module(module + ".blender_addon.solver")
+    prefs = bpy.context.preferences.addons[module].preferences
+    out["default_threads"] = prefs.solver_threads
+    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
+        out["threads"] = {}
+        for setting in (1, 0):
+            prefs.solver_threads = setting
+            seen = []
+            solver.generate(bpy.context, rig, progress=lambda i, text: seen.append(blas()))
+            out["threads"][setting] = seen
+        out["threads_after"] = blas()
 addon_utils.disable(module, default_set=True)
 print("RESULT " + json.dumps(out), flush=True)
 # leave without interpreter teardown: bpy 4.2 as a module can crash there (EGL), after all the work is done
@@ -130,8 +146,11 @@ def test_linux_zip_builds_installs_and_uses_its_scipy(tmp_path):
     names = zipfile.ZipFile(zip_path).namelist()
     wheels = sorted(n for n in names if n.startswith("wheels/"))
     v = build_extension.SCIPY_VERSION
-    assert [w.split("-")[:3] for w in wheels] == [["wheels/scipy", v, "cp311"], ["wheels/scipy", v, "cp313"]]
-    assert all("manylinux" in w for w in wheels)
+    scipy_wheels = [w for w in wheels if w.startswith("wheels/scipy-")]
+    assert [w.split("-")[:3] for w in scipy_wheels] == [["wheels/scipy", v, "cp311"], ["wheels/scipy", v, "cp313"]]
+    assert all("manylinux" in w for w in scipy_wheels)
+    assert sorted(set(wheels) - set(scipy_wheels)) == [f"wheels/{name}-{version}-py3-none-any.whl"
+                                                       for name, version in build_extension.PURE_WHEELS]
     assert {"blender_manifest.toml", "__init__.py", "core/pipeline.py", "blender_addon/__init__.py"} <= set(names)
     assert not any(n.startswith((".venv/", "tests/", "scripts/", ".ci/", ".git", "build/", "results/"))
                    or "__pycache__" in n for n in names)
@@ -166,3 +185,10 @@ def test_linux_zip_builds_installs_and_uses_its_scipy(tmp_path):
     assert got["generate"] == ["FINISHED"], got["status"]
     assert got["max_error_mm"] < 1.0, got["status"]
     assert got["action"] == "metarig_DataPose"
+    # the solver limits BLAS to the preference's threads (1 by default) with the bundled threadpoolctl,
+    # leaves it alone at 0 and restores it afterwards
+    assert Path(got["threadpoolctl_file"]).resolve().is_relative_to(user.resolve())
+    assert got["default_threads"] == 1
+    assert got["threads"]["1"] and all(n == [1] for n in got["threads"]["1"]), got["threads"]
+    assert got["threads"]["0"] and all(n == [2] for n in got["threads"]["0"]), got["threads"]
+    assert got["threads_after"] == [2]
