@@ -167,18 +167,27 @@ def estimate_sigma(q_clip, ref_frames, *, sigma_c: float, floor: float, dofs=Non
     the samples of all clips are pooled about their common circular mean,
     so the take-to-take variation between performances adds to the spread.
 
-    Normalisation: the raw spreads are scaled by one factor ``s`` and
-    floored, σ = max(``floor``, s·spread), with ``s`` chosen so that the
-    mean of σ over ``dofs`` equals ``sigma_c``. The floor keeps a still
-    joint from getting a near-infinite peak 1/(√(2π)σ); the fixed mean keeps
-    the overall reward scale comparable with the constant-σ_c reward, so
-    only the *relative* weights and tolerances of the joints change (as in
-    the paper, σ sets a joint's share of the reward and its peak).
+    Normalisation, per keyframe pair: pair t's raw spreads are scaled by
+    one factor ``s_t`` and floored, σ_t = max(``floor``, s_t·spread_t), with
+    ``s_t`` chosen so that the mean of σ_t over ``dofs`` equals ``sigma_c``.
+    The floor keeps a still joint from getting a near-infinite peak
+    1/(√(2π)σ); the fixed mean keeps each pair's reward scale comparable
+    with the constant-σ_c reward, so only the *relative* weights and
+    tolerances of the joints change (as in the paper, σ sets a joint's share
+    of the reward and its peak). Per pair, σ_t depends on the pair's own two
+    reference frames only: a keyframe whose (suggested) reference frame
+    changes changes the two pairs beside it, not every pair (re-learning
+    after a drag stays local). Measured against one factor for all pairs
+    (``scripts/evaluate.py``'s (d) over 12 draws of the reference frames
+    within ±2 frames × 3 search seeds): MPJPE 2.48 ± 0.07 against 2.46 ±
+    0.07 cm on the development pair, 3.85 ± 0.05 against 3.88 ± 0.05 cm on
+    the second (mean ± standard error): the same.
 
     Measured (115_02 as reference, frames [0, 12, 24, 40, 56, 72, 90];
     σ_c = 0.2, floor = 0.05, ±2 frames): the held-out log-likelihood of the
     other take 115_10's own displacements (frames [0, 11, 21, 36, 48, 63,
-    84]) under N(μ, σ) is 280 with estimated σ against 67 with constant σ_c.
+    84]) under N(μ, σ) is 298 with estimated σ (305 with one factor for all
+    pairs) against 79 with constant σ_c.
 
     Args:
         q_clip: (N, D) retargeted reference clip, or a list of clips.
@@ -207,7 +216,8 @@ def estimate_sigma(q_clip, ref_frames, *, sigma_c: float, floor: float, dofs=Non
     R = np.clip(np.hypot(np.cos(a).mean(1), np.sin(a).mean(1)), 1e-12, 1.0)
     spread = np.sqrt(-2.0 * np.log(R))
     sigma = np.full((samples.shape[0], D), float(sigma_c))
-    sigma[:, dofs] = _scale_to_mean(spread, float(sigma_c), float(floor))
+    for t, row in enumerate(spread):
+        sigma[t, dofs] = _scale_to_mean(row, float(sigma_c), float(floor))
     return sigma
 
 

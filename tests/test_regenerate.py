@@ -157,3 +157,27 @@ def test_preview_meets_the_dragged_target_and_changes_nothing_else(dev):
     assert joint_distance_mm(dev.char, moved.keyframe_q, scratch.keyframe_q) <= TOLERANCE_MM
     with pytest.raises(ValueError, match="unknown effector"):
         gen.preview([(t, "nose", target, None)])
+
+
+def test_a_changed_suggested_frame_rebuilds_only_what_it_touches(dev):
+    """A drag that changes a suggested reference frame rebuilds the tables beside the moved and the
+    re-suggested keyframes only (σ is normalised per pair, ``reward.estimate_sigma``): the others are
+    kept as they were, and the result equals a fresh generate."""
+    keys = dev.keys(with_reference=False)
+    gen = Generator(dev.char, keys, dev.qref, options())
+    gen.run()
+    T = len(keys)
+    for dz in (0.1, 0.2, 0.3, -0.1, -0.2, -0.3):  # metres, up then down, until keyframe 1's frame changes
+        frames = [k.reference_frame for k in gen.keyframes]
+        tables = list(gen.search._tables)
+        target = gen.keyframes[1].targets["right_hand"].position + np.array([0.0, dz / UNIT, 0.0])
+        result = gen.move_targets([(1, "right_hand", target, None)])
+        changed = {t for t in range(T) if gen.keyframes[t].reference_frame != frames[t]}
+        if changed:
+            break
+    assert changed, "no drag changed a suggested reference frame"
+    touched = {pair for t in changed | {1} for pair in range(t - 2, t + 2) if 0 <= pair < T - 1}
+    kept = [pair for pair in range(T - 1) if gen.search._tables[pair] is tables[pair]]
+    assert kept and set(kept) == set(range(T - 1)) - touched, (changed, kept)
+    expected = fresh(dev, gen, [None] * T).run()
+    assert joint_distance_mm(dev.char, result.keyframe_q, expected.keyframe_q) <= TOLERANCE_MM

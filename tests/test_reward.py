@@ -219,7 +219,7 @@ def test_sigma_floor_mean_and_variation():
     sigma = estimate_sigma(q, frames, sigma_c=0.2, floor=0.02, config=RewardConfig(jitter=3))
     assert sigma.shape == (3, D)
     assert np.all(sigma[:, 3:] >= 0.02 - 1e-12)
-    assert sigma[:, 3:].mean() == pytest.approx(0.2, rel=1e-6)
+    np.testing.assert_allclose(sigma[:, 3:].mean(1), 0.2, rtol=1e-6)  # each pair's mean is σ_c
     assert np.all(sigma[:, 3] > sigma[:, 4])
     assert np.all(sigma[:, 4] > sigma[:, 6])
     np.testing.assert_allclose(sigma[:, 6], 0.02)
@@ -228,18 +228,31 @@ def test_sigma_floor_mean_and_variation():
         estimate_sigma(q, frames, sigma_c=0.2, floor=0.3)
 
 
+def test_sigma_of_a_pair_depends_on_its_own_reference_frames_only(clips):
+    """Moving one keyframe's reference frame changes σ of the two pairs beside it, no other (so a
+    re-learn after a drag that changes a suggested frame rebuilds only the tables beside it)."""
+    _, q = clips["115_02"]
+    before = estimate_sigma(q, REF_FRAMES, sigma_c=0.2, floor=0.05)
+    moved = list(REF_FRAMES)
+    moved[3] += 3
+    after = estimate_sigma(q, moved, sigma_c=0.2, floor=0.05)
+    changed = [t for t in range(len(before)) if not np.array_equal(before[t], after[t])]
+    assert changed == [2, 3]
+
+
 def test_sigma_on_the_reference_clip(clips):
     m, q = clips["115_02"]
     sigma = estimate_sigma(q, REF_FRAMES, sigma_c=0.2, floor=0.05)
     angles = angle_dofs(m)
     assert sigma.shape == (len(REF_FRAMES) - 1, m.dof)
     assert np.all(sigma[:, angles] >= 0.05 - 1e-12)
-    assert sigma[:, angles].mean() == pytest.approx(0.2, rel=1e-6)
-    # larger where the data varies more: ordered like the raw jitter spread of each joint
+    np.testing.assert_allclose(sigma[:, angles].mean(1), 0.2, rtol=1e-6)
+    # larger where the data varies more: within each pair, ordered like the raw jitter spread of each joint
     spread = jitter_displacements(q, REF_FRAMES, 2)[..., angles].std(1)
     s = sigma[:, angles]
-    above = s > 0.05 + 1e-9
-    assert np.corrcoef(spread[above], s[above])[0, 1] > 0.95
+    for t in range(len(s)):
+        above = s[t] > 0.05 + 1e-9
+        assert np.corrcoef(spread[t, above], s[t, above])[0, 1] > 0.95, t
     # the waist bends while reaching down (pair 0, frame 12) and is still in the high hold (pair 4):
     # a wider σ for the phase-sensitive displacement, the floor for the still one
     flex = m.dof_names.index("spine.flex")
