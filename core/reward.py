@@ -229,15 +229,47 @@ def joint_rewards(dq, mu, sigma) -> np.ndarray:
     wrapped), so μ near ±π is handled too. Every lower-level reward of the
     search is a sum of these.
     """
-    sigma = np.asarray(sigma, float)
-    z = np.asarray(dq, float) - mu
-    z -= _TWO_PI * np.rint(z / _TWO_PI)  # on the circle; N is even, so ±π either way gives the same value
+    return _densities(np.asarray(dq, float) - mu, np.asarray(sigma, float)).sum(-1)
+
+
+def pair_rewards(a, b, mu, sigma) -> np.ndarray:
+    """``joint_rewards(b[None] − a[:, None], mu, sigma)`` for every row pair: (A, B) from a (A, d), b (B, d).
+
+    The same numbers, bit for bit, computed one DOF at a time: each DOF's (A, B) densities stay in
+    cache instead of an (A, B, d) array, and are added in ``sum``'s order (sequential below 8
+    terms; from 8 DOF on, ``sum`` adds pairwise, so that case goes through ``joint_rewards``).
+    ``mu``, ``sigma``: (d,) or scalars.
+    """
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    d = a.shape[-1]
+    mu, sigma = np.broadcast_to(mu, (d,)), np.broadcast_to(np.asarray(sigma, float), (d,))
+    if d == 0 or d >= 8:
+        return joint_rewards(b[None] - a[:, None], mu, sigma)
+    out, buf = None, np.empty((len(a), len(b)))
+    for j in range(d):
+        np.subtract(b[None, :, j], a[:, None, j], out=buf)
+        buf -= mu[j]
+        # |δq − μ| ≤ π for every pair: the wrap below subtracts exactly 0, so it is skipped
+        bound = max(b[:, j].max() - a[:, j].min() - mu[j], a[:, j].max() - b[:, j].min() + mu[j]) if len(buf) else 0.0
+        _densities(buf, sigma[j], wrapped=bound <= np.pi)
+        if out is None:
+            out = buf.copy()
+        else:
+            out += buf
+    return out
+
+
+def _densities(z: np.ndarray, sigma, wrapped: bool = False) -> np.ndarray:
+    """In place: z = δq − μ becomes N(z, 0, σ) on the circle (z wrapped to [-π, π] first unless
+    ``wrapped`` says it is already); returns z."""
+    if not wrapped:
+        z -= _TWO_PI * np.rint(z / _TWO_PI)  # on the circle; N is even, so ±π either way gives the same value
     z /= sigma
     np.square(z, out=z)
     z *= -0.5
     np.exp(z, out=z)
     z /= _SQRT_2PI * sigma
-    return z.sum(-1)
+    return z
 
 
 def part_rewards(dq, mu, sigma, parts: Mapping[str, Sequence[int]]) -> dict[str, np.ndarray]:

@@ -39,7 +39,7 @@ from . import balance
 from .config import Settings
 from .hierarchy import LIMBS, Candidates, SimplifiedBody, supporting_feet
 from .model import BodyModel
-from .reward import joint_rewards, part_dofs, posture_reward
+from .reward import joint_rewards, pair_rewards, part_dofs, posture_reward
 from .targets import Keyframe
 
 
@@ -200,9 +200,10 @@ class Search:
         mu, sigma = self.mu[t][idx], self.sigma[t][idx]
         # DOF equal for every swivel (seed angles kept) only depend on the upper pair: score them once
         vary = (np.ptp(va, axis=1).max(0) > 0) | (np.ptp(vb, axis=1).max(0) > 0)
-        same = joint_rewards(vb[None, :, 0, ~vary] - va[:, None, 0, ~vary], mu[~vary], sigma[~vary])
-        reward = joint_rewards(vb[None, None][..., vary] - va[:, :, None, None][..., vary], mu[vary],
-                               sigma[vary]) + same[:, None, :, None]
+        same = pair_rewards(va[:, 0, ~vary], vb[:, 0, ~vary], mu[~vary], sigma[~vary])
+        (U, K, _), (V, L, _) = va.shape, vb.shape
+        reward = pair_rewards(va[..., vary].reshape(U * K, -1), vb[..., vary].reshape(V * L, -1), mu[vary],
+                              sigma[vary]).reshape(U, K, V, L) + same[:, None, :, None]
         ea, eb = self._unary(part, a, t), self._unary(part, b, t + 1)
         # each keyframe's own terms count once: halves from both tables beside it, whole at the ends
         wa, wb = (1.0 if t == 0 else 0.5), (1.0 if t + 2 == len(self.keyframes) else 0.5)

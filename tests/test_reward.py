@@ -17,6 +17,8 @@ from core.reward import (
     estimate_sigma,
     gaussian,
     jitter_displacements,
+    joint_rewards,
+    pair_rewards,
     part_dofs,
     part_rewards,
     posture_reward,
@@ -299,3 +301,16 @@ def test_posture_reward_peaks_at_the_reference(clips):
         np.testing.assert_allclose(at, 3.0 / (np.sqrt(2 * np.pi) * 0.2))  # the peak: weight x N(0, 0, σ)
         assert np.all(at >= away)
         assert np.any(at > away)
+
+
+@pytest.mark.parametrize("d", [1, 4, 6, 7, 8, 11])
+def test_pair_rewards_are_joint_rewards_of_every_pair_bit_for_bit(d):
+    """``pair_rewards`` (one DOF at a time, the wrap skipped where it cannot act) gives exactly the
+    numbers of ``joint_rewards`` on the broadcast differences, with and without wrapping pairs."""
+    rng = np.random.default_rng(d)
+    for spread in (0.3, 4.0):  # all pairs within ±π of μ, and many beyond
+        a, b = rng.normal(0, spread, (13, d)), rng.normal(0, spread, (9, d))
+        mu, sigma = rng.normal(0, 0.5, d), rng.uniform(0.05, 0.5, d)
+        got = pair_rewards(a, b, mu, sigma)
+        assert got.shape == (13, 9)
+        np.testing.assert_array_equal(got, joint_rewards(b[None] - a[:, None], mu, sigma))
