@@ -39,10 +39,13 @@ def _original_fcurves(props) -> list:
 
 
 def bake(context, obj, problem: Problem, result: Result, remembered: dict | None = None, *,
-         summarise: bool = True) -> object:
+         summarise: bool = True, during_drag: bool = False) -> object:
     """Bake a result into ``<armature>_DataPose`` (rebuilt in place when it exists) and store the summary
     (``summarise``; a live preview leaves the last measured one). ``remembered``: a generated rig's
-    control poses found by earlier bakes of this solver (``controls.control_channels``).
+    control poses found by earlier bakes of this solver (``controls.control_channels``);
+    ``during_drag`` (a live preview's): they are taken unchecked, so only the poses the drag
+    changed pose the controls (the frames between the moved keyframe's neighbours; the regenerate
+    when the drag pauses checks them all again).
 
     A target the whole body cannot reach is baked at the closest reach: its
     keyframe's ``out_of_reach`` names it with the miss (the panel shows it in
@@ -62,8 +65,8 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
     action = props.result_action or bpy.data.actions.get(name)
     if action is not None and (not action.get(convert.GENERATED_KEY) or action == props.original_action):
         action = None  # never rebuild an action DataPose did not make
-    channels, properties = (controls.control_channels(context.view_layer, obj, problem.model, q, remembered)
-                            or (None, None))
+    channels, properties = (controls.control_channels(context.view_layer, obj, problem.model, q, remembered,
+                                                      trusted=during_drag) or (None, None))
     action = convert.bake_action(obj, problem.model, q, bake_frames, name=name, interpolation=ipo, action=action,
                                  keep=_original_fcurves(props), channels=channels, properties=properties)
     props.result_action = action

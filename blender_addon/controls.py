@@ -418,7 +418,8 @@ def constraint_cause(armature_object, bone: str) -> str:
     return ", ".join(found) if found else "no constraints (drivers or the bone's own animation)"
 
 
-def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarray, remembered: dict | None = None):
+def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarray, remembered: dict | None = None,
+                     *, trusted: bool = False):
     """For a generated rig: ``(channels, properties)`` to key (``convert.bake_action``) so the controls
     pose the model bones as ``q`` (N, D) does, the switches on FK; None for a plain rig.
 
@@ -426,7 +427,11 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     basis is put back afterwards (the baked action then drives the controls). ``remembered`` (pose
     bytes -> the controls' bases found for it, filled in here): a pose met before starts from what
     was found then, and the fixpoints check it on the rig before any round (a drag re-poses only
-    the keyframes it changed; a rig edited since just takes the rounds it needs).
+    the keyframes it changed; a rig edited since just takes the rounds it needs); a pose not met
+    before starts from what was found for the pose last baked at its row (the same keyframe before a
+    drag moved it: closer than the previous row's). ``trusted``
+    (a live preview's, during a drag, when the rig cannot have changed since): a remembered pose
+    takes its bases as found then, unchecked, so only the poses the drag changed are posed.
     """
     import bpy
     from mathutils import Matrix
@@ -458,17 +463,22 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
         remembered = {} if remembered is None else remembered
         for i, pose in enumerate(q):
             known = remembered.get(pose.tobytes())
-            if known is not None:
+            start = known if known is not None else remembered.get(("row", len(q), i))
+            if start is not None:
                 for c in keyed:
-                    bones[c].matrix_basis = Matrix(known[c].tolist())
+                    bones[c].matrix_basis = Matrix(start[c].tolist())
+                if trusted and known is not None:  # the rig as that pose left it, for the next pose's fixpoint to start from
+                    for c in keyed:
+                        basis[c][i] = known[c]
+                    continue
             pose_controls(view_layer, armature_object, controls, wanted_matrices(armature_object, model, pose,
                                                                                  model_bones))
             place_ik(view_layer, armature_object, controls.ik)
             for c in keyed:
                 basis[c][i] = np.array(bones[c].matrix_basis, dtype=float)
-            if len(remembered) > 4 * len(q):
+            if len(remembered) > 5 * len(q):
                 remembered.clear()
-            remembered[pose.tobytes()] = {c: basis[c][i] for c in keyed}
+            remembered[pose.tobytes()] = remembered["row", len(q), i] = {c: basis[c][i] for c in keyed}
     finally:
         for name, m in saved.items():
             bones[name].matrix_basis = m

@@ -219,7 +219,7 @@ def preview(context, obj, *, tolerance: float = 1e-6) -> Result | None:
         result = entry.generator.preview(moves)
     except ValueError as e:
         raise DataPoseError(str(e)) from None
-    bake(context, obj, problem, result, entry.controls, summarise=False)
+    bake(context, obj, problem, result, entry.controls, summarise=False, during_drag=True)
     entry.previewed = shown
     ms = (time.perf_counter() - start) * 1000
     obj.datapose.status, obj.datapose.stale = f"preview in {ms:.0f} ms (re-learning when the drag pauses)", True

@@ -139,3 +139,29 @@ def test_ik_controls_are_placed_at_the_result(bpy, addon, rig, pole):
     assert max(errors) <= 1.0, errors
     bend_mm = np.linalg.norm(heads(bends) - fk_bends, axis=-1) * 1000
     assert bend_mm.max() < 30.0, bend_mm.round(1)
+
+
+def test_a_live_preview_poses_only_the_dragged_keyframe(bpy, addon, rig, monkeypatch):
+    """During a drag the live preview poses the controls of the keyframe it changed only (the others
+    keep the bases their unchanged poses had), and the DEF bones meet every empty; the regenerate
+    when the drag pauses checks every keyframe's controls again."""
+    import sys
+
+    solver = sys.modules["datapose.blender_addon.solver"]
+    controls = sys.modules["datapose.blender_addon.controls"]
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    posed = []
+    pose_controls = controls.pose_controls
+    monkeypatch.setattr(controls, "pose_controls", lambda *a, **k: posed.append(1) or pose_controls(*a, **k))
+    bpy.context.scene.frame_set(20)
+    rig.datapose.left_hand.location.x += 0.05
+    bpy.context.view_layer.update()
+    assert solver.preview(bpy.context, rig) is not None
+    assert len(posed) == 1
+    assert max(def_errors_mm(bpy, rig)) <= 1.0
+    posed.clear()
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    assert len(posed) == len(rig.datapose.keyframes)
+    assert max(def_errors_mm(bpy, rig)) <= 1.0
