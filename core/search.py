@@ -84,9 +84,11 @@ class Search:
         self._candidates: list[Candidates | None] = [None] * len(keyframes)
         self._primaries: list[np.ndarray | None] = [None] * len(keyframes)
         self._carried: dict[tuple, np.ndarray] = {}  # (seed, targets) -> solve_upper: a neighbour's seed carried over
+        self._rows: list[tuple] = [((), {})] * len(keyframes)  # per keyframe: (targets, {posture: its row})
         self._balance: list[np.ndarray | None] = [None] * len(keyframes)
         self._tables: list[tuple | None] = [None] * (len(keyframes) - 1)
         self.rebuilt = 0  # candidate sets built so far (for tests and benchmarks)
+        self.rows_built = 0  # upper candidates whose limbs and balance were built (the rest were known)
 
     # --- caches --------------------------------------------------------------------
 
@@ -171,11 +173,36 @@ class Search:
         return self._carried[memo]
 
     def _build(self, t: int) -> tuple[Candidates, np.ndarray]:
+        """Keyframe t's candidates and their balance costs. Only postures not met at t before (for the
+        same targets) are built: after a drag at t±1 this keyframe keeps the postures sampled around
+        its other seeds, and builds only those around the moved neighbour's. The limb IK and FK work
+        row by row, so a set built in parts equals one built whole but for the last bit numpy's
+        vectorised sines and roots give a row by its place in the batch (1e-15, as two fresh builds
+        in different memory already differ; the polish starts from a 1e-9 grid, ``refine.canonical``)."""
         key = self.keyframes[t]
         upper = self.body.upper_candidates(self._seeds(t), key, self.settings.upper, rng_seed=self.settings.seed + t)
-        cands = self.body.candidates(upper, key)
-        poses = cands.poses({p: v.shape[1] // 2 for p, v in cands.limb_values.items()}, self.body)
-        return cands, self._balance_cost(poses, key)
+        targets, known = self._rows[t]
+        if targets != targets_key(key):
+            targets, known = targets_key(key), {}
+        rows = [u.tobytes() for u in upper]
+        new = sorted({rows.index(r) for r in rows if r not in known})
+        if new:
+            # the support polygon is the first posture's (``support_margins``): it leads the batch
+            batch = upper[[0, *new]] if new[0] != 0 else upper[new]
+            built = self.body.candidates(batch, key)
+            poses = built.poses({p: v.shape[1] // 2 for p, v in built.limb_values.items()}, self.body)
+            cost = self._balance_cost(poses, key)
+            self.rows_built += len(new)
+            for j, i in enumerate(new, start=len(batch) - len(new)):
+                known[rows[i]] = ({p: v[j] for p, v in built.limb_values.items()},
+                                  {p: e[j] for p, e in built.limb_error.items()},
+                                  built.reach_excess[j], built.world_pos[j], cost[j])
+        self._rows[t] = (targets, {r: known[r] for r in rows})
+        entries = [known[r] for r in rows]
+        cands = Candidates(upper, {p: np.stack([e[0][p] for e in entries]) for p in entries[0][0]},
+                           {p: np.stack([e[1][p] for e in entries]) for p in entries[0][1]},
+                           np.array([e[2] for e in entries]), np.stack([e[3] for e in entries]))
+        return cands, np.array([e[4] for e in entries])
 
     def table(self, t: int) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
         """Between keyframes t and t+1: the upper transition reward (U, U'), each part's

@@ -213,6 +213,32 @@ def test_relearning_equals_a_fresh_search(dev):
     assert not np.allclose(again.q[3], first.q[3])
 
 
+def test_a_neighbour_builds_only_the_postures_a_drag_changed(dev):
+    """After a drag at keyframe 3, keyframes 2 and 4 build only the postures sampled around 3's seed
+    (their other seeds' postures are known), and every candidate set equals one built whole, to rounding:
+    numpy's vectorised sines and roots round the last bit by where a row sits in the batch (1e-15), as
+    two fresh builds in different memory already do; the polish starts from a 1e-9 grid
+    (``refine.canonical``), and ``test_relearning_equals_a_fresh_search`` shows the same solution."""
+    search = dev["make"]()
+    search.solve()
+    before, upper = search.rows_built, search.settings.upper
+    moved = moved_keyframes(dev["keys"])
+    search.set_keyframe(3, moved[3])
+    search.solve()
+    assert upper < search.rows_built - before < 2 * upper  # keyframe 3 whole, a third of 2 and of 4
+    fresh = dev["make"](moved)
+    fresh.solve()
+    for t in range(len(moved)):
+        a, b = search.candidates(t), fresh.candidates(t)
+        np.testing.assert_array_equal(a.q, b.q)  # the sampled postures themselves: exact
+        np.testing.assert_allclose(a.reach_excess, b.reach_excess, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.world_pos, b.world_pos, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(search._balance[t], fresh._balance[t], rtol=0, atol=1e-12)
+        for part in a.limb_values:
+            np.testing.assert_allclose(a.limb_values[part], b.limb_values[part], rtol=0, atol=1e-12, err_msg=part)
+            np.testing.assert_allclose(a.limb_error[part], b.limb_error[part], rtol=0, atol=1e-12, err_msg=part)
+
+
 @pytest.mark.parametrize("k", [3, 6])
 def test_alternatives_differ_at_the_keyframe_and_start_with_the_optimum(dev, k):
     search, solution = dev["search"], dev["solution"]
