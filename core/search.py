@@ -157,7 +157,11 @@ class Search:
 
     def _seeds(self, t: int) -> list[np.ndarray]:
         """Seeds of keyframe t's candidates: its own solved seed, then the neighbouring keyframes'
-        re-solved for t's targets (so a posture can carry over)."""
+        re-solved for t's targets (so a posture can carry over). They make a drag at t rebuild
+        t±1 too (in part: ``_build``), and quality needs them: without them (d) of
+        ``scripts/evaluate.py`` measured 4.04 ± 0.05 cm on the second pair against 3.88 ± 0.05 with
+        them, and 2.41 ± 0.04 against 2.46 ± 0.07 on the development pair (mean ± standard error over
+        12 draws of the reference frames within ±2 frames × 3 search seeds)."""
         key = self.keyframes[t]
         return [self._primary(t), *(self._carry(self._primary(s), key) for s in (t - 1, t + 1)
                                     if 0 <= s < len(self.keyframes))]

@@ -79,6 +79,13 @@ REGENERATE_STAGES = {
 }
 
 
+def stage_shares(stats: dict, top: str) -> dict[str, float]:
+    """Each of ``REGENERATE_STAGES``' cumulative time as a share of function ``top``'s (cProfile stats)."""
+    total = sum(v[3] for k, v in stats.items() if k[2] == top)
+    return {stage: sum(v[3] for k, v in stats.items() if k[0].endswith(f) and k[2] == fn) / total
+            for stage, (f, fn) in REGENERATE_STAGES.items()}
+
+
 def options() -> Options:
     return Options(mu="estimated", sigma=SIGMA_C, sigma_c=SIGMA_C, metres_per_unit=METRES_PER_UNIT,
                    settings=Settings())
@@ -176,8 +183,12 @@ def main() -> None:
         return forward(q, full)
 
     char.forward = counting
+    profiler = cProfile.Profile()  # and where a generate's time goes
+    profiler.enable()
     Generator(char, dev_keys, qref, options()).run()
+    profiler.disable()
     char.forward = forward
+    goals["generate split"] = stage_shares(pstats.Stats(profiler).stats, "run")
     batch = np.zeros((sum(counted), char.dof))  # FK's time does not depend on the angles
     floor = min(timed(lambda: char.forward(batch, full=False))[1] for _ in range(5))
     goals["fk"] = (sum(counted), len(counted), floor)
@@ -186,7 +197,7 @@ def main() -> None:
     for keys, label in [(dev_keys, "7"), (keyframes(world_pos, char, *even(40, n_truth, n_ref)), "40")]:
         gen = Generator(char, keys, qref, options())
         gen.run()
-        moves, rebuilt = [], []
+        moves, rebuilt, rows = [], [], gen.search.rows_built
         for t in (np.arange(20) % len(keys) if label == "7" else np.linspace(0, len(keys) - 1, 20).round().astype(int)):
             old = gen.keyframes[t].targets["right_hand"].position
             before = gen.search.rebuilt
@@ -195,6 +206,7 @@ def main() -> None:
             moves.append(seconds)
             rebuilt.append(gen.search.rebuilt - before)
         goals[f"regenerate {label}"] = (np.median(moves), max(moves))
+        rows = (gen.search.rows_built - rows) / len(moves)
         if label == "7":  # where a regenerate's time goes: the same 20 drags again, profiled
             profiler = cProfile.Profile()
             profiler.enable()
@@ -202,13 +214,12 @@ def main() -> None:
                 old = gen.keyframes[t].targets["right_hand"].position
                 gen.move_target(int(t), "right_hand", old - np.array([0.0, 0.0, MOVE_M / METRES_PER_UNIT]))
             profiler.disable()
-            stats = pstats.Stats(profiler).stats
-            total = sum(v[3] for k, v in stats.items() if k[2] == "move_targets")
-            goals["split"] = {stage: sum(v[3] for k, v in stats.items() if k[0].endswith(f) and k[2] == fn) / total
-                              for stage, (f, fn) in REGENERATE_STAGES.items()}
+            goals["split"] = stage_shares(pstats.Stats(profiler).stats, "move_targets")
+            goals["rows"] = (rows, np.mean(rebuilt) * gen.search.settings.upper)
         lines.append(f"| regenerate after moving one target | {label} keyframes, right wrist +5 cm, 20 drags over "
                      f"every keyframe | median {np.median(moves) * 1000:.1f} ms, max {max(moves) * 1000:.1f} | "
-                     f"candidate sets rebuilt per move: {sorted(set(rebuilt))}; max effector error after the "
+                     f"candidate sets rebuilt per move: {sorted(set(rebuilt))}, {rows:.1f} candidate postures "
+                     f"built per move (the rest known); max effector error after the "
                      f"last move {result.report['max_effector_error_mm']:.3f} mm |")
 
     # 5. value iteration vs Q-learning on the real upper chain
@@ -253,6 +264,8 @@ def main() -> None:
 
     reg, reg40 = goals["regenerate 7"], goals["regenerate 40"]
     split = "; ".join(f"{k} {v * 100:.0f} %" for k, v in goals["split"].items())
+    generate_split = "; ".join(f"{k} {v * 100:.0f} %" for k, v in goals["generate split"].items())
+    built, whole = goals["rows"]
     goal_lines = [
         "| benchmark | measured | goal | |", "|---|---|---|---|",
         row("generate, 7 keyframes", f"{goals['dev']:.3f} s", "≤ 0.12 s", goals["dev"] <= 0.12),
@@ -283,6 +296,23 @@ def main() -> None:
                       ("Where a core regenerate's time goes (the 7-keyframe drags again under cProfile, shares of "
                        f"`move_targets`; the profiler inflates Python-heavy parts): {split}. The Blender split is "
                        "in its row (solve = the core's `move_targets`)."), "",
+                      ("Where a 7-keyframe generate's time goes (shares of `Generator.run`, the same stages): "
+                       f"{generate_split}."), "",
+                      "### What is left, and why", "",
+                      ("- **Regenerate** rebuilds the moved keyframe's candidates and, in part, its neighbours': "
+                       "their candidates are seeded from the moved keyframe's solved seed too (issue 7's "
+                       "neighbour seeds, which quality needs: `Search._seeds`), so the 4 tables around them are "
+                       "recomputed. A neighbour builds only the "
+                       f"postures sampled around that seed: {built:.1f} postures per move against {whole:.1f} for "
+                       "whole sets. What is left is the per-posture work itself (limb IK, seeds, sampling and "
+                       "tables above), each a few ms per keyframe in numpy and scipy calls."),
+                      (f"- **Generate, 7 keyframes**: {goals['dev']:.3f} s; the same stages for every keyframe, "
+                       "plus the polish (`least_squares`, finite differences)."),
+                      (f"- **The process**: `import core.cli` alone takes {goals['imports']:.2f} s of the 0.6 s "
+                       "(numpy, and scipy's `spatial` package, which `spatial.transform` and `ConvexHull` import "
+                       "whole, and `optimize`); the generate comes on top."),
+                      (f"- **The FK floor**: FK is a small part of the time ({poses} poses cost {floor * 1000:.1f} ms "
+                       "in one batch); the rest is the stages above."), "",
                       "## All benchmarks", "", *lines, ""])
     (args.out / "bench.md").write_text(text, encoding="utf-8")
     print(text)
