@@ -334,28 +334,34 @@ def seed_robustness(pairs: list, d_options: Options) -> list[str]:
     return lines + [""]
 
 
-def phase_sensitivity(pairs: list, d_options: Options, draws: int = 10) -> list[str]:
+def phase_sensitivity(pairs: list, d_options: Options, draws: int = 12, seeds: range = range(3)) -> list[str]:
     """MPJPE of (d) when each keyframe's reference frame moves by a random -2..+2 frames (the phase
-    uncertainty ``RewardConfig.jitter`` assumes of a frame picked by eye), per pair: how much of a
-    pair's number is the choice of reference frames within that uncertainty. ``pairs``: (pair, (d)'s
-    MPJPE at its own frames)."""
+    uncertainty ``RewardConfig.jitter`` assumes of a frame picked by eye), for each of ``seeds``, per
+    pair: how much of a pair's number is the choice of reference frames within that uncertainty and
+    the search's samples, and its mean with the standard error (one run is one draw of these).
+    ``pairs``: (pair, (d)'s MPJPE at its own frames)."""
     jitter = RewardConfig().jitter
-    lines = ["## Over the reference frames' phase", "",
+    lines = ["## Over the reference frames' phase and the seed", "",
              (f"MPJPE (cm) of (d) with each reference frame (the development pair's given, the second pair's "
-              f"suggested) moved by a random integer in "
-              f"[-{jitter}, {jitter}] frames ({draws} draws, numpy seed 1), seed 0."), "",
-             "| pair | reference frames | MPJPE there | mean over draws | min | max |", "|---|---|---|---|---|---|"]
+              f"suggested) moved by a random integer in [-{jitter}, {jitter}] frames ({draws} draws, numpy "
+              f"seed 1), each at search seeds {seeds.start}..{seeds.stop - 1}; mean ± standard error over "
+              "the runs."), "",
+             "| pair | reference frames | MPJPE there | runs | mean ± s.e. | min | max |",
+             "|---|---|---|---|---|---|---|"]
     rng = np.random.default_rng(1)
     for pair, base in pairs:
         values = []
         for _ in range(draws):
             frames = [int(np.clip(f + rng.integers(-jitter, jitter + 1), 0, len(pair.qref) - 1))
                       for f in pair.ref_frames]
+            frames = np.maximum.accumulate(frames).tolist()  # the frames keep the keyframes' order
             keys = [replace(k, reference_frame=f) for k, f in zip(pair.keys, frames, strict=True)]
-            values.append(mpjpe_cm(pair, generate(replace(pair, keys=keys, ref_frames=frames), "(d)",
-                                                  d_options).q))
-        lines.append(f"| {pair.label.split(':')[0]} | {pair.ref_frames} | {base:.2f} | {np.mean(values):.2f} | "
-                     f"{min(values):.2f} | {max(values):.2f} |")
+            for seed in seeds:
+                opt = replace(d_options, settings=replace(d_options.settings, seed=seed))
+                values.append(mpjpe_cm(pair, generate(replace(pair, keys=keys, ref_frames=frames), "(d)", opt).q))
+        v = np.array(values)
+        lines.append(f"| {pair.label.split(':')[0]} | {pair.ref_frames} | {base:.2f} | {len(v)} | "
+                     f"{v.mean():.2f} ± {v.std(ddof=1) / np.sqrt(len(v)):.2f} | {v.min():.2f} | {v.max():.2f} |")
     return lines + [""]
 
 
