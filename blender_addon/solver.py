@@ -50,7 +50,6 @@ CACHE: dict[str, CacheEntry] = {}
 #: BLAS threads when the add-on's preferences are not there (the package registered without
 #: ``addon_utils``, as in tests): the preference's default
 DEFAULT_THREADS = 1
-_CONTROLLER = []  # the threadpoolctl controller, made once the BLAS libraries are loaded
 
 
 def solver_threads(context) -> int:
@@ -65,18 +64,22 @@ def blas_limit(threads: int):
     """A context limiting numpy's and scipy's BLAS to ``threads`` (restored on exit; 0: no limit).
 
     The core's matrices are small (a few hundred rows), so BLAS threads only add synchronisation:
-    the CLI measured refine at 133-449 ms with 2 OpenBLAS threads against 77-85 ms with one
-    (issue 10). Uses threadpoolctl (bundled with the extension); without it, no limit.
+    issue 10 measured the CLI's refine at 133-449 ms with 2 OpenBLAS threads against 77-85 ms with
+    one, another process on the second core. Uses threadpoolctl (bundled with the extension);
+    without it, no limit.
     """
-    if threads <= 0:
-        return nullcontext()
-    if not _CONTROLLER:
-        try:
-            from threadpoolctl import ThreadpoolController
-        except ImportError:
-            return nullcontext()
-        _CONTROLLER.append(ThreadpoolController())  # scans the loaded libraries once (~1.5 ms)
-    return _CONTROLLER[0].limit(limits=threads, user_api="blas")
+    controller = _controller() if threads > 0 else None
+    return nullcontext() if controller is None else controller.limit(limits=threads, user_api="blas")
+
+
+@functools.cache
+def _controller():
+    """threadpoolctl's controller of the loaded BLAS libraries (made once: ~1.5 ms), None without it."""
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:
+        return None
+    return ThreadpoolController()
 
 
 def _limited(fn):
