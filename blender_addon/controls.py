@@ -436,6 +436,8 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     import bpy
     from mathutils import Matrix
 
+    if body_bones(armature_object) is None:
+        return None  # a plain rig (before the depsgraph update below, which only a generated rig needs)
     armature_object.update_tag()  # a custom property set from Python (a switch) tags nothing
     view_layer.update()  # the IK chains as the rig's switches and drivers have them now
     controls = find_controls(armature_object, model, view_layer.depsgraph)

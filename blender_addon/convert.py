@@ -116,13 +116,14 @@ def character_model(armature_object, mapping: dict) -> BodyModel:
     return BodyModel(skeleton, mapping, translation_joint=translation_bone(armature_object, mapping["pelvis"]))
 
 
-def _translation_frames(armature_object, skeleton: Skeleton):
-    """Per bone joint j: the 3x3 M with translation_core = M @ basis_location."""
+def _translation_frames(armature_object, skeleton: Skeleton, joints=None):
+    """Per bone joint j (of ``joints``, default all): the 3x3 M with translation_core = M @ basis_location."""
     frame = core_frame(armature_object)[:3, :3]
     rest_rot, _ = skeleton.rest_pose()
     bones = armature_object.data.bones
     out = {}
-    for j, name in enumerate(skeleton.names):
+    for j in range(len(skeleton)) if joints is None else joints:
+        name = skeleton.names[j]
         if skeleton.end_site[j]:
             continue
         r = _rotation_part(np.array(bones[name].matrix_local, dtype=float)[:3, :3])
@@ -307,7 +308,7 @@ def pose_channels(model: BodyModel, q: np.ndarray, armature_object) -> dict[str,
     """Per driven bone: ``{"rotation": (N, 3, 3), "location": (N, 3) or None}`` basis values from ``q``."""
     rot, trans = model.to_pose(np.atleast_2d(q))
     sk = model.skeleton
-    to_core = _translation_frames(armature_object, sk)
+    to_core = _translation_frames(armature_object, sk, [model.translation_joint])
     out = {}
     for name in driven_bones(model):
         j = sk.index(name)
