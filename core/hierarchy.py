@@ -18,7 +18,11 @@ search"). Per keyframe:
    frame, torso flex/bend/twist within their limits) that puts every
    targeted axis inside its shell, a small ``least_squares`` problem on the
    trunk's own kinematics (``Trunk``: the limb roots as functions of the 9
-   parameters, exact, three batched rotations);
+   parameters, exact, three batched rotations). A target no posture can
+   reach together with the others (farther from another target than both
+   straight limbs and the bones between their roots) is *released* first
+   (``released``): it would only drag the others out of reach; its limb
+   still points at it and ``refine`` finds its closest reach;
 3. candidates are sampled around the solved seeds (scrambled Sobol, in each
    seed's heading frame, so turning the problem about the vertical turns
    its candidates), keeping the reachable ones.
@@ -124,6 +128,19 @@ class SimplifiedBody:
         self.torso_roles = [r for r in ("spine", "chest") if r in model.joint]
         self.lengths = {p: (model.rest_length(up, lo), model.rest_length(lo, end))
                         for p, (_, up, lo, end) in LIMBS.items()}
+        # the longest two limb roots can be apart: the bones between them, end to end (they only turn)
+        sk, pos = model.skeleton, model.rest_world_pos
+
+        def up_chain(j: int) -> dict[int, float]:
+            out, length = {j: 0.0}, 0.0
+            for a in sk.ancestors(j):
+                length += float(np.linalg.norm(pos[j] - pos[a]))
+                out[a], j = length, a
+            return out
+
+        chains = {p: up_chain(model.joint[LIMBS[p][1]]) for p in LIMBS}
+        self.root_span = {(p, o): min(chains[p][a] + chains[o][a] for a in chains[p].keys() & chains[o].keys())
+                          for p in LIMBS for o in LIMBS}
 
     # --- upper level ---------------------------------------------------------------
 
@@ -152,7 +169,13 @@ class SimplifiedBody:
         return np.clip(q, m.lower, m.upper)
 
     def shells(self, keyframe: Keyframe) -> list[tuple[str, np.ndarray, float, float]]:
-        """Per targeted limb: (part, target position, folded length, straight length), file units."""
+        """Per targeted limb the body can reach together with the others (``released`` leaves the
+        rest out): (part, target position, folded length, straight length), file units."""
+        shells = self._targeted_shells(keyframe)
+        released = self.released(keyframe, shells)
+        return [s for s in shells if s[0] not in released]
+
+    def _targeted_shells(self, keyframe: Keyframe) -> list[tuple[str, np.ndarray, float, float]]:
         out = []
         for part, (effector, _, lower, _) in LIMBS.items():
             target = keyframe.targets.get(effector)
@@ -161,6 +184,33 @@ class SimplifiedBody:
                 folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - self.model.spec[lower].upper[0]))
                 out.append((part, target.position, folded, a + b))
         return out
+
+    def released(self, keyframe: Keyframe, shells=None) -> set[str]:
+        """The targeted limbs no posture can reach together with the others, left out of the upper
+        level (so they never drag the others out of reach; the limb IK still points them at their
+        targets, and ``refine`` finds their closest reach).
+
+        Two targets lie out of reach of each other when they are farther apart than their two
+        straight limbs plus the bones between the limbs' roots (``root_span``): no posture can beat
+        that. Limbs are released one at a time until no such pair is left among the held ones:
+        hands and raised feet before supporting feet (the footing), then the one farthest beyond
+        those bounds in total.
+        """
+        held = list(self._targeted_shells(keyframe) if shells is None else shells)
+        support = supporting_feet(self.model, keyframe)
+        out = set()
+        while True:
+            over: dict[str, float] = {}
+            for i, (p, goal_p, _, straight_p) in enumerate(held):
+                for o, goal_o, _, straight_o in held[i + 1:]:
+                    e = float(np.linalg.norm(goal_p - goal_o)) - straight_p - straight_o - self.root_span[p, o]
+                    if e > 0:
+                        over[p], over[o] = over.get(p, 0.0) + e, over.get(o, 0.0) + e
+            if not over:
+                return out
+            part = max(over, key=lambda p: (LIMBS[p][0] not in support, over[p]))
+            out.add(part)
+            held = [s for s in held if s[0] != part]
 
     def reach(self, q: np.ndarray, keyframe: Keyframe, pos: np.ndarray | None = None,
               per_target: bool = False) -> np.ndarray:

@@ -273,3 +273,40 @@ def test_supporting_feet_are_flat_in_the_candidates(dev):
                 assert abs(np.degrees(np.arcsin(d[1]) - np.arcsin(rest[1]))) < 1e-3, (foot, u, k)
                 checked += 1
     assert checked >= 10 and clamped <= 0.1 * (checked + clamped)
+
+
+def test_a_target_no_posture_reaches_with_the_others_is_released(dev):
+    char, body, keys = dev["char"], dev["body"], dev["keys"]
+    leg = char.leg_length
+    for key in keys:
+        assert body.released(key) == set()  # the clip's own targets: all reachable together
+    key = keys[0]
+    far = dict(key.targets)
+    far["left_hand"] = Target(key.targets["left_hand"].position + np.array([4.0 * leg, 0.0, 0.0]))
+    far_key = Keyframe(0, far)
+    assert body.released(far_key) == {"left_arm"}
+    assert [s[0] for s in body.shells(far_key)] == ["right_arm", "left_leg", "right_leg"]
+    # without the release the hand dragged feet and other hand out of reach (measured 12-165 cm on
+    # the metarig); released, the others are brought within reach as if it were not targeted
+    solved = body.solve_upper(body.neutral(far_key), far_key)
+    assert body.reach(solved[None], far_key)[0] < 5e-4 * leg
+    # feet farther apart than both legs and the hips between them: the raised one goes, not the footing
+    apart = dict(key.targets)
+    ground = min(key.targets[f].position[1] for f in ("left_foot", "right_foot"))
+    apart["left_foot"] = Target(key.targets["left_foot"].position * [1, 0, 1] + [0, ground, 0])
+    apart["right_foot"] = Target(apart["left_foot"].position + np.array([0.0, 0.5 * leg, 3.0 * leg]))
+    apart_key = Keyframe(0, apart)
+    assert supporting_feet(char, apart_key) == ["left_foot"]
+    assert body.released(apart_key) == {"right_leg"}
+
+
+def test_root_span_is_the_bone_path_between_limb_roots(dev):
+    char, body = dev["char"], dev["body"]
+    pos = char.rest_world_pos
+    for (p, o), span in body.root_span.items():
+        a, b = pos[char.joint[LIMBS[p][1]]], pos[char.joint[LIMBS[o][1]]]
+        assert span >= np.linalg.norm(a - b) - 1e-9  # a path is never shorter than the straight line
+        assert span == body.root_span[o, p]
+    assert body.root_span["left_arm", "left_arm"] == 0.0
+    # shoulders to hips run through the spine: longer than across the hips
+    assert body.root_span["left_arm", "left_leg"] > body.root_span["left_leg", "right_leg"]
