@@ -196,6 +196,8 @@ def main(argv=None) -> int:
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=VARIANTS)
     args = parser.parse_args(argv)
     paths = sorted(p for p in args.data.glob("*.bvh") if not args.clips or any(c in p.name for c in args.clips))
+    if not paths:
+        parser.error(f"no .bvh clip in {args.data}" + (f" matching {args.clips}" if args.clips else ""))
     rows = []
     print(HEADER, flush=True)
     for path in paths:
