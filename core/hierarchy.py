@@ -16,13 +16,13 @@ search"). Per keyframe:
 2. each seed is *solved* (``solve_upper``): the least change of the 9
    upper parameters (root offset and pelvis turn in the body's heading
    frame, torso flex/bend/twist within their limits) that puts every
-   targeted axis inside its shell, a small ``least_squares`` problem on the
+   held axis inside its shell, a small ``least_squares`` problem on the
    trunk's own kinematics (``Trunk``: the limb roots as functions of the 9
-   parameters, exact, three batched rotations). A target no posture can
-   reach together with the others (farther from another target than both
-   straight limbs and the bones between their roots) is *released* first
-   (``released``): it would only drag the others out of reach; its limb
-   still points at it and ``refine`` finds its closest reach;
+   parameters, exact, three batched rotations). A target provably out of
+   reach of another (farther from it than both straight limbs and the
+   farthest their limb roots can be apart) is *released* first
+   (``released``): held, it would only drag the others out of reach; its
+   limb still points at it and ``refine`` finds its closest reach;
 3. candidates are sampled around the solved seeds (scrambled Sobol, in each
    seed's heading frame, so turning the problem about the vertical turns
    its candidates), keeping the reachable ones.
@@ -45,6 +45,7 @@ This stage builds candidate postures; it does not score or choose them.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import combinations
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -78,8 +79,8 @@ class Candidates:
         q: (U, D) full-body DOF of each upper candidate, limbs at their seed angles.
         limb_values: part -> (U, K, d) the part's DOF for each swivel candidate.
         limb_error: part -> (U, K) effector distance left by joint limits (file units).
-        reach_excess: (U,) how far (file units) the most overstretched target lies
-            beyond reach (<= 0: all reachable).
+        reach_excess: (U,) how far (file units) the most overstretched held target
+            (``SimplifiedBody.shells``) lies beyond reach (<= 0: all reachable).
         world_pos: (U, J, 3) FK positions of ``q``.
     """
 
@@ -128,19 +129,18 @@ class SimplifiedBody:
         self.torso_roles = [r for r in ("spine", "chest") if r in model.joint]
         self.lengths = {p: (model.rest_length(up, lo), model.rest_length(lo, end))
                         for p, (_, up, lo, end) in LIMBS.items()}
-        # the longest two limb roots can be apart: the bones between them, end to end (they only turn)
-        sk, pos = model.skeleton, model.rest_world_pos
-
-        def up_chain(j: int) -> dict[int, float]:
-            out, length = {j: 0.0}, 0.0
-            for a in sk.ancestors(j):
-                length += float(np.linalg.norm(pos[j] - pos[a]))
-                out[a], j = length, a
-            return out
-
-        chains = {p: up_chain(model.joint[LIMBS[p][1]]) for p in LIMBS}
-        self.root_span = {(p, o): min(chains[p][a] + chains[o][a] for a in chains[p].keys() & chains[o].keys())
-                          for p in LIMBS for o in LIMBS}
+        # the farthest two limb roots can be apart: only the joints the model turns move, so each limb
+        # root and the turning joints above it form a chain of rigid links (``_root_span``)
+        sk, pos, turning = model.skeleton, model.rest_world_pos, set(model.joint.values())
+        chains = {}
+        for p in LIMBS:
+            points, lengths = [model.joint[LIMBS[p][1]]], [0.0]
+            for a in sk.ancestors(points[0]):
+                if a in turning:
+                    lengths.append(lengths[-1] + float(np.linalg.norm(pos[a] - pos[points[-1]])))
+                    points.append(a)
+            chains[p] = points, lengths
+        self.root_span = {(p, o): _root_span(chains[p], chains[o], pos) for p in LIMBS for o in LIMBS}
 
     # --- upper level ---------------------------------------------------------------
 
@@ -169,11 +169,11 @@ class SimplifiedBody:
         return np.clip(q, m.lower, m.upper)
 
     def shells(self, keyframe: Keyframe) -> list[tuple[str, np.ndarray, float, float]]:
-        """Per targeted limb the body can reach together with the others (``released`` leaves the
-        rest out): (part, target position, folded length, straight length), file units."""
-        shells = self._targeted_shells(keyframe)
-        released = self.released(keyframe, shells)
-        return [s for s in shells if s[0] not in released]
+        """Per targeted limb the upper level holds (``released`` leaves out the rest):
+        (part, target position, folded length, straight length), file units."""
+        targeted = self._targeted_shells(keyframe)
+        released = self.released(keyframe, targeted)
+        return [s for s in targeted if s[0] not in released]
 
     def _targeted_shells(self, keyframe: Keyframe) -> list[tuple[str, np.ndarray, float, float]]:
         out = []
@@ -185,41 +185,39 @@ class SimplifiedBody:
                 out.append((part, target.position, folded, a + b))
         return out
 
-    def released(self, keyframe: Keyframe, shells=None) -> set[str]:
-        """The targeted limbs no posture can reach together with the others, left out of the upper
-        level (so they never drag the others out of reach; the limb IK still points them at their
-        targets, and ``refine`` finds their closest reach).
+    def released(self, keyframe: Keyframe, targeted=None) -> set[str]:
+        """The targeted limbs the upper level leaves out because their targets are provably out of
+        reach of another held target (so they never drag the others out of reach; the limb IK still
+        points them at their targets, and ``refine`` finds their closest reach).
 
-        Two targets lie out of reach of each other when they are farther apart than their two
-        straight limbs plus the bones between the limbs' roots (``root_span``): no posture can beat
-        that. Limbs are released one at a time until no such pair is left among the held ones:
-        hands and raised feet before supporting feet (the footing), then the one farthest beyond
-        those bounds in total.
+        Two targets are out of reach of each other when they lie farther apart than their two
+        straight limbs plus the farthest their limb roots can be apart (``root_span``): no posture
+        can beat that. The check is pairwise, so it proves only what it releases: three targets
+        fine in pairs may still be out of reach together, and are left to ``solve_upper``. Held
+        are the most limbs with no such pair among them; among those, the most supporting feet
+        (the footing), then the set with the most room (the least total pair excess).
         """
-        held = list(self._targeted_shells(keyframe) if shells is None else shells)
+        targeted = self._targeted_shells(keyframe) if targeted is None else targeted
+        tolerance = 1e-9 * self.model.leg_length  # a pair exactly at the bound is reachable
+        excess = {(a, b): float(np.linalg.norm(ga - gb)) - sa - sb - self.root_span[a, b]
+                  for (a, ga, _, sa), (b, gb, _, sb) in combinations(targeted, 2)}
+        parts = [s[0] for s in targeted]
         support = supporting_feet(self.model, keyframe)
-        out = set()
-        while True:
-            over: dict[str, float] = {}
-            for i, (p, goal_p, _, straight_p) in enumerate(held):
-                for o, goal_o, _, straight_o in held[i + 1:]:
-                    e = float(np.linalg.norm(goal_p - goal_o)) - straight_p - straight_o - self.root_span[p, o]
-                    if e > 0:
-                        over[p], over[o] = over.get(p, 0.0) + e, over.get(o, 0.0) + e
-            if not over:
-                return out
-            part = max(over, key=lambda p: (LIMBS[p][0] not in support, over[p]))
-            out.add(part)
-            held = [s for s in held if s[0] != part]
+        held = max((keep for n in range(len(parts), 0, -1) for keep in combinations(parts, n)
+                    if all(excess[pair] <= tolerance for pair in combinations(keep, 2))),
+                   key=lambda keep: (len(keep), sum(LIMBS[p][0] in support for p in keep),
+                                     -sum(excess[pair] for pair in combinations(keep, 2))), default=())
+        return set(parts) - set(held)
 
     def reach(self, q: np.ndarray, keyframe: Keyframe, pos: np.ndarray | None = None,
               per_target: bool = False) -> np.ndarray:
-        """How far (file units) targets lie outside their limbs' reachable shells (<= 0: reachable).
+        """How far (file units) held targets (``shells``) lie outside their limbs' reachable shells
+        (<= 0: reachable).
 
         A limb reaches what lies between its folded (hinge at its limit) and
         straight lengths from its root (shoulder or hip). Returns (N,) the
-        worst over targets, or (N, E) per targeted effector with
-        ``per_target``; ``pos``: the postures' FK positions, if computed.
+        worst over held targets, or (N, E) per held effector, in ``shells``'
+        order, with ``per_target``; ``pos``: the postures' FK positions, if computed.
         """
         pos = self.model.forward(q, full=False)[1] if pos is None else pos
         shells = self.shells(keyframe)
@@ -228,7 +226,7 @@ class SimplifiedBody:
         return excess if per_target else excess.max(axis=1)
 
     def solve_upper(self, seed: np.ndarray, keyframe: Keyframe) -> np.ndarray:
-        """The simplified posture nearest ``seed`` (D,) whose targeted limb axes all lie inside
+        """The simplified posture nearest ``seed`` (D,) whose held limb axes (``shells``) all lie inside
         their reachable shells with ``HierarchyConfig.solve_margin`` (a fraction of each limb's
         straight length); ``seed`` itself when every target is already within reach.
 
@@ -243,9 +241,10 @@ class SimplifiedBody:
         ``upper_range``, are about the smallest that solve it, so the solution
         stays near the seed with no extra term. Only the limb roots
         (shoulders, hips) move with these parameters, so the residuals use the
-        trunk's own kinematics (``Trunk``), not a whole-body FK. A target no posture brings within
-        reach ends as close as the others allow; the result is returned all
-        the same.
+        trunk's own kinematics (``Trunk``), not a whole-body FK. Released
+        targets (``released``) are left out; a held one no posture brings
+        within reach ends as close as the others allow, and the result is
+        returned all the same.
         """
         shells = self.shells(keyframe)
         if not shells:
@@ -290,7 +289,7 @@ class SimplifiedBody:
         turn, in its heading frame: half of them within ``sample_range *
         upper_range`` (close to the seeds), the rest within the whole
         ``upper_range`` (so balance or the rewards can still pull away).
-        Only postures whose targeted axes are all reachable are kept (if too
+        Only postures whose held axes are all reachable are kept (if too
         few are, the least overstretched fill up). Seeds closer than 1e-9 to
         an earlier one are dropped.
         """
@@ -584,3 +583,18 @@ def supporting_feet(model: BodyModel, keyframe: Keyframe, tolerance: float | Non
     tolerance = balance.default_tolerance(model) if tolerance is None else tolerance
     ground = min(feet.values())
     return [e for e, y in feet.items() if y - ground <= tolerance]
+
+
+def _root_span(p: tuple[list[int], list[float]], o: tuple[list[int], list[float]], pos: np.ndarray) -> float:
+    """The farthest two limb roots can be apart (file units), from their chains (limb root, then
+    the turning joints above it, with the rest lengths along them): each point is rigid in the
+    frame of the next, so the two points just below the chains' lowest common joint (or their top
+    points, rigid in the root's frame) keep their rest distance, and the links below them at most
+    straighten out."""
+    (points_p, lengths_p), (points_o, lengths_o) = p, o
+    common = next((i for i, j in enumerate(points_p) if j in points_o), len(points_p))
+    if common < len(points_p) and (common == 0 or points_o.index(points_p[common]) == 0):
+        return lengths_p[common] + lengths_o[points_o.index(points_p[common])]  # one root lies on the other's chain
+    k = common - 1
+    m = (points_o.index(points_p[common]) if common < len(points_p) else len(points_o)) - 1
+    return lengths_p[k] + lengths_o[m] + float(np.linalg.norm(pos[points_p[k]] - pos[points_o[m]]))

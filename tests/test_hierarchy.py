@@ -281,32 +281,54 @@ def test_a_target_no_posture_reaches_with_the_others_is_released(dev):
     for key in keys:
         assert body.released(key) == set()  # the clip's own targets: all reachable together
     key = keys[0]
-    far = dict(key.targets)
-    far["left_hand"] = Target(key.targets["left_hand"].position + np.array([4.0 * leg, 0.0, 0.0]))
-    far_key = Keyframe(0, far)
-    assert body.released(far_key) == {"left_arm"}
-    assert [s[0] for s in body.shells(far_key)] == ["right_arm", "left_leg", "right_leg"]
+    ground = min(key.targets[f].position[1] for f in ("left_foot", "right_foot"))
+
+    def moved(**offsets) -> Keyframe:
+        targets = {e: Target(t.position * [1, 0, 1] + [0, ground, 0]) if e.endswith("foot") else t
+                   for e, t in key.targets.items()}  # both feet on the ground
+        return Keyframe(0, {e: Target(t.position + np.array(offsets.get(e, (0, 0, 0))) * leg)
+                            for e, t in targets.items()})
+
+    far = moved(left_hand=(4.0, 0.0, 0.0))
+    assert body.released(far) == {"left_arm"}
+    assert [s[0] for s in body.shells(far)] == ["right_arm", "left_leg", "right_leg"]
     # without the release the hand dragged feet and other hand out of reach (measured 12-165 cm on
     # the metarig); released, the others are brought within reach as if it were not targeted
-    solved = body.solve_upper(body.neutral(far_key), far_key)
-    assert body.reach(solved[None], far_key)[0] < 5e-4 * leg
-    # feet farther apart than both legs and the hips between them: the raised one goes, not the footing
-    apart = dict(key.targets)
-    ground = min(key.targets[f].position[1] for f in ("left_foot", "right_foot"))
-    apart["left_foot"] = Target(key.targets["left_foot"].position * [1, 0, 1] + [0, ground, 0])
-    apart["right_foot"] = Target(apart["left_foot"].position + np.array([0.0, 0.5 * leg, 3.0 * leg]))
-    apart_key = Keyframe(0, apart)
-    assert supporting_feet(char, apart_key) == ["left_foot"]
-    assert body.released(apart_key) == {"right_leg"}
+    solved = body.solve_upper(body.neutral(far), far)
+    assert body.reach(solved[None], far)[0] < 5e-4 * leg
+    # a foot sunk far below the floor is the lowest (the "support"), yet it is the one out of reach
+    assert supporting_feet(char, moved(right_foot=(0.0, -3.0, 0.0))) == ["right_foot"]
+    assert body.released(moved(right_foot=(0.0, -3.0, 0.0))) == {"right_leg"}
+    # only the feet conflict, out to the sides beyond the hands: both on the ground, the one with the
+    # least room (farther out) goes; one raised, the raised one goes and the footing stays
+    hands = np.array([key.targets[h].position for h in ("left_hand", "right_hand")]) * [1, 0, 1]
+    side, middle = normalize(hands[0] - hands[1]), hands.mean(0) + [0, ground, 0]
+
+    def feet_out(left: float, right: float) -> Keyframe:
+        return Keyframe(0, {**key.targets, "left_foot": Target(middle + left * leg * side),
+                            "right_foot": Target(middle - right * leg * side)})
+
+    apart = feet_out(1.5, 1.6)
+    assert body.released(apart) == {"right_leg"}
+    assert body.released(feet_out(1.6, 1.5)) == {"left_leg"}
+    for raised in ("left_foot", "right_foot"):
+        lifted = dict(apart.targets)
+        lifted[raised] = Target(lifted[raised].position + np.array([0.0, 0.2 * leg, 0.0]))
+        assert supporting_feet(char, Keyframe(0, lifted)) == [f for f in ("left_foot", "right_foot") if f != raised]
+        assert body.released(Keyframe(0, lifted)) == {raised.replace("foot", "leg")}
 
 
-def test_root_span_is_the_bone_path_between_limb_roots(dev):
+def test_root_span_bounds_the_limb_roots_in_every_posture(dev):
     char, body = dev["char"], dev["body"]
-    pos = char.rest_world_pos
+    lower, upper = char.lower.copy(), char.upper.copy()
+    lower[~np.isfinite(lower)], upper[~np.isfinite(upper)] = -np.pi, np.pi
+    _, pos = char.forward(np.random.default_rng(0).uniform(lower, upper, (5000, char.dof)))
     for (p, o), span in body.root_span.items():
-        a, b = pos[char.joint[LIMBS[p][1]]], pos[char.joint[LIMBS[o][1]]]
-        assert span >= np.linalg.norm(a - b) - 1e-9  # a path is never shorter than the straight line
-        assert span == body.root_span[o, p]
+        apart = np.linalg.norm(pos[:, char.joint[LIMBS[p][1]]] - pos[:, char.joint[LIMBS[o][1]]], axis=-1)
+        assert apart.max() <= span + 1e-9, (p, o)
+        # tight: the turning joints' chains only (measured within 0.4 % of the largest sampled)
+        assert apart.max() >= 0.98 * span, (p, o, apart.max(), span)
+    rest = char.rest_world_pos
+    hips = np.linalg.norm(rest[char.joint["left_thigh"]] - rest[char.joint["right_thigh"]])
+    assert body.root_span["left_leg", "right_leg"] == pytest.approx(hips)  # both hips ride on the pelvis
     assert body.root_span["left_arm", "left_arm"] == 0.0
-    # shoulders to hips run through the spine: longer than across the hips
-    assert body.root_span["left_arm", "left_leg"] > body.root_span["left_leg", "right_leg"]
