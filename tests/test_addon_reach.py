@@ -310,8 +310,13 @@ def test_rest_pose_blocking_is_met_right_after_setup_targets(bpy, addon, charact
 
 # --- out of reach --------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("kind", ["metarig", "metarig_cm"])
-def test_an_unreachable_target_bakes_the_closest_reach(bpy, addon, metarig, shared_data, kind):
+#: effector -> (its limb's root role, its limb's middle role, the side it goes out to: the sign of local X)
+FAR = {"right_hand": ("right_upper_arm", "right_forearm", -1.0), "left_foot": ("left_thigh", "left_shin", 1.0)}
+
+
+@pytest.mark.parametrize(("kind", "effector"), [*((k, "right_hand") for k in RIGS),
+                                                ("metarig", "left_foot"), ("mixamo_fbx", "left_foot")])
+def test_an_unreachable_target_bakes_the_closest_reach(bpy, addon, metarig, shared_data, kind, effector):
     from mathutils import Vector
 
     ob = make_rig(bpy, metarig, kind)
@@ -321,40 +326,44 @@ def test_an_unreachable_target_bakes_the_closest_reach(bpy, addon, metarig, shar
     name, user_name = ob.name, user.name  # undo reloads the data: keep names, not the objects
     before = {k: v.tolist() for k, v in convert.fcurve_values(ob).items()}
     frame = FRAMES[1]
-    metres = 1.0 / bpy.context.scene.unit_settings.scale_length  # Blender units per metre
-    far = rest(ob, "right_hand") + np.array([-3.0 * metres, 0.0, 0.0])  # 3 m out to the right
-    target = place(bpy, ob, "right_hand", frame, far)
+    root_role, middle_role, side = FAR[effector]
+    # armature units per metre (the FBX-like rig's bones are in cm under an object scaled 0.01)
+    metres = 1.0 / bpy.context.scene.unit_settings.scale_length / ob.matrix_world.to_scale()[0]
+    far = rest(ob, effector) + np.array([side * 3.0 * metres, 0.0, 0.0])  # 3 m out to its side
+    target = place(bpy, ob, effector, frame, far)
     bpy.ops.ed.undo_push(message="before generate")
     reports = generate(bpy, addon, ob)
     warnings = messages(reports, "WARNING")
     assert len(warnings) == 1, reports
-    assert f"keyframe {frame}" in warnings[0] and "right_hand" in warnings[0] and "foot" not in warnings[0]
+    assert f"keyframe {frame}" in warnings[0] and effector in warnings[0], warnings
+    assert not any(e in warnings[0] for e in EFFECTORS if e != effector), warnings  # it blames no other
     reported_mm = float(warnings[0].split("(")[-1].split(" mm")[0])
     # the keyframe is marked (red in the panel) and the status says so
     keys = {k.frame: k for k in ob.datapose.keyframes}
-    assert keys[frame].out_of_reach.startswith("right_hand ") and keys[frame].out_of_reach.endswith(" mm")
+    assert keys[frame].out_of_reach.startswith(f"{effector} ") and keys[frame].out_of_reach.endswith(" mm")
     assert not keys[FRAMES[0]].out_of_reach and not keys[FRAMES[2]].out_of_reach
     assert "1 target out of reach" in ob.datapose.status
-    # every other target is met; the right hand reaches as far as it can toward its empty
+    # every other target is met; the limb reaches as far as it can toward its empty
     misses = misses_mm(bpy, ob)
-    others = {key: v for key, v in misses.items() if key != (frame, "right_hand")}
-    print(f"{ob.name} out of reach: right hand miss {misses[frame, 'right_hand']:.1f} mm (reported "
+    others = {key: v for key, v in misses.items() if key != (frame, effector)}
+    print(f"{ob.name} out of reach: {effector} miss {misses[frame, effector]:.1f} mm (reported "
           f"{reported_mm:.1f} mm), others max {max(others.values()):.4f} mm")
     assert max(others.values()) < TOLERANCE_MM, others
-    assert misses[frame, "right_hand"] == pytest.approx(reported_mm, abs=1.0)
-    # closer than the straight arm from the rest shoulder would get: the body helps
-    rest_shoulder = np.array(ob.matrix_world @ Vector(tuple(rest(ob, "right_upper_arm"))))
-    straight_arm_mm = (np.linalg.norm(target - rest_shoulder) - body(ob)["arm"]) * mm_per_unit(bpy)
-    print(f"{ob.name} out of reach: a straight arm from the rest shoulder misses by {straight_arm_mm:.1f} mm")
-    assert misses[frame, "right_hand"] < straight_arm_mm
+    assert misses[frame, effector] == pytest.approx(reported_mm, abs=1.0)
+    # closer than the straight limb from its rest root would get: the body helps
+    world = {r: np.array(ob.matrix_world @ Vector(tuple(rest(ob, r)))) for r in (root_role, middle_role, effector)}
+    limb = np.linalg.norm(world[middle_role] - world[root_role]) + np.linalg.norm(world[effector] - world[middle_role])
+    straight_mm = (np.linalg.norm(target - world[root_role]) - limb) * mm_per_unit(bpy)
+    print(f"{ob.name} out of reach: a straight limb from the rest {root_role} misses by {straight_mm:.1f} mm")
+    assert misses[frame, effector] < straight_mm
     scene = bpy.context.scene
     scene.frame_set(frame)
     ev, mapping = evaluated(bpy, ob), ob.datapose.mapping_dict()
-    wrist = np.array(ev.matrix_world @ ev.pose.bones[mapping["right_hand"]].head)
-    shoulder = np.array(ev.matrix_world @ ev.pose.bones[mapping["right_upper_arm"]].head)
-    arm, to_target = wrist - shoulder, target - wrist
-    angle = math.degrees(math.acos(np.dot(arm, to_target) / np.linalg.norm(arm) / np.linalg.norm(to_target)))
-    print(f"{ob.name} out of reach: arm (shoulder to wrist) {angle:.2f}° off the wrist-to-target line")
+    end = np.array(ev.matrix_world @ ev.pose.bones[mapping[effector]].head)
+    root = np.array(ev.matrix_world @ ev.pose.bones[mapping[root_role]].head)
+    axis, to_target = end - root, target - end
+    angle = math.degrees(math.acos(np.dot(axis, to_target) / np.linalg.norm(axis) / np.linalg.norm(to_target)))
+    print(f"{ob.name} out of reach: the limb (root to end) {angle:.2f}° off the end-to-target line")
     assert angle < 10.0
     # the user's action is untouched, and undo takes the bake back
     assert ob.datapose.original_action == user
