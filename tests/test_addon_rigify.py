@@ -101,6 +101,32 @@ def test_generate_keys_the_controls_and_the_def_bones_meet_the_targets(bpy, addo
     assert max(def_errors_mm(bpy, rig)) <= 1.0
 
 
+def test_a_target_out_of_reach_bakes_the_closest_reach_on_the_controls(bpy, addon, rig):
+    scene = bpy.context.scene
+    scene.frame_set(20)
+    hand = rig.datapose.right_hand
+    hand.location.x -= 3.0  # 3 m out to the right (a metre scene)
+    hand.keyframe_insert("location", frame=20)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    warnings = messages(reports, "WARNING")
+    assert len(warnings) == 1 and "keyframe 20: right_hand target out of reach" in warnings[0], reports
+    reported_mm = float(warnings[0].split("(")[-1].split(" mm")[0])
+    keys = {k.frame: k for k in rig.datapose.keyframes}
+    assert keys[20].out_of_reach.startswith("right_hand ") and not keys[1].out_of_reach
+    # measured on the DEF bones: the other targets met, the hand where the report says
+    scene.frame_set(20)
+    ev = rig.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    miss = {e: float(np.linalg.norm(np.array(ev.matrix_world @ ev.pose.bones[b].head)
+                                    - np.array(getattr(rig.datapose, e).matrix_world.translation)) * 1000)
+            for e, b in EFFECTOR_DEF.items()}
+    print(f"rigify out of reach: right hand {miss['right_hand']:.1f} mm (reported {reported_mm:.1f}), others "
+          f"{max(v for e, v in miss.items() if e != 'right_hand'):.4f} mm")
+    assert max(v for e, v in miss.items() if e != "right_hand") <= 1.0, miss
+    assert miss["right_hand"] == pytest.approx(reported_mm, abs=1.0)
+    assert max(def_errors_mm(bpy, rig)[i] for i in (0, 2)) <= 1.0  # the other keyframes
+
+
 @pytest.mark.parametrize("pole", [False, True], ids=["rotation_swivel", "pole"])
 def test_ik_controls_are_placed_at_the_result(bpy, addon, rig, pole):
     """Switching the baked limbs to IK keeps the hands and feet on their targets: the IK controls and
