@@ -56,7 +56,7 @@ from .model import BodyModel
 from .reward import part_dofs
 from .rotations import frame, from_rotvec, normalize
 from .sobol import sobol
-from .targets import Keyframe, Target
+from .targets import Keyframe
 
 #: limb part -> (effector, upper role, lower role, end role); the remaining roles keep their seed angles
 LIMBS = {
@@ -404,20 +404,45 @@ class SimplifiedBody:
         put flat: it keeps its seed angles' heading on the solved shin and
         takes the rest pose's pitch (``flatten``).
         """
+        return self.candidates_of([(upper_q, keyframe)], swivels)[0]
+
+    def candidates_of(self, batches: list[tuple[np.ndarray, Keyframe]], swivels: int | None = None) -> list[Candidates]:
+        """``candidates`` of several keyframes' upper candidates (U_i, D) at once: one FK and one
+        limb IK per limb over all their rows. Each row's numbers are its own (numpy's vectorised
+        sines and roots may differ in the last bit by a row's place in the batch)."""
+        upper_q = np.concatenate([u for u, _ in batches])
         world_rot, world_pos = self.model.forward(upper_q, full=False)
-        flat = supporting_feet(self.model, keyframe)
-        values, errors = {}, {}
+        ends = np.cumsum([len(u) for u, _ in batches])
+        rows = [slice(e - len(u), e) for e, (u, _) in zip(ends, batches, strict=True)]
+        k = self.swivels if swivels is None else swivels
+        values, errors = [{} for _ in batches], [{} for _ in batches]
         for part, (effector, *_rest) in LIMBS.items():
-            target = keyframe.targets.get(effector)
-            seed = upper_q[:, self.part_index[part]]
-            if target is None:
-                values[part] = seed[:, None]
-                errors[part] = np.zeros((len(upper_q), 1))
-            else:
-                values[part], errors[part] = self.solve_limb(part, world_rot, world_pos, target, seed,
-                                                             self.swivels if swivels is None else swivels,
-                                                             flat=effector in flat)
-        return Candidates(upper_q, values, errors, self.reach(upper_q, keyframe, world_pos), world_pos)
+            targeted = [i for i, (_, key) in enumerate(batches) if effector in key.targets]
+            for i, (u, key) in enumerate(batches):
+                if i not in targeted:
+                    values[i][part] = u[:, None, self.part_index[part]]
+                    errors[i][part] = np.zeros((len(u), 1))
+            if not targeted:
+                continue
+            take = np.concatenate([np.arange(len(upper_q))[rows[i]] for i in targeted])
+            whole = len(take) == len(upper_q)
+            goals, directions, flat = [], [], []
+            for i in targeted:
+                u, key = batches[i]
+                target = key.targets[effector]
+                goals.append(np.broadcast_to(target.position, (len(u), 3)))
+                directions.append(np.broadcast_to(np.nan if target.direction is None else target.direction,
+                                                  (len(u), 3)))
+                flat.append(np.full(len(u), effector in supporting_feet(self.model, key)))
+            v, e = self.solve_limb(part, world_rot if whole else world_rot[take],
+                                   world_pos if whole else world_pos[take], np.concatenate(goals),
+                                   np.concatenate(directions), upper_q[take][:, self.part_index[part]], k,
+                                   np.concatenate(flat))
+            starts = np.cumsum([0] + [len(batches[i][0]) for i in targeted])
+            for i, a, b in zip(targeted, starts[:-1], starts[1:], strict=True):
+                values[i][part], errors[i][part] = v[a:b], e[a:b]
+        return [Candidates(u, values[i], errors[i], self.reach(u, key, world_pos[rows[i]]), world_pos[rows[i]])
+                for i, (u, key) in enumerate(batches)]
 
     def flatten(self, foot: str, directions: np.ndarray) -> np.ndarray:
         """(N, 3) foot link directions with the given headings and the rest pose's pitch."""
@@ -426,17 +451,19 @@ class SimplifiedBody:
         heading = normalize(directions * np.array([1.0, 0.0, 1.0]))
         return normalize(heading * np.hypot(rest[0], rest[2]) + np.array([0.0, rest[1], 0.0]))
 
-    def solve_limb(self, part: str, world_rot: np.ndarray, world_pos: np.ndarray, target: Target,
-                   seed: np.ndarray, swivels: int, flat: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def solve_limb(self, part: str, world_rot: np.ndarray, world_pos: np.ndarray, targets: np.ndarray,
+                   directions: np.ndarray, seed: np.ndarray, swivels: int,
+                   flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Two-bone IK with swivel candidates.
 
         Args:
             part: a limb part name.
             world_rot, world_pos: (N, J, ...) FK of N upper candidates (limbs at seed).
-            target: the effector target.
+            targets: (N, 3) each candidate's effector target position.
+            directions: (N, 3) its target direction (unit), NaN where it has none.
             seed: (N, d) the part's seed DOF values (kept for roles IK does not set).
             swivels: number of swivel candidates K.
-            flat: put the foot flat (``flatten``) when the target has no direction.
+            flat: (N,) put the foot flat (``flatten``) where the target has no direction.
 
         Returns:
             values (N, K, d) and remaining effector error (N, K) in file units.
@@ -452,7 +479,8 @@ class SimplifiedBody:
         pole = np.repeat(world_pos[:, m.joint[lower]], k, axis=0) - s
         phi = np.tile(np.linspace(-self.swivel_range, self.swivel_range, k) if k > 1 else np.zeros(1), n)
         folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - m.spec[lower].upper[0]))
-        goal = np.broadcast_to(target.position, s.shape)
+        goal = np.repeat(targets, k, axis=0)
+        position = goal
         for _ in range(self.config.ik_passes):
             # aim at the goal; then correct it by what the rig's own links left (a hinge whose link is not
             # square to its axis, or a joint limit, leaves the planar solution off by a little)
@@ -473,21 +501,23 @@ class SimplifiedBody:
             v_lower = m._hinge_angle(lower, np.einsum("nba,nb->na", e_upper, lower_dir), clamp=True)
             e_lower = e_upper @ m.compose(lower, v_lower)
             reached = s + a * (e_upper @ m.axes[upper][0]) + b * (e_lower @ m.axes[lower][0])
-            goal = goal + (target.position - reached)
+            goal = goal + (position - reached)
         values = np.repeat(seed, k, axis=0)
         values[:, self._local(part, upper)] = v_upper
         values[:, self._local(part, lower)] = v_lower
-        direction = None
-        if target.direction is not None:
-            direction = np.broadcast_to(target.direction, (n * k, 3))
-        elif flat:  # the seed's foot angles on the solved shin give the heading
-            seed_end = e_lower @ m.compose(end, values[:, self._local(part, end)]) @ m.axes[end][0]
-            direction = self.flatten(end, seed_end)
-        if direction is not None:
-            secondary = hinge if end.endswith("hand") else -hinge
-            goal_end = frame(direction, secondary) @ frame(*m.axes[end]).T
-            values[:, self._local(part, end)] = m.decompose(end, np.swapaxes(e_lower, 1, 2) @ goal_end)
-        error = np.linalg.norm(reached - target.position, axis=1)
+        direction = np.repeat(directions, k, axis=0)
+        laid = np.repeat(flat, k) & np.isnan(direction[:, 0])
+        if laid.any():  # the seed's foot angles on the solved shin give the heading
+            seed_end = e_lower[laid] @ m.compose(end, values[laid][:, self._local(part, end)]) @ m.axes[end][0]
+            direction[laid] = self.flatten(end, seed_end)
+        given = ~np.isnan(direction[:, 0])
+        if given.any():
+            secondary = hinge[given] if end.endswith("hand") else -hinge[given]
+            goal_end = frame(direction[given], secondary) @ frame(*m.axes[end]).T
+            ends = values[given]
+            ends[:, self._local(part, end)] = m.decompose(end, np.swapaxes(e_lower[given], 1, 2) @ goal_end)
+            values[given] = ends
+        error = np.linalg.norm(reached - position, axis=1)
         return values.reshape(n, k, -1), error.reshape(n, k)
 
     def _local(self, part: str, role: str) -> np.ndarray:

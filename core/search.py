@@ -129,9 +129,9 @@ class Search:
         self._last = None
 
     def candidates(self, t: int) -> Candidates:
+        """Keyframe t's candidates; every set still missing is built with it (``_build``)."""
         if self._candidates[t] is None:
-            self._candidates[t], self._balance[t] = self._build(t)
-            self.rebuilt += 1
+            self._build([s for s, c in enumerate(self._candidates) if c is None])
         return self._candidates[t]
 
     @property
@@ -176,37 +176,45 @@ class Search:
             self._carried[memo] = self.body.solve_upper(seed, key)
         return self._carried[memo]
 
-    def _build(self, t: int) -> tuple[Candidates, np.ndarray]:
-        """Keyframe t's candidates and their balance costs. Only postures not met at t before (for the
-        same targets) are built: after a drag at t±1 this keyframe keeps the postures sampled around
+    def _build(self, ts: list[int]) -> None:
+        """Keyframes ``ts``' candidate sets and their balance costs, their new postures' limbs in one
+        batch (``SimplifiedBody.candidates_of``). Only postures not met at t before (for the same
+        targets) are built: after a drag at t±1 this keyframe keeps the postures sampled around
         its other seeds, and builds only those around the moved neighbour's. The limb IK and FK work
         row by row, so a set built in parts equals one built whole but for the last bit numpy's
         vectorised sines and roots give a row by its place in the batch (1e-15, as two fresh builds
         in different memory already differ; the polish starts from a 1e-9 grid, ``refine.canonical``)."""
-        key = self.keyframes[t]
-        upper = self.body.upper_candidates(self._seeds(t), key, self.settings.upper, rng_seed=self.settings.seed + t)
-        targets, known = self._rows[t]
-        if targets != targets_key(key):
-            targets, known = targets_key(key), {}
-        rows = [u.tobytes() for u in upper]
-        new = sorted({rows.index(r) for r in rows if r not in known})
-        if new:
-            # the support polygon is the first posture's (``support_margins``): it leads the batch
-            batch = upper[[0, *new]] if new[0] != 0 else upper[new]
-            built = self.body.candidates(batch, key)
-            poses = built.poses({p: v.shape[1] // 2 for p, v in built.limb_values.items()}, self.body)
-            cost = self._balance_cost(poses, key)
+        plans = {}
+        for t in ts:
+            key = self.keyframes[t]
+            upper = self.body.upper_candidates(self._seeds(t), key, self.settings.upper,
+                                               rng_seed=self.settings.seed + t)
+            targets, known = self._rows[t]
+            if targets != targets_key(key):
+                targets, known = targets_key(key), {}
+            rows = [u.tobytes() for u in upper]
+            plans[t] = (upper, targets, known, rows, sorted({rows.index(r) for r in rows if r not in known}))
+        # the support polygon is the first posture's (``support_margins``): it leads each keyframe's batch
+        batches = {t: [0, *new] if new[0] != 0 else new for t, (*_, new) in plans.items() if new}
+        built = self.body.candidates_of([(plans[t][0][b], self.keyframes[t]) for t, b in batches.items()])
+        for (t, batch), cands in zip(batches.items(), built, strict=True):
+            _, _, known, rows, new = plans[t]
+            poses = cands.poses({p: v.shape[1] // 2 for p, v in cands.limb_values.items()}, self.body)
+            cost = self._balance_cost(poses, self.keyframes[t])
             self.rows_built += len(new)
             for j, i in enumerate(new, start=len(batch) - len(new)):
-                known[rows[i]] = ({p: v[j] for p, v in built.limb_values.items()},
-                                  {p: e[j] for p, e in built.limb_error.items()},
-                                  built.reach_excess[j], built.world_pos[j], cost[j])
-        self._rows[t] = (targets, {r: known[r] for r in rows})
-        entries = [known[r] for r in rows]
-        cands = Candidates(upper, {p: np.stack([e[0][p] for e in entries]) for p in entries[0][0]},
-                           {p: np.stack([e[1][p] for e in entries]) for p in entries[0][1]},
-                           np.array([e[2] for e in entries]), np.stack([e[3] for e in entries]))
-        return cands, np.array([e[4] for e in entries])
+                known[rows[i]] = ({p: v[j] for p, v in cands.limb_values.items()},
+                                  {p: e[j] for p, e in cands.limb_error.items()},
+                                  cands.reach_excess[j], cands.world_pos[j], cost[j])
+        for t, (upper, targets, known, rows, _) in plans.items():
+            self._rows[t] = (targets, {r: known[r] for r in rows})
+            entries = [known[r] for r in rows]
+            self._candidates[t] = Candidates(
+                upper, {p: np.stack([e[0][p] for e in entries]) for p in entries[0][0]},
+                {p: np.stack([e[1][p] for e in entries]) for p in entries[0][1]},
+                np.array([e[2] for e in entries]), np.stack([e[3] for e in entries]))
+            self._balance[t] = np.array([e[4] for e in entries])
+            self.rebuilt += 1
 
     def table(self, t: int) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
         """Between keyframes t and t+1: the upper transition reward (U, U'), each part's

@@ -332,3 +332,25 @@ def test_root_span_bounds_the_limb_roots_in_every_posture(dev):
     hips = np.linalg.norm(rest[char.joint["left_thigh"]] - rest[char.joint["right_thigh"]])
     assert body.root_span["left_leg", "right_leg"] == pytest.approx(hips)  # both hips ride on the pelvis
     assert body.root_span["left_arm", "left_arm"] == 0.0
+
+
+def test_candidates_of_several_keyframes_are_each_keyframes_own(dev):
+    body = dev["body"]
+    (key0, _, upper0, _), (key2, _, upper2, _) = dev["cands"][0], dev["cands"][1]
+    hands_only = Keyframe(0, {e: key2.targets[e] for e in ("left_hand", "right_hand")})
+    pointing = Keyframe(0, {**key0.targets, "left_hand": Target(key0.targets["left_hand"].position,
+                                                               normalize(np.array([0.0, -1.0, 1.0])))})
+    batches = [(upper0, key0), (upper2[:5], hands_only), (upper2, key2), (upper0[:3], pointing)]
+    together = body.candidates_of(batches)
+    for (upper, key), both in zip(batches, together, strict=True):
+        alone = body.candidates(upper, key)
+        np.testing.assert_array_equal(both.q, alone.q)
+        np.testing.assert_allclose(both.reach_excess, alone.reach_excess, rtol=0, atol=1e-12)
+        for part in LIMBS:
+            assert both.limb_values[part].shape == alone.limb_values[part].shape, part
+            np.testing.assert_allclose(both.limb_values[part], alone.limb_values[part], rtol=0, atol=1e-12)
+            np.testing.assert_allclose(both.limb_error[part], alone.limb_error[part], rtol=0, atol=1e-12)
+    # untargeted limbs keep their seed (one candidate); the pointing hand turns to its direction
+    assert together[1].limb_values["left_leg"].shape[1] == 1
+    assert not np.allclose(together[3].limb_values["left_arm"], together[0].limb_values["left_arm"][:3])
+    assert together[3].limb_error["left_arm"].min() < REACHED
