@@ -196,7 +196,8 @@ class Search:
             plans[t] = (upper, targets, known, rows, sorted({rows.index(r) for r in rows if r not in known}))
         # the support polygon is the first posture's (``support_margins``): it leads each keyframe's batch
         batches = {t: [0, *new] if new[0] != 0 else new for t, (*_, new) in plans.items() if new}
-        built = self.body.candidates_of([(plans[t][0][b], self.keyframes[t]) for t, b in batches.items()])
+        built = self.body.candidates_of([(plans[t][0][b], self.keyframes[t]) for t, b in batches.items()]) \
+            if batches else []  # every posture known (the same targets rebuilt)
         for (t, batch), cands in zip(batches.items(), built, strict=True):
             _, _, known, rows, new = plans[t]
             poses = cands.poses({p: v.shape[1] // 2 for p, v in cands.limb_values.items()}, self.body)

@@ -239,6 +239,17 @@ def test_a_neighbour_builds_only_the_postures_a_drag_changed(dev):
             np.testing.assert_allclose(a.limb_error[part], b.limb_error[part], rtol=0, atol=1e-12, err_msg=part)
 
 
+def test_a_rebuild_with_every_posture_known_builds_nothing(dev):
+    search = dev["make"]()
+    first = search.solve()
+    before, rebuilt = search.rows_built, search.rebuilt
+    search.set_keyframe(3, search.keyframes[3])  # the same targets: every posture is known
+    again = search.solve()
+    assert search.rows_built == before and search.rebuilt == rebuilt + 3  # sets 2-4 rebuilt from the memo
+    np.testing.assert_array_equal(again.q, first.q)
+    assert again.value == first.value
+
+
 @pytest.mark.parametrize("k", [3, 6])
 def test_alternatives_differ_at_the_keyframe_and_start_with_the_optimum(dev, k):
     search, solution = dev["search"], dev["solution"]
