@@ -84,7 +84,7 @@ class Search:
         self._candidates: list[Candidates | None] = [None] * len(keyframes)
         self._primaries: list[np.ndarray | None] = [None] * len(keyframes)
         self._carried: dict[tuple, np.ndarray] = {}  # (seed, targets) -> solve_upper: a neighbour's seed carried over
-        self._rows: list[tuple] = [((), {})] * len(keyframes)  # per keyframe: (targets, {posture: its row})
+        self._rows: list[tuple] = [((), {})] * len(keyframes)  # per keyframe: ((targets, seed), {posture: its row})
         self._balance: list[np.ndarray | None] = [None] * len(keyframes)
         self._tables: list[tuple | None] = [None] * (len(keyframes) - 1)
         self.rebuilt = 0  # candidate sets built so far (for tests and benchmarks)
@@ -179,7 +179,7 @@ class Search:
     def _build(self, ts: list[int]) -> None:
         """Keyframes ``ts``' candidate sets and their balance costs, their new postures' limbs in one
         batch (``SimplifiedBody.candidates_of``). Only postures not met at t before (for the same
-        targets) are built: after a drag at t±1 this keyframe keeps the postures sampled around
+        targets and the same own solved seed) are built: after a drag at t±1 this keyframe keeps the postures sampled around
         its other seeds, and builds only those around the moved neighbour's. The limb IK and FK work
         row by row, so a set built in parts equals one built whole but for the last bit numpy's
         vectorised sines and roots give a row by its place in the batch (1e-15, as two fresh builds
@@ -189,11 +189,13 @@ class Search:
             key = self.keyframes[t]
             upper = self.body.upper_candidates(self._seeds(t), key, self.settings.upper,
                                                rng_seed=self.settings.seed + t)
-            targets, known = self._rows[t]
-            if targets != targets_key(key):
-                targets, known = targets_key(key), {}
+            # a posture's balance is scored against the polygon of the set's first posture (its solved
+            # seed, ``support_margins``): rows are remembered for the same targets and the same seed
+            memo, known = self._rows[t]
+            if memo != (targets_key(key), upper[0].tobytes()):
+                memo, known = (targets_key(key), upper[0].tobytes()), {}
             rows = [u.tobytes() for u in upper]
-            plans[t] = (upper, targets, known, rows, sorted({rows.index(r) for r in rows if r not in known}))
+            plans[t] = (upper, memo, known, rows, sorted({rows.index(r) for r in rows if r not in known}))
         # the support polygon is the first posture's (``support_margins``): it leads each keyframe's batch
         batches = {t: [0, *new] if new[0] != 0 else new for t, (*_, new) in plans.items() if new}
         built = self.body.candidates_of([(plans[t][0][b], self.keyframes[t]) for t, b in batches.items()]) \
@@ -207,8 +209,8 @@ class Search:
                 known[rows[i]] = ({p: v[j] for p, v in cands.limb_values.items()},
                                   {p: e[j] for p, e in cands.limb_error.items()},
                                   cands.reach_excess[j], cands.world_pos[j], cost[j])
-        for t, (upper, targets, known, rows, _) in plans.items():
-            self._rows[t] = (targets, {r: known[r] for r in rows})
+        for t, (upper, memo, known, rows, _) in plans.items():
+            self._rows[t] = (memo, {r: known[r] for r in rows})
             entries = [known[r] for r in rows]
             self._candidates[t] = Candidates(
                 upper, {p: np.stack([e[0][p] for e in entries]) for p in entries[0][0]},

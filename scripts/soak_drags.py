@@ -21,8 +21,11 @@ Counted per rig:
   the report's measured error), a target the core reports out of reach within
   1 mm of the core's closest reach;
 - equal to fresh: the successes whose keyframe poses equal a fresh
-  ``Generator`` on the same problem (read again from the scene) within 1 mm
-  on every joint (core FK, real mm).
+  ``Generator`` on the same problem (read again from the scene, run under the
+  solver's BLAS thread limit, as the regenerate was) within 1 mm on every
+  joint (core FK, real mm). Unpinned, BLAS's own threads change the last bits,
+  and a closest reach, flat along the postures that reach equally close, may
+  then end elsewhere (measured: 7.9 mm apart, the same miss to 1e-4 mm).
 
 Writes the table between ``<!-- drag-soak:begin -->`` and
 ``<!-- drag-soak:end -->`` in ``results/reliability.md`` (the rest of the file
@@ -220,7 +223,8 @@ def soak(bpy, ob, drags: int, seed: int, data: Path, label: str = "", minutes: f
         ok, worst = measured_ok(bpy, ob, problem, core_result, controls)
         counts.within_1mm += ok
         counts.worst_measured_mm = max(counts.worst_measured_mm, worst)
-        dist = fresh_distance_mm(problem, core_result, pipeline)
+        with solver.blas_limit(solver.solver_threads(bpy.context)):  # as the regenerate ran (bit for bit)
+            dist = fresh_distance_mm(problem, core_result, pipeline)
         counts.equal_fresh += dist <= TOLERANCE_MM
         counts.worst_fresh_mm = max(counts.worst_fresh_mm, dist)
         if dist > TOLERANCE_MM or not ok:
@@ -243,7 +247,7 @@ def table(rows: list[str], seed: int) -> str:
               f"restarting from the set-up position beyond {HOME_M * 100:.0f} cm), Regenerate after each; "
               "bpy 5.0.1. Within 1 mm: measured in Blender on the deforming bones (a target out of reach: "
               "within 1 mm of the core's closest reach). Equal to fresh: every joint within 1 mm of a fresh "
-              "Generator on the same targets."), "",
+              "Generator on the same targets, under the same BLAS thread limit."), "",
              ("| rig | drags | exceptions | false refusals | successes | within 1 mm | equal to fresh | "
               "with a target out of reach | worst miss within reach | worst distance from fresh | time |"),
              "|---|---|---|---|---|---|---|---|---|---|---|", *rows]

@@ -239,6 +239,23 @@ def test_a_neighbour_builds_only_the_postures_a_drag_changed(dev):
             np.testing.assert_allclose(a.limb_error[part], b.limb_error[part], rtol=0, atol=1e-12, err_msg=part)
 
 
+def test_a_changed_reference_pose_rebuilds_its_keyframe_as_a_fresh_search_would(dev):
+    """Balance costs are scored against the support polygon of a set's first posture (its own solved
+    seed), so a remembered posture is reused only while that seed is the same: after the reference
+    pose of keyframe 3 changes (another suggested frame), every candidate set equals a fresh one."""
+    search = dev["make"]()
+    search.solve()
+    reference = search.reference.copy()
+    reference[3] = reference[2]  # keyframe 3's reference frame moved (its seed changes; targets do not)
+    search.update(list(search.keyframes), search.mu, search.sigma, reference)
+    again = search.solve()
+    fresh = Search(dev["char"], list(search.keyframes), search.mu, search.sigma, reference, Settings())
+    expected = fresh.solve()
+    for t in range(len(search.keyframes)):
+        np.testing.assert_allclose(search._balance[t], fresh._balance[t], rtol=0, atol=1e-9, err_msg=str(t))
+    np.testing.assert_allclose(again.q, expected.q, rtol=0, atol=1e-9)
+
+
 def test_a_rebuild_with_every_posture_known_builds_nothing(dev):
     search = dev["make"]()
     first = search.solve()
