@@ -151,19 +151,22 @@ class SimplifiedBody:
         yaw = np.arctan2(-left[:, 2], left[:, 0])
         return _yaw(yaw)
 
-    def apply_upper(self, seed: np.ndarray, params: np.ndarray) -> np.ndarray:
-        """(N, D) postures: ``seed`` (D,) moved by upper parameters (N, 9), clipped to limits.
+    def apply_upper(self, seed: np.ndarray, params: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
+        """(N, D) postures: ``seed`` (D,) moved by upper parameters (N, 9), clipped to limits; or, with
+        ``which`` (N,), seeds (S, D), row n moving ``seed[which[n]]``.
 
         The root offset and the pelvis turn are taken in the seed's heading
         frame, so turning a problem about the vertical turns its candidates.
         """
         m = self.model
-        q = np.repeat(seed[None], len(params), axis=0)
-        heading = self.heading(seed[None])[0]
-        q[:, :3] += params[:, :3] @ heading.T * m.leg_length
+        seeds = np.atleast_2d(seed)
+        which = np.zeros(len(params), int) if which is None else which
         pelvis = m.slices["pelvis"]
-        turn = heading @ from_rotvec(params[:, 3:6]) @ heading.T
-        q[:, pelvis] = m.decompose("pelvis", turn @ m.compose("pelvis", seed[None, pelvis]))
+        heading, pelvis_frame = self.heading(seeds)[which], m.compose("pelvis", seeds[:, pelvis])[which]
+        q = seeds[which]
+        q[:, :3] += np.einsum("nij,nj->ni", heading, params[:, :3]) * m.leg_length
+        turn = heading @ from_rotvec(params[:, 3:6]) @ np.swapaxes(heading, 1, 2)
+        q[:, pelvis] = m.decompose("pelvis", turn @ pelvis_frame)
         for r in self.torso_roles:
             q[:, m.slices[r]] += params[:, 6:9] / len(self.torso_roles)
         return np.clip(q, m.lower, m.upper)
@@ -316,12 +319,7 @@ class SimplifiedBody:
             order = np.concatenate([np.arange(len(p)) for p in per_seed]).argsort(kind="stable")
             keep = order[np.argsort(np.where(excess[order] <= 0, -1.0, excess[order]), kind="stable")[:n]]
             seed_of = np.repeat(np.arange(len(distinct)), [len(p) for p in per_seed])
-            params, q = np.concatenate(per_seed), np.zeros((len(keep), self.model.dof))
-            for k, seed in enumerate(distinct):
-                rows = seed_of[keep] == k
-                if rows.any():
-                    q[rows] = self.apply_upper(seed, params[keep[rows]])
-            out.append(q)
+            out.append(self.apply_upper(np.stack(distinct), np.concatenate(per_seed)[keep], seed_of[keep]))
         return np.concatenate(out)
 
     @staticmethod

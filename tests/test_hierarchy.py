@@ -178,6 +178,17 @@ def test_trunk_moves_the_limb_roots_as_the_whole_body_does(dev):
             np.testing.assert_allclose(roots[:, i], pos[:, char.joint[role]], atol=1e-9)
 
 
+def test_apply_upper_over_several_seeds_moves_each_row_from_its_own_seed(dev):
+    body, q_truth = dev["body"], dev["q_truth"]
+    seeds = q_truth[[0, 21, 48]]
+    params = np.random.default_rng(3).uniform(-0.5, 0.5, (9, UPPER_DIM)) * body.upper_range
+    which = np.array([2, 0, 1, 1, 0, 2, 2, 0, 1])
+    batched = body.apply_upper(seeds, params, which)
+    for n, k in enumerate(which):
+        np.testing.assert_allclose(batched[n], body.apply_upper(seeds[k], params[n:n + 1])[0], atol=1e-12)
+    assert not np.allclose(batched[0], batched[1])  # the seeds differ, so do their rows
+
+
 def test_upper_candidates_turn_with_the_problem(dev):
     """Turning the targets and the seed about the vertical and moving them turns every candidate."""
     char, body, keys = dev["char"], dev["body"], dev["keys"]
