@@ -246,7 +246,8 @@ class Generator:
         warnings, entries = [], []
         for t, key in enumerate(keyframes):
             fk = (rot[t:t + 1], pos[t:t + 1])
-            margin = float(support_margins(m, keyframe_q[t][None], key, self.search.settings.load, fk)[0])
+            margin = float(support_margins(m, keyframe_q[t][None], key, self.search.settings.load, fk,
+                                           com[t:t + 1])[0])
             for name, err in refined[t].out_of_reach.items():
                 warnings.append(f"keyframe {key.frame}: {name} target out of reach, missed by {err:.4g} units "
                                 f"({err * unit * 1000:.1f} mm); the closest reach is used")

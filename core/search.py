@@ -424,7 +424,7 @@ def same_targets(a: Keyframe, b: Keyframe) -> bool:
 
 
 def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, load: dict | None = None,
-                    fk: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+                    fk: tuple[np.ndarray, np.ndarray] | None = None, com: np.ndarray | None = None) -> np.ndarray:
     """(U,) signed distance (file units, positive inside) of each pose's CoM from the support polygon.
 
     The support polygon is the convex hull, in the ground plane, of the
@@ -432,7 +432,8 @@ def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, loa
     the ground) of the first pose (the feet sit on their targets in every
     candidate). No supporting foot: +inf (nothing to balance on, no term).
     ``load``: a carried load at the hands (see ``balance.centre_of_mass``);
-    ``fk``: the poses' world rotations and positions, if already computed.
+    ``fk``: the poses' world rotations and positions, and ``com`` their centres of mass
+    (``balance.centre_of_mass`` with ``load``), if already computed.
     """
     feet = supporting_feet(model, keyframe)
     if not feet:
@@ -441,7 +442,8 @@ def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, loa
     points = balance.foot_contact_points(model, pos[:1], rot[:1])[0]
     chosen = np.stack([points[0 if f == "left_foot" else 1] for f in feet])
     polygon = _support_polygon(chosen, balance.default_buffer(model))
-    return np.atleast_1d(balance.support_margin(balance.centre_of_mass(model, pos, rot, load=load), polygon))
+    com = balance.centre_of_mass(model, pos, rot, load=load) if com is None else com
+    return np.atleast_1d(balance.support_margin(com, polygon))
 
 
 _POLYGONS: dict[bytes, np.ndarray] = {}
