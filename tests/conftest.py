@@ -100,19 +100,30 @@ def bpy(_bpy_module):
     yield _bpy_module
 
 
-@pytest.fixture
-def metarig(bpy):
-    """Rigify's human metarig (a real, standard rig), active in a fresh scene."""
+def _rigify_metarig(bpy, add: str):
+    """Rigify's metarig added by operator ``add`` (``bpy.ops.object``), active in a fresh scene."""
     import addon_utils
 
     addon_utils.enable("rigify", default_set=True)
     try:
-        bpy.ops.object.armature_human_metarig_add()
+        getattr(bpy.ops.object, add)()
         ob = bpy.context.object
         assert ob.type == 'ARMATURE'
         yield ob
     finally:
         addon_utils.disable("rigify", default_set=True)
+
+
+@pytest.fixture
+def metarig(bpy):
+    """Rigify's human metarig (a real, standard rig), active in a fresh scene."""
+    yield from _rigify_metarig(bpy, "armature_human_metarig_add")
+
+
+@pytest.fixture
+def basic_metarig(bpy):
+    """Rigify's basic human metarig (no fingers or face; breast and pelvis bones), active in a fresh scene."""
+    yield from _rigify_metarig(bpy, "armature_basic_human_metarig_add")
 
 
 @pytest.fixture

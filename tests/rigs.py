@@ -64,7 +64,8 @@ def _names(naming: str) -> dict:
 MIXAMO = _names("mixamo")
 UNREAL = _names("unreal")
 #: a finger bone of each naming (for the kept-finger-animation checks)
-FINGER = {"mixamo": "mixamorig:LeftHandThumb1", "unreal": "thumb_01_l", "metarig": "f_index.01.L"}
+FINGER = {"mixamo": "mixamorig:LeftHandThumb1", "unreal": "thumb_01_l", "metarig": "f_index.01.L",
+          "basic": "breast.L"}  # the basic human metarig has no fingers: another bone no role maps
 #: the bones that deform a Rigify-generated rig's hands and feet
 RIGIFY_DEFORM = {"left_hand": "DEF-hand.L", "right_hand": "DEF-hand.R",
                  "left_foot": "DEF-foot.L", "right_foot": "DEF-foot.R"}

@@ -6,11 +6,12 @@ the left hand's empty dragged 10 cm (real) up at one keyframe, not keyed (the
 add-on keys a target dragged at a keyframe when it regenerates:
 ``setup.persist_targets``) -> Regenerate. The rigs are built by
 ``tests/rigs.py``: Rigify's human metarig (plain, turned 90° and moved, and
-×100 in a centimetre scene), rigs made from a CMU BVH with Mixamo names
-(metres; centimetre bones in an object scaled 0.01; FBX-like Y-up bones in an
-object turned +90° about X) and with Unreal names (a ``root`` bone; an A-pose
-rest), a Mixamo rig in centimetres in a centimetre scene, and Rigify-generated
-control rigs (FK and IK).
+×100 in a centimetre scene) and its basic human metarig (no fingers or face),
+rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
+object scaled 0.01; FBX-like Y-up bones in an object turned +90° about X)
+and with Unreal names (a ``root`` bone; an A-pose rest), a Mixamo rig in
+centimetres in a centimetre scene, and Rigify-generated control rigs (FK and
+IK from the human metarig, FK from the basic one).
 
 What is checked, after Generate and after Regenerate, at every keyframe
 (``scene.frame_set``, then the evaluated depsgraph): the world head of the
@@ -89,9 +90,15 @@ def _cmu(naming, variant):
     return build
 
 
-def _rigify(ik):
+def _basic(bpy, request, shared_data):
+    ob = request.getfixturevalue("basic_metarig")
+    rigs.metarig_blocking(bpy, ob)
+    return ob
+
+
+def _rigify(ik, metarig="metarig"):
     def build(bpy, request, shared_data):
-        return rigs.rigify_generated(bpy, request.getfixturevalue("metarig"), ik=ik)
+        return rigs.rigify_generated(bpy, request.getfixturevalue(metarig), ik=ik)
     return build
 
 
@@ -109,6 +116,8 @@ CELLS = (
     Cell("cm_scene_mixamo", _cmu("mixamo", "cm_scene"), naming="mixamo", **CMU),
     Cell("rigify_fk", _rigify(False), deform=rigs.RIGIFY_DEFORM, **META),
     Cell("rigify_ik", _rigify(True), deform=rigs.RIGIFY_DEFORM, **META),
+    Cell("basic_human", _basic, naming="basic", **META),
+    Cell("rigify_basic_fk", _rigify(False, "basic_metarig"), naming="basic", deform=rigs.RIGIFY_DEFORM, **META),
 )
 
 
