@@ -16,9 +16,10 @@ FK control that poses no model bone yet (``spine_fk*`` above the tweaks,
 ``neck``) takes the model bone whose head it shares, so the spine is carried
 by its FK controls and the tweaks keep only what those cannot do (Rigify's
 pelvis and ``tweak_spine.002`` under its pivot). The controls are then posed by a
-fixpoint in world space, parents first: each control is moved by the
+fixpoint in world space, parents first (in groups of controls that do not
+move one another, :func:`posing_order`): each control is moved by the
 rigid change that takes its model bone's evaluated matrix onto the wanted
-one, the rig re-evaluated, and again, until every model bone is within
+one, the rig re-evaluated after each group, and again, until every model bone is within
 ``tolerance`` or as close as Blender's float32 pose matrices can say
 (``_float32_floor``: one round usually gets there, and further rounds only
 shuffle the last bits). The FK/IK switches (``IK_FK`` custom properties) are
@@ -258,22 +259,41 @@ def _float32_floor(points) -> float:
     return 16.0 * float(np.finfo(np.float32).eps) * max(extent, 1.0)
 
 
+def posing_order(depsgraph, armature_object, controls: Controls) -> list[list[tuple[str, str, bool]]]:
+    """The controls as ``(model bone, control, translation only)``, in groups posed one after another:
+    a control comes in the group after the last one holding a control that moves it (its ancestors
+    and the targets of their constraints, :func:`moving_bones`), so each group is set at once and
+    the rig evaluated once per group (Rigify's human: 8 groups for its 13 levels of parenting)."""
+    entries = ([(*controls.root, True)] if controls.root else []) + [(m, c, False) for m, c in controls.pairs]
+    posed = {c for _, c, _ in entries}
+    moved_by = {c: (moving_bones(depsgraph, armature_object, [c]) & posed) - {c} for c in posed}
+    group: dict[str, int] = {}
+
+    def group_of(control: str, path: frozenset = frozenset()) -> int:
+        if control not in group:  # a cycle through constraints is cut where it closes
+            group[control] = 1 + max((group_of(c, path | {control}) for c in moved_by[control] if c not in path),
+                                     default=-1)
+        return group[control]
+
+    groups: dict[int, list] = {}
+    for entry in entries:
+        groups.setdefault(group_of(entry[1]), []).append(entry)
+    return [groups[g] for g in sorted(groups)]
+
+
 def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[str, np.ndarray], *,
-                  tolerance: float = 1e-7, max_rounds: int = 8) -> float:
+                  order: list | None = None, tolerance: float = 1e-7, max_rounds: int = 8) -> float:
     """Pose the controls so the model bones take their ``wanted`` armature-space matrices (the
-    fixpoint of the module docstring); returns the largest remaining head distance (armature units).
+    fixpoint of the module docstring, group by group of ``order``: :func:`posing_order`, found here
+    when not given); returns the largest remaining head distance (armature units).
     It stops once within ``tolerance`` or the float32 floor (``_float32_floor``), whichever is larger."""
     from mathutils import Matrix
 
     bones = armature_object.pose.bones
     for name in controls.switches:
         bones[name][SWITCH] = SWITCH_FK
-    levels: dict[int, list] = {}
-    if controls.root:
-        levels.setdefault(-1, []).append((*controls.root, True))
-    for model_bone, control in controls.pairs:
-        levels.setdefault(_depth(armature_object, control), []).append((model_bone, control, False))
     view_layer.update()
+    order = posing_order(view_layer.depsgraph, armature_object, controls) if order is None else order
     tolerance = max(tolerance, _float32_floor(w[:3, 3] for w in wanted.values()))
 
     def remaining() -> float:
@@ -281,8 +301,8 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
 
     residual = remaining()  # controls started from this pose's earlier result may need no round
     for _ in range(max_rounds if residual > tolerance else 0):
-        for depth in sorted(levels):
-            for model_bone, control, translate_only in levels[depth]:
+        for group in order:
+            for model_bone, control, translate_only in group:
                 actual = np.array(bones[model_bone].matrix, dtype=float)
                 current = np.array(bones[control].matrix, dtype=float)
                 if translate_only:
@@ -463,6 +483,7 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
         for c in [*keyed, *at_rest]:
             bones[c].matrix_basis.identity()
         remembered = {} if remembered is None else remembered
+        order = None  # the posing order (``posing_order``), found once a pose needs posing
         for i, pose in enumerate(q):
             known = remembered.get(pose.tobytes())
             start = known if known is not None else remembered.get(("row", len(q), i))
@@ -473,8 +494,9 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                     for c in keyed:
                         basis[c][i] = known[c]
                     continue
+            order = posing_order(view_layer.depsgraph, armature_object, controls) if order is None else order
             pose_controls(view_layer, armature_object, controls, wanted_matrices(armature_object, model, pose,
-                                                                                 model_bones))
+                                                                                 model_bones), order=order)
             place_ik(view_layer, armature_object, controls.ik)
             for c in keyed:
                 basis[c][i] = np.array(bones[c].matrix_basis, dtype=float)
