@@ -8,8 +8,9 @@ Detection uses names first, then the hierarchy and the rest pose:
   A word ``L``/``l``/``Left``/``left`` (``R``, ``Right``) gives the side, wherever it
   stands (``hand.L``, ``hand_l``, ``L_Hand``, ``l_hand``, ``CC_Base_L_Hand``,
   ``LeftHand``, ``HandLeft``, ``leftarm``, CMU's ``LHipJoint``); the other words, less digits
-  and filler (``jnt``, ``joint``, ``bone``, ``bip``), make the *stem*
-  (``LeftUpLeg`` -> ``upleg``) that must equal one of a role's keywords.
+  and filler (``jnt``, ``joint``, ``bone``, ``bip``, VRM's ``J``, a centre ``C``, Daz's
+  ``Bend``), make the *stem* (``LeftUpLeg`` -> ``upleg``) that must equal one of a
+  role's keywords.
 * Never a candidate: end sites, ``MCH-`` bones and bones with a control or
   helper word (ik, fk, pole, target, tweak, ctrl, helper, share, end, nub, ...);
   twist/roll bones are a last resort (the CC neck is ``CC_Base_NeckTwist01``).
@@ -18,7 +19,9 @@ Detection uses names first, then the hierarchy and the rest pose:
   bone above it that it continues.
 * Limbs come from the names, hand/foot first, each next bone up an ancestor of
   the one below (so ``LeftForeArm`` is never an upper arm and CMU's
-  ``LHipJoint`` loses to ``LeftUpLeg``). The trunk comes from the hierarchy:
+  ``LHipJoint`` loses to ``LeftUpLeg``); an upper arm or thigh no name gives is
+  the bone the forearm or shin hangs from (twist bones skipped: Maya's
+  ``L_shoulder_jnt`` above ``L_elbow_jnt``). The trunk comes from the hierarchy:
   pelvis = lowest common ancestor of thighs and upper arms; chest = lowest common
   ancestor of the upper arms (going above neck-named joints: 3ds Max Biped hangs
   the clavicles off the neck); spine = the first joint after the pelvis towards
@@ -67,7 +70,7 @@ _LIMB_KINDS = ("shoulder", "upper_arm", "forearm", "hand", "thigh", "shin", "foo
 #: stem keywords per role kind, best first.
 _KEYWORDS = {
     "shoulder": ("shoulder", "clavicle", "collar"),
-    "upper_arm": ("upperarm", "uparm", "arm"),
+    "upper_arm": ("upperarm", "uparm", "arm", "shldr"),
     "forearm": ("forearm", "lowerarm", "elbow"),
     "hand": ("hand", "wrist"),
     "thigh": ("upleg", "upperleg", "thigh", "hip"),
@@ -83,7 +86,9 @@ _HINTS = {"pelvis": ("pelvis", "hip", "root"), "spine": ("spine", "waist", "abdo
 _CONTROL = frozenset({"ik", "fk", "pole", "target", "tweak", "ctrl", "ctl", "control", "mch", "vis",
                       "helper", "share", "end", "nub"})
 _LAST_RESORT = frozenset({"twist", "roll"})
-_FILLER = frozenset({"jnt", "joint", "bone", "bn", "bip"})
+#: words that say nothing of the role: joint and rig markers (VRM's ``J_Bip_``), a centre side (``C_``),
+#: Daz's ``Bend`` (``lShldrBend``: the upper arm; its ``Twist`` bone is a last resort)
+_FILLER = frozenset({"jnt", "joint", "bone", "bn", "bip", "j", "c", "bend"})
 _FACE = frozenset({"face", "facial", "jaw", "eye", "eyes", "teeth", "tongue", "nose", "lip", "brow", "ear",
                    "cheek", "chin", "forehead", "lid", "hair"})
 _PREFIXES = ("CC_Base_", "DEF-", "ORG-", "MCH-")
@@ -300,6 +305,11 @@ def _detect(rig: _Rig, fixed: dict[str, int | None]) -> dict[str, int | None]:
             for k in order:
                 if roles[k] not in m:
                     m[roles[k]] = rig.pick(chain[k], side, known(reversed(roles[:k])), known(roles[k + 1:]))
+            if m[roles[0]] is None and m[roles[1]] is not None and roles[0] not in fixed:
+                # no name says it (Maya's joint-location names: L_shoulder_jnt -> L_elbow_jnt): the bone
+                # the middle one hangs from, twist bones skipped
+                m[roles[0]] = next((a for a in rig.ancestors(m[roles[1]])
+                                    if rig.usable[a] and not rig.last_resort[a]), None)
 
     arms = [m[f"{s}_upper_arm"] for s in _SIDES]
     roots = arms + [m[f"{s}_thigh"] for s in _SIDES]

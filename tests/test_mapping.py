@@ -409,3 +409,41 @@ def test_blender_bvh_import_maps_like_the_file(bpy, shared_data, name):
     assert ob.type == 'ARMATURE'
     mapping = detect_quietly(skeleton_from_armature(ob))
     assert mapping == detect_roles(read_bvh(path).skeleton) == EXPECTED[FILES[name]]
+
+
+#: other conventions, as (CMU side-less base -> name, (name, side letter or None) -> full name); CMU's
+#: lower neck joint is dropped (these rigs have one neck joint)
+CONVENTIONS = {
+    "vrm": ({"Hips": "Hips", "LowerBack": "Spine", "Spine": "Chest", "Spine1": "UpperChest", "Neck1": "Neck",
+             "Head": "Head", "Shoulder": "Shoulder", "Arm": "UpperArm", "ForeArm": "LowerArm", "Hand": "Hand",
+             "FingerBase": "Middle1", "HandIndex1": "Index1", "Thumb": "Thumb1", "UpLeg": "UpperLeg",
+             "Leg": "LowerLeg", "Foot": "Foot", "ToeBase": "ToeBase"},
+            lambda b, s: f"J_Bip_{s or 'C'}_{b}"),
+    "daz": ({"Hips": "hip", "LowerBack": "abdomenLower", "Spine": "abdomenUpper", "Spine1": "chestUpper",
+             "Neck1": "neckUpper", "Head": "head", "Shoulder": "Collar", "Arm": "ShldrBend", "ForeArm": "ForearmBend",
+             "Hand": "Hand", "FingerBase": "Carpal2", "HandIndex1": "Index1", "Thumb": "Thumb1", "UpLeg": "ThighBend",
+             "Leg": "Shin", "Foot": "Foot", "ToeBase": "Toe"},
+            lambda b, s: (s.lower() if s else "") + b),
+    "maya_joint_locations": ({"Hips": "pelvis", "LowerBack": "spine_01", "Spine": "spine_02", "Spine1": "chest",
+                              "Neck1": "neck", "Head": "head", "Shoulder": "clavicle", "Arm": "shoulder",
+                              "ForeArm": "elbow", "Hand": "wrist", "FingerBase": "palm", "HandIndex1": "index_01",
+                              "Thumb": "thumb_01", "UpLeg": "hip", "Leg": "knee", "Foot": "ankle", "ToeBase": "ball"},
+                             lambda b, s: f"{s or 'C'}_{b}_jnt"),
+}
+
+
+@pytest.mark.parametrize("convention", CONVENTIONS)
+def test_other_naming_conventions(cmu, convention):
+    """VRM (``J_Bip_L_UpperArm``, a ``C`` centre side), Daz Genesis (``lShldrBend`` over ``lForearmBend``,
+    ``abdomenLower``) and Maya's joint-location names (``L_shoulder_jnt`` is the upper arm, under
+    ``L_clavicle_jnt``; ``L_hip_jnt``, ``L_knee_jnt``, ``L_ankle_jnt``, ``L_ball_jnt``)."""
+    table, spell = CONVENTIONS[convention]
+
+    def rename(name):
+        side, base = cmu_parts(name)
+        end = base.endswith("_End")
+        base = base.removesuffix("_End")
+        return spell(table.get("Neck1" if base == "Neck" else base, base), side) + ("_End" if end else "")
+
+    sk = rebuild(cmu, rename, drop={"LHipJoint", "RHipJoint", "Neck"})
+    assert detect_quietly(sk) == {role: rename(bone) for role, bone in EXPECTED_CMU.items()}
