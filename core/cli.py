@@ -31,7 +31,7 @@ from .errors import DataPoseError
 from .mapping import MappingError, load_mapping, resolve_mapping
 from .model import BodyModel
 from .pipeline import Generator, Options
-from .retarget import retarget
+from .retarget import AXES, retarget
 from .search import Settings
 from .skeleton import Motion
 from .targets import load_targets
@@ -96,12 +96,18 @@ def _read_motion(path: str, mode: str, what: str) -> BvhClip:
     return clip
 
 
-def _retarget(path: str, clip: BvhClip, source: BodyModel, target: BodyModel):
-    """:func:`retarget` of ``clip`` (read from ``path``), its errors naming the file."""
+def _retarget(path: str, clip: BvhClip, source: BodyModel, target: BodyModel, up: str, flag: str):
+    """:func:`retarget` of ``clip`` (read from ``path``, its world's up axis ``up`` as given by option
+    ``flag``), its errors naming the file; a clip turned to Y up is said so."""
     try:
-        return retarget(clip.to_motion(), source, target)
+        result = retarget(clip.to_motion(), source, target, up=up)
     except DataPoseError as e:
         raise DataPoseError(f"{path}: {e}") from None
+    if result.up != "+y":
+        how = "its performer stands along it" if up == "auto" else f"{flag} {up}"
+        warnings.warn(f"{path}: read with {result.up} up ({how}) and turned to Y up; {flag} +y reads it as it is",
+                      stacklevel=2)
+    return result
 
 
 def output_position_modes(clip: BvhClip, channels) -> tuple:
@@ -174,7 +180,7 @@ def cmd_retarget(args) -> int:
     source, _ = character_model(source_clip, args.source_mapping, args.source)
     added = []
     target, channels = character_model(character_clip, args.mapping, args.character, added)
-    result = _retarget(args.source, source_clip, source, target)
+    result = _retarget(args.source, source_clip, source, target, args.source_up, "--source-up")
     rot, trans = target.to_pose(result.q)
     out = motion_to_clip(Motion(target.skeleton, rot, trans, source_clip.frame_time), channels,
                          output_position_modes(character_clip, channels))
@@ -224,7 +230,8 @@ def cmd_generate(args) -> int:
                 raise DataPoseError(f"{args.targets}: keyframe at frame {key.frame}: reference_frame "
                                     f"{key.reference_frame} is out of range (the reference has "
                                     f"{len(reference_clip.values)} frames)")
-        reference_q = _retarget(args.reference, reference_clip, source, character).q
+        reference_q = _retarget(args.reference, reference_clip, source, character, args.reference_up,
+                                "--reference-up").q
     retarget_time = time.perf_counter() - start
     load = {"mass": args.load, "body_mass": args.body_mass} if args.load else None
     options = Options(mu=args.mu, sigma=sigma, metres_per_unit=unit.metres_per_unit,
@@ -327,6 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", help="also write the error statistics as JSON here")
     _position_option(p, "--position-channels", "the character")
     _position_option(p, "--source-position-channels", "the source")
+    _up_option(p, "--source-up", "the source")
     p.set_defaults(func=cmd_retarget)
     p = sub.add_parser("generate", help="natural keyframe poses reaching hand/foot targets, interpolated, as BVH")
     p.add_argument("--character", required=True, help="BVH whose hierarchy and rest pose are used")
@@ -341,6 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference-mapping", help="JSON {role: bone} for the reference")
     _position_option(p, "--position-channels", "the character")
     _position_option(p, "--reference-position-channels", "the reference")
+    _up_option(p, "--reference-up", "the reference")
     p.add_argument("--unit", type=float, help="metres per file unit of the character (default: recognised "
                    "from its leg length: m, cm, mm, inch, foot or CMU units, see core/units.py)")
     p.add_argument("--load", type=float, help="mass (kg) carried at the hands, for balance")
@@ -353,6 +362,12 @@ def _position_option(parser: argparse.ArgumentParser, flag: str, whose: str) -> 
     parser.add_argument(flag, choices=("auto", "add", "replace"), default="auto",
                         help=f"how position channels of {whose} combine with the OFFSET: added to it, "
                         "replacing it, or auto: detected per joint (default; see core/bvh.py)")
+
+
+def _up_option(parser: argparse.ArgumentParser, flag: str, whose: str) -> None:
+    parser.add_argument(flag, choices=("auto", *AXES), default="auto",
+                        help=f"the up axis of {whose}'s world: +y is BVH's convention, +z a Z-up file; auto "
+                        "(default): the axis its performer stands along (see core/retarget.py)")
 
 
 def main(argv: list[str] | None = None) -> int:

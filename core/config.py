@@ -5,8 +5,8 @@ default instance: ``SimplifiedBody(model, config=HierarchyConfig())``,
 ``Search(..., settings=Settings())`` (the search's ``Settings``, holding the
 hierarchy's), ``refine(..., config=RefineConfig())``,
 ``suggest_reference_frames(..., config=ReferenceConfig())``,
-``estimate_sigma(..., config=RewardConfig())`` and the balance functions'
-``config=BalanceConfig()``; ``pipeline.Options`` is a ``PipelineConfig`` plus
+``estimate_sigma(..., config=RewardConfig())``, ``retarget.source_up(...,
+config=RetargetConfig())`` and the balance functions' ``config=BalanceConfig()``; ``pipeline.Options`` is a ``PipelineConfig`` plus
 the user's problem choices, and carries the other stages' configurations to
 them. The Blender add-on's property defaults come from here too.
 
@@ -353,6 +353,19 @@ class ReferenceConfig:
 
 
 @documented
+class RetargetConfig:
+    """The retargeting's numbers (``retarget``)."""
+
+    up_agreement: float = number(
+        0.8, "cosine",
+        "``source_up`` reads a clip's world as having another up axis than +Y only when the performer's "
+        "standing direction (ankles' midpoint to the top of the torso), averaged over the clip, lies this "
+        "close to that axis (mean cosine; 0.8: within about 37°). Measured: 0.92–1.00 along +Y on every "
+        "bundled clip (the playground clip's climbing and sitting lowest), 0.995 along +Z on a Z-up "
+        "rewrite of 115_02.")
+
+
+@documented
 class BalanceConfig:
     """The balance geometry's numbers (``balance``; the de Leva segment table is data, not tuning)."""
 
@@ -451,5 +464,5 @@ class LimitsConfig:
 
 #: the default instances, the stages' default arguments
 HIERARCHY, REFINE, REWARD = HierarchyConfig(), RefineConfig(), RewardConfig()
-REFERENCE, BALANCE = ReferenceConfig(), BalanceConfig()
+REFERENCE, BALANCE, RETARGET = ReferenceConfig(), BalanceConfig(), RetargetConfig()
 LIMITS = LimitsConfig()

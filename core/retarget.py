@@ -11,7 +11,9 @@ same stance); the spine and chest follow the torso segments both rigs have
 points like the source's. The joint angles are then projected onto the model's
 DOF and limits (hinges stay hinges), parent first, so children make up for
 what a parent could not do. The root moves like the source's hip centre,
-scaled by the leg-length ratio (both worlds Y up, ground at y = 0).
+scaled by the leg-length ratio (both worlds Y up, ground at y = 0). A source
+world with another up axis (a Z-up BVH) is turned to Y up first: given, or
+found from the motion (``source_up``).
 
 This stage reads poses and writes model angles; it never touches files.
 """
@@ -23,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .config import RETARGET, RetargetConfig
 from .errors import DataPoseError
 from .model import HINGE_PAIRS, BodyModel
 from .rotations import angle_between, frame, from_rotvec, normalize
@@ -30,6 +33,8 @@ from .skeleton import Motion
 
 #: a source link shorter than this (leg lengths) in some frame has no direction
 _MIN_LINK = 1e-9
+#: signed world axes a file may take as up, by name
+AXES = {f"{sign}{name}": float(f"{sign}1") * np.eye(3)[i] for i, name in enumerate("xyz") for sign in "+-"}
 
 
 @dataclass
@@ -42,11 +47,13 @@ class Retargeted:
             character's link and the source link, for the links both
             skeletons have (non-degenerate).
         scale: character leg length / source leg length.
+        up: the source world's up axis the clip was read with (``AXES``; "+y" unless turned).
     """
 
     q: np.ndarray
     direction_error: dict[str, np.ndarray]
     scale: float
+    up: str = "+y"
 
     def error_summary(self) -> dict:
         """Median, 95th percentile and max error (degrees), per link and over all links."""
@@ -190,8 +197,34 @@ def hinge_reference(model: BodyModel, upper: str, world_rot: np.ndarray, world_p
     return w_upper @ model.A[upper] @ model.spec[upper].secondary
 
 
-def retarget(source_motion: Motion, source: BodyModel, target: BodyModel) -> Retargeted:
+def source_up(source: BodyModel, world_pos: np.ndarray, config: RetargetConfig = RETARGET) -> str:
+    """The up axis (an ``AXES`` name) of a clip's world, from its motion (N, J, 3): the axis the
+    performer stands along (the ankles' midpoint to the top of the torso: upright when walking,
+    bending at the waist or squatting), when its mean direction over the clip lies within
+    ``config.up_agreement`` of one; else "+y", BVH's convention. A clip lying or crawling along one
+    horizontal axis throughout reads as that axis: give the axis then."""
+    top = next(r for r in ("neck", "chest", "head") if r in source.joint)
+    ankles = (world_pos[:, source.joint["left_foot"]] + world_pos[:, source.joint["right_foot"]]) / 2
+    mean = normalize(world_pos[:, source.joint[top]] - ankles).mean(axis=0)
+    k = int(np.argmax(np.abs(mean)))
+    if abs(mean[k]) < config.up_agreement:
+        return "+y"
+    return ("+" if mean[k] > 0 else "-") + "xyz"[k]
+
+
+def _turn_to_y(up: np.ndarray) -> np.ndarray:
+    """(3, 3) the quarter or half turn taking the signed axis ``up`` to +Y, about X or Z (exact: its
+    entries are 0 and ±1)."""
+    if up[1] != 0:
+        return np.eye(3) if up[1] > 0 else np.diag([1.0, -1.0, -1.0])
+    return np.rint(from_rotvec(np.cross(up, [0.0, 1.0, 0.0]) * (np.pi / 2)))
+
+
+def retarget(source_motion: Motion, source: BodyModel, target: BodyModel, *, up: str = "+y") -> Retargeted:
     """Retarget ``source_motion`` (on ``source``'s skeleton, at least one frame) to ``target``'s model.
+
+    ``up``: the source world's up axis, an ``AXES`` name ("+y", BVH's convention, by default;
+    "+z" for a Z-up file) or "auto" (``source_up``); the source is turned to Y up first.
 
     A source pose whose link has no length (its joints coincide: position channels can put a
     joint on its parent) or gives a degenerate frame otherwise is a DataPoseError naming the
@@ -199,7 +232,13 @@ def retarget(source_motion: Motion, source: BodyModel, target: BodyModel) -> Ret
     """
     if not len(source_motion):
         raise DataPoseError("the source clip has no frames: nothing to retarget")
+    if up != "auto" and up not in AXES:
+        raise DataPoseError(f"unknown up axis {up!r} (expected auto or one of {', '.join(AXES)})")
     world_rot, world_pos = source_motion.world()
+    up = source_up(source, world_pos) if up == "auto" else up
+    if up != "+y":
+        turn = _turn_to_y(AXES[up])
+        world_rot, world_pos = turn @ world_rot, world_pos @ turn.T
     names = source.skeleton.names
     for role, d in source.link_directions(world_rot, world_pos).items():
         short = np.linalg.norm(d, axis=-1) <= _MIN_LINK * source.leg_length
@@ -208,7 +247,9 @@ def retarget(source_motion: Motion, source: BodyModel, target: BodyModel) -> Ret
             raise DataPoseError(f"frame {int(np.argmax(short))}: the {role} link ({names[start[0]]} to "
                                 f"{names[end[0]]}) has no length (the joints coincide)")
     try:
-        return _retarget(source_motion, source, target, world_rot, world_pos)
+        result = _retarget(source_motion, source, target, world_rot, world_pos)
+        result.up = up
+        return result
     except ValueError as e:  # scipy's "Non-positive determinant ... rotation matrix N: [[...]]": N is the frame
         match = re.search(r"Non-positive determinant.*?matrix (\d+)", str(e))
         if match is None:

@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from core.bvh import BvhClip, read_bvh, with_position_channels, write_bvh
 from core.cli import character_model
@@ -132,6 +133,52 @@ def scaled(clip: BvhClip, factor: float) -> BvhClip:
     values[:, positions] *= factor
     return BvhClip(Skeleton(sk.names, sk.parents, sk.offsets * factor, end_site=sk.end_site), clip.channels,
                    values, clip.frame_time)
+
+
+def z_up(clip: BvhClip) -> BvhClip:
+    """``clip`` in a Z-up world (as some exporters write): every OFFSET, root position and joint rotation
+    turned +90° about X, so +Y becomes +Z and the performer stands along +Z."""
+    turn = Rotation.from_euler("x", 90.0, degrees=True)
+    values, col = clip.values.copy(), 0
+    for chans in clip.channels:
+        where = {c: col + i for i, c in enumerate(chans)}
+        positions = [where[f"{a}position"] for a in "XYZ" if f"{a}position" in where]
+        if len(positions) == 3:
+            values[:, positions] = turn.apply(values[:, positions])
+        rotations = [c for c in chans if c.endswith("rotation")]
+        if rotations:
+            seq, cols = "".join(c[0] for c in rotations), [where[c] for c in rotations]
+            local = Rotation.from_euler(seq, values[:, cols], degrees=True)
+            values[:, cols] = (turn * local * turn.inv()).as_euler(seq, degrees=True)
+        col += len(chans)
+    sk = clip.skeleton
+    return BvhClip(Skeleton(sk.names, sk.parents, turn.apply(sk.offsets), end_site=sk.end_site), clip.channels,
+                   values, clip.frame_time)
+
+
+def test_a_z_up_reference_is_read_as_z_up(shared_data, tmp_path, targets_json):
+    """A reference written Z up gives the poses the Y-up file gives, with one warning line saying it was
+    turned; ``--reference-up +y`` reads it as it is (its performer lying: other poses, no warning)."""
+    reference = tmp_path / "z_up.bvh"
+    write_bvh(reference, z_up(read_bvh(shared_data / REFERENCE)))
+    y_up_world = read_bvh(shared_data / REFERENCE).to_motion().world()[1]
+    x90 = Rotation.from_euler("x", 90.0, degrees=True).as_matrix()
+    np.testing.assert_allclose(read_bvh(reference).to_motion().world()[1], y_up_world @ x90.T, atol=1e-9)
+    outs, turned = {}, {}
+    for label, extra in (("auto", ()), ("as is", ("--reference-up", "+y"))):
+        outs[label] = tmp_path / f"{label}.bvh"
+        run = run_cli("generate", "--character", shared_data / TRUTH, "--reference", reference, "--targets",
+                      targets_json[0], "--out", outs[label], "--report", tmp_path / "r.json", *extra)
+        assert run.returncode == 0, run.stderr
+        turned[label] = [line for line in run.stderr.splitlines() if "turned to Y up" in line]
+    assert turned["as is"] == [] and len(turned["auto"]) == 1
+    assert "read with +z up (its performer stands along it)" in turned["auto"][0]
+    assert "--reference-up +y reads it as it is" in turned["auto"][0]
+    plain_run, plain_out, _ = generate(shared_data, tmp_path, targets_json[0])
+    assert plain_run.returncode == 0, plain_run.stderr
+    plain = read_bvh(plain_out).to_motion().world()[1]
+    np.testing.assert_allclose(read_bvh(outs["auto"]).to_motion().world()[1], plain, rtol=0, atol=1e-6)
+    assert np.abs(read_bvh(outs["as is"]).to_motion().world()[1] - plain).max() > 1.0  # CMU units: > 5 cm
 
 
 def test_unknown_unit_is_guessed_and_said(shared_data, tmp_path, targets_json):

@@ -11,11 +11,13 @@ import pytest
 
 from core.bvh import read_bvh
 from core.cli import character_model, main
+from core.errors import DataPoseError
 from core.model import BodyModel
-from core.retarget import hip_centre, retarget
+from core.retarget import AXES, _turn_to_y, hip_centre, retarget, source_up
 from core.skeleton import Skeleton
 
 from .conftest import REPO
+from .test_generate_cli import z_up
 
 CMU_02 = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
 CMU_10 = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
@@ -207,3 +209,41 @@ def test_cli_names_unmappable_roles(tmp_path, shared_data):
     bad.write_text(text)
     run = run_cli("inspect", bad)
     assert run.returncode == 2 and "left_hand" in run.stderr and "right_hand" in run.stderr
+
+
+def test_every_bundled_clip_stands_along_y(shared_data):
+    paths = sorted(shared_data.glob("*.bvh"))
+    assert len(paths) == 10
+    for path in paths:
+        clip, model = model_of(shared_data, path.name)
+        assert source_up(model, clip.to_motion().world()[1]) == "+y", path.name
+
+
+def test_a_z_up_clip_is_found_z_up_and_turned(shared_data):
+    """The same clip written Z up retargets to the same angles with ``up="auto"`` or ``"+z"``; read as
+    +Y (its performer lying) it does not."""
+    clip, model = model_of(shared_data, CMU_02)
+    character = model_of(shared_data, CMU_10)[1]
+    plain = retarget(clip.to_motion(), model, character)
+    turned = z_up(clip)
+    turned_model = character_model(turned)[0]
+    for up in ("auto", "+z"):
+        result = retarget(turned.to_motion(), turned_model, character, up=up)
+        assert result.up == "+z" and plain.up == "+y"
+        np.testing.assert_allclose(result.q, plain.q, rtol=0, atol=1e-9)
+    lying = retarget(turned.to_motion(), turned_model, character)
+    assert np.abs(lying.q[:, 3:6] - plain.q[:, 3:6]).max() > 1.0  # the pelvis rotation (radians)
+
+
+def test_the_turns_take_each_axis_to_y_exactly():
+    for name, axis in AXES.items():
+        turn = _turn_to_y(axis)
+        assert set(np.unique(turn)) <= {-1.0, 0.0, 1.0}, name
+        np.testing.assert_array_equal(turn @ axis, [0.0, 1.0, 0.0])
+        assert np.linalg.det(turn) == pytest.approx(1.0)
+
+
+def test_an_unknown_up_axis_is_an_error(shared_data):
+    clip, model = model_of(shared_data, CMU_02)
+    with pytest.raises(DataPoseError, match="unknown up axis 'z'"):
+        retarget(clip.to_motion(), model, model, up="z")
