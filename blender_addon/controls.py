@@ -19,8 +19,8 @@ pelvis and ``tweak_spine.002`` under its pivot). The controls are then posed by 
 fixpoint in world space, parents first (in groups of controls that do not
 move one another, :func:`posing_order`): each control is moved by the
 rigid change that takes its model bone's evaluated matrix onto the wanted
-one, the rig re-evaluated after each group, and again, until every model bone is within
-``tolerance`` or as close as Blender's float32 pose matrices can say
+one, the rig re-evaluated after each group, and again, until every model
+bone is within ``tolerance`` or as close as Blender's float32 pose matrices can say
 (``_float32_floor``: one round usually gets there, and further rounds only
 shuffle the last bits). The FK/IK switches (``IK_FK`` custom properties) are
 set to FK.

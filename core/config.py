@@ -6,9 +6,9 @@ default instance: ``SimplifiedBody(model, config=HierarchyConfig())``,
 hierarchy's), ``refine(..., config=RefineConfig())``,
 ``suggest_reference_frames(..., config=ReferenceConfig())``,
 ``estimate_sigma(..., config=RewardConfig())``, ``retarget.source_up(...,
-config=RetargetConfig())`` and the balance functions' ``config=BalanceConfig()``; ``pipeline.Options`` is a ``PipelineConfig`` plus
-the user's problem choices, and carries the other stages' configurations to
-them. The Blender add-on's property defaults come from here too.
+config=RetargetConfig())`` and the balance functions' ``config=BalanceConfig()``;
+``pipeline.Options`` is a ``PipelineConfig`` plus the user's problem choices,
+and carries the other stages' configurations to them. The Blender add-on's property defaults come from here too.
 
 Every field is declared with ``number(default, unit, doc)``: ``unit`` is
 the field's unit (``"unitless"`` for ratios, counts, choices and nested

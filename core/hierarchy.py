@@ -414,6 +414,7 @@ class SimplifiedBody:
         rows = [slice(e - len(u), e) for e, (u, _) in zip(ends, batches, strict=True)]
         k = self.swivels if swivels is None else swivels
         values, errors = [{} for _ in batches], [{} for _ in batches]
+        support = [supporting_feet(self.model, key) for _, key in batches]
         for part, (effector, *_rest) in LIMBS.items():
             targeted = [i for i, (_, key) in enumerate(batches) if effector in key.targets]
             for i, (u, key) in enumerate(batches):
@@ -431,7 +432,7 @@ class SimplifiedBody:
                 goals.append(np.broadcast_to(target.position, (len(u), 3)))
                 directions.append(np.broadcast_to(np.nan if target.direction is None else target.direction,
                                                   (len(u), 3)))
-                flat.append(np.full(len(u), effector in supporting_feet(self.model, key)))
+                flat.append(np.full(len(u), effector in support[i]))
             v, e = self.solve_limb(part, world_rot if whole else world_rot[take],
                                    world_pos if whole else world_pos[take], np.concatenate(goals),
                                    np.concatenate(directions), upper_q[take][:, self.part_index[part]], k,

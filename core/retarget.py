@@ -203,9 +203,9 @@ def source_up(source: BodyModel, world_pos: np.ndarray, config: RetargetConfig =
     bending at the waist or squatting), when its mean direction over the clip lies within
     ``config.up_agreement`` of one; else "+y", BVH's convention. A clip lying or crawling along one
     horizontal axis throughout reads as that axis: give the axis then."""
-    top = next(r for r in ("neck", "chest", "head") if r in source.joint)
+    top = world_pos[:, source.joint["pelvis"]] + source.torso_axis(world_pos)
     ankles = (world_pos[:, source.joint["left_foot"]] + world_pos[:, source.joint["right_foot"]]) / 2
-    mean = normalize(world_pos[:, source.joint[top]] - ankles).mean(axis=0)
+    mean = normalize(top - ankles).mean(axis=0)
     k = int(np.argmax(np.abs(mean)))
     if abs(mean[k]) < config.up_agreement:
         return "+y"
