@@ -26,15 +26,26 @@ shuffle the last bits). The FK/IK switches (``IK_FK`` custom properties) are
 set to FK.
 
 So the animator can switch back to IK, the IK controls are placed at the
-result too (:func:`place_ik`). Each active IK constraint whose target and
-owner are copied by model bones (Rigify: ``MCH-forearm_ik.L`` reaching for
-``MCH-upper_arm_ik_target.L``, copied by ``ORG-forearm.L`` / ``ORG-hand.L``)
-is a chain: its target's topmost control (``hand_ik.L``, ``foot_ik.L``) is
-moved rigidly onto the end bone's FK matrix, then its swivel handle (the pole,
-``upper_arm_ik_target.L``, or without a pole the chain's root control,
-``upper_arm_ik.L``) is turned about the root-to-target axis until the IK
-chain's bend lands on the FK one. The controls between the target and its
+result too (:func:`place_ik`). Each active IK constraint (tail reaching for a
+bone of the same armature) whose owner is a model bone or copied by one is a
+chain (Rigify: ``MCH-forearm_ik.L`` reaching for ``MCH-upper_arm_ik_target.L``,
+copied by ``ORG-forearm.L``; a hand-made rig: ``forearm.L`` itself reaching
+for ``hand_ik.L``). Its end is the model bone at the owner's tail (``ORG-hand.L``,
+``hand.L``). The target's control (the highest non-machinery bone at or above
+the target that moves nothing else: no model bone, no other chain's handle;
+``hand_ik.L``, ``foot_ik.L``) is moved rigidly so the target keeps its rest
+relation to the end bone's FK matrix, then the chain's swivel handle (the pole,
+``upper_arm_ik_target.L``, or without a pole the chain's root when it is a
+control, ``upper_arm_ik.L``) is turned about the root-to-target axis until the
+IK chain's bend lands on the FK one. The bones between the target and its
 control (the foot roll's) are keyed at rest.
+
+A plain rig (no generated control rig) keys its model bones, as the model
+poses them, and has controls only when such IK chains pull on them: their
+targets and poles are placed as above (otherwise the IK would pull each hand
+or foot to wherever the user left its target). A chain without a pole whose
+root is a model bone has nothing to turn: its IK starts from the FK pose,
+which already reaches the target.
 """
 
 from __future__ import annotations
@@ -45,6 +56,7 @@ import numpy as np
 
 from ..core.model import BodyModel
 from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame, core_to_world
+from .convert import driven_bones, pose_channels
 
 #: prefixes of a generated rig's machinery bones (never keyed by the animator)
 MACHINERY = ("ORG-", "MCH-", "DEF-")
@@ -58,25 +70,27 @@ SWITCH, SWITCH_FK = "IK_FK", 1.0
 class IkChain:
     """An IK limb of a generated rig, by bone name (Rigify's left arm in the examples)."""
 
-    end: str        # model bone at the chain's end, copying ``target`` on IK (ORG-hand.L)
-    middle: str     # model bone where the chain bends, copying ``owner`` on IK (ORG-forearm.L)
+    end: str        # model bone at the owner's tail, where the chain ends (ORG-hand.L)
+    middle: str     # model bone where the chain bends: ``owner`` or copying it (ORG-forearm.L)
     target: str     # the IK constraint's target (MCH-upper_arm_ik_target.L)
     owner: str      # the IK constraint's owner: its head is the IK chain's bend (MCH-forearm_ik.L)
     root: str       # the IK chain's first bone (upper_arm_ik.L)
-    root_model: str | None  # the model bone copying ``root`` on IK (ORG-upper_arm.L), if any
-    control: str    # the control carrying ``target`` (hand_ik.L)
-    swivel: str     # the pole (upper_arm_ik_target.L), or ``root`` when the IK has no pole
-    between: tuple[str, ...]  # controls between ``target`` and ``control``, keyed at rest (foot roll)
+    root_model: str | None  # the model bone that is or copies ``root`` (ORG-upper_arm.L), if any
+    control: str    # the control carrying ``target`` (hand_ik.L), or ``target`` itself
+    swivel: str | None  # the pole (upper_arm_ik_target.L), ``root`` without a pole, None if ``root`` is keyed
+    between: tuple[str, ...]  # bones between ``target`` and ``control``, keyed at rest (foot roll)
 
 
 @dataclass(frozen=True)
 class Controls:
-    """Model bone -> the control posing it, parents first; the root control, the switches, the IK chains."""
+    """Model bone -> the control posing it, parents first; the root control, the switches, the IK chains.
+    A plain rig's have no pairs: its model bones are keyed themselves (``model_keyed``)."""
 
     pairs: tuple[tuple[str, str], ...]
     root: tuple[str, str] | None          # (model translation bone, control carrying the root translation)
     switches: tuple[str, ...]             # pose bones whose ``IK_FK`` is keyed to FK
     ik: tuple[IkChain, ...] = ()
+    model_keyed: bool = False
 
     @property
     def bones(self) -> list[str]:
@@ -87,7 +101,7 @@ class Controls:
     @property
     def ik_bones(self) -> list[str]:
         """The IK controls and swivel handles placed at the result."""
-        return list(dict.fromkeys(b for c in self.ik for b in (c.control, c.swivel)))
+        return list(dict.fromkeys(b for c in self.ik for b in (c.control, c.swivel) if b is not None))
 
 
 def _is_machinery(name: str) -> bool:
@@ -137,33 +151,49 @@ def _depth(armature_object, bone: str) -> int:
 
 
 def _ik_chains(depsgraph, armature_object, model_bones) -> tuple[IkChain, ...]:
-    """The IK limbs (see the module docstring) among the active IK constraints of the evaluated rig."""
+    """The IK limbs (see the module docstring) among the active IK constraints of the evaluated rig;
+    ``model_bones``: the bones the body model is built from that the bake poses."""
     ev = armature_object.evaluated_get(depsgraph)
-    copied_by = {}  # a copied bone -> the model bone copying it (on the IK side of a switch)
+    bones, rest = armature_object.pose.bones, armature_object.data.bones
+    model_bones = set(model_bones)
+    copied_by = {name: name for name in model_bones}  # a bone -> the model bone that is it or copies it
     for name in model_bones:
-        for c in armature_object.pose.bones[name].constraints:
+        for c in bones[name].constraints:
             if c.type == 'COPY_TRANSFORMS' and c.subtarget:
                 copied_by.setdefault(c.subtarget, name)
-    chains = []
+    found = []
     for pb in ev.pose.bones:
         for c in pb.constraints:
-            if (c.type != 'IK' or c.mute or c.influence <= 0 or not c.subtarget or c.target is None
-                    or c.target.original != armature_object):
+            if (c.type != 'IK' or c.mute or c.influence <= 0 or not c.use_tail or not c.subtarget
+                    or c.target is None or c.target.original != armature_object or c.subtarget in model_bones):
                 continue
-            end, middle = copied_by.get(c.subtarget), copied_by.get(pb.name)
-            root = armature_object.pose.bones[pb.name]
+            middle = copied_by.get(pb.name)
+            if middle is None:
+                continue
+            tip, reach = np.array(rest[middle].tail_local), 1e-3 * max(rest[middle].length, 1e-9)
+            ends = [(np.linalg.norm(np.array(rest[m].head_local) - tip), m) for m in model_bones
+                    if rest[m].parent is not None and rest[m].parent.name == middle]
+            root = bones[pb.name]
             for _ in range(max(c.chain_count, 2) - 1):
                 root = root.parent if root.parent is not None else root
-            run, b = [], armature_object.pose.bones[c.subtarget].parent
-            while b is not None and (not run or not _is_machinery(b.name)):
-                if not _is_machinery(b.name):
-                    run.append(b.name)
-                b = b.parent
-            swivel = c.pole_subtarget if c.pole_target is not None and c.pole_subtarget else root.name
-            if end is None or middle is None or not run or _is_machinery(swivel):
+            pole = c.pole_subtarget if c.pole_target is not None and c.pole_subtarget else None
+            if not ends or min(ends)[0] > reach or (pole is not None and pole in model_bones):
                 continue
-            chains.append(IkChain(end, middle, c.subtarget, pb.name, root.name, copied_by.get(root.name), run[-1],
-                                  swivel, tuple(run[:-1])))
+            found.append((c, pb.name, min(ends)[1], middle, root.name, pole))
+    chains = []
+    for c, owner, end, middle, root, pole in found:
+        others = {h for o, *_, p in found if o.subtarget != c.subtarget for h in (o.subtarget, p) if h is not None}
+        run, b = [], bones[c.subtarget]
+        while (b is not None and (not run or not _is_machinery(b.name)) and b.name not in model_bones
+               and not others & {d.name for d in rest[b.name].children_recursive}):
+            if not _is_machinery(b.name):
+                run.append(b.name)
+            b = b.parent
+        swivel = pole if pole is not None else (None if root in model_bones else root)
+        if not run or (swivel is not None and _is_machinery(swivel)):
+            continue
+        chains.append(IkChain(end, middle, c.subtarget, owner, root, copied_by.get(root), run[-1], swivel,
+                              tuple(run[:-1])))
     return tuple(chains)
 
 
@@ -192,13 +222,15 @@ def _carriers(armature_object, pairs) -> list[tuple[str, str]]:
 
 
 def find_controls(armature_object, model: BodyModel, depsgraph=None) -> Controls | None:
-    """The controls of a generated rig's model bones; None for a plain rig (its bones are keyed).
-    With ``depsgraph``, also its IK chains (:func:`_ik_chains`, as evaluated there).
+    """The controls of a generated rig's model bones. With ``depsgraph``, also its IK chains
+    (:func:`_ik_chains`, as evaluated there). A plain rig's bones are keyed themselves: its controls
+    are only its IK chains' (None when it has none, or without ``depsgraph``).
 
     Raises ValueError naming a model bone no control poses.
     """
     if body_bones(armature_object) is None:
-        return None
+        ik = () if depsgraph is None else _ik_chains(depsgraph, armature_object, driven_bones(model))
+        return Controls((), None, (), ik, model_keyed=True) if ik else None
     sk = model.skeleton
     driven = sorted({j for j in list(model.joint.values()) + [model.translation_joint]} |
                     {a for j in model.joint.values() for a in sk.ancestors(j)})
@@ -328,10 +360,12 @@ def _turn_about(axis_point: np.ndarray, axis: np.ndarray, angle: float) -> np.nd
     return m
 
 
-def place_ik(view_layer, armature_object, chains, *, tolerance: float = 1e-6, max_rounds: int = 8) -> float:
-    """Place each chain's IK control and swivel handle so the IK chain takes the FK pose the model
-    bones have now (module docstring); returns the largest remaining distance of the IK chains' end and
-    bend from the FK ones (armature units), stopping within ``tolerance`` or the float32 floor
+def place_ik(view_layer, armature_object, chains, fk: dict[str, np.ndarray], *, tolerance: float = 1e-6,
+             max_rounds: int = 8) -> float:
+    """Place each chain's IK control and swivel handle so the IK chain takes the FK pose ``fk`` (model
+    bone -> armature-space (4, 4) matrix, :func:`wanted_matrices`, of the chains' ends, middles and
+    root models; module docstring); returns the largest remaining distance of the IK chains' target
+    and bend from the FK ones (armature units), stopping within ``tolerance`` or the float32 floor
     (``_float32_floor``). The switches stay as they are (the IK side is evaluated whatever the switch).
 
     The swivel handle starts from its own pose (a pole) or from the FK pose of the bone it stands for
@@ -341,16 +375,20 @@ def place_ik(view_layer, armature_object, chains, *, tolerance: float = 1e-6, ma
     """
     from mathutils import Matrix
 
-    bones = armature_object.pose.bones
-    wanted = {c.end: np.array(bones[c.end].matrix, dtype=float) for c in chains}
-    bend = {c.middle: np.array(bones[c.middle].head, dtype=float) for c in chains}
-    start = {c.swivel: np.array(bones[c.root_model if c.swivel == c.root and c.root_model else c.swivel].matrix,
-                                dtype=float) for c in chains}
+    bones, rest = armature_object.pose.bones, armature_object.data.bones
+
+    def rest_of(name: str) -> np.ndarray:
+        return np.array(rest[name].matrix_local, dtype=float)
+
+    wanted = {c.target: fk[c.end] @ np.linalg.inv(rest_of(c.end)) @ rest_of(c.target) for c in chains}
+    bend = {c.middle: fk[c.middle][:3, 3] for c in chains}
+    start = {c.swivel: (fk[c.root_model] if c.swivel == c.root and c.root_model
+                        else np.array(bones[c.swivel].matrix, dtype=float)) for c in chains if c.swivel is not None}
     turn = dict.fromkeys(start, 0.0)
     tolerance = max(tolerance, _float32_floor(w[:3, 3] for w in wanted.values()))
 
     def offset() -> float:
-        return max((max(np.linalg.norm(np.array(bones[c.target].head) - wanted[c.end][:3, 3]),
+        return max((max(np.linalg.norm(np.array(bones[c.target].head) - wanted[c.target][:3, 3]),
                         np.linalg.norm(np.array(bones[c.owner].head) - bend[c.middle])) for c in chains), default=0.0)
 
     if offset() <= tolerance:  # controls started from this pose's earlier result
@@ -358,11 +396,12 @@ def place_ik(view_layer, armature_object, chains, *, tolerance: float = 1e-6, ma
     for _ in range(max_rounds):
         for c in chains:
             actual, current = np.array(bones[c.target].matrix, dtype=float), np.array(bones[c.control].matrix)
-            bones[c.control].matrix = Matrix((wanted[c.end] @ np.linalg.inv(actual) @ current).tolist())
-            a = np.array(bones[c.root].head, dtype=float)
-            axis = wanted[c.end][:3, 3] - a
-            axis /= max(np.linalg.norm(axis), 1e-12)
-            bones[c.swivel].matrix = Matrix((_turn_about(a, axis, turn[c.swivel]) @ start[c.swivel]).tolist())
+            bones[c.control].matrix = Matrix((wanted[c.target] @ np.linalg.inv(actual) @ current).tolist())
+            if c.swivel is not None:
+                a = np.array(bones[c.root].head, dtype=float)
+                axis = wanted[c.target][:3, 3] - a
+                axis /= max(np.linalg.norm(axis), 1e-12)
+                bones[c.swivel].matrix = Matrix((_turn_about(a, axis, turn[c.swivel]) @ start[c.swivel]).tolist())
         view_layer.update()
         largest = 0.0
         for c in chains:
@@ -370,11 +409,11 @@ def place_ik(view_layer, armature_object, chains, *, tolerance: float = 1e-6, ma
             axis = (b - a) / max(np.linalg.norm(b - a), 1e-12)
             u, v = np.array(bones[c.owner].head, dtype=float) - a, bend[c.middle] - a
             u, v = u - axis * (u @ axis), v - axis * (v @ axis)
-            if min(np.linalg.norm(u), np.linalg.norm(v)) > 1e-9:  # a straight limb has no bend to turn
+            if c.swivel is not None and min(np.linalg.norm(u), np.linalg.norm(v)) > 1e-9:  # a straight limb: no bend
                 angle = float(np.arctan2(axis @ np.cross(u, v), u @ v))
                 turn[c.swivel] += angle
                 largest = max(largest, abs(angle) * np.linalg.norm(v))
-            largest = max(largest, np.linalg.norm(b - wanted[c.end][:3, 3]))
+            largest = max(largest, np.linalg.norm(b - wanted[c.target][:3, 3]))
         if largest <= tolerance:
             break
     view_layer.update()
@@ -441,7 +480,9 @@ def constraint_cause(armature_object, bone: str) -> str:
 def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarray, remembered: dict | None = None,
                      *, trusted: bool = False):
     """For a generated rig: ``(channels, properties)`` to key (``convert.bake_action``) so the controls
-    pose the model bones as ``q`` (N, D) does, the switches on FK; None for a plain rig.
+    pose the model bones as ``q`` (N, D) does, the switches on FK. For a plain rig with IK chains: its
+    model bones' channels (``convert.pose_channels``) and its IK targets' and poles' placed at them.
+    None for a plain rig without (``convert.bake_action`` keys its bones).
 
     The armature's action is set aside while the controls are posed, and every pose bone's
     basis is put back afterwards (the baked action then drives the controls). ``remembered`` (pose
@@ -456,8 +497,9 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     import bpy
     from mathutils import Matrix
 
-    if body_bones(armature_object) is None:
-        return None  # a plain rig (before the depsgraph update below, which only a generated rig needs)
+    if body_bones(armature_object) is None and not any(c.type == 'IK' for pb in armature_object.pose.bones
+                                                         for c in pb.constraints):
+        return None  # a plain rig without IK (before the depsgraph update below, which it does not need)
     armature_object.update_tag()  # a custom property set from Python (a switch) tags nothing
     view_layer.update()  # the IK chains as the rig's switches and drivers have them now
     controls = find_controls(armature_object, model, view_layer.depsgraph)
@@ -471,7 +513,9 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     switched = {name: bones[name][SWITCH] for name in controls.switches}
     q = np.atleast_2d(q)
     model_bones = [m for m, _ in controls.pairs] + ([controls.root[0]] if controls.root else [])
+    fk_bones = set(model_bones) | {b for c in controls.ik for b in (c.end, c.middle, c.root_model) if b}
     keyed = [*controls.bones, *controls.ik_bones]
+    own = pose_channels(model, q, armature_object) if controls.model_keyed else {}  # a plain rig's model bones
     basis = {c: np.empty((len(q), 4, 4)) for c in keyed}
     try:
         if action is not None:
@@ -494,10 +538,19 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                     for c in keyed:
                         basis[c][i] = known[c]
                     continue
-            order = posing_order(view_layer.depsgraph, armature_object, controls) if order is None else order
-            pose_controls(view_layer, armature_object, controls, wanted_matrices(armature_object, model, pose,
-                                                                                 model_bones), order=order)
-            place_ik(view_layer, armature_object, controls.ik)
+            fk = wanted_matrices(armature_object, model, pose, fk_bones)
+            if controls.model_keyed:
+                for name, ch in own.items():
+                    m = np.eye(4)
+                    m[:3, :3] = ch["rotation"][i]
+                    if ch["location"] is not None:
+                        m[:3, 3] = ch["location"][i]
+                    bones[name].matrix_basis = Matrix(m.tolist())
+                view_layer.update()
+            else:
+                order = posing_order(view_layer.depsgraph, armature_object, controls) if order is None else order
+                pose_controls(view_layer, armature_object, controls, fk, order=order)
+            place_ik(view_layer, armature_object, controls.ik, fk)
             for c in keyed:
                 basis[c][i] = np.array(bones[c].matrix_basis, dtype=float)
             if len(remembered) > 5 * len(q):
@@ -513,8 +566,8 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
             if slot is not None:
                 adt.action_slot = slot
         view_layer.update()
-    channels = {c: {"rotation": np.broadcast_to(np.eye(3), (len(q), 3, 3)), "location": np.zeros((len(q), 3))}
-                for c in at_rest}
+    channels = dict(own) | {c: {"rotation": np.broadcast_to(np.eye(3), (len(q), 3, 3)),
+                                "location": np.zeros((len(q), 3))} for c in at_rest}
     for c, m in basis.items():
         loc = m[:, :3, 3]
         channels[c] = {"rotation": np.stack([_rotation_part(r) for r in m[:, :3, :3]]),

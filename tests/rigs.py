@@ -10,8 +10,10 @@ Rigify: the caller does (the ``addon`` and ``metarig`` fixtures of
   blocking is ``test_addon_metarig.key_user_action`` (3 keyframes: 1, 15,
   30; elbows bent, the trunk bending forward). :func:`metarig_turned` turns
   and moves it, :func:`metarig_cm_scene` makes it a centimetre rig in a
-  centimetre scene (``test_addon_reach.to_centimetres``), and
-  :func:`rigify_generated` generates the Rigify control rig from it.
+  centimetre scene (``test_addon_reach.to_centimetres``), :func:`metarig_ik`
+  makes it a hand-made IK rig (IK constraints with and without poles, a
+  Copy Rotation), and :func:`rigify_generated` generates the Rigify control
+  rig from it.
 - :func:`cmu_rig` is a character made from a CMU BVH (115_10) imported with
   Blender's importer, its bones renamed to Mixamo or Unreal (UE mannequin)
   names (the CMU joints neither naming has are removed in edit mode), in a
@@ -93,6 +95,46 @@ def metarig_cm_scene(bpy, ob):
     """The metarig ×100 (scale applied: bones in centimetres) in a scene whose unit scale is 0.01
     (``test_addon_reach.to_centimetres``), then blocked."""
     to_centimetres(bpy, ob)
+    metarig_blocking(bpy, ob)
+    return ob
+
+
+def metarig_ik(bpy, ob):
+    """The metarig made a hand-made IK rig, then blocked: IK target bones under a new ``ik_root``
+    (a master that only carries them), ``hand_ik.*`` copies of the hands that the hands copy the
+    rotation of (world space), IK on the forearms (2 bones, no pole); flat ``foot_ik.*`` at the
+    ankles and ``knee_pole.*`` in front of the knees, IK on the shins (2 bones, pole, angle -90°).
+    The user's blocking keys the FK bones only, so the IK holds the hands and feet where the targets
+    rest (the trunk bends under them)."""
+    def add_bones(eb):
+        root = eb.new("ik_root")
+        root.head, root.tail, root.use_deform = (0.0, 0.0, 0.0), (0.0, 0.3, 0.0), False
+        for side in ("L", "R"):
+            hand, foot, shin = eb[f"hand.{side}"], eb[f"foot.{side}"], eb[f"shin.{side}"]
+            target = eb.new(f"hand_ik.{side}")
+            target.head, target.tail, target.roll = hand.head.copy(), hand.tail.copy(), hand.roll
+            fik = eb.new(f"foot_ik.{side}")
+            fik.head = foot.head.copy()
+            fik.tail = foot.head.copy()
+            fik.tail.y -= 0.15
+            pole = eb.new(f"knee_pole.{side}")
+            pole.head = shin.head.copy()
+            pole.head.y -= 0.5
+            pole.tail = pole.head.copy()
+            pole.tail.z += 0.1
+            for b in (target, fik, pole):
+                b.parent, b.use_deform = root, False
+
+    _edit(bpy, ob, add_bones)
+    for side in ("L", "R"):
+        bones = ob.pose.bones
+        arm = bones[f"forearm.{side}"].constraints.new('IK')
+        arm.target, arm.subtarget, arm.chain_count = ob, f"hand_ik.{side}", 2
+        turn = bones[f"hand.{side}"].constraints.new('COPY_ROTATION')
+        turn.target, turn.subtarget = ob, f"hand_ik.{side}"
+        leg = bones[f"shin.{side}"].constraints.new('IK')
+        leg.target, leg.subtarget, leg.chain_count = ob, f"foot_ik.{side}", 2
+        leg.pole_target, leg.pole_subtarget, leg.pole_angle = ob, f"knee_pole.{side}", math.radians(-90.0)
     metarig_blocking(bpy, ob)
     return ob
 

@@ -7,7 +7,8 @@ add-on keys a target dragged at a keyframe when it regenerates:
 ``setup.persist_targets``) -> Regenerate. The rigs are built by
 ``tests/rigs.py``: Rigify's human metarig (plain, turned 90° and moved, and
 ×100 in a centimetre scene) and its basic human metarig (no fingers or face),
-rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
+a hand-made IK rig made from it (IK constraints on the limbs, with and
+without poles, their targets under one master bone), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
 object scaled 0.01; FBX-like Y-up bones in an object turned +90° about X)
 and with Unreal names (a ``root`` bone; an A-pose rest), a Mixamo rig in
 centimetres in a centimetre scene, and Rigify-generated control rigs (FK and
@@ -44,6 +45,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+
+from datapose.blender_addon import convert
 
 from . import rigs
 from .conftest import messages, run
@@ -90,6 +93,10 @@ def _cmu(naming, variant):
     return build
 
 
+def _metarig_ik(bpy, request, shared_data):
+    return rigs.metarig_ik(bpy, request.getfixturevalue("metarig"))
+
+
 def _basic(bpy, request, shared_data):
     ob = request.getfixturevalue("basic_metarig")
     rigs.metarig_blocking(bpy, ob)
@@ -112,6 +119,7 @@ CELLS = (
     Cell("unreal_root", _cmu("unreal", "root"), naming="unreal", **CMU),
     Cell("unreal_apose", _cmu("unreal", "apose"), naming="unreal", **CMU),
     Cell("metarig_turnedZ90_moved", _metarig_turned, **META),
+    Cell("metarig_ik_constraints", _metarig_ik, **META),
     Cell("cm_scene_metarig", _metarig_cm_scene, **META),
     Cell("cm_scene_mixamo", _cmu("mixamo", "cm_scene"), naming="mixamo", **CMU),
     Cell("rigify_fk", _rigify(False), deform=rigs.RIGIFY_DEFORM, **META),
@@ -240,6 +248,56 @@ def test_matrix_targets_met_on_the_deforming_bones(bpy, addon, shared_data, requ
         record_property("generate_s", gen_s)
         record_property("regenerate_s", regen_s)
         print("\n" + _line(*RESULTS[-1]))
+
+
+def test_plain_rig_ik_handles_are_keyed_where_the_ik_keeps_the_baked_pose(bpy, addon, shared_data, request):
+    """On a hand-made IK rig (``rigs.metarig_ik``), the bake keys the IK targets and poles so the IK
+    chains take the pose baked on the bones: at every keyframe, after Generate and after a drag and
+    Regenerate, each limb bone's evaluated head is within 1 mm of where it is with every constraint
+    muted (the FK pose). Before, the IK pulled each hand and foot back to where its target rested (a
+    dragged hand ended 80 mm from its empty). The user's action is not changed."""
+    cell = next(c for c in CELLS if c.id == "metarig_ik_constraints")
+    ob = prepare(bpy, addon, cell, request, shared_data)
+    user = ob.animation_data.action
+    user_keys = {(fc.data_path, fc.array_index): [tuple(k.co) for k in fc.keyframe_points]
+                 for fc in convert.action_fcurves(user)}
+    limbs = [f"{b}.{s}" for s in "LR" for b in ("upper_arm", "forearm", "hand", "thigh", "shin", "foot")]
+
+    def worst_ik_against_fk_mm() -> float:
+        def heads():
+            out = {}
+            for f in cell.frames:
+                bpy.context.scene.frame_set(f)
+                ev = ob.evaluated_get(bpy.context.evaluated_depsgraph_get())
+                out.update({(f, b, end): np.array(ev.matrix_world @ getattr(ev.pose.bones[b], end))
+                            for b in limbs for end in ("head", "tail")})
+            return out
+
+        with_ik = heads()
+        constraints = [c for pb in ob.pose.bones for c in pb.constraints]
+        for c in constraints:
+            c.mute = True
+        try:
+            fk = heads()
+        finally:
+            for c in constraints:
+                c.mute = False
+        return max(float(np.linalg.norm(with_ik[k] - fk[k])) for k in fk) * mm_per_unit(bpy)
+
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, (result, reports)
+    baked = {fc.data_path for fc in convert.action_fcurves(ob.animation_data.action)}
+    for handle in ("hand_ik.L", "hand_ik.R", "foot_ik.L", "foot_ik.R", "knee_pole.L", "knee_pole.R"):
+        assert f'pose.bones["{handle}"].location' in baked, handle
+    assert worst_ik_against_fk_mm() < TOLERANCE_MM
+    drag_left_hand(bpy, ob, cell)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, (result, reports)
+    assert not messages(reports, "WARNING"), reports
+    assert max(misses_mm(bpy, ob, cell).values()) < TOLERANCE_MM
+    assert worst_ik_against_fk_mm() < TOLERANCE_MM
+    assert {(fc.data_path, fc.array_index): [tuple(k.co) for k in fc.keyframe_points]
+            for fc in convert.action_fcurves(user)} == user_keys
 
 
 # --- the user's finger animation is kept ---------------------------------------------------------
