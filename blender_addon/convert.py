@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.model import BodyModel
+from ..core.model import BodyModel, Hinge
 from ..core.skeleton import Motion, Skeleton
 from ..core.targets import EFFECTORS, Keyframe, Target
 from .armature import END_SUFFIX, _rotation_part, core_frame, skeleton_from_armature, world_to_core
@@ -111,9 +111,70 @@ def translation_bone(armature_object, pelvis: str) -> str:
 
 
 def character_model(armature_object, mapping: dict) -> BodyModel:
-    """The core body model of an armature object (rest pose, object transform included)."""
+    """The core body model of an armature object (rest pose, object transform included), with the
+    rig's own elbow and knee hinges (:func:`rig_hinges`)."""
     skeleton = skeleton_from_armature(armature_object)
-    return BodyModel(skeleton, mapping, translation_joint=translation_bone(armature_object, mapping["pelvis"]))
+    return BodyModel(skeleton, mapping, translation_joint=translation_bone(armature_object, mapping["pelvis"]),
+                     hinges=rig_hinges(armature_object, mapping))
+
+
+#: the elbow and knee roles (``core.model``'s hinges) and the roles above and below them
+HINGE_ROLES = {f"{side}_{lower}": (f"{side}_{upper}", f"{side}_{end}") for side in ("left", "right")
+               for upper, lower, end in (("upper_arm", "forearm", "hand"), ("thigh", "shin", "foot"))}
+#: radians: a rotation range this narrow locks an axis
+_LOCKED = 1e-6
+
+
+def _free_axis(pb) -> tuple[int, float, float] | None:
+    """``(axis index, lower, upper)`` (radians) when pose bone ``pb`` may turn about one local axis only:
+    a Limit Rotation in local space holding the other two at zero, or the IK locking them; else None."""
+    for c in pb.constraints:
+        if c.type != 'LIMIT_ROTATION' or c.mute or c.influence <= 0 or c.owner_space != 'LOCAL':
+            continue
+        held = [getattr(c, f"use_limit_{a}") and max(abs(getattr(c, f"min_{a}")), abs(getattr(c, f"max_{a}"))) <= _LOCKED
+                for a in "xyz"]
+        if sum(held) == 2:
+            k = held.index(False)
+            a = "xyz"[k]
+            return (k, getattr(c, f"min_{a}"), getattr(c, f"max_{a}")) if getattr(c, f"use_limit_{a}") else \
+                (k, -np.inf, np.inf)
+    locks = [getattr(pb, f"lock_ik_{a}") for a in "xyz"]
+    if sum(locks) == 2 and any(c.type == 'IK' for c in pb.constraints):
+        k = locks.index(False)
+        a = "xyz"[k]
+        return (k, getattr(pb, f"ik_min_{a}"), getattr(pb, f"ik_max_{a}")) if getattr(pb, f"use_ik_limit_{a}") else \
+            (k, -np.inf, np.inf)
+    return None
+
+
+def rig_hinges(armature_object, mapping: dict) -> dict[str, Hinge]:
+    """The rig's own elbow and knee hinges (``core.model.Hinge``, in the core world): a forearm or shin
+    bone, or a bone it copies (a Rigify ``ORG-`` bone copies its FK control and IK bone), that turns
+    about one local axis only (:func:`_free_axis`), that axis roughly square to both limb segments (so
+    it bends the limb; within 60°). The first of those bones declaring one wins."""
+    bones, rest = armature_object.pose.bones, armature_object.data.bones
+    frame = core_frame(armature_object)[:3, :3]
+    out = {}
+    for role, (upper, end) in HINGE_ROLES.items():
+        name = mapping.get(role)
+        if not name or not mapping.get(upper) or not mapping.get(end) or name not in bones:
+            continue
+        copied = [c.subtarget for c in bones[name].constraints
+                  if c.type in ('COPY_TRANSFORMS', 'COPY_ROTATION') and getattr(c, "target", None) == armature_object
+                  and c.subtarget in bones]
+        head = {r: np.array(rest[mapping[r]].head_local) for r in (upper, role, end)}
+        links = [head[role] - head[upper], head[end] - head[role]]
+        for candidate in (name, *copied):
+            free = _free_axis(bones[candidate])
+            if free is None:
+                continue
+            k, lower, upper_limit = free
+            axis = np.array(rest[candidate].matrix_local)[:3, k]
+            if all(abs(axis @ v) <= 0.5 * np.linalg.norm(v) for v in links):
+                world = frame @ axis
+                out[role] = Hinge(tuple(world / np.linalg.norm(world)), float(lower), float(upper_limit))
+                break
+    return out
 
 
 def _translation_frames(armature_object, skeleton: Skeleton, joints=None):

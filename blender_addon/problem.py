@@ -156,14 +156,21 @@ def _reference_motion(obj, ref, model, scene):
 
 def _character_key(obj) -> tuple:
     """Changes when the armature's object transform, its bones' names or their rest pose (heads, tails,
-    rolls) change."""
+    rolls) change, or what declares its hinges (``convert.rig_hinges``: Limit Rotation constraints, IK
+    axis locks and limits)."""
     bones = obj.data.bones
     rest = np.empty(len(bones) * 16, dtype=np.float32)
     bones.foreach_get("matrix_local", rest)
     tails = np.empty(len(bones) * 3, dtype=np.float32)
     bones.foreach_get("tail_local", tails)
+    hinges = tuple((pb.name, tuple(getattr(pb, f"{w}_{a}") for w in ("lock_ik", "use_ik_limit", "ik_min", "ik_max")
+                                   for a in "xyz"),
+                    tuple((c.type, c.mute, round(c.influence, 6), getattr(c, "owner_space", ""),
+                           *(getattr(c, f"{w}_{a}", None) for w in ("use_limit", "min", "max") for a in "xyz"))
+                          for c in pb.constraints if c.type in ('IK', 'LIMIT_ROTATION')))
+                   for pb in obj.pose.bones if any(c.type in ('IK', 'LIMIT_ROTATION') for c in pb.constraints))
     return (obj.name, tuple(b.name for b in bones), hash(rest.tobytes() + tails.tobytes()),
-            tuple(np.round(np.array(obj.matrix_world), 6).ravel()))
+            tuple(np.round(np.array(obj.matrix_world), 6).ravel()), hash(hinges))
 
 
 def options_from_props(props, scene) -> Options:

@@ -184,7 +184,7 @@ class SimplifiedBody:
             target = keyframe.targets.get(effector)
             if target is not None:
                 a, b = self.lengths[part]
-                folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - self.model.spec[lower].upper[0]))
+                folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - self.model.upper[self.model.slices[lower]][0]))
                 out.append((part, target.position, folded, a + b))
         return out
 
@@ -477,7 +477,7 @@ class SimplifiedBody:
         s = np.repeat(world_pos[:, m.joint[upper]], k, axis=0)
         pole = np.repeat(world_pos[:, m.joint[lower]], k, axis=0) - s
         phi = np.tile(np.linspace(-self.swivel_range, self.swivel_range, k) if k > 1 else np.zeros(1), n)
-        folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - m.spec[lower].upper[0]))
+        folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - m.upper[m.slices[lower]][0]))
         goal = np.repeat(targets, k, axis=0)
         position = goal
         for _ in range(self.config.ik_passes):

@@ -56,6 +56,14 @@ onto the link), "hinge" = 1 DOF (elbows and knees; the
 arm's and leg's anatomical frames share the hinge axis so the hinge is
 exact). Optional roles (spine, chest, neck, shoulders, toes) that a rig
 lacks simply drop their DOF.
+
+A rig may declare its own elbow or knee hinge (:class:`Hinge`: a rig that
+locks the bone's other rotation axes, as a Limit Rotation or an IK's axis
+locks do): the hinge then turns about that axis, fixed in the parent's
+anatomical frame, so the bone's own rotation is about its declared axis
+only (the limb-plane normal of a near-straight rest limb is a guess, and the
+metarig's elbow axis lies 12.5° from it), and the rig's range of that
+rotation narrows the hinge's limits.
 """
 
 from __future__ import annotations
@@ -119,6 +127,17 @@ _MIRROR_AXIAL = np.array([1.0, -1.0, -1.0])
 
 
 @dataclass(frozen=True)
+class Hinge:
+    """A rig's own elbow or knee hinge: the lower limb role's joint turns about ``axis`` only (a
+    direction in the skeleton's world at rest), ``lower`` to ``upper`` radians from its rest pose
+    (right-hand rule about ``axis``; infinite: no range of the rig's own)."""
+
+    axis: tuple[float, float, float]
+    lower: float = -np.inf
+    upper: float = np.inf
+
+
+@dataclass(frozen=True)
 class RoleSpec:
     """Canonical definition of one role on one side (vectors in the body frame)."""
 
@@ -156,6 +175,7 @@ class BodyModel:
         mapping: role -> joint name (None for absent optional roles).
         translation_joint: joint whose pose translation carries the root
             motion (default: the pelvis joint).
+        hinges: a forearm or shin role -> the rig's own :class:`Hinge` there.
 
     Attributes:
         roles: the mapped roles in model order.
@@ -165,12 +185,16 @@ class BodyModel:
     """
 
     def __init__(self, skeleton: Skeleton, mapping: dict[str, str | None],
-                 translation_joint: str | None = None):
+                 translation_joint: str | None = None, hinges: dict[str, Hinge] | None = None):
         self.skeleton = skeleton
         self.joint = {r: skeleton.index(n) for r, n in mapping.items() if n}
         missing = [r for r in ROLE_ORDER if r not in self.joint and r not in OPTIONAL_ROLES]
         if missing:
             raise ValueError(f"the model needs these roles mapped: {', '.join(missing)}")
+        self.hinges = dict(hinges or {})
+        wrong = [r for r in self.hinges if r not in self.joint or role_spec(r).kind != "hinge"]
+        if wrong:
+            raise ValueError(f"hinges given for {', '.join(wrong)}: only mapped forearms and shins are hinges")
         self.roles = tuple(r for r in ROLE_ORDER if r in self.joint)
         self.spec = {r: role_spec(r) for r in self.roles}
         # the DOF about the role's own link (twist), per role
@@ -384,12 +408,32 @@ class BodyModel:
             align = _minimal_rotation(sp.direction, link) if sp.kind == "swing" else np.eye(3)
             self.dof_axes[r] = sp.dof_axes @ align.T
             self.twist_axis[r] = align @ np.abs(sp.direction)
+            if r in self.hinges:  # the rig's own axis, fixed in the parent's frame, signed as the table's
+                axis = normalize(e_rest[parent].T @ np.asarray(self.hinges[r].axis, float))
+                if abs(axis @ sp.dof_axes[0]) < 0.5:
+                    raise ValueError(f"{r} ({self.skeleton.names[self.joint[r]]}): the rig's hinge axis is more "
+                                     "than 60° from the limb's bending axis")
+                sign = float(np.sign(axis @ sp.dof_axes[0]))
+                self.dof_axes[r] = sign * axis[None]
             if sp.kind in ("swing", "hinge"):  # the rest pose itself must be a pose of the model
                 pe = e_rest[parent]
-                e_rest[r] = pe @ self.compose(r, self.decompose(r, pe.T @ e_rest[r][None], clamp=False))[0]
+                rest_values = self.decompose(r, pe.T @ e_rest[r][None], clamp=False)
+                e_rest[r] = pe @ self.compose(r, rest_values)[0]
+                if r in self.hinges:
+                    self._narrow_hinge(r, float(rest_values[0, 0]), sign)
             self.A[r] = rot[self.joint[r]].T @ e_rest[r]
             if r in dirs:
                 self.axes[r] = (normalize(e_rest[r].T @ dirs[r][0]), normalize(e_rest[r].T @ sec[r][0]))
+
+    def _narrow_hinge(self, role: str, rest: float, sign: float) -> None:
+        """Intersect a declared hinge's range with the joint's limits: the hinge angle is ``rest`` (radians)
+        at rest and grows by ``sign`` times the rig's angle about its axis."""
+        h, sl = self.hinges[role], self.slices[role]
+        lo, hi = sorted((rest + sign * h.lower, rest + sign * h.upper))
+        self.lower[sl], self.upper[sl] = np.maximum(self.lower[sl], lo), np.minimum(self.upper[sl], hi)
+        if self.lower[sl][0] > self.upper[sl][0]:
+            raise ValueError(f"{role} ({self.skeleton.names[self.joint[role]]}): the rig's range of its hinge "
+                             "lies outside the joint's limits")
 
     def _pose_constants(self, translation_joint: str | None) -> None:
         """Constants turning anatomical rotations into skeleton pose rotations."""
@@ -486,7 +530,8 @@ class BodyModel:
             swing, twist = swing_twist(rotations, self.twist_axis[role])
         rotvec = swing + twist[:, None] * self.twist_axis[role]
         values = rotvec @ self.dof_axes[role].T
-        return np.clip(values, sp.lower, sp.upper) if clamp and sp.kind != "root" else values
+        sl = self.slices[role]
+        return np.clip(values, self.lower[sl], self.upper[sl]) if clamp and sp.kind != "root" else values
 
     def frames(self, q: np.ndarray) -> dict[str, np.ndarray]:
         """World anatomical frames E (N, 3, 3) per role from model DOF ``q`` (N, D)."""
@@ -547,8 +592,8 @@ class BodyModel:
         p0 = self.axes[role][0] - (self.axes[role][0] @ axis) * axis
         p1 = direction - (direction @ axis)[:, None] * axis
         angle = np.arctan2(np.cross(p0, p1) @ axis, p1 @ p0)[:, None]
-        sp = self.spec[role]
-        return np.clip(angle, sp.lower, sp.upper) if clamp else angle
+        sl = self.slices[role]
+        return np.clip(angle, self.lower[sl], self.upper[sl]) if clamp else angle
 
     def from_pose(self, world_rot: np.ndarray, world_pos: np.ndarray, clamp: bool = True) -> np.ndarray:
         """Model DOF (N, D) of poses of this skeleton (its own world rotations/positions)."""

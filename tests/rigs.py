@@ -12,7 +12,7 @@ Rigify: the caller does (the ``addon`` and ``metarig`` fixtures of
   and moves it, :func:`metarig_cm_scene` makes it a centimetre rig in a
   centimetre scene (``test_addon_reach.to_centimetres``), :func:`metarig_ik`
   makes it a hand-made IK rig (IK constraints with and without poles, a
-  Copy Rotation), and :func:`rigify_generated` generates the Rigify control
+  Copy Rotation), :func:`metarig_hinged` gives it Limit Rotation hinges, and :func:`rigify_generated` generates the Rigify control
   rig from it.
 - :func:`cmu_rig` is a character made from a CMU BVH (115_10) imported with
   Blender's importer, its bones renamed to Mixamo or Unreal (UE mannequin)
@@ -135,6 +135,27 @@ def metarig_ik(bpy, ob):
         leg = bones[f"shin.{side}"].constraints.new('IK')
         leg.target, leg.subtarget, leg.chain_count = ob, f"foot_ik.{side}", 2
         leg.pole_target, leg.pole_subtarget, leg.pole_angle = ob, f"knee_pole.{side}", math.radians(-90.0)
+    metarig_blocking(bpy, ob)
+    return ob
+
+
+#: the hinge limits of :func:`metarig_hinged`: bone -> (free local axis, lower, upper), degrees
+HINGES = {"forearm.L": ("x", -10.0, 150.0), "forearm.R": ("x", -10.0, 150.0),
+          "shin.L": ("x", -160.0, 160.0), "shin.R": ("x", -160.0, 160.0)}
+
+
+def metarig_hinged(bpy, ob):
+    """The metarig with hand-made hinges, then blocked: a Limit Rotation (local space) on each forearm
+    and shin holding the other two axes at zero and its free one within :data:`HINGES`. The metarig's
+    forearm X axis lies 12.5° from its arm's plane normal, so a pose bent about that normal is not one
+    the rig can take."""
+    for bone, (free, lower, upper) in HINGES.items():
+        c = ob.pose.bones[bone].constraints.new('LIMIT_ROTATION')
+        c.owner_space = 'LOCAL'
+        for a in "xyz":
+            setattr(c, f"use_limit_{a}", True)
+        setattr(c, f"min_{free}", math.radians(lower))
+        setattr(c, f"max_{free}", math.radians(upper))
     metarig_blocking(bpy, ob)
     return ob
 

@@ -8,7 +8,8 @@ add-on keys a target dragged at a keyframe when it regenerates:
 ``tests/rigs.py``: Rigify's human metarig (plain, turned 90° and moved, and
 ×100 in a centimetre scene) and its basic human metarig (no fingers or face),
 a hand-made IK rig made from it (IK constraints on the limbs, with and
-without poles, their targets under one master bone), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
+without poles, their targets under one master bone) and one with Limit
+Rotation hinges on its elbows and knees, rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
 object scaled 0.01; FBX-like Y-up bones in an object turned +90° about X)
 and with Unreal names (a ``root`` bone; an A-pose rest), a Mixamo rig in
 centimetres in a centimetre scene, and Rigify-generated control rigs (FK and
@@ -97,6 +98,10 @@ def _metarig_ik(bpy, request, shared_data):
     return rigs.metarig_ik(bpy, request.getfixturevalue("metarig"))
 
 
+def _metarig_hinged(bpy, request, shared_data):
+    return rigs.metarig_hinged(bpy, request.getfixturevalue("metarig"))
+
+
 def _basic(bpy, request, shared_data):
     ob = request.getfixturevalue("basic_metarig")
     rigs.metarig_blocking(bpy, ob)
@@ -120,6 +125,7 @@ CELLS = (
     Cell("unreal_apose", _cmu("unreal", "apose"), naming="unreal", **CMU),
     Cell("metarig_turnedZ90_moved", _metarig_turned, **META),
     Cell("metarig_ik_constraints", _metarig_ik, **META),
+    Cell("metarig_limit_rotation_hinges", _metarig_hinged, **META),
     Cell("cm_scene_metarig", _metarig_cm_scene, **META),
     Cell("cm_scene_mixamo", _cmu("mixamo", "cm_scene"), naming="mixamo", **CMU),
     Cell("rigify_fk", _rigify(False), deform=rigs.RIGIFY_DEFORM, **META),
@@ -298,6 +304,36 @@ def test_plain_rig_ik_handles_are_keyed_where_the_ik_keeps_the_baked_pose(bpy, a
     assert worst_ik_against_fk_mm() < TOLERANCE_MM
     assert {(fc.data_path, fc.array_index): [tuple(k.co) for k in fc.keyframe_points]
             for fc in convert.action_fcurves(user)} == user_keys
+
+
+def test_limit_rotation_and_ik_locks_declare_the_hinges(bpy, metarig):
+    """``convert.rig_hinges`` reads a forearm's or shin's own hinge from a Limit Rotation holding two
+    local axes at zero (the free axis's range kept, radians) or from an IK's axis locks; a lock that
+    leaves only the bone's long axis free (a twist bone's) declares none."""
+    import math
+
+    rigs.metarig_hinged(bpy, metarig)
+    mapping = {"left_upper_arm": "upper_arm.L", "left_forearm": "forearm.L", "left_hand": "hand.L",
+               "right_upper_arm": "upper_arm.R", "right_forearm": "forearm.R", "right_hand": "hand.R",
+               "left_thigh": "thigh.L", "left_shin": "shin.L", "left_foot": "foot.L",
+               "right_thigh": "thigh.R", "right_shin": "shin.R", "right_foot": "foot.R"}
+    hinges = convert.rig_hinges(metarig, mapping)
+    assert set(hinges) == {"left_forearm", "right_forearm", "left_shin", "right_shin"}
+    assert (hinges["left_forearm"].lower, hinges["left_forearm"].upper) == pytest.approx(
+        (math.radians(-10.0), math.radians(150.0)))
+    frame = convert.core_frame(metarig)[:3, :3]
+    x = frame @ np.array(metarig.data.bones["forearm.L"].matrix_local)[:3, 0]
+    np.testing.assert_allclose(hinges["left_forearm"].axis, x / np.linalg.norm(x), atol=1e-6)
+    twist = metarig.pose.bones["forearm.R"].constraints[0]
+    twist.min_y, twist.max_y, twist.min_x, twist.max_x = -1.0, 1.0, 0.0, 0.0  # only the long axis (Y) free
+    shin = metarig.pose.bones["shin.L"]
+    shin.constraints.remove(shin.constraints[0])
+    ik = shin.constraints.new('IK')
+    ik.target, ik.subtarget = metarig, "hand.L"
+    shin.lock_ik_y = shin.lock_ik_z = True
+    hinges = convert.rig_hinges(metarig, mapping)
+    assert "right_forearm" not in hinges
+    assert hinges["left_shin"].lower == -np.inf and hinges["left_shin"].upper == np.inf
 
 
 # --- the user's finger animation is kept ---------------------------------------------------------

@@ -164,6 +164,7 @@ def test_ik_controls_are_placed_at_the_result(bpy, addon, rig, pole):
     errors = def_errors_mm(bpy, rig)
     assert max(errors) <= 1.0, errors
     bend_mm = np.linalg.norm(heads(bends) - fk_bends, axis=-1) * 1000
+    print(f"bends after switching to IK: max {bend_mm.max():.2f} mm, mean {bend_mm.mean():.2f} mm")
     assert bend_mm.max() < 30.0, bend_mm.round(1)
 
 

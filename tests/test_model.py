@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from core.bvh import read_bvh
 from core.mapping import resolve_mapping
-from core.model import ROLE_ORDER, BodyModel, role_spec
-from core.rotations import angle_between, normalize
+from core.model import ROLE_ORDER, BodyModel, Hinge, role_spec
+from core.rotations import angle_between, from_rotvec, normalize
 
 CMU_02 = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
 CC_WALK = "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh"
@@ -142,6 +143,42 @@ def test_hinge_angle_equals_the_geometric_bend(cmu):
         bend = np.degrees(angle_between(dirs[upper], dirs[lower]))
         dof = np.abs(np.degrees(q[:, model.slices[lower]][:, 0]))
         np.testing.assert_allclose(dof, bend, atol=0.5)
+
+
+def test_a_rigs_own_hinge_turns_the_bone_about_its_axis_only(cmu):
+    """A declared hinge (a rig whose elbow may turn about one local axis only, 12° off the limb-plane
+    normal the model would take, as on Rigify's metarig) makes the forearm's pose rotation a rotation
+    about that axis, by the hinge angle's change from rest; the rest pose still round-trips; the rig's
+    range narrows the limits."""
+    clip, plain = cmu
+    sk = clip.skeleton
+    j, up = plain.joint["left_forearm"], plain.joint["left_upper_arm"]
+    normal = plain.rest_world_rot[up] @ plain.A["left_upper_arm"] @ plain.dof_axes["left_forearm"][0]
+    link = normalize(plain.rest_world_pos[plain.joint["left_hand"]] - plain.rest_world_pos[j])
+    axis = from_rotvec(link * np.radians(12.0)) @ normal
+    model = BodyModel(sk, resolve_mapping(sk), hinges={"left_forearm": Hinge(tuple(axis), -0.2, 1.5)})
+    rot, pos = sk.rest_pose()
+    q0 = model.from_pose(rot[None], pos[None], clamp=False)
+    np.testing.assert_allclose(model.forward(q0)[1][0], pos, atol=1e-9)
+    rest_angle = q0[0, model.slices["left_forearm"]][0]
+    q = np.repeat(q0, 3, axis=0)
+    q[:, model.slices["left_forearm"]] = rest_angle + np.array([[0.3], [1.0], [-0.15]])
+    local = model.to_pose(q)[0][:, j]
+    local_axis = rot[j].T @ axis  # the declared axis in the forearm's own rest frame
+    np.testing.assert_allclose(Rotation.from_matrix(local).as_rotvec(), np.array([0.3, 1.0, -0.15])[:, None] * local_axis, atol=1e-9)
+    sl = model.slices["left_forearm"]
+    np.testing.assert_allclose([model.lower[sl][0], model.upper[sl][0]],
+                               [max(rest_angle - 0.2, np.radians(-10)), min(rest_angle + 1.5, np.radians(160))])
+    assert model.dof_axes["left_forearm"][0] @ plain.dof_axes["left_forearm"][0] > 0.95  # still the flexion axis
+    # the same hinge declared about the opposite axis: flexion turns the other way about it
+    flipped = BodyModel(sk, resolve_mapping(sk), hinges={"left_forearm": Hinge(tuple(-axis), -0.2, 1.5)})
+    np.testing.assert_allclose(flipped.dof_axes["left_forearm"], model.dof_axes["left_forearm"], atol=1e-12)
+    np.testing.assert_allclose([flipped.lower[sl][0], flipped.upper[sl][0]],
+                               [max(rest_angle - 1.5, np.radians(-10)), rest_angle + 0.2])
+    with pytest.raises(ValueError, match="left_forearm .*more than 60°"):
+        BodyModel(sk, resolve_mapping(sk), hinges={"left_forearm": Hinge(tuple(link))})
+    with pytest.raises(ValueError, match="left_thigh: only mapped forearms and shins"):
+        BodyModel(sk, resolve_mapping(sk), hinges={"left_thigh": Hinge((1.0, 0.0, 0.0))})
 
 
 def test_batched_fk_equals_frame_by_frame(shared_data):
