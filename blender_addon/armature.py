@@ -9,20 +9,23 @@ Conventions (see ``core/skeleton.py``):
 - ``rest_rotations[j]`` is the bone's rest frame (``bone.matrix_local``)
   relative to its parent bone's; ``offsets[j]`` is the joint's position in
   its parent bone's rest frame;
-- roots carry the armature object's placement in the core world
-  (:func:`core_frame`): Blender's Z-up world turned to the core's Y-up
-  (``X = Blender X, Y = Blender Z, Z = -Blender Y``: a -90 degree rotation
-  about X). Units are Blender scene units (metres).
+- roots carry the armature space stood upright in the core world
+  (:func:`core_frame`), turned to the core's Y-up the way Blender's Z-up
+  world is (``X = Blender X, Y = Blender Z, Z = -Blender Y``: a -90 degree
+  rotation about X). Units are Blender units (scene units), times the
+  object's largest scale.
 
-The object's world matrix ``M = [W | t]`` may scale, mirror or (through its
-parents) shear. Blender poses the bones rigidly in the armature's own space,
-then applies ``M``; the core's forward kinematics is rigid too, so the core
-world is the armature space placed by a *similarity* (:func:`core_frame`),
-and target positions come in through :func:`world_to_core`, the affine map
-of the world onto it. A pose then meets its targets in the core exactly when
-it does in Blender, whatever ``W``. When ``W`` is a rotation times a uniform
-scale, the similarity is ``M`` itself and :func:`world_to_core` is
-:data:`BLENDER_TO_CORE`.
+The object's world matrix ``M = [W | t]`` may move, turn, scale, mirror or
+(through its parents) shear, and may change from frame to frame (an
+animated object or parent). Blender poses the bones rigidly in the
+armature's own space, then applies ``M``; the core's forward kinematics is
+rigid too, so the core world is the armature space placed by a
+*similarity* that does not depend on where the object is or which way it
+faces (:func:`core_frame`), and each keyframe's targets come in through
+:func:`world_to_core` at that keyframe's ``M``, the affine map of the world
+onto it. A pose then meets its targets in the core exactly when it does in
+Blender, whatever ``M``, and a character turned or moved as an object is
+solved exactly as one that is not.
 
 Gravity is the world's: the core's vertical (Y) is the armature direction
 that ``M`` maps onto the world's Z, so a tilted rig stands tilted in the
@@ -86,8 +89,14 @@ VERTICAL_TOLERANCE = 1e-4
 
 
 def _rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking unit vector ``a`` to unit vector ``b`` (not opposite)."""
+    """The smallest rotation taking unit vector ``a`` to unit vector ``b`` (opposite ones: a half turn
+    about the axis most across them)."""
     v, c = np.cross(a, b), float(a @ b)
+    if c < -1.0 + 1e-9:
+        u = np.eye(3)[int(np.argmin(np.abs(a)))]
+        u = u - (u @ a) * a
+        u /= np.linalg.norm(u)
+        return 2.0 * np.outer(u, u) - np.eye(3)
     k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
     return np.eye(3) + k + k @ k / (1.0 + c)
 
@@ -104,16 +113,17 @@ def _invertible(m: np.ndarray) -> bool:
     return bool(s[-1] > 1e-9 * s[0])
 
 
-def transform_refusal(armature_object) -> str | None:
+def transform_refusal(armature_object, matrix=None) -> str | None:
     """Why the object's world matrix cannot be handled exactly (None: it can, see the module docstring).
 
     Refused: a singular or non-finite matrix (a zero scale); a matrix that shears the
     vertical (a non-uniform scale whose axes, as the object is turned, do not include the
     world's vertical: balance would be judged on a slanted ground); a non-uniform scale on a
     Rigify-generated rig (:func:`body_bones`), whose world-space constraints then stretch
-    its bones out of the rigid pose the model gives them.
+    its bones out of the rigid pose the model gives them. ``matrix``: the object's world matrix at
+    another frame (default the current ``matrix_world``).
     """
-    m = np.array(armature_object.matrix_world, dtype=float)
+    m = np.array(armature_object.matrix_world if matrix is None else matrix, dtype=float)
     scale = tuple(round(float(v), 4) for v in armature_object.scale)
     what = f"armature {armature_object.name!r} (scale {scale}" + (
         ", with its parents')" if armature_object.parent is not None else ")")
@@ -140,45 +150,58 @@ def require_exact_transform(armature_object) -> None:
         raise DataPoseError(reason)
 
 
-def core_frame(armature_object) -> np.ndarray:
-    """(4, 4) armature space -> core world: ``C @ [sigma Q | t]``, the object's world matrix
-    ``M = [W | t]`` made a similarity that keeps the world's vertical.
+def require_one_vertical(armature_object, frames, matrices) -> None:
+    """Raise DataPoseError unless the object's world ``matrices`` (F, 4, 4) at ``frames`` can each be
+    solved exactly (:func:`transform_refusal`) and keep the armature direction the world's vertical
+    maps from (:func:`core_frame`'s up) within :data:`VERTICAL_TOLERANCE` of the current one: the core
+    poses the body in one upright armature space, so an object tilting over time would be balanced
+    on a slanted ground (moving, turning about the vertical and scaling are fine)."""
+    up = _vertical_in_armature(np.array(armature_object.matrix_world, dtype=float)[:3, :3])
+    for f, m in zip(frames, matrices, strict=True):
+        reason = transform_refusal(armature_object, m)
+        if reason is not None:
+            raise DataPoseError(f"at frame {f}: {reason}")
+        angle = float(np.arccos(np.clip(_vertical_in_armature(m[:3, :3]) @ up, -1.0, 1.0)))
+        if angle > VERTICAL_TOLERANCE:
+            raise DataPoseError(f"armature {armature_object.name!r} (or a parent) tilts over time: at frame {f} "
+                                f"its up is {np.degrees(angle):.2f} degrees from the current frame's, and DataPose "
+                                "judges balance on one vertical; animate it only by moving, turning about the "
+                                "vertical and scaling")
 
-    ``sigma`` is the largest stretch of ``W`` (a distance in the core is never shorter than in
-    the world); ``Q`` is the proper rotation nearest ``W`` (a mirrored ``W`` first loses its
-    mirror by a reflection that keeps the vertical), turned so that the armature direction ``M``
-    maps onto the world's vertical is the core's Y. For ``W`` a rotation times a uniform scale,
-    ``sigma Q = W``. ``C`` is :data:`BLENDER_TO_CORE`. Raises DataPoseError for a singular matrix.
+
+def core_frame(armature_object, matrix=None) -> np.ndarray:
+    """(4, 4) armature space -> core world: ``C @ sigma Q``, the armature's own space stood upright.
+
+    ``Q`` is the smallest rotation taking the armature direction that the object's world matrix
+    ``M = [W | t]`` (``matrix``, default the current ``matrix_world``) maps onto the world's vertical
+    to the armature's Z, ``sigma`` the largest stretch of ``W`` (a distance in the core is never
+    shorter than in the world), ``C`` :data:`BLENDER_TO_CORE`. The object's heading, position and
+    mirror are not in it: the core poses the body in the armature's own space, and each keyframe's
+    targets reach that space through the object's matrix at that keyframe (:func:`world_to_core`),
+    so a character turned, moved or animated as an object is solved the same way. Raises
+    DataPoseError for a singular matrix.
     """
-    m = np.array(armature_object.matrix_world, dtype=float)
+    m = np.array(armature_object.matrix_world if matrix is None else matrix, dtype=float)
     if not _invertible(m):
         raise DataPoseError(transform_refusal(armature_object))
     w = m[:3, :3]
-    up = np.array([0.0, 0.0, 1.0])
-    d = _vertical_in_armature(w)
-    if np.linalg.det(w) < 0:  # reflect about a plane holding the vertical (the armature axis most across it)
-        u = np.eye(3)[int(np.argmin(np.abs(d)))]
-        u = u - (u @ d) * d
-        u /= np.linalg.norm(u)
-        w = w @ (np.eye(3) - 2.0 * np.outer(u, u))
-    base = _rotation_part(w)
-    q = _rotation_taking(base @ d, up) @ base
     frame = np.eye(4)
-    frame[:3, :3] = BLENDER_TO_CORE @ (np.linalg.svd(w, compute_uv=False)[0] * q)
-    frame[:3, 3] = BLENDER_TO_CORE @ m[:3, 3]
+    frame[:3, :3] = BLENDER_TO_CORE @ (np.linalg.svd(w, compute_uv=False)[0]
+                                       * _rotation_taking(_vertical_in_armature(w), np.array([0.0, 0.0, 1.0])))
     return frame
 
 
-def world_to_core(armature_object) -> np.ndarray:
-    """(4, 4) Blender world -> the armature's core world (:func:`core_frame` after the inverse world matrix):
-    where targets, given in the world, go. :data:`BLENDER_TO_CORE` (as 4x4) unless the object scales
-    non-uniformly or mirrors."""
-    return core_frame(armature_object) @ np.linalg.inv(np.array(armature_object.matrix_world, dtype=float))
+def world_to_core(armature_object, matrix=None) -> np.ndarray:
+    """(4, 4) Blender world -> the armature's core world: the object's world matrix (``matrix``, at a
+    keyframe; default the current ``matrix_world``) inverted, then :func:`core_frame`: where targets,
+    given in the world, go."""
+    m = np.array(armature_object.matrix_world if matrix is None else matrix, dtype=float)
+    return core_frame(armature_object, m) @ np.linalg.inv(m)
 
 
-def core_to_world(armature_object) -> np.ndarray:
+def core_to_world(armature_object, matrix=None) -> np.ndarray:
     """(4, 4) the armature's core world -> Blender world (the inverse of :func:`world_to_core`)."""
-    return np.array(armature_object.matrix_world, dtype=float) @ np.linalg.inv(core_frame(armature_object))
+    return np.linalg.inv(world_to_core(armature_object, matrix))
 
 
 def body_bones(armature_object) -> set[str] | None:

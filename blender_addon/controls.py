@@ -55,7 +55,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.model import BodyModel
-from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame, core_to_world
+from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame
 from .convert import driven_bones, pose_channels
 
 #: prefixes of a generated rig's machinery bones (never keyed by the animator)
@@ -454,13 +454,14 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
     scene's current frame is restored. ``keyframes``: core keyframes (targets in the armature's core
     world, ``armature.world_to_core``)."""
     bones = {e: deforming_bone(armature_object, mapping[e]) for e in keyframes[0].targets}
-    to_world = core_to_world(armature_object)
+    frame = core_frame(armature_object)  # the core world (the object's matrix at each frame places it)
     current = scene.frame_current, scene.frame_subframe
     out = []
     try:
         for key in keyframes:
             scene.frame_set(key.frame)
             heads = measured_heads(view_layer.depsgraph, armature_object, set(bones.values()))
+            to_world = np.array(armature_object.matrix_world, dtype=float) @ np.linalg.inv(frame)
             out.append({e: float(np.linalg.norm(heads[bones[e]] - to_world[:3, :3] @ t.position - to_world[:3, 3]))
                         * metres_per_unit * 1000.0 for e, t in key.targets.items()})
     finally:

@@ -5,9 +5,9 @@ inside the functions that need them, so this module imports without Blender.
 
 Coordinates. The core works in a Y-up world on the skeleton of
 ``armature.skeleton_from_armature``: one joint per bone, each bone's rest
-frame its ``matrix_local`` and the armature's placement in the core world
-(``armature.core_frame``, a similarity ``F`` = ``C @ sigma Q`` with ``C`` =
-``BLENDER_TO_CORE``) folded into the roots. A core *pose rotation* is then
+frame its ``matrix_local`` and the armature space stood upright in the core
+world (``armature.core_frame``, a similarity ``F`` = ``C @ sigma Q`` with ``C`` =
+``BLENDER_TO_CORE``; not where the object is or faces) folded into the roots. A core *pose rotation* is then
 exactly the rotation part of Blender's ``pose_bone.matrix_basis``. A core
 *pose translation* is in the parent joint's rest frame (core world for a
 root), while Blender's basis location is in the bone's own rest frame, in
@@ -17,7 +17,9 @@ armature units; with ``G`` the core rest world rotation of the parent
     translation_core = G.T @ F @ R @ basis_location
     basis_location   = R.T @ inv(F) @ G @ translation_core
 
-Targets, in the world, reach the core through ``armature.world_to_core``.
+Targets, in the world, reach the core through ``armature.world_to_core`` at
+the object's world matrix at their keyframe (:func:`armature_matrices`: an
+object moving over time, itself or by a parent, is read at each keyframe).
 
 Actions. Blender 4.4+ has slotted actions (layers -> strips -> channelbags
 -> fcurves; 5.0 removed ``Action.fcurves``); 4.2/4.3 have the flat
@@ -32,7 +34,14 @@ import numpy as np
 from ..core.model import BodyModel, Hinge
 from ..core.skeleton import Motion, Skeleton
 from ..core.targets import EFFECTORS, Keyframe, Target
-from .armature import END_SUFFIX, _rotation_part, core_frame, skeleton_from_armature, world_to_core
+from .armature import (
+    END_SUFFIX,
+    _rotation_part,
+    core_frame,
+    require_one_vertical,
+    skeleton_from_armature,
+    world_to_core,
+)
 
 #: marks actions made by DataPose (an ID custom property), so they may be rebuilt in place
 GENERATED_KEY = "datapose_generated"
@@ -311,6 +320,43 @@ def _world_positions(objects: list, frames, *, scene) -> np.ndarray:
     return out
 
 
+#: the object channels that place it (an armature's action also holds its bones' channels)
+_TRANSFORM_PATHS = {f"{d}{c}" for d in ("", "delta_") for c in ("location", "rotation_euler", "rotation_quaternion",
+                                                                  "rotation_axis_angle", "scale")}
+
+
+def _placed_by_time(obj) -> bool:
+    """Whether ``obj``'s world matrix may change from frame to frame: transform F-curves, constraints,
+    drivers or NLA strips on it or on any parent."""
+    while obj is not None:
+        adt = obj.animation_data
+        if (any(fc.data_path in _TRANSFORM_PATHS for fc in object_fcurves(obj)) or len(obj.constraints) > 0
+                or (adt is not None and (len(adt.drivers) > 0 or len(adt.nla_tracks) > 0))):
+            return True
+        obj = obj.parent
+    return False
+
+
+def armature_matrices(armature, frames, *, scene) -> np.ndarray:
+    """(F, 4, 4) the armature object's world matrix at each of ``frames``: the current one when nothing
+    moves it over time (:func:`_placed_by_time`), else read with one ``scene.frame_set`` per frame
+    (the current frame and subframe are restored)."""
+    frames = list(frames)
+    current = np.array(armature.matrix_world, dtype=float)
+    out = np.broadcast_to(current, (len(frames), 4, 4)).copy()
+    if not _placed_by_time(armature):
+        return out
+    now = scene.frame_current, scene.frame_subframe
+    try:
+        for i, f in enumerate(frames):
+            if f != now[0]:
+                scene.frame_set(f)
+                out[i] = np.array(armature.matrix_world, dtype=float)
+    finally:
+        scene.frame_set(now[0], subframe=now[1])
+    return out
+
+
 def empty_world_position(obj, frame: int, *, scene) -> np.ndarray:
     """World position (Blender Z-up) of ``obj`` at ``frame`` (see :func:`_world_positions`)."""
     return _world_positions([obj], [frame], scene=scene)[0, 0]
@@ -324,20 +370,25 @@ def keyframes_from_empties(empties: dict, frames, *, scene, armature, reference_
         empties: effector -> object (effectors left out are unconstrained).
         frames: the keyframe frames, increasing.
         scene: the scene (for evaluation).
-        armature: the armature object whose core world the targets go to (``armature.world_to_core``).
+        armature: the armature object whose core world the targets go to (``armature.world_to_core``
+            at each keyframe's frame: the object may move over time, :func:`armature_matrices`).
         reference_frames: per keyframe a reference-clip frame index or None.
         key_edits: first key the empties moved (not keyed) at the current
             frame when it is a keyframe (:func:`key_moved_empties`), so that
             evaluating the other frames does not discard the edit.
+
+    Raises DataPoseError when the armature tilts over time (``armature.require_one_vertical``).
     """
     reference_frames = reference_frames or [None] * len(frames)
     effectors, objects = list(empties), list(empties.values())
     if key_edits:
         key_moved_empties(objects, frames, scene=scene)
-    to_core = world_to_core(armature)
-    positions = _world_positions(objects, frames, scene=scene) @ to_core[:3, :3].T + to_core[:3, 3]
-    return [Keyframe(int(f), {e: Target(p) for e, p in zip(effectors, pos, strict=True)}, r)
-            for f, r, pos in zip(frames, reference_frames, positions, strict=True)]
+    world = _world_positions(objects, frames, scene=scene)
+    matrices = armature_matrices(armature, frames, scene=scene)
+    require_one_vertical(armature, frames, matrices)
+    to_core = [world_to_core(armature, m) for m in matrices]
+    return [Keyframe(int(f), {e: Target(m[:3, :3] @ p + m[:3, 3]) for e, p in zip(effectors, pos, strict=True)}, r)
+            for f, r, pos, m in zip(frames, reference_frames, world, to_core, strict=True)]
 
 
 def effector_world_positions(armature_object, mapping: dict) -> dict[str, np.ndarray]:

@@ -30,7 +30,7 @@ from ..core.retarget import retarget
 from ..core.search import Settings
 from ..core.targets import EFFECTORS
 from . import convert
-from .armature import require_exact_transform, skeleton_from_armature
+from .armature import core_frame, require_exact_transform, skeleton_from_armature
 
 
 def no_report(level: str, message: str) -> None:
@@ -155,7 +155,8 @@ def _reference_motion(obj, ref, model, scene):
 
 
 def _character_key(obj) -> tuple:
-    """Changes when the armature's object transform, its bones' names or their rest pose (heads, tails,
+    """Changes when the armature's core frame (``armature.core_frame``: its scale and which of its
+    directions is up, not where it is or faces), its bones' names or their rest pose (heads, tails,
     rolls) change, or what declares its hinges (``convert.rig_hinges``: Limit Rotation constraints, IK
     axis locks and limits)."""
     bones = obj.data.bones
@@ -170,7 +171,7 @@ def _character_key(obj) -> tuple:
                           for c in pb.constraints if c.type in ('IK', 'LIMIT_ROTATION')))
                    for pb in obj.pose.bones if any(c.type in ('IK', 'LIMIT_ROTATION') for c in pb.constraints))
     return (obj.name, tuple(b.name for b in bones), hash(rest.tobytes() + tails.tobytes()),
-            tuple(np.round(np.array(obj.matrix_world), 6).ravel()), hash(hinges))
+            tuple(np.round(core_frame(obj), 6).ravel()), hash(hinges))
 
 
 def options_from_props(props, scene) -> Options:

@@ -101,11 +101,11 @@ def _basis(np, left):
     return np.column_stack([left, up, np.cross(left, up)])
 
 
-def cmu_targets(rig_model, data: Path) -> dict[str, dict[int, list[float]]]:
+def cmu_targets(rig, rig_model, data: Path) -> dict[str, dict[int, list[float]]]:
     """effector -> frame -> Blender world position (Z up) of 115_10's wrists/ankles placed on the rig."""
     import numpy as np
 
-    from datapose.blender_addon.armature import BLENDER_TO_CORE
+    from datapose.blender_addon.armature import core_to_world
     from datapose.core.bvh import read_bvh
     from datapose.core.cli import character_model
 
@@ -124,13 +124,13 @@ def cmu_targets(rig_model, data: Path) -> dict[str, dict[int, list[float]]]:
     first = wp[KEYFRAMES[0]]
     turn = _basis(np, hips(rig_model, rig_pos)) @ _basis(np, hips(cmu, first)).T
     origin_cmu, origin_rig = feet(cmu, first), feet(rig_model, rig_pos)
-    core_to_blender = BLENDER_TO_CORE.T
+    to_world = core_to_world(rig)
     out: dict[str, dict[int, list[float]]] = {}
     for e in EFFECTORS:
         out[e] = {}
         for f in KEYFRAMES:
             p_core = origin_rig + scale * turn @ (wp[f, cmu.joint[e]] - origin_cmu)
-            out[e][f] = (core_to_blender @ p_core).tolist()
+            out[e][f] = (to_world[:3, :3] @ p_core + to_world[:3, 3]).tolist()
     return out
 
 
@@ -437,7 +437,7 @@ def run(args: argparse.Namespace) -> dict:
         for i, f in enumerate(KEYFRAMES):
             scene.timeline_markers.new(f"K{i}", frame=f)
         ops.setup_targets()
-        empties = place_targets(bpy, rig, cmu_targets(model, args.data))
+        empties = place_targets(bpy, rig, cmu_targets(rig, model, args.data))
         activate(bpy, rig)
         ops.suggest_reference_frames()
         timer.lap("targets")

@@ -9,7 +9,8 @@ add-on keys a target dragged at a keyframe when it regenerates:
 ×100 in a centimetre scene) and its basic human metarig (no fingers or face),
 a hand-made IK rig made from it (IK constraints on the limbs, with and
 without poles, their targets under one master bone) and one with Limit
-Rotation hinges on its elbows and knees, rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
+Rotation hinges on its elbows and knees, the metarig moving and turning over
+time (its object transform keyed, or carried by an animated parent), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
 object scaled 0.01; FBX-like Y-up bones in an object turned +90° about X)
 and with Unreal names (a ``root`` bone; an A-pose rest), a Mixamo rig in
 centimetres in a centimetre scene, and Rigify-generated control rigs (FK and
@@ -102,6 +103,12 @@ def _metarig_hinged(bpy, request, shared_data):
     return rigs.metarig_hinged(bpy, request.getfixturevalue("metarig"))
 
 
+def _metarig_travelling(parent):
+    def build(bpy, request, shared_data):
+        return rigs.metarig_travelling(bpy, request.getfixturevalue("metarig"), parent=parent)
+    return build
+
+
 def _basic(bpy, request, shared_data):
     ob = request.getfixturevalue("basic_metarig")
     rigs.metarig_blocking(bpy, ob)
@@ -126,6 +133,8 @@ CELLS = (
     Cell("metarig_turnedZ90_moved", _metarig_turned, **META),
     Cell("metarig_ik_constraints", _metarig_ik, **META),
     Cell("metarig_limit_rotation_hinges", _metarig_hinged, **META),
+    Cell("metarig_object_animated", _metarig_travelling(False), **META),
+    Cell("metarig_parent_animated", _metarig_travelling(True), **META),
     Cell("cm_scene_metarig", _metarig_cm_scene, **META),
     Cell("cm_scene_mixamo", _cmu("mixamo", "cm_scene"), naming="mixamo", **CMU),
     Cell("rigify_fk", _rigify(False), deform=rigs.RIGIFY_DEFORM, **META),
@@ -399,3 +408,22 @@ def test_cmu_rig_variants_are_posed_alike_in_the_world(bpy, shared_data):
         worst = max(float(np.linalg.norm(other[k] - base[k])) for k in base) * 1000
         print(f"{naming}_{variant}: bones at most {worst:.4f} mm from mixamo_m's")
         assert worst < 0.05, (naming, variant, worst)
+
+
+def test_an_armature_tilting_over_time_is_refused_with_the_frame(bpy, addon, metarig, shared_data, request):
+    """The metarig carried by a parent that also tilts 10° at one keyframe: Generate refuses, naming the
+    frame and the tilt (balance is judged on one vertical), and bakes nothing."""
+    import math
+
+    cell = next(c for c in CELLS if c.id == "metarig_parent_animated")
+    ob = prepare(bpy, addon, cell, request, shared_data)
+    mover = ob.parent
+    mover.rotation_euler = (math.radians(10.0), 0.0, math.radians(30.0))
+    mover.keyframe_insert("rotation_euler", frame=15)
+    bpy.context.scene.frame_set(1)
+    actions = set(bpy.data.actions)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert isinstance(result, RuntimeError), (result, reports)  # an ERROR report raises in background mode
+    assert any("at frame 15" in m and "tilts over time" in m and "10.00 degrees" in m
+               for m in messages(reports, "ERROR")), reports
+    assert set(bpy.data.actions) == actions

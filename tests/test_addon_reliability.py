@@ -205,7 +205,7 @@ def test_a_tilted_armature_meets_its_own_rest_pose(bpy, addon, metarig, shared_d
     """The metarig (or the Rigify rig generated from it) turned (0.4, -0.3, 1.1) and moved, its rest pose
     keyed at three frames: Generate meets every target within 1 mm in Blender (on the deforming bones); the
     core's vertical is the world's (gravity), not the rig's own, which is tilted about 28 degrees from it."""
-    from datapose.blender_addon.armature import BLENDER_TO_CORE, core_to_world
+    from datapose.blender_addon.armature import core_to_world
 
     ob = metarig if kind == "metarig" else rigs.rigify_generated(bpy, metarig, ik=False)
     place(bpy, ob, rotation=(0.4, -0.3, 1.1), location=(0.5, -0.2, 0.3))
@@ -219,7 +219,8 @@ def test_a_tilted_armature_meets_its_own_rest_pose(bpy, addon, metarig, shared_d
     print(f"\ntilted {kind} rest pose ({'reference' if use_mu else 'mu = 0'}): max {max(misses.values()):.4f} mm")
     assert max(misses.values()) < TOLERANCE_MM, misses
     # the core's up (Y) is the world's up (Z), while the rig's own up is tilted away from it
-    np.testing.assert_allclose(core_to_world(ob)[:3, :3], BLENDER_TO_CORE.T, atol=1e-6)
+    up = core_to_world(ob)[:3, :3] @ np.array([0.0, 1.0, 0.0])
+    np.testing.assert_allclose(up / np.linalg.norm(up), [0.0, 0.0, 1.0], atol=1e-6)
     spine = "spine" if kind == "metarig" else "ORG-spine"
     rig_up = np.array(ob.matrix_world.to_3x3() @ ob.data.bones[spine].vector.normalized())
     assert math.degrees(math.acos(rig_up[2] / np.linalg.norm(rig_up))) > 20.0

@@ -152,7 +152,16 @@ def test_metarig_names_parents_and_rest_fk(metarig):
         np.testing.assert_allclose(rot[sk.index(b.name)], r_expected, atol=1e-5, err_msg=b.name)
 
 
+def world_of(ob, sk) -> dict[str, np.ndarray]:
+    """The core skeleton's rest joints placed in the world by ``core_to_world`` (core Y-up axes)."""
+    to_world = core_to_world(ob)
+    return {n: BLENDER_TO_CORE @ (to_world[:3, :3] @ p + to_world[:3, 3]) for n, p in rest_positions(sk).items()}
+
+
 def test_metarig_follows_object_transform(metarig, bpy):
+    """Moved, tilted and scaled ×1.5, the object's skeleton is its armature space stood upright and
+    scaled (child offsets ×1.5, the same rest rotations below the roots), and ``core_to_world`` puts
+    it on Blender's world heads and tails."""
     ob = metarig
     before = skeleton_from_armature(ob)
     ob.location = (0.5, -2.0, 0.25)
@@ -160,21 +169,30 @@ def test_metarig_follows_object_transform(metarig, bpy):
     ob.scale = (1.5, 1.5, 1.5)
     bpy.context.view_layer.update()
     after = skeleton_from_armature(ob)
-
-    # Whole-body similarity transform, expressed in core space.
-    m = np.array(ob.matrix_world)
-    rot_core = BLENDER_TO_CORE @ (m[:3, :3] / 1.5) @ BLENDER_TO_CORE.T
-    t_core = BLENDER_TO_CORE @ m[:3, 3]
-    r0, p0 = before.rest_pose()
-    r1, p1 = after.rest_pose()
-    np.testing.assert_allclose(p1, 1.5 * p0 @ rot_core.T + t_core, atol=1e-6)
-    np.testing.assert_allclose(r1, rot_core @ r0, atol=1e-6)
+    placed = world_of(ob, after)
     for name, p in blender_world_heads_tails(ob).items():
-        np.testing.assert_allclose(p1[after.index(name)], p, atol=1e-6, err_msg=name)
-    # Only roots change their rest rotation; child offsets scale with the object.
+        np.testing.assert_allclose(placed[name], p, atol=1e-6, err_msg=name)
     roots = after.parents < 0
     np.testing.assert_allclose(after.rest_rotations[~roots], before.rest_rotations[~roots], atol=1e-9)
     np.testing.assert_allclose(after.offsets[~roots], 1.5 * before.offsets[~roots], atol=1e-6)
+
+
+def test_turning_about_the_vertical_and_moving_leave_the_core_skeleton_unchanged(metarig, bpy):
+    """The core world is the armature's own (upright) space: an object turned about the world's
+    vertical and moved has the same skeleton (so the same solve) as one that is not; its targets
+    come in through ``world_to_core`` at its matrix."""
+    before = skeleton_from_armature(metarig)
+    metarig.rotation_euler, metarig.location = (0.0, 0.0, 2.1), (3.0, -1.5, 0.4)
+    bpy.context.view_layer.update()
+    after = skeleton_from_armature(metarig)
+    np.testing.assert_allclose(after.offsets, before.offsets, atol=1e-9)
+    np.testing.assert_allclose(after.rest_rotations, before.rest_rotations, atol=1e-9)
+    np.testing.assert_allclose(core_frame(metarig), np.eye(4) @ np.block([[BLENDER_TO_CORE, np.zeros((3, 1))],
+                                                                          [np.zeros((1, 3)), np.ones((1, 1))]]),
+                               atol=1e-9)
+    placed = world_of(metarig, after)
+    for name, p in blender_world_heads_tails(metarig).items():
+        np.testing.assert_allclose(placed[name], p, atol=1e-6, err_msg=name)
 
 
 @pytest.mark.parametrize("scale, rotation", [((1.0, 2.0, 0.5), (0.0, 0.0, 0.7)), ((-1.0, 1.0, 1.0), (0.0, 0.0, 0.0)),
@@ -204,12 +222,17 @@ def test_scaled_or_mirrored_object_is_a_similarity_of_the_armature_space(metarig
     np.testing.assert_allclose(up / np.linalg.norm(up), [0.0, 0.0, 1.0], atol=1e-9)
 
 
-def test_turned_uniformly_scaled_object_keeps_the_world(metarig, bpy):
-    """A rotation with a uniform scale: the core world is Blender's, turned Y up (as before)."""
-    metarig.scale, metarig.rotation_euler = (1.5, 1.5, 1.5), (0.4, -0.3, 1.1)
+def test_an_upside_down_object_stands_upright_in_the_core(metarig, bpy):
+    """An object turned 180° about a horizontal axis: the core still stands its armature space upright
+    (the world's vertical is the core's Y) and ``core_to_world`` places it on the world's bones."""
+    metarig.rotation_euler = (math.pi, 0.0, 0.3)
     bpy.context.view_layer.update()
-    np.testing.assert_allclose(world_to_core(metarig)[:3, :3], BLENDER_TO_CORE, atol=1e-6)
-    np.testing.assert_allclose(world_to_core(metarig)[:3, 3], 0.0, atol=1e-6)
+    sk = skeleton_from_armature(metarig)
+    up = core_to_world(metarig)[:3, :3] @ np.array([0.0, 1.0, 0.0])
+    np.testing.assert_allclose(up / np.linalg.norm(up), [0.0, 0.0, 1.0], atol=1e-6)  # float32 matrix_world
+    placed = world_of(metarig, sk)
+    for name, p in blender_world_heads_tails(metarig).items():
+        np.testing.assert_allclose(placed[name], p, atol=1e-6, err_msg=name)
 
 
 def test_shearing_or_zero_scale_is_refused(metarig, bpy):
@@ -297,6 +320,9 @@ def test_bvh_import_matches_bvh_offsets(bpy, shared_data, scale):
 
 
 def test_bvh_import_follows_object_transform(bpy, shared_data):
+    """An imported BVH scaled to metres, turned and moved: its skeleton is the file's, scaled, in the
+    armature's own space (Blender's importer turns the file's Y up to Blender's Z, the core turns it
+    back), and ``core_to_world`` places it where Blender shows it."""
     ob = import_cmu(bpy, shared_data / BVH_115_02)
     bvh = bvh_rest_positions(shared_data / BVH_115_02)
     s = 0.056444  # CMU units -> metres
@@ -304,12 +330,13 @@ def test_bvh_import_follows_object_transform(bpy, shared_data):
     ob.rotation_euler = (0.0, 0.0, math.radians(90))  # turn about Blender Z (= core Y)
     ob.location = (1.0, 2.0, 3.0)
     bpy.context.view_layer.update()
-    got = rest_positions(skeleton_from_armature(ob))
-    # Blender Z rotation by +90 deg is a core Y rotation by +90 deg: (x, y, z) -> (z, y, -x).
-    rot_y = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
-    t_core = np.array([1.0, 3.0, -2.0])
+    sk = skeleton_from_armature(ob)
+    got = rest_positions(sk)
     for name, p in bvh.items():
-        np.testing.assert_allclose(got[name], s * rot_y @ p + t_core, atol=1e-5, err_msg=name)
+        np.testing.assert_allclose(got[name], s * p, atol=1e-5, err_msg=name)
+    placed = world_of(ob, sk)
+    for name, p in blender_world_heads_tails(ob).items():
+        np.testing.assert_allclose(placed[name], p, atol=1e-6, err_msg=name)
 
 
 # --- The extension as Blender installs it ------------------------------------------------------
