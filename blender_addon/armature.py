@@ -233,6 +233,34 @@ def _is_descendant(bone, ancestor) -> bool:
     return False
 
 
+def _carried_by_ik(armature_object, kept: set[str], step: float) -> dict:
+    """Bones an IK chain carries on from its tip though the bone hierarchy does not: for each active
+    IK whose tail reaches for a bone of the same armature, the deepest deforming bone at or below
+    that target whose rest head sits at the chain's tip (a hand-made leg's ``foot.L`` parented to its
+    ``foot_ik.L`` control, or the target itself) -> the IK's owner (data bone), when both are kept
+    and the owner is not below it. The skeleton then continues the limb through it, as the IK makes
+    the rig do whenever it reaches (the bake places the target there, ``controls.place_ik``)."""
+    pose = getattr(armature_object, "pose", None)
+    bones = armature_object.data.bones
+    out = {}
+    for pb in pose.bones if pose is not None else ():
+        for c in pb.constraints:
+            if (c.type != 'IK' or c.mute or c.influence <= 0 or not c.use_tail or not c.subtarget
+                    or getattr(c, "target", None) != armature_object or c.subtarget not in bones
+                    or pb.name not in kept):
+                continue
+            owner, tip = bones[pb.name], np.array(bones[pb.name].tail_local)
+            target = bones[c.subtarget]
+            at_tip = [b for b in (target, *target.children_recursive)
+                      if b.use_deform and b.name in kept and np.linalg.norm(np.array(b.head_local) - tip) <= step
+                      and b != owner and not _is_descendant(owner, b)]
+            if at_tip:  # the deepest: a control left deforming at the ankle carries the foot, not the reverse
+                b = max(at_tip, key=lambda b: len(b.parent_recursive))
+                if b.parent != owner:
+                    out.setdefault(b.name, owner)
+    return out
+
+
 def skeleton_from_armature(armature_object, *, use_deform_only: bool = False,
                            bones: set[str] | None | str = "body") -> Skeleton:
     """Build the rest skeleton of a Blender armature object in its core Y-up world (:func:`core_frame`).
@@ -246,7 +274,9 @@ def skeleton_from_armature(armature_object, *, use_deform_only: bool = False,
     When bones are left out, a kept bone's parent is its nearest kept
     ancestor; if it has none (control bones interleave a generated rig's
     chain), the kept bone whose tail is at its head (a chain continued
-    through other bones), else none. A kept bone with no kept descendants
+    through other bones), else none. A bone an IK chain carries on from its
+    tip (:func:`_carried_by_ik`: a foot parented to its IK control) has that
+    chain's last bone as its parent. A kept bone with no kept descendants
     counts as a leaf (gets an end site).
 
     Returns:
@@ -274,7 +304,11 @@ def skeleton_from_armature(armature_object, *, use_deform_only: bool = False,
     for b in bones:
         tails.setdefault(_point_key(b.tail_local, step), b)
 
+    carried = _carried_by_ik(armature_object, kept, step)
+
     def kept_parent(b):
+        if b.name in carried:
+            return carried[b.name]
         p = b.parent
         while p is not None and p.name not in kept:
             p = p.parent

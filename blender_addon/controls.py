@@ -91,6 +91,7 @@ class Controls:
     switches: tuple[str, ...]             # pose bones whose ``IK_FK`` is keyed to FK
     ik: tuple[IkChain, ...] = ()
     model_keyed: bool = False
+    carried: tuple[str, ...] = ()  # model bones whose armature parent is not their model parent (an IK control)
 
     @property
     def bones(self) -> list[str]:
@@ -150,10 +151,13 @@ def _depth(armature_object, bone: str) -> int:
     return d
 
 
-def _ik_chains(depsgraph, armature_object, model_bones) -> tuple[IkChain, ...]:
+def _ik_chains(depsgraph, armature_object, model: BodyModel, model_bones) -> tuple[IkChain, ...]:
     """The IK limbs (see the module docstring) among the active IK constraints of the evaluated rig;
-    ``model_bones``: the bones the body model is built from that the bake poses."""
+    ``model_bones``: the bones the body model is built from that the bake poses. A chain's end is the
+    model bone the model's skeleton continues the chain with, at its tip (on a plain rig it may be
+    the IK's target itself, or a bone under the target: ``armature._carried_by_ik``)."""
     ev = armature_object.evaluated_get(depsgraph)
+    sk = model.skeleton
     bones, rest = armature_object.pose.bones, armature_object.data.bones
     model_bones = set(model_bones)
     copied_by = {name: name for name in model_bones}  # a bone -> the model bone that is it or copies it
@@ -165,25 +169,26 @@ def _ik_chains(depsgraph, armature_object, model_bones) -> tuple[IkChain, ...]:
     for pb in ev.pose.bones:
         for c in pb.constraints:
             if (c.type != 'IK' or c.mute or c.influence <= 0 or not c.use_tail or not c.subtarget
-                    or c.target is None or c.target.original != armature_object or c.subtarget in model_bones):
+                    or c.target is None or c.target.original != armature_object):
                 continue
             middle = copied_by.get(pb.name)
             if middle is None:
                 continue
             tip, reach = np.array(rest[middle].tail_local), 1e-3 * max(rest[middle].length, 1e-9)
             ends = [(np.linalg.norm(np.array(rest[m].head_local) - tip), m) for m in model_bones
-                    if rest[m].parent is not None and rest[m].parent.name == middle]
+                    if sk.parents[sk.index(m)] == sk.index(middle)]
             root = bones[pb.name]
             for _ in range(max(c.chain_count, 2) - 1):
                 root = root.parent if root.parent is not None else root
             pole = c.pole_subtarget if c.pole_target is not None and c.pole_subtarget else None
-            if not ends or min(ends)[0] > reach or (pole is not None and pole in model_bones):
+            if (not ends or min(ends)[0] > reach or (pole is not None and pole in model_bones)
+                    or (c.subtarget in model_bones and c.subtarget != min(ends)[1])):
                 continue
             found.append((c, pb.name, min(ends)[1], middle, root.name, pole))
     chains = []
     for c, owner, end, middle, root, pole in found:
         others = {h for o, *_, p in found if o.subtarget != c.subtarget for h in (o.subtarget, p) if h is not None}
-        run, b = [], bones[c.subtarget]
+        run, b = ([c.subtarget], None) if c.subtarget == end else ([], bones[c.subtarget])  # the end itself
         while (b is not None and (not run or not _is_machinery(b.name)) and b.name not in model_bones
                and not others & {d.name for d in rest[b.name].children_recursive}):
             if not _is_machinery(b.name):
@@ -229,8 +234,11 @@ def find_controls(armature_object, model: BodyModel, depsgraph=None) -> Controls
     Raises ValueError naming a model bone no control poses.
     """
     if body_bones(armature_object) is None:
-        ik = () if depsgraph is None else _ik_chains(depsgraph, armature_object, driven_bones(model))
-        return Controls((), None, (), ik, model_keyed=True) if ik else None
+        ik = () if depsgraph is None else _ik_chains(depsgraph, armature_object, model, driven_bones(model))
+        sk, rest = model.skeleton, armature_object.data.bones
+        carried = tuple(b for b in driven_bones(model) if (rest[b].parent.name if rest[b].parent else None)
+                        != (sk.names[sk.parents[sk.index(b)]] if sk.parents[sk.index(b)] >= 0 else None))
+        return Controls((), None, (), ik, model_keyed=True, carried=carried) if ik else None
     sk = model.skeleton
     driven = sorted({j for j in list(model.joint.values()) + [model.translation_joint]} |
                     {a for j in model.joint.values() for a in sk.ancestors(j)})
@@ -252,7 +260,7 @@ def find_controls(armature_object, model: BodyModel, depsgraph=None) -> Controls
     pelvis = sk.names[model.translation_joint]
     root = (pelvis, ROOT_CONTROL) if ROOT_CONTROL in armature_object.pose.bones else None
     switches = tuple(pb.name for pb in armature_object.pose.bones if SWITCH in pb)
-    ik = () if depsgraph is None else _ik_chains(depsgraph, armature_object, [m for m, _ in pairs])
+    ik = () if depsgraph is None else _ik_chains(depsgraph, armature_object, model, [m for m, _ in pairs])
     return Controls(tuple(pairs), root, switches, ik)
 
 
@@ -514,8 +522,9 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     switched = {name: bones[name][SWITCH] for name in controls.switches}
     q = np.atleast_2d(q)
     model_bones = [m for m, _ in controls.pairs] + ([controls.root[0]] if controls.root else [])
-    fk_bones = set(model_bones) | {b for c in controls.ik for b in (c.end, c.middle, c.root_model) if b}
-    keyed = [*controls.bones, *controls.ik_bones]
+    fk_bones = (set(model_bones) | set(controls.carried)
+                | {b for c in controls.ik for b in (c.end, c.middle, c.root_model) if b})
+    keyed = list(dict.fromkeys([*controls.bones, *controls.ik_bones, *controls.carried]))
     own = pose_channels(model, q, armature_object) if controls.model_keyed else {}  # a plain rig's model bones
     basis = {c: np.empty((len(q), 4, 4)) for c in keyed}
     try:
@@ -552,6 +561,12 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                 order = posing_order(view_layer.depsgraph, armature_object, controls) if order is None else order
                 pose_controls(view_layer, armature_object, controls, fk, order=order)
             place_ik(view_layer, armature_object, controls.ik, fk)
+            for name in controls.carried:  # posed from its armature parent (an IK control), as placed
+                parent = armature_object.data.bones[name].parent
+                rest_rel = np.linalg.inv(np.array(parent.matrix_local)) @ np.array(armature_object.data.bones[name]
+                                                                                   .matrix_local)
+                bones[name].matrix_basis = Matrix((np.linalg.inv(rest_rel) @ np.linalg.inv(
+                    np.array(bones[parent.name].matrix, dtype=float)) @ fk[name]).tolist())
             for c in keyed:
                 basis[c][i] = np.array(bones[c].matrix_basis, dtype=float)
             if len(remembered) > 5 * len(q):

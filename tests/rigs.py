@@ -12,7 +12,8 @@ Rigify: the caller does (the ``addon`` and ``metarig`` fixtures of
   and moves it, :func:`metarig_cm_scene` makes it a centimetre rig in a
   centimetre scene (``test_addon_reach.to_centimetres``), :func:`metarig_ik`
   makes it a hand-made IK rig (IK constraints with and without poles, a
-  Copy Rotation), :func:`metarig_hinged` gives it Limit Rotation hinges,
+  Copy Rotation, a foot parented to its IK control, a hand that is its own
+  IK target), :func:`metarig_hinged` gives it Limit Rotation hinges,
   :func:`metarig_travelling` moves and turns it over time (its own object
   transform keyed, or an animated parent), and :func:`rigify_generated` generates the Rigify control
   rig from it.
@@ -102,19 +103,25 @@ def metarig_cm_scene(bpy, ob):
 
 
 def metarig_ik(bpy, ob):
-    """The metarig made a hand-made IK rig, then blocked: IK target bones under a new ``ik_root``
-    (a master that only carries them), ``hand_ik.*`` copies of the hands that the hands copy the
-    rotation of (world space), IK on the forearms (2 bones, no pole); flat ``foot_ik.*`` at the
-    ankles and ``knee_pole.*`` in front of the knees, IK on the shins (2 bones, pole, angle -90°).
-    The user's blocking keys the FK bones only, so the IK holds the hands and feet where the targets
-    rest (the trunk bends under them)."""
+    """The metarig made a hand-made IK rig, then blocked, in the ways such rigs are built: IK targets
+    under a new ``ik_root`` (a master that only carries them); IK on the forearms (2 bones, no pole)
+    reaching for ``hand_ik.L``, a copy of the hand that the hand copies the rotation of (world space),
+    and on the right for ``hand.R`` itself, moved under ``ik_root``; flat ``foot_ik.*`` at the ankles
+    and ``knee_pole.*`` in front of the knees, IK on the shins (2 bones, pole, angle -90°), with
+    ``foot.R`` parented to ``foot_ik.R`` (left deforming, as a new bone is). The user's blocking keys
+    the FK bones only, so the IK holds the hands and feet where the targets rest (the trunk bends
+    under them)."""
     def add_bones(eb):
         root = eb.new("ik_root")
         root.head, root.tail, root.use_deform = (0.0, 0.0, 0.0), (0.0, 0.3, 0.0), False
+        hand = eb["hand.L"]
+        target = eb.new("hand_ik.L")
+        target.head, target.tail, target.roll = hand.head.copy(), hand.tail.copy(), hand.roll
+        target.parent, target.use_deform = root, False
+        eb["hand.R"].use_connect = False
+        eb["hand.R"].parent = root
         for side in ("L", "R"):
-            hand, foot, shin = eb[f"hand.{side}"], eb[f"foot.{side}"], eb[f"shin.{side}"]
-            target = eb.new(f"hand_ik.{side}")
-            target.head, target.tail, target.roll = hand.head.copy(), hand.tail.copy(), hand.roll
+            foot, shin = eb[f"foot.{side}"], eb[f"shin.{side}"]
             fik = eb.new(f"foot_ik.{side}")
             fik.head = foot.head.copy()
             fik.tail = foot.head.copy()
@@ -124,16 +131,20 @@ def metarig_ik(bpy, ob):
             pole.head.y -= 0.5
             pole.tail = pole.head.copy()
             pole.tail.z += 0.1
-            for b in (target, fik, pole):
-                b.parent, b.use_deform = root, False
+            fik.parent = pole.parent = root
+            pole.use_deform = False
+            fik.use_deform = side == "R"
+        eb["foot.R"].use_connect = False
+        eb["foot.R"].parent = eb["foot_ik.R"]
 
     _edit(bpy, ob, add_bones)
-    for side in ("L", "R"):
-        bones = ob.pose.bones
+    bones = ob.pose.bones
+    for side, target in (("L", "hand_ik.L"), ("R", "hand.R")):
         arm = bones[f"forearm.{side}"].constraints.new('IK')
-        arm.target, arm.subtarget, arm.chain_count = ob, f"hand_ik.{side}", 2
-        turn = bones[f"hand.{side}"].constraints.new('COPY_ROTATION')
-        turn.target, turn.subtarget = ob, f"hand_ik.{side}"
+        arm.target, arm.subtarget, arm.chain_count = ob, target, 2
+    turn = bones["hand.L"].constraints.new('COPY_ROTATION')
+    turn.target, turn.subtarget = ob, "hand_ik.L"
+    for side in ("L", "R"):
         leg = bones[f"shin.{side}"].constraints.new('IK')
         leg.target, leg.subtarget, leg.chain_count = ob, f"foot_ik.{side}", 2
         leg.pole_target, leg.pole_subtarget, leg.pole_angle = ob, f"knee_pole.{side}", math.radians(-90.0)

@@ -270,7 +270,9 @@ def test_plain_rig_ik_handles_are_keyed_where_the_ik_keeps_the_baked_pose(bpy, a
     chains take the pose baked on the bones: at every keyframe, after Generate and after a drag and
     Regenerate, each limb bone's evaluated head is within 1 mm of where it is with every constraint
     muted (the FK pose). Before, the IK pulled each hand and foot back to where its target rested (a
-    dragged hand ended 80 mm from its empty). The user's action is not changed."""
+    dragged hand ended 99 mm from its empty), and a foot parented to its IK control or a hand under
+    the IK master made Auto Map fail ("cannot map roles": the limb did not continue through them).
+    The user's action is not changed."""
     cell = next(c for c in CELLS if c.id == "metarig_ik_constraints")
     ob = prepare(bpy, addon, cell, request, shared_data)
     user = ob.animation_data.action
@@ -302,7 +304,7 @@ def test_plain_rig_ik_handles_are_keyed_where_the_ik_keeps_the_baked_pose(bpy, a
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert result == {'FINISHED'}, (result, reports)
     baked = {fc.data_path for fc in convert.action_fcurves(ob.animation_data.action)}
-    for handle in ("hand_ik.L", "hand_ik.R", "foot_ik.L", "foot_ik.R", "knee_pole.L", "knee_pole.R"):
+    for handle in ("hand_ik.L", "hand.R", "foot_ik.L", "foot_ik.R", "knee_pole.L", "knee_pole.R"):
         assert f'pose.bones["{handle}"].location' in baked, handle
     assert worst_ik_against_fk_mm() < TOLERANCE_MM
     drag_left_hand(bpy, ob, cell)
