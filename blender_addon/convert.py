@@ -206,6 +206,11 @@ def _translation_frames(armature_object, skeleton: Skeleton, joints=None):
 def motion_from_armature(armature_object, *, scene, frames=None, skeleton: Skeleton | None = None) -> Motion:
     """Sample an armature's animation into a core Motion (one pose per frame).
 
+    Each joint's pose is the one its bone *has* in the evaluated rig (constraints, IK and drivers
+    applied, as Blender shows it), relative to its parent in ``skeleton``: a Rigify rig's ``ORG-``
+    bones, which constraints make follow the controls (their own bases stay at rest), read as they
+    move.
+
     Args:
         armature_object: the armature object; its current action (and NLA,
             drivers) are evaluated with ``scene.frame_set``.
@@ -213,6 +218,8 @@ def motion_from_armature(armature_object, *, scene, frames=None, skeleton: Skele
         frames: the frames to sample; default: the action's frame range.
         skeleton: the armature's core skeleton (built when omitted).
     """
+    import bpy
+
     skeleton = skeleton or skeleton_from_armature(armature_object)
     if frames is None:
         adt = armature_object.animation_data
@@ -221,7 +228,12 @@ def motion_from_armature(armature_object, *, scene, frames=None, skeleton: Skele
         start, end = adt.action.frame_range
         frames = range(int(np.rint(start)), int(np.rint(end)) + 1)
     frames = list(frames)
-    joints = [(j, armature_object.pose.bones[n]) for j, n in enumerate(skeleton.names) if not skeleton.end_site[j]]
+    joints = [j for j in range(len(skeleton)) if not skeleton.end_site[j]]
+    rest = armature_object.data.bones
+    # the basis M_j = rest_j^-1 @ rest_p @ pose_p^-1 @ pose_j (armature space; the root: rest_j^-1 @ pose_j)
+    rest_of = {j: np.linalg.inv(np.array(rest[skeleton.names[j]].matrix_local, dtype=float)) for j in joints}
+    from_parent = {j: rest_of[j] @ np.linalg.inv(rest_of[skeleton.parents[j]]) if skeleton.parents[j] >= 0
+                   else rest_of[j] for j in joints}
     to_core = _translation_frames(armature_object, skeleton)
     n, nj = len(frames), len(skeleton)
     rot = np.broadcast_to(np.eye(3), (n, nj, 3, 3)).copy()
@@ -230,8 +242,11 @@ def motion_from_armature(armature_object, *, scene, frames=None, skeleton: Skele
     try:
         for i, f in enumerate(frames):
             scene.frame_set(f)
-            for j, pb in joints:
-                m = np.array(pb.matrix_basis, dtype=float)
+            bones = armature_object.evaluated_get(bpy.context.evaluated_depsgraph_get()).pose.bones
+            pose = {j: np.array(bones[skeleton.names[j]].matrix, dtype=float) for j in joints}
+            for j in joints:
+                p = skeleton.parents[j]
+                m = from_parent[j] @ (np.linalg.inv(pose[p]) @ pose[j] if p >= 0 else pose[j])
                 rot[i, j] = _rotation_part(m[:3, :3])
                 trans[i, j] = to_core[j] @ m[:3, 3]
     finally:

@@ -213,3 +213,32 @@ def test_controls_are_posed_in_groups_after_every_control_that_moves_them(bpy, a
         for upstream in (controls.moving_bones(depsgraph, rig, [control]) & set(group)) - {control}:
             assert group[upstream] < g, (upstream, control)
     assert len(order) < len({controls._depth(rig, c) for c in group})
+
+
+def test_its_motion_is_read_as_the_rig_moves(bpy, addon, rig):
+    """``convert.motion_from_armature`` on a Rigify rig (as a reference armature is read): its ``ORG-``
+    bones, which constraints move while their own bases stay at rest, are read as the evaluated rig
+    has them: the read motion's FK puts every ORG joint on Blender's evaluated head (1e-5 units) at
+    every sampled frame of the baked action. Before, they were read at rest."""
+    from datapose.blender_addon.armature import core_to_world, skeleton_from_armature
+
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    scene, frames = bpy.context.scene, [1, 10, 20, 30, 40]
+    scene.frame_set(20)
+    rig.datapose.left_hand.location.z += 0.2  # a motion to read: the left hand up 20 cm at frame 20
+    bpy.context.view_layer.update()
+    assert run(bpy.ops.datapose.regenerate, addon)[0] == {'FINISHED'}
+    sk = skeleton_from_armature(rig)
+    motion = convert.motion_from_armature(rig, scene=scene, frames=frames, skeleton=sk)
+    _, pos = motion.world()
+    to_world = core_to_world(rig)
+    joints = [j for j, n in enumerate(sk.names) if not sk.end_site[j]]
+    got, want = [], []
+    for i, f in enumerate(frames):
+        scene.frame_set(f)
+        ev = rig.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        want.append([np.array(ev.matrix_world @ ev.pose.bones[sk.names[j]].head) for j in joints])
+        got.append([to_world[:3, :3] @ pos[i, j] + to_world[:3, 3] for j in joints])
+    got, want = np.array(got), np.array(want)
+    assert np.linalg.norm(want - want[:1], axis=-1).max() > 0.15  # the bones do move over the action
+    np.testing.assert_allclose(got, want, atol=1e-5)
