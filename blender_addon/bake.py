@@ -1,8 +1,9 @@
 """Baking a core result into the scene: the ``<armature>_DataPose`` action and the result summary.
 
 Contract: writes only actions DataPose made (marked ``convert.GENERATED_KEY``)
-and the armature's DataPose result properties; the user's own action is
-remembered before the first bake so ``restore_action`` puts it back. The
+and the armature's DataPose result properties; the user's own action, and
+the pose the armature had then, are remembered before the first bake so
+``restore_action`` puts both back. The
 user's animation on channels DataPose does not write (fingers, face, props,
 custom properties, a driven bone's scale) is copied from that action into
 the baked one, unchanged, at every bake: a regenerate takes them afresh from
@@ -12,12 +13,18 @@ curves in the baked action is not kept).
 
 from __future__ import annotations
 
+import json
+
+import numpy as np
+
 from ..core.pipeline import Result
 from . import controls, convert
 from .problem import DataPoseError, Problem, no_report, require_armature
 
 
 def _remember_original(obj) -> None:
+    """Remember the user's action (and slot) and the pose as it is now (every bone's basis that is not
+    at rest, every IK/FK switch), unless the armature already plays a DataPose action."""
     props = obj.datapose
     adt = obj.animation_data
     act = adt.action if adt else None
@@ -27,6 +34,23 @@ def _remember_original(obj) -> None:
     slot = getattr(adt, "action_slot", None) if adt else None
     props.original_slot = slot.identifier if slot is not None else ""
     props.has_original = True
+    bases = {pb.name: np.array(pb.matrix_basis, dtype=float) for pb in obj.pose.bones}
+    props.original_pose = json.dumps({
+        "bases": {n: m.ravel().tolist() for n, m in bases.items() if np.abs(m - np.eye(4)).max() > 1e-9},
+        "switches": {pb.name: float(pb[controls.SWITCH]) for pb in obj.pose.bones if controls.SWITCH in pb}})
+
+
+def _restore_pose(obj) -> None:
+    """Put back the pose :func:`_remember_original` saw (the original action then overrides what it keys)."""
+    from mathutils import Matrix
+
+    saved = json.loads(obj.datapose.original_pose or "{}")
+    bases, switches = saved.get("bases", {}), saved.get("switches", {})
+    for pb in obj.pose.bones:
+        m = bases.get(pb.name)
+        pb.matrix_basis = Matrix(np.reshape(m, (4, 4)).tolist()) if m is not None else Matrix.Identity(4)
+        if pb.name in switches and controls.SWITCH in pb:
+            pb[controls.SWITCH] = switches[pb.name]
 
 
 def _original_fcurves(props) -> list:
@@ -84,7 +108,8 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
 
 
 def restore_action(obj, *, report=no_report) -> None:
-    """Put the user's original action (and slot) back on the armature."""
+    """Put the user's original action (and slot) back on the armature, and the pose it had before the
+    first bake on the channels that action does not key (else they would keep the baked pose)."""
     require_armature(obj)
     props = obj.datapose
     if not props.has_original:
@@ -94,5 +119,7 @@ def restore_action(obj, *, report=no_report) -> None:
     slot = convert.find_slot(props.original_action, props.original_slot)
     if slot is not None:
         adt.action_slot = slot
+    _restore_pose(obj)
+    obj.update_tag()  # a custom property set from Python (a switch) tags nothing
     report("INFO", f"{obj.name}: restored action "
                    + (props.original_action.name if props.original_action else "(none)"))

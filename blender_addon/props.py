@@ -116,6 +116,10 @@ class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
                                      description="The action the armature had before DataPose baked one")
     original_slot: StringProperty(name="Original Slot", description="Identifier of the original action's slot")
     has_original: BoolProperty(description="An original action (possibly none) is remembered")
+    original_pose: StringProperty(name="Original Pose",
+                                  description="The pose bones' bases and IK/FK switches before DataPose baked "
+                                              "(JSON), put back by Restore for the channels the original "
+                                              "action does not key")
     result_action: PointerProperty(type=bpy.types.Action, name="Generated Action")
     max_error_mm: FloatProperty(name="Max Effector Error")
     last_time_ms: FloatProperty(name="Last Run Time")

@@ -347,6 +347,32 @@ def test_limit_rotation_and_ik_locks_declare_the_hinges(bpy, metarig):
     assert hinges["left_shin"].lower == -np.inf and hinges["left_shin"].upper == np.inf
 
 
+@pytest.mark.parametrize("cell", [c for c in CELLS if c.id in ("metarig", "rigify_fk", "metarig_ik_constraints",
+                                                                  "mixamo_cm_obj_scaled")], ids=lambda c: c.id)
+def test_restore_puts_the_rig_back_as_it_was(bpy, addon, shared_data, request, cell):
+    """Generate, then Restore Original Action: every bone is where it was before Generate at every
+    keyframe (1e-6 of the rig's size), the bones and IK/FK switches the user's action does not key
+    included. Before, those kept the last baked pose (the metarig's unkeyed arms and pelvis moved its
+    bones up to 0.59 m, a Rigify rig's up to 0.79 m)."""
+    ob = prepare(bpy, addon, cell, request, shared_data)
+    user = ob.animation_data.action
+
+    def heads():
+        out = []
+        for f in cell.frames:
+            bpy.context.scene.frame_set(f)
+            ev = ob.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            out.append([np.array(ev.matrix_world @ pb.head) for pb in ev.pose.bones])
+        return np.array(out)
+
+    before = heads()
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    assert np.abs(heads() - before).max() > 1e-3 * np.ptp(before)  # the bake moved the rig
+    assert run(bpy.ops.datapose.restore_action, addon)[0] == {'FINISHED'}
+    assert ob.animation_data.action == user
+    np.testing.assert_allclose(heads(), before, atol=1e-6 * np.ptp(before))
+
+
 # --- the user's finger animation is kept ---------------------------------------------------------
 
 @pytest.mark.parametrize("cell", _params())
