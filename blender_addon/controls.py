@@ -561,12 +561,12 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                 order = posing_order(view_layer.depsgraph, armature_object, controls) if order is None else order
                 pose_controls(view_layer, armature_object, controls, fk, order=order)
             place_ik(view_layer, armature_object, controls.ik, fk)
-            for name in controls.carried:  # posed from its armature parent (an IK control), as placed
-                parent = armature_object.data.bones[name].parent
-                rest_rel = np.linalg.inv(np.array(parent.matrix_local)) @ np.array(armature_object.data.bones[name]
-                                                                                   .matrix_local)
-                bones[name].matrix_basis = Matrix((np.linalg.inv(rest_rel) @ np.linalg.inv(
-                    np.array(bones[parent.name].matrix, dtype=float)) @ fk[name]).tolist())
+            for name in controls.carried:  # posed from its armature parent (an IK control) as placed, or none
+                bone = armature_object.data.bones[name]
+                above = (np.array(bones[bone.parent.name].matrix, dtype=float)
+                         @ np.linalg.inv(np.array(bone.parent.matrix_local, dtype=float))) if bone.parent else np.eye(4)
+                bones[name].matrix_basis = Matrix((np.linalg.inv(np.array(bone.matrix_local, dtype=float))
+                                                   @ np.linalg.inv(above) @ fk[name]).tolist())
             for c in keyed:
                 basis[c][i] = np.array(bones[c].matrix_basis, dtype=float)
             if len(remembered) > 5 * len(q):

@@ -106,7 +106,7 @@ def metarig_ik(bpy, ob):
     """The metarig made a hand-made IK rig, then blocked, in the ways such rigs are built: IK targets
     under a new ``ik_root`` (a master that only carries them); IK on the forearms (2 bones, no pole)
     reaching for ``hand_ik.L``, a copy of the hand that the hand copies the rotation of (world space),
-    and on the right for ``hand.R`` itself, moved under ``ik_root``; flat ``foot_ik.*`` at the ankles
+    and on the right for ``hand.R`` itself, unparented; flat ``foot_ik.*`` at the ankles
     and ``knee_pole.*`` in front of the knees, IK on the shins (2 bones, pole, angle -90°), with
     ``foot.R`` parented to ``foot_ik.R`` (left deforming, as a new bone is). The user's blocking keys
     the FK bones only, so the IK holds the hands and feet where the targets rest (the trunk bends
@@ -119,7 +119,7 @@ def metarig_ik(bpy, ob):
         target.head, target.tail, target.roll = hand.head.copy(), hand.tail.copy(), hand.roll
         target.parent, target.use_deform = root, False
         eb["hand.R"].use_connect = False
-        eb["hand.R"].parent = root
+        eb["hand.R"].parent = None
         for side in ("L", "R"):
             foot, shin = eb[f"foot.{side}"], eb[f"shin.{side}"]
             fik = eb.new(f"foot_ik.{side}")
