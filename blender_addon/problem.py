@@ -96,13 +96,14 @@ def clear_caches() -> None:
     _REFERENCE_CACHE.clear()
 
 
-def cached_model(obj) -> tuple[dict, BodyModel]:
-    """The resolved mapping and body model of ``obj`` (cached on its bones, transform and stored mapping).
+def cached_model(obj, character: tuple | None = None) -> tuple[dict, BodyModel]:
+    """The resolved mapping and body model of ``obj`` (cached on its bones, transform and stored mapping;
+    ``character``: its :func:`_character_key`, when already computed).
 
     Raises DataPoseError when the object's matrix cannot be handled exactly.
     """
     require_exact_transform(obj)
-    key = (_character_key(obj), tuple(sorted(obj.datapose.mapping_dict().items())))
+    key = (character or _character_key(obj), tuple(sorted(obj.datapose.mapping_dict().items())))
     if key not in _MODEL_CACHE:
         mapping = resolve(obj)
         if len(_MODEL_CACHE) > 8:
@@ -132,14 +133,16 @@ def _reference_key(ref) -> tuple:
             tuple(sorted(ref.datapose.mapping_dict().items())))
 
 
-def _reference_motion(obj, ref, model, scene):
+def _reference_motion(obj, ref, model, scene, character: tuple):
+    """The reference's motion retargeted onto ``model`` (cached on both), its first frame and its
+    :func:`_reference_key`."""
     try:
         require_exact_transform(ref)
     except DataPoseError as e:
         raise DataPoseError(f"reference: {e}") from None
     ref_key = _reference_key(ref)
     start, end = ref_key[2], ref_key[3]
-    key = (ref_key, _character_key(obj))
+    key = (ref_key, character)
     if key not in _REFERENCE_CACHE:
         try:
             ref_skeleton = skeleton_from_armature(ref)  # its own DataPose mapping, the rest detected
@@ -151,7 +154,7 @@ def _reference_motion(obj, ref, model, scene):
                                               skeleton=ref_skeleton)
         _REFERENCE_CACHE.clear()
         _REFERENCE_CACHE[key] = retarget(motion, ref_model, model).q
-    return _REFERENCE_CACHE[key], start
+    return _REFERENCE_CACHE[key], start, ref_key
 
 
 def _character_key(obj) -> tuple:
@@ -192,7 +195,8 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     require_armature(obj)
     scene = context.scene
     props = obj.datapose
-    mapping, model = cached_model(obj)
+    character = _character_key(obj)
+    mapping, model = cached_model(obj, character)
     frames = [k.frame for k in props.keyframes]
     if len(frames) < 2:
         raise DataPoseError(f"at least 2 keyframes are needed, {obj.name} has {len(frames)}: "
@@ -205,12 +209,12 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
         raise DataPoseError("missing target empt" + ("ies" if len(missing) > 1 else "y") + " for "
                             + ", ".join(missing) + ": run Setup Targets or pick an empty for each")
     convert.key_moved_empties(props.empties().values(), frames, scene=scene)  # a drag survives the frame_sets below
-    reference_q, start = None, 0
+    reference_q, start, ref_key = None, 0, None
     if props.use_mu if use_reference is None else use_reference:
         if props.reference is None:
             raise DataPoseError("no reference: import a BVH or pick an armature with an action as the "
                                 "reference (or turn off Learn From Reference)")
-        reference_q, start = _reference_motion(obj, props.reference, model, scene)
+        reference_q, start, ref_key = _reference_motion(obj, props.reference, model, scene, character)
     refs = []
     for k in props.keyframes:
         r = None
@@ -223,7 +227,7 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     keys = convert.keyframes_from_empties(props.empties(), frames, scene=scene, armature=obj, reference_frames=refs)
     options = options_from_props(props, scene)
     # the core's options themselves: every setting that reaches the core changes the fingerprint
-    fingerprint = (context.blend_data.filepath, tuple(sorted(mapping.items())), _character_key(obj),
-                   None if reference_q is None else _reference_key(props.reference), options,
+    fingerprint = (context.blend_data.filepath, tuple(sorted(mapping.items())), character,
+                   ref_key, options,
                    tuple(frames), tuple(refs))
     return Problem(model, mapping, keys, reference_q, start, options, fingerprint)
