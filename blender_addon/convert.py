@@ -209,7 +209,8 @@ def motion_from_armature(armature_object, *, scene, frames=None, skeleton: Skele
     Each joint's pose is the one its bone *has* in the evaluated rig (constraints, IK and drivers
     applied, as Blender shows it), relative to its parent in ``skeleton``: a Rigify rig's ``ORG-``
     bones, which constraints make follow the controls (their own bases stay at rest), read as they
-    move.
+    move. An object moving over time (:func:`_placed_by_time`: an in-place clip carried by its object's
+    transform) carries its roots with it, in the armature's space at the current frame.
 
     Args:
         armature_object: the armature object; its current action (and NLA,
@@ -239,14 +240,17 @@ def motion_from_armature(armature_object, *, scene, frames=None, skeleton: Skele
     rot = np.broadcast_to(np.eye(3), (n, nj, 3, 3)).copy()
     trans = np.zeros((n, nj, 3))
     current = scene.frame_current, scene.frame_subframe
+    travels = _placed_by_time(armature_object)  # the object's own travel joins the roots' motion
+    now = np.linalg.inv(np.array(armature_object.matrix_world, dtype=float))
     try:
         for i, f in enumerate(frames):
             scene.frame_set(f)
-            bones = armature_object.evaluated_get(bpy.context.evaluated_depsgraph_get()).pose.bones
-            pose = {j: np.array(bones[skeleton.names[j]].matrix, dtype=float) for j in joints}
+            ev = armature_object.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            moved = now @ np.array(ev.matrix_world, dtype=float) if travels else np.eye(4)
+            pose = {j: np.array(ev.pose.bones[skeleton.names[j]].matrix, dtype=float) for j in joints}
             for j in joints:
                 p = skeleton.parents[j]
-                m = from_parent[j] @ (np.linalg.inv(pose[p]) @ pose[j] if p >= 0 else pose[j])
+                m = from_parent[j] @ (np.linalg.inv(pose[p]) @ pose[j] if p >= 0 else moved @ pose[j])
                 rot[i, j] = _rotation_part(m[:3, :3])
                 trans[i, j] = to_core[j] @ m[:3, 3]
     finally:

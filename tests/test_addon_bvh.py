@@ -69,6 +69,37 @@ def test_motion_from_an_imported_bvh_matches_the_file(bpy, shared_data):
         np.testing.assert_allclose(heads[n], pos[3, motion.skeleton.index(n)], atol=1e-4)
 
 
+def test_motion_from_an_armature_moving_as_an_object_carries_its_travel(bpy, shared_data):
+    """A clip whose object also travels (keyed location and heading, as an in-place clip carried by its
+    object would be): the sampled motion, placed by the current frame's ``core_to_world``, puts every
+    joint where Blender shows it at every frame (1e-4 m); before, the object's travel (2.2 m, a
+    quarter turn) was left out."""
+    import math
+
+    from datapose.blender_addon.armature import core_to_world
+
+    ob = import_bvh(bpy, shared_data / CHARACTER)
+    ob.rotation_mode = 'XYZ'
+    for f, loc, turn in ((1, (0.0, 0.0, 0.0), 0.0), (91, (2.0, 1.0, 0.0), math.pi / 2)):
+        ob.location, ob.rotation_euler = loc, (0.0, 0.0, turn)
+        ob.keyframe_insert("location", frame=f)
+        ob.keyframe_insert("rotation_euler", frame=f)
+    scene = bpy.context.scene
+    scene.frame_set(1)
+    frames = list(range(1, 92, 15))
+    motion = convert.motion_from_armature(ob, scene=scene, frames=frames)
+    _, pos = motion.world()
+    to_world = core_to_world(ob)
+    joints = [j for j, n in enumerate(motion.skeleton.names) if not motion.skeleton.end_site[j]]
+    for i, f in enumerate(frames):
+        scene.frame_set(f)
+        ev = ob.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        for j in joints:
+            want = np.array(ev.matrix_world @ ev.pose.bones[motion.skeleton.names[j]].head)
+            np.testing.assert_allclose(to_world[:3, :3] @ pos[i, j] + to_world[:3, 3], want, atol=1e-4,
+                                       err_msg=f"{motion.skeleton.names[j]} at frame {f}")
+
+
 def test_generate_on_a_cmu_character(bpy, addon, character, shared_data):
     ob = character
     assert bpy.ops.datapose.auto_map() == {'FINISHED'}
