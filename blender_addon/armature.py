@@ -193,10 +193,10 @@ def core_frame(armature_object, matrix=None) -> np.ndarray:
 
 def world_to_core(armature_object, matrix=None) -> np.ndarray:
     """(4, 4) Blender world -> the armature's core world: the object's world matrix (``matrix``, at a
-    keyframe; default the current ``matrix_world``) inverted, then :func:`core_frame`: where targets,
-    given in the world, go."""
+    keyframe; default the current ``matrix_world``) inverted, then the current :func:`core_frame`
+    (the one the body model is built in): where targets, given in the world, go."""
     m = np.array(armature_object.matrix_world if matrix is None else matrix, dtype=float)
-    return core_frame(armature_object, m) @ np.linalg.inv(m)
+    return core_frame(armature_object) @ np.linalg.inv(m)
 
 
 def core_to_world(armature_object, matrix=None) -> np.ndarray:

@@ -14,7 +14,7 @@ Rigify: the caller does (the ``addon`` and ``metarig`` fixtures of
   makes it a hand-made IK rig (IK constraints with and without poles, a
   Copy Rotation, a foot parented to its IK control, a hand that is its own
   IK target), :func:`metarig_hinged` gives it Limit Rotation hinges,
-  :func:`metarig_travelling` moves and turns it over time (its own object
+  :func:`metarig_travelling` moves, turns and scales it over time (its own object
   transform keyed, or an animated parent), and :func:`rigify_generated` generates the Rigify control
   rig from it.
 - :func:`cmu_rig` is a character made from a CMU BVH (115_10) imported with
@@ -173,23 +173,25 @@ def metarig_hinged(bpy, ob):
     return ob
 
 
-#: the path of :func:`metarig_travelling`: frame -> (location, heading in degrees about the vertical)
-TRAVEL = {1: ((0.0, 0.0, 0.0), 0.0), 15: ((1.0, 0.5, 0.0), 30.0), 30: ((2.0, 1.0, 0.0), 90.0)}
+#: the path of :func:`metarig_travelling`: frame -> (location, heading in degrees about the vertical, scale)
+TRAVEL = {1: ((0.0, 0.0, 0.0), 0.0, 1.0), 15: ((1.0, 0.5, 0.0), 30.0, 1.0), 30: ((2.0, 1.0, 0.0), 90.0, 1.2)}
 
 
 def metarig_travelling(bpy, ob, *, parent: bool):
-    """The metarig moving and turning over time (:data:`TRAVEL`, keyed at its blocking's frames), then
-    blocked: its own object transform keyed, or (``parent``) carried by an animated empty ``mover``."""
+    """The metarig moving, turning and growing over time (:data:`TRAVEL`, keyed at its blocking's
+    frames), then blocked: its own object transform keyed, or (``parent``) carried by an animated empty
+    ``mover``."""
     mover = ob
     if parent:
         mover = bpy.data.objects.new("mover", None)
         bpy.context.scene.collection.objects.link(mover)
         ob.parent = mover
     mover.rotation_mode = 'XYZ'
-    for frame, (location, heading) in TRAVEL.items():
+    for frame, (location, heading, scale) in TRAVEL.items():
         mover.location, mover.rotation_euler = location, (0.0, 0.0, math.radians(heading))
-        mover.keyframe_insert("location", frame=frame)
-        mover.keyframe_insert("rotation_euler", frame=frame)
+        mover.scale = (scale, scale, scale)
+        for channel in ("location", "rotation_euler", "scale"):
+            mover.keyframe_insert(channel, frame=frame)
     metarig_blocking(bpy, ob)
     bpy.context.scene.frame_set(1)
     return ob

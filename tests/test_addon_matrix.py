@@ -9,7 +9,7 @@ add-on keys a target dragged at a keyframe when it regenerates:
 ×100 in a centimetre scene) and its basic human metarig (no fingers or face),
 a hand-made IK rig made from it (IK constraints on the limbs, with and
 without poles, their targets under one master bone) and one with Limit
-Rotation hinges on its elbows and knees, the metarig moving and turning over
+Rotation hinges on its elbows and knees, the metarig moving, turning and growing over
 time (its object transform keyed, or carried by an animated parent), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
 object scaled 0.01; FBX-like Y-up bones in an object turned +90° about X)
 and with Unreal names (a ``root`` bone; an A-pose rest), a Mixamo rig in
