@@ -140,8 +140,8 @@ def _free_axis(pb) -> tuple[int, float, float] | None:
     for c in pb.constraints:
         if c.type != 'LIMIT_ROTATION' or c.mute or c.influence <= 0 or c.owner_space != 'LOCAL':
             continue
-        held = [getattr(c, f"use_limit_{a}") and max(abs(getattr(c, f"min_{a}")), abs(getattr(c, f"max_{a}"))) <= _LOCKED
-                for a in "xyz"]
+        held = [getattr(c, f"use_limit_{a}") and max(abs(getattr(c, f"min_{a}")), abs(getattr(c, f"max_{a}")))
+                <= _LOCKED for a in "xyz"]
         if sum(held) == 2:
             k = held.index(False)
             a = "xyz"[k]

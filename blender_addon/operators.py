@@ -273,7 +273,7 @@ class DATAPOSE_OT_previous_candidate(_Candidate, bpy.types.Operator):
 
 
 class DATAPOSE_OT_restore_action(_DataPoseOperator, bpy.types.Operator):
-    """Put the armature's original action back (the generated one is kept)"""
+    """Put the original action back, and the pose the armature had before DataPose baked (the baked action is kept)"""
 
     bl_idname = "datapose.restore_action"
     bl_label = "Restore Original Action"

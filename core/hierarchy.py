@@ -184,7 +184,8 @@ class SimplifiedBody:
             target = keyframe.targets.get(effector)
             if target is not None:
                 a, b = self.lengths[part]
-                folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - self.model.upper[self.model.slices[lower]][0]))
+                bent = self.model.upper[self.model.slices[lower]][0]
+                folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - bent))
                 out.append((part, target.position, folded, a + b))
         return out
 
