@@ -233,6 +233,14 @@ def _is_descendant(bone, ancestor) -> bool:
     return False
 
 
+def reaching_ik(constraint, armature_object) -> bool:
+    """Whether ``constraint`` (of the original or the evaluated rig) is an active IK whose tail reaches
+    for a bone of ``armature_object``."""
+    c = constraint
+    return (c.type == 'IK' and not c.mute and c.influence > 0 and c.use_tail and bool(c.subtarget)
+            and c.target is not None and c.target.original == armature_object)
+
+
 def _carried_by_ik(armature_object, kept: set[str], step: float) -> dict:
     """Bones an IK chain carries on from its tip though the bone hierarchy does not: for each active
     IK whose tail reaches for a bone of the same armature, the deepest deforming bone at or below
@@ -245,9 +253,7 @@ def _carried_by_ik(armature_object, kept: set[str], step: float) -> dict:
     out = {}
     for pb in pose.bones if pose is not None else ():
         for c in pb.constraints:
-            if (c.type != 'IK' or c.mute or c.influence <= 0 or not c.use_tail or not c.subtarget
-                    or getattr(c, "target", None) != armature_object or c.subtarget not in bones
-                    or pb.name not in kept):
+            if not reaching_ik(c, armature_object) or c.subtarget not in bones or pb.name not in kept:
                 continue
             owner, tip = bones[pb.name], np.array(bones[pb.name].tail_local)
             target = bones[c.subtarget]

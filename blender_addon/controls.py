@@ -55,7 +55,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.model import BodyModel
-from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame
+from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame, reaching_ik
 from .convert import driven_bones, pose_channels
 
 #: prefixes of a generated rig's machinery bones (never keyed by the animator)
@@ -168,8 +168,7 @@ def _ik_chains(depsgraph, armature_object, model: BodyModel, model_bones) -> tup
     found = []
     for pb in ev.pose.bones:
         for c in pb.constraints:
-            if (c.type != 'IK' or c.mute or c.influence <= 0 or not c.use_tail or not c.subtarget
-                    or c.target is None or c.target.original != armature_object):
+            if not reaching_ik(c, armature_object):
                 continue
             middle = copied_by.get(pb.name)
             if middle is None:

@@ -134,26 +134,33 @@ HINGE_ROLES = {f"{side}_{lower}": (f"{side}_{upper}", f"{side}_{end}") for side 
 _LOCKED = 1e-6
 
 
+def _one_free(owner, held, prefix: str) -> tuple[int, float, float] | None:
+    """``(axis index, lower, upper)`` when exactly two of the three local axes are ``held``: the free
+    axis's range from ``owner``'s ``use_{prefix}limit_<axis>`` / ``{prefix}min_<axis>`` / ``{prefix}max_<axis>``
+    (radians; unlimited: infinite)."""
+    if sum(held) != 2:
+        return None
+    k = list(held).index(False)
+    a = "xyz"[k]
+    if not getattr(owner, f"use_{prefix}limit_{a}"):
+        return k, -np.inf, np.inf
+    return k, getattr(owner, f"{prefix}min_{a}"), getattr(owner, f"{prefix}max_{a}")
+
+
 def _free_axis(pb) -> tuple[int, float, float] | None:
     """``(axis index, lower, upper)`` (radians) when pose bone ``pb`` may turn about one local axis only:
     a Limit Rotation in local space holding the other two at zero, or the IK locking them; else None."""
     for c in pb.constraints:
         if c.type != 'LIMIT_ROTATION' or c.mute or c.influence <= 0 or c.owner_space != 'LOCAL':
             continue
-        held = [getattr(c, f"use_limit_{a}") and max(abs(getattr(c, f"min_{a}")), abs(getattr(c, f"max_{a}")))
-                <= _LOCKED for a in "xyz"]
-        if sum(held) == 2:
-            k = held.index(False)
-            a = "xyz"[k]
-            return (k, getattr(c, f"min_{a}"), getattr(c, f"max_{a}")) if getattr(c, f"use_limit_{a}") else \
-                (k, -np.inf, np.inf)
-    locks = [getattr(pb, f"lock_ik_{a}") for a in "xyz"]
-    if sum(locks) == 2 and any(c.type == 'IK' for c in pb.constraints):
-        k = locks.index(False)
-        a = "xyz"[k]
-        return (k, getattr(pb, f"ik_min_{a}"), getattr(pb, f"ik_max_{a}")) if getattr(pb, f"use_ik_limit_{a}") else \
-            (k, -np.inf, np.inf)
-    return None
+        free = _one_free(c, [getattr(c, f"use_limit_{a}") and max(abs(getattr(c, f"min_{a}")),
+                                                                   abs(getattr(c, f"max_{a}"))) <= _LOCKED
+                             for a in "xyz"], "")
+        if free is not None:
+            return free
+    if not any(c.type == 'IK' for c in pb.constraints):
+        return None
+    return _one_free(pb, [getattr(pb, f"lock_ik_{a}") for a in "xyz"], "ik_")
 
 
 def rig_hinges(armature_object, mapping: dict) -> dict[str, Hinge]:
@@ -271,12 +278,17 @@ def _evaluate_location(obj, frame: float, path: str = "location"):
     return loc
 
 
+def _moved_beyond_fcurves(obj) -> bool:
+    """Whether something other than ``obj``'s own F-curves and parent moves it: constraints, drivers or
+    NLA strips."""
+    adt = obj.animation_data
+    return len(obj.constraints) > 0 or (adt is not None and (len(adt.drivers) > 0 or len(adt.nla_tracks) > 0))
+
+
 def _needs_scene(obj) -> bool:
     """Whether ``obj``'s world position depends on more than its own F-curves (a parent, constraints,
     drivers or NLA strips), so that reading it at another frame needs ``scene.frame_set``."""
-    adt = obj.animation_data
-    return (obj.parent is not None or len(obj.constraints) > 0
-            or (adt is not None and (len(adt.drivers) > 0 or len(adt.nla_tracks) > 0)))
+    return obj.parent is not None or _moved_beyond_fcurves(obj)
 
 
 def key_moved_empties(empties, frames, *, scene) -> list[str]:
@@ -348,9 +360,7 @@ def _placed_by_time(obj) -> bool:
     """Whether ``obj``'s world matrix may change from frame to frame: transform F-curves, constraints,
     drivers or NLA strips on it or on any parent."""
     while obj is not None:
-        adt = obj.animation_data
-        if (any(fc.data_path in _TRANSFORM_PATHS for fc in object_fcurves(obj)) or len(obj.constraints) > 0
-                or (adt is not None and (len(adt.drivers) > 0 or len(adt.nla_tracks) > 0))):
+        if _moved_beyond_fcurves(obj) or any(fc.data_path in _TRANSFORM_PATHS for fc in object_fcurves(obj)):
             return True
         obj = obj.parent
     return False
