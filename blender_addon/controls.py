@@ -41,7 +41,11 @@ IK chain's bend lands on the FK one. The bones between the target and its
 control (the foot roll's) are keyed at rest.
 
 A plain rig (no generated control rig) keys its model bones, as the model
-poses them, and has controls only when such IK chains pull on them: their
+poses them, but for those that take their whole pose from another bone
+(:func:`_followed`: a deforming skeleton made to copy a control skeleton,
+Auto-Rig Pro's or an export rig's): their controls are found and posed as a
+generated rig's, following those constraints to the first bone that copies
+no other. It has IK controls only when IK chains pull on its bones: their
 targets and poles are placed as above (otherwise the IK would pull each hand
 or foot to wherever the user left its target). A chain without a pole whose
 root is a model bone has nothing to turn: its IK starts from the FK pose,
@@ -84,14 +88,14 @@ class IkChain:
 @dataclass(frozen=True)
 class Controls:
     """Model bone -> the control posing it, parents first; the root control, the switches, the IK chains.
-    A plain rig's have no pairs: its model bones are keyed themselves (``model_keyed``)."""
+    A plain rig's model bones that follow no other bone are keyed themselves (``own``)."""
 
     pairs: tuple[tuple[str, str], ...]
     root: tuple[str, str] | None          # (model translation bone, control carrying the root translation)
     switches: tuple[str, ...]             # pose bones whose ``IK_FK`` is keyed to FK
     ik: tuple[IkChain, ...] = ()
-    model_keyed: bool = False
-    carried: tuple[str, ...] = ()  # model bones whose armature parent is not their model parent (an IK control)
+    own: tuple[str, ...] = ()      # model bones keyed with their own channels (``convert.pose_channels``)
+    carried: tuple[str, ...] = ()  # of ``own``: armature parent is not the model parent (an IK control)
 
     @property
     def bones(self) -> list[str]:
@@ -109,15 +113,42 @@ def _is_machinery(name: str) -> bool:
     return name.startswith(MACHINERY)
 
 
-def _control_of(armature_object, bone: str) -> str | None:
-    pb = armature_object.pose.bones[bone]
-    seen = set()
-    while pb is not None and _is_machinery(pb.name) and pb.name not in seen:
+def _followed(armature_object, pb) -> str | None:
+    """The bone whose whole pose ``pb`` takes: the target of its first active constraint from a bone of
+    this armature that replaces its pose at full influence (a Copy Transforms, or a Copy Location and a
+    Copy Rotation of every axis from the same bone), if any."""
+    location, rotation = set(), set()
+    for c in pb.constraints:
+        if (not c.enabled or c.influence < 1.0 - 1e-6 or getattr(c, "target", None) != armature_object
+                or c.subtarget not in armature_object.pose.bones):
+            continue
+        if c.type == 'COPY_TRANSFORMS' and c.mix_mode == 'REPLACE':
+            return c.subtarget
+        every_axis = c.type in ('COPY_LOCATION', 'COPY_ROTATION') and c.use_x and c.use_y and c.use_z and not (
+            c.invert_x or c.invert_y or c.invert_z)
+        if every_axis and c.type == 'COPY_LOCATION' and not c.use_offset:
+            location.add(c.subtarget)
+        elif every_axis and c.type == 'COPY_ROTATION' and c.mix_mode == 'REPLACE':
+            rotation.add(c.subtarget)
+        if location & rotation:
+            return next(iter(location & rotation))
+    return None
+
+
+def _control_of(armature_object, bone: str, *, generated: bool) -> str | None:
+    """The control posing model ``bone``: from it, follow each bone's :func:`_followed` bone, and on a
+    ``generated`` rig a machinery bone's parent when it follows none, up to the first bone that is
+    neither machinery (generated rigs) nor following another bone (plain rigs). None if that ends
+    nowhere (a cycle, or machinery without a parent)."""
+    def passed(pb) -> bool:
+        return _is_machinery(pb.name) if generated else _followed(armature_object, pb) is not None
+
+    pb, seen = armature_object.pose.bones[bone], set()
+    while pb is not None and passed(pb) and pb.name not in seen:
         seen.add(pb.name)
-        copy = [c for c in pb.constraints if c.type == 'COPY_TRANSFORMS' and c.subtarget
-                and getattr(c, "target", None) == armature_object]
-        pb = armature_object.pose.bones.get(copy[0].subtarget) if copy else pb.parent
-    return None if pb is None or _is_machinery(pb.name) else pb.name
+        followed = _followed(armature_object, pb)
+        pb = armature_object.pose.bones[followed] if followed else pb.parent
+    return None if pb is None or passed(pb) else pb.name
 
 
 def _upstream(depsgraph, armature_object, bones) -> set[str]:
@@ -227,47 +258,56 @@ def _carriers(armature_object, pairs) -> list[tuple[str, str]]:
 
 def find_controls(armature_object, model: BodyModel, depsgraph=None) -> Controls | None:
     """The controls of a generated rig's model bones. With ``depsgraph``, also its IK chains
-    (:func:`_ik_chains`, as evaluated there). A plain rig's bones are keyed themselves: its controls
-    are only its IK chains' (None when it has none, or without ``depsgraph``).
+    (:func:`_ik_chains`, as evaluated there). A plain rig's model bones are keyed themselves
+    (``own``), but for those that follow another bone (:func:`_followed`: a deforming skeleton made to
+    copy a control skeleton), whose controls are found as a generated rig's; None when it has neither
+    those nor IK chains (or no IK chains without ``depsgraph``).
 
     Raises ValueError naming a model bone no control poses.
     """
-    if body_bones(armature_object) is None:
-        ik = () if depsgraph is None else _ik_chains(depsgraph, armature_object, model, driven_bones(model))
-        sk, rest = model.skeleton, armature_object.data.bones
-        carried = tuple(b for b in driven_bones(model) if (rest[b].parent.name if rest[b].parent else None)
-                        != (sk.names[sk.parents[sk.index(b)]] if sk.parents[sk.index(b)] >= 0 else None))
-        return Controls((), None, (), ik, model_keyed=True, carried=carried) if ik else None
-    sk = model.skeleton
-    driven = sorted({j for j in list(model.joint.values()) + [model.translation_joint]} |
-                    {a for j in model.joint.values() for a in sk.ancestors(j)})
+    sk, bones = model.skeleton, armature_object.pose.bones
+    generated = body_bones(armature_object) is not None
+    if generated:
+        candidates = [n for n in driven_bones(model) if n.startswith(ORG_PREFIX)]
+    else:  # a plain rig: the model bones that follow another bone (a control skeleton's) have controls
+        candidates = [n for n in driven_bones(model) if _followed(armature_object, bones[n]) is not None]
     pairs, missing = [], []
-    for j in driven:
-        name = sk.names[j]
-        if sk.end_site[j] or not name.startswith(ORG_PREFIX):
-            continue
-        control = _control_of(armature_object, name)
+    for name in candidates:
+        control = _control_of(armature_object, name, generated=generated)
         if control is None:
             missing.append(name)
         else:
             pairs.append((name, control))
     if missing:
-        raise ValueError(f"{armature_object.name}: no control poses {', '.join(missing)} (its constraints and "
-                         "parents lead only to ORG-/MCH-/DEF- bones)")
+        raise ValueError(f"{armature_object.name}: no control poses {', '.join(missing)} (its constraints"
+                         + (" and parents lead only to ORG-/MCH-/DEF- bones)" if generated
+                            else " copy bones that copy one another in a cycle)"))
     pairs += _carriers(armature_object, pairs)
     pairs.sort(key=lambda p: _depth(armature_object, p[1]))
-    pelvis = sk.names[model.translation_joint]
-    root = (pelvis, ROOT_CONTROL) if ROOT_CONTROL in armature_object.pose.bones else None
-    switches = tuple(pb.name for pb in armature_object.pose.bones if SWITCH in pb)
-    ik = () if depsgraph is None else _ik_chains(depsgraph, armature_object, model, [m for m, _ in pairs])
-    return Controls(tuple(pairs), root, switches, ik)
+    own, carried = (), ()
+    if generated:
+        pelvis = sk.names[model.translation_joint]
+        root = (pelvis, ROOT_CONTROL) if ROOT_CONTROL in bones else None
+        switches = tuple(pb.name for pb in bones if SWITCH in pb)
+    else:
+        root, switches = None, ()
+        taken = {m for m, _ in pairs}
+        own = tuple(n for n in driven_bones(model) if n not in taken)
+        rest = armature_object.data.bones
+        carried = tuple(b for b in own if (rest[b].parent.name if rest[b].parent else None)
+                        != (sk.names[sk.parents[sk.index(b)]] if sk.parents[sk.index(b)] >= 0 else None))
+    ik = () if depsgraph is None else _ik_chains(depsgraph, armature_object, model,
+                                                 [m for m, _ in pairs] + list(own))
+    if not generated and not (ik or pairs):
+        return None
+    return Controls(tuple(pairs), root, switches, ik, own=own, carried=carried)
 
 
 def rest_controls(depsgraph, armature_object, controls: Controls) -> list[str]:
     """The other controls that move the model bones (Rigify: ``hips``, ``chest``, ``spine_fk*``), with
     the switches on FK: keyed at rest, so neither the user's keys on them nor their current pose
     move the baked body."""
-    posed = set(controls.bones) | set(controls.ik_bones)
+    posed = set(controls.bones) | set(controls.ik_bones) | set(controls.own)
     between = {b for c in controls.ik for b in c.between}
     return sorted((_upstream(depsgraph, armature_object, [m for m, _ in controls.pairs]) | between)
                   - posed - set(controls.switches))
@@ -505,9 +545,9 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     import bpy
     from mathutils import Matrix
 
-    if body_bones(armature_object) is None and not any(c.type == 'IK' for pb in armature_object.pose.bones
-                                                         for c in pb.constraints):
-        return None  # a plain rig without IK (before the depsgraph update below, which it does not need)
+    if body_bones(armature_object) is None and not any(c.type in ('IK', 'COPY_TRANSFORMS', 'COPY_ROTATION')
+                                                         for pb in armature_object.pose.bones for c in pb.constraints):
+        return None  # a plain rig with no IK nor copied bones (before the depsgraph update below, not needed)
     armature_object.update_tag()  # a custom property set from Python (a switch) tags nothing
     view_layer.update()  # the IK chains as the rig's switches and drivers have them now
     controls = find_controls(armature_object, model, view_layer.depsgraph)
@@ -524,7 +564,8 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     fk_bones = (set(model_bones) | set(controls.carried)
                 | {b for c in controls.ik for b in (c.end, c.middle, c.root_model) if b})
     keyed = list(dict.fromkeys([*controls.bones, *controls.ik_bones, *controls.carried]))
-    own = pose_channels(model, q, armature_object) if controls.model_keyed else {}  # a plain rig's model bones
+    own = pose_channels(model, q, armature_object) if controls.own else {}  # a plain rig's model bones
+    own = {name: own[name] for name in controls.own}
     basis = {c: np.empty((len(q), 4, 4)) for c in keyed}
     try:
         if action is not None:
@@ -548,15 +589,15 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                         basis[c][i] = known[c]
                     continue
             fk = wanted_matrices(armature_object, model, pose, fk_bones)
-            if controls.model_keyed:
-                for name, ch in own.items():
-                    m = np.eye(4)
-                    m[:3, :3] = ch["rotation"][i]
-                    if ch["location"] is not None:
-                        m[:3, 3] = ch["location"][i]
-                    bones[name].matrix_basis = Matrix(m.tolist())
+            for name, ch in own.items():
+                m = np.eye(4)
+                m[:3, :3] = ch["rotation"][i]
+                if ch["location"] is not None:
+                    m[:3, 3] = ch["location"][i]
+                bones[name].matrix_basis = Matrix(m.tolist())
+            if own:
                 view_layer.update()
-            else:
+            if controls.pairs:
                 order = posing_order(view_layer.depsgraph, armature_object, controls) if order is None else order
                 pose_controls(view_layer, armature_object, controls, fk, order=order)
             place_ik(view_layer, armature_object, controls.ik, fk)

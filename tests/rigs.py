@@ -152,6 +152,41 @@ def metarig_ik(bpy, ob):
     return ob
 
 
+#: the prefix of :func:`metarig_copy_controls`' control bones (Auto-Rig Pro's)
+CONTROL_PREFIX = "c_"
+
+
+def metarig_copy_controls(bpy, ob):
+    """The metarig made a game rig whose deforming skeleton follows a control skeleton, as Auto-Rig Pro
+    and export rigs are built: every bone gets a non-deforming twin ``c_<name>`` (the same rest, the
+    twins parented as their bones are), and each bone follows its twin (world space), so its own pose
+    does nothing: by a Copy Transforms, or on the arms and legs by a Copy Location and a Copy Rotation.
+    The user's blocking keys the twins."""
+    def add_twins(eb):
+        bones = list(eb)
+        twins = {}
+        for b in bones:
+            t = eb.new(CONTROL_PREFIX + b.name)
+            t.head, t.tail, t.roll, t.use_deform = b.head.copy(), b.tail.copy(), b.roll, False
+            twins[b.name] = t
+        for b in bones:
+            if b.parent is not None:
+                twins[b.name].parent = twins[b.parent.name]
+                twins[b.name].use_connect = b.use_connect
+
+    _edit(bpy, ob, add_twins)
+    limbs = ("shoulder", "upper_arm", "forearm", "hand", "thigh", "shin", "foot", "toe")
+    for pb in ob.pose.bones:
+        if not pb.name.startswith(CONTROL_PREFIX):
+            kinds = ('COPY_LOCATION', 'COPY_ROTATION') if pb.name.split(".")[0] in limbs else ('COPY_TRANSFORMS',)
+            for kind in kinds:
+                c = pb.constraints.new(kind)
+                c.target, c.subtarget = ob, CONTROL_PREFIX + pb.name
+    bpy.context.view_layer.objects.active = ob
+    key_user_action(bpy, ob, bone=lambda name: CONTROL_PREFIX + name)
+    return ob
+
+
 #: the hinge limits of :func:`metarig_hinged`: bone -> (free local axis, lower, upper), degrees
 HINGES = {"forearm.L": ("x", -10.0, 150.0), "forearm.R": ("x", -10.0, 150.0),
           "shin.L": ("x", -160.0, 160.0), "shin.R": ("x", -160.0, 160.0)}

@@ -8,8 +8,9 @@ add-on keys a target dragged at a keyframe when it regenerates:
 ``tests/rigs.py``: Rigify's human metarig (plain, turned 90° and moved, and
 ×100 in a centimetre scene) and its basic human metarig (no fingers or face),
 a hand-made IK rig made from it (IK constraints on the limbs, with and
-without poles, their targets under one master bone) and one with Limit
-Rotation hinges on its elbows and knees, the metarig moving, turning and growing over
+without poles, their targets under one master bone), one with Limit
+Rotation hinges on its elbows and knees and one whose bones follow a
+control skeleton (Copy Transforms; Copy Location and Rotation on the limbs), the metarig moving, turning and growing over
 time (its object transform keyed, or carried by an animated parent), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
 object scaled 0.01; FBX-like Y-up bones in an object turned +90° about X)
 and with Unreal names (a ``root`` bone; an A-pose rest), a Mixamo rig in
@@ -99,6 +100,10 @@ def _metarig_ik(bpy, request, shared_data):
     return rigs.metarig_ik(bpy, request.getfixturevalue("metarig"))
 
 
+def _metarig_copy_controls(bpy, request, shared_data):
+    return rigs.metarig_copy_controls(bpy, request.getfixturevalue("metarig"))
+
+
 def _metarig_hinged(bpy, request, shared_data):
     return rigs.metarig_hinged(bpy, request.getfixturevalue("metarig"))
 
@@ -133,6 +138,7 @@ CELLS = (
     Cell("metarig_turnedZ90_moved", _metarig_turned, **META),
     Cell("metarig_ik_constraints", _metarig_ik, **META),
     Cell("metarig_limit_rotation_hinges", _metarig_hinged, **META),
+    Cell("metarig_copy_controls", _metarig_copy_controls, **META),
     Cell("metarig_object_animated", _metarig_travelling(False), **META),
     Cell("metarig_parent_animated", _metarig_travelling(True), **META),
     Cell("cm_scene_metarig", _metarig_cm_scene, **META),
@@ -348,7 +354,7 @@ def test_limit_rotation_and_ik_locks_declare_the_hinges(bpy, metarig):
 
 
 @pytest.mark.parametrize("cell", [c for c in CELLS if c.id in ("metarig", "rigify_fk", "metarig_ik_constraints",
-                                                                  "mixamo_cm_obj_scaled")], ids=lambda c: c.id)
+                                                                  "metarig_copy_controls", "mixamo_cm_obj_scaled")], ids=lambda c: c.id)
 def test_restore_puts_the_rig_back_as_it_was(bpy, addon, shared_data, request, cell):
     """Generate, then Restore Original Action: every bone is where it was before Generate at every
     keyframe (1e-6 of the rig's size), the bones and IK/FK switches the user's action does not key

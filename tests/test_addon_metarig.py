@@ -34,18 +34,19 @@ def rotate(pb, axis: str, angle: float):
     pb.rotation_quaternion = (math.cos(half), *(math.sin(half) * c for c in v))
 
 
-def key_user_action(bpy, ob):
-    """The user's own blocking: three keyed poses on the metarig."""
+def key_user_action(bpy, ob, *, bone=lambda name: name):
+    """The user's own blocking: three keyed poses on the metarig (on ``bone(name)`` for each of its bones:
+    a rig whose controls are twins of them)."""
     poses = {1: {"forearm.L": 0.5, "forearm.R": 0.5},
              15: {"spine.003": 0.35, "forearm.L": 0.9, "forearm.R": 0.9, "spine.001": 0.1},
              30: {"spine.003": 0.15, "forearm.L": 0.6, "forearm.R": 0.7}}
     for frame, pose in poses.items():
         for pb in ob.pose.bones:
             pb.rotation_quaternion = (1, 0, 0, 0)
-        for bone, angle in pose.items():
-            rotate(ob.pose.bones[bone], "X", angle)
-        for bone in ("spine.001", "spine.003", "forearm.L", "forearm.R"):
-            ob.pose.bones[bone].keyframe_insert("rotation_quaternion", frame=frame)
+        for name, angle in pose.items():
+            rotate(ob.pose.bones[bone(name)], "X", angle)
+        for name in ("spine.001", "spine.003", "forearm.L", "forearm.R"):
+            ob.pose.bones[bone(name)].keyframe_insert("rotation_quaternion", frame=frame)
     ob.animation_data.action.name = "UserAction"
     return ob.animation_data.action
 
