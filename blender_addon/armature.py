@@ -241,6 +241,28 @@ def reaching_ik(constraint, armature_object) -> bool:
             and c.target is not None and c.target.original == armature_object)
 
 
+def followed_bone(armature_object, pb) -> str | None:
+    """The bone whose whole pose ``pb`` takes: the target of its first active constraint from a bone of
+    this armature that replaces its pose at full influence (a Copy Transforms, or a Copy Location and a
+    Copy Rotation of every axis from the same bone), if any."""
+    location, rotation = set(), set()
+    for c in pb.constraints:
+        if (not c.enabled or c.influence < 1.0 - 1e-6 or getattr(c, "target", None) != armature_object
+                or c.subtarget not in armature_object.pose.bones):
+            continue
+        if c.type == 'COPY_TRANSFORMS' and c.mix_mode == 'REPLACE':
+            return c.subtarget
+        every_axis = c.type in ('COPY_LOCATION', 'COPY_ROTATION') and c.use_x and c.use_y and c.use_z and not (
+            c.invert_x or c.invert_y or c.invert_z)
+        if every_axis and c.type == 'COPY_LOCATION' and not c.use_offset:
+            location.add(c.subtarget)
+        elif every_axis and c.type == 'COPY_ROTATION' and c.mix_mode == 'REPLACE':
+            rotation.add(c.subtarget)
+        if location & rotation:
+            return next(iter(location & rotation))
+    return None
+
+
 def _carried_by_ik(armature_object, kept: set[str], step: float) -> dict:
     """Bones an IK chain carries on from its tip though the bone hierarchy does not: for each active
     IK whose tail reaches for a bone of the same armature, the deepest deforming bone at or below
@@ -267,6 +289,43 @@ def _carried_by_ik(armature_object, kept: set[str], step: float) -> dict:
     return out
 
 
+def _following_controls(armature_object, kept: set[str]) -> dict:
+    """On a plain rig, the parents a flattened deforming skeleton takes from the control skeleton it
+    follows (:func:`followed_bone`): kept bone -> the kept bone that follows the nearest ancestor of a
+    bone it follows (itself or through others), when that is below the bone's own kept parent (or it
+    has none) and not below the bone itself (an export rig's ``forearm.L``, parented to ``root`` and
+    copying ``c_forearm.L``, -> ``upper_arm.L``, which copies ``c_upper_arm.L``)."""
+    if body_bones(armature_object) is not None:
+        return {}  # a generated rig's ORG chain is its body (``body_bones``)
+    pose, bones = armature_object.pose, armature_object.data.bones
+    chains, follower = {}, {}
+    for name in kept:
+        chain, pb = [], pose.bones[name]
+        while (f := followed_bone(armature_object, pb)) is not None and f != name and f not in chain:
+            chain.append(f)
+            pb = pose.bones[f]
+        chains[name] = chain
+        for f in chain:
+            follower.setdefault(f, name)
+    out = {}
+    for name, chain in chains.items():
+        b = bones[name]
+        own = b.parent
+        while own is not None and own.name not in kept:
+            own = own.parent
+        for f in chain:
+            a = bones[f].parent
+            while a is not None and follower.get(a.name) in (None, name):
+                a = a.parent
+            if a is None:
+                continue
+            p = bones[follower[a.name]]
+            if p != own and (own is None or _is_descendant(p, own)) and not _is_descendant(p, b):
+                out[name] = p
+            break
+    return out
+
+
 def skeleton_from_armature(armature_object, *, use_deform_only: bool = False,
                            bones: set[str] | None | str = "body") -> Skeleton:
     """Build the rest skeleton of a Blender armature object in its core Y-up world (:func:`core_frame`).
@@ -282,7 +341,9 @@ def skeleton_from_armature(armature_object, *, use_deform_only: bool = False,
     chain), the kept bone whose tail is at its head (a chain continued
     through other bones), else none. A bone an IK chain carries on from its
     tip (:func:`_carried_by_ik`: a foot parented to its IK control) has that
-    chain's last bone as its parent. A kept bone with no kept descendants
+    chain's last bone as its parent, and a bone of a flattened skeleton that
+    follows a control skeleton the parent that skeleton gives it
+    (:func:`_following_controls`). A kept bone with no kept descendants
     counts as a leaf (gets an end site).
 
     Returns:
@@ -311,10 +372,13 @@ def skeleton_from_armature(armature_object, *, use_deform_only: bool = False,
         tails.setdefault(_point_key(b.tail_local, step), b)
 
     carried = _carried_by_ik(armature_object, kept, step)
+    following = _following_controls(armature_object, kept)
 
     def kept_parent(b):
         if b.name in carried:
             return carried[b.name]
+        if b.name in following:
+            return following[b.name]
         p = b.parent
         while p is not None and p.name not in kept:
             p = p.parent

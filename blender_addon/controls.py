@@ -42,7 +42,7 @@ control (the foot roll's) are keyed at rest.
 
 A plain rig (no generated control rig) keys its model bones, as the model
 poses them, but for those that take their whole pose from another bone
-(:func:`_followed`: a deforming skeleton made to copy a control skeleton,
+(:func:`armature.followed_bone`: a deforming skeleton made to copy a control skeleton,
 Auto-Rig Pro's or an export rig's): their controls are found and posed as a
 generated rig's, following those constraints to the first bone that copies
 no other. It has IK controls only when IK chains pull on its bones: their
@@ -59,7 +59,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.model import BodyModel
-from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame, reaching_ik
+from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame, followed_bone, reaching_ik
 from .convert import driven_bones, pose_channels
 
 #: prefixes of a generated rig's machinery bones (never keyed by the animator)
@@ -113,40 +113,18 @@ def _is_machinery(name: str) -> bool:
     return name.startswith(MACHINERY)
 
 
-def _followed(armature_object, pb) -> str | None:
-    """The bone whose whole pose ``pb`` takes: the target of its first active constraint from a bone of
-    this armature that replaces its pose at full influence (a Copy Transforms, or a Copy Location and a
-    Copy Rotation of every axis from the same bone), if any."""
-    location, rotation = set(), set()
-    for c in pb.constraints:
-        if (not c.enabled or c.influence < 1.0 - 1e-6 or getattr(c, "target", None) != armature_object
-                or c.subtarget not in armature_object.pose.bones):
-            continue
-        if c.type == 'COPY_TRANSFORMS' and c.mix_mode == 'REPLACE':
-            return c.subtarget
-        every_axis = c.type in ('COPY_LOCATION', 'COPY_ROTATION') and c.use_x and c.use_y and c.use_z and not (
-            c.invert_x or c.invert_y or c.invert_z)
-        if every_axis and c.type == 'COPY_LOCATION' and not c.use_offset:
-            location.add(c.subtarget)
-        elif every_axis and c.type == 'COPY_ROTATION' and c.mix_mode == 'REPLACE':
-            rotation.add(c.subtarget)
-        if location & rotation:
-            return next(iter(location & rotation))
-    return None
-
-
 def _control_of(armature_object, bone: str, *, generated: bool) -> str | None:
-    """The control posing model ``bone``: from it, follow each bone's :func:`_followed` bone, and on a
+    """The control posing model ``bone``: from it, follow each bone's :func:`armature.followed_bone` bone, and on a
     ``generated`` rig a machinery bone's parent when it follows none, up to the first bone that is
     neither machinery (generated rigs) nor following another bone (plain rigs). None if that ends
     nowhere (a cycle, or machinery without a parent)."""
     def passed(pb) -> bool:
-        return _is_machinery(pb.name) if generated else _followed(armature_object, pb) is not None
+        return _is_machinery(pb.name) if generated else followed_bone(armature_object, pb) is not None
 
     pb, seen = armature_object.pose.bones[bone], set()
     while pb is not None and passed(pb) and pb.name not in seen:
         seen.add(pb.name)
-        followed = _followed(armature_object, pb)
+        followed = followed_bone(armature_object, pb)
         pb = armature_object.pose.bones[followed] if followed else pb.parent
     return None if pb is None or passed(pb) else pb.name
 
@@ -259,7 +237,7 @@ def _carriers(armature_object, pairs) -> list[tuple[str, str]]:
 def find_controls(armature_object, model: BodyModel, depsgraph=None) -> Controls | None:
     """The controls of a generated rig's model bones. With ``depsgraph``, also its IK chains
     (:func:`_ik_chains`, as evaluated there). A plain rig's model bones are keyed themselves
-    (``own``), but for those that follow another bone (:func:`_followed`: a deforming skeleton made to
+    (``own``), but for those that follow another bone (:func:`armature.followed_bone`: a deforming skeleton made to
     copy a control skeleton), whose controls are found as a generated rig's; None when it has neither
     those nor IK chains (or no IK chains without ``depsgraph``).
 
@@ -270,7 +248,7 @@ def find_controls(armature_object, model: BodyModel, depsgraph=None) -> Controls
     if generated:
         candidates = [n for n in driven_bones(model) if n.startswith(ORG_PREFIX)]
     else:  # a plain rig: the model bones that follow another bone (a control skeleton's) have controls
-        candidates = [n for n in driven_bones(model) if _followed(armature_object, bones[n]) is not None]
+        candidates = [n for n in driven_bones(model) if followed_bone(armature_object, bones[n]) is not None]
     pairs, missing = [], []
     for name in candidates:
         control = _control_of(armature_object, name, generated=generated)

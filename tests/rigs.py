@@ -156,13 +156,20 @@ def metarig_ik(bpy, ob):
 CONTROL_PREFIX = "c_"
 
 
-def metarig_copy_controls(bpy, ob):
+def metarig_copy_controls(bpy, ob, *, flat: bool = False):
     """The metarig made a game rig whose deforming skeleton follows a control skeleton, as Auto-Rig Pro
     and export rigs are built: every bone gets a non-deforming twin ``c_<name>`` (the same rest, the
     twins parented as their bones are), and each bone follows its twin (world space), so its own pose
     does nothing: by a Copy Transforms, or on the arms and legs by a Copy Location and a Copy Rotation.
-    The user's blocking keys the twins."""
+    ``flat``: the deforming bones are flattened under a new ``root`` bone (the controls keep the
+    hierarchy, under ``c_root``). The user's blocking keys the twins."""
     def add_twins(eb):
+        if flat:
+            root = eb.new("root")
+            root.head, root.tail = (0.0, 0.0, 0.0), (0.0, 0.2, 0.0)
+            for b in eb:
+                if b.parent is None and b != root:
+                    b.parent = root
         bones = list(eb)
         twins = {}
         for b in bones:
@@ -173,6 +180,9 @@ def metarig_copy_controls(bpy, ob):
             if b.parent is not None:
                 twins[b.name].parent = twins[b.parent.name]
                 twins[b.name].use_connect = b.use_connect
+        for b in bones if flat else ():
+            if b != root:
+                b.use_connect, b.parent = False, root
 
     _edit(bpy, ob, add_twins)
     limbs = ("shoulder", "upper_arm", "forearm", "hand", "thigh", "shin", "foot", "toe")

@@ -9,8 +9,9 @@ add-on keys a target dragged at a keyframe when it regenerates:
 ×100 in a centimetre scene) and its basic human metarig (no fingers or face),
 a hand-made IK rig made from it (IK constraints on the limbs, with and
 without poles, their targets under one master bone), one with Limit
-Rotation hinges on its elbows and knees and one whose bones follow a
-control skeleton (Copy Transforms; Copy Location and Rotation on the limbs), the metarig moving, turning and growing over
+Rotation hinges on its elbows and knees and two whose bones follow a
+control skeleton (Copy Transforms; Copy Location and Rotation on the limbs;
+the deforming bones also flattened under one root), the metarig moving, turning and growing over
 time (its object transform keyed, or carried by an animated parent), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
 object scaled 0.01; FBX-like Y-up bones in an object turned +90° about X)
 and with Unreal names (a ``root`` bone; an A-pose rest), a Mixamo rig in
@@ -100,8 +101,10 @@ def _metarig_ik(bpy, request, shared_data):
     return rigs.metarig_ik(bpy, request.getfixturevalue("metarig"))
 
 
-def _metarig_copy_controls(bpy, request, shared_data):
-    return rigs.metarig_copy_controls(bpy, request.getfixturevalue("metarig"))
+def _metarig_copy_controls(flat):
+    def build(bpy, request, shared_data):
+        return rigs.metarig_copy_controls(bpy, request.getfixturevalue("metarig"), flat=flat)
+    return build
 
 
 def _metarig_hinged(bpy, request, shared_data):
@@ -138,7 +141,8 @@ CELLS = (
     Cell("metarig_turnedZ90_moved", _metarig_turned, **META),
     Cell("metarig_ik_constraints", _metarig_ik, **META),
     Cell("metarig_limit_rotation_hinges", _metarig_hinged, **META),
-    Cell("metarig_copy_controls", _metarig_copy_controls, **META),
+    Cell("metarig_copy_controls", _metarig_copy_controls(False), **META),
+    Cell("metarig_copy_controls_flat", _metarig_copy_controls(True), **META),
     Cell("metarig_object_animated", _metarig_travelling(False), **META),
     Cell("metarig_parent_animated", _metarig_travelling(True), **META),
     Cell("cm_scene_metarig", _metarig_cm_scene, **META),
