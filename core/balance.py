@@ -122,16 +122,37 @@ def _toe_tip(model, side: str, world_rot, world_pos) -> np.ndarray:
     return end
 
 
-def _foot_offsets(model, side: str, config: BalanceConfig) -> dict[str, np.ndarray]:
-    """Heel and ball-width offsets in the foot joint's frame, found from the rest pose.
+def _stance(model) -> tuple[np.ndarray, np.ndarray]:
+    """World rotations (1, J, 3, 3) and positions (1, J, 3) of the stance the feet's geometry is read
+    in, cached on the model: the rest pose when it stands (each ankle below its knee, each knee below
+    its hip: a T- or A-pose, its feet flat), else the anatomical neutral (all DOF 0: legs straight
+    down, each foot's link level and forward). CC base's rest raises the legs, each foot along its
+    leg: read there, its ankle-to-toe-tip length on the ground was 5 mm."""
+    if "_balance_stance" not in model.__dict__:
+        pos = model.rest_world_pos
+        stands = all(pos[model.joint[f"{s}_foot"], 1] < pos[model.joint[f"{s}_shin"], 1]
+                     < pos[model.joint[f"{s}_thigh"], 1] for s in ("left", "right"))
+        model.__dict__["_balance_stance"] = ((model.rest_world_rot[None], pos[None]) if stands
+                                             else model.forward(np.zeros((1, model.dof))))
+    return model.__dict__["_balance_stance"]
 
-    The rest pose is taken as standing with the foot flat: the sole is the
-    horizontal plane through the lowest of the ankle, toe joint and toe tip.
+
+def toe_reach(model, side: str) -> float:
+    """How high (file units) a foot's ankle may be above the ground with its toes still on it: the
+    ankle-to-toe-tip distance of the ``side`` ("left"/"right") foot, a foot pointed straight down."""
+    rot, pos = _stance(model)
+    return float(np.linalg.norm(_toe_tip(model, side, rot, pos)[0] - pos[0, model.joint[f"{side}_foot"]]))
+
+
+def _foot_offsets(model, side: str, config: BalanceConfig) -> dict[str, np.ndarray]:
+    """Heel and ball-width offsets in the foot joint's frame, found in the standing pose
+    (:func:`_stance`), the foot taken flat there: the sole is the horizontal plane through the lowest
+    of the ankle, toe joint and toe tip.
     """
     cache = model.__dict__.setdefault("_balance_foot_offsets", {})  # per side and config, on the model
     if (side, config) in cache:
         return cache[side, config]
-    rot, pos = model.rest_world_rot[None], model.rest_world_pos[None]
+    rot, pos = _stance(model)
     fj = model.joint[f"{side}_foot"]
     ankle = pos[0, fj]
     tip = _toe_tip(model, side, rot, pos)[0]
@@ -140,13 +161,13 @@ def _foot_offsets(model, side: str, config: BalanceConfig) -> dict[str, np.ndarr
     fwd = (tip - ankle) * np.array([1.0, 0.0, 1.0])
     length = np.linalg.norm(fwd)
     if length < 1e-9:
-        raise ValueError(f"the {side} foot has no horizontal extent at rest")
+        raise ValueError(f"the {side} foot has no horizontal extent standing")
     fwd /= length
     lateral = np.cross(fwd, [0.0, 1.0, 0.0])  # sign does not matter: both sides get a point
     heel = np.array([ankle[0], sole, ankle[2]]) - config.heel_back * length * fwd
     ball = toe
     w = config.ball_half_width * length
-    r_t = model.rest_world_rot[fj].T
+    r_t = rot[0, fj].T
     cache[side, config] = {"heel": r_t @ (heel - ankle), "ball_medial": r_t @ (ball + w * lateral - ankle),
                            "ball_lateral": r_t @ (ball - w * lateral - ankle)}
     return cache[side, config]
@@ -159,8 +180,9 @@ def foot_contact_points(model, world_pos: np.ndarray, world_rot: np.ndarray,
     Points (``FOOT_POINT_NAMES``): the ankle (foot joint), the toe joint (the
     ankle-tip midpoint when the rig has no toe), the toe tip (toe link end),
     the heel and two ball points. The heel and ball points are estimates,
-    fixed in the foot joint's frame and found from the rest pose (foot taken
-    flat on its sole, the horizontal plane through its lowest joint): the
+    fixed in the foot joint's frame and found standing (``_stance``: the rest
+    pose, or the anatomical neutral when the rest pose does not stand; foot
+    taken flat on its sole, the horizontal plane through its lowest joint): the
     heel lies on the sole ``config.heel_back`` x the ankle-to-tip horizontal
     length behind the ankle; the ball points lie beside the toe joint, at
     ``config.ball_half_width`` x that length on either side, so one flat foot

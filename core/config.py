@@ -212,7 +212,7 @@ class RefineConfig:
         "0.01 rad weighs as much as a position missed by the tolerance. A design choice.")
     hold_weight: float = number(
         0.02, "radians",
-        "a held direction's (a flat supporting foot's) residual is its error over this: half as stiff as "
+        "a held direction's (a planted foot's) residual is its error over this: half as stiff as "
         "a target direction. A design choice.")
     accept_angle: float = number(
         0.01, "radians",
@@ -372,7 +372,7 @@ class BalanceConfig:
     contact_tolerance: float = number(
         0.05, "leg lengths",
         "a foot point within this of the ground is in contact, and a foot target within this of the "
-        "lowest foot target supports (``hierarchy.supporting_feet``). A design choice (about 4 cm on an "
+        "lowest foot target is planted (``hierarchy.planted_feet``). A design choice (about 4 cm on an "
         "adult: a flat foot's heel-to-ball height difference, not a raised foot).")
     buffer: float = number(
         0.5, "unitless",

@@ -198,7 +198,7 @@ class SimplifiedBody:
         straight limbs plus the farthest their limb roots can be apart (``root_span``): no posture
         can beat that. The check is pairwise, so it proves only what it releases: three targets
         fine in pairs may still be out of reach together, and are left to ``solve_upper``. Held
-        are the most limbs with no such pair among them; among those, the most supporting feet
+        are the most limbs with no such pair among them; among those, the most planted feet
         (the footing), then the set with the most room (the least total pair excess).
         """
         targeted = self._targeted_shells(keyframe) if targeted is None else targeted
@@ -206,7 +206,7 @@ class SimplifiedBody:
         excess = {(a, b): float(np.linalg.norm(ga - gb)) - sa - sb - self.root_span[a, b]
                   for (a, ga, _, sa), (b, gb, _, sb) in combinations(targeted, 2)}
         parts = [s[0] for s in targeted]
-        support = supporting_feet(self.model, keyframe)
+        support = planted_feet(self.model, keyframe)
         held = max((keep for n in range(len(parts), 0, -1) for keep in combinations(parts, n)
                     if all(excess[pair] <= tolerance for pair in combinations(keep, 2))),
                    key=lambda keep: (len(keep), sum(LIMBS[p][0] in support for p in keep),
@@ -399,7 +399,7 @@ class SimplifiedBody:
     def candidates(self, upper_q: np.ndarray, keyframe: Keyframe, swivels: int | None = None) -> Candidates:
         """Limb candidates (``swivels``, default the body's) for every upper candidate of a keyframe.
 
-        A supporting foot (``supporting_feet``) without a target direction is
+        A planted foot (``planted_feet``) without a target direction is
         put flat: it keeps its seed angles' heading on the solved shin and
         takes the rest pose's pitch (``flatten``).
         """
@@ -415,7 +415,7 @@ class SimplifiedBody:
         rows = [slice(e - len(u), e) for e, (u, _) in zip(ends, batches, strict=True)]
         k = self.swivels if swivels is None else swivels
         values, errors = [{} for _ in batches], [{} for _ in batches]
-        support = [supporting_feet(self.model, key) for _, key in batches]
+        support = [planted_feet(self.model, key) for _, key in batches]
         for part, (effector, *_rest) in LIMBS.items():
             targeted = [i for i, (_, key) in enumerate(batches) if effector in key.targets]
             for i, (u, key) in enumerate(batches):
@@ -604,15 +604,32 @@ def shell_excess(roots: dict[str, np.ndarray], shells, n: int) -> np.ndarray:
     return np.maximum(d - straight, folded - d)
 
 
-def supporting_feet(model: BodyModel, keyframe: Keyframe, tolerance: float | None = None) -> list[str]:
-    """Feet whose targets lie within ``tolerance`` (default ``balance.default_tolerance``: the
-    foot contact tolerance) of the ground, the lowest foot target (Y up)."""
+def _foot_heights(keyframe: Keyframe) -> dict[str, float]:
+    """Targeted foot -> its target's height above the ground, the lowest foot target (file units, Y up)."""
     feet = {e: keyframe.targets[e].position[1] for e in ("left_foot", "right_foot") if e in keyframe.targets}
-    if not feet:
-        return []
+    ground = min(feet.values(), default=0.0)
+    return {e: y - ground for e, y in feet.items()}
+
+
+def planted_feet(model: BodyModel, keyframe: Keyframe, tolerance: float | None = None) -> list[str]:
+    """Feet flat on the ground: their targets lie within ``tolerance`` (default
+    ``balance.default_tolerance``: the foot contact tolerance) of the ground, the lowest foot target.
+    They are the body's footing: put flat, and held last when targets conflict."""
     tolerance = balance.default_tolerance(model) if tolerance is None else tolerance
-    ground = min(feet.values())
-    return [e for e, y in feet.items() if y - ground <= tolerance]
+    return [e for e, h in _foot_heights(keyframe).items() if h <= tolerance]
+
+
+def supporting_feet(model: BodyModel, keyframe: Keyframe) -> list[str]:
+    """Feet the body may stand on (the support of the balance term): the planted ones, and a raised
+    foot whose target lies within its toe reach of the ground (``balance.toe_reach``), a foot on its
+    toes (at toe-off, a heel raised). Without them a walking body was made to balance on one foot
+    whenever the other's heel rose: on the bundled CC clips' own frames (every 1/80th of each clip),
+    the real performer's centre of mass lay over 2 cm outside that support in 30–67 % of the frames of
+    the walks (002_01, 003_01, 007_01) and the dance (005_04); with the feet on their toes, in 6–33 %
+    (the box lifts: 0 % either way)."""
+    tolerance = balance.default_tolerance(model)
+    return [e for e, h in _foot_heights(keyframe).items()
+            if h <= max(tolerance, balance.toe_reach(model, e.split("_", 1)[0]))]
 
 
 def _root_span(p: tuple[list[int], list[float]], o: tuple[list[int], list[float]], pos: np.ndarray) -> float:

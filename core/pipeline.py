@@ -15,7 +15,7 @@ import numpy as np
 
 from . import balance
 from .config import PipelineConfig, ReferenceConfig, RefineConfig, RewardConfig
-from .hierarchy import supporting_feet
+from .hierarchy import planted_feet, supporting_feet
 from .interpolate import interpolate_keyframes
 from .model import BodyModel
 from .reference import suggest_reference_frames
@@ -190,9 +190,9 @@ class Generator:
         if key not in self._refined:
             load, m, o = self.search.settings.load, self.model, self.options
             fk = m.forward(q[None], full=False)
-            support = tuple(supporting_feet(m, keyframe))
+            support = tuple(planted_feet(m, keyframe))
             min_margin = o.min_margin * m.leg_length
-            # supporting feet are held flat as the pose being polished has them
+            # planted feet are held flat as the pose being polished has them
             dirs = m.link_directions(*fk)
             flat = {f: dirs[f][0] / np.linalg.norm(dirs[f][0]) for f in support}
             if len(self._refined) > o.refine_cache:

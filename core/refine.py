@@ -80,7 +80,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     of (N, D) poses and their FK ``(rot, pos)`` giving the CoM's support
     margin, file units) the shortfall below ``min_margin`` over
     ``balance_unit`` leg lengths (targets come first); for ``hold``
-    (effector -> unit direction, e.g. a flat supporting foot) the direction
+    (effector -> unit direction, e.g. a planted foot) the direction
     error over ``hold_weight``; and ``stay`` times the change of every DOF
     (radians; translation in leg lengths). Poses already within ``accept``
     (default ``tolerance``) of every target and ``accept_angle`` of every
@@ -95,7 +95,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     solved again from ``q`` (``release_nfev`` times ``max_nfev``, by trf
     within the limits: the long pull of a far target). Targets
     are released one at a time: hands and raised feet first (the largest
-    miss first), supporting feet (``support``, the body's footing) last, and
+    miss first), planted feet (``support``, the body's footing) last, and
     the first release after which every held target is met is kept. The
     released targets are then out of reach of the whole body (with the
     others held): ``out_of_reach`` names them with their closest distance,

@@ -429,7 +429,7 @@ def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, loa
 
     The support polygon is the convex hull, in the ground plane, of the
     contact points of the supporting feet (``supporting_feet``: targets on
-    the ground) of the first pose (the feet sit on their targets in every
+    the ground, or within toe reach of it) of the first pose (the feet sit on their targets in every
     candidate). No supporting foot: +inf (nothing to balance on, no term).
     ``load``: a carried load at the hands (see ``balance.centre_of_mass``);
     ``fk``: the poses' world rotations and positions, and ``com`` their centres of mass

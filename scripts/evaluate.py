@@ -47,7 +47,7 @@ from figures import render_grid, sides_from_names
 from core.bvh import read_bvh
 from core.cli import character_model
 from core.config import RewardConfig
-from core.hierarchy import LIMBS, SimplifiedBody, supporting_feet
+from core.hierarchy import LIMBS, SimplifiedBody, planted_feet
 from core.pipeline import Generator, Options
 from core.reference import suggest_reference_frames
 from core.refine import refine
@@ -186,7 +186,7 @@ def angle_deg(pair: Pair, q: np.ndarray) -> float:
 
 
 def double_support(pair: Pair) -> list[bool]:
-    return [len(supporting_feet(pair.char, k)) == 2 for k in pair.keys]
+    return [len(planted_feet(pair.char, k)) == 2 for k in pair.keys]
 
 
 def metrics(pair: Pair, row: Row) -> dict:

@@ -185,3 +185,47 @@ def test_bending_at_the_waist_moves_com_forward_of_the_hips(pickup):
     ahead = (com - hips) @ fwd
     bent = int(np.argmin(B.link_end(model, "head", rot, pos)[:, 1]))
     assert ahead[bent] > ahead[0] + 0.1 * model.leg_length, (ahead[0], ahead[bent])
+
+
+def test_feet_are_read_standing_on_a_rig_whose_rest_raises_the_legs(shared_data):
+    """CC base's rest pose raises the legs (each foot along its leg): the feet's heel and ball estimates
+    come from the anatomical neutral there, so one flat foot spans its real length and breadth (read at
+    rest they collapsed onto the ankle-to-toe line: 5 mm long). A standing rest (CMU's) is read as is."""
+    cc = character_model(read_bvh(shared_data / "cmu_007_01_walk_ccbase_60fps.bvh"))[0]
+    cmu = character_model(read_bvh(shared_data / CLIPS["pickup"]))[0]
+    assert cc.rest_world_pos[cc.joint["left_foot"], 1] > cc.rest_world_pos[cc.joint["left_thigh"], 1]
+    assert np.array_equal(B._stance(cmu)[1][0], cmu.rest_world_pos)
+    for model in (cc, cmu):
+        rot, pos = B._stance(model)
+        for s in range(2):
+            xz = B.foot_contact_points(model, pos, rot)[0, s][:, [0, 2]]
+            extent = sorted(np.ptp(xz, axis=0))  # in the stance, each foot points along Z
+            assert extent[1] > 0.12 * model.leg_length, extent
+            assert extent[0] > 0.04 * model.leg_length, extent
+
+
+def test_a_walkers_feet_on_their_toes_support_it(shared_data):
+    """On a CC walk's own frames (every 10th), the real walker's centre of mass lies within 2 cm of the
+    support of the feet on the ground or on their toes (``hierarchy.supporting_feet``) in most frames
+    (measured 94 %); of the planted feet alone, in far fewer (62 %: whenever a heel rose, the walker
+    would have had to balance on the other foot)."""
+    from core.hierarchy import planted_feet, supporting_feet
+    from core.retarget import retarget
+    from core.search import support_margins
+    from core.targets import EFFECTORS, Keyframe, Target
+
+    clip = read_bvh(shared_data / "cmu_007_01_walk_ccbase_60fps.bvh")
+    model = character_model(clip)[0]
+    q = retarget(clip.to_motion(), model, model).q
+    pos = clip.to_motion().world()[1]
+    near = {"supporting": [], "planted": []}
+    for f in range(0, len(q), 10):
+        key = Keyframe(f, {e: Target(pos[f, model.joint[e]]) for e in EFFECTORS})
+        planted = planted_feet(model, key)
+        assert set(planted) <= set(supporting_feet(model, key))
+        # the same keyframe with only its planted feet targeted: they are then its whole support
+        flat = Keyframe(f, {e: t for e, t in key.targets.items() if e in planted or e.endswith("hand")})
+        for name, k in (("supporting", key), ("planted", flat)):
+            near[name].append(support_margins(model, q[f:f + 1], k)[0] * 0.01 > -0.02)  # CC units: cm
+    share = {name: float(np.mean(v)) for name, v in near.items()}
+    assert share["supporting"] > 0.8 and share["supporting"] > share["planted"] + 0.15, share

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.hierarchy import LIMBS, UPPER_DIM, SimplifiedBody, Trunk, supporting_feet
+from core import balance
+from core.hierarchy import LIMBS, UPPER_DIM, SimplifiedBody, Trunk, planted_feet, supporting_feet
 from core.rotations import normalize
 from core.targets import EFFECTORS, Keyframe, Target
 
@@ -233,21 +234,31 @@ def test_place_undoes_a_turn_and_shift(dev):
         np.testing.assert_allclose(back[pelvis.stop:], q[pelvis.stop:], atol=1e-12)  # the shape is kept
 
 
-def test_supporting_feet(dev):
+def test_planted_and_supporting_feet(dev):
+    """Planted: within the contact tolerance of the lowest foot target. Supporting (balance): also a
+    foot raised less than its toe reach (on its toes), not one raised beyond it."""
     char, keys = dev["char"], dev["keys"]
     ground = min(keys[0].targets[f].position[1] for f in ("left_foot", "right_foot"))
     key = Keyframe(0, {e: Target(t.position * [1, 0, 1] + [0, ground, 0]) if e.endswith("foot") else t
                        for e, t in keys[0].targets.items()})  # both feet level
-    assert supporting_feet(char, key) == ["left_foot", "right_foot"]
+    both = ["left_foot", "right_foot"]
+    assert planted_feet(char, key) == supporting_feet(char, key) == both
     for raised, other in (("left_foot", "right_foot"), ("right_foot", "left_foot")):
-        targets = dict(key.targets)
-        targets[raised] = Target(targets[raised].position + np.array([0.0, 3.0, 0.0]))
-        assert supporting_feet(char, Keyframe(0, targets)) == [other]
-        # within the tolerance (5 % of leg length) both still support
-        targets[raised] = Target(key.targets[raised].position + np.array([0.0, 0.03 * char.leg_length, 0.0]))
-        assert supporting_feet(char, Keyframe(0, targets)) == ["left_foot", "right_foot"]
+        reach = balance.toe_reach(char, raised.split("_")[0])
+        assert 0.1 * char.leg_length < reach < 0.3 * char.leg_length  # an ankle-to-toe-tip length
+
+        def lifted(height, raised=raised):
+            targets = dict(key.targets)
+            targets[raised] = Target(targets[raised].position + np.array([0.0, height, 0.0]))
+            return Keyframe(0, targets)
+
+        # within the tolerance (5 % of leg length) both are planted
+        assert planted_feet(char, lifted(0.03 * char.leg_length)) == both
+        assert planted_feet(char, lifted(0.5 * reach)) == [other]
+        assert supporting_feet(char, lifted(0.5 * reach)) == both
+        assert planted_feet(char, lifted(1.1 * reach)) == supporting_feet(char, lifted(1.1 * reach)) == [other]
     hands_only = Keyframe(0, {e: key.targets[e] for e in ("left_hand", "right_hand")})
-    assert supporting_feet(char, hands_only) == []
+    assert planted_feet(char, hands_only) == supporting_feet(char, hands_only) == []
 
 
 def test_flatten_keeps_the_heading_and_takes_the_rest_pitch(dev):
@@ -264,12 +275,12 @@ def test_flatten_keeps_the_heading_and_takes_the_rest_pitch(dev):
         np.testing.assert_allclose(np.cos(heading), 1.0, atol=1e-9)
 
 
-def test_supporting_feet_are_flat_in_the_candidates(dev):
-    """Every leg candidate puts a supporting foot at the rest pose's pitch (unless an ankle limit stops it)."""
+def test_planted_feet_are_flat_in_the_candidates(dev):
+    """Every leg candidate puts a planted foot at the rest pose's pitch (unless an ankle limit stops it)."""
     char, body = dev["char"], dev["body"]
     checked = clamped = 0
     for key, _, _, cands in dev["cands"]:
-        for foot in supporting_feet(char, key):
+        for foot in planted_feet(char, key):
             part = foot.split("_")[0] + "_leg"
             rest = normalize(char.link_directions(char.rest_world_rot[None], char.rest_world_pos[None])[foot][0])
             values = cands.limb_values[part][..., body._local(part, foot)]
@@ -308,7 +319,7 @@ def test_a_target_no_posture_reaches_with_the_others_is_released(dev):
     solved = body.solve_upper(body.neutral(far), far)
     assert body.reach(solved[None], far)[0] < 5e-4 * leg
     # a foot sunk far below the floor is the lowest (the "support"), yet it is the one out of reach
-    assert supporting_feet(char, moved(right_foot=(0.0, -3.0, 0.0))) == ["right_foot"]
+    assert planted_feet(char, moved(right_foot=(0.0, -3.0, 0.0))) == ["right_foot"]
     assert body.released(moved(right_foot=(0.0, -3.0, 0.0))) == {"right_leg"}
     # only the feet conflict, out to the sides beyond the hands: both on the ground, the one with the
     # least room (farther out) goes; one raised, the raised one goes and the footing stays
@@ -325,7 +336,7 @@ def test_a_target_no_posture_reaches_with_the_others_is_released(dev):
     for raised in ("left_foot", "right_foot"):
         lifted = dict(apart.targets)
         lifted[raised] = Target(lifted[raised].position + np.array([0.0, 0.2 * leg, 0.0]))
-        assert supporting_feet(char, Keyframe(0, lifted)) == [f for f in ("left_foot", "right_foot") if f != raised]
+        assert planted_feet(char, Keyframe(0, lifted)) == [f for f in ("left_foot", "right_foot") if f != raised]
         assert body.released(Keyframe(0, lifted)) == {raised.replace("foot", "leg")}
 
 
