@@ -599,10 +599,15 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
             ``action`` itself, which is cleared first.
 
     Every driven bone (:func:`driven_bones`) gets its rotation in its own
-    rotation mode; the root-motion bone also gets its location. Every other
-    channel in ``keep`` (fingers, face, custom properties, a driven bone's
-    scale or a rotation channel of another rotation mode) is copied. Returns
-    the action.
+    rotation mode; the root-motion bone also gets its location. A keyed bone's
+    location (but the root's), and its scale when it carries other keyed
+    bones, are keyed at rest wherever ``keep`` animates them or the bone
+    holds them off rest now: the body model has fixed bone lengths and
+    offsets, so the pose is the model's whatever the user's blocking did to
+    them (a spine scaled 1.15 at one keyframe moved the hands 103 mm off).
+    Every other channel in ``keep`` (fingers, face, custom properties, a
+    hand's scale, a rotation channel of another rotation mode) is copied.
+    Returns the action.
     """
     import bpy
 
@@ -625,17 +630,31 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
         pb = armature_object.pose.bones[bone]
         esc = bpy.utils.escape_identifier(bone)
         mode = pb.rotation_mode
-        channels = [(f'pose.bones["{esc}"].{_ROTATION_PATH.get(mode, "rotation_euler")}',
-                     rotation_values(ch["rotation"], mode))]
+        paths = [(f'pose.bones["{esc}"].{_ROTATION_PATH.get(mode, "rotation_euler")}',
+                  rotation_values(ch["rotation"], mode))]
         if ch["location"] is not None:
-            channels.insert(0, (f'pose.bones["{esc}"].location', ch["location"]))
-        for path, values in channels:
+            paths.insert(0, (f'pose.bones["{esc}"].location', ch["location"]))
+        for path, values in paths:
             for i in range(values.shape[1]):
                 fc = new_fcurve(path, i, bone)
                 kp = fc.keyframe_points
                 kp.add(len(frames))
                 kp.foreach_set("co", np.column_stack([frames, values[:, i]]).ravel())
                 kp.foreach_set("interpolation", [ipo] * len(frames))
+                fc.update()
+                written.add((path, i))
+    kept = {fc.data_path for fc in keep}
+    for bone, ch in channels.items():
+        pb, esc = armature_object.pose.bones[bone], bpy.utils.escape_identifier(bone)
+        carries = any(d.name in channels for d in pb.bone.children_recursive)  # its scale moves keyed bones
+        for attr, rest, free in (("location", 0.0, ch["location"] is None), ("scale", 1.0, carries)):
+            path = f'pose.bones["{esc}"].{attr}'
+            if not free or (path not in kept and np.allclose(getattr(pb, attr), rest, atol=1e-9)):
+                continue
+            for i in range(3):
+                fc = new_fcurve(path, i, bone)
+                fc.keyframe_points.add(len(frames))
+                fc.keyframe_points.foreach_set("co", np.column_stack([frames, np.full(len(frames), rest)]).ravel())
                 fc.update()
                 written.add((path, i))
     for path, values in (properties or {}).items():

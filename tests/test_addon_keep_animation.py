@@ -257,3 +257,31 @@ def test_bake_action_copies_modifiers_and_samples(bpy, metarig):
     with pytest.raises(ValueError, match="cannot keep"):
         convert.bake_action(ob, model, q, [1, 15, 30], action=action, keep=convert.action_fcurves(action))
     assert ob.animation_data.action == user and records(convert.object_fcurves(ob)) == want
+
+
+def test_a_scale_or_offset_that_moves_the_body_is_keyed_at_rest(bpy, addon, metarig, shared_data):
+    """The user's blocking scales the spine (1.15 at frame 15) and moves a shoulder off its rest
+    (location keyed at 30): the body model has fixed bone lengths and offsets, so the baked action keys
+    those channels at rest and the hands meet their targets (before: 103 mm off at frame 15); the
+    user's action keeps its keys, and Restore brings them back."""
+    user = key_user_action(bpy, metarig)
+    spine, shoulder = metarig.pose.bones["spine.001"], metarig.pose.bones["shoulder.L"]
+    for frame, s in ((1, 1.0), (15, 1.15), (30, 1.0)):
+        spine.scale = (s, s, s)
+        spine.keyframe_insert("scale", frame=frame)
+        shoulder.location = (0.0, 0.0, 0.05 if frame == 30 else 0.0)
+        shoulder.keyframe_insert("location", frame=frame)
+    before = records(convert.object_fcurves(metarig))
+    assert bpy.ops.datapose.auto_map() == {'FINISHED'}
+    assert bpy.ops.datapose.import_reference(filepath=str(shared_data / REFERENCE)) == {'FINISHED'}
+    assert bpy.ops.datapose.setup_targets() == {'FINISHED'}
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert max(effector_misses_mm(bpy, metarig).values()) < 1.0
+    baked = {(fc.data_path, fc.array_index): fc for fc in convert.object_fcurves(metarig)}
+    for path, rest in (('pose.bones["spine.001"].scale', 1.0), ('pose.bones["shoulder.L"].location', 0.0)):
+        for i in range(3):
+            assert {k.co[1] for k in baked[path, i].keyframe_points} == {rest}, (path, i)
+    assert records(convert.action_fcurves(user)) == before  # the user's own action is untouched
+    assert bpy.ops.datapose.restore_action() == {'FINISHED'}
+    assert records(convert.object_fcurves(metarig)) == before
