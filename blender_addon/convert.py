@@ -446,18 +446,56 @@ def driven_bones(model: BodyModel) -> list[str]:
 
 
 def pose_channels(model: BodyModel, q: np.ndarray, armature_object) -> dict[str, dict]:
-    """Per driven bone: ``{"rotation": (N, 3, 3), "location": (N, 3) or None}`` basis values from ``q``."""
-    rot, trans = model.to_pose(np.atleast_2d(q))
-    sk = model.skeleton
+    """Per driven bone: ``{"rotation": (N, 3, 3), "location": (N, 3) or None}`` basis values from ``q``.
+
+    A bone that does not inherit its parent's rotation, and a root-motion bone whose location is not
+    in its own frame (*Local Location* off), get the bases Blender's own conversion
+    (``Bone.convert_local_to_pose``) finds for the pose the model gives it and its parent: before,
+    those settings moved the hands and feet by up to 18 and 22 cm."""
+    q = np.atleast_2d(q)
+    rot, trans = model.to_pose(q)
+    sk, bones = model.skeleton, armature_object.data.bones
     to_core = _translation_frames(armature_object, sk, [model.translation_joint])
-    out = {}
+    out, own = {}, []
     for name in driven_bones(model):
         j = sk.index(name)
         loc = None
         if j == model.translation_joint:
             loc = trans[:, j] @ np.linalg.inv(to_core[j]).T
         out[name] = {"rotation": rot[:, j], "location": loc}
+        if not bones[name].use_inherit_rotation or (loc is not None and not bones[name].use_local_location):
+            own.append(name)
+    if own:
+        _blender_bases(armature_object, model, q, own, out)
     return out
+
+
+def _blender_bases(armature_object, model: BodyModel, q: np.ndarray, names, out: dict) -> None:
+    """Set ``out[name]``'s channels for ``names`` to the bases ``Bone.convert_local_to_pose`` gives the
+    armature-space pose of each bone in poses ``q`` under its parent's (both from the model's FK)."""
+    from mathutils import Matrix
+
+    world_rot, world_pos = model.forward(q)
+    inv = np.linalg.inv(core_frame(armature_object))  # the core world -> armature space (a similarity)
+    turn = _rotation_part(inv[:3, :3])
+    sk, bones = model.skeleton, armature_object.data.bones
+
+    def pose(i: int, bone) -> Matrix:
+        j = sk.index(bone.name)
+        m = np.eye(4)
+        m[:3, :3], m[:3, 3] = turn @ world_rot[i, j], inv[:3, :3] @ world_pos[i, j] + inv[:3, 3]
+        return Matrix(m.tolist())
+
+    for name in names:
+        bone = bones[name]
+        parent = bone.parent if bone.parent is not None and bone.parent.name in sk.names else None
+        basis = np.array([bone.convert_local_to_pose(
+            pose(i, bone), bone.matrix_local, parent_matrix=pose(i, parent) if parent else Matrix.Identity(4),
+            parent_matrix_local=parent.matrix_local if parent else Matrix.Identity(4), invert=True)
+            for i in range(len(q))], dtype=float)
+        out[name]["rotation"] = np.stack([_rotation_part(m[:3, :3]) for m in basis])
+        if out[name]["location"] is not None:
+            out[name]["location"] = basis[:, :3, 3]
 
 
 def rotation_values(matrices: np.ndarray, mode: str) -> np.ndarray:

@@ -197,6 +197,17 @@ def metarig_copy_controls(bpy, ob, *, flat: bool = False):
     return ob
 
 
+def metarig_bone_settings(bpy, ob):
+    """The metarig with bone settings hand-made rigs use, then blocked: ``hand.L``, ``shin.R`` and
+    ``spine.003`` do not inherit their parent's rotation, and the root bone ``spine`` takes its location
+    in its parent's space (*Local Location* off)."""
+    for name in ("hand.L", "shin.R", "spine.003"):
+        ob.data.bones[name].use_inherit_rotation = False
+    ob.data.bones["spine"].use_local_location = False
+    metarig_blocking(bpy, ob)
+    return ob
+
+
 #: the hinge limits of :func:`metarig_hinged`: bone -> (free local axis, lower, upper), degrees
 HINGES = {"forearm.L": ("x", -10.0, 150.0), "forearm.R": ("x", -10.0, 150.0),
           "shin.L": ("x", -160.0, 160.0), "shin.R": ("x", -160.0, 160.0)}

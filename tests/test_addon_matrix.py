@@ -11,7 +11,8 @@ a hand-made IK rig made from it (IK constraints on the limbs, with and
 without poles, their targets under one master bone), one with Limit
 Rotation hinges on its elbows and knees and two whose bones follow a
 control skeleton (Copy Transforms; Copy Location and Rotation on the limbs;
-the deforming bones also flattened under one root), the metarig moving, turning and growing over
+the deforming bones also flattened under one root), one whose bones do not
+all inherit their parent's rotation (and whose root's location is not local), the metarig moving, turning and growing over
 time (its object transform keyed, or carried by an animated parent), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
 object scaled 0.01; FBX-like Y-up bones in an object turned +90° about X)
 and with Unreal names (a ``root`` bone; an A-pose rest), a Mixamo rig in
@@ -107,6 +108,10 @@ def _metarig_copy_controls(flat):
     return build
 
 
+def _metarig_bone_settings(bpy, request, shared_data):
+    return rigs.metarig_bone_settings(bpy, request.getfixturevalue("metarig"))
+
+
 def _metarig_hinged(bpy, request, shared_data):
     return rigs.metarig_hinged(bpy, request.getfixturevalue("metarig"))
 
@@ -141,6 +146,7 @@ CELLS = (
     Cell("metarig_turnedZ90_moved", _metarig_turned, **META),
     Cell("metarig_ik_constraints", _metarig_ik, **META),
     Cell("metarig_limit_rotation_hinges", _metarig_hinged, **META),
+    Cell("metarig_no_inherit_rotation", _metarig_bone_settings, **META),
     Cell("metarig_copy_controls", _metarig_copy_controls(False), **META),
     Cell("metarig_copy_controls_flat", _metarig_copy_controls(True), **META),
     Cell("metarig_object_animated", _metarig_travelling(False), **META),
