@@ -681,13 +681,17 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
                 kp.foreach_set("interpolation", [ipo] * len(frames))
                 fc.update()
                 written.add((path, i))
-    kept = {fc.data_path for fc in keep}
+    kept, carriers = {fc.data_path for fc in keep}, set()  # carriers: bones above a keyed bone
+    for bone in channels:
+        b = armature_object.data.bones[bone].parent
+        while b is not None and b.name not in carriers:
+            carriers.add(b.name)
+            b = b.parent
     for bone, ch in channels.items():
         pb, esc = armature_object.pose.bones[bone], bpy.utils.escape_identifier(bone)
-        carries = any(d.name in channels for d in pb.bone.children_recursive)  # its scale moves keyed bones
-        for attr, rest, free in (("location", 0.0, ch["location"] is None), ("scale", 1.0, carries)):
+        for attr, rest, free in (("location", 0.0, ch["location"] is None), ("scale", 1.0, bone in carriers)):
             path = f'pose.bones["{esc}"].{attr}'
-            if not free or (path not in kept and np.allclose(getattr(pb, attr), rest, atol=1e-9)):
+            if not free or (path not in kept and all(abs(v - rest) <= 1e-9 for v in getattr(pb, attr))):
                 continue
             for i in range(3):
                 fc = new_fcurve(path, i, bone)
