@@ -495,12 +495,20 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
 
 
 def constraint_cause(armature_object, bone: str) -> str:
-    """What may move ``bone`` away from the model's pose: the constraints on it and its ancestors."""
+    """What may move ``bone`` away from the model's pose: the constraints on it and its ancestors, and
+    the drivers of their channels."""
+    import bpy
+
+    adt = armature_object.animation_data
+    drivers = [d for d in adt.drivers if not d.mute] if adt else []
     found, b = [], armature_object.pose.bones[bone]
     while b is not None:
         found += [f"{c.type.replace('_', ' ').title()} on {b.name}" for c in b.constraints if c.influence > 0]
+        prefix = f'pose.bones["{bpy.utils.escape_identifier(b.name)}"].'
+        found += [f"a driver on {b.name} {d.data_path[len(prefix):]}[{d.array_index}]" for d in drivers
+                  if d.data_path.startswith(prefix)]
         b = b.parent
-    return ", ".join(found) if found else "no constraints (drivers or the bone's own animation)"
+    return ", ".join(found) if found else "no constraints or drivers: the bone's own animation"
 
 
 def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarray, remembered: dict | None = None,

@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from datapose.blender_addon import convert
+from datapose.blender_addon import controls, convert
 
 from . import rigs
 from .conftest import messages, run
@@ -471,3 +471,15 @@ def test_an_armature_tilting_over_time_is_refused_with_the_frame(bpy, addon, met
     assert any("at frame 15" in m and "tilts over time" in m and "10.00 degrees" in m
                for m in messages(reports, "ERROR")), reports
     assert set(bpy.data.actions) == actions
+
+
+def test_the_warning_names_what_moves_a_bone(bpy, metarig):
+    """``controls.constraint_cause`` (the bake's warning when the rig keeps a hand off the solved pose)
+    names the constraints and the drivers on the bone and its ancestors."""
+    assert controls.constraint_cause(metarig, "hand.L") == "no constraints or drivers: the bone's own animation"
+    metarig.pose.bones["forearm.L"].driver_add("rotation_quaternion", 1).driver.expression = "0.6"
+    c = metarig.pose.bones["upper_arm.L"].constraints.new('COPY_ROTATION')
+    c.target, c.subtarget = metarig, "spine"
+    cause = controls.constraint_cause(metarig, "hand.L")
+    assert "a driver on forearm.L rotation_quaternion[1]" in cause and "Copy Rotation on upper_arm.L" in cause
+    assert "forearm.R" not in controls.constraint_cause(metarig, "hand.R")
