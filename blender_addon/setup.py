@@ -250,8 +250,11 @@ def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MA
     if len(frames) < 2:
         where = {"KEYS": "the armature's action", "MARKERS": "the scene's markers"}.get(
             source, "the armature's action or the scene's markers")
+        adt = obj.animation_data
+        nla = ("; its animation is in NLA strips, and only the active action is read: make a strip's "
+               "action the active one") if adt and adt.action is None and adt.nla_tracks else ""
         raise DataPoseError(f"at least 2 keyframes are needed, found {len(frames)} in {where}: "
-                            "key the armature at two or more frames or add timeline markers")
+                            f"key the armature at two or more frames or add timeline markers{nla}")
     props = obj.datapose
     model = body_model(obj, mapping)
     key_frames = _keyed_frames(context, obj, mapping) if source in ("AUTO", "KEYS") else []

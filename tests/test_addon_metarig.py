@@ -425,6 +425,16 @@ def test_fewer_than_two_keyframes(bpy, addon, metarig):
     assert_refused(bpy, addon, bpy.ops.datapose.generate, "at least 2 keyframes are needed")
 
 
+def test_animation_only_in_nla_strips_is_named(bpy, addon, metarig):
+    """The blocking pushed down into an NLA strip (no active action): Setup Targets says so."""
+    action = key_user_action(bpy, metarig)
+    adt = metarig.animation_data
+    adt.nla_tracks.new().strips.new(action.name, 1, action)
+    adt.action = None
+    assert bpy.ops.datapose.auto_map() == {'FINISHED'}
+    assert_refused(bpy, addon, bpy.ops.datapose.setup_targets, "its animation is in NLA strips")
+
+
 def test_missing_empty(bpy, addon, rig):
     ob, _ = rig
     bpy.data.objects.remove(ob.datapose.right_foot)
