@@ -243,12 +243,14 @@ def reaching_ik(constraint, armature_object) -> bool:
 
 def followed_bone(armature_object, pb) -> str | None:
     """The bone whose whole pose ``pb`` takes: the target of its first active constraint from a bone of
-    this armature that replaces its pose at full influence (a Copy Transforms, or a Copy Location and a
-    Copy Rotation of every axis from the same bone), if any."""
+    this armature that replaces its pose at full influence, in world or armature space, from the
+    target's head (a Copy Transforms, or a Copy Location and a Copy Rotation of every axis from the same
+    bone), if any."""
     location, rotation = set(), set()
     for c in pb.constraints:
         if (not c.enabled or c.influence < 1.0 - 1e-6 or getattr(c, "target", None) != armature_object
-                or c.subtarget not in armature_object.pose.bones):
+                or c.subtarget not in armature_object.pose.bones or getattr(c, "head_tail", 0.0) != 0.0
+                or {c.owner_space, c.target_space} - {'WORLD', 'POSE'}):
             continue
         if c.type == 'COPY_TRANSFORMS' and c.mix_mode == 'REPLACE':
             return c.subtarget
@@ -299,7 +301,7 @@ def _following_controls(armature_object, kept: set[str]) -> dict:
         return {}  # a generated rig's ORG chain is its body (``body_bones``)
     pose, bones = armature_object.pose, armature_object.data.bones
     chains, follower = {}, {}
-    for name in kept:
+    for name in (b.name for b in bones if b.name in kept):  # in the armature's order: the first follower wins
         chain, pb = [], pose.bones[name]
         while (f := followed_bone(armature_object, pb)) is not None and f != name and f not in chain:
             chain.append(f)
@@ -419,6 +421,10 @@ def skeleton_from_armature(armature_object, *, use_deform_only: bool = False,
             end_site.append(True)
         stack.extend((c, j) for c in reversed(kids))
 
+    lost = sorted(kept - set(names))
+    if lost:  # parents taken from IK chains or followed controls closed a loop
+        raise ValueError(f"armature {armature_object.name!r}: bones {', '.join(lost)} form a loop of parents "
+                         "(through the IK chains or the controls they follow)")
     n = len(names)
     positions_a = np.array(positions).reshape(n, 3)
     rotations_a = np.array(rotations).reshape(n, 3, 3)

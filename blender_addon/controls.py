@@ -169,11 +169,18 @@ def _ik_chains(depsgraph, armature_object, model: BodyModel, model_bones) -> tup
     sk = model.skeleton
     bones, rest = armature_object.pose.bones, armature_object.data.bones
     model_bones = set(model_bones)
-    copied_by = {name: name for name in model_bones}  # a bone -> the model bone that is it or copies it
-    for name in model_bones:
+    # a bone -> the model bone that is it, copies it (a Copy Transforms at any influence: Rigify's ORG
+    # bones copy their IK chain as much as the switch says) or follows it (``followed_bone``, through others)
+    copied_by = {name: name for name in model_bones}
+    for name in sorted(model_bones):
         for c in bones[name].constraints:
             if c.type == 'COPY_TRANSFORMS' and c.subtarget:
                 copied_by.setdefault(c.subtarget, name)
+        pb, seen = bones[name], {name}
+        while (f := followed_bone(armature_object, pb)) is not None and f not in seen:
+            copied_by.setdefault(f, name)
+            seen.add(f)
+            pb = bones[f]
     found = []
     for pb in ev.pose.bones:
         for c in pb.constraints:
@@ -269,7 +276,7 @@ def find_controls(armature_object, model: BodyModel, depsgraph=None) -> Controls
         switches = tuple(pb.name for pb in bones if SWITCH in pb)
     else:
         root, switches = None, ()
-        taken = {m for m, _ in pairs}
+        taken = {b for pair in pairs for b in pair}  # a model bone another follows is posed as its control
         own = tuple(n for n in driven_bones(model) if n not in taken)
         rest = armature_object.data.bones
         carried = tuple(b for b in own if (rest[b].parent.name if rest[b].parent else None)
@@ -514,9 +521,10 @@ def constraint_cause(armature_object, bone: str) -> str:
 def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarray, remembered: dict | None = None,
                      *, trusted: bool = False):
     """For a generated rig: ``(channels, properties)`` to key (``convert.bake_action``) so the controls
-    pose the model bones as ``q`` (N, D) does, the switches on FK. For a plain rig with IK chains: its
-    model bones' channels (``convert.pose_channels``) and its IK targets' and poles' placed at them.
-    None for a plain rig without (``convert.bake_action`` keys its bones).
+    pose the model bones as ``q`` (N, D) does, the switches on FK. For a plain rig with IK chains or
+    bones that follow controls (:func:`find_controls`): its own model bones' channels
+    (``convert.pose_channels``), the controls' of the others, and its IK targets' and poles' placed
+    at them. None for a plain rig with neither (``convert.bake_action`` keys its bones).
 
     The armature's action is set aside while the controls are posed, and every pose bone's
     basis is put back afterwards (the baked action then drives the controls). ``remembered`` (pose

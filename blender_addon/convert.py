@@ -642,7 +642,7 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
     bones, are keyed at rest wherever ``keep`` animates them or the bone
     holds them off rest now: the body model has fixed bone lengths and
     offsets, so the pose is the model's whatever the user's blocking did to
-    them (a spine scaled 1.15 at one keyframe moved the hands 103 mm off).
+    them (a spine scaled 1.15 at one keyframe moved the hands 106 mm off).
     Every other channel in ``keep`` (fingers, face, custom properties, a
     hand's scale, a rotation channel of another rotation mode) is copied.
     Returns the action.

@@ -30,7 +30,7 @@ from ..core.retarget import retarget
 from ..core.search import Settings
 from ..core.targets import EFFECTORS
 from . import convert
-from .armature import core_frame, require_exact_transform, skeleton_from_armature
+from .armature import body_bones, core_frame, followed_bone, require_exact_transform, skeleton_from_armature
 
 
 def no_report(level: str, message: str) -> None:
@@ -160,8 +160,9 @@ def _reference_motion(obj, ref, model, scene, character: tuple):
 def _character_key(obj) -> tuple:
     """Changes when the armature's core frame (``armature.core_frame``: its scale and which of its
     directions is up, not where it is or faces), its bones' names or their rest pose (heads, tails,
-    rolls) change, or what declares its hinges (``convert.rig_hinges``: Limit Rotation constraints, IK
-    axis locks and limits)."""
+    rolls) or parents change, or what declares its hinges (``convert.rig_hinges``: Limit Rotation
+    constraints, IK axis locks and limits) or shapes its skeleton (an IK's target and chain,
+    ``armature._carried_by_ik``; on a plain rig, the bone each follows, ``armature.followed_bone``)."""
     bones = obj.data.bones
     rest = np.empty(len(bones) * 16, dtype=np.float32)
     bones.foreach_get("matrix_local", rest)
@@ -170,11 +171,15 @@ def _character_key(obj) -> tuple:
     hinges = tuple((pb.name, tuple(getattr(pb, f"{w}_{a}") for w in ("lock_ik", "use_ik_limit", "ik_min", "ik_max")
                                    for a in "xyz"),
                     tuple((c.type, c.mute, round(c.influence, 6), getattr(c, "owner_space", ""),
-                           *(getattr(c, f"{w}_{a}", None) for w in ("use_limit", "min", "max") for a in "xyz"))
+                           *(getattr(c, f"{w}_{a}", None) for w in ("use_limit", "min", "max") for a in "xyz"),
+                           getattr(c, "subtarget", ""), getattr(c, "chain_count", 0), getattr(c, "use_tail", None))
                           for c in pb.constraints if c.type in ('IK', 'LIMIT_ROTATION')))
                    for pb in obj.pose.bones if any(c.type in ('IK', 'LIMIT_ROTATION') for c in pb.constraints))
+    parents = tuple(b.parent.name if b.parent else "" for b in bones)
+    followed = () if body_bones(obj) is not None else tuple((pb.name, followed_bone(obj, pb))
+                                                            for pb in obj.pose.bones if pb.constraints)
     return (obj.name, tuple(b.name for b in bones), hash(rest.tobytes() + tails.tobytes()),
-            tuple(np.round(core_frame(obj), 6).ravel()), hash(hinges))
+            tuple(np.round(core_frame(obj), 6).ravel()), hash((hinges, parents, followed)))
 
 
 def options_from_props(props, scene) -> Options:

@@ -252,7 +252,7 @@ def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MA
             source, "the armature's action or the scene's markers")
         adt = obj.animation_data
         nla = ("; its animation is in NLA strips, and only the active action is read: make a strip's "
-               "action the active one") if adt and adt.action is None and adt.nla_tracks else ""
+               "action the active one") if source != "MARKERS" and adt and adt.action is None and adt.nla_tracks else ""
         raise DataPoseError(f"at least 2 keyframes are needed, found {len(frames)} in {where}: "
                             f"key the armature at two or more frames or add timeline markers{nla}")
     props = obj.datapose

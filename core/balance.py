@@ -122,7 +122,7 @@ def _toe_tip(model, side: str, world_rot, world_pos) -> np.ndarray:
     return end
 
 
-def _stance(model) -> tuple[np.ndarray, np.ndarray]:
+def standing_pose(model) -> tuple[np.ndarray, np.ndarray]:
     """World rotations (1, J, 3, 3) and positions (1, J, 3) of the stance the feet's geometry is read
     in, cached on the model: the rest pose when it stands (each ankle below its knee, each knee below
     its hip: a T- or A-pose, its feet flat), else the anatomical neutral (all DOF 0: legs straight
@@ -140,19 +140,19 @@ def _stance(model) -> tuple[np.ndarray, np.ndarray]:
 def toe_reach(model, side: str) -> float:
     """How high (file units) a foot's ankle may be above the ground with its toes still on it: the
     ankle-to-toe-tip distance of the ``side`` ("left"/"right") foot, a foot pointed straight down."""
-    rot, pos = _stance(model)
+    rot, pos = standing_pose(model)
     return float(np.linalg.norm(_toe_tip(model, side, rot, pos)[0] - pos[0, model.joint[f"{side}_foot"]]))
 
 
 def _foot_offsets(model, side: str, config: BalanceConfig) -> dict[str, np.ndarray]:
     """Heel and ball-width offsets in the foot joint's frame, found in the standing pose
-    (:func:`_stance`), the foot taken flat there: the sole is the horizontal plane through the lowest
+    (:func:`standing_pose`), the foot taken flat there: the sole is the horizontal plane through the lowest
     of the ankle, toe joint and toe tip.
     """
     cache = model.__dict__.setdefault("_balance_foot_offsets", {})  # per side and config, on the model
     if (side, config) in cache:
         return cache[side, config]
-    rot, pos = _stance(model)
+    rot, pos = standing_pose(model)
     fj = model.joint[f"{side}_foot"]
     ankle = pos[0, fj]
     tip = _toe_tip(model, side, rot, pos)[0]
@@ -180,7 +180,7 @@ def foot_contact_points(model, world_pos: np.ndarray, world_rot: np.ndarray,
     Points (``FOOT_POINT_NAMES``): the ankle (foot joint), the toe joint (the
     ankle-tip midpoint when the rig has no toe), the toe tip (toe link end),
     the heel and two ball points. The heel and ball points are estimates,
-    fixed in the foot joint's frame and found standing (``_stance``: the rest
+    fixed in the foot joint's frame and found standing (``standing_pose``: the rest
     pose, or the anatomical neutral when the rest pose does not stand; foot
     taken flat on its sole, the horizontal plane through its lowest joint): the
     heel lies on the sole ``config.heel_back`` x the ankle-to-tip horizontal

@@ -401,7 +401,7 @@ class SimplifiedBody:
 
         A planted foot (``planted_feet``) without a target direction is
         put flat: it keeps its seed angles' heading on the solved shin and
-        takes the rest pose's pitch (``flatten``).
+        takes its standing pitch (``flatten``).
         """
         return self.candidates_of([(upper_q, keyframe)], swivels)[0]
 
@@ -445,9 +445,10 @@ class SimplifiedBody:
                 for i, (u, key) in enumerate(batches)]
 
     def flatten(self, foot: str, directions: np.ndarray) -> np.ndarray:
-        """(N, 3) foot link directions with the given headings and the rest pose's pitch."""
+        """(N, 3) foot link directions with the given headings and the pitch the foot has standing
+        (``balance.standing_pose``: the rest pose's, or level where the rest pose does not stand)."""
         m = self.model
-        rest = normalize(m.link_directions(m.rest_world_rot[None], m.rest_world_pos[None])[foot][0])
+        rest = normalize(m.link_directions(*balance.standing_pose(m))[foot][0])
         heading = normalize(directions * np.array([1.0, 0.0, 1.0]))
         return normalize(heading * np.hypot(rest[0], rest[2]) + np.array([0.0, rest[1], 0.0]))
 
@@ -625,7 +626,7 @@ def supporting_feet(model: BodyModel, keyframe: Keyframe) -> list[str]:
     toes (at toe-off, a heel raised). Without them a walking body was made to balance on one foot
     whenever the other's heel rose: on the bundled CC clips' own frames (every 1/80th of each clip),
     the real performer's centre of mass lay over 2 cm outside that support in 30–67 % of the frames of
-    the walks (002_01, 003_01, 007_01) and the dance (005_04); with the feet on their toes, in 6–33 %
+    the walks (002_01, 003_01, 007_01) and the dance (005_04); with the feet on their toes, in 6–34 %
     (the box lifts: 0 % either way)."""
     tolerance = balance.default_tolerance(model)
     return [e for e, h in _foot_heights(keyframe).items()

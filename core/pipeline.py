@@ -257,7 +257,7 @@ class Generator:
                 "effector_error_mm": {n: e * unit * 1000 for n, e in refined[t].errors.items()},
                 "out_of_reach_mm": {n: e * unit * 1000 for n, e in refined[t].out_of_reach.items()},
                 "direction_error_deg": {n: float(np.degrees(a)) for n, a in refined[t].direction_errors.items()},
-                "com": com[t].tolist(), "support_feet": supporting_feet(m, key),
+                "com": com[t].tolist(), "support_feet": supporting_feet(m, key), "planted_feet": planted_feet(m, key),
                 "support_margin": margin if np.isfinite(margin) else None, "com_inside_support": margin > 0,
                 "search_balance_cost": float(solution.balance[t]),
             })

@@ -37,7 +37,7 @@ import numpy as np
 
 from . import balance
 from .config import Settings
-from .hierarchy import LIMBS, Candidates, SimplifiedBody, supporting_feet
+from .hierarchy import LIMBS, Candidates, SimplifiedBody, planted_feet, supporting_feet
 from .model import BodyModel
 from .reward import joint_rewards, pair_rewards, part_dofs, posture_reward
 from .targets import Keyframe
@@ -430,7 +430,8 @@ def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, loa
     The support polygon is the convex hull, in the ground plane, of the
     contact points of the supporting feet (``supporting_feet``: targets on
     the ground, or within toe reach of it) of the first pose (the feet sit on their targets in every
-    candidate). No supporting foot: +inf (nothing to balance on, no term).
+    candidate): all of a planted foot's, the ball and toe points (``TOE_POINTS``) of a foot on its
+    toes. No supporting foot: +inf (nothing to balance on, no term).
     ``load``: a carried load at the hands (see ``balance.centre_of_mass``);
     ``fk``: the poses' world rotations and positions, and ``com`` their centres of mass
     (``balance.centre_of_mass`` with ``load``), if already computed.
@@ -440,24 +441,28 @@ def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, loa
         return np.full(len(poses), np.inf)
     rot, pos = model.forward(poses, full=False) if fk is None else fk
     points = balance.foot_contact_points(model, pos[:1], rot[:1])[0]
-    chosen = np.stack([points[0 if f == "left_foot" else 1] for f in feet])
+    planted = planted_feet(model, keyframe)
+    chosen = np.concatenate([points[0 if f == "left_foot" else 1][slice(None) if f in planted else TOE_POINTS]
+                             for f in feet])
     polygon = _support_polygon(chosen, balance.default_buffer(model))
     com = balance.centre_of_mass(model, pos, rot, load=load) if com is None else com
     return np.atleast_1d(balance.support_margin(com, polygon))
 
 
+#: the contact points (``balance.FOOT_POINT_NAMES``) a foot on its toes stands on: toe joint, toe tip, ball
+TOE_POINTS = [balance.FOOT_POINT_NAMES.index(n) for n in ("toe", "toe_tip", "ball_medial", "ball_lateral")]
 _POLYGONS: dict[bytes, np.ndarray] = {}
 
 
 def _support_polygon(points: np.ndarray, buffer: float) -> np.ndarray:
-    """``balance.support_polygon`` of the supporting feet's contact points (F, P, 3), remembered by
+    """``balance.support_polygon`` of the supporting feet's contact points (K, 3), remembered by
     its inputs: the polish evaluates its residuals and then their Jacobian at the same pose, so every
     hull (qhull, about 1 ms for these few points) would be computed twice."""
     key = points.tobytes() + np.float64(buffer).tobytes()
     if key not in _POLYGONS:
         if len(_POLYGONS) > 256:
             _POLYGONS.clear()
-        polygon = balance.support_polygon(points, None, np.inf, buffer=buffer)
+        polygon = balance.support_polygon([points], None, np.inf, buffer=buffer)
         polygon.flags.writeable = False
         _POLYGONS[key] = polygon
     return _POLYGONS[key]

@@ -156,13 +156,15 @@ def metarig_ik(bpy, ob):
 CONTROL_PREFIX = "c_"
 
 
-def metarig_copy_controls(bpy, ob, *, flat: bool = False):
+def metarig_copy_controls(bpy, ob, *, flat: bool = False, ik: bool = False):
     """The metarig made a game rig whose deforming skeleton follows a control skeleton, as Auto-Rig Pro
     and export rigs are built: every bone gets a non-deforming twin ``c_<name>`` (the same rest, the
     twins parented as their bones are), and each bone follows its twin (world space), so its own pose
     does nothing: by a Copy Transforms, or on the arms and legs by a Copy Location and a Copy Rotation.
     ``flat``: the deforming bones are flattened under a new ``root`` bone (the controls keep the
-    hierarchy, under ``c_root``). The user's blocking keys the twins."""
+    hierarchy, under ``c_root``). ``ik``: the control limbs are IK chains, as Auto-Rig Pro's are (an IK
+    on each ``c_forearm``/``c_shin`` reaching for an unparented ``c_hand_ik``/``c_foot_ik``, the legs
+    with a pole ``c_knee_pole``). The user's blocking keys the twins."""
     def add_twins(eb):
         if flat:
             root = eb.new("root")
@@ -183,6 +185,17 @@ def metarig_copy_controls(bpy, ob, *, flat: bool = False):
         for b in bones if flat else ():
             if b != root:
                 b.use_connect, b.parent = False, root
+        for side in ("L", "R") if ik else ():
+            for end in ("hand", "foot"):
+                t = eb.new(f"{CONTROL_PREFIX}{end}_ik.{side}")
+                src = twins[f"{end}.{side}"]
+                t.head, t.tail, t.roll, t.use_deform = src.head.copy(), src.tail.copy(), src.roll, False
+            pole = eb.new(f"{CONTROL_PREFIX}knee_pole.{side}")
+            pole.head = twins[f"shin.{side}"].head.copy()
+            pole.head.y -= 0.5
+            pole.tail = pole.head.copy()
+            pole.tail.z += 0.1
+            pole.use_deform = False
 
     _edit(bpy, ob, add_twins)
     limbs = ("shoulder", "upper_arm", "forearm", "hand", "thigh", "shin", "foot", "toe")
@@ -192,6 +205,16 @@ def metarig_copy_controls(bpy, ob, *, flat: bool = False):
             for kind in kinds:
                 c = pb.constraints.new(kind)
                 c.target, c.subtarget = ob, CONTROL_PREFIX + pb.name
+    for side in ("L", "R") if ik else ():
+        bones = ob.pose.bones
+        for limb, end in (("forearm", "hand"), ("shin", "foot")):
+            c = bones[f"{CONTROL_PREFIX}{limb}.{side}"].constraints.new('IK')
+            c.target, c.subtarget, c.chain_count = ob, f"{CONTROL_PREFIX}{end}_ik.{side}", 2
+            if limb == "shin":
+                c.pole_target, c.pole_subtarget = ob, f"{CONTROL_PREFIX}knee_pole.{side}"
+                c.pole_angle = math.radians(-90.0)
+            turn = bones[f"{CONTROL_PREFIX}{end}.{side}"].constraints.new('COPY_ROTATION')
+            turn.target, turn.subtarget = ob, f"{CONTROL_PREFIX}{end}_ik.{side}"
     bpy.context.view_layer.objects.active = ob
     key_user_action(bpy, ob, bone=lambda name: CONTROL_PREFIX + name)
     return ob

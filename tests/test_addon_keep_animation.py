@@ -262,7 +262,7 @@ def test_bake_action_copies_modifiers_and_samples(bpy, metarig):
 def test_a_scale_or_offset_that_moves_the_body_is_keyed_at_rest(bpy, addon, metarig, shared_data):
     """The user's blocking scales the spine (1.15 at frame 15) and moves a shoulder off its rest
     (location keyed at 30): the body model has fixed bone lengths and offsets, so the baked action keys
-    those channels at rest and the hands meet their targets (before: 103 mm off at frame 15); the
+    those channels at rest and the hands meet their targets (before: 106 mm off at frame 15); the
     user's action keeps its keys, and Restore brings them back."""
     user = key_user_action(bpy, metarig)
     spine, shoulder = metarig.pose.bones["spine.001"], metarig.pose.bones["shoulder.L"]

@@ -9,9 +9,9 @@ add-on keys a target dragged at a keyframe when it regenerates:
 ×100 in a centimetre scene) and its basic human metarig (no fingers or face),
 a hand-made IK rig made from it (IK constraints on the limbs, with and
 without poles, their targets under one master bone), one with Limit
-Rotation hinges on its elbows and knees and two whose bones follow a
+Rotation hinges on its elbows and knees, three whose bones follow a
 control skeleton (Copy Transforms; Copy Location and Rotation on the limbs;
-the deforming bones also flattened under one root), one whose bones do not
+the deforming bones also flattened under one root; the control limbs IK chains), one whose bones do not
 all inherit their parent's rotation (and whose root's location is not local), the metarig moving, turning and growing over
 time (its object transform keyed, or carried by an animated parent), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
 object scaled 0.01; FBX-like Y-up bones in an object turned +90° about X)
@@ -102,9 +102,9 @@ def _metarig_ik(bpy, request, shared_data):
     return rigs.metarig_ik(bpy, request.getfixturevalue("metarig"))
 
 
-def _metarig_copy_controls(flat):
+def _metarig_copy_controls(flat, ik=False):
     def build(bpy, request, shared_data):
-        return rigs.metarig_copy_controls(bpy, request.getfixturevalue("metarig"), flat=flat)
+        return rigs.metarig_copy_controls(bpy, request.getfixturevalue("metarig"), flat=flat, ik=ik)
     return build
 
 
@@ -149,6 +149,7 @@ CELLS = (
     Cell("metarig_no_inherit_rotation", _metarig_bone_settings, **META),
     Cell("metarig_copy_controls", _metarig_copy_controls(False), **META),
     Cell("metarig_copy_controls_flat", _metarig_copy_controls(True), **META),
+    Cell("metarig_copy_controls_ik", _metarig_copy_controls(False, ik=True), **META),
     Cell("metarig_object_animated", _metarig_travelling(False), **META),
     Cell("metarig_parent_animated", _metarig_travelling(True), **META),
     Cell("cm_scene_metarig", _metarig_cm_scene, **META),
@@ -483,3 +484,27 @@ def test_the_warning_names_what_moves_a_bone(bpy, metarig):
     cause = controls.constraint_cause(metarig, "hand.L")
     assert "a driver on forearm.L rotation_quaternion[1]" in cause and "Copy Rotation on upper_arm.L" in cause
     assert "forearm.R" not in controls.constraint_cause(metarig, "hand.R")
+
+
+def test_the_body_model_is_rebuilt_when_what_shapes_its_skeleton_changes(bpy, metarig):
+    """The cached body model's key (``problem._character_key``) changes with a bone's parent, a Copy
+    Transforms making a bone follow another (``armature.followed_bone``) and an IK's target: each can
+    change the skeleton the model is built on."""
+    from datapose.blender_addon import problem
+
+    keys = [problem._character_key(metarig)]
+    c = metarig.pose.bones["hand.L"].constraints.new('COPY_TRANSFORMS')
+    c.target, c.subtarget = metarig, "spine"
+    keys.append(problem._character_key(metarig))
+    ik = metarig.pose.bones["forearm.L"].constraints.new('IK')
+    ik.target, ik.subtarget = metarig, "spine"
+    keys.append(problem._character_key(metarig))
+    ik.subtarget = "spine.001"
+    keys.append(problem._character_key(metarig))
+    bpy.ops.object.mode_set(mode='EDIT')
+    metarig.data.edit_bones["hand.R"].use_connect = False
+    metarig.data.edit_bones["hand.R"].parent = metarig.data.edit_bones["spine.003"]
+    bpy.ops.object.mode_set(mode='OBJECT')
+    keys.append(problem._character_key(metarig))
+    assert len(set(keys)) == len(keys)
+    assert problem._character_key(metarig) == keys[-1]  # and is stable

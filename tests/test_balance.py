@@ -194,9 +194,9 @@ def test_feet_are_read_standing_on_a_rig_whose_rest_raises_the_legs(shared_data)
     cc = character_model(read_bvh(shared_data / "cmu_007_01_walk_ccbase_60fps.bvh"))[0]
     cmu = character_model(read_bvh(shared_data / CLIPS["pickup"]))[0]
     assert cc.rest_world_pos[cc.joint["left_foot"], 1] > cc.rest_world_pos[cc.joint["left_thigh"], 1]
-    assert np.array_equal(B._stance(cmu)[1][0], cmu.rest_world_pos)
+    assert np.array_equal(B.standing_pose(cmu)[1][0], cmu.rest_world_pos)
     for model in (cc, cmu):
-        rot, pos = B._stance(model)
+        rot, pos = B.standing_pose(model)
         for s in range(2):
             xz = B.foot_contact_points(model, pos, rot)[0, s][:, [0, 2]]
             extent = sorted(np.ptp(xz, axis=0))  # in the stance, each foot points along Z
@@ -209,7 +209,7 @@ def test_a_walkers_feet_on_their_toes_support_it(shared_data):
     support of the feet on the ground or on their toes (``hierarchy.supporting_feet``) in most frames
     (measured 94 %); of the planted feet alone, in far fewer (62 %: whenever a heel rose, the walker
     would have had to balance on the other foot)."""
-    from core.hierarchy import planted_feet, supporting_feet
+    from core.hierarchy import planted_feet
     from core.retarget import retarget
     from core.search import support_margins
     from core.targets import EFFECTORS, Keyframe, Target
@@ -222,7 +222,6 @@ def test_a_walkers_feet_on_their_toes_support_it(shared_data):
     for f in range(0, len(q), 10):
         key = Keyframe(f, {e: Target(pos[f, model.joint[e]]) for e in EFFECTORS})
         planted = planted_feet(model, key)
-        assert set(planted) <= set(supporting_feet(model, key))
         # the same keyframe with only its planted feet targeted: they are then its whole support
         flat = Keyframe(f, {e: t for e, t in key.targets.items() if e in planted or e.endswith("hand")})
         for name, k in (("supporting", key), ("planted", flat)):

@@ -275,14 +275,43 @@ def test_flatten_keeps_the_heading_and_takes_the_rest_pitch(dev):
         np.testing.assert_allclose(np.cos(heading), 1.0, atol=1e-9)
 
 
-def test_planted_feet_are_flat_in_the_candidates(dev):
-    """Every leg candidate puts a planted foot at the rest pose's pitch (unless an ankle limit stops it)."""
-    char, body = dev["char"], dev["body"]
+@pytest.fixture(scope="module")
+def cc_walk(shared_data):
+    """A CC base walker (its rest pose raises the legs) at frames of its own clip, both feet planted."""
+    from core.bvh import read_bvh
+    from core.cli import character_model
+    from core.retarget import retarget
+
+    clip = read_bvh(shared_data / "cmu_007_01_walk_ccbase_60fps.bvh")
+    char = character_model(clip)[0]
+    q = retarget(clip.to_motion(), char, char).q
+    pos = clip.to_motion().world()[1]
+    body = SimplifiedBody(char, swivels=SWIVELS)
+    out = []
+    for f in range(0, len(q), 7):
+        key = Keyframe(f, {e: Target(pos[f, char.joint[e]]) for e in ("left_hand", "right_hand", "left_foot",
+                                                                       "right_foot")})
+        if len(planted_feet(char, key)) == 2:
+            seed = body.solve_upper(body.place(q[f], key), key)
+            upper = body.upper_candidates([seed], key, 8, rng_seed=f)
+            out.append((key, seed, upper, body.candidates(upper, key)))
+        if len(out) == 3:
+            break
+    return {"char": char, "body": body, "cands": out}
+
+
+@pytest.mark.parametrize("which", ["dev", "cc_walk"])
+def test_planted_feet_are_flat_in_the_candidates(request, which):
+    """Every leg candidate puts a planted foot at its standing pitch (``balance.standing_pose``: the rest
+    pose's on CMU, level on CC base, whose rest raises the legs; before, CC feet were given the rest
+    pose's pitch, 87.5° up, and held at the ankle's limits 52-70° up), unless an ankle limit stops it."""
+    data = request.getfixturevalue(which)
+    char, body = data["char"], data["body"]
     checked = clamped = 0
-    for key, _, _, cands in dev["cands"]:
+    for key, _, _, cands in data["cands"]:
         for foot in planted_feet(char, key):
             part = foot.split("_")[0] + "_leg"
-            rest = normalize(char.link_directions(char.rest_world_rot[None], char.rest_world_pos[None])[foot][0])
+            rest = normalize(char.link_directions(*balance.standing_pose(char))[foot][0])
             values = cands.limb_values[part][..., body._local(part, foot)]
             spec = char.spec[foot]
             at_limit = (np.isclose(values, spec.lower) | np.isclose(values, spec.upper)).any(-1)
@@ -294,7 +323,7 @@ def test_planted_feet_are_flat_in_the_candidates(dev):
                     continue
                 assert abs(np.degrees(np.arcsin(d[1]) - np.arcsin(rest[1]))) < 1e-3, (foot, u, k)
                 checked += 1
-    assert checked >= 10 and clamped <= 0.1 * (checked + clamped)
+    assert checked >= 10 and clamped <= 0.1 * (checked + clamped), (checked, clamped)
 
 
 def test_a_target_no_posture_reaches_with_the_others_is_released(dev):

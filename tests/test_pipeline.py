@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from core import balance
 from core.pipeline import Generator, Options
 from core.rotations import normalize
 from core.search import support_margins
@@ -96,13 +97,14 @@ def test_com_inside_support_and_timings(dev):
     json.dumps(report)  # the report is plain data
 
 
-def test_supporting_feet_are_flat_in_the_result(dev):
+def test_planted_feet_are_flat_in_the_result(dev):
     char, result = dev["char"], dev["result"]
-    rest = char.link_directions(char.rest_world_rot[None], char.rest_world_pos[None])
+    rest = char.link_directions(*balance.standing_pose(char))
     dirs = char.link_directions(*char.forward(result.keyframe_q))
     off = {}
     for t, entry in enumerate(result.report["keyframes"]):
-        for foot in entry["support_feet"]:
+        assert set(entry["planted_feet"]) <= set(entry["support_feet"])
+        for foot in entry["planted_feet"]:
             pitch = np.degrees(np.arcsin(normalize(dirs[foot][t])[1]))
             rest_pitch = np.degrees(np.arcsin(normalize(rest[foot][0])[1]))
             if abs(pitch - rest_pitch) > 3.0:
