@@ -60,7 +60,7 @@ import numpy as np
 
 from ..core.model import BodyModel
 from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame, followed_bone, reaching_ik
-from .convert import driven_bones, pose_channels
+from .convert import carrier_matrix, driven_bones, pose_channels, translation_bone
 
 #: prefixes of a generated rig's machinery bones (never keyed by the animator)
 MACHINERY = ("ORG-", "MCH-", "DEF-")
@@ -487,13 +487,15 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
     world, ``armature.world_to_core``)."""
     bones = {e: deforming_bone(armature_object, mapping[e]) for e in keyframes[0].targets}
     frame = core_frame(armature_object)  # the core world (the object's matrix at each frame places it)
+    carrier = translation_bone(armature_object, mapping["pelvis"])  # and a bone carrying the body, if any
     current = scene.frame_current, scene.frame_subframe
     out = []
     try:
         for key in keyframes:
             scene.frame_set(key.frame)
             heads = measured_heads(view_layer.depsgraph, armature_object, set(bones.values()))
-            to_world = np.array(armature_object.matrix_world, dtype=float) @ np.linalg.inv(frame)
+            to_world = (np.array(armature_object.matrix_world, dtype=float)
+                        @ carrier_matrix(armature_object, carrier) @ np.linalg.inv(frame))
             out.append({e: float(np.linalg.norm(heads[bones[e]] - to_world[:3, :3] @ t.position - to_world[:3, 3]))
                         * metres_per_unit * 1000.0 for e, t in key.targets.items()})
     finally:

@@ -366,21 +366,50 @@ def _placed_by_time(obj) -> bool:
     return False
 
 
-def armature_matrices(armature, frames, *, scene) -> np.ndarray:
-    """(F, 4, 4) the armature object's world matrix at each of ``frames``: the current one when nothing
-    moves it over time (:func:`_placed_by_time`), else read with one ``scene.frame_set`` per frame
-    (the current frame and subframe are restored)."""
+def carrying_bone(armature, bone: str | None) -> str | None:
+    """The bone that carries the body with another object: the highest at or above ``bone`` (the
+    root-motion bone) with an active Child Of whose target is another object (a character riding
+    a vehicle or a horse), if any."""
+    found, b = None, armature.pose.bones[bone] if bone else None
+    while b is not None:
+        if any(c.type == 'CHILD_OF' and not c.mute and c.influence > 0 and c.target is not None
+               and c.target != armature for c in b.constraints):
+            found = b.name
+        b = b.parent
+    return found
+
+
+def carrier_matrix(armature, bone: str | None) -> np.ndarray:
+    """(4, 4) the armature-space transform the carrying bone's constraints put on the body now
+    (:func:`carrying_bone` of ``bone``; identity without one): its evaluated pose matrix times the
+    inverse of the one its own basis gives under its parent. The body model is posed below it, as if
+    unconstrained, so a keyframe's targets are read through it (:func:`armature_matrices`)."""
+    carrier = carrying_bone(armature, bone)
+    if carrier is None:
+        return np.eye(4)
+    pb = armature.pose.bones[carrier]
+    own = armature.convert_space(pose_bone=pb, matrix=pb.matrix_basis, from_space='LOCAL', to_space='POSE')
+    return np.array(pb.matrix, dtype=float) @ np.linalg.inv(np.array(own, dtype=float))
+
+
+def armature_matrices(armature, frames, *, scene, carrier: str | None = None) -> np.ndarray:
+    """(F, 4, 4) the matrix taking the body model's armature space to the world at each of ``frames``:
+    the armature object's world matrix, times the transform a bone carrying the body with another
+    object puts on it (:func:`carrier_matrix` of ``carrier``, the root-motion bone). The current one
+    when nothing moves them over time (:func:`_placed_by_time`, no carrying bone), else read with one
+    ``scene.frame_set`` per frame (the current frame and subframe are restored)."""
     frames = list(frames)
-    current = np.array(armature.matrix_world, dtype=float)
+    carried = carrying_bone(armature, carrier) is not None
+    current = np.array(armature.matrix_world, dtype=float) @ carrier_matrix(armature, carrier)
     out = np.broadcast_to(current, (len(frames), 4, 4)).copy()
-    if not _placed_by_time(armature):
+    if not (carried or _placed_by_time(armature)):
         return out
     now = scene.frame_current, scene.frame_subframe
     try:
         for i, f in enumerate(frames):
-            if f != now[0]:
+            if f != now[0] or now[1]:
                 scene.frame_set(f)
-                out[i] = np.array(armature.matrix_world, dtype=float)
+                out[i] = np.array(armature.matrix_world, dtype=float) @ carrier_matrix(armature, carrier)
     finally:
         scene.frame_set(now[0], subframe=now[1])
     return out
@@ -392,7 +421,7 @@ def empty_world_position(obj, frame: int, *, scene) -> np.ndarray:
 
 
 def keyframes_from_empties(empties: dict, frames, *, scene, armature, reference_frames=None,
-                           key_edits: bool = True) -> list[Keyframe]:
+                           key_edits: bool = True, carrier: str | None = None) -> list[Keyframe]:
     """Core keyframes (targets in the armature's core world) from target empties.
 
     Args:
@@ -405,6 +434,8 @@ def keyframes_from_empties(empties: dict, frames, *, scene, armature, reference_
         key_edits: first key the empties moved (not keyed) at the current
             frame when it is a keyframe (:func:`key_moved_empties`), so that
             evaluating the other frames does not discard the edit.
+        carrier: the root-motion bone (:func:`translation_bone`), for a body carried by another
+            object through a Child Of at or above it (:func:`armature_matrices`).
 
     Raises DataPoseError when the armature tilts over time (``armature.require_one_vertical``).
     """
@@ -413,7 +444,7 @@ def keyframes_from_empties(empties: dict, frames, *, scene, armature, reference_
     if key_edits:
         key_moved_empties(objects, frames, scene=scene)
     world = _world_positions(objects, frames, scene=scene)
-    matrices = armature_matrices(armature, frames, scene=scene)
+    matrices = armature_matrices(armature, frames, scene=scene, carrier=carrier)
     require_one_vertical(armature, frames, matrices)
     to_core = [world_to_core(armature, m) for m in matrices]
     return [Keyframe(int(f), {e: Target(m[:3, :3] @ p + m[:3, 3]) for e, p in zip(effectors, pos, strict=True)}, r)

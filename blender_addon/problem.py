@@ -229,7 +229,8 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
                 raise DataPoseError(f"keyframe {k.frame}: reference frame {k.reference_frame} is outside the "
                                     f"reference action ({start}-{start + len(reference_q) - 1})")
         refs.append(r)
-    keys = convert.keyframes_from_empties(props.empties(), frames, scene=scene, armature=obj, reference_frames=refs)
+    keys = convert.keyframes_from_empties(props.empties(), frames, scene=scene, armature=obj, reference_frames=refs,
+                                          carrier=convert.translation_bone(obj, mapping["pelvis"]))
     options = options_from_props(props, scene)
     # the core's options themselves: every setting that reaches the core changes the fingerprint
     fingerprint = (context.blend_data.filepath, tuple(sorted(mapping.items())), character,

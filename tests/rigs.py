@@ -276,6 +276,24 @@ def metarig_travelling(bpy, ob, *, parent: bool):
     return ob
 
 
+def metarig_carried(bpy, ob):
+    """The metarig carried by another object, then blocked: a Child Of on its root bone ``spine``
+    targets an empty ``vehicle`` that moves and turns over the blocking's frames (:data:`TRAVEL`,
+    without the growth), as a character riding a vehicle or a horse is rigged."""
+    vehicle = bpy.data.objects.new("vehicle", None)
+    bpy.context.scene.collection.objects.link(vehicle)
+    vehicle.rotation_mode = 'XYZ'
+    for frame, (location, heading, _) in TRAVEL.items():
+        vehicle.location, vehicle.rotation_euler = location, (0.0, 0.0, math.radians(heading))
+        vehicle.keyframe_insert("location", frame=frame)
+        vehicle.keyframe_insert("rotation_euler", frame=frame)
+    c = ob.pose.bones["spine"].constraints.new('CHILD_OF')
+    c.target = vehicle
+    metarig_blocking(bpy, ob)
+    bpy.context.scene.frame_set(1)
+    return ob
+
+
 def remove_face(bpy, ob):
     """Remove the metarig's face (``face`` and every bone under it): Rigify's face rig takes ~4.8 s of a
     ~5 s generate and has nothing to do with the hands and feet."""
