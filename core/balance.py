@@ -138,10 +138,13 @@ def standing_pose(model) -> tuple[np.ndarray, np.ndarray]:
 
 
 def toe_reach(model, side: str) -> float:
-    """How high (file units) a foot's ankle may be above the ground with its toes still on it: the
-    ankle-to-toe-tip distance of the ``side`` ("left"/"right") foot, a foot pointed straight down."""
+    """How much higher (file units) than a planted foot's a foot's ankle may be with its toes still on
+    the ground: the ``side`` ("left"/"right") foot's ankle-to-toe-tip distance (a foot pointed straight
+    down) less its ankle's height above the sole standing (:func:`standing_pose`)."""
     rot, pos = standing_pose(model)
-    return float(np.linalg.norm(_toe_tip(model, side, rot, pos)[0] - pos[0, model.joint[f"{side}_foot"]]))
+    ankle, tip = pos[0, model.joint[f"{side}_foot"]], _toe_tip(model, side, rot, pos)[0]
+    toe = pos[0, model.joint[f"{side}_toe"]] if f"{side}_toe" in model.joint else (ankle + tip) / 2
+    return float(np.linalg.norm(tip - ankle) - (ankle[1] - min(ankle[1], toe[1], tip[1])))
 
 
 def _foot_offsets(model, side: str, config: BalanceConfig) -> dict[str, np.ndarray]:
