@@ -90,7 +90,7 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
     if action is not None and (not action.get(convert.GENERATED_KEY) or action == props.original_action):
         action = None  # never rebuild an action DataPose did not make
     channels, properties = (controls.control_channels(context.view_layer, obj, problem.model, q, remembered,
-                                                      trusted=during_drag) or (None, None))
+                                                      trusted=during_drag, frames=bake_frames) or (None, None))
     action = convert.bake_action(obj, problem.model, q, bake_frames, name=name, interpolation=ipo, action=action,
                                  keep=_original_fcurves(props), channels=channels, properties=properties)
     props.result_action = action

@@ -60,7 +60,7 @@ import numpy as np
 
 from ..core.model import BodyModel
 from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame, followed_bone, reaching_ik
-from .convert import carrier_matrix, driven_bones, pose_channels, translation_bone
+from .convert import carrier_matrix, carrying_bone, driven_bones, own_carrier, pose_channels, translation_bone
 
 #: prefixes of a generated rig's machinery bones (never keyed by the animator)
 MACHINERY = ("ORG-", "MCH-", "DEF-")
@@ -298,11 +298,15 @@ def rest_controls(depsgraph, armature_object, controls: Controls) -> list[str]:
                   - posed - set(controls.switches))
 
 
-def wanted_matrices(armature_object, model: BodyModel, q: np.ndarray, bones) -> dict[str, np.ndarray]:
+def wanted_matrices(armature_object, model: BodyModel, q: np.ndarray, bones, carrier: np.ndarray | None = None
+                    ) -> dict[str, np.ndarray]:
     """Armature-space matrices (4, 4) of model ``bones`` in pose ``q`` (D,): rotation orthonormal,
-    translation the bone's head (armature units)."""
+    translation the bone's head (armature units); ``carrier``: the transform a bone carrying the body
+    with another object puts on it (``convert.carrier_matrix``), applied last."""
     rot, pos = model.forward(np.asarray(q, float)[None])
     inv = np.linalg.inv(core_frame(armature_object))  # the core world -> armature space (a similarity)
+    if carrier is not None:
+        inv = carrier @ inv
     turn = _rotation_part(inv[:3, :3])
     out = {}
     for name in bones:
@@ -374,7 +378,7 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
                     new[:3, 3] += wanted[model_bone][:3, 3] - actual[:3, 3]
                 else:
                     new = wanted[model_bone] @ np.linalg.inv(actual) @ current
-                bones[control].matrix = Matrix(new.tolist())
+                bones[control].matrix = Matrix((np.linalg.inv(own_carrier(armature_object, control)) @ new).tolist())
             view_layer.update()
         residual = remaining()
         if residual <= tolerance:
@@ -428,12 +432,14 @@ def place_ik(view_layer, armature_object, chains, fk: dict[str, np.ndarray], *, 
     for _ in range(max_rounds):
         for c in chains:
             actual, current = np.array(bones[c.target].matrix, dtype=float), np.array(bones[c.control].matrix)
-            bones[c.control].matrix = Matrix((wanted[c.target] @ np.linalg.inv(actual) @ current).tolist())
+            new = wanted[c.target] @ np.linalg.inv(actual) @ current
+            bones[c.control].matrix = Matrix((np.linalg.inv(own_carrier(armature_object, c.control)) @ new).tolist())
             if c.swivel is not None:
                 a = np.array(bones[c.root].head, dtype=float)
                 axis = wanted[c.target][:3, 3] - a
                 axis /= max(np.linalg.norm(axis), 1e-12)
-                bones[c.swivel].matrix = Matrix((_turn_about(a, axis, turn[c.swivel]) @ start[c.swivel]).tolist())
+                new = _turn_about(a, axis, turn[c.swivel]) @ start[c.swivel]
+                bones[c.swivel].matrix = Matrix((np.linalg.inv(own_carrier(armature_object, c.swivel)) @ new).tolist())
         view_layer.update()
         largest = 0.0
         for c in chains:
@@ -521,7 +527,7 @@ def constraint_cause(armature_object, bone: str) -> str:
 
 
 def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarray, remembered: dict | None = None,
-                     *, trusted: bool = False):
+                     *, trusted: bool = False, frames=None):
     """For a generated rig: ``(channels, properties)`` to key (``convert.bake_action``) so the controls
     pose the model bones as ``q`` (N, D) does, the switches on FK. For a plain rig with IK chains or
     bones that follow controls (:func:`find_controls`): its own model bones' channels
@@ -537,6 +543,9 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     drag moved it: closer than the previous row's). ``trusted``
     (a live preview's, during a drag, when the rig cannot have changed since): a remembered pose
     takes its bases as found then, unchecked, so only the poses the drag changed are posed.
+    ``frames`` (N,): the frames ``q`` is baked at; when another object carries the body
+    (``convert.carrying_bone``), each pose is posed with the scene at its frame, under the transform
+    the carrier puts on it there.
     """
     import bpy
     from mathutils import Matrix
@@ -574,8 +583,16 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
             bones[c].matrix_basis.identity()
         remembered = {} if remembered is None else remembered
         order = None  # the posing order (``posing_order``), found once a pose needs posing
+        translation = model.skeleton.names[model.translation_joint]
+        carried = frames is not None and carrying_bone(armature_object, translation) is not None
+        scene, now = bpy.context.scene, (bpy.context.scene.frame_current, bpy.context.scene.frame_subframe)
         for i, pose in enumerate(q):
-            known = remembered.get(pose.tobytes())
+            carrier = None
+            if carried:  # the carrier as it is at this pose's frame (its own animation is another object's)
+                scene.frame_set(int(frames[i]))
+                carrier = carrier_matrix(armature_object, translation)
+            memo = pose.tobytes() + (carrier.tobytes() if carrier is not None else b"")
+            known = remembered.get(memo)
             start = known if known is not None else remembered.get(("row", len(q), i))
             if start is not None:
                 for c in keyed:
@@ -584,7 +601,7 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                     for c in keyed:
                         basis[c][i] = known[c]
                     continue
-            fk = wanted_matrices(armature_object, model, pose, fk_bones)
+            fk = wanted_matrices(armature_object, model, pose, fk_bones, carrier)
             for name, ch in own.items():
                 m = np.eye(4)
                 m[:3, :3] = ch["rotation"][i]
@@ -602,13 +619,16 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                 above = (np.array(bones[bone.parent.name].matrix, dtype=float)
                          @ np.linalg.inv(np.array(bone.parent.matrix_local, dtype=float))) if bone.parent else np.eye(4)
                 bones[name].matrix_basis = Matrix((np.linalg.inv(np.array(bone.matrix_local, dtype=float))
-                                                   @ np.linalg.inv(above) @ fk[name]).tolist())
+                                                   @ np.linalg.inv(above) @ np.linalg.inv(own_carrier(armature_object, name))
+                                                   @ fk[name]).tolist())
             for c in keyed:
                 basis[c][i] = np.array(bones[c].matrix_basis, dtype=float)
             if len(remembered) > 5 * len(q):
                 remembered.clear()
-            remembered[pose.tobytes()] = remembered["row", len(q), i] = {c: basis[c][i] for c in keyed}
+            remembered[memo] = remembered["row", len(q), i] = {c: basis[c][i] for c in keyed}
     finally:
+        if carried:
+            scene.frame_set(now[0], subframe=now[1])
         for name, m in saved.items():
             bones[name].matrix_basis = m
         for name, value in switched.items():

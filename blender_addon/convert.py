@@ -366,30 +366,43 @@ def _placed_by_time(obj) -> bool:
     return False
 
 
+def _carried_by_another(armature, pb) -> bool:
+    """Whether pose bone ``pb`` has an active Child Of whose target is another object."""
+    return any(c.type == 'CHILD_OF' and not c.mute and c.influence > 0 and c.target is not None
+               and c.target != armature for c in pb.constraints)
+
+
 def carrying_bone(armature, bone: str | None) -> str | None:
     """The bone that carries the body with another object: the highest at or above ``bone`` (the
     root-motion bone) with an active Child Of whose target is another object (a character riding
     a vehicle or a horse), if any."""
     found, b = None, armature.pose.bones[bone] if bone else None
     while b is not None:
-        if any(c.type == 'CHILD_OF' and not c.mute and c.influence > 0 and c.target is not None
-               and c.target != armature for c in b.constraints):
+        if _carried_by_another(armature, b):
             found = b.name
         b = b.parent
     return found
 
 
-def carrier_matrix(armature, bone: str | None) -> np.ndarray:
-    """(4, 4) the armature-space transform the carrying bone's constraints put on the body now
-    (:func:`carrying_bone` of ``bone``; identity without one): its evaluated pose matrix times the
-    inverse of the one its own basis gives under its parent. The body model is posed below it, as if
-    unconstrained, so a keyframe's targets are read through it (:func:`armature_matrices`)."""
-    carrier = carrying_bone(armature, bone)
-    if carrier is None:
+def own_carrier(armature, bone: str) -> np.ndarray:
+    """(4, 4) the armature-space transform ``bone``'s own constraints put on it now, when it has a Child
+    Of to another object (its evaluated pose matrix times the inverse of the one its basis gives under
+    its parent), else identity. A bone below it is carried by its parent; setting this bone's pose
+    matrix to evaluate at ``M`` takes ``inv(own_carrier) @ M``."""
+    pb = armature.pose.bones[bone]
+    if not _carried_by_another(armature, pb):
         return np.eye(4)
-    pb = armature.pose.bones[carrier]
     own = armature.convert_space(pose_bone=pb, matrix=pb.matrix_basis, from_space='LOCAL', to_space='POSE')
     return np.array(pb.matrix, dtype=float) @ np.linalg.inv(np.array(own, dtype=float))
+
+
+def carrier_matrix(armature, bone: str | None) -> np.ndarray:
+    """(4, 4) the armature-space transform the carrying bone's constraints put on the body now
+    (:func:`own_carrier` of the :func:`carrying_bone` of ``bone``; identity without one). The body
+    model is posed below it, as if unconstrained, so a keyframe's targets are read through it
+    (:func:`armature_matrices`)."""
+    carrier = carrying_bone(armature, bone)
+    return np.eye(4) if carrier is None else own_carrier(armature, carrier)
 
 
 def armature_matrices(armature, frames, *, scene, carrier: str | None = None) -> np.ndarray:

@@ -276,10 +276,14 @@ def metarig_travelling(bpy, ob, *, parent: bool):
     return ob
 
 
-def metarig_carried(bpy, ob):
+def metarig_carried(bpy, ob, *, ik: bool = False):
     """The metarig carried by another object, then blocked: a Child Of on its root bone ``spine``
-    targets an empty ``vehicle`` that moves and turns over the blocking's frames (:data:`TRAVEL`,
-    without the growth), as a character riding a vehicle or a horse is rigged."""
+    (and any other bone without a parent) targets an empty ``vehicle`` that moves and turns over the blocking's frames (:data:`TRAVEL`,
+    without the growth), as a character riding a vehicle or a horse is rigged (every bone without a
+    parent gets one). ``ik``: made the hand-made IK rig of :func:`metarig_ik` first (its unparented
+    ``ik_root`` and ``hand.R`` ride along too)."""
+    if ik:
+        metarig_ik(bpy, ob)
     vehicle = bpy.data.objects.new("vehicle", None)
     bpy.context.scene.collection.objects.link(vehicle)
     vehicle.rotation_mode = 'XYZ'
@@ -287,8 +291,10 @@ def metarig_carried(bpy, ob):
         vehicle.location, vehicle.rotation_euler = location, (0.0, 0.0, math.radians(heading))
         vehicle.keyframe_insert("location", frame=frame)
         vehicle.keyframe_insert("rotation_euler", frame=frame)
-    c = ob.pose.bones["spine"].constraints.new('CHILD_OF')
-    c.target = vehicle
+    for pb in ob.pose.bones:  # every bone without a parent rides along (the IK rig's targets' master, hand.R)
+        if pb.parent is None:
+            c = pb.constraints.new('CHILD_OF')
+            c.target = vehicle
     metarig_blocking(bpy, ob)
     bpy.context.scene.frame_set(1)
     return ob

@@ -14,7 +14,7 @@ control skeleton (Copy Transforms; Copy Location and Rotation on the limbs;
 the deforming bones also flattened under one root; the control limbs IK chains), one whose bones do not
 all inherit their parent's rotation (and whose root's location is not local), the metarig moving, turning and growing over
 time (its object transform keyed, or carried by an animated parent) or
-carried by a moving object (a Child Of on its root bone), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
+carried by a moving object (a Child Of on its root bone; also the IK rig), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
 object scaled 0.01; FBX-like Y-up bones in an object turned +90° about X)
 and with Unreal names (a ``root`` bone; an A-pose rest), a Mixamo rig in
 centimetres in a centimetre scene, and Rigify-generated control rigs (FK and
@@ -123,8 +123,10 @@ def _metarig_travelling(parent):
     return build
 
 
-def _metarig_carried(bpy, request, shared_data):
-    return rigs.metarig_carried(bpy, request.getfixturevalue("metarig"))
+def _metarig_carried(ik):
+    def build(bpy, request, shared_data):
+        return rigs.metarig_carried(bpy, request.getfixturevalue("metarig"), ik=ik)
+    return build
 
 
 def _basic(bpy, request, shared_data):
@@ -157,7 +159,8 @@ CELLS = (
     Cell("metarig_copy_controls_ik", _metarig_copy_controls(False, ik=True), **META),
     Cell("metarig_object_animated", _metarig_travelling(False), **META),
     Cell("metarig_parent_animated", _metarig_travelling(True), **META),
-    Cell("metarig_carried_child_of", _metarig_carried, **META),
+    Cell("metarig_carried_child_of", _metarig_carried(False), **META),
+    Cell("metarig_ik_carried_child_of", _metarig_carried(True), **META),
     Cell("cm_scene_metarig", _metarig_cm_scene, **META),
     Cell("cm_scene_mixamo", _cmu("mixamo", "cm_scene"), naming="mixamo", **CMU),
     Cell("rigify_fk", _rigify(False), deform=rigs.RIGIFY_DEFORM, **META),
