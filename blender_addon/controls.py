@@ -298,13 +298,15 @@ def rest_controls(depsgraph, armature_object, controls: Controls) -> list[str]:
                   - posed - set(controls.switches))
 
 
-def wanted_matrices(armature_object, model: BodyModel, q: np.ndarray, bones, carrier: np.ndarray | None = None
-                    ) -> dict[str, np.ndarray]:
+def wanted_matrices(armature_object, model: BodyModel, q: np.ndarray, bones, carrier: np.ndarray | None = None,
+                    frame: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Armature-space matrices (4, 4) of model ``bones`` in pose ``q`` (D,): rotation orthonormal,
     translation the bone's head (armature units); ``carrier``: the transform a bone carrying the body
-    with another object puts on it (``convert.carrier_matrix``), applied last."""
+    with another object puts on it (``convert.carrier_matrix``), applied last; ``frame``: the core
+    frame the model was built in (default ``armature.core_frame`` now)."""
     rot, pos = model.forward(np.asarray(q, float)[None])
-    inv = np.linalg.inv(core_frame(armature_object))  # the core world -> armature space (a similarity)
+    # the core world -> armature space (a similarity)
+    inv = np.linalg.inv(core_frame(armature_object) if frame is None else frame)
     if carrier is not None:
         inv = carrier @ inv
     turn = _rotation_part(inv[:3, :3])
@@ -572,6 +574,10 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     own = pose_channels(model, q, armature_object) if controls.own else {}  # a plain rig's model bones
     own = {name: own[name] for name in controls.own}
     basis = {c: np.empty((len(q), 4, 4)) for c in keyed}
+    translation = model.skeleton.names[model.translation_joint]
+    carried = frames is not None and carrying_bone(armature_object, translation) is not None
+    scene, now = bpy.context.scene, (bpy.context.scene.frame_current, bpy.context.scene.frame_subframe)
+    frame = core_frame(armature_object)  # the model's, read before any frame change
     try:
         if action is not None:
             adt.action = None
@@ -583,15 +589,10 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
             bones[c].matrix_basis.identity()
         remembered = {} if remembered is None else remembered
         order = None  # the posing order (``posing_order``), found once a pose needs posing
-        translation = model.skeleton.names[model.translation_joint]
-        carried = frames is not None and carrying_bone(armature_object, translation) is not None
-        scene, now = bpy.context.scene, (bpy.context.scene.frame_current, bpy.context.scene.frame_subframe)
         for i, pose in enumerate(q):
-            carrier = None
-            if carried:  # the carrier as it is at this pose's frame (its own animation is another object's)
-                scene.frame_set(int(frames[i]))
-                carrier = carrier_matrix(armature_object, translation)
-            memo = pose.tobytes() + (carrier.tobytes() if carrier is not None else b"")
+            # a carried body's poses differ by frame: remembered by pose and frame (checked on the rig, as
+            # any remembered pose is, unless ``trusted``)
+            memo = pose.tobytes() + (np.float64(frames[i]).tobytes() if carried else b"")
             known = remembered.get(memo)
             start = known if known is not None else remembered.get(("row", len(q), i))
             if start is not None:
@@ -601,7 +602,11 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                     for c in keyed:
                         basis[c][i] = known[c]
                     continue
-            fk = wanted_matrices(armature_object, model, pose, fk_bones, carrier)
+            carrier = None
+            if carried:  # the carrier as it is at this pose's frame (its own animation is another object's)
+                scene.frame_set(int(frames[i]))
+                carrier = carrier_matrix(armature_object, translation)
+            fk = wanted_matrices(armature_object, model, pose, fk_bones, carrier, frame)
             for name, ch in own.items():
                 m = np.eye(4)
                 m[:3, :3] = ch["rotation"][i]

@@ -367,9 +367,11 @@ def _placed_by_time(obj) -> bool:
 
 
 def _carried_by_another(armature, pb) -> bool:
-    """Whether pose bone ``pb`` has an active Child Of whose target is another object."""
-    return any(c.type == 'CHILD_OF' and not c.mute and c.influence > 0 and c.target is not None
-               and c.target != armature for c in pb.constraints)
+    """Whether pose bone ``pb`` has a Child Of, not muted, whose target is another object (whatever its
+    influence now: a mount keyed 0 -> 1 carries the body on some frames only, and ``own_carrier``
+    is the identity where it does not)."""
+    return any(c.type == 'CHILD_OF' and not c.mute and c.target is not None and c.target != armature
+               for c in pb.constraints)
 
 
 def carrying_bone(armature, bone: str | None) -> str | None:
@@ -387,8 +389,9 @@ def carrying_bone(armature, bone: str | None) -> str | None:
 def own_carrier(armature, bone: str) -> np.ndarray:
     """(4, 4) the armature-space transform ``bone``'s own constraints put on it now, when it has a Child
     Of to another object (its evaluated pose matrix times the inverse of the one its basis gives under
-    its parent), else identity. A bone below it is carried by its parent; setting this bone's pose
-    matrix to evaluate at ``M`` takes ``inv(own_carrier) @ M``."""
+    its parent), else identity. Its children inherit it through their parent (but for the rotation of
+    one that does not inherit rotation); setting this bone's own pose matrix to evaluate at ``M``
+    takes ``inv(own_carrier) @ M``. Read it after the rig was last updated."""
     pb = armature.pose.bones[bone]
     if not _carried_by_another(armature, pb):
         return np.eye(4)

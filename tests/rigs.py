@@ -276,12 +276,13 @@ def metarig_travelling(bpy, ob, *, parent: bool):
     return ob
 
 
-def metarig_carried(bpy, ob, *, ik: bool = False):
+def metarig_carried(bpy, ob, *, ik: bool = False, mount: bool = False):
     """The metarig carried by another object, then blocked: a Child Of on its root bone ``spine``
     (and any other bone without a parent) targets an empty ``vehicle`` that moves and turns over the blocking's frames (:data:`TRAVEL`,
     without the growth), as a character riding a vehicle or a horse is rigged (every bone without a
     parent gets one). ``ik``: made the hand-made IK rig of :func:`metarig_ik` first (its unparented
-    ``ik_root`` and ``hand.R`` ride along too)."""
+    ``ik_root`` and ``hand.R`` ride along too). ``mount``: the Child Of's influence keyed 0 at the first
+    frame (the current one) and 1 from the second on, as a character mounting."""
     if ik:
         metarig_ik(bpy, ob)
     vehicle = bpy.data.objects.new("vehicle", None)
@@ -295,6 +296,9 @@ def metarig_carried(bpy, ob, *, ik: bool = False):
         if pb.parent is None:
             c = pb.constraints.new('CHILD_OF')
             c.target = vehicle
+            for frame in TRAVEL if mount else ():
+                c.influence = 0.0 if frame == min(TRAVEL) else 1.0
+                c.keyframe_insert("influence", frame=frame)
     metarig_blocking(bpy, ob)
     bpy.context.scene.frame_set(1)
     return ob

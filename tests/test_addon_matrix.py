@@ -14,7 +14,8 @@ control skeleton (Copy Transforms; Copy Location and Rotation on the limbs;
 the deforming bones also flattened under one root; the control limbs IK chains), one whose bones do not
 all inherit their parent's rotation (and whose root's location is not local), the metarig moving, turning and growing over
 time (its object transform keyed, or carried by an animated parent) or
-carried by a moving object (a Child Of on its root bone; also the IK rig), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
+carried by a moving object (a Child Of on its root bone; also the IK rig, and
+mounting: the influence keyed 0 -> 1), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
 object scaled 0.01; FBX-like Y-up bones in an object turned +90° about X)
 and with Unreal names (a ``root`` bone; an A-pose rest), a Mixamo rig in
 centimetres in a centimetre scene, and Rigify-generated control rigs (FK and
@@ -123,9 +124,9 @@ def _metarig_travelling(parent):
     return build
 
 
-def _metarig_carried(ik):
+def _metarig_carried(ik, mount=False):
     def build(bpy, request, shared_data):
-        return rigs.metarig_carried(bpy, request.getfixturevalue("metarig"), ik=ik)
+        return rigs.metarig_carried(bpy, request.getfixturevalue("metarig"), ik=ik, mount=mount)
     return build
 
 
@@ -161,6 +162,7 @@ CELLS = (
     Cell("metarig_parent_animated", _metarig_travelling(True), **META),
     Cell("metarig_carried_child_of", _metarig_carried(False), **META),
     Cell("metarig_ik_carried_child_of", _metarig_carried(True), **META),
+    Cell("metarig_mounting_child_of", _metarig_carried(False, mount=True), **META),
     Cell("cm_scene_metarig", _metarig_cm_scene, **META),
     Cell("cm_scene_mixamo", _cmu("mixamo", "cm_scene"), naming="mixamo", **CMU),
     Cell("rigify_fk", _rigify(False), deform=rigs.RIGIFY_DEFORM, **META),
