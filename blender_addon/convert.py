@@ -374,16 +374,34 @@ def _carried_by_another(armature, pb) -> bool:
                for c in pb.constraints)
 
 
+def _upstream(armature, bone: str) -> list[str]:
+    """``bone`` and every bone that moves it (its parents and the bones of this armature its
+    constraints target, an Armature constraint's included, and so on up), nearest first."""
+    bones, seen, queue = armature.pose.bones, [], [bone]
+    while queue:
+        name = queue.pop(0)
+        if name in seen:
+            continue
+        seen.append(name)
+        pb = bones[name]
+        queue += [pb.parent.name] if pb.parent is not None else []
+        for c in pb.constraints:
+            if c.mute:
+                continue
+            targets = c.targets if c.type == 'ARMATURE' else [c] if hasattr(c, "subtarget") else []
+            queue += [t.subtarget for t in targets if t.target == armature and t.subtarget in bones]
+    return seen
+
+
 def carrying_bone(armature, bone: str | None) -> str | None:
-    """The bone that carries the body with another object: the highest at or above ``bone`` (the
-    root-motion bone) with an active Child Of whose target is another object (a character riding
-    a vehicle or a horse), if any."""
-    found, b = None, armature.pose.bones[bone] if bone else None
-    while b is not None:
-        if _carried_by_another(armature, b):
-            found = b.name
-        b = b.parent
-    return found
+    """The bone that carries the body with another object: of the bones that move ``bone`` (the
+    root-motion bone; its parents and constraint targets, :func:`_upstream`), the farthest up with a
+    Child Of whose target is another object (a character riding a vehicle or a horse; on a Rigify
+    rig its ``root``, which the torso follows through constraints), if any."""
+    if not bone:
+        return None
+    found = [b for b in _upstream(armature, bone) if _carried_by_another(armature, armature.pose.bones[b])]
+    return found[-1] if found else None
 
 
 def own_carrier(armature, bone: str) -> np.ndarray:

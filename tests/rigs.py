@@ -276,15 +276,11 @@ def metarig_travelling(bpy, ob, *, parent: bool):
     return ob
 
 
-def metarig_carried(bpy, ob, *, ik: bool = False, mount: bool = False):
-    """The metarig carried by another object, then blocked: a Child Of on its root bone ``spine``
-    (and any other bone without a parent) targets an empty ``vehicle`` that moves and turns over the blocking's frames (:data:`TRAVEL`,
-    without the growth), as a character riding a vehicle or a horse is rigged (every bone without a
-    parent gets one). ``ik``: made the hand-made IK rig of :func:`metarig_ik` first (its unparented
-    ``ik_root`` and ``hand.R`` ride along too). ``mount``: the Child Of's influence keyed 0 at the first
-    frame (the current one) and 1 from the second on, as a character mounting."""
-    if ik:
-        metarig_ik(bpy, ob)
+def ride(bpy, ob, bones, *, mount: bool = False):
+    """Carry ``ob`` on an empty ``vehicle`` that moves and turns over the blocking's frames
+    (:data:`TRAVEL`, without the growth): a Child Of to it on each of ``bones``, as a character riding
+    a vehicle or a horse is rigged. ``mount``: the influence keyed 0 at the first frame and 1 from the
+    second on, as a character mounting."""
     vehicle = bpy.data.objects.new("vehicle", None)
     bpy.context.scene.collection.objects.link(vehicle)
     vehicle.rotation_mode = 'XYZ'
@@ -292,13 +288,23 @@ def metarig_carried(bpy, ob, *, ik: bool = False, mount: bool = False):
         vehicle.location, vehicle.rotation_euler = location, (0.0, 0.0, math.radians(heading))
         vehicle.keyframe_insert("location", frame=frame)
         vehicle.keyframe_insert("rotation_euler", frame=frame)
-    for pb in ob.pose.bones:  # every bone without a parent rides along (the IK rig's targets' master, hand.R)
-        if pb.parent is None:
-            c = pb.constraints.new('CHILD_OF')
-            c.target = vehicle
-            for frame in TRAVEL if mount else ():
-                c.influence = 0.0 if frame == min(TRAVEL) else 1.0
-                c.keyframe_insert("influence", frame=frame)
+    for name in bones:
+        c = ob.pose.bones[name].constraints.new('CHILD_OF')
+        c.target = vehicle
+        for frame in TRAVEL if mount else ():
+            c.influence = 0.0 if frame == min(TRAVEL) else 1.0
+            c.keyframe_insert("influence", frame=frame)
+    bpy.context.scene.frame_set(1)
+    bpy.context.view_layer.objects.active = ob
+
+
+def metarig_carried(bpy, ob, *, ik: bool = False, mount: bool = False):
+    """The metarig :func:`ride`-ing, then blocked: every bone without a parent (its root ``spine``)
+    rides. ``ik``: made the hand-made IK rig of :func:`metarig_ik` first (its unparented ``ik_root``
+    and ``hand.R`` ride too)."""
+    if ik:
+        metarig_ik(bpy, ob)
+    ride(bpy, ob, [pb.name for pb in ob.pose.bones if pb.parent is None], mount=mount)
     metarig_blocking(bpy, ob)
     bpy.context.scene.frame_set(1)
     return ob

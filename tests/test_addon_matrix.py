@@ -15,7 +15,7 @@ the deforming bones also flattened under one root; the control limbs IK chains),
 all inherit their parent's rotation (and whose root's location is not local), the metarig moving, turning and growing over
 time (its object transform keyed, or carried by an animated parent) or
 carried by a moving object (a Child Of on its root bone; also the IK rig, and
-mounting: the influence keyed 0 -> 1), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
+mounting: the influence keyed 0 -> 1; and a Rigify rig whose ``root`` rides), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
 object scaled 0.01; FBX-like Y-up bones in an object turned +90° about X)
 and with Unreal names (a ``root`` bone; an A-pose rest), a Mixamo rig in
 centimetres in a centimetre scene, and Rigify-generated control rigs (FK and
@@ -136,9 +136,12 @@ def _basic(bpy, request, shared_data):
     return ob
 
 
-def _rigify(ik, metarig="metarig"):
+def _rigify(ik, metarig="metarig", carried=False):
     def build(bpy, request, shared_data):
-        return rigs.rigify_generated(bpy, request.getfixturevalue(metarig), ik=ik)
+        rig = rigs.rigify_generated(bpy, request.getfixturevalue(metarig), ik=ik)
+        if carried:  # its master control rides; the torso follows it through constraints
+            rigs.ride(bpy, rig, ["root"])
+        return rig
     return build
 
 
@@ -167,6 +170,7 @@ CELLS = (
     Cell("cm_scene_mixamo", _cmu("mixamo", "cm_scene"), naming="mixamo", **CMU),
     Cell("rigify_fk", _rigify(False), deform=rigs.RIGIFY_DEFORM, **META),
     Cell("rigify_ik", _rigify(True), deform=rigs.RIGIFY_DEFORM, **META),
+    Cell("rigify_carried_child_of", _rigify(False, carried=True), deform=rigs.RIGIFY_DEFORM, **META),
     Cell("basic_human", _basic, naming="basic", **META),
     Cell("rigify_basic_fk", _rigify(False, "basic_metarig"), naming="basic", deform=rigs.RIGIFY_DEFORM, **META),
 )
