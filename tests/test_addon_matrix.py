@@ -489,6 +489,25 @@ def test_an_armature_tilting_over_time_is_refused_with_the_frame(bpy, addon, met
     assert set(bpy.data.actions) == actions
 
 
+def test_a_carrier_tilting_over_time_is_refused_with_the_frame(bpy, addon, metarig, shared_data, request):
+    """The metarig riding a vehicle that also pitches 10° at one keyframe: Generate refuses, naming
+    the frame, the tilt and the Child Of, and bakes nothing."""
+    import math
+
+    cell = next(c for c in CELLS if c.id == "metarig_carried_child_of")
+    prepare(bpy, addon, cell, request, shared_data)
+    vehicle = bpy.data.objects["vehicle"]
+    vehicle.rotation_euler = (math.radians(10.0), 0.0, math.radians(30.0))
+    vehicle.keyframe_insert("rotation_euler", frame=15)
+    bpy.context.scene.frame_set(1)
+    actions = set(bpy.data.actions)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert isinstance(result, RuntimeError), (result, reports)
+    assert any("at frame 15" in m and "Child Of" in m and "tilts over time" in m and "10.00 degrees" in m
+               for m in messages(reports, "ERROR")), reports
+    assert set(bpy.data.actions) == actions
+
+
 def test_the_warning_names_what_moves_a_bone(bpy, metarig):
     """``controls.constraint_cause`` (the bake's warning when the rig keeps a hand off the solved pose)
     names the constraints and the drivers on the bone and its ancestors."""
