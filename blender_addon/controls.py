@@ -60,7 +60,15 @@ import numpy as np
 
 from ..core.model import BodyModel
 from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame, followed_bone, reaching_ik
-from .convert import carrier_matrix, carrying_bone, driven_bones, own_carrier, pose_channels, translation_bone
+from .convert import (
+    carrier_matrix,
+    carrying_bone,
+    driven_bones,
+    moving_bones,
+    own_carrier,
+    pose_channels,
+    translation_bone,
+)
 
 #: prefixes of a generated rig's machinery bones (never keyed by the animator)
 MACHINERY = ("ORG-", "MCH-", "DEF-")
@@ -131,26 +139,7 @@ def _control_of(armature_object, bone: str, *, generated: bool) -> str | None:
 
 def _upstream(depsgraph, armature_object, bones) -> set[str]:
     """The non-machinery bones of :func:`moving_bones`."""
-    return {n for n in moving_bones(depsgraph, armature_object, bones) if not _is_machinery(n)}
-
-
-def moving_bones(depsgraph, armature_object, bones) -> set[str]:
-    """``bones`` and every bone whose pose moves any of them: their ancestors and the targets of their
-    active constraints (influence as evaluated in ``depsgraph``, switches applied), and so on up."""
-    ev = armature_object.evaluated_get(depsgraph)
-    seen, stack = set(), list(bones)
-    while stack:
-        name = stack.pop()
-        if name in seen:
-            continue
-        seen.add(name)
-        pb = ev.pose.bones[name]
-        if pb.parent is not None:
-            stack.append(pb.parent.name)
-        stack += [c.subtarget for c in pb.constraints if getattr(c, "subtarget", "") and c.influence > 0
-                  and getattr(c, "target", None) is not None and c.target.original == armature_object
-                  and c.subtarget in ev.pose.bones]
-    return seen
+    return {n for n in moving_bones(armature_object, bones, depsgraph) if not _is_machinery(n)}
 
 
 def _depth(armature_object, bone: str) -> int:
@@ -336,7 +325,7 @@ def posing_order(depsgraph, armature_object, controls: Controls) -> list[list[tu
     the rig evaluated once per group (Rigify's human: 8 groups for its 13 levels of parenting)."""
     entries = ([(*controls.root, True)] if controls.root else []) + [(m, c, False) for m, c in controls.pairs]
     posed = {c for _, c, _ in entries}
-    moved_by = {c: (moving_bones(depsgraph, armature_object, [c]) & posed) - {c} for c in posed}
+    moved_by = {c: (set(moving_bones(armature_object, [c], depsgraph)) & posed) - {c} for c in posed}
     group: dict[str, int] = {}
 
     def group_of(control: str, path: frozenset = frozenset()) -> int:

@@ -374,33 +374,37 @@ def _carried_by_another(armature, pb) -> bool:
                for c in pb.constraints)
 
 
-def _upstream(armature, bone: str) -> list[str]:
-    """``bone`` and every bone that moves it (its parents and the bones of this armature its
-    constraints target, an Armature constraint's included, and so on up), nearest first."""
-    bones, seen, queue = armature.pose.bones, [], [bone]
+def moving_bones(armature, bones, depsgraph=None) -> list[str]:
+    """``bones`` and every bone whose pose moves any of them, nearest first: their parents and the bones
+    of this armature their active constraints target (an Armature constraint's targets too), and so
+    on up. With ``depsgraph``, a constraint is active when its influence evaluated there is above 0
+    (switches applied); without, when it is not muted."""
+    rig = armature if depsgraph is None else armature.evaluated_get(depsgraph)
+    pose_bones, seen, queue = rig.pose.bones, {}, list(bones)
     while queue:
         name = queue.pop(0)
         if name in seen:
             continue
-        seen.append(name)
-        pb = bones[name]
+        seen[name] = None
+        pb = pose_bones[name]
         queue += [pb.parent.name] if pb.parent is not None else []
         for c in pb.constraints:
-            if c.mute:
+            if (c.influence <= 0) if depsgraph is not None else c.mute:
                 continue
-            targets = c.targets if c.type == 'ARMATURE' else [c] if hasattr(c, "subtarget") else []
-            queue += [t.subtarget for t in targets if t.target == armature and t.subtarget in bones]
-    return seen
+            targets = c.targets if c.type == 'ARMATURE' else [c] if getattr(c, "subtarget", "") else []
+            queue += [t.subtarget for t in targets if t.target is not None and t.target.original == armature
+                      and t.subtarget in pose_bones]
+    return list(seen)
 
 
 def carrying_bone(armature, bone: str | None) -> str | None:
     """The bone that carries the body with another object: of the bones that move ``bone`` (the
-    root-motion bone; its parents and constraint targets, :func:`_upstream`), the farthest up with a
+    root-motion bone; its parents and constraint targets, :func:`moving_bones`), the farthest up with a
     Child Of whose target is another object (a character riding a vehicle or a horse; on a Rigify
     rig its ``root``, which the torso follows through constraints), if any."""
     if not bone:
         return None
-    found = [b for b in _upstream(armature, bone) if _carried_by_another(armature, armature.pose.bones[b])]
+    found = [b for b in moving_bones(armature, [bone]) if _carried_by_another(armature, armature.pose.bones[b])]
     return found[-1] if found else None
 
 

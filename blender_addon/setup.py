@@ -16,7 +16,7 @@ import numpy as np
 from ..core.mapping import OPTIONAL_ROLES, ROLES, MappingError, resolve_mapping
 from ..core.model import BodyModel
 from ..core.targets import EFFECTORS
-from . import controls, convert
+from . import convert
 from .armature import skeleton_from_armature
 from .problem import DataPoseError, body_model, no_report, require_armature, resolve
 
@@ -148,7 +148,7 @@ def keyframe_frames(context, obj, mapping: dict, *, source: str = "AUTO") -> lis
 def _keyed_frames(context, obj, mapping: dict) -> list[int]:
     """Frames where the armature's own action (the user's when DataPose's is showing) keys a channel
     that moves a hand or foot: the object's transform, or a bone that moves a mapped hand/foot bone
-    (``controls.moving_bones``: its ancestors and constraint targets). Keys on fingers, face, props or
+    (``convert.moving_bones``: its ancestors and constraint targets). Keys on fingers, face, props or
     custom properties alone make no keyframe."""
     props = obj.datapose
     adt = obj.animation_data
@@ -160,7 +160,7 @@ def _keyed_frames(context, obj, mapping: dict) -> list[int]:
         fcurves = convert.action_fcurves(act, slot)
     else:
         fcurves = convert.object_fcurves(obj)
-    movers = controls.moving_bones(context.view_layer.depsgraph, obj, [mapping[e] for e in EFFECTORS])
+    movers = convert.moving_bones(obj, [mapping[e] for e in EFFECTORS], context.view_layer.depsgraph)
     frames = set()
     for fc in fcurves:
         bone = _BONE_PATH.match(fc.data_path)

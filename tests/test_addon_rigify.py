@@ -210,7 +210,7 @@ def test_controls_are_posed_in_groups_after_every_control_that_moves_them(bpy, a
     assert sorted(e for entries in order for e in entries) == sorted(
         [(*found.root, True), *((m, c, False) for m, c in found.pairs)])
     for control, g in group.items():
-        for upstream in (controls.moving_bones(depsgraph, rig, [control]) & set(group)) - {control}:
+        for upstream in (set(convert.moving_bones(rig, [control], depsgraph)) & set(group)) - {control}:
             assert group[upstream] < g, (upstream, control)
     assert len(order) < len({controls._depth(rig, c) for c in group})
 
