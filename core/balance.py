@@ -137,13 +137,19 @@ def standing_pose(model) -> tuple[np.ndarray, np.ndarray]:
     return model.__dict__["_balance_stance"]
 
 
+def _foot_line(model, side: str, world_rot, world_pos) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N, 3) each: the ``side`` foot's ankle, toe joint (the ankle-tip midpoint when the rig has no
+    toe) and toe tip (``_toe_tip``) in poses (N, J, ...)."""
+    ankle, tip = world_pos[:, model.joint[f"{side}_foot"]], _toe_tip(model, side, world_rot, world_pos)
+    toe = world_pos[:, model.joint[f"{side}_toe"]] if f"{side}_toe" in model.joint else (ankle + tip) / 2
+    return ankle, toe, tip
+
+
 def toe_reach(model, side: str) -> float:
     """How much higher (file units) than a planted foot's a foot's ankle may be with its toes still on
     the ground: the ``side`` ("left"/"right") foot's ankle-to-toe-tip distance (a foot pointed straight
     down) less its ankle's height above the sole standing (:func:`standing_pose`)."""
-    rot, pos = standing_pose(model)
-    ankle, tip = pos[0, model.joint[f"{side}_foot"]], _toe_tip(model, side, rot, pos)[0]
-    toe = pos[0, model.joint[f"{side}_toe"]] if f"{side}_toe" in model.joint else (ankle + tip) / 2
+    ankle, toe, tip = (p[0] for p in _foot_line(model, side, *standing_pose(model)))
     return float(np.linalg.norm(tip - ankle) - (ankle[1] - min(ankle[1], toe[1], tip[1])))
 
 
@@ -157,9 +163,7 @@ def _foot_offsets(model, side: str, config: BalanceConfig) -> dict[str, np.ndarr
         return cache[side, config]
     rot, pos = standing_pose(model)
     fj = model.joint[f"{side}_foot"]
-    ankle = pos[0, fj]
-    tip = _toe_tip(model, side, rot, pos)[0]
-    toe = pos[0, model.joint[f"{side}_toe"]] if f"{side}_toe" in model.joint else (ankle + tip) / 2
+    ankle, toe, tip = (p[0] for p in _foot_line(model, side, rot, pos))
     sole = min(ankle[1], toe[1], tip[1])
     fwd = (tip - ankle) * np.array([1.0, 0.0, 1.0])
     length = np.linalg.norm(fwd)
@@ -195,9 +199,7 @@ def foot_contact_points(model, world_pos: np.ndarray, world_rot: np.ndarray,
     feet = []
     for side in ("left", "right"):
         fj = model.joint[f"{side}_foot"]
-        ankle = world_pos[:, fj]
-        tip = _toe_tip(model, side, world_rot, world_pos)
-        toe = world_pos[:, model.joint[f"{side}_toe"]] if f"{side}_toe" in model.joint else (ankle + tip) / 2
+        ankle, toe, tip = _foot_line(model, side, world_rot, world_pos)
         off = _foot_offsets(model, side, config)
         extra = [ankle + world_rot[:, fj] @ off[k] for k in ("heel", "ball_medial", "ball_lateral")]
         feet.append(np.stack([ankle, toe, tip, *extra], axis=1))
