@@ -141,6 +141,17 @@ class SimplifiedBody:
                     points.append(a)
             chains[p] = points, lengths
         self.root_span = {(p, o): _root_span(chains[p], chains[o], pos) for p in LIMBS for o in LIMBS}
+        self._trunks: dict[bytes, Trunk] = {}
+
+    def trunk(self, seed: np.ndarray) -> Trunk:
+        """``Trunk(self, seed)``, remembered by the seed: after a drag the keyframes beside the moved
+        one sample around their unchanged seeds again."""
+        memo = seed.tobytes()
+        if memo not in self._trunks:
+            if len(self._trunks) > 256:
+                self._trunks.clear()
+            self._trunks[memo] = Trunk(self, seed.copy())  # a copy: the caller may change its array
+        return self._trunks[memo]
 
     # --- upper level ---------------------------------------------------------------
 
@@ -253,7 +264,7 @@ class SimplifiedBody:
         shells = self.shells(keyframe)
         if not shells:
             return seed.copy()
-        trunk = Trunk(self, seed)
+        trunk = self.trunk(seed)
         goal = np.array([g for _, g, _, _ in shells])
         roots = [trunk.index[LIMBS[p][1]] for p, *_ in shells]
         c, upper_range = self.config, self.upper_range
@@ -308,7 +319,7 @@ class SimplifiedBody:
         points = int(np.ceil(np.log2(self.config.sobol_oversampling * n_samples + 1)))
         unit = sobol(UPPER_DIM, points, rng_seed) * 2 - 1
         out = [np.stack(distinct)]
-        trunks = [Trunk(self, s) for s in distinct]
+        trunks = [self.trunk(s) for s in distinct]
         shells = self.shells(keyframe)
         for half, n in ((unit[: len(unit) // 2] * self.config.sample_range, n_samples - n_samples // 2),
                         (unit[len(unit) // 2:], n_samples // 2)):

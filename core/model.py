@@ -489,8 +489,9 @@ class BodyModel:
         vertical changes its yaw only (a problem turned about the vertical
         has the same pelvis tilts, rewards and search).
         """
-        swing, twist = self._swing_twist_vectors(role, values[:, None])
-        return self._combine(role, from_rotvec(swing[:, 0]), from_rotvec(twist[:, 0]))
+        swing, twist = self._swing_twist_vectors(role, values)
+        mats = from_rotvec(np.stack([swing, twist]))  # one batched rotation
+        return self._combine(role, mats[0], mats[1])
 
     def _swing_twist_vectors(self, role: str, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Swing and twist rotation vectors (..., 3) of a role's DOF values (..., k)."""

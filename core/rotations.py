@@ -52,11 +52,15 @@ def swing_twist(matrices: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.
     """
     quat = Rotation.from_matrix(matrices).as_quat()  # x, y, z, w
     quat *= np.where(quat[:, 3:] < 0, -1.0, 1.0)
-    along = quat[:, :3] @ axis
-    twist_angle = 2.0 * np.arctan2(along, quat[:, 3])
-    twist = Rotation.from_rotvec(twist_angle[:, None] * axis)
-    swing = Rotation.from_quat(quat) * twist.inv()
-    return swing.as_rotvec(), twist_angle
+    v, w = quat[:, :3], quat[:, 3]
+    along = v @ axis
+    twist_angle = 2.0 * np.arctan2(along, w)
+    # swing = q * twist^-1, twist^-1 = (-sin(θ/2) axis, cos(θ/2)): the quaternion product written out
+    # (scipy's ``Rotation.__mul__`` and ``inv`` cost 0.1-0.2 ms a call on these small batches)
+    s, c = np.sin(twist_angle / 2), np.cos(twist_angle / 2)
+    swing = np.column_stack([c[:, None] * v - (s * w)[:, None] * axis - s[:, None] * np.cross(v, axis),
+                             w * c + s * along])
+    return Rotation.from_quat(swing).as_rotvec(), twist_angle
 
 
 def from_rotvec(rotvec: np.ndarray) -> np.ndarray:

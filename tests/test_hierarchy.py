@@ -179,6 +179,18 @@ def test_trunk_moves_the_limb_roots_as_the_whole_body_does(dev):
             np.testing.assert_allclose(roots[:, i], pos[:, char.joint[role]], atol=1e-9)
 
 
+def test_a_remembered_trunk_is_the_seeds_own_whatever_the_caller_does_to_its_array(dev):
+    body, q_truth = dev["body"], dev["q_truth"]
+    seed = q_truth[21].copy()
+    trunk = body.trunk(seed)
+    assert body.trunk(seed.copy()) is trunk  # the same seed: built once
+    params = np.random.default_rng(4).uniform(-0.5, 0.5, (5, UPPER_DIM)) * body.upper_range
+    before = trunk.roots(params)
+    seed[:3] += 1.0  # the caller reuses its array
+    np.testing.assert_array_equal(body.trunk(q_truth[21]).roots(params), before)
+    assert body.trunk(seed) is not trunk
+
+
 def test_apply_upper_over_several_seeds_moves_each_row_from_its_own_seed(dev):
     body, q_truth = dev["body"], dev["q_truth"]
     seeds = q_truth[[0, 21, 48]]

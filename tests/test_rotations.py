@@ -1,0 +1,34 @@
+"""core.rotations: the swing-twist split and the batched conversions."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from core.rotations import from_rotvec, swing_twist
+
+
+@pytest.mark.parametrize("axis", [(0.0, 1.0, 0.0), (0.3, 0.9, 0.1), (1.0, 0.0, 0.0)])
+def test_swing_twist_recomposes_the_rotation(axis):
+    axis = np.asarray(axis) / np.linalg.norm(axis)
+    rotations = Rotation.random(200, random_state=3)
+    swing, twist = swing_twist(rotations.as_matrix(), axis)
+    assert np.abs(swing @ axis).max() < 1e-12  # the swing turns about axes perpendicular to the twist axis
+    assert np.all((twist > -np.pi) & (twist <= np.pi))
+    recomposed = Rotation.from_rotvec(swing) * Rotation.from_rotvec(twist[:, None] * axis)
+    assert np.abs(recomposed.as_matrix() - rotations.as_matrix()).max() < 1e-12
+
+
+def test_a_pure_twist_has_no_swing_and_a_pure_swing_no_twist():
+    axis = np.array([0.0, 1.0, 0.0])
+    angles = np.linspace(-3.0, 3.0, 7)
+    swing, twist = swing_twist(from_rotvec(angles[:, None] * axis), axis)
+    assert np.abs(swing).max() < 1e-12 and np.allclose(twist, angles, atol=1e-12)
+    swing, twist = swing_twist(from_rotvec(angles[:, None] * [1.0, 0.0, 0.0]), axis)
+    assert np.abs(twist).max() < 1e-12 and np.allclose(swing[:, 0], angles, atol=1e-12)
+
+
+def test_from_rotvec_keeps_leading_axes():
+    vectors = np.random.default_rng(0).normal(size=(2, 5, 3))
+    mats = from_rotvec(vectors)
+    assert mats.shape == (2, 5, 3, 3)
+    assert np.allclose(mats[1, 3], Rotation.from_rotvec(vectors[1, 3]).as_matrix(), atol=1e-15)
