@@ -20,10 +20,12 @@ Solving:
    ``k_best`` postures, keeping the best: the upper chain scores limbs
    optimistically (best swivel pair per transition), so one of these may
    beat the first. ``alternatives(t)`` serves the same set.
-Tables are cached per keyframe and keyframe pair, so moving one keyframe's
-target recomputes only that keyframe's candidates and the two tables beside
-it (*re-learning*); candidates are sampled with a per-keyframe seed, so the
-result equals a solve from scratch.
+Candidates and tables are cached per keyframe, keyframe pair and candidate
+row, so moving one keyframe's target recomputes only what depends on it
+(*re-learning*): that keyframe's candidates, the postures its neighbours
+sample around its solved seed (``Search._seeds``), and the limb pairs of
+those rows in the four tables around it. Candidates are sampled with a
+per-keyframe seed, so the result equals a solve from scratch.
 
 This stage chooses among candidates; building them is ``hierarchy``'s job
 and polishing the result ``refine``'s.
@@ -87,8 +89,12 @@ class Search:
         self._rows: list[tuple] = [((), {})] * len(keyframes)  # per keyframe: ((targets, seed), {posture: its row})
         self._balance: list[np.ndarray | None] = [None] * len(keyframes)
         self._tables: list[tuple | None] = [None] * (len(keyframes) - 1)
+        # (pair, limb) -> the last pure pair rewards built there and the rows they were built for; they
+        # outlive the table, so a table rebuilt after a drag beside it computes only its new rows' pairs
+        self._pairs: dict[tuple[int, str], tuple] = {}
         self.rebuilt = 0  # candidate sets built so far (for tests and benchmarks)
         self.rows_built = 0  # upper candidates whose limbs and balance were built (the rest were known)
+        self.pairs_built = 0  # upper-candidate pairs whose limb pair rewards were computed, per limb
 
     # --- caches --------------------------------------------------------------------
 
@@ -219,37 +225,76 @@ class Search:
             self._balance[t] = np.array([e[4] for e in entries])
             self.rebuilt += 1
 
-    def table(self, t: int) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
+    def table(self, t: int) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, tuple]]:
         """Between keyframes t and t+1: the upper transition reward (U, U'), each part's
-        F_i (U, U'), and each limb's full lower reward (U, K, U', K')."""
+        F_i (U, U'), and each limb's lower reward as (pair rewards (U, K, U', K'), the two
+        keyframes' per-candidate terms (U, K) and (U', K')): ``limb_table`` adds them up."""
         if self._tables[t] is None:
             a, b = self.candidates(t), self.candidates(t + 1)
             mu, sigma = self.mu[t], self.sigma[t]
             idx = self.torso_index
             torso = joint_rewards(b.q[None, :, idx] - a.q[:, None, idx], mu[idx], sigma[idx])
-            feedback, pairs = {"torso": torso}, {}
+            feedback, limbs = {"torso": torso}, {}
+            # each keyframe's own terms count once: halves from both tables beside it, whole at the ends
+            wa, wb = (1.0 if t == 0 else 0.5), (1.0 if t + 2 == len(self.keyframes) else 0.5)
             for part in LIMBS:
-                pairs[part] = self._limb_pair(part, a, b, t)
-                feedback[part] = pairs[part].max(axis=(1, 3))
+                limbs[part] = (self._limb_pair(part, a, b, t), wa * self._unary(part, a, t),
+                               wb * self._unary(part, b, t + 1))
+                reward, ea, eb = limbs[part]
+                feedback[part] = (reward + ea[:, :, None, None] + eb[None, None]).max(axis=(1, 3))
             total = sum(feedback.values())
-            self._tables[t] = (total, feedback, pairs)
+            self._tables[t] = (total, feedback, limbs)
         return self._tables[t]
 
+    def limb_table(self, t: int, part: str, u: int, v: int) -> np.ndarray:
+        """(K, K') a limb's full lower reward between its candidates at upper candidates u (keyframe t)
+        and v (keyframe t+1): R̄_i plus the limb's per-candidate terms."""
+        reward, ea, eb = self.table(t)[2][part]
+        return reward[u, :, v, :] + ea[u][:, None] + eb[v][None]
+
     def _limb_pair(self, part: str, a: Candidates, b: Candidates, t: int) -> np.ndarray:
-        """R̄_i (plus the limbs' per-candidate terms) between limb candidates: (U, K, U', K')."""
+        """R̄_i between limb candidates: (U, K, U', K'). Pairs of candidate rows met in this table
+        before (the same limb values, μ and σ) are kept: after a drag at t±1 only the pairs of the
+        neighbour's new postures are computed. Each pair's number is its own (``pair_rewards`` works
+        element by element), so a table built in parts equals one built whole."""
         idx = self.parts[part]
         va, vb = a.limb_values[part], b.limb_values[part]
         mu, sigma = self.mu[t][idx], self.sigma[t][idx]
         # DOF equal for every swivel (seed angles kept) only depend on the upper pair: score them once
         vary = (np.ptp(va, axis=1).max(0) > 0) | (np.ptp(vb, axis=1).max(0) > 0)
-        same = pair_rewards(va[:, 0, ~vary], vb[:, 0, ~vary], mu[~vary], sigma[~vary])
+
+        def pairs(ra: np.ndarray, rb: np.ndarray) -> np.ndarray:  # the rows ra of a against rb of b
+            self.pairs_built += len(ra) * len(rb)
+            x, y = va[ra], vb[rb]
+            same = pair_rewards(x[:, 0, ~vary], y[:, 0, ~vary], mu[~vary], sigma[~vary])
+            (U, K, _), (V, L, _) = x.shape, y.shape
+            return pair_rewards(x[..., vary].reshape(U * K, -1), y[..., vary].reshape(V * L, -1), mu[vary],
+                                sigma[vary]).reshape(U, K, V, L) + same[:, None, :, None]
+
+        rows_a, rows_b = [v.tobytes() for v in va], [v.tobytes() for v in vb]
+        memo = (vary.tobytes(), mu.tobytes(), sigma.tobytes())
+        last = self._pairs.get((t, part))
+        known_a = known_b = {}
+        if last is not None and last[0] == memo:
+            known_a, known_b = ({r: i for i, r in enumerate(rows)} for rows in last[1:3])
+        old_a = np.array([known_a.get(r, -1) for r in rows_a])
+        old_b = np.array([known_b.get(r, -1) for r in rows_b])
+        kept_a, kept_b = np.flatnonzero(old_a >= 0), np.flatnonzero(old_b >= 0)
+        new_a, new_b = np.flatnonzero(old_a < 0), np.flatnonzero(old_b < 0)
         (U, K, _), (V, L, _) = va.shape, vb.shape
-        reward = pair_rewards(va[..., vary].reshape(U * K, -1), vb[..., vary].reshape(V * L, -1), mu[vary],
-                              sigma[vary]).reshape(U, K, V, L) + same[:, None, :, None]
-        ea, eb = self._unary(part, a, t), self._unary(part, b, t + 1)
-        # each keyframe's own terms count once: halves from both tables beside it, whole at the ends
-        wa, wb = (1.0 if t == 0 else 0.5), (1.0 if t + 2 == len(self.keyframes) else 0.5)
-        return reward + wa * ea[:, :, None, None] + wb * eb[None, None]
+        if not len(kept_a) or not len(kept_b):
+            out = pairs(np.arange(U), np.arange(V))
+        else:
+            out = np.empty((U, K, V, L))
+            out[np.ix_(kept_a, range(K), kept_b, range(L))] = \
+                last[3][np.ix_(old_a[kept_a], range(K), old_b[kept_b], range(L))]
+            if len(new_a):
+                out[new_a] = pairs(new_a, np.arange(V))
+            if len(new_b):
+                out[np.ix_(kept_a, range(K), new_b, range(L))] = pairs(kept_a, new_b)
+        out.flags.writeable = False  # shared by the table and the next rebuild's rows
+        self._pairs[(t, part)] = (memo, rows_a, rows_b, out)
+        return out
 
     def _unary(self, part: str, cands: Candidates, t: int) -> np.ndarray:
         """(U, K) per-candidate limb terms: a steep penalty for missing the target
@@ -336,7 +381,7 @@ class Search:
                                          self.mu[t][idx], self.sigma[t][idx]))
         for part in LIMBS:
             k = cands[0].limb_values[part].shape[1]
-            pair_tables = [self.table(t)[2][part][path[t], :, path[t + 1], :] for t in range(T - 1)]
+            pair_tables = [self.limb_table(t, part, path[t], path[t + 1]) for t in range(T - 1)]
             if k == 1 and all(c.limb_values[part].shape[1] == 1 for c in cands):
                 choice = np.zeros(T, int)
             else:

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from core.pipeline import Generator, Options
+from core.hierarchy import LIMBS
 from core.search import Settings, first_max, ranked, value_iteration
 from core.targets import EFFECTORS
 
@@ -181,3 +182,26 @@ def test_a_changed_suggested_frame_rebuilds_only_what_it_touches(dev):
     assert kept and set(kept) == set(range(T - 1)) - touched, (changed, kept)
     expected = fresh(dev, gen, [None] * T).run()
     assert joint_distance_mm(dev.char, result.keyframe_q, expected.keyframe_q) <= TOLERANCE_MM
+
+
+
+def test_a_table_beside_a_drag_computes_only_the_new_rows_pairs_and_equals_one_built_whole(dev):
+    """After a drag at t, the tables t-2..t-1 and t+1..t+2 keep the pairs of the neighbours' unchanged
+    postures (``Search._limb_pair``) and compute the rest: every number equals a fresh build's, bit
+    for bit, and fewer pairs are computed than rebuilding the four tables whole would."""
+    gen = Generator(dev.char, dev.keys(), dev.qref, options())
+    gen.run()
+    t, search = 3, gen.search
+    before = search.pairs_built
+    target = gen.keyframes[t].targets["right_hand"].position + np.array([0.0, 0.05 / UNIT, 0.0])
+    gen.move_targets([(t, "right_hand", target, None)])
+    scratch = fresh(dev, gen, [k.reference_frame for k in gen.keyframes])
+    scratch.run()
+    for pair in range(len(gen.keyframes) - 1):
+        for part, built in search.table(pair)[2].items():
+            for got, expected in zip(built, scratch.search.table(pair)[2][part], strict=True):
+                np.testing.assert_array_equal(got, expected, err_msg=f"table {pair}, {part}")
+    sizes = [len(search.candidates(s).q) for s in range(len(gen.keyframes))]
+    inner = sum(sizes[p] * sizes[p + 1] for p in (t - 1, t)) * len(LIMBS)  # beside t: every pair is new
+    whole = inner + sum(sizes[p] * sizes[p + 1] for p in (t - 2, t + 1)) * len(LIMBS)
+    assert inner < search.pairs_built - before < whole
