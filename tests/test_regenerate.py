@@ -15,8 +15,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from core.pipeline import Generator, Options
 from core.hierarchy import LIMBS
+from core.pipeline import Generator, Options
 from core.search import Settings, first_max, ranked, value_iteration
 from core.targets import EFFECTORS
 
