@@ -52,7 +52,7 @@ from scipy.optimize import least_squares
 
 from . import balance
 from .config import HIERARCHY, HierarchyConfig, Settings
-from .model import BodyModel
+from .model import BodyModel, hinge_axis
 from .reward import part_dofs
 from .rotations import frame, from_rotvec, normalize
 from .sobol import sobol
@@ -488,7 +488,16 @@ class SimplifiedBody:
         # one row per (upper candidate, swivel)
         e_par = np.repeat(world_rot[:, m.joint[parent_role]] @ m.A[parent_role], k, axis=0)
         s = np.repeat(world_pos[:, m.joint[upper]], k, axis=0)
-        pole = np.repeat(world_pos[:, m.joint[lower]], k, axis=0) - s
+        # φ = 0 (the middle swivel) = the seed's own bending direction, turned with the limb's axis by the
+        # least rotation. Where the seed bends it is read from its limb plane; where it is straight, from its
+        # upper link's frame (``hinge_axis`` blends the two): a straight limb's elbow or knee position says
+        # nothing (a rig whose knee sits off the hip-ankle line by its offsets would point it sideways, and
+        # the thigh's twist and the foot's heading with it)
+        root, middle, tip = (world_pos[:, m.joint[r]] for r in (upper, lower, end))
+        seed_axis = normalize(tip - root)
+        seed_hinge = hinge_axis(normalize(middle - root), normalize(tip - middle),
+                                (world_rot[:, m.joint[upper]] @ m.A[upper]) @ m.axes[upper][1])
+        seed_axis, seed_bend = (np.repeat(v, k, axis=0) for v in (seed_axis, normalize(np.cross(seed_axis, seed_hinge))))
         phi = np.tile(np.linspace(-self.swivel_range, self.swivel_range, k) if k > 1 else np.zeros(1), n)
         folded = np.sqrt(a * a + b * b - 2 * a * b * np.cos(np.pi - m.upper[m.slices[lower]][0]))
         goal = np.repeat(targets, k, axis=0)
@@ -500,8 +509,7 @@ class SimplifiedBody:
             dist = np.linalg.norm(to_goal, axis=1)
             axis = to_goal / dist[:, None]
             d = np.clip(dist, self.config.ik_fold_clip * folded, self.config.ik_straight_clip * (a + b))
-            # φ = 0 (the middle swivel) = the seed's own elbow/knee direction about the axis
-            r0 = normalize(pole - np.sum(pole * axis, 1, keepdims=True) * axis)
+            r0 = normalize(_least_turn(seed_axis, axis, seed_bend))
             radial = np.cos(phi)[:, None] * r0 + np.sin(phi)[:, None] * np.cross(axis, r0)
             cos_a = (a * a + d * d - b * b) / (2 * a * d)
             elbow_dir = cos_a[:, None] * axis + np.sqrt(np.clip(1 - cos_a ** 2, 0, 1))[:, None] * radial
@@ -596,6 +604,13 @@ class Trunk:
             frames[r] = frames[parent] @ m._combine(r, mats[:, 1 + 2 * i], mats[:, 2 + 2 * i])
         return np.stack([pos[self.carrier[r]] + frames[self.carrier[r]] @ self.root_offset[r]
                          for r in self.limb_roots], axis=1)
+
+
+def _least_turn(a: np.ndarray, b: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N, 3) vectors ``v`` turned by the least rotations taking unit vectors ``a`` to ``b`` (N, 3) each
+    (Rodrigues with axis a × b; opposite a and b, which have no least rotation, are clipped to a near one)."""
+    axis, c = np.cross(a, b), np.sum(a * b, axis=-1, keepdims=True)
+    return v * c + np.cross(axis, v) + axis * np.sum(axis * v, axis=-1, keepdims=True) / np.maximum(1 + c, 1e-12)
 
 
 def _yaw(angle: np.ndarray) -> np.ndarray:

@@ -67,6 +67,34 @@ def test_candidates_reach_the_targets(dev):
                     assert d < 1e-6, (part, u, k, d)
 
 
+def test_the_middle_swivel_gives_a_pose_its_own_limbs_back_straight_ones_too(dev):
+    """Targets at a pose's own wrists and ankles: the middle swivel is that pose's own limbs. A limb
+    bent 15° or more comes back link for link (0.1 mm, its upper link's frame to 0.05°). A straighter one
+    keeps its upper link's twist to 1° (measured 0.88°: the IK's straight clip bends a straight leg a
+    little, and below 15° ``model.hinge_axis`` blends the limb plane into the upper link's frame): the
+    swivel's reference is the limb's bending direction, read from that frame where the limb is straight.
+    Its knee position says nothing there (CMU's knee sits off the hip-ankle line by the skeleton's
+    offsets): read so, a straight thigh was turned by up to 77°, its foot with it."""
+    char, body, q_truth = dev["char"], dev["body"], dev["q_truth"]
+    rot, pos = char.forward(q_truth, full=False)
+    straight = []
+    for f in range(0, len(q_truth), 5):
+        key = Keyframe(f, {e: Target(pos[f, char.joint[e]].copy()) for e in EFFECTORS})
+        mid = body.candidates(q_truth[f][None], key).pose(0, dict.fromkeys(LIMBS, SWIVELS // 2), body)
+        got_rot, got_pos = char.forward(mid[None], full=False)
+        for part, (_, upper, lower, end) in LIMBS.items():
+            joints = [char.joint[r] for r in (upper, lower, end)]
+            links = normalize(np.diff(pos[f, joints], axis=0))
+            bent = np.degrees(np.arccos(np.clip(links[0] @ links[1], -1, 1))) >= 15.0
+            frames = [r[char.joint[upper]] @ char.A[upper] for r in (got_rot[0], rot[f])]
+            turn = np.degrees(np.arccos(np.clip((np.trace(frames[0].T @ frames[1]) - 1) / 2, -1, 1)))
+            assert turn < (0.05 if bent else 1.0), (f, part, turn)
+            moved = np.linalg.norm(got_pos[0, joints] - pos[f, joints], axis=1) * dev_problem.UNIT * 1000
+            assert moved[0] < 0.1 and moved[2] < 0.1 and (moved[1] < 0.1 or not bent), (f, part, moved)
+            straight.append(not bent)
+    assert 0 < sum(straight) < len(straight)  # straight limbs and bent ones were both checked
+
+
 def test_limb_error_is_the_fk_distance(dev):
     char, body = dev["char"], dev["body"]
     rng = np.random.default_rng(5)
@@ -104,10 +132,8 @@ def test_swivels_turn_the_elbow_about_the_axis_and_keep_the_wrist(dev):
                 if np.linalg.norm(radial, axis=1).min() < 0.05 * sum(body.lengths[part]):
                     continue  # a straight limb has no swivel to measure
                 radial = normalize(radial)
-                # angles about the axis, measured from the seed's own elbow (the middle swivel)
-                _, seed_pos = char.forward(upper[[u]])
-                own = seed_pos[0, char.joint[lower]] - root[0]
-                own = normalize(own - (own @ axis) * axis)
+                # angles about the axis, measured from the middle swivel (the seed's own limb: next test)
+                own = radial[SWIVELS // 2]
                 angle = np.degrees(np.arctan2(np.cross(own, radial) @ axis, radial @ own))
                 np.testing.assert_allclose(angle, phi, atol=1e-4, err_msg=f"{part} u={u}")
                 checked += 1
