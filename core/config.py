@@ -248,12 +248,14 @@ class RefineConfig:
         "development pair's balance as 40 did, 0.05 s faster per 7 keyframes; it still does with "
         "Levenberg-Marquardt.")
     balance_nfev: int = number(
-        10, "unitless",
+        20, "unitless",
         "function evaluations of a pose only off balance: a dynamic pose (a step of a walk) may be off "
         "balance by nature, so it gets a short polish; a target it gives up is solved out again with "
-        "``max_nfev``. Measured with Levenberg-Marquardt: 10 balance the development pair's keyframe 63 "
-        "(25 gain nothing there); 25 made 10 walking keyframes against the playground reference 1.51 s "
-        "instead of 0.95 s.")
+        "``max_nfev``. Measured with Levenberg-Marquardt, since the middle swivel is the seed's own limb "
+        "(1034e6e): 10 left (c) of scripts/evaluate.py 0.025 units outside the development pair's keyframe "
+        "63, 20 balance it (50 and 200 give the same pose); over results/reach.md's default rows 20 leave 4 "
+        "of 80 keyframes off balance instead of 9, for 10 % more time (5.3 s against 4.8 s for the ten "
+        "clips) and an MPJPE 0.08 cm higher (mean of the ten; a walk's truth is off balance by nature).")
     release_nfev: int = number(
         5, "unitless",
         "a solve after releasing a target gets this many times ``max_nfev`` (it starts from the chosen "
