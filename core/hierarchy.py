@@ -34,7 +34,9 @@ some candidates reach with every limb.
 Lower level: a limb's joints follow in closed form from its axis and a
 *swivel* angle of the elbow/knee about the axis (two-bone IK): the upper
 segment points at the elbow, the hinge bends to the target, the hand/foot
-takes its target direction or keeps its seed angles. A few passes re-aim at
+takes its target direction or keeps its seed angles. Swivel 0 is the
+seed's own limb: its bending direction, straight limbs included (read from
+the upper link's frame there), turned with the axis by the least rotation. A few passes re-aim at
 the target corrected by what the rig's own links left (a hinge whose link is
 not square to its axis). Targets are therefore met by construction wherever
 reachable and within the joint limits.
