@@ -197,7 +197,7 @@ def main() -> None:
     for keys, label in [(dev_keys, "7"), (keyframes(world_pos, char, *even(40, n_truth, n_ref)), "40")]:
         gen = Generator(char, keys, qref, options())
         gen.run()
-        moves, rebuilt, rows = [], [], gen.search.rows_built
+        moves, rebuilt, rows, pairs, whole_pairs = [], [], gen.search.rows_built, gen.search.pairs_built, []
         for t in (np.arange(20) % len(keys) if label == "7" else np.linspace(0, len(keys) - 1, 20).round().astype(int)):
             old = gen.keyframes[t].targets["right_hand"].position
             before = gen.search.rebuilt
@@ -205,8 +205,11 @@ def main() -> None:
                 int(t), "right_hand", old + np.array([0.0, 0.0, MOVE_M / METRES_PER_UNIT])))
             moves.append(seconds)
             rebuilt.append(gen.search.rebuilt - before)
+            sizes = [len(gen.search.candidates(s).q) for s in range(len(keys))]
+            whole_pairs.append(4 * sum(sizes[p] * sizes[p + 1] for p in range(t - 2, t + 2) if 0 <= p < len(keys) - 1))
         goals[f"regenerate {label}"] = (np.median(moves), max(moves))
         rows = (gen.search.rows_built - rows) / len(moves)
+        pairs = ((gen.search.pairs_built - pairs) / len(moves), np.mean(whole_pairs))
         if label == "7":  # where a regenerate's time goes: the same 20 drags again, profiled
             profiler = cProfile.Profile()
             profiler.enable()
@@ -215,11 +218,12 @@ def main() -> None:
                 gen.move_target(int(t), "right_hand", old - np.array([0.0, 0.0, MOVE_M / METRES_PER_UNIT]))
             profiler.disable()
             goals["split"] = stage_shares(pstats.Stats(profiler).stats, "move_targets")
-            goals["rows"] = (rows, np.mean(rebuilt) * gen.search.settings.upper)
+            goals["rows"] = (rows, np.mean(rebuilt) * gen.search.settings.upper, *pairs)
         lines.append(f"| regenerate after moving one target | {label} keyframes, right wrist +5 cm, 20 drags over "
                      f"every keyframe | median {np.median(moves) * 1000:.1f} ms, max {max(moves) * 1000:.1f} | "
                      f"candidate sets rebuilt per move: {sorted(set(rebuilt))}, {rows:.1f} candidate postures "
-                     f"built per move (the rest known); max effector error after the "
+                     f"built per move (the rest known), {pairs[0]:.0f} of the {pairs[1]:.0f} upper-candidate pairs "
+                     f"(per limb, summed) of the 4 tables around the moved keyframe computed; max effector error after the "
                      f"last move {result.report['max_effector_error_mm']:.3f} mm |")
 
     # 5. value iteration vs Q-learning on the real upper chain
@@ -265,7 +269,7 @@ def main() -> None:
     reg, reg40 = goals["regenerate 7"], goals["regenerate 40"]
     split = "; ".join(f"{k} {v * 100:.0f} %" for k, v in goals["split"].items())
     generate_split = "; ".join(f"{k} {v * 100:.0f} %" for k, v in goals["generate split"].items())
-    built, whole = goals["rows"]
+    built, whole, pairs_built, pairs_whole = goals["rows"]
     goal_lines = [
         "| benchmark | measured | goal | |", "|---|---|---|---|",
         row("generate, 7 keyframes", f"{goals['dev']:.3f} s", "≤ 0.12 s", goals["dev"] <= 0.12),
@@ -303,10 +307,12 @@ def main() -> None:
                       "### What is left, and why", "",
                       ("- **Regenerate** rebuilds the moved keyframe's candidates and, in part, its neighbours': "
                        "their candidates are seeded from the moved keyframe's solved seed too (issue 7's "
-                       "neighbour seeds, which quality needs: `Search._seeds`), so the 4 tables around them are "
-                       "recomputed. A neighbour builds only the "
+                       "neighbour seeds, which quality needs: `Search._seeds`), so the 4 tables around them change. "
+                       "A neighbour builds only the "
                        f"postures sampled around that seed: {built:.1f} postures per move against {whole:.1f} for "
-                       "whole sets. What is left is the per-posture work itself (limb IK, seeds, sampling and "
+                       "whole sets; the tables compute only the limb pairs of new postures (`Search._limb_pair`): "
+                       f"{pairs_built:.0f} upper-candidate pairs per move (per limb, summed) against {pairs_whole:.0f} "
+                       "for the 4 tables whole. What is left is the per-posture work itself (limb IK, seeds, sampling and "
                        "tables above), each a few ms per keyframe in numpy and scipy calls."),
                       (f"- **Generate, 7 keyframes**: {goals['dev']:.3f} s; the same stages for every keyframe, "
                        "plus the polish (`least_squares`, finite differences)."),
