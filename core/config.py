@@ -94,7 +94,8 @@ class HierarchyConfig:
         "every development keyframe's candidates reachable, at 0.06 s less per 7 keyframes than 8.")
     swivel_range: float = number(
         60.0, "degrees",
-        "half-range of the swivel candidates around the seed's own elbow/knee direction. A design choice.")
+        "half-range of the swivel candidates around the seed's own bending direction (``SimplifiedBody.solve_limb``). "
+        "A design choice.")
     solve_margin: float = number(
         0.0, "unitless",
         "``solve_upper`` brings every targeted axis this fraction of the limb's straight length inside its "

@@ -511,7 +511,8 @@ class SimplifiedBody:
             dist = np.linalg.norm(to_goal, axis=1)
             axis = to_goal / dist[:, None]
             d = np.clip(dist, self.config.ik_fold_clip * folded, self.config.ik_straight_clip * (a + b))
-            r0 = normalize(_least_turn(seed_axis, axis, seed_bend))
+            turned = _least_turn(seed_axis, axis, seed_bend)  # square to the axis, but for rounding
+            r0 = normalize(turned - np.sum(turned * axis, 1, keepdims=True) * axis)
             radial = np.cos(phi)[:, None] * r0 + np.sin(phi)[:, None] * np.cross(axis, r0)
             cos_a = (a * a + d * d - b * b) / (2 * a * d)
             elbow_dir = cos_a[:, None] * axis + np.sqrt(np.clip(1 - cos_a ** 2, 0, 1))[:, None] * radial
@@ -610,9 +611,16 @@ class Trunk:
 
 def _least_turn(a: np.ndarray, b: np.ndarray, v: np.ndarray) -> np.ndarray:
     """(N, 3) vectors ``v`` turned by the least rotations taking unit vectors ``a`` to ``b`` (N, 3) each
-    (Rodrigues with axis a × b; opposite a and b, which have no least rotation, are clipped to a near one)."""
-    axis, c = np.cross(a, b), np.sum(a * b, axis=-1, keepdims=True)
-    return v * c + np.cross(axis, v) + axis * np.sum(axis * v, axis=-1, keepdims=True) / np.maximum(1 + c, 1e-12)
+    (Rodrigues about a × b; opposite a and b, whose least rotation is any half turn, turn about an
+    axis square to a)."""
+    cross, c = np.cross(a, b), np.sum(a * b, axis=-1, keepdims=True)
+    length = np.linalg.norm(cross, axis=-1, keepdims=True)
+    # square to a, where a and b are (nearly) parallel: a × the basis vector least along a
+    square = np.cross(a, np.eye(3)[np.argmin(np.abs(a), axis=-1)])
+    k = np.where(length > 1e-9, cross, square) / np.maximum(np.where(length > 1e-9, length, np.linalg.norm(
+        square, axis=-1, keepdims=True)), 1e-300)
+    sine = np.where(length > 1e-9, length, 0.0)
+    return v * c + np.cross(k, v) * sine + k * np.sum(k * v, axis=-1, keepdims=True) * (1 - c)
 
 
 def _yaw(angle: np.ndarray) -> np.ndarray:

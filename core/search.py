@@ -78,7 +78,8 @@ class Search:
     def __init__(self, model: BodyModel, keyframes: list[Keyframe], mu: np.ndarray, sigma: np.ndarray,
                  reference: np.ndarray | None = None, settings: Settings | None = None):
         self.model, self.keyframes = model, list(keyframes)
-        self.mu, self.sigma, self.reference = mu, sigma, reference
+        # copies: the caches compare the next μ and σ with these (a caller may change its arrays)
+        self.mu, self.sigma, self.reference = np.array(mu), np.array(sigma), reference
         self.settings = settings or Settings()
         self.body = SimplifiedBody(model, swivels=self.settings.swivels, config=self.settings.hierarchy)
         self.parts = part_dofs(model)
@@ -125,7 +126,8 @@ class Search:
             changed |= {t for t in range(len(keyframes)) if not np.array_equal(reference[t], self.reference[t])}
         stale_pairs = {t for t in range(len(self._tables))
                        if not (np.array_equal(mu[t], self.mu[t]) and np.array_equal(sigma[t], self.sigma[t]))}
-        self.mu, self.sigma, self.reference = mu, sigma, reference
+        # copies: the caches compare the next μ and σ with these (a caller may change its arrays)
+        self.mu, self.sigma, self.reference = np.array(mu), np.array(sigma), reference
         for t in sorted(changed):
             self.set_keyframe(t, keyframes[t])
         for t in range(len(keyframes)):

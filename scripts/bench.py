@@ -223,7 +223,8 @@ def main() -> None:
                      f"every keyframe | median {np.median(moves) * 1000:.1f} ms, max {max(moves) * 1000:.1f} | "
                      f"candidate sets rebuilt per move: {sorted(set(rebuilt))}, {rows:.1f} candidate postures "
                      f"built per move (the rest known), {pairs[0]:.0f} of the {pairs[1]:.0f} upper-candidate pairs "
-                     f"(per limb, summed) of the 4 tables around the moved keyframe computed; max effector error after the "
+                     f"(per limb, summed) of the 4 tables around the moved keyframe computed (the reference frames are "
+                     f"given, so μ and σ stay); max effector error after the "
                      f"last move {result.report['max_effector_error_mm']:.3f} mm |")
 
     # 5. value iteration vs Q-learning on the real upper chain

@@ -298,8 +298,8 @@ def test_matrix_targets_met_on_the_deforming_bones(bpy, addon, shared_data, requ
 
 
 def test_plain_rig_ik_handles_are_keyed_where_the_ik_keeps_the_baked_pose(bpy, addon, shared_data, request):
-    """On a hand-made IK rig (``rigs.metarig_ik``), the bake keys the IK targets and poles so the IK
-    chains take the pose baked on the bones: at every keyframe, after Generate and after a drag and
+    """On a hand-made IK rig (``rigs.metarig_ik``), the bake keys the IK targets and poles (those the
+    pose needs off their rest) so the IK chains take the pose baked on the bones: at every keyframe, after Generate and after a drag and
     Regenerate, each limb bone's evaluated head is within 1 mm of where it is with every constraint
     muted (the FK pose). Before, the IK pulled each hand and foot back to where its target rested (a
     dragged hand ended 99 mm from its empty), and a foot parented to its IK control or a hand under
@@ -333,17 +333,29 @@ def test_plain_rig_ik_handles_are_keyed_where_the_ik_keeps_the_baked_pose(bpy, a
                 c.mute = False
         return max(float(np.linalg.norm(with_ik[k] - fk[k])) for k in fk) * mm_per_unit(bpy)
 
+    handles = ("hand_ik.L", "hand.R", "foot_ik.L", "foot_ik.R", "knee_pole.L", "knee_pole.R")
+
+    def keyed_or_at_rest() -> set:
+        """The handles with a baked location; each other one must rest at every keyframe (the pose
+        needs it where it rests: this blocking holds the hands and feet where their targets rest)."""
+        baked = {fc.data_path for fc in convert.action_fcurves(ob.animation_data.action)}
+        keyed = {h for h in handles if f'pose.bones["{h}"].location' in baked}
+        for f in cell.frames:
+            bpy.context.scene.frame_set(f)
+            for h in set(handles) - keyed:
+                assert max(abs(v) for v in ob.pose.bones[h].location) < 1e-6, (h, f)
+        return keyed
+
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert result == {'FINISHED'}, (result, reports)
-    baked = {fc.data_path for fc in convert.action_fcurves(ob.animation_data.action)}
-    for handle in ("hand_ik.L", "hand.R", "foot_ik.L", "foot_ik.R", "knee_pole.L", "knee_pole.R"):
-        assert f'pose.bones["{handle}"].location' in baked, handle
+    keyed_or_at_rest()
     assert worst_ik_against_fk_mm() < TOLERANCE_MM
     drag_left_hand(bpy, ob, cell)
     result, reports = run(bpy.ops.datapose.regenerate, addon)
     assert result == {'FINISHED'}, (result, reports)
     assert not messages(reports, "WARNING"), reports
     assert max(misses_mm(bpy, ob, cell).values()) < TOLERANCE_MM
+    assert "hand_ik.L" in keyed_or_at_rest()  # the dragged hand's IK target moved off its rest
     assert worst_ik_against_fk_mm() < TOLERANCE_MM
     assert {(fc.data_path, fc.array_index): [tuple(k.co) for k in fc.keyframe_points]
             for fc in convert.action_fcurves(user)} == user_keys

@@ -187,21 +187,26 @@ def test_a_changed_suggested_frame_rebuilds_only_what_it_touches(dev):
 
 def test_a_table_beside_a_drag_computes_only_the_new_rows_pairs_and_equals_one_built_whole(dev):
     """After a drag at t, the tables t-2..t-1 and t+1..t+2 keep the pairs of the neighbours' unchanged
-    postures (``Search._limb_pair``) and compute the rest: every number equals a fresh build's, bit
-    for bit, and fewer pairs are computed than rebuilding the four tables whole would."""
+    postures (``Search._limb_pair``) and compute the rest: every number equals the table built whole
+    from the same candidates, bit for bit, and fewer pairs are computed than rebuilding the four
+    tables whole does."""
     gen = Generator(dev.char, dev.keys(), dev.qref, options())
     gen.run()
     t, search = 3, gen.search
     before = search.pairs_built
     target = gen.keyframes[t].targets["right_hand"].position + np.array([0.0, 0.05 / UNIT, 0.0])
     gen.move_targets([(t, "right_hand", target, None)])
-    scratch = fresh(dev, gen, [k.reference_frame for k in gen.keyframes])
-    scratch.run()
-    for pair in range(len(gen.keyframes) - 1):
-        for part, built in search.table(pair)[2].items():
-            for got, expected in zip(built, scratch.search.table(pair)[2][part], strict=True):
+    computed = search.pairs_built - before
+    built = [search.table(pair) for pair in range(len(gen.keyframes) - 1)]
+    search._pairs.clear()  # the same candidates, every table built whole
+    search._tables = [None] * len(search._tables)
+    whole = search.pairs_built
+    for pair, (_, _, limbs) in enumerate(built):
+        for part, parts in limbs.items():
+            for got, expected in zip(parts, search.table(pair)[2][part], strict=True):
                 np.testing.assert_array_equal(got, expected, err_msg=f"table {pair}, {part}")
     sizes = [len(search.candidates(s).q) for s in range(len(gen.keyframes))]
     inner = sum(sizes[p] * sizes[p + 1] for p in (t - 1, t)) * len(LIMBS)  # beside t: every pair is new
-    whole = inner + sum(sizes[p] * sizes[p + 1] for p in (t - 2, t + 1)) * len(LIMBS)
-    assert inner < search.pairs_built - before < whole
+    outer = sum(sizes[p] * sizes[p + 1] for p in (t - 2, t + 1)) * len(LIMBS)
+    assert search.pairs_built - whole == sum(sizes[p] * sizes[p + 1] for p in range(len(sizes) - 1)) * len(LIMBS)
+    assert inner < computed < inner + outer
