@@ -413,8 +413,9 @@ class SimplifiedBody:
         """Limb candidates (``swivels``, default the body's) for every upper candidate of a keyframe.
 
         A planted foot (``planted_feet``) without a target direction is
-        put flat: it keeps its seed angles' heading on the solved shin and
-        takes its standing pitch (``flatten``).
+        put flat, at its standing pitch (``flatten``), and keeps its heading
+        while the knee swivels as far as the ankle's limits let it
+        (``_planted``).
         """
         return self.candidates_of([(upper_q, keyframe)], swivels)[0]
 
@@ -464,6 +465,33 @@ class SimplifiedBody:
         rest = normalize(m.link_directions(*balance.standing_pose(m))[foot][0])
         heading = normalize(directions * np.array([1.0, 0.0, 1.0]))
         return normalize(heading * np.hypot(rest[0], rest[2]) + np.array([0.0, rest[1], 0.0]))
+
+    def _planted(self, end: str, shin: np.ndarray, seed_angles: np.ndarray, secondary: np.ndarray,
+                 turned: np.ndarray) -> np.ndarray:
+        """(N, 3) flat directions (``flatten``) for planted feet on solved shins ``shin`` (N, 3, 3): the
+        foot keeps its heading while the knee swivels, as far as the ankle's limits let it. From the seed's
+        foot angles kept on the shin (``seed_angles``, which turn with the swivel) the heading turns
+        towards the seed's foot turned with the leg's axis (``turned``: every swivel on the same foot)
+        until the first ankle DOF reaches a limit (the DOF taken as moving in proportion to the turn)."""
+        m = self.model
+        own = self.flatten(end, shin @ m.compose(end, seed_angles) @ m.axes[end][0])
+        want = self.flatten(end, turned)
+
+        def angles(d: np.ndarray) -> np.ndarray:  # the ankle DOF that stand the foot along d, unclamped
+            return m.decompose(end, np.swapaxes(shin, 1, 2) @ frame(d, secondary) @ frame(*m.axes[end]).T,
+                               clamp=False)
+
+        lo, hi = m.lower[m.slices[end]], m.upper[m.slices[end]]
+        v0, v1 = angles(own), angles(want)
+        step = v1 - v0
+        room = np.where(step > 0, hi - v0, lo - v0)
+        share = np.where(np.abs(step) > 1e-12, room / np.where(np.abs(step) > 1e-12, step, 1.0), np.inf)
+        reach = np.clip(np.min(share, axis=1), 0.0, 1.0)
+        reach[np.any((v0 < lo - 1e-9) | (v0 > hi + 1e-9), axis=1)] = 0.0  # no room to turn from
+        start = np.arctan2(own[:, 0], own[:, 2])
+        turn = np.arctan2(want[:, 0], want[:, 2]) - start
+        heading = start + reach * (turn - 2 * np.pi * np.round(turn / (2 * np.pi)))
+        return self.flatten(end, np.column_stack([np.sin(heading), np.zeros(len(heading)), np.cos(heading)]))
 
     def solve_limb(self, part: str, world_rot: np.ndarray, world_pos: np.ndarray, targets: np.ndarray,
                    directions: np.ndarray, seed: np.ndarray, swivels: int,
@@ -530,9 +558,11 @@ class SimplifiedBody:
         values[:, self._local(part, lower)] = v_lower
         direction = np.repeat(directions, k, axis=0)
         laid = np.repeat(flat, k) & np.isnan(direction[:, 0])
-        if laid.any():  # the seed's foot angles on the solved shin give the heading
-            seed_end = e_lower[laid] @ m.compose(end, values[laid][:, self._local(part, end)]) @ m.axes[end][0]
-            direction[laid] = self.flatten(end, seed_end)
+        if laid.any():
+            direction[laid] = self._planted(end, e_lower[laid], values[laid][:, self._local(part, end)],
+                                            -hinge[laid], _least_turn(seed_axis[laid], axis[laid], np.repeat(
+                                                (world_rot[:, m.joint[end]] @ m.A[end]) @ m.axes[end][0], k,
+                                                axis=0)[laid]))
         given = ~np.isnan(direction[:, 0])
         if given.any():
             secondary = hinge[given] if end.endswith("hand") else -hinge[given]
