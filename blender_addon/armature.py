@@ -163,8 +163,9 @@ def require_one_vertical(armature_object, frames, matrices) -> None:
             raise DataPoseError(f"at frame {f}: {reason}")
         angle = float(np.arccos(np.clip(_vertical_in_armature(m[:3, :3]) @ up, -1.0, 1.0)))
         if angle > VERTICAL_TOLERANCE:
-            raise DataPoseError(f"armature {armature_object.name!r} (or a parent, or an object its root bone "
-                                f"follows by a Child Of) tilts over time: at frame {f} its up is "
+            raise DataPoseError(f"armature {armature_object.name!r} (or a parent, a bone above its root-motion "
+                                f"bone, or an object its root bone follows by a Child Of) tilts over time: at "
+                                f"frame {f} its up is "
                                 f"{np.degrees(angle):.2f} degrees from the current frame's object up, and DataPose "
                                 "judges balance on one vertical; animate it only by moving, turning about the "
                                 "vertical and scaling")

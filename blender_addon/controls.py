@@ -61,6 +61,7 @@ import numpy as np
 from ..core.model import BodyModel
 from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame, followed_bone, reaching_ik
 from .convert import (
+    body_matrix,
     carrier_matrix,
     carrying_bone,
     driven_bones,
@@ -477,11 +478,11 @@ def measured_heads(depsgraph, armature_object, bones) -> dict[str, np.ndarray]:
 
 
 def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyframes, *,
-                      metres_per_unit: float) -> list[dict[str, float]]:
+                      metres_per_unit: float, above: bool = False) -> list[dict[str, float]]:
     """Per keyframe, effector -> distance (mm, real unit) from the evaluated head of the bone that
     deforms the mesh there (:func:`deforming_bone` of the mapped hand/foot bone) to its target; the
     scene's current frame is restored. ``keyframes``: core keyframes (targets in the armature's core
-    world, ``armature.world_to_core``)."""
+    world, ``armature.world_to_core``); ``above``: as the targets were read (``convert.body_matrix``)."""
     bones = {e: deforming_bone(armature_object, mapping[e]) for e in keyframes[0].targets}
     frame = core_frame(armature_object)  # the core world (the object's matrix at each frame places it)
     carrier = translation_bone(armature_object, mapping["pelvis"])  # and a bone carrying the body, if any
@@ -492,7 +493,7 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
             scene.frame_set(key.frame)
             heads = measured_heads(view_layer.depsgraph, armature_object, set(bones.values()))
             to_world = (np.array(armature_object.matrix_world, dtype=float)
-                        @ carrier_matrix(armature_object, carrier) @ np.linalg.inv(frame))
+                        @ body_matrix(armature_object, carrier, above) @ np.linalg.inv(frame))
             out.append({e: float(np.linalg.norm(heads[bones[e]] - to_world[:3, :3] @ t.position - to_world[:3, 3]))
                         * metres_per_unit * 1000.0 for e, t in key.targets.items()})
     finally:

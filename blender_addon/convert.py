@@ -421,6 +421,44 @@ def own_carrier(armature, bone: str) -> np.ndarray:
     return np.array(pb.matrix, dtype=float) @ np.linalg.inv(np.array(own, dtype=float))
 
 
+def above_matrix(armature, bone: str) -> np.ndarray:
+    """(4, 4) the armature-space transform the bones above ``bone`` put on it now: its parent's pose
+    matrix times the inverse of the parent's rest (identity without a parent). On a plain rig they
+    carry the body (:func:`body_matrix`)."""
+    parent = armature.pose.bones[bone].parent
+    if parent is None:
+        return np.eye(4)
+    return np.array(parent.matrix, dtype=float) @ np.linalg.inv(np.array(parent.bone.matrix_local, dtype=float))
+
+
+def body_matrix(armature, bone: str | None, above: bool = False) -> np.ndarray:
+    """(4, 4) the armature-space transform the body model is posed under now (``bone``: the root-motion
+    bone). ``above`` (a plain rig: no controls, ``controls.find_controls``): the bones above it are the
+    user's, never keyed (an Unreal-style ``root`` keeps its root motion), so the body is posed under
+    their pose (:func:`above_matrix`) and under the root-motion bone's own carrying Child Of; else the
+    carrying bone's constraint (:func:`carrier_matrix`), the bones above being keyed at rest."""
+    if not above or not bone:
+        return carrier_matrix(armature, bone)
+    return above_matrix(armature, bone) @ own_carrier(armature, bone)
+
+
+def _above_moves(armature, bone: str | None) -> bool:
+    """Whether the bones above ``bone`` may pose differently from frame to frame: F-curves on their
+    transforms in the armature's action, drivers on them, or constraints."""
+    b = armature.pose.bones[bone].parent if bone else None
+    names = set()
+    while b is not None:
+        names.add(b.name)
+        if any(not c.mute for c in b.constraints):
+            return True
+        b = b.parent
+    if not names:
+        return False
+    adt = armature.animation_data
+    paths = [fc.data_path for fc in object_fcurves(armature)] + ([d.data_path for d in adt.drivers] if adt else [])
+    return any(p.startswith(f'pose.bones["{n}"]') for p in paths for n in names) or bool(adt and adt.nla_tracks)
+
+
 def carrier_matrix(armature, bone: str | None) -> np.ndarray:
     """(4, 4) the armature-space transform the carrying bone's constraints put on the body now
     (:func:`own_carrier` of the :func:`carrying_bone` of ``bone``; identity without one). The body
@@ -430,15 +468,16 @@ def carrier_matrix(armature, bone: str | None) -> np.ndarray:
     return np.eye(4) if carrier is None else own_carrier(armature, carrier)
 
 
-def armature_matrices(armature, frames, *, scene, carrier: str | None = None) -> np.ndarray:
+def armature_matrices(armature, frames, *, scene, carrier: str | None = None, above: bool = False) -> np.ndarray:
     """(F, 4, 4) the matrix taking the body model's armature space to the world at each of ``frames``:
-    the armature object's world matrix, times the transform a bone carrying the body with another
-    object puts on it (:func:`carrier_matrix` of ``carrier``, the root-motion bone). The current one
-    when nothing moves them over time (:func:`_placed_by_time`, no carrying bone), else read with one
-    ``scene.frame_set`` per frame (the current frame and subframe are restored)."""
+    the armature object's world matrix, times the transform the body is posed under
+    (:func:`body_matrix` of ``carrier``, the root-motion bone, with ``above``). The current one
+    when nothing moves them over time (:func:`_placed_by_time`, no carrying bone, nothing above the
+    root-motion bone animated with ``above``), else read with one ``scene.frame_set`` per frame (the
+    current frame and subframe are restored)."""
     frames = list(frames)
-    carried = carrying_bone(armature, carrier) is not None
-    current = np.array(armature.matrix_world, dtype=float) @ carrier_matrix(armature, carrier)
+    carried = carrying_bone(armature, carrier) is not None or (above and _above_moves(armature, carrier))
+    current = np.array(armature.matrix_world, dtype=float) @ body_matrix(armature, carrier, above)
     out = np.broadcast_to(current, (len(frames), 4, 4)).copy()
     if not (carried or _placed_by_time(armature)):
         return out
@@ -447,7 +486,7 @@ def armature_matrices(armature, frames, *, scene, carrier: str | None = None) ->
         for i, f in enumerate(frames):
             if f != now[0] or now[1]:
                 scene.frame_set(f)
-                out[i] = np.array(armature.matrix_world, dtype=float) @ carrier_matrix(armature, carrier)
+                out[i] = np.array(armature.matrix_world, dtype=float) @ body_matrix(armature, carrier, above)
     finally:
         scene.frame_set(now[0], subframe=now[1])
     return out
@@ -459,7 +498,7 @@ def empty_world_position(obj, frame: int, *, scene) -> np.ndarray:
 
 
 def keyframes_from_empties(empties: dict, frames, *, scene, armature, reference_frames=None,
-                           key_edits: bool = True, carrier: str | None = None) -> list[Keyframe]:
+                           key_edits: bool = True, carrier: str | None = None, above: bool = False) -> list[Keyframe]:
     """Core keyframes (targets in the armature's core world) from target empties.
 
     Args:
@@ -474,6 +513,7 @@ def keyframes_from_empties(empties: dict, frames, *, scene, armature, reference_
             evaluating the other frames does not discard the edit.
         carrier: the root-motion bone (:func:`translation_bone`), for a body carried by another
             object through a Child Of at or above it (:func:`armature_matrices`).
+        above: the body is posed under the bones above ``carrier`` (a plain rig: :func:`body_matrix`).
 
     Raises DataPoseError when the armature tilts over time (``armature.require_one_vertical``).
     """
@@ -482,7 +522,7 @@ def keyframes_from_empties(empties: dict, frames, *, scene, armature, reference_
     if key_edits:
         key_moved_empties(objects, frames, scene=scene)
     world = _world_positions(objects, frames, scene=scene)
-    matrices = armature_matrices(armature, frames, scene=scene, carrier=carrier)
+    matrices = armature_matrices(armature, frames, scene=scene, carrier=carrier, above=above)
     require_one_vertical(armature, frames, matrices)
     to_core = [world_to_core(armature, m) for m in matrices]
     return [Keyframe(int(f), {e: Target(m[:3, :3] @ p + m[:3, 3]) for e, p in zip(effectors, pos, strict=True)}, r)
@@ -499,22 +539,26 @@ def effector_world_positions(armature_object, mapping: dict) -> dict[str, np.nda
 
 # --- core -> action ------------------------------------------------------------------------------
 
-def driven_bones(model: BodyModel) -> list[str]:
+def driven_bones(model: BodyModel, above: bool = True) -> list[str]:
     """Bones a baked action keys: every bone at or above a mapped role bone.
 
     Those are the bones whose pose moves the hands and feet; bones between
     roles that the model does not drive are keyed at rest (as the core
     assumes). Fingers, face and other side branches are left alone.
+    ``above`` False (a plain rig, :func:`body_matrix`): not the bones above the root-motion bone,
+    which carry the body with the user's own animation.
     """
     sk = model.skeleton
     keep = set()
     for j in list(model.joint.values()) + [model.translation_joint]:
         keep.add(j)
         keep.update(sk.ancestors(j))
+    if not above:
+        keep -= set(sk.ancestors(model.translation_joint))
     return [sk.names[j] for j in sorted(keep) if not sk.end_site[j]]
 
 
-def pose_channels(model: BodyModel, q: np.ndarray, armature_object) -> dict[str, dict]:
+def pose_channels(model: BodyModel, q: np.ndarray, armature_object, above: bool = True) -> dict[str, dict]:
     """Per driven bone: ``{"rotation": (N, 3, 3), "location": (N, 3) or None}`` basis values from ``q``.
 
     A bone that does not inherit its parent's rotation, and a root-motion bone whose location is not
@@ -526,7 +570,7 @@ def pose_channels(model: BodyModel, q: np.ndarray, armature_object) -> dict[str,
     sk, bones = model.skeleton, armature_object.data.bones
     to_core = _translation_frames(armature_object, sk, [model.translation_joint])
     out, own = {}, []
-    for name in driven_bones(model):
+    for name in driven_bones(model, above):
         j = sk.index(name)
         loc = None
         if j == model.translation_joint:
@@ -687,7 +731,7 @@ def _copy_fcurve(src, new_fcurve) -> None:
 
 def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, name: str | None = None,
                 interpolation: str = "BEZIER", action=None, assign: bool = True, keep=(), channels=None,
-                properties=None):
+                properties=None, above: bool = True):
     """Bake model poses ``q`` (N, D) at ``frames`` (N,) into an action on ``armature_object``.
 
     Args:
@@ -700,6 +744,9 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
             values to key instead of the model's bones (``controls.control_channels``: a
             generated rig's controls); default :func:`pose_channels` of ``q``.
         properties: data path -> (N,) values of custom properties to key (e.g. IK/FK switches).
+        above: with the default ``channels``, key the bones above the root-motion bone too (at rest);
+            False for a plain rig, whose body they carry (:func:`body_matrix`): their F-curves in
+            ``keep`` are then copied like any other.
         keep: F-curves (the user's action's) to copy into the action unchanged
             and whole (see :func:`_copy_fcurve`), except those of a channel
             (data_path, array_index) the bake writes. They must not belong to
@@ -732,7 +779,7 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
     ipo = _INTERPOLATION[interpolation]
     written = set()
     if channels is None:
-        channels = pose_channels(model, q, armature_object)
+        channels = pose_channels(model, q, armature_object, above)
     for bone, ch in channels.items():
         pb = armature_object.pose.bones[bone]
         esc = bpy.utils.escape_identifier(bone)

@@ -31,6 +31,7 @@ from ..core.search import Settings
 from ..core.targets import EFFECTORS
 from . import convert
 from .armature import body_bones, core_frame, followed_bone, require_exact_transform, skeleton_from_armature
+from .controls import find_controls
 
 
 def no_report(level: str, message: str) -> None:
@@ -48,6 +49,9 @@ class Problem:
     reference_start: int
     options: Options
     fingerprint: tuple
+    #: a plain rig (no controls): the bones above the root-motion bone carry the body with the user's own
+    #: animation and are never keyed (``convert.body_matrix``)
+    above: bool = False
 
 
 #: (reference key (object, action, frame range, keys, mapping), character fingerprint) -> retargeted reference q
@@ -229,11 +233,12 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
                 raise DataPoseError(f"keyframe {k.frame}: reference frame {k.reference_frame} is outside the "
                                     f"reference action ({start}-{start + len(reference_q) - 1})")
         refs.append(r)
+    above = find_controls(obj, model, context.evaluated_depsgraph_get()) is None
     keys = convert.keyframes_from_empties(props.empties(), frames, scene=scene, armature=obj, reference_frames=refs,
-                                          carrier=convert.translation_bone(obj, mapping["pelvis"]))
+                                          carrier=convert.translation_bone(obj, mapping["pelvis"]), above=above)
     options = options_from_props(props, scene)
     # the core's options themselves: every setting that reaches the core changes the fingerprint
     fingerprint = (context.blend_data.filepath, tuple(sorted(mapping.items())), character,
                    ref_key, options,
                    tuple(frames), tuple(refs))
-    return Problem(model, mapping, keys, reference_q, start, options, fingerprint)
+    return Problem(model, mapping, keys, reference_q, start, options, fingerprint, above)

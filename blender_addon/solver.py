@@ -136,7 +136,7 @@ def _measure(context, obj, problem: Problem, result: Result, report) -> float:
     deforming bones really do; a bone the rig keeps more than ``RIG_TOLERANCE_MM`` off the core's
     pose is reported with what may cause it. Returns the largest error (mm)."""
     measured = measure_keyframes(context.scene, context.view_layer, obj, problem.mapping, problem.keyframes,
-                                 metres_per_unit=problem.options.metres_per_unit)
+                                 metres_per_unit=problem.options.metres_per_unit, above=problem.above)
     for k, rig, entry in zip(obj.datapose.keyframes, measured, result.report["keyframes"], strict=True):
         k.error_mm = max(rig.values(), default=0.0)
         for e, mm in rig.items():

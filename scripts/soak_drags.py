@@ -148,7 +148,8 @@ def measured_ok(bpy, ob, problem, result, controls) -> tuple[bool, float]:
     """Whether every target is met within 1 mm in Blender (an out-of-reach one within 1 mm of the core's
     closest reach), and the largest measured miss of a target within reach (mm)."""
     measured = controls.measure_keyframes(bpy.context.scene, bpy.context.view_layer, ob, problem.mapping,
-                                          problem.keyframes, metres_per_unit=problem.options.metres_per_unit)
+                                          problem.keyframes, metres_per_unit=problem.options.metres_per_unit,
+                                          above=problem.above)
     ok, worst = True, 0.0
     for rig, entry in zip(measured, result.report["keyframes"], strict=True):
         for e, mm in rig.items():

@@ -539,6 +539,25 @@ def cmu_rig(bpy, shared_data, naming: str, variant: str = "m", *, name: str | No
     return ob
 
 
+def root_motion(bpy, ob, *, step=(0.25, 0.15, 0.0), yaw: float = 0.3, bone: str = "root"):
+    """Key ``bone`` (the ``root`` of :func:`cmu_rig`'s ``"root"`` variant, at the origin along +Y, roll 0:
+    its local axes are the world's) moving by ``step`` metres and turning by ``yaw`` radians about the
+    vertical at each of the user's keyframes, on top of the blocking: root motion, as game rigs carry
+    it. Returns frame -> (location, rotation_quaternion) keyed."""
+    from mathutils import Quaternion
+
+    pb, keyed = ob.pose.bones[bone], {}
+    pb.rotation_mode = 'QUATERNION'
+    for i, f in enumerate(CMU_FRAMES):
+        pb.location = tuple(i * s for s in step)
+        pb.rotation_quaternion = Quaternion((0.0, 0.0, 1.0), i * yaw)
+        pb.keyframe_insert("location", frame=f)
+        pb.keyframe_insert("rotation_quaternion", frame=f)
+        keyed[f] = (tuple(pb.location), tuple(pb.rotation_quaternion))
+    bpy.context.scene.frame_set(CMU_FRAMES[0])
+    return keyed
+
+
 def key_finger(bpy, ob, bone: str, frames_angles: dict) -> dict:
     """Key ``bone``'s rotation (about its own X) at each frame of ``frames_angles`` in the user's action;
     returns frame -> the keyed basis rotation (3x3 Matrix)."""

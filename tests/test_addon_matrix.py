@@ -17,7 +17,7 @@ time (its object transform keyed, or carried by an animated parent) or
 carried by a moving object (a Child Of on its root bone; also the IK rig, and
 mounting: the influence keyed 0 -> 1; and a Rigify rig whose ``root`` rides), rigs made from a CMU BVH with Mixamo names (metres; centimetre bones in an
 object scaled 0.01; FBX-like Y-up bones in an object turned +90° about X)
-and with Unreal names (a ``root`` bone; an A-pose rest), a Mixamo rig in
+and with Unreal names (a ``root`` bone; one carrying root motion; an A-pose rest), a Mixamo rig in
 centimetres in a centimetre scene, and Rigify-generated control rigs (FK and
 IK from the human metarig, FK from the basic one).
 
@@ -100,6 +100,12 @@ def _cmu(naming, variant):
     return build
 
 
+def _cmu_root_motion(bpy, request, shared_data):
+    ob = rigs.cmu_rig(bpy, shared_data, "unreal", "root")
+    rigs.root_motion(bpy, ob)
+    return ob
+
+
 def _metarig_ik(bpy, request, shared_data):
     return rigs.metarig_ik(bpy, request.getfixturevalue("metarig"))
 
@@ -154,6 +160,7 @@ CELLS = (
     Cell("mixamo_fbx_rotX90", _cmu("mixamo", "fbx"), naming="mixamo", **CMU),
     Cell("unreal_root", _cmu("unreal", "root"), naming="unreal", **CMU),
     Cell("unreal_apose", _cmu("unreal", "apose"), naming="unreal", **CMU),
+    Cell("unreal_root_motion", _cmu_root_motion, naming="unreal", **CMU),
     Cell("metarig_turnedZ90_moved", _metarig_turned, **META),
     Cell("metarig_ik_constraints", _metarig_ik, **META),
     Cell("metarig_limit_rotation_hinges", _metarig_hinged, **META),
@@ -359,6 +366,50 @@ def test_plain_rig_ik_handles_are_keyed_where_the_ik_keeps_the_baked_pose(bpy, a
     assert worst_ik_against_fk_mm() < TOLERANCE_MM
     assert {(fc.data_path, fc.array_index): [tuple(k.co) for k in fc.keyframe_points]
             for fc in convert.action_fcurves(user)} == user_keys
+
+
+def test_root_motion_above_the_root_motion_bone_is_kept(bpy, addon, shared_data, request):
+    """On a plain rig whose ``root`` (above the pelvis) carries root motion in the user's action (moving
+    and turning at each keyframe, ``rigs.root_motion``), the new action keeps the user's keys on
+    ``root`` and the body is posed under it: the targets are met on the deforming bones after Generate
+    and after a drag and Regenerate. Before, the bake keyed ``root`` at rest and carried the motion on
+    the pelvis (the targets were met, the root motion was gone)."""
+    cell = next(c for c in CELLS if c.id == "unreal_root_motion")
+    ob = prepare(bpy, addon, cell, request, shared_data)
+
+    def root_keys(action) -> dict:
+        return {(fc.data_path, fc.array_index): [tuple(k.co) for k in fc.keyframe_points]
+                for fc in convert.action_fcurves(action) if fc.data_path.startswith('pose.bones["root"]')}
+
+    user = root_keys(ob.animation_data.action)
+    assert any(len({v for _, v in keys}) > 1 for keys in user.values())  # the root moves
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, (result, reports)
+    assert root_keys(ob.animation_data.action) == user
+    assert max(misses_mm(bpy, ob, cell).values()) < TOLERANCE_MM
+    drag_left_hand(bpy, ob, cell)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, (result, reports)
+    assert root_keys(ob.animation_data.action) == user
+    assert max(misses_mm(bpy, ob, cell).values()) < TOLERANCE_MM
+
+
+def test_a_root_tilting_over_time_is_refused_with_the_frame(bpy, addon, shared_data, request):
+    """A ``root`` above the pelvis that pitches over the keyframes (about a horizontal axis) would stand
+    the body on a slanted ground: Generate refuses, naming the frame."""
+    from mathutils import Quaternion
+
+    cell = next(c for c in CELLS if c.id == "unreal_root")
+    ob = prepare(bpy, addon, cell, request, shared_data)
+    pb = ob.pose.bones["root"]
+    pb.rotation_mode = 'QUATERNION'
+    for i, f in enumerate(cell.frames):
+        pb.rotation_quaternion = Quaternion((1.0, 0.0, 0.0), 0.2 * i)
+        pb.keyframe_insert("rotation_quaternion", frame=f)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert isinstance(result, RuntimeError), result
+    assert any("tilts over time" in m and f"at frame {cell.frames[1]}" in m
+               for m in messages(reports, "ERROR") + [str(result)]), (result, reports)
 
 
 def test_limit_rotation_and_ik_locks_declare_the_hinges(bpy, metarig):
