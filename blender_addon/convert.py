@@ -439,7 +439,18 @@ def body_matrix(armature, bone: str | None, above: bool = False) -> np.ndarray:
     carrying bone's constraint (:func:`carrier_matrix`), the bones above being keyed at rest."""
     if not above or not bone:
         return carrier_matrix(armature, bone)
-    return above_matrix(armature, bone) @ own_carrier(armature, bone)
+    return own_carrier(armature, bone) @ above_matrix(armature, bone)  # the constraint acts on the posed bone
+
+
+def carries_above(armature, bone: str | None) -> bool:
+    """Whether the bones above the root-motion bone ``bone`` may carry the body (:func:`body_matrix`):
+    it has a parent, takes its parent's whole transform (rotation and full scale inherited), and
+    nothing else carries it with another object but a Child Of on itself or on a bone above it."""
+    b = armature.data.bones[bone] if bone else None
+    if b is None or b.parent is None or not b.use_inherit_rotation or b.inherit_scale != 'FULL':
+        return False
+    carrier = carrying_bone(armature, bone)
+    return carrier is None or carrier == bone or carrier in {a.name for a in b.parent_recursive}
 
 
 def _above_moves(armature, bone: str | None) -> bool:

@@ -194,6 +194,53 @@ def options_from_props(props, scene) -> Options:
                    metres_per_unit=float(scene.unit_settings.scale_length), settings=settings)
 
 
+def _plain(context, obj, model: BodyModel) -> bool:
+    """Whether the rig has no controls (``controls.find_controls``, on the rig as it is now)."""
+    obj.update_tag()
+    context.view_layer.update()
+    try:
+        return find_controls(obj, model, context.evaluated_depsgraph_get()) is None
+    except ValueError:
+        return False  # the bake names what no control poses
+
+
+def _read_keyframes(context, obj, model: BodyModel, mapping: dict, frames, refs) -> tuple[list, bool]:
+    """The keyframes' targets in the core world, and whether the bones above the root-motion bone carry
+    the body (``Problem.above``: a plain rig whose root-motion bone takes its parent's whole
+    transform, ``convert.carries_above``). Those bones are read as the user's own action poses them
+    (the one DataPose copies them from), and only while they keep the body upright at every keyframe:
+    a root pitching over time, or tilted, leaves them to be keyed at rest as before, the body
+    carrying the whole motion."""
+    props, scene = obj.datapose, context.scene
+    carrier = convert.translation_bone(obj, mapping["pelvis"])
+
+    def read(above: bool) -> list:
+        return convert.keyframes_from_empties(props.empties(), frames, scene=scene, armature=obj,
+                                              reference_frames=refs, carrier=carrier, above=above)
+
+    if not (convert.carries_above(obj, carrier) and _plain(context, obj, model)):
+        return read(False), False
+    adt = obj.animation_data
+    playing = adt.action if adt else None
+    swap = playing is not None and playing.get(convert.GENERATED_KEY) and props.has_original
+    slot = getattr(adt, "action_slot", None) if adt else None
+    try:
+        if swap:
+            adt.action = props.original_action
+            original_slot = convert.find_slot(props.original_action, props.original_slot)
+            if original_slot is not None:
+                adt.action_slot = original_slot
+        return read(True), True
+    except DataPoseError:
+        pass  # not upright: read as before, outside the try so its own refusal surfaces
+    finally:
+        if swap:
+            adt.action = playing
+            if slot is not None:
+                adt.action_slot = slot
+    return read(False), False
+
+
 def read_problem(context, obj, *, use_reference: bool | None = None, fixed_reference_frames: bool = True
                  ) -> Problem:
     """Validate the setup and read it into core terms (nothing is changed).
@@ -233,9 +280,7 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
                 raise DataPoseError(f"keyframe {k.frame}: reference frame {k.reference_frame} is outside the "
                                     f"reference action ({start}-{start + len(reference_q) - 1})")
         refs.append(r)
-    above = find_controls(obj, model, context.evaluated_depsgraph_get()) is None
-    keys = convert.keyframes_from_empties(props.empties(), frames, scene=scene, armature=obj, reference_frames=refs,
-                                          carrier=convert.translation_bone(obj, mapping["pelvis"]), above=above)
+    keys, above = _read_keyframes(context, obj, model, mapping, frames, refs)
     options = options_from_props(props, scene)
     # the core's options themselves: every setting that reaches the core changes the fingerprint
     fingerprint = (context.blend_data.filepath, tuple(sorted(mapping.items())), character,

@@ -394,9 +394,37 @@ def test_root_motion_above_the_root_motion_bone_is_kept(bpy, addon, shared_data,
     assert max(misses_mm(bpy, ob, cell).values()) < TOLERANCE_MM
 
 
-def test_a_root_tilting_over_time_is_refused_with_the_frame(bpy, addon, shared_data, request):
+@pytest.mark.parametrize("variant", ["pelvis_rides", "pelvis_without_inherited_rotation"])
+def test_root_motion_with_a_pelvis_that_rides_or_does_not_inherit(bpy, addon, shared_data, request, variant):
+    """The root-motion rig (``unreal_root_motion``) with a Child Of to a moving empty on the pelvis itself
+    (``rigs.ride``: the constraint acts on the pelvis as its parent ``root`` poses it, so it comes first
+    in ``convert.body_matrix``; the other order missed by 867 mm), or with a pelvis that does not
+    inherit ``root``'s rotation (``root`` does not carry the body then: it is keyed at rest as before;
+    posed under it, the pelvis missed by 243 mm): the targets are met on the deforming bones."""
+    def build(bpy, request, shared_data):
+        ob = _cmu_root_motion(bpy, request, shared_data)
+        if variant == "pelvis_rides":
+            rigs.ride(bpy, ob, ["pelvis"])
+        else:
+            ob.data.bones["pelvis"].use_inherit_rotation = False
+        return ob
+
+    base = next(c for c in CELLS if c.id == "unreal_root_motion")
+    cell = Cell(f"unreal_root_motion_{variant}", build, base.frames, base.drag_frame, naming=base.naming)
+    ob = prepare(bpy, addon, cell, request, shared_data)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, (result, reports)
+    assert max(misses_mm(bpy, ob, cell).values()) < TOLERANCE_MM
+    baked = {fc.data_path: [k.co[1] for k in fc.keyframe_points] for fc in convert.action_fcurves(
+        ob.animation_data.action) if fc.data_path.startswith('pose.bones["root"]') and fc.array_index == 1}
+    moving = len(set(np.round(baked['pose.bones["root"].location'], 9))) > 1
+    assert moving == (variant == "pelvis_rides"), baked
+
+
+def test_a_root_tilting_over_time_is_keyed_at_rest_as_before(bpy, addon, shared_data, request):
     """A ``root`` above the pelvis that pitches over the keyframes (about a horizontal axis) would stand
-    the body on a slanted ground: Generate refuses, naming the frame."""
+    the body on a slanted ground, so it does not carry the body: it is keyed at rest as before, the
+    pelvis carrying the whole motion, and the targets are met (``problem._read_keyframes``)."""
     from mathutils import Quaternion
 
     cell = next(c for c in CELLS if c.id == "unreal_root")
@@ -407,9 +435,11 @@ def test_a_root_tilting_over_time_is_refused_with_the_frame(bpy, addon, shared_d
         pb.rotation_quaternion = Quaternion((1.0, 0.0, 0.0), 0.2 * i)
         pb.keyframe_insert("rotation_quaternion", frame=f)
     result, reports = run(bpy.ops.datapose.generate, addon)
-    assert isinstance(result, RuntimeError), result
-    assert any("tilts over time" in m and f"at frame {cell.frames[1]}" in m
-               for m in messages(reports, "ERROR") + [str(result)]), (result, reports)
+    assert result == {'FINISHED'}, (result, reports)
+    assert max(misses_mm(bpy, ob, cell).values()) < TOLERANCE_MM
+    keys = {fc.array_index: [k.co[1] for k in fc.keyframe_points] for fc in convert.action_fcurves(
+        ob.animation_data.action) if fc.data_path == 'pose.bones["root"].rotation_quaternion'}
+    assert keys and all(np.allclose(v, 1.0 if i == 0 else 0.0) for i, v in keys.items()), keys
 
 
 def test_limit_rotation_and_ik_locks_declare_the_hinges(bpy, metarig):
