@@ -55,8 +55,8 @@ from scipy.optimize import least_squares
 from . import balance
 from .config import HIERARCHY, HierarchyConfig, Settings
 from .model import BodyModel, hinge_axis
-from .reward import part_dofs
-from .rotations import frame, from_rotvec, normalize
+from .reward import part_dofs, wrap
+from .rotations import frame, from_rotvec, least_turn, normalize
 from .sobol import sobol
 from .targets import Keyframe
 
@@ -484,13 +484,12 @@ class SimplifiedBody:
         lo, hi = m.lower[m.slices[end]], m.upper[m.slices[end]]
         v0, v1 = angles(own), angles(want)
         step = v1 - v0
-        room = np.where(step > 0, hi - v0, lo - v0)
-        share = np.where(np.abs(step) > 1e-12, room / np.where(np.abs(step) > 1e-12, step, 1.0), np.inf)
+        share = np.divide(np.where(step > 0, hi - v0, lo - v0), step, out=np.full_like(step, np.inf),
+                          where=np.abs(step) > 1e-12)  # of the turn, before each DOF meets its limit
         reach = np.clip(np.min(share, axis=1), 0.0, 1.0)
         reach[np.any((v0 < lo - 1e-9) | (v0 > hi + 1e-9), axis=1)] = 0.0  # no room to turn from
         start = np.arctan2(own[:, 0], own[:, 2])
-        turn = np.arctan2(want[:, 0], want[:, 2]) - start
-        heading = start + reach * (turn - 2 * np.pi * np.round(turn / (2 * np.pi)))
+        heading = start + reach * wrap(np.arctan2(want[:, 0], want[:, 2]) - start)
         return self.flatten(end, np.column_stack([np.sin(heading), np.zeros(len(heading)), np.cos(heading)]))
 
     def solve_limb(self, part: str, world_rot: np.ndarray, world_pos: np.ndarray, targets: np.ndarray,
@@ -539,7 +538,7 @@ class SimplifiedBody:
             dist = np.linalg.norm(to_goal, axis=1)
             axis = to_goal / dist[:, None]
             d = np.clip(dist, self.config.ik_fold_clip * folded, self.config.ik_straight_clip * (a + b))
-            turned = _least_turn(seed_axis, axis, seed_bend)  # square to the axis, but for rounding
+            turned = least_turn(seed_axis, axis, seed_bend)  # square to the axis, but for rounding
             r0 = normalize(turned - np.sum(turned * axis, 1, keepdims=True) * axis)
             radial = np.cos(phi)[:, None] * r0 + np.sin(phi)[:, None] * np.cross(axis, r0)
             cos_a = (a * a + d * d - b * b) / (2 * a * d)
@@ -560,7 +559,7 @@ class SimplifiedBody:
         laid = np.repeat(flat, k) & np.isnan(direction[:, 0])
         if laid.any():
             direction[laid] = self._planted(end, e_lower[laid], values[laid][:, self._local(part, end)],
-                                            -hinge[laid], _least_turn(seed_axis[laid], axis[laid], np.repeat(
+                                            -hinge[laid], least_turn(seed_axis[laid], axis[laid], np.repeat(
                                                 (world_rot[:, m.joint[end]] @ m.A[end]) @ m.axes[end][0], k,
                                                 axis=0)[laid]))
         given = ~np.isnan(direction[:, 0])
@@ -637,20 +636,6 @@ class Trunk:
             frames[r] = frames[parent] @ m._combine(r, mats[:, 1 + 2 * i], mats[:, 2 + 2 * i])
         return np.stack([pos[self.carrier[r]] + frames[self.carrier[r]] @ self.root_offset[r]
                          for r in self.limb_roots], axis=1)
-
-
-def _least_turn(a: np.ndarray, b: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """(N, 3) vectors ``v`` turned by the least rotations taking unit vectors ``a`` to ``b`` (N, 3) each
-    (Rodrigues about a × b; opposite a and b, whose least rotation is any half turn, turn about an
-    axis square to a)."""
-    cross, c = np.cross(a, b), np.sum(a * b, axis=-1, keepdims=True)
-    length = np.linalg.norm(cross, axis=-1, keepdims=True)
-    # square to a, where a and b are (nearly) parallel: a × the basis vector least along a
-    square = np.cross(a, np.eye(3)[np.argmin(np.abs(a), axis=-1)])
-    k = np.where(length > 1e-9, cross, square) / np.maximum(np.where(length > 1e-9, length, np.linalg.norm(
-        square, axis=-1, keepdims=True)), 1e-300)
-    sine = np.where(length > 1e-9, length, 0.0)
-    return v * c + np.cross(k, v) * sine + k * np.sum(k * v, axis=-1, keepdims=True) * (1 - c)
 
 
 def _yaw(angle: np.ndarray) -> np.ndarray:

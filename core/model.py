@@ -73,7 +73,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .mapping import OPTIONAL_ROLES
-from .rotations import frame, from_rotvec, normalize, swing_twist
+from .rotations import frame, from_rotvec, least_turn, normalize, swing_twist
 from .skeleton import Skeleton, forward_kinematics
 
 X, Y, Z = np.eye(3)
@@ -631,10 +631,8 @@ class BodyModel:
 
 
 def _minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking unit vector ``a`` to unit vector ``b`` (not opposite)."""
-    axis = np.cross(a, b)
-    angle = np.arctan2(np.linalg.norm(axis), a @ b)
-    return from_rotvec(normalize(axis) * angle)
+    """The smallest rotation (3, 3) taking unit vector ``a`` to unit vector ``b`` (``least_turn``)."""
+    return least_turn(np.tile(a, (3, 1)), np.tile(b, (3, 1)), np.eye(3)).T
 
 
 def hinge_axis(upper: np.ndarray, lower: np.ndarray, fallback: np.ndarray,

@@ -63,6 +63,20 @@ def swing_twist(matrices: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.
     return Rotation.from_quat(swing).as_rotvec(), twist_angle
 
 
+def least_turn(a: np.ndarray, b: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N, 3) vectors ``v`` turned by the least rotations taking unit vectors ``a`` to ``b`` (N, 3) each
+    (Rodrigues about a × b; opposite a and b, whose least rotation is any half turn, turn about an
+    axis square to a)."""
+    cross, c = np.cross(a, b), np.sum(a * b, axis=-1, keepdims=True)
+    length = np.linalg.norm(cross, axis=-1, keepdims=True)
+    # square to a, where a and b are (nearly) parallel: a × the basis vector least along a
+    square = np.cross(a, np.eye(3)[np.argmin(np.abs(a), axis=-1)])
+    k = np.where(length > 1e-9, cross, square) / np.maximum(np.where(length > 1e-9, length, np.linalg.norm(
+        square, axis=-1, keepdims=True)), 1e-300)
+    sine = np.where(length > 1e-9, length, 0.0)
+    return v * c + np.cross(k, v) * sine + k * np.sum(k * v, axis=-1, keepdims=True) * (1 - c)
+
+
 def from_rotvec(rotvec: np.ndarray) -> np.ndarray:
     """(..., 3) rotation vectors (radians) to (..., 3, 3) matrices."""
     shape = rotvec.shape[:-1]

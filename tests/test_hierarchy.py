@@ -67,32 +67,6 @@ def test_candidates_reach_the_targets(dev):
                     assert d < 1e-6, (part, u, k, d)
 
 
-def test_least_turn_is_the_least_rotation_even_near_opposite():
-    """``hierarchy._least_turn`` turns vectors by the rotation about a × b taking a to b: as scipy's
-    rotation vector gives it, lengths kept, and a real rotation still where a and b are (nearly)
-    opposite (a half turn about an axis square to a) or equal."""
-    from scipy.spatial.transform import Rotation
-
-    from core.hierarchy import _least_turn
-
-    rng = np.random.default_rng(7)
-    a, b, v = (normalize(rng.normal(size=(500, 3))) for _ in range(3))
-    axis = np.cross(a, b)
-    angle = np.arctan2(np.linalg.norm(axis, axis=1), np.sum(a * b, axis=1))
-    expected = Rotation.from_rotvec(normalize(axis) * angle[:, None]).apply(v)
-    np.testing.assert_allclose(_least_turn(a, b, v), expected, atol=1e-12)
-    for off in (0.0, 1e-12, 1e-10, 1e-8, 1e-6, 1e-4):  # b from opposite a to off it by ``off`` radians
-        near = normalize(-a + off * normalize(np.cross(a, v)))
-        for w in (a, v, normalize(np.cross(a, v))):
-            turned = _least_turn(a, near, w)
-            np.testing.assert_allclose(np.linalg.norm(turned, axis=1), 1.0, atol=1e-9)
-        # there the least rotation's own axis is known to rounding over sin(angle) only: 1e-7
-        np.testing.assert_allclose(_least_turn(a, near, a), near, atol=1e-7)
-        np.testing.assert_allclose(np.sum(_least_turn(a, near, v) * near, axis=1), np.sum(v * a, axis=1),
-                                   atol=1e-7)  # the angle to the axis is kept
-    np.testing.assert_allclose(_least_turn(a, a, v), v, atol=1e-15)
-
-
 def test_the_middle_swivel_gives_a_pose_its_own_limbs_back_straight_ones_too(dev):
     """Targets at a pose's own wrists and ankles: the middle swivel is that pose's own limbs. A limb
     bent 15° or more comes back link for link (0.1 mm, its upper link's frame to 0.05°). A straighter one

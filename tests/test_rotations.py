@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from core.rotations import from_rotvec, swing_twist
+from core.rotations import from_rotvec, least_turn, normalize, swing_twist
 
 
 @pytest.mark.parametrize("axis", [(0.0, 1.0, 0.0), (0.3, 0.9, 0.1), (1.0, 0.0, 0.0)])
@@ -32,3 +32,26 @@ def test_from_rotvec_keeps_leading_axes():
     mats = from_rotvec(vectors)
     assert mats.shape == (2, 5, 3, 3)
     assert np.allclose(mats[1, 3], Rotation.from_rotvec(vectors[1, 3]).as_matrix(), atol=1e-15)
+
+
+def test_least_turn_is_the_least_rotation_even_near_opposite():
+    """``rotations.least_turn`` turns vectors by the rotation about a × b taking a to b: as scipy's
+    rotation vector gives it, lengths kept, and a real rotation still where a and b are (nearly)
+    opposite (a half turn about an axis square to a) or equal."""
+
+    rng = np.random.default_rng(7)
+    a, b, v = (normalize(rng.normal(size=(500, 3))) for _ in range(3))
+    axis = np.cross(a, b)
+    angle = np.arctan2(np.linalg.norm(axis, axis=1), np.sum(a * b, axis=1))
+    expected = Rotation.from_rotvec(normalize(axis) * angle[:, None]).apply(v)
+    np.testing.assert_allclose(least_turn(a, b, v), expected, atol=1e-12)
+    for off in (0.0, 1e-12, 1e-10, 1e-8, 1e-6, 1e-4):  # b from opposite a to off it by ``off`` radians
+        near = normalize(-a + off * normalize(np.cross(a, v)))
+        for w in (a, v, normalize(np.cross(a, v))):
+            turned = least_turn(a, near, w)
+            np.testing.assert_allclose(np.linalg.norm(turned, axis=1), 1.0, atol=1e-9)
+        # there the least rotation's own axis is known to rounding over sin(angle) only: 1e-7
+        np.testing.assert_allclose(least_turn(a, near, a), near, atol=1e-7)
+        np.testing.assert_allclose(np.sum(least_turn(a, near, v) * near, axis=1), np.sum(v * a, axis=1),
+                                   atol=1e-7)  # the angle to the axis is kept
+    np.testing.assert_allclose(least_turn(a, a, v), v, atol=1e-15)
