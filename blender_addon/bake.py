@@ -93,7 +93,7 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
                                                       trusted=during_drag, frames=bake_frames) or (None, None))
     action = convert.bake_action(obj, problem.model, q, bake_frames, name=name, interpolation=ipo, action=action,
                                  keep=_original_fcurves(props), channels=channels, properties=properties,
-                                 above=not problem.above)
+                                 carried_above=problem.above)
     props.result_action = action
     if not summarise:
         return action

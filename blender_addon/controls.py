@@ -61,6 +61,7 @@ import numpy as np
 from ..core.model import BodyModel
 from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame, followed_bone, reaching_ik
 from .convert import (
+    above_matrix,
     body_matrix,
     carrier_matrix,
     carrying_bone,
@@ -347,7 +348,6 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
     fixpoint of the module docstring, group by group of ``order``: :func:`posing_order`, found here
     when not given); returns the largest remaining head distance (armature units).
     It stops once within ``tolerance`` or the float32 floor (``_float32_floor``), whichever is larger."""
-    from mathutils import Matrix
 
     bones = armature_object.pose.bones
     for name in controls.switches:
@@ -370,7 +370,7 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
                     new[:3, 3] += wanted[model_bone][:3, 3] - actual[:3, 3]
                 else:
                     new = wanted[model_bone] @ np.linalg.inv(actual) @ current
-                bones[control].matrix = Matrix((np.linalg.inv(own_carrier(armature_object, control)) @ new).tolist())
+                _set_matrix(armature_object, control, new)
             view_layer.update()
         residual = remaining()
         if residual <= tolerance:
@@ -401,7 +401,6 @@ def place_ik(view_layer, armature_object, chains, fk: dict[str, np.ndarray], *, 
     IK solution is never fed back into its start, so a chain the solver does not bring exactly onto
     the FK one (Rigify's IK stretch shortens a reachable limb by ~1.5 %) does not drift.
     """
-    from mathutils import Matrix
 
     bones, rest = armature_object.pose.bones, armature_object.data.bones
 
@@ -425,13 +424,13 @@ def place_ik(view_layer, armature_object, chains, fk: dict[str, np.ndarray], *, 
         for c in chains:
             actual, current = np.array(bones[c.target].matrix, dtype=float), np.array(bones[c.control].matrix)
             new = wanted[c.target] @ np.linalg.inv(actual) @ current
-            bones[c.control].matrix = Matrix((np.linalg.inv(own_carrier(armature_object, c.control)) @ new).tolist())
+            _set_matrix(armature_object, c.control, new)
             if c.swivel is not None:
                 a = np.array(bones[c.root].head, dtype=float)
                 axis = wanted[c.target][:3, 3] - a
                 axis /= max(np.linalg.norm(axis), 1e-12)
                 new = _turn_about(a, axis, turn[c.swivel]) @ start[c.swivel]
-                bones[c.swivel].matrix = Matrix((np.linalg.inv(own_carrier(armature_object, c.swivel)) @ new).tolist())
+                _set_matrix(armature_object, c.swivel, new)
         view_layer.update()
         largest = 0.0
         for c in chains:
@@ -518,6 +517,25 @@ def constraint_cause(armature_object, bone: str) -> str:
     return ", ".join(found) if found else "no constraints or drivers: the bone's own animation"
 
 
+def rig_controls(view_layer, armature_object, model: BodyModel) -> Controls | None:
+    """:func:`find_controls` on the rig as its switches and drivers have it now (the view layer
+    updated first; not needed, and skipped, on a plain rig with no IK nor copied bones)."""
+    if body_bones(armature_object) is None and not any(c.type in ('IK', 'COPY_TRANSFORMS', 'COPY_ROTATION')
+                                                         for pb in armature_object.pose.bones for c in pb.constraints):
+        return None
+    armature_object.update_tag()  # a custom property set from Python (a switch) tags nothing
+    view_layer.update()
+    return find_controls(armature_object, model, view_layer.depsgraph)
+
+
+def _set_matrix(armature_object, bone: str, matrix: np.ndarray) -> None:
+    """Pose ``bone`` so it evaluates at armature-space ``matrix`` (4, 4): under the inverse of what its own
+    carrying Child Of puts on it (:func:`convert.own_carrier`)."""
+    from mathutils import Matrix
+
+    armature_object.pose.bones[bone].matrix = Matrix((np.linalg.inv(own_carrier(armature_object, bone)) @ matrix).tolist())
+
+
 def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarray, remembered: dict | None = None,
                      *, trusted: bool = False, frames=None):
     """For a generated rig: ``(channels, properties)`` to key (``convert.bake_action``) so the controls
@@ -542,12 +560,7 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     import bpy
     from mathutils import Matrix
 
-    if body_bones(armature_object) is None and not any(c.type in ('IK', 'COPY_TRANSFORMS', 'COPY_ROTATION')
-                                                         for pb in armature_object.pose.bones for c in pb.constraints):
-        return None  # a plain rig with no IK nor copied bones (before the depsgraph update below, not needed)
-    armature_object.update_tag()  # a custom property set from Python (a switch) tags nothing
-    view_layer.update()  # the IK chains as the rig's switches and drivers have them now
-    controls = find_controls(armature_object, model, view_layer.depsgraph)
+    controls = rig_controls(view_layer, armature_object, model)
     if controls is None:
         return None
     bones = armature_object.pose.bones
@@ -610,11 +623,9 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                 pose_controls(view_layer, armature_object, controls, fk, order=order)
             place_ik(view_layer, armature_object, controls.ik, fk)
             for name in controls.carried:  # posed from its armature parent (an IK control) as placed, or none
-                bone = armature_object.data.bones[name]
-                above = (np.array(bones[bone.parent.name].matrix, dtype=float)
-                         @ np.linalg.inv(np.array(bone.parent.matrix_local, dtype=float))) if bone.parent else np.eye(4)
-                bones[name].matrix_basis = Matrix((np.linalg.inv(np.array(bone.matrix_local, dtype=float))
-                                                   @ np.linalg.inv(above) @ np.linalg.inv(own_carrier(armature_object, name))
+                bones[name].matrix_basis = Matrix((np.linalg.inv(np.array(bones[name].bone.matrix_local, dtype=float))
+                                                   @ np.linalg.inv(above_matrix(armature_object, name))
+                                                   @ np.linalg.inv(own_carrier(armature_object, name))
                                                    @ fk[name]).tolist())
             for c in keyed:
                 basis[c][i] = np.array(bones[c].matrix_basis, dtype=float)

@@ -550,13 +550,13 @@ def effector_world_positions(armature_object, mapping: dict) -> dict[str, np.nda
 
 # --- core -> action ------------------------------------------------------------------------------
 
-def driven_bones(model: BodyModel, above: bool = True) -> list[str]:
+def driven_bones(model: BodyModel, carried_above: bool = False) -> list[str]:
     """Bones a baked action keys: every bone at or above a mapped role bone.
 
     Those are the bones whose pose moves the hands and feet; bones between
     roles that the model does not drive are keyed at rest (as the core
     assumes). Fingers, face and other side branches are left alone.
-    ``above`` False (a plain rig, :func:`body_matrix`): not the bones above the root-motion bone,
+    ``carried_above`` (a plain rig, :func:`body_matrix`): not the bones above the root-motion bone,
     which carry the body with the user's own animation.
     """
     sk = model.skeleton
@@ -564,12 +564,12 @@ def driven_bones(model: BodyModel, above: bool = True) -> list[str]:
     for j in list(model.joint.values()) + [model.translation_joint]:
         keep.add(j)
         keep.update(sk.ancestors(j))
-    if not above:
+    if carried_above:
         keep -= set(sk.ancestors(model.translation_joint))
     return [sk.names[j] for j in sorted(keep) if not sk.end_site[j]]
 
 
-def pose_channels(model: BodyModel, q: np.ndarray, armature_object, above: bool = True) -> dict[str, dict]:
+def pose_channels(model: BodyModel, q: np.ndarray, armature_object, carried_above: bool = False) -> dict[str, dict]:
     """Per driven bone: ``{"rotation": (N, 3, 3), "location": (N, 3) or None}`` basis values from ``q``.
 
     A bone that does not inherit its parent's rotation, and a root-motion bone whose location is not
@@ -581,7 +581,7 @@ def pose_channels(model: BodyModel, q: np.ndarray, armature_object, above: bool 
     sk, bones = model.skeleton, armature_object.data.bones
     to_core = _translation_frames(armature_object, sk, [model.translation_joint])
     out, own = {}, []
-    for name in driven_bones(model, above):
+    for name in driven_bones(model, carried_above):
         j = sk.index(name)
         loc = None
         if j == model.translation_joint:
@@ -742,7 +742,7 @@ def _copy_fcurve(src, new_fcurve) -> None:
 
 def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, name: str | None = None,
                 interpolation: str = "BEZIER", action=None, assign: bool = True, keep=(), channels=None,
-                properties=None, above: bool = True):
+                properties=None, carried_above: bool = False):
     """Bake model poses ``q`` (N, D) at ``frames`` (N,) into an action on ``armature_object``.
 
     Args:
@@ -755,9 +755,9 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
             values to key instead of the model's bones (``controls.control_channels``: a
             generated rig's controls); default :func:`pose_channels` of ``q``.
         properties: data path -> (N,) values of custom properties to key (e.g. IK/FK switches).
-        above: with the default ``channels``, key the bones above the root-motion bone too (at rest);
-            False for a plain rig, whose body they carry (:func:`body_matrix`): their F-curves in
-            ``keep`` are then copied like any other.
+        carried_above: with the default ``channels``, leave the bones above the root-motion bone
+            unkeyed (a plain rig whose body they carry, :func:`body_matrix`): their F-curves in
+            ``keep`` are then copied like any other; else they are keyed at rest.
         keep: F-curves (the user's action's) to copy into the action unchanged
             and whole (see :func:`_copy_fcurve`), except those of a channel
             (data_path, array_index) the bake writes. They must not belong to
@@ -790,7 +790,7 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
     ipo = _INTERPOLATION[interpolation]
     written = set()
     if channels is None:
-        channels = pose_channels(model, q, armature_object, above)
+        channels = pose_channels(model, q, armature_object, carried_above)
     for bone, ch in channels.items():
         pb = armature_object.pose.bones[bone]
         esc = bpy.utils.escape_identifier(bone)

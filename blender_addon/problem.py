@@ -31,7 +31,7 @@ from ..core.search import Settings
 from ..core.targets import EFFECTORS
 from . import convert
 from .armature import body_bones, core_frame, followed_bone, require_exact_transform, skeleton_from_armature
-from .controls import find_controls
+from .controls import rig_controls
 
 
 def no_report(level: str, message: str) -> None:
@@ -195,11 +195,9 @@ def options_from_props(props, scene) -> Options:
 
 
 def _plain(context, obj, model: BodyModel) -> bool:
-    """Whether the rig has no controls (``controls.find_controls``, on the rig as it is now)."""
-    obj.update_tag()
-    context.view_layer.update()
+    """Whether the rig has no controls (``controls.rig_controls``)."""
     try:
-        return find_controls(obj, model, context.evaluated_depsgraph_get()) is None
+        return rig_controls(context.view_layer, obj, model) is None
     except ValueError:
         return False  # the bake names what no control poses
 
@@ -215,8 +213,8 @@ def _read_keyframes(context, obj, model: BodyModel, mapping: dict, frames, refs)
     carrier = convert.translation_bone(obj, mapping["pelvis"])
 
     def read(above: bool) -> list:
-        return convert.keyframes_from_empties(props.empties(), frames, scene=scene, armature=obj,
-                                              reference_frames=refs, carrier=carrier, above=above)
+        return convert.keyframes_from_empties(props.empties(), frames, scene=scene, armature=obj, key_edits=False,
+                                              reference_frames=refs, carrier=carrier, above=above)  # keyed above
 
     if not (convert.carries_above(obj, carrier) and _plain(context, obj, model)):
         return read(False), False
