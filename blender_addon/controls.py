@@ -63,11 +63,13 @@ from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame, follow
 from .convert import (
     above_matrix,
     body_matrix,
+    bone_path,
     carrier_matrix,
     carrying_bone,
     driven_bones,
     moving_bones,
     own_carrier,
+    path_bone,
     pose_channels,
     translation_bone,
 )
@@ -503,16 +505,13 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
 def constraint_cause(armature_object, bone: str) -> str:
     """What may move ``bone`` away from the model's pose: the constraints on it and its ancestors, and
     the drivers of their channels."""
-    import bpy
-
     adt = armature_object.animation_data
     drivers = [d for d in adt.drivers if not d.mute] if adt else []
     found, b = [], armature_object.pose.bones[bone]
     while b is not None:
         found += [f"{c.type.replace('_', ' ').title()} on {b.name}" for c in b.constraints if c.influence > 0]
-        prefix = f'pose.bones["{bpy.utils.escape_identifier(b.name)}"].'
-        found += [f"a driver on {b.name} {d.data_path[len(prefix):]}[{d.array_index}]" for d in drivers
-                  if d.data_path.startswith(prefix)]
+        found += [f"a driver on {b.name} {path[1]}[{d.array_index}]" for d in drivers
+                  if (path := path_bone(d.data_path)) is not None and path[0] == b.name]
         b = b.parent
     return ", ".join(found) if found else "no constraints or drivers: the bone's own animation"
 
@@ -650,6 +649,6 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
         loc = m[:, :3, 3]
         channels[c] = {"rotation": np.stack([_rotation_part(r) for r in m[:, :3, :3]]),
                        "location": loc if np.abs(loc).max() > 1e-7 else None}
-    properties = {f'pose.bones["{bpy.utils.escape_identifier(name)}"]["{SWITCH}"]': np.full(len(q), SWITCH_FK)
+    properties = {bone_path(name, f'["{SWITCH}"]'): np.full(len(q), SWITCH_FK)
                   for name in controls.switches}
     return channels, properties

@@ -24,10 +24,12 @@ object moving over time, itself or by a parent, is read at each keyframe).
 Actions. Blender 4.4+ has slotted actions (layers -> strips -> channelbags
 -> fcurves; 5.0 removed ``Action.fcurves``); 4.2/4.3 have the flat
 ``Action.fcurves``. :func:`action_fcurves` and :func:`bake_action` handle
-both, chosen by ``hasattr`` (only 5.0 is tested here).
+both, chosen by ``hasattr`` (CI tests 5.0 and 4.2).
 """
 
 from __future__ import annotations
+
+import re
 
 import numpy as np
 
@@ -45,6 +47,28 @@ from .armature import (
 
 #: marks actions made by DataPose (an ID custom property), so they may be rebuilt in place
 GENERATED_KEY = "datapose_generated"
+
+_BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')
+
+
+def bone_path(bone: str, attr: str = "") -> str:
+    """The data path of pose bone ``bone`` (its name escaped), or of its ``attr``
+    (``"location"``, or a custom property ``'["IK_FK"]'``)."""
+    import bpy
+
+    path = f'pose.bones["{bpy.utils.escape_identifier(bone)}"]'
+    return path + attr if not attr or attr.startswith("[") else f"{path}.{attr}"
+
+
+def path_bone(data_path: str) -> tuple[str, str] | None:
+    """(bone name, what follows it without the dot) of a pose-bone data path, the inverse of
+    :func:`bone_path`; None for any other path."""
+    import bpy
+
+    found = _BONE_PATH.match(data_path)
+    if found is None:
+        return None
+    return bpy.utils.unescape_identifier(found.group(1)), data_path[found.end():].removeprefix(".")
 
 
 # --- actions (slotted on 4.4+, flat on 4.2/4.3) --------------------------------------------------
@@ -467,7 +491,8 @@ def _above_moves(armature, bone: str | None) -> bool:
         return False
     adt = armature.animation_data
     paths = [fc.data_path for fc in object_fcurves(armature)] + ([d.data_path for d in adt.drivers] if adt else [])
-    return any(p.startswith(f'pose.bones["{n}"]') for p in paths for n in names) or bool(adt and adt.nla_tracks)
+    keyed = (path_bone(p) for p in paths)
+    return any(k is not None and k[0] in names for k in keyed) or bool(adt and adt.nla_tracks)
 
 
 def carrier_matrix(armature, bone: str | None) -> np.ndarray:
@@ -792,13 +817,10 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
     if channels is None:
         channels = pose_channels(model, q, armature_object, carried_above)
     for bone, ch in channels.items():
-        pb = armature_object.pose.bones[bone]
-        esc = bpy.utils.escape_identifier(bone)
-        mode = pb.rotation_mode
-        paths = [(f'pose.bones["{esc}"].{_ROTATION_PATH.get(mode, "rotation_euler")}',
-                  rotation_values(ch["rotation"], mode))]
+        mode = armature_object.pose.bones[bone].rotation_mode
+        paths = [(bone_path(bone, _ROTATION_PATH.get(mode, "rotation_euler")), rotation_values(ch["rotation"], mode))]
         if ch["location"] is not None:
-            paths.insert(0, (f'pose.bones["{esc}"].location', ch["location"]))
+            paths.insert(0, (bone_path(bone, "location"), ch["location"]))
         for path, values in paths:
             for i in range(values.shape[1]):
                 fc = new_fcurve(path, i, bone)
@@ -815,9 +837,9 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
             carriers.add(b.name)
             b = b.parent
     for bone, ch in channels.items():
-        pb, esc = armature_object.pose.bones[bone], bpy.utils.escape_identifier(bone)
+        pb = armature_object.pose.bones[bone]
         for attr, rest, free in (("location", 0.0, ch["location"] is None), ("scale", 1.0, bone in carriers)):
-            path = f'pose.bones["{esc}"].{attr}'
+            path = bone_path(bone, attr)
             if not free or (path not in kept and all(abs(v - rest) <= 1e-9 for v in getattr(pb, attr))):
                 continue
             for i in range(3):

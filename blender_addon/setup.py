@@ -9,8 +9,6 @@ changes.
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 
 from ..core.mapping import OPTIONAL_ROLES, ROLES, MappingError, resolve_mapping
@@ -133,7 +131,6 @@ _MAX_SAMPLES = 600
 #: the armature object's own transform channels (they move every effector)
 _OBJECT_TRANSFORMS = ("location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale",
                       "delta_location", "delta_rotation_euler", "delta_rotation_quaternion", "delta_scale")
-_BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')
 
 
 def keyframe_frames(context, obj, mapping: dict, *, source: str = "AUTO") -> list[int]:
@@ -163,12 +160,11 @@ def _keyed_frames(context, obj, mapping: dict) -> list[int]:
     movers = convert.moving_bones(obj, [mapping[e] for e in EFFECTORS], context.view_layer.depsgraph)
     frames = set()
     for fc in fcurves:
-        bone = _BONE_PATH.match(fc.data_path)
+        bone = convert.path_bone(fc.data_path)
         if bone is None:
             moves = fc.data_path in _OBJECT_TRANSFORMS
         else:
-            name = bone.group(1).replace('\\"', '"').replace("\\\\", "\\")
-            moves = name in movers and fc.data_path[bone.end():].lstrip(".") in _OBJECT_TRANSFORMS[:5]
+            moves = bone[0] in movers and bone[1] in _OBJECT_TRANSFORMS[:5]
         if moves:
             frames.update(int(np.rint(k.co[0])) for k in fc.keyframe_points)
     return sorted(frames)

@@ -285,3 +285,25 @@ def test_a_scale_or_offset_that_moves_the_body_is_keyed_at_rest(bpy, addon, meta
     assert records(convert.action_fcurves(user)) == before  # the user's own action is untouched
     assert bpy.ops.datapose.restore_action() == {'FINISHED'}
     assert records(convert.object_fcurves(metarig)) == before
+
+
+def test_bone_paths_read_and_write_names_with_quotes_and_backslashes(bpy, metarig):
+    """One reading of pose-bone data paths (``convert.bone_path`` / ``path_bone``), names escaped as
+    Blender escapes them: a bone above the body named with a quote and a backslash, keyed, is seen
+    as animated (``_above_moves`` used to compare unescaped names, so it was not)."""
+    ob = metarig
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode='EDIT')
+    root = ob.data.edit_bones.new('ro"o\\t')
+    root.head, root.tail = (0.0, 0.0, 0.0), (0.0, 0.3, 0.0)
+    ob.data.edit_bones["spine"].parent = root
+    bpy.ops.object.mode_set(mode='OBJECT')
+    name = 'ro"o\\t'
+    assert not convert._above_moves(ob, "spine")
+    ob.pose.bones[name].keyframe_insert("location", frame=1)
+    paths = [fc.data_path for fc in convert.object_fcurves(ob)]
+    assert paths == [convert.bone_path(name, "location")] * 3
+    assert convert.path_bone(paths[0]) == (name, "location")
+    assert convert.path_bone(convert.bone_path(name, '["IK_FK"]')) == (name, '["IK_FK"]')
+    assert convert.path_bone("location") is None
+    assert convert._above_moves(ob, "spine")
