@@ -64,7 +64,6 @@ from .convert import (
     above_matrix,
     body_matrix,
     bone_path,
-    carrier_matrix,
     carrying_bone,
     driven_bones,
     moving_bones,
@@ -295,7 +294,7 @@ def wanted_matrices(armature_object, model: BodyModel, q: np.ndarray, bones, car
                     frame: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Armature-space matrices (4, 4) of model ``bones`` in pose ``q`` (D,): rotation orthonormal,
     translation the bone's head (armature units); ``carrier``: the transform a bone carrying the body
-    with another object puts on it (``convert.carrier_matrix``), applied last; ``frame``: the core
+    with another object puts on it (``convert.body_matrix``), applied last; ``frame``: the core
     frame the model was built in (default ``armature.core_frame`` now)."""
     rot, pos = model.forward(np.asarray(q, float)[None])
     # the core world -> armature space (a similarity)
@@ -607,7 +606,7 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
             carrier = None
             if carried:  # the carrier as it is at this pose's frame (its own animation is another object's)
                 scene.frame_set(int(frames[i]))
-                carrier = carrier_matrix(armature_object, translation)
+                carrier = body_matrix(armature_object, translation)
             fk = wanted_matrices(armature_object, model, pose, fk_bones, carrier, frame)
             for name, ch in own.items():
                 m = np.eye(4)

@@ -459,10 +459,12 @@ def body_matrix(armature, bone: str | None, above: bool = False) -> np.ndarray:
     """(4, 4) the armature-space transform the body model is posed under now (``bone``: the root-motion
     bone). ``above`` (a plain rig: no controls, ``controls.find_controls``): the bones above it are the
     user's, never keyed (an Unreal-style ``root`` keeps its root motion), so the body is posed under
-    their pose (:func:`above_matrix`) and under the root-motion bone's own carrying Child Of; else the
-    carrying bone's constraint (:func:`carrier_matrix`), the bones above being keyed at rest."""
+    their pose (:func:`above_matrix`) and under the root-motion bone's own carrying Child Of. Else
+    the bones above are keyed at rest and the body is posed, as if unconstrained, under the transform
+    the :func:`carrying_bone`'s constraints put on it (:func:`own_carrier`; identity without one)."""
     if not above or not bone:
-        return carrier_matrix(armature, bone)
+        carrier = carrying_bone(armature, bone)
+        return np.eye(4) if carrier is None else own_carrier(armature, carrier)
     return own_carrier(armature, bone) @ above_matrix(armature, bone)  # the constraint acts on the posed bone
 
 
@@ -493,15 +495,6 @@ def _above_moves(armature, bone: str | None) -> bool:
     paths = [fc.data_path for fc in object_fcurves(armature)] + ([d.data_path for d in adt.drivers] if adt else [])
     keyed = (path_bone(p) for p in paths)
     return any(k is not None and k[0] in names for k in keyed) or bool(adt and adt.nla_tracks)
-
-
-def carrier_matrix(armature, bone: str | None) -> np.ndarray:
-    """(4, 4) the armature-space transform the carrying bone's constraints put on the body now
-    (:func:`own_carrier` of the :func:`carrying_bone` of ``bone``; identity without one). The body
-    model is posed below it, as if unconstrained, so a keyframe's targets are read through it
-    (:func:`armature_matrices`)."""
-    carrier = carrying_bone(armature, bone)
-    return np.eye(4) if carrier is None else own_carrier(armature, carrier)
 
 
 def armature_matrices(armature, frames, *, scene, carrier: str | None = None, above: bool = False) -> np.ndarray:
