@@ -7,19 +7,25 @@ the pose the armature had then, are remembered before the first bake so
 user's animation on channels DataPose does not write (fingers, face, props,
 custom properties, a driven bone's scale) is copied from that action into
 the baked one, unchanged, at every bake: a regenerate takes them afresh from
-the user's action (so an edit there is picked up, and an edit of those
-curves in the baked action is not kept).
+the user's action (so an edit there is picked up). A baked action the
+user edited since (keys added, moved or deleted: its fingerprint differs
+from the bake's) is never rebuilt: it becomes theirs, renamed aside, and a
+new one is baked.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import numpy as np
 
 from ..core.pipeline import Result
 from . import controls, convert
-from .problem import DataPoseError, Problem, no_report, require_armature
+from .problem import DataPoseError, Problem, no_report, require_armature, require_bakeable
+
+#: an ID custom property on a baked action: the :func:`_fingerprint` of its keys as baked
+FINGERPRINT_KEY = "datapose_fingerprint"
 
 
 def _remember_original(obj) -> None:
@@ -62,8 +68,35 @@ def _original_fcurves(props) -> list:
     return convert.action_fcurves(action, slot)
 
 
+def _fingerprint(action) -> str:
+    """A digest of every F-curve of ``action``: its channel, keys (frames, values, handles,
+    interpolation), modifiers and mute flag."""
+    digest = hashlib.blake2b(digest_size=16)
+    for fc in convert.action_fcurves(action):
+        n = len(fc.keyframe_points)
+        digest.update(f"{fc.data_path}[{fc.array_index}] {n} {len(fc.modifiers)} {fc.mute};".encode())
+        for attr, size, dtype in (("co", 2, np.float32), ("handle_left", 2, np.float32),
+                                  ("handle_right", 2, np.float32), ("interpolation", 1, np.int32)):
+            values = np.empty(size * n, dtype)
+            fc.keyframe_points.foreach_get(attr, values)
+            digest.update(values.tobytes())
+    return digest.hexdigest()
+
+
+def _keep_edited(obj, action, report) -> None:
+    """The baked ``action``, edited since its bake, becomes the user's: unmarked (never rebuilt), a fake
+    user (kept unassigned), renamed ``<name>_edited`` so the new bake takes its name."""
+    name = action.name
+    for key in (convert.GENERATED_KEY, FINGERPRINT_KEY):
+        del action[key]
+    action.use_fake_user = True
+    action.name = f"{name}_edited"
+    report("WARNING", f"{obj.name}: {name} was edited after DataPose baked it; the edits are kept in action "
+                      f"{action.name!r} (yours now, never rebuilt) and {name} is baked anew")
+
+
 def bake(context, obj, problem: Problem, result: Result, remembered: dict | None = None, *,
-         summarise: bool = True, during_drag: bool = False) -> object:
+         summarise: bool = True, during_drag: bool = False, report=no_report) -> object:
     """Bake a result into ``<armature>_DataPose`` (rebuilt in place when it exists) and store the summary
     (``summarise``; a live preview leaves the last measured one). ``remembered``: a generated rig's
     control poses found by earlier bakes of this solver (``controls.control_channels``);
@@ -74,11 +107,12 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
     A target the whole body cannot reach is baked at the closest reach: its
     keyframe's ``out_of_reach`` names it with the miss (the panel shows it in
     red) and the result's warnings say so. The user's other animation is
-    kept (see the module docstring).
+    kept, and so is an edit of the baked action (see the module docstring).
     """
     import bpy
 
     props = obj.datapose
+    require_bakeable(obj)
     _remember_original(obj)
     frames = [k.frame for k in problem.keyframes]
     if props.bake_every_frame:
@@ -89,11 +123,15 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
     action = props.result_action or bpy.data.actions.get(name)
     if action is not None and (not action.get(convert.GENERATED_KEY) or action == props.original_action):
         action = None  # never rebuild an action DataPose did not make
+    elif action is not None and FINGERPRINT_KEY in action and action[FINGERPRINT_KEY] != _fingerprint(action):
+        _keep_edited(obj, action, report)
+        action = None
     channels, properties = (controls.control_channels(context.view_layer, obj, problem.model, q, remembered,
                                                       trusted=during_drag, frames=bake_frames) or (None, None))
     action = convert.bake_action(obj, problem.model, q, bake_frames, name=name, interpolation=ipo, action=action,
                                  keep=_original_fcurves(props), channels=channels, properties=properties,
                                  carried_above=problem.above)
+    action[FINGERPRINT_KEY] = _fingerprint(action)
     props.result_action = action
     if not summarise:
         return action
@@ -111,7 +149,7 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
 def restore_action(obj, *, report=no_report) -> None:
     """Put the user's original action (and slot) back on the armature, and the pose it had before the
     first bake on the channels that action does not key (else they would keep the baked pose)."""
-    require_armature(obj)
+    require_bakeable(require_armature(obj), restoring=True)
     props = obj.datapose
     if not props.has_original:
         raise DataPoseError(f"{obj.name}: nothing to restore (DataPose has not baked an action yet)")

@@ -65,7 +65,8 @@ def _run_live(names: set[str], work) -> None:
 
 def _preview_timer():
     """Preview every armature whose targets are being dragged (runs once, at the next event loop turn)."""
-    _run_live(_previews, solver.preview)
+    _run_live(_previews, lambda context, obj: solver.preview(
+        context, obj, report=lambda level, msg: REPORTS.append((level, msg))))
 
 
 def _regenerate(context, obj) -> None:

@@ -66,6 +66,29 @@ def require_armature(obj):
     return obj
 
 
+def require_bakeable(obj, *, restoring: bool = False):
+    """Refuse, naming what to change, an armature whose action DataPose cannot set or bake as it is:
+    its NLA in tweak mode (the active action is then read-only), its bones in Edit Mode (the pose
+    measured would be the rest pose), or an active action blended over NLA tracks other than by
+    Replace at influence 1 (the baked pose would be mixed with the tracks'). ``restoring``: only what
+    stops Restore Original Action (tweak mode)."""
+    adt = obj.animation_data
+    if adt is not None and adt.use_tweak_mode:
+        raise DataPoseError(f"{obj.name}: its NLA is in tweak mode (a strip's action is being edited); "
+                            "leave tweak mode (Tab in the NLA editor) first")
+    if restoring:
+        return obj
+    if obj.mode == 'EDIT':
+        raise DataPoseError(f"{obj.name}: its bones are in Edit Mode; leave Edit Mode first")
+    if (adt is not None and adt.use_nla and any(not t.mute for t in adt.nla_tracks)
+            and (adt.action_blend_type != 'REPLACE' or adt.action_influence < 1.0 - 1e-6)):
+        raise DataPoseError(f"{obj.name}: its active action is blended over the NLA tracks "
+                            f"(blending {adt.action_blend_type.title()}, influence {adt.action_influence:.2f}), "
+                            "so a baked pose would be mixed with theirs; set Blending to Replace and "
+                            "Influence to 1 (NLA editor, the action's track), or push the action down first")
+    return obj
+
+
 def _scene_objects(scene) -> set:
     return {o.name for o in scene.objects}
 

@@ -27,7 +27,7 @@ from ..core.reference import suggest_reference_frames as core_suggest
 from . import convert
 from .bake import bake
 from .controls import constraint_cause, deforming_bone, measure_keyframes
-from .problem import DataPoseError, Problem, no_report, read_problem, require_armature
+from .problem import DataPoseError, Problem, no_report, read_problem, require_armature, require_bakeable
 
 #: mm: how much further from its target than the core's pose a deforming bone may be before it is reported
 RIG_TOLERANCE_MM = 1.0
@@ -118,7 +118,7 @@ def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result
     solver, and store and report the time (``status(ms)`` -> the status text). ``remembered``: the
     control poses of the solver's earlier bakes (a regenerate's)."""
     remembered = {} if remembered is None else remembered
-    bake(context, obj, problem, result, remembered)
+    bake(context, obj, problem, result, remembered, report=report)
     measured = _measure(context, obj, problem, result, report)
     for k in obj.datapose.keyframes:
         k.candidate, k.candidate_count = 0, 0
@@ -202,7 +202,7 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
 
 
 @_limited
-def preview(context, obj, *, tolerance: float = 1e-6) -> Result | None:
+def preview(context, obj, *, report=no_report, tolerance: float = 1e-6) -> Result | None:
     """Live mode while a target is dragged: the cached solver's last result with each moved keyframe
     polished onto its moved targets (``Generator.preview``: nothing re-learnt), baked. The solver keeps
     its targets, so the regenerate that follows the drag re-learns and equals a fresh generate; the
@@ -222,7 +222,7 @@ def preview(context, obj, *, tolerance: float = 1e-6) -> Result | None:
         result = entry.generator.preview(moves)
     except ValueError as e:
         raise DataPoseError(str(e)) from None
-    bake(context, obj, problem, result, entry.controls, summarise=False, during_drag=True)
+    bake(context, obj, problem, result, entry.controls, summarise=False, during_drag=True, report=report)
     entry.previewed = shown
     ms = (time.perf_counter() - start) * 1000
     obj.datapose.status, obj.datapose.stale = f"preview in {ms:.0f} ms (re-learning when the drag pauses)", True
@@ -233,6 +233,7 @@ def _read_keyed(context, obj) -> Problem:
     """``read_problem`` after a target dragged at the current keyframe is keyed and the scene evaluated
     again: the targets are then what the keys give, as every later read (the dragged ``location``
     itself differs from its key's evaluation by ~1e-8, enough to fork a search)."""
+    require_bakeable(require_armature(obj))  # before any work: what is read is to be baked
     props, scene = obj.datapose, context.scene
     empties = [o for o in props.empties().values() if o.name in scene.objects]
     if convert.key_moved_empties(empties, [k.frame for k in props.keyframes], scene=scene):
@@ -276,7 +277,7 @@ def choose_candidate(context, obj, *, step: int = 1, report=no_report) -> int:
     keys = obj.datapose.keyframes
     index = (keys[t].candidate + step) % count
     result = generator.alternative(t, index, obj.datapose.k_best)  # refined and interpolated
-    bake(context, obj, entry.problem, result, entry.controls)
+    bake(context, obj, entry.problem, result, entry.controls, report=report)
     _measure(context, obj, entry.problem, result, report)
     for i, k in enumerate(keys):
         k.candidate, k.candidate_count = (index, count) if i == t else (0, 0)

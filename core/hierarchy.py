@@ -56,7 +56,7 @@ from . import balance
 from .config import HIERARCHY, HierarchyConfig, Settings
 from .model import BodyModel, hinge_axis
 from .reward import part_dofs, wrap
-from .rotations import frame, from_rotvec, least_turn, normalize
+from .rotations import about_vertical, frame, from_rotvec, least_turn, normalize
 from .sobol import sobol
 from .targets import Keyframe
 
@@ -157,13 +157,6 @@ class SimplifiedBody:
 
     # --- upper level ---------------------------------------------------------------
 
-    def heading(self, q: np.ndarray) -> np.ndarray:
-        """(N, 3, 3) the body's heading frames: the rotation about the vertical that takes +Z to
-        the pelvis's forward (from its left-right axis, so a pitched or bent pelvis keeps it)."""
-        left = self.model.compose("pelvis", q[:, self.model.slices["pelvis"]])[:, :, 0]
-        yaw = np.arctan2(-left[:, 2], left[:, 0])
-        return _yaw(yaw)
-
     def apply_upper(self, seed: np.ndarray, params: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
         """(N, D) postures: ``seed`` (D,) moved by upper parameters (N, 9), clipped to limits; or, with
         ``which`` (N,), seeds (S, D), row n moving ``seed[which[n]]``.
@@ -175,7 +168,7 @@ class SimplifiedBody:
         seeds = np.atleast_2d(seed)
         which = np.zeros(len(params), int) if which is None else which
         pelvis = m.slices["pelvis"]
-        heading, pelvis_frame = self.heading(seeds)[which], m.compose("pelvis", seeds[:, pelvis])[which]
+        heading, pelvis_frame = m.heading(seeds)[which], m.compose("pelvis", seeds[:, pelvis])[which]
         q = seeds[which]
         q[:, :3] += np.einsum("nij,nj->ni", heading, params[:, :3]) * m.leg_length
         turn = heading @ from_rotvec(params[:, 3:6]) @ np.swapaxes(heading, 1, 2)
@@ -366,7 +359,7 @@ class SimplifiedBody:
                 break
         yaw = 0.0 if lateral is None or np.linalg.norm(lateral) == 0 else np.arctan2(-lateral[2], lateral[0])
         pelvis = m.slices["pelvis"]
-        q[pelvis] = m.decompose("pelvis", _yaw(np.array([yaw])))[0]
+        q[pelvis] = m.decompose("pelvis", about_vertical(np.array([yaw])))[0]
         _, pos = m.forward(q[None], full=False)
         feet = [e for e in ("left_foot", "right_foot") if e in targets]
         anchors = feet or list(targets)
@@ -593,7 +586,7 @@ class Trunk:
         self.body, self.seed = body, seed
         frames = m.frames(seed[None])
         _, pos = m.forward(seed[None], full=False)
-        self.heading = body.heading(seed[None])[0]
+        self.heading = m.heading(seed[None])[0]
         self.pelvis_frame = frames["pelvis"][0]
         self.chain = [r for r in body.torso_roles]  # spine and chest, parent first
         self.offset = {r: frames[m.parent[r]][0].T @ (pos[0, m.joint[r]] - pos[0, m.joint[m.parent[r]]])
@@ -636,13 +629,6 @@ class Trunk:
             frames[r] = frames[parent] @ m._combine(r, mats[:, 1 + 2 * i], mats[:, 2 + 2 * i])
         return np.stack([pos[self.carrier[r]] + frames[self.carrier[r]] @ self.root_offset[r]
                          for r in self.limb_roots], axis=1)
-
-
-def _yaw(angle: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations by ``angle`` (N,) radians about the vertical (+Y)."""
-    c, s = np.cos(angle), np.sin(angle)
-    z, o = np.zeros_like(c), np.ones_like(c)
-    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
 
 
 def shell_excess(roots: dict[str, np.ndarray], shells, n: int) -> np.ndarray:

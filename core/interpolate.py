@@ -12,8 +12,12 @@ Method
    then -179 deg travels the 2 deg through +-180 deg, never the 358 deg
    through 0. A limited joint is not unwrapped: it moves inside its range
    (an arm elevation keyed at +150 deg then -120 deg goes down through 0,
-   not "the short way" over the top through its limit). Translations, in
-   file units, are left as they are.
+   not "the short way" over the top through its limit). The root's
+   translation, in file units, is taken in the first keyframe's heading
+   frame (``BodyModel.heading``, given a model): a cubic per axis is not
+   rotation-invariant (its slope limits act on each axis), so in world axes
+   a problem turned by 37 deg about the vertical moved the in-between
+   frames by up to 83 mm; in the body's own frame it turns with the body.
 2. **Shape-preserving monotone cubic per DOF** over frame times
    (``scipy.interpolate.PchipInterpolator``, Fritsch-Carlson slopes): C1
    smooth, and on every key interval monotone between the two keys, so it
@@ -149,12 +153,17 @@ def interpolate_keyframes(frames, q_keys, model: BodyModel | None = None, *, low
     t = np.arange(f[-1] - f[0] + 1, dtype=float)
     if len(f) == 1:
         return q.copy()
+    turn = model.heading(q[:1])[0] if model is not None else None
+    if turn is not None:
+        u[:, :3] = u[:, :3] @ turn  # the root's path in the first keyframe's heading frame (rows: x @ R = R^T x)
     # 2. monotone cubic per DOF (two keys: PCHIP's slopes are the chord, i.e. linear)
     out = PchipInterpolator(t_key, u, axis=0, extrapolate=False)(t)
     # 3. guards: stay within the bracketing keys (in unwrapped space), the limits, then wrap
     seg = np.clip(np.searchsorted(t_key, t, side="right") - 1, 0, len(f) - 2)
     a, b = u[seg], u[seg + 1]
     out = np.clip(out, np.minimum(a, b), np.maximum(a, b))
+    if turn is not None:
+        out[:, :3] = out[:, :3] @ turn.T
     out = np.clip(out, lo, hi)
     out[:, ang] = wrap_angle(out[:, ang])
     out[f - f[0]] = q

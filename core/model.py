@@ -73,7 +73,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .mapping import OPTIONAL_ROLES
-from .rotations import frame, from_rotvec, least_turn, normalize, swing_twist
+from .rotations import about_vertical, frame, from_rotvec, least_turn, normalize, swing_twist
 from .skeleton import Skeleton, forward_kinematics
 
 X, Y, Z = np.eye(3)
@@ -540,6 +540,13 @@ class BodyModel:
         for r in self.roles:
             out[r] = rel[r] if self.parent[r] is None else out[self.parent[r]] @ rel[r]
         return out
+
+    def heading(self, q: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) the body's heading frames of poses ``q`` (N, D): the rotation about the vertical
+        that takes +Z to the pelvis's forward (from its left-right axis, so a pitched or bent pelvis
+        keeps it)."""
+        left = self.compose("pelvis", q[:, self.slices["pelvis"]])[:, :, 0]
+        return about_vertical(np.arctan2(-left[:, 2], left[:, 0]))
 
     def anatomical_frames(self, world_rot: np.ndarray) -> dict[str, np.ndarray]:
         """World anatomical frames E = W @ A per role from skeleton world rotations (N, J, 3, 3)."""

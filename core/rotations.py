@@ -33,6 +33,13 @@ def frame(primary: np.ndarray, secondary: np.ndarray) -> np.ndarray:
     return np.stack([p, s, np.cross(p, s)], axis=-1)
 
 
+def about_vertical(angle: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations by ``angle`` (N,) radians about the vertical (+Y), taking +Z towards +X."""
+    c, s = np.cos(angle), np.sin(angle)
+    z, o = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+
+
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angle in radians between direction vectors along the last axis."""
     cross = np.linalg.norm(np.cross(a, b), axis=-1)

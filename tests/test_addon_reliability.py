@@ -16,6 +16,9 @@
   the solver cache.
 - Caches: keyed on the reference's bone names and the .blend file, and
   cleared when a file is loaded.
+- States an action cannot be baked in (NLA tweak mode, Edit Mode, an
+  active action blended over NLA tracks) are refused by name before any
+  work; a baked action the user edited is kept as theirs, not rebuilt over.
 
 Every check measures the evaluated rig: the world head of the bone that
 deforms the mesh at each hand/foot (the mapped bone; ``DEF-hand.L`` ... on a
@@ -326,4 +329,96 @@ def test_loading_a_file_clears_the_caches(bpy, addon, metarig, shared_data, tmp_
     result, reports = run(bpy.ops.datapose.regenerate, addon)
     assert result == {'FINISHED'}, reports
     assert any("generated from scratch" in m for m in messages(reports, "INFO")), reports
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+# --- states a bake cannot work in, and edits of a baked action -----------------------------------
+
+def _refused(bpy, addon, ob, *words) -> None:
+    """Generate fails with one line containing ``words``, baking nothing and keeping the user's action."""
+    user = ob.animation_data.action
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert isinstance(result, RuntimeError), (result, reports)
+    errors = messages(reports, "ERROR")
+    assert len(errors) == 1 and all(w in errors[0] for w in words), errors
+    assert ob.animation_data.action == user and "metarig_DataPose" not in bpy.data.actions
+    assert not ob.datapose.has_original
+
+
+def test_nla_tweak_mode_is_refused_by_name(bpy, addon, metarig, shared_data):
+    """The user's blocking being edited as an NLA strip (tweak mode): the active action is read-only
+    there, so Generate used to fail with a traceback after making an orphan action."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    adt = ob.animation_data
+    strip = adt.nla_tracks.new().strips.new("blocking", 1, adt.action)
+    adt.action = None
+    strip.select = True
+    adt.use_tweak_mode = True
+    _refused(bpy, addon, ob, "metarig", "tweak mode")
+    adt.use_tweak_mode = False
+    adt.action = strip.action
+    strip.mute = True
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+
+
+@pytest.mark.parametrize("blend, influence", [("ADD", 1.0), ("REPLACE", 0.5)])
+def test_an_action_blended_over_nla_tracks_is_refused_by_name(bpy, addon, metarig, shared_data, blend, influence):
+    """With an NLA track below it, an active action blended by Add, or at influence 0.5, mixed the baked
+    pose with the track's (the hands 94-190 mm off, reported as the rig's own animation)."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    adt = ob.animation_data
+    adt.nla_tracks.new().strips.new("base", 1, adt.action)
+    adt.action_blend_type, adt.action_influence = blend, influence
+    _refused(bpy, addon, ob, "metarig", blend.title(), f"{influence:.2f}", "Replace")
+    adt.action_blend_type, adt.action_influence = 'REPLACE', 1.0
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+def test_edit_mode_is_refused_by_name(bpy, addon, metarig, shared_data):
+    """In Edit Mode the rig shows its rest pose: the bake was measured there (81.6 mm reported)."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    bpy.ops.object.mode_set(mode='EDIT')
+    _refused(bpy, addon, ob, "metarig", "Edit Mode")
+    bpy.ops.object.mode_set(mode='POSE')
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+
+
+def test_an_edited_baked_action_is_kept_as_the_users(bpy, addon, metarig, shared_data):
+    """Keys the user adds to the baked action (a finger, the head, the object) were deleted by the next
+    Regenerate. Now that action is set aside, renamed, theirs; the new bake takes the name; an unedited
+    baked action is still rebuilt in place."""
+    from datapose.blender_addon import convert
+
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    baked = ob.animation_data.action
+    drag_left_hand(bpy, ob)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'} and ob.animation_data.action == baked, reports  # not edited: rebuilt in place
+    assert not any("edited" in m for m in messages(reports, "WARNING")), reports
+    finger = ob.pose.bones["f_index.01.L"]
+    finger.rotation_quaternion = (0.92, 0.39, 0.0, 0.0)
+    finger.keyframe_insert("rotation_quaternion", frame=20)
+    ob.keyframe_insert("location", frame=40)
+    edited = {(fc.data_path, fc.array_index): len(fc.keyframe_points) for fc in convert.action_fcurves(baked)}
+    drag_left_hand(bpy, ob, metres=-0.05)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    warnings = messages(reports, "WARNING")
+    assert any("metarig_DataPose was edited" in m and "metarig_DataPose_edited" in m for m in warnings), warnings
+    assert baked.name == "metarig_DataPose_edited" and baked.use_fake_user
+    assert convert.GENERATED_KEY not in baked
+    assert {(fc.data_path, fc.array_index): len(fc.keyframe_points)
+            for fc in convert.action_fcurves(baked)} == edited  # every edit kept
+    new = ob.animation_data.action
+    assert new != baked and new.name == "metarig_DataPose" and new.get(convert.GENERATED_KEY)
     assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM

@@ -199,3 +199,26 @@ def test_limited_joint_moves_inside_its_range_not_the_short_way(shared_data):
     assert np.all(np.diff(values) < 0)  # monotone down through 0
     assert values.min() >= -120 - 1e-9 and values.max() <= 150 + 1e-9
     assert abs(values[5] - 15.0) < 1e-6  # linear for two keys: the midpoint
+
+
+@pytest.mark.parametrize("clip_name", ["cmu_002_01_walk_ccbase_60fps.bvh", "cmu_005_04_dance_arabesque_folding_arms_bending_back_ccbase_60fps.bvh"])
+def test_turning_the_keyframes_turns_the_in_betweens(shared_data, clip_name):
+    """Keyframes turned 37 deg about the vertical and moved give the same in-between poses, turned and
+    moved (a cubic per world axis did not: up to 83 mm on the dance)."""
+    from core.rotations import about_vertical
+
+    clip = read_bvh(shared_data / clip_name)
+    model, _ = character_model(clip)
+    q = retarget(clip.to_motion(), model, model).q
+    keys = np.linspace(0, len(q) - 1, 9).round().astype(int)
+    turn, shift = about_vertical(np.array([np.radians(37.0)]))[0], np.array([500.0, 0.0, -500.0])
+    turned = q[keys].copy()
+    turned[:, :3] = q[keys, :3] @ turn.T + shift
+    pelvis = model.slices["pelvis"]
+    turned[:, pelvis] = model.decompose("pelvis", turn @ model.compose("pelvis", q[keys][:, pelvis]))
+    _, a = model.forward(interpolate_keyframes(keys, q[keys], model))
+    _, b = model.forward(interpolate_keyframes(keys, turned, model))
+    sk, pelvis = model.skeleton, model.joint["pelvis"]
+    body = [j for j in range(len(sk)) if j == pelvis or sk.is_ancestor(pelvis, j)]  # not a root above it
+    miss = np.linalg.norm((b - shift) @ turn - a, axis=-1)[:, body].max()
+    assert miss < 1e-6 * model.leg_length, f"in-betweens differ by {miss / model.leg_length:.2e} leg lengths"
