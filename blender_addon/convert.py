@@ -315,30 +315,48 @@ def _needs_scene(obj) -> bool:
     return obj.parent is not None or _moved_beyond_fcurves(obj)
 
 
-def key_moved_empties(empties, frames, *, scene) -> list[str]:
-    """Key ``location`` at the current frame on each empty moved there and not keyed, when it is a keyframe.
-
-    An empty counts as moved when its ``location`` differs from what its own
-    F-curves give at that frame (more than 1e-6 relative): the next frame
-    change would discard it, as Blender does with an unkeyed edit. The test
-    and the key are in the empty's own local space (``location`` is the
-    channel its F-curves animate, below any parent and constraint), so the
-    key reproduces the world position shown, wherever the empty sits in the
-    hierarchy. Empties without location F-curves are left alone (no frame
-    change discards their edit). Returns the names of the empties keyed.
-    """
-    frame = scene.frame_current
-    if frame not in set(frames):
-        return []
-    keyed = []
+def moved_unkeyed(empties, *, scene) -> list:
+    """The empties moved at the current frame and not keyed there: their ``location`` differs from what
+    their own F-curves give (more than 1e-6 relative), so the next frame change discards the edit,
+    as Blender does with an unkeyed edit. The test is in the empty's own local space (``location`` is
+    the channel its F-curves animate, below any parent and constraint). Empties without location
+    F-curves are left out (no frame change discards their edit)."""
+    frame, out = scene.frame_current, []
     for ob in empties:
         if not any(fc.data_path == "location" for fc in object_fcurves(ob)):
             continue
         loc = np.array(ob.location, dtype=float)
         if np.abs(_evaluate_location(ob, frame) - loc).max() > 1e-6 * max(1.0, np.abs(loc).max()):
-            ob.keyframe_insert("location", frame=frame)
-            keyed.append(ob.name)
-    return keyed
+            out.append(ob)
+    return out
+
+
+def key_moved_empties(empties, frames, *, scene) -> list[str]:
+    """Key ``location`` at the current frame on each empty moved there and not keyed
+    (:func:`moved_unkeyed`), when it is a keyframe: the key reproduces the world position shown,
+    wherever the empty sits in the hierarchy. Returns the names of the empties keyed."""
+    if scene.frame_current not in set(frames):
+        return []
+    moved = moved_unkeyed(empties, scene=scene)
+    for ob in moved:
+        ob.keyframe_insert("location", frame=scene.frame_current)
+    return [ob.name for ob in moved]
+
+
+def _disabled(objects) -> list:
+    """Of ``objects`` read through the scene (:func:`_needs_scene`), and their parents, those disabled in
+    viewports (``hide_viewport``, the monitor icon): Blender does not evaluate them, so their
+    ``matrix_world`` stays where it was last evaluated (a target parented to a moving box, disabled,
+    read 81.6 mm off at every keyframe but the first)."""
+    out = []
+    for ob in objects:
+        if not _needs_scene(ob):
+            continue
+        while ob is not None:
+            if ob.hide_viewport and ob not in out:
+                out.append(ob)
+            ob = ob.parent
+    return out
 
 
 def _world_positions(objects: list, frames, *, scene) -> np.ndarray:
@@ -349,29 +367,41 @@ def _world_positions(objects: list, frames, *, scene) -> np.ndarray:
     or NLA from its location F-curves (plus ``delta_location``); the others
     with one ``scene.frame_set`` per frame for all of them (the current frame
     and subframe are restored; that discards unkeyed edits of animated
-    objects, see :func:`key_moved_empties`).
+    objects, see :func:`key_moved_empties`). Those disabled in viewports, and
+    their disabled parents, are enabled while they are read (:func:`_disabled`).
     """
+    import bpy
+
     frames = list(frames)
     out = np.empty((len(frames), len(objects), 3))
     current = scene.frame_current, scene.frame_subframe
-    later = []
-    for i, f in enumerate(frames):
-        for o, ob in enumerate(objects):
-            if f == current[0]:
-                out[i, o] = ob.matrix_world.translation
-            elif _needs_scene(ob):
-                later.append((i, o))
-            else:
-                out[i, o] = _evaluate_location(ob, f) + _evaluate_location(ob, f, "delta_location")
-    if later:
-        try:
-            for i in sorted({i for i, _ in later}):
-                scene.frame_set(frames[i])
-                for j, o in later:
-                    if j == i:
-                        out[i, o] = objects[o].matrix_world.translation
-        finally:
-            scene.frame_set(current[0], subframe=current[1])
+    disabled = _disabled(objects)
+    for ob in disabled:
+        ob.hide_viewport = False
+    try:
+        if disabled:
+            bpy.context.view_layer.update()
+        later = []
+        for i, f in enumerate(frames):
+            for o, ob in enumerate(objects):
+                if f == current[0]:
+                    out[i, o] = ob.matrix_world.translation
+                elif _needs_scene(ob):
+                    later.append((i, o))
+                else:
+                    out[i, o] = _evaluate_location(ob, f) + _evaluate_location(ob, f, "delta_location")
+        if later:
+            try:
+                for i in sorted({i for i, _ in later}):
+                    scene.frame_set(frames[i])
+                    for j, o in later:
+                        if j == i:
+                            out[i, o] = objects[o].matrix_world.translation
+            finally:
+                scene.frame_set(current[0], subframe=current[1])
+    finally:
+        for ob in disabled:
+            ob.hide_viewport = True
     return out
 
 

@@ -94,10 +94,19 @@ def _limited(fn):
 @_limited
 def generate(context, obj, *, report=no_report, progress=None) -> Result:
     """Read the targets, run the core and bake a new action. Raises DataPoseError on bad input."""
-    step = progress or (lambda i, text: None)
+    step = progress or _no_progress
     start = time.perf_counter()
     step(0, "DataPose: reading targets and reference")
-    problem = _read_keyed(context, obj)
+    _warn_off_keyframe(context, obj, report)
+    return _generate(context, obj, _read_keyed(context, obj), start, report, step)
+
+
+def _no_progress(step: int, text: str) -> None:
+    pass
+
+
+def _generate(context, obj, problem: Problem, start: float, report, step) -> Result:
+    """Run the core on ``problem`` from scratch and bake: generate's work once the setup is read."""
     step(1, "DataPose: learning the objective from the reference")
     try:
         generator = Generator(problem.model, problem.keyframes, problem.reference_q, problem.options)
@@ -175,10 +184,11 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
     leaves none (a half-updated solver never serves a later regenerate).
     """
     start = time.perf_counter()
+    _warn_off_keyframe(context, obj, report)  # before reading: a frame change there discards such a move
     problem = _read_keyed(context, obj)
     entry = _valid_entry(obj, problem)
     if entry is None:
-        result = generate(context, obj, report=report, progress=progress)
+        result = _generate(context, obj, problem, start, report, progress or _no_progress)
         report("INFO", f"{obj.name}: setup changed, generated from scratch")
         return result
     moved = _moved_targets(entry, problem, tolerance)
@@ -239,6 +249,20 @@ def _read_keyed(context, obj) -> Problem:
     if convert.key_moved_empties(empties, [k.frame for k in props.keyframes], scene=scene):
         scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
     return read_problem(context, obj)
+
+
+def _warn_off_keyframe(context, obj, report) -> None:
+    """Warn of targets moved at a frame that is no keyframe: not used, and the next frame change
+    discards them (``convert.moved_unkeyed``)."""
+    props, scene = obj.datapose, context.scene
+    frames = [k.frame for k in props.keyframes]
+    if scene.frame_current in frames:
+        return
+    moved = convert.moved_unkeyed([o for o in props.empties().values() if o.name in scene.objects], scene=scene)
+    if moved:
+        report("WARNING", f"{', '.join(o.name for o in moved)} moved at frame {scene.frame_current}, which is "
+                          f"not a keyframe ({', '.join(map(str, frames))}): not used, and discarded at the "
+                          "next frame change; move targets at a keyframe")
 
 
 def _valid_entry(obj, problem: Problem) -> CacheEntry | None:

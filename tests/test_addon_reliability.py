@@ -422,3 +422,56 @@ def test_an_edited_baked_action_is_kept_as_the_users(bpy, addon, metarig, shared
     new = ob.animation_data.action
     assert new != baked and new.name == "metarig_DataPose" and new.get(convert.GENERATED_KEY)
     assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+def test_a_target_disabled_in_viewports_is_read_where_its_parent_takes_it(bpy, addon, metarig, shared_data):
+    """A target parented to a moving box and disabled in viewports (the monitor icon): Blender does not
+    evaluate it, so it was read where frame 1 left it at every keyframe (81.6 mm off, 0.1 mm reported).
+    It is enabled while read, and disabled again."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    scene = bpy.context.scene
+    box = bpy.data.objects.new("box", None)
+    scene.collection.objects.link(box)
+    box.keyframe_insert("location", frame=1)
+    box.location = (0.0, -0.15, 0.1)
+    box.keyframe_insert("location", frame=30)
+    empty = ob.datapose.left_hand
+    worlds = {}
+    for f in FRAMES:
+        scene.frame_set(f)
+        worlds[f] = empty.matrix_world.copy()
+    empty.parent = box
+    for f in FRAMES:  # the same world positions, now carried by the box
+        scene.frame_set(f)
+        empty.matrix_world = worlds[f]
+        empty.keyframe_insert("location", frame=f)
+    scene.frame_set(1)
+    empty.hide_viewport = True
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert empty.hide_viewport
+    empty.hide_viewport = False  # to measure it where the box takes it
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+def test_a_target_moved_off_a_keyframe_is_named_not_dropped_silently(bpy, addon, metarig, shared_data):
+    """A target moved at frame 20 (the keyframes are 1, 15, 30) is not used and the next frame change
+    discards it: Regenerate said only "no target moved". Now a warning names the empty and the frame."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    bpy.context.scene.frame_set(20)
+    ob.datapose.left_hand.location.z += 0.1
+    bpy.context.view_layer.update()
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    warnings = messages(reports, "WARNING")
+    assert len(warnings) == 1 and "metarig_left_hand" in warnings[0] and "frame 20" in warnings[0] \
+        and "1, 15, 30" in warnings[0], warnings
+    bpy.context.scene.frame_set(DRAG_FRAME)  # at a keyframe, the same move is used
+    drag_left_hand(bpy, ob)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'} and not messages(reports, "WARNING"), reports
+    assert any("regenerated 1 moved target" in m for m in messages(reports, "INFO")), reports
