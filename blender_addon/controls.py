@@ -502,17 +502,26 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
 
 
 def constraint_cause(armature_object, bone: str) -> str:
-    """What may move ``bone`` away from the model's pose: the constraints on it and its ancestors, and
-    the drivers of their channels."""
+    """What may move ``bone`` away from the model's pose: the constraints on it and its ancestors (with
+    the bone of this armature each takes from, and then a hint to map the bones the rig is posed
+    from), and the drivers of their channels."""
     adt = armature_object.animation_data
     drivers = [d for d in adt.drivers if not d.mute] if adt else []
-    found, b = [], armature_object.pose.bones[bone]
+    found, sources, b = [], [], armature_object.pose.bones[bone]
     while b is not None:
-        found += [f"{c.type.replace('_', ' ').title()} on {b.name}" for c in b.constraints if c.influence > 0]
+        for c in b.constraints:
+            if c.influence > 0:
+                source = getattr(c, "subtarget", "") if getattr(c, "target", None) == armature_object else ""
+                found.append(f"{c.type.replace('_', ' ').title()} on {b.name}" + (f" from {source}" if source else ""))
+                sources += [source] if source else []
         found += [f"a driver on {b.name} {path[1]}[{d.array_index}]" for d in drivers
                   if (path := path_bone(d.data_path)) is not None and path[0] == b.name]
         b = b.parent
-    return ", ".join(found) if found else "no constraints or drivers: the bone's own animation"
+    if not found:
+        return "no constraints or drivers: the bone's own animation"
+    hint = (f"; if the rig is posed from {', '.join(dict.fromkeys(sources))}, map those bones in the roles"
+            if sources else "")
+    return ", ".join(found) + hint
 
 
 def rig_controls(view_layer, armature_object, model: BodyModel) -> Controls | None:

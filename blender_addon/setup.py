@@ -133,32 +133,38 @@ _OBJECT_TRANSFORMS = ("location", "rotation_euler", "rotation_quaternion", "rota
                       "delta_location", "delta_rotation_euler", "delta_rotation_quaternion", "delta_scale")
 
 
-def keyframe_frames(context, obj, mapping: dict, *, source: str = "AUTO") -> list[int]:
+def keyframe_frames(context, obj, mapping: dict, *, source: str = "AUTO", report=no_report) -> list[int]:
     """Frames where the armature's own action keys the body ("KEYS", :func:`_keyed_frames`), the
-    scene markers ("MARKERS"), or keys else markers ("AUTO")."""
-    frames = _keyed_frames(context, obj, mapping) if source in ("AUTO", "KEYS") else []
+    scene markers ("MARKERS"), or keys else markers ("AUTO"). Keys at subframes are taken at the
+    nearest whole frame, said in a WARNING."""
+    frames, subframes = _keyed_frames(context, obj, mapping) if source in ("AUTO", "KEYS") else ([], [])
+    if frames and subframes:
+        report("WARNING", f"{obj.name}: keys at subframes " + ", ".join(f"{f:g}" for f in subframes[:6])
+               + (" ..." if len(subframes) > 6 else "") + " are taken at the nearest whole frames "
+               + ", ".join(str(int(np.rint(f))) for f in subframes[:6]) + " (keyframes are whole frames)")
     if source == "MARKERS" or (source == "AUTO" and not frames):
         frames = _marker_frames(context.scene)
     return frames
 
 
-def _keyed_frames(context, obj, mapping: dict) -> list[int]:
+def _keyed_frames(context, obj, mapping: dict) -> tuple[list[int], list[float]]:
     """Frames where the armature's own action (the user's when DataPose's is showing) keys a channel
     that moves a hand or foot: the object's transform, or a bone that moves a mapped hand/foot bone
     (``convert.moving_bones``: its ancestors and constraint targets). Keys on fingers, face, props or
-    custom properties alone make no keyframe."""
+    custom properties alone make no keyframe. Returns the frames (whole, rounded) and the keys'
+    subframes, if any."""
     props = obj.datapose
     adt = obj.animation_data
     act = adt.action if adt else None
     if act is not None and act.get(convert.GENERATED_KEY) and props.has_original:
         act, slot = props.original_action, convert.find_slot(props.original_action, props.original_slot)
         if act is None:
-            return []
+            return [], []
         fcurves = convert.action_fcurves(act, slot)
     else:
         fcurves = convert.object_fcurves(obj)
     movers = convert.moving_bones(obj, [mapping[e] for e in EFFECTORS], context.view_layer.depsgraph)
-    frames = set()
+    frames, subframes = set(), set()
     for fc in fcurves:
         bone = convert.path_bone(fc.data_path)
         if bone is None:
@@ -167,7 +173,8 @@ def _keyed_frames(context, obj, mapping: dict) -> list[int]:
             moves = bone[0] in movers and bone[1] in _OBJECT_TRANSFORMS[:5]
         if moves:
             frames.update(int(np.rint(k.co[0])) for k in fc.keyframe_points)
-    return sorted(frames)
+            subframes.update(k.co[0] for k in fc.keyframe_points if abs(k.co[0] - np.rint(k.co[0])) > 1e-4)
+    return sorted(frames), sorted(subframes)
 
 
 def _marker_frames(scene) -> list[int]:
@@ -242,7 +249,7 @@ def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MA
         raise DataPoseError(f"proposed keyframes must be at least 2, got {proposed_keyframes}")
     scene = context.scene
     mapping = resolve(obj)
-    frames = keyframe_frames(context, obj, mapping, source=source)
+    frames = keyframe_frames(context, obj, mapping, source=source, report=report)
     if len(frames) < 2:
         where = {"KEYS": "the armature's action", "MARKERS": "the scene's markers"}.get(
             source, "the armature's action or the scene's markers")
@@ -253,7 +260,7 @@ def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MA
                             f"key the armature at two or more frames or add timeline markers{nla}")
     props = obj.datapose
     model = body_model(obj, mapping)
-    key_frames = _keyed_frames(context, obj, mapping) if source in ("AUTO", "KEYS") else []
+    key_frames = _keyed_frames(context, obj, mapping)[0] if source in ("AUTO", "KEYS") else []
     if len(key_frames) > max_keyframes:
         markers = _marker_frames(scene)
         if source == "AUTO" and len(markers) >= 2:

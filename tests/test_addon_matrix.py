@@ -603,13 +603,15 @@ def test_a_carrier_tilting_over_time_is_refused_with_the_frame(bpy, addon, metar
 
 def test_the_warning_names_what_moves_a_bone(bpy, metarig):
     """``controls.constraint_cause`` (the bake's warning when the rig keeps a hand off the solved pose)
-    names the constraints and the drivers on the bone and its ancestors."""
+    names the constraints (with the bone each takes from, and a hint to map those) and the drivers on
+    the bone and its ancestors."""
     assert controls.constraint_cause(metarig, "hand.L") == "no constraints or drivers: the bone's own animation"
     metarig.pose.bones["forearm.L"].driver_add("rotation_quaternion", 1).driver.expression = "0.6"
     c = metarig.pose.bones["upper_arm.L"].constraints.new('COPY_ROTATION')
     c.target, c.subtarget = metarig, "spine"
     cause = controls.constraint_cause(metarig, "hand.L")
-    assert "a driver on forearm.L rotation_quaternion[1]" in cause and "Copy Rotation on upper_arm.L" in cause
+    assert "a driver on forearm.L rotation_quaternion[1]" in cause and "Copy Rotation on upper_arm.L from spine" in cause
+    assert cause.endswith("if the rig is posed from spine, map those bones in the roles"), cause
     assert "forearm.R" not in controls.constraint_cause(metarig, "hand.R")
 
 

@@ -279,3 +279,20 @@ def test_setup_targets_counts_only_keys_that_move_a_hand_or_foot(bpy, addon, met
     assert result == {'FINISHED'}, reports
     assert [k.frame for k in metarig.datapose.keyframes] == list(FRAMES)
     assert not messages(reports, "WARNING")
+
+
+def test_keys_at_subframes_are_taken_at_whole_frames_with_a_warning(bpy, addon, metarig):
+    """Keys at 9.5 and 10.5 both became keyframe 10 without a word; now a warning says so."""
+    from .conftest import messages, run
+    from .test_addon_metarig import rotate
+
+    bpy.context.view_layer.objects.active = metarig
+    for frame, angle in ((1.0, 0.1), (9.5, 0.3), (10.5, 0.4), (20.0, 0.2)):
+        rotate(metarig.pose.bones["forearm.L"], "X", angle)
+        metarig.pose.bones["forearm.L"].keyframe_insert("rotation_quaternion", frame=frame)
+    for op, kw in ((bpy.ops.datapose.auto_map, {}), (bpy.ops.datapose.setup_targets, {})):
+        result, reports = run(op, addon, **kw)
+        assert result == {'FINISHED'}, reports
+    assert [k.frame for k in metarig.datapose.keyframes] == [1, 10, 20]
+    warnings = messages(reports, "WARNING")
+    assert any("subframes 9.5, 10.5" in w and "10, 10" in w for w in warnings), warnings
