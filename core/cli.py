@@ -380,6 +380,9 @@ def main(argv: list[str] | None = None) -> int:
         except DataPoseError as exc:  # the user's errors only: anything else is a bug, with its traceback
             print(f"error: {exc}", file=sys.stderr)
             return 2
+        except BrokenPipeError:  # the reader of stdout left (``inspect | head``): nothing more to say
+            sys.stdout = None  # no flush of the closed pipe at exit
+            return 0
         finally:
             for w in caught:
                 print(f"warning: {w.message}", file=sys.stderr)

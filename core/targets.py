@@ -50,9 +50,18 @@ _KEYFRAME_KEYS = ("frame", "targets", "reference_frame")
 _TARGET_KEYS = ("position", "direction")
 
 
+#: the body words of effector names written another way (``left_wrist`` -> ``left_hand``)
+_EFFECTOR_WORDS = {"wrist": "hand", "ankle": "foot", "feet": "foot", "hands": "hand", "palm": "hand", "toe": "foot"}
+
+
 def _unknown(key: str, allowed, where: str, kind: str = "key") -> TargetsError:
-    """The error for an unknown ``key`` (truncated), with the closest allowed one as a suggestion."""
-    close = difflib.get_close_matches(str(key), allowed, n=1, cutoff=0.6)
+    """The error for an unknown ``key`` (truncated), with the closest allowed one as a suggestion (an
+    effector's body word read as ours first: ``left_wrist`` suggests ``left_hand``)."""
+    word = str(key).lower()
+    if kind == "effector":
+        for other, ours in _EFFECTOR_WORDS.items():
+            word = word.replace(other, ours)
+    close = difflib.get_close_matches(word, allowed, n=1, cutoff=0.6)
     hint = f", did you mean {close[0]!r}?" if close else f" (expected {', '.join(map(repr, allowed))})"
     return TargetsError(f"unknown {kind} {str(key)[:60]!r} {where}{hint}")
 
@@ -118,7 +127,9 @@ def parse_targets(data, source: str = "targets") -> list[Keyframe]:
         if not isinstance(entry, dict):
             raise TargetsError(f"{where}: expected an object")
         _check_keys(entry, _KEYFRAME_KEYS, source, f"in keyframe {i}")
-        frame = _frame_number(entry.get("frame"), where, "frame")
+        if "frame" not in entry:
+            raise TargetsError(f"{where}: 'frame' is missing")
+        frame = _frame_number(entry["frame"], where, "frame")
         ref = entry.get("reference_frame")
         if ref is not None:
             ref = _frame_number(ref, where, "reference_frame")

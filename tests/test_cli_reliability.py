@@ -175,6 +175,11 @@ def test_numbers_beyond_the_limits(data, tmp_path, edit, words):
     (lambda d: d.__setitem__("keyframe", []), "unknown key 'keyframe' at the top level, did you mean 'keyframes'?"),
     (lambda d: d["keyframes"][1]["targets"].__setitem__("left_hnd", {"position": [0, 0, 0]}),
      "unknown effector 'left_hnd' in keyframe 1, did you mean 'left_hand'?"),
+    (lambda d: d["keyframes"][1]["targets"].__setitem__("left_wrist", {"position": [0, 0, 0]}),
+     "unknown effector 'left_wrist' in keyframe 1, did you mean 'left_hand'?"),  # was 'left_foot'
+    (lambda d: d["keyframes"][1]["targets"].__setitem__("RightAnkle", {"position": [0, 0, 0]}),
+     "unknown effector 'RightAnkle' in keyframe 1, did you mean 'right_foot'?"),
+    (lambda d: d["keyframes"][2].pop("frame"), "keyframe 2: 'frame' is missing"),  # was "got None"
 ])
 def test_misspelled_keys_are_named_with_a_suggestion(data, tmp_path, edit, message):
     document = {"keyframes": keys(data)}
@@ -249,6 +254,14 @@ def test_zero_length_limb_link_is_refused(data, tmp_path):
     char = tmp_path / "flat.bvh"
     char.write_text("\n".join(lines))
     refused(generate(data, tmp_path, None, char), str(char), "left_foot 'LeftFoot': no link in the rest pose")
+
+
+def test_a_reader_that_leaves_early_gets_no_traceback(data):
+    """``inspect ... | true``: the pipe closes before the JSON is written (a BrokenPipeError traceback)."""
+    out = subprocess.run(f"{sys.executable} -m core inspect {data['char']} | true", shell=True,
+                         cwd=REPO,
+                         capture_output=True, text=True, timeout=120, check=False)
+    assert out.returncode == 0 and "Traceback" not in out.stderr, out.stderr
 
 
 def test_usage_errors_are_one_line(data, tmp_path):
