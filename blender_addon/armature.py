@@ -245,14 +245,25 @@ def reaching_ik(constraint, armature_object) -> bool:
 
 def followed_bone(armature_object, pb) -> str | None:
     """The bone whose whole pose ``pb`` takes: the target of its first active constraint from a bone of
-    this armature that replaces its pose at full influence, in world or armature space, from the
-    target's head (a Copy Transforms, or a Copy Location and a Copy Rotation of every axis from the same
-    bone), if any."""
+    this armature that replaces its pose at full influence, if any. In world or armature space, from
+    the target's head: a Copy Transforms, a Copy Location and a Copy Rotation of every axis from the
+    same bone, or a Copy Rotation of every axis alone where ``pb``'s parent chain already puts its head
+    on the target's (:func:`_head_follows`). In local space: a Copy Transforms where ``pb`` rests as
+    the target does under a parent that follows the target's (the local transform copied is then the
+    whole pose)."""
     location, rotation = set(), set()
     for c in pb.constraints:
         if (not c.enabled or c.influence < 1.0 - 1e-6 or getattr(c, "target", None) != armature_object
-                or c.subtarget not in armature_object.pose.bones or getattr(c, "head_tail", 0.0) != 0.0
-                or {c.owner_space, c.target_space} - {'WORLD', 'POSE'}):
+                or c.subtarget not in armature_object.pose.bones or getattr(c, "head_tail", 0.0) != 0.0):
+            continue
+        target = armature_object.pose.bones[c.subtarget]
+        if {c.owner_space, c.target_space} == {'LOCAL'}:
+            if (c.type == 'COPY_TRANSFORMS' and c.mix_mode == 'REPLACE' and _parent_follows(armature_object, pb, target)
+                    and np.allclose(np.array(pb.bone.matrix_local), np.array(target.bone.matrix_local),
+                                    atol=1e-6 * max(pb.bone.length, 1e-9))):
+                return c.subtarget
+            continue
+        if {c.owner_space, c.target_space} - {'WORLD', 'POSE'}:
             continue
         if c.type == 'COPY_TRANSFORMS' and c.mix_mode == 'REPLACE':
             return c.subtarget
@@ -261,10 +272,36 @@ def followed_bone(armature_object, pb) -> str | None:
         if every_axis and c.type == 'COPY_LOCATION' and not c.use_offset:
             location.add(c.subtarget)
         elif every_axis and c.type == 'COPY_ROTATION' and c.mix_mode == 'REPLACE':
+            if _head_follows(armature_object, pb, target):
+                return c.subtarget
             rotation.add(c.subtarget)
         if location & rotation:
             return next(iter(location & rotation))
     return None
+
+
+def _parent_follows(armature_object, pb, target) -> bool:
+    """Whether ``pb``'s parent poses it as ``target``'s parent poses ``target``: the same parent (or
+    none for both), or one that follows it (:func:`followed_bone`), inherited alike."""
+    b, t = pb.bone, target.bone
+    if (b.use_inherit_rotation, b.inherit_scale, b.use_local_location) != (
+            t.use_inherit_rotation, t.inherit_scale, t.use_local_location):
+        return False
+    parent, other = pb.parent, target.parent
+    return parent == other or (parent is not None and other is not None
+                               and followed_bone(armature_object, parent) == other.name)
+
+
+def _head_follows(armature_object, pb, target) -> bool:
+    """Whether ``pb``'s head is wherever ``target``'s is, by the bone hierarchy alone: both have a
+    parent, ``pb``'s poses it as ``target``'s poses the target (:func:`_parent_follows`), and at rest
+    the two heads sit alike in their parents' rest frames (DataPose keys ``pb``'s location at rest)."""
+    if pb.parent is None or target.parent is None or not _parent_follows(armature_object, pb, target):
+        return False
+
+    def offset(b):
+        return np.linalg.inv(np.array(b.parent.bone.matrix_local)) @ np.append(np.array(b.bone.head_local), 1.0)
+    return bool(np.allclose(offset(pb), offset(target), atol=1e-6 * max(pb.bone.length, 1e-9)))
 
 
 def _carried_by_ik(armature_object, kept: set[str], step: float) -> dict:

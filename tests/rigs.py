@@ -156,7 +156,7 @@ def metarig_ik(bpy, ob):
 CONTROL_PREFIX = "c_"
 
 
-def metarig_copy_controls(bpy, ob, *, flat: bool = False, ik: bool = False):
+def metarig_copy_controls(bpy, ob, *, flat: bool = False, ik: bool = False, follow: str = "world"):
     """The metarig made a game rig whose deforming skeleton follows a control skeleton, as Auto-Rig Pro
     and export rigs are built: every bone gets a non-deforming twin ``c_<name>`` (the same rest, the
     twins parented as their bones are), and each bone follows its twin (world space), so its own pose
@@ -164,7 +164,9 @@ def metarig_copy_controls(bpy, ob, *, flat: bool = False, ik: bool = False):
     ``flat``: the deforming bones are flattened under a new ``root`` bone (the controls keep the
     hierarchy, under ``c_root``). ``ik``: the control limbs are IK chains, as Auto-Rig Pro's are (an IK
     on each ``c_forearm``/``c_shin`` reaching for an unparented ``c_hand_ik``/``c_foot_ik``, the legs
-    with a pole ``c_knee_pole``). The user's blocking keys the twins."""
+    with a pole ``c_knee_pole``). ``follow``: "world" as above; "rotation", every bone with a parent by a
+    Copy Rotation alone (its parent chain puts its head on its twin's), the root by a Copy Transforms;
+    "local", every bone by a Copy Transforms in local space. The user's blocking keys the twins."""
     def add_twins(eb):
         if flat:
             root = eb.new("root")
@@ -202,9 +204,13 @@ def metarig_copy_controls(bpy, ob, *, flat: bool = False, ik: bool = False):
     for pb in ob.pose.bones:
         if not pb.name.startswith(CONTROL_PREFIX):
             kinds = ('COPY_LOCATION', 'COPY_ROTATION') if pb.name.split(".")[0] in limbs else ('COPY_TRANSFORMS',)
+            if follow != "world":
+                kinds = ('COPY_ROTATION',) if follow == "rotation" and pb.parent is not None else ('COPY_TRANSFORMS',)
             for kind in kinds:
                 c = pb.constraints.new(kind)
                 c.target, c.subtarget = ob, CONTROL_PREFIX + pb.name
+                if follow == "local":
+                    c.owner_space = c.target_space = 'LOCAL'
     for side in ("L", "R") if ik else ():
         bones = ob.pose.bones
         for limb, end in (("forearm", "hand"), ("shin", "foot")):

@@ -110,9 +110,9 @@ def _metarig_ik(bpy, request, shared_data):
     return rigs.metarig_ik(bpy, request.getfixturevalue("metarig"))
 
 
-def _metarig_copy_controls(flat, ik=False):
+def _metarig_copy_controls(flat, ik=False, follow="world"):
     def build(bpy, request, shared_data):
-        return rigs.metarig_copy_controls(bpy, request.getfixturevalue("metarig"), flat=flat, ik=ik)
+        return rigs.metarig_copy_controls(bpy, request.getfixturevalue("metarig"), flat=flat, ik=ik, follow=follow)
     return build
 
 
@@ -168,6 +168,8 @@ CELLS = (
     Cell("metarig_copy_controls", _metarig_copy_controls(False), **META),
     Cell("metarig_copy_controls_flat", _metarig_copy_controls(True), **META),
     Cell("metarig_copy_controls_ik", _metarig_copy_controls(False, ik=True), **META),
+    Cell("metarig_copy_rotation_controls", _metarig_copy_controls(False, follow="rotation"), **META),
+    Cell("metarig_local_copy_controls", _metarig_copy_controls(False, follow="local"), **META),
     Cell("metarig_object_animated", _metarig_travelling(False), **META),
     Cell("metarig_parent_animated", _metarig_travelling(True), **META),
     Cell("metarig_carried_child_of", _metarig_carried(False), **META),
