@@ -250,17 +250,24 @@ def followed_bone(armature_object, pb) -> str | None:
     same bone, or a Copy Rotation of every axis alone where ``pb``'s parent chain already puts its head
     on the target's (:func:`_head_follows`). In local space: a Copy Transforms where ``pb`` rests as
     the target does under a parent that follows the target's (the local transform copied is then the
-    whole pose)."""
+    whole pose). An Armature constraint with one bone of this armature at full weight, on a bone
+    without a parent resting as that bone does (a flattened export skeleton bound to its controls)."""
     location, rotation = set(), set()
     for c in pb.constraints:
+        if c.type == 'ARMATURE' and c.enabled and c.influence >= 1.0 - 1e-6 and len(c.targets) == 1:
+            t = c.targets[0]
+            if (t.target == armature_object and t.subtarget in armature_object.pose.bones and t.weight >= 1.0 - 1e-6
+                    and pb.parent is None and not (c.use_bone_envelopes or c.use_current_location)
+                    and _rests_alike(pb, armature_object.pose.bones[t.subtarget])):
+                return t.subtarget
+            continue
         if (not c.enabled or c.influence < 1.0 - 1e-6 or getattr(c, "target", None) != armature_object
                 or c.subtarget not in armature_object.pose.bones or getattr(c, "head_tail", 0.0) != 0.0):
             continue
         target = armature_object.pose.bones[c.subtarget]
         if {c.owner_space, c.target_space} == {'LOCAL'}:
             if (c.type == 'COPY_TRANSFORMS' and c.mix_mode == 'REPLACE' and _parent_follows(armature_object, pb, target)
-                    and np.allclose(np.array(pb.bone.matrix_local), np.array(target.bone.matrix_local),
-                                    atol=1e-6 * max(pb.bone.length, 1e-9))):
+                    and _rests_alike(pb, target)):
                 return c.subtarget
             continue
         if {c.owner_space, c.target_space} - {'WORLD', 'POSE'}:
@@ -278,6 +285,18 @@ def followed_bone(armature_object, pb) -> str | None:
         if location & rotation:
             return next(iter(location & rotation))
     return None
+
+
+def _rest_tolerance(bone) -> float:
+    """Two rests are alike to 1e-5 of the bone's length or its distance from the origin (armature
+    units; Blender keeps bones in float32)."""
+    return 1e-5 * max(bone.length, float(np.abs(np.array(bone.head_local)).max()), 1e-9)
+
+
+def _rests_alike(pb, other) -> bool:
+    """Whether two pose bones have the same rest matrix (armature space, :func:`_rest_tolerance`)."""
+    return bool(np.allclose(np.array(pb.bone.matrix_local), np.array(other.bone.matrix_local),
+                            atol=_rest_tolerance(pb.bone)))
 
 
 def _parent_follows(armature_object, pb, target) -> bool:
@@ -301,7 +320,7 @@ def _head_follows(armature_object, pb, target) -> bool:
 
     def offset(b):
         return np.linalg.inv(np.array(b.parent.bone.matrix_local)) @ np.append(np.array(b.bone.head_local), 1.0)
-    return bool(np.allclose(offset(pb), offset(target), atol=1e-6 * max(pb.bone.length, 1e-9)))
+    return bool(np.allclose(offset(pb), offset(target), atol=_rest_tolerance(pb.bone)))
 
 
 def _carried_by_ik(armature_object, kept: set[str], step: float) -> dict:

@@ -527,7 +527,7 @@ def constraint_cause(armature_object, bone: str) -> str:
 def rig_controls(view_layer, armature_object, model: BodyModel) -> Controls | None:
     """:func:`find_controls` on the rig as its switches and drivers have it now (the view layer
     updated first; not needed, and skipped, on a plain rig with no IK nor copied bones)."""
-    if body_bones(armature_object) is None and not any(c.type in ('IK', 'COPY_TRANSFORMS', 'COPY_ROTATION')
+    if body_bones(armature_object) is None and not any(c.type in ('IK', 'COPY_TRANSFORMS', 'COPY_ROTATION', 'ARMATURE')
                                                          for pb in armature_object.pose.bones for c in pb.constraints):
         return None
     armature_object.update_tag()  # a custom property set from Python (a switch) tags nothing

@@ -166,7 +166,9 @@ def metarig_copy_controls(bpy, ob, *, flat: bool = False, ik: bool = False, foll
     on each ``c_forearm``/``c_shin`` reaching for an unparented ``c_hand_ik``/``c_foot_ik``, the legs
     with a pole ``c_knee_pole``). ``follow``: "world" as above; "rotation", every bone with a parent by a
     Copy Rotation alone (its parent chain puts its head on its twin's), the root by a Copy Transforms;
-    "local", every bone by a Copy Transforms in local space. The user's blocking keys the twins."""
+    "local", every bone by a Copy Transforms in local space; "armature" (with ``flat``: then without a
+    ``root``, every deforming bone without a parent), every bone bound to its twin by an Armature
+    constraint, as flattened export skeletons are. The user's blocking keys the twins."""
     def add_twins(eb):
         if flat:
             root = eb.new("root")
@@ -186,7 +188,7 @@ def metarig_copy_controls(bpy, ob, *, flat: bool = False, ik: bool = False, foll
                 twins[b.name].use_connect = b.use_connect
         for b in bones if flat else ():
             if b != root:
-                b.use_connect, b.parent = False, root
+                b.use_connect, b.parent = False, (None if follow == "armature" else root)
         for side in ("L", "R") if ik else ():
             for end in ("hand", "foot"):
                 t = eb.new(f"{CONTROL_PREFIX}{end}_ik.{side}")
@@ -204,6 +206,11 @@ def metarig_copy_controls(bpy, ob, *, flat: bool = False, ik: bool = False, foll
     for pb in ob.pose.bones:
         if not pb.name.startswith(CONTROL_PREFIX):
             kinds = ('COPY_LOCATION', 'COPY_ROTATION') if pb.name.split(".")[0] in limbs else ('COPY_TRANSFORMS',)
+            if follow == "armature":
+                c = pb.constraints.new('ARMATURE')
+                twin = c.targets.new()
+                twin.target, twin.subtarget, twin.weight = ob, CONTROL_PREFIX + pb.name, 1.0
+                continue
             if follow != "world":
                 kinds = ('COPY_ROTATION',) if follow == "rotation" and pb.parent is not None else ('COPY_TRANSFORMS',)
             for kind in kinds:

@@ -170,6 +170,7 @@ CELLS = (
     Cell("metarig_copy_controls_ik", _metarig_copy_controls(False, ik=True), **META),
     Cell("metarig_copy_rotation_controls", _metarig_copy_controls(False, follow="rotation"), **META),
     Cell("metarig_local_copy_controls", _metarig_copy_controls(False, follow="local"), **META),
+    Cell("metarig_armature_bound_controls", _metarig_copy_controls(True, follow="armature"), **META),
     Cell("metarig_object_animated", _metarig_travelling(False), **META),
     Cell("metarig_parent_animated", _metarig_travelling(True), **META),
     Cell("metarig_carried_child_of", _metarig_carried(False), **META),
