@@ -126,11 +126,12 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
     elif action is not None and FINGERPRINT_KEY in action and action[FINGERPRINT_KEY] != _fingerprint(action):
         _keep_edited(obj, action, report)
         action = None
+    keep = _original_fcurves(props)
     channels, properties = (controls.control_channels(context.view_layer, obj, problem.model, q, remembered,
-                                                      trusted=during_drag, frames=bake_frames) or (None, None))
+                                                      trusted=during_drag, frames=bake_frames, user_fcurves=keep)
+                            or (None, None))
     action = convert.bake_action(obj, problem.model, q, bake_frames, name=name, interpolation=ipo, action=action,
-                                 keep=_original_fcurves(props), channels=channels, properties=properties,
-                                 carried_above=problem.above)
+                                 keep=keep, channels=channels, properties=properties, carried_above=problem.above)
     action[FINGERPRINT_KEY] = _fingerprint(action)
     props.result_action = action
     if not summarise:

@@ -290,6 +290,38 @@ def rest_controls(depsgraph, armature_object, controls: Controls) -> list[str]:
                   - posed - set(controls.switches))
 
 
+#: the transform channels of a pose bone a root-motion control's keys may be on
+_TRANSFORM_CHANNELS = ("location", "rotation_quaternion", "rotation_euler", "rotation_axis_angle", "scale")
+
+
+def root_motion(depsgraph, armature_object, controls: Controls, at_rest, fcurves) -> dict[str, list]:
+    """On a generated rig, the controls keyed at rest (:func:`rest_controls`) that move every posed
+    control (``convert.moving_bones``: Rigify's ``root``, through parents and the parent switches'
+    constraints) and that ``fcurves`` (the user's action's) animate -> those F-curves. Their
+    animation is root motion: kept as the user keyed it, the controls posed under it (armature
+    space, where the body model is). A control keyed off unit scale is not (the model's bone lengths
+    are fixed): keyed at rest as before."""
+    posed = [*controls.bones, *controls.ik_bones]
+    if body_bones(armature_object) is None or not posed:
+        return {}
+    above = set(at_rest).intersection(*(moving_bones(armature_object, [c], depsgraph) for c in posed))
+    out: dict[str, list] = {}
+    for fc in fcurves:
+        hit = path_bone(fc.data_path)
+        if hit is not None and hit[0] in above and hit[1] in _TRANSFORM_CHANNELS:
+            out.setdefault(hit[0], []).append(fc)
+    scaled = {b for b, fcs in out.items() for fc in fcs if path_bone(fc.data_path)[1] == "scale"
+              and any(abs(k.co[1] - 1.0) > 1e-9 for k in fc.keyframe_points)}
+    return {b: fcs for b, fcs in out.items() if b not in scaled}
+
+
+def _pose_from(armature_object, fcurves, frame: float) -> None:
+    """Set the channels ``fcurves`` animate to their values at ``frame``."""
+    for fc in fcurves:
+        bone, attr = path_bone(fc.data_path)
+        getattr(armature_object.pose.bones[bone], attr)[fc.array_index] = fc.evaluate(frame)
+
+
 def wanted_matrices(armature_object, model: BodyModel, q: np.ndarray, bones, carrier: np.ndarray | None = None,
                     frame: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Armature-space matrices (4, 4) of model ``bones`` in pose ``q`` (D,): rotation orthonormal,
@@ -544,7 +576,7 @@ def _set_matrix(armature_object, bone: str, matrix: np.ndarray) -> None:
 
 
 def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarray, remembered: dict | None = None,
-                     *, trusted: bool = False, frames=None):
+                     *, trusted: bool = False, frames=None, user_fcurves=()):
     """For a generated rig: ``(channels, properties)`` to key (``convert.bake_action``) so the controls
     pose the model bones as ``q`` (N, D) does, the switches on FK. For a plain rig with IK chains or
     bones that follow controls (:func:`find_controls`): its own model bones' channels
@@ -562,7 +594,9 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     takes its bases as found then, unchecked, so only the poses the drag changed are posed.
     ``frames`` (N,): the frames ``q`` is baked at; when another object carries the body
     (``convert.carrying_bone``), each pose is posed with the scene at its frame, under the transform
-    the carrier puts on it there.
+    the carrier puts on it there. ``user_fcurves``: the user's action's, for a generated rig's root
+    motion (:func:`root_motion`: those controls are not keyed, each pose is posed under their keys
+    at its frame).
     """
     import bpy
     from mathutils import Matrix
@@ -595,14 +629,17 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
             bones[name][SWITCH] = SWITCH_FK
         view_layer.update()
         at_rest = rest_controls(view_layer.depsgraph, armature_object, controls)
-        for c in [*keyed, *at_rest]:
+        moving = root_motion(view_layer.depsgraph, armature_object, controls, at_rest, user_fcurves) \
+            if frames is not None else {}
+        at_rest = [c for c in at_rest if c not in moving]
+        for c in [*keyed, *at_rest, *moving]:
             bones[c].matrix_basis.identity()
         remembered = {} if remembered is None else remembered
         order = None  # the posing order (``posing_order``), found once a pose needs posing
         for i, pose in enumerate(q):
             # a carried body's poses differ by frame: remembered by pose and frame (checked on the rig, as
             # any remembered pose is, unless ``trusted``)
-            memo = pose.tobytes() + (np.float64(frames[i]).tobytes() if carried else b"")
+            memo = pose.tobytes() + (np.float64(frames[i]).tobytes() if carried or moving else b"")
             known = remembered.get(memo)
             start = known if known is not None else remembered.get(("row", len(q), i))
             if start is not None:
@@ -612,6 +649,10 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                     for c in keyed:
                         basis[c][i] = known[c]
                     continue
+            for fcurves in moving.values():  # the root motion at this pose's frame
+                _pose_from(armature_object, fcurves, frames[i])
+            if moving:
+                view_layer.update()
             carrier = None
             if carried:  # the carrier as it is at this pose's frame (its own animation is another object's)
                 scene.frame_set(int(frames[i]))

@@ -242,3 +242,40 @@ def test_its_motion_is_read_as_the_rig_moves(bpy, addon, rig):
     got, want = np.array(got), np.array(want)
     assert np.linalg.norm(want - want[:1], axis=-1).max() > 0.15  # the bones do move over the action
     np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+@pytest.mark.parametrize("tilt", [0.0, 0.25], ids=["turning", "turning_and_tilting"])
+def test_root_motion_on_the_root_control_is_kept(bpy, addon, rig, tilt):
+    """The user keys Rigify's ``root`` moving 0.3 m and turning 0.3 rad a keyframe (and tilting about
+    X): its keys are kept in the baked action (they were keyed at rest, the motion carried on
+    ``torso``), and the controls are posed under it; the DEF bones meet the targets after Generate and
+    after a drag and Regenerate."""
+    from mathutils import Euler
+
+    root = rig.pose.bones["root"]
+    root.rotation_mode = 'XYZ'
+    keyed = {}
+    for i, f in enumerate((1, 20, 40)):
+        root.location = (0.0, 0.3 * i, 0.0)
+        root.rotation_euler = Euler((tilt * i, 0.0, 0.3 * i))
+        root.keyframe_insert("location", frame=f)
+        root.keyframe_insert("rotation_euler", frame=f)
+        keyed[f] = (tuple(root.location), tuple(root.rotation_euler))
+    assert run(bpy.ops.datapose.setup_targets, addon)[0] == {'FINISHED'}  # the targets where the rig is now
+    scene = bpy.context.scene
+    scene.frame_set(20)
+    rig.datapose.left_hand.location.z -= 0.2
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert max(def_errors_mm(bpy, rig)) <= 1.0
+    for f, (location, rotation) in keyed.items():
+        scene.frame_set(f)
+        assert tuple(root.location) == pytest.approx(location, abs=1e-6)
+        assert tuple(root.rotation_euler) == pytest.approx(rotation, abs=1e-6)
+    scene.frame_set(20)
+    rig.datapose.left_hand.location.x += 0.1
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    assert max(def_errors_mm(bpy, rig)) <= 1.0
+    scene.frame_set(40)
+    assert tuple(root.location) == pytest.approx(keyed[40][0], abs=1e-6)
