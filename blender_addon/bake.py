@@ -87,8 +87,9 @@ def _keep_edited(obj, action, report) -> None:
     """The baked ``action``, edited since its bake, becomes the user's: unmarked (never rebuilt), a fake
     user (kept unassigned), renamed ``<name>_edited`` so the new bake takes its name."""
     name = action.name
-    for key in (convert.GENERATED_KEY, FINGERPRINT_KEY):
-        del action[key]
+    for key in (convert.GENERATED_KEY, FINGERPRINT_KEY, convert.OWNER_KEY):
+        if key in action:
+            del action[key]
     action.use_fake_user = True
     action.name = f"{name}_edited"
     report("WARNING", f"{obj.name}: {name} was edited after DataPose baked it; the edits are kept in action "
@@ -120,9 +121,12 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
     else:
         bake_frames, q, ipo = frames, result.keyframe_q, "BEZIER"
     name = f"{obj.name}_DataPose"
-    action = props.result_action or bpy.data.actions.get(name)
-    if action is not None and (not action.get(convert.GENERATED_KEY) or action == props.original_action):
-        action = None  # never rebuild an action DataPose did not make
+    action = (props.result_action  # else the one made for it (a name may be cut short), else by name
+              or next((a for a in bpy.data.actions if a.get(convert.OWNER_KEY) == obj), None)
+              or bpy.data.actions.get(name))
+    if action is not None and (not action.get(convert.GENERATED_KEY) or action == props.original_action
+                               or not convert.made_for(action, obj)):
+        action = None  # never rebuild an action DataPose did not make, or made for another armature
     elif action is not None and FINGERPRINT_KEY in action and action[FINGERPRINT_KEY] != _fingerprint(action):
         _keep_edited(obj, action, report)
         action = None
@@ -132,7 +136,7 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
                             or (None, None))
     action = convert.bake_action(obj, problem.model, q, bake_frames, name=name, interpolation=ipo, action=action,
                                  keep=keep, channels=channels, properties=properties, carried_above=problem.above)
-    action[FINGERPRINT_KEY] = _fingerprint(action)
+    action[FINGERPRINT_KEY], action[convert.OWNER_KEY] = _fingerprint(action), obj
     props.result_action = action
     if not summarise:
         return action

@@ -30,6 +30,7 @@ both, chosen by ``hasattr`` (CI tests 5.0 and 4.2).
 from __future__ import annotations
 
 import re
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -47,6 +48,16 @@ from .armature import (
 
 #: marks actions made by DataPose (an ID custom property), so they may be rebuilt in place
 GENERATED_KEY = "datapose_generated"
+#: on what DataPose makes for an armature (its baked action, its target empties): that armature (an ID
+#: custom property pointing to it), so a copy of the armature, which copies its settings, makes its own
+OWNER_KEY = "datapose_armature"
+
+
+def made_for(data, armature) -> bool:
+    """Whether ``data`` (an action or an empty) is DataPose's for ``armature``, or no armature's (made
+    by the user, or by a version that did not mark it)."""
+    owner = data.get(OWNER_KEY)
+    return owner is None or owner == armature
 
 _BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')
 
@@ -313,6 +324,38 @@ def _needs_scene(obj) -> bool:
     """Whether ``obj``'s world position depends on more than its own F-curves (a parent, constraints,
     drivers or NLA strips), so that reading it at another frame needs ``scene.frame_set``."""
     return obj.parent is not None or _moved_beyond_fcurves(obj)
+
+
+#: an object's channels a frame change re-evaluates from its F-curves
+_OBJECT_CHANNELS = ("location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale",
+                    "delta_location", "delta_rotation_euler", "delta_rotation_quaternion", "delta_scale")
+
+
+@contextmanager
+def unkeyed_edits_kept(scene, *, skip=()):
+    """Put back, after the block, what its frame changes discarded: every animated object's transform
+    channels and, on an animated armature, every pose bone's basis, as they were before (Blender
+    evaluates every animated object again on a frame change, so a user's unkeyed move of a prop, or
+    of another armature's target, was lost to a Generate). ``skip``: an object or objects left to the
+    block (the armature baked: its pose is the new action's; the targets Setup Targets keys)."""
+    skip = set(skip) if isinstance(skip, (tuple, list, set)) else {skip}
+    saved = []
+    for ob in scene.objects:
+        if ob in skip or ob.animation_data is None:
+            continue
+        bases = {pb.name: pb.matrix_basis.copy() for pb in ob.pose.bones} if ob.type == 'ARMATURE' else {}
+        saved.append((ob, [(c, tuple(getattr(ob, c))) for c in _OBJECT_CHANNELS], bases))
+    try:
+        yield
+    finally:
+        for ob, channels, bases in saved:
+            for channel, value in channels:
+                if tuple(getattr(ob, channel)) != value:
+                    setattr(ob, channel, value)
+            for name, basis in bases.items():
+                pb = ob.pose.bones.get(name)
+                if pb is not None and pb.matrix_basis != basis:
+                    pb.matrix_basis = basis
 
 
 def moved_unkeyed(empties, *, scene) -> list:
@@ -896,7 +939,7 @@ def world_heads(armature_object) -> dict[str, np.ndarray]:
 
 
 __all__ = [
-    "END_SUFFIX", "GENERATED_KEY", "action_fcurves", "action_key_frames", "bake_action", "character_model",
+    "END_SUFFIX", "GENERATED_KEY", "OWNER_KEY", "action_fcurves", "action_key_frames", "bake_action", "character_model",
     "driven_bones", "effector_world_positions", "empty_world_position", "fcurve_values", "find_slot",
     "keyframes_from_empties", "motion_from_armature", "object_fcurves", "pose_channels", "rotation_values",
     "translation_bone", "world_heads",

@@ -285,6 +285,11 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     if missing:
         raise DataPoseError("missing target empt" + ("ies" if len(missing) > 1 else "y") + " for "
                             + ", ".join(missing) + ": run Setup Targets or pick an empty for each")
+    others = [getattr(props, e) for e in EFFECTORS if not convert.made_for(getattr(props, e), obj)]
+    if others:
+        raise DataPoseError(f"{obj.name}: its targets {', '.join(o.name for o in others)} were made for "
+                            f"{others[0][convert.OWNER_KEY].name} (a copy of it shares them): run Setup Targets "
+                            "to make its own, or pick other empties")
     convert.key_moved_empties(props.empties().values(), frames, scene=scene)  # a drag survives the frame_sets below
     reference_q, start, ref_key = None, 0, None
     if props.use_mu if use_reference is None else use_reference:

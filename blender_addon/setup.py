@@ -240,11 +240,19 @@ def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MA
     the scene's markers when there are at least 2, else (and with "KEYS") up
     to ``proposed_keyframes`` of its keyed frames at the motion's extremes
     (:func:`motion_extremes` of the wrists and ankles sampled over the action).
+    Other objects' unkeyed edits are kept through its frame changes (``convert.unkeyed_edits_kept``).
     Returns effector -> empty.
     """
+    require_armature(obj)
+    ours = (obj, *(ob for e in EFFECTORS if (ob := _target_empty(obj, e)) is not None))  # keyed here
+    with convert.unkeyed_edits_kept(context.scene, skip=ours):
+        return _setup_targets(context, obj, source=source, max_keyframes=max_keyframes,
+                              proposed_keyframes=proposed_keyframes, report=report)
+
+
+def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_keyframes: int, report) -> dict:
     import bpy
 
-    require_armature(obj)
     if proposed_keyframes < 2:
         raise DataPoseError(f"proposed keyframes must be at least 2, got {proposed_keyframes}")
     scene = context.scene
@@ -275,14 +283,12 @@ def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MA
     size = 0.06 * model.leg_length
     empties = {}
     for e in EFFECTORS:
-        name = f"{obj.name}_{e}"
-        ob = getattr(props, e) or bpy.data.objects.get(name)
-        if ob is not None and ob.type != 'EMPTY':
-            ob = None
+        ob = _target_empty(obj, e)
         if ob is None:
-            ob = bpy.data.objects.new(name, None)
+            ob = bpy.data.objects.new(f"{obj.name}_{e}", None)
             ob.empty_display_type = 'SPHERE' if e.endswith("hand") else 'CUBE'
             ob.empty_display_size = size
+            ob[convert.OWNER_KEY], ob[EFFECTOR_KEY] = obj, e
         if ob.name not in scene.objects:
             scene.collection.objects.link(ob)
         empties[e] = ob
@@ -311,6 +317,31 @@ def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MA
     report("INFO", f"{len(frames)} keyframes ({', '.join(map(str, frames))}); targets "
                    + ", ".join(ob.name for ob in empties.values()))
     return empties
+
+
+#: on a target empty Setup Targets made: its effector (beside ``convert.OWNER_KEY``, its armature)
+EFFECTOR_KEY = "datapose_effector"
+
+
+def _target_empty(obj, effector: str):
+    """The empty to reuse as ``obj``'s ``effector`` target: the one picked in its settings, else the one
+    Setup Targets made for it, else an empty named ``<armature>_<effector>``; never one made for
+    another armature (a copy of the armature copies its settings, which point at the original's), nor
+    an object that is not an empty. None: make one."""
+    import bpy
+
+    def usable(ob):
+        return ob is not None and ob.type == 'EMPTY' and convert.made_for(ob, obj)
+
+    picked = getattr(obj.datapose, effector)
+    if usable(picked):
+        return picked
+    made = next((o for o in bpy.data.objects if o.get(convert.OWNER_KEY) == obj and o.get(EFFECTOR_KEY) == effector),
+                None)
+    if made is not None and made.type == 'EMPTY':
+        return made
+    named = bpy.data.objects.get(f"{obj.name}_{effector}")
+    return named if usable(named) else None
 
 
 def persist_targets(obj, scene) -> list[str]:

@@ -42,6 +42,7 @@ class CacheEntry:
     session_uid: int  # the object's (Blender gives new ones on file load)
     controls: dict = field(default_factory=dict)  # a generated rig's control poses by pose (bake.bake)
     previewed: tuple = ()  # the moves the last live preview baked (``preview``)
+    every_frame: bool = False  # ``bake_every_frame`` as the last result was baked
 
 
 #: armature object name -> CacheEntry (the live solver state)
@@ -83,11 +84,12 @@ def _controller():
 
 
 def _limited(fn):
-    """Run a solver entry point ``fn(context, ...)`` under ``blas_limit(solver_threads(context))``."""
+    """Run a solver entry point ``fn(context, obj, ...)`` under ``blas_limit(solver_threads(context))``,
+    the other objects' unkeyed edits kept through its frame changes (``convert.unkeyed_edits_kept``)."""
     @functools.wraps(fn)
-    def run(context, *args, **kwargs):
-        with blas_limit(solver_threads(context)):
-            return fn(context, *args, **kwargs)
+    def run(context, obj, *args, **kwargs):
+        with blas_limit(solver_threads(context)), convert.unkeyed_edits_kept(context.scene, skip=obj):
+            return fn(context, obj, *args, **kwargs)
     return run
 
 
@@ -131,7 +133,8 @@ def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result
     measured = _measure(context, obj, problem, result, report)
     for k in obj.datapose.keyframes:
         k.candidate, k.candidate_count = 0, 0
-    CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem, result, obj.session_uid, remembered)
+    CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem, result, obj.session_uid, remembered,
+                                 every_frame=obj.datapose.bake_every_frame)
     ms = (time.perf_counter() - start) * 1000
     obj.datapose.last_time_ms = ms
     obj.datapose.status, obj.datapose.stale = status(ms) + _reach_note(result), False
@@ -188,10 +191,16 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
     problem = _read_keyed(context, obj)
     entry = _valid_entry(obj, problem)
     if entry is None:
+        why = "setup changed" if obj.name in CACHE else "nothing cached (the first run since the file was opened)"
         result = _generate(context, obj, problem, start, report, progress or _no_progress)
-        report("INFO", f"{obj.name}: setup changed, generated from scratch")
+        report("INFO", f"{obj.name}: {why}, generated from scratch")
         return result
     moved = _moved_targets(entry, problem, tolerance)
+    if not moved and entry.every_frame != obj.datapose.bake_every_frame:  # the same result, baked the new way
+        _bake_and_cache(context, obj, entry.problem, entry.generator, entry.result, start, report,
+                        lambda ms: "baked again " + ("every frame" if obj.datapose.bake_every_frame
+                                                     else "at the keyframes") + f" in {ms:.0f} ms", entry.controls)
+        return entry.result
     if not moved:
         report("INFO", f"{obj.name}: no target moved")
         return None

@@ -475,3 +475,71 @@ def test_a_target_moved_off_a_keyframe_is_named_not_dropped_silently(bpy, addon,
     result, reports = run(bpy.ops.datapose.regenerate, addon)
     assert result == {'FINISHED'} and not messages(reports, "WARNING"), reports
     assert any("regenerated 1 moved target" in m for m in messages(reports, "INFO")), reports
+
+
+# --- other objects in the scene: copies, props, another armature's targets -----------------------
+
+def test_a_copy_of_the_armature_makes_its_own_targets_and_action(bpy, addon, metarig, shared_data):
+    """A copy of a set-up armature copies its DataPose settings, which point at the original's empties
+    and baked action: its Generate rebuilt the original's action (the original then 1500 mm off its
+    targets) and its Setup Targets reused the original's empties. Now the copy's Generate is refused
+    until it has its own targets, its Setup Targets makes them, and its bake makes its own action."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    baked = ob.animation_data.action
+    copy = ob.copy()
+    copy.data = ob.data.copy()
+    bpy.context.scene.collection.objects.link(copy)
+    copy.location.x += 1.5
+    bpy.context.view_layer.update()
+    bpy.context.view_layer.objects.active = copy
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert isinstance(result, RuntimeError), reports
+    errors = messages(reports, "ERROR")
+    assert len(errors) == 1 and "metarig_left_hand" in errors[0] and "were made for metarig" in errors[0], errors
+    result, reports = run(bpy.ops.datapose.setup_targets, addon)
+    assert result == {'FINISHED'}, reports
+    assert {e: o.name for e, o in copy.datapose.empties().items()} == {e: f"{copy.name}_{e}" for e in EFFECTORS}
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert copy.animation_data.action not in (baked, ob.datapose.original_action)
+    assert ob.animation_data.action == baked and ob.datapose.result_action == baked
+    assert max(misses_mm(bpy, copy).values()) < TOLERANCE_MM
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM  # the original still plays its own
+
+
+def test_another_objects_unkeyed_move_survives_a_generate(bpy, addon, metarig, shared_data):
+    """The frame changes of a Generate re-evaluate every animated object: a keyed prop moved (not keyed)
+    snapped back, 1 m. Now it is put back where the user left it."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    prop = bpy.data.objects.new("prop", None)
+    bpy.context.scene.collection.objects.link(prop)
+    prop.keyframe_insert("location", frame=1)
+    prop.location.x = 4.0
+    prop.keyframe_insert("location", frame=30)
+    bpy.context.scene.frame_set(DRAG_FRAME)
+    prop.location.z = 1.0  # not keyed
+    bpy.context.view_layer.objects.active = ob
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert prop.location.z == pytest.approx(1.0)
+
+
+def test_regenerate_bakes_again_when_bake_every_frame_is_switched(bpy, addon, metarig, shared_data):
+    """Switching Bake Every Frame and pressing Regenerate said "no target moved" and kept the old keys."""
+    from datapose.blender_addon import convert
+
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    ob.datapose.bake_every_frame = True
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'} and any("baked again every frame" in m for m in messages(reports, "INFO")), reports
+    assert convert.action_key_frames(ob) == list(range(FRAMES[0], FRAMES[-1] + 1))
+    ob.datapose.bake_every_frame = False
+    assert run(bpy.ops.datapose.regenerate, addon)[0] == {'FINISHED'}
+    assert convert.action_key_frames(ob) == list(FRAMES)
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
