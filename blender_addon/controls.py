@@ -195,9 +195,10 @@ def _ik_chains(depsgraph, armature_object, model: BodyModel, model_bones) -> tup
     chains = []
     for c, owner, end, middle, root, pole in found:
         others = {h for o, *_, p in found if o.subtarget != c.subtarget for h in (o.subtarget, p) if h is not None}
+        above_others = {a.name for o in others for a in rest[o].parent_recursive}  # b carries one of them
         run, b = ([c.subtarget], None) if c.subtarget == end else ([], bones[c.subtarget])  # the end itself
         while (b is not None and (not run or not _is_machinery(b.name)) and b.name not in model_bones
-               and not others & {d.name for d in rest[b.name].children_recursive}):
+               and b.name not in above_others):
             if not _is_machinery(b.name):
                 run.append(b.name)
             b = b.parent
@@ -395,8 +396,12 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
     residual = remaining()  # controls started from this pose's earlier result may need no round
     for _ in range(max_rounds if residual > tolerance else 0):
         for group in order:
+            posed = False
             for model_bone, control, translate_only in group:
                 actual = np.array(bones[model_bone].matrix, dtype=float)
+                if (np.linalg.norm(actual[:3, 3] - wanted[model_bone][:3, 3]) <= tolerance
+                        and (translate_only or np.abs(actual[:3, :3] - wanted[model_bone][:3, :3]).max() <= 1e-7)):
+                    continue  # already there: the group's rig evaluation is saved when all are
                 current = np.array(bones[control].matrix, dtype=float)
                 if translate_only:
                     new = current.copy()
@@ -404,7 +409,9 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
                 else:
                     new = wanted[model_bone] @ np.linalg.inv(actual) @ current
                 _set_matrix(armature_object, control, new)
-            view_layer.update()
+                posed = True
+            if posed:
+                view_layer.update()
         residual = remaining()
         if residual <= tolerance:
             break
@@ -684,7 +691,8 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
         if carried:
             scene.frame_set(now[0], subframe=now[1])
         for name, m in saved.items():
-            bones[name].matrix_basis = m
+            if bones[name].matrix_basis != m:  # writes only what was posed (each write updates the rig)
+                bones[name].matrix_basis = m
         for name, value in switched.items():
             bones[name][SWITCH] = value
         if action is not None:

@@ -218,7 +218,9 @@ def options_from_props(props, scene) -> Options:
 
 
 def _plain(context, obj, model: BodyModel) -> bool:
-    """Whether the rig has no controls (``controls.rig_controls``)."""
+    """Whether the rig has no controls (``controls.rig_controls``; a generated rig has them)."""
+    if body_bones(obj) is not None:
+        return False
     try:
         return rig_controls(context.view_layer, obj, model) is None
     except ValueError:

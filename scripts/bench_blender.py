@@ -110,7 +110,7 @@ def main() -> None:
             "polished onto its target, nothing re-learnt; the regenerate follows when the drag pauses |")
     print(line)
     if args.profile:
-        stats.sort_stats("cumulative").print_stats(30)
+        stats.sort_stats(os.environ.get("SORT", "cumulative")).print_stats(30)
     if args.json:
         print(json.dumps({"median_ms": float(np.median(ms)), "max_ms": float(ms.max()), "drags": args.drags,
                           "preview_median_ms": float(np.median(preview_ms)), "preview_max_ms": float(preview_ms.max()),
