@@ -122,7 +122,7 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
         bake_frames, q, ipo = frames, result.keyframe_q, "BEZIER"
     name = f"{obj.name}_DataPose"
     action = (props.result_action  # else the one made for it (a name may be cut short), else by name
-              or next((a for a in bpy.data.actions if a.get(convert.OWNER_KEY) == obj), None)
+              or next((a for a in bpy.data.actions if a.get(convert.OWNER_KEY) == obj.name), None)
               or bpy.data.actions.get(name))
     if action is not None and (not action.get(convert.GENERATED_KEY) or action == props.original_action
                                or not convert.made_for(action, obj)):
@@ -130,13 +130,21 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
     elif action is not None and FINGERPRINT_KEY in action and action[FINGERPRINT_KEY] != _fingerprint(action):
         _keep_edited(obj, action, report)
         action = None
+    playing = obj.animation_data.action if obj.animation_data else None
+    if (playing is not None and playing != action and playing.get(convert.GENERATED_KEY)
+            and playing != props.original_action and not playing.use_fake_user):
+        # a DataPose action the user made active (a copy of the baked one, perhaps edited): kept
+        playing.use_fake_user = True
+        report("WARNING", f"{obj.name}: the action it played, {playing.name!r}, is not the one DataPose rebuilds; "
+                          f"it is kept (with a fake user) and the result is baked into {(action.name if action else name)!r}")
     keep = _original_fcurves(props)
     channels, properties = (controls.control_channels(context.view_layer, obj, problem.model, q, remembered,
                                                       trusted=during_drag, frames=bake_frames, user_fcurves=keep)
                             or (None, None))
     action = convert.bake_action(obj, problem.model, q, bake_frames, name=name, interpolation=ipo, action=action,
                                  keep=keep, channels=channels, properties=properties, carried_above=problem.above)
-    action[FINGERPRINT_KEY], action[convert.OWNER_KEY] = _fingerprint(action), obj
+    action[FINGERPRINT_KEY] = _fingerprint(action)
+    convert.mark_made_for(action, obj)
     props.result_action = action
     if not summarise:
         return action

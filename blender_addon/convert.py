@@ -34,6 +34,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from ..core.errors import DataPoseError
 from ..core.model import BodyModel, Hinge
 from ..core.skeleton import Motion, Skeleton
 from ..core.targets import EFFECTORS, Keyframe, Target
@@ -48,16 +49,26 @@ from .armature import (
 
 #: marks actions made by DataPose (an ID custom property), so they may be rebuilt in place
 GENERATED_KEY = "datapose_generated"
-#: on what DataPose makes for an armature (its baked action, its target empties): that armature (an ID
-#: custom property pointing to it), so a copy of the armature, which copies its settings, makes its own
+#: on what DataPose makes for an armature (its baked action, its target empties): that armature's name
+#: (a string, which holds no user of it: a pointer kept a deleted armature in the file), so a copy of
+#: the armature, which copies its settings, makes its own
 OWNER_KEY = "datapose_armature"
 
 
 def made_for(data, armature) -> bool:
-    """Whether ``data`` (an action or an empty) is DataPose's for ``armature``, or no armature's (made
-    by the user, or by a version that did not mark it)."""
+    """Whether ``data`` (an action or an empty) is DataPose's for ``armature``, or for no armature there
+    is (made by the user, by a version that did not mark it, or for an armature deleted or renamed
+    since)."""
+    import bpy
+
     owner = data.get(OWNER_KEY)
-    return owner is None or owner == armature
+    return owner is None or owner == armature.name or getattr(bpy.data.objects.get(owner), "type", None) != 'ARMATURE'
+
+
+def mark_made_for(data, armature) -> None:
+    """Mark ``data`` as DataPose's for ``armature`` (:func:`made_for`)."""
+    data[OWNER_KEY] = armature.name
+
 
 _BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')
 
@@ -326,36 +337,47 @@ def _needs_scene(obj) -> bool:
     return obj.parent is not None or _moved_beyond_fcurves(obj)
 
 
-#: an object's channels a frame change re-evaluates from its F-curves
-_OBJECT_CHANNELS = ("location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale",
-                    "delta_location", "delta_rotation_euler", "delta_rotation_quaternion", "delta_scale")
-
-
 @contextmanager
 def unkeyed_edits_kept(scene, *, skip=()):
-    """Put back, after the block, what its frame changes discarded: every animated object's transform
-    channels and, on an animated armature, every pose bone's basis, as they were before (Blender
-    evaluates every animated object again on a frame change, so a user's unkeyed move of a prop, or
-    of another armature's target, was lost to a Generate). ``skip``: an object or objects left to the
-    block (the armature baked: its pose is the new action's; the targets Setup Targets keys)."""
+    """Put back, after the block, the unkeyed edits its frame changes discarded: on every animated
+    object, each channel of its action (a transform, a bone's, a custom property) that differs, when
+    the block starts, from what its F-curve gives at the current frame, as it was, channel by channel
+    (Blender evaluates every animated object again on a frame change, so a user's unkeyed move of a
+    prop, or of another armature's target, was lost to a Generate). Channels that follow their F-curves
+    are left alone (an object playing an action a bake rebuilds takes the new one). ``skip``: an object
+    or objects left to the block (the armature baked; the targets Setup Targets keys)."""
     skip = set(skip) if isinstance(skip, (tuple, list, set)) else {skip}
-    saved = []
+    frame, edits = scene.frame_current + scene.frame_subframe, []
     for ob in scene.objects:
-        if ob in skip or ob.animation_data is None:
+        if ob in skip:
             continue
-        bases = {pb.name: pb.matrix_basis.copy() for pb in ob.pose.bones} if ob.type == 'ARMATURE' else {}
-        saved.append((ob, [(c, tuple(getattr(ob, c))) for c in _OBJECT_CHANNELS], bases))
+        for fc in object_fcurves(ob):
+            try:
+                value = ob.path_resolve(fc.data_path)
+            except ValueError:  # a channel of something gone (a deleted bone)
+                continue
+            array = not isinstance(value, (int, float, bool))
+            current = value[fc.array_index] if array else value
+            if isinstance(current, (int, float)) and abs(fc.evaluate(frame) - current) > 1e-6 * max(1.0, abs(current)):
+                edits.append((ob, fc.data_path, fc.array_index if array else None, current))
     try:
         yield
     finally:
-        for ob, channels, bases in saved:
-            for channel, value in channels:
-                if tuple(getattr(ob, channel)) != value:
-                    setattr(ob, channel, value)
-            for name, basis in bases.items():
-                pb = ob.pose.bones.get(name)
-                if pb is not None and pb.matrix_basis != basis:
-                    pb.matrix_basis = basis
+        for ob, path, index, value in edits:
+            _set_channel(ob, path, index, value)
+
+
+def _set_channel(ob, path: str, index: int | None, value) -> None:
+    """Set ``ob``'s animated channel ``path`` (element ``index`` of an array; a custom property
+    ``...["key"]`` or a plain attribute when None) to ``value``."""
+    if index is not None:
+        ob.path_resolve(path)[index] = value
+    elif path.endswith('"]'):
+        owner, key = path[:path.rindex('["')], path[path.rindex('["') + 2:-2]
+        (ob.path_resolve(owner) if owner else ob)[key] = value
+    else:
+        owner, _, attr = path.rpartition(".")
+        setattr(ob.path_resolve(owner) if owner else ob, attr, value)
 
 
 def moved_unkeyed(empties, *, scene) -> list:
@@ -391,13 +413,21 @@ def _disabled(objects) -> list:
     viewports (``hide_viewport``, the monitor icon): Blender does not evaluate them, so their
     ``matrix_world`` stays where it was last evaluated (a target parented to a moving box, disabled,
     read 81.6 mm off at every keyframe but the first)."""
-    out = []
+    import bpy
+
+    out, layer = [], bpy.context.view_layer
     for ob in objects:
         if not _needs_scene(ob):
             continue
         while ob is not None:
             if ob.hide_viewport and ob not in out:
                 out.append(ob)
+            hidden = [c.name for c in ob.users_collection if c.hide_viewport]
+            if hidden or layer.objects.get(ob.name) is None:
+                where = f"its collection {hidden[0]!r} is disabled in viewports" if hidden else \
+                    "its collection is excluded from the view layer"
+                raise DataPoseError(f"{ob.name}: {where}, so Blender does not move it with its parent or "
+                                    "constraints: enable it to use it as (or to carry) a target")
             ob = ob.parent
     return out
 
@@ -445,6 +475,8 @@ def _world_positions(objects: list, frames, *, scene) -> np.ndarray:
     finally:
         for ob in disabled:
             ob.hide_viewport = True
+        if disabled:  # evaluated now, so the updates it makes reach live mode while it ignores its own
+            bpy.context.view_layer.update()
     return out
 
 

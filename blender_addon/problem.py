@@ -66,6 +66,13 @@ def require_armature(obj):
     return obj
 
 
+def require_posed(obj):
+    """Refuse an armature in Edit Mode, naming it: it shows its rest pose there, not its animation."""
+    if obj.mode == 'EDIT':
+        raise DataPoseError(f"{obj.name}: its bones are in Edit Mode; leave Edit Mode first")
+    return obj
+
+
 def require_bakeable(obj, *, restoring: bool = False):
     """Refuse, naming what to change, an armature whose action DataPose cannot set or bake as it is:
     its NLA in tweak mode (the active action is then read-only), its bones in Edit Mode (the pose
@@ -78,9 +85,8 @@ def require_bakeable(obj, *, restoring: bool = False):
                             "leave tweak mode (Tab in the NLA editor) first")
     if restoring:
         return obj
-    if obj.mode == 'EDIT':
-        raise DataPoseError(f"{obj.name}: its bones are in Edit Mode; leave Edit Mode first")
-    if (adt is not None and adt.use_nla and any(not t.mute for t in adt.nla_tracks)
+    require_posed(obj)
+    if (adt is not None and adt.use_nla and any(not t.mute and len(t.strips) for t in adt.nla_tracks)
             and (adt.action_blend_type != 'REPLACE' or adt.action_influence < 1.0 - 1e-6)):
         raise DataPoseError(f"{obj.name}: its active action is blended over the NLA tracks "
                             f"(blending {adt.action_blend_type.title()}, influence {adt.action_influence:.2f}), "
@@ -290,7 +296,7 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     others = [getattr(props, e) for e in EFFECTORS if not convert.made_for(getattr(props, e), obj)]
     if others:
         raise DataPoseError(f"{obj.name}: its targets {', '.join(o.name for o in others)} were made for "
-                            f"{others[0][convert.OWNER_KEY].name} (a copy of it shares them): run Setup Targets "
+                            f"{others[0][convert.OWNER_KEY]} (a copy of it shares them): run Setup Targets "
                             "to make its own, or pick other empties")
     convert.key_moved_empties(props.empties().values(), frames, scene=scene)  # a drag survives the frame_sets below
     reference_q, start, ref_key = None, 0, None

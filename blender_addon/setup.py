@@ -16,7 +16,7 @@ from ..core.model import BodyModel
 from ..core.targets import EFFECTORS
 from . import convert
 from .armature import skeleton_from_armature
-from .problem import DataPoseError, body_model, no_report, require_armature, resolve
+from .problem import DataPoseError, body_model, no_report, require_armature, require_posed, resolve
 
 
 def _partial_mapping(skeleton, missing: dict) -> dict:
@@ -243,7 +243,7 @@ def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MA
     Other objects' unkeyed edits are kept through its frame changes (``convert.unkeyed_edits_kept``).
     Returns effector -> empty.
     """
-    require_armature(obj)
+    require_posed(require_armature(obj))
     ours = (obj, *(ob for e in EFFECTORS if (ob := _target_empty(obj, e)) is not None))  # keyed here
     with convert.unkeyed_edits_kept(context.scene, skip=ours):
         return _setup_targets(context, obj, source=source, max_keyframes=max_keyframes,
@@ -288,7 +288,10 @@ def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_ke
             ob = bpy.data.objects.new(f"{obj.name}_{e}", None)
             ob.empty_display_type = 'SPHERE' if e.endswith("hand") else 'CUBE'
             ob.empty_display_size = size
-            ob[convert.OWNER_KEY], ob[EFFECTOR_KEY] = obj, e
+            ob[EFFECTOR_KEY] = e
+            convert.mark_made_for(ob, obj)
+        elif convert.OWNER_KEY in ob:  # made for an armature gone or renamed since: adopted
+            convert.mark_made_for(ob, obj)
         if ob.name not in scene.objects:
             scene.collection.objects.link(ob)
         empties[e] = ob
@@ -336,8 +339,8 @@ def _target_empty(obj, effector: str):
     picked = getattr(obj.datapose, effector)
     if usable(picked):
         return picked
-    made = next((o for o in bpy.data.objects if o.get(convert.OWNER_KEY) == obj and o.get(EFFECTOR_KEY) == effector),
-                None)
+    made = next((o for o in bpy.data.objects if o.get(convert.OWNER_KEY) == obj.name
+                 and o.get(EFFECTOR_KEY) == effector), None)
     if made is not None and made.type == 'EMPTY':
         return made
     named = bpy.data.objects.get(f"{obj.name}_{effector}")

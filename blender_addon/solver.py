@@ -191,7 +191,7 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
     problem = _read_keyed(context, obj)
     entry = _valid_entry(obj, problem)
     if entry is None:
-        why = "setup changed" if obj.name in CACHE else "nothing cached (the first run since the file was opened)"
+        why = "setup changed" if obj.name in CACHE else "nothing cached for it (a file opened, an undo or a rename since)"
         result = _generate(context, obj, problem, start, report, progress or _no_progress)
         report("INFO", f"{obj.name}: {why}, generated from scratch")
         return result

@@ -543,3 +543,56 @@ def test_regenerate_bakes_again_when_bake_every_frame_is_switched(bpy, addon, me
     assert run(bpy.ops.datapose.regenerate, addon)[0] == {'FINISHED'}
     assert convert.action_key_frames(ob) == list(FRAMES)
     assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+def test_marks_hold_no_user_and_an_unkeyed_bone_edit_is_kept_as_written(bpy, addon, metarig, shared_data):
+    """The marks on what DataPose makes name their armature (a pointer held a deleted armature in the
+    file); another armature's unkeyed edit comes back channel for channel (through matrix_basis, a Z
+    rotation of 200 deg came back as -160 deg)."""
+    from datapose.blender_addon import convert
+
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    assert ob.datapose.left_hand[convert.OWNER_KEY] == "metarig"
+    assert ob.animation_data.action[convert.OWNER_KEY] == "metarig"
+    other = bpy.data.objects.new("other", bpy.data.armatures.new("other"))
+    bpy.context.scene.collection.objects.link(other)
+    bpy.context.view_layer.objects.active = other
+    bpy.ops.object.mode_set(mode='EDIT')
+    bone = other.data.edit_bones.new("b")
+    bone.head, bone.tail = (3.0, 0.0, 0.0), (3.0, 0.0, 1.0)
+    bpy.ops.object.mode_set(mode='OBJECT')
+    pb = other.pose.bones["b"]
+    pb.rotation_mode = 'XYZ'
+    pb.keyframe_insert("rotation_euler", frame=1)
+    bpy.context.scene.frame_set(DRAG_FRAME)
+    pb.rotation_euler.z = math.radians(200.0)  # not keyed
+    bpy.context.view_layer.objects.active = ob
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    assert tuple(pb.rotation_euler) == pytest.approx((0.0, 0.0, math.radians(200.0)))
+    bpy.data.objects.remove(ob)  # the empties no longer belong to anyone
+    assert all(convert.made_for(e, other) for e in bpy.data.objects if e.type == 'EMPTY')
+
+
+def test_a_target_in_a_disabled_collection_and_setup_in_edit_mode_are_refused(bpy, addon, metarig, shared_data):
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    box = bpy.data.objects.new("box", None)
+    bpy.context.scene.collection.objects.link(box)
+    box.keyframe_insert("location", frame=1)
+    empty = ob.datapose.left_hand
+    empty.parent = box
+    hidden = bpy.data.collections.new("targets")
+    bpy.context.scene.collection.children.link(hidden)
+    for c in list(empty.users_collection):
+        c.objects.unlink(empty)
+    hidden.objects.link(empty)
+    hidden.hide_viewport = True
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert isinstance(result, RuntimeError), reports
+    assert any("metarig_left_hand: its collection 'targets' is disabled" in m for m in messages(reports, "ERROR"))
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode='EDIT')
+    result, reports = run(bpy.ops.datapose.setup_targets, addon)
+    assert isinstance(result, RuntimeError) and any("Edit Mode" in m for m in messages(reports, "ERROR")), reports
