@@ -183,8 +183,8 @@ class Generator:
     def _refine(self, t: int, q: np.ndarray, keyframe: Keyframe | None = None):
         """Refine keyframe ``t``'s pose, reusing earlier results for the same pose and targets
         (re-learning often brings a keyframe back to a posture it had before). It starts from
-        ``refine.canonical(q)``, so the same searched pose gives the same result bit for bit."""
-        q = canonical(q, self.options.refine)
+        ``refine.canonical(q)`` (within the limits), so the same searched pose gives the same result bit for bit."""
+        q = np.clip(canonical(q, self.options.refine), self.model.lower, self.model.upper)  # the grid may step past a limit
         keyframe = self.keyframes[t] if keyframe is None else keyframe
         key = (t, q.tobytes(), targets_key(keyframe))
         if key not in self._refined:
@@ -251,6 +251,10 @@ class Generator:
             for name, err in refined[t].out_of_reach.items():
                 warnings.append(f"keyframe {key.frame}: {name} target out of reach, missed by {err:.4g} units "
                                 f"({err * unit * 1000:.1f} mm); the closest reach is used")
+            for name, angle in refined[t].direction_errors.items():
+                if angle > self.options.refine.accept_angle:
+                    warnings.append(f"keyframe {key.frame}: {name} direction missed by {np.degrees(angle):.1f} deg "
+                                    "(the joint limits, or the other targets held); the closest found is used")
             entries.append({
                 "frame": key.frame, "reference_frame": key.reference_frame,
                 "effector_error": refined[t].errors,

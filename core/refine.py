@@ -87,7 +87,9 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     target direction, with the CoM inside the support, are returned
     unchanged; poses off balance only get ``balance_nfev`` evaluations (a
     dynamic pose may be off balance by nature), poses missing a target
-    ``max_nfev``.
+    position or direction ``max_nfev`` (a direction missed after the short
+    polish gets them too: 22 of 170 random problems with directions kept up
+    to 16.8 deg of miss unsaid).
 
     Honest about reach: when a target is still missed (beyond ``accept``),
     it is released: it still pulls, weighted by ``released_pull`` times
@@ -106,8 +108,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     balanced = margin is None or margin(q[None], fk)[0] >= 0.0
     accept = tolerance if accept is None else accept
     c = config
-    reached = all(d <= accept for d in dist.values())
-    if balanced and reached and all(a <= c.accept_angle for a in ang.values()):
+    reached = all(d <= accept for d in dist.values()) and all(a <= c.accept_angle for a in ang.values())
+    if balanced and reached:
         return Refined(q.copy(), dist, ang)
     names = list(keyframe.targets)
     goal = np.array([keyframe.targets[n].position for n in names])
@@ -174,10 +176,13 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         _, pos = model.forward(x[None], full=False)
         return np.linalg.norm(pos[0, joints] - goal, axis=1)
 
+    def aimed(x: np.ndarray) -> bool:
+        return all(a <= c.accept_angle for a in effector_errors(model, x, keyframe)[1].values())
+
     held = np.ones(len(names), bool)
     x = solve(q, np.ones(len(names)), c.balance_nfev if reached else c.max_nfev)
     err = misses(x)
-    if reached and np.any(err > accept):  # the short balance polish gave up a target: solve it out
+    if reached and (np.any(err > accept) or not aimed(x)):  # the short balance polish gave up a target: solve it out
         x = solve(x, np.ones(len(names)))
         err = misses(x)
     while np.any(held & (err > accept)) and held.sum() > 1:

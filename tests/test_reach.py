@@ -85,3 +85,4 @@ def test_a_turned_and_moved_problem_gives_the_same_answer_turned(shared_data, re
     body = [j for j in range(len(sk)) if j == pelvis or sk.is_ancestor(pelvis, j)]
     diff = np.linalg.norm((pb - shift) @ turn - pa, axis=-1)[:, body].max() * CC_UNIT * 1000
     assert diff <= 1.0, diff  # mm; measured 0.007
+
