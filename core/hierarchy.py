@@ -280,7 +280,8 @@ class SimplifiedBody:
             # the torso's limits as a steep penalty (Levenberg-Marquardt takes no bounds); 1 per
             # 0.1 % of an upper range past a limit
             over = (np.maximum(params - upper, 0) + np.maximum(lower - params, 0)) / (1e-3 * upper_range)
-            return np.concatenate([(lengths(params) - wanted) / unit, over], axis=1)
+            stay = c.solve_stay * params / upper_range  # the nearest of the many solutions, well determined
+            return np.concatenate([(lengths(params) - wanted) / unit, over, stay], axis=1)
 
         def jacobian(x: np.ndarray) -> np.ndarray:
             h = c.fd_step
@@ -288,7 +289,8 @@ class SimplifiedBody:
             return ((r[1:] - r[0]) / h).T
 
         fit = least_squares(lambda x: residuals(x[None])[0], np.zeros(UPPER_DIM), jac=jacobian, method="lm",
-                            x_scale=upper_range, max_nfev=c.solve_max_nfev)
+                            x_scale=upper_range, max_nfev=c.solve_max_nfev, ftol=c.solve_tolerance,
+                            xtol=c.solve_tolerance, gtol=c.solve_tolerance)
         return self.apply_upper(seed, fit.x[None])[0]
 
     def upper_candidates(self, seeds: list[np.ndarray], keyframe: Keyframe, count: int, *,
