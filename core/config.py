@@ -113,16 +113,11 @@ class HierarchyConfig:
         1e-3, "per upper range",
         "``solve_upper``'s residual for moving: each parameter over its upper range, times this. The "
         "problem is underdetermined (9 parameters, up to 4 axes), so without it the step along the "
-        "solutions is left to the solver's damping, which shrinks as it converges and lets the last "
-        "bits of noise move the result by 2.6e-9 from run to run; a weight this small costs the axes "
-        "about a micrometre. A design choice.")
-    solve_tolerance: float = number(
-        1e-15, "unitless",
-        "``solve_upper``'s ftol, xtol and gtol (scipy's lm): it runs until converged to rounding, so the "
-        "solved seeds do not depend on where the solver stopped (at scipy's 1e-8 they differed by "
-        "2.6e-9 from run to run: its work arrays' memory alignment changes the last bits, and the "
-        "stopping iteration with them; the candidates then differed by 7e-7 and the polish by up to "
-        "0.4 rad). Measured on 30 random problems (a helper's det3 probe).")
+        "solutions is left to the solver's damping, which shrinks as it converges and let the last bits "
+        "of noise (scipy's work arrays' memory alignment) move the result by 2.6e-9 from run to run, "
+        "7e-7 in the candidates and up to 0.4 rad after the polish. With it: 0 of 70 random problems "
+        "differ over 3 runs with the allocator shifted (3 of 30 before; a helper's det3 probe), 8.9 "
+        "evaluations a solve (5.9 before). A weight this small costs the axes about a micrometre.")
     fd_step: float = number(
         1e-6, "leg lengths or radians",
         "``solve_upper``'s finite-difference step of the Jacobian, per upper parameter (root offset in leg "

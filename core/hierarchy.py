@@ -246,10 +246,11 @@ class SimplifiedBody:
         inside stays as it is and one outside comes to the shell's edge. The
         root moves in the heading frame, the pelvis turns, the torso bends
         within its limits; the limbs are left to two-bone IK. The problem is
-        underdetermined (9 parameters, at most 4 residuals): the damped
-        Gauss-Newton (Levenberg-Marquardt) steps from the seed, scaled by
-        ``upper_range``, are about the smallest that solve it, so the solution
-        stays near the seed with no extra term. Only the limb roots
+        underdetermined (9 parameters, at most 4 residuals): a small residual
+        for moving (``solve_stay``, in ``upper_range``) makes the nearest
+        solution the one, so it does not depend on the last bits of the
+        solver's arithmetic (it did, by 2.6e-9, with the choice along the
+        solutions left to Levenberg-Marquardt's damping). Only the limb roots
         (shoulders, hips) move with these parameters, so the residuals use the
         trunk's own kinematics (``Trunk``), not a whole-body FK. Released
         targets (``released``) are left out; a held one no posture brings
@@ -289,8 +290,7 @@ class SimplifiedBody:
             return ((r[1:] - r[0]) / h).T
 
         fit = least_squares(lambda x: residuals(x[None])[0], np.zeros(UPPER_DIM), jac=jacobian, method="lm",
-                            x_scale=upper_range, max_nfev=c.solve_max_nfev, ftol=c.solve_tolerance,
-                            xtol=c.solve_tolerance, gtol=c.solve_tolerance)
+                            x_scale=upper_range, max_nfev=c.solve_max_nfev)
         return self.apply_upper(seed, fit.x[None])[0]
 
     def upper_candidates(self, seeds: list[np.ndarray], keyframe: Keyframe, count: int, *,
