@@ -117,7 +117,8 @@ class HierarchyConfig:
         "of noise (scipy's work arrays' memory alignment) move the result by 2.6e-9 from run to run, "
         "7e-7 in the candidates and up to 0.4 rad after the polish. With it: 0 of 70 random problems "
         "differ over 3 runs with the allocator shifted (3 of 30 before; a helper's det3 probe), 8.9 "
-        "evaluations a solve (5.9 before). A weight this small costs the axes about a micrometre.")
+        "evaluations a solve (5.9 before). A weight this small costs the axes about a micrometre. The "
+        "weight is a design choice; its effect measured as said.")
     fd_step: float = number(
         1e-6, "leg lengths or radians",
         "``solve_upper``'s finite-difference step of the Jacobian, per upper parameter (root offset in leg "
