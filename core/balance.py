@@ -52,6 +52,7 @@ the support polygon lives in the (X, Z) plane.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
@@ -103,23 +104,84 @@ def default_buffer(model, config: BalanceConfig = BALANCE) -> float:
 
 def link_end(model, role: str, world_rot: np.ndarray, world_pos: np.ndarray) -> np.ndarray | None:
     """(N, 3) world end of a role's link (None when the role has no link)."""
+    point = _link_end_point(model, role)
+    return None if point is None else _evaluate([point], world_pos, world_rot)[:, 0]
+
+
+def _toe_tip(model, side: str, world_rot, world_pos) -> np.ndarray:
+    return _evaluate([_toe_tip_point(model, side)], world_pos, world_rot)[:, 0]
+
+
+# --- points affine in a pose ----------------------------------------------------------
+# A point of the body as weights ``(a, b)``, ``a`` (J,) and ``b`` (J, 3): in a pose it is
+# ``Σ_j a_j world_pos[j] + Σ_j world_rot[j] @ b_j`` (a joint, a link end, a point fixed in a
+# joint's frame, or a weighted sum of them), so many points, or the weighted sum of the
+# segments' centres, cost one product over the joints they read.
+
+
+def _mean_point(model, joints) -> tuple[np.ndarray, np.ndarray]:
+    """The mean of some joints (indices) as a point."""
+    a, b = np.zeros(len(model.skeleton)), np.zeros((len(model.skeleton), 3))
+    np.add.at(a, list(joints), 1.0 / len(joints))
+    return a, b
+
+
+def _joint_point(model, role: str) -> tuple[np.ndarray, np.ndarray]:
+    return _mean_point(model, [model.joint[role]])
+
+
+def _offset_point(model, role: str, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The point at ``offset`` (file units) from a role's joint, in that joint's frame."""
+    a, b = _joint_point(model, role)
+    b[model.joint[role]] = offset
+    return a, b
+
+
+def _lerp(p, q, c: float) -> tuple[np.ndarray, np.ndarray]:
+    """The point a fraction ``c`` of the way from point ``p`` to point ``q``."""
+    return p[0] + c * (q[0] - p[0]), p[1] + c * (q[1] - p[1])
+
+
+def _link_end_point(model, role: str):
+    """A role's link end as a point (None when the role has no link)."""
     if role not in model.link or not model.link[role][1]:
         return None
     start, end = model.link[role]
     if role in model.terminal:
-        return world_pos[:, start].mean(1) + world_rot[:, model.joint[role]] @ model.terminal[role]
-    return world_pos[:, end].mean(1)
+        a, b = _mean_point(model, start)
+        b[model.joint[role]] = model.terminal[role]
+        return a, b
+    return _mean_point(model, end)
 
 
-def _toe_tip(model, side: str, world_rot, world_pos) -> np.ndarray:
+def _toe_tip_point(model, side: str):
     toe, foot = f"{side}_toe", f"{side}_foot"
     if toe in model.joint:
-        end = link_end(model, toe, world_rot, world_pos)
-        return world_pos[:, model.joint[toe]] if end is None else end
-    end = link_end(model, foot, world_rot, world_pos)
+        end = _link_end_point(model, toe)
+        return _joint_point(model, toe) if end is None else end
+    end = _link_end_point(model, foot)
     if end is None:
         raise ValueError(f"the {side} foot has no toe or link end to find the toe tip from")
     return end
+
+
+def _compile(points) -> tuple:
+    """``points`` (P weight pairs) as the joints they read and their weights, for ``_apply``."""
+    a, b = np.stack([p[0] for p in points]), np.stack([p[1] for p in points])
+    pj, rj = np.flatnonzero(a.any(0)), np.flatnonzero(b.any((0, 2)))
+    return pj, a[:, pj], rj, b[:, rj]
+
+
+def _apply(compiled: tuple, world_pos: np.ndarray, world_rot: np.ndarray) -> np.ndarray:
+    """(N, P, 3): compiled points (``_compile``) in poses (N, J, ...), reading only the joints they weigh."""
+    pj, a, rj, b = compiled
+    out = np.einsum("pj,njk->npk", a, world_pos[:, pj])
+    return out + np.einsum("njkl,pjl->npk", world_rot[:, rj], b) if len(rj) else out
+
+
+def _evaluate(points, world_pos: np.ndarray, world_rot: np.ndarray) -> np.ndarray:
+    """(N, P, 3): ``points`` (P weight pairs) in poses (N, J, ...)."""
+    return _apply(_compile(points), world_pos, world_rot)
 
 
 def standing_pose(model) -> tuple[np.ndarray, np.ndarray]:
@@ -148,9 +210,12 @@ def _foot_line(model, side: str, world_rot, world_pos) -> tuple[np.ndarray, np.n
 def toe_reach(model, side: str) -> float:
     """How much higher (file units) than a planted foot's a foot's ankle may be with its toes still on
     the ground: the ``side`` ("left"/"right") foot's ankle-to-toe-tip distance (a foot pointed straight
-    down) less its ankle's height above the sole standing (:func:`standing_pose`)."""
-    ankle, toe, tip = (p[0] for p in _foot_line(model, side, *standing_pose(model)))
-    return float(np.linalg.norm(tip - ankle) - (ankle[1] - min(ankle[1], toe[1], tip[1])))
+    down) less its ankle's height above the sole standing (:func:`standing_pose`). Cached on the model."""
+    cache = model.__dict__.setdefault("_balance_toe_reach", {})
+    if side not in cache:
+        ankle, toe, tip = (p[0] for p in _foot_line(model, side, *standing_pose(model)))
+        cache[side] = float(np.linalg.norm(tip - ankle) - (ankle[1] - min(ankle[1], toe[1], tip[1])))
+    return cache[side]
 
 
 def _foot_offsets(model, side: str, config: BalanceConfig) -> dict[str, np.ndarray]:
@@ -211,16 +276,69 @@ def _batch(a: np.ndarray, ndim: int) -> np.ndarray:
     return a[None] if a.ndim == ndim - 1 else a
 
 
-def _along_polyline(points: list[np.ndarray], s: np.ndarray | float) -> np.ndarray:
-    """(N, 3) point at arc-length fraction ``s`` along a per-pose polyline of (N, 3) points."""
-    pts = np.stack(points, axis=1)                       # (N, M, 3)
-    seg = np.linalg.norm(np.diff(pts, axis=1), axis=-1)  # (N, M-1)
-    cum = np.concatenate([np.zeros((len(pts), 1)), np.cumsum(seg, axis=1)], axis=1)
-    target = s * cum[:, -1]
-    k = np.clip((cum[:, 1:-1] < target[:, None]).sum(1), 0, seg.shape[1] - 1)
-    idx = np.arange(len(pts))
+def _along_polyline(points: np.ndarray, s: Sequence[float]) -> np.ndarray:
+    """(N, S, 3) points at arc-length fractions ``s`` (S,) along per-pose polylines (N, M, 3)."""
+    seg = np.linalg.norm(np.diff(points, axis=1), axis=-1)  # (N, M-1)
+    cum = np.concatenate([np.zeros((len(points), 1)), np.cumsum(seg, axis=1)], axis=1)
+    target = np.asarray(s, float)[None] * cum[:, -1:]                   # (N, S)
+    k = np.clip((cum[:, None, 1:-1] < target[..., None]).sum(-1), 0, seg.shape[1] - 1)
+    idx = np.arange(len(points))[:, None]
     t = (target - cum[idx, k]) / np.maximum(seg[idx, k], 1e-12)
-    return pts[idx, k] + t[:, None] * (pts[idx, k + 1] - pts[idx, k])
+    return points[idx, k] + t[..., None] * (points[idx, k + 1] - points[idx, k])
+
+
+@dataclass(frozen=True)
+class _Segments:
+    """The de Leva segments of a model as points (see "points affine in a pose"): ``points``, segment ->
+    (mass fraction, CoM point) but the trunk's; ``body``, their mass-weighted sum (``_compile``d); the
+    trunk's polyline (``chain``, compiled points) and its sub-segments (``trunk``: name, mass
+    fraction, arc-length fraction of the CoM); ``mass``, the total (1)."""
+
+    points: dict
+    body: tuple
+    chain: tuple
+    trunk: list
+    mass: float
+
+
+def _segments(model, config: BalanceConfig) -> _Segments:
+    """The model's ``_Segments`` for ``config`` (the heel estimate), cached on the model."""
+    cache = model.__dict__.setdefault("_balance_segments", {})
+    if config in cache:
+        return cache[config]
+    # trunk polyline from the hips up, through the spine/chest joints distinct at rest
+    top = _joint_point(model, "neck" if "neck" in model.joint else "head")
+    chain = [_mean_point(model, [model.joint["left_thigh"], model.joint["right_thigh"]]),
+             *[_joint_point(model, r) for r in _trunk_roles(model)], top]
+    total, lo, trunk = sum(TRUNK_LENGTHS_MM.values()), 0.0, []
+    for name in ("lower_trunk", "middle_trunk", "upper_trunk"):
+        hi = lo + TRUNK_LENGTHS_MM[name] / total
+        _, mass, com = DE_LEVA_MALE[name]  # com measured from the cranial end (hi)
+        trunk.append((name, mass, hi - com * (hi - lo)))
+        lo = hi
+    points = {}
+
+    def put(name, base, a, b):
+        _, mass, com = DE_LEVA_MALE[base]
+        points[name] = (mass, _lerp(a, b, com))
+
+    # head + neck, com measured from the vertex (the head link end)
+    head_end = _link_end_point(model, "head")
+    put("head", "head", *((_joint_point(model, "head"), _joint_point(model, "head")) if head_end is None else (head_end, top)))
+    for side in ("left", "right"):
+        s = side + "_"
+        put(s + "upper_arm", "upper_arm", _joint_point(model, s + "upper_arm"), _joint_point(model, s + "forearm"))
+        put(s + "forearm", "forearm", _joint_point(model, s + "forearm"), _joint_point(model, s + "hand"))
+        hand_end = _link_end_point(model, s + "hand")
+        put(s + "hand", "hand", _joint_point(model, s + "hand"), _joint_point(model, s + "hand") if hand_end is None else hand_end)
+        put(s + "thigh", "thigh", _joint_point(model, s + "thigh"), _joint_point(model, s + "shin"))
+        put(s + "shank", "shank", _joint_point(model, s + "shin"), _joint_point(model, s + "foot"))
+        heel = _offset_point(model, s + "foot", _foot_offsets(model, side, config)["heel"])
+        put(s + "foot", "foot", heel, _toe_tip_point(model, side))
+    body = (sum(m * p[0] for m, p in points.values()), sum(m * p[1] for m, p in points.values()))
+    mass = sum(m for m, _ in points.values()) + sum(m for _, m, _ in trunk)
+    cache[config] = _Segments(points, _compile([body]), _compile(chain), trunk, mass)
+    return cache[config]
 
 
 def segment_centres(model, world_pos: np.ndarray, world_rot: np.ndarray,
@@ -228,37 +346,11 @@ def segment_centres(model, world_pos: np.ndarray, world_rot: np.ndarray,
     """Segment -> (mass fraction, (N, 3) world CoM) for every de Leva segment (see the module doc;
     ``config``: the heel estimate)."""
     world_pos, world_rot = _batch(world_pos, 3), _batch(world_rot, 4)
-    jp = {r: world_pos[:, j] for r, j in model.joint.items()}
-    out = {}
-
-    def put(name, base, a, b):
-        _, mass, com = DE_LEVA_MALE[base]
-        out[name] = (mass, a + com * (b - a))
-
-    # trunk polyline from the hips up, through the spine/chest joints distinct at rest
-    top = jp["neck"] if "neck" in jp else jp["head"]
-    chain = [(jp["left_thigh"] + jp["right_thigh"]) / 2, *[jp[r] for r in _trunk_roles(model)], top]
-    total = sum(TRUNK_LENGTHS_MM.values())
-    lo = 0.0
-    for name in ("lower_trunk", "middle_trunk", "upper_trunk"):
-        hi = lo + TRUNK_LENGTHS_MM[name] / total
-        _, mass, com = DE_LEVA_MALE[name]  # com measured from the cranial end (hi)
-        out[name] = (mass, _along_polyline(chain, hi - com * (hi - lo)))
-        lo = hi
-    # head + neck, com measured from the vertex (the head link end)
-    head_end = link_end(model, "head", world_rot, world_pos)
-    _, mass, com = DE_LEVA_MALE["head"]
-    out["head"] = (mass, jp["head"] if head_end is None else head_end + com * (top - head_end))
-    for side in ("left", "right"):
-        s = side + "_"
-        put(s + "upper_arm", "upper_arm", jp[s + "upper_arm"], jp[s + "forearm"])
-        put(s + "forearm", "forearm", jp[s + "forearm"], jp[s + "hand"])
-        hand_end = link_end(model, s + "hand", world_rot, world_pos)
-        put(s + "hand", "hand", jp[s + "hand"], jp[s + "hand"] if hand_end is None else hand_end)
-        put(s + "thigh", "thigh", jp[s + "thigh"], jp[s + "shin"])
-        put(s + "shank", "shank", jp[s + "shin"], jp[s + "foot"])
-        heel = jp[s + "foot"] + world_rot[:, model.joint[s + "foot"]] @ _foot_offsets(model, side, config)["heel"]
-        put(s + "foot", "foot", heel, _toe_tip(model, side, world_rot, world_pos))
+    segs = _segments(model, config)
+    centres = _evaluate([p for _, p in segs.points.values()], world_pos, world_rot)
+    out = {name: (mass, centres[:, i]) for i, (name, (mass, _)) in enumerate(segs.points.items())}
+    trunk = _along_polyline(_apply(segs.chain, world_pos, world_rot), [s for *_, s in segs.trunk])
+    out.update({name: (mass, trunk[:, i]) for i, (name, mass, _) in enumerate(segs.trunk)})
     return out
 
 
@@ -305,8 +397,10 @@ def centre_of_mass(model, world_pos: np.ndarray, world_rot: np.ndarray, *, body_
         config: the balance numbers (the heel estimate).
     """
     world_pos, world_rot = _batch(world_pos, 3), _batch(world_rot, 4)
-    segs = segment_centres(model, world_pos, world_rot, config)
-    com = sum(m * c for m, c in segs.values()) / sum(m for m, _ in segs.values())
+    segs = _segments(model, config)
+    trunk = _along_polyline(_apply(segs.chain, world_pos, world_rot), [s for *_, s in segs.trunk])
+    com = (_apply(segs.body, world_pos, world_rot)[:, 0]
+           + np.einsum("s,nsk->nk", [m for _, m, _ in segs.trunk], trunk)) / segs.mass
     if load is None:
         return com
     hand = None

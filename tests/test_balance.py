@@ -45,6 +45,26 @@ def test_segment_centres_cover_the_table(pickup):
         assert c.shape == (3, 3) and np.isfinite(c).all()
 
 
+def test_com_is_the_mass_weighted_mean_of_the_segments(clip_data):
+    """centre_of_mass sums the segments as one set of weights over the joints; segment_centres places
+    each segment alone: the two agree, on every frame of both clips."""
+    _, model, rot, pos = clip_data
+    segs = B.segment_centres(model, pos, rot)
+    expected = sum(m * c for m, c in segs.values()) / sum(m for m, _ in segs.values())
+    assert np.abs(B.centre_of_mass(model, pos, rot) - expected).max() < 1e-9
+
+
+def test_com_reads_only_the_joints_the_model_poses(pickup):
+    """The solver's FK (``full=False``) leaves the joints the model does not read NaN: the CoM and the
+    link ends never touch them, so they stay the full FK's."""
+    model = pickup[0]
+    q = np.clip(np.random.default_rng(0).normal(0.0, 0.4, (4, model.dof)), model.lower, model.upper)
+    sub, full = model.forward(q, full=False), model.forward(q)
+    assert np.isnan(sub[1]).any()
+    assert np.allclose(B.centre_of_mass(model, sub[1], sub[0]), B.centre_of_mass(model, full[1], full[0]), atol=1e-9)
+    assert np.allclose(B.link_end(model, "head", *sub), B.link_end(model, "head", *full), atol=1e-9)
+
+
 def test_standing_com_height_and_between_feet(pickup):
     model, rot, pos = pickup
     com = B.centre_of_mass(model, pos[:1], rot[:1])[0]
