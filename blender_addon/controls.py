@@ -65,6 +65,7 @@ from .convert import (
     body_matrix,
     bone_path,
     carrying_bone,
+    deformation_paused,
     driven_bones,
     moving_bones,
     own_carrier,
@@ -527,16 +528,17 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
     carrier = translation_bone(armature_object, mapping["pelvis"])  # and a bone carrying the body, if any
     current = scene.frame_current, scene.frame_subframe
     out = []
-    try:
-        for key in keyframes:
-            scene.frame_set(key.frame)
-            heads = measured_heads(view_layer.depsgraph, armature_object, set(bones.values()))
-            to_world = (np.array(armature_object.matrix_world, dtype=float)
-                        @ body_matrix(armature_object, carrier, above) @ np.linalg.inv(frame))
-            out.append({e: float(np.linalg.norm(heads[bones[e]] - to_world[:3, :3] @ t.position - to_world[:3, 3]))
-                        * metres_per_unit * 1000.0 for e, t in key.targets.items()})
-    finally:
-        scene.frame_set(current[0], subframe=current[1])
+    with deformation_paused(armature_object):  # only this rig's bones are read
+        try:
+            for key in keyframes:
+                scene.frame_set(key.frame)
+                heads = measured_heads(view_layer.depsgraph, armature_object, set(bones.values()))
+                to_world = (np.array(armature_object.matrix_world, dtype=float)
+                            @ body_matrix(armature_object, carrier, above) @ np.linalg.inv(frame))
+                out.append({e: float(np.linalg.norm(heads[bones[e]] - to_world[:3, :3] @ t.position - to_world[:3, 3]))
+                            * metres_per_unit * 1000.0 for e, t in key.targets.items()})
+        finally:
+            scene.frame_set(current[0], subframe=current[1])
     return out
 
 
@@ -629,77 +631,78 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     carried = frames is not None and carrying_bone(armature_object, translation) is not None
     scene, now = bpy.context.scene, (bpy.context.scene.frame_current, bpy.context.scene.frame_subframe)
     frame = core_frame(armature_object)  # the model's, read before any frame change
-    try:
-        if action is not None:
-            adt.action = None
-        for name in controls.switches:
-            bones[name][SWITCH] = SWITCH_FK
-        view_layer.update()
-        at_rest = rest_controls(view_layer.depsgraph, armature_object, controls)
-        moving = root_motion(view_layer.depsgraph, armature_object, controls, at_rest, user_fcurves) \
-            if frames is not None else {}
-        at_rest = [c for c in at_rest if c not in moving]
-        for c in [*keyed, *at_rest, *moving]:
-            bones[c].matrix_basis.identity()
-        remembered = {} if remembered is None else remembered
-        order = None  # the posing order (``posing_order``), found once a pose needs posing
-        for i, pose in enumerate(q):
-            # a carried body's poses differ by frame: remembered by pose and frame (checked on the rig, as
-            # any remembered pose is, unless ``trusted``)
-            memo = pose.tobytes() + (np.float64(frames[i]).tobytes() if carried or moving else b"")
-            known = remembered.get(memo)
-            start = known if known is not None else remembered.get(("row", len(q), i))
-            if start is not None:
-                for c in keyed:
-                    bones[c].matrix_basis = Matrix(start[c].tolist())
-                if trusted and known is not None:  # the rig as that pose left it, for the next pose's fixpoint to start from
+    with deformation_paused(armature_object):  # only this rig's bones are posed and read
+        try:
+            if action is not None:
+                adt.action = None
+            for name in controls.switches:
+                bones[name][SWITCH] = SWITCH_FK
+            view_layer.update()
+            at_rest = rest_controls(view_layer.depsgraph, armature_object, controls)
+            moving = root_motion(view_layer.depsgraph, armature_object, controls, at_rest, user_fcurves) \
+                if frames is not None else {}
+            at_rest = [c for c in at_rest if c not in moving]
+            for c in [*keyed, *at_rest, *moving]:
+                bones[c].matrix_basis.identity()
+            remembered = {} if remembered is None else remembered
+            order = None  # the posing order (``posing_order``), found once a pose needs posing
+            for i, pose in enumerate(q):
+                # a carried body's poses differ by frame: remembered by pose and frame (checked on the rig, as
+                # any remembered pose is, unless ``trusted``)
+                memo = pose.tobytes() + (np.float64(frames[i]).tobytes() if carried or moving else b"")
+                known = remembered.get(memo)
+                start = known if known is not None else remembered.get(("row", len(q), i))
+                if start is not None:
                     for c in keyed:
-                        basis[c][i] = known[c]
-                    continue
-            for fcurves in moving.values():  # the root motion at this pose's frame
-                _pose_from(armature_object, fcurves, frames[i])
-            if moving:
-                view_layer.update()
-            carrier = None
-            if carried:  # the carrier as it is at this pose's frame (its own animation is another object's)
-                scene.frame_set(int(frames[i]))
-                carrier = body_matrix(armature_object, translation)
-            fk = wanted_matrices(armature_object, model, pose, fk_bones, carrier, frame)
-            for name, ch in own.items():
-                m = np.eye(4)
-                m[:3, :3] = ch["rotation"][i]
-                if ch["location"] is not None:
-                    m[:3, 3] = ch["location"][i]
-                bones[name].matrix_basis = Matrix(m.tolist())
-            if own:
-                view_layer.update()
-            if controls.pairs:
-                order = posing_order(view_layer.depsgraph, armature_object, controls) if order is None else order
-                pose_controls(view_layer, armature_object, controls, fk, order=order)
-            place_ik(view_layer, armature_object, controls.ik, fk)
-            for name in controls.carried:  # posed from its armature parent (an IK control) as placed, or none
-                bones[name].matrix_basis = Matrix((np.linalg.inv(np.array(bones[name].bone.matrix_local, dtype=float))
-                                                   @ np.linalg.inv(above_matrix(armature_object, name))
-                                                   @ np.linalg.inv(own_carrier(armature_object, name))
-                                                   @ fk[name]).tolist())
-            for c in keyed:
-                basis[c][i] = np.array(bones[c].matrix_basis, dtype=float)
-            if len(remembered) > 5 * len(q):
-                remembered.clear()
-            remembered[memo] = remembered["row", len(q), i] = {c: basis[c][i] for c in keyed}
-    finally:
-        if carried:
-            scene.frame_set(now[0], subframe=now[1])
-        for name, m in saved.items():
-            if bones[name].matrix_basis != m:  # writes only what was posed (each write updates the rig)
-                bones[name].matrix_basis = m
-        for name, value in switched.items():
-            bones[name][SWITCH] = value
-        if action is not None:
-            adt.action = action
-            if slot is not None:
-                adt.action_slot = slot
-        view_layer.update()
+                        bones[c].matrix_basis = Matrix(start[c].tolist())
+                    if trusted and known is not None:  # the rig as that pose left it, for the next pose's fixpoint to start from
+                        for c in keyed:
+                            basis[c][i] = known[c]
+                        continue
+                for fcurves in moving.values():  # the root motion at this pose's frame
+                    _pose_from(armature_object, fcurves, frames[i])
+                if moving:
+                    view_layer.update()
+                carrier = None
+                if carried:  # the carrier as it is at this pose's frame (its own animation is another object's)
+                    scene.frame_set(int(frames[i]))
+                    carrier = body_matrix(armature_object, translation)
+                fk = wanted_matrices(armature_object, model, pose, fk_bones, carrier, frame)
+                for name, ch in own.items():
+                    m = np.eye(4)
+                    m[:3, :3] = ch["rotation"][i]
+                    if ch["location"] is not None:
+                        m[:3, 3] = ch["location"][i]
+                    bones[name].matrix_basis = Matrix(m.tolist())
+                if own:
+                    view_layer.update()
+                if controls.pairs:
+                    order = posing_order(view_layer.depsgraph, armature_object, controls) if order is None else order
+                    pose_controls(view_layer, armature_object, controls, fk, order=order)
+                place_ik(view_layer, armature_object, controls.ik, fk)
+                for name in controls.carried:  # posed from its armature parent (an IK control) as placed, or none
+                    bones[name].matrix_basis = Matrix((np.linalg.inv(np.array(bones[name].bone.matrix_local, dtype=float))
+                                                       @ np.linalg.inv(above_matrix(armature_object, name))
+                                                       @ np.linalg.inv(own_carrier(armature_object, name))
+                                                       @ fk[name]).tolist())
+                for c in keyed:
+                    basis[c][i] = np.array(bones[c].matrix_basis, dtype=float)
+                if len(remembered) > 5 * len(q):
+                    remembered.clear()
+                remembered[memo] = remembered["row", len(q), i] = {c: basis[c][i] for c in keyed}
+        finally:
+            if carried:
+                scene.frame_set(now[0], subframe=now[1])
+            for name, m in saved.items():
+                if bones[name].matrix_basis != m:  # writes only what was posed (each write updates the rig)
+                    bones[name].matrix_basis = m
+            for name, value in switched.items():
+                bones[name][SWITCH] = value
+            if action is not None:
+                adt.action = action
+                if slot is not None:
+                    adt.action_slot = slot
+            view_layer.update()
     channels = dict(own) | {c: {"rotation": np.broadcast_to(np.eye(3), (len(q), 3, 3)),
                                 "location": np.zeros((len(q), 3))} for c in at_rest}
     for c, m in basis.items():

@@ -367,6 +367,31 @@ def unkeyed_edits_kept(scene, *, skip=()):
             _set_channel(ob, path, index, value)
 
 
+@contextmanager
+def deformation_paused(armature):
+    """For a block that poses and reads only ``armature``'s bones (the controls' fixpoint, the
+    measurement): the viewport Armature modifiers bound to it are off meanwhile, so each of its
+    evaluations skips the meshes it deforms, and on again after, whatever happens. Measured on the
+    Rigify rig: a 32,514-vertex mesh made an update 4.0 -> 14.3 ms, and a live preview's bake takes
+    about 24 of them. Modifiers that cannot be edited (linked data) are left on."""
+    import bpy
+
+    paused = []
+    for ob in bpy.data.objects:
+        for m in getattr(ob, "modifiers", ()):
+            if m.type == 'ARMATURE' and m.object == armature and m.show_viewport:
+                try:
+                    m.show_viewport = False
+                except (AttributeError, RuntimeError, TypeError):
+                    continue
+                paused.append(m)
+    try:
+        yield
+    finally:
+        for m in paused:
+            m.show_viewport = True
+
+
 def _set_channel(ob, path: str, index: int | None, value) -> None:
     """Set ``ob``'s animated channel ``path`` (element ``index`` of an array; a custom property
     ``...["key"]`` or a plain attribute when None) to ``value``."""

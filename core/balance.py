@@ -104,12 +104,22 @@ def default_buffer(model, config: BalanceConfig = BALANCE) -> float:
 
 def link_end(model, role: str, world_rot: np.ndarray, world_pos: np.ndarray) -> np.ndarray | None:
     """(N, 3) world end of a role's link (None when the role has no link)."""
-    point = _link_end_point(model, role)
-    return None if point is None else _evaluate([point], world_pos, world_rot)[:, 0]
+    point = _compiled_point(model, "link", role)
+    return None if point is None else _apply(point, world_pos, world_rot)[:, 0]
 
 
 def _toe_tip(model, side: str, world_rot, world_pos) -> np.ndarray:
-    return _evaluate([_toe_tip_point(model, side)], world_pos, world_rot)[:, 0]
+    return _apply(_compiled_point(model, "toe_tip", side), world_pos, world_rot)[:, 0]
+
+
+def _compiled_point(model, kind: str, name: str) -> tuple | None:
+    """``_link_end_point`` (``kind`` "link", of a role) or ``_toe_tip_point`` ("toe_tip", of a side),
+    compiled (``_compile``; None: no link), cached on the model."""
+    cache = model.__dict__.setdefault("_balance_points", {})
+    if (kind, name) not in cache:
+        point = (_link_end_point if kind == "link" else _toe_tip_point)(model, name)
+        cache[kind, name] = None if point is None else _compile([point])
+    return cache[kind, name]
 
 
 # --- points affine in a pose ----------------------------------------------------------
