@@ -412,6 +412,9 @@ def skeleton_from_armature(armature_object, *, use_deform_only: bool = False,
     arm = getattr(armature_object, "data", None)
     if arm is None or not hasattr(arm, "bones"):
         raise TypeError(f"{getattr(armature_object, 'name', armature_object)!r} is not an armature object")
+    if not len(arm.bones):
+        raise DataPoseError(f"{armature_object.name}: the armature has no bones (add a skeleton in Edit Mode, "
+                            "or pick the armature of the character)")
 
     frame = core_frame(armature_object)
     world_rot = _rotation_part(frame[:3, :3])  # C @ Q

@@ -68,19 +68,28 @@ def _original_fcurves(props) -> list:
     return convert.action_fcurves(action, slot)
 
 
-def _fingerprint(action) -> str:
-    """A digest of every F-curve of ``action``: its channel, keys (frames, values, handles,
-    interpolation), modifiers and mute flag."""
+def _fingerprint(action, legacy: bool = False) -> str:
+    """A digest of every F-curve of ``action``: its channel (a bone's without the bone's name: renaming
+    a bone rewrites the paths, and was taken for an edit), keys (frames, values, handles, interpolation),
+    modifiers and mute flag. ``legacy``: the digest of earlier versions (the names kept, no prefix)."""
     digest = hashlib.blake2b(digest_size=16)
     for fc in convert.action_fcurves(action):
         n = len(fc.keyframe_points)
-        digest.update(f"{fc.data_path}[{fc.array_index}] {n} {len(fc.modifiers)} {fc.mute};".encode())
+        bone = None if legacy else convert.path_bone(fc.data_path)
+        path = fc.data_path if bone is None else convert.bone_path("", bone[1])
+        digest.update(f"{path}[{fc.array_index}] {n} {len(fc.modifiers)} {fc.mute};".encode())
         for attr, size, dtype in (("co", 2, np.float32), ("handle_left", 2, np.float32),
                                   ("handle_right", 2, np.float32), ("interpolation", 1, np.int32)):
             values = np.empty(size * n, dtype)
             fc.keyframe_points.foreach_get(attr, values)
             digest.update(values.tobytes())
-    return digest.hexdigest()
+    return digest.hexdigest() if legacy else "2:" + digest.hexdigest()
+
+
+def _edited(action) -> bool:
+    """Whether ``action``, baked by DataPose, was edited since (its fingerprint changed)."""
+    stored = action.get(FINGERPRINT_KEY)
+    return stored is not None and stored != _fingerprint(action, legacy=not stored.startswith("2:"))
 
 
 def _keep_edited(obj, action, report) -> None:
@@ -122,12 +131,12 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
         bake_frames, q, ipo = frames, result.keyframe_q, "BEZIER"
     name = f"{obj.name}_DataPose"
     action = (props.result_action  # else the one made for it (a name may be cut short), else by name
-              or next((a for a in bpy.data.actions if a.get(convert.OWNER_KEY) == obj.name), None)
+              or next((a for a in bpy.data.actions if convert.OWNER_KEY in a and convert.owner_of(a) == obj), None)
               or bpy.data.actions.get(name))
     if action is not None and (not action.get(convert.GENERATED_KEY) or action == props.original_action
                                or not convert.made_for(action, obj)):
         action = None  # never rebuild an action DataPose did not make, or made for another armature
-    elif action is not None and FINGERPRINT_KEY in action and action[FINGERPRINT_KEY] != _fingerprint(action):
+    elif action is not None and _edited(action):
         _keep_edited(obj, action, report)
         action = None
     playing = obj.animation_data.action if obj.animation_data else None

@@ -66,7 +66,9 @@ from .convert import (
     bone_path,
     carrying_bone,
     deformation_paused,
+    disabled_objects,
     driven_bones,
+    enabled_while_read,
     moving_bones,
     own_carrier,
     path_bone,
@@ -80,6 +82,8 @@ MACHINERY = ("ORG-", "MCH-", "DEF-")
 ROOT_CONTROL = "torso"
 #: Rigify's FK/IK switch: custom property and its FK value
 SWITCH, SWITCH_FK = "IK_FK", 1.0
+#: mm (real): a target further than this from where it was read has moved since (``measure_keyframes``)
+MOVED_MM = 0.01
 
 
 @dataclass(frozen=True)
@@ -518,25 +522,39 @@ def measured_heads(depsgraph, armature_object, bones) -> dict[str, np.ndarray]:
 
 
 def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyframes, *,
-                      metres_per_unit: float, above: bool = False) -> list[dict[str, float]]:
+                      metres_per_unit: float, above: bool = False, empties: dict | None = None,
+                      moved: list | None = None) -> list[dict[str, float]]:
     """Per keyframe, effector -> distance (mm, real unit) from the evaluated head of the bone that
     deforms the mesh there (:func:`deforming_bone` of the mapped hand/foot bone) to its target; the
     scene's current frame is restored. ``keyframes``: core keyframes (targets in the armature's core
-    world, ``armature.world_to_core``); ``above``: as the targets were read (``convert.body_matrix``)."""
+    world, ``armature.world_to_core``); ``above``: as the targets were read (``convert.body_matrix``).
+    ``empties`` (effector -> target object): the distance is to where the target is now, and each
+    target that is no longer where it was read (it follows the armature's pose: a bone parent, a
+    constraint) goes into ``moved`` as ``(frame, effector, mm moved)``."""
     bones = {e: deforming_bone(armature_object, mapping[e]) for e in keyframes[0].targets}
     frame = core_frame(armature_object)  # the core world (the object's matrix at each frame places it)
     carrier = translation_bone(armature_object, mapping["pelvis"])  # and a bone carrying the body, if any
     current = scene.frame_current, scene.frame_subframe
+    empties = empties or {}
     out = []
-    with deformation_paused(armature_object):  # only this rig's bones are read
+    with deformation_paused(armature_object), enabled_while_read(disabled_objects(list(empties.values()))):
         try:
             for key in keyframes:
                 scene.frame_set(key.frame)
                 heads = measured_heads(view_layer.depsgraph, armature_object, set(bones.values()))
                 to_world = (np.array(armature_object.matrix_world, dtype=float)
                             @ body_matrix(armature_object, carrier, above) @ np.linalg.inv(frame))
-                out.append({e: float(np.linalg.norm(heads[bones[e]] - to_world[:3, :3] @ t.position - to_world[:3, 3]))
-                            * metres_per_unit * 1000.0 for e, t in key.targets.items()})
+                row = {}
+                for e, t in key.targets.items():
+                    target = to_world[:3, :3] @ t.position + to_world[:3, 3]
+                    if e in empties:
+                        now = np.array(empties[e].matrix_world.translation, dtype=float)
+                        drift = float(np.linalg.norm(now - target)) * metres_per_unit * 1000.0
+                        if drift > MOVED_MM and moved is not None:
+                            moved.append((key.frame, e, drift))
+                        target = now
+                    row[e] = float(np.linalg.norm(heads[bones[e]] - target)) * metres_per_unit * 1000.0
+                out.append(row)
         finally:
             scene.frame_set(current[0], subframe=current[1])
     return out

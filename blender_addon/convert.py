@@ -30,6 +30,7 @@ both, chosen by ``hasattr`` (CI tests 5.0 and 4.2).
 from __future__ import annotations
 
 import re
+import uuid
 from contextlib import contextmanager
 
 import numpy as np
@@ -49,25 +50,56 @@ from .armature import (
 
 #: marks actions made by DataPose (an ID custom property), so they may be rebuilt in place
 GENERATED_KEY = "datapose_generated"
-#: on what DataPose makes for an armature (its baked action, its target empties): that armature's name
-#: (a string, which holds no user of it: a pointer kept a deleted armature in the file), so a copy of
-#: the armature, which copies its settings, makes its own
+#: on what DataPose makes for an armature (its baked action, its target empties): that armature's id
+#: (``ID_KEY``; a string, which holds no user of it: a pointer kept a deleted armature in the file)
 OWNER_KEY = "datapose_armature"
+#: on an armature: its DataPose id (a random token, kept through renames: a name was taken over by the
+#: next armature given it, which then rebuilt the renamed one's action) and its name when it took it (a
+#: copy copies both; of the two holding an id, the one still so named keeps it, the other takes its own)
+ID_KEY, ID_NAME_KEY = "datapose_id", "datapose_id_name"
+
+
+def _holders(mark: str) -> list:
+    import bpy
+
+    return [o for o in bpy.data.objects if o.type == 'ARMATURE' and o.get(ID_KEY) == mark]
+
+
+def _keeps_id(armature, holders: list) -> bool:
+    """Whether ``armature`` (one of ``holders``, the armatures holding its id) keeps the id: it holds it
+    alone, or is the one of them still named as when the id was taken (a copy and its original)."""
+    return len(holders) == 1 or [o for o in holders if o.name == o.get(ID_NAME_KEY)] == [armature]
+
+
+def owner_of(data):
+    """The armature DataPose made ``data`` (an action or an empty) for, None when it is unmarked (made by
+    the user or by a version that did not mark it) or that armature is gone. Of a copy and its original,
+    both holding the id, the one that keeps it (``_keeps_id``; else the first by name). A mark from
+    before ids names an armature: the armature so named."""
+    import bpy
+
+    mark = data.get(OWNER_KEY)
+    if mark is None:
+        return None
+    holders = _holders(mark)
+    if not holders:
+        named = bpy.data.objects.get(mark)
+        return named if named is not None and named.type == 'ARMATURE' else None
+    return next((o for o in holders if _keeps_id(o, holders)), holders[0])
 
 
 def made_for(data, armature) -> bool:
-    """Whether ``data`` (an action or an empty) is DataPose's for ``armature``, or for no armature there
-    is (made by the user, by a version that did not mark it, or for an armature deleted or renamed
-    since)."""
-    import bpy
-
-    owner = data.get(OWNER_KEY)
-    return owner is None or owner == armature.name or getattr(bpy.data.objects.get(owner), "type", None) != 'ARMATURE'
+    """Whether ``data`` is DataPose's for ``armature``, or for no armature there is (``owner_of``)."""
+    return owner_of(data) in (None, armature)
 
 
 def mark_made_for(data, armature) -> None:
-    """Mark ``data`` as DataPose's for ``armature`` (:func:`made_for`)."""
-    data[OWNER_KEY] = armature.name
+    """Mark ``data`` as DataPose's for ``armature`` (:func:`owner_of`); an armature without an id, or a
+    copy sharing its original's, takes its own first."""
+    mark = armature.get(ID_KEY)
+    if not mark or not _keeps_id(armature, _holders(mark)):
+        armature[ID_KEY], armature[ID_NAME_KEY] = uuid.uuid4().hex, armature.name
+    data[OWNER_KEY] = armature[ID_KEY]
 
 
 _BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')
@@ -421,19 +453,36 @@ def moved_unkeyed(empties, *, scene) -> list:
     return out
 
 
+#: Blender units: a coordinate beyond this is no place (Blender stores inf as float32's 3.4e38, and a
+#: float32 square overflows beyond 1.8e19)
+FARTHEST = 1e15
+
+
+def require_finite(empties, frame: int, positions=None) -> None:
+    """Raise DataPoseError naming the first empty whose location or world position (``positions``
+    (O, 3), else as it is now) is not a finite number within ``FARTHEST`` at ``frame``."""
+    for i, ob in enumerate(empties):
+        values = (np.concatenate([np.array(ob.location, dtype=float), np.array(ob.matrix_world, dtype=float).ravel()])
+                  if positions is None else positions[i])
+        if not (np.abs(values) <= FARTHEST).all():  # NaN compares false
+            raise DataPoseError(f"{ob.name}: its position is not a finite number at frame {frame} "
+                                f"(location {tuple(round(v, 6) for v in ob.location)}): move it to a real place")
+
+
 def key_moved_empties(empties, frames, *, scene) -> list[str]:
     """Key ``location`` at the current frame on each empty moved there and not keyed
     (:func:`moved_unkeyed`), when it is a keyframe: the key reproduces the world position shown,
     wherever the empty sits in the hierarchy. Returns the names of the empties keyed."""
     if scene.frame_current not in set(frames):
         return []
+    require_finite(empties, scene.frame_current)  # never keyed into the user's empty
     moved = moved_unkeyed(empties, scene=scene)
     for ob in moved:
         ob.keyframe_insert("location", frame=scene.frame_current)
     return [ob.name for ob in moved]
 
 
-def _disabled(objects) -> list:
+def disabled_objects(objects) -> list:
     """Of ``objects`` read through the scene (:func:`_needs_scene`), and their parents, those disabled in
     viewports (``hide_viewport``, the monitor icon): Blender does not evaluate them, so their
     ``matrix_world`` stays where it was last evaluated (a target parented to a moving box, disabled,
@@ -466,19 +515,13 @@ def _world_positions(objects: list, frames, *, scene) -> np.ndarray:
     with one ``scene.frame_set`` per frame for all of them (the current frame
     and subframe are restored; that discards unkeyed edits of animated
     objects, see :func:`key_moved_empties`). Those disabled in viewports, and
-    their disabled parents, are enabled while they are read (:func:`_disabled`).
+    their disabled parents, are enabled while they are read (:func:`disabled_objects`).
     """
-    import bpy
 
     frames = list(frames)
     out = np.empty((len(frames), len(objects), 3))
     current = scene.frame_current, scene.frame_subframe
-    disabled = _disabled(objects)
-    for ob in disabled:
-        ob.hide_viewport = False
-    try:
-        if disabled:
-            bpy.context.view_layer.update()
+    with enabled_while_read(disabled_objects(objects)):
         later = []
         for i, f in enumerate(frames):
             for o, ob in enumerate(objects):
@@ -497,12 +540,63 @@ def _world_positions(objects: list, frames, *, scene) -> np.ndarray:
                             out[i, o] = objects[o].matrix_world.translation
             finally:
                 scene.frame_set(current[0], subframe=current[1])
+    return out
+
+
+@contextmanager
+def enabled_while_read(disabled: list):
+    """The objects ``disabled`` in viewports (``hide_viewport``, the monitor icon) enabled for the block,
+    then disabled again, the view layer evaluated at both ends (at the end so the updates it makes
+    reach live mode while it ignores its own): Blender does not evaluate a disabled object, so its
+    ``matrix_world`` and pose stay as last evaluated."""
+    import bpy
+
+    for ob in disabled:
+        ob.hide_viewport = False
+    if disabled:
+        bpy.context.view_layer.update()
+    try:
+        yield
     finally:
         for ob in disabled:
             ob.hide_viewport = True
-        if disabled:  # evaluated now, so the updates it makes reach live mode while it ignores its own
+        if disabled:
             bpy.context.view_layer.update()
+
+
+def disabled_chain(obj) -> list:
+    """``obj`` and its parents, those disabled in viewports (an armature disabled was measured on its
+    last evaluated pose: 81.6 mm reported for a 0.5 mm bake)."""
+    out = []
+    while obj is not None:
+        if obj.hide_viewport:
+            out.append(obj)
+        obj = obj.parent
     return out
+
+
+def pose_follower(ob, armature) -> str | None:
+    """How ``ob`` moves with ``armature``'s pose, if it does: parented to one of its bones, or through a
+    constraint taking one of its bones, itself or an object it follows (parents, constraint targets);
+    None when it does not (parented to the armature object itself is fine)."""
+    seen, todo = set(), [ob]
+    while todo:
+        o = todo.pop()
+        if o is None or o == armature or o.name in seen:
+            continue
+        seen.add(o.name)
+        if o.parent == armature and o.parent_type == 'BONE' and o.parent_bone:
+            return f"{o.name} is parented to its bone {o.parent_bone}"
+        for c in getattr(o, "constraints", ()):
+            if c.mute or c.influence <= 0.0:
+                continue
+            for t in (c, *getattr(c, "targets", ())):
+                target, bone = getattr(t, "target", None), getattr(t, "subtarget", "")
+                if target == armature and bone:
+                    return f"{o.name}'s {c.type.replace('_', ' ').title()} constraint follows its bone {bone}"
+                todo.append(target)
+        todo.append(o.parent)
+    return None
 
 
 #: the object channels that place it (an armature's action also holds its bones' channels)
@@ -681,6 +775,8 @@ def keyframes_from_empties(empties: dict, frames, *, scene, armature, reference_
     if key_edits:
         key_moved_empties(objects, frames, scene=scene)
     world = _world_positions(objects, frames, scene=scene)
+    for f, pos in zip(frames, world, strict=True):  # a key of NaN, or a parent's
+        require_finite(objects, f, pos)
     matrices = armature_matrices(armature, frames, scene=scene, carrier=carrier, above=above)
     require_one_vertical(armature, frames, matrices)
     to_core = [world_to_core(armature, m) for m in matrices]

@@ -111,8 +111,16 @@ def resolve(obj) -> dict:
 
 
 def stored_mapping(obj) -> dict | None:
-    """The armature's DataPose mapping entries naming existing bones (None: none, detect everything)."""
-    return {k: v for k, v in obj.datapose.mapping_dict().items() if v in obj.data.bones} or None
+    """The armature's DataPose mapping entries (None: none, detect everything). Raises MappingError
+    naming an entry whose bone the armature does not have (a typo, a bone renamed or deleted since:
+    it was dropped silently, and the panel kept showing it while another bone was used)."""
+    entries = obj.datapose.mapping_dict()
+    missing = {k: v for k, v in entries.items() if v not in obj.data.bones}
+    if missing:
+        raise MappingError("the mapping gives " + ", ".join(f"{k} -> {v!r}" for k, v in missing.items())
+                           + ", not " + ("a bone" if len(missing) == 1 else "bones") + " of the armature: "
+                           "pick the bone (DataPose > Mapping), clear the entry to detect it, or run Auto Map")
+    return entries or None
 
 
 def body_model(obj, mapping=None) -> BodyModel:
@@ -296,7 +304,7 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     others = [getattr(props, e) for e in EFFECTORS if not convert.made_for(getattr(props, e), obj)]
     if others:
         raise DataPoseError(f"{obj.name}: its targets {', '.join(o.name for o in others)} were made for "
-                            f"{others[0][convert.OWNER_KEY]} (a copy of it shares them): run Setup Targets "
+                            f"{convert.owner_of(others[0]).name} (a copy of it shares them): run Setup Targets "
                             "to make its own, or pick other empties")
     convert.key_moved_empties(props.empties().values(), frames, scene=scene)  # a drag survives the frame_sets below
     reference_q, start, ref_key = None, 0, None

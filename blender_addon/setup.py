@@ -290,7 +290,7 @@ def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_ke
             ob.empty_display_size = size
             ob[EFFECTOR_KEY] = e
             convert.mark_made_for(ob, obj)
-        elif convert.OWNER_KEY in ob:  # made for an armature gone or renamed since: adopted
+        elif convert.OWNER_KEY in ob:  # made for an armature gone since: adopted
             convert.mark_made_for(ob, obj)
         if ob.name not in scene.objects:
             scene.collection.objects.link(ob)
@@ -339,8 +339,8 @@ def _target_empty(obj, effector: str):
     picked = getattr(obj.datapose, effector)
     if usable(picked):
         return picked
-    made = next((o for o in bpy.data.objects if o.get(convert.OWNER_KEY) == obj.name
-                 and o.get(EFFECTOR_KEY) == effector), None)
+    made = next((o for o in bpy.data.objects if o.get(EFFECTOR_KEY) == effector and convert.OWNER_KEY in o
+                 and convert.owner_of(o) == obj), None)
     if made is not None and made.type == 'EMPTY':
         return made
     named = bpy.data.objects.get(f"{obj.name}_{effector}")

@@ -85,10 +85,12 @@ def _controller():
 
 def _limited(fn):
     """Run a solver entry point ``fn(context, obj, ...)`` under ``blas_limit(solver_threads(context))``,
-    the other objects' unkeyed edits kept through its frame changes (``convert.unkeyed_edits_kept``)."""
+    the other objects' unkeyed edits kept through its frame changes (``convert.unkeyed_edits_kept``), the
+    armature enabled meanwhile when it is disabled in viewports (``convert.enabled_while_read``)."""
     @functools.wraps(fn)
     def run(context, obj, *args, **kwargs):
-        with blas_limit(solver_threads(context)), convert.unkeyed_edits_kept(context.scene, skip=obj):
+        with (blas_limit(solver_threads(context)), convert.unkeyed_edits_kept(context.scene, skip=obj),
+              convert.enabled_while_read(convert.disabled_chain(obj))):
             return fn(context, obj, *args, **kwargs)
     return run
 
@@ -147,8 +149,16 @@ def _measure(context, obj, problem: Problem, result: Result, report) -> float:
     """Measure the baked rig (``controls.measure_keyframes``): each keyframe's error becomes what the
     deforming bones really do; a bone the rig keeps more than ``RIG_TOLERANCE_MM`` off the core's
     pose is reported with what may cause it. Returns the largest error (mm)."""
+    moved: list = []
     measured = measure_keyframes(context.scene, context.view_layer, obj, problem.mapping, problem.keyframes,
-                                 metres_per_unit=problem.options.metres_per_unit, above=problem.above)
+                                 metres_per_unit=problem.options.metres_per_unit, above=problem.above,
+                                 empties=obj.datapose.empties(), moved=moved)
+    for e in dict.fromkeys(e for _, e, _ in moved):
+        empty = getattr(obj.datapose, e)
+        frame, mm = max(((f, mm) for f, m, mm in moved if m == e), key=lambda x: x[1])
+        how = convert.pose_follower(empty, obj) or "it follows the armature's pose"
+        report("WARNING", f"{empty.name} moved with the baked pose ({mm:.1f} mm at frame {frame}: {how}), so no "
+                          "pose stays on it; parent it to the armature object or another object, not to its bones")
     for k, rig, entry in zip(obj.datapose.keyframes, measured, result.report["keyframes"], strict=True):
         k.error_mm = max(rig.values(), default=0.0)
         for e, mm in rig.items():

@@ -554,8 +554,8 @@ def test_marks_hold_no_user_and_an_unkeyed_bone_edit_is_kept_as_written(bpy, add
     rigs.metarig_blocking(bpy, metarig)
     ob = prepare(bpy, addon, shared_data, metarig)
     assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
-    assert ob.datapose.left_hand[convert.OWNER_KEY] == "metarig"
-    assert ob.animation_data.action[convert.OWNER_KEY] == "metarig"
+    assert convert.owner_of(ob.datapose.left_hand) == ob and convert.owner_of(ob.animation_data.action) == ob
+    assert isinstance(ob.datapose.left_hand[convert.OWNER_KEY], str)
     other = bpy.data.objects.new("other", bpy.data.armatures.new("other"))
     bpy.context.scene.collection.objects.link(other)
     bpy.context.view_layer.objects.active = other
@@ -573,6 +573,39 @@ def test_marks_hold_no_user_and_an_unkeyed_bone_edit_is_kept_as_written(bpy, add
     assert tuple(pb.rotation_euler) == pytest.approx((0.0, 0.0, math.radians(200.0)))
     bpy.data.objects.remove(ob)  # the empties no longer belong to anyone
     assert all(convert.made_for(e, other) for e in bpy.data.objects if e.type == 'EMPTY')
+
+
+def test_a_renamed_rig_keeps_its_targets_and_action_from_the_next_rig_given_its_name(bpy, addon, metarig,
+                                                                                     shared_data):
+    """Marks named the armature: renamed "Hero", its targets and baked action were taken by the next
+    metarig added (Blender names it "metarig" again), whose Generate rebuilt Hero's action (Hero then
+    3 m off its targets) and whose Setup Targets reused Hero's empties."""
+    from datapose.blender_addon import convert
+
+    rigs.metarig_blocking(bpy, metarig)
+    hero = prepare(bpy, addon, shared_data, metarig)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    hero.name = "Hero"
+    empties, action = set(hero.datapose.empties().values()), hero.animation_data.action
+    def keys():
+        return {(fc.data_path, fc.array_index): [tuple(p.co) for p in fc.keyframe_points]
+                for fc in convert.action_fcurves(action)}
+
+    before = keys()
+    bpy.ops.object.armature_human_metarig_add()
+    other = bpy.context.object
+    assert other.name == "metarig"
+    other.location = (3.0, 0.0, 0.0)
+    rigs.metarig_blocking(bpy, other)
+    prepare(bpy, addon, shared_data, other)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    assert not empties & set(other.datapose.empties().values())
+    assert other.animation_data.action != action and hero.animation_data.action == action
+    assert keys() == before
+    bpy.context.view_layer.objects.active = hero
+    assert max(misses_mm(bpy, hero).values()) < TOLERANCE_MM
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}  # Hero's own: not refused as a copy's
+    assert hero.animation_data.action == action and max(misses_mm(bpy, hero).values()) < TOLERANCE_MM
 
 
 def test_a_target_in_a_disabled_collection_and_setup_in_edit_mode_are_refused(bpy, addon, metarig, shared_data):
@@ -596,3 +629,89 @@ def test_a_target_in_a_disabled_collection_and_setup_in_edit_mode_are_refused(bp
     bpy.ops.object.mode_set(mode='EDIT')
     result, reports = run(bpy.ops.datapose.setup_targets, addon)
     assert isinstance(result, RuntimeError) and any("Edit Mode" in m for m in messages(reports, "ERROR")), reports
+
+
+def test_a_target_that_is_not_a_number_is_refused_and_never_keyed(bpy, addon, metarig, shared_data):
+    """A NaN location gave a traceback from the core; inf was keyed into the user's empty (3.4e38)."""
+    from datapose.blender_addon import convert
+
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    empty = ob.datapose.left_hand
+    keys = [tuple(p.co) for fc in convert.action_fcurves(empty.animation_data.action) for p in fc.keyframe_points]
+    for value in (float("nan"), float("inf")):
+        bpy.context.scene.frame_set(FRAMES[0])
+        empty.location.x = value
+        result, reports = run(bpy.ops.datapose.generate, addon)
+        assert isinstance(result, RuntimeError), reports
+        assert any(m.startswith(f"{empty.name}: its position is not a finite number at frame {FRAMES[0]}")
+                   for m in messages(reports, "ERROR")), reports
+        assert [tuple(p.co) for fc in convert.action_fcurves(empty.animation_data.action)
+                for p in fc.keyframe_points] == keys
+
+
+def test_an_armature_without_bones_and_a_mapping_to_no_bone_are_refused_by_name(bpy, addon, metarig, shared_data):
+    """No bones: an IndexError from the core's skeleton. A mapping entry naming no bone (a typo) was
+    dropped silently, the panel showing it while another bone was used."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    next(it for it in ob.datapose.mapping if it.role == "left_hand").bone = "hand.L.typo"
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert isinstance(result, RuntimeError), reports
+    assert any("metarig: the mapping gives left_hand -> 'hand.L.typo', not a bone of the armature" in m
+               for m in messages(reports, "ERROR")), reports
+    bare = bpy.data.objects.new("bare", bpy.data.armatures.new("bare"))
+    bpy.context.scene.collection.objects.link(bare)
+    bpy.context.view_layer.objects.active = bare
+    for op in (bpy.ops.datapose.auto_map, bpy.ops.datapose.setup_targets):
+        result, reports = run(op, addon)
+        assert isinstance(result, RuntimeError), (op, reports)
+        assert any(m.startswith("bare: the armature has no bones") for m in messages(reports, "ERROR")), reports
+
+
+def test_a_target_following_the_posed_bones_is_named_and_measured_where_it_went(bpy, addon, metarig, shared_data):
+    """A foot target parented to the spine moves with every baked pose: the measurement compared the bone
+    with where the target had been (0.06 mm reported, 73-113 mm real) and said nothing."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    bpy.context.scene.frame_set(FRAMES[0])
+    empty = ob.datapose.left_foot
+    world = empty.matrix_world.copy()
+    empty.parent, empty.parent_type, empty.parent_bone = ob, 'BONE', "spine"
+    empty.matrix_world = world
+    bpy.context.view_layer.update()
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    warned = [m for m in messages(reports, "WARNING") if m.startswith(f"{empty.name} moved with the baked pose")]
+    assert warned and "is parented to its bone spine" in warned[0], reports
+    real = max(v for (f, e), v in misses_mm(bpy, ob).items() if e == "left_foot")
+    assert real > 10.0 and ob.datapose.max_error_mm == pytest.approx(real, rel=0.05, abs=0.05)
+
+
+def test_an_armature_disabled_in_viewports_is_measured_as_it_is_baked(bpy, addon, metarig, shared_data):
+    """Disabled (the monitor icon), Blender did not evaluate it: the bake was right but measured on the
+    last evaluated pose (81.6 mm and a warning blaming the rig)."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    ob.hide_viewport = True
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'} and not messages(reports, "WARNING"), reports
+    assert ob.hide_viewport and ob.datapose.max_error_mm < TOLERANCE_MM
+    ob.hide_viewport = False
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+def test_renaming_a_bone_is_no_edit_of_the_baked_action(bpy, addon, metarig, shared_data):
+    """Blender rewrites the baked action's paths when a bone is renamed: the fingerprint took it for the
+    user's edit (the action kept as <name>_edited, a warning)."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    action = ob.animation_data.action
+    ob.data.bones["hand.L"].name = "Hand_L"
+    next(it for it in ob.datapose.mapping if it.role == "left_hand").bone = "Hand_L"
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'} and not [m for m in messages(reports, "WARNING") if "was edited" in m], reports
+    assert ob.animation_data.action == action and not any(a.name.endswith("_edited") for a in bpy.data.actions)
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
