@@ -58,6 +58,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from .config import BALANCE, BalanceConfig
+from .rotations import turn_to_y
 
 #: de Leva (1996) male: segment -> (endpoints, mass fraction, CoM fraction from the first endpoint)
 DE_LEVA_MALE = {
@@ -197,14 +198,19 @@ def _evaluate(points, world_pos: np.ndarray, world_rot: np.ndarray) -> np.ndarra
 def standing_pose(model) -> tuple[np.ndarray, np.ndarray]:
     """World rotations (1, J, 3, 3) and positions (1, J, 3) of the stance the feet's geometry is read
     in, cached on the model: the rest pose when it stands (each ankle below its knee, each knee below
-    its hip: a T- or A-pose, its feet flat), else the anatomical neutral (all DOF 0: legs straight
-    down, each foot's link level and forward). CC base's rest raises the legs, each foot along its
-    leg: read there, its ankle-to-toe-tip length on the ground was 5 mm."""
+    its hip: a T- or A-pose, its feet flat), turned upright first by the quarter or half turn that
+    takes its torso's nearest axis to +Y (a file whose rest lies Z up and whose motion stands it up:
+    read as it lay, its toes were placed 17-25 mm off the Y-up file's), else the anatomical neutral
+    (all DOF 0: legs straight down, each foot's link level and forward). CC base's rest raises the
+    legs, each foot along its leg: read there, its ankle-to-toe-tip length on the ground was 5 mm."""
     if "_balance_stance" not in model.__dict__:
-        pos = model.rest_world_pos
+        up = model.body_frame(model.rest_world_pos[None])[0][:, 1]
+        k = int(np.argmax(np.abs(up)))
+        turn = turn_to_y(np.eye(3)[k] * np.sign(up[k]))
+        rot, pos = turn @ model.rest_world_rot, model.rest_world_pos @ turn.T
         stands = all(pos[model.joint[f"{s}_foot"], 1] < pos[model.joint[f"{s}_shin"], 1]
                      < pos[model.joint[f"{s}_thigh"], 1] for s in ("left", "right"))
-        model.__dict__["_balance_stance"] = ((model.rest_world_rot[None], pos[None]) if stands
+        model.__dict__["_balance_stance"] = ((rot[None], pos[None]) if stands
                                              else model.forward(np.zeros((1, model.dof))))
     return model.__dict__["_balance_stance"]
 

@@ -401,10 +401,10 @@ def _parse_hierarchy(tokens: _Tokens):
             if [w.upper() for w in words] != ["SITE"]:
                 raise tokens.error(line, f"expected 'End Site', found {' '.join([tok, *words])!r}")
             name = None
-        elif len(words) != 1:
-            raise tokens.error(line, f"{tok} needs one name without spaces, found {len(words)} words")
+        elif not words:
+            raise tokens.error(line, f"{tok} needs a name")
         else:
-            name = words[0]
+            name = "_".join(words)  # as Blender's importer joins it (3ds Max Biped: 'Bip01 L Thigh')
             if name in seen:
                 raise tokens.error(line, f"duplicate joint name {name!r} (first on line {seen[name]})")
             seen[name] = line

@@ -20,7 +20,7 @@ import math
 import sys
 import time
 import warnings
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -31,17 +31,18 @@ from .errors import DataPoseError
 from .mapping import MappingError, load_mapping, resolve_mapping
 from .model import BodyModel
 from .pipeline import Generator, Options
-from .retarget import AXES, retarget
+from .retarget import AXES, retarget, source_up
+from .rotations import turn_to_y
 from .search import Settings
 from .skeleton import Motion
-from .targets import load_targets
+from .targets import Target, load_targets
 from .units import LEG_RANGE_M, UnitGuess, guess_unit
 
 _POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 
 
 def character_model(clip: BvhClip, mapping_path: str | None = None, source: str | None = None,
-                    added: list | None = None) -> tuple[BodyModel, tuple]:
+                    added: list | None = None, turn: np.ndarray | None = None) -> tuple[BodyModel, tuple]:
     """The body model of a BVH character and the channel layout to write it with.
 
     Root motion is carried by the nearest joint at or above the pelvis with
@@ -52,6 +53,7 @@ def character_model(clip: BvhClip, mapping_path: str | None = None, source: str 
     three rotation channels gets the missing ones added after its own (in X, Y,
     Z order, as ``motion_to_clip`` decomposes), so no rotation is lost; their
     names go to ``added`` if given. ``source`` (the file) prefixes mapping errors.
+    ``turn`` (3, 3): the model of the skeleton in its world turned so (``Skeleton.turned``).
     """
     sk = clip.skeleton
     where = f"{source}: " if source else ""
@@ -78,7 +80,7 @@ def character_model(clip: BvhClip, mapping_path: str | None = None, source: str 
         own = {c.lower() for c in channels[carrier]}
         channels[carrier] = (*(c for c in _POSITION_CHANNELS if c.lower() not in own), *channels[carrier])
     try:
-        model = BodyModel(sk, mapping, translation_joint=sk.names[carrier])
+        model = BodyModel(sk if turn is None else sk.turned(turn), mapping, translation_joint=sk.names[carrier])
     except ValueError as e:  # the model's own checks of the mapping (roles apart and in order)
         if "Non-positive determinant" in str(e):  # scipy's, with the matrix on more lines
             raise MappingError(f"{where}the rest pose gives the body model a degenerate (flat or left-handed) "
@@ -86,6 +88,33 @@ def character_model(clip: BvhClip, mapping_path: str | None = None, source: str 
                                "the mapped joints)") from None
         raise MappingError(f"{where}{e}") from None
     return model, tuple(channels)
+
+
+def _character(path: str, clip: BvhClip, mapping_path: str | None, up: str,
+               added: list | None = None) -> tuple[BodyModel, tuple, np.ndarray]:
+    """The character's model and channel layout (``character_model``) in a Y-up world, and the turn
+    (3, 3) taking the file's world there: ``up`` as ``--character-up`` gives it; auto: the axis the
+    character stands along (``retarget.source_up``), over its motion, else in its rest pose. A
+    character turned is said so: its targets are read, and its motion written, in its own world."""
+    model, channels = character_model(clip, mapping_path, path, added)
+    how = "it stands along it" if up == "auto" else f"--character-up {up}"
+    if up == "auto":
+        up = source_up(model, clip.to_motion().world()[1] if len(clip.values) else model.rest_world_pos[None])
+    if up == "+y":
+        return model, channels, np.eye(3)
+    turn = turn_to_y(AXES[up])
+    warnings.warn(f"{path}: its world has {up} up ({how}): solved turned to Y up, its targets read and its "
+                  "motion written in its own world; --character-up +y reads it as it is")
+    return character_model(clip, mapping_path, path, turn=turn)[0], channels, turn
+
+
+def _file_pose(model: BodyModel, q: np.ndarray, turn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pose rotations and translations of ``q`` for the character's file: a turned model's
+    (``_character``) roots' translations turned back."""
+    rot, trans = model.to_pose(q)
+    roots = model.skeleton.parents < 0
+    trans[:, roots] = trans[:, roots] @ turn  # turn.T @ t for each row t
+    return rot, trans
 
 
 def _read_motion(path: str, mode: str, what: str) -> BvhClip:
@@ -179,10 +208,10 @@ def cmd_retarget(args) -> int:
     character_clip = read_bvh(args.character, args.position_channels)
     source, _ = character_model(source_clip, args.source_mapping, args.source)
     added = []
-    target, channels = character_model(character_clip, args.mapping, args.character, added)
+    target, channels, turn = _character(args.character, character_clip, args.mapping, args.character_up, added)
     result = _retarget(args.source, source_clip, source, target, args.source_up, "--source-up")
-    rot, trans = target.to_pose(result.q)
-    out = motion_to_clip(Motion(target.skeleton, rot, trans, source_clip.frame_time), channels,
+    rot, trans = _file_pose(target, result.q, turn)
+    out = motion_to_clip(Motion(character_clip.skeleton, rot, trans, source_clip.frame_time), channels,
                          output_position_modes(character_clip, channels))
     _write_character_bvh(args.out, out)
     _warn_added(args.out, added)
@@ -208,8 +237,10 @@ def cmd_generate(args) -> int:
                                                                     *LIMITS.sigma, "a positive number (radians)")
     character_clip = read_bvh(args.character, args.position_channels)
     added = []
-    character, channels = character_model(character_clip, args.mapping, args.character, added)
-    keyframes = load_targets(args.targets)
+    character, channels, turn = _character(args.character, character_clip, args.mapping, args.character_up, added)
+    keyframes = load_targets(args.targets)  # in the character's own world
+    turned = [replace(k, targets={e: Target(turn @ t.position, None if t.direction is None else turn @ t.direction)
+                                  for e, t in k.targets.items()}) for k in keyframes]
     unit = UnitGuess.given(args.unit) if args.unit is not None else guess_unit(character.leg_length)
     if not unit.exact:
         print(f"warning: {args.character}: the leg is {character.leg_length:.4g} units long, a human leg "
@@ -237,10 +268,10 @@ def cmd_generate(args) -> int:
     options = Options(mu=args.mu, sigma=sigma, metres_per_unit=unit.metres_per_unit,
                       max_metres_per_unit=None if unit.exact else unit.max_metres_per_unit,
                       settings=Settings(solver=args.solver, load=load))
-    generator = Generator(character, keyframes, reference_q, options)
+    generator = Generator(character, turned, reference_q, options)
     result = generator.run()
-    rot, trans = character.to_pose(result.frames_q)
-    out = motion_to_clip(Motion(character.skeleton, rot, trans, character_clip.frame_time), channels,
+    rot, trans = _file_pose(character, result.frames_q, turn)
+    out = motion_to_clip(Motion(character_clip.skeleton, rot, trans, character_clip.frame_time), channels,
                          output_position_modes(character_clip, channels))
     _write_character_bvh(args.out, out)
     _warn_added(args.out, added)
@@ -335,6 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     _position_option(p, "--position-channels", "the character")
     _position_option(p, "--source-position-channels", "the source")
     _up_option(p, "--source-up", "the source")
+    _up_option(p, "--character-up", "the character")
     p.set_defaults(func=cmd_retarget)
     p = sub.add_parser("generate", help="natural keyframe poses reaching hand/foot targets, interpolated, as BVH")
     p.add_argument("--character", required=True, help="BVH whose hierarchy and rest pose are used")
@@ -350,6 +382,7 @@ def build_parser() -> argparse.ArgumentParser:
     _position_option(p, "--position-channels", "the character")
     _position_option(p, "--reference-position-channels", "the reference")
     _up_option(p, "--reference-up", "the reference")
+    _up_option(p, "--character-up", "the character (its targets are read in its world)")
     p.add_argument("--unit", type=float, help="metres per file unit of the character (default: recognised "
                    "from its leg length: m, cm, mm, inch, foot or CMU units, see core/units.py)")
     p.add_argument("--load", type=float, help="mass (kg) carried at the hands, for balance")
@@ -367,7 +400,7 @@ def _position_option(parser: argparse.ArgumentParser, flag: str, whose: str) -> 
 def _up_option(parser: argparse.ArgumentParser, flag: str, whose: str) -> None:
     parser.add_argument(flag, choices=("auto", *AXES), default="auto",
                         help=f"the up axis of {whose}'s world: +y is BVH's convention, +z a Z-up file; auto "
-                        "(default): the axis its performer stands along (see core/retarget.py)")
+                        "(default): the axis it stands along (see core/retarget.py)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -215,10 +215,13 @@ class BodyModel:
         self._find_links()
         self._anatomical_alignment()
         # the limbs' IK needs every limb segment's rest direction (a zero-length link has none)
-        flat = [f"{r} {skeleton.names[self.joint[r]]!r}" for r in self.roles if r in _LIMB_ROLES and r not in self.axes]
+        flat = [r for r in self.roles if r in _LIMB_ROLES and r not in self.axes]
         if flat:
-            raise ValueError(f"{', '.join(flat)}: no link in the rest pose (the joints below sit on it: a zero "
-                             "OFFSET or bone?); the model needs a direction for every limb segment")
+            leaves = [r for r in flat if not skeleton.children(self.joint[r])]
+            why = ("no child joint or End Site to point to (add an End Site at the knuckles or toes)" if leaves
+                   else "the joints below sit on it (a zero OFFSET or bone?)")
+            raise ValueError(f"{', '.join(f'{r} {skeleton.names[self.joint[r]]!r}' for r in (leaves or flat))}: "
+                             f"no link in the rest pose: {why}; the model needs a direction for every limb segment")
         self._pose_constants(translation_joint)
 
     @property

@@ -28,7 +28,7 @@ import numpy as np
 from .config import RETARGET, RetargetConfig
 from .errors import DataPoseError
 from .model import HINGE_PAIRS, BodyModel
-from .rotations import angle_between, frame, from_rotvec, normalize
+from .rotations import angle_between, frame, from_rotvec, normalize, turn_to_y
 from .skeleton import Motion
 
 #: a source link shorter than this (leg lengths) in some frame has no direction
@@ -212,14 +212,6 @@ def source_up(source: BodyModel, world_pos: np.ndarray, config: RetargetConfig =
     return ("+" if mean[k] > 0 else "-") + "xyz"[k]
 
 
-def _turn_to_y(up: np.ndarray) -> np.ndarray:
-    """(3, 3) the quarter or half turn taking the signed axis ``up`` to +Y, about X or Z (exact: its
-    entries are 0 and ±1)."""
-    if up[1] != 0:
-        return np.eye(3) if up[1] > 0 else np.diag([1.0, -1.0, -1.0])
-    return np.rint(from_rotvec(np.cross(up, [0.0, 1.0, 0.0]) * (np.pi / 2)))
-
-
 def retarget(source_motion: Motion, source: BodyModel, target: BodyModel, *, up: str = "+y") -> Retargeted:
     """Retarget ``source_motion`` (on ``source``'s skeleton, at least one frame) to ``target``'s model.
 
@@ -237,7 +229,7 @@ def retarget(source_motion: Motion, source: BodyModel, target: BodyModel, *, up:
     world_rot, world_pos = source_motion.world()
     up = source_up(source, world_pos) if up == "auto" else up
     if up != "+y":
-        turn = _turn_to_y(AXES[up])
+        turn = turn_to_y(AXES[up])
         world_rot, world_pos = turn @ world_rot, world_pos @ turn.T
     names = source.skeleton.names
     for role, d in source.link_directions(world_rot, world_pos).items():

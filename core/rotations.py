@@ -88,3 +88,11 @@ def from_rotvec(rotvec: np.ndarray) -> np.ndarray:
     """(..., 3) rotation vectors (radians) to (..., 3, 3) matrices."""
     shape = rotvec.shape[:-1]
     return Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_matrix().reshape(*shape, 3, 3)
+
+
+def turn_to_y(up: np.ndarray) -> np.ndarray:
+    """(3, 3) the quarter or half turn taking the signed axis ``up`` to +Y, about X or Z (exact: its
+    entries are 0 and ±1)."""
+    if up[1] != 0:
+        return np.eye(3) if up[1] > 0 else np.diag([1.0, -1.0, -1.0])
+    return np.rint(from_rotvec(np.cross(up, [0.0, 1.0, 0.0]) * (np.pi / 2)))

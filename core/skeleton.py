@@ -77,6 +77,16 @@ class Skeleton:
     def __len__(self) -> int:
         return len(self.names)
 
+    def turned(self, turn: np.ndarray) -> Skeleton:
+        """This skeleton in a world turned by ``turn`` (3, 3), a rotation: each root's rest offset and
+        rotation turned. A pose of it, the same joint rotations and translations but the roots'
+        translations turned (``turn @ t``), is this skeleton's pose turned."""
+        roots = self.parents < 0
+        offsets, rest = self.offsets.copy(), self.rest_rotations.copy()
+        offsets[roots] = offsets[roots] @ turn.T
+        rest[roots] = turn @ rest[roots]
+        return Skeleton(self.names, self.parents, offsets, rest, self.end_site)
+
     def index(self, name: str) -> int:
         """Index of joint ``name``; KeyError naming the joint if absent."""
         try:

@@ -2,7 +2,8 @@
 
 A hand target is the wrist (head of the hand bone), a foot target the ankle
 (head of the foot bone); positions are in the character's units and axes
-(Y up); a direction, when given, is the hand's or foot's link direction
+(its file's world: Y up, or Z up for a Z-up file, see ``cli --character-up``);
+a direction, when given, is the hand's or foot's link direction
 (wrist to knuckles, ankle to toes). An effector left out is unconstrained.
 """
 

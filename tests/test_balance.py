@@ -248,3 +248,23 @@ def test_a_walkers_feet_on_their_toes_support_it(shared_data):
             near[name].append(support_margins(model, q[f:f + 1], k)[0] * 0.01 > -0.02)  # CC units: cm
     share = {name: float(np.mean(v)) for name, v in near.items()}
     assert share["supporting"] > 0.8 and share["supporting"] > share["planted"] + 0.15, share
+
+
+def test_a_rest_pose_lying_z_up_is_stood_up_to_read_the_feet(pickup):
+    """A file whose rest pose lies Z up (its motion stands it up) fell back to the level-footed neutral
+    for the feet's geometry: its toes were placed 17-25 mm off the Y-up file's."""
+    from core.model import BodyModel
+    from core.skeleton import Skeleton
+
+    model = pickup[0]
+    sk = model.skeleton
+    x90 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # +Y to +Z
+    lying = BodyModel(Skeleton(sk.names, sk.parents, sk.offsets @ x90.T, end_site=sk.end_site),
+                      {r: sk.names[j] for r, j in model.joint.items()},
+                      translation_joint=sk.names[model.translation_joint])
+    (rot_l, pos_l), (rot_y, pos_y) = B.standing_pose(lying), B.standing_pose(model)
+    np.testing.assert_allclose(pos_l, pos_y, atol=1e-9)  # the joint frames differ (the files' bones do)
+    np.testing.assert_allclose(B.foot_contact_points(lying, pos_l, rot_l), B.foot_contact_points(model, pos_y, rot_y),
+                               atol=1e-9)
+    for side in ("left", "right"):
+        assert B.toe_reach(lying, side) == pytest.approx(B.toe_reach(model, side), abs=1e-9)

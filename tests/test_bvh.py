@@ -252,6 +252,13 @@ def test_several_roots():
     assert_same_clip(parse_bvh(format_bvh(clip)), clip)
 
 
+def test_names_with_spaces_are_joined_as_blender_joins_them():
+    """3ds Max Biped writes 'Bip01 L Thigh'; Blender's importer names the bone Bip01_L_Thigh."""
+    clip = parse_bvh(SMALL.replace("JOINT Chest", "JOINT Bip01  L Thigh"))
+    assert clip.skeleton.names == ("Hips", "Bip01_L_Thigh", "Bip01_L_Thigh_End")
+    assert_same_clip(parse_bvh(format_bvh(clip)), clip)
+
+
 def test_end_site_names_are_made_unique():
     clip = parse_bvh(SMALL.replace("Hips", "Chest_End"))
     assert clip.skeleton.names == ("Chest_End", "Chest", "Chest_End2")
@@ -309,8 +316,7 @@ MALFORMED = [
     (SMALL + "0 0 0 0 0 0 0 0 0\n", 21, "more than Frames: 2"),
     (edit((1, "HIERARCH")), 1, "expected 'HIERARCHY'"),
     (edit((2, "JOINT Hips")), 2, "outside any ROOT"),
-    (edit((6, "JOINT")), 6, "needs one name"),
-    (edit((6, "JOINT Left Arm")), 6, "needs one name"),
+    (edit((6, "JOINT")), 6, "JOINT needs a name"),
     (edit((6, "JOINT Hips")), 6, "duplicate joint name 'Hips' \\(first on line 2\\)"),
     (edit((8, "\t\tCHANNELS 3 Zrotation Yrotation Xrotation"), (9, "\t\tOFFSET 0 5 0")), 8,
      "expected 'OFFSET', found 'CHANNELS'"),

@@ -181,6 +181,41 @@ def test_a_z_up_reference_is_read_as_z_up(shared_data, tmp_path, targets_json):
     assert np.abs(read_bvh(outs["as is"]).to_motion().world()[1] - plain).max() > 1.0  # CMU units: > 5 cm
 
 
+def test_a_z_up_character_is_solved_in_its_own_world(shared_data, tmp_path, targets_json):
+    """A character written Z up, with its targets in its own (Z-up) world, was solved as if Y were up
+    (the pelvis 0.6-1.0 m off its own poses, leaning 40-60 degrees, the CoM outside the support); now it
+    is turned to Y up, solved and written back: the Y-up file's result, turned, and one warning line.
+    The same for retarget, onto it."""
+    x90 = Rotation.from_euler("x", 90.0, degrees=True).as_matrix()
+    character = tmp_path / "z_up_character.bvh"
+    write_bvh(character, z_up(read_bvh(shared_data / TRUTH)))
+    keys = json.loads(json.dumps(targets_json[1]))
+    for key in keys:
+        for t in key["targets"].values():
+            t["position"] = (x90 @ t["position"]).tolist()
+    targets = tmp_path / "z_up.json"
+    targets.write_text(json.dumps({"keyframes": keys}))
+    out = tmp_path / "z.bvh"
+    run = run_cli("generate", "--character", character, "--reference", shared_data / REFERENCE, "--targets",
+                  targets, "--out", out, "--report", tmp_path / "r.json")
+    assert run.returncode == 0, run.stderr
+    said = [line for line in run.stderr.splitlines() if "z_up_character.bvh: its world has +z up" in line]
+    assert len(said) == 1 and "--character-up +y reads it as it is" in said[0], run.stderr
+    plain_run, plain_out, _ = generate(shared_data, tmp_path, targets_json[0])
+    assert plain_run.returncode == 0, plain_run.stderr
+    plain = read_bvh(plain_out).to_motion().world()[1]
+    np.testing.assert_allclose(read_bvh(out).to_motion().world()[1], plain @ x90.T, rtol=0, atol=1e-6)
+    assert json.loads((tmp_path / "r.json").read_text())["max_effector_error_mm"] < 1.0
+    moved = tmp_path / "moved.bvh"
+    run = run_cli("retarget", shared_data / REFERENCE, "--character", character, "--out", moved)
+    assert run.returncode == 0, run.stderr
+    plain_moved = tmp_path / "plain_moved.bvh"
+    assert run_cli("retarget", shared_data / REFERENCE, "--character", shared_data / TRUTH,
+                   "--out", plain_moved).returncode == 0
+    np.testing.assert_allclose(read_bvh(moved).to_motion().world()[1],
+                               read_bvh(plain_moved).to_motion().world()[1] @ x90.T, rtol=0, atol=1e-6)
+
+
 def test_unknown_unit_is_guessed_and_said(shared_data, tmp_path, targets_json):
     """A character whose leg is 5 units long (no common unit): a warning line, the range in the report."""
     char = tmp_path / "small.bvh"

@@ -248,3 +248,19 @@ def test_fk_of_the_used_joints_equals_the_full_fk(shared_data, name):
     dirs, sub_dirs = model.link_directions(rot, pos), model.link_directions(sub_rot, sub_pos)
     for r in dirs:
         np.testing.assert_array_equal(sub_dirs[r], dirs[r])
+
+
+def test_a_hand_with_nothing_below_it_is_refused_for_what_it_lacks(cmu):
+    """A hand without fingers or End Site was blamed on 'the joints below sit on it'."""
+    from core.skeleton import Skeleton
+
+    clip, model = cmu
+    sk = clip.skeleton
+    hand = sk.index(sk.names[model.joint["left_hand"]])
+    keep = [j for j in range(len(sk)) if hand not in sk.ancestors(j)]
+    index = {j: i for i, j in enumerate(keep)}
+    leafless = Skeleton([sk.names[j] for j in keep], [index.get(int(sk.parents[j]), -1) for j in keep],
+                        sk.offsets[keep], end_site=sk.end_site[keep])
+    mapping = {r: sk.names[j] for r, j in model.joint.items()}
+    with pytest.raises(ValueError, match="left_hand 'LeftHand': no link in the rest pose: no child joint or End Site"):
+        BodyModel(leafless, mapping, translation_joint=sk.names[model.translation_joint])

@@ -13,7 +13,8 @@ from core.bvh import read_bvh
 from core.cli import character_model, main
 from core.errors import DataPoseError
 from core.model import BodyModel
-from core.retarget import AXES, _turn_to_y, hip_centre, retarget, source_up
+from core.retarget import AXES, hip_centre, retarget, source_up
+from core.rotations import turn_to_y
 from core.skeleton import Skeleton
 
 from .conftest import REPO
@@ -237,7 +238,7 @@ def test_a_z_up_clip_is_found_z_up_and_turned(shared_data):
 
 def test_the_turns_take_each_axis_to_y_exactly():
     for name, axis in AXES.items():
-        turn = _turn_to_y(axis)
+        turn = turn_to_y(axis)
         assert set(np.unique(turn)) <= {-1.0, 0.0, 1.0}, name
         np.testing.assert_array_equal(turn @ axis, [0.0, 1.0, 0.0])
         assert np.linalg.det(turn) == pytest.approx(1.0)
