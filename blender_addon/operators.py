@@ -102,9 +102,8 @@ def _refusal(obj, scene, requires) -> str | None:
             return reason
         if len(props.keyframes) < 2:
             return f"at least 2 keyframes are needed, {obj.name} has {len(props.keyframes)}: run Setup Targets"
-        if missing := props.missing_empties(scene):
-            return ("missing target empt" + ("ies" if len(missing) > 1 else "y") + " for " + ", ".join(missing)
-                    + ": run Setup Targets or pick an empty for each")
+        if missing := props.missing_empties_message(scene):
+            return missing
     if REFERENCE in requires and props.reference is None:
         return "no reference: import a BVH or pick an armature with an action as the reference"
     if ORIGINAL in requires and not props.has_original:

@@ -95,10 +95,6 @@ def require_bakeable(obj, *, restoring: bool = False):
     return obj
 
 
-def _scene_objects(scene) -> set:
-    return {o.name for o in scene.objects}
-
-
 def resolve(obj) -> dict:
     """The armature's role -> bone mapping (stored entries as given, the rest detected).
 
@@ -296,11 +292,8 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
                             "run Setup Targets (keys or markers at two or more frames)")
     if len(set(frames)) != len(frames) or frames != sorted(frames):
         raise DataPoseError(f"keyframes must be distinct and increasing, got {frames}")
-    in_scene = _scene_objects(scene)
-    missing = [e for e in EFFECTORS if getattr(props, e) is None or getattr(props, e).name not in in_scene]
-    if missing:
-        raise DataPoseError("missing target empt" + ("ies" if len(missing) > 1 else "y") + " for "
-                            + ", ".join(missing) + ": run Setup Targets or pick an empty for each")
+    if missing := props.missing_empties_message(scene):
+        raise DataPoseError(missing)
     others = [getattr(props, e) for e in EFFECTORS if not convert.made_for(getattr(props, e), obj)]
     if others:
         raise DataPoseError(f"{obj.name}: its targets {', '.join(o.name for o in others)} were made for "

@@ -143,6 +143,14 @@ class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
         """Effectors without a target empty in ``scene``."""
         return [e for e in EFFECTORS if getattr(self, e) is None or scene.objects.get(getattr(self, e).name) is None]
 
+    def missing_empties_message(self, scene) -> str | None:
+        """The refusal for effectors without a target empty in ``scene`` (None: none missing)."""
+        missing = self.missing_empties(scene)
+        if not missing:
+            return None
+        return (f"{self.id_data.name}: no target empt{'ies' if len(missing) > 1 else 'y'} for {', '.join(missing)} "
+                "(deleted, or not in this scene): run Setup Targets or pick an empty for each")
+
     def mark_failed(self, message: str) -> None:
         """Show a failed run in the status line and mark the keyframe results stale."""
         self.status = message

@@ -438,8 +438,8 @@ def test_animation_only_in_nla_strips_is_named(bpy, addon, metarig):
 def test_missing_empty(bpy, addon, rig):
     ob, _ = rig
     bpy.data.objects.remove(ob.datapose.right_foot)
-    assert_refused(bpy, addon, bpy.ops.datapose.generate, "missing target empty for right_foot")
-    assert_refused(bpy, addon, bpy.ops.datapose.regenerate, "missing target empty for right_foot")
+    assert_refused(bpy, addon, bpy.ops.datapose.generate, "no target empty for right_foot (deleted, or not in this scene)")
+    assert_refused(bpy, addon, bpy.ops.datapose.regenerate, "no target empty for right_foot (deleted, or not in this scene)")
 
 
 def test_no_reference(bpy, addon, rig):

@@ -80,8 +80,8 @@ def test_generate_needs_keyframes_and_the_four_empties(bpy, addon, metarig):
     bpy.data.objects.remove(metarig.datapose.left_foot)
     bpy.data.objects.remove(metarig.datapose.right_hand)
     for name in NEED_TARGETS:
-        assert refusal(bpy, name) == ("missing target empties for right_hand, left_foot: run Setup Targets or "
-                                      "pick an empty for each"), name
+        assert refusal(bpy, name) == ("metarig: no target empties for right_hand, left_foot (deleted, or not in "
+                                      "this scene): run Setup Targets or pick an empty for each"), name
     assert refusal(bpy, "restore_action") == "metarig: nothing to restore (DataPose has not baked an action yet)"
 
 
