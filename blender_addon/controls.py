@@ -69,6 +69,7 @@ from .convert import (
     disabled_objects,
     driven_bones,
     enabled_while_read,
+    model_bone_matrices,
     moving_bones,
     own_carrier,
     path_bone,
@@ -328,28 +329,6 @@ def _pose_from(armature_object, fcurves, frame: float) -> None:
         getattr(armature_object.pose.bones[bone], attr)[fc.array_index] = fc.evaluate(frame)
 
 
-def wanted_matrices(armature_object, model: BodyModel, q: np.ndarray, bones, carrier: np.ndarray | None = None,
-                    frame: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """Armature-space matrices (4, 4) of model ``bones`` in pose ``q`` (D,): rotation orthonormal,
-    translation the bone's head (armature units); ``carrier``: the transform a bone carrying the body
-    with another object puts on it (``convert.body_matrix``), applied last; ``frame``: the core
-    frame the model was built in (default ``armature.core_frame`` now)."""
-    rot, pos = model.forward(np.asarray(q, float)[None])
-    # the core world -> armature space (a similarity)
-    inv = np.linalg.inv(core_frame(armature_object) if frame is None else frame)
-    if carrier is not None:
-        inv = carrier @ inv
-    turn = _rotation_part(inv[:3, :3])
-    out = {}
-    for name in bones:
-        j = model.skeleton.index(name)
-        m = np.eye(4)
-        m[:3, :3] = turn @ rot[0, j]
-        m[:3, 3] = inv[:3, :3] @ pos[0, j] + inv[:3, 3]
-        out[name] = m
-    return out
-
-
 def _float32_floor(points) -> float:
     """The smallest distance (armature units) worth asking of Blender's float32 pose matrices at
     ``points``: 16 float32 epsilons of their largest coordinate (a difference of two rounded heads, each
@@ -436,7 +415,7 @@ def _turn_about(axis_point: np.ndarray, axis: np.ndarray, angle: float) -> np.nd
 def place_ik(view_layer, armature_object, chains, fk: dict[str, np.ndarray], *, tolerance: float = 1e-6,
              max_rounds: int = 8) -> float:
     """Place each chain's IK control and swivel handle so the IK chain takes the FK pose ``fk`` (model
-    bone -> armature-space (4, 4) matrix, :func:`wanted_matrices`, of the chains' ends, middles and
+    bone -> armature-space (4, 4) matrix, ``convert.model_bone_matrices``, of the chains' ends, middles and
     root models; module docstring); returns the largest remaining distance of the IK chains' target
     and bend from the FK ones (armature units), stopping within ``tolerance`` or the float32 floor
     (``_float32_floor``). The switches stay as they are (the IK side is evaluated whatever the switch).
@@ -685,7 +664,8 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                 if carried:  # the carrier as it is at this pose's frame (its own animation is another object's)
                     scene.frame_set(int(frames[i]))
                     carrier = body_matrix(armature_object, translation)
-                fk = wanted_matrices(armature_object, model, pose, fk_bones, carrier, frame)
+                fk = {b: m[0] for b, m in model_bone_matrices(armature_object, model, pose, fk_bones,
+                                                               carrier=carrier, frame=frame).items()}
                 for name, ch in own.items():
                     m = np.eye(4)
                     m[:3, :3] = ch["rotation"][i]

@@ -838,27 +838,41 @@ def pose_channels(model: BodyModel, q: np.ndarray, armature_object, carried_abov
     return out
 
 
+def model_bone_matrices(armature_object, model: BodyModel, q: np.ndarray, bones, *, carrier: np.ndarray | None = None,
+                        frame: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Armature-space matrices (N, 4, 4) of model ``bones`` in poses ``q`` (N, D): rotation orthonormal,
+    translation the bone's head (armature units); ``carrier``: the transform a bone carrying the body
+    with another object puts on it (``body_matrix``), applied last; ``frame``: the core frame the
+    model was built in (default ``armature.core_frame`` now)."""
+    world_rot, world_pos = model.forward(np.atleast_2d(q))
+    inv = np.linalg.inv(core_frame(armature_object) if frame is None else frame)  # core world -> armature space
+    if carrier is not None:
+        inv = carrier @ inv
+    turn = _rotation_part(inv[:3, :3])
+    out = {}
+    for name in bones:
+        j = model.skeleton.index(name)
+        m = np.tile(np.eye(4), (len(world_rot), 1, 1))
+        m[:, :3, :3] = turn @ world_rot[:, j]
+        m[:, :3, 3] = world_pos[:, j] @ inv[:3, :3].T + inv[:3, 3]
+        out[name] = m
+    return out
+
+
 def _blender_bases(armature_object, model: BodyModel, q: np.ndarray, names, out: dict) -> None:
     """Set ``out[name]``'s channels for ``names`` to the bases ``Bone.convert_local_to_pose`` gives the
     armature-space pose of each bone in poses ``q`` under its parent's (both from the model's FK)."""
     from mathutils import Matrix
 
-    world_rot, world_pos = model.forward(q)
-    inv = np.linalg.inv(core_frame(armature_object))  # the core world -> armature space (a similarity)
-    turn = _rotation_part(inv[:3, :3])
     sk, bones = model.skeleton, armature_object.data.bones
-
-    def pose(i: int, bone) -> Matrix:
-        j = sk.index(bone.name)
-        m = np.eye(4)
-        m[:3, :3], m[:3, 3] = turn @ world_rot[i, j], inv[:3, :3] @ world_pos[i, j] + inv[:3, 3]
-        return Matrix(m.tolist())
-
+    parents = {name: bones[name].parent for name in names}
+    parents = {n: p if p is not None and p.name in sk.names else None for n, p in parents.items()}
+    posed = model_bone_matrices(armature_object, model, q, {*names, *(p.name for p in parents.values() if p)})
     for name in names:
-        bone = bones[name]
-        parent = bone.parent if bone.parent is not None and bone.parent.name in sk.names else None
+        bone, parent = bones[name], parents[name]
         basis = np.array([bone.convert_local_to_pose(
-            pose(i, bone), bone.matrix_local, parent_matrix=pose(i, parent) if parent else Matrix.Identity(4),
+            Matrix(posed[name][i].tolist()), bone.matrix_local,
+            parent_matrix=Matrix(posed[parent.name][i].tolist()) if parent else Matrix.Identity(4),
             parent_matrix_local=parent.matrix_local if parent else Matrix.Identity(4), invert=True)
             for i in range(len(q))], dtype=float)
         out[name]["rotation"] = np.stack([_rotation_part(m[:3, :3]) for m in basis])
