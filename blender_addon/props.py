@@ -139,6 +139,10 @@ class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
         """Required roles of the stored mapping without a bone (none before Auto Map: all are detected)."""
         return [item.role for item in self.mapping if not item.bone and not item.optional]
 
+    def scene_empties(self, scene) -> list:
+        """The target empties set that are in ``scene``."""
+        return [ob for ob in self.empties().values() if scene.objects.get(ob.name) is not None]
+
     def missing_empties(self, scene) -> list[str]:
         """Effectors without a target empty in ``scene``."""
         return [e for e in EFFECTORS if getattr(self, e) is None or scene.objects.get(getattr(self, e).name) is None]

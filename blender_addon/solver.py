@@ -264,7 +264,7 @@ def _read_keyed(context, obj) -> Problem:
     itself differs from its key's evaluation by ~1e-8, enough to fork a search)."""
     require_bakeable(require_armature(obj))  # before any work: what is read is to be baked
     props, scene = obj.datapose, context.scene
-    empties = [o for o in props.empties().values() if o.name in scene.objects]
+    empties = props.scene_empties(scene)
     if convert.key_moved_empties(empties, [k.frame for k in props.keyframes], scene=scene):
         scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
     return read_problem(context, obj)
@@ -277,7 +277,7 @@ def _warn_off_keyframe(context, obj, report) -> None:
     frames = [k.frame for k in props.keyframes]
     if scene.frame_current in frames:
         return
-    moved = convert.moved_unkeyed([o for o in props.empties().values() if o.name in scene.objects], scene=scene)
+    moved = convert.moved_unkeyed(props.scene_empties(scene), scene=scene)
     if moved:
         report("WARNING", f"{', '.join(o.name for o in moved)} moved at frame {scene.frame_current}, which is "
                           f"not a keyframe ({', '.join(map(str, frames))}): not used, and discarded at the "

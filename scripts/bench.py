@@ -189,6 +189,11 @@ def main() -> None:
     profiler.disable()
     char.forward = forward
     goals["generate split"] = stage_shares(pstats.Stats(profiler).stats, "run")
+    profiler = cProfile.Profile()  # and a 40-keyframe generate's
+    profiler.enable()
+    Generator(char, keyframes(world_pos, char, *even(40, n_truth, n_ref)), qref, options()).run()
+    profiler.disable()
+    goals["generate split 40"] = stage_shares(pstats.Stats(profiler).stats, "run")
     batch = np.zeros((sum(counted), char.dof))  # FK's time does not depend on the angles
     floor = min(timed(lambda: char.forward(batch, full=False))[1] for _ in range(5))
     goals["fk"] = (sum(counted), len(counted), floor)
@@ -270,6 +275,8 @@ def main() -> None:
     reg, reg40 = goals["regenerate 7"], goals["regenerate 40"]
     split = "; ".join(f"{k} {v * 100:.0f} %" for k, v in goals["split"].items())
     generate_split = "; ".join(f"{k} {v * 100:.0f} %" for k, v in goals["generate split"].items())
+    split40 = goals["generate split 40"]
+    growing = max(split40, key=lambda k: split40[k] - goals["generate split"][k])
     built, whole, pairs_built, pairs_whole = goals["rows"]
     goal_lines = [
         "| benchmark | measured | goal | |", "|---|---|---|---|",
@@ -317,6 +324,20 @@ def main() -> None:
                        "tables above), each a few ms per keyframe in numpy and scipy calls."),
                       (f"- **Generate, 7 keyframes**: {goals['dev']:.3f} s; the same stages for every keyframe, "
                        "plus the polish (`least_squares`, finite differences)."),
+                      (f"- **Generate, 40 keyframes**: {goals[40] / goals['dev']:.1f} × the 7-keyframe time for "
+                       f"{40 / 7:.1f} × the keyframes ({goals['dev'] / 7 * 1000:.0f} ms a keyframe at 7, "
+                       f"{goals[40] / 40 * 1000:.0f} ms at 40). The stage that grows most is {growing}: "
+                       f"{goals['generate split'][growing] * 100:.0f} % of the 7-keyframe generate, "
+                       f"{split40[growing] * 100:.0f} % at 40 (the 40-keyframe shares: "
+                       + "; ".join(f"{k} {v * 100:.0f} %" for k, v in split40.items()) + ")."),
+                      (f"- **Regenerate in Blender**: {blender['median_ms']:.0f} ms, the core's regenerate "
+                       f"{blender['split']['solve (core)'] * 100:.0f} % of it (above); the bake, the measurement "
+                       "on the deforming bones and the reading of the targets the rest (its row)."),
+                      (f"- **Live preview**: {blender['preview_median_ms']:.0f} ms: the polish of the dragged "
+                       "keyframe (`refine`: Levenberg-Marquardt, each Jacobian a finite difference of one batched "
+                       "FK and balance of D + 1 poses), the bake of the frames beside it and the reading of the "
+                       "targets: " + ", ".join(f"{k} {v * 100:.0f} %" for k, v in blender["preview_split"].items())
+                       + " (profiled)."),
                       (f"- **The process**: `import core.cli` alone takes {goals['imports']:.2f} s of the 0.6 s "
                        "(numpy, and scipy's `spatial` package, which `spatial.transform` and `ConvexHull` import "
                        "whole, and `optimize`); the generate comes on top."),
