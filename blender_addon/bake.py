@@ -131,7 +131,7 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
         bake_frames, q, ipo = frames, result.keyframe_q, "BEZIER"
     name = f"{obj.name}_DataPose"
     action = (props.result_action  # else the one made for it (a name may be cut short), else by name
-              or next((a for a in bpy.data.actions if convert.OWNER_KEY in a and convert.owner_of(a) == obj), None)
+              or next((a for a in bpy.data.actions if convert.marked_for(a, obj)), None)
               or bpy.data.actions.get(name))
     if action is not None and (not action.get(convert.GENERATED_KEY) or action == props.original_action
                                or not convert.made_for(action, obj)):
@@ -154,6 +154,9 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
                                  keep=keep, channels=channels, properties=properties, carried_above=problem.above)
     action[FINGERPRINT_KEY] = _fingerprint(action)
     convert.mark_made_for(action, obj)
+    for empty in props.empties().values():  # a mark from before ids (the armature's name) becomes its id
+        if convert.marked_for(empty, obj) and empty[convert.OWNER_KEY] != obj[convert.ID_KEY]:
+            convert.mark_made_for(empty, obj)
     props.result_action = action
     if not summarise:
         return action

@@ -516,7 +516,8 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
     current = scene.frame_current, scene.frame_subframe
     empties = empties or {}
     out = []
-    with deformation_paused(armature_object), enabled_while_read(disabled_objects(list(empties.values()))):
+    with (deformation_paused(armature_object, read=empties.values()),
+          enabled_while_read(disabled_objects(list(empties.values())))):
         try:
             for key in keyframes:
                 scene.frame_set(key.frame)

@@ -54,9 +54,14 @@ GENERATED_KEY = "datapose_generated"
 #: (``ID_KEY``; a string, which holds no user of it: a pointer kept a deleted armature in the file)
 OWNER_KEY = "datapose_armature"
 #: on an armature: its DataPose id (a random token, kept through renames: a name was taken over by the
-#: next armature given it, which then rebuilt the renamed one's action) and its name when it took it (a
-#: copy copies both; of the two holding an id, the one still so named keeps it, the other takes its own)
+#: next armature given it, which then rebuilt the renamed one's action) and its name at its last mark
 ID_KEY, ID_NAME_KEY = "datapose_id", "datapose_id_name"
+#: id -> ``session_uid`` of the armature seen holding it alone this session: a copy copies the id, and
+#: this tells it from its original whatever either is named (cleared when a file is loaded)
+_KEEPERS: dict[str, int] = {}
+#: ``owner_of`` for data whose id several armatures hold, none of them known to keep it (copies made
+#: before the file was saved, or by an earlier session)
+SHARED = object()
 
 
 def _holders(mark: str) -> list:
@@ -65,17 +70,28 @@ def _holders(mark: str) -> list:
     return [o for o in bpy.data.objects if o.type == 'ARMATURE' and o.get(ID_KEY) == mark]
 
 
-def _keeps_id(armature, holders: list) -> bool:
-    """Whether ``armature`` (one of ``holders``, the armatures holding its id) keeps the id: it holds it
-    alone, or is the one of them still named as when the id was taken (a copy and its original)."""
-    return len(holders) == 1 or [o for o in holders if o.name == o.get(ID_NAME_KEY)] == [armature]
+def _keeper(mark: str, holders: list):
+    """Of ``holders``, the armatures holding id ``mark``, the one that keeps it: the only one; else the
+    one seen holding it alone this session (a copy's original); else the only one still named as at
+    its last mark. None when that cannot be told."""
+    if len(holders) == 1:
+        _KEEPERS[mark] = holders[0].session_uid
+        return holders[0]
+    known = [o for o in holders if o.session_uid == _KEEPERS.get(mark)]
+    named = [o for o in holders if o.name == o.get(ID_NAME_KEY)]
+    return known[0] if known else named[0] if len(named) == 1 else None
+
+
+def forget_keepers() -> None:
+    """A file was loaded: the session's ``_KEEPERS`` no longer apply."""
+    _KEEPERS.clear()
 
 
 def owner_of(data):
-    """The armature DataPose made ``data`` (an action or an empty) for, None when it is unmarked (made by
-    the user or by a version that did not mark it) or that armature is gone. Of a copy and its original,
-    both holding the id, the one that keeps it (``_keeps_id``; else the first by name). A mark from
-    before ids names an armature: the armature so named."""
+    """The armature DataPose made ``data`` (an action or an empty) for: None when it is unmarked (made by
+    the user or by a version that did not mark it) or that armature is gone; ``SHARED`` when copies of
+    one armature hold its id and which keeps it cannot be told (``_keeper``). A mark from before ids
+    names an armature: the armature so named."""
     import bpy
 
     mark = data.get(OWNER_KEY)
@@ -85,7 +101,8 @@ def owner_of(data):
     if not holders:
         named = bpy.data.objects.get(mark)
         return named if named is not None and named.type == 'ARMATURE' else None
-    return next((o for o in holders if _keeps_id(o, holders)), holders[0])
+    keeper = _keeper(mark, holders)
+    return SHARED if keeper is None else keeper
 
 
 def made_for(data, armature) -> bool:
@@ -93,13 +110,32 @@ def made_for(data, armature) -> bool:
     return owner_of(data) in (None, armature)
 
 
-def mark_made_for(data, armature) -> None:
-    """Mark ``data`` as DataPose's for ``armature`` (:func:`owner_of`); an armature without an id, or a
-    copy sharing its original's, takes its own first."""
+def marked_for(data, armature) -> bool:
+    """Whether ``data`` carries DataPose's mark for ``armature`` (not merely unmarked)."""
+    return OWNER_KEY in data and owner_of(data) is armature
+
+
+def claim_id(armature) -> str:
+    """``armature``'s id, after settling who keeps it: an armature without one, or a copy of the
+    armature that keeps it, takes a new one; an armature that keeps it, or claims it where that cannot
+    be told (``SHARED``: Setup Targets, or a bake, on it), leaves new ones to the copies holding it."""
     mark = armature.get(ID_KEY)
-    if not mark or not _keeps_id(armature, _holders(mark)):
-        armature[ID_KEY], armature[ID_NAME_KEY] = uuid.uuid4().hex, armature.name
-    data[OWNER_KEY] = armature[ID_KEY]
+    holders = _holders(mark) if mark else []
+    keeper = _keeper(mark, holders) if holders else None
+    if keeper is not None and keeper != armature or not mark:
+        armature[ID_KEY] = mark = uuid.uuid4().hex
+    else:
+        for other in holders:
+            if other != armature:
+                other[ID_KEY], other[ID_NAME_KEY] = uuid.uuid4().hex, other.name
+    armature[ID_NAME_KEY] = armature.name
+    _KEEPERS[mark] = armature.session_uid
+    return mark
+
+
+def mark_made_for(data, armature) -> None:
+    """Mark ``data`` as DataPose's for ``armature`` (:func:`owner_of`, :func:`claim_id`)."""
+    data[OWNER_KEY] = claim_id(armature)
 
 
 _BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')
@@ -399,19 +435,32 @@ def unkeyed_edits_kept(scene, *, skip=()):
             _set_channel(ob, path, index, value)
 
 
+#: modifier types that cache a simulation of the mesh: a modifier toggled before them marks the cache
+#: outdated (an unbaked cloth's, at every Generate), so such meshes are never paused
+_SIMULATIONS = {'CLOTH', 'SOFT_BODY', 'COLLISION', 'DYNAMIC_PAINT', 'PARTICLE_SYSTEM', 'FLUID', 'SURFACE'}
+
+
 @contextmanager
-def deformation_paused(armature):
+def deformation_paused(armature, *, read=()):
     """For a block that poses and reads only ``armature``'s bones (the controls' fixpoint, the
     measurement): the viewport Armature modifiers bound to it are off meanwhile, so each of its
     evaluations skips the meshes it deforms, and on again after, whatever happens. Measured on the
-    Rigify rig: a 32,514-vertex mesh made an update 4.0 -> 14.3 ms, and a live preview's bake takes
-    about 24 of them. Modifiers that cannot be edited (linked data) are left on."""
+    Rigify rig: each update took 14.3 ms with a 32,514-vertex mesh skinned to it, 4.0 ms without, and
+    a live preview's bake takes about 24 of them. Left on: modifiers that cannot be edited (linked
+    data), whose visibility is animated, on meshes with a simulation (``_SIMULATIONS``), or on
+    objects that the objects ``read`` in the block (targets) follow."""
     import bpy
 
+    followed = {o.name for ob in read for o in _followed(ob)}
     paused = []
     for ob in bpy.data.objects:
-        for m in getattr(ob, "modifiers", ()):
-            if m.type == 'ARMATURE' and m.object == armature and m.show_viewport:
+        mods = getattr(ob, "modifiers", ())
+        if ob.name in followed or any(m.type in _SIMULATIONS for m in mods):
+            continue
+        animated = _animated_paths(ob) if mods else set()
+        for m in mods:
+            if (m.type in ('ARMATURE', 'GREASE_PENCIL_ARMATURE') and m.object == armature and m.show_viewport
+                    and f'modifiers["{bpy.utils.escape_identifier(m.name)}"].show_viewport' not in animated):
                 try:
                     m.show_viewport = False
                 except (AttributeError, RuntimeError, TypeError):
@@ -482,28 +531,60 @@ def key_moved_empties(empties, frames, *, scene) -> list[str]:
     return [ob.name for ob in moved]
 
 
-def disabled_objects(objects) -> list:
-    """Of ``objects`` read through the scene (:func:`_needs_scene`), and their parents, those disabled in
-    viewports (``hide_viewport``, the monitor icon): Blender does not evaluate them, so their
-    ``matrix_world`` stays where it was last evaluated (a target parented to a moving box, disabled,
-    read 81.6 mm off at every keyframe but the first)."""
+def disabled_objects(objects, *, scene_read_only: bool = True,
+                     use: str = "move it with its parent or constraints: enable it to use it as (or to carry) a target"
+                     ) -> list:
+    """Of ``objects`` (``scene_read_only``: those read through the scene, :func:`_needs_scene`), and
+    their parents, those disabled in viewports (``hide_viewport``, the monitor icon): Blender does not
+    evaluate them, so their ``matrix_world`` and pose stay as last evaluated (a target parented to a
+    moving box, disabled, read 81.6 mm off at every keyframe but the first; an armature disabled,
+    measured 81.6 mm off a 0.5 mm bake), so they are to be enabled while read (``enabled_while_read``).
+    Raises DataPoseError naming one that cannot be: all its collections disabled in viewports, or under
+    one that is, or excluded from the view layer; or its visibility animated (each frame change writes
+    it back). ``use``: what the message says Blender then does not do, and what to do."""
     import bpy
 
     out, layer = [], bpy.context.view_layer
+    off = _disabled_collections(layer.layer_collection)
     for ob in objects:
-        if not _needs_scene(ob):
+        if scene_read_only and not _needs_scene(ob):
             continue
         while ob is not None:
+            if any(path == "hide_viewport" for path in _animated_paths(ob)):
+                raise DataPoseError(f"{ob.name}: its viewport visibility (the monitor icon) is animated, so "
+                                    f"Blender does not always evaluate it: take its animation off to {use.split(': ', 1)[-1]}")
             if ob.hide_viewport and ob not in out:
                 out.append(ob)
-            hidden = [c.name for c in ob.users_collection if c.hide_viewport]
-            if hidden or layer.objects.get(ob.name) is None:
+            if layer.objects.get(ob.name) is None or all(c.name in off for c in ob.users_collection):
+                hidden = [c.name for c in ob.users_collection if c.name in off and not off[c.name]]
                 where = f"its collection {hidden[0]!r} is disabled in viewports" if hidden else \
                     "its collection is excluded from the view layer"
-                raise DataPoseError(f"{ob.name}: {where}, so Blender does not move it with its parent or "
-                                    "constraints: enable it to use it as (or to carry) a target")
+                raise DataPoseError(f"{ob.name}: {where}, so Blender does not {use}")
             ob = ob.parent
     return out
+
+
+def _disabled_collections(root) -> dict[str, bool]:
+    """Collection name -> whether it is excluded (else disabled in viewports, itself or under one that
+    is), for those of the view layer's tree (``root``, its layer collection) Blender does not evaluate."""
+    out = {}
+
+    def walk(lc, excluded: bool, disabled: bool):
+        excluded, disabled = excluded or lc.exclude, disabled or lc.collection.hide_viewport
+        if excluded or disabled:
+            out[lc.collection.name] = excluded
+        for child in lc.children:
+            walk(child, excluded, disabled)
+
+    walk(root, False, False)
+    return out
+
+
+def _animated_paths(ob) -> set[str]:
+    """The data paths of ``ob``'s own channels its action or drivers animate."""
+    adt = ob.animation_data
+    drivers = {d.data_path for d in adt.drivers} if adt else set()
+    return {fc.data_path for fc in object_fcurves(ob)} | drivers
 
 
 def _world_positions(objects: list, frames, *, scene) -> np.ndarray:
@@ -517,7 +598,6 @@ def _world_positions(objects: list, frames, *, scene) -> np.ndarray:
     objects, see :func:`key_moved_empties`). Those disabled in viewports, and
     their disabled parents, are enabled while they are read (:func:`disabled_objects`).
     """
-
     frames = list(frames)
     out = np.empty((len(frames), len(objects), 3))
     current = scene.frame_current, scene.frame_subframe
@@ -564,38 +644,36 @@ def enabled_while_read(disabled: list):
             bpy.context.view_layer.update()
 
 
-def disabled_chain(obj) -> list:
-    """``obj`` and its parents, those disabled in viewports (an armature disabled was measured on its
-    last evaluated pose: 81.6 mm reported for a 0.5 mm bake)."""
-    out = []
-    while obj is not None:
-        if obj.hide_viewport:
-            out.append(obj)
-        obj = obj.parent
-    return out
+def _followed(ob):
+    """``ob`` and, recursively, the objects it follows: its parent and its active constraints' targets."""
+    seen, todo = set(), [ob]
+    while todo:
+        o = todo.pop()
+        if o is None or o.name in seen:
+            continue
+        seen.add(o.name)
+        yield o
+        todo.append(o.parent)
+        for c in getattr(o, "constraints", ()):
+            if not c.mute and c.influence > 0.0:
+                todo += [getattr(t, "target", None) for t in (c, *getattr(c, "targets", ()))]
 
 
 def pose_follower(ob, armature) -> str | None:
     """How ``ob`` moves with ``armature``'s pose, if it does: parented to one of its bones, or through a
-    constraint taking one of its bones, itself or an object it follows (parents, constraint targets);
-    None when it does not (parented to the armature object itself is fine)."""
-    seen, todo = set(), [ob]
-    while todo:
-        o = todo.pop()
-        if o is None or o == armature or o.name in seen:
+    constraint taking one of its bones, itself or an object it follows (``_followed``); None when it
+    does not (parented to the armature object itself is fine)."""
+    for o in _followed(ob):
+        if o == armature:
             continue
-        seen.add(o.name)
         if o.parent == armature and o.parent_type == 'BONE' and o.parent_bone:
             return f"{o.name} is parented to its bone {o.parent_bone}"
         for c in getattr(o, "constraints", ()):
             if c.mute or c.influence <= 0.0:
                 continue
             for t in (c, *getattr(c, "targets", ())):
-                target, bone = getattr(t, "target", None), getattr(t, "subtarget", "")
-                if target == armature and bone:
-                    return f"{o.name}'s {c.type.replace('_', ' ').title()} constraint follows its bone {bone}"
-                todo.append(target)
-        todo.append(o.parent)
+                if getattr(t, "target", None) == armature and getattr(t, "subtarget", ""):
+                    return f"{o.name}'s {c.type.replace('_', ' ').title()} constraint follows its bone {t.subtarget}"
     return None
 
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 import bpy
 
 from ..core.mapping import MappingError
-from . import problem, solver
+from . import convert, problem, solver
 from .operators import REPORTS
 from .problem import DataPoseError
 
@@ -128,6 +128,7 @@ def on_load_post(*_args):
     """A .blend was loaded: nothing cached for the old file may be used on the new one."""
     solver.CACHE.clear()
     problem.clear_caches()
+    convert.forget_keepers()
     _cancel_pending()
 
 

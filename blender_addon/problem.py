@@ -296,9 +296,15 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
         raise DataPoseError(missing)
     others = [getattr(props, e) for e in EFFECTORS if not convert.made_for(getattr(props, e), obj)]
     if others:
-        raise DataPoseError(f"{obj.name}: its targets {', '.join(o.name for o in others)} were made for "
-                            f"{convert.owner_of(others[0]).name} (a copy of it shares them): run Setup Targets "
-                            "to make its own, or pick other empties")
+        names, owner = ", ".join(o.name for o in others), convert.owner_of(others[0])
+        if owner is convert.SHARED:
+            raise DataPoseError(f"{obj.name}: its targets {names} belong to one of the copies of an armature that "
+                                "hold its DataPose settings, and which cannot be told: run Setup Targets on the "
+                                "armature they belong to (the others then make their own)")
+        copied = owner.get(convert.ID_KEY) is not None and owner.get(convert.ID_KEY) == obj.get(convert.ID_KEY)
+        raise DataPoseError(f"{obj.name}: its targets {names} were made for {owner.name}"
+                            + (" (its settings came with a copy of it)" if copied else "")
+                            + ": run Setup Targets to make its own, or pick other empties")
     convert.key_moved_empties(props.empties().values(), frames, scene=scene)  # a drag survives the frame_sets below
     reference_q, start, ref_key = None, 0, None
     if props.use_mu if use_reference is None else use_reference:

@@ -244,6 +244,7 @@ def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MA
     Returns effector -> empty.
     """
     require_posed(require_armature(obj))
+    convert.claim_id(obj)  # a copy takes its own id here; of copies no session told apart, this one keeps it
     ours = (obj, *(ob for e in EFFECTORS if (ob := _target_empty(obj, e)) is not None))  # keyed here
     with convert.unkeyed_edits_kept(context.scene, skip=ours):
         return _setup_targets(context, obj, source=source, max_keyframes=max_keyframes,
@@ -290,8 +291,8 @@ def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_ke
             ob.empty_display_size = size
             ob[EFFECTOR_KEY] = e
             convert.mark_made_for(ob, obj)
-        elif convert.OWNER_KEY in ob:  # made for an armature gone since: adopted
-            convert.mark_made_for(ob, obj)
+        elif convert.OWNER_KEY in ob:  # re-marked: its mark becomes this armature's id (an armature's name, or
+            convert.mark_made_for(ob, obj)  # the id of one gone, before)
         if ob.name not in scene.objects:
             scene.collection.objects.link(ob)
         empties[e] = ob
@@ -339,8 +340,7 @@ def _target_empty(obj, effector: str):
     picked = getattr(obj.datapose, effector)
     if usable(picked):
         return picked
-    made = next((o for o in bpy.data.objects if o.get(EFFECTOR_KEY) == effector and convert.OWNER_KEY in o
-                 and convert.owner_of(o) == obj), None)
+    made = next((o for o in bpy.data.objects if o.get(EFFECTOR_KEY) == effector and convert.marked_for(o, obj)), None)
     if made is not None and made.type == 'EMPTY':
         return made
     named = bpy.data.objects.get(f"{obj.name}_{effector}")

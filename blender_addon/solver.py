@@ -90,7 +90,8 @@ def _limited(fn):
     @functools.wraps(fn)
     def run(context, obj, *args, **kwargs):
         with (blas_limit(solver_threads(context)), convert.unkeyed_edits_kept(context.scene, skip=obj),
-              convert.enabled_while_read(convert.disabled_chain(obj))):
+              convert.enabled_while_read(convert.disabled_objects(
+                  [obj], scene_read_only=False, use="pose it: enable it to generate with it"))):
             return fn(context, obj, *args, **kwargs)
     return run
 
@@ -156,9 +157,11 @@ def _measure(context, obj, problem: Problem, result: Result, report) -> float:
     for e in dict.fromkeys(e for _, e, _ in moved):
         empty = getattr(obj.datapose, e)
         frame, mm = max(((f, mm) for f, m, mm in moved if m == e), key=lambda x: x[1])
-        how = convert.pose_follower(empty, obj) or "it follows the armature's pose"
-        report("WARNING", f"{empty.name} moved with the baked pose ({mm:.1f} mm at frame {frame}: {how}), so no "
-                          "pose stays on it; parent it to the armature object or another object, not to its bones")
+        how = convert.pose_follower(empty, obj)
+        report("WARNING", f"{empty.name} moved {mm:.1f} mm at frame {frame} once the pose was baked"
+                          + (f" ({how})" if how else "") + ": a target that follows the armature's pose moves with "
+                          "every pose, so no pose stays on it; parent it to the armature object or another object, "
+                          "not to its bones")
     for k, rig, entry in zip(obj.datapose.keyframes, measured, result.report["keyframes"], strict=True):
         k.error_mm = max(rig.values(), default=0.0)
         for e, mm in rig.items():

@@ -276,6 +276,8 @@ def cmd_generate(args) -> int:
     _write_character_bvh(args.out, out)
     _warn_added(args.out, added)
     report = result.report
+    for entry in report["keyframes"]:  # positions in the character's own world, as its targets
+        entry["com"] = (turn.T @ np.asarray(entry["com"])).tolist()
     _measure_written(args.out, out.position_mode, character, keyframes, report, generator.tolerance,
                      unit.metres_per_unit)
     report["timings"] = {"retarget": retarget_time, **report["timings"]}

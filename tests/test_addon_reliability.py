@@ -510,6 +510,72 @@ def test_a_copy_of_the_armature_makes_its_own_targets_and_action(bpy, addon, met
     assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM  # the original still plays its own
 
 
+@pytest.mark.parametrize("saved", [False, True], ids=["this session", "saved and reloaded"])
+def test_an_original_renamed_then_copied_keeps_what_is_its(bpy, addon, metarig, shared_data, tmp_path, saved):
+    """The review: an original renamed, then copied and the copy renamed, lost its targets and action to
+    the copy (the first of the two by name): its own Generate was refused, the copy's rebuilt its action.
+    Within a session the original is known (it held the id alone); after a reload that cannot be told,
+    so both are refused until Setup Targets on the one they belong to, which then keeps them."""
+    rigs.metarig_blocking(bpy, metarig)
+    hero = prepare(bpy, addon, shared_data, metarig)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    hero.name = "Hero"
+    empties, action = dict(hero.datapose.empties()), hero.animation_data.action
+    names = {e: o.name for e, o in empties.items()}, action.name
+    copy = hero.copy()
+    copy.data = hero.data.copy()
+    bpy.context.scene.collection.objects.link(copy)
+    copy.name, copy.location.x = "Bandit", 1.5
+    if saved:
+        path = str(tmp_path / "copied.blend")
+        bpy.ops.wm.save_as_mainfile(filepath=path)
+        bpy.ops.wm.open_mainfile(filepath=path)
+        hero, copy = bpy.data.objects["Hero"], bpy.data.objects["Bandit"]
+        empties, action = {e: bpy.data.objects[n] for e, n in names[0].items()}, bpy.data.actions[names[1]]
+    bpy.context.view_layer.objects.active = copy
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert isinstance(result, RuntimeError) and "run Setup Targets" in str(result), reports
+    bpy.context.view_layer.objects.active = hero
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    if saved:
+        assert isinstance(result, RuntimeError) and "which cannot be told" in str(result), reports
+        assert run(bpy.ops.datapose.setup_targets, addon)[0] == {'FINISHED'}
+        assert dict(hero.datapose.empties()) == empties  # its own, kept
+        result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert hero.animation_data.action == action and max(misses_mm(bpy, hero).values()) < TOLERANCE_MM
+    bpy.context.view_layer.objects.active = copy
+    assert run(bpy.ops.datapose.setup_targets, addon)[0] == {'FINISHED'}
+    assert not set(copy.datapose.empties().values()) & set(empties.values())
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    assert copy.animation_data.action != action and hero.animation_data.action == action
+    bpy.context.view_layer.objects.active = hero
+    assert run(bpy.ops.datapose.regenerate, addon)[0] == {'FINISHED'}
+    assert max(misses_mm(bpy, hero).values()) < TOLERANCE_MM and max(misses_mm(bpy, copy).values()) < TOLERANCE_MM
+
+
+def test_marks_from_before_ids_become_ids_at_the_next_bake(bpy, addon, metarig, shared_data):
+    """The review: a file of the previous version marks the empties with the armature's name; renamed
+    after a Generate, the next rig given that name took them."""
+    from datapose.blender_addon import convert
+
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    for data in (*ob.datapose.empties().values(), ob.animation_data.action):  # as the previous version left them
+        data[convert.OWNER_KEY] = ob.name
+    for key in (convert.ID_KEY, convert.ID_NAME_KEY):
+        del ob[key]
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    assert all(e[convert.OWNER_KEY] == ob[convert.ID_KEY] for e in ob.datapose.empties().values())
+    ob.name = "Hero"
+    bpy.ops.object.armature_human_metarig_add()
+    other = bpy.context.object
+    rigs.metarig_blocking(bpy, other)
+    prepare(bpy, addon, shared_data, other)
+    assert not set(other.datapose.empties().values()) & set(ob.datapose.empties().values())
+
+
 def test_another_objects_unkeyed_move_survives_a_generate(bpy, addon, metarig, shared_data):
     """The frame changes of a Generate re-evaluate every animated object: a keyed prop moved (not keyed)
     snapped back, 1 m. Now it is put back where the user left it."""
@@ -683,8 +749,8 @@ def test_a_target_following_the_posed_bones_is_named_and_measured_where_it_went(
     bpy.context.view_layer.update()
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert result == {'FINISHED'}, reports
-    warned = [m for m in messages(reports, "WARNING") if m.startswith(f"{empty.name} moved with the baked pose")]
-    assert warned and "is parented to its bone spine" in warned[0], reports
+    warned = [m for m in messages(reports, "WARNING") if m.startswith(f"{empty.name} moved ")]
+    assert warned and "once the pose was baked (metarig_left_foot is parented to its bone spine)" in warned[0], reports
     real = max(v for (f, e), v in misses_mm(bpy, ob).items() if e == "left_foot")
     assert real > 10.0 and ob.datapose.max_error_mm == pytest.approx(real, rel=0.05, abs=0.05)
 
@@ -714,4 +780,80 @@ def test_renaming_a_bone_is_no_edit_of_the_baked_action(bpy, addon, metarig, sha
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert result == {'FINISHED'} and not [m for m in messages(reports, "WARNING") if "was edited" in m], reports
     assert ob.animation_data.action == action and not any(a.name.endswith("_edited") for a in bpy.data.actions)
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+def test_what_blender_would_not_evaluate_is_refused_by_name(bpy, addon, metarig, shared_data):
+    """The review: a target in a collection under a disabled one, or with its visibility keyed, was read
+    stale without a word (81.3 mm; 71 and 150 mm); an armature in a collection disabled in viewports
+    was measured on a stale pose (81.6 mm)."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    scene = bpy.context.scene
+
+    def refused(start: str):
+        result, reports = run(bpy.ops.datapose.generate, addon)
+        assert isinstance(result, RuntimeError), reports
+        assert any(m.startswith(start) for m in messages(reports, "ERROR")), reports
+
+    def move_to(obj, collection):
+        for c in list(obj.users_collection):
+            c.objects.unlink(obj)
+        collection.objects.link(obj)
+
+    outer, inner = bpy.data.collections.new("outer"), bpy.data.collections.new("inner")
+    scene.collection.children.link(outer)
+    outer.children.link(inner)
+    box = bpy.data.objects.new("box", None)
+    scene.collection.objects.link(box)
+    box.keyframe_insert("location", frame=1)
+    empty = ob.datapose.left_hand
+    empty.parent = box
+    move_to(empty, inner)
+    outer.hide_viewport = True
+    refused("metarig_left_hand: its collection 'inner' is disabled in viewports")
+    outer.hide_viewport = False
+    rig_collection = bpy.data.collections.new("rig")
+    scene.collection.children.link(rig_collection)
+    move_to(ob, rig_collection)
+    rig_collection.hide_viewport = True
+    bpy.context.view_layer.objects.active = ob
+    refused("metarig: its collection 'rig' is disabled in viewports, so Blender does not pose it")
+    rig_collection.hide_viewport = False
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+    empty.keyframe_insert("hide_viewport", frame=1)  # read through the scene (its parent moves it)
+    refused("metarig_left_hand: its viewport visibility (the monitor icon) is animated")
+
+
+def test_the_meshes_a_rig_deforms_end_as_they_were(bpy, addon, metarig, shared_data):
+    """The bake and the measurement switch the rig's Armature modifiers off meanwhile (each evaluation
+    then skips the mesh): they end as they were, a keyed one as its keys say, and a mesh with a cloth
+    simulation is left alone (a toggle marked its cache outdated)."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    meshes = {}
+    for name in ("plain", "keyed", "cloth"):
+        bpy.ops.mesh.primitive_cube_add()
+        mesh = bpy.context.object
+        mesh.name = name
+        meshes[name] = mesh.modifiers.new("Armature", 'ARMATURE')
+        meshes[name].object = ob
+    meshes["cloth"].id_data.modifiers.new("Cloth", 'CLOTH')
+    keyed = meshes["keyed"]
+    keyed.show_viewport = True
+    keyed.id_data.keyframe_insert('modifiers["Armature"].show_viewport', frame=1)
+    keyed.show_viewport = False
+    keyed.id_data.keyframe_insert('modifiers["Armature"].show_viewport', frame=DRAG_FRAME)
+    toggled = []
+    bpy.app.handlers.depsgraph_update_post.append(
+        record := lambda scene, dg: toggled.extend(m.name for m in (meshes["cloth"],) if not m.show_viewport))
+    try:
+        bpy.context.scene.frame_set(DRAG_FRAME)
+        bpy.context.view_layer.objects.active = ob
+        assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    finally:
+        bpy.app.handlers.depsgraph_update_post.remove(record)
+    assert meshes["plain"].show_viewport and meshes["cloth"].show_viewport and not toggled
+    assert not keyed.show_viewport  # as its key at this frame says
     assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM

@@ -205,7 +205,11 @@ def test_a_z_up_character_is_solved_in_its_own_world(shared_data, tmp_path, targ
     assert plain_run.returncode == 0, plain_run.stderr
     plain = read_bvh(plain_out).to_motion().world()[1]
     np.testing.assert_allclose(read_bvh(out).to_motion().world()[1], plain @ x90.T, rtol=0, atol=1e-6)
-    assert json.loads((tmp_path / "r.json").read_text())["max_effector_error_mm"] < 1.0
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["max_effector_error_mm"] < 1.0
+    plain_report = json.loads((tmp_path / "report.json").read_text())
+    np.testing.assert_allclose([k["com"] for k in report["keyframes"]],
+                               np.array([k["com"] for k in plain_report["keyframes"]]) @ x90.T, atol=1e-6)
     moved = tmp_path / "moved.bvh"
     run = run_cli("retarget", shared_data / REFERENCE, "--character", character, "--out", moved)
     assert run.returncode == 0, run.stderr
