@@ -100,7 +100,7 @@ def _keep_edited(obj, action, report) -> None:
         if key in action:
             del action[key]
     action.use_fake_user = True
-    action.name = f"{name}_edited"
+    action.name = convert.id_name(name, "_edited")
     report("WARNING", f"{obj.name}: {name} was edited after DataPose baked it; the edits are kept in action "
                       f"{action.name!r} (yours now, never rebuilt) and {name} is baked anew")
 
@@ -129,7 +129,7 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
         bake_frames, q, ipo = list(range(frames[0], frames[-1] + 1)), result.frames_q, "LINEAR"
     else:
         bake_frames, q, ipo = frames, result.keyframe_q, "BEZIER"
-    name = f"{obj.name}_DataPose"
+    name = convert.id_name(obj.name, "_DataPose")
     action = (props.result_action  # else the one made for it (a name may be cut short), else by name
               or next((a for a in bpy.data.actions if convert.marked_for(a, obj)), None)
               or bpy.data.actions.get(name))

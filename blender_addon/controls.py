@@ -54,6 +54,7 @@ which already reaches the target.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,19 +63,19 @@ from ..core.model import BodyModel
 from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame, followed_bone, reaching_ik
 from .convert import (
     above_matrix,
+    animated_paths,
     body_matrix,
     bone_path,
     carrying_bone,
     deformation_paused,
-    disabled_objects,
     driven_bones,
-    enabled_while_read,
     model_bone_matrices,
     moving_bones,
     own_carrier,
     path_bone,
     pose_channels,
     translation_bone,
+    world_positions,
 )
 
 #: prefixes of a generated rig's machinery bones (never keyed by the animator)
@@ -322,6 +323,28 @@ def root_motion(depsgraph, armature_object, controls: Controls, at_rest, fcurves
     return {b: fcs for b, fcs in out.items() if b not in scaled}
 
 
+_PROPERTY = re.compile(r'^\["((?:[^"\\]|\\.)*)"\]$')
+
+
+def keyed_properties(fcurves, controls: Controls) -> list[tuple[str, str, object]]:
+    """``(bone, property, F-curve)`` of the pose bones' custom properties ``fcurves`` (the user's
+    action's) animate, but the IK/FK switches the bake keys: Rigify's ``FK_limb_follow``,
+    ``head_follow`` and the like, which move the controls' parents. The controls are posed under
+    their value at each pose's frame (held at the current frame's, a keyed follow left keyframes
+    98-445 mm off their targets)."""
+    import bpy
+
+    out = []
+    for fc in fcurves:
+        hit = path_bone(fc.data_path)
+        found = _PROPERTY.match(hit[1]) if hit is not None else None
+        if found is not None:
+            key = bpy.utils.unescape_identifier(found.group(1))
+            if not (key == SWITCH and hit[0] in controls.switches):
+                out.append((hit[0], key, fc))
+    return out
+
+
 def _pose_from(armature_object, fcurves, frame: float) -> None:
     """Set the channels ``fcurves`` animate to their values at ``frame``."""
     for fc in fcurves:
@@ -516,10 +539,13 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
     current = scene.frame_current, scene.frame_subframe
     empties = empties or {}
     out = []
-    with (deformation_paused(armature_object, read=empties.values()),
-          enabled_while_read(disabled_objects(list(empties.values())))):
+    with deformation_paused(armature_object, read=empties.values()):
+        # where the targets are now, the bake evaluated, read as they were (``convert.world_positions``)
+        view_layer.update()
+        now = world_positions(list(empties.values()), [k.frame for k in keyframes], scene=scene)
+        column = {e: c for c, e in enumerate(empties)}
         try:
-            for key in keyframes:
+            for i, key in enumerate(keyframes):
                 scene.frame_set(key.frame)
                 heads = measured_heads(view_layer.depsgraph, armature_object, set(bones.values()))
                 to_world = (np.array(armature_object.matrix_world, dtype=float)
@@ -528,11 +554,10 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
                 for e, t in key.targets.items():
                     target = to_world[:3, :3] @ t.position + to_world[:3, 3]
                     if e in empties:
-                        now = np.array(empties[e].matrix_world.translation, dtype=float)
-                        drift = float(np.linalg.norm(now - target)) * metres_per_unit * 1000.0
+                        drift = float(np.linalg.norm(now[i, column[e]] - target)) * metres_per_unit * 1000.0
                         if drift > MOVED_MM and moved is not None:
                             moved.append((key.frame, e, drift))
-                        target = now
+                        target = now[i, column[e]]
                     row[e] = float(np.linalg.norm(heads[bones[e]] - target)) * metres_per_unit * 1000.0
                 out.append(row)
         finally:
@@ -544,14 +569,19 @@ def constraint_cause(armature_object, bone: str) -> str:
     """What may move ``bone`` away from the model's pose: the constraints on it and its ancestors (with
     the bone of this armature each takes from, and then a hint to map the bones the rig is posed
     from), and the drivers of their channels."""
+    import bpy
+
     adt = armature_object.animation_data
     drivers = [d for d in adt.drivers if not d.mute] if adt else []
+    animated = animated_paths(armature_object)
     found, sources, b = [], [], armature_object.pose.bones[bone]
     while b is not None:
         for c in b.constraints:
-            if c.influence > 0:
+            keyed = bone_path(b.name, f'constraints["{bpy.utils.escape_identifier(c.name)}"].influence') in animated
+            if not c.mute and (c.influence > 0 or keyed):  # an animated influence may be 0 at this frame only
                 source = getattr(c, "subtarget", "") if getattr(c, "target", None) == armature_object else ""
-                found.append(f"{c.type.replace('_', ' ').title()} on {b.name}" + (f" from {source}" if source else ""))
+                found.append(f"{c.type.replace('_', ' ').title()} on {b.name}" + (f" from {source}" if source else "")
+                             + (" (its influence animated)" if keyed else ""))
                 sources += [source] if source else []
         found += [f"a driver on {b.name} {path[1]}[{d.array_index}]" for d in drivers
                   if (path := path_bone(d.data_path)) is not None and path[0] == b.name]
@@ -617,6 +647,7 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     slot = getattr(adt, "action_slot", None) if adt else None
     saved = {pb.name: pb.matrix_basis.copy() for pb in bones}
     switched = {name: bones[name][SWITCH] for name in controls.switches}
+    held = {}  # (bone, property) -> its value, of the keyed properties posed under (``keyed_properties``)
     q = np.atleast_2d(q)
     model_bones = [m for m, _ in controls.pairs] + ([controls.root[0]] if controls.root else [])
     fk_bones = (set(model_bones) | set(controls.carried)
@@ -640,6 +671,8 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
             moving = root_motion(view_layer.depsgraph, armature_object, controls, at_rest, user_fcurves) \
                 if frames is not None else {}
             at_rest = [c for c in at_rest if c not in moving]
+            properties = keyed_properties(user_fcurves, controls) if frames is not None else []
+            held.update({(b, k): bones[b][k] for b, k, _ in properties})
             for c in [*keyed, *at_rest, *moving]:
                 bones[c].matrix_basis.identity()
             remembered = {} if remembered is None else remembered
@@ -647,7 +680,9 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
             for i, pose in enumerate(q):
                 # a carried body's poses differ by frame: remembered by pose and frame (checked on the rig, as
                 # any remembered pose is, unless ``trusted``)
-                memo = pose.tobytes() + (np.float64(frames[i]).tobytes() if carried or moving else b"")
+                memo = pose.tobytes() + (np.float64(frames[i]).tobytes() if carried or moving or properties else b"")
+                for b, k, fc in properties:  # the user's keyed properties at this pose's frame
+                    bones[b][k] = type(held[b, k])(fc.evaluate(frames[i]))
                 known = remembered.get(memo)
                 start = known if known is not None else remembered.get(("row", len(q), i))
                 if start is not None:
@@ -659,7 +694,8 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                         continue
                 for fcurves in moving.values():  # the root motion at this pose's frame
                     _pose_from(armature_object, fcurves, frames[i])
-                if moving:
+                if moving or properties:
+                    armature_object.update_tag()  # a custom property set from Python tags nothing
                     view_layer.update()
                 carrier = None
                 if carried:  # the carrier as it is at this pose's frame (its own animation is another object's)
@@ -697,6 +733,8 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                     bones[name].matrix_basis = m
             for name, value in switched.items():
                 bones[name][SWITCH] = value
+            for (b, k), value in held.items():
+                bones[b][k] = value
             if action is not None:
                 adt.action = action
                 if slot is not None:

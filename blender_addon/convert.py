@@ -105,6 +105,16 @@ def owner_of(data):
     return SHARED if keeper is None else keeper
 
 
+def id_name(base: str, suffix: str) -> str:
+    """``base + suffix`` cut to a data-block name Blender keeps whole (255 bytes from 5.0, 63 before),
+    ``base`` shortened at a character boundary: the suffix is what tells a hand's target from a foot's,
+    and an action DataPose made from the armature's (a 69-byte name lost them on 4.2)."""
+    import bpy
+
+    room = (255 if bpy.app.version >= (5, 0, 0) else 63) - len(suffix.encode())
+    return base.encode()[:max(room, 0)].decode(errors="ignore") + suffix
+
+
 def made_for(data, armature) -> bool:
     """Whether ``data`` is DataPose's for ``armature``, or for no armature there is (``owner_of``)."""
     return owner_of(data) in (None, armature)
@@ -457,7 +467,7 @@ def deformation_paused(armature, *, read=()):
         mods = getattr(ob, "modifiers", ())
         if ob.name in followed or any(m.type in _SIMULATIONS for m in mods):
             continue
-        animated = _animated_paths(ob) if mods else set()
+        animated = animated_paths(ob) if mods else set()
         for m in mods:
             if (m.type in ('ARMATURE', 'GREASE_PENCIL_ARMATURE') and m.object == armature and m.show_viewport
                     and f'modifiers["{bpy.utils.escape_identifier(m.name)}"].show_viewport' not in animated):
@@ -550,7 +560,7 @@ def disabled_objects(objects, *, scene_read_only: bool = True,
         if scene_read_only and not _needs_scene(ob):
             continue
         while ob is not None:
-            if any(path == "hide_viewport" for path in _animated_paths(ob)):
+            if any(path == "hide_viewport" for path in animated_paths(ob)):
                 raise DataPoseError(f"{ob.name}: its viewport visibility (the monitor icon) is animated, so "
                                     f"Blender does not always evaluate it: take its animation off to {use.split(': ', 1)[-1]}")
             if ob.hide_viewport and ob not in out:
@@ -580,14 +590,14 @@ def _disabled_collections(root) -> dict[str, bool]:
     return out
 
 
-def _animated_paths(ob) -> set[str]:
+def animated_paths(ob) -> set[str]:
     """The data paths of ``ob``'s own channels its action or drivers animate."""
     adt = ob.animation_data
     drivers = {d.data_path for d in adt.drivers} if adt else set()
     return {fc.data_path for fc in object_fcurves(ob)} | drivers
 
 
-def _world_positions(objects: list, frames, *, scene) -> np.ndarray:
+def world_positions(objects: list, frames, *, scene) -> np.ndarray:
     """(F, O, 3) world positions (Blender Z-up, Blender units) of ``objects`` at ``frames``.
 
     At the scene's current frame: the live positions, read before any frame
@@ -824,8 +834,8 @@ def armature_matrices(armature, frames, *, scene, carrier: str | None = None, ab
 
 
 def empty_world_position(obj, frame: int, *, scene) -> np.ndarray:
-    """World position (Blender Z-up) of ``obj`` at ``frame`` (see :func:`_world_positions`)."""
-    return _world_positions([obj], [frame], scene=scene)[0, 0]
+    """World position (Blender Z-up) of ``obj`` at ``frame`` (see :func:`world_positions`)."""
+    return world_positions([obj], [frame], scene=scene)[0, 0]
 
 
 def keyframes_from_empties(empties: dict, frames, *, scene, armature, reference_frames=None,
@@ -852,7 +862,7 @@ def keyframes_from_empties(empties: dict, frames, *, scene, armature, reference_
     effectors, objects = list(empties), list(empties.values())
     if key_edits:
         key_moved_empties(objects, frames, scene=scene)
-    world = _world_positions(objects, frames, scene=scene)
+    world = world_positions(objects, frames, scene=scene)
     for f, pos in zip(frames, world, strict=True):  # a key of NaN, or a parent's
         require_finite(objects, f, pos)
     matrices = armature_matrices(armature, frames, scene=scene, carrier=carrier, above=above)
@@ -1120,7 +1130,7 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
     if action is not None and any(fc.id_data == action for fc in keep):
         raise ValueError(f"cannot keep F-curves of {action.name!r} while rebuilding it")
     if action is None:
-        action = bpy.data.actions.new(name or f"{armature_object.name}_DataPose")
+        action = bpy.data.actions.new(name or id_name(armature_object.name, "_DataPose"))
     action[GENERATED_KEY] = True
     new_fcurve, slot = _new_fcurve_factory(action, armature_object)
     ipo = _INTERPOLATION[interpolation]

@@ -286,7 +286,7 @@ def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_ke
     for e in EFFECTORS:
         ob = _target_empty(obj, e)
         if ob is None:
-            ob = bpy.data.objects.new(f"{obj.name}_{e}", None)
+            ob = bpy.data.objects.new(convert.id_name(obj.name, f"_{e}"), None)
             ob.empty_display_type = 'SPHERE' if e.endswith("hand") else 'CUBE'
             ob.empty_display_size = size
             ob[EFFECTOR_KEY] = e
@@ -343,7 +343,7 @@ def _target_empty(obj, effector: str):
     made = next((o for o in bpy.data.objects if o.get(EFFECTOR_KEY) == effector and convert.marked_for(o, obj)), None)
     if made is not None and made.type == 'EMPTY':
         return made
-    named = bpy.data.objects.get(f"{obj.name}_{effector}")
+    named = bpy.data.objects.get(convert.id_name(obj.name, f"_{effector}"))
     return named if usable(named) else None
 
 

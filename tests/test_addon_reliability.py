@@ -857,3 +857,73 @@ def test_the_meshes_a_rig_deforms_end_as_they_were(bpy, addon, metarig, shared_d
     assert meshes["plain"].show_viewport and meshes["cloth"].show_viewport and not toggled
     assert not keyed.show_viewport  # as its key at this frame says
     assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+@pytest.mark.parametrize("how", ["disabled", "excluded"])
+def test_targets_read_from_their_keys_are_measured_so_when_blender_does_not_evaluate_them(
+        bpy, addon, metarig, shared_data, how):
+    """The sweep: target empties disabled in viewports, or in a collection excluded from the view layer,
+    are read from their keys, but were measured where Blender last evaluated them (109-119 mm in the
+    panel, a warning that they moved with the pose; 0.001 mm in truth)."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    scene = bpy.context.scene
+    empty = ob.datapose.left_hand
+    for frame, dz in ((15, 0.1), (30, -0.05)):
+        scene.frame_set(frame)
+        empty.location.z += dz
+        empty.keyframe_insert("location", frame=frame)
+    scene.frame_set(1)
+    targets = bpy.data.collections.new("targets")
+    scene.collection.children.link(targets)
+    for e in ob.datapose.empties().values():
+        if how == "disabled":
+            e.hide_viewport = True
+        else:
+            for c in list(e.users_collection):
+                c.objects.unlink(e)
+            targets.objects.link(e)
+    if how == "excluded":
+        bpy.context.view_layer.layer_collection.children["targets"].exclude = True
+    bpy.context.view_layer.objects.active = ob
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'} and not messages(reports, "WARNING"), reports
+    assert max(k.error_mm for k in ob.datapose.keyframes) < TOLERANCE_MM
+    for e in ob.datapose.empties().values():
+        e.hide_viewport = False
+    bpy.context.view_layer.layer_collection.children["targets"].exclude = False
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+def test_a_constraint_with_animated_influence_is_named_as_the_cause(bpy, addon, metarig, shared_data):
+    """The sweep: a Copy Rotation whose influence is keyed 0 at the current frame was left out of the
+    causes: "no constraints or drivers: the bone's own animation"."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    rotator = bpy.data.objects.new("rotator", None)
+    bpy.context.scene.collection.objects.link(rotator)
+    rotator.rotation_euler = (0.5, 0.0, 0.3)
+    c = ob.pose.bones["upper_arm.L"].constraints.new('COPY_ROTATION')
+    c.target = rotator
+    for frame, value in ((1, 0.0), (15, 1.0), (30, 0.4)):
+        c.influence = value
+        c.keyframe_insert("influence", frame=frame)
+    bpy.context.scene.frame_set(1)
+    bpy.context.view_layer.objects.active = ob
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    warned = [m for m in messages(reports, "WARNING") if "hand.L (left_hand)" in m]
+    assert warned and all("Copy Rotation on upper_arm.L (its influence animated)" in m for m in warned), reports
+
+
+def test_a_long_armature_name_keeps_what_datapose_adds_to_it(bpy, addon, metarig, shared_data):
+    """The sweep, on 4.2 (63-byte names): a 69-byte armature name gave targets named <name>, <name>.001 ...
+    and an action named as the armature: which empty is which hand or foot could not be told."""
+    rigs.metarig_blocking(bpy, metarig)
+    metarig.name = "Größenwahnsinniger_Charakter_für_das_Turnier_" + "ü" * 14  # 69 bytes in UTF-8
+    ob = prepare(bpy, addon, shared_data, metarig)
+    for e, empty in ob.datapose.empties().items():
+        assert empty.name.endswith(f"_{e}") and ob.name.startswith(empty.name.removesuffix(f"_{e}")), empty.name
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    assert ob.animation_data.action.name.endswith("_DataPose")
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM

@@ -279,3 +279,27 @@ def test_root_motion_on_the_root_control_is_kept(bpy, addon, rig, tilt):
     assert max(def_errors_mm(bpy, rig)) <= 1.0
     scene.frame_set(40)
     assert tuple(root.location) == pytest.approx(keyed[40][0], abs=1e-6)
+
+
+def test_the_users_keyed_follow_properties_are_posed_under_at_each_keyframe(bpy, addon, rig):
+    """The sweep: a keyed FK_limb_follow was held at the current frame's value while the controls were
+    posed, so the other keyframes' arms followed another parent: 98-445 mm off reachable targets."""
+    scene = bpy.context.scene
+    for bone in ("upper_arm_parent.L", "thigh_parent.R"):
+        pb = rig.pose.bones[bone]
+        for frame, value in ((1, 0.0), (20, 1.0), (40, 0.3)):
+            pb["FK_limb_follow"] = value
+            pb.keyframe_insert('["FK_limb_follow"]', frame=frame)
+    rig.pose.bones["head"]["head_follow"] = 1.0
+    rig.pose.bones["head"].keyframe_insert('["head_follow"]', frame=40)
+    scene.frame_set(20)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert max(def_errors_mm(bpy, rig)) <= 1.0
+    scene.frame_set(1)
+    rig.datapose.left_hand.location.z += 0.05
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    assert max(def_errors_mm(bpy, rig)) <= 1.0
+    scene.frame_set(20)
+    assert rig.pose.bones["upper_arm_parent.L"]["FK_limb_follow"] == pytest.approx(1.0)  # the user's keys play
