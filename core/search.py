@@ -548,20 +548,27 @@ def value_iteration(nodes: list[np.ndarray], edges: list[np.ndarray],
                     tie: float = Settings.tie_tolerance) -> tuple[np.ndarray, float]:
     """Exact optimum of a chain: max over paths of Σ nodes[t][u_t] + Σ edges[t][u_t, u_{t+1}]
     (ties, within ``tie`` relative, to the first posture: ``first_max``)."""
-    _, backward = chain_values(nodes, edges)
+    backward = _backward_values(nodes, edges)
     path = [first_max(backward[0], tie)]
     for t in range(len(edges)):
         path.append(first_max(edges[t][path[-1]] + backward[t + 1], tie))
     return np.array(path), float(backward[0][path[0]])
 
 
-def chain_values(nodes, edges) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Forward (best prefix ending at u) and backward (best suffix from u) values, both including u."""
+def _backward_values(nodes, edges) -> list[np.ndarray]:
+    """The best suffix value from each posture u, u included."""
     T = len(nodes)
     backward = [None] * T
     backward[-1] = nodes[-1].astype(float)
     for t in range(T - 2, -1, -1):
         backward[t] = nodes[t] + np.max(edges[t] + backward[t + 1][None], axis=1)
+    return backward
+
+
+def chain_values(nodes, edges) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Forward (best prefix ending at u) and backward (best suffix from u) values, both including u."""
+    T = len(nodes)
+    backward = _backward_values(nodes, edges)
     forward = [nodes[0].astype(float)]
     for t in range(1, T):
         forward.append(nodes[t] + np.max(forward[-1][:, None] + edges[t - 1], axis=0))
