@@ -62,6 +62,20 @@ def def_errors_mm(bpy, ob) -> list[float]:
     return out
 
 
+def generates_onto_the_targets(bpy, addon, rig, op: str = "generate") -> None:
+    """``bpy.ops.datapose.<op>`` finishes and every DEF hand and foot lands within 1 mm of its empty."""
+    result, reports = run(getattr(bpy.ops.datapose, op), addon)
+    assert result == {'FINISHED'}, reports
+    assert max(def_errors_mm(bpy, rig)) <= 1.0
+
+
+def dragged_and_regenerated(bpy, addon, rig, frame: int, axis: int, metres: float) -> None:
+    """The left hand's empty moved along ``axis`` at ``frame``, then Regenerate meets the targets."""
+    bpy.context.scene.frame_set(frame)
+    rig.datapose.left_hand.location[axis] += metres
+    generates_onto_the_targets(bpy, addon, rig, "regenerate")
+
+
 def test_auto_map_uses_the_org_chain(rig):
     mapping = rig.datapose.mapping_dict()
     assert mapping["left_hand"] == "ORG-hand.L" and mapping["pelvis"] == "ORG-spine"
@@ -265,18 +279,12 @@ def test_root_motion_on_the_root_control_is_kept(bpy, addon, rig, tilt):
     scene = bpy.context.scene
     scene.frame_set(20)
     rig.datapose.left_hand.location.z -= 0.2
-    result, reports = run(bpy.ops.datapose.generate, addon)
-    assert result == {'FINISHED'}, reports
-    assert max(def_errors_mm(bpy, rig)) <= 1.0
+    generates_onto_the_targets(bpy, addon, rig)
     for f, (location, rotation) in keyed.items():
         scene.frame_set(f)
         assert tuple(root.location) == pytest.approx(location, abs=1e-6)
         assert tuple(root.rotation_euler) == pytest.approx(rotation, abs=1e-6)
-    scene.frame_set(20)
-    rig.datapose.left_hand.location.x += 0.1
-    result, reports = run(bpy.ops.datapose.regenerate, addon)
-    assert result == {'FINISHED'}, reports
-    assert max(def_errors_mm(bpy, rig)) <= 1.0
+    dragged_and_regenerated(bpy, addon, rig, 20, 0, 0.1)
     scene.frame_set(40)
     assert tuple(root.location) == pytest.approx(keyed[40][0], abs=1e-6)
 
@@ -293,13 +301,7 @@ def test_the_users_keyed_follow_properties_are_posed_under_at_each_keyframe(bpy,
     rig.pose.bones["head"]["head_follow"] = 1.0
     rig.pose.bones["head"].keyframe_insert('["head_follow"]', frame=40)
     scene.frame_set(20)
-    result, reports = run(bpy.ops.datapose.generate, addon)
-    assert result == {'FINISHED'}, reports
-    assert max(def_errors_mm(bpy, rig)) <= 1.0
-    scene.frame_set(1)
-    rig.datapose.left_hand.location.z += 0.05
-    result, reports = run(bpy.ops.datapose.regenerate, addon)
-    assert result == {'FINISHED'}, reports
-    assert max(def_errors_mm(bpy, rig)) <= 1.0
+    generates_onto_the_targets(bpy, addon, rig)
+    dragged_and_regenerated(bpy, addon, rig, 1, 2, 0.05)
     scene.frame_set(20)
     assert rig.pose.bones["upper_arm_parent.L"]["FK_limb_follow"] == pytest.approx(1.0)  # the user's keys play
