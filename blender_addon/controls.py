@@ -68,14 +68,15 @@ from .convert import (
     bone_path,
     carrying_bone,
     deformation_paused,
+    disabled_objects,
     driven_bones,
+    enabled_while_read,
     model_bone_matrices,
     moving_bones,
     own_carrier,
     path_bone,
     pose_channels,
     translation_bone,
-    world_positions,
 )
 
 #: prefixes of a generated rig's machinery bones (never keyed by the animator)
@@ -326,23 +327,45 @@ def root_motion(depsgraph, armature_object, controls: Controls, at_rest, fcurves
 _PROPERTY = re.compile(r'^\["((?:[^"\\]|\\.)*)"\]$')
 
 
-def keyed_properties(fcurves, controls: Controls) -> list[tuple[str, str, object]]:
-    """``(bone, property, F-curve)`` of the pose bones' custom properties ``fcurves`` (the user's
+def keyed_properties(armature_object, fcurves, controls: Controls) -> list[tuple[str, str, object]]:
+    """``(bone, property, F-curve)`` of the pose bones' number properties ``fcurves`` (the user's
     action's) animate, but the IK/FK switches the bake keys: Rigify's ``FK_limb_follow``,
     ``head_follow`` and the like, which move the controls' parents. The controls are posed under
     their value at each pose's frame (held at the current frame's, a keyed follow left keyframes
-    98-445 mm off their targets)."""
+    98-445 mm off their targets). Channels of a bone or property that no longer exists, and of
+    properties that are not numbers (or arrays of numbers), are left out."""
     import bpy
 
     out = []
     for fc in fcurves:
         hit = path_bone(fc.data_path)
         found = _PROPERTY.match(hit[1]) if hit is not None else None
-        if found is not None:
-            key = bpy.utils.unescape_identifier(found.group(1))
-            if not (key == SWITCH and hit[0] in controls.switches):
-                out.append((hit[0], key, fc))
+        bone = armature_object.pose.bones.get(hit[0]) if found is not None else None
+        key = bpy.utils.unescape_identifier(found.group(1)) if bone is not None else None
+        if key is None or key not in bone or (key == SWITCH and hit[0] in controls.switches):
+            continue
+        value = bone[key]
+        if isinstance(value, (int, float)) or (hasattr(value, "__len__") and 0 <= fc.array_index < len(value)
+                                               and all(isinstance(v, (int, float)) for v in value)):
+            out.append((hit[0], key, fc))
     return out
+
+
+def _held_properties(bones, properties) -> dict:
+    """(bone, property) -> a copy of its value now, for ``keyed_properties``' channels."""
+    return {(b, k): (bones[b][k] if isinstance(bones[b][k], (int, float)) else list(bones[b][k]))
+            for b, k, _ in properties}
+
+
+def _set_properties(bones, properties, held: dict, frame: float) -> None:
+    """``keyed_properties``' channels set to their F-curves' values at ``frame`` (each of its type)."""
+    for b, k, fc in properties:
+        kind = type(held[b, k]) if not isinstance(held[b, k], list) else type(held[b, k][fc.array_index])
+        value = kind(round(fc.evaluate(frame)) if kind in (int, bool) else fc.evaluate(frame))
+        if isinstance(held[b, k], list):
+            bones[b][k][fc.array_index] = value
+        else:
+            bones[b][k] = value
 
 
 def _pose_from(armature_object, fcurves, frame: float) -> None:
@@ -524,28 +547,26 @@ def measured_heads(depsgraph, armature_object, bones) -> dict[str, np.ndarray]:
 
 
 def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyframes, *,
-                      metres_per_unit: float, above: bool = False, empties: dict | None = None,
+                      metres_per_unit: float, above: bool = False, followers: dict | None = None,
                       moved: list | None = None) -> list[dict[str, float]]:
     """Per keyframe, effector -> distance (mm, real unit) from the evaluated head of the bone that
     deforms the mesh there (:func:`deforming_bone` of the mapped hand/foot bone) to its target; the
     scene's current frame is restored. ``keyframes``: core keyframes (targets in the armature's core
     world, ``armature.world_to_core``); ``above``: as the targets were read (``convert.body_matrix``).
-    ``empties`` (effector -> target object): the distance is to where the target is now, and each
-    target that is no longer where it was read (it follows the armature's pose: a bone parent, a
-    constraint) goes into ``moved`` as ``(frame, effector, mm moved)``."""
+    ``followers`` (effector -> target object that follows the armature's pose, ``convert.pose_follower``):
+    measured where it is at each keyframe once the pose is baked, and each one no longer where it was
+    read goes into ``moved`` as ``(frame, effector, mm moved)``. (Any other target is where it was
+    read: re-reading it here would miss a user's unkeyed edit the solver's frame changes put aside.)"""
     bones = {e: deforming_bone(armature_object, mapping[e]) for e in keyframes[0].targets}
     frame = core_frame(armature_object)  # the core world (the object's matrix at each frame places it)
     carrier = translation_bone(armature_object, mapping["pelvis"])  # and a bone carrying the body, if any
     current = scene.frame_current, scene.frame_subframe
-    empties = empties or {}
+    followers = followers or {}
     out = []
-    with deformation_paused(armature_object, read=empties.values()):
-        # where the targets are now, the bake evaluated, read as they were (``convert.world_positions``)
-        view_layer.update()
-        now = world_positions(list(empties.values()), [k.frame for k in keyframes], scene=scene)
-        column = {e: c for c, e in enumerate(empties)}
+    with (deformation_paused(armature_object, read=followers.values()),
+          enabled_while_read(disabled_objects(list(followers.values()), scene_read_only=False))):
         try:
-            for i, key in enumerate(keyframes):
+            for key in keyframes:
                 scene.frame_set(key.frame)
                 heads = measured_heads(view_layer.depsgraph, armature_object, set(bones.values()))
                 to_world = (np.array(armature_object.matrix_world, dtype=float)
@@ -553,11 +574,12 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
                 row = {}
                 for e, t in key.targets.items():
                     target = to_world[:3, :3] @ t.position + to_world[:3, 3]
-                    if e in empties:
-                        drift = float(np.linalg.norm(now[i, column[e]] - target)) * metres_per_unit * 1000.0
+                    if e in followers:
+                        now = np.array(followers[e].matrix_world.translation, dtype=float)
+                        drift = float(np.linalg.norm(now - target)) * metres_per_unit * 1000.0
                         if drift > MOVED_MM and moved is not None:
                             moved.append((key.frame, e, drift))
-                        target = now[i, column[e]]
+                        target = now
                     row[e] = float(np.linalg.norm(heads[bones[e]] - target)) * metres_per_unit * 1000.0
                 out.append(row)
         finally:
@@ -671,8 +693,8 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
             moving = root_motion(view_layer.depsgraph, armature_object, controls, at_rest, user_fcurves) \
                 if frames is not None else {}
             at_rest = [c for c in at_rest if c not in moving]
-            properties = keyed_properties(user_fcurves, controls) if frames is not None else []
-            held.update({(b, k): bones[b][k] for b, k, _ in properties})
+            properties = keyed_properties(armature_object, user_fcurves, controls) if frames is not None else []
+            held.update(_held_properties(bones, properties))
             for c in [*keyed, *at_rest, *moving]:
                 bones[c].matrix_basis.identity()
             remembered = {} if remembered is None else remembered
@@ -681,8 +703,7 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                 # a carried body's poses differ by frame: remembered by pose and frame (checked on the rig, as
                 # any remembered pose is, unless ``trusted``)
                 memo = pose.tobytes() + (np.float64(frames[i]).tobytes() if carried or moving or properties else b"")
-                for b, k, fc in properties:  # the user's keyed properties at this pose's frame
-                    bones[b][k] = type(held[b, k])(fc.evaluate(frames[i]))
+                _set_properties(bones, properties, held, frames[i])  # the user's keyed properties then
                 known = remembered.get(memo)
                 start = known if known is not None else remembered.get(("row", len(q), i))
                 if start is not None:

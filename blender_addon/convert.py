@@ -56,8 +56,8 @@ OWNER_KEY = "datapose_armature"
 #: on an armature: its DataPose id (a random token, kept through renames: a name was taken over by the
 #: next armature given it, which then rebuilt the renamed one's action) and its name at its last mark
 ID_KEY, ID_NAME_KEY = "datapose_id", "datapose_id_name"
-#: id -> ``session_uid`` of the armature seen holding it alone this session: a copy copies the id, and
-#: this tells it from its original whatever either is named (cleared when a file is loaded)
+#: id -> ``session_uid`` of the armature that keeps it this session (``note_keepers``, ``claim_id``): a
+#: copy copies the id, and this tells it from its original whatever either is named
 _KEEPERS: dict[str, int] = {}
 #: ``owner_of`` for data whose id several armatures hold, none of them known to keep it (copies made
 #: before the file was saved, or by an earlier session)
@@ -72,19 +72,27 @@ def _holders(mark: str) -> list:
 
 def _keeper(mark: str, holders: list):
     """Of ``holders``, the armatures holding id ``mark``, the one that keeps it: the only one; else the
-    one seen holding it alone this session (a copy's original); else the only one still named as at
-    its last mark. None when that cannot be told."""
+    one noted keeping it this session (a copy's original, ``_KEEPERS``); else the only one still named
+    as at its last mark. None when that cannot be told."""
     if len(holders) == 1:
-        _KEEPERS[mark] = holders[0].session_uid
         return holders[0]
     known = [o for o in holders if o.session_uid == _KEEPERS.get(mark)]
     named = [o for o in holders if o.name == o.get(ID_NAME_KEY)]
     return known[0] if known else named[0] if len(named) == 1 else None
 
 
-def forget_keepers() -> None:
-    """A file was loaded: the session's ``_KEEPERS`` no longer apply."""
+def note_keepers() -> None:
+    """After a file load, an undo or a redo (and at registration): ``_KEEPERS`` anew, each id held by
+    one armature noted as kept by it (a copy made later is then told from it whatever either is
+    named); an id several hold is left to the names (``_keeper``) until Setup Targets claims it."""
+    import bpy
+
     _KEEPERS.clear()
+    holders: dict[str, list] = {}
+    for ob in bpy.data.objects:
+        if ob.type == 'ARMATURE' and ob.get(ID_KEY):
+            holders.setdefault(ob[ID_KEY], []).append(ob)
+    _KEEPERS.update({mark: obs[0].session_uid for mark, obs in holders.items() if len(obs) == 1})
 
 
 def owner_of(data):
@@ -106,12 +114,14 @@ def owner_of(data):
 
 
 def id_name(base: str, suffix: str) -> str:
-    """``base + suffix`` cut to a data-block name Blender keeps whole (255 bytes from 5.0, 63 before),
-    ``base`` shortened at a character boundary: the suffix is what tells a hand's target from a foot's,
-    and an action DataPose made from the armature's (a 69-byte name lost them on 4.2)."""
+    """``base + suffix`` cut to a data-block name Blender keeps whole, with room for the ``.001`` it adds
+    to a name taken (255 bytes from 5.0, 63 before), ``base`` shortened at a character boundary: the
+    suffix is what tells a hand's target from a foot's, and an action DataPose made from the
+    armature's (a 69-byte name lost them on 4.2)."""
     import bpy
 
-    room = (255 if bpy.app.version >= (5, 0, 0) else 63) - len(suffix.encode())
+    # four bytes spare for the ".001" Blender adds to a name taken (a copy's), which it would cut off
+    room = (255 if bpy.app.version >= (5, 0, 0) else 63) - len(suffix.encode()) - 4
     return base.encode()[:max(room, 0)].decode(errors="ignore") + suffix
 
 
@@ -125,14 +135,15 @@ def marked_for(data, armature) -> bool:
     return OWNER_KEY in data and owner_of(data) is armature
 
 
-def claim_id(armature) -> str:
+def claim_id(armature, *, shared: bool = False) -> str:
     """``armature``'s id, after settling who keeps it: an armature without one, or a copy of the
-    armature that keeps it, takes a new one; an armature that keeps it, or claims it where that cannot
-    be told (``SHARED``: Setup Targets, or a bake, on it), leaves new ones to the copies holding it."""
+    armature that keeps it, takes a new one; the armature that keeps it leaves new ones to the copies
+    holding it. Where that cannot be told (``SHARED``) ``shared`` claims it (Setup Targets on the
+    owner, as the refusal asks), else the armature takes a new one (a bake never claims)."""
     mark = armature.get(ID_KEY)
     holders = _holders(mark) if mark else []
     keeper = _keeper(mark, holders) if holders else None
-    if keeper is not None and keeper != armature or not mark:
+    if not mark or (keeper is not None and keeper != armature) or (keeper is None and not shared):
         armature[ID_KEY] = mark = uuid.uuid4().hex
     else:
         for other in holders:
@@ -541,52 +552,52 @@ def key_moved_empties(empties, frames, *, scene) -> list[str]:
     return [ob.name for ob in moved]
 
 
-def disabled_objects(objects, *, scene_read_only: bool = True,
-                     use: str = "move it with its parent or constraints: enable it to use it as (or to carry) a target"
-                     ) -> list:
+def disabled_objects(objects, *, scene_read_only: bool = True, why: str = "move it with its parent or constraints",
+                     to: str = "use it as (or to carry) a target") -> list:
     """Of ``objects`` (``scene_read_only``: those read through the scene, :func:`_needs_scene`), and
     their parents, those disabled in viewports (``hide_viewport``, the monitor icon): Blender does not
     evaluate them, so their ``matrix_world`` and pose stay as last evaluated (a target parented to a
     moving box, disabled, read 81.6 mm off at every keyframe but the first; an armature disabled,
     measured 81.6 mm off a 0.5 mm bake), so they are to be enabled while read (``enabled_while_read``).
-    Raises DataPoseError naming one that cannot be: all its collections disabled in viewports, or under
-    one that is, or excluded from the view layer; or its visibility animated (each frame change writes
-    it back). ``use``: what the message says Blender then does not do, and what to do."""
+    Raises DataPoseError naming one that cannot be: in no collection of the view layer that is
+    evaluated (each disabled in viewports, or under one that is, or excluded), or its visibility
+    animated (each frame change writes it back). The message says Blender does not ``why``, and
+    what to do ``to`` use it."""
     import bpy
 
     out, layer = [], bpy.context.view_layer
-    off = _disabled_collections(layer.layer_collection)
+    evaluated = _evaluated_collections(layer.layer_collection)
     for ob in objects:
         if scene_read_only and not _needs_scene(ob):
             continue
         while ob is not None:
             if any(path == "hide_viewport" for path in animated_paths(ob)):
                 raise DataPoseError(f"{ob.name}: its viewport visibility (the monitor icon) is animated, so "
-                                    f"Blender does not always evaluate it: take its animation off to {use.split(': ', 1)[-1]}")
+                                    f"Blender does not always {why}: take its animation off to {to}")
             if ob.hide_viewport and ob not in out:
                 out.append(ob)
-            if layer.objects.get(ob.name) is None or all(c.name in off for c in ob.users_collection):
-                hidden = [c.name for c in ob.users_collection if c.name in off and not off[c.name]]
-                where = f"its collection {hidden[0]!r} is disabled in viewports" if hidden else \
-                    "its collection is excluded from the view layer"
-                raise DataPoseError(f"{ob.name}: {where}, so Blender does not {use}")
+            if layer.objects.get(ob.name) is None or not any(c.as_pointer() in evaluated for c in ob.users_collection):
+                where = ("its collection is excluded from the view layer" if layer.objects.get(ob.name) is None
+                         else f"its collection {ob.users_collection[0].name!r} is disabled in viewports")
+                raise DataPoseError(f"{ob.name}: {where}, so Blender does not {why}: enable it to {to}")
             ob = ob.parent
     return out
 
 
-def _disabled_collections(root) -> dict[str, bool]:
-    """Collection name -> whether it is excluded (else disabled in viewports, itself or under one that
-    is), for those of the view layer's tree (``root``, its layer collection) Blender does not evaluate."""
-    out = {}
+def _evaluated_collections(root) -> set[int]:
+    """The collections (``as_pointer``) the view layer's tree (``root``, its layer collection) reaches
+    by a path Blender evaluates: none of it excluded or disabled in viewports (a collection may be
+    linked in several places, and two may share a name, a local one and a library's)."""
+    out = set()
 
-    def walk(lc, excluded: bool, disabled: bool):
-        excluded, disabled = excluded or lc.exclude, disabled or lc.collection.hide_viewport
-        if excluded or disabled:
-            out[lc.collection.name] = excluded
+    def walk(lc):
+        if lc.exclude or lc.collection.hide_viewport:
+            return
+        out.add(lc.collection.as_pointer())
         for child in lc.children:
-            walk(child, excluded, disabled)
+            walk(child)
 
-    walk(root, False, False)
+    walk(root)
     return out
 
 

@@ -128,14 +128,16 @@ def on_load_post(*_args):
     """A .blend was loaded: nothing cached for the old file may be used on the new one."""
     solver.CACHE.clear()
     problem.clear_caches()
-    convert.forget_keepers()
+    convert.note_keepers()
     _cancel_pending()
 
 
 @bpy.app.handlers.persistent
 def on_undo_redo(*_args):
-    """Undo or redo restored other data: the cached solvers may not be what is baked any more."""
+    """Undo or redo restored other data: the cached solvers may not be what is baked any more, nor the
+    armatures that keep their ids the ones noted (``convert.note_keepers``)."""
     solver.CACHE.clear()
+    convert.note_keepers()
 
 
 #: (handler list name, handler) registered with the add-on
@@ -148,6 +150,10 @@ def register_handlers():
         handlers = getattr(bpy.app.handlers, name)
         if fn not in handlers:
             handlers.append(fn)
+    try:  # enabled in a session with a file open (at start-up, the file's load_post does it)
+        convert.note_keepers()
+    except AttributeError:  # bpy.data is restricted while Blender starts
+        pass
 
 
 def unregister_handlers():

@@ -244,7 +244,7 @@ def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MA
     Returns effector -> empty.
     """
     require_posed(require_armature(obj))
-    convert.claim_id(obj)  # a copy takes its own id here; of copies no session told apart, this one keeps it
+    convert.claim_id(obj, shared=True)  # a copy takes its own id here; of copies none told apart, this one keeps it
     ours = (obj, *(ob for e in EFFECTORS if (ob := _target_empty(obj, e)) is not None))  # keyed here
     with convert.unkeyed_edits_kept(context.scene, skip=ours):
         return _setup_targets(context, obj, source=source, max_keyframes=max_keyframes,

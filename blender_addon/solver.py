@@ -91,7 +91,7 @@ def _limited(fn):
     def run(context, obj, *args, **kwargs):
         with (blas_limit(solver_threads(context)), convert.unkeyed_edits_kept(context.scene, skip=obj),
               convert.enabled_while_read(convert.disabled_objects(
-                  [obj], scene_read_only=False, use="pose it: enable it to generate with it"))):
+                  [obj], scene_read_only=False, why="pose it", to="generate with it"))):
             return fn(context, obj, *args, **kwargs)
     return run
 
@@ -151,17 +151,16 @@ def _measure(context, obj, problem: Problem, result: Result, report) -> float:
     deforming bones really do; a bone the rig keeps more than ``RIG_TOLERANCE_MM`` off the core's
     pose is reported with what may cause it. Returns the largest error (mm)."""
     moved: list = []
+    follow = {e: (empty, how) for e, empty in obj.datapose.empties().items()
+              if (how := convert.pose_follower(empty, obj)) is not None}
     measured = measure_keyframes(context.scene, context.view_layer, obj, problem.mapping, problem.keyframes,
                                  metres_per_unit=problem.options.metres_per_unit, above=problem.above,
-                                 empties=obj.datapose.empties(), moved=moved)
+                                 followers={e: empty for e, (empty, _) in follow.items()}, moved=moved)
     for e in dict.fromkeys(e for _, e, _ in moved):
-        empty = getattr(obj.datapose, e)
-        frame, mm = max(((f, mm) for f, m, mm in moved if m == e), key=lambda x: x[1])
-        how = convert.pose_follower(empty, obj)
-        report("WARNING", f"{empty.name} moved {mm:.1f} mm at frame {frame} once the pose was baked"
-                          + (f" ({how})" if how else "") + ": a target that follows the armature's pose moves with "
-                          "every pose, so no pose stays on it; parent it to the armature object or another object, "
-                          "not to its bones")
+        (empty, how), (frame, mm) = follow[e], max(((f, mm) for f, m, mm in moved if m == e), key=lambda x: x[1])
+        report("WARNING", f"{empty.name} moved {mm:.1f} mm at frame {frame} once the pose was baked ({how}): a "
+                          "target that follows the armature's pose moves with every pose, so no pose stays on it; "
+                          "parent it to the armature object or another object, not to its bones")
     for k, rig, entry in zip(obj.datapose.keyframes, measured, result.report["keyframes"], strict=True):
         k.error_mm = max(rig.values(), default=0.0)
         for e, mm in rig.items():

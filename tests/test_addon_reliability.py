@@ -927,3 +927,28 @@ def test_a_long_armature_name_keeps_what_datapose_adds_to_it(bpy, addon, metarig
     assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
     assert ob.animation_data.action.name.endswith("_DataPose")
     assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+def test_a_collection_linked_twice_is_evaluated_by_its_enabled_path(bpy, addon, metarig, shared_data):
+    """The review: a collection linked under an excluded one and also under the scene's was refused as
+    excluded (collections were told apart by name, and one excluded path was enough)."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    scene = bpy.context.scene
+    off, targets = bpy.data.collections.new("off"), bpy.data.collections.new("targets")
+    scene.collection.children.link(off)
+    off.children.link(targets)
+    scene.collection.children.link(targets)
+    bpy.context.view_layer.layer_collection.children["off"].exclude = True
+    box = bpy.data.objects.new("box", None)
+    scene.collection.objects.link(box)
+    box.keyframe_insert("location", frame=1)
+    empty = ob.datapose.left_hand
+    empty.parent = box
+    for c in list(empty.users_collection):
+        c.objects.unlink(empty)
+    targets.objects.link(empty)
+    bpy.context.view_layer.objects.active = ob
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM

@@ -300,8 +300,20 @@ def test_the_users_keyed_follow_properties_are_posed_under_at_each_keyframe(bpy,
             pb.keyframe_insert('["FK_limb_follow"]', frame=frame)
     rig.pose.bones["head"]["head_follow"] = 1.0
     rig.pose.bones["head"].keyframe_insert('["head_follow"]', frame=40)
+    # the review: an array property, and channels of a property and of a bone gone since, gave tracebacks
+    deform = rig.pose.bones["DEF-spine"]
+    for frame, value in ((1, 0.0), (40, 1.0)):
+        deform["pair"] = [value, value]
+        deform.keyframe_insert('["pair"]', frame=frame)
+    for name in ("gone", "renamed"):
+        deform[name] = 0.0
+        deform.keyframe_insert(f'["{name}"]', frame=1)
+    del deform["gone"]
+    next(fc for fc in convert.object_fcurves(rig) if fc.data_path.endswith('["renamed"]')).data_path = \
+        'pose.bones["no such bone"]["renamed"]'
     scene.frame_set(20)
     generates_onto_the_targets(bpy, addon, rig)
     dragged_and_regenerated(bpy, addon, rig, 1, 2, 0.05)
     scene.frame_set(20)
     assert rig.pose.bones["upper_arm_parent.L"]["FK_limb_follow"] == pytest.approx(1.0)  # the user's keys play
+    assert list(deform["pair"]) == pytest.approx([19 / 39] * 2, abs=0.1)
