@@ -381,16 +381,11 @@ class Search:
             idx = self.torso_index
             value += float(joint_rewards(cands[t + 1].q[path[t + 1], idx] - cands[t].q[path[t], idx],
                                          self.mu[t][idx], self.sigma[t][idx]))
-        for part in LIMBS:
-            k = cands[0].limb_values[part].shape[1]
-            pair_tables = [self.limb_table(t, part, path[t], path[t + 1]) for t in range(T - 1)]
-            if k == 1 and all(c.limb_values[part].shape[1] == 1 for c in cands):
-                choice = np.zeros(T, int)
-            else:
-                choice, _ = value_iteration([np.zeros(c.limb_values[part].shape[1]) for c in cands], pair_tables,
-                                            self.settings.tie_tolerance)
+        tables = {part: [self.limb_table(t, part, path[t], path[t + 1]) for t in range(T - 1)] for part in LIMBS}
+        for part, choice in zip(LIMBS, chains_optimum([tables[p] for p in LIMBS], self.settings.tie_tolerance),
+                                strict=True):
             limbs[part] = choice
-            value += float(sum(pair_tables[t][choice[t], choice[t + 1]] for t in range(T - 1)))
+            value += float(sum(tables[part][t][choice[t], choice[t + 1]] for t in range(T - 1)))
         q = np.stack([cands[t].pose(path[t], {p: limbs[p][t] for p in LIMBS}, self.body) for t in range(T)])
         return Solution(q, np.asarray(path), limbs, value, np.array([self._balance[t][path[t]] for t in range(T)]))
 
@@ -553,6 +548,40 @@ def value_iteration(nodes: list[np.ndarray], edges: list[np.ndarray],
     for t in range(len(edges)):
         path.append(first_max(edges[t][path[-1]] + backward[t + 1], tie))
     return np.array(path), float(backward[0][path[0]])
+
+
+def chains_optimum(chains: list[list[np.ndarray]], tie: float = Settings.tie_tolerance) -> list[np.ndarray]:
+    """``value_iteration``'s path of each of several chains with zero node values, solved together:
+    ``chains`` [c][t] the (K_t, K_t+1) edges of chain c (the limbs' swivel tables along one upper
+    path, each limb its own sizes), their steps batched over the chains (-inf pads the smaller
+    ones, so every value and tie is as one chain alone would give it)."""
+    T = len(chains[0]) + 1
+    if T == 1:
+        return [np.zeros(1, int) for _ in chains]
+    sizes = [[*(e.shape[0] for e in c), c[-1].shape[1]] for c in chains]
+    k = max(max(s) for s in sizes)
+    edges = np.full((T - 1, len(chains), k, k), -np.inf)
+    for c, chain in enumerate(chains):
+        for t, e in enumerate(chain):
+            edges[t, c, :e.shape[0], :e.shape[1]] = e
+    nodes = np.full((T, len(chains), k), -np.inf)
+    for c, size in enumerate(sizes):
+        for t, n in enumerate(size):
+            nodes[t, c, :n] = 0.0
+    backward = [None] * T
+    backward[-1] = nodes[-1]
+    for t in range(T - 2, -1, -1):
+        backward[t] = nodes[t] + np.max(edges[t] + backward[t + 1][:, None, :], axis=2)
+
+    def firsts(values: np.ndarray) -> np.ndarray:  # ``first_max`` of each row
+        best = values.max(axis=1)
+        return np.argmax(values >= (best - tie * np.maximum(1.0, np.abs(best)))[:, None], axis=1)
+
+    rows = np.arange(len(chains))
+    path = [firsts(backward[0])]
+    for t in range(T - 1):
+        path.append(firsts(edges[t][rows, path[-1]] + backward[t + 1]))
+    return list(np.stack(path, axis=1))
 
 
 def _backward_values(nodes, edges) -> list[np.ndarray]:

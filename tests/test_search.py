@@ -19,6 +19,7 @@ from core.search import (
     Settings,
     best_path_through,
     chain_values,
+    chains_optimum,
     path_value,
     q_learning,
     value_iteration,
@@ -293,3 +294,18 @@ def test_unknown_solver_is_named(dev):
     search = dev["make"](settings=Settings(solver="simulated-annealing", upper=2, swivels=1))
     with pytest.raises(ValueError, match="simulated-annealing"):
         search.solve()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_chains_solved_together_are_each_solved_as_alone(seed):
+    """``chains_optimum`` batches the limbs' chains (their sizes differ; -inf pads them): each path is
+    ``value_iteration``'s for that chain alone, ties (integer edges, odd seeds) included."""
+    rng = np.random.default_rng(seed)
+    T, chains = int(rng.integers(2, 7)), []
+    for _ in range(4):
+        sizes = rng.integers(1, 5, T)
+        chains.append([rng.integers(0, 3, (sizes[t], sizes[t + 1])).astype(float) if seed % 2
+                       else rng.normal(size=(sizes[t], sizes[t + 1])) for t in range(T - 1)])
+    for chain, path in zip(chains, chains_optimum(chains), strict=True):
+        alone, _ = value_iteration([np.zeros(e.shape[0]) for e in chain] + [np.zeros(chain[-1].shape[1])], chain)
+        assert path.tolist() == alone.tolist()
