@@ -555,10 +555,11 @@ def key_moved_empties(empties, frames, *, scene) -> list[str]:
 def disabled_objects(objects, *, scene_read_only: bool = True, why: str = "move it with its parent or constraints",
                      to: str = "use it as (or to carry) a target") -> list:
     """Of ``objects`` (``scene_read_only``: those read through the scene, :func:`_needs_scene`), and
-    their parents, those disabled in viewports (``hide_viewport``, the monitor icon): Blender does not
-    evaluate them, so their ``matrix_world`` and pose stay as last evaluated (a target parented to a
-    moving box, disabled, read 81.6 mm off at every keyframe but the first; an armature disabled,
-    measured 81.6 mm off a 0.5 mm bake), so they are to be enabled while read (``enabled_while_read``).
+    what they follow (``_followed``: parents, constraint targets), those disabled in viewports
+    (``hide_viewport``, the monitor icon): Blender does not evaluate them, so their ``matrix_world``
+    and pose stay as last evaluated (a target parented to a moving box, disabled, read 81.6 mm off at
+    every keyframe but the first; an armature disabled, measured 81.6 mm off a 0.5 mm bake), so they
+    are to be enabled while read (``enabled_while_read``).
     Raises DataPoseError naming one that cannot be: in no collection of the view layer that is
     evaluated (each disabled in viewports, or under one that is, or excluded), or its visibility
     animated (each frame change writes it back). The message says Blender does not ``why``, and
@@ -567,10 +568,10 @@ def disabled_objects(objects, *, scene_read_only: bool = True, why: str = "move 
 
     out, layer = [], bpy.context.view_layer
     evaluated = _evaluated_collections(layer.layer_collection)
-    for ob in objects:
-        if scene_read_only and not _needs_scene(ob):
+    for target in objects:
+        if scene_read_only and not _needs_scene(target):
             continue
-        while ob is not None:
+        for ob in _followed(target):  # it, and what it follows: parents, constraint targets
             if any(path == "hide_viewport" for path in animated_paths(ob)):
                 raise DataPoseError(f"{ob.name}: its viewport visibility (the monitor icon) is animated, so "
                                     f"Blender does not always {why}: take its animation off to {to}")
@@ -580,7 +581,6 @@ def disabled_objects(objects, *, scene_read_only: bool = True, why: str = "move 
                 where = ("its collection is excluded from the view layer" if layer.objects.get(ob.name) is None
                          else f"its collection {ob.users_collection[0].name!r} is disabled in viewports")
                 raise DataPoseError(f"{ob.name}: {where}, so Blender does not {why}: enable it to {to}")
-            ob = ob.parent
     return out
 
 

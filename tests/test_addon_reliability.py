@@ -952,3 +952,24 @@ def test_a_collection_linked_twice_is_evaluated_by_its_enabled_path(bpy, addon, 
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert result == {'FINISHED'}, reports
     assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+def test_what_a_target_follows_by_a_constraint_is_checked_as_its_parents_are(bpy, addon, metarig, shared_data):
+    """The review: only a target's parents were checked; a Child Of target in a disabled collection is
+    not evaluated either, so the target was read stale."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    scene = bpy.context.scene
+    props_collection = bpy.data.collections.new("props")
+    scene.collection.children.link(props_collection)
+    box = bpy.data.objects.new("box", None)
+    props_collection.objects.link(box)
+    box.keyframe_insert("location", frame=1)
+    child_of = ob.datapose.left_hand.constraints.new('CHILD_OF')
+    child_of.target = box
+    props_collection.hide_viewport = True
+    bpy.context.view_layer.objects.active = ob
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert isinstance(result, RuntimeError), reports
+    assert any(m.startswith("box: its collection 'props' is disabled in viewports") for m in
+               messages(reports, "ERROR")), reports
