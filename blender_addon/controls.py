@@ -54,7 +54,6 @@ which already reaches the target.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,6 +74,7 @@ from .convert import (
     moving_bones,
     own_carrier,
     path_bone,
+    path_property,
     pose_channels,
     translation_bone,
 )
@@ -324,9 +324,6 @@ def root_motion(depsgraph, armature_object, controls: Controls, at_rest, fcurves
     return {b: fcs for b, fcs in out.items() if b not in scaled}
 
 
-_PROPERTY = re.compile(r'^\["((?:[^"\\]|\\.)*)"\]$')
-
-
 def keyed_properties(armature_object, fcurves, controls: Controls) -> list[tuple[str, str, object]]:
     """``(bone, property, F-curve)`` of the pose bones' number properties ``fcurves`` (the user's
     action's) animate, but the IK/FK switches the bake keys: Rigify's ``FK_limb_follow``,
@@ -334,14 +331,12 @@ def keyed_properties(armature_object, fcurves, controls: Controls) -> list[tuple
     their value at each pose's frame (held at the current frame's, a keyed follow left keyframes
     98-445 mm off their targets). Channels of a bone or property that no longer exists, and of
     properties that are not numbers (or arrays of numbers), are left out."""
-    import bpy
-
     out = []
     for fc in fcurves:
-        hit = path_bone(fc.data_path)
-        found = _PROPERTY.match(hit[1]) if hit is not None else None
-        bone = armature_object.pose.bones.get(hit[0]) if found is not None else None
-        key = bpy.utils.unescape_identifier(found.group(1)) if bone is not None else None
+        hit, prop = path_bone(fc.data_path), path_property(fc.data_path)
+        own = hit is not None and prop is not None and path_bone(prop[0]) == (hit[0], "")  # the bone's own
+        bone = armature_object.pose.bones.get(hit[0]) if own else None
+        key = prop[1] if bone is not None else None
         if key is None or key not in bone or (key == SWITCH and hit[0] in controls.switches):
             continue
         value = bone[key]

@@ -182,6 +182,20 @@ def path_bone(data_path: str) -> tuple[str, str] | None:
     return bpy.utils.unescape_identifier(found.group(1)), data_path[found.end():].removeprefix(".")
 
 
+_PROPERTY_PATH = re.compile(r'\["((?:[^"\\]|\\.)*)"\]$')
+
+
+def path_property(data_path: str) -> tuple[str, str] | None:
+    """(the owner's path, the key) of a custom property's data path (``pose.bones["b"]["key"]``:
+    ``('pose.bones["b"]', 'key')``, the key unescaped); None for any other path."""
+    import bpy
+
+    found = _PROPERTY_PATH.search(data_path)
+    if found is None:
+        return None
+    return data_path[:found.start()], bpy.utils.unescape_identifier(found.group(1))
+
+
 # --- actions (slotted on 4.4+, flat on 4.2/4.3) --------------------------------------------------
 
 def is_slotted(action) -> bool:
@@ -497,10 +511,11 @@ def deformation_paused(armature, *, read=()):
 def _set_channel(ob, path: str, index: int | None, value) -> None:
     """Set ``ob``'s animated channel ``path`` (element ``index`` of an array; a custom property
     ``...["key"]`` or a plain attribute when None) to ``value``."""
+    prop = path_property(path)
     if index is not None:
         ob.path_resolve(path)[index] = value
-    elif path.endswith('"]'):
-        owner, key = path[:path.rindex('["')], path[path.rindex('["') + 2:-2]
+    elif prop is not None:
+        owner, key = prop
         (ob.path_resolve(owner) if owner else ob)[key] = value
     else:
         owner, _, attr = path.rpartition(".")
