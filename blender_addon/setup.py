@@ -19,14 +19,17 @@ from .armature import skeleton_from_armature
 from .problem import DataPoseError, body_model, no_report, require_armature, require_posed, resolve
 
 
-def _partial_mapping(skeleton, missing: dict) -> dict:
-    """The detected roles when some are missing: detection anchored on each missing role's first
-    candidate (then blanked), so the panel shows what was found; all None if that fails too."""
+def _partial_mapping(skeleton, error: MappingError) -> dict:
+    """The detected roles when some are missing (``error``): detection anchored on each missing role's
+    first candidate (then blanked), so the panel shows what was found; where that fails too, or a
+    missing role has no candidate, what the detection itself found (a one-armed rig's panel was
+    left empty)."""
+    missing = error.missing
     anchors = {role: cands[0] for role, cands in missing.items() if cands}
     try:
-        found = resolve_mapping(skeleton, anchors) if len(anchors) == len(missing) else {}
+        found = resolve_mapping(skeleton, anchors) if len(anchors) == len(missing) else error.found
     except MappingError:
-        found = {}
+        found = error.found
     return {r: None if r in missing else found.get(r) for r in ROLES}
 
 
@@ -44,7 +47,7 @@ def auto_map(obj, *, report=no_report) -> list[str]:
     except MappingError as e:
         missing = e.missing
         message = str(e)
-        mapping = _partial_mapping(skeleton, missing)
+        mapping = _partial_mapping(skeleton, e)
     items = obj.datapose.mapping
     old = {it.role: it.bone for it in items}
     items.clear()

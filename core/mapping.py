@@ -99,12 +99,15 @@ class MappingError(DataPoseError):
     """A mapping that cannot be made or is wrong.
 
     ``missing`` maps each role that could not be detected to a few candidate
-    bone names (empty for explicit mappings that are invalid).
+    bone names (empty for explicit mappings that are invalid); ``found``, the
+    roles that were (role -> bone name), when some are missing.
     """
 
-    def __init__(self, message: str, missing: dict[str, list[str]] | None = None):
+    def __init__(self, message: str, missing: dict[str, list[str]] | None = None,
+                 found: dict[str, str] | None = None):
         super().__init__(message)
         self.missing = dict(missing or {})
+        self.found = dict(found or {})
 
 
 def _split_role(role: str) -> tuple[str | None, str]:
@@ -476,7 +479,8 @@ def resolve_mapping(skeleton, explicit: dict | None = None) -> dict[str, str | N
     if problems:
         parts.append("invalid mapping: " + "; ".join(problems))
     if parts:
-        raise MappingError("; ".join(parts), missing)
+        raise MappingError("; ".join(parts), missing,
+                           {role: rig.names[j] for role, j in m.items() if j is not None and role not in missing})
     _check_sides(rig, m, [role for role in ROLES if role not in explicit])
     return {role: None if m[role] is None else rig.names[m[role]] for role in ROLES}
 

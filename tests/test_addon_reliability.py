@@ -973,3 +973,19 @@ def test_what_a_target_follows_by_a_constraint_is_checked_as_its_parents_are(bpy
     assert isinstance(result, RuntimeError), reports
     assert any(m.startswith("box: its collection 'props' is disabled in viewports") for m in
                messages(reports, "ERROR")), reports
+
+
+def test_auto_map_on_a_rig_missing_an_arm_shows_what_it_found(bpy, addon, metarig):
+    """The sweep: on a one-armed rig a missing role with no candidate left the whole panel mapping
+    empty; now it shows the roles the detection found, and the message names the missing ones."""
+    def cut(bones):
+        for b in [bones["upper_arm.R"], *bones["upper_arm.R"].children_recursive]:
+            bones.remove(b)
+
+    rigs._edit(bpy, metarig, cut)
+    bpy.context.view_layer.objects.active = metarig
+    _, reports = run(bpy.ops.datapose.auto_map, addon)
+    assert any("right_upper_arm" in m for m in messages(reports, "ERROR")), reports
+    mapping = metarig.datapose.mapping_dict()
+    assert mapping.get("left_hand") == "hand.L" and mapping.get("left_thigh") == "thigh.L", mapping
+    assert "right_hand" not in mapping
