@@ -559,7 +559,8 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
     followers = followers or {}
     out = []
     with (deformation_paused(armature_object, read=followers.values()),
-          enabled_while_read(disabled_objects(list(followers.values()), scene_read_only=False))):
+          enabled_while_read(disabled_objects(list(followers.values()), frames=[k.frame for k in keyframes],
+                                              scene_read_only=False))):
         try:
             for key in keyframes:
                 scene.frame_set(key.frame)

@@ -567,7 +567,8 @@ def key_moved_empties(empties, frames, *, scene) -> list[str]:
     return [ob.name for ob in moved]
 
 
-def disabled_objects(objects, *, scene_read_only: bool = True, why: str = "move it with its parent or constraints",
+def disabled_objects(objects, *, frames=None, scene_read_only: bool = True,
+                     why: str = "move it with its parent or constraints",
                      to: str = "use it as (or to carry) a target") -> list:
     """Of ``objects`` (``scene_read_only``: those read through the scene, :func:`_needs_scene`), and
     what they follow (``_followed``: parents, constraint targets), those disabled in viewports
@@ -577,8 +578,8 @@ def disabled_objects(objects, *, scene_read_only: bool = True, why: str = "move 
     are to be enabled while read (``enabled_while_read``).
     Raises DataPoseError naming one that cannot be: in no collection of the view layer that is
     evaluated (each disabled in viewports, or under one that is, or excluded), or its visibility
-    animated (each frame change writes it back). The message says Blender does not ``why``, and
-    what to do ``to`` use it."""
+    driven, or keyed off at one of the ``frames`` it is read at (None: keyed at all; each frame
+    change writes it back). The message says Blender does not ``why``, and what to do ``to`` use it."""
     import bpy
 
     out, layer = [], bpy.context.view_layer
@@ -587,7 +588,7 @@ def disabled_objects(objects, *, scene_read_only: bool = True, why: str = "move 
         if scene_read_only and not _needs_scene(target):
             continue
         for ob in _followed(target):  # it, and what it follows: parents, constraint targets
-            if any(path == "hide_viewport" for path in animated_paths(ob)):
+            if _keyed_off(ob, frames):
                 raise DataPoseError(f"{ob.name}: its viewport visibility (the monitor icon) is animated, so "
                                     f"Blender does not always {why}: take its animation off to {to}")
             if ob.hide_viewport and ob not in out:
@@ -597,6 +598,16 @@ def disabled_objects(objects, *, scene_read_only: bool = True, why: str = "move 
                          else f"its collection {ob.users_collection[0].name!r} is disabled in viewports")
                 raise DataPoseError(f"{ob.name}: {where}, so Blender does not {why}: enable it to {to}")
     return out
+
+
+def _keyed_off(ob, frames) -> bool:
+    """Whether ``ob``'s viewport visibility is driven, or keyed disabled at one of ``frames`` (None:
+    keyed at all): Blender then does not evaluate it there, enabled or not before."""
+    adt = ob.animation_data
+    if adt is not None and any(d.data_path == "hide_viewport" for d in adt.drivers):
+        return True
+    curves = [fc for fc in object_fcurves(ob) if fc.data_path == "hide_viewport"]
+    return bool(curves) and (frames is None or any(fc.evaluate(f) >= 0.5 for fc in curves for f in frames))
 
 
 def _evaluated_collections(root) -> set[int]:
@@ -637,7 +648,7 @@ def world_positions(objects: list, frames, *, scene) -> np.ndarray:
     frames = list(frames)
     out = np.empty((len(frames), len(objects), 3))
     current = scene.frame_current, scene.frame_subframe
-    with enabled_while_read(disabled_objects(objects)):
+    with enabled_while_read(disabled_objects(objects, frames=frames)):
         later = []
         for i, f in enumerate(frames):
             for o, ob in enumerate(objects):

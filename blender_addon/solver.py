@@ -91,7 +91,8 @@ def _limited(fn):
     def run(context, obj, *args, **kwargs):
         with (blas_limit(solver_threads(context)), convert.unkeyed_edits_kept(context.scene, skip=obj),
               convert.enabled_while_read(convert.disabled_objects(
-                  [obj], scene_read_only=False, why="pose it", to="generate with it"))):
+                  [obj], frames=[k.frame for k in obj.datapose.keyframes], scene_read_only=False, why="pose it",
+                  to="generate with it"))):
             return fn(context, obj, *args, **kwargs)
     return run
 

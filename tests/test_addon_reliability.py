@@ -822,7 +822,11 @@ def test_what_blender_would_not_evaluate_is_refused_by_name(bpy, addon, metarig,
     rig_collection.hide_viewport = False
     assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
     assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
-    empty.keyframe_insert("hide_viewport", frame=1)  # read through the scene (its parent moves it)
+    empty.keyframe_insert("hide_viewport", frame=1)  # keyed, but enabled at every keyframe: read
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    empty.hide_viewport = True
+    empty.keyframe_insert("hide_viewport", frame=15)  # disabled at a keyframe, read through the scene
+    scene.frame_set(1)
     refused("metarig_left_hand: its viewport visibility (the monitor icon) is animated")
 
 
