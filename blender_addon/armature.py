@@ -349,6 +349,16 @@ def _carried_by_ik(armature_object, kept: set[str], step: float) -> dict:
     return out
 
 
+def followed_chain(armature_object, name: str) -> list[str]:
+    """The bones bone ``name`` follows (:func:`followed_bone`), through others, nearest first; a loop
+    ends it."""
+    chain, pb = [], armature_object.pose.bones[name]
+    while (f := followed_bone(armature_object, pb)) is not None and f != name and f not in chain:
+        chain.append(f)
+        pb = armature_object.pose.bones[f]
+    return chain
+
+
 def _following_controls(armature_object, kept: set[str]) -> dict:
     """On a plain rig, the parents a flattened deforming skeleton takes from the control skeleton it
     follows (:func:`followed_bone`): kept bone -> the kept bone that follows the nearest ancestor of a
@@ -357,14 +367,10 @@ def _following_controls(armature_object, kept: set[str]) -> dict:
     copying ``c_forearm.L``, -> ``upper_arm.L``, which copies ``c_upper_arm.L``)."""
     if body_bones(armature_object) is not None:
         return {}  # a generated rig's ORG chain is its body (``body_bones``)
-    pose, bones = armature_object.pose, armature_object.data.bones
+    bones = armature_object.data.bones
     chains, follower = {}, {}
     for name in (b.name for b in bones if b.name in kept):  # in the armature's order: the first follower wins
-        chain, pb = [], pose.bones[name]
-        while (f := followed_bone(armature_object, pb)) is not None and f != name and f not in chain:
-            chain.append(f)
-            pb = pose.bones[f]
-        chains[name] = chain
+        chains[name] = chain = followed_chain(armature_object, name)
         for f in chain:
             follower.setdefault(f, name)
     out = {}

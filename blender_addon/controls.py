@@ -59,7 +59,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.model import BodyModel
-from .armature import ORG_PREFIX, _rotation_part, body_bones, core_frame, followed_bone, reaching_ik
+from .armature import (
+    ORG_PREFIX,
+    _rotation_part,
+    body_bones,
+    core_frame,
+    followed_bone,
+    followed_chain,
+    reaching_ik,
+)
 from .convert import (
     above_matrix,
     animated_paths,
@@ -176,11 +184,8 @@ def _ik_chains(depsgraph, armature_object, model: BodyModel, model_bones) -> tup
         for c in bones[name].constraints:
             if c.type == 'COPY_TRANSFORMS' and c.subtarget:
                 copied_by.setdefault(c.subtarget, name)
-        pb, seen = bones[name], {name}
-        while (f := followed_bone(armature_object, pb)) is not None and f not in seen:
+        for f in followed_chain(armature_object, name):
             copied_by.setdefault(f, name)
-            seen.add(f)
-            pb = bones[f]
     found = []
     for pb in ev.pose.bones:
         for c in pb.constraints:
