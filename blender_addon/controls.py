@@ -704,7 +704,8 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                 # a carried body's poses differ by frame: remembered by pose and frame (checked on the rig, as
                 # any remembered pose is, unless ``trusted``)
                 memo = pose.tobytes() + (np.float64(frames[i]).tobytes() if carried or moving or properties else b"")
-                _set_properties(bones, properties, held, frames[i])  # the user's keyed properties then
+                if properties:  # the user's keyed properties at this pose's frame
+                    _set_properties(bones, properties, held, frames[i])
                 known = remembered.get(memo)
                 start = known if known is not None else remembered.get(("row", len(q), i))
                 if start is not None:

@@ -593,8 +593,9 @@ def disabled_objects(objects, *, frames=None, scene_read_only: bool = True,
                                     f"Blender does not always {why}: take its animation off to {to}")
             if ob.hide_viewport and ob not in out:
                 out.append(ob)
-            if layer.objects.get(ob.name) is None or not any(c.as_pointer() in evaluated for c in ob.users_collection):
-                where = ("its collection is excluded from the view layer" if layer.objects.get(ob.name) is None
+            excluded = layer.objects.get(ob.name) is None
+            if excluded or not any(c.as_pointer() in evaluated for c in ob.users_collection):
+                where = ("its collection is excluded from the view layer" if excluded
                          else f"its collection {ob.users_collection[0].name!r} is disabled in viewports")
                 raise DataPoseError(f"{ob.name}: {where}, so Blender does not {why}: enable it to {to}")
     return out
@@ -634,7 +635,7 @@ def animated_paths(ob) -> set[str]:
     return {fc.data_path for fc in object_fcurves(ob)} | drivers
 
 
-def world_positions(objects: list, frames, *, scene) -> np.ndarray:
+def _world_positions(objects: list, frames, *, scene) -> np.ndarray:
     """(F, O, 3) world positions (Blender Z-up, Blender units) of ``objects`` at ``frames``.
 
     At the scene's current frame: the live positions, read before any frame
@@ -691,6 +692,15 @@ def enabled_while_read(disabled: list):
             bpy.context.view_layer.update()
 
 
+def _constraint_targets(ob):
+    """``(constraint, target holder)`` of ``ob``'s active constraints: the constraint itself, and each of
+    an Armature constraint's targets (a holder has ``target``, and ``subtarget`` for a bone)."""
+    for c in getattr(ob, "constraints", ()):
+        if not c.mute and c.influence > 0.0:
+            for t in (c, *getattr(c, "targets", ())):
+                yield c, t
+
+
 def _followed(ob):
     """``ob`` and, recursively, the objects it follows: its parent and its active constraints' targets."""
     seen, todo = set(), [ob]
@@ -701,9 +711,7 @@ def _followed(ob):
         seen.add(o.name)
         yield o
         todo.append(o.parent)
-        for c in getattr(o, "constraints", ()):
-            if not c.mute and c.influence > 0.0:
-                todo += [getattr(t, "target", None) for t in (c, *getattr(c, "targets", ()))]
+        todo += [getattr(t, "target", None) for _, t in _constraint_targets(o)]
 
 
 def pose_follower(ob, armature) -> str | None:
@@ -715,12 +723,9 @@ def pose_follower(ob, armature) -> str | None:
             continue
         if o.parent == armature and o.parent_type == 'BONE' and o.parent_bone:
             return f"{o.name} is parented to its bone {o.parent_bone}"
-        for c in getattr(o, "constraints", ()):
-            if c.mute or c.influence <= 0.0:
-                continue
-            for t in (c, *getattr(c, "targets", ())):
-                if getattr(t, "target", None) == armature and getattr(t, "subtarget", ""):
-                    return f"{o.name}'s {c.type.replace('_', ' ').title()} constraint follows its bone {t.subtarget}"
+        for c, t in _constraint_targets(o):
+            if getattr(t, "target", None) == armature and getattr(t, "subtarget", ""):
+                return f"{o.name}'s {c.type.replace('_', ' ').title()} constraint follows its bone {t.subtarget}"
     return None
 
 
@@ -871,8 +876,8 @@ def armature_matrices(armature, frames, *, scene, carrier: str | None = None, ab
 
 
 def empty_world_position(obj, frame: int, *, scene) -> np.ndarray:
-    """World position (Blender Z-up) of ``obj`` at ``frame`` (see :func:`world_positions`)."""
-    return world_positions([obj], [frame], scene=scene)[0, 0]
+    """World position (Blender Z-up) of ``obj`` at ``frame`` (see :func:`_world_positions`)."""
+    return _world_positions([obj], [frame], scene=scene)[0, 0]
 
 
 def keyframes_from_empties(empties: dict, frames, *, scene, armature, reference_frames=None,
@@ -899,7 +904,7 @@ def keyframes_from_empties(empties: dict, frames, *, scene, armature, reference_
     effectors, objects = list(empties), list(empties.values())
     if key_edits:
         key_moved_empties(objects, frames, scene=scene)
-    world = world_positions(objects, frames, scene=scene)
+    world = _world_positions(objects, frames, scene=scene)
     for f, pos in zip(frames, world, strict=True):  # a key of NaN, or a parent's
         require_finite(objects, f, pos)
     matrices = armature_matrices(armature, frames, scene=scene, carrier=carrier, above=above)
