@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 import warnings
@@ -203,7 +204,23 @@ def cmd_inspect(args) -> int:
     return 0
 
 
+def _separate(args, outputs: tuple[str, ...], inputs: tuple[str, ...]) -> None:
+    """Refuse (one line) an output path that is one of the inputs or another output: the run would
+    overwrite the user's file (and a failed read-back check would remove it)."""
+    seen = {}
+    for flag in (*inputs, *outputs):
+        path = getattr(args, flag.lstrip("-").replace("-", "_"))
+        if path is None:
+            continue
+        key = os.path.realpath(path)
+        if key in seen and flag in outputs:
+            raise DataPoseError(f"{flag} {path} is the same file as {seen[key]}: give another path "
+                                "(nothing was written)")
+        seen.setdefault(key, f"{flag} {path}" if flag.startswith("-") else f"the {flag} {path}")
+
+
 def cmd_retarget(args) -> int:
+    _separate(args, ("--out", "--report"), ("source", "--character", "--mapping", "--source-mapping"))
     source_clip = _read_motion(args.source, args.source_position_channels, "source")
     character_clip = read_bvh(args.character, args.position_channels)
     source, _ = character_model(source_clip, args.source_mapping, args.source)
@@ -228,6 +245,8 @@ def cmd_retarget(args) -> int:
 
 def cmd_generate(args) -> int:
     start = time.perf_counter()
+    _separate(args, ("--out", "--report"),
+              ("--character", "--reference", "--targets", "--mapping", "--reference-mapping"))
     if args.unit is not None:
         _in_range(args.unit, "--unit", *LIMITS.metres_per_unit, "metres per file unit")
     if args.load is not None:
@@ -388,7 +407,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--unit", type=float, help="metres per file unit of the character (default: recognised "
                    "from its leg length: m, cm, mm, inch, foot or CMU units, see core/units.py)")
     p.add_argument("--load", type=float, help="mass (kg) carried at the hands, for balance")
-    p.add_argument("--body-mass", type=float, default=70.0, help="the character's mass (kg), with --load")
+    p.add_argument("--body-mass", type=float, default=LIMITS.default_body_mass,
+                   help="the character's mass (kg), with --load")
     p.set_defaults(func=cmd_generate)
     return parser
 

@@ -465,6 +465,10 @@ class LimitsConfig:
         (1e-6, 1e3), "metres",
         "the range of --unit, metres per file unit: micrometres to kilometres. A design choice.")
     max_load: float = number(1_000.0, "kg", "the largest --load. A design choice (ten heavy adults).")
+    default_body_mass: float = number(
+        70.0, "kg",
+        "--body-mass's default: the character's mass, which a --load is carried against (only the ratio "
+        "counts). A design choice (an adult; de Leva's table is of adults of 61.9-73.0 kg).")
     body_mass: tuple = number(
         (1.0, 1_000.0), "kg",
         "the range of --body-mass: a doll to ten heavy adults (a near-zero mass made the balance residuals "

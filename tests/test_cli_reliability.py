@@ -315,3 +315,27 @@ def test_an_unmapped_neck_on_either_rig(data, tmp_path, flag):
     run = generate(data, tmp_path, None, None, None, flag, path)
     assert run.returncode == 0, run.stderr
     assert json.loads((tmp_path / "report.json").read_text())["max_effector_error_mm"] < 1.0
+
+
+@pytest.mark.parametrize("clash", ["--out=character", "--report=targets", "--report=--out", "retarget --out=source"])
+def test_an_output_that_is_an_input_is_refused_and_nothing_is_lost(data, tmp_path, clash):
+    """``--out``/``--report`` naming one of the inputs (or each other) would overwrite the user's file
+    (a failed read-back check even removed it): refused before anything is read or written."""
+    character, targets = tmp_path / "char.bvh", tmp_path / "targets.json"
+    character.write_text(data["text"])
+    targets.write_text(json.dumps({"keyframes": data["keys"]}))
+    before = {p: p.read_bytes() for p in (character, targets)}
+    link = tmp_path / "link.bvh"  # the same file by another name
+    link.symlink_to(character)
+    paths = {"character": link, "targets": targets, "source": character, "--out": tmp_path / "out.bvh"}
+    command, _, pair = clash.rpartition(" ")
+    flag, _, same = pair.partition("=")
+    if command == "retarget":
+        args = ["retarget", character, "--character", data["char"], "--out", tmp_path / "out.bvh"]
+    else:
+        args = ["generate", "--character", character, "--reference", data["ref"], "--targets", targets,
+                "--out", tmp_path / "out.bvh", "--report", tmp_path / "report.json"]
+    args[args.index(flag) + 1] = paths[same]
+    line = refused(run_cli(*args), flag, "same file", "nothing was written")
+    assert all(p.read_bytes() == b for p, b in before.items()), line
+    assert not (tmp_path / "out.bvh").exists() and not (tmp_path / "report.json").exists()
