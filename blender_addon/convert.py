@@ -40,7 +40,6 @@ from ..core.model import BodyModel, Hinge
 from ..core.skeleton import Motion, Skeleton
 from ..core.targets import EFFECTORS, Keyframe, Target
 from .armature import (
-    END_SUFFIX,
     _rotation_part,
     core_frame,
     require_one_vertical,
@@ -875,11 +874,6 @@ def armature_matrices(armature, frames, *, scene, carrier: str | None = None, ab
     return out
 
 
-def empty_world_position(obj, frame: int, *, scene) -> np.ndarray:
-    """World position (Blender Z-up) of ``obj`` at ``frame`` (see :func:`_world_positions`)."""
-    return _world_positions([obj], [frame], scene=scene)[0, 0]
-
-
 def keyframes_from_empties(empties: dict, frames, *, scene, armature, reference_frames=None,
                            key_edits: bool = True, carrier: str | None = None, above: bool = False) -> list[Keyframe]:
     """Core keyframes (targets in the armature's core world) from target empties.
@@ -1234,10 +1228,3 @@ def world_heads(armature_object) -> dict[str, np.ndarray]:
     m = armature_object.matrix_world
     return {pb.name: np.array(m @ pb.head, dtype=float) for pb in armature_object.pose.bones}
 
-
-__all__ = [
-    "END_SUFFIX", "GENERATED_KEY", "OWNER_KEY", "action_fcurves", "action_key_frames", "bake_action", "character_model",
-    "driven_bones", "effector_world_positions", "empty_world_position", "fcurve_values", "find_slot",
-    "keyframes_from_empties", "motion_from_armature", "object_fcurves", "pose_channels", "rotation_values",
-    "translation_bone", "world_heads",
-]

@@ -170,7 +170,7 @@ def _reference_key(ref) -> tuple:
             tuple(sorted(ref.datapose.mapping_dict().items())))
 
 
-def _reference_motion(obj, ref, model, scene, character: tuple):
+def _reference_motion(ref, model, scene, character: tuple):
     """The reference's motion retargeted onto ``model`` (cached on both), its first frame and its
     :func:`_reference_key`."""
     try:
@@ -311,7 +311,7 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
         if props.reference is None:
             raise DataPoseError("no reference: import a BVH or pick an armature with an action as the "
                                 "reference (or turn off Learn From Reference)")
-        reference_q, start, ref_key = _reference_motion(obj, props.reference, model, scene, character)
+        reference_q, start, ref_key = _reference_motion(props.reference, model, scene, character)
     refs = []
     for k in props.keyframes:
         r = None

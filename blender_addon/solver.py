@@ -114,12 +114,9 @@ def _no_progress(step: int, text: str) -> None:
 def _generate(context, obj, problem: Problem, start: float, report, step) -> Result:
     """Run the core on ``problem`` from scratch and bake: generate's work once the setup is read."""
     step(1, "DataPose: learning the objective from the reference")
-    try:
-        generator = Generator(problem.model, problem.keyframes, problem.reference_q, problem.options)
-        step(2, "DataPose: searching keyframe postures")
-        result = generator.run()
-    except ValueError as e:
-        raise DataPoseError(str(e)) from None
+    generator = Generator(problem.model, problem.keyframes, problem.reference_q, problem.options)
+    step(2, "DataPose: searching keyframe postures")
+    result = generator.run()
     CACHE.pop(obj.name, None)
     step(3, "DataPose: baking the action")
     _bake_and_cache(context, obj, problem, generator, result, start, report,
@@ -219,13 +216,10 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
         return None
     CACHE.pop(obj.name)
     generator = entry.generator
-    try:
-        # one re-learn for all of them, on exactly the targets read now: a target not moved may read a
-        # little differently (~1e-8: its F-curve re-evaluated after another key changed its handles), and
-        # a solver that kept the older value would not be the generate from scratch it must equal
-        result = generator.move_targets(_moved_targets(entry, problem, 0.0))
-    except ValueError as e:
-        raise DataPoseError(str(e)) from None
+    # one re-learn for all of them, on exactly the targets read now: a target not moved may read a
+    # little differently (~1e-8: its F-curve re-evaluated after another key changed its handles), and
+    # a solver that kept the older value would not be the generate from scratch it must equal
+    result = generator.move_targets(_moved_targets(entry, problem, 0.0))
     problem.keyframes = generator.keyframes
     _bake_and_cache(context, obj, problem, generator, result, start, report,
                     lambda ms: f"regenerated {len(moved)} moved target(s) in {ms:.1f} ms", entry.controls)
@@ -250,10 +244,7 @@ def preview(context, obj, *, report=no_report, tolerance: float = 1e-6) -> Resul
                   for t, e, at, d in moves)
     if shown == entry.previewed:
         return None
-    try:
-        result = entry.generator.preview(moves)
-    except ValueError as e:
-        raise DataPoseError(str(e)) from None
+    result = entry.generator.preview(moves)
     bake(context, obj, problem, result, entry.controls, summarise=False, during_drag=True, report=report)
     entry.previewed = shown
     ms = (time.perf_counter() - start) * 1000

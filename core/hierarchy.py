@@ -427,7 +427,7 @@ class SimplifiedBody:
         support = [planted_feet(self.model, key) for _, key in batches]
         for part, (effector, *_rest) in LIMBS.items():
             targeted = [i for i, (_, key) in enumerate(batches) if effector in key.targets]
-            for i, (u, key) in enumerate(batches):
+            for i, (u, _) in enumerate(batches):
                 if i not in targeted:
                     values[i][part] = u[:, None, self.part_index[part]]
                     errors[i][part] = np.zeros((len(u), 1))

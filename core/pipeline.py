@@ -15,6 +15,7 @@ import numpy as np
 
 from . import balance
 from .config import PipelineConfig, ReferenceConfig, RefineConfig, RewardConfig
+from .errors import DataPoseError
 from .hierarchy import planted_feet, supporting_feet
 from .interpolate import interpolate_keyframes
 from .model import BodyModel
@@ -76,13 +77,13 @@ class Generator:
         self.model, self.options = model, options or Options()
         self.keyframes = [replace(k) for k in keyframes]
         if len(self.keyframes) < 2:
-            raise ValueError(f"at least 2 keyframes are needed, got {len(self.keyframes)}")
+            raise DataPoseError(f"at least 2 keyframes are needed, got {len(self.keyframes)}")
         self.timings: dict[str, float] = {}
         self._refined: dict[tuple, object] = {}
         self._finished: tuple | None = None  # the last finished (solution, refinements), for ``preview``
         start = time.perf_counter()
         if self.options.mu == "estimated" and reference_q is None:
-            raise ValueError("mu 'estimated' needs a reference clip")
+            raise DataPoseError("mu 'estimated' needs a reference clip")
         self.reference_q = reference_q if self.options.mu == "estimated" else None
         self._given_frames = [k.reference_frame for k in self.keyframes]  # the user's; the rest are suggested
         self._reference_pos = None  # the reference clip's FK, computed once frames must be suggested
@@ -169,7 +170,7 @@ class Generator:
         moves then gives the result a fresh generate would. ``moves`` as in ``move_targets``; call after
         ``run``."""
         if self._finished is None:
-            raise ValueError("preview needs a result first (run)")
+            raise RuntimeError("preview needs a result first (run)")  # a caller's bug, not bad input
         solution, refined = self._finished
         keyframes, refined, edits = list(self.keyframes), list(refined), self._edits(moves)
         for t, effector, target in edits:
@@ -232,9 +233,9 @@ class Generator:
         edits = []
         for t, effector, position, direction in moves:
             if effector not in EFFECTORS:
-                raise ValueError(f"unknown effector {effector!r} (expected one of {', '.join(EFFECTORS)})")
+                raise DataPoseError(f"unknown effector {effector!r} (expected one of {', '.join(EFFECTORS)})")
             if not -T <= t < T:
-                raise ValueError(f"keyframe index {t} out of range (there are {T} keyframes)")
+                raise DataPoseError(f"keyframe index {t} out of range (there are {T} keyframes)")
             edits.append((t % T, effector, Target(np.asarray(position, float),
                                                   None if direction is None else np.asarray(direction, float))))
         return edits

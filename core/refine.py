@@ -18,13 +18,6 @@ from .config import REFINE, RefineConfig
 from .model import BodyModel
 from .targets import Keyframe
 
-#: effector -> (upper, lower) roles of its limb
-_LIMB = {"left_hand": ("left_upper_arm", "left_forearm"), "right_hand": ("right_upper_arm", "right_forearm"),
-         "left_foot": ("left_thigh", "left_shin"), "right_foot": ("right_thigh", "right_shin")}
-#: effector -> the role whose link gives its direction
-DIRECTION_ROLE = {"left_hand": "left_hand", "right_hand": "right_hand",
-                  "left_foot": "left_foot", "right_foot": "right_foot"}
-
 
 @dataclass
 class Refined:
@@ -45,15 +38,16 @@ class Refined:
 
 
 def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe, fk=None) -> tuple[dict, dict]:
-    """Distances (file units) and direction angles (radians) of each targeted effector
-    (``fk``: the pose's world rotations and positions, (1, J, ...), if computed)."""
+    """Distances (file units) and direction angles (radians) of each targeted effector (its direction:
+    its own role's link, ``BodyModel.link_directions``); ``fk``: the pose's world rotations and
+    positions, (1, J, ...), if computed."""
     rot, pos = model.forward(q[None], full=False) if fk is None else fk
     dirs = model.link_directions(rot, pos)
     dist, ang = {}, {}
     for name, target in keyframe.targets.items():
         dist[name] = float(np.linalg.norm(pos[0, model.joint[name]] - target.position))
-        if target.direction is not None and DIRECTION_ROLE[name] in dirs:
-            d = dirs[DIRECTION_ROLE[name]][0]
+        if target.direction is not None and name in dirs:
+            d = dirs[name][0]
             ang[name] = float(np.arccos(np.clip(d @ target.direction / np.linalg.norm(d), -1, 1)))
     return dist, ang
 
@@ -146,7 +140,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             if directions:
                 dirs = model.link_directions(rot, pos)
                 for n, goal_dir in directions.items():
-                    d = dirs[DIRECTION_ROLE[n]]
+                    d = dirs[n]
                     out.append((d / np.linalg.norm(d, axis=1, keepdims=True) - goal_dir) / weights[n])
             if margin is not None:
                 short = np.maximum(min_margin - margin(xs, (rot, pos)), 0.0) / (c.balance_unit * model.leg_length)

@@ -239,7 +239,7 @@ def retarget(source_motion: Motion, source: BodyModel, target: BodyModel, *, up:
             raise DataPoseError(f"frame {int(np.argmax(short))}: the {role} link ({names[start[0]]} to "
                                 f"{names[end[0]]}) has no length (the joints coincide)")
     try:
-        result = _retarget(source_motion, source, target, world_rot, world_pos)
+        result = _retarget(source, target, world_rot, world_pos)
         result.up = up
         return result
     except ValueError as e:  # scipy's "Non-positive determinant ... rotation matrix N: [[...]]": N is the frame
@@ -250,8 +250,7 @@ def retarget(source_motion: Motion, source: BodyModel, target: BodyModel, *, up:
                             "source's links)") from None
 
 
-def _retarget(source_motion: Motion, source: BodyModel, target: BodyModel, world_rot: np.ndarray,
-              world_pos: np.ndarray) -> Retargeted:
+def _retarget(source: BodyModel, target: BodyModel, world_rot: np.ndarray, world_pos: np.ndarray) -> Retargeted:
     targets = source_targets(source, target, world_rot, world_pos)
     scale = target.leg_length / source.leg_length
     # pelvis joint = scaled hip centre + the character's own hip-centre-to-pelvis vector, carried by the pelvis

@@ -427,7 +427,7 @@ class Search:
         """The best sequence through upper candidate ``u`` at keyframe ``t``, its limb chains solved (cached)."""
         nodes, edges = self._last
         forward, backward = self._chain
-        path = best_path_through(nodes, edges, t, u, forward, backward, self.settings.tie_tolerance)
+        path = best_path_through(edges, t, u, forward, backward, self.settings.tie_tolerance)
         if tuple(path) not in self._completed:
             self._completed[tuple(path)] = self._complete(path, nodes)
         return self._completed[tuple(path)]
@@ -604,8 +604,7 @@ def chain_values(nodes, edges) -> tuple[list[np.ndarray], list[np.ndarray]]:
     return forward, backward
 
 
-def best_path_through(nodes, edges, t: int, u: int, forward, backward,
-                      tie: float = Settings.tie_tolerance) -> np.ndarray:
+def best_path_through(edges, t: int, u: int, forward, backward, tie: float = Settings.tie_tolerance) -> np.ndarray:
     """The best path visiting posture ``u`` at keyframe ``t`` (ties as ``value_iteration``)."""
     path = [u]
     for s in range(t, 0, -1):

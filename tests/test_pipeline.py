@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from core import balance
+from core.errors import DataPoseError
 from core.pipeline import Generator, Options
 from core.rotations import normalize
 from core.search import support_margins
@@ -121,9 +122,9 @@ def test_zero_mu_needs_no_reference(dev):
 
 
 def test_estimated_mu_without_reference_raises(dev):
-    with pytest.raises(ValueError, match="reference"):
+    with pytest.raises(DataPoseError, match="reference"):
         Generator(dev["char"], dev["keys"](), None, options(mu="estimated"))
-    with pytest.raises(ValueError, match="2 keyframes"):
+    with pytest.raises(DataPoseError, match="2 keyframes"):
         Generator(dev["char"], dev["keys"]()[:1], dev["qref"], options())
 
 
@@ -200,7 +201,7 @@ def test_move_target_equals_a_fresh_generator(dev):
     np.testing.assert_allclose(moved.frames_q, fresh.frames_q, atol=1e-6, rtol=0)  # LSQ: BLAS may differ in last bits
     assert moved.report["max_effector_error_mm"] < 1.0
     assert not np.allclose(moved.keyframe_q[3], first.keyframe_q[3])
-    with pytest.raises(ValueError, match="left_elbow"):
+    with pytest.raises(DataPoseError, match="left_elbow"):
         gen.move_target(3, "left_elbow", position)
 
 

@@ -15,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from core.errors import DataPoseError
 from core.hierarchy import LIMBS
 from core.pipeline import Generator, Options
 from core.search import Settings, first_max, ranked, value_iteration
@@ -95,9 +96,9 @@ def test_a_failed_edit_changes_nothing_and_does_not_poison_the_next(dev):
     gen.run()
     before = [dict(k.targets) for k in gen.keyframes]
     good = (2, "left_hand", gen.keyframes[2].targets["left_hand"].position + [0.0, 1.0, 0.0], None)
-    with pytest.raises(ValueError, match="left_elbow"):
+    with pytest.raises(DataPoseError, match="left_elbow"):
         gen.move_targets([good, (3, "left_elbow", np.zeros(3), None)])
-    with pytest.raises(ValueError, match="out of range"):
+    with pytest.raises(DataPoseError, match="out of range"):
         gen.move_targets([good, (7, "left_hand", np.zeros(3), None)])
     assert [dict(k.targets) for k in gen.keyframes] == before
     result = gen.move_targets([good])
@@ -156,7 +157,7 @@ def test_preview_meets_the_dragged_target_and_changes_nothing_else(dev):
     moved = gen.move_targets([(t, "right_hand", target, None)])
     scratch = Generator(dev.char, [replace(k) for k in gen.keyframes], dev.qref, options()).run()
     assert joint_distance_mm(dev.char, moved.keyframe_q, scratch.keyframe_q) <= TOLERANCE_MM
-    with pytest.raises(ValueError, match="unknown effector"):
+    with pytest.raises(DataPoseError, match="unknown effector"):
         gen.preview([(t, "nose", target, None)])
 
 

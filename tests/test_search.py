@@ -103,7 +103,7 @@ def test_chain_values_give_the_best_return_through_each_posture(i):
             through = forward[t][u] + backward[t][u] - n[u]
             best = max(v for p, v in zip(paths, values, strict=True) if p[t] == u)
             assert through == pytest.approx(best, abs=1e-9), (t, u)
-            path = best_path_through(nodes, edges, t, u, forward, backward)
+            path = best_path_through(edges, t, u, forward, backward)
             assert path[t] == u
             assert path_value(nodes, edges, path) == pytest.approx(best, abs=1e-9), (t, u)
 
