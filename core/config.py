@@ -296,7 +296,7 @@ class RewardConfig:
         2, "frames",
         "σ is the spread of the displacements between frame pairs within ±jitter frames of the chosen "
         "reference frames: the phase uncertainty of a frame picked by eye. Measured (reward.estimate_sigma): "
-        "held-out log-likelihood of 115_10's displacements 280 against 67 with constant σ_c.")
+        "held-out log-likelihood of 115_10's displacements 272.3 against 67.0 with constant σ_c.")
 
 
 @documented

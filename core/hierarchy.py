@@ -394,7 +394,7 @@ class SimplifiedBody:
             have, goal = have[keep], goal[keep]
         a, b = have[:, [0, 2]] - have[:, [0, 2]].mean(0), goal[:, [0, 2]] - goal[:, [0, 2]].mean(0)
         yaw = np.arctan2(np.sum(a[:, 1] * b[:, 0] - a[:, 0] * b[:, 1]), np.sum(a * b)) if len(goal) > 1 else 0.0
-        turn = np.array([[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]])
+        turn = about_vertical(np.array([yaw]))[0]
         shift = goal.mean(0) - have.mean(0) @ turn.T
         out = q.copy()
         out[:3] = turn @ q[:3] + shift

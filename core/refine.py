@@ -16,6 +16,7 @@ from scipy.optimize import least_squares
 
 from .config import REFINE, RefineConfig
 from .model import BodyModel
+from .rotations import about_vertical
 from .targets import Keyframe
 
 
@@ -120,7 +121,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     # the root moves in the body's heading frame (the pelvis yaw), so a problem turned about the vertical
     # is solved by the same steps, turned: the polish does not depend on where the character faces
     yaw = q[model.slices["pelvis"].start + 1]
-    heading = np.array([[np.cos(yaw), 0.0, np.sin(yaw)], [0.0, 1.0, 0.0], [-np.sin(yaw), 0.0, np.cos(yaw)]])
+    heading = about_vertical(np.array([yaw]))[0]
 
     def pose(x: np.ndarray) -> np.ndarray:
         """(N, D) poses of solver variables (N, D): the root as an offset from ``q``'s in the heading frame."""

@@ -186,8 +186,8 @@ def estimate_sigma(q_clip, ref_frames, *, sigma_c: float, floor: float, dofs=Non
     Measured (115_02 as reference, frames [0, 12, 24, 40, 56, 72, 90];
     σ_c = 0.2, floor = 0.05, ±2 frames): the held-out log-likelihood of the
     other take 115_10's own displacements (frames [0, 11, 21, 36, 48, 63,
-    84]) under N(μ, σ) is 298 with estimated σ (305 with one factor for all
-    pairs) against 79 with constant σ_c.
+    84]) under N(μ, σ) is 272.3 with estimated σ against 67.0 with constant
+    σ_c (``tests/test_reward.py``'s held-out check).
 
     Args:
         q_clip: (N, D) retargeted reference clip, or a list of clips.

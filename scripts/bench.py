@@ -151,7 +151,7 @@ def main() -> None:
         start = time.perf_counter()
         result = Generator(long_char, long_keys, long_q, Options(metres_per_unit=0.01)).run()
         runs.append(time.perf_counter() - start)
-    lines.append(f"| generate | 10 keyframes of {LONG_CHARACTER[4:9]}, reference {LONG_REFERENCE[4:9]} "
+    lines.append(f"| generate | 10 keyframes of {LONG_CHARACTER[4:10]}, reference {LONG_REFERENCE[4:10]} "
                  f"({len(long_q)} frames, frames suggested) | {np.mean(runs):.3f} s (mean of 3; min {min(runs):.3f}) "
                  f"| max effector error {result.report['max_effector_error_mm']:.3f} mm |")
 

@@ -267,8 +267,9 @@ def test_estimated_sigma_explains_the_other_take_better(clips):
     """Held-out check: the log-likelihood of 115_10's own displacements under N(μ, σ).
 
     Same mean σ (σ_c), so the gain is the per-joint allocation alone.
-    Measured (σ_c = 0.2, floor = 0.05, ±2 frames): 280 with estimated σ
-    against 67 with constant σ_c.
+    Measured (σ_c = 0.2, floor = 0.05, ±2 frames): 272.3 with estimated σ
+    against 67.0 with constant σ_c (the figure ``reward.estimate_sigma`` and
+    ``config.RewardConfig.jitter`` quote).
     """
     m, q_ref = clips["115_02"]
     _, q_truth = clips["115_10"]
