@@ -54,7 +54,7 @@ def unregister():
 
     live.unregister_handlers()
     props.unregister_properties()
-    for cls in reversed(_classes()):
+    for cls in reversed(classes):  # the ones register() registered
         bpy.utils.unregister_class(cls)
     solver.CACHE.clear()
     problem.clear_caches()

@@ -276,7 +276,10 @@ def _read_keyframes(context, obj, model: BodyModel, mapping: dict, frames, refs)
 
 def read_problem(context, obj, *, use_reference: bool | None = None, fixed_reference_frames: bool = True
                  ) -> Problem:
-    """Validate the setup and read it into core terms (nothing is changed).
+    """Validate the setup and read it into core terms. It changes one thing: a target empty moved
+    but not keyed at a keyframe's frame is keyed there first (``convert.key_moved_empties``), so the
+    drag survives the frame changes of the reading (as Blender's own auto-keying would keep it);
+    the frame, actions and everything else are as they were.
 
     ``use_reference`` overrides the μ setting's need for the reference;
     ``fixed_reference_frames`` False ignores the keyframes' fixed reference frames.

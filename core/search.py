@@ -513,7 +513,8 @@ def _support_polygon(points: np.ndarray, buffer: float) -> np.ndarray:
 def balance_terms(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, scale: float,
                   load: dict | None = None) -> np.ndarray:
     """(U,) B_p of candidate poses: softplus of the CoM's distance outside the support polygon,
-    in units of ``scale`` leg lengths (about 0 well inside, growing linearly outside).
+    in units of ``scale`` leg lengths (about 0 well inside, growing linearly outside); 0 with no
+    supporting foot (``support_margins`` +inf: nothing to balance on, no term).
     ``load``: a carried load at the hands, ``{"mass": kg, "body_mass": kg}``."""
     margin = support_margins(model, poses, keyframe, load)
     return np.where(np.isinf(margin), 0.0, balance.balance_cost(np.where(np.isinf(margin), 0.0, margin),
