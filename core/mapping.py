@@ -46,13 +46,12 @@ pelvis -> spine -> chest -> neck -> head.
 
 from __future__ import annotations
 
-import difflib
 import re
 import warnings
 
 import numpy as np
 
-from .errors import DataPoseError
+from .errors import DataPoseError, closest, short
 from .targets import read_json
 
 ROLES: tuple[str, ...] = (
@@ -416,14 +415,9 @@ def _check_sides(rig: _Rig, m: dict[str, int | None], detected) -> None:
                       + ", ".join(wrong), UserWarning, stacklevel=3)
 
 
-def _short(value, limit: int = 60) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[:limit] + "..."
-
-
 def _did_you_mean(word, choices) -> str:
-    close = difflib.get_close_matches(str(word), list(choices), n=1, cutoff=0.6)
-    return f" (did you mean {close[0]!r}?)" if close else ""
+    close = closest(word, choices)
+    return f" (did you mean {close!r}?)" if close else ""
 
 
 def _wrong_sides(rig: _Rig, explicit: dict[str, int]) -> list[str]:
@@ -454,8 +448,8 @@ def resolve_mapping(skeleton, explicit: dict | None = None) -> dict[str, str | N
     """
     explicit = dict(explicit or {})
     rig = _Rig(skeleton)
-    problems = [f"unknown role {_short(role)}{_did_you_mean(role, ROLES)}" for role in explicit if role not in ROLES]
-    problems += [f"{_short(role)}: no bone named {_short(bone)} in the skeleton{_did_you_mean(bone, rig.names)}"
+    problems = [f"unknown role {short(role)}{_did_you_mean(role, ROLES)}" for role in explicit if role not in ROLES]
+    problems += [f"{short(role)}: no bone named {short(bone)} in the skeleton{_did_you_mean(bone, rig.names)}"
                  for role, bone in explicit.items() if bone is not None and bone not in rig.index]
     problems += [f"{role} is required and cannot be null" for role, bone in explicit.items()
                  if bone is None and role in ROLES and role not in OPTIONAL_ROLES]

@@ -9,7 +9,6 @@ a direction, when given, is the hand's or foot's link direction
 
 from __future__ import annotations
 
-import difflib
 import json
 import math
 from dataclasses import dataclass, field
@@ -19,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import LIMITS
-from .errors import DataPoseError
+from .errors import DataPoseError, closest, short
 
 EFFECTORS = ("left_hand", "right_hand", "left_foot", "right_foot")
 
@@ -62,8 +61,8 @@ def _unknown(key: str, allowed, where: str, kind: str = "key") -> TargetsError:
     if kind == "effector":
         for other, ours in _EFFECTOR_WORDS.items():
             word = word.replace(other, ours)
-    close = difflib.get_close_matches(word, allowed, n=1, cutoff=0.6)
-    hint = f", did you mean {close[0]!r}?" if close else f" (expected {', '.join(map(repr, allowed))})"
+    close = closest(word, allowed)
+    hint = f", did you mean {close!r}?" if close else f" (expected {', '.join(map(repr, allowed))})"
     return TargetsError(f"unknown {kind} {str(key)[:60]!r} {where}{hint}")
 
 
@@ -80,27 +79,21 @@ def _number_ok(v) -> bool:
 
 def _vector(value, where: str) -> np.ndarray:
     if not isinstance(value, (list, tuple)) or len(value) != 3:
-        raise TargetsError(f"{where}: expected a list of 3 numbers, got {_short(value)}")
+        raise TargetsError(f"{where}: expected a list of 3 numbers, got {short(value)}")
     for v in value:
         if not (isinstance(v, (int, float)) and not isinstance(v, bool) and (isinstance(v, int) or math.isfinite(v))):
-            raise TargetsError(f"{where}: not a finite number in {_short(value)}")
+            raise TargetsError(f"{where}: not a finite number in {short(value)}")
         if not _number_ok(v):
-            raise TargetsError(f"{where}: {_short(v)} is larger than {LIMITS.max_magnitude:g} in absolute "
+            raise TargetsError(f"{where}: {short(v)} is larger than {LIMITS.max_magnitude:g} in absolute "
                                "value (config.LimitsConfig.max_magnitude)")
     return np.array(value, dtype=float)
 
 
-def _short(value, limit: int = 60) -> str:
-    """``repr(value)`` cut to ``limit`` characters (a message stays one short line)."""
-    text = repr(value)
-    return text if len(text) <= limit else text[:limit] + "..."
-
-
 def _frame_number(value, where: str, name: str) -> int:
     if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-        raise TargetsError(f"{where}: {name!r} must be a non-negative integer, got {_short(value)}")
+        raise TargetsError(f"{where}: {name!r} must be a non-negative integer, got {short(value)}")
     if value > LIMITS.max_frame:
-        raise TargetsError(f"{where}: {name!r} {_short(value)} is beyond frame {LIMITS.max_frame} "
+        raise TargetsError(f"{where}: {name!r} {short(value)} is beyond frame {LIMITS.max_frame} "
                            "(config.LimitsConfig.max_frame)")
     return value
 
@@ -137,7 +130,7 @@ def parse_targets(data, source: str = "targets") -> list[Keyframe]:
         spec_all = entry.get("targets")
         if not isinstance(spec_all, dict) or not spec_all:
             raise TargetsError(f"{where}: 'targets' must be an object with at least one of "
-                               f"{', '.join(EFFECTORS)}, got {_short(spec_all)}")
+                               f"{', '.join(EFFECTORS)}, got {short(spec_all)}")
         targets = {}
         for name, spec in spec_all.items():
             if name not in EFFECTORS:
@@ -161,7 +154,7 @@ def parse_targets(data, source: str = "targets") -> list[Keyframe]:
     frames = [k.frame for k in keys]
     if len(set(frames)) != len(frames):
         dup = sorted({f for f, g in pairwise(frames) if f == g})
-        raise TargetsError(f"{source}: duplicate keyframe frames {_short(dup)}")
+        raise TargetsError(f"{source}: duplicate keyframe frames {short(dup)}")
     if frames[-1] - frames[0] > LIMITS.max_span:
         raise TargetsError(f"{source}: the keyframes span {frames[-1] - frames[0]} frames ({frames[0]} to "
                            f"{frames[-1]}), more than {LIMITS.max_span} (config.LimitsConfig.max_span)")
@@ -183,7 +176,7 @@ def read_json(path, error=None):
         seen = set()
         for key, _ in pairs:
             if key in seen:
-                raise error(f"{path}: duplicate key {_short(key)} in a JSON object")
+                raise error(f"{path}: duplicate key {short(key)} in a JSON object")
             seen.add(key)
         return dict(pairs)
 
