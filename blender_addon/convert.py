@@ -36,7 +36,7 @@ from contextlib import contextmanager
 import numpy as np
 
 from ..core.errors import DataPoseError
-from ..core.model import BodyModel, Hinge
+from ..core.model import LIMB_SEGMENTS, SIDES, BodyModel, Hinge
 from ..core.skeleton import Motion, Skeleton
 from ..core.targets import EFFECTORS, Keyframe, Target
 from .armature import (
@@ -276,8 +276,8 @@ def character_model(armature_object, mapping: dict) -> BodyModel:
 
 
 #: the elbow and knee roles (``core.model``'s hinges) and the roles above and below them
-HINGE_ROLES = {f"{side}_{lower}": (f"{side}_{upper}", f"{side}_{end}") for side in ("left", "right")
-               for upper, lower, end in (("upper_arm", "forearm", "hand"), ("thigh", "shin", "foot"))}
+HINGE_ROLES = {f"{side}_{lower}": (f"{side}_{upper}", f"{side}_{end}") for side in SIDES
+               for upper, lower, end in LIMB_SEGMENTS.values()}
 #: radians: a rotation range this narrow locks an axis
 _LOCKED = 1e-6
 

@@ -54,19 +54,16 @@ from scipy.optimize import least_squares
 
 from . import balance
 from .config import HIERARCHY, HierarchyConfig, Settings
-from .model import BodyModel, hinge_axis
+from .model import LIMB_SEGMENTS, SIDES, BodyModel, hinge_axis
 from .reward import part_dofs, wrap
 from .rotations import about_vertical, frame, from_rotvec, least_turn, normalize
 from .sobol import sobol
 from .targets import Keyframe
 
-#: limb part -> (effector, upper role, lower role, end role); the remaining roles keep their seed angles
-LIMBS = {
-    "left_arm": ("left_hand", "left_upper_arm", "left_forearm", "left_hand"),
-    "right_arm": ("right_hand", "right_upper_arm", "right_forearm", "right_hand"),
-    "left_leg": ("left_foot", "left_thigh", "left_shin", "left_foot"),
-    "right_leg": ("right_foot", "right_thigh", "right_shin", "right_foot"),
-}
+#: limb part -> (effector, upper role, lower role, end role) (``model.LIMB_SEGMENTS``: the effector is
+#: the end role); the remaining roles keep their seed angles
+LIMBS = {f"{side}_{limb}": (f"{side}_{end}", f"{side}_{upper}", f"{side}_{lower}", f"{side}_{end}")
+         for limb, (upper, lower, end) in LIMB_SEGMENTS.items() for side in SIDES}
 #: upper-level parameters: root offset in the body's heading frame (3, leg lengths), a turn of the pelvis
 #: about the heading frame's axes (3: pitch about left, yaw about up, roll about forward; radians) and the
 #: torso's flex/bend/twist (3, radians, spread over the spine and chest joints)

@@ -69,6 +69,7 @@ rotation narrows the hinge's limits.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 
@@ -114,12 +115,14 @@ PARTS = {
 _CHAIN = {"pelvis": ("spine", "chest", "neck", "head"), "spine": ("chest", "neck", "head"),
           "chest": ("neck", "head"), "neck": ("head",), "shoulder": ("upper_arm",), "upper_arm": ("forearm",),
           "forearm": ("hand",), "thigh": ("shin",), "shin": ("foot",), "foot": ("toe",)}
+#: each limb once: its (upper, lower, end) roles, prefixed ``left_``/``right_`` (the other tables derive)
+LIMB_SEGMENTS = {"arm": ("upper_arm", "forearm", "hand"), "leg": ("thigh", "shin", "foot")}
+SIDES = ("left", "right")
 #: limb segment pairs that share a hinge axis (upper, lower)
-HINGE_PAIRS = {"upper_arm": "forearm", "thigh": "shin"}
+HINGE_PAIRS = {upper: lower for upper, lower, _ in LIMB_SEGMENTS.values()}
 TORSO = ("pelvis", "spine", "chest", "neck", "head")
 #: the limb roles whose segments the two-bone IK needs a rest direction for
-_LIMB_ROLES = tuple(f"{side}_{kind}" for side in ("left", "right")
-                    for kind in ("upper_arm", "forearm", "hand", "thigh", "shin", "foot"))
+_LIMB_ROLES = tuple(f"{side}_{kind}" for side in SIDES for kinds in LIMB_SEGMENTS.values() for kind in kinds)
 #: degrees: a head's rest descendants further off its neck's direction do not give the head's link
 _HEAD_OFF_NECK = 30.0
 _MIRROR_POLAR = np.array([-1.0, 1.0, 1.0])
@@ -233,9 +236,8 @@ class BodyModel:
     def _check_lengths(self) -> None:
         """Limb segments and the hip line must have length at rest (else the mapping is wrong)."""
         names = self.skeleton.names
-        pairs = [("left_thigh", "right_thigh")] + [(f"{s}_{a}", f"{s}_{b}") for s in ("left", "right")
-                                                   for a, b in (("upper_arm", "forearm"), ("forearm", "hand"),
-                                                                ("thigh", "shin"), ("shin", "foot"))]
+        pairs = [("left_thigh", "right_thigh")] + [(f"{s}_{a}", f"{s}_{b}") for s in SIDES
+                                                   for kinds in LIMB_SEGMENTS.values() for a, b in pairwise(kinds)]
         size = max(np.ptp(self.rest_world_pos, axis=0).max(), 1e-12)
         for a, b in pairs:
             if self.rest_length(a, b) < 1e-4 * size:
