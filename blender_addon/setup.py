@@ -348,14 +348,3 @@ def _target_empty(obj, effector: str):
         return made
     named = bpy.data.objects.get(convert.id_name(obj.name, f"_{effector}"))
     return named if usable(named) else None
-
-
-def persist_targets(obj, scene) -> list[str]:
-    """Key the target empties that were moved (not keyed) at the current frame, when it is a keyframe.
-
-    A target dragged at a keyframe counts for generate; keying it there keeps
-    the edit when the frame changes. Parented and constrained empties work
-    alike (see ``convert.key_moved_empties``). Returns the names of the empties keyed.
-    """
-    return convert.key_moved_empties(obj.datapose.empties().values(), [k.frame for k in obj.datapose.keyframes],
-                                     scene=scene)

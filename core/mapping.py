@@ -479,15 +479,6 @@ def resolve_mapping(skeleton, explicit: dict | None = None) -> dict[str, str | N
     return {role: None if m[role] is None else rig.names[m[role]] for role in ROLES}
 
 
-def detect_roles(skeleton) -> dict[str, str | None]:
-    """Detect every role of :data:`ROLES` on ``skeleton`` (see the module docstring).
-
-    Raises :class:`MappingError` listing every required role it cannot find,
-    each with candidate bones.
-    """
-    return resolve_mapping(skeleton)
-
-
 def load_mapping(path) -> dict[str, str | None]:
     """Read an explicit mapping: a JSON object ``{role: bone name or null}``.
 

@@ -41,7 +41,7 @@ from . import balance
 from .config import Settings
 from .hierarchy import LIMBS, Candidates, SimplifiedBody, planted_feet, supporting_feet
 from .model import BodyModel
-from .reward import joint_rewards, pair_rewards, part_dofs, posture_reward
+from .reward import joint_rewards, pair_rewards, part_dofs, part_rewards, posture_reward
 from .targets import Keyframe
 
 
@@ -396,14 +396,10 @@ class Search:
         penalty of limb candidates that joint limits keep off their targets)."""
         st, q, T = self.settings, solution.q, len(solution.q)
         out = {"balance": -float(sum(self._balance[t][solution.upper[t]] for t in range(T))),
-               "torso": float(sum(joint_rewards(q[t + 1, self.torso_index] - q[t, self.torso_index],
-                                                self.mu[t][self.torso_index], self.sigma[t][self.torso_index])
-                                  for t in range(T - 1))),
                "posture": 0.0, "reach": 0.0}
-        for part in LIMBS:
-            idx = self.parts[part]
-            out[part] = float(sum(joint_rewards(q[t + 1, idx] - q[t, idx], self.mu[t][idx], self.sigma[t][idx])
-                                  for t in range(T - 1)))
+        parts = {"torso": self.torso_index, **{part: self.parts[part] for part in LIMBS}}
+        for part, r in part_rewards(q[1:] - q[:-1], self.mu, self.sigma, parts).items():
+            out[part] = float(r.sum())
         for t in range(T):
             cands = self.candidates(t)
             if st.posture_weight and self.reference is not None:

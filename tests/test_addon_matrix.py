@@ -4,7 +4,7 @@ Each cell runs the real operators (``bpy.ops.datapose.*``, no mocks): Auto Map
 -> Import Reference (CMU 115_02, pick up a box) -> Setup Targets -> Generate ->
 the left hand's empty dragged 10 cm (real) up at one keyframe, not keyed (the
 add-on keys a target dragged at a keyframe when it regenerates:
-``setup.persist_targets``) -> Regenerate. The rigs are built by
+``convert.key_moved_empties``) -> Regenerate. The rigs are built by
 ``tests/rigs.py``: Rigify's human metarig (plain, turned 90° and moved, and
 ×100 in a centimetre scene) and its basic human metarig (no fingers or face),
 a hand-made IK rig made from it (IK constraints on the limbs, with and

@@ -156,7 +156,11 @@ def test_regenerate_sees_an_unkeyed_drag_wherever_the_target_sits(bpy, addon, ri
 
 
 def test_key_moved_empties_keys_only_a_moved_empty_at_a_keyframe(bpy, addon, rig):
-    from datapose.blender_addon.setup import persist_targets
+    from datapose.blender_addon.convert import key_moved_empties
+
+    def persist_targets(obj, scene):  # what a regenerate does first (solver.regenerate)
+        return key_moved_empties(obj.datapose.empties().values(), [k.frame for k in obj.datapose.keyframes],
+                                 scene=scene)
 
     scene = bpy.context.scene
     target = rig.datapose.right_hand

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from core.bvh import read_bvh
-from core.mapping import OPTIONAL_ROLES, ROLES, MappingError, detect_roles, load_mapping, resolve_mapping
+from core.mapping import OPTIONAL_ROLES, ROLES, MappingError, load_mapping, resolve_mapping
 from core.skeleton import Skeleton
 from datapose.blender_addon.armature import skeleton_from_armature
 
@@ -102,10 +102,10 @@ def cmu(shared_data) -> Skeleton:
 
 
 def detect_quietly(skeleton) -> dict:
-    """detect_roles, failing on any warning (e.g. a side check)."""
+    """resolve_mapping (detection alone), failing on any warning (e.g. a side check)."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        return detect_roles(skeleton)
+        return resolve_mapping(skeleton)
 
 
 def cmu_parts(name: str) -> tuple[str | None, str]:
@@ -255,7 +255,7 @@ def test_mirrored_names_warn(cmu):
     """Names saying Left on the character's right: the names win, the rest pose warns."""
     sk = rebuild(cmu, lambda n: {"L": "Right", "R": "Left", None: ""}[cmu_parts(n)[0]] + cmu_parts(n)[1])
     with pytest.warns(UserWarning, match=r"other side.*left_hand 'LeftHand'"):
-        mapping = detect_roles(sk)
+        mapping = resolve_mapping(sk)
     assert mapping["left_hand"] == "LeftHand"
     assert np.sign(sk.rest_pose()[1][sk.index("LeftHand")][0]) == -1  # CMU left is +X
 
@@ -281,7 +281,7 @@ def no_hands(cmu) -> Skeleton:
 
 def test_missing_roles_are_listed_with_candidates(no_hands):
     with pytest.raises(MappingError) as info:
-        detect_roles(no_hands)
+        resolve_mapping(no_hands)
     e = info.value
     assert set(e.missing) == {"left_hand", "right_hand"}
     assert re.search(r"cannot map roles: left_hand \(candidates: Xyzzy, LeftHandIndex1[,)]", str(e))
@@ -293,7 +293,7 @@ def test_missing_roles_are_listed_with_candidates(no_hands):
 def test_limbs_in_separate_trees_have_no_pelvis(cmu):
     sk = rebuild(cmu, str, parents={"LowerBack": None})
     with pytest.raises(MappingError, match=r"cannot map roles: pelvis \(candidates: .*Hips") as info:
-        detect_roles(sk)
+        resolve_mapping(sk)
     assert set(info.value.missing) == {"pelvis"}
 
 
@@ -309,7 +309,7 @@ def test_json_mapping_overrides_detection(cmu, tmp_path):
     assert explicit == {"neck": "Neck1", "spine": None, "left_hand": "LeftHandIndex1"}
     mapping = resolve_mapping(cmu, explicit)
     assert mapping == EXPECTED_CMU | explicit
-    assert resolve_mapping(cmu) == resolve_mapping(cmu, {}) == detect_roles(cmu) == EXPECTED_CMU
+    assert resolve_mapping(cmu) == resolve_mapping(cmu, {}) == EXPECTED_CMU
 
 
 @pytest.mark.parametrize(("content", "named"), [
@@ -408,7 +408,7 @@ def test_blender_bvh_import_maps_like_the_file(bpy, shared_data, name):
     ob = bpy.context.object
     assert ob.type == 'ARMATURE'
     mapping = detect_quietly(skeleton_from_armature(ob))
-    assert mapping == detect_roles(read_bvh(path).skeleton) == EXPECTED[FILES[name]]
+    assert mapping == resolve_mapping(read_bvh(path).skeleton) == EXPECTED[FILES[name]]
 
 
 #: other conventions, as (CMU side-less base -> name, (name, side letter or None) -> full name); CMU's
