@@ -47,6 +47,7 @@ import numpy as np
 # Imported through the extension root package, never as top-level ``core``:
 # installed this is ``bl_ext.<repo>.datapose.core``, in tests ``datapose.core``
 # (tests/conftest.py imports the checkout as package ``datapose``).
+from ..core.config import ADDON
 from ..core.errors import DataPoseError
 from ..core.skeleton import Skeleton
 
@@ -83,9 +84,6 @@ def _rotation_part(m3: np.ndarray) -> np.ndarray:
     return r
 
 
-#: largest angle (radians) between the armature directions the world's vertical projects along (W^-1 z) and
-#: heights grow along (W^T z); beyond it the object's matrix shears the vertical
-VERTICAL_TOLERANCE = 1e-4
 
 
 def _rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -136,7 +134,7 @@ def transform_refusal(armature_object, matrix=None) -> str | None:
                 "space, would stretch its bones; make the object's scale uniform")
     h = w.T @ np.array([0.0, 0.0, 1.0])
     angle = float(np.arccos(np.clip(_vertical_in_armature(w) @ h / np.linalg.norm(h), -1.0, 1.0)))
-    if angle > VERTICAL_TOLERANCE:
+    if angle > ADDON.vertical_tolerance:
         return (f"{what} is scaled non-uniformly along axes turned away from the world's vertical "
                 f"({np.degrees(angle):.2f} degrees of shear): DataPose cannot judge balance on it; apply "
                 "the scale (Object > Apply > Scale) or make it uniform")
@@ -153,7 +151,7 @@ def require_exact_transform(armature_object) -> None:
 def require_one_vertical(armature_object, frames, matrices) -> None:
     """Raise DataPoseError unless the object's world ``matrices`` (F, 4, 4) at ``frames`` can each be
     solved exactly (:func:`transform_refusal`) and keep the armature direction the world's vertical
-    maps from (:func:`core_frame`'s up) within :data:`VERTICAL_TOLERANCE` of the current one: the core
+    maps from (:func:`core_frame`'s up) within ``AddonConfig.vertical_tolerance`` of the current one: the core
     poses the body in one upright armature space, so an object tilting over time would be balanced
     on a slanted ground (moving, turning about the vertical and scaling are fine)."""
     up = _vertical_in_armature(np.array(armature_object.matrix_world, dtype=float)[:3, :3])
@@ -162,7 +160,7 @@ def require_one_vertical(armature_object, frames, matrices) -> None:
         if reason is not None:
             raise DataPoseError(f"at frame {f}: {reason}")
         angle = float(np.arccos(np.clip(_vertical_in_armature(m[:3, :3]) @ up, -1.0, 1.0)))
-        if angle > VERTICAL_TOLERANCE:
+        if angle > ADDON.vertical_tolerance:
             raise DataPoseError(f"armature {armature_object.name!r} (or a parent, a bone above its root-motion "
                                 f"bone, or an object its root bone follows by a Child Of) tilts over time: at "
                                 f"frame {f} its up is "

@@ -58,6 +58,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.config import ADDON
 from ..core.model import BodyModel
 from .armature import (
     ORG_PREFIX,
@@ -93,8 +94,6 @@ MACHINERY = ("ORG-", "MCH-", "DEF-")
 ROOT_CONTROL = "torso"
 #: Rigify's FK/IK switch: custom property and its FK value
 SWITCH, SWITCH_FK = "IK_FK", 1.0
-#: mm (real): a target further than this from where it was read has moved since (``measure_keyframes``)
-MOVED_MM = 0.01
 
 
 @dataclass(frozen=True)
@@ -407,7 +406,8 @@ def posing_order(depsgraph, armature_object, controls: Controls) -> list[list[tu
 
 
 def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[str, np.ndarray], *,
-                  order: list | None = None, tolerance: float = 1e-7, max_rounds: int = 8) -> float:
+                  order: list | None = None, tolerance: float = ADDON.fit_tolerance,
+                  max_rounds: int = ADDON.max_rounds) -> float:
     """Pose the controls so the model bones take their ``wanted`` armature-space matrices (the
     fixpoint of the module docstring, group by group of ``order``: :func:`posing_order`, found here
     when not given); returns the largest remaining head distance (armature units).
@@ -458,8 +458,8 @@ def _turn_about(axis_point: np.ndarray, axis: np.ndarray, angle: float) -> np.nd
     return m
 
 
-def place_ik(view_layer, armature_object, chains, fk: dict[str, np.ndarray], *, tolerance: float = 1e-6,
-             max_rounds: int = 8) -> float:
+def place_ik(view_layer, armature_object, chains, fk: dict[str, np.ndarray], *,
+             tolerance: float = ADDON.ik_tolerance, max_rounds: int = ADDON.max_rounds) -> float:
     """Place each chain's IK control and swivel handle so the IK chain takes the FK pose ``fk`` (model
     bone -> armature-space (4, 4) matrix, ``convert.model_bone_matrices``, of the chains' ends, middles and
     root models; module docstring); returns the largest remaining distance of the IK chains' target
@@ -578,7 +578,7 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
                     if e in followers:
                         now = np.array(followers[e].matrix_world.translation, dtype=float)
                         drift = float(np.linalg.norm(now - target)) * metres_per_unit * 1000.0
-                        if drift > MOVED_MM and moved is not None:
+                        if drift > ADDON.moved_mm and moved is not None:
                             moved.append((key.frame, e, drift))
                         target = now
                     row[e] = float(np.linalg.norm(heads[bones[e]] - target)) * metres_per_unit * 1000.0

@@ -35,6 +35,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from ..core.config import ADDON
 from ..core.errors import DataPoseError
 from ..core.model import LIMB_SEGMENTS, SIDES, BodyModel, Hinge
 from ..core.skeleton import Motion, Skeleton
@@ -278,8 +279,6 @@ def character_model(armature_object, mapping: dict) -> BodyModel:
 #: the elbow and knee roles (``core.model``'s hinges) and the roles above and below them
 HINGE_ROLES = {f"{side}_{lower}": (f"{side}_{upper}", f"{side}_{end}") for side in SIDES
                for upper, lower, end in LIMB_SEGMENTS.values()}
-#: radians: a rotation range this narrow locks an axis
-_LOCKED = 1e-6
 
 
 def _one_free(owner, held, prefix: str) -> tuple[int, float, float] | None:
@@ -302,7 +301,7 @@ def _free_axis(pb) -> tuple[int, float, float] | None:
         if c.type != 'LIMIT_ROTATION' or c.mute or c.influence <= 0 or c.owner_space != 'LOCAL':
             continue
         free = _one_free(c, [getattr(c, f"use_limit_{a}") and max(abs(getattr(c, f"min_{a}")),
-                                                                   abs(getattr(c, f"max_{a}"))) <= _LOCKED
+                                                                   abs(getattr(c, f"max_{a}"))) <= ADDON.locked_range
                              for a in "xyz"], "")
         if free is not None:
             return free

@@ -5,7 +5,7 @@ any armature's target empties (when that armature's ``datapose.live`` is
 on). It schedules, with ``bpy.app.timers``, a preview at once
 (``solver.preview``: the dragged keyframe polished onto the moved target
 and baked, nothing re-learnt, no undo step) and a debounced
-``solver.regenerate`` (``LIVE_DELAY`` after the last move: the full
+``solver.regenerate`` (``AddonConfig.live_delay`` after the last move: the full
 re-learn, one undo step). Errors go to the armature's status line and to
 ``operators.REPORTS``, never to a traceback.
 
@@ -21,15 +21,12 @@ from __future__ import annotations
 
 import bpy
 
+from ..core.config import ADDON
 from ..core.mapping import MappingError
 from . import convert, problem, solver
 from .operators import REPORTS
 from .problem import DataPoseError
 
-#: seconds of quiet after the last target move before live mode re-solves: short enough not to be felt
-#: (issue 10 asks ≤ 30 ms), long enough that a drag's stream of depsgraph updates (one per redraw,
-#: about 16 ms apart) makes one solve when the mouse pauses, not one per update
-LIVE_DELAY = 0.03
 _pending: set[str] = set()
 _previews: set[str] = set()
 _busy = False
@@ -76,7 +73,7 @@ def _regenerate(context, obj) -> None:
 
 
 def _live_timer():
-    """Regenerate every armature whose targets moved (runs once, ``LIVE_DELAY`` after the last move)."""
+    """Regenerate every armature whose targets moved (runs once, ``AddonConfig.live_delay`` after the last move)."""
     _run_live(_pending, _regenerate)
     # returning None: the timer does not repeat
 
@@ -91,7 +88,7 @@ def _undo_push(message: str) -> None:
         REPORTS.append(('WARNING', f"no undo step for {message}: {e}"))
 
 
-def schedule_live(name: str, delay: float = LIVE_DELAY) -> None:
+def schedule_live(name: str, delay: float = ADDON.live_delay) -> None:
     """A preview of armature ``name`` at once, and (re)start its debounce timer."""
     _previews.add(name)
     if not bpy.app.timers.is_registered(_preview_timer):

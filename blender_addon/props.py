@@ -22,6 +22,7 @@ from bpy.props import (
     StringProperty,
 )
 
+from ..core.config import LIMITS
 from ..core.pipeline import Options
 from ..core.search import Settings
 from ..core.targets import EFFECTORS
@@ -94,7 +95,8 @@ class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
         ('ESTIMATED', "Estimated", "Per-joint σ estimated from the reference's variation"),
         ('CONSTANT', "Constant", "The same σ for every joint"),
     ))
-    sigma: FloatProperty(name="σ Value", default=Options().sigma_c, min=0.01, max=3.0, subtype='ANGLE',
+    sigma: FloatProperty(name="σ Value", default=Options().sigma_c, min=LIMITS.sigma[0], max=LIMITS.sigma[1],
+                         soft_min=0.01, soft_max=3.0, subtype='ANGLE',
                          description="Constant σ, or the mean σ when estimated")
     candidates: IntProperty(name="Candidates", default=Settings().upper, min=2, max=256,
                             description="Upper-body posture candidates per keyframe")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.config import ADDON
 from ..core.mapping import OPTIONAL_ROLES, ROLES, MappingError, resolve_mapping
 from ..core.model import BodyModel
 from ..core.targets import EFFECTORS
@@ -123,12 +124,6 @@ def _height(positions) -> float:
     return float(y.max() - y.min())
 
 
-#: an action keyed at more frames than this is dense (mocap keyed every frame): Setup Targets proposes fewer
-MAX_KEYFRAMES = 12
-#: the keyframes proposed on a dense action without markers: at most this many, at the motion's extremes
-PROPOSED_KEYFRAMES = 8
-#: a dense action is sampled at most at this many of its keyed frames (evenly) to find its extremes
-_MAX_SAMPLES = 600
 
 
 #: the armature object's own transform channels (they move every effector)
@@ -184,7 +179,7 @@ def _marker_frames(scene) -> list[int]:
     return sorted({m.frame for m in scene.timeline_markers})
 
 
-def motion_extremes(frames, positions, *, count: int = PROPOSED_KEYFRAMES) -> list[int]:
+def motion_extremes(frames, positions, *, count: int = ADDON.proposed_keyframes) -> list[int]:
     """Up to ``count`` of ``frames`` at a motion's extremes, the first and last included.
 
     ``positions`` (N, E, 3) are E effector positions at the N increasing
@@ -215,9 +210,9 @@ def motion_extremes(frames, positions, *, count: int = PROPOSED_KEYFRAMES) -> li
 
 
 def _effector_samples(obj, scene, mapping, frames) -> dict[int, dict]:
-    """frame -> effector -> world position (Blender) at ``frames`` (at most ``_MAX_SAMPLES`` of them, evenly,
+    """frame -> effector -> world position (Blender) at ``frames`` (at most ``AddonConfig.max_samples`` of them, evenly,
     the last included), with one ``scene.frame_set`` each; the current frame is restored."""
-    step = -(-len(frames) // _MAX_SAMPLES)
+    step = -(-len(frames) // ADDON.max_samples)
     frames = sorted(set(frames[::step]) | {frames[-1]})
     current = scene.frame_current, scene.frame_subframe
     out = {}
@@ -230,8 +225,8 @@ def _effector_samples(obj, scene, mapping, frames) -> dict[int, dict]:
     return out
 
 
-def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = MAX_KEYFRAMES,
-                  proposed_keyframes: int = PROPOSED_KEYFRAMES, report=no_report) -> dict:
+def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = ADDON.dense_keys,
+                  proposed_keyframes: int = ADDON.proposed_keyframes, report=no_report) -> dict:
     """Keyframes from the armature's keys (or markers) and four target empties keyed there.
 
     Empties ``<armature>_left_hand`` etc. are created at the wrists/ankles of
@@ -284,7 +279,7 @@ def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_ke
             how = f"{len(frames)} keyframes at the motion's extremes"
         report("WARNING", f"{obj.name}: the action has {len(key_frames)} keyed frames; using {how}: "
                           + ", ".join(map(str, frames)))
-    size = 0.06 * model.leg_length
+    size = ADDON.target_size * model.leg_length
     empties = {}
     for e in EFFECTORS:
         ob = _target_empty(obj, e)

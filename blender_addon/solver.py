@@ -22,15 +22,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..core.config import ADDON
 from ..core.pipeline import Generator, Result
 from ..core.reference import suggest_reference_frames as core_suggest
 from . import convert
 from .bake import bake
 from .controls import constraint_cause, deforming_bone, measure_keyframes
 from .problem import DataPoseError, Problem, no_report, read_problem, require_armature, require_bakeable
-
-#: mm: how much further from its target than the core's pose a deforming bone may be before it is reported
-RIG_TOLERANCE_MM = 1.0
 
 
 @dataclass
@@ -146,7 +144,7 @@ def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result
 
 def _measure(context, obj, problem: Problem, result: Result, report) -> float:
     """Measure the baked rig (``controls.measure_keyframes``): each keyframe's error becomes what the
-    deforming bones really do; a bone the rig keeps more than ``RIG_TOLERANCE_MM`` off the core's
+    deforming bones really do; a bone the rig keeps more than ``AddonConfig.rig_tolerance_mm`` off the core's
     pose is reported with what may cause it. Returns the largest error (mm)."""
     moved: list = []
     follow = {e: (empty, how) for e, empty in obj.datapose.empties().items()
@@ -163,7 +161,7 @@ def _measure(context, obj, problem: Problem, result: Result, report) -> float:
         k.error_mm = max(rig.values(), default=0.0)
         for e, mm in rig.items():
             core = entry["effector_error_mm"][e]
-            if mm > core + RIG_TOLERANCE_MM:
+            if mm > core + ADDON.rig_tolerance_mm:
                 bone = deforming_bone(obj, problem.mapping[e])
                 report("WARNING", f"{obj.name}: keyframe {k.frame}: {bone} ({e}) is {mm:.2f} mm from its target "
                                   f"while the pose baked reaches it within {core:.2f} mm: the rig moves it "
@@ -185,7 +183,7 @@ def _report_reach(obj, result: Result, report) -> None:
 
 
 @_limited
-def regenerate(context, obj, *, report=no_report, progress=None, tolerance: float = 1e-6) -> Result | None:
+def regenerate(context, obj, *, report=no_report, progress=None, tolerance: float = ADDON.moved_tolerance) -> Result | None:
     """Re-learn after targets moved, re-using the cached solver; a full generate when the setup changed.
 
     Returns the new result (None when nothing moved). The time taken is
@@ -228,7 +226,7 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
 
 
 @_limited
-def preview(context, obj, *, report=no_report, tolerance: float = 1e-6) -> Result | None:
+def preview(context, obj, *, report=no_report, tolerance: float = ADDON.moved_tolerance) -> Result | None:
     """Live mode while a target is dragged: the cached solver's last result with each moved keyframe
     polished onto its moved targets (``Generator.preview``: nothing re-learnt), baked. The solver keeps
     its targets, so the regenerate that follows the drag re-learns and equals a fresh generate; the
@@ -324,7 +322,7 @@ def choose_candidate(context, obj, *, step: int = 1, report=no_report) -> int:
     return index
 
 
-def _moved_targets(entry: CacheEntry, problem: Problem, tolerance: float = 1e-6) -> list[tuple]:
+def _moved_targets(entry: CacheEntry, problem: Problem, tolerance: float = ADDON.moved_tolerance) -> list[tuple]:
     """The targets that differ from the cached solver's, in position (by more than ``tolerance``,
     Blender units) or direction: ``[(t, effector, position, direction), ...]``."""
     moved = []

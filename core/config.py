@@ -8,7 +8,8 @@ hierarchy's), ``refine(..., config=RefineConfig())``,
 ``estimate_sigma(..., config=RewardConfig())``, ``retarget.source_up(...,
 config=RetargetConfig())`` and the balance functions' ``config=BalanceConfig()``;
 ``pipeline.Options`` is a ``PipelineConfig`` plus the user's problem choices,
-and carries the other stages' configurations to them. The Blender add-on's property defaults come from here too.
+and carries the other stages' configurations to them. The Blender add-on's property defaults come from here too,
+and its own numbers are ``AddonConfig``'s.
 
 Every field is declared with ``number(default, unit, doc)``: ``unit`` is
 the field's unit (``"unitless"`` for ratios, counts, choices and nested
@@ -479,7 +480,67 @@ class LimitsConfig:
         "turns (flat). A design choice.")
 
 
+@documented
+class AddonConfig:
+    """The Blender add-on's own numbers (``blender_addon``; core never reads them): what it reports,
+    how it reads rigs and targets, how it proposes keyframes and when live mode re-solves."""
+
+    rig_tolerance_mm: float = number(
+        1.0, "mm (real)",
+        "a deforming bone the rig keeps further than this beyond the core's own error from its target is "
+        "reported, with the cause (``solver``). A design choice: the 1 mm a reachable target must end "
+        "within.")
+    moved_mm: float = number(
+        0.01, "mm (real)",
+        "a target further than this from where it was read has moved since (``controls.measure_keyframes``: "
+        "it follows the pose). A design choice (a hundredth of the 1 mm goal).")
+    moved_tolerance: float = number(
+        1e-6, "Blender units",
+        "a target position that differs from the cached solver's by more than this has moved (regenerate, "
+        "live preview). A design choice: far below a drag, above float32 re-evaluation noise (~1e-8).")
+    live_delay: float = number(
+        0.03, "seconds",
+        "quiet after the last target move before live mode re-learns (``live``): short enough not to be "
+        "felt (issue 10 asks at most 30 ms), long enough that a drag's stream of depsgraph updates (one per "
+        "redraw, about 16 ms apart) makes one solve when the mouse pauses. A design choice.")
+    dense_keys: int = number(
+        12, "keyed frames",
+        "an action keyed at more frames than this is dense (mocap keyed every frame): Setup Targets "
+        "proposes fewer keyframes (``setup.setup_targets``). A design choice.")
+    proposed_keyframes: int = number(
+        8, "keyframes",
+        "the keyframes proposed on a dense action without markers, at most, at the motion's extremes. "
+        "A design choice.")
+    max_samples: int = number(
+        600, "frames",
+        "a dense action is sampled at most at this many of its keyed frames (evenly) to find its extremes. "
+        "A design choice (a 10-minute take sampled once a second).")
+    target_size: float = number(
+        0.06, "leg lengths",
+        "the target empties' display size (``setup``). A design choice (about a hand's size).")
+    vertical_tolerance: float = number(
+        1e-4, "radians",
+        "largest angle between the armature directions the world's vertical projects along (W^-1 z) and "
+        "heights grow along (W^T z); beyond it the object's matrix shears the vertical and is refused "
+        "(``armature``). A design choice (float32 matrices agree to ~1e-7).")
+    locked_range: float = number(
+        1e-6, "radians",
+        "a Limit Rotation range this narrow locks its axis (``convert``: a hinge's other axes). A design "
+        "choice (float32 noise on a 0 limit is ~1e-8).")
+    fit_tolerance: float = number(
+        1e-7, "Blender units",
+        "the controls of a generated rig are posed until every body bone is this close to the result, or "
+        "the float32 floor of its matrices (``controls.fit_controls``). A design choice.")
+    ik_tolerance: float = number(
+        1e-6, "Blender units",
+        "an IK chain's target and pole are placed until its bones are this close to the FK result, or the "
+        "float32 floor (``controls.place_ik``). A design choice.")
+    max_rounds: int = number(
+        8, "rounds",
+        "fixpoint rounds of those placements at most (each one rig evaluation). A design choice.")
+
+
 #: the default instances, the stages' default arguments
 HIERARCHY, REFINE, REWARD = HierarchyConfig(), RefineConfig(), RewardConfig()
 REFERENCE, BALANCE, RETARGET = ReferenceConfig(), BalanceConfig(), RetargetConfig()
-LIMITS = LimitsConfig()
+LIMITS, ADDON = LimitsConfig(), AddonConfig()

@@ -56,8 +56,7 @@ def wrap(angle):
 
 def displacement(q_from, q_to):
     """δq = q_to − q_from over the last (DOF) axis, angles wrapped, root translation raw."""
-    d = np.asarray(q_to, float) - np.asarray(q_from, float)
-    d = d.copy()
+    d = np.asarray(q_to, float) - np.asarray(q_from, float)  # a new array
     d[..., N_TRANSLATION:] = wrap(d[..., N_TRANSLATION:])
     return d
 
@@ -128,8 +127,7 @@ def jitter_displacements(q_clip, ref_frames, jitter: int) -> np.ndarray:
     fa = np.clip(r[:-1, None, None] + off[None, :, None], 0, len(q) - 1)   # (T-1, K, 1)
     fb = np.clip(r[1:, None, None] + off[None, None, :], 0, len(q) - 1)    # (T-1, 1, K)
     fa, fb = np.broadcast_arrays(fa, fb)
-    d = displacement(q[fa.reshape(len(r) - 1, -1)], q[fb.reshape(len(r) - 1, -1)])
-    return d
+    return displacement(q[fa.reshape(len(r) - 1, -1)], q[fb.reshape(len(r) - 1, -1)])
 
 
 def _scale_to_mean(raw: np.ndarray, target: float, floor: float) -> np.ndarray:

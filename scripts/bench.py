@@ -52,6 +52,7 @@ from evaluate import code_version
 
 from core.bvh import read_bvh
 from core.cli import character_model
+from core.config import ADDON
 from core.pipeline import Generator, Options
 from core.retarget import retarget
 from core.search import Settings, path_value, q_learning, value_iteration
@@ -266,7 +267,7 @@ def main() -> None:
     blender = json.loads(subprocess.run([sys.executable, str(REPO / "scripts" / "bench_blender.py"), "--no-write",
                                          "--json", "--data", str(args.data)], cwd=REPO, check=True,
                                         capture_output=True, text=True).stdout.strip().splitlines()[-1])
-    live_delay = 0.03  # blender_addon.live.LIVE_DELAY (not imported: it needs bpy)
+    live_delay = ADDON.live_delay
     poses, calls, floor = goals["fk"]
 
     def row(name, value, goal, met):

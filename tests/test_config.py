@@ -10,6 +10,7 @@ import pytest
 
 from core import config, pipeline, search
 from core.config import (
+    AddonConfig,
     BalanceConfig,
     HierarchyConfig,
     LimitsConfig,
@@ -21,7 +22,7 @@ from core.config import (
 )
 
 CONFIGS = (HierarchyConfig, Settings, RefineConfig, RewardConfig, ReferenceConfig, BalanceConfig, PipelineConfig,
-           LimitsConfig)
+           LimitsConfig, AddonConfig)
 #: where a number comes from: every field's doc says one of these
 SOURCES = ("measured", "design choice", "user's choice", "the paper")
 
