@@ -60,6 +60,7 @@ import numpy as np
 
 from ..core.config import ADDON
 from ..core.model import BodyModel
+from ..core.rotations import from_rotvec, swing_twist
 from .armature import (
     ORG_PREFIX,
     _rotation_part,
@@ -407,11 +408,20 @@ def posing_order(depsgraph, armature_object, controls: Controls) -> list[list[tu
 
 def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[str, np.ndarray], *,
                   order: list | None = None, tolerance: float = ADDON.fit_tolerance,
-                  max_rounds: int = ADDON.max_rounds) -> float:
+                  max_rounds: int = ADDON.max_rounds, up: np.ndarray | None = None) -> float:
     """Pose the controls so the model bones take their ``wanted`` armature-space matrices (the
     fixpoint of the module docstring, group by group of ``order``: :func:`posing_order`, found here
     when not given); returns the largest remaining head distance (armature units).
-    It stops once within ``tolerance`` or the float32 floor (``_float32_floor``), whichever is larger."""
+    It stops once within ``tolerance`` or the float32 floor (``_float32_floor``), whichever is larger.
+
+    The root control (``torso``) carries the root translation and the body's heading: its rest
+    turned about the vertical (``up``, armature space; default the model's, :func:`armature.core_frame`)
+    as the model's root bone turns about it from its rest (the twist of that turn about the vertical). The
+    controls below it take the rest of the pose: the pelvis's tilt, the spine's bend. Were the
+    heading on the spine's FK controls instead, Rigify's torso pivot (a Copy Transforms at half
+    influence between them) flips whenever the heading crosses a half turn from the rest, and
+    the in-betweens with it (a 177° flip of ``DEF-spine.002`` on a walk facing 170° away).
+    """
 
     bones = armature_object.pose.bones
     for name in controls.switches:
@@ -423,19 +433,30 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
     def remaining() -> float:
         return max(np.linalg.norm(np.array(bones[m].matrix.translation) - wanted[m][:3, 3]) for m, _ in controls.pairs)
 
+    headed = {}  # the root control's wanted rotation: its rest turned by the body's heading
+    if controls.root:
+        model_bone, control = controls.root
+        rest = armature_object.data.bones
+        headed[control] = _heading_turn(armature_object, wanted[model_bone][:3, :3]
+                                        @ np.array(rest[model_bone].matrix_local, dtype=float)[:3, :3].T, up) \
+            @ np.array(rest[control].matrix_local, dtype=float)[:3, :3]
+
     residual = remaining()  # controls started from this pose's earlier result may need no round
     for _ in range(max_rounds if residual > tolerance else 0):
         for group in order:
             posed = False
             for model_bone, control, translate_only in group:
                 actual = np.array(bones[model_bone].matrix, dtype=float)
-                if (np.linalg.norm(actual[:3, 3] - wanted[model_bone][:3, 3]) <= tolerance
-                        and (translate_only or np.abs(actual[:3, :3] - wanted[model_bone][:3, :3]).max() <= 1e-7)):
-                    continue  # already there: the group's rig evaluation is saved when all are
                 current = np.array(bones[control].matrix, dtype=float)
-                if translate_only:
-                    new = current.copy()
-                    new[:3, 3] += wanted[model_bone][:3, 3] - actual[:3, 3]
+                if (np.linalg.norm(actual[:3, 3] - wanted[model_bone][:3, 3]) <= tolerance
+                        and np.abs((headed[control] - current[:3, :3]) if translate_only
+                                   else (actual[:3, :3] - wanted[model_bone][:3, :3])).max() <= 1e-7):
+                    continue  # already there: the group's rig evaluation is saved when all are
+                if translate_only:  # the root: turned to the heading about its head, then moved so its
+                    new = current.copy()  # model bone lands (exact when what it carries is rigid)
+                    turn = headed[control] @ np.linalg.inv(current[:3, :3])
+                    new[:3, :3] = headed[control]
+                    new[:3, 3] = wanted[model_bone][:3, 3] - turn @ (actual[:3, 3] - current[:3, 3])
                 else:
                     new = wanted[model_bone] @ np.linalg.inv(actual) @ current
                 _set_matrix(armature_object, control, new)
@@ -627,6 +648,16 @@ def rig_controls(view_layer, armature_object, model: BodyModel) -> Controls | No
     return find_controls(armature_object, model, view_layer.depsgraph)
 
 
+def _heading_turn(armature_object, rotation: np.ndarray, up: np.ndarray | None) -> np.ndarray:
+    """(3, 3) the turn about the vertical ``up`` (armature space; default the model's) in ``rotation``
+    (3, 3): its twist about ``up`` (swing-twist)."""
+    if up is None:
+        up = core_frame(armature_object)[:3, :3].T @ np.array([0.0, 1.0, 0.0])
+    up = up / np.linalg.norm(up)
+    angle = swing_twist(_rotation_part(rotation)[None], up)[1][0]
+    return from_rotvec(up * angle)
+
+
 def _set_matrix(armature_object, bone: str, matrix: np.ndarray) -> None:
     """Pose ``bone`` so it evaluates at armature-space ``matrix`` (4, 4): under the inverse of what its own
     carrying Child Of puts on it (:func:`convert.own_carrier`)."""
@@ -736,7 +767,8 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                     view_layer.update()
                 if controls.pairs:
                     order = posing_order(view_layer.depsgraph, armature_object, controls) if order is None else order
-                    pose_controls(view_layer, armature_object, controls, fk, order=order)
+                    pose_controls(view_layer, armature_object, controls, fk, order=order,
+                                  up=frame[:3, :3].T @ np.array([0.0, 1.0, 0.0]))
                 place_ik(view_layer, armature_object, controls.ik, fk)
                 for name in controls.carried:  # posed from its armature parent (an IK control) as placed, or none
                     bones[name].matrix_basis = Matrix((np.linalg.inv(np.array(bones[name].bone.matrix_local, dtype=float))

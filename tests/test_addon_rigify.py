@@ -317,3 +317,39 @@ def test_the_users_keyed_follow_properties_are_posed_under_at_each_keyframe(bpy,
     scene.frame_set(20)
     assert rig.pose.bones["upper_arm_parent.L"]["FK_limb_follow"] == pytest.approx(1.0)  # the user's keys play
     assert list(deform["pair"]) == pytest.approx([19 / 39] * 2, abs=0.1)
+
+
+def test_the_heading_is_on_the_torso_and_in_betweens_do_not_flip(bpy, addon, rig):
+    """The body faces away from the rig, turning through the half turn (170°, 180°, 190° at the
+    keyframes). The heading goes on ``torso``: were it on the spine's FK controls, Rigify's torso
+    pivot (a Copy Transforms at half influence) flipped ``DEF-spine.002`` by 177° between frames where
+    the heading crossed 180° (a grader's walk turned 170°)."""
+    from mathutils import Matrix
+
+    scene = bpy.context.scene
+    for f, degrees in zip((1, 20, 40), (170.0, 180.0, 190.0), strict=True):
+        scene.frame_set(f)
+        turn = Matrix.Rotation(np.radians(degrees), 4, 'Z')
+        for e in EFFECTOR_DEF:
+            empty = getattr(rig.datapose, e)
+            empty.location = turn @ empty.matrix_world.translation
+            empty.keyframe_insert("location", frame=f)
+    generates_onto_the_targets(bpy, addon, rig)
+    deform = [b.name for b in rig.data.bones if b.use_deform]
+
+    def world_rotations(frame):
+        scene.frame_set(frame)
+        ev = rig.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        return {n: (ev.matrix_world @ ev.pose.bones[n].matrix).to_quaternion() for n in [*deform, "torso"]}
+
+    rest_torso = (rig.matrix_world @ rig.data.bones["torso"].matrix_local).to_quaternion()
+    previous, worst = world_rotations(1), 0.0
+    for frame in range(2, 41):
+        current = world_rotations(frame)
+        turned = (np.degrees(previous[n].rotation_difference(current[n]).angle) for n in deform)
+        worst = max(worst, *(min(a, 360.0 - a) for a in turned))  # q and -q: the same rotation
+        if frame in (20, 40):  # the torso control carries the heading: turned about the vertical as the body
+            heading = (current["torso"] @ rest_torso.inverted()).to_euler().z
+            assert abs(np.degrees(np.angle(np.exp(1j * (heading - np.radians({20: 180.0, 40: 190.0}[frame])))))) < 25
+        previous = current
+    assert worst < 30.0, f"a deforming bone turned {worst:.1f}° in one frame"
