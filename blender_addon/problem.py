@@ -67,9 +67,14 @@ def require_armature(obj):
 
 
 def require_posed(obj):
-    """Refuse an armature in Edit Mode, naming it: it shows its rest pose there, not its animation."""
+    """Refuse an armature in Edit Mode or in Rest Position, naming it: it shows its rest pose there,
+    not its animation (measured in Rest Position, a metarig's bake was 3562 mm off its targets,
+    blamed on its "own animation")."""
     if obj.mode == 'EDIT':
         raise DataPoseError(f"{obj.name}: its bones are in Edit Mode; leave Edit Mode first")
+    if obj.data.pose_position == 'REST':
+        raise DataPoseError(f"{obj.name}: the armature is in Rest Position, which shows its rest pose, not its "
+                            "animation; switch to Pose Position (Armature properties > Skeleton) first")
     return obj
 
 
@@ -174,7 +179,7 @@ def _reference_motion(ref, model, scene, character: tuple):
     """The reference's motion retargeted onto ``model`` (cached on both), its first frame and its
     :func:`_reference_key`."""
     try:
-        require_exact_transform(ref)
+        require_exact_transform(require_posed(ref))
     except DataPoseError as e:
         raise DataPoseError(f"reference: {e}") from None
     ref_key = _reference_key(ref)

@@ -390,6 +390,24 @@ def test_edit_mode_is_refused_by_name(bpy, addon, metarig, shared_data):
     assert result == {'FINISHED'}, reports
 
 
+def test_rest_position_is_refused_by_name(bpy, addon, metarig, shared_data):
+    """In Rest Position the rig shows its rest pose too: Generate baked and measured there (3562 mm off,
+    blamed on the bones' own animation). Refused by name, for the character and for a reference
+    armature."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    ob.data.pose_position = 'REST'
+    _refused(bpy, addon, ob, "metarig", "Rest Position", "Pose Position")
+    ob.data.pose_position = 'POSE'
+    reference = ob.datapose.reference
+    reference.data.pose_position = 'REST'
+    _refused(bpy, addon, ob, "reference", reference.name, "Rest Position")
+    reference.data.pose_position = 'POSE'
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
 def test_an_edited_baked_action_is_kept_as_the_users(bpy, addon, metarig, shared_data):
     """Keys the user adds to the baked action (a finger, the head, the object) were deleted by the next
     Regenerate. Now that action is set aside, renamed, theirs; the new bake takes the name; an unedited
