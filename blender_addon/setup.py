@@ -284,7 +284,11 @@ def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_ke
     for e in EFFECTORS:
         ob = _target_empty(obj, e)
         if ob is None:
-            ob = bpy.data.objects.new(convert.id_name(obj.name, f"_{e}"), None)
+            name = convert.id_name(obj.name, f"_{e}")
+            ob = bpy.data.objects.new(name, None)
+            if ob.name != name:
+                report("WARNING", f"{name} is not one of DataPose's target empties: left as it is; the {e} "
+                                  f"target is {ob.name}")
             ob.empty_display_type = 'SPHERE' if e.endswith("hand") else 'CUBE'
             ob.empty_display_size = size
             ob[EFFECTOR_KEY] = e
@@ -327,9 +331,10 @@ EFFECTOR_KEY = "datapose_effector"
 
 def _target_empty(obj, effector: str):
     """The empty to reuse as ``obj``'s ``effector`` target: the one picked in its settings, else the one
-    Setup Targets made for it, else an empty named ``<armature>_<effector>``; never one made for
-    another armature (a copy of the armature copies its settings, which point at the original's), nor
-    an object that is not an empty. None: make one."""
+    Setup Targets made for it, else a target empty Setup Targets made named ``<armature>_<effector>``;
+    never one made for another armature (a copy of the armature copies its settings, which point at
+    the original's), nor the user's own object of that name (it was keyed into, its animation changed),
+    nor an object that is not an empty. None: make one."""
     import bpy
 
     def usable(ob):
@@ -342,4 +347,4 @@ def _target_empty(obj, effector: str):
     if made is not None and made.type == 'EMPTY':
         return made
     named = bpy.data.objects.get(convert.id_name(obj.name, f"_{effector}"))
-    return named if usable(named) else None
+    return named if usable(named) and named.get(EFFECTOR_KEY) == effector else None

@@ -300,3 +300,25 @@ def test_keys_at_subframes_are_taken_at_whole_frames_with_a_warning(bpy, addon, 
     assert [k.frame for k in metarig.datapose.keyframes] == [1, 10, 20]
     warnings = messages(reports, "WARNING")
     assert any("subframes 9.5, 10.5" in w and "10, 10" in w for w in warnings), warnings
+
+
+def test_a_users_object_with_a_targets_name_is_left_as_it_is(bpy, addon, metarig):
+    """The user's own keyed empty named as DataPose names a target (``metarig_left_hand``) was taken as
+    the left hand's target: Setup Targets keyed three poses into its action and Generate chased its
+    path. Now Setup Targets makes its own target beside it, and says so."""
+    key_rotations(metarig, 1, {"forearm.L": 0.5})
+    key_rotations(metarig, 20, {"forearm.L": 0.9})
+    lamp = bpy.data.objects.new("metarig_left_hand", None)
+    bpy.context.scene.collection.objects.link(lamp)
+    for f, z in ((5, 5.0), (6, 6.0)):
+        lamp.location = (5.0, 5.0, z)
+        lamp.keyframe_insert("location", frame=f)
+    before = keys(lamp)
+    assert run(bpy.ops.datapose.auto_map, addon)[0] == {'FINISHED'}
+    result, reports = run(bpy.ops.datapose.setup_targets, addon)
+    assert result == {'FINISHED'}, reports
+    target = metarig.datapose.left_hand
+    assert target is not lamp and target.name.startswith("metarig_left_hand.")
+    assert keys(lamp) == before  # the user's animation untouched
+    warned = [m for m in messages(reports, "WARNING") if "metarig_left_hand" in m and "left as it is" in m]
+    assert warned and target.name in warned[0], reports
