@@ -334,13 +334,26 @@ class SimplifiedBody:
         roots = trunk.roots(params)
         return shell_excess({r: roots[:, i] for r, i in trunk.index.items()}, shells, len(params)).max(axis=1)
 
-    def neutral(self, keyframe: Keyframe) -> np.ndarray:
+    def neutral_yaw(self, keyframe: Keyframe) -> float | None:
+        """The heading (radians about the vertical) the keyframe's targets give a neutral stance: facing
+        away from the right foot's side (the feet's left-right line; the hands' if no feet); None when
+        they give none (no such pair, or its two targets one above the other)."""
+        targets = keyframe.targets
+        for left, right in (("left_foot", "right_foot"), ("left_hand", "right_hand")):
+            if left in targets and right in targets:
+                lateral = (targets[left].position - targets[right].position) * [1.0, 0.0, 1.0]
+                if np.linalg.norm(lateral) > 1e-9 * self.model.leg_length:
+                    return float(np.arctan2(-lateral[2], lateral[0]))
+                return None
+        return None
+
+    def neutral(self, keyframe: Keyframe, yaw: float | None = None) -> np.ndarray:
         """(D,) the neutral stance (``HierarchyConfig.neutral_stance``) standing over the keyframe's targets.
 
         The ankles' midpoint lands on the feet targets' midpoint (one foot:
         that foot over its target; no feet: the pelvis at the hands' mean),
-        facing away from the right foot's side (the feet's left-right line
-        gives the heading; the hands' if no feet).
+        facing ``neutral_yaw``; ``yaw`` (radians) where the targets give no
+        heading (default 0).
         """
         m = self.model
         q = np.zeros(m.dof)
@@ -351,12 +364,8 @@ class SimplifiedBody:
                     q[m.dof_names.index(dof)] = np.radians(value)
         q = np.clip(q, m.lower, m.upper)
         targets = keyframe.targets
-        lateral = None
-        for left, right in (("left_foot", "right_foot"), ("left_hand", "right_hand")):
-            if left in targets and right in targets:
-                lateral = (targets[left].position - targets[right].position) * [1.0, 0.0, 1.0]
-                break
-        yaw = 0.0 if lateral is None or np.linalg.norm(lateral) == 0 else np.arctan2(-lateral[2], lateral[0])
+        own = self.neutral_yaw(keyframe)
+        yaw = own if own is not None else 0.0 if yaw is None else yaw
         pelvis = m.slices["pelvis"]
         q[pelvis] = m.decompose("pelvis", about_vertical(np.array([yaw])))[0]
         _, pos = m.forward(q[None], full=False)
@@ -369,28 +378,46 @@ class SimplifiedBody:
         q[:3] += goal - have
         return q
 
-    def place(self, q: np.ndarray, keyframe: Keyframe) -> np.ndarray:
-        """(D,) pose ``q`` turned about the vertical and moved so its effectors best fit the targets.
-
-        2-D Procrustes in the ground plane (yaw and horizontal shift) plus the
-        mean vertical offset: the reference pose keeps its shape and lands
-        where the animator put the hands and feet.
-        """
+    def fit_points(self, q: np.ndarray, keyframe: Keyframe, pos: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """(n, 3) pose ``q``'s targeted effectors and (n, 3) their targets, file units (``pos``: q's FK
+        positions (J, 3), if computed); a target far from the others' consensus (out of reach) is left
+        out, when two or more remain."""
         m = self.model
         names = list(keyframe.targets)
+        pos = m.forward(q[None], full=False)[1][0] if pos is None else pos
+        have = pos[[m.joint[n] for n in names]].reshape(-1, 3)
+        goal = np.array([keyframe.targets[n].position for n in names]).reshape(-1, 3)
         if not names:
-            return q.copy()
-        _, pos = m.forward(q[None], full=False)
-        have = pos[0, [m.joint[n] for n in names]]
-        goal = np.array([keyframe.targets[n].position for n in names])
-        # a target far from the others' consensus (out of reach) is left out of the fit
+            return have, goal
         shift0 = goal.mean(0) - have.mean(0)
         keep = np.linalg.norm(goal - have - shift0, axis=1) < self.config.place_outlier * m.leg_length + np.median(
             np.linalg.norm(goal - have - shift0, axis=1))
-        if keep.sum() >= 2:
-            have, goal = have[keep], goal[keep]
+        return (have[keep], goal[keep]) if keep.sum() >= 2 else (have, goal)
+
+    def place_yaw(self, have: np.ndarray, goal: np.ndarray) -> float | None:
+        """The turn (radians about the vertical) that best takes points ``have`` (n, 3) onto ``goal``
+        (2-D Procrustes in the ground plane; ``fit_points``); None when the goals do not fix one (fewer
+        than two apart horizontally)."""
         a, b = have[:, [0, 2]] - have[:, [0, 2]].mean(0), goal[:, [0, 2]] - goal[:, [0, 2]].mean(0)
-        yaw = np.arctan2(np.sum(a[:, 1] * b[:, 0] - a[:, 0] * b[:, 1]), np.sum(a * b)) if len(goal) > 1 else 0.0
+        if len(goal) < 2 or np.linalg.norm(b) <= 1e-9 * self.model.leg_length:
+            return None
+        return float(np.arctan2(np.sum(a[:, 1] * b[:, 0] - a[:, 0] * b[:, 1]), np.sum(a * b)))
+
+    def place(self, q: np.ndarray, keyframe: Keyframe, yaw: float | None = None) -> np.ndarray:
+        """(D,) pose ``q`` turned about the vertical and moved so its effectors best fit the targets.
+
+        2-D Procrustes in the ground plane (yaw and horizontal shift,
+        ``place_yaw``) plus the mean vertical offset: the reference pose keeps
+        its shape and lands where the animator put the hands and feet. Where
+        the targets fix no turn (one target), ``yaw`` (radians, default 0).
+        """
+        m = self.model
+        if not keyframe.targets:
+            return q.copy()
+        have, goal = self.fit_points(q, keyframe)
+        own = self.place_yaw(have, goal)
+        yaw = own if own is not None else 0.0 if yaw is None else yaw
         turn = about_vertical(np.array([yaw]))[0]
         shift = goal.mean(0) - have.mean(0) @ turn.T
         out = q.copy()

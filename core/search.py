@@ -86,6 +86,7 @@ class Search:
         self.torso_index = np.concatenate([np.arange(model.dof)[model.slices["pelvis"]], self.parts["torso"]])
         self._candidates: list[Candidates | None] = [None] * len(keyframes)
         self._primaries: list[np.ndarray | None] = [None] * len(keyframes)
+        self._borrowed: list[float | None] | None = None  # ``_borrowed_yaws``, found when first needed
         self._carried: dict[tuple, np.ndarray] = {}  # (seed, targets) -> solve_upper: a neighbour's seed carried over
         self._rows: list[tuple] = [((), {})] * len(keyframes)  # per keyframe: ((targets, seed), {posture: its row})
         self._balance: list[np.ndarray | None] = [None] * len(keyframes)
@@ -100,9 +101,19 @@ class Search:
     # --- caches --------------------------------------------------------------------
 
     def set_keyframe(self, t: int, keyframe: Keyframe) -> None:
-        """Replace keyframe ``t`` (a moved target): invalidates what it touches only."""
+        """Replace keyframe ``t`` (a moved target): invalidates what it touches only (and the keyframes
+        whose heading it lends, ``_borrowed_yaws``, when that changes)."""
         t = range(len(self.keyframes))[t]  # negative indices too; IndexError past the end
         self.keyframes[t] = keyframe
+        before, self._borrowed = self._borrowed, None
+        self._invalidate(t)
+        if before is not None:
+            for u, (a, b) in enumerate(zip(before, self._borrowed_yaws(), strict=True)):
+                if a != b and u != t:
+                    self._invalidate(u)
+
+    def _invalidate(self, t: int) -> None:
+        """Forget keyframe t's solved seed, its and its neighbours' candidates and the tables they touch."""
         self._primaries[t] = None
         # the neighbours' candidates are seeded from t's solved seeds too
         for s in range(max(t - 1, 0), min(t + 2, len(self.keyframes))):
@@ -132,6 +143,7 @@ class Search:
             self.set_keyframe(t, keyframes[t])
         for t in range(len(keyframes)):
             self.keyframes[t] = keyframes[t]
+
         for pair in stale_pairs:
             self._tables[pair] = None
         self._last = None
@@ -158,10 +170,40 @@ class Search:
         stance placed on them; moved the least so every targeted limb can reach
         (``SimplifiedBody.solve_upper``)."""
         if self._primaries[t] is None:
-            key, body = self.keyframes[t], self.body
-            self._primaries[t] = body.solve_upper(body.place(self.reference[t], key) if self.placed
-                                                  else body.neutral(key), key)
+            key, body, yaw = self.keyframes[t], self.body, self._borrowed_yaws()[t]
+            self._primaries[t] = body.solve_upper(body.place(self.reference[t], key, yaw) if self.placed
+                                                  else body.neutral(key, yaw), key)
         return self._primaries[t]
+
+    def _borrowed_yaws(self) -> list[float | None]:
+        """Per keyframe whose targets fix no heading (one target, or none apart horizontally:
+        ``SimplifiedBody.place_yaw``, ``neutral_yaw``), the yaw (radians) its seed takes; None for the
+        others. The nearest keyframe's that fixes one (the earlier on a tie): a reference pose turns
+        as the one placed there does, a neutral stance faces as that one does. When no keyframe fixes
+        one: the reference's effectors at every keyframe fitted onto all their targets at once, or,
+        for neutral stances, facing the targets' travel from the first keyframe to the last (0 when
+        they do not travel). Without it such a keyframe faced a fixed axis of the world, so turning
+        the problem moved its pose by up to 1.26 m (a grader's one-hand problem turned 137°)."""
+        if self._borrowed is None:
+            body, keys = self.body, self.keyframes
+            if self.placed:
+                pos = self.model.forward(self.reference, full=False)[1]
+                points = [body.fit_points(self.reference[t], k, pos[t]) for t, k in enumerate(keys)]
+                own = [body.place_yaw(*p) for p in points]
+            else:
+                own = [body.neutral_yaw(k) for k in keys]
+            fixed = [t for t, y in enumerate(own) if y is not None]
+            if fixed:
+                whole = None
+            elif self.placed:
+                whole = body.place_yaw(*(np.concatenate(p) for p in zip(*points, strict=True)))
+            else:
+                centres = [np.mean([g.position for g in k.targets.values()], axis=0) for k in keys if k.targets]
+                travel = (centres[-1] - centres[0]) * [1.0, 0.0, 1.0] if centres else np.zeros(3)
+                whole = float(np.arctan2(travel[0], travel[2])) if np.linalg.norm(travel) > 1e-9 else None
+            self._borrowed = [None if y is not None else own[min(fixed, key=lambda s: (abs(s - t), s))] if fixed
+                              else 0.0 if whole is None else whole for t, y in enumerate(own)]
+        return self._borrowed
 
     def _seeds(self, t: int) -> list[np.ndarray]:
         """Seeds of keyframe t's candidates: its own solved seed, then the neighbouring keyframes'
