@@ -253,6 +253,11 @@ class RefineConfig:
         "by the tolerance: it pulls harder than balance (so the closest reach points the limb at it) yet "
         "moving it by its whole miss weighs what moving a held target by a few tolerances does, so the "
         "held targets stay met. A design choice.")
+    closest_weight: float = number(
+        1e-6, "unitless",
+        "the closest reach of an out-of-reach target (``refine``'s SLSQP): its directions and every DOF's "
+        "change (in their residual units) count this much against its squared distance in leg lengths. A "
+        "design choice: they only choose among equally close reaches.")
     max_nfev: int = number(
         25, "unitless",
         "function evaluations (a count) of a pose missing a target or off balance (each is one batched FK "
@@ -268,11 +273,12 @@ class RefineConfig:
         "63, 20 balance it (50 and 200 give the same pose); over results/reach.md's default rows 20 leave 4 "
         "of 80 keyframes off balance instead of 9, for 10 % more time (5.3 s against 4.8 s for the ten "
         "clips) and an MPJPE 0.08 cm higher (mean of the ten; a walk's truth is off balance by nature).")
-    release_nfev: int = number(
-        5, "unitless",
-        "a solve after releasing a target gets this many times ``max_nfev`` (it starts from the chosen "
-        "pose, farther from the closest reach; out-of-reach targets only). Measured on the development "
-        "pair's hand 3 leg lengths away: 120 evaluations point the arm at it within 0.1°, 75 leave 30°.")
+    closest_iterations: int = number(
+        50, "unitless",
+        "SLSQP iterations (a count, each one batched FK of D + 1 poses) of the closest reach of a released "
+        "target. Measured on the development pair with a hand 3 leg lengths ahead, a foot 2.2 leg lengths "
+        "above its target and a hand 1.6 above its own (keyframe 36): 50 give the reaches 125 and 500 do "
+        "(843.7, 2.2 and 351.4 mm) in 0.5 s a generate; 25 leave the far hand 77 mm farther.")
     ftol: float = number(1e-4, "unitless", "least_squares' relative cost tolerance. A design choice.")
     start_grid: float = number(
         1e-9, "radians or file units",

@@ -1,4 +1,4 @@
-"""Continuous polish of a discrete keyframe pose (scipy.optimize.least_squares).
+"""Continuous polish of a discrete keyframe pose (scipy.optimize: least_squares, SLSQP for a closest reach).
 
 The discrete search meets targets exactly where the joint limits allow; where
 they stopped a limb, or a target is out of reach, this stage moves the whole
@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, minimize
 
 from .config import REFINE, RefineConfig
 from .model import BodyModel
@@ -87,10 +87,16 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     to 16.8 deg of miss unsaid).
 
     Honest about reach: when a target is still missed (beyond ``accept``),
-    it is released: it still pulls, weighted by ``released_pull`` times
-    ``tolerance`` over its miss, so the others are held, and the body is
-    solved again from ``q`` (``release_nfev`` times ``max_nfev``, by trf
-    within the limits: the long pull of a far target). Targets
+    it is released, and the body solved again from ``q`` for its closest
+    reach: the released targets' distance minimised with the held targets
+    as equality constraints and every DOF within its limits (SLSQP, in leg
+    lengths and radians, so the reach does not depend on the character's
+    size; ``closest_iterations``; balance plays no part, as in what counts
+    as reachable). Were a held target left beyond ``accept``, a polish from
+    there holds it, the released one pulling by ``released_pull`` times
+    ``tolerance`` over its miss. (A weighted pull alone, as before, stopped
+    short: a hand 3 leg lengths away ended 1191 mm off where the body can
+    come to 844, and the shortfall grew with the size of the character.) Targets
     are released one at a time: hands and raised feet first (the largest
     miss first), planted feet (``support``, the body's footing) last, and
     the first release after which every held target is met is kept. The
@@ -167,6 +173,54 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
                                 max_nfev=nfev, x_scale=scale, ftol=c.ftol)
         return pose(np.clip(fit.x, lo, hi)[None])[0]
 
+    def closest(q0: np.ndarray, held: np.ndarray, iterations: int) -> np.ndarray:
+        """The pose nearest ``q0`` whose released targets (not ``held``) come as close as the body
+        allows with the held ones met: their summed squared distance (in leg lengths) is minimised
+        with every held target an equality constraint and every DOF within its limits (SLSQP);
+        directions (held targets', planted feet's) and the change of every DOF count far less."""
+        leg = model.leg_length
+        step = np.full(model.dof, c.fd_step)
+
+        def terms(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Objectives (N,) and held targets' offsets (N, 3H), leg lengths, at scaled variables z (N, D)."""
+            xs = pose(z * scale)
+            rot, pos = model.forward(xs, full=False)
+            off = (pos[:, joints] - goal) / leg
+            cost = np.einsum("nej,nej->n", off[:, ~held], off[:, ~held])
+            if directions:
+                dirs = model.link_directions(rot, pos)
+                for n, goal_dir in directions.items():
+                    err = dirs[n] / np.linalg.norm(dirs[n], axis=1, keepdims=True) - goal_dir
+                    cost += c.closest_weight * np.einsum("nj,nj->n", err, err) * (c.direction_weight / weights[n]) ** 2
+            cost += c.closest_weight * c.stay ** 2 * np.einsum("nd,nd->n", (xs - q) / scale, (xs - q) / scale)
+            return cost, off[:, held].reshape(len(xs), -1)
+
+        def memo(fn):  # the last point's value (SLSQP asks for the objective and the constraints apart)
+            last: list = [None, None]
+
+            def at(z: np.ndarray):
+                if last[0] is None or not np.array_equal(last[0], z):
+                    last[:] = [z.copy(), fn(z)]
+                return last[1]
+            return at
+
+        value = memo(lambda z: tuple(t[0] for t in terms(z[None])))
+
+        @memo
+        def slopes(z: np.ndarray) -> tuple:  # forward differences, one batched FK (variables in leg lengths, radians)
+            cost, con = terms(np.vstack([z, z + np.diag(step)]))
+            return (cost[1:] - cost[0]) / step, ((con[1:] - con[0]) / step[:, None]).T
+
+        x0 = q0.copy()
+        x0[:3] = heading.T @ (q0[:3] - q[:3])
+        bounds = [(a if np.isfinite(a) else None, b if np.isfinite(b) else None)
+                  for a, b in zip(lo / scale, hi / scale, strict=True)]
+        fit = minimize(lambda z: value(z)[0], np.clip(x0, lo, hi) / scale, jac=lambda z: slopes(z)[0],
+                       method="SLSQP", bounds=bounds,
+                       constraints=[{"type": "eq", "fun": lambda z: value(z)[1], "jac": lambda z: slopes(z)[1]}],
+                       options={"maxiter": iterations, "ftol": 1e-12})
+        return pose(np.clip(fit.x * scale, lo, hi)[None])[0]
+
     def misses(x: np.ndarray) -> np.ndarray:
         _, pos = model.forward(x[None], full=False)
         return np.linalg.norm(pos[0, joints] - goal, axis=1)
@@ -189,8 +243,9 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             trial = held.copy()
             trial[i] = False
             # from the chosen pose, not the failed solve, which the released target dragged off the others
-            x_try = solve(q, np.where(trial, 1.0, c.released_pull * tolerance / np.maximum(err, tolerance)),
-                          c.release_nfev * c.max_nfev, bounded=True)
+            x_try = closest(q, trial, c.closest_iterations)
+            x_try = solve(x_try, np.where(trial, 1.0, c.released_pull * tolerance / np.maximum(err, tolerance)),
+                          c.max_nfev) if np.any(trial & (misses(x_try) > accept)) else x_try
             tried.append((trial, x_try, misses(x_try)))
             if not np.any(trial & (tried[-1][2] > accept)):
                 break

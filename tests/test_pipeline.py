@@ -162,6 +162,30 @@ def test_unreachable_target_is_reported_with_the_closest_reach(dev, unreachable)
     assert max(e for k in others for e in k["effector_error_mm"].values()) < 1.0
 
 
+def test_the_closest_reach_is_closest_whatever_the_size(dev, unreachable):
+    """The released hand comes as close as the body allows with the others held: a target halfway
+    from there to the reach is missed by half as much (a weighted pull stopped short: a grader met a
+    target 30 cm closer than the written 'closest reach'), and the same problem on a character 100
+    times bigger misses by the same fraction of its leg (it fell short by 0.98 leg lengths more)."""
+    char, t, far, result = dev["char"], unreachable["t"], unreachable["far"], unreachable["result"]
+    _, pos = char.forward(result.keyframe_q[[t]])
+    reached = pos[0, char.joint["right_hand"]]
+    miss = np.linalg.norm(reached - far)
+    halfway = (far + reached) / 2
+    closer = Generator(char, with_target(dev["keys"](), t, "right_hand", halfway), dev["qref"], options()).run()
+    got = closer.report["keyframes"][t]["effector_error"]["right_hand"]
+    assert got == pytest.approx(miss / 2, rel=0.02), (got, miss)
+    big = char.skeleton.__class__(char.skeleton.names, char.skeleton.parents, char.skeleton.offsets * 100,
+                                  char.skeleton.rest_rotations, char.skeleton.end_site)
+    giant = type(char)(big, {r: big.names[j] for r, j in char.joint.items()},
+                       translation_joint=big.names[char.translation_joint])
+    keys = [replace(k, targets={e: Target(g.position * 100) for e, g in k.targets.items()})
+            for k in with_target(dev["keys"](), t, "right_hand", far)]
+    tall = Generator(giant, keys, dev["qref"], options()).run()
+    assert tall.report["keyframes"][t]["effector_error"]["right_hand"] / giant.leg_length == pytest.approx(
+        miss / char.leg_length, rel=1e-3)
+
+
 def test_closest_reach_is_reproducible_bit_for_bit(dev, unreachable):
     """The closest-reach polish has flat valleys (measured: starts 1e-15 apart ended up to 130 mm apart),
     so it starts from the searched pose on a 1e-9 grid (``refine.canonical``): the rounding noise of a
