@@ -441,21 +441,25 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
                                         @ np.array(rest[model_bone].matrix_local, dtype=float)[:3, :3].T, up) \
             @ np.array(rest[control].matrix_local, dtype=float)[:3, :3]
 
+    def turned(control: str) -> bool:  # the root control not yet at its heading
+        current = np.array(bones[control].matrix, dtype=float)[:3, :3]
+        return np.abs(headed[control] - current / np.linalg.norm(current, axis=0)).max() > 1e-7
+
     residual = remaining()  # controls started from this pose's earlier result may need no round
-    for _ in range(max_rounds if residual > tolerance else 0):
+    for _ in range(max_rounds if residual > tolerance or any(map(turned, headed)) else 0):
         for group in order:
             posed = False
             for model_bone, control, translate_only in group:
                 actual = np.array(bones[model_bone].matrix, dtype=float)
                 current = np.array(bones[control].matrix, dtype=float)
                 if (np.linalg.norm(actual[:3, 3] - wanted[model_bone][:3, 3]) <= tolerance
-                        and np.abs((headed[control] - current[:3, :3]) if translate_only
-                                   else (actual[:3, :3] - wanted[model_bone][:3, :3])).max() <= 1e-7):
+                        and not (turned(control) if translate_only
+                                 else np.abs(actual[:3, :3] - wanted[model_bone][:3, :3]).max() > 1e-7)):
                     continue  # already there: the group's rig evaluation is saved when all are
-                if translate_only:  # the root: turned to the heading about its head, then moved so its
-                    new = current.copy()  # model bone lands (exact when what it carries is rigid)
-                    turn = headed[control] @ np.linalg.inv(current[:3, :3])
-                    new[:3, :3] = headed[control]
+                if translate_only:  # the root: turned to the heading about its head (its scale kept), then
+                    new = current.copy()  # moved so its model bone lands (exact when what it carries is rigid)
+                    new[:3, :3] = headed[control] * np.linalg.norm(current[:3, :3], axis=0)
+                    turn = new[:3, :3] @ np.linalg.inv(current[:3, :3])
                     new[:3, 3] = wanted[model_bone][:3, 3] - turn @ (actual[:3, 3] - current[:3, 3])
                 else:
                     new = wanted[model_bone] @ np.linalg.inv(actual) @ current

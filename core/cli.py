@@ -212,7 +212,11 @@ def _separate(args, outputs: tuple[str, ...], inputs: tuple[str, ...]) -> None:
         path = getattr(args, flag.lstrip("-").replace("-", "_"))
         if path is None:
             continue
-        key = os.path.realpath(path)
+        try:  # an existing file by its inode (hard links too), else by its resolved path
+            stat = os.stat(path)
+            key = (stat.st_dev, stat.st_ino)
+        except OSError:
+            key = os.path.normcase(os.path.realpath(path))
         if key in seen and flag in outputs:
             raise DataPoseError(f"{flag} {path} is the same file as {seen[key]}: give another path "
                                 "(nothing was written)")

@@ -124,6 +124,12 @@ class HierarchyConfig:
         1e-6, "leg lengths or radians",
         "``solve_upper``'s finite-difference step of the Jacobian, per upper parameter (root offset in leg "
         "lengths, angles in radians). A design choice (about the square root of the float64 epsilon).")
+    heading_spread: float = number(
+        0.05, "leg lengths",
+        "targets closer together than this horizontally (their root-sum-square spread about their centre; "
+        "a neutral stance's left-right pair apart) fix no heading of their own: the keyframe borrows one "
+        "(``search.Search._borrowed_yaws``), and travel shorter than this gives none. A design choice (about "
+        "4 cm on an adult: closer, a 2 mm nudge could turn the body about).")
     place_outlier: float = number(
         0.5, "leg lengths",
         "``place`` leaves out of its fit a target this much farther than the median from where the "
@@ -279,6 +285,16 @@ class RefineConfig:
         "target. Measured on the development pair with a hand 3 leg lengths ahead, a foot 2.2 leg lengths "
         "above its target and a hand 1.6 above its own (keyframe 36): 50 give the reaches 125 and 500 do "
         "(843.7, 2.2 and 351.4 mm) in 0.5 s a generate; 25 leave the far hand 77 mm farther.")
+    closest_near: float = number(
+        0.01, "leg lengths",
+        "a closest reach whose held targets all lie within this of theirs is polished from where it is; "
+        "farther (a held target out of reach too: measured 0.86-1.95 leg lengths off), from the chosen "
+        "pose. A design choice.")
+    closest_ftol: float = number(
+        1e-9, "unitless",
+        "SLSQP's objective tolerance for the closest reach. Measured (a helper's review, 5 unreachable-"
+        "target problems): 1e-12 was never met (every call ran its 50 iterations); 1e-9 stops 4 of 9 calls "
+        "early with the same reaches.")
     ftol: float = number(1e-4, "unitless", "least_squares' relative cost tolerance. A design choice.")
     start_grid: float = number(
         1e-9, "radians or file units",
@@ -534,11 +550,11 @@ class AddonConfig:
         "a Limit Rotation range this narrow locks its axis (``convert``: a hinge's other axes). A design "
         "choice (float32 noise on a 0 limit is ~1e-8).")
     fit_tolerance: float = number(
-        1e-7, "Blender units",
+        1e-7, "armature units",
         "the controls of a generated rig are posed until every body bone is this close to the result, or "
-        "the float32 floor of its matrices (``controls.fit_controls``). A design choice.")
+        "the float32 floor of its matrices (``controls.pose_controls``). A design choice.")
     ik_tolerance: float = number(
-        1e-6, "Blender units",
+        1e-6, "armature units",
         "an IK chain's target and pole are placed until its bones are this close to the FK result, or the "
         "float32 floor (``controls.place_ik``). A design choice.")
     max_rounds: int = number(

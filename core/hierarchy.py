@@ -337,14 +337,13 @@ class SimplifiedBody:
     def neutral_yaw(self, keyframe: Keyframe) -> float | None:
         """The heading (radians about the vertical) the keyframe's targets give a neutral stance: facing
         away from the right foot's side (the feet's left-right line; the hands' if no feet); None when
-        they give none (no such pair, or its two targets one above the other)."""
+        they give none (no such pair apart by ``HierarchyConfig.heading_spread``)."""
         targets = keyframe.targets
         for left, right in (("left_foot", "right_foot"), ("left_hand", "right_hand")):
             if left in targets and right in targets:
                 lateral = (targets[left].position - targets[right].position) * [1.0, 0.0, 1.0]
-                if np.linalg.norm(lateral) > 1e-9 * self.model.leg_length:
+                if np.linalg.norm(lateral) > self.config.heading_spread * self.model.leg_length:
                     return float(np.arctan2(-lateral[2], lateral[0]))
-                return None
         return None
 
     def neutral(self, keyframe: Keyframe, yaw: float | None = None) -> np.ndarray:
@@ -397,10 +396,12 @@ class SimplifiedBody:
 
     def place_yaw(self, have: np.ndarray, goal: np.ndarray) -> float | None:
         """The turn (radians about the vertical) that best takes points ``have`` (n, 3) onto ``goal``
-        (2-D Procrustes in the ground plane; ``fit_points``); None when the goals do not fix one (fewer
-        than two apart horizontally)."""
+        (2-D Procrustes in the ground plane; ``fit_points``); None when the goals do not fix one (spread
+        horizontally by less than ``HierarchyConfig.heading_spread``)."""
+        if len(goal) < 2:
+            return None
         a, b = have[:, [0, 2]] - have[:, [0, 2]].mean(0), goal[:, [0, 2]] - goal[:, [0, 2]].mean(0)
-        if len(goal) < 2 or np.linalg.norm(b) <= 1e-9 * self.model.leg_length:
+        if np.linalg.norm(b) <= self.config.heading_spread * self.model.leg_length:
             return None
         return float(np.arctan2(np.sum(a[:, 1] * b[:, 0] - a[:, 0] * b[:, 1]), np.sum(a * b)))
 

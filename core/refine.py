@@ -218,7 +218,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         fit = minimize(lambda z: value(z)[0], np.clip(x0, lo, hi) / scale, jac=lambda z: slopes(z)[0],
                        method="SLSQP", bounds=bounds,
                        constraints=[{"type": "eq", "fun": lambda z: value(z)[1], "jac": lambda z: slopes(z)[1]}],
-                       options={"maxiter": iterations, "ftol": 1e-12})
+                       options={"maxiter": iterations, "ftol": c.closest_ftol})
         return pose(np.clip(fit.x * scale, lo, hi)[None])[0]
 
     def misses(x: np.ndarray) -> np.ndarray:
@@ -244,8 +244,11 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             trial[i] = False
             # from the chosen pose, not the failed solve, which the released target dragged off the others
             x_try = closest(q, trial, c.closest_iterations)
-            x_try = solve(x_try, np.where(trial, 1.0, c.released_pull * tolerance / np.maximum(err, tolerance)),
-                          c.max_nfev) if np.any(trial & (misses(x_try) > accept)) else x_try
+            if np.any(trial & (misses(x_try) > accept)):  # a held target left off (out of reach too, or a
+                # constraint not quite met): polished by the weighted pull, from the closest reach when it is near
+                start = x_try if np.all(misses(x_try)[trial] <= c.closest_near * model.leg_length) else q
+                x_try = solve(start, np.where(trial, 1.0, c.released_pull * tolerance / np.maximum(err, tolerance)),
+                              c.max_nfev)
             tried.append((trial, x_try, misses(x_try)))
             if not np.any(trial & (tried[-1][2] > accept)):
                 break

@@ -24,7 +24,9 @@ Candidates and tables are cached per keyframe, keyframe pair and candidate
 row, so moving one keyframe's target recomputes only what depends on it
 (*re-learning*): that keyframe's candidates, the postures its neighbours
 sample around its solved seed (``Search._seeds``), and the limb pairs of
-those rows in the four tables around it. Candidates are sampled with a
+those rows in the four tables around it; and the same for the keyframes
+that borrow its heading, if it lends one that changed (keyframes whose
+targets fix none, ``Search._borrowed_yaws``). Candidates are sampled with a
 per-keyframe seed, so the result equals a solve from scratch.
 
 This stage chooses among candidates; building them is ``hierarchy``'s job
@@ -183,7 +185,9 @@ class Search:
         one: the reference's effectors at every keyframe fitted onto all their targets at once, or,
         for neutral stances, facing the targets' travel from the first keyframe to the last (0 when
         they do not travel). Without it such a keyframe faced a fixed axis of the world, so turning
-        the problem moved its pose by up to 1.26 m (a grader's one-hand problem turned 137°)."""
+        the problem moved its pose by up to 1.41 m (one-target keyframes turned 137°,
+        ``tests/test_reach.py``). A drag at a keyframe that lends its heading rebuilds its borrowers too
+        (``set_keyframe``)."""
         if self._borrowed is None:
             body, keys = self.body, self.keyframes
             if self.placed:
@@ -200,7 +204,8 @@ class Search:
             else:
                 centres = [np.mean([g.position for g in k.targets.values()], axis=0) for k in keys if k.targets]
                 travel = (centres[-1] - centres[0]) * [1.0, 0.0, 1.0] if centres else np.zeros(3)
-                whole = float(np.arctan2(travel[0], travel[2])) if np.linalg.norm(travel) > 1e-9 else None
+                far = np.linalg.norm(travel) > self.settings.hierarchy.heading_spread * self.model.leg_length
+                whole = float(np.arctan2(travel[0], travel[2])) if far else None
             self._borrowed = [None if y is not None else own[min(fixed, key=lambda s: (abs(s - t), s))] if fixed
                               else 0.0 if whole is None else whole for t, y in enumerate(own)]
         return self._borrowed

@@ -362,7 +362,8 @@ def test_an_unreachable_target_bakes_the_closest_reach(bpy, addon, metarig, shar
     end = np.array(ev.matrix_world @ ev.pose.bones[mapping[effector]].head)
     root = np.array(ev.matrix_world @ ev.pose.bones[mapping[root_role]].head)
     axis, to_target = end - root, target - end
-    angle = math.degrees(math.acos(np.dot(axis, to_target) / np.linalg.norm(axis) / np.linalg.norm(to_target)))
+    angle = math.degrees(math.acos(np.clip(np.dot(axis, to_target) / np.linalg.norm(axis) / np.linalg.norm(to_target),
+                                           -1.0, 1.0)))  # an exactly aligned limb rounds past 1
     print(f"{ob.name} out of reach: the limb (root to end) {angle:.2f}° off the end-to-target line")
     assert angle < 10.0
     # the user's action is untouched, and undo takes the bake back

@@ -317,7 +317,8 @@ def test_an_unmapped_neck_on_either_rig(data, tmp_path, flag):
     assert json.loads((tmp_path / "report.json").read_text())["max_effector_error_mm"] < 1.0
 
 
-@pytest.mark.parametrize("clash", ["--out=character", "--report=targets", "--report=--out", "retarget --out=source"])
+@pytest.mark.parametrize("clash", ["--out=character", "--out=hard", "--report=targets", "--report=--out",
+                                   "retarget --out=source"])
 def test_an_output_that_is_an_input_is_refused_and_nothing_is_lost(data, tmp_path, clash):
     """``--out``/``--report`` naming one of the inputs (or each other) would overwrite the user's file
     (a failed read-back check even removed it): refused before anything is read or written."""
@@ -327,7 +328,9 @@ def test_an_output_that_is_an_input_is_refused_and_nothing_is_lost(data, tmp_pat
     before = {p: p.read_bytes() for p in (character, targets)}
     link = tmp_path / "link.bvh"  # the same file by another name
     link.symlink_to(character)
-    paths = {"character": link, "targets": targets, "source": character, "--out": tmp_path / "out.bvh"}
+    hard = tmp_path / "hard.bvh"  # and by a hard link
+    hard.hardlink_to(character)
+    paths = {"character": link, "hard": hard, "targets": targets, "source": character, "--out": tmp_path / "out.bvh"}
     command, _, pair = clash.rpartition(" ")
     flag, _, same = pair.partition("=")
     if command == "retarget":

@@ -93,7 +93,7 @@ def test_a_turned_and_moved_problem_gives_the_same_answer_turned(shared_data, re
 def test_keyframes_whose_targets_fix_no_heading_turn_with_the_problem(shared_data, reference, mu, layout):
     """A keyframe with one target (or one hand and the other side's foot) fixes no heading of its own:
     its seed faced a fixed axis of the world, so turning the problem by 137° moved the pose by up to
-    1258 mm (a grader's one-hand problem). It borrows the nearest keyframe's heading, or, when no
+    1412 mm (measured on the old code, here). It borrows the nearest keyframe's heading, or, when no
     keyframe has one, the whole problem's."""
     clip, source = reference
     turn, shift = yaw(np.radians(137.0)), np.array([-80.0, 5.0, 140.0])

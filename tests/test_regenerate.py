@@ -211,3 +211,29 @@ def test_a_table_beside_a_drag_computes_only_the_new_rows_pairs_and_equals_one_b
     outer = sum(sizes[p] * sizes[p + 1] for p in (t - 2, t + 1)) * len(LIMBS)
     assert search.pairs_built - whole == sum(sizes[p] * sizes[p + 1] for p in range(len(sizes) - 1)) * len(LIMBS)
     assert inner < computed < inner + outer
+
+
+@pytest.mark.parametrize("mu", ["estimated", "zero"])
+def test_a_regenerate_follows_a_borrowed_heading(dev, mu):
+    """Keyframes with one target borrow the nearest keyframe's heading (``Search._borrowed_yaws``): a drag
+    that turns the lender, adds a second target to a borrower or moves a lone target equals a fresh
+    generate, so the borrowers are rebuilt when what they borrow changes."""
+    sets = [EFFECTORS, ("left_hand",), ("left_hand",), ("right_foot",), ("left_hand",), ("left_hand",), EFFECTORS]
+    keys = [replace(k, targets={e: k.targets[e] for e in s}) for k, s in zip(dev.keys(), sets, strict=True)]
+    qref = dev.qref if mu == "estimated" else None
+    opts = replace(options(), mu=mu)
+    gen = Generator(dev.char, keys, qref, opts)
+    gen.run()
+    feet = gen.keyframes[0].targets
+    mid = (feet["left_foot"].position + feet["right_foot"].position) / 2
+    quarter = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    moves = [[(0, e, mid + quarter @ (feet[e].position - mid), None) for e in ("left_foot", "right_foot")],
+             [(3, "left_foot", gen.keyframes[3].targets["right_foot"].position + [3.0, 0.0, 0.5], None)],
+             [(4, "left_hand", gen.keyframes[4].targets["left_hand"].position + [1.0, 0.0, 1.0], None)]]
+    for i, move in enumerate(moves):
+        before = list(gen.search._borrowed_yaws())
+        result = gen.move_targets(move)
+        expected = Generator(dev.char, [replace(k) for k in gen.keyframes], qref, opts).run()
+        assert joint_distance_mm(dev.char, result.keyframe_q, expected.keyframe_q) <= TOLERANCE_MM, move
+        # the lender turned and the borrower given a pair change what is borrowed; a lone target's move does not
+        assert (gen.search._borrowed_yaws() != before) == (i < 2), (i, before, gen.search._borrowed_yaws())
