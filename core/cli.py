@@ -274,6 +274,10 @@ def cmd_generate(args) -> int:
     if args.mu == "zero" and args.reference:
         print("warning: --reference is not used with --mu zero (the paper's baseline sees no reference)",
               file=sys.stderr)
+    given = [k.frame for k in keyframes if k.reference_frame is not None]
+    if args.mu == "zero" and given:
+        print(f"warning: {args.targets}: reference_frame (keyframe {given[0]}"
+              f"{f' and {len(given) - 1} more' if len(given) > 1 else ''}) is not used with --mu zero", file=sys.stderr)
     if args.mu == "estimated":
         if not args.reference:
             raise DataPoseError("--mu estimated needs --reference")

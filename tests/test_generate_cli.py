@@ -65,6 +65,9 @@ def test_generate_writes_every_frame_and_a_report(shared_data, tmp_path, targets
                 "max_metres_per_unit": 0.05}
     assert report["unit"] == unit and report["metres_per_unit"] == unit["metres_per_unit"]
     assert "give --unit" not in run.stderr and "position channels" not in run.stderr
+    # with --mu zero the --reference and the targets' reference frames are unused: each said once (the frames were ignored unsaid)
+    assert run.stderr.count("is not used with --mu zero") == ("--mu" in extra) * 2, run.stderr
+    assert ("reference_frame (keyframe 0 and 3 more) is not used" in run.stderr) == ("--mu" in extra)
     # keyframe rows of the BVH put the wrists on their targets (0.5 mm at the guessed real scale)
     model = character_model(clip)[0]
     _, pos = clip.to_motion().world()
