@@ -204,7 +204,9 @@ def _character_key(obj) -> tuple:
     directions is up, not where it is or faces), its bones' names or their rest pose (heads, tails,
     rolls) or parents change, or what declares its hinges (``convert.rig_hinges``: Limit Rotation
     constraints, IK axis locks and limits) or shapes its skeleton (an IK's target and chain,
-    ``armature._carried_by_ik``; on a plain rig, the bone each follows, ``armature.followed_bone``)."""
+    ``armature._carried_by_ik``; on a plain rig, the bone each follows, ``armature.followed_bone``).
+    Not its name: a renamed rig keeps its body model and its retargeted reference (it re-read and
+    retargeted the reference, 1.8-2.9 s for a basketball clip, at the first Generate after a rename)."""
     bones = obj.data.bones
     rest = np.empty(len(bones) * 16, dtype=np.float32)
     bones.foreach_get("matrix_local", rest)
@@ -220,7 +222,7 @@ def _character_key(obj) -> tuple:
     parents = tuple(b.parent.name if b.parent else "" for b in bones)
     followed = () if body_bones(obj) is not None else tuple((pb.name, followed_bone(obj, pb))
                                                             for pb in obj.pose.bones if pb.constraints)
-    return (obj.name, tuple(b.name for b in bones), hash(rest.tobytes() + tails.tobytes()),
+    return (tuple(b.name for b in bones), hash(rest.tobytes() + tails.tobytes()),
             tuple(np.round(core_frame(obj), 6).ravel()), hash((hinges, parents, followed)))
 
 
