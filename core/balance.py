@@ -1,4 +1,4 @@
-"""Balance: centre of mass, support polygon and the balance cost ``B_p``.
+"""Balance: centre of mass and support polygon, the geometry of the balance cost ``B_p`` (``reward.balance_cost``).
 
 Segment masses and centre-of-mass (CoM) positions come from
 
@@ -534,19 +534,3 @@ def support_margin(com: np.ndarray, polygon: np.ndarray | Sequence[np.ndarray]) 
             raise ValueError(f"{len(polygon)} polygons for {len(p)} centres of mass")
         out = np.array([_signed_distance(p[i:i + 1], np.asarray(poly))[0] for i, poly in enumerate(polygon)])
     return float(out[0]) if single else out
-
-
-def balance_cost(margin: float | np.ndarray, scale: float) -> float | np.ndarray:
-    """``B_p`` from the support margin: ``softplus(-margin / scale)``.
-
-    ~0 (``exp(-margin/scale)``) deep inside the support, ln 2 on its edge, and
-    growing linearly (``-margin / scale``) outside, smooth and strictly
-    decreasing in the margin everywhere, so a search is always pushed toward
-    the support's interior yet barely cares once it is well inside. An
-    airborne pose (margin -inf) costs +inf. ``scale`` is in file units (the
-    search uses ``Settings.balance_scale`` leg lengths).
-    """
-    if scale <= 0:
-        raise ValueError("scale must be positive")
-    out = np.logaddexp(0.0, -np.asarray(margin, dtype=float) / scale)
-    return float(out) if np.ndim(out) == 0 else out

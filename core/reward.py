@@ -22,6 +22,11 @@ Parts: ``part_dofs`` gives the DOF of the roles of each of the five parts of
 part of the simplified model's posture (the root of the variable-length
 axes), searched and rewarded by the upper level.
 
+The other terms of the search's objective live here too: the upper level's
+balance cost ``B_p`` (``balance_cost``, from the support margin that
+``balance`` measures), and ours, the absolute-posture term
+(``posture_reward``) and the reach penalty's base (``limb_miss``).
+
 Everything here is pure numpy broadcasting over leading axes, so a reward
 can be evaluated for millions of candidate pairs at once.
 """
@@ -307,3 +312,28 @@ def posture_reward(q, q_ref, sigma: float, weight: float) -> np.ndarray:
     (..., d), ``q_ref`` broadcastable to it; σ in radians.
     """
     return weight * gaussian(wrap(np.asarray(q, float) - q_ref), 0.0, sigma).mean(-1)
+
+
+def balance_cost(margin: float | np.ndarray, scale: float) -> float | np.ndarray:
+    """``B_p`` from the support margin: ``softplus(-margin / scale)``.
+
+    ~0 (``exp(-margin/scale)``) deep inside the support, ln 2 on its edge, and
+    growing linearly (``-margin / scale``) outside, smooth and strictly
+    decreasing in the margin everywhere, so a search is always pushed toward
+    the support's interior yet barely cares once it is well inside. An
+    airborne pose (margin -inf) costs +inf. ``scale`` is in file units (the
+    search uses ``Settings.balance_scale`` leg lengths; the margin is ``balance``'s geometry).
+    """
+    if scale <= 0:
+        raise ValueError("scale must be positive")
+    out = np.logaddexp(0.0, -np.asarray(margin, dtype=float) / scale)
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def limb_miss(error: np.ndarray, *, unit: float, cap: float, out_of_reach: float, cap_out_of_reach: float) -> np.ndarray:
+    """The reach penalty's base (ours): squared limb misses ``error`` (file units) beyond the smallest,
+    in ``unit``, capped at ``cap``; at ``cap_out_of_reach`` when even the smallest misses by more than
+    ``out_of_reach`` units (a target out of every candidate's reach must not drag the body away from
+    the targets it can meet)."""
+    cap = cap_out_of_reach if error.min() > out_of_reach * unit else cap
+    return np.minimum(((error - error.min()) / unit) ** 2, cap)

@@ -43,7 +43,15 @@ from . import balance
 from .config import Settings
 from .hierarchy import LIMBS, Candidates, SimplifiedBody, planted_feet, supporting_feet
 from .model import BodyModel
-from .reward import joint_rewards, pair_rewards, part_dofs, part_rewards, posture_reward
+from .reward import (
+    balance_cost,
+    joint_rewards,
+    limb_miss,
+    pair_rewards,
+    part_dofs,
+    part_rewards,
+    posture_reward,
+)
 from .targets import Keyframe
 
 
@@ -362,9 +370,8 @@ class Search:
         targets it can meet.
         """
         st = self.settings
-        unit = st.miss_unit * self.model.leg_length
-        cap = st.miss_cap_out_of_reach if error.min() > st.miss_out_of_reach * unit else st.miss_cap
-        return np.minimum(((error - error.min()) / unit) ** 2, cap)
+        return limb_miss(error, unit=st.miss_unit * self.model.leg_length, cap=st.miss_cap,
+                         out_of_reach=st.miss_out_of_reach, cap_out_of_reach=st.miss_cap_out_of_reach)
 
     def _posture(self, part: str, values: np.ndarray, t: int) -> np.ndarray:
         """Absolute-posture reward of limb candidates (…, K) around q̂_t (ours)."""
@@ -560,7 +567,7 @@ def balance_terms(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, scale
     supporting foot (``support_margins`` +inf: nothing to balance on, no term).
     ``load``: a carried load at the hands, ``{"mass": kg, "body_mass": kg}``."""
     margin = support_margins(model, poses, keyframe, load)
-    return np.where(np.isinf(margin), 0.0, balance.balance_cost(np.where(np.isinf(margin), 0.0, margin),
+    return np.where(np.isinf(margin), 0.0, balance_cost(np.where(np.isinf(margin), 0.0, margin),
                                                                  scale * model.leg_length))
 
 

@@ -148,17 +148,6 @@ def test_margin_sign_flips_leaving_a_square():
     assert B.support_margin(np.array([0.5, 0.5]), square) == pytest.approx(0.5)
 
 
-def test_balance_cost_monotone_decreasing():
-    m = np.linspace(-5, 5, 201)
-    c = B.balance_cost(m, 0.5)
-    assert (np.diff(c) < 0).all()
-    assert c[-1] < 1e-3 and c[0] > 9.0
-    assert B.balance_cost(0.0, 1.0) == pytest.approx(np.log(2))
-    assert B.balance_cost(-np.inf, 1.0) == np.inf
-    with pytest.raises(ValueError):
-        B.balance_cost(0.0, 0.0)
-
-
 def test_vectorised_equals_per_frame(clip_data):
     _, model, rot, pos = clip_data
     idx = np.arange(0, len(pos), 7)

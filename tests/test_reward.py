@@ -13,6 +13,7 @@ from core.model import PARTS
 from core.retarget import retarget
 from core.reward import (
     angle_dofs,
+    balance_cost,
     estimate_mu,
     estimate_sigma,
     gaussian,
@@ -315,3 +316,14 @@ def test_pair_rewards_are_joint_rewards_of_every_pair_bit_for_bit(d):
         got = pair_rewards(a, b, mu, sigma)
         assert got.shape == (13, 9)
         np.testing.assert_array_equal(got, joint_rewards(b[None] - a[:, None], mu, sigma))
+
+
+def test_balance_cost_monotone_decreasing():
+    m = np.linspace(-5, 5, 201)
+    c = balance_cost(m, 0.5)
+    assert (np.diff(c) < 0).all()
+    assert c[-1] < 1e-3 and c[0] > 9.0
+    assert balance_cost(0.0, 1.0) == pytest.approx(np.log(2))
+    assert balance_cost(-np.inf, 1.0) == np.inf
+    with pytest.raises(ValueError):
+        balance_cost(0.0, 0.0)
