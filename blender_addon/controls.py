@@ -408,14 +408,14 @@ def posing_order(depsgraph, armature_object, controls: Controls) -> list[list[tu
 
 def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[str, np.ndarray], *,
                   order: list | None = None, tolerance: float = ADDON.fit_tolerance,
-                  max_rounds: int = ADDON.max_rounds, up: np.ndarray | None = None) -> float:
+                  max_rounds: int = ADDON.max_rounds, up: np.ndarray) -> float:
     """Pose the controls so the model bones take their ``wanted`` armature-space matrices (the
     fixpoint of the module docstring, group by group of ``order``: :func:`posing_order`, found here
     when not given); returns the largest remaining head distance (armature units).
     It stops once within ``tolerance`` or the float32 floor (``_float32_floor``), whichever is larger.
 
     The root control (``torso``) carries the root translation and the body's heading: its rest
-    turned about the vertical (``up``, armature space; default the model's, :func:`armature.core_frame`)
+    turned about the vertical (``up``, armature space: the model's, from :func:`armature.core_frame`)
     as the model's root bone turns about it from its rest (the twist of that turn about the vertical). The
     controls below it take the rest of the pose: the pelvis's tilt, the spine's bend. Were the
     heading on the spine's FK controls instead, Rigify's torso pivot (a Copy Transforms at half
@@ -437,7 +437,7 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
     if controls.root:
         model_bone, control = controls.root
         rest = armature_object.data.bones
-        headed[control] = _heading_turn(armature_object, wanted[model_bone][:3, :3]
+        headed[control] = _heading_turn(wanted[model_bone][:3, :3]
                                         @ np.array(rest[model_bone].matrix_local, dtype=float)[:3, :3].T, up) \
             @ np.array(rest[control].matrix_local, dtype=float)[:3, :3]
 
@@ -652,11 +652,9 @@ def rig_controls(view_layer, armature_object, model: BodyModel) -> Controls | No
     return find_controls(armature_object, model, view_layer.depsgraph)
 
 
-def _heading_turn(armature_object, rotation: np.ndarray, up: np.ndarray | None) -> np.ndarray:
-    """(3, 3) the turn about the vertical ``up`` (armature space; default the model's) in ``rotation``
-    (3, 3): its twist about ``up`` (swing-twist)."""
-    if up is None:
-        up = core_frame(armature_object)[:3, :3].T @ np.array([0.0, 1.0, 0.0])
+def _heading_turn(rotation: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """(3, 3) the turn about the vertical ``up`` (armature space) in ``rotation`` (3, 3): its twist
+    about ``up`` (swing-twist)."""
     up = up / np.linalg.norm(up)
     angle = swing_twist(_rotation_part(rotation)[None], up)[1][0]
     return from_rotvec(up * angle)

@@ -137,25 +137,32 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
 
     limited = np.isfinite(lo) | np.isfinite(hi)
 
-    def solve(q0: np.ndarray, slack: np.ndarray, nfev: int = c.max_nfev, bounded: bool = False) -> np.ndarray:
+    def variables(q0: np.ndarray) -> np.ndarray:
+        """The solver's variables of pose ``q0`` (``pose``'s inverse), clipped to the limits."""
+        x0 = q0.copy()
+        x0[:3] = heading.T @ (q0[:3] - q[:3])
+        return np.clip(x0, lo, hi)
+
+    def direction_errors(rot: np.ndarray, pos: np.ndarray) -> list[np.ndarray]:
+        """(N, 3) per held direction: the unit link's difference from it over its weight."""
+        dirs = model.link_directions(rot, pos) if directions else {}
+        return [(dirs[n] / np.linalg.norm(dirs[n], axis=1, keepdims=True) - goal_dir) / weights[n]
+                for n, goal_dir in directions.items()]
+
+    def solve(q0: np.ndarray, slack: np.ndarray, nfev: int = c.max_nfev) -> np.ndarray:
         """Solve from ``q0`` by Levenberg-Marquardt, the joint limits a steep penalty (in
-        ``limit_unit``) and the result clipped to them; ``bounded``: by trf within the limits."""
+        ``limit_unit``) and the result clipped to them."""
         def residuals(x: np.ndarray) -> np.ndarray:
             xs = pose(np.atleast_2d(x))
             rot, pos = model.forward(xs, full=False)
-            out = [((pos[:, joints] - goal) * slack[:, None] / tolerance).reshape(len(xs), -1)]
-            if directions:
-                dirs = model.link_directions(rot, pos)
-                for n, goal_dir in directions.items():
-                    d = dirs[n]
-                    out.append((d / np.linalg.norm(d, axis=1, keepdims=True) - goal_dir) / weights[n])
+            out = [((pos[:, joints] - goal) * slack[:, None] / tolerance).reshape(len(xs), -1),
+                   *direction_errors(rot, pos)]
             if margin is not None:
                 short = np.maximum(min_margin - margin(xs, (rot, pos)), 0.0) / (c.balance_unit * model.leg_length)
                 out.append(short[:, None])
             out.append(c.stay * (xs - q) / scale)
-            if not bounded:  # the limited DOF are angles: the same in the pose as in the solver's variables
-                a = xs[:, limited]
-                out.append((np.maximum(a - hi[limited], 0.0) + np.maximum(lo[limited] - a, 0.0)) / c.limit_unit)
+            a = xs[:, limited]  # the limited DOF are angles: the same in the pose as in the solver's variables
+            out.append((np.maximum(a - hi[limited], 0.0) + np.maximum(lo[limited] - a, 0.0)) / c.limit_unit)
             return np.concatenate(out, axis=1)
 
         def jacobian(x: np.ndarray) -> np.ndarray:
@@ -163,14 +170,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             r = residuals(np.vstack([x, x + np.diag(h)]))  # one batched FK for all finite differences
             return ((r[1:] - r[0]) / h[:, None]).T
 
-        x0 = q0.copy()
-        x0[:3] = heading.T @ (q0[:3] - q[:3])
-        if bounded:
-            fit = least_squares(lambda x: residuals(x)[0], np.clip(x0, lo + 1e-9, hi - 1e-9), jac=jacobian,
-                                bounds=(lo, hi), max_nfev=nfev, x_scale=scale, ftol=c.ftol)
-        else:
-            fit = least_squares(lambda x: residuals(x)[0], np.clip(x0, lo, hi), jac=jacobian, method="lm",
-                                max_nfev=nfev, x_scale=scale, ftol=c.ftol)
+        fit = least_squares(lambda x: residuals(x)[0], variables(q0), jac=jacobian, method="lm",
+                            max_nfev=nfev, x_scale=scale, ftol=c.ftol)
         return pose(np.clip(fit.x, lo, hi)[None])[0]
 
     def closest(q0: np.ndarray, held: np.ndarray, iterations: int) -> np.ndarray:
@@ -187,11 +188,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             rot, pos = model.forward(xs, full=False)
             off = (pos[:, joints] - goal) / leg
             cost = np.einsum("nej,nej->n", off[:, ~held], off[:, ~held])
-            if directions:
-                dirs = model.link_directions(rot, pos)
-                for n, goal_dir in directions.items():
-                    err = dirs[n] / np.linalg.norm(dirs[n], axis=1, keepdims=True) - goal_dir
-                    cost += c.closest_weight * np.einsum("nj,nj->n", err, err) * (c.direction_weight / weights[n]) ** 2
+            for err in direction_errors(rot, pos):  # in the unit of a target direction (``direction_weight``)
+                cost += c.closest_weight * np.einsum("nj,nj->n", err, err) * c.direction_weight ** 2
             cost += c.closest_weight * c.stay ** 2 * np.einsum("nd,nd->n", (xs - q) / scale, (xs - q) / scale)
             return cost, off[:, held].reshape(len(xs), -1)
 
@@ -211,11 +209,9 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             cost, con = terms(np.vstack([z, z + np.diag(step)]))
             return (cost[1:] - cost[0]) / step, ((con[1:] - con[0]) / step[:, None]).T
 
-        x0 = q0.copy()
-        x0[:3] = heading.T @ (q0[:3] - q[:3])
         bounds = [(a if np.isfinite(a) else None, b if np.isfinite(b) else None)
                   for a, b in zip(lo / scale, hi / scale, strict=True)]
-        fit = minimize(lambda z: value(z)[0], np.clip(x0, lo, hi) / scale, jac=lambda z: slopes(z)[0],
+        fit = minimize(lambda z: value(z)[0], variables(q0) / scale, jac=lambda z: slopes(z)[0],
                        method="SLSQP", bounds=bounds,
                        constraints=[{"type": "eq", "fun": lambda z: value(z)[1], "jac": lambda z: slopes(z)[1]}],
                        options={"maxiter": iterations, "ftol": c.closest_ftol})
@@ -244,9 +240,10 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             trial[i] = False
             # from the chosen pose, not the failed solve, which the released target dragged off the others
             x_try = closest(q, trial, c.closest_iterations)
-            if np.any(trial & (misses(x_try) > accept)):  # a held target left off (out of reach too, or a
-                # constraint not quite met): polished by the weighted pull, from the closest reach when it is near
-                start = x_try if np.all(misses(x_try)[trial] <= c.closest_near * model.leg_length) else q
+            off = misses(x_try)[trial]
+            if np.any(off > accept):  # a held target left off (out of reach too, or a constraint not
+                # quite met): polished by the weighted pull, from the closest reach when it is near
+                start = x_try if np.all(off <= c.closest_near * model.leg_length) else q
                 x_try = solve(start, np.where(trial, 1.0, c.released_pull * tolerance / np.maximum(err, tolerance)),
                               c.max_nfev)
             tried.append((trial, x_try, misses(x_try)))

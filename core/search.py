@@ -153,7 +153,6 @@ class Search:
             self.set_keyframe(t, keyframes[t])
         for t in range(len(keyframes)):
             self.keyframes[t] = keyframes[t]
-
         for pair in stale_pairs:
             self._tables[pair] = None
         self._last = None
