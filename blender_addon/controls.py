@@ -676,8 +676,11 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     (``convert.pose_channels``), the controls' of the others, and its IK targets' and poles' placed
     at them. None for a plain rig with neither (``convert.bake_action`` keys its bones).
 
-    The armature's action is set aside while the controls are posed, and every pose bone's
-    basis is put back afterwards (the baked action then drives the controls). ``remembered`` (pose
+    Every pose bone's basis is put back afterwards (the baked action then drives the controls).
+    The armature's action stays on it while the controls are posed (a rig evaluation re-applies
+    an action only at a frame change; taking it off and back costs two rebuilds of the scene's
+    relations, 27 ms each on Rigify's human against 8 ms for a pose's evaluation), but for a carried
+    body: its poses are posed at their frames, where the action would key the controls again. ``remembered`` (pose
     bytes -> the controls' bases found for it, filled in here): a pose met before starts from what
     was found then, and the fixpoints check it on the rig before any round (a drag re-poses only
     the keyframes it changed; a rig edited since just takes the rounds it needs); a pose not met
@@ -718,7 +721,7 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     frame = core_frame(armature_object)  # the model's, read before any frame change
     with deformation_paused(armature_object):  # only this rig's bones are posed and read
         try:
-            if action is not None:
+            if carried and action is not None:
                 adt.action = None
             for name in controls.switches:
                 bones[name][SWITCH] = SWITCH_FK
@@ -792,7 +795,7 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                 bones[name][SWITCH] = value
             for (b, k), value in held.items():
                 bones[b][k] = value
-            if action is not None:
+            if carried and action is not None:
                 adt.action = action
                 if slot is not None:
                     adt.action_slot = slot
