@@ -28,15 +28,24 @@ from .problem import DataPoseError, Problem, no_report, require_armature, requir
 FINGERPRINT_KEY = "datapose_fingerprint"
 
 
-def _remember_original(obj) -> None:
+def _remember_original(obj, report=no_report) -> None:
     """Remember the user's action (and slot) and the pose as it is now (every bone's basis that is not
-    at rest, every IK/FK switch), unless the armature already plays a DataPose action."""
+    at rest, every IK/FK switch), unless the armature already plays a DataPose action, or plays none
+    after a bake (a Push Down of the baked action to the NLA leaves none: what was remembered stays).
+    Another action of the user's made active since is remembered instead; the one it replaces, if
+    nothing else uses it (its last user was this memory: the bake took it off the armature), keeps
+    a fake user, so saving the file does not drop it."""
     props = obj.datapose
     adt = obj.animation_data
     act = adt.action if adt else None
-    if act is not None and act.get(convert.GENERATED_KEY):
+    if (act is not None and act.get(convert.GENERATED_KEY)) or (act is None and props.has_original):
         return
+    replaced = props.original_action
     props.original_action = act
+    if replaced is not None and replaced != act and replaced.users == 0:
+        replaced.use_fake_user = True
+        report("WARNING", f"{obj.name}: it plays {(act.name if act else None)!r} now, so that is the original action Restore puts "
+                          f"back; {replaced.name!r}, remembered before, is kept with a fake user")
     slot = getattr(adt, "action_slot", None) if adt else None
     props.original_slot = slot.identifier if slot is not None else ""
     props.has_original = True
@@ -123,7 +132,7 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
 
     props = obj.datapose
     require_bakeable(obj)
-    _remember_original(obj)
+    _remember_original(obj, report)
     frames = [k.frame for k in problem.keyframes]
     if props.bake_every_frame:
         bake_frames, q, ipo = list(range(frames[0], frames[-1] + 1)), result.frames_q, "LINEAR"

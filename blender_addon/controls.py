@@ -628,7 +628,7 @@ def constraint_cause(armature_object, bone: str) -> str:
             keyed = bone_path(b.name, f'constraints["{bpy.utils.escape_identifier(c.name)}"].influence') in animated
             if not c.mute and (c.influence > 0 or keyed):  # an animated influence may be 0 at this frame only
                 source = getattr(c, "subtarget", "") if getattr(c, "target", None) == armature_object else ""
-                found.append(f"{c.type.replace('_', ' ').title()} on {b.name}" + (f" from {source}" if source else "")
+                found.append(f"{c.bl_rna.properties['type'].enum_items[c.type].name} on {b.name}" + (f" from {source}" if source else "")
                              + (" (its influence animated)" if keyed else ""))
                 sources += [source] if source else []
         found += [f"a driver on {b.name} {path[1]}[{d.array_index}]" for d in drivers

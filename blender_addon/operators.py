@@ -2,7 +2,8 @@
 
 ``poll`` refuses, with the reason as the poll message (the greyed-out
 button's tooltip; in background mode the ``RuntimeError`` of the call),
-what is cheap and certain to fail: no active armature, required roles left
+what is cheap and certain to fail: no active armature, a linked or
+library-overridden one (``problem.linked_refusal``), required roles left
 unmapped, an object transform DataPose cannot solve exactly
 (``armature.transform_refusal``), fewer than 2 keyframes or a missing
 target empty, no reference, nothing to restore. Everything else is validated by those modules'
@@ -39,7 +40,7 @@ from bpy_extras.io_utils import ImportHelper
 from ..core.mapping import MappingError
 from . import bake, setup, solver
 from .armature import transform_refusal
-from .problem import DataPoseError, require_armature
+from .problem import DataPoseError, linked_refusal, require_armature
 
 #: every (level, message) reported by a DataPose operator, oldest first (bounded)
 REPORTS: list[tuple[str, str]] = []
@@ -94,6 +95,8 @@ def _refusal(obj, scene, requires) -> str | None:
     """
     if obj is None:
         return "no active armature: select the character's armature first"
+    if reason := linked_refusal(obj):
+        return reason
     props = obj.datapose
     if MAPPING in requires and (roles := props.unmapped_roles()):
         return f"{obj.name}: cannot map roles: {', '.join(roles)} (pick their bones in Mapping)"

@@ -66,6 +66,20 @@ def require_armature(obj):
     return obj
 
 
+def linked_refusal(obj) -> str | None:
+    """Why DataPose cannot work on ``obj`` as linked data (None: it can). Its settings (mapping,
+    keyframes, targets, the remembered action) live on the armature object: a linked one cannot
+    be edited, and a library override keeps none of them through a save (Blender 5.0, measured:
+    a Python-defined group of settings is dropped on load, a collection loses items)."""
+    if obj.override_library is not None:
+        return (f"{obj.name} is a library override of a linked armature, which cannot keep DataPose's settings "
+                "through a save; make it local first (Object > Relations > Make Local > Selected Objects)")
+    if obj.library is not None:
+        return (f"{obj.name} is linked from {obj.library.filepath} and cannot be edited; override it and make "
+                "it local first (Object > Library Override > Make, then Object > Relations > Make Local)")
+    return None
+
+
 def require_posed(obj):
     """Refuse an armature in Edit Mode or in Rest Position, naming it: it shows its rest pose there,
     not its animation (measured in Rest Position, a metarig's bake was 3562 mm off its targets,

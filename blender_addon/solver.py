@@ -264,16 +264,24 @@ def _read_keyed(context, obj) -> Problem:
 
 def _warn_off_keyframe(context, obj, report) -> None:
     """Warn of targets moved at a frame that is no keyframe: not used, and the next frame change
-    discards them (``convert.moved_unkeyed``)."""
+    discards them (``convert.moved_unkeyed``); and of targets keyed at frames that are no keyframes:
+    those keys are not used either (the keyframes are the armature's, Setup Targets')."""
     props, scene = obj.datapose, context.scene
     frames = [k.frame for k in props.keyframes]
-    if scene.frame_current in frames:
-        return
-    moved = convert.moved_unkeyed(props.scene_empties(scene), scene=scene)
-    if moved:
-        report("WARNING", f"{', '.join(o.name for o in moved)} moved at frame {scene.frame_current}, which is "
-                          f"not a keyframe ({', '.join(map(str, frames))}): not used, and discarded at the "
-                          "next frame change; move targets at a keyframe")
+    listed = ", ".join(map(str, frames))
+    if scene.frame_current not in frames:
+        moved = convert.moved_unkeyed(props.scene_empties(scene), scene=scene)
+        if moved:
+            report("WARNING", f"{', '.join(o.name for o in moved)} moved at frame {scene.frame_current}, which is "
+                              f"not a keyframe ({listed}): not used, and discarded at the next frame change; "
+                              "move targets at a keyframe")
+    off = {ob.name: extra for ob in props.scene_empties(scene)
+           if (extra := sorted(set(convert.action_key_frames(ob)) - set(frames)))}
+    if off:
+        shown = "; ".join(f"{name} at {', '.join(map(str, extra[:5]))}{' ...' if len(extra) > 5 else ''}"
+                          for name, extra in off.items())
+        report("WARNING", f"targets keyed at frames that are no keyframe ({listed}), not used: {shown}; "
+                          "to make a frame a keyframe, key the armature there and run Setup Targets")
 
 
 def _valid_entry(obj, problem: Problem) -> CacheEntry | None:

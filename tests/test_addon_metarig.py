@@ -381,6 +381,61 @@ def test_properties_are_saved_in_the_blend(bpy, addon, generated, tmp_path):
     assert props.original_action.name == "UserAction" and props.result_action.name == "metarig_DataPose"
 
 
+
+def test_a_push_down_keeps_the_users_action(bpy, addon, generated, tmp_path):
+    """Push Down of the baked action to the NLA leaves no active action: the next bake remembers
+    nothing new (the user's action, whose last user is that memory, was dropped on save)."""
+    ob, user, _, _ = generated
+    adt = ob.animation_data
+    baked, slot = adt.action, getattr(adt, "action_slot", None)
+    strip = adt.nla_tracks.new().strips.new(baked.name, 1, baked)
+    if slot is not None:
+        strip.action_slot = slot
+    adt.action = None
+    bpy.context.scene.frame_set(15)
+    ob.datapose.left_hand.location.x -= 0.03
+    bpy.context.view_layer.update()
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    assert ob.datapose.original_action == user
+    path = tmp_path / "pushed.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    ob = bpy.data.objects["metarig"]
+    assert ob.datapose.original_action.name == "UserAction"
+    assert bpy.ops.datapose.restore_action() == {'FINISHED'}
+    assert ob.animation_data.action.name == "UserAction"
+
+
+def test_another_action_of_the_users_made_active_keeps_the_first(bpy, addon, generated, tmp_path):
+    """After a bake the user plays another action of theirs and generates: that one is remembered, and
+    the first (its last user was the memory) keeps a fake user, with a warning naming both."""
+    ob, user, _, _ = generated
+    walk = user.copy()
+    walk.name = "Walk"
+    ob.animation_data.action = walk
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert ob.datapose.original_action == walk and user.use_fake_user
+    assert any("'UserAction', remembered before, is kept with a fake user" in m
+               for level, m in reports if level == 'WARNING'), reports
+    path = tmp_path / "switched.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    assert "UserAction" in bpy.data.actions and "Walk" in bpy.data.actions
+
+
+def test_a_target_keyed_at_a_frame_that_is_no_keyframe_is_named(bpy, addon, generated):
+    """A key on a target at a frame that is no keyframe is not used: said, with the empty and the frame."""
+    ob, _, _, _ = generated
+    hand = ob.datapose.left_hand
+    bpy.context.scene.frame_set(22)
+    hand.location.x -= 0.05
+    hand.keyframe_insert("location", frame=22)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    assert any(level == 'WARNING' and "not used: metarig_left_hand at 22;" in m for level, m in reports), reports
+
 # --- bad input -----------------------------------------------------------------------------------
 
 def assert_refused(bpy, addon, op, pattern, level="ERROR", **kw):

@@ -130,3 +130,34 @@ def test_a_programming_error_shows_its_traceback_and_the_status_says_it_failed(b
     assert "Traceback" in str(result) and "TypeError: an add-on bug" in str(result)
     assert not messages(reports, "ERROR")  # not turned into a one-line report
     assert rig.datapose.status == "Generate failed: TypeError: an add-on bug" and rig.datapose.stale
+
+
+def test_a_linked_or_overridden_armature_is_refused_before_anything_changes(bpy, addon, metarig, tmp_path):
+    """A library override keeps none of DataPose's settings through a save (measured on 5.0: a group of
+    Python-defined settings dropped on load): every operator is refused by name, and nothing is made."""
+    collection = bpy.data.collections.new("Hero")
+    bpy.context.scene.collection.children.link(collection)
+    for c in metarig.users_collection:
+        c.objects.unlink(metarig)
+    collection.objects.link(metarig)
+    library = tmp_path / "hero.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(library))
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    with bpy.data.libraries.load(str(library), link=True) as (_, linked):
+        linked.collections = ["Hero"]
+    instance = bpy.data.objects.new("Hero", None)
+    instance.instance_type, instance.instance_collection = 'COLLECTION', linked.collections[0]
+    bpy.context.scene.collection.objects.link(instance)
+    bpy.context.view_layer.objects.active = instance
+    instance.select_set(True)
+    assert bpy.ops.object.make_override_library() == {'FINISHED'}
+    ob = next(o for o in bpy.data.objects if o.type == 'ARMATURE')
+    assert ob.override_library is not None
+    bpy.context.view_layer.objects.active = ob
+    objects = sorted(o.name for o in bpy.data.objects)
+    for name in OPERATORS:
+        assert refusal(bpy, name).startswith("metarig is a library override of a linked armature"), name
+    assert sorted(o.name for o in bpy.data.objects) == objects
+    ob.select_set(True)
+    assert bpy.ops.object.make_local(type='SELECT_OBJECT') == {'FINISHED'}  # what the message says to do
+    assert bpy.ops.datapose.auto_map() == {'FINISHED'}
