@@ -334,26 +334,8 @@ class SimplifiedBody:
         roots = trunk.roots(params)
         return shell_excess({r: roots[:, i] for r, i in trunk.index.items()}, shells, len(params)).max(axis=1)
 
-    def neutral_yaw(self, keyframe: Keyframe) -> float | None:
-        """The heading (radians about the vertical) the keyframe's targets give a neutral stance: facing
-        away from the right foot's side (the feet's left-right line; the hands' if no feet); None when
-        they give none (no such pair apart by ``HierarchyConfig.heading_spread``)."""
-        targets = keyframe.targets
-        for left, right in (("left_foot", "right_foot"), ("left_hand", "right_hand")):
-            if left in targets and right in targets:
-                lateral = (targets[left].position - targets[right].position) * [1.0, 0.0, 1.0]
-                if np.linalg.norm(lateral) > self.config.heading_spread * self.model.leg_length:
-                    return float(np.arctan2(-lateral[2], lateral[0]))
-        return None
-
-    def neutral(self, keyframe: Keyframe, yaw: float | None = None) -> np.ndarray:
-        """(D,) the neutral stance (``HierarchyConfig.neutral_stance``) standing over the keyframe's targets.
-
-        The ankles' midpoint lands on the feet targets' midpoint (one foot:
-        that foot over its target; no feet: the pelvis at the hands' mean),
-        facing ``neutral_yaw``; ``yaw`` (radians) where the targets give no
-        heading (default 0).
-        """
+    def stance(self) -> np.ndarray:
+        """(D,) the neutral stance (``HierarchyConfig.neutral_stance``) at the origin, facing its rest heading."""
         m = self.model
         q = np.zeros(m.dof)
         for name, value in self.config.neutral_stance:
@@ -361,7 +343,26 @@ class SimplifiedBody:
                 dof = f"{side}_{name}"
                 if dof in m.dof_names:
                     q[m.dof_names.index(dof)] = np.radians(value)
-        q = np.clip(q, m.lower, m.upper)
+        return np.clip(q, m.lower, m.upper)
+
+    def neutral_yaw(self, keyframe: Keyframe) -> float | None:
+        """The heading (radians about the vertical) the keyframe's targets give a neutral stance: the
+        stance's hands and feet fitted onto them (``place_yaw``), as a reference pose is placed. In a
+        stride the feet's line turns one way and the swinging hands' the other, so the fit faces the
+        way the body does (the feet's line alone, as before, faced 70-87 deg off on walks); None when
+        the targets give no heading."""
+        return self.place_yaw(*self.fit_points(self.stance(), keyframe))
+
+    def neutral(self, keyframe: Keyframe, yaw: float | None = None) -> np.ndarray:
+        """(D,) the neutral stance (``stance``) standing over the keyframe's targets.
+
+        The ankles' midpoint lands on the feet targets' midpoint (one foot:
+        that foot over its target; no feet: the pelvis at the hands' mean),
+        facing ``neutral_yaw``; ``yaw`` (radians) where the targets give no
+        heading (default 0).
+        """
+        m = self.model
+        q = self.stance()
         targets = keyframe.targets
         own = self.neutral_yaw(keyframe)
         yaw = own if own is not None else 0.0 if yaw is None else yaw
