@@ -109,12 +109,19 @@ def _character(path: str, clip: BvhClip, mapping_path: str | None, up: str,
     return character_model(clip, mapping_path, path, turn=turn)[0], channels, turn
 
 
-def _file_pose(model: BodyModel, q: np.ndarray, turn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _file_pose(model: BodyModel, q: np.ndarray, turn: np.ndarray, character: BvhClip
+               ) -> tuple[np.ndarray, np.ndarray]:
     """Pose rotations and translations of ``q`` for the character's file: a turned model's
-    (``_character``) roots' translations turned back."""
+    (``_character``) roots' translations turned back, and the joints the model does not pose
+    (``BodyModel.free_joints``: fingers, face, eyes) as the ``character`` file's first frame has them
+    (at rest when it has none). At rest, a CC base rig's eyes and face bones, turned 90-180 deg in
+    every frame of its files, were written 173 mm out of the face."""
     rot, trans = model.to_pose(q)
     roots = model.skeleton.parents < 0
     trans[:, roots] = trans[:, roots] @ turn  # turn.T @ t for each row t
+    if len(character.values) and len(model.free_joints):
+        first = replace(character, values=character.values[:1]).to_motion().rotations[0]
+        rot[:, model.free_joints] = first[model.free_joints]
     return rot, trans
 
 
@@ -231,7 +238,7 @@ def cmd_retarget(args) -> int:
     added = []
     target, channels, turn = _character(args.character, character_clip, args.mapping, args.character_up, added)
     result = _retarget(args.source, source_clip, source, target, args.source_up, "--source-up")
-    rot, trans = _file_pose(target, result.q, turn)
+    rot, trans = _file_pose(target, result.q, turn, character_clip)
     out = motion_to_clip(Motion(character_clip.skeleton, rot, trans, source_clip.frame_time), channels,
                          output_position_modes(character_clip, channels))
     _write_character_bvh(args.out, out)
@@ -297,7 +304,7 @@ def cmd_generate(args) -> int:
                       settings=Settings(solver=args.solver, load=load))
     generator = Generator(character, turned, reference_q, options)
     result = generator.run()
-    rot, trans = _file_pose(character, result.frames_q, turn)
+    rot, trans = _file_pose(character, result.frames_q, turn, character_clip)
     out = motion_to_clip(Motion(character_clip.skeleton, rot, trans, character_clip.frame_time), channels,
                          output_position_modes(character_clip, channels))
     _write_character_bvh(args.out, out)

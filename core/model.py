@@ -482,6 +482,8 @@ class BodyModel:
         where = {int(j): i for i, j in enumerate(self._used_joints)}
         self._used_roles = [where[j] for j in self._role_joints]
         self._used_translation = where[tj]
+        #: the joints the model neither poses nor measures (fingers, face, eyes): ``to_pose`` leaves them at rest
+        self.free_joints = np.setdiff1d(np.arange(len(sk)), self._used_joints)
 
     # --- angles <-> rotations -----------------------------------------------------
 

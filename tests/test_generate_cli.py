@@ -314,3 +314,27 @@ def test_out_of_reach_target_writes_the_closest_reach_with_a_warning(shared_data
     entry = json.loads(report_path.read_text())["keyframes"][2]
     assert set(entry["out_of_reach_mm"]) == {"right_hand"} and entry["out_of_reach_mm"]["right_hand"] > 1000
     assert max(v for e, v in entry["effector_error_mm"].items() if e != "right_hand") < 1.0
+
+
+def test_joints_the_model_does_not_pose_keep_the_characters_first_frame(shared_data, tmp_path):
+    """The CC base rig's face bones and eyes are turned 90-180° in every frame of its files: written at
+    rest, the eyes left the face (173 mm). They, the fingers and the twist bones keep the character
+    file's first frame, and the joints the model poses are not changed by that."""
+    character = shared_data / "cmu_002_01_walk_ccbase_60fps.bvh"
+    out = tmp_path / "onto_cc.bvh"
+    run = run_cli("retarget", shared_data / REFERENCE, "--character", character, "--out", out)
+    assert run.returncode == 0, run.stderr
+    clip, written = read_bvh(character), read_bvh(out)
+    model = character_model(clip)[0]
+    first, got = clip.to_motion().rotations[0], written.to_motion().rotations
+    names = clip.skeleton.names
+    free = [names[j] for j in model.free_joints]
+    assert {"CC_Base_R_Eye", "CC_Base_FacialBone", "CC_Base_L_Index1"} <= set(free)
+    np.testing.assert_allclose(got[:, model.free_joints], np.broadcast_to(first[model.free_joints],
+                                                                           got[:, model.free_joints].shape), atol=1e-5)
+    rot, pos = written.to_motion().world()
+    head, eye = names.index("CC_Base_Head"), names.index("CC_Base_R_Eye")
+    rot0, pos0 = clip.to_motion().world()
+    np.testing.assert_allclose(rot[:, head].transpose(0, 2, 1) @ (pos[:, eye] - pos[:, head])[..., None],
+                               np.broadcast_to(rot0[0, head].T @ (pos0[0, eye] - pos0[0, head]), (len(pos), 3))[..., None],
+                               atol=1e-3)
