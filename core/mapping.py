@@ -46,6 +46,7 @@ pelvis -> spine -> chest -> neck -> head.
 
 from __future__ import annotations
 
+import os
 import re
 import warnings
 
@@ -122,6 +123,16 @@ def _chains():
         yield ("pelvis", f"{s}_thigh", f"{s}_shin", f"{s}_foot", f"{s}_toe")
 
 
+def _shared_prefix(names) -> str:
+    """The start every name shares, up to and including its last separator (``_``, ``.``, ``-``, a space
+    or ``:``); "" for fewer than two names."""
+    if len(names) < 2:
+        return ""
+    common = os.path.commonprefix(list(names))
+    cut = max(common.rfind(c) for c in "_.- :")
+    return common[:cut + 1] if cut >= 0 and all(len(n) > cut + 1 for n in names) else ""
+
+
 def _parse(name: str) -> tuple[str | None, str, bool, bool]:
     """(side, stem, is a control/helper bone, is a twist/roll bone) of a bone name."""
     base = name.rsplit(":", 1)[-1]
@@ -146,7 +157,8 @@ class _Rig:
     def __init__(self, skeleton):
         names = self.names = tuple(skeleton.names)
         self.index = {n: i for i, n in enumerate(names)}
-        parsed = [_parse(n) for n in names]
+        shared = len(_shared_prefix(names))  # MotionBuilder's ``Character1_``, an exporter's ``Armature_``
+        parsed = [_parse(n[shared:]) for n in names]
         self.side = [p[0] for p in parsed]
         self.stem = [p[1] for p in parsed]
         generated = (any(n.startswith("DEF-") for n in names)
@@ -234,9 +246,13 @@ class _Rig:
 
     def _candidates(self, kind: str) -> list[int]:
         """Usable bones whose stem is a keyword of ``kind``, best first: twist/roll
-        bones last, then by keyword, then the shallowest."""
+        bones last, then by keyword, then the shallowest; for a hand or foot the shallowest before the
+        keyword (SMPL's ``left_wrist`` carries its ``left_hand``, the palm, as its ``left_ankle`` does
+        ``left_foot``, the toes: the hand and foot are where the wrist and ankle are)."""
         keywords = _KEYWORDS[kind]
-        ranked = sorted((self.last_resort[j], keywords.index(self.stem[j]), self.depth[j], j)
+        ends = kind in ("hand", "foot")
+        ranked = sorted((self.last_resort[j], *((self.depth[j], keywords.index(self.stem[j])) if ends
+                                                 else (keywords.index(self.stem[j]), self.depth[j])), j)
                         for j in range(len(self.names)) if self.usable[j] and self.stem[j] in keywords)
         return [r[-1] for r in ranked]
 
@@ -307,6 +323,8 @@ def _detect(rig: _Rig, fixed: dict[str, int | None]) -> dict[str, int | None]:
             for k in order:
                 if roles[k] not in m:
                     m[roles[k]] = rig.pick(chain[k], side, known(reversed(roles[:k])), known(roles[k + 1:]))
+            if chain[-1] == "toe" and m[roles[3]] is None and roles[3] not in fixed:  # SMPL's ankle -> foot
+                m[roles[3]] = rig.pick("foot", side, m[roles[2]])  # (the toes): a foot-named bone below the foot
             if m[roles[0]] is None and m[roles[1]] is not None and roles[0] not in fixed:
                 # no name says it (Maya's joint-location names: L_shoulder_jnt -> L_elbow_jnt): the bone
                 # the middle one hangs from, twist bones skipped

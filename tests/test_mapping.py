@@ -201,6 +201,34 @@ def test_unreal_mannequin(cmu):
     assert detect_quietly(sk) == EXPECTED_UNREAL
 
 
+
+#: CMU joint (side-less) -> SMPL's name: the wrist and ankle are the hand and foot, SMPL's "hand" is the
+#: palm below the wrist and its "foot" the toes below the ankle
+SMPL = {"Hips": "pelvis", "UpLeg": "hip", "Leg": "knee", "Foot": "ankle", "ToeBase": "foot", "LowerBack": "spine1",
+        "Spine": "spine2", "Spine1": "spine3", "Neck1": "neck", "Head": "head", "Shoulder": "collar",
+        "Arm": "shoulder", "ForeArm": "elbow", "Hand": "wrist", "FingerBase": "hand"}
+
+
+def test_smpl_wrists_and_ankles_are_the_hands_and_feet(cmu):
+    """SMPL names its palm joint (below the wrist) "hand" and its toes (below the ankle) "foot": the
+    hand and foot are the wrist and ankle (the "hand" first mapped a retarget 379.5 mm off)."""
+    def rename(name):
+        side, base = cmu_parts(name)
+        word = SMPL.get(base.removesuffix("_End"), base.lower())
+        return (word if side is None else f"{SIDE_WORD[side].lower()}_{word}") + ("_end" if base.endswith("_End") else "")
+
+    m = detect_quietly(rebuild(cmu, rename, drop={"LHipJoint", "RHipJoint", "Neck"}))
+    for side in ("left", "right"):
+        assert (m[f"{side}_hand"], m[f"{side}_foot"], m[f"{side}_toe"]) == (f"{side}_wrist", f"{side}_ankle",
+                                                                          f"{side}_foot")
+
+
+@pytest.mark.parametrize("prefix", ["Character1_", "Armature_", "rig."])
+def test_a_prefix_every_joint_shares_is_not_read_as_a_word(cmu, prefix):
+    """MotionBuilder's ``Character1_Hips``, an exporter's ``Armature_Hips``: the shared start is no part of a
+    role's name (it failed every role: 'pelvis (candidates: Character1_Hips)')."""
+    assert detect_quietly(rebuild(cmu, lambda n: prefix + n)) == {r: prefix + b for r, b in EXPECTED_CMU.items()}
+
 def test_3ds_max_biped_clavicles_under_the_neck(cmu):
     """Biped hangs the clavicles off the neck: the chest is still the spine joint below it."""
     table = {"Hips": "Pelvis", "LowerBack": "Spine", "Spine": "Spine1", "Spine1": "Spine2",
