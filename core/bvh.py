@@ -62,7 +62,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .config import LIMITS
-from .errors import DataPoseError
+from .errors import DataPoseError, short
 from .skeleton import Motion, Skeleton, identity_rotations
 
 # lower-case channel name -> (is_rotation, axis)
@@ -339,6 +339,22 @@ class _Tokens:
         return [tok for tok, _ in self.items[start:self.k]]
 
 
+#: a number as a BVH file writes it: ASCII digits, a sign, a point, an exponent (Python's float() also
+#: takes ``1_000``, ``inf``, other scripts' digits and surrounding space)
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+_PLAIN = b"0123456789eE+-. \t\r\n"
+
+
+def _plain(text: str) -> bool:
+    """Whether ``text`` has only the characters of ``_NUMBER``'s numbers and ASCII white space (float()
+    also takes ``1_000`` and other scripts' digits); a bytes translation (measured: 9 ms on a 3.9 MB
+    MOTION section, a regex search 37 ms)."""
+    try:
+        return not text.encode("ascii").translate(None, _PLAIN)
+    except UnicodeEncodeError:
+        return False
+
+
 def _numbers(words: list[str], source: str, line: int, what: str) -> np.ndarray:
     """``words`` as float64, or BvhError naming the first token that is no finite number
     of at most ``LIMITS.max_magnitude`` in absolute value."""
@@ -346,7 +362,7 @@ def _numbers(words: list[str], source: str, line: int, what: str) -> np.ndarray:
         values = np.array(words, dtype=np.float64)
     except ValueError:
         values = None
-    if values is None or not (np.abs(values) <= LIMITS.max_magnitude).all():
+    if values is None or not all(map(_NUMBER.fullmatch, words)) or not (np.abs(values) <= LIMITS.max_magnitude).all():
         for word in words:
             _number(word, source, line, what)
     return values
@@ -355,7 +371,7 @@ def _numbers(words: list[str], source: str, line: int, what: str) -> np.ndarray:
 def _number(word: str, source: str, line: int, what: str) -> float:
     """One number of the file, checked as :func:`_numbers` does."""
     try:
-        value = float(word)
+        value = float(word) if _NUMBER.fullmatch(word) else None
     except ValueError:
         value = None
     if value is None or not np.isfinite(value):
@@ -496,7 +512,7 @@ def parse_bvh(text: str, source: str = "<string>", position_channels: str = "aut
         line, content = rows[k]
         match = pattern.fullmatch(content.strip())
         if not match:
-            raise BvhError(source, line, f"expected '{label}', found {content.strip()!r}")
+            raise BvhError(source, line, f"expected '{label}', found {short(content.strip())}")
         return match.group(1), line
 
     word, line = header(0, _FRAMES, "Frames: <count>")
@@ -527,7 +543,8 @@ def parse_bvh(text: str, source: str = "<string>", position_channels: str = "aut
         values = np.fromiter(map(float, chain.from_iterable(words)), dtype=np.float64, count=n_frames * n_channels)
     except ValueError:
         values = None
-    if values is None or not (np.abs(values) <= LIMITS.max_magnitude).all():
+    plain = _plain("\n".join(content for _, content in rows))
+    if values is None or not plain or not (np.abs(values) <= LIMITS.max_magnitude).all():
         for (line, _), row in zip(rows, words):
             _numbers(row, source, line, "MOTION")
     values = values.reshape(n_frames, n_channels)

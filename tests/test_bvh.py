@@ -344,6 +344,11 @@ MALFORMED = [
     (edit((19, "1 2 3 10\n20 30 5 6 7")), 19, "has 4 values, expected 9"),  # wrapped row
     (edit((20, "-1 -2 x3 -10 -20 -30 -5 -6 -7")), 20, "MOTION: 'x3' is not a finite number"),
     (edit((20, "-1 -2 -3 -10 -20 -30 -5 nan -7")), 20, "'nan' is not a finite number"),
+    # Python's float() takes these: a digit separator, other scripts' digits (Arabic-Indic, full-width)
+    (edit((20, "-1 -2 -3 1_000 -20 -30 -5 -6 -7")), 20, "MOTION: '1_000' is not a finite number"),
+    (edit((20, "-1 -2 -3 \u0661\u0662 -20 -30 -5 -6 -7")), 20, "MOTION: '\u0661\u0662' is not a finite number"),
+    (edit((8, "\t\tOFFSET 0 \uff11\uff12 0")), 8, "OFFSET: '\uff11\uff12' is not a finite number"),
+    (edit((18, None), (19, " ".join(["1.25"] * 9) + " 2" * 40)), 18, r"found '1\.25 1\.25 [0-9. ]{40,60}\.\.\.$"),
 ]
 
 
