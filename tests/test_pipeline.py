@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 
 from core import balance
+from core.bvh import read_bvh
+from core.cli import character_model
 from core.errors import DataPoseError
 from core.pipeline import Generator, Options
 from core.rotations import normalize
 from core.search import support_margins
-from core.targets import EFFECTORS, Target, TargetsError, load_targets, parse_targets
+from core.targets import EFFECTORS, Keyframe, Target, TargetsError, load_targets, parse_targets
 
 from . import dev_problem
 from .dev_problem import REF_FRAMES, TRUTH_FRAMES, UNIT
@@ -298,3 +300,22 @@ def test_move_target_with_suggested_reference_frames_equals_a_fresh_generator(de
     np.testing.assert_allclose(moved.keyframe_q, fresh.keyframe_q, atol=1e-6, rtol=0)  # LSQ: BLAS may differ in last bits
 
 
+
+
+def test_a_keyframe_left_off_balance_is_said(shared_data):
+    """The dance clip's own wrists and ankles at 8 frames (μ = 0): some keyframes keep the centre of mass
+    outside the planted foot (the targets hold the body there); each, and only those, gets a warning
+    with the distance (they were silent)."""
+    clip = read_bvh(shared_data / "cmu_005_04_dance_arabesque_folding_arms_bending_back_ccbase_60fps.bvh")
+    model = character_model(clip)[0]
+    pos = clip.to_motion().world()[1]
+    frames = [round(f) for f in np.linspace(0, len(pos) - 1, 8)]
+    keys = [Keyframe(f, {e: Target(pos[f, model.joint[e]]) for e in EFFECTORS}) for f in frames]
+    result = Generator(model, keys, None, Options(mu="zero", metres_per_unit=0.01)).run()
+    scale = Options().settings.balance_scale * model.leg_length
+    off = {e["frame"]: -e["support_margin"] * 10 for e in result.report["keyframes"]  # mm (centimetre file)
+           if e["planted_feet"] and e["support_margin"] is not None and e["support_margin"] < -scale}
+    said = {int(w.split(":")[0].removeprefix("keyframe ")): w for w in result.warnings if "centre of mass" in w}
+    assert off and said.keys() == off.keys(), (off, result.warnings)
+    for frame, mm in off.items():
+        assert f"is {mm:.0f} mm outside the support of the planted" in said[frame]
