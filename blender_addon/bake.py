@@ -9,8 +9,8 @@ custom properties, a driven bone's scale) is copied from that action into
 the baked one, unchanged, at every bake: a regenerate takes them afresh from
 the user's action (so an edit there is picked up). A baked action the
 user edited since (keys added, moved or deleted: its fingerprint differs
-from the bake's) is never rebuilt: it becomes theirs, renamed aside, and a
-new one is baked.
+from the bake's), or one an NLA strip plays (pushed down), is never rebuilt:
+it becomes theirs, renamed aside, and a new one is baked.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ def _remember_original(obj, report=no_report) -> None:
     props.original_action = act
     if replaced is not None and replaced != act and replaced.users == 0:
         replaced.use_fake_user = True
-        report("WARNING", f"{obj.name}: it plays {(act.name if act else None)!r} now, so that is the original action Restore puts "
+        report("WARNING", f"{obj.name}: it plays {act.name!r} now, so that is the original action Restore puts "
                           f"back; {replaced.name!r}, remembered before, is kept with a fake user")
     slot = getattr(adt, "action_slot", None) if adt else None
     props.original_slot = slot.identifier if slot is not None else ""
@@ -101,17 +101,26 @@ def _edited(action) -> bool:
     return stored is not None and stored != _fingerprint(action, legacy=not stored.startswith("2:"))
 
 
-def _keep_edited(obj, action, report) -> None:
-    """The baked ``action``, edited since its bake, becomes the user's: unmarked (never rebuilt), a fake
-    user (kept unassigned), renamed ``<name>_edited`` so the new bake takes its name."""
+def _in_nla(action) -> bool:
+    """Whether an NLA strip of any object plays ``action`` (a Push Down keeps a take there)."""
+    import bpy
+
+    return any(strip.action == action for ob in bpy.data.objects if ob.animation_data
+               for track in ob.animation_data.nla_tracks for strip in track.strips)
+
+
+def _keep(obj, action, report, suffix: str, why: str) -> None:
+    """The baked ``action`` becomes the user's: unmarked (never rebuilt), a fake user (kept unassigned),
+    renamed ``<name><suffix>`` so the new bake takes its name; ``why``, in the warning, says what the
+    user did with it."""
     name = action.name
     for key in (convert.GENERATED_KEY, FINGERPRINT_KEY, convert.OWNER_KEY):
         if key in action:
             del action[key]
     action.use_fake_user = True
-    action.name = convert.id_name(name, "_edited")
-    report("WARNING", f"{obj.name}: {name} was edited after DataPose baked it; the edits are kept in action "
-                      f"{action.name!r} (yours now, never rebuilt) and {name} is baked anew")
+    action.name = convert.id_name(name, suffix)
+    report("WARNING", f"{obj.name}: {name} {why}; it is kept as action {action.name!r} (yours now, never "
+                      f"rebuilt) and {name} is baked anew")
 
 
 def bake(context, obj, problem: Problem, result: Result, remembered: dict | None = None, *,
@@ -146,7 +155,10 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
                                or not convert.made_for(action, obj)):
         action = None  # never rebuild an action DataPose did not make, or made for another armature
     elif action is not None and _edited(action):
-        _keep_edited(obj, action, report)
+        _keep(obj, action, report, "_edited", "was edited after DataPose baked it")
+        action = None
+    elif action is not None and _in_nla(action):
+        _keep(obj, action, report, "_NLA", "is in an NLA strip (pushed down, a take kept)")
         action = None
     playing = obj.animation_data.action if obj.animation_data else None
     if (playing is not None and playing != action and playing.get(convert.GENERATED_KEY)

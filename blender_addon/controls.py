@@ -71,11 +71,13 @@ from .armature import (
     reaching_ik,
 )
 from .convert import (
+    TRANSFORMS,
     above_matrix,
     animated_paths,
     body_matrix,
     bone_path,
     carrying_bone,
+    constraint_name,
     deformation_paused,
     disabled_objects,
     driven_bones,
@@ -304,8 +306,6 @@ def rest_controls(depsgraph, armature_object, controls: Controls) -> list[str]:
                   - posed - set(controls.switches))
 
 
-#: the transform channels of a pose bone a root-motion control's keys may be on
-_TRANSFORM_CHANNELS = ("location", "rotation_quaternion", "rotation_euler", "rotation_axis_angle", "scale")
 
 
 def root_motion(depsgraph, armature_object, controls: Controls, at_rest, fcurves) -> dict[str, list]:
@@ -322,7 +322,7 @@ def root_motion(depsgraph, armature_object, controls: Controls, at_rest, fcurves
     out: dict[str, list] = {}
     for fc in fcurves:
         hit = path_bone(fc.data_path)
-        if hit is not None and hit[0] in above and hit[1] in _TRANSFORM_CHANNELS:
+        if hit is not None and hit[0] in above and hit[1] in TRANSFORMS:
             out.setdefault(hit[0], []).append(fc)
     scaled = {b for b, fcs in out.items() for fc in fcs if path_bone(fc.data_path)[1] == "scale"
               and any(abs(k.co[1] - 1.0) > 1e-9 for k in fc.keyframe_points)}
@@ -628,7 +628,7 @@ def constraint_cause(armature_object, bone: str) -> str:
             keyed = bone_path(b.name, f'constraints["{bpy.utils.escape_identifier(c.name)}"].influence') in animated
             if not c.mute and (c.influence > 0 or keyed):  # an animated influence may be 0 at this frame only
                 source = getattr(c, "subtarget", "") if getattr(c, "target", None) == armature_object else ""
-                found.append(f"{c.bl_rna.properties['type'].enum_items[c.type].name} on {b.name}" + (f" from {source}" if source else "")
+                found.append(f"{constraint_name(c)} on {b.name}" + (f" from {source}" if source else "")
                              + (" (its influence animated)" if keyed else ""))
                 sources += [source] if source else []
         found += [f"a driver on {b.name} {path[1]}[{d.array_index}]" for d in drivers

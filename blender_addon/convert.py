@@ -232,10 +232,18 @@ def object_fcurves(obj) -> list:
     return action_fcurves(adt.action, getattr(adt, "action_slot", None) if is_slotted(adt.action) else None)
 
 
-def action_key_frames(obj) -> list[int]:
-    """Sorted integer frames where ``obj``'s action has keys (any channel)."""
+#: the transform channels of a pose bone or an object; an object's own also its deltas (they move
+#: everything it carries)
+TRANSFORMS = ("location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale")
+OBJECT_TRANSFORMS = (*TRANSFORMS, "delta_location", "delta_rotation_euler", "delta_rotation_quaternion", "delta_scale")
+
+
+def action_key_frames(obj, paths=None) -> list[int]:
+    """Sorted integer frames where ``obj``'s action has keys (any channel, or those of ``paths``)."""
     frames = set()
     for fc in object_fcurves(obj):
+        if paths is not None and fc.data_path not in paths:
+            continue
         n = len(fc.keyframe_points)
         if n:
             co = np.empty(2 * n)
@@ -712,6 +720,11 @@ def _followed(ob):
         todo += [getattr(t, "target", None) for _, t in _constraint_targets(o)]
 
 
+def constraint_name(constraint) -> str:
+    """A constraint's type as Blender's interface names it ("Inverse Kinematics", "Child Of")."""
+    return constraint.bl_rna.properties["type"].enum_items[constraint.type].name
+
+
 def pose_follower(ob, armature) -> str | None:
     """How ``ob`` moves with ``armature``'s pose, if it does: parented to one of its bones, or through a
     constraint taking one of its bones, itself or an object it follows (``_followed``); None when it
@@ -723,7 +736,7 @@ def pose_follower(ob, armature) -> str | None:
             return f"{o.name} is parented to its bone {o.parent_bone}"
         for c, t in _constraint_targets(o):
             if getattr(t, "target", None) == armature and getattr(t, "subtarget", ""):
-                return f"{o.name}'s {c.type.replace('_', ' ').title()} constraint follows its bone {t.subtarget}"
+                return f"{o.name}'s {constraint_name(c)} constraint follows its bone {t.subtarget}"
     return None
 
 

@@ -9,6 +9,8 @@ changes.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from ..core.config import ADDON
@@ -90,6 +92,13 @@ def import_reference(context, obj, filepath: str, *, report=no_report):
     except (OSError, BvhError, ValueError) as e:
         raise DataPoseError(f"cannot use {filepath} as a reference: {e}") from None
     view_layer = context.view_layer
+    source = f"{Path(filepath).resolve()}|{scale:.6g}"  # the file, at this scale
+    again = next((o for o in context.scene.objects if o.type == 'ARMATURE' and o.get(REFERENCE_KEY) == source
+                  and convert.marked_for(o, obj)), None)
+    if again is not None:  # imported for this armature before: used again, not imported once more
+        obj.datapose.reference = again
+        report("INFO", f"reference {again.name}: imported from {filepath} before, used again")
+        return again
     before = set(bpy.data.objects)
     try:
         result = bpy.ops.import_anim.bvh(filepath=str(filepath), global_scale=scale, rotate_mode='NATIVE',
@@ -106,6 +115,8 @@ def import_reference(context, obj, filepath: str, *, report=no_report):
             bpy.data.objects.remove(o)
         raise DataPoseError(f"Blender's BVH importer could not read {filepath}" + (f": {failure}" if failure else ""))
     ref = armatures[0]
+    ref[REFERENCE_KEY] = source
+    convert.mark_made_for(ref, obj)
     for o in view_layer.objects:
         o.select_set(False)
     view_layer.objects.active = obj
@@ -118,17 +129,15 @@ def import_reference(context, obj, filepath: str, *, report=no_report):
     return ref
 
 
+#: on a reference armature Import Reference made: the file it came from and its scale (``convert.OWNER_KEY``:
+#: the armature it was made for)
+REFERENCE_KEY = "datapose_reference_file"
+
+
 def _height(positions) -> float:
     """Vertical (core Y) extent of rest joint positions (J, 3)."""
     y = np.asarray(positions, float)[:, 1]
     return float(y.max() - y.min())
-
-
-
-
-#: the armature object's own transform channels (they move every effector)
-_OBJECT_TRANSFORMS = ("location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale",
-                      "delta_location", "delta_rotation_euler", "delta_rotation_quaternion", "delta_scale")
 
 
 def keyframe_frames(context, obj, mapping: dict, *, source: str = "AUTO", report=no_report) -> list[int]:
@@ -166,9 +175,9 @@ def _keyed_frames(context, obj, mapping: dict) -> tuple[list[int], list[float]]:
     for fc in fcurves:
         bone = convert.path_bone(fc.data_path)
         if bone is None:
-            moves = fc.data_path in _OBJECT_TRANSFORMS
+            moves = fc.data_path in convert.OBJECT_TRANSFORMS
         else:
-            moves = bone[0] in movers and bone[1] in _OBJECT_TRANSFORMS[:5]
+            moves = bone[0] in movers and bone[1] in convert.TRANSFORMS
         if moves:
             frames.update(int(np.rint(k.co[0])) for k in fc.keyframe_points)
             subframes.update(k.co[0] for k in fc.keyframe_points if abs(k.co[0] - np.rint(k.co[0])) > 1e-4)

@@ -139,7 +139,7 @@ def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result
     obj.datapose.status, obj.datapose.stale = status(ms) + _reach_note(result), False
     report("INFO", f"{obj.name}: {obj.datapose.status}, max effector error {measured:.3f} mm "
                    "(measured on the deforming bones)")
-    _report_reach(obj, result, report)
+    _report_warnings(obj, result, report)
 
 
 def _measure(context, obj, problem: Problem, result: Result, report) -> float:
@@ -176,8 +176,9 @@ def _reach_note(result: Result) -> str:
     return f"; {count} target{'s' if count > 1 else ''} out of reach (closest reach baked)" if count else ""
 
 
-def _report_reach(obj, result: Result, report) -> None:
-    """One warning per target out of reach: its keyframe, effector and miss (mm), from the core."""
+def _report_warnings(obj, result: Result, report) -> None:
+    """The core's warnings, one each: a target out of reach (its keyframe, effector and miss, mm), a
+    direction missed, a keyframe left off balance."""
     for w in result.warnings:
         report("WARNING", f"{obj.name}: {w}")
 
@@ -276,7 +277,7 @@ def _warn_off_keyframe(context, obj, report) -> None:
                               f"not a keyframe ({listed}): not used, and discarded at the next frame change; "
                               "move targets at a keyframe")
     off = {ob.name: extra for ob in props.scene_empties(scene)
-           if (extra := sorted(set(convert.action_key_frames(ob)) - set(frames)))}
+           if (extra := sorted(set(convert.action_key_frames(ob, convert.OBJECT_TRANSFORMS)) - set(frames)))}
     if off:
         shown = "; ".join(f"{name} at {', '.join(map(str, extra[:5]))}{' ...' if len(extra) > 5 else ''}"
                           for name, extra in off.items())
@@ -326,7 +327,7 @@ def choose_candidate(context, obj, *, step: int = 1, report=no_report) -> int:
         k.candidate, k.candidate_count = (index, count) if i == t else (0, 0)
     obj.datapose.status = f"keyframe {keys[t].frame}: alternative {index + 1} of {count}" + _reach_note(result)
     report("INFO", obj.datapose.status)
-    _report_reach(obj, result, report)
+    _report_warnings(obj, result, report)
     return index
 
 

@@ -349,8 +349,12 @@ class SimplifiedBody:
         """The heading (radians about the vertical) the keyframe's targets give a neutral stance: the
         stance's hands and feet fitted onto them (``place_yaw``), as a reference pose is placed. In a
         stride the feet's line turns one way and the swinging hands' the other, so the fit faces the
-        way the body does (the feet's line alone, as before, faced 70-87 deg off on walks); None when
-        the targets give no heading."""
+        way the body does (the feet's line alone, as before, faced 70-87 deg off on walks). None when
+        the targets give no heading: no left/right pair of hands or feet among them (a hand and the
+        foot below it swing with the motion: fitted, a walk's keyframes faced up to 104 deg off)."""
+        targets = keyframe.targets
+        if not any(f"left_{e}" in targets and f"right_{e}" in targets for e in ("hand", "foot")):
+            return None
         return self.place_yaw(*self.fit_points(self.stance(), keyframe))
 
     def neutral(self, keyframe: Keyframe, yaw: float | None = None) -> np.ndarray:
@@ -406,29 +410,20 @@ class SimplifiedBody:
             return None
         return float(np.arctan2(np.sum(a[:, 1] * b[:, 0] - a[:, 0] * b[:, 1]), np.sum(a * b)))
 
-    def fit_residual(self, have: np.ndarray, goal: np.ndarray, yaw: float) -> float:
-        """RMS distance (file units) of points ``have`` (n, 3), turned by ``yaw`` (radians about the
-        vertical), from ``goal`` (n, 3), each set about its own centroid: how well the turn fits."""
-        turn = about_vertical(np.array([yaw]))[0]
-        a, b = have - have.mean(0), goal - goal.mean(0)
-        return float(np.sqrt(np.mean(np.sum((a @ turn.T - b) ** 2, axis=1))))
-
     def place(self, q: np.ndarray, keyframe: Keyframe, yaw: float | None = None) -> np.ndarray:
         """(D,) pose ``q`` turned about the vertical and moved so its effectors best fit the targets.
 
         2-D Procrustes in the ground plane (yaw and horizontal shift,
         ``place_yaw``) plus the mean vertical offset: the reference pose keeps
-        its shape and lands where the animator put the hands and feet. ``yaw``
-        (radians), when given, is the turn instead (``Search._borrowed_yaws``);
-        where the targets fix no turn (one target) and none is given, 0.
+        its shape and lands where the animator put the hands and feet. Where
+        the targets fix no turn (one target), ``yaw`` (radians, default 0).
         """
         m = self.model
         if not keyframe.targets:
             return q.copy()
         have, goal = self.fit_points(q, keyframe)
-        if yaw is None:
-            yaw = self.place_yaw(have, goal)
-        yaw = 0.0 if yaw is None else yaw
+        own = self.place_yaw(have, goal)
+        yaw = own if own is not None else 0.0 if yaw is None else yaw
         turn = about_vertical(np.array([yaw]))[0]
         shift = goal.mean(0) - have.mean(0) @ turn.T
         out = q.copy()

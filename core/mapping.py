@@ -159,7 +159,8 @@ class _Rig:
         self.index = {n: i for i, n in enumerate(names)}
         shared = len(_shared_prefix(names))  # MotionBuilder's ``Character1_``, an exporter's ``Armature_``
         parsed = [_parse(n[shared:]) for n in names]
-        self.side = [p[0] for p in parsed]
+        self.named_side = [p[0] for p in parsed]  # as the names say (``side`` adds the rest pose's)
+        self.side = list(self.named_side)
         self.stem = [p[1] for p in parsed]
         generated = (any(n.startswith("DEF-") for n in names)
                      and any(n.startswith(("ORG-", "MCH-")) for n in names))
@@ -444,7 +445,7 @@ def _wrong_sides(rig: _Rig, explicit: dict[str, int]) -> list[str]:
     out = []
     for role, j in explicit.items():
         side = _split_role(role)[0]
-        named = _parse(rig.names[j])[0]
+        named = rig.named_side[j]
         found = named or rig.geometric_side(j)
         if side is not None and found not in (None, side):
             how = "its name says" if named else "it lies on the"

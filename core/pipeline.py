@@ -249,13 +249,13 @@ class Generator:
             fk = (rot[t:t + 1], pos[t:t + 1])
             margin = float(support_margins(m, keyframe_q[t][None], key, self.search.settings.load, fk,
                                            com[t:t + 1])[0])
-            planted = planted_feet(m, key)
-            # outside by more than the balance term's scale (where its cost grows linearly); a closest
-            # reach leaves balance aside, and its warning says why
-            if (planted and not refined[t].out_of_reach and np.isfinite(margin)
+            support = supporting_feet(m, key)
+            # outside the support (the margin's feet) by more than the balance term's scale (where its cost
+            # grows linearly); a closest reach leaves balance aside, and its warning says why
+            if (support and not refined[t].out_of_reach and np.isfinite(margin)
                     and margin < -self.search.settings.balance_scale * m.leg_length):
                 warnings.append(f"keyframe {key.frame}: the centre of mass is {-margin * unit * 1000:.0f} mm outside "
-                                f"the support of the planted {' and '.join(f.replace('_', ' ') for f in planted)}: "
+                                f"the support of the {' and '.join(f.replace('_', ' ') for f in support)}: "
                                 "the pose may look off balance (or held by something)")
             for name, err in refined[t].out_of_reach.items():
                 warnings.append(f"keyframe {key.frame}: {name} target out of reach, missed by {err:.4g} units "
@@ -270,7 +270,7 @@ class Generator:
                 "effector_error_mm": {n: e * unit * 1000 for n, e in refined[t].errors.items()},
                 "out_of_reach_mm": {n: e * unit * 1000 for n, e in refined[t].out_of_reach.items()},
                 "direction_error_deg": {n: float(np.degrees(a)) for n, a in refined[t].direction_errors.items()},
-                "com": com[t].tolist(), "support_feet": supporting_feet(m, key), "planted_feet": planted,
+                "com": com[t].tolist(), "support_feet": support, "planted_feet": planted_feet(m, key),
                 "support_margin": margin if np.isfinite(margin) else None, "com_inside_support": margin > 0,
                 "search_balance_cost": float(solution.balance[t]),
             })

@@ -51,7 +51,6 @@ from .reward import (
     part_dofs,
     part_rewards,
     posture_reward,
-    wrap,
 )
 from .targets import Keyframe
 
@@ -194,20 +193,17 @@ class Search:
         for neutral stances, facing the targets' travel from the first keyframe to the last (0 when
         they do not travel). Without it such a keyframe faced a fixed axis of the world, so turning
         the problem moved its pose by up to 1.41 m (one-target keyframes turned 137°,
-        ``tests/test_reach.py``). A placed reference pose whose own fit turns it against the keyframes
-        beside it takes theirs too (``_unturned``). A drag at a keyframe that lends its heading rebuilds
-        its borrowers too (``set_keyframe``)."""
+        ``tests/test_reach.py``). A drag at a keyframe that lends its heading rebuilds its borrowers too
+        (``set_keyframe``)."""
         if self._borrowed is None:
             body, keys = self.body, self.keyframes
             if self.placed:
                 pos = self.model.forward(self.reference, full=False)[1]
                 points = [body.fit_points(self.reference[t], k, pos[t]) for t, k in enumerate(keys)]
                 own = [body.place_yaw(*p) for p in points]
-                misfit = [None if y is None else body.fit_residual(*p, y) for p, y in zip(points, own, strict=True)]
             else:
                 own = [body.neutral_yaw(k) for k in keys]
             fixed = [t for t, y in enumerate(own) if y is not None]
-            fitted, own = own, self._unturned(own, misfit, fixed) if self.placed else own
             if fixed:
                 whole = None
             elif self.placed:
@@ -217,28 +213,9 @@ class Search:
                 travel = (centres[-1] - centres[0]) * [1.0, 0.0, 1.0] if centres else np.zeros(3)
                 far = np.linalg.norm(travel) > self.settings.hierarchy.heading_spread * self.model.leg_length
                 whole = float(np.arctan2(travel[0], travel[2])) if far else None
-            self._borrowed = [(None if y == fitted[t] else y) if y is not None
-                              else own[min(fixed, key=lambda s: (abs(s - t), s))] if fixed
+            self._borrowed = [None if y is not None else own[min(fixed, key=lambda s: (abs(s - t), s))] if fixed
                               else 0.0 if whole is None else whole for t, y in enumerate(own)]
         return self._borrowed
-
-    @staticmethod
-    def _unturned(own: list[float | None], misfit: list[float | None], fixed: list[int]) -> list[float | None]:
-        """The keyframes' own placement turns (radians; None: none), with each one that is more than a
-        quarter turn from those of the keyframes beside it (the nearest before and after that have one)
-        and fits its targets worse than they do (``misfit``: ``SimplifiedBody.fit_residual``) replaced by
-        the nearest one's (the earlier on a tie). Two fits that disagree so: the better one is trusted.
-        A frame of the other stride matches best turned round (a walk's last keyframe, whose frame the
-        keyframes' timing took from the clip's end, fitted turned 132 deg at 0.41 leg lengths against
-        its neighbour's 0.18: the walker spun round in the last 22 frames); a reference unlike the
-        motion turns against its neighbours and fits better (a dance's, a climb's: kept)."""
-        out = list(own)
-        for i, t in enumerate(fixed):
-            beside = [s for s in (fixed[i - 1] if i else None, fixed[i + 1] if i + 1 < len(fixed) else None)
-                      if s is not None]
-            if beside and all(abs(wrap(own[t] - own[s])) > np.pi / 2 and misfit[t] > misfit[s] for s in beside):
-                out[t] = own[min(beside, key=lambda s: (abs(s - t), s))]
-        return out
 
     def _seeds(self, t: int) -> list[np.ndarray]:
         """Seeds of keyframe t's candidates: its own solved seed, then the neighbouring keyframes'

@@ -164,6 +164,20 @@ def test_import_reference_scales_the_bvh_to_the_character(bpy, addon, metarig, s
     assert result == {'FINISHED'} and ref.name in messages(reports, "INFO")[0]
 
 
+
+def test_importing_the_same_reference_again_uses_the_one_imported(bpy, addon, metarig, shared_data):
+    """Each Import Reference of the same clip added another armature at the origin (three imports, three
+    rigs over the character): for the same armature, file and scale it is used again; another file
+    is imported."""
+    for _ in range(2):
+        assert bpy.ops.datapose.import_reference(filepath=str(shared_data / REFERENCE)) == {'FINISHED'}
+    first = metarig.datapose.reference
+    assert [o for o in bpy.data.objects if o.type == 'ARMATURE' and o != metarig] == [first]
+    other = "cmu_115_06_pickup_box_bend_knees_30fps.bvh"
+    assert bpy.ops.datapose.import_reference(filepath=str(shared_data / other)) == {'FINISHED'}
+    assert metarig.datapose.reference not in (first, None)
+    assert len([o for o in bpy.data.objects if o.type == 'ARMATURE']) == 3
+
 # --- generate ------------------------------------------------------------------------------------
 
 def test_generate_bakes_a_new_action_meeting_the_targets(bpy, addon, generated):
@@ -384,7 +398,8 @@ def test_properties_are_saved_in_the_blend(bpy, addon, generated, tmp_path):
 
 def test_a_push_down_keeps_the_users_action(bpy, addon, generated, tmp_path):
     """Push Down of the baked action to the NLA leaves no active action: the next bake remembers
-    nothing new (the user's action, whose last user is that memory, was dropped on save)."""
+    nothing new (the user's action, whose last user is that memory, was dropped on save), and the
+    take in the strip is kept (it was rebuilt in place: 80 of its channels changed)."""
     ob, user, _, _ = generated
     adt = ob.animation_data
     baked, slot = adt.action, getattr(adt, "action_slot", None)
@@ -392,12 +407,20 @@ def test_a_push_down_keeps_the_users_action(bpy, addon, generated, tmp_path):
     if slot is not None:
         strip.action_slot = slot
     adt.action = None
+    keys = {(fc.data_path, fc.array_index): [tuple(k.co) for k in fc.keyframe_points]
+            for fc in convert.action_fcurves(baked)}
     bpy.context.scene.frame_set(15)
     ob.datapose.left_hand.location.x -= 0.03
     bpy.context.view_layer.update()
     result, reports = run(bpy.ops.datapose.regenerate, addon)
     assert result == {'FINISHED'}, reports
     assert ob.datapose.original_action == user
+    # the pushed-down take is kept as it was, renamed, and the result is baked into a new action
+    assert strip.action == baked and baked.name == "metarig_DataPose_NLA" and baked.use_fake_user
+    assert {(fc.data_path, fc.array_index): [tuple(k.co) for k in fc.keyframe_points]
+            for fc in convert.action_fcurves(baked)} == keys
+    assert ob.animation_data.action.name == "metarig_DataPose" and ob.animation_data.action != baked
+    assert any("is in an NLA strip" in m for level, m in reports if level == 'WARNING'), reports
     path = tmp_path / "pushed.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
     bpy.ops.wm.open_mainfile(filepath=str(path))
@@ -432,6 +455,7 @@ def test_a_target_keyed_at_a_frame_that_is_no_keyframe_is_named(bpy, addon, gene
     bpy.context.scene.frame_set(22)
     hand.location.x -= 0.05
     hand.keyframe_insert("location", frame=22)
+    hand.keyframe_insert("hide_render", frame=40)  # not a place: no target key
     result, reports = run(bpy.ops.datapose.regenerate, addon)
     assert result == {'FINISHED'}, reports
     assert any(level == 'WARNING' and "not used: metarig_left_hand at 22;" in m for level, m in reports), reports

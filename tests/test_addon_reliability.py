@@ -217,7 +217,8 @@ def test_a_tilted_armature_meets_its_own_rest_pose(bpy, addon, metarig, shared_d
     ob.datapose.use_mu = use_mu
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert result == {'FINISHED'}, reports
-    assert not messages(reports, "WARNING"), reports
+    # tilted 28 degrees, the rest pose leans off its lower foot (12-64 mm, said): nothing else is warned of
+    assert not [m for m in messages(reports, "WARNING") if "centre of mass" not in m], reports
     misses = misses_mm(bpy, ob) if kind == "metarig" else rigify_misses_mm(bpy, ob)
     print(f"\ntilted {kind} rest pose ({'reference' if use_mu else 'mu = 0'}): max {max(misses.values()):.4f} mm")
     assert max(misses.values()) < TOLERANCE_MM, misses

@@ -161,3 +161,17 @@ def test_a_linked_or_overridden_armature_is_refused_before_anything_changes(bpy,
     ob.select_set(True)
     assert bpy.ops.object.make_local(type='SELECT_OBJECT') == {'FINISHED'}  # what the message says to do
     assert bpy.ops.datapose.auto_map() == {'FINISHED'}
+
+
+def test_a_linked_armature_is_refused_naming_its_library(bpy, addon, metarig, tmp_path):
+    library = tmp_path / "hero.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(library))
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    with bpy.data.libraries.load(str(library), link=True) as (_, linked):
+        linked.objects = ["metarig"]
+    ob = linked.objects[0]
+    bpy.context.scene.collection.objects.link(ob)
+    bpy.context.view_layer.objects.active = ob
+    assert ob.library is not None
+    for name in OPERATORS:
+        assert refusal(bpy, name).startswith(f"metarig is linked from {ob.library.filepath} and cannot be edited"), name

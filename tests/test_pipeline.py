@@ -304,8 +304,8 @@ def test_move_target_with_suggested_reference_frames_equals_a_fresh_generator(de
 
 def test_a_keyframe_left_off_balance_is_said(shared_data):
     """The dance clip's own wrists and ankles at 8 frames (μ = 0): some keyframes keep the centre of mass
-    outside the planted foot (the targets hold the body there); each, and only those, gets a warning
-    with the distance (they were silent)."""
+    outside the feet's support (the targets hold the body there; 8, 15 and 119 mm); each, and only
+    those, gets a warning with the distance (they were silent)."""
     clip = read_bvh(shared_data / "cmu_005_04_dance_arabesque_folding_arms_bending_back_ccbase_60fps.bvh")
     model = character_model(clip)[0]
     pos = clip.to_motion().world()[1]
@@ -314,8 +314,8 @@ def test_a_keyframe_left_off_balance_is_said(shared_data):
     result = Generator(model, keys, None, Options(mu="zero", metres_per_unit=0.01)).run()
     scale = Options().settings.balance_scale * model.leg_length
     off = {e["frame"]: -e["support_margin"] * 10 for e in result.report["keyframes"]  # mm (centimetre file)
-           if e["planted_feet"] and e["support_margin"] is not None and e["support_margin"] < -scale}
+           if e["support_feet"] and e["support_margin"] is not None and e["support_margin"] < -scale}
     said = {int(w.split(":")[0].removeprefix("keyframe ")): w for w in result.warnings if "centre of mass" in w}
     assert off and said.keys() == off.keys(), (off, result.warnings)
     for frame, mm in off.items():
-        assert f"is {mm:.0f} mm outside the support of the planted" in said[frame]
+        assert f"is {mm:.0f} mm outside the support of the " in said[frame]

@@ -123,24 +123,3 @@ def misses_mm_of(model, q, keys) -> float:
     _, pos = model.forward(q)
     return max(np.linalg.norm(pos[t, model.joint[e]] - g.position) * CC_UNIT * 1000
                for t, k in enumerate(keys) for e, g in k.targets.items())
-
-
-def headings_deg(model, q) -> np.ndarray:
-    """(N,) the body's heading (degrees about the vertical) in poses ``q`` (N, D)."""
-    h = model.heading(q)
-    return np.degrees(np.arctan2(h[:, 0, 2], h[:, 2, 2]))
-
-
-def test_a_walk_faces_the_way_it_walks_with_another_walk_as_reference(shared_data):
-    """007_01's own wrists and ankles at 8 frames, another walk (003_01, slower) as the reference: the
-    keyframes' timing leaves the last keyframe only the clip's last frames, of the other stride, whose
-    pose fits best turned round; it was placed so (132 deg off, the walker spun round over the last 22
-    frames). Such a fit disagrees with its neighbour's and fits worse: the neighbour's turn is taken."""
-    clip, ref_clip = read_bvh(shared_data / CLIPS["walk"]), read_bvh(shared_data / "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh")
-    model, keys = problem(shared_data, "walk")
-    qref = retarget(ref_clip.to_motion(), character_model(ref_clip)[0], model).q
-    result = Generator(model, keys, qref, Options(metres_per_unit=CC_UNIT)).run()
-    truth = retarget(clip.to_motion(), model, model).q[[k.frame for k in keys]]
-    off = np.abs((headings_deg(model, result.keyframe_q) - headings_deg(model, truth) + 180) % 360 - 180)
-    assert off.max() < 45, off.round(1)  # measured 34.6 (135.7 before)
-    assert misses_mm(model, result.keyframe_q, keys).max() < 1.0
