@@ -6,10 +6,11 @@ what is cheap and certain to fail: no active armature, a linked or
 library-overridden one (``problem.linked_refusal``), required roles left
 unmapped, an object transform DataPose cannot solve exactly
 (``armature.transform_refusal``), fewer than 2 keyframes or a missing
-target empty, no reference, nothing to restore. Everything else is validated by those modules'
-functions, which raise ``DataPoseError`` before changing anything; the
-operator turns that (and ``MappingError``) into a one-line
-``self.report`` and returns ``{'CANCELLED'}``. Any other exception is a bug
+target empty, no reference (Generate, Regenerate and the candidates need
+one while Learn From Reference is on), nothing to restore. Everything else
+is validated by those modules' functions, which raise ``DataPoseError``
+before changing anything; the operator turns that (and ``MappingError``)
+into a one-line ``self.report`` and returns ``{'CANCELLED'}``. Any other exception is a bug
 and propagates, so Blender shows its traceback. A failed Generate,
 Regenerate or candidate browse also shows in the status line and marks the
 keyframe results stale. Targets the core cannot reach are baked at their
@@ -40,7 +41,7 @@ from bpy_extras.io_utils import ImportHelper
 from ..core.mapping import MappingError
 from . import bake, setup, solver
 from .armature import transform_refusal
-from .problem import DataPoseError, linked_refusal, require_armature
+from .problem import NO_REFERENCE, DataPoseError, linked_refusal, require_armature
 
 #: every (level, message) reported by a DataPose operator, oldest first (bounded)
 REPORTS: list[tuple[str, str]] = []
@@ -48,6 +49,7 @@ _MAX_REPORTS = 200
 
 #: what an operator's poll checks beyond an active armature (``requires``)
 MAPPING, TARGETS, REFERENCE, ORIGINAL = "mapping", "targets", "reference", "original"
+LEARNT = "reference if learning"  # the reference, when Learn From Reference is on
 
 
 def _record(level: str, message: str) -> None:
@@ -108,7 +110,9 @@ def _refusal(obj, scene, requires) -> str | None:
         if missing := props.missing_empties_message(scene):
             return missing
     if REFERENCE in requires and props.reference is None:
-        return "no reference: import a BVH or pick an armature with an action as the reference"
+        return NO_REFERENCE
+    if LEARNT in requires and props.use_mu and props.reference is None:
+        return NO_REFERENCE + " (or turn off Learn From Reference)"
     if ORIGINAL in requires and not props.has_original:
         return f"{obj.name}: nothing to restore (DataPose has not baked an action yet)"
     return None
@@ -117,7 +121,7 @@ def _refusal(obj, scene, requires) -> str | None:
 class _DataPoseOperator:
     bl_options = {'REGISTER', 'UNDO'}  # noqa: RUF012 (Blender's class convention); every one changes data
 
-    #: what poll checks beyond an active armature (MAPPING, TARGETS, REFERENCE, ORIGINAL)
+    #: what poll checks beyond an active armature (MAPPING, TARGETS, REFERENCE, LEARNT, ORIGINAL)
     requires = ()
     #: the operator bakes the keyframe results: a failure shows in the status line and marks them stale
     makes_results = False
@@ -227,7 +231,7 @@ class DATAPOSE_OT_generate(_DataPoseOperator, bpy.types.Operator):
 
     bl_idname = "datapose.generate"
     bl_label = "Generate"
-    requires = (MAPPING, TARGETS)
+    requires = (MAPPING, TARGETS, LEARNT)
     makes_results = True
 
     def run(self, context):
@@ -241,7 +245,7 @@ class DATAPOSE_OT_regenerate(_DataPoseOperator, bpy.types.Operator):
 
     bl_idname = "datapose.regenerate"
     bl_label = "Regenerate"
-    requires = (MAPPING, TARGETS)
+    requires = (MAPPING, TARGETS, LEARNT)
     makes_results = True
 
     def run(self, context):
@@ -251,7 +255,7 @@ class DATAPOSE_OT_regenerate(_DataPoseOperator, bpy.types.Operator):
 
 
 class _Candidate(_DataPoseOperator):
-    requires = (MAPPING, TARGETS)
+    requires = (MAPPING, TARGETS, LEARNT)
     makes_results = True
     step = 1
 

@@ -66,6 +66,10 @@ def require_armature(obj):
     return obj
 
 
+#: what a step that needs a reference says without one
+NO_REFERENCE = "no reference: import a BVH or pick an armature with an action as the reference"
+
+
 def linked_refusal(obj) -> str | None:
     """Why DataPose cannot work on ``obj`` as linked data (None: it can). Its settings (mapping,
     keyframes, targets, the remembered action) live on the armature object: a linked one cannot
@@ -333,8 +337,7 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     reference_q, start, ref_key = None, 0, None
     if props.use_mu if use_reference is None else use_reference:
         if props.reference is None:
-            raise DataPoseError("no reference: import a BVH or pick an armature with an action as the "
-                                "reference (or turn off Learn From Reference)")
+            raise DataPoseError(NO_REFERENCE + " (or turn off Learn From Reference)")
         reference_q, start, ref_key = _reference_motion(props.reference, model, scene, character)
     refs = []
     for k in props.keyframes:

@@ -28,7 +28,15 @@ from ..core.reference import suggest_reference_frames as core_suggest
 from . import convert
 from .bake import bake
 from .controls import constraint_cause, deforming_bone, measure_keyframes
-from .problem import DataPoseError, Problem, no_report, read_problem, require_armature, require_bakeable
+from .problem import (
+    NO_REFERENCE,
+    DataPoseError,
+    Problem,
+    no_report,
+    read_problem,
+    require_armature,
+    require_bakeable,
+)
 
 
 @dataclass
@@ -357,7 +365,7 @@ def suggest_reference_frames(context, obj, *, report=no_report) -> list[int]:
     props = obj.datapose
     require_armature(obj)
     if props.reference is None:
-        raise DataPoseError("no reference: import a BVH or pick an armature with an action as the reference")
+        raise DataPoseError(NO_REFERENCE)
     problem = read_problem(context, obj, use_reference=True, fixed_reference_frames=False)
     frames = core_suggest(problem.model, problem.reference_q, problem.keyframes)
     for k, f in zip(props.keyframes, frames, strict=True):

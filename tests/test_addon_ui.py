@@ -108,12 +108,12 @@ def test_a_failed_generate_shows_in_the_status_and_marks_the_results_stale(bpy, 
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert result == {'FINISHED'}, reports
     assert props.status.startswith("generated 3 keyframes") and not props.stale
-    reference, props.reference = props.reference, None
+    rig.data.pose_position = 'REST'  # refused when run (poll reads only the stored settings)
     result, reports = run(bpy.ops.datapose.generate, addon)
-    assert isinstance(result, RuntimeError) and "no reference" in str(result)
-    assert props.status.startswith("Generate failed: no reference: ") and props.stale
+    assert isinstance(result, RuntimeError) and "Rest Position" in str(result)
+    assert props.status.startswith("Generate failed: metarig: the armature is in Rest Position") and props.stale
     assert len(messages(reports, "ERROR")) == 1  # the add-on's own error: one line
-    props.reference = reference
+    rig.data.pose_position = 'POSE'
     assert bpy.ops.datapose.regenerate() == {'FINISHED'}  # the cached result fits again
     assert not props.stale
 
@@ -175,3 +175,13 @@ def test_a_linked_armature_is_refused_naming_its_library(bpy, addon, metarig, tm
     assert ob.library is not None
     for name in OPERATORS:
         assert refusal(bpy, name).startswith(f"metarig is linked from {ob.library.filepath} and cannot be edited"), name
+
+
+def test_learning_without_a_reference_greys_out_what_would_fail(bpy, addon, rig):
+    """Learn From Reference on and no reference: Generate looked available and failed when pressed."""
+    rig.datapose.reference = None
+    for name in ("generate", "regenerate", "next_candidate", "previous_candidate"):
+        assert refusal(bpy, name) == ("no reference: import a BVH or pick an armature with an action as the "
+                                      "reference (or turn off Learn From Reference)"), name
+    rig.datapose.use_mu = False  # the μ = 0 baseline needs none
+    assert refusal(bpy, "generate") is None
