@@ -180,7 +180,9 @@ class DATAPOSE_PT_settings(_SubPanel, bpy.types.Panel):
         layout.use_property_decorate = False
         props = _armature(context).datapose
         layout.prop(props, "use_mu")
-        layout.prop(props, "sigma_mode")
+        estimated = layout.column()
+        estimated.active = props.use_mu  # with μ = 0 no reference is read: σ is σ Value for every joint
+        estimated.prop(props, "sigma_mode")
         layout.prop(props, "sigma")
         layout.prop(props, "candidates")
         layout.prop(props, "swivels")

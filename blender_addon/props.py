@@ -92,7 +92,8 @@ class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
                          description="Estimate the natural posture μ from the reference (off: μ = 0, the "
                                      "paper's baseline)")
     sigma_mode: EnumProperty(name="σ", default=Options().sigma.upper(), items=(
-        ('ESTIMATED', "Estimated", "Per-joint σ estimated from the reference's variation"),
+        ('ESTIMATED', "Estimated", ("Per-joint σ estimated from the reference's variation (with Learn From "
+                                    "Reference off no reference is read: σ Value for every joint)")),
         ('CONSTANT', "Constant", "The same σ for every joint"),
     ))
     sigma: FloatProperty(name="σ Value", default=Options().sigma_c, min=LIMITS.sigma[0], max=LIMITS.sigma[1],
