@@ -362,7 +362,8 @@ class BodyModel:
             # feet and toes turn about the knee's axis, reversed (the table's foot/toe secondary is -X)
             out[f"{side}_foot"] = out[f"{side}_toe"] = -out[f"{side}_shin"]
             out[f"{side}_hand"] = out[f"{side}_forearm"]
-        return {r: v for r, v in out.items() if r in self.joint}
+        # the torso's are positional: a rig that maps no spine has one too (a retarget target's spine needs it)
+        return {r: v for r, v in out.items() if r in self.joint or r in ("spine", "chest")}
 
     def torso_axis(self, world_pos: np.ndarray) -> np.ndarray:
         """(N, 3) torso axis of the simplified model: pelvis joint to neck base (chest, else head, if no neck)."""

@@ -85,12 +85,10 @@ def source_targets(source: BodyModel, target: BodyModel, world_rot: np.ndarray,
     dirs = source.link_directions(world_rot, world_pos)
     dirs.update(torso_directions(source, target, world_pos, src_frames["pelvis"]))
     out = {}
-    for r in target.roles:
-        if r not in src_frames:
-            continue
-        if r != "pelvis" and r in dirs and r in target.axes:
+    for r in target.roles:  # (a spine or chest the source does not map has its direction from the torso)
+        if r != "pelvis" and r in dirs and r in secondary and r in target.axes:
             out[r] = frame(dirs[r], secondary[r]) @ frame(*target.axes[r]).T
-        else:  # the pelvis, or no usable link on one side: copy the source's anatomical frame
+        elif r in src_frames:  # the pelvis, or no usable link on one side: copy the source's anatomical frame
             out[r] = src_frames[r]
     return out
 
@@ -155,6 +153,13 @@ def torso_directions(source: BodyModel, target: BodyModel, world_pos: np.ndarray
         turn = _rotation_between(pelvis @ sum(link[c] for c in inside), _span(source, start, end, world_pos))
         out.update({c: np.einsum("nab,nb->na", turn, pelvis @ link[c]) for c in inside})
         done.update(inside)
+    rest_links = [c for c in chain if c not in done]
+    if rest_links:  # no role both rigs link (one spine bone onto CMU's spine-to-neck link): the span of
+        # the target's own ends, if the source maps them (the link stayed at rest, 12.8 deg off the axis)
+        start, end = target.link_start[rest_links[0]], target.link_end[rest_links[-1]]
+        if start in source.joint and end in source.joint:
+            turn = _rotation_between(pelvis @ sum(link[c] for c in rest_links), _span(source, start, end, world_pos))
+            out.update({c: np.einsum("nab,nb->na", turn, pelvis @ link[c]) for c in rest_links})
     if not out or not all(r in m.joint for m in (source, target) for r in ("neck",)):
         return out
     # the pelvis joint -> first chain joint offset is rigid in the pelvis; turn the chain so the axis follows

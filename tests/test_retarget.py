@@ -12,6 +12,7 @@ import pytest
 from core.bvh import read_bvh
 from core.cli import character_model, main
 from core.errors import DataPoseError
+from core.mapping import resolve_mapping
 from core.model import BodyModel
 from core.retarget import AXES, hip_centre, retarget, source_up
 from core.rotations import turn_to_y
@@ -248,3 +249,18 @@ def test_an_unknown_up_axis_is_an_error(shared_data):
     clip, model = model_of(shared_data, CMU_02)
     with pytest.raises(DataPoseError, match="unknown up axis 'z'"):
         retarget(clip.to_motion(), model, model, up="z")
+
+
+def test_a_source_without_a_spine_role_turns_the_targets_spine(shared_data):
+    """A source that maps no spine (one spine bone: here CMU's own lower back left unmapped) onto a rig
+    that has one: the target's spine link took no direction and stayed at rest, the torso axis 69° off
+    (12.8° on a one-spine-bone rewrite of the clip); now the link spans the source's pelvis to neck."""
+    clip = read_bvh(shared_data / "cmu_115_02_pickup_box_bend_waist_30fps.bvh")
+    target = character_model(clip)[0]
+    source = BodyModel(clip.skeleton, resolve_mapping(clip.skeleton, {"spine": None}))
+    assert "spine" not in source.joint and "spine" in target.joint
+    motion = clip.to_motion()
+    _, pos = target.forward(retarget(motion, source, target).q)
+    a, b = source.torso_axis(motion.world()[1]), target.torso_axis(pos)
+    cos = np.sum(a * b, -1) / np.linalg.norm(a, axis=-1) / np.linalg.norm(b, axis=-1)
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.01
