@@ -485,7 +485,10 @@ def resolve_mapping(skeleton, explicit: dict | None = None) -> dict[str, str | N
                if m[role] is None and role not in OPTIONAL_ROLES}
     problems = _check_structure(rig, m)
     parts = []
-    if missing:
+    if missing and not any(missing.values()) and len(missing) == len(ROLES) - len(OPTIONAL_ROLES):
+        parts.append(f"cannot map roles: no bone's name says a body part (none of the {len(missing)} required "
+                     "roles has a candidate): is it a human skeleton? Map its bones by hand")
+    elif missing:
         parts.append("cannot map roles: " + ", ".join(
             f"{role} (candidates: {', '.join(c)})" if c else f"{role} (no candidates)"
             for role, c in missing.items()))

@@ -475,3 +475,13 @@ def test_other_naming_conventions(cmu, convention):
 
     sk = rebuild(cmu, rename, drop={"LHipJoint", "RHipJoint", "Neck"})
     assert detect_quietly(sk) == {role: rename(bone) for role, bone in EXPECTED_CMU.items()}
+
+
+def test_a_skeleton_no_name_of_which_says_a_body_part_is_one_short_line():
+    """A chain of 'Bone000'... (a non-humanoid): the message listed every role as '(no candidates)'."""
+    names = tuple(f"Bone{i:03d}" for i in range(30))
+    sk = Skeleton(names, np.arange(-1, 29), np.tile([0.0, 1.0, 0.0], (30, 1)))
+    with pytest.raises(MappingError, match=r"^cannot map roles: no bone's name says a body part .*: is it a "
+                                           r"human skeleton\? Map its bones by hand$") as info:
+        resolve_mapping(sk)
+    assert len(str(info.value)) < 160 and set(info.value.missing) == set(ROLES) - OPTIONAL_ROLES
