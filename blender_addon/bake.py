@@ -49,9 +49,9 @@ def _remember_original(obj, report=no_report) -> None:
     slot = getattr(adt, "action_slot", None) if adt else None
     props.original_slot = slot.identifier if slot is not None else ""
     props.has_original = True
-    bases = {pb.name: np.array(pb.matrix_basis, dtype=float) for pb in obj.pose.bones}
-    props.original_pose = json.dumps({
-        "bases": {n: m.ravel().tolist() for n, m in bases.items() if np.abs(m - np.eye(4)).max() > 1e-9},
+    posed = [pb for pb in obj.pose.bones if np.abs(np.array(pb.matrix_basis) - np.eye(4)).max() > 1e-9]
+    props.original_pose = json.dumps({  # the channels as they are (a basis written back left 1e-7 in scales)
+        "channels": {pb.name: {c: list(getattr(pb, c)) for c in convert.TRANSFORMS} for pb in posed},
         "switches": {pb.name: float(pb[controls.SWITCH]) for pb in obj.pose.bones if controls.SWITCH in pb}})
 
 
@@ -60,10 +60,14 @@ def _restore_pose(obj) -> None:
     from mathutils import Matrix
 
     saved = json.loads(obj.datapose.original_pose or "{}")
-    bases, switches = saved.get("bases", {}), saved.get("switches", {})
+    bases, channels, switches = saved.get("bases", {}), saved.get("channels", {}), saved.get("switches", {})
     for pb in obj.pose.bones:
-        m = bases.get(pb.name)
-        pb.matrix_basis = Matrix(np.reshape(m, (4, 4)).tolist()) if m is not None else Matrix.Identity(4)
+        m, own = bases.get(pb.name), channels.get(pb.name)  # ``bases``: remembered by an earlier version
+        if own is not None:
+            for c in convert.TRANSFORMS:
+                setattr(pb, c, own[c])
+        else:
+            pb.matrix_basis = Matrix(np.reshape(m, (4, 4)).tolist()) if m is not None else Matrix.Identity(4)
         if pb.name in switches and controls.SWITCH in pb:
             pb[controls.SWITCH] = switches[pb.name]
 

@@ -460,6 +460,21 @@ def test_a_target_keyed_at_a_frame_that_is_no_keyframe_is_named(bpy, addon, gene
     assert result == {'FINISHED'}, reports
     assert any(level == 'WARNING' and "not used: metarig_left_hand at 22;" in m for level, m in reports), reports
 
+
+def test_restore_puts_the_unkeyed_pose_back_exactly(bpy, addon, rig):
+    """A pose on bones the user's action does not key comes back channel for channel (written back as
+    a basis it came back with 1e-7 in its scale: 1.0000001)."""
+    ob, _ = rig
+    thigh, finger = ob.pose.bones["thigh.L"], ob.pose.bones["f_index.01.L"]
+    thigh.scale, thigh.location = (1.0, 1.3, 1.0), (0.01, 0.02, 0.0)
+    finger.rotation_quaternion = (0.9, 0.3, 0.1, 0.2)
+    before = {pb.name: [tuple(getattr(pb, c)) for c in ("location", "rotation_quaternion", "scale")]
+              for pb in (thigh, finger)}
+    assert bpy.ops.datapose.generate() == {'FINISHED'}
+    assert bpy.ops.datapose.restore_action() == {'FINISHED'}
+    assert {pb.name: [tuple(getattr(pb, c)) for c in ("location", "rotation_quaternion", "scale")]
+            for pb in (thigh, finger)} == before
+
 # --- bad input -----------------------------------------------------------------------------------
 
 def assert_refused(bpy, addon, op, pattern, level="ERROR", **kw):
