@@ -91,6 +91,18 @@ def character_model(clip: BvhClip, mapping_path: str | None = None, source: str 
     return model, tuple(channels)
 
 
+def _warn_bare_toes(path: str, model: BodyModel) -> None:
+    """Say so when the character's toes end in no End Site: the toe tip is then the toe joint
+    (``balance.foot_contact_points``), a support shorter than the foot (measured: poses up to 97.5 mm
+    from those of the file with them)."""
+    names = model.skeleton.names
+    bare = [repr(names[model.joint[t]]) for t in ("left_toe", "right_toe") if t in model.joint and not model.link[t][1]]
+    if bare:
+        warnings.warn(f"{path}: {' and '.join(bare)} end{'s' if len(bare) == 1 else ''} in no End Site: the foot is "
+                      "taken to end at the toe joint, a shorter support than the real foot's; add End Sites at the "
+                      "toe tips")
+
+
 def _character(path: str, clip: BvhClip, mapping_path: str | None, up: str,
                added: list | None = None) -> tuple[BodyModel, tuple, np.ndarray]:
     """The character's model and channel layout (``character_model``) in a Y-up world, and the turn
@@ -268,6 +280,7 @@ def cmd_generate(args) -> int:
     character_clip = read_bvh(args.character, args.position_channels)
     added = []
     character, channels, turn = _character(args.character, character_clip, args.mapping, args.character_up, added)
+    _warn_bare_toes(args.character, character)
     keyframes = load_targets(args.targets)  # in the character's own world
     turned = [replace(k, targets={e: Target(turn @ t.position, None if t.direction is None else turn @ t.direction)
                                   for e, t in k.targets.items()}) for k in keyframes]

@@ -338,3 +338,20 @@ def test_joints_the_model_does_not_pose_keep_the_characters_first_frame(shared_d
     np.testing.assert_allclose(rot[:, head].transpose(0, 2, 1) @ (pos[:, eye] - pos[:, head])[..., None],
                                np.broadcast_to(rot0[0, head].T @ (pos0[0, eye] - pos0[0, head]), (len(pos), 3))[..., None],
                                atol=1e-3)
+
+
+def test_toes_without_end_sites_are_said(shared_data, tmp_path, targets_json):
+    """Without the toes' End Sites the foot ends at the toe joint: a shorter support, poses up to
+    97.5 mm from the file's with them, which said nothing."""
+    clip = read_bvh(shared_data / TRUTH)
+    sk = clip.skeleton
+    keep = [j for j, n in enumerate(sk.names) if not (sk.end_site[j] and sk.names[sk.parents[j]].endswith("ToeBase"))]
+    bare = BvhClip(sk.subset(keep), tuple(clip.channels[j] for j in keep), clip.values, clip.frame_time)
+    character = tmp_path / "no_toe_ends.bvh"
+    write_bvh(character, bare)
+    run = run_cli("generate", "--character", character, "--reference", shared_data / REFERENCE,
+                  "--targets", targets_json[0], "--out", tmp_path / "out.bvh", "--report", tmp_path / "r.json")
+    assert run.returncode == 0, run.stderr
+    said = [line for line in run.stderr.splitlines() if "End Site" in line]
+    assert len(said) == 1 and "'LeftToeBase' and 'RightToeBase' end in no End Site" in said[0], run.stderr
+    assert "End Site" not in generate(shared_data, tmp_path, targets_json[0])[0].stderr
