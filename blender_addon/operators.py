@@ -41,7 +41,7 @@ from bpy_extras.io_utils import ImportHelper
 from ..core.mapping import MappingError
 from . import bake, setup, solver
 from .armature import transform_refusal
-from .problem import NO_REFERENCE, DataPoseError, linked_refusal, require_armature
+from .problem import NO_REFERENCE, NO_REFERENCE_LEARNING, DataPoseError, linked_refusal, require_armature
 
 #: every (level, message) reported by a DataPose operator, oldest first (bounded)
 REPORTS: list[tuple[str, str]] = []
@@ -112,7 +112,7 @@ def _refusal(obj, scene, requires) -> str | None:
     if REFERENCE in requires and props.reference is None:
         return NO_REFERENCE
     if LEARNT in requires and props.use_mu and props.reference is None:
-        return NO_REFERENCE + " (or turn off Learn From Reference)"
+        return NO_REFERENCE_LEARNING
     if ORIGINAL in requires and not props.has_original:
         return f"{obj.name}: nothing to restore (DataPose has not baked an action yet)"
     return None

@@ -66,8 +66,9 @@ def require_armature(obj):
     return obj
 
 
-#: what a step that needs a reference says without one
+#: what a step that needs a reference says without one (``_LEARNING``: one that needs it to learn μ)
 NO_REFERENCE = "no reference: import a BVH or pick an armature with an action as the reference"
+NO_REFERENCE_LEARNING = NO_REFERENCE + " (or turn off Learn From Reference)"
 
 
 def linked_refusal(obj) -> str | None:
@@ -337,7 +338,7 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     reference_q, start, ref_key = None, 0, None
     if props.use_mu if use_reference is None else use_reference:
         if props.reference is None:
-            raise DataPoseError(NO_REFERENCE + " (or turn off Learn From Reference)")
+            raise DataPoseError(NO_REFERENCE_LEARNING)
         reference_q, start, ref_key = _reference_motion(props.reference, model, scene, character)
     refs = []
     for k in props.keyframes:

@@ -276,15 +276,15 @@ def _warn_off_keyframe(context, obj, report) -> None:
     discards them (``convert.moved_unkeyed``); and of targets keyed at frames that are no keyframes:
     those keys are not used either (the keyframes are the armature's, Setup Targets')."""
     props, scene = obj.datapose, context.scene
-    frames = [k.frame for k in props.keyframes]
+    frames, empties = [k.frame for k in props.keyframes], props.scene_empties(scene)
     listed = ", ".join(map(str, frames))
     if scene.frame_current not in frames:
-        moved = convert.moved_unkeyed(props.scene_empties(scene), scene=scene)
+        moved = convert.moved_unkeyed(empties, scene=scene)
         if moved:
             report("WARNING", f"{', '.join(o.name for o in moved)} moved at frame {scene.frame_current}, which is "
                               f"not a keyframe ({listed}): not used, and discarded at the next frame change; "
                               "move targets at a keyframe")
-    off = {ob.name: extra for ob in props.scene_empties(scene)
+    off = {ob.name: extra for ob in empties
            if (extra := sorted(set(convert.action_key_frames(ob, convert.OBJECT_TRANSFORMS)) - set(frames)))}
     if off:
         shown = "; ".join(f"{name} at {', '.join(map(str, extra[:5]))}{' ...' if len(extra) > 5 else ''}"

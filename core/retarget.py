@@ -140,26 +140,28 @@ def torso_directions(source: BodyModel, target: BodyModel, world_pos: np.ndarray
     rest = target.rest_world_pos[None]
     e0 = target.rest_world_rot[target.joint["pelvis"]] @ target.A["pelvis"]
     link = {c: e0.T @ _span(target, c, target.link_end[c], rest)[0] for c in chain}  # rest, pelvis frame
-    out, done = {}, set()
+    out = {}
+
+    def follow(links: list[str], start: str, end: str) -> None:
+        """``links`` turned together so their sum points like the source's ``start``-to-``end`` span."""
+        turn = _rotation_between(pelvis @ sum(link[c] for c in links), _span(source, start, end, world_pos))
+        out.update({c: np.einsum("nab,nb->na", turn, pelvis @ link[c]) for c in links})
+
     for r in chain:
         segment = common_segment(source, target, r)
-        if r in done or segment is None:
+        if r in out or segment is None:
             continue
         start, end = segment
-        inside = [c for c in chain if c not in done and TORSO_ORDER.index(start) <= TORSO_ORDER.index(c)
+        inside = [c for c in chain if c not in out and TORSO_ORDER.index(start) <= TORSO_ORDER.index(c)
                   and TORSO_ORDER.index(target.link_end[c]) <= TORSO_ORDER.index(end)]
-        if not inside:  # the target's link reaches past the segment (a role the source leaves unmapped)
-            continue
-        turn = _rotation_between(pelvis @ sum(link[c] for c in inside), _span(source, start, end, world_pos))
-        out.update({c: np.einsum("nab,nb->na", turn, pelvis @ link[c]) for c in inside})
-        done.update(inside)
-    rest_links = [c for c in chain if c not in done]
+        if inside:  # else the target's link reaches past the segment (a role the source leaves unmapped)
+            follow(inside, start, end)
+    rest_links = [c for c in chain if c not in out]
     if rest_links:  # no role both rigs link (one spine bone onto CMU's spine-to-neck link): the span of
         # the target's own ends, if the source maps them (the link stayed at rest, 12.8 deg off the axis)
         start, end = target.link_start[rest_links[0]], target.link_end[rest_links[-1]]
         if start in source.joint and end in source.joint:
-            turn = _rotation_between(pelvis @ sum(link[c] for c in rest_links), _span(source, start, end, world_pos))
-            out.update({c: np.einsum("nab,nb->na", turn, pelvis @ link[c]) for c in rest_links})
+            follow(rest_links, start, end)
     if not out or not all(r in m.joint for m in (source, target) for r in ("neck",)):
         return out
     # the pelvis joint -> first chain joint offset is rigid in the pelvis; turn the chain so the axis follows
