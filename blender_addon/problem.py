@@ -18,7 +18,7 @@ An armature whose object matrix cannot be handled exactly is refused
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -350,7 +350,7 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
                                     f"reference action ({start}-{start + len(reference_q) - 1})")
         refs.append(r)
     keys, above = _read_keyframes(context, obj, model, mapping, frames, refs)
-    options = options_from_props(props, scene)
+    options = replace(options_from_props(props, scene), reference_start=start)
     # the core's options themselves: every setting that reaches the core changes the fingerprint
     fingerprint = (context.blend_data.filepath, tuple(sorted(mapping.items())), character,
                    ref_key, options,

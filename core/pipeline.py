@@ -38,6 +38,8 @@ class Options(PipelineConfig):
         max_metres_per_unit: the largest plausible metres per unit when the unit is a guess
             (``units.UnitGuess``): tolerances are set with it, so they hold in the real unit
             whatever it is; None when the unit is known.
+        reference_start: the number the reference clip's first frame goes by in messages (0, the
+            clip's own index; in Blender the reference action's first frame).
         settings: the search settings (``config.Settings``).
         refine, reward, reference: the other stages' numbers (``config.RefineConfig``,
             ``RewardConfig``, ``ReferenceConfig``).
@@ -47,6 +49,7 @@ class Options(PipelineConfig):
     sigma: str | float = "estimated"
     metres_per_unit: float = 1.0
     max_metres_per_unit: float | None = None
+    reference_start: int = 0
     settings: Settings = field(default_factory=Settings)
     refine: RefineConfig = field(default_factory=RefineConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -101,14 +104,17 @@ class Generator:
         targets (again after every edit, as a solve from scratch would).
         """
         T, D = len(self.keyframes), self.model.dof
+        self._misfits = {}
         if self.reference_q is None:
             mu, reference, ref_frames = zero_mu(T, D), None, None
         else:
             asked = [replace(k, reference_frame=f) for k, f in zip(self.keyframes, self._given_frames, strict=True)]
             if None in self._given_frames and self._reference_pos is None:
                 self._reference_pos = self.model.forward(self.reference_q, full=False)[1]
+            misfits = []
             ref_frames = suggest_reference_frames(self.model, self.reference_q, asked, self._reference_pos,
-                                                  self.options.reference)
+                                                  self.options.reference, misfits=misfits)
+            self._misfits = {m.keyframe: m for m in misfits}
             for i, frame in enumerate(ref_frames):
                 self.keyframes[i] = replace(self.keyframes[i], reference_frame=frame)
             mu, reference = estimate_mu(self.reference_q[ref_frames]), self.reference_q[ref_frames]
@@ -257,6 +263,13 @@ class Generator:
                 warnings.append(f"keyframe {key.frame}: the centre of mass is {-margin * unit * 1000:.0f} mm outside "
                                 f"the support of the {' and '.join(f.replace('_', ' ') for f in support)}: "
                                 "the pose may look off balance (or held by something)")
+            if t in self._misfits:
+                f, start = self._misfits[t], self.options.reference_start
+                warnings.append(f"keyframe {key.frame}: the keyframes' order and timing leave it no reference frame "
+                                f"like its targets: the suggested {f.frame + start} fits them to {np.sqrt(f.cost):.2f} "
+                                f"leg lengths RMS, {f.best + start} to {np.sqrt(f.best_cost):.2f} (is the reference "
+                                "shorter than the motion at its pace?); the pose may turn away: give the keyframe a "
+                                "reference frame, or use a longer reference")
             for name, err in refined[t].out_of_reach.items():
                 warnings.append(f"keyframe {key.frame}: {name} target out of reach, missed by {err:.4g} units "
                                 f"({err * unit * 1000:.1f} mm); the closest reach is used")

@@ -9,6 +9,8 @@ targets or poses.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .config import REFERENCE, ReferenceConfig
@@ -17,9 +19,22 @@ from .model import BodyModel
 from .targets import Keyframe
 
 
+@dataclass(frozen=True)
+class Misfit:
+    """A suggested frame the alignment took though another frame of the clip fits the keyframe's
+    targets far better (``suggest_reference_frames``' ``misfits``): layout costs in leg lengths²."""
+
+    keyframe: int       # index into the keyframes
+    frame: int          # the suggested reference frame
+    best: int           # the clip's frame whose layout fits the targets best
+    cost: float         # layout cost at ``frame``
+    best_cost: float    # layout cost at ``best``
+
+
 def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframes: list[Keyframe],
                              reference_pos: np.ndarray | None = None,
-                             config: ReferenceConfig = REFERENCE) -> list[int]:
+                             config: ReferenceConfig = REFERENCE, *,
+                             misfits: list[Misfit] | None = None) -> list[int]:
     """Reference frames matching each keyframe's target layout and timing, in time order.
 
     Keyframes that name a reference frame keep it (and only those are
@@ -60,6 +75,13 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
     increasing choice. Given frames that go backwards (a later keyframe's before
     an earlier one's) raise DataPoseError naming both, as do frames outside the clip. ``reference_pos``: the clip's FK positions (N, J, 3)
     on the character, if already computed.
+
+    ``misfits``: a list to which a ``Misfit`` is appended for each suggested frame whose layout
+    cost exceeds the clip's best frame's for that keyframe by more than ``config.outside_cost``,
+    the price of breaking the rhythm: the keyframes' order and timing then left the keyframe no
+    frame like its targets, typically a reference clip shorter than the motion at its pace (the
+    last keyframes of a walk land on the clip's last frames, in the other stride, and the body
+    placed there faces backwards). The caller says so; the frame is kept.
     """
     n = len(reference_q)
     given = [k.reference_frame for k in keyframes]
@@ -102,6 +124,11 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
         for t, parts in terms.items():
             cost[t] = layout_cost(parts, yaw)
         path = _path(cost, frames, config)
+    if misfits is not None:
+        for t in terms:
+            best = int(np.argmin(cost[t]))
+            if cost[t, path[t]] - cost[t, best] > config.outside_cost:
+                misfits.append(Misfit(t, path[t], best, float(cost[t, path[t]]), float(cost[t, best])))
     return path
 
 

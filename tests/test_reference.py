@@ -16,6 +16,7 @@ from core.bvh import read_bvh
 from core.cli import character_model
 from core.config import REFERENCE
 from core.errors import DataPoseError
+from core.pipeline import Generator, Options
 from core.reference import suggest_reference_frames
 from core.retarget import retarget
 from core.targets import EFFECTORS, Keyframe, Target
@@ -247,3 +248,30 @@ def _timed(call) -> float:
     start = time.process_time()
     call()
     return time.process_time() - start
+
+
+WALK, SHORTER_WALK = "cmu_007_01_walk_ccbase_60fps.bvh", "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh"
+
+
+def test_a_keyframe_the_timing_leaves_no_like_frame_is_named(shared_data, dev):
+    # 8 keyframes over a walk against a walk of fewer strides at its pace: the last keyframe gets the
+    # clip's last frames, of the other stride (its body was placed facing backwards, 132 deg, silently)
+    model, _, pos = self_clip(shared_data / WALK)
+    other = read_bvh(shared_data / SHORTER_WALK)
+    qref = retarget(other.to_motion(), character_model(other)[0], model).q
+    frames = np.linspace(0, len(pos) - 1, 8).round().astype(int).tolist()
+    keys = [Keyframe(f, {e: Target(pos[f, model.joint[e]]) for e in EFFECTORS}) for f in frames]
+    misfits = []
+    path = suggest_reference_frames(model, qref, keys, misfits=misfits)
+    assert [m.keyframe for m in misfits] == [7] and misfits[0].frame == path[7] >= len(qref) - 5
+    assert misfits[0].best < path[6] and np.sqrt(misfits[0].cost) > 2 * np.sqrt(misfits[0].best_cost)
+    assert suggest_reference_frames(model, qref, keys) == path  # reporting changes nothing
+    result = Generator(model, keys, qref, Options(reference_start=1)).run()
+    said = [w for w in result.warnings if "no reference frame like its targets" in w]
+    assert len(said) == 1 and said[0].startswith(f"keyframe {frames[7]}:") and f"suggested {path[7] + 1} " in said[0]
+    # frames the alignment finds like their targets say nothing: the dev problem, a self-match
+    for model, qref, keys in ((dev["char"], dev["qref"], dev["keys"](False)),
+                              self_match(shared_data / WALK, 1.0, 90.0, 8)[:3]):
+        misfits = []
+        suggest_reference_frames(model, qref, [replace(k, reference_frame=None) for k in keys], misfits=misfits)
+        assert misfits == []
