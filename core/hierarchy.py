@@ -410,19 +410,21 @@ class SimplifiedBody:
             return None
         return float(np.arctan2(np.sum(a[:, 1] * b[:, 0] - a[:, 0] * b[:, 1]), np.sum(a * b)))
 
-    def place(self, q: np.ndarray, keyframe: Keyframe, yaw: float | None = None) -> np.ndarray:
+    def place(self, q: np.ndarray, keyframe: Keyframe, yaw: float | None = None, *, fit_turn: bool = True
+              ) -> np.ndarray:
         """(D,) pose ``q`` turned about the vertical and moved so its effectors best fit the targets.
 
         2-D Procrustes in the ground plane (yaw and horizontal shift,
         ``place_yaw``) plus the mean vertical offset: the reference pose keeps
         its shape and lands where the animator put the hands and feet. Where
-        the targets fix no turn (one target), ``yaw`` (radians, default 0).
+        the targets fix no turn (one target), or with ``fit_turn`` False, turned
+        by ``yaw`` (radians, default 0) and then moved.
         """
         m = self.model
         if not keyframe.targets:
             return q.copy()
         have, goal = self.fit_points(q, keyframe)
-        own = self.place_yaw(have, goal)
+        own = self.place_yaw(have, goal) if fit_turn else None
         yaw = own if own is not None else 0.0 if yaw is None else yaw
         turn = about_vertical(np.array([yaw]))[0]
         shift = goal.mean(0) - have.mean(0) @ turn.T

@@ -94,7 +94,7 @@ class Generator:
         settings = self.options.settings
         if self.reference_q is None:
             settings = replace(settings, use_reference_seed=False, posture_weight=0.0)
-        self.search = Search(model, self.keyframes, mu, sigma, reference, settings)
+        self.search = Search(model, self.keyframes, mu, sigma, reference, settings, unfit=set(self._misfits))
         self.timings["rewards"] = time.perf_counter() - start
 
     def _rewards(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -227,7 +227,8 @@ class Generator:
             self.keyframes[t] = replace(self.keyframes[t], targets={**self.keyframes[t].targets, effector: target})
         # the search compares every keyframe's targets with its own, so an edit never goes unseen
         if None in self._given_frames:  # suggested frames may follow the moved targets
-            self.search.update(self.keyframes, *self._rewards(), moved={t for t, _, _ in edits})
+            rewards = self._rewards()
+            self.search.update(self.keyframes, *rewards, moved={t for t, _, _ in edits}, unfit=set(self._misfits))
         else:
             self.search.update(self.keyframes, self.search.mu, self.search.sigma, self.search.reference,
                                moved={t for t, _, _ in edits})

@@ -83,11 +83,16 @@ class Search:
         mu, sigma: (T-1, D) target displacements and spreads (radians).
         reference: (T, D) retargeted reference poses q̂_t, or None.
         settings: search settings and numbers (``config.Settings``).
+        unfit: keyframes whose reference pose is unlike their targets (``reference.Misfit``: the
+            keyframes' order left them no frame like them): it is not turned by its own fit to
+            them, which is then no heading (a walk's other stride fits best turned round), but
+            as the nearest keyframe's is (``_borrowed_yaws``).
     """
 
     def __init__(self, model: BodyModel, keyframes: list[Keyframe], mu: np.ndarray, sigma: np.ndarray,
-                 reference: np.ndarray | None = None, settings: Settings | None = None):
-        self.model, self.keyframes = model, list(keyframes)
+                 reference: np.ndarray | None = None, settings: Settings | None = None, *,
+                 unfit: set[int] = frozenset()):
+        self.model, self.keyframes, self.unfit = model, list(keyframes), frozenset(unfit)
         # copies: the caches compare the next μ and σ with these (a caller may change its arrays)
         self.mu, self.sigma, self.reference = np.array(mu), np.array(sigma), reference
         self.settings = settings or Settings()
@@ -134,13 +139,16 @@ class Search:
         self._last = None  # alternatives need a new solve
 
     def update(self, keyframes: list[Keyframe], mu: np.ndarray, sigma: np.ndarray, reference: np.ndarray | None,
-               *, moved: set[int] = frozenset()) -> None:
+               *, moved: set[int] = frozenset(), unfit: set[int] | None = None) -> None:
         """New targets and rewards: rebuild the keyframes whose targets differ from the cached ones
         (compared exactly, so a caller that lost track of an edit cannot leave a stale candidate set;
-        ``moved`` are rebuilt in any case), those whose reference pose changed, and the tables whose
-        μ or σ changed."""
+        ``moved`` are rebuilt in any case), those whose reference pose changed or that became or
+        ceased to be ``unfit`` (None: as before), and the tables whose μ or σ changed."""
         changed = set(moved) | {t for t, (old, new) in enumerate(zip(self.keyframes, keyframes, strict=True))
                                 if not same_targets(old, new)}
+        if unfit is not None:
+            changed |= self.unfit ^ set(unfit)
+            self.unfit = frozenset(unfit)
         if (reference is None) != (self.reference is None):
             changed |= set(range(len(keyframes)))
         elif reference is not None:
@@ -180,8 +188,8 @@ class Search:
         (``SimplifiedBody.solve_upper``)."""
         if self._primaries[t] is None:
             key, body, yaw = self.keyframes[t], self.body, self._borrowed_yaws()[t]
-            self._primaries[t] = body.solve_upper(body.place(self.reference[t], key, yaw) if self.placed
-                                                  else body.neutral(key, yaw), key)
+            self._primaries[t] = body.solve_upper(body.place(self.reference[t], key, yaw, fit_turn=t not in self.unfit)
+                                                  if self.placed else body.neutral(key, yaw), key)
         return self._primaries[t]
 
     def _borrowed_yaws(self) -> list[float | None]:
@@ -200,7 +208,7 @@ class Search:
             if self.placed:
                 pos = self.model.forward(self.reference, full=False)[1]
                 points = [body.fit_points(self.reference[t], k, pos[t]) for t, k in enumerate(keys)]
-                own = [body.place_yaw(*p) for p in points]
+                own = [None if t in self.unfit else body.place_yaw(*p) for t, p in enumerate(points)]
             else:
                 own = [body.neutral_yaw(k) for k in keys]
             fixed = [t for t, y in enumerate(own) if y is not None]

@@ -253,10 +253,12 @@ def _timed(call) -> float:
 WALK, SHORTER_WALK = "cmu_007_01_walk_ccbase_60fps.bvh", "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh"
 
 
-def test_a_keyframe_the_timing_leaves_no_like_frame_is_named(shared_data, dev):
+def test_a_keyframe_the_timing_leaves_no_like_frame_is_named_and_not_turned_round(shared_data, dev):
     # 8 keyframes over a walk against a walk of fewer strides at its pace: the last keyframe gets the
-    # clip's last frames, of the other stride (its body was placed facing backwards, 132 deg, silently)
-    model, _, pos = self_clip(shared_data / WALK)
+    # clip's last frames, of the other stride; its body was placed facing backwards (136 deg off the
+    # walker's heading, silently), turned by its fit to the targets, which the other stride fits best
+    # turned round: it now faces as the keyframe beside it is turned
+    model, truth, pos = self_clip(shared_data / WALK)
     other = read_bvh(shared_data / SHORTER_WALK)
     qref = retarget(other.to_motion(), character_model(other)[0], model).q
     frames = np.linspace(0, len(pos) - 1, 8).round().astype(int).tolist()
@@ -269,9 +271,36 @@ def test_a_keyframe_the_timing_leaves_no_like_frame_is_named(shared_data, dev):
     result = Generator(model, keys, qref, Options(reference_start=1)).run()
     said = [w for w in result.warnings if "no reference frame like its targets" in w]
     assert len(said) == 1 and said[0].startswith(f"keyframe {frames[7]}:") and f"suggested {path[7] + 1} " in said[0]
+    heading = model.heading(np.stack([result.keyframe_q[7], truth[frames[7]]]))
+    off = np.degrees(np.arccos(np.clip(heading[0, :, 2] @ heading[1, :, 2], -1, 1)))
+    assert off < 30, off  # 135.7 deg before
     # frames the alignment finds like their targets say nothing: the dev problem, a self-match
     for model, qref, keys in ((dev["char"], dev["qref"], dev["keys"](False)),
                               self_match(shared_data / WALK, 1.0, 90.0, 8)[:3]):
         misfits = []
         suggest_reference_frames(model, qref, [replace(k, reference_frame=None) for k in keys], misfits=misfits)
         assert misfits == []
+
+
+def test_drags_around_a_keyframe_without_a_like_frame_equal_a_fresh_generate(shared_data):
+    """Drags beside it (its heading is borrowed) and at it, one that gives it a like frame (the next
+    keyframe's layout, moved on: the warning goes) and back: each equals a Generator built afresh."""
+    model, _, pos = self_clip(shared_data / WALK)
+    other = read_bvh(shared_data / SHORTER_WALK)
+    qref = retarget(other.to_motion(), character_model(other)[0], model).q
+    frames = np.linspace(0, len(pos) - 1, 8).round().astype(int).tolist()
+    keys = [Keyframe(f, {e: Target(pos[f, model.joint[e]]) for e in EFFECTORS}) for f in frames]
+    gen = Generator(model, keys, qref)
+    gen.run()
+    step = pos[frames[7], model.joint["pelvis"]] - pos[frames[6], model.joint["pelvis"]]
+    like = [(7, e, keys[6].targets[e].position + step, None) for e in EFFECTORS]
+    back = [(7, e, keys[7].targets[e].position, None) for e in EFFECTORS]
+    unfit = []
+    for moves in ([(6, "right_hand", keys[6].targets["right_hand"].position + [0.0, 1.0, 0.5], None)],
+                  [(7, "left_foot", keys[7].targets["left_foot"].position + [0.5, 0.0, 0.0], None)], like, back):
+        moved = gen.move_targets(moves)
+        unfit.append(set(gen.search.unfit))
+        fresh = Generator(model, [replace(k, reference_frame=None) for k in gen.keyframes], qref).run()
+        np.testing.assert_allclose(moved.keyframe_q, fresh.keyframe_q, atol=1e-6, rtol=0)
+        assert moved.warnings == fresh.warnings
+    assert unfit == [{7}, {7}, set(), {7}]
