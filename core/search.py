@@ -26,7 +26,7 @@ row, so moving one keyframe's target recomputes only what depends on it
 sample around its solved seed (``Search._seeds``), and the limb pairs of
 those rows in the four tables around it; and the same for the keyframes
 that borrow its heading, if it lends one that changed (keyframes whose
-targets fix none, ``Search._borrowed_yaws``). Candidates are sampled with a
+targets fix none or whose reference frame is unlike them, ``Search._borrowed_yaws``). Candidates are sampled with a
 per-keyframe seed, so the result equals a solve from scratch.
 
 This stage chooses among candidates; building them is ``hierarchy``'s job
@@ -194,8 +194,8 @@ class Search:
 
     def _borrowed_yaws(self) -> list[float | None]:
         """Per keyframe whose targets fix no heading (one target, or none apart horizontally:
-        ``SimplifiedBody.place_yaw``, ``neutral_yaw``), the yaw (radians) its seed takes; None for the
-        others. The nearest keyframe's that fixes one (the earlier on a tie): a reference pose turns
+        ``SimplifiedBody.place_yaw``, ``neutral_yaw``) or whose reference pose is unlike them
+        (``unfit``), the yaw (radians) its seed takes; None for the others. The nearest keyframe's that fixes one (the earlier on a tie): a reference pose turns
         as the one placed there does, a neutral stance faces as that one does. When no keyframe fixes
         one: the reference's effectors at every keyframe fitted onto all their targets at once, or,
         for neutral stances, facing the targets' travel from the first keyframe to the last (0 when
