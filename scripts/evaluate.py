@@ -175,9 +175,14 @@ def oracle(pair: Pair) -> Row:
 
 
 def mpjpe_cm(pair: Pair, q: np.ndarray) -> float:
+    return float(per_keyframe_cm(pair, q).mean())
+
+
+def per_keyframe_cm(pair: Pair, q: np.ndarray) -> np.ndarray:
+    """(T,) MPJPE of each keyframe (cm): the mean distance of the non-end-site joints to the truth's."""
     _, pos = pair.char.forward(q)
     body = ~np.asarray(pair.char.skeleton.end_site, bool)
-    return float(np.linalg.norm(pos - pair.truth_pos[pair.frames], axis=-1)[:, body].mean() * CM_PER_UNIT)
+    return np.linalg.norm(pos - pair.truth_pos[pair.frames], axis=-1)[:, body].mean(1) * CM_PER_UNIT
 
 
 def angle_deg(pair: Pair, q: np.ndarray) -> float:
@@ -365,6 +370,29 @@ def phase_sensitivity(pairs: list, d_options: Options, draws: int = 12, seeds: r
     return lines + [""]
 
 
+def second_pair_by_keyframe(data: Path, pair: Pair, d_options: Options) -> list[str]:
+    """(d) on the second pair keyframe by keyframe, at the suggested reference frames and at the
+    reference's own phase frames (``phase_frames`` of its wrists, the definition the truth's keyframes
+    come from): how much of the pair's number is one keyframe's style and how much the frames."""
+    ref_clip = read_bvh(data / REFERENCE)
+    ref_model = character_model(ref_clip)[0]
+    hands = ref_clip.to_motion().world()[1][:, [ref_model.joint["left_hand"], ref_model.joint["right_hand"]], 1]
+    phase = phase_frames(hands.mean(1))
+    lines = ["## Second pair, keyframe by keyframe", "",
+             ("(d)'s MPJPE (cm) at each keyframe of the second pair, with the reference frames suggested "
+              "(as in its table) and with the reference's own phase frames (`phase_frames` of 115_02's "
+              "wrists, the definition the truth's keyframes come from, no tuning). At the lowest keyframe the "
+              "truth bends its knees and the reference its waist: the pose learnt from the reference bends "
+              "the waist: the style comes from the reference, by design."), "",
+             "| reference frames | " + " | ".join(PHASES) + " | mean |", "|---|" + "---|" * (len(PHASES) + 1)]
+    for label, frames in (("suggested", pair.ref_frames), ("the reference's phase frames", phase)):
+        keys = [replace(k, reference_frame=int(f)) for k, f in zip(pair.keys, frames, strict=True)]
+        e = per_keyframe_cm(pair, generate(replace(pair, keys=keys, ref_frames=list(frames)), "(d)", d_options).q)
+        lines.append(f"| {label} {list(map(int, frames))} | " + " | ".join(f"{v:.2f}" for v in e)
+                     + f" | {e.mean():.2f} |")
+    return lines + [""]
+
+
 def code_version() -> str:
     """The commit the measurements ran on, and whether core/ had uncommitted changes."""
     import subprocess
@@ -426,6 +454,7 @@ def main() -> None:
              *pair_section(second, ms2), "Checks (second pair):", "", *checks(ms2), "",
              *seed_robustness([dev, second], d_options),
              *phase_sensitivity([(dev, ms[3]["mpjpe"]), (second, ms2[3]["mpjpe"])], d_options),
+             *second_pair_by_keyframe(args.data, second, d_options),
              "## Figure", "",
              "![Fig. 3](fig3.png)", "",
              "`fig3.png`: stick figures at each keyframe of the development pair seen from the character's "
