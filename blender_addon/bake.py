@@ -191,7 +191,7 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
         k.balance_inside = bool(entry["com_inside_support"])
         k.out_of_reach = ", ".join(f"{e} {mm:.1f} mm" for e, mm in entry["out_of_reach_mm"].items())
         if entry.get("reference_frame") is not None and problem.reference_q is not None:
-            k.reference_frame = int(entry["reference_frame"]) + problem.reference_start
+            k.reference_frame = int(entry["reference_frame"]) + problem.options.reference_start
     props.max_error_mm = max((k.error_mm for k in props.keyframes), default=0.0)
     return action
 

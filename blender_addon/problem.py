@@ -46,8 +46,7 @@ class Problem:
     mapping: dict
     keyframes: list
     reference_q: np.ndarray | None
-    reference_start: int
-    options: Options
+    options: Options  # its reference_start: the reference action's first frame
     fingerprint: tuple
     #: a plain rig (no controls): the bones above the root-motion bone carry the body with the user's own
     #: animation and are never keyed (``convert.body_matrix``)
@@ -355,4 +354,4 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     fingerprint = (context.blend_data.filepath, tuple(sorted(mapping.items())), character,
                    ref_key, options,
                    tuple(frames), tuple(refs))
-    return Problem(model, mapping, keys, reference_q, start, options, fingerprint, above)
+    return Problem(model, mapping, keys, reference_q, options, fingerprint, above)

@@ -18,12 +18,13 @@ from __future__ import annotations
 import functools
 import time
 from contextlib import nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ..core.config import ADDON
 from ..core.pipeline import Generator, Result
+from ..core.reference import misfits as core_misfits
 from ..core.reference import suggest_reference_frames as core_suggest
 from . import convert
 from .bake import bake
@@ -367,9 +368,15 @@ def suggest_reference_frames(context, obj, *, report=no_report) -> list[int]:
     if props.reference is None:
         raise DataPoseError(NO_REFERENCE)
     problem = read_problem(context, obj, use_reference=True, fixed_reference_frames=False)
-    frames = core_suggest(problem.model, problem.reference_q, problem.keyframes)
+    model, start = problem.model, problem.options.reference_start
+    pos = model.forward(problem.reference_q, full=False)[1]
+    frames = core_suggest(model, problem.reference_q, problem.keyframes, pos, start=start)
     for k, f in zip(props.keyframes, frames, strict=True):
-        k.reference_frame = f + problem.reference_start
+        k.reference_frame = f + start
         k.use_reference_frame = True
     report("INFO", "reference frames: " + ", ".join(str(k.reference_frame) for k in props.keyframes))
+    suggested = [replace(k, reference_frame=f) for k, f in zip(problem.keyframes, frames, strict=True)]
+    for misfit in core_misfits(model, suggested, pos, config=problem.options.reference,
+                               outlier=problem.options.settings.hierarchy.place_outlier):
+        report("WARNING", misfit.message(start))
     return [k.reference_frame for k in props.keyframes]

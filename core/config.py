@@ -348,12 +348,16 @@ class ReferenceConfig:
         "the flat cost of a span outside the band (``outside_cost``) is this many times the prior at the "
         "band edge (0.096, as much as every effector ~30 % of a leg length off), so squeezing keyframes "
         "into one-frame steps must buy a large layout gain. Flat, so the DP's out-of-band transition is "
-        "a running minimum (linear in the clip length). A suggested frame that fits its keyframe worse "
-        "than the clip's best by more than this cost is named (``reference.Misfit``): the alignment had "
-        "no frame like the targets in the keyframes' order (measured over 8-12 keyframes of every "
-        "bundled clip against its reference and the walks against each other: up to 0.076 at "
-        "frames the timing chose among look-alikes, 0.14-0.22 at a walk's last keyframe past a shorter "
-        "walk's end, 0.097 on the playground against a box lift). A design choice.")
+        "a running minimum (linear in the clip length). A design choice.")
+    misfit: float = number(
+        0.1, "leg lengths²",
+        "a keyframe's reference frame (given or suggested) whose layout cost exceeds the clip's best frame's "
+        "for it by more than this is unlike its targets (``reference.misfits``): said, and its heading "
+        "is not taken from its fit to them. Measured (each frame at its best yaw; 5, 8 and 12 keyframes "
+        "of every bundled clip against its reference and the three walks against each other): 0.111-0.142 "
+        "at a walk's last keyframe past a shorter walk's end (its body was placed turned 92-144 deg from "
+        "the frame like its targets), at most 0.087 at every other keyframe (0.078 on the playground "
+        "against a box lift, the second largest). Measured.")
     s_min: float = number(
         0.25, "clip frames per keyframe frame",
         "smallest searched global time scale s (log-spaced from s_min to s_max in steps of s_step, and no "

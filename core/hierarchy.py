@@ -394,10 +394,8 @@ class SimplifiedBody:
         goal = np.array([keyframe.targets[n].position for n in names]).reshape(-1, 3)
         if not names:
             return have, goal
-        shift0 = goal.mean(0) - have.mean(0)
-        keep = np.linalg.norm(goal - have - shift0, axis=1) < self.config.place_outlier * m.leg_length + np.median(
-            np.linalg.norm(goal - have - shift0, axis=1))
-        return (have[keep], goal[keep]) if keep.sum() >= 2 else (have, goal)
+        keep = consensus(have, goal, self.config.place_outlier * m.leg_length)
+        return have[keep], goal[keep]
 
     def place_yaw(self, have: np.ndarray, goal: np.ndarray) -> float | None:
         """The turn (radians about the vertical) that best takes points ``have`` (n, 3) onto ``goal``
@@ -681,6 +679,16 @@ def _foot_heights(keyframe: Keyframe) -> dict[str, float]:
     feet = {e: keyframe.targets[e].position[1] for e in ("left_foot", "right_foot") if e in keyframe.targets}
     ground = min(feet.values(), default=0.0)
     return {e: y - ground for e, y in feet.items()}
+
+
+def consensus(have: np.ndarray, goal: np.ndarray, outlier: float) -> np.ndarray:
+    """(n,) bools: the points ``have`` (n, 3) whose ``goal`` (n, 3) agrees with the others': each one's
+    offset from the mean shift within ``outlier`` (file units) of the median such offset (a target far
+    from the others' consensus, out of reach, must not turn or move a fit). All of them when fewer
+    than two would remain."""
+    off = np.linalg.norm(goal - have - (goal.mean(0) - have.mean(0)), axis=1)
+    keep = off < outlier + np.median(off)
+    return keep if keep.sum() >= 2 else np.ones(len(off), bool)
 
 
 def planted_feet(model: BodyModel, keyframe: Keyframe, tolerance: float | None = None) -> list[str]:

@@ -19,7 +19,7 @@ from .errors import DataPoseError
 from .hierarchy import planted_feet, supporting_feet
 from .interpolate import interpolate_keyframes
 from .model import BodyModel
-from .reference import suggest_reference_frames
+from .reference import misfits, suggest_reference_frames
 from .refine import canonical, refine
 from .reward import estimate_mu, estimate_sigma, zero_mu
 from .search import Search, Settings, support_margins, targets_key
@@ -89,7 +89,7 @@ class Generator:
             raise DataPoseError("mu 'estimated' needs a reference clip")
         self.reference_q = reference_q if self.options.mu == "estimated" else None
         self._given_frames = [k.reference_frame for k in self.keyframes]  # the user's; the rest are suggested
-        self._reference_pos = None  # the reference clip's FK, computed once frames must be suggested
+        self._reference_pos = None  # the reference clip's FK (layouts: suggested frames, misfits)
         mu, sigma, reference = self._rewards()
         settings = self.options.settings
         if self.reference_q is None:
@@ -109,14 +109,13 @@ class Generator:
             mu, reference, ref_frames = zero_mu(T, D), None, None
         else:
             asked = [replace(k, reference_frame=f) for k, f in zip(self.keyframes, self._given_frames, strict=True)]
-            if None in self._given_frames and self._reference_pos is None:
+            if self._reference_pos is None:
                 self._reference_pos = self.model.forward(self.reference_q, full=False)[1]
-            misfits = []
             ref_frames = suggest_reference_frames(self.model, self.reference_q, asked, self._reference_pos,
-                                                  self.options.reference, misfits=misfits)
-            self._misfits = {m.keyframe: m for m in misfits}
+                                                  self.options.reference, start=self.options.reference_start)
             for i, frame in enumerate(ref_frames):
                 self.keyframes[i] = replace(self.keyframes[i], reference_frame=frame)
+            self._find_misfits()
             mu, reference = estimate_mu(self.reference_q[ref_frames]), self.reference_q[ref_frames]
         o = self.options
         if o.sigma == "estimated" and ref_frames is not None:
@@ -126,6 +125,13 @@ class Generator:
             value = o.sigma_c if o.sigma == "estimated" else float(o.sigma)
             sigma = np.full((T - 1, D), value)
         return mu, sigma, reference
+
+    def _find_misfits(self) -> None:
+        """The keyframes whose reference frame is unlike their targets (``reference.misfits``), by index."""
+        given = {t for t, f in enumerate(self._given_frames) if f is not None}
+        self._misfits = {m.keyframe: m for m in misfits(self.model, self.keyframes, self._reference_pos, given,
+                                                        self.options.reference,
+                                                        self.options.settings.hierarchy.place_outlier)}
 
     @property
     def _metres_per_unit(self) -> float:
@@ -230,8 +236,10 @@ class Generator:
             rewards = self._rewards()
             self.search.update(self.keyframes, *rewards, moved={t for t, _, _ in edits}, unfit=set(self._misfits))
         else:
+            if self.reference_q is not None:
+                self._find_misfits()
             self.search.update(self.keyframes, self.search.mu, self.search.sigma, self.search.reference,
-                               moved={t for t, _, _ in edits})
+                               moved={t for t, _, _ in edits}, unfit=set(self._misfits))
         return self.run()
 
     def _edits(self, moves) -> list[tuple[int, str, Target]]:
@@ -265,12 +273,7 @@ class Generator:
                                 f"the support of the {' and '.join(f.replace('_', ' ') for f in support)}: "
                                 "the pose may look off balance (or held by something)")
             if t in self._misfits:
-                f, start = self._misfits[t], self.options.reference_start
-                warnings.append(f"keyframe {key.frame}: the keyframes' order and timing leave it no reference frame "
-                                f"like its targets: the suggested {f.frame + start} fits them to {np.sqrt(f.cost):.2f} "
-                                f"leg lengths RMS, {f.best + start} to {np.sqrt(f.best_cost):.2f} (is the reference "
-                                "shorter than the motion at its pace?); the pose may turn away: give the keyframe a "
-                                "reference frame, or use a longer reference")
+                warnings.append(self._misfits[t].message(self.options.reference_start))
             for name, err in refined[t].out_of_reach.items():
                 warnings.append(f"keyframe {key.frame}: {name} target out of reach, missed by {err:.4g} units "
                                 f"({err * unit * 1000:.1f} mm); the closest reach is used")

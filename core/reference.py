@@ -9,32 +9,73 @@ targets or poses.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .config import REFERENCE, ReferenceConfig
+from .config import HIERARCHY, REFERENCE, ReferenceConfig
 from .errors import DataPoseError
+from .hierarchy import consensus
 from .model import BodyModel
 from .targets import Keyframe
 
 
 @dataclass(frozen=True)
 class Misfit:
-    """A suggested frame the alignment took though another frame of the clip fits the keyframe's
-    targets far better (``suggest_reference_frames``' ``misfits``): layout costs in leg lengths²."""
+    """A keyframe whose reference frame is unlike its targets while another frame of the clip fits
+    them far better (``misfits``). Layout costs in leg lengths² (``layout_cost``)."""
 
-    keyframe: int       # index into the keyframes
-    frame: int          # the suggested reference frame
-    best: int           # the clip's frame whose layout fits the targets best
-    cost: float         # layout cost at ``frame``
-    best_cost: float    # layout cost at ``best``
+    keyframe: int          # index into the keyframes
+    frame: int             # the keyframe's frame (the scene's or the targets file's)
+    reference_frame: int   # its reference frame (clip index)
+    best: int              # the clip's frame whose layout fits the targets best (clip index)
+    cost: float            # layout cost at ``reference_frame``
+    best_cost: float       # layout cost at ``best``
+    given: bool            # the frame was given (else suggested)
+
+    def message(self, start: int = 0) -> str:
+        """One line for the user; reference frames numbered from ``start`` (the clip's first frame)."""
+        what = ("its reference frame" if self.given else
+                "the keyframes' order and timing leave it no reference frame like its targets: the suggested")
+        return (f"keyframe {self.frame}: {what} {self.reference_frame + start} fits its targets to "
+                f"{np.sqrt(self.cost):.2f} leg lengths RMS, frame {self.best + start} to "
+                f"{np.sqrt(self.best_cost):.2f}; the pose faces as the keyframe beside it does (a reference "
+                "with more of this motion fits better)")
+
+
+def misfits(model: BodyModel, keyframes: list[Keyframe], reference_pos: np.ndarray, given=frozenset(),
+            config: ReferenceConfig = REFERENCE, outlier: float = HIERARCHY.place_outlier) -> list[Misfit]:
+    """The keyframes (with two targets or more and a reference frame, given or suggested) whose
+    frame's layout cost exceeds the clip's best frame's for them by more than ``config.misfit``.
+
+    Such a frame is no guide to the keyframe's heading: its reference pose fits the targets best
+    turned some other way (a walk's other stride fits best turned round), so the search turns it as
+    the keyframe beside it (``search.Search``'s ``unfit``). Typically the keyframes' order left a
+    suggested frame nothing better (a reference clip shorter than the motion at its pace: the last
+    keyframes land on its last frames). ``reference_pos``: the clip's FK positions (N, J, 3) on
+    the character; ``given``: the indices of the keyframes whose frame the user gave. Costs after
+    each frame's best yaw (``layout_cost``), of the targets placement fits at the frame
+    (``hierarchy.consensus`` with ``outlier`` leg lengths: an out-of-reach target is unlike every frame).
+    """
+    out = []
+    for t, key in enumerate(keyframes):
+        if key.reference_frame is None or len(key.targets) < 2:
+            continue
+        names = list(key.targets)
+        have = reference_pos[key.reference_frame, [model.joint[e] for e in names]]
+        keep = consensus(have, np.array([key.targets[e].position for e in names]), outlier * model.leg_length)
+        fitted = replace(key, targets={e: key.targets[e] for e, k in zip(names, keep, strict=True) if k})
+        cost = layout_cost(layout_terms(model, fitted, reference_pos))
+        best = int(np.argmin(cost))
+        if cost[key.reference_frame] - cost[best] > config.misfit:
+            out.append(Misfit(t, key.frame, int(key.reference_frame), best, float(cost[key.reference_frame]),
+                              float(cost[best]), t in given))
+    return out
 
 
 def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframes: list[Keyframe],
                              reference_pos: np.ndarray | None = None,
-                             config: ReferenceConfig = REFERENCE, *,
-                             misfits: list[Misfit] | None = None) -> list[int]:
+                             config: ReferenceConfig = REFERENCE, *, start: int = 0) -> list[int]:
     """Reference frames matching each keyframe's target layout and timing, in time order.
 
     Keyframes that name a reference frame keep it (and only those are
@@ -76,12 +117,8 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
     an earlier one's) raise DataPoseError naming both, as do frames outside the clip. ``reference_pos``: the clip's FK positions (N, J, 3)
     on the character, if already computed.
 
-    ``misfits``: a list to which a ``Misfit`` is appended for each suggested frame whose layout
-    cost exceeds the clip's best frame's for that keyframe by more than ``config.outside_cost``,
-    the price of breaking the rhythm: the keyframes' order and timing then left the keyframe no
-    frame like its targets, typically a reference clip shorter than the motion at its pace (the
-    last keyframes of a walk land on the clip's last frames, in the other stride, and the body
-    placed there faces backwards). The caller says so; the frame is kept.
+    ``start``: the number the clip's first frame goes by in messages (Blender: the reference
+    action's first frame).
     """
     n = len(reference_q)
     given = [k.reference_frame for k in keyframes]
@@ -92,12 +129,12 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
         if f is None:
             continue
         if not 0 <= f < n:
-            raise DataPoseError(f"keyframe {i} (frame {keyframes[i].frame}): reference frame {f} is outside "
-                                f"the reference clip (0..{n - 1})")
+            raise DataPoseError(f"keyframe {keyframes[i].frame}: reference frame {f + start} is outside "
+                                f"the reference clip ({start}-{n - 1 + start})")
         if previous is not None and f < previous[1]:
             k, g = previous
-            raise DataPoseError(f"keyframe {i} (frame {keyframes[i].frame}): reference frame {f} comes before "
-                                f"keyframe {k}'s ({keyframes[k].frame}: reference frame {g}); the reference "
+            raise DataPoseError(f"keyframe {keyframes[i].frame}: reference frame {f + start} comes before "
+                                f"keyframe {keyframes[k].frame}'s ({g + start}); the reference "
                                 "frames must follow the keyframes' order")
         previous = (i, f)
     if all(f is not None for f in given):
@@ -124,11 +161,6 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
         for t, parts in terms.items():
             cost[t] = layout_cost(parts, yaw)
         path = _path(cost, frames, config)
-    if misfits is not None:
-        for t in terms:
-            best = int(np.argmin(cost[t]))
-            if cost[t, path[t]] - cost[t, best] > config.outside_cost:
-                misfits.append(Misfit(t, path[t], best, float(cost[t, path[t]]), float(cost[t, best])))
     return path
 
 

@@ -143,7 +143,7 @@ def test_reference_frames_going_backwards(data, tmp_path):
     k = keys(data)
     for key, r in zip(k, (90, 56, 24, 0), strict=True):
         key["reference_frame"] = r
-    refused(generate(data, tmp_path, k), "keyframe 1 (frame 21): reference frame 56 comes before keyframe 0's")
+    refused(generate(data, tmp_path, k), "keyframe 21: reference frame 56 comes before keyframe 0's (90)")
 
 
 @pytest.mark.parametrize("edit, words", [

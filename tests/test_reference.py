@@ -17,7 +17,7 @@ from core.cli import character_model
 from core.config import REFERENCE
 from core.errors import DataPoseError
 from core.pipeline import Generator, Options
-from core.reference import suggest_reference_frames
+from core.reference import misfits, suggest_reference_frames
 from core.retarget import retarget
 from core.targets import EFFECTORS, Keyframe, Target
 
@@ -101,8 +101,8 @@ def test_given_frames_are_kept_and_the_rest_stay_in_order(dev):
     assert (frames[0], frames[3], frames[6]) == (5, 50, 80) and increasing(frames)
     # given frames out of order are an error naming both keyframes (issue 9: the search found no path)
     keys[3] = replace(keys[3], reference_frame=90)
-    with pytest.raises(DataPoseError, match=r"keyframe 6 \(frame 84\): reference frame 80 comes before "
-                                            r"keyframe 3's \(36: reference frame 90\)"):
+    with pytest.raises(DataPoseError, match=r"keyframe 84: reference frame 80 comes before "
+                                            r"keyframe 36's \(90\)"):
         suggest_reference_frames(char, qref, keys)
 
 
@@ -136,7 +136,7 @@ def test_frames_strictly_increase_and_a_short_clip_falls_back(dev):
 def test_out_of_range_given_frame_is_an_error(dev):
     keys = dev["keys"](False)
     keys[1] = replace(keys[1], reference_frame=len(dev["qref"]))
-    with pytest.raises(ValueError, match=r"keyframe 1 \(frame 11\): reference frame 100 is outside"):
+    with pytest.raises(ValueError, match=r"keyframe 11: reference frame 100 is outside the reference clip \(0-99\)"):
         suggest_reference_frames(dev["char"], dev["qref"], keys)
 
 
@@ -253,54 +253,72 @@ def _timed(call) -> float:
 WALK, SHORTER_WALK = "cmu_007_01_walk_ccbase_60fps.bvh", "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh"
 
 
-def test_a_keyframe_the_timing_leaves_no_like_frame_is_named_and_not_turned_round(shared_data, dev):
-    # 8 keyframes over a walk against a walk of fewer strides at its pace: the last keyframe gets the
-    # clip's last frames, of the other stride; its body was placed facing backwards (136 deg off the
-    # walker's heading, silently), turned by its fit to the targets, which the other stride fits best
-    # turned round: it now faces as the keyframe beside it is turned
+@pytest.fixture(scope="module")
+def walks(shared_data):
+    """8 keyframes over a walk (its own wrists and ankles) against a walk of fewer strides at its pace:
+    (model, the walk retargeted onto itself, the reference q, keyframes, their frames)."""
     model, truth, pos = self_clip(shared_data / WALK)
     other = read_bvh(shared_data / SHORTER_WALK)
     qref = retarget(other.to_motion(), character_model(other)[0], model).q
     frames = np.linspace(0, len(pos) - 1, 8).round().astype(int).tolist()
     keys = [Keyframe(f, {e: Target(pos[f, model.joint[e]]) for e in EFFECTORS}) for f in frames]
-    misfits = []
-    path = suggest_reference_frames(model, qref, keys, misfits=misfits)
-    assert [m.keyframe for m in misfits] == [7] and misfits[0].frame == path[7] >= len(qref) - 5
-    assert misfits[0].best < path[6] and np.sqrt(misfits[0].cost) > 2 * np.sqrt(misfits[0].best_cost)
-    assert suggest_reference_frames(model, qref, keys) == path  # reporting changes nothing
-    result = Generator(model, keys, qref, Options(reference_start=1)).run()
-    said = [w for w in result.warnings if "no reference frame like its targets" in w]
-    assert len(said) == 1 and said[0].startswith(f"keyframe {frames[7]}:") and f"suggested {path[7] + 1} " in said[0]
-    heading = model.heading(np.stack([result.keyframe_q[7], truth[frames[7]]]))
-    off = np.degrees(np.arccos(np.clip(heading[0, :, 2] @ heading[1, :, 2], -1, 1)))
-    assert off < 30, off  # 135.7 deg before
-    # frames the alignment finds like their targets say nothing: the dev problem, a self-match
-    for model, qref, keys in ((dev["char"], dev["qref"], dev["keys"](False)),
+    return model, truth, qref, keys, frames
+
+
+def facing_off_deg(model, a: np.ndarray, b: np.ndarray) -> float:
+    """Angle (degrees) between the headings of poses ``a`` and ``b`` (D,)."""
+    heading = model.heading(np.stack([a, b]))
+    return float(np.degrees(np.arccos(np.clip(heading[0, :, 2] @ heading[1, :, 2], -1, 1))))
+
+
+def test_a_keyframe_whose_frame_is_unlike_its_targets_is_named_and_not_turned_round(walks, dev, shared_data):
+    # the last keyframe gets the clip's last frames, of the other stride; its body was placed facing
+    # backwards (136 deg off the walker's heading, silently), turned by its fit to the targets, which the
+    # other stride fits best turned round: it now faces as the keyframe beside it is turned
+    model, truth, qref, keys, frames = walks
+    pos = model.forward(qref, full=False)[1]
+    path = suggest_reference_frames(model, qref, keys)
+    assert path[7] >= len(qref) - 5
+    found = misfits(model, [replace(k, reference_frame=f) for k, f in zip(keys, path, strict=True)], pos)
+    assert [(m.keyframe, m.frame, m.reference_frame, m.given) for m in found] == [(7, frames[7], path[7], False)]
+    assert found[0].best < path[6] and np.sqrt(found[0].cost) > 2 * np.sqrt(found[0].best_cost)
+    for given in (False, True):  # suggested, or given (as Blender's Suggest button leaves them)
+        asked = [replace(k, reference_frame=f if given else None) for k, f in zip(keys, path, strict=True)]
+        result = Generator(model, asked, qref, Options(reference_start=1)).run()
+        said = [w for w in result.warnings if "leg lengths RMS" in w]
+        assert len(said) == 1 and said[0].startswith(f"keyframe {frames[7]}: " + (
+            "its reference frame" if given else "the keyframes' order and timing")), said
+        assert f" {path[7] + 1} fits its targets" in said[0] and f"frame {found[0].best + 1} to" in said[0]
+        assert facing_off_deg(model, result.keyframe_q[7], truth[frames[7]]) < 30  # 135.7 deg before
+    # frames like their targets say nothing: the dev problem's given and suggested frames, a self-match
+    for model, qref, keys in ((dev["char"], dev["qref"], dev["keys"]()), (dev["char"], dev["qref"], dev["keys"](False)),
                               self_match(shared_data / WALK, 1.0, 90.0, 8)[:3]):
-        misfits = []
-        suggest_reference_frames(model, qref, [replace(k, reference_frame=None) for k in keys], misfits=misfits)
-        assert misfits == []
+        path = suggest_reference_frames(model, qref, keys)
+        chosen = [replace(k, reference_frame=f) for k, f in zip(keys, path, strict=True)]
+        assert misfits(model, chosen, model.forward(qref, full=False)[1]) == []
 
 
-def test_drags_around_a_keyframe_without_a_like_frame_equal_a_fresh_generate(shared_data):
+def test_drags_around_a_keyframe_whose_frame_is_unlike_its_targets_equal_a_fresh_generate(walks):
     """Drags beside it (its heading is borrowed) and at it, one that gives it a like frame (the next
-    keyframe's layout, moved on: the warning goes) and back: each equals a Generator built afresh."""
-    model, _, pos = self_clip(shared_data / WALK)
-    other = read_bvh(shared_data / SHORTER_WALK)
-    qref = retarget(other.to_motion(), character_model(other)[0], model).q
-    frames = np.linspace(0, len(pos) - 1, 8).round().astype(int).tolist()
-    keys = [Keyframe(f, {e: Target(pos[f, model.joint[e]]) for e in EFFECTORS}) for f in frames]
-    gen = Generator(model, keys, qref)
-    gen.run()
-    step = pos[frames[7], model.joint["pelvis"]] - pos[frames[6], model.joint["pelvis"]]
+    keyframe's layout, moved on: the warning goes) and back: each equals a Generator built afresh,
+    with the frames suggested and with them given."""
+    model, _, qref, keys, _ = walks
+    path = suggest_reference_frames(model, qref, keys)
+    step = keys[7].targets["left_foot"].position - keys[6].targets["left_foot"].position
     like = [(7, e, keys[6].targets[e].position + step, None) for e in EFFECTORS]
     back = [(7, e, keys[7].targets[e].position, None) for e in EFFECTORS]
-    unfit = []
-    for moves in ([(6, "right_hand", keys[6].targets["right_hand"].position + [0.0, 1.0, 0.5], None)],
-                  [(7, "left_foot", keys[7].targets["left_foot"].position + [0.5, 0.0, 0.0], None)], like, back):
-        moved = gen.move_targets(moves)
-        unfit.append(set(gen.search.unfit))
-        fresh = Generator(model, [replace(k, reference_frame=None) for k in gen.keyframes], qref).run()
-        np.testing.assert_allclose(moved.keyframe_q, fresh.keyframe_q, atol=1e-6, rtol=0)
-        assert moved.warnings == fresh.warnings
-    assert unfit == [{7}, {7}, set(), {7}]
+    for given in (False, True):
+        start = [replace(k, reference_frame=f if given else None) for k, f in zip(keys, path, strict=True)]
+        gen = Generator(model, start, qref)
+        gen.run()
+        unfit = []
+        for moves in ([(6, "right_hand", keys[6].targets["right_hand"].position + [0.0, 1.0, 0.5], None)],
+                      [(7, "left_foot", keys[7].targets["left_foot"].position + [0.5, 0.0, 0.0], None)], like, back):
+            moved = gen.move_targets(moves)
+            unfit.append(set(gen.search.unfit))
+            asked = [replace(k, reference_frame=f.reference_frame if given else None)
+                     for k, f in zip(gen.keyframes, start, strict=True)]
+            fresh = Generator(model, asked, qref).run()
+            np.testing.assert_allclose(moved.keyframe_q, fresh.keyframe_q, atol=1e-6, rtol=0)
+            assert moved.warnings == fresh.warnings
+        assert unfit[0] == unfit[1] == unfit[3] == {7} and unfit[2] == set(), (given, unfit)
