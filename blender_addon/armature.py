@@ -75,13 +75,11 @@ def armature_world_to_core(value) -> np.ndarray:
 
 
 def _rotation_part(m3: np.ndarray) -> np.ndarray:
-    """Nearest rotation to a 3x3 matrix (polar decomposition; strips scale)."""
+    """Nearest rotation to each 3x3 matrix of ``m3`` (..., 3, 3) (polar decomposition; strips scale)."""
     u, _, vt = np.linalg.svd(m3)
-    r = u @ vt
-    if np.linalg.det(r) < 0:  # mirrored object: keep a proper rotation
-        u[:, -1] *= -1
-        r = u @ vt
-    return r
+    # a mirrored matrix: keep a proper rotation
+    u[..., :, -1] *= np.where(np.linalg.det(u @ vt) < 0, -1.0, 1.0)[..., None]
+    return u @ vt
 
 
 

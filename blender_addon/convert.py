@@ -399,24 +399,32 @@ def motion_from_armature(armature_object, *, scene, frames=None, skeleton: Skele
                    else rest_of[j] for j in joints}
     to_core = _translation_frames(armature_object, skeleton)
     n, nj = len(frames), len(skeleton)
-    rot = np.broadcast_to(np.eye(3), (n, nj, 3, 3)).copy()
-    trans = np.zeros((n, nj, 3))
     current = scene.frame_current, scene.frame_subframe
     travels = _placed_by_time(armature_object)  # the object's own travel joins the roots' motion
     now = np.linalg.inv(np.array(armature_object.matrix_world, dtype=float))
+    names = [skeleton.names[j] for j in joints]
+    pose, moved = np.empty((n, len(joints), 4, 4)), np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
     try:
         for i, f in enumerate(frames):
             scene.frame_set(f)
             ev = armature_object.evaluated_get(bpy.context.evaluated_depsgraph_get())
-            moved = now @ np.array(ev.matrix_world, dtype=float) if travels else np.eye(4)
-            pose = {j: np.array(ev.pose.bones[skeleton.names[j]].matrix, dtype=float) for j in joints}
-            for j in joints:
-                p = skeleton.parents[j]
-                m = from_parent[j] @ (np.linalg.inv(pose[p]) @ pose[j] if p >= 0 else moved @ pose[j])
-                rot[i, j] = _rotation_part(m[:3, :3])
-                trans[i, j] = to_core[j] @ m[:3, 3]
+            if travels:
+                moved[i] = now @ np.array(ev.matrix_world, dtype=float)
+            bones = ev.pose.bones
+            pose[i] = [np.array(bones[name].matrix, dtype=float) for name in names]
     finally:
         scene.frame_set(current[0], subframe=current[1])
+    # every frame at once: a joint's pose relative to its parent's (a root's: to the armature, moved)
+    column = {j: c for c, j in enumerate(joints)}
+    parents = [skeleton.parents[j] for j in joints]
+    relative = np.where(np.array([p >= 0 for p in parents])[None, :, None, None],
+                        np.linalg.inv(pose[:, [column.get(p, c) for c, p in enumerate(parents)]]) @ pose,
+                        moved[:, None] @ pose)
+    m = np.stack([from_parent[j] for j in joints]) @ relative
+    rot = np.broadcast_to(np.eye(3), (n, nj, 3, 3)).copy()
+    trans = np.zeros((n, nj, 3))
+    rot[:, joints] = _rotation_part(m[..., :3, :3])
+    trans[:, joints] = np.einsum("jab,njb->nja", np.stack([to_core[j] for j in joints]), m[..., :3, 3])
     fps = scene.render.fps / scene.render.fps_base
     return Motion(skeleton, rot, trans, 1.0 / fps)
 

@@ -374,9 +374,9 @@ def suggest_reference_frames(context, obj, *, report=no_report) -> list[int]:
     for k, f in zip(props.keyframes, frames, strict=True):
         k.reference_frame = f + start
         k.use_reference_frame = True
-    report("INFO", "reference frames: " + ", ".join(str(k.reference_frame) for k in props.keyframes))
+    report("INFO", f"{obj.name}: reference frames " + ", ".join(str(k.reference_frame) for k in props.keyframes))
     suggested = [replace(k, reference_frame=f) for k, f in zip(problem.keyframes, frames, strict=True)]
     for misfit in core_misfits(model, suggested, pos, config=problem.options.reference,
                                outlier=problem.options.settings.hierarchy.place_outlier):
-        report("WARNING", misfit.message(start))
+        report("WARNING", f"{obj.name}: {misfit.message(start)}")
     return [k.reference_frame for k in props.keyframes]

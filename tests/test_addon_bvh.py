@@ -8,12 +8,16 @@ the reference. This is the core's development problem, run through Blender.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from datapose.blender_addon import convert
 from datapose.blender_addon.armature import BLENDER_TO_CORE
 from datapose.core.bvh import read_bvh
+
+from .conftest import messages, run
 
 CHARACTER = "cmu_115_10_pickup_box_bend_waist_30fps.bvh"
 REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
@@ -171,3 +175,42 @@ def _values(action, ob):
         fc.keyframe_points.foreach_get("co", co)
         out[(fc.data_path, fc.array_index)] = co.reshape(-1, 2)
     return out
+
+
+WALK, SHORTER_WALK = "cmu_007_01_walk_ccbase_60fps.bvh", "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh"
+
+
+def test_a_keyframe_whose_reference_frame_is_unlike_its_targets_faces_the_walk(bpy, addon, shared_data):
+    """A CC walk (centimetres) keyed at 8 frames over it, a walk of fewer strides as reference: the last
+    keyframe's reference frame is the clip's last, of the other stride. Generate, Suggest Reference
+    Frames (which pins the frames) and Regenerate each say so, numbering frames as the panel does, and
+    the body faces the walker's way there (it faced backwards, 135.7 deg, once the frames were pinned,
+    and silently)."""
+    ob = import_bvh(bpy, shared_data / WALK, scale=0.01)
+    scene, user = bpy.context.scene, ob.animation_data.action
+    frames = np.linspace(1, 157, 8).round().astype(int).tolist()
+    for f in frames:
+        scene.timeline_markers.new(f"key{f}", frame=f)
+    for op, kw in ((bpy.ops.datapose.auto_map, {}), (bpy.ops.datapose.setup_targets, {}),
+                   (bpy.ops.datapose.import_reference, {"filepath": str(shared_data / SHORTER_WALK)})):
+        assert run(op, addon, **kw)[0] == {'FINISHED'}
+        bpy.context.view_layer.objects.active = ob
+    hips = [ob.datapose.mapping_dict()[f"{s}_thigh"] for s in ("left", "right")]
+
+    def heading(action) -> float:  # degrees, of the line across the hips at the last keyframe
+        ob.animation_data.action = action
+        scene.frame_set(frames[-1])
+        left, right = (np.array(ob.matrix_world @ ob.pose.bones[b].head) for b in hips)
+        return math.degrees(math.atan2(*(right - left)[[1, 0]]))
+
+    truth = heading(user)
+    for op, words in ((bpy.ops.datapose.generate, "the suggested 215 fits its targets"),
+                      (bpy.ops.datapose.suggest_reference_frames, "the suggested 215 fits its targets"),
+                      (bpy.ops.datapose.regenerate, "its reference frame 215 fits its targets")):
+        result, reports = run(op, addon)
+        assert result == {'FINISHED'}, reports
+        said = [m for m in messages(reports, 'WARNING') if "leg lengths RMS" in m]
+        assert len(said) == 1 and f"keyframe {frames[-1]}: " in said[0] and words in said[0], reports
+    assert [k.reference_frame for k in ob.datapose.keyframes][-1] == 215
+    off = abs((heading(ob.animation_data.action) - truth + 180) % 360 - 180)
+    assert off < 30, off
