@@ -39,8 +39,9 @@ def _live_armatures(scene):
 
 
 def _run_live(names: set[str], work) -> None:
-    """``work(context, obj)`` for each live armature of ``names`` (the set is emptied), our own
-    depsgraph updates ignored meanwhile; errors go to the status line and the reports."""
+    """``work(context, obj, report)`` for each live armature of ``names`` (the set is emptied), our own
+    depsgraph updates ignored meanwhile; errors go to the status line and the reports, warnings to the
+    reports and the panel (``datapose.warnings``: a timer has no report of its own)."""
     global _busy
     context = bpy.context
     todo = sorted(names)
@@ -51,8 +52,14 @@ def _run_live(names: set[str], work) -> None:
             obj = context.scene.objects.get(name)
             if obj is None or not obj.datapose.live:
                 continue
+            obj.datapose.warnings = ""
+
+            def report(level: str, message: str, props=obj.datapose) -> None:
+                REPORTS.append((level, message))
+                props.note(level, message)
+
             try:
-                work(context, obj)
+                work(context, obj, report)
             except (DataPoseError, MappingError) as e:
                 REPORTS.append(('ERROR', str(e)))
                 obj.datapose.mark_failed(str(e))
@@ -62,12 +69,11 @@ def _run_live(names: set[str], work) -> None:
 
 def _preview_timer():
     """Preview every armature whose targets are being dragged (runs once, at the next event loop turn)."""
-    _run_live(_previews, lambda context, obj: solver.preview(
-        context, obj, report=lambda level, msg: REPORTS.append((level, msg))))
+    _run_live(_previews, lambda context, obj, report: solver.preview(context, obj, report=report))
 
 
-def _regenerate(context, obj) -> None:
-    result = solver.regenerate(context, obj, report=lambda level, msg: REPORTS.append((level, msg)))
+def _regenerate(context, obj, report) -> None:
+    result = solver.regenerate(context, obj, report=report)
     if result is not None:
         _undo_push("DataPose Live")
 

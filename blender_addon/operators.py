@@ -129,6 +129,8 @@ class _DataPoseOperator:
     def say(self, level: str, message: str) -> None:
         _record(level, message)
         self.report({level}, message)
+        if self.makes_results and (obj := _active_armature(bpy.context)) is not None:
+            obj.datapose.note(level, message)
 
     @classmethod
     def poll(cls, context):
@@ -142,6 +144,8 @@ class _DataPoseOperator:
 
     def execute(self, context):
         obj = _active_armature(context)
+        if self.makes_results and obj is not None:
+            obj.datapose.warnings = ""
         try:
             result = self.run(context) or {'FINISHED'}
         except (DataPoseError, MappingError) as e:

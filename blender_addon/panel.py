@@ -79,6 +79,8 @@ class DATAPOSE_PT_main(_Panel, bpy.types.Panel):
             row = layout.row()
             row.alert = props.stale
             row.label(text=props.status, icon='ERROR' if props.stale else 'INFO')
+        for line in props.warnings.splitlines():
+            layout.label(text=line, icon='ERROR')
         if transform_refusal(obj):  # the reason is Generate's tooltip
             row = layout.row()
             row.alert = True

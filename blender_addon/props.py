@@ -127,6 +127,8 @@ class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
     max_error_mm: FloatProperty(name="Max Effector Error")
     last_time_ms: FloatProperty(name="Last Run Time")
     status: StringProperty(name="Status")
+    warnings: StringProperty(name="Warnings", description="The warnings of the last run, one a line (the panel "
+                                                          "lists them under the status: live runs have no report)")
     stale: BoolProperty(name="Stale Results",
                         description="The last run failed: the keyframe results are from an earlier run")
 
@@ -157,6 +159,12 @@ class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
             return None
         return (f"{self.id_data.name}: no target empt{'ies' if len(missing) > 1 else 'y'} for {', '.join(missing)} "
                 "(deleted, or not in this scene): run Setup Targets or pick an empty for each")
+
+    def note(self, level: str, message: str) -> None:
+        """Keep a warning of the current run for the panel (``warnings``), without the armature's name."""
+        if level == 'WARNING':
+            line = message.removeprefix(f"{self.id_data.name}: ")
+            self.warnings = f"{self.warnings}\n{line}" if self.warnings else line
 
     def mark_failed(self, message: str) -> None:
         """Show a failed run in the status line and mark the keyframe results stale."""

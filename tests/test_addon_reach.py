@@ -399,6 +399,7 @@ def test_regenerate_live_and_browsing_bake_the_closest_reach(bpy, addon, metarig
     result, reports = run(bpy.ops.datapose.next_candidate, addon)
     assert result == {'FINISHED'}, reports
     assert any("left_hand target out of reach" in m for m in messages(reports, "WARNING")), reports
+    assert props.warnings.splitlines() == [m.removeprefix(f"{ob.name}: ") for m in messages(reports, "WARNING")]
     assert props.keyframes[2].out_of_reach.startswith("left_hand")
     # live: the right hand dragged out of reach too, at the first keyframe
     props.live = True
@@ -412,6 +413,8 @@ def test_regenerate_live_and_browsing_bake_the_closest_reach(bpy, addon, metarig
     assert any("keyframe 1: right_hand target out of reach" in m for m in warnings), addon.REPORTS
     assert [k.frame for k in props.keyframes if k.out_of_reach] == [FRAMES[0], FRAMES[2]]
     assert "2 targets out of reach" in props.status
+    # a timer has no report: the panel lists the live run's warnings (they reached only REPORTS before)
+    assert props.warnings.splitlines() == [m.removeprefix(f"{ob.name}: ") for m in warnings]
     # moved back within reach: every target met, the marks cleared
     scene.frame_set(FRAMES[0])
     props.right_hand.location.x += 3.0
@@ -423,6 +426,7 @@ def test_regenerate_live_and_browsing_bake_the_closest_reach(bpy, addon, metarig
     addon.REPORTS.clear()
     sys.modules["datapose.blender_addon.live"]._live_timer()
     assert not messages(addon.REPORTS, "WARNING"), addon.REPORTS
+    assert props.warnings == ""
     assert not any(k.out_of_reach for k in props.keyframes) and "out of reach" not in props.status
     assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
 
