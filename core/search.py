@@ -195,8 +195,11 @@ class Search:
     def _borrowed_yaws(self) -> list[float | None]:
         """Per keyframe whose targets fix no heading (one target, or none apart horizontally:
         ``SimplifiedBody.place_yaw``, ``neutral_yaw``) or whose reference pose is unlike them
-        (``unfit``), the yaw (radians) its seed takes; None for the others. The nearest keyframe's that fixes one (the earlier on a tie): a reference pose turns
-        as the one placed there does, a neutral stance faces as that one does. When no keyframe fixes
+        (``unfit``), the yaw (radians) its seed takes; None for the others. From the nearest keyframe
+        that fixes one (the earlier on a tie): a reference pose turns as the one placed there does, an
+        unfit one faces as it does (its own turn in the clip is no guide either: across a jump of the
+        frames the performer turned 82 deg, and so did the body), a neutral stance faces as that one
+        does. When no keyframe fixes
         one: the reference's effectors at every keyframe fitted onto all their targets at once, or,
         for neutral stances, facing the targets' travel from the first keyframe to the last (0 when
         they do not travel). Without it such a keyframe faced a fixed axis of the world, so turning
@@ -221,8 +224,20 @@ class Search:
                 travel = (centres[-1] - centres[0]) * [1.0, 0.0, 1.0] if centres else np.zeros(3)
                 far = np.linalg.norm(travel) > self.settings.hierarchy.heading_spread * self.model.leg_length
                 whole = float(np.arctan2(travel[0], travel[2])) if far else None
-            self._borrowed = [None if y is not None else own[min(fixed, key=lambda s: (abs(s - t), s))] if fixed
-                              else 0.0 if whole is None else whole for t, y in enumerate(own)]
+            # the heading's own yaw (radians) of each reference pose, for an unfit one to face as its lender does
+            facing = np.zeros(len(keys))
+            if self.placed and self.unfit:
+                forward = self.model.heading(self.reference)[:, :, 2]
+                facing = np.arctan2(forward[:, 0], forward[:, 2])
+            self._borrowed = []
+            for t, y in enumerate(own):
+                if y is not None:
+                    self._borrowed.append(None)
+                elif fixed:
+                    s = min(fixed, key=lambda s: (abs(s - t), s))
+                    self._borrowed.append(own[s] + (facing[s] - facing[t] if t in self.unfit else 0.0))
+                else:
+                    self._borrowed.append(0.0 if whole is None else whole)
         return self._borrowed
 
     def _seeds(self, t: int) -> list[np.ndarray]:

@@ -322,3 +322,19 @@ def test_drags_around_a_keyframe_whose_frame_is_unlike_its_targets_equal_a_fresh
             np.testing.assert_allclose(moved.keyframe_q, fresh.keyframe_q, atol=1e-6, rtol=0)
             assert moved.warnings == fresh.warnings
         assert unfit[0] == unfit[1] == unfit[3] == {7} and unfit[2] == set(), (given, unfit)
+
+
+def test_a_keyframe_whose_frame_is_unlike_its_targets_faces_as_its_neighbour_not_as_the_clip_turns(shared_data):
+    """8 keyframes over a walk against the playground clip: keyframe 67's suggested frame is 1176 frames
+    past its neighbour's, and the performer turned 82 deg in between. Turned as its neighbour's reference
+    pose is (the clip's turn kept), the body faced 85 deg off the walker's heading; it now faces as the
+    neighbour's body does."""
+    model, truth, pos = self_clip(shared_data / WALK)
+    other = read_bvh(shared_data / PLAYGROUND)
+    qref = retarget(other.to_motion(), character_model(other)[0], model).q
+    frames = np.linspace(0, len(pos) - 1, 8).round().astype(int).tolist()
+    keys = [Keyframe(f, {e: Target(pos[f, model.joint[e]]) for e in EFFECTORS}) for f in frames]
+    result = Generator(model, keys, qref).run()
+    said = [w for w in result.warnings if "leg lengths RMS" in w]
+    assert any(w.startswith(f"keyframe {frames[3]}: ") for w in said), result.warnings
+    assert facing_off_deg(model, result.keyframe_q[3], truth[frames[3]]) < 45  # 85 deg before
