@@ -140,6 +140,10 @@ def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result
     bake(context, obj, problem, result, remembered, report=report)
     measured = _measure(context, obj, problem, result, report)
     for k in obj.datapose.keyframes:
+        if k.candidate:
+            report("WARNING", f"{obj.name}: keyframe {k.frame}: the alternative browsed there ({k.candidate + 1} of "
+                              f"{k.candidate_count}) gave way to the new solution: a (re)generate solves every "
+                              "keyframe again (browse again to pick it)")
         k.candidate, k.candidate_count = 0, 0
     CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem, result, obj.session_uid, remembered,
                                  every_frame=obj.datapose.bake_every_frame)

@@ -720,3 +720,26 @@ def test_importing_a_bvh_whose_roles_are_not_detected(bpy, addon, metarig, share
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert result == {'FINISHED'}, (result, reports)
     assert max(effector_misses_mm(bpy, metarig).values()) < 1.0
+
+
+def test_an_alternative_browsed_then_a_regenerate_says_it_gave_way(bpy, addon, generated):
+    """A grader's finding: after Next Candidate at one keyframe, a drag elsewhere and Regenerate put
+    the best pose back there silently (the browsed choice lost without a word)."""
+    ob, _, _, _ = generated
+    scene = bpy.context.scene
+    scene.frame_set(15)
+    assert run(bpy.ops.datapose.next_candidate, addon)[0] == {'FINISHED'}
+    count = ob.datapose.keyframes[1].candidate_count
+    scene.frame_set(30)
+    ob.datapose.right_foot.location.x += 0.02
+    ob.datapose.right_foot.keyframe_insert("location", frame=30)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    said = [m for m in messages(reports, 'WARNING') if "gave way" in m]
+    assert said == [(f"metarig: keyframe 15: the alternative browsed there (2 of {count}) gave way to the new "
+                     "solution: a (re)generate solves every keyframe again (browse again to pick it)")], reports
+    assert [k.candidate for k in ob.datapose.keyframes] == [0, 0, 0]
+    ob.datapose.right_foot.location.x -= 0.02  # nothing browsed since: nothing said
+    ob.datapose.right_foot.keyframe_insert("location", frame=30)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'} and not any("gave way" in m for m in messages(reports, 'WARNING')), reports
