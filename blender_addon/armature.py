@@ -61,19 +61,6 @@ END_SUFFIX = "_End"
 ORG_PREFIX = "ORG-"
 
 
-def armature_world_to_core(value) -> np.ndarray:
-    """Blender world (Z up) -> core world (Y up) for a point/direction (3,), a
-    rotation (3, 3) or a transform (4, 4) (e.g. ``obj.matrix_world``)."""
-    a = np.asarray(value, dtype=float)
-    if a.shape in ((3,), (3, 3)):
-        return BLENDER_TO_CORE @ a
-    if a.shape == (4, 4):
-        c = np.eye(4)
-        c[:3, :3] = BLENDER_TO_CORE
-        return c @ a
-    raise ValueError(f"expected a (3,), (3, 3) or (4, 4) array, got shape {a.shape}")
-
-
 def _rotation_part(m3: np.ndarray) -> np.ndarray:
     """Nearest rotation to each 3x3 matrix of ``m3`` (..., 3, 3) (polar decomposition; strips scale)."""
     u, _, vt = np.linalg.svd(m3)

@@ -1243,8 +1243,3 @@ def bake_action(armature_object, model: BodyModel, q: np.ndarray, frames, *, nam
     return action
 
 
-def world_heads(armature_object) -> dict[str, np.ndarray]:
-    """Current world (Blender) head position of every pose bone."""
-    m = armature_object.matrix_world
-    return {pb.name: np.array(m @ pb.head, dtype=float) for pb in armature_object.pose.bones}
-

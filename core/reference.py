@@ -114,8 +114,9 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
     increase (two keyframes never share a reference frame, so μ is never zero
     by accident); non-decreasing if the given frames or a short clip leave no
     increasing choice. Given frames that go backwards (a later keyframe's before
-    an earlier one's) raise DataPoseError naming both, as do frames outside the clip. ``reference_pos``: the clip's FK positions (N, J, 3)
-    on the character, if already computed.
+    an earlier one's) raise DataPoseError naming both, as do frames outside the
+    clip. ``reference_pos``: the clip's FK positions (N, J, 3) on the
+    character, if already computed.
 
     ``start``: the number the clip's first frame goes by in messages (Blender: the reference
     action's first frame).

@@ -66,12 +66,6 @@ def displacement(q_from, q_to):
     return d
 
 
-def angle_dofs(model) -> np.ndarray:
-    """Indices of the angle DOF of ``model`` (every DOF except root.tx/ty/tz)."""
-    return np.array([i for i, n in enumerate(model.dof_names)
-                     if n not in ("root.tx", "root.ty", "root.tz")], dtype=int)
-
-
 def part_dofs(model) -> dict[str, np.ndarray]:
     """part -> indices of the DOF of that part's roles (the five parts of ``model.PARTS``).
 

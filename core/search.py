@@ -26,8 +26,9 @@ row, so moving one keyframe's target recomputes only what depends on it
 sample around its solved seed (``Search._seeds``), and the limb pairs of
 those rows in the four tables around it; and the same for the keyframes
 that borrow its heading, if it lends one that changed (keyframes whose
-targets fix none or whose reference frame is unlike them, ``Search._borrowed_yaws``). Candidates are sampled with a
-per-keyframe seed, so the result equals a solve from scratch.
+targets fix none or whose reference frame is unlike them,
+``Search._borrowed_yaws``). Candidates are sampled with a per-keyframe
+seed, so the result equals a solve from scratch.
 
 This stage chooses among candidates; building them is ``hierarchy``'s job
 and polishing the result ``refine``'s.

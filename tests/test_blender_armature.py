@@ -12,7 +12,6 @@ import pytest
 
 from datapose.blender_addon.armature import (
     BLENDER_TO_CORE,
-    armature_world_to_core,
     core_frame,
     core_to_world,
     skeleton_from_armature,
@@ -90,13 +89,10 @@ def import_cmu(bpy, path: Path, scale: float = 1.0):
 
 def test_blender_to_core_axes():
     # Blender Z up -> core Y up; Blender -Y (front) -> core +Z; X unchanged.
-    np.testing.assert_allclose(armature_world_to_core([0, 0, 1]), [0, 1, 0])
-    np.testing.assert_allclose(armature_world_to_core([0, -1, 0]), [0, 0, 1])
-    np.testing.assert_allclose(armature_world_to_core([1, 0, 0]), [1, 0, 0])
+    np.testing.assert_allclose(BLENDER_TO_CORE @ [0, 0, 1], [0, 1, 0])
+    np.testing.assert_allclose(BLENDER_TO_CORE @ [0, -1, 0], [0, 0, 1])
+    np.testing.assert_allclose(BLENDER_TO_CORE @ [1, 0, 0], [1, 0, 0])
     assert_is_rotation(BLENDER_TO_CORE)
-    m = np.eye(4)
-    m[:3, 3] = [1, 2, 3]
-    np.testing.assert_allclose(armature_world_to_core(m)[:3, 3], [1, 3, -2])
 
 
 def test_import_is_light():

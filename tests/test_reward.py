@@ -12,7 +12,6 @@ from core.config import RewardConfig
 from core.model import PARTS
 from core.retarget import retarget
 from core.reward import (
-    angle_dofs,
     balance_cost,
     estimate_mu,
     estimate_sigma,
@@ -45,6 +44,11 @@ def clips(shared_data):
 
 
 # --- basics ---------------------------------------------------------------------------
+
+def angle_dofs(model) -> np.ndarray:
+    """Indices of the angle DOF of ``model`` (every DOF except the root's translation)."""
+    return np.array([i for i, n in enumerate(model.dof_names) if n not in ("root.tx", "root.ty", "root.tz")])
+
 
 def test_gaussian_is_the_normal_pdf():
     x = np.linspace(-2, 2, 41)[:, None]
