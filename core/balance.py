@@ -104,7 +104,7 @@ def default_buffer(model, config: BalanceConfig = BALANCE) -> float:
 
 
 def link_end(model, role: str, world_rot: np.ndarray, world_pos: np.ndarray) -> np.ndarray | None:
-    """(N, 3) world end of a role's link (None when the role has no link)."""
+    """(N, 3) world end of a role's link (None when the role has no link); file units, as ``world_pos``."""
     point = _compiled_point(model, "link", role)
     return None if point is None else _apply(point, world_pos, world_rot)[:, 0]
 
@@ -386,7 +386,8 @@ def _trunk_roles(model) -> list[str]:
 
 
 def hand_point(model, world_pos: np.ndarray, world_rot: np.ndarray, hand: str | None = None) -> np.ndarray:
-    """(N, 3) where a carried load sits: the midpoint of both hand link ends, or one hand's (``"left"``/``"right"``)."""
+    """(N, 3) where a carried load sits (file units): the midpoint of both hand link ends, or one hand's
+    (``"left"``/``"right"``)."""
     world_pos, world_rot = _batch(world_pos, 3), _batch(world_rot, 4)
     sides = ("left", "right") if hand is None else (hand,)
     ends = []
@@ -493,12 +494,6 @@ def _buffered_segment(pts: np.ndarray, buffer: float) -> np.ndarray:
     a, b = a - buffer * u, b + buffer * u
     poly = np.array([a - buffer * v, b - buffer * v, b + buffer * v, a + buffer * v])
     return poly if _area(poly) > 0 else poly[::-1]
-
-
-def support_polygons(foot_points: np.ndarray, ground: float | None, tolerance: float,
-                     buffer: float | None = None, config: BalanceConfig = BALANCE) -> list[np.ndarray]:
-    """``support_polygon`` of each pose of (N, F, P, 3) foot points (``ground`` None: per pose)."""
-    return [support_polygon(f, ground, tolerance, buffer, config) for f in foot_points]
 
 
 def _signed_distance(p: np.ndarray, poly: np.ndarray) -> np.ndarray:

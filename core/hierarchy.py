@@ -692,7 +692,7 @@ def consensus(have: np.ndarray, goal: np.ndarray, outlier: float) -> np.ndarray:
 
 
 def planted_feet(model: BodyModel, keyframe: Keyframe, tolerance: float | None = None) -> list[str]:
-    """Feet flat on the ground: their targets lie within ``tolerance`` (default
+    """Feet flat on the ground: their targets lie within ``tolerance`` (file units; default
     ``balance.default_tolerance``: the foot contact tolerance) of the ground, the lowest foot target.
     They are the body's footing: put flat, and held last when targets conflict."""
     tolerance = balance.default_tolerance(model) if tolerance is None else tolerance

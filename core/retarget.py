@@ -64,7 +64,7 @@ class Retargeted:
 
 
 def hip_centre(model: BodyModel, world_pos: np.ndarray) -> np.ndarray:
-    """(N, 3) midpoint of the two hip joints."""
+    """(N, 3) midpoint of the two hip joints (file units, as ``world_pos``)."""
     return world_pos[:, [model.joint["left_thigh"], model.joint["right_thigh"]]].mean(1)
 
 

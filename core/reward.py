@@ -222,7 +222,7 @@ def joint_rewards(dq, mu, sigma) -> np.ndarray:
     """R̄ = Σ_j N(wrap(δq_j − μ_j), 0, σ_j) over the last (DOF) axis, broadcasting.
 
     ``dq`` (..., d) displacements of the DOF summed, ``mu`` and ``sigma``
-    broadcastable to it. The distance is taken on the circle (δq and μ both
+    broadcastable to it (radians; file units for root translation). The distance is taken on the circle (δq and μ both
     wrapped), so μ near ±π is handled too. Every lower-level reward of the
     search is a sum of these.
     """
@@ -235,7 +235,7 @@ def pair_rewards(a, b, mu, sigma) -> np.ndarray:
     The same numbers, bit for bit, computed one DOF at a time: each DOF's (A, B) densities stay in
     cache instead of an (A, B, d) array, and are added in ``sum``'s order (sequential below 8
     terms; from 8 DOF on, ``sum`` adds pairwise, so that case goes through ``joint_rewards``).
-    ``mu``, ``sigma``: (d,) or scalars.
+    ``mu``, ``sigma``: (d,) or scalars (radians; file units for root translation).
     """
     a, b = np.asarray(a, float), np.asarray(b, float)
     d = a.shape[-1]

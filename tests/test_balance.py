@@ -82,7 +82,7 @@ def test_standing_com_height_and_between_feet(pickup):
 def test_com_inside_support_on_both_feet_clips(clip_data):
     name, model, rot, pos = clip_data
     com = B.centre_of_mass(model, pos, rot)
-    polys = B.support_polygons(B.foot_contact_points(model, pos, rot), None, B.default_tolerance(model))
+    polys = [B.support_polygon(f, None, B.default_tolerance(model)) for f in B.foot_contact_points(model, pos, rot)]
     margin = B.support_margin(com, polys)
     assert margin.shape == (len(pos),)
     assert (margin > 0).mean() >= 0.95, (name, (margin > 0).mean())
@@ -154,7 +154,7 @@ def test_vectorised_equals_per_frame(clip_data):
     com = B.centre_of_mass(model, pos[idx], rot[idx], load=0.2)
     feet = B.foot_contact_points(model, pos[idx], rot[idx])
     tol = B.default_tolerance(model)
-    polys = B.support_polygons(feet, None, tol)
+    polys = [B.support_polygon(f, None, tol) for f in feet]
     margins = B.support_margin(com, polys)
     for k, i in enumerate(idx):
         c1 = B.centre_of_mass(model, pos[i], rot[i], load=0.2)
