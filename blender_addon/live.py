@@ -24,7 +24,7 @@ import bpy
 from ..core.config import ADDON
 from ..core.mapping import MappingError
 from . import convert, problem, solver
-from .operators import REPORTS
+from .operators import record
 from .problem import DataPoseError
 
 _pending: set[str] = set()
@@ -52,16 +52,16 @@ def _run_live(names: set[str], work) -> None:
             obj = context.scene.objects.get(name)
             if obj is None or not obj.datapose.live:
                 continue
-            obj.datapose.warnings = ""
+            obj.datapose.begin_run()
 
             def report(level: str, message: str, props=obj.datapose) -> None:
-                REPORTS.append((level, message))
+                record(level, message)
                 props.note(level, message)
 
             try:
                 work(context, obj, report)
             except (DataPoseError, MappingError) as e:
-                REPORTS.append(('ERROR', str(e)))
+                record('ERROR', str(e))
                 obj.datapose.mark_failed(str(e))
     finally:
         _busy = False
@@ -91,7 +91,7 @@ def _undo_push(message: str) -> None:
         if bpy.ops.ed.undo_push.poll():
             bpy.ops.ed.undo_push(message=message)
     except RuntimeError as e:
-        REPORTS.append(('WARNING', f"no undo step for {message}: {e}"))
+        record('WARNING', f"no undo step for {message}: {e}")
 
 
 def schedule_live(name: str, delay: float = ADDON.live_delay) -> None:

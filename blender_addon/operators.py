@@ -52,7 +52,8 @@ MAPPING, TARGETS, REFERENCE, ORIGINAL = "mapping", "targets", "reference", "orig
 LEARNT = "reference if learning"  # the reference, when Learn From Reference is on
 
 
-def _record(level: str, message: str) -> None:
+def record(level: str, message: str) -> None:
+    """Append to ``REPORTS`` (bounded: the last ``_MAX_REPORTS``)."""
     REPORTS.append((level, message))
     del REPORTS[:-_MAX_REPORTS]
 
@@ -127,7 +128,7 @@ class _DataPoseOperator:
     makes_results = False
 
     def say(self, level: str, message: str) -> None:
-        _record(level, message)
+        record(level, message)
         self.report({level}, message)
         if self.makes_results and (obj := _active_armature(bpy.context)) is not None:
             obj.datapose.note(level, message)
@@ -139,13 +140,13 @@ class _DataPoseOperator:
             return True
         cls.poll_message_set(reason)
         if bpy.app.background:
-            _record('ERROR', reason)
+            record('ERROR', reason)
         return False
 
     def execute(self, context):
         obj = _active_armature(context)
         if self.makes_results and obj is not None:
-            obj.datapose.warnings = ""
+            obj.datapose.begin_run()
         try:
             result = self.run(context) or {'FINISHED'}
         except (DataPoseError, MappingError) as e:

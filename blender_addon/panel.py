@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import textwrap
+
 import bpy
 
 from ..core.targets import EFFECTORS
@@ -79,8 +81,12 @@ class DATAPOSE_PT_main(_Panel, bpy.types.Panel):
             row = layout.row()
             row.alert = props.stale
             row.label(text=props.status, icon='ERROR' if props.stale else 'INFO')
-        for line in props.warnings.splitlines():
-            layout.label(text=line, icon='ERROR')
+        if props.warnings:
+            col = layout.column(align=True)
+            width = max(20, int(context.region.width / (7 * context.preferences.system.ui_scale)))
+            for line in props.warnings.splitlines():  # wrapped to the sidebar's width: they run long
+                for i, part in enumerate(textwrap.wrap(line, width)):
+                    col.label(text=part, icon='ERROR' if i == 0 else 'BLANK1')
         if transform_refusal(obj):  # the reason is Generate's tooltip
             row = layout.row()
             row.alert = True

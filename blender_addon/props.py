@@ -127,8 +127,8 @@ class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
     max_error_mm: FloatProperty(name="Max Effector Error")
     last_time_ms: FloatProperty(name="Last Run Time")
     status: StringProperty(name="Status")
-    warnings: StringProperty(name="Warnings", description="The warnings of the last run, one a line (the panel "
-                                                          "lists them under the status: live runs have no report)")
+    warnings: StringProperty(name="Warnings", description="The warnings of the run that baked the results shown, "
+                                                          "one a line (the panel lists them: live runs have no report)")
     stale: BoolProperty(name="Stale Results",
                         description="The last run failed: the keyframe results are from an earlier run")
 
@@ -160,17 +160,28 @@ class DATAPOSE_PG_settings(bpy.types.PropertyGroup):
         return (f"{self.id_data.name}: no target empt{'ies' if len(missing) > 1 else 'y'} for {', '.join(missing)} "
                 "(deleted, or not in this scene): run Setup Targets or pick an empty for each")
 
+    def begin_run(self) -> None:
+        """Start gathering a run's warnings (``note``); the panel keeps the last baked run's (``show_run``)."""
+        _RUN_WARNINGS[self.id_data.name] = []
+
     def note(self, level: str, message: str) -> None:
-        """Keep a warning of the current run for the panel (``warnings``), without the armature's name."""
+        """Keep a warning of the current run, without the armature's name."""
         if level == 'WARNING':
-            line = message.removeprefix(f"{self.id_data.name}: ")
-            self.warnings = f"{self.warnings}\n{line}" if self.warnings else line
+            _RUN_WARNINGS.setdefault(self.id_data.name, []).append(message.removeprefix(f"{self.id_data.name}: "))
+
+    def show_run(self) -> None:
+        """The run baked: its warnings replace those the panel lists (a run that bakes nothing, a failed
+        one, leaves the list of the results still baked)."""
+        self.warnings = "\n".join(_RUN_WARNINGS.pop(self.id_data.name, []))
 
     def mark_failed(self, message: str) -> None:
         """Show a failed run in the status line and mark the keyframe results stale."""
         self.status = message
         self.stale = True
 
+
+#: armature name -> the warnings of the run in progress (``DataPoseProperties.begin_run``)
+_RUN_WARNINGS: dict[str, list[str]] = {}
 
 #: the add-on's module name (``bl_ext.<repo>.datapose`` installed; ``datapose`` in tests), its preferences' key
 ADDON = __package__.rpartition(".")[0]

@@ -153,6 +153,7 @@ def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result
     report("INFO", f"{obj.name}: {obj.datapose.status}, max effector error {measured:.3f} mm "
                    "(measured on the deforming bones)")
     _report_warnings(obj, result, report)
+    obj.datapose.show_run()
 
 
 def _measure(context, obj, problem: Problem, result: Result, report) -> float:
@@ -261,6 +262,7 @@ def preview(context, obj, *, report=no_report, tolerance: float = ADDON.moved_to
     entry.previewed = shown
     ms = (time.perf_counter() - start) * 1000
     obj.datapose.status, obj.datapose.stale = f"preview in {ms:.0f} ms (re-learning when the drag pauses)", True
+    obj.datapose.show_run()
     return result
 
 
@@ -341,6 +343,7 @@ def choose_candidate(context, obj, *, step: int = 1, report=no_report) -> int:
     obj.datapose.status = f"keyframe {keys[t].frame}: alternative {index + 1} of {count}" + _reach_note(result)
     report("INFO", obj.datapose.status)
     _report_warnings(obj, result, report)
+    obj.datapose.show_run()
     return index
 
 
@@ -374,7 +377,7 @@ def suggest_reference_frames(context, obj, *, report=no_report) -> list[int]:
     problem = read_problem(context, obj, use_reference=True, fixed_reference_frames=False)
     model, start = problem.model, problem.options.reference_start
     pos = model.forward(problem.reference_q, full=False)[1]
-    frames = core_suggest(model, problem.reference_q, problem.keyframes, pos, start=start)
+    frames = core_suggest(model, problem.reference_q, problem.keyframes, pos, problem.options.reference, start=start)
     for k, f in zip(props.keyframes, frames, strict=True):
         k.reference_frame = f + start
         k.use_reference_frame = True

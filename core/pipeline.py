@@ -273,7 +273,9 @@ class Generator:
                                 f"the support of the {' and '.join(f.replace('_', ' ') for f in support)}: "
                                 "the pose may look off balance (or held by something)")
             if t in self._misfits:
-                warnings.append(self._misfits[t].message(self.options.reference_start))
+                lender = self.search.lender(t)
+                warnings.append(self._misfits[t].message(self.options.reference_start,
+                                                         None if lender is None else keyframes[lender].frame))
             for name, err in refined[t].out_of_reach.items():
                 warnings.append(f"keyframe {key.frame}: {name} target out of reach, missed by {err:.4g} units "
                                 f"({err * unit * 1000:.1f} mm); the closest reach is used")

@@ -33,14 +33,18 @@ class Misfit:
     best_cost: float       # layout cost at ``best``
     given: bool            # the frame was given (else suggested)
 
-    def message(self, start: int = 0) -> str:
-        """One line for the user; reference frames numbered from ``start`` (the clip's first frame)."""
+    def message(self, start: int = 0, lender: int | None | bool = False) -> str:
+        """One line for the user; reference frames numbered from ``start`` (the clip's first frame).
+        ``lender``: the frame of the keyframe whose heading the pose takes, None when none can lend,
+        False when not known (no search yet)."""
         what = ("its reference frame" if self.given else
                 "the keyframes' order and timing leave it no reference frame like its targets: the suggested")
+        faces = ("" if lender is False else f"; the pose faces as keyframe {lender}'s does" if lender is not None
+                 else "; no keyframe has a frame like its targets to face by: the pose faces as every "
+                 "keyframe's reference pose fitted to its targets at once")
         return (f"keyframe {self.frame}: {what} {self.reference_frame + start} fits its targets to "
                 f"{np.sqrt(self.cost):.2f} leg lengths RMS, frame {self.best + start} to "
-                f"{np.sqrt(self.best_cost):.2f}; the pose faces as the keyframe beside it does (a reference "
-                "with more of this motion fits better)")
+                f"{np.sqrt(self.best_cost):.2f}{faces} (a reference with more of this motion fits better)")
 
 
 def misfits(model: BodyModel, keyframes: list[Keyframe], reference_pos: np.ndarray, given=frozenset(),

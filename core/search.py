@@ -84,10 +84,10 @@ class Search:
         mu, sigma: (T-1, D) target displacements and spreads (radians).
         reference: (T, D) retargeted reference poses q̂_t, or None.
         settings: search settings and numbers (``config.Settings``).
-        unfit: keyframes whose reference pose is unlike their targets (``reference.Misfit``: the
-            keyframes' order left them no frame like them): it is not turned by its own fit to
-            them, which is then no heading (a walk's other stride fits best turned round), but
-            as the nearest keyframe's is (``_borrowed_yaws``).
+        unfit: keyframes whose reference pose is unlike their targets (``reference.misfits``: a
+            frame of the clip fits them far better): it is not turned by its own fit to them, which
+            is then no heading (a walk's other stride fits best turned round), but faces as the
+            nearest keyframe that has one (``_borrowed_yaws``, ``lender``).
     """
 
     def __init__(self, model: BodyModel, keyframes: list[Keyframe], mu: np.ndarray, sigma: np.ndarray,
@@ -103,6 +103,7 @@ class Search:
         self._candidates: list[Candidates | None] = [None] * len(keyframes)
         self._primaries: list[np.ndarray | None] = [None] * len(keyframes)
         self._borrowed: list[float | None] | None = None  # ``_borrowed_yaws``, found when first needed
+        self._lenders: list[int | None] = []  # ``lender``, found with them
         self._carried: dict[tuple, np.ndarray] = {}  # (seed, targets) -> solve_upper: a neighbour's seed carried over
         self._rows: list[tuple] = [((), {})] * len(keyframes)  # per keyframe: ((targets, seed), {posture: its row})
         self._balance: list[np.ndarray | None] = [None] * len(keyframes)
@@ -189,7 +190,8 @@ class Search:
         (``SimplifiedBody.solve_upper``)."""
         if self._primaries[t] is None:
             key, body, yaw = self.keyframes[t], self.body, self._borrowed_yaws()[t]
-            self._primaries[t] = body.solve_upper(body.place(self.reference[t], key, yaw, fit_turn=t not in self.unfit)
+            turned = t in self.unfit and yaw is not None  # as its lender is, not by its own fit
+            self._primaries[t] = body.solve_upper(body.place(self.reference[t], key, yaw, fit_turn=not turned)
                                                   if self.placed else body.neutral(key, yaw), key)
         return self._primaries[t]
 
@@ -205,7 +207,10 @@ class Search:
         for neutral stances, facing the targets' travel from the first keyframe to the last (0 when
         they do not travel). Without it such a keyframe faced a fixed axis of the world, so turning
         the problem moved its pose by up to 1.41 m (one-target keyframes turned 137°,
-        ``tests/test_reach.py``). A drag at a keyframe that lends its heading rebuilds its borrowers too
+        ``tests/test_reach.py``); an unfit keyframe too when none can lend (``lender`` None): on three
+        such problems (a walk's two keyframes against another walk, both unfit) it faced 2-120 deg off
+        the walker's heading, 50 on average, where each keyframe's own fit gave 46-134, 95 (a review's
+        measurement). A drag at a keyframe that lends its heading rebuilds its borrowers too
         (``set_keyframe``)."""
         if self._borrowed is None:
             body, keys = self.body, self.keyframes
@@ -230,16 +235,23 @@ class Search:
             if self.placed and self.unfit:
                 forward = self.model.heading(self.reference)[:, :, 2]
                 facing = np.arctan2(forward[:, 0], forward[:, 2])
-            self._borrowed = []
+            self._borrowed, self._lenders = [], []
             for t, y in enumerate(own):
+                s = min(fixed, key=lambda s: (abs(s - t), s)) if y is None and fixed else None
+                self._lenders.append(s)
                 if y is not None:
                     self._borrowed.append(None)
-                elif fixed:
-                    s = min(fixed, key=lambda s: (abs(s - t), s))
+                elif s is not None:
                     self._borrowed.append(own[s] + (facing[s] - facing[t] if t in self.unfit else 0.0))
                 else:
                     self._borrowed.append(0.0 if whole is None else whole)
         return self._borrowed
+
+    def lender(self, t: int) -> int | None:
+        """The keyframe whose heading keyframe t's seed takes (``_borrowed_yaws``); None when none lends
+        (t turns by its own targets, or by the fit of every keyframe at once)."""
+        self._borrowed_yaws()
+        return self._lenders[t]
 
     def _seeds(self, t: int) -> list[np.ndarray]:
         """Seeds of keyframe t's candidates: its own solved seed, then the neighbouring keyframes'

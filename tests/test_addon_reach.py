@@ -415,6 +415,11 @@ def test_regenerate_live_and_browsing_bake_the_closest_reach(bpy, addon, metarig
     assert "2 targets out of reach" in props.status
     # a timer has no report: the panel lists the live run's warnings (they reached only REPORTS before)
     assert props.warnings.splitlines() == [m.removeprefix(f"{ob.name}: ") for m in warnings]
+    # a run that bakes nothing (no target moved) leaves the list of the results still baked (a review's finding)
+    shown = props.warnings
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'} and any("no target moved" in m for _, m in reports), reports
+    assert props.warnings == shown
     # moved back within reach: every target met, the marks cleared
     scene.frame_set(FRAMES[0])
     props.right_hand.location.x += 3.0

@@ -289,6 +289,7 @@ def test_a_keyframe_whose_frame_is_unlike_its_targets_is_named_and_not_turned_ro
         assert len(said) == 1 and said[0].startswith(f"keyframe {frames[7]}: " + (
             "its reference frame" if given else "the keyframes' order and timing")), said
         assert f" {path[7] + 1} fits its targets" in said[0] and f"frame {found[0].best + 1} to" in said[0]
+        assert f"the pose faces as keyframe {frames[6]}'s does" in said[0]
         assert facing_off_deg(model, result.keyframe_q[7], truth[frames[7]]) < 30  # 135.7 deg before
     # frames like their targets say nothing: the dev problem's given and suggested frames, a self-match
     for model, qref, keys in ((dev["char"], dev["qref"], dev["keys"]()), (dev["char"], dev["qref"], dev["keys"](False)),
@@ -338,3 +339,16 @@ def test_a_keyframe_whose_frame_is_unlike_its_targets_faces_as_its_neighbour_not
     said = [w for w in result.warnings if "leg lengths RMS" in w]
     assert any(w.startswith(f"keyframe {frames[3]}: ") for w in said), result.warnings
     assert facing_off_deg(model, result.keyframe_q[3], truth[frames[3]]) < 45  # 85 deg before
+
+
+def test_keyframes_unlike_their_frames_with_none_to_borrow_from_say_so(walks):
+    """Two keyframes, both with a given frame unlike their targets (a review's finding: the warnings said
+    each faced as the keyframe beside it, which had no heading to lend either): they face as the
+    reference poses fitted all at once, and the warnings say that."""
+    model, _, qref, keys, _ = walks
+    asked = [replace(keys[0], reference_frame=0), replace(keys[7], reference_frame=len(qref) - 1)]
+    gen = Generator(model, asked, qref)
+    result = gen.run()
+    assert gen.search.unfit == {0, 1} and [gen.search.lender(t) for t in (0, 1)] == [None, None]
+    said = [w for w in result.warnings if "leg lengths RMS" in w]
+    assert len(said) == 2 and all("no keyframe has a frame like its targets to face by" in w for w in said), said
