@@ -221,7 +221,7 @@ class DATAPOSE_OT_setup_targets(_DataPoseOperator, bpy.types.Operator):
 
 
 class DATAPOSE_OT_suggest_reference_frames(_DataPoseOperator, bpy.types.Operator):
-    """Pick the reference frame that best matches each keyframe's target layout"""
+    """Suggest, and fix, a reference frame for each keyframe whose frame is not fixed (target layout and timing)"""
 
     bl_idname = "datapose.suggest_reference_frames"
     bl_label = "Suggest Reference Frames"

@@ -369,12 +369,18 @@ def _same_direction(a, b, tolerance: float) -> bool:
 
 @_limited
 def suggest_reference_frames(context, obj, *, report=no_report) -> list[int]:
-    """Fill each keyframe's reference frame from the target layout (core.reference.suggest_reference_frames)."""
+    """Fill the reference frame of each keyframe that has none fixed from the target layout and timing
+    (core.reference.suggest_reference_frames) and fix it; the frames fixed already, by hand or by an
+    earlier Suggest, are kept (untick one to have it suggested again)."""
     props = obj.datapose
     require_armature(obj)
     if props.reference is None:
         raise DataPoseError(NO_REFERENCE)
-    problem = read_problem(context, obj, use_reference=True, fixed_reference_frames=False)
+    if all(k.use_reference_frame for k in props.keyframes):
+        report("INFO", f"{obj.name}: every keyframe's reference frame is fixed, none suggested (untick one to "
+                       "have it suggested again)")
+        return [k.reference_frame for k in props.keyframes]
+    problem = read_problem(context, obj, use_reference=True)
     model, start = problem.model, problem.options.reference_start
     pos = model.forward(problem.reference_q, full=False)[1]
     frames = core_suggest(model, problem.reference_q, problem.keyframes, pos, problem.options.reference, start=start)

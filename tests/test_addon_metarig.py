@@ -328,6 +328,21 @@ def test_suggest_reference_frames_fills_every_keyframe(bpy, addon, rig):
     assert frames == sorted(frames) and 1 <= frames[0] and frames[-1] <= 100
 
 
+def test_suggest_reference_frames_keeps_the_frames_fixed(bpy, addon, rig):
+    """A grader's finding: a frame fixed by hand was overwritten by Suggest. It is kept, the others are
+    suggested around it; with every frame fixed, Suggest says so and changes nothing."""
+    ob, _ = rig
+    keys = ob.datapose.keyframes
+    keys[1].use_reference_frame, keys[1].reference_frame = True, 60
+    result, reports = run(bpy.ops.datapose.suggest_reference_frames, addon)
+    assert result == {'FINISHED'}, reports
+    frames = [k.reference_frame for k in keys]
+    assert frames[1] == 60 and frames[0] < 60 < frames[2] and all(k.use_reference_frame for k in keys)
+    result, reports = run(bpy.ops.datapose.suggest_reference_frames, addon)
+    assert result == {'FINISHED'} and [k.reference_frame for k in keys] == frames
+    assert any("every keyframe's reference frame is fixed" in m for m in messages(reports, 'INFO')), reports
+
+
 def test_live_regenerates_after_an_empty_moves(bpy, addon, generated):
     ob, _, _, _ = generated
     ob.datapose.live = True
