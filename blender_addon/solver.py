@@ -139,11 +139,8 @@ def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result
     remembered = {} if remembered is None else remembered
     bake(context, obj, problem, result, remembered, report=report)
     measured = _measure(context, obj, problem, result, report)
+    _gave_way(obj, [(k.frame, k.candidate, k.candidate_count) for k in obj.datapose.keyframes if k.candidate], report)
     for k in obj.datapose.keyframes:
-        if k.candidate:
-            report("WARNING", f"{obj.name}: keyframe {k.frame}: the alternative browsed there ({k.candidate + 1} of "
-                              f"{k.candidate_count}) gave way to the new solution: a (re)generate solves every "
-                              "keyframe again (browse again to pick it)")
         k.candidate, k.candidate_count = 0, 0
     CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem, result, obj.session_uid, remembered,
                                  every_frame=obj.datapose.bake_every_frame)
@@ -154,6 +151,15 @@ def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result
                    "(measured on the deforming bones)")
     _report_warnings(obj, result, report)
     obj.datapose.show_run()
+
+
+def _gave_way(obj, browsed: list[tuple[int, int, int]], report) -> None:
+    """Say which alternatives browsed at keyframes a bake replaces (``browsed``: (frame, alternative index,
+    count) each)."""
+    for frame, index, count in browsed:
+        report("WARNING", f"{obj.name}: keyframe {frame}: the alternative browsed there ({index + 1} of "
+                          f"{count}) gave way to the new solution: a (re)generate, or browsing at "
+                          "another keyframe, solves every keyframe again (browse again to pick it)")
 
 
 def _measure(context, obj, problem: Problem, result: Result, report) -> float:
@@ -326,18 +332,19 @@ def choose_candidate(context, obj, *, step: int = 1, report=no_report) -> int:
 
     require_armature(obj)
     problem = read_problem(context, obj)
+    t, keys = current_keyframe(obj, context.scene), obj.datapose.keyframes
+    browsed = [(k.frame, k.candidate, k.candidate_count) for i, k in enumerate(keys) if k.candidate and i != t]
     entry = _valid_entry(obj, problem)
     if entry is None or _moved_targets(entry, problem):
-        generate(context, obj, report=no_report)
+        generate(context, obj, report=no_report)  # its bake is replaced at once: the alternative's says it all
         entry = CACHE[obj.name]
-    t = current_keyframe(obj, context.scene)
     generator = entry.generator
     count = len(generator.search.alternatives(t, obj.datapose.k_best))
-    keys = obj.datapose.keyframes
     index = (keys[t].candidate + step) % count
     result = generator.alternative(t, index, obj.datapose.k_best)  # refined and interpolated
     bake(context, obj, entry.problem, result, entry.controls, report=report)
     _measure(context, obj, entry.problem, result, report)
+    _gave_way(obj, browsed, report)
     for i, k in enumerate(keys):
         k.candidate, k.candidate_count = (index, count) if i == t else (0, 0)
     obj.datapose.status = f"keyframe {keys[t].frame}: alternative {index + 1} of {count}" + _reach_note(result)

@@ -752,9 +752,17 @@ def test_an_alternative_browsed_then_a_regenerate_says_it_gave_way(bpy, addon, g
     assert result == {'FINISHED'}, reports
     said = [m for m in messages(reports, 'WARNING') if "gave way" in m]
     assert said == [(f"metarig: keyframe 15: the alternative browsed there (2 of {count}) gave way to the new "
-                     "solution: a (re)generate solves every keyframe again (browse again to pick it)")], reports
+                     "solution: a (re)generate, or browsing at another keyframe, solves every keyframe again "
+                     "(browse again to pick it)")], reports
     assert [k.candidate for k in ob.datapose.keyframes] == [0, 0, 0]
     ob.datapose.right_foot.location.x -= 0.02  # nothing browsed since: nothing said
     ob.datapose.right_foot.keyframe_insert("location", frame=30)
     result, reports = run(bpy.ops.datapose.regenerate, addon)
     assert result == {'FINISHED'} and not any("gave way" in m for m in messages(reports, 'WARNING')), reports
+    # browsing at another keyframe replaces it too, and says so
+    scene.frame_set(15)
+    assert run(bpy.ops.datapose.next_candidate, addon)[0] == {'FINISHED'}
+    scene.frame_set(30)
+    result, reports = run(bpy.ops.datapose.next_candidate, addon)
+    assert result == {'FINISHED'}, reports
+    assert [m for m in messages(reports, 'WARNING') if "gave way" in m] == [said[0]], reports
