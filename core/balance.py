@@ -58,6 +58,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from .config import BALANCE, BalanceConfig
+from .model import COINCIDENT
 from .rotations import turn_to_y
 
 #: de Leva (1996) male: segment -> (endpoints, mass fraction, CoM fraction from the first endpoint)
@@ -373,7 +374,7 @@ def segment_centres(model, world_pos: np.ndarray, world_rot: np.ndarray,
 def _trunk_roles(model) -> list[str]:
     """The spine/chest roles that lie apart, at rest, from the hip centre, each other and the trunk top."""
     rest = model.rest_world_pos
-    tol = 1e-3 * model.leg_length
+    tol = COINCIDENT * model.leg_length
     top = rest[model.joint["neck" if "neck" in model.joint else "head"]]
     kept, last = [], (rest[model.joint["left_thigh"]] + rest[model.joint["right_thigh"]]) / 2
     for r in ("spine", "chest"):

@@ -408,6 +408,11 @@ class RetargetConfig:
         "close to that axis (mean cosine; 0.8: within about 37°). Measured: 0.92–1.00 along +Y on every "
         "bundled clip (the playground clip's climbing and sitting lowest), 0.995 along +Z on a Z-up "
         "rewrite of 115_02.")
+    hinge_bend: float = number(
+        0.05, "unitless (sine of the bend)",
+        "``hinge_reference`` learns a limb's flexion axis from a clip whose limb bends: the mean, over the "
+        "clip, of the limb-plane normals |upper × lower| must reach this (0.05: a limb bent about 3° on "
+        "average); a limb bent less keeps the rest pose's convention. A design choice.")
 
 
 @documented

@@ -125,6 +125,8 @@ TORSO = ("pelvis", "spine", "chest", "neck", "head")
 _LIMB_ROLES = tuple(f"{side}_{kind}" for side in SIDES for kinds in LIMB_SEGMENTS.values() for kind in kinds)
 #: degrees: a head's rest descendants further off its neck's direction do not give the head's link
 _HEAD_OFF_NECK = 30.0
+#: leg lengths: rest joints closer than this are one point (a rig's zero-length links, coincident joints)
+COINCIDENT = 1e-3
 _MIRROR_POLAR = np.array([-1.0, 1.0, 1.0])
 _MIRROR_AXIAL = np.array([1.0, -1.0, -1.0])
 
@@ -259,7 +261,7 @@ class BodyModel:
         hips = [self.joint["left_thigh"], self.joint["right_thigh"]]
         self.leg_length = float(np.mean([self.rest_length(f"{s}_thigh", f"{s}_shin")
                                          + self.rest_length(f"{s}_shin", f"{s}_foot") for s in ("left", "right")]))
-        tol = 1e-3 * self.leg_length
+        tol = COINCIDENT * self.leg_length
         self.link, self.terminal, self.link_start, self.link_end = {}, {}, {}, {}
         for r in self.roles:
             start = hips if r == "pelvis" else [self.joint[r]]

@@ -183,7 +183,8 @@ def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return from_rotvec(normalize(axis) * angle[:, None])
 
 
-def hinge_reference(model: BodyModel, upper: str, world_rot: np.ndarray, world_pos: np.ndarray) -> np.ndarray:
+def hinge_reference(model: BodyModel, upper: str, world_rot: np.ndarray, world_pos: np.ndarray,
+                    config: RetargetConfig = RETARGET) -> np.ndarray:
     """(N, 3) world flexion axis of a limb, learnt from the clip itself.
 
     A rig's rest pose may not say which way its knees and elbows bend (a
@@ -191,7 +192,7 @@ def hinge_reference(model: BodyModel, upper: str, world_rot: np.ndarray, world_p
     limbs flex far more than they hyperextend, so the mean limb-plane normal
     in the upper segment's own frame, weighted by how bent the limb is, is
     the flexion axis; it is then carried by that segment. A clip whose limb
-    never bends falls back to the rest-pose convention.
+    never bends (``config.hinge_bend``) falls back to the rest-pose convention.
     """
     lower = f"{upper.split('_', 1)[0]}_{HINGE_PAIRS[upper.split('_', 1)[1]]}"
     dirs = model.link_directions(world_rot, world_pos)
@@ -199,7 +200,7 @@ def hinge_reference(model: BodyModel, upper: str, world_rot: np.ndarray, world_p
     if upper in dirs and lower in dirs:
         normal = np.cross(normalize(dirs[upper]), normalize(dirs[lower]))
         local = np.einsum("nba,nb->a", w_upper, normal)
-        if np.linalg.norm(local) > 0.05 * len(normal):
+        if np.linalg.norm(local) > config.hinge_bend * len(normal):
             return w_upper @ normalize(local)
     return w_upper @ model.A[upper] @ model.spec[upper].secondary
 
