@@ -553,10 +553,14 @@ class BodyModel:
 
     def heading(self, q: np.ndarray) -> np.ndarray:
         """(N, 3, 3) the body's heading frames of poses ``q`` (N, D): the rotation about the vertical
-        that takes +Z to the pelvis's forward (from its left-right axis, so a pitched or bent pelvis
-        keeps it)."""
+        by ``heading_yaw``."""
+        return about_vertical(self.heading_yaw(q))
+
+    def heading_yaw(self, q: np.ndarray) -> np.ndarray:
+        """(N,) radians about the vertical that take +Z to the pelvis's forward in poses ``q`` (N, D)
+        (from its left-right axis, so a pitched or bent pelvis keeps it)."""
         left = self.compose("pelvis", q[:, self.slices["pelvis"]])[:, :, 0]
-        return about_vertical(np.arctan2(-left[:, 2], left[:, 0]))
+        return np.arctan2(-left[:, 2], left[:, 0])
 
     def anatomical_frames(self, world_rot: np.ndarray) -> dict[str, np.ndarray]:
         """World anatomical frames E = W @ A per role from skeleton world rotations (N, J, 3, 3)."""

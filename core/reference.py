@@ -53,8 +53,8 @@ def misfits(model: BodyModel, keyframes: list[Keyframe], reference_pos: np.ndarr
     frame's layout cost exceeds the clip's best frame's for them by more than ``config.misfit``.
 
     Such a frame is no guide to the keyframe's heading: its reference pose fits the targets best
-    turned some other way (a walk's other stride fits best turned round), so the search turns it as
-    the keyframe beside it (``search.Search``'s ``unfit``). Typically the keyframes' order left a
+    turned some other way (a walk's other stride fits best turned round), so the search has it face
+    as the nearest keyframe with a fitting frame (``search.Search``'s ``unfit`` and ``lender``). Typically the keyframes' order left a
     suggested frame nothing better (a reference clip shorter than the motion at its pace: the last
     keyframes land on its last frames). ``reference_pos``: the clip's FK positions (N, J, 3) on
     the character; ``given``: the indices of the keyframes whose frame the user gave. Costs after

@@ -231,10 +231,7 @@ class Search:
                 far = np.linalg.norm(travel) > self.settings.hierarchy.heading_spread * self.model.leg_length
                 whole = float(np.arctan2(travel[0], travel[2])) if far else None
             # the heading's own yaw (radians) of each reference pose, for an unfit one to face as its lender does
-            facing = np.zeros(len(keys))
-            if self.placed and self.unfit:
-                forward = self.model.heading(self.reference)[:, :, 2]
-                facing = np.arctan2(forward[:, 0], forward[:, 2])
+            facing = self.model.heading_yaw(self.reference) if self.placed and self.unfit else np.zeros(len(keys))
             self._borrowed, self._lenders = [], []
             for t, y in enumerate(own):
                 s = min(fixed, key=lambda s: (abs(s - t), s)) if y is None and fixed else None
