@@ -134,6 +134,14 @@ class HierarchyConfig:
         0.5, "leg lengths",
         "``place`` leaves out of its fit a target this much farther than the median from where the "
         "reference pose puts its effector (an out-of-reach target). A design choice.")
+    tilt_miss: float = number(
+        0.001, "leg lengths",
+        "a keyframe whose candidates all miss some target by more than this (the best posture's worst limb, "
+        "before the polish) also gets a seed placed by a 3-D fit to its targets (``place_tilted``): the "
+        "upright placement cannot bring a body lying or upside down within reach. Measured (8 keyframes of "
+        "every bundled clip, μ estimated and μ = 0): 0.0 mm at every upright keyframe (never triggers); "
+        "50–570 mm at the keyframes of the clips turned upside down that missed (1 mm is 0.0011 leg lengths "
+        "on an adult).")
     @property
     def upper_range(self) -> np.ndarray:
         """(9,) half-ranges of the upper parameters: the root offset (leg lengths), then the pelvis

@@ -51,6 +51,7 @@ from itertools import combinations
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
 
 from . import balance
 from .config import HIERARCHY, HierarchyConfig, Settings
@@ -428,6 +429,25 @@ class SimplifiedBody:
         shift = goal.mean(0) - have.mean(0) @ turn.T
         out = q.copy()
         out[:3] = turn @ q[:3] + shift
+        pelvis = m.slices["pelvis"]
+        out[pelvis] = m.decompose("pelvis", turn[None] @ m.compose("pelvis", q[None, pelvis]))[0]
+        return out
+
+    def place_tilted(self, q: np.ndarray, keyframe: Keyframe) -> np.ndarray | None:
+        """(D,) pose ``q`` turned about any axis and moved so its effectors best fit the targets: 3-D
+        Procrustes (``scipy.spatial.transform.Rotation.align_vectors``) of ``fit_points`` about their
+        centroids, for a body ``place`` cannot stand upright on its targets (lying, upside down).
+        None when fewer than three targets, or targets on a line (spread across it by less than
+        ``HierarchyConfig.heading_spread``), leave the turn undetermined."""
+        m = self.model
+        have, goal = self.fit_points(q, keyframe)
+        a, b = have - have.mean(0), goal - goal.mean(0)
+        spread = self.config.heading_spread * m.leg_length
+        if len(goal) < 3 or min(np.linalg.svd(x, compute_uv=False)[1] for x in (a, b)) <= spread:
+            return None
+        turn = Rotation.align_vectors(b, a)[0].as_matrix()
+        out = q.copy()
+        out[:3] = turn @ (q[:3] - have.mean(0)) + goal.mean(0)
         pelvis = m.slices["pelvis"]
         out[pelvis] = m.decompose("pelvis", turn[None] @ m.compose("pelvis", q[None, pelvis]))[0]
         return out

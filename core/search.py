@@ -102,6 +102,7 @@ class Search:
         self.torso_index = np.concatenate([np.arange(model.dof)[model.slices["pelvis"]], self.parts["torso"]])
         self._candidates: list[Candidates | None] = [None] * len(keyframes)
         self._primaries: list[np.ndarray | None] = [None] * len(keyframes)
+        self._tilted: dict[int, np.ndarray] = {}  # keyframe -> its tilted seed, where upright ones miss (``_build``)
         self._borrowed: list[float | None] | None = None  # ``_borrowed_yaws``, found when first needed
         self._lenders: list[int | None] = []  # ``lender``, found with them
         self._carried: dict[tuple, np.ndarray] = {}  # (seed, targets) -> solve_upper: a neighbour's seed carried over
@@ -259,7 +260,17 @@ class Search:
         12 draws of the reference frames within ±2 frames × 3 search seeds)."""
         key = self.keyframes[t]
         return [self._primary(t), *(self._carry(self._primary(s), key) for s in (t - 1, t + 1)
-                                    if 0 <= s < len(self.keyframes))]
+                                    if 0 <= s < len(self.keyframes)), *([self._tilted[t]] if t in self._tilted else [])]
+
+    def _tilt(self, t: int) -> np.ndarray | None:
+        """Keyframe t's tilted seed: the reference pose (the neutral stance without one) placed on its
+        targets by a 3-D fit (``SimplifiedBody.place_tilted``), solved for reach; None when the targets
+        fix no such fit. ``_build`` adds it to the seeds of a keyframe whose upright-placed candidates all
+        miss a target (a body lying or upside down: on the bundled clips turned upside down, 8
+        keyframes each, 2 of 20 runs ended out of reach by 170-180 mm without it)."""
+        key, body = self.keyframes[t], self.body
+        tilted = body.place_tilted(self.reference[t] if self.placed else body.stance(), key)
+        return None if tilted is None else body.solve_upper(tilted, key)
 
     def _carry(self, seed: np.ndarray, key: Keyframe) -> np.ndarray:
         """``solve_upper(seed, key)``, remembered by its inputs: after a drag at t the keyframes beside t
@@ -271,14 +282,20 @@ class Search:
             self._carried[memo] = self.body.solve_upper(seed, key)
         return self._carried[memo]
 
-    def _build(self, ts: list[int]) -> None:
+    def _build(self, ts: list[int], tilted: bool = False) -> None:
         """Keyframes ``ts``' candidate sets and their balance costs, their new postures' limbs in one
         batch (``SimplifiedBody.candidates_of``). Only postures not met at t before (for the same
         targets and the same own solved seed) are built: after a drag at t±1 this keyframe keeps the postures sampled around
         its other seeds, and builds only those around the moved neighbour's. The limb IK and FK work
         row by row, so a set built in parts equals one built whole but for the last bit numpy's
         vectorised sines and roots give a row by its place in the batch (1e-15, as two fresh builds
-        in different memory already differ; the polish starts from a 1e-9 grid, ``refine.canonical``)."""
+        in different memory already differ; the polish starts from a 1e-9 grid, ``refine.canonical``).
+        A set whose every posture misses a target by more than ``HierarchyConfig.tilt_miss`` is built
+        again with the keyframe's tilted seed (``_tilt``; ``tilted``: this second pass), so whether a
+        keyframe has one depends on its own set alone, as in a fresh generate."""
+        if not tilted:
+            for t in ts:
+                self._tilted.pop(t, None)
         plans = {}
         for t in ts:
             key = self.keyframes[t]
@@ -313,6 +330,17 @@ class Search:
                 np.array([e[2] for e in entries]), np.stack([e[3] for e in entries]))
             self._balance[t] = np.array([e[4] for e in entries])
             self.rebuilt += 1
+        if tilted:
+            return
+        limit = self.settings.hierarchy.tilt_miss * self.model.leg_length
+        short = [t for t in ts if np.max([e.min(axis=1) for e in self._candidates[t].limb_error.values()],
+                                         axis=0).min() > limit]
+        for t in short:
+            seed = self._tilt(t)
+            if seed is not None:
+                self._tilted[t] = seed
+        if any(t in self._tilted for t in short):
+            self._build([t for t in short if t in self._tilted], tilted=True)
 
     def table(self, t: int) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, tuple]]:
         """Between keyframes t and t+1: the upper transition reward (U, U'), each part's

@@ -458,3 +458,24 @@ def test_candidates_of_several_keyframes_are_each_keyframes_own(dev):
     assert together[1].limb_values["left_leg"].shape[1] == 1
     assert not np.allclose(together[3].limb_values["left_arm"], together[0].limb_values["left_arm"][:3])
     assert together[3].limb_error["left_arm"].min() < REACHED
+
+
+def test_place_tilted_undoes_any_turn_and_shift(dev):
+    """A pose turned upside down (and about a slanted axis) and moved: the 3-D fit puts the untouched
+    pose back onto its targets exactly; targets on a line fix no such turn."""
+    from scipy.spatial.transform import Rotation
+
+    char, body, q_truth = dev["char"], dev["body"], dev["q_truth"]
+    q = q_truth[TRUTH_FRAMES[2]]
+    _, pos = char.forward(q[None])
+    turn = Rotation.from_rotvec([2.9, 0.4, -0.3]).as_matrix()
+    shift = np.array([1.0, 4.0, -2.0]) * char.leg_length
+    key = Keyframe(0, {e: Target(turn @ pos[0, char.joint[e]] + shift) for e in EFFECTORS})
+    placed = body.place_tilted(q, key)
+    for e in EFFECTORS:
+        assert effector_distance(char, placed, key, e) < 1e-9 * char.leg_length, e
+    _, upright = char.forward(body.place(q, key)[None])
+    assert max(np.linalg.norm(upright[0, char.joint[e]] - key.targets[e].position) for e in EFFECTORS) \
+        > 0.5 * char.leg_length  # the upright fit cannot stand it on these targets
+    line = Keyframe(0, {e: Target(np.array([0.0, 0.0, 0.3 * i]) * char.leg_length) for i, e in enumerate(EFFECTORS)})
+    assert body.place_tilted(q, line) is None

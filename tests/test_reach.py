@@ -123,3 +123,40 @@ def misses_mm_of(model, q, keys) -> float:
     _, pos = model.forward(q)
     return max(np.linalg.norm(pos[t, model.joint[e]] - g.position) * CC_UNIT * 1000
                for t, k in enumerate(keys) for e, g in k.targets.items())
+
+
+@pytest.mark.parametrize(("clip", "reference_clip", "unit"), [
+    ("cmu_115_10_pickup_box_bend_waist_30fps.bvh", REFERENCE, 0.056444),
+    ("cmu_002_01_walk_ccbase_60fps.bvh", None, CC_UNIT)])
+def test_a_body_upside_down_is_met_and_regenerates_as_fresh(shared_data, clip, reference_clip, unit):
+    """Keyframes of a clip turned upside down (a handstand's layout): the upright placements leave no
+    candidate reaching every target, so those keyframes get a seed placed by a 3-D fit. Before it, the
+    box lift against 115_02 missed a foot by 179.5 mm and the walk with μ = 0 by 169.9 mm, both reported
+    out of reach. A drag there regenerates as a fresh generate does."""
+    source = read_bvh(shared_data / clip)
+    model = character_model(source)[0]
+    _, pos = source.to_motion().world()
+    flip = np.diag([1.0, -1.0, -1.0])  # half a turn about the horizontal X
+    frames = np.linspace(0, len(pos) - 1, 8).round().astype(int)
+    keys = [Keyframe(int(f), {e: Target(flip @ pos[f, model.joint[e]]) for e in EFFECTORS}) for f in frames]
+    qref = None
+    if reference_clip:
+        ref = read_bvh(shared_data / reference_clip)
+        qref = retarget(ref.to_motion(), character_model(ref)[0], model).q
+    options = Options(mu="estimated" if qref is not None else "zero", metres_per_unit=unit)
+    generator = Generator(model, keys, qref, options)
+    result = generator.run()
+    _, got = model.forward(result.keyframe_q)
+    miss = [[np.linalg.norm(got[t, model.joint[e]] - k.targets[e].position) * unit * 1000 for e in EFFECTORS]
+            for t, k in enumerate(keys)]
+    assert np.max(miss) <= 1.0, np.round(miss, 2)
+    assert not any("out of reach" in w for w in result.warnings)
+    tilted = set(generator.search._tilted)
+    assert tilted  # the mechanism did the work
+    t = min(tilted)
+    moved = keys[t].targets["left_hand"].position + np.array([0.0, 0.0, 0.02 / unit])
+    dragged = generator.move_target(t, "left_hand", moved)
+    fresh_keys = [k if s != t else Keyframe(k.frame, {**k.targets, "left_hand": Target(moved)}) for s, k in enumerate(keys)]
+    fresh = Generator(model, fresh_keys, qref, options)
+    np.testing.assert_allclose(dragged.keyframe_q, fresh.run().keyframe_q, atol=1e-9)
+    assert set(generator.search._tilted) == set(fresh.search._tilted)
