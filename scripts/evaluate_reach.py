@@ -12,7 +12,10 @@ where one exists, otherwise a clip of the other rig (cross-rig). Variants:
   (the result must be the default's, turned: ``turn mm`` is the largest
   joint-position difference after turning back);
 * ``6ch``: the character and targets read from a rewrite of the clip with
-  position channels on every joint (positions = OFFSET).
+  position channels on every joint (positions = OFFSET);
+* ``upside-down``: targets turned half a turn about a horizontal axis (a
+  handstand's layout: no upright placement reaches them), the reference
+  upright as it is.
 
 Per clip and variant: the share of keyframes with every target within 1 mm
 in the file's real unit (measured by FK of the written keyframe poses), the
@@ -62,6 +65,7 @@ REFERENCES = {
     "cmu_006_15": "cmu_115_02", "cmu_007_01": "cmu_115_02",
 }
 TURN_SHIFT = np.array([1.3, 0.0, -0.7])   # leg lengths: where the turned variants are moved to
+FLIP = np.diag([1.0, -1.0, -1.0])           # the upside-down variant: half a turn about the horizontal X
 
 
 @dataclass
@@ -144,6 +148,8 @@ def run(case: Case, variant: str, data: Path, path: Path, default_q=None) -> dic
     model, keys_truth, turn, shift = case.model, case.truth_pos, None, None
     if variant in ("rot90", "rot180"):
         turn, shift = yaw(np.radians(90 if variant == "rot90" else 180)), TURN_SHIFT * model.leg_length
+    if variant == "upside-down":
+        turn, shift = FLIP, TURN_SHIFT * model.leg_length
     if variant == "6ch":
         with tempfile.TemporaryDirectory() as tmp:
             rewritten = Path(tmp) / path.name
@@ -168,7 +174,7 @@ def run(case: Case, variant: str, data: Path, path: Path, default_q=None) -> dic
     if variant == "default":
         row["copy"] = mpjpe_cm(model, reference_copy(case, generator.keyframes), case.truth_pos[case.frames],
                                case.unit)
-    if turn is not None and default_q is not None:
+    if variant in ("rot90", "rot180") and default_q is not None:
         _, a = model.forward(result.keyframe_q)
         _, b = model.forward(default_q)
         body = body_joints(model)
@@ -176,7 +182,7 @@ def run(case: Case, variant: str, data: Path, path: Path, default_q=None) -> dic
     return row
 
 
-VARIANTS = ("default", "mu=0", "rot90", "rot180", "6ch")
+VARIANTS = ("default", "mu=0", "rot90", "rot180", "6ch", "upside-down")
 HEADER = ("| clip | variant | keyframes within 1 mm | worst miss mm (where) | MPJPE cm | copy-the-reference "
           "MPJPE cm | turned vs default, max mm | time s |\n|---|---|---|---|---|---|---|---|")
 
