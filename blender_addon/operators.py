@@ -3,7 +3,8 @@
 ``poll`` refuses, with the reason as the poll message (the greyed-out
 button's tooltip; in background mode the ``RuntimeError`` of the call),
 what is cheap and certain to fail: no active armature, a linked or
-library-overridden one (``problem.linked_refusal``), required roles left
+library-overridden one (``problem.linked_refusal``), a scene that stretches time
+(``problem.time_refusal``), required roles left
 unmapped, an object transform DataPose cannot solve exactly
 (``armature.transform_refusal``), fewer than 2 keyframes or a missing
 target empty, no reference (Generate, Regenerate and the candidates need
@@ -41,7 +42,14 @@ from bpy_extras.io_utils import ImportHelper
 from ..core.mapping import MappingError
 from . import bake, setup, solver
 from .armature import transform_refusal
-from .problem import NO_REFERENCE, NO_REFERENCE_LEARNING, DataPoseError, linked_refusal, require_armature
+from .problem import (
+    NO_REFERENCE,
+    NO_REFERENCE_LEARNING,
+    DataPoseError,
+    linked_refusal,
+    require_armature,
+    time_refusal,
+)
 
 #: every (level, message) reported by a DataPose operator, oldest first (bounded)
 REPORTS: list[tuple[str, str]] = []
@@ -101,6 +109,8 @@ def _refusal(obj, scene, requires) -> str | None:
     if reason := linked_refusal(obj):
         return reason
     props = obj.datapose
+    if MAPPING in requires and (reason := time_refusal(scene)):  # every step that reads or bakes keyframes
+        return reason
     if MAPPING in requires and (roles := props.unmapped_roles()):
         return f"{obj.name}: cannot map roles: {', '.join(roles)} (pick their bones in Mapping)"
     if TARGETS in requires:

@@ -84,6 +84,19 @@ def linked_refusal(obj) -> str | None:
     return None
 
 
+def time_refusal(scene) -> str | None:
+    """Why DataPose cannot read or bake keyframes in ``scene`` (None: it can): Time Stretching plays
+    every key at another frame than the one it is keyed on (100 -> 200: a key at frame 15 shows at
+    30), so targets keyed at the keyframes were read 26-47 mm off the blocking they were set on
+    (a grader's finding)."""
+    old, new = scene.render.frame_map_old, scene.render.frame_map_new
+    if old != new:
+        return (f"{scene.name} stretches time (Output properties > Frame Range > Time Stretching: Old {old}, "
+                f"New {new}), so keys play at other frames than they are keyed on; set Old and New to the "
+                "same value first")
+    return None
+
+
 def require_posed(obj):
     """Refuse an armature in Edit Mode or in Rest Position, naming it: it shows its rest pose there,
     not its animation (measured in Rest Position, a metarig's bake was 3562 mm off its targets,

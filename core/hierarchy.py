@@ -12,7 +12,10 @@ search"). Per keyframe:
 1. seeds: the reference pose q̂_t placed on the targets (``place``: the
    yaw and shift that best fit its hands and feet), or, for μ = 0 and
    without a reference, the neutral stance placed on them (``neutral``);
-   plus the neighbouring keyframes' solved seeds;
+   plus the neighbouring keyframes' solved seeds; and, where no candidate
+   of these upright placements meets every target (a body lying or upside
+   down), the same pose placed by a 3-D fit (``place_tilted``;
+   ``search.Search._build``);
 2. each seed is *solved* (``solve_upper``): the least change of the 9
    upper parameters (root offset and pelvis turn in the body's heading
    frame, torso flex/bend/twist within their limits) that puts every

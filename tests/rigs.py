@@ -289,6 +289,52 @@ def metarig_travelling(bpy, ob, *, parent: bool):
     return ob
 
 
+def metarig_on_bone(bpy, ob):
+    """The metarig parented to a bone of another armature, ``car``, whose pose moves and turns it over
+    the blocking's frames (:data:`TRAVEL`'s locations and headings; parent type Bone), then blocked."""
+    from mathutils import Matrix
+
+    car = bpy.data.objects.new("car", bpy.data.armatures.new("car"))
+    bpy.context.scene.collection.objects.link(car)
+    _edit(bpy, car, lambda bones: setattr(bones.new("seat"), "tail", (0.0, 0.0, 0.5)))
+    seat = car.pose.bones["seat"]
+    seat.rotation_mode = 'XYZ'
+    for frame, (location, heading, _) in TRAVEL.items():
+        # the bone points up: its Y is the vertical, its X and Z the ground's
+        seat.location, seat.rotation_euler = (location[0], 0.0, location[1]), (0.0, math.radians(heading), 0.0)
+        seat.keyframe_insert("location", frame=frame)
+        seat.keyframe_insert("rotation_euler", frame=frame)
+    bpy.context.scene.frame_set(1)
+    ob.parent, ob.parent_type, ob.parent_bone = car, 'BONE', "seat"
+    bpy.context.view_layer.update()
+    ob.matrix_parent_inverse = (car.matrix_world @ seat.matrix @ Matrix.Translation((0.0, 0.5, 0.0))).inverted()
+    bpy.context.view_layer.objects.active = ob
+    metarig_blocking(bpy, ob)
+    bpy.context.scene.frame_set(1)
+    return ob
+
+
+def metarig_on_path(bpy, ob):
+    """The metarig parented to a curve with Path Animation whose evaluation time is keyed: it moves 2 m
+    along the curve over the blocking's frames, then blocked."""
+    curve = bpy.data.curves.new("path", 'CURVE')
+    curve.dimensions = '3D'
+    spline = curve.splines.new('POLY')
+    spline.points.add(1)
+    spline.points[0].co, spline.points[1].co = (0.0, 0.0, 0.0, 1.0), (2.0, 1.0, 0.0, 1.0)
+    curve.use_path, curve.path_duration = True, 30
+    for frame in (1, 30):
+        curve.eval_time = frame - 1
+        curve.keyframe_insert("eval_time", frame=frame)
+    path = bpy.data.objects.new("path", curve)
+    bpy.context.scene.collection.objects.link(path)
+    ob.parent = path
+    bpy.context.view_layer.objects.active = ob
+    metarig_blocking(bpy, ob)
+    bpy.context.scene.frame_set(1)
+    return ob
+
+
 def ride(bpy, ob, bones, *, mount: bool = False):
     """Carry ``ob`` on an empty ``vehicle`` that moves and turns over the blocking's frames
     (:data:`TRAVEL`, without the growth): a Child Of to it on each of ``bones``, as a character riding

@@ -130,6 +130,14 @@ def _metarig_travelling(parent):
     return build
 
 
+def _metarig_on_bone(bpy, request, shared_data):
+    return rigs.metarig_on_bone(bpy, request.getfixturevalue("metarig"))
+
+
+def _metarig_on_path(bpy, request, shared_data):
+    return rigs.metarig_on_path(bpy, request.getfixturevalue("metarig"))
+
+
 def _metarig_carried(ik, mount=False):
     def build(bpy, request, shared_data):
         return rigs.metarig_carried(bpy, request.getfixturevalue("metarig"), ik=ik, mount=mount)
@@ -173,6 +181,8 @@ CELLS = (
     Cell("metarig_armature_bound_controls", _metarig_copy_controls(True, follow="armature"), **META),
     Cell("metarig_object_animated", _metarig_travelling(False), **META),
     Cell("metarig_parent_animated", _metarig_travelling(True), **META),
+    Cell("metarig_parent_bone_animated", _metarig_on_bone, **META),
+    Cell("metarig_follow_path_parent", _metarig_on_path, **META),
     Cell("metarig_carried_child_of", _metarig_carried(False), **META),
     Cell("metarig_ik_carried_child_of", _metarig_carried(True), **META),
     Cell("metarig_mounting_child_of", _metarig_carried(False, mount=True), **META),

@@ -391,6 +391,22 @@ def test_edit_mode_is_refused_by_name(bpy, addon, metarig, shared_data):
     assert result == {'FINISHED'}, reports
 
 
+def test_time_stretching_is_refused_by_name(bpy, addon, metarig, shared_data):
+    """Time Stretching plays keys at other frames than they are keyed on: the targets were read 26-47 mm
+    off the blocking they were set on, and the bake measured against them (a grader's finding)."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    render = bpy.context.scene.render
+    render.frame_map_old, render.frame_map_new = 100, 200
+    _refused(bpy, addon, ob, "Time Stretching", "Old 100", "New 200")
+    result, reports = run(bpy.ops.datapose.setup_targets, addon)
+    assert isinstance(result, RuntimeError) and "Time Stretching" in messages(reports, "ERROR")[0], reports
+    render.frame_map_new = 100
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
 def test_rest_position_is_refused_by_name(bpy, addon, metarig, shared_data):
     """In Rest Position the rig shows its rest pose too: Generate baked and measured there (3562 mm off,
     blamed on the bones' own animation). Refused by name, for the character and for a reference
