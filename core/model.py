@@ -457,6 +457,24 @@ class BodyModel:
                 wp = wr[self.joint[self.parent[r]]]
                 self._k[r] = sk.rest_rotations[j].T @ (wp.T @ w_ps).T @ self.A[self.parent[r]]
         self._role_joints = [self.joint[r] for r in self.roles]
+        # a role whose skeleton parent hangs below another posed role than its model parent (3ds Max
+        # Biped's clavicles under the neck, thighs under a spine joint): ``_k`` assumes the joints between
+        # them stay at rest, so that role's rotation is corrected by what those joints turn (``_pose``)
+        self._crossed = []
+        for i, r in enumerate(self.roles):
+            if self.parent[r] is None:
+                continue
+            top, chain, j = self.joint[self.parent[r]], [], sk.parents[self.joint[r]]
+            while j != top and j >= 0:
+                chain.append(j)
+                j = sk.parents[j]
+            posed = [j for j in chain if j in self._role_joints]
+            if posed and j == top:
+                chain = chain[::-1]  # from the model parent's child down to the skeleton parent
+                rest = np.eye(3)
+                for c in chain:
+                    rest = rest @ sk.rest_rotations[c]
+                self._crossed.append((self.joint[r], sk.rest_rotations[self.joint[r]], chain, rest))
         # every role's swing and twist rotation vectors as one product q @ basis (compose_all)
         self._rotvec_basis = np.zeros((self.dof, 2, len(self.roles), 3))
         for i, r in enumerate(self.roles):
@@ -577,6 +595,15 @@ class BodyModel:
         rot = np.broadcast_to(np.eye(3), (n, joints, 3, 3)).copy()
         trans = np.zeros((n, joints, 3))
         rot[:, roles] = self._k_stack @ self._compose_stack(q) @ self._a_t_stack
+        if self._crossed:
+            at = {int(j): roles[k] for k, j in enumerate(self._role_joints)}  # the role joints' indices in rot
+            for j, rest_j, chain, rest in self._crossed:
+                turned = np.broadcast_to(np.eye(3), (n, 3, 3))
+                for c in chain:  # the chain as posed (joints that are not roles stay at rest)
+                    turned = turned @ (self.skeleton.rest_rotations[c] @ rot[:, at[c]] if c in at
+                                       else self.skeleton.rest_rotations[c])
+                d = rest.T @ turned  # how far the skeleton parent turned from the rest chain, in its frame
+                rot[:, at[j]] = rest_j.T @ np.swapaxes(d, 1, 2) @ rest_j @ rot[:, at[j]]
         trans[:, translation] = (q[:, :3] - self._pelvis_rest) @ self._translation_basis
         return rot, trans
 

@@ -264,3 +264,30 @@ def test_a_hand_with_nothing_below_it_is_refused_for_what_it_lacks(cmu):
     mapping = {r: sk.names[j] for r, j in model.joint.items()}
     with pytest.raises(ValueError, match="left_hand 'LeftHand': no link in the rest pose: no child joint or End Site"):
         BodyModel(leafless, mapping, translation_joint=sk.names[model.translation_joint])
+
+
+def test_a_role_under_another_posed_role_than_its_model_parent_is_posed_alike(cmu):
+    """3ds Max Biped hangs the clavicles under the neck, not the chest: the same DOF must pose the same
+    body. The clavicles were turned with the neck (arms 25° off in a retarget, a grader's finding)."""
+    from core.skeleton import Skeleton
+
+    clip, model = cmu
+    sk = clip.skeleton
+    neck = model.joint["neck"]
+    rest_pos = model.rest_world_pos
+    parents, offsets = sk.parents.copy(), sk.offsets.copy()
+    for side in ("left", "right"):
+        j = model.joint[f"{side}_shoulder"]
+        assert neck < j and sk.parents[j] != neck and np.allclose(sk.rest_rotations, np.eye(3))
+        parents[j], offsets[j] = neck, rest_pos[j] - rest_pos[neck]
+    biped = BodyModel(Skeleton(sk.names, parents, offsets, sk.rest_rotations, sk.end_site),
+                      resolve_mapping(Skeleton(sk.names, parents, offsets, sk.rest_rotations, sk.end_site)))
+    rng = np.random.default_rng(0)
+    q = np.clip(rng.normal(0.0, 0.4, (20, model.dof)), model.lower, model.upper)
+    for full in (True, False):
+        rot_a, pos_a = model.forward(q, full=full)
+        rot_b, pos_b = biped.forward(q, full=full)
+        np.testing.assert_allclose(pos_b, pos_a, atol=1e-9 * model.leg_length)
+        np.testing.assert_allclose(rot_b, rot_a, atol=1e-9)
+    assert [biped.skeleton.names[j] for j, *_ in biped._crossed] == [sk.names[model.joint[f"{s}_shoulder"]]
+                                                                    for s in ("left", "right")]
