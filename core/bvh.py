@@ -414,8 +414,8 @@ def _parse_hierarchy(tokens: _Tokens):
             tokens.k -= 1  # leave the brace for expect()
             words.pop()
         if kw == "END":
-            if [w.upper() for w in words] != ["SITE"]:
-                raise tokens.error(line, f"expected 'End Site', found {' '.join([tok, *words])!r}")
+            if [w.upper() for w in words[:1]] != ["SITE"]:  # a name after it ("End Site LeftToe") is ignored,
+                raise tokens.error(line, f"expected 'End Site', found {' '.join([tok, *words])!r}")  # as Blender does
             name = None
         elif not words:
             raise tokens.error(line, f"{tok} needs a name")

@@ -126,20 +126,46 @@ def _file_pose(model: BodyModel, q: np.ndarray, turn: np.ndarray, character: Bvh
     """Pose rotations and translations of ``q`` for the character's file: a turned model's
     (``_character``) roots' translations turned back, and the joints the model does not pose
     (``BodyModel.free_joints``: fingers, face, eyes) as the ``character`` file's first frame has them
-    (at rest when it has none). At rest, a CC base rig's eyes and face bones, turned 90-180 deg in
-    every frame of its files, were written 173 mm out of the face."""
+    (at rest when it has none), their translations too. At rest, a CC base rig's eyes and face bones,
+    turned 90-180 deg in every frame of its files, were written 173 mm out of the face, and a second
+    ROOT (a prop) at the origin."""
     rot, trans = model.to_pose(q)
     roots = model.skeleton.parents < 0
     trans[:, roots] = trans[:, roots] @ turn  # turn.T @ t for each row t
     if len(character.values) and len(model.free_joints):
-        first = replace(character, values=character.values[:1]).to_motion().rotations[0]
-        rot[:, model.free_joints] = first[model.free_joints]
+        first = replace(character, values=character.values[:1]).to_motion()
+        rot[:, model.free_joints] = first.rotations[0][model.free_joints]
+        trans[:, model.free_joints] = first.translations[0][model.free_joints]
     return rot, trans
+
+
+def _read(path: str, mode: str) -> BvhClip:
+    """``read_bvh``; with ``mode`` "auto", a warning (one line) when a root's position channels were
+    read the other way than every joint below it that has them and that other reading stands the body
+    nearer the floor: an actor far from where its rest pose stood can look like "add" to the per-joint
+    rule while the file replaces (an exporter writes every joint alike), and the body floats or sinks
+    by its OFFSET (a CC root that adds under replacing joints, our own 6-channel rewrite, is not warned:
+    it stands on the floor as read)."""
+    clip = read_bvh(path, mode)
+    parents, modes = clip.skeleton.parents, clip.position_mode
+    below = {m for j, m in enumerate(modes) if m is not None and parents[j] >= 0}
+    if mode == "auto" and len(below) == 1 and len(clip.values):
+        (other,) = below
+        roots = [j for j, m in enumerate(modes) if parents[j] < 0 and m not in (None, other)]
+        switched = tuple(other if j in roots else m for j, m in enumerate(modes))
+        lowest = [np.abs(c.to_motion().world()[1][..., 1].min()) for c in
+                  (clip, BvhClip(clip.skeleton, clip.channels, clip.values, clip.frame_time, switched))]
+        if roots and lowest[1] < lowest[0]:  # the other reading stands the body nearer the floor (Y = 0)
+            names = ", ".join(clip.skeleton.names[j] for j in roots)
+            warnings.warn(f"{path}: the root {names}: its position channels read as '{modes[roots[0]]}' (detected "
+                          f"from its values), every other joint's as '{other}', which stands the body nearer the "
+                          f"floor; if it floats or sinks, read it with --position-channels {other}", stacklevel=2)
+    return clip
 
 
 def _read_motion(path: str, mode: str, what: str) -> BvhClip:
     """A BVH clip to take motion from (the ``what``: source or reference): at least one frame."""
-    clip = read_bvh(path, mode)
+    clip = _read(path, mode)
     if not len(clip.values):
         raise DataPoseError(f"{path}: Frames: 0: the {what} needs at least one frame of motion")
     return clip
@@ -214,7 +240,7 @@ def _warn_added(path: str, added: list[str]) -> None:
 
 
 def cmd_inspect(args) -> int:
-    clip = read_bvh(args.character, args.position_channels)
+    clip = _read(args.character, args.position_channels)
     model, _ = character_model(clip, args.mapping, args.character)
     info = {"mapping": {r: (model.skeleton.names[j]) for r, j in model.joint.items()}}
     info.update(model.describe())
@@ -245,7 +271,7 @@ def _separate(args, outputs: tuple[str, ...], inputs: tuple[str, ...]) -> None:
 def cmd_retarget(args) -> int:
     _separate(args, ("--out", "--report"), ("source", "--character", "--mapping", "--source-mapping"))
     source_clip = _read_motion(args.source, args.source_position_channels, "source")
-    character_clip = read_bvh(args.character, args.position_channels)
+    character_clip = _read(args.character, args.position_channels)
     source, _ = character_model(source_clip, args.source_mapping, args.source)
     added = []
     target, channels, turn = _character(args.character, character_clip, args.mapping, args.character_up, added)
@@ -277,7 +303,7 @@ def cmd_generate(args) -> int:
     _in_range(args.body_mass, "--body-mass", *LIMITS.body_mass, "a positive mass in kg", low_open=False)
     sigma = args.sigma if args.sigma == "estimated" else _in_range(_float(args.sigma, "--sigma"), "--sigma",
                                                                     *LIMITS.sigma, "a positive number (radians)")
-    character_clip = read_bvh(args.character, args.position_channels)
+    character_clip = _read(args.character, args.position_channels)
     added = []
     character, channels, turn = _character(args.character, character_clip, args.mapping, args.character_up, added)
     _warn_bare_toes(args.character, character)
@@ -447,14 +473,33 @@ def _position_option(parser: argparse.ArgumentParser, flag: str, whose: str) -> 
                         "replacing it, or auto: detected per joint (default; see core/bvh.py)")
 
 
+#: the up-axis options (``_up_option``), whose values may start with a minus (``_joined_axes``)
+_UP_FLAGS = ("--source-up", "--character-up", "--reference-up")
+
+
 def _up_option(parser: argparse.ArgumentParser, flag: str, whose: str) -> None:
     parser.add_argument(flag, choices=("auto", *AXES), default="auto",
                         help=f"the up axis of {whose}'s world: +y is BVH's convention, +z a Z-up file; auto "
                         "(default): the axis it stands along (see core/retarget.py)")
 
 
+def _joined_axes(argv: list[str]) -> list[str]:
+    """``argv`` with each up-axis option and its value joined (``--source-up -z`` -> ``--source-up=-z``):
+    argparse takes a lone ``-z`` for an option, so the advertised ``-x``/``-y``/``-z`` failed with
+    "expected one argument"."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] in _UP_FLAGS and i + 1 < len(argv) and argv[i + 1] in AXES:
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(_joined_axes(sys.argv[1:] if argv is None else list(argv)))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("default")  # each distinct warning once, as one "warning:" line (below)
         try:

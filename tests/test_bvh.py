@@ -387,3 +387,11 @@ def test_read_errors_name_the_file(tmp_path):
     path.write_bytes(SMALL.replace("Chest", "Ch\xe9st").encode("latin-1"))
     with pytest.raises(BvhError, match=f"^{re.escape(str(path))}:6: not UTF-8"):
         read_bvh(path)
+
+
+def test_an_end_site_with_a_name_reads_as_blender_reads_it():
+    """"End Site LeftToe" was refused (expected 'End Site'); Blender's importer reads it, the name ignored."""
+    named = parse_bvh(SMALL.replace("\t\tEnd Site\n", "\t\tEnd Site Chest_tip\n"))
+    assert_same_clip(named, parse_bvh(SMALL))
+    with pytest.raises(BvhError, match="expected 'End Site'"):
+        parse_bvh(SMALL.replace("\t\tEnd Site\n", "\t\tEnd Chest_tip\n"))

@@ -284,3 +284,30 @@ def test_retarget_onto_a_six_channel_character_keeps_its_convention(shared_data,
     assert run.returncode == 0, run.stderr
     added = read_bvh(tmp_path / "add.bvh", position_channels="add")
     assert not added.values[:, col:col + 3].any()
+
+
+def test_a_root_read_otherwise_than_every_joint_below_it_is_warned(shared_data, tmp_path):
+    """Every joint replaces its OFFSET, the root too, but the root's OFFSET leans far off the vertical and
+    the actor stands away from it, where its values project onto that OFFSET near 0: the per-joint rule
+    reads the root as "add" and the body floats by its OFFSET (1.09 m in a grader's file). One warning
+    line names the root and the override."""
+    six = with_position_channels(read_bvh(shared_data / CMU))
+    sk = six.skeleton
+    offsets = sk.offsets.copy()
+    offsets[0] = np.array([-42.0, 92.0, -40.0]) / 2.54  # a rest pose stood off the origin (CMU units ~ inches)
+    values = six.values.copy()
+    unit = offsets[0] / np.linalg.norm(offsets[0])
+    ground = np.array([unit[0], 0.0, unit[2]])
+    values[:, :3] -= ground * (values[:, :3] @ unit).mean() / (ground @ unit)  # along the OFFSET: about 0
+    clip = BvhClip(Skeleton(sk.names, sk.parents, offsets, sk.rest_rotations, sk.end_site), six.channels,
+                   values, six.frame_time, ("replace", *six.position_mode[1:]))
+    path = tmp_path / "far.bvh"
+    write_bvh(path, clip)
+    assert read_bvh(path).position_mode[0] == "add"  # the per-joint rule is fooled
+    run = run_cli("inspect", path)
+    said = [line for line in run.stderr.splitlines() if line.startswith("warning:")]
+    assert run.returncode == 0 and len(said) == 1, run.stderr
+    assert "the root" in said[0] and sk.names[0] in said[0] and "--position-channels replace" in said[0]
+    np.testing.assert_allclose(world(read_bvh(path, "replace")), world(clip), atol=1e-9)
+    for name in (CMU, CC):  # the bundled files, and a CC rewrite's root that adds as its file does: none
+        assert "warning:" not in run_cli("inspect", shared_data / name).stderr

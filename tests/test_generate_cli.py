@@ -355,3 +355,35 @@ def test_toes_without_end_sites_are_said(shared_data, tmp_path, targets_json):
     said = [line for line in run.stderr.splitlines() if "End Site" in line]
     assert len(said) == 1 and "'LeftToeBase' and 'RightToeBase' end in no End Site" in said[0], run.stderr
     assert "End Site" not in generate(shared_data, tmp_path, targets_json[0])[0].stderr
+
+
+def test_an_up_axis_with_a_minus_is_taken_as_its_value():
+    """``--source-up -z`` failed with "expected one argument": argparse took ``-z`` for an option."""
+    from core.cli import _joined_axes, build_parser
+
+    argv = ["retarget", "a.bvh", "--character", "b.bvh", "--out", "c.bvh", "--source-up", "-z",
+            "--character-up", "-x"]
+    args = build_parser().parse_args(_joined_axes(argv))
+    assert (args.source_up, args.character_up) == ("-z", "-x")
+    assert _joined_axes(["--out", "-z"]) == ["--out", "-z"]  # only the up-axis options
+
+
+def test_a_second_root_the_model_does_not_pose_stays_where_the_file_has_it(shared_data, tmp_path, targets_json):
+    """A prop as a second ROOT (its own position channels) was written at the origin in every frame."""
+    text = (shared_data / TRUTH).read_text()
+    head, motion = text.split("MOTION", 1)
+    head += "ROOT Box\n{\n\tOFFSET 30 80 40\n\tCHANNELS 3 Xposition Yposition Zposition\n\tEnd Site\n\t{\n" \
+            "\t\tOFFSET 0 1 0\n\t}\n}\n"
+    lines = motion.strip().splitlines()
+    rows = [f"{row} {3 + i * 0.5} 0 0" for i, row in enumerate(lines[2:])]
+    character = tmp_path / "with_box.bvh"
+    character.write_text(head + "MOTION\n" + "\n".join(lines[:2] + rows) + "\n")
+    out = tmp_path / "out.bvh"
+    run = run_cli("generate", "--character", character, "--reference", shared_data / REFERENCE, "--targets",
+                  targets_json[0], "--out", out, "--report", tmp_path / "r.json")
+    assert run.returncode == 0, run.stderr
+    written, given = read_bvh(out), read_bvh(character)
+    box = written.skeleton.index("Box")
+    _, pos = written.to_motion().world()
+    np.testing.assert_allclose(pos[:, box], np.broadcast_to(given.to_motion().world()[1][0, box], pos[:, box].shape),
+                               atol=1e-9)
