@@ -50,7 +50,8 @@ def character_model(clip: BvhClip, mapping_path: str | None = None, source: str 
     position channels; where several have them (a file with position channels
     on every joint), by the nearest one whose channels translate it in some
     frame (|translation| > 1e-9 file units), if any. A file without any gets
-    them added to its root. A joint the model rotates (a role's) without all
+    them added to its root (with a warning, given ``added``: the character's file is written so).
+    A joint the model rotates (a role's) without all
     three rotation channels gets the missing ones added after its own (in X, Y,
     Z order, as ``motion_to_clip`` decomposes), so no rotation is lost; their
     names go to ``added`` if given. ``source`` (the file) prefixes mapping errors.
@@ -80,6 +81,9 @@ def character_model(clip: BvhClip, mapping_path: str | None = None, source: str 
         carrier = ([pelvis, *sk.ancestors(pelvis)])[-1]
         own = {c.lower() for c in channels[carrier]}
         channels[carrier] = (*(c for c in _POSITION_CHANNELS if c.lower() not in own), *channels[carrier])
+        if added is not None:  # the character, whose file is written with them
+            warnings.warn(f"{where}no joint at or above the pelvis has position channels: the body's travel is "
+                          f"written in Xposition Yposition Zposition added to {sk.names[carrier]}", stacklevel=2)
     try:
         model = BodyModel(sk if turn is None else sk.turned(turn), mapping, translation_joint=sk.names[carrier])
     except ValueError as e:  # the model's own checks of the mapping (roles apart and in order)

@@ -387,3 +387,21 @@ def test_a_second_root_the_model_does_not_pose_stays_where_the_file_has_it(share
     _, pos = written.to_motion().world()
     np.testing.assert_allclose(pos[:, box], np.broadcast_to(given.to_motion().world()[1][0, box], pos[:, box].shape),
                                atol=1e-9)
+
+
+def test_a_character_without_position_channels_is_warned_that_they_are_added(shared_data, tmp_path):
+    """Its root came back with three position channels more, silently (a grader's finding)."""
+    head, motion = (shared_data / TRUTH).read_text().split("MOTION", 1)
+    root = "CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation"
+    assert head.count(root) == 1
+    lines = motion.strip().splitlines()
+    rows = [" ".join(row.split()[3:]) for row in lines[2:]]
+    character = tmp_path / "no_positions.bvh"
+    character.write_text(head.replace(root, "CHANNELS 3 Zrotation Yrotation Xrotation") + "MOTION\n"
+                         + "\n".join(lines[:2] + rows) + "\n")
+    out = tmp_path / "out.bvh"
+    run = run_cli("retarget", shared_data / REFERENCE, "--character", character, "--out", out)
+    assert run.returncode == 0, run.stderr
+    said = [line for line in run.stderr.splitlines() if "position channels" in line]
+    assert len(said) == 1 and "added to Hips" in said[0], run.stderr
+    assert read_bvh(out).channels[0][:3] == ("Xposition", "Yposition", "Zposition")
