@@ -627,8 +627,10 @@ def constraint_cause(armature_object, bone: str) -> str:
         for c in b.constraints:
             keyed = bone_path(b.name, f'constraints["{bpy.utils.escape_identifier(c.name)}"].influence') in animated
             if not c.mute and (c.influence > 0 or keyed):  # an animated influence may be 0 at this frame only
-                source = getattr(c, "subtarget", "") if getattr(c, "target", None) == armature_object else ""
-                found.append(f"{constraint_name(c)} on {b.name}" + (f" from {source}" if source else "")
+                target, sub = getattr(c, "target", None), getattr(c, "subtarget", "")
+                source = sub if target == armature_object else ""
+                other = (f"{sub} of {target.name}" if sub else target.name) if target not in (None, armature_object) else ""
+                found.append(f"{constraint_name(c)} on {b.name}" + (f" from {source or other}" if source or other else "")
                              + (" (its influence animated)" if keyed else ""))
                 sources += [source] if source else []
         found += [f"a driver on {b.name} {path[1]}[{d.array_index}]" for d in drivers

@@ -626,6 +626,11 @@ def test_the_warning_names_what_moves_a_bone(bpy, metarig):
     assert "a driver on forearm.L rotation_quaternion[1]" in cause and "Copy Rotation on upper_arm.L from spine" in cause
     assert cause.endswith("if the rig is posed from spine, map those bones in the roles"), cause
     assert "forearm.R" not in controls.constraint_cause(metarig, "hand.R")
+    # a bone copying another armature's (an export rig following a control rig) names that armature and bone
+    controls_rig = bpy.data.objects.new("controls", bpy.data.armatures.new("controls"))
+    c = metarig.pose.bones["hand.R"].constraints.new('COPY_TRANSFORMS')
+    c.target, c.subtarget = controls_rig, "hand_ctrl.R"
+    assert "Copy Transforms on hand.R from hand_ctrl.R of controls" in controls.constraint_cause(metarig, "hand.R")
 
 
 def test_the_body_model_is_rebuilt_when_what_shapes_its_skeleton_changes(bpy, metarig):
