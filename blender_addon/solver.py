@@ -37,6 +37,7 @@ from .problem import (
     read_problem,
     require_armature,
     require_bakeable,
+    time_refusal,
 )
 
 
@@ -278,6 +279,8 @@ def _read_keyed(context, obj) -> Problem:
     itself differs from its key's evaluation by ~1e-8, enough to fork a search)."""
     require_bakeable(require_armature(obj))  # before any work: what is read is to be baked
     props, scene = obj.datapose, context.scene
+    if reason := time_refusal(scene):  # live mode comes here without the operators' poll
+        raise DataPoseError(reason)
     empties = props.scene_empties(scene)
     if convert.key_moved_empties(empties, [k.frame for k in props.keyframes], scene=scene):
         scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)

@@ -407,6 +407,28 @@ def test_time_stretching_is_refused_by_name(bpy, addon, metarig, shared_data):
     assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
 
 
+def test_live_mode_refuses_time_stretching_too(bpy, addon, metarig, shared_data):
+    """Live mode's re-solve does not pass the operators' poll: under Time Stretching it regenerated,
+    46.4 mm off, blaming the bone's own animation (a reviewer's finding). It says why it cannot now,
+    and bakes nothing."""
+    from datapose.blender_addon import convert, live
+
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    baked = [tuple(fc.evaluate(f) for f in (1, 15, 30)) for fc in convert.object_fcurves(ob)]
+    ob.datapose.live = True
+    render = bpy.context.scene.render
+    render.frame_map_old, render.frame_map_new = 100, 200
+    drag_left_hand(bpy, ob)
+    addon.REPORTS.clear()
+    live._run_live({ob.name}, live._regenerate)  # what the live timer runs
+    errors = messages(list(addon.REPORTS), "ERROR")
+    assert len(errors) == 1 and "Time Stretching" in errors[0], addon.REPORTS
+    assert [tuple(fc.evaluate(f) for f in (1, 15, 30)) for fc in convert.object_fcurves(ob)] == baked
+
+
 def test_rest_position_is_refused_by_name(bpy, addon, metarig, shared_data):
     """In Rest Position the rig shows its rest pose too: Generate baked and measured there (3562 mm off,
     blamed on the bones' own animation). Refused by name, for the character and for a reference
