@@ -153,17 +153,25 @@ def _read(path: str, mode: str) -> BvhClip:
     clip = read_bvh(path, mode)
     parents, modes = clip.skeleton.parents, clip.position_mode
     below = {m for j, m in enumerate(modes) if m is not None and parents[j] >= 0}
-    if mode == "auto" and len(below) == 1 and len(clip.values):
-        (other,) = below
-        roots = [j for j, m in enumerate(modes) if parents[j] < 0 and m not in (None, other)]
-        switched = tuple(other if j in roots else m for j, m in enumerate(modes))
-        lowest = [np.abs(c.to_motion().world()[1][..., 1].min()) for c in
-                  (clip, BvhClip(clip.skeleton, clip.channels, clip.values, clip.frame_time, switched))]
-        if roots and lowest[1] < lowest[0]:  # the other reading stands the body nearer the floor (Y = 0)
-            names = ", ".join(clip.skeleton.names[j] for j in roots)
-            warnings.warn(f"{path}: the root {names}: its position channels read as '{modes[roots[0]]}' (detected "
-                          f"from its values), every other joint's as '{other}', which stands the body nearer the "
-                          f"floor; if it floats or sinks, read it with --position-channels {other}", stacklevel=2)
+    if mode != "auto" or len(below) != 1 or not len(clip.values):
+        return clip
+    (other,) = below
+    roots = [j for j, m in enumerate(modes) if parents[j] < 0 and m not in (None, other)]
+    if not roots:
+        return clip
+    try:
+        model = character_model(clip)[0]
+    except DataPoseError:  # no body to stand on the floor (not a human, or unmapped): nothing to compare
+        return clip
+    some = clip.values[:: max(1, len(clip.values) // 200)]  # a few hundred frames find the floor well enough
+    pos = [BvhClip(clip.skeleton, clip.channels, some, clip.frame_time, m).to_motion().world()[1]
+           for m in (modes, tuple(other if j in roots else m for j, m in enumerate(modes)))]
+    up = AXES[source_up(model, pos[0])]  # the axis the body stands along (a root's reading only shifts it)
+    if abs(np.min(pos[1] @ up)) < abs(np.min(pos[0] @ up)):  # the other reading stands it nearer the floor
+        names = ", ".join(clip.skeleton.names[j] for j in roots)
+        warnings.warn(f"{path}: the root {names}: its position channels read as '{modes[roots[0]]}' (detected "
+                      f"from its values), every other joint's as '{other}', which stands the body nearer the "
+                      f"floor; if it floats or sinks, read it with --position-channels {other}", stacklevel=2)
     return clip
 
 

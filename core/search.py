@@ -75,6 +75,11 @@ class Solution:
     balance: np.ndarray
 
 
+def _best_miss(cands: Candidates) -> float:
+    """The best posture's worst limb miss (file units) of a candidate set, each limb at its best swivel."""
+    return float(np.max([e.min(axis=1) for e in cands.limb_error.values()], axis=0).min())
+
+
 class Search:
     """Cached search over a keyframe chain.
 
@@ -103,6 +108,7 @@ class Search:
         self._candidates: list[Candidates | None] = [None] * len(keyframes)
         self._primaries: list[np.ndarray | None] = [None] * len(keyframes)
         self._tilted: dict[int, np.ndarray] = {}  # keyframe -> its tilted seed, where upright ones miss (``_build``)
+        self._tilts: dict[tuple, tuple] = {}  # (pose, targets) -> ``_tilt``'s seed and its best miss
         self._borrowed: list[float | None] | None = None  # ``_borrowed_yaws``, found when first needed
         self._lenders: list[int | None] = []  # ``lender``, found with them
         self._carried: dict[tuple, np.ndarray] = {}  # (seed, targets) -> solve_upper: a neighbour's seed carried over
@@ -262,15 +268,28 @@ class Search:
         return [self._primary(t), *(self._carry(self._primary(s), key) for s in (t - 1, t + 1)
                                     if 0 <= s < len(self.keyframes)), *([self._tilted[t]] if t in self._tilted else [])]
 
-    def _tilt(self, t: int) -> np.ndarray | None:
-        """Keyframe t's tilted seed: the reference pose (the neutral stance without one) placed on its
-        targets by a 3-D fit (``SimplifiedBody.place_tilted``), solved for reach; None when the targets
-        fix no such fit. ``_build`` adds it to the seeds of a keyframe whose upright-placed candidates all
-        miss a target (a body lying or upside down: on the bundled clips turned upside down, 8
-        keyframes each, 2 of 20 runs ended out of reach by 170-180 mm without it)."""
+    def _tilt(self, t: int) -> tuple[np.ndarray | None, float]:
+        """Keyframe t's tilted seed and its own best miss (file units: its best swivels' worst limb):
+        the reference pose (the neutral stance without one) placed on its targets by a 3-D fit
+        (``SimplifiedBody.place_tilted``), solved for reach; (None, inf) when the targets fix no such
+        fit. Remembered by its inputs (a drag beside t rebuilds t). ``_build`` adds it to the seeds of
+        a keyframe whose upright-placed candidates all miss a target, when it meets them all (a body
+        lying or upside down: on the bundled clips turned upside down, 8 keyframes each, 2 of 20 runs
+        ended out of reach by 170-180 mm without it); a target out of every body's reach leaves the
+        set as it was (its closest reach is the upright body's)."""
         key, body = self.keyframes[t], self.body
-        tilted = body.place_tilted(self.reference[t] if self.placed else body.stance(), key)
-        return None if tilted is None else body.solve_upper(tilted, key)
+        pose = self.reference[t] if self.placed else body.stance()
+        memo = (pose.tobytes(), targets_key(key))
+        if memo not in self._tilts:
+            if len(self._tilts) > 8 * len(self.keyframes):
+                self._tilts.clear()
+            tilted = body.place_tilted(pose, key)
+            seed, best = None, np.inf
+            if tilted is not None:
+                seed = body.solve_upper(tilted, key)
+                best = float(_best_miss(body.candidates(seed[None], key)))
+            self._tilts[memo] = (seed, best)
+        return self._tilts[memo]
 
     def _carry(self, seed: np.ndarray, key: Keyframe) -> np.ndarray:
         """``solve_upper(seed, key)``, remembered by its inputs: after a drag at t the keyframes beside t
@@ -291,8 +310,8 @@ class Search:
         vectorised sines and roots give a row by its place in the batch (1e-15, as two fresh builds
         in different memory already differ; the polish starts from a 1e-9 grid, ``refine.canonical``).
         A set whose every posture misses a target by more than ``HierarchyConfig.tilt_miss`` is built
-        again with the keyframe's tilted seed (``_tilt``; ``tilted``: this second pass), so whether a
-        keyframe has one depends on its own set alone, as in a fresh generate."""
+        again with the keyframe's tilted seed when that one meets them all (``_tilt``; ``tilted``: this
+        second pass), so whether a keyframe has one depends on its own set alone, as in a fresh generate."""
         if not tilted:
             for t in ts:
                 self._tilted.pop(t, None)
@@ -333,14 +352,14 @@ class Search:
         if tilted:
             return
         limit = self.settings.hierarchy.tilt_miss * self.model.leg_length
-        short = [t for t in ts if np.max([e.min(axis=1) for e in self._candidates[t].limb_error.values()],
-                                         axis=0).min() > limit]
-        for t in short:
-            seed = self._tilt(t)
-            if seed is not None:
-                self._tilted[t] = seed
-        if any(t in self._tilted for t in short):
-            self._build([t for t in short if t in self._tilted], tilted=True)
+        for t in ts:
+            best = _best_miss(self._candidates[t])
+            if best > limit:
+                seed, own = self._tilt(t)
+                if seed is not None and own <= limit:
+                    self._tilted[t] = seed
+        if any(t in self._tilted for t in ts):
+            self._build([t for t in ts if t in self._tilted], tilted=True)
 
     def table(self, t: int) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, tuple]]:
         """Between keyframes t and t+1: the upper transition reward (U, U'), each part's

@@ -309,5 +309,12 @@ def test_a_root_read_otherwise_than_every_joint_below_it_is_warned(shared_data, 
     assert run.returncode == 0 and len(said) == 1, run.stderr
     assert "the root" in said[0] and sk.names[0] in said[0] and "--position-channels replace" in said[0]
     np.testing.assert_allclose(world(read_bvh(path, "replace")), world(clip), atol=1e-9)
-    for name in (CMU, CC):  # the bundled files, and a CC rewrite's root that adds as its file does: none
+    for name in (CMU, CC):  # the bundled files: none
         assert "warning:" not in run_cli("inspect", shared_data / name).stderr
+    # a CC root that adds under replacing joints (our 6-channel rewrite) stands on the floor as read, Z up too
+    from .test_generate_cli import z_up
+
+    for i, rewrite in enumerate((with_position_channels(read_bvh(shared_data / CC)),
+                                 z_up(with_position_channels(read_bvh(shared_data / CC))))):
+        write_bvh(tmp_path / f"cc{i}.bvh", rewrite)
+        assert "warning:" not in run_cli("inspect", tmp_path / f"cc{i}.bvh").stderr, i
