@@ -753,18 +753,29 @@ _TRANSFORM_PATHS = {f"{d}{c}" for d in ("", "delta_") for c in ("location", "rot
                                                                   "rotation_axis_angle", "scale")}
 
 
+def _animated(id_data) -> bool:
+    """Whether ``id_data`` (an object or its data) has an action, drivers or NLA tracks."""
+    adt = id_data.animation_data
+    return adt is not None and (adt.action is not None or len(adt.drivers) > 0 or len(adt.nla_tracks) > 0)
+
+
 def _placed_by_time(obj) -> bool:
     """Whether ``obj``'s world matrix may change from frame to frame: transform F-curves, constraints,
     drivers or NLA strips on it or on any parent, or a parent that carries it by more than its object
-    transform: a bone or vertices (parent types other than Object: their pose or mesh may move), a
-    curve with Path Animation (which moves its children along it). Without the last two, a rig
-    parented to an animated bone was solved where it stood at the current frame, up to 1.1 m off its
-    targets at the others, and measured as met (a grader's finding)."""
+    transform and may move it: a bone of an armature with animation or constraints, vertices (their
+    mesh may deform), a curve with Path Animation whose data is animated (its evaluation time keyed).
+    Without these, a rig parented to an animated bone was solved where it stood at the current frame,
+    up to 1.1 m off its targets at the others, and measured as met (a grader's finding)."""
     while obj is not None:
         if _moved_beyond_fcurves(obj) or any(fc.data_path in _TRANSFORM_PATHS for fc in object_fcurves(obj)):
             return True
-        parent = obj.parent
-        if parent is not None and (obj.parent_type != 'OBJECT' or (parent.type == 'CURVE' and parent.data.use_path)):
+        parent, kind = obj.parent, obj.parent_type
+        if parent is not None and kind != 'OBJECT':
+            if kind not in ('BONE', 'ARMATURE') or parent.type != 'ARMATURE':
+                return True  # vertices, a lattice: taken as moving
+            if _animated(parent) or any(len(pb.constraints) for pb in parent.pose.bones):
+                return True
+        if parent is not None and parent.type == 'CURVE' and parent.data.use_path and _animated(parent.data):
             return True
         obj = parent
     return False

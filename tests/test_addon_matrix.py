@@ -655,3 +655,26 @@ def test_the_body_model_is_rebuilt_when_what_shapes_its_skeleton_changes(bpy, me
     keys.append(problem._character_key(metarig))
     assert len(set(keys)) == len(keys)
     assert problem._character_key(metarig) == keys[-1]  # and is stable
+
+
+def test_a_static_bone_or_curve_parent_is_not_read_frame_by_frame(bpy, metarig):
+    """A bone of a still armature, or a curve whose Path Animation is not animated (a new curve has it on),
+    does not move the rig: read once, as before (a reviewer's finding); animated, it does (the cells above)."""
+    from datapose.blender_addon import convert
+
+    curve = bpy.data.curves.new("c", 'CURVE')
+    path = bpy.data.objects.new("path", curve)
+    bpy.context.scene.collection.objects.link(path)
+    curve.use_path = True  # as a curve added from the Add menu has it
+    metarig.parent = path
+    assert not convert._placed_by_time(metarig)
+    curve.eval_time = 5.0
+    curve.keyframe_insert("eval_time", frame=1)
+    assert convert._placed_by_time(metarig)
+    car = bpy.data.objects.new("car", bpy.data.armatures.new("car"))
+    bpy.context.scene.collection.objects.link(car)
+    rigs._edit(bpy, car, lambda bones: setattr(bones.new("seat"), "tail", (0.0, 0.0, 0.5)))
+    metarig.parent, metarig.parent_type, metarig.parent_bone = car, 'BONE', "seat"
+    assert not convert._placed_by_time(metarig)
+    car.pose.bones["seat"].keyframe_insert("location", frame=1)
+    assert convert._placed_by_time(metarig)
