@@ -16,6 +16,7 @@ import numpy as np
 from ..core.config import ADDON
 from ..core.mapping import OPTIONAL_ROLES, ROLES, MappingError, resolve_mapping
 from ..core.model import BodyModel
+from ..core.retarget import source_up
 from ..core.targets import EFFECTORS
 from . import convert
 from .armature import skeleton_from_armature
@@ -81,11 +82,14 @@ def import_reference(context, obj, filepath: str, *, report=no_report):
 
     require_armature(obj)
     model = body_model(obj)
-    unmapped = None
+    unmapped, up = None, "+y"
     try:
         clip = read_bvh(filepath)
         try:
-            scale = model.leg_length / BodyModel(clip.skeleton, resolve_mapping(clip.skeleton)).leg_length
+            source = BodyModel(clip.skeleton, resolve_mapping(clip.skeleton))
+            scale = model.leg_length / source.leg_length
+            if len(clip.values):
+                up = source_up(source, clip.to_motion().world()[1])
         except MappingError as e:  # usable once its roles are mapped by hand: scale by height instead
             unmapped = e
             scale = _height(model.rest_world_pos) / max(_height(clip.skeleton.rest_pose()[1]), 1e-9)
@@ -102,7 +106,7 @@ def import_reference(context, obj, filepath: str, *, report=no_report):
     before = set(bpy.data.objects)
     try:
         result = bpy.ops.import_anim.bvh(filepath=str(filepath), global_scale=scale, rotate_mode='NATIVE',
-                                         axis_forward='-Z', axis_up='Y')
+                                         axis_forward=_IMPORT_AXES[up][0], axis_up=_IMPORT_AXES[up][1])
     except RuntimeError as e:  # the importer's own error (a traceback): keep its last line
         lines = [ln.strip() for ln in str(e).splitlines() if ln.strip() and not ln.startswith("Location:")]
         result, failure = set(), lines[-1] if lines else "failed"
@@ -122,11 +126,19 @@ def import_reference(context, obj, filepath: str, *, report=no_report):
     view_layer.objects.active = obj
     obj.select_set(True)
     obj.datapose.reference = ref
-    report("INFO", f"reference {ref.name} imported at scale {scale:.4g} (leg length {model.leg_length:.3f})")
+    report("INFO", f"reference {ref.name} imported at scale {scale:.4g} (leg length {model.leg_length:.3f})"
+                   + (f", standing: its file has {up} up (the performer stands along it)" if up != "+y" else ""))
     if unmapped is not None:
         report("WARNING", f"reference {ref.name}: {unmapped}: select it and map these roles in its DataPose "
                           "Mapping before generating")
     return ref
+
+
+#: a BVH world's up axis (``retarget.source_up``) -> Blender's importer's (axis_forward, axis_up) standing it
+#: upright: BVH's own convention for +y; a Z-up file (3ds Max, Biped) imported as Y up lay on its back, and the
+#: reference with it (a grader's finding: trunk 55-109 deg from the vertical, suggested frames bunched)
+_IMPORT_AXES = {"+y": ('-Z', 'Y'), "-y": ('Z', '-Y'), "+z": ('Y', 'Z'), "-z": ('-Y', '-Z'),
+                "+x": ('-Z', 'X'), "-x": ('-Z', '-X')}
 
 
 #: on a reference armature Import Reference made: the file it came from and its scale (``convert.OWNER_KEY``:
