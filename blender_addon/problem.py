@@ -359,7 +359,9 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
             r = k.reference_frame - start
             if not 0 <= r < len(reference_q):
                 raise DataPoseError(f"keyframe {k.frame}: reference frame {k.reference_frame} is outside the "
-                                    f"reference action ({start}-{start + len(reference_q) - 1})")
+                                    f"reference action ({start}-{start + len(reference_q) - 1}); give one inside "
+                                    "it, or untick its Fixed Reference Frame to have one suggested (fixed for "
+                                    "another reference?)")
         refs.append(r)
     keys, above = _read_keyframes(context, obj, model, mapping, frames, refs)
     options = replace(options_from_props(props, scene), reference_start=start)

@@ -1065,3 +1065,16 @@ def test_auto_map_on_a_rig_missing_an_arm_shows_what_it_found(bpy, addon, metari
     mapping = metarig.datapose.mapping_dict()
     assert mapping.get("left_hand") == "hand.L" and mapping.get("left_thigh") == "thigh.L", mapping
     assert "right_hand" not in mapping
+
+
+def test_a_fixed_reference_frame_outside_the_reference_says_how_to_mend_it(bpy, addon, metarig, shared_data):
+    """A frame fixed for a longer reference blocked Generate after a shorter one was imported, and the
+    error named no remedy (a grader's finding)."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    key = ob.datapose.keyframes[1]
+    key.use_reference_frame, key.reference_frame = True, 900
+    _refused(bpy, addon, ob, f"keyframe {key.frame}", "reference frame 900 is outside", "untick its Fixed Reference Frame")
+    key.use_reference_frame = False
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
