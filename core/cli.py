@@ -501,7 +501,8 @@ def _joined_axes(argv: list[str]) -> list[str]:
     "expected one argument"."""
     out, i = [], 0
     while i < len(argv):
-        if argv[i] in _UP_FLAGS and i + 1 < len(argv) and argv[i + 1] in AXES:
+        flag = argv[i].startswith("--") and len(argv[i]) > 2 and any(f.startswith(argv[i]) for f in _UP_FLAGS)
+        if flag and i + 1 < len(argv) and argv[i + 1] in AXES:  # argparse's abbreviations too (--source-u)
             out.append(f"{argv[i]}={argv[i + 1]}")
             i += 2
         else:

@@ -366,6 +366,7 @@ def test_an_up_axis_with_a_minus_is_taken_as_its_value():
     args = build_parser().parse_args(_joined_axes(argv))
     assert (args.source_up, args.character_up) == ("-z", "-x")
     assert _joined_axes(["--out", "-z"]) == ["--out", "-z"]  # only the up-axis options
+    assert build_parser().parse_args(_joined_axes([*argv[:6], "--source-u", "-y"])).source_up == "-y"  # abbreviated
 
 
 def test_a_second_root_the_model_does_not_pose_stays_where_the_file_has_it(shared_data, tmp_path, targets_json):
