@@ -368,8 +368,13 @@ class BodyModel:
         return {r: v for r, v in out.items() if r in self.joint or r in ("spine", "chest")}
 
     def torso_axis(self, world_pos: np.ndarray) -> np.ndarray:
-        """(N, 3) torso axis of the simplified model: pelvis joint to neck base (chest, else head, if no neck)."""
-        top = next(r for r in ("neck", "chest", "head") if r in self.joint)
+        """(N, 3) torso axis of the simplified model: pelvis joint to neck base (chest, else head, if no
+        neck; a role whose joint stands on the pelvis's at rest is passed over: a minimal rig's one spine
+        joint on its hips gave a zero axis)."""
+        pelvis = self.rest_world_pos[self.joint["pelvis"]]
+        top = next((r for r in ("neck", "chest", "head") if r in self.joint and np.linalg.norm(
+            self.rest_world_pos[self.joint[r]] - pelvis) > COINCIDENT * self.leg_length), None)
+        top = top or next(r for r in ("neck", "chest", "head") if r in self.joint)
         return world_pos[:, self.joint[top]] - world_pos[:, self.joint["pelvis"]]
 
     def _anatomical_alignment(self) -> None:

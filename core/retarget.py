@@ -158,8 +158,12 @@ def torso_directions(source: BodyModel, target: BodyModel, world_pos: np.ndarray
             follow(inside, start, end)
     rest_links = [c for c in chain if c not in out]
     if rest_links:  # no role both rigs link (one spine bone onto CMU's spine-to-neck link): the span of
-        # the target's own ends, if the source maps them (the link stayed at rest, 12.8 deg off the axis)
+        # the target's own ends, if the source maps them (the link stayed at rest, 12.8 deg off the axis);
+        # an end the source lacks (a minimal rig: hips, one spine joint on them, head) by the nearest role
+        # above it the source maps (the trunk stayed at rest: 42 deg where the source bent 91)
         start, end = target.link_start[rest_links[0]], target.link_end[rest_links[-1]]
+        if end not in source.joint:
+            end = next((r for r in TORSO_ORDER[TORSO_ORDER.index(end):] if r in source.joint), end)
         if start in source.joint and end in source.joint:
             follow(rest_links, start, end)
     if not out or not all(r in m.joint for m in (source, target) for r in ("neck",)):
