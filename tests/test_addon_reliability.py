@@ -989,7 +989,7 @@ def test_a_constraint_with_animated_influence_is_named_as_the_cause(bpy, addon, 
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert result == {'FINISHED'}, reports
     warned = [m for m in messages(reports, "WARNING") if "hand.L (left_hand)" in m]
-    assert warned and all("Copy Rotation on upper_arm.L (its influence animated)" in m for m in warned), reports
+    assert warned and all("Copy Rotation on upper_arm.L from rotator (its influence animated)" in m for m in warned), reports
 
 
 def test_a_long_armature_name_keeps_what_datapose_adds_to_it(bpy, addon, metarig, shared_data):
