@@ -103,7 +103,7 @@ def import_reference(context, obj, filepath: str, *, report=no_report):
         obj.datapose.reference = again
         report("INFO", f"reference {again.name}: imported from {filepath} before, used again")
         return again
-    before = set(bpy.data.objects)
+    before, now = set(bpy.data.objects), (context.scene.frame_current, context.scene.frame_subframe)
     try:
         result = bpy.ops.import_anim.bvh(filepath=str(filepath), global_scale=scale, rotate_mode='NATIVE',
                                          axis_forward=_IMPORT_AXES[up][0], axis_up=_IMPORT_AXES[up][1])
@@ -112,6 +112,8 @@ def import_reference(context, obj, filepath: str, *, report=no_report):
         result, failure = set(), lines[-1] if lines else "failed"
     else:
         failure = ""
+    finally:  # the importer sets the frame back without its subframe
+        context.scene.frame_set(now[0], subframe=now[1])
     new = [o for o in bpy.data.objects if o not in before]
     armatures = [o for o in new if o.type == 'ARMATURE']
     if 'FINISHED' not in result or not armatures:
@@ -320,7 +322,7 @@ def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_ke
             scene.collection.objects.link(ob)
         empties[e] = ob
     keyed = {e: set(convert.action_key_frames(ob)) for e, ob in empties.items()}
-    current = scene.frame_current
+    current = scene.frame_current, scene.frame_subframe
     try:
         for f in frames:
             scene.frame_set(f)
@@ -331,7 +333,7 @@ def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_ke
                 ob.matrix_world.translation = heads[e]
                 ob.keyframe_insert("location", frame=f)
     finally:
-        scene.frame_set(current)
+        scene.frame_set(current[0], subframe=current[1])  # the user's subframe too
     for e, ob in empties.items():
         setattr(props, e, ob)
     old = {k.frame: (k.use_reference_frame, k.reference_frame) for k in props.keyframes}

@@ -294,16 +294,18 @@ def _warn_off_keyframe(context, obj, report) -> None:
     props, scene = obj.datapose, context.scene
     frames, empties = [k.frame for k in props.keyframes], props.scene_empties(scene)
     listed = ", ".join(map(str, frames))
-    if scene.frame_current not in frames:
+    if scene.frame_subframe or scene.frame_current not in frames:
         moved = convert.moved_unkeyed(empties, scene=scene)
         if moved:
-            report("WARNING", f"{', '.join(o.name for o in moved)} moved at frame {scene.frame_current}, which is "
-                              f"not a keyframe ({listed}): not used, and discarded at the next frame change; "
-                              "move targets at a keyframe")
+            report("WARNING", f"{', '.join(o.name for o in moved)} moved at frame "
+                              f"{scene.frame_current + scene.frame_subframe:g}, which is not a keyframe ({listed}): "
+                              "not used, and discarded at the next frame change; move targets at a keyframe")
+    # keys at other frames, or at a subframe of a keyframe (37.4 was taken for 37's, silently)
     off = {ob.name: extra for ob in empties
-           if (extra := sorted(set(convert.action_key_frames(ob, convert.OBJECT_TRANSFORMS)) - set(frames)))}
+           if (extra := [t for t in convert.action_key_times(ob, convert.OBJECT_TRANSFORMS)
+                         if t != round(t) or round(t) not in frames])}
     if off:
-        shown = "; ".join(f"{name} at {', '.join(map(str, extra[:5]))}{' ...' if len(extra) > 5 else ''}"
+        shown = "; ".join(f"{name} at {', '.join(f'{t:g}' for t in extra[:5])}{' ...' if len(extra) > 5 else ''}"
                           for name, extra in off.items())
         report("WARNING", f"targets keyed at frames that are no keyframe ({listed}), not used: {shown}; "
                           "to make a frame a keyframe, key the armature there and run Setup Targets")

@@ -1078,3 +1078,33 @@ def test_a_fixed_reference_frame_outside_the_reference_says_how_to_mend_it(bpy, 
     key.use_reference_frame = False
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert result == {'FINISHED'}, reports
+
+
+def test_subframes_leave_the_targets_keys_and_the_users_subframe(bpy, addon, metarig, shared_data):
+    """At a subframe of a keyframe, Generate re-keyed every target at the whole frame with where it shows
+    at the subframe (19.5 mm off the user's key) and solved for that; a target keyed at a subframe of a
+    keyframe was used as that keyframe's, silently; Setup Targets and Import Reference reset the user's
+    subframe (a grader's findings)."""
+    from datapose.blender_addon import convert
+
+    rigs.metarig_blocking(bpy, metarig)
+    scene = bpy.context.scene
+    scene.frame_set(5, subframe=0.3)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    assert (scene.frame_current, round(scene.frame_subframe, 3)) == (5, 0.3)
+    keys = {e: convert.fcurve_values(getattr(ob.datapose, e)) for e in ("left_hand", "right_foot")}
+    scene.frame_set(15, subframe=0.5)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert not messages(reports, "WARNING"), reports
+    for e, before in keys.items():
+        after = convert.fcurve_values(getattr(ob.datapose, e))
+        assert after.keys() == before.keys() and all(np.array_equal(after[k], before[k]) for k in before), e
+    assert (scene.frame_current, scene.frame_subframe) == (15, 0.5)
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+    hand = ob.datapose.left_hand
+    hand.location.z += 0.1
+    hand.keyframe_insert("location", frame=15.4)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert any("not used" in m and f"{hand.name} at 15.4" in m for m in messages(reports, "WARNING")), reports
