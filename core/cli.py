@@ -350,9 +350,12 @@ def cmd_generate(args) -> int:
                                 "--reference-up").q
     retarget_time = time.perf_counter() - start
     load = {"mass": args.load, "body_mass": args.body_mass} if args.load else None
+    # the targets' frames are the character file's: a reference at another rate plays this many of its
+    # frames in one of them
+    pace = character_clip.frame_time / reference_clip.frame_time if reference_q is not None else 1.0
     options = Options(mu=args.mu, sigma=sigma, metres_per_unit=unit.metres_per_unit,
                       max_metres_per_unit=None if unit.exact else unit.max_metres_per_unit,
-                      settings=Settings(solver=args.solver, load=load))
+                      reference_pace=pace, settings=Settings(solver=args.solver, load=load))
     generator = Generator(character, turned, reference_q, options)
     result = generator.run()
     rot, trans = _file_pose(character, result.frames_q, turn, character_clip)

@@ -40,6 +40,9 @@ class Options(PipelineConfig):
             whatever it is; None when the unit is known.
         reference_start: the number the reference clip's first frame goes by in messages (0, the
             clip's own index; in Blender the reference action's first frame).
+        reference_pace: reference frames per keyframe frame when both play in real time (the
+            keyframes' frame time over the reference's, seconds over seconds: 1 in Blender, where
+            both are the scene's; the CLI's files may differ), for the suggestion's timing prior.
         settings: the search settings (``config.Settings``).
         refine, reward, reference: the other stages' numbers (``config.RefineConfig``,
             ``RewardConfig``, ``ReferenceConfig``).
@@ -50,6 +53,7 @@ class Options(PipelineConfig):
     metres_per_unit: float = 1.0
     max_metres_per_unit: float | None = None
     reference_start: int = 0
+    reference_pace: float = 1.0
     settings: Settings = field(default_factory=Settings)
     refine: RefineConfig = field(default_factory=RefineConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -112,7 +116,8 @@ class Generator:
             if self._reference_pos is None:
                 self._reference_pos = self.model.forward(self.reference_q, full=False)[1]
             ref_frames = suggest_reference_frames(self.model, self.reference_q, asked, self._reference_pos,
-                                                  self.options.reference, start=self.options.reference_start)
+                                                  self.options.reference, start=self.options.reference_start,
+                                                  pace=self.options.reference_pace)
             for i, frame in enumerate(ref_frames):
                 self.keyframes[i] = replace(self.keyframes[i], reference_frame=frame)
             self._find_misfits()

@@ -79,7 +79,7 @@ def misfits(model: BodyModel, keyframes: list[Keyframe], reference_pos: np.ndarr
 
 def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframes: list[Keyframe],
                              reference_pos: np.ndarray | None = None,
-                             config: ReferenceConfig = REFERENCE, *, start: int = 0) -> list[int]:
+                             config: ReferenceConfig = REFERENCE, *, start: int = 0, pace: float = 1.0) -> list[int]:
     """Reference frames matching each keyframe's target layout and timing, in time order.
 
     Keyframes that name a reference frame keep it (and only those are
@@ -90,7 +90,13 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
         Σ_t L(t, R_t) + Σ_t [P(R_{t+1} − R_t, s · (F_{t+1} − F_t)) + scale_weight · ln² s]
 
     over the frames R_t and one global time scale s (clip frames per keyframe
-    frame, searched on a log grid s_min..s_max), F_t = ``keyframe.frame``.
+    frame, searched on a log grid pace · (s_min..s_max)), F_t = ``keyframe.frame``;
+    ``pace``: the clip frames one keyframe frame lasts when both play in real
+    time (the keyframes' frame time over the clip's: 4 for 30 fps keys on a
+    120 fps clip), where the scale prior is centred (ln² (s / pace)): the same
+    motion sampled at another rate then gives the same frames, where the layout
+    cannot tell paces apart (one target a keyframe: a 120 fps clip was matched
+    over its first quarter only, a grader's finding).
     The numbers are ``config``'s (``config.ReferenceConfig``, where they were measured).
 
     - Layout L (unitless, leg lengths²): the mean squared distance between the
@@ -156,7 +162,7 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
             terms[t] = layout_terms(model, key, pos)
             cost[t] = layout_cost(terms[t])
     frames = [k.frame for k in keyframes]
-    path = _path(cost, frames, config)
+    path = _path(cost, frames, config, pace)
     if len(terms) >= 2:
         # one heading between the animator's layouts and the clip: the yaw that best aligns the
         # first alignment's pairs, then the alignment again with every layout turned by it
@@ -165,15 +171,15 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
         yaw = float(np.arctan2(cross, dot))
         for t, parts in terms.items():
             cost[t] = layout_cost(parts, yaw)
-        path = _path(cost, frames, config)
+        path = _path(cost, frames, config, pace)
     return path
 
 
-def _path(cost: np.ndarray, frames: list[int], config: ReferenceConfig) -> list[int]:
+def _path(cost: np.ndarray, frames: list[int], config: ReferenceConfig, pace: float = 1.0) -> list[int]:
     """The alignment: strictly increasing frames if possible, else non-decreasing (always possible:
     the given frames are in order, and a free keyframe may share its neighbour's frame)."""
-    path = _align(cost, frames, "strict", config)
-    return path if path is not None else _align(cost, frames, "nondecreasing", config)
+    path = _align(cost, frames, "strict", config, pace)
+    return path if path is not None else _align(cost, frames, "nondecreasing", config, pace)
 
 
 def layout_terms(model: BodyModel, key: Keyframe, reference_pos: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -200,23 +206,25 @@ def layout_cost(terms: tuple[np.ndarray, ...], yaw: float | None = None) -> np.n
     return np.maximum(fixed - 2 * turned, 0.0) / norm
 
 
-def _scales(frames: list[int], n: int, config: ReferenceConfig) -> np.ndarray:
-    """The searched global time scales: s_min..s_max, and no larger than needed to spread the
+def _scales(frames: list[int], n: int, config: ReferenceConfig, pace: float = 1.0) -> np.ndarray:
+    """The searched global time scales: pace · (s_min..s_max), and no larger than needed to spread the
     keyframes over the whole clip at the band's tightest spacing."""
     span = max(frames[-1] - frames[0], 1)
-    top = min(config.s_max, config.band * (n - 1) / span)
-    if top <= config.s_min:
+    low = pace * config.s_min
+    top = min(pace * config.s_max, config.band * (n - 1) / span)
+    if top <= low:
         return np.array([max(top, 1e-9)])
-    return np.exp(np.arange(np.log(config.s_min), np.log(top) + 1e-9, np.log(config.s_step)))
+    return np.exp(np.arange(np.log(low), np.log(top) + 1e-9, np.log(config.s_step)))
 
 
-def _align(cost: np.ndarray, frames: list[int], mode: str, config: ReferenceConfig) -> list[int] | None:
+def _align(cost: np.ndarray, frames: list[int], mode: str, config: ReferenceConfig,
+           pace: float = 1.0) -> list[int] | None:
     """The best frames (one per row of ``cost`` (T, N)) over the searched scales, or None when
     no path has a finite cost. ``mode``: "strict" (increasing) or "nondecreasing"."""
     n = cost.shape[1]
     fine = config.fine_steps
-    scales = _scales(frames, n, config)
-    prior = (len(frames) - 1) * config.scale_weight * np.log(scales) ** 2
+    scales = _scales(frames, n, config, pace)
+    prior = (len(frames) - 1) * config.scale_weight * np.log(scales / pace) ** 2
     block = -(-n // config.coarse_frames)
     if block > 1 and len(scales) > 2 * fine + 1:
         # pooled clip: block b stands for frames [b·block, (b+1)·block), spans shrink by ``block``

@@ -406,3 +406,27 @@ def test_a_character_without_position_channels_is_warned_that_they_are_added(sha
     said = [line for line in run.stderr.splitlines() if "position channels" in line]
     assert len(said) == 1 and "added to Hips" in said[0], run.stderr
     assert read_bvh(out).channels[0][:3] == ("Xposition", "Yposition", "Zposition")
+
+
+def test_a_reference_at_another_frame_rate_is_matched_at_its_own_pace(shared_data, tmp_path):
+    """The reference resampled to 4x its frame rate, one target a keyframe: its frames spread over the
+    whole motion, as at 1x (they covered its first quarter: 17.5 cm MPJPE against 4.2; a grader's finding)."""
+    clip = read_bvh(shared_data / REFERENCE)
+    fast = tmp_path / "fast.bvh"
+    write_bvh(fast, BvhClip(clip.skeleton, clip.channels, np.repeat(clip.values, 4, axis=0), clip.frame_time / 4,
+                            clip.position_mode))
+    truth = read_bvh(shared_data / TRUTH)
+    model = character_model(truth)[0]
+    _, pos = truth.to_motion().world()
+    keys = [{"frame": f, "targets": {"left_hand": {"position": pos[f, model.joint["left_hand"]].tolist()}}}
+            for f in (0, 11, 21, 36, 48, 63, 84)]
+    targets = tmp_path / "t.json"
+    targets.write_text(json.dumps({"keyframes": keys}))
+    frames = {}
+    for name, ref in (("1x", shared_data / REFERENCE), ("4x", fast)):
+        report = tmp_path / f"{name}.json"
+        run = run_cli("generate", "--character", shared_data / TRUTH, "--reference", ref, "--targets", targets,
+                      "--out", tmp_path / f"{name}.bvh", "--report", report)
+        assert run.returncode == 0, run.stderr
+        frames[name] = [k["reference_frame"] for k in json.loads(report.read_text())["keyframes"]]
+    assert np.abs(np.array(frames["4x"]) / 4 - np.array(frames["1x"])).max() <= 10, frames

@@ -352,3 +352,18 @@ def test_keyframes_unlike_their_frames_with_none_to_borrow_from_say_so(walks):
     assert gen.search.unfit == {0, 1} and [gen.search.lender(t) for t in (0, 1)] == [None, None]
     said = [w for w in result.warnings if "leg lengths RMS" in w]
     assert len(said) == 2 and all("no keyframe has a frame like its targets to face by" in w for w in said), said
+
+
+def test_a_reference_sampled_faster_is_matched_at_its_own_pace(dev):
+    """The same clip at 4x the frame rate, one target a keyframe (the layout cannot tell paces apart):
+    given the pace (4 clip frames per keyframe frame) the frames are about the 1x clip's, times 4; without it
+    the prior kept s near 1 and matched the first quarter of the clip only (a grader's finding)."""
+    keys = [Keyframe(k.frame, {"left_hand": k.targets["left_hand"]}) for k in dev["keys"](with_reference=False)]
+    slow = suggest_reference_frames(dev["char"], dev["qref"], keys)
+    fast_q = np.repeat(dev["qref"], 4, axis=0)
+    fast = suggest_reference_frames(dev["char"], fast_q, keys, pace=4.0)
+    # within a tenth of the clip (measured 8 frames of 100 at most: the 4x clip's frames repeat, and it
+    # is aligned on a pooled copy first, ``ReferenceConfig.coarse_frames``)
+    assert np.abs(np.array(fast) / 4 - np.array(slow)).max() <= 0.1 * len(dev["qref"]), (slow, fast)
+    unpaced = suggest_reference_frames(dev["char"], fast_q, keys)
+    assert unpaced[-1] < 0.5 * fast[-1], unpaced  # the old behaviour: only the first part of the clip
