@@ -456,7 +456,8 @@ def _wrong_sides(rig: _Rig, explicit: dict[str, int]) -> list[str]:
 def resolve_mapping(skeleton, explicit: dict | None = None) -> dict[str, str | None]:
     """Role -> bone name for every role in :data:`ROLES` (None only for optional roles).
 
-    ``explicit`` entries (role -> bone name or None) are taken as given and the
+    ``explicit`` entries (role -> bone name or None) are taken as given (a name with spaces, as a
+    BVH file writes it, is the joint read from it with underscores) and the
     rest is detected (using them as anchors); roles it gives are never reported
     missing. Unknown roles, bones not in the skeleton (both with the closest
     name as a suggestion), a required role set to None, a role on an End Site,
@@ -467,6 +468,9 @@ def resolve_mapping(skeleton, explicit: dict | None = None) -> dict[str, str | N
     """
     explicit = dict(explicit or {})
     rig = _Rig(skeleton)
+    # a name as a BVH file spells it ("Bip01 L Hand") is the joint read from it (Bip01_L_Hand, ``bvh``)
+    explicit = {role: "_".join(bone.split()) if bone is not None and bone not in rig.index
+                and "_".join(bone.split()) in rig.index else bone for role, bone in explicit.items()}
     problems = [f"unknown role {short(role)}{_did_you_mean(role, ROLES)}" for role in explicit if role not in ROLES]
     problems += [f"{short(role)}: no bone named {short(bone)} in the skeleton{_did_you_mean(bone, rig.names)}"
                  for role, bone in explicit.items() if bone is not None and bone not in rig.index]

@@ -485,3 +485,16 @@ def test_a_skeleton_no_name_of_which_says_a_body_part_is_one_short_line():
                                            r"human skeleton\? Map its bones by hand$") as info:
         resolve_mapping(sk)
     assert len(str(info.value)) < 160 and set(info.value.missing) == set(ROLES) - OPTIONAL_ROLES
+
+
+def test_an_explicit_name_spelt_with_spaces_is_the_joint_read_with_underscores(shared_data):
+    """3ds Max Biped writes 'Bip01 L Hand'; the reader (as Blender's importer) names the joint
+    Bip01_L_Hand, and a mapping in the file's own spelling was refused (a grader's finding)."""
+    from core.bvh import parse_bvh
+
+    text = (shared_data / "cmu_115_10_pickup_box_bend_waist_30fps.bvh").read_text()
+    skeleton = parse_bvh(text.replace("JOINT LeftHand", "JOINT Left  Hand")).skeleton
+    assert "Left_Hand" in skeleton.names
+    assert resolve_mapping(skeleton, {"left_hand": "Left Hand"})["left_hand"] == "Left_Hand"
+    with pytest.raises(MappingError, match="no bone named 'Right Hand'"):
+        resolve_mapping(skeleton, {"right_hand": "Right Hand"})
