@@ -153,6 +153,12 @@ class BvhClip:
         return Motion(self.skeleton, rotations, translations, self.frame_time)
 
 
+def joint_name(written: str) -> str:
+    """A joint's name as read from the name a file writes: its words joined by "_", as Blender's importer
+    joins them (3ds Max Biped: 'Bip01 L Thigh' -> Bip01_L_Thigh)."""
+    return "_".join(written.split())
+
+
 def detect_position_modes(skeleton: Skeleton, channels, values) -> tuple[str | None, ...]:
     """Per joint, ``"add"`` or ``"replace"`` as the values suggest, None without position channels.
 
@@ -420,7 +426,7 @@ def _parse_hierarchy(tokens: _Tokens):
         elif not words:
             raise tokens.error(line, f"{tok} needs a name")
         else:
-            name = "_".join(words)  # as Blender's importer joins it (3ds Max Biped: 'Bip01 L Thigh')
+            name = joint_name(" ".join(words))
             if name in seen:
                 raise tokens.error(line, f"duplicate joint name {name!r} (first on line {seen[name]})")
             seen[name] = line

@@ -422,13 +422,17 @@ class SimplifiedBody:
         the targets fix no turn (one target), or with ``fit_turn`` False, turned
         by ``yaw`` (radians, default 0) and then moved.
         """
-        m = self.model
         if not keyframe.targets:
             return q.copy()
         have, goal = self.fit_points(q, keyframe)
         own = self.place_yaw(have, goal) if fit_turn else None
         yaw = own if own is not None else 0.0 if yaw is None else yaw
-        turn = about_vertical(np.array([yaw]))[0]
+        return self._moved(q, about_vertical(np.array([yaw]))[0], have, goal)
+
+    def _moved(self, q: np.ndarray, turn: np.ndarray, have: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """(D,) pose ``q`` turned by ``turn`` (3, 3) and moved so the centroid of its points ``have``
+        lands on that of ``goal`` (n, 3): the root's position and the pelvis's rotation, rigidly."""
+        m = self.model
         shift = goal.mean(0) - have.mean(0) @ turn.T
         out = q.copy()
         out[:3] = turn @ q[:3] + shift
@@ -448,12 +452,7 @@ class SimplifiedBody:
         spread = self.config.heading_spread * m.leg_length
         if len(goal) < 3 or min(np.linalg.svd(x, compute_uv=False)[1] for x in (a, b)) <= spread:
             return None
-        turn = Rotation.align_vectors(b, a)[0].as_matrix()
-        out = q.copy()
-        out[:3] = turn @ (q[:3] - have.mean(0)) + goal.mean(0)
-        pelvis = m.slices["pelvis"]
-        out[pelvis] = m.decompose("pelvis", turn[None] @ m.compose("pelvis", q[None, pelvis]))[0]
-        return out
+        return self._moved(q, Rotation.align_vectors(b, a)[0].as_matrix(), have, goal)
 
     # --- lower level ---------------------------------------------------------------
 

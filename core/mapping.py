@@ -52,6 +52,7 @@ import warnings
 
 import numpy as np
 
+from .bvh import joint_name
 from .errors import DataPoseError, closest, short
 from .targets import read_json
 
@@ -468,9 +469,9 @@ def resolve_mapping(skeleton, explicit: dict | None = None) -> dict[str, str | N
     """
     explicit = dict(explicit or {})
     rig = _Rig(skeleton)
-    # a name as a BVH file spells it ("Bip01 L Hand") is the joint read from it (Bip01_L_Hand, ``bvh``)
-    explicit = {role: "_".join(bone.split()) if bone is not None and bone not in rig.index
-                and "_".join(bone.split()) in rig.index else bone for role, bone in explicit.items()}
+    # a name as a BVH file spells it ("Bip01 L Hand") is the joint read from it (``bvh.joint_name``)
+    explicit = {role: joint_name(bone) if bone is not None and bone not in rig.index
+                and joint_name(bone) in rig.index else bone for role, bone in explicit.items()}
     problems = [f"unknown role {short(role)}{_did_you_mean(role, ROLES)}" for role in explicit if role not in ROLES]
     problems += [f"{short(role)}: no bone named {short(bone)} in the skeleton{_did_you_mean(bone, rig.names)}"
                  for role, bone in explicit.items() if bone is not None and bone not in rig.index]

@@ -372,9 +372,9 @@ class BodyModel:
         neck; a role whose joint stands on the pelvis's at rest is passed over: a minimal rig's one spine
         joint on its hips gave a zero axis)."""
         pelvis = self.rest_world_pos[self.joint["pelvis"]]
-        top = next((r for r in ("neck", "chest", "head") if r in self.joint and np.linalg.norm(
-            self.rest_world_pos[self.joint[r]] - pelvis) > COINCIDENT * self.leg_length), None)
-        top = top or next(r for r in ("neck", "chest", "head") if r in self.joint)
+        tops = [r for r in ("neck", "chest", "head") if r in self.joint]
+        top = next((r for r in tops if np.linalg.norm(self.rest_world_pos[self.joint[r]] - pelvis)
+                    > COINCIDENT * self.leg_length), tops[0])
         return world_pos[:, self.joint[top]] - world_pos[:, self.joint["pelvis"]]
 
     def _anatomical_alignment(self) -> None:
@@ -466,7 +466,7 @@ class BodyModel:
         # Biped's clavicles under the neck, thighs under a spine joint): ``_k`` assumes the joints between
         # them stay at rest, so that role's rotation is corrected by what those joints turn (``_pose``)
         self._crossed = []
-        for i, r in enumerate(self.roles):
+        for r in self.roles:
             if self.parent[r] is None:
                 continue
             top, chain, j = self.joint[self.parent[r]], [], sk.parents[self.joint[r]]

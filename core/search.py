@@ -287,7 +287,7 @@ class Search:
             seed, best = None, np.inf
             if tilted is not None:
                 seed = body.solve_upper(tilted, key)
-                best = float(_best_miss(body.candidates(seed[None], key)))
+                best = _best_miss(body.candidates(seed[None], key))
             self._tilts[memo] = (seed, best)
         return self._tilts[memo]
 
