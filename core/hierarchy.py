@@ -647,10 +647,11 @@ class Trunk:
                        for r in self.chain}
         self.limb_roots = [LIMBS[p][1] for p in LIMBS]
         self.carrier, self.root_offset = {}, {}
+        # a limb root rides the trunk role its skeleton hangs it from (3ds Max Biped's thighs hang
+        # under its spine joint, not the pelvis): the nearest one among its skeleton ancestors
+        trunk = {m.joint[r]: r for r in ("pelvis", *self.chain)}
         for role in self.limb_roots:
-            carrier = m.parent[role]
-            while carrier not in ("pelvis", *self.chain):
-                carrier = m.parent[carrier]
+            carrier = next(trunk[j] for j in m.skeleton.ancestors(m.joint[role]) if j in trunk)
             self.carrier[role] = carrier
             self.root_offset[role] = frames[carrier][0].T @ (pos[0, m.joint[role]] - pos[0, m.joint[carrier]])
         self.index = {r: i for i, r in enumerate(self.limb_roots)}

@@ -22,7 +22,9 @@ Detection uses names first, then the hierarchy and the rest pose:
   ``LHipJoint`` loses to ``LeftUpLeg``); an upper arm or thigh no name gives is
   the bone the forearm or shin hangs from (twist bones skipped: Maya's
   ``L_shoulder_jnt`` above ``L_elbow_jnt``). The trunk comes from the hierarchy:
-  pelvis = lowest common ancestor of thighs and upper arms; chest = lowest common
+  pelvis = lowest common ancestor of thighs and upper arms (or, when that is a
+  spine-named joint on a pelvis-named one, that one: 3ds Max Biped hangs the
+  thighs off ``Bip01 Spine``); chest = lowest common
   ancestor of the upper arms (going above neck-named joints: 3ds Max Biped hangs
   the clavicles off the neck); spine = the first joint after the pelvis towards
   the chest; head = the shallowest head-named joint below the chest, else the top
@@ -81,6 +83,8 @@ _KEYWORDS = {
     "neck": ("neck",),
     "head": ("head",),
 }
+#: stems that name the pelvis itself (not ``root``: a root bone may stand on the floor)
+_PELVIS_NAMES = ("pelvis", "hip", "hips")
 #: words only used to suggest candidates for a missing trunk role.
 _HINTS = {"pelvis": ("pelvis", "hip", "root"), "spine": ("spine", "waist", "abdomen", "back"),
           "chest": ("chest", "spine", "torso")}
@@ -336,7 +340,12 @@ def _detect(rig: _Rig, fixed: dict[str, int | None]) -> dict[str, int | None]:
     arms = [m[f"{s}_upper_arm"] for s in _SIDES]
     roots = arms + [m[f"{s}_thigh"] for s in _SIDES]
     if "pelvis" not in m:
-        m["pelvis"] = rig.lca(roots) if None not in roots else None
+        pelvis = rig.lca(roots) if None not in roots else None
+        # 3ds Max Biped hangs the thighs off its spine joint: the pelvis is then the pelvis-named joint below it
+        if (pelvis is not None and rig.stem[pelvis] in _HINTS["spine"] and rig.parents[pelvis] >= 0
+                and rig.stem[rig.parents[pelvis]] in _PELVIS_NAMES):
+            pelvis = rig.parents[pelvis]
+        m["pelvis"] = pelvis
     if "chest" not in m:
         chest = rig.lca(arms) if None not in arms else None
         while chest is not None and rig.stem[chest] in _KEYWORDS["neck"] and rig.parents[chest] >= 0:

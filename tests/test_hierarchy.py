@@ -205,6 +205,26 @@ def test_trunk_moves_the_limb_roots_as_the_whole_body_does(dev):
             np.testing.assert_allclose(roots[:, i], pos[:, char.joint[role]], atol=1e-9)
 
 
+def test_trunk_follows_limb_roots_hung_under_a_spine_joint(shared_data):
+    """3ds Max Biped's thighs hang under its spine joint: the trunk moved them with the pelvis, up to
+    0.39 units (2.2 cm) from where the whole-body FK put them when the spine bent."""
+    from core.bvh import read_bvh
+    from core.cli import character_model
+
+    from .biped import biped_clip
+
+    char = character_model(biped_clip(read_bvh(shared_data / dev_problem.TRUTH)))[0]
+    assert char.skeleton.names[char.joint["pelvis"]] == "Bip01_Pelvis"
+    body, rng = SimplifiedBody(char), np.random.default_rng(0)
+    seed = np.clip(body.stance() + rng.uniform(-0.2, 0.2, char.dof), char.lower, char.upper)
+    trunk = Trunk(body, seed)
+    params = np.clip(rng.uniform(-0.5, 0.5, (50, UPPER_DIM)) * body.upper_range, *trunk.bounds())
+    _, pos = char.forward(body.apply_upper(seed, params))
+    roots = trunk.roots(params)
+    for role, i in trunk.index.items():
+        np.testing.assert_allclose(roots[:, i], pos[:, char.joint[role]], atol=1e-9)
+
+
 def test_a_remembered_trunk_is_the_seeds_own_whatever_the_caller_does_to_its_array(dev):
     body, q_truth = dev["body"], dev["q_truth"]
     seed = q_truth[21].copy()

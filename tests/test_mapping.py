@@ -16,6 +16,8 @@ from core.mapping import OPTIONAL_ROLES, ROLES, MappingError, load_mapping, reso
 from core.skeleton import Skeleton
 from datapose.blender_addon.armature import skeleton_from_armature
 
+from .biped import biped_clip
+
 CMU_115_02 = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
 CC_002_01 = "cmu_002_01_walk_ccbase_60fps.bvh"
 #: every file in the shared data folder -> its rig
@@ -248,6 +250,20 @@ def test_3ds_max_biped_clavicles_under_the_neck(cmu):
     mapping = detect_quietly(sk)
     assert [mapping[r] for r in ("chest", "neck", "head")] == ["Bip01 Spine2", "Bip01 Neck", "Bip01 Head"]
     assert mapping == {role: rename(bone) for role, bone in EXPECTED_CMU.items()}
+
+
+def test_3ds_max_biped_thighs_under_the_spine(shared_data):
+    """Biped hangs the thighs off ``Bip01 Spine``, so the lowest joint carrying legs and arms is its spine
+    joint: the pelvis is the pelvis-named joint it sits on (Auto Map took the spine joint, and a retarget
+    onto it bent the trunk 18.3 deg off the performer's, p95: ``tests/test_retarget.py``)."""
+    sk = biped_clip(read_bvh(shared_data / "cmu_115_10_pickup_box_bend_waist_30fps.bvh")).skeleton
+    assert sk.names[sk.parents[sk.index("Bip01_L_Thigh")]] == "Bip01_Spine"
+    mapping = detect_quietly(sk)
+    assert [mapping[r] for r in ("pelvis", "spine", "chest", "left_thigh")] == \
+        ["Bip01_Pelvis", "Bip01_Spine", "Bip01_Spine2", "Bip01_L_Thigh"]
+    # a root-named joint below it is no pelvis (a root bone may stand on the floor): the spine joint stays
+    named = tuple("Bip01_Root" if n == "Bip01_Pelvis" else n for n in sk.names)
+    assert detect_quietly(Skeleton(named, sk.parents, sk.offsets, end_site=sk.end_site))["pelvis"] == "Bip01_Spine"
 
 
 @pytest.mark.parametrize("style", STYLES)

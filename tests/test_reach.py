@@ -18,6 +18,7 @@ from core.retarget import retarget
 from core.targets import EFFECTORS, Keyframe, Target
 
 CC_UNIT = 0.01  # metres per unit of the CC base clips (centimetres)
+CMU_UNIT = 0.056444  # metres per CMU unit
 CLIPS = {
     "dance": "cmu_005_04_dance_arabesque_folding_arms_bending_back_ccbase_60fps.bvh",
     "walk": "cmu_007_01_walk_ccbase_60fps.bvh",
@@ -160,3 +161,24 @@ def test_a_body_upside_down_is_met_and_regenerates_as_fresh(shared_data, clip, r
     fresh = Generator(model, fresh_keys, qref, options)
     np.testing.assert_allclose(dragged.keyframe_q, fresh.run().keyframe_q, atol=1e-9)
     assert set(generator.search._tilted) == set(fresh.search._tilted)
+
+
+@pytest.mark.parametrize("mu", ["estimated", "zero"])
+def test_a_3ds_max_biped_character_meets_its_own_targets(shared_data, reference, mu):
+    """Biped's thighs hang off its spine joint (``tests/biped.py``): its own keyframes are met, with and
+    without a reference (measured: 0.09 and 0.38 mm; the trunk's limb roots are the FK's)."""
+    from .biped import biped_clip
+
+    clip = biped_clip(read_bvh(shared_data / "cmu_115_10_pickup_box_bend_waist_30fps.bvh"))
+    model = character_model(clip)[0]
+    _, pos = clip.to_motion().world()
+    frames = np.linspace(0, len(pos) - 1, 8).round().astype(int)
+    keys = [Keyframe(int(f), {e: Target(pos[f, model.joint[e]].copy()) for e in EFFECTORS}) for f in frames]
+    source_clip, source = reference
+    qref = retarget(source_clip.to_motion(), source, model).q if mu == "estimated" else None
+    result = Generator(model, keys, qref, Options(mu=mu, metres_per_unit=CMU_UNIT)).run()
+    _, got = model.forward(result.keyframe_q)
+    effectors = [model.joint[e] for e in EFFECTORS]
+    miss = np.linalg.norm(got[:, effectors] - pos[frames][:, effectors], axis=-1)  # file units
+    assert miss.max() * CMU_UNIT * 1000 <= 1.0
+    assert all(not k["out_of_reach_mm"] for k in result.report["keyframes"])

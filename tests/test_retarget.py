@@ -18,6 +18,7 @@ from core.retarget import AXES, hip_centre, retarget, source_up
 from core.rotations import turn_to_y
 from core.skeleton import Skeleton
 
+from .biped import biped_clip
 from .conftest import REPO
 from .test_generate_cli import z_up
 
@@ -47,6 +48,21 @@ def assert_within_bounds(result, median=1.0, p95=5.0):
 def model_of(shared_data, name):
     clip = read_bvh(shared_data / name)
     return clip, character_model(clip)[0]
+
+
+def test_retarget_onto_and_from_3ds_max_biped(shared_data):
+    """Biped's thighs hang off its spine joint (``tests/biped.py``): mapped so, the trunk follows the
+    performer's (the spine joint taken as the pelvis left the torso axis 18.3 deg off, p95). The hip line
+    turns with Biped's spine joint, which CMU's does not: it alone differs (measured 2.4 / 5.3 deg)."""
+    source_clip, source = model_of(shared_data, CMU_02)
+    biped_clip_ = biped_clip(read_bvh(shared_data / CMU_10))
+    biped = character_model(biped_clip_)[0]
+    onto = retarget(source_clip.to_motion(), source, biped).error_summary()["links"]
+    back = retarget(biped_clip_.to_motion(), biped, model_of(shared_data, CMU_10)[1]).error_summary()["links"]
+    for links in (onto, back):
+        for link, s in links.items():
+            median, p95 = (3.0, 10.0) if link == "hip_line" else (1.0, 2.0)
+            assert s["median"] < median and s["p95"] < p95, (link, s)
 
 
 @pytest.mark.parametrize("name", [CMU_02, CMU_10, "cmu_115_06_pickup_box_bend_knees_30fps.bvh", CC_WALK, CC_ROOT])
