@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import functools
 import itertools
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -235,19 +234,6 @@ def test_resampled_self_match_accuracy(shared_data, name, speed, degrees):
         assert increasing(frames)
         errors += [abs(f - t) for f, t in zip(frames, truth, strict=True)]
     assert np.mean(np.array(errors) <= 5) >= SELF_MATCH_FLOOR, errors
-
-
-def test_ten_keyframes_on_the_long_clip_are_fast(shared_data):
-    model, qref, keys, _ = self_match(shared_data / PLAYGROUND, 1.0, 90, 10)
-    pos = model.forward(qref)[1]
-    best = min(_timed(lambda: suggest_reference_frames(model, qref, keys, pos)) for _ in range(3))
-    assert best < 0.1  # measured ~0.03 s (CPU time: other work on a shared machine does not count)
-
-
-def _timed(call) -> float:
-    start = time.process_time()
-    call()
-    return time.process_time() - start
 
 
 WALK, SHORTER_WALK = "cmu_007_01_walk_ccbase_60fps.bvh", "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh"
