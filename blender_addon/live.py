@@ -73,7 +73,7 @@ def _preview_timer():
 
 
 def _regenerate(context, obj, report) -> None:
-    result = solver.regenerate(context, obj, report=report)
+    result = solver.regenerate(context, obj, report=report, rebake=False)
     if result is not None:
         _undo_push("DataPose Live")
 

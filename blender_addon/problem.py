@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..core.config import ADDON
 from ..core.errors import DataPoseError  # re-exported: the core's one class of user errors
 from ..core.mapping import MappingError, resolve_mapping
 from ..core.model import BodyModel
@@ -213,6 +214,9 @@ def _reference_motion(ref, model, scene, character: tuple):
         require_exact_transform(require_posed(ref))
     except DataPoseError as e:
         raise DataPoseError(f"reference: {e}") from None
+    if scene.objects.get(ref.name) != ref:
+        raise DataPoseError(f"reference {ref.name}: not in this scene (deleted, unlinked or in another scene), "
+                            "so Blender does not play its motion: import it again, or pick another reference")
     ref_key = _reference_key(ref)
     start, end = ref_key[2], ref_key[3]
     key = (ref_key, character)
@@ -223,9 +227,16 @@ def _reference_motion(ref, model, scene, character: tuple):
         except (MappingError, ValueError) as e:
             raise DataPoseError(f"reference {ref.name}: {e}; map its roles (select it, DataPose > Mapping)"
                                 if isinstance(e, MappingError) else f"reference {ref.name}: {e}") from None
-        motion = convert.motion_from_armature(ref, scene=scene, frames=range(start, end + 1),
-                                              skeleton=ref_skeleton)
-        _REFERENCE_CACHE.clear()
+        frames = range(start, end + 1)
+        try:  # Blender does not evaluate an object disabled in viewports: its pose would read as frozen
+            disabled = convert.disabled_objects([ref], frames=frames, scene_read_only=False,
+                                                why="play its motion", to="learn from it")
+        except DataPoseError as e:
+            raise DataPoseError(f"reference {e}") from None
+        with convert.enabled_while_read(disabled):
+            motion = convert.motion_from_armature(ref, scene=scene, frames=frames, skeleton=ref_skeleton)
+        while len(_REFERENCE_CACHE) >= ADDON.cached_references:
+            del _REFERENCE_CACHE[next(iter(_REFERENCE_CACHE))]  # the oldest
         _REFERENCE_CACHE[key] = retarget(motion, ref_model, model).q
     return _REFERENCE_CACHE[key], start, ref_key
 

@@ -205,10 +205,14 @@ def _report_warnings(obj, result: Result, report) -> None:
 
 
 @_limited
-def regenerate(context, obj, *, report=no_report, progress=None, tolerance: float = ADDON.moved_tolerance) -> Result | None:
+def regenerate(context, obj, *, report=no_report, progress=None, tolerance: float = ADDON.moved_tolerance,
+               rebake: bool = True) -> Result | None:
     """Re-learn after targets moved, re-using the cached solver; a full generate when the setup changed.
 
-    Returns the new result (None when nothing moved). The time taken is
+    Returns the new result (None when nothing moved and nothing was baked). With nothing moved, the
+    cached result is baked again when its action is not the one playing (unlinked, deleted, another
+    made active, or Restore) and ``rebake`` (the operator's; live mode, which a frame change can call,
+    leaves the action the user chose). The time taken is
     stored in ``datapose.last_time_ms`` and reported. A target moved by
     more than ``tolerance`` (Blender units) counts as moved (reading an
     unmoved empty again varies by about 1e-8); the solver then takes every
@@ -226,10 +230,14 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
         report("INFO", f"{obj.name}: {why}, generated from scratch")
         return result
     moved = _moved_targets(entry, problem, tolerance)
-    if not moved and entry.every_frame != obj.datapose.bake_every_frame:  # the same result, baked the new way
+    adt, baked = obj.animation_data, obj.datapose.result_action
+    playing = baked is not None and adt is not None and adt.action == baked
+    if not moved and (entry.every_frame != obj.datapose.bake_every_frame or (rebake and not playing)):
+        # the same result, baked the new way, or again where its action was unlinked, deleted or replaced
+        why = ("every frame" if obj.datapose.bake_every_frame else "at the keyframes") if playing else \
+            "(the baked action was not playing)"
         _bake_and_cache(context, obj, entry.problem, entry.generator, entry.result, start, report,
-                        lambda ms: "baked again " + ("every frame" if obj.datapose.bake_every_frame
-                                                     else "at the keyframes") + f" in {ms:.0f} ms", entry.controls)
+                        lambda ms: f"baked again {why} in {ms:.0f} ms", entry.controls)
         return entry.result
     if not moved:
         report("INFO", f"{obj.name}: no target moved")

@@ -582,6 +582,11 @@ class AddonConfig:
     max_rounds: int = number(
         8, "rounds",
         "fixpoint rounds of those placements at most (each one rig evaluation). A design choice.")
+    cached_references: int = number(
+        4, "retargeted references",
+        "references kept retargeted (``problem``), the oldest forgotten first: with two characters in a "
+        "scene, one kept entry made each one's regenerate retarget the other's reference again (a 1,305-frame "
+        "clip: 0.5 s became 9.6 s). A design choice (a few MB).")
 
 
 #: the default instances, the stages' default arguments

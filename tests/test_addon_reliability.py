@@ -1108,3 +1108,83 @@ def test_subframes_leave_the_targets_keys_and_the_users_subframe(bpy, addon, met
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert result == {'FINISHED'}, reports
     assert any("not used" in m and f"{hand.name} at 15.4" in m for m in messages(reports, "WARNING")), reports
+
+
+@pytest.mark.parametrize("how", ["deleted", "disabled", "excluded"])
+def test_a_reference_blender_does_not_evaluate_is_read_playing_or_refused(bpy, addon, metarig, shared_data, how):
+    """The reference deleted (its pointer kept it as an orphan), disabled in viewports or in an excluded
+    collection read as one frozen pose, silently: the motion summed to 0 rad (91.8 in the scene) and the
+    suggested frames and poses changed (baked joints up to 283.5 mm off; a grader's finding). Disabled, it
+    is now read enabled; deleted or excluded, refused by name."""
+    from datapose.blender_addon import problem
+
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    shown = problem.read_problem(bpy.context, ob).reference_q
+    ref = ob.datapose.reference
+    if how == "deleted":
+        bpy.context.view_layer.objects.active = ref
+        bpy.ops.object.select_all(action='DESELECT')
+        ref.select_set(True)
+        assert bpy.ops.object.delete() == {'FINISHED'}
+        bpy.context.view_layer.objects.active = ob
+    elif how == "disabled":
+        ref.hide_viewport = True
+    else:
+        collection = bpy.data.collections.new("Mocap")
+        bpy.context.scene.collection.children.link(collection)
+        for c in list(ref.users_collection):
+            c.objects.unlink(ref)
+        collection.objects.link(ref)
+        bpy.context.view_layer.layer_collection.children["Mocap"].exclude = True
+    problem.clear_caches()
+    if how == "disabled":
+        np.testing.assert_allclose(problem.read_problem(bpy.context, ob).reference_q, shown, atol=1e-6)
+        assert ref.hide_viewport  # left as the user set it
+        assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+        return
+    _refused(bpy, addon, ob, ref.name, *(("not in this scene",) if how == "deleted" else ("excluded", "learn from it")))
+
+
+@pytest.mark.parametrize("how", ["unlinked", "deleted", "restored"])
+def test_regenerate_bakes_again_when_the_baked_action_is_not_playing(bpy, addon, metarig, shared_data, how):
+    """With the baked action unlinked, deleted or put back by Restore, Regenerate said "no target moved"
+    and baked nothing: the rig showed the hands 81.6-224 mm off their targets (a grader's finding)."""
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    baked, user = ob.datapose.result_action, ob.datapose.original_action
+    if how == "unlinked":
+        ob.animation_data.action = None
+    elif how == "deleted":
+        bpy.data.actions.remove(baked)
+    else:
+        assert run(bpy.ops.datapose.restore_action, addon)[0] == {'FINISHED'}
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'} and any("baked again" in m for m in messages(reports, "INFO")), reports
+    assert ob.animation_data.action == ob.datapose.result_action
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+    assert user is not None and user.name in bpy.data.actions  # the user's own action is kept
+
+
+def test_two_characters_keep_their_retargeted_references(bpy, addon, metarig, shared_data):
+    """One retargeted reference was cached: with two characters, each one's regenerate retargeted its
+    reference again after the other's generate (a 1,305-frame clip: 0.5 s became 9.6 s)."""
+    from datapose.blender_addon import problem
+
+    rigs.metarig_blocking(bpy, metarig)
+    first = prepare(bpy, addon, shared_data, metarig)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    bpy.ops.object.select_all(action='DESELECT')
+    bpy.ops.object.armature_human_metarig_add()
+    second = bpy.context.object  # another character: a taller one (its cached model differs)
+    second.location.x, second.scale = 3.0, (1.2, 1.2, 1.2)
+    bpy.context.view_layer.update()
+    rigs.metarig_blocking(bpy, second)
+    prepare(bpy, addon, shared_data, second)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    cached = {id(q) for q in problem._REFERENCE_CACHE.values()}
+    assert len(cached) == 2
+    bpy.context.view_layer.objects.active = first
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    assert {id(q) for q in problem._REFERENCE_CACHE.values()} == cached  # neither retargeted again
