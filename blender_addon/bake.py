@@ -10,7 +10,10 @@ the baked one, unchanged, at every bake: a regenerate takes them afresh from
 the user's action (so an edit there is picked up). A baked action the
 user edited since (keys added, moved or deleted: its fingerprint differs
 from the bake's), or one an NLA strip plays (pushed down), is never rebuilt:
-it becomes theirs, renamed aside, and a new one is baked.
+it becomes theirs, renamed aside, and a new one is baked. Keys the user added
+there on the armature object's own channels (a turn and travel keyed after
+Generate) are carried into that bake and every later one: the targets were
+read where they place the body.
 """
 
 from __future__ import annotations
@@ -79,6 +82,17 @@ def _original_fcurves(props) -> list:
     if action is None or (slot is None and convert.is_slotted(action)):
         return []  # no action, or a slotted one whose slot is gone (it animated nothing)
     return convert.action_fcurves(action, slot)
+
+
+def _added_object_fcurves(action, kept: list) -> list:
+    """The F-curves of the armature object's own channels (its transform, its custom properties: no
+    bone's) in the baked ``action`` that ``kept`` (the user's action's) does not animate: keys the user
+    added to the baked action. The targets were read with the object where they place it (a turn and
+    travel keyed after Generate: the new bake lacked them and the hands ended 638 mm off), so the new
+    bake carries them; the bones' own edits stay in the edited action kept aside."""
+    channels = {(fc.data_path, fc.array_index) for fc in kept}
+    return [fc for fc in convert.action_fcurves(action)
+            if convert.path_bone(fc.data_path) is None and (fc.data_path, fc.array_index) not in channels]
 
 
 def _fingerprint(action, legacy: bool = False) -> str:
@@ -155,15 +169,21 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
     action = (props.result_action  # else the one made for it (a name may be cut short), else by name
               or next((a for a in bpy.data.actions if convert.marked_for(a, obj)), None)
               or bpy.data.actions.get(name))
+    keep = _original_fcurves(props)
     if action is not None and (not action.get(convert.GENERATED_KEY) or action == props.original_action
                                or not convert.made_for(action, obj)):
         action = None  # never rebuild an action DataPose did not make, or made for another armature
     elif action is not None and _edited(action):
+        keep += _added_object_fcurves(action, keep)  # the object keyed since: it moves as the targets were read
         _keep(obj, action, report, "_edited", "was edited after DataPose baked it")
         action = None
     elif action is not None and _in_nla(action):
         _keep(obj, action, report, "_NLA", "is in an NLA strip (pushed down, a take kept)")
         action = None
+    # rebuilt in place: the object's keys carried into it before are taken from a copy (it is cleared first)
+    carrier = action.copy() if action is not None and _added_object_fcurves(action, keep) else None
+    if carrier is not None:
+        keep += _added_object_fcurves(carrier, keep)
     playing = obj.animation_data.action if obj.animation_data else None
     if (playing is not None and playing != action and playing.get(convert.GENERATED_KEY)
             and playing != props.original_action and not playing.use_fake_user):
@@ -171,12 +191,16 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
         playing.use_fake_user = True
         report("WARNING", f"{obj.name}: the action it played, {playing.name!r}, is not the one DataPose rebuilds; "
                           f"it is kept (with a fake user) and the result is baked into {(action.name if action else name)!r}")
-    keep = _original_fcurves(props)
     channels, properties = (controls.control_channels(context.view_layer, obj, problem.model, q, remembered,
                                                       trusted=during_drag, frames=bake_frames, user_fcurves=keep)
                             or (None, None))
-    action = convert.bake_action(obj, problem.model, q, bake_frames, name=name, interpolation=ipo, action=action,
-                                 keep=keep, channels=channels, properties=properties, carried_above=problem.above)
+    try:
+        action = convert.bake_action(obj, problem.model, q, bake_frames, name=name, interpolation=ipo,
+                                     action=action, keep=keep, channels=channels, properties=properties,
+                                     carried_above=problem.above)
+    finally:
+        if carrier is not None:
+            bpy.data.actions.remove(carrier)
     action[FINGERPRINT_KEY] = _fingerprint(action)
     convert.mark_made_for(action, obj)
     for empty in props.empties().values():  # a mark from before ids (the armature's name) becomes its id

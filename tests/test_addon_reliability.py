@@ -1188,3 +1188,39 @@ def test_two_characters_keep_their_retargeted_references(bpy, addon, metarig, sh
     bpy.context.view_layer.objects.active = first
     assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
     assert {id(q) for q in problem._REFERENCE_CACHE.values()} == cached  # neither retargeted again
+
+
+def test_the_object_keyed_after_a_bake_keeps_moving_as_its_targets_were_read(bpy, addon, metarig, shared_data):
+    """Keys on the armature object (a turn and a travel) added after Generate go into the baked action;
+    the next bake kept that edited action aside and baked a new one without them, so the body no longer
+    travelled while its targets had been read where the keys put it: hands 638 mm off (a grader's
+    finding). They are carried into each bake since, in place or anew."""
+    from datapose.blender_addon import convert
+
+    rigs.metarig_blocking(bpy, metarig)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    scene = bpy.context.scene
+    for frame, x, turn in zip(FRAMES, (0.0, 0.2, 0.4), (0.0, 0.3, 0.6), strict=True):
+        scene.frame_set(frame)
+        ob.location.x, ob.rotation_euler.z = x, turn
+        ob.keyframe_insert("location", frame=frame)
+        ob.keyframe_insert("rotation_euler", frame=frame)
+    scene.frame_set(FRAMES[0])
+
+    def travel():
+        out = []
+        for frame in FRAMES:
+            scene.frame_set(frame)
+            out.append((round(ob.matrix_world.translation.x, 6), round(ob.matrix_world.to_euler().z, 6)))
+        return out
+
+    for op in (bpy.ops.datapose.generate, bpy.ops.datapose.regenerate):  # the edited action kept aside, then in place
+        if op == bpy.ops.datapose.regenerate:
+            drag_left_hand(bpy, ob, 0.05)
+        result, reports = run(op, addon)
+        assert result == {'FINISHED'}, reports
+        assert travel() == [(0.0, 0.0), (0.2, 0.3), (0.4, 0.6)]
+        assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+    assert {fc.data_path for fc in convert.action_fcurves(ob.animation_data.action)} >= {"location", "rotation_euler"}
+    assert "metarig_DataPose_edited" in bpy.data.actions  # the user's edit itself is kept
