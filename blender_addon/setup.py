@@ -310,8 +310,10 @@ def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_ke
             name = convert.id_name(obj.name, f"_{e}")
             ob = bpy.data.objects.new(name, None)
             if ob.name != name:
-                report("WARNING", f"{name} is not one of DataPose's target empties: left as it is; the {e} "
-                                  f"target is {ob.name}")
+                owner = convert.owner_of(bpy.data.objects.get(name) or ob)
+                whose = (f"is a DataPose target of {owner.name}" if owner not in (None, convert.SHARED)
+                         else "is not one of this armature's DataPose targets")
+                report("WARNING", f"{name} {whose}: left as it is; the {e} target is {ob.name}")
             ob.empty_display_type = 'SPHERE' if e.endswith("hand") else 'CUBE'
             ob.empty_display_size = size
             ob[EFFECTOR_KEY] = e

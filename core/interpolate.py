@@ -66,8 +66,10 @@ def _check_frames(frames) -> np.ndarray:
             raise ValueError(f"frames must be integers, got dtype {f.dtype}")
         if not np.all(np.isfinite(f)) or np.any(f != np.round(f)):
             raise ValueError("frames must be whole frame numbers (integers)")
-    if np.any(np.abs(f.astype(float)) > LIMITS.max_frame):
-        raise DataPoseError(f"frames must be within +-{LIMITS.max_frame} (config.LimitsConfig.max_frame)")
+    beyond = f[np.abs(f.astype(float)) > LIMITS.max_frame]
+    if len(beyond):
+        raise DataPoseError(f"a keyframe at frame {beyond[0]:.0f} is beyond Blender's frame range "
+                            f"(-{LIMITS.max_frame} to {LIMITS.max_frame}): move it within")
     f = f.astype(np.int64)
     if f[-1] - f[0] > LIMITS.max_span:
         raise DataPoseError(f"frames {f[0]} to {f[-1]} span more than {LIMITS.max_span} frames "

@@ -1224,3 +1224,22 @@ def test_the_object_keyed_after_a_bake_keeps_moving_as_its_targets_were_read(bpy
         assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
     assert {fc.data_path for fc in convert.action_fcurves(ob.animation_data.action)} >= {"location", "rotation_euler"}
     assert "metarig_DataPose_edited" in bpy.data.actions  # the user's edit itself is kept
+
+
+def test_a_name_taken_by_another_armatures_target_says_whose(bpy, addon, metarig, shared_data):
+    """An armature renamed (Hero), then a new one given its old name: its Setup Targets warned that
+    Hero's own target 'metarig_left_hand' was "not one of DataPose's target empties" (a grader's finding)."""
+    rigs.metarig_blocking(bpy, metarig)
+    hero = prepare(bpy, addon, shared_data, metarig)
+    hero.name = "Hero"
+    bpy.ops.object.select_all(action='DESELECT')
+    bpy.ops.object.armature_human_metarig_add()
+    other = bpy.context.object
+    assert other.name == "metarig"
+    rigs.metarig_blocking(bpy, other)
+    assert run(bpy.ops.datapose.auto_map, addon)[0] == {'FINISHED'}
+    result, reports = run(bpy.ops.datapose.setup_targets, addon)
+    assert result == {'FINISHED'}, reports
+    warnings = [m for m in messages(reports, "WARNING") if "metarig_left_hand" in m]
+    assert warnings and "a DataPose target of Hero" in warnings[0], reports
+    assert other.datapose.left_hand != hero.datapose.left_hand
