@@ -176,10 +176,15 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
 
 
 def _path(cost: np.ndarray, frames: list[int], config: ReferenceConfig, pace: float = 1.0) -> list[int]:
-    """The alignment: strictly increasing frames if possible, else non-decreasing (always possible:
-    the given frames are in order, and a free keyframe may share its neighbour's frame)."""
-    path = _align(cost, frames, "strict", config, pace)
-    return path if path is not None else _align(cost, frames, "nondecreasing", config, pace)
+    """The alignment: strictly increasing frames with every span within its band (``_forward``'s
+    "band": one pace) if possible; else strictly increasing (a clip too short for that, or given
+    frames that leave no such path); else non-decreasing (always possible: the given frames are in
+    order, and a free keyframe may share its neighbour's frame)."""
+    for mode in ("band", "strict", "nondecreasing"):
+        path = _align(cost, frames, mode, config, pace)
+        if path is not None:
+            return path
+    raise AssertionError("a non-decreasing alignment always exists")
 
 
 def layout_terms(model: BodyModel, key: Keyframe, reference_pos: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -220,7 +225,7 @@ def _scales(frames: list[int], n: int, config: ReferenceConfig, pace: float = 1.
 def _align(cost: np.ndarray, frames: list[int], mode: str, config: ReferenceConfig,
            pace: float = 1.0) -> list[int] | None:
     """The best frames (one per row of ``cost`` (T, N)) over the searched scales, or None when
-    no path has a finite cost. ``mode``: "strict" (increasing) or "nondecreasing"."""
+    no path has a finite cost. ``mode``: "band", "strict" (increasing) or "nondecreasing" (``_forward``)."""
     n = cost.shape[1]
     fine = config.fine_steps
     scales = _scales(frames, n, config, pace)
@@ -249,7 +254,12 @@ def _align(cost: np.ndarray, frames: list[int], mode: str, config: ReferenceConf
 def _forward(cost: np.ndarray, frames: list[int], scales: np.ndarray, mode: str, config: ReferenceConfig,
              keep: bool = False):
     """Forward pass of the alignment DP at every scale at once: the final totals (S, N) and,
-    with ``keep``, the back-pointers (one (S, N) array per keyframe pair)."""
+    with ``keep``, the back-pointers (one (S, N) array per keyframe pair). "band": every span within
+    its band (one pace, the keyframes' spacing scaled by s within a factor ``band``); "strict" and
+    "nondecreasing" (the fallbacks of a clip too short for that) also take any earlier frame (or
+    equal: the latter) at ``outside_cost``. Without "band", keyframes 22-24 frames apart on two walks
+    of one pace were put 1 frame apart where look-alike frames sat, and an out-of-band jump further
+    on paid for it."""
     T, n = cost.shape
     rows = np.arange(n)
     band, outside_cost = config.band, config.outside_cost
@@ -257,6 +267,11 @@ def _forward(cost: np.ndarray, frames: list[int], scales: np.ndarray, mode: str,
     for t in range(T - 1):
         expected = np.maximum(scales * (frames[t + 1] - frames[t]), 1.0)
         # out of band: the flat cost plus the best earlier (or equal) frame
+        # in band: span d = r - r' within [floor(e / band), ceil(e · band)], the exact log-ratio prior;
+        # "band" takes one frame only for keyframes one frame apart (one-frame steps are what bunching is)
+        shortest = 2 if mode == "band" and frames[t + 1] - frames[t] > 1 else 1
+        low = np.maximum(np.floor(expected / band), shortest)
+        high = np.minimum(np.ceil(expected * band), n - 1)
         if mode == "nondecreasing":
             prev = _running_argmin(total)
         else:
@@ -264,14 +279,14 @@ def _forward(cost: np.ndarray, frames: list[int], scales: np.ndarray, mode: str,
         value = np.take_along_axis(total, prev, axis=1) + outside_cost
         if mode == "strict":
             value[:, 0] = np.inf
-        # in band: span d = r - r' within [floor(e / band), ceil(e · band)], the exact log-ratio prior
-        low = np.maximum(np.floor(expected / band), 1)
-        high = np.minimum(np.ceil(expected * band), n - 1)
+        elif mode == "band":  # no span outside the band
+            value[:] = np.inf
         lo, hi = int(low.min()), int(high.max())
         if lo <= hi:
             d = np.arange(hi, lo - 1, -1)
             inside_band = (d >= low[:, None]) & (d <= high[:, None])
-            penalty = np.where(inside_band, config.time_weight * np.log(d / expected[:, None]) ** 2, outside_cost)
+            penalty = np.where(inside_band, config.time_weight * np.log(d / expected[:, None]) ** 2,
+                               np.inf if mode == "band" else outside_cost)
             padded = np.pad(total, ((0, 0), (hi, 0)), constant_values=np.inf)
             window = np.lib.stride_tricks.sliding_window_view(padded, hi - lo + 1, axis=1)[:, :n]
             chunk = max(1, config.chunk // (len(scales) * len(d)))  # rows at a time: bounded memory
