@@ -12,8 +12,8 @@ user edited since (keys added, moved or deleted: its fingerprint differs
 from the bake's), or one an NLA strip plays (pushed down), is never rebuilt:
 it becomes theirs, renamed aside, and a new one is baked. Keys the user added
 there on the armature object's own channels (a turn and travel keyed after
-Generate) are carried into that bake and every later one: the targets were
-read where they place the body.
+Generate) are carried into that bake, and into later ones while it plays: the
+targets were read where they place the body.
 """
 
 from __future__ import annotations
@@ -29,6 +29,9 @@ from .problem import DataPoseError, Problem, no_report, require_armature, requir
 
 #: an ID custom property on a baked action: the :func:`_fingerprint` of its keys as baked
 FINGERPRINT_KEY = "datapose_fingerprint"
+#: an ID custom property on a baked action: the object's own channels ``[data path, index]`` copied into
+#: it from the user's action at that bake (so the object's keys added to it since are told from those)
+FROM_USER_KEY = "datapose_from_user"
 
 
 def _remember_original(obj, report=no_report) -> None:
@@ -84,15 +87,20 @@ def _original_fcurves(props) -> list:
     return convert.action_fcurves(action, slot)
 
 
-def _added_object_fcurves(action, kept: list) -> list:
+def _added_object_fcurves(action, slot_id: str, kept: list) -> list:
     """The F-curves of the armature object's own channels (its transform, its custom properties: no
-    bone's) in the baked ``action`` that ``kept`` (the user's action's) does not animate: keys the user
-    added to the baked action. The targets were read with the object where they place it (a turn and
-    travel keyed after Generate: the new bake lacked them and the hands ended 638 mm off), so the new
-    bake carries them; the bones' own edits stay in the edited action kept aside."""
-    channels = {(fc.data_path, fc.array_index) for fc in kept}
-    return [fc for fc in convert.action_fcurves(action)
-            if convert.path_bone(fc.data_path) is None and (fc.data_path, fc.array_index) not in channels]
+    bone's; its slot's, ``slot_id``) in the baked ``action`` that the user's action gives neither now
+    (``kept``) nor gave when it was baked (``FROM_USER_KEY``): keys the user added to the baked action,
+    or carried from it before (a turn and travel keyed after Generate: the next bake lacked them and the
+    hands ended 638 mm off where the targets had been read). A channel the user's own action gave and
+    lost since (deleted there) is not: their edit is picked up."""
+    given = {(fc.data_path, fc.array_index) for fc in kept}
+    given |= {(path, index) for path, index in json.loads(action.get(FROM_USER_KEY, "[]"))}
+    slot = convert.find_slot(action, slot_id)
+    if slot is None and convert.is_slotted(action) and len(action.slots):
+        return []  # the object's slot is gone: nothing of it to carry
+    return [fc for fc in convert.action_fcurves(action, slot)
+            if convert.path_bone(fc.data_path) is None and (fc.data_path, fc.array_index) not in given]
 
 
 def _fingerprint(action, legacy: bool = False) -> str:
@@ -170,20 +178,24 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
               or next((a for a in bpy.data.actions if convert.marked_for(a, obj)), None)
               or bpy.data.actions.get(name))
     keep = _original_fcurves(props)
+    from_user = [[fc.data_path, fc.array_index] for fc in keep if convert.path_bone(fc.data_path) is None]
+    adt = obj.animation_data
+    read_with = adt.action if adt else None  # the targets were read with it playing
+    slot_id = getattr(getattr(adt, "action_slot", None), "identifier", "")
+    carried, rebuilt = [], None  # the object's keys added to the baked action, read with it
     if action is not None and (not action.get(convert.GENERATED_KEY) or action == props.original_action
                                or not convert.made_for(action, obj)):
         action = None  # never rebuild an action DataPose did not make, or made for another armature
     elif action is not None and _edited(action):
-        keep += _added_object_fcurves(action, keep)  # the object keyed since: it moves as the targets were read
+        if action == read_with:
+            carried = _added_object_fcurves(action, slot_id, keep)
         _keep(obj, action, report, "_edited", "was edited after DataPose baked it")
         action = None
     elif action is not None and _in_nla(action):
         _keep(obj, action, report, "_NLA", "is in an NLA strip (pushed down, a take kept)")
         action = None
-    # rebuilt in place: the object's keys carried into it before are taken from a copy (it is cleared first)
-    carrier = action.copy() if action is not None and _added_object_fcurves(action, keep) else None
-    if carrier is not None:
-        keep += _added_object_fcurves(carrier, keep)
+    elif action is not None and action == read_with:
+        rebuilt = action  # rebuilt in place: the keys carried into it before are taken from a copy
     playing = obj.animation_data.action if obj.animation_data else None
     if (playing is not None and playing != action and playing.get(convert.GENERATED_KEY)
             and playing != props.original_action and not playing.use_fake_user):
@@ -194,14 +206,18 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
     channels, properties = (controls.control_channels(context.view_layer, obj, problem.model, q, remembered,
                                                       trusted=during_drag, frames=bake_frames, user_fcurves=keep)
                             or (None, None))
+    copy = rebuilt.copy() if rebuilt is not None and _added_object_fcurves(rebuilt, slot_id, keep) else None
     try:
+        if copy is not None:
+            carried = _added_object_fcurves(copy, slot_id, keep)
         action = convert.bake_action(obj, problem.model, q, bake_frames, name=name, interpolation=ipo,
-                                     action=action, keep=keep, channels=channels, properties=properties,
-                                     carried_above=problem.above)
+                                     action=action, keep=keep + carried, channels=channels,
+                                     properties=properties, carried_above=problem.above)
     finally:
-        if carrier is not None:
-            bpy.data.actions.remove(carrier)
+        if copy is not None:
+            bpy.data.actions.remove(copy)
     action[FINGERPRINT_KEY] = _fingerprint(action)
+    action[FROM_USER_KEY] = json.dumps(from_user)
     convert.mark_made_for(action, obj)
     for empty in props.empties().values():  # a mark from before ids (the armature's name) becomes its id
         if convert.marked_for(empty, obj) and empty[convert.OWNER_KEY] != obj[convert.ID_KEY]:

@@ -214,7 +214,7 @@ def _reference_motion(ref, model, scene, character: tuple):
         require_exact_transform(require_posed(ref))
     except DataPoseError as e:
         raise DataPoseError(f"reference: {e}") from None
-    if scene.objects.get(ref.name) != ref:
+    if scene not in ref.users_scene:
         raise DataPoseError(f"reference {ref.name}: not in this scene (deleted, unlinked or in another scene), "
                             "so Blender does not play its motion: import it again, or pick another reference")
     ref_key = _reference_key(ref)

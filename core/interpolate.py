@@ -68,8 +68,8 @@ def _check_frames(frames) -> np.ndarray:
             raise ValueError("frames must be whole frame numbers (integers)")
     beyond = f[np.abs(f.astype(float)) > LIMITS.max_frame]
     if len(beyond):
-        raise DataPoseError(f"a keyframe at frame {beyond[0]:.0f} is beyond Blender's frame range "
-                            f"(-{LIMITS.max_frame} to {LIMITS.max_frame}): move it within")
+        raise DataPoseError(f"a keyframe at frame {beyond[0]:.0f} is beyond the frames an animation may "
+                            f"have (-{LIMITS.max_frame} to {LIMITS.max_frame}, Blender's): move it within")
     f = f.astype(np.int64)
     if f[-1] - f[0] > LIMITS.max_span:
         raise DataPoseError(f"frames {f[0]} to {f[-1]} span more than {LIMITS.max_span} frames "

@@ -341,10 +341,13 @@ def _detect(rig: _Rig, fixed: dict[str, int | None]) -> dict[str, int | None]:
     roots = arms + [m[f"{s}_thigh"] for s in _SIDES]
     if "pelvis" not in m:
         pelvis = rig.lca(roots) if None not in roots else None
-        # 3ds Max Biped hangs the thighs off its spine joint: the pelvis is then the pelvis-named joint below it
-        if (pelvis is not None and rig.stem[pelvis] in _HINTS["spine"] and rig.parents[pelvis] >= 0
-                and rig.stem[rig.parents[pelvis]] in _PELVIS_NAMES):
-            pelvis = rig.parents[pelvis]
+        # 3ds Max Biped hangs the thighs off its spine joint: the pelvis is then the pelvis-named joint it
+        # hangs from, when that stands no lower than the hips (not a floor bone named so)
+        if pelvis is not None and rig.stem[pelvis] in _HINTS["spine"] and rig.parents[pelvis] >= 0:
+            parent, hips = rig.parents[pelvis], rig.pos[roots[2:]].mean(0)
+            if (rig.stem[parent] in _PELVIS_NAMES and rig.usable[parent]
+                    and (rig.pos[parent] - hips) @ (rig.pos[roots[:2]].mean(0) - hips) >= 0):
+                pelvis = parent
         m["pelvis"] = pelvis
     if "chest" not in m:
         chest = rig.lca(arms) if None not in arms else None

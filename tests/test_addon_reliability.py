@@ -1224,6 +1224,38 @@ def test_the_object_keyed_after_a_bake_keeps_moving_as_its_targets_were_read(bpy
         assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
     assert {fc.data_path for fc in convert.action_fcurves(ob.animation_data.action)} >= {"location", "rotation_euler"}
     assert "metarig_DataPose_edited" in bpy.data.actions  # the user's edit itself is kept
+    # put back the user's action (no travel): the next bake reads and bakes the body where it stands then
+    # (the carried keys came back with it: 642 mm off, a review's finding)
+    assert run(bpy.ops.datapose.restore_action, addon)[0] == {'FINISHED'}
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    assert not {"location", "rotation_euler"} & {fc.data_path for fc in convert.action_fcurves(ob.animation_data.action)}
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
+
+
+def test_object_keys_deleted_from_the_users_action_stay_deleted(bpy, addon, metarig, shared_data):
+    """The user's action moves the armature object; its keys are copied into the bake. Deleted from the
+    user's action afterwards, they came back from the baked action as if the user had added them there
+    (hands 638 mm off, a review's finding): the bake tells its own copies from the user's additions."""
+    from datapose.blender_addon import convert
+
+    user = rigs.metarig_blocking(bpy, metarig)
+    for frame, x in zip(FRAMES, (0.0, 0.2, 0.4), strict=True):
+        metarig.location.x = x
+        metarig.keyframe_insert("location", index=0, frame=frame)
+    ob = prepare(bpy, addon, shared_data, metarig)
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    assert "location" in {fc.data_path for fc in convert.action_fcurves(ob.animation_data.action)}
+    assert run(bpy.ops.datapose.restore_action, addon)[0] == {'FINISHED'}
+    bags = ([bag for layer in user.layers for strip in layer.strips for bag in strip.channelbags]
+            if getattr(user, "layers", None) else [user])  # Blender 4.4+ keeps F-curves in channel bags
+    for bag in bags:
+        for fc in [fc for fc in bag.fcurves if fc.data_path == "location"]:
+            bag.fcurves.remove(fc)
+    ob.location.x = 0.0
+    bpy.context.scene.frame_set(FRAMES[0])
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    assert "location" not in {fc.data_path for fc in convert.action_fcurves(ob.animation_data.action)}
+    assert max(misses_mm(bpy, ob).values()) < TOLERANCE_MM
 
 
 def test_a_name_taken_by_another_armatures_target_says_whose(bpy, addon, metarig, shared_data):

@@ -173,7 +173,7 @@ def test_single_keyframe():
     ([0, 2.5], np.zeros((2, 4)), "integers"),
     ([], np.zeros((0, 4)), "empty"),
     ([0, 5], np.array([[0.0] * 4, [np.nan] * 4]), "NaN"),
-    ([0, 10**7], np.zeros((2, 4)), "keyframe at frame 10000000 is beyond Blender's frame range"),
+    ([0, 10**7], np.zeros((2, 4)), "keyframe at frame 10000000 is beyond the frames"),
 ])
 def test_bad_input_raises(frames, q, match):
     with pytest.raises(ValueError, match=match):

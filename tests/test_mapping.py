@@ -261,9 +261,15 @@ def test_3ds_max_biped_thighs_under_the_spine(shared_data):
     mapping = detect_quietly(sk)
     assert [mapping[r] for r in ("pelvis", "spine", "chest", "left_thigh")] == \
         ["Bip01_Pelvis", "Bip01_Spine", "Bip01_Spine2", "Bip01_L_Thigh"]
-    # a root-named joint below it is no pelvis (a root bone may stand on the floor): the spine joint stays
+    # a root-named joint it hangs from is no pelvis (a root bone may stand on the floor), nor is a pelvis-named
+    # one on the floor: the spine joint stays
     named = tuple("Bip01_Root" if n == "Bip01_Pelvis" else n for n in sk.names)
     assert detect_quietly(Skeleton(named, sk.parents, sk.offsets, end_site=sk.end_site))["pelvis"] == "Bip01_Spine"
+    offsets, pelvis, spine = sk.offsets.copy(), sk.index("Bip01_Pelvis"), sk.index("Bip01_Spine")
+    height = sk.rest_pose()[1][pelvis, 1] - sk.rest_pose()[1][:, 1].min()
+    offsets[pelvis, 1] -= height  # the pelvis-named joint down on the floor, the rest where it was
+    offsets[spine, 1] += height
+    assert detect_quietly(Skeleton(sk.names, sk.parents, offsets, end_site=sk.end_site))["pelvis"] == "Bip01_Spine"
 
 
 @pytest.mark.parametrize("style", STYLES)
