@@ -211,7 +211,7 @@ def regenerate(context, obj, *, report=no_report, progress=None, tolerance: floa
 
     Returns the new result (None when nothing moved and nothing was baked). With nothing moved, the
     cached result is baked again when its action is not the one playing (unlinked, deleted, another
-    made active, or Restore) and ``rebake`` (the operator's; live mode, which a frame change can call,
+    made active, Restore, or pushed down to the NLA: a new take, as Generate bakes) and ``rebake`` (the operator's; live mode, which a frame change can call,
     leaves the action the user chose). The time taken is
     stored in ``datapose.last_time_ms`` and reported. A target moved by
     more than ``tolerance`` (Blender units) counts as moved (reading an
