@@ -176,10 +176,10 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
 
 
 def _path(cost: np.ndarray, frames: list[int], config: ReferenceConfig, pace: float = 1.0) -> list[int]:
-    """The alignment: strictly increasing frames with every span within its band (``_forward``'s
-    "band": one pace) if possible; else strictly increasing (a clip too short for that, or given
-    frames that leave no such path); else non-decreasing (always possible: the given frames are in
-    order, and a free keyframe may share its neighbour's frame)."""
+    """The alignment: strictly increasing frames with no span shorter than its band allows
+    (``_forward``'s "band": no bunching) if possible; else strictly increasing (a clip too short for
+    that, or given frames that leave no such path); else non-decreasing (always possible: the given
+    frames are in order, and a free keyframe may share its neighbour's frame)."""
     for mode in ("band", "strict", "nondecreasing"):
         path = _align(cost, frames, mode, config, pace)
         if path is not None:
@@ -254,12 +254,12 @@ def _align(cost: np.ndarray, frames: list[int], mode: str, config: ReferenceConf
 def _forward(cost: np.ndarray, frames: list[int], scales: np.ndarray, mode: str, config: ReferenceConfig,
              keep: bool = False):
     """Forward pass of the alignment DP at every scale at once: the final totals (S, N) and,
-    with ``keep``, the back-pointers (one (S, N) array per keyframe pair). "band": every span within
-    its band (one pace, the keyframes' spacing scaled by s within a factor ``band``); "strict" and
-    "nondecreasing" (the fallbacks of a clip too short for that) also take any earlier frame (or
-    equal: the latter) at ``outside_cost``. Without "band", keyframes 22-24 frames apart on two walks
-    of one pace were put 1 frame apart where look-alike frames sat, and an out-of-band jump further
-    on paid for it."""
+    with ``keep``, the back-pointers (one (S, N) array per keyframe pair). A span outside the band
+    costs ``outside_cost``: "nondecreasing" and "strict" take any earlier frame (or equal: the
+    former), "band" only a span longer than the band (a clip holding other motion between two
+    keyframes' poses is skipped) and no span shorter than the band's shortest, nor one frame for
+    keyframes more than one frame apart: without it, keyframes 22-31 frames apart on two walks of one
+    pace were put 1 frame apart where look-alike frames sat."""
     T, n = cost.shape
     rows = np.arange(n)
     band, outside_cost = config.band, config.outside_cost
@@ -274,19 +274,22 @@ def _forward(cost: np.ndarray, frames: list[int], scales: np.ndarray, mode: str,
         high = np.minimum(np.ceil(expected * band), n - 1)
         if mode == "nondecreasing":
             prev = _running_argmin(total)
-        else:
+        elif mode == "strict":
             prev = np.maximum(_running_argmin(np.pad(total[:, :-1], ((0, 0), (1, 0)), constant_values=np.inf)) - 1, 0)
+        else:  # "band": the best frame more than the band's longest span before
+            source = rows - high[:, None].astype(int) - 1
+            prev = np.take_along_axis(_running_argmin(total), np.maximum(source, 0), axis=1)
         value = np.take_along_axis(total, prev, axis=1) + outside_cost
         if mode == "strict":
             value[:, 0] = np.inf
-        elif mode == "band":  # no span outside the band
-            value[:] = np.inf
+        elif mode == "band":
+            value[source < 0] = np.inf
         lo, hi = int(low.min()), int(high.max())
         if lo <= hi:
             d = np.arange(hi, lo - 1, -1)
             inside_band = (d >= low[:, None]) & (d <= high[:, None])
-            penalty = np.where(inside_band, config.time_weight * np.log(d / expected[:, None]) ** 2,
-                               np.inf if mode == "band" else outside_cost)
+            outside = np.where(d > high[:, None], outside_cost, np.inf) if mode == "band" else outside_cost
+            penalty = np.where(inside_band, config.time_weight * np.log(d / expected[:, None]) ** 2, outside)
             padded = np.pad(total, ((0, 0), (hi, 0)), constant_values=np.inf)
             window = np.lib.stride_tricks.sliding_window_view(padded, hi - lo + 1, axis=1)[:, :n]
             chunk = max(1, config.chunk // (len(scales) * len(d)))  # rows at a time: bounded memory
