@@ -49,6 +49,7 @@ This stage builds candidate postures; it does not score or choose them.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from itertools import combinations
 
@@ -349,6 +350,15 @@ class SimplifiedBody:
                     q[m.dof_names.index(dof)] = np.radians(value)
         return np.clip(q, m.lower, m.upper)
 
+    @functools.cached_property
+    def rest_yaw(self) -> float:
+        """The heading (radians about the vertical, as ``BodyModel.heading_yaw``) the character's rest pose
+        faces: a neutral stance faces so where neither its targets nor the keyframes' travel give a heading
+        (it faced the world's +Z, so a problem turned with its character came back facing as before: a
+        foot target alone at every keyframe, turned 90 deg, moved the joints 713 mm off the turned answer)."""
+        left = self.model.body_frame(self.model.rest_world_pos[None])[0][:, 0]
+        return float(np.arctan2(-left[2], left[0]))
+
     def neutral_yaw(self, keyframe: Keyframe) -> float | None:
         """The heading (radians about the vertical) the keyframe's targets give a neutral stance: the
         stance's hands and feet fitted onto them (``place_yaw``), as a reference pose is placed. In a
@@ -367,13 +377,13 @@ class SimplifiedBody:
         The ankles' midpoint lands on the feet targets' midpoint (one foot:
         that foot over its target; no feet: the pelvis at the hands' mean),
         facing ``neutral_yaw``; ``yaw`` (radians) where the targets give no
-        heading (default 0).
+        heading (default ``rest_yaw``).
         """
         m = self.model
         q = self.stance()
         targets = keyframe.targets
         own = self.neutral_yaw(keyframe)
-        yaw = own if own is not None else 0.0 if yaw is None else yaw
+        yaw = own if own is not None else self.rest_yaw if yaw is None else yaw
         pelvis = m.slices["pelvis"]
         q[pelvis] = m.decompose("pelvis", about_vertical(np.array([yaw])))[0]
         _, pos = m.forward(q[None], full=False)

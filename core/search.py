@@ -247,8 +247,8 @@ class Search:
                     self._borrowed.append(None)
                 elif s is not None:
                     self._borrowed.append(own[s] + (facing[s] - facing[t] if t in self.unfit else 0.0))
-                else:
-                    self._borrowed.append(0.0 if whole is None else whole)
+                else:  # no heading anywhere: a reference pose keeps its own, a neutral stance the rest pose's
+                    self._borrowed.append(whole if whole is not None else 0.0 if self.placed else body.rest_yaw)
         return self._borrowed
 
     def lender(self, t: int) -> int | None:
