@@ -341,11 +341,19 @@ def cmd_generate(args) -> int:
             raise DataPoseError("--mu estimated needs --reference")
         reference_clip = _read_motion(args.reference, args.reference_position_channels, "reference")
         source, _ = character_model(reference_clip, args.reference_mapping, args.reference)
+        given = None  # the last keyframe that gives a reference frame
         for key in keyframes:
             if key.reference_frame is not None and key.reference_frame >= len(reference_clip.values):
                 raise DataPoseError(f"{args.targets}: keyframe at frame {key.frame}: reference_frame "
                                     f"{key.reference_frame} is out of range (the reference has "
                                     f"{len(reference_clip.values)} frames)")
+            if key.reference_frame is not None:
+                if given is not None and key.reference_frame < given.reference_frame:
+                    raise DataPoseError(f"{args.targets}: keyframe at frame {key.frame}: reference_frame "
+                                        f"{key.reference_frame} comes before keyframe {given.frame}'s "
+                                        f"({given.reference_frame}); the reference frames must follow the "
+                                        "keyframes' order")
+                given = key
         reference_q = _retarget(args.reference, reference_clip, source, character, args.reference_up,
                                 "--reference-up").q
     retarget_time = time.perf_counter() - start
@@ -472,7 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
     _position_option(p, "--position-channels", "the character")
     _position_option(p, "--reference-position-channels", "the reference")
     _up_option(p, "--reference-up", "the reference")
-    _up_option(p, "--character-up", "the character (its targets are read in its world)")
+    _up_option(p, "--character-up", "the character", "; the targets are read in that world")
     p.add_argument("--unit", type=float, help="metres per file unit of the character (default: recognised "
                    "from its leg length: m, cm, mm, inch, foot or CMU units, see core/units.py)")
     p.add_argument("--load", type=float, help="mass (kg) carried at the hands, for balance")
@@ -492,10 +500,10 @@ def _position_option(parser: argparse.ArgumentParser, flag: str, whose: str) -> 
 _UP_FLAGS = ("--source-up", "--character-up", "--reference-up")
 
 
-def _up_option(parser: argparse.ArgumentParser, flag: str, whose: str) -> None:
+def _up_option(parser: argparse.ArgumentParser, flag: str, whose: str, more: str = "") -> None:
     parser.add_argument(flag, choices=("auto", *AXES), default="auto",
                         help=f"the up axis of {whose}'s world: +y is BVH's convention, +z a Z-up file; auto "
-                        "(default): the axis it stands along (see core/retarget.py)")
+                        f"(default): the axis it stands along (see core/retarget.py){more}")
 
 
 def _joined_axes(argv: list[str]) -> list[str]:
