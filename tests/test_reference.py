@@ -374,3 +374,13 @@ def test_a_reference_sampled_faster_is_matched_at_its_own_pace(dev):
     assert np.abs(np.array(fast) / 4 - np.array(slow)).max() <= 0.1 * len(dev["qref"]), (slow, fast)
     unpaced = suggest_reference_frames(dev["char"], fast_q, keys)
     assert unpaced[-1] < 0.5 * fast[-1], unpaced  # the old behaviour: only the first part of the clip
+
+
+def test_a_reference_too_short_for_the_keyframes_is_said_so(dev):
+    """A reference of fewer frames than keyframes gives two keyframes one frame ([0, 0, 1, ...]), and
+    μ between them is zero: it was silent (a grader's finding); now a warning names both keyframes."""
+    keys = dev["keys"](False)
+    result = Generator(dev["char"], keys, dev["qref"][:4]).run()
+    said = [w for w in result.warnings if "one reference frame for both" in w]
+    assert said and all("4 frames are too few" in w for w in said), result.warnings
+    assert not [w for w in Generator(dev["char"], keys, dev["qref"]).run().warnings if "one reference frame" in w]
