@@ -217,6 +217,14 @@ def _position_summary(clip: BvhClip, mode: str) -> dict:
 def _write_character_bvh(path: str, clip: BvhClip) -> None:
     """Write ``clip``; warn (one line) if reading it back with "auto" would take
     some position channels the other way than they were written."""
+    big = np.abs(clip.values) > LIMITS.max_magnitude
+    if big.any():  # a file no reader here takes back (a target at the limit, the body beyond it)
+        row, column = np.argwhere(big)[0]
+        names = [(clip.skeleton.names[j], c) for j, chans in enumerate(clip.channels) for c in chans]
+        joint, channel = names[column]
+        raise DataPoseError(f"{path}: not written: {joint} {channel} would be {clip.values[row, column]:.7g} at row "
+                            f"{row}, beyond the {LIMITS.max_magnitude:g} a BVH value may be here "
+                            "(config.LimitsConfig.max_magnitude): move the targets nearer the origin")
     _make_parent(path)
     write_bvh(path, clip)
     detected = detect_position_modes(clip.skeleton, clip.channels, clip.values)

@@ -344,3 +344,13 @@ def test_an_output_that_is_an_input_is_refused_and_nothing_is_lost(data, tmp_pat
     line = refused(run_cli(*args), flag, "same file", "nothing was written")
     assert all(p.read_bytes() == b for p, b in before.items()), line
     assert not (tmp_path / "out.bvh").exists() and not (tmp_path / "report.json").exists()
+
+
+def test_a_result_beyond_what_a_bvh_may_hold_is_not_written(data, tmp_path):
+    """A target at x = 1e6 file units is accepted (the limit), but the body reaching for it lies beyond:
+    the file was written, its own reader refused it naming the output's line 188, and it was left on
+    disk (a grader's finding). It is refused before writing, naming the joint and what to do."""
+    k = [{"frame": 0, "targets": {"left_hand": {"position": [1e6, 1.0, 2.0]}}},
+         {"frame": 5, "targets": {"left_hand": {"position": [0.0, 1.0, 2.0]}}}]  # the body free to follow it
+    refused(generate(data, tmp_path, k), "not written", "beyond the 1e+06", "move the targets nearer the origin")
+    assert not (tmp_path / "out.bvh").exists()
