@@ -631,7 +631,17 @@ def format_bvh(clip: BvhClip) -> str:
 
 
 def write_bvh(path, clip: BvhClip) -> None:
-    """Write ``clip`` to ``path`` as BVH (LF line endings); an I/O error names the file."""
+    """Write ``clip`` to ``path`` as BVH (LF line endings); an I/O error names the file, and so does a
+    value the reader would refuse (beyond ``LIMITS.max_magnitude``: a pose reaching for a target at the
+    limit), before anything is written."""
+    big = np.abs(clip.values) > LIMITS.max_magnitude
+    if big.any():
+        row, column = np.argwhere(big)[0]
+        joint, channel = [(name, c) for name, chans in zip(clip.skeleton.names, clip.channels, strict=True)
+                          for c in chans][column]
+        raise DataPoseError(f"{path}: not written: {joint} {channel} would be {clip.values[row, column]:.7g} at row "
+                            f"{row}, beyond the {LIMITS.max_magnitude:g} a BVH value may be here "
+                            "(config.LimitsConfig.max_magnitude): move the targets nearer the origin")
     text = format_bvh(clip)
     try:
         with open(path, "w", encoding="utf-8", newline="\n") as f:

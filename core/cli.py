@@ -32,6 +32,7 @@ from .errors import DataPoseError
 from .mapping import MappingError, load_mapping, resolve_mapping
 from .model import BodyModel
 from .pipeline import Generator, Options
+from .reference import require_frames_in_order
 from .retarget import AXES, retarget, source_up
 from .rotations import turn_to_y
 from .search import Settings
@@ -217,14 +218,6 @@ def _position_summary(clip: BvhClip, mode: str) -> dict:
 def _write_character_bvh(path: str, clip: BvhClip) -> None:
     """Write ``clip``; warn (one line) if reading it back with "auto" would take
     some position channels the other way than they were written."""
-    big = np.abs(clip.values) > LIMITS.max_magnitude
-    if big.any():  # a file no reader here takes back (a target at the limit, the body beyond it)
-        row, column = np.argwhere(big)[0]
-        names = [(clip.skeleton.names[j], c) for j, chans in enumerate(clip.channels) for c in chans]
-        joint, channel = names[column]
-        raise DataPoseError(f"{path}: not written: {joint} {channel} would be {clip.values[row, column]:.7g} at row "
-                            f"{row}, beyond the {LIMITS.max_magnitude:g} a BVH value may be here "
-                            "(config.LimitsConfig.max_magnitude): move the targets nearer the origin")
     _make_parent(path)
     write_bvh(path, clip)
     detected = detect_position_modes(clip.skeleton, clip.channels, clip.values)
@@ -349,19 +342,15 @@ def cmd_generate(args) -> int:
             raise DataPoseError("--mu estimated needs --reference")
         reference_clip = _read_motion(args.reference, args.reference_position_channels, "reference")
         source, _ = character_model(reference_clip, args.reference_mapping, args.reference)
-        given = None  # the last keyframe that gives a reference frame
         for key in keyframes:
             if key.reference_frame is not None and key.reference_frame >= len(reference_clip.values):
                 raise DataPoseError(f"{args.targets}: keyframe at frame {key.frame}: reference_frame "
                                     f"{key.reference_frame} is out of range (the reference has "
                                     f"{len(reference_clip.values)} frames)")
-            if key.reference_frame is not None:
-                if given is not None and key.reference_frame < given.reference_frame:
-                    raise DataPoseError(f"{args.targets}: keyframe at frame {key.frame}: reference_frame "
-                                        f"{key.reference_frame} comes before keyframe {given.frame}'s "
-                                        f"({given.reference_frame}); the reference frames must follow the "
-                                        "keyframes' order")
-                given = key
+        try:
+            require_frames_in_order(keyframes)
+        except DataPoseError as e:
+            raise DataPoseError(f"{args.targets}: {e}") from None
         reference_q = _retarget(args.reference, reference_clip, source, character, args.reference_up,
                                 "--reference-up").q
     retarget_time = time.perf_counter() - start

@@ -77,6 +77,21 @@ def misfits(model: BodyModel, keyframes: list[Keyframe], reference_pos: np.ndarr
     return out
 
 
+def require_frames_in_order(keyframes: list[Keyframe], start: int = 0) -> None:
+    """Raise DataPoseError naming the first keyframe whose given reference frame comes before an earlier
+    keyframe's (the frames must follow the keyframes' order); ``start``: the number the clip's first
+    frame goes by in messages."""
+    previous = None  # the last keyframe that gives one
+    for key in keyframes:
+        if key.reference_frame is None:
+            continue
+        if previous is not None and key.reference_frame < previous.reference_frame:
+            raise DataPoseError(f"keyframe {key.frame}: reference frame {key.reference_frame + start} comes before "
+                                f"keyframe {previous.frame}'s ({previous.reference_frame + start}); the reference "
+                                "frames must follow the keyframes' order")
+        previous = key
+
+
 def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframes: list[Keyframe],
                              reference_pos: np.ndarray | None = None,
                              config: ReferenceConfig = REFERENCE, *, start: int = 0, pace: float = 1.0) -> list[int]:
@@ -135,19 +150,12 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
     given = [k.reference_frame for k in keyframes]
     if n == 0:
         raise DataPoseError("the reference clip has no frames")
-    previous = None  # (keyframe index, reference frame) of the last keyframe that gives one
-    for i, f in enumerate(given):
-        if f is None:
-            continue
-        if not 0 <= f < n:
-            raise DataPoseError(f"keyframe {keyframes[i].frame}: reference frame {f + start} is outside "
+    for key in keyframes:
+        f = key.reference_frame
+        if f is not None and not 0 <= f < n:
+            raise DataPoseError(f"keyframe {key.frame}: reference frame {f + start} is outside "
                                 f"the reference clip ({start}-{n - 1 + start})")
-        if previous is not None and f < previous[1]:
-            k, g = previous
-            raise DataPoseError(f"keyframe {keyframes[i].frame}: reference frame {f + start} comes before "
-                                f"keyframe {keyframes[k].frame}'s ({g + start}); the reference "
-                                "frames must follow the keyframes' order")
-        previous = (i, f)
+    require_frames_in_order(keyframes, start)
     if all(f is not None for f in given):
         return [int(f) for f in given]
     pos = None

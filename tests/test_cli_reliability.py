@@ -145,7 +145,7 @@ def test_reference_frames_going_backwards(data, tmp_path):
         key["reference_frame"] = r
     # named with the targets file, as every other targets error (a grader's finding: it alone was not)
     refused(generate(data, tmp_path, k), str(tmp_path / "targets.json"),
-            "keyframe at frame 21: reference_frame 56 comes before keyframe 0's (90)")
+            "keyframe 21: reference frame 56 comes before keyframe 0's (90)")
 
 
 @pytest.mark.parametrize("edit, words", [
