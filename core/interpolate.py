@@ -29,6 +29,11 @@ Method
    (exact arithmetic guard for step 2), then to the joint limits, then angles
    are wrapped back to (-pi, pi]. Keyframe rows are returned exactly as given.
 
+4. **Planted feet** (``hold_planted_feet``, the pipeline's last step): a foot
+   planted at one place at two consecutive keyframes is held on the blend of
+   its two positions in the frames between, its leg re-solved by two-bone IK;
+   per-DOF interpolation moves the body above it, so it slid and sank.
+
 Why not quaternion slerp per joint: the model's DOF are anatomical
 swing-twist components (rotation-vector components about body axes) whose
 limits are boxes in that space, and hinges (elbow, knee) are 1-DOF. Any
@@ -47,10 +52,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
+from . import balance
 from .config import LIMITS
 from .errors import DataPoseError
+from .hierarchy import LIMBS, SimplifiedBody, planted_feet
 from .model import BodyModel
 from .reward import wrap as wrap_angle
+from .rotations import normalize
+from .targets import Keyframe
 
 TWO_PI = 2.0 * np.pi
 
@@ -169,4 +178,57 @@ def interpolate_keyframes(frames, q_keys, model: BodyModel | None = None, *, low
     out = np.clip(out, lo, hi)
     out[:, ang] = wrap_angle(out[:, ang])
     out[f - f[0]] = q
+    return out
+
+
+def hold_planted_feet(body: SimplifiedBody, keyframes: list[Keyframe], frames_q: np.ndarray) -> np.ndarray:
+    """``frames_q`` (``interpolate_keyframes``' rows for ``keyframes``) with every foot that stands at
+    one place at two consecutive keyframes held there in the frames between.
+
+    Such a foot is planted at both (``hierarchy.planted_feet``) with targets within the foot contact
+    tolerance of each other (``balance.default_tolerance``). Interpolating the DOF alone moves the
+    body above it, so the foot slid and sank: on the development problem (115_10's own 7 keyframes,
+    115_02 as reference) by up to 2.5 cm (3 % of a leg) and 2.0 cm below its keyframes. Its leg is
+    solved in each frame between by the keyframes' two-bone IK (``SimplifiedBody.solve_limb``, one
+    swivel: the interpolated knee's own plane, the joint limits kept) onto the blend of the foot's
+    positions and directions at the two keyframes (their refined poses'). Where the interpolated
+    hip stands beyond the leg's reach the foot comes as close as the straight leg lets it. Keyframe
+    rows and every other DOF are left as they are; a new array is returned.
+    """
+    m = body.model
+    f0 = keyframes[0].frame
+    out = np.array(frames_q, float)
+    rows = [k.frame - f0 for k in keyframes]
+    key_rot, key_pos = m.forward(out[rows], full=False)
+    key_dir = m.link_directions(key_rot, key_pos)
+    tolerance = balance.default_tolerance(m)
+    held = {}  # part -> (frame rows, foot positions, foot directions)
+    planted = [set(planted_feet(m, k)) for k in keyframes]
+    for part, (foot, *_) in LIMBS.items():
+        if foot not in ("left_foot", "right_foot"):
+            continue
+        span, where, towards = [], [], []
+        for i in range(len(keyframes) - 1):
+            a, b = keyframes[i].targets.get(foot), keyframes[i + 1].targets.get(foot)
+            if (a is None or b is None or rows[i + 1] - rows[i] < 2 or foot not in planted[i] & planted[i + 1]
+                    or np.linalg.norm(a.position - b.position) > tolerance):
+                continue
+            between = np.arange(rows[i] + 1, rows[i + 1])
+            s = ((between - rows[i]) / (rows[i + 1] - rows[i]))[:, None]
+            j = m.joint[foot]
+            span.append(between)
+            where.append((1 - s) * key_pos[i, j] + s * key_pos[i + 1, j])
+            towards.append(normalize((1 - s) * key_dir[foot][i] + s * key_dir[foot][i + 1]))
+        if span:
+            held[part] = (np.concatenate(span), np.concatenate(where), np.concatenate(towards))
+    if not held:
+        return out
+    frames = np.unique(np.concatenate([r for r, _, _ in held.values()]))
+    world_rot, world_pos = m.forward(out[frames], full=False)  # legs do not move each other's roots
+    for part, (r, goal, direction) in held.items():
+        at = np.searchsorted(frames, r)
+        index = body.part_index[part]
+        values, _ = body.solve_limb(part, world_rot[at], world_pos[at], goal, direction, out[r][:, index], 1,
+                                    np.zeros(len(r), bool))
+        out[r[:, None], index] = values[:, 0]
     return out

@@ -17,7 +17,7 @@ from . import balance
 from .config import PipelineConfig, ReferenceConfig, RefineConfig, RewardConfig
 from .errors import DataPoseError
 from .hierarchy import planted_feet, supporting_feet
-from .interpolate import interpolate_keyframes
+from .interpolate import hold_planted_feet, interpolate_keyframes
 from .model import BodyModel
 from .reference import misfits, suggest_reference_frames
 from .refine import canonical, refine
@@ -175,7 +175,8 @@ class Generator:
         self.timings["refine"] = time.perf_counter() - start
         start = time.perf_counter()
         frames = [k.frame for k in self.keyframes]
-        frames_q = interpolate_keyframes(frames, keyframe_q, self.model)
+        frames_q = hold_planted_feet(self.search.body, self.keyframes,
+                                     interpolate_keyframes(frames, keyframe_q, self.model))
         self.timings["interpolate"] = time.perf_counter() - start
         self._finished = (solution, refined)
         return Result(keyframe_q, frames_q, *self._report(solution, keyframe_q, refined, self.keyframes))
@@ -195,7 +196,8 @@ class Generator:
         for t in sorted({t for t, _, _ in edits}):
             refined[t] = self._refine(t, refined[t].q, keyframes[t])
         keyframe_q = np.stack([r.q for r in refined])
-        frames_q = interpolate_keyframes([k.frame for k in keyframes], keyframe_q, self.model)
+        frames_q = hold_planted_feet(self.search.body, keyframes,
+                                     interpolate_keyframes([k.frame for k in keyframes], keyframe_q, self.model))
         return Result(keyframe_q, frames_q, *self._report(solution, keyframe_q, refined, keyframes))
 
     def _refine(self, t: int, q: np.ndarray, keyframe: Keyframe | None = None):

@@ -7,10 +7,13 @@ import itertools
 import numpy as np
 import pytest
 
+from core import balance
 from core.bvh import read_bvh
 from core.cli import character_model
-from core.interpolate import interpolate_keyframes, wrap_angle
+from core.hierarchy import SimplifiedBody, planted_feet
+from core.interpolate import hold_planted_feet, interpolate_keyframes, wrap_angle
 from core.retarget import retarget
+from core.targets import EFFECTORS, Keyframe, Target
 
 CMU_02 = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
 KEYS = np.array([0, 12, 24, 40, 56, 72, 90])
@@ -223,3 +226,58 @@ def test_turning_the_keyframes_turns_the_in_betweens(shared_data, clip_name):
     body = [j for j in range(len(sk)) if j == pelvis or sk.is_ancestor(pelvis, j)]  # not a root above it
     miss = np.linalg.norm((b - shift) @ turn - a, axis=-1)[:, body].max()
     assert miss < 1e-6 * model.leg_length, f"in-betweens differ by {miss / model.leg_length:.2e} leg lengths"
+
+
+def _held_spans(model, keys):
+    """(pair index, foot) of the feet planted at both keyframes of a pair at one place."""
+    tolerance = balance.default_tolerance(model)
+    return [(i, foot) for i in range(len(keys) - 1) for foot in ("left_foot", "right_foot")
+            if foot in set(planted_feet(model, keys[i])) & set(planted_feet(model, keys[i + 1]))
+            and np.linalg.norm(keys[i].targets[foot].position - keys[i + 1].targets[foot].position) <= tolerance]
+
+
+def _foot_off_blend(model, frames, q, spans, within: bool = False):
+    """The largest distance (file units) of a held foot from the blend of its two keyframe positions;
+    ``within``: only in the frames where the hip stands within the straight leg's reach of it."""
+    _, pos = model.forward(q)
+    lengths = SimplifiedBody(model).lengths
+    worst = 0.0
+    for i, foot in spans:
+        a, b = frames[i] - frames[0], frames[i + 1] - frames[0]
+        s = (np.arange(a, b + 1) - a)[:, None] / (b - a)
+        j, hip = model.joint[foot], model.joint[foot.replace("foot", "thigh")]
+        blend = (1 - s) * pos[a, j] + s * pos[b, j]
+        off = np.linalg.norm(pos[a:b + 1, j] - blend, axis=1)
+        if within:
+            off = off[np.linalg.norm(blend - pos[a:b + 1, hip], axis=1) <= sum(lengths[foot.replace("foot", "leg")])]
+        worst = max(worst, float(off.max(initial=0.0)))
+    return worst
+
+
+@pytest.mark.parametrize("clip_name, step", [(CMU_02, 6), ("cmu_002_01_walk_ccbase_60fps.bvh", 8)])
+def test_a_foot_planted_at_two_keyframes_stays_there_between(shared_data, clip_name, step):
+    """Keyframes every few frames of a real clip, its own poses: a foot planted at one place at both
+    keyframes of a pair stays on the blend of its two positions in every frame between (DOF
+    interpolation alone slid it by centimetres); keyframe rows, the other DOF and the limits kept."""
+    clip = read_bvh(shared_data / clip_name)
+    model, _ = character_model(clip)
+    q = retarget(clip.to_motion(), model, model).q
+    _, pos = model.forward(q)
+    frames = np.arange(0, len(q), step)[:12]
+    keys = [Keyframe(int(f), {e: Target(pos[f, model.joint[e]].copy()) for e in EFFECTORS}) for f in frames]
+    spans = _held_spans(model, keys)
+    assert len(spans) >= 4, spans  # the test needs planted feet
+    plain = interpolate_keyframes(frames, q[frames], model)
+    held = hold_planted_feet(SimplifiedBody(model), keys, plain)
+    mm = 1000 * (0.056444 if clip_name == CMU_02 else 0.01)  # CMU units; the CC clips are in centimetres
+    before, after = (_foot_off_blend(model, frames, x, spans) for x in (plain, held))
+    assert before * mm > 3.0, before * mm  # interpolation alone slides the foot
+    # where the hip stands within the straight leg's reach the foot is held exactly; a standing leg
+    # is all but straight, so an in-between hip a little higher leaves it short by as much (1.5 mm)
+    assert _foot_off_blend(model, frames, held, spans, within=True) * mm < 0.05
+    assert after < 0.1 * before, (before * mm, after * mm)
+    np.testing.assert_array_equal(held[frames - frames[0]], q[frames])
+    assert np.all(held >= model.lower - 1e-12) and np.all(held <= model.upper + 1e-12)
+    legs = np.concatenate([SimplifiedBody(model).part_index[p] for p in ("left_leg", "right_leg")])
+    others = np.setdiff1d(np.arange(model.dof), legs)
+    np.testing.assert_array_equal(held[:, others], plain[:, others])
