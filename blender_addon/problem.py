@@ -362,6 +362,9 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     if props.use_mu if use_reference is None else use_reference:
         if props.reference is None:
             raise DataPoseError(NO_REFERENCE_LEARNING)
+        if props.reference == obj:  # the panel's picker refuses it; Python may set it (its bake would feed back)
+            raise DataPoseError(f"{obj.name}: it is its own reference; pick the armature of a motion-capture "
+                                "clip (Import Reference)")
         reference_q, start, ref_key = _reference_motion(props.reference, model, scene, character)
     refs = []
     for k in props.keyframes:

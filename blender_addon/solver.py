@@ -25,6 +25,7 @@ import numpy as np
 from ..core.config import ADDON
 from ..core.pipeline import Generator, Result
 from ..core.reference import misfits as core_misfits
+from ..core.reference import shared_frames as core_shared_frames
 from ..core.reference import suggest_reference_frames as core_suggest
 from . import convert
 from .bake import bake
@@ -408,6 +409,11 @@ def suggest_reference_frames(context, obj, *, report=no_report) -> list[int]:
         k.reference_frame = f + start
         k.use_reference_frame = True
     report("INFO", f"{obj.name}: reference frames " + ", ".join(str(k.reference_frame) for k in props.keyframes))
+    # they are fixed now, so Generate no longer tells them from the user's: said here
+    for line in core_shared_frames(problem.keyframes, frames, {t for t, k in enumerate(problem.keyframes)
+                                                               if k.reference_frame is None},
+                                   len(problem.reference_q), start):
+        report("WARNING", f"{obj.name}: {line}")
     suggested = [replace(k, reference_frame=f) for k, f in zip(problem.keyframes, frames, strict=True)]
     for misfit in core_misfits(model, suggested, pos, config=problem.options.reference,
                                outlier=problem.options.settings.hierarchy.place_outlier):

@@ -19,7 +19,7 @@ from .errors import DataPoseError
 from .hierarchy import planted_feet, supporting_feet
 from .interpolate import hold_planted_feet, interpolate_keyframes
 from .model import BodyModel
-from .reference import misfits, suggest_reference_frames
+from .reference import misfits, shared_frames, suggest_reference_frames
 from .refine import canonical, refine
 from .reward import estimate_mu, estimate_sigma, zero_mu
 from .search import Search, Settings, support_margins, targets_key
@@ -279,13 +279,10 @@ class Generator:
                 warnings.append(f"keyframe {key.frame}: the centre of mass is {-margin * unit * 1000:.0f} mm outside "
                                 f"the support of the {' and '.join(f.replace('_', ' ') for f in support)}: "
                                 "the pose may look off balance (or held by something)")
-            if (t + 1 < len(keyframes) and self.reference_q is not None
-                    and key.reference_frame == keyframes[t + 1].reference_frame
-                    and None in (self._given_frames[t], self._given_frames[t + 1])):
-                warnings.append(f"keyframes {key.frame} and {keyframes[t + 1].frame}: one reference frame for both "
-                                f"({key.reference_frame + self.options.reference_start}; the reference's "
-                                f"{len(self.reference_q)} frames are too few to give each keyframe its own), so "
-                                "the motion between them is learnt as none: a longer reference fits better")
+            if t + 1 < len(keyframes) and self.reference_q is not None:
+                warnings += shared_frames(keyframes[t:t + 2], [k.reference_frame for k in keyframes[t:t + 2]],
+                                          {i for i in (0, 1) if self._given_frames[t + i] is None},
+                                          len(self.reference_q), self.options.reference_start)
             if t in self._misfits:
                 lender = self.search.lender(t)
                 warnings.append(self._misfits[t].message(self.options.reference_start,

@@ -31,3 +31,6 @@ if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$want" ]; then
     "$VENV/bin/python" -m pip install --disable-pip-version-check -q -r "$REQUIREMENTS"
     echo "$want" > "$STAMP"
 fi
+# Byte-compile the core, as pip does for an installed package: with PYTHONDONTWRITEBYTECODE set
+# (this workplace's machines set it) every `python -m core` compiled it again, 0.15 s of each process.
+"$VENV/bin/python" -m compileall -q "$ROOT/core" >/dev/null
