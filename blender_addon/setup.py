@@ -324,6 +324,7 @@ def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_ke
             scene.collection.objects.link(ob)
         empties[e] = ob
     keyed = {e: set(convert.action_key_frames(ob)) for e, ob in empties.items()}
+    added = {e: [] for e in empties}  # frames keyed into each empty
     current = scene.frame_current, scene.frame_subframe
     try:
         for f in frames:
@@ -334,8 +335,15 @@ def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_ke
                     continue
                 ob.matrix_world.translation = heads[e]
                 ob.keyframe_insert("location", frame=f)
+                added[e].append(f)
     finally:
         scene.frame_set(current[0], subframe=current[1])  # the user's subframe too
+    for e, ob in empties.items():
+        if added[e] and EFFECTOR_KEY not in ob and keyed[e]:  # the user's own animated empty, picked as a target
+            where = e.replace("_", " ").replace("hand", "wrist").replace("foot", "ankle")
+            report("WARNING", f"{ob.name}, your own empty picked as the {e.replace('_', ' ')} target: keyed at the "
+                              f"{where} at frames {', '.join(map(str, added[e]))}, where its action had no key "
+                              "(undo to take them back)")
     for e, ob in empties.items():
         setattr(props, e, ob)
     old = {k.frame: (k.use_reference_frame, k.reference_frame) for k in props.keyframes}
