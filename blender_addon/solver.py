@@ -179,11 +179,12 @@ def _measure(context, obj, problem: Problem, result: Result, report) -> float:
         report("WARNING", f"{empty.name} moved {mm:.1f} mm at frame {frame} once the pose was baked ({how}): a "
                           "target that follows the armature's pose moves with every pose, so no pose stays on it; "
                           "parent it to the armature object or another object, not to its bones")
+    target_moved = {(f, e) for f, e, _ in moved}  # the miss is the target's: said above, not the rig's
     for k, rig, entry in zip(obj.datapose.keyframes, measured, result.report["keyframes"], strict=True):
         k.error_mm = max(rig.values(), default=0.0)
         for e, mm in rig.items():
             core = entry["effector_error_mm"][e]
-            if mm > core + ADDON.rig_tolerance_mm:
+            if mm > core + ADDON.rig_tolerance_mm and (k.frame, e) not in target_moved:
                 bone = deforming_bone(obj, problem.mapping[e])
                 report("WARNING", f"{obj.name}: keyframe {k.frame}: {bone} ({e}) is {mm:.2f} mm from its target "
                                   f"while the pose baked reaches it within {core:.2f} mm: the rig moves it "
