@@ -31,7 +31,8 @@ bone of the same armature) whose owner is a model bone or copied by one is a
 chain (Rigify: ``MCH-forearm_ik.L`` reaching for ``MCH-upper_arm_ik_target.L``,
 copied by ``ORG-forearm.L``; a hand-made rig: ``forearm.L`` itself reaching
 for ``hand_ik.L``). Its end is the model bone at the owner's tail (``ORG-hand.L``,
-``hand.L``). The target's control (the highest non-machinery bone at or above
+``hand.L``), or the owner itself where the model continues nothing (an IK on
+``hand.L``, its tail reaching for ``hand_ik.L``). The target's control (the highest non-machinery bone at or above
 the target that moves nothing else: no model bone, no other chain's handle;
 ``hand_ik.L``, ``foot_ik.L``) is moved rigidly so the target keeps its rest
 relation to the end bone's FK matrix, then the chain's swivel handle (the pole,
@@ -112,6 +113,7 @@ class IkChain:
     control: str    # the control carrying ``target`` (hand_ik.L), or ``target`` itself
     swivel: str | None  # the pole (upper_arm_ik_target.L), ``root`` without a pole, None if ``root`` is keyed
     between: tuple[str, ...]  # bones between ``target`` and ``control``, keyed at rest (foot roll)
+    rotation: bool = False  # the IK turns ``owner`` to the target's orientation too (its Rotation option)
 
 
 @dataclass(frozen=True)
@@ -198,7 +200,7 @@ def _ik_chains(depsgraph, armature_object, model: BodyModel, model_bones) -> tup
                 continue
             tip, reach = np.array(rest[middle].tail_local), 1e-3 * max(rest[middle].length, 1e-9)
             ends = [(np.linalg.norm(np.array(rest[m].head_local) - tip), m) for m in model_bones
-                    if sk.parents[sk.index(m)] == sk.index(middle)]
+                    if sk.parents[sk.index(m)] == sk.index(middle)] or [(0.0, middle)]  # the limb's last bone
             root = bones[pb.name]
             for _ in range(max(c.chain_count, 2) - 1):
                 root = root.parent if root.parent is not None else root
@@ -221,7 +223,7 @@ def _ik_chains(depsgraph, armature_object, model: BodyModel, model_bones) -> tup
         if not run or (swivel is not None and _is_machinery(swivel)):
             continue
         chains.append(IkChain(end, middle, c.subtarget, owner, root, copied_by.get(root), run[-1], swivel,
-                              tuple(run[:-1])))
+                              tuple(run[:-1]), c.use_rotation))
     return tuple(chains)
 
 
@@ -502,7 +504,11 @@ def place_ik(view_layer, armature_object, chains, fk: dict[str, np.ndarray], *,
     def rest_of(name: str) -> np.ndarray:
         return np.array(rest[name].matrix_local, dtype=float)
 
-    wanted = {c.target: fk[c.end] @ np.linalg.inv(rest_of(c.end)) @ rest_of(c.target) for c in chains}
+    wanted = {}
+    for c in chains:
+        wanted[c.target] = fk[c.end] @ np.linalg.inv(rest_of(c.end)) @ rest_of(c.target)
+        if c.rotation:  # Blender's IK with Rotation turns the owner to the target's own orientation
+            wanted[c.target][:3, :3] = fk[c.middle][:3, :3]
     bend = {c.middle: fk[c.middle][:3, 3] for c in chains}
     start = {c.swivel: (fk[c.root_model] if c.swivel == c.root and c.root_model
                         else np.array(bones[c.swivel].matrix, dtype=float)) for c in chains if c.swivel is not None}

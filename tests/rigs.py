@@ -102,7 +102,7 @@ def metarig_cm_scene(bpy, ob):
     return ob
 
 
-def metarig_ik(bpy, ob):
+def metarig_ik(bpy, ob, left: str = "forearm"):
     """The metarig made a hand-made IK rig, then blocked, in the ways such rigs are built: IK targets
     under a new ``ik_root`` (a master that only carries them); IK on the forearms (2 bones, no pole)
     reaching for ``hand_ik.L``, a copy of the hand that the hand copies the rotation of (world space),
@@ -110,13 +110,17 @@ def metarig_ik(bpy, ob):
     and ``knee_pole.*`` in front of the knees, IK on the shins (2 bones, pole, angle -90°), with
     ``foot.R`` parented to ``foot_ik.R`` (left deforming, as a new bone is). The user's blocking keys
     the FK bones only, so the IK holds the hands and feet where the targets rest (the trunk bends
-    under them)."""
+    under them). ``left``: the left arm's IK as described ("forearm"), with its Rotation option on
+    ("rotation": the forearm turns to ``hand_ik.L``'s orientation), or on the hand itself ("hand": 3
+    bones, the hand's tail reaching for ``hand_ik.L`` placed at that tail, no Copy Rotation)."""
     def add_bones(eb):
         root = eb.new("ik_root")
         root.head, root.tail, root.use_deform = (0.0, 0.0, 0.0), (0.0, 0.3, 0.0), False
         hand = eb["hand.L"]
         target = eb.new("hand_ik.L")
         target.head, target.tail, target.roll = hand.head.copy(), hand.tail.copy(), hand.roll
+        if left == "hand":
+            target.head, target.tail = hand.tail.copy(), hand.tail + (hand.tail - hand.head)
         target.parent, target.use_deform = root, False
         eb["hand.R"].use_connect = False
         eb["hand.R"].parent = None
@@ -140,10 +144,13 @@ def metarig_ik(bpy, ob):
     _edit(bpy, ob, add_bones)
     bones = ob.pose.bones
     for side, target in (("L", "hand_ik.L"), ("R", "hand.R")):
-        arm = bones[f"forearm.{side}"].constraints.new('IK')
-        arm.target, arm.subtarget, arm.chain_count = ob, target, 2
-    turn = bones["hand.L"].constraints.new('COPY_ROTATION')
-    turn.target, turn.subtarget = ob, "hand_ik.L"
+        owner, chain = ("hand", 3) if side == "L" and left == "hand" else ("forearm", 2)
+        arm = bones[f"{owner}.{side}"].constraints.new('IK')
+        arm.target, arm.subtarget, arm.chain_count = ob, target, chain
+        arm.use_rotation = side == "L" and left == "rotation"
+    if left != "hand":
+        turn = bones["hand.L"].constraints.new('COPY_ROTATION')
+        turn.target, turn.subtarget = ob, "hand_ik.L"
     for side in ("L", "R"):
         leg = bones[f"shin.{side}"].constraints.new('IK')
         leg.target, leg.subtarget, leg.chain_count = ob, f"foot_ik.{side}", 2

@@ -106,8 +106,10 @@ def _cmu_root_motion(bpy, request, shared_data):
     return ob
 
 
-def _metarig_ik(bpy, request, shared_data):
-    return rigs.metarig_ik(bpy, request.getfixturevalue("metarig"))
+def _metarig_ik(left="forearm"):
+    def build(bpy, request, shared_data):
+        return rigs.metarig_ik(bpy, request.getfixturevalue("metarig"), left)
+    return build
 
 
 def _metarig_copy_controls(flat, ik=False, follow="world"):
@@ -170,7 +172,9 @@ CELLS = (
     Cell("unreal_apose", _cmu("unreal", "apose"), naming="unreal", **CMU),
     Cell("unreal_root_motion", _cmu_root_motion, naming="unreal", **CMU),
     Cell("metarig_turnedZ90_moved", _metarig_turned, **META),
-    Cell("metarig_ik_constraints", _metarig_ik, **META),
+    Cell("metarig_ik_constraints", _metarig_ik(), **META),
+    Cell("metarig_ik_with_rotation", _metarig_ik("rotation"), **META),
+    Cell("metarig_ik_on_the_hand", _metarig_ik("hand"), **META),
     Cell("metarig_limit_rotation_hinges", _metarig_hinged, **META),
     Cell("metarig_no_inherit_rotation", _metarig_bone_settings, **META),
     Cell("metarig_copy_controls", _metarig_copy_controls(False), **META),
