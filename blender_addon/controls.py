@@ -579,7 +579,7 @@ def measured_heads(depsgraph, armature_object, bones) -> dict[str, np.ndarray]:
 
 def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyframes, *,
                       metres_per_unit: float, above: bool = False, followers: dict | None = None,
-                      moved: list | None = None) -> list[dict[str, float]]:
+                      moved: list | None = None, reached: list | None = None) -> list[dict[str, float]]:
     """Per keyframe, effector -> distance (mm, real unit) from the evaluated head of the bone that
     deforms the mesh there (:func:`deforming_bone` of the mapped hand/foot bone) to its target; the
     scene's current frame is restored. ``keyframes``: core keyframes (targets in the armature's core
@@ -587,7 +587,8 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
     ``followers`` (effector -> target object that follows the armature's pose, ``convert.pose_follower``):
     measured where it is at each keyframe once the pose is baked, and each one no longer where it was
     read goes into ``moved`` as ``(frame, effector, mm moved)``. (Any other target is where it was
-    read: re-reading it here would miss a user's unkeyed edit the solver's frame changes put aside.)"""
+    read: re-reading it here would miss a user's unkeyed edit the solver's frame changes put aside.)
+    ``reached``: gets, per keyframe, effector -> where the bone is in the core world (as the targets)."""
     bones = {e: deforming_bone(armature_object, mapping[e]) for e in keyframes[0].targets}
     frame = core_frame(armature_object)  # the core world (the object's matrix at each frame places it)
     carrier = translation_bone(armature_object, mapping["pelvis"])  # and a bone carrying the body, if any
@@ -614,6 +615,9 @@ def measure_keyframes(scene, view_layer, armature_object, mapping: dict, keyfram
                         target = now
                     row[e] = float(np.linalg.norm(heads[bones[e]] - target)) * metres_per_unit * 1000.0
                 out.append(row)
+                if reached is not None:
+                    back = np.linalg.inv(to_world)
+                    reached.append({e: back[:3, :3] @ heads[bones[e]] + back[:3, 3] for e in key.targets})
         finally:
             scene.frame_set(current[0], subframe=current[1])
     return out

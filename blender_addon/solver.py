@@ -140,7 +140,7 @@ def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result
     control poses of the solver's earlier bakes (a regenerate's)."""
     remembered = {} if remembered is None else remembered
     bake(context, obj, problem, result, remembered, report=report)
-    measured = _measure(context, obj, problem, result, report)
+    measured = _measure(context, obj, problem, result, report, generator, remembered)
     _gave_way(obj, [(k.frame, k.candidate, k.candidate_count) for k in obj.datapose.keyframes if k.candidate], report)
     for k in obj.datapose.keyframes:
         k.candidate, k.candidate_count = 0, 0
@@ -164,16 +164,24 @@ def _gave_way(obj, browsed: list[tuple[int, int, int]], report) -> None:
                           "another keyframe, solves every keyframe again (browse again to pick it)")
 
 
-def _measure(context, obj, problem: Problem, result: Result, report) -> float:
+def _measure(context, obj, problem: Problem, result: Result, report, generator: Generator,
+             remembered: dict) -> float:
     """Measure the baked rig (``controls.measure_keyframes``): each keyframe's error becomes what the
-    deforming bones really do; a bone the rig keeps more than ``AddonConfig.rig_tolerance_mm`` off the core's
-    pose is reported with what may cause it. Returns the largest error (mm)."""
-    moved: list = []
+    deforming bones really do (after ``_follow_the_rig``); a bone the rig keeps more than
+    ``AddonConfig.rig_tolerance_mm`` off the core's pose is reported with what may cause it. Returns the
+    largest error (mm)."""
     follow = {e: (empty, how) for e, empty in obj.datapose.empties().items()
               if (how := convert.pose_follower(empty, obj)) is not None}
-    measured = measure_keyframes(context.scene, context.view_layer, obj, problem.mapping, problem.keyframes,
+
+    def measure() -> tuple[list, list, list]:
+        moved, reached = [], []
+        rows = measure_keyframes(context.scene, context.view_layer, obj, problem.mapping, problem.keyframes,
                                  metres_per_unit=problem.options.metres_per_unit, above=problem.above,
-                                 followers={e: empty for e, (empty, _) in follow.items()}, moved=moved)
+                                 followers={e: empty for e, (empty, _) in follow.items()}, moved=moved,
+                                 reached=reached)
+        return rows, moved, reached
+
+    measured, moved = _follow_the_rig(context, obj, problem, result, generator, remembered, measure, report)
     for e in dict.fromkeys(e for _, e, _ in moved):
         (empty, how), (frame, mm) = follow[e], max(((f, mm) for f, m, mm in moved if m == e), key=lambda x: x[1])
         report("WARNING", f"{empty.name} moved {mm:.1f} mm at frame {frame} once the pose was baked ({how}): a "
@@ -191,6 +199,73 @@ def _measure(context, obj, problem: Problem, result: Result, report) -> float:
                                   f"({constraint_cause(obj, bone)})")
     obj.datapose.max_error_mm = max((k.error_mm for k in obj.datapose.keyframes), default=0.0)
     return obj.datapose.max_error_mm
+
+
+def _rig_misses(problem: Problem, result: Result, rows: list, moved: list) -> list[tuple[int, str]]:
+    """(keyframe index, effector) where the rig keeps the deforming bone more than
+    ``AddonConfig.rig_tolerance_mm`` further from a reachable target than the pose baked (``rows``:
+    measured mm per keyframe); not where the target itself moved with the pose (``moved``)."""
+    target_moved = {(f, e) for f, e, _ in moved}
+    return [(t, e) for t, (key, row, entry) in enumerate(zip(problem.keyframes, rows, result.report["keyframes"],
+                                                              strict=True))
+            for e, mm in row.items()
+            if mm > entry["effector_error_mm"][e] + ADDON.rig_tolerance_mm and (key.frame, e) not in target_moved
+            and e not in entry["out_of_reach_mm"]]
+
+
+def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: Generator, remembered: dict,
+                    measure, report) -> tuple[list, list]:
+    """The measured rows and moved followers (``measure()``'s first two) of the bake kept, after aiming
+    past the targets the rig keeps a bone off (``_rig_misses``: a constraint or driver the body model does
+    not read, e.g. a driver turning a spine bone, a Copy Rotation from the other arm, a Damped Track at
+    partial influence, a Limit Rotation narrower than the model's limits).
+
+    Such a keyframe's effector is aimed past its target (``Generator.preview``: the keyframe polished
+    onto the aim, nothing re-learnt, the solver keeps the real targets) and all is baked again, up to
+    ``AddonConfig.rig_rounds`` times: a secant (Broyden) iteration on where the rig puts the bone
+    against the aim, per keyframe and effector (its 3x3 gain learnt from each round, the identity
+    first, so a rig that passes on half an aim's move is aimed twice as far), the step halved after a
+    round that left the keyframe no closer, given up at a quarter. Each keyframe keeps the aims of its
+    best round (a keyframe's bake depends on its own pose). What stays off is reported (``_measure``)."""
+    rows, moved, reached = measure()
+    T = len(problem.keyframes)
+    best = [(max(rows[t].values(), default=0.0), rows[t], reached[t], {}) for t in range(T)]  # err, row, reached, aims
+    gain: dict[tuple[int, str], np.ndarray] = {}
+    step, baked_aims = [1.0] * T, {}
+    for _ in range(ADDON.rig_rounds):
+        off = [(t, e) for t, e in _rig_misses(problem, result, [b[1] for b in best], moved) if step[t] >= 0.25]
+        if not off:
+            break
+        aims = {(t, e): a for t, b in enumerate(best) for e, a in b[3].items()}
+        tried = {}
+        for t, e in off:
+            target = problem.keyframes[t].targets[e].position
+            at = aims.get((t, e), target)
+            j = gain.setdefault((t, e), np.eye(3))
+            move = -step[t] * np.linalg.lstsq(j, best[t][2][e] - target, rcond=1e-3)[0]
+            aims[t, e], tried[t, e] = at + move, (at, best[t][2][e])
+        shown = generator.preview([(t, e, aim, problem.keyframes[t].targets[e].direction)
+                                   for (t, e), aim in aims.items()])
+        bake(context, obj, problem, shown, remembered, summarise=False, report=report)
+        baked_aims = aims
+        rows, moved, reached = measure()
+        for (t, e), (at, was) in tried.items():  # Broyden's update of the gain from this round's move
+            da, dr = aims[t, e] - at, reached[t][e] - was
+            if da @ da > 0:
+                gain[t, e] = gain[t, e] + np.outer(dr - gain[t, e] @ da, da) / (da @ da)
+        for t in {t for t, _ in off}:
+            err = max(rows[t].values(), default=0.0)
+            if err < best[t][0]:
+                best[t] = (err, rows[t], reached[t], {e: a for (s, e), a in aims.items() if s == t})
+            else:
+                step[t] /= 2
+    kept = {(t, e): a for t, b in enumerate(best) for e, a in b[3].items()}
+    if baked_aims.keys() != kept.keys() or any(not np.array_equal(baked_aims[k], a) for k, a in kept.items()):
+        final = generator.preview([(t, e, aim, problem.keyframes[t].targets[e].direction)
+                                   for (t, e), aim in kept.items()]) if kept else result
+        bake(context, obj, problem, final, remembered, summarise=False, report=report)
+        rows, moved, _ = measure()
+    return rows, moved
 
 
 def _reach_note(result: Result) -> str:
@@ -358,7 +433,7 @@ def choose_candidate(context, obj, *, step: int = 1, report=no_report) -> int:
     index = (keys[t].candidate + step) % count
     result = generator.alternative(t, index, obj.datapose.k_best)  # refined and interpolated
     bake(context, obj, entry.problem, result, entry.controls, report=report)
-    _measure(context, obj, entry.problem, result, report)
+    _measure(context, obj, entry.problem, result, report, entry.generator, entry.controls)
     _gave_way(obj, browsed, report)
     for i, k in enumerate(keys):
         k.candidate, k.candidate_count = (index, count) if i == t else (0, 0)

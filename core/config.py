@@ -582,6 +582,11 @@ class AddonConfig:
     max_rounds: int = number(
         8, "rounds",
         "fixpoint rounds of those placements at most (each one rig evaluation). A design choice.")
+    rig_rounds: int = number(
+        12, "bakes",
+        "where the rig keeps a deforming bone off a target the baked pose meets (a constraint or driver the "
+        "body model does not read), the keyframe is aimed past the target by the rig's miss and baked again, "
+        "this many times at most while the worst miss shrinks (``solver._follow_the_rig``). A design choice.")
     cached_references: int = number(
         4, "retargeted references",
         "references kept retargeted (``problem``), the oldest forgotten first: with two characters in a "

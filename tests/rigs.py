@@ -84,6 +84,33 @@ def metarig_blocking(bpy, ob):
     return key_user_action(bpy, ob)
 
 
+def metarig_unread_constraint(bpy, ob, kind: str):
+    """The metarig with a constraint or driver the body model does not read, then blocked: "damped"
+    (a Damped Track on ``upper_arm.R`` towards an empty, influence 0.5), "driver" (``spine.002``'s X
+    rotation driven by the frame, ``0.3 * sin(frame / 5)``), "copy" (``forearm.L`` copying
+    ``forearm.R``'s local rotation). The user's blocking meets its targets through them, so the
+    targets are reachable on this rig."""
+    bones = ob.pose.bones
+    if kind == "damped":
+        look = bpy.data.objects.new("look", None)
+        bpy.context.scene.collection.objects.link(look)
+        look.location = (1.0, -1.0, 1.5)
+        c = bones["upper_arm.R"].constraints.new('DAMPED_TRACK')
+        c.target, c.influence = look, 0.5
+    elif kind == "driver":
+        bones["spine.002"].rotation_mode = 'XYZ'
+        drv = bones["spine.002"].driver_add("rotation_euler", 0).driver
+        drv.type, drv.expression = 'SCRIPTED', "0.3 * sin(frame / 5)"
+    elif kind == "copy":
+        c = bones["forearm.L"].constraints.new('COPY_ROTATION')
+        c.target, c.subtarget, c.mix_mode = ob, "forearm.R", 'REPLACE'
+        c.owner_space = c.target_space = 'LOCAL'
+    else:
+        raise ValueError(kind)
+    metarig_blocking(bpy, ob)
+    return ob
+
+
 def metarig_turned(bpy, ob, *, degrees=90.0, location=(2.0, -1.0, 0.0)):
     """The metarig turned ``degrees`` about the vertical and moved to ``location``, then blocked."""
     ob.rotation_mode = 'XYZ'

@@ -122,6 +122,12 @@ def _metarig_bone_settings(bpy, request, shared_data):
     return rigs.metarig_bone_settings(bpy, request.getfixturevalue("metarig"))
 
 
+def _metarig_unread(kind):
+    def build(bpy, request, shared_data):
+        return rigs.metarig_unread_constraint(bpy, request.getfixturevalue("metarig"), kind)
+    return build
+
+
 def _metarig_hinged(bpy, request, shared_data):
     return rigs.metarig_hinged(bpy, request.getfixturevalue("metarig"))
 
@@ -176,6 +182,9 @@ CELLS = (
     Cell("metarig_ik_with_rotation", _metarig_ik("rotation"), **META),
     Cell("metarig_ik_on_the_hand", _metarig_ik("hand"), **META),
     Cell("metarig_limit_rotation_hinges", _metarig_hinged, **META),
+    Cell("metarig_damped_track_half", _metarig_unread("damped"), **META),
+    Cell("metarig_driven_spine", _metarig_unread("driver"), **META),
+    Cell("metarig_copied_forearm", _metarig_unread("copy"), **META),
     Cell("metarig_no_inherit_rotation", _metarig_bone_settings, **META),
     Cell("metarig_copy_controls", _metarig_copy_controls(False), **META),
     Cell("metarig_copy_controls_flat", _metarig_copy_controls(True), **META),
