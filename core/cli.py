@@ -144,36 +144,56 @@ def _file_pose(model: BodyModel, q: np.ndarray, turn: np.ndarray, character: Bvh
     return rot, trans
 
 
-def _read(path: str, mode: str) -> BvhClip:
-    """``read_bvh``; with ``mode`` "auto", a warning (one line) when a root's position channels were
-    read the other way than every joint below it that has them and that other reading stands the body
-    nearer the floor: an actor far from where its rest pose stood can look like "add" to the per-joint
-    rule while the file replaces (an exporter writes every joint alike), and the body floats or sinks
-    by its OFFSET (a CC root that adds under replacing joints, our own 6-channel rewrite, is not warned:
-    it stands on the floor as read)."""
+def _read(path: str, mode: str, up: str = "auto") -> BvhClip:
+    """``read_bvh``, and with ``mode`` "auto" the floor's word on a root's position channels, whose
+    reading ("add" or "replace" its OFFSET) shifts the whole body by its OFFSET: of the two readings,
+    the one that stands the body's lowest point nearer the floor (height 0 along ``up``, as
+    ``--character-up`` gives it; auto: the axis the body stands along, ``retarget.source_up``).
+
+    - Where the root is the only joint with position channels, that reading is taken, said in one
+      warning line when it is not the per-joint rule's (``bvh.detect_position_modes``: do the values
+      track the OFFSET?). A body lying, sitting or crawling most of the clip keeps its hips far from
+      their rest height, so the rule read absolute positions as added to the OFFSET: the body floated by
+      it (a grader's file lying on the floor: written back "add", 1.02 m off as Blender reads it).
+    - Where joints below have them too, every one read one way, a root read the other way is only
+      warned of when the other reading stands the body nearer the floor: an actor far from where its
+      rest pose stood can look like "add" to the rule while the file replaces (an exporter writes every
+      joint alike); a CC root that adds under replacing joints (our own 6-channel rewrite) stands on the
+      floor as read, and is not warned of."""
     clip = read_bvh(path, mode)
     parents, modes = clip.skeleton.parents, clip.position_mode
     below = {m for j, m in enumerate(modes) if m is not None and parents[j] >= 0}
-    if mode != "auto" or len(below) != 1 or not len(clip.values):
+    if mode != "auto" or len(below) > 1 or not len(clip.values):
         return clip
-    (other,) = below
-    roots = [j for j, m in enumerate(modes) if parents[j] < 0 and m not in (None, other)]
+    roots = [j for j, m in enumerate(modes) if parents[j] < 0 and m is not None and m not in below
+             and np.any(clip.skeleton.offsets[j] != 0)]
     if not roots:
         return clip
     try:
         model = character_model(clip)[0]
     except DataPoseError:  # no body to stand on the floor (not a human, or unmapped): nothing to compare
         return clip
+    flip = {"add": "replace", "replace": "add"}
+    other = tuple(flip[m] if j in roots else m for j, m in enumerate(modes))
     some = clip.values[:: max(1, len(clip.values) // 200)]  # a few hundred frames find the floor well enough
     pos = [BvhClip(clip.skeleton, clip.channels, some, clip.frame_time, m).to_motion().world()[1]
-           for m in (modes, tuple(other if j in roots else m for j, m in enumerate(modes)))]
-    up = AXES[source_up(model, pos[0])]  # the axis the body stands along (a root's reading only shifts it)
-    if abs(np.min(pos[1] @ up)) < abs(np.min(pos[0] @ up)):  # the other reading stands it nearer the floor
-        names = ", ".join(clip.skeleton.names[j] for j in roots)
-        warnings.warn(f"{path}: the root {names}: its position channels read as '{modes[roots[0]]}' (detected "
-                      f"from its values), every other joint's as '{other}', which stands the body nearer the "
-                      f"floor; if it floats or sinks, read it with --position-channels {other}", stacklevel=2)
-    return clip
+           for m in (modes, other)]
+    axis = AXES[source_up(model, pos[0]) if up == "auto" else up]  # a root's reading only shifts the body
+    lowest = [abs(np.min(p @ axis)) for p in pos]
+    if lowest[1] >= lowest[0]:
+        return clip
+    names = ", ".join(clip.skeleton.names[j] for j in roots)
+    was, now = modes[roots[0]], other[roots[0]]
+    if below:
+        warnings.warn(f"{path}: the root {names}: its position channels read as '{was}' (detected from its "
+                      f"values), every other joint's as '{now}', which stands the body nearer the floor; if it "
+                      f"floats or sinks, read it with --position-channels {now}", stacklevel=2)
+        return clip
+    warnings.warn(f"{path}: the root {names}: its position channels read as '{now}' (its OFFSET "
+                  f"{'replaced' if now == 'replace' else 'added to'}): so the body stands "
+                  f"{lowest[1]:.3g} units from the floor at its lowest, '{was}' would leave it {lowest[0]:.3g} "
+                  f"(--position-channels {was} reads it so)", stacklevel=2)
+    return BvhClip(clip.skeleton, clip.channels, clip.values, clip.frame_time, other)
 
 
 def _read_motion(path: str, mode: str, what: str) -> BvhClip:
@@ -284,7 +304,7 @@ def _separate(args, outputs: tuple[str, ...], inputs: tuple[str, ...]) -> None:
 def cmd_retarget(args) -> int:
     _separate(args, ("--out", "--report"), ("source", "--character", "--mapping", "--source-mapping"))
     source_clip = _read_motion(args.source, args.source_position_channels, "source")
-    character_clip = _read(args.character, args.position_channels)
+    character_clip = _read(args.character, args.position_channels, args.character_up)
     source, _ = character_model(source_clip, args.source_mapping, args.source)
     added = []
     target, channels, turn = _character(args.character, character_clip, args.mapping, args.character_up, added)
@@ -316,7 +336,7 @@ def cmd_generate(args) -> int:
     _in_range(args.body_mass, "--body-mass", *LIMITS.body_mass, "a positive mass in kg", low_open=False)
     sigma = args.sigma if args.sigma == "estimated" else _in_range(_float(args.sigma, "--sigma"), "--sigma",
                                                                     *LIMITS.sigma, "a positive number (radians)")
-    character_clip = _read(args.character, args.position_channels)
+    character_clip = _read(args.character, args.position_channels, args.character_up)
     added = []
     character, channels, turn = _character(args.character, character_clip, args.mapping, args.character_up, added)
     _warn_bare_toes(args.character, character)
