@@ -21,6 +21,7 @@ import os
 import sys
 import time
 import warnings
+from contextlib import contextmanager
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -235,16 +236,42 @@ def _position_summary(clip: BvhClip, mode: str) -> dict:
     return out
 
 
-def _write_character_bvh(path: str, clip: BvhClip) -> None:
-    """Write ``clip``; warn (one line) if reading it back with "auto" would take
-    some position channels the other way than they were written."""
+@contextmanager
+def _outputs(*paths: str | None):
+    """A temporary file beside each output path (None: no such output; yielded in order), each moved onto
+    its path only when the block succeeds, so a run that fails writes nothing and leaves a file already
+    there as it was (a report path that was a directory failed after the BVH had replaced the user's)."""
+    temps = []
+    try:
+        for path in paths:
+            if path is None:
+                temps.append(None)
+                continue
+            _make_parent(path)
+            if Path(path).is_dir():
+                raise DataPoseError(f"{path}: is a folder; give a file path (nothing was written)")
+            temps.append(str(Path(path).with_name(f".{Path(path).name}.{os.getpid()}.part")))  # the user's permissions
+        yield temps
+        for temp, path in zip(temps, paths, strict=True):
+            if temp is not None:
+                os.replace(temp, path)
+    finally:
+        for temp in temps:
+            if temp is not None:
+                Path(temp).unlink(missing_ok=True)
+
+
+def _write_character_bvh(path: str, clip: BvhClip, name: str | None = None) -> None:
+    """Write ``clip``; warn (one line, naming ``name``, default ``path``) if reading it back with "auto"
+    would take some position channels the other way than they were written."""
+    name = path if name is None else name
     _make_parent(path)
     write_bvh(path, clip)
     detected = detect_position_modes(clip.skeleton, clip.channels, clip.values)
     differ = [f"{name} ({mode})" for name, mode, got in zip(clip.skeleton.names, clip.position_mode, detected)
               if mode != got]
     if differ:
-        print(f"warning: {path}: read back with --position-channels auto, {len(differ)} joint(s) would take "
+        print(f"warning: {name}: read back with --position-channels auto, {len(differ)} joint(s) would take "
               f"their position channels the other way than written ({', '.join(differ[:3])}"
               f"{', ...' if len(differ) > 3 else ''})", file=sys.stderr)
 
@@ -256,13 +283,13 @@ def _make_parent(path: str) -> None:
         raise DataPoseError(f"{path}: cannot create its folder ({e.strerror or e})") from None
 
 
-def _write_text(path: str, text: str) -> None:
-    """Write a report file; an I/O error names it."""
+def _write_text(path: str, text: str, name: str | None = None) -> None:
+    """Write a report file; an I/O error names it (``name``, default ``path``)."""
     _make_parent(path)
     try:
         Path(path).write_text(text)
     except OSError as e:
-        raise DataPoseError(f"{path}: cannot write the file ({e.strerror or e})") from None
+        raise DataPoseError(f"{path if name is None else name}: cannot write the file ({e.strerror or e})") from None
 
 
 def _warn_added(path: str, added: list[str]) -> None:
@@ -312,16 +339,18 @@ def cmd_retarget(args) -> int:
     rot, trans = _file_pose(target, result.q, turn, character_clip)
     out = motion_to_clip(Motion(character_clip.skeleton, rot, trans, source_clip.frame_time), channels,
                          output_position_modes(character_clip, channels))
-    _write_character_bvh(args.out, out)
-    _warn_added(args.out, added)
     summary = result.error_summary()
+    with _outputs(args.out, args.report) as (out_file, report_file):
+        _write_character_bvh(out_file, out, args.out)
+        if args.report:
+            _write_text(report_file, json.dumps({"scale": result.scale, "direction_error_deg": summary}, indent=2),
+                        args.report)
+    _warn_added(args.out, added)
     print(f"wrote {args.out}: {len(result.q)} frames, frame time {source_clip.frame_time:g} s, "
           f"scale {result.scale:.4f}")
     print(f"{'link':<16}{'median°':>9}{'p95°':>9}{'max°':>9}")
     for name, s in [*summary["links"].items(), ("all", summary["all"])]:
         print(f"{name:<16}{s['median']:9.3f}{s['p95']:9.3f}{s['max']:9.3f}")
-    if args.report:
-        _write_text(args.report, json.dumps({"scale": result.scale, "direction_error_deg": summary}, indent=2))
     return 0
 
 
@@ -386,19 +415,20 @@ def cmd_generate(args) -> int:
     rot, trans = _file_pose(character, result.frames_q, turn, character_clip)
     out = motion_to_clip(Motion(character_clip.skeleton, rot, trans, character_clip.frame_time), channels,
                          output_position_modes(character_clip, channels))
-    _write_character_bvh(args.out, out)
-    _warn_added(args.out, added)
     report = result.report
     for entry in report["keyframes"]:  # positions in the character's own world, as its targets
         entry["com"] = (turn.T @ np.asarray(entry["com"])).tolist()
-    _measure_written(args.out, out.position_mode, character, keyframes, report, generator.tolerance,
-                     unit.metres_per_unit)
-    report["timings"] = {"retarget": retarget_time, **report["timings"]}
-    report["timings"]["total"] = time.perf_counter() - start
-    report["metres_per_unit"] = unit.metres_per_unit
-    report["unit"] = asdict(unit)
-    report["frames"] = {"first": keyframes[0].frame, "last": keyframes[-1].frame, "rows": len(result.frames_q)}
-    _write_text(args.report, json.dumps(report, indent=2))
+    with _outputs(args.out, args.report) as (out_file, report_file):
+        _write_character_bvh(out_file, out, args.out)
+        _measure_written(out_file, out.position_mode, character, keyframes, report, generator.tolerance,
+                         unit.metres_per_unit, args.out)
+        report["timings"] = {"retarget": retarget_time, **report["timings"]}
+        report["timings"]["total"] = time.perf_counter() - start
+        report["metres_per_unit"] = unit.metres_per_unit
+        report["unit"] = asdict(unit)
+        report["frames"] = {"first": keyframes[0].frame, "last": keyframes[-1].frame, "rows": len(result.frames_q)}
+        _write_text(report_file, json.dumps(report, indent=2), args.report)
+    _warn_added(args.out, added)
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     print(f"wrote {args.out}: {len(result.frames_q)} frames; max effector error "
@@ -407,14 +437,15 @@ def cmd_generate(args) -> int:
 
 
 def _measure_written(path: str, modes, character: BodyModel, keyframes, report: dict, tolerance: float,
-                     metres_per_unit: float) -> None:
+                     metres_per_unit: float, shown: str | None = None) -> None:
     """Re-read the written BVH, measure every target on it and put those numbers in ``report``.
 
     The file is read back as written (``modes``: the position-channel modes); each
     keyframe row's wrists/ankles (the character's role joints, by name) are measured
     against their targets (file units; mm with ``metres_per_unit``). If a measurement
     differs from the solver's own number by more than ``tolerance`` (file units), the
-    file is removed and a DataPoseError names the keyframe, the effector and both numbers.
+    file is removed and a DataPoseError names the keyframe, the effector and both numbers (and the file
+    as ``shown``, default ``path``).
     """
     written = read_bvh(path)
     first = keyframes[0].frame
@@ -430,7 +461,7 @@ def _measure_written(path: str, modes, character: BodyModel, keyframes, report: 
             if not abs(measured - solver) <= tolerance:
                 Path(path).unlink(missing_ok=True)
                 raise DataPoseError(
-                    f"{path}: read back, keyframe {key.frame} {name} is {measured * metres_per_unit * 1000:.4g} "
+                    f"{path if shown is None else shown}: read back, keyframe {key.frame} {name} is {measured * metres_per_unit * 1000:.4g} "
                     f"mm from its target but the solver found {solver * metres_per_unit * 1000:.4g} mm (more than "
                     f"the {tolerance * metres_per_unit * 1000:.3g} mm tolerance apart); the file was removed")
             entry["effector_error"][name] = measured

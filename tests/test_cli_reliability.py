@@ -354,3 +354,22 @@ def test_a_result_beyond_what_a_bvh_may_hold_is_not_written(data, tmp_path):
          {"frame": 5, "targets": {"left_hand": {"position": [0.0, 1.0, 2.0]}}}]  # the body free to follow it
     refused(generate(data, tmp_path, k), "not written", "beyond the 1e+06", "move the targets nearer the origin")
     assert not (tmp_path / "out.bvh").exists()
+
+
+def test_a_run_that_fails_writing_leaves_the_users_files_as_they_were(data, tmp_path):
+    """``--report`` naming a folder: the run failed (one line) after the BVH had replaced the user's own
+    file at ``--out`` (a grader's finding). Now both are written beside their paths and moved there only
+    when every step succeeded: the user's file is untouched and no temporary file is left."""
+    precious = tmp_path / "precious.bvh"
+    precious.write_text("the user's own file\n")
+    (tmp_path / "folder").mkdir()
+    run = generate(data, tmp_path, None, None, None, "--out", precious, "--report", tmp_path / "folder")
+    assert run.returncode == 2 and run.stderr.count("error:") == 1, run.stderr
+    assert "folder" in run.stderr and "nothing was written" in run.stderr, run.stderr
+    assert precious.read_text() == "the user's own file\n"
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.endswith(".part")) == []
+    # and a run that succeeds replaces it, readable as any file the user writes
+    run = generate(data, tmp_path, None, None, None, "--out", precious, "--report", tmp_path / "report2.json")
+    assert run.returncode == 0, run.stderr
+    assert read_bvh(precious).values.shape[0] > 1
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".part")]
