@@ -37,7 +37,7 @@ from .reference import require_frames_in_order
 from .retarget import AXES, retarget, source_up
 from .rotations import turn_to_y
 from .search import Settings
-from .skeleton import Motion
+from .skeleton import Motion, forward_kinematics
 from .targets import Target, load_targets
 from .units import LEG_RANGE_M, UnitGuess, guess_unit
 
@@ -131,17 +131,40 @@ def _file_pose(model: BodyModel, q: np.ndarray, turn: np.ndarray, character: Bvh
                ) -> tuple[np.ndarray, np.ndarray]:
     """Pose rotations and translations of ``q`` for the character's file: a turned model's
     (``_character``) roots' translations turned back, and the joints the model does not pose
-    (``BodyModel.free_joints``: fingers, face, eyes) as the ``character`` file's first frame has them
-    (at rest when it has none), their translations too. At rest, a CC base rig's eyes and face bones,
+    (``BodyModel.free_joints``: fingers, face, eyes) and those above the pelvis (a root carrying the
+    body) as the ``character`` file's first frame has them (at rest when it has none), their
+    translations too, the pelvis under them where the pose puts it (a root placing the body 2 m off the
+    origin, turned 90°, was written at rest, the placement moved onto the pelvis). At rest, a CC base rig's eyes and face bones,
     turned 90-180 deg in every frame of its files, were written 173 mm out of the face, and a second
     ROOT (a prop) at the origin."""
     rot, trans = model.to_pose(q)
-    roots = model.skeleton.parents < 0
+    sk = model.skeleton
+    roots = sk.parents < 0
     trans[:, roots] = trans[:, roots] @ turn  # turn.T @ t for each row t
-    if len(character.values) and len(model.free_joints):
-        first = replace(character, values=character.values[:1]).to_motion()
+    if not len(character.values):
+        return rot, trans
+    first = replace(character, values=character.values[:1]).to_motion()
+    if len(model.free_joints):
         rot[:, model.free_joints] = first.rotations[0][model.free_joints]
         trans[:, model.free_joints] = first.translations[0][model.free_joints]
+    # the joints above a pelvis that carries the body's travel (an Unreal-style root) as the first frame has
+    # them too, the pelvis posed under them where it was: to_pose leaves them at rest (a carrier above the
+    # pelvis, a CC root, is the model's own)
+    pelvis = model.joint["pelvis"]
+    if model.translation_joint != pelvis:
+        return rot, trans
+    above, j = [], sk.parents[pelvis]
+    while j >= 0:
+        above.append(j)
+        j = sk.parents[j]
+    if not above or (np.allclose(first.rotations[0][above], np.eye(3)) and not first.translations[0][above].any()):
+        return rot, trans
+    world_r, world_p = forward_kinematics(sk, rot, trans)
+    rot[:, above], trans[:, above] = first.rotations[0][above], first.translations[0][above]
+    carrier_r, carrier_p = (w[0, sk.parents[pelvis]] for w in first.world())
+    local = carrier_r.T @ world_r[:, pelvis]
+    rot[:, pelvis] = sk.rest_rotations[pelvis].T @ local
+    trans[:, pelvis] = (world_p[:, pelvis] - carrier_p) @ carrier_r - sk.offsets[pelvis]
     return rot, trans
 
 
