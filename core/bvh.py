@@ -492,6 +492,8 @@ def parse_bvh(text: str, source: str = "<string>", position_channels: str = "aut
     """
     if position_channels not in ("auto", *_POSITION_MODES):
         raise ValueError(f"position_channels must be 'auto', 'add' or 'replace', got {position_channels!r}")
+    if "\r" in text:  # Windows (CRLF) and old Mac OS (CR alone) line ends; line numbers stay the file's
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
     lines = text.split("\n")
     if lines[-1] == "":
         lines.pop()

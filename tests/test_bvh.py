@@ -164,6 +164,8 @@ def test_crlf_tabs_and_blank_lines_parse_identically(clips, shared_data):
     text = "\r\n".join(messy) + "\r\n"
     assert "\r\n" in text and "Frame\t  Time:\t  0.016667" in text
     assert_same_clip(parse_bvh(text), clips[name])
+    # old Mac OS line ends (CR alone): read alike (was "file:1: unexpected text after HIERARCHY")
+    assert_same_clip(parse_bvh(text.replace("\r\n", "\r")), clips[name])
 
 
 def test_big_file_values_spot_check(clips, shared_data):
