@@ -150,13 +150,14 @@ def _keep(obj, action, report, suffix: str, why: str) -> None:
 
 
 def bake(context, obj, problem: Problem, result: Result, remembered: dict | None = None, *,
-         summarise: bool = True, during_drag: bool = False, report=no_report) -> object:
+         summarise: bool = True, during_drag: bool = False, keys_only: bool = False, report=no_report) -> object:
     """Bake a result into ``<armature>_DataPose`` (rebuilt in place when it exists) and store the summary
     (``summarise``; a live preview leaves the last measured one). ``remembered``: a generated rig's
     control poses found by earlier bakes of this solver (``controls.control_channels``);
     ``during_drag`` (a live preview's): they are taken unchecked, so only the poses the drag
     changed pose the controls (the frames between the moved keyframe's neighbours; the regenerate
-    when the drag pauses checks them all again).
+    when the drag pauses checks them all again); ``keys_only``: the keyframes only whatever the panel
+    says (``solver._follow_the_rig``'s rounds, which measure the keyframes).
 
     A target the whole body cannot reach is baked at the closest reach: its
     keyframe's ``out_of_reach`` names it with the miss (the panel shows it in
@@ -169,7 +170,7 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
     require_bakeable(obj)
     _remember_original(obj, report)
     frames = [k.frame for k in problem.keyframes]
-    if props.bake_every_frame:
+    if props.bake_every_frame and not keys_only:
         bake_frames, q, ipo = list(range(frames[0], frames[-1] + 1)), result.frames_q, "LINEAR"
     else:
         bake_frames, q, ipo = frames, result.keyframe_q, "BEZIER"

@@ -339,11 +339,12 @@ def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_ke
     finally:
         scene.frame_set(current[0], subframe=current[1])  # the user's subframe too
     for e, ob in empties.items():
-        if added[e] and EFFECTOR_KEY not in ob and keyed[e]:  # the user's own animated empty, picked as a target
+        if added[e] and EFFECTOR_KEY not in ob:  # the user's own empty, picked as a target
             where = e.replace("_", " ").replace("hand", "wrist").replace("foot", "ankle")
             report("WARNING", f"{ob.name}, your own empty picked as the {e.replace('_', ' ')} target: keyed at the "
-                              f"{where} at frames {', '.join(map(str, added[e]))}, where its action had no key "
-                              "(undo to take them back)")
+                              f"{where} at frames {', '.join(map(str, added[e]))}, "
+                              + ("where its action had no key" if keyed[e] else "moved from where it was")
+                              + " (undo to take them back)")
     for e, ob in empties.items():
         setattr(props, e, ob)
     old = {k.frame: (k.use_reference_frame, k.reference_frame) for k in props.keyframes}

@@ -52,6 +52,7 @@ class CacheEntry:
     controls: dict = field(default_factory=dict)  # a generated rig's control poses by pose (bake.bake)
     previewed: tuple = ()  # the moves the last live preview baked (``preview``)
     every_frame: bool = False  # ``bake_every_frame`` as the last result was baked
+    aims: dict = field(default_factory=dict)  # (keyframe, effector) -> where the bake aimed it (``_follow_the_rig``)
 
 
 #: armature object name -> CacheEntry (the live solver state)
@@ -140,12 +141,13 @@ def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result
     control poses of the solver's earlier bakes (a regenerate's)."""
     remembered = {} if remembered is None else remembered
     bake(context, obj, problem, result, remembered, report=report)
-    measured = _measure(context, obj, problem, result, report, generator, remembered)
+    aims: dict = {}
+    measured = _measure(context, obj, problem, result, report, generator, remembered, aims)
     _gave_way(obj, [(k.frame, k.candidate, k.candidate_count) for k in obj.datapose.keyframes if k.candidate], report)
     for k in obj.datapose.keyframes:
         k.candidate, k.candidate_count = 0, 0
     CACHE[obj.name] = CacheEntry(problem.fingerprint, generator, problem, result, obj.session_uid, remembered,
-                                 every_frame=obj.datapose.bake_every_frame)
+                                 every_frame=obj.datapose.bake_every_frame, aims=aims)
     ms = (time.perf_counter() - start) * 1000
     obj.datapose.last_time_ms = ms
     obj.datapose.status, obj.datapose.stale = status(ms) + _reach_note(result), False
@@ -165,11 +167,11 @@ def _gave_way(obj, browsed: list[tuple[int, int, int]], report) -> None:
 
 
 def _measure(context, obj, problem: Problem, result: Result, report, generator: Generator,
-             remembered: dict) -> float:
+             remembered: dict, aims: dict | None = None) -> float:
     """Measure the baked rig (``controls.measure_keyframes``): each keyframe's error becomes what the
-    deforming bones really do (after ``_follow_the_rig``); a bone the rig keeps more than
-    ``AddonConfig.rig_tolerance_mm`` off the core's pose is reported with what may cause it. Returns the
-    largest error (mm)."""
+    deforming bones really do (after ``_follow_the_rig``, whose aims go into ``aims``); a bone the rig keeps
+    more than ``AddonConfig.rig_tolerance_mm`` off the core's pose is reported with what may cause it.
+    Returns the largest error (mm)."""
     follow = {e: (empty, how) for e, empty in obj.datapose.empties().items()
               if (how := convert.pose_follower(empty, obj)) is not None}
 
@@ -181,22 +183,27 @@ def _measure(context, obj, problem: Problem, result: Result, report, generator: 
                                  reached=reached)
         return rows, moved, reached
 
-    measured, moved = _follow_the_rig(context, obj, problem, result, generator, remembered, measure, report)
+    measured, moved, kept = _follow_the_rig(context, obj, problem, result, generator, remembered, measure, report)
+    if aims is not None:
+        aims.update(kept)
     for e in dict.fromkeys(e for _, e, _ in moved):
         (empty, how), (frame, mm) = follow[e], max(((f, mm) for f, m, mm in moved if m == e), key=lambda x: x[1])
         report("WARNING", f"{empty.name} moved {mm:.1f} mm at frame {frame} once the pose was baked ({how}): a "
                           "target that follows the armature's pose moves with every pose, so no pose stays on it; "
                           "parent it to the armature object or another object, not to its bones")
     target_moved = {(f, e) for f, e, _ in moved}  # the miss is the target's: said above, not the rig's
-    for k, rig, entry in zip(obj.datapose.keyframes, measured, result.report["keyframes"], strict=True):
+    for t, (k, rig, entry) in enumerate(zip(obj.datapose.keyframes, measured, result.report["keyframes"],
+                                            strict=True)):
         k.error_mm = max(rig.values(), default=0.0)
         for e, mm in rig.items():
             core = entry["effector_error_mm"][e]
             if mm > core + ADDON.rig_tolerance_mm and (k.frame, e) not in target_moved:
                 bone = deforming_bone(obj, problem.mapping[e])
+                aimed = "; aiming the pose past the target brought it no closer" if any(
+                    s == t for s, _ in kept) else ""
                 report("WARNING", f"{obj.name}: keyframe {k.frame}: {bone} ({e}) is {mm:.2f} mm from its target "
-                                  f"while the pose baked reaches it within {core:.2f} mm: the rig moves it "
-                                  f"({constraint_cause(obj, bone)})")
+                                  f"while the pose solved reaches it within {core:.2f} mm: the rig moves it "
+                                  f"({constraint_cause(obj, bone)}){aimed}")
     obj.datapose.max_error_mm = max((k.error_mm for k in obj.datapose.keyframes), default=0.0)
     return obj.datapose.max_error_mm
 
@@ -214,24 +221,37 @@ def _rig_misses(problem: Problem, result: Result, rows: list, moved: list) -> li
 
 
 def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: Generator, remembered: dict,
-                    measure, report) -> tuple[list, list]:
-    """The measured rows and moved followers (``measure()``'s first two) of the bake kept, after aiming
-    past the targets the rig keeps a bone off (``_rig_misses``: a constraint or driver the body model does
-    not read, e.g. a driver turning a spine bone, a Copy Rotation from the other arm, a Damped Track at
-    partial influence, a Limit Rotation narrower than the model's limits).
+                    measure, report) -> tuple[list, list, dict]:
+    """The measured rows and moved followers (``measure()``'s first two) of the bake kept, and its aims
+    ((keyframe, effector) -> position), after aiming past the targets the rig keeps a bone off
+    (``_rig_misses``: a constraint or driver the body model does not read, e.g. a driver turning a spine
+    bone, a Copy Rotation from the other arm, a Damped Track at partial influence).
 
-    Such a keyframe's effector is aimed past its target (``Generator.preview``: the keyframe polished
-    onto the aim, nothing re-learnt, the solver keeps the real targets) and all is baked again, up to
-    ``AddonConfig.rig_rounds`` times: a secant (Broyden) iteration on where the rig puts the bone
-    against the aim, per keyframe and effector (its 3x3 gain learnt from each round, the identity
-    first, so a rig that passes on half an aim's move is aimed twice as far), the step halved after a
-    round that left the keyframe no closer, given up at a quarter. Each keyframe keeps the aims of its
-    best round (a keyframe's bake depends on its own pose). What stays off is reported (``_measure``)."""
+    Such a keyframe's effector is aimed past its target and polished onto the aim (``Generator.preview``'s
+    aims: nothing re-learnt, the solver keeps the real targets and the footing), and the keyframes are
+    baked again, up to ``AddonConfig.rig_rounds`` times: a secant (Broyden) iteration on where the rig puts
+    the bone against the aim, per keyframe and effector (its 3x3 gain learnt from each round, the
+    identity first, so a rig that passes on half an aim's move is aimed twice as far); after a round that
+    left a keyframe no closer its step is halved, and after one at a quarter step it is left at its best.
+    A keyframe is judged by its reachable targets' misses that the rig makes (not an out-of-reach
+    target's, nor one that moved with the pose). Each keyframe keeps the aims of its best round (a
+    keyframe's bake depends on its own pose); rounds bake the keyframes only (they are what is measured),
+    the last bake every frame when the panel asks it. What stays off is reported (``_measure``)."""
     rows, moved, reached = measure()
     T = len(problem.keyframes)
-    best = [(max(rows[t].values(), default=0.0), rows[t], reached[t], {}) for t in range(T)]  # err, row, reached, aims
+
+    def judged(t: int, row: dict) -> float:  # the misses the aims can act on
+        skip = {e for f, e, _ in moved if f == problem.keyframes[t].frame} | set(result.report["keyframes"][t]["out_of_reach_mm"])
+        return max((mm for e, mm in row.items() if e not in skip), default=0.0)
+
+    best = [(judged(t, rows[t]), rows[t], reached[t], {}) for t in range(T)]  # err, row, reached, aims
     gain: dict[tuple[int, str], np.ndarray] = {}
     step, baked_aims = [1.0] * T, {}
+
+    def aimed_bake(aims: dict, keys_only: bool) -> None:
+        shown = generator.preview([], [(t, e, a) for (t, e), a in aims.items()]) if aims else result
+        bake(context, obj, problem, shown, remembered, summarise=False, keys_only=keys_only, report=report)
+
     for _ in range(ADDON.rig_rounds):
         off = [(t, e) for t, e in _rig_misses(problem, result, [b[1] for b in best], moved) if step[t] >= 0.25]
         if not off:
@@ -244,9 +264,7 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
             j = gain.setdefault((t, e), np.eye(3))
             move = -step[t] * np.linalg.lstsq(j, best[t][2][e] - target, rcond=1e-3)[0]
             aims[t, e], tried[t, e] = at + move, (at, best[t][2][e])
-        shown = generator.preview([(t, e, aim, problem.keyframes[t].targets[e].direction)
-                                   for (t, e), aim in aims.items()])
-        bake(context, obj, problem, shown, remembered, summarise=False, report=report)
+        aimed_bake(aims, keys_only=True)
         baked_aims = aims
         rows, moved, reached = measure()
         for (t, e), (at, was) in tried.items():  # Broyden's update of the gain from this round's move
@@ -254,18 +272,18 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
             if da @ da > 0:
                 gain[t, e] = gain[t, e] + np.outer(dr - gain[t, e] @ da, da) / (da @ da)
         for t in {t for t, _ in off}:
-            err = max(rows[t].values(), default=0.0)
+            err = judged(t, rows[t])
             if err < best[t][0]:
                 best[t] = (err, rows[t], reached[t], {e: a for (s, e), a in aims.items() if s == t})
             else:
                 step[t] /= 2
     kept = {(t, e): a for t, b in enumerate(best) for e, a in b[3].items()}
-    if baked_aims.keys() != kept.keys() or any(not np.array_equal(baked_aims[k], a) for k, a in kept.items()):
-        final = generator.preview([(t, e, aim, problem.keyframes[t].targets[e].direction)
-                                   for (t, e), aim in kept.items()]) if kept else result
-        bake(context, obj, problem, final, remembered, summarise=False, report=report)
+    every_frame = bool(obj.datapose.bake_every_frame)
+    if baked_aims and (every_frame or baked_aims.keys() != kept.keys()
+                       or any(not np.array_equal(baked_aims[k], a) for k, a in kept.items())):
+        aimed_bake(kept, keys_only=False)  # each keyframe's best, every frame if asked
         rows, moved, _ = measure()
-    return rows, moved
+    return rows, moved, kept
 
 
 def _reach_note(result: Result) -> str:
@@ -349,7 +367,8 @@ def preview(context, obj, *, report=no_report, tolerance: float = ADDON.moved_to
                   for t, e, at, d in moves)
     if shown == entry.previewed:
         return None
-    result = entry.generator.preview(moves)
+    dragged = {(t, e) for t, e, _, _ in moves}  # their aims were for the targets before the drag
+    result = entry.generator.preview(moves, [(t, e, a) for (t, e), a in entry.aims.items() if (t, e) not in dragged])
     bake(context, obj, problem, result, entry.controls, summarise=False, during_drag=True, report=report)
     entry.previewed = shown
     ms = (time.perf_counter() - start) * 1000

@@ -9,7 +9,8 @@ exception is a bug and keeps its traceback.
 
 ``generate`` re-reads the BVH it wrote and measures the effectors on it; the
 report's effector errors are those measurements, and a disagreement with the
-solver's own numbers beyond the tolerance is an error (the file is removed).
+solver's own numbers beyond the tolerance is an error (nothing is written: outputs are written to
+temporary files and copied onto their paths only when every step succeeded).
 """
 
 from __future__ import annotations
@@ -18,7 +19,9 @@ import argparse
 import json
 import math
 import os
+import shutil
 import sys
+import tempfile
 import time
 import warnings
 from contextlib import contextmanager
@@ -134,9 +137,9 @@ def _file_pose(model: BodyModel, q: np.ndarray, turn: np.ndarray, character: Bvh
     (``BodyModel.free_joints``: fingers, face, eyes) and those above the pelvis (a root carrying the
     body) as the ``character`` file's first frame has them (at rest when it has none), their
     translations too, the pelvis under them where the pose puts it (a root placing the body 2 m off the
-    origin, turned 90°, was written at rest, the placement moved onto the pelvis). At rest, a CC base rig's eyes and face bones,
-    turned 90-180 deg in every frame of its files, were written 173 mm out of the face, and a second
-    ROOT (a prop) at the origin."""
+    origin, turned 90°, was written at rest, the placement moved onto the pelvis). At rest, a CC base
+    rig's eyes and face bones, turned 90-180 deg in every frame of its files, were written 173 mm out of
+    the face, and a second ROOT (a prop) at the origin."""
     rot, trans = model.to_pose(q)
     sk = model.skeleton
     roots = sk.parents < 0
@@ -159,12 +162,12 @@ def _file_pose(model: BodyModel, q: np.ndarray, turn: np.ndarray, character: Bvh
         j = sk.parents[j]
     if not above or (np.allclose(first.rotations[0][above], np.eye(3)) and not first.translations[0][above].any()):
         return rot, trans
-    world_r, world_p = forward_kinematics(sk, rot, trans)
+    fsk = character.skeleton  # the pose is the file's now (a turned model's roots turned back above)
+    world_r, world_p = forward_kinematics(fsk, rot, trans)
     rot[:, above], trans[:, above] = first.rotations[0][above], first.translations[0][above]
-    carrier_r, carrier_p = (w[0, sk.parents[pelvis]] for w in first.world())
-    local = carrier_r.T @ world_r[:, pelvis]
-    rot[:, pelvis] = sk.rest_rotations[pelvis].T @ local
-    trans[:, pelvis] = (world_p[:, pelvis] - carrier_p) @ carrier_r - sk.offsets[pelvis]
+    carrier_r, carrier_p = (w[0, fsk.parents[pelvis]] for w in first.world())
+    rot[:, pelvis] = fsk.rest_rotations[pelvis].T @ carrier_r.T @ world_r[:, pelvis]
+    trans[:, pelvis] = (world_p[:, pelvis] - carrier_p) @ carrier_r - fsk.offsets[pelvis]
     return rot, trans
 
 
@@ -220,9 +223,10 @@ def _read(path: str, mode: str, up: str = "auto") -> BvhClip:
     return BvhClip(clip.skeleton, clip.channels, clip.values, clip.frame_time, other)
 
 
-def _read_motion(path: str, mode: str, what: str) -> BvhClip:
-    """A BVH clip to take motion from (the ``what``: source or reference): at least one frame."""
-    clip = _read(path, mode)
+def _read_motion(path: str, mode: str, what: str, up: str = "auto") -> BvhClip:
+    """A BVH clip to take motion from (the ``what``: source or reference, its world's ``up`` as its
+    ``--…-up`` gives it): at least one frame."""
+    clip = _read(path, mode, up)
     if not len(clip.values):
         raise DataPoseError(f"{path}: Frames: 0: the {what} needs at least one frame of motion")
     return clip
@@ -261,27 +265,39 @@ def _position_summary(clip: BvhClip, mode: str) -> dict:
 
 @contextmanager
 def _outputs(*paths: str | None):
-    """A temporary file beside each output path (None: no such output; yielded in order), each moved onto
-    its path only when the block succeeds, so a run that fails writes nothing and leaves a file already
-    there as it was (a report path that was a directory failed after the BVH had replaced the user's)."""
-    temps = []
+    """A temporary file for each output path (None: no such output; yielded in order), copied onto its
+    path only when the block succeeds, so a run that fails writes nothing and leaves a file already there
+    as it was (a report path that was a folder failed after the BVH had replaced the user's). Copied
+    into the file, as a plain write would: through a symbolic link, keeping the file's permissions.
+    Paths that cannot be written are refused first."""
+    for path in paths:
+        if path is not None:
+            _require_writable(path)
+    folder = tempfile.mkdtemp(prefix="datapose-")
+    temps = [None if path is None else os.path.join(folder, f"{k}-{Path(path).name}") for k, path in enumerate(paths)]
     try:
-        for path in paths:
-            if path is None:
-                temps.append(None)
-                continue
-            _make_parent(path)
-            if Path(path).is_dir():
-                raise DataPoseError(f"{path}: is a folder; give a file path (nothing was written)")
-            temps.append(str(Path(path).with_name(f".{Path(path).name}.{os.getpid()}.part")))  # the user's permissions
         yield temps
         for temp, path in zip(temps, paths, strict=True):
             if temp is not None:
-                os.replace(temp, path)
+                _make_parent(path)
+                try:
+                    shutil.copyfile(temp, path)
+                except OSError as e:
+                    raise DataPoseError(f"{path}: cannot write the file ({e.strerror or e})") from None
     finally:
-        for temp in temps:
-            if temp is not None:
-                Path(temp).unlink(missing_ok=True)
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _require_writable(path: str) -> None:
+    """Raise DataPoseError (one line, naming ``path``) when the file cannot be written there: a folder,
+    a file without write permission, or no folder it could be made in."""
+    p = Path(path)
+    if p.is_dir():
+        raise DataPoseError(f"{path}: is a folder; give a file path (nothing was written)")
+    existing = p if p.exists() else next((a for a in p.absolute().parents if a.exists()), None)
+    if existing is None or not (existing.is_dir() or existing == p) or not os.access(existing, os.W_OK):
+        raise DataPoseError(f"{path}: cannot write the file (no permission, or no folder to write it in; "
+                            "nothing was written)")
 
 
 def _write_character_bvh(path: str, clip: BvhClip, name: str | None = None) -> None:
@@ -353,7 +369,7 @@ def _separate(args, outputs: tuple[str, ...], inputs: tuple[str, ...]) -> None:
 
 def cmd_retarget(args) -> int:
     _separate(args, ("--out", "--report"), ("source", "--character", "--mapping", "--source-mapping"))
-    source_clip = _read_motion(args.source, args.source_position_channels, "source")
+    source_clip = _read_motion(args.source, args.source_position_channels, "source", args.source_up)
     character_clip = _read(args.character, args.position_channels, args.character_up)
     source, _ = character_model(source_clip, args.source_mapping, args.source)
     added = []
@@ -412,7 +428,8 @@ def cmd_generate(args) -> int:
     if args.mu == "estimated":
         if not args.reference:
             raise DataPoseError("--mu estimated needs --reference")
-        reference_clip = _read_motion(args.reference, args.reference_position_channels, "reference")
+        reference_clip = _read_motion(args.reference, args.reference_position_channels, "reference",
+                                      args.reference_up)
         source, _ = character_model(reference_clip, args.reference_mapping, args.reference)
         for key in keyframes:
             if key.reference_frame is not None and key.reference_frame >= len(reference_clip.values):
@@ -466,9 +483,9 @@ def _measure_written(path: str, modes, character: BodyModel, keyframes, report: 
     The file is read back as written (``modes``: the position-channel modes); each
     keyframe row's wrists/ankles (the character's role joints, by name) are measured
     against their targets (file units; mm with ``metres_per_unit``). If a measurement
-    differs from the solver's own number by more than ``tolerance`` (file units), the
-    file is removed and a DataPoseError names the keyframe, the effector and both numbers (and the file
-    as ``shown``, default ``path``).
+    differs from the solver's own number by more than ``tolerance`` (file units), a
+    DataPoseError names the keyframe, the effector and both numbers (and the file as ``shown``,
+    default ``path``; the caller's ``_outputs`` then writes nothing).
     """
     written = read_bvh(path)
     first = keyframes[0].frame
@@ -482,11 +499,10 @@ def _measure_written(path: str, modes, character: BodyModel, keyframes, report: 
             measured = float(np.linalg.norm(pos[t, joint[name]] - target.position))
             solver = entry["effector_error"][name]
             if not abs(measured - solver) <= tolerance:
-                Path(path).unlink(missing_ok=True)
                 raise DataPoseError(
                     f"{path if shown is None else shown}: read back, keyframe {key.frame} {name} is {measured * metres_per_unit * 1000:.4g} "
                     f"mm from its target but the solver found {solver * metres_per_unit * 1000:.4g} mm (more than "
-                    f"the {tolerance * metres_per_unit * 1000:.3g} mm tolerance apart); the file was removed")
+                    f"the {tolerance * metres_per_unit * 1000:.3g} mm tolerance apart); nothing was written")
             entry["effector_error"][name] = measured
             entry["effector_error_mm"][name] = measured * metres_per_unit * 1000
             worst = max(worst, entry["effector_error_mm"][name])

@@ -181,36 +181,46 @@ class Generator:
         self._finished = (solution, refined)
         return Result(keyframe_q, frames_q, *self._report(solution, keyframe_q, refined, self.keyframes))
 
-    def preview(self, moves) -> Result:
+    def preview(self, moves, aims=()) -> Result:
         """A quick pose for targets being dragged (live mode): the last result with each moved
         keyframe's pose polished onto its new targets (``refine``, from that pose), interpolated and
         reported. Nothing is re-learnt and the generator keeps its targets: ``move_targets`` on the same
         moves then gives the result a fresh generate would. ``moves`` as in ``move_targets``; call after
-        ``run``."""
+        ``run``. ``aims``: ``[(t, effector, position), ...]``, where an effector is polished to instead
+        of its target (a rig that moves it by constraints the model does not read: the add-on aims past
+        the target by the rig's miss); the footing (planted and supporting feet, the feet held between
+        keyframes) and the report stay the targets'."""
         if self._finished is None:
             raise RuntimeError("preview needs a result first (run)")  # a caller's bug, not bad input
         solution, refined = self._finished
         keyframes, refined, edits = list(self.keyframes), list(refined), self._edits(moves)
         for t, effector, target in edits:
             keyframes[t] = replace(keyframes[t], targets={**keyframes[t].targets, effector: target})
-        for t in sorted({t for t, _, _ in edits}):
-            refined[t] = self._refine(t, refined[t].q, keyframes[t])
+        aimed = list(keyframes)
+        for t, effector, target in self._edits([(t, e, at, None) for t, e, at in aims]):
+            old = aimed[t].targets[effector]
+            aimed[t] = replace(aimed[t], targets={**aimed[t].targets, effector: replace(old, position=target.position)})
+        for t in sorted({t for t, _, _ in edits} | {t for t, _, _ in aims}):
+            refined[t] = self._refine(t, refined[t].q, aimed[t], footing=keyframes[t])
         keyframe_q = np.stack([r.q for r in refined])
         frames_q = hold_planted_feet(self.search.body, keyframes,
                                      interpolate_keyframes([k.frame for k in keyframes], keyframe_q, self.model))
         return Result(keyframe_q, frames_q, *self._report(solution, keyframe_q, refined, keyframes))
 
-    def _refine(self, t: int, q: np.ndarray, keyframe: Keyframe | None = None):
+    def _refine(self, t: int, q: np.ndarray, keyframe: Keyframe | None = None, footing: Keyframe | None = None):
         """Refine keyframe ``t``'s pose, reusing earlier results for the same pose and targets
         (re-learning often brings a keyframe back to a posture it had before). It starts from
-        ``refine.canonical(q)`` (within the limits), so the same searched pose gives the same result bit for bit."""
+        ``refine.canonical(q)`` (within the limits), so the same searched pose gives the same result bit for bit.
+        ``footing``: the keyframe whose targets say which feet are planted and support the body (default
+        ``keyframe``; ``preview``'s aims move targets, not the footing)."""
         q = np.clip(canonical(q, self.options.refine), self.model.lower, self.model.upper)  # the grid may step past a limit
         keyframe = self.keyframes[t] if keyframe is None else keyframe
-        key = (t, q.tobytes(), targets_key(keyframe))
+        footing = keyframe if footing is None else footing
+        key = (t, q.tobytes(), targets_key(keyframe), targets_key(footing))
         if key not in self._refined:
             load, m, o = self.search.settings.load, self.model, self.options
             fk = m.forward(q[None], full=False)
-            support = tuple(planted_feet(m, keyframe))
+            support = tuple(planted_feet(m, footing))
             min_margin = o.min_margin * m.leg_length
             # planted feet are held flat as the pose being polished has them
             dirs = m.link_directions(*fk)
@@ -219,7 +229,7 @@ class Generator:
                 self._refined.clear()
             self._refined[key] = refine(m, q, keyframe, tolerance=self.tolerance, accept=self.accept,
                                         hold=flat, support=support, min_margin=min_margin, fk=fk,
-                                        margin=lambda poses, fk: support_margins(m, poses, keyframe, load, fk),
+                                        margin=lambda poses, fk: support_margins(m, poses, footing, load, fk),
                                         config=o.refine)
         return self._refined[key]
 

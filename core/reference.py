@@ -81,11 +81,11 @@ def shared_frames(keyframes: list[Keyframe], frames: list[int], suggested: set[i
                   start: int = 0) -> list[str]:
     """One line for each two consecutive keyframes given one reference frame (``frames``, clip indices)
     where at least one of the two was suggested (``suggested``: their indices): μ between them is zero,
-    because the clip (``clip_frames`` long) is too short to give each its own. ``start``: the number the
-    clip's first frame goes by."""
-    return [f"keyframes {a.frame} and {b.frame}: one reference frame for both ({f + start}; the reference's "
-            f"{clip_frames} frames are too few to give each keyframe its own), so the motion between them is "
-            "learnt as none: a longer reference fits better"
+    because the clip (``clip_frames`` long), or the frames fixed around them, left each no frame of its
+    own. ``start``: the number the clip's first frame goes by."""
+    return [f"keyframes {a.frame} and {b.frame}: one reference frame for both ({f + start}: the reference's "
+            f"{clip_frames} frames, or the frames fixed around them, leave each no frame of its own), so the "
+            "motion between them is learnt as none: a longer reference, or other fixed frames, fit better"
             for t, (a, b, f, g) in enumerate(zip(keyframes, keyframes[1:], frames, frames[1:]))
             if f == g and {t, t + 1} & suggested]
 

@@ -691,3 +691,39 @@ def test_a_static_bone_or_curve_parent_is_not_read_frame_by_frame(bpy, metarig):
     assert not convert._placed_by_time(metarig)
     car.pose.bones["seat"].keyframe_insert("location", frame=1)
     assert convert._placed_by_time(metarig)
+
+
+def test_aims_past_an_unread_constraint_hold_through_a_drag_and_beside_an_unreachable_target(
+        bpy, addon, shared_data, request):
+    """The metarig with a Damped Track at half influence on its right upper arm (a constraint the body
+    model does not read; ``_follow_the_rig`` aims the right hand past its targets). A review's findings:
+    a live preview while the left hand is dragged baked every keyframe unaimed (the right hand 304-368 mm
+    off until the regenerate); and a keyframe with a target no body can reach was never aimed (judged by
+    that target's miss, 559 mm off). Now the preview keeps the other keyframes' aims and a keyframe is
+    judged by the misses the rig makes on its reachable targets."""
+    from datapose.blender_addon import solver
+
+    cell = next(c for c in CELLS if c.id == "metarig_damped_track_half")
+    ob = prepare(bpy, addon, cell, request, shared_data)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert max(misses_mm(bpy, ob, cell).values()) < TOLERANCE_MM
+    assert solver.CACHE[ob.name].aims  # the right hand was aimed
+    scene = bpy.context.scene
+    scene.frame_set(cell.drag_frame)
+    ob.datapose.left_hand.location.z += 0.01
+    bpy.context.view_layer.update()
+    assert solver.preview(bpy.context, ob) is not None
+    frames = [k.frame for k in ob.datapose.keyframes]
+    during = misses_mm(bpy, ob, cell)
+    assert max(mm for (f, e), mm in during.items() if e == "right_hand" and f != cell.drag_frame) < TOLERANCE_MM, during
+    # the left hand's target 1.5 m off at the drag keyframe: out of reach there, the right hand still aimed
+    scene.frame_set(cell.drag_frame)
+    ob.datapose.left_hand.location.x += 1.5 / scene.unit_settings.scale_length
+    bpy.context.view_layer.update()
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    k = next(k for k in ob.datapose.keyframes if k.frame == cell.drag_frame)
+    assert "left_hand" in k.out_of_reach, (k.out_of_reach, reports)
+    after = misses_mm(bpy, ob, cell)
+    assert max(after[f, "right_hand"] for f in frames) < TOLERANCE_MM, after

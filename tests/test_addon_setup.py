@@ -336,11 +336,17 @@ def test_keys_added_to_the_users_own_empty_picked_as_a_target_are_said(bpy, addo
         handle.keyframe_insert("location", frame=f)
     before = keys(handle)
     rig.datapose.left_hand = handle
+    still = bpy.data.objects.new("still", None)  # and one with no animation at all, for the right hand
+    bpy.context.scene.collection.objects.link(still)
+    rig.datapose.right_hand = still
     result, reports = run(bpy.ops.datapose.setup_targets, addon)
     assert result == {'FINISHED'}, reports
     said = [m for m in messages(reports, "WARNING") if m.startswith("handle, your own empty")]
     assert len(said) == 1 and "frames 15," in said[0], reports
+    said = [m for m in messages(reports, "WARNING") if m.startswith("still, your own empty")]
+    assert len(said) == 1 and "frames 1, 15, 30, moved from where it was" in said[0], reports
     after = keys(handle)
     assert all(np.allclose(np.array(after[k])[[0, -1]], np.array(v)) for k, v in before.items()), (before, after)
     # made targets get no such warning
-    assert not [m for m in messages(reports, "WARNING") if "your own empty" in m and not m.startswith("handle")]
+    assert not [m for m in messages(reports, "WARNING") if "your own empty" in m
+                and not m.startswith(("handle", "still"))]

@@ -291,7 +291,7 @@ def test_degenerate_poses_name_the_frame_or_the_rest_pose(data, tmp_path):
 
 def test_a_report_the_written_file_disagrees_with_is_an_error(data, tmp_path):
     """The re-read check itself: a solver number 10 units off what the written BVH measures fails, naming the
-    keyframe and effector, and removes the file."""
+    keyframe and effector (the run then writes nothing: ``_outputs``)."""
     from core.cli import _measure_written
     from core.errors import DataPoseError
     from core.targets import load_targets
@@ -304,9 +304,8 @@ def test_a_report_the_written_file_disagrees_with_is_an_error(data, tmp_path):
     assert report["max_effector_error_mm"] < 1.0  # as measured: agrees
     report["keyframes"][2]["effector_error"]["right_foot"] += 10.0
     with pytest.raises(DataPoseError, match=r"out.bvh: read back, keyframe 48 right_foot is .* mm from its target "
-                                            r"but the solver found .* mm .*the file was removed"):
+                                            r"but the solver found .* mm .*nothing was written"):
         _measure_written(str(out), written.position_mode, character, keyframes, report, 0.5 / 56.444, 0.056444)
-    assert not out.exists()
 
 
 @pytest.mark.parametrize("flag", ["--mapping", "--reference-mapping"])
@@ -367,9 +366,14 @@ def test_a_run_that_fails_writing_leaves_the_users_files_as_they_were(data, tmp_
     assert run.returncode == 2 and run.stderr.count("error:") == 1, run.stderr
     assert "folder" in run.stderr and "nothing was written" in run.stderr, run.stderr
     assert precious.read_text() == "the user's own file\n"
-    assert sorted(p.name for p in tmp_path.iterdir() if p.name.endswith(".part")) == []
-    # and a run that succeeds replaces it, readable as any file the user writes
-    run = generate(data, tmp_path, None, None, None, "--out", precious, "--report", tmp_path / "report2.json")
+    # a run that succeeds writes into it as a plain write would: through a symbolic link, keeping the
+    # file's permissions (a review found the first fix replaced the link and made a 640 file 644)
+    precious.chmod(0o640)
+    link = tmp_path / "link.bvh"
+    link.symlink_to(precious.name)
+    run = generate(data, tmp_path, None, None, None, "--out", link, "--report", tmp_path / "report2.json")
     assert run.returncode == 0, run.stderr
-    assert read_bvh(precious).values.shape[0] > 1
-    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".part")]
+    assert link.is_symlink() and read_bvh(precious).values.shape[0] > 1
+    assert precious.stat().st_mode & 0o777 == 0o640
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["precious.bvh", "folder", "link.bvh", "targets.json",
+                                                                 "report2.json"])

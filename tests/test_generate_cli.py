@@ -432,10 +432,13 @@ def test_a_reference_at_another_frame_rate_is_matched_at_its_own_pace(shared_dat
     assert np.abs(np.array(frames["4x"]) / 4 - np.array(frames["1x"])).max() <= 10, frames
 
 
-def test_a_root_above_the_pelvis_keeps_the_files_placement(shared_data, tmp_path):
+@pytest.mark.parametrize("turned", [False, True])
+def test_a_root_above_the_pelvis_keeps_the_files_placement(shared_data, tmp_path, turned):
     """An Unreal-style ``root`` above the hips, placing the body 200 units along X and turned 90°: it was
     written at rest in every row, the placement moved onto the hips (a grader's finding). It keeps the
-    character file's first frame, the hips are posed under it, and every target is met as before."""
+    character file's first frame, the hips are posed under it, and every target is met as before; in a
+    Z-up file too (``turned``: a review found the first fix mixed the solver's turned world with the
+    file's there, 1489 mm off)."""
     head, motion = (shared_data / TRUTH).read_text().split("MOTION", 1)
     channels = "CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation"
     old_root = head.split("ROOT ", 1)[1].split()[0]
@@ -444,6 +447,8 @@ def test_a_root_above_the_pelvis_keeps_the_files_placement(shared_data, tmp_path
     placement = "200 0 0 0 90 0"
     character = tmp_path / "with_root.bvh"
     character.write_text(head + "}\nMOTION\n" + "\n".join(lines[:2] + [f"{placement} {row}" for row in lines[2:]]) + "\n")
+    if turned:
+        write_bvh(character, z_up(read_bvh(character)))
     clip = read_bvh(character)
     model = character_model(clip)[0]
     _, pos = clip.to_motion().world()
@@ -456,7 +461,7 @@ def test_a_root_above_the_pelvis_keeps_the_files_placement(shared_data, tmp_path
                   "--report", tmp_path / "r.json", "--mu", "zero")
     assert run.returncode == 0, run.stderr
     written = read_bvh(out)
-    np.testing.assert_allclose(written.values[:, :6], np.broadcast_to([200, 0, 0, 0, 90, 0], (len(written.values), 6)),
+    np.testing.assert_allclose(written.values[:, :6], np.broadcast_to(clip.values[0, :6], (len(written.values), 6)),
                                atol=1e-9)
     _, got = written.to_motion().world()
     miss = max(np.linalg.norm(got[f, model.joint[e]] - np.array(k["targets"][e]["position"]))

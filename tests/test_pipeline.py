@@ -12,6 +12,7 @@ from core import balance
 from core.bvh import read_bvh
 from core.cli import character_model
 from core.errors import DataPoseError
+from core.hierarchy import planted_feet
 from core.pipeline import Generator, Options
 from core.rotations import normalize
 from core.search import support_margins
@@ -319,3 +320,28 @@ def test_a_keyframe_left_off_balance_is_said(shared_data):
     assert off and said.keys() == off.keys(), (off, result.warnings)
     for frame, mm in off.items():
         assert f"is {mm:.0f} mm outside the support of the " in said[frame]
+
+
+def test_preview_aims_move_the_effectors_not_the_footing(shared_data):
+    """``preview``'s aims (the add-on aims past a target a rig moves): the aimed effector is polished onto
+    the aim, while which feet are planted stays the targets' (a review's finding: a foot aimed 0.25 leg
+    lengths up was taken as raised, so it was no longer held flat as the planted foot it is), and the
+    report stays the targets'. The generator keeps its targets."""
+    problem = dev_problem.load(shared_data)
+    gen = Generator(problem.char, problem.keys(), problem.qref, options())
+    first = gen.run()
+    m, t = problem.char, 3
+    key = gen.keyframes[t]
+    assert "left_foot" in planted_feet(m, key)
+    aim = key.targets["left_foot"].position + np.array([0.1, 0.25, 0.0]) * m.leg_length
+    shown = gen.preview([], [(t, "left_foot", aim)])
+    rot, pos = m.forward(shown.keyframe_q, full=False)
+    assert np.linalg.norm(pos[t, m.joint["left_foot"]] - aim) < gen.tolerance
+    before = m.link_directions(*m.forward(first.keyframe_q, full=False))["left_foot"][t]
+    after = m.link_directions(rot, pos)["left_foot"][t]
+    angle = np.degrees(np.arccos(np.clip(before @ after / np.linalg.norm(before) / np.linalg.norm(after), -1, 1)))
+    assert angle < 1.0, angle  # held flat as the pose had it: still the body's footing
+    assert shown.report["keyframes"][t]["planted_feet"] == first.report["keyframes"][t]["planted_feet"]
+    np.testing.assert_array_equal(gen.keyframes[t].targets["left_foot"].position, key.targets["left_foot"].position)
+    others = [s for s in range(len(gen.keyframes)) if s != t]
+    np.testing.assert_array_equal(shown.keyframe_q[others], first.keyframe_q[others])

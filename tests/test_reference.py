@@ -382,5 +382,5 @@ def test_a_reference_too_short_for_the_keyframes_is_said_so(dev):
     keys = dev["keys"](False)
     result = Generator(dev["char"], keys, dev["qref"][:4]).run()
     said = [w for w in result.warnings if "one reference frame for both" in w]
-    assert said and all("4 frames are too few" in w for w in said), result.warnings
+    assert said and all("the reference's 4 frames, or the frames fixed around them" in w for w in said), result.warnings
     assert not [w for w in Generator(dev["char"], keys, dev["qref"]).run().warnings if "one reference frame" in w]
