@@ -33,7 +33,7 @@ import numpy as np
 from .bvh import BvhClip, detect_position_modes, motion_to_clip, read_bvh, write_bvh
 from .config import LIMITS
 from .errors import DataPoseError
-from .mapping import MappingError, load_mapping, resolve_mapping
+from .mapping import MappingError, load_mapping, other_performers, resolve_mapping
 from .model import BodyModel
 from .pipeline import Generator, Options
 from .reference import require_frames_in_order
@@ -69,6 +69,12 @@ def character_model(clip: BvhClip, mapping_path: str | None = None, source: str 
         mapping = resolve_mapping(sk, explicit)
     except MappingError as e:
         raise MappingError(f"{where}{e}", e.missing) from None
+    if explicit is None:
+        mapped, others = other_performers(sk, mapping)
+        if others:
+            warnings.warn(f"{where}the file holds {len(others) + 1} skeletons that look human (ROOTs {mapped}, "
+                          f"{', '.join(others)}): {mapped}'s is used; map another by hand (--mapping) to use it",
+                          stacklevel=2)
     pelvis = sk.index(mapping["pelvis"])
     channels = list(clip.channels)
     for j in sorted(sk.index(name) for name in mapping.values() if name):

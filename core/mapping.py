@@ -518,6 +518,25 @@ def resolve_mapping(skeleton, explicit: dict | None = None) -> dict[str, str | N
     return {role: None if m[role] is None else rig.names[m[role]] for role in ROLES}
 
 
+def other_performers(skeleton, mapping: dict[str, str | None]) -> tuple[str, list[str]]:
+    """The ROOT of the body ``mapping`` maps, and the other ROOTs whose trees hold a hand and a foot
+    named on each side: a BVH file of several performers (``resolve_mapping`` maps the first)."""
+    rig = _Rig(skeleton)
+
+    def root(j: int) -> int:
+        while rig.parents[j] >= 0:
+            j = rig.parents[j]
+        return j
+
+    found: dict[int, set] = {}
+    for kind in ("hand", "foot"):
+        for j in rig.candidates[kind]:
+            if rig.named_side[j]:
+                found.setdefault(root(j), set()).add((kind, rig.named_side[j]))
+    mapped = root(rig.index[mapping["pelvis"]])
+    return rig.names[mapped], [rig.names[r] for r, got in found.items() if r != mapped and len(got) == 4]
+
+
 def load_mapping(path) -> dict[str, str | None]:
     """Read an explicit mapping: a JSON object ``{role: bone name or null}``.
 
