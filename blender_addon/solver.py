@@ -232,11 +232,13 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
     baked again, up to ``AddonConfig.rig_rounds`` times: a secant (Broyden) iteration on where the rig puts
     the bone against the aim, per keyframe and effector (its 3x3 gain learnt from each round, the
     identity first, so a rig that passes on half an aim's move is aimed twice as far); after a round that
-    left a keyframe no closer its step is halved, and after one at a quarter step it is left at its best.
-    A keyframe is judged by its reachable targets' misses that the rig makes (not an out-of-reach
-    target's, nor one that moved with the pose). Each keyframe keeps the aims of its best round (a
-    keyframe's bake depends on its own pose); rounds bake the keyframes only (they are what is measured),
-    the last bake every frame when the panel asks it. What stays off is reported (``_measure``)."""
+    left a keyframe no closer, or missed a target it had met, its step is halved, and after one at a
+    quarter step it is left at its best; an aim the body cannot reach (its polish would give another
+    target up) halves the step before anything is baked. A keyframe is judged by its reachable targets'
+    misses that the rig makes (not an out-of-reach target's, nor one that moved with the pose). Each
+    keyframe keeps the aims of its best round (a keyframe's bake depends on its own pose); rounds bake the
+    keyframes only (they are what is measured), the last bake every frame when the panel asks it. What stays
+    off is reported (``_measure``)."""
     rows, moved, reached = measure()
     T = len(problem.keyframes)
 
@@ -248,10 +250,13 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
     gain: dict[tuple[int, str], np.ndarray] = {}
     step, baked_aims = [1.0] * T, {}
 
-    def aimed_bake(aims: dict, keys_only: bool) -> None:
-        shown = generator.preview([], [(t, e, a) for (t, e), a in aims.items()]) if aims else result
+    def shown_for(aims: dict) -> Result:
+        return generator.preview([], [(t, e, a) for (t, e), a in aims.items()]) if aims else result
+
+    def aimed_bake(shown: Result, keys_only: bool) -> None:
         bake(context, obj, problem, shown, remembered, summarise=False, keys_only=keys_only, report=report)
 
+    tolerance = ADDON.rig_tolerance_mm
     for _ in range(ADDON.rig_rounds):
         off = [(t, e) for t, e in _rig_misses(problem, result, [b[1] for b in best], moved) if step[t] >= 0.25]
         if not off:
@@ -264,16 +269,32 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
             j = gain.setdefault((t, e), np.eye(3))
             move = -step[t] * np.linalg.lstsq(j, best[t][2][e] - target, rcond=1e-3)[0]
             aims[t, e], tried[t, e] = at + move, (at, best[t][2][e])
-        aimed_bake(aims, keys_only=True)
+        shown = shown_for(aims)
+        # an aim the body cannot reach would cost the keyframe's other targets (its closest reach gives
+        # one up, beyond those out of reach anyway): such a keyframe keeps its best aims, its step halved
+        beyond = {t for t, _ in off if set(shown.report["keyframes"][t]["out_of_reach_mm"])
+                  - set(result.report["keyframes"][t]["out_of_reach_mm"])}
+        if beyond:
+            for t in beyond:
+                step[t] /= 2
+            aims = {k: a for k, a in aims.items() if k[0] not in beyond} | {
+                (t, e): a for t in beyond for e, a in best[t][3].items()}
+            tried = {k: v for k, v in tried.items() if k[0] not in beyond}
+            shown = shown_for(aims)
+        if not tried:
+            continue
+        aimed_bake(shown, keys_only=True)
         baked_aims = aims
         rows, moved, reached = measure()
         for (t, e), (at, was) in tried.items():  # Broyden's update of the gain from this round's move
             da, dr = aims[t, e] - at, reached[t][e] - was
             if da @ da > 0:
                 gain[t, e] = gain[t, e] + np.outer(dr - gain[t, e] @ da, da) / (da @ da)
-        for t in {t for t, _ in off}:
+        for t in {t for t, _ in tried}:
             err = judged(t, rows[t])
-            if err < best[t][0]:
+            # kept only if closer, and no target the keyframe met is now missed
+            spoilt = any(best[t][1][e] <= tolerance < mm for e, mm in rows[t].items())
+            if err < best[t][0] and not spoilt:
                 best[t] = (err, rows[t], reached[t], {e: a for (s, e), a in aims.items() if s == t})
             else:
                 step[t] /= 2
@@ -281,7 +302,7 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
     every_frame = bool(obj.datapose.bake_every_frame)
     if baked_aims and (every_frame or baked_aims.keys() != kept.keys()
                        or any(not np.array_equal(baked_aims[k], a) for k, a in kept.items())):
-        aimed_bake(kept, keys_only=False)  # each keyframe's best, every frame if asked
+        aimed_bake(shown_for(kept), keys_only=False)  # each keyframe's best, every frame if asked
         rows, moved, _ = measure()
     return rows, moved, kept
 
@@ -367,8 +388,9 @@ def preview(context, obj, *, report=no_report, tolerance: float = ADDON.moved_to
                   for t, e, at, d in moves)
     if shown == entry.previewed:
         return None
-    dragged = {(t, e) for t, e, _, _ in moves}  # their aims were for the targets before the drag
-    result = entry.generator.preview(moves, [(t, e, a) for (t, e), a in entry.aims.items() if (t, e) not in dragged])
+    # a dragged target's aim moves with it (aimed as far past the new target as past the old one)
+    drag = {(t, e): np.asarray(at) - entry.problem.keyframes[t].targets[e].position for t, e, at, _ in moves}
+    result = entry.generator.preview(moves, [(t, e, a + drag.get((t, e), 0.0)) for (t, e), a in entry.aims.items()])
     bake(context, obj, problem, result, entry.controls, summarise=False, during_drag=True, report=report)
     entry.previewed = shown
     ms = (time.perf_counter() - start) * 1000

@@ -88,8 +88,9 @@ def metarig_unread_constraint(bpy, ob, kind: str):
     """The metarig with a constraint or driver the body model does not read, then blocked: "damped"
     (a Damped Track on ``upper_arm.R`` towards an empty, influence 0.5), "driver" (``spine.002``'s X
     rotation driven by the frame, ``0.3 * sin(frame / 5)``), "copy" (``forearm.L`` copying
-    ``forearm.R``'s local rotation). The user's blocking meets its targets through them, so the
-    targets are reachable on this rig."""
+    ``forearm.R``'s local rotation), "head" (a Damped Track on ``upper_arm.L`` towards the rig's own
+    head, influence 0.5: no aim may get round it everywhere). The user's blocking meets its targets
+    through them, so the targets are reachable on this rig."""
     bones = ob.pose.bones
     if kind == "damped":
         look = bpy.data.objects.new("look", None)
@@ -97,6 +98,9 @@ def metarig_unread_constraint(bpy, ob, kind: str):
         look.location = (1.0, -1.0, 1.5)
         c = bones["upper_arm.R"].constraints.new('DAMPED_TRACK')
         c.target, c.influence = look, 0.5
+    elif kind == "head":  # the left upper arm half turned towards the rig's own head (it moves with the pose)
+        c = bones["upper_arm.L"].constraints.new('DAMPED_TRACK')
+        c.target, c.subtarget, c.influence = ob, "spine.006", 0.5
     elif kind == "driver":
         bones["spine.002"].rotation_mode = 'XYZ'
         drv = bones["spine.002"].driver_add("rotation_euler", 0).driver
