@@ -232,8 +232,9 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
     baked again, up to ``AddonConfig.rig_rounds`` times: a secant (Broyden) iteration on where the rig puts
     the bone against the aim, per keyframe and effector (its 3x3 gain learnt from each round, the
     identity first, so a rig that passes on half an aim's move is aimed twice as far); after a round that
-    left a keyframe no closer, or missed a target it had met, its step is halved, and after one at a
-    quarter step it is left at its best; an aim the body cannot reach (its polish would give another
+    left a keyframe no closer, or missed a target it had met, its step is halved (and doubled again, up
+    to a full step, after one that brought it closer), and after one at a quarter step it is left at its
+    best; an aim the body cannot reach (its polish would give another
     target up) halves the step before anything is baked. A keyframe is judged by its reachable targets'
     misses that the rig makes (not an out-of-reach target's, nor one that moved with the pose). Each
     keyframe keeps the aims of its best round (a keyframe's bake depends on its own pose); rounds bake the
@@ -296,6 +297,7 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
             spoilt = any(best[t][1][e] <= tolerance < mm for e, mm in rows[t].items())
             if err < best[t][0] and not spoilt:
                 best[t] = (err, rows[t], reached[t], {e: a for (s, e), a in aims.items() if s == t})
+                step[t] = min(1.0, 2 * step[t])  # it worked: back towards full steps
             else:
                 step[t] /= 2
     kept = {(t, e): a for t, b in enumerate(best) for e, a in b[3].items()}
