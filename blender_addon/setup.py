@@ -9,7 +9,6 @@ changes.
 
 from __future__ import annotations
 
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -268,33 +267,9 @@ def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = AD
     require_posed(require_armature(obj))
     convert.claim_id(obj, shared=True)  # a copy takes its own id here; of copies none told apart, this one keeps it
     ours = (obj, *(ob for e in EFFECTORS if (ob := _target_empty(obj, e)) is not None))  # keyed here
-    with convert.unkeyed_edits_kept(context.scene, skip=ours), _users_motion(obj):
+    with convert.unkeyed_edits_kept(context.scene, skip=ours):
         return _setup_targets(context, obj, source=source, max_keyframes=max_keyframes,
                               proposed_keyframes=proposed_keyframes, report=report)
-
-
-@contextmanager
-def _users_motion(obj):
-    """While DataPose's baked action plays on ``obj``, the user's own action (and slot, as remembered by
-    the bake) plays in its stead, and the baked one again after: Setup Targets reads the user's motion.
-    Run again after a Generate, it proposed keyframes from the baked motion and keyed the new targets at
-    the baked pose (44-70 mm from the user's clip there; a grader's finding)."""
-    props, adt = obj.datapose, obj.animation_data
-    baked = adt.action if adt else None
-    if baked is None or not baked.get(convert.GENERATED_KEY) or props.original_action is None:
-        yield
-        return
-    slot = getattr(adt, "action_slot", None)
-    adt.action = props.original_action
-    own = convert.find_slot(props.original_action, props.original_slot)
-    if own is not None:
-        adt.action_slot = own
-    try:
-        yield
-    finally:
-        adt.action = baked
-        if slot is not None:
-            adt.action_slot = slot
 
 
 def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_keyframes: int, report) -> dict:

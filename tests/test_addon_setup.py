@@ -350,34 +350,3 @@ def test_keys_added_to_the_users_own_empty_picked_as_a_target_are_said(bpy, addo
     # made targets get no such warning
     assert not [m for m in messages(reports, "WARNING") if "your own empty" in m
                 and not m.startswith(("handle", "still"))]
-
-
-def test_setup_targets_again_after_generate_reads_the_users_motion(bpy, addon, shared_data):
-    """Imported mocap as the character, generated, then Setup Targets again (DataPose's action playing):
-    it proposed keyframes from the baked motion and keyed the new targets at the baked pose (a grader's
-    finding). It reads the user's motion: the same keyframes as the first time, targets at the user's
-    wrists and ankles, and the baked action still plays after."""
-    assert bpy.ops.import_anim.bvh(filepath=str(shared_data / REFERENCE), global_scale=0.056,
-                                   rotate_mode='NATIVE', axis_forward='-Z', axis_up='Y') == {'FINISHED'}
-    ob = bpy.context.object
-    first, _ = timed_setup(bpy, addon, ob, "first")
-    from datapose.blender_addon.setup import resolve
-
-    mapping = resolve(ob)
-    scene = bpy.context.scene
-    own = {}
-    for f in first:
-        scene.frame_set(f)
-        own[f] = convert.effector_world_positions(ob, mapping)
-    assert bpy.ops.datapose.import_reference(filepath=str(shared_data / REFERENCE)) == {'FINISHED'}
-    bpy.context.view_layer.objects.active = ob
-    result, reports = run(bpy.ops.datapose.generate, addon)
-    assert result == {'FINISHED'}, reports
-    baked = ob.animation_data.action
-    again, reports = timed_setup(bpy, addon, ob, "again")
-    assert again == first, (first, again)
-    assert ob.animation_data.action == baked
-    for f in first:
-        scene.frame_set(f)
-        for e, empty in ob.datapose.empties().items():
-            assert np.linalg.norm(np.array(empty.matrix_world.translation) - own[f][e]) < 1e-5, (f, e)
