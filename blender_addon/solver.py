@@ -199,8 +199,8 @@ def _measure(context, obj, problem: Problem, result: Result, report, generator: 
             core = entry["effector_error_mm"][e]
             if mm > core + ADDON.rig_tolerance_mm and (k.frame, e) not in target_moved:
                 bone = deforming_bone(obj, problem.mapping[e])
-                aimed = "; aiming the pose past the target brought it no closer" if any(
-                    s == t for s, _ in kept) else ""
+                aimed = (f"; aimed past the target over up to {ADDON.rig_rounds} bakes, this is as close as it came"
+                         if any(s == t for s, _ in kept) else "")
                 report("WARNING", f"{obj.name}: keyframe {k.frame}: {bone} ({e}) is {mm:.2f} mm from its target "
                                   f"while the pose solved reaches it within {core:.2f} mm: the rig moves it "
                                   f"({constraint_cause(obj, bone)}){aimed}")

@@ -73,7 +73,7 @@ def character_model(clip: BvhClip, mapping_path: str | None = None, source: str 
         mapped, others = other_performers(sk, mapping)
         if others:
             warnings.warn(f"{where}the file holds {len(others) + 1} skeletons that look human (ROOTs {mapped}, "
-                          f"{', '.join(others)}): {mapped}'s is used; map another by hand (--mapping) to use it",
+                          f"{', '.join(others)}): {mapped}'s is used; to use another, map its every role by hand (--mapping)",
                           stacklevel=2)
     pelvis = sk.index(mapping["pelvis"])
     channels = list(clip.channels)

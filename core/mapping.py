@@ -519,8 +519,9 @@ def resolve_mapping(skeleton, explicit: dict | None = None) -> dict[str, str | N
 
 
 def other_performers(skeleton, mapping: dict[str, str | None]) -> tuple[str, list[str]]:
-    """The ROOT of the body ``mapping`` maps, and the other ROOTs whose trees hold a hand and a foot
-    named on each side: a BVH file of several performers (``resolve_mapping`` maps the first)."""
+    """The ROOT of the body ``mapping`` maps, and the other ROOTs whose trees hold, on each side, a hand
+    below an upper arm and a foot below a thigh (named so): a BVH file of several performers
+    (``resolve_mapping`` maps the first). A tree of wrist and ankle locators alone is no performer."""
     rig = _Rig(skeleton)
 
     def root(j: int) -> int:
@@ -529,10 +530,12 @@ def other_performers(skeleton, mapping: dict[str, str | None]) -> tuple[str, lis
         return j
 
     found: dict[int, set] = {}
-    for kind in ("hand", "foot"):
+    for kind, limb in (("hand", "upper_arm"), ("foot", "thigh")):
+        above = set(rig.candidates[limb])
         for j in rig.candidates[kind]:
-            if rig.named_side[j]:
-                found.setdefault(root(j), set()).add((kind, rig.named_side[j]))
+            side = rig.named_side[j]
+            if side and any(a in above and rig.named_side[a] == side for a in rig.ancestors(j)):
+                found.setdefault(root(j), set()).add((kind, side))
     mapped = root(rig.index[mapping["pelvis"]])
     return rig.names[mapped], [rig.names[r] for r, got in found.items() if r != mapped and len(got) == 4]
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from core.bvh import read_bvh
-from core.mapping import OPTIONAL_ROLES, ROLES, MappingError, load_mapping, resolve_mapping
+from core.mapping import OPTIONAL_ROLES, ROLES, MappingError, load_mapping, other_performers, resolve_mapping
 from core.skeleton import Skeleton
 from datapose.blender_addon.armature import skeleton_from_armature
 
@@ -544,3 +544,13 @@ def test_a_file_of_two_performers_says_which_one_is_used(shared_data):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         character_model(parse_bvh("HIERARCHY" + named("A:") + "MOTION\n" + "\n".join(lines) + "\n"))
+        # nor a second ROOT of wrist and ankle locators (a review found it taken for a performer)
+        locators = "".join(f"\tJOINT {n}\n\t{{\n\t\tOFFSET 1 0 0\n\t\tCHANNELS 3 Xposition Yposition Zposition\n"
+                           f"\t\tEnd Site\n\t\t{{\n\t\t\tOFFSET 0 1 0\n\t\t}}\n\t}}\n"
+                           for n in ("L_Wrist", "R_Wrist", "L_Ankle", "R_Ankle"))
+        extra = "ROOT Locators\n{\n\tOFFSET 0 0 0\n\tCHANNELS 3 Xposition Yposition Zposition\n" + locators + "}\n"
+    rows = [f"{row} {' '.join(['0'] * 15)}" for row in lines[2:]]
+    located = parse_bvh("HIERARCHY" + named("A:") + extra + "MOTION\n" + "\n".join(lines[:2] + rows) + "\n")
+    body = resolve_mapping(parse_bvh("HIERARCHY" + named("A:") + "MOTION\n" + "\n".join(lines) + "\n").skeleton)
+    assert other_performers(located.skeleton, body) == ("A:" + body["pelvis"][2:], [])
+    assert other_performers(duet.skeleton, body)[1] == ["B:" + body["pelvis"][2:]]
