@@ -243,9 +243,12 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
     rows, moved, reached = measure()
     T = len(problem.keyframes)
 
+    def skipped(t: int) -> set:  # targets out of every body's reach, or moving with the pose: not the rig's
+        return {e for f, e, _ in moved if f == problem.keyframes[t].frame} | set(
+            result.report["keyframes"][t]["out_of_reach_mm"])
+
     def judged(t: int, row: dict) -> float:  # the misses the aims can act on
-        skip = {e for f, e, _ in moved if f == problem.keyframes[t].frame} | set(result.report["keyframes"][t]["out_of_reach_mm"])
-        return max((mm for e, mm in row.items() if e not in skip), default=0.0)
+        return max((mm for e, mm in row.items() if e not in skipped(t)), default=0.0)
 
     best = [(judged(t, rows[t]), rows[t], reached[t], {}) for t in range(T)]  # err, row, reached, aims
     gain: dict[tuple[int, str], np.ndarray] = {}
@@ -293,8 +296,9 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
                 gain[t, e] = gain[t, e] + np.outer(dr - gain[t, e] @ da, da) / (da @ da)
         for t in {t for t, _ in tried}:
             err = judged(t, rows[t])
-            # kept only if closer, and no target the keyframe met is now missed
-            spoilt = any(best[t][1][e] <= tolerance < mm for e, mm in rows[t].items())
+            # kept only if closer, and no target the rig had left alone is now missed (``_rig_misses``' rule)
+            core = result.report["keyframes"][t]["effector_error_mm"]
+            spoilt = any(best[t][1][e] <= core[e] + tolerance < mm for e, mm in rows[t].items() if e not in skipped(t))
             if err < best[t][0] and not spoilt:
                 best[t] = (err, rows[t], reached[t], {e: a for (s, e), a in aims.items() if s == t})
                 step[t] = min(1.0, 2 * step[t])  # it worked: back towards full steps
