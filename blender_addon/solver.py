@@ -191,33 +191,41 @@ def _measure(context, obj, problem: Problem, result: Result, report, generator: 
         report("WARNING", f"{empty.name} moved {mm:.1f} mm at frame {frame} once the pose was baked ({how}): a "
                           "target that follows the armature's pose moves with every pose, so no pose stays on it; "
                           "parent it to the armature object or another object, not to its bones")
-    target_moved = {(f, e) for f, e, _ in moved}  # the miss is the target's: said above, not the rig's
-    for t, (k, rig, entry) in enumerate(zip(obj.datapose.keyframes, measured, result.report["keyframes"],
-                                            strict=True)):
+    for k, rig in zip(obj.datapose.keyframes, measured, strict=True):
         k.error_mm = max(rig.values(), default=0.0)
-        for e, mm in rig.items():
-            core = entry["effector_error_mm"][e]
-            if mm > core + ADDON.rig_tolerance_mm and (k.frame, e) not in target_moved:
-                bone = deforming_bone(obj, problem.mapping[e])
-                aimed = (f"; aimed past the target over up to {ADDON.rig_rounds} bakes, this is as close as it came"
-                         if any(s == t for s, _ in kept) else "")
-                report("WARNING", f"{obj.name}: keyframe {k.frame}: {bone} ({e}) is {mm:.2f} mm from its target "
-                                  f"while the pose solved reaches it within {core:.2f} mm: the rig moves it "
-                                  f"({constraint_cause(obj, bone)}){aimed}")
+    # a target that moved with the pose is said above: its miss is the target's, not the rig's
+    for t, e in _rig_misses(problem, result, measured, moved, out_of_reach=True):
+        k, mm, core = obj.datapose.keyframes[t], measured[t][e], result.report["keyframes"][t]["effector_error_mm"][e]
+        bone = deforming_bone(obj, problem.mapping[e])
+        aimed = (f"; aimed past the target over up to {ADDON.rig_rounds} bakes, this is as close as it came"
+                 if any(s == t for s, _ in kept) else "")
+        report("WARNING", f"{obj.name}: keyframe {k.frame}: {bone} ({e}) is {mm:.2f} mm from its target "
+                          f"while the pose solved reaches it within {core:.2f} mm: the rig moves it "
+                          f"({constraint_cause(obj, bone)}){aimed}")
     obj.datapose.max_error_mm = max((k.error_mm for k in obj.datapose.keyframes), default=0.0)
     return obj.datapose.max_error_mm
 
 
-def _rig_misses(problem: Problem, result: Result, rows: list, moved: list) -> list[tuple[int, str]]:
+def _not_the_rigs(problem: Problem, result: Result, moved: list, t: int, *, out_of_reach: bool = True) -> set:
+    """Keyframe t's effectors whose miss is not the rig's doing: a target that moved with the pose
+    (``moved``) and, with ``out_of_reach``, one no body reaches (the core's closest reach)."""
+    frame = problem.keyframes[t].frame
+    return {e for f, e, _ in moved if f == frame} | (
+        set(result.report["keyframes"][t]["out_of_reach_mm"]) if out_of_reach else set())
+
+
+def _rig_misses(problem: Problem, result: Result, rows: list, moved: list, *,
+                out_of_reach: bool = False) -> list[tuple[int, str]]:
     """(keyframe index, effector) where the rig keeps the deforming bone more than
-    ``AddonConfig.rig_tolerance_mm`` further from a reachable target than the pose baked (``rows``:
-    measured mm per keyframe); not where the target itself moved with the pose (``moved``)."""
-    target_moved = {(f, e) for f, e, _ in moved}
-    return [(t, e) for t, (key, row, entry) in enumerate(zip(problem.keyframes, rows, result.report["keyframes"],
-                                                              strict=True))
-            for e, mm in row.items()
-            if mm > entry["effector_error_mm"][e] + ADDON.rig_tolerance_mm and (key.frame, e) not in target_moved
-            and e not in entry["out_of_reach_mm"]]
+    ``AddonConfig.rig_tolerance_mm`` further from its target than the pose baked (``rows``: measured mm
+    per keyframe); not where the target itself moved with the pose (``moved``), nor, unless
+    ``out_of_reach``, where no body reaches it."""
+    out = []
+    for t, (row, entry) in enumerate(zip(rows, result.report["keyframes"], strict=True)):
+        skip = _not_the_rigs(problem, result, moved, t, out_of_reach=not out_of_reach)
+        out += [(t, e) for e, mm in row.items()
+                if e not in skip and mm > entry["effector_error_mm"][e] + ADDON.rig_tolerance_mm]
+    return out
 
 
 def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: Generator, remembered: dict,
@@ -234,21 +242,17 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
     identity first, so a rig that passes on half an aim's move is aimed twice as far); after a round that
     left a keyframe no closer, or missed a target it had met, its step is halved (and doubled again, up
     to a full step, after one that brought it closer), and after one at a quarter step it is left at its
-    best; an aim the body cannot reach (its polish would give another
-    target up) halves the step before anything is baked. A keyframe is judged by its reachable targets'
-    misses that the rig makes (not an out-of-reach target's, nor one that moved with the pose). Each
-    keyframe keeps the aims of its best round (a keyframe's bake depends on its own pose); rounds bake the
-    keyframes only (they are what is measured), the last bake every frame when the panel asks it. What stays
-    off is reported (``_measure``)."""
+    best; an aim the body cannot reach (its polish would give another target up) halves the step before
+    anything is baked. A keyframe is judged by the misses the rig makes (``_not_the_rigs`` aside). Each
+    keyframe keeps the aims of its best round (a keyframe's bake depends on its own pose); rounds bake
+    the keyframes only (they are what is measured), the last bake every frame when the panel asks it.
+    What stays off is reported (``_measure``)."""
     rows, moved, reached = measure()
     T = len(problem.keyframes)
 
-    def skipped(t: int) -> set:  # targets out of every body's reach, or moving with the pose: not the rig's
-        return {e for f, e, _ in moved if f == problem.keyframes[t].frame} | set(
-            result.report["keyframes"][t]["out_of_reach_mm"])
-
     def judged(t: int, row: dict) -> float:  # the misses the aims can act on
-        return max((mm for e, mm in row.items() if e not in skipped(t)), default=0.0)
+        skip = _not_the_rigs(problem, result, moved, t)
+        return max((mm for e, mm in row.items() if e not in skip), default=0.0)
 
     best = [(judged(t, rows[t]), rows[t], reached[t], {}) for t in range(T)]  # err, row, reached, aims
     gain: dict[tuple[int, str], np.ndarray] = {}
@@ -297,8 +301,8 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
         for t in {t for t, _ in tried}:
             err = judged(t, rows[t])
             # kept only if closer, and no target the rig had left alone is now missed (``_rig_misses``' rule)
-            core = result.report["keyframes"][t]["effector_error_mm"]
-            spoilt = any(best[t][1][e] <= core[e] + tolerance < mm for e, mm in rows[t].items() if e not in skipped(t))
+            core, skip = result.report["keyframes"][t]["effector_error_mm"], _not_the_rigs(problem, result, moved, t)
+            spoilt = any(best[t][1][e] <= core[e] + tolerance < mm for e, mm in rows[t].items() if e not in skip)
             if err < best[t][0] and not spoilt:
                 best[t] = (err, rows[t], reached[t], {e: a for (s, e), a in aims.items() if s == t})
                 step[t] = min(1.0, 2 * step[t])  # it worked: back towards full steps

@@ -306,14 +306,13 @@ def _require_writable(path: str) -> None:
                             "nothing was written)")
 
 
-def _write_character_bvh(path: str, clip: BvhClip, name: str | None = None) -> None:
-    """Write ``clip``; warn (one line, naming ``name``, default ``path``) if reading it back with "auto"
-    would take some position channels the other way than they were written."""
-    name = path if name is None else name
-    _make_parent(path)
+def _write_character_bvh(path: str, clip: BvhClip, name: str) -> None:
+    """Write ``clip`` to ``path`` (``_outputs``' temporary file); warn (one line, naming the output
+    ``name``) if reading it back with "auto" would take some position channels the other way than they
+    were written."""
     write_bvh(path, clip)
     detected = detect_position_modes(clip.skeleton, clip.channels, clip.values)
-    differ = [f"{name} ({mode})" for name, mode, got in zip(clip.skeleton.names, clip.position_mode, detected)
+    differ = [f"{joint} ({mode})" for joint, mode, got in zip(clip.skeleton.names, clip.position_mode, detected)
               if mode != got]
     if differ:
         print(f"warning: {name}: read back with --position-channels auto, {len(differ)} joint(s) would take "
@@ -328,13 +327,12 @@ def _make_parent(path: str) -> None:
         raise DataPoseError(f"{path}: cannot create its folder ({e.strerror or e})") from None
 
 
-def _write_text(path: str, text: str, name: str | None = None) -> None:
-    """Write a report file; an I/O error names it (``name``, default ``path``)."""
-    _make_parent(path)
+def _write_text(path: str, text: str, name: str) -> None:
+    """Write a report to ``path`` (``_outputs``' temporary file); an I/O error names the output ``name``."""
     try:
         Path(path).write_text(text)
     except OSError as e:
-        raise DataPoseError(f"{path if name is None else name}: cannot write the file ({e.strerror or e})") from None
+        raise DataPoseError(f"{name}: cannot write the file ({e.strerror or e})") from None
 
 
 def _warn_added(path: str, added: list[str]) -> None:
