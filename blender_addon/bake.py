@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -55,17 +56,57 @@ def _remember_original(obj, report=no_report) -> None:
     slot = getattr(adt, "action_slot", None) if adt else None
     props.original_slot = slot.identifier if slot is not None else ""
     props.has_original = True
+    props.original_pose = json.dumps(pose_snapshot(obj))
+
+
+def pose_snapshot(obj) -> dict:
+    """The pose as it is now: the channels of every bone whose basis is not at rest (as set: a basis
+    written back left 1e-7 in scales), and every IK/FK switch; :func:`put_pose` puts it back."""
     posed = [pb for pb in obj.pose.bones if np.abs(np.array(pb.matrix_basis) - np.eye(4)).max() > 1e-9]
-    props.original_pose = json.dumps({  # the channels as they are (a basis written back left 1e-7 in scales)
-        "channels": {pb.name: {c: list(getattr(pb, c)) for c in convert.TRANSFORMS} for pb in posed},
-        "switches": {pb.name: float(pb[controls.SWITCH]) for pb in obj.pose.bones if controls.SWITCH in pb}})
+    return {"channels": {pb.name: {c: list(getattr(pb, c)) for c in convert.TRANSFORMS} for pb in posed},
+            "switches": {pb.name: float(pb[controls.SWITCH]) for pb in obj.pose.bones if controls.SWITCH in pb}}
 
 
 def _restore_pose(obj) -> None:
     """Put back the pose :func:`_remember_original` saw (the original action then overrides what it keys)."""
+    put_pose(obj, json.loads(obj.datapose.original_pose or "{}"))
+
+
+@contextmanager
+def users_motion(obj):
+    """While DataPose's baked action plays on ``obj``, the user's own action plays in its stead, over
+    the pose the rig had before the first bake (as Restore Original Action puts them back), and the
+    baked action and pose again after: what reads the user's motion (Setup Targets run again) reads
+    it, not the bake's. Run again after a Generate, Setup Targets had proposed keyframes from the baked
+    motion and keyed the targets at the baked pose (44-70 mm from the user's clip); played over the
+    baked pose, the user's action left every channel it does not key baked (Rigify's hands 235-422 mm
+    off). In NLA tweak mode (the active action is the strip's, and read-only) nothing changes."""
+    props, adt = obj.datapose, obj.animation_data
+    baked = adt.action if adt else None
+    if baked is None or not baked.get(convert.GENERATED_KEY) or not props.has_original or adt.use_tweak_mode:
+        yield
+        return
+    slot, pose = getattr(adt, "action_slot", None), pose_snapshot(obj)
+    adt.action = props.original_action
+    own = convert.find_slot(props.original_action, props.original_slot)
+    if own is not None:
+        adt.action_slot = own
+    _restore_pose(obj)
+    obj.update_tag()  # a custom property set from Python (a switch) tags nothing
+    try:
+        yield
+    finally:
+        adt.action = baked
+        if slot is not None:
+            adt.action_slot = slot
+        put_pose(obj, pose)
+        obj.update_tag()
+
+
+def put_pose(obj, saved: dict) -> None:
+    """Put back a :func:`pose_snapshot`: every bone it lacks at rest."""
     from mathutils import Matrix
 
-    saved = json.loads(obj.datapose.original_pose or "{}")
     bases, channels, switches = saved.get("bases", {}), saved.get("channels", {}), saved.get("switches", {})
     for pb in obj.pose.bones:
         m, own = bases.get(pb.name), channels.get(pb.name)  # ``bases``: remembered by an earlier version

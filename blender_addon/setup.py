@@ -3,7 +3,9 @@
 Contract: these functions create or change only the armature's DataPose
 properties, the target empties (new ones, or keys at keyframes an empty
 lacks) and the imported reference armature; they never touch the
-armature's own action. Bad input raises ``DataPoseError`` before anything
+armature's own action (while DataPose's baked action plays, Setup Targets
+reads the user's in its stead and puts the baked one back: ``bake.users_motion``).
+Bad input raises ``DataPoseError`` before anything
 changes.
 """
 
@@ -18,7 +20,7 @@ from ..core.mapping import OPTIONAL_ROLES, ROLES, MappingError, resolve_mapping
 from ..core.model import BodyModel
 from ..core.retarget import source_up
 from ..core.targets import EFFECTORS
-from . import convert
+from . import bake, convert
 from .armature import skeleton_from_armature
 from .problem import DataPoseError, body_model, no_report, require_armature, require_posed, resolve
 
@@ -267,7 +269,7 @@ def setup_targets(context, obj, *, source: str = "AUTO", max_keyframes: int = AD
     require_posed(require_armature(obj))
     convert.claim_id(obj, shared=True)  # a copy takes its own id here; of copies none told apart, this one keeps it
     ours = (obj, *(ob for e in EFFECTORS if (ob := _target_empty(obj, e)) is not None))  # keyed here
-    with convert.unkeyed_edits_kept(context.scene, skip=ours):
+    with convert.unkeyed_edits_kept(context.scene, skip=ours), bake.users_motion(obj):
         return _setup_targets(context, obj, source=source, max_keyframes=max_keyframes,
                               proposed_keyframes=proposed_keyframes, report=report)
 

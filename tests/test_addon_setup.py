@@ -19,6 +19,7 @@ import pytest
 
 from datapose.blender_addon import convert
 
+from . import rigs
 from .conftest import messages, run
 
 REFERENCE = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
@@ -350,3 +351,75 @@ def test_keys_added_to_the_users_own_empty_picked_as_a_target_are_said(bpy, addo
     # made targets get no such warning
     assert not [m for m in messages(reports, "WARNING") if "your own empty" in m
                 and not m.startswith(("handle", "still"))]
+
+
+def _user_effectors(bpy, ob, frames) -> dict:
+    from datapose.blender_addon.setup import resolve
+
+    mapping, scene = resolve(ob), bpy.context.scene
+    out = {}
+    for f in frames:
+        scene.frame_set(f)
+        out[f] = convert.effector_world_positions(ob, mapping)
+    return out
+
+
+@pytest.mark.parametrize("character", ["mocap", "rigify"])
+def test_setup_targets_again_after_generate_reads_the_users_motion(bpy, addon, metarig, shared_data, character):
+    """Generate, a target dragged and Regenerate (the baked pose now differs from the user's), the target
+    empties deleted, then Setup Targets again while DataPose's action plays: it proposed keyframes from the
+    baked motion and keyed the new targets at the baked pose (44-70 mm from the user's clip on imported
+    mocap; a grader's finding). Played over the baked pose, the user's action had left every channel it
+    does not key baked (a review's finding on a first fix: Rigify's hands 235-422 mm off). It reads the
+    user's motion: the same keyframes, targets at the user's wrists and ankles, and the baked action and
+    pose still there after."""
+    if character == "mocap":
+        ob = rigs.import_bvh(bpy, shared_data / REFERENCE, scale=0.056)
+    else:
+        ob = rigs.rigify_generated(bpy, metarig, ik=False)
+    first, _ = timed_setup(bpy, addon, ob, f"{character}: first")
+    own = _user_effectors(bpy, ob, first)
+    assert bpy.ops.datapose.import_reference(filepath=str(shared_data / REFERENCE)) == {'FINISHED'}
+    bpy.context.view_layer.objects.active = ob
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    scene = bpy.context.scene
+    scene.frame_set(first[1])
+    place(bpy, ob.datapose.left_hand, world(ob.datapose.left_hand) + 2 * DRAG)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    baked = ob.animation_data.action
+    baked_pose = {f: v["left_hand"] for f, v in _user_effectors(bpy, ob, first).items()}
+    assert np.linalg.norm(baked_pose[first[1]] - own[first[1]]["left_hand"]) > 0.05  # the bake differs
+    for empty in ob.datapose.empties().values():
+        bpy.data.objects.remove(empty)
+    bpy.context.view_layer.objects.active = ob
+    again, reports = timed_setup(bpy, addon, ob, f"{character}: again")
+    assert again == first, (first, again)
+    assert ob.animation_data.action == baked
+    for f in first:
+        scene.frame_set(f)
+        for e, empty in ob.datapose.empties().items():
+            miss = np.linalg.norm(world(empty) - own[f][e])
+            assert miss < 1e-5, (f, e, miss)
+    # the baked pose plays again
+    after = {f: v["left_hand"] for f, v in _user_effectors(bpy, ob, first).items()}
+    for f in first:
+        np.testing.assert_allclose(after[f], baked_pose[f], atol=1e-6)
+
+
+def test_setup_targets_in_nla_tweak_mode_reads_what_plays(bpy, addon, rig):
+    """The baked action pushed down to the NLA and its strip tweaked: Setup Targets reads what plays
+    (the strip's action is read-only: playing the user's in its stead raised a traceback)."""
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    adt = rig.animation_data
+    track = adt.nla_tracks.new()
+    track.strips.new(adt.action.name, 1, adt.action)
+    adt.action = None
+    track.strips[0].select = True
+    adt.use_tweak_mode = True
+    assert adt.use_tweak_mode and adt.action is not None and adt.action.get(convert.GENERATED_KEY)
+    frames, reports = timed_setup(bpy, addon, rig, "tweak mode")
+    assert frames == list(FRAMES)
+    assert adt.use_tweak_mode
