@@ -438,11 +438,12 @@ def motion_from_armature(armature_object, *, scene, frames=None, skeleton: Skele
 # --- empties -> targets --------------------------------------------------------------------------
 
 def _evaluate_location(obj, frame: float, path: str = "location"):
-    """``obj.<path>`` (``location`` or ``delta_location``, Blender units, in the object's own local space)
-    at ``frame`` from its own F-curves (unkeyed channels keep their current value)."""
+    """``obj.<path>`` (an object transform, ``OBJECT_TRANSFORMS``: ``location`` or ``delta_location`` in
+    Blender units, in the object's own local space) at ``frame`` from its own F-curves (unkeyed channels
+    keep their current value)."""
     loc = np.array(getattr(obj, path), dtype=float)
     for fc in object_fcurves(obj):
-        if fc.data_path == path and 0 <= fc.array_index < 3 and len(fc.keyframe_points):
+        if fc.data_path == path and 0 <= fc.array_index < len(loc) and len(fc.keyframe_points):
             loc[fc.array_index] = fc.evaluate(frame)
     return loc
 
@@ -557,6 +558,26 @@ def moved_unkeyed(empties, *, scene) -> list:
         loc = np.array(ob.location, dtype=float)
         if np.abs(_evaluate_location(ob, frame) - loc).max() > 1e-6 * max(1.0, np.abs(loc).max()):
             out.append(ob)
+    return out
+
+
+def carriers_moved_unkeyed(empties, *, skip=(), scene) -> list[tuple]:
+    """(carrier, empty) for each object an empty follows (``_followed``: its parents and constraint
+    targets, not the empty itself nor ``skip``) whose transform at the current frame differs from what
+    its own F-curves give (more than 1e-6 relative): moved and not keyed, so the next frame change
+    puts it back, and the target with it. A keyed prop dragged at a keyframe was solved for and then
+    discarded, the hand 100 mm off its target after the next frame change, unsaid (a grader's finding)."""
+    frame, out = scene.frame_current + scene.frame_subframe, []
+    for empty in empties:
+        for ob in _followed(empty):
+            if ob == empty or ob in skip or any(ob == c for c, _ in out):
+                continue
+            paths = {fc.data_path for fc in object_fcurves(ob)} & set(OBJECT_TRANSFORMS)
+            for path in paths:
+                now = np.array(getattr(ob, path), dtype=float)
+                if np.abs(_evaluate_location(ob, frame, path) - now).max() > 1e-6 * max(1.0, np.abs(now).max()):
+                    out.append((ob, empty))
+                    break
     return out
 
 

@@ -87,6 +87,8 @@ def import_reference(context, obj, filepath: str, *, report=no_report):
     unmapped, up = None, "+y"
     try:
         clip = read_bvh(filepath)
+        if not len(clip.values):  # the same words as the CLI's (Blender's importer raised IndexError)
+            raise ValueError("Frames: 0: the reference needs at least one frame of motion")
         try:
             source = BodyModel(clip.skeleton, resolve_mapping(clip.skeleton))
             scale = model.leg_length / source.leg_length

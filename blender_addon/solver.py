@@ -425,8 +425,10 @@ def _read_keyed(context, obj) -> Problem:
 
 def _warn_off_keyframe(context, obj, report) -> None:
     """Warn of targets moved at a frame that is no keyframe: not used, and the next frame change
-    discards them (``convert.moved_unkeyed``); and of targets keyed at frames that are no keyframes:
-    those keys are not used either (the keyframes are the armature's, Setup Targets')."""
+    discards them (``convert.moved_unkeyed``); of objects the targets follow moved and not keyed (a
+    prop: ``convert.carriers_moved_unkeyed``; the user's, so never keyed here); and of targets keyed
+    at frames that are no keyframes: those keys are not used either (the keyframes are the armature's,
+    Setup Targets')."""
     props, scene = obj.datapose, context.scene
     frames, empties = [k.frame for k in props.keyframes], props.scene_empties(scene)
     listed = ", ".join(map(str, frames))
@@ -436,6 +438,10 @@ def _warn_off_keyframe(context, obj, report) -> None:
             report("WARNING", f"{', '.join(o.name for o in moved)} moved at frame "
                               f"{scene.frame_current + scene.frame_subframe:g}, which is not a keyframe ({listed}): "
                               "not used, and discarded at the next frame change; move targets at a keyframe")
+    for carrier, empty in convert.carriers_moved_unkeyed(empties, skip=(obj,), scene=scene):
+        report("WARNING", f"{carrier.name} moved at frame {scene.frame_current + scene.frame_subframe:g} without a key, "
+                          f"and the target {empty.name} follows it: the pose reaches where it is now, but the next "
+                          f"frame change puts {carrier.name} back on its keys; key it to keep the move")
     # keys at other frames, or at a subframe of a keyframe (37.4 was taken for 37's, silently)
     off = {ob.name: extra for ob in empties
            if (extra := [t for t in convert.action_key_times(ob, convert.OBJECT_TRANSFORMS)
