@@ -338,13 +338,28 @@ class ReferenceConfig:
     time_weight: float = number(
         0.05, "layout-cost units per ln² ratio",
         "weight of the timing prior per keyframe pair, in layout-cost units (mean squared effector "
-        "distance in leg lengths²) per squared log span ratio. 0.05: a span 35 % off the scaled "
-        "animator's span (ln ratio 0.3) costs 0.0045, as much as every effector ~7 % of a leg length "
-        "(~6 cm) further off. Layout costs on the dev problem: ~0.001 at the best frames, 0.01–0.1 at "
+        "distance in leg lengths²) per squared log span ratio (beyond tempo_slack). 0.05: a span 50 % "
+        "longer than the scaled animator's span (ln ratio 0.41) costs 0.0034, as much as every effector "
+        "~6 % of a leg length (~5 cm) further off. Layout costs on the dev problem: ~0.001 at the best frames, 0.01–0.1 at "
         "the median frame, so the prior breaks ties between look-alike frames and leaves real pose "
         "differences to the layout. At 0.02 and below the dev targets bunched on the playground clip "
         "(steps of 3–5 frames for 10–15 keyframe frames among far-apart ones); 0.02–0.1 measure the "
-        "same on the self-match sweep (97.7–98.0 % within ±5). Measured.")
+        "same on the self-match sweep (97.7–98.0 % within ±5; both measured before tempo_slack). Measured.")
+    tempo_slack: float = number(
+        0.18, "ln span ratio",
+        "a span within this log ratio of the expected one (ln 1.2: ±20 %, the local timing takes of one "
+        "motion differ by, see band) pays only slack_share of the prior; beyond it the full prior runs on "
+        "the excess: time_weight · [(|ln r| − tempo_slack)₊² + slack_share · ln² r]. With the plain "
+        "prior (0), a span 31 % shorter than the global scale expected outweighed a layout 2.3× closer: "
+        "115_06 against 115_02 took reach-down frame 12 for the 10 its layout and its wrists' phase "
+        "give. Measured with 0.1–0.25 (a plateau): the self-match sweep 97.9 → 98.2 % within ±5 "
+        "(time-warped takes 93 → 98 %, noisy targets −1 point); the second evaluation pair's (d) over "
+        "seeds 0–2 3.92 → 3.65 cm, the development targets with suggested frames 1.96 → 1.85 cm.")
+    slack_share: float = number(
+        0.1, "unitless",
+        "the share of the prior a span within tempo_slack pays: enough to break ties towards the expected "
+        "span where layouts are flat (held poses, single targets, resampled clips); 0.03–0.3 measured the "
+        "same within 0.7 points on the sweep.")
     band: float = number(
         2.0, "unitless",
         "spans within [e / band, e · band] of the expected span e pay the exact log-ratio prior. 2: takes "
@@ -353,8 +368,8 @@ class ReferenceConfig:
         "inside (measured); the band's width sets the DP's cost (≈ 1.5 e spans per frame).")
     outside_factor: float = number(
         4.0, "unitless",
-        "the flat cost of a span outside the band (``outside_cost``) is this many times the prior at the "
-        "band edge (0.096, as much as every effector ~30 % of a leg length off), so squeezing keyframes "
+        "the flat cost of a span outside the band (``outside_cost``) is this many times the plain "
+        "log-ratio prior at the band edge (time_weight · ln² band = 0.024: 0.096, as much as every effector ~30 % of a leg length off), so squeezing keyframes "
         "into one-frame steps must buy a large layout gain. Flat, so the DP's out-of-band transition is "
         "a running minimum (linear in the clip length). A design choice.")
     misfit: float = number(

@@ -135,9 +135,11 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
       and which way the body faces do not matter, and the same number means
       the same pose difference on every rig. A keyframe with fewer than two
       targets has no layout (L = 0): its frame follows from the timing.
-    - Timing P (same units): time_weight · ln²(d / e) for a span d within a
-      factor band of the expected span e = max(s · ΔF, 1) (the animator's
-      spacing scaled to the clip), outside_cost beyond. So a motion keeps
+    - Timing P (same units, ``timing_prior``): for a span d within a factor band
+      of the expected span e = max(s · ΔF, 1) (the animator's spacing scaled to
+      the clip), time_weight · [(|ln(d / e)| − tempo_slack)₊² + slack_share ·
+      ln²(d / e)]: little within the ±20 % local timing takes of one motion
+      differ by, the full weight beyond; outside_cost outside the band. So a motion keeps
       its rhythm: keyframes never bunch into one-frame steps to chase
       look-alike frames, and a clip played faster or slower (or containing
       the motion among others) is matched at its own pace. The scale prior
@@ -310,7 +312,7 @@ def _forward(cost: np.ndarray, frames: list[int], scales: np.ndarray, mode: str,
             d = np.arange(hi, lo - 1, -1)
             inside_band = (d >= low[:, None]) & (d <= high[:, None])
             outside = np.where(d > high[:, None], outside_cost, np.inf) if mode == "band" else outside_cost
-            penalty = np.where(inside_band, config.time_weight * np.log(d / expected[:, None]) ** 2, outside)
+            penalty = np.where(inside_band, timing_prior(np.log(d / expected[:, None]), config), outside)
             padded = np.pad(total, ((0, 0), (hi, 0)), constant_values=np.inf)
             window = np.lib.stride_tricks.sliding_window_view(padded, hi - lo + 1, axis=1)[:, :n]
             chunk = max(1, config.chunk // (len(scales) * len(d)))  # rows at a time: bounded memory
@@ -325,6 +327,13 @@ def _forward(cost: np.ndarray, frames: list[int], scales: np.ndarray, mode: str,
         if keep:
             back.append(prev)
     return total, back
+
+
+def timing_prior(log_ratio: np.ndarray, config: ReferenceConfig = REFERENCE) -> np.ndarray:
+    """The timing prior of a span (layout-cost units) from ln(span / expected span): a weak share within
+    ``tempo_slack`` (the local timing of takes varies), the full weight on the excess beyond it."""
+    excess = np.maximum(np.abs(log_ratio) - config.tempo_slack, 0.0)
+    return config.time_weight * (excess ** 2 + config.slack_share * log_ratio ** 2)
 
 
 def _running_argmin(values: np.ndarray) -> np.ndarray:

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from core import reference
 from core.bvh import read_bvh
 from core.cli import character_model
 from core.config import REFERENCE
@@ -21,6 +22,7 @@ from core.retarget import retarget
 from core.targets import EFFECTORS, Keyframe, Target
 
 from . import dev_problem
+from .conftest import script_module
 from .dev_problem import REF_FRAMES, TRUTH_FRAMES
 
 PLAYGROUND = "cmu_001_08_playground_climb_sit_dangle_lower_to_ground_ccbase_60fps.bvh"
@@ -384,3 +386,16 @@ def test_a_reference_too_short_for_the_keyframes_is_said_so(dev):
     said = [w for w in result.warnings if "one reference frame for both" in w]
     assert said and all("the reference's 4 frames, or the frames fixed around them" in w for w in said), result.warnings
     assert not [w for w in Generator(dev["char"], keys, dev["qref"]).run().warnings if "one reference frame" in w]
+
+
+@pytest.mark.parametrize("name", ["cmu_002_04_jump_balance_ccbase_60fps.bvh",
+                                  "cmu_005_04_dance_arabesque_folding_arms_bending_back_ccbase_60fps.bvh"])
+def test_a_reference_playing_at_a_varying_pace_is_matched(shared_data, name):
+    """A clip against itself played at a local speed swinging 1 ± 0.3, turned 180°
+    (``evaluate_suggestion``'s "warp rot180", 5, 7 and 10 keyframes): the timing prior charged every
+    span for its distance from the one global pace, so local tempo (as takes of one motion differ by)
+    outweighed layouts 2× closer: 77 % (the jump) and 73 % (the dance) within ±5 frames, median 2.
+    Spans within ``tempo_slack`` of the pace pay a small share of it (``timing_prior``)."""
+    rows = script_module("evaluate_suggestion").clip_rows(shared_data / name, {"now": reference}, 0)
+    (row,) = [r for r in rows if r["variant"] == "warp rot180"]
+    assert row["within"] / row["n"] >= 0.85 and row["median"] <= 1, row
