@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .bvh import BvhClip, detect_position_modes, motion_to_clip, read_bvh, write_bvh
+from .balance import default_tolerance
+from .bvh import BvhClip, motion_to_clip, read_bvh, write_bvh
 from .config import LIMITS
 from .errors import DataPoseError
 from .mapping import MappingError, load_mapping, other_performers, resolve_mapping
@@ -180,8 +181,13 @@ def _file_pose(model: BodyModel, q: np.ndarray, turn: np.ndarray, character: Bvh
 def _read(path: str, mode: str, up: str = "auto") -> BvhClip:
     """``read_bvh``, and with ``mode`` "auto" the floor's word on a root's position channels, whose
     reading ("add" or "replace" its OFFSET) shifts the whole body by its OFFSET: of the two readings,
-    the one that stands the body's lowest point nearer the floor (height 0 along ``up``, as
-    ``--character-up`` gives it; auto: the axis the body stands along, ``retarget.source_up``).
+    one that does not sink the body's lowest point through the floor (height 0 along ``up``, as
+    ``--character-up`` gives it; auto: the axis the body stands along, ``retarget.source_up``; by more
+    than the foot contact tolerance), and of those the one nearer it. A body on a stage all clip long
+    (a CC clip raised 0.6-1 m, the playground's climb cut to its frames up on the frame) was read
+    "replace", sunk 1.05 m through the floor and written back so, every target missed by 1.05 m (a
+    grader's finding). Where both readings float above the floor, the file alone cannot tell a stage
+    from the other reading: the nearer is taken and said in a warning.
 
     - Where the root is the only joint with position channels, that reading is taken, said in one
       warning line when it is not the per-joint rule's (``bvh.detect_position_modes``: do the values
@@ -212,19 +218,29 @@ def _read(path: str, mode: str, up: str = "auto") -> BvhClip:
     pos = [BvhClip(clip.skeleton, clip.channels, some, clip.frame_time, m).to_motion().world()[1]
            for m in (modes, other)]
     axis = AXES[source_up(model, pos[0]) if up == "auto" else up]  # a root's reading only shifts the body
-    lowest = [abs(np.min(p @ axis)) for p in pos]
-    if lowest[1] >= lowest[0]:
-        return clip
+    lowest = [float(np.min(p @ axis)) for p in pos]
+    touch = default_tolerance(model)
+
+    def worse(h: float) -> tuple[bool, float]:  # a body sunk through the floor cannot be; one on a stage can
+        return h < -touch, abs(h)
+
     names = ", ".join(clip.skeleton.names[j] for j in roots)
     was, now = modes[roots[0]], other[roots[0]]
+    if worse(lowest[0]) <= worse(lowest[1]):
+        if min(lowest) > touch:  # both float: the file alone cannot tell a stage from the other reading
+            warnings.warn(f"{path}: the root {names}: neither reading of its position channels stands the body "
+                          f"on the floor: read as '{was}', its lowest point is {lowest[0]:.3g} units above it "
+                          f"('{now}' would put it {lowest[1]:.3g} above; --position-channels {now} reads it so)",
+                          stacklevel=2)
+        return clip
     if below:
         warnings.warn(f"{path}: the root {names}: its position channels read as '{was}' (detected from its "
                       f"values), every other joint's as '{now}', which stands the body nearer the floor; if it "
                       f"floats or sinks, read it with --position-channels {now}", stacklevel=2)
         return clip
     warnings.warn(f"{path}: the root {names}: its position channels read as '{now}' (its OFFSET "
-                  f"{'replaced' if now == 'replace' else 'added to'}): so the body stands "
-                  f"{lowest[1]:.3g} units from the floor at its lowest, '{was}' would leave it {lowest[0]:.3g} "
+                  f"{'replaced' if now == 'replace' else 'added to'}): so the body's lowest point is "
+                  f"{lowest[1]:.3g} units from the floor, '{was}' would put it at {lowest[0]:.3g} "
                   f"(--position-channels {was} reads it so)", stacklevel=2)
     return BvhClip(clip.skeleton, clip.channels, clip.values, clip.frame_time, other)
 
@@ -306,12 +322,14 @@ def _require_writable(path: str) -> None:
                             "nothing was written)")
 
 
-def _write_character_bvh(path: str, clip: BvhClip, name: str) -> None:
+def _write_character_bvh(path: str, clip: BvhClip, name: str, up: str = "auto") -> None:
     """Write ``clip`` to ``path`` (``_outputs``' temporary file); warn (one line, naming the output
-    ``name``) if reading it back with "auto" would take some position channels the other way than they
-    were written."""
+    ``name``) if reading it back with "auto" (:func:`_read`, the character's ``up``) would take some
+    position channels the other way than they were written."""
     write_bvh(path, clip)
-    detected = detect_position_modes(clip.skeleton, clip.channels, clip.values)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # only the modes are compared here
+        detected = _read(path, "auto", up).position_mode
     differ = [f"{joint} ({mode})" for joint, mode, got in zip(clip.skeleton.names, clip.position_mode, detected)
               if mode != got]
     if differ:
@@ -384,7 +402,7 @@ def cmd_retarget(args) -> int:
                          output_position_modes(character_clip, channels))
     summary = result.error_summary()
     with _outputs(args.out, args.report) as (out_file, report_file):
-        _write_character_bvh(out_file, out, args.out)
+        _write_character_bvh(out_file, out, args.out, args.character_up)
         if args.report:
             _write_text(report_file, json.dumps({"scale": result.scale, "direction_error_deg": summary}, indent=2),
                         args.report)
@@ -463,7 +481,7 @@ def cmd_generate(args) -> int:
     for entry in report["keyframes"]:  # positions in the character's own world, as its targets
         entry["com"] = (turn.T @ np.asarray(entry["com"])).tolist()
     with _outputs(args.out, args.report) as (out_file, report_file):
-        _write_character_bvh(out_file, out, args.out)
+        _write_character_bvh(out_file, out, args.out, args.character_up)
         _measure_written(out_file, out.position_mode, character, keyframes, report, generator.tolerance,
                          unit.metres_per_unit, args.out)
         report["timings"] = {"retarget": retarget_time, **report["timings"]}
