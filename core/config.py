@@ -293,6 +293,12 @@ class RefineConfig:
         "target. Measured on the development pair with a hand 3 leg lengths ahead, a foot 2.2 leg lengths "
         "above its target and a hand 1.6 above its own (keyframe 36): 50 give the reaches 125 and 500 do "
         "(843.7, 2.2 and 351.4 mm) in 0.5 s a generate; 25 leave the far hand 77 mm farther.")
+    closest_settle_iterations: int = number(
+        100, "unitless",
+        "SLSQP iterations of each of the closest reach's later solves (the directions, then the change, "
+        "each within what the one before won). Measured on 115_06 with a hand 3 m ahead, turned 37° and "
+        "143°: 50 left the last solve of one facing unconverged, 1.5 mm from the other's; 100 ends both "
+        "within 0.002 mm.")
     closest_near: float = number(
         0.01, "leg lengths",
         "a closest reach whose held targets all lie within this of theirs is polished from where it is; "
