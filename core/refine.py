@@ -177,12 +177,15 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
                             max_nfev=nfev, x_scale=scale, ftol=c.ftol)
         return pose(np.clip(fit.x, lo, hi)[None])[0]
 
-    def closest(q0: np.ndarray, held: np.ndarray, iterations: int) -> np.ndarray:
+    def closest(q0: np.ndarray, held: np.ndarray, iterations: int, also=()) -> np.ndarray:
         """The pose nearest ``q0`` whose released targets (not ``held``) come as close as the body
         allows with the held ones met (SLSQP, every held target an equality constraint and every DOF
         within its limits), in three solves, each keeping what the ones before it won:
 
-        1. the released targets' summed squared distance (leg lengths²) is minimised;
+        1. the released targets' summed squared distance (leg lengths²) is minimised, from ``q0`` and
+           from each pose of ``also`` (the closest of those that hold the rest is kept: one start's
+           basin is not the body's best, 006_15 reached a hand 3 m off to 1985 mm from the chosen pose
+           and to 1522 from the polish that pulled to every target);
         2. within ``tolerance`` of that reach, the held directions' errors (planted feet flat);
         3. within ``accept_angle`` of those, the change of every DOF from ``q0`` (radians; leg lengths).
 
@@ -246,6 +249,10 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
 
         w = c.closest_weight
         z, ok = solve_for((1.0, w, w * c.stay ** 2), variables(q0) / scale, [], iterations)
+        for start in also:  # other basins: the closest reach of either start that holds the rest
+            z2, ok2 = solve_for((1.0, w, w * c.stay ** 2), variables(start) / scale, [], iterations)
+            if ok2 and (not ok or value(z2)[0] < value(z)[0]):
+                z, ok = z2, ok2
         # what a solve won, kept by the next ones: (term, bound, how far past it a solve may end: SLSQP's
         # last iterate may lie a little outside, in the term's square root: leg lengths, radians)
         kept = [(0, (np.sqrt(value(z)[0]) + tolerance / leg) ** 2, tolerance / leg)]
@@ -272,6 +279,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     if reached and (np.any(err > accept) or not aimed(x)):  # the short balance polish gave up a target: solve it out
         x = solve(x, np.ones(len(names)))
         err = misses(x)
+    pulled = x  # stretched towards every target: another start for a closest reach
     while np.any(held & (err > accept)) and held.sum() > 1:
         missed = held & (err > accept)
         # hands and raised feet before the footing; within each, every held target is tried (the missed
@@ -285,7 +293,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
                 trial = held.copy()
                 trial[i] = False
                 # from the chosen pose, not the failed solve, which the released target dragged off the others
-                x_try = closest(q, trial, c.closest_iterations)
+                x_try = closest(q, trial, c.closest_iterations, (pulled,))
                 off = misses(x_try)[trial]
                 if np.any(off > accept):  # a held target left off (out of reach too, or a constraint not
                     # quite met): polished by the weighted pull, from the closest reach when it is near
