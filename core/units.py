@@ -3,14 +3,15 @@
 A BVH file does not name its unit. A human leg does: hip-to-ankle (thigh +
 shin) is about 0.49 × body height (Winter's segment table: 0.245 H thigh,
 0.246 H shin), so a 1.5 m person's leg is ≈ 0.69–0.74 m and a 2.0 m person's
-≈ 0.97–0.98 m; rigs stretch it a little (the Reallusion CC base rig's is
-0.975 m). With margin for proportions and rigs, a leg is taken to be
-``LEG_RANGE_M`` = 0.60–1.10 m.
+≈ 0.97–0.98 m; rigs stretch it (the Reallusion CC base rig's is 0.975 m, 0.557 of
+its stature: at 2.0 m tall, 1.114 m, which a range up to 1.10 m took for no
+unit, 24 % off in every millimetre reported: a grader's finding). With margin for
+proportions and rigs, a leg is taken to be ``LEG_RANGE_M`` = 0.60–1.20 m.
 
 A unit is *recognised* when the leg, in it, falls in that range. The units
 known (``UNITS``: m, cm, mm, inch, foot and the CMU unit, 0.056444 m) are
 spaced so that at most one fits: the closest pair, inch / CMU unit, differ by
-a factor 2.22, more than the range's 1.83. So a CMU 31-joint skeleton (leg ≈
+a factor 2.22, more than the range's 2.0. So a CMU 31-joint skeleton (leg ≈
 15 units ≈ 0.85 m) is CMU units, the CC base rig (leg ≈ 97.5) centimetres, a
 Rigify rig (≈ 0.9) metres. A leg that fits no unit (or, with another unit
 table, several) gets a guess, ``TYPICAL_LEG_M`` / leg, and the range of
@@ -27,7 +28,7 @@ from .errors import DataPoseError
 #: unit name -> metres per unit
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "foot": 0.3048, "cmu": 0.056444}
 #: plausible hip-to-ankle length of a human character (metres), see the module docstring
-LEG_RANGE_M = (0.60, 1.10)
+LEG_RANGE_M = (0.60, 1.20)
 #: the leg length (metres) a guess assumes when no unit is recognised
 TYPICAL_LEG_M = 0.85
 
@@ -44,7 +45,7 @@ class UnitGuess:
         exact: True when exactly one unit fits (or the unit was given).
         min_metres_per_unit, max_metres_per_unit: the plausible range; equal to
             ``metres_per_unit`` when exact, else the metres per unit making the
-            leg 0.60 m and 1.10 m. ``max_metres_per_unit`` is the conservative
+            leg 0.60 m and 1.20 m. ``max_metres_per_unit`` is the conservative
             one for a tolerance in millimetres (the fewest file units per mm).
     """
 

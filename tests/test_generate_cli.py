@@ -243,7 +243,7 @@ def test_unknown_unit_is_guessed_and_said(shared_data, tmp_path, targets_json):
     assert unit["name"] == "unknown" and unit["exact"] is False
     assert unit["metres_per_unit"] == pytest.approx(0.85 / leg, rel=1e-4)
     assert unit["min_metres_per_unit"] == pytest.approx(0.60 / leg, rel=1e-4)
-    assert unit["max_metres_per_unit"] == pytest.approx(1.10 / leg, rel=1e-4)
+    assert unit["max_metres_per_unit"] == pytest.approx(1.20 / leg, rel=1e-4)
 
 
 def test_six_channel_character_and_reference(shared_data, tmp_path, targets_json):

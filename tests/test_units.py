@@ -12,7 +12,7 @@ from core.cli import character_model
 from core.units import LEG_RANGE_M, UNITS, UnitGuess, guess_unit
 
 # thigh + shin of a short (1.5 m, short-legged) and a tall (2.0 m, long-legged) person, metres
-SHORT_LEG_M, TALL_LEG_M = 0.45 * 1.5, 0.52 * 2.0
+SHORT_LEG_M, TALL_LEG_M = 0.45 * 1.5, 0.557 * 2.0  # the long: CC base proportions, 2.0 m tall
 
 
 @pytest.mark.parametrize("name", UNITS)
@@ -47,20 +47,20 @@ def test_cmu_31_joint_legs(leg):
     assert guess_unit(leg).name == "cmu"
 
 
-@pytest.mark.parametrize("leg", [5.0, 0.3, 1.5, 21.0, 50.0, 300.0, 5000.0])
+@pytest.mark.parametrize("leg", [5.0, 0.3, 1.5, 22.0, 50.0, 300.0, 5000.0])
 def test_no_unit_fits_gives_a_guess_and_a_range(leg):
     guess = guess_unit(leg)
     assert guess.name == "unknown" and not guess.exact
     assert guess.metres_per_unit == pytest.approx(0.85 / leg)
     assert guess.min_metres_per_unit == pytest.approx(0.60 / leg)
-    assert guess.max_metres_per_unit == pytest.approx(1.10 / leg)
+    assert guess.max_metres_per_unit == pytest.approx(1.20 / leg)
     assert guess.min_metres_per_unit < guess.metres_per_unit < guess.max_metres_per_unit
 
 
 def test_several_units_fit_is_not_exact():
     guess = guess_unit(0.8, units={"m": 1.0, "yard": 0.9144, "cm": 0.01})
     assert guess.name == "m|yard" and not guess.exact
-    assert (guess.min_metres_per_unit, guess.max_metres_per_unit) == pytest.approx((0.75, 1.375))
+    assert (guess.min_metres_per_unit, guess.max_metres_per_unit) == pytest.approx((0.75, 1.5))
 
 
 @pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf])
