@@ -32,7 +32,7 @@ import numpy as np
 
 from .balance import default_tolerance
 from .bvh import BvhClip, motion_to_clip, read_bvh, write_bvh
-from .config import LIMITS
+from .config import LIMITS, RETARGET
 from .errors import DataPoseError
 from .mapping import MappingError, load_mapping, other_performers, resolve_mapping
 from .model import BodyModel
@@ -181,12 +181,13 @@ def _file_pose(model: BodyModel, q: np.ndarray, turn: np.ndarray, character: Bvh
 def _read(path: str, mode: str, up: str = "auto") -> BvhClip:
     """``read_bvh``, and with ``mode`` "auto" the floor's word on a root's position channels, whose
     reading ("add" or "replace" its OFFSET) shifts the whole body by its OFFSET: of the two readings,
-    one that does not sink the body's lowest point through the floor (height 0 along ``up``, as
-    ``--character-up`` gives it; auto: the axis the body stands along, ``retarget.source_up``; by more
-    than the foot contact tolerance), and of those the one nearer it. A body on a stage all clip long
-    (a CC clip raised 0.6-1 m, the playground's climb cut to its frames up on the frame) was read
-    "replace", sunk 1.05 m through the floor and written back so, every target missed by 1.05 m (a
-    grader's finding). Where both readings float above the floor, the file alone cannot tell a stage
+    the one that stands the body's lowest point nearer the floor (height 0 along ``up``, as
+    ``--character-up`` gives it; auto: the axis the body stands along, ``retarget.source_up``), a
+    reading that sinks it through the floor (beyond the foot contact tolerance) counting
+    ``RetargetConfig.sink_weight`` times its depth. A body on a stage all clip long (a CC clip raised
+    0.6 m, the playground's climb cut to its frames up on the frame) was read "replace", sunk 1.05 m
+    through the floor and written back so, every target missed by 1.05 m (a grader's finding). Where
+    both readings float, the nearer by more than half their gap, the file alone cannot tell a stage
     from the other reading: the nearer is taken and said in a warning.
 
     - Where the root is the only joint with position channels, that reading is taken, said in one
@@ -221,13 +222,14 @@ def _read(path: str, mode: str, up: str = "auto") -> BvhClip:
     lowest = [float(np.min(p @ axis)) for p in pos]
     touch = default_tolerance(model)
 
-    def worse(h: float) -> tuple[bool, float]:  # a body sunk through the floor cannot be; one on a stage can
-        return h < -touch, abs(h)
+    def cost(h: float) -> float:  # a body on a stage can be, one sunk through the floor cannot
+        return abs(h) + RETARGET.sink_weight * max(-h - touch, 0.0)
 
     names = ", ".join(clip.skeleton.names[j] for j in roots)
     was, now = modes[roots[0]], other[roots[0]]
-    if worse(lowest[0]) <= worse(lowest[1]):
-        if min(lowest) > touch:  # both float: the file alone cannot tell a stage from the other reading
+    if cost(lowest[0]) <= cost(lowest[1]):
+        if min(lowest) > 0.5 * abs(lowest[1] - lowest[0]):  # both float, the nearer by more than half their
+            # gap: the file alone cannot tell a stage from the other reading
             warnings.warn(f"{path}: the root {names}: neither reading of its position channels stands the body "
                           f"on the floor: read as '{was}', its lowest point is {lowest[0]:.3g} units above it "
                           f"('{now}' would put it {lowest[1]:.3g} above; --position-channels {now} reads it so)",

@@ -373,7 +373,7 @@ class ReferenceConfig:
         "hand-picked 115_02 spans are 0.86–1.33 × the 115_10 keyframe spans, around s ≈ 1.1), well "
         "inside (measured); the band's width sets the DP's cost (≈ 1.5 e spans per frame).")
     outside_factor: float = number(
-        4.0, "unitless",
+        20.0, "unitless",
         "the flat cost of a span outside the band (``outside_cost``) is this many times the plain "
         "log-ratio prior at the band edge (time_weight · ln² band = 0.024: 0.096, as much as every effector ~30 % of a leg length off), so squeezing keyframes "
         "into one-frame steps must buy a large layout gain. Flat, so the DP's out-of-band transition is "
@@ -437,6 +437,16 @@ class RetargetConfig:
         "close to that axis (mean cosine; 0.8: within about 37°). Measured: 0.92–1.00 along +Y on every "
         "bundled clip (the playground clip's climbing and sitting lowest), 0.995 along +Z on a Z-up "
         "rewrite of 115_02.")
+    sink_weight: float = number(
+        20.0, "unitless",
+        "the CLI's floor rule for a root's position channels (``cli._read``): a reading that sinks the body's "
+        "lowest point through the floor (beyond the foot contact tolerance) costs this many times its depth, "
+        "one that floats it its height, and the cheaper is taken. A body on a stage is possible, one under the "
+        "floor is not, but one frame of a foot a little through it must not float the body by its OFFSET. "
+        "Measured (CC clips, OFFSET 105 units): 002_04 raised 60 units must read 'add' (+68.7 against -36.5: "
+        "a weight above 1.02), its replace-form rewrite 15 units low 'replace' (-6.3 against +98.9: below 64), "
+        "and our output of 003_01 raised 60 units, three keyframes of it, 'add' as written (+89.3 against "
+        "-15.9, above the uneven terrain's lowest step: above 6.7). 20: about the middle of 6.7-64.")
     hinge_bend: float = number(
         0.05, "unitless (sine of the bend)",
         "``hinge_reference`` learns a limb's flexion axis from a clip whose limb bends: the mean, over the "

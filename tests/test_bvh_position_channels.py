@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -432,3 +433,23 @@ def test_a_root_floating_either_way_is_said(shared_data, tmp_path):
     with pytest.warns(UserWarning, match="neither reading of its position channels stands the body on the floor: "
                                          "read as 'replace'.*--position-channels add reads it so"):
         assert _read(str(path), "auto").position_mode[0] == "replace"
+
+
+def test_a_root_that_replaces_a_little_through_the_floor_stays_replaced(shared_data, tmp_path):
+    """A CC clip written the replacing way (root values = OFFSET + translation, as Blender's exporter
+    writes them) is read so, with no warning; moved 15 units down, a foot through the floor at its lowest
+    (-6.3 units), it stays 'replace': ranking any sink below any float read it 'add', floating by 99
+    units (a review's finding)."""
+    from core.cli import _read
+
+    clip = read_bvh(shared_data / "cmu_002_04_jump_balance_ccbase_60fps.bvh")
+    values = clip.values.copy()
+    cols = [clip.channels[0].index(f"{a}position") for a in "XYZ"]
+    values[:, cols] += clip.skeleton.offsets[0]
+    replaced = BvhClip(clip.skeleton, clip.channels, values, clip.frame_time, ("replace", *clip.position_mode[1:]))
+    np.testing.assert_allclose(world(replaced), world(clip), atol=1e-9)
+    for drop, name in ((0.0, "floor.bvh"), (15.0, "low.bvh")):
+        write_bvh(tmp_path / name, _raised(replaced, -drop))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # no warning either
+            assert _read(str(tmp_path / name), "auto").position_mode[0] == "replace", name
