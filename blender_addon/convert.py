@@ -563,19 +563,24 @@ def moved_unkeyed(empties, *, scene) -> list:
 
 def carriers_moved_unkeyed(empties, *, skip=(), scene) -> list[tuple]:
     """(carrier, empty) for each object an empty follows (``_followed``: its parents and constraint
-    targets, not the empty itself nor ``skip``) whose transform at the current frame differs from what
-    its own F-curves give (more than 1e-6 relative): moved and not keyed, so the next frame change
-    puts it back, and the target with it. A keyed prop dragged at a keyframe was solved for and then
-    discarded, the hand 100 mm off its target after the next frame change, unsaid (a grader's finding)."""
-    frame, out = scene.frame_current + scene.frame_subframe, []
+    targets; not the empties, which are keyed where they move, nor ``skip``) whose transform at the
+    current frame differs from what its own F-curves give (more than 1e-6 relative): moved and not
+    keyed, so the next frame change puts it back, and the target with it. A keyed prop dragged at a
+    keyframe was solved for and then discarded, the hand 100 mm off its target after the next frame
+    change, unsaid (a grader's finding). Channels a driver sets, and objects NLA strips move (their
+    time mapped: their F-curves are not read at the scene's frame), are left out."""
+    frame, out, targets = scene.frame_current + scene.frame_subframe, [], set(empties)
     for empty in empties:
         for ob in _followed(empty):
-            if ob == empty or ob in skip or any(ob == c for c, _ in out):
+            adt = ob.animation_data
+            if (ob in targets or ob in skip or any(ob == c for c, _ in out)
+                    or (adt is not None and (len(adt.nla_tracks) or adt.use_tweak_mode))):
                 continue
-            paths = {fc.data_path for fc in object_fcurves(ob)} & set(OBJECT_TRANSFORMS)
-            for path in paths:
+            driven = {(d.data_path, d.array_index) for d in adt.drivers} if adt is not None else set()
+            for path in {fc.data_path for fc in object_fcurves(ob)} & set(OBJECT_TRANSFORMS):
                 now = np.array(getattr(ob, path), dtype=float)
-                if np.abs(_evaluate_location(ob, frame, path) - now).max() > 1e-6 * max(1.0, np.abs(now).max()):
+                off = np.abs(_evaluate_location(ob, frame, path) - now) > 1e-6 * max(1.0, np.abs(now).max())
+                if any(off[i] and (path, i) not in driven for i in range(len(off))):
                     out.append((ob, empty))
                     break
     return out

@@ -432,16 +432,19 @@ def _warn_off_keyframe(context, obj, report) -> None:
     props, scene = obj.datapose, context.scene
     frames, empties = [k.frame for k in props.keyframes], props.scene_empties(scene)
     listed = ", ".join(map(str, frames))
-    if scene.frame_subframe or scene.frame_current not in frames:
+    at_keyframe = not scene.frame_subframe and scene.frame_current in frames
+    if not at_keyframe:
         moved = convert.moved_unkeyed(empties, scene=scene)
         if moved:
             report("WARNING", f"{', '.join(o.name for o in moved)} moved at frame "
                               f"{scene.frame_current + scene.frame_subframe:g}, which is not a keyframe ({listed}): "
                               "not used, and discarded at the next frame change; move targets at a keyframe")
     for carrier, empty in convert.carriers_moved_unkeyed(empties, skip=(obj,), scene=scene):
-        report("WARNING", f"{carrier.name} moved at frame {scene.frame_current + scene.frame_subframe:g} without a key, "
-                          f"and the target {empty.name} follows it: the pose reaches where it is now, but the next "
-                          f"frame change puts {carrier.name} back on its keys; key it to keep the move")
+        where = f"{carrier.name} moved at frame {scene.frame_current + scene.frame_subframe:g} without a key"
+        report("WARNING", f"{where}, and the target {empty.name} follows it: the pose reaches where it is now, but "
+                          f"the next frame change puts {carrier.name} back on its keys; key it to keep the move"
+               if at_keyframe else f"{where}, which is not a keyframe ({listed}): the target {empty.name} follows "
+                                   "it but is not used there, and the next frame change puts it back")
     # keys at other frames, or at a subframe of a keyframe (37.4 was taken for 37's, silently)
     off = {ob.name: extra for ob in empties
            if (extra := [t for t in convert.action_key_times(ob, convert.OBJECT_TRANSFORMS)

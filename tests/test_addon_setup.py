@@ -448,3 +448,34 @@ def test_a_prop_the_target_follows_moved_unkeyed_is_warned(bpy, addon, rig, how)
     assert said == [(f"box moved at frame 15 without a key, and the target {target.name} follows it: the pose reaches "
                     "where it is now, but the next frame change puts box back on its keys; key it to keep the move")]
     assert keys(box) == box_keys
+
+
+def test_what_moves_a_prop_or_a_target_on_its_own_is_no_unkeyed_move(bpy, addon, rig):
+    """No "moved without a key" for a prop's channel a driver sets, nor for a target that follows another
+    target which was dragged (that one is keyed where it moves); a prop moved at a frame that is no
+    keyframe is said to be unused there (a review's findings)."""
+    scene = bpy.context.scene
+    box = animated_box(bpy)
+    attach(bpy, rig.datapose.left_hand, box, "parent")
+    driver = box.driver_add("location", 2).driver
+    driver.type, driver.expression = 'SCRIPTED', "0.9 + frame * 0.001"
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert not [m for m in messages(reports, "WARNING") if "without a key" in m], reports
+    # the box moved at a frame that is no keyframe: said to be unused there
+    box.driver_remove("location", 2)
+    scene.frame_set(20)
+    box.location.x += 0.05
+    bpy.context.view_layer.update()
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    said = [m for m in messages(reports, "WARNING") if "without a key" in m]
+    assert len(said) == 1 and "which is not a keyframe" in said[0] and "is not used there" in said[0], reports
+    # the right hand's target carries the left's: dragging it at a keyframe keys it, no carrier warning
+    left, right = rig.datapose.left_hand, rig.datapose.right_hand
+    attach(bpy, left, right, "parent")
+    scene.frame_set(15)
+    place(bpy, right, world(right) + DRAG)
+    result, reports = run(bpy.ops.datapose.regenerate, addon)
+    assert result == {'FINISHED'}, reports
+    assert not [m for m in messages(reports, "WARNING") if "without a key" in m], reports
+    assert 15 in convert.action_key_frames(right)
