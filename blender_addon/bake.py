@@ -80,10 +80,13 @@ def users_motion(obj):
     it, not the bake's. Run again after a Generate, Setup Targets had proposed keyframes from the baked
     motion and keyed the targets at the baked pose (44-70 mm from the user's clip); played over the
     baked pose, the user's action left every channel it does not key baked (Rigify's hands 235-422 mm
-    off). In NLA tweak mode (the active action is the strip's, and read-only) nothing changes."""
+    off). In NLA tweak mode (the active action is the strip's, and read-only) nothing changes, nor when
+    the user edited the baked action since (:func:`_edited`: it is theirs, their motion as it plays; the
+    original played in its stead lost a travel keyed into it, the hands 1 m off it)."""
     props, adt = obj.datapose, obj.animation_data
     baked = adt.action if adt else None
-    if baked is None or not baked.get(convert.GENERATED_KEY) or not props.has_original or adt.use_tweak_mode:
+    if (baked is None or not baked.get(convert.GENERATED_KEY) or not props.has_original or adt.use_tweak_mode
+            or _edited(baked)):
         yield
         return
     slot, pose = getattr(adt, "action_slot", None), pose_snapshot(obj)

@@ -479,3 +479,25 @@ def test_what_moves_a_prop_or_a_target_on_its_own_is_no_unkeyed_move(bpy, addon,
     assert result == {'FINISHED'}, reports
     assert not [m for m in messages(reports, "WARNING") if "without a key" in m], reports
     assert 15 in convert.action_key_frames(right)
+
+
+def test_setup_targets_again_reads_a_baked_action_the_user_edited_as_it_plays(bpy, addon, rig):
+    """Generate, then a travel keyed into the baked action (the armature object's location), the targets
+    deleted and Setup Targets again: the edited bake is the user's motion, and is read as it plays (the
+    original action played in its stead left the travel's last value on every frame: the targets 1 m off
+    the hands; a review's finding)."""
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    for f, x in ((1, 0.0), (30, 1.0)):
+        rig.location.x = x
+        rig.keyframe_insert("location", index=0, frame=f)
+    for empty in rig.datapose.empties().values():
+        bpy.data.objects.remove(empty)
+    bpy.context.view_layer.objects.active = rig
+    frames, _ = timed_setup(bpy, addon, rig, "edited bake")
+    played = _user_effectors(bpy, rig, frames)
+    scene = bpy.context.scene
+    for f in frames:
+        scene.frame_set(f)
+        for e, empty in rig.datapose.empties().items():
+            assert np.linalg.norm(world(empty) - played[f][e]) < 1e-5, (f, e)
