@@ -299,6 +299,15 @@ class RefineConfig:
         "each within what the one before won). Measured on 115_06 with a hand 3 m ahead, turned 37° and "
         "143°: 50 left the last solve of one facing unconverged, 1.5 mm from the other's; 100 ends both "
         "within 0.002 mm.")
+    closest_slack: float = number(
+        1.0, "unitless",
+        "what the closest reach's later solves may give up of what an earlier one won: this share of the "
+        "tolerance off the released targets' reach (in distance), and of accept_angle off the held "
+        "directions (in angle); as much again past those bounds where SLSQP's last iterate ends. The later "
+        "solves use it all: the reach ends the tolerance (0.5 mm) farther than the first solve's. Measured "
+        "(115_06, a hand 3 m ahead, μ = 0 and estimated, turned 37° and 143°): 1 ends the facings within "
+        "0.002 mm of each other; 0.1 left them 0.04-1.0 mm apart (the later solves, held tighter, stopped "
+        "unconverged and the earlier one's pose stood).")
     closest_near: float = number(
         0.01, "leg lengths",
         "a closest reach whose held targets all lie within this of theirs is polished from where it is; "

@@ -250,20 +250,26 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         w = c.closest_weight
         z, ok = solve_for((1.0, w, w * c.stay ** 2), variables(q0) / scale, [], iterations)
         for start in also:  # other basins: the closest reach of either start that holds the rest
+            if np.allclose(start, q0, rtol=0.0, atol=c.fd_step):
+                continue
             z2, ok2 = solve_for((1.0, w, w * c.stay ** 2), variables(start) / scale, [], iterations)
             if ok2 and (not ok or value(z2)[0] < value(z)[0]):
                 z, ok = z2, ok2
         # what a solve won, kept by the next ones: (term, bound, how far past it a solve may end: SLSQP's
         # last iterate may lie a little outside, in the term's square root: leg lengths, radians)
-        kept = [(0, (np.sqrt(value(z)[0]) + tolerance / leg) ** 2, tolerance / leg)]
-        for weights, then in (((0.0, 1.0, c.stay ** 2), c.accept_angle), ((0.0, 0.0, 1.0), None)):
-            if not ok:  # a held target left off (out of reach too): polished by the caller from here
+        give = c.closest_slack
+        kept = [(0, (np.sqrt(value(z)[0]) + give * tolerance / leg) ** 2, give * tolerance / leg)]
+        later = [((0.0, 0.0, 1.0), None)]
+        if directions:
+            later.insert(0, ((0.0, 1.0, c.stay ** 2), c.accept_angle))
+        for weights, then in later:
+            if not ok:  # a held target left off, or a bound broken: the last solve that held them stands
                 break
             better, ok = solve_for(weights, z, kept, c.closest_settle_iterations)
             if ok:
                 z = better
                 if then is not None:
-                    kept.append((1, value(z)[1] + then ** 2, 0.1 * then))
+                    kept.append((1, (np.sqrt(value(z)[1]) + give * then) ** 2, give * then))
         return pose(z[None] * scale)[0]
 
     def misses(x: np.ndarray) -> np.ndarray:
