@@ -80,20 +80,18 @@ def import_reference(context, obj, filepath: str, *, report=no_report):
     """Import a BVH with Blender's importer, scaled to ``obj``'s leg length, and make it the reference."""
     import bpy
 
-    from ..core.bvh import BvhError, read_bvh
+    from ..core.bvh import BvhError, read_bvh, require_frames
 
     require_armature(obj)
     model = body_model(obj)
     unmapped, up = None, "+y"
     try:
         clip = read_bvh(filepath)
-        if not len(clip.values):  # the same words as the CLI's (Blender's importer raised IndexError)
-            raise ValueError("Frames: 0: the reference needs at least one frame of motion")
+        require_frames(clip, "reference")  # before Blender's importer, which raised IndexError
         try:
             source = BodyModel(clip.skeleton, resolve_mapping(clip.skeleton))
             scale = model.leg_length / source.leg_length
-            if len(clip.values):
-                up = source_up(source, clip.to_motion().world()[1])
+            up = source_up(source, clip.to_motion().world()[1])
         except MappingError as e:  # usable once its roles are mapped by hand: scale by height instead
             unmapped = e
             scale = _height(model.rest_world_pos) / max(_height(clip.skeleton.rest_pose()[1]), 1e-9)

@@ -562,6 +562,13 @@ def parse_bvh(text: str, source: str = "<string>", position_channels: str = "aut
     return BvhClip(skeleton, tuple(channels), values, frame_time, position_channels)
 
 
+def require_frames(clip: BvhClip, what: str) -> None:
+    """Raise DataPoseError when ``clip`` has no frame of motion (``what``: its role, named in the message:
+    a file with ``Frames: 0`` holds a skeleton only)."""
+    if not len(clip.values):
+        raise DataPoseError(f"Frames: 0: the {what} needs at least one frame of motion")
+
+
 def read_bvh(path, position_channels: str = "auto") -> BvhClip:
     """Read a BVH file (UTF-8 or ASCII); errors name the file path.
 

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .balance import default_tolerance
-from .bvh import BvhClip, motion_to_clip, read_bvh, write_bvh
+from .bvh import BvhClip, motion_to_clip, read_bvh, require_frames, write_bvh
 from .config import LIMITS, RETARGET
 from .errors import DataPoseError
 from .mapping import MappingError, load_mapping, other_performers, resolve_mapping
@@ -251,8 +251,10 @@ def _read_motion(path: str, mode: str, what: str, up: str = "auto") -> BvhClip:
     """A BVH clip to take motion from (the ``what``: source or reference, its world's ``up`` as its
     ``--…-up`` gives it): at least one frame."""
     clip = _read(path, mode, up)
-    if not len(clip.values):
-        raise DataPoseError(f"{path}: Frames: 0: the {what} needs at least one frame of motion")
+    try:
+        require_frames(clip, what)
+    except DataPoseError as e:
+        raise DataPoseError(f"{path}: {e}") from None
     return clip
 
 

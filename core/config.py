@@ -362,7 +362,7 @@ class ReferenceConfig:
         "same on the self-match sweep (97.7–98.0 % within ±5; both measured before tempo_slack). Measured.")
     tempo_slack: float = number(
         0.18, "ln span ratio",
-        "a span within this log ratio of the expected one (ln 1.2: ±20 %, the local timing takes of one "
+        "a span within this log ratio of the expected one (ln 1.2: 1/1.2–1.2 times it, the local timing takes of one "
         "motion differ by, see band) pays only slack_share of the prior; beyond it the full prior runs on "
         "the excess: time_weight · [(|ln r| − tempo_slack)₊² + slack_share · ln² r]. With the plain "
         "prior (0), a span 31 % shorter than the global scale expected outweighed a layout 2.3× closer: "
