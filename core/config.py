@@ -303,8 +303,9 @@ class RefineConfig:
         1.0, "unitless",
         "what the closest reach's later solves may give up of what an earlier one won: this share of the "
         "tolerance off the released targets' reach (in distance), and of accept_angle off the held "
-        "directions (in angle); as much again past those bounds where SLSQP's last iterate ends. The later "
-        "solves use it all: the reach ends the tolerance (0.5 mm) farther than the first solve's. Measured "
+        "directions (in angle), the bounds rounded up to a multiple of it; as much again past those bounds "
+        "where SLSQP's last iterate ends. The later solves use it all: the reach ends 0.5-1 mm (one to two "
+        "tolerances) farther than the first solve's (115_06, a hand 3 m ahead: 1842.0 -> 1843.0). Measured "
         "(115_06, a hand 3 m ahead, μ = 0 and estimated, turned 37° and 143°): 1 ends the facings within "
         "0.002 mm of each other; 0.1 left them 0.04-1.0 mm apart (the later solves, held tighter, stopped "
         "unconverged and the earlier one's pose stood).")

@@ -182,19 +182,25 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         allows with the held ones met (SLSQP, every held target an equality constraint and every DOF
         within its limits), in three solves, each keeping what the ones before it won:
 
-        1. the released targets' summed squared distance (leg lengths²) is minimised, from ``q0`` and
-           from each pose of ``also`` (the closest of those that hold the rest is kept: one start's
-           basin is not the body's best, 006_15 reached a hand 3 m off to 1985 mm from the chosen pose
-           and to 1522 from the polish that pulled to every target);
-        2. within ``tolerance`` of that reach, the held directions' errors (planted feet flat);
-        3. within ``accept_angle`` of those, the change of every DOF from ``q0`` (radians; leg lengths).
+        1. the released targets' summed squared distance (leg lengths²) is minimised;
+        2. within ``closest_slack`` of the tolerance of that reach, the held directions' errors (planted
+           feet flat);
+        3. within ``closest_slack`` of ``accept_angle`` of those, the change of every DOF from ``q0``
+           (radians; leg lengths).
 
         The closest reaches form flat valleys (an arm pointed at a far target leaves the trunk, the
         neck and the feet's tilt free along them), and one solve with those terms weighted far below
         the distance stopped wherever its start's last bits led: the same problem turned 37° about
         the vertical ended 73 mm apart (a grader's finding). Taken in turn they pick one point of the
-        valley, the same turned (0.001 mm). A held target a solve leaves off (out of reach too) ends
-        the solves there: the caller polishes it."""
+        valley, the same turned (0.001 mm); the later solves' bounds lie on a grid of their slack, as the
+        pose follows its bound along the valley (bounds taken from the first solve's last bits left a
+        Rigify rig turned 143° 1.6 mm apart). The reach so ends up to twice the slack farther than the
+        first solve's. The solves run from ``q0`` and from each pose of ``also`` (one start's basin is not
+        the body's best: 006_15 reached a hand 3 m off to 1985 mm from the chosen pose, to 1522 from the
+        polish that pulled to every target); of the ends that hold the rest, the closest reach is kept,
+        those within the slack of it told apart by their directions, then by their change (a near tie
+        of reaches chose by noise: the Rigify rig turned 143° baked 625 mm apart). A held target a
+        solve leaves off (out of reach too) ends its solves there: the caller polishes it."""
         leg = model.leg_length
         step = np.full(model.dof, c.fd_step)
 
@@ -247,30 +253,44 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
                 np.sqrt(value(z)[k]) <= np.sqrt(b) + give for k, b, give in kept)
             return z, bool(ok)
 
-        w = c.closest_weight
-        z, ok = solve_for((1.0, w, w * c.stay ** 2), variables(q0) / scale, [], iterations)
-        for start in also:  # other basins: the closest reach of either start that holds the rest
-            if np.allclose(start, q0, rtol=0.0, atol=c.fd_step):
-                continue
-            z2, ok2 = solve_for((1.0, w, w * c.stay ** 2), variables(start) / scale, [], iterations)
-            if ok2 and (not ok or value(z2)[0] < value(z)[0]):
-                z, ok = z2, ok2
-        # what a solve won, kept by the next ones: (term, bound, how far past it a solve may end: SLSQP's
-        # last iterate may lie a little outside, in the term's square root: leg lengths, radians)
-        give = c.closest_slack
-        kept = [(0, (np.sqrt(value(z)[0]) + give * tolerance / leg) ** 2, give * tolerance / leg)]
+        w, give = c.closest_weight, c.closest_slack
         later = [((0.0, 0.0, 1.0), None)]
         if directions:
             later.insert(0, ((0.0, 1.0, c.stay ** 2), c.accept_angle))
-        for weights, then in later:
-            if not ok:  # a held target left off, or a bound broken: the last solve that held them stands
-                break
-            better, ok = solve_for(weights, z, kept, c.closest_settle_iterations)
-            if ok:
-                z = better
-                if then is not None:
-                    kept.append((1, (np.sqrt(value(z)[1]) + give * then) ** 2, give * then))
-        return pose(z[None] * scale)[0]
+
+        def bound(won: float, slack: float) -> float:
+            """A later solve's bound on a term (squared) whose earlier solve won ``won``: its square root
+            plus ``slack``, rounded up to a multiple of ``slack``."""
+            return (np.ceil(np.sqrt(won) / slack) * slack + slack) ** 2
+
+        def settle(start: np.ndarray) -> tuple[np.ndarray, bool]:
+            """The three solves from ``start``: where they end, and whether the held targets are met."""
+            z, ok = solve_for((1.0, w, w * c.stay ** 2), variables(start) / scale, [], iterations)
+            met = ok
+            # what a solve won, kept by the next ones: (term, bound, how far past it a solve may end: SLSQP's
+            # last iterate may lie a little outside, in the term's square root: leg lengths, radians)
+            # (the bounds on a grid of their slack, so a start's last bits do not move them: the pose of
+            # a flat valley follows its bound)
+            kept = [(0, bound(value(z)[0], give * tolerance / leg), give * tolerance / leg)]
+            for weights, then in later:
+                if not ok:  # a held target left off, or a bound broken: the last solve that held them stands
+                    break
+                better, ok = solve_for(weights, z, kept, c.closest_settle_iterations)
+                if ok:
+                    z = better
+                    if then is not None:
+                        kept.append((1, bound(value(z)[1], give * then), give * then))
+            return z, met
+
+        ends = [settle(q0)] + [settle(start) for start in also
+                               if not np.allclose(start, q0, rtol=0.0, atol=c.fd_step)]
+        # the closest reach of those that hold the rest; reaches as close within the slack are told apart by
+        # their directions, then by their change (one start's end won by noise: 625 mm apart, turned 143°)
+        pool = [z for z, met in ends if met] or [ends[0][0]]
+        for k, band in ((0, give * tolerance / leg), (1, give * c.accept_angle), (2, 0.0)):
+            best = min(np.sqrt(value(z)[k]) for z in pool)
+            pool = [z for z in pool if np.sqrt(value(z)[k]) <= best + band]
+        return pose(pool[0][None] * scale)[0]
 
     def misses(x: np.ndarray) -> np.ndarray:
         _, pos = model.forward(x[None], full=False)

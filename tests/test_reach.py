@@ -252,3 +252,4 @@ def test_the_closest_reach_does_not_depend_on_what_was_learnt(shared_data):
              ["out_of_reach_mm"] for mu, ref in (("estimated", qref), ("zero", None))}
     assert list(reach["estimated"]) == list(reach["zero"]) == ["right_hand"], reach
     assert abs(reach["estimated"]["right_hand"] - reach["zero"]["right_hand"]) < 5.0, reach  # mm; measured 0.1
+
