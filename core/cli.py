@@ -260,11 +260,15 @@ def _read_motion(path: str, mode: str, what: str, up: str = "auto") -> BvhClip:
 
 def _retarget(path: str, clip: BvhClip, source: BodyModel, target: BodyModel, up: str, flag: str):
     """:func:`retarget` of ``clip`` (read from ``path``, its world's up axis ``up`` as given by option
-    ``flag``), its errors naming the file; a clip turned to Y up is said so."""
+    ``flag``), its errors and warnings naming the file; a clip turned to Y up is said so."""
     try:
-        result = retarget(clip.to_motion(), source, target, up=up)
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            result = retarget(clip.to_motion(), source, target, up=up)
     except DataPoseError as e:
         raise DataPoseError(f"{path}: {e}") from None
+    for w in said:
+        warnings.warn(f"{path}: {w.message}", w.category, stacklevel=2)
     if result.up != "+y":
         how = "its performer stands along it" if up == "auto" else f"{flag} {up}"
         warnings.warn(f"{path}: read with {result.up} up ({how}) and turned to Y up; {flag} +y reads it as it is",

@@ -457,6 +457,16 @@ class RetargetConfig:
         "a weight above 1.02), its replace-form rewrite 15 units low 'replace' (-6.3 against +98.9: below 64), "
         "and our output of 003_01 raised 60 units, three keyframes of it, 'add' as written (+89.3 against "
         "-15.9, above the uneven terrain's lowest step: above 6.7). 20: about the middle of 6.7-64.")
+    knee_bend: float = number(
+        0.02, "leg lengths",
+        "``swapped_sides`` counts a frame's knee as bent when it lies this far off its hip-to-ankle line. "
+        "A design choice (about 2 cm on an adult).")
+    swapped_share: float = number(
+        0.9, "unitless",
+        "``swapped_sides`` says a clip's left and right are swapped when, for both legs, at least this share "
+        "of the frames whose knee bends bend it backwards of the body's forward as named. Measured: 0 % on "
+        "every frame of the ten bundled clips (the playground's climbing and sitting, the dance's backbend "
+        "included), 100 % on the basketball and a box lift with their left and right names swapped.")
     hinge_bend: float = number(
         0.05, "unitless (sine of the bend)",
         "``hinge_reference`` learns a limb's flexion axis from a clip whose limb bends: the mean, over the "

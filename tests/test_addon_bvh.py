@@ -254,3 +254,20 @@ def test_a_reference_with_no_frames_is_refused_in_one_line(bpy, addon, metarig, 
     assert messages(reports, "ERROR") == [(f"cannot use {path} as a reference: Frames: 0: the reference needs "
                                           "at least one frame of motion")], reports
     assert set(bpy.data.objects) == before and metarig.datapose.reference is None
+
+
+def test_a_reference_whose_left_and_right_are_swapped_is_said(bpy, addon, metarig, shared_data, tmp_path):
+    """Import Reference of a clip whose left and right names are swapped: said by name (its knees bend
+    backwards as named), the reference imported all the same."""
+    from datapose.core.bvh import write_bvh
+
+    from .test_retarget import sides_swapped
+
+    path = tmp_path / "swapped.bvh"
+    write_bvh(path, sides_swapped(read_bvh(shared_data / "cmu_006_15_basketball_dribble_shoot_ccbase_60fps.bvh")))
+    bpy.context.view_layer.objects.active = metarig
+    assert run(bpy.ops.datapose.auto_map, addon)[0] == {'FINISHED'}
+    result, reports = run(bpy.ops.datapose.import_reference, addon, filepath=str(path))
+    assert result == {'FINISHED'}, reports
+    said = [m for m in messages(reports, "WARNING") if "left and right look swapped" in m]
+    assert len(said) == 1 and str(path) in said[0] and "CC_Base_L_Thigh" in said[0], reports
