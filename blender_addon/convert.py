@@ -568,13 +568,15 @@ def carriers_moved_unkeyed(empties, *, skip=(), scene) -> list[tuple]:
     keyed, so the next frame change puts it back, and the target with it. A keyed prop dragged at a
     keyframe was solved for and then discarded, the hand 100 mm off its target after the next frame
     change, unsaid (a grader's finding). Channels a driver sets, and objects NLA strips move (their
-    time mapped: their F-curves are not read at the scene's frame), are left out."""
+    time mapped: their F-curves are not read at the scene's frame; a muted track, such as the Action
+    Editor's stash, moves nothing), are left out."""
     frame, out, targets = scene.frame_current + scene.frame_subframe, [], set(empties)
     for empty in empties:
         for ob in _followed(empty):
             adt = ob.animation_data
             if (ob in targets or ob in skip or any(ob == c for c, _ in out)
-                    or (adt is not None and (len(adt.nla_tracks) or adt.use_tweak_mode))):
+                    or (adt is not None and (adt.use_tweak_mode or any(not t.mute and len(t.strips)
+                                                                       for t in adt.nla_tracks)))):
                 continue
             driven = {(d.data_path, d.array_index) for d in adt.drivers} if adt is not None else set()
             for path in {fc.data_path for fc in object_fcurves(ob)} & set(OBJECT_TRANSFORMS):

@@ -18,7 +18,7 @@ import numpy as np
 from ..core.config import ADDON
 from ..core.mapping import OPTIONAL_ROLES, ROLES, MappingError, resolve_mapping
 from ..core.model import BodyModel
-from ..core.retarget import AXES, source_up, swapped_sides
+from ..core.retarget import AXES, source_up, swapped_message, swapped_sides
 from ..core.rotations import turn_to_y
 from ..core.targets import EFFECTORS
 from . import bake, convert
@@ -95,9 +95,7 @@ def import_reference(context, obj, filepath: str, *, report=no_report):
             pos = clip.to_motion().world()[1]
             up = source_up(source, pos)
             if swapped_sides(source, pos @ turn_to_y(AXES[up]).T):
-                report("WARNING", f"reference {filepath}: its left and right look swapped: as named, both knees "
-                                  f"bend backwards ({clip.skeleton.names[source.joint['left_thigh']]} is its left "
-                                  "thigh); map its sides the other way (its DataPose Mapping) or fix the names")
+                report("WARNING", f"reference {filepath}: {swapped_message(source)} (its DataPose Mapping)")
         except MappingError as e:  # usable once its roles are mapped by hand: scale by height instead
             unmapped = e
             scale = _height(model.rest_world_pos) / max(_height(clip.skeleton.rest_pose()[1]), 1e-9)

@@ -218,11 +218,12 @@ def standing_pose(model) -> tuple[np.ndarray, np.ndarray]:
     return model.__dict__["_balance_stance"]
 
 
-def _flat(model, side: str, rot: np.ndarray, pos: np.ndarray) -> bool:
+def _flat(model, side: str, rot: np.ndarray, pos: np.ndarray, config: BalanceConfig = BALANCE) -> bool:
     """Whether the ``side`` foot of a pose (J, 3, 3), (J, 3) lies nearer flat than pointed: its ankle-to-
-    toe-tip line nearer the horizontal than the vertical."""
+    toe-tip line less than ``config.pointed_foot`` off the horizontal."""
     ankle, _, tip = (p[0] for p in _foot_line(model, side, rot[None], pos[None]))
-    return abs(tip[1] - ankle[1]) < np.hypot(tip[0] - ankle[0], tip[2] - ankle[2])
+    return np.degrees(np.arctan2(abs(tip[1] - ankle[1]), np.hypot(tip[0] - ankle[0], tip[2] - ankle[2]))) \
+        < config.pointed_foot
 
 
 def _foot_line(model, side: str, world_rot, world_pos) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -228,7 +228,7 @@ def _read(path: str, mode: str, up: str = "auto") -> BvhClip:
     names = ", ".join(clip.skeleton.names[j] for j in roots)
     was, now = modes[roots[0]], other[roots[0]]
     if cost(lowest[0]) <= cost(lowest[1]):
-        if min(lowest) > 0.5 * abs(lowest[1] - lowest[0]):  # both float, the nearer by more than half their
+        if min(lowest) > RETARGET.float_share * abs(lowest[1] - lowest[0]):  # both float, the nearer by more than half their
             # gap: the file alone cannot tell a stage from the other reading
             warnings.warn(f"{path}: the root {names}: neither reading of its position channels stands the body "
                           f"on the floor: read as '{was}', its lowest point is {lowest[0]:.3g} units above it "

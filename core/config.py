@@ -383,7 +383,7 @@ class ReferenceConfig:
         "hand-picked 115_02 spans are 0.86–1.33 × the 115_10 keyframe spans, around s ≈ 1.1), well "
         "inside (measured); the band's width sets the DP's cost (≈ 1.5 e spans per frame).")
     outside_factor: float = number(
-        20.0, "unitless",
+        4.0, "unitless",
         "the flat cost of a span outside the band (``outside_cost``) is this many times the plain "
         "log-ratio prior at the band edge (time_weight · ln² band = 0.024: 0.096, as much as every effector ~30 % of a leg length off), so squeezing keyframes "
         "into one-frame steps must buy a large layout gain. Flat, so the DP's out-of-band transition is "
@@ -447,6 +447,11 @@ class RetargetConfig:
         "close to that axis (mean cosine; 0.8: within about 37°). Measured: 0.92–1.00 along +Y on every "
         "bundled clip (the playground clip's climbing and sitting lowest), 0.995 along +Z on a Z-up "
         "rewrite of 115_02.")
+    float_share: float = number(
+        0.5, "unitless",
+        "the CLI's floor rule warns that neither reading of a root's position channels stands the body on "
+        "the floor when the nearer floats by more than this share of the two readings' gap (a CC clip's "
+        "lowest joint sits 7-9 units up, its OFFSET 105: never). A design choice.")
     sink_weight: float = number(
         20.0, "unitless",
         "the CLI's floor rule for a root's position channels (``cli._read``): a reading that sinks the body's "
@@ -456,11 +461,18 @@ class RetargetConfig:
         "Measured (CC clips, OFFSET 105 units): 002_04 raised 60 units must read 'add' (+68.7 against -36.5: "
         "a weight above 1.02), its replace-form rewrite 15 units low 'replace' (-6.3 against +98.9: below 64), "
         "and our output of 003_01 raised 60 units, three keyframes of it, 'add' as written (+89.3 against "
-        "-15.9, above the uneven terrain's lowest step: above 6.7). 20: about the middle of 6.7-64.")
+        "-15.9, above the uneven terrain's lowest step: above 6.7). 20: about the middle of 6.7-64. A "
+        "clip that replaces so stays read 'replace' while sunk less than (OFFSET + weight · tolerance) / "
+        "(weight + 2) through the floor: 9.2 units on CC's (a review measured the flip at 9.3).")
     knee_bend: float = number(
-        0.02, "leg lengths",
-        "``swapped_sides`` counts a frame's knee as bent when it lies this far off its hip-to-ankle line. "
-        "A design choice (about 2 cm on an adult).")
+        0.05, "leg lengths",
+        "``swapped_sides`` counts a frame's knee as bent when it lies this far off its hip-to-ankle line "
+        "(0.05: a bend of about 11.5°, past a knee locked back; 0.02, 4.6°, would have counted one: a "
+        "review's remark). A design choice.")
+    bent_frames: int = number(
+        5, "frames",
+        "``swapped_sides`` says nothing of a leg with fewer bent frames (a clip standing still). A design "
+        "choice.")
     swapped_share: float = number(
         0.9, "unitless",
         "``swapped_sides`` says a clip's left and right are swapped when, for both legs, at least this share "
@@ -483,6 +495,12 @@ class BalanceConfig:
         "a foot point within this of the ground is in contact, and a foot target within this of the "
         "lowest foot target is planted (``hierarchy.planted_feet``). A design choice (about 4 cm on an "
         "adult: a flat foot's heel-to-ball height difference, not a raised foot).")
+    pointed_foot: float = number(
+        45.0, "degrees",
+        "``standing_pose`` reads the feet at rest only where each foot's ankle-to-toe-tip line lies less than "
+        "this far below the horizontal (nearer flat than pointed); else at the anatomical neutral. Measured: "
+        "the CMU rest's feet 6-9° down (read at rest, as before), a rest with the feet pointed down 90° "
+        "(neutral). A design choice between.")
     buffer: float = number(
         0.5, "unitless",
         "half-width of a degenerate support (one point, a line) as a fraction of the contact tolerance. "

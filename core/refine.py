@@ -192,15 +192,16 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         neck and the feet's tilt free along them), and one solve with those terms weighted far below
         the distance stopped wherever its start's last bits led: the same problem turned 37° about
         the vertical ended 73 mm apart (a grader's finding). Taken in turn they pick one point of the
-        valley, the same turned (0.001 mm); the later solves' bounds lie on a grid of their slack, as the
-        pose follows its bound along the valley (bounds taken from the first solve's last bits left a
-        Rigify rig turned 143° 1.6 mm apart). The reach so ends up to twice the slack farther than the
-        first solve's. The solves run from ``q0`` and from each pose of ``also`` (one start's basin is not
-        the body's best: 006_15 reached a hand 3 m off to 1985 mm from the chosen pose, to 1522 from the
-        polish that pulled to every target); of the ends that hold the rest, the closest reach is kept,
-        those within the slack of it told apart by their directions, then by their change (a near tie
-        of reaches chose by noise: the Rigify rig turned 143° baked 625 mm apart). A held target a
-        solve leaves off (out of reach too) ends its solves there: the caller polishes it."""
+        valley. They run from ``q0`` and from each pose of ``also`` (one start's basin is not the body's
+        best: 006_15 reached a hand 3 m off to 1985 mm from the chosen pose, to 1522 from the polish that
+        pulled to every target), each later solve from every end still held, under bounds all of them
+        share: what the term's best end won plus the slack, rounded up to a multiple of the slack, as the
+        pose follows its bound along the valley (bounds from each start's own last bits, and a choice
+        between starts by their reaches alone, baked a Rigify rig turned 143° 1.6 and 625 mm apart);
+        the least change then wins. Turned problems so end within 0.002 mm, unless the best first reach
+        lies within float noise of a grid point (a chance of about the noise over the slack). The reach
+        ends up to two slacks past the best first one (115_06's hand 3 m ahead: 1842.0 -> 1843.0 mm). A
+        held target the first solves leave off everywhere (out of reach too): the caller polishes it."""
         leg = model.leg_length
         step = np.full(model.dof, c.fd_step)
 
@@ -259,38 +260,28 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             later.insert(0, ((0.0, 1.0, c.stay ** 2), c.accept_angle))
 
         def bound(won: float, slack: float) -> float:
-            """A later solve's bound on a term (squared) whose earlier solve won ``won``: its square root
-            plus ``slack``, rounded up to a multiple of ``slack``."""
+            """A later solve's bound on a term (squared) whose best earlier end won ``won``: its square root
+            plus ``slack``, rounded up to a multiple of ``slack`` (so a start's last bits do not move it:
+            the pose of a flat valley follows its bound)."""
             return (np.ceil(np.sqrt(won) / slack) * slack + slack) ** 2
 
-        def settle(start: np.ndarray) -> tuple[np.ndarray, bool]:
-            """The three solves from ``start``: where they end, and whether the held targets are met."""
-            z, ok = solve_for((1.0, w, w * c.stay ** 2), variables(start) / scale, [], iterations)
-            met = ok
-            # what a solve won, kept by the next ones: (term, bound, how far past it a solve may end: SLSQP's
-            # last iterate may lie a little outside, in the term's square root: leg lengths, radians)
-            # (the bounds on a grid of their slack, so a start's last bits do not move them: the pose of
-            # a flat valley follows its bound)
-            kept = [(0, bound(value(z)[0], give * tolerance / leg), give * tolerance / leg)]
-            for weights, then in later:
-                if not ok:  # a held target left off, or a bound broken: the last solve that held them stands
-                    break
-                better, ok = solve_for(weights, z, kept, c.closest_settle_iterations)
-                if ok:
-                    z = better
-                    if then is not None:
-                        kept.append((1, bound(value(z)[1], give * then), give * then))
-            return z, met
-
-        ends = [settle(q0)] + [settle(start) for start in also
-                               if not np.allclose(start, q0, rtol=0.0, atol=c.fd_step)]
-        # the closest reach of those that hold the rest; reaches as close within the slack are told apart by
-        # their directions, then by their change (one start's end won by noise: 625 mm apart, turned 143°)
-        pool = [z for z, met in ends if met] or [ends[0][0]]
-        for k, band in ((0, give * tolerance / leg), (1, give * c.accept_angle), (2, 0.0)):
-            best = min(np.sqrt(value(z)[k]) for z in pool)
-            pool = [z for z in pool if np.sqrt(value(z)[k]) <= best + band]
-        return pose(pool[0][None] * scale)[0]
+        starts = [q0] + [s for s in also if not np.allclose(s, q0, rtol=0.0, atol=c.fd_step)]
+        firsts = [solve_for((1.0, w, w * c.stay ** 2), variables(s) / scale, [], iterations) for s in starts]
+        pool = [z for z, ok in firsts if ok]
+        if not pool:  # a held target left off everywhere (out of reach too): polished by the caller
+            return pose(firsts[0][0][None] * scale)[0]
+        # each later solve runs from every end still in the pool, under bounds shared by all of them (what a
+        # term's best end won, plus the slack: SLSQP's last iterate may end that much past it, in the term's
+        # square root, leg lengths or radians); the ends that break one drop out, unless all do
+        kept = [(0, bound(min(value(z)[0] for z in pool), give * tolerance / leg), give * tolerance / leg)]
+        for weights, then in later:
+            settled = [z for z, ok in (solve_for(weights, z, kept, c.closest_settle_iterations) for z in pool) if ok]
+            if not settled:
+                break
+            pool = settled
+            if then is not None:
+                kept.append((1, bound(min(value(z)[1] for z in pool), give * then), give * then))
+        return pose(min(pool, key=lambda z: value(z)[2])[None] * scale)[0]
 
     def misses(x: np.ndarray) -> np.ndarray:
         _, pos = model.forward(x[None], full=False)

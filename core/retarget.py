@@ -229,7 +229,7 @@ def swapped_sides(model: BodyModel, world_pos: np.ndarray, config: RetargetConfi
     """Whether a clip's left and right look swapped in its mapping: as named, both knees bend backwards
     of the body's forward (``BodyModel.body_frame``, from the named hips) in at least
     ``config.swapped_share`` of the frames (N, J, 3 world positions) where they bend (a knee
-    ``config.knee_bend`` leg lengths off its hip-to-ankle line), some frames bending. A source whose
+    ``config.knee_bend`` leg lengths off its hip-to-ankle line), ``config.bent_frames`` at least. A source whose
     names were swapped was retargeted into mirrored limbs, the knees and elbows bent the wrong way (link
     errors up to 81°), unsaid on a CC rig, whose rest pose tells no side (a grader's finding)."""
     forward = model.body_frame(world_pos)[:, :, 2]
@@ -239,9 +239,17 @@ def swapped_sides(model: BodyModel, world_pos: np.ndarray, config: RetargetConfi
         along = np.einsum("nj,nj->n", knee - hip, line) / np.maximum(np.einsum("nj,nj->n", line, line), 1e-12)
         off = knee - hip - along[:, None] * line
         bent = np.linalg.norm(off, axis=1) > config.knee_bend * model.leg_length
-        if not bent.any() or np.mean(np.einsum("nj,nj->n", off[bent], forward[bent]) < 0) < config.swapped_share:
+        if bent.sum() < config.bent_frames or np.mean(np.einsum("nj,nj->n", off[bent], forward[bent]) < 0) < \
+                config.swapped_share:
             return False
     return True
+
+
+def swapped_message(model: BodyModel) -> str:
+    """What to say of a clip ``swapped_sides`` finds swapped."""
+    return (f"its left and right look swapped: as named, both knees bend backwards "
+            f"({model.skeleton.names[model.joint['left_thigh']]} is its left thigh); map its sides the other "
+            "way or fix the names")
 
 
 def retarget(source_motion: Motion, source: BodyModel, target: BodyModel, *, up: str = "+y") -> Retargeted:
@@ -265,9 +273,7 @@ def retarget(source_motion: Motion, source: BodyModel, target: BodyModel, *, up:
         world_rot, world_pos = turn @ world_rot, world_pos @ turn.T
     names = source.skeleton.names
     if swapped_sides(source, world_pos):
-        warnings.warn(f"its left and right look swapped: as named, both knees bend backwards "
-                      f"({names[source.joint['left_thigh']]} is its left thigh); map its sides the other way "
-                      "(a mapping file) or fix the names", UserWarning, stacklevel=2)
+        warnings.warn(swapped_message(source), UserWarning, stacklevel=2)
     for role, d in source.link_directions(world_rot, world_pos).items():
         short = np.linalg.norm(d, axis=-1) <= _MIN_LINK * source.leg_length
         if short.any():

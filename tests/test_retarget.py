@@ -338,4 +338,4 @@ def test_a_source_whose_left_and_right_are_swapped_is_said(shared_data):
         retarget(clip.to_motion(), model, target)
     swapped = [str(w.message) for w in said if "left and right look swapped" in str(w.message)]
     assert swapped == [("its left and right look swapped: as named, both knees bend backwards (CC_Base_L_Thigh is "
-                       "its left thigh); map its sides the other way (a mapping file) or fix the names")], swapped
+                        "its left thigh); map its sides the other way or fix the names")], swapped
