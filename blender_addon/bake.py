@@ -90,12 +90,7 @@ def users_motion(obj):
         yield
         return
     slot, pose = getattr(adt, "action_slot", None), pose_snapshot(obj)
-    adt.action = props.original_action
-    own = convert.find_slot(props.original_action, props.original_slot)
-    if own is not None:
-        adt.action_slot = own
-    _restore_pose(obj)
-    obj.update_tag()  # a custom property set from Python (a switch) tags nothing
+    _play_original(obj, adt)
     try:
         yield
     finally:
@@ -104,6 +99,18 @@ def users_motion(obj):
             adt.action_slot = slot
         put_pose(obj, pose)
         obj.update_tag()
+
+
+def _play_original(obj, adt) -> None:
+    """Make the user's original action (and slot) the active one, over the pose the rig had before the
+    first bake."""
+    props = obj.datapose
+    adt.action = props.original_action
+    slot = convert.find_slot(props.original_action, props.original_slot)
+    if slot is not None:
+        adt.action_slot = slot
+    _restore_pose(obj)
+    obj.update_tag()  # a custom property set from Python (a switch) tags nothing
 
 
 def put_pose(obj, saved: dict) -> None:
@@ -288,12 +295,6 @@ def restore_action(obj, *, report=no_report) -> None:
     props = obj.datapose
     if not props.has_original:
         raise DataPoseError(f"{obj.name}: nothing to restore (DataPose has not baked an action yet)")
-    adt = obj.animation_data or obj.animation_data_create()
-    adt.action = props.original_action
-    slot = convert.find_slot(props.original_action, props.original_slot)
-    if slot is not None:
-        adt.action_slot = slot
-    _restore_pose(obj)
-    obj.update_tag()  # a custom property set from Python (a switch) tags nothing
+    _play_original(obj, obj.animation_data or obj.animation_data_create())
     report("INFO", f"{obj.name}: restored action "
                    + (props.original_action.name if props.original_action else "(none)"))
