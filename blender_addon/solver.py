@@ -259,7 +259,7 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
     step, baked_aims = [1.0] * T, {}
 
     def shown_for(aims: dict) -> Result:
-        return generator.preview([], [(t, e, a) for (t, e), a in aims.items()]) if aims else result
+        return generator.preview([], [(t, e, a) for (t, e), a in aims.items()], settle=True) if aims else result
 
     def aimed_bake(shown: Result, keys_only: bool) -> None:
         bake(context, obj, problem, shown, remembered, summarise=False, keys_only=keys_only, report=report)

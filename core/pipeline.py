@@ -181,7 +181,7 @@ class Generator:
         self._finished = (solution, refined)
         return Result(keyframe_q, frames_q, *self._report(solution, keyframe_q, refined, self.keyframes))
 
-    def preview(self, moves, aims=()) -> Result:
+    def preview(self, moves, aims=(), *, settle: bool = False) -> Result:
         """A quick pose for targets being dragged (live mode): the last result with each moved
         keyframe's pose polished onto its new targets (``refine``, from that pose), interpolated and
         reported. Nothing is re-learnt and the generator keeps its targets: ``move_targets`` on the same
@@ -189,7 +189,9 @@ class Generator:
         ``run``. ``aims``: ``[(t, effector, position), ...]``, where an effector is polished to instead
         of its target (a rig that moves it by constraints the model does not read: the add-on aims past
         the target by the rig's miss); the footing (planted and supporting feet, the feet held between
-        keyframes) and the report stay the targets'."""
+        keyframes) and the report stay the targets'. ``settle``: a target out of reach gets the closest
+        reach a generate gives (``refine``'s ``settle``: the rig-following's bakes), not a live drag's
+        quicker one."""
         if self._finished is None:
             raise RuntimeError("preview needs a result first (run)")  # a caller's bug, not bad input
         solution, refined = self._finished
@@ -201,22 +203,24 @@ class Generator:
             old = aimed[t].targets[effector]
             aimed[t] = replace(aimed[t], targets={**aimed[t].targets, effector: replace(old, position=target.position)})
         for t in sorted({t for t, _, _ in edits} | {t for t, _, _ in aims}):
-            refined[t] = self._refine(t, refined[t].q, aimed[t], footing=keyframes[t])
+            refined[t] = self._refine(t, refined[t].q, aimed[t], footing=keyframes[t], settle=settle)
         keyframe_q = np.stack([r.q for r in refined])
         frames_q = hold_planted_feet(self.search.body, keyframes,
                                      interpolate_keyframes([k.frame for k in keyframes], keyframe_q, self.model))
         return Result(keyframe_q, frames_q, *self._report(solution, keyframe_q, refined, keyframes))
 
-    def _refine(self, t: int, q: np.ndarray, keyframe: Keyframe | None = None, footing: Keyframe | None = None):
+    def _refine(self, t: int, q: np.ndarray, keyframe: Keyframe | None = None, footing: Keyframe | None = None,
+                settle: bool = True):
         """Refine keyframe ``t``'s pose, reusing earlier results for the same pose and targets
         (re-learning often brings a keyframe back to a posture it had before). It starts from
         ``refine.canonical(q)`` (within the limits), so the same searched pose gives the same result bit for bit.
         ``footing``: the keyframe whose targets say which feet are planted and support the body (default
-        ``keyframe``; ``preview``'s aims move targets, not the footing)."""
+        ``keyframe``; ``preview``'s aims move targets, not the footing); ``settle``: ``refine``'s (False for
+        ``preview``: a quick closest reach)."""
         q = np.clip(canonical(q, self.options.refine), self.model.lower, self.model.upper)  # the grid may step past a limit
         keyframe = self.keyframes[t] if keyframe is None else keyframe
         footing = keyframe if footing is None else footing
-        key = (t, q.tobytes(), targets_key(keyframe), targets_key(footing))
+        key = (t, q.tobytes(), targets_key(keyframe), targets_key(footing), settle)
         if key not in self._refined:
             load, m, o = self.search.settings.load, self.model, self.options
             fk = m.forward(q[None], full=False)
@@ -230,7 +234,7 @@ class Generator:
             self._refined[key] = refine(m, q, keyframe, tolerance=self.tolerance, accept=self.accept,
                                         hold=flat, support=support, min_margin=min_margin, fk=fk,
                                         margin=lambda poses, fk: support_margins(m, poses, footing, load, fk),
-                                        config=o.refine)
+                                        settle=settle, config=o.refine)
         return self._refined[key]
 
     def move_target(self, t: int, effector: str, position, direction=None) -> Result:

@@ -61,7 +61,7 @@ def canonical(q: np.ndarray, config: RefineConfig = REFINE) -> np.ndarray:
 
 def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: float, accept: float | None = None,
            margin=None, min_margin: float = 0.0, hold: dict | None = None, fk=None,
-           support: tuple[str, ...] = (), config: RefineConfig = REFINE) -> Refined:
+           support: tuple[str, ...] = (), settle: bool = True, config: RefineConfig = REFINE) -> Refined:
     """Polish ``q`` (D,) so every targeted effector lands within ``tolerance`` (file units).
 
     The whole body moves, every DOF within its limits, the root included
@@ -105,7 +105,9 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     off: a grader's finding). The
     released targets are then out of reach of the whole body (with the
     others held): ``out_of_reach`` names them with their closest distance,
-    and ``q`` is that closest reach.
+    and ``q`` is that closest reach. ``settle`` False (a live preview, re-learnt when the drag pauses)
+    takes the closest reach's first solve from ``q`` only (``closest``: its later solves and second
+    start tripled a preview's polish with a target out of reach, 330-540 -> 765-1450 ms).
     """
     fk = model.forward(q[None], full=False) if fk is None else fk
     dist, ang = effector_errors(model, q, keyframe, fk)
@@ -265,7 +267,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             the pose of a flat valley follows its bound)."""
             return (np.ceil(np.sqrt(won) / slack) * slack + slack) ** 2
 
-        starts = [q0] + [s for s in also if not np.allclose(s, q0, rtol=0.0, atol=c.fd_step)]
+        starts = [q0] + [s for s in also if settle and not np.allclose(s, q0, rtol=0.0, atol=c.fd_step)]
         firsts = [solve_for((1.0, w, w * c.stay ** 2), variables(s) / scale, [], iterations) for s in starts]
         pool = [z for z, ok in firsts if ok]
         if not pool:  # a held target left off everywhere (out of reach too): polished by the caller
@@ -274,7 +276,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         # term's best end won, plus the slack: SLSQP's last iterate may end that much past it, in the term's
         # square root, leg lengths or radians); the ends that break one drop out, unless all do
         kept = [(0, bound(min(value(z)[0] for z in pool), give * tolerance / leg), give * tolerance / leg)]
-        for weights, then in later:
+        for weights, then in later if settle else ():
             settled = [z for z, ok in (solve_for(weights, z, kept, c.closest_settle_iterations) for z in pool) if ok]
             if not settled:
                 break

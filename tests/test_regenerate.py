@@ -161,6 +161,29 @@ def test_preview_meets_the_dragged_target_and_changes_nothing_else(dev):
         gen.preview([(t, "nose", target, None)])
 
 
+def test_a_live_drag_out_of_reach_takes_the_quick_closest_reach(dev, monkeypatch):
+    """A target dragged out of reach in a live preview: the closest reach's first solve from the chosen
+    pose only (its later solves and second start had tripled the preview: 330-540 -> 765-1450 ms);
+    ``settle=True`` (the add-on's rig-following bakes) and ``move_targets`` run them, and the reach they
+    name is the same within the slack (1 mm)."""
+    import core.refine
+
+    gen = Generator(dev.char, dev.keys(), dev.qref, options())
+    gen.run()
+    t = 3
+    far = gen.keyframes[t].targets["right_hand"].position + np.array([0.0, 0.0, 2.0]) / UNIT
+    calls = []
+    solver = core.refine.minimize
+    monkeypatch.setattr(core.refine, "minimize", lambda *a, **k: calls.append(1) or solver(*a, **k))
+    quick = gen.preview([(t, "right_hand", far, None)])
+    n_quick, calls[:] = len(calls), []
+    settled = gen.preview([(t, "right_hand", far, None)], settle=True)
+    assert 0 < n_quick < len(calls), (n_quick, len(calls))
+    reach = [r.report["keyframes"][t]["out_of_reach_mm"] for r in (quick, settled)]
+    assert list(reach[0]) == list(reach[1]) == ["right_hand"], reach
+    assert abs(reach[0]["right_hand"] - reach[1]["right_hand"]) <= 1.0 + 1e-6, reach
+
+
 def test_a_changed_suggested_frame_rebuilds_only_what_it_touches(dev):
     """A drag that changes a suggested reference frame rebuilds the tables beside the moved and the
     re-suggested keyframes only (σ is normalised per pair, ``reward.estimate_sigma``): the others are
