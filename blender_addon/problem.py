@@ -18,6 +18,7 @@ An armature whose object matrix cannot be handled exactly is refused
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -52,10 +53,13 @@ class Problem:
     #: a plain rig (no controls): the bones above the root-motion bone carry the body with the user's own
     #: animation and are never keyed (``convert.body_matrix``)
     above: bool = False
+    #: what the reference's retargeting warned of (its sides swapped, ``retarget.swapped_sides``), to report
+    notes: tuple[str, ...] = ()
 
 
-#: (reference key (object, action, frame range, keys, mapping), character fingerprint) -> retargeted reference q
-_REFERENCE_CACHE: dict[tuple, np.ndarray] = {}
+#: (reference key (object, action, frame range, keys, mapping), character fingerprint) -> (retargeted
+#: reference q, what its retargeting warned of)
+_REFERENCE_CACHE: dict[tuple, tuple[np.ndarray, tuple[str, ...]]] = {}
 #: (character fingerprint, stored mapping) -> (resolved mapping, body model)
 _MODEL_CACHE: dict[tuple, tuple[dict, BodyModel]] = {}
 
@@ -208,8 +212,9 @@ def _reference_key(ref) -> tuple:
 
 
 def _reference_motion(ref, model, scene, character: tuple):
-    """The reference's motion retargeted onto ``model`` (cached on both), its first frame and its
-    :func:`_reference_key`."""
+    """The reference's motion retargeted onto ``model`` (cached on both), its first frame, its
+    :func:`_reference_key` and what the retargeting warned of (said at every Generate, as a mapping
+    to mend: a reference mapped with its sides swapped had warned on the console only)."""
     try:
         require_exact_transform(require_posed(ref))
     except DataPoseError as e:
@@ -237,8 +242,12 @@ def _reference_motion(ref, model, scene, character: tuple):
             motion = convert.motion_from_armature(ref, scene=scene, frames=frames, skeleton=ref_skeleton)
         while len(_REFERENCE_CACHE) >= ADDON.cached_references:
             del _REFERENCE_CACHE[next(iter(_REFERENCE_CACHE))]  # the oldest
-        _REFERENCE_CACHE[key] = retarget(motion, ref_model, model).q
-    return _REFERENCE_CACHE[key], start, ref_key
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            q = retarget(motion, ref_model, model).q
+        _REFERENCE_CACHE[key] = q, tuple(f"reference {ref.name}: {w.message}" for w in said)
+    q, notes = _REFERENCE_CACHE[key]
+    return q, start, ref_key, notes
 
 
 def _character_key(obj) -> tuple:
@@ -358,14 +367,14 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
                             + (" (its settings came with a copy of it)" if copied else "")
                             + ": run Setup Targets to make its own, or pick other empties")
     convert.key_moved_empties(props.empties().values(), frames, scene=scene)  # a drag survives the frame_sets below
-    reference_q, start, ref_key = None, 0, None
+    reference_q, start, ref_key, notes = None, 0, None, ()
     if props.use_mu if use_reference is None else use_reference:
         if props.reference is None:
             raise DataPoseError(NO_REFERENCE_LEARNING)
         if props.reference == obj:  # the panel's picker refuses it; Python may set it (its bake would feed back)
             raise DataPoseError(f"{obj.name}: it is its own reference; pick the armature of a motion-capture "
                                 "clip (Import Reference)")
-        reference_q, start, ref_key = _reference_motion(props.reference, model, scene, character)
+        reference_q, start, ref_key, notes = _reference_motion(props.reference, model, scene, character)
     refs = []
     for k in props.keyframes:
         r = None
@@ -383,4 +392,4 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     fingerprint = (context.blend_data.filepath, tuple(sorted(mapping.items())), character,
                    ref_key, options,
                    tuple(frames), tuple(refs))
-    return Problem(model, mapping, keys, reference_q, options, fingerprint, above)
+    return Problem(model, mapping, keys, reference_q, options, fingerprint, above, notes)

@@ -153,6 +153,8 @@ def _bake_and_cache(context, obj, problem: Problem, generator: Generator, result
     obj.datapose.status, obj.datapose.stale = status(ms) + _reach_note(result), False
     report("INFO", f"{obj.name}: {obj.datapose.status}, max effector error {measured:.3f} mm "
                    "(measured on the deforming bones)")
+    for note in problem.notes:
+        report("WARNING", note)
     _report_warnings(obj, result, report)
     obj.datapose.show_run()
 

@@ -258,7 +258,8 @@ def test_a_reference_with_no_frames_is_refused_in_one_line(bpy, addon, metarig, 
 
 def test_a_reference_whose_left_and_right_are_swapped_is_said(bpy, addon, metarig, shared_data, tmp_path):
     """Import Reference of a clip whose left and right names are swapped: said by name (its knees bend
-    backwards as named), the reference imported all the same."""
+    backwards as named), the reference imported all the same; Generate says it again, in its report (it
+    had reached the console only: a review's remark)."""
     from datapose.core.bvh import write_bvh
 
     from .test_retarget import sides_swapped
@@ -271,3 +272,14 @@ def test_a_reference_whose_left_and_right_are_swapped_is_said(bpy, addon, metari
     assert result == {'FINISHED'}, reports
     said = [m for m in messages(reports, "WARNING") if "left and right look swapped" in m]
     assert len(said) == 1 and str(path) in said[0] and "CC_Base_L_Thigh" in said[0], reports
+    ref = metarig.datapose.reference
+    bpy.context.view_layer.objects.active = metarig
+    metarig.pose.bones["forearm.L"].rotation_mode = 'XYZ'
+    for f, angle in ((1, 0.0), (20, 0.5)):
+        metarig.pose.bones["forearm.L"].rotation_euler = (angle, 0.0, 0.0)
+        metarig.pose.bones["forearm.L"].keyframe_insert("rotation_euler", frame=f)
+    assert run(bpy.ops.datapose.setup_targets, addon)[0] == {'FINISHED'}
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    said = [m for m in messages(reports, "WARNING") if "left and right look swapped" in m]
+    assert len(said) == 1 and said[0].startswith(f"reference {ref.name}: "), reports
