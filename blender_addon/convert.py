@@ -570,13 +570,14 @@ def carriers_moved_unkeyed(empties, *, skip=(), scene) -> list[tuple]:
     change, unsaid (a grader's finding). Channels a driver sets, and objects NLA strips move (their
     time mapped: their F-curves are not read at the scene's frame; a muted track, such as the Action
     Editor's stash, moves nothing), are left out."""
-    frame, out, targets = scene.frame_current + scene.frame_subframe, [], set(empties)
+    frame, out, seen = scene.frame_current + scene.frame_subframe, [], {*empties, *skip}
     for empty in empties:
         for ob in _followed(empty):
             adt = ob.animation_data
-            if (ob in targets or ob in skip or any(ob == c for c, _ in out)
-                    or (adt is not None and (adt.use_tweak_mode or any(not t.mute and len(t.strips)
-                                                                       for t in adt.nla_tracks)))):
+            if ob in seen:
+                continue
+            seen.add(ob)
+            if adt is not None and (adt.use_tweak_mode or any(not t.mute and len(t.strips) for t in adt.nla_tracks)):
                 continue
             driven = {(d.data_path, d.array_index) for d in adt.drivers} if adt is not None else set()
             for path in {fc.data_path for fc in object_fcurves(ob)} & set(OBJECT_TRANSFORMS):

@@ -216,9 +216,14 @@ def _read(path: str, mode: str, up: str = "auto") -> BvhClip:
     flip = {"add": "replace", "replace": "add"}
     other = tuple(flip[m] if j in roots else m for j, m in enumerate(modes))
     some = clip.values[:: max(1, len(clip.values) // 200)]  # a few hundred frames find the floor well enough
-    pos = [BvhClip(clip.skeleton, clip.channels, some, clip.frame_time, m).to_motion().world()[1]
-           for m in (modes, other)]
-    axis = AXES[source_up(model, pos[0]) if up == "auto" else up]  # a root's reading only shifts the body
+    read = BvhClip(clip.skeleton, clip.channels, some, clip.frame_time, modes).to_motion().world()[1]
+    # the other reading only shifts each root's body by its OFFSET: added where it now replaces, taken off
+    sk, shift = clip.skeleton, np.zeros((len(clip.skeleton), 3))
+    for j in roots:
+        body = [k for k in range(len(sk)) if k == j or sk.is_ancestor(j, k)]
+        shift[body] += (1.0 if other[j] == "add" else -1.0) * sk.offsets[j]
+    pos = [read, read + shift]
+    axis = AXES[source_up(model, pos[0]) if up == "auto" else up]
     lowest = [float(np.min(p @ axis)) for p in pos]
     touch = default_tolerance(model)
 

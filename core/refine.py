@@ -179,7 +179,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
                             max_nfev=nfev, x_scale=scale, ftol=c.ftol)
         return pose(np.clip(fit.x, lo, hi)[None])[0]
 
-    def closest(q0: np.ndarray, held: np.ndarray, iterations: int, also=()) -> np.ndarray:
+    def closest(q0: np.ndarray, held: np.ndarray, also=()) -> np.ndarray:
         """The pose nearest ``q0`` whose released targets (not ``held``) come as close as the body
         allows with the held ones met (SLSQP, every held target an equality constraint and every DOF
         within its limits), in three solves, each keeping what the ones before it won:
@@ -268,7 +268,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             return (np.ceil(np.sqrt(won) / slack) * slack + slack) ** 2
 
         starts = [q0] + [s for s in also if settle and not np.allclose(s, q0, rtol=0.0, atol=c.fd_step)]
-        firsts = [solve_for((1.0, w, w * c.stay ** 2), variables(s) / scale, [], iterations) for s in starts]
+        firsts = [solve_for((1.0, w, w * c.stay ** 2), variables(s) / scale, [], c.closest_iterations)
+                  for s in starts]
         pool = [z for z, ok in firsts if ok]
         if not pool:  # a held target left off everywhere (out of reach too): polished by the caller
             return pose(firsts[0][0][None] * scale)[0]
@@ -312,7 +313,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
                 trial = held.copy()
                 trial[i] = False
                 # from the chosen pose, not the failed solve, which the released target dragged off the others
-                x_try = closest(q, trial, c.closest_iterations, (pulled,))
+                x_try = closest(q, trial, (pulled,))
                 off = misses(x_try)[trial]
                 if np.any(off > accept):  # a held target left off (out of reach too, or a constraint not
                     # quite met): polished by the weighted pull, from the closest reach when it is near
