@@ -37,7 +37,7 @@ import numpy as np
 
 from ..core.config import ADDON
 from ..core.errors import DataPoseError
-from ..core.model import LIMB_SEGMENTS, SIDES, BodyModel, Hinge
+from ..core.model import LIMB_SEGMENTS, SIDES, BodyModel, Hinge, RigLimit
 from ..core.skeleton import Motion, Skeleton
 from ..core.targets import EFFECTORS, Keyframe, Target
 from .armature import (
@@ -284,10 +284,38 @@ def translation_bone(armature_object, pelvis: str) -> str:
 
 def character_model(armature_object, mapping: dict) -> BodyModel:
     """The core body model of an armature object (rest pose, object transform included), with the
-    rig's own elbow and knee hinges (:func:`rig_hinges`)."""
+    rig's own elbow and knee hinges (:func:`rig_hinges`) and rotation limits (:func:`rig_limits`)."""
     skeleton = skeleton_from_armature(armature_object)
     return BodyModel(skeleton, mapping, translation_joint=translation_bone(armature_object, mapping["pelvis"]),
-                     hinges=rig_hinges(armature_object, mapping))
+                     hinges=rig_hinges(armature_object, mapping), limits=rig_limits(armature_object, mapping))
+
+
+def rig_limits(armature_object, mapping: dict) -> dict[str, RigLimit]:
+    """The rig's own limits on its role bones' rotations (``core.model.RigLimit``): each mapped bone's
+    Limit Rotation constraints in local space (not muted, influence above 0: a pose inside the limits is
+    left as it is at any influence), their ranges intersected, in the constraint's Euler order (*Auto*:
+    the bone's own, XYZ for a quaternion or axis-angle bone). Not on a bone that does not inherit its
+    parent's rotation (its local space is not the model's pose rotation; the bake's measurement still
+    reports what such a limit does)."""
+    bones, out = armature_object.pose.bones, {}
+    for role, name in mapping.items():
+        if not name or name not in bones or not armature_object.data.bones[name].use_inherit_rotation:
+            continue
+        pb = bones[name]
+        found = [c for c in pb.constraints if c.type == 'LIMIT_ROTATION' and not c.mute and c.influence > 0
+                 and c.owner_space == 'LOCAL' and any(getattr(c, f"use_limit_{a}") for a in "xyz")]
+        by_order: dict[str, tuple[list, list]] = {}
+        for c in found:
+            order = c.euler_order if c.euler_order != 'AUTO' else (
+                pb.rotation_mode if pb.rotation_mode not in ('QUATERNION', 'AXIS_ANGLE') else 'XYZ')
+            lo, hi = by_order.setdefault(order, ([-np.inf] * 3, [np.inf] * 3))
+            for k, a in enumerate("xyz"):
+                if getattr(c, f"use_limit_{a}"):
+                    lo[k], hi[k] = max(lo[k], getattr(c, f"min_{a}")), min(hi[k], getattr(c, f"max_{a}"))
+        if len(by_order) == 1:  # limits in two Euler orders are not one box (the bake's measurement reports them)
+            order, (lo, hi) = next(iter(by_order.items()))
+            out[role] = RigLimit(order, tuple(lo), tuple(hi))
+    return out
 
 
 #: the elbow and knee roles (``core.model``'s hinges) and the roles above and below them

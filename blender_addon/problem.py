@@ -253,8 +253,9 @@ def _reference_motion(ref, model, scene, character: tuple):
 def _character_key(obj) -> tuple:
     """Changes when the armature's core frame (``armature.core_frame``: its scale and which of its
     directions is up, not where it is or faces), its bones' names or their rest pose (heads, tails,
-    rolls) or parents change, or what declares its hinges (``convert.rig_hinges``: Limit Rotation
-    constraints, IK axis locks and limits) or shapes its skeleton (an IK's target and chain,
+    rolls) or parents change, or what declares its hinges and rotation limits (``convert.rig_hinges``,
+    ``convert.rig_limits``: Limit Rotation constraints, IK axis locks and limits, the limited bones'
+    rotation modes) or shapes its skeleton (an IK's target and chain,
     ``armature._carried_by_ik``; on a plain rig, the bone each follows, ``armature.followed_bone``).
     Not its name: a renamed rig keeps its body model and its retargeted reference (it re-read and
     retargeted the reference, 1.8-2.9 s for a basketball clip, at the first Generate after a rename)."""
@@ -263,9 +264,10 @@ def _character_key(obj) -> tuple:
     bones.foreach_get("matrix_local", rest)
     tails = np.empty(len(bones) * 3, dtype=np.float32)
     bones.foreach_get("tail_local", tails)
-    hinges = tuple((pb.name, tuple(getattr(pb, f"{w}_{a}") for w in ("lock_ik", "use_ik_limit", "ik_min", "ik_max")
-                                   for a in "xyz"),
+    hinges = tuple((pb.name, pb.rotation_mode, obj.data.bones[pb.name].use_inherit_rotation,
+                    tuple(getattr(pb, f"{w}_{a}") for w in ("lock_ik", "use_ik_limit", "ik_min", "ik_max") for a in "xyz"),
                     tuple((c.type, c.mute, round(c.influence, 6), getattr(c, "owner_space", ""),
+                           getattr(c, "euler_order", ""),
                            *(getattr(c, f"{w}_{a}", None) for w in ("use_limit", "min", "max") for a in "xyz"),
                            getattr(c, "subtarget", ""), getattr(c, "chain_count", 0), getattr(c, "use_tail", None))
                           for c in pb.constraints if c.type in ('IK', 'LIMIT_ROTATION')))

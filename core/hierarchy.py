@@ -133,6 +133,14 @@ class SimplifiedBody:
         self.torso_roles = [r for r in ("spine", "chest") if r in model.joint]
         self.lengths = {p: (model.rest_length(up, lo), model.rest_length(lo, end))
                         for p, (_, up, lo, end) in LIMBS.items()}
+        # per limb: the roles the rig limits (``BodyModel.limits``) that carry its effector, each with its
+        # rest distance to the effector and its DOF's places in the limb's own vector (None: above the limb)
+        sk, ix = model.skeleton, {p: list(i) for p, i in self.part_index.items()}
+        self._limited = {part: [(r, model.rest_length(r, effector),
+                                 [ix[part].index(i) for i in range(model.slices[r].start, model.slices[r].stop)]
+                                 if model.slices[r].start in ix[part] else None)
+                                for r in model.limits if sk.is_ancestor(model.joint[r], model.joint[effector])]
+                         for part, (effector, *_) in LIMBS.items()}
         # the farthest two limb roots can be apart: only the joints the model turns move, so each limb
         # root and the turning joints above it form a chain of rigid links (``_root_span``)
         sk, pos, turning = model.skeleton, model.rest_world_pos, set(model.joint.values())
@@ -240,7 +248,8 @@ class SimplifiedBody:
     def solve_upper(self, seed: np.ndarray, keyframe: Keyframe) -> np.ndarray:
         """The simplified posture nearest ``seed`` (D,) whose held limb axes (``shells``) all lie inside
         their reachable shells with ``HierarchyConfig.solve_margin`` (a fraction of each limb's
-        straight length); ``seed`` itself when every target is already within reach.
+        straight length); ``seed`` itself when every target is already within reach. The seed's joints
+        the rig limits are first turned into its ranges (``BodyModel.into_limits``).
 
         A small continuous problem (``scipy.optimize.least_squares``, 9
         parameters, one residual per targeted limb, in ``solve_unit``): each
@@ -259,6 +268,7 @@ class SimplifiedBody:
         within reach ends as close as the others allow, and the result is
         returned all the same.
         """
+        seed = self.model.into_limits(seed)  # a rig's own limits turn the seed's joints as the rig would
         shells = self.shells(keyframe)
         if not shells:
             return seed.copy()
@@ -510,10 +520,30 @@ class SimplifiedBody:
                                    np.concatenate(directions), upper_q[take][:, self.part_index[part]], k,
                                    np.concatenate(flat))
             starts = np.cumsum([0] + [len(batches[i][0]) for i in targeted])
+            if self._limited[part]:
+                e = np.hypot(e, self.rig_clamp(part, v, upper_q[take]))
             for i, a, b in zip(targeted, starts[:-1], starts[1:], strict=True):
                 values[i][part], errors[i][part] = v[a:b], e[a:b]
         return [Candidates(u, values[i], errors[i], self.reach(u, key, world_pos[rows[i]]), world_pos[rows[i]])
                 for i, (u, key) in enumerate(batches)]
+
+    def rig_clamp(self, part: str, values: np.ndarray, upper_q: np.ndarray) -> np.ndarray:
+        """(N, K) about how far (file units) the rig's own limits (``BodyModel.limits``) would move the
+        limb's effector off where its candidates ``values`` (N, K, d) and upper candidates ``upper_q``
+        (N, D) put it: per limited role carrying it, the role's largest excess (radians) times its rest
+        distance to the effector, summed in quadrature. The search so counts a candidate the rig would
+        turn back as one that misses (the polish, ``refine``, keeps poses within the limits exactly)."""
+        n, k = values.shape[:2]
+        total = np.zeros((n, k))
+        for role, lever, places in self._limited[part]:
+            if places is None:  # a role above the limb: the upper candidate's, the same for every swivel
+                dofs = self.model.slices[role]
+                own = np.broadcast_to(upper_q[:, None, dofs], (n, k, dofs.stop - dofs.start))
+            else:
+                own = values[..., places]
+            slack = self.model.role_limit_slack(role, own.reshape(n * k, -1)).reshape(n, k, -1)
+            total += (lever * np.maximum(-slack, 0.0).max(axis=2, initial=0.0)) ** 2
+        return np.sqrt(total)
 
     def flatten(self, foot: str, directions: np.ndarray) -> np.ndarray:
         """(N, 3) foot link directions with the given headings and the pitch the foot has standing

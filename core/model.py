@@ -64,6 +64,13 @@ anatomical frame, so the bone's own rotation is about its declared axis
 only (the limb-plane normal of a near-straight rest limb is a guess, and the
 metarig's elbow axis lies 12.5° from it), and the rig's range of that
 rotation narrows the hinge's limits.
+
+A rig may also limit any role joint's own rotation (:class:`RigLimit`: a Limit
+Rotation in the bone's local space, as Euler angles within ranges): the model's
+table does not hold it, so the solvers that must meet targets on the rig keep
+every pose's :meth:`BodyModel.limit_slack` from going negative (``refine``);
+the rig would otherwise turn the joint back into its range after the pose is
+set, moving the hand or foot below it.
 """
 
 from __future__ import annotations
@@ -74,7 +81,16 @@ from itertools import pairwise
 import numpy as np
 
 from .mapping import OPTIONAL_ROLES
-from .rotations import about_vertical, frame, from_rotvec, least_turn, normalize, swing_twist
+from .rotations import (
+    about_vertical,
+    euler_angles,
+    frame,
+    from_euler,
+    from_rotvec,
+    least_turn,
+    normalize,
+    swing_twist,
+)
 from .skeleton import Skeleton, forward_kinematics
 
 X, Y, Z = np.eye(3)
@@ -143,6 +159,19 @@ class Hinge:
 
 
 @dataclass(frozen=True)
+class RigLimit:
+    """A rig's own limit on a role joint's rotation (a Blender Limit Rotation in local space): the
+    joint's pose rotation (``BodyModel.to_pose``: relative to its rest, in its own frame) read as Euler
+    angles in ``order`` (``"XYZ"``: about X first, then Y, then Z, about fixed axes, as Blender's), each
+    within ``lower``..``upper`` radians (infinite: that axis is free). An angle counts within 180° of
+    its range's middle, as Blender's Limit Rotation wraps it."""
+
+    order: str
+    lower: tuple[float, float, float]
+    upper: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
 class RoleSpec:
     """Canonical definition of one role on one side (vectors in the body frame)."""
 
@@ -181,6 +210,7 @@ class BodyModel:
         translation_joint: joint whose pose translation carries the root
             motion (default: the pelvis joint).
         hinges: a forearm or shin role -> the rig's own :class:`Hinge` there.
+        limits: a role -> the rig's own :class:`RigLimit` on its joint's rotation.
 
     Attributes:
         roles: the mapped roles in model order.
@@ -190,7 +220,8 @@ class BodyModel:
     """
 
     def __init__(self, skeleton: Skeleton, mapping: dict[str, str | None],
-                 translation_joint: str | None = None, hinges: dict[str, Hinge] | None = None):
+                 translation_joint: str | None = None, hinges: dict[str, Hinge] | None = None,
+                 limits: dict[str, RigLimit] | None = None):
         self.skeleton = skeleton
         self.joint = {r: skeleton.index(n) for r, n in mapping.items() if n}
         missing = [r for r in ROLE_ORDER if r not in self.joint and r not in OPTIONAL_ROLES]
@@ -200,6 +231,10 @@ class BodyModel:
         wrong = [r for r in self.hinges if r not in self.joint or role_spec(r).kind != "hinge"]
         if wrong:
             raise ValueError(f"hinges given for {', '.join(wrong)}: only mapped forearms and shins are hinges")
+        unmapped = [r for r in (limits or {}) if r not in self.joint]
+        if unmapped:
+            raise ValueError(f"rotation limits given for unmapped roles: {', '.join(unmapped)}")
+        self.limits = {r: limits[r] for r in ROLE_ORDER if r in (limits or {})}
         self.roles = tuple(r for r in ROLE_ORDER if r in self.joint)
         self.spec = {r: role_spec(r) for r in self.roles}
         # the DOF about the role's own link (twist), per role
@@ -671,6 +706,57 @@ class BodyModel:
         world_pos = np.full((n, len(self.skeleton), 3), np.nan)
         world_rot[:, used], world_pos[:, used] = sub_rot, sub_pos
         return world_rot, world_pos
+
+    def limit_slack(self, world_rot: np.ndarray) -> np.ndarray:
+        """(N, K) radians by which poses with world rotations ``world_rot`` (N, J, 3, 3; ``forward``'s,
+        ``full=False`` will do) lie inside each bound of the rig's limits (:class:`RigLimit`; negative:
+        beyond it): per limited role and axis, ``upper - angle`` and ``angle - lower``. K is 0 on a rig
+        that limits nothing."""
+        out = [np.zeros((len(world_rot), 0))]
+        for r in self.limits:
+            j = self.joint[r]
+            p = self.skeleton.parents[j]
+            local = self.skeleton.rest_rotations[j].T @ (world_rot[:, j] if p < 0
+                                                         else np.swapaxes(world_rot[:, p], 1, 2) @ world_rot[:, j])
+            out.append(self._slack(r, local))
+        return np.concatenate(out, axis=1)
+
+    def role_limit_slack(self, role: str, values: np.ndarray) -> np.ndarray:
+        """(N, K_role) ``limit_slack``'s columns of one limited role from its own DOF values (N, k),
+        radians: its pose rotation as ``to_pose`` sets it (exact but for a role posed under another
+        posed role than its model parent, whose rotation also depends on the joints between)."""
+        return self._slack(role, self._k[role] @ self.compose(role, values) @ self.A[role].T)
+
+    def into_limits(self, q: np.ndarray) -> np.ndarray:
+        """Poses ``q`` (N, D) or (D,) with each limited role turned into the rig's range as the rig
+        itself would turn it (:class:`RigLimit`: its Euler angles clipped), then read back as the role's
+        DOF within the model's limits (a swing role drops the twist that may leave, so it ends about
+        inside). ``q`` itself on a rig that limits nothing."""
+        if not self.limits:
+            return q
+        out = np.array(q, dtype=float)
+        flat = np.atleast_2d(out)
+        for r, limit in self.limits.items():
+            local = self._k[r] @ self.compose(r, flat[:, self.slices[r]]) @ self.A[r].T
+            lo, hi = np.asarray(limit.lower, float), np.asarray(limit.upper, float)
+            both = np.isfinite(lo) & np.isfinite(hi)
+            mid = np.where(both, 0.5 * (np.where(both, lo, 0.0) + np.where(both, hi, 0.0)), 0.0)
+            angles = np.clip(mid + (euler_angles(local, limit.order) - mid + np.pi) % (2 * np.pi) - np.pi, lo, hi)
+            turned = from_euler(angles, limit.order)
+            flat[:, self.slices[r]] = self.decompose(r, self._k[r].T @ turned @ self.A[r])
+        return out
+
+    def _slack(self, role: str, local: np.ndarray) -> np.ndarray:
+        """(N, K_role) the slack of pose rotations ``local`` (N, 3, 3) of ``role`` within its limits."""
+        limit = self.limits[role]
+        angles = euler_angles(local, limit.order)
+        lo, hi = np.asarray(limit.lower, float), np.asarray(limit.upper, float)
+        out = []
+        for k in np.flatnonzero(np.isfinite(lo) & np.isfinite(hi)):
+            mid = 0.5 * (lo[k] + hi[k])
+            a = mid + (angles[:, k] - mid + np.pi) % (2 * np.pi) - np.pi
+            out += [hi[k] - a, a - lo[k]]
+        return np.stack(out, axis=1) if out else np.zeros((len(local), 0))
 
     def describe(self) -> dict:
         """Roles, DOF and parts as plain data (for ``inspect``)."""

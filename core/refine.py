@@ -114,7 +114,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     balanced = margin is None or margin(q[None], fk)[0] >= 0.0
     accept = tolerance if accept is None else accept
     c = config
-    reached = all(d <= accept for d in dist.values()) and all(a <= c.accept_angle for a in ang.values())
+    reached = (all(d <= accept for d in dist.values()) and all(a <= c.accept_angle for a in ang.values())
+               and model.limit_slack(fk[0]).min(initial=0.0) >= -c.limit_unit)
     if balanced and reached:
         return Refined(q.copy(), dist, ang)
     names = list(keyframe.targets)
@@ -168,6 +169,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             out.append(c.stay * (xs - q) / scale)
             a = xs[:, limited]  # the limited DOF are angles: the same in the pose as in the solver's variables
             out.append((np.maximum(a - hi[limited], 0.0) + np.maximum(lo[limited] - a, 0.0)) / c.limit_unit)
+            out.append(np.maximum(-model.limit_slack(rot), 0.0) / c.limit_unit)  # the rig's own limits
             return np.concatenate(out, axis=1)
 
         def jacobian(x: np.ndarray) -> np.ndarray:
@@ -210,7 +212,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         def terms(z: np.ndarray) -> tuple[np.ndarray, ...]:
             """At scaled variables z (N, D): the released targets' summed squared distance (N,), leg
             lengths²; the held directions' squared errors (N,), radians²; the change from ``q0`` (N,), in
-            radians² and leg lengths²; the held targets' offsets (N, 3H), leg lengths."""
+            radians² and leg lengths²; the held targets' offsets (N, 3H), leg lengths; the slack of the
+            rig's own limits (N, K), radians."""
             xs = pose(z * scale)
             rot, pos = model.forward(xs, full=False)
             off = (pos[:, joints] - goal) / leg
@@ -218,7 +221,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             turned = sum((np.einsum("nj,nj->n", err, err) * c.direction_weight ** 2  # in the unit of a direction
                           for err in direction_errors(rot, pos)), np.zeros(len(xs)))
             change = np.einsum("nd,nd->n", (xs - q0) / scale, (xs - q0) / scale)
-            return reach, turned, change, off[:, held].reshape(len(xs), -1)
+            return reach, turned, change, off[:, held].reshape(len(xs), -1), model.limit_slack(rot)
 
         def memo(fn):  # the last point's value (SLSQP asks for the objective and the constraints apart)
             last: list = [None, None]
@@ -240,6 +243,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         bounds = [(a if np.isfinite(a) else None, b if np.isfinite(b) else None)
                   for a, b in zip(lo / scale, hi / scale, strict=True)]
         held_met = {"type": "eq", "fun": lambda z: value(z)[3], "jac": lambda z: slopes(z)[3]}
+        rig = [{"type": "ineq", "fun": lambda z: value(z)[4], "jac": lambda z: slopes(z)[4]}] if model.limits else []
 
         def within(k: int, bound: float) -> dict:  # term k no more than bound
             return {"type": "ineq", "fun": lambda z: bound - value(z)[k], "jac": lambda z: -slopes(z)[k]}
@@ -249,11 +253,12 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             ends, and whether it holds them."""
             fit = minimize(lambda z: sum(w * v for w, v in zip(weights, value(z))),
                            z0, jac=lambda z: sum(w * g for w, g in zip(weights, slopes(z))), method="SLSQP",
-                           bounds=bounds, constraints=[held_met, *(within(k, b) for k, b, _ in kept)],
+                           bounds=bounds, constraints=[held_met, *rig, *(within(k, b) for k, b, _ in kept)],
                            options={"maxiter": iterations, "ftol": c.closest_ftol})
             z = np.clip(fit.x, lo / scale, hi / scale)
-            ok = np.abs(value(z)[3]).max(initial=0.0) * leg <= accept and all(
-                np.sqrt(value(z)[k]) <= np.sqrt(b) + give for k, b, give in kept)
+            ok = (np.abs(value(z)[3]).max(initial=0.0) * leg <= accept
+                  and value(z)[4].min(initial=0.0) >= -c.limit_unit
+                  and all(np.sqrt(value(z)[k]) <= np.sqrt(b) + give for k, b, give in kept))
             return z, bool(ok)
 
         w, give = c.closest_weight, c.closest_slack

@@ -90,6 +90,22 @@ def from_rotvec(rotvec: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_matrix().reshape(*shape, 3, 3)
 
 
+def euler_angles(matrices: np.ndarray, order: str) -> np.ndarray:
+    """(N, 3) Euler angles (radians, in x, y, z order) of rotations (N, 3, 3) in Blender's convention:
+    ``order`` ``"XYZ"`` turns about X first, then Y, then Z, about fixed axes (scipy's extrinsic ``"xyz"``).
+    The middle angle lies within ±90°."""
+    sequence = order.lower()
+    angles = Rotation.from_matrix(matrices).as_euler(sequence)  # in the sequence's order
+    return angles[:, [sequence.index(a) for a in "xyz"]]
+
+
+def from_euler(angles: np.ndarray, order: str) -> np.ndarray:
+    """(N, 3, 3) rotations of Euler angles (N, 3) (radians, in x, y, z order) in Blender's convention
+    (``euler_angles``' inverse)."""
+    sequence = order.lower()
+    return Rotation.from_euler(sequence, angles[:, ["xyz".index(a) for a in sequence]]).as_matrix()
+
+
 def turn_to_y(up: np.ndarray) -> np.ndarray:
     """(3, 3) the quarter or half turn taking the signed axis ``up`` to +Y, about X or Z (exact: its
     entries are 0 and ±1)."""

@@ -303,6 +303,30 @@ def metarig_hinged(bpy, ob):
     return ob
 
 
+#: the ball-joint limits of :func:`metarig_limited`: bone -> (Euler order of the constraint, the bone's
+#: rotation mode, (lower, upper) degrees on X, Y and Z); every keyed pose of the blocking lies inside them
+BALL_LIMITS = {"upper_arm.L": ('AUTO', 'QUATERNION', ((-30, 30), (-30, 30), (-30, 30))),
+               "upper_arm.R": ('AUTO', 'ZXY', ((-30, 30), (-30, 30), (-30, 30))),
+               "thigh.R": ('YZX', 'QUATERNION', ((-30, 30), (-30, 30), (-30, 30))),
+               "spine.003": ('AUTO', 'QUATERNION', ((-5, 25), (-10, 10), (-10, 10)))}
+
+
+def metarig_limited(bpy, ob):
+    """The metarig with Limit Rotations (local space) on ball joints, :data:`BALL_LIMITS`, narrower than
+    the body model's own limits, then blocked (the blocking's poses lie inside them, so its targets are
+    reachable on this rig)."""
+    for bone, (order, mode, ranges) in BALL_LIMITS.items():
+        ob.pose.bones[bone].rotation_mode = mode
+        c = ob.pose.bones[bone].constraints.new('LIMIT_ROTATION')
+        c.owner_space, c.euler_order = 'LOCAL', order
+        for a, (lower, upper) in zip("xyz", ranges, strict=True):
+            setattr(c, f"use_limit_{a}", True)
+            setattr(c, f"min_{a}", math.radians(lower))
+            setattr(c, f"max_{a}", math.radians(upper))
+    metarig_blocking(bpy, ob)
+    return ob
+
+
 #: the path of :func:`metarig_travelling`: frame -> (location, heading in degrees about the vertical, scale)
 TRAVEL = {1: ((0.0, 0.0, 0.0), 0.0, 1.0), 15: ((1.0, 0.5, 0.0), 30.0, 1.0), 30: ((2.0, 1.0, 0.0), 90.0, 1.2)}
 

@@ -9,7 +9,8 @@ add-on keys a target dragged at a keyframe when it regenerates:
 ×100 in a centimetre scene) and its basic human metarig (no fingers or face),
 a hand-made IK rig made from it (IK constraints on the limbs, with and
 without poles, their targets under one master bone), one with Limit
-Rotation hinges on its elbows and knees, three whose bones follow a
+Rotation hinges on its elbows and knees, one with Limit Rotations on ball
+joints (upper arms, a thigh, the chest) narrower than the model's limits, three whose bones follow a
 control skeleton (Copy Transforms; Copy Location and Rotation on the limbs;
 the deforming bones also flattened under one root; the control limbs IK chains), one whose bones do not
 all inherit their parent's rotation (and whose root's location is not local), the metarig moving, turning and growing over
@@ -132,6 +133,10 @@ def _metarig_hinged(bpy, request, shared_data):
     return rigs.metarig_hinged(bpy, request.getfixturevalue("metarig"))
 
 
+def _metarig_limited(bpy, request, shared_data):
+    return rigs.metarig_limited(bpy, request.getfixturevalue("metarig"))
+
+
 def _metarig_travelling(parent):
     def build(bpy, request, shared_data):
         return rigs.metarig_travelling(bpy, request.getfixturevalue("metarig"), parent=parent)
@@ -182,6 +187,7 @@ CELLS = (
     Cell("metarig_ik_with_rotation", _metarig_ik("rotation"), **META),
     Cell("metarig_ik_on_the_hand", _metarig_ik("hand"), **META),
     Cell("metarig_limit_rotation_hinges", _metarig_hinged, **META),
+    Cell("metarig_limit_rotation_balls", _metarig_limited, **META),
     Cell("metarig_damped_track_half", _metarig_unread("damped"), **META),
     Cell("metarig_driven_spine", _metarig_unread("driver"), **META),
     Cell("metarig_copied_forearm", _metarig_unread("copy"), **META),
@@ -496,6 +502,40 @@ def test_limit_rotation_and_ik_locks_declare_the_hinges(bpy, metarig):
     hinges = convert.rig_hinges(metarig, mapping)
     assert "right_forearm" not in hinges
     assert hinges["left_shin"].lower == -np.inf and hinges["left_shin"].upper == np.inf
+
+
+def test_limit_rotations_on_ball_joints_are_read_as_the_rigs_own_limits(bpy, metarig):
+    """``convert.rig_limits`` reads each mapped bone's local-space Limit Rotations as a ``RigLimit`` in the
+    constraint's Euler order (*Auto*: the bone's own Euler mode, XYZ for a quaternion bone), ranges of two
+    constraints intersected; a muted one, one in another space and one on a bone that does not inherit its
+    parent's rotation are not read. Its Euler angles are Blender's (``core.rotations.euler_angles``
+    against ``mathutils``, every order)."""
+    import math
+
+    from mathutils import Euler
+
+    from datapose.core.rotations import euler_angles
+
+    rigs.metarig_limited(bpy, metarig)
+    mapping = {"left_upper_arm": "upper_arm.L", "right_upper_arm": "upper_arm.R", "right_thigh": "thigh.R",
+               "chest": "spine.003", "left_forearm": "forearm.L", "left_hand": "hand.L", "neck": "spine.004"}
+    bones = metarig.pose.bones
+    second = bones["upper_arm.L"].constraints.new('LIMIT_ROTATION')
+    second.owner_space, second.use_limit_x, second.min_x, second.max_x = 'LOCAL', True, 0.1, 1.0
+    for name, space, mute in (("forearm.L", 'LOCAL', True), ("hand.L", 'WORLD', False), ("spine.004", 'LOCAL', False)):
+        c = bones[name].constraints.new('LIMIT_ROTATION')
+        c.owner_space, c.mute, c.use_limit_y, c.max_y = space, mute, True, 0.5
+    metarig.data.bones["spine.004"].use_inherit_rotation = False
+    limits = convert.rig_limits(metarig, mapping)
+    assert set(limits) == {"left_upper_arm", "right_upper_arm", "right_thigh", "chest"}
+    assert [limits[r].order for r in ("left_upper_arm", "right_upper_arm", "right_thigh")] == ["XYZ", "ZXY", "YZX"]
+    assert limits["left_upper_arm"].lower == pytest.approx((0.1, math.radians(-30), math.radians(-30)))
+    assert limits["left_upper_arm"].upper == pytest.approx((math.radians(30), math.radians(30), math.radians(30)))
+    rng = np.random.default_rng(0)
+    for order in ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"):
+        angles = rng.uniform(-1.5, 1.5, (20, 3))
+        matrices = np.array([np.array(Euler(a, order).to_matrix()) for a in angles])
+        np.testing.assert_allclose(euler_angles(matrices, order), angles, atol=1e-6)
 
 
 @pytest.mark.parametrize("cell", [c for c in CELLS if c.id in ("metarig", "rigify_fk", "metarig_ik_constraints",

@@ -7,6 +7,7 @@ import pytest
 
 from core import balance
 from core.hierarchy import LIMBS, UPPER_DIM, SimplifiedBody, Trunk, planted_feet, supporting_feet
+from core.model import BodyModel, RigLimit
 from core.rotations import normalize
 from core.targets import EFFECTORS, Keyframe, Target
 
@@ -499,3 +500,39 @@ def test_place_tilted_undoes_any_turn_and_shift(dev):
         > 0.5 * char.leg_length  # the upright fit cannot stand it on these targets
     line = Keyframe(0, {e: Target(np.array([0.0, 0.0, 0.3 * i]) * char.leg_length) for i, e in enumerate(EFFECTORS)})
     assert body.place_tilted(q, line) is None
+
+
+def test_a_limb_candidate_the_rig_would_turn_back_counts_as_missing(dev):
+    """With the rig's own limits (``BodyModel.limits``), a limb candidate's error adds, in quadrature, how
+    far the rig would move its effector turning its limited joints back into range (``rig_clamp``: the
+    excess times the joint's rest distance to the effector), the chest's as an upper candidate has it;
+    a candidate inside the limits, and every candidate of a limb no limited joint carries, keeps its miss."""
+    char, (key, _, upper, free) = dev["char"], dev["cands"][2]
+    sk, mapping = char.skeleton, {r: char.skeleton.names[j] for r, j in char.joint.items()}
+    wide = RigLimit("XYZ", (-3.0,) * 3, (3.0,) * 3)
+    probe = BodyModel(sk, mapping, limits={"left_upper_arm": wide, "chest": wide})
+
+    def angles(role, values):  # the Euler angles, from the slack within the wide range
+        return 3.0 - probe.role_limit_slack(role, values.reshape(-1, values.shape[-1]))[:, 0::2]
+
+    arm = angles("left_upper_arm", free.limb_values["left_arm"][..., 2:5])
+    chest = angles("chest", upper[:, char.slices["chest"]])
+    # ranges about the candidates' medians: some candidates inside, some outside
+    limits = {"left_upper_arm": RigLimit("XYZ", tuple(np.median(arm, 0) - 0.3), tuple(np.median(arm, 0) + 0.3)),
+              "chest": RigLimit("XYZ", tuple(np.median(chest, 0) - 0.05), tuple(np.median(chest, 0) + 0.05))}
+    limited = BodyModel(sk, mapping, limits=limits)
+    body = SimplifiedBody(limited, swivels=SWIVELS)
+    cands = body.candidates(upper, key)
+    for part in ("right_leg", "left_leg"):
+        np.testing.assert_array_equal(cands.limb_error[part], free.limb_error[part])
+    for part in ("left_arm", "right_arm"):
+        clamp = body.rig_clamp(part, cands.limb_values[part], upper)
+        np.testing.assert_allclose(cands.limb_error[part], np.hypot(free.limb_error[part], clamp), atol=1e-12)
+    inside = (limited.role_limit_slack("left_upper_arm", cands.limb_values["left_arm"][..., 2:5].reshape(-1, 3))
+              .min(axis=1) >= 0).reshape(cands.limb_error["left_arm"].shape)
+    chest_in = limited.role_limit_slack("chest", upper[:, char.slices["chest"]]).min(axis=1) >= 0
+    assert inside.any() and (~inside).any() and chest_in.any() and (~chest_in).any()
+    clamp = body.rig_clamp("left_arm", cands.limb_values["left_arm"], upper)
+    assert np.all(clamp[inside & chest_in[:, None]] == 0) and np.all(clamp[~inside | ~chest_in[:, None]] > 0)
+    right = body.rig_clamp("right_arm", cands.limb_values["right_arm"], upper)  # the chest's alone
+    assert np.all(right[chest_in] == 0) and np.all(right[~chest_in] > 0)

@@ -8,8 +8,10 @@ from scipy.spatial.transform import Rotation
 
 from core.bvh import read_bvh
 from core.mapping import resolve_mapping
-from core.model import ROLE_ORDER, BodyModel, Hinge, role_spec
+from core.model import ROLE_ORDER, BodyModel, Hinge, RigLimit, role_spec
 from core.rotations import angle_between, from_rotvec, normalize
+
+from . import dev_problem
 
 CMU_02 = "cmu_115_02_pickup_box_bend_waist_30fps.bvh"
 CC_WALK = "cmu_003_01_walk_uneven_terrain_ccbase_60fps.bvh"
@@ -291,3 +293,42 @@ def test_a_role_under_another_posed_role_than_its_model_parent_is_posed_alike(cm
         np.testing.assert_allclose(rot_b, rot_a, atol=1e-9)
     assert [biped.skeleton.names[j] for j, *_ in biped._crossed] == [sk.names[model.joint[f"{s}_shoulder"]]
                                                                     for s in ("left", "right")]
+
+
+def test_limit_slack_reads_the_joints_euler_angles_within_their_ranges(cmu):
+    """A rig's own limit (``RigLimit``) is read on the joint's pose rotation as Blender's Euler angles:
+    upper - angle and angle - lower per limited axis, the angle taken within 180° of its range's middle
+    (a range across 180° holds -175° as 185°); a free axis gives nothing."""
+    clip, free = cmu
+    skeleton, mapping = clip.skeleton, resolve_mapping(clip.skeleton)
+    j = free.joint["left_upper_arm"]
+    limits = {"left_upper_arm": RigLimit("XYZ", (np.radians(170), -0.2, -np.inf), (np.radians(190), 0.3, np.inf))}
+    model = BodyModel(skeleton, mapping, limits=limits)
+    rot = model.rest_world_rot[None].copy()
+    local = Rotation.from_euler("xyz", [np.radians(-175), 0.1, 0.0]).as_matrix()  # X -175°, then Y 0.1 rad
+    rot[0, j] = rot[0, skeleton.parents[j]] @ skeleton.rest_rotations[j] @ local
+    np.testing.assert_allclose(model.limit_slack(rot)[0], [np.radians(5), np.radians(15), 0.2, 0.3], atol=1e-9)
+    assert free.limit_slack(rot).shape == (1, 0)
+    with pytest.raises(ValueError, match="unmapped roles: tail"):
+        BodyModel(skeleton, mapping, limits={"tail": limits["left_upper_arm"]})
+
+
+def test_into_limits_turns_limited_joints_into_their_ranges_as_the_rig_would(shared_data):
+    """``BodyModel.into_limits`` clips a limited role's Euler angles into its ranges (what the rig's Limit
+    Rotation does to the pose) and reads the result back as the role's DOF: a ball joint (the upper arm)
+    ends inside, the angles already inside stay; a rig that limits nothing gets its poses back as
+    they are."""
+    problem = dev_problem.load(shared_data)
+    free = problem.char
+    q = free.from_pose(problem.truth_rot[::10], problem.truth_pos[::10])
+    sk = free.skeleton
+    mapping = {r: sk.names[j] for r, j in free.joint.items()}
+    limit = RigLimit("XYZ", (-0.6, -0.4, -np.inf), (0.6, 0.4, np.inf))
+    model = BodyModel(sk, mapping, limits={"left_upper_arm": limit})
+    before = model.limit_slack(model.forward(q, full=False)[0])
+    after = model.limit_slack(model.forward(model.into_limits(q), full=False)[0])
+    assert before.min() < -0.1 and after.min() >= -1e-9
+    kept = before.min(axis=1) >= 0
+    assert kept.any()
+    np.testing.assert_allclose(model.into_limits(q)[kept], q[kept], atol=1e-9)
+    assert free.into_limits(q) is q

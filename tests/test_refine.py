@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
+from core.config import REFINE
+from core.model import BodyModel, RigLimit
 from core.refine import refine
 from core.targets import Keyframe, Target
 
@@ -35,3 +38,39 @@ def test_the_release_kept_is_the_one_that_comes_closest(shared_data, frame, beyo
     result = refine(model, free.q, keyframe, tolerance=tolerance, support=FEET)
     assert list(result.out_of_reach) == ["left_hand"], result.out_of_reach
     assert max(result.errors[e] for e in ("right_hand", *FEET)) <= tolerance
+
+
+def test_a_pose_outside_the_rigs_own_limits_is_polished_into_them(shared_data):
+    """A rig's Limit Rotation on a ball joint (``RigLimit``) would turn the joint back into its range
+    after the bake, moving the hand below it (a metarig with its upper arms limited within 15° of its
+    blocking: 56-114 mm on the deforming bones, measured). A pose that meets its targets with the left
+    upper arm outside such a range is polished into it, the targets still met; a closest reach keeps
+    within it too."""
+    problem = dev_problem.load(shared_data)
+    free, frame = problem.char, 36
+    q_true = free.from_pose(problem.truth_rot[frame][None], problem.truth_pos[frame][None])[0]
+    rot, pos = free.forward(q_true[None])
+    keyframe = Keyframe(frame, {e: Target(pos[0, free.joint[e]].copy()) for e in (*FEET, "left_hand", "right_hand")})
+    tolerance = 0.0005 / dev_problem.UNIT
+    # the same targets met with the left upper arm elevated 0.5 rad further (the rest of the body makes up)
+    turned = q_true.copy()
+    turned[free.slices["left_upper_arm"].start] += 0.5
+    other = refine(free, turned, keyframe, tolerance=tolerance, support=FEET).q
+    assert max(refine(free, other, keyframe, tolerance=tolerance).errors.values()) <= tolerance
+    # a rig whose left upper arm keeps within 10° of the truth's Euler angles, on each axis
+    sk, j = free.skeleton, free.joint["left_upper_arm"]
+    local = sk.rest_rotations[j].T @ rot[0, sk.parents[j]].T @ rot[0, j]
+    angles = Rotation.from_matrix(local).as_euler("xyz")
+    limited = BodyModel(sk, {r: sk.names[i] for r, i in free.joint.items()},
+                        limits={"left_upper_arm": RigLimit("XYZ", tuple(angles - np.radians(10)),
+                                                           tuple(angles + np.radians(10)))})
+    assert limited.limit_slack(limited.forward(other[None])[0]).min() < -0.1  # it starts well outside
+    result = refine(limited, other, keyframe, tolerance=tolerance, support=FEET)
+    assert limited.limit_slack(limited.forward(result.q[None])[0]).min() >= -REFINE.limit_unit
+    assert max(result.errors.values()) <= tolerance and not result.out_of_reach
+    # and the closest reach of a target out of reach keeps within them too
+    far = Keyframe(frame, {**keyframe.targets, "left_hand": Target(
+        keyframe.targets["left_hand"].position + [0.0, 3 * free.leg_length, 0.0])})
+    closest = refine(limited, other, far, tolerance=tolerance, support=FEET)
+    assert list(closest.out_of_reach) == ["left_hand"]
+    assert limited.limit_slack(limited.forward(closest.q[None])[0]).min() >= -REFINE.limit_unit
