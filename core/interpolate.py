@@ -181,6 +181,18 @@ def interpolate_keyframes(frames, q_keys, model: BodyModel | None = None, *, low
     return out
 
 
+def _turned_between(a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """(N, 3) unit directions a share ``s`` (N, 1) of the way from direction ``a`` to ``b`` (3,): the heading
+    about the vertical turned along the shorter way, the pitch blended. (A blend of the vectors themselves
+    pointed a foot pivoting 174° on its ball almost straight down: the ankle's limit stopped it at -67°
+    and its toes went 65 mm through the floor, a helper's sweep of the dance's targets.)"""
+    a, b = normalize(a), normalize(b)
+    yaw_a = np.arctan2(a[0], a[2])
+    yaw = yaw_a + s[:, 0] * wrap_angle(np.arctan2(b[0], b[2]) - yaw_a)
+    pitch = (1 - s[:, 0]) * np.arcsin(np.clip(a[1], -1, 1)) + s[:, 0] * np.arcsin(np.clip(b[1], -1, 1))
+    return np.column_stack([np.cos(pitch) * np.sin(yaw), np.sin(pitch), np.cos(pitch) * np.cos(yaw)])
+
+
 def hold_planted_feet(body: SimplifiedBody, keyframes: list[Keyframe], frames_q: np.ndarray) -> np.ndarray:
     """``frames_q`` (``interpolate_keyframes``' rows for ``keyframes``) with every foot that stands at
     one place at two consecutive keyframes held there in the frames between.
@@ -191,7 +203,8 @@ def hold_planted_feet(body: SimplifiedBody, keyframes: list[Keyframe], frames_q:
     115_02 as reference) by up to 2.5 cm (3 % of a leg) and 2.0 cm below its keyframes. Its leg is
     solved in each frame between by the keyframes' two-bone IK (``SimplifiedBody.solve_limb``, one
     swivel: the interpolated knee's own plane, the joint limits kept) onto the blend of the foot's
-    positions and directions at the two keyframes (their refined poses'). Where the interpolated
+    positions and directions at the two keyframes (their refined poses'; the direction's heading turns
+    about the vertical, ``_turned_between``). Where the interpolated
     hip stands beyond the leg's reach the foot comes as close as the straight leg lets it. Keyframe
     rows and every other DOF are left as they are; a new array is returned.
     """
@@ -218,7 +231,7 @@ def hold_planted_feet(body: SimplifiedBody, keyframes: list[Keyframe], frames_q:
             j = m.joint[foot]
             span.append(between)
             where.append((1 - s) * key_pos[i, j] + s * key_pos[i + 1, j])
-            towards.append(normalize((1 - s) * key_dir[foot][i] + s * key_dir[foot][i + 1]))
+            towards.append(_turned_between(key_dir[foot][i], key_dir[foot][i + 1], s))
         if span:
             held[part] = (np.concatenate(span), np.concatenate(where), np.concatenate(towards))
     if not held:

@@ -11,7 +11,7 @@ from core import balance
 from core.bvh import read_bvh
 from core.cli import character_model
 from core.hierarchy import SimplifiedBody, planted_feet
-from core.interpolate import hold_planted_feet, interpolate_keyframes, wrap_angle
+from core.interpolate import _turned_between, hold_planted_feet, interpolate_keyframes, wrap_angle
 from core.retarget import retarget
 from core.targets import EFFECTORS, Keyframe, Target
 
@@ -281,3 +281,24 @@ def test_a_foot_planted_at_two_keyframes_stays_there_between(shared_data, clip_n
     legs = np.concatenate([SimplifiedBody(model).part_index[p] for p in ("left_leg", "right_leg")])
     others = np.setdiff1d(np.arange(model.dof), legs)
     np.testing.assert_array_equal(held[:, others], plain[:, others])
+
+
+def test_a_held_foot_pivoting_on_the_floor_keeps_its_pitch():
+    """A planted foot held between two keyframes whose headings differ by 174° (a pivot on one foot, the
+    dance's targets on another character) turns about the vertical with its pitch blended: a blend of
+    the two direction vectors pointed it almost straight down half-way (its toes went 65 mm through the
+    floor, the ankle's limit stopping it at -67°)."""
+    pitch = np.radians(-13.7)
+
+    def foot(yaw_deg):
+        yaw = np.radians(yaw_deg)
+        return np.array([np.cos(pitch) * np.sin(yaw), np.sin(pitch), np.cos(pitch) * np.cos(yaw)])
+
+    s = np.linspace(0, 1, 11)[:, None]
+    turned = _turned_between(foot(142.5), foot(-31.6), s)
+    np.testing.assert_allclose(np.degrees(np.arcsin(turned[:, 1])), -13.7, atol=1e-9)
+    np.testing.assert_allclose(turned[[0, -1]], [foot(142.5), foot(-31.6)], atol=1e-12)
+    yaws = np.degrees(np.arctan2(turned[:, 0], turned[:, 2]))
+    np.testing.assert_allclose(np.diff(yaws), -17.41, atol=1e-9)  # the shorter way, evenly
+    blend = (1 - s) * foot(142.5) + s * foot(-31.6)
+    assert np.degrees(np.arcsin(blend[5, 1] / np.linalg.norm(blend[5]))) < -60  # what the old blend gave
