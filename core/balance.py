@@ -234,14 +234,25 @@ def _foot_line(model, side: str, world_rot, world_pos) -> tuple[np.ndarray, np.n
     return ankle, toe, tip
 
 
+def ankle_height(model, side: str) -> float:
+    """The ``side`` ("left"/"right") ankle's height (file units) above its sole standing
+    (:func:`standing_pose`: the sole is the level of the lowest of the ankle, toe joint and toe tip).
+    Cached on the model."""
+    cache = model.__dict__.setdefault("_balance_ankle_height", {})
+    if side not in cache:
+        ankle, toe, tip = (p[0] for p in _foot_line(model, side, *standing_pose(model)))
+        cache[side] = float(ankle[1] - min(ankle[1], toe[1], tip[1]))
+    return cache[side]
+
+
 def toe_reach(model, side: str) -> float:
     """How much higher (file units) than a planted foot's a foot's ankle may be with its toes still on
     the ground: the ``side`` ("left"/"right") foot's ankle-to-toe-tip distance (a foot pointed straight
-    down) less its ankle's height above the sole standing (:func:`standing_pose`). Cached on the model."""
+    down) less its :func:`ankle_height`. Cached on the model."""
     cache = model.__dict__.setdefault("_balance_toe_reach", {})
     if side not in cache:
-        ankle, toe, tip = (p[0] for p in _foot_line(model, side, *standing_pose(model)))
-        cache[side] = float(np.linalg.norm(tip - ankle) - (ankle[1] - min(ankle[1], toe[1], tip[1])))
+        ankle, _, tip = (p[0] for p in _foot_line(model, side, *standing_pose(model)))
+        cache[side] = float(np.linalg.norm(tip - ankle) - ankle_height(model, side))
     return cache[side]
 
 

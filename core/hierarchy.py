@@ -69,6 +69,8 @@ from .targets import Keyframe
 #: the end role); the remaining roles keep their seed angles
 LIMBS = {f"{side}_{limb}": (f"{side}_{end}", f"{side}_{upper}", f"{side}_{lower}", f"{side}_{end}")
          for limb, (upper, lower, end) in LIMB_SEGMENTS.items() for side in SIDES}
+#: the feet, in ``balance.foot_contact_points``' order
+FEET = ("left_foot", "right_foot")
 #: upper-level parameters: root offset in the body's heading frame (3, leg lengths), a turn of the pelvis
 #: about the heading frame's axes (3: pitch about left, yaw about up, roll about forward; radians) and the
 #: torso's flex/bend/twist (3, radians, spread over the spine and chest joints)
@@ -82,7 +84,8 @@ class Candidates:
     Attributes:
         q: (U, D) full-body DOF of each upper candidate, limbs at their seed angles.
         limb_values: part -> (U, K, d) the part's DOF for each swivel candidate.
-        limb_error: part -> (U, K) effector distance left by joint limits (file units).
+        limb_error: part -> (U, K) effector distance left by joint limits (file units; with the rig's
+            own limits, ``rig_clamp``); of a foot without a target, its depth below the floor.
         reach_excess: (U,) how far (file units) the most overstretched held target
             (``SimplifiedBody.shells``) lies beyond reach (<= 0: all reachable).
         world_pos: (U, J, 3) FK positions of ``q``.
@@ -476,40 +479,48 @@ class SimplifiedBody:
 
     # --- lower level ---------------------------------------------------------------
 
-    def candidates(self, upper_q: np.ndarray, keyframe: Keyframe, swivels: int | None = None) -> Candidates:
+    def candidates(self, upper_q: np.ndarray, keyframe: Keyframe, swivels: int | None = None,
+                   free: dict[str, float] | None = None) -> Candidates:
         """Limb candidates (``swivels``, default the body's) for every upper candidate of a keyframe.
 
         A planted foot (``planted_feet``) without a target direction is
         put flat, at its standing pitch (``flatten``), and keeps its heading
         while the knee swivels as far as the ankle's limits let it
-        (``_planted``).
+        (``_planted``). A foot without a target keeps its upper candidate's leg; with ``free`` (such
+        feet -> the floor under them, ``free_feet``) its error is how far its lowest contact point lies
+        below that floor, so the search counts a foot through the floor as a miss.
         """
-        return self.candidates_of([(upper_q, keyframe)], swivels)[0]
+        return self.candidates_of([(upper_q, keyframe, free or {})], swivels)[0]
 
-    def candidates_of(self, batches: list[tuple[np.ndarray, Keyframe]], swivels: int | None = None) -> list[Candidates]:
-        """``candidates`` of several keyframes' upper candidates (U_i, D) at once: one FK and one
-        limb IK per limb over all their rows. Each row's numbers are its own (numpy's vectorised
-        sines and roots may differ in the last bit by a row's place in the batch)."""
-        upper_q = np.concatenate([u for u, _ in batches])
+    def candidates_of(self, batches: list[tuple[np.ndarray, Keyframe, dict[str, float]]],
+                      swivels: int | None = None) -> list[Candidates]:
+        """``candidates`` of several keyframes' upper candidates (U_i, D), each with its ``free`` feet, at
+        once: one FK and one limb IK per limb over all their rows. Each row's numbers are its own (numpy's
+        vectorised sines and roots may differ in the last bit by a row's place in the batch)."""
+        upper_q = np.concatenate([u for u, *_ in batches])
         world_rot, world_pos = self.model.forward(upper_q, full=False)
-        ends = np.cumsum([len(u) for u, _ in batches])
-        rows = [slice(e - len(u), e) for e, (u, _) in zip(ends, batches, strict=True)]
+        ends = np.cumsum([len(u) for u, *_ in batches])
+        rows = [slice(e - len(u), e) for e, (u, *_) in zip(ends, batches, strict=True)]
         k = self.swivels if swivels is None else swivels
         values, errors = [{} for _ in batches], [{} for _ in batches]
-        support = [planted_feet(self.model, key) for _, key in batches]
+        support = [planted_feet(self.model, key) for _, key, _ in batches]
+        lowest = None  # each foot's lowest contact point, (N, 2), for free feet
+        if any(free for *_, free in batches):
+            lowest = balance.foot_contact_points(self.model, world_pos, world_rot)[..., 1].min(axis=2)
         for part, (effector, *_rest) in LIMBS.items():
-            targeted = [i for i, (_, key) in enumerate(batches) if effector in key.targets]
-            for i, (u, _) in enumerate(batches):
+            targeted = [i for i, (_, key, _) in enumerate(batches) if effector in key.targets]
+            for i, (u, _, free) in enumerate(batches):
                 if i not in targeted:
                     values[i][part] = u[:, None, self.part_index[part]]
-                    errors[i][part] = np.zeros((len(u), 1))
+                    errors[i][part] = (np.maximum(free[effector] - lowest[rows[i], FEET.index(effector)], 0.0)[:, None]
+                                       if effector in free else np.zeros((len(u), 1)))
             if not targeted:
                 continue
             take = np.concatenate([np.arange(len(upper_q))[rows[i]] for i in targeted])
             whole = len(take) == len(upper_q)
             goals, directions, flat = [], [], []
             for i in targeted:
-                u, key = batches[i]
+                u, key, _ = batches[i]
                 target = key.targets[effector]
                 goals.append(np.broadcast_to(target.position, (len(u), 3)))
                 directions.append(np.broadcast_to(np.nan if target.direction is None else target.direction,
@@ -525,7 +536,7 @@ class SimplifiedBody:
             for i, a, b in zip(targeted, starts[:-1], starts[1:], strict=True):
                 values[i][part], errors[i][part] = v[a:b], e[a:b]
         return [Candidates(u, values[i], errors[i], self.reach(u, key, world_pos[rows[i]]), world_pos[rows[i]])
-                for i, (u, key) in enumerate(batches)]
+                for i, (u, key, _) in enumerate(batches)]
 
     def rig_clamp(self, part: str, values: np.ndarray, upper_q: np.ndarray) -> np.ndarray:
         """(N, K) about how far (file units) the rig's own limits (``BodyModel.limits``) would move the
@@ -752,6 +763,36 @@ def consensus(have: np.ndarray, goal: np.ndarray, outlier: float) -> np.ndarray:
     off = np.linalg.norm(goal - have - (goal.mean(0) - have.mean(0)), axis=1)
     keep = off < outlier + np.median(off)
     return keep if keep.sum() >= 2 else np.ones(len(off), bool)
+
+
+def free_feet(keyframe: Keyframe, floor: float | None) -> dict[str, float]:
+    """The feet ``keyframe`` leaves without a target -> ``floor``, the floor under them (``floor_levels``);
+    none when the floor is unknown."""
+    return {} if floor is None else {f: floor for f in FEET if f not in keyframe.targets}
+
+
+def floor_levels(model: BodyModel, keyframes: list[Keyframe]) -> list[float | None]:
+    """Per keyframe, the floor under the feet it leaves without a target (file units, Y up: the level
+    of the sole of a foot standing flat on it), which such a foot must not go through. A keyframe
+    that targets a foot has its own: its lowest foot target less that ankle's height standing
+    (``balance.ankle_height``); the floor is that, or lower where the other keyframes' floors,
+    interpolated to its frame in time (held beyond the first and the last), lie lower (both feet in
+    the air at a jump). A keyframe that targets no foot takes those of the others. None everywhere
+    when no keyframe targets a foot (nothing says where the floor is). Before, a foot without a target
+    had no floor at all: the clip's own frames with one foot targeted left the other 110 mm below the
+    targeted one's floor, feet targeted at the first and last keyframes only left one 308 mm under it
+    (a helper's sweep of 115_06)."""
+    own = []
+    for k in keyframes:
+        levels = [k.targets[f].position[1] - balance.ankle_height(model, f.split("_", 1)[0])
+                  for f in FEET if f in k.targets]
+        own.append(min(levels) if levels else None)
+    out = []
+    for t, k in enumerate(keyframes):
+        others = sorted((keyframes[s].frame, v) for s, v in enumerate(own) if v is not None and s != t)
+        beside = float(np.interp(k.frame, *zip(*others, strict=True))) if others else None
+        out.append(min((v for v in (own[t], beside) if v is not None), default=None))
+    return out
 
 
 def planted_feet(model: BodyModel, keyframe: Keyframe, tolerance: float | None = None) -> list[str]:

@@ -16,13 +16,13 @@ import numpy as np
 from . import balance
 from .config import PipelineConfig, ReferenceConfig, RefineConfig, RewardConfig
 from .errors import DataPoseError
-from .hierarchy import planted_feet, supporting_feet
+from .hierarchy import floor_levels, free_feet, planted_feet, supporting_feet
 from .interpolate import hold_planted_feet, interpolate_keyframes
 from .model import BodyModel
 from .reference import misfits, shared_frames, suggest_reference_frames
 from .refine import canonical, refine
 from .reward import estimate_mu, estimate_sigma, zero_mu
-from .search import Search, Settings, support_margins, targets_key
+from .search import Search, Settings, on_the_floor, support_margins, targets_key
 from .targets import EFFECTORS, Keyframe, Target
 
 
@@ -170,7 +170,8 @@ class Generator:
 
     def _finish(self, solution) -> Result:
         start = time.perf_counter()
-        refined = [self._refine(t, q) for t, q in enumerate(solution.q)]
+        floors = floor_levels(self.model, self.keyframes)
+        refined = [self._refine(t, q, floor=floors[t]) for t, q in enumerate(solution.q)]
         keyframe_q = np.stack([r.q for r in refined])
         self.timings["refine"] = time.perf_counter() - start
         start = time.perf_counter()
@@ -202,25 +203,28 @@ class Generator:
         for t, effector, target in self._edits([(t, e, at, None) for t, e, at in aims]):
             old = aimed[t].targets[effector]
             aimed[t] = replace(aimed[t], targets={**aimed[t].targets, effector: replace(old, position=target.position)})
+        floors = floor_levels(self.model, keyframes)
         for t in sorted({t for t, _, _ in edits} | {t for t, _, _ in aims}):
-            refined[t] = self._refine(t, refined[t].q, aimed[t], footing=keyframes[t], settle=settle)
+            refined[t] = self._refine(t, refined[t].q, aimed[t], footing=keyframes[t], settle=settle, floor=floors[t])
         keyframe_q = np.stack([r.q for r in refined])
         frames_q = hold_planted_feet(self.search.body, keyframes,
                                      interpolate_keyframes([k.frame for k in keyframes], keyframe_q, self.model))
         return Result(keyframe_q, frames_q, *self._report(solution, keyframe_q, refined, keyframes))
 
     def _refine(self, t: int, q: np.ndarray, keyframe: Keyframe | None = None, footing: Keyframe | None = None,
-                settle: bool = True):
+                settle: bool = True, floor: float | None = None):
         """Refine keyframe ``t``'s pose, reusing earlier results for the same pose and targets
         (re-learning often brings a keyframe back to a posture it had before). It starts from
         ``refine.canonical(q)`` (within the limits), so the same searched pose gives the same result bit for bit.
         ``footing``: the keyframe whose targets say which feet are planted and support the body (default
         ``keyframe``; ``preview``'s aims move targets, not the footing); ``settle``: ``refine``'s (False for
-        ``preview``: a quick closest reach)."""
+        ``preview``: a quick closest reach); ``floor``: the floor under the feet it leaves without a
+        target (``hierarchy.floor_levels``; None: unknown)."""
         q = np.clip(canonical(q, self.options.refine), self.model.lower, self.model.upper)  # the grid may step past a limit
         keyframe = self.keyframes[t] if keyframe is None else keyframe
         footing = keyframe if footing is None else footing
-        key = (t, q.tobytes(), targets_key(keyframe), targets_key(footing), settle)
+        free = free_feet(keyframe, floor)
+        key = (t, q.tobytes(), targets_key(keyframe), targets_key(footing), settle, tuple(free.items()))
         if key not in self._refined:
             load, m, o = self.search.settings.load, self.model, self.options
             fk = m.forward(q[None], full=False)
@@ -232,8 +236,9 @@ class Generator:
             if len(self._refined) > o.refine_cache:
                 self._refined.clear()
             self._refined[key] = refine(m, q, keyframe, tolerance=self.tolerance, accept=self.accept,
-                                        hold=flat, support=support, min_margin=min_margin, fk=fk,
-                                        margin=lambda poses, fk: support_margins(m, poses, footing, load, fk),
+                                        hold=flat, support=support, floor=free, min_margin=min_margin, fk=fk,
+                                        margin=lambda poses, fk: support_margins(m, poses, footing, load, fk,
+                                                                                 floor=free),
                                         settle=settle, config=o.refine)
         return self._refined[key]
 
@@ -280,12 +285,14 @@ class Generator:
         m, unit = self.model, self.options.metres_per_unit
         rot, pos = m.forward(keyframe_q, full=False)
         com = balance.centre_of_mass(m, pos, rot, load=self.search.settings.load)
-        warnings, entries = [], []
+        warnings, entries, floors = [], [], floor_levels(m, keyframes)
         for t, key in enumerate(keyframes):
             fk = (rot[t:t + 1], pos[t:t + 1])
+            free = free_feet(key, floors[t])
             margin = float(support_margins(m, keyframe_q[t][None], key, self.search.settings.load, fk,
-                                           com[t:t + 1])[0])
-            support = supporting_feet(m, key)
+                                           com[t:t + 1], floor=free)[0])
+            support = supporting_feet(m, key) + on_the_floor(m, balance.foot_contact_points(m, pos[t], rot[t])[0],
+                                                             free)
             # outside the support (the margin's feet) by more than the balance term's scale (where its cost
             # grows linearly); a closest reach leaves balance aside, and its warning says why
             if (support and not refined[t].out_of_reach and np.isfinite(margin)

@@ -14,7 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares, minimize
 
+from . import balance
 from .config import REFINE, RefineConfig
+from .hierarchy import FEET
 from .model import BodyModel
 from .rotations import about_vertical
 from .targets import Keyframe
@@ -61,7 +63,8 @@ def canonical(q: np.ndarray, config: RefineConfig = REFINE) -> np.ndarray:
 
 def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: float, accept: float | None = None,
            margin=None, min_margin: float = 0.0, hold: dict | None = None, fk=None,
-           support: tuple[str, ...] = (), settle: bool = True, config: RefineConfig = REFINE) -> Refined:
+           support: tuple[str, ...] = (), floor: dict[str, float] | None = None, settle: bool = True,
+           config: RefineConfig = REFINE) -> Refined:
     """Polish ``q`` (D,) so every targeted effector lands within ``tolerance`` (file units).
 
     The whole body moves, every DOF within its limits, the root included
@@ -76,11 +79,15 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     margin, file units) the shortfall below ``min_margin`` over
     ``balance_unit`` leg lengths (targets come first); for ``hold``
     (effector -> unit direction, e.g. a planted foot) the direction
-    error over ``hold_weight``; and ``stay`` times the change of every DOF
+    error over ``hold_weight``; for ``floor`` (a foot without a target -> the
+    level its contact points must not go below, file units,
+    ``hierarchy.floor_levels``) the depth below it over ``tolerance``; the
+    rig's own limits (``BodyModel.limits``) beyond them in ``limit_unit``;
+    and ``stay`` times the change of every DOF
     (radians; translation in leg lengths). Poses already within ``accept``
     (default ``tolerance``) of every target and ``accept_angle`` of every
-    target direction, with the CoM inside the support, are returned
-    unchanged; poses off balance only get ``balance_nfev`` evaluations (a
+    target direction, with the CoM inside the support, the rig's limits
+    and the floor kept, are returned unchanged; poses off balance only get ``balance_nfev`` evaluations (a
     dynamic pose may be off balance by nature), poses missing a target
     position or direction ``max_nfev`` (a direction missed after the short
     polish gets them too: 22 of 170 random problems with directions kept up
@@ -114,8 +121,19 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     balanced = margin is None or margin(q[None], fk)[0] >= 0.0
     accept = tolerance if accept is None else accept
     c = config
+    floor = dict(floor or {})
+
+    def inside(rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """(N, K) how far poses (their FK) keep within the rig's own limits (in ``limit_unit``) and their
+        free feet above the floor (in ``tolerance``); negative: beyond."""
+        out = [model.limit_slack(rot) / c.limit_unit]
+        if floor:
+            points = balance.foot_contact_points(model, pos, rot)[..., 1].min(axis=2)  # (N, 2): each foot's lowest
+            out += [(points[:, FEET.index(f)] - level)[:, None] / tolerance for f, level in floor.items()]
+        return np.concatenate(out, axis=1)
+
     reached = (all(d <= accept for d in dist.values()) and all(a <= c.accept_angle for a in ang.values())
-               and model.limit_slack(fk[0]).min(initial=0.0) >= -c.limit_unit)
+               and inside(*fk).min(initial=0.0) >= -1.0)
     if balanced and reached:
         return Refined(q.copy(), dist, ang)
     names = list(keyframe.targets)
@@ -169,7 +187,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             out.append(c.stay * (xs - q) / scale)
             a = xs[:, limited]  # the limited DOF are angles: the same in the pose as in the solver's variables
             out.append((np.maximum(a - hi[limited], 0.0) + np.maximum(lo[limited] - a, 0.0)) / c.limit_unit)
-            out.append(np.maximum(-model.limit_slack(rot), 0.0) / c.limit_unit)  # the rig's own limits
+            out.append(np.maximum(-inside(rot, pos), 0.0))  # the rig's own limits, the floor
             return np.concatenate(out, axis=1)
 
         def jacobian(x: np.ndarray) -> np.ndarray:
@@ -183,8 +201,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
 
     def closest(q0: np.ndarray, held: np.ndarray, also=()) -> np.ndarray:
         """The pose nearest ``q0`` whose released targets (not ``held``) come as close as the body
-        allows with the held ones met (SLSQP, every held target an equality constraint and every DOF
-        within its limits), in three solves, each keeping what the ones before it won:
+        allows with the held ones met (SLSQP, every held target an equality constraint, every DOF
+        within its limits, the rig's own limits and the floor, ``inside``, inequalities), in three solves, each keeping what the ones before it won:
 
         1. the released targets' summed squared distance (leg lengths²) is minimised;
         2. within ``closest_slack`` of the tolerance of that reach, the held directions' errors (planted
@@ -213,7 +231,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             """At scaled variables z (N, D): the released targets' summed squared distance (N,), leg
             lengths²; the held directions' squared errors (N,), radians²; the change from ``q0`` (N,), in
             radians² and leg lengths²; the held targets' offsets (N, 3H), leg lengths; the slack of the
-            rig's own limits (N, K), radians."""
+            rig's own limits and the floor (N, K, ``inside``)."""
             xs = pose(z * scale)
             rot, pos = model.forward(xs, full=False)
             off = (pos[:, joints] - goal) / leg
@@ -221,7 +239,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             turned = sum((np.einsum("nj,nj->n", err, err) * c.direction_weight ** 2  # in the unit of a direction
                           for err in direction_errors(rot, pos)), np.zeros(len(xs)))
             change = np.einsum("nd,nd->n", (xs - q0) / scale, (xs - q0) / scale)
-            return reach, turned, change, off[:, held].reshape(len(xs), -1), model.limit_slack(rot)
+            return reach, turned, change, off[:, held].reshape(len(xs), -1), inside(rot, pos)
 
         def memo(fn):  # the last point's value (SLSQP asks for the objective and the constraints apart)
             last: list = [None, None]
@@ -243,7 +261,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         bounds = [(a if np.isfinite(a) else None, b if np.isfinite(b) else None)
                   for a, b in zip(lo / scale, hi / scale, strict=True)]
         held_met = {"type": "eq", "fun": lambda z: value(z)[3], "jac": lambda z: slopes(z)[3]}
-        rig = [{"type": "ineq", "fun": lambda z: value(z)[4], "jac": lambda z: slopes(z)[4]}] if model.limits else []
+        rig = [{"type": "ineq", "fun": lambda z: value(z)[4], "jac": lambda z: slopes(z)[4]}] \
+            if model.limits or floor else []
 
         def within(k: int, bound: float) -> dict:  # term k no more than bound
             return {"type": "ineq", "fun": lambda z: bound - value(z)[k], "jac": lambda z: -slopes(z)[k]}
@@ -257,7 +276,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
                            options={"maxiter": iterations, "ftol": c.closest_ftol})
             z = np.clip(fit.x, lo / scale, hi / scale)
             ok = (np.abs(value(z)[3]).max(initial=0.0) * leg <= accept
-                  and value(z)[4].min(initial=0.0) >= -c.limit_unit
+                  and value(z)[4].min(initial=0.0) >= -1.0
                   and all(np.sqrt(value(z)[k]) <= np.sqrt(b) + give for k, b, give in kept))
             return z, bool(ok)
 

@@ -42,7 +42,16 @@ import numpy as np
 
 from . import balance
 from .config import Settings
-from .hierarchy import LIMBS, Candidates, SimplifiedBody, planted_feet, supporting_feet
+from .hierarchy import (
+    FEET,
+    LIMBS,
+    Candidates,
+    SimplifiedBody,
+    floor_levels,
+    free_feet,
+    planted_feet,
+    supporting_feet,
+)
 from .model import BodyModel
 from .reward import (
     balance_cost,
@@ -99,6 +108,7 @@ class Search:
                  reference: np.ndarray | None = None, settings: Settings | None = None, *,
                  unfit: set[int] = frozenset()):
         self.model, self.keyframes, self.unfit = model, list(keyframes), frozenset(unfit)
+        self._floors = floor_levels(model, self.keyframes)
         # copies: the caches compare the next μ and σ with these (a caller may change its arrays)
         self.mu, self.sigma, self.reference = np.array(mu), np.array(sigma), reference
         self.settings = settings or Settings()
@@ -126,11 +136,16 @@ class Search:
 
     def set_keyframe(self, t: int, keyframe: Keyframe) -> None:
         """Replace keyframe ``t`` (a moved target): invalidates what it touches only (and the keyframes
-        whose heading it lends, ``_borrowed_yaws``, when that changes)."""
+        whose heading it lends, ``_borrowed_yaws``, when that changes, and those leaving a foot free whose
+        floor it moves, ``free_feet``)."""
         t = range(len(self.keyframes))[t]  # negative indices too; IndexError past the end
         self.keyframes[t] = keyframe
         before, self._borrowed = self._borrowed, None
         self._invalidate(t)
+        floors, self._floors = self._floors, floor_levels(self.model, self.keyframes)
+        for u in range(len(self.keyframes)):  # a keyframe leaving a foot free stands on the floor the others give
+            if u != t and floors[u] != self._floors[u] and len(self.keyframes[u].targets.keys() & FEET) < 2:
+                self._invalidate(u)
         if before is not None:
             for u, (a, b) in enumerate(zip(before, self._borrowed_yaws(), strict=True)):
                 if a != b and u != t:
@@ -185,10 +200,16 @@ class Search:
         """Whether candidates start from the reference pose placed on the targets."""
         return self.settings.use_reference_seed and self.reference is not None
 
-    def _balance_cost(self, poses: np.ndarray, key: Keyframe) -> np.ndarray:
-        """Weighted B_p of poses at keyframe ``key``."""
+    def _balance_cost(self, poses: np.ndarray, t: int) -> np.ndarray:
+        """Weighted B_p of poses at keyframe ``t``."""
         st = self.settings
-        return st.balance_weight * balance_terms(self.model, poses, key, st.balance_scale, st.load)
+        return st.balance_weight * balance_terms(self.model, poses, self.keyframes[t], st.balance_scale, st.load,
+                                                 self.free_feet(t))
+
+    def free_feet(self, t: int) -> dict[str, float]:
+        """The feet keyframe ``t`` leaves without a target -> the floor under them (``hierarchy.floor_levels``
+        over every keyframe; none when no keyframe targets a foot)."""
+        return free_feet(self.keyframes[t], self._floors[t])
 
     def _primary(self, t: int) -> np.ndarray:
         """Keyframe t's own solved seed (cached): the reference pose q̂_t placed on the targets when
@@ -279,7 +300,7 @@ class Search:
         set as it was (its closest reach is the upright body's)."""
         key, body = self.keyframes[t], self.body
         pose = self.reference[t] if self.placed else body.stance()
-        memo = (pose.tobytes(), targets_key(key))
+        memo = (pose.tobytes(), targets_key(key), self._floors[t])
         if memo not in self._tilts:
             if len(self._tilts) > 8 * len(self.keyframes):
                 self._tilts.clear()
@@ -287,7 +308,7 @@ class Search:
             seed, best = None, np.inf
             if tilted is not None:
                 seed = body.solve_upper(tilted, key)
-                best = _best_miss(body.candidates(seed[None], key))
+                best = _best_miss(body.candidates(seed[None], key, free=self.free_feet(t)))
             self._tilts[memo] = (seed, best)
         return self._tilts[memo]
 
@@ -323,18 +344,19 @@ class Search:
             # a posture's balance is scored against the polygon of the set's first posture (its solved
             # seed, ``support_margins``): rows are remembered for the same targets and the same seed
             memo, known = self._rows[t]
-            if memo != (targets_key(key), upper[0].tobytes()):
-                memo, known = (targets_key(key), upper[0].tobytes()), {}
+            if memo != (targets_key(key), upper[0].tobytes(), self._floors[t]):
+                memo, known = (targets_key(key), upper[0].tobytes(), self._floors[t]), {}
             rows = [u.tobytes() for u in upper]
             plans[t] = (upper, memo, known, rows, sorted({rows.index(r) for r in rows if r not in known}))
         # the support polygon is the first posture's (``support_margins``): it leads each keyframe's batch
         batches = {t: [0, *new] if new[0] != 0 else new for t, (*_, new) in plans.items() if new}
-        built = self.body.candidates_of([(plans[t][0][b], self.keyframes[t]) for t, b in batches.items()]) \
+        built = self.body.candidates_of([(plans[t][0][b], self.keyframes[t], self.free_feet(t))
+                                         for t, b in batches.items()]) \
             if batches else []  # every posture known (the same targets rebuilt)
         for (t, batch), cands in zip(batches.items(), built, strict=True):
             _, _, known, rows, new = plans[t]
             poses = cands.poses({p: v.shape[1] // 2 for p, v in cands.limb_values.items()}, self.body)
-            cost = self._balance_cost(poses, self.keyframes[t])
+            cost = self._balance_cost(poses, t)
             self.rows_built += len(new)
             for j, i in enumerate(new, start=len(batch) - len(new)):
                 known[rows[i]] = ({p: v[j] for p, v in cands.limb_values.items()},
@@ -595,7 +617,8 @@ def same_targets(a: Keyframe, b: Keyframe) -> bool:
 
 
 def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, load: dict | None = None,
-                    fk: tuple[np.ndarray, np.ndarray] | None = None, com: np.ndarray | None = None) -> np.ndarray:
+                    fk: tuple[np.ndarray, np.ndarray] | None = None, com: np.ndarray | None = None,
+                    floor: dict[str, float] | None = None, each: bool = False) -> np.ndarray:
     """(U,) signed distance (file units, positive inside) of each pose's CoM from the support polygon.
 
     The support polygon is the convex hull, in the ground plane, of the
@@ -605,19 +628,42 @@ def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, loa
     toes. No supporting foot: +inf (nothing to balance on, no term).
     ``load``: a carried load at the hands (see ``balance.centre_of_mass``);
     ``fk``: the poses' world rotations and positions, and ``com`` their centres of mass
-    (``balance.centre_of_mass`` with ``load``), if already computed.
+    (``balance.centre_of_mass`` with ``load``), if already computed. ``floor``: feet without a target ->
+    the floor under them (``hierarchy.floor_levels``); such a foot that rests on it (``on_the_floor``)
+    supports too, on its points within the foot contact tolerance of it: in the first pose, or with
+    ``each`` in each pose (the search's candidates, whose free feet lie apart; the polish keeps one
+    support for the poses of a step).
     """
     feet = supporting_feet(model, keyframe)
-    if not feet:
+    if not feet and not floor:
         return np.full(len(poses), np.inf)
     rot, pos = model.forward(poses, full=False) if fk is None else fk
-    points = balance.foot_contact_points(model, pos[:1], rot[:1])[0]
+    points = balance.foot_contact_points(model, pos if each and floor else pos[:1], rot if each and floor else rot[:1])
     planted = planted_feet(model, keyframe)
-    chosen = np.concatenate([points[0 if f == "left_foot" else 1][slice(None) if f in planted else TOE_POINTS]
-                             for f in feet])
-    polygon = _support_polygon(chosen, balance.default_buffer(model))
+    fixed = [points[0][0 if f == "left_foot" else 1][slice(None) if f in planted else TOE_POINTS] for f in feet]
+    tolerance, buffer = balance.default_tolerance(model), balance.default_buffer(model)
     com = balance.centre_of_mass(model, pos, rot, load=load) if com is None else com
-    return np.atleast_1d(balance.support_margin(com, polygon))
+
+    def margins(own: np.ndarray, where: np.ndarray) -> np.ndarray:  # the support with the free feet of pose ``own``
+        resting = [own[0 if f == "left_foot" else 1] for f in on_the_floor(model, own, floor)]
+        chosen = fixed + [p[p[:, 1] <= floor[f] + tolerance] for f, p in zip(on_the_floor(model, own, floor), resting,
+                                                                              strict=True)]
+        if not chosen:
+            return np.full(len(where), np.inf)
+        return np.atleast_1d(balance.support_margin(where, _support_polygon(np.concatenate(chosen), buffer)))
+
+    if each and floor:
+        return np.concatenate([margins(points[i], com[i:i + 1]) for i in range(len(poses))])
+    return margins(points[0], com)
+
+
+def on_the_floor(model: BodyModel, points: np.ndarray, floor: dict[str, float] | None) -> list[str]:
+    """The feet of ``floor`` (feet without a target -> the floor under them, ``hierarchy.floor_levels``)
+    whose lowest contact point (``points``: ``balance.foot_contact_points`` of one pose, (2, 6, 3)) lies
+    within the foot contact tolerance of their floor: they bear weight (``support_margins``)."""
+    tolerance = balance.default_tolerance(model)
+    return [f for f, level in (floor or {}).items()
+            if points[0 if f == "left_foot" else 1][:, 1].min() <= level + tolerance]
 
 
 #: the contact points (``balance.FOOT_POINT_NAMES``) a foot on its toes stands on: toe joint, toe tip, ball
@@ -640,12 +686,13 @@ def _support_polygon(points: np.ndarray, buffer: float) -> np.ndarray:
 
 
 def balance_terms(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, scale: float,
-                  load: dict | None = None) -> np.ndarray:
+                  load: dict | None = None, floor: dict[str, float] | None = None) -> np.ndarray:
     """(U,) B_p of candidate poses: softplus of the CoM's distance outside the support polygon,
     in units of ``scale`` leg lengths (about 0 well inside, growing linearly outside); 0 with no
     supporting foot (``support_margins`` +inf: nothing to balance on, no term).
-    ``load``: a carried load at the hands, ``{"mass": kg, "body_mass": kg}``."""
-    margin = support_margins(model, poses, keyframe, load)
+    ``load``: a carried load at the hands, ``{"mass": kg, "body_mass": kg}``; ``floor``: the feet
+    without a target -> the floor under them (a free foot resting on it supports its own pose)."""
+    margin = support_margins(model, poses, keyframe, load, floor=floor, each=True)
     return np.where(np.isinf(margin), 0.0, balance_cost(np.where(np.isinf(margin), 0.0, margin),
                                                                  scale * model.leg_length))
 

@@ -6,7 +6,16 @@ import numpy as np
 import pytest
 
 from core import balance
-from core.hierarchy import LIMBS, UPPER_DIM, SimplifiedBody, Trunk, planted_feet, supporting_feet
+from core.hierarchy import (
+    LIMBS,
+    UPPER_DIM,
+    SimplifiedBody,
+    Trunk,
+    floor_levels,
+    free_feet,
+    planted_feet,
+    supporting_feet,
+)
 from core.model import BodyModel, RigLimit
 from core.rotations import normalize
 from core.targets import EFFECTORS, Keyframe, Target
@@ -465,10 +474,12 @@ def test_candidates_of_several_keyframes_are_each_keyframes_own(dev):
     hands_only = Keyframe(0, {e: key2.targets[e] for e in ("left_hand", "right_hand")})
     pointing = Keyframe(0, {**key0.targets, "left_hand": Target(key0.targets["left_hand"].position,
                                                                normalize(np.array([0.0, -1.0, 1.0])))})
-    batches = [(upper0, key0), (upper2[:5], hands_only), (upper2, key2), (upper0[:3], pointing)]
+    floor = min(key2.targets[f].position[1] for f in ("left_foot", "right_foot"))  # free feet need a floor
+    batches = [(upper0, key0, {}), (upper2[:5], hands_only, free_feet(hands_only, floor)), (upper2, key2, {}),
+               (upper0[:3], pointing, {})]
     together = body.candidates_of(batches)
-    for (upper, key), both in zip(batches, together, strict=True):
-        alone = body.candidates(upper, key)
+    for (upper, key, free), both in zip(batches, together, strict=True):
+        alone = body.candidates(upper, key, free=free)
         np.testing.assert_array_equal(both.q, alone.q)
         np.testing.assert_allclose(both.reach_excess, alone.reach_excess, rtol=0, atol=1e-12)
         for part in LIMBS:
@@ -536,3 +547,27 @@ def test_a_limb_candidate_the_rig_would_turn_back_counts_as_missing(dev):
     assert np.all(clamp[inside & chest_in[:, None]] == 0) and np.all(clamp[~inside | ~chest_in[:, None]] > 0)
     right = body.rig_clamp("right_arm", cands.limb_values["right_arm"], upper)  # the chest's alone
     assert np.all(right[chest_in] == 0) and np.all(right[~chest_in] > 0)
+
+
+def test_the_floor_under_a_free_foot_comes_from_the_foot_targets(dev):
+    """``floor_levels``: a keyframe targeting a foot stands on its lowest foot target less the ankle's
+    height standing, or on the other keyframes' floor interpolated in time where that lies lower (feet
+    in the air); one targeting none takes the others' (held beyond the ends); with no foot target
+    anywhere the floor is unknown."""
+    char = dev["char"]
+
+    def key(frame, **feet):
+        return Keyframe(frame, {"left_hand": Target(np.zeros(3)),
+                                **{f: Target(np.array([0.0, y, 0.0])) for f, y in feet.items()}})
+
+    lh, rh = balance.ankle_height(char, "left"), balance.ankle_height(char, "right")
+    assert lh > 0 and rh > 0
+    keys = [key(0, left_foot=1.0, right_foot=1.5), key(10), key(20, right_foot=3.0), key(30, left_foot=9.0), key(40)]
+    floors = floor_levels(char, keys)
+    assert floors[0] == pytest.approx(1.0 - lh)
+    assert floors[1] == pytest.approx(np.interp(10, [0, 20, 30], [1.0 - lh, 3.0 - rh, 9.0 - lh]))
+    assert floors[2] == pytest.approx(3.0 - rh)
+    assert floors[3] == pytest.approx(3.0 - rh)  # the raised foot's own is higher: the floor beside it
+    assert floors[4] == pytest.approx(9.0 - lh)
+    assert floor_levels(char, [key(0), key(10)]) == [None, None]
+    assert free_feet(keys[2], floors[2]) == {"left_foot": floors[2]} and free_feet(keys[2], None) == {}

@@ -12,8 +12,9 @@ from core import balance
 from core.bvh import read_bvh
 from core.cli import character_model
 from core.errors import DataPoseError
-from core.hierarchy import planted_feet
+from core.hierarchy import floor_levels, planted_feet
 from core.pipeline import Generator, Options
+from core.retarget import retarget
 from core.rotations import normalize
 from core.search import support_margins
 from core.targets import EFFECTORS, Keyframe, Target, TargetsError, load_targets, parse_targets
@@ -345,3 +346,31 @@ def test_preview_aims_move_the_effectors_not_the_footing(shared_data):
     np.testing.assert_array_equal(gen.keyframes[t].targets["left_foot"].position, key.targets["left_foot"].position)
     others = [s for s in range(len(gen.keyframes)) if s != t]
     np.testing.assert_array_equal(shown.keyframe_q[others], first.keyframe_q[others])
+
+
+@pytest.mark.parametrize("clip", ["cmu_115_06_pickup_box_bend_knees_30fps.bvh", "cmu_115_10_pickup_box_bend_waist_30fps.bvh"])
+def test_a_foot_left_without_a_target_stays_on_or_above_the_floor(shared_data, clip):
+    """Both hands and the left foot targeted at 8 of the clip's own frames (115_02 as reference), the
+    right foot left free: it stays above the floor the left foot stands on (``hierarchy.floor_levels``)
+    at every keyframe, and where it rests there it bears weight (reported among the supporting feet).
+    Before, nothing held it: its lowest point went 110 mm (115_06) and 82 mm (115_10) through the floor,
+    at 5 and 6 of the 8 keyframes (a helper's sweep)."""
+    character = read_bvh(shared_data / clip)
+    model = character_model(character)[0]
+    _, pos = character.to_motion().world()
+    frames = np.round(np.linspace(0, len(pos) - 1, 8)).astype(int)
+    keys = [Keyframe(int(f), {e: Target(pos[f, model.joint[e]].copy()) for e in ("left_hand", "right_hand", "left_foot")})
+            for f in frames]
+    qref = retarget(read_bvh(shared_data / dev_problem.REFERENCE).to_motion(),
+                    character_model(read_bvh(shared_data / dev_problem.REFERENCE))[0], model).q
+    result = Generator(model, keys, qref, options()).run()
+    rot, world = model.forward(result.keyframe_q, full=False)
+    lowest = balance.foot_contact_points(model, world, rot)[:, 1, :, 1].min(axis=1)
+    floor = np.array(floor_levels(model, keys))  # the left foot's floor, or its neighbours' where it is raised
+    tolerance = 0.0005 / UNIT  # the polish's tolerance, 0.5 mm
+    assert np.all(lowest >= floor - tolerance), (lowest - floor) * UNIT * 1000
+    resting = lowest <= floor + balance.default_tolerance(model)
+    assert resting.any()
+    for k, rests in zip(result.report["keyframes"], resting, strict=True):
+        assert ("right_foot" in k["support_feet"]) == bool(rests)
+    assert result.report["max_effector_error_mm"] <= 1.0
