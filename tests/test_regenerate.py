@@ -22,7 +22,7 @@ from core.search import Settings, first_max, ranked, value_iteration
 from core.targets import EFFECTORS
 
 from . import dev_problem
-from .dev_problem import UNIT
+from .dev_problem import TRUTH_FRAMES, UNIT
 
 TOLERANCE_MM = 1.0
 MAX_DRAG_M = 0.20
@@ -260,3 +260,21 @@ def test_a_regenerate_follows_a_borrowed_heading(dev, mu):
         assert joint_distance_mm(dev.char, result.keyframe_q, expected.keyframe_q) <= TOLERANCE_MM, move
         # the lender turned and the borrower given a pair change what is borrowed; a lone target's move does not
         assert (gen.search._borrowed_yaws() != before) == (i < 2), (i, before, gen.search._borrowed_yaws())
+
+
+def test_a_drag_that_moves_the_floor_of_a_keyframe_leaving_its_feet_free_equals_a_fresh_generate(dev):
+    """Keyframes that target no foot stand on the floor their neighbours' foot targets give
+    (``hierarchy.floor_levels``); a drag of a foot target elsewhere moves it, and their candidates are
+    rebuilt (``Search.set_keyframe``): the regenerate equals a fresh generate."""
+    keys = [k if t in (0, len(TRUTH_FRAMES) - 1) else
+            replace(k, targets={e: k.targets[e] for e in ("left_hand", "right_hand")})
+            for t, k in enumerate(dev.keys())]
+    given = [k.reference_frame for k in keys]
+    gen = Generator(dev.char, keys, dev.qref, options())
+    gen.run()
+    up = np.array([0.0, 0.1 / UNIT, 0.0])  # both feet of a keyframe 10 cm up: its floor rises
+    for moves in ([(0, "left_foot", up), (0, "right_foot", up)], [(6, "left_foot", up), (6, "right_foot", up)],
+                  [(3, "left_hand", up)]):
+        result = gen.move_targets([(t, e, gen.keyframes[t].targets[e].position + d, None) for t, e, d in moves])
+        expected = fresh(dev, gen, given).run()
+        assert joint_distance_mm(dev.char, result.keyframe_q, expected.keyframe_q) <= TOLERANCE_MM, moves
