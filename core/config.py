@@ -236,6 +236,14 @@ class RefineConfig:
         0.01, "radians",
         "a target direction's residual is its error (unit-vector difference, about the angle) over this: "
         "0.01 rad weighs as much as a position missed by the tolerance. A design choice.")
+    yielded_direction_weight: float = number(
+        0.1, "radians",
+        "a target direction the body cannot hold while it meets every position target is solved again at "
+        "this weight before a position counts as out of reach: a 0.1 rad miss weighs what a target missed by "
+        "the tolerance does, so positions come first and balance keeps its say. Measured on a helper's case "
+        "(115_10's own targets, a left foot pointed straight up at one keyframe): at 0.01 (the "
+        "``direction_weight``) the right hand ended 1.0 mm off, named out of reach; at 0.1 every position is "
+        "met and the foot's direction is missed by 20.6 deg (1.0: 30.3 deg; 0.03: a hand 1.0 mm off).")
     hold_weight: float = number(
         0.02, "radians",
         "a held direction's (a planted foot's) residual is its error over this: half as stiff as "

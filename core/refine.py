@@ -111,7 +111,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     user never moved, 1263 mm off, where holding it left the moved one 1167 mm
     off: a grader's finding). The
     released targets are then out of reach of the whole body (with the
-    others held): ``out_of_reach`` names them with their closest distance,
+    others held; before any is released, target directions missed with a
+    position give way, weighted ``yielded_direction_weight``): ``out_of_reach`` names them with their closest distance,
     and ``q`` is that closest reach. ``settle`` False (a live preview, re-learnt when the drag pauses)
     takes the closest reach's first solve from ``q`` only (``closest``: its later solves and second
     start tripled a preview's polish with a target out of reach, 330-540 -> 765-1450 ms).
@@ -322,6 +323,14 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     err = misses(x)
     if reached and (np.any(err > accept) or not aimed(x)):  # the short balance polish gave up a target: solve it out
         x = solve(x, np.ones(len(names)))
+        err = misses(x)
+    aimed_at = [n for n in names if keyframe.targets[n].direction is not None]
+    if aimed_at and np.any(err > accept) and not aimed(x):
+        # a target direction the body cannot hold while it meets every position gives way first, so a
+        # position it reaches is not called out of reach (a foot pointed straight up had cost a hand 1.0 mm,
+        # named out of reach, a helper's sweep): solved again with the directions weighted as balance is
+        weights.update(dict.fromkeys(aimed_at, c.yielded_direction_weight))
+        x = solve(q, np.ones(len(names)))
         err = misses(x)
     pulled = x  # stretched towards every target: another start for a closest reach
     while np.any(held & (err > accept)) and held.sum() > 1:

@@ -74,3 +74,20 @@ def test_a_pose_outside_the_rigs_own_limits_is_polished_into_them(shared_data):
     closest = refine(limited, other, far, tolerance=tolerance, support=FEET)
     assert list(closest.out_of_reach) == ["left_hand"]
     assert limited.limit_slack(limited.forward(closest.q[None])[0]).min() >= -REFINE.limit_unit
+
+
+def test_a_direction_the_body_cannot_hold_gives_way_before_a_reachable_position(shared_data):
+    """Every position target reachable (the truth's own), the left foot asked to point straight up: the
+    positions are met and the direction is what gives (reported missed), not a hand called out of reach
+    (before: the right hand 1.0 mm off, out of reach, a helper's sweep)."""
+    problem = dev_problem.load(shared_data)
+    model = problem.char
+    tolerance, accept = 0.0005 / dev_problem.UNIT, 0.0009 / dev_problem.UNIT
+    for frame in (11, 36):
+        q = model.from_pose(problem.truth_rot[frame][None], problem.truth_pos[frame][None])[0]
+        pos = problem.truth_pos[frame]
+        targets = {e: Target(pos[model.joint[e]].copy()) for e in ("left_hand", "right_hand", "right_foot")}
+        targets["left_foot"] = Target(pos[model.joint["left_foot"]].copy(), np.array([0.0, 1.0, 0.0]))
+        result = refine(model, q, Keyframe(frame, targets), tolerance=tolerance, accept=accept, support=FEET)
+        assert not result.out_of_reach and max(result.errors.values()) <= accept, (frame, result.errors)
+        assert result.direction_errors["left_foot"] > REFINE.accept_angle
