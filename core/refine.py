@@ -217,8 +217,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         the vertical ended 73 mm apart (a grader's finding). Taken in turn they pick one point of the
         valley. They run from ``q0`` and from each pose of ``also`` (one start's basin is not the body's
         best: 006_15 reached a hand 3 m off to 1985 mm from the chosen pose, to 1522 from the polish that
-        pulled to every target), each later solve from every end still held, under bounds all of them
-        share: what the term's best end won plus the slack, rounded up to a multiple of the slack, as the
+        pulled to every target), each later solve from every end still held (from ``q0``'s alone when its
+        reach is within the first bound), under bounds all of them share: what the term's best end won plus the slack, rounded up to a multiple of the slack, as the
         pose follows its bound along the valley (bounds from each start's own last bits, and a choice
         between starts by their reaches alone, baked a Rigify rig turned 143° 1.6 and 625 mm apart);
         the least change then wins. Turned problems so end within 0.002 mm, unless the best first reach
@@ -302,6 +302,11 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         # term's best end won, plus the slack: SLSQP's last iterate may end that much past it, in the term's
         # square root, leg lengths or radians); the ends that break one drop out, unless all do
         kept = [(0, bound(min(value(z)[0] for z in pool), give * tolerance / leg), give * tolerance / leg)]
+        if firsts[0][1] and value(firsts[0][0])[0] <= kept[0][1]:
+            # the chosen pose's own reach is within the bound: the later solves go on from it alone (an
+            # end of another start lies where that start's iterations stopped: on a Rigify rig turned 143°
+            # the pull's end led the last solve into another valley, the pose 640 mm away with scipy 1.15)
+            pool = [firsts[0][0]]
         for weights, then in later if settle else ():
             settled = [z for z, ok in (solve_for(weights, z, kept, c.closest_settle_iterations) for z in pool) if ok]
             if not settled:
