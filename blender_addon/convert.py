@@ -287,34 +287,53 @@ def character_model(armature_object, mapping: dict) -> BodyModel:
     rig's own elbow and knee hinges (:func:`rig_hinges`) and rotation limits (:func:`rig_limits`)."""
     skeleton = skeleton_from_armature(armature_object)
     return BodyModel(skeleton, mapping, translation_joint=translation_bone(armature_object, mapping["pelvis"]),
-                     hinges=rig_hinges(armature_object, mapping), limits=rig_limits(armature_object, mapping))
+                     hinges=rig_hinges(armature_object, mapping),
+                     limits=rig_limits(armature_object, mapping, skeleton))
 
 
-def rig_limits(armature_object, mapping: dict) -> dict[str, RigLimit]:
+def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, RigLimit]:
     """The rig's own limits on its role bones' rotations (``core.model.RigLimit``): each mapped bone's
     Limit Rotation constraints in local space (not muted, influence above 0: a pose inside the limits is
     left as it is at any influence), their ranges intersected, in the constraint's Euler order (*Auto*:
-    the bone's own, XYZ for a quaternion or axis-angle bone). Not on a bone that does not inherit its
-    parent's rotation (its local space is not the model's pose rotation; the bake's measurement still
-    reports what such a limit does)."""
-    bones, out = armature_object.pose.bones, {}
+    the bone's own, XYZ for a quaternion or axis-angle bone) and wrapping (none with *Legacy Behavior*).
+    Read only where that local space is the model's pose rotation and the limit has the last word: not
+    on a bone that does not inherit its parent's rotation, nor one whose parent in ``skeleton`` (the core
+    skeleton) is not its Blender parent (a bone an IK carries, ``armature._carried_by_ik``), nor one in an
+    IK chain (the IK overrides the limit), nor a limit another constraint after it may turn past
+    (anything but a Limit Location, Rotation or Scale); nor limits of two orders or wrappings on one bone
+    (no one box). The bake's measurement reports what a limit not read does."""
+    bones, data, out = armature_object.pose.bones, armature_object.data.bones, {}
+    in_chains = set()
+    for pb in bones:
+        for c in pb.constraints:
+            if c.type == 'IK' and not c.mute and c.influence > 0:
+                b, n = (pb if c.use_tail else pb.parent), 0
+                while b is not None and (c.chain_count == 0 or n < c.chain_count):
+                    in_chains.add(b.name)
+                    b, n = b.parent, n + 1
     for role, name in mapping.items():
-        if not name or name not in bones or not armature_object.data.bones[name].use_inherit_rotation:
+        if not name or name not in bones or not data[name].use_inherit_rotation or name in in_chains:
             continue
-        pb = bones[name]
-        found = [c for c in pb.constraints if c.type == 'LIMIT_ROTATION' and not c.mute and c.influence > 0
-                 and c.owner_space == 'LOCAL' and any(getattr(c, f"use_limit_{a}") for a in "xyz")]
-        by_order: dict[str, tuple[list, list]] = {}
-        for c in found:
+        j, parent = skeleton.index(name), data[name].parent
+        if (skeleton.names[skeleton.parents[j]] if skeleton.parents[j] >= 0 else None) != (parent and parent.name):
+            continue
+        pb, boxes = bones[name], {}
+        for i, c in enumerate(pb.constraints):
+            if (c.type != 'LIMIT_ROTATION' or c.mute or c.influence <= 0 or c.owner_space != 'LOCAL'
+                    or not any(getattr(c, f"use_limit_{a}") for a in "xyz")):
+                continue
+            if any(not later.mute and later.type not in ('LIMIT_ROTATION', 'LIMIT_LOCATION', 'LIMIT_SCALE')
+                   for later in pb.constraints[i + 1:]):
+                continue
             order = c.euler_order if c.euler_order != 'AUTO' else (
                 pb.rotation_mode if pb.rotation_mode not in ('QUATERNION', 'AXIS_ANGLE') else 'XYZ')
-            lo, hi = by_order.setdefault(order, ([-np.inf] * 3, [np.inf] * 3))
+            lo, hi = boxes.setdefault((order, not c.use_legacy_behavior), ([-np.inf] * 3, [np.inf] * 3))
             for k, a in enumerate("xyz"):
                 if getattr(c, f"use_limit_{a}"):
                     lo[k], hi[k] = max(lo[k], getattr(c, f"min_{a}")), min(hi[k], getattr(c, f"max_{a}"))
-        if len(by_order) == 1:  # limits in two Euler orders are not one box (the bake's measurement reports them)
-            order, (lo, hi) = next(iter(by_order.items()))
-            out[role] = RigLimit(order, tuple(lo), tuple(hi))
+        if len(boxes) == 1:
+            (order, wrap), (lo, hi) = next(iter(boxes.items()))
+            out[role] = RigLimit(order, tuple(lo), tuple(hi), wrap)
     return out
 
 

@@ -267,10 +267,11 @@ def _character_key(obj) -> tuple:
     hinges = tuple((pb.name, pb.rotation_mode, obj.data.bones[pb.name].use_inherit_rotation,
                     tuple(getattr(pb, f"{w}_{a}") for w in ("lock_ik", "use_ik_limit", "ik_min", "ik_max") for a in "xyz"),
                     tuple((c.type, c.mute, round(c.influence, 6), getattr(c, "owner_space", ""),
-                           getattr(c, "euler_order", ""),
+                           getattr(c, "euler_order", ""), getattr(c, "use_legacy_behavior", None),
                            *(getattr(c, f"{w}_{a}", None) for w in ("use_limit", "min", "max") for a in "xyz"),
                            getattr(c, "subtarget", ""), getattr(c, "chain_count", 0), getattr(c, "use_tail", None))
-                          for c in pb.constraints if c.type in ('IK', 'LIMIT_ROTATION')))
+                          for c in pb.constraints if c.type in ('IK', 'LIMIT_ROTATION')),
+                    tuple((c.type, c.mute) for c in pb.constraints))  # what comes after a limit (``rig_limits``)
                    for pb in obj.pose.bones if any(c.type in ('IK', 'LIMIT_ROTATION') for c in pb.constraints))
     parents = tuple(b.parent.name if b.parent else "" for b in bones)
     followed = () if body_bones(obj) is not None else tuple((pb.name, followed_bone(obj, pb))

@@ -85,7 +85,8 @@ class Candidates:
         q: (U, D) full-body DOF of each upper candidate, limbs at their seed angles.
         limb_values: part -> (U, K, d) the part's DOF for each swivel candidate.
         limb_error: part -> (U, K) effector distance left by joint limits (file units; with the rig's
-            own limits, ``rig_clamp``); of a foot without a target, its depth below the floor.
+            own limits, ``rig_clamp``); of a foot without a target, its depth below the floor (and, on a
+            body standing on free feet alone, the lower one's hover, ``candidates``).
         reach_excess: (U,) how far (file units) the most overstretched held target
             (``SimplifiedBody.shells``) lies beyond reach (<= 0: all reachable).
         world_pos: (U, J, 3) FK positions of ``q``.
@@ -480,22 +481,23 @@ class SimplifiedBody:
     # --- lower level ---------------------------------------------------------------
 
     def candidates(self, upper_q: np.ndarray, keyframe: Keyframe, swivels: int | None = None,
-                   free: dict[str, float] | None = None) -> Candidates:
+                   floor: float | None = None) -> Candidates:
         """Limb candidates (``swivels``, default the body's) for every upper candidate of a keyframe.
 
         A planted foot (``planted_feet``) without a target direction is
         put flat, at its standing pitch (``flatten``), and keeps its heading
         while the knee swivels as far as the ankle's limits let it
-        (``_planted``). A foot without a target keeps its upper candidate's leg; with ``free`` (such
-        feet -> the floor under them, ``free_feet``) its error is how far its lowest contact point lies
-        below that floor, so the search counts a foot through the floor as a miss.
+        (``_planted``). A foot without a target keeps its upper candidate's leg; with the ``floor``
+        (``floor_level``) its error is how far its lowest contact point lies below it, so the search
+        counts a foot through the floor as a miss, and, when the body stands on free feet alone
+        (``free_floor``), how far the lower of them hovers above the foot contact tolerance.
         """
-        return self.candidates_of([(upper_q, keyframe, free or {})], swivels)[0]
+        return self.candidates_of([(upper_q, keyframe, floor)], swivels)[0]
 
-    def candidates_of(self, batches: list[tuple[np.ndarray, Keyframe, dict[str, float]]],
+    def candidates_of(self, batches: list[tuple[np.ndarray, Keyframe, float | None]],
                       swivels: int | None = None) -> list[Candidates]:
-        """``candidates`` of several keyframes' upper candidates (U_i, D), each with its ``free`` feet, at
-        once: one FK and one limb IK per limb over all their rows. Each row's numbers are its own (numpy's
+        """``candidates`` of several keyframes' upper candidates (U_i, D), each with the floor, at once:
+        one FK and one limb IK per limb over all their rows. Each row's numbers are its own (numpy's
         vectorised sines and roots may differ in the last bit by a row's place in the batch)."""
         upper_q = np.concatenate([u for u, *_ in batches])
         world_rot, world_pos = self.model.forward(upper_q, full=False)
@@ -504,16 +506,24 @@ class SimplifiedBody:
         k = self.swivels if swivels is None else swivels
         values, errors = [{} for _ in batches], [{} for _ in batches]
         support = [planted_feet(self.model, key) for _, key, _ in batches]
-        lowest = None  # each foot's lowest contact point, (N, 2), for free feet
-        if any(free for *_, free in batches):
+        free = [free_floor(self.model, key, floor) for _, key, floor in batches]
+        sunk = [np.zeros((len(u), 2)) for u, *_ in batches]  # per row and foot: free feet below the floor, hovering
+        if any(f for f, _ in free):
             lowest = balance.foot_contact_points(self.model, world_pos, world_rot)[..., 1].min(axis=2)
+            tolerance = balance.default_tolerance(self.model)
+            for i, ((feet, stand), (_, _, floor)) in enumerate(zip(free, batches, strict=True)):
+                own = [FEET.index(f) for f in feet]
+                sunk[i][:, own] = np.maximum(floor - lowest[rows[i]][:, own], 0.0)
+                if stand:
+                    hover = np.maximum(lowest[rows[i]][:, own].min(axis=1) - floor - tolerance, 0.0)
+                    sunk[i][:, own] = np.hypot(sunk[i][:, own], hover[:, None])
         for part, (effector, *_rest) in LIMBS.items():
             targeted = [i for i, (_, key, _) in enumerate(batches) if effector in key.targets]
-            for i, (u, _, free) in enumerate(batches):
+            for i, (u, *_) in enumerate(batches):
                 if i not in targeted:
                     values[i][part] = u[:, None, self.part_index[part]]
-                    errors[i][part] = (np.maximum(free[effector] - lowest[rows[i], FEET.index(effector)], 0.0)[:, None]
-                                       if effector in free else np.zeros((len(u), 1)))
+                    errors[i][part] = (sunk[i][:, FEET.index(effector)] if effector in FEET
+                                       else np.zeros(len(u)))[:, None]
             if not targeted:
                 continue
             take = np.concatenate([np.arange(len(upper_q))[rows[i]] for i in targeted])
@@ -766,33 +776,33 @@ def consensus(have: np.ndarray, goal: np.ndarray, outlier: float) -> np.ndarray:
 
 
 def free_feet(keyframe: Keyframe, floor: float | None) -> dict[str, float]:
-    """The feet ``keyframe`` leaves without a target -> ``floor``, the floor under them (``floor_levels``);
+    """The feet ``keyframe`` leaves without a target -> ``floor``, the floor under them (``floor_level``);
     none when the floor is unknown."""
     return {} if floor is None else {f: floor for f in FEET if f not in keyframe.targets}
 
 
-def floor_levels(model: BodyModel, keyframes: list[Keyframe]) -> list[float | None]:
-    """Per keyframe, the floor under the feet it leaves without a target (file units, Y up: the level
-    of the sole of a foot standing flat on it), which such a foot must not go through. A keyframe
-    that targets a foot has its own: its lowest foot target less that ankle's height standing
-    (``balance.ankle_height``); the floor is that, or lower where the other keyframes' floors,
-    interpolated to its frame in time (held beyond the first and the last), lie lower (both feet in
-    the air at a jump). A keyframe that targets no foot takes those of the others. None everywhere
-    when no keyframe targets a foot (nothing says where the floor is). Before, a foot without a target
+def floor_level(model: BodyModel, keyframes: list[Keyframe]) -> float | None:
+    """The floor under the feet keyframes leave without a target (file units, Y up: the level of the sole
+    of a foot standing flat on it), which such a foot must not go through: the lowest foot target of
+    every keyframe less that ankle's height standing (``balance.ankle_height``); None when no keyframe
+    targets a foot (nothing says where the floor is). One level for the whole problem: a keyframe's own
+    lowest foot target may be raised (on a step, a kick), and lifted the foot left free to it (a
+    review's finding: 468-492 mm up, both feet called supporting). Before, a foot without a target
     had no floor at all: the clip's own frames with one foot targeted left the other 110 mm below the
     targeted one's floor, feet targeted at the first and last keyframes only left one 308 mm under it
-    (a helper's sweep of 115_06)."""
-    own = []
-    for k in keyframes:
-        levels = [k.targets[f].position[1] - balance.ankle_height(model, f.split("_", 1)[0])
-                  for f in FEET if f in k.targets]
-        own.append(min(levels) if levels else None)
-    out = []
-    for t, k in enumerate(keyframes):
-        others = sorted((keyframes[s].frame, v) for s, v in enumerate(own) if v is not None and s != t)
-        beside = float(np.interp(k.frame, *zip(*others, strict=True))) if others else None
-        out.append(min((v for v in (own[t], beside) if v is not None), default=None))
-    return out
+    (a helper's sweep of 115_06). Known limit: a floor from feet on their toes lies their toes' lift
+    too high."""
+    levels = [k.targets[f].position[1] - balance.ankle_height(model, f.split("_", 1)[0])
+              for k in keyframes for f in FEET if f in k.targets]
+    return min(levels, default=None)
+
+
+def free_floor(model: BodyModel, keyframe: Keyframe, floor: float | None) -> tuple[dict[str, float], bool]:
+    """``free_feet`` of ``keyframe`` and whether one of them must rest on the floor: when no foot it
+    targets supports the body (``supporting_feet``), the body stands on a free foot, not hovering above
+    the floor (a review's finding: a lifted body's balance cost nothing)."""
+    free = free_feet(keyframe, floor)
+    return free, bool(free) and not supporting_feet(model, keyframe)
 
 
 def planted_feet(model: BodyModel, keyframe: Keyframe, tolerance: float | None = None) -> list[str]:

@@ -163,12 +163,25 @@ class RigLimit:
     """A rig's own limit on a role joint's rotation (a Blender Limit Rotation in local space): the
     joint's pose rotation (``BodyModel.to_pose``: relative to its rest, in its own frame) read as Euler
     angles in ``order`` (``"XYZ"``: about X first, then Y, then Z, about fixed axes, as Blender's), each
-    within ``lower``..``upper`` radians (infinite: that axis is free). An angle counts within 180° of
-    its range's middle, as Blender's Limit Rotation wraps it."""
+    within ``lower``..``upper`` radians (infinite: that axis is free). With ``wrap`` an angle counts
+    within 180° of its range's middle, as Blender's Limit Rotation wraps it; without (its *Legacy
+    Behavior*), as read, within ±180°."""
 
     order: str
     lower: tuple[float, float, float]
     upper: tuple[float, float, float]
+    wrap: bool = True
+
+    def angles(self, local: np.ndarray) -> np.ndarray:
+        """(N, 3) the Euler angles (radians) of pose rotations ``local`` (N, 3, 3) the limit compares
+        with its ranges."""
+        angles = euler_angles(local, self.order)
+        lo, hi = np.asarray(self.lower, float), np.asarray(self.upper, float)
+        both = np.isfinite(lo) & np.isfinite(hi)
+        if not self.wrap or not both.any():
+            return angles
+        mid = np.where(both, 0.5 * (np.where(both, lo, 0.0) + np.where(both, hi, 0.0)), 0.0)
+        return np.where(both, mid + np.mod(angles - mid + np.pi, 2 * np.pi) - np.pi, angles)
 
 
 @dataclass(frozen=True)
@@ -738,24 +751,17 @@ class BodyModel:
         flat = np.atleast_2d(out)
         for r, limit in self.limits.items():
             local = self._k[r] @ self.compose(r, flat[:, self.slices[r]]) @ self.A[r].T
-            lo, hi = np.asarray(limit.lower, float), np.asarray(limit.upper, float)
-            both = np.isfinite(lo) & np.isfinite(hi)
-            mid = np.where(both, 0.5 * (np.where(both, lo, 0.0) + np.where(both, hi, 0.0)), 0.0)
-            angles = np.clip(mid + (euler_angles(local, limit.order) - mid + np.pi) % (2 * np.pi) - np.pi, lo, hi)
-            turned = from_euler(angles, limit.order)
+            turned = from_euler(np.clip(limit.angles(local), limit.lower, limit.upper), limit.order)
             flat[:, self.slices[r]] = self.decompose(r, self._k[r].T @ turned @ self.A[r])
         return out
 
     def _slack(self, role: str, local: np.ndarray) -> np.ndarray:
         """(N, K_role) the slack of pose rotations ``local`` (N, 3, 3) of ``role`` within its limits."""
         limit = self.limits[role]
-        angles = euler_angles(local, limit.order)
+        angles = limit.angles(local)
         lo, hi = np.asarray(limit.lower, float), np.asarray(limit.upper, float)
-        out = []
-        for k in np.flatnonzero(np.isfinite(lo) & np.isfinite(hi)):
-            mid = 0.5 * (lo[k] + hi[k])
-            a = mid + (angles[:, k] - mid + np.pi) % (2 * np.pi) - np.pi
-            out += [hi[k] - a, a - lo[k]]
+        out = [v for k in np.flatnonzero(np.isfinite(lo) & np.isfinite(hi)) for v in (hi[k] - angles[:, k],
+                                                                                      angles[:, k] - lo[k])]
         return np.stack(out, axis=1) if out else np.zeros((len(local), 0))
 
     def describe(self) -> dict:

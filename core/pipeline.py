@@ -16,7 +16,7 @@ import numpy as np
 from . import balance
 from .config import PipelineConfig, ReferenceConfig, RefineConfig, RewardConfig
 from .errors import DataPoseError
-from .hierarchy import floor_levels, free_feet, planted_feet, supporting_feet
+from .hierarchy import floor_level, free_feet, free_floor, planted_feet, supporting_feet
 from .interpolate import hold_planted_feet, interpolate_keyframes
 from .model import BodyModel
 from .reference import misfits, shared_frames, suggest_reference_frames
@@ -170,8 +170,8 @@ class Generator:
 
     def _finish(self, solution) -> Result:
         start = time.perf_counter()
-        floors = floor_levels(self.model, self.keyframes)
-        refined = [self._refine(t, q, floor=floors[t]) for t, q in enumerate(solution.q)]
+        floor = floor_level(self.model, self.keyframes)
+        refined = [self._refine(t, q, floor=floor) for t, q in enumerate(solution.q)]
         keyframe_q = np.stack([r.q for r in refined])
         self.timings["refine"] = time.perf_counter() - start
         start = time.perf_counter()
@@ -203,9 +203,9 @@ class Generator:
         for t, effector, target in self._edits([(t, e, at, None) for t, e, at in aims]):
             old = aimed[t].targets[effector]
             aimed[t] = replace(aimed[t], targets={**aimed[t].targets, effector: replace(old, position=target.position)})
-        floors = floor_levels(self.model, keyframes)
+        floor = floor_level(self.model, keyframes)
         for t in sorted({t for t, _, _ in edits} | {t for t, _, _ in aims}):
-            refined[t] = self._refine(t, refined[t].q, aimed[t], footing=keyframes[t], settle=settle, floor=floors[t])
+            refined[t] = self._refine(t, refined[t].q, aimed[t], footing=keyframes[t], settle=settle, floor=floor)
         keyframe_q = np.stack([r.q for r in refined])
         frames_q = hold_planted_feet(self.search.body, keyframes,
                                      interpolate_keyframes([k.frame for k in keyframes], keyframe_q, self.model))
@@ -219,12 +219,12 @@ class Generator:
         ``footing``: the keyframe whose targets say which feet are planted and support the body (default
         ``keyframe``; ``preview``'s aims move targets, not the footing); ``settle``: ``refine``'s (False for
         ``preview``: a quick closest reach); ``floor``: the floor under the feet it leaves without a
-        target (``hierarchy.floor_levels``; None: unknown)."""
+        target (``hierarchy.floor_level``; None: unknown)."""
         q = np.clip(canonical(q, self.options.refine), self.model.lower, self.model.upper)  # the grid may step past a limit
         keyframe = self.keyframes[t] if keyframe is None else keyframe
         footing = keyframe if footing is None else footing
-        free = free_feet(keyframe, floor)
-        key = (t, q.tobytes(), targets_key(keyframe), targets_key(footing), settle, tuple(free.items()))
+        free, stand = free_floor(self.model, footing, floor)
+        key = (t, q.tobytes(), targets_key(keyframe), targets_key(footing), settle, tuple(free.items()), stand)
         if key not in self._refined:
             load, m, o = self.search.settings.load, self.model, self.options
             fk = m.forward(q[None], full=False)
@@ -236,7 +236,7 @@ class Generator:
             if len(self._refined) > o.refine_cache:
                 self._refined.clear()
             self._refined[key] = refine(m, q, keyframe, tolerance=self.tolerance, accept=self.accept,
-                                        hold=flat, support=support, floor=free, min_margin=min_margin, fk=fk,
+                                        hold=flat, support=support, floor=free, stand=stand, min_margin=min_margin, fk=fk,
                                         margin=lambda poses, fk: support_margins(m, poses, footing, load, fk,
                                                                                  floor=free),
                                         settle=settle, config=o.refine)
@@ -285,10 +285,10 @@ class Generator:
         m, unit = self.model, self.options.metres_per_unit
         rot, pos = m.forward(keyframe_q, full=False)
         com = balance.centre_of_mass(m, pos, rot, load=self.search.settings.load)
-        warnings, entries, floors = [], [], floor_levels(m, keyframes)
+        warnings, entries, floor = [], [], floor_level(m, keyframes)
         for t, key in enumerate(keyframes):
             fk = (rot[t:t + 1], pos[t:t + 1])
-            free = free_feet(key, floors[t])
+            free = free_feet(key, floor)
             margin = float(support_margins(m, keyframe_q[t][None], key, self.search.settings.load, fk,
                                            com[t:t + 1], floor=free)[0])
             support = supporting_feet(m, key) + on_the_floor(m, balance.foot_contact_points(m, pos[t], rot[t])[0],

@@ -63,8 +63,8 @@ def canonical(q: np.ndarray, config: RefineConfig = REFINE) -> np.ndarray:
 
 def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: float, accept: float | None = None,
            margin=None, min_margin: float = 0.0, hold: dict | None = None, fk=None,
-           support: tuple[str, ...] = (), floor: dict[str, float] | None = None, settle: bool = True,
-           config: RefineConfig = REFINE) -> Refined:
+           support: tuple[str, ...] = (), floor: dict[str, float] | None = None, stand: bool = False,
+           settle: bool = True, config: RefineConfig = REFINE) -> Refined:
     """Polish ``q`` (D,) so every targeted effector lands within ``tolerance`` (file units).
 
     The whole body moves, every DOF within its limits, the root included
@@ -81,7 +81,9 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     (effector -> unit direction, e.g. a planted foot) the direction
     error over ``hold_weight``; for ``floor`` (a foot without a target -> the
     level its contact points must not go below, file units,
-    ``hierarchy.floor_levels``) the depth below it over ``tolerance``; the
+    ``hierarchy.floor_level``) the depth below it over ``tolerance``, and with
+    ``stand`` (no targeted foot supports the body, ``hierarchy.free_floor``)
+    the lower one's height above the foot contact tolerance over it too; the
     rig's own limits (``BodyModel.limits``) beyond them in ``limit_unit``;
     and ``stay`` times the change of every DOF
     (radians; translation in leg lengths). Poses already within ``accept``
@@ -129,8 +131,12 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         free feet above the floor (in ``tolerance``); negative: beyond."""
         out = [model.limit_slack(rot) / c.limit_unit]
         if floor:
-            points = balance.foot_contact_points(model, pos, rot)[..., 1].min(axis=2)  # (N, 2): each foot's lowest
-            out += [(points[:, FEET.index(f)] - level)[:, None] / tolerance for f, level in floor.items()]
+            lowest = balance.foot_contact_points(model, pos, rot)[..., 1].min(axis=2)  # (N, 2): each foot's lowest
+            free = lowest[:, [FEET.index(f) for f in floor]]
+            level = next(iter(floor.values()))
+            out.append((free - level) / tolerance)
+            if stand:  # the body stands on a free foot: the lower one rests on the floor
+                out.append((level + balance.default_tolerance(model) - free.min(axis=1, keepdims=True)) / tolerance)
         return np.concatenate(out, axis=1)
 
     reached = (all(d <= accept for d in dist.values()) and all(a <= c.accept_angle for a in ang.values())
@@ -333,10 +339,14 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     if aimed_at and np.any(err > accept) and not aimed(x):
         # a target direction the body cannot hold while it meets every position gives way first, so a
         # position it reaches is not called out of reach (a foot pointed straight up had cost a hand 1.0 mm,
-        # named out of reach, a helper's sweep): solved again with the directions weighted as balance is
+        # named out of reach, a helper's sweep): solved again with the directions weighted less, and kept
+        # only if every position is then met (a position out of reach keeps its directions as they were)
+        firm = dict(weights)
         weights.update(dict.fromkeys(aimed_at, c.yielded_direction_weight))
-        x = solve(q, np.ones(len(names)))
-        err = misses(x)
+        x_try = solve(q, np.ones(len(names)))
+        if np.all(misses(x_try) <= accept):
+            x, err = x_try, misses(x_try)
+        weights.update(firm)
     pulled = x  # stretched towards every target: another start for a closest reach
     while np.any(held & (err > accept)) and held.sum() > 1:
         missed = held & (err > accept)

@@ -91,11 +91,16 @@ def from_rotvec(rotvec: np.ndarray) -> np.ndarray:
 
 
 def euler_angles(matrices: np.ndarray, order: str) -> np.ndarray:
-    """(N, 3) Euler angles (radians, in x, y, z order) of rotations (N, 3, 3) in Blender's convention:
-    ``order`` ``"XYZ"`` turns about X first, then Y, then Z, about fixed axes (scipy's extrinsic ``"xyz"``).
-    The middle angle lies within ±90°."""
+    """(N, 3) Euler angles (radians, in x, y, z order, each within ±180°) of rotations (N, 3, 3) as Blender
+    reads them (``mathutils.Matrix.to_euler``, a Limit Rotation): ``order`` ``"XYZ"`` turns about X first,
+    then Y, then Z, about fixed axes (scipy's extrinsic ``"xyz"``); of the two sets of angles that give a
+    rotation (the middle angle within ±90° or beyond), the one whose absolute angles sum the less, the
+    first on a tie."""
     sequence = order.lower()
-    angles = Rotation.from_matrix(matrices).as_euler(sequence)  # in the sequence's order
+    first = Rotation.from_matrix(matrices).as_euler(sequence)  # in the sequence's order, the middle within ±90°
+    second = np.pi - np.mod(np.pi - (first + [np.pi, 0.0, np.pi]) * [1.0, -1.0, 1.0] - [0.0, np.pi, 0.0], 2 * np.pi)
+    pick = np.abs(first).sum(axis=1) > np.abs(second).sum(axis=1)
+    angles = np.where(pick[:, None], second, first)
     return angles[:, [sequence.index(a) for a in "xyz"]]
 
 

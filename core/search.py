@@ -47,7 +47,7 @@ from .hierarchy import (
     LIMBS,
     Candidates,
     SimplifiedBody,
-    floor_levels,
+    floor_level,
     free_feet,
     planted_feet,
     supporting_feet,
@@ -108,7 +108,7 @@ class Search:
                  reference: np.ndarray | None = None, settings: Settings | None = None, *,
                  unfit: set[int] = frozenset()):
         self.model, self.keyframes, self.unfit = model, list(keyframes), frozenset(unfit)
-        self._floors = floor_levels(model, self.keyframes)
+        self._floor = floor_level(model, self.keyframes)
         # copies: the caches compare the next μ and σ with these (a caller may change its arrays)
         self.mu, self.sigma, self.reference = np.array(mu), np.array(sigma), reference
         self.settings = settings or Settings()
@@ -142,10 +142,11 @@ class Search:
         self.keyframes[t] = keyframe
         before, self._borrowed = self._borrowed, None
         self._invalidate(t)
-        floors, self._floors = self._floors, floor_levels(self.model, self.keyframes)
-        for u in range(len(self.keyframes)):  # a keyframe leaving a foot free stands on the floor the others give
-            if u != t and floors[u] != self._floors[u] and len(self.keyframes[u].targets.keys() & FEET) < 2:
-                self._invalidate(u)
+        floor, self._floor = self._floor, floor_level(self.model, self.keyframes)
+        if floor != self._floor:  # a keyframe leaving a foot free stands on the floor the foot targets give
+            for u in range(len(self.keyframes)):
+                if u != t and self.free_feet(u):
+                    self._invalidate(u)
         if before is not None:
             for u, (a, b) in enumerate(zip(before, self._borrowed_yaws(), strict=True)):
                 if a != b and u != t:
@@ -207,9 +208,9 @@ class Search:
                                                  self.free_feet(t))
 
     def free_feet(self, t: int) -> dict[str, float]:
-        """The feet keyframe ``t`` leaves without a target -> the floor under them (``hierarchy.floor_levels``
+        """The feet keyframe ``t`` leaves without a target -> the floor under them (``hierarchy.floor_level``
         over every keyframe; none when no keyframe targets a foot)."""
-        return free_feet(self.keyframes[t], self._floors[t])
+        return free_feet(self.keyframes[t], self._floor)
 
     def _primary(self, t: int) -> np.ndarray:
         """Keyframe t's own solved seed (cached): the reference pose q̂_t placed on the targets when
@@ -300,7 +301,7 @@ class Search:
         set as it was (its closest reach is the upright body's)."""
         key, body = self.keyframes[t], self.body
         pose = self.reference[t] if self.placed else body.stance()
-        memo = (pose.tobytes(), targets_key(key), self._floors[t])
+        memo = (pose.tobytes(), targets_key(key), self._floor)
         if memo not in self._tilts:
             if len(self._tilts) > 8 * len(self.keyframes):
                 self._tilts.clear()
@@ -308,7 +309,7 @@ class Search:
             seed, best = None, np.inf
             if tilted is not None:
                 seed = body.solve_upper(tilted, key)
-                best = _best_miss(body.candidates(seed[None], key, free=self.free_feet(t)))
+                best = _best_miss(body.candidates(seed[None], key, floor=self._floor))
             self._tilts[memo] = (seed, best)
         return self._tilts[memo]
 
@@ -344,13 +345,13 @@ class Search:
             # a posture's balance is scored against the polygon of the set's first posture (its solved
             # seed, ``support_margins``): rows are remembered for the same targets and the same seed
             memo, known = self._rows[t]
-            if memo != (targets_key(key), upper[0].tobytes(), self._floors[t]):
-                memo, known = (targets_key(key), upper[0].tobytes(), self._floors[t]), {}
+            if memo != (targets_key(key), upper[0].tobytes(), self._floor):
+                memo, known = (targets_key(key), upper[0].tobytes(), self._floor), {}
             rows = [u.tobytes() for u in upper]
             plans[t] = (upper, memo, known, rows, sorted({rows.index(r) for r in rows if r not in known}))
         # the support polygon is the first posture's (``support_margins``): it leads each keyframe's batch
         batches = {t: [0, *new] if new[0] != 0 else new for t, (*_, new) in plans.items() if new}
-        built = self.body.candidates_of([(plans[t][0][b], self.keyframes[t], self.free_feet(t))
+        built = self.body.candidates_of([(plans[t][0][b], self.keyframes[t], self._floor)
                                          for t, b in batches.items()]) \
             if batches else []  # every posture known (the same targets rebuilt)
         for (t, batch), cands in zip(batches.items(), built, strict=True):
@@ -629,7 +630,7 @@ def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, loa
     ``load``: a carried load at the hands (see ``balance.centre_of_mass``);
     ``fk``: the poses' world rotations and positions, and ``com`` their centres of mass
     (``balance.centre_of_mass`` with ``load``), if already computed. ``floor``: feet without a target ->
-    the floor under them (``hierarchy.floor_levels``); such a foot that rests on it (``on_the_floor``)
+    the floor under them (``hierarchy.floor_level``); such a foot that rests on it (``on_the_floor``)
     supports too, on its points within the foot contact tolerance of it: in the first pose, or with
     ``each`` in each pose (the search's candidates, whose free feet lie apart; the polish keeps one
     support for the poses of a step).
@@ -640,14 +641,13 @@ def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, loa
     rot, pos = model.forward(poses, full=False) if fk is None else fk
     points = balance.foot_contact_points(model, pos if each and floor else pos[:1], rot if each and floor else rot[:1])
     planted = planted_feet(model, keyframe)
-    fixed = [points[0][0 if f == "left_foot" else 1][slice(None) if f in planted else TOE_POINTS] for f in feet]
+    fixed = [points[0][FEET.index(f)][slice(None) if f in planted else TOE_POINTS] for f in feet]
     tolerance, buffer = balance.default_tolerance(model), balance.default_buffer(model)
     com = balance.centre_of_mass(model, pos, rot, load=load) if com is None else com
 
     def margins(own: np.ndarray, where: np.ndarray) -> np.ndarray:  # the support with the free feet of pose ``own``
-        resting = [own[0 if f == "left_foot" else 1] for f in on_the_floor(model, own, floor)]
-        chosen = fixed + [p[p[:, 1] <= floor[f] + tolerance] for f, p in zip(on_the_floor(model, own, floor), resting,
-                                                                              strict=True)]
+        chosen = fixed + [own[FEET.index(f)][own[FEET.index(f)][:, 1] <= floor[f] + tolerance]
+                          for f in on_the_floor(model, own, floor)]
         if not chosen:
             return np.full(len(where), np.inf)
         return np.atleast_1d(balance.support_margin(where, _support_polygon(np.concatenate(chosen), buffer)))
@@ -658,12 +658,11 @@ def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, loa
 
 
 def on_the_floor(model: BodyModel, points: np.ndarray, floor: dict[str, float] | None) -> list[str]:
-    """The feet of ``floor`` (feet without a target -> the floor under them, ``hierarchy.floor_levels``)
+    """The feet of ``floor`` (feet without a target -> the floor under them, ``hierarchy.floor_level``)
     whose lowest contact point (``points``: ``balance.foot_contact_points`` of one pose, (2, 6, 3)) lies
     within the foot contact tolerance of their floor: they bear weight (``support_margins``)."""
     tolerance = balance.default_tolerance(model)
-    return [f for f, level in (floor or {}).items()
-            if points[0 if f == "left_foot" else 1][:, 1].min() <= level + tolerance]
+    return [f for f, level in (floor or {}).items() if points[FEET.index(f)][:, 1].min() <= level + tolerance]
 
 
 #: the contact points (``balance.FOOT_POINT_NAMES``) a foot on its toes stands on: toe joint, toe tip, ball

@@ -507,35 +507,47 @@ def test_limit_rotation_and_ik_locks_declare_the_hinges(bpy, metarig):
 def test_limit_rotations_on_ball_joints_are_read_as_the_rigs_own_limits(bpy, metarig):
     """``convert.rig_limits`` reads each mapped bone's local-space Limit Rotations as a ``RigLimit`` in the
     constraint's Euler order (*Auto*: the bone's own Euler mode, XYZ for a quaternion bone), ranges of two
-    constraints intersected; a muted one, one in another space and one on a bone that does not inherit its
-    parent's rotation are not read. Its Euler angles are Blender's (``core.rotations.euler_angles``
-    against ``mathutils``, every order)."""
+    constraints intersected, *Legacy Behavior* read without wrapping; not a muted one, one in another
+    space, one on a bone that does not inherit its parent's rotation, one in an IK chain, nor one another
+    constraint after it may turn past. Its Euler angles are Blender's (``core.rotations.euler_angles``
+    against ``mathutils``, every order, angles up to ±180°: of the two sets of angles of a rotation,
+    Blender reads the one whose absolute angles sum the less)."""
     import math
 
-    from mathutils import Euler
+    from mathutils import Euler, Matrix
 
     from datapose.core.rotations import euler_angles
 
     rigs.metarig_limited(bpy, metarig)
     mapping = {"left_upper_arm": "upper_arm.L", "right_upper_arm": "upper_arm.R", "right_thigh": "thigh.R",
-               "chest": "spine.003", "left_forearm": "forearm.L", "left_hand": "hand.L", "neck": "spine.004"}
+               "chest": "spine.003", "left_forearm": "forearm.L", "left_hand": "hand.L", "neck": "spine.004",
+               "left_thigh": "thigh.L", "left_shin": "shin.L"}
     bones = metarig.pose.bones
     second = bones["upper_arm.L"].constraints.new('LIMIT_ROTATION')
     second.owner_space, second.use_limit_x, second.min_x, second.max_x = 'LOCAL', True, 0.1, 1.0
-    for name, space, mute in (("forearm.L", 'LOCAL', True), ("hand.L", 'WORLD', False), ("spine.004", 'LOCAL', False)):
+    for name, space, mute in (("forearm.L", 'LOCAL', True), ("hand.L", 'WORLD', False), ("spine.004", 'LOCAL', False),
+                              ("thigh.L", 'LOCAL', False), ("shin.L", 'LOCAL', False)):
         c = bones[name].constraints.new('LIMIT_ROTATION')
         c.owner_space, c.mute, c.use_limit_y, c.max_y = space, mute, True, 0.5
     metarig.data.bones["spine.004"].use_inherit_rotation = False
-    limits = convert.rig_limits(metarig, mapping)
-    assert set(limits) == {"left_upper_arm", "right_upper_arm", "right_thigh", "chest"}
-    assert [limits[r].order for r in ("left_upper_arm", "right_upper_arm", "right_thigh")] == ["XYZ", "ZXY", "YZX"]
+    bones["spine.003"].constraints[0].use_legacy_behavior = True
+    ik = bones["shin.L"].constraints.new('IK')  # shin.L and thigh.L in its chain
+    ik.target, ik.chain_count = metarig, 2
+    ik.subtarget = "hand.R"
+    copy = bones["thigh.R"].constraints.new('COPY_ROTATION')  # after the limit: it may turn past it
+    copy.target, copy.subtarget, copy.influence = metarig, "thigh.L", 0.5
+    limits = convert.rig_limits(metarig, mapping, convert.skeleton_from_armature(metarig))
+    assert set(limits) == {"left_upper_arm", "right_upper_arm", "chest"}
+    assert [limits[r].order for r in ("left_upper_arm", "right_upper_arm")] == ["XYZ", "ZXY"]
     assert limits["left_upper_arm"].lower == pytest.approx((0.1, math.radians(-30), math.radians(-30)))
     assert limits["left_upper_arm"].upper == pytest.approx((math.radians(30), math.radians(30), math.radians(30)))
+    assert limits["left_upper_arm"].wrap and not limits["chest"].wrap
     rng = np.random.default_rng(0)
     for order in ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"):
-        angles = rng.uniform(-1.5, 1.5, (20, 3))
-        matrices = np.array([np.array(Euler(a, order).to_matrix()) for a in angles])
-        np.testing.assert_allclose(euler_angles(matrices, order), angles, atol=1e-6)
+        matrices = np.array([np.array(Euler(a, order).to_matrix()) for a in rng.uniform(-np.pi, np.pi, (200, 3))])
+        blender = np.array([np.array(Matrix(m.tolist()).to_euler(order)) for m in matrices])
+        assert (np.abs(blender[:, "XYZ".index(order[1])]) > np.pi / 2).any()  # its middle angle beyond ±90°
+        np.testing.assert_allclose(np.angle(np.exp(1j * (euler_angles(matrices, order) - blender))), 0.0, atol=1e-5)
 
 
 @pytest.mark.parametrize("cell", [c for c in CELLS if c.id in ("metarig", "rigify_fk", "metarig_ik_constraints",

@@ -11,8 +11,8 @@ from core.hierarchy import (
     UPPER_DIM,
     SimplifiedBody,
     Trunk,
-    floor_levels,
-    free_feet,
+    floor_level,
+    free_floor,
     planted_feet,
     supporting_feet,
 )
@@ -474,12 +474,11 @@ def test_candidates_of_several_keyframes_are_each_keyframes_own(dev):
     hands_only = Keyframe(0, {e: key2.targets[e] for e in ("left_hand", "right_hand")})
     pointing = Keyframe(0, {**key0.targets, "left_hand": Target(key0.targets["left_hand"].position,
                                                                normalize(np.array([0.0, -1.0, 1.0])))})
-    floor = min(key2.targets[f].position[1] for f in ("left_foot", "right_foot"))  # free feet need a floor
-    batches = [(upper0, key0, {}), (upper2[:5], hands_only, free_feet(hands_only, floor)), (upper2, key2, {}),
-               (upper0[:3], pointing, {})]
+    floor = floor_level(dev["char"], [key2])  # free feet need a floor
+    batches = [(upper0, key0, None), (upper2[:5], hands_only, floor), (upper2, key2, floor), (upper0[:3], pointing, None)]
     together = body.candidates_of(batches)
-    for (upper, key, free), both in zip(batches, together, strict=True):
-        alone = body.candidates(upper, key, free=free)
+    for (upper, key, floor), both in zip(batches, together, strict=True):
+        alone = body.candidates(upper, key, floor=floor)
         np.testing.assert_array_equal(both.q, alone.q)
         np.testing.assert_allclose(both.reach_excess, alone.reach_excess, rtol=0, atol=1e-12)
         for part in LIMBS:
@@ -550,10 +549,10 @@ def test_a_limb_candidate_the_rig_would_turn_back_counts_as_missing(dev):
 
 
 def test_the_floor_under_a_free_foot_comes_from_the_foot_targets(dev):
-    """``floor_levels``: a keyframe targeting a foot stands on its lowest foot target less the ankle's
-    height standing, or on the other keyframes' floor interpolated in time where that lies lower (feet
-    in the air); one targeting none takes the others' (held beyond the ends); with no foot target
-    anywhere the floor is unknown."""
+    """``floor_level``: the lowest foot target of every keyframe less that ankle's height standing, one
+    level for the problem (a raised foot target, on a step or kicking, does not lift it); unknown with no
+    foot target anywhere. ``free_floor``: the feet a keyframe leaves free, and whether the body stands on
+    them (no targeted foot supports it)."""
     char = dev["char"]
 
     def key(frame, **feet):
@@ -562,12 +561,10 @@ def test_the_floor_under_a_free_foot_comes_from_the_foot_targets(dev):
 
     lh, rh = balance.ankle_height(char, "left"), balance.ankle_height(char, "right")
     assert lh > 0 and rh > 0
-    keys = [key(0, left_foot=1.0, right_foot=1.5), key(10), key(20, right_foot=3.0), key(30, left_foot=9.0), key(40)]
-    floors = floor_levels(char, keys)
-    assert floors[0] == pytest.approx(1.0 - lh)
-    assert floors[1] == pytest.approx(np.interp(10, [0, 20, 30], [1.0 - lh, 3.0 - rh, 9.0 - lh]))
-    assert floors[2] == pytest.approx(3.0 - rh)
-    assert floors[3] == pytest.approx(3.0 - rh)  # the raised foot's own is higher: the floor beside it
-    assert floors[4] == pytest.approx(9.0 - lh)
-    assert floor_levels(char, [key(0), key(10)]) == [None, None]
-    assert free_feet(keys[2], floors[2]) == {"left_foot": floors[2]} and free_feet(keys[2], None) == {}
+    keys = [key(0, left_foot=1.0, right_foot=1.5), key(10), key(20, right_foot=3.0), key(30, left_foot=0.9 + lh - rh)]
+    assert floor_level(char, keys) == pytest.approx(min(1.0 - lh, 0.9 - rh))
+    assert floor_level(char, [key(0), key(10)]) is None
+    floor = floor_level(char, keys)
+    assert free_floor(char, keys[1], floor) == ({"left_foot": floor, "right_foot": floor}, True)
+    assert free_floor(char, keys[2], floor) == ({"left_foot": floor}, False)  # it stands on its targeted foot
+    assert free_floor(char, keys[0], floor) == ({}, False) and free_floor(char, keys[1], None) == ({}, False)

@@ -12,7 +12,7 @@ from core import balance
 from core.bvh import read_bvh
 from core.cli import character_model
 from core.errors import DataPoseError
-from core.hierarchy import floor_levels, planted_feet
+from core.hierarchy import floor_level, planted_feet
 from core.pipeline import Generator, Options
 from core.retarget import retarget
 from core.rotations import normalize
@@ -351,7 +351,7 @@ def test_preview_aims_move_the_effectors_not_the_footing(shared_data):
 @pytest.mark.parametrize("clip", ["cmu_115_06_pickup_box_bend_knees_30fps.bvh", "cmu_115_10_pickup_box_bend_waist_30fps.bvh"])
 def test_a_foot_left_without_a_target_stays_on_or_above_the_floor(shared_data, clip):
     """Both hands and the left foot targeted at 8 of the clip's own frames (115_02 as reference), the
-    right foot left free: it stays above the floor the left foot stands on (``hierarchy.floor_levels``)
+    right foot left free: it stays above the floor the left foot stands on (``hierarchy.floor_level``)
     at every keyframe, and where it rests there it bears weight (reported among the supporting feet).
     Before, nothing held it: its lowest point went 110 mm (115_06) and 82 mm (115_10) through the floor,
     at 5 and 6 of the 8 keyframes (a helper's sweep)."""
@@ -366,7 +366,7 @@ def test_a_foot_left_without_a_target_stays_on_or_above_the_floor(shared_data, c
     result = Generator(model, keys, qref, options()).run()
     rot, world = model.forward(result.keyframe_q, full=False)
     lowest = balance.foot_contact_points(model, world, rot)[:, 1, :, 1].min(axis=1)
-    floor = np.array(floor_levels(model, keys))  # the left foot's floor, or its neighbours' where it is raised
+    floor = floor_level(model, keys)  # the lowest the left foot stands
     tolerance = 0.0005 / UNIT  # the polish's tolerance, 0.5 mm
     assert np.all(lowest >= floor - tolerance), (lowest - floor) * UNIT * 1000
     resting = lowest <= floor + balance.default_tolerance(model)

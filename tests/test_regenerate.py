@@ -263,9 +263,9 @@ def test_a_regenerate_follows_a_borrowed_heading(dev, mu):
 
 
 def test_a_drag_that_moves_the_floor_of_a_keyframe_leaving_its_feet_free_equals_a_fresh_generate(dev):
-    """Keyframes that target no foot stand on the floor their neighbours' foot targets give
-    (``hierarchy.floor_levels``); a drag of a foot target elsewhere moves it, and their candidates are
-    rebuilt (``Search.set_keyframe``): the regenerate equals a fresh generate."""
+    """Keyframes that target no foot stand on the floor the foot targets give (``hierarchy.floor_level``);
+    a drag of the lowest foot targets moves it, and their candidates are rebuilt (``Search.set_keyframe``):
+    the regenerate equals a fresh generate."""
     keys = [k if t in (0, len(TRUTH_FRAMES) - 1) else
             replace(k, targets={e: k.targets[e] for e in ("left_hand", "right_hand")})
             for t, k in enumerate(dev.keys())]
