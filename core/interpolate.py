@@ -184,8 +184,9 @@ def interpolate_keyframes(frames, q_keys, model: BodyModel | None = None, *, low
 def _turned_between(a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
     """(N, 3) unit directions a share ``s`` (N, 1) of the way from direction ``a`` to ``b`` (3,): the heading
     about the vertical turned along the shorter way, the pitch blended. (A blend of the vectors themselves
-    pointed a foot pivoting 174° on its ball almost straight down: the ankle's limit stopped it at -67°
-    and its toes went 65 mm through the floor, a helper's sweep of the dance's targets.)"""
+    pointed a held foot whose heading turned 174° between its keyframes almost straight down: the ankle's
+    limit stopped it at -67° and its toes went 65 mm through the floor, a helper's sweep of the dance's
+    targets.)"""
     a, b = normalize(a), normalize(b)
     yaw_a = np.arctan2(a[0], a[2])
     yaw = yaw_a + s[:, 0] * wrap_angle(np.arctan2(b[0], b[2]) - yaw_a)
