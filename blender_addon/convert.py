@@ -300,8 +300,8 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
     on a bone that does not inherit its parent's rotation, nor one whose parent in ``skeleton`` (the core
     skeleton) is not its Blender parent (a bone an IK carries, ``armature._carried_by_ik``), nor one in an
     IK chain (the IK overrides the limit), nor a limit another constraint after it may turn past
-    (anything but a Limit Location, Rotation or Scale); nor limits of two orders or wrappings on one bone
-    (no one box). The bake's measurement reports what a limit not read does."""
+    (anything but a Limit Location, Rotation or Scale); nor limits of two orders on one bone, or of two
+    wrappings with a range past ±180° (no one box). The bake's measurement reports what a limit not read does."""
     bones, data, out = armature_object.pose.bones, armature_object.data.bones, {}
     in_chains = set()
     for pb in bones:
@@ -327,13 +327,16 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
                 continue
             order = c.euler_order if c.euler_order != 'AUTO' else (
                 pb.rotation_mode if pb.rotation_mode not in ('QUATERNION', 'AXIS_ANGLE') else 'XYZ')
-            lo, hi = boxes.setdefault((order, not c.use_legacy_behavior), ([-np.inf] * 3, [np.inf] * 3))
+            lo, hi, wraps = boxes.setdefault(order, ([-np.inf] * 3, [np.inf] * 3, set()))
+            wraps.add(not c.use_legacy_behavior)
             for k, a in enumerate("xyz"):
                 if getattr(c, f"use_limit_{a}"):
                     lo[k], hi[k] = max(lo[k], getattr(c, f"min_{a}")), min(hi[k], getattr(c, f"max_{a}"))
         if len(boxes) == 1:
-            (order, wrap), (lo, hi) = next(iter(boxes.items()))
-            out[role] = RigLimit(order, tuple(lo), tuple(hi), wrap)
+            order, (lo, hi, wraps) = next(iter(boxes.items()))
+            # wrapping or not reads an angle alike within ±180°: limits of both kinds there are one box
+            if len(wraps) == 1 or all(-np.pi <= v <= np.pi for v in (*lo, *hi) if np.isfinite(v)):
+                out[role] = RigLimit(order, tuple(lo), tuple(hi), min(wraps) if len(wraps) == 1 else True)
     return out
 
 

@@ -798,11 +798,18 @@ def floor_level(model: BodyModel, keyframes: list[Keyframe]) -> float | None:
 
 
 def free_floor(model: BodyModel, keyframe: Keyframe, floor: float | None) -> tuple[dict[str, float], bool]:
-    """``free_feet`` of ``keyframe`` and whether one of them must rest on the floor: when no foot it
-    targets supports the body (``supporting_feet``), the body stands on a free foot, not hovering above
-    the floor (a review's finding: a lifted body's balance cost nothing)."""
+    """``free_feet`` of ``keyframe`` and whether the body stands on one of them: when no foot it targets
+    stands on the floor (its ankle within the foot contact tolerance, or its toe reach, of its height
+    standing there), the lower free foot rests on it, not hovering (a review's finding: a lifted body's
+    balance cost nothing; a helper's: a keyframe targeting only a raised foot left the other 120 mm up)."""
     free = free_feet(keyframe, floor)
-    return free, bool(free) and not supporting_feet(model, keyframe)
+    if not free:
+        return free, False
+    tolerance = balance.default_tolerance(model)
+    standing = [f for f in FEET if f in keyframe.targets
+                and keyframe.targets[f].position[1] - balance.ankle_height(model, f.split("_", 1)[0]) - floor
+                <= max(tolerance, balance.toe_reach(model, f.split("_", 1)[0]))]
+    return free, not standing
 
 
 def planted_feet(model: BodyModel, keyframe: Keyframe, tolerance: float | None = None) -> list[str]:

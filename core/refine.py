@@ -82,8 +82,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     error over ``hold_weight``; for ``floor`` (a foot without a target -> the
     level its contact points must not go below, file units,
     ``hierarchy.floor_level``) the depth below it over ``tolerance``, and with
-    ``stand`` (no targeted foot supports the body, ``hierarchy.free_floor``)
-    the lower one's height above the foot contact tolerance over it too; the
+    ``stand`` (no targeted foot stands on the floor, ``hierarchy.free_floor``)
+    the lower one's height above the floor beyond ``tolerance`` too; the
     rig's own limits (``BodyModel.limits``) beyond them in ``limit_unit``;
     and ``stay`` times the change of every DOF
     (radians; translation in leg lengths). Poses already within ``accept``
@@ -113,8 +113,9 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     user never moved, 1263 mm off, where holding it left the moved one 1167 mm
     off: a grader's finding). The
     released targets are then out of reach of the whole body (with the
-    others held; before any is released, target directions missed with a
-    position give way, weighted ``yielded_direction_weight``): ``out_of_reach`` names them with their closest distance,
+    others held; before any is released, target directions give way,
+    weighted ``yielded_direction_weight``, and then ``stand``, each kept only
+    if every position is then met): ``out_of_reach`` names them with their closest distance,
     and ``q`` is that closest reach. ``settle`` False (a live preview, re-learnt when the drag pauses)
     takes the closest reach's first solve from ``q`` only (``closest``: its later solves and second
     start tripled a preview's polish with a target out of reach, 330-540 -> 765-1450 ms).
@@ -124,7 +125,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     balanced = margin is None or margin(q[None], fk)[0] >= 0.0
     accept = tolerance if accept is None else accept
     c = config
-    floor = dict(floor or {})
+    floor, rules = dict(floor or {}), {"stand": stand and bool(floor)}
 
     def inside(rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """(N, K) how far poses (their FK) keep within the rig's own limits (in ``limit_unit``) and their
@@ -135,8 +136,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             free = lowest[:, [FEET.index(f) for f in floor]]
             level = next(iter(floor.values()))
             out.append((free - level) / tolerance)
-            if stand:  # the body stands on a free foot: the lower one rests on the floor
-                out.append((level + balance.default_tolerance(model) - free.min(axis=1, keepdims=True)) / tolerance)
+            if rules["stand"]:  # the body stands on a free foot: the lower one rests on the floor
+                out.append((level + tolerance - free.min(axis=1, keepdims=True)) / tolerance)
         return np.concatenate(out, axis=1)
 
     reached = (all(d <= accept for d in dist.values()) and all(a <= c.accept_angle for a in ang.values())
@@ -229,7 +230,10 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         between starts by their reaches alone, baked a Rigify rig turned 143° 1.6 and 625 mm apart);
         the least change then wins. Turned problems so end within 0.002 mm, unless the best first reach
         lies within float noise of a grid point (a chance of about the noise over the slack). The reach
-        ends up to two slacks past the best first one (115_06's hand 3 m ahead: 1842.0 -> 1843.0 mm). A
+        ends up to two slacks past the best first one (115_06's hand 3 m ahead: 1842.0 -> 1843.0 mm), but
+        a first reach that meets the target keeps it met (a hand whose polish had missed by 1.1 tolerances,
+        reached by the first solve, was given up to 2 tolerances, 1.0 mm, for its directions, and named out
+        of reach: a helper's sweep). A
         held target the first solves leave off everywhere (out of reach too): the caller polishes it."""
         leg = model.leg_length
         step = np.full(model.dof, c.fd_step)
@@ -307,7 +311,12 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         # each later solve runs from every end still in the pool, under bounds shared by all of them (what a
         # term's best end won, plus the slack: SLSQP's last iterate may end that much past it, in the term's
         # square root, leg lengths or radians); the ends that break one drop out, unless all do
-        kept = [(0, bound(min(value(z)[0] for z in pool), give * tolerance / leg), give * tolerance / leg)]
+        best = min(value(z)[0] for z in pool)
+        reach = bound(best, give * tolerance / leg)
+        cap = (accept - give * tolerance) / leg  # a reach within it meets the target: the later solves keep it so
+        if np.sqrt(best) <= cap:
+            reach = min(reach, cap ** 2)
+        kept = [(0, reach, give * tolerance / leg)]
         if firsts[0][1] and value(firsts[0][0])[0] <= kept[0][1]:
             # the chosen pose's own reach is within the bound: the later solves go on from it alone (an
             # end of another start lies where that start's iterations stopped: on a Rigify rig turned 143°
@@ -336,7 +345,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         x = solve(x, np.ones(len(names)))
         err = misses(x)
     aimed_at = [n for n in names if keyframe.targets[n].direction is not None]
-    if aimed_at and np.any(err > accept) and not aimed(x):
+    if aimed_at and np.any(err > accept):
         # a target direction the body cannot hold while it meets every position gives way first, so a
         # position it reaches is not called out of reach (a foot pointed straight up had cost a hand 1.0 mm,
         # named out of reach, a helper's sweep): solved again with the directions weighted less, and kept
@@ -347,6 +356,14 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         if np.all(misses(x_try) <= accept):
             x, err = x_try, misses(x_try)
         weights.update(firm)
+    if rules["stand"] and np.any(err > accept):
+        # so does standing on a free foot (a body hanging from its hands, its feet off the floor)
+        rules["stand"] = False
+        x_try = solve(q, np.ones(len(names)))
+        if np.all(misses(x_try) <= accept):
+            x, err = x_try, misses(x_try)
+        else:
+            rules["stand"] = True
     pulled = x  # stretched towards every target: another start for a closest reach
     while np.any(held & (err > accept)) and held.sum() > 1:
         missed = held & (err > accept)

@@ -507,7 +507,8 @@ def test_limit_rotation_and_ik_locks_declare_the_hinges(bpy, metarig):
 def test_limit_rotations_on_ball_joints_are_read_as_the_rigs_own_limits(bpy, metarig):
     """``convert.rig_limits`` reads each mapped bone's local-space Limit Rotations as a ``RigLimit`` in the
     constraint's Euler order (*Auto*: the bone's own Euler mode, XYZ for a quaternion bone), ranges of two
-    constraints intersected, *Legacy Behavior* read without wrapping; not a muted one, one in another
+    constraints intersected, *Legacy Behavior* read without wrapping (alike within ±180°, so one box with
+    a wrapping one there); not a muted one, one in another
     space, one on a bone that does not inherit its parent's rotation, one in an IK chain, nor one another
     constraint after it may turn past. Its Euler angles are Blender's (``core.rotations.euler_angles``
     against ``mathutils``, every order, angles up to ±180°: of the two sets of angles of a rotation,
@@ -534,6 +535,8 @@ def test_limit_rotations_on_ball_joints_are_read_as_the_rigs_own_limits(bpy, met
     ik = bones["shin.L"].constraints.new('IK')  # shin.L and thigh.L in its chain
     ik.target, ik.chain_count = metarig, 2
     ik.subtarget = "hand.R"
+    legacy = bones["upper_arm.R"].constraints.new('LIMIT_ROTATION')  # within ±180°: one box with the other
+    legacy.owner_space, legacy.use_legacy_behavior, legacy.use_limit_x, legacy.min_x, legacy.max_x = 'LOCAL', True, True, -0.2, 0.2
     copy = bones["thigh.R"].constraints.new('COPY_ROTATION')  # after the limit: it may turn past it
     copy.target, copy.subtarget, copy.influence = metarig, "thigh.L", 0.5
     limits = convert.rig_limits(metarig, mapping, convert.skeleton_from_armature(metarig))
@@ -542,6 +545,7 @@ def test_limit_rotations_on_ball_joints_are_read_as_the_rigs_own_limits(bpy, met
     assert limits["left_upper_arm"].lower == pytest.approx((0.1, math.radians(-30), math.radians(-30)))
     assert limits["left_upper_arm"].upper == pytest.approx((math.radians(30), math.radians(30), math.radians(30)))
     assert limits["left_upper_arm"].wrap and not limits["chest"].wrap
+    assert limits["right_upper_arm"].lower[0] == pytest.approx(-0.2) and limits["right_upper_arm"].wrap
     rng = np.random.default_rng(0)
     for order in ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"):
         matrices = np.array([np.array(Euler(a, order).to_matrix()) for a in rng.uniform(-np.pi, np.pi, (200, 3))])

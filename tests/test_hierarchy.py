@@ -552,7 +552,7 @@ def test_the_floor_under_a_free_foot_comes_from_the_foot_targets(dev):
     """``floor_level``: the lowest foot target of every keyframe less that ankle's height standing, one
     level for the problem (a raised foot target, on a step or kicking, does not lift it); unknown with no
     foot target anywhere. ``free_floor``: the feet a keyframe leaves free, and whether the body stands on
-    them (no targeted foot supports it)."""
+    them (no targeted foot stands on the floor)."""
     char = dev["char"]
 
     def key(frame, **feet):
@@ -561,10 +561,11 @@ def test_the_floor_under_a_free_foot_comes_from_the_foot_targets(dev):
 
     lh, rh = balance.ankle_height(char, "left"), balance.ankle_height(char, "right")
     assert lh > 0 and rh > 0
-    keys = [key(0, left_foot=1.0, right_foot=1.5), key(10), key(20, right_foot=3.0), key(30, left_foot=0.9 + lh - rh)]
+    keys = [key(0, left_foot=1.0, right_foot=1.5), key(10), key(20, right_foot=9.0), key(30, left_foot=0.9 + lh - rh)]
     assert floor_level(char, keys) == pytest.approx(min(1.0 - lh, 0.9 - rh))
     assert floor_level(char, [key(0), key(10)]) is None
     floor = floor_level(char, keys)
     assert free_floor(char, keys[1], floor) == ({"left_foot": floor, "right_foot": floor}, True)
-    assert free_floor(char, keys[2], floor) == ({"left_foot": floor}, False)  # it stands on its targeted foot
+    assert free_floor(char, keys[3], floor) == ({"right_foot": floor}, False)  # it stands on its targeted foot
+    assert free_floor(char, keys[2], floor) == ({"left_foot": floor}, True)  # its targeted foot is raised
     assert free_floor(char, keys[0], floor) == ({}, False) and free_floor(char, keys[1], None) == ({}, False)

@@ -374,3 +374,46 @@ def test_a_foot_left_without_a_target_stays_on_or_above_the_floor(shared_data, c
     for k, rests in zip(result.report["keyframes"], resting, strict=True):
         assert ("right_foot" in k["support_feet"]) == bool(rests)
     assert result.report["max_effector_error_mm"] <= 1.0
+
+
+def test_standing_on_a_free_foot_gives_way_to_a_reachable_target(shared_data):
+    """001_08's own wrists and ankles at its first and last frames, only its hands at frame 931, where the
+    performer hangs from the bar, feet 1.03 m up: standing on the lower free foot (``free_floor``) cannot
+    hold there and gives way, and the hands are met (they were named out of reach by 165.5 mm, a
+    helper's sweep); at a keyframe targeting only a raised foot the free foot rests on the floor."""
+    clip = read_bvh(shared_data / "cmu_001_08_playground_climb_sit_dangle_lower_to_ground_ccbase_60fps.bvh")
+    model = character_model(clip)[0]
+    _, pos = clip.to_motion().world()
+    last = len(pos) - 1
+
+    def key(f, effectors):
+        return Keyframe(f, {e: Target(pos[f, model.joint[e]].copy()) for e in effectors})
+
+    reference = read_bvh(shared_data / dev_problem.REFERENCE)
+    qref = retarget(reference.to_motion(), character_model(reference)[0], model).q
+    result = Generator(model, [key(0, EFFECTORS), key(931, EFFECTORS[:2]), key(last, EFFECTORS)], qref,
+                       Options(metres_per_unit=0.01)).run()
+    assert not any(k["out_of_reach_mm"] for k in result.report["keyframes"]), result.report["warnings"]
+    assert result.report["max_effector_error_mm"] <= 1.0
+
+
+@pytest.mark.parametrize("seed", [0, 8])
+def test_random_target_directions_never_cost_a_reachable_position(dev, shared_data, seed):
+    """115_10's own wrists and ankles at 6 frames, each with a random direction (numpy's default_rng(seed)
+    normals): every position is met, whatever becomes of the directions. A hand was named out of reach by
+    1.0 mm in 7 of 16 such runs (a helper's sweep): the direction yield ran only when a direction was
+    missed, and a closest reach that met the target gave it up to two tolerances for its directions."""
+    clip = read_bvh(shared_data / dev_problem.TRUTH)
+    model = dev["char"]
+    _, pos = clip.to_motion().world()
+    rng = np.random.default_rng(seed)
+    keys = []
+    for f in np.round(np.linspace(0, len(pos) - 1, 6)).astype(int):
+        targets = {}
+        for e in EFFECTORS:
+            d = rng.normal(size=3)
+            targets[e] = Target(pos[f, model.joint[e]].copy(), d / np.linalg.norm(d))
+        keys.append(Keyframe(int(f), targets))
+    result = Generator(model, keys, dev["qref"], options()).run()
+    assert not any(k["out_of_reach_mm"] for k in result.report["keyframes"]), result.report["warnings"]
+    assert result.report["max_effector_error_mm"] <= 0.9
