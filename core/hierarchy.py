@@ -792,9 +792,12 @@ def floor_level(model: BodyModel, keyframes: list[Keyframe]) -> float | None:
     targeted one's floor, feet targeted at the first and last keyframes only left one 308 mm under it
     (a helper's sweep of 115_06). Known limit: a floor from feet on their toes lies their toes' lift
     too high."""
-    levels = [k.targets[f].position[1] - balance.ankle_height(model, f.split("_", 1)[0])
-              for k in keyframes for f in FEET if f in k.targets]
-    return min(levels, default=None)
+    return min((_sole(model, k, f) for k in keyframes for f in FEET if f in k.targets), default=None)
+
+
+def _sole(model: BodyModel, keyframe: Keyframe, foot: str) -> float:
+    """The height (file units) of the sole of ``foot`` standing flat where its target puts its ankle."""
+    return keyframe.targets[foot].position[1] - balance.ankle_height(model, foot.split("_", 1)[0])
 
 
 def free_floor(model: BodyModel, keyframe: Keyframe, floor: float | None) -> tuple[dict[str, float], bool]:
@@ -807,8 +810,7 @@ def free_floor(model: BodyModel, keyframe: Keyframe, floor: float | None) -> tup
         return free, False
     tolerance = balance.default_tolerance(model)
     standing = [f for f in FEET if f in keyframe.targets
-                and keyframe.targets[f].position[1] - balance.ankle_height(model, f.split("_", 1)[0]) - floor
-                <= max(tolerance, balance.toe_reach(model, f.split("_", 1)[0]))]
+                and _sole(model, keyframe, f) - floor <= max(tolerance, balance.toe_reach(model, f.split("_", 1)[0]))]
     return free, not standing
 
 

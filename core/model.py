@@ -180,7 +180,8 @@ class RigLimit:
         both = np.isfinite(lo) & np.isfinite(hi)
         if not self.wrap or not both.any():
             return angles
-        mid = np.where(both, 0.5 * (np.where(both, lo, 0.0) + np.where(both, hi, 0.0)), 0.0)
+        mid = np.zeros(3)
+        mid[both] = 0.5 * (lo[both] + hi[both])
         return np.where(both, mid + np.mod(angles - mid + np.pi, 2 * np.pi) - np.pi, angles)
 
 
@@ -738,7 +739,7 @@ class BodyModel:
         """(N, K_role) ``limit_slack``'s columns of one limited role from its own DOF values (N, k),
         radians: its pose rotation as ``to_pose`` sets it (exact but for a role posed under another
         posed role than its model parent, whose rotation also depends on the joints between)."""
-        return self._slack(role, self._k[role] @ self.compose(role, values) @ self.A[role].T)
+        return self._slack(role, self._local(role, values))
 
     def into_limits(self, q: np.ndarray) -> np.ndarray:
         """Poses ``q`` (N, D) or (D,) with each limited role turned into the rig's range as the rig
@@ -750,10 +751,14 @@ class BodyModel:
         out = np.array(q, dtype=float)
         flat = np.atleast_2d(out)
         for r, limit in self.limits.items():
-            local = self._k[r] @ self.compose(r, flat[:, self.slices[r]]) @ self.A[r].T
-            turned = from_euler(np.clip(limit.angles(local), limit.lower, limit.upper), limit.order)
+            turned = from_euler(np.clip(limit.angles(self._local(r, flat[:, self.slices[r]])), limit.lower, limit.upper),
+                                limit.order)
             flat[:, self.slices[r]] = self.decompose(r, self._k[r].T @ turned @ self.A[r])
         return out
+
+    def _local(self, role: str, values: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) ``role``'s pose rotation (as ``to_pose`` sets it, crossed roles aside) from its DOF values."""
+        return self._k[role] @ self.compose(role, values) @ self.A[role].T
 
     def _slack(self, role: str, local: np.ndarray) -> np.ndarray:
         """(N, K_role) the slack of pose rotations ``local`` (N, 3, 3) of ``role`` within its limits."""

@@ -344,26 +344,25 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     if reached and (np.any(err > accept) or not aimed(x)):  # the short balance polish gave up a target: solve it out
         x = solve(x, np.ones(len(names)))
         err = misses(x)
+    def give_way(settings: dict, relaxed: dict) -> None:
+        """Solve again from ``q`` with ``settings`` updated by ``relaxed``; the result is kept only if every
+        position is then met (a position out of reach keeps what gave way as it was)."""
+        nonlocal x, err
+        firm = dict(settings)
+        settings.update(relaxed)
+        x_try = solve(q, np.ones(len(names)))
+        if np.all(misses(x_try) <= accept):
+            x, err = x_try, misses(x_try)
+        settings.update(firm)
+
+    # before a position counts as out of reach, what the body may do without gives way: target directions
+    # (a foot pointed straight up had cost a hand 1.0 mm, named out of reach, a helper's sweep), weighted
+    # less, then standing on a free foot (a body hanging from its hands, its feet off the floor)
     aimed_at = [n for n in names if keyframe.targets[n].direction is not None]
     if aimed_at and np.any(err > accept):
-        # a target direction the body cannot hold while it meets every position gives way first, so a
-        # position it reaches is not called out of reach (a foot pointed straight up had cost a hand 1.0 mm,
-        # named out of reach, a helper's sweep): solved again with the directions weighted less, and kept
-        # only if every position is then met (a position out of reach keeps its directions as they were)
-        firm = dict(weights)
-        weights.update(dict.fromkeys(aimed_at, c.yielded_direction_weight))
-        x_try = solve(q, np.ones(len(names)))
-        if np.all(misses(x_try) <= accept):
-            x, err = x_try, misses(x_try)
-        weights.update(firm)
+        give_way(weights, dict.fromkeys(aimed_at, c.yielded_direction_weight))
     if rules["stand"] and np.any(err > accept):
-        # so does standing on a free foot (a body hanging from its hands, its feet off the floor)
-        rules["stand"] = False
-        x_try = solve(q, np.ones(len(names)))
-        if np.all(misses(x_try) <= accept):
-            x, err = x_try, misses(x_try)
-        else:
-            rules["stand"] = True
+        give_way(rules, {"stand": False})
     pulled = x  # stretched towards every target: another start for a closest reach
     while np.any(held & (err > accept)) and held.sum() > 1:
         missed = held & (err > accept)

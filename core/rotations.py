@@ -98,7 +98,8 @@ def euler_angles(matrices: np.ndarray, order: str) -> np.ndarray:
     first on a tie."""
     sequence = order.lower()
     first = Rotation.from_matrix(matrices).as_euler(sequence)  # in the sequence's order, the middle within ±90°
-    second = np.pi - np.mod(np.pi - (first + [np.pi, 0.0, np.pi]) * [1.0, -1.0, 1.0] - [0.0, np.pi, 0.0], 2 * np.pi)
+    second = first * [1.0, -1.0, 1.0] + np.pi  # the same rotation: (a + 180°, 180° - b, c + 180°), wrapped
+    second = np.pi - np.mod(np.pi - second, 2 * np.pi)
     pick = np.abs(first).sum(axis=1) > np.abs(second).sum(axis=1)
     angles = np.where(pick[:, None], second, first)
     return angles[:, [sequence.index(a) for a in "xyz"]]
