@@ -291,6 +291,11 @@ def character_model(armature_object, mapping: dict) -> BodyModel:
                      limits=rig_limits(armature_object, mapping, skeleton))
 
 
+def _local_limit(c) -> bool:
+    """Whether constraint ``c`` is a Limit Rotation in local space that acts (not muted, influence above 0)."""
+    return c.type == 'LIMIT_ROTATION' and not c.mute and c.influence > 0 and c.owner_space == 'LOCAL'
+
+
 def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, RigLimit]:
     """The rig's own limits on its role bones' rotations (``core.model.RigLimit``): each mapped bone's
     Limit Rotation constraints in local space (not muted, influence above 0: a pose inside the limits is
@@ -319,8 +324,7 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
             continue
         pb, boxes = bones[name], {}
         for i, c in enumerate(pb.constraints):
-            if (c.type != 'LIMIT_ROTATION' or c.mute or c.influence <= 0 or c.owner_space != 'LOCAL'
-                    or not any(getattr(c, f"use_limit_{a}") for a in "xyz")):
+            if not _local_limit(c) or not any(getattr(c, f"use_limit_{a}") for a in "xyz"):
                 continue
             if any(not later.mute and later.type not in ('LIMIT_ROTATION', 'LIMIT_LOCATION', 'LIMIT_SCALE')
                    for later in pb.constraints[i + 1:]):
@@ -362,7 +366,7 @@ def _free_axis(pb) -> tuple[int, float, float] | None:
     """``(axis index, lower, upper)`` (radians) when pose bone ``pb`` may turn about one local axis only:
     a Limit Rotation in local space holding the other two at zero, or the IK locking them; else None."""
     for c in pb.constraints:
-        if c.type != 'LIMIT_ROTATION' or c.mute or c.influence <= 0 or c.owner_space != 'LOCAL':
+        if not _local_limit(c):
             continue
         free = _one_free(c, [getattr(c, f"use_limit_{a}") and max(abs(getattr(c, f"min_{a}")),
                                                                    abs(getattr(c, f"max_{a}"))) <= ADDON.locked_range

@@ -18,8 +18,7 @@ import numpy as np
 from ..core.config import ADDON
 from ..core.mapping import OPTIONAL_ROLES, ROLES, MappingError, resolve_mapping
 from ..core.model import BodyModel
-from ..core.retarget import AXES, source_up, swapped_message, swapped_sides
-from ..core.rotations import turn_to_y
+from ..core.retarget import source_up, swapped_message, swapped_sides
 from ..core.targets import EFFECTORS
 from . import bake, convert
 from .armature import skeleton_from_armature
@@ -94,7 +93,7 @@ def import_reference(context, obj, filepath: str, *, report=no_report):
             scale = model.leg_length / source.leg_length
             pos = clip.to_motion().world()[1]
             up = source_up(source, pos)
-            if swapped_sides(source, pos @ turn_to_y(AXES[up]).T):
+            if swapped_sides(source, pos):  # measured in the body's own frame: any up axis reads alike
                 report("WARNING", f"reference {filepath}: {swapped_message(source)} (its DataPose Mapping)")
         except MappingError as e:  # usable once its roles are mapped by hand: scale by height instead
             unmapped = e

@@ -562,11 +562,11 @@ def parse_bvh(text: str, source: str = "<string>", position_channels: str = "aut
     return BvhClip(skeleton, tuple(channels), values, frame_time, position_channels)
 
 
-def require_frames(clip: BvhClip, what: str) -> None:
-    """Raise DataPoseError when ``clip`` has no frame of motion (``what``: its role, named in the message:
-    a file with ``Frames: 0`` holds a skeleton only)."""
+def require_frames(clip: BvhClip, what: str, where: str = "") -> None:
+    """Raise DataPoseError when ``clip`` has no frame of motion (``what``: its role, named in the message,
+    after ``where``, e.g. its path: a file with ``Frames: 0`` holds a skeleton only)."""
     if not len(clip.values):
-        raise DataPoseError(f"Frames: 0: the {what} needs at least one frame of motion")
+        raise DataPoseError(f"{where}{': ' if where else ''}Frames: 0: the {what} needs at least one frame of motion")
 
 
 def read_bvh(path, position_channels: str = "auto") -> BvhClip:

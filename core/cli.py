@@ -256,10 +256,7 @@ def _read_motion(path: str, mode: str, what: str, up: str = "auto") -> BvhClip:
     """A BVH clip to take motion from (the ``what``: source or reference, its world's ``up`` as its
     ``--…-up`` gives it): at least one frame."""
     clip = _read(path, mode, up)
-    try:
-        require_frames(clip, what)
-    except DataPoseError as e:
-        raise DataPoseError(f"{path}: {e}") from None
+    require_frames(clip, what, path)
     return clip
 
 
