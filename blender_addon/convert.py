@@ -42,7 +42,10 @@ from ..core.skeleton import Motion, Skeleton
 from ..core.targets import EFFECTORS, Keyframe, Target
 from .armature import (
     _rotation_part,
+    body_bones,
     core_frame,
+    followed_bone,
+    followed_chain,
     require_one_vertical,
     skeleton_from_armature,
     world_to_core,
@@ -297,16 +300,18 @@ def _local_limit(c) -> bool:
 
 
 def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, RigLimit]:
-    """The rig's own limits on its role bones' rotations (``core.model.RigLimit``): each mapped bone's
-    Limit Rotation constraints in local space (not muted, influence above 0: a pose inside the limits is
-    left as it is at any influence), their ranges intersected, in the constraint's Euler order (*Auto*:
-    the bone's own, XYZ for a quaternion or axis-angle bone) and wrapping (none with *Legacy Behavior*).
-    Read only where that local space is the model's pose rotation and the limit has the last word: not
-    on a bone that does not inherit its parent's rotation, nor one whose parent in ``skeleton`` (the core
-    skeleton) is not its Blender parent (a bone an IK carries, ``armature._carried_by_ik``), nor one in an
-    IK chain (the IK overrides the limit), nor a limit another constraint after it may turn past
-    (anything but a Limit Location, Rotation or Scale); nor limits of two orders on one bone, or of two
-    wrappings with a range past ±180° (no one box). The bake's measurement reports what a limit not read does."""
+    """The rig's own limits on its role bones' rotations (``core.model.RigLimit``): the Limit Rotation
+    constraints in local space (not muted, influence above 0: a pose inside the limits is left as it is
+    at any influence) of each mapped bone and of the control it follows (:func:`_limiting_bones`), their
+    ranges intersected, in the constraint's Euler order (*Auto*: the bone's own, XYZ for a quaternion
+    or axis-angle bone) and wrapping (none with *Legacy Behavior*). Read only where that local space
+    is the model's pose rotation (up to a fixed turn, for a control) and the limit has the last word:
+    not on a bone that does not inherit its parent's rotation, nor one whose parent in ``skeleton``
+    (the core skeleton) is not its Blender parent (a bone an IK carries, ``armature._carried_by_ik``),
+    nor one in an IK chain (the IK overrides the limit), nor a limit another constraint after it may
+    turn past (anything but a Limit Location, Rotation or Scale); nor limits of two orders or turns on
+    one joint, or of two wrappings with a range past ±180° (no one box). The bake's measurement reports
+    what a limit not read does."""
     bones, data, out = armature_object.pose.bones, armature_object.data.bones, {}
     in_chains = set()
     for pb in bones:
@@ -317,31 +322,86 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
                     in_chains.add(b.name)
                     b, n = b.parent, n + 1
     for role, name in mapping.items():
-        if not name or name not in bones or not data[name].use_inherit_rotation or name in in_chains:
+        if not name or name not in bones:
             continue
         j, parent = skeleton.index(name), data[name].parent
         if (skeleton.names[skeleton.parents[j]] if skeleton.parents[j] >= 0 else None) != (parent and parent.name):
             continue
-        pb, boxes = bones[name], {}
-        for i, c in enumerate(pb.constraints):
-            if not _local_limit(c) or not any(getattr(c, f"use_limit_{a}") for a in "xyz"):
+        boxes = {}
+        for bone, offset in _limiting_bones(armature_object, name):
+            if bone in in_chains or not data[bone].use_inherit_rotation:
                 continue
-            if any(not later.mute and later.type not in ('LIMIT_ROTATION', 'LIMIT_LOCATION', 'LIMIT_SCALE')
-                   for later in pb.constraints[i + 1:]):
-                continue
-            order = c.euler_order if c.euler_order != 'AUTO' else (
-                pb.rotation_mode if pb.rotation_mode not in ('QUATERNION', 'AXIS_ANGLE') else 'XYZ')
-            lo, hi, wraps = boxes.setdefault(order, ([-np.inf] * 3, [np.inf] * 3, set()))
-            wraps.add(not c.use_legacy_behavior)
-            for k, a in enumerate("xyz"):
-                if getattr(c, f"use_limit_{a}"):
-                    lo[k], hi[k] = max(lo[k], getattr(c, f"min_{a}")), min(hi[k], getattr(c, f"max_{a}"))
+            pb = bones[bone]
+            for i, c in enumerate(pb.constraints):
+                if not _local_limit(c) or not any(getattr(c, f"use_limit_{a}") for a in "xyz"):
+                    continue
+                if not _last_word(pb.constraints[i + 1:]):
+                    continue
+                order = c.euler_order if c.euler_order != 'AUTO' else (
+                    pb.rotation_mode if pb.rotation_mode not in ('QUATERNION', 'AXIS_ANGLE') else 'XYZ')
+                key = (order, None if offset is None else tuple(map(tuple, np.round(offset, 6))))
+                lo, hi, wraps = boxes.setdefault(key, ([-np.inf] * 3, [np.inf] * 3, set()))
+                wraps.add(not c.use_legacy_behavior)
+                for k, a in enumerate("xyz"):
+                    if getattr(c, f"use_limit_{a}"):
+                        lo[k], hi[k] = max(lo[k], getattr(c, f"min_{a}")), min(hi[k], getattr(c, f"max_{a}"))
         if len(boxes) == 1:
-            order, (lo, hi, wraps) = next(iter(boxes.items()))
+            (order, offset), (lo, hi, wraps) = next(iter(boxes.items()))
             # wrapping or not reads an angle alike within ±180°: limits of both kinds there are one box
             if len(wraps) == 1 or all(-np.pi <= v <= np.pi for v in (*lo, *hi) if np.isfinite(v)):
-                out[role] = RigLimit(order, tuple(lo), tuple(hi), min(wraps) if len(wraps) == 1 else True)
+                out[role] = RigLimit(order, tuple(lo), tuple(hi), min(wraps) if len(wraps) == 1 else True, offset)
     return out
+
+
+def _last_word(later) -> bool:
+    """Whether constraints ``later`` (those after one) leave a bone's rotation as it was: muted, at no
+    influence, or limits."""
+    return all(c.mute or c.influence <= 0 or c.type in ('LIMIT_ROTATION', 'LIMIT_LOCATION', 'LIMIT_SCALE')
+               for c in later)
+
+
+#: constraints that leave a bone's rotation as its parent's turns it (on the bones between a control
+#: and the bone its parent follows, :func:`_limiting_bones`)
+_ROTATION_KEPT = ('COPY_SCALE', 'LIMIT_SCALE', 'COPY_LOCATION', 'LIMIT_LOCATION')
+
+
+def _limiting_bones(armature_object, name: str) -> list[tuple[str, np.ndarray | None]]:
+    """The bones whose Limit Rotations limit model bone ``name``'s pose rotation, each with the fixed
+    turn ``D`` (3x3) taking that pose rotation to the bone's own (``RigLimit.offset``; None: the bone
+    itself). Besides ``name`` itself, the control it follows (:func:`armature.followed_bone`) in world
+    space (so the two are one in the world) whose parent turns as ``name``'s parent: through bones
+    that inherit its rotation, have none of their own (at rest, unanimated) and no constraint that
+    turns them (:data:`_ROTATION_KEPT`), up to ``name``'s parent or a bone that parent follows. Then
+    ``R_control = D R_model`` with ``D = C0⁻¹ A0 P0⁻¹ M0`` (rest rotations of the control, that bone,
+    the parent and ``name``). The follow must have the last word on ``name``; on a generated rig it
+    has (the bake sets its FK/IK switches to FK, ``controls``)."""
+    bones, data = armature_object.pose.bones, armature_object.data.bones
+    pb, parent = bones[name], data[name].parent
+    out = [(name, None)]
+    control = followed_bone(armature_object, pb)
+    if control is None or parent is None:
+        return out
+    copies = [i for i, c in enumerate(pb.constraints) if getattr(c, "subtarget", "") == control]
+    if not copies or {pb.constraints[copies[0]].owner_space, pb.constraints[copies[0]].target_space} - {'WORLD', 'POSE'}:
+        return out
+    if body_bones(armature_object) is None and not _last_word(
+            c for c in pb.constraints[copies[-1] + 1:] if getattr(c, "subtarget", "") != control):
+        return out
+    reached, animated = {parent.name, *followed_chain(armature_object, parent.name)}, animated_paths(armature_object)
+    b = data[control].parent
+    while b is not None and b.name not in reached:
+        moved = (not b.use_inherit_rotation or any(bone_path(b.name, a) in animated for a in TRANSFORMS[1:4])
+                 or not np.allclose(np.array(bones[b.name].matrix_basis)[:3, :3], np.eye(3), atol=1e-6)
+                 or any(not c.mute and c.influence > 0 and c.type not in _ROTATION_KEPT for c in bones[b.name].constraints))
+        b = None if moved else b.parent
+    if b is None:
+        return out
+
+    def rest(bone):
+        return _rotation_part(np.array(bone.matrix_local, dtype=float)[:3, :3])
+    offset = rest(data[control]).T @ rest(b) @ rest(parent).T @ rest(data[name])
+    # rests alike (float32 aside): the control's limit reads as the bone's own, one box with them
+    return [*out, (control, None if np.allclose(offset, np.eye(3), atol=1e-6) else offset)]
 
 
 #: the elbow and knee roles (``core.model``'s hinges) and the roles above and below them

@@ -255,7 +255,7 @@ def _character_key(obj) -> tuple:
     directions is up, not where it is or faces), its bones' names or their rest pose (heads, tails,
     rolls) or parents change, or what declares its hinges and rotation limits (``convert.rig_hinges``,
     ``convert.rig_limits``: Limit Rotation constraints, IK axis locks and limits, the limited bones'
-    rotation modes) or shapes its skeleton (an IK's target and chain,
+    rotation modes, the constraints of their parents) or shapes its skeleton (an IK's target and chain,
     ``armature._carried_by_ik``; on a plain rig, the bone each follows, ``armature.followed_bone``).
     Not its name: a renamed rig keeps its body model and its retargeted reference (it re-read and
     retargeted the reference, 1.8-2.9 s for a basketball clip, at the first Generate after a rename)."""
@@ -271,7 +271,10 @@ def _character_key(obj) -> tuple:
                            *(getattr(c, f"{w}_{a}", None) for w in ("use_limit", "min", "max") for a in "xyz"),
                            getattr(c, "subtarget", ""), getattr(c, "chain_count", 0), getattr(c, "use_tail", None))
                           for c in pb.constraints if c.type in ('IK', 'LIMIT_ROTATION')),
-                    tuple((c.type, c.mute) for c in pb.constraints))  # what comes after a limit (``rig_limits``)
+                    tuple((c.type, c.mute) for c in pb.constraints),  # what comes after a limit (``rig_limits``)
+                    tuple((b.name, b.use_inherit_rotation, tuple((c.type, c.mute, c.influence > 0)
+                                                                 for c in obj.pose.bones[b.name].constraints))
+                          for b in obj.data.bones[pb.name].parent_recursive))  # a control's parents (``_limiting_bones``)
                    for pb in obj.pose.bones if any(c.type in ('IK', 'LIMIT_ROTATION') for c in pb.constraints))
     parents = tuple(b.parent.name if b.parent else "" for b in bones)
     followed = () if body_bones(obj) is not None else tuple((pb.name, followed_bone(obj, pb))

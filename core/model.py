@@ -165,17 +165,19 @@ class RigLimit:
     angles in ``order`` (``"XYZ"``: about X first, then Y, then Z, about fixed axes, as Blender's), each
     within ``lower``..``upper`` radians (infinite: that axis is free). With ``wrap`` an angle counts
     within 180° of its range's middle, as Blender's Limit Rotation wraps it; without (its *Legacy
-    Behavior*), as read, within ±180°."""
+    Behavior*), as read, within ±180°. With ``offset`` (a rotation, 3x3 rows) the limit is another
+    bone's, whose pose rotation is ``offset @ local`` (a control the joint's bone follows)."""
 
     order: str
     lower: tuple[float, float, float]
     upper: tuple[float, float, float]
     wrap: bool = True
+    offset: tuple[tuple[float, float, float], ...] | None = None
 
     def angles(self, local: np.ndarray) -> np.ndarray:
         """(N, 3) the Euler angles (radians) of pose rotations ``local`` (N, 3, 3) the limit compares
         with its ranges."""
-        angles = euler_angles(local, self.order)
+        angles = euler_angles(local if self.offset is None else np.asarray(self.offset) @ local, self.order)
         lo, hi = np.asarray(self.lower, float), np.asarray(self.upper, float)
         both = np.isfinite(lo) & np.isfinite(hi)
         if not self.wrap or not both.any():
@@ -183,6 +185,12 @@ class RigLimit:
         mid = np.zeros(3)
         mid[both] = 0.5 * (lo[both] + hi[both])
         return np.where(both, mid + np.mod(angles - mid + np.pi, 2 * np.pi) - np.pi, angles)
+
+    def clamp(self, local: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) pose rotations ``local`` (N, 3, 3) turned into the ranges as the rig turns them
+        (the Euler angles clipped)."""
+        turned = from_euler(np.clip(self.angles(local), self.lower, self.upper), self.order)
+        return turned if self.offset is None else np.asarray(self.offset).T @ turned
 
 
 @dataclass(frozen=True)
@@ -751,8 +759,7 @@ class BodyModel:
         out = np.array(q, dtype=float)
         flat = np.atleast_2d(out)
         for r, limit in self.limits.items():
-            turned = from_euler(np.clip(limit.angles(self._local(r, flat[:, self.slices[r]])), limit.lower, limit.upper),
-                                limit.order)
+            turned = limit.clamp(self._local(r, flat[:, self.slices[r]]))
             flat[:, self.slices[r]] = self.decompose(r, self._k[r].T @ turned @ self.A[r])
         return out
 

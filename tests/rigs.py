@@ -480,6 +480,27 @@ def rigify_generated(bpy, metarig, *, ik: bool):
     return rig
 
 
+
+#: Limit Rotations (local space) on a Rigify rig's FK controls, as :data:`BALL_LIMITS`: control -> (Euler
+#: order, (lower, upper) degrees on X, Y and Z); the blocking of :func:`rigify_generated` lies inside them
+RIGIFY_CONTROL_LIMITS = {"upper_arm_fk.L": ('XYZ', ((-30, 30), (-30, 30), (-30, 30))),
+                         "upper_arm_fk.R": ('ZXY', ((-30, 30), (-30, 30), (-30, 30))),
+                         "thigh_fk.R": ('YZX', ((-30, 30), (-30, 30), (-30, 30)))}
+
+
+def rigify_limited(bpy, rig):
+    """A Rigify-generated rig with Limit Rotations on FK controls (:data:`RIGIFY_CONTROL_LIMITS`): the
+    ORG bones the body model is built from copy those controls, so the limits bind the model's joints."""
+    for bone, (order, ranges) in RIGIFY_CONTROL_LIMITS.items():
+        c = rig.pose.bones[bone].constraints.new('LIMIT_ROTATION')
+        c.owner_space, c.euler_order = 'LOCAL', order
+        for a, (lower, upper) in zip("xyz", ranges, strict=True):
+            setattr(c, f"use_limit_{a}", True)
+            setattr(c, f"min_{a}", math.radians(lower))
+            setattr(c, f"max_{a}", math.radians(upper))
+    bpy.context.view_layer.update()
+    return rig
+
 # --- rigs made from a CMU BVH --------------------------------------------------------------------
 
 def import_bvh(bpy, path, scale=UNIT):

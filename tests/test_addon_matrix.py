@@ -55,6 +55,7 @@ import numpy as np
 import pytest
 
 from datapose.blender_addon import controls, convert
+from datapose.blender_addon.armature import followed_bone
 
 from . import rigs
 from .conftest import messages, run
@@ -163,11 +164,13 @@ def _basic(bpy, request, shared_data):
     return ob
 
 
-def _rigify(ik, metarig="metarig", carried=False):
+def _rigify(ik, metarig="metarig", carried=False, limited=False):
     def build(bpy, request, shared_data):
         rig = rigs.rigify_generated(bpy, request.getfixturevalue(metarig), ik=ik)
         if carried:  # its master control rides; the torso follows it through constraints
             rigs.ride(bpy, rig, ["root"])
+        if limited:
+            rigs.rigify_limited(bpy, rig)
         return rig
     return build
 
@@ -209,6 +212,7 @@ CELLS = (
     Cell("cm_scene_mixamo", _cmu("mixamo", "cm_scene"), naming="mixamo", **CMU),
     Cell("rigify_fk", _rigify(False), deform=rigs.RIGIFY_DEFORM, **META),
     Cell("rigify_ik", _rigify(True), deform=rigs.RIGIFY_DEFORM, **META),
+    Cell("rigify_fk_limited_controls", _rigify(False, limited=True), deform=rigs.RIGIFY_DEFORM, **META),
     Cell("rigify_carried_child_of", _rigify(False, carried=True), deform=rigs.RIGIFY_DEFORM, **META),
     Cell("basic_human", _basic, naming="basic", **META),
     Cell("rigify_basic_fk", _rigify(False, "basic_metarig"), naming="basic", deform=rigs.RIGIFY_DEFORM, **META),
@@ -552,6 +556,70 @@ def test_limit_rotations_on_ball_joints_are_read_as_the_rigs_own_limits(bpy, met
         blender = np.array([np.array(Matrix(m.tolist()).to_euler(order)) for m in matrices])
         assert (np.abs(blender[:, "XYZ".index(order[1])]) > np.pi / 2).any()  # its middle angle beyond ±90°
         np.testing.assert_allclose(np.angle(np.exp(1j * (euler_angles(matrices, order) - blender))), 0.0, atol=1e-5)
+
+
+def _rolled_controls(bpy, request, shared_data):
+    """The copy-controls rig with ``c_upper_arm.L`` rolled 40° from its bone: the two rest apart."""
+    import math
+
+    ob = rigs.metarig_copy_controls(bpy, request.getfixturevalue("metarig"))
+    rigs._edit(bpy, ob, lambda eb: setattr(eb["c_upper_arm.L"], "roll", eb["c_upper_arm.L"].roll + math.radians(40)))
+    return ob
+
+
+@pytest.mark.parametrize("build, control", [(_rigify(False), "upper_arm_fk.L"), (_rigify(False), "hand_fk.L"),
+                                            (_metarig_copy_controls(False), "c_forearm.L"),
+                                            (_metarig_copy_controls(False, follow="rotation"), "c_upper_arm.L"),
+                                            (_rolled_controls, "c_upper_arm.L")],
+                         ids=["rigify_upper_arm", "rigify_hand", "copy_controls_forearm", "copy_rotation_upper_arm",
+                              "rolled_control_upper_arm"])
+def test_a_controls_limit_rotation_limits_the_bone_that_follows_it(bpy, addon, shared_data, request, build, control):
+    """A Limit Rotation (local space) on the control a model bone follows in world space (Rigify's FK
+    control of an ``ORG-`` bone, through its ``MCH-`` parents; a control skeleton's twin, also rolled
+    apart from its bone) is read as that joint's ``RigLimit``, with the fixed turn from the joint's
+    pose rotation to the control's (``offset``): at random poses of the control, the limit's Euler
+    angles of the model bone's pose rotation (from the evaluated rig) are the control's own, as
+    Blender's constraint reads and clamps them. Before, only the model bone's own limits were read,
+    and a Rigify rig limited on its FK controls baked 0.66-0.86 mm off in 5.8-7.3 s (by aiming), N2's
+    drag 100.6 mm off."""
+    import math
+
+    from mathutils import Euler, Matrix
+
+    ob = build(bpy, request, shared_data)
+    c = ob.pose.bones[control].constraints.new('LIMIT_ROTATION')
+    c.owner_space, c.euler_order = 'LOCAL', 'ZXY'
+    for a, r in zip("xyz", (0.4, 0.3, 0.5), strict=True):
+        setattr(c, f"use_limit_{a}", True)
+        setattr(c, f"min_{a}", -r)
+        setattr(c, f"max_{a}", r)
+    assert run(bpy.ops.datapose.auto_map, addon)[0] == {'FINISHED'}
+    mapping = ob.datapose.mapping_dict()
+    model_bone = next(m for m in mapping.values() if m and followed_bone(ob, ob.pose.bones[m]) == control)
+    role = next(r for r, m in mapping.items() if m == model_bone)
+    limit = convert.rig_limits(ob, mapping, convert.skeleton_from_armature(ob))[role]
+    assert limit.order == 'ZXY' and limit.upper == pytest.approx((0.4, 0.3, 0.5))
+    rolled = "rolled" in request.node.callspec.id
+    assert (limit.offset is not None) == rolled
+
+    def local(name):  # the evaluated pose rotation of a bone relative to its parent's, from its rest
+        ev = ob.evaluated_get(bpy.context.evaluated_depsgraph_get()).pose.bones
+        rest, bone = ob.data.bones[name], ev[name]
+        rel = np.array(rest.parent.matrix_local.inverted() @ rest.matrix_local)[:3, :3]
+        pose = np.array(bone.parent.matrix.inverted() @ bone.matrix)[:3, :3]
+        return convert._rotation_part(rel.T @ pose)
+
+    rng, clamped = np.random.default_rng(0), 0
+    pb = ob.pose.bones[control]
+    pb.rotation_mode = 'QUATERNION'
+    for angles in rng.uniform(-0.8, 0.8, (8, 3)):
+        pb.rotation_quaternion = Euler(angles, 'XYZ').to_quaternion()
+        bpy.context.view_layer.update()
+        own = np.array(Matrix(local(control).tolist()).to_euler('ZXY'))
+        np.testing.assert_allclose(limit.angles(local(model_bone)[None])[0], own, atol=2e-5)
+        assert (np.abs(own) <= np.array([0.4, 0.3, 0.5]) + 1e-5).all()  # Blender clamped the control
+        clamped += bool((np.abs(angles) > np.array([0.4, 0.3, 0.5])).any())
+    assert clamped and math.isfinite(limit.lower[0])
 
 
 @pytest.mark.parametrize("cell", [c for c in CELLS if c.id in ("metarig", "rigify_fk", "metarig_ik_constraints",
