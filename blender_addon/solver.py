@@ -196,7 +196,7 @@ def _measure(context, obj, problem: Problem, result: Result, report, generator: 
     for k, rig in zip(obj.datapose.keyframes, measured, strict=True):
         k.error_mm = max(rig.values(), default=0.0)
     # a target that moved with the pose is said above: its miss is the target's, not the rig's
-    for t, e in _rig_misses(problem, result, measured, moved, with_out_of_reach=True):
+    for t, e in _rig_misses(problem, result, measured, moved, out_of_reach=False):
         k, mm, core = obj.datapose.keyframes[t], measured[t][e], result.report["keyframes"][t]["effector_error_mm"][e]
         bone = deforming_bone(obj, problem.mapping[e])
         aimed = (f"; aimed past the target over up to {ADDON.rig_rounds} bakes, this is as close as it came"
@@ -217,14 +217,14 @@ def _not_the_rigs(problem: Problem, result: Result, moved: list, t: int, *, out_
 
 
 def _rig_misses(problem: Problem, result: Result, rows: list, moved: list, *,
-                with_out_of_reach: bool = False) -> list[tuple[int, str]]:
+                out_of_reach: bool = True) -> list[tuple[int, str]]:
     """(keyframe index, effector) where the rig keeps the deforming bone more than
     ``AddonConfig.rig_tolerance_mm`` further from its target than the pose baked (``rows``: measured mm
-    per keyframe); not where the target itself moved with the pose (``moved``), nor, unless
-    ``with_out_of_reach``, where no body reaches it."""
+    per keyframe); not where the target itself moved with the pose (``moved``), nor, with
+    ``out_of_reach`` (as :func:`_not_the_rigs`), where no body reaches it."""
     out = []
     for t, (row, entry) in enumerate(zip(rows, result.report["keyframes"], strict=True)):
-        skip = _not_the_rigs(problem, result, moved, t, out_of_reach=not with_out_of_reach)
+        skip = _not_the_rigs(problem, result, moved, t, out_of_reach=out_of_reach)
         out += [(t, e) for e, mm in row.items()
                 if e not in skip and mm > entry["effector_error_mm"][e] + ADDON.rig_tolerance_mm]
     return out
