@@ -83,6 +83,7 @@ from .convert import (
     disabled_objects,
     driven_bones,
     enabled_while_read,
+    influence_path,
     model_bone_matrices,
     moving_bones,
     own_carrier,
@@ -627,15 +628,13 @@ def constraint_cause(armature_object, bone: str) -> str:
     """What may move ``bone`` away from the model's pose: the constraints on it and its ancestors (with
     the bone of this armature each takes from, and then a hint to map the bones the rig is posed
     from), and the drivers of their channels."""
-    import bpy
-
     adt = armature_object.animation_data
     drivers = [d for d in adt.drivers if not d.mute] if adt else []
     animated = animated_paths(armature_object)
     found, sources, b = [], [], armature_object.pose.bones[bone]
     while b is not None:
         for c in b.constraints:
-            keyed = bone_path(b.name, f'constraints["{bpy.utils.escape_identifier(c.name)}"].influence') in animated
+            keyed = influence_path(b.name, c) in animated
             if not c.mute and (c.influence > 0 or keyed):  # an animated influence may be 0 at this frame only
                 target, sub = getattr(c, "target", None), getattr(c, "subtarget", "")
                 source = sub if target == armature_object else ""

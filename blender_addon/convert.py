@@ -294,29 +294,59 @@ def character_model(armature_object, mapping: dict) -> BodyModel:
                      limits=rig_limits(armature_object, mapping, skeleton))
 
 
-def _local_limit(c) -> bool:
-    """Whether constraint ``c`` is a Limit Rotation in local space that acts (not muted, influence above 0)."""
-    return c.type == 'LIMIT_ROTATION' and not c.mute and c.influence > 0 and c.owner_space == 'LOCAL'
+def influence_path(bone: str, constraint) -> str:
+    """The data path of the influence of pose bone ``bone``'s ``constraint``."""
+    import bpy
+
+    return bone_path(bone, f'constraints["{bpy.utils.escape_identifier(constraint.name)}"].influence')
+
+
+def constraint_acts(armature_object):
+    """A test ``(bone name, constraint) -> bool`` of the armature's pose bones' constraints: whether the
+    constraint acts at some frame, not muted and its influence above 0 now or changing over time (keyed,
+    or driven by a channel that is, or by anything but the armature's own properties). So what the body
+    model reads of the rig (:func:`rig_limits`, :func:`rig_hinges`) is the same at every frame: a keyed
+    Rigify ``FK_limb_follow`` drives its upper arm's parent's Copy Rotation from 0 to 1."""
+    adt = armature_object.animation_data
+    animated = animated_paths(armature_object)
+
+    def changes(path: str, seen: frozenset = frozenset()) -> bool:
+        if path not in animated:
+            return False
+        driver = adt.drivers.find(path) if adt else None
+        if driver is None or path in seen:
+            return True  # keyed (or drivers in a loop)
+        return any(var.type != 'SINGLE_PROP' or t.id != armature_object or changes(t.data_path, seen | {path})
+                   for var in driver.driver.variables for t in var.targets[:1])
+
+    def acts(bone: str, c) -> bool:
+        return not c.mute and (c.influence > 0 or changes(influence_path(bone, c)))
+    return acts
+
+
+def _local_limit(acts, bone: str, c) -> bool:
+    """Whether constraint ``c`` of pose bone ``bone`` is a Limit Rotation in local space that acts
+    (``acts``: :func:`constraint_acts`)."""
+    return c.type == 'LIMIT_ROTATION' and c.owner_space == 'LOCAL' and acts(bone, c)
 
 
 def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, RigLimit]:
     """The rig's own limits on its role bones' rotations (``core.model.RigLimit``): the Limit Rotation
-    constraints in local space (not muted, influence above 0: a pose inside the limits is left as it is
-    at any influence) of each mapped bone and of the control it follows (:func:`_limiting_bones`), their
-    ranges intersected, in the constraint's Euler order (*Auto*: the bone's own, XYZ for a quaternion
-    or axis-angle bone) and wrapping (none with *Legacy Behavior*). Read only where that local space
-    is the model's pose rotation (up to a fixed turn, for a control) and the limit has the last word:
-    not on a bone that does not inherit its parent's rotation, nor one whose parent in ``skeleton``
-    (the core skeleton) is not its Blender parent (a bone an IK carries, ``armature._carried_by_ik``),
-    nor one in an IK chain (the IK overrides the limit), nor a limit another constraint after it may
-    turn past (anything but a Limit Location, Rotation or Scale); nor limits of two orders or turns on
-    one joint, or of two wrappings with a range past ±180° (no one box). The bake's measurement reports
+    constraints in local space that act at some frame (:func:`constraint_acts`: a pose inside the limits
+    is left as it is at any influence) of each mapped bone and of the control it follows
+    (:func:`_limiting_bones`), their ranges intersected, in the constraint's Euler order (*Auto*: the
+    bone's own, XYZ for a quaternion or axis-angle bone) and wrapping (none with *Legacy Behavior*).
+    Read only where that local space is the model's pose rotation (up to a fixed turn, for a control)
+    and the limit has the last word: not on a bone that does not inherit its parent's rotation, nor
+    one in an IK chain (the IK overrides the limit), nor a limit another constraint after it may turn
+    past (anything but a Limit Location, Rotation or Scale); nor limits of two orders or turns on one
+    joint, or of two wrappings with a range past ±180° (no one box). The bake's measurement reports
     what a limit not read does."""
     bones, data, out = armature_object.pose.bones, armature_object.data.bones, {}
-    in_chains = set()
+    acts, in_chains = constraint_acts(armature_object), set()
     for pb in bones:
         for c in pb.constraints:
-            if c.type == 'IK' and not c.mute and c.influence > 0:
+            if c.type == 'IK' and acts(pb.name, c):
                 b, n = (pb if c.use_tail else pb.parent), 0
                 while b is not None and (c.chain_count == 0 or n < c.chain_count):
                     in_chains.add(b.name)
@@ -324,18 +354,17 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
     for role, name in mapping.items():
         if not name or name not in bones:
             continue
-        j, parent = skeleton.index(name), data[name].parent
-        if (skeleton.names[skeleton.parents[j]] if skeleton.parents[j] >= 0 else None) != (parent and parent.name):
-            continue
+        j = skeleton.index(name)
         boxes = {}
-        for bone, offset in _limiting_bones(armature_object, name):
+        model_parent = skeleton.names[skeleton.parents[j]] if skeleton.parents[j] >= 0 else None
+        for bone, offset in _limiting_bones(armature_object, name, model_parent, acts):
             if bone in in_chains or not data[bone].use_inherit_rotation:
                 continue
             pb = bones[bone]
             for i, c in enumerate(pb.constraints):
-                if not _local_limit(c) or not any(getattr(c, f"use_limit_{a}") for a in "xyz"):
+                if not _local_limit(acts, bone, c) or not any(getattr(c, f"use_limit_{a}") for a in "xyz"):
                     continue
-                if not _last_word(pb.constraints[i + 1:]):
+                if not _last_word(acts, bone, pb.constraints[i + 1:]):
                     continue
                 order = c.euler_order if c.euler_order != 'AUTO' else (
                     pb.rotation_mode if pb.rotation_mode not in ('QUATERNION', 'AXIS_ANGLE') else 'XYZ')
@@ -353,11 +382,10 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
     return out
 
 
-def _last_word(later) -> bool:
-    """Whether constraints ``later`` (those after one) leave a bone's rotation as it was: muted, at no
-    influence, or limits."""
-    return all(c.mute or c.influence <= 0 or c.type in ('LIMIT_ROTATION', 'LIMIT_LOCATION', 'LIMIT_SCALE')
-               for c in later)
+def _last_word(acts, bone: str, later) -> bool:
+    """Whether constraints ``later`` of pose bone ``bone`` (those after one) leave its rotation as it
+    was: none acts (``acts``: :func:`constraint_acts`) but limits."""
+    return all(c.type in ('LIMIT_ROTATION', 'LIMIT_LOCATION', 'LIMIT_SCALE') or not acts(bone, c) for c in later)
 
 
 #: constraints that leave a bone's rotation as its parent's turns it (on the bones between a control
@@ -365,41 +393,48 @@ def _last_word(later) -> bool:
 _ROTATION_KEPT = ('COPY_SCALE', 'LIMIT_SCALE', 'COPY_LOCATION', 'LIMIT_LOCATION')
 
 
-def _limiting_bones(armature_object, name: str) -> list[tuple[str, np.ndarray | None]]:
-    """The bones whose Limit Rotations limit model bone ``name``'s pose rotation, each with the fixed
-    turn ``D`` (3x3) taking that pose rotation to the bone's own (``RigLimit.offset``; None: the bone
-    itself). Besides ``name`` itself, the control it follows (:func:`armature.followed_bone`) in world
-    space (so the two are one in the world) whose parent turns as ``name``'s parent: through bones
-    that inherit its rotation, have none of their own (at rest, unanimated) and no constraint that
-    turns them (:data:`_ROTATION_KEPT`), up to ``name``'s parent or a bone that parent follows. Then
-    ``R_control = D R_model`` with ``D = C0⁻¹ A0 P0⁻¹ M0`` (rest rotations of the control, that bone,
-    the parent and ``name``). The follow must have the last word on ``name``; on a generated rig it
-    has (the bake sets its FK/IK switches to FK, ``controls``)."""
+def _limiting_bones(armature_object, name: str, model_parent: str | None, acts) -> list[tuple[str, np.ndarray | None]]:
+    """The bones whose Limit Rotations limit model bone ``name``'s pose rotation (relative to
+    ``model_parent``, its parent in the core skeleton), each with the fixed turn ``D`` (3x3) taking
+    that pose rotation to the bone's own (``RigLimit.offset``; None: the same). ``name`` itself where
+    its Blender parent is ``model_parent`` (not a bone an IK carries, ``armature._carried_by_ik``).
+    And the control it follows (:func:`armature.followed_bone`): by a Copy Transforms in local space
+    (where ``followed_bone`` takes one, the control's local rotation is the bone's); by a copy in world
+    space or an Armature constraint (the two then one in the world), where the control's parent turns
+    as ``model_parent``: through bones that inherit its rotation, have none of their own (at rest,
+    unanimated) and no constraint that turns them (:data:`_ROTATION_KEPT`; ``acts``:
+    :func:`constraint_acts`), up to ``model_parent`` or a bone it follows. Then ``R_control = D R_model``
+    with ``D = C0⁻¹ A0 P0⁻¹ M0`` (rest rotations of the control, that bone, ``model_parent`` and
+    ``name``). The follow must have the last word on ``name``; on a generated rig it has (the bake
+    sets its FK/IK switches to FK, ``controls``)."""
     bones, data = armature_object.pose.bones, armature_object.data.bones
     pb, parent = bones[name], data[name].parent
-    out = [(name, None)]
+    own = (parent.name if parent else None) == model_parent
+    out = [(name, None)] if own else []
     control = followed_bone(armature_object, pb)
-    if control is None or parent is None:
+    if control is None or model_parent is None:
         return out
-    copies = [i for i, c in enumerate(pb.constraints) if getattr(c, "subtarget", "") == control]
-    if not copies or {pb.constraints[copies[0]].owner_space, pb.constraints[copies[0]].target_space} - {'WORLD', 'POSE'}:
-        return out
+    copies = [i for i, c in enumerate(pb.constraints)
+              if (c.targets[0].subtarget if c.type == 'ARMATURE' else getattr(c, "subtarget", "")) == control]
     if body_bones(armature_object) is None and not _last_word(
-            c for c in pb.constraints[copies[-1] + 1:] if getattr(c, "subtarget", "") != control):
+            acts, name, (c for c in pb.constraints[copies[-1] + 1:] if getattr(c, "subtarget", "") != control)):
         return out
-    reached, animated = {parent.name, *followed_chain(armature_object, parent.name)}, animated_paths(armature_object)
+    first = pb.constraints[copies[0]]
+    if first.type != 'ARMATURE' and 'LOCAL' in (first.owner_space, first.target_space):
+        return [*out, (control, None)] if own else out
+    reached, animated = {model_parent, *followed_chain(armature_object, model_parent)}, animated_paths(armature_object)
     b = data[control].parent
     while b is not None and b.name not in reached:
         moved = (not b.use_inherit_rotation or any(bone_path(b.name, a) in animated for a in TRANSFORMS[1:4])
                  or not np.allclose(np.array(bones[b.name].matrix_basis)[:3, :3], np.eye(3), atol=1e-6)
-                 or any(not c.mute and c.influence > 0 and c.type not in _ROTATION_KEPT for c in bones[b.name].constraints))
+                 or any(c.type not in _ROTATION_KEPT and acts(b.name, c) for c in bones[b.name].constraints))
         b = None if moved else b.parent
     if b is None:
         return out
 
     def rest(bone):
         return _rotation_part(np.array(bone.matrix_local, dtype=float)[:3, :3])
-    offset = rest(data[control]).T @ rest(b) @ rest(parent).T @ rest(data[name])
+    offset = rest(data[control]).T @ rest(b) @ rest(data[model_parent]).T @ rest(data[name])
     # rests alike (float32 aside): the control's limit reads as the bone's own, one box with them
     return [*out, (control, None if np.allclose(offset, np.eye(3), atol=1e-6) else offset)]
 
@@ -422,11 +457,12 @@ def _one_free(owner, held, prefix: str) -> tuple[int, float, float] | None:
     return k, getattr(owner, f"{prefix}min_{a}"), getattr(owner, f"{prefix}max_{a}")
 
 
-def _free_axis(pb) -> tuple[int, float, float] | None:
+def _free_axis(pb, acts) -> tuple[int, float, float] | None:
     """``(axis index, lower, upper)`` (radians) when pose bone ``pb`` may turn about one local axis only:
-    a Limit Rotation in local space holding the other two at zero, or the IK locking them; else None."""
+    a Limit Rotation in local space holding the other two at zero (``acts``: :func:`constraint_acts`),
+    or the IK locking them; else None."""
     for c in pb.constraints:
-        if not _local_limit(c):
+        if not _local_limit(acts, pb.name, c):
             continue
         free = _one_free(c, [getattr(c, f"use_limit_{a}") and max(abs(getattr(c, f"min_{a}")),
                                                                    abs(getattr(c, f"max_{a}"))) <= ADDON.locked_range
@@ -444,7 +480,7 @@ def rig_hinges(armature_object, mapping: dict) -> dict[str, Hinge]:
     about one local axis only (:func:`_free_axis`), that axis roughly square to both limb segments (so
     it bends the limb; within 60°). The first of those bones declaring one wins."""
     bones, rest = armature_object.pose.bones, armature_object.data.bones
-    frame = core_frame(armature_object)[:3, :3]
+    frame, acts = core_frame(armature_object)[:3, :3], constraint_acts(armature_object)
     out = {}
     for role, (upper, end) in HINGE_ROLES.items():
         name = mapping.get(role)
@@ -456,7 +492,7 @@ def rig_hinges(armature_object, mapping: dict) -> dict[str, Hinge]:
         head = {r: np.array(rest[mapping[r]].head_local) for r in (upper, role, end)}
         links = [head[role] - head[upper], head[end] - head[role]]
         for candidate in (name, *copied):
-            free = _free_axis(bones[candidate])
+            free = _free_axis(bones[candidate], acts)
             if free is None:
                 continue
             k, lower, upper_limit = free

@@ -264,15 +264,16 @@ def _character_key(obj) -> tuple:
     bones.foreach_get("matrix_local", rest)
     tails = np.empty(len(bones) * 3, dtype=np.float32)
     bones.foreach_get("tail_local", tails)
+    acts = convert.constraint_acts(obj)  # what the limits' reading takes of an influence, the same at every frame
     hinges = tuple((pb.name, pb.rotation_mode, obj.data.bones[pb.name].use_inherit_rotation,
                     tuple(getattr(pb, f"{w}_{a}") for w in ("lock_ik", "use_ik_limit", "ik_min", "ik_max") for a in "xyz"),
-                    tuple((c.type, c.mute, round(c.influence, 6), getattr(c, "owner_space", ""),
+                    tuple((c.type, acts(pb.name, c), getattr(c, "owner_space", ""),
                            getattr(c, "euler_order", ""), getattr(c, "use_legacy_behavior", None),
                            *(getattr(c, f"{w}_{a}", None) for w in ("use_limit", "min", "max") for a in "xyz"),
                            getattr(c, "subtarget", ""), getattr(c, "chain_count", 0), getattr(c, "use_tail", None))
                           for c in pb.constraints if c.type in ('IK', 'LIMIT_ROTATION')),
-                    tuple((c.type, c.mute) for c in pb.constraints),  # what comes after a limit (``rig_limits``)
-                    tuple((b.name, b.use_inherit_rotation, tuple((c.type, c.mute, c.influence > 0)
+                    tuple((c.type, acts(pb.name, c)) for c in pb.constraints),  # what comes after a limit
+                    tuple((b.name, b.use_inherit_rotation, tuple((c.type, acts(b.name, c))
                                                                  for c in obj.pose.bones[b.name].constraints))
                           for b in obj.data.bones[pb.name].parent_recursive))  # a control's parents (``_limiting_bones``)
                    for pb in obj.pose.bones if any(c.type in ('IK', 'LIMIT_ROTATION') for c in pb.constraints))

@@ -54,7 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from datapose.blender_addon import controls, convert
+from datapose.blender_addon import controls, convert, problem
 from datapose.blender_addon.armature import followed_bone
 
 from . import rigs
@@ -570,18 +570,22 @@ def _rolled_controls(bpy, request, shared_data):
 @pytest.mark.parametrize("build, control", [(_rigify(False), "upper_arm_fk.L"), (_rigify(False), "hand_fk.L"),
                                             (_metarig_copy_controls(False), "c_forearm.L"),
                                             (_metarig_copy_controls(False, follow="rotation"), "c_upper_arm.L"),
+                                            (_metarig_copy_controls(False, follow="local"), "c_upper_arm.L"),
+                                            (_metarig_copy_controls(True, follow="armature"), "c_thigh.R"),
                                             (_rolled_controls, "c_upper_arm.L")],
                          ids=["rigify_upper_arm", "rigify_hand", "copy_controls_forearm", "copy_rotation_upper_arm",
-                              "rolled_control_upper_arm"])
+                              "local_copy_upper_arm", "armature_bound_flat_thigh", "rolled_control_upper_arm"])
 def test_a_controls_limit_rotation_limits_the_bone_that_follows_it(bpy, addon, shared_data, request, build, control):
-    """A Limit Rotation (local space) on the control a model bone follows in world space (Rigify's FK
-    control of an ``ORG-`` bone, through its ``MCH-`` parents; a control skeleton's twin, also rolled
-    apart from its bone) is read as that joint's ``RigLimit``, with the fixed turn from the joint's
+    """A Limit Rotation (local space) on the control a model bone follows (Rigify's FK control of an
+    ``ORG-`` bone, through its ``MCH-`` parents; a control skeleton's twin, copied in world or local
+    space, bound by an Armature constraint to a flattened skeleton's bone, or rolled apart from its
+    bone) is read as that joint's ``RigLimit``, with the fixed turn from the joint's
     pose rotation to the control's (``offset``): at random poses of the control, the limit's Euler
     angles of the model bone's pose rotation (from the evaluated rig) are the control's own, as
     Blender's constraint reads and clamps them. Before, only the model bone's own limits were read,
     and a Rigify rig limited on its FK controls baked 0.66-0.86 mm off in 5.8-7.3 s (by aiming), N2's
-    drag 100.6 mm off."""
+    drag 100.6 mm off; a local-space or Armature-bound control's limit was not read either (P: 82.6 mm
+    after a drag across the body)."""
     import math
 
     from mathutils import Euler, Matrix
@@ -602,11 +606,15 @@ def test_a_controls_limit_rotation_limits_the_bone_that_follows_it(bpy, addon, s
     rolled = "rolled" in request.node.callspec.id
     assert (limit.offset is not None) == rolled
 
-    def local(name):  # the evaluated pose rotation of a bone relative to its parent's, from its rest
+    skeleton = convert.skeleton_from_armature(ob)
+    parent_of = {model_bone: skeleton.names[skeleton.parents[skeleton.index(model_bone)]],
+                 control: ob.data.bones[control].parent.name}
+
+    def local(name):  # the evaluated pose rotation of a bone relative to its (core) parent's, from its rest
         ev = ob.evaluated_get(bpy.context.evaluated_depsgraph_get()).pose.bones
-        rest, bone = ob.data.bones[name], ev[name]
-        rel = np.array(rest.parent.matrix_local.inverted() @ rest.matrix_local)[:3, :3]
-        pose = np.array(bone.parent.matrix.inverted() @ bone.matrix)[:3, :3]
+        rest, parent = ob.data.bones, parent_of[name]
+        rel = np.array(rest[parent].matrix_local.inverted() @ rest[name].matrix_local)[:3, :3]
+        pose = np.array(ev[parent].matrix.inverted() @ ev[name].matrix)[:3, :3]
         return convert._rotation_part(rel.T @ pose)
 
     rng, clamped = np.random.default_rng(0), 0
@@ -620,6 +628,37 @@ def test_a_controls_limit_rotation_limits_the_bone_that_follows_it(bpy, addon, s
         assert (np.abs(own) <= np.array([0.4, 0.3, 0.5]) + 1e-5).all()  # Blender clamped the control
         clamped += bool((np.abs(angles) > np.array([0.4, 0.3, 0.5])).any())
     assert clamped and math.isfinite(limit.lower[0])
+
+
+def test_the_limits_read_are_the_same_at_every_frame(bpy, addon, shared_data, request):
+    """What ``convert.rig_limits`` reads does not depend on the current frame: a Limit Rotation whose
+    influence is keyed 0 -> 1 is read at the frame where it is 0, and a limit on Rigify's FK upper arm
+    is not read at any frame once ``FK_limb_follow`` is keyed (it drives the Copy Rotation that turns
+    the control's parent away from the shoulder's at some frames only). Before, each was read as it
+    stood at the current frame (P: the first limit unread at frame 1, 41.9-62.0 mm off; the second
+    read at one frame and not the other, so the body model was rebuilt on a frame change)."""
+    ob = _rigify(False)(bpy, request, shared_data)
+    assert run(bpy.ops.datapose.auto_map, addon)[0] == {'FINISHED'}
+    mapping, skeleton, keys = ob.datapose.mapping_dict(), convert.skeleton_from_armature(ob), []
+    arm, leg = (ob.pose.bones[b].constraints.new('LIMIT_ROTATION') for b in ("upper_arm_fk.L", "thigh_fk.R"))
+    for c in (arm, leg):
+        c.owner_space, c.use_limit_x, c.min_x, c.max_x = 'LOCAL', True, -0.3, 0.3
+    for f, v in ((1, 0.0), (15, 1.0)):
+        leg.influence = v
+        leg.keyframe_insert("influence", frame=f)
+
+    def read_at(frame):
+        bpy.context.scene.frame_set(frame)
+        keys.append(problem._character_key(ob))  # the body model is kept over a frame change
+        return convert.rig_limits(ob, mapping, skeleton)
+
+    assert read_at(1) == read_at(15) and set(read_at(1)) == {"left_upper_arm", "right_thigh"}
+    follow = ob.pose.bones["upper_arm_parent.L"]
+    for f, v in ((1, 0.0), (15, 1.0)):
+        follow["FK_limb_follow"] = v
+        follow.keyframe_insert('["FK_limb_follow"]', frame=f)
+    assert read_at(1) == read_at(15) and set(read_at(1)) == {"right_thigh"}
+    assert keys[0] == keys[1] and keys[-2] == keys[-1] and keys[0] != keys[-1]
 
 
 @pytest.mark.parametrize("cell", [c for c in CELLS if c.id in ("metarig", "rigify_fk", "metarig_ik_constraints",
