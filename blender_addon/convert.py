@@ -32,6 +32,7 @@ from __future__ import annotations
 import re
 import uuid
 from contextlib import contextmanager
+from dataclasses import replace
 
 import numpy as np
 
@@ -339,9 +340,9 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
     Read only where that local space is the model's pose rotation (up to a fixed turn, for a control)
     and the limit has the last word: not on a bone that does not inherit its parent's rotation, nor
     one in an IK chain (the IK overrides the limit), nor a limit another constraint after it may turn
-    past (anything but a Limit Location, Rotation or Scale); nor limits of two orders or turns on one
-    joint, or of two wrappings with a range past ±180° (no one box). The bake's measurement reports
-    what a limit not read does."""
+    past (anything but a Limit Location, Rotation or Scale); nor limits of two wrappings in one order
+    and bone with a range past ±180° (no one box). Limits of other orders or bones on one joint are
+    its ``RigLimit.also``. The bake's measurement reports what a limit not read does."""
     bones, data, out = armature_object.pose.bones, armature_object.data.bones, {}
     acts, in_chains = constraint_acts(armature_object), set()
     for pb in bones:
@@ -368,17 +369,19 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
                     continue
                 order = c.euler_order if c.euler_order != 'AUTO' else (
                     pb.rotation_mode if pb.rotation_mode not in ('QUATERNION', 'AXIS_ANGLE') else 'XYZ')
-                key = (order, None if offset is None else tuple(map(tuple, np.round(offset, 6))))
+                key = (order, None if offset is None else tuple(map(tuple, np.round(offset, 9))))
                 lo, hi, wraps = boxes.setdefault(key, ([-np.inf] * 3, [np.inf] * 3, set()))
                 wraps.add(not c.use_legacy_behavior)
                 for k, a in enumerate("xyz"):
                     if getattr(c, f"use_limit_{a}"):
                         lo[k], hi[k] = max(lo[k], getattr(c, f"min_{a}")), min(hi[k], getattr(c, f"max_{a}"))
-        if len(boxes) == 1:
-            (order, offset), (lo, hi, wraps) = next(iter(boxes.items()))
-            # wrapping or not reads an angle alike within ±180°: limits of both kinds there are one box
-            if len(wraps) == 1 or all(-np.pi <= v <= np.pi for v in (*lo, *hi) if np.isfinite(v)):
-                out[role] = RigLimit(order, tuple(lo), tuple(hi), min(wraps) if len(wraps) == 1 else True, offset)
+        # wrapping or not reads an angle alike within ±180°: limits of both kinds there are one box
+        read = [RigLimit(order, tuple(lo), tuple(hi), min(wraps) if len(wraps) == 1 else True,
+                         None if offset is None else tuple(map(tuple, offset)))
+                for (order, offset), (lo, hi, wraps) in boxes.items()
+                if len(wraps) == 1 or all(-np.pi <= v <= np.pi for v in (*lo, *hi) if np.isfinite(v))]
+        if read and len(read) == len(boxes):
+            out[role] = replace(read[0], also=tuple(read[1:]))
     return out
 
 

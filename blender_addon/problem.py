@@ -272,7 +272,9 @@ def _character_key(obj) -> tuple:
                            *(getattr(c, f"{w}_{a}", None) for w in ("use_limit", "min", "max") for a in "xyz"),
                            getattr(c, "subtarget", ""), getattr(c, "chain_count", 0), getattr(c, "use_tail", None))
                           for c in pb.constraints if c.type in ('IK', 'LIMIT_ROTATION')),
-                    tuple((c.type, acts(pb.name, c)) for c in pb.constraints),  # what comes after a limit
+                    # what comes after a limit: not whether it acts (the bake keys the IK/FK switches that
+                    # drive a Rigify ORG bone's copies)
+                    tuple((c.type, c.mute) for c in pb.constraints),
                     tuple((b.name, b.use_inherit_rotation, tuple((c.type, acts(b.name, c))
                                                                  for c in obj.pose.bones[b.name].constraints))
                           for b in obj.data.bones[pb.name].parent_recursive))  # a control's parents (``_limiting_bones``)

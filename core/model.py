@@ -166,13 +166,15 @@ class RigLimit:
     within ``lower``..``upper`` radians (infinite: that axis is free). With ``wrap`` an angle counts
     within 180° of its range's middle, as Blender's Limit Rotation wraps it; without (its *Legacy
     Behavior*), as read, within ±180°. With ``offset`` (a rotation, 3x3 rows) the limit is another
-    bone's, whose pose rotation is ``offset @ local`` (a control the joint's bone follows)."""
+    bone's, whose pose rotation is ``offset @ local`` (a control the joint's bone follows). ``also``:
+    more such limits on the joint, applied after this one (of other orders or bones)."""
 
     order: str
     lower: tuple[float, float, float]
     upper: tuple[float, float, float]
     wrap: bool = True
     offset: tuple[tuple[float, float, float], ...] | None = None
+    also: tuple[RigLimit, ...] = ()
 
     def angles(self, local: np.ndarray) -> np.ndarray:
         """(N, 3) the Euler angles (radians) of pose rotations ``local`` (N, 3, 3) the limit compares
@@ -186,11 +188,24 @@ class RigLimit:
         mid[both] = 0.5 * (lo[both] + hi[both])
         return np.where(both, mid + np.mod(angles - mid + np.pi, 2 * np.pi) - np.pi, angles)
 
+    def slack(self, local: np.ndarray) -> np.ndarray:
+        """(N, K) radians by which pose rotations ``local`` (N, 3, 3) lie inside each bound (negative:
+        beyond it): per limited axis, ``upper - angle`` and ``angle - lower``; then ``also``'s."""
+        out = [np.zeros((len(local), 0))]
+        for box in (self, *self.also):
+            angles = box.angles(local)
+            lo, hi = np.asarray(box.lower, float), np.asarray(box.upper, float)
+            out += [v[:, None] for k in np.flatnonzero(np.isfinite(lo) & np.isfinite(hi))
+                    for v in (hi[k] - angles[:, k], angles[:, k] - lo[k])]
+        return np.concatenate(out, axis=1)
+
     def clamp(self, local: np.ndarray) -> np.ndarray:
         """(N, 3, 3) pose rotations ``local`` (N, 3, 3) turned into the ranges as the rig turns them
-        (the Euler angles clipped)."""
-        turned = from_euler(np.clip(self.angles(local), self.lower, self.upper), self.order)
-        return turned if self.offset is None else np.asarray(self.offset).T @ turned
+        (the Euler angles clipped), then into ``also``'s."""
+        for box in (self, *self.also):
+            turned = from_euler(np.clip(box.angles(local), box.lower, box.upper), box.order)
+            local = turned if box.offset is None else np.asarray(box.offset).T @ turned
+        return local
 
 
 @dataclass(frozen=True)
@@ -740,14 +755,14 @@ class BodyModel:
             p = self.skeleton.parents[j]
             local = self.skeleton.rest_rotations[j].T @ (world_rot[:, j] if p < 0
                                                          else np.swapaxes(world_rot[:, p], 1, 2) @ world_rot[:, j])
-            out.append(self._slack(r, local))
+            out.append(self.limits[r].slack(local))
         return np.concatenate(out, axis=1)
 
     def role_limit_slack(self, role: str, values: np.ndarray) -> np.ndarray:
         """(N, K_role) ``limit_slack``'s columns of one limited role from its own DOF values (N, k),
         radians: its pose rotation as ``to_pose`` sets it (exact but for a role posed under another
         posed role than its model parent, whose rotation also depends on the joints between)."""
-        return self._slack(role, self._local(role, values))
+        return self.limits[role].slack(self._local(role, values))
 
     def into_limits(self, q: np.ndarray) -> np.ndarray:
         """Poses ``q`` (N, D) or (D,) with each limited role turned into the rig's range as the rig
@@ -767,14 +782,6 @@ class BodyModel:
         """(N, 3, 3) ``role``'s pose rotation (as ``to_pose`` sets it, crossed roles aside) from its DOF values."""
         return self._k[role] @ self.compose(role, values) @ self.A[role].T
 
-    def _slack(self, role: str, local: np.ndarray) -> np.ndarray:
-        """(N, K_role) the slack of pose rotations ``local`` (N, 3, 3) of ``role`` within its limits."""
-        limit = self.limits[role]
-        angles = limit.angles(local)
-        lo, hi = np.asarray(limit.lower, float), np.asarray(limit.upper, float)
-        out = [v for k in np.flatnonzero(np.isfinite(lo) & np.isfinite(hi)) for v in (hi[k] - angles[:, k],
-                                                                                      angles[:, k] - lo[k])]
-        return np.stack(out, axis=1) if out else np.zeros((len(local), 0))
 
     def describe(self) -> dict:
         """Roles, DOF and parts as plain data (for ``inspect``)."""

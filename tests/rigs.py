@@ -481,17 +481,20 @@ def rigify_generated(bpy, metarig, *, ik: bool):
 
 
 
-#: Limit Rotations (local space) on a Rigify rig's FK controls, as :data:`BALL_LIMITS`: control -> (Euler
-#: order, (lower, upper) degrees on X, Y and Z); the blocking of :func:`rigify_generated` lies inside them
-RIGIFY_CONTROL_LIMITS = {"upper_arm_fk.L": ('XYZ', ((-30, 30), (-30, 30), (-30, 30))),
-                         "upper_arm_fk.R": ('ZXY', ((-30, 30), (-30, 30), (-30, 30))),
-                         "thigh_fk.R": ('YZX', ((-30, 30), (-30, 30), (-30, 30)))}
+#: Limit Rotations (local space) on a Rigify rig's FK controls, as :data:`BALL_LIMITS`: (control, Euler
+#: order, (lower, upper) degrees on X, Y and Z); two of two orders on one, and one on an ORG bone beside its
+#: control's; the blocking of :func:`rigify_generated` lies inside them
+RIGIFY_CONTROL_LIMITS = (("upper_arm_fk.L", 'XYZ', ((-30, 30), (-30, 30), (-30, 30))),
+                         ("upper_arm_fk.L", 'ZYX', ((-40, 40), (-20, 20), (-40, 40))),
+                         ("upper_arm_fk.R", 'ZXY', ((-30, 30), (-30, 30), (-30, 30))),
+                         ("ORG-upper_arm.R", 'XYZ', ((-25, 35), (-20, 20), (-35, 25))),
+                         ("thigh_fk.R", 'YZX', ((-30, 30), (-30, 30), (-30, 30))))
 
 
 def rigify_limited(bpy, rig):
     """A Rigify-generated rig with Limit Rotations on FK controls (:data:`RIGIFY_CONTROL_LIMITS`): the
     ORG bones the body model is built from copy those controls, so the limits bind the model's joints."""
-    for bone, (order, ranges) in RIGIFY_CONTROL_LIMITS.items():
+    for bone, order, ranges in RIGIFY_CONTROL_LIMITS:
         c = rig.pose.bones[bone].constraints.new('LIMIT_ROTATION')
         c.owner_space, c.euler_order = 'LOCAL', order
         for a, (lower, upper) in zip("xyz", ranges, strict=True):

@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 from core.bvh import read_bvh
 from core.mapping import resolve_mapping
 from core.model import ROLE_ORDER, BodyModel, Hinge, RigLimit, role_spec
-from core.rotations import angle_between, from_rotvec, normalize
+from core.rotations import angle_between, euler_angles, from_rotvec, normalize
 
 from . import dev_problem
 
@@ -332,3 +332,24 @@ def test_into_limits_turns_limited_joints_into_their_ranges_as_the_rig_would(sha
     assert kept.any()
     np.testing.assert_allclose(model.into_limits(q)[kept], q[kept], atol=1e-9)
     assert free.into_limits(q) is q
+
+
+def test_a_limit_of_another_order_or_bone_on_the_joint_is_read_after_the_first(cmu):
+    """A joint with more than one limit (``RigLimit.also``: another Euler order, or a control's limit
+    with its ``offset``) is kept inside all of them: the slack is each limit's in turn, and the rig's
+    turn into them (``RigLimit.clamp``) applies them in order, as Blender's constraints do."""
+    clip, _ = cmu
+    offset = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
+    second = RigLimit("ZYX", (-0.2, -0.3, -0.1), (0.2, 0.3, 0.4), offset=tuple(map(tuple, offset)))
+    first = RigLimit("XYZ", (-0.5, -0.4, -np.inf), (0.5, 0.4, np.inf))
+    both = RigLimit("XYZ", first.lower, first.upper, also=(second,))
+    local = Rotation.from_rotvec(np.random.default_rng(0).normal(0.0, 0.6, (50, 3))).as_matrix()
+    np.testing.assert_allclose(both.slack(local), np.hstack([first.slack(local), second.slack(local)]), atol=0)
+    assert both.slack(local).shape == (50, 10)
+    np.testing.assert_allclose(both.clamp(local), second.clamp(first.clamp(local)), atol=1e-12)
+    assert (second.slack(both.clamp(local)) >= -1e-9).all() and (both.slack(local) < 0).any()
+    np.testing.assert_allclose(second.angles(local), euler_angles(offset @ local, "ZYX"), atol=1e-12)
+    skeleton, mapping = clip.skeleton, resolve_mapping(clip.skeleton)
+    model = BodyModel(skeleton, mapping, limits={"left_upper_arm": both})
+    q = model.into_limits(np.zeros((1, model.dof)) + 0.8 * np.eye(model.dof)[model.slices["left_upper_arm"].start])
+    assert (model.limit_slack(model.forward(q, full=False)[0])[0, 4:] >= -1e-6).all()  # inside the last one
