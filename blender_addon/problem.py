@@ -31,6 +31,7 @@ from ..core.pipeline import Options
 from ..core.retarget import retarget
 from ..core.search import Settings
 from ..core.targets import EFFECTORS
+from ..core.units import LEG_RANGE_M, guess_unit
 from . import convert
 from .armature import body_bones, core_frame, followed_bone, require_exact_transform, skeleton_from_armature
 from .controls import rig_controls
@@ -286,6 +287,22 @@ def _character_key(obj) -> tuple:
             tuple(np.round(core_frame(obj), 6).ravel()), hash((hinges, parents, followed)))
 
 
+def size_note(obj, model: BodyModel, scene) -> str | None:
+    """A warning when the character is not human-sized in the scene's unit (its leg, hip to ankle, outside
+    ``units.LEG_RANGE_M`` in metres: a centimetre file imported at scale 1 is 170 m tall), with the Unit
+    Scale that would make it so where one known unit does (``units.guess_unit``); None when it is."""
+    metres = float(scene.unit_settings.scale_length)
+    leg = model.leg_length * metres
+    if LEG_RANGE_M[0] <= leg <= LEG_RANGE_M[1]:
+        return None
+    unit = guess_unit(model.leg_length)
+    hint = (f"; if it is modelled in {unit.name}, set Scene Properties > Units > Unit Scale to "
+            f"{unit.metres_per_unit:g}" if unit.exact else "")
+    return (f"{obj.name}: its legs are {leg:.3g} m long in this scene (Unit Scale {metres:g}), a human's are "
+            f"{LEG_RANGE_M[0]:g}-{LEG_RANGE_M[1]:g} m: the millimetres DataPose meets and reports are the "
+            f"scene's{hint}")
+
+
 def options_from_props(props, scene) -> Options:
     settings = Settings(upper=props.candidates, swivels=props.swivels, k_best=props.k_best,
                         solver="qlearning" if props.solver == 'QLEARNING' else "dp")
@@ -401,4 +418,5 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     fingerprint = (context.blend_data.filepath, tuple(sorted(mapping.items())), character,
                    ref_key, options,
                    tuple(frames), tuple(refs))
-    return Problem(model, mapping, keys, reference_q, options, fingerprint, above, notes)
+    size = size_note(obj, model, scene)
+    return Problem(model, mapping, keys, reference_q, options, fingerprint, above, notes + ((size,) if size else ()))

@@ -506,3 +506,24 @@ def test_options_take_the_scene_unit(bpy, addon, metarig):
     options = problem.options_from_props(ob.datapose, bpy.context.scene)
     assert options.metres_per_unit == pytest.approx(0.01)
     assert body(ob)["head"] == pytest.approx(176.5, abs=0.5)  # centimetres (1.765 m)
+
+
+def test_a_character_not_human_sized_in_the_scene_unit_is_said(bpy, addon, metarig, shared_data):
+    """A rig whose legs are not a human's in the scene's unit (the metarig scaled 100: a centimetre file
+    imported at scale 1 is 170 m tall) is generated, with a warning naming the legs' length and the
+    Unit Scale that makes it human-sized; the metarig as it is gets none. Before, nothing was said (Q:
+    a 170 m character's pose came out 10.9 cm apart from the metre import's, off balance by 2.8 m)."""
+    metarig.scale = (100.0, 100.0, 100.0)
+    bpy.context.view_layer.update()
+    key_rest_pose(metarig)
+    for op in (bpy.ops.datapose.auto_map, bpy.ops.datapose.setup_targets):
+        assert run(op, addon)[0] == {'FINISHED'}
+    metarig.datapose.use_mu = False
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    said = [m for m in messages(reports, "WARNING") if "legs are" in m]
+    assert len(said) == 1 and "Unit Scale 1)" in said[0] and "set Scene Properties > Units > Unit Scale to 0.01" in said[0]
+    assert "legs are 99.1 m" in said[0]  # the metarig's 0.991 m legs, ×100
+    bpy.context.scene.unit_settings.scale_length = 0.01
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'} and not [m for m in messages(reports, "WARNING") if "legs are" in m], reports
