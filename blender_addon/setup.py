@@ -298,15 +298,15 @@ def _setup_targets(context, obj, *, source: str, max_keyframes: int, proposed_ke
     key_frames = _keyed_frames(context, obj, mapping)[0] if source in ("AUTO", "KEYS") else []
     if len(key_frames) > max_keyframes:
         markers = _marker_frames(scene)
-        if source == "AUTO" and len(markers) >= 2:
-            frames, how = markers, f"the scene's {len(markers)} markers"
+        if source == "AUTO" and len(markers) >= 2:  # the frames the user marked: said, not warned
+            frames, how, level = markers, f"the scene's {len(markers)} markers", "INFO"
         else:
             samples = _effector_samples(obj, scene, mapping, key_frames)
             positions = [[heads[e] for e in EFFECTORS] for heads in samples.values()]
             frames = motion_extremes(list(samples), positions, count=proposed_keyframes)
-            how = f"{len(frames)} keyframes at the motion's extremes"
-        report("WARNING", f"{obj.name}: the action has {len(key_frames)} keyed frames; using {how}: "
-                          + ", ".join(map(str, frames)))
+            how, level = f"{len(frames)} keyframes at the motion's extremes", "WARNING"
+        report(level, f"{obj.name}: the action has {len(key_frames)} keyed frames; using {how}: "
+                      + ", ".join(map(str, frames)))
     size = ADDON.target_size * model.leg_length
     empties = {}
     for e in EFFECTORS:

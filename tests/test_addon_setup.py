@@ -237,8 +237,9 @@ def test_setup_targets_on_a_dense_action_uses_two_or_more_markers(bpy, addon, me
     result, reports = run(bpy.ops.datapose.setup_targets, addon)
     assert result == {'FINISHED'}, reports
     assert [k.frame for k in metarig.datapose.keyframes] == [5, 40, 70]
-    assert messages(reports, "WARNING") == [("metarig: the action has 81 keyed frames; using the scene's 3 "
-                                             "markers: 5, 40, 70")]
+    # the frames the user marked are said, not warned (Q: a warning on every setup of a baked clip with markers)
+    assert not messages(reports, "WARNING") and ("metarig: the action has 81 keyed frames; using the scene's 3 "
+                                                 "markers: 5, 40, 70") in messages(reports, "INFO")
     # asked for keys explicitly: the extremes of the keyed motion, not the markers
     result, reports = run(bpy.ops.datapose.setup_targets, addon, source='KEYS')
     assert [k.frame for k in metarig.datapose.keyframes] == [1, 11, 31, 51, 71, 81]
