@@ -302,23 +302,30 @@ def influence_path(bone: str, constraint) -> str:
     return bone_path(bone, f'constraints["{bpy.utils.escape_identifier(constraint.name)}"].influence')
 
 
-def constraint_acts(armature_object):
+_INDEXED = re.compile(r"\[\d+\]$")
+
+
+def constraint_acts(armature_object, animated: set[str] | None = None):
     """A test ``(bone name, constraint) -> bool`` of the armature's pose bones' constraints: whether the
     constraint acts at some frame, not muted and its influence above 0 now or changing over time (keyed,
-    or driven by a channel that is, or by anything but the armature's own properties). So what the body
-    model reads of the rig (:func:`rig_limits`, :func:`rig_hinges`) is the same at every frame: a keyed
-    Rigify ``FK_limb_follow`` drives its upper arm's parent's Copy Rotation from 0 to 1."""
+    or driven by a channel that is, by the frame, or by anything but the armature's own properties).
+    So what the body model reads of the rig (:func:`rig_limits`, :func:`rig_hinges`) is the same at
+    every frame: a keyed Rigify ``FK_limb_follow`` drives its upper arm's parent's Copy Rotation from 0
+    to 1. ``animated``: the armature's :func:`animated_paths`, if known."""
     adt = armature_object.animation_data
-    animated = animated_paths(armature_object)
+    animated = animated_paths(armature_object) if animated is None else animated
 
     def changes(path: str, seen: frozenset = frozenset()) -> bool:
+        path = _INDEXED.sub("", path)  # an array channel's element (rotation_euler[0]): its F-curve's path
         if path not in animated:
             return False
         driver = adt.drivers.find(path) if adt else None
         if driver is None or path in seen:
             return True  # keyed (or drivers in a loop)
-        return any(var.type != 'SINGLE_PROP' or t.id != armature_object or changes(t.data_path, seen | {path})
-                   for var in driver.driver.variables for t in var.targets[:1])
+        d = driver.driver
+        return d.type == 'SCRIPTED' and "frame" in d.expression or any(
+            var.type != 'SINGLE_PROP' or t.id != armature_object or changes(t.data_path, seen | {path})
+            for var in d.variables for t in var.targets[:1])
 
     def acts(bone: str, c) -> bool:
         return not c.mute and (c.influence > 0 or changes(influence_path(bone, c)))
@@ -344,7 +351,10 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
     and bone with a range past ±180° (no one box). Limits of other orders or bones on one joint are
     its ``RigLimit.also``. The bake's measurement reports what a limit not read does."""
     bones, data, out = armature_object.pose.bones, armature_object.data.bones, {}
-    acts, in_chains = constraint_acts(armature_object), set()
+    if not any(c.type == 'LIMIT_ROTATION' for pb in bones for c in pb.constraints):
+        return out
+    animated = animated_paths(armature_object)
+    acts, in_chains = constraint_acts(armature_object, animated), set()
     for pb in bones:
         for c in pb.constraints:
             if c.type == 'IK' and acts(pb.name, c):
@@ -353,12 +363,12 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
                     in_chains.add(b.name)
                     b, n = b.parent, n + 1
     for role, name in mapping.items():
-        if not name or name not in bones:
+        if not name or name not in bones or name in in_chains:
             continue
         j = skeleton.index(name)
-        boxes = {}
+        boxes = []  # [(order, offset), lower, upper, wrappings] in the order Blender applies them
         model_parent = skeleton.names[skeleton.parents[j]] if skeleton.parents[j] >= 0 else None
-        for bone, offset in _limiting_bones(armature_object, name, model_parent, acts):
+        for bone, offset in _limiting_bones(armature_object, name, model_parent, acts, animated):
             if bone in in_chains or not data[bone].use_inherit_rotation:
                 continue
             pb = bones[bone]
@@ -370,7 +380,9 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
                 order = c.euler_order if c.euler_order != 'AUTO' else (
                     pb.rotation_mode if pb.rotation_mode not in ('QUATERNION', 'AXIS_ANGLE') else 'XYZ')
                 key = (order, None if offset is None else tuple(map(tuple, np.round(offset, 9))))
-                lo, hi, wraps = boxes.setdefault(key, ([-np.inf] * 3, [np.inf] * 3, set()))
+                if not boxes or boxes[-1][0] != key:  # one after another in one order: one box, intersected
+                    boxes.append((key, [-np.inf] * 3, [np.inf] * 3, set()))
+                _, lo, hi, wraps = boxes[-1]
                 wraps.add(not c.use_legacy_behavior)
                 for k, a in enumerate("xyz"):
                     if getattr(c, f"use_limit_{a}"):
@@ -378,7 +390,7 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
         # wrapping or not reads an angle alike within ±180°: limits of both kinds there are one box
         read = [RigLimit(order, tuple(lo), tuple(hi), min(wraps) if len(wraps) == 1 else True,
                          None if offset is None else tuple(map(tuple, offset)))
-                for (order, offset), (lo, hi, wraps) in boxes.items()
+                for (order, offset), lo, hi, wraps in boxes
                 if len(wraps) == 1 or all(-np.pi <= v <= np.pi for v in (*lo, *hi) if np.isfinite(v))]
         if read and len(read) == len(boxes):
             out[role] = replace(read[0], also=tuple(read[1:]))
@@ -391,12 +403,15 @@ def _last_word(acts, bone: str, later) -> bool:
     return all(c.type in ('LIMIT_ROTATION', 'LIMIT_LOCATION', 'LIMIT_SCALE') or not acts(bone, c) for c in later)
 
 
+#: the constraints by which a bone follows another (``armature.followed_bone``, the Armature one aside)
+_FOLLOWING = ('COPY_TRANSFORMS', 'COPY_LOCATION', 'COPY_ROTATION')
 #: constraints that leave a bone's rotation as its parent's turns it (on the bones between a control
 #: and the bone its parent follows, :func:`_limiting_bones`)
 _ROTATION_KEPT = ('COPY_SCALE', 'LIMIT_SCALE', 'COPY_LOCATION', 'LIMIT_LOCATION')
 
 
-def _limiting_bones(armature_object, name: str, model_parent: str | None, acts) -> list[tuple[str, np.ndarray | None]]:
+def _limiting_bones(armature_object, name: str, model_parent: str | None, acts, animated: set[str]
+                    ) -> list[tuple[str, np.ndarray | None]]:
     """The bones whose Limit Rotations limit model bone ``name``'s pose rotation (relative to
     ``model_parent``, its parent in the core skeleton), each with the fixed turn ``D`` (3x3) taking
     that pose rotation to the bone's own (``RigLimit.offset``; None: the same). ``name`` itself where
@@ -409,7 +424,8 @@ def _limiting_bones(armature_object, name: str, model_parent: str | None, acts) 
     :func:`constraint_acts`), up to ``model_parent`` or a bone it follows. Then ``R_control = D R_model``
     with ``D = C0⁻¹ A0 P0⁻¹ M0`` (rest rotations of the control, that bone, ``model_parent`` and
     ``name``). The follow must have the last word on ``name``; on a generated rig it has (the bake
-    sets its FK/IK switches to FK, ``controls``)."""
+    sets its FK/IK switches to FK, ``controls``). The control's comes first: Blender clamps the control,
+    then the bone copies it (``animated``: the armature's :func:`animated_paths`)."""
     bones, data = armature_object.pose.bones, armature_object.data.bones
     pb, parent = bones[name], data[name].parent
     own = (parent.name if parent else None) == model_parent
@@ -417,15 +433,20 @@ def _limiting_bones(armature_object, name: str, model_parent: str | None, acts) 
     control = followed_bone(armature_object, pb)
     if control is None or model_parent is None:
         return out
-    copies = [i for i, c in enumerate(pb.constraints)
-              if (c.targets[0].subtarget if c.type == 'ARMATURE' else getattr(c, "subtarget", "")) == control]
-    if body_bones(armature_object) is None and not _last_word(
-            acts, name, (c for c in pb.constraints[copies[-1] + 1:] if getattr(c, "subtarget", "") != control)):
+
+    def source(c) -> str:  # the bone of this armature constraint c takes from
+        if c.type == 'ARMATURE':
+            return c.targets[0].subtarget if len(c.targets) else ""
+        return getattr(c, "subtarget", "") if getattr(c, "target", None) == armature_object else ""
+    follows = [i for i, c in enumerate(pb.constraints) if source(c) == control and c.enabled
+               and c.influence >= 1.0 - 1e-6 and c.type in ('ARMATURE', *_FOLLOWING)]
+    if not follows or body_bones(armature_object) is None and not _last_word(
+            acts, name, (c for c in pb.constraints[follows[0] + 1:] if not (source(c) == control and c.type in _FOLLOWING))):
         return out
-    first = pb.constraints[copies[0]]
+    first = pb.constraints[follows[0]]
     if first.type != 'ARMATURE' and 'LOCAL' in (first.owner_space, first.target_space):
-        return [*out, (control, None)] if own else out
-    reached, animated = {model_parent, *followed_chain(armature_object, model_parent)}, animated_paths(armature_object)
+        return [(control, None), *out] if own else out
+    reached = {model_parent, *followed_chain(armature_object, model_parent)}
     b = data[control].parent
     while b is not None and b.name not in reached:
         moved = (not b.use_inherit_rotation or any(bone_path(b.name, a) in animated for a in TRANSFORMS[1:4])
@@ -439,7 +460,7 @@ def _limiting_bones(armature_object, name: str, model_parent: str | None, acts) 
         return _rotation_part(np.array(bone.matrix_local, dtype=float)[:3, :3])
     offset = rest(data[control]).T @ rest(b) @ rest(data[model_parent]).T @ rest(data[name])
     # rests alike (float32 aside): the control's limit reads as the bone's own, one box with them
-    return [*out, (control, None if np.allclose(offset, np.eye(3), atol=1e-6) else offset)]
+    return [(control, None if np.allclose(offset, np.eye(3), atol=1e-6) else offset), *out]
 
 
 #: the elbow and knee roles (``core.model``'s hinges) and the roles above and below them

@@ -177,18 +177,29 @@ def clear_caches() -> None:
 
 def cached_model(obj, character: tuple | None = None) -> tuple[dict, BodyModel]:
     """The resolved mapping and body model of ``obj`` (cached on its bones, transform and stored mapping;
-    ``character``: its :func:`_character_key`, when already computed).
+    ``character``: its :func:`_character_key`, when already computed). A cached model is kept while the
+    rig's hinges and limits read as they did (``convert.rig_hinges``, ``convert.rig_limits``: whatever
+    constraint, driver or key they depend on).
 
     Raises DataPoseError when the object's matrix cannot be handled exactly.
     """
     require_exact_transform(obj)
     key = (character or _character_key(obj), tuple(sorted(obj.datapose.mapping_dict().items())))
-    if key not in _MODEL_CACHE:
-        mapping = resolve(obj)
-        if len(_MODEL_CACHE) > 8:
-            _MODEL_CACHE.clear()
-        _MODEL_CACHE[key] = (mapping, body_model(obj, mapping))
+    if key in _MODEL_CACHE:
+        mapping, model = _MODEL_CACHE[key]
+        if (convert.rig_hinges(obj, mapping) == model.hinges
+                and convert.rig_limits(obj, mapping, model.skeleton) == model.limits):
+            return mapping, model
+    mapping = resolve(obj)
+    if len(_MODEL_CACHE) > 8:
+        _MODEL_CACHE.clear()
+    _MODEL_CACHE[key] = (mapping, body_model(obj, mapping))
     return _MODEL_CACHE[key]
+
+
+def rig_reading(model: BodyModel) -> tuple:
+    """What the body model took of the rig's constraints (its hinges and limits), as a key."""
+    return tuple(sorted(model.hinges.items())), tuple(model.limits.items())
 
 
 def _reference_key(ref) -> tuple:
@@ -254,46 +265,35 @@ def _reference_motion(ref, model, scene, character: tuple):
 def _character_key(obj) -> tuple:
     """Changes when the armature's core frame (``armature.core_frame``: its scale and which of its
     directions is up, not where it is or faces), its bones' names or their rest pose (heads, tails,
-    rolls) or parents change, or what declares its hinges and rotation limits (``convert.rig_hinges``,
-    ``convert.rig_limits``: Limit Rotation constraints, IK axis locks and limits, the limited bones'
-    rotation modes, the constraints of their parents) or shapes its skeleton (an IK's target and chain,
+    rolls) or parents change, or what shapes its skeleton (an IK's target and chain, acting now,
     ``armature._carried_by_ik``; on a plain rig, the bone each follows, ``armature.followed_bone``).
-    Not its name: a renamed rig keeps its body model and its retargeted reference (it re-read and
-    retargeted the reference, 1.8-2.9 s for a basketball clip, at the first Generate after a rename)."""
+    What the body model reads of the rig's constraints (its hinges and limits) is checked apart, by
+    reading them (:func:`cached_model`). Not its name: a renamed rig keeps its body model and its
+    retargeted reference (it re-read and retargeted the reference, 1.8-2.9 s for a basketball clip,
+    at the first Generate after a rename)."""
     bones = obj.data.bones
     rest = np.empty(len(bones) * 16, dtype=np.float32)
     bones.foreach_get("matrix_local", rest)
     tails = np.empty(len(bones) * 3, dtype=np.float32)
     bones.foreach_get("tail_local", tails)
-    acts = convert.constraint_acts(obj)  # what the limits' reading takes of an influence, the same at every frame
-    hinges = tuple((pb.name, pb.rotation_mode, obj.data.bones[pb.name].use_inherit_rotation,
-                    tuple(getattr(pb, f"{w}_{a}") for w in ("lock_ik", "use_ik_limit", "ik_min", "ik_max") for a in "xyz"),
-                    tuple((c.type, acts(pb.name, c), getattr(c, "owner_space", ""),
-                           getattr(c, "euler_order", ""), getattr(c, "use_legacy_behavior", None),
-                           *(getattr(c, f"{w}_{a}", None) for w in ("use_limit", "min", "max") for a in "xyz"),
-                           getattr(c, "subtarget", ""), getattr(c, "chain_count", 0), getattr(c, "use_tail", None))
-                          for c in pb.constraints if c.type in ('IK', 'LIMIT_ROTATION')),
-                    # what comes after a limit: not whether it acts (the bake keys the IK/FK switches that
-                    # drive a Rigify ORG bone's copies)
-                    tuple((c.type, c.mute) for c in pb.constraints),
-                    tuple((b.name, b.use_inherit_rotation, tuple((c.type, acts(b.name, c))
-                                                                 for c in obj.pose.bones[b.name].constraints))
-                          for b in obj.data.bones[pb.name].parent_recursive))  # a control's parents (``_limiting_bones``)
-                   for pb in obj.pose.bones if any(c.type in ('IK', 'LIMIT_ROTATION') for c in pb.constraints))
+    iks = tuple((pb.name, tuple((c.mute, c.influence > 0, c.subtarget, c.chain_count, c.use_tail)
+                                for c in pb.constraints if c.type == 'IK'))
+                for pb in obj.pose.bones if any(c.type == 'IK' for c in pb.constraints))
     parents = tuple(b.parent.name if b.parent else "" for b in bones)
     followed = () if body_bones(obj) is not None else tuple((pb.name, followed_bone(obj, pb))
                                                             for pb in obj.pose.bones if pb.constraints)
     return (tuple(b.name for b in bones), hash(rest.tobytes() + tails.tobytes()),
-            tuple(np.round(core_frame(obj), 6).ravel()), hash((hinges, parents, followed)))
+            tuple(np.round(core_frame(obj), 6).ravel()), hash((iks, parents, followed)))
 
 
 def size_note(obj, model: BodyModel, scene) -> str | None:
-    """A warning when the character is not human-sized in the scene's unit (its leg, hip to ankle, outside
-    ``units.LEG_RANGE_M`` in metres: a centimetre file imported at scale 1 is 170 m tall), with the Unit
-    Scale that would make it so where one known unit does (``units.guess_unit``); None when it is."""
+    """A warning when the character is far from human-sized in the scene's unit (its leg, hip to ankle,
+    ``AddonConfig.size_warning`` times outside ``units.LEG_RANGE_M`` in metres: a centimetre file imported
+    at scale 1 is 170 m tall), with the Unit Scale that would make it human-sized where one known unit
+    does (``units.guess_unit``); None otherwise."""
     metres = float(scene.unit_settings.scale_length)
     leg = model.leg_length * metres
-    if LEG_RANGE_M[0] <= leg <= LEG_RANGE_M[1]:
+    if LEG_RANGE_M[0] / ADDON.size_warning <= leg <= LEG_RANGE_M[1] * ADDON.size_warning:
         return None
     unit = guess_unit(model.leg_length)
     hint = (f"; if it is modelled in {unit.name}, set Scene Properties > Units > Unit Scale to "
@@ -400,7 +400,8 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
         if props.reference == obj:  # the panel's picker refuses it; Python may set it (its bake would feed back)
             raise DataPoseError(f"{obj.name}: it is its own reference; pick the armature of a motion-capture "
                                 "clip (Import Reference)")
-        reference_q, start, ref_key, notes = _reference_motion(props.reference, model, scene, character)
+        reference_q, start, ref_key, notes = _reference_motion(props.reference, model, scene,
+                                                               (character, rig_reading(model)))
     refs = []
     for k in props.keyframes:
         r = None
@@ -415,7 +416,7 @@ def read_problem(context, obj, *, use_reference: bool | None = None, fixed_refer
     keys, above = _read_keyframes(context, obj, model, mapping, frames, refs)
     options = replace(options_from_props(props, scene), reference_start=start)
     # the core's options themselves: every setting that reaches the core changes the fingerprint
-    fingerprint = (context.blend_data.filepath, tuple(sorted(mapping.items())), character,
+    fingerprint = (context.blend_data.filepath, tuple(sorted(mapping.items())), character, rig_reading(model),
                    ref_key, options,
                    tuple(frames), tuple(refs))
     size = size_note(obj, model, scene)

@@ -134,6 +134,12 @@ class HierarchyConfig:
         0.5, "leg lengths",
         "``place`` leaves out of its fit a target this much farther than the median from where the "
         "reference pose puts its effector (an out-of-reach target). A design choice.")
+    limit_rounds: int = number(
+        8, "rounds",
+        "a seed's joint with several rig limits of other orders or bones is turned into them in turn this "
+        "many times at most, until it lies inside them all (``BodyModel.into_limits``; the rig turns it once, "
+        "into the last). A design choice: two boxes on a Rigify upper arm (ZXY on the control, XYZ on its "
+        "ORG bone) need 2-4.")
     tilt_miss: float = number(
         0.001, "leg lengths",
         "a keyframe whose candidates all miss some target by more than this (the best posture's worst limb, "
@@ -636,6 +642,12 @@ class AddonConfig:
         600, "frames",
         "a dense action is sampled at most at this many of its keyed frames (evenly) to find its extremes. "
         "A design choice (a 10-minute take sampled once a second).")
+    size_warning: float = number(
+        2.0, "ratio",
+        "a character whose legs are more than this many times longer or shorter than a human's "
+        "(``units.LEG_RANGE_M``, metres, in the scene's unit) is warned as likely in the wrong unit "
+        "(``problem.size_note``). A design choice: beyond stylised proportions (a toddler, a giant), "
+        "within every unit mix-up (the closest, feet read as metres, is 3.3 times).")
     target_size: float = number(
         0.06, "leg lengths",
         "the target empties' display size (``setup``). A design choice (about a hand's size).")

@@ -272,7 +272,7 @@ class SimplifiedBody:
         within reach ends as close as the others allow, and the result is
         returned all the same.
         """
-        seed = self.model.into_limits(seed)  # a rig's own limits turn the seed's joints as the rig would
+        seed = self.model.into_limits(seed, self.config.limit_rounds)  # inside the rig's own limits
         shells = self.shells(keyframe)
         if not shells:
             return seed.copy()

@@ -764,18 +764,24 @@ class BodyModel:
         posed role than its model parent, whose rotation also depends on the joints between)."""
         return self.limits[role].slack(self._local(role, values))
 
-    def into_limits(self, q: np.ndarray) -> np.ndarray:
+    def into_limits(self, q: np.ndarray, rounds: int = 1) -> np.ndarray:
         """Poses ``q`` (N, D) or (D,) with each limited role turned into the rig's range as the rig
         itself would turn it (:class:`RigLimit`: its Euler angles clipped), then read back as the role's
         DOF within the model's limits (a swing role drops the twist that may leave, so it ends about
-        inside). ``q`` itself on a rig that limits nothing."""
+        inside). A joint with several limits (``RigLimit.also``) may end outside an earlier one, as on
+        the rig: up to ``rounds`` turns in all, while it does, bring it inside them all (alternating
+        projections). ``q`` itself on a rig that limits nothing."""
         if not self.limits:
             return q
         out = np.array(q, dtype=float)
         flat = np.atleast_2d(out)
         for r, limit in self.limits.items():
-            turned = limit.clamp(self._local(r, flat[:, self.slices[r]]))
-            flat[:, self.slices[r]] = self.decompose(r, self._k[r].T @ turned @ self.A[r])
+            local = self._local(r, flat[:, self.slices[r]])
+            for _ in range(rounds if limit.also else 1):
+                local = limit.clamp(local)
+                if limit.slack(local).min(initial=0.0) >= 0.0:
+                    break
+            flat[:, self.slices[r]] = self.decompose(r, self._k[r].T @ local @ self.A[r])
         return out
 
     def _local(self, role: str, values: np.ndarray) -> np.ndarray:
