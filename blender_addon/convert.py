@@ -313,11 +313,13 @@ def constraint_acts(armature_object, animated: set[str] | None = None):
     every frame: a keyed Rigify ``FK_limb_follow`` drives its upper arm's parent's Copy Rotation from 0
     to 1. ``animated``: the armature's :func:`animated_paths`, if known."""
     adt = armature_object.animation_data
-    animated = animated_paths(armature_object) if animated is None else animated
+    known = [animated]  # read when first needed (most constraints act now)
 
     def changes(path: str, seen: frozenset = frozenset()) -> bool:
+        if known[0] is None:
+            known[0] = animated_paths(armature_object)
         path = _INDEXED.sub("", path)  # an array channel's element (rotation_euler[0]): its F-curve's path
-        if path not in animated:
+        if path not in known[0]:
             return False
         driver = adt.drivers.find(path) if adt else None
         if driver is None or path in seen:
@@ -351,24 +353,30 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
     and bone with a range past ±180° (no one box). Limits of other orders or bones on one joint are
     its ``RigLimit.also``. The bake's measurement reports what a limit not read does."""
     bones, data, out = armature_object.pose.bones, armature_object.data.bones, {}
-    if not any(c.type == 'LIMIT_ROTATION' for pb in bones for c in pb.constraints):
+    limited, iks = set(), []
+    for pb in bones:
+        for c in pb.constraints:
+            if c.type == 'LIMIT_ROTATION':
+                limited.add(pb.name)
+            elif c.type == 'IK':
+                iks.append((pb, c))
+    if not limited:
         return out
     animated = animated_paths(armature_object)
     acts, in_chains = constraint_acts(armature_object, animated), set()
-    for pb in bones:
-        for c in pb.constraints:
-            if c.type == 'IK' and acts(pb.name, c):
-                b, n = (pb if c.use_tail else pb.parent), 0
-                while b is not None and (c.chain_count == 0 or n < c.chain_count):
-                    in_chains.add(b.name)
-                    b, n = b.parent, n + 1
+    for pb, c in iks:
+        if acts(pb.name, c):
+            b, n = (pb if c.use_tail else pb.parent), 0
+            while b is not None and (c.chain_count == 0 or n < c.chain_count):
+                in_chains.add(b.name)
+                b, n = b.parent, n + 1
     for role, name in mapping.items():
         if not name or name not in bones or name in in_chains:
             continue
         j = skeleton.index(name)
         boxes = []  # [(order, offset), lower, upper, wrappings] in the order Blender applies them
         model_parent = skeleton.names[skeleton.parents[j]] if skeleton.parents[j] >= 0 else None
-        for bone, offset in _limiting_bones(armature_object, name, model_parent, acts, animated):
+        for bone, offset in _limiting_bones(armature_object, name, model_parent, acts, animated, limited):
             if bone in in_chains or not data[bone].use_inherit_rotation:
                 continue
             pb = bones[bone]
@@ -410,8 +418,8 @@ _FOLLOWING = ('COPY_TRANSFORMS', 'COPY_LOCATION', 'COPY_ROTATION')
 _ROTATION_KEPT = ('COPY_SCALE', 'LIMIT_SCALE', 'COPY_LOCATION', 'LIMIT_LOCATION')
 
 
-def _limiting_bones(armature_object, name: str, model_parent: str | None, acts, animated: set[str]
-                    ) -> list[tuple[str, np.ndarray | None]]:
+def _limiting_bones(armature_object, name: str, model_parent: str | None, acts, animated: set[str],
+                    limited: set[str]) -> list[tuple[str, np.ndarray | None]]:
     """The bones whose Limit Rotations limit model bone ``name``'s pose rotation (relative to
     ``model_parent``, its parent in the core skeleton), each with the fixed turn ``D`` (3x3) taking
     that pose rotation to the bone's own (``RigLimit.offset``; None: the same). ``name`` itself where
@@ -425,19 +433,22 @@ def _limiting_bones(armature_object, name: str, model_parent: str | None, acts, 
     with ``D = C0⁻¹ A0 P0⁻¹ M0`` (rest rotations of the control, that bone, ``model_parent`` and
     ``name``). The follow must have the last word on ``name``; on a generated rig it has (the bake
     sets its FK/IK switches to FK, ``controls``). The control's comes first: Blender clamps the control,
-    then the bone copies it (``animated``: the armature's :func:`animated_paths`)."""
+    then the bone copies it. Only bones in ``limited`` (those with a Limit Rotation) are given;
+    ``animated``: the armature's :func:`animated_paths`."""
     bones, data = armature_object.pose.bones, armature_object.data.bones
     pb, parent = bones[name], data[name].parent
     own = (parent.name if parent else None) == model_parent
-    out = [(name, None)] if own else []
-    control = followed_bone(armature_object, pb)
-    if control is None or model_parent is None:
-        return out
+    out = [(name, None)] if own and name in limited else []
 
     def source(c) -> str:  # the bone of this armature constraint c takes from
         if c.type == 'ARMATURE':
             return c.targets[0].subtarget if len(c.targets) else ""
         return getattr(c, "subtarget", "") if getattr(c, "target", None) == armature_object else ""
+    if model_parent is None or not {source(c) for c in pb.constraints} & limited:
+        return out
+    control = followed_bone(armature_object, pb)
+    if control not in limited:
+        return out
     follows = [i for i, c in enumerate(pb.constraints) if source(c) == control and c.enabled
                and c.influence >= 1.0 - 1e-6 and c.type in ('ARMATURE', *_FOLLOWING)]
     if not follows or body_bones(armature_object) is None and not _last_word(
