@@ -311,18 +311,25 @@ BALL_LIMITS = {"upper_arm.L": ('AUTO', 'QUATERNION', ((-30, 30), (-30, 30), (-30
                "spine.003": ('AUTO', 'QUATERNION', ((-5, 25), (-10, 10), (-10, 10)))}
 
 
+def add_limit(pb, order: str, ranges):
+    """A Limit Rotation in local space on pose bone ``pb``: Euler ``order``, ``ranges`` (lower, upper)
+    degrees on X, Y and Z, each axis limited."""
+    c = pb.constraints.new('LIMIT_ROTATION')
+    c.owner_space, c.euler_order = 'LOCAL', order
+    for a, (lower, upper) in zip("xyz", ranges, strict=True):
+        setattr(c, f"use_limit_{a}", True)
+        setattr(c, f"min_{a}", math.radians(lower))
+        setattr(c, f"max_{a}", math.radians(upper))
+    return c
+
+
 def metarig_limited(bpy, ob):
     """The metarig with Limit Rotations (local space) on ball joints, :data:`BALL_LIMITS`, narrower than
     the body model's own limits, then blocked (the blocking's poses lie inside them, so its targets are
     reachable on this rig)."""
     for bone, (order, mode, ranges) in BALL_LIMITS.items():
         ob.pose.bones[bone].rotation_mode = mode
-        c = ob.pose.bones[bone].constraints.new('LIMIT_ROTATION')
-        c.owner_space, c.euler_order = 'LOCAL', order
-        for a, (lower, upper) in zip("xyz", ranges, strict=True):
-            setattr(c, f"use_limit_{a}", True)
-            setattr(c, f"min_{a}", math.radians(lower))
-            setattr(c, f"max_{a}", math.radians(upper))
+        add_limit(ob.pose.bones[bone], order, ranges)
     metarig_blocking(bpy, ob)
     return ob
 
@@ -495,12 +502,7 @@ def rigify_limited(bpy, rig):
     """A Rigify-generated rig with Limit Rotations on FK controls (:data:`RIGIFY_CONTROL_LIMITS`): the
     ORG bones the body model is built from copy those controls, so the limits bind the model's joints."""
     for bone, order, ranges in RIGIFY_CONTROL_LIMITS:
-        c = rig.pose.bones[bone].constraints.new('LIMIT_ROTATION')
-        c.owner_space, c.euler_order = 'LOCAL', order
-        for a, (lower, upper) in zip("xyz", ranges, strict=True):
-            setattr(c, f"use_limit_{a}", True)
-            setattr(c, f"min_{a}", math.radians(lower))
-            setattr(c, f"max_{a}", math.radians(upper))
+        add_limit(rig.pose.bones[bone], order, ranges)
     bpy.context.view_layer.update()
     return rig
 
