@@ -59,6 +59,8 @@ BLENDER_TO_CORE = np.array([[1.0, 0.0, 0.0],
 END_SUFFIX = "_End"
 #: prefix of a Rigify-generated rig's original (metarig) bones
 ORG_PREFIX = "ORG-"
+#: Rigify's FK/IK switch: custom property and its FK value (the bake sets it so, ``controls``)
+SWITCH, SWITCH_FK = "IK_FK", 1.0
 
 
 def _rotation_part(m3: np.ndarray) -> np.ndarray:

@@ -64,6 +64,8 @@ from ..core.model import BodyModel
 from ..core.rotations import from_rotvec, swing_twist
 from .armature import (
     ORG_PREFIX,
+    SWITCH,
+    SWITCH_FK,
     _rotation_part,
     body_bones,
     core_frame,
@@ -97,8 +99,6 @@ from .convert import (
 MACHINERY = ("ORG-", "MCH-", "DEF-")
 #: Rigify's master control of the body (carries the root translation)
 ROOT_CONTROL = "torso"
-#: Rigify's FK/IK switch: custom property and its FK value
-SWITCH, SWITCH_FK = "IK_FK", 1.0
 
 
 @dataclass(frozen=True)
@@ -459,6 +459,8 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
                         and not (turned(control) if translate_only
                                  else np.abs(actual[:3, :3] - wanted[model_bone][:3, :3]).max() > 1e-7)):
                     continue  # already there: the group's rig evaluation is saved when all are
+                if not np.isfinite(actual).all() or abs(np.linalg.det(actual[:3, :3])) < 1e-12:
+                    return float(residual)  # the rig's constraints collapsed the bone: as close as it came
                 if translate_only:  # the root: turned to the heading about its head (its scale kept), then
                     new = current.copy()  # moved so its model bone lands (exact when what it carries is rigid)
                     new[:3, :3] = headed[control] * np.linalg.norm(current[:3, :3], axis=0)

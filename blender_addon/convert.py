@@ -42,6 +42,7 @@ from ..core.model import LIMB_SEGMENTS, SIDES, BodyModel, Hinge, RigLimit
 from ..core.skeleton import Motion, Skeleton
 from ..core.targets import EFFECTORS, Keyframe, Target
 from .armature import (
+    SWITCH,
     _rotation_part,
     body_bones,
     core_frame,
@@ -313,7 +314,7 @@ def constraint_acts(armature_object, animated: set[str] | None = None):
     every frame: a keyed Rigify ``FK_limb_follow`` drives its upper arm's parent's Copy Rotation from 0
     to 1. ``animated``: the armature's :func:`animated_paths`, if known."""
     adt = armature_object.animation_data
-    known = [animated]  # read when first needed (most constraints act now)
+    known, keyed = [animated], {}  # read when first needed (most constraints act now)
 
     def changes(path: str, seen: frozenset = frozenset()) -> bool:
         if known[0] is None:
@@ -322,8 +323,14 @@ def constraint_acts(armature_object, animated: set[str] | None = None):
         if path not in known[0]:
             return False
         driver = adt.drivers.find(path) if adt else None
-        if driver is None or path in seen:
-            return True  # keyed (or drivers in a loop)
+        if driver is None:  # keyed: changing unless every key holds one value (a whole-character keying)
+            if not keyed:
+                for fc in object_fcurves(armature_object):
+                    keyed.setdefault(fc.data_path, []).append(fc)
+            return path not in keyed or any(len(fc.modifiers) or len({k.co[1] for k in fc.keyframe_points}) > 1
+                                            for fc in keyed[path])
+        if path in seen:
+            return True  # drivers in a loop
         d = driver.driver
         return d.type == 'SCRIPTED' and "frame" in d.expression or any(
             var.type != 'SINGLE_PROP' or t.id != armature_object or changes(t.data_path, seen | {path})
@@ -405,6 +412,15 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
     return out
 
 
+def _switched(armature_object, bone: str, c) -> bool:
+    """Whether constraint ``c`` of pose bone ``bone`` has its influence driven by an IK/FK switch
+    (``armature.SWITCH``: a Rigify ORG bone's copy of its IK chain)."""
+    adt = armature_object.animation_data
+    driver = adt.drivers.find(influence_path(bone, c)) if adt else None
+    return driver is not None and any(t.data_path.endswith(f'["{SWITCH}"]')
+                                      for var in driver.driver.variables for t in var.targets[:1])
+
+
 def _last_word(acts, bone: str, later) -> bool:
     """Whether constraints ``later`` of pose bone ``bone`` (those after one) leave its rotation as it
     was: none acts (``acts``: :func:`constraint_acts`) but limits."""
@@ -431,8 +447,8 @@ def _limiting_bones(armature_object, name: str, model_parent: str | None, acts, 
     unanimated) and no constraint that turns them (:data:`_ROTATION_KEPT`; ``acts``:
     :func:`constraint_acts`), up to ``model_parent`` or a bone it follows. Then ``R_control = D R_model``
     with ``D = C0⁻¹ A0 P0⁻¹ M0`` (rest rotations of the control, that bone, ``model_parent`` and
-    ``name``). The follow must have the last word on ``name``; on a generated rig it has (the bake
-    sets its FK/IK switches to FK, ``controls``). The control's comes first: Blender clamps the control,
+    ``name``). The follow must have the last word on ``name`` (on a generated rig, but for the copies
+    its FK/IK switches drive: the bake sets them to FK, ``controls``). The control's comes first: Blender clamps the control,
     then the bone copies it. Only bones in ``limited`` (those with a Limit Rotation) are given;
     ``animated``: the armature's :func:`animated_paths`."""
     bones, data = armature_object.pose.bones, armature_object.data.bones
@@ -451,8 +467,13 @@ def _limiting_bones(armature_object, name: str, model_parent: str | None, acts, 
         return out
     follows = [i for i, c in enumerate(pb.constraints) if source(c) == control and c.enabled
                and c.influence >= 1.0 - 1e-6 and c.type in ('ARMATURE', *_FOLLOWING)]
-    if not follows or body_bones(armature_object) is None and not _last_word(
-            acts, name, (c for c in pb.constraints[follows[0] + 1:] if not (source(c) == control and c.type in _FOLLOWING))):
+    if not follows:
+        return out
+    generated = body_bones(armature_object) is not None
+    later = [c for c in pb.constraints[follows[0] + 1:]
+             if not (source(c) == control and c.type in _FOLLOWING)  # the follow's own copies
+             and not (generated and _switched(armature_object, name, c))]  # the bake sets the switches to FK
+    if not _last_word(acts, name, later):
         return out
     first = pb.constraints[follows[0]]
     if first.type != 'ARMATURE' and 'LOCAL' in (first.owner_space, first.target_space):

@@ -701,19 +701,27 @@ def test_the_limits_read_are_the_same_at_every_frame_and_kept_while_they_read_al
 
 def test_a_constraint_driven_by_the_frame_or_a_keyed_channel_acts(bpy, metarig):
     """``convert.constraint_acts``: a constraint at influence 0 now acts (at some frame) when its
-    influence is keyed, driven by an expression of the frame, or driven by a keyed channel, an array
-    element included (``rotation_euler[0]``); not when driven by an unkeyed property. Before (R11), the
-    last two were taken as constant."""
+    influence is keyed to change, driven by an expression of the frame, or driven by a keyed channel
+    that changes, an array element included (``rotation_euler[0]``); not when driven by an unkeyed
+    property, nor keyed at one value (P2: a whole-character keying of Rigify's ``FK_limb_follow`` left
+    its arm's limit unread). Before (R11), the frame and the element were taken as constant."""
     bones = metarig.pose.bones
     made = {}
-    for name in ("frame", "element", "still", "keyed"):
+    for name in ("frame", "element", "still", "keyed", "held"):
         c = bones["upper_arm.L"].constraints.new('LIMIT_ROTATION')
         c.name, c.influence = name, 0.0
         made[name] = c
+    for f in (1, 10):
+        made["held"].keyframe_insert("influence", frame=f)
+    made["keyed"].keyframe_insert("influence", frame=10)
+    made["keyed"].influence = 0.5
     made["keyed"].keyframe_insert("influence", frame=1)
+    made["keyed"].influence = 0.0
     bones["hand.R"]["knob"] = 0.0
     bones["forearm.R"].rotation_mode = 'XYZ'
     bones["forearm.R"].keyframe_insert("rotation_euler", index=0, frame=1)
+    bones["forearm.R"].rotation_euler.x = 0.4
+    bones["forearm.R"].keyframe_insert("rotation_euler", index=0, frame=10)
     for name, kind, path, expression in (("frame", None, None, "frame > 10"),
                                          ("element", 'SINGLE_PROP', 'pose.bones["forearm.R"].rotation_euler[0]', "v"),
                                          ("still", 'SINGLE_PROP', 'pose.bones["hand.R"]["knob"]', "v")):
@@ -726,7 +734,38 @@ def test_a_constraint_driven_by_the_frame_or_a_keyed_channel_acts(bpy, metarig):
     bpy.context.view_layer.update()
     acts = convert.constraint_acts(metarig)
     assert {n: acts("upper_arm.L", c) for n, c in made.items()} == {"frame": True, "element": True, "still": False,
-                                                                    "keyed": True}
+                                                                    "keyed": True, "held": False}
+
+
+def test_a_rigify_controls_limit_is_read_past_the_switched_copies_only(bpy, addon, shared_data, request):
+    """On a Rigify rig the FK control's limit is read although its ORG bone then copies the IK chain at
+    an influence the IK/FK switch drives (the bake sets it to FK), and although ``FK_limb_follow`` is
+    keyed, at one value, at every keyframe (a whole-character keying); not once the ORG bone also
+    copies another bone's rotation at half influence (P2: read, and the aimed bakes crashed on a
+    singular matrix), nor with ``FK_limb_follow`` keyed 0 -> 1."""
+    ob = _rigify(False)(bpy, request, shared_data)
+    rigs.add_limit(ob.pose.bones["upper_arm_fk.L"], 'XYZ', ((-30, 30),) * 3)
+    assert run(bpy.ops.datapose.auto_map, addon)[0] == {'FINISHED'}
+    mapping, skeleton = ob.datapose.mapping_dict(), convert.skeleton_from_armature(ob)
+
+    def read():
+        return "left_upper_arm" in convert.rig_limits(ob, mapping, skeleton)
+
+    assert read()
+    follow = ob.pose.bones["upper_arm_parent.L"]
+    for f in (1, 15, 30):
+        follow["FK_limb_follow"] = 0.0
+        follow.keyframe_insert('["FK_limb_follow"]', frame=f)
+    assert read()
+    follow["FK_limb_follow"] = 1.0
+    follow.keyframe_insert('["FK_limb_follow"]', frame=15)
+    assert not read()
+    for f in (1, 15, 30):
+        follow["FK_limb_follow"] = 0.0
+        follow.keyframe_insert('["FK_limb_follow"]', frame=f)
+    extra = ob.pose.bones["ORG-upper_arm.L"].constraints.new('COPY_ROTATION')
+    extra.target, extra.subtarget, extra.influence = ob, "torso", 0.5
+    assert not read()
 
 
 def test_a_joints_limits_turn_it_in_blenders_order(bpy, addon, shared_data, request):
