@@ -412,6 +412,20 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
     return out
 
 
+def unread_limits(armature_object, mapping: dict, model: BodyModel) -> list[str]:
+    """The bones among the mapped ones and the controls they follow (``armature.followed_bone``) whose
+    Limit Rotations act (:func:`constraint_acts`) while the body model holds no limit of their role
+    (:func:`rig_limits` left them unread): what a warning of the rig moving a bone should name."""
+    bones, acts, out = armature_object.pose.bones, constraint_acts(armature_object), []
+    for role, name in mapping.items():
+        if not name or name not in bones or role in model.limits:
+            continue
+        for bone in dict.fromkeys((name, followed_bone(armature_object, bones[name]) or name)):
+            if any(c.type == 'LIMIT_ROTATION' and acts(bone, c) for c in bones[bone].constraints):
+                out.append(bone)
+    return list(dict.fromkeys(out))
+
+
 def _switched(armature_object, bone: str, c) -> bool:
     """Whether constraint ``c`` of pose bone ``bone`` has its influence driven by an IK/FK switch
     (``armature.SWITCH``: a Rigify ORG bone's copy of its IK chain)."""

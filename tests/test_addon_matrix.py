@@ -768,6 +768,31 @@ def test_a_rigify_controls_limit_is_read_past_the_switched_copies_only(bpy, addo
     assert not read()
 
 
+def test_a_warning_of_the_rig_moving_a_bone_names_the_limits_left_unread(bpy, addon, metarig, shared_data):
+    """Where the rig keeps a hand off a target the pose reaches, the warning names the Limit Rotations the
+    body model did not read (``convert.unread_limits``): here the left arm's, locked at rest but each
+    followed by a Copy Scale (which may turn the bone, so the limit is not the last word). Before, it
+    named only the constraints on the deforming bone and its parents (P2: the unread FK control's
+    limit of a Rigify rig went unnamed)."""
+    rigs.metarig_blocking(bpy, metarig)
+    for bone in ("upper_arm.L", "forearm.L"):
+        pb = metarig.pose.bones[bone]
+        rigs.add_limit(pb, 'XYZ', ((0, 0),) * 3)
+        scale = pb.constraints.new('COPY_SCALE')
+        scale.target, scale.subtarget = metarig, "spine"
+    for op in (bpy.ops.datapose.auto_map, bpy.ops.datapose.setup_targets):
+        assert run(op, addon)[0] == {'FINISHED'}
+    metarig.datapose.use_mu = False
+    model = problem.cached_model(metarig)[1]
+    assert "left_upper_arm" not in model.limits
+    assert convert.unread_limits(metarig, metarig.datapose.mapping_dict(), model) == ["upper_arm.L", "forearm.L"]
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    moved = [m for m in messages(reports, "WARNING") if "the rig moves it" in m]
+    assert moved and all("not read into the body model: the Limit Rotations on upper_arm.L, forearm.L" in m
+                         for m in moved), reports
+
+
 def test_a_joints_limits_turn_it_in_blenders_order(bpy, addon, shared_data, request):
     """A joint limited on its control and on its own bone (Rigify's FK upper arm in ZXY, then its ORG bone
     in XYZ: ``rigs.rigify_limited``) reads both, the control's first: ``RigLimit.clamp`` turns a pose
