@@ -460,7 +460,7 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
                                  else np.abs(actual[:3, :3] - wanted[model_bone][:3, :3]).max() > 1e-7)):
                     continue  # already there: the group's rig evaluation is saved when all are
                 if not np.isfinite(actual).all() or abs(np.linalg.det(actual[:3, :3])) < 1e-12:
-                    return float(residual)  # the rig's constraints collapsed the bone: as close as it came
+                    continue  # the rig's constraints collapse the bone: no control pose can say where it goes
                 if translate_only:  # the root: turned to the heading about its head (its scale kept), then
                     new = current.copy()  # moved so its model bone lands (exact when what it carries is rigid)
                     new[:3, :3] = headed[control] * np.linalg.norm(current[:3, :3], axis=0)

@@ -43,6 +43,7 @@ from ..core.skeleton import Motion, Skeleton
 from ..core.targets import EFFECTORS, Keyframe, Target
 from .armature import (
     SWITCH,
+    SWITCH_FK,
     _rotation_part,
     body_bones,
     core_frame,
@@ -327,8 +328,7 @@ def constraint_acts(armature_object, animated: set[str] | None = None):
             if not keyed:
                 for fc in object_fcurves(armature_object):
                     keyed.setdefault(fc.data_path, []).append(fc)
-            return path not in keyed or any(len(fc.modifiers) or len({k.co[1] for k in fc.keyframe_points}) > 1
-                                            for fc in keyed[path])
+            return path not in keyed or not _held(adt, keyed[path])
         if path in seen:
             return True  # drivers in a loop
         d = driver.driver
@@ -339,6 +339,22 @@ def constraint_acts(armature_object, animated: set[str] | None = None):
     def acts(bone: str, c) -> bool:
         return not c.mute and (c.influence > 0 or changes(influence_path(bone, c)))
     return acts
+
+
+def _held(adt, fcurves) -> bool:
+    """Whether F-curves ``fcurves`` of the action ``adt`` plays hold one value at every frame: keys (no
+    samples, no modifiers) all at one value, handles too, the action alone (no NLA strip under it, in
+    Replace at full influence)."""
+    if any(t.strips and not t.mute for t in adt.nla_tracks) or (
+            adt.action_blend_type != 'REPLACE' or adt.action_influence < 1.0):
+        return False
+    for fc in fcurves:
+        keys = fc.keyframe_points
+        if not len(keys) or len(fc.sampled_points) or len(fc.modifiers):
+            return False
+        if len({v for k in keys for v in (k.co[1], k.handle_left[1], k.handle_right[1])}) > 1:
+            return False
+    return True
 
 
 def _local_limit(acts, bone: str, c) -> bool:
@@ -412,27 +428,36 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
     return out
 
 
-def unread_limits(armature_object, mapping: dict, model: BodyModel) -> list[str]:
-    """The bones among the mapped ones and the controls they follow (``armature.followed_bone``) whose
-    Limit Rotations act (:func:`constraint_acts`) while the body model holds no limit of their role
-    (:func:`rig_limits` left them unread): what a warning of the rig moving a bone should name."""
+def unread_limits(armature_object, mapping: dict, model: BodyModel, effector: str) -> list[str]:
+    """The bones among the mapped ones that carry ``effector`` (the joints from the root to it) and the
+    controls they follow (``armature.followed_bone``) whose Limit Rotations limit an axis and act
+    (:func:`constraint_acts`) while the body model holds no limit of their role (:func:`rig_limits`
+    left them unread): what a warning of the rig moving that hand or foot should name."""
     bones, acts, out = armature_object.pose.bones, constraint_acts(armature_object), []
+    sk, end = model.skeleton, model.joint[effector]
     for role, name in mapping.items():
-        if not name or name not in bones or role in model.limits:
+        if (not name or name not in bones or role in model.limits or role not in model.joint
+                or not (model.joint[role] == end or sk.is_ancestor(model.joint[role], end))):
             continue
         for bone in dict.fromkeys((name, followed_bone(armature_object, bones[name]) or name)):
-            if any(c.type == 'LIMIT_ROTATION' and acts(bone, c) for c in bones[bone].constraints):
+            if any(c.type == 'LIMIT_ROTATION' and acts(bone, c) and any(getattr(c, f"use_limit_{a}") for a in "xyz")
+                   for c in bones[bone].constraints):
                 out.append(bone)
-    return list(dict.fromkeys(out))
+    return out
 
 
 def _switched(armature_object, bone: str, c) -> bool:
-    """Whether constraint ``c`` of pose bone ``bone`` has its influence driven by an IK/FK switch
-    (``armature.SWITCH``: a Rigify ORG bone's copy of its IK chain)."""
+    """Whether constraint ``c`` of pose bone ``bone`` has no influence once its IK/FK switch is at FK
+    (``armature.SWITCH``, as the bake sets it: a Rigify ORG bone's copy of its IK chain): its influence
+    driven by the switch alone (one variable reading it, its value the driver's), its F-curve 0 at FK."""
     adt = armature_object.animation_data
-    driver = adt.drivers.find(influence_path(bone, c)) if adt else None
-    return driver is not None and any(t.data_path.endswith(f'["{SWITCH}"]')
-                                      for var in driver.driver.variables for t in var.targets[:1])
+    fc = adt.drivers.find(influence_path(bone, c)) if adt else None
+    if fc is None or len(fc.driver.variables) != 1:
+        return False
+    d, var = fc.driver, fc.driver.variables[0]
+    alone = d.type in ('AVERAGE', 'SUM', 'MIN', 'MAX') or (d.type == 'SCRIPTED' and d.expression.strip() == var.name)
+    return (alone and var.type == 'SINGLE_PROP' and var.targets[0].data_path.endswith(f'["{SWITCH}"]')
+            and abs(fc.evaluate(SWITCH_FK)) < 1e-6)
 
 
 def _last_word(acts, bone: str, later) -> bool:
@@ -462,7 +487,7 @@ def _limiting_bones(armature_object, name: str, model_parent: str | None, acts, 
     :func:`constraint_acts`), up to ``model_parent`` or a bone it follows. Then ``R_control = D R_model``
     with ``D = C0⁻¹ A0 P0⁻¹ M0`` (rest rotations of the control, that bone, ``model_parent`` and
     ``name``). The follow must have the last word on ``name`` (on a generated rig, but for the copies
-    its FK/IK switches drive: the bake sets them to FK, ``controls``). The control's comes first: Blender clamps the control,
+    its FK/IK switches turn off at FK: the bake sets them so, ``controls``, :func:`_switched`). The control's comes first: Blender clamps the control,
     then the bone copies it. Only bones in ``limited`` (those with a Limit Rotation) are given;
     ``animated``: the armature's :func:`animated_paths`."""
     bones, data = armature_object.pose.bones, armature_object.data.bones

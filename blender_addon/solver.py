@@ -196,10 +196,9 @@ def _measure(context, obj, problem: Problem, result: Result, report, generator: 
     for k, rig in zip(obj.datapose.keyframes, measured, strict=True):
         k.error_mm = max(rig.values(), default=0.0)
     # a target that moved with the pose is said above: its miss is the target's, not the rig's
-    misses = _rig_misses(problem, result, measured, moved, out_of_reach=False)
-    unread = convert.unread_limits(obj, problem.mapping, problem.model) if misses else []
-    unread_note = f"; not read into the body model: the Limit Rotations on {', '.join(unread)}" if unread else ""
-    for t, e in misses:
+    for t, e in _rig_misses(problem, result, measured, moved, out_of_reach=False):
+        unread = convert.unread_limits(obj, problem.mapping, problem.model, e)
+        unread_note = f"; not read into the body model: the Limit Rotations on {', '.join(unread)}" if unread else ""
         k, mm, core = obj.datapose.keyframes[t], measured[t][e], result.report["keyframes"][t]["effector_error_mm"][e]
         bone = deforming_bone(obj, problem.mapping[e])
         aimed = (f"; aimed past the target over up to {ADDON.rig_rounds} bakes, this is as close as it came"

@@ -707,16 +707,19 @@ def test_a_constraint_driven_by_the_frame_or_a_keyed_channel_acts(bpy, metarig):
     its arm's limit unread). Before (R11), the frame and the element were taken as constant."""
     bones = metarig.pose.bones
     made = {}
-    for name in ("frame", "element", "still", "keyed", "held"):
+    for name in ("frame", "element", "still", "keyed", "held", "sampled"):
         c = bones["upper_arm.L"].constraints.new('LIMIT_ROTATION')
         c.name, c.influence = name, 0.0
         made[name] = c
     for f in (1, 10):
         made["held"].keyframe_insert("influence", frame=f)
-    made["keyed"].keyframe_insert("influence", frame=10)
-    made["keyed"].influence = 0.5
-    made["keyed"].keyframe_insert("influence", frame=1)
-    made["keyed"].influence = 0.0
+    for name in ("keyed", "sampled"):
+        made[name].keyframe_insert("influence", frame=10)
+        made[name].influence = 0.5
+        made[name].keyframe_insert("influence", frame=1)
+        made[name].influence = 0.0
+    sampled = next(fc for fc in convert.object_fcurves(metarig) if '"sampled"' in fc.data_path)
+    sampled.convert_to_samples(1, 10)  # no keys left, only samples (R12: taken for one value)
     bones["hand.R"]["knob"] = 0.0
     bones["forearm.R"].rotation_mode = 'XYZ'
     bones["forearm.R"].keyframe_insert("rotation_euler", index=0, frame=1)
@@ -734,7 +737,9 @@ def test_a_constraint_driven_by_the_frame_or_a_keyed_channel_acts(bpy, metarig):
     bpy.context.view_layer.update()
     acts = convert.constraint_acts(metarig)
     assert {n: acts("upper_arm.L", c) for n, c in made.items()} == {"frame": True, "element": True, "still": False,
-                                                                    "keyed": True, "held": False}
+                                                                    "keyed": True, "held": False, "sampled": True}
+    metarig.animation_data.action_blend_type = 'ADD'  # the held keys add to what plays under them
+    assert convert.constraint_acts(metarig)("upper_arm.L", made["held"])
 
 
 def test_a_rigify_controls_limit_is_read_past_the_switched_copies_only(bpy, addon, shared_data, request):
@@ -742,7 +747,8 @@ def test_a_rigify_controls_limit_is_read_past_the_switched_copies_only(bpy, addo
     an influence the IK/FK switch drives (the bake sets it to FK), and although ``FK_limb_follow`` is
     keyed, at one value, at every keyframe (a whole-character keying); not once the ORG bone also
     copies another bone's rotation at half influence (P2: read, and the aimed bakes crashed on a
-    singular matrix), nor with ``FK_limb_follow`` keyed 0 -> 1."""
+    singular matrix), or fully at FK by a driver of the switch (R12: read), nor with
+    ``FK_limb_follow`` keyed 0 -> 1."""
     ob = _rigify(False)(bpy, request, shared_data)
     rigs.add_limit(ob.pose.bones["upper_arm_fk.L"], 'XYZ', ((-30, 30),) * 3)
     assert run(bpy.ops.datapose.auto_map, addon)[0] == {'FINISHED'}
@@ -763,8 +769,16 @@ def test_a_rigify_controls_limit_is_read_past_the_switched_copies_only(bpy, addo
     for f in (1, 15, 30):
         follow["FK_limb_follow"] = 0.0
         follow.keyframe_insert('["FK_limb_follow"]', frame=f)
+    assert read()
     extra = ob.pose.bones["ORG-upper_arm.L"].constraints.new('COPY_ROTATION')
-    extra.target, extra.subtarget, extra.influence = ob, "torso", 0.5
+    extra.target, extra.subtarget = ob, "torso"
+    driven = extra.driver_add("influence").driver  # the switch drives it, but it acts fully at FK
+    driven.type, driven.expression = 'SCRIPTED', "var"
+    var = driven.variables.new()
+    var.name, var.targets[0].id, var.targets[0].data_path = "var", ob, 'pose.bones["upper_arm_parent.L"]["IK_FK"]'
+    assert not read()
+    extra.driver_remove("influence")
+    extra.influence = 0.5
     assert not read()
 
 
@@ -785,7 +799,9 @@ def test_a_warning_of_the_rig_moving_a_bone_names_the_limits_left_unread(bpy, ad
     metarig.datapose.use_mu = False
     model = problem.cached_model(metarig)[1]
     assert "left_upper_arm" not in model.limits
-    assert convert.unread_limits(metarig, metarig.datapose.mapping_dict(), model) == ["upper_arm.L", "forearm.L"]
+    mapping = metarig.datapose.mapping_dict()
+    assert convert.unread_limits(metarig, mapping, model, "left_hand") == ["upper_arm.L", "forearm.L"]
+    assert convert.unread_limits(metarig, mapping, model, "right_hand") == []  # they do not carry it
     result, reports = run(bpy.ops.datapose.generate, addon)
     assert result == {'FINISHED'}, reports
     moved = [m for m in messages(reports, "WARNING") if "the rig moves it" in m]
