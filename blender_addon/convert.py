@@ -357,10 +357,15 @@ def _held(adt, fcurves) -> bool:
     return True
 
 
-def _local_limit(acts, bone: str, c) -> bool:
-    """Whether constraint ``c`` of pose bone ``bone`` is a Limit Rotation in local space that acts
+def _limiting(acts, bone: str, c) -> bool:
+    """Whether constraint ``c`` of pose bone ``bone`` is a Limit Rotation that limits an axis and acts
     (``acts``: :func:`constraint_acts`)."""
-    return c.type == 'LIMIT_ROTATION' and c.owner_space == 'LOCAL' and acts(bone, c)
+    return c.type == 'LIMIT_ROTATION' and any(getattr(c, f"use_limit_{a}") for a in "xyz") and acts(bone, c)
+
+
+def _local_limit(acts, bone: str, c) -> bool:
+    """Whether constraint ``c`` of pose bone ``bone`` is a :func:`_limiting` one in local space."""
+    return c.owner_space == 'LOCAL' and _limiting(acts, bone, c)
 
 
 def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, RigLimit]:
@@ -404,7 +409,7 @@ def rig_limits(armature_object, mapping: dict, skeleton: Skeleton) -> dict[str, 
                 continue
             pb = bones[bone]
             for i, c in enumerate(pb.constraints):
-                if not _local_limit(acts, bone, c) or not any(getattr(c, f"use_limit_{a}") for a in "xyz"):
+                if not _local_limit(acts, bone, c):
                     continue
                 if not _last_word(acts, bone, pb.constraints[i + 1:]):
                     continue
@@ -440,8 +445,7 @@ def unread_limits(armature_object, mapping: dict, model: BodyModel, effector: st
                 or not (model.joint[role] == end or sk.is_ancestor(model.joint[role], end))):
             continue
         for bone in dict.fromkeys((name, followed_bone(armature_object, bones[name]) or name)):
-            if any(c.type == 'LIMIT_ROTATION' and acts(bone, c) and any(getattr(c, f"use_limit_{a}") for a in "xyz")
-                   for c in bones[bone].constraints):
+            if any(_limiting(acts, bone, c) for c in bones[bone].constraints):
                 out.append(bone)
     return out
 

@@ -196,9 +196,11 @@ def _measure(context, obj, problem: Problem, result: Result, report, generator: 
     for k, rig in zip(obj.datapose.keyframes, measured, strict=True):
         k.error_mm = max(rig.values(), default=0.0)
     # a target that moved with the pose is said above: its miss is the target's, not the rig's
+    unread: dict[str, list[str]] = {}  # effector -> the limits left unread on its joints, once per effector
     for t, e in _rig_misses(problem, result, measured, moved, out_of_reach=False):
-        unread = convert.unread_limits(obj, problem.mapping, problem.model, e)
-        unread_note = f"; not read into the body model: the Limit Rotations on {', '.join(unread)}" if unread else ""
+        if e not in unread:
+            unread[e] = convert.unread_limits(obj, problem.mapping, problem.model, e)
+        unread_note = f"; not read into the body model: the Limit Rotations on {', '.join(unread[e])}" if unread[e] else ""
         k, mm, core = obj.datapose.keyframes[t], measured[t][e], result.report["keyframes"][t]["effector_error_mm"][e]
         bone = deforming_bone(obj, problem.mapping[e])
         aimed = (f"; aimed past the target over up to {ADDON.rig_rounds} bakes, this is as close as it came"
