@@ -19,7 +19,9 @@ pelvis and ``tweak_spine.002`` under its pivot). The controls are then posed by 
 fixpoint in world space, parents first (in groups of controls that do not
 move one another, :func:`posing_order`): each control is moved by the
 rigid change that takes its model bone's evaluated matrix onto the wanted
-one, the rig re-evaluated after each group, and again, until every model
+one, the rig re-evaluated before a control whose move cannot be foretold from
+the moves set so far (a control carried rigidly by another takes its
+carrier's move: :func:`_rigid_carrier`), and again, until every model
 bone is within ``tolerance`` or as close as Blender's float32 pose matrices can say
 (``_float32_floor``: one round usually gets there, and further rounds only
 shuffle the last bits). The FK/IK switches (``IK_FK`` custom properties) are
@@ -387,14 +389,81 @@ def _float32_floor(points) -> float:
     return 16.0 * float(np.finfo(np.float32).eps) * max(extent, 1.0)
 
 
-def posing_order(depsgraph, armature_object, controls: Controls) -> list[list[tuple[str, str, bool]]]:
+#: constraints that leave a bone where its parent's rigid move takes it (:func:`_rigid_carrier`)
+_SCALE_ONLY = ('COPY_SCALE', 'LIMIT_SCALE')
+
+
+@dataclass(frozen=True)
+class PosingOrder:
+    """The controls' posing order (:func:`posing_order`) and what moves each control."""
+
+    groups: tuple[tuple[tuple[str, str, bool], ...], ...]  # (model bone, control, translation only), by group
+    moved_by: dict[str, frozenset[str]]  # control -> the posed controls that move it (ancestors, constraint targets)
+    carrier: dict[str, str | None]       # control -> the posed control whose rigid move it takes whole, if any
+
+
+def _rigid_follow(pb) -> str | None:
+    """The bone of this armature ``pb`` takes its whole pose from so that it moves as that bone moves: a
+    Copy Transforms (replace) in world or armature space from the target's head, or an Armature constraint
+    with that one bone on a bone without a parent, at full influence; every other constraint acting on
+    ``pb`` scales only (:data:`_SCALE_ONLY`). None otherwise. ``pb``: a bone of the evaluated armature."""
+    acting = [c for c in pb.constraints if not c.mute and c.influence > 0 and c.type not in _SCALE_ONLY]
+    if len(acting) != 1 or acting[0].influence < 1.0 - 1e-6:
+        return None
+    c = acting[0]
+    if c.type == 'ARMATURE':
+        t = c.targets[0] if len(c.targets) == 1 else None
+        ok = (t is not None and t.target is not None and t.weight >= 1.0 - 1e-6 and pb.parent is None
+              and not (c.use_bone_envelopes or c.use_current_location))
+        target, bone = (t.target, t.subtarget) if ok else (None, "")
+    elif (c.type == 'COPY_TRANSFORMS' and c.mix_mode == 'REPLACE' and c.head_tail == 0.0
+          and {c.owner_space, c.target_space} <= {'WORLD', 'POSE'}):
+        target, bone = c.target, c.subtarget
+    else:
+        return None
+    return bone if target is not None and target.original == pb.id_data.original and bone in pb.id_data.pose.bones else None
+
+
+def _rigid_carrier(rig, control: str, posed) -> str | None:
+    """The nearest posed control that carries ``control`` rigidly, so a rigid move of that control
+    moves ``control`` by the same move, as the rig will evaluate it: up from ``control`` (which has no
+    acting constraint but scale ones), each bone inherits its parent's rotation and has no acting
+    constraint but scale ones, or takes its whole pose from another bone (:func:`_rigid_follow`), and
+    so on up to a posed control. None where there is none (a hinge, another constraint, no posed control
+    above). ``rig``: the armature evaluated (the constraints' influences as the switches set them)."""
+    pb = rig.pose.bones[control]
+    if any(not c.mute and c.influence > 0 and c.type not in _SCALE_ONLY for c in pb.constraints):
+        return None
+    seen = set()
+    while pb.name not in seen:  # a cycle through constraints carries nothing
+        seen.add(pb.name)
+        if not pb.bone.use_inherit_rotation or pb.parent is None:
+            return None
+        pb = pb.parent
+        while pb.name not in posed and pb.name not in seen:
+            if not any(not c.mute and c.influence > 0 and c.type not in _SCALE_ONLY for c in pb.constraints):
+                break  # moves with its own parent
+            followed = _rigid_follow(pb)
+            if followed is None:
+                return None
+            seen.add(pb.name)
+            pb = rig.pose.bones[followed]
+        if pb.name in posed:
+            return pb.name
+    return None
+
+
+def posing_order(depsgraph, armature_object, controls: Controls) -> PosingOrder:
     """The controls as ``(model bone, control, translation only)``, in groups posed one after another:
     a control comes in the group after the last one holding a control that moves it (its ancestors
-    and the targets of their constraints, :func:`moving_bones`), so each group is set at once and
-    the rig evaluated once per group (Rigify's human: 8 groups for its 13 levels of parenting)."""
+    and the targets of their constraints, :func:`moving_bones`), so each group is set at once
+    (Rigify's human: 8 groups for its 13 levels of parenting). A control carried rigidly by a posed
+    control (:func:`_rigid_carrier`) is set in the same rig evaluation as its carrier, its move
+    foretold from the carrier's; the rig is evaluated before a control that is not, once a control
+    that moves it has moved."""
     entries = ([(*controls.root, True)] if controls.root else []) + [(m, c, False) for m, c in controls.pairs]
     posed = {c for _, c, _ in entries}
-    moved_by = {c: (set(moving_bones(armature_object, [c], depsgraph)) & posed) - {c} for c in posed}
+    moved_by = {c: frozenset((set(moving_bones(armature_object, [c], depsgraph)) & posed) - {c}) for c in posed}
     group: dict[str, int] = {}
 
     def group_of(control: str, path: frozenset = frozenset()) -> int:
@@ -406,15 +475,18 @@ def posing_order(depsgraph, armature_object, controls: Controls) -> list[list[tu
     groups: dict[int, list] = {}
     for entry in entries:
         groups.setdefault(group_of(entry[1]), []).append(entry)
-    return [groups[g] for g in sorted(groups)]
+    rig = armature_object.evaluated_get(depsgraph)
+    return PosingOrder(groups=tuple(tuple(groups[g]) for g in sorted(groups)), moved_by=moved_by,
+                       carrier={c: _rigid_carrier(rig, c, posed) for c in posed})
 
 
 def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[str, np.ndarray], *,
-                  order: list | None = None, tolerance: float = ADDON.fit_tolerance,
+                  order: PosingOrder | None = None, tolerance: float = ADDON.fit_tolerance,
                   max_rounds: int = ADDON.max_rounds, up: np.ndarray) -> float:
     """Pose the controls so the model bones take their ``wanted`` armature-space matrices (the
     fixpoint of the module docstring, group by group of ``order``: :func:`posing_order`, found here
-    when not given); returns the largest remaining head distance (armature units).
+    when not given, each round one rig evaluation and one more before each control not carried
+    rigidly that a control moved since the last moves); returns the largest remaining head distance (armature units).
     It stops once within ``tolerance`` or the float32 floor (``_float32_floor``), whichever is larger.
 
     The root control (``torso``) carries the root translation and the body's heading: its rest
@@ -444,21 +516,30 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
                                         @ np.array(rest[model_bone].matrix_local, dtype=float)[:3, :3].T, up) \
             @ np.array(rest[control].matrix_local, dtype=float)[:3, :3]
 
-    def turned(control: str) -> bool:  # the root control not yet at its heading
-        current = np.array(bones[control].matrix, dtype=float)[:3, :3]
-        return np.abs(headed[control] - current / np.linalg.norm(current, axis=0)).max() > 1e-7
+    def turned(control: str, current: np.ndarray) -> bool:  # the root control not yet at its heading
+        return np.abs(headed[control] - current[:3, :3] / np.linalg.norm(current[:3, :3], axis=0)).max() > 1e-7
 
     residual = remaining()  # controls started from this pose's earlier result may need no round
-    for _ in range(max_rounds if residual > tolerance or any(map(turned, headed)) else 0):
-        for group in order:
-            posed = False
+    if residual <= tolerance and not any(turned(c, np.array(bones[c].matrix, dtype=float)) for c in headed):
+        return float(residual)
+    for _ in range(max_rounds):
+        moved: dict[str, np.ndarray] = {}  # control -> its armature-space move since the rig was last evaluated
+        for group in order.groups:
             for model_bone, control, translate_only in group:
+                carrier = order.carrier[control]
+                if carrier is None and moved.keys() & order.moved_by[control]:
+                    view_layer.update()  # its move cannot be foretold: the rig as the moves so far leave it
+                    moved.clear()
+                carry = moved.get(carrier) if carrier is not None else None
                 actual = np.array(bones[model_bone].matrix, dtype=float)
                 current = np.array(bones[control].matrix, dtype=float)
+                if carry is not None:  # where the carrier's move takes them (the model bone follows its control)
+                    actual, current = carry @ actual, carry @ current
+                    moved[control] = carry
                 if (np.linalg.norm(actual[:3, 3] - wanted[model_bone][:3, 3]) <= tolerance
-                        and not (turned(control) if translate_only
+                        and not (turned(control, current) if translate_only
                                  else np.abs(actual[:3, :3] - wanted[model_bone][:3, :3]).max() > 1e-7)):
-                    continue  # already there: the group's rig evaluation is saved when all are
+                    continue  # already there
                 if not np.isfinite(actual).all() or abs(np.linalg.det(actual[:3, :3])) < 1e-12:
                     continue  # the rig's constraints collapse the bone: no control pose can say where it goes
                 if translate_only:  # the root: turned to the heading about its head (its scale kept), then
@@ -468,10 +549,12 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
                     new[:3, 3] = wanted[model_bone][:3, 3] - turn @ (actual[:3, 3] - current[:3, 3])
                 else:
                     new = wanted[model_bone] @ np.linalg.inv(actual) @ current
-                _set_matrix(armature_object, control, new)
-                posed = True
-            if posed:
-                view_layer.update()
+                # Blender sets a bone's basis against its parent as last evaluated: under a carrier not yet
+                # evaluated, the matrix its move undoes
+                _set_matrix(armature_object, control, new if carry is None else np.linalg.inv(carry) @ new)
+                moved[control] = new @ np.linalg.inv(current) @ (np.eye(4) if carry is None else carry)
+        if moved:
+            view_layer.update()
         residual = remaining()
         if residual <= tolerance:
             break

@@ -670,7 +670,7 @@ class AddonConfig:
         "float32 floor (``controls.place_ik``). A design choice.")
     max_rounds: int = number(
         8, "rounds",
-        "fixpoint rounds of those placements at most (each one rig evaluation). A design choice.")
+        "fixpoint rounds of those placements at most (each one rig evaluation or more: ``controls.pose_controls``). A design choice.")
     rig_rounds: int = number(
         12, "bakes",
         "where the rig keeps a deforming bone off a target the baked pose meets (a constraint or driver the "

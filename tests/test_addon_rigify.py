@@ -220,13 +220,57 @@ def test_controls_are_posed_in_groups_after_every_control_that_moves_them(bpy, a
     depsgraph = bpy.context.view_layer.depsgraph
     found = controls.find_controls(rig, solver.CACHE[rig.name].problem.model, depsgraph)
     order = controls.posing_order(depsgraph, rig, found)
-    group = {c: g for g, entries in enumerate(order) for _, c, _ in entries}
-    assert sorted(e for entries in order for e in entries) == sorted(
+    group = {c: g for g, entries in enumerate(order.groups) for _, c, _ in entries}
+    assert sorted(e for entries in order.groups for e in entries) == sorted(
         [(*found.root, True), *((m, c, False) for m, c in found.pairs)])
     for control, g in group.items():
         for upstream in (set(convert.moving_bones(rig, [control], depsgraph)) & set(group)) - {control}:
             assert group[upstream] < g, (upstream, control)
-    assert len(order) < len({controls._depth(rig, c) for c in group})
+    assert len(order.groups) < len({controls._depth(rig, c) for c in group})
+
+
+def test_a_control_carried_rigidly_is_set_in_its_carriers_evaluation(bpy, addon, rig, monkeypatch):
+    """Up an FK limb each control is carried rigidly by the posed control above it (``forearm_fk.L`` by
+    ``upper_arm_fk.L``; ``upper_arm_fk.L`` by ``shoulder.L`` through ``ORG-shoulder.L``, which copies it), so
+    its move is foretold from its carrier's and both are set before one rig evaluation; the spine's
+    controls under Rigify's pivot (a Copy Transforms at half influence) and the head (its Copy Rotation)
+    have none. Posing the keyframes from rest then takes fewer rig evaluations than without the
+    carriers (measured: 30 against 36 for its 3 keyframes), and the controls take the same bases (1e-5)."""
+    import sys
+
+    controls = sys.modules["datapose.blender_addon.controls"]
+    solver = sys.modules["datapose.blender_addon.solver"]
+    assert run(bpy.ops.datapose.generate, addon)[0] == {'FINISHED'}
+    entry = solver.CACHE[rig.name]
+    view_layer = bpy.context.view_layer
+    order = controls.posing_order(view_layer.depsgraph, rig, controls.rig_controls(view_layer, rig, entry.problem.model))
+    assert order.carrier["forearm_fk.L"] == "upper_arm_fk.L" and order.carrier["upper_arm_fk.L"] == "shoulder.L"
+    assert order.carrier["shin_fk.R"] == "thigh_fk.R" and order.carrier["hand_fk.R"] == "forearm_fk.R"
+    assert order.carrier["spine_fk.002"] is None and order.carrier["head"] is None
+
+    class Counted:  # the view layer, its evaluations counted
+        def __init__(self):
+            self.updates = 0
+
+        def update(self):
+            self.updates += 1
+            view_layer.update()
+
+        def __getattr__(self, name):
+            return getattr(view_layer, name)
+
+    def posed():
+        counted = Counted()
+        channels, _ = controls.control_channels(counted, rig, entry.problem.model, entry.result.keyframe_q)
+        return counted.updates, channels
+
+    carried, channels = posed()
+    monkeypatch.setattr(controls, "_rigid_carrier", lambda *a: None)
+    uncarried, before = posed()
+    assert carried < uncarried, (carried, uncarried)
+    assert channels.keys() == before.keys()
+    for name, ch in channels.items():
+        np.testing.assert_allclose(ch["rotation"], before[name]["rotation"], atol=1e-5, err_msg=name)
 
 
 def test_its_motion_is_read_as_the_rig_moves(bpy, addon, rig):
