@@ -546,7 +546,8 @@ def suggest_reference_frames(context, obj, *, report=no_report) -> list[int]:
     problem = read_problem(context, obj, use_reference=True)
     model, start = problem.model, problem.options.reference_start
     pos = model.forward(problem.reference_q, full=False)[1]
-    frames = core_suggest(model, problem.reference_q, problem.keyframes, pos, problem.options.reference, start=start)
+    frames = core_suggest(model, problem.reference_q, problem.keyframes, pos, problem.options.reference, start=start,
+                          hierarchy=problem.options.settings.hierarchy)
     for k, f in zip(props.keyframes, frames, strict=True):
         k.reference_frame = f + start
         k.use_reference_frame = True

@@ -431,6 +431,21 @@ class ReferenceConfig:
     fine_steps: int = number(
         1, "unitless", "scale grid steps either side of the coarse best aligned at full resolution "
         "(see coarse_frames); measured: fine_steps = 0 lost 0.4 points.")
+    pose_window: int = number(
+        2, "frames",
+        "after the alignment, each suggested frame may move within ±pose_window frames (its spans within "
+        "tempo_slack of the alignment's) to the frame whose pose, placed on the keyframe's targets and made "
+        "to reach them, changes least (``reference.refine_by_pose``): the effector layout is flat over a "
+        "held or slow phase, where the timing prior alone decided. The phase uncertainty RewardConfig.jitter "
+        "gives a frame (the rewards' σ already assumes ±2); 0 turns it off. Measured: the second evaluation "
+        "pair's (d) 3.62 -> 3.34 cm (seeds 0-5 mean 3.68 -> 3.42), the reach rows' default MPJPE mean "
+        "10.07 -> 9.76 cm (all rows still within 1 mm), the self-match sweep 98.2 -> 97.8 % within ±5 "
+        "(median |error| 0 -> 0.5 frames: a clip against itself fits its own frame only to the retargeting's "
+        "few degrees).")
+    fits_kept: int = number(
+        4096, "entries",
+        "the reference poses' changes to meet the targets a generator remembers (``refine_by_pose``'s ``fits``: "
+        "5 a moved keyframe), emptied when past it: a bound on a long drag session's memory. A design choice.")
     chunk: int = number(
         2_000_000, "unitless",
         "elements of one in-band window block (scales × rows × spans): bounds the DP's scratch memory "

@@ -94,6 +94,7 @@ class Generator:
         self.reference_q = reference_q if self.options.mu == "estimated" else None
         self._given_frames = [k.reference_frame for k in self.keyframes]  # the user's; the rest are suggested
         self._reference_pos = None  # the reference clip's FK (layouts: suggested frames, misfits)
+        self._fits: dict = {}  # the reference poses' changes to meet the targets (``refine_by_pose``)
         mu, sigma, reference = self._rewards()
         settings = self.options.settings
         if self.reference_q is None:
@@ -117,7 +118,8 @@ class Generator:
                 self._reference_pos = self.model.forward(self.reference_q, full=False)[1]
             ref_frames = suggest_reference_frames(self.model, self.reference_q, asked, self._reference_pos,
                                                   self.options.reference, start=self.options.reference_start,
-                                                  pace=self.options.reference_pace)
+                                                  pace=self.options.reference_pace,
+                                                  hierarchy=self.options.settings.hierarchy, fits=self._fits)
             for i, frame in enumerate(ref_frames):
                 self.keyframes[i] = replace(self.keyframes[i], reference_frame=frame)
             self._find_misfits()

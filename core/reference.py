@@ -13,10 +13,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .config import HIERARCHY, REFERENCE, ReferenceConfig
+from .config import HIERARCHY, REFERENCE, HierarchyConfig, ReferenceConfig
 from .errors import DataPoseError
-from .hierarchy import consensus
-from .model import BodyModel
+from .hierarchy import SimplifiedBody, consensus
+from .model import LIMB_SEGMENTS, SIDES, BodyModel
+from .reward import part_dofs, wrap
 from .targets import Keyframe
 
 
@@ -107,7 +108,8 @@ def require_frames_in_order(keyframes: list[Keyframe], start: int = 0) -> None:
 
 def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframes: list[Keyframe],
                              reference_pos: np.ndarray | None = None,
-                             config: ReferenceConfig = REFERENCE, *, start: int = 0, pace: float = 1.0) -> list[int]:
+                             config: ReferenceConfig = REFERENCE, *, start: int = 0, pace: float = 1.0,
+                             hierarchy: HierarchyConfig = HIERARCHY, fits: dict | None = None) -> list[int]:
     """Reference frames matching each keyframe's target layout and timing, in time order.
 
     Keyframes that name a reference frame keep it (and only those are
@@ -158,6 +160,12 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
     clip. ``reference_pos``: the clip's FK positions (N, J, 3) on the
     character, if already computed.
 
+    Last, each suggested frame may move by up to ``config.pose_window`` frames to the one whose
+    pose fits the keyframe's targets best as a whole body (``refine_by_pose``, ``hierarchy``: the
+    simplified body's numbers it places the poses with; ``fits``: its changes found before, kept by the
+    caller): the layout compares four effectors only, and is flat over a held or slow phase, where the
+    timing prior alone then picks the frame.
+
     ``start``: the number the clip's first frame goes by in messages (Blender: the reference
     action's first frame).
     """
@@ -195,7 +203,96 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
         for t, parts in terms.items():
             cost[t] = layout_cost(parts, yaw)
         path = _path(cost, frames, config, pace)
-    return path
+    return refine_by_pose(model, reference_q, keyframes, path, config, hierarchy, fits=fits)
+
+
+def refine_by_pose(model: BodyModel, reference_q: np.ndarray, keyframes: list[Keyframe], path: list[int],
+                   config: ReferenceConfig = REFERENCE, hierarchy: HierarchyConfig = HIERARCHY, *,
+                   fits: dict | None = None) -> list[int]:
+    """``path`` (the alignment's frames) with each suggested frame (keyframes without a given
+    ``reference_frame`` whose targets fix a heading, ``SimplifiedBody.place_yaw``) moved within
+    ±``config.pose_window`` frames to the frame whose reference pose changes least to meet the keyframe's
+    targets: placed on them (``SimplifiedBody.place``), its trunk moved the least so every targeted
+    limb can reach (``solve_upper``) and its limbs on the targets by two-bone IK at the pose's own
+    swivel; the change is the mean squared wrapped angle change of the joints the reach moves (the
+    torso's and the limbs' two segments'; not the hands' and feet's own, which the limbs' IK sets
+    by rule, nor the pelvis's turn, which only faces the body). The frames keep the alignment's
+    order and rhythm: strictly increasing, no span shorter than 2 frames for keyframes more than
+    one frame apart (or than the alignment's own span), each span equal to the alignment's or
+    within ``config.tempo_slack`` (ln ratio) of it: a small exact dynamic
+    program over the windows, Σ change. ``fits`` (the caller's, for one model and ``hierarchy``: the
+    ``Generator``'s) remembers each change by reference pose and targets, so a regenerate after a drag
+    computes only the moved keyframe's (at most ``config.fits_kept`` of them, then it starts again).
+
+    Why: the layout cost sees four effectors relative to their centroid, which stay nearly still
+    over a held or slow phase (a box held high: 115_02's frames 64-71 all within 0.0012 leg
+    lengths² for 115_06's put-back keyframe), so frames a phase apart tie there and the timing
+    prior alone decides; the pose the targets need tells them apart (to meet them, 115_02's pose
+    at frame 70 changes by 2.8 deg RMS, at 71 by 4.0; for the reach-down keyframe 3.0 at frame
+    10, 5.7 at 11, where the layout costs differ by 0.0002)."""
+    n, window, slack = len(reference_q), config.pose_window, config.tempo_slack
+    if window <= 0 or n < 2:
+        return path
+    body = SimplifiedBody(model, config=hierarchy)
+    # the joints the reach moves: the trunk's bend (``solve_upper``) and the limbs' two-bone IK; not the
+    # hands' and feet's own (a planted foot is put flat whatever the frame: measured on a dance against
+    # itself, its 8-20 deg moved every frame off the true one) nor the pelvis's turn (the facing)
+    roles = [f"{side}_{kind}" for side in SIDES for upper, lower, _ in LIMB_SEGMENTS.values() for kind in (upper, lower)]
+    dofs = np.concatenate([part_dofs(model)["torso"]] + [np.arange(model.dof)[model.slices[r]] for r in roles
+                                                          if r in model.slices]).astype(int)
+    choices, batch = [(np.array([int(r)]), np.zeros(1)) for r in path], {}
+    known = {} if fits is None else fits
+    for t, key in enumerate(keyframes):
+        r0 = int(path[t])
+        if key.reference_frame is not None or len(key.targets) < 2 \
+                or body.place_yaw(*body.fit_points(reference_q[r0], key)) is None:
+            continue
+        near = np.arange(max(r0 - window, 0), min(r0 + window, n - 1) + 1)
+        targets = tuple((e, g.position.tobytes()) for e, g in sorted(key.targets.items()))
+        choices[t] = (near, np.array([known.get((reference_q[r].tobytes(), targets), np.nan) for r in near]))
+        todo = [i for i, r in enumerate(near) if np.isnan(choices[t][1][i])]
+        if todo:
+            batch[t] = (near[todo], np.stack([body.solve_upper(body.place(reference_q[r], key), key)
+                                              for r in near[todo]]), targets, todo)
+    if batch:
+        built = body.candidates_of([(seeds, keyframes[t], None) for t, (_, seeds, *_) in batch.items()], swivels=1)
+        if len(known) > config.fits_kept:
+            known.clear()
+        miss = hierarchy.tilt_miss * model.leg_length
+        for (t, (rows, _, targets, todo)), cands in zip(batch.items(), built, strict=True):
+            poses = cands.poses(dict.fromkeys(cands.limb_values, 0), body)
+            change = np.mean(wrap(poses[:, dofs] - reference_q[rows][:, dofs]) ** 2, axis=1)
+            # a pose that cannot meet the targets standing (a body lying or upside down: the search
+            # tilts its seed, ``Search._tilt``) tells nothing of the frame's fit
+            reached = np.max([e[:, 0] for e in cands.limb_error.values()], axis=0) <= miss
+            change = np.where(reached, change, np.inf)
+            choices[t][1][todo] = change
+            for r, c in zip(rows, change, strict=True):
+                known[(reference_q[r].tobytes(), targets)] = float(c)
+    for t, (near, change) in enumerate(choices):
+        if not np.isfinite(change).any():  # no frame near it meets the targets standing: the alignment's
+            choices[t] = (np.array([int(path[t])]), np.zeros(1))
+    # exact DP over the windows: Σ change, frames strictly increasing with the alignment's spacing rule
+    total, back = choices[0][1].copy(), []
+    for t in range(1, len(choices)):
+        (prev, _), (here, change) = choices[t - 1], choices[t]
+        gap = keyframes[t].frame - keyframes[t - 1].frame
+        span, aligned = here[None, :] - prev[:, None], int(path[t]) - int(path[t - 1])
+        # the alignment's rhythm kept: each span within the tempo slack of the alignment's (or equal)
+        allowed = (span >= min(2 if gap > 1 else 1, aligned)) & (
+            (span == aligned) | (np.abs(np.log(np.maximum(span, 1) / max(aligned, 1))) <= slack))
+        value = np.where(allowed, total[:, None], np.inf)
+        best = np.argmin(value, axis=0)
+        total = value[best, np.arange(len(here))] + change
+        back.append(best)
+    if not np.isfinite(total.min()):
+        return path
+    i = int(np.argmin(total))
+    out = [int(choices[-1][0][i])]
+    for t in range(len(choices) - 1, 0, -1):
+        i = int(back[t - 1][i])
+        out.insert(0, int(choices[t - 1][0][i]))
+    return out
 
 
 def _path(cost: np.ndarray, frames: list[int], config: ReferenceConfig, pace: float = 1.0) -> list[int]:

@@ -399,3 +399,30 @@ def test_a_reference_playing_at_a_varying_pace_is_matched(shared_data, name):
     rows = script_module("evaluate_suggestion").clip_rows(shared_data / name, {"now": reference}, 0)
     (row,) = [r for r in rows if r["variant"] == "warp rot180"]
     assert row["within"] / row["n"] >= 0.85 and row["median"] <= 1, row
+
+
+def test_a_held_or_slow_phase_takes_the_frame_whose_pose_meets_the_targets(shared_data):
+    """115_06 (knees bent) against 115_02 (waist bent), keyframes at 115_06's wrist phases: the layout
+    alone ties frames over the box held high (64-71 within 0.0012 leg lengths² for put back) and the
+    timing prior picked [0, 11, 25, 40, 61, 71, 93]; 115_02's pose at 11 must change by 5.7 deg RMS to
+    meet the reach-down targets, at 10 by 3.0 (``reference.refine_by_pose``). Each frame stays within
+    the window of the alignment's, the spans within its tempo slack, and the summed change drops."""
+    second = read_bvh(shared_data / "cmu_115_06_pickup_box_bend_knees_30fps.bvh")
+    ref = read_bvh(shared_data / dev_problem.REFERENCE)
+    char = character_model(second)[0]
+    qref = retarget(ref.to_motion(), character_model(ref)[0], char).q
+    pos = second.to_motion().world()[1]
+    frames = [0, 12, 25, 38, 53, 63, 82]
+    keys = [Keyframe(f, {e: Target(pos[f, char.joint[e]]) for e in EFFECTORS}) for f in frames]
+    aligned = suggest_reference_frames(char, qref, keys, config=replace(REFERENCE, pose_window=0))
+    got = suggest_reference_frames(char, qref, keys)
+    assert got[1] == 10 and aligned[1] == 11, (aligned, got)
+    assert max(abs(a - b) for a, b in zip(aligned, got, strict=True)) <= REFERENCE.pose_window
+    assert np.all(np.abs(np.log(np.diff(got) / np.diff(aligned))) <= REFERENCE.tempo_slack), (aligned, got)
+    change = {}
+    reference.refine_by_pose(char, qref, keys, aligned, fits=change)
+
+    def summed(path):
+        return sum(change[(qref[r].tobytes(), tuple((e, g.position.tobytes()) for e, g in sorted(k.targets.items())))]
+                   for r, k in zip(path, keys, strict=True))
+    assert summed(got) < summed(aligned)
