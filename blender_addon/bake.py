@@ -256,8 +256,7 @@ def bake(context, obj, problem: Problem, result: Result, remembered: dict | None
         report("WARNING", f"{obj.name}: the action it played, {playing.name!r}, is not the one DataPose rebuilds; "
                           f"it is kept (with a fake user) and the result is baked into {(action.name if action else name)!r}")
     channels, properties = (controls.control_channels(context.view_layer, obj, problem.model, q, remembered,
-                                                      trusted=during_drag, frames=bake_frames, user_fcurves=keep,
-                                                      carried_above=problem.above)
+                                                      trusted=during_drag, frames=bake_frames, user_fcurves=keep)
                             or (None, None))
     copy = rebuilt.copy() if rebuilt is not None and _added_object_fcurves(rebuilt, slot_id, keep) else None
     try:

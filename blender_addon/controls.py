@@ -82,7 +82,6 @@ from .convert import (
     body_matrix,
     bone_path,
     carrying_bone,
-    constraint_acts,
     constraint_name,
     deformation_paused,
     disabled_objects,
@@ -102,8 +101,6 @@ from .convert import (
 MACHINERY = ("ORG-", "MCH-", "DEF-")
 #: Rigify's master control of the body (carries the root translation)
 ROOT_CONTROL = "torso"
-#: constraints that leave a bone where its parent's rigid move takes it (:func:`_rigid_carrier`)
-_SCALE_ONLY = ('COPY_SCALE', 'LIMIT_SCALE')
 
 
 @dataclass(frozen=True)
@@ -133,12 +130,6 @@ class Controls:
     ik: tuple[IkChain, ...] = ()
     own: tuple[str, ...] = ()      # model bones keyed with their own channels (``convert.pose_channels``)
     carried: tuple[str, ...] = ()  # of ``own``: armature parent is not the model parent (an IK control)
-    selves: tuple[str, ...] = ()   # a plain rig's model bones posed as their own controls (:func:`_selves`)
-
-    @property
-    def plain(self) -> bool:
-        """A plain rig posed through no other bone: its only controls are its own bones (:attr:`selves`)."""
-        return not (self.root or self.switches or self.ik) and all(m == c for m, c in self.pairs)
 
     @property
     def bones(self) -> list[str]:
@@ -303,44 +294,11 @@ def find_controls(armature_object, model: BodyModel, depsgraph=None) -> Controls
         rest = armature_object.data.bones
         carried = tuple(b for b in own if (rest[b].parent.name if rest[b].parent else None)
                         != (sk.names[sk.parents[sk.index(b)]] if sk.parents[sk.index(b)] >= 0 else None))
-        above = {sk.names[j] for j in sk.ancestors(model.translation_joint)}
-        selves = _selves(armature_object, [b for b in own if b not in carried and b not in above])
-        own = tuple(b for b in own if b not in selves)
-        pairs = sorted(pairs + [(b, b) for b in selves], key=lambda p: _depth(armature_object, p[1]))
     ik = () if depsgraph is None else _ik_chains(depsgraph, armature_object, model,
                                                  [m for m, _ in pairs] + list(own))
     if not generated and not (ik or pairs):
         return None
-    return Controls(tuple(pairs), root, switches, ik, own=own, carried=carried,
-                    selves=() if generated else tuple(selves))
-
-
-#: constraints that do not make a bone its own control (:func:`_selves`): the limits (the body model
-#: reads the rotation ones; a clamp cannot be posed past), scale, IK chains (placed as such) and a Child Of
-#: carrying the body (``convert.own_carrier``)
-_NOT_SELF = ('LIMIT_ROTATION', 'LIMIT_LOCATION', 'LIMIT_SCALE', 'LIMIT_DISTANCE', 'MAINTAIN_VOLUME', 'IK',
-             'SPLINE_IK', 'CHILD_OF', *_SCALE_ONLY)
-
-
-def _selves(armature_object, names) -> list[str]:
-    """Of a plain rig's model bones ``names`` (keyed with their own channels), those a constraint of
-    their own turns or moves off their basis's pose (acting at some frame, ``convert.constraint_acts``;
-    not of :data:`_NOT_SELF`), outside IK chains: a Damped Track or a copy at partial influence. Posed
-    as their own controls, the fixpoint sets each so that, its constraints acting, it lands where its
-    basis from the model puts it under its parent (``pose_controls``' ``local``). Never the bones
-    above the root-motion bone (the caller leaves them out), which may carry the body."""
-    acts, bones = constraint_acts(armature_object), armature_object.pose.bones
-    in_ik = set()
-    for pb in bones:
-        for c in pb.constraints:
-            if c.type in ('IK', 'SPLINE_IK') and acts(pb.name, c):
-                b, n = pb, c.chain_count
-                while b is not None:  # the chain: its owner and its chain_count - 1 parents (0: all)
-                    in_ik.add(b.name)
-                    n -= 1
-                    b = b.parent if n != 0 else None
-    return [n for n in names if n not in in_ik
-            and any(c.type not in _NOT_SELF and acts(n, c) for c in bones[n].constraints)]
+    return Controls(tuple(pairs), root, switches, ik, own=own, carried=carried)
 
 
 def rest_controls(depsgraph, armature_object, controls: Controls) -> list[str]:
@@ -349,8 +307,8 @@ def rest_controls(depsgraph, armature_object, controls: Controls) -> list[str]:
     move the baked body."""
     posed = set(controls.bones) | set(controls.ik_bones) | set(controls.own)
     between = {b for c in controls.ik for b in c.between}
-    return sorted((_upstream(depsgraph, armature_object, [m for m, _ in controls.pairs if m not in controls.selves])
-                   | between) - posed - set(controls.switches))
+    return sorted((_upstream(depsgraph, armature_object, [m for m, _ in controls.pairs]) | between)
+                  - posed - set(controls.switches))
 
 
 
@@ -429,6 +387,10 @@ def _float32_floor(points) -> float:
     this floor is 3.8e-6 m there)."""
     extent = max((float(np.abs(p).max()) for p in points), default=1.0)
     return 16.0 * float(np.finfo(np.float32).eps) * max(extent, 1.0)
+
+
+#: constraints that leave a bone where its parent's rigid move takes it (:func:`_rigid_carrier`)
+_SCALE_ONLY = ('COPY_SCALE', 'LIMIT_SCALE')
 
 
 @dataclass(frozen=True)
@@ -523,18 +485,12 @@ def posing_order(depsgraph, armature_object, controls: Controls) -> PosingOrder:
 
 def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[str, np.ndarray], *,
                   order: PosingOrder | None = None, tolerance: float = ADDON.fit_tolerance,
-                  max_rounds: int = ADDON.max_rounds, up: np.ndarray, local: dict | None = None) -> float:
+                  max_rounds: int = ADDON.max_rounds, up: np.ndarray) -> float:
     """Pose the controls so the model bones take their ``wanted`` armature-space matrices (the
     fixpoint of the module docstring, group by group of ``order``: :func:`posing_order`, found here
     when not given, each round one rig evaluation and one more before each control not carried
     rigidly that a control moved since the last moves); returns the largest remaining head distance (armature units).
     It stops once within ``tolerance`` or the float32 floor (``_float32_floor``), whichever is larger.
-    ``local`` (a plain rig's bones posed as their own controls, :attr:`Controls.selves`): bone -> the basis
-    (a ``mathutils.Matrix``) from the model; such a bone is wanted where that basis puts it under its
-    parent as evaluated, its own constraints left out (so only what they do is taken off), and is left at
-    that basis where the rounds do not close in on it (``AddonConfig.self_closing``: a constraint no pose
-    gets round).
-    A bone is there when its head and tail are.
 
     The root control (``torso``) carries the root translation and the body's heading: its rest
     turned about the vertical (``up``, armature space: the model's, from :func:`armature.core_frame`)
@@ -552,20 +508,8 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
     order = posing_order(view_layer.depsgraph, armature_object, controls) if order is None else order
     tolerance = max(tolerance, _float32_floor(w[:3, 3] for w in wanted.values()))
 
-    local = local or {}
-
-    def want(model_bone: str) -> np.ndarray:
-        if model_bone not in local:
-            return wanted[model_bone]
-        return np.array(armature_object.convert_space(pose_bone=bones[model_bone], matrix=local[model_bone],
-                                                      from_space='LOCAL', to_space='POSE'), dtype=float)
-
-    def off(m: str) -> float:  # how far a model bone's head or tail is from where it is wanted
-        at, to, length = np.array(bones[m].matrix, dtype=float), want(m), armature_object.data.bones[m].length
-        return max(np.linalg.norm(at[:3, 3] - to[:3, 3]), np.linalg.norm((at[:3, 1] - to[:3, 1]) * length))
-
     def remaining() -> float:
-        return max(map(off, (m for m, _ in controls.pairs)))
+        return max(np.linalg.norm(np.array(bones[m].matrix.translation) - wanted[m][:3, 3]) for m, _ in controls.pairs)
 
     headed = {}  # the root control's wanted rotation: its rest turned by the body's heading
     if controls.root:
@@ -579,7 +523,6 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
         return np.abs(headed[control] - current[:3, :3] / np.linalg.norm(current[:3, :3], axis=0)).max() > 1e-7
 
     residual = remaining()  # controls started from this pose's earlier result may need no round
-    started = {m: off(m) for m in local}
     if residual <= tolerance and not any(turned(c, np.array(bones[c].matrix, dtype=float)) for c in headed):
         return float(residual)
     for round_ in range(max_rounds):
@@ -591,15 +534,14 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
                     view_layer.update()  # its move cannot be foretold: the rig as the moves so far leave it
                     moved.clear()
                 carry = moved.get(carrier) if carrier is not None else None
-                target = want(model_bone)
                 actual = np.array(bones[model_bone].matrix, dtype=float)
                 current = np.array(bones[control].matrix, dtype=float)
                 if carry is not None:  # where the carrier's move takes them (the model bone follows its control)
                     actual, current = carry @ actual, carry @ current
                     moved[control] = carry
-                if (np.linalg.norm(actual[:3, 3] - target[:3, 3]) <= tolerance
+                if (np.linalg.norm(actual[:3, 3] - wanted[model_bone][:3, 3]) <= tolerance
                         and not (turned(control, current) if translate_only
-                                 else np.abs(actual[:3, :3] - target[:3, :3]).max() > 1e-7)):
+                                 else np.abs(actual[:3, :3] - wanted[model_bone][:3, :3]).max() > 1e-7)):
                     continue  # already there
                 if not np.isfinite(actual).all() or abs(np.linalg.det(actual[:3, :3])) < 1e-12:
                     continue  # the rig's constraints collapse the bone: no control pose can say where it goes
@@ -607,9 +549,9 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
                     new = current.copy()  # moved so its model bone lands (exact when what it carries is rigid)
                     new[:3, :3] = headed[control] * np.linalg.norm(current[:3, :3], axis=0)
                     turn = new[:3, :3] @ np.linalg.inv(current[:3, :3])
-                    new[:3, 3] = target[:3, 3] - turn @ (actual[:3, 3] - current[:3, 3])
+                    new[:3, 3] = wanted[model_bone][:3, 3] - turn @ (actual[:3, 3] - current[:3, 3])
                 else:
-                    new = target @ np.linalg.inv(actual) @ current
+                    new = wanted[model_bone] @ np.linalg.inv(actual) @ current
                 # Blender sets a bone's basis against its parent as last evaluated: under a carrier not yet
                 # evaluated, the matrix its move undoes
                 _set_matrix(armature_object, control, new if carry is None else np.linalg.inv(carry) @ new)
@@ -619,14 +561,6 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
         residual, before = remaining(), residual
         if residual <= tolerance or (round_ and residual >= before):  # there, or no closer: a constraint holds it off
             break
-    # a bone its constraints keep off (no pose lands: its rounds did not close in): posed by its basis alone,
-    # as a plain rig's bones are (the rig-following bakes aim past what they do)
-    kept = [m for m in local if off(m) > max(tolerance, ADDON.self_closing * started[m])]
-    if kept:
-        for m in kept:
-            bones[m].matrix_basis = local[m]
-        view_layer.update()
-        residual = remaining()
     return float(residual)
 
 
@@ -808,9 +742,8 @@ def constraint_cause(armature_object, bone: str) -> str:
 
 def rig_controls(view_layer, armature_object, model: BodyModel) -> Controls | None:
     """:func:`find_controls` on the rig as its switches and drivers have it now (the view layer
-    updated first; not needed, and skipped, on a plain rig with no constraint but limits, scale and
-    Child Ofs)."""
-    if body_bones(armature_object) is None and not any(c.type == 'IK' or c.type not in _NOT_SELF
+    updated first; not needed, and skipped, on a plain rig with no IK nor copied bones)."""
+    if body_bones(armature_object) is None and not any(c.type in ('IK', 'COPY_TRANSFORMS', 'COPY_ROTATION', 'ARMATURE')
                                                          for pb in armature_object.pose.bones for c in pb.constraints):
         return None
     armature_object.update_tag()  # a custom property set from Python (a switch) tags nothing
@@ -842,7 +775,7 @@ def _set_matrix(armature_object, bone: str, matrix: np.ndarray) -> None:
 
 
 def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarray, remembered: dict | None = None,
-                     *, trusted: bool = False, frames=None, user_fcurves=(), carried_above: bool = False):
+                     *, trusted: bool = False, frames=None, user_fcurves=()):
     """For a generated rig: ``(channels, properties)`` to key (``convert.bake_action``) so the controls
     pose the model bones as ``q`` (N, D) does, the switches on FK. For a plain rig with IK chains or
     bones that follow controls (:func:`find_controls`): its own model bones' channels
@@ -865,7 +798,7 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     (``convert.carrying_bone``), each pose is posed with the scene at its frame, under the transform
     the carrier puts on it there. ``user_fcurves``: the user's action's, for a generated rig's root
     motion (:func:`root_motion`: those controls are not keyed, each pose is posed under their keys
-    at its frame). ``carried_above``: as ``convert.bake_action``'s (a plain rig's own channels).
+    at its frame).
     """
     import bpy
     from mathutils import Matrix
@@ -885,9 +818,8 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
     fk_bones = (set(model_bones) | set(controls.carried)
                 | {b for c in controls.ik for b in (c.end, c.middle, c.root_model) if b})
     keyed = list(dict.fromkeys([*controls.bones, *controls.ik_bones, *controls.carried]))
-    own = pose_channels(model, q, armature_object, carried_above) if controls.own or controls.selves else {}
-    selves = {name: own[name] for name in controls.selves}  # a plain rig's model bones: their bases from the model
-    own = {name: own[name] for name in controls.own if name in own}
+    own = pose_channels(model, q, armature_object) if controls.own else {}  # a plain rig's model bones
+    own = {name: own[name] for name in controls.own}
     basis = {c: np.empty((len(q), 4, 4)) for c in keyed}
     translation = model.skeleton.names[model.translation_joint]
     carried = frames is not None and carrying_bone(armature_object, translation) is not None
@@ -944,19 +876,10 @@ def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarra
                     bones[name].matrix_basis = Matrix(m.tolist())
                 if own:
                     view_layer.update()
-                local = {}  # the selves' bases from the model, where each starts unless it was posed before
-                for name, ch in selves.items():
-                    m = np.eye(4)
-                    m[:3, :3] = ch["rotation"][i]
-                    if ch["location"] is not None:
-                        m[:3, 3] = ch["location"][i]
-                    local[name] = Matrix(m.tolist())
-                    if start is None:
-                        bones[name].matrix_basis = local[name]
                 if controls.pairs:
                     order = posing_order(view_layer.depsgraph, armature_object, controls) if order is None else order
                     pose_controls(view_layer, armature_object, controls, fk, order=order,
-                                  up=frame[:3, :3].T @ np.array([0.0, 1.0, 0.0]), local=local)
+                                  up=frame[:3, :3].T @ np.array([0.0, 1.0, 0.0]))
                 place_ik(view_layer, armature_object, controls.ik, fk)
                 for name in controls.carried:  # posed from its armature parent (an IK control) as placed, or none
                     bones[name].matrix_basis = Matrix((np.linalg.inv(np.array(bones[name].bone.matrix_local, dtype=float))

@@ -312,13 +312,11 @@ def options_from_props(props, scene) -> Options:
 
 
 def _plain(context, obj, model: BodyModel) -> bool:
-    """Whether the rig has no controls but its own bones (``controls.rig_controls``, ``Controls.plain``; a
-    generated rig has them)."""
+    """Whether the rig has no controls (``controls.rig_controls``; a generated rig has them)."""
     if body_bones(obj) is not None:
         return False
     try:
-        controls = rig_controls(context.view_layer, obj, model)
-        return controls is None or controls.plain
+        return rig_controls(context.view_layer, obj, model) is None
     except ValueError:
         return False  # the bake names what no control poses
 

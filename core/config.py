@@ -684,21 +684,8 @@ class AddonConfig:
         "an IK chain's target and pole are placed until its bones are this close to the FK result, or the "
         "float32 floor (``controls.place_ik``). A design choice.")
     max_rounds: int = number(
-        16, "rounds",
-        "fixpoint rounds of those placements at most (each one rig evaluation or more: ``controls.pose_controls``; "
-        "the rounds stop once within tolerance or no closer). A bone with a constraint of its own at partial "
-        "influence closes in by a fixed share a round (measured: 0.3 for a Damped Track at 0.3, 0.5 for a "
-        "Copy Rotation at 0.5, both on the metarig's chest): 16 rounds take 65 mm to 1 micrometre at 0.5. "
-        "A design choice.")
-    self_closing: float = number(
-        0.01, "unitless",
-        "a plain rig's bone posed as its own control (``controls.pose_controls``' ``local``) keeps what its "
-        "rounds found only where they took it to within this share of how far its constraints put it off "
-        "(or within tolerance); else it is posed by its basis alone and left to the rig-following bakes. "
-        "Measured on the metarig: a Damped Track at 0.5 on an upper arm towards an empty it must point away "
-        "from has no pose that lands (the half turn wraps): its rounds closed in to 26 % of the start, then "
-        "jumped to 233 %; where a pose lands they close in by a fixed share a round (0.3 for a Damped Track "
-        "at 0.3 on the chest, 0.5 for a Copy Rotation at 0.5). A design choice between them.")
+        8, "rounds",
+        "fixpoint rounds of those placements at most (each one rig evaluation or more: ``controls.pose_controls``). A design choice.")
     rig_rounds: int = number(
         12, "bakes",
         "where the rig keeps a deforming bone off a target the baked pose meets (a constraint or driver the "

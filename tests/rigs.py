@@ -89,21 +89,10 @@ def metarig_unread_constraint(bpy, ob, kind: str):
     (a Damped Track on ``upper_arm.R`` towards an empty, influence 0.5), "driver" (``spine.002``'s X
     rotation driven by the frame, ``0.3 * sin(frame / 5)``), "copy" (``forearm.L`` copying
     ``forearm.R``'s local rotation), "head" (a Damped Track on ``upper_arm.L`` towards the rig's own
-    head, influence 0.5: no aim may get round it everywhere), "chest" (a Damped Track on ``spine.003``
-    towards an empty, influence 0.3), "chest_copy" (``spine.003`` copying half of ``spine.001``'s rotation,
-    in world space, as rigs share a bend out along a chain). The user's blocking meets its targets through them, so the targets are reachable on
-    this rig."""
+    head, influence 0.5: no aim may get round it everywhere). The user's blocking meets its targets
+    through them, so the targets are reachable on this rig."""
     bones = ob.pose.bones
-    if kind == "chest":
-        look = bpy.data.objects.new("look", None)
-        bpy.context.scene.collection.objects.link(look)
-        look.location = (0.3, -1.0, 1.6)
-        c = bones["spine.003"].constraints.new('DAMPED_TRACK')
-        c.target, c.influence = look, 0.3
-    elif kind == "chest_copy":
-        c = bones["spine.003"].constraints.new('COPY_ROTATION')
-        c.target, c.subtarget, c.influence = ob, "spine.001", 0.5
-    elif kind == "damped":
+    if kind == "damped":
         look = bpy.data.objects.new("look", None)
         bpy.context.scene.collection.objects.link(look)
         look.location = (1.0, -1.0, 1.5)

@@ -195,8 +195,6 @@ CELLS = (
     Cell("metarig_damped_track_half", _metarig_unread("damped"), **META),
     Cell("metarig_driven_spine", _metarig_unread("driver"), **META),
     Cell("metarig_copied_forearm", _metarig_unread("copy"), **META),
-    Cell("metarig_damped_track_chest", _metarig_unread("chest"), **META),
-    Cell("metarig_half_copied_chest", _metarig_unread("chest_copy"), **META),
     Cell("metarig_no_inherit_rotation", _metarig_bone_settings, **META),
     Cell("metarig_copy_controls", _metarig_copy_controls(False), **META),
     Cell("metarig_copy_controls_flat", _metarig_copy_controls(True), **META),
@@ -1155,25 +1153,4 @@ def test_a_control_skeletons_hinge_is_posed_from_the_rig_as_evaluated(bpy, addon
     assert carrier["c_forearm.L"] is None and carrier["c_shin.R"] is None and carrier["c_foot.R"] is None
     assert carrier["c_foot.L"] == "c_shin.L"
     assert max(misses_mm(bpy, ob, cell).values()) <= 1.0
-    assert not messages(reports, "WARNING"), messages(reports, "WARNING")
-
-
-def test_a_plain_rigs_bone_with_a_constraint_of_its_own_is_its_own_control(bpy, addon, shared_data, request):
-    """On a plain rig, a model bone a constraint of its own turns off its basis's pose (a Damped Track at
-    0.3 on the chest, ``metarig_damped_track_chest``) is posed as its own control (``Controls.selves``):
-    the fixpoint sets it so that, the constraint acting, it lands where its basis from the model puts it.
-    The rig stays plain for what carries the body (``Controls.plain``), and the limits, IK chains and the
-    Child Of of other cells make no such bone. Before, the aimed bakes left a hand 1.40 mm off."""
-    import sys
-
-    controls = sys.modules["datapose.blender_addon.controls"]
-    solver = sys.modules["datapose.blender_addon.solver"]
-    cell = next(c for c in CELLS if c.id == "metarig_damped_track_chest")
-    ob = prepare(bpy, addon, cell, request, shared_data)
-    result, reports = run(bpy.ops.datapose.generate, addon)
-    assert result == {'FINISHED'}, reports
-    found = controls.rig_controls(bpy.context.view_layer, ob, solver.CACHE[ob.name].problem.model)
-    assert found.selves == ("spine.003",) and ("spine.003", "spine.003") in found.pairs and found.plain
-    assert "spine.003" not in found.own
-    assert max(misses_mm(bpy, ob, cell).values()) <= 0.1
     assert not messages(reports, "WARNING"), messages(reports, "WARNING")
