@@ -426,16 +426,13 @@ def _rigid_follow(pb) -> str | None:
 
 def _rigid_carrier(rig, control: str, posed) -> str | None:
     """The nearest posed control that carries ``control`` rigidly, so a rigid move of that control
-    moves ``control`` by the same move, as the rig will evaluate it: up from ``control`` (which, as that
-    control, has no acting constraint but scale ones), each bone inherits its parent's rotation and has no acting
+    moves ``control`` by the same move, as the rig will evaluate it: up from ``control`` (which has no
+    acting constraint but scale ones), each bone inherits its parent's rotation and has no acting
     constraint but scale ones, or takes its whole pose from another bone (:func:`_rigid_follow`), and
     so on up to a posed control. None where there is none (a hinge, another constraint, no posed control
     above). ``rig``: the armature evaluated (the constraints' influences as the switches set them)."""
-    def free(pb) -> bool:  # no acting constraint but scale ones: it evaluates where it is set
-        return not any(not c.mute and c.influence > 0 and c.type not in _SCALE_ONLY for c in pb.constraints)
-
     pb = rig.pose.bones[control]
-    if not free(pb):
+    if any(not c.mute and c.influence > 0 and c.type not in _SCALE_ONLY for c in pb.constraints):
         return None
     seen = set()
     while pb.name not in seen:  # a cycle through constraints carries nothing
@@ -444,15 +441,15 @@ def _rigid_carrier(rig, control: str, posed) -> str | None:
             return None
         pb = pb.parent
         while pb.name not in posed and pb.name not in seen:
-            if free(pb):
+            if not any(not c.mute and c.influence > 0 and c.type not in _SCALE_ONLY for c in pb.constraints):
                 break  # moves with its own parent
             followed = _rigid_follow(pb)
             if followed is None:
                 return None
             seen.add(pb.name)
             pb = rig.pose.bones[followed]
-        if pb.name in posed:  # a carrier with constraints of its own does not land where it is set
-            return pb.name if free(pb) else None
+        if pb.name in posed:
+            return pb.name
     return None
 
 
@@ -525,7 +522,7 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
     residual = remaining()  # controls started from this pose's earlier result may need no round
     if residual <= tolerance and not any(turned(c, np.array(bones[c].matrix, dtype=float)) for c in headed):
         return float(residual)
-    for round_ in range(max_rounds):
+    for _ in range(max_rounds):
         moved: dict[str, np.ndarray] = {}  # control -> its armature-space move since the rig was last evaluated
         for group in order.groups:
             for model_bone, control, translate_only in group:
@@ -558,8 +555,8 @@ def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[
                 moved[control] = new @ np.linalg.inv(current) @ (np.eye(4) if carry is None else carry)
         if moved:
             view_layer.update()
-        residual, before = remaining(), residual
-        if residual <= tolerance or (round_ and residual >= before):  # there, or no closer: a constraint holds it off
+        residual = remaining()
+        if residual <= tolerance:
             break
     return float(residual)
 
@@ -760,18 +757,11 @@ def _heading_turn(rotation: np.ndarray, up: np.ndarray) -> np.ndarray:
 
 
 def _set_matrix(armature_object, bone: str, matrix: np.ndarray) -> None:
-    """Pose ``bone`` so it evaluates at armature-space ``matrix`` (4, 4), its own constraints acting as
-    they did at the last evaluation: under the inverse of what they put on it then (its evaluated matrix
-    times the inverse of the one its basis gives under its parent). Exact for a Child Of carrying it
-    (:func:`convert.own_carrier`); where they move it by less than its basis does (a copy at partial
-    influence), the fixpoint's rounds close in on ``matrix``."""
+    """Pose ``bone`` so it evaluates at armature-space ``matrix`` (4, 4): under the inverse of what its own
+    carrying Child Of puts on it (:func:`convert.own_carrier`)."""
     from mathutils import Matrix
 
-    pb = armature_object.pose.bones[bone]
-    if any(not c.mute and c.influence > 0 for c in pb.constraints):
-        free = armature_object.convert_space(pose_bone=pb, matrix=pb.matrix_basis, from_space='LOCAL', to_space='POSE')
-        matrix = np.linalg.inv(np.array(pb.matrix, dtype=float) @ np.linalg.inv(np.array(free, dtype=float))) @ matrix
-    pb.matrix = Matrix(matrix.tolist())
+    armature_object.pose.bones[bone].matrix = Matrix((np.linalg.inv(own_carrier(armature_object, bone)) @ matrix).tolist())
 
 
 def control_channels(view_layer, armature_object, model: BodyModel, q: np.ndarray, remembered: dict | None = None,

@@ -1119,38 +1119,3 @@ def test_an_aim_never_costs_another_target(bpy, addon, shared_data, request, met
     warned = [m for m in messages(reports, "WARNING") if "(left_hand)" in m]
     assert warned and all("Damped Track on upper_arm.L" in m for m in warned), reports
     assert not [m for m in messages(reports, "WARNING") if "(right_hand)" in m], reports
-
-
-def test_a_control_skeletons_hinge_is_posed_from_the_rig_as_evaluated(bpy, addon, shared_data, request):
-    """On a control skeleton (``rigs.metarig_copy_controls``) each twin is carried rigidly by its parent
-    twin, so a whole limb is set before one rig evaluation (``controls.posing_order``'s carriers); a twin
-    that does not inherit its parent's rotation (a hinge) is carried by none, nor is a twin with a Copy
-    Rotation of its own (at 0.3, from the other shin) or one below it, so each is set from the rig as
-    evaluated. The copy turns the shin's twin by less than its basis does, so each round takes the copy's
-    turn off the matrix it is set at (``controls._set_matrix``) and the rounds close in: the deforming
-    bones meet every empty within 1 mm at the first bake, with no warning of the rig moving a bone (before,
-    each bake's fixpoint left the foot 2.6-14 mm off and the warning named what moves it)."""
-    import sys
-
-    controls = sys.modules["datapose.blender_addon.controls"]
-    solver = sys.modules["datapose.blender_addon.solver"]
-
-    def build(bpy, request, shared_data):
-        ob = rigs.metarig_copy_controls(bpy, request.getfixturevalue("metarig"))
-        ob.data.bones["c_forearm.L"].use_inherit_rotation = False
-        turn = ob.pose.bones["c_shin.R"].constraints.new('COPY_ROTATION')
-        turn.target, turn.subtarget, turn.influence = ob, "c_shin.L", 0.3
-        return ob
-
-    cell = Cell("metarig_copy_controls_hinged", build, **META)
-    ob = prepare(bpy, addon, cell, request, shared_data)
-    result, reports = run(bpy.ops.datapose.generate, addon)
-    assert result == {'FINISHED'}, reports
-    depsgraph = bpy.context.view_layer.depsgraph
-    found = controls.find_controls(ob, solver.CACHE[ob.name].problem.model, depsgraph)
-    carrier = controls.posing_order(depsgraph, ob, found).carrier
-    assert carrier["c_upper_arm.L"] == "c_shoulder.L" and carrier["c_hand.L"] == "c_forearm.L"
-    assert carrier["c_forearm.L"] is None and carrier["c_shin.R"] is None and carrier["c_foot.R"] is None
-    assert carrier["c_foot.L"] == "c_shin.L"
-    assert max(misses_mm(bpy, ob, cell).values()) <= 1.0
-    assert not messages(reports, "WARNING"), messages(reports, "WARNING")
