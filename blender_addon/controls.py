@@ -82,6 +82,7 @@ from .convert import (
     body_matrix,
     bone_path,
     carrying_bone,
+    constraint_acts,
     constraint_name,
     deformation_paused,
     disabled_objects,
@@ -424,15 +425,16 @@ def _rigid_follow(pb) -> str | None:
     return bone if target is not None and target.original == pb.id_data.original and bone in pb.id_data.pose.bones else None
 
 
-def _rigid_carrier(rig, control: str, posed) -> str | None:
+def _rigid_carrier(rig, control: str, posed, still) -> str | None:
     """The nearest posed control that carries ``control`` rigidly, so a rigid move of that control
-    moves ``control`` by the same move, as the rig will evaluate it: up from ``control`` (which has no
-    acting constraint but scale ones), each bone inherits its parent's rotation and has no acting
-    constraint but scale ones, or takes its whole pose from another bone (:func:`_rigid_follow`), and
-    so on up to a posed control. None where there is none (a hinge, another constraint, no posed control
+    moves ``control`` by the same move, as the rig will evaluate it: up from ``control``, each bone
+    inherits its parent's rotation and is ``still`` (moved by nothing but its parent), or takes its
+    whole pose from another bone (:func:`_rigid_follow`), and so on up to a posed control that is
+    ``still`` itself (one with constraints of its own does not land where it is set). ``control`` is
+    ``still`` too. None where there is none (a hinge, another constraint, a driver, no posed control
     above). ``rig``: the armature evaluated (the constraints' influences as the switches set them)."""
     pb = rig.pose.bones[control]
-    if any(not c.mute and c.influence > 0 and c.type not in _SCALE_ONLY for c in pb.constraints):
+    if not still(pb):
         return None
     seen = set()
     while pb.name not in seen:  # a cycle through constraints carries nothing
@@ -441,7 +443,7 @@ def _rigid_carrier(rig, control: str, posed) -> str | None:
             return None
         pb = pb.parent
         while pb.name not in posed and pb.name not in seen:
-            if not any(not c.mute and c.influence > 0 and c.type not in _SCALE_ONLY for c in pb.constraints):
+            if still(pb):
                 break  # moves with its own parent
             followed = _rigid_follow(pb)
             if followed is None:
@@ -449,7 +451,7 @@ def _rigid_carrier(rig, control: str, posed) -> str | None:
             seen.add(pb.name)
             pb = rig.pose.bones[followed]
         if pb.name in posed:
-            return pb.name
+            return pb.name if still(pb) else None
     return None
 
 
@@ -475,9 +477,19 @@ def posing_order(depsgraph, armature_object, controls: Controls) -> PosingOrder:
     groups: dict[int, list] = {}
     for entry in entries:
         groups.setdefault(group_of(entry[1]), []).append(entry)
-    rig = armature_object.evaluated_get(depsgraph)
+    rig, acts = armature_object.evaluated_get(depsgraph), constraint_acts(armature_object)
+    adt = armature_object.animation_data
+    driven = {hit[0] for d in (adt.drivers if adt else ()) if (hit := path_bone(d.data_path)) and hit[1] in TRANSFORMS}
+    originals = armature_object.pose.bones
+
+    def still(pb) -> bool:  # moved by its parent alone: no constraint acting but scale ones (now or at
+        # some frame: a keyed switch), no driver on its transform
+        return pb.name not in driven and not any(
+            c.type not in _SCALE_ONLY and (not c.mute and c.influence > 0 or acts(pb.name, o))
+            for c, o in zip(pb.constraints, originals[pb.name].constraints, strict=True))
+
     return PosingOrder(groups=tuple(tuple(groups[g]) for g in sorted(groups)), moved_by=moved_by,
-                       carrier={c: _rigid_carrier(rig, c, posed) for c in posed})
+                       carrier={c: _rigid_carrier(rig, c, posed, still) for c in posed})
 
 
 def pose_controls(view_layer, armature_object, controls: Controls, wanted: dict[str, np.ndarray], *,

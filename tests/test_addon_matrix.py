@@ -1119,3 +1119,44 @@ def test_an_aim_never_costs_another_target(bpy, addon, shared_data, request, met
     warned = [m for m in messages(reports, "WARNING") if "(left_hand)" in m]
     assert warned and all("Damped Track on upper_arm.L" in m for m in warned), reports
     assert not [m for m in messages(reports, "WARNING") if "(right_hand)" in m], reports
+
+
+def test_a_control_is_carried_only_through_bones_moved_by_their_parents_alone(bpy, addon, shared_data, request):
+    """On a control skeleton (``rigs.metarig_copy_controls``) each twin is carried rigidly by its parent
+    twin, so a whole limb is set before one rig evaluation (``controls.posing_order``'s carriers). A twin
+    that does not inherit its parent's rotation (a hinge) is carried by none, and the deforming bones still
+    meet every empty within 1 mm (its move is read from the rig as evaluated). Nor is a twin with a
+    constraint of its own (a Copy Rotation at 0.3) or a driver on its rotation, and neither carries the
+    twin below it (it does not land where it is set)."""
+    import sys
+
+    controls = sys.modules["datapose.blender_addon.controls"]
+    solver = sys.modules["datapose.blender_addon.solver"]
+
+    def build(bpy, request, shared_data):
+        ob = rigs.metarig_copy_controls(bpy, request.getfixturevalue("metarig"))
+        ob.data.bones["c_forearm.L"].use_inherit_rotation = False
+        return ob
+
+    cell = Cell("metarig_copy_controls_hinged", build, **META)
+    ob = prepare(bpy, addon, cell, request, shared_data)
+    result, reports = run(bpy.ops.datapose.generate, addon)
+    assert result == {'FINISHED'}, reports
+    assert max(misses_mm(bpy, ob, cell).values()) <= 1.0
+
+    def carriers():
+        depsgraph = bpy.context.view_layer.depsgraph
+        found = controls.find_controls(ob, solver.CACHE[ob.name].problem.model, depsgraph)
+        return controls.posing_order(depsgraph, ob, found).carrier
+
+    carrier = carriers()
+    assert carrier["c_upper_arm.L"] == "c_shoulder.L" and carrier["c_hand.L"] == "c_forearm.L"
+    assert carrier["c_forearm.L"] is None and carrier["c_foot.R"] == "c_shin.R" and carrier["c_hand.R"] == "c_forearm.R"
+    turn = ob.pose.bones["c_shin.R"].constraints.new('COPY_ROTATION')
+    turn.target, turn.subtarget, turn.influence = ob, "c_shin.L", 0.3
+    ob.pose.bones["c_forearm.R"].driver_add("rotation_quaternion", 1).driver.expression = "0.0"
+    bpy.context.view_layer.update()
+    carrier = carriers()
+    assert carrier["c_shin.R"] is None and carrier["c_foot.R"] is None
+    assert carrier["c_forearm.R"] is None and carrier["c_hand.R"] is None
+    assert carrier["c_foot.L"] == "c_shin.L" and carrier["c_hand.L"] == "c_forearm.L"
