@@ -18,6 +18,7 @@ from .errors import DataPoseError
 from .hierarchy import SimplifiedBody, consensus
 from .model import LIMB_SEGMENTS, SIDES, BodyModel
 from .reward import part_dofs, wrap
+from .search import targets_key
 from .targets import Keyframe
 
 
@@ -220,8 +221,9 @@ def refine_by_pose(model: BodyModel, reference_q: np.ndarray, keyframes: list[Ke
     order and rhythm: strictly increasing, no span shorter than 2 frames for keyframes more than
     one frame apart (or than the alignment's own span), each span equal to the alignment's or
     within ``config.tempo_slack`` (ln ratio) of it: a small exact dynamic
-    program over the windows, Σ change. ``fits`` (the caller's, for one model and ``hierarchy``: the
-    ``Generator``'s) remembers each change by reference pose and targets, so a regenerate after a drag
+    program over the windows, Σ change. ``fits`` (the caller's, for one model, ``hierarchy`` and
+    ``config``: the ``Generator``'s; its keys hold neither) remembers each change by reference pose and
+    targets (``search.targets_key``), so a regenerate after a drag
     computes only the moved keyframe's (at most ``config.fits_kept`` of them, then it starts again).
 
     Why: the layout cost sees four effectors relative to their centroid, which stay nearly still
@@ -248,7 +250,7 @@ def refine_by_pose(model: BodyModel, reference_q: np.ndarray, keyframes: list[Ke
                 or body.place_yaw(*body.fit_points(reference_q[r0], key)) is None:
             continue
         near = np.arange(max(r0 - window, 0), min(r0 + window, n - 1) + 1)
-        targets = tuple((e, g.position.tobytes()) for e, g in sorted(key.targets.items()))
+        targets = targets_key(key)
         choices[t] = (near, np.array([known.get((reference_q[r].tobytes(), targets), np.nan) for r in near]))
         todo = [i for i, r in enumerate(near) if np.isnan(choices[t][1][i])]
         if todo:

@@ -16,6 +16,7 @@ import pytest
 from datapose.blender_addon import convert
 from datapose.blender_addon.armature import BLENDER_TO_CORE
 from datapose.core.bvh import read_bvh
+from datapose.core.config import REFERENCE as SUGGESTION
 
 from .conftest import messages, run
 
@@ -182,7 +183,8 @@ WALK, SHORTER_WALK = "cmu_007_01_walk_ccbase_60fps.bvh", "cmu_003_01_walk_uneven
 
 def test_a_keyframe_whose_reference_frame_is_unlike_its_targets_faces_the_walk(bpy, addon, shared_data):
     """A CC walk (centimetres) keyed at 8 frames over it, a walk of fewer strides as reference: the last
-    keyframe's reference frame is the clip's last, of the other stride. Generate, Suggest Reference
+    keyframe's reference frame is at the clip's end (its last, 215, or within ``pose_window`` before it,
+    where the pose fits the targets better), of the other stride. Generate, Suggest Reference
     Frames (which pins the frames) and Regenerate each say so, numbering frames as the panel does, and
     the body faces the walker's way there (it faced backwards, 135.7 deg, once the frames were pinned,
     and silently)."""
@@ -204,14 +206,15 @@ def test_a_keyframe_whose_reference_frame_is_unlike_its_targets_faces_the_walk(b
         return math.degrees(math.atan2(*(right - left)[[1, 0]]))
 
     truth = heading(user)
-    for op, words in ((bpy.ops.datapose.generate, "the suggested 215 fits its targets"),
-                      (bpy.ops.datapose.suggest_reference_frames, "the suggested 215 fits its targets"),
-                      (bpy.ops.datapose.regenerate, "its reference frame 215 fits its targets")):
+    for op, words in ((bpy.ops.datapose.generate, "the suggested {} fits its targets"),
+                      (bpy.ops.datapose.suggest_reference_frames, "the suggested {} fits its targets"),
+                      (bpy.ops.datapose.regenerate, "its reference frame {} fits its targets")):
         result, reports = run(op, addon)
         assert result == {'FINISHED'}, reports
-        said = [m for m in messages(reports, 'WARNING') if "leg lengths RMS" in m]
-        assert len(said) == 1 and f"keyframe {frames[-1]}: " in said[0] and words in said[0], reports
-    assert [k.reference_frame for k in ob.datapose.keyframes][-1] == 215
+        last = ob.datapose.keyframes[-1].reference_frame  # the clip's last frame is 215; the pose may move it
+        said = [m for m in messages(reports, 'WARNING') if "leg lengths RMS" in m]  # within pose_window back
+        assert len(said) == 1 and f"keyframe {frames[-1]}: " in said[0] and words.format(last) in said[0], reports
+    assert 215 - SUGGESTION.pose_window <= ob.datapose.keyframes[-1].reference_frame <= 215
     off = abs((heading(ob.animation_data.action) - truth + 180) % 360 - 180)
     assert off < 30, off
 

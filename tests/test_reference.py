@@ -19,6 +19,7 @@ from core.errors import DataPoseError
 from core.pipeline import Generator, Options
 from core.reference import misfits, suggest_reference_frames
 from core.retarget import retarget
+from core.search import targets_key
 from core.targets import EFFECTORS, Keyframe, Target
 
 from . import dev_problem
@@ -423,6 +424,9 @@ def test_a_held_or_slow_phase_takes_the_frame_whose_pose_meets_the_targets(share
     reference.refine_by_pose(char, qref, keys, aligned, fits=change)
 
     def summed(path):
-        return sum(change[(qref[r].tobytes(), tuple((e, g.position.tobytes()) for e, g in sorted(k.targets.items())))]
-                   for r, k in zip(path, keys, strict=True))
+        return sum(change[(qref[r].tobytes(), targets_key(k))] for r, k in zip(path, keys, strict=True))
     assert summed(got) < summed(aligned)
+    turn = yaw(37.0)  # the targets turned about the vertical and moved: the same frames
+    turned = [Keyframe(k.frame, {e: Target(turn @ t.position + [0.4, 0.0, -1.1]) for e, t in k.targets.items()})
+              for k in keys]
+    assert suggest_reference_frames(char, qref, turned) == got
