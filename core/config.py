@@ -323,6 +323,16 @@ class RefineConfig:
         "(115_06, a hand 3 m ahead, μ = 0 and estimated, turned 37° and 143°): 1 ends the facings within "
         "0.002 mm of each other; 0.1 left them 0.04-1.0 mm apart (the later solves, held tighter, stopped "
         "unconverged and the earlier one's pose stood).")
+    steady_iterations: int = number(
+        100, "unitless",
+        "SLSQP iterations (a count, each one batched FK of D + 1 poses) of the balance solve of a pose the "
+        "polish leaves with every target met but the CoM outside the support (``refine``'s ``steady``). "
+        "A design choice (as many as the closest reach's later solves).")
+    steady_room: float = number(
+        0.98, "unitless",
+        "the balance solve asks each direction within this fraction of its bound (squared: about 1 % of the "
+        "angle) and keeps a result within the bound itself: SLSQP's last iterate ends up to 0.2 % past a "
+        "constraint (measured, squared). A design choice.")
     closest_near: float = number(
         0.01, "leg lengths",
         "a closest reach whose held targets all lie within this of theirs is polished from where it is; "

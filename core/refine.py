@@ -15,7 +15,7 @@ import numpy as np
 from scipy.optimize import least_squares, minimize
 
 from . import balance
-from .config import REFINE, RefineConfig
+from .config import HIERARCHY, REFINE, RefineConfig
 from .hierarchy import FEET
 from .model import BodyModel
 from .rotations import about_vertical
@@ -38,6 +38,18 @@ class Refined:
     errors: dict[str, float]
     direction_errors: dict[str, float]
     out_of_reach: dict[str, float] = field(default_factory=dict)
+
+
+def _memo(fn):
+    """``fn`` of one point remembering its last point's value (SLSQP asks for the objective and the
+    constraints apart, at the same point)."""
+    last: list = [None, None]
+
+    def at(z: np.ndarray):
+        if last[0] is None or not np.array_equal(last[0], z):
+            last[:] = [z.copy(), fn(z)]
+        return last[1]
+    return at
 
 
 def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe, fk=None) -> tuple[dict, dict]:
@@ -119,10 +131,20 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     and ``q`` is that closest reach. ``settle`` False (a live preview, re-learnt when the drag pauses)
     takes the closest reach's first solve from ``q`` only (``closest``: its later solves and second
     start tripled a preview's polish with a target out of reach, 330-540 -> 765-1450 ms).
+
+    On a rig with its own limits (``BodyModel.limits``) a target missed after the polish is first solved
+    for with every target held (``closest`` releasing none: SLSQP, the limits constraints), before any
+    is released. A pose that ends with every target met but its CoM further out than the searched pose
+    had it (or than ``min_margin``, where the searched pose lies outside the rig's limits) is balanced by
+    SLSQP with the targets, directions and limits held (``steady``; not with ``settle`` False). Both
+    because Levenberg-Marquardt, the limits a steep penalty, stalls against a rig's narrow limits: a
+    searched pose 33-139 deg outside them was polished onto its targets 5-276 mm off balance, where
+    poses inside them meet the targets balanced; its closest reach leaves balance aside.
     """
     fk = model.forward(q[None], full=False) if fk is None else fk
     dist, ang = effector_errors(model, q, keyframe, fk)
-    balanced = margin is None or margin(q[None], fk)[0] >= 0.0
+    chosen = np.inf if margin is None else float(margin(q[None], fk)[0])  # the searched pose's CoM margin
+    balanced = chosen >= 0.0
     accept = tolerance if accept is None else accept
     c = config
     floor, rules = dict(floor or {}), {"stand": stand and bool(floor)}
@@ -142,6 +164,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
 
     reached = (all(d <= accept for d in dist.values()) and all(a <= c.accept_angle for a in ang.values())
                and inside(*fk).min(initial=0.0) >= -1.0)
+    held_by_rig = model.limit_slack(fk[0]).min(initial=0.0) >= -c.limit_unit  # the searched pose keeps the rig's limits
     if balanced and reached:
         return Refined(q.copy(), dist, ang)
     names = list(keyframe.targets)
@@ -252,18 +275,9 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             change = np.einsum("nd,nd->n", (xs - q0) / scale, (xs - q0) / scale)
             return reach, turned, change, off[:, held].reshape(len(xs), -1), inside(rot, pos)
 
-        def memo(fn):  # the last point's value (SLSQP asks for the objective and the constraints apart)
-            last: list = [None, None]
+        value = _memo(lambda z: tuple(t[0] for t in terms(z[None])))
 
-            def at(z: np.ndarray):
-                if last[0] is None or not np.array_equal(last[0], z):
-                    last[:] = [z.copy(), fn(z)]
-                return last[1]
-            return at
-
-        value = memo(lambda z: tuple(t[0] for t in terms(z[None])))
-
-        @memo
+        @_memo
         def slopes(z: np.ndarray) -> tuple:  # forward differences, one batched FK (variables in leg lengths, radians)
             parts = terms(np.vstack([z, z + np.diag(step)]))
             return tuple(((p[1:] - p[0]) / step[:, None] if p.ndim > 1 else (p[1:] - p[0]) / step).T
@@ -335,6 +349,70 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         _, pos = model.forward(x[None], full=False)
         return np.linalg.norm(pos[0, joints] - goal, axis=1)
 
+    def steady(x0: np.ndarray) -> np.ndarray:
+        """``x0`` (every target met) with its CoM brought back in where the polish left it further out than
+        the pose searched (``q``) had it, or outside: the shortfall below ``wanted`` (``min_margin``, or the
+        searched pose's margin where that is lower and the searched pose keeps the rig's limits: a pose the
+        search chose off balance, a step of a walk, keeps that much, but the balance of a pose the rig
+        would not hold says nothing of the poses it holds; leg lengths, squared) minimised by SLSQP with every target an
+        equality constraint, each direction (target or held) kept within ``accept_angle`` (or its miss at
+        ``x0``, if larger; asked within ``steady_room`` of it squared, as SLSQP's last iterate may end a
+        little past a constraint), the rig's limits and the floor (``inside``) and every DOF's limits held, and the
+        change from ``x0`` weighed ``closest_weight`` times ``stay`` squared (radians; leg lengths). Kept only
+        if it ends with every target within ``accept``, every direction and limit kept, and the CoM further
+        in. Levenberg-Marquardt with the limits a steep penalty stalls against them (a pose dragged into a
+        rig's narrow limits ended 276 mm outside, where a balanced pose within them meets the targets)."""
+        leg = model.leg_length
+        rot, pos = model.forward(x0[None], full=False)
+        wanted = min(min_margin, chosen) if held_by_rig else min_margin
+        if margin(x0[None], (rot, pos))[0] >= min(0.0, wanted):
+            return x0
+        step = np.full(model.dof, c.fd_step)
+
+        def turned(rot: np.ndarray, pos: np.ndarray) -> dict[str, np.ndarray]:
+            """Per direction (target or held): (N,) its unit link's squared difference from it (about the
+            angle squared, radians)."""
+            dirs = model.link_directions(rot, pos) if directions else {}
+            return {n: np.sum((dirs[n] / np.linalg.norm(dirs[n], axis=1, keepdims=True) - d) ** 2, axis=1)
+                    for n, d in directions.items()}
+
+        bound = {n: max(c.accept_angle ** 2, float(e[0])) for n, e in turned(rot, pos).items()}
+
+        def terms(z: np.ndarray) -> tuple[np.ndarray, ...]:
+            """At scaled variables z (N, D): the objective (N,), the targets' offsets (N, 3T) in leg
+            lengths, and the inequalities (N, K): directions, the rig's limits and the floor."""
+            xs = pose(z * scale)
+            rot, pos = model.forward(xs, full=False)
+            short = np.maximum(wanted - margin(xs, (rot, pos)), 0.0) / leg
+            change = np.einsum("nd,nd->n", (xs - x0) / scale, (xs - x0) / scale)
+            room = [(c.steady_room * bound[n] - e)[:, None] for n, e in turned(rot, pos).items()]
+            return (short ** 2 + c.closest_weight * c.stay ** 2 * change,
+                    ((pos[:, joints] - goal) / leg).reshape(len(xs), -1),
+                    np.concatenate([*room, inside(rot, pos)], axis=1))
+
+        value = _memo(lambda z: tuple(t[0] for t in terms(z[None])))
+
+        @_memo
+        def slopes(z: np.ndarray) -> tuple:  # forward differences, one batched FK
+            parts = terms(np.vstack([z, z + np.diag(step)]))
+            return tuple(((p[1:] - p[0]) / step[:, None] if p.ndim > 1 else (p[1:] - p[0]) / step).T
+                         for p in parts)
+
+        bounds = [(a if np.isfinite(a) else None, b if np.isfinite(b) else None)
+                  for a, b in zip(lo / scale, hi / scale, strict=True)]
+        constraints = [{"type": "eq", "fun": lambda z: value(z)[1], "jac": lambda z: slopes(z)[1]}]
+        if value(variables(x0) / scale)[2].size:
+            constraints.append({"type": "ineq", "fun": lambda z: value(z)[2], "jac": lambda z: slopes(z)[2]})
+        fit = minimize(lambda z: value(z)[0], variables(x0) / scale, jac=lambda z: slopes(z)[0], method="SLSQP",
+                       bounds=bounds, constraints=constraints,
+                       options={"maxiter": c.steady_iterations, "ftol": c.closest_ftol})
+        x1 = pose(np.clip(fit.x, lo / scale, hi / scale)[None] * scale)[0]
+        fk1 = model.forward(x1[None], full=False)
+        kept = (np.all(misses(x1) <= accept) and inside(*fk1).min(initial=0.0) >= -1.0
+                and all(e[0] <= bound[n] for n, e in turned(*fk1).items())
+                and margin(x1[None], fk1)[0] > margin(x0[None], (rot, pos))[0])
+        return x1 if kept else x0
+
     def aimed(x: np.ndarray) -> bool:
         return all(a <= c.accept_angle for a in effector_errors(model, x, keyframe)[1].values())
 
@@ -364,6 +442,16 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     if rules["stand"] and np.any(err > accept):
         give_way(rules, {"stand": False})
     pulled = x  # stretched towards every target: another start for a closest reach
+    if model.limits and settle and np.any(err > accept):
+        # Levenberg-Marquardt stalls against a rig's limits (a steep penalty on nonlinear walls): before a
+        # target counts as out of reach, the body is solved with every target held and the limits as
+        # constraints (``closest`` releasing none), from the chosen pose, the polish and the chosen pose
+        # turned into the limits (115_06's lowest keyframe on a rig limited about the clip's own poses, which
+        # meet its targets inside the limits: both hands were called 146-714 mm out of reach, the pose left
+        # 6-30 deg past a limit)
+        x_try = closest(q, held, (pulled, model.into_limits(q, HIERARCHY.limit_rounds)))
+        if np.all(misses(x_try) <= accept):
+            x, err = x_try, misses(x_try)
     while np.any(held & (err > accept)) and held.sum() > 1:
         missed = held & (err > accept)
         # hands and raised feet before the footing; within each, every held target is tried (the missed
@@ -392,6 +480,8 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
                 kept = min(met, key=lambda r: r[:2])[2]
                 break
         held, x, err = kept
+    if margin is not None and settle and not np.any(misses(x) > accept):  # a release may end with all met
+        x = steady(x)
     dist, ang = effector_errors(model, x, keyframe)
     out = {n: dist[n] for n in names if dist[n] > accept}
     return Refined(x, dist, ang, out)

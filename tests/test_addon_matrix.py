@@ -213,11 +213,10 @@ CELLS = (
     Cell("cm_scene_mixamo", _cmu("mixamo", "cm_scene"), naming="mixamo", **CMU),
     Cell("rigify_fk", _rigify(False), deform=rigs.RIGIFY_DEFORM, **META),
     Cell("rigify_ik", _rigify(True), deform=rigs.RIGIFY_DEFORM, **META),
-    # keyframe 15 ends 5 mm off balance, keyframe 1 23 mm after the drag: the polish meets the targets
-    # from the searched posture, then finds no way back over the limits (a longer or a second polish
-    # ends there too); with the arms' two limits in the other order it stays balanced
-    Cell("rigify_fk_limited_controls", _rigify(False, limited=True), deform=rigs.RIGIFY_DEFORM,
-         off_balance=(1, 15), **META),
+    # keyframe 15 ended 5 mm off balance, keyframe 1 23 mm after the drag: the polish met the targets
+    # from the searched posture (outside the limits by 44-62 deg) and stalled against the limits; the
+    # balance solve after it (``refine``'s ``steady``) brings both 3 mm inside, so no warning is known
+    Cell("rigify_fk_limited_controls", _rigify(False, limited=True), deform=rigs.RIGIFY_DEFORM, **META),
     Cell("rigify_carried_child_of", _rigify(False, carried=True), deform=rigs.RIGIFY_DEFORM, **META),
     Cell("basic_human", _basic, naming="basic", **META),
     Cell("rigify_basic_fk", _rigify(False, "basic_metarig"), naming="basic", deform=rigs.RIGIFY_DEFORM, **META),

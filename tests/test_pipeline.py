@@ -13,9 +13,10 @@ from core.bvh import read_bvh
 from core.cli import character_model
 from core.errors import DataPoseError
 from core.hierarchy import floor_level, planted_feet
+from core.model import BodyModel, RigLimit
 from core.pipeline import Generator, Options
 from core.retarget import retarget
-from core.rotations import normalize
+from core.rotations import euler_angles, normalize
 from core.search import support_margins
 from core.targets import EFFECTORS, Keyframe, Target, TargetsError, load_targets, parse_targets
 
@@ -321,6 +322,49 @@ def test_a_keyframe_left_off_balance_is_said(shared_data):
     assert off and said.keys() == off.keys(), (off, result.warnings)
     for frame, mm in off.items():
         assert f"is {mm:.0f} mm outside the support of the " in said[frame]
+
+
+def test_a_rig_s_narrow_limits_leave_no_keyframe_off_balance(shared_data):
+    """115_06 (squat) against the 115_02 reference (bend at the waist), its own poses at 8 frames giving
+    the targets, on a rig whose spine, chest, upper arms and thighs keep within ±25° (XYZ Euler, local)
+    about the middle of those poses' range (5° beyond it), the knees' X alike: the truth meets every
+    target inside the limits, balanced. Every keyframe now meets its targets inside the limits with the
+    CoM inside the support. Before, at the lowest keyframe (frame 25; the searched posture far outside
+    the limits) the polish stalled against them: both hands called out of reach (475 and 146 mm), the
+    pose 5.9° past a limit and its CoM 112 mm outside (on 4122b1c; on c3f3950, with these bounds 2e-16 rad
+    apart, every target met but the CoM 276 mm outside) (``refine``: every target held before one is
+    released, then ``steady``)."""
+    clip = read_bvh(shared_data / "cmu_115_06_pickup_box_bend_knees_30fps.bvh")
+    free = character_model(clip)[0]
+    rot, pos = clip.to_motion().world()
+    frames = [round(f) for f in np.linspace(0, len(pos) - 1, 8)]
+    truth = free.from_pose(rot[frames], pos[frames])
+    rot, pos = free.forward(truth)
+    sk, limits = free.skeleton, {}
+    for role in ("spine", "chest", "left_upper_arm", "right_upper_arm", "left_thigh", "right_thigh",
+                 "left_shin", "right_shin"):
+        j = free.joint[role]
+        local = sk.rest_rotations[j].T @ np.swapaxes(rot[:, sk.parents[j]], 1, 2) @ rot[:, j]
+        angles = euler_angles(local, "XYZ")
+        mid = 0.5 * (angles.min(0) + angles.max(0))
+        half = np.maximum(0.5 * (angles.max(0) - angles.min(0)) + np.radians(5), np.radians(25))
+        lo, hi = mid - half, mid + half
+        if role.endswith("shin"):
+            lo[1:], hi[1:] = -np.inf, np.inf
+        limits[role] = RigLimit("XYZ", tuple(lo), tuple(hi))
+    model = BodyModel(sk, {r: sk.names[j] for r, j in free.joint.items()},
+                      translation_joint=sk.names[free.translation_joint], limits=limits)
+    keys = [Keyframe(f, {e: Target(pos[t, model.joint[e]].copy()) for e in EFFECTORS}) for t, f in enumerate(frames)]
+    ref = read_bvh(shared_data / "cmu_115_02_pickup_box_bend_waist_30fps.bvh")
+    qref = retarget(ref.to_motion(), character_model(ref)[0], model).q
+    gen = Generator(model, keys, qref, options())
+    result = gen.run()
+    assert min(support_margins(model, truth[t:t + 1], k)[0] for t, k in enumerate(gen.keyframes)) > 0  # the truth
+    assert model.limit_slack(model.forward(result.keyframe_q, full=False)[0]).min() >= -Options().refine.limit_unit
+    assert result.report["max_effector_error_mm"] < 1.0
+    margins = [e["support_margin"] for e in result.report["keyframes"]]
+    assert min(margins) > 0, (np.array(margins) * UNIT * 1000, result.warnings)
+    assert not [w for w in result.warnings if "centre of mass" in w or "out of reach" in w], result.warnings
 
 
 def test_preview_aims_move_the_effectors_not_the_footing(shared_data):
