@@ -52,6 +52,19 @@ def _memo(fn):
     return at
 
 
+def _differenced(terms, step: np.ndarray):
+    """``(value, slopes)`` of ``terms`` (scaled variables (N, D) -> a tuple of (N,) or (N, K) arrays): each
+    term at one point, and its forward differences by ``step`` (D,), all in one batched call; each
+    remembers its last point (``_memo``)."""
+    value = _memo(lambda z: tuple(t[0] for t in terms(z[None])))
+
+    @_memo
+    def slopes(z: np.ndarray) -> tuple:
+        parts = terms(np.vstack([z, z + np.diag(step)]))
+        return tuple(((p[1:] - p[0]) / step[:, None] if p.ndim > 1 else (p[1:] - p[0]) / step).T for p in parts)
+    return value, slopes
+
+
 def effector_errors(model: BodyModel, q: np.ndarray, keyframe: Keyframe, fk=None) -> tuple[dict, dict]:
     """Distances (file units) and direction angles (radians) of each targeted effector (its direction:
     its own role's link, ``BodyModel.link_directions``); ``fk``: the pose's world rotations and
@@ -178,6 +191,9 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
     scale = np.ones(model.dof)
     scale[:3] = model.leg_length
     lo, hi = model.lower, model.upper
+    step = np.full(model.dof, c.fd_step)  # SLSQP's forward differences (scaled variables: leg lengths, radians)
+    box = [(a if np.isfinite(a) else None, b if np.isfinite(b) else None)  # SLSQP's bounds of the scaled variables
+           for a, b in zip(lo / scale, hi / scale, strict=True)]
 
     # the root moves in the body's heading frame (the pelvis yaw), so a problem turned about the vertical
     # is solved by the same steps, turned: the polish does not depend on where the character faces
@@ -259,7 +275,6 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         of reach: a helper's sweep). A
         held target the first solves leave off everywhere (out of reach too): the caller polishes it."""
         leg = model.leg_length
-        step = np.full(model.dof, c.fd_step)
 
         def terms(z: np.ndarray) -> tuple[np.ndarray, ...]:
             """At scaled variables z (N, D): the released targets' summed squared distance (N,), leg
@@ -275,16 +290,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             change = np.einsum("nd,nd->n", (xs - q0) / scale, (xs - q0) / scale)
             return reach, turned, change, off[:, held].reshape(len(xs), -1), inside(rot, pos)
 
-        value = _memo(lambda z: tuple(t[0] for t in terms(z[None])))
-
-        @_memo
-        def slopes(z: np.ndarray) -> tuple:  # forward differences, one batched FK (variables in leg lengths, radians)
-            parts = terms(np.vstack([z, z + np.diag(step)]))
-            return tuple(((p[1:] - p[0]) / step[:, None] if p.ndim > 1 else (p[1:] - p[0]) / step).T
-                         for p in parts)
-
-        bounds = [(a if np.isfinite(a) else None, b if np.isfinite(b) else None)
-                  for a, b in zip(lo / scale, hi / scale, strict=True)]
+        value, slopes = _differenced(terms, step)
         held_met = {"type": "eq", "fun": lambda z: value(z)[3], "jac": lambda z: slopes(z)[3]}
         rig = [{"type": "ineq", "fun": lambda z: value(z)[4], "jac": lambda z: slopes(z)[4]}] \
             if model.limits or floor else []
@@ -297,7 +303,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
             ends, and whether it holds them."""
             fit = minimize(lambda z: sum(w * v for w, v in zip(weights, value(z))),
                            z0, jac=lambda z: sum(w * g for w, g in zip(weights, slopes(z))), method="SLSQP",
-                           bounds=bounds, constraints=[held_met, *rig, *(within(k, b) for k, b, _ in kept)],
+                           bounds=box, constraints=[held_met, *rig, *(within(k, b) for k, b, _ in kept)],
                            options={"maxiter": iterations, "ftol": c.closest_ftol})
             z = np.clip(fit.x, lo / scale, hi / scale)
             ok = (np.abs(value(z)[3]).max(initial=0.0) * leg <= accept
@@ -367,7 +373,6 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         wanted = min(min_margin, chosen) if held_by_rig else min_margin
         if margin(x0[None], (rot, pos))[0] >= min(0.0, wanted):
             return x0
-        step = np.full(model.dof, c.fd_step)
 
         def turned(rot: np.ndarray, pos: np.ndarray) -> dict[str, np.ndarray]:
             """Per direction (target or held): (N,) its unit link's squared difference from it (about the
@@ -390,21 +395,12 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
                     ((pos[:, joints] - goal) / leg).reshape(len(xs), -1),
                     np.concatenate([*room, inside(rot, pos)], axis=1))
 
-        value = _memo(lambda z: tuple(t[0] for t in terms(z[None])))
-
-        @_memo
-        def slopes(z: np.ndarray) -> tuple:  # forward differences, one batched FK
-            parts = terms(np.vstack([z, z + np.diag(step)]))
-            return tuple(((p[1:] - p[0]) / step[:, None] if p.ndim > 1 else (p[1:] - p[0]) / step).T
-                         for p in parts)
-
-        bounds = [(a if np.isfinite(a) else None, b if np.isfinite(b) else None)
-                  for a, b in zip(lo / scale, hi / scale, strict=True)]
+        value, slopes = _differenced(terms, step)
         constraints = [{"type": "eq", "fun": lambda z: value(z)[1], "jac": lambda z: slopes(z)[1]}]
         if value(variables(x0) / scale)[2].size:
             constraints.append({"type": "ineq", "fun": lambda z: value(z)[2], "jac": lambda z: slopes(z)[2]})
         fit = minimize(lambda z: value(z)[0], variables(x0) / scale, jac=lambda z: slopes(z)[0], method="SLSQP",
-                       bounds=bounds, constraints=constraints,
+                       bounds=box, constraints=constraints,
                        options={"maxiter": c.steady_iterations, "ftol": c.closest_ftol})
         x1 = pose(np.clip(fit.x, lo / scale, hi / scale)[None] * scale)[0]
         fk1 = model.forward(x1[None], full=False)
