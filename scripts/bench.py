@@ -156,7 +156,10 @@ def main() -> None:
                  f"({len(long_q)} frames, frames suggested) | {np.mean(runs):.3f} s (mean of 3; min {min(runs):.3f}) "
                  f"| max effector error {result.report['max_effector_error_mm']:.3f} mm |")
 
-    # 4. the command line as a whole process
+    # 4. the command line as a whole process, its bytecode compiled first as an install compiles it (pip,
+    # Blender's extension install): where PYTHONDONTWRITEBYTECODE is set (this machine), each process
+    # otherwise compiled every module changed since its cache was last written, ~50 ms
+    subprocess.run([sys.executable, "-m", "compileall", "-q", "core"], cwd=REPO, check=True)
     with tempfile.TemporaryDirectory() as tmp:
         targets = Path(tmp) / "targets.json"
         targets.write_text(json.dumps(dump_targets(dev_keys)))
@@ -169,7 +172,8 @@ def main() -> None:
                            cwd=REPO, check=True, capture_output=True)
             runs.append(time.perf_counter() - start)
     lines.append(f"| `python -m core generate` as a process | 7 keyframes (the evaluation's) | {np.mean(runs):.2f} s "
-                 f"(mean of 3; min {min(runs):.2f}) | imports, BVH reading, retargeting, generate, writing |")
+                 f"(mean of 3; min {min(runs):.2f}) | imports (bytecode compiled beforehand, as an install "
+                 "does), BVH reading, retargeting, generate, writing |")
     goals["process"] = min(runs)
     start = time.perf_counter()
     subprocess.run([sys.executable, "-c", "import core.cli"], cwd=REPO, check=True)
@@ -190,6 +194,7 @@ def main() -> None:
     profiler.disable()
     char.forward = forward
     goals["generate split"] = stage_shares(pstats.Stats(profiler).stats, "run")
+    goals["generate calls"] = pstats.Stats(profiler).total_calls
     profiler = cProfile.Profile()  # and a 40-keyframe generate's
     profiler.enable()
     Generator(char, keyframes(world_pos, char, *even(40, n_truth, n_ref)), qref, options()).run()
@@ -216,14 +221,19 @@ def main() -> None:
         goals[f"regenerate {label}"] = (np.median(moves), max(moves))
         rows = (gen.search.rows_built - rows) / len(moves)
         pairs = ((gen.search.pairs_built - pairs) / len(moves), np.mean(whole_pairs))
-        if label == "7":  # where a regenerate's time goes: the same 20 drags again, profiled
-            profiler = cProfile.Profile()
+        if label == "7":  # where a regenerate's time goes: the same 20 drags again, profiled, their FK counted
+            profiler, counted = cProfile.Profile(), []
+            char.forward = counting
             profiler.enable()
             for t in np.arange(20) % len(keys):
                 old = gen.keyframes[t].targets["right_hand"].position
                 gen.move_target(int(t), "right_hand", old - np.array([0.0, 0.0, MOVE_M / METRES_PER_UNIT]))
             profiler.disable()
+            char.forward = forward
             goals["split"] = stage_shares(pstats.Stats(profiler).stats, "move_targets")
+            moved = np.zeros((round(sum(counted) / 20), char.dof))  # a move's poses, in one batch
+            goals["regenerate work"] = (pstats.Stats(profiler).total_calls / 20, len(moved), len(counted) / 20,
+                                        min(timed(lambda m=moved: char.forward(m, full=False))[1] for _ in range(5)))
             goals["rows"] = (rows, np.mean(rebuilt) * gen.search.settings.upper, *pairs)
         lines.append(f"| regenerate after moving one target | {label} keyframes, right wrist +5 cm, 20 drags over "
                      f"every keyframe | median {np.median(moves) * 1000:.1f} ms, max {max(moves) * 1000:.1f} | "
@@ -279,6 +289,7 @@ def main() -> None:
     split40 = goals["generate split 40"]
     growing = max(split40, key=lambda k: split40[k] - goals["generate split"][k])
     built, whole, pairs_built, pairs_whole = goals["rows"]
+    calls, fk_poses, fk_calls, fk_floor = goals["regenerate work"]
     goal_lines = [
         "| benchmark | measured | goal | |", "|---|---|---|---|",
         row("generate, 7 keyframes", f"{goals['dev']:.3f} s", "≤ 0.12 s", goals["dev"] <= 0.12),
@@ -323,6 +334,18 @@ def main() -> None:
                        f"{pairs_built:.0f} upper-candidate pairs per move (per limb, summed) against {pairs_whole:.0f} "
                        "for the 4 tables whole. What is left is the per-posture work itself (limb IK, seeds, sampling and "
                        "tables above), each a few ms per keyframe in numpy and scipy calls."),
+                      (f"- **Why that work costs what it does** (every goal but the live preview): a regenerate makes "
+                       f"{calls:,.0f} Python function calls (cProfile's count per move, numpy's and scipy's included), "
+                       f"{reg[0] / calls * 1e6:.1f} µs each at the unprofiled median; a 7-keyframe generate "
+                       f"{goals['generate calls']:,} ({goals['dev'] / goals['generate calls'] * 1e6:.1f} µs each). Its "
+                       f"FK, {fk_poses} poses a move in {fk_calls:.0f} calls, takes {fk_floor * 1000:.1f} ms as one "
+                       "batch, so the arithmetic is a small part: the time is the fixed cost of many calls on small "
+                       "arrays (a few to a few hundred rows: one keyframe's postures, one limb, one least-squares "
+                       "step of 9 parameters). Where a stage could batch across keyframes it does (the candidate "
+                       "sets, one FK and one limb IK per limb over all their new rows; the four limbs' chains "
+                       "together); what is left is sequential by nature (the seeds' Levenberg-Marquardt solves, "
+                       "each step waiting on the last; the IK passes) or keyed per keyframe. Meeting the goals would "
+                       "take compiled kernels, which numpy and scipy, the design's packages, do not give."),
                       (f"- **Generate, 7 keyframes**: {goals['dev']:.3f} s; the same stages for every keyframe, "
                        "plus the polish (`least_squares`, finite differences)."),
                       (f"- **Generate, 40 keyframes**: {goals[40] / goals['dev']:.1f} × the 7-keyframe time for "
