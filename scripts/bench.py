@@ -54,6 +54,7 @@ from core.bvh import read_bvh
 from core.cli import character_model
 from core.config import ADDON
 from core.pipeline import Generator, Options
+from core.refine import canonical, effector_errors
 from core.retarget import retarget
 from core.search import Settings, path_value, q_learning, value_iteration
 from core.targets import EFFECTORS, Keyframe, Target, dump_targets
@@ -134,6 +135,12 @@ def main() -> None:
             runs.append(seconds + gen.timings["rewards"])  # construction (rewards) + run
         t = gen.timings
         goals[n if keys is not dev_keys else "dev"] = min(runs)
+        # keyframes the polish moved (the searched pose missed a target or left the CoM outside), and those of
+        # them whose searched pose met every target (moved for balance alone)
+        searched = np.clip(canonical(gen.solution.q), char.lower, char.upper)
+        moved = [t for t in range(len(keys)) if np.abs(result.keyframe_q[t] - searched[t]).max() > 1e-9]
+        goals[f"polished {n}"] = (len(moved), sum(max(effector_errors(char, searched[t], keys[t])[0].values())
+                                                  <= gen.accept for t in moved))
         label = "7 keyframes (the evaluation's)" if keys is dev_keys else f"{n} keyframes (even)"
         lines.append(f"| generate | {label} | {np.mean(runs):.3f} s (mean of 3; "
                      f"min {min(runs):.3f}) | search {t['search']:.3f} s, refine {t['refine']:.3f} s, "
@@ -231,9 +238,9 @@ def main() -> None:
             profiler.disable()
             char.forward = forward
             goals["split"] = stage_shares(pstats.Stats(profiler).stats, "move_targets")
-            moved = np.zeros((round(sum(counted) / 20), char.dof))  # a move's poses, in one batch
-            goals["regenerate work"] = (pstats.Stats(profiler).total_calls / 20, len(moved), len(counted) / 20,
-                                        min(timed(lambda m=moved: char.forward(m, full=False))[1] for _ in range(5)))
+            one_move = np.zeros((round(sum(counted) / 20), char.dof))  # a move's poses, in one batch
+            goals["regenerate work"] = (pstats.Stats(profiler).total_calls / 20, len(one_move), len(counted) / 20,
+                                        min(timed(lambda m=one_move: char.forward(m, full=False))[1] for _ in range(5)))
             goals["rows"] = (rows, np.mean(rebuilt) * gen.search.settings.upper, *pairs)
         lines.append(f"| regenerate after moving one target | {label} keyframes, right wrist +5 cm, 20 drags over "
                      f"every keyframe | median {np.median(moves) * 1000:.1f} ms, max {max(moves) * 1000:.1f} | "
@@ -343,9 +350,12 @@ def main() -> None:
                        "arrays (a few to a few hundred rows: one keyframe's postures, one limb, one least-squares "
                        "step of 9 parameters). Where a stage could batch across keyframes it does (the candidate "
                        "sets, one FK and one limb IK per limb over all their new rows; the four limbs' chains "
-                       "together); what is left is sequential by nature (the seeds' Levenberg-Marquardt solves, "
-                       "each step waiting on the last; the IK passes) or keyed per keyframe. Meeting the goals would "
-                       "take compiled kernels, which numpy and scipy, the design's packages, do not give."),
+                       "together); what is left is sequential (each seed's Levenberg-Marquardt solve, "
+                       "its steps one after another; the IK passes) or per keyframe. At this cost a call, the "
+                       f"16 ms goal allows about {0.016 / (reg[0] / calls):,.0f} calls a move, "
+                       f"{calls / (0.016 / (reg[0] / calls)):.1f} × fewer: it needs the seeds solved together "
+                       "across keyframes (one least-squares problem for all, a different solver whose results "
+                       "differ) or compiled kernels, not more of the same batching."),
                       (f"- **Generate, 7 keyframes**: {goals['dev']:.3f} s; the same stages for every keyframe, "
                        "plus the polish (`least_squares`, finite differences)."),
                       (f"- **Generate, 40 keyframes**: {goals[40] / goals['dev']:.1f} × the 7-keyframe time for "
@@ -353,7 +363,12 @@ def main() -> None:
                        f"{goals[40] / 40 * 1000:.0f} ms at 40). The stage that grows most is {growing}: "
                        f"{goals['generate split'][growing] * 100:.0f} % of the 7-keyframe generate, "
                        f"{split40[growing] * 100:.0f} % at 40 (the 40-keyframe shares: "
-                       + "; ".join(f"{k} {v * 100:.0f} %" for k, v in split40.items()) + ")."),
+                       + "; ".join(f"{k} {v * 100:.0f} %" for k, v in split40.items()) + "). The polish works only "
+                       "where the searched pose misses a target or leaves the centre of mass outside the support: "
+                       f"{goals['polished 7'][0]} of the 7 keyframes, {goals['polished 40'][0]} of the 40 "
+                       f"({goals['polished 40'][1]} of them for balance alone), each a Levenberg-Marquardt solve whose "
+                       "Jacobian is a finite difference of D + 1 poses, so the ratio follows what the keyframes hold, "
+                       "not their number alone."),
                       (f"- **Regenerate in Blender**: {blender['median_ms']:.0f} ms, the core's regenerate "
                        f"{blender['split']['solve (core)'] * 100:.0f} % of it (above); the bake, the measurement "
                        "on the deforming bones and the reading of the targets the rest (its row)."),
