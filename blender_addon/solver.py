@@ -241,17 +241,20 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
     (``_rig_misses``: a constraint or driver the body model does not read, e.g. a driver turning a spine
     bone, a Copy Rotation from the other arm, a Damped Track at partial influence).
 
-    Such a keyframe's effector is aimed past its target and polished onto the aim (``Generator.preview``'s
-    aims: nothing re-learnt, the solver keeps the real targets and the footing), and the keyframes are
-    baked again, up to ``AddonConfig.rig_rounds`` times: a secant (Broyden) iteration on where the rig puts
-    the bone against the aim, per keyframe and effector (its 3x3 gain learnt from each round, the
-    identity first, so a rig that passes on half an aim's move is aimed twice as far); after a round that
-    left a keyframe no closer, or missed a target it had met, its step is halved (and doubled again, up
-    to a full step, after one that brought it closer), and after one at a quarter step it is left at its
-    best; an aim the body cannot reach (its polish would give another target up) halves the step before
-    anything is baked. A keyframe is judged by the misses the rig makes (``_not_the_rigs`` aside). Each
-    keyframe keeps the aims of its best round (a keyframe's bake depends on its own pose); rounds bake
-    the keyframes only (they are what is measured), the last bake every frame when the panel asks it.
+    Such a keyframe's effectors (``_not_the_rigs`` aside) are aimed past their targets and polished onto the
+    aims (``Generator.preview``'s aims: nothing re-learnt, the solver keeps the real targets and the
+    footing), and the keyframes are baked again, up to ``AddonConfig.rig_rounds`` times: a secant (Broyden)
+    iteration on where the rig puts the bones against the aims, per keyframe over all its effectors at once
+    (a 3n x 3n gain learnt from each round, the identity first, so a rig that passes on half an aim's move
+    is aimed twice as far; one gain, not one per effector, as a bone the rig turns, e.g. a chest, moves
+    every effector it carries: a per-effector gain took the other hand's pull for its own and overshot);
+    after a round that left a keyframe no closer, or missed a target it had met, its step is halved (and
+    doubled again, up to a full step, after one that brought it closer), and after one at a quarter step it
+    is left at its best; an aim the body cannot reach (its polish would give another target up) halves the
+    step before anything is baked. A keyframe is judged by the misses the rig makes (``_not_the_rigs``
+    aside). Each keyframe keeps the aims of its best round (a keyframe's bake depends on its own pose);
+    rounds bake the keyframes only (they are what is measured), the last bake every frame when the panel
+    asks it.
     What stays off is reported (``_measure``)."""
     rows, moved, reached = measure()
     T = len(problem.keyframes)
@@ -261,7 +264,7 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
         return max((mm for e, mm in row.items() if e not in skip), default=0.0)
 
     best = [(judged(t, rows[t]), rows[t], reached[t], {}) for t in range(T)]  # err, row, reached, aims
-    gain: dict[tuple[int, str], np.ndarray] = {}
+    gain: dict[int, tuple[tuple, np.ndarray]] = {}  # keyframe -> (its effectors, the 3n x 3n gain)
     step, baked_aims = [1.0] * T, {}
 
     def shown_for(aims: dict) -> Result:
@@ -277,12 +280,19 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
             break
         aims = {(t, e): a for t, b in enumerate(best) for e, a in b[3].items()}
         tried = {}
-        for t, e in off:
-            target = problem.keyframes[t].targets[e].position
-            at = aims.get((t, e), target)
-            j = gain.setdefault((t, e), np.eye(3))
-            move = -step[t] * np.linalg.lstsq(j, best[t][2][e] - target, rcond=1e-3)[0]
-            aims[t, e], tried[t, e] = at + move, (at, best[t][2][e])
+        for t in dict.fromkeys(t for t, _ in off):
+            # the keyframe's effectors the rig may move, aimed together: one bone the rig turns (a chest)
+            # carries several effectors, so each one's landing depends on the others' aims
+            skip = _not_the_rigs(problem, result, moved, t)
+            names = tuple(e for e in problem.keyframes[t].targets if e not in skip)
+            targets = np.concatenate([problem.keyframes[t].targets[e].position for e in names])
+            at = np.concatenate([aims.get((t, e), problem.keyframes[t].targets[e].position) for e in names])
+            was = np.concatenate([best[t][2][e] for e in names])
+            j = gain[t] = _gain_over(gain.get(t), names)
+            move = -step[t] * np.linalg.lstsq(j[1], was - targets, rcond=1e-3)[0]
+            for i, e in enumerate(names):
+                aims[t, e] = (at + move)[3 * i:3 * i + 3]
+            tried[t] = (names, at, was)
         shown = shown_for(aims)
         # an aim the body cannot reach would cost the keyframe's other targets (its closest reach gives
         # one up, beyond those out of reach anyway): such a keyframe keeps its best aims, its step halved
@@ -293,18 +303,20 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
                 step[t] /= 2
             aims = {k: a for k, a in aims.items() if k[0] not in beyond} | {
                 (t, e): a for t in beyond for e, a in best[t][3].items()}
-            tried = {k: v for k, v in tried.items() if k[0] not in beyond}
+            tried = {t: v for t, v in tried.items() if t not in beyond}
             shown = shown_for(aims)
         if not tried:
             continue
         aimed_bake(shown, keys_only=True)
         baked_aims = aims
         rows, moved, reached = measure()
-        for (t, e), (at, was) in tried.items():  # Broyden's update of the gain from this round's move
-            da, dr = aims[t, e] - at, reached[t][e] - was
+        for t, (names, at, was) in tried.items():  # Broyden's update of the keyframe's gain from this move
+            da = np.concatenate([aims[t, e] for e in names]) - at
+            dr = np.concatenate([reached[t][e] for e in names]) - was
             if da @ da > 0:
-                gain[t, e] = gain[t, e] + np.outer(dr - gain[t, e] @ da, da) / (da @ da)
-        for t in {t for t, _ in tried}:
+                j = gain[t][1]
+                gain[t] = (names, j + np.outer(dr - j @ da, da) / (da @ da))
+        for t in tried:
             err = judged(t, rows[t])
             # kept only if closer, and no target the rig had left alone is now missed (``_rig_misses``' rule)
             core, skip = result.report["keyframes"][t]["effector_error_mm"], _not_the_rigs(problem, result, moved, t)
@@ -321,6 +333,20 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
         aimed_bake(shown_for(kept), keys_only=False)  # each keyframe's best, every frame if asked
         rows, moved, _ = measure()
     return rows, moved, kept
+
+
+def _gain_over(old: tuple | None, names: tuple) -> tuple[tuple, np.ndarray]:
+    """A keyframe's gain over the effectors ``names`` (3 rows and columns each): ``old`` ((names, gain))
+    where it covers them, the identity for an effector it does not."""
+    if old is not None and old[0] == names:
+        return old
+    j = np.eye(3 * len(names))
+    if old is not None:
+        at = {e: i for i, e in enumerate(old[0])}
+        rows = [r for e in names if e in at for r in range(3 * at[e], 3 * at[e] + 3)]
+        mine = [r for i, e in enumerate(names) if e in at for r in range(3 * i, 3 * i + 3)]
+        j[np.ix_(mine, mine)] = old[1][np.ix_(rows, rows)]
+    return names, j
 
 
 def _reach_note(result: Result) -> str:

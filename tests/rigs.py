@@ -89,10 +89,17 @@ def metarig_unread_constraint(bpy, ob, kind: str):
     (a Damped Track on ``upper_arm.R`` towards an empty, influence 0.5), "driver" (``spine.002``'s X
     rotation driven by the frame, ``0.3 * sin(frame / 5)``), "copy" (``forearm.L`` copying
     ``forearm.R``'s local rotation), "head" (a Damped Track on ``upper_arm.L`` towards the rig's own
-    head, influence 0.5: no aim may get round it everywhere). The user's blocking meets its targets
+    head, influence 0.5: no aim may get round it everywhere), "chest" (a Damped Track on ``spine.003``
+    towards an empty, influence 0.3: it moves both hands). The user's blocking meets its targets
     through them, so the targets are reachable on this rig."""
     bones = ob.pose.bones
-    if kind == "damped":
+    if kind == "chest":
+        look = bpy.data.objects.new("look", None)
+        bpy.context.scene.collection.objects.link(look)
+        look.location = (0.3, -1.0, 1.6)
+        c = bones["spine.003"].constraints.new('DAMPED_TRACK')
+        c.target, c.influence = look, 0.3
+    elif kind == "damped":
         look = bpy.data.objects.new("look", None)
         bpy.context.scene.collection.objects.link(look)
         look.location = (1.0, -1.0, 1.5)

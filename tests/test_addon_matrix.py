@@ -193,6 +193,7 @@ CELLS = (
     Cell("metarig_limit_rotation_hinges", _metarig_hinged, **META),
     Cell("metarig_limit_rotation_balls", _metarig_limited, **META),
     Cell("metarig_damped_track_half", _metarig_unread("damped"), **META),
+    Cell("metarig_damped_track_chest", _metarig_unread("chest"), **META),
     Cell("metarig_driven_spine", _metarig_unread("driver"), **META),
     Cell("metarig_copied_forearm", _metarig_unread("copy"), **META),
     Cell("metarig_no_inherit_rotation", _metarig_bone_settings, **META),
