@@ -241,16 +241,16 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
     (``_rig_misses``: a constraint or driver the body model does not read, e.g. a driver turning a spine
     bone, a Copy Rotation from the other arm, a Damped Track at partial influence).
 
-    Such a keyframe's effectors (``_not_the_rigs`` aside) are aimed past their targets and polished onto the
-    aims (``Generator.preview``'s aims: nothing re-learnt, the solver keeps the real targets and the
+    Such a keyframe's effectors (``_not_the_rigs`` aside; those already met too, as the rig's pull on
+    them changes with the others' aims) are aimed past their targets and polished onto the aims (``Generator.preview``'s aims: nothing re-learnt, the solver keeps the real targets and the
     footing), and the keyframes are baked again, up to ``AddonConfig.rig_rounds`` times: a secant (Broyden)
     iteration on where the rig puts the bones against the aims, per keyframe over all its effectors at once
     (a 3n x 3n gain learnt from each round, the identity first, so a rig that passes on half an aim's move
     is aimed twice as far; one gain, not one per effector, as a bone the rig turns, e.g. a chest, moves
     every effector it carries: a per-effector gain took the other hand's pull for its own and overshot);
     after a round that left a keyframe no closer, or missed a target it had met, its step is halved (and
-    doubled again, up to a full step, after one that brought it closer), and after one at a quarter step it
-    is left at its best; an aim the body cannot reach (its polish would give another target up) halves the
+    doubled again, up to a full step, after one that brought it closer), and below
+    ``AddonConfig.aim_least_step`` it is left at its best; an aim the body cannot reach (its polish would give another target up) halves the
     step before anything is baked. A keyframe is judged by the misses the rig makes (``_not_the_rigs``
     aside). Each keyframe keeps the aims of its best round (a keyframe's bake depends on its own pose);
     rounds bake the keyframes only (they are what is measured), the last bake every frame when the panel
@@ -275,7 +275,8 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
 
     tolerance = ADDON.rig_tolerance_mm
     for _ in range(ADDON.rig_rounds):
-        off = [(t, e) for t, e in _rig_misses(problem, result, [b[1] for b in best], moved) if step[t] >= 0.25]
+        off = [(t, e) for t, e in _rig_misses(problem, result, [b[1] for b in best], moved)
+               if step[t] >= ADDON.aim_least_step]
         if not off:
             break
         aims = {(t, e): a for t, b in enumerate(best) for e, a in b[3].items()}
@@ -285,13 +286,15 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
             # carries several effectors, so each one's landing depends on the others' aims
             skip = _not_the_rigs(problem, result, moved, t)
             names = tuple(e for e in problem.keyframes[t].targets if e not in skip)
+            for e in skip:  # an effector whose target now moves with the pose is aimed at its target again
+                aims.pop((t, e), None)
             targets = np.concatenate([problem.keyframes[t].targets[e].position for e in names])
             at = np.concatenate([aims.get((t, e), problem.keyframes[t].targets[e].position) for e in names])
             was = np.concatenate([best[t][2][e] for e in names])
-            j = gain[t] = _gain_over(gain.get(t), names)
-            move = -step[t] * np.linalg.lstsq(j[1], was - targets, rcond=1e-3)[0]
+            gain[t] = _gain_over(gain.get(t), names)
+            aimed = at - step[t] * np.linalg.lstsq(gain[t][1], was - targets, rcond=ADDON.aim_rcond)[0]
             for i, e in enumerate(names):
-                aims[t, e] = (at + move)[3 * i:3 * i + 3]
+                aims[t, e] = aimed[3 * i:3 * i + 3]
             tried[t] = (names, at, was)
         shown = shown_for(aims)
         # an aim the body cannot reach would cost the keyframe's other targets (its closest reach gives

@@ -701,6 +701,16 @@ class AddonConfig:
         "where the rig keeps a deforming bone off a target the baked pose meets (a constraint or driver the "
         "body model does not read), the keyframe is aimed past the target by the rig's miss and baked again, "
         "this many times at most while the worst miss shrinks (``solver._follow_the_rig``). A design choice.")
+    aim_least_step: float = number(
+        0.25, "steps",
+        "an aimed keyframe's step (a share of the secant's move) is halved after a round that left it no closer "
+        "or missed a target it had met; below this share it is left at its best round (``solver._follow_the_rig``). "
+        "A design choice.")
+    aim_rcond: float = number(
+        1e-3, "relative singular value",
+        "the aims' secant solve (``numpy.linalg.lstsq`` on a keyframe's learnt 3n x 3n gain) drops directions whose "
+        "singular value is below this share of the largest: a direction the rig does not pass on (a constraint "
+        "holding a bone) gets no aim instead of an unbounded one (``solver._follow_the_rig``). A design choice.")
     cached_references: int = number(
         4, "retargeted references",
         "references kept retargeted (``problem``), the oldest forgotten first: with two characters in a "

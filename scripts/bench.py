@@ -54,7 +54,7 @@ from core.bvh import read_bvh
 from core.cli import character_model
 from core.config import ADDON
 from core.pipeline import Generator, Options
-from core.refine import canonical, effector_errors
+from core.refine import canonical
 from core.retarget import retarget
 from core.search import Settings, path_value, q_learning, value_iteration
 from core.targets import EFFECTORS, Keyframe, Target, dump_targets
@@ -135,12 +135,14 @@ def main() -> None:
             runs.append(seconds + gen.timings["rewards"])  # construction (rewards) + run
         t = gen.timings
         goals[n if keys is not dev_keys else "dev"] = min(runs)
-        # keyframes the polish moved (the searched pose missed a target or left the CoM outside), and those of
-        # them whose searched pose met every target (moved for balance alone)
-        searched = np.clip(canonical(gen.solution.q), char.lower, char.upper)
+        # keyframes the polish moved (``Generator._refine`` starts from the searched pose canonical and clipped),
+        # and how many of them were searched with the CoM outside the support (B_p = w softplus(-margin / s)
+        # above w ln 2)
+        searched = np.clip(canonical(gen.solution.q, gen.options.refine), char.lower, char.upper)
         moved = [t for t in range(len(keys)) if np.abs(result.keyframe_q[t] - searched[t]).max() > 1e-9]
-        goals[f"polished {n}"] = (len(moved), sum(max(effector_errors(char, searched[t], keys[t])[0].values())
-                                                  <= gen.accept for t in moved))
+        outside = gen.search.settings.balance_weight * np.log(2.0)
+        goals[f"polished {n}"] = (len(moved), sum(result.report["keyframes"][t]["search_balance_cost"] > outside
+                                                  for t in moved))
         label = "7 keyframes (the evaluation's)" if keys is dev_keys else f"{n} keyframes (even)"
         lines.append(f"| generate | {label} | {np.mean(runs):.3f} s (mean of 3; "
                      f"min {min(runs):.3f}) | search {t['search']:.3f} s, refine {t['refine']:.3f} s, "
@@ -163,9 +165,10 @@ def main() -> None:
                  f"({len(long_q)} frames, frames suggested) | {np.mean(runs):.3f} s (mean of 3; min {min(runs):.3f}) "
                  f"| max effector error {result.report['max_effector_error_mm']:.3f} mm |")
 
-    # 4. the command line as a whole process, its bytecode compiled first as an install compiles it (pip,
-    # Blender's extension install): where PYTHONDONTWRITEBYTECODE is set (this machine), each process
-    # otherwise compiled every module changed since its cache was last written, ~50 ms
+    # 4. the command line as a whole process, its bytecode compiled first (as pip's install compiles it, and as
+    # any Python that may write its cache has it after a first run): where PYTHONDONTWRITEBYTECODE is set (this
+    # machine), each process compiled every module changed since its cache was last written again (`-X importtime`:
+    # core.model 17.8 -> 7.0 ms, core.hierarchy 14.8 -> 2.1, core.refine 12.4 -> 1.4, core.reference 8.5 -> 1.9)
     subprocess.run([sys.executable, "-m", "compileall", "-q", "core"], cwd=REPO, check=True)
     with tempfile.TemporaryDirectory() as tmp:
         targets = Path(tmp) / "targets.json"
@@ -179,20 +182,21 @@ def main() -> None:
                            cwd=REPO, check=True, capture_output=True)
             runs.append(time.perf_counter() - start)
     lines.append(f"| `python -m core generate` as a process | 7 keyframes (the evaluation's) | {np.mean(runs):.2f} s "
-                 f"(mean of 3; min {min(runs):.2f}) | imports (bytecode compiled beforehand, as an install "
-                 "does), BVH reading, retargeting, generate, writing |")
+                 f"(mean of 3; min {min(runs):.2f}) | imports (bytecode compiled beforehand), BVH reading, retargeting, generate, writing |")
     goals["process"] = min(runs)
     start = time.perf_counter()
     subprocess.run([sys.executable, "-c", "import core.cli"], cwd=REPO, check=True)
     goals["imports"] = time.perf_counter() - start
 
     # the FK floor: every pose a 7-keyframe generate poses, in one batch
-    counted = []
+    counted = []  # (poses, seconds) of each FK call while counting
     forward = char.forward
 
     def counting(q, full=True):
-        counted.append(len(np.atleast_2d(q)))
-        return forward(q, full)
+        start = time.perf_counter()
+        out = forward(q, full)
+        counted.append((len(np.atleast_2d(q)), time.perf_counter() - start))
+        return out
 
     char.forward = counting
     profiler = cProfile.Profile()  # and where a generate's time goes
@@ -207,15 +211,18 @@ def main() -> None:
     Generator(char, keyframes(world_pos, char, *even(40, n_truth, n_ref)), qref, options()).run()
     profiler.disable()
     goals["generate split 40"] = stage_shares(pstats.Stats(profiler).stats, "run")
-    batch = np.zeros((sum(counted), char.dof))  # FK's time does not depend on the angles
+    batch = np.zeros((sum(n for n, _ in counted), char.dof))  # FK's time does not depend on the angles
     floor = min(timed(lambda: char.forward(batch, full=False))[1] for _ in range(5))
-    goals["fk"] = (sum(counted), len(counted), floor)
+    goals["fk"] = (len(batch), len(counted), floor)
 
     # 2. regenerate after moving one target: 20 drags, every keyframe in turn
     for keys, label in [(dev_keys, "7"), (keyframes(world_pos, char, *even(40, n_truth, n_ref)), "40")]:
         gen = Generator(char, keys, qref, options())
         gen.run()
         moves, rebuilt, rows, pairs, whole_pairs = [], [], gen.search.rows_built, gen.search.pairs_built, []
+        counted = []  # the 7-keyframe drags' FK calls, timed within them
+        if label == "7":
+            char.forward = counting
         for t in (np.arange(20) % len(keys) if label == "7" else np.linspace(0, len(keys) - 1, 20).round().astype(int)):
             old = gen.keyframes[t].targets["right_hand"].position
             before = gen.search.rebuilt
@@ -225,21 +232,22 @@ def main() -> None:
             rebuilt.append(gen.search.rebuilt - before)
             sizes = [len(gen.search.candidates(s).q) for s in range(len(keys))]
             whole_pairs.append(4 * sum(sizes[p] * sizes[p + 1] for p in range(t - 2, t + 2) if 0 <= p < len(keys) - 1))
+        char.forward = forward
         goals[f"regenerate {label}"] = (np.median(moves), max(moves))
+        fk_moves = list(counted)
         rows = (gen.search.rows_built - rows) / len(moves)
         pairs = ((gen.search.pairs_built - pairs) / len(moves), np.mean(whole_pairs))
-        if label == "7":  # where a regenerate's time goes: the same 20 drags again, profiled, their FK counted
-            profiler, counted = cProfile.Profile(), []
-            char.forward = counting
+        if label == "7":  # where a regenerate's time goes: 20 drags back (-5 cm), profiled
+            profiler = cProfile.Profile()
             profiler.enable()
             for t in np.arange(20) % len(keys):
                 old = gen.keyframes[t].targets["right_hand"].position
                 gen.move_target(int(t), "right_hand", old - np.array([0.0, 0.0, MOVE_M / METRES_PER_UNIT]))
             profiler.disable()
-            char.forward = forward
             goals["split"] = stage_shares(pstats.Stats(profiler).stats, "move_targets")
-            one_move = np.zeros((round(sum(counted) / 20), char.dof))  # a move's poses, in one batch
-            goals["regenerate work"] = (pstats.Stats(profiler).total_calls / 20, len(one_move), len(counted) / 20,
+            one_move = np.zeros((round(sum(n for n, _ in fk_moves) / 20), char.dof))  # a move's poses in one batch
+            goals["regenerate work"] = (pstats.Stats(profiler).total_calls / 20, len(one_move), len(fk_moves) / 20,
+                                        sum(s for _, s in fk_moves) / 20,
                                         min(timed(lambda m=one_move: char.forward(m, full=False))[1] for _ in range(5)))
             goals["rows"] = (rows, np.mean(rebuilt) * gen.search.settings.upper, *pairs)
         lines.append(f"| regenerate after moving one target | {label} keyframes, right wrist +5 cm, 20 drags over "
@@ -296,7 +304,7 @@ def main() -> None:
     split40 = goals["generate split 40"]
     growing = max(split40, key=lambda k: split40[k] - goals["generate split"][k])
     built, whole, pairs_built, pairs_whole = goals["rows"]
-    calls, fk_poses, fk_calls, fk_floor = goals["regenerate work"]
+    py_calls, fk_poses, fk_calls, fk_inside, fk_floor = goals["regenerate work"]
     goal_lines = [
         "| benchmark | measured | goal | |", "|---|---|---|---|",
         row("generate, 7 keyframes", f"{goals['dev']:.3f} s", "≤ 0.12 s", goals["dev"] <= 0.12),
@@ -341,33 +349,27 @@ def main() -> None:
                        f"{pairs_built:.0f} upper-candidate pairs per move (per limb, summed) against {pairs_whole:.0f} "
                        "for the 4 tables whole. What is left is the per-posture work itself (limb IK, seeds, sampling and "
                        "tables above), each a few ms per keyframe in numpy and scipy calls."),
-                      (f"- **Why that work costs what it does** (every goal but the live preview): a regenerate makes "
-                       f"{calls:,.0f} Python function calls (cProfile's count per move, numpy's and scipy's included), "
-                       f"{reg[0] / calls * 1e6:.1f} µs each at the unprofiled median; a 7-keyframe generate "
-                       f"{goals['generate calls']:,} ({goals['dev'] / goals['generate calls'] * 1e6:.1f} µs each). Its "
-                       f"FK, {fk_poses} poses a move in {fk_calls:.0f} calls, takes {fk_floor * 1000:.1f} ms as one "
-                       "batch, so the arithmetic is a small part: the time is the fixed cost of many calls on small "
-                       "arrays (a few to a few hundred rows: one keyframe's postures, one limb, one least-squares "
-                       "step of 9 parameters). Where a stage could batch across keyframes it does (the candidate "
-                       "sets, one FK and one limb IK per limb over all their new rows; the four limbs' chains "
-                       "together); what is left is sequential (each seed's Levenberg-Marquardt solve, "
-                       "its steps one after another; the IK passes) or per keyframe. At this cost a call, the "
-                       f"16 ms goal allows about {0.016 / (reg[0] / calls):,.0f} calls a move, "
-                       f"{calls / (0.016 / (reg[0] / calls)):.1f} × fewer: it needs the seeds solved together "
-                       "across keyframes (one least-squares problem for all, a different solver whose results "
-                       "differ) or compiled kernels, not more of the same batching."),
+                      (f"- **What a regenerate is made of**: {py_calls:,.0f} calls a move (cProfile's count of "
+                       "Python functions and C built-ins; numpy's ufuncs and operators are not counted), "
+                       f"{reg[0] / py_calls * 1e6:.1f} µs of the median move each on average; a 7-keyframe generate "
+                       f"{goals['generate calls']:,}. Its FK: {fk_poses} poses a move in {fk_calls:.0f} calls, "
+                       f"{fk_inside * 1000:.1f} ms of the move, {fk_floor * 1000:.1f} ms as one batch: batching FK "
+                       f"whole would save {(fk_inside - fk_floor) * 1000:.1f} ms. The rest is the stages' shares above, "
+                       "each working on one keyframe's postures, one limb or one seed at a time."),
                       (f"- **Generate, 7 keyframes**: {goals['dev']:.3f} s; the same stages for every keyframe, "
-                       "plus the polish (`least_squares`, finite differences)."),
+                       "and the polish's check of each pose (it moved "
+                       f"{goals['polished 7'][0]} of them)."),
                       (f"- **Generate, 40 keyframes**: {goals[40] / goals['dev']:.1f} × the 7-keyframe time for "
                        f"{40 / 7:.1f} × the keyframes ({goals['dev'] / 7 * 1000:.0f} ms a keyframe at 7, "
                        f"{goals[40] / 40 * 1000:.0f} ms at 40). The stage that grows most is {growing}: "
                        f"{goals['generate split'][growing] * 100:.0f} % of the 7-keyframe generate, "
                        f"{split40[growing] * 100:.0f} % at 40 (the 40-keyframe shares: "
-                       + "; ".join(f"{k} {v * 100:.0f} %" for k, v in split40.items()) + "). The polish works only "
-                       "where the searched pose misses a target or leaves the centre of mass outside the support: "
+                       + "; ".join(f"{k} {v * 100:.0f} %" for k, v in split40.items()) + "). The polish moves only a pose "
+                       "that misses a target or leaves the centre of mass outside the support: "
                        f"{goals['polished 7'][0]} of the 7 keyframes, {goals['polished 40'][0]} of the 40 "
-                       f"({goals['polished 40'][1]} of them for balance alone), each a Levenberg-Marquardt solve whose "
-                       "Jacobian is a finite difference of D + 1 poses, so the ratio follows what the keyframes hold, "
+                       f"({goals['polished 40'][1]} of them searched with the centre of mass outside), each a "
+                       "Levenberg-Marquardt solve on finite differences of D + 1 poses (and `steady`'s SLSQP where "
+                       "that leaves the centre of mass further out), so the ratio follows what the keyframes hold, "
                        "not their number alone."),
                       (f"- **Regenerate in Blender**: {blender['median_ms']:.0f} ms, the core's regenerate "
                        f"{blender['split']['solve (core)'] * 100:.0f} % of it (above); the bake, the measurement "

@@ -1121,6 +1121,26 @@ def test_an_aim_never_costs_another_target(bpy, addon, shared_data, request, met
     assert not [m for m in messages(reports, "WARNING") if "(right_hand)" in m], reports
 
 
+def test_a_keyframe_s_aiming_gain_keeps_what_it_learnt_when_its_effectors_change(addon):
+    """The aims' secant gain is one 3n x 3n matrix over a keyframe's effectors (a chest the rig turns moves
+    both hands); when the effectors it aims change (one's target starts to move with the pose, another's
+    comes back) each learnt block, the blocks between effectors too, goes with its effectors, and a new
+    effector starts from the identity."""
+    from datapose.blender_addon.solver import _gain_over
+
+    learnt = np.arange(36.0).reshape(6, 6)
+    assert _gain_over(None, ("left_hand",))[1].tolist() == np.eye(3).tolist()
+    assert _gain_over((("left_hand", "right_hand"), learnt), ("left_hand", "right_hand"))[1] is learnt
+    names, gain = _gain_over((("left_hand", "right_hand"), learnt), ("right_hand", "left_foot", "left_hand"))
+    assert names == ("right_hand", "left_foot", "left_hand")
+    np.testing.assert_array_equal(gain[0:3, 0:3], learnt[3:6, 3:6])  # right hand's own
+    np.testing.assert_array_equal(gain[0:3, 6:9], learnt[3:6, 0:3])  # the right hand's pull by the left's aim
+    np.testing.assert_array_equal(gain[6:9, 0:3], learnt[0:3, 3:6])
+    np.testing.assert_array_equal(gain[6:9, 6:9], learnt[0:3, 0:3])
+    np.testing.assert_array_equal(gain[3:6], np.eye(9)[3:6])  # the new left foot: the identity
+    np.testing.assert_array_equal(gain[:, 3:6], np.eye(9)[:, 3:6])
+
+
 def test_a_control_is_carried_only_through_bones_moved_by_their_parents_alone(bpy, addon, shared_data, request):
     """On a control skeleton (``rigs.metarig_copy_controls``) each twin is carried rigidly by its parent
     twin, so a whole limb is set before one rig evaluation (``controls.posing_order``'s carriers). A twin
