@@ -716,6 +716,18 @@ class Trunk:
             self.carrier[role] = carrier
             self.root_offset[role] = frames[carrier][0].T @ (pos[0, m.joint[role]] - pos[0, m.joint[carrier]])
         self.index = {r: i for i, r in enumerate(self.limb_roots)}
+        # the rotation vectors ``roots`` turns by (the pelvis's turn, then each chain role's swing and
+        # twist) are affine in the upper parameters: its seed's, plus the pelvis turn (3:6) and a share of
+        # the bend (6:9) through the roles' DOF axes (``BodyModel._swing_twist_vectors`` is linear)
+        n = len(self.chain)
+        self._vector_base = np.zeros((1 + 2 * n, 3))
+        self._vector_basis = np.zeros((UPPER_DIM, 1 + 2 * n, 3))
+        self._vector_basis[3:6, 0] = np.eye(3)
+        for i, r in enumerate(self.chain):
+            self._vector_base[1 + 2 * i:3 + 2 * i] = m._swing_twist_vectors(r, seed[m.slices[r]])
+            swing, twist = m._swing_twist_vectors(r, np.eye(3) / n)  # rows: a unit of each bend parameter
+            self._vector_basis[6:9, 1 + 2 * i], self._vector_basis[6:9, 2 + 2 * i] = swing, twist
+        self._vector_basis = self._vector_basis.reshape(UPPER_DIM, -1)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the upper parameters keeping every torso joint within its limits."""
@@ -733,11 +745,7 @@ class Trunk:
         m = self.model
         h = self.heading
         pos = {"pelvis": self.seed[:3] + params[:, :3] @ h.T * m.leg_length}
-        vectors = [params[:, 3:6]]
-        for r in self.chain:
-            swing, twist = m._swing_twist_vectors(r, self.seed[m.slices[r]] + params[:, 6:9] / len(self.chain))
-            vectors += [swing, twist]
-        mats = from_rotvec(np.stack(vectors, axis=1))  # one batched rotation
+        mats = from_rotvec((params @ self._vector_basis).reshape(len(params), -1, 3) + self._vector_base)
         frames = {"pelvis": h @ mats[:, 0] @ h.T @ self.pelvis_frame}
         for i, r in enumerate(self.chain):
             parent = m.parent[r]
