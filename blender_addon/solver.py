@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..core.config import ADDON
+from ..core.hierarchy import SimplifiedBody
 from ..core.pipeline import Generator, Result
 from ..core.reference import misfits as core_misfits
 from ..core.reference import shared_frames as core_shared_frames
@@ -576,7 +577,7 @@ def suggest_reference_frames(context, obj, *, report=no_report) -> list[int]:
     model, start = problem.model, problem.options.reference_start
     pos = model.forward(problem.reference_q, full=False)[1]
     frames = core_suggest(model, problem.reference_q, problem.keyframes, pos, problem.options.reference, start=start,
-                          hierarchy=problem.options.settings.hierarchy)
+                          body=SimplifiedBody(model, config=problem.options.settings.hierarchy))
     for k, f in zip(props.keyframes, frames, strict=True):
         k.reference_frame = f + start
         k.use_reference_frame = True

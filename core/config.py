@@ -140,6 +140,10 @@ class HierarchyConfig:
         "many times at most, until it lies inside them all (``BodyModel.into_limits``; the rig turns it once, "
         "into the last). A design choice: two boxes on a Rigify upper arm (ZXY on the control, XYZ on its "
         "ORG bone) need 2-4.")
+    kept: int = number(
+        256, "entries",
+        "the trunks and solved seeds a simplified body remembers (``SimplifiedBody.trunk``, ``solve_upper``), "
+        "emptied when past it: a bound on a long drag session's memory. A design choice.")
     tilt_miss: float = number(
         0.001, "leg lengths",
         "a keyframe whose candidates all miss some target by more than this (the best posture's worst limb, "

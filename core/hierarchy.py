@@ -63,7 +63,7 @@ from .model import LIMB_SEGMENTS, SIDES, BodyModel, hinge_axis
 from .reward import part_dofs, wrap
 from .rotations import about_vertical, frame, from_rotvec, least_turn, normalize
 from .sobol import sobol
-from .targets import Keyframe
+from .targets import Keyframe, targets_key
 
 #: limb part -> (effector, upper role, lower role, end role) (``model.LIMB_SEGMENTS``: the effector is
 #: the end role); the remaining roles keep their seed angles
@@ -158,13 +158,14 @@ class SimplifiedBody:
             chains[p] = points, lengths
         self.root_span = {(p, o): _root_span(chains[p], chains[o], pos) for p in LIMBS for o in LIMBS}
         self._trunks: dict[bytes, Trunk] = {}
+        self._solved: dict[tuple, np.ndarray] = {}  # (seed, targets) -> ``solve_upper``'s posture
 
     def trunk(self, seed: np.ndarray) -> Trunk:
         """``Trunk(self, seed)``, remembered by the seed: after a drag the keyframes beside the moved
         one sample around their unchanged seeds again."""
         memo = seed.tobytes()
         if memo not in self._trunks:
-            if len(self._trunks) > 256:
+            if len(self._trunks) > self.config.kept:
                 self._trunks.clear()
             self._trunks[memo] = Trunk(self, seed.copy())  # a copy: the caller may change its array
         return self._trunks[memo]
@@ -271,7 +272,20 @@ class SimplifiedBody:
         targets (``released``) are left out; a held one no posture brings
         within reach ends as close as the others allow, and the result is
         returned all the same.
+
+        Remembered by its inputs (the seed and ``targets.targets_key``), so its callers share it: the
+        reference frames' pose fit (``reference.refine_by_pose``) solves each frame near a keyframe's,
+        the search its seeds and its neighbours' seeds carried over, and a drag solves again only what
+        it moved.
         """
+        memo = (seed.tobytes(), targets_key(keyframe))
+        if memo not in self._solved:
+            if len(self._solved) > self.config.kept:
+                self._solved.clear()
+            self._solved[memo] = self._solve_upper(seed, keyframe)
+        return self._solved[memo].copy()  # a copy: the caller may change its array
+
+    def _solve_upper(self, seed: np.ndarray, keyframe: Keyframe) -> np.ndarray:
         seed = self.model.into_limits(seed, self.config.limit_rounds)  # inside the rig's own limits
         shells = self.shells(keyframe)
         if not shells:

@@ -16,14 +16,14 @@ import numpy as np
 from . import balance
 from .config import PipelineConfig, ReferenceConfig, RefineConfig, RewardConfig
 from .errors import DataPoseError
-from .hierarchy import floor_level, free_feet, free_floor, planted_feet, supporting_feet
+from .hierarchy import SimplifiedBody, floor_level, free_feet, free_floor, planted_feet, supporting_feet
 from .interpolate import hold_planted_feet, interpolate_keyframes
 from .model import BodyModel
 from .reference import misfits, shared_frames, suggest_reference_frames
 from .refine import canonical, refine
 from .reward import estimate_mu, estimate_sigma, zero_mu
-from .search import Search, Settings, on_the_floor, support_margins, targets_key
-from .targets import EFFECTORS, Keyframe, Target
+from .search import Search, Settings, on_the_floor, support_margins
+from .targets import EFFECTORS, Keyframe, Target, targets_key
 
 
 @dataclass(frozen=True)
@@ -95,11 +95,14 @@ class Generator:
         self._given_frames = [k.reference_frame for k in self.keyframes]  # the user's; the rest are suggested
         self._reference_pos = None  # the reference clip's FK (layouts: suggested frames, misfits)
         self._fits: dict = {}  # the reference poses' changes to meet the targets (``refine_by_pose``)
-        mu, sigma, reference = self._rewards()
         settings = self.options.settings
+        # one simplified body for the reference frames' pose fit and the search: they solve the same seeds
+        self._body = SimplifiedBody(model, swivels=settings.swivels, config=settings.hierarchy)
+        mu, sigma, reference = self._rewards()
         if self.reference_q is None:
             settings = replace(settings, use_reference_seed=False, posture_weight=0.0)
-        self.search = Search(model, self.keyframes, mu, sigma, reference, settings, unfit=set(self._misfits))
+        self.search = Search(model, self.keyframes, mu, sigma, reference, settings, unfit=set(self._misfits),
+                             body=self._body)
         self.timings["rewards"] = time.perf_counter() - start
 
     def _rewards(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -118,8 +121,8 @@ class Generator:
                 self._reference_pos = self.model.forward(self.reference_q, full=False)[1]
             ref_frames = suggest_reference_frames(self.model, self.reference_q, asked, self._reference_pos,
                                                   self.options.reference, start=self.options.reference_start,
-                                                  pace=self.options.reference_pace,
-                                                  hierarchy=self.options.settings.hierarchy, fits=self._fits)
+                                                  pace=self.options.reference_pace, body=self._body,
+                                                  fits=self._fits)
             for i, frame in enumerate(ref_frames):
                 self.keyframes[i] = replace(self.keyframes[i], reference_frame=frame)
             self._find_misfits()

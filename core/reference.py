@@ -13,13 +13,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .config import HIERARCHY, REFERENCE, HierarchyConfig, ReferenceConfig
+from .config import HIERARCHY, REFERENCE, ReferenceConfig
 from .errors import DataPoseError
 from .hierarchy import SimplifiedBody, consensus
 from .model import LIMB_SEGMENTS, SIDES, BodyModel
 from .reward import part_dofs, wrap
-from .search import targets_key
-from .targets import Keyframe
+from .targets import Keyframe, targets_key
 
 
 @dataclass(frozen=True)
@@ -110,7 +109,7 @@ def require_frames_in_order(keyframes: list[Keyframe], start: int = 0) -> None:
 def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframes: list[Keyframe],
                              reference_pos: np.ndarray | None = None,
                              config: ReferenceConfig = REFERENCE, *, start: int = 0, pace: float = 1.0,
-                             hierarchy: HierarchyConfig = HIERARCHY, fits: dict | None = None) -> list[int]:
+                             body: SimplifiedBody | None = None, fits: dict | None = None) -> list[int]:
     """Reference frames matching each keyframe's target layout and timing, in time order.
 
     Keyframes that name a reference frame keep it (and only those are
@@ -162,9 +161,9 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
     character, if already computed.
 
     Last, each suggested frame may move by up to ``config.pose_window`` frames to the one whose
-    pose fits the keyframe's targets best as a whole body (``refine_by_pose``, ``hierarchy``: the
-    simplified body's numbers it places the poses with; ``fits``: its changes found before, kept by the
-    caller): the layout compares four effectors only, and is flat over a held or slow phase, where the
+    pose fits the keyframe's targets best as a whole body (``refine_by_pose``, ``body``: the
+    simplified body it places the poses with, by default ``model``'s; ``fits``: its changes found before,
+    kept by the caller): the layout compares four effectors only, and is flat over a held or slow phase, where the
     timing prior alone then picks the frame.
 
     ``start``: the number the clip's first frame goes by in messages (Blender: the reference
@@ -204,11 +203,11 @@ def suggest_reference_frames(model: BodyModel, reference_q: np.ndarray, keyframe
         for t, parts in terms.items():
             cost[t] = layout_cost(parts, yaw)
         path = _path(cost, frames, config, pace)
-    return refine_by_pose(model, reference_q, keyframes, path, config, hierarchy, fits=fits)
+    return refine_by_pose(model, reference_q, keyframes, path, config, body, fits=fits)
 
 
 def refine_by_pose(model: BodyModel, reference_q: np.ndarray, keyframes: list[Keyframe], path: list[int],
-                   config: ReferenceConfig = REFERENCE, hierarchy: HierarchyConfig = HIERARCHY, *,
+                   config: ReferenceConfig = REFERENCE, body: SimplifiedBody | None = None, *,
                    fits: dict | None = None) -> list[int]:
     """``path`` (the alignment's frames) with each suggested frame (keyframes without a given
     ``reference_frame`` whose targets fix a heading, ``SimplifiedBody.place_yaw``) moved within
@@ -221,10 +220,12 @@ def refine_by_pose(model: BodyModel, reference_q: np.ndarray, keyframes: list[Ke
     order and rhythm: strictly increasing, no span shorter than 2 frames for keyframes more than
     one frame apart (or than the alignment's own span), each span equal to the alignment's or
     within ``config.tempo_slack`` (ln ratio) of it: a small exact dynamic
-    program over the windows, Σ change. ``fits`` (the caller's, for one model, ``hierarchy`` and
-    ``config``: the ``Generator``'s; its keys hold neither) remembers each change by reference pose and
-    targets (``search.targets_key``), so a regenerate after a drag
-    computes only the moved keyframe's (at most ``config.fits_kept`` of them, then it starts again).
+    program over the windows, Σ change. ``body``: the simplified body (by default ``model``'s) whose
+    remembered solves (``SimplifiedBody.solve_upper``) a caller's search shares: the frame chosen is
+    the one its seed is solved from. ``fits`` (the caller's, for one model, body and ``config``: the
+    ``Generator``'s; its keys hold none of them) remembers each change by reference pose and targets
+    (``targets.targets_key``), so a regenerate after a drag computes only the moved keyframe's (at most
+    ``config.fits_kept`` of them, then it starts again).
 
     Why: the layout cost sees four effectors relative to their centroid, which stay nearly still
     over a held or slow phase (a box held high: 115_02's frames 64-71 all within 0.0012 leg
@@ -235,7 +236,7 @@ def refine_by_pose(model: BodyModel, reference_q: np.ndarray, keyframes: list[Ke
     n, window, slack = len(reference_q), config.pose_window, config.tempo_slack
     if window <= 0 or n < 2:
         return path
-    body = SimplifiedBody(model, config=hierarchy)
+    body = body or SimplifiedBody(model)
     # the joints the reach moves: the trunk's bend (``solve_upper``) and the limbs' two-bone IK; not the
     # hands' and feet's own (a planted foot is put flat whatever the frame: measured on a dance against
     # itself, its 8-20 deg moved every frame off the true one) nor the pelvis's turn (the facing)
@@ -260,7 +261,7 @@ def refine_by_pose(model: BodyModel, reference_q: np.ndarray, keyframes: list[Ke
         built = body.candidates_of([(seeds, keyframes[t], None) for t, (_, seeds, *_) in batch.items()], swivels=1)
         if len(known) > config.fits_kept:
             known.clear()
-        miss = hierarchy.tilt_miss * model.leg_length
+        miss = body.config.tilt_miss * model.leg_length
         for (t, (rows, _, targets, todo)), cands in zip(batch.items(), built, strict=True):
             poses = cands.poses(dict.fromkeys(cands.limb_values, 0), body)
             change = np.mean(wrap(poses[:, dofs] - reference_q[rows][:, dofs]) ** 2, axis=1)

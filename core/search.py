@@ -62,7 +62,7 @@ from .reward import (
     part_rewards,
     posture_reward,
 )
-from .targets import Keyframe
+from .targets import Keyframe, same_targets, targets_key
 
 
 @dataclass
@@ -102,17 +102,20 @@ class Search:
             frame of the clip fits them far better): it is not turned by its own fit to them, which
             is then no heading (a walk's other stride fits best turned round), but faces as the
             nearest keyframe that has one (``_borrowed_yaws``, ``lender``).
+        body: the simplified body to search with, for its remembered trunks and solves (a caller that
+            also fits the reference's frames, ``pipeline.Generator``, shares its own); by default one of
+            ``model`` with ``settings``' swivels and hierarchy.
     """
 
     def __init__(self, model: BodyModel, keyframes: list[Keyframe], mu: np.ndarray, sigma: np.ndarray,
                  reference: np.ndarray | None = None, settings: Settings | None = None, *,
-                 unfit: set[int] = frozenset()):
+                 unfit: set[int] = frozenset(), body: SimplifiedBody | None = None):
         self.model, self.keyframes, self.unfit = model, list(keyframes), frozenset(unfit)
         self._floor = floor_level(model, self.keyframes)
         # copies: the caches compare the next μ and σ with these (a caller may change its arrays)
         self.mu, self.sigma, self.reference = np.array(mu), np.array(sigma), reference
         self.settings = settings or Settings()
-        self.body = SimplifiedBody(model, swivels=self.settings.swivels, config=self.settings.hierarchy)
+        self.body = body or SimplifiedBody(model, swivels=self.settings.swivels, config=self.settings.hierarchy)
         self.parts = part_dofs(model)
         self.torso_index = np.concatenate([np.arange(model.dof)[model.slices["pelvis"]], self.parts["torso"]])
         self._candidates: list[Candidates | None] = [None] * len(keyframes)
@@ -121,7 +124,6 @@ class Search:
         self._tilts: dict[tuple, tuple] = {}  # (pose, targets) -> ``_tilt``'s seed and its best miss
         self._borrowed: list[float | None] | None = None  # ``_borrowed_yaws``, found when first needed
         self._lenders: list[int | None] = []  # ``lender``, found with them
-        self._carried: dict[tuple, np.ndarray] = {}  # (seed, targets) -> solve_upper: a neighbour's seed carried over
         self._rows: list[tuple] = [((), {})] * len(keyframes)  # per keyframe: ((targets, seed), {posture: its row})
         self._balance: list[np.ndarray | None] = [None] * len(keyframes)
         self._tables: list[tuple | None] = [None] * (len(keyframes) - 1)
@@ -287,7 +289,7 @@ class Search:
         them, and 2.41 ± 0.04 against 2.46 ± 0.07 on the development pair (mean ± standard error over
         12 draws of the reference frames within ±2 frames × 3 search seeds)."""
         key = self.keyframes[t]
-        return [self._primary(t), *(self._carry(self._primary(s), key) for s in (t - 1, t + 1)
+        return [self._primary(t), *(self.body.solve_upper(self._primary(s), key) for s in (t - 1, t + 1)
                                     if 0 <= s < len(self.keyframes)), *([self._tilted[t]] if t in self._tilted else [])]
 
     def _tilt(self, t: int) -> tuple[np.ndarray | None, float]:
@@ -312,16 +314,6 @@ class Search:
                 best = _best_miss(body.candidates(seed[None], key, floor=self._floor))
             self._tilts[memo] = (seed, best)
         return self._tilts[memo]
-
-    def _carry(self, seed: np.ndarray, key: Keyframe) -> np.ndarray:
-        """``solve_upper(seed, key)``, remembered by its inputs: after a drag at t the keyframes beside t
-        are rebuilt, and their other neighbour's seed and targets have not changed."""
-        memo = (seed.tobytes(), targets_key(key))
-        if memo not in self._carried:
-            if len(self._carried) > 8 * len(self.keyframes):
-                self._carried.clear()
-            self._carried[memo] = self.body.solve_upper(seed, key)
-        return self._carried[memo]
 
     def _build(self, ts: list[int], tilted: bool = False) -> None:
         """Keyframes ``ts``' candidate sets and their balance costs, their new postures' limbs in one
@@ -603,18 +595,6 @@ class Search:
             found.setdefault(int(through[i].upper[t]), through[i])
         rest = [s for u, s in found.items() if u != int(self.best.upper[t])]
         return [self.best, *(rest[i] for i in ranked([s.value for s in rest], len(rest), tie))][:k]
-
-
-def targets_key(keyframe: Keyframe) -> tuple:
-    """Everything of a keyframe's targets a pose depends on, exactly (effector, position and direction
-    bytes), in effector order: equal keys, equal targets."""
-    return tuple((n, x.position.tobytes(), None if x.direction is None else x.direction.tobytes())
-                 for n, x in sorted(keyframe.targets.items()))
-
-
-def same_targets(a: Keyframe, b: Keyframe) -> bool:
-    """Whether two keyframes have exactly the same targets (dict order aside)."""
-    return targets_key(a) == targets_key(b)
 
 
 def support_margins(model: BodyModel, poses: np.ndarray, keyframe: Keyframe, load: dict | None = None,

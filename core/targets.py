@@ -211,3 +211,15 @@ def dump_targets(keyframes: list[Keyframe]) -> dict:
             entry["targets"][name] = spec
         out.append(entry)
     return {"keyframes": out}
+
+
+def targets_key(keyframe: Keyframe) -> tuple:
+    """Everything of a keyframe's targets a pose depends on, exactly (effector, position and direction
+    bytes), in effector order: equal keys, equal targets."""
+    return tuple((n, x.position.tobytes(), None if x.direction is None else x.direction.tobytes())
+                 for n, x in sorted(keyframe.targets.items()))
+
+
+def same_targets(a: Keyframe, b: Keyframe) -> bool:
+    """Whether two keyframes have exactly the same targets (dict order aside)."""
+    return targets_key(a) == targets_key(b)

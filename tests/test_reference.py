@@ -19,8 +19,7 @@ from core.errors import DataPoseError
 from core.pipeline import Generator, Options
 from core.reference import misfits, suggest_reference_frames
 from core.retarget import retarget
-from core.search import targets_key
-from core.targets import EFFECTORS, Keyframe, Target
+from core.targets import EFFECTORS, Keyframe, Target, targets_key
 
 from . import dev_problem
 from .conftest import script_module
