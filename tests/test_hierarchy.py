@@ -247,6 +247,24 @@ def test_a_remembered_trunk_is_the_seeds_own_whatever_the_caller_does_to_its_arr
     assert body.trunk(seed) is not trunk
 
 
+def test_a_remembered_solve_is_its_inputs_own_whatever_the_callers_do(dev):
+    """``solve_upper`` is remembered by the seed and the targets (the reference frames' pose fit and the
+    search share a body): the same inputs give the same posture, a caller changing what it got or its
+    seed changes nothing remembered, and other targets are solved anew."""
+    char, body, keys = dev["char"], dev["body"], dev["keys"]
+    seed = body.neutral(keys[2])
+    seed[:3] += np.array([0.0, 0.3, 0.0]) * char.leg_length  # lifted: the solve moves the trunk
+    solved = body.solve_upper(seed, keys[2])
+    fresh = SimplifiedBody(char).solve_upper(seed, keys[2])
+    np.testing.assert_array_equal(solved, fresh)
+    solved[:3] += 1.0  # the caller changes its posture
+    np.testing.assert_array_equal(body.solve_upper(seed.copy(), keys[2]), fresh)
+    moved = Keyframe(keys[2].frame, {**keys[2].targets, "left_hand": Target(keys[2].targets["left_hand"].position
+                                                                             + [0.0, 0.1 * char.leg_length, 0.0])})
+    np.testing.assert_array_equal(body.solve_upper(seed, moved), SimplifiedBody(char).solve_upper(seed, moved))
+    assert not np.array_equal(body.solve_upper(seed, moved), fresh)
+
+
 def test_apply_upper_over_several_seeds_moves_each_row_from_its_own_seed(dev):
     body, q_truth = dev["body"], dev["q_truth"]
     seeds = q_truth[[0, 21, 48]]
