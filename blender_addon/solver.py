@@ -577,7 +577,8 @@ def suggest_reference_frames(context, obj, *, report=no_report) -> list[int]:
     model, start = problem.model, problem.options.reference_start
     pos = model.forward(problem.reference_q, full=False)[1]
     frames = core_suggest(model, problem.reference_q, problem.keyframes, pos, problem.options.reference, start=start,
-                          body=SimplifiedBody(model, config=problem.options.settings.hierarchy))
+                          body=SimplifiedBody(model, swivels=problem.options.settings.swivels,
+                                              config=problem.options.settings.hierarchy))
     for k, f in zip(props.keyframes, frames, strict=True):
         k.reference_frame = f + start
         k.use_reference_frame = True

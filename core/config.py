@@ -141,9 +141,12 @@ class HierarchyConfig:
         "into the last). A design choice: two boxes on a Rigify upper arm (ZXY on the control, XYZ on its "
         "ORG bone) need 2-4.")
     kept: int = number(
-        256, "entries",
+        4096, "entries",
         "the trunks and solved seeds a simplified body remembers (``SimplifiedBody.trunk``, ``solve_upper``), "
-        "emptied when past it: a bound on a long drag session's memory. A design choice.")
+        "and the tilted seeds a search does, each emptied when past it: a bound on a long drag session's "
+        "memory (a few kB an entry). A generate of T keyframes solves about 8 T seeds (5 T for the reference "
+        "frames' pose fit at pose_window 2, 3 T for the search: a review's count), so this holds 500 "
+        "keyframes' at once. A design choice.")
     tilt_miss: float = number(
         0.001, "leg lengths",
         "a keyframe whose candidates all miss some target by more than this (the best posture's worst limb, "

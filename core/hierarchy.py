@@ -21,7 +21,7 @@ search"). Per keyframe:
    frame, torso flex/bend/twist within their limits) that puts every
    held axis inside its shell, a small ``least_squares`` problem on the
    trunk's own kinematics (``Trunk``: the limb roots as functions of the 9
-   parameters, exact, three batched rotations). A target provably out of
+   parameters, exact, one batched rotation). A target provably out of
    reach of another (farther from it than both straight limbs and the
    farthest their limb roots can be apart) is *released* first
    (``released``): held, it would only drag the others out of reach; its
@@ -707,7 +707,7 @@ class Trunk:
     rigid in the frame of the torso role that carries it (the clavicles keep
     their seed angles), so moving the root, turning the pelvis and bending
     the spine and chest moves them exactly as the whole-body FK would, at the
-    cost of three batched rotations.
+    cost of one batched rotation and a few products.
     """
 
     def __init__(self, body: SimplifiedBody, seed: np.ndarray):

@@ -237,6 +237,8 @@ def refine_by_pose(model: BodyModel, reference_q: np.ndarray, keyframes: list[Ke
     if window <= 0 or n < 2:
         return path
     body = body or SimplifiedBody(model)
+    if body.model is not model:
+        raise ValueError("the pose fit's body is another model's")  # a caller's bug, not bad input
     # the joints the reach moves: the trunk's bend (``solve_upper``) and the limbs' two-bone IK; not the
     # hands' and feet's own (a planted foot is put flat whatever the frame: measured on a dance against
     # itself, its 8-20 deg moved every frame off the true one) nor the pelvis's turn (the facing)

@@ -102,9 +102,9 @@ class Search:
             frame of the clip fits them far better): it is not turned by its own fit to them, which
             is then no heading (a walk's other stride fits best turned round), but faces as the
             nearest keyframe that has one (``_borrowed_yaws``, ``lender``).
-        body: the simplified body to search with, for its remembered trunks and solves (a caller that
-            also fits the reference's frames, ``pipeline.Generator``, shares its own); by default one of
-            ``model`` with ``settings``' swivels and hierarchy.
+        body: the simplified body of ``model`` to search with, for its remembered trunks and solves (a
+            caller that also fits the reference's frames, ``pipeline.Generator``, shares its own); its
+            swivels and numbers are the search's (by default ``settings``' swivels and hierarchy).
     """
 
     def __init__(self, model: BodyModel, keyframes: list[Keyframe], mu: np.ndarray, sigma: np.ndarray,
@@ -116,6 +116,8 @@ class Search:
         self.mu, self.sigma, self.reference = np.array(mu), np.array(sigma), reference
         self.settings = settings or Settings()
         self.body = body or SimplifiedBody(model, swivels=self.settings.swivels, config=self.settings.hierarchy)
+        if self.body.model is not model:
+            raise ValueError("the search's body is another model's")  # a caller's bug, not bad input
         self.parts = part_dofs(model)
         self.torso_index = np.concatenate([np.arange(model.dof)[model.slices["pelvis"]], self.parts["torso"]])
         self._candidates: list[Candidates | None] = [None] * len(keyframes)
@@ -259,7 +261,7 @@ class Search:
             else:
                 centres = [np.mean([g.position for g in k.targets.values()], axis=0) for k in keys if k.targets]
                 travel = (centres[-1] - centres[0]) * [1.0, 0.0, 1.0] if centres else np.zeros(3)
-                far = np.linalg.norm(travel) > self.settings.hierarchy.heading_spread * self.model.leg_length
+                far = np.linalg.norm(travel) > self.body.config.heading_spread * self.model.leg_length
                 whole = float(np.arctan2(travel[0], travel[2])) if far else None
             # the heading's own yaw (radians) of each reference pose, for an unfit one to face as its lender does
             facing = self.model.heading_yaw(self.reference) if self.placed and self.unfit else np.zeros(len(keys))
@@ -305,7 +307,7 @@ class Search:
         pose = self.reference[t] if self.placed else body.stance()
         memo = (pose.tobytes(), targets_key(key), self._floor)
         if memo not in self._tilts:
-            if len(self._tilts) > 8 * len(self.keyframes):
+            if len(self._tilts) > self.body.config.kept:
                 self._tilts.clear()
             tilted = body.place_tilted(pose, key)
             seed, best = None, np.inf
@@ -366,7 +368,7 @@ class Search:
             self.rebuilt += 1
         if tilted:
             return
-        limit = self.settings.hierarchy.tilt_miss * self.model.leg_length
+        limit = self.body.config.tilt_miss * self.model.leg_length
         for t in ts:
             best = _best_miss(self._candidates[t])
             if best > limit:

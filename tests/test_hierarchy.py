@@ -247,11 +247,13 @@ def test_a_remembered_trunk_is_the_seeds_own_whatever_the_caller_does_to_its_arr
     assert body.trunk(seed) is not trunk
 
 
-def test_a_remembered_solve_is_its_inputs_own_whatever_the_callers_do(dev):
+def test_a_remembered_solve_is_its_inputs_own_whatever_the_callers_do(dev, monkeypatch):
     """``solve_upper`` is remembered by the seed and the targets (the reference frames' pose fit and the
-    search share a body): the same inputs give the same posture, a caller changing what it got or its
-    seed changes nothing remembered, and other targets are solved anew."""
-    char, body, keys = dev["char"], dev["body"], dev["keys"]
+    search share a body): the same inputs are solved once and give the same posture, a caller changing
+    what it got or its seed changes nothing remembered, and other targets are solved anew."""
+    char, keys = dev["char"], dev["keys"]
+    body, solves, solve = SimplifiedBody(char), [], SimplifiedBody._solve_upper
+    monkeypatch.setattr(SimplifiedBody, "_solve_upper", lambda self, *a: solves.append(self) or solve(self, *a))
     seed = body.neutral(keys[2])
     seed[:3] += np.array([0.0, 0.3, 0.0]) * char.leg_length  # lifted: the solve moves the trunk
     solved = body.solve_upper(seed, keys[2])
@@ -259,6 +261,7 @@ def test_a_remembered_solve_is_its_inputs_own_whatever_the_callers_do(dev):
     np.testing.assert_array_equal(solved, fresh)
     solved[:3] += 1.0  # the caller changes its posture
     np.testing.assert_array_equal(body.solve_upper(seed.copy(), keys[2]), fresh)
+    assert solves.count(body) == 1  # solved once
     moved = Keyframe(keys[2].frame, {**keys[2].targets, "left_hand": Target(keys[2].targets["left_hand"].position
                                                                              + [0.0, 0.1 * char.leg_length, 0.0])})
     np.testing.assert_array_equal(body.solve_upper(seed, moved), SimplifiedBody(char).solve_upper(seed, moved))
