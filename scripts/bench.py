@@ -348,7 +348,7 @@ def main() -> None:
                        "whole sets; the tables compute only the limb pairs of new postures (`Search._limb_pair`): "
                        f"{pairs_built:.0f} upper-candidate pairs per move (per limb, summed) against {pairs_whole:.0f} "
                        "for the 4 tables whole. What is left is the per-posture work itself (limb IK, seeds, sampling and "
-                       "tables above), each a few ms per keyframe in numpy and scipy calls."),
+                       "tables: their shares above)."),
                       (f"- **What a regenerate is made of**: {py_calls:,.0f} calls a move (cProfile's count of "
                        "Python functions and C built-ins; numpy's ufuncs and operators are not counted), "
                        f"{reg[0] / py_calls * 1e6:.1f} µs of the median move each on average; a 7-keyframe generate "
@@ -382,8 +382,8 @@ def main() -> None:
                       (f"- **The process**: `import core.cli` alone takes {goals['imports']:.2f} s of the 0.6 s "
                        "(numpy, and scipy's `spatial` package, which `spatial.transform` and `ConvexHull` import "
                        "whole, and `optimize`); the generate comes on top."),
-                      (f"- **The FK floor**: FK is a small part of the time ({poses} poses cost {floor * 1000:.1f} ms "
-                       "in one batch); the rest is the stages above."), "",
+                      (f"- **The FK floor**: the generate's {poses} poses take {floor * 1000:.1f} ms as one batch, "
+                       f"against its {goals['dev']:.3f} s; the rest is the stages above."), "",
                       "## All benchmarks", "", *lines, ""])
     (args.out / "bench.md").write_text(text, encoding="utf-8")
     print(text)
