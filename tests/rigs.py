@@ -93,18 +93,14 @@ def metarig_unread_constraint(bpy, ob, kind: str):
     towards an empty, influence 0.3: it moves both hands). The user's blocking meets its targets
     through them, so the targets are reachable on this rig."""
     bones = ob.pose.bones
-    if kind == "chest":
+    tracks = {"chest": ("spine.003", (0.3, -1.0, 1.6), 0.3), "damped": ("upper_arm.R", (1.0, -1.0, 1.5), 0.5)}
+    if kind in tracks:  # a Damped Track towards an empty: (bone, the empty's location, influence)
+        bone, at, influence = tracks[kind]
         look = bpy.data.objects.new("look", None)
         bpy.context.scene.collection.objects.link(look)
-        look.location = (0.3, -1.0, 1.6)
-        c = bones["spine.003"].constraints.new('DAMPED_TRACK')
-        c.target, c.influence = look, 0.3
-    elif kind == "damped":
-        look = bpy.data.objects.new("look", None)
-        bpy.context.scene.collection.objects.link(look)
-        look.location = (1.0, -1.0, 1.5)
-        c = bones["upper_arm.R"].constraints.new('DAMPED_TRACK')
-        c.target, c.influence = look, 0.5
+        look.location = at
+        c = bones[bone].constraints.new('DAMPED_TRACK')
+        c.target, c.influence = look, influence
     elif kind == "head":  # the left upper arm half turned towards the rig's own head (it moves with the pose)
         c = bones["upper_arm.L"].constraints.new('DAMPED_TRACK')
         c.target, c.subtarget, c.influence = ob, "spine.006", 0.5
