@@ -186,7 +186,8 @@ def _measure(context, obj, problem: Problem, result: Result, report, generator: 
                                  reached=reached)
         return rows, moved, reached
 
-    measured, moved, kept = _follow_the_rig(context, obj, problem, result, generator, remembered, measure, report)
+    measured, moved, kept, response = _follow_the_rig(context, obj, problem, result, generator, remembered, measure,
+                                                      report)
     if aims is not None:
         aims.update(kept)
     for e in dict.fromkeys(e for _, e, _ in moved):
@@ -204,8 +205,13 @@ def _measure(context, obj, problem: Problem, result: Result, report, generator: 
         unread_note = f"; not read into the body model: the Limit Rotations on {', '.join(unread[e])}" if unread[e] else ""
         k, mm, core = obj.datapose.keyframes[t], measured[t][e], result.report["keyframes"][t]["effector_error_mm"][e]
         bone = deforming_bone(obj, problem.mapping[e])
-        aimed = (f"; aimed past the target over up to {ADDON.rig_rounds} bakes, this is as close as it came"
-                 if any(s == t for s, _ in kept) else "")
+        aimed = ""
+        if (t, e) in response:  # how far the aims went past the target, and how far they moved the bone
+            mm_per_unit = problem.options.metres_per_unit * 1000.0
+            past, travel, bakes = response[t, e]
+            aimed = (f"; aimed up to {past * mm_per_unit:.1f} mm past the target over {bakes} bake"
+                     f"{'s' if bakes > 1 else ''}, which moved the bone {travel * mm_per_unit:.1f} mm: this is as "
+                     "close as it came")
         report("WARNING", f"{obj.name}: keyframe {k.frame}: {bone} ({e}) is {mm:.2f} mm from its target "
                           f"while the pose solved reaches it within {core:.2f} mm: the rig moves it "
                           f"({constraint_cause(obj, bone)}){unread_note}{aimed}")
@@ -236,29 +242,33 @@ def _rig_misses(problem: Problem, result: Result, rows: list, moved: list, *,
 
 
 def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: Generator, remembered: dict,
-                    measure, report) -> tuple[list, list, dict]:
-    """The measured rows and moved followers (``measure()``'s first two) of the bake kept, and its aims
-    ((keyframe, effector) -> position), after aiming past the targets the rig keeps a bone off
+                    measure, report) -> tuple[list, list, dict, dict]:
+    """The measured rows and moved followers (``measure()``'s first two) of the bake kept, its aims
+    ((keyframe, effector) -> position) and how the rig answered them ((keyframe, effector) -> (the
+    farthest aim past the target, the farthest the bone moved from its first bake, both in the core's
+    units; the bakes it was aimed in): what the warning says), after aiming past the targets the rig keeps a bone off
     (``_rig_misses``: a constraint or driver the body model does not read, e.g. a driver turning a spine
     bone, a Copy Rotation from the other arm, a Damped Track at partial influence).
 
     Such a keyframe's effectors (``_not_the_rigs`` aside; those already met too, as the rig's pull on
-    them changes with the others' aims) are aimed past their targets and polished onto the aims (``Generator.preview``'s aims: nothing re-learnt, the solver keeps the real targets and the
-    footing), and the keyframes are baked again, up to ``AddonConfig.rig_rounds`` times: a secant (Broyden)
+    them changes with the others' aims) are aimed past their targets and polished onto the aims
+    (``Generator.preview``'s aims: nothing re-learnt, the solver keeps the real targets and the footing), and the keyframes are baked again, up to ``AddonConfig.rig_rounds`` times: a secant (Broyden)
     iteration on where the rig puts the bones against the aims, per keyframe over all its effectors at once
     (a 3n x 3n gain learnt from each round, the identity first, so a rig that passes on half an aim's move
     is aimed twice as far; one gain, not one per effector, as a bone the rig turns, e.g. a chest, moves
     every effector it carries: a per-effector gain took the other hand's pull for its own and overshot);
     after a round that left a keyframe no closer, or missed a target it had met, its step is halved (and
     doubled again, up to a full step, after one that brought it closer), and below
-    ``AddonConfig.aim_least_step`` it is left at its best; an aim the body cannot reach (its polish would give another target up) halves the
-    step before anything is baked. A keyframe is judged by the misses the rig makes (``_not_the_rigs``
+    ``AddonConfig.aim_least_step`` it is left at its best; an aim the body cannot reach (its polish would
+    give another target up) halves the step before anything is baked. A keyframe is judged by the misses the rig makes (``_not_the_rigs``
     aside). Each keyframe keeps the aims of its best round (a keyframe's bake depends on its own pose);
     rounds bake the keyframes only (they are what is measured), the last bake every frame when the panel
     asks it.
     What stays off is reported (``_measure``)."""
     rows, moved, reached = measure()
     T = len(problem.keyframes)
+    first = reached
+    response: dict[tuple[int, str], tuple[float, float, int]] = {}  # (t, e) -> (aim past, bone moved, bakes)
 
     def judged(t: int, row: dict) -> float:  # the misses the aims can act on
         skip = _not_the_rigs(problem, result, moved, t)
@@ -314,6 +324,11 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
         aimed_bake(shown, keys_only=True)
         baked_aims = aims
         rows, moved, reached = measure()
+        for t, (names, _, _) in tried.items():
+            for e in names:
+                past, travel, bakes = response.get((t, e), (0.0, 0.0, 0))
+                response[t, e] = (max(past, float(np.linalg.norm(aims[t, e] - problem.keyframes[t].targets[e].position))),
+                                  max(travel, float(np.linalg.norm(reached[t][e] - first[t][e]))), bakes + 1)
         for t, (names, at, was) in tried.items():  # Broyden's update of the keyframe's gain from this move
             da = np.concatenate([aims[t, e] for e in names]) - at
             dr = np.concatenate([reached[t][e] for e in names]) - was
@@ -336,7 +351,7 @@ def _follow_the_rig(context, obj, problem: Problem, result: Result, generator: G
                        or any(not np.array_equal(baked_aims[k], a) for k, a in kept.items())):
         aimed_bake(shown_for(kept), keys_only=False)  # each keyframe's best, every frame if asked
         rows, moved, _ = measure()
-    return rows, moved, kept
+    return rows, moved, kept, response
 
 
 def _gain_over(old: tuple | None, names: tuple) -> tuple[tuple, np.ndarray]:

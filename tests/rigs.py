@@ -90,7 +90,8 @@ def metarig_unread_constraint(bpy, ob, kind: str):
     rotation driven by the frame, ``0.3 * sin(frame / 5)``), "copy" (``forearm.L`` copying
     ``forearm.R``'s local rotation), "head" (a Damped Track on ``upper_arm.L`` towards the rig's own
     head, influence 0.5: no aim may get round it everywhere), "chest" (a Damped Track on ``spine.003``
-    towards an empty, influence 0.3: it moves both hands). The user's blocking meets its targets
+    towards an empty, influence 0.3: it moves both hands), "ik_goal" (an IK on ``forearm.L`` towards an
+    empty of the user's, chain 2: the rig holds the hand wherever it is aimed). The user's blocking meets its targets
     through them, so the targets are reachable on this rig."""
     bones = ob.pose.bones
     tracks = {"chest": ("spine.003", (0.3, -1.0, 1.6), 0.3), "damped": ("upper_arm.R", (1.0, -1.0, 1.5), 0.5)}
@@ -104,6 +105,12 @@ def metarig_unread_constraint(bpy, ob, kind: str):
     elif kind == "head":  # the left upper arm half turned towards the rig's own head (it moves with the pose)
         c = bones["upper_arm.L"].constraints.new('DAMPED_TRACK')
         c.target, c.subtarget, c.influence = ob, "spine.006", 0.5
+    elif kind == "ik_goal":  # the left forearm's IK (chain 2) to an empty of the user's: the rig holds the hand
+        goal = bpy.data.objects.new("ik_goal", None)
+        bpy.context.scene.collection.objects.link(goal)
+        goal.location = (0.55, -0.15, 1.15)
+        c = bones["forearm.L"].constraints.new('IK')
+        c.target, c.chain_count = goal, 2
     elif kind == "driver":
         bones["spine.002"].rotation_mode = 'XYZ'
         drv = bones["spine.002"].driver_add("rotation_euler", 0).driver

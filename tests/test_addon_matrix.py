@@ -1121,6 +1121,30 @@ def test_an_aim_never_costs_another_target(bpy, addon, shared_data, request, met
     assert not [m for m in messages(reports, "WARNING") if "(right_hand)" in m], reports
 
 
+def test_a_hand_the_rig_holds_is_warned_with_how_far_it_was_aimed_and_how_little_it_moved(
+        bpy, addon, shared_data, request, metarig):
+    """An IK on the left forearm to an empty of the user's (not a target) holds the hand: aiming it past
+    the target moves it only as far as the trunk carries the IK's chain. The warning names the IK and says
+    how far the hand was aimed past its target and how far that moved the bone (it said only "aimed past
+    the target over up to 12 bakes", as if aiming might have helped: a helper's sweep)."""
+    import re
+
+    rigs.metarig_unread_constraint(bpy, metarig, "ik_goal")
+    for op, kw in ((bpy.ops.datapose.auto_map, {}), (bpy.ops.datapose.import_reference,
+                                                     {"filepath": str(shared_data / REFERENCE)}),
+                   (bpy.ops.datapose.setup_targets, {}), (bpy.ops.datapose.generate, {})):
+        result, reports = run(op, addon, **kw)
+        assert result == {'FINISHED'}, reports
+    warned = [m for m in messages(reports, "WARNING") if "(left_hand)" in m]
+    assert warned and all("Inverse Kinematics on forearm.L" in m for m in warned), reports
+    said = [re.search(r"aimed up to ([\d.]+) mm past the target over \d+ bakes?, which moved the bone ([\d.]+) mm", m)
+            for m in warned]
+    assert all(said), warned
+    # where the IK holds the hand, the aims barely move it (keyframe 15: aimed 13 mm past, moved 0.0 mm);
+    # elsewhere the trunk the aims move carries the IK's chain (keyframe 1: 495 mm past, moved 38 mm)
+    assert any(float(m[2]) < 0.1 * float(m[1]) for m in said), warned
+
+
 def test_a_keyframe_s_aiming_gain_keeps_what_it_learnt_when_its_effectors_change(addon):
     """The aims' secant gain is one 3n x 3n matrix over a keyframe's effectors (a chest the rig turns moves
     both hands); when the effectors it aims change (one's target starts to move with the pose, another's
