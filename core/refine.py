@@ -214,11 +214,15 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         x0[:3] = heading.T @ (q0[:3] - q[:3])
         return np.clip(x0, lo, hi)
 
+    def direction_offsets(rot: np.ndarray, pos: np.ndarray) -> dict[str, np.ndarray]:
+        """Per held direction (target or held): (N, 3) the unit link's difference from it."""
+        dirs = model.link_directions(rot, pos) if directions else {}
+        return {n: dirs[n] / np.linalg.norm(dirs[n], axis=1, keepdims=True) - goal_dir
+                for n, goal_dir in directions.items()}
+
     def direction_errors(rot: np.ndarray, pos: np.ndarray) -> list[np.ndarray]:
         """(N, 3) per held direction: the unit link's difference from it over its weight."""
-        dirs = model.link_directions(rot, pos) if directions else {}
-        return [(dirs[n] / np.linalg.norm(dirs[n], axis=1, keepdims=True) - goal_dir) / weights[n]
-                for n, goal_dir in directions.items()]
+        return [off / weights[n] for n, off in direction_offsets(rot, pos).items()]
 
     def solve(q0: np.ndarray, slack: np.ndarray, nfev: int = c.max_nfev) -> np.ndarray:
         """Solve from ``q0`` by Levenberg-Marquardt, the joint limits a steep penalty (in
@@ -377,9 +381,7 @@ def refine(model: BodyModel, q: np.ndarray, keyframe: Keyframe, *, tolerance: fl
         def turned(rot: np.ndarray, pos: np.ndarray) -> dict[str, np.ndarray]:
             """Per direction (target or held): (N,) its unit link's squared difference from it (about the
             angle squared, radians)."""
-            dirs = model.link_directions(rot, pos) if directions else {}
-            return {n: np.sum((dirs[n] / np.linalg.norm(dirs[n], axis=1, keepdims=True) - d) ** 2, axis=1)
-                    for n, d in directions.items()}
+            return {n: np.sum(off ** 2, axis=1) for n, off in direction_offsets(rot, pos).items()}
 
         bound = {n: max(c.accept_angle ** 2, float(e[0])) for n, e in turned(rot, pos).items()}
 
